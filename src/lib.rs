@@ -1,0 +1,21 @@
+//! hexrobust: how robust is a Stewart platform's leg controller?
+//!
+//! The model (see `README.md` and the module docs): the platform's kinematics
+//! ([`geometry`], [`kinematics`]), one electromechanical actuator per leg ([`plant`]),
+//! a 12-bit length sensor with a velocity filter ([`sensor`]), the vendor PI and the
+//! sliding mode controller ([`controller`]), the inspection path ([`trajectory`]),
+//! the 1 kHz loop ([`sim`]) and what it measures ([`metrics`]). Studies come from TOML
+//! files ([`study`]) and end as reports ([`report`]).
+
+pub mod controller;
+pub mod geometry;
+pub mod kinematics;
+pub mod linalg;
+pub mod metrics;
+pub mod plant;
+pub mod real;
+pub mod rng;
+pub mod sensor;
+pub mod sim;
+pub mod study;
+pub mod trajectory;

@@ -1,0 +1,261 @@
+//! What one run measures, accumulated step by step in the run's precision.
+//!
+//! Per control step k and leg i, with the true error `e_ki = x_ki − x_d,ki`:
+//! - **accumulated absolute error** `E_k = Σ_i |e_ki|`; its time average is the paper's
+//!   "average accumulated absolute EMA error" (3.45 mm PI, 0.78 mm SMC);
+//! - **power** `P_ki = |d_ki| · P_max,i` (the paper estimates power from the duty and
+//!   each actuator's maximum consumption); the average of `Σ_i P_ki` is the average
+//!   total power (9.41 W PI, 9.62 W SMC);
+//! - **chattering**: the mean of `|d_ki − d_k−1,i|` per control step, and the number of
+//!   sign reversals of the duty per second and per leg (a reversal is a change of sign
+//!   between two consecutive nonzero duties);
+//! - at the 50 Hz frames, the **pose error** from forward kinematics of the true leg
+//!   lengths against the desired pose, and the **focus yield**: the fraction of frames
+//!   with |z error| within the focus tolerance (1 mm);
+//! - for SMC, the sliding variable s.
+
+use crate::controller::ControllerKind;
+use crate::real::Real;
+use serde::{Deserialize, Serialize};
+
+/// Six pose coordinates in report units.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseError {
+    pub x_mm: f64,
+    pub y_mm: f64,
+    pub z_mm: f64,
+    pub alpha_deg: f64,
+    pub beta_deg: f64,
+    pub gamma_deg: f64,
+}
+
+impl PoseError {
+    pub fn from_array(a: [f64; 6]) -> Self {
+        PoseError { x_mm: a[0], y_mm: a[1], z_mm: a[2], alpha_deg: a[3], beta_deg: a[4], gamma_deg: a[5] }
+    }
+    pub fn to_array(self) -> [f64; 6] {
+        [self.x_mm, self.y_mm, self.z_mm, self.alpha_deg, self.beta_deg, self.gamma_deg]
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LegMetrics {
+    /// 1-based leg number.
+    pub leg: usize,
+    pub max_abs_error_mm: f64,
+    pub rms_error_mm: f64,
+    pub max_error_mm: f64,
+    pub min_error_mm: f64,
+    pub mean_power_w: f64,
+    pub max_power_w: f64,
+    pub end_stop_contacts: u32,
+    /// Fraction of control steps whose command exceeded full duty.
+    pub saturated_fraction: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Chattering {
+    /// Mean |Δd_c| per control step, averaged over the legs.
+    pub mean_abs_duty_change_per_step: f64,
+    /// Duty sign reversals per second, averaged over the legs.
+    pub duty_sign_reversals_per_s: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sliding {
+    pub mean_abs_s_mm_s: f64,
+    pub rms_s_mm_s: f64,
+    pub max_abs_s_mm_s: f64,
+}
+
+/// The metrics of one run (one platform under one controller).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    pub controller: ControllerKind,
+    pub duration_s: f64,
+    pub control_steps: usize,
+    pub mean_abs_error_sum_mm: f64,
+    /// Largest |e| over all legs and steps.
+    pub peak_leg_error_mm: f64,
+    /// Most positive and most negative leg error.
+    pub max_leg_error_mm: f64,
+    pub min_leg_error_mm: f64,
+    pub mean_power_w: f64,
+    pub peak_total_power_w: f64,
+    pub focus_yield: f64,
+    pub frames: usize,
+    pub max_pose_error: PoseError,
+    pub rms_pose_error: PoseError,
+    pub chattering: Chattering,
+    pub sliding: Option<Sliding>,
+    pub legs: Vec<LegMetrics>,
+    pub end_stop_contacts: u32,
+    pub fk_failures: u32,
+    /// The state became non-finite or ran away; the run stopped at that step.
+    pub diverged: bool,
+}
+
+/// Step-by-step accumulators.
+#[derive(Clone, Debug)]
+pub struct Accumulator<T> {
+    steps: usize,
+    sum_abs_e: [T; 6],
+    sum_sq_e: [T; 6],
+    max_e: [T; 6],
+    min_e: [T; 6],
+    sum_power: [T; 6],
+    max_power: [T; 6],
+    peak_total_power: T,
+    sum_abs_dd: [T; 6],
+    reversals: [u32; 6],
+    saturated: [u32; 6],
+    prev_duty: [T; 6],
+    sum_abs_s: T,
+    sum_sq_s: T,
+    max_abs_s: T,
+    frames: usize,
+    focused: usize,
+    max_pose: [T; 6],
+    sum_sq_pose: [T; 6],
+    pub contacts: [u32; 6],
+    pub fk_failures: u32,
+    pub diverged: bool,
+}
+
+impl<T: Real> Default for Accumulator<T> {
+    fn default() -> Self {
+        let z = [T::zero(); 6];
+        Accumulator {
+            steps: 0,
+            sum_abs_e: z,
+            sum_sq_e: z,
+            max_e: [T::neg_infinity(); 6],
+            min_e: [T::infinity(); 6],
+            sum_power: z,
+            max_power: z,
+            peak_total_power: T::zero(),
+            sum_abs_dd: z,
+            reversals: [0; 6],
+            saturated: [0; 6],
+            prev_duty: z,
+            sum_abs_s: T::zero(),
+            sum_sq_s: T::zero(),
+            max_abs_s: T::zero(),
+            frames: 0,
+            focused: 0,
+            max_pose: z,
+            sum_sq_pose: z,
+            contacts: [0; 6],
+            fk_failures: 0,
+            diverged: false,
+        }
+    }
+}
+
+impl<T: Real> Accumulator<T> {
+    /// Adds one control step: per-leg error (m), duty, unsaturated command, power (W), s (m/s).
+    #[inline(always)]
+    pub fn add_step(&mut self, e: &[T; 6], duty: &[T; 6], unsat: &[T; 6], power: &[T; 6], s: &[T; 6]) {
+        let mut total = T::zero();
+        for i in 0..6 {
+            self.sum_abs_e[i] = self.sum_abs_e[i] + e[i].abs();
+            self.sum_sq_e[i] = self.sum_sq_e[i] + e[i] * e[i];
+            self.max_e[i] = self.max_e[i].max(e[i]);
+            self.min_e[i] = self.min_e[i].min(e[i]);
+            self.sum_power[i] = self.sum_power[i] + power[i];
+            self.max_power[i] = self.max_power[i].max(power[i]);
+            total = total + power[i];
+            if self.steps > 0 {
+                self.sum_abs_dd[i] = self.sum_abs_dd[i] + (duty[i] - self.prev_duty[i]).abs();
+                if duty[i] * self.prev_duty[i] < T::zero() {
+                    self.reversals[i] += 1;
+                }
+            }
+            if unsat[i].abs() > T::one() {
+                self.saturated[i] += 1;
+            }
+            self.prev_duty[i] = duty[i];
+            let a = s[i].abs();
+            self.sum_abs_s = self.sum_abs_s + a;
+            self.sum_sq_s = self.sum_sq_s + a * a;
+            self.max_abs_s = self.max_abs_s.max(a);
+        }
+        self.peak_total_power = self.peak_total_power.max(total);
+        self.steps += 1;
+    }
+
+    /// Adds one 50 Hz frame's pose error (m, rad).
+    pub fn add_frame(&mut self, err: &[T; 6], focus_tol_m: T) {
+        self.frames += 1;
+        if err[2].abs() <= focus_tol_m {
+            self.focused += 1;
+        }
+        for k in 0..6 {
+            self.max_pose[k] = self.max_pose[k].max(err[k].abs());
+            self.sum_sq_pose[k] = self.sum_sq_pose[k] + err[k] * err[k];
+        }
+    }
+
+    /// Adds a frame whose pose could not be computed: it counts as out of focus.
+    pub fn add_failed_frame(&mut self) {
+        self.frames += 1;
+        self.fk_failures += 1;
+    }
+
+    pub fn finish(&self, controller: ControllerKind, dt_s: f64) -> RunMetrics {
+        let n = self.steps.max(1) as f64;
+        let mm = |v: T| v.f64() * 1e3;
+        let mut legs = Vec::with_capacity(6);
+        let mut sum_abs = 0.0;
+        let mut mean_power = 0.0;
+        let (mut dd, mut rev) = (0.0, 0.0);
+        for i in 0..6 {
+            sum_abs += self.sum_abs_e[i].f64();
+            mean_power += self.sum_power[i].f64() / n;
+            dd += self.sum_abs_dd[i].f64() / (n - 1.0).max(1.0) / 6.0;
+            rev += self.reversals[i] as f64 / (n * dt_s) / 6.0;
+            legs.push(LegMetrics {
+                leg: i + 1,
+                max_abs_error_mm: mm(self.max_e[i].abs().max(self.min_e[i].abs())),
+                rms_error_mm: (self.sum_sq_e[i].f64() / n).sqrt() * 1e3,
+                max_error_mm: mm(self.max_e[i]),
+                min_error_mm: mm(self.min_e[i]),
+                mean_power_w: self.sum_power[i].f64() / n,
+                max_power_w: self.max_power[i].f64(),
+                end_stop_contacts: self.contacts[i],
+                saturated_fraction: self.saturated[i] as f64 / n,
+            });
+        }
+        let frames = self.frames.max(1) as f64;
+        let good = (self.frames - self.fk_failures as usize).max(1) as f64;
+        let pose_units = |v: [f64; 6]| {
+            PoseError::from_array([v[0] * 1e3, v[1] * 1e3, v[2] * 1e3, v[3].to_degrees(), v[4].to_degrees(), v[5].to_degrees()])
+        };
+        let sliding = (controller == ControllerKind::Smc).then(|| Sliding {
+            mean_abs_s_mm_s: self.sum_abs_s.f64() / (6.0 * n) * 1e3,
+            rms_s_mm_s: (self.sum_sq_s.f64() / (6.0 * n)).sqrt() * 1e3,
+            max_abs_s_mm_s: self.max_abs_s.f64() * 1e3,
+        });
+        RunMetrics {
+            controller,
+            duration_s: self.steps as f64 * dt_s,
+            control_steps: self.steps,
+            mean_abs_error_sum_mm: sum_abs / n * 1e3,
+            peak_leg_error_mm: legs.iter().map(|l| l.max_abs_error_mm).fold(0.0, f64::max),
+            max_leg_error_mm: legs.iter().map(|l| l.max_error_mm).fold(f64::NEG_INFINITY, f64::max),
+            min_leg_error_mm: legs.iter().map(|l| l.min_error_mm).fold(f64::INFINITY, f64::min),
+            mean_power_w: mean_power,
+            peak_total_power_w: self.peak_total_power.f64(),
+            focus_yield: self.focused as f64 / frames,
+            frames: self.frames,
+            max_pose_error: pose_units(self.max_pose.map(|v| v.f64())),
+            rms_pose_error: pose_units(self.sum_sq_pose.map(|v| (v.f64() / good).sqrt())),
+            chattering: Chattering { mean_abs_duty_change_per_step: dd, duty_sign_reversals_per_s: rev },
+            sliding,
+            legs,
+            end_stop_contacts: self.contacts.iter().sum(),
+            fk_failures: self.fk_failures,
+            diverged: self.diverged,
+        }
+    }
+}

@@ -1,0 +1,554 @@
+//! Study files: TOML parsed into a raw form, then validated into a typed [`Study`].
+//!
+//! Parsing rejects unknown keys and wrong types (with the line and column); validation
+//! rejects non-physical values (a mass ≤ 0, a platform radius ≥ the base radius, …).
+//! Every error names the file, the field, the reason and, where there is one, the fix.
+//! Units are in the key names: `_mm`, `_deg`, `_kg`, `_n`, `_s`, `_hz`, `_w`, …
+
+use crate::controller::{Controller, ControllerKind, PiGains, SmcParams, Switching};
+use crate::geometry::Geometry;
+use crate::plant::{Actuator, Disturbance};
+use crate::real::Real;
+use crate::sensor::Sensor;
+use crate::sim::Scenario;
+use crate::trajectory::{self, InspectionPath, PathError, Setpoints};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A study file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum StudyError {
+    #[error("{path}: cannot read the study file: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: {}", .problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("\n  "))]
+    Invalid { path: PathBuf, problems: Vec<FieldProblem> },
+    #[error("{path}: the trajectory cannot be followed: {source}")]
+    Trajectory { path: PathBuf, source: PathError },
+}
+
+/// One field that failed validation.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FieldProblem {
+    /// Dotted path, e.g. `actuator.mass_kg`.
+    pub field: String,
+    pub reason: String,
+    pub fix: String,
+}
+
+impl std::fmt::Display for FieldProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "field `{}`: {} (fix: {})", self.field, self.reason, self.fix)
+    }
+}
+
+// ---------------------------------------------------------------- raw form
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawStudy {
+    pub study: RawMeta,
+    pub geometry: RawGeometry,
+    pub actuator: RawActuator,
+    pub payload: RawPayload,
+    pub disturbance: RawDisturbance,
+    pub sensor: RawSensor,
+    pub simulation: RawSimulation,
+    pub trajectory: RawTrajectory,
+    pub controllers: RawControllers,
+    pub focus: RawFocus,
+    #[serde(default)]
+    pub paper: Option<PaperFigures>,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMeta {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawGeometry {
+    pub r_base_mm: f64,
+    pub r_platform_mm: f64,
+    pub theta_base_deg: f64,
+    pub theta_platform_deg: f64,
+    pub home_height_mm: f64,
+    pub stroke_min_mm: f64,
+    pub stroke_max_mm: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawActuator {
+    pub mass_kg: f64,
+    pub damping_n_s_per_m: f64,
+    pub stiffness_n_per_m: f64,
+    pub force_max_n: f64,
+    pub power_max_w: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPayload {
+    pub mass_kg: f64,
+    pub com_offset_mm: [f64; 3],
+    pub gravity_m_s2: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDisturbance {
+    pub amplitude_n: f64,
+    pub frequency_hz: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSensor {
+    pub resolution_bits: u32,
+    pub noise_counts: f64,
+    pub velocity_cutoff_hz: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSimulation {
+    pub control_rate_hz: f64,
+    pub log_rate_hz: f64,
+    pub substeps: u32,
+    pub seed: u32,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTrajectory {
+    pub start_x_mm: f64,
+    pub start_y_mm: f64,
+    pub start_z_mm: f64,
+    pub orientation_deg: [f64; 3],
+    pub hold_start_s: f64,
+    pub sweep_length_mm: f64,
+    pub sweep_speed_mm_s: f64,
+    pub sweep_blend_s: f64,
+    pub z_step_mm: f64,
+    pub z_speed_mm_s: f64,
+    pub z_blend_s: f64,
+    pub hold_between_s: f64,
+    pub hold_end_s: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawControllers {
+    pub pi: RawPi,
+    pub smc: RawSmc,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPi {
+    pub p_per_mm: f64,
+    pub i_per_mm_s: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSmc {
+    pub lambda_p_per_s: f64,
+    pub lambda_i_per_s2: f64,
+    pub eta: f64,
+    pub phi_mm_s: f64,
+    pub switching: Switching,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFocus {
+    pub z_tolerance_mm: f64,
+}
+
+/// The paper's headline figures, for the comparison table.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PaperFigures {
+    pub pi_mean_abs_error_sum_mm: f64,
+    pub smc_mean_abs_error_sum_mm: f64,
+    pub pi_peak_leg_error_mm: f64,
+    pub smc_peak_leg_error_mm: f64,
+    pub pi_mean_power_w: f64,
+    pub smc_mean_power_w: f64,
+}
+
+// ---------------------------------------------------------------- typed form
+
+/// A validated study, in SI units inside.
+#[derive(Clone, Debug)]
+pub struct Study {
+    pub source: PathBuf,
+    pub name: String,
+    pub description: String,
+    pub raw: RawStudy,
+    pub geometry: Geometry,
+    /// The nominal actuator: the controllers' model and, in this study, the plant.
+    pub actuator: Actuator<f64>,
+    pub power_max_w: f64,
+    pub payload_kg: f64,
+    pub com_offset_m: [f64; 3],
+    pub gravity_m_s2: f64,
+    pub disturbance_amplitude_n: f64,
+    pub disturbance_frequency_hz: f64,
+    pub sensor_bits: u32,
+    pub sensor_noise_counts: f64,
+    pub velocity_cutoff_hz: f64,
+    pub dt_s: f64,
+    pub log_every: usize,
+    pub substeps: u32,
+    pub seed: u32,
+    pub path: InspectionPath,
+    pub focus_tol_m: f64,
+    pub paper: Option<PaperFigures>,
+}
+
+struct Check {
+    problems: Vec<FieldProblem>,
+}
+
+impl Check {
+    fn fail(&mut self, field: &str, reason: String, fix: &str) {
+        self.problems.push(FieldProblem { field: field.into(), reason, fix: fix.into() });
+    }
+    fn finite(&mut self, field: &str, v: f64) -> bool {
+        if v.is_finite() {
+            true
+        } else {
+            self.fail(field, format!("{v} is not a finite number"), "give a finite number");
+            false
+        }
+    }
+    fn positive(&mut self, field: &str, v: f64) {
+        if self.finite(field, v) && v <= 0.0 {
+            self.fail(field, format!("{v} must be greater than 0"), "give a positive value");
+        }
+    }
+    fn non_negative(&mut self, field: &str, v: f64) {
+        if self.finite(field, v) && v < 0.0 {
+            self.fail(field, format!("{v} must not be negative"), "give 0 or a positive value");
+        }
+    }
+    fn range(&mut self, field: &str, v: f64, lo: f64, hi: f64, fix: &str) {
+        if self.finite(field, v) && !(lo..=hi).contains(&v) {
+            self.fail(field, format!("{v} is outside [{lo}, {hi}]"), fix);
+        }
+    }
+}
+
+impl Study {
+    /// Reads, parses and validates a study file.
+    pub fn load(path: &Path) -> Result<Study, StudyError> {
+        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Io { path: path.into(), source })?;
+        Study::parse(&text, path)
+    }
+
+    /// Parses and validates study text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
+        let raw: RawStudy = toml::from_str(text).map_err(|e| StudyError::Parse {
+            path: path.into(),
+            message: e.to_string().trim_end().replace('\n', "\n  "),
+        })?;
+        Study::validate(raw, path)
+    }
+
+    /// Validates the raw form; every problem found is reported, not just the first.
+    pub fn validate(raw: RawStudy, path: &Path) -> Result<Study, StudyError> {
+        let mut c = Check { problems: Vec::new() };
+        let g = &raw.geometry;
+        c.positive("geometry.r_base_mm", g.r_base_mm);
+        c.positive("geometry.r_platform_mm", g.r_platform_mm);
+        if g.r_platform_mm >= g.r_base_mm {
+            c.fail(
+                "geometry.r_platform_mm",
+                format!("{} mm is not smaller than r_base_mm = {} mm", g.r_platform_mm, g.r_base_mm),
+                "a Stewart platform's moving plate is smaller than its base: make r_platform_mm < r_base_mm",
+            );
+        }
+        c.range("geometry.theta_base_deg", g.theta_base_deg, 0.0, 120.0, "the angle between the joints of a pair lies in (0, 120) degrees");
+        c.range("geometry.theta_platform_deg", g.theta_platform_deg, 0.0, 120.0, "the angle between the joints of a pair lies in (0, 120) degrees");
+        c.positive("geometry.home_height_mm", g.home_height_mm);
+        c.positive("geometry.stroke_min_mm", g.stroke_min_mm);
+        if g.stroke_max_mm <= g.stroke_min_mm {
+            c.fail(
+                "geometry.stroke_max_mm",
+                format!("{} mm is not above stroke_min_mm = {} mm", g.stroke_max_mm, g.stroke_min_mm),
+                "give the fully extended leg length, larger than the fully retracted one",
+            );
+        }
+        let a = &raw.actuator;
+        c.positive("actuator.mass_kg", a.mass_kg);
+        c.positive("actuator.damping_n_s_per_m", a.damping_n_s_per_m);
+        c.non_negative("actuator.stiffness_n_per_m", a.stiffness_n_per_m);
+        c.positive("actuator.force_max_n", a.force_max_n);
+        c.positive("actuator.power_max_w", a.power_max_w);
+        let p = &raw.payload;
+        c.non_negative("payload.mass_kg", p.mass_kg);
+        for (i, v) in p.com_offset_mm.iter().enumerate() {
+            c.finite(&format!("payload.com_offset_mm[{i}]"), *v);
+        }
+        c.non_negative("payload.gravity_m_s2", p.gravity_m_s2);
+        c.non_negative("disturbance.amplitude_n", raw.disturbance.amplitude_n);
+        c.non_negative("disturbance.frequency_hz", raw.disturbance.frequency_hz);
+        let s = &raw.sensor;
+        if !(2..=24).contains(&s.resolution_bits) {
+            c.fail("sensor.resolution_bits", format!("{} is outside [2, 24]", s.resolution_bits), "the paper's sensor is read as 12-bit counts: give 12");
+        }
+        c.non_negative("sensor.noise_counts", s.noise_counts);
+        let sim = &raw.simulation;
+        c.positive("simulation.control_rate_hz", sim.control_rate_hz);
+        c.positive("simulation.log_rate_hz", sim.log_rate_hz);
+        c.positive("sensor.velocity_cutoff_hz", s.velocity_cutoff_hz);
+        if s.velocity_cutoff_hz.is_finite() && sim.control_rate_hz.is_finite() && s.velocity_cutoff_hz >= sim.control_rate_hz / 2.0 {
+            c.fail(
+                "sensor.velocity_cutoff_hz",
+                format!("{} Hz is not below the Nyquist rate {} Hz", s.velocity_cutoff_hz, sim.control_rate_hz / 2.0),
+                "give a cutoff well below half the control rate",
+            );
+        }
+        let ratio = sim.control_rate_hz / sim.log_rate_hz;
+        if sim.log_rate_hz > 0.0 && ((ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0) {
+            c.fail(
+                "simulation.log_rate_hz",
+                format!("{} Hz does not divide the control rate {} Hz", sim.log_rate_hz, sim.control_rate_hz),
+                "give a log rate that divides the control rate (50 Hz at 1 kHz)",
+            );
+        }
+        if !(1..=4096).contains(&sim.substeps) {
+            c.fail("simulation.substeps", format!("{} is outside [1, 4096]", sim.substeps), "give the number of RK4 steps per control period, e.g. 8");
+        }
+        let t = &raw.trajectory;
+        for (f, v) in [
+            ("trajectory.start_x_mm", t.start_x_mm),
+            ("trajectory.start_y_mm", t.start_y_mm),
+            ("trajectory.start_z_mm", t.start_z_mm),
+            ("trajectory.z_step_mm", t.z_step_mm),
+        ] {
+            c.finite(f, v);
+        }
+        for (i, v) in t.orientation_deg.iter().enumerate() {
+            c.range(&format!("trajectory.orientation_deg[{i}]"), *v, -90.0, 90.0, "give angles in degrees within ±90");
+        }
+        for (f, v) in [
+            ("trajectory.hold_start_s", t.hold_start_s),
+            ("trajectory.hold_between_s", t.hold_between_s),
+            ("trajectory.hold_end_s", t.hold_end_s),
+            ("trajectory.sweep_length_mm", t.sweep_length_mm),
+        ] {
+            c.non_negative(f, v);
+        }
+        for (f, v) in [
+            ("trajectory.sweep_speed_mm_s", t.sweep_speed_mm_s),
+            ("trajectory.sweep_blend_s", t.sweep_blend_s),
+            ("trajectory.z_speed_mm_s", t.z_speed_mm_s),
+            ("trajectory.z_blend_s", t.z_blend_s),
+        ] {
+            c.positive(f, v);
+        }
+        for (f, d, v, b) in [
+            ("trajectory.sweep_blend_s", t.sweep_length_mm, t.sweep_speed_mm_s, t.sweep_blend_s),
+            ("trajectory.z_blend_s", t.z_step_mm.abs(), t.z_speed_mm_s, t.z_blend_s),
+        ] {
+            if d > 0.0 && v > 0.0 && b > 0.0 && v * b > d {
+                c.fail(
+                    f,
+                    format!("the two blends of {b} s at {v} mm/s cover {} mm, more than the move's {d} mm", v * b),
+                    "shorten the blend or lower the speed so that speed × blend ≤ distance",
+                );
+            }
+        }
+        let pi = &raw.controllers.pi;
+        c.non_negative("controllers.pi.p_per_mm", pi.p_per_mm);
+        c.positive("controllers.pi.i_per_mm_s", pi.i_per_mm_s);
+        let smc = &raw.controllers.smc;
+        c.non_negative("controllers.smc.lambda_p_per_s", smc.lambda_p_per_s);
+        c.non_negative("controllers.smc.lambda_i_per_s2", smc.lambda_i_per_s2);
+        c.non_negative("controllers.smc.eta", smc.eta);
+        c.positive("controllers.smc.phi_mm_s", smc.phi_mm_s);
+        c.positive("focus.z_tolerance_mm", raw.focus.z_tolerance_mm);
+
+        if !c.problems.is_empty() {
+            return Err(StudyError::Invalid { path: path.into(), problems: c.problems });
+        }
+        let mm = 1e-3;
+        let geometry = Geometry {
+            r_base_m: g.r_base_mm * mm,
+            r_platform_m: g.r_platform_mm * mm,
+            theta_base_rad: g.theta_base_deg.to_radians(),
+            theta_platform_rad: g.theta_platform_deg.to_radians(),
+            home_height_m: g.home_height_mm * mm,
+            stroke_min_m: g.stroke_min_mm * mm,
+            stroke_max_m: g.stroke_max_mm * mm,
+        };
+        let o = t.orientation_deg;
+        let path_params = InspectionPath {
+            start: [t.start_x_mm * mm, t.start_y_mm * mm, t.start_z_mm * mm, o[0].to_radians(), o[1].to_radians(), o[2].to_radians()],
+            hold_start_s: t.hold_start_s,
+            sweep_length_m: t.sweep_length_mm * mm,
+            sweep_speed_m_s: t.sweep_speed_mm_s * mm,
+            sweep_blend_s: t.sweep_blend_s,
+            z_step_m: t.z_step_mm * mm,
+            z_speed_m_s: t.z_speed_mm_s * mm,
+            z_blend_s: t.z_blend_s,
+            hold_between_s: t.hold_between_s,
+            hold_end_s: t.hold_end_s,
+        };
+        Ok(Study {
+            source: path.into(),
+            name: raw.study.name.clone(),
+            description: raw.study.description.clone(),
+            geometry,
+            actuator: Actuator { m: a.mass_kg, b: a.damping_n_s_per_m, k: a.stiffness_n_per_m, f_max: a.force_max_n },
+            power_max_w: a.power_max_w,
+            payload_kg: p.mass_kg,
+            com_offset_m: p.com_offset_mm.map(|v| v * mm),
+            gravity_m_s2: p.gravity_m_s2,
+            disturbance_amplitude_n: raw.disturbance.amplitude_n,
+            disturbance_frequency_hz: raw.disturbance.frequency_hz,
+            sensor_bits: s.resolution_bits,
+            sensor_noise_counts: s.noise_counts,
+            velocity_cutoff_hz: s.velocity_cutoff_hz,
+            dt_s: 1.0 / sim.control_rate_hz,
+            log_every: ratio.round() as usize,
+            substeps: sim.substeps,
+            seed: sim.seed,
+            path: path_params,
+            focus_tol_m: raw.focus.z_tolerance_mm * mm,
+            paper: raw.paper.clone(),
+            raw,
+        })
+    }
+
+    /// Leg set-points and loads along the study's path, checked against the stroke and
+    /// forward kinematics.
+    pub fn setpoints(&self) -> Result<Setpoints, StudyError> {
+        trajectory::setpoints(&self.geometry, &self.path.path(), self.dt_s, self.com_offset_m, self.gravity_m_s2, self.log_every)
+            .map_err(|source| StudyError::Trajectory { path: self.source.clone(), source })
+    }
+
+    /// The controller of `kind` with the study's gains and nominal model.
+    pub fn controller<T: Real>(&self, kind: ControllerKind) -> Controller<T> {
+        let c = &self.raw.controllers;
+        match kind {
+            ControllerKind::Pi => Controller::Pi(PiGains::from_mm(c.pi.p_per_mm, c.pi.i_per_mm_s)),
+            ControllerKind::Smc => Controller::Smc(SmcParams {
+                lambda_p: T::c(c.smc.lambda_p_per_s),
+                lambda_i: T::c(c.smc.lambda_i_per_s2),
+                eta: T::c(c.smc.eta),
+                phi: T::c(c.smc.phi_mm_s * 1e-3),
+                switching: c.smc.switching,
+                model: self.actuator_t(),
+            }),
+        }
+    }
+
+    fn actuator_t<T: Real>(&self) -> Actuator<T> {
+        let a = self.actuator;
+        Actuator { m: T::c(a.m), b: T::c(a.b), k: T::c(a.k), f_max: T::c(a.f_max) }
+    }
+
+    /// The nominal platform under controller `kind`: the plant equals the model.
+    /// The disturbance on leg i has phase `2π i / 6` so the legs are not in step.
+    pub fn scenario<T: Real>(&self, kind: ControllerKind) -> Scenario<T> {
+        let omega = 2.0 * std::f64::consts::PI * self.disturbance_frequency_hz;
+        Scenario {
+            joints: self.geometry.joints(),
+            plant: [self.actuator_t(); 6],
+            disturbance: std::array::from_fn(|i| Disturbance {
+                amplitude_n: T::c(self.disturbance_amplitude_n),
+                omega_rad_s: T::c(omega),
+                phase_rad: T::c(2.0 * std::f64::consts::PI * i as f64 / 6.0),
+            }),
+            payload_kg: T::c(self.payload_kg),
+            payload_nominal_kg: T::c(self.payload_kg),
+            power_max_w: [T::c(self.power_max_w); 6],
+            sensor: Sensor::new(self.sensor_bits, self.geometry.stroke_m(), self.sensor_noise_counts, self.velocity_cutoff_hz, self.dt_s),
+            controller: self.controller(kind),
+            substeps: self.substeps,
+            log_every: self.log_every,
+            focus_tol_m: T::c(self.focus_tol_m),
+            seed: self.seed,
+            instance: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = include_str!("../studies/paper.toml");
+
+    fn with(old: &str, new: &str) -> Result<Study, StudyError> {
+        assert!(PAPER.contains(old), "fixture text `{old}` not in paper.toml");
+        Study::parse(&PAPER.replacen(old, new, 1), Path::new("bad.toml"))
+    }
+
+    fn message(r: Result<Study, StudyError>) -> String {
+        r.expect_err("the study should be rejected").to_string()
+    }
+
+    #[test]
+    fn the_paper_study_is_valid_and_its_path_stays_in_the_stroke() {
+        let s = Study::parse(PAPER, Path::new("studies/paper.toml")).unwrap();
+        let sp = s.setpoints().unwrap();
+        assert_eq!(sp.len(), (s.path.path().duration_s / s.dt_s).round() as usize + 1);
+        assert_eq!(s.log_every, 20);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_place() {
+        let m = message(with("mass_kg = 40.0", "mass_kg = 40.0\nmas_kg = 3.0"));
+        assert!(m.starts_with("bad.toml: "), "{m}");
+        assert!(m.contains("unknown field `mas_kg`"), "{m}");
+        assert!(m.contains("line"), "{m}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let m = message(with("substeps = 8", "substeps = \"eight\""));
+        assert!(m.contains("substeps") || m.contains("invalid type"), "{m}");
+    }
+
+    #[test]
+    fn non_physical_values_are_rejected_with_field_reason_and_fix() {
+        let m = message(with("mass_kg = 40.0", "mass_kg = -1.0"));
+        assert!(m.contains("field `actuator.mass_kg`: -1 must be greater than 0 (fix: give a positive value)"), "{m}");
+        let m = message(with("r_platform_mm = 130.0", "r_platform_mm = 180.0"));
+        assert!(m.contains("field `geometry.r_platform_mm`") && m.contains("r_platform_mm < r_base_mm"), "{m}");
+        let m = message(with("stroke_max_mm = 598.0", "stroke_max_mm = 300.0"));
+        assert!(m.contains("field `geometry.stroke_max_mm`"), "{m}");
+        let m = message(with("log_rate_hz = 50.0", "log_rate_hz = 300.0"));
+        assert!(m.contains("field `simulation.log_rate_hz`"), "{m}");
+        let m = message(with("phi_mm_s = 20.0", "phi_mm_s = 0.0"));
+        assert!(m.contains("field `controllers.smc.phi_mm_s`"), "{m}");
+        let m = message(with("sweep_blend_s = 0.5", "sweep_blend_s = 5.0"));
+        assert!(m.contains("field `trajectory.sweep_blend_s`") && m.contains("speed × blend ≤ distance"), "{m}");
+    }
+
+    #[test]
+    fn every_problem_is_reported_at_once() {
+        let text = PAPER.replacen("mass_kg = 40.0", "mass_kg = 0.0", 1).replacen("force_max_n = 150.0", "force_max_n = -3.0", 1);
+        let m = message(Study::parse(&text, Path::new("bad.toml")));
+        assert!(m.contains("actuator.mass_kg") && m.contains("actuator.force_max_n"), "{m}");
+    }
+
+    #[test]
+    fn a_path_that_leaves_the_stroke_names_the_time_and_the_pose() {
+        let s = with("z_step_mm = 40.0", "z_step_mm = 140.0").unwrap();
+        let m = s.setpoints().unwrap_err().to_string();
+        assert!(m.starts_with("bad.toml: the trajectory cannot be followed: at t = "), "{m}");
+        assert!(m.contains("pose (x, y, z) = (") && m.contains("outside the stroke"), "{m}");
+    }
+}
