@@ -79,7 +79,11 @@ impl Geometry {
         for leg in 0..6 {
             let a = self.joint_angle(leg, true);
             let b = self.joint_angle(leg, false);
-            base[leg] = [T::c(self.r_base_m * a.cos()), T::c(self.r_base_m * a.sin()), T::zero()];
+            base[leg] = [
+                T::c(self.r_base_m * a.cos()),
+                T::c(self.r_base_m * a.sin()),
+                T::zero(),
+            ];
             platform[leg] = [
                 T::c(self.r_platform_m * b.cos()),
                 T::c(self.r_platform_m * b.sin()),
@@ -118,7 +122,10 @@ mod tests {
         let j = g.joints::<f64>();
         for leg in 0..6 {
             let mirror = 5 - leg;
-            for (a, b) in [(j.base[leg], j.base[mirror]), (j.platform[leg], j.platform[mirror])] {
+            for (a, b) in [
+                (j.base[leg], j.base[mirror]),
+                (j.platform[leg], j.platform[mirror]),
+            ] {
                 assert!((a[0] - b[0]).abs() < 1e-15, "leg {leg}: x {} vs {}", a[0], b[0]);
                 assert!((a[1] + b[1]).abs() < 1e-15, "leg {leg}: y {} vs {}", a[1], -b[1]);
             }

@@ -296,7 +296,14 @@ mod tests {
             // β rotates about y, which keeps the x–z plane a mirror plane.
             let l = leg_lengths(&j, &[x, 0.0, z, 0.0, beta, 0.0]);
             for (a, b) in [(0, 5), (1, 4), (2, 3)] {
-                assert!((l[a] - l[b]).abs() < 1e-14, "l{} = {} vs l{} = {}", a + 1, l[a], b + 1, l[b]);
+                assert!(
+                    (l[a] - l[b]).abs() < 1e-14,
+                    "l{} = {} vs l{} = {}",
+                    a + 1,
+                    l[a],
+                    b + 1,
+                    l[b]
+                );
             }
         }
     }
@@ -316,7 +323,13 @@ mod tests {
             let l0 = leg_lengths(&j, &p0);
             for i in 0..6 {
                 let fd = (l1[i] - l0[i]) / (2.0 * h);
-                assert!((fd - ja[i][k]).abs() < 1e-8, "∂l{}/∂a{k}: {} vs fd {}", i + 1, ja[i][k], fd);
+                assert!(
+                    (fd - ja[i][k]).abs() < 1e-8,
+                    "∂l{}/∂a{k}: {} vs fd {}",
+                    i + 1,
+                    ja[i][k],
+                    fd
+                );
             }
         }
         // The twist Jacobian (eq 13) equals the pose Jacobian when orientation is zero.
@@ -337,7 +350,10 @@ mod tests {
         let mut l = leg_lengths(&j, &home());
         l[3] = 0.70;
         let err = forward(&j, &l, &home(), FkOptions::for_precision::<f64>()).unwrap_err();
-        assert!(matches!(err, FkError::OutOfStroke(OutOfStroke { leg: 4, .. })), "{err}");
+        assert!(
+            matches!(err, FkError::OutOfStroke(OutOfStroke { leg: 4, .. })),
+            "{err}"
+        );
     }
 
     #[test]
@@ -345,9 +361,15 @@ mod tests {
         let j = paper_geometry().joints::<f64>();
         let target = [0.05, 0.03, 0.52, 0.2, 0.1, -0.1];
         let l = leg_lengths(&j, &target);
-        let opts = FkOptions { tolerance_m: 1e-13, max_iterations: 1 };
+        let opts = FkOptions {
+            tolerance_m: 1e-13,
+            max_iterations: 1,
+        };
         let err = forward(&j, &l, &home(), opts).unwrap_err();
-        assert!(matches!(err, FkError::NoConvergence { iterations: 1, .. }), "{err}");
+        assert!(
+            matches!(err, FkError::NoConvergence { iterations: 1, .. }),
+            "{err}"
+        );
     }
 
     proptest! {

@@ -7,13 +7,19 @@
 //! the 1 kHz loop ([`sim`]) and what it measures ([`metrics`]). Studies come from TOML
 //! files ([`study`]) and end as reports ([`report`]).
 
+// Index loops over legs and matrix entries are kept: they read like the equations and
+// like the WGSL that mirrors them.
+#![allow(clippy::needless_range_loop)]
+
 pub mod controller;
 pub mod geometry;
 pub mod kinematics;
 pub mod linalg;
+pub mod mathf;
 pub mod metrics;
 pub mod plant;
 pub mod real;
+pub mod report;
 pub mod rng;
 pub mod sensor;
 pub mod sim;

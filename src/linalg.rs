@@ -28,7 +28,8 @@ pub fn solve6<T: Real>(mut a: [[T; 6]; 6], mut b: [T; 6]) -> Result<[T; 6], Lina
                 piv = r;
             }
         }
-        if !(a[piv][col].abs() > tiny) {
+        let pivot = a[piv][col].abs();
+        if pivot.is_nan() || pivot <= tiny {
             return Err(LinalgError::Singular);
         }
         a.swap(col, piv);
@@ -71,7 +72,12 @@ mod tests {
         }
         let x = solve6(a, b).unwrap();
         for i in 0..6 {
-            assert!((x[i] - x_true[i]).abs() < 1e-12, "x[{i}] = {} vs {}", x[i], x_true[i]);
+            assert!(
+                (x[i] - x_true[i]).abs() < 1e-12,
+                "x[{i}] = {} vs {}",
+                x[i],
+                x_true[i]
+            );
         }
         a[5] = a[4];
         assert_eq!(solve6(a, b), Err(LinalgError::Singular));

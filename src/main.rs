@@ -13,7 +13,11 @@ use std::path::{Path, PathBuf};
 const PAPER_STUDY: &str = include_str!("../studies/paper.toml");
 
 #[derive(Parser)]
-#[command(name = "hexrobust", version, about = "Robustness studies of PI and sliding-mode leg control for a Stewart platform")]
+#[command(
+    name = "hexrobust",
+    version,
+    about = "Robustness studies of PI and sliding-mode leg control for a Stewart platform"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -28,6 +32,10 @@ enum Command {
         /// Report directory [default: reports/<study name>].
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Override a study value before validation, e.g. `--set controllers.smc.eta=0.5`
+        /// (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
     },
     /// Check a study file and its trajectory without running it.
     Validate { study: PathBuf },
@@ -39,6 +47,8 @@ enum Command {
         /// Output CSV file.
         #[arg(long)]
         out: PathBuf,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
     },
     /// Inverse kinematics: leg lengths (mm) for a pose.
     Ik {
@@ -82,7 +92,11 @@ fn load_study(path: Option<&Path>) -> Result<Study> {
 fn parse_six(text: &str, what: &str) -> Result<[f64; 6]> {
     let vals: Vec<f64> = text
         .split(',')
-        .map(|s| s.trim().parse::<f64>().with_context(|| format!("{what}: `{}` is not a number", s.trim())))
+        .map(|s| {
+            s.trim()
+                .parse::<f64>()
+                .with_context(|| format!("{what}: `{}` is not a number", s.trim()))
+        })
         .collect::<Result<_>>()?;
     if vals.len() != 6 {
         bail!("{what}: expected 6 comma-separated numbers, got {}", vals.len());
@@ -94,34 +108,64 @@ fn parse_six(text: &str, what: &str) -> Result<[f64; 6]> {
 }
 
 fn pose_si(p: [f64; 6]) -> [f64; 6] {
-    [p[0] * 1e-3, p[1] * 1e-3, p[2] * 1e-3, p[3].to_radians(), p[4].to_radians(), p[5].to_radians()]
+    [
+        p[0] * 1e-3,
+        p[1] * 1e-3,
+        p[2] * 1e-3,
+        p[3].to_radians(),
+        p[4].to_radians(),
+        p[5].to_radians(),
+    ]
 }
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { study, out } => {
-            let study = Study::load(&study)?;
+        Command::Run {
+            study,
+            out,
+            overrides,
+        } => {
+            let study = Study::load_with(&study, &overrides)?;
             let sp = study.setpoints()?;
             let mut results = Vec::new();
             for kind in ControllerKind::ALL {
                 let (metrics, trace) = sim::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
                 if metrics.diverged {
-                    eprintln!("warning: the {} run diverged at t = {:.3} s; its metrics cover the steps before", kind.label(), metrics.duration_s);
+                    eprintln!(
+                        "warning: the {} run diverged at t = {:.3} s; its metrics cover the steps before",
+                        kind.label(),
+                        metrics.duration_s
+                    );
                 }
                 results.push(ControllerResult { kind, metrics, trace });
             }
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
             let files = report::write_paper_report(&study, &results, &out)?;
             println!("{}", report::comparison_table(&study, &results));
-            println!("backend: cpu (f64). Report written to {} ({} files): {}", out.display(), files.len(), out.join("report.html").display());
+            println!(
+                "backend: cpu (f64). Report written to {} ({} files): {}",
+                out.display(),
+                files.len(),
+                out.join("report.html").display()
+            );
         }
         Command::Validate { study } => {
             let s = Study::load(&study)?;
             let sp = s.setpoints()?;
-            println!("{}: valid; trajectory of {:.2} s ({} control steps) stays inside the stroke", study.display(), (sp.len() - 1) as f64 * s.dt_s, sp.len());
+            println!(
+                "{}: valid; trajectory of {:.2} s ({} control steps) stays inside the stroke",
+                study.display(),
+                (sp.len() - 1) as f64 * s.dt_s,
+                sp.len()
+            );
         }
-        Command::Trace { study, controller, out } => {
-            let s = Study::load(&study)?;
+        Command::Trace {
+            study,
+            controller,
+            out,
+            overrides,
+        } => {
+            let s = Study::load_with(&study, &overrides)?;
             let sp = s.setpoints()?;
             let (_, trace) = sim::simulate::<f64>(&s.scenario(controller), &sp, Record::Every);
             write_trace_csv(&trace.steps, &out)?;
@@ -153,7 +197,12 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("the pose is unreachable: {e}");
             }
         }
-        Command::Fk { lengths, study, guess, json } => {
+        Command::Fk {
+            lengths,
+            study,
+            guess,
+            json,
+        } => {
             let s = load_study(study.as_deref())?;
             let l = parse_six(&lengths, "--lengths")?.map(|v| v * 1e-3);
             let joints = s.geometry.joints::<f64>();
@@ -162,8 +211,20 @@ fn run(cli: Cli) -> Result<()> {
                 None => [0.0, 0.0, s.geometry.home_height_m, 0.0, 0.0, 0.0],
             };
             let (pose, iterations) = kinematics::forward(&joints, &l, &g, FkOptions::for_precision::<f64>())?;
-            let p = [pose[0] * 1e3, pose[1] * 1e3, pose[2] * 1e3, pose[3].to_degrees(), pose[4].to_degrees(), pose[5].to_degrees()];
-            let residual = kinematics::leg_lengths(&joints, &pose).iter().zip(&l).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) * 1e3;
+            let p = [
+                pose[0] * 1e3,
+                pose[1] * 1e3,
+                pose[2] * 1e3,
+                pose[3].to_degrees(),
+                pose[4].to_degrees(),
+                pose[5].to_degrees(),
+            ];
+            let residual = kinematics::leg_lengths(&joints, &pose)
+                .iter()
+                .zip(&l)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max)
+                * 1e3;
             if json {
                 let v = serde_json::json!({
                     "pose": {"x_mm": p[0], "y_mm": p[1], "z_mm": p[2], "alpha_deg": p[3], "beta_deg": p[4], "gamma_deg": p[5]},
@@ -173,7 +234,14 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&v)?);
             } else {
                 println!("{:<6} {:>12}", "coord", "value");
-                for (name, unit, v) in [("x", "mm", p[0]), ("y", "mm", p[1]), ("z", "mm", p[2]), ("alpha", "deg", p[3]), ("beta", "deg", p[4]), ("gamma", "deg", p[5])] {
+                for (name, unit, v) in [
+                    ("x", "mm", p[0]),
+                    ("y", "mm", p[1]),
+                    ("z", "mm", p[2]),
+                    ("alpha", "deg", p[3]),
+                    ("beta", "deg", p[4]),
+                    ("gamma", "deg", p[5]),
+                ] {
                     println!("{name:<6} {v:>12.6} {unit}");
                 }
                 println!("converged in {iterations} Newton–Raphson iterations; largest length residual {residual:.2e} mm");
@@ -187,11 +255,25 @@ fn run(cli: Cli) -> Result<()> {
 fn write_trace_csv(steps: &[TraceStep], out: &Path) -> Result<()> {
     let tmp = out.with_extension(format!("csv.tmp-{}", std::process::id()));
     let result = (|| -> Result<()> {
-        let mut w = csv::Writer::from_path(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        let mut w =
+            csv::Writer::from_path(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
         let mut header = vec!["t_s".to_string()];
-        for (name, unit) in [("l_d", "mm"), ("l", "mm"), ("l_meas", "mm"), ("v_est", "mm_s"), ("e", "mm"), ("duty", ""), ("power", "w"), ("s", "mm_s")] {
+        for (name, unit) in [
+            ("l_d", "mm"),
+            ("l", "mm"),
+            ("l_meas", "mm"),
+            ("v_est", "mm_s"),
+            ("e", "mm"),
+            ("duty", ""),
+            ("power", "w"),
+            ("s", "mm_s"),
+        ] {
             for i in 1..=6 {
-                header.push(if unit.is_empty() { format!("{name}{i}") } else { format!("{name}{i}_{unit}") });
+                header.push(if unit.is_empty() {
+                    format!("{name}{i}")
+                } else {
+                    format!("{name}{i}_{unit}")
+                });
             }
         }
         header.extend(["abs_error_sum_mm", "total_power_w"].map(String::from));
@@ -203,7 +285,16 @@ fn write_trace_csv(steps: &[TraceStep], out: &Path) -> Result<()> {
         w.write_record(&header)?;
         for st in steps {
             let mut row = vec![format!("{:.4}", st.t_s)];
-            for arr in [&st.l_d_mm, &st.l_mm, &st.l_meas_mm, &st.v_est_mm_s, &st.e_mm, &st.duty, &st.power_w, &st.s_mm_s] {
+            for arr in [
+                &st.l_d_mm,
+                &st.l_mm,
+                &st.l_meas_mm,
+                &st.v_est_mm_s,
+                &st.e_mm,
+                &st.duty,
+                &st.power_w,
+                &st.s_mm_s,
+            ] {
                 row.extend(arr.iter().map(|v| format!("{v:.6}")));
             }
             row.push(format!("{:.6}", st.abs_error_sum_mm));

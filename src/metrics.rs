@@ -31,10 +31,24 @@ pub struct PoseError {
 
 impl PoseError {
     pub fn from_array(a: [f64; 6]) -> Self {
-        PoseError { x_mm: a[0], y_mm: a[1], z_mm: a[2], alpha_deg: a[3], beta_deg: a[4], gamma_deg: a[5] }
+        PoseError {
+            x_mm: a[0],
+            y_mm: a[1],
+            z_mm: a[2],
+            alpha_deg: a[3],
+            beta_deg: a[4],
+            gamma_deg: a[5],
+        }
     }
     pub fn to_array(self) -> [f64; 6] {
-        [self.x_mm, self.y_mm, self.z_mm, self.alpha_deg, self.beta_deg, self.gamma_deg]
+        [
+            self.x_mm,
+            self.y_mm,
+            self.z_mm,
+            self.alpha_deg,
+            self.beta_deg,
+            self.gamma_deg,
+        ]
     }
 }
 
@@ -95,28 +109,30 @@ pub struct RunMetrics {
     pub diverged: bool,
 }
 
-/// Step-by-step accumulators.
-#[derive(Clone, Debug)]
+/// The raw sums of one instance's run, from which [`Accumulator::finish`] derives
+/// the metrics. Every backend fills the same fields: the CPU kernel directly, the GPU
+/// through its `#[repr(C)]` mirror.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Accumulator<T> {
-    steps: usize,
-    sum_abs_e: [T; 6],
-    sum_sq_e: [T; 6],
-    max_e: [T; 6],
-    min_e: [T; 6],
-    sum_power: [T; 6],
-    max_power: [T; 6],
-    peak_total_power: T,
-    sum_abs_dd: [T; 6],
-    reversals: [u32; 6],
-    saturated: [u32; 6],
-    prev_duty: [T; 6],
-    sum_abs_s: T,
-    sum_sq_s: T,
-    max_abs_s: T,
-    frames: usize,
-    focused: usize,
-    max_pose: [T; 6],
-    sum_sq_pose: [T; 6],
+    pub steps: usize,
+    pub sum_abs_e: [T; 6],
+    pub sum_sq_e: [T; 6],
+    pub max_e: [T; 6],
+    pub min_e: [T; 6],
+    pub sum_power: [T; 6],
+    pub max_power: [T; 6],
+    pub peak_total_power: T,
+    pub sum_abs_dd: [T; 6],
+    pub reversals: [u32; 6],
+    pub saturated: [u32; 6],
+    /// Sums over the six legs.
+    pub sum_abs_s: T,
+    pub sum_sq_s: T,
+    pub max_abs_s: T,
+    pub frames: usize,
+    pub focused: usize,
+    pub max_pose: [T; 6],
+    pub sum_sq_pose: [T; 6],
     pub contacts: [u32; 6],
     pub fk_failures: u32,
     pub diverged: bool,
@@ -137,7 +153,6 @@ impl<T: Real> Default for Accumulator<T> {
             sum_abs_dd: z,
             reversals: [0; 6],
             saturated: [0; 6],
-            prev_duty: z,
             sum_abs_s: T::zero(),
             sum_sq_s: T::zero(),
             max_abs_s: T::zero(),
@@ -153,55 +168,6 @@ impl<T: Real> Default for Accumulator<T> {
 }
 
 impl<T: Real> Accumulator<T> {
-    /// Adds one control step: per-leg error (m), duty, unsaturated command, power (W), s (m/s).
-    #[inline(always)]
-    pub fn add_step(&mut self, e: &[T; 6], duty: &[T; 6], unsat: &[T; 6], power: &[T; 6], s: &[T; 6]) {
-        let mut total = T::zero();
-        for i in 0..6 {
-            self.sum_abs_e[i] = self.sum_abs_e[i] + e[i].abs();
-            self.sum_sq_e[i] = self.sum_sq_e[i] + e[i] * e[i];
-            self.max_e[i] = self.max_e[i].max(e[i]);
-            self.min_e[i] = self.min_e[i].min(e[i]);
-            self.sum_power[i] = self.sum_power[i] + power[i];
-            self.max_power[i] = self.max_power[i].max(power[i]);
-            total = total + power[i];
-            if self.steps > 0 {
-                self.sum_abs_dd[i] = self.sum_abs_dd[i] + (duty[i] - self.prev_duty[i]).abs();
-                if duty[i] * self.prev_duty[i] < T::zero() {
-                    self.reversals[i] += 1;
-                }
-            }
-            if unsat[i].abs() > T::one() {
-                self.saturated[i] += 1;
-            }
-            self.prev_duty[i] = duty[i];
-            let a = s[i].abs();
-            self.sum_abs_s = self.sum_abs_s + a;
-            self.sum_sq_s = self.sum_sq_s + a * a;
-            self.max_abs_s = self.max_abs_s.max(a);
-        }
-        self.peak_total_power = self.peak_total_power.max(total);
-        self.steps += 1;
-    }
-
-    /// Adds one 50 Hz frame's pose error (m, rad).
-    pub fn add_frame(&mut self, err: &[T; 6], focus_tol_m: T) {
-        self.frames += 1;
-        if err[2].abs() <= focus_tol_m {
-            self.focused += 1;
-        }
-        for k in 0..6 {
-            self.max_pose[k] = self.max_pose[k].max(err[k].abs());
-            self.sum_sq_pose[k] = self.sum_sq_pose[k] + err[k] * err[k];
-        }
-    }
-
-    /// Adds a frame whose pose could not be computed: it counts as out of focus.
-    pub fn add_failed_frame(&mut self) {
-        self.frames += 1;
-        self.fk_failures += 1;
-    }
-
     pub fn finish(&self, controller: ControllerKind, dt_s: f64) -> RunMetrics {
         let n = self.steps.max(1) as f64;
         let mm = |v: T| v.f64() * 1e3;
@@ -229,7 +195,14 @@ impl<T: Real> Accumulator<T> {
         let frames = self.frames.max(1) as f64;
         let good = (self.frames - self.fk_failures as usize).max(1) as f64;
         let pose_units = |v: [f64; 6]| {
-            PoseError::from_array([v[0] * 1e3, v[1] * 1e3, v[2] * 1e3, v[3].to_degrees(), v[4].to_degrees(), v[5].to_degrees()])
+            PoseError::from_array([
+                v[0] * 1e3,
+                v[1] * 1e3,
+                v[2] * 1e3,
+                v[3].to_degrees(),
+                v[4].to_degrees(),
+                v[5].to_degrees(),
+            ])
         };
         let sliding = (controller == ControllerKind::Smc).then(|| Sliding {
             mean_abs_s_mm_s: self.sum_abs_s.f64() / (6.0 * n) * 1e3,
@@ -242,7 +215,10 @@ impl<T: Real> Accumulator<T> {
             control_steps: self.steps,
             mean_abs_error_sum_mm: sum_abs / n * 1e3,
             peak_leg_error_mm: legs.iter().map(|l| l.max_abs_error_mm).fold(0.0, f64::max),
-            max_leg_error_mm: legs.iter().map(|l| l.max_error_mm).fold(f64::NEG_INFINITY, f64::max),
+            max_leg_error_mm: legs
+                .iter()
+                .map(|l| l.max_error_mm)
+                .fold(f64::NEG_INFINITY, f64::max),
             min_leg_error_mm: legs.iter().map(|l| l.min_error_mm).fold(f64::INFINITY, f64::min),
             mean_power_w: mean_power,
             peak_total_power_w: self.peak_total_power.f64(),
@@ -250,7 +226,10 @@ impl<T: Real> Accumulator<T> {
             frames: self.frames,
             max_pose_error: pose_units(self.max_pose.map(|v| v.f64())),
             rms_pose_error: pose_units(self.sum_sq_pose.map(|v| (v.f64() / good).sqrt())),
-            chattering: Chattering { mean_abs_duty_change_per_step: dd, duty_sign_reversals_per_s: rev },
+            chattering: Chattering {
+                mean_abs_duty_change_per_step: dd,
+                duty_sign_reversals_per_s: rev,
+            },
             sliding,
             legs,
             end_stop_contacts: self.contacts.iter().sum(),

@@ -37,17 +37,36 @@ pub struct Actuator<T> {
 }
 
 /// Bounded external disturbance `A sin(ω t + φ)`.
+///
+/// Within a control period it is evaluated at the RK4 stage times `t0 + j h/2` by
+/// rotating `(sin, cos)` from `t0` by the half-substep angle `ω h / 2`, whose cosine
+/// and sine (`rot_c`, `rot_s`) the host computes once in f64: one `sin_cos` per leg and
+/// period instead of one per stage, and the same numbers on every backend.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Disturbance<T> {
     pub amplitude_n: T,
     pub omega_rad_s: T,
     pub phase_rad: T,
+    pub rot_c: T,
+    pub rot_s: T,
 }
 
 impl<T: Real> Disturbance<T> {
-    #[inline(always)]
-    pub fn at(&self, t: T) -> T {
-        self.amplitude_n * (self.omega_rad_s * t + self.phase_rad).sin()
+    /// A disturbance for a plant integrated with half-substeps of `half_substep_s`.
+    pub fn new(amplitude_n: f64, omega_rad_s: f64, phase_rad: f64, half_substep_s: f64) -> Self {
+        let (s, c) = (omega_rad_s * half_substep_s).sin_cos();
+        Disturbance {
+            amplitude_n: T::c(amplitude_n),
+            omega_rad_s: T::c(omega_rad_s),
+            phase_rad: T::c(phase_rad),
+            rot_c: T::c(c),
+            rot_s: T::c(s),
+        }
+    }
+
+    /// None at all.
+    pub fn none() -> Self {
+        Disturbance::new(0.0, 0.0, 0.0, 0.0)
     }
 }
 
@@ -89,11 +108,19 @@ pub fn advance<T: Real>(
     let drive = act.f_max * duty + load_n;
     let mut contacts = 0;
     let (mut x, mut v) = (st.x, st.v);
-    for j in 0..n_sub {
-        let t = t0 + h * T::c(j as f64);
-        let f0 = drive + dist.at(t);
-        let fm = drive + dist.at(t + half * h);
-        let f1 = drive + dist.at(t + h);
+    let (mut sn, mut cs) = (dist.omega_rad_s * t0 + dist.phase_rad).sin_cos_k();
+    for _ in 0..n_sub {
+        let f0 = drive + dist.amplitude_n * sn;
+        (sn, cs) = (
+            sn * dist.rot_c + cs * dist.rot_s,
+            cs * dist.rot_c - sn * dist.rot_s,
+        );
+        let fm = drive + dist.amplitude_n * sn;
+        (sn, cs) = (
+            sn * dist.rot_c + cs * dist.rot_s,
+            cs * dist.rot_c - sn * dist.rot_s,
+        );
+        let f1 = drive + dist.amplitude_n * sn;
         let k1x = v;
         let k1v = accel(act, x, v, f0);
         let k2x = v + half * h * k1v;
@@ -129,20 +156,38 @@ mod tests {
     use super::*;
 
     fn act() -> Actuator<f64> {
-        Actuator { m: 30.0, b: 3000.0, k: 200.0, f_max: 150.0 }
+        Actuator {
+            m: 30.0,
+            b: 3000.0,
+            k: 200.0,
+            f_max: 150.0,
+        }
     }
-    const NONE: Disturbance<f64> = Disturbance { amplitude_n: 0.0, omega_rad_s: 0.0, phase_rad: 0.0 };
 
     /// Constant force from rest: the closed-form step response of the damped oscillator.
     #[test]
     fn step_response_matches_the_closed_form() {
         let a = act();
-        let mut st = LegState { x: 0.05, v: 0.0, in_contact: false };
+        let mut st = LegState {
+            x: 0.05,
+            v: 0.0,
+            in_contact: false,
+        };
         let duty = 0.4;
         let load = -10.0;
         let dt = 1e-3;
         for k in 0..500 {
-            advance(&a, &mut st, duty, load, &NONE, k as f64 * dt, dt, 4, 0.2);
+            advance(
+                &a,
+                &mut st,
+                duty,
+                load,
+                &Disturbance::none(),
+                k as f64 * dt,
+                dt,
+                4,
+                0.2,
+            );
         }
         // x(t) = x_eq + c1 e^{r1 t} + c2 e^{r2 t}
         let x_eq = (a.f_max * duty + load) / a.k;
@@ -162,29 +207,66 @@ mod tests {
     #[test]
     fn end_stop_clamps_zeroes_velocity_and_counts_one_contact() {
         let a = act();
-        let mut st = LegState { x: 0.001, v: -0.05, in_contact: false };
+        let mut st = LegState {
+            x: 0.001,
+            v: -0.05,
+            in_contact: false,
+        };
         let mut contacts = 0;
         for k in 0..100 {
-            contacts += advance(&a, &mut st, -1.0, 0.0, &NONE, k as f64 * 1e-3, 1e-3, 4, 0.2);
+            contacts += advance(
+                &a,
+                &mut st,
+                -1.0,
+                0.0,
+                &Disturbance::none(),
+                k as f64 * 1e-3,
+                1e-3,
+                4,
+                0.2,
+            );
         }
         assert_eq!(st.x, 0.0);
         assert_eq!(st.v, 0.0);
         assert_eq!(contacts, 1);
         // and the far stop
-        let mut st = LegState { x: 0.199, v: 0.05, in_contact: false };
+        let mut st = LegState {
+            x: 0.199,
+            v: 0.05,
+            in_contact: false,
+        };
         let mut contacts = 0;
         for k in 0..100 {
-            contacts += advance(&a, &mut st, 1.0, 0.0, &NONE, k as f64 * 1e-3, 1e-3, 4, 0.2);
+            contacts += advance(
+                &a,
+                &mut st,
+                1.0,
+                0.0,
+                &Disturbance::none(),
+                k as f64 * 1e-3,
+                1e-3,
+                4,
+                0.2,
+            );
         }
         assert_eq!((st.x, st.v, contacts), (0.2, 0.0, 1));
     }
 
     #[test]
     fn rk4_converges_at_fourth_order_under_a_disturbance() {
-        let a = Actuator { m: 5.0, b: 3000.0, k: 200.0, f_max: 150.0 };
-        let d = Disturbance { amplitude_n: 20.0, omega_rad_s: 40.0, phase_rad: 0.3 };
-        let run = |n_sub| {
-            let mut st = LegState { x: 0.1, v: 0.0, in_contact: false };
+        let a = Actuator {
+            m: 5.0,
+            b: 3000.0,
+            k: 200.0,
+            f_max: 150.0,
+        };
+        let run = |n_sub: u32| {
+            let d = Disturbance::new(20.0, 40.0, 0.3, 1e-3 / n_sub as f64 / 2.0);
+            let mut st = LegState {
+                x: 0.1,
+                v: 0.0,
+                in_contact: false,
+            };
             for k in 0..200 {
                 advance(&a, &mut st, 0.1, -5.0, &d, k as f64 * 1e-3, 1e-3, n_sub, 0.2);
             }
@@ -192,6 +274,9 @@ mod tests {
         };
         let (x1, x2, x4) = (run(1), run(2), run(4));
         let ratio = (x1 - x2) / (x2 - x4);
-        assert!(ratio > 12.0 && ratio < 20.0, "convergence ratio {ratio} (16 for 4th order)");
+        assert!(
+            ratio > 12.0 && ratio < 20.0,
+            "convergence ratio {ratio} (16 for 4th order)"
+        );
     }
 }

@@ -15,6 +15,13 @@ pub trait Real:
     fn c(x: f64) -> Self;
     /// Widens to `f64` for reporting.
     fn f64(self) -> f64;
+    /// The kernels' elementary functions: library ones in `f64`, the portable ones of
+    /// [`crate::mathf`] in `f32` (mirrored in the shader).
+    fn sin_cos_k(self) -> (Self, Self);
+    fn tanh_k(self) -> Self;
+    fn ln_k(self) -> Self;
+    /// Round half to even, as WGSL's `round`.
+    fn round_k(self) -> Self;
 }
 
 impl Real for f32 {
@@ -26,6 +33,22 @@ impl Real for f32 {
     fn f64(self) -> f64 {
         self as f64
     }
+    #[inline(always)]
+    fn sin_cos_k(self) -> (Self, Self) {
+        crate::mathf::sin_cos(self)
+    }
+    #[inline(always)]
+    fn tanh_k(self) -> Self {
+        crate::mathf::tanh(self)
+    }
+    #[inline(always)]
+    fn ln_k(self) -> Self {
+        crate::mathf::ln(self)
+    }
+    #[inline(always)]
+    fn round_k(self) -> Self {
+        self.round_ties_even()
+    }
 }
 
 impl Real for f64 {
@@ -36,5 +59,21 @@ impl Real for f64 {
     #[inline(always)]
     fn f64(self) -> f64 {
         self
+    }
+    #[inline(always)]
+    fn sin_cos_k(self) -> (Self, Self) {
+        self.sin_cos()
+    }
+    #[inline(always)]
+    fn tanh_k(self) -> Self {
+        self.tanh()
+    }
+    #[inline(always)]
+    fn ln_k(self) -> Self {
+        self.ln()
+    }
+    #[inline(always)]
+    fn round_k(self) -> Self {
+        self.round_ties_even()
     }
 }

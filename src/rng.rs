@@ -41,7 +41,7 @@ pub fn uniform<T: Real>(h: u32) -> T {
 pub fn normal<T: Real>(seed: u32, instance: u32, stream: u32, step: u32) -> T {
     let u1: T = uniform(hash4(seed, instance, 2 * stream, step));
     let u2: T = uniform(hash4(seed, instance, 2 * stream + 1, step));
-    (T::c(-2.0) * u1.ln()).sqrt() * (T::c(2.0) * T::PI() * u2).cos()
+    (T::c(-2.0) * u1.ln_k()).sqrt() * (T::c(2.0) * T::PI() * u2).sin_cos_k().1
 }
 
 #[cfg(test)]

@@ -1,19 +1,34 @@
-//! One platform instance through the whole trajectory: the 1 kHz loop that ties the
-//! sensor, a controller, the plant and the metrics together.
+//! The 1 kHz loop that ties the sensor, a controller, the plant and the metrics
+//! together: the CPU kernel, and the reference every other backend is checked against.
 //!
 //! Order within control step k (t_k = k T):
 //! 1. every leg's sensor samples the true extension `x(t_k)` (quantised, noisy) and
 //!    updates its velocity estimate;
 //! 2. the controller computes the duty from the reading and the set-point at t_k;
 //! 3. the metrics take the true error `x(t_k) − x_d(t_k)` and the duty;
-//! 4. the plant advances to t_{k+1} with the duty held.
+//! 4. every `log_every` steps (the 50 Hz frames), forward kinematics of the true leg
+//!    lengths gives the platform pose, compared with the desired pose;
+//! 5. the plant advances to t_{k+1} with the duty held.
 //!
-//! Every `log_every` steps (the 50 Hz frames) forward kinematics of the true leg
-//! lengths gives the platform pose, compared with the desired pose.
+//! **Layout.** The kernel steps a [`Block`] of `N` *lanes*, one lane per leg of
+//! `N / 6` instances, as a structure of arrays: every per-leg phase is a loop over
+//! the lanes with no data dependence between them, which the compiler vectorises.
+//! Legs meet only in forward kinematics and the platform-level metrics, done per
+//! instance at the frames. A single run (`N = 6`) is the same code.
+//!
+//! Forward kinematics at the frames takes a fixed number of Newton–Raphson iterations
+//! from the previous frame's pose (the pose moves well under a millimetre in 20 ms, so
+//! three iterations reach the rounding floor); a frame whose residual is still above
+//! the precision's tolerance, or whose Jacobian is singular, counts as an FK failure
+//! and out of focus. A fixed count keeps every backend doing the same work.
+//!
+//! An instance whose state becomes non-finite or runs away is flagged as diverged and
+//! frozen; the other lanes go on.
 
 use crate::controller::{Controller, ControllerState, Observation};
-use crate::geometry::Joints;
+use crate::geometry::{Geometry, Joints};
 use crate::kinematics::{self, FkOptions, Pose};
+use crate::linalg::solve6;
 use crate::metrics::{Accumulator, RunMetrics};
 use crate::plant::{self, Actuator, Disturbance, LegState};
 use crate::real::Real;
@@ -21,30 +36,58 @@ use crate::rng;
 use crate::sensor::{Sensor, SensorState};
 use crate::trajectory::Setpoints;
 
-/// Everything one instance needs, at precision `T`.
-#[derive(Clone, Debug)]
-pub struct Scenario<T> {
-    pub joints: Joints<T>,
-    /// True actuator of each leg.
-    pub plant: [Actuator<T>; 6],
-    /// Disturbance on each leg.
-    pub disturbance: [Disturbance<T>; 6],
-    /// True payload mass (kg) and the controller's estimate of it (kg).
-    pub payload_kg: T,
-    pub payload_nominal_kg: T,
-    /// Each actuator's power at full duty (W).
-    pub power_max_w: [T; 6],
-    pub sensor: Sensor<T>,
-    pub controller: Controller<T>,
+/// One leg of one instance as the host describes it (SI units, f64).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegSpec {
+    /// The true actuator.
+    pub actuator: Actuator<f64>,
+    /// Power at full duty (W).
+    pub power_max_w: f64,
+    pub disturbance_amplitude_n: f64,
+    pub disturbance_omega_rad_s: f64,
+    pub disturbance_phase_rad: f64,
+}
+
+/// One platform instance: what may differ from one instance to the next.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InstanceSpec {
+    pub legs: [LegSpec; 6],
+    /// True payload mass (kg) and the controllers' value for it (kg).
+    pub payload_kg: f64,
+    pub payload_nominal_kg: f64,
+    /// Sensor noise standard deviation (counts).
+    pub noise_counts: f64,
+    /// The instance's number: the random-number key.
+    pub index: u32,
+}
+
+/// What every instance of a run shares.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunSpec {
+    pub geometry: Geometry,
+    pub sensor_bits: u32,
+    pub velocity_cutoff_hz: f64,
+    /// Control period (s).
+    pub dt_s: f64,
+    /// The controller, with the nominal model it uses.
+    pub controller: Controller<f64>,
     /// RK4 substeps per control period.
     pub substeps: u32,
     /// Control steps per logged frame (20 for 50 Hz at 1 kHz).
     pub log_every: usize,
     /// Focus tolerance on the z error (m).
-    pub focus_tol_m: T,
-    /// Random-number key.
+    pub focus_tol_m: f64,
+    /// Random-number seed.
     pub seed: u32,
-    pub instance: u32,
+    /// Newton–Raphson iterations of forward kinematics per frame.
+    pub fk_iterations: usize,
+}
+
+/// A single instance with its run: what [`simulate`] takes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    pub run: RunSpec,
+    pub instance: InstanceSpec,
 }
 
 /// One recorded control step, in report units (mm, mm/s, W, degrees).
@@ -82,122 +125,463 @@ pub enum Record {
 }
 
 fn pose_report(p: &[f64; 6]) -> [f64; 6] {
-    [p[0] * 1e3, p[1] * 1e3, p[2] * 1e3, p[3].to_degrees(), p[4].to_degrees(), p[5].to_degrees()]
+    [
+        p[0] * 1e3,
+        p[1] * 1e3,
+        p[2] * 1e3,
+        p[3].to_degrees(),
+        p[4].to_degrees(),
+        p[5].to_degrees(),
+    ]
 }
 
-/// Extension rate above which a run counts as diverged (m/s): ten times any
+/// Extension rate above which a run counts as diverged (m/s): a hundred times any
 /// actuator's plausible no-load speed.
-const RUNAWAY_SPEED_M_S: f64 = 10.0;
+pub const RUNAWAY_SPEED_M_S: f64 = 10.0;
 
-/// Runs one instance through the set-points.
-pub fn simulate<T: Real>(sc: &Scenario<T>, sp: &Setpoints, record: Record) -> (RunMetrics, Trace) {
-    let dt = T::c(sp.dt_s);
-    let stroke = sc.sensor.stroke;
-    let fk_opts = FkOptions::for_precision::<T>();
-    let mut acc = Accumulator::<T>::default();
-    let mut trace = Trace::default();
-    let mut legs = [LegState::<T>::default(); 6];
-    let mut sensors = [SensorState::<T>::default(); 6];
-    let mut ctrl = [ControllerState::<T>::default(); 6];
-    for i in 0..6 {
-        legs[i].x = T::c(sp.x_d[0][i]);
-        legs[i].v = T::c(sp.v_d[0][i]);
-        sensors[i] = sc.sensor.start(sc.sensor.read(legs[i].x, T::zero()));
-    }
-    let mut fk_guess: Pose<T> = sp.pose[0].map(T::c);
-    let runaway = T::c(RUNAWAY_SPEED_M_S);
-    let stream_noise = 0u32;
+/// Floats per control step in the packed set-point table: for each leg
+/// `x_d, v_d, a_d, load per kg` (24), then the desired pose (6) and 2 of padding, so
+/// that a step is eight `vec4<f32>` in the shader.
+pub const SETPOINT_STRIDE: usize = 32;
+
+/// The set-points packed at precision `T` (see [`SETPOINT_STRIDE`]).
+pub fn pack_setpoints<T: Real>(sp: &Setpoints) -> Vec<T> {
+    let mut out = vec![T::zero(); sp.len() * SETPOINT_STRIDE];
     for k in 0..sp.len() {
-        let t = T::c(k as f64 * sp.dt_s);
-        let mut e = [T::zero(); 6];
-        let mut duty = [T::zero(); 6];
-        let mut unsat = [T::zero(); 6];
-        let mut power = [T::zero(); 6];
-        let mut s = [T::zero(); 6];
-        let mut meas = [(T::zero(), T::zero()); 6];
+        let row = &mut out[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
         for i in 0..6 {
-            let xi = if sc.sensor.noise_counts > T::zero() {
-                rng::normal::<T>(sc.seed, sc.instance, stream_noise + i as u32, k as u32)
+            row[4 * i] = T::c(sp.x_d[k][i]);
+            row[4 * i + 1] = T::c(sp.v_d[k][i]);
+            row[4 * i + 2] = T::c(sp.a_d[k][i]);
+            row[4 * i + 3] = T::c(sp.load_per_kg[k][i]);
+        }
+        for c in 0..6 {
+            row[24 + c] = T::c(sp.pose[k][c]);
+        }
+    }
+    out
+}
+
+impl<T: Real> Controller<T> {
+    /// The same controller at another precision.
+    pub fn cast<U: Real>(&self) -> Controller<U> {
+        let c = |v: T| U::c(v.f64());
+        match *self {
+            Controller::Pi(g) => Controller::Pi(crate::controller::PiGains {
+                p_per_m: c(g.p_per_m),
+                i_per_m_s: c(g.i_per_m_s),
+            }),
+            Controller::Smc(p) => Controller::Smc(crate::controller::SmcParams {
+                lambda_p: c(p.lambda_p),
+                lambda_i: c(p.lambda_i),
+                eta: c(p.eta),
+                phi: c(p.phi),
+                switching: p.switching,
+                model: p.model.cast(),
+            }),
+        }
+    }
+}
+
+impl<T: Real> Actuator<T> {
+    /// The same actuator at another precision.
+    pub fn cast<U: Real>(&self) -> Actuator<U> {
+        Actuator {
+            m: U::c(self.m.f64()),
+            b: U::c(self.b.f64()),
+            k: U::c(self.k.f64()),
+            f_max: U::c(self.f_max.f64()),
+        }
+    }
+}
+
+impl RunSpec {
+    /// FK tolerance at precision `T`.
+    pub fn fk_options<T: Real>(&self) -> FkOptions {
+        let mut o = FkOptions::for_precision::<T>();
+        if T::epsilon().f64() < 1e-10 {
+            // a fixed iteration count from a warm start: allow 1 nm in f64
+            o.tolerance_m = 1e-9;
+        }
+        o.max_iterations = self.fk_iterations;
+        o
+    }
+}
+
+/// `N` lanes (legs of `N / 6` instances) stepped together.
+pub struct Block<T: Real, const N: usize> {
+    // shared
+    joints: Joints<T>,
+    sensor: Sensor<T>,
+    controller: Controller<T>,
+    dt: T,
+    substeps: u32,
+    log_every: usize,
+    focus_tol: T,
+    seed: u32,
+    fk_iterations: usize,
+    fk_tol: T,
+    runaway: T,
+    // lane parameters
+    act: [Actuator<T>; N],
+    power_max: [T; N],
+    dist: [Disturbance<T>; N],
+    payload: [T; N],
+    payload_nominal: [T; N],
+    noise: [T; N],
+    instance: [u32; N],
+    // lane state
+    legs: [LegState<T>; N],
+    sensors: [SensorState<T>; N],
+    ctrl: [ControllerState<T>; N],
+    prev_duty: [T; N],
+    // per instance
+    guess: Vec<Pose<T>>,
+    alive: Vec<bool>,
+    acc: Vec<Accumulator<T>>,
+    // last step's lane values, for the trace
+    last: LaneSnapshot<T, N>,
+}
+
+#[derive(Clone, Copy)]
+struct LaneSnapshot<T, const N: usize> {
+    meas: [T; N],
+    v_est: [T; N],
+    e: [T; N],
+    duty: [T; N],
+    power: [T; N],
+    s: [T; N],
+}
+
+impl<T: Real, const N: usize> Block<T, N> {
+    /// A block over `instances` (at most `N / 6`; missing lanes repeat the last
+    /// instance and are not reported), at rest on the first set-point.
+    pub fn new(run: &RunSpec, instances: &[InstanceSpec], sp: &Setpoints) -> Self {
+        assert!(N.is_multiple_of(6) && !instances.is_empty() && instances.len() <= N / 6);
+        let l = N / 6;
+        let inst = |j: usize| &instances[(j / 6).min(instances.len() - 1)];
+        let half_substep = run.dt_s / run.substeps as f64 / 2.0;
+        let sensor = Sensor::new(
+            run.sensor_bits,
+            run.geometry.stroke_m(),
+            run.velocity_cutoff_hz,
+            run.dt_s,
+        );
+        let legs: [LegState<T>; N] = std::array::from_fn(|j| LegState {
+            x: T::c(sp.x_d[0][j % 6]),
+            v: T::c(sp.v_d[0][j % 6]),
+            in_contact: false,
+        });
+        let zero = [T::zero(); N];
+        Block {
+            joints: run.geometry.joints(),
+            sensor,
+            controller: run.controller.cast(),
+            dt: T::c(run.dt_s),
+            substeps: run.substeps,
+            log_every: run.log_every,
+            focus_tol: T::c(run.focus_tol_m),
+            seed: run.seed,
+            fk_iterations: run.fk_iterations,
+            fk_tol: T::c(run.fk_options::<T>().tolerance_m),
+            runaway: T::c(RUNAWAY_SPEED_M_S),
+            act: std::array::from_fn(|j| inst(j).legs[j % 6].actuator.cast()),
+            power_max: std::array::from_fn(|j| T::c(inst(j).legs[j % 6].power_max_w)),
+            dist: std::array::from_fn(|j| {
+                let lg = &inst(j).legs[j % 6];
+                Disturbance::new(
+                    lg.disturbance_amplitude_n,
+                    lg.disturbance_omega_rad_s,
+                    lg.disturbance_phase_rad,
+                    half_substep,
+                )
+            }),
+            payload: std::array::from_fn(|j| T::c(inst(j).payload_kg)),
+            payload_nominal: std::array::from_fn(|j| T::c(inst(j).payload_nominal_kg)),
+            noise: std::array::from_fn(|j| T::c(inst(j).noise_counts)),
+            instance: std::array::from_fn(|j| inst(j).index),
+            sensors: std::array::from_fn(|j| sensor.start(sensor.read(legs[j].x, T::zero()))),
+            legs,
+            ctrl: [ControllerState::default(); N],
+            prev_duty: zero,
+            guess: vec![sp.pose[0].map(T::c); l],
+            alive: vec![true; l],
+            acc: vec![Accumulator::default(); l],
+            last: LaneSnapshot {
+                meas: zero,
+                v_est: zero,
+                e: zero,
+                duty: zero,
+                power: zero,
+                s: zero,
+            },
+        }
+    }
+
+    /// Runs control steps `k0..k1` of the packed set-points `sp` (see [`pack_setpoints`]).
+    pub fn run_steps(
+        &mut self,
+        sp: &[T],
+        k0: usize,
+        k1: usize,
+        mut record: impl FnMut(usize, &Self, Option<Pose<T>>),
+    ) {
+        let n_steps = sp.len() / SETPOINT_STRIDE;
+        for k in k0..k1 {
+            let row = &sp[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
+            match self.controller {
+                Controller::Pi(g) => self.control(k, row, |st, obs, dt| g.step(st, obs, dt)),
+                Controller::Smc(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
+            }
+            let pose = if k % self.log_every == 0 {
+                self.frame(row)
+            } else {
+                None
+            };
+            record(k, self, pose);
+            if k + 1 < n_steps {
+                self.advance(k, row);
+            }
+        }
+    }
+
+    /// Steps 1–3: sensor, controller, step metrics.
+    #[inline(always)]
+    fn control(
+        &mut self,
+        k: usize,
+        row: &[T],
+        law: impl Fn(&mut ControllerState<T>, &Observation<T>, T) -> crate::controller::Command<T>,
+    ) {
+        let first = self.acc[0].steps == 0;
+        let mut snap = self.last;
+        for j in 0..N {
+            let i = j % 6;
+            let noise = if self.noise[j] > T::zero() {
+                self.noise[j] * rng::normal::<T>(self.seed, self.instance[j], i as u32, k as u32)
             } else {
                 T::zero()
             };
-            meas[i] = sc.sensor.sample(&mut sensors[i], legs[i].x, xi);
-            let x_d = T::c(sp.x_d[k][i]);
+            let (xm, vm) = self.sensor.sample(&mut self.sensors[j], self.legs[j].x, noise);
+            let x_d = row[4 * i];
             let obs = Observation {
-                x: meas[i].0,
-                v: meas[i].1,
+                x: xm,
+                v: vm,
                 x_d,
-                v_d: T::c(sp.v_d[k][i]),
-                a_d: T::c(sp.a_d[k][i]),
-                p_est: sc.payload_nominal_kg * T::c(sp.load_per_kg[k][i]),
+                v_d: row[4 * i + 1],
+                a_d: row[4 * i + 2],
+                p_est: self.payload_nominal[j] * row[4 * i + 3],
             };
-            let cmd = sc.controller.step(&mut ctrl[i], &obs, dt);
-            e[i] = legs[i].x - x_d;
-            duty[i] = cmd.duty;
-            unsat[i] = cmd.unsaturated;
-            s[i] = cmd.s;
-            power[i] = cmd.duty.abs() * sc.power_max_w[i];
+            let cmd = law(&mut self.ctrl[j], &obs, self.dt);
+            snap.meas[j] = xm;
+            snap.v_est[j] = vm;
+            snap.e[j] = self.legs[j].x - x_d;
+            snap.duty[j] = cmd.duty;
+            snap.power[j] = cmd.duty.abs() * self.power_max[j];
+            snap.s[j] = cmd.s;
+            self.count_saturation(j, cmd.unsaturated);
         }
-        acc.add_step(&e, &duty, &unsat, &power, &s);
-
-        let frame = k % sc.log_every == 0;
-        let mut pose_out = None;
-        if frame {
-            let lengths: [T; 6] = std::array::from_fn(|i| sc.joints.stroke_min + legs[i].x);
-            match kinematics::forward(&sc.joints, &lengths, &fk_guess, fk_opts) {
-                Ok((pose, _)) => {
-                    let err: [T; 6] = std::array::from_fn(|c| pose[c] - T::c(sp.pose[k][c]));
-                    acc.add_frame(&err, sc.focus_tol_m);
-                    fk_guess = pose;
-                    pose_out = Some(pose_report(&pose.map(|v| v.f64())));
+        self.last = snap;
+        for (l, acc) in self.acc.iter_mut().enumerate() {
+            if !self.alive[l] {
+                continue;
+            }
+            let mut total = T::zero();
+            for i in 0..6 {
+                let j = 6 * l + i;
+                let e = snap.e[j];
+                acc.sum_abs_e[i] = acc.sum_abs_e[i] + e.abs();
+                acc.sum_sq_e[i] = acc.sum_sq_e[i] + e * e;
+                acc.max_e[i] = acc.max_e[i].max(e);
+                acc.min_e[i] = acc.min_e[i].min(e);
+                let p = snap.power[j];
+                acc.sum_power[i] = acc.sum_power[i] + p;
+                acc.max_power[i] = acc.max_power[i].max(p);
+                total = total + p;
+                let d = snap.duty[j];
+                if !first {
+                    acc.sum_abs_dd[i] = acc.sum_abs_dd[i] + (d - self.prev_duty[j]).abs();
+                    if d * self.prev_duty[j] < T::zero() {
+                        acc.reversals[i] += 1;
+                    }
                 }
-                Err(_) => acc.add_failed_frame(),
+                self.prev_duty[j] = d;
+                let a = snap.s[j].abs();
+                acc.sum_abs_s = acc.sum_abs_s + a;
+                acc.sum_sq_s = acc.sum_sq_s + a * a;
+                acc.max_abs_s = acc.max_abs_s.max(a);
             }
-        }
-        if record == Record::Every || (record == Record::Frames && frame) {
-            let mm = |v: T| v.f64() * 1e3;
-            trace.steps.push(TraceStep {
-                t_s: t.f64(),
-                l_d_mm: std::array::from_fn(|i| (sp.x_d[k][i] + sc.joints.stroke_min.f64()) * 1e3),
-                l_mm: std::array::from_fn(|i| mm(legs[i].x + sc.joints.stroke_min)),
-                l_meas_mm: std::array::from_fn(|i| mm(meas[i].0 + sc.joints.stroke_min)),
-                v_est_mm_s: std::array::from_fn(|i| mm(meas[i].1)),
-                e_mm: e.map(mm),
-                duty: duty.map(|d| d.f64()),
-                power_w: power.map(|p| p.f64()),
-                s_mm_s: s.map(mm),
-                abs_error_sum_mm: e.iter().map(|v| mm(v.abs())).sum(),
-                total_power_w: power.iter().map(|p| p.f64()).sum(),
-                pose_d: pose_report(&sp.pose[k]),
-                pose: pose_out,
-            });
-        }
-
-        if k + 1 == sp.len() {
-            break;
-        }
-        for i in 0..6 {
-            let load = sc.payload_kg * T::c(sp.load_per_kg[k][i]);
-            acc.contacts[i] += plant::advance(
-                &sc.plant[i],
-                &mut legs[i],
-                duty[i],
-                load,
-                &sc.disturbance[i],
-                t,
-                dt,
-                sc.substeps,
-                stroke,
-            );
-            if !(legs[i].x.is_finite() && legs[i].v.abs() < runaway) {
-                acc.diverged = true;
-            }
-        }
-        if acc.diverged {
-            break;
+            acc.peak_total_power = acc.peak_total_power.max(total);
+            acc.steps += 1;
         }
     }
-    (acc.finish(sc.controller.kind(), sp.dt_s), trace)
+
+    #[inline(always)]
+    fn count_saturation(&mut self, j: usize, unsat: T) {
+        if unsat.abs() > T::one() && self.alive[j / 6] {
+            self.acc[j / 6].saturated[j % 6] += 1;
+        }
+    }
+
+    /// Step 4: forward kinematics of the true lengths at a frame. Returns instance 0's pose.
+    fn frame(&mut self, row: &[T]) -> Option<Pose<T>> {
+        let mut first = None;
+        for l in 0..self.acc.len() {
+            if !self.alive[l] {
+                continue;
+            }
+            let lengths: [T; 6] = std::array::from_fn(|i| self.joints.stroke_min + self.legs[6 * l + i].x);
+            let acc = &mut self.acc[l];
+            acc.frames += 1;
+            match fk_fixed(
+                &self.joints,
+                &lengths,
+                &self.guess[l],
+                self.fk_iterations,
+                self.fk_tol,
+            ) {
+                Some(pose) => {
+                    for c in 0..6 {
+                        let err = pose[c] - row[24 + c];
+                        acc.max_pose[c] = acc.max_pose[c].max(err.abs());
+                        acc.sum_sq_pose[c] = acc.sum_sq_pose[c] + err * err;
+                    }
+                    if (pose[2] - row[26]).abs() <= self.focus_tol {
+                        acc.focused += 1;
+                    }
+                    self.guess[l] = pose;
+                    if l == 0 {
+                        first = Some(pose);
+                    }
+                }
+                None => {
+                    acc.fk_failures += 1;
+                    self.guess[l] = std::array::from_fn(|c| row[24 + c]);
+                }
+            }
+        }
+        first
+    }
+
+    /// Step 5: the plant over one control period, then the divergence check.
+    fn advance(&mut self, k: usize, row: &[T]) {
+        let t = T::c(k as f64) * self.dt;
+        for j in 0..N {
+            let load = self.payload[j] * row[4 * (j % 6) + 3];
+            let c = plant::advance(
+                &self.act[j],
+                &mut self.legs[j],
+                self.last.duty[j],
+                load,
+                &self.dist[j],
+                t,
+                self.dt,
+                self.substeps,
+                self.sensor.stroke,
+            );
+            if self.alive[j / 6] {
+                self.acc[j / 6].contacts[j % 6] += c;
+            }
+        }
+        for l in 0..self.alive.len() {
+            if self.alive[l]
+                && !(0..6).all(|i| {
+                    let s = &self.legs[6 * l + i];
+                    s.x.is_finite() && s.v.abs() < self.runaway
+                })
+            {
+                self.alive[l] = false;
+                self.acc[l].diverged = true;
+            }
+        }
+    }
+
+    /// The raw sums of the first `n` instances.
+    pub fn accumulators(&self, n: usize) -> &[Accumulator<T>] {
+        &self.acc[..n]
+    }
+}
+
+/// Forward kinematics with exactly `iterations` Newton–Raphson steps from `guess`;
+/// `None` when the Jacobian is singular or the residual stays above `tol` (m).
+pub fn fk_fixed<T: Real>(
+    joints: &Joints<T>,
+    lengths: &[T; 6],
+    guess: &Pose<T>,
+    iterations: usize,
+    tol: T,
+) -> Option<Pose<T>> {
+    let mut a = *guess;
+    for _ in 0..iterations {
+        let l = kinematics::leg_lengths(joints, &a);
+        let r: [T; 6] = std::array::from_fn(|i| lengths[i] - l[i]);
+        let delta = solve6(kinematics::pose_jacobian(joints, &a), r).ok()?;
+        for c in 0..6 {
+            a[c] = a[c] + delta[c];
+        }
+    }
+    let l = kinematics::leg_lengths(joints, &a);
+    let worst = (0..6)
+        .map(|i| (lengths[i] - l[i]).abs())
+        .fold(T::zero(), |m, v| m.max(v));
+    (worst <= tol).then_some(a)
+}
+
+/// Runs instances through the set-points in blocks of `N / 6`, returning each one's
+/// metrics in order. This is the CPU backend's inner loop.
+pub fn run_instances<T: Real, const N: usize>(
+    run: &RunSpec,
+    instances: &[InstanceSpec],
+    sp: &Setpoints,
+    packed: &[T],
+) -> Vec<RunMetrics> {
+    let kind = run.controller.kind();
+    let mut out = Vec::with_capacity(instances.len());
+    for chunk in instances.chunks(N / 6) {
+        let mut block = Block::<T, N>::new(run, chunk, sp);
+        block.run_steps(packed, 0, sp.len(), |_, _, _| {});
+        out.extend(
+            block
+                .accumulators(chunk.len())
+                .iter()
+                .map(|a| a.finish(kind, run.dt_s)),
+        );
+    }
+    out
+}
+
+/// Runs one instance through the set-points, recording its time series as asked.
+pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunMetrics, Trace) {
+    let packed = pack_setpoints::<T>(sp);
+    let mut block = Block::<T, 6>::new(&sc.run, std::slice::from_ref(&sc.instance), sp);
+    let mut trace = Trace::default();
+    let stroke_min = sc.run.geometry.stroke_min_m;
+    block.run_steps(&packed, 0, sp.len(), |k, b, pose| {
+        let frame = k % b.log_every == 0;
+        if record == Record::Every || (record == Record::Frames && frame) {
+            let mm = |v: T| v.f64() * 1e3;
+            let s = &b.last;
+            trace.steps.push(TraceStep {
+                t_s: k as f64 * sc.run.dt_s,
+                l_d_mm: std::array::from_fn(|i| (sp.x_d[k][i] + stroke_min) * 1e3),
+                l_mm: std::array::from_fn(|i| (b.legs[i].x.f64() + stroke_min) * 1e3),
+                l_meas_mm: std::array::from_fn(|i| (s.meas[i].f64() + stroke_min) * 1e3),
+                v_est_mm_s: std::array::from_fn(|i| mm(s.v_est[i])),
+                e_mm: std::array::from_fn(|i| mm(s.e[i])),
+                duty: std::array::from_fn(|i| s.duty[i].f64()),
+                power_w: std::array::from_fn(|i| s.power[i].f64()),
+                s_mm_s: std::array::from_fn(|i| mm(s.s[i])),
+                abs_error_sum_mm: (0..6).map(|i| mm(s.e[i].abs())).sum(),
+                total_power_w: (0..6).map(|i| s.power[i].f64()).sum(),
+                pose_d: pose_report(&sp.pose[k]),
+                pose: pose.map(|p| pose_report(&p.map(|v| v.f64()))),
+            });
+        }
+    });
+    (
+        block.accumulators(1)[0].finish(sc.run.controller.kind(), sc.run.dt_s),
+        trace,
+    )
 }
 
 #[cfg(test)]
@@ -208,7 +592,11 @@ mod tests {
     use std::path::Path;
 
     fn paper() -> Study {
-        Study::parse(include_str!("../studies/paper.toml"), Path::new("studies/paper.toml")).unwrap()
+        Study::parse(
+            include_str!("../studies/paper.toml"),
+            Path::new("studies/paper.toml"),
+        )
+        .unwrap()
     }
 
     fn headline(m: &RunMetrics) -> Vec<(&'static str, f64)> {
@@ -217,7 +605,10 @@ mod tests {
             ("peak_leg_error_mm", m.peak_leg_error_mm),
             ("mean_power_w", m.mean_power_w),
             ("focus_yield", m.focus_yield),
-            ("mean_abs_duty_change_per_step", m.chattering.mean_abs_duty_change_per_step),
+            (
+                "mean_abs_duty_change_per_step",
+                m.chattering.mean_abs_duty_change_per_step,
+            ),
             ("max_pose_error.x_mm", m.max_pose_error.x_mm),
             ("max_pose_error.z_mm", m.max_pose_error.z_mm),
             ("rms_pose_error.z_mm", m.rms_pose_error.z_mm),
@@ -229,22 +620,27 @@ mod tests {
     }
 
     /// Item 3 of the model issue: refining the plant's internal step (RK4 substeps per
-    /// 1 ms control period) from the study's 8 to 64 changes the study's metrics by
-    /// less than 1e-3 relative.
+    /// 1 ms control period) sixteenfold from the study's value changes the study's
+    /// metrics by less than 1e-3 relative.
     #[test]
     fn refining_the_internal_step_changes_metrics_by_less_than_1e_3() {
         let st = paper();
         let sp = st.setpoints().unwrap();
         for kind in ControllerKind::ALL {
-            let mut coarse = st.scenario::<f64>(kind);
-            coarse.substeps = 8;
+            let coarse = st.scenario(kind);
             let mut fine = coarse.clone();
-            fine.substeps = 64;
-            let (a, _) = simulate(&coarse, &sp, Record::None);
-            let (b, _) = simulate(&fine, &sp, Record::None);
+            fine.run.substeps = 16 * coarse.run.substeps;
+            let (a, _) = simulate::<f64>(&coarse, &sp, Record::None);
+            let (b, _) = simulate::<f64>(&fine, &sp, Record::None);
             for ((name, x), (_, y)) in headline(&a).into_iter().zip(headline(&b)) {
                 let rel = (x - y).abs() / y.abs().max(1e-12);
-                assert!(rel < 1e-3, "{}: {name}: {x} (8 substeps) vs {y} (64): relative {rel:.2e}", kind.label());
+                assert!(
+                    rel < 1e-3,
+                    "{}: {name}: {x} ({} substeps) vs {y} ({}): relative {rel:.2e}",
+                    kind.label(),
+                    coarse.run.substeps,
+                    fine.run.substeps
+                );
             }
         }
     }
@@ -258,15 +654,27 @@ mod tests {
         let st = paper();
         let sp = st.setpoints().unwrap();
         for kind in ControllerKind::ALL {
-            let (a, _) = simulate(&st.scenario::<f32>(kind), &sp, Record::None);
-            let (b, _) = simulate(&st.scenario::<f64>(kind), &sp, Record::None);
+            let (a, _) = simulate::<f32>(&st.scenario(kind), &sp, Record::None);
+            let (b, _) = simulate::<f64>(&st.scenario(kind), &sp, Record::None);
             for (name, x, y) in [
-                ("mean_abs_error_sum_mm", a.mean_abs_error_sum_mm, b.mean_abs_error_sum_mm),
+                (
+                    "mean_abs_error_sum_mm",
+                    a.mean_abs_error_sum_mm,
+                    b.mean_abs_error_sum_mm,
+                ),
                 ("mean_power_w", a.mean_power_w, b.mean_power_w),
-                ("rms_pose_error.z_mm", a.rms_pose_error.z_mm, b.rms_pose_error.z_mm),
+                (
+                    "rms_pose_error.z_mm",
+                    a.rms_pose_error.z_mm,
+                    b.rms_pose_error.z_mm,
+                ),
             ] {
                 let rel = (x - y).abs() / y.abs();
-                assert!(rel < 0.02, "{}: {name}: f32 {x} vs f64 {y} ({rel:.2e})", kind.label());
+                assert!(
+                    rel < 0.02,
+                    "{}: {name}: f32 {x} vs f64 {y} ({rel:.2e})",
+                    kind.label()
+                );
             }
         }
     }
@@ -275,12 +683,12 @@ mod tests {
     fn a_diverging_instance_is_flagged_and_stops() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        let mut sc = st.scenario::<f64>(ControllerKind::Smc);
+        let mut sc = st.scenario(ControllerKind::Smc);
         // a plant with negative damping runs away
-        for a in &mut sc.plant {
-            a.b = -1e5;
+        for l in &mut sc.instance.legs {
+            l.actuator.b = -1e5;
         }
-        let (m, _) = simulate(&sc, &sp, Record::None);
+        let (m, _) = simulate::<f64>(&sc, &sp, Record::None);
         assert!(m.diverged);
         assert!(m.control_steps < sp.len());
     }

@@ -7,10 +7,8 @@
 
 use crate::controller::{Controller, ControllerKind, PiGains, SmcParams, Switching};
 use crate::geometry::Geometry;
-use crate::plant::{Actuator, Disturbance};
-use crate::real::Real;
-use crate::sensor::Sensor;
-use crate::sim::Scenario;
+use crate::plant::Actuator;
+use crate::sim::{InstanceSpec, LegSpec, RunSpec, Scenario};
 use crate::trajectory::{self, InspectionPath, PathError, Setpoints};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -23,7 +21,10 @@ pub enum StudyError {
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("{path}: {}", .problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("\n  "))]
-    Invalid { path: PathBuf, problems: Vec<FieldProblem> },
+    Invalid {
+        path: PathBuf,
+        problems: Vec<FieldProblem>,
+    },
     #[error("{path}: the trajectory cannot be followed: {source}")]
     Trajectory { path: PathBuf, source: PathError },
 }
@@ -220,24 +221,40 @@ struct Check {
 
 impl Check {
     fn fail(&mut self, field: &str, reason: String, fix: &str) {
-        self.problems.push(FieldProblem { field: field.into(), reason, fix: fix.into() });
+        self.problems.push(FieldProblem {
+            field: field.into(),
+            reason,
+            fix: fix.into(),
+        });
     }
     fn finite(&mut self, field: &str, v: f64) -> bool {
         if v.is_finite() {
             true
         } else {
-            self.fail(field, format!("{v} is not a finite number"), "give a finite number");
+            self.fail(
+                field,
+                format!("{v} is not a finite number"),
+                "give a finite number",
+            );
             false
         }
     }
     fn positive(&mut self, field: &str, v: f64) {
         if self.finite(field, v) && v <= 0.0 {
-            self.fail(field, format!("{v} must be greater than 0"), "give a positive value");
+            self.fail(
+                field,
+                format!("{v} must be greater than 0"),
+                "give a positive value",
+            );
         }
     }
     fn non_negative(&mut self, field: &str, v: f64) {
         if self.finite(field, v) && v < 0.0 {
-            self.fail(field, format!("{v} must not be negative"), "give 0 or a positive value");
+            self.fail(
+                field,
+                format!("{v} must not be negative"),
+                "give 0 or a positive value",
+            );
         }
     }
     fn range(&mut self, field: &str, v: f64, lo: f64, hi: f64, fix: &str) {
@@ -250,8 +267,61 @@ impl Check {
 impl Study {
     /// Reads, parses and validates a study file.
     pub fn load(path: &Path) -> Result<Study, StudyError> {
-        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Io { path: path.into(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Io {
+            path: path.into(),
+            source,
+        })?;
         Study::parse(&text, path)
+    }
+
+    /// Reads a study file and applies `--set section.key=value` overrides before
+    /// validation. A value is read as a TOML literal (`0.5`, `"sign"`, `[0, 0, 40]`);
+    /// the key must already be in the file, so a typo cannot add a field silently.
+    pub fn load_with(path: &Path, overrides: &[String]) -> Result<Study, StudyError> {
+        if overrides.is_empty() {
+            return Study::load(path);
+        }
+        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Io {
+            path: path.into(),
+            source,
+        })?;
+        let parse_err = |message: String| StudyError::Parse {
+            path: path.into(),
+            message,
+        };
+        let mut doc: toml::Value =
+            toml::from_str(&text).map_err(|e| parse_err(e.to_string().trim_end().replace('\n', "\n  ")))?;
+        for o in overrides {
+            let (key, value) = o
+                .split_once('=')
+                .ok_or_else(|| parse_err(format!("--set `{o}`: expected section.key=value")))?;
+            let key = key.trim();
+            let literal: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
+                .map(|mut t| t.remove("v").expect("parsed one key"))
+                .unwrap_or_else(|_| toml::Value::String(value.trim().to_string()));
+            let mut node = &mut doc;
+            let parts: Vec<&str> = key.split('.').collect();
+            for (depth, part) in parts.iter().enumerate() {
+                let table = node.as_table_mut().ok_or_else(|| {
+                    parse_err(format!(
+                        "--set `{key}`: `{}` is not a table",
+                        parts[..depth].join(".")
+                    ))
+                })?;
+                if !table.contains_key(*part) {
+                    return Err(parse_err(format!("--set `{key}`: the study has no field `{}`; check the spelling against the study file", parts[..=depth].join("."))));
+                }
+                if depth + 1 == parts.len() {
+                    table.insert(part.to_string(), literal.clone());
+                    break;
+                }
+                node = table.get_mut(*part).expect("checked above");
+            }
+        }
+        let raw: RawStudy = doc
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_err(format!("after --set: {}", e.to_string().trim_end())))?;
+        Study::validate(raw, path)
     }
 
     /// Parses and validates study text; `path` names it in errors.
@@ -272,18 +342,36 @@ impl Study {
         if g.r_platform_mm >= g.r_base_mm {
             c.fail(
                 "geometry.r_platform_mm",
-                format!("{} mm is not smaller than r_base_mm = {} mm", g.r_platform_mm, g.r_base_mm),
+                format!(
+                    "{} mm is not smaller than r_base_mm = {} mm",
+                    g.r_platform_mm, g.r_base_mm
+                ),
                 "a Stewart platform's moving plate is smaller than its base: make r_platform_mm < r_base_mm",
             );
         }
-        c.range("geometry.theta_base_deg", g.theta_base_deg, 0.0, 120.0, "the angle between the joints of a pair lies in (0, 120) degrees");
-        c.range("geometry.theta_platform_deg", g.theta_platform_deg, 0.0, 120.0, "the angle between the joints of a pair lies in (0, 120) degrees");
+        c.range(
+            "geometry.theta_base_deg",
+            g.theta_base_deg,
+            0.0,
+            120.0,
+            "the angle between the joints of a pair lies in (0, 120) degrees",
+        );
+        c.range(
+            "geometry.theta_platform_deg",
+            g.theta_platform_deg,
+            0.0,
+            120.0,
+            "the angle between the joints of a pair lies in (0, 120) degrees",
+        );
         c.positive("geometry.home_height_mm", g.home_height_mm);
         c.positive("geometry.stroke_min_mm", g.stroke_min_mm);
         if g.stroke_max_mm <= g.stroke_min_mm {
             c.fail(
                 "geometry.stroke_max_mm",
-                format!("{} mm is not above stroke_min_mm = {} mm", g.stroke_max_mm, g.stroke_min_mm),
+                format!(
+                    "{} mm is not above stroke_min_mm = {} mm",
+                    g.stroke_max_mm, g.stroke_min_mm
+                ),
                 "give the fully extended leg length, larger than the fully retracted one",
             );
         }
@@ -303,17 +391,28 @@ impl Study {
         c.non_negative("disturbance.frequency_hz", raw.disturbance.frequency_hz);
         let s = &raw.sensor;
         if !(2..=24).contains(&s.resolution_bits) {
-            c.fail("sensor.resolution_bits", format!("{} is outside [2, 24]", s.resolution_bits), "the paper's sensor is read as 12-bit counts: give 12");
+            c.fail(
+                "sensor.resolution_bits",
+                format!("{} is outside [2, 24]", s.resolution_bits),
+                "the paper's sensor is read as 12-bit counts: give 12",
+            );
         }
         c.non_negative("sensor.noise_counts", s.noise_counts);
         let sim = &raw.simulation;
         c.positive("simulation.control_rate_hz", sim.control_rate_hz);
         c.positive("simulation.log_rate_hz", sim.log_rate_hz);
         c.positive("sensor.velocity_cutoff_hz", s.velocity_cutoff_hz);
-        if s.velocity_cutoff_hz.is_finite() && sim.control_rate_hz.is_finite() && s.velocity_cutoff_hz >= sim.control_rate_hz / 2.0 {
+        if s.velocity_cutoff_hz.is_finite()
+            && sim.control_rate_hz.is_finite()
+            && s.velocity_cutoff_hz >= sim.control_rate_hz / 2.0
+        {
             c.fail(
                 "sensor.velocity_cutoff_hz",
-                format!("{} Hz is not below the Nyquist rate {} Hz", s.velocity_cutoff_hz, sim.control_rate_hz / 2.0),
+                format!(
+                    "{} Hz is not below the Nyquist rate {} Hz",
+                    s.velocity_cutoff_hz,
+                    sim.control_rate_hz / 2.0
+                ),
                 "give a cutoff well below half the control rate",
             );
         }
@@ -321,12 +420,19 @@ impl Study {
         if sim.log_rate_hz > 0.0 && ((ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0) {
             c.fail(
                 "simulation.log_rate_hz",
-                format!("{} Hz does not divide the control rate {} Hz", sim.log_rate_hz, sim.control_rate_hz),
+                format!(
+                    "{} Hz does not divide the control rate {} Hz",
+                    sim.log_rate_hz, sim.control_rate_hz
+                ),
                 "give a log rate that divides the control rate (50 Hz at 1 kHz)",
             );
         }
         if !(1..=4096).contains(&sim.substeps) {
-            c.fail("simulation.substeps", format!("{} is outside [1, 4096]", sim.substeps), "give the number of RK4 steps per control period, e.g. 8");
+            c.fail(
+                "simulation.substeps",
+                format!("{} is outside [1, 4096]", sim.substeps),
+                "give the number of RK4 steps per control period, e.g. 8",
+            );
         }
         let t = &raw.trajectory;
         for (f, v) in [
@@ -338,7 +444,13 @@ impl Study {
             c.finite(f, v);
         }
         for (i, v) in t.orientation_deg.iter().enumerate() {
-            c.range(&format!("trajectory.orientation_deg[{i}]"), *v, -90.0, 90.0, "give angles in degrees within ±90");
+            c.range(
+                &format!("trajectory.orientation_deg[{i}]"),
+                *v,
+                -90.0,
+                90.0,
+                "give angles in degrees within ±90",
+            );
         }
         for (f, v) in [
             ("trajectory.hold_start_s", t.hold_start_s),
@@ -357,13 +469,26 @@ impl Study {
             c.positive(f, v);
         }
         for (f, d, v, b) in [
-            ("trajectory.sweep_blend_s", t.sweep_length_mm, t.sweep_speed_mm_s, t.sweep_blend_s),
-            ("trajectory.z_blend_s", t.z_step_mm.abs(), t.z_speed_mm_s, t.z_blend_s),
+            (
+                "trajectory.sweep_blend_s",
+                t.sweep_length_mm,
+                t.sweep_speed_mm_s,
+                t.sweep_blend_s,
+            ),
+            (
+                "trajectory.z_blend_s",
+                t.z_step_mm.abs(),
+                t.z_speed_mm_s,
+                t.z_blend_s,
+            ),
         ] {
             if d > 0.0 && v > 0.0 && b > 0.0 && v * b > d {
                 c.fail(
                     f,
-                    format!("the two blends of {b} s at {v} mm/s cover {} mm, more than the move's {d} mm", v * b),
+                    format!(
+                        "the two blends of {b} s at {v} mm/s cover {} mm, more than the move's {d} mm",
+                        v * b
+                    ),
                     "shorten the blend or lower the speed so that speed × blend ≤ distance",
                 );
             }
@@ -379,7 +504,10 @@ impl Study {
         c.positive("focus.z_tolerance_mm", raw.focus.z_tolerance_mm);
 
         if !c.problems.is_empty() {
-            return Err(StudyError::Invalid { path: path.into(), problems: c.problems });
+            return Err(StudyError::Invalid {
+                path: path.into(),
+                problems: c.problems,
+            });
         }
         let mm = 1e-3;
         let geometry = Geometry {
@@ -393,7 +521,14 @@ impl Study {
         };
         let o = t.orientation_deg;
         let path_params = InspectionPath {
-            start: [t.start_x_mm * mm, t.start_y_mm * mm, t.start_z_mm * mm, o[0].to_radians(), o[1].to_radians(), o[2].to_radians()],
+            start: [
+                t.start_x_mm * mm,
+                t.start_y_mm * mm,
+                t.start_z_mm * mm,
+                o[0].to_radians(),
+                o[1].to_radians(),
+                o[2].to_radians(),
+            ],
             hold_start_s: t.hold_start_s,
             sweep_length_m: t.sweep_length_mm * mm,
             sweep_speed_m_s: t.sweep_speed_mm_s * mm,
@@ -409,7 +544,12 @@ impl Study {
             name: raw.study.name.clone(),
             description: raw.study.description.clone(),
             geometry,
-            actuator: Actuator { m: a.mass_kg, b: a.damping_n_s_per_m, k: a.stiffness_n_per_m, f_max: a.force_max_n },
+            actuator: Actuator {
+                m: a.mass_kg,
+                b: a.damping_n_s_per_m,
+                k: a.stiffness_n_per_m,
+                f_max: a.force_max_n,
+            },
             power_max_w: a.power_max_w,
             payload_kg: p.mass_kg,
             com_offset_m: p.com_offset_mm.map(|v| v * mm),
@@ -433,56 +573,85 @@ impl Study {
     /// Leg set-points and loads along the study's path, checked against the stroke and
     /// forward kinematics.
     pub fn setpoints(&self) -> Result<Setpoints, StudyError> {
-        trajectory::setpoints(&self.geometry, &self.path.path(), self.dt_s, self.com_offset_m, self.gravity_m_s2, self.log_every)
-            .map_err(|source| StudyError::Trajectory { path: self.source.clone(), source })
+        trajectory::setpoints(
+            &self.geometry,
+            &self.path.path(),
+            self.dt_s,
+            self.com_offset_m,
+            self.gravity_m_s2,
+            self.log_every,
+        )
+        .map_err(|source| StudyError::Trajectory {
+            path: self.source.clone(),
+            source,
+        })
     }
 
     /// The controller of `kind` with the study's gains and nominal model.
-    pub fn controller<T: Real>(&self, kind: ControllerKind) -> Controller<T> {
+    pub fn controller(&self, kind: ControllerKind) -> Controller<f64> {
         let c = &self.raw.controllers;
         match kind {
             ControllerKind::Pi => Controller::Pi(PiGains::from_mm(c.pi.p_per_mm, c.pi.i_per_mm_s)),
             ControllerKind::Smc => Controller::Smc(SmcParams {
-                lambda_p: T::c(c.smc.lambda_p_per_s),
-                lambda_i: T::c(c.smc.lambda_i_per_s2),
-                eta: T::c(c.smc.eta),
-                phi: T::c(c.smc.phi_mm_s * 1e-3),
+                lambda_p: c.smc.lambda_p_per_s,
+                lambda_i: c.smc.lambda_i_per_s2,
+                eta: c.smc.eta,
+                phi: c.smc.phi_mm_s * 1e-3,
                 switching: c.smc.switching,
-                model: self.actuator_t(),
+                model: self.actuator,
             }),
         }
     }
 
-    fn actuator_t<T: Real>(&self) -> Actuator<T> {
-        let a = self.actuator;
-        Actuator { m: T::c(a.m), b: T::c(a.b), k: T::c(a.k), f_max: T::c(a.f_max) }
-    }
-
-    /// The nominal platform under controller `kind`: the plant equals the model.
-    /// The disturbance on leg i has phase `2π i / 6` so the legs are not in step.
-    pub fn scenario<T: Real>(&self, kind: ControllerKind) -> Scenario<T> {
-        let omega = 2.0 * std::f64::consts::PI * self.disturbance_frequency_hz;
-        Scenario {
-            joints: self.geometry.joints(),
-            plant: [self.actuator_t(); 6],
-            disturbance: std::array::from_fn(|i| Disturbance {
-                amplitude_n: T::c(self.disturbance_amplitude_n),
-                omega_rad_s: T::c(omega),
-                phase_rad: T::c(2.0 * std::f64::consts::PI * i as f64 / 6.0),
-            }),
-            payload_kg: T::c(self.payload_kg),
-            payload_nominal_kg: T::c(self.payload_kg),
-            power_max_w: [T::c(self.power_max_w); 6],
-            sensor: Sensor::new(self.sensor_bits, self.geometry.stroke_m(), self.sensor_noise_counts, self.velocity_cutoff_hz, self.dt_s),
+    /// What every instance of this study shares under controller `kind`.
+    pub fn run_spec(&self, kind: ControllerKind) -> RunSpec {
+        RunSpec {
+            geometry: self.geometry.clone(),
+            sensor_bits: self.sensor_bits,
+            velocity_cutoff_hz: self.velocity_cutoff_hz,
+            dt_s: self.dt_s,
             controller: self.controller(kind),
             substeps: self.substeps,
             log_every: self.log_every,
-            focus_tol_m: T::c(self.focus_tol_m),
+            focus_tol_m: self.focus_tol_m,
             seed: self.seed,
-            instance: 0,
+            fk_iterations: FK_ITERATIONS,
+        }
+    }
+
+    /// The nominal platform: the plant equals the controllers' model. The disturbance
+    /// on the mirror pair p (legs 1–6, 2–5, 3–4 are p = 0, 1, 2) has phase `2π p / 3`:
+    /// the pairs are out of step with one another, and the platform keeps the x–z
+    /// mirror symmetry of the paper's path.
+    pub fn nominal_instance(&self) -> InstanceSpec {
+        let omega = 2.0 * std::f64::consts::PI * self.disturbance_frequency_hz;
+        InstanceSpec {
+            legs: std::array::from_fn(|i| LegSpec {
+                actuator: self.actuator,
+                power_max_w: self.power_max_w,
+                disturbance_amplitude_n: self.disturbance_amplitude_n,
+                disturbance_omega_rad_s: omega,
+                disturbance_phase_rad: 2.0 * std::f64::consts::PI * i.min(5 - i) as f64 / 3.0,
+            }),
+            payload_kg: self.payload_kg,
+            payload_nominal_kg: self.payload_kg,
+            noise_counts: self.sensor_noise_counts,
+            index: 0,
+        }
+    }
+
+    /// The nominal platform under controller `kind`.
+    pub fn scenario(&self, kind: ControllerKind) -> Scenario {
+        Scenario {
+            run: self.run_spec(kind),
+            instance: self.nominal_instance(),
         }
     }
 }
+
+/// Newton–Raphson iterations of forward kinematics per 50 Hz frame (warm-started from
+/// the previous frame; see [`crate::sim`]).
+pub const FK_ITERATIONS: usize = 3;
 
 #[cfg(test)]
 mod tests {
@@ -517,16 +686,22 @@ mod tests {
 
     #[test]
     fn wrong_type_is_named() {
-        let m = message(with("substeps = 8", "substeps = \"eight\""));
+        let m = message(with("substeps = 2", "substeps = \"eight\""));
         assert!(m.contains("substeps") || m.contains("invalid type"), "{m}");
     }
 
     #[test]
     fn non_physical_values_are_rejected_with_field_reason_and_fix() {
         let m = message(with("mass_kg = 40.0", "mass_kg = -1.0"));
-        assert!(m.contains("field `actuator.mass_kg`: -1 must be greater than 0 (fix: give a positive value)"), "{m}");
+        assert!(
+            m.contains("field `actuator.mass_kg`: -1 must be greater than 0 (fix: give a positive value)"),
+            "{m}"
+        );
         let m = message(with("r_platform_mm = 130.0", "r_platform_mm = 180.0"));
-        assert!(m.contains("field `geometry.r_platform_mm`") && m.contains("r_platform_mm < r_base_mm"), "{m}");
+        assert!(
+            m.contains("field `geometry.r_platform_mm`") && m.contains("r_platform_mm < r_base_mm"),
+            "{m}"
+        );
         let m = message(with("stroke_max_mm = 598.0", "stroke_max_mm = 300.0"));
         assert!(m.contains("field `geometry.stroke_max_mm`"), "{m}");
         let m = message(with("log_rate_hz = 50.0", "log_rate_hz = 300.0"));
@@ -534,21 +709,37 @@ mod tests {
         let m = message(with("phi_mm_s = 20.0", "phi_mm_s = 0.0"));
         assert!(m.contains("field `controllers.smc.phi_mm_s`"), "{m}");
         let m = message(with("sweep_blend_s = 0.5", "sweep_blend_s = 5.0"));
-        assert!(m.contains("field `trajectory.sweep_blend_s`") && m.contains("speed × blend ≤ distance"), "{m}");
+        assert!(
+            m.contains("field `trajectory.sweep_blend_s`") && m.contains("speed × blend ≤ distance"),
+            "{m}"
+        );
     }
 
     #[test]
     fn every_problem_is_reported_at_once() {
-        let text = PAPER.replacen("mass_kg = 40.0", "mass_kg = 0.0", 1).replacen("force_max_n = 150.0", "force_max_n = -3.0", 1);
+        let text = PAPER.replacen("mass_kg = 40.0", "mass_kg = 0.0", 1).replacen(
+            "force_max_n = 150.0",
+            "force_max_n = -3.0",
+            1,
+        );
         let m = message(Study::parse(&text, Path::new("bad.toml")));
-        assert!(m.contains("actuator.mass_kg") && m.contains("actuator.force_max_n"), "{m}");
+        assert!(
+            m.contains("actuator.mass_kg") && m.contains("actuator.force_max_n"),
+            "{m}"
+        );
     }
 
     #[test]
     fn a_path_that_leaves_the_stroke_names_the_time_and_the_pose() {
         let s = with("z_step_mm = 40.0", "z_step_mm = 140.0").unwrap();
         let m = s.setpoints().unwrap_err().to_string();
-        assert!(m.starts_with("bad.toml: the trajectory cannot be followed: at t = "), "{m}");
-        assert!(m.contains("pose (x, y, z) = (") && m.contains("outside the stroke"), "{m}");
+        assert!(
+            m.starts_with("bad.toml: the trajectory cannot be followed: at t = "),
+            "{m}"
+        );
+        assert!(
+            m.contains("pose (x, y, z) = (") && m.contains("outside the stroke"),
+            "{m}"
+        );
     }
 }

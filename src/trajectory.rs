@@ -66,7 +66,13 @@ impl Move {
         }
         let w = std::f64::consts::PI / tb;
         // distance covered in a ramp over τ: ∫ V(1 − cos wτ)/2 = V/2 (τ − sin(wτ)/w)
-        let ramp = |tau: f64| (v / 2.0 * (tau - (w * tau).sin() / w), v / 2.0 * (1.0 - (w * tau).cos()), v / 2.0 * w * (w * tau).sin());
+        let ramp = |tau: f64| {
+            (
+                v / 2.0 * (tau - (w * tau).sin() / w),
+                v / 2.0 * (1.0 - (w * tau).cos()),
+                v / 2.0 * w * (w * tau).sin(),
+            )
+        };
         let (s, sv, sa) = if tau < tb {
             ramp(tau)
         } else if tau <= total - tb {
@@ -110,14 +116,45 @@ impl InspectionPath {
         let mut t = self.hold_start_s;
         let mut moves = Vec::new();
         let mut push = |axis, distance_m, speed_m_s, blend_s, t: &mut f64, hold: f64| {
-            let m = Move { axis, start_s: *t, distance_m, speed_m_s, blend_s };
+            let m = Move {
+                axis,
+                start_s: *t,
+                distance_m,
+                speed_m_s,
+                blend_s,
+            };
             *t += m.duration_s() + hold;
             moves.push(m);
         };
-        push(0, self.sweep_length_m, self.sweep_speed_m_s, self.sweep_blend_s, &mut t, self.hold_between_s);
-        push(2, self.z_step_m, self.z_speed_m_s, self.z_blend_s, &mut t, self.hold_between_s);
-        push(0, -self.sweep_length_m, self.sweep_speed_m_s, self.sweep_blend_s, &mut t, 0.0);
-        Path { start: self.start, moves, duration_s: t + self.hold_end_s }
+        push(
+            0,
+            self.sweep_length_m,
+            self.sweep_speed_m_s,
+            self.sweep_blend_s,
+            &mut t,
+            self.hold_between_s,
+        );
+        push(
+            2,
+            self.z_step_m,
+            self.z_speed_m_s,
+            self.z_blend_s,
+            &mut t,
+            self.hold_between_s,
+        );
+        push(
+            0,
+            -self.sweep_length_m,
+            self.sweep_speed_m_s,
+            self.sweep_blend_s,
+            &mut t,
+            0.0,
+        );
+        Path {
+            start: self.start,
+            moves,
+            duration_s: t + self.hold_end_s,
+        }
     }
 }
 
@@ -183,7 +220,9 @@ pub enum PathError {
         z_mm: f64,
         source: kinematics::FkError,
     },
-    #[error("at t = {t_s:.3} s the leg forces that carry the payload are undefined: the Jacobian is singular")]
+    #[error(
+        "at t = {t_s:.3} s the leg forces that carry the payload are undefined: the Jacobian is singular"
+    )]
     SingularLoad { t_s: f64 },
 }
 
@@ -200,7 +239,10 @@ pub fn setpoints(
 ) -> Result<Setpoints, PathError> {
     let joints: Joints<f64> = geometry.joints();
     let n = (path.duration_s / dt_s).round() as usize + 1;
-    let mut sp = Setpoints { dt_s, ..Default::default() };
+    let mut sp = Setpoints {
+        dt_s,
+        ..Default::default()
+    };
     let mut fk_guess = path.start;
     for k in 0..n {
         let t = k as f64 * dt_s;
@@ -208,13 +250,25 @@ pub fn setpoints(
         let at = |p: &Pose<f64>| (t, p[0] * 1e3, p[1] * 1e3, p[2] * 1e3);
         let l = kinematics::inverse(&joints, &pose).map_err(|source| {
             let (t_s, x_mm, y_mm, z_mm) = at(&pose);
-            PathError::OutOfStroke { t_s, x_mm, y_mm, z_mm, source }
+            PathError::OutOfStroke {
+                t_s,
+                x_mm,
+                y_mm,
+                z_mm,
+                source,
+            }
         })?;
         if k % check_every == 0 {
             let (got, _) = kinematics::forward(&joints, &l, &fk_guess, FkOptions::for_precision::<f64>())
                 .map_err(|source| {
                     let (t_s, x_mm, y_mm, z_mm) = at(&pose);
-                    PathError::Fk { t_s, x_mm, y_mm, z_mm, source }
+                    PathError::Fk {
+                        t_s,
+                        x_mm,
+                        y_mm,
+                        z_mm,
+                        source,
+                    }
                 })?;
             fk_guess = got;
         }
@@ -275,7 +329,13 @@ mod tests {
 
     #[test]
     fn blended_move_reaches_its_distance_with_continuous_speed() {
-        let m = Move { axis: 0, start_s: 1.0, distance_m: -0.1, speed_m_s: 0.02, blend_s: 0.5 };
+        let m = Move {
+            axis: 0,
+            start_s: 1.0,
+            distance_m: -0.1,
+            speed_m_s: 0.02,
+            blend_s: 0.5,
+        };
         assert!((m.duration_s() - 5.5).abs() < 1e-12);
         assert_eq!(m.eval(0.5), (0.0, 0.0, 0.0));
         let (s, v, a) = m.eval(1.0 + m.duration_s());
@@ -302,8 +362,18 @@ mod tests {
             for i in 0..6 {
                 let fd_v = (sp.x_d[k + 1][i] - sp.x_d[k - 1][i]) / (2.0 * dt);
                 let fd_a = (sp.v_d[k + 1][i] - sp.v_d[k - 1][i]) / (2.0 * dt);
-                assert!((fd_v - sp.v_d[k][i]).abs() < 1e-7, "step {k} leg {i}: l̇ {} vs {}", sp.v_d[k][i], fd_v);
-                assert!((fd_a - sp.a_d[k][i]).abs() < 2e-4, "step {k} leg {i}: l̈ {} vs {}", sp.a_d[k][i], fd_a);
+                assert!(
+                    (fd_v - sp.v_d[k][i]).abs() < 1e-7,
+                    "step {k} leg {i}: l̇ {} vs {}",
+                    sp.v_d[k][i],
+                    fd_v
+                );
+                assert!(
+                    (fd_a - sp.a_d[k][i]).abs() < 2e-4,
+                    "step {k} leg {i}: l̈ {} vs {}",
+                    sp.a_d[k][i],
+                    fd_a
+                );
             }
         }
     }
@@ -331,6 +401,9 @@ mod tests {
         let err = setpoints(&g, &p.path(), 1e-3, [0.0; 3], 9.81, 20).unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, PathError::OutOfStroke { .. }), "{msg}");
-        assert!(msg.contains("t = ") && msg.contains("outside the stroke"), "{msg}");
+        assert!(
+            msg.contains("t = ") && msg.contains("outside the stroke"),
+            "{msg}"
+        );
     }
 }

@@ -23,7 +23,10 @@ pub struct PiGains<T> {
 impl<T: Real> PiGains<T> {
     /// From the gains as the study file gives them (per mm, per mm·s).
     pub fn from_mm(p_per_mm: f64, i_per_mm_s: f64) -> Self {
-        PiGains { p_per_m: T::c(p_per_mm * 1e3), i_per_m_s: T::c(i_per_mm_s * 1e3) }
+        PiGains {
+            p_per_m: T::c(p_per_mm * 1e3),
+            i_per_m_s: T::c(i_per_mm_s * 1e3),
+        }
     }
 
     #[inline(always)]
@@ -32,7 +35,11 @@ impl<T: Real> PiGains<T> {
         let limit = T::one() / self.i_per_m_s;
         st.integral = (st.integral + e * dt).max(-limit).min(limit);
         let u = self.p_per_m * e + self.i_per_m_s * st.integral;
-        Command { duty: saturate(u), unsaturated: u, s: T::zero() }
+        Command {
+            duty: saturate(u),
+            unsaturated: u,
+            s: T::zero(),
+        }
     }
 }
 
@@ -44,14 +51,24 @@ mod tests {
     fn proportional_and_integral_parts_and_the_clamp() {
         let g = PiGains::<f64>::from_mm(0.04, 0.02);
         let mut st = ControllerState::default();
-        let obs = Observation { x: 0.100, v: 0.0, x_d: 0.102, v_d: 0.0, a_d: 0.0, p_est: 0.0 };
+        let obs = Observation {
+            x: 0.100,
+            v: 0.0,
+            x_d: 0.102,
+            v_d: 0.0,
+            a_d: 0.0,
+            p_est: 0.0,
+        };
         let c = g.step(&mut st, &obs, 1e-3);
         // 2 mm error: P part 0.08, I part 0.02 · 2 mm · 1 ms = 4e-5
         assert!((c.unsaturated - (0.08 + 4e-5)).abs() < 1e-12, "{}", c.unsaturated);
         for _ in 0..100_000 {
             g.step(&mut st, &obs, 1e-3);
         }
-        assert!((g.i_per_m_s * st.integral - 1.0).abs() < 1e-12, "integral clamped at full duty");
+        assert!(
+            (g.i_per_m_s * st.integral - 1.0).abs() < 1e-12,
+            "integral clamped at full duty"
+        );
         assert_eq!(g.step(&mut st, &obs, 1e-3).duty, 1.0);
     }
 }

@@ -64,7 +64,7 @@ impl<T: Real> SmcParams<T> {
             + m.m * (obs.a_d + self.lambda_p * obs.v_d + self.lambda_i * obs.x_d))
             / m.f_max;
         let sigma = match self.switching {
-            Switching::Tanh => (s / self.phi).tanh(),
+            Switching::Tanh => (s / self.phi).tanh_k(),
             Switching::Sign => {
                 if s > T::zero() {
                     T::one()
@@ -76,7 +76,11 @@ impl<T: Real> SmcParams<T> {
             }
         };
         let u = equivalent - self.eta * sigma;
-        Command { duty: saturate(u), unsaturated: u, s }
+        Command {
+            duty: saturate(u),
+            unsaturated: u,
+            s,
+        }
     }
 }
 
@@ -88,10 +92,29 @@ mod tests {
     /// reduces the plant to m ṡ = −F η tanh(s/φ): check that algebra at one sample.
     #[test]
     fn law_cancels_the_model_exactly() {
-        let model: Actuator<f64> = Actuator { m: 30.0, b: 3000.0, k: 200.0, f_max: 150.0 };
-        let p = SmcParams { lambda_p: 0.4, lambda_i: 0.02, eta: 0.3, phi: 1e-3, switching: Switching::Tanh, model };
+        let model: Actuator<f64> = Actuator {
+            m: 30.0,
+            b: 3000.0,
+            k: 200.0,
+            f_max: 150.0,
+        };
+        let p = SmcParams {
+            lambda_p: 0.4,
+            lambda_i: 0.02,
+            eta: 0.3,
+            phi: 1e-3,
+            switching: Switching::Tanh,
+            model,
+        };
         let mut st = ControllerState { integral: 1e-5 };
-        let obs = Observation { x: 0.1003, v: 0.0101, x_d: 0.1, v_d: 0.01, a_d: 0.02, p_est: -12.0 };
+        let obs = Observation {
+            x: 0.1003,
+            v: 0.0101,
+            x_d: 0.1,
+            v_d: 0.01,
+            a_d: 0.02,
+            p_est: -12.0,
+        };
         let c = p.step(&mut st, &obs, 1e-3);
         let s = c.s;
         // plant acceleration under this duty with p = p_est
@@ -109,24 +132,52 @@ mod tests {
     #[test]
     fn sliding_variable_decays_as_the_surface_dynamics_predict() {
         use crate::plant::{advance, Disturbance, LegState};
-        let model: Actuator<f64> = Actuator { m: 40.0, b: 1500.0, k: 50.0, f_max: 150.0 };
-        let p = SmcParams { lambda_p: 0.4, lambda_i: 0.02, eta: 0.3, phi: 0.02, switching: Switching::Tanh, model };
-        let none = Disturbance { amplitude_n: 0.0, omega_rad_s: 0.0, phase_rad: 0.0 };
+        let model: Actuator<f64> = Actuator {
+            m: 40.0,
+            b: 1500.0,
+            k: 50.0,
+            f_max: 150.0,
+        };
+        let p = SmcParams {
+            lambda_p: 0.4,
+            lambda_i: 0.02,
+            eta: 0.3,
+            phi: 0.02,
+            switching: Switching::Tanh,
+            model,
+        };
+        let none = Disturbance::none();
         let dt = 1e-4;
         let x_d = 0.1;
-        let mut leg = LegState { x: 0.1002, v: 0.03, in_contact: false };
+        let mut leg = LegState {
+            x: 0.1002,
+            v: 0.03,
+            in_contact: false,
+        };
         let mut st = ControllerState::default();
         let load = -5.0;
         let mut s0 = None;
         let rate = model.f_max * p.eta / (model.m * p.phi);
         for k in 0..3000 {
             let t = k as f64 * dt;
-            let obs = Observation { x: leg.x, v: leg.v, x_d, v_d: 0.0, a_d: 0.0, p_est: load };
+            let obs = Observation {
+                x: leg.x,
+                v: leg.v,
+                x_d,
+                v_d: 0.0,
+                a_d: 0.0,
+                p_est: load,
+            };
             let c = p.step(&mut st, &obs, dt);
             assert!(c.unsaturated.abs() < 1.0, "the test must stay unsaturated");
             let s0v = *s0.get_or_insert(c.s);
             let want = p.phi * ((s0v / p.phi).sinh() * (-rate * t).exp()).asinh();
-            assert!((c.s - want).abs() < 0.01 * s0v.abs(), "t = {t:.4} s: s = {} m/s, predicted {} m/s", c.s, want);
+            assert!(
+                (c.s - want).abs() < 0.01 * s0v.abs(),
+                "t = {t:.4} s: s = {} m/s, predicted {} m/s",
+                c.s,
+                want
+            );
             advance(&model, &mut leg, c.duty, load, &none, t, dt, 4, 0.2);
         }
         // s0 was outside the boundary layer: the reaching phase was exercised

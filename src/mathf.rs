@@ -1,0 +1,149 @@
+//! Elementary functions written out in basic arithmetic, so that the CPU's `f32` path
+//! and the WGSL shader compute them with the same operations in the same order.
+//!
+//! Library `sin`, `exp`, `ln` and `tanh` differ between platforms and shader compilers
+//! in their last bits; in a feedback loop with a 12-bit quantiser, one flipped bit
+//! eventually flips a count and the runs part ways. With these functions the `f32`
+//! kernels differ only where the hardware rounds a basic operation differently (for
+//! example by fusing a multiply-add). The `f64` reference keeps the library functions.
+//!
+//! The polynomials are Cephes' single-precision ones (S. Moshier), with Cody–Waite
+//! range reduction; each is accurate to a few ulp of `f32` (see the tests).
+//! `shaders/simulate.wgsl` carries the same functions line for line.
+
+// The coefficients are Cephes' published values, kept digit for digit.
+#![allow(clippy::excessive_precision)]
+
+/// 2/π, and π/2 split in two parts for Cody–Waite reduction.
+const TWO_OVER_PI: f32 = std::f32::consts::FRAC_2_PI;
+const PIO2_HI: f32 = 1.570_312_5;
+const PIO2_LO: f32 = 4.838_267_9e-4;
+
+/// `(sin x, cos x)` for |x| up to about 10⁴.
+#[inline(always)]
+pub fn sin_cos(x: f32) -> (f32, f32) {
+    let k = (x * TWO_OVER_PI).round_ties_even();
+    let r = (x - k * PIO2_HI) - k * PIO2_LO;
+    let z = r * r;
+    let s = r + r * z * (-1.666_665_5e-1 + z * (8.332_161e-3 + z * -1.951_529_6e-4));
+    let c = 1.0 - 0.5 * z + z * z * (4.166_664_6e-2 + z * (-1.388_731_6e-3 + z * 2.443_315_7e-5));
+    // quadrant: k mod 4 (two's complement keeps negatives right)
+    let q = (k as i32) & 3;
+    match q {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
+}
+
+/// `e^x` for x in [−87, 88].
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    let k = (x * std::f32::consts::LOG2_E).round_ties_even();
+    let r = (x - k * 0.693_359_4) - k * -2.121_944_4e-4;
+    let z = r * r;
+    let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5.000_000_1e-1;
+    let y = p * z + r + 1.0;
+    y * f32::from_bits(((k as i32 + 127) as u32) << 23)
+}
+
+/// Natural logarithm for x > 0 (normal numbers).
+#[inline(always)]
+pub fn ln(x: f32) -> f32 {
+    let bits = x.to_bits();
+    // frexp: x = m · 2^e with m in [0.5, 1)
+    let mut e = ((bits >> 23) & 0xff) as i32 - 126;
+    let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f00_0000);
+    if m < std::f32::consts::FRAC_1_SQRT_2 {
+        e -= 1;
+        m = m + m - 1.0;
+    } else {
+        m -= 1.0;
+    }
+    let z = m * m;
+    let p = (((((((7.037_683_6e-2 * m - 1.151_461e-1) * m + 1.167_699_9e-1) * m - 1.242_014_1e-1) * m
+        + 1.424_932_3e-1)
+        * m
+        - 1.666_805_8e-1)
+        * m
+        + 2.000_071_4e-1)
+        * m
+        - 2.499_999_4e-1)
+        * m
+        + 3.333_333_1e-1;
+    let ef = e as f32;
+    let mut y = m * (z * p);
+    y += ef * -2.121_944_4e-4;
+    y += -0.5 * z;
+    (m + y) + ef * 0.693_359_4
+}
+
+/// Hyperbolic tangent, `sign(x) (1 − e^{−2|x|}) / (1 + e^{−2|x|})`; exactly ±1 beyond
+/// |x| = 9, where tanh is 1 to within f32 rounding. Absolute error below 2e-7.
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    let a = x.abs().min(9.0);
+    let e = exp(-2.0 * a);
+    let t = (1.0 - e) / (1.0 + e);
+    if x < 0.0 {
+        -t
+    } else {
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sweep(lo: f64, hi: f64, n: usize) -> impl Iterator<Item = f32> {
+        (0..=n).map(move |i| (lo + (hi - lo) * i as f64 / n as f64) as f32)
+    }
+
+    #[test]
+    fn sin_cos_are_accurate_over_the_disturbance_range() {
+        let mut worst = 0.0f64;
+        for x in sweep(-500.0, 500.0, 400_001) {
+            let (s, c) = sin_cos(x);
+            let xd = x as f64;
+            worst = worst
+                .max((s as f64 - xd.sin()).abs())
+                .max((c as f64 - xd.cos()).abs());
+        }
+        // the argument itself is exact (it is an f32); errors come from the reduction
+        // (≈ |k|·ulp(π/2 lo part)) and the polynomial
+        assert!(worst < 3e-7, "worst absolute error {worst:e}");
+    }
+
+    #[test]
+    fn exp_and_tanh_are_accurate() {
+        for x in sweep(-20.0, 20.0, 200_001) {
+            let want = (x as f64).exp();
+            let got = exp(x) as f64;
+            assert!((got - want).abs() <= 3e-7 * want, "exp({x}) = {got} vs {want}");
+            let t = tanh(x) as f64;
+            assert!((t - (x as f64).tanh()).abs() < 2e-7, "tanh({x}) = {t}");
+        }
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(tanh(50.0), 1.0);
+        assert_eq!(tanh(-50.0), -1.0);
+    }
+
+    #[test]
+    fn ln_is_accurate_on_the_unit_interval_and_beyond() {
+        for i in 1..=1_000_000u32 {
+            let x = i as f32 / 1_000_000.0;
+            let got = ln(x) as f64;
+            let want = (x as f64).ln();
+            assert!(
+                (got - want).abs() <= 2e-7 * want.abs().max(1.0),
+                "ln({x}) = {got} vs {want}"
+            );
+        }
+        assert!((ln(12345.678) as f64 - 12345.678f64.ln()).abs() < 1e-6);
+    }
+}

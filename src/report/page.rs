@@ -1,0 +1,363 @@
+//! The report page, `report.html`: one self-contained file (inline CSS, figures as
+//! base64 PNG data URIs) with the comparison, the figures, per-controller tables,
+//! the definitions of the metrics and every parameter of the study.
+
+use super::figures::Figure;
+use super::summary::{
+    comparison_rows, definitions, fmt_num, fmt_opt, focus_note, ratio_note, relative_difference, table_cells,
+};
+use super::{ordered, ControllerResult};
+use crate::metrics::RunMetrics;
+use crate::study::Study;
+use serde_json::Value;
+use std::fmt::Write as _;
+
+/// Standard base64 (RFC 4648, with padding).
+pub(crate) fn base64(bytes: &[u8]) -> String {
+    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for k in 0..4 {
+            if k <= chunk.len() {
+                out.push(ALPHABET[((n >> (18 - 6 * k)) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+/// Escapes text for HTML content and attribute values.
+pub(crate) fn esc(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&#39;"),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+const CSS: &str = "
+body { font-family: 'DejaVu Sans', Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; line-height: 1.45; padding: 0 1em; }
+h1 { font-size: 1.7em; margin-bottom: 0.2em; }
+h2 { border-bottom: 1px solid #ccc; padding-bottom: 0.2em; margin-top: 2em; }
+table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.92em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; }
+th { background: #f2f2f2; text-align: left; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.key { font-family: 'DejaVu Sans Mono', Menlo, Consolas, monospace; }
+p.note { color: #555; font-size: 0.9em; margin: 0.3em 0; }
+p.meta { color: #444; margin: 0.2em 0; }
+div.warn { background: #fff3cd; border: 1px solid #e0c060; padding: 0.5em 1em; margin: 1em 0; }
+figure { margin: 1.5em 0; }
+figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.92em; color: #333; margin-top: 0.3em; }
+dl dt { font-weight: bold; margin-top: 0.5em; }
+dl dd { margin-left: 1.5em; }
+";
+
+fn td_num(s: &str) -> String {
+    format!("<td class=\"num\">{}</td>", esc(s))
+}
+
+fn comparison_html(study: &Study, results: &[ControllerResult]) -> String {
+    let (header, rows) = table_cells(study, results);
+    let mut h = String::from("<table class=\"comparison\">\n<tr>");
+    for c in &header {
+        let _ = write!(h, "<th>{}</th>", esc(c));
+    }
+    if study.paper.is_some() {
+        h.push_str("<th>PI sim − paper</th><th>SMC sim − paper</th>");
+    }
+    h.push_str("</tr>\n");
+    let rel = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |r| format!("{:+.1} %", 100.0 * r));
+    for (cells, row) in rows.iter().zip(comparison_rows(study, results)) {
+        h.push_str("<tr>");
+        for (i, c) in cells.iter().enumerate() {
+            if i == 0 {
+                let _ = write!(h, "<td>{}</td>", esc(c));
+            } else {
+                h.push_str(&td_num(c));
+            }
+        }
+        if study.paper.is_some() {
+            h.push_str(&td_num(&rel(relative_difference(row.pi))));
+            h.push_str(&td_num(&rel(relative_difference(row.smc))));
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table>\n");
+    if study.paper.is_some() {
+        let _ = writeln!(h, "<p class=\"note\">{}</p>", esc(&focus_note(study)));
+    }
+    let _ = writeln!(h, "<p class=\"note\">{}</p>", esc(&ratio_note(study)));
+    h
+}
+
+fn value_text(v: &Value) -> String {
+    match v {
+        Value::Null => "—".into(),
+        Value::String(s) => s.clone(),
+        Value::Array(a) => format!("[{}]", a.iter().map(value_text).collect::<Vec<_>>().join(", ")),
+        other => other.to_string(),
+    }
+}
+
+/// `(section, key, value)` of every leaf of the study, nested tables flattened with dots.
+fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
+    match v {
+        Value::Object(m) => {
+            for (k, v) in m {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, v, out);
+            }
+        }
+        leaf => out.push((prefix.to_string(), value_text(leaf))),
+    }
+}
+
+fn parameters_html(study: &Study) -> String {
+    let raw = serde_json::to_value(&study.raw).unwrap_or(Value::Null);
+    let mut h = String::from("<table class=\"parameters\">\n<tr><th>section</th><th>key (unit in the name)</th><th>value</th></tr>\n");
+    if let Value::Object(sections) = &raw {
+        for (section, body) in sections {
+            let mut leaves = Vec::new();
+            flatten("", body, &mut leaves);
+            for (key, value) in leaves {
+                let _ = writeln!(
+                    h,
+                    "<tr><td>[{}]</td><td class=\"key\">{}</td><td class=\"num\">{}</td></tr>",
+                    esc(section),
+                    esc(if key.is_empty() { "—" } else { &key }),
+                    esc(&value)
+                );
+            }
+        }
+    }
+    h.push_str("</table>\n");
+    h
+}
+
+fn legs_html(m: &RunMetrics) -> String {
+    let mut h = String::from(
+        "<table>\n<tr><th>leg</th><th>max |e| (mm)</th><th>RMS e (mm)</th><th>max e (mm)</th><th>min e (mm)</th>\
+         <th>mean power (W)</th><th>max power (W)</th><th>end-stop contacts</th><th>saturated fraction</th></tr>\n",
+    );
+    for l in &m.legs {
+        let _ = writeln!(
+            h,
+            "<tr><td>l{}</td>{}{}{}{}{}{}{}{}</tr>",
+            l.leg,
+            td_num(&fmt_num(l.max_abs_error_mm, 3)),
+            td_num(&fmt_num(l.rms_error_mm, 3)),
+            td_num(&fmt_num(l.max_error_mm, 3)),
+            td_num(&fmt_num(l.min_error_mm, 3)),
+            td_num(&fmt_num(l.mean_power_w, 3)),
+            td_num(&fmt_num(l.max_power_w, 3)),
+            td_num(&l.end_stop_contacts.to_string()),
+            td_num(&fmt_num(l.saturated_fraction, 4)),
+        );
+    }
+    h.push_str("</table>\n");
+    h
+}
+
+fn pose_html(results: &[&ControllerResult]) -> String {
+    let mut h = String::from("<table>\n<tr><th>coordinate</th>");
+    for r in results {
+        let _ = write!(
+            h,
+            "<th>{0} max |error|</th><th>{0} RMS error</th>",
+            r.kind.label()
+        );
+    }
+    h.push_str("</tr>\n");
+    let names = ["x (mm)", "y (mm)", "z (mm)", "α (deg)", "β (deg)", "γ (deg)"];
+    for (c, name) in names.iter().enumerate() {
+        let _ = write!(h, "<tr><td>{}</td>", esc(name));
+        for r in results {
+            h.push_str(&td_num(&fmt_num(r.metrics.max_pose_error.to_array()[c], 4)));
+            h.push_str(&td_num(&fmt_num(r.metrics.rms_pose_error.to_array()[c], 4)));
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table>\n");
+    h
+}
+
+fn run_stats_html(results: &[&ControllerResult]) -> String {
+    let mut h = String::from("<table>\n<tr><th>quantity</th>");
+    for r in results {
+        let _ = write!(h, "<th>{}</th>", r.kind.label());
+    }
+    h.push_str("</tr>\n");
+    type Stat = fn(&RunMetrics) -> String;
+    let stats: [(&str, Stat); 16] = [
+        ("chattering: mean |Δd_c| per control step", |m| {
+            fmt_num(m.chattering.mean_abs_duty_change_per_step, 5)
+        }),
+        ("chattering: duty sign reversals per second per leg", |m| {
+            fmt_num(m.chattering.duty_sign_reversals_per_s, 2)
+        }),
+        ("sliding: mean |s| (mm/s)", |m| {
+            fmt_opt(m.sliding.map(|s| s.mean_abs_s_mm_s), 4)
+        }),
+        ("sliding: RMS s (mm/s)", |m| {
+            fmt_opt(m.sliding.map(|s| s.rms_s_mm_s), 4)
+        }),
+        ("sliding: max |s| (mm/s)", |m| {
+            fmt_opt(m.sliding.map(|s| s.max_abs_s_mm_s), 4)
+        }),
+        ("most positive leg error (mm)", |m| fmt_num(m.max_leg_error_mm, 3)),
+        ("most negative leg error (mm)", |m| fmt_num(m.min_leg_error_mm, 3)),
+        ("peak total power (W)", |m| fmt_num(m.peak_total_power_w, 2)),
+        ("focus yield (fraction of frames)", |m| fmt_num(m.focus_yield, 4)),
+        ("duration (s)", |m| fmt_num(m.duration_s, 3)),
+        ("control steps", |m| m.control_steps.to_string()),
+        ("50 Hz frames", |m| m.frames.to_string()),
+        ("forward-kinematics failures", |m| m.fk_failures.to_string()),
+        ("end-stop contacts (all legs)", |m| {
+            m.end_stop_contacts.to_string()
+        }),
+        ("diverged", |m| if m.diverged { "yes" } else { "no" }.into()),
+        ("average accumulated absolute error (mm)", |m| {
+            fmt_num(m.mean_abs_error_sum_mm, 3)
+        }),
+    ];
+    for (name, f) in stats {
+        let _ = write!(h, "<tr><td>{}</td>", esc(name));
+        for r in results {
+            h.push_str(&td_num(&f(&r.metrics)));
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table>\n");
+    h
+}
+
+fn warnings(results: &[&ControllerResult]) -> Vec<String> {
+    let mut w = Vec::new();
+    for r in results {
+        let m = &r.metrics;
+        let l = r.kind.label();
+        if m.diverged {
+            w.push(format!(
+                "The {l} run diverged and stopped after {} s; its metrics cover only that part.",
+                fmt_num(m.duration_s, 3)
+            ));
+        }
+        if m.fk_failures > 0 {
+            w.push(format!(
+                "The {l} run had {} frames whose pose could not be computed (counted out of focus).",
+                m.fk_failures
+            ));
+        }
+        if m.end_stop_contacts > 0 {
+            w.push(format!(
+                "The {l} run hit the actuators' end stops {} times.",
+                m.end_stop_contacts
+            ));
+        }
+    }
+    w
+}
+
+/// The whole page. `pngs[i]` holds the bytes of `figs[i]`'s PNG.
+pub(crate) fn render(
+    study: &Study,
+    results: &[ControllerResult],
+    figs: &[Figure],
+    pngs: &[Vec<u8>],
+) -> String {
+    let runs = ordered(results);
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>hexrobust report: {}</title>\n<style>{CSS}</style>\n</head>\n<body>\n",
+        esc(&study.name)
+    );
+    let _ = writeln!(
+        h,
+        "<h1>Stewart platform leg control: PI vs sliding mode — study “{}”</h1>",
+        esc(&study.name)
+    );
+    if !study.description.is_empty() {
+        let _ = writeln!(h, "<p class=\"meta\">{}</p>", esc(&study.description));
+    }
+    let _ = writeln!(
+        h,
+        "<p class=\"meta\">Study file: <code>{}</code></p>",
+        esc(&study.source.display().to_string())
+    );
+    let _ = writeln!(
+        h,
+        "<p class=\"meta\">Controllers: {}. Written by hexrobust {}.</p>",
+        runs.iter().map(|r| r.kind.label()).collect::<Vec<_>>().join(", "),
+        env!("CARGO_PKG_VERSION")
+    );
+    let warns = warnings(&runs);
+    if !warns.is_empty() {
+        h.push_str("<div class=\"warn\">\n");
+        for w in warns {
+            let _ = writeln!(h, "<p>{}</p>", esc(&w));
+        }
+        h.push_str("</div>\n");
+    }
+
+    let title = if study.paper.is_some() {
+        "Paper vs simulation"
+    } else {
+        "Headline figures"
+    };
+    let _ = writeln!(h, "<h2>{title}</h2>");
+    h.push_str(&comparison_html(study, results));
+
+    h.push_str("<h2>Figures</h2>\n");
+    for (fig, png) in figs.iter().zip(pngs) {
+        let _ = writeln!(
+            h,
+            "<figure id=\"{name}\">\n<img src=\"data:image/png;base64,{data}\" alt=\"{number}: {title}\">\n\
+             <figcaption><b>{number}.</b> {caption} <a href=\"{svg}\">SVG</a></figcaption>\n</figure>",
+            name = fig.name,
+            data = base64(png),
+            number = esc(fig.number),
+            title = esc(&fig.title),
+            caption = esc(&fig.caption),
+            svg = esc(&fig.svg().to_string_lossy().replace('\\', "/")),
+        );
+    }
+
+    h.push_str("<h2>Per-leg metrics</h2>\n");
+    for r in &runs {
+        let _ = writeln!(h, "<h3>{}</h3>", r.kind.label());
+        h.push_str(&legs_html(&r.metrics));
+    }
+    h.push_str("<h2>Pose error (50 Hz frames)</h2>\n");
+    h.push_str(&pose_html(&runs));
+    h.push_str("<h2>Chattering, sliding variable and run statistics</h2>\n");
+    h.push_str(&run_stats_html(&runs));
+
+    h.push_str("<h2>Definitions</h2>\n<dl>\n");
+    for (k, v) in definitions(study) {
+        let _ = writeln!(h, "<dt>{}</dt><dd>{}</dd>", esc(&k.replace('_', " ")), esc(&v));
+    }
+    h.push_str("</dl>\n");
+
+    h.push_str("<h2>Parameters</h2>\n<p class=\"note\">The validated study, every section and key; units are in the key names.</p>\n");
+    h.push_str(&parameters_html(study));
+    h.push_str("</body>\n</html>\n");
+    h
+}

@@ -1,0 +1,296 @@
+//! Runs the real `hexrobust` binary against the fixtures in `studies/`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn hexrobust(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hexrobust"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("the binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hexrobust-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn rejected(study: &str) -> String {
+    let o = hexrobust(&["validate", study]);
+    assert!(
+        !o.status.success(),
+        "{study} should be rejected; stdout: {}",
+        stdout(&o)
+    );
+    let e = stderr(&o);
+    assert!(
+        e.starts_with(&format!("error: {study}: ")),
+        "the message names the file: {e}"
+    );
+    e
+}
+
+#[test]
+fn rejected_study_files_say_file_field_and_fix() {
+    let e = rejected("studies/invalid/unknown_key.toml");
+    assert!(
+        e.contains("unknown field `mas_kg`") && e.contains("line 21"),
+        "{e}"
+    );
+    let e = rejected("studies/invalid/negative_mass.toml");
+    assert!(
+        e.contains("field `actuator.mass_kg`: -40 must be greater than 0 (fix: give a positive value)"),
+        "{e}"
+    );
+    let e = rejected("studies/invalid/platform_larger_than_base.toml");
+    assert!(
+        e.contains("field `geometry.r_platform_mm`: 190 mm is not smaller than r_base_mm = 170 mm"),
+        "{e}"
+    );
+    let e = rejected("studies/invalid/wrong_type.toml");
+    assert!(e.contains("invalid type") && e.contains("substeps"), "{e}");
+    let e = rejected("studies/invalid/unreachable_pose.toml");
+    assert!(
+        e.contains("the trajectory cannot be followed: at t = ") && e.contains("outside the stroke"),
+        "{e}"
+    );
+    let o = hexrobust(&["validate", "studies/no_such_study.toml"]);
+    assert!(
+        stderr(&o).contains("studies/no_such_study.toml: cannot read the study file"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn ik_prints_a_table_and_json_and_fk_inverts_it() {
+    let o = hexrobust(&["ik", "--pose", "10,-5,490,2,-1,3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t = stdout(&o);
+    assert!(
+        t.contains("length (mm)") && t.lines().filter(|l| l.starts_with('l')).count() >= 6,
+        "{t}"
+    );
+    let o = hexrobust(&["ik", "--pose", "10,-5,490,2,-1,3", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let l: Vec<String> = v["lengths_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| format!("{:.12}", x.as_f64().unwrap()))
+        .collect();
+    assert_eq!(v["within_stroke"], true);
+    let o = hexrobust(&["fk", "--lengths", &l.join(","), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let p: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    for (k, want) in [
+        ("x_mm", 10.0),
+        ("y_mm", -5.0),
+        ("z_mm", 490.0),
+        ("alpha_deg", 2.0),
+        ("beta_deg", -1.0),
+        ("gamma_deg", 3.0),
+    ] {
+        let got = p["pose"][k].as_f64().unwrap();
+        assert!((got - want).abs() < 1e-6, "{k}: {got} vs {want}");
+    }
+    let o = hexrobust(&["fk", "--lengths", &l.join(",")]);
+    assert!(stdout(&o).contains("converged in"), "{}", stdout(&o));
+}
+
+#[test]
+fn unreachable_pose_and_lengths_are_errors() {
+    let o = hexrobust(&["ik", "--pose", "0,0,700,0,0,0"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("the pose is unreachable: leg 1 would be"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hexrobust(&["fk", "--lengths", "450,450,450,450,450,700"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("leg 6 would be 700.000 mm, outside the stroke"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hexrobust(&["ik", "--pose", "0,0,490"]);
+    assert!(
+        stderr(&o).contains("expected 6 comma-separated numbers, got 3"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn set_overrides_a_value_and_rejects_a_misspelt_key() {
+    let out = temp_dir("set");
+    let csv = out.with_extension("csv");
+    let o = hexrobust(&[
+        "trace",
+        "studies/paper.toml",
+        "--controller",
+        "smc",
+        "--out",
+        csv.to_str().unwrap(),
+        "--set",
+        "controllers.smc.switching=\"sign\"",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = hexrobust(&[
+        "trace",
+        "studies/paper.toml",
+        "--controller",
+        "smc",
+        "--out",
+        csv.to_str().unwrap(),
+        "--set",
+        "controllers.smc.etta=0.5",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("the study has no field `controllers.smc.etta`"),
+        "{}",
+        stderr(&o)
+    );
+    let _ = std::fs::remove_file(csv);
+}
+
+#[test]
+fn trace_writes_the_full_time_series() {
+    let csv = temp_dir("trace").with_extension("csv");
+    let o = hexrobust(&[
+        "trace",
+        "studies/paper.toml",
+        "--controller",
+        "pi",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    for col in [
+        "t_s",
+        "l_d1_mm",
+        "e6_mm",
+        "duty3",
+        "power1_w",
+        "s1_mm_s",
+        "pose_z_mm",
+        "pose_d_gamma_deg",
+    ] {
+        assert!(header.contains(&col), "missing column {col}");
+    }
+    let rows: Vec<&str> = lines.collect();
+    // 1 kHz over the whole path: one row per control step, t = 0 to the end
+    let last_t: f64 = rows.last().unwrap().split(',').next().unwrap().parse().unwrap();
+    assert!(last_t > 10.0, "the path lasts {last_t} s");
+    assert_eq!(rows.len(), (last_t / 1e-3).round() as usize + 1);
+    assert!(rows.iter().all(|r| r.split(',').count() == header.len()));
+    let _ = std::fs::remove_file(csv);
+}
+
+/// The main job: the paper's study writes its whole report, prints the comparison
+/// table, and lands near the paper's headline figures (the calibration's targets).
+#[test]
+fn run_writes_the_report_and_reproduces_the_headline_figures() {
+    let out = temp_dir("run");
+    let o = hexrobust(&["run", "studies/paper.toml", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = stdout(&o);
+    assert!(table.contains("PI") && table.contains("SMC"), "{table}");
+    for f in ["summary.json", "report.html"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    for fig in [
+        "fig7a_trajectory",
+        "fig7b_leg_setpoints",
+        "fig8a_leg_errors_pi",
+        "fig8b_leg_errors_smc",
+        "fig8c_pose_errors_pi",
+        "fig8d_pose_errors_smc",
+        "fig9_accumulated_error",
+        "fig10_power",
+    ] {
+        for ext in ["png", "svg"] {
+            let p = out.join("figures").join(format!("{fig}.{ext}"));
+            assert!(
+                std::fs::metadata(&p).map(|m| m.len() > 1000).unwrap_or(false),
+                "{} missing or empty",
+                p.display()
+            );
+        }
+    }
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["study"], "paper");
+    for k in [
+        "r_base_mm",
+        "r_platform_mm",
+        "theta_base_deg",
+        "theta_platform_deg",
+        "home_height_mm",
+        "stroke_min_mm",
+        "stroke_max_mm",
+    ] {
+        assert!(s["geometry"][k].is_number(), "geometry.{k}");
+    }
+    let m = |c: &str, k: &str| {
+        s["controllers"][c][k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("controllers.{c}.{k}"))
+    };
+    for c in ["pi", "smc"] {
+        for k in [
+            "mean_abs_error_sum_mm",
+            "peak_leg_error_mm",
+            "mean_power_w",
+            "focus_yield",
+        ] {
+            m(c, k);
+        }
+        assert!(s["controllers"][c]["chattering"].is_object());
+        for k in ["x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"] {
+            assert!(s["controllers"][c]["max_pose_error"][k].is_number());
+        }
+    }
+    let within = |sim: f64, paper: f64, tol: f64| (sim - paper).abs() <= tol * paper.abs();
+    let (e_pi, e_smc) = (
+        m("pi", "mean_abs_error_sum_mm"),
+        m("smc", "mean_abs_error_sum_mm"),
+    );
+    assert!(
+        within(e_pi, 3.45, 0.25) && within(e_smc, 0.78, 0.25),
+        "errors {e_pi} / {e_smc}"
+    );
+    assert!(within(e_pi / e_smc, 3.45 / 0.78, 0.25), "ratio {}", e_pi / e_smc);
+    let (p_pi, p_smc) = (m("pi", "mean_power_w"), m("smc", "mean_power_w"));
+    assert!(within(p_smc, p_pi, 0.10), "powers {p_pi} / {p_smc}");
+    assert!(within(p_pi, 9.41, 0.25) && within(p_smc, 9.62, 0.25));
+    assert!(within(m("pi", "peak_leg_error_mm"), 2.0, 0.25));
+    assert!(m("smc", "peak_leg_error_mm") < 0.5);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn the_report_directory_is_not_left_half_written_on_failure() {
+    // The parent of the output is a regular file: nothing can be created there.
+    let blocker = temp_dir("blocker");
+    std::fs::write(&blocker, b"not a directory").unwrap();
+    let out = Path::new(&blocker).join("report");
+    let o = hexrobust(&["run", "studies/paper.toml", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(!out.exists());
+    let _ = std::fs::remove_file(blocker);
+}
