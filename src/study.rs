@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 /// A study file that cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    #[error("{path}: cannot read the study file: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: cannot read the study file: {cause}")]
+    Io { path: PathBuf, cause: std::io::Error },
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("{path}: {}", .problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("\n  "))]
@@ -25,8 +25,8 @@ pub enum StudyError {
         path: PathBuf,
         problems: Vec<FieldProblem>,
     },
-    #[error("{path}: the trajectory cannot be followed: {source}")]
-    Trajectory { path: PathBuf, source: PathError },
+    #[error("{path}: the trajectory cannot be followed: {cause}")]
+    Trajectory { path: PathBuf, cause: PathError },
 }
 
 /// One field that failed validation.
@@ -69,6 +69,10 @@ pub struct RawMeta {
     pub name: String,
     #[serde(default)]
     pub description: String,
+    /// Dotted names of the fields whose values are calibrations (fitted to the paper's
+    /// figures) rather than sourced or chosen; the report marks them.
+    #[serde(default)]
+    pub calibrated: Vec<String>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -267,9 +271,9 @@ impl Check {
 impl Study {
     /// Reads, parses and validates a study file.
     pub fn load(path: &Path) -> Result<Study, StudyError> {
-        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
             path: path.into(),
-            source,
+            cause,
         })?;
         Study::parse(&text, path)
     }
@@ -281,9 +285,9 @@ impl Study {
         if overrides.is_empty() {
             return Study::load(path);
         }
-        let text = std::fs::read_to_string(path).map_err(|source| StudyError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
             path: path.into(),
-            source,
+            cause,
         })?;
         let parse_err = |message: String| StudyError::Parse {
             path: path.into(),
@@ -503,6 +507,18 @@ impl Study {
         c.positive("controllers.smc.phi_mm_s", smc.phi_mm_s);
         c.positive("focus.z_tolerance_mm", raw.focus.z_tolerance_mm);
 
+        if let Ok(tree) = toml::Value::try_from(&raw) {
+            for (n, name) in raw.study.calibrated.iter().enumerate() {
+                let found = name.split('.').try_fold(&tree, |node, part| node.get(part)).is_some();
+                if !found {
+                    c.fail(
+                        &format!("study.calibrated[{n}]"),
+                        format!("`{name}` is not a field of the study"),
+                        "list dotted field names such as \"actuator.damping_n_s_per_m\"",
+                    );
+                }
+            }
+        }
         if !c.problems.is_empty() {
             return Err(StudyError::Invalid {
                 path: path.into(),
@@ -581,9 +597,9 @@ impl Study {
             self.gravity_m_s2,
             self.log_every,
         )
-        .map_err(|source| StudyError::Trajectory {
+        .map_err(|cause| StudyError::Trajectory {
             path: self.source.clone(),
-            source,
+            cause,
         })
     }
 

@@ -204,22 +204,10 @@ impl Setpoints {
 /// Why a path cannot be followed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum PathError {
-    #[error("at t = {t_s:.3} s, pose (x, y, z) = ({x_mm:.2}, {y_mm:.2}, {z_mm:.2}) mm: {source}")]
-    OutOfStroke {
-        t_s: f64,
-        x_mm: f64,
-        y_mm: f64,
-        z_mm: f64,
-        source: kinematics::OutOfStroke,
-    },
-    #[error("at t = {t_s:.3} s, pose (x, y, z) = ({x_mm:.2}, {y_mm:.2}, {z_mm:.2}) mm: {source}")]
-    Fk {
-        t_s: f64,
-        x_mm: f64,
-        y_mm: f64,
-        z_mm: f64,
-        source: kinematics::FkError,
-    },
+    #[error("at t = {t_s:.3} s, pose (x, y, z) = ({x_mm:.2}, {y_mm:.2}, {z_mm:.2}) mm: {cause}")]
+    OutOfStroke { t_s: f64, x_mm: f64, y_mm: f64, z_mm: f64, cause: kinematics::OutOfStroke },
+    #[error("at t = {t_s:.3} s, pose (x, y, z) = ({x_mm:.2}, {y_mm:.2}, {z_mm:.2}) mm: {cause}")]
+    Fk { t_s: f64, x_mm: f64, y_mm: f64, z_mm: f64, cause: kinematics::FkError },
     #[error(
         "at t = {t_s:.3} s the leg forces that carry the payload are undefined: the Jacobian is singular"
     )]
@@ -248,26 +236,26 @@ pub fn setpoints(
         let t = k as f64 * dt_s;
         let (pose, vel, acc) = path.eval(t);
         let at = |p: &Pose<f64>| (t, p[0] * 1e3, p[1] * 1e3, p[2] * 1e3);
-        let l = kinematics::inverse(&joints, &pose).map_err(|source| {
+        let l = kinematics::inverse(&joints, &pose).map_err(|cause| {
             let (t_s, x_mm, y_mm, z_mm) = at(&pose);
             PathError::OutOfStroke {
                 t_s,
                 x_mm,
                 y_mm,
                 z_mm,
-                source,
+                cause,
             }
         })?;
         if k % check_every == 0 {
             let (got, _) = kinematics::forward(&joints, &l, &fk_guess, FkOptions::for_precision::<f64>())
-                .map_err(|source| {
+                .map_err(|cause| {
                     let (t_s, x_mm, y_mm, z_mm) = at(&pose);
                     PathError::Fk {
                         t_s,
                         x_mm,
                         y_mm,
                         z_mm,
-                        source,
+                        cause,
                     }
                 })?;
             fk_guess = got;

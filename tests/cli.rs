@@ -43,7 +43,7 @@ fn rejected(study: &str) -> String {
 fn rejected_study_files_say_file_field_and_fix() {
     let e = rejected("studies/invalid/unknown_key.toml");
     assert!(
-        e.contains("unknown field `mas_kg`") && e.contains("line 21"),
+        e.contains("unknown field `mas_kg`") && e.contains("line 39"),
         "{e}"
     );
     let e = rejected("studies/invalid/negative_mass.toml");

@@ -145,12 +145,14 @@ pub(crate) fn decimate(points: Vec<(f64, f64)>, max: usize) -> Vec<(f64, f64)> {
 }
 
 fn line(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Series {
+    // One pixel wide: plotters joins thicker polylines with miters, which shoot far out
+    // of the chart at the sharp reversals of a chattering signal.
     Series {
         label: label.into(),
         color,
         points: decimate(points, MAX_POINTS),
         dashed: false,
-        width: 2,
+        width: 1,
     }
 }
 
@@ -272,6 +274,42 @@ fn rows_note(trace: &Trace) -> String {
     }
 }
 
+/// Legs whose error curve differs from a lower-numbered leg's by an RMS of at most 1 %
+/// of the chart's range, and so is (nearly) hidden under it: on a path symmetric about the x–z plane
+/// the mirror pairs 1↔6, 2↔5 and 3↔4 move almost alike.
+fn hidden_legs(trace: &Trace) -> String {
+    let Some((lo, hi)) = extent(trace.steps.iter().flat_map(|s| s.e_mm)) else {
+        return String::new();
+    };
+    let tol = 0.01 * (hi - lo);
+    let n = trace.steps.len().max(1) as f64;
+    let rms = |i: usize, j: usize| {
+        (trace
+            .steps
+            .iter()
+            .map(|s| (s.e_mm[i] - s.e_mm[j]).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt()
+    };
+    let same = |i: usize, j: usize| rms(i, j) <= tol;
+    let pairs: Vec<String> = (1..6)
+        .filter_map(|j| {
+            (0..j)
+                .find(|&i| same(i, j))
+                .map(|i| format!("l{} ≈ l{}", j + 1, i + 1))
+        })
+        .collect();
+    if pairs.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " Nearly coinciding curves (RMS difference ≤ 1 % of the range) hide one another: {}.",
+            pairs.join(", ")
+        )
+    }
+}
+
 fn leg_errors(r: &ControllerResult) -> Figure {
     let (name, number, other) = match r.kind {
         ControllerKind::Pi => ("fig8a_leg_errors_pi", "Fig. 8a", "Fig. 8b"),
@@ -291,10 +329,11 @@ fn leg_errors(r: &ControllerResult) -> Figure {
         number,
         title: format!("Leg length errors under {}", r.kind.label()),
         caption: format!(
-            "Leg length error e = l − l_d (true minus desired leg length, mm) of the six legs under {} against time (s); same y-range as {other}. Peak |e| {} mm. From {}.",
+            "Leg length error e = l − l_d (true minus desired leg length, mm) of the six legs under {} against time (s); same y-range as {other}. Peak |e| {} mm. From {}.{}",
             r.kind.label(),
             super::summary::fmt_num(r.metrics.peak_leg_error_mm, 2),
-            rows_note(&r.trace)
+            rows_note(&r.trace),
+            hidden_legs(&r.trace)
         ),
         panels: vec![Panel::new("", "leg error e = l − l_d (mm)", series)],
     }
@@ -349,7 +388,7 @@ fn pose_errors(study: &Study, r: &ControllerResult) -> Figure {
         number,
         title: format!("Platform pose errors under {}", r.kind.label()),
         caption: format!(
-            "Pose error under {}: forward kinematics of the true leg lengths minus the desired pose, at the {} 50 Hz frames. Top: position x, y, z (mm) with the ±{tol} mm focus tolerance on z dashed; bottom: orientation α, β, γ (degrees); against time (s). Same y-ranges as {other}.{fk_note}",
+            "Pose error under {}: forward kinematics of the true leg lengths minus the desired pose, at the {} 50 Hz frames. Top: position x, y, z (mm) with the ±{tol} mm focus tolerance on z dashed; bottom: orientation α, β, γ (degrees); against time (s). The y-ranges differ from {other}'s; the dashed tolerance gives the scale.{fk_note}",
             r.kind.label(),
             frames.steps.len()
         ),
@@ -474,14 +513,9 @@ pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> 
     share_y(&mut leg_figs.iter_mut().map(|f| &mut f.panels[0]).collect::<Vec<_>>());
     figs.extend(leg_figs);
 
-    let mut pose_figs: Vec<Figure> = ordered(results)
-        .into_iter()
-        .map(|r| pose_errors(study, r))
-        .collect();
-    for k in 0..2 {
-        share_y(&mut pose_figs.iter_mut().map(|f| &mut f.panels[k]).collect::<Vec<_>>());
-    }
-    figs.extend(pose_figs);
+    // Each pose figure keeps its own y-ranges: PI's errors would flatten SMC's; the
+    // dashed focus tolerance gives the scale.
+    figs.extend(ordered(results).into_iter().map(|r| pose_errors(study, r)));
 
     let acc = both(results, |s| s.abs_error_sum_mm, |m| m.mean_abs_error_sum_mm, "mm");
     figs.push(Figure {
@@ -595,7 +629,9 @@ fn draw<DB: DrawingBackend>(
             .x_labels(10)
             .y_labels(8)
             .draw()?;
-        for s in &panel.series {
+        // Solid lines in reverse order (the first on top), then the dashed ones over them.
+        let solid = panel.series.iter().rev().filter(|s| !s.dashed);
+        for s in solid.chain(panel.series.iter().filter(|s| s.dashed)) {
             if s.points.is_empty() {
                 continue;
             }
@@ -611,11 +647,15 @@ fn draw<DB: DrawingBackend>(
             .pos(Pos::new(HPos::Left, VPos::Center));
         let mut y = 36;
         for s in panel.series.iter().filter(|s| !s.label.is_empty()) {
+            let key = ShapeStyle {
+                stroke_width: 2,
+                ..style(s)
+            };
             if s.dashed {
-                legend.draw(&PathElement::new(vec![(4, y), (12, y)], style(s)))?;
-                legend.draw(&PathElement::new(vec![(18, y), (28, y)], style(s)))?;
+                legend.draw(&PathElement::new(vec![(4, y), (12, y)], key))?;
+                legend.draw(&PathElement::new(vec![(18, y), (28, y)], key))?;
             } else {
-                legend.draw(&PathElement::new(vec![(4, y), (28, y)], style(s)))?;
+                legend.draw(&PathElement::new(vec![(4, y), (28, y)], key))?;
             }
             legend.draw(&Text::new(s.label.clone(), (34, y), font.clone()))?;
             y += 22;

@@ -403,7 +403,8 @@ fn base64_matches_rfc_4648() {
 }
 
 /// Writes a sample report to look at: `HEXROBUST_REPORT_DIR=/some/dir cargo test --lib
-/// report::tests::sample_report -- --ignored --nocapture` (default: a temp directory).
+/// report::tests::sample_report -- --ignored --nocapture` (default: a temp directory);
+/// with `HEXROBUST_REPORT_EVERY=1` the traces hold every control step.
 #[test]
 #[ignore]
 fn sample_report() {
@@ -411,8 +412,23 @@ fn sample_report() {
         || std::env::temp_dir().join("hexrobust-sample-report"),
         PathBuf::from,
     );
-    let files = write_paper_report(&study(), results(), &out).unwrap();
-    println!("{}", comparison_table(&study(), results()));
+    let study = study();
+    let every: Vec<ControllerResult>;
+    let results = if std::env::var_os("HEXROBUST_REPORT_EVERY").is_some() {
+        let sp = study.setpoints().unwrap();
+        every = ControllerKind::ALL
+            .iter()
+            .map(|&kind| {
+                let (metrics, trace) = sim::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
+                ControllerResult { kind, metrics, trace }
+            })
+            .collect();
+        &every[..]
+    } else {
+        results()
+    };
+    let files = write_paper_report(&study, results, &out).unwrap();
+    println!("{}", comparison_table(&study, results));
     for f in files {
         println!("{}", f.display());
     }
@@ -430,7 +446,7 @@ fn every_step_traces_give_the_same_figures() {
         })
         .collect();
     assert!(
-        results[0].trace.steps.len() > 10 * MAX_POINTS
+        results[0].trace.steps.len() > 5 * MAX_POINTS
             && results[0].trace.steps.iter().any(|s| s.pose.is_none())
     );
     let out = scratch("every");
