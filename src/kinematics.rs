@@ -69,9 +69,9 @@ pub(crate) fn norm<T: Real>(a: V3<T>) -> T {
 /// }}
 /// ```
 pub fn rotation<T: Real>(alpha: T, beta: T, gamma: T) -> [[T; 3]; 3] {
-    let (sa, ca) = alpha.sin_cos();
-    let (sb, cb) = beta.sin_cos();
-    let (sg, cg) = gamma.sin_cos();
+    let (sa, ca) = alpha.sin_cos_k();
+    let (sb, cb) = beta.sin_cos_k();
+    let (sg, cg) = gamma.sin_cos_k();
     [
         [ca * cb, ca * sb * sg - sa * cg, ca * sb * cg + sa * sg],
         [sa * cb, sa * sb * sg + ca * cg, sa * sb * cg - ca * sg],
@@ -151,8 +151,8 @@ pub fn jacobian<T: Real>(joints: &Joints<T>, pose: &Pose<T>) -> [[T; 6]; 6] {
 /// the twist Jacobian times `diag(I, E)`, `E` the Euler-rate-to-ω map.
 pub fn pose_jacobian<T: Real>(joints: &Joints<T>, pose: &Pose<T>) -> [[T; 6]; 6] {
     let j = jacobian(joints, pose);
-    let (sa, ca) = pose[3].sin_cos();
-    let (sb, cb) = pose[4].sin_cos();
+    let (sa, ca) = pose[3].sin_cos_k();
+    let (sb, cb) = pose[4].sin_cos_k();
     // columns of E: ω from α̇, β̇, γ̇
     let e = [
         [T::zero(), T::zero(), T::one()],

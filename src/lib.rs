@@ -13,6 +13,7 @@
 
 pub mod controller;
 pub mod geometry;
+pub mod gpu;
 pub mod kinematics;
 pub mod linalg;
 pub mod mathf;

@@ -47,7 +47,9 @@ pub fn exp(x: f32) -> f32 {
         + 1.666_666_5e-1)
         * r
         + 5.000_000_1e-1;
-    let y = p * z + r + 1.0;
+    // `p z + (r + 1)`, not `(p z + r) + 1`: shader compilers (Mesa's NIR among them)
+    // move constants to the end of a sum, so this is the order the GPU computes.
+    let y = p * z + (r + 1.0);
     y * f32::from_bits(((k as i32 + 127) as u32) << 23)
 }
 

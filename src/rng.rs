@@ -29,10 +29,11 @@ pub fn hash4(seed: u32, instance: u32, stream: u32, step: u32) -> u32 {
     mix32(h ^ step)
 }
 
-/// Uniform in the open interval (0, 1), from the top 24 bits (exact in f32).
+/// Uniform in the open interval (0, 1): `(2n + 1) / 2^24` with `n` the top 23 bits,
+/// exactly representable in f32, so every backend gets the same number.
 #[inline(always)]
 pub fn uniform<T: Real>(h: u32) -> T {
-    T::c(((h >> 8) as f64 + 0.5) * (1.0 / 16_777_216.0))
+    T::c((2 * (h >> 9) + 1) as f64 * (1.0 / 16_777_216.0))
 }
 
 /// Standard normal by Box–Muller from two draws of the key, streams `2·stream` and

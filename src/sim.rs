@@ -83,6 +83,36 @@ pub struct RunSpec {
     pub fk_iterations: usize,
 }
 
+impl InstanceSpec {
+    /// This instance with every plant, load and disturbance parameter scaled by an
+    /// independent factor uniform in `[1 − fraction, 1 + fraction]`, drawn from the
+    /// counter-based generator keyed by `(seed, index)`: the same instance on every
+    /// backend, shard and thread count. The controllers' values are left alone.
+    pub fn jittered(&self, seed: u32, index: u32, fraction: f64) -> InstanceSpec {
+        let mut draw = 0u32;
+        let mut f = || {
+            draw += 1;
+            let u: f64 = rng::uniform(rng::hash4(seed, index, 1000 + draw, 0));
+            1.0 + fraction * (2.0 * u - 1.0)
+        };
+        let mut out = *self;
+        for leg in &mut out.legs {
+            leg.actuator.m *= f();
+            leg.actuator.b *= f();
+            leg.actuator.k *= f();
+            leg.actuator.f_max *= f();
+            leg.power_max_w *= f();
+            leg.disturbance_amplitude_n *= f();
+            leg.disturbance_omega_rad_s *= f();
+            leg.disturbance_phase_rad += 2.0 * std::f64::consts::PI * (f() - 1.0);
+        }
+        out.payload_kg *= f();
+        out.noise_counts *= f();
+        out.index = index;
+        out
+    }
+}
+
 /// A single instance with its run: what [`simulate`] takes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -138,6 +168,9 @@ fn pose_report(p: &[f64; 6]) -> [f64; 6] {
 /// Extension rate above which a run counts as diverged (m/s): a hundred times any
 /// actuator's plausible no-load speed.
 pub const RUNAWAY_SPEED_M_S: f64 = 10.0;
+
+/// Magnitude above which a state value counts as non-finite.
+const FINITE_BOUND: f64 = 1e30;
 
 /// Floats per control step in the packed set-point table: for each leg
 /// `x_d, v_d, a_d, load per kg` (24), then the desired pose (6) and 2 of padding, so
@@ -353,7 +386,7 @@ impl<T: Real, const N: usize> Block<T, N> {
         row: &[T],
         law: impl Fn(&mut ControllerState<T>, &Observation<T>, T) -> crate::controller::Command<T>,
     ) {
-        let first = self.acc[0].steps == 0;
+        let first = k == 0;
         let mut snap = self.last;
         for j in 0..N {
             let i = j % 6;
@@ -487,7 +520,9 @@ impl<T: Real, const N: usize> Block<T, N> {
             if self.alive[l]
                 && !(0..6).all(|i| {
                     let s = &self.legs[6 * l + i];
-                    s.x.is_finite() && s.v.abs() < self.runaway
+                    // `abs() < bound` rather than `is_finite`: the shader has no
+                    // is_finite, and NaN fails the comparison too.
+                    s.x.abs() < T::c(FINITE_BOUND) && s.v.abs() < self.runaway
                 })
             {
                 self.alive[l] = false;

@@ -509,7 +509,10 @@ impl Study {
 
         if let Ok(tree) = toml::Value::try_from(&raw) {
             for (n, name) in raw.study.calibrated.iter().enumerate() {
-                let found = name.split('.').try_fold(&tree, |node, part| node.get(part)).is_some();
+                let found = name
+                    .split('.')
+                    .try_fold(&tree, |node, part| node.get(part))
+                    .is_some();
                 if !found {
                     c.fail(
                         &format!("study.calibrated[{n}]"),

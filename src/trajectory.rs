@@ -199,15 +199,41 @@ impl Setpoints {
     pub fn is_empty(&self) -> bool {
         self.x_d.is_empty()
     }
+
+    /// The first `steps` control steps only: a shorter run of the same path, for
+    /// tests and for studies shortened on purpose.
+    pub fn truncated(&self, steps: usize) -> Setpoints {
+        let n = steps.min(self.len());
+        Setpoints {
+            dt_s: self.dt_s,
+            x_d: self.x_d[..n].to_vec(),
+            v_d: self.v_d[..n].to_vec(),
+            a_d: self.a_d[..n].to_vec(),
+            load_per_kg: self.load_per_kg[..n].to_vec(),
+            pose: self.pose[..n].to_vec(),
+        }
+    }
 }
 
 /// Why a path cannot be followed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum PathError {
     #[error("at t = {t_s:.3} s, pose (x, y, z) = ({x_mm:.2}, {y_mm:.2}, {z_mm:.2}) mm: {cause}")]
-    OutOfStroke { t_s: f64, x_mm: f64, y_mm: f64, z_mm: f64, cause: kinematics::OutOfStroke },
+    OutOfStroke {
+        t_s: f64,
+        x_mm: f64,
+        y_mm: f64,
+        z_mm: f64,
+        cause: kinematics::OutOfStroke,
+    },
     #[error("at t = {t_s:.3} s, pose (x, y, z) = ({x_mm:.2}, {y_mm:.2}, {z_mm:.2}) mm: {cause}")]
-    Fk { t_s: f64, x_mm: f64, y_mm: f64, z_mm: f64, cause: kinematics::FkError },
+    Fk {
+        t_s: f64,
+        x_mm: f64,
+        y_mm: f64,
+        z_mm: f64,
+        cause: kinematics::FkError,
+    },
     #[error(
         "at t = {t_s:.3} s the leg forces that carry the payload are undefined: the Jacobian is singular"
     )]

@@ -14,9 +14,9 @@
 //! directory first, which replaces the report only once every file is written. On an
 //! error the temporary directory is removed and the previous report is left as it was.
 //!
-//! - [`summary`] — `summary.json`, the comparison rows and the terminal table;
-//! - [`figures`] — the figures of the paper's Section 4 (Figs 7–10) and their drawing;
-//! - [`page`] — the HTML page.
+//! - `summary` — `summary.json`, the comparison rows and the terminal table;
+//! - `figures` — the figures of the paper's Section 4 (Figs 7–10) and their drawing;
+//! - `page` — the HTML page.
 
 mod figures;
 mod page;
@@ -185,9 +185,9 @@ fn sibling(dir: &Path, tag: &str) -> PathBuf {
 /// Reports are written whole or not at all: everything is written into a temporary
 /// sibling directory (`<out_dir>.tmp-<pid>-<n>`), which then replaces the report. If
 /// `out_dir` holds only a previous report, the directories are swapped by renaming;
-/// if it holds other files too, those are kept and only the report's files are
-/// replaced (each by a rename). On an error the temporary directory is removed and
-/// the previous report is left untouched.
+/// if it holds other files too (or is a symbolic link), those are kept and only the
+/// report's files are replaced, each by a rename. On an error before that last step
+/// the temporary directory is removed and the previous report is left untouched.
 pub fn write_paper_report(
     study: &Study,
     results: &[ControllerResult],
@@ -280,13 +280,15 @@ fn install(staging: &Staging, out_dir: &Path) -> Result<(), ReportError> {
             })
         }
     };
+    // A symbolic link to a directory is written through (per file), not replaced.
+    let link = meta.as_ref().is_some_and(|m| m.file_type().is_symlink());
     match meta {
         None => std::fs::rename(&staging.dir, out_dir).map_err(io_error(out_dir)),
-        Some(m) if !m.is_dir() => Err(ReportError::Io {
+        Some(m) if !(m.is_dir() || link && out_dir.is_dir()) => Err(ReportError::Io {
             path: out_dir.into(),
             source: std::io::Error::new(std::io::ErrorKind::AlreadyExists, "exists and is not a directory"),
         }),
-        Some(_) if only_report_files(out_dir)? => {
+        Some(_) if !link && only_report_files(out_dir)? => {
             // Swap: old report aside, new one in, old one removed.
             let old = sibling(out_dir, "old");
             std::fs::rename(out_dir, &old).map_err(io_error(out_dir))?;

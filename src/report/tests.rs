@@ -465,3 +465,24 @@ fn every_step_traces_give_the_same_figures() {
     assert!(html.contains("min/max envelope"));
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[cfg(unix)]
+#[test]
+fn a_symlinked_out_dir_is_written_through() {
+    let study = study();
+    let base = scratch("link");
+    let target = base.join("target");
+    std::fs::create_dir_all(&target).unwrap();
+    let link = base.join("link");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    write_paper_report(&study, results(), &link).unwrap();
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    assert!(
+        target.join("report.html").is_file()
+            && target
+                .join("figures")
+                .join("fig9_accumulated_error.svg")
+                .is_file()
+    );
+    std::fs::remove_dir_all(&base).unwrap();
+}
