@@ -12,6 +12,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod controller;
+pub mod engine;
 pub mod geometry;
 pub mod gpu;
 pub mod kinematics;

@@ -3,6 +3,12 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use hexrobust::controller::ControllerKind;
+use hexrobust::engine::{self, Backend, BackendChoice, CpuBackend, GpuBackend, Population};
+use hexrobust::gpu::Gpu;
+use std::sync::Arc;
+use std::time::Instant;
+
+mod bench;
 use hexrobust::kinematics::{self, FkOptions};
 use hexrobust::report::{self, ControllerResult};
 use hexrobust::sim::{self, Record, TraceStep};
@@ -36,6 +42,47 @@ enum Command {
         /// (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
+        /// Where to compute: the GPU if an adapter exists (else the CPU, with a notice),
+        /// the GPU only, or the CPU only.
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+        /// Use the first adapter whose name contains this (see `hexrobust devices`).
+        #[arg(long)]
+        adapter: Option<String>,
+        /// Simulate this many instances and report their statistics instead of the
+        /// paper report (instance i differs by its sensor-noise draws and, with
+        /// --spread, by its plant parameters).
+        #[arg(long)]
+        instances: Option<u64>,
+        /// With --instances: scale every plant parameter of each instance by a factor
+        /// uniform in [1 - SPREAD, 1 + SPREAD] (e.g. 0.2).
+        #[arg(long, default_value_t = 0.0)]
+        spread: f64,
+        /// Cut the trajectory to its first SECONDS (for scale tests and benchmarks).
+        #[arg(long, value_name = "SECONDS")]
+        duration_s: Option<f64>,
+    },
+    /// List the GPU adapters wgpu can see.
+    Devices {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Throughput of each backend in actuator-steps per second.
+    Bench {
+        /// Study whose model and path are timed [default: the built-in studies/paper.toml].
+        #[arg(long)]
+        study: Option<PathBuf>,
+        /// Seconds of work per measurement (each backend is timed on a workload that
+        /// takes at least this long).
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// Skip the GPU.
+        #[arg(long)]
+        cpu_only: bool,
+        #[arg(long)]
+        adapter: Option<String>,
+        #[arg(long)]
+        json: bool,
     },
     /// Check a study file and its trajectory without running it.
     Validate { study: PathBuf },
@@ -124,30 +171,64 @@ fn run(cli: Cli) -> Result<()> {
             study,
             out,
             overrides,
+            backend,
+            adapter,
+            instances,
+            spread,
+            duration_s,
         } => {
             let study = Study::load_with(&study, &overrides)?;
-            let sp = study.setpoints()?;
-            let mut results = Vec::new();
-            for kind in ControllerKind::ALL {
-                let (metrics, trace) = sim::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
-                if metrics.diverged {
-                    eprintln!(
-                        "warning: the {} run diverged at t = {:.3} s; its metrics cover the steps before",
-                        kind.label(),
-                        metrics.duration_s
-                    );
+            let mut sp = study.setpoints()?;
+            if let Some(d) = duration_s {
+                if !(d > 0.0) {
+                    bail!("--duration-s: give a positive number of seconds");
                 }
-                results.push(ControllerResult { kind, metrics, trace });
+                sp = sp.truncated((d / study.dt_s).round() as usize + 1);
             }
+            if let Some(n) = instances {
+                return cli_many(&study, &sp, n, spread, backend, adapter.as_deref(), out);
+            }
+            let (results, engine) = single_runs(&study, &sp, backend, adapter.as_deref())?;
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
             let files = report::write_paper_report(&study, &results, &out)?;
             println!("{}", report::comparison_table(&study, &results));
             println!(
-                "backend: cpu (f64). Report written to {} ({} files): {}",
+                "backend: {engine}. Report written to {} ({} files): {}",
                 out.display(),
                 files.len(),
                 out.join("report.html").display()
             );
+        }
+        Command::Devices { json } => {
+            let list = hexrobust::gpu::adapters();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&list)?);
+            } else if list.is_empty() {
+                println!("no GPU adapters found (runs will use the CPU); on Debian, `apt-get install mesa-vulkan-drivers libvulkan1` gives a software one");
+            } else {
+                println!("{:<40} {:<8} {:<14} driver", "adapter", "backend", "type");
+                for a in &list {
+                    println!(
+                        "{:<40} {:<8} {:<14} {}",
+                        a.name, a.backend, a.device_type, a.driver
+                    );
+                }
+            }
+        }
+        Command::Bench {
+            study,
+            seconds,
+            cpu_only,
+            adapter,
+            json,
+        } => {
+            let s = load_study(study.as_deref())?;
+            let rows = bench::run(&s, seconds, cpu_only, adapter.as_deref())?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                println!("{}", bench::table(&rows));
+            }
         }
         Command::Validate { study } => {
             let s = Study::load(&study)?;
@@ -248,6 +329,148 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// The paper report's two runs: metrics on the chosen backend; time series replayed on
+/// the CPU (in f32 when the metrics came from the GPU, so they are the same model).
+fn single_runs(
+    study: &Study,
+    sp: &hexrobust::trajectory::Setpoints,
+    backend: BackendChoice,
+    adapter: Option<&str>,
+) -> Result<(Vec<ControllerResult>, String)> {
+    let gpu = match backend {
+        BackendChoice::Cpu => None,
+        BackendChoice::Gpu => Some(Arc::new(Gpu::acquire(adapter)?)),
+        BackendChoice::Auto => match Gpu::acquire(adapter) {
+            Ok(g) => Some(Arc::new(g)),
+            Err(e) => {
+                eprintln!("notice: running on the CPU: {e}");
+                None
+            }
+        },
+    };
+    let mut results = Vec::new();
+    let mut engine = "cpu (f64 reference)".to_string();
+    for kind in ControllerKind::ALL {
+        let sc = study.scenario(kind);
+        let (metrics, trace) = match &gpu {
+            None => sim::simulate::<f64>(&sc, sp, Record::Every),
+            Some(g) => {
+                let mut b = GpuBackend::new(g.clone(), &sc.run, sp, 1)?;
+                engine = format!("{} (f32); figures replayed on the CPU in f32", b.describe());
+                let metrics = b.run_batch(std::slice::from_ref(&sc.instance))?.remove(0);
+                (metrics, sim::simulate::<f32>(&sc, sp, Record::Every).1)
+            }
+        };
+        if metrics.diverged {
+            eprintln!(
+                "warning: the {} run diverged at t = {:.3} s; its metrics cover the steps before",
+                kind.label(),
+                metrics.duration_s
+            );
+        }
+        results.push(ControllerResult { kind, metrics, trace });
+    }
+    Ok((results, engine))
+}
+
+/// `run --instances N`: both controllers over N instances, statistics in bounded memory.
+fn cli_many(
+    study: &Study,
+    sp: &hexrobust::trajectory::Setpoints,
+    n: u64,
+    spread: f64,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    if n == 0 {
+        bail!("--instances: give at least one instance");
+    }
+    if !(0.0..1.0).contains(&spread) {
+        bail!("--spread: give a fraction in [0, 1), e.g. 0.2 for ±20 %");
+    }
+    let population = Population {
+        nominal: study.nominal_instance(),
+        spread,
+        seed: study.seed,
+    };
+    let mut per_controller = serde_json::Map::new();
+    println!(
+        "{} instances over {:.3} s of the path ({} control steps), spread ±{:.0} %",
+        n,
+        (sp.len() - 1) as f64 * study.dt_s,
+        sp.len(),
+        spread * 100.0
+    );
+    for kind in ControllerKind::ALL {
+        let run = study.run_spec(kind);
+        let (backend, notice) = engine::select(choice, adapter, &run, sp)?;
+        if let Some(n) = notice {
+            eprintln!("{n}");
+        }
+        let fallback = || Box::new(CpuBackend::new(&run, sp, 0)) as Box<dyn Backend>;
+        let fb: Option<&dyn Fn() -> Box<dyn Backend>> = if choice == BackendChoice::Auto {
+            Some(&fallback)
+        } else {
+            None
+        };
+        let started = Instant::now();
+        let r = engine::run_many(backend, fb, &population, n, |_| {})?;
+        let secs = started.elapsed().as_secs_f64();
+        for notice in &r.notices {
+            eprintln!("{notice}");
+        }
+        let a = &r.aggregate;
+        let rate = n as f64 * sp.len() as f64 * 6.0 / secs;
+        println!(
+            "{:<4} on {}: {:.2} s, {:.3e} actuator-steps/s; diverged {}, FK failures {}",
+            kind.label(),
+            r.backends.join(" then "),
+            secs,
+            rate,
+            a.diverged,
+            a.fk_failures
+        );
+        println!("     {:<44} {:>12} {:>12} {:>12}", "metric", "mean", "min", "max");
+        for (name, s) in [
+            (
+                "average accumulated absolute error (mm)",
+                &a.mean_abs_error_sum_mm,
+            ),
+            ("peak leg error (mm)", &a.peak_leg_error_mm),
+            ("average total power (W)", &a.mean_power_w),
+            ("focus yield (fraction)", &a.focus_yield),
+            ("max |z error| (mm)", &a.max_pose_error_z_mm),
+            (
+                "chattering: mean |Δd| per step",
+                &a.chattering_mean_abs_duty_change_per_step,
+            ),
+        ] {
+            println!(
+                "     {:<44} {:>12.5} {:>12.5} {:>12.5}",
+                name, s.mean, s.min, s.max
+            );
+        }
+        per_controller.insert(
+            kind.name().into(),
+            serde_json::json!({"aggregate": a, "backends": r.backends, "notices": r.notices, "seconds": secs, "actuator_steps_per_s": rate}),
+        );
+    }
+    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-instances", study.name)));
+    let summary = serde_json::json!({
+        "study": study.name, "source": study.source, "instances": n, "spread": spread,
+        "control_steps": sp.len(), "controllers": per_controller,
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let path = out.join("summary.json");
+    let tmp = out.join(format!(".summary.json.tmp-{}", std::process::id()));
+    std::fs::write(&tmp, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("cannot write {}", path.display()))?;
+    println!("summary written to {}", path.display());
     Ok(())
 }
 

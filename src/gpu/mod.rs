@@ -30,6 +30,12 @@ pub const WORKGROUP_SIZE: u32 = 64;
 /// The wall-clock length the host aims for per dispatch (s).
 pub const TARGET_DISPATCH_S: f64 = 0.25;
 
+/// The most control steps one dispatch runs. Measured on Mesa's lavapipe: an
+/// invocation stops after 979 iterations of the step loop in one dispatch, silently,
+/// so dispatches stay well below that, and every batch is checked afterwards for
+/// instances that did not run every step.
+pub const MAX_STEPS_PER_DISPATCH: usize = 256;
+
 /// Why the GPU could not do the work.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
@@ -210,8 +216,8 @@ pub fn batch_capacity(limits: &wgpu::Limits, memory_budget: u64) -> usize {
 }
 
 /// A pipeline and buffers for one run (one controller over one set of set-points).
-pub struct GpuEngine<'g> {
-    gpu: &'g Gpu,
+pub struct GpuEngine {
+    gpu: Arc<Gpu>,
     pipeline: wgpu::ComputePipeline,
     bind_group: wgpu::BindGroup,
     run_buf: wgpu::Buffer,
@@ -231,16 +237,16 @@ pub struct GpuEngine<'g> {
     max_groups: u32,
 }
 
-impl<'g> GpuEngine<'g> {
+impl GpuEngine {
     /// Compiles the shader and allocates buffers for batches of up to `capacity`
     /// instances (clamped to [`batch_capacity`] with a 512 MiB budget).
-    pub fn new(gpu: &'g Gpu, run: &RunSpec, sp: &Setpoints, capacity: usize) -> Result<Self, GpuError> {
+    pub fn new(gpu: Arc<Gpu>, run: &RunSpec, sp: &Setpoints, capacity: usize) -> Result<Self, GpuError> {
         Self::with_shader(gpu, run, sp, capacity, SHADER)
     }
 
     /// As [`GpuEngine::new`] with another shader source (for the fault tests).
     pub fn with_shader(
-        gpu: &'g Gpu,
+        gpu: Arc<Gpu>,
         run: &RunSpec,
         sp: &Setpoints,
         capacity: usize,
@@ -417,7 +423,11 @@ impl<'g> GpuEngine<'g> {
         let mut k = 0usize;
         while k < self.n_steps {
             // The first dispatch is short and timed; later ones aim at TARGET_DISPATCH_S.
-            let steps = self.chunk.unwrap_or(20).min(self.n_steps - k);
+            let steps = self
+                .chunk
+                .unwrap_or(20)
+                .min(MAX_STEPS_PER_DISPATCH)
+                .min(self.n_steps - k);
             self.run.step_begin = k as u32;
             self.run.step_end = (k + steps) as u32;
             let started = Instant::now();
@@ -444,11 +454,23 @@ impl<'g> GpuEngine<'g> {
             if self.chunk.is_none() {
                 let secs = started.elapsed().as_secs_f64().max(1e-4);
                 let per_step = secs / steps as f64 * self.capacity as f64 / n as f64;
-                self.chunk = Some(((TARGET_DISPATCH_S / per_step) as usize).clamp(1, self.n_steps));
+                self.chunk = Some(((TARGET_DISPATCH_S / per_step) as usize).clamp(1, MAX_STEPS_PER_DISPATCH));
             }
             k += steps;
         }
-        self.read_accums(n)
+        let out = self.read_accums(n)?;
+        // An instance that is alive ran every step, or the device cut a dispatch short.
+        if let Some((i, a)) = out
+            .iter()
+            .enumerate()
+            .find(|(_, a)| !a.diverged && a.steps != self.n_steps)
+        {
+            return Err(GpuError::Wgpu(format!(
+                "instance {i} ran {} of {} control steps: the device ended a dispatch early",
+                a.steps, self.n_steps
+            )));
+        }
+        Ok(out)
     }
 
     fn read_accums(&self, n: usize) -> Result<Vec<Accumulator<f32>>, GpuError> {
@@ -490,38 +512,4 @@ impl<'g> GpuEngine<'g> {
 }
 
 #[cfg(test)]
-mod tests {
-    /// Every `.wgsl` file in `shaders/` parses and validates (no device needed).
-    #[test]
-    fn every_shader_validates_with_naga() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-        let mut seen = 0;
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.extension().and_then(|e| e.to_str()) != Some("wgsl") {
-                continue;
-            }
-            seen += 1;
-            let name = path.display().to_string();
-            let source = std::fs::read_to_string(&path).unwrap();
-            let source = source.as_str();
-            let module = naga::front::wgsl::parse_str(source)
-                .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
-            naga::valid::Validator::new(
-                naga::valid::ValidationFlags::all(),
-                naga::valid::Capabilities::default(),
-            )
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{name}: {e:?}"));
-        }
-        assert!(seen >= 1, "no shaders found in {}", dir.display());
-        // the binary embeds the same file
-        assert_eq!(
-            super::SHADER,
-            std::fs::read_to_string(dir.join("simulate.wgsl")).unwrap()
-        );
-    }
-}
-
-#[cfg(test)]
-mod parity;
+mod tests;

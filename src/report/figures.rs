@@ -453,6 +453,60 @@ fn lines_note(results: &[ControllerResult]) -> String {
     format!("Solid lines: {}.", parts.join("; "))
 }
 
+/// Whether the trace row `s` is one of the 50 Hz frames (every `log_every`-th step).
+fn is_frame(study: &Study, s: &TraceStep) -> bool {
+    let k = (s.t_s / study.dt_s).round() as usize;
+    k.is_multiple_of(study.log_every.max(1))
+}
+
+/// Fig. 10: the total power at the 50 Hz frames only, as the paper logged it. Drawn at
+/// every control step, the SMC's chattering turns into a solid band whose spikes crowd
+/// the title; the y-axis runs from 0 to 10 % above the largest value drawn.
+fn power_figure(study: &Study, results: &[ControllerResult]) -> Figure {
+    let mut series = Vec::new();
+    let mut notes = Vec::new();
+    for r in ordered(results) {
+        let frames: Vec<(f64, f64)> = r
+            .trace
+            .steps
+            .iter()
+            .filter(|s| is_frame(study, s))
+            .map(|s| (s.t_s, s.total_power_w))
+            .collect();
+        notes.push(format!(
+            "{} {} frames, peak over every control step {} W",
+            r.kind.label(),
+            frames.len(),
+            super::summary::fmt_num(r.metrics.peak_total_power_w, 2)
+        ));
+        series.push(line(r.kind.label(), controller_color(r.kind), frames));
+    }
+    for r in ordered(results) {
+        let m = r.metrics.mean_power_w;
+        let label = format!("{} mean {} W", r.kind.label(), super::summary::fmt_num(m, 2));
+        series.push(hline(label, controller_color(r.kind), m, time_span(&r.trace)));
+    }
+    let mut panel = Panel::new("", "total power (W)", series);
+    let hi = panel.data_y().map_or(0.0, |(_, hi)| hi.max(0.0));
+    let top = if hi > 0.0 { 1.1 * hi } else { 1.0 };
+    panel.y_range = Some((-0.02 * top, top));
+    Figure {
+        name: "fig10_power",
+        number: "Fig. 10",
+        title: "Total actuator power".into(),
+        caption: format!(
+            "Total power of the six actuators Σ_i |d_i| · P_max (W), with P_max = {} W at full duty, against time (s). Solid lines: the power at the 50 Hz frames only (one every {} control steps), the rate at which the paper logged its data; the duty's chattering between frames is not drawn ({}). The y-axis runs from 0 to 10 % above the largest value drawn ({} W), so nothing is clipped. Dashed: the average over every 1 kHz control step ({}).{}",
+            study.power_max_w,
+            study.log_every,
+            notes.join("; "),
+            super::summary::fmt_num(hi, 2),
+            means_note(results, |m| m.mean_power_w, "W"),
+            paper_pair(study, |p| (p.pi_mean_power_w, p.smc_mean_power_w), "W"),
+        ),
+        panels: vec![panel],
+    }
+}
+
 /// Every figure the results allow, in report order. Figures of a controller that was
 /// not run are left out.
 pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> {
@@ -530,20 +584,7 @@ pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> 
         ),
         panels: vec![Panel::new("", "Σ |l − l_d| over six legs (mm)", acc)],
     });
-    let power = both(results, |s| s.total_power_w, |m| m.mean_power_w, "W");
-    figs.push(Figure {
-        name: "fig10_power",
-        number: "Fig. 10",
-        title: "Total actuator power".into(),
-        caption: format!(
-            "Total power of the six actuators Σ_i |d_i| · P_max (W), with P_max = {} W at full duty, against time (s); dashed: its average over every control step ({}).{} {}",
-            study.power_max_w,
-            means_note(results, |m| m.mean_power_w, "W"),
-            paper_pair(study, |p| (p.pi_mean_power_w, p.smc_mean_power_w), "W"),
-            lines_note(results)
-        ),
-        panels: vec![Panel::new("", "total power (W)", power)],
-    });
+    figs.push(power_figure(study, results));
     figs
 }
 

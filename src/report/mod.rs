@@ -16,15 +16,17 @@
 //!
 //! - `summary` — `summary.json`, the comparison rows and the terminal table;
 //! - `figures` — the figures of the paper's Section 4 (Figs 7–10) and their drawing;
+//! - `model` — the page's "Model and calibration" section;
 //! - `page` — the HTML page.
 
 mod figures;
+mod model;
 mod page;
 mod summary;
 #[cfg(test)]
 mod tests;
 
-pub use summary::{comparison_table, summary_json};
+pub use summary::{comparison_table, summary_json, summary_json_with};
 
 use crate::controller::ControllerKind;
 use crate::metrics::RunMetrics;
@@ -56,6 +58,10 @@ pub enum ReportError {
 pub const REPORT_HTML: &str = "report.html";
 pub const SUMMARY_JSON: &str = "summary.json";
 pub const FIGURES_DIR: &str = "figures";
+
+/// The backend [`write_paper_report`] names: the CPU reference kernel in `f64`
+/// ([`crate::sim::simulate`]), which also computes every figure's time series.
+pub const CPU_ENGINE: &str = "cpu (f64)";
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
     move |source| ReportError::Io {
@@ -188,10 +194,25 @@ fn sibling(dir: &Path, tag: &str) -> PathBuf {
 /// if it holds other files too (or is a symbolic link), those are kept and only the
 /// report's files are replaced, each by a rename. On an error before that last step
 /// the temporary directory is removed and the previous report is left untouched.
+///
+/// The metrics are taken to come from the CPU backend ([`CPU_ENGINE`]); see
+/// [`write_paper_report_with`].
 pub fn write_paper_report(
     study: &Study,
     results: &[ControllerResult],
     out_dir: &Path,
+) -> Result<Vec<PathBuf>, ReportError> {
+    write_paper_report_with(study, results, out_dir, CPU_ENGINE)
+}
+
+/// [`write_paper_report`] for metrics computed by the backend `engine` (e.g.
+/// `"gpu (f32)"`): the page and summary.json (`"engine"`) name it, and say that the
+/// figures' time series (`results[i].trace`) were replayed on the CPU.
+pub fn write_paper_report_with(
+    study: &Study,
+    results: &[ControllerResult],
+    out_dir: &Path,
+    engine: &str,
 ) -> Result<Vec<PathBuf>, ReportError> {
     check_results(results)?;
     // `.`, `..` and `/` have no file name to put a sibling next to.
@@ -209,7 +230,7 @@ pub fn write_paper_report(
         dir: tmp.clone(),
         files: Vec::new(),
     };
-    let outcome = write_all(study, results, &mut staging).and_then(|()| install(&staging, &out_dir));
+    let outcome = write_all(study, results, engine, &mut staging).and_then(|()| install(&staging, &out_dir));
     // After a successful install the directory is gone or empty; on an error it is
     // the partial report.
     let _ = std::fs::remove_dir_all(&tmp);
@@ -217,7 +238,12 @@ pub fn write_paper_report(
     Ok(staging.files.iter().map(|rel| out_dir.join(rel)).collect())
 }
 
-fn write_all(study: &Study, results: &[ControllerResult], staging: &mut Staging) -> Result<(), ReportError> {
+fn write_all(
+    study: &Study,
+    results: &[ControllerResult],
+    engine: &str,
+    staging: &mut Staging,
+) -> Result<(), ReportError> {
     let fig_dir = staging.path(Path::new(FIGURES_DIR));
     std::fs::create_dir(&fig_dir).map_err(io_error(&fig_dir))?;
     let figs = figures::build(study, results);
@@ -227,13 +253,13 @@ fn write_all(study: &Study, results: &[ControllerResult], staging: &mut Staging)
         let bytes = std::fs::read(staging.path(&png)).map_err(io_error(&staging.path(&png)))?;
         pngs.push(bytes);
     }
-    let summary = summary_json(study, results);
+    let summary = summary_json_with(study, results, engine);
     let mut text = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::Results {
         message: format!("summary.json cannot be serialised: {e}"),
     })?;
     text.push('\n');
     staging.write(Path::new(SUMMARY_JSON), text.as_bytes())?;
-    let html = page::render(study, results, &figs, &pngs);
+    let html = page::render(study, results, engine, &figs, &pngs);
     staging.write(Path::new(REPORT_HTML), html.as_bytes())
 }
 

@@ -4,7 +4,8 @@
 
 use super::figures::Figure;
 use super::summary::{
-    comparison_rows, definitions, fmt_num, fmt_opt, focus_note, ratio_note, relative_difference, table_cells,
+    backend_note, calibration_line, comparison_rows, definitions, fmt_num, fmt_opt, focus_note, ratio_note,
+    relative_difference, table_cells,
 };
 use super::{ordered, ControllerResult};
 use crate::metrics::RunMetrics;
@@ -63,7 +64,15 @@ figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 0.92em; color: #333; margin-top: 0.3em; }
 dl dt { font-weight: bold; margin-top: 0.5em; }
 dl dd { margin-left: 1.5em; }
+tr.calibrated td { background: #ffe9c7; }
+span.badge { display: inline-block; background: #b35900; color: #fff; font-size: 0.75em; font-weight: bold; letter-spacing: 0.04em; padding: 0.05em 0.45em; border-radius: 0.3em; margin-left: 0.6em; vertical-align: 0.1em; font-family: 'DejaVu Sans', Helvetica, Arial, sans-serif; }
+section.model p { max-width: 60em; }
+p.eq { margin: 0.4em 0 0.4em 2em; }
+p.eq code { font-size: 1em; }
 ";
+
+/// The badge of a calibrated parameter.
+pub(crate) const CALIBRATION_BADGE: &str = "<span class=\"badge\">CALIBRATION</span>";
 
 fn td_num(s: &str) -> String {
     format!("<td class=\"num\">{}</td>", esc(s))
@@ -100,10 +109,17 @@ fn comparison_html(study: &Study, results: &[ControllerResult]) -> String {
         let _ = writeln!(h, "<p class=\"note\">{}</p>", esc(&focus_note(study)));
     }
     let _ = writeln!(h, "<p class=\"note\">{}</p>", esc(&ratio_note(study)));
+    if let Some(l) = calibration_line(study, "") {
+        let _ = writeln!(
+            h,
+            "<p class=\"note\">{CALIBRATION_BADGE} {} <a href=\"#model\">Model and calibration</a> says which.</p>",
+            esc(&l)
+        );
+    }
     h
 }
 
-fn value_text(v: &Value) -> String {
+pub(crate) fn value_text(v: &Value) -> String {
     match v {
         Value::Null => "—".into(),
         Value::String(s) => s.clone(),
@@ -113,7 +129,7 @@ fn value_text(v: &Value) -> String {
 }
 
 /// `(section, key, value)` of every leaf of the study, nested tables flattened with dots.
-fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
+pub(crate) fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
     match v {
         Value::Object(m) => {
             for (k, v) in m {
@@ -129,19 +145,48 @@ fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
     }
 }
 
+/// Whether the parameter `field` (dotted, e.g. `actuator.mass_kg`) is listed in
+/// `study.calibrated`, itself or through a table above it.
+pub(crate) fn is_calibrated(study: &Study, field: &str) -> bool {
+    study.raw.study.calibrated.iter().any(|name| {
+        field == name
+            || field
+                .strip_prefix(name.as_str())
+                .is_some_and(|rest| rest.starts_with('.'))
+    })
+}
+
 fn parameters_html(study: &Study) -> String {
     let raw = serde_json::to_value(&study.raw).unwrap_or(Value::Null);
-    let mut h = String::from("<table class=\"parameters\">\n<tr><th>section</th><th>key (unit in the name)</th><th>value</th></tr>\n");
+    let n = study.raw.study.calibrated.len();
+    let mut h = String::new();
+    if n > 0 {
+        let _ = writeln!(
+            h,
+            "<p class=\"note\">Rows marked {CALIBRATION_BADGE} (highlighted) are calibrations: {} value{} fitted so that the nominal runs land near the paper's headline figures, not sourced from the paper or the vendor, nor chosen independently (the study's <code>study.calibrated</code> list). Agreement with the paper on the figures they were fitted to is by construction; see “Model and calibration”.</p>",
+            n,
+            if n == 1 { "" } else { "s" }
+        );
+    }
+    h.push_str("<table class=\"parameters\">\n<tr><th>section</th><th>key (unit in the name)</th><th>value</th></tr>\n");
     if let Value::Object(sections) = &raw {
         for (section, body) in sections {
             let mut leaves = Vec::new();
             flatten("", body, &mut leaves);
             for (key, value) in leaves {
+                let field = if key.is_empty() {
+                    section.clone()
+                } else {
+                    format!("{section}.{key}")
+                };
+                let calibrated = is_calibrated(study, &field);
                 let _ = writeln!(
                     h,
-                    "<tr><td>[{}]</td><td class=\"key\">{}</td><td class=\"num\">{}</td></tr>",
+                    "<tr{}><td>[{}]</td><td class=\"key\">{}{}</td><td class=\"num\">{}</td></tr>",
+                    if calibrated { " class=\"calibrated\"" } else { "" },
                     esc(section),
                     esc(if key.is_empty() { "—" } else { &key }),
+                    if calibrated { CALIBRATION_BADGE } else { "" },
                     esc(&value)
                 );
             }
@@ -279,6 +324,7 @@ fn warnings(results: &[&ControllerResult]) -> Vec<String> {
 pub(crate) fn render(
     study: &Study,
     results: &[ControllerResult],
+    engine: &str,
     figs: &[Figure],
     pngs: &[Vec<u8>],
 ) -> String {
@@ -308,6 +354,11 @@ pub(crate) fn render(
         runs.iter().map(|r| r.kind.label()).collect::<Vec<_>>().join(", "),
         env!("CARGO_PKG_VERSION")
     );
+    let _ = writeln!(
+        h,
+        "<p class=\"meta\" id=\"backend\">Backend: {}</p>",
+        esc(&backend_note(engine))
+    );
     let warns = warnings(&runs);
     if !warns.is_empty() {
         h.push_str("<div class=\"warn\">\n");
@@ -324,6 +375,7 @@ pub(crate) fn render(
     };
     let _ = writeln!(h, "<h2>{title}</h2>");
     h.push_str(&comparison_html(study, results));
+    h.push_str(&super::model::model_html(study, results));
 
     h.push_str("<h2>Figures</h2>\n");
     for (fig, png) in figs.iter().zip(pngs) {

@@ -2,7 +2,7 @@
 //! (shared by the JSON, the terminal table and the HTML page), the definitions of the
 //! metrics, and number formatting.
 
-use super::{find, ordered, ControllerResult};
+use super::{find, ordered, ControllerResult, CPU_ENGINE};
 use crate::controller::ControllerKind;
 use crate::study::Study;
 use serde_json::{json, Map, Value};
@@ -187,13 +187,52 @@ pub(crate) fn definitions(study: &Study) -> Vec<(&'static str, String)> {
     ]
 }
 
-/// summary.json's content.
+/// The closing line of the terminal table about the calibrated parameters, pointing
+/// to `see` (e.g. " (see report.html)"); `None` where the study marks none.
+pub(crate) fn calibration_line(study: &Study, see: &str) -> Option<String> {
+    let n = study.raw.study.calibrated.len();
+    (n > 0).then(|| {
+        format!(
+            "Calibrated to the paper's figures: {n} parameter{}{see}; the simulated figures are a calibration, not a prediction.",
+            if n == 1 { "" } else { "s" }
+        )
+    })
+}
+
+/// What the page and summary.json say about where the numbers come from.
+pub(crate) fn backend_note(engine: &str) -> String {
+    if is_cpu(engine) {
+        format!(
+            "Metrics computed by the {engine} backend; the figures' time series come from the same CPU runs."
+        )
+    } else {
+        format!(
+            "Metrics (the tables, the comparison, the dashed means and the numbers in the captions) computed by the {engine} backend; the figures' time series were replayed on the CPU, by the f64 reference kernel (sim::simulate), with the same study."
+        )
+    }
+}
+
+/// Whether `engine` names the CPU backend.
+pub(crate) fn is_cpu(engine: &str) -> bool {
+    engine.trim_start().to_ascii_lowercase().starts_with("cpu")
+}
+
+/// summary.json's content, for metrics computed by the CPU ([`CPU_ENGINE`]).
 pub fn summary_json(study: &Study, results: &[ControllerResult]) -> Value {
+    summary_json_with(study, results, CPU_ENGINE)
+}
+
+/// summary.json's content, for metrics computed by the backend `engine`.
+pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &str) -> Value {
     let to = |v: Result<Value, serde_json::Error>| v.unwrap_or(Value::Null);
     let mut root = Map::new();
     root.insert("study".into(), json!(study.name));
     root.insert("description".into(), json!(study.description));
     root.insert("source".into(), json!(study.source.display().to_string()));
+    root.insert("engine".into(), json!(engine));
+    root.insert("figures_time_series_engine".into(), json!(CPU_ENGINE));
+    root.insert("engine_note".into(), json!(backend_note(engine)));
+    root.insert("calibrated".into(), json!(study.raw.study.calibrated));
     root.insert("geometry".into(), to(serde_json::to_value(&study.raw.geometry)));
     root.insert("parameters".into(), to(serde_json::to_value(&study.raw)));
     root.insert(
@@ -315,5 +354,9 @@ pub fn comparison_table(study: &Study, results: &[ControllerResult]) -> String {
     }
     out.push_str(&ratio_note(study));
     out.push('\n');
+    if let Some(l) = calibration_line(study, " (see report.html)") {
+        out.push_str(&l);
+        out.push('\n');
+    }
     out
 }

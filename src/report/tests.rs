@@ -1,7 +1,7 @@
 //! Tests of the report: the files it writes, summary.json's content, the page, the
 //! comparison table, and that a failed report leaves nothing behind.
 
-use super::figures::{decimate, MAX_POINTS, NAMES};
+use super::figures::{self, decimate, MAX_POINTS, NAMES};
 use super::page::base64;
 use super::*;
 use crate::sim::{self, Record};
@@ -463,6 +463,18 @@ fn every_step_traces_give_the_same_figures() {
     }
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("min/max envelope"));
+    // Fig. 10 draws the 50 Hz frames only, whatever the trace holds.
+    let figs = figures::build(&study, &results);
+    let power = figs.iter().find(|f| f.name == "fig10_power").unwrap();
+    let solid: Vec<_> = power.panels[0].series.iter().filter(|s| !s.dashed).collect();
+    assert_eq!(solid.len(), 2);
+    for (s, r) in solid.iter().zip(&results) {
+        assert_eq!(s.points.len(), r.metrics.frames, "{}", s.label);
+        assert!(s.points.iter().all(|p| {
+            let k = (p.0 / study.dt_s).round() as usize;
+            k.is_multiple_of(study.log_every)
+        }));
+    }
     std::fs::remove_dir_all(&out).unwrap();
 }
 
@@ -485,4 +497,179 @@ fn a_symlinked_out_dir_is_written_through() {
                 .is_file()
     );
     std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn fig10_leaves_headroom_above_the_largest_power() {
+    let study = study();
+    let figs = figures::build(&study, results());
+    let power = figs.iter().find(|f| f.name == "fig10_power").unwrap();
+    let panel = &power.panels[0];
+    let max = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.1))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = panel.y_range.expect("fig10 has a fixed y-range");
+    assert!(lo <= 0.0 && lo > -0.05 * hi, "{lo}");
+    assert!((hi - 1.1 * max).abs() < 1e-9 * max, "top {hi} for max {max}");
+    assert!(power.caption.contains("50 Hz frames only"), "{}", power.caption);
+    assert!(power.caption.contains("10 % above the largest value drawn"));
+}
+
+/// The row of the parameters table for `section`/`key`.
+fn parameter_row<'a>(html: &'a str, section: &str, key: &str) -> &'a str {
+    let cell = format!("<td>[{section}]</td><td class=\"key\">{key}");
+    let at = html
+        .find(&cell)
+        .unwrap_or_else(|| panic!("no parameter row {section}.{key}"));
+    let start = html[..at].rfind("<tr").unwrap();
+    let end = at + html[at..].find("</tr>").unwrap();
+    &html[start..end]
+}
+
+#[test]
+fn calibrated_parameters_are_marked() {
+    let study = study();
+    let results = results();
+    let calibrated = &study.raw.study.calibrated;
+    assert_eq!(calibrated.len(), 7, "studies/paper.toml lists seven calibrations");
+
+    let v = summary_json(&study, results);
+    let listed: Vec<&str> = v["calibrated"]
+        .as_array()
+        .expect("summary.json has \"calibrated\"")
+        .iter()
+        .map(|x| x.as_str().unwrap())
+        .collect();
+    assert_eq!(listed, calibrated.iter().map(String::as_str).collect::<Vec<_>>());
+
+    let t = comparison_table(&study, results);
+    assert_eq!(
+        t.lines().last().unwrap(),
+        "Calibrated to the paper's figures: 7 parameters (see report.html); the simulated figures are a calibration, not a prediction."
+    );
+
+    let out = scratch("calibrated");
+    write_paper_report(&study, results, &out).unwrap();
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let params = &html[html.find("<h2>Parameters</h2>").unwrap()..];
+    assert!(
+        params
+            .contains("Rows marked <span class=\"badge\">CALIBRATION</span> (highlighted) are calibrations"),
+        "legend"
+    );
+    assert_eq!(
+        params.matches("<tr class=\"calibrated\">").count(),
+        calibrated.len()
+    );
+    for field in calibrated {
+        let (section, key) = field.split_once('.').unwrap();
+        let row = parameter_row(params, section, key);
+        assert!(
+            row.starts_with("<tr class=\"calibrated\">") && row.contains(">CALIBRATION</span>"),
+            "{field}: {row}"
+        );
+    }
+    for (section, key) in [
+        ("actuator", "mass_kg"),
+        ("controllers", "pi.p_per_mm"),
+        ("sensor", "noise_counts"),
+    ] {
+        let row = parameter_row(params, section, key);
+        assert!(
+            !row.contains("calibrated") && !row.contains("CALIBRATION"),
+            "{row}"
+        );
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+
+    // A study that marks nothing gets no badges and no closing line.
+    let mut plain = study.clone();
+    plain.raw.study.calibrated.clear();
+    let t = comparison_table(&plain, results);
+    assert!(!t.contains("Calibrated"), "{t}");
+    assert_eq!(summary_json(&plain, results)["calibrated"], serde_json::json!([]));
+    let html = super::page::render(&plain, results, CPU_ENGINE, &[], &[]);
+    assert!(!html.contains("class=\"calibrated\"") && !html.contains(">CALIBRATION<"));
+    assert!(html.contains("marks no parameter as calibrated"));
+}
+
+#[test]
+fn the_backend_is_named_in_the_page_and_the_summary() {
+    let study = study();
+    let results = results();
+    let out = scratch("engine");
+    write_paper_report_with(&study, results, &out, "gpu (f32, test adapter)").unwrap();
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(v["engine"], "gpu (f32, test adapter)");
+    assert_eq!(v["figures_time_series_engine"], CPU_ENGINE);
+    assert!(v["engine_note"].as_str().unwrap().contains("replayed on the CPU"));
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let line = html
+        .lines()
+        .find(|l| l.contains("id=\"backend\""))
+        .expect("a backend line");
+    assert!(
+        line.contains("gpu (f32, test adapter) backend") && line.contains("replayed on the CPU"),
+        "{line}"
+    );
+    write_paper_report(&study, results, &out).unwrap();
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(v["engine"], "cpu (f64)");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("Metrics computed by the cpu (f64) backend"));
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study() {
+    let study = study();
+    let results = results();
+    let html = super::page::render(&study, results, CPU_ENGINE, &[], &[]);
+    let at = |s: &str| html.find(s).unwrap_or_else(|| panic!("no {s}"));
+    let model = at("<h2>Model and calibration</h2>");
+    assert!(at("<table class=\"comparison\">") < model && model < at("<h2>Parameters</h2>"));
+    let section = &html[model..model + html[model..].find("</section>").unwrap()];
+    for s in [
+        "m ẍ + b ẋ + k x = F_max d_c + p(t)",
+        "b = 1500 N·s/m <span class=\"badge\">CALIBRATION</span>",
+        "A = 1.35 N <span class=\"badge\">CALIBRATION</span>",
+        "fourth-order Runge–Kutta in 2 equal substeps",
+        "12-bit counts",
+        "σ = 0.5 counts",
+        "f_c = 30 Hz",
+        "P = 0.04 /mm, I = 0.02 /(mm·s)",
+        "Anti-windup",
+        "σ(s) = tanh(s / φ),    φ = 20 mm/s",
+        "η = 0.3 <span class=\"badge\">CALIBRATION</span>",
+        "P_max = 25.3 W <span class=\"badge\">CALIBRATION</span>",
+        "3 Newton–Raphson iterations",
+        "one every 20 control steps",
+        "sign reversals per second per leg",
+        "by construction",
+        "paper 9.62 / 9.41 = 1.02",
+        "PI&#39;s peak leg error (paper about 2.00 mm",
+    ] {
+        assert!(section.contains(s), "model section lacks {s:?}");
+    }
+
+    // The values come from the study, not from the text.
+    let mut other = study.clone();
+    other.raw.actuator.damping_n_s_per_m = 1234.5;
+    other.raw.controllers.smc.eta = 0.123;
+    other.raw.controllers.smc.switching = crate::controller::Switching::Sign;
+    other.raw.sensor.resolution_bits = 10;
+    other.raw.study.calibrated.clear();
+    let html = super::page::render(&other, results, CPU_ENGINE, &[], &[]);
+    for s in [
+        "b = 1234.5 N·s/m,",
+        "η = 0.123 is",
+        "σ(s) = sgn(s)",
+        "10-bit counts",
+        "· 1023 +",
+    ] {
+        assert!(html.contains(s), "{s:?}");
+    }
+    assert!(!html.contains("tanh(s / φ)"));
 }
