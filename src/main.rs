@@ -180,7 +180,7 @@ fn run(cli: Cli) -> Result<()> {
             let study = Study::load_with(&study, &overrides)?;
             let mut sp = study.setpoints()?;
             if let Some(d) = duration_s {
-                if !(d > 0.0) {
+                if d.is_nan() || d <= 0.0 {
                     bail!("--duration-s: give a positive number of seconds");
                 }
                 sp = sp.truncated((d / study.dt_s).round() as usize + 1);
@@ -190,7 +190,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             let (results, engine) = single_runs(&study, &sp, backend, adapter.as_deref())?;
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
-            let files = report::write_paper_report(&study, &results, &out)?;
+            let files = report::write_paper_report_with(&study, &results, &out, &engine)?;
             println!("{}", report::comparison_table(&study, &results));
             println!(
                 "backend: {engine}. Report written to {} ({} files): {}",
@@ -352,7 +352,7 @@ fn single_runs(
         },
     };
     let mut results = Vec::new();
-    let mut engine = "cpu (f64 reference)".to_string();
+    let mut engine = report::CPU_ENGINE.to_string();
     for kind in ControllerKind::ALL {
         let sc = study.scenario(kind);
         let (metrics, trace) = match &gpu {

@@ -189,8 +189,7 @@ fn a_lost_device_is_reported_not_a_panic() {
     gpu.device.destroy();
     let err = engine
         .run_batch(&[study.nominal_instance()], &run)
-        .err()
-        .expect("a destroyed device cannot run");
+        .expect_err("a destroyed device cannot run");
     let msg = err.to_string();
     assert!(
         matches!(err, GpuError::DeviceLost(_) | GpuError::Wgpu(_)),
@@ -200,9 +199,11 @@ fn a_lost_device_is_reported_not_a_panic() {
 
 #[test]
 fn batches_respect_the_adapter_limits() {
-    let mut limits = wgpu::Limits::default();
-    limits.max_storage_buffer_binding_size = 128 << 20;
-    limits.max_buffer_size = 2 << 30;
+    let limits = wgpu::Limits {
+        max_storage_buffer_binding_size: 128 << 20,
+        max_buffer_size: 2 << 30,
+        ..Default::default()
+    };
     let n = batch_capacity(&limits, 1 << 40);
     let biggest = std::mem::size_of::<layout::GpuAccum>()
         .max(std::mem::size_of::<layout::GpuInstance>())

@@ -207,7 +207,7 @@ pub(crate) fn backend_note(engine: &str) -> String {
         )
     } else {
         format!(
-            "Metrics (the tables, the comparison, the dashed means and the numbers in the captions) computed by the {engine} backend; the figures' time series were replayed on the CPU, by the f64 reference kernel (sim::simulate), with the same study."
+            "Metrics (the tables, the comparison, the dashed means and the numbers in the captions) computed by the {engine} backend; the figures' time series were replayed on the CPU by the f32 kernel that the shader mirrors (sim::simulate::<f32>), with the same study."
         )
     }
 }
@@ -230,7 +230,14 @@ pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &s
     root.insert("description".into(), json!(study.description));
     root.insert("source".into(), json!(study.source.display().to_string()));
     root.insert("engine".into(), json!(engine));
-    root.insert("figures_time_series_engine".into(), json!(CPU_ENGINE));
+    root.insert(
+        "figures_time_series_engine".into(),
+        json!(if engine == CPU_ENGINE {
+            CPU_ENGINE
+        } else {
+            "cpu (f32)"
+        }),
+    );
     root.insert("engine_note".into(), json!(backend_note(engine)));
     root.insert("calibrated".into(), json!(study.raw.study.calibrated));
     root.insert("geometry".into(), to(serde_json::to_value(&study.raw.geometry)));

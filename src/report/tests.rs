@@ -603,7 +603,7 @@ fn the_backend_is_named_in_the_page_and_the_summary() {
     write_paper_report_with(&study, results, &out, "gpu (f32, test adapter)").unwrap();
     let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(v["engine"], "gpu (f32, test adapter)");
-    assert_eq!(v["figures_time_series_engine"], CPU_ENGINE);
+    assert_eq!(v["figures_time_series_engine"], "cpu (f32)");
     assert!(v["engine_note"].as_str().unwrap().contains("replayed on the CPU"));
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     let line = html
