@@ -460,9 +460,13 @@ fn cli_many(
         );
     }
     let out = out.unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-instances", study.name)));
+    let peak_rss_mib = peak_resident_mib();
+    if let Some(m) = peak_rss_mib {
+        println!("peak resident memory: {m:.1} MiB");
+    }
     let summary = serde_json::json!({
         "study": study.name, "source": study.source, "instances": n, "spread": spread,
-        "control_steps": sp.len(), "controllers": per_controller,
+        "control_steps": sp.len(), "controllers": per_controller, "peak_resident_mib": peak_rss_mib,
     });
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let path = out.join("summary.json");
@@ -472,6 +476,14 @@ fn cli_many(
     std::fs::rename(&tmp, &path).with_context(|| format!("cannot write {}", path.display()))?;
     println!("summary written to {}", path.display());
     Ok(())
+}
+
+/// The process's peak resident set (VmHWM) in MiB, where the OS reports it (Linux).
+fn peak_resident_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 /// Writes the trace to a temporary file beside `out` and renames it: whole or nothing.

@@ -294,3 +294,182 @@ fn the_report_directory_is_not_left_half_written_on_failure() {
     assert!(!out.exists());
     let _ = std::fs::remove_file(blocker);
 }
+
+fn hexrobust_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hexrobust"));
+    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("the binary runs")
+}
+
+fn gpu_required() -> bool {
+    std::env::var("HEXROBUST_REQUIRE_GPU").as_deref() == Ok("1")
+}
+
+/// `--backend gpu` gives the CPU path's summary within the f32-vs-f64 tolerance of
+/// the parity tests: 1 % on run averages, 5 % on extremes (see src/gpu/tests.rs).
+#[test]
+fn gpu_backend_reproduces_the_cpu_summary() {
+    let (gpu_out, cpu_out) = (temp_dir("gpu"), temp_dir("cpu"));
+    let o = hexrobust(&[
+        "run",
+        "studies/paper.toml",
+        "--backend",
+        "gpu",
+        "--out",
+        gpu_out.to_str().unwrap(),
+    ]);
+    if !o.status.success() {
+        assert!(!gpu_required(), "HEXROBUST_REQUIRE_GPU=1 but: {}", stderr(&o));
+        eprintln!("skipping: no GPU: {}", stderr(&o));
+        return;
+    }
+    assert!(stdout(&o).contains("backend: gpu: "), "{}", stdout(&o));
+    let o = hexrobust(&[
+        "run",
+        "studies/paper.toml",
+        "--backend",
+        "cpu",
+        "--out",
+        cpu_out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let read = |d: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(d.join("summary.json")).unwrap()).unwrap()
+    };
+    let (g, c) = (read(&gpu_out), read(&cpu_out));
+    assert!(g["engine"].as_str().unwrap().starts_with("gpu: "));
+    for ctrl in ["pi", "smc"] {
+        for (k, tol) in [
+            ("mean_abs_error_sum_mm", 0.01),
+            ("mean_power_w", 0.01),
+            ("focus_yield", 0.01),
+            ("peak_leg_error_mm", 0.05),
+        ] {
+            let (x, y) = (
+                g["controllers"][ctrl][k].as_f64().unwrap(),
+                c["controllers"][ctrl][k].as_f64().unwrap(),
+            );
+            assert!((x - y).abs() <= tol * y.abs(), "{ctrl}.{k}: gpu {x} cpu {y}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(gpu_out);
+    let _ = std::fs::remove_dir_all(cpu_out);
+}
+
+/// With no usable driver (`WGPU_BACKEND` names a backend this build lacks), `auto`
+/// says so in one line and runs on the CPU; `gpu` refuses with the fix.
+#[test]
+fn without_an_adapter_auto_falls_back_and_gpu_refuses() {
+    let out = temp_dir("noadapter");
+    let env = [("WGPU_BACKEND", "metal")];
+    let o = hexrobust_env(
+        &["run", "studies/paper.toml", "--out", out.to_str().unwrap()],
+        &env,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let notices = stderr(&o).lines().filter(|l| l.starts_with("notice:")).count();
+    assert_eq!(notices, 1, "one notice line: {}", stderr(&o));
+    assert!(
+        stderr(&o).contains("notice: running on the CPU: no GPU adapter found"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(stdout(&o).contains("backend: cpu (f64)"), "{}", stdout(&o));
+    let o = hexrobust_env(
+        &[
+            "run",
+            "studies/paper.toml",
+            "--backend",
+            "gpu",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &env,
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("install a Vulkan driver") && stderr(&o).contains("--backend cpu"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hexrobust_env(&["devices"], &env);
+    assert!(stdout(&o).contains("no GPU adapters found"), "{}", stdout(&o));
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn many_instances_give_the_same_statistics_on_every_backend() {
+    let args = |backend: &'static str, out: &Path| -> Vec<String> {
+        [
+            "run",
+            "studies/paper.toml",
+            "--instances",
+            "300",
+            "--spread",
+            "0.2",
+            "--duration-s",
+            "0.5",
+            "--backend",
+            backend,
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.to_str().unwrap().to_string()])
+        .collect()
+    };
+    let mut summaries = Vec::new();
+    for backend in ["cpu", "gpu"] {
+        let out = temp_dir(&format!("many-{backend}"));
+        let a = args(backend, &out);
+        let o = hexrobust(&a.iter().map(String::as_str).collect::<Vec<_>>());
+        if !o.status.success() {
+            assert!(backend == "gpu" && !gpu_required(), "{backend}: {}", stderr(&o));
+            continue;
+        }
+        assert!(
+            stdout(&o).contains("300 instances over 0.500 s"),
+            "{}",
+            stdout(&o)
+        );
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+        summaries.push(s);
+        let _ = std::fs::remove_dir_all(out);
+    }
+    let agg =
+        |s: &serde_json::Value, c: &str| s["controllers"][c]["aggregate"]["mean_abs_error_sum_mm"].clone();
+    if summaries.len() == 2 {
+        // lavapipe is bit-identical to the CPU f32 kernel; other GPUs are compared by the parity tests
+        for c in ["pi", "smc"] {
+            let (x, y) = (
+                agg(&summaries[0], c)["mean"].as_f64().unwrap(),
+                agg(&summaries[1], c)["mean"].as_f64().unwrap(),
+            );
+            assert!((x - y).abs() <= 1e-6 * y, "{c}: cpu {x} gpu {y}");
+        }
+    }
+    assert_eq!(summaries[0]["controllers"]["pi"]["aggregate"]["instances"], 300);
+    let o = hexrobust(&["run", "studies/paper.toml", "--instances", "0"]);
+    assert!(
+        stderr(&o).contains("--instances: give at least one instance"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn bench_reports_throughput_as_a_table_and_as_json() {
+    let o = hexrobust(&["bench", "--seconds", "0.05", "--cpu-only", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 4, "single-threaded and all cores, PI and SMC");
+    for r in rows {
+        assert!(r["actuator_steps_per_s"].as_f64().unwrap() > 0.0);
+        assert!(r["backend"].as_str().unwrap().starts_with("cpu (f32, "));
+    }
+}
