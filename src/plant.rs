@@ -86,6 +86,45 @@ fn accel<T: Real>(a: &Actuator<T>, x: T, v: T, force: T) -> T {
     (force - a.b * v - a.k * x) / a.m
 }
 
+/// One classical RK4 step of length `h` with the force `f0` at its start, `fm` at its
+/// middle and `f1` at its end. Shared by [`advance`] and the CPU kernel's lane loop
+/// (and mirrored in the shader), so every path does the same arithmetic.
+#[inline(always)]
+pub fn rk4_step<T: Real>(a: &Actuator<T>, x: T, v: T, f0: T, fm: T, f1: T, h: T) -> (T, T) {
+    let half = T::c(0.5);
+    let sixth = T::c(1.0 / 6.0);
+    let two = T::c(2.0);
+    let k1x = v;
+    let k1v = accel(a, x, v, f0);
+    let k2x = v + half * h * k1v;
+    let k2v = accel(a, x + half * h * k1x, k2x, fm);
+    let k3x = v + half * h * k2v;
+    let k3v = accel(a, x + half * h * k2x, k3x, fm);
+    let k4x = v + h * k3v;
+    let k4v = accel(a, x + h * k3x, k4x, f1);
+    (
+        x + h * sixth * (k1x + two * k2x + two * k3x + k4x),
+        v + h * sixth * (k1v + two * k2v + two * k3v + k4v),
+    )
+}
+
+/// The end-stops: the extension clamped to `[0, stroke]`, a velocity into a stop
+/// zeroed. Returns the new state and whether the leg rests on a stop.
+#[inline(always)]
+pub fn end_stops<T: Real>(x: T, v: T, stroke: T) -> (T, T, bool) {
+    let below = x < T::zero();
+    let above = x > stroke;
+    let x = if below { T::zero() } else if above { stroke } else { x };
+    let v = if below { v.max(T::zero()) } else if above { v.min(T::zero()) } else { v };
+    (x, v, below || above)
+}
+
+/// The disturbance phasor `(sin, cos)` turned by one half-substep.
+#[inline(always)]
+pub fn rotate<T: Real>(sn: T, cs: T, rot_c: T, rot_s: T) -> (T, T) {
+    (sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s)
+}
+
 /// Advances one leg over one control period `dt` from time `t0` with the duty held.
 /// Returns the number of new end-stop contacts.
 #[allow(clippy::too_many_arguments)]
@@ -102,45 +141,19 @@ pub fn advance<T: Real>(
     stroke: T,
 ) -> u32 {
     let h = dt / T::c(n_sub as f64);
-    let half = T::c(0.5);
-    let sixth = T::c(1.0 / 6.0);
-    let two = T::c(2.0);
     let drive = act.f_max * duty + load_n;
     let mut contacts = 0;
     let (mut x, mut v) = (st.x, st.v);
     let (mut sn, mut cs) = (dist.omega_rad_s * t0 + dist.phase_rad).sin_cos_k();
     for _ in 0..n_sub {
         let f0 = drive + dist.amplitude_n * sn;
-        (sn, cs) = (
-            sn * dist.rot_c + cs * dist.rot_s,
-            cs * dist.rot_c - sn * dist.rot_s,
-        );
+        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
         let fm = drive + dist.amplitude_n * sn;
-        (sn, cs) = (
-            sn * dist.rot_c + cs * dist.rot_s,
-            cs * dist.rot_c - sn * dist.rot_s,
-        );
+        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
         let f1 = drive + dist.amplitude_n * sn;
-        let k1x = v;
-        let k1v = accel(act, x, v, f0);
-        let k2x = v + half * h * k1v;
-        let k2v = accel(act, x + half * h * k1x, k2x, fm);
-        let k3x = v + half * h * k2v;
-        let k3v = accel(act, x + half * h * k2x, k3x, fm);
-        let k4x = v + h * k3v;
-        let k4v = accel(act, x + h * k3x, k4x, f1);
-        x = x + h * sixth * (k1x + two * k2x + two * k3x + k4x);
-        v = v + h * sixth * (k1v + two * k2v + two * k3v + k4v);
-        let mut touching = false;
-        if x < T::zero() {
-            x = T::zero();
-            v = v.max(T::zero());
-            touching = true;
-        } else if x > stroke {
-            x = stroke;
-            v = v.min(T::zero());
-            touching = true;
-        }
+        (x, v) = rk4_step(act, x, v, f0, fm, f1, h);
+        let touching;
+        (x, v, touching) = end_stops(x, v, stroke);
         if touching && !st.in_contact {
             contacts += 1;
         }

@@ -30,7 +30,7 @@ use crate::geometry::{Geometry, Joints};
 use crate::kinematics::{self, FkOptions, Pose};
 use crate::linalg::solve6;
 use crate::metrics::{Accumulator, RunMetrics};
-use crate::plant::{self, Actuator, Disturbance, LegState};
+use crate::plant::{self, Actuator, Disturbance};
 use crate::real::Real;
 use crate::rng;
 use crate::sensor::{Sensor, SensorState};
@@ -241,7 +241,8 @@ impl RunSpec {
     }
 }
 
-/// `N` lanes (legs of `N / 6` instances) stepped together.
+/// `N` lanes (legs of `N / 6` instances) stepped together, as a structure of arrays:
+/// lane `j` is leg `j % 6` of instance `j / 6`.
 pub struct Block<T: Real, const N: usize> {
     // shared
     joints: Joints<T>,
@@ -256,23 +257,43 @@ pub struct Block<T: Real, const N: usize> {
     fk_tol: T,
     runaway: T,
     // lane parameters
-    act: [Actuator<T>; N],
+    m: [T; N],
+    b: [T; N],
+    k: [T; N],
+    f_max: [T; N],
     power_max: [T; N],
-    dist: [Disturbance<T>; N],
+    amp: [T; N],
+    omega: [T; N],
+    phase: [T; N],
+    rot_c: [T; N],
+    rot_s: [T; N],
     payload: [T; N],
     payload_nominal: [T; N],
     noise: [T; N],
     instance: [u32; N],
     // lane state
-    legs: [LegState<T>; N],
+    x: [T; N],
+    v: [T; N],
+    in_contact: [bool; N],
     sensors: [SensorState<T>; N],
     ctrl: [ControllerState<T>; N],
     prev_duty: [T; N],
-    // per instance
-    guess: Vec<Pose<T>>,
-    alive: Vec<bool>,
+    alive: [bool; N],
+    // lane accumulators
+    sum_abs_e: [T; N],
+    sum_sq_e: [T; N],
+    max_e: [T; N],
+    min_e: [T; N],
+    sum_power: [T; N],
+    max_power: [T; N],
+    sum_abs_dd: [T; N],
+    reversals: [u32; N],
+    saturated: [u32; N],
+    contacts: [u32; N],
+    // per instance: the accumulator fields that mix legs, and the FK guess
     acc: Vec<Accumulator<T>>,
-    // last step's lane values, for the trace
+    guess: Vec<Pose<T>>,
+    // this step's lane values (the trace reads them)
     last: LaneSnapshot<T, N>,
 }
 
@@ -282,6 +303,7 @@ struct LaneSnapshot<T, const N: usize> {
     v_est: [T; N],
     e: [T; N],
     duty: [T; N],
+    unsaturated: [T; N],
     power: [T; N],
     s: [T; N],
 }
@@ -293,19 +315,16 @@ impl<T: Real, const N: usize> Block<T, N> {
         assert!(N.is_multiple_of(6) && !instances.is_empty() && instances.len() <= N / 6);
         let l = N / 6;
         let inst = |j: usize| &instances[(j / 6).min(instances.len() - 1)];
+        let leg = |j: usize| &inst(j).legs[j % 6];
         let half_substep = run.dt_s / run.substeps as f64 / 2.0;
-        let sensor = Sensor::new(
-            run.sensor_bits,
-            run.geometry.stroke_m(),
-            run.velocity_cutoff_hz,
-            run.dt_s,
-        );
-        let legs: [LegState<T>; N] = std::array::from_fn(|j| LegState {
-            x: T::c(sp.x_d[0][j % 6]),
-            v: T::c(sp.v_d[0][j % 6]),
-            in_contact: false,
-        });
+        let dist = |j: usize| {
+            let lg = leg(j);
+            Disturbance::<T>::new(lg.disturbance_amplitude_n, lg.disturbance_omega_rad_s, lg.disturbance_phase_rad, half_substep)
+        };
+        let sensor = Sensor::new(run.sensor_bits, run.geometry.stroke_m(), run.velocity_cutoff_hz, run.dt_s);
+        let x: [T; N] = std::array::from_fn(|j| T::c(sp.x_d[0][j % 6]));
         let zero = [T::zero(); N];
+        let lane = |f: &dyn Fn(usize) -> f64| -> [T; N] { std::array::from_fn(|j| T::c(f(j))) };
         Block {
             joints: run.geometry.joints(),
             sensor,
@@ -318,47 +337,45 @@ impl<T: Real, const N: usize> Block<T, N> {
             fk_iterations: run.fk_iterations,
             fk_tol: T::c(run.fk_options::<T>().tolerance_m),
             runaway: T::c(RUNAWAY_SPEED_M_S),
-            act: std::array::from_fn(|j| inst(j).legs[j % 6].actuator.cast()),
-            power_max: std::array::from_fn(|j| T::c(inst(j).legs[j % 6].power_max_w)),
-            dist: std::array::from_fn(|j| {
-                let lg = &inst(j).legs[j % 6];
-                Disturbance::new(
-                    lg.disturbance_amplitude_n,
-                    lg.disturbance_omega_rad_s,
-                    lg.disturbance_phase_rad,
-                    half_substep,
-                )
-            }),
-            payload: std::array::from_fn(|j| T::c(inst(j).payload_kg)),
-            payload_nominal: std::array::from_fn(|j| T::c(inst(j).payload_nominal_kg)),
-            noise: std::array::from_fn(|j| T::c(inst(j).noise_counts)),
+            m: lane(&|j| leg(j).actuator.m),
+            b: lane(&|j| leg(j).actuator.b),
+            k: lane(&|j| leg(j).actuator.k),
+            f_max: lane(&|j| leg(j).actuator.f_max),
+            power_max: lane(&|j| leg(j).power_max_w),
+            amp: std::array::from_fn(|j| dist(j).amplitude_n),
+            omega: std::array::from_fn(|j| dist(j).omega_rad_s),
+            phase: std::array::from_fn(|j| dist(j).phase_rad),
+            rot_c: std::array::from_fn(|j| dist(j).rot_c),
+            rot_s: std::array::from_fn(|j| dist(j).rot_s),
+            payload: lane(&|j| inst(j).payload_kg),
+            payload_nominal: lane(&|j| inst(j).payload_nominal_kg),
+            noise: lane(&|j| inst(j).noise_counts),
             instance: std::array::from_fn(|j| inst(j).index),
-            sensors: std::array::from_fn(|j| sensor.start(sensor.read(legs[j].x, T::zero()))),
-            legs,
+            x,
+            v: std::array::from_fn(|j| T::c(sp.v_d[0][j % 6])),
+            in_contact: [false; N],
+            sensors: std::array::from_fn(|j| sensor.start(sensor.read(x[j], T::zero()))),
             ctrl: [ControllerState::default(); N],
             prev_duty: zero,
-            guess: vec![sp.pose[0].map(T::c); l],
-            alive: vec![true; l],
+            alive: [true; N],
+            sum_abs_e: zero,
+            sum_sq_e: zero,
+            max_e: [T::neg_infinity(); N],
+            min_e: [T::infinity(); N],
+            sum_power: zero,
+            max_power: zero,
+            sum_abs_dd: zero,
+            reversals: [0; N],
+            saturated: [0; N],
+            contacts: [0; N],
             acc: vec![Accumulator::default(); l],
-            last: LaneSnapshot {
-                meas: zero,
-                v_est: zero,
-                e: zero,
-                duty: zero,
-                power: zero,
-                s: zero,
-            },
+            guess: vec![sp.pose[0].map(T::c); l],
+            last: LaneSnapshot { meas: zero, v_est: zero, e: zero, duty: zero, unsaturated: zero, power: zero, s: zero },
         }
     }
 
     /// Runs control steps `k0..k1` of the packed set-points `sp` (see [`pack_setpoints`]).
-    pub fn run_steps(
-        &mut self,
-        sp: &[T],
-        k0: usize,
-        k1: usize,
-        mut record: impl FnMut(usize, &Self, Option<Pose<T>>),
-    ) {
+    pub fn run_steps(&mut self, sp: &[T], k0: usize, k1: usize, mut record: impl FnMut(usize, &Self, Option<Pose<T>>)) {
         let n_steps = sp.len() / SETPOINT_STRIDE;
         for k in k0..k1 {
             let row = &sp[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
@@ -366,11 +383,8 @@ impl<T: Real, const N: usize> Block<T, N> {
                 Controller::Pi(g) => self.control(k, row, |st, obs, dt| g.step(st, obs, dt)),
                 Controller::Smc(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
             }
-            let pose = if k % self.log_every == 0 {
-                self.frame(row)
-            } else {
-                None
-            };
+            self.accumulate(k);
+            let pose = if k % self.log_every == 0 { self.frame(row) } else { None };
             record(k, self, pose);
             if k + 1 < n_steps {
                 self.advance(k, row);
@@ -378,7 +392,7 @@ impl<T: Real, const N: usize> Block<T, N> {
         }
     }
 
-    /// Steps 1–3: sensor, controller, step metrics.
+    /// Steps 1–2: sensor and controller, lane by lane.
     #[inline(always)]
     fn control(
         &mut self,
@@ -386,8 +400,7 @@ impl<T: Real, const N: usize> Block<T, N> {
         row: &[T],
         law: impl Fn(&mut ControllerState<T>, &Observation<T>, T) -> crate::controller::Command<T>,
     ) {
-        let first = k == 0;
-        let mut snap = self.last;
+        let snap = &mut self.last;
         for j in 0..N {
             let i = j % 6;
             let noise = if self.noise[j] > T::zero() {
@@ -395,7 +408,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             } else {
                 T::zero()
             };
-            let (xm, vm) = self.sensor.sample(&mut self.sensors[j], self.legs[j].x, noise);
+            let (xm, vm) = self.sensor.sample(&mut self.sensors[j], self.x[j], noise);
             let x_d = row[4 * i];
             let obs = Observation {
                 x: xm,
@@ -408,37 +421,48 @@ impl<T: Real, const N: usize> Block<T, N> {
             let cmd = law(&mut self.ctrl[j], &obs, self.dt);
             snap.meas[j] = xm;
             snap.v_est[j] = vm;
-            snap.e[j] = self.legs[j].x - x_d;
+            snap.e[j] = self.x[j] - x_d;
             snap.duty[j] = cmd.duty;
+            snap.unsaturated[j] = cmd.unsaturated;
             snap.power[j] = cmd.duty.abs() * self.power_max[j];
             snap.s[j] = cmd.s;
-            self.count_saturation(j, cmd.unsaturated);
         }
-        self.last = snap;
+    }
+
+    /// Step 3: the step metrics. Per-leg sums are lane arrays; the sums that mix legs
+    /// (total power, s over the legs) go per instance, legs in order.
+    #[inline(always)]
+    fn accumulate(&mut self, k: usize) {
+        let snap = &self.last;
+        let first = k == 0;
+        for j in 0..N {
+            if !self.alive[j] {
+                continue;
+            }
+            let e = snap.e[j];
+            self.sum_abs_e[j] = self.sum_abs_e[j] + e.abs();
+            self.sum_sq_e[j] = self.sum_sq_e[j] + e * e;
+            self.max_e[j] = self.max_e[j].max(e);
+            self.min_e[j] = self.min_e[j].min(e);
+            let p = snap.power[j];
+            self.sum_power[j] = self.sum_power[j] + p;
+            self.max_power[j] = self.max_power[j].max(p);
+            let d = snap.duty[j];
+            if !first {
+                self.sum_abs_dd[j] = self.sum_abs_dd[j] + (d - self.prev_duty[j]).abs();
+                self.reversals[j] += (d * self.prev_duty[j] < T::zero()) as u32;
+            }
+            self.prev_duty[j] = d;
+            self.saturated[j] += (snap.unsaturated[j].abs() > T::one()) as u32;
+        }
         for (l, acc) in self.acc.iter_mut().enumerate() {
-            if !self.alive[l] {
+            if !self.alive[6 * l] {
                 continue;
             }
             let mut total = T::zero();
             for i in 0..6 {
                 let j = 6 * l + i;
-                let e = snap.e[j];
-                acc.sum_abs_e[i] = acc.sum_abs_e[i] + e.abs();
-                acc.sum_sq_e[i] = acc.sum_sq_e[i] + e * e;
-                acc.max_e[i] = acc.max_e[i].max(e);
-                acc.min_e[i] = acc.min_e[i].min(e);
-                let p = snap.power[j];
-                acc.sum_power[i] = acc.sum_power[i] + p;
-                acc.max_power[i] = acc.max_power[i].max(p);
-                total = total + p;
-                let d = snap.duty[j];
-                if !first {
-                    acc.sum_abs_dd[i] = acc.sum_abs_dd[i] + (d - self.prev_duty[j]).abs();
-                    if d * self.prev_duty[j] < T::zero() {
-                        acc.reversals[i] += 1;
-                    }
-                }
-                self.prev_duty[j] = d;
+                total = total + snap.power[j];
                 let a = snap.s[j].abs();
                 acc.sum_abs_s = acc.sum_abs_s + a;
                 acc.sum_sq_s = acc.sum_sq_s + a * a;
@@ -449,30 +473,17 @@ impl<T: Real, const N: usize> Block<T, N> {
         }
     }
 
-    #[inline(always)]
-    fn count_saturation(&mut self, j: usize, unsat: T) {
-        if unsat.abs() > T::one() && self.alive[j / 6] {
-            self.acc[j / 6].saturated[j % 6] += 1;
-        }
-    }
-
     /// Step 4: forward kinematics of the true lengths at a frame. Returns instance 0's pose.
     fn frame(&mut self, row: &[T]) -> Option<Pose<T>> {
         let mut first = None;
         for l in 0..self.acc.len() {
-            if !self.alive[l] {
+            if !self.alive[6 * l] {
                 continue;
             }
-            let lengths: [T; 6] = std::array::from_fn(|i| self.joints.stroke_min + self.legs[6 * l + i].x);
+            let lengths: [T; 6] = std::array::from_fn(|i| self.joints.stroke_min + self.x[6 * l + i]);
             let acc = &mut self.acc[l];
             acc.frames += 1;
-            match fk_fixed(
-                &self.joints,
-                &lengths,
-                &self.guess[l],
-                self.fk_iterations,
-                self.fk_tol,
-            ) {
+            match fk_fixed(&self.joints, &lengths, &self.guess[l], self.fk_iterations, self.fk_tol) {
                 Some(pose) => {
                     for c in 0..6 {
                         let err = pose[c] - row[24 + c];
@@ -496,44 +507,74 @@ impl<T: Real, const N: usize> Block<T, N> {
         first
     }
 
-    /// Step 5: the plant over one control period, then the divergence check.
+    /// Step 5: the plant over one control period (the same arithmetic as
+    /// [`plant::advance`], with the substep loop outside the lane loop so that the
+    /// lanes vectorise), then the divergence check.
     fn advance(&mut self, k: usize, row: &[T]) {
-        let t = T::c(k as f64) * self.dt;
+        let t0 = T::c(k as f64) * self.dt;
+        let h = self.dt / T::c(self.substeps as f64);
+        let mut drive = [T::zero(); N];
+        let mut sn = [T::zero(); N];
+        let mut cs = [T::zero(); N];
         for j in 0..N {
             let load = self.payload[j] * row[4 * (j % 6) + 3];
-            let c = plant::advance(
-                &self.act[j],
-                &mut self.legs[j],
-                self.last.duty[j],
-                load,
-                &self.dist[j],
-                t,
-                self.dt,
-                self.substeps,
-                self.sensor.stroke,
-            );
-            if self.alive[j / 6] {
-                self.acc[j / 6].contacts[j % 6] += c;
+            drive[j] = self.f_max[j] * self.last.duty[j] + load;
+            (sn[j], cs[j]) = (self.omega[j] * t0 + self.phase[j]).sin_cos_k();
+        }
+        let stroke = self.sensor.stroke;
+        for _ in 0..self.substeps {
+            for j in 0..N {
+                let act = Actuator { m: self.m[j], b: self.b[j], k: self.k[j], f_max: self.f_max[j] };
+                let f0 = drive[j] + self.amp[j] * sn[j];
+                (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
+                let fm = drive[j] + self.amp[j] * sn[j];
+                (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
+                let f1 = drive[j] + self.amp[j] * sn[j];
+                let (x, v) = plant::rk4_step(&act, self.x[j], self.v[j], f0, fm, f1, h);
+                let (x, v, touching) = plant::end_stops(x, v, stroke);
+                self.x[j] = x;
+                self.v[j] = v;
+                self.contacts[j] += (touching && !self.in_contact[j] && self.alive[j]) as u32;
+                self.in_contact[j] = touching;
             }
         }
-        for l in 0..self.alive.len() {
-            if self.alive[l]
-                && !(0..6).all(|i| {
-                    let s = &self.legs[6 * l + i];
-                    // `abs() < bound` rather than `is_finite`: the shader has no
-                    // is_finite, and NaN fails the comparison too.
-                    s.x.abs() < T::c(FINITE_BOUND) && s.v.abs() < self.runaway
-                })
-            {
-                self.alive[l] = false;
+        for l in 0..self.acc.len() {
+            let ok = (0..6).all(|i| {
+                let j = 6 * l + i;
+                // `abs() < bound` rather than `is_finite`: the shader has no is_finite,
+                // and NaN fails the comparison too.
+                self.x[j].abs() < T::c(FINITE_BOUND) && self.v[j].abs() < self.runaway
+            });
+            if self.alive[6 * l] && !ok {
                 self.acc[l].diverged = true;
+                for i in 0..6 {
+                    self.alive[6 * l + i] = false;
+                }
             }
         }
     }
 
     /// The raw sums of the first `n` instances.
-    pub fn accumulators(&self, n: usize) -> &[Accumulator<T>] {
-        &self.acc[..n]
+    pub fn accumulators(&self, n: usize) -> Vec<Accumulator<T>> {
+        (0..n)
+            .map(|l| {
+                let lanes = |a: &[T; N]| -> [T; 6] { std::array::from_fn(|i| a[6 * l + i]) };
+                let counts = |a: &[u32; N]| -> [u32; 6] { std::array::from_fn(|i| a[6 * l + i]) };
+                Accumulator {
+                    sum_abs_e: lanes(&self.sum_abs_e),
+                    sum_sq_e: lanes(&self.sum_sq_e),
+                    max_e: lanes(&self.max_e),
+                    min_e: lanes(&self.min_e),
+                    sum_power: lanes(&self.sum_power),
+                    max_power: lanes(&self.max_power),
+                    sum_abs_dd: lanes(&self.sum_abs_dd),
+                    reversals: counts(&self.reversals),
+                    saturated: counts(&self.saturated),
+                    contacts: counts(&self.contacts),
+                    ..self.acc[l].clone()
+                }
+            })
+            .collect()
     }
 }
 
@@ -599,7 +640,7 @@ pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunM
             trace.steps.push(TraceStep {
                 t_s: k as f64 * sc.run.dt_s,
                 l_d_mm: std::array::from_fn(|i| (sp.x_d[k][i] + stroke_min) * 1e3),
-                l_mm: std::array::from_fn(|i| (b.legs[i].x.f64() + stroke_min) * 1e3),
+                l_mm: std::array::from_fn(|i| (b.x[i].f64() + stroke_min) * 1e3),
                 l_meas_mm: std::array::from_fn(|i| (s.meas[i].f64() + stroke_min) * 1e3),
                 v_est_mm_s: std::array::from_fn(|i| mm(s.v_est[i])),
                 e_mm: std::array::from_fn(|i| mm(s.e[i])),
