@@ -19,28 +19,43 @@ const TWO_OVER_PI: f32 = std::f32::consts::FRAC_2_PI;
 const PIO2_HI: f32 = 1.570_312_5;
 const PIO2_LO: f32 = 4.838_267_9e-4;
 
+/// Round half to even for |x| ≤ 2²², by adding and subtracting 1.5·2²³ (the sum's
+/// ulp is 1, so the addition rounds, in the default rounding mode, half to even).
+/// Unlike `f32::round_ties_even`, which without SSE4.1 is a library call per value,
+/// this vectorises. Every value the kernels round is far inside the domain: sensor
+/// counts (≤ 2²⁴ only for 24-bit sensors), angle quadrants and exponent parts. WGSL's
+/// `round` is also half to even, so the shader gets the same integers.
+#[inline(always)]
+pub fn round_even(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23
+    if x.abs() < 4_194_304.0 {
+        (x + MAGIC) - MAGIC
+    } else {
+        x.round_ties_even()
+    }
+}
+
 /// `(sin x, cos x)` for |x| up to about 10⁴.
 #[inline(always)]
 pub fn sin_cos(x: f32) -> (f32, f32) {
-    let k = (x * TWO_OVER_PI).round_ties_even();
+    let k = round_even(x * TWO_OVER_PI);
     let r = (x - k * PIO2_HI) - k * PIO2_LO;
     let z = r * r;
     let s = r + r * z * (-1.666_665_5e-1 + z * (8.332_161e-3 + z * -1.951_529_6e-4));
     let c = 1.0 - 0.5 * z + z * z * (4.166_664_6e-2 + z * (-1.388_731_6e-3 + z * 2.443_315_7e-5));
-    // quadrant: k mod 4 (two's complement keeps negatives right)
+    // quadrant q = k mod 4 (two's complement keeps negatives right), as selects:
+    // q = 0: (s, c), 1: (c, −s), 2: (−s, −c), 3: (−c, s)
     let q = (k as i32) & 3;
-    match q {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
-    }
+    let (ss, cc) = if q & 1 == 1 { (c, s) } else { (s, c) };
+    let sin = if q & 2 != 0 { -ss } else { ss };
+    let cos = if (q + 1) & 2 != 0 { -cc } else { cc };
+    (sin, cos)
 }
 
 /// `e^x` for x in [−87, 88].
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
-    let k = (x * std::f32::consts::LOG2_E).round_ties_even();
+    let k = round_even(x * std::f32::consts::LOG2_E);
     let r = (x - k * 0.693_359_4) - k * -2.121_944_4e-4;
     let z = r * r;
     let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
@@ -104,6 +119,17 @@ mod tests {
 
     fn sweep(lo: f64, hi: f64, n: usize) -> impl Iterator<Item = f32> {
         (0..=n).map(move |i| (lo + (hi - lo) * i as f64 / n as f64) as f32)
+    }
+
+    #[test]
+    fn round_even_is_round_ties_even_in_its_domain() {
+        for i in -200_000..200_000 {
+            let x = i as f32 * 0.25 + 0.125 * (i % 3) as f32;
+            assert_eq!(round_even(x).to_bits(), x.round_ties_even().to_bits(), "{x}");
+        }
+        for x in [0.5f32, 1.5, 2.5, -0.5, -2.5, 4095.5, 4_194_303.5, -4_194_303.5, 1e7, -3e9] {
+            assert_eq!(round_even(x), x.round_ties_even(), "{x}");
+        }
     }
 
     #[test]

@@ -47,7 +47,7 @@ impl Real for f32 {
     }
     #[inline(always)]
     fn round_k(self) -> Self {
-        self.round_ties_even()
+        crate::mathf::round_even(self)
     }
 }
 

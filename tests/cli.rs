@@ -359,12 +359,12 @@ fn gpu_backend_reproduces_the_cpu_summary() {
     let _ = std::fs::remove_dir_all(cpu_out);
 }
 
-/// With no usable driver (`WGPU_BACKEND` names a backend this build lacks), `auto`
-/// says so in one line and runs on the CPU; `gpu` refuses with the fix.
+/// With no Vulkan driver (the loader pointed at a driver file that does not exist),
+/// `auto` says so in one line and runs on the CPU; `gpu` refuses with the fix.
 #[test]
 fn without_an_adapter_auto_falls_back_and_gpu_refuses() {
     let out = temp_dir("noadapter");
-    let env = [("WGPU_BACKEND", "metal")];
+    let env = [("VK_DRIVER_FILES", "/nonexistent/icd.json"), ("VK_ICD_FILENAMES", "/nonexistent/icd.json")];
     let o = hexrobust_env(
         &["run", "studies/paper.toml", "--out", out.to_str().unwrap()],
         &env,
