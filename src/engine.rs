@@ -152,12 +152,28 @@ pub fn select(
             let gpu = Arc::new(Gpu::acquire(adapter)?);
             Ok((Box::new(GpuBackend::new(gpu, run, sp, GPU_BATCH)?), None))
         }
-        BackendChoice::Auto => {
-            match Gpu::acquire(adapter).and_then(|g| GpuBackend::new(Arc::new(g), run, sp, GPU_BATCH)) {
+        BackendChoice::Auto => match auto_gpu(adapter) {
+            Err(notice) => Ok((cpu(), Some(notice))),
+            Ok(g) => match GpuBackend::new(g, run, sp, GPU_BATCH) {
                 Ok(b) => Ok((Box::new(b), None)),
                 Err(e) => Ok((cpu(), Some(format!("notice: running on the CPU: {e}")))),
-            }
-        }
+            },
+        },
+    }
+}
+
+/// The GPU that `--backend auto` uses, or the one-line notice saying why it runs on
+/// the CPU instead. A software adapter (device type `Cpu`, such as Mesa's lavapipe)
+/// is not taken under `auto`: it runs the same kernel several times slower than the
+/// CPU backend on the same cores. `--backend gpu` takes it.
+pub fn auto_gpu(adapter: Option<&str>) -> Result<Arc<Gpu>, String> {
+    match Gpu::acquire(adapter) {
+        Err(e) => Err(format!("notice: running on the CPU: {e}")),
+        Ok(g) if g.info.device_type == "Cpu" && adapter.is_none() => Err(format!(
+            "notice: running on the CPU: the only adapter, {}, is a software one (use --backend gpu to run on it)",
+            g.info.name
+        )),
+        Ok(g) => Ok(Arc::new(g)),
     }
 }
 

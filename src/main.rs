@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 mod bench;
+mod mc_cli;
 use hexrobust::kinematics::{self, FkOptions};
 use hexrobust::report::{self, ControllerResult};
 use hexrobust::sim::{self, Record, TraceStep};
@@ -42,8 +43,9 @@ enum Command {
         /// (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
-        /// Where to compute: the GPU if an adapter exists (else the CPU, with a notice),
-        /// the GPU only, or the CPU only.
+        /// Where to compute: `auto` takes a hardware GPU when one exists and otherwise
+        /// the CPU, with a one-line notice (a software adapter such as lavapipe only
+        /// with `gpu`); `gpu` the GPU only; `cpu` the CPU only.
         #[arg(long, value_enum, default_value = "auto")]
         backend: BackendChoice,
         /// Use the first adapter whose name contains this (see `hexrobust devices`).
@@ -61,6 +63,23 @@ enum Command {
         /// Cut the trajectory to its first SECONDS (for scale tests and benchmarks).
         #[arg(long, value_name = "SECONDS")]
         duration_s: Option<f64>,
+        /// With a [montecarlo] study: override its seed.
+        #[arg(long)]
+        seed: Option<u32>,
+        /// With a [montecarlo] study: run shard K of N (K from 0) and write partial
+        /// results for `hexrobust merge`.
+        #[arg(long, value_name = "K/N")]
+        shard: Option<String>,
+    },
+    /// Combine the partial results of `run --shard K/N` into the report an unsharded
+    /// run writes.
+    Merge {
+        /// The shard directories.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Report directory [default: reports/<study name>].
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// List the GPU adapters wgpu can see.
     Devices {
@@ -176,6 +195,8 @@ fn run(cli: Cli) -> Result<()> {
             instances,
             spread,
             duration_s,
+            seed,
+            shard,
         } => {
             let study = Study::load_with(&study, &overrides)?;
             let mut sp = study.setpoints()?;
@@ -184,6 +205,12 @@ fn run(cli: Cli) -> Result<()> {
                     bail!("--duration-s: give a positive number of seconds");
                 }
                 sp = sp.truncated((d / study.dt_s).round() as usize + 1);
+            }
+            if study.montecarlo.is_some() {
+                return mc_cli::run(&study, &sp, instances, seed, shard.as_deref(), backend, adapter.as_deref(), out);
+            }
+            if seed.is_some() || shard.is_some() {
+                bail!("--seed and --shard apply to studies with a [montecarlo] table; {} has none", study.source.display());
             }
             if let Some(n) = instances {
                 return cli_many(&study, &sp, n, spread, backend, adapter.as_deref(), out);
@@ -199,6 +226,7 @@ fn run(cli: Cli) -> Result<()> {
                 out.join("report.html").display()
             );
         }
+        Command::Merge { dirs, out } => mc_cli::merge(&dirs, out)?,
         Command::Devices { json } => {
             let list = hexrobust::gpu::adapters();
             if json {
@@ -343,10 +371,10 @@ fn single_runs(
     let gpu = match backend {
         BackendChoice::Cpu => None,
         BackendChoice::Gpu => Some(Arc::new(Gpu::acquire(adapter)?)),
-        BackendChoice::Auto => match Gpu::acquire(adapter) {
-            Ok(g) => Some(Arc::new(g)),
-            Err(e) => {
-                eprintln!("notice: running on the CPU: {e}");
+        BackendChoice::Auto => match engine::auto_gpu(adapter) {
+            Ok(g) => Some(g),
+            Err(notice) => {
+                eprintln!("{notice}");
                 None
             }
         },

@@ -29,7 +29,9 @@ const PIO2_LO: f32 = 4.838_267_9e-4;
 pub fn round_even(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23
     if x.abs() < 4_194_304.0 {
-        (x + MAGIC) - MAGIC
+        // `copysign` keeps the sign of a zero result (−0.3 rounds to −0, as in
+        // `round_ties_even`; the sum alone would give +0)
+        ((x + MAGIC) - MAGIC).copysign(x)
     } else {
         x.round_ties_even()
     }

@@ -375,6 +375,7 @@ impl<T: Real, const N: usize> Block<T, N> {
     }
 
     /// Runs control steps `k0..k1` of the packed set-points `sp` (see [`pack_setpoints`]).
+    #[inline(always)]
     pub fn run_steps(&mut self, sp: &[T], k0: usize, k1: usize, mut record: impl FnMut(usize, &Self, Option<Pose<T>>)) {
         let n_steps = sp.len() / SETPOINT_STRIDE;
         for k in k0..k1 {
@@ -510,6 +511,7 @@ impl<T: Real, const N: usize> Block<T, N> {
     /// Step 5: the plant over one control period (the same arithmetic as
     /// [`plant::advance`], with the substep loop outside the lane loop so that the
     /// lanes vectorise), then the divergence check.
+    #[inline(always)]
     fn advance(&mut self, k: usize, row: &[T]) {
         let t0 = T::c(k as f64) * self.dt;
         let h = self.dt / T::c(self.substeps as f64);
@@ -605,7 +607,43 @@ pub fn fk_fixed<T: Real>(
 
 /// Runs instances through the set-points in blocks of `N / 6`, returning each one's
 /// metrics in order. This is the CPU backend's inner loop.
+///
+/// On x86-64 with AVX2 the same code is compiled a second time with AVX2 enabled and
+/// chosen at run time: the lane loops then run eight lanes per instruction, with
+/// 32-bit integer multiplies for the hash and blends for the selects. AVX2 adds no
+/// fused multiply-add (that is the separate `fma` feature, not enabled, and Rust
+/// never contracts `a * b + c` on its own), so every operation rounds as in the
+/// baseline build and the results are the same bits.
 pub fn run_instances<T: Real, const N: usize>(
+    run: &RunSpec,
+    instances: &[InstanceSpec],
+    sp: &Setpoints,
+    packed: &[T],
+) -> Vec<RunMetrics> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { run_instances_avx2::<T, N>(run, instances, sp, packed) };
+    }
+    run_instances_generic::<T, N>(run, instances, sp, packed)
+}
+
+/// [`run_instances_generic`] compiled with AVX2 (see [`run_instances`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_instances_avx2<T: Real, const N: usize>(
+    run: &RunSpec,
+    instances: &[InstanceSpec],
+    sp: &Setpoints,
+    packed: &[T],
+) -> Vec<RunMetrics> {
+    run_instances_generic::<T, N>(run, instances, sp, packed)
+}
+
+/// The body of [`run_instances`]: `inline(always)`, as are the block's step methods,
+/// so that it is compiled into each caller with that caller's target features.
+#[inline(always)]
+fn run_instances_generic<T: Real, const N: usize>(
     run: &RunSpec,
     instances: &[InstanceSpec],
     sp: &Setpoints,

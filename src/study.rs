@@ -61,6 +61,12 @@ pub struct RawStudy {
     pub focus: RawFocus,
     #[serde(default)]
     pub paper: Option<PaperFigures>,
+    /// Monte Carlo settings (instances, sampler, failure specs), for robustness studies.
+    #[serde(default)]
+    pub montecarlo: Option<crate::uncertainty::RawMonteCarlo>,
+    /// Uncertain parameters: `[uncertainty.<section>] <key> = { … }`.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub uncertainty: crate::uncertainty::RawUncertainty,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -217,6 +223,8 @@ pub struct Study {
     pub path: InspectionPath,
     pub focus_tol_m: f64,
     pub paper: Option<PaperFigures>,
+    /// The validated `[montecarlo]` and `[uncertainty]`, when the study has them.
+    pub montecarlo: Option<crate::uncertainty::MonteCarlo>,
 }
 
 struct Check {
@@ -522,6 +530,34 @@ impl Study {
                 }
             }
         }
+        if !raw.uncertainty.is_empty() && raw.montecarlo.is_none() {
+            c.fail(
+                "uncertainty",
+                "uncertain parameters without a [montecarlo] table".into(),
+                "add [montecarlo] with instances, sampler and seed",
+            );
+        }
+        let nominal = |section: &str, key: &str| -> f64 {
+            match (section, key) {
+                ("actuator", "mass_kg") => a.mass_kg,
+                ("actuator", "damping_n_s_per_m") => a.damping_n_s_per_m,
+                ("actuator", "stiffness_n_per_m") => a.stiffness_n_per_m,
+                ("actuator", "force_max_n") => a.force_max_n,
+                ("actuator", "power_max_w") => a.power_max_w,
+                ("payload", "mass_kg") => p.mass_kg,
+                ("disturbance", "amplitude_n") => raw.disturbance.amplitude_n,
+                ("disturbance", "frequency_hz") => raw.disturbance.frequency_hz,
+                ("sensor", "noise_counts") => s.noise_counts,
+                _ => f64::NAN,
+            }
+        };
+        let montecarlo = crate::uncertainty::validate(
+            raw.montecarlo.as_ref(),
+            &raw.uncertainty,
+            nominal,
+            crate::montecarlo::METRICS,
+            &mut c.problems,
+        );
         if !c.problems.is_empty() {
             return Err(StudyError::Invalid {
                 path: path.into(),
@@ -585,6 +621,7 @@ impl Study {
             path: path_params,
             focus_tol_m: raw.focus.z_tolerance_mm * mm,
             paper: raw.paper.clone(),
+            montecarlo,
             raw,
         })
     }

@@ -20,7 +20,7 @@ use std::sync::OnceLock;
 
 /// DejaVu Sans (see FONT-LICENSE.txt).
 static FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
-const FONT_FAMILY: &str = "sans-serif";
+pub(crate) const FONT_FAMILY: &str = "sans-serif";
 
 /// Most points drawn per series.
 pub(crate) const MAX_POINTS: usize = 2000;
@@ -43,7 +43,7 @@ const HEIGHTS: [u32; 3] = [600, 720, 900];
 const LEGEND_WIDTH: i32 = 170;
 
 /// One colour per leg, l1..l6.
-const LEG_COLORS: [RGBColor; 6] = [
+pub(crate) const LEG_COLORS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -57,9 +57,9 @@ const AXIS_COLORS: [RGBColor; 3] = [
     RGBColor(44, 160, 44),
     RGBColor(214, 39, 40),
 ];
-const GREY: RGBColor = RGBColor(110, 110, 110);
+pub(crate) const GREY: RGBColor = RGBColor(110, 110, 110);
 
-fn controller_color(kind: ControllerKind) -> RGBColor {
+pub(crate) fn controller_color(kind: ControllerKind) -> RGBColor {
     match kind {
         ControllerKind::Pi => RGBColor(31, 119, 180),
         ControllerKind::Smc => RGBColor(214, 39, 40),
@@ -187,7 +187,7 @@ fn time_span(trace: &Trace) -> (f64, f64) {
 }
 
 /// Smallest and largest finite value, or `None`.
-fn extent(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+pub(crate) fn extent(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     values.filter(|v| v.is_finite()).fold(None, |acc, v| match acc {
         None => Some((v, v)),
         Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
@@ -195,7 +195,7 @@ fn extent(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
 }
 
 /// A drawable range: padded by 5 %, never empty.
-fn padded(r: Option<(f64, f64)>) -> (f64, f64) {
+pub(crate) fn padded(r: Option<(f64, f64)>) -> (f64, f64) {
     match r {
         None => (-1.0, 1.0),
         Some((lo, hi)) if hi - lo <= f64::EPSILON * hi.abs().max(lo.abs()).max(1e-300) => {
@@ -589,7 +589,7 @@ pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> 
 }
 
 /// Registers the embedded font once.
-fn ensure_font() -> Result<(), ReportError> {
+pub(crate) fn ensure_font() -> Result<(), ReportError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED
         .get_or_init(|| plotters::style::register_font(FONT_FAMILY, FontStyle::Normal, FONT).is_ok());
@@ -604,7 +604,7 @@ fn ensure_font() -> Result<(), ReportError> {
 }
 
 /// Decimals for tick labels over `lo..hi` (about eight ticks).
-fn tick_decimals(lo: f64, hi: f64) -> usize {
+pub(crate) fn tick_decimals(lo: f64, hi: f64) -> usize {
     let step = (hi - lo).abs() / 8.0;
     if !(step.is_finite() && step > 0.0) {
         return 1;
@@ -613,7 +613,7 @@ fn tick_decimals(lo: f64, hi: f64) -> usize {
 }
 
 /// A tick label: `decimals` decimals, and no "−0".
-fn tick(v: f64, decimals: usize) -> String {
+pub(crate) fn tick(v: f64, decimals: usize) -> String {
     let s = format!("{v:.decimals$}");
     if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
         s.trim_start_matches('-').to_string()

@@ -21,6 +21,7 @@
 
 mod figures;
 mod model;
+pub mod montecarlo;
 mod page;
 mod summary;
 #[cfg(test)]

@@ -1,0 +1,246 @@
+//! `hexrobust run` on a study with `[montecarlo]`, and `hexrobust merge`.
+
+use anyhow::{bail, Context, Result};
+use hexrobust::controller::ControllerKind;
+use hexrobust::engine::BackendChoice;
+use hexrobust::montecarlo::{self, Row};
+use hexrobust::report;
+use hexrobust::sim::{self, Record};
+use hexrobust::study::Study;
+use hexrobust::trajectory::Setpoints;
+use hexrobust::uncertainty::MonteCarlo;
+use serde_json::{json, Value};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `K/N`: shard K (0-based) of N.
+pub fn parse_shard(s: &str) -> Result<(u64, u64)> {
+    let (k, n) = s.split_once('/').context("--shard: expected K/N, e.g. 0/4 (K counts from 0)")?;
+    let (k, n): (u64, u64) = (
+        k.trim().parse().context("--shard: K is not a whole number")?,
+        n.trim().parse().context("--shard: N is not a whole number")?,
+    );
+    if n == 0 || k >= n {
+        bail!("--shard {s}: K must be in 0..N-1 and N at least 1");
+    }
+    Ok((k, n))
+}
+
+/// The instances of shard k of `shards` over `n`.
+pub fn shard_range(n: u64, k: u64, shards: u64) -> std::ops::Range<u64> {
+    (n * k / shards)..(n * (k + 1) / shards)
+}
+
+/// Writes into a fresh temporary sibling of `out`, then swaps it in: whole or nothing.
+fn write_whole(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    let name = out.file_name().context("--out needs a directory name")?.to_string_lossy().to_string();
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    if let Err(e) = fill(&tmp) {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    if out.exists() {
+        std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
+    }
+    std::fs::rename(&tmp, out).with_context(|| format!("cannot move the report into {}", out.display()))
+}
+
+struct Options {
+    n: u64,
+    shard: Option<(u64, u64)>,
+    backend: BackendChoice,
+    adapter: Option<String>,
+}
+
+fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let pb = indicatif::ProgressBar::new(total);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} instances  {per_sec}  ETA {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    Some(pb)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn run(
+    study: &Study,
+    sp: &Setpoints,
+    instances: Option<u64>,
+    seed: Option<u32>,
+    shard: Option<&str>,
+    backend: BackendChoice,
+    adapter: Option<&str>,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    let mut mc = study.montecarlo.clone().context("the study has no [montecarlo] table")?;
+    if let Some(n) = instances {
+        if n == 0 {
+            bail!("--instances: give at least one instance");
+        }
+        mc.instances = n;
+    }
+    if let Some(s) = seed {
+        mc.seed = s;
+    }
+    let opts = Options { n: mc.instances, shard: shard.map(parse_shard).transpose()?, backend, adapter: adapter.map(String::from) };
+    let range = match opts.shard {
+        Some((k, of)) => shard_range(opts.n, k, of),
+        None => 0..opts.n,
+    };
+    if opts.shard.is_some() && mc.target.is_some() {
+        eprintln!("notice: the target half-width is checked per shard, not over the merged run");
+    }
+    let pb = progress_bar(range.end - range.start);
+    let started = Instant::now();
+    let outcome = montecarlo::simulate(study, &mc, sp, opts.n, range.clone(), opts.backend, opts.adapter.as_deref(), |done| {
+        if let Some(pb) = &pb {
+            pb.set_position(done);
+        }
+    })?;
+    if let Some(pb) = pb {
+        pb.finish_and_clear();
+    }
+    for n in &outcome.notices {
+        eprintln!("{n}");
+    }
+    let secs = started.elapsed().as_secs_f64();
+    let engine = outcome.backends.join(", then ");
+    let default_out = match opts.shard {
+        Some((k, of)) => PathBuf::from("reports").join(format!("{}-shard-{k}-of-{of}", study.name)),
+        None => PathBuf::from("reports").join(&study.name),
+    };
+    let out = out.unwrap_or(default_out);
+    let run_info = json!({"engine": engine, "seconds": secs, "stopped_early_at": outcome.stopped_early_at,
+                          "control_steps": sp.len(), "duration_s": (sp.len() - 1) as f64 * study.dt_s});
+    if let Some((k, of)) = opts.shard {
+        let meta = json!({"shard": k, "shards": of, "first": range.start, "end": range.end, "instances": opts.n,
+                          "seed": mc.seed, "control_steps": sp.len(), "study": toml::to_string(&study.raw)?,
+                          "source": study.source, "run": run_info});
+        write_whole(&out, |dir| {
+            montecarlo::write_csv(&dir.join("instances.csv"), &mc, &outcome.rows)?;
+            std::fs::write(dir.join("shard.json"), serde_json::to_string_pretty(&meta)?)?;
+            Ok(())
+        })?;
+        println!(
+            "{}: shard {k}/{of}: instances {}..{} in {secs:.1} s on {engine}; partial results in {} (combine with `hexrobust merge`)",
+            study.name,
+            range.start,
+            range.end,
+            out.display()
+        );
+        return Ok(());
+    }
+    finish(study, &mc, sp, &outcome.rows, run_info, &out)
+}
+
+/// The full report from all the rows: `instances.csv`, `summary.json`, the figures
+/// and `report.html`; then the one-line summary.
+fn finish(study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows: &[Row], run_info: Value, out: &Path) -> Result<()> {
+    let mut summary = montecarlo::analyse(study, mc, rows);
+    summary["run"] = run_info;
+    // the worst instance of each controller, re-simulated for its time series
+    let mut worst = Vec::new();
+    for kind in ControllerKind::ALL {
+        if let Some(i) = summary["worst_instance"][kind.name()]["instance"].as_u64() {
+            let sampler = mc.sampler(mc.instances)?;
+            let (inst, _) = mc.instance(&sampler, &study.nominal_instance(), i);
+            let sc = sim::Scenario { run: study.run_spec(kind), instance: inst };
+            worst.push((kind, i, sim::simulate::<f64>(&sc, sp, Record::Frames).1));
+        }
+    }
+    write_whole(out, |dir| {
+        montecarlo::write_csv(&dir.join("instances.csv"), mc, rows)?;
+        std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+        report::montecarlo::write(dir, study, mc, &summary, rows, &worst)?;
+        Ok(())
+    })?;
+    println!("{}", one_line(study, &summary, out));
+    Ok(())
+}
+
+fn one_line(study: &Study, s: &Value, out: &Path) -> String {
+    let w = &s["smc_win_rate"];
+    let ci = |v: &Value| format!("[{:.3}, {:.3}]", v[0].as_f64().unwrap_or(f64::NAN), v[1].as_f64().unwrap_or(f64::NAN));
+    let mut line = format!(
+        "{}: {} instances × PI and SMC in {:.1} s on {}; SMC has the smaller error in {:.1} % {} of them",
+        study.name,
+        s["instances"],
+        s["run"]["seconds"].as_f64().unwrap_or(0.0),
+        s["run"]["engine"].as_str().unwrap_or("?"),
+        100.0 * w["rate"].as_f64().unwrap_or(f64::NAN),
+        ci(&w["ci95"]),
+    );
+    if let Some(f) = s["controllers"]["pi"]["failures"].as_array().and_then(|a| a.first()) {
+        let g = &s["controllers"]["smc"]["failures"][0];
+        line += &format!(
+            "; P({}): PI {:.3} {}, SMC {:.3} {}",
+            f["spec"].as_str().unwrap_or("?"),
+            f["probability"].as_f64().unwrap_or(f64::NAN),
+            ci(&f["ci95"]),
+            g["probability"].as_f64().unwrap_or(f64::NAN),
+            ci(&g["ci95"]),
+        );
+    }
+    line + &format!("; report in {}", out.join("report.html").display())
+}
+
+/// `hexrobust merge DIR...`: shards back into the report an unsharded run writes.
+pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>) -> Result<()> {
+    if dirs.is_empty() {
+        bail!("merge: give the shard directories");
+    }
+    let mut metas = Vec::new();
+    for d in dirs {
+        let p = d.join("shard.json");
+        let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a shard (no shard.json)", d.display()))?;
+        let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: unreadable", p.display()))?;
+        metas.push((d.clone(), v));
+    }
+    let first = &metas[0].1;
+    for (d, m) in &metas[1..] {
+        for key in ["study", "instances", "seed", "control_steps", "shards"] {
+            if m[key] != first[key] {
+                bail!("{}: its `{key}` differs from {}'s: shards of different runs cannot be merged", d.display(), metas[0].0.display());
+            }
+        }
+    }
+    let text = first["study"].as_str().context("shard.json: no study")?;
+    let source = PathBuf::from(first["source"].as_str().unwrap_or("merged"));
+    let study = Study::parse(text, &source)?;
+    let mut mc = study.montecarlo.clone().context("the shards' study has no [montecarlo]")?;
+    mc.instances = first["instances"].as_u64().context("shard.json: no instance count")?;
+    mc.seed = first["seed"].as_u64().context("shard.json: no seed")? as u32;
+    let mut rows = Vec::new();
+    let mut secs = 0.0;
+    let mut engines = Vec::new();
+    for (d, m) in &metas {
+        rows.extend(montecarlo::read_csv(&d.join("instances.csv"), &mc)?);
+        secs += m["run"]["seconds"].as_f64().unwrap_or(0.0);
+        engines.push(m["run"]["engine"].as_str().unwrap_or("?").to_string());
+    }
+    rows.sort_by_key(|r| r.index);
+    for (k, r) in rows.iter().enumerate() {
+        if r.index != k as u64 {
+            bail!("merge: instance {k} is {} (shards missing or given twice?)", if r.index > k as u64 { "missing" } else { "given twice" });
+        }
+    }
+    if rows.len() as u64 != mc.instances {
+        bail!("merge: {} of {} instances present: a shard is missing", rows.len(), mc.instances);
+    }
+    let steps = first["control_steps"].as_u64().unwrap_or(0) as usize;
+    let sp = study.setpoints()?.truncated(steps);
+    engines.dedup();
+    let run_info = json!({"engine": engines.join(", "), "seconds": secs, "stopped_early_at": null,
+                          "control_steps": sp.len(), "duration_s": (sp.len() - 1) as f64 * study.dt_s,
+                          "merged_from": dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>()});
+    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
+    finish(&study, &mc, &sp, &rows, run_info, &out)
+}

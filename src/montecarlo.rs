@@ -1,0 +1,352 @@
+//! Monte Carlo robustness studies: sampled platforms, each under both controllers
+//! (paired), their per-instance metrics, and the statistics a design review needs.
+//!
+//! Instance i's plant is drawn from the study's `[uncertainty]` at the sampler's point
+//! i (a pure function of the seed and i), and runs under PI and under SMC, so every
+//! comparison is paired. The rows are kept (sampled values and metrics, 8 bytes each:
+//! about `(columns + 2·metrics) · 8` bytes per instance) because quantiles, rank
+//! correlations and the merge of shards need them; they are written to
+//! `instances.csv` with shortest round-trip formatting, so statistics computed from
+//! the file are the statistics of the run, bit for bit.
+
+use crate::controller::ControllerKind;
+use crate::engine::{self, Backend, BackendChoice, CpuBackend};
+use crate::metrics::RunMetrics;
+use crate::stats;
+use crate::study::Study;
+use crate::trajectory::Setpoints;
+use crate::uncertainty::MonteCarlo;
+use anyhow::{bail, Context, Result};
+use serde_json::{json, Value};
+use std::path::Path;
+
+/// Per-instance metrics, by the names used in `instances.csv` and the specs.
+pub const METRICS: &[&str] = &[
+    "mean_abs_error_sum_mm",
+    "peak_leg_error_mm",
+    "max_leg_error_mm",
+    "min_leg_error_mm",
+    "mean_power_w",
+    "peak_total_power_w",
+    "max_actuator_power_w",
+    "focus_yield",
+    "max_pose_error_x_mm",
+    "max_pose_error_y_mm",
+    "max_pose_error_z_mm",
+    "max_pose_error_alpha_deg",
+    "max_pose_error_beta_deg",
+    "max_pose_error_gamma_deg",
+    "rms_pose_error_z_mm",
+    "chattering_mean_abs_duty_change_per_step",
+    "chattering_duty_sign_reversals_per_s",
+    "saturated_fraction",
+    "sliding_rms_s_mm_s",
+    "sliding_max_abs_s_mm_s",
+    "end_stop_contacts",
+    "fk_failures",
+];
+
+/// Metrics that get convergence curves and rank correlations in the report.
+pub const HEADLINE: &[&str] =
+    &["mean_abs_error_sum_mm", "peak_leg_error_mm", "mean_power_w", "focus_yield", "max_pose_error_z_mm"];
+
+/// The metrics of one run in [`METRICS`] order; NaN throughout for a diverged run,
+/// whose partial sums would mislead.
+pub fn metric_values(m: &RunMetrics) -> Vec<f64> {
+    if m.diverged {
+        return vec![f64::NAN; METRICS.len()];
+    }
+    let s = m.sliding;
+    vec![
+        m.mean_abs_error_sum_mm,
+        m.peak_leg_error_mm,
+        m.max_leg_error_mm,
+        m.min_leg_error_mm,
+        m.mean_power_w,
+        m.peak_total_power_w,
+        m.legs.iter().map(|l| l.max_power_w).fold(0.0, f64::max),
+        m.focus_yield,
+        m.max_pose_error.x_mm,
+        m.max_pose_error.y_mm,
+        m.max_pose_error.z_mm,
+        m.max_pose_error.alpha_deg,
+        m.max_pose_error.beta_deg,
+        m.max_pose_error.gamma_deg,
+        m.rms_pose_error.z_mm,
+        m.chattering.mean_abs_duty_change_per_step,
+        m.chattering.duty_sign_reversals_per_s,
+        m.legs.iter().map(|l| l.saturated_fraction).fold(0.0, f64::max),
+        s.map_or(0.0, |s| s.rms_s_mm_s),
+        s.map_or(0.0, |s| s.max_abs_s_mm_s),
+        m.end_stop_contacts as f64,
+        m.fk_failures as f64,
+    ]
+}
+
+/// One sampled platform and what both controllers made of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    pub index: u64,
+    /// Sampled values, in [`MonteCarlo::columns`] order.
+    pub values: Vec<f64>,
+    /// [`METRICS`] under PI and under SMC.
+    pub metrics: [Vec<f64>; 2],
+    pub diverged: [bool; 2],
+}
+
+/// How a Monte Carlo run went.
+#[derive(Debug)]
+pub struct Outcome {
+    pub rows: Vec<Row>,
+    pub backends: Vec<String>,
+    pub notices: Vec<String>,
+    /// The instance count at which the target half-width was reached, if it was.
+    pub stopped_early_at: Option<u64>,
+}
+
+/// Runs instances `range` of an `n`-instance study under both controllers.
+#[allow(clippy::too_many_arguments)]
+pub fn simulate(
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    n: u64,
+    range: std::ops::Range<u64>,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    mut progress: impl FnMut(u64),
+) -> Result<Outcome> {
+    let sampler = mc.sampler(n)?;
+    let nominal = study.nominal_instance();
+    let runs = ControllerKind::ALL.map(|k| study.run_spec(k));
+    let mut backends: Vec<Box<dyn Backend>> = Vec::new();
+    let mut notices = Vec::new();
+    for run in &runs {
+        let (b, notice) = engine::select(choice, adapter, run, sp)?;
+        notices.extend(notice);
+        backends.push(b);
+    }
+    notices.dedup();
+    let mut names: Vec<String> = backends.iter().map(|b| b.describe()).collect();
+    names.dedup();
+    let target = mc.target.as_ref();
+    let target_idx = target.map(|t| {
+        (METRICS.iter().position(|m| *m == t.metric).unwrap(), usize::from(t.controller == "smc"))
+    });
+    let mut batch = backends.iter().map(|b| b.batch_size()).min().unwrap() as u64;
+    if target.is_some() {
+        batch = batch.min(mc.check_every);
+    }
+    let mut rows = Vec::with_capacity((range.end - range.start) as usize);
+    let mut welford = stats::Welford::default();
+    let mut next_check = range.start + mc.check_every;
+    let mut stopped_early_at = None;
+    let mut i = range.start;
+    while i < range.end {
+        let end = (i + batch).min(range.end);
+        let (instances, values): (Vec<_>, Vec<_>) = (i..end).map(|k| mc.instance(&sampler, &nominal, k)).unzip();
+        let mut metrics: [Vec<RunMetrics>; 2] = [Vec::new(), Vec::new()];
+        for c in 0..2 {
+            metrics[c] = match backends[c].run_batch(&instances) {
+                Ok(m) => m,
+                Err(e) if choice == BackendChoice::Auto => {
+                    notices.push(format!(
+                        "notice: {} failed at instance {i} ({e}); continuing on the CPU, keeping the finished batches",
+                        backends[c].describe()
+                    ));
+                    backends[c] = Box::new(CpuBackend::new(&runs[c], sp, 0));
+                    names.push(backends[c].describe());
+                    backends[c].run_batch(&instances)?
+                }
+                Err(e) => return Err(e.into()),
+            };
+        }
+        for (j, v) in values.into_iter().enumerate() {
+            let row = Row {
+                index: i + j as u64,
+                values: v,
+                metrics: [metric_values(&metrics[0][j]), metric_values(&metrics[1][j])],
+                diverged: [metrics[0][j].diverged, metrics[1][j].diverged],
+            };
+            if let Some((m, c)) = target_idx {
+                let x = row.metrics[c][m];
+                if x.is_finite() {
+                    welford.add(x);
+                }
+            }
+            rows.push(row);
+        }
+        i = end;
+        progress(i - range.start);
+        if let (Some(t), true) = (target, i >= next_check) {
+            next_check = i + mc.check_every;
+            if let Some(hw) = welford.ci_half_width() {
+                let goal = t.ci_half_width.unwrap_or_else(|| t.relative_ci_half_width.unwrap_or(0.0) * welford.mean.abs());
+                if hw <= goal {
+                    stopped_early_at = Some(i);
+                    break;
+                }
+            }
+        }
+    }
+    names.dedup();
+    Ok(Outcome { rows, backends: names, notices, stopped_early_at })
+}
+
+fn slug(s: &str) -> String {
+    s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' }).collect()
+}
+
+/// The columns of `instances.csv`.
+pub fn csv_header(mc: &MonteCarlo) -> Vec<String> {
+    let mut h = vec!["instance".to_string(), "controller".to_string()];
+    h.extend(mc.columns());
+    h.extend(METRICS.iter().map(|m| m.to_string()));
+    h.extend(mc.specs.iter().map(|s| format!("fails_{}", slug(&s.name))));
+    h.push("diverged".into());
+    h
+}
+
+/// Writes `instances.csv`: one row per instance and controller, loadable by pandas
+/// or polars as is (NaN for the metrics of a diverged run).
+pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
+    let mut w = csv::Writer::from_path(path).with_context(|| format!("cannot create {}", path.display()))?;
+    w.write_record(csv_header(mc))?;
+    for r in rows {
+        for (c, kind) in ControllerKind::ALL.iter().enumerate() {
+            let mut rec = vec![r.index.to_string(), kind.name().to_string()];
+            rec.extend(r.values.iter().map(|v| format!("{v:?}")));
+            rec.extend(r.metrics[c].iter().map(|v| if v.is_nan() { "NaN".to_string() } else { format!("{v:?}") }));
+            for s in &mc.specs {
+                let k = METRICS.iter().position(|m| *m == s.metric).unwrap();
+                rec.push(u8::from(r.diverged[c] || s.fails(r.metrics[c][k])).to_string());
+            }
+            rec.push(u8::from(r.diverged[c]).to_string());
+            w.write_record(&rec)?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Reads `instances.csv` back into rows (for `merge`).
+pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
+    let mut r = csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let header: Vec<String> = r.headers()?.iter().map(String::from).collect();
+    if header != csv_header(mc) {
+        bail!("{}: its columns are not this study's (was it written by another study or version?)", path.display());
+    }
+    let nv = mc.columns().len();
+    let mut rows: Vec<Row> = Vec::new();
+    for (line, rec) in r.records().enumerate() {
+        let rec = rec.with_context(|| format!("{}: row {}", path.display(), line + 2))?;
+        let num = |s: &str| -> Result<f64> {
+            s.parse::<f64>().with_context(|| format!("{}: row {}: `{s}` is not a number", path.display(), line + 2))
+        };
+        let index: u64 = rec[0].parse().with_context(|| format!("{}: row {}: bad instance", path.display(), line + 2))?;
+        let c = match &rec[1] {
+            "pi" => 0,
+            "smc" => 1,
+            other => bail!("{}: row {}: unknown controller `{other}`", path.display(), line + 2),
+        };
+        let values: Vec<f64> = (0..nv).map(|k| num(&rec[2 + k])).collect::<Result<_>>()?;
+        let metrics: Vec<f64> = (0..METRICS.len()).map(|k| num(&rec[2 + nv + k])).collect::<Result<_>>()?;
+        let diverged = &rec[rec.len() - 1] == "1";
+        if c == 0 {
+            rows.push(Row { index, values, metrics: [metrics, Vec::new()], diverged: [diverged, false] });
+        } else {
+            let last = rows.last_mut().filter(|r| r.index == index && r.metrics[1].is_empty());
+            let Some(last) = last else { bail!("{}: row {}: the smc row does not follow its pi row", path.display(), line + 2) };
+            last.metrics[1] = metrics;
+            last.diverged[1] = diverged;
+        }
+    }
+    Ok(rows)
+}
+
+fn column(rows: &[Row], c: usize, m: usize) -> Vec<f64> {
+    rows.iter().map(|r| r.metrics[c][m]).collect()
+}
+
+/// Every statistic of the study, as `summary.json` holds it.
+pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
+    let n = rows.len() as u64;
+    let mut controllers = serde_json::Map::new();
+    for (c, kind) in ControllerKind::ALL.iter().enumerate() {
+        let mut metrics = serde_json::Map::new();
+        for (m, name) in METRICS.iter().enumerate() {
+            metrics.insert(name.to_string(), json!(stats::summarize(&column(rows, c, m))));
+        }
+        let diverged = rows.iter().filter(|r| r.diverged[c]).count() as u64;
+        let failures: Vec<Value> = mc
+            .specs
+            .iter()
+            .map(|s| {
+                let m = METRICS.iter().position(|x| *x == s.metric).unwrap();
+                let k = rows.iter().filter(|r| r.diverged[c] || s.fails(r.metrics[c][m])).count() as u64;
+                json!({"spec": s.name, "metric": s.metric, "above": s.above, "below": s.below,
+                       "failures": k, "instances": n, "probability": k as f64 / n.max(1) as f64,
+                       "ci95": stats::clopper_pearson(k, n, 0.95)})
+            })
+            .collect();
+        let mut corr = serde_json::Map::new();
+        for name in HEADLINE {
+            let m = METRICS.iter().position(|x| x == name).unwrap();
+            let ys = column(rows, c, m);
+            let mut per = serde_json::Map::new();
+            for (d, col) in mc.columns().iter().enumerate() {
+                let (xs, yv): (Vec<f64>, Vec<f64>) =
+                    rows.iter().zip(&ys).filter(|(_, y)| y.is_finite()).map(|(r, y)| (r.values[d], *y)).unzip();
+                per.insert(col.clone(), json!(stats::spearman(&xs, &yv)));
+            }
+            corr.insert(name.to_string(), Value::Object(per));
+        }
+        let mut conv = serde_json::Map::new();
+        for name in HEADLINE {
+            let m = METRICS.iter().position(|x| x == name).unwrap();
+            let ys: Vec<f64> = column(rows, c, m).into_iter().filter(|v| v.is_finite()).collect();
+            conv.insert(name.to_string(), json!(stats::convergence(&ys, &stats::checkpoints(ys.len()))));
+        }
+        controllers.insert(
+            kind.name().into(),
+            json!({
+                "metrics": metrics,
+                "failures": failures,
+                "diverged": {"count": diverged, "instances": n, "probability": diverged as f64 / n.max(1) as f64,
+                             "ci95": stats::clopper_pearson(diverged, n, 0.95)},
+                "rank_correlation": corr,
+                "convergence": conv,
+            }),
+        );
+    }
+    let mut paired = serde_json::Map::new();
+    for (m, name) in METRICS.iter().enumerate() {
+        let d: Vec<f64> = rows.iter().map(|r| r.metrics[1][m] - r.metrics[0][m]).collect();
+        paired.insert(name.to_string(), json!(stats::summarize(&d)));
+    }
+    let e = METRICS.iter().position(|x| *x == "mean_abs_error_sum_mm").unwrap();
+    let both: Vec<&Row> = rows.iter().filter(|r| r.metrics[0][e].is_finite() && r.metrics[1][e].is_finite()).collect();
+    let wins = both.iter().filter(|r| r.metrics[1][e] < r.metrics[0][e]).count() as u64;
+    let worst = ControllerKind::ALL.iter().enumerate().map(|(c, kind)| {
+        let w = rows
+            .iter()
+            .filter(|r| r.metrics[c][e].is_finite())
+            .max_by(|a, b| a.metrics[c][e].total_cmp(&b.metrics[c][e]));
+        (kind.name().to_string(), json!(w.map(|r| json!({"instance": r.index, "mean_abs_error_sum_mm": r.metrics[c][e]}))))
+    });
+    json!({
+        "study": study.name,
+        "source": study.source,
+        "instances": n,
+        "sampler": mc.sampler,
+        "seed": mc.seed,
+        "parameters": mc.params,
+        "columns": mc.columns(),
+        "controllers": controllers,
+        "paired_difference_smc_minus_pi": paired,
+        "smc_win_rate": {"metric": "mean_abs_error_sum_mm", "wins": wins, "instances": both.len(),
+                         "rate": wins as f64 / (both.len().max(1)) as f64,
+                         "ci95": stats::clopper_pearson(wins, both.len() as u64, 0.95)},
+        "worst_instance": serde_json::Map::from_iter(worst),
+    })
+}

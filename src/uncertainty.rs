@@ -1,0 +1,423 @@
+//! Uncertain plant parameters and the Monte Carlo settings of a study.
+//!
+//! A study's `[uncertainty]` tables say which plant, sensor or disturbance parameters
+//! are uncertain and how; its `[montecarlo]` table how many instances to draw, with
+//! which sampler, and which specifications count as failures:
+//!
+//! ```toml
+//! [montecarlo]
+//! instances = 2000
+//! sampler = "latin_hypercube"     # or "random", "sobol"
+//! seed = 7
+//! [[montecarlo.spec]]
+//! name = "out of focus"
+//! metric = "focus_yield"
+//! below = 0.99
+//!
+//! [uncertainty.actuator]
+//! mass_kg = { percent = 10, per_leg = true }           # nominal ± 10 %, uniform
+//! damping_n_s_per_m = { range = [1300, 1700] }         # uniform, one value for all six legs
+//! [uncertainty.payload]
+//! mass_kg = { normal = [3.0, 0.3], truncate = [2.0, 4.5] }
+//! [uncertainty.disturbance]
+//! amplitude_n = { log_uniform = [0.5, 3.0], per_leg = true }
+//! ```
+//!
+//! Each uncertain parameter takes one dimension of the sampler's unit hypercube, or
+//! six with `per_leg = true`; instance i's values are the distributions' quantiles at
+//! the sampler's point i, a pure function of (seed, i) — and of N for the Latin
+//! hypercube — so every shard and backend draws the same platforms. The controllers
+//! always keep the nominal values of the study's `[actuator]` and `[payload]`.
+
+use crate::sampling::{Distribution, Sampler, SamplerKind};
+use crate::sim::InstanceSpec;
+use crate::study::FieldProblem;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// One uncertain parameter as written in the study file.
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawUncertain {
+    /// Centre of `percent` (default: the study's nominal value).
+    pub nominal: Option<f64>,
+    /// Uniform in nominal · (1 ± percent/100).
+    pub percent: Option<f64>,
+    /// Uniform in [lo, hi].
+    pub range: Option<[f64; 2]>,
+    /// Normal [mean, sd].
+    pub normal: Option<[f64; 2]>,
+    /// Truncation [lo, hi] of the normal.
+    pub truncate: Option<[f64; 2]>,
+    /// log-uniform in [lo, hi].
+    pub log_uniform: Option<[f64; 2]>,
+    /// One independent value per leg (default: one value shared by all six).
+    #[serde(default)]
+    pub per_leg: bool,
+}
+
+/// `section → parameter → distribution`.
+pub type RawUncertainty = BTreeMap<String, BTreeMap<String, RawUncertain>>;
+
+/// A failure criterion on one metric.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    pub name: String,
+    /// A metric of `instances.csv` (see [`crate::montecarlo::METRICS`]).
+    pub metric: String,
+    /// Fails when the metric is above this.
+    pub above: Option<f64>,
+    /// Fails when the metric is below this.
+    pub below: Option<f64>,
+}
+
+impl Spec {
+    /// Whether `value` fails the spec; a non-finite value fails.
+    pub fn fails(&self, value: f64) -> bool {
+        !value.is_finite() || self.above.is_some_and(|a| value > a) || self.below.is_some_and(|b| value < b)
+    }
+}
+
+/// Early stopping: stop once the 95 % interval of a metric's mean is narrow enough.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Target {
+    pub metric: String,
+    /// `pi` or `smc`.
+    pub controller: String,
+    /// Absolute half-width, in the metric's unit.
+    pub ci_half_width: Option<f64>,
+    /// Half-width relative to the mean.
+    pub relative_ci_half_width: Option<f64>,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawMonteCarlo {
+    pub instances: u64,
+    pub sampler: SamplerKind,
+    pub seed: u32,
+    #[serde(default)]
+    pub spec: Vec<Spec>,
+    pub target: Option<Target>,
+    /// Instances between checks of the target (default 256).
+    pub check_every: Option<u64>,
+}
+
+/// What a parameter is, physically: where it lives and what values make sense.
+struct Param {
+    section: &'static str,
+    key: &'static str,
+    per_leg_allowed: bool,
+    /// Values must be > 0 (`true`) or ≥ 0 (`false`).
+    strictly_positive: bool,
+}
+
+const PARAMS: &[Param] = &[
+    Param { section: "actuator", key: "mass_kg", per_leg_allowed: true, strictly_positive: true },
+    Param { section: "actuator", key: "damping_n_s_per_m", per_leg_allowed: true, strictly_positive: true },
+    Param { section: "actuator", key: "stiffness_n_per_m", per_leg_allowed: true, strictly_positive: false },
+    Param { section: "actuator", key: "force_max_n", per_leg_allowed: true, strictly_positive: true },
+    Param { section: "actuator", key: "power_max_w", per_leg_allowed: true, strictly_positive: true },
+    Param { section: "payload", key: "mass_kg", per_leg_allowed: false, strictly_positive: false },
+    Param { section: "disturbance", key: "amplitude_n", per_leg_allowed: true, strictly_positive: false },
+    Param { section: "disturbance", key: "frequency_hz", per_leg_allowed: true, strictly_positive: false },
+    Param { section: "sensor", key: "noise_counts", per_leg_allowed: false, strictly_positive: false },
+];
+
+/// One validated uncertain parameter.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Uncertain {
+    /// Dotted name, e.g. `actuator.mass_kg`.
+    pub name: String,
+    pub distribution: Distribution,
+    pub per_leg: bool,
+    /// The study's nominal value.
+    pub nominal: f64,
+    /// What the file said, for the report.
+    pub raw: RawUncertain,
+}
+
+impl Uncertain {
+    /// Names of the sampled columns: `name` or `name[leg]` for legs 1–6.
+    pub fn columns(&self) -> Vec<String> {
+        if self.per_leg {
+            (1..=6).map(|l| format!("{}[{l}]", self.name)).collect()
+        } else {
+            vec![self.name.clone()]
+        }
+    }
+}
+
+/// The validated Monte Carlo part of a study.
+#[derive(Clone, Debug)]
+pub struct MonteCarlo {
+    pub instances: u64,
+    pub sampler: SamplerKind,
+    pub seed: u32,
+    pub specs: Vec<Spec>,
+    pub target: Option<Target>,
+    pub check_every: u64,
+    pub params: Vec<Uncertain>,
+}
+
+/// Validates `[montecarlo]` and `[uncertainty]`; `nominal(section, key)` gives the
+/// study's value. Problems are pushed to `problems`.
+pub fn validate(
+    mc: Option<&RawMonteCarlo>,
+    unc: &RawUncertainty,
+    nominal: impl Fn(&str, &str) -> f64,
+    metric_names: &[&str],
+    problems: &mut Vec<FieldProblem>,
+) -> Option<MonteCarlo> {
+    let mut fail = |field: String, reason: String, fix: &str| {
+        problems.push(FieldProblem { field, reason, fix: fix.into() });
+    };
+    let mut params = Vec::new();
+    for (section, keys) in unc {
+        for (key, raw) in keys {
+            let field = format!("uncertainty.{section}.{key}");
+            let Some(p) = PARAMS.iter().find(|p| p.section == section && p.key == key) else {
+                let list: Vec<String> = PARAMS.iter().map(|p| format!("{}.{}", p.section, p.key)).collect();
+                fail(field, "is not a parameter that can be uncertain".into(), &format!("use one of: {}", list.join(", ")));
+                continue;
+            };
+            if raw.per_leg && !p.per_leg_allowed {
+                fail(field.clone(), "is one value per platform, not per leg".into(), "remove `per_leg = true`");
+            }
+            let nom = raw.nominal.unwrap_or_else(|| nominal(section, key));
+            let given = [raw.percent.is_some(), raw.range.is_some(), raw.normal.is_some(), raw.log_uniform.is_some()];
+            if given.iter().filter(|g| **g).count() != 1 {
+                fail(
+                    field,
+                    "needs exactly one of `percent`, `range`, `normal`, `log_uniform`".into(),
+                    "e.g. `{ percent = 10 }` or `{ range = [lo, hi] }`",
+                );
+                continue;
+            }
+            if raw.truncate.is_some() && raw.normal.is_none() {
+                fail(field.clone(), "`truncate` applies to `normal` only".into(), "remove `truncate` or use `normal`");
+            }
+            let bad_interval = |iv: [f64; 2]| !(iv[0].is_finite() && iv[1].is_finite() && iv[0] < iv[1]);
+            let dist = if let Some(pc) = raw.percent {
+                if !(pc.is_finite() && pc >= 0.0) {
+                    fail(format!("{field}.percent"), format!("{pc} must not be negative"), "give a percentage ≥ 0");
+                    continue;
+                }
+                Distribution::Uniform { lo: nom * (1.0 - pc / 100.0), hi: nom * (1.0 + pc / 100.0) }
+            } else if let Some(r) = raw.range {
+                if bad_interval(r) {
+                    fail(format!("{field}.range"), format!("lower bound {} is not below upper bound {}", r[0], r[1]), "give [lo, hi] with lo < hi");
+                    continue;
+                }
+                Distribution::Uniform { lo: r[0], hi: r[1] }
+            } else if let Some([mean, sd]) = raw.normal {
+                if !(mean.is_finite() && sd.is_finite() && sd > 0.0) {
+                    fail(format!("{field}.normal"), format!("[{mean}, {sd}] is not [mean, sd > 0]"), "give [mean, standard deviation] with sd > 0");
+                    continue;
+                }
+                if let Some(t) = raw.truncate {
+                    if bad_interval(t) {
+                        fail(format!("{field}.truncate"), format!("lower bound {} is not below upper bound {}", t[0], t[1]), "give [lo, hi] with lo < hi");
+                        continue;
+                    }
+                }
+                Distribution::Normal { mean, sd, truncate: raw.truncate }
+            } else {
+                let r = raw.log_uniform.expect("one of the four");
+                if bad_interval(r) || r[0] <= 0.0 {
+                    fail(format!("{field}.log_uniform"), format!("[{}, {}] is not 0 < lo < hi", r[0], r[1]), "give positive bounds with lo < hi");
+                    continue;
+                }
+                Distribution::LogUniform { lo: r[0], hi: r[1] }
+            };
+            let (lo, _) = dist.support();
+            let unphysical = if p.strictly_positive { lo <= 0.0 } else { lo < 0.0 };
+            if unphysical {
+                let what = if p.strictly_positive { "≤ 0" } else { "negative" };
+                let fix = if raw.normal.is_some() {
+                    format!("add `truncate = [lo, hi]` with lo {} 0", if p.strictly_positive { ">" } else { "≥" })
+                } else {
+                    "narrow the distribution so that every value is physical".to_string()
+                };
+                fail(field, format!("can draw {what} values (lowest {lo}), which is not physical"), &fix);
+                continue;
+            }
+            params.push(Uncertain { name: format!("{section}.{key}"), distribution: dist, per_leg: raw.per_leg, nominal: nom, raw: raw.clone() });
+        }
+    }
+    let mc = mc?;
+    if mc.instances == 0 {
+        fail("montecarlo.instances".into(), "0 instances".into(), "give at least 1 (the CLI's --instances overrides it)");
+    }
+    for (n, s) in mc.spec.iter().enumerate() {
+        let field = format!("montecarlo.spec[{n}]");
+        if !metric_names.contains(&s.metric.as_str()) {
+            fail(format!("{field}.metric"), format!("`{}` is not a metric", s.metric), &format!("use one of: {}", metric_names.join(", ")));
+        }
+        if s.above.is_none() == s.below.is_none() {
+            fail(field, "needs exactly one of `above` and `below`".into(), "e.g. `above = 0.5`");
+        }
+    }
+    if let Some(t) = &mc.target {
+        if !metric_names.contains(&t.metric.as_str()) {
+            fail("montecarlo.target.metric".into(), format!("`{}` is not a metric", t.metric), &format!("use one of: {}", metric_names.join(", ")));
+        }
+        if t.controller != "pi" && t.controller != "smc" {
+            fail("montecarlo.target.controller".into(), format!("`{}` is not a controller", t.controller), "give \"pi\" or \"smc\"");
+        }
+        let ok = |v: Option<f64>| v.is_none_or(|v| v.is_finite() && v > 0.0);
+        if t.ci_half_width.is_none() == t.relative_ci_half_width.is_none() || !ok(t.ci_half_width) || !ok(t.relative_ci_half_width) {
+            fail("montecarlo.target".into(), "needs exactly one positive `ci_half_width` or `relative_ci_half_width`".into(), "e.g. `relative_ci_half_width = 0.01`");
+        }
+    }
+    Some(MonteCarlo {
+        instances: mc.instances,
+        sampler: mc.sampler,
+        seed: mc.seed,
+        specs: mc.spec.clone(),
+        target: mc.target.clone(),
+        check_every: mc.check_every.unwrap_or(256).max(1),
+        params,
+    })
+}
+
+impl MonteCarlo {
+    /// Dimensions of the sampler's hypercube.
+    pub fn dims(&self) -> usize {
+        self.params.iter().map(|p| if p.per_leg { 6 } else { 1 }).sum()
+    }
+
+    /// Column names of the sampled values, in sampler-dimension order.
+    pub fn columns(&self) -> Vec<String> {
+        self.params.iter().flat_map(|p| p.columns()).collect()
+    }
+
+    /// The sampler for `n` instances in all.
+    pub fn sampler(&self, n: u64) -> Result<Sampler, crate::sampling::SamplingError> {
+        Sampler::new(self.sampler, self.seed, self.dims().max(1), n)
+    }
+
+    /// Instance `i`: the nominal instance with the sampled values put in, and the
+    /// sampled values in column order.
+    pub fn instance(&self, sampler: &Sampler, nominal: &InstanceSpec, i: u64) -> (InstanceSpec, Vec<f64>) {
+        let u = sampler.point(i);
+        let mut inst = InstanceSpec { index: i as u32, ..*nominal };
+        let mut values = Vec::with_capacity(self.dims());
+        let mut d = 0;
+        for p in &self.params {
+            let legs = if p.per_leg { 6 } else { 1 };
+            for l in 0..legs {
+                let v = p.distribution.quantile(u[d]);
+                d += 1;
+                values.push(v);
+                let targets: Vec<usize> = if p.per_leg { vec![l] } else { (0..6).collect() };
+                for leg in targets {
+                    let lg = &mut inst.legs[leg];
+                    match p.name.as_str() {
+                        "actuator.mass_kg" => lg.actuator.m = v,
+                        "actuator.damping_n_s_per_m" => lg.actuator.b = v,
+                        "actuator.stiffness_n_per_m" => lg.actuator.k = v,
+                        "actuator.force_max_n" => lg.actuator.f_max = v,
+                        "actuator.power_max_w" => lg.power_max_w = v,
+                        "disturbance.amplitude_n" => lg.disturbance_amplitude_n = v,
+                        "disturbance.frequency_hz" => lg.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * v,
+                        _ => {}
+                    }
+                }
+                match p.name.as_str() {
+                    "payload.mass_kg" => inst.payload_kg = v,
+                    "sensor.noise_counts" => inst.noise_counts = v,
+                    _ => {}
+                }
+            }
+        }
+        (inst, values)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::study::Study;
+    use std::path::Path;
+
+    const ROBUST: &str = include_str!("../studies/robustness.toml");
+
+    fn with(old: &str, new: &str) -> Result<Study, String> {
+        assert!(ROBUST.contains(old), "fixture text `{old}` not in robustness.toml");
+        Study::parse(&ROBUST.replacen(old, new, 1), Path::new("bad.toml")).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_robustness_study_validates_into_its_dimensions() {
+        let s = Study::parse(ROBUST, Path::new("robustness.toml")).unwrap();
+        let mc = s.montecarlo.unwrap();
+        // 4 actuator parameters and 2 disturbance parameters per leg, payload and noise shared
+        assert_eq!(mc.dims(), 6 * 6 + 2);
+        assert_eq!(mc.columns()[0], "actuator.damping_n_s_per_m[1]");
+        assert_eq!(mc.specs.len(), 4);
+    }
+
+    #[test]
+    fn bad_uncertainty_is_rejected_with_the_field_named() {
+        let m = with("range = [0.2, 2.0]", "range = [2.0, 0.2]").unwrap_err();
+        assert!(m.contains("field `uncertainty.disturbance.frequency_hz.range`: lower bound 2 is not below upper bound 0.2"), "{m}");
+        let m = with("mass_kg = { percent = 15, per_leg = true }", "mass_kg = { percent = -15, per_leg = true }").unwrap_err();
+        assert!(m.contains("field `uncertainty.actuator.mass_kg.percent`: -15 must not be negative"), "{m}");
+        let m = with("instances = 2000", "instances = 0").unwrap_err();
+        assert!(m.contains("field `montecarlo.instances`: 0 instances"), "{m}");
+        // a normal that can go negative on a mass
+        let m = with("normal = [3.0, 0.3], truncate = [2.0, 4.5]", "normal = [3.0, 0.3]").unwrap_err();
+        assert!(m.contains("field `uncertainty.payload.mass_kg`: can draw negative values") && m.contains("add `truncate"), "{m}");
+        // a percent band that reaches zero on a strictly positive parameter
+        let m = with("force_max_n = { percent = 10, per_leg = true }", "force_max_n = { percent = 100 }").unwrap_err();
+        assert!(m.contains("field `uncertainty.actuator.force_max_n`: can draw ≤ 0 values"), "{m}");
+        let m = with("[uncertainty.sensor]\nnoise_counts", "[uncertainty.sensor]\nnoise_count").unwrap_err();
+        assert!(m.contains("field `uncertainty.sensor.noise_count`: is not a parameter that can be uncertain"), "{m}");
+        let m = with("normal = [3.0, 0.3], truncate = [2.0, 4.5] }", "normal = [3.0, 0.3], truncate = [2.0, 4.5], per_leg = true }").unwrap_err();
+        assert!(m.contains("is one value per platform, not per leg"), "{m}");
+        let m = with("{ range = [0.2, 1.0] }", "{ range = [0.2, 1.0], percent = 5 }").unwrap_err();
+        assert!(m.contains("needs exactly one of"), "{m}");
+        let m = with("metric = \"focus_yield\"", "metric = \"focus\"").unwrap_err();
+        assert!(m.contains("field `montecarlo.spec[0].metric`: `focus` is not a metric"), "{m}");
+        let m = with("below = 0.99", "below = 0.99\nabove = 0.5").unwrap_err();
+        assert!(m.contains("needs exactly one of `above` and `below`"), "{m}");
+        let m = with("sampler = \"latin_hypercube\"", "sampler = \"halton\"").unwrap_err();
+        assert!(m.contains("halton"), "{m}");
+        let m = with("log_uniform = [0.5, 4.0]", "log_uniform = [0.0, 4.0]").unwrap_err();
+        assert!(m.contains("uncertainty.disturbance.amplitude_n.log_uniform"), "{m}");
+    }
+
+    #[test]
+    fn instances_are_pure_functions_of_seed_and_index_and_keep_the_nominal_controllers() {
+        let s = Study::parse(ROBUST, Path::new("robustness.toml")).unwrap();
+        let mc = s.montecarlo.clone().unwrap();
+        let sampler = mc.sampler(100).unwrap();
+        let nominal = s.nominal_instance();
+        let (a, va) = mc.instance(&sampler, &nominal, 37);
+        let (b, vb) = mc.instance(&sampler, &nominal, 37);
+        assert_eq!(a, b);
+        assert_eq!(va, vb);
+        assert_ne!(mc.instance(&sampler, &nominal, 38).1, va);
+        // per-leg values differ between legs, the shared payload is one value
+        assert_ne!(a.legs[0].actuator.m, a.legs[1].actuator.m);
+        let payload_col = mc.columns().iter().position(|c| c == "payload.mass_kg").unwrap();
+        assert_eq!(a.payload_kg, va[payload_col]);
+        assert!((2.0..=4.5).contains(&a.payload_kg));
+        // the controllers still see the nominal model
+        assert_eq!(a.payload_nominal_kg, 3.0);
+        // every sampled value of 100 instances lies in its distribution's support
+        for i in 0..100 {
+            let (_, v) = mc.instance(&sampler, &nominal, i);
+            let mut d = 0;
+            for p in &mc.params {
+                let (lo, hi) = p.distribution.support();
+                for _ in 0..p.columns().len() {
+                    assert!(v[d] >= lo && v[d] <= hi, "instance {i} {}: {} outside [{lo}, {hi}]", p.name, v[d]);
+                    d += 1;
+                }
+            }
+        }
+    }
+}
