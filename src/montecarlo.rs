@@ -350,3 +350,73 @@ pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
         "worst_instance": serde_json::Map::from_iter(worst),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::Distribution;
+    use std::path::Path;
+
+    fn robustness() -> (Study, MonteCarlo) {
+        let s = Study::parse(include_str!("../studies/robustness.toml"), Path::new("robustness.toml")).unwrap();
+        let mc = s.montecarlo.clone().unwrap();
+        (s, mc)
+    }
+
+    /// Diverging instances are flagged, count as failures and in their own column,
+    /// and the run goes on to the end.
+    #[test]
+    fn diverging_instances_are_flagged_counted_and_do_not_end_the_run() {
+        let (study, mut mc) = robustness();
+        // bypass validation on purpose: a damping that can be negative runs away
+        let p = mc.params.iter_mut().find(|p| p.name == "actuator.damping_n_s_per_m").unwrap();
+        p.distribution = Distribution::Uniform { lo: -2.0e5, hi: 2.0e5 };
+        p.per_leg = false; // one value for all legs: about half the platforms run away
+        mc.instances = 16;
+        let sp = study.setpoints().unwrap().truncated(300);
+        let out = simulate(&study, &mc, &sp, 16, 0..16, BackendChoice::Cpu, None, |_| {}).unwrap();
+        assert_eq!(out.rows.len(), 16, "every instance reported");
+        let diverged = out.rows.iter().filter(|r| r.diverged[0]).count();
+        assert!(diverged > 0 && diverged < 16, "{diverged} of 16 diverged");
+        for r in out.rows.iter().filter(|r| r.diverged[0]) {
+            assert!(r.metrics[0].iter().all(|v| v.is_nan()));
+        }
+        let s = analyse(&study, &mc, &out.rows);
+        assert_eq!(s["controllers"]["pi"]["diverged"]["count"].as_u64().unwrap(), diverged as u64);
+        let fails = s["controllers"]["pi"]["failures"][0]["failures"].as_u64().unwrap();
+        assert!(fails >= diverged as u64, "diverged runs fail every spec");
+        let dir = std::env::temp_dir().join(format!("hexrobust-mc-div-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("instances.csv");
+        write_csv(&csv, &mc, &out.rows).unwrap();
+        let back = read_csv(&csv, &mc).unwrap();
+        // NaN != NaN, so compare through the bits
+        for (a, b) in back.iter().zip(&out.rows) {
+            assert_eq!(a.index, b.index);
+            assert_eq!(a.diverged, b.diverged);
+            for c in 0..2 {
+                let bits = |v: &Vec<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a.metrics[c]).len(), bits(&b.metrics[c]).len());
+                for (x, y) in a.metrics[c].iter().zip(&b.metrics[c]) {
+                    assert!(x == y || (x.is_nan() && y.is_nan()));
+                }
+            }
+            assert_eq!(a.values, b.values, "sampled values round-trip exactly");
+        }
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    /// Instances and their metrics do not depend on the shard split or the backend batch.
+    #[test]
+    fn a_split_run_gives_the_same_rows() {
+        let (study, mut mc) = robustness();
+        mc.instances = 30;
+        let sp = study.setpoints().unwrap().truncated(200);
+        let whole = simulate(&study, &mc, &sp, 30, 0..30, BackendChoice::Cpu, None, |_| {}).unwrap().rows;
+        let mut parts = Vec::new();
+        for r in [0..7, 7..19, 19..30] {
+            parts.extend(simulate(&study, &mc, &sp, 30, r, BackendChoice::Cpu, None, |_| {}).unwrap().rows);
+        }
+        assert_eq!(whole, parts);
+    }
+}

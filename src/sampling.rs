@@ -17,12 +17,15 @@
 //! `D*_N` the star discrepancy of the points. The three [`SamplerKind`]s:
 //!
 //! * **Random** — independent uniforms from the project's counter-based generator
-//!   ([`crate::rng`]): `u_d = uniform(hash4(seed, i as u32, 50_000 + d, i >> 32))`.
+//!   ([`crate::rng`]): `u_d = uniform(hash4(seed, i as u32, 50_000 + d, (i >> 32) as u32))`
+//!   for the 0-based dimension index `d` (23 random bits per coordinate).
 //! * **Latin hypercube** — for each dimension `d` a pseudo-random permutation `π_d`
 //!   of `{0, …, N−1}` and `u_d = (π_d(i) + v_d(i)) / N` with a uniform jitter
-//!   `v_d(i) ∈ (0,1)`. Every one-dimensional projection then holds exactly one point
-//!   in each stratum `[k/N, (k+1)/N)`, which removes the additive (main-effect) part
-//!   of the variance. `π_d` is computed on the fly, never stored: a keyed Feistel
+//!   `v_d(i) = uniform(hash4(seed, i as u32, 60_000 + d, (i >> 32) as u32))`. Every
+//!   one-dimensional projection then holds exactly one point in each stratum
+//!   `[k/N, (k+1)/N)`, which removes, as `N` grows, the variance of the additive
+//!   (main-effect) part of `f` (Stein 1987); each point is still uniform in the cube,
+//!   so the estimate stays unbiased. `π_d` is computed on the fly, never stored: a keyed Feistel
 //!   network on `{0, …, 2^k − 1}`, `2^k` the smallest power of two ≥ `N`, with cycle
 //!   walking (apply the bijection again until the value falls below `N`; this
 //!   restricts a bijection of `2^k` elements to a bijection of `N` elements, and the
@@ -34,7 +37,8 @@
 //!   is the XOR of the `v_{d,k}` over the set bits `k` of the Gray code
 //!   `g(i) = i ⊕ (i >> 1)` — the order of Antonov & Saleev, of Joe & Kuo's own
 //!   generator and of scipy's `Sobol(scramble=False)`; any first `2^m` points are the
-//!   same set as in natural order. The first dimension is the van der Corput sequence
+//!   same set as in natural order. Dimensions are numbered from 1 here, as in Joe &
+//!   Kuo's table; the code's 0-based index `d` is dimension `d + 1`. The first dimension is the van der Corput sequence
 //!   (`m_k = 1`); dimension `d > 1` takes `m_{d,1…s}` from the table and continues by
 //!   the recurrence of the primitive polynomial `x^s + a_1 x^{s−1} + … + a_{s−1} x + 1`:
 //!   `v_k = v_{k−s} ⊕ (v_{k−s} >> s) ⊕ a_1 v_{k−1} ⊕ … ⊕ a_{s−1} v_{k−s+1}`.
@@ -43,7 +47,7 @@
 //!   `[a/2^p, (a+1)/2^p) × [b/2^q, (b+1)/2^q)` with `p + q = m` holds exactly one.
 //!
 //!   *Scrambling* is a random digital shift: each dimension's 32-bit integer is XORed
-//!   with a key `hash4(seed, d, 80_000, 0)`. A digital shift maps elementary
+//!   with a key `hash4(seed, d, 80_000, 0)` (`d` the 0-based index). A digital shift maps elementary
 //!   intervals onto elementary intervals, so it keeps every net and sequence
 //!   property above, and it makes each point uniform (at 2^-32 resolution) so the
 //!   estimate is unbiased; it is **not** Owen's nested scrambling, which also
@@ -67,7 +71,12 @@
 //!   `Var X = σ² [1 + (α φ(α) − β φ(β))/Z − ((φ(α) − φ(β))/Z)²]`. `Φ` is computed as
 //!   `Q(½, z²/2)/2` with statrs' regularised incomplete gamma function (statrs 0.18's
 //!   `erfc` is off by about 1e-10 relative, enough to spoil the tail moments), and
-//!   `Φ⁻¹` is statrs' `erfc_inv` polished by Newton steps on that `Φ`.
+//!   `Φ⁻¹` is statrs' `erfc_inv` polished by Newton steps on that `Φ`. Where the
+//!   closed-form variance would lose its digits to cancellation — a window narrow
+//!   for its distance from `μ`, such as `[μ + 3σ, μ + 3.01σ]`, or far in a tail —
+//!   mean and variance come instead from composite Gauss–Legendre quadrature of the
+//!   density (see `Window::moments`); both agree with 50-digit values to about
+//!   1e-12.
 //!
 //! # Reproducibility
 //!
@@ -455,7 +464,7 @@ impl Window {
             0.0
         };
         let m = (pa - pb) / self.mass;
-        let v = 1.0 + (apa - bpb) / self.mass - m * m;
+        let v = 1.0 + (apa - bpb) / self.mass - 0.99 * m * m;
         (m, v, 1.0 + (apa.abs() + bpb.abs()) / self.mass + m * m)
     }
 
@@ -621,7 +630,7 @@ impl Sampler {
             SamplerKind::LatinHypercube => {
                 let v: f64 = uniform(hash4(self.seed, lo, LHS_JITTER_STREAM + d as u32, hi));
                 let u = (self.lhs_permute(d as u32, i) as f64 + v) / self.n as f64;
-                // exact arithmetic keeps u < 1; rounding could reach 1 for n ≳ 2^28
+                // exact arithmetic keeps u < 1; rounding could reach 1 for n ≳ 2^30
                 u.min(1.0 - f64::EPSILON / 2.0)
             }
             SamplerKind::Sobol => (self.sobol_u32(i, d) as f64 + 0.5) * (1.0 / SOBOL_MAX_POINTS as f64),

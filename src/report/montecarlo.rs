@@ -1,6 +1,2228 @@
-//! The Monte Carlo robustness report: figures and `report.html` of a randomised study.
+//! The Monte Carlo robustness report: the figures (PNG and SVG) and the self-contained
+//! `report.html` of a randomised study, written into a directory that already holds
+//! `instances.csv` and `summary.json` (see [`write`]).
+//!
+//! Every number on the page comes from `summary.json` (as [`crate::montecarlo::analyse`]
+//! builds it) or is recomputed from the rows with the same functions of [`crate::stats`];
+//! the figures are built as data ([`McFigure`]: charts of marks) and drawn by one routine
+//! onto a PNG bitmap and an SVG drawing, with the paper report's font and colours.
+//!
+//! Figures, by file name (without extension):
+//!
+//! - `failures` — failure and divergence probabilities with Clopper–Pearson intervals;
+//! - `hist_<metric>`, `ecdf_<metric>` — PI and SMC distributions of each headline metric;
+//! - `paired_<metric>` — the paired difference SMC − PI;
+//! - `convergence` — the running mean and its 95 % band against N;
+//! - `scatter_<parameter>` — the error against each uncertain parameter (per-leg
+//!   parameters as small multiples, one panel per leg);
+//! - `worst_pi`, `worst_smc` — the worst instance's time series.
 
-use super::{io_error, ReportError, FIGURES_DIR};
+use super::figures::{
+    controller_color, decimate, ensure_font, extent, padded, tick, tick_decimals, FONT_FAMILY, GREY,
+    LEG_COLORS, MAX_POINTS,
+};
+use super::page::{base64, esc, flatten, is_calibrated, CALIBRATION_BADGE};
+use super::summary::fmt_num;
+use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
+use crate::controller::ControllerKind;
+use crate::montecarlo::{Row, HEADLINE, METRICS};
+use crate::sampling::{Distribution, SamplerKind};
+use crate::sim::Trace;
+use crate::stats::{self, Summary};
+use crate::study::Study;
+use crate::uncertainty::{MonteCarlo, Spec, Uncertain};
+use plotters::coord::ranged1d::{AsRangedCoord, DefaultFormatting, KeyPointHint, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use serde_json::Value;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The metric of the paired, convergence, scatter and worst-instance figures.
+const ERROR_METRIC: &str = "mean_abs_error_sum_mm";
+/// Metrics with a paired-difference figure.
+const PAIRED: [&str; 2] = ["mean_abs_error_sum_mm", "peak_leg_error_mm"];
+
+const WIDTH: u32 = 1000;
+const LEGEND_WIDTH: i32 = 230;
+/// Characters per legend line before it wraps.
+const LEGEND_WRAP: usize = 26;
+/// The paired difference's colour (neither controller's).
+const DIFF_COLOR: RGBColor = RGBColor(148, 103, 189);
+/// Failure thresholds, one colour per spec on a metric.
+const SPEC_COLORS: [RGBColor; 4] = [
+    RGBColor(30, 30, 30),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(140, 86, 75),
+];
+/// Most instances drawn per controller in one scatter panel.
+const MAX_DOTS: usize = 5000;
+/// Most steps of an ECDF curve.
+const MAX_ECDF_STEPS: usize = 2000;
+
+fn kind_of(c: usize) -> ControllerKind {
+    ControllerKind::ALL[c]
+}
+
+// ---------------------------------------------------------------------------------------
+// Units and numbers
+// ---------------------------------------------------------------------------------------
+
+/// The unit a metric or parameter name carries in its suffix (`_mm`, `_w`, `_n_s_per_m`, …).
+fn unit(name: &str) -> &'static str {
+    let key = name.rsplit('.').next().unwrap_or(name);
+    let key = key.split('[').next().unwrap_or(key);
+    match key {
+        "focus_yield" => return "fraction of frames in focus",
+        "saturated_fraction" => return "fraction of control steps",
+        "end_stop_contacts" | "fk_failures" => return "count",
+        _ => {}
+    }
+    const SUFFIXES: [(&str, &str); 16] = [
+        ("_n_s_per_m", "N·s/m"),
+        ("_n_per_m", "N/m"),
+        ("_mm_s", "mm/s"),
+        ("_m_s2", "m/s²"),
+        ("_per_step", "1/step"),
+        ("_per_s2", "1/s²"),
+        ("_per_s", "1/s"),
+        ("_mm", "mm"),
+        ("_kg", "kg"),
+        ("_w", "W"),
+        ("_deg", "deg"),
+        ("_hz", "Hz"),
+        ("_counts", "counts"),
+        ("_n", "N"),
+        ("_s", "s"),
+        ("_bits", "bits"),
+    ];
+    SUFFIXES
+        .iter()
+        .find(|(s, _)| key.ends_with(s))
+        .map_or("", |(_, u)| u)
+}
+
+/// `name (unit)`, the label of an axis showing `name`.
+fn axis_label(name: &str) -> String {
+    match unit(name) {
+        "" => name.to_string(),
+        u => format!("{name} ({u})"),
+    }
+}
+
+/// ` unit` after a number, or nothing.
+fn with_unit(name: &str) -> String {
+    match unit(name) {
+        "" => String::new(),
+        u if u.starts_with("fraction") || u == "count" => String::new(),
+        u => format!(" {u}"),
+    }
+}
+
+/// A number to four significant digits (scientific outside 10⁻³…10⁶).
+fn sig(v: f64) -> String {
+    if !v.is_finite() {
+        return fmt_num(v, 0);
+    }
+    if v == 0.0 {
+        return "0".into();
+    }
+    let a = v.abs();
+    if !(1e-3..1e6).contains(&a) {
+        return format!("{v:.3e}");
+    }
+    let d = (3 - a.log10().floor() as i32).clamp(0, 6) as usize;
+    format!("{v:.d$}")
+}
+
+/// [`sig`] without trailing zeros: for values the study file gave (0.5, 40, 4.5).
+fn short(v: f64) -> String {
+    let s = sig(v);
+    if s.contains('.') && !s.contains('e') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
+fn sig_opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "—".into(), sig)
+}
+
+fn interval(ci: Option<[f64; 2]>) -> String {
+    ci.map_or_else(String::new, |[a, b]| format!(" [{}, {}]", sig(a), sig(b)))
+}
+
+fn ci_of(v: &Value) -> Option<[f64; 2]> {
+    Some([v.get(0)?.as_f64()?, v.get(1)?.as_f64()?])
+}
+
+fn signed(v: Option<f64>) -> String {
+    match v {
+        Some(r) if r.is_finite() => format!("{r:+.2}").replace('-', "−"),
+        _ => "—".into(),
+    }
+}
+
+fn metric_index(name: &str) -> Option<usize> {
+    METRICS.iter().position(|m| *m == name)
+}
+
+fn slug(s: &str) -> String {
+    let s: String = s
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    s.trim_matches('_').to_string()
+}
+
+fn sampler_words(kind: SamplerKind) -> &'static str {
+    match kind {
+        SamplerKind::Random => "independent random (counter-based generator)",
+        SamplerKind::LatinHypercube => "Latin hypercube (one point per stratum in every dimension)",
+        SamplerKind::Sobol => "Sobol' sequence with a random digital shift",
+    }
+}
+
+/// The spec's threshold and whether it fails above it.
+fn threshold(s: &Spec) -> Option<(f64, bool)> {
+    s.above.map(|a| (a, true)).or(s.below.map(|b| (b, false)))
+}
+
+fn criterion(s: &Spec) -> String {
+    match threshold(s) {
+        Some((t, true)) => format!("{} > {}{}", s.metric, t, with_unit(&s.metric)),
+        Some((t, false)) => format!("{} < {}{}", s.metric, t, with_unit(&s.metric)),
+        None => s.metric.clone(),
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Figures as data
+// ---------------------------------------------------------------------------------------
+
+#[derive(Clone, Debug)]
+enum Scale {
+    Linear,
+    Log,
+    /// Named positions 0, 1, … (the first name at the top of a y-axis).
+    Categories(Vec<String>),
+}
+
+#[derive(Clone, Debug)]
+struct Axis {
+    label: String,
+    lo: f64,
+    hi: f64,
+    scale: Scale,
+}
+
+impl Axis {
+    fn linear(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
+        Axis {
+            label: label.into(),
+            lo,
+            hi,
+            scale: Scale::Linear,
+        }
+    }
+    fn log(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
+        Axis {
+            label: label.into(),
+            lo,
+            hi,
+            scale: Scale::Log,
+        }
+    }
+    /// Tick label of the value `v` on this axis.
+    fn format(&self, v: f64) -> String {
+        match &self.scale {
+            Scale::Linear => tick(v, tick_decimals(self.lo, self.hi)),
+            Scale::Log => short(v),
+            Scale::Categories(names) => {
+                let n = names.len();
+                let i = v.round();
+                if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < n {
+                    names[n - 1 - i as usize].clone()
+                } else {
+                    String::new()
+                }
+            }
+        }
+    }
+}
+
+/// Tick positions 1-2-5 per decade inside `[lo, hi]` (every integer multiple when that
+/// gives fewer than four).
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    if !(lo > 0.0 && hi > lo && hi.is_finite()) {
+        return out;
+    }
+    for mults in [
+        &[1.0, 2.0, 5.0][..],
+        &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0][..],
+    ] {
+        out.clear();
+        let mut e = lo.log10().floor() as i32 - 1;
+        while 10f64.powi(e) <= hi * 1.000001 {
+            for m in mults {
+                // m / 10^k rather than m · 10^−k: 6 / 10 is 0.6, 6 · 0.1 is not.
+                let v = if e < 0 {
+                    m / 10f64.powi(-e)
+                } else {
+                    m * 10f64.powi(e)
+                };
+                if v >= lo * 0.999999 && v <= hi * 1.000001 {
+                    out.push(v);
+                }
+            }
+            e += 1;
+        }
+        if out.len() >= 4 {
+            break;
+        }
+    }
+    out
+}
+
+/// A range for a log axis: the positive data padded by 5 % of a decade either way.
+fn log_range(r: Option<(f64, f64)>) -> (f64, f64) {
+    match r {
+        Some((lo, hi)) if lo > 0.0 && hi >= lo => {
+            let (a, b) = (lo.log10(), hi.log10());
+            let d = ((b - a) * 0.05).max(0.02);
+            (10f64.powf(a - d), 10f64.powf(b + d))
+        }
+        _ => (0.1, 10.0),
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Interval {
+    y: f64,
+    lo: f64,
+    hi: f64,
+    value: f64,
+    note: String,
+}
+
+#[derive(Clone, Debug)]
+enum Mark {
+    Line {
+        label: String,
+        color: RGBColor,
+        points: Vec<(f64, f64)>,
+        dashed: bool,
+    },
+    /// A filled band: `(x, lower, upper)`.
+    Band {
+        label: String,
+        color: RGBColor,
+        points: Vec<(f64, f64, f64)>,
+    },
+    /// Histogram bars `(x0, x1, count)`: semi-transparent with a solid step outline.
+    Bars {
+        label: String,
+        color: RGBColor,
+        bins: Vec<(f64, f64, f64)>,
+    },
+    Dots {
+        label: String,
+        color: RGBColor,
+        points: Vec<(f64, f64)>,
+        radius: u32,
+    },
+    /// A vertical line across the chart with a tag at its top.
+    VLine {
+        label: String,
+        color: RGBColor,
+        x: f64,
+        dashed: bool,
+        tag: String,
+    },
+    /// Points with horizontal interval bars (the failure chart).
+    Intervals {
+        label: String,
+        color: RGBColor,
+        items: Vec<Interval>,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Key {
+    Line,
+    Dashed,
+    Fill,
+    Dot,
+    Bar,
+}
+
+impl Mark {
+    fn legend(&self) -> Option<(&str, RGBColor, Key)> {
+        let (label, color, key) = match self {
+            Mark::Line {
+                label, color, dashed, ..
+            } => (label, *color, if *dashed { Key::Dashed } else { Key::Line }),
+            Mark::Band { label, color, .. } | Mark::Bars { label, color, .. } => (label, *color, Key::Fill),
+            Mark::Dots { label, color, .. } => (label, *color, Key::Dot),
+            Mark::VLine {
+                label, color, dashed, ..
+            } => (label, *color, if *dashed { Key::Dashed } else { Key::Line }),
+            Mark::Intervals { label, color, .. } => (label, *color, Key::Bar),
+        };
+        (!label.is_empty()).then_some((label.as_str(), color, key))
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Chart {
+    title: String,
+    x: Axis,
+    y: Axis,
+    marks: Vec<Mark>,
+}
+
+/// One figure of the Monte Carlo report.
+#[derive(Clone, Debug)]
+pub(crate) struct McFigure {
+    /// File name without extension.
+    pub name: String,
+    pub title: String,
+    /// What the figure shows, for the page.
+    pub caption: String,
+    charts: Vec<Chart>,
+    /// Charts per row (small multiples); 1 stacks them.
+    cols: usize,
+    height: u32,
+}
+
+impl McFigure {
+    fn png(&self) -> PathBuf {
+        Path::new(FIGURES_DIR).join(format!("{}.png", self.name))
+    }
+    fn svg(&self) -> PathBuf {
+        Path::new(FIGURES_DIR).join(format!("{}.svg", self.name))
+    }
+}
+
+fn line(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Mark {
+    Mark::Line {
+        label: label.into(),
+        color,
+        points: decimate(points, MAX_POINTS),
+        dashed: false,
+    }
+}
+
+fn hline(label: impl Into<String>, color: RGBColor, y: f64, (x0, x1): (f64, f64)) -> Mark {
+    Mark::Line {
+        label: label.into(),
+        color,
+        points: if y.is_finite() {
+            vec![(x0, y), (x1, y)]
+        } else {
+            Vec::new()
+        },
+        dashed: true,
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The study's data, as the figures and the page read it
+// ---------------------------------------------------------------------------------------
+
+struct Ctx<'a> {
+    study: &'a Study,
+    mc: &'a MonteCarlo,
+    summary: &'a Value,
+    rows: &'a [Row],
+    columns: Vec<String>,
+}
+
+impl Ctx<'_> {
+    fn n(&self) -> usize {
+        self.rows.len()
+    }
+    fn controller(&self, c: usize) -> &Value {
+        &self.summary["controllers"][kind_of(c).name()]
+    }
+    fn metric_summary(&self, c: usize, metric: &str) -> Option<Summary> {
+        serde_json::from_value(self.controller(c)["metrics"][metric].clone()).ok()
+    }
+    fn paired_summary(&self, metric: &str) -> Option<Summary> {
+        serde_json::from_value(self.summary["paired_difference_smc_minus_pi"][metric].clone()).ok()
+    }
+    /// The finite values of `metric` under controller `c`, in row order.
+    fn finite(&self, c: usize, m: usize) -> Vec<f64> {
+        self.rows
+            .iter()
+            .map(|r| r.metrics[c][m])
+            .filter(|v| v.is_finite())
+            .collect()
+    }
+    fn diverged(&self, c: usize) -> usize {
+        self.rows.iter().filter(|r| r.diverged[c]).count()
+    }
+    /// The failure entry of spec `i` (or the divergence entry for `None`) of controller `c`:
+    /// `(k, n, probability, ci95)`.
+    fn failure(&self, c: usize, i: Option<usize>) -> Option<(u64, u64, f64, Option<[f64; 2]>)> {
+        let v = match i {
+            Some(i) => &self.controller(c)["failures"][i],
+            None => &self.controller(c)["diverged"],
+        };
+        let k = v.get("failures").or_else(|| v.get("count"))?.as_u64()?;
+        let n = v["instances"].as_u64()?;
+        let p = v["probability"].as_f64()?;
+        Some((k, n, p, ci_of(&v["ci95"])))
+    }
+    fn rho(&self, c: usize, metric: &str, column: &str) -> Option<f64> {
+        self.controller(c)["rank_correlation"][metric][column].as_f64()
+    }
+    fn specs_on(&self, metric: &str) -> Vec<(usize, &Spec)> {
+        self.mc
+            .specs
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.metric == metric)
+            .collect()
+    }
+    /// "P(fail) PI p, SMC p" of spec `i`.
+    fn failure_note(&self, i: usize) -> String {
+        let parts: Vec<String> = (0..2)
+            .filter_map(|c| {
+                self.failure(c, Some(i))
+                    .map(|(k, n, p, _)| format!("{} {k}/{n} = {}", kind_of(c).label(), sig(p)))
+            })
+            .collect();
+        parts.join(", ")
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Figure builders
+// ---------------------------------------------------------------------------------------
+
+/// Freedman–Diaconis bins shared by the samples: `(lo, width, count)` over `[lo, hi]`.
+fn shared_bins(samples: &[&[f64]], lo: f64, hi: f64) -> (f64, f64, usize) {
+    let span = hi - lo;
+    if span <= f64::EPSILON * hi.abs().max(lo.abs()).max(1e-300) {
+        let d = if lo == 0.0 { 0.5 } else { 0.025 * lo.abs() };
+        return (lo - d, 2.0 * d, 1);
+    }
+    let mut width = f64::INFINITY;
+    for s in samples.iter().filter(|s| s.len() >= 4) {
+        let mut sorted = s.to_vec();
+        sorted.sort_unstable_by(f64::total_cmp);
+        let iqr = stats::quantile_sorted(&sorted, 0.75) - stats::quantile_sorted(&sorted, 0.25);
+        let w = 2.0 * iqr / (sorted.len() as f64).cbrt();
+        if w > 0.0 {
+            width = width.min(w);
+        }
+    }
+    let count = if width.is_finite() {
+        ((span / width).ceil() as usize).clamp(8, 80)
+    } else {
+        20
+    };
+    (lo, span / count as f64, count)
+}
+
+fn histogram(values: &[f64], (lo, width, count): (f64, f64, usize)) -> Vec<(f64, f64, f64)> {
+    let mut counts = vec![0usize; count];
+    for v in values {
+        let i = ((v - lo) / width).floor();
+        let i = if i.is_finite() { i.max(0.0) as usize } else { 0 };
+        counts[i.min(count - 1)] += 1;
+    }
+    counts
+        .iter()
+        .enumerate()
+        .map(|(i, k)| (lo + i as f64 * width, lo + (i + 1) as f64 * width, *k as f64))
+        .collect()
+}
+
+/// The x-range of a distribution figure: the data, and the thresholds near enough to it
+/// (within twice the data's span) not to squash it; the thresholds left out are returned.
+fn with_thresholds(data: Option<(f64, f64)>, thresholds: &[f64]) -> ((f64, f64), Vec<f64>) {
+    let Some((lo, hi)) = data else {
+        return (padded(extent(thresholds.iter().copied())), Vec::new());
+    };
+    let reach = 2.0 * (hi - lo).max(0.05 * hi.abs().max(lo.abs())).max(1e-12);
+    let (near, far): (Vec<f64>, Vec<f64>) = thresholds
+        .iter()
+        .partition(|t| **t >= lo - reach && **t <= hi + reach);
+    let all = extent([lo, hi].into_iter().chain(near));
+    (padded(all), far)
+}
+
+fn threshold_marks(ctx: &Ctx, metric: &str, keep: &dyn Fn(f64) -> bool) -> (Vec<Mark>, Vec<String>) {
+    let mut marks = Vec::new();
+    let mut notes = Vec::new();
+    for (n, (i, s)) in ctx.specs_on(metric).into_iter().enumerate() {
+        let Some((t, above)) = threshold(s) else {
+            continue;
+        };
+        let color = SPEC_COLORS[n % SPEC_COLORS.len()];
+        if keep(t) {
+            marks.push(Mark::VLine {
+                label: format!("spec “{}”: {} {t}", s.name, if above { ">" } else { "<" }),
+                color,
+                x: t,
+                dashed: true,
+                tag: format!("{}{t}", if above { ">" } else { "<" }),
+            });
+            notes.push(format!(
+                "“{}” fails {} {t}{} (fails: {})",
+                s.name,
+                if above { "above" } else { "below" },
+                with_unit(metric),
+                ctx.failure_note(i)
+            ));
+        } else {
+            notes.push(format!(
+                "“{}” fails {} {t}{}, outside the plotted range (fails: {})",
+                s.name,
+                if above { "above" } else { "below" },
+                with_unit(metric),
+                ctx.failure_note(i)
+            ));
+        }
+    }
+    (marks, notes)
+}
+
+fn thresholds_sentence(notes: &[String]) -> String {
+    if notes.is_empty() {
+        " No failure specification is on this metric.".into()
+    } else {
+        format!(
+            " Dashed vertical lines: failure thresholds — {}.",
+            notes.join("; ")
+        )
+    }
+}
+
+fn diverged_sentence(ctx: &Ctx) -> String {
+    let d: Vec<usize> = (0..2).map(|c| ctx.diverged(c)).collect();
+    if d.iter().all(|k| *k == 0) {
+        " No run diverged.".into()
+    } else {
+        format!(
+            " Diverged runs have no metrics and are left out: PI {}, SMC {} of {}.",
+            d[0],
+            d[1],
+            ctx.n()
+        )
+    }
+}
+
+fn stats_sentence(ctx: &Ctx, metric: &str) -> String {
+    let u = with_unit(metric);
+    let parts: Vec<String> = (0..2)
+        .filter_map(|c| {
+            let s = ctx.metric_summary(c, metric)?;
+            let p95 = s.quantiles.iter().find(|q| (q.p - 0.95).abs() < 1e-9);
+            Some(format!(
+                "{} mean {}{u}{}, p95 {}{u}",
+                kind_of(c).label(),
+                sig(s.mean),
+                interval(Some(s.mean_ci95)),
+                sig_opt(p95.map(|q| q.value))
+            ))
+        })
+        .collect();
+    if parts.is_empty() {
+        String::new()
+    } else {
+        format!(" {}.", parts.join("; "))
+    }
+}
+
+fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
+    let samples: Vec<Vec<f64>> = (0..2).map(|c| ctx.finite(c, m)).collect();
+    let data = extent(samples.iter().flatten().copied());
+    let thresholds: Vec<f64> = ctx
+        .specs_on(metric)
+        .iter()
+        .filter_map(|(_, s)| threshold(s).map(|t| t.0))
+        .collect();
+    let (x_range, _) = with_thresholds(data, &thresholds);
+    let bins = match data {
+        Some((lo, hi)) => shared_bins(&[&samples[0], &samples[1]], lo, hi),
+        None => (x_range.0, x_range.1 - x_range.0, 1),
+    };
+    let mut marks = Vec::new();
+    for (c, s) in samples.iter().enumerate() {
+        marks.push(Mark::Bars {
+            label: format!("{} (n = {})", kind_of(c).label(), s.len()),
+            color: controller_color(kind_of(c)),
+            bins: histogram(s, bins),
+        });
+    }
+    let (lo, hi) = x_range;
+    let (t_marks, notes) = threshold_marks(ctx, metric, &|t| t >= lo && t <= hi);
+    marks.extend(t_marks);
+    let top = marks
+        .iter()
+        .filter_map(|mk| match mk {
+            Mark::Bars { bins, .. } => bins.iter().map(|b| b.2).reduce(f64::max),
+            _ => None,
+        })
+        .fold(1.0, f64::max);
+    let x_range = (lo.min(bins.0), hi.max(bins.0 + bins.1 * bins.2 as f64));
+    McFigure {
+        name: format!("hist_{metric}"),
+        title: format!("Distribution of {metric}"),
+        caption: format!(
+            "Histogram of {} over the {} instances, PI (blue) and SMC (red) on shared bins of width {}{}; the bars are semi-transparent so that overlaps show, with solid outlines.{}{}{}",
+            axis_label(metric),
+            ctx.n(),
+            sig(bins.1),
+            with_unit(metric),
+            stats_sentence(ctx, metric),
+            diverged_sentence(ctx),
+            thresholds_sentence(&notes)
+        ),
+        charts: vec![Chart {
+            title: String::new(),
+            x: Axis::linear(axis_label(metric), x_range),
+            y: Axis::linear(
+                format!("instances per bin (width {}{})", sig(bins.1), with_unit(metric)),
+                (0.0, top * 1.08),
+            ),
+            marks,
+        }],
+        cols: 1,
+        height: 560,
+    }
+}
+
+/// The empirical CDF of `values` as a step line over `(x0, x1)`, as a fraction of `n`.
+fn ecdf(values: &[f64], n: usize, (x0, x1): (f64, f64)) -> Vec<(f64, f64)> {
+    let mut sorted = values.to_vec();
+    sorted.sort_unstable_by(f64::total_cmp);
+    let k = sorted.len();
+    let n = n.max(1) as f64;
+    let mut pts = vec![(x0, 0.0)];
+    // Above MAX_ECDF_STEPS values, steps at evenly spaced order statistics.
+    let idx: Vec<usize> = if k <= MAX_ECDF_STEPS {
+        (0..k).collect()
+    } else {
+        (0..MAX_ECDF_STEPS)
+            .map(|j| ((j as f64 + 1.0) * k as f64 / MAX_ECDF_STEPS as f64).ceil() as usize - 1)
+            .collect()
+    };
+    let mut prev = 0.0;
+    for i in idx {
+        let x = sorted[i];
+        let y = (i + 1) as f64 / n;
+        pts.push((x, prev));
+        pts.push((x, y));
+        prev = y;
+    }
+    pts.push((x1, prev));
+    pts
+}
+
+fn ecdf_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
+    let samples: Vec<Vec<f64>> = (0..2).map(|c| ctx.finite(c, m)).collect();
+    let data = extent(samples.iter().flatten().copied());
+    let thresholds: Vec<f64> = ctx
+        .specs_on(metric)
+        .iter()
+        .filter_map(|(_, s)| threshold(s).map(|t| t.0))
+        .collect();
+    let (x_range, _) = with_thresholds(data, &thresholds);
+    let mut marks: Vec<Mark> = samples
+        .iter()
+        .enumerate()
+        .map(|(c, s)| Mark::Line {
+            label: format!("{} (n = {})", kind_of(c).label(), s.len()),
+            color: controller_color(kind_of(c)),
+            points: ecdf(s, ctx.n(), x_range),
+            dashed: false,
+        })
+        .collect();
+    let (t_marks, notes) = threshold_marks(ctx, metric, &|t| t >= x_range.0 && t <= x_range.1);
+    marks.extend(t_marks);
+    McFigure {
+        name: format!("ecdf_{metric}"),
+        title: format!("Empirical distribution function of {metric}"),
+        caption: format!(
+            "Empirical cumulative distribution of {} under PI (blue) and SMC (red): the fraction of all {} instances whose value is at most x. A diverged run never reaches any x, so its controller's curve ends below 1 by the divergence fraction. Read a spec off the curves: the fraction above a threshold is 1 minus the curve there.{}{}{}",
+            axis_label(metric),
+            ctx.n(),
+            stats_sentence(ctx, metric),
+            diverged_sentence(ctx),
+            thresholds_sentence(&notes)
+        ),
+        charts: vec![Chart {
+            title: String::new(),
+            x: Axis::linear(axis_label(metric), x_range),
+            y: Axis::linear(
+                format!("cumulative fraction of the {} instances", ctx.n()),
+                (-0.02, 1.04),
+            ),
+            marks,
+        }],
+        cols: 1,
+        height: 560,
+    }
+}
+
+/// Wins (SMC below PI), pairs with both values finite, and the win rate's 95 % interval.
+fn win_rate(ctx: &Ctx, metric: &str, m: usize) -> (u64, u64, Option<[f64; 2]>) {
+    let w = &ctx.summary["smc_win_rate"];
+    if w["metric"].as_str() == Some(metric) {
+        if let (Some(k), Some(n)) = (w["wins"].as_u64(), w["instances"].as_u64()) {
+            return (k, n, ci_of(&w["ci95"]));
+        }
+    }
+    let pairs: Vec<&Row> = ctx
+        .rows
+        .iter()
+        .filter(|r| r.metrics[0][m].is_finite() && r.metrics[1][m].is_finite())
+        .collect();
+    let k = pairs.iter().filter(|r| r.metrics[1][m] < r.metrics[0][m]).count() as u64;
+    let n = pairs.len() as u64;
+    (k, n, stats::clopper_pearson(k, n, 0.95))
+}
+
+fn win_sentence(k: u64, n: u64, ci: Option<[f64; 2]>) -> String {
+    if n == 0 {
+        return "no instance where both runs finished".into();
+    }
+    format!(
+        "{k} of {n} = {}{}",
+        sig(k as f64 / n as f64),
+        ci.map_or_else(String::new, |[a, b]| format!(
+            " (95 % Clopper–Pearson interval [{}, {}])",
+            sig(a),
+            sig(b)
+        ))
+    )
+}
+
+fn paired_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
+    let d: Vec<f64> = ctx
+        .rows
+        .iter()
+        .map(|r| r.metrics[1][m] - r.metrics[0][m])
+        .filter(|v| v.is_finite())
+        .collect();
+    let data = extent(d.iter().copied().chain([0.0]));
+    let bins = match extent(d.iter().copied()) {
+        Some((lo, hi)) => shared_bins(&[&d], lo, hi),
+        None => (-0.5, 1.0, 1),
+    };
+    let x_range = padded(data.map(|(lo, hi)| (lo.min(bins.0), hi.max(bins.0 + bins.1 * bins.2 as f64))));
+    let bars = histogram(&d, bins);
+    let top = bars.iter().map(|b| b.2).fold(1.0, f64::max) * 1.08;
+    let s = ctx.paired_summary(metric);
+    let mean = s.as_ref().map_or(f64::NAN, |s| s.mean);
+    let (k, n, ci) = win_rate(ctx, metric, m);
+    let u = with_unit(metric);
+    let marks = vec![
+        Mark::Bars {
+            label: format!("SMC − PI (n = {})", d.len()),
+            color: DIFF_COLOR,
+            bins: bars,
+        },
+        Mark::VLine {
+            label: "no difference".into(),
+            color: RGBColor(0, 0, 0),
+            x: 0.0,
+            dashed: false,
+            tag: "0".into(),
+        },
+        Mark::VLine {
+            label: format!("mean {}{u}", sig(mean)),
+            color: DIFF_COLOR,
+            x: mean,
+            dashed: true,
+            tag: "mean".into(),
+        },
+    ];
+    let mean_text = s.as_ref().map_or_else(String::new, |s| {
+        format!(
+            " Mean difference {}{u} (95 % t interval{}), median {}{u}.",
+            sig(s.mean),
+            interval(Some(s.mean_ci95)),
+            sig_opt(
+                s.quantiles
+                    .iter()
+                    .find(|q| (q.p - 0.5).abs() < 1e-9)
+                    .map(|q| q.value)
+            )
+        )
+    });
+    McFigure {
+        name: format!("paired_{metric}"),
+        title: format!("Paired difference SMC − PI of {metric}"),
+        caption: format!(
+            "Histogram of the paired difference SMC − PI of {} over the {} instances where both runs finished: each sampled platform runs under both controllers, so the difference is free of the platform-to-platform spread. Solid black line at 0 (no difference); left of it SMC did better. Dashed: the mean difference.{mean_text} SMC win rate (SMC below PI): {}.",
+            axis_label(metric),
+            d.len(),
+            win_sentence(k, n, ci)
+        ),
+        charts: vec![Chart {
+            title: String::new(),
+            x: Axis::linear(format!("SMC − PI difference of {}", axis_label(metric)), x_range),
+            y: Axis::linear(
+                format!("instances per bin (width {}{u})", sig(bins.1)),
+                (0.0, top),
+            ),
+            marks,
+        }],
+        cols: 1,
+        height: 560,
+    }
+}
+
+/// Every `step`-th row (at most `MAX_DOTS`) as `(x, y)` with both finite.
+fn dots(rows: &[Row], x: impl Fn(&Row) -> f64, y: impl Fn(&Row) -> f64) -> Vec<(f64, f64)> {
+    let step = rows.len().div_ceil(MAX_DOTS).max(1);
+    rows.iter()
+        .step_by(step)
+        .map(|r| (x(r), y(r)))
+        .filter(|(a, b)| a.is_finite() && b.is_finite() && *b > 0.0)
+        .collect()
+}
+
+fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFigure {
+    let cols = p.columns();
+    let per_leg = cols.len() > 1;
+    let y_data = extent(
+        ctx.rows
+            .iter()
+            .flat_map(|r| [r.metrics[0][m], r.metrics[1][m]])
+            .filter(|v| *v > 0.0),
+    );
+    let y_log = y_data.is_some_and(|(lo, hi)| hi / lo > 3.0);
+    let y_axis = if y_log {
+        Axis::log(
+            format!("{} (log scale)", axis_label(ERROR_METRIC)),
+            log_range(y_data),
+        )
+    } else {
+        Axis::linear(axis_label(ERROR_METRIC), padded(y_data))
+    };
+    let mut charts = Vec::new();
+    let mut rhos = Vec::new();
+    for (j, col) in cols.iter().enumerate() {
+        let d = first_col + j;
+        let x_data = extent(ctx.rows.iter().map(|r| r.values[d]));
+        let marks = (0..2)
+            .map(|c| Mark::Dots {
+                label: kind_of(c).label().into(),
+                color: controller_color(kind_of(c)),
+                points: dots(ctx.rows, |r| r.values[d], |r| r.metrics[c][m]),
+                radius: if per_leg { 2 } else { 3 },
+            })
+            .collect();
+        let rho = |c| signed(ctx.rho(c, ERROR_METRIC, col));
+        let title = if per_leg {
+            format!("leg {}: ρ PI {}, SMC {}", j + 1, rho(0), rho(1))
+        } else {
+            format!("ρ PI {}, SMC {}", rho(0), rho(1))
+        };
+        rhos.push(format!("{col} PI {}, SMC {}", rho(0), rho(1)));
+        charts.push(Chart {
+            title,
+            x: Axis::linear(axis_label(col), padded(x_data)),
+            y: y_axis.clone(),
+            marks,
+        });
+    }
+    let step = ctx.rows.len().div_ceil(MAX_DOTS).max(1);
+    let thinned = if step > 1 {
+        format!(" Every {step}th instance is drawn (at most {MAX_DOTS} per controller and panel).")
+    } else {
+        String::new()
+    };
+    McFigure {
+        name: format!("scatter_{}", slug(&p.name)),
+        title: format!("{ERROR_METRIC} against {}", p.name),
+        caption: format!(
+            "{} of each instance against its sampled {} ({}){}, PI blue and SMC red{}. Spearman rank correlation ρ over the instances whose run finished (from summary.json): {}. ρ near 0 means no monotone influence of this parameter; near ±1, a strong one.{thinned}{}",
+            axis_label(ERROR_METRIC),
+            p.name,
+            distribution_words(p),
+            if per_leg {
+                ", one value per leg: one panel per leg (legs 1–6), the y-axes shared"
+            } else {
+                ", one value shared by all six legs"
+            },
+            if y_log { "; log y-axis, so that both controllers' spreads show" } else { "" },
+            rhos.join("; "),
+            diverged_sentence(ctx)
+        ),
+        charts,
+        cols: if per_leg { 3 } else { 1 },
+        height: if per_leg { 760 } else { 560 },
+    }
+}
+
+/// About 60 log-spaced instance counts from 2 to `n`, and [`stats::checkpoints`].
+fn fine_checkpoints(n: usize) -> Vec<usize> {
+    let mut c = stats::checkpoints(n);
+    if n >= 2 {
+        let steps = 60;
+        let ln = (n as f64).ln();
+        for i in 0..=steps {
+            let v = ((ln - 2f64.ln()) * i as f64 / steps as f64 + 2f64.ln())
+                .exp()
+                .round() as usize;
+            c.push(v.clamp(2, n));
+        }
+    }
+    c.sort_unstable();
+    c.dedup();
+    c
+}
+
+fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
+    let u = with_unit(ERROR_METRIC);
+    let mut charts = Vec::new();
+    let mut notes = Vec::new();
+    let n_max = ctx.n().max(2) as f64;
+    for c in 0..2 {
+        let kind = kind_of(c);
+        let ys = ctx.finite(c, m);
+        let pts = stats::convergence(&ys, &fine_checkpoints(ys.len()));
+        let color = controller_color(kind);
+        let band: Vec<(f64, f64, f64)> = pts
+            .iter()
+            .map(|p| (p.n as f64, p.mean - p.ci_half_width, p.mean + p.ci_half_width))
+            .collect();
+        let mean_line: Vec<(f64, f64)> = pts.iter().map(|p| (p.n as f64, p.mean)).collect();
+        let x_range = (1.0, n_max);
+        let mut marks = vec![
+            Mark::Band {
+                label: format!("{} 95 % interval", kind.label()),
+                color,
+                points: band.clone(),
+            },
+            line(format!("{} running mean", kind.label()), color, mean_line),
+        ];
+        if let Some(last) = pts.last() {
+            marks.push(hline(
+                format!("{} mean at N = {}", kind.label(), last.n),
+                GREY,
+                last.mean,
+                x_range,
+            ));
+            notes.push(format!(
+                "{} {} ± {}{u} at N = {}",
+                kind.label(),
+                sig(last.mean),
+                sig(last.ci_half_width),
+                last.n
+            ));
+        }
+        if let Some(t) = ctx
+            .mc
+            .target
+            .as_ref()
+            .filter(|t| t.metric == ERROR_METRIC && t.controller == kind.name())
+        {
+            if let Some(last) = pts.last() {
+                let goal = t
+                    .ci_half_width
+                    .unwrap_or_else(|| t.relative_ci_half_width.unwrap_or(0.0) * last.mean.abs());
+                marks.push(hline(
+                    "target half-width",
+                    RGBColor(0, 0, 0),
+                    last.mean + goal,
+                    x_range,
+                ));
+                marks.push(hline("", RGBColor(0, 0, 0), last.mean - goal, x_range));
+                notes.push(format!(
+                    "early-stopping target on {}: half-width ≤ {}{u} (dotted black around the final mean)",
+                    kind.label(),
+                    sig(goal)
+                ));
+            }
+        }
+        // Early running means of a few instances swing widely: the y-range covers the
+        // means and the band from N = 10 on (or the last few points when fewer).
+        let from = pts
+            .iter()
+            .position(|p| p.n >= 10)
+            .unwrap_or(0)
+            .min(pts.len().saturating_sub(3));
+        let y = extent(band[from.min(band.len())..].iter().flat_map(|b| [b.1, b.2]));
+        charts.push(Chart {
+            title: kind.label().into(),
+            x: Axis::log("instances N (log scale)", x_range),
+            y: Axis::linear(format!("running mean of {}", axis_label(ERROR_METRIC)), padded(y)),
+            marks,
+        });
+    }
+    McFigure {
+        name: "convergence".into(),
+        title: format!("Convergence of the mean of {ERROR_METRIC}"),
+        caption: format!(
+            "Running mean of {} over the first N instances (log x-axis), with its 95 % Student-t half-width shaded; top PI, bottom SMC, each with its own y-range, which covers the band from N = 10 on (earlier points may leave it). Dashed grey: the mean over all instances; {}. The band treats the instances as independent; for a Latin hypercube sample it is conservative for the full N (Owen 1997: the variance of the LHS mean is at most N/(N − 1) times that of independent sampling), and the first N < n points of a Latin hypercube of n are not themselves stratified.{}",
+            axis_label(ERROR_METRIC),
+            notes.join("; "),
+            diverged_sentence(ctx)
+        ),
+        charts,
+        cols: 1,
+        height: 760,
+    }
+}
+
+/// `name = v unit` for the sampled values of instance `row`, per-leg values as lists.
+fn sampled_values(ctx: &Ctx, row: &Row) -> String {
+    let mut d = 0;
+    let mut parts = Vec::new();
+    for p in &ctx.mc.params {
+        let k = p.columns().len();
+        let vals: Vec<String> = row.values[d..d + k].iter().map(|v| sig(*v)).collect();
+        d += k;
+        let u = with_unit(&p.name);
+        if k == 1 {
+            parts.push(format!("{} = {}{u}", p.name, vals[0]));
+        } else {
+            parts.push(format!("{} (legs 1–6) = [{}]{u}", p.name, vals.join(", ")));
+        }
+    }
+    parts.join("; ")
+}
+
+fn trace_note(trace: &Trace) -> String {
+    let n = trace.steps.len();
+    let dt = if n >= 2 {
+        trace.steps[1].t_s - trace.steps[0].t_s
+    } else {
+        0.0
+    };
+    let rate = if dt > 0.0 {
+        format!(" ({} Hz)", sig(1.0 / dt))
+    } else {
+        String::new()
+    };
+    if n > MAX_POINTS {
+        format!(
+            "{n} recorded steps{rate}, drawn as a min/max envelope of at most {MAX_POINTS} points per line"
+        )
+    } else {
+        format!("{n} recorded steps{rate}")
+    }
+}
+
+fn worst_figure(ctx: &Ctx, kind: ControllerKind, index: u64, trace: &Trace) -> McFigure {
+    let color = controller_color(kind);
+    let of = |f: &dyn Fn(&crate::sim::TraceStep) -> f64| -> Vec<(f64, f64)> {
+        trace.steps.iter().map(|s| (s.t_s, f(s))).collect()
+    };
+    let t_range = padded(extent(trace.steps.iter().map(|s| s.t_s))).0;
+    let t_range = (
+        t_range.max(trace.steps.first().map_or(0.0, |s| s.t_s)),
+        trace.steps.last().map_or(1.0, |s| s.t_s),
+    );
+    let t_range = if t_range.1 > t_range.0 {
+        t_range
+    } else {
+        padded(Some(t_range))
+    };
+    let acc = of(&|s| s.abs_error_sum_mm);
+    let legs: Vec<Mark> = (0..6)
+        .map(|i| line(format!("leg {}", i + 1), LEG_COLORS[i], of(&|s| s.e_mm[i])))
+        .collect();
+    let acc_y = padded(extent(acc.iter().map(|p| p.1).chain([0.0])));
+    let leg_y = padded(extent(trace.steps.iter().flat_map(|s| s.e_mm)));
+    let value = ctx.summary["worst_instance"][kind.name()]["mean_abs_error_sum_mm"].as_f64();
+    let row = ctx.rows.iter().find(|r| r.index == index);
+    let values = row.map_or_else(
+        || " Its sampled values are not among the rows.".to_string(),
+        |r| format!(" Its sampled values: {}.", sampled_values(ctx, r)),
+    );
+    let name = format!("worst_{}", kind.name());
+    McFigure {
+        title: format!("Worst instance under {}: #{index}", kind.label()),
+        caption: format!(
+            "Instance #{index}, the one with the largest {} under {} ({}{}), re-simulated on the CPU in f64 from its sampled platform and recorded at {}. Top: the accumulated absolute leg error Σ_i |l_i − l_d,i| over the six legs (mm); bottom: the six leg errors e = l − l_d (mm); both against time (s).{values}",
+            ERROR_METRIC,
+            kind.label(),
+            sig_opt(value),
+            with_unit(ERROR_METRIC),
+            trace_note(trace)
+        ),
+        charts: vec![
+            Chart {
+                title: "accumulated absolute error".into(),
+                x: Axis::linear("time t (s)", t_range),
+                y: Axis::linear("Σ |l − l_d| over six legs (mm)", acc_y),
+                marks: vec![line(kind.label(), color, acc)],
+            },
+            Chart {
+                title: "leg errors".into(),
+                x: Axis::linear("time t (s)", t_range),
+                y: Axis::linear("leg error e = l − l_d (mm)", leg_y),
+                marks: legs,
+            },
+        ],
+        cols: 1,
+        height: 760,
+        name,
+    }
+}
+
+fn failures_figure(ctx: &Ctx) -> McFigure {
+    let mut names: Vec<String> = ctx.mc.specs.iter().map(|s| s.name.clone()).collect();
+    names.push("diverged".into());
+    let n_cat = names.len();
+    let mut marks = Vec::new();
+    let mut top: f64 = 0.0;
+    let mut zero_notes = Vec::new();
+    let mut items_by_c: [Vec<(f64, u64, u64, f64, [f64; 2])>; 2] = [Vec::new(), Vec::new()];
+    for (c, items) in items_by_c.iter_mut().enumerate() {
+        for i in 0..n_cat {
+            let spec = (i < ctx.mc.specs.len()).then_some(i);
+            let Some((k, n, p, ci)) = ctx.failure(c, spec) else {
+                continue;
+            };
+            let ci = ci.unwrap_or([0.0, 1.0]);
+            top = top.max(ci[1]);
+            // The first category at the top, PI above SMC.
+            let y = (n_cat - 1 - i) as f64 + if c == 0 { 0.16 } else { -0.16 };
+            items.push((y, k, n, p, ci));
+            if k == 0
+                && !zero_notes
+                    .iter()
+                    .any(|z: &String| z.contains(&format!("of {n} ")))
+            {
+                zero_notes.push(format!("0 of {n} gives [0, {}]", sig(ci[1])));
+            }
+        }
+    }
+    let x_hi = (top * 1.3).clamp(0.05, 1.0);
+    for (c, items) in items_by_c.iter().enumerate() {
+        let items = items
+            .iter()
+            .map(|&(y, k, n, p, [lo, hi])| Interval {
+                y,
+                lo,
+                hi,
+                value: p,
+                note: format!("{k}/{n}"),
+            })
+            .collect();
+        marks.push(Mark::Intervals {
+            label: format!("{} k/n with 95 % CI", kind_of(c).label()),
+            color: controller_color(kind_of(c)),
+            items,
+        });
+    }
+    let specs: Vec<String> = ctx
+        .mc
+        .specs
+        .iter()
+        .map(|s| format!("“{}”: {}", s.name, criterion(s)))
+        .collect();
+    McFigure {
+        name: "failures".into(),
+        title: "Failure probabilities".into(),
+        caption: format!(
+            "Probability that an instance fails each specification ({}), and that its run diverges, under PI (blue, upper of each pair) and SMC (red, lower): the dot is the observed fraction k/n (labelled), the bar its exact 95 % Clopper–Pearson interval. A diverged run fails every spec. With no failure the dot sits at 0 and the bar runs from 0 to the upper bound, the largest failure probability the data do not rule out at 95 % ({}). The x-axis is linear from 0.",
+            specs.join("; "),
+            if zero_notes.is_empty() {
+                "no spec has zero failures here".to_string()
+            } else {
+                zero_notes.join("; ")
+            }
+        ),
+        charts: vec![Chart {
+            title: String::new(),
+            x: Axis::linear("failure probability (fraction of instances)", (0.0, x_hi)),
+            y: Axis {
+                label: "failure criterion".into(),
+                lo: -0.6,
+                hi: n_cat as f64 - 0.4,
+                scale: Scale::Categories(names),
+            },
+            marks,
+        }],
+        cols: 1,
+        height: (220 + 90 * n_cat as u32).clamp(420, 900),
+    }
+}
+
+/// Every figure, in page order.
+fn build(ctx: &Ctx, worst: &[(ControllerKind, u64, Trace)]) -> Vec<McFigure> {
+    let mut figs = vec![failures_figure(ctx)];
+    for metric in HEADLINE {
+        let Some(m) = metric_index(metric) else {
+            continue;
+        };
+        figs.push(hist_figure(ctx, metric, m));
+        figs.push(ecdf_figure(ctx, metric, m));
+    }
+    for metric in PAIRED {
+        if let Some(m) = metric_index(metric) {
+            figs.push(paired_figure(ctx, metric, m));
+        }
+    }
+    if let Some(m) = metric_index(ERROR_METRIC) {
+        figs.push(convergence_figure(ctx, m));
+        let mut d = 0;
+        for p in &ctx.mc.params {
+            figs.push(scatter_figure(ctx, p, d, m));
+            d += p.columns().len();
+        }
+    }
+    for kind in ControllerKind::ALL {
+        if let Some((_, index, trace)) = worst.iter().find(|w| w.0 == kind) {
+            figs.push(worst_figure(ctx, kind, *index, trace));
+        }
+    }
+    figs
+}
+
+/// The file names (without extension) of the figures [`write`] draws for `mc`, in page
+/// order; `worst_pi` and `worst_smc` are drawn only for the traces given.
+pub fn figure_names(mc: &MonteCarlo) -> Vec<String> {
+    let mut names = vec!["failures".to_string()];
+    for m in HEADLINE {
+        names.push(format!("hist_{m}"));
+        names.push(format!("ecdf_{m}"));
+    }
+    names.extend(PAIRED.iter().map(|m| format!("paired_{m}")));
+    names.push("convergence".into());
+    names.extend(mc.params.iter().map(|p| format!("scatter_{}", slug(&p.name))));
+    names.extend(ControllerKind::ALL.iter().map(|k| format!("worst_{}", k.name())));
+    names
+}
+
+// ---------------------------------------------------------------------------------------
+// Drawing
+// ---------------------------------------------------------------------------------------
+
+type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
+
+fn stroke(color: RGBColor, width: u32) -> ShapeStyle {
+    ShapeStyle {
+        color: color.to_rgba(),
+        filled: false,
+        stroke_width: width,
+    }
+}
+
+/// Splits `text` into lines of at most about `width` characters, at spaces.
+fn wrap(text: &str, width: usize) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    for word in text.split(' ') {
+        match lines.last_mut() {
+            Some(l) if l.chars().count() + 1 + word.chars().count() <= width => {
+                l.push(' ');
+                l.push_str(word);
+            }
+            _ => lines.push(word.to_string()),
+        }
+    }
+    lines
+}
+
+fn draw_figure<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, f: &McFigure) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let body = root.titled(&f.title, (FONT_FAMILY, 22))?;
+    let w = body.dim_in_pixel().0 as i32;
+    let (grid, legend) = body.split_horizontally(w - LEGEND_WIDTH);
+    let cols = f.cols.max(1);
+    let rows = f.charts.len().div_ceil(cols).max(1);
+    let cells = grid.split_evenly((rows, cols));
+    let small = cols > 1;
+    for (cell, chart) in cells.iter().zip(&f.charts) {
+        let (x0, x1) = (chart.x.lo, chart.x.hi);
+        match chart.x.scale {
+            Scale::Log => draw_y(cell, chart, Ticked::log(x0, x1), small)?,
+            _ => draw_y(cell, chart, x0..x1, small)?,
+        }
+    }
+    draw_legend(&legend, f)
+}
+
+fn draw_y<DB, XR>(area: &DrawingArea<DB, Shift>, c: &Chart, xr: XR, small: bool) -> DrawResult<DB>
+where
+    DB: DrawingBackend,
+    XR: AsRangedCoord<Value = f64>,
+    XR::CoordDescType: ValueFormatter<f64>,
+{
+    let (y0, y1) = (c.y.lo, c.y.hi);
+    match &c.y.scale {
+        Scale::Linear => draw_chart(area, c, xr, y0..y1, small),
+        Scale::Log => draw_chart(area, c, xr, Ticked::log(y0, y1), small),
+        Scale::Categories(names) => {
+            let keys = (0..names.len()).map(|i| i as f64).collect();
+            draw_chart(
+                area,
+                c,
+                xr,
+                Ticked {
+                    inner: RangedCoordf64::from(y0..y1),
+                    keys,
+                },
+                small,
+            )
+        }
+    }
+}
+
+/// A coordinate with the given tick positions (and no light grid lines).
+struct Ticked<R> {
+    inner: R,
+    keys: Vec<f64>,
+}
+
+impl Ticked<LogCoord<f64>> {
+    /// A log axis ticked 1-2-5 per decade ([`log_ticks`]).
+    fn log(lo: f64, hi: f64) -> Self {
+        Ticked {
+            inner: (lo..hi).log_scale().into(),
+            keys: log_ticks(lo, hi),
+        }
+    }
+}
+
+impl<R: Ranged<ValueType = f64>> Ranged for Ticked<R> {
+    type FormatOption = DefaultFormatting;
+    type ValueType = f64;
+    fn map(&self, value: &f64, limit: (i32, i32)) -> i32 {
+        self.inner.map(value, limit)
+    }
+    fn key_points<H: KeyPointHint>(&self, hint: H) -> Vec<f64> {
+        if hint.weight().allow_light_points() {
+            Vec::new()
+        } else {
+            self.keys.clone()
+        }
+    }
+    fn range(&self) -> std::ops::Range<f64> {
+        self.inner.range()
+    }
+}
+
+fn draw_chart<DB, XR, YR>(
+    area: &DrawingArea<DB, Shift>,
+    c: &Chart,
+    xr: XR,
+    yr: YR,
+    small: bool,
+) -> DrawResult<DB>
+where
+    DB: DrawingBackend,
+    XR: AsRangedCoord<Value = f64>,
+    YR: AsRangedCoord<Value = f64>,
+    XR::CoordDescType: ValueFormatter<f64>,
+    YR::CoordDescType: ValueFormatter<f64>,
+{
+    let categories = matches!(c.y.scale, Scale::Categories(_));
+    let (label_px, desc_px) = if small { (11, 12) } else { (14, 15) };
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .margin(if small { 6 } else { 8 })
+        .margin_right(if small { 12 } else { 20 })
+        .x_label_area_size(if small { 38 } else { 44 })
+        .y_label_area_size(if categories {
+            250
+        } else if small {
+            62
+        } else {
+            84
+        });
+    if !c.title.is_empty() {
+        builder.caption(&c.title, (FONT_FAMILY, if small { 13 } else { 16 }));
+    }
+    let mut chart = builder.build_cartesian_2d(xr, yr)?;
+    let x_fmt = |v: &f64| c.x.format(*v);
+    let y_fmt = |v: &f64| c.y.format(*v);
+    let mut mesh = chart.configure_mesh();
+    mesh.x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .max_light_lines(if small { 0 } else { 4 })
+        .x_desc(c.x.label.as_str())
+        .y_desc(c.y.label.as_str())
+        .label_style((FONT_FAMILY, label_px))
+        .axis_desc_style((FONT_FAMILY, desc_px))
+        .light_line_style(RGBColor(238, 238, 238))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .x_labels(if small { 5 } else { 10 })
+        .y_labels(if small { 6 } else { 8 });
+    if categories {
+        mesh.disable_y_mesh();
+    }
+    mesh.draw()?;
+
+    let in_x = |x: f64| x >= c.x.lo && x <= c.x.hi;
+    let font = |px: u32, h: HPos, v: VPos| (FONT_FAMILY, px).into_font().color(&BLACK).pos(Pos::new(h, v));
+    // Fills first, then outlines and dots, lines, intervals and vertical lines on top.
+    for mk in &c.marks {
+        match mk {
+            Mark::Band { color, points, .. } if points.len() >= 2 => {
+                let poly: Vec<(f64, f64)> = points
+                    .iter()
+                    .map(|p| (p.0, p.2))
+                    .chain(points.iter().rev().map(|p| (p.0, p.1)))
+                    .collect();
+                chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.22).filled())))?;
+            }
+            Mark::Bars { color, bins, .. } => {
+                let base = c.y.lo.max(0.0);
+                chart.draw_series(
+                    bins.iter()
+                        .filter(|b| b.2 > 0.0)
+                        .map(|b| Rectangle::new([(b.0, base), (b.1, b.2)], color.mix(0.3).filled())),
+                )?;
+            }
+            _ => {}
+        }
+    }
+    for mk in &c.marks {
+        match mk {
+            Mark::Bars { color, bins, .. } if !bins.is_empty() => {
+                let base = c.y.lo.max(0.0);
+                let mut outline = vec![(bins[0].0, base)];
+                for b in bins {
+                    outline.push((b.0, b.2.max(base)));
+                    outline.push((b.1, b.2.max(base)));
+                }
+                outline.push((bins[bins.len() - 1].1, base));
+                chart.draw_series(std::iter::once(PathElement::new(outline, stroke(*color, 2))))?;
+            }
+            Mark::Dots {
+                color,
+                points,
+                radius,
+                ..
+            } => {
+                chart.draw_series(
+                    points
+                        .iter()
+                        .map(|p| Circle::new(*p, *radius, color.mix(0.5).filled())),
+                )?;
+            }
+            _ => {}
+        }
+    }
+    // Solid lines in reverse order (the first on top), then the dashed ones.
+    let lines = c
+        .marks
+        .iter()
+        .rev()
+        .filter(|m| matches!(m, Mark::Line { dashed: false, .. }));
+    let dashed = c
+        .marks
+        .iter()
+        .filter(|m| matches!(m, Mark::Line { dashed: true, .. }));
+    for mk in lines.chain(dashed) {
+        if let Mark::Line {
+            color,
+            points,
+            dashed,
+            ..
+        } = mk
+        {
+            if points.is_empty() {
+                continue;
+            }
+            if *dashed {
+                chart.draw_series(DashedLineSeries::new(
+                    points.iter().copied(),
+                    10,
+                    6,
+                    stroke(*color, 2),
+                ))?;
+            } else {
+                chart.draw_series(LineSeries::new(points.iter().copied(), stroke(*color, 1)))?;
+            }
+        }
+    }
+    for mk in &c.marks {
+        if let Mark::Intervals { color, items, .. } = mk {
+            let st = stroke(*color, 2);
+            for it in items {
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(it.lo, it.y), (it.hi, it.y)],
+                    st,
+                )))?;
+                for x in [it.lo, it.hi] {
+                    chart.draw_series(std::iter::once(
+                        EmptyElement::at((x, it.y)) + PathElement::new(vec![(0, -6), (0, 6)], st),
+                    ))?;
+                }
+                chart.draw_series(std::iter::once(
+                    EmptyElement::at((it.value, it.y)) + Circle::new((0, 0), 5, color.filled()),
+                ))?;
+                let span = c.x.hi - c.x.lo;
+                let (at, offset, anchor) = if it.hi <= c.x.lo + 0.8 * span {
+                    ((it.hi, it.y), (8, 0), font(13, HPos::Left, VPos::Center))
+                } else if it.lo >= c.x.lo + 0.2 * span {
+                    ((it.lo, it.y), (-8, 0), font(13, HPos::Right, VPos::Center))
+                } else {
+                    ((it.value, it.y), (0, -8), font(13, HPos::Center, VPos::Bottom))
+                };
+                chart.draw_series(std::iter::once(
+                    EmptyElement::at(at) + Text::new(it.note.clone(), offset, anchor),
+                ))?;
+            }
+        }
+    }
+    for mk in &c.marks {
+        if let Mark::VLine {
+            color,
+            x,
+            dashed,
+            tag,
+            ..
+        } = mk
+        {
+            if !(x.is_finite() && in_x(*x)) {
+                continue;
+            }
+            let pts = vec![(*x, c.y.lo), (*x, c.y.hi)];
+            if *dashed {
+                chart.draw_series(DashedLineSeries::new(pts, 8, 5, stroke(*color, 2)))?;
+            } else {
+                chart.draw_series(LineSeries::new(pts, stroke(*color, 2)))?;
+            }
+            if !tag.is_empty() {
+                chart.draw_series(std::iter::once(
+                    EmptyElement::at((*x, c.y.hi))
+                        + Text::new(tag.clone(), (4, 4), font(12, HPos::Left, VPos::Top)),
+                ))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn draw_legend<DB: DrawingBackend>(legend: &DrawingArea<DB, Shift>, f: &McFigure) -> DrawResult<DB> {
+    let mut seen: Vec<(String, RGBColor, Key)> = Vec::new();
+    for m in f.charts.iter().flat_map(|c| &c.marks) {
+        if let Some((label, color, key)) = m.legend() {
+            if !seen.iter().any(|s| s.0 == label) {
+                seen.push((label.to_string(), color, key));
+            }
+        }
+    }
+    let font = (FONT_FAMILY, 13)
+        .into_font()
+        .color(&BLACK)
+        .pos(Pos::new(HPos::Left, VPos::Center));
+    let mut y = 36;
+    for (label, color, key) in seen {
+        let st = stroke(color, 2);
+        match key {
+            Key::Line => legend.draw(&PathElement::new(vec![(4, y), (28, y)], st))?,
+            Key::Dashed => {
+                legend.draw(&PathElement::new(vec![(4, y), (12, y)], st))?;
+                legend.draw(&PathElement::new(vec![(18, y), (28, y)], st))?;
+            }
+            Key::Fill => {
+                legend.draw(&Rectangle::new(
+                    [(4, y - 6), (28, y + 6)],
+                    color.mix(0.3).filled(),
+                ))?;
+                legend.draw(&Rectangle::new([(4, y - 6), (28, y + 6)], stroke(color, 1)))?;
+            }
+            Key::Dot => legend.draw(&Circle::new((16, y), 4, color.mix(0.7).filled()))?,
+            Key::Bar => {
+                legend.draw(&PathElement::new(vec![(4, y), (28, y)], st))?;
+                legend.draw(&Circle::new((16, y), 4, color.filled()))?;
+            }
+        }
+        for (i, l) in wrap(&label, LEGEND_WRAP).into_iter().enumerate() {
+            legend.draw(&Text::new(l, (34, y + 17 * i as i32), font.clone()))?;
+            if i > 0 {
+                y += 17;
+            }
+        }
+        y += 24;
+    }
+    Ok(())
+}
+
+fn plot_error(f: &McFigure, e: impl std::fmt::Display) -> ReportError {
+    ReportError::Plot {
+        figure: f.name.clone(),
+        message: e.to_string(),
+    }
+}
+
+/// Draws `f` as PNG and SVG; returns the PNG's bytes.
+fn render(f: &McFigure, staging: &mut Staging) -> Result<Vec<u8>, ReportError> {
+    ensure_font()?;
+    let size = (WIDTH, f.height);
+    let png = f.png();
+    let path = staging.path(&png);
+    {
+        let root = BitMapBackend::new(&path, size).into_drawing_area();
+        draw_figure(&root, f).map_err(|e| plot_error(f, e))?;
+        root.present()
+            .map_err(|e| plot_error(f, format!("{}: {e}", path.display())))?;
+    }
+    staging.written(&png)?;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+        draw_figure(&root, f).map_err(|e| plot_error(f, e))?;
+        root.present().map_err(|e| plot_error(f, e))?;
+    }
+    staging.write(&f.svg(), svg.as_bytes())?;
+    std::fs::read(&path).map_err(io_error(&path))
+}
+
+// ---------------------------------------------------------------------------------------
+// The page
+// ---------------------------------------------------------------------------------------
+
+const CSS: &str = "
+body { font-family: 'DejaVu Sans', Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; line-height: 1.45; padding: 0 1em; }
+h1 { font-size: 1.7em; margin-bottom: 0.2em; }
+h2 { border-bottom: 1px solid #ccc; padding-bottom: 0.2em; margin-top: 2em; }
+table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.86em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.5em; }
+th { background: #f2f2f2; text-align: left; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+td.key { font-family: 'DejaVu Sans Mono', Menlo, Consolas, monospace; }
+td.strong { font-weight: bold; }
+p.note { color: #555; font-size: 0.9em; margin: 0.3em 0; }
+p.meta { color: #444; margin: 0.2em 0; }
+div.exact { background: #eef5ee; border: 1px solid #9c9; padding: 0.5em 1em; margin: 1em 0; }
+div.warn { background: #fff3cd; border: 1px solid #e0c060; padding: 0.5em 1em; margin: 1em 0; }
+figure { margin: 1.5em 0; }
+figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.92em; color: #333; margin-top: 0.3em; }
+tr.calibrated td { background: #ffe9c7; }
+tr.uncertain td { background: #e8f0fb; }
+span.badge { display: inline-block; background: #b35900; color: #fff; font-size: 0.75em; font-weight: bold; letter-spacing: 0.04em; padding: 0.05em 0.45em; border-radius: 0.3em; margin-left: 0.6em; vertical-align: 0.1em; }
+div.scroll { overflow-x: auto; }
+";
+
+fn td(s: &str) -> String {
+    format!("<td>{}</td>", esc(s))
+}
+
+fn td_num(s: &str) -> String {
+    format!("<td class=\"num\">{}</td>", esc(s))
+}
+
+fn td_key(s: &str) -> String {
+    format!("<td class=\"key\">{}</td>", esc(s))
+}
+
+fn header(cells: &[&str]) -> String {
+    let mut h = String::from("<tr>");
+    for c in cells {
+        let _ = write!(h, "<th>{}</th>", esc(c));
+    }
+    h.push_str("</tr>\n");
+    h
+}
+
+/// A distribution's word description with the units of its parameter.
+fn distribution_words(p: &Uncertain) -> String {
+    let u = with_unit(&p.name);
+    match p.distribution {
+        Distribution::Uniform { lo, hi } => match p.raw.percent {
+            Some(pc) => format!(
+                "uniform, nominal {}{u} ± {pc} % ({} to {}{u})",
+                short(p.nominal),
+                short(lo),
+                short(hi)
+            ),
+            None => format!("uniform on [{}, {}]{u}", short(lo), short(hi)),
+        },
+        Distribution::Normal { mean, sd, truncate } => {
+            let t = truncate.map_or_else(String::new, |[a, b]| {
+                format!(", truncated to [{}, {}]{u}", short(a), short(b))
+            });
+            format!(
+                "normal, mean {}{u}, standard deviation {}{u}{t}",
+                short(mean),
+                short(sd)
+            )
+        }
+        Distribution::LogUniform { lo, hi } => {
+            format!(
+                "log-uniform on [{}, {}]{u} (uniform in the logarithm)",
+                short(lo),
+                short(hi)
+            )
+        }
+    }
+}
+
+fn uncertain_html(mc: &MonteCarlo) -> String {
+    let mut h = String::from("<table class=\"uncertain\">\n");
+    h.push_str(&header(&[
+        "parameter",
+        "distribution",
+        "legs",
+        "nominal",
+        "columns in instances.csv",
+    ]));
+    for p in &mc.params {
+        let cols = p.columns();
+        let _ = writeln!(
+            h,
+            "<tr>{}{}{}{}{}</tr>",
+            td_key(&p.name),
+            td(&distribution_words(p)),
+            td(if p.per_leg {
+                "per leg: six independent values"
+            } else {
+                "shared: one value for all six legs"
+            }),
+            td_num(&format!("{}{}", short(p.nominal), with_unit(&p.name))),
+            td_key(&if cols.len() > 1 {
+                format!("{} … {}", cols[0], cols[cols.len() - 1])
+            } else {
+                cols[0].clone()
+            }),
+        );
+    }
+    if mc.params.is_empty() {
+        h.push_str("<tr><td colspan=\"5\">No parameter is uncertain: every instance is the nominal platform.</td></tr>\n");
+    }
+    h.push_str("</table>\n");
+    h
+}
+
+/// The study's parameters (every section but `[montecarlo]` and `[uncertainty]`, which
+/// have their own tables), calibrations marked as in the paper report and uncertain
+/// parameters marked.
+fn parameters_html(study: &Study, mc: &MonteCarlo) -> String {
+    let raw = serde_json::to_value(&study.raw).unwrap_or(Value::Null);
+    let mut h = String::from(
+        "<p class=\"note\">The validated study, every section and key but the Monte Carlo ones; units are in the key names. Rows shaded blue are uncertain: the value shown is the nominal, the controllers' model; the plants are drawn as in “Uncertain parameters”.",
+    );
+    if !study.raw.study.calibrated.is_empty() {
+        let _ = write!(
+            h,
+            " Rows marked {CALIBRATION_BADGE} are calibrations (the study's <code>study.calibrated</code> list): fitted so that the nominal runs land near the paper's figures."
+        );
+    }
+    h.push_str("</p>\n<table class=\"parameters\">\n<tr><th>section</th><th>key (unit in the name)</th><th>value</th></tr>\n");
+    if let Value::Object(sections) = &raw {
+        for (section, body) in sections {
+            if section == "montecarlo" || section == "uncertainty" {
+                continue;
+            }
+            let mut leaves = Vec::new();
+            flatten("", body, &mut leaves);
+            for (key, value) in leaves {
+                let field = if key.is_empty() {
+                    section.clone()
+                } else {
+                    format!("{section}.{key}")
+                };
+                let calibrated = is_calibrated(study, &field);
+                let uncertain = mc.params.iter().any(|p| p.name == field);
+                let class = if uncertain {
+                    " class=\"uncertain\""
+                } else if calibrated {
+                    " class=\"calibrated\""
+                } else {
+                    ""
+                };
+                let _ = writeln!(
+                    h,
+                    "<tr{class}><td>[{}]</td><td class=\"key\">{}{}</td><td class=\"num\">{}{}</td></tr>",
+                    esc(section),
+                    esc(if key.is_empty() { "—" } else { &key }),
+                    if calibrated { CALIBRATION_BADGE } else { "" },
+                    esc(&value),
+                    if uncertain { " (nominal; uncertain)" } else { "" }
+                );
+            }
+        }
+    }
+    h.push_str("</table>\n");
+    h
+}
+
+fn quantile_cell(s: &Summary, p: f64) -> String {
+    s.quantiles
+        .iter()
+        .find(|q| (q.p - p).abs() < 1e-9)
+        .map_or_else(|| "—".into(), |q| format!("{}{}", sig(q.value), interval(q.ci95)))
+}
+
+const SUMMARY_HEADER: [&str; 12] = [
+    "metric",
+    "unit",
+    "n",
+    "non-finite",
+    "mean [95 % CI]",
+    "sd",
+    "min",
+    "p5 [95 % CI]",
+    "p50 [95 % CI]",
+    "p95 [95 % CI]",
+    "p99 [95 % CI]",
+    "max",
+];
+
+fn summary_row(metric: &str, s: Option<&Summary>) -> String {
+    let mut h = format!("<tr>{}{}", td_key(metric), td(unit(metric)));
+    match s {
+        Some(s) => {
+            h.push_str(&td_num(&s.n.to_string()));
+            h.push_str(&td_num(&s.nan_count.to_string()));
+            h.push_str(&td_num(&format!(
+                "{}{}",
+                sig(s.mean),
+                interval(Some(s.mean_ci95))
+            )));
+            h.push_str(&td_num(&sig(s.sd)));
+            h.push_str(&td_num(&sig(s.min)));
+            for p in [0.05, 0.5, 0.95, 0.99] {
+                h.push_str(&td_num(&quantile_cell(s, p)));
+            }
+            h.push_str(&td_num(&sig(s.max)));
+        }
+        None => h.push_str("<td colspan=\"10\">no finite value</td>"),
+    }
+    h.push_str("</tr>\n");
+    h
+}
+
+fn summary_table(rows: impl Iterator<Item = (String, Option<Summary>)>) -> String {
+    let mut h = String::from("<div class=\"scroll\"><table class=\"summary\">\n");
+    h.push_str(&header(&SUMMARY_HEADER));
+    for (metric, s) in rows {
+        h.push_str(&summary_row(&metric, s.as_ref()));
+    }
+    h.push_str("</table></div>\n");
+    h
+}
+
+fn probability_cell(f: Option<(u64, u64, f64, Option<[f64; 2]>)>) -> [String; 2] {
+    match f {
+        Some((k, n, p, ci)) => [format!("{k}/{n}"), format!("{}{}", sig(p), interval(ci))],
+        None => ["—".into(), "—".into()],
+    }
+}
+
+fn failures_html(ctx: &Ctx) -> String {
+    let mut h = String::from("<table class=\"failures\">\n");
+    h.push_str(&header(&[
+        "specification",
+        "fails when",
+        "PI failures k/n",
+        "PI probability [95 % CI]",
+        "SMC failures k/n",
+        "SMC probability [95 % CI]",
+    ]));
+    let n_specs = ctx.mc.specs.len();
+    for i in (0..n_specs).map(Some).chain([None]) {
+        let (name, when) = match i {
+            Some(i) => (ctx.mc.specs[i].name.clone(), criterion(&ctx.mc.specs[i])),
+            None => (
+                "diverged".to_string(),
+                "the run diverges (counted as failing every spec)".to_string(),
+            ),
+        };
+        let [pk, pp] = probability_cell(ctx.failure(0, i));
+        let [sk, sp] = probability_cell(ctx.failure(1, i));
+        let _ = writeln!(
+            h,
+            "<tr>{}{}{}{}{}{}</tr>",
+            td(&name),
+            td_key(&when),
+            td_num(&pk),
+            td_num(&pp),
+            td_num(&sk),
+            td_num(&sp)
+        );
+    }
+    h.push_str("</table>\n<p class=\"note\">k of n instances fail; the interval is the exact (Clopper–Pearson) 95 % interval of the failure probability. With k = 0 it is [0, 1 − 0.025^(1/n)]: the data bound the probability from above only.</p>\n");
+    h
+}
+
+fn rank_html(ctx: &Ctx) -> String {
+    let mut h = String::new();
+    for c in 0..2 {
+        let _ = writeln!(h, "<h3>{}</h3>", kind_of(c).label());
+        h.push_str("<div class=\"scroll\"><table class=\"rank\">\n<tr><th>sampled column</th>");
+        for m in HEADLINE {
+            let _ = write!(h, "<th>ρ with {}</th>", esc(m));
+        }
+        h.push_str("</tr>\n");
+        for col in &ctx.columns {
+            let _ = write!(h, "<tr>{}", td_key(col));
+            for m in HEADLINE {
+                let r = ctx.rho(c, m, col);
+                let strong = r.is_some_and(|r| r.abs() >= 0.3);
+                let _ = write!(
+                    h,
+                    "<td class=\"num{}\">{}</td>",
+                    if strong { " strong" } else { "" },
+                    esc(&signed(r))
+                );
+            }
+            h.push_str("</tr>\n");
+        }
+        h.push_str("</table></div>\n");
+    }
+    h.push_str("<p class=\"note\">Spearman rank correlation between each sampled value and each headline metric, over the instances whose run finished; bold where |ρ| ≥ 0.3. — where it is undefined (a constant column or metric, or fewer than three values).</p>\n");
+    h
+}
+
+fn run_html(ctx: &Ctx) -> String {
+    let s = ctx.summary;
+    let run = &s["run"];
+    let n = s["instances"].as_u64().unwrap_or(ctx.n() as u64);
+    let mut parts = vec![format!("{n} instances")];
+    if let (Some(a), Some(b)) = (
+        ctx.rows.iter().map(|r| r.index).min(),
+        ctx.rows.iter().map(|r| r.index).max(),
+    ) {
+        if b - a + 1 == ctx.n() as u64 {
+            parts[0].push_str(&format!(" (indices {a}–{b})"));
+        } else {
+            parts[0].push_str(&format!(" (indices {a}–{b}, not contiguous)"));
+        }
+    }
+    if let Some(e) = run["engine"].as_str() {
+        parts.push(format!("engine {e}"));
+    }
+    if let Some(t) = run["seconds"].as_f64() {
+        parts.push(format!("{} s of computing", sig(t)));
+    }
+    parts.push(format!(
+        "sampler {} with seed {}",
+        sampler_words(ctx.mc.sampler),
+        ctx.mc.seed
+    ));
+    if let (Some(k), Some(d)) = (run["control_steps"].as_u64(), run["duration_s"].as_f64()) {
+        parts.push(format!("each run {k} control steps ({} s simulated)", sig(d)));
+    }
+    let early = match run["stopped_early_at"].as_u64() {
+        Some(k) => format!(
+            "stopped early at {k} instances: the target half-width was reached (the study asked for {})",
+            ctx.mc.instances
+        ),
+        None if run.is_object() => format!(
+            "not stopped early: ran the instances asked for ({})",
+            ctx.mc.instances
+        ),
+        None => "the run's details (engine, time, early stop) are not recorded in summary.json".to_string(),
+    };
+    parts.push(early);
+    let mut h = format!(
+        "<p class=\"meta\" id=\"run\">Run: {}.</p>\n",
+        esc(&parts.join(" · "))
+    );
+    if let Some(t) = &ctx.mc.target {
+        let goal = match (t.ci_half_width, t.relative_ci_half_width) {
+            (Some(a), _) => format!("{}{}", sig(a), with_unit(&t.metric)),
+            (None, Some(r)) => format!("{} % of the mean", sig(100.0 * r)),
+            _ => "—".into(),
+        };
+        let _ = writeln!(
+            h,
+            "<p class=\"meta\">Early-stopping target: the 95 % half-width of the mean of <code>{}</code> under {} at most {}, checked every {} instances.</p>",
+            esc(&t.metric),
+            esc(&t.controller.to_uppercase()),
+            esc(&goal),
+            ctx.mc.check_every
+        );
+    }
+    h
+}
+
+fn figure_html(f: &McFigure, number: usize, png: &[u8]) -> String {
+    format!(
+        "<figure id=\"{name}\">\n<img src=\"data:image/png;base64,{data}\" alt=\"Fig. MC{number}: {title}\">\n\
+         <figcaption><b>Fig. MC{number}.</b> {caption} <a href=\"{svg}\">SVG</a></figcaption>\n</figure>\n",
+        name = esc(&f.name),
+        data = base64(png),
+        title = esc(&f.title),
+        caption = esc(&f.caption),
+        svg = esc(&f.svg().to_string_lossy().replace('\\', "/")),
+    )
+}
+
+fn warnings(ctx: &Ctx) -> Vec<String> {
+    let mut w = Vec::new();
+    for c in 0..2 {
+        let d = ctx.diverged(c);
+        if d > 0 {
+            w.push(format!(
+                "{d} of {} {} runs diverged: they have no metrics (NaN in instances.csv), are left out of the distributions and count as failing every spec.",
+                ctx.n(),
+                kind_of(c).label()
+            ));
+        }
+    }
+    w
+}
+
+fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
+    let study = ctx.study;
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>hexrobust Monte Carlo report: {}</title>\n<style>{CSS}</style>\n</head>\n<body>\n",
+        esc(&study.name)
+    );
+    let _ = writeln!(
+        h,
+        "<h1>Monte Carlo robustness of PI and sliding mode control — study “{}”</h1>",
+        esc(&study.name)
+    );
+    if !study.description.is_empty() {
+        let _ = writeln!(h, "<p class=\"meta\">{}</p>", esc(&study.description));
+    }
+    let _ = writeln!(
+        h,
+        "<p class=\"meta\">Study file: <code>{}</code>. Written by hexrobust {}. Data: <a href=\"instances.csv\">instances.csv</a> (one row per instance and controller), <a href=\"summary.json\">summary.json</a> (every statistic below).</p>",
+        esc(&study.source.display().to_string()),
+        env!("CARGO_PKG_VERSION")
+    );
+    h.push_str(&run_html(ctx));
+    h.push_str(
+        "<div class=\"exact\"><p><b>Exact under <code>merge</code>.</b> Every statistic on this page and in summary.json — means with their Student-t intervals, standard deviations, extremes, quantiles with their distribution-free intervals, failure and divergence probabilities with their Clopper–Pearson intervals, the paired differences, the SMC win rate, the rank correlations and the convergence curves — is exact when shards are merged: <code>merge</code> recomputes all of them from the merged instances.csv, whose values are written with shortest round-trip formatting, so a merged study reports bit for bit what one run over the same instances would. Early stopping is the exception: when a study is sharded, the target is checked per shard, on that shard's instances only, so a merged study can hold more instances than one unsharded run would have needed.</p></div>\n",
+    );
+    let warns = warnings(ctx);
+    if !warns.is_empty() {
+        h.push_str("<div class=\"warn\">\n");
+        for w in warns {
+            let _ = writeln!(h, "<p>{}</p>", esc(&w));
+        }
+        h.push_str("</div>\n");
+    }
+    let _ = writeln!(
+        h,
+        "<p class=\"note\">Every instance is one platform drawn from the uncertain parameters below, run under PI and under SMC (paired); the controllers keep the study's nominal model. Units are in the metric and parameter names (_mm, _w, _deg, _s, _per_s …).</p>"
+    );
+
+    let mut number = 0;
+    let figures_where = |h: &mut String, number: &mut usize, pred: &dyn Fn(&str) -> bool| {
+        for (f, png) in figs.iter().zip(pngs) {
+            if pred(&f.name) {
+                *number += 1;
+                h.push_str(&figure_html(f, *number, png));
+            }
+        }
+    };
+
+    h.push_str("<h2 id=\"uncertain\">Uncertain parameters</h2>\n");
+    let _ = writeln!(
+        h,
+        "<p class=\"note\">{} sampled columns in all, each a dimension of the sampler's unit hypercube; instance i's values are the distributions' quantiles at the sampler's point i.</p>",
+        ctx.columns.len()
+    );
+    h.push_str(&uncertain_html(ctx.mc));
+
+    h.push_str("<h2 id=\"failures\">Failure probabilities</h2>\n");
+    h.push_str(&failures_html(ctx));
+    figures_where(&mut h, &mut number, &|n| n == "failures");
+
+    h.push_str("<h2 id=\"paired\">Paired comparison: SMC − PI</h2>\n");
+    let e = metric_index(ERROR_METRIC).unwrap_or(0);
+    let (k, n, ci) = win_rate(ctx, ERROR_METRIC, e);
+    let _ = writeln!(
+        h,
+        "<p id=\"win-rate\"><b>SMC win rate</b> on <code>{ERROR_METRIC}</code> (instances where SMC's value is below PI's, of those where both runs finished): {}.</p>",
+        esc(&win_sentence(k, n, ci))
+    );
+    h.push_str("<p class=\"note\">The difference SMC − PI of every metric, instance by instance (negative: SMC lower).</p>\n");
+    h.push_str(&summary_table(
+        METRICS.iter().map(|m| (m.to_string(), ctx.paired_summary(m))),
+    ));
+    figures_where(&mut h, &mut number, &|n| n.starts_with("paired_"));
+
+    h.push_str("<h2 id=\"distributions\">Distributions of the metrics</h2>\n");
+    h.push_str("<p class=\"note\">Per controller, over the instances whose run finished: the mean with its 95 % Student-t interval, the standard deviation, the extremes, and the type-7 quantiles p5, p50, p95 and p99 with their distribution-free (order-statistic) 95 % intervals where the sample is large enough to have one.</p>\n");
+    for c in 0..2 {
+        let _ = writeln!(h, "<h3>{}</h3>", kind_of(c).label());
+        h.push_str(&summary_table(
+            METRICS.iter().map(|m| (m.to_string(), ctx.metric_summary(c, m))),
+        ));
+    }
+    figures_where(&mut h, &mut number, &|n| {
+        n.starts_with("hist_") || n.starts_with("ecdf_")
+    });
+
+    h.push_str("<h2 id=\"convergence\">Convergence</h2>\n");
+    figures_where(&mut h, &mut number, &|n| n == "convergence");
+
+    h.push_str("<h2 id=\"sensitivity\">Sensitivity: rank correlations</h2>\n");
+    h.push_str(&rank_html(ctx));
+    figures_where(&mut h, &mut number, &|n| n.starts_with("scatter_"));
+
+    h.push_str("<h2 id=\"worst\">Worst instances</h2>\n");
+    let before = number;
+    figures_where(&mut h, &mut number, &|n| n.starts_with("worst_"));
+    if number == before {
+        h.push_str("<p class=\"note\">The worst instances were not re-simulated for this report.</p>\n");
+    }
+
+    h.push_str("<h2 id=\"parameters\">Study parameters</h2>\n");
+    let _ = writeln!(
+        h,
+        "<p class=\"note\">Monte Carlo settings: {} instances asked for, sampler {}, seed {}, {} failure specification{}, target checked every {} instances.</p>",
+        ctx.mc.instances,
+        esc(sampler_words(ctx.mc.sampler)),
+        ctx.mc.seed,
+        ctx.mc.specs.len(),
+        if ctx.mc.specs.len() == 1 { "" } else { "s" },
+        ctx.mc.check_every
+    );
+    h.push_str(&parameters_html(study, ctx.mc));
+    h.push_str("</body>\n</html>\n");
+    h
+}
+
+fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(ControllerKind, u64, Trace)]) -> Result<(), ReportError> {
+    let fail = |message: String| Err(ReportError::Results { message });
+    if rows.is_empty() {
+        return fail("there are no instances to report".into());
+    }
+    let dims = mc.columns().len();
+    for r in rows {
+        if r.values.len() != dims {
+            return fail(format!(
+                "instance {} has {} sampled values, the study {} columns",
+                r.index,
+                r.values.len(),
+                dims
+            ));
+        }
+        if r.metrics.iter().any(|m| m.len() != METRICS.len()) {
+            return fail(format!(
+                "instance {} does not have all {} metrics",
+                r.index,
+                METRICS.len()
+            ));
+        }
+    }
+    for (kind, index, trace) in worst {
+        if trace.steps.is_empty() {
+            return fail(format!(
+                "the worst {} instance (#{index}) has no trace: simulate it with Record::Frames or Record::Every",
+                kind.label()
+            ));
+        }
+    }
+    Ok(())
+}
 
 /// Writes the Monte Carlo figures (PNG and SVG, `dir/figures/`) and `dir/report.html` into `dir`
 /// (a fresh temporary directory; the caller has already written instances.csv and summary.json there
@@ -12,9 +2234,258 @@ pub fn write(
     summary: &serde_json::Value,
     rows: &[crate::montecarlo::Row],
     worst: &[(crate::controller::ControllerKind, u64, crate::sim::Trace)],
-) -> Result<(), ReportError> {
-    let _ = (study, mc, summary, rows, worst);
+) -> Result<(), super::ReportError> {
+    check(mc, rows, worst)?;
     let fig_dir = dir.join(FIGURES_DIR);
     std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
-    Ok(())
+    let ctx = Ctx {
+        study,
+        mc,
+        summary,
+        rows,
+        columns: mc.columns(),
+    };
+    let figs = build(&ctx, worst);
+    let mut staging = Staging {
+        dir: dir.to_path_buf(),
+        files: Vec::new(),
+    };
+    let mut pngs = Vec::with_capacity(figs.len());
+    for f in &figs {
+        pngs.push(render(f, &mut staging)?);
+    }
+    let html = render_page(&ctx, &figs, &pngs);
+    staging.write(Path::new(REPORT_HTML), html.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::BackendChoice;
+    use crate::sim;
+
+    const ROBUST: &str = include_str!("../../studies/robustness.toml");
+
+    /// A 24-instance run of the robustness study over its first 300 control steps.
+    /// `HEXROBUST_MC_TEST_STEPS` and `HEXROBUST_MC_TEST_INSTANCES` enlarge it, and
+    /// `HEXROBUST_MC_TEST_DIR` keeps the report there, to look at.
+    fn run() -> (
+        Study,
+        MonteCarlo,
+        Value,
+        Vec<Row>,
+        Vec<(ControllerKind, u64, Trace)>,
+    ) {
+        let env = |k: &str, d: u64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
+        let (steps, n) = (
+            env("HEXROBUST_MC_TEST_STEPS", 300),
+            env("HEXROBUST_MC_TEST_INSTANCES", 24),
+        );
+        let study = Study::parse(ROBUST, Path::new("robustness.toml")).unwrap();
+        let mut mc = study.montecarlo.clone().unwrap();
+        mc.instances = n;
+        let sp = study.setpoints().unwrap().truncated(steps as usize);
+        let out =
+            crate::montecarlo::simulate(&study, &mc, &sp, n, 0..n, BackendChoice::Cpu, None, |_| {}).unwrap();
+        let mut summary = crate::montecarlo::analyse(&study, &mc, &out.rows);
+        summary["run"] = serde_json::json!({
+            "engine": "cpu (f64)", "seconds": 1.25, "stopped_early_at": null,
+            "control_steps": sp.len(), "duration_s": sp.len() as f64 * sp.dt_s,
+        });
+        let sampler = mc.sampler(n).unwrap();
+        let nominal = study.nominal_instance();
+        let worst = ControllerKind::ALL
+            .iter()
+            .map(|&kind| {
+                let i = summary["worst_instance"][kind.name()]["instance"]
+                    .as_u64()
+                    .unwrap();
+                let instance = mc.instance(&sampler, &nominal, i).0;
+                let scenario = sim::Scenario {
+                    run: study.run_spec(kind),
+                    instance,
+                };
+                let (_, trace) = sim::simulate::<f64>(&scenario, &sp, sim::Record::Frames);
+                (kind, i, trace)
+            })
+            .collect();
+        (study, mc, summary, out.rows, worst)
+    }
+
+    fn scratch(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("hexrobust-mc-report-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn writes_every_figure_as_png_and_svg_and_a_self_contained_page() {
+        let (study, mc, summary, rows, worst) = run();
+        let keep = std::env::var("HEXROBUST_MC_TEST_DIR").ok().map(PathBuf::from);
+        let dir = match &keep {
+            Some(d) => {
+                let _ = std::fs::remove_dir_all(d);
+                std::fs::create_dir_all(d).unwrap();
+                d.clone()
+            }
+            None => scratch("all"),
+        };
+        write(&dir, &study, &mc, &summary, &rows, &worst).unwrap();
+        let names = figure_names(&mc);
+        // 1 + 2·5 headline + 2 paired + convergence + 7 parameters + 2 worst
+        assert_eq!(names.len(), 1 + 2 * HEADLINE.len() + 2 + 1 + mc.params.len() + 2);
+        for n in [
+            "hist_mean_abs_error_sum_mm",
+            "ecdf_peak_leg_error_mm",
+            "paired_peak_leg_error_mm",
+        ] {
+            assert!(names.iter().any(|x| x == n), "{n}");
+        }
+        assert!(names.iter().any(|x| x == "scatter_actuator_mass_kg"));
+        assert!(names.iter().any(|x| x == "scatter_payload_mass_kg"));
+        let html = std::fs::read_to_string(dir.join(REPORT_HTML)).unwrap();
+        for n in &names {
+            let png = std::fs::read(dir.join(FIGURES_DIR).join(format!("{n}.png"))).unwrap();
+            assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{n}.png");
+            let svg = std::fs::read_to_string(dir.join(FIGURES_DIR).join(format!("{n}.svg"))).unwrap();
+            assert!(svg.contains("<svg"), "{n}.svg");
+            assert!(
+                html.contains(&format!("<figure id=\"{n}\">")),
+                "{n} not on the page"
+            );
+            assert!(
+                html.contains(&format!("href=\"figures/{n}.svg\"")),
+                "{n}.svg not linked"
+            );
+        }
+        // exactly the figures, nothing else, in figures/
+        assert_eq!(
+            std::fs::read_dir(dir.join(FIGURES_DIR)).unwrap().count(),
+            2 * names.len()
+        );
+        assert_eq!(html.matches("src=\"data:image/png;base64,").count(), names.len());
+        for needle in [
+            "<table class=\"uncertain\">",
+            "<table class=\"failures\">",
+            "<table class=\"summary\">",
+            "<table class=\"rank\">",
+            "<table class=\"parameters\">",
+            "id=\"win-rate\"",
+            "Exact under <code>merge</code>",
+            "checked per shard",
+            "24 instances (indices 0–23)",
+            "engine cpu (f64)",
+            "Latin hypercube",
+            "not stopped early",
+            "log-uniform on [0.5, 4] N",
+            "normal, mean 3 kg, standard deviation 0.3 kg, truncated to [2, 4.5] kg",
+            "uniform, nominal 40 kg ± 15 % (34 to 46 kg)",
+            "per leg: six independent values",
+            "shared: one value for all six legs",
+            "leg error over 0.5 mm",
+            "peak_leg_error_mm &gt; 0.5 mm",
+            "diverged",
+            "actuator.damping_n_s_per_m[6]",
+            "Fig. MC1.",
+        ] {
+            assert!(html.contains(needle), "the page lacks {needle:?}");
+        }
+        // the summary tables: three (PI, SMC, paired) of every metric
+        assert_eq!(html.matches("<table class=\"summary\">").count(), 3);
+        for m in METRICS {
+            assert!(
+                html.matches(&format!("<td class=\"key\">{m}</td>")).count() >= 3,
+                "{m}"
+            );
+        }
+        // the win rate's numbers are summary.json's
+        let w = &summary["smc_win_rate"];
+        let wins = format!("{} of {}", w["wins"], w["instances"]);
+        assert!(html.contains(&wins), "{wins}");
+        assert!(!html.contains("NaN"), "a NaN reached the page");
+        if keep.is_none() {
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_refused_before_anything_is_drawn() {
+        let (study, mc, summary, rows, worst) = run();
+        let dir = scratch("bad");
+        let e = write(&dir, &study, &mc, &summary, &[], &worst).unwrap_err();
+        assert!(e.to_string().contains("no instances"), "{e}");
+        let mut short = rows.clone();
+        short[3].values.pop();
+        let e = write(&dir, &study, &mc, &summary, &short, &worst).unwrap_err();
+        assert!(e.to_string().contains("instance 3 has 37 sampled values"), "{e}");
+        let mut empty = worst.clone();
+        empty[1].2.steps.clear();
+        let e = write(&dir, &study, &mc, &summary, &rows, &empty).unwrap_err();
+        assert!(e.to_string().contains("worst SMC instance"), "{e}");
+        assert!(!dir.join(REPORT_HTML).exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_failed_file_aborts_the_report() {
+        let (study, mc, summary, rows, worst) = run();
+        let dir = scratch("fail");
+        super::super::FAIL_AFTER_FILES.set(Some(3));
+        let e = write(&dir, &study, &mc, &summary, &rows, &worst);
+        super::super::FAIL_AFTER_FILES.set(None);
+        assert!(e.unwrap_err().to_string().contains("failure injected"));
+        assert!(!dir.join(REPORT_HTML).exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn units_come_from_the_names() {
+        assert_eq!(unit("mean_abs_error_sum_mm"), "mm");
+        assert_eq!(unit("mean_power_w"), "W");
+        assert_eq!(unit("max_pose_error_alpha_deg"), "deg");
+        assert_eq!(unit("chattering_duty_sign_reversals_per_s"), "1/s");
+        assert_eq!(unit("sliding_rms_s_mm_s"), "mm/s");
+        assert_eq!(unit("actuator.damping_n_s_per_m[3]"), "N·s/m");
+        assert_eq!(unit("actuator.stiffness_n_per_m"), "N/m");
+        assert_eq!(unit("disturbance.amplitude_n[1]"), "N");
+        assert_eq!(unit("disturbance.frequency_hz"), "Hz");
+        assert_eq!(unit("sensor.noise_counts"), "counts");
+        assert_eq!(unit("payload.mass_kg"), "kg");
+        assert_eq!(unit("focus_yield"), "fraction of frames in focus");
+        for m in METRICS {
+            assert!(!unit(m).is_empty(), "{m} has no unit");
+        }
+        assert_eq!(axis_label("peak_leg_error_mm"), "peak_leg_error_mm (mm)");
+    }
+
+    #[test]
+    fn numbers_ticks_and_bins() {
+        assert_eq!(sig(3.14159), "3.142");
+        assert_eq!(sig(0.012345), "0.01235");
+        assert_eq!(sig(-1234.5), "-1234");
+        assert_eq!(sig(0.0), "0");
+        assert_eq!(sig(1.5e-5), "1.500e-5");
+        assert_eq!(sig(f64::NAN), "NaN");
+        assert_eq!(
+            log_ticks(1.0, 2000.0),
+            vec![1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0]
+        );
+        assert_eq!(log_ticks(0.5, 3.0), vec![0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 2.0, 3.0]);
+        let bins = shared_bins(&[&[1.0, 2.0, 3.0, 4.0, 5.0]], 1.0, 5.0);
+        let h = histogram(&[1.0, 2.0, 3.0, 4.0, 5.0], bins);
+        assert_eq!(h.iter().map(|b| b.2).sum::<f64>(), 5.0);
+        assert_eq!(h.last().unwrap().1, 5.0);
+        // a constant sample still gets one bin around its value
+        let b = shared_bins(&[&[2.0, 2.0]], 2.0, 2.0);
+        assert_eq!(b.2, 1);
+        assert!(b.0 < 2.0 && b.0 + b.1 > 2.0);
+        let e = ecdf(&[3.0, 1.0, 2.0], 4, (0.0, 4.0));
+        assert_eq!(e.first(), Some(&(0.0, 0.0)));
+        assert_eq!(e.last(), Some(&(4.0, 0.75)));
+        assert_eq!(
+            wrap("spec “out of focus”: < 0.99", 16),
+            vec!["spec “out of", "focus”: < 0.99"]
+        );
+    }
 }
