@@ -3,90 +3,87 @@
 //!
 //! # The mathematics
 //!
-//! A study with `s` uncertain parameters gives instance `i` a point
-//! `u(i) = (u_0, …, u_{s−1}) ∈ (0,1)^s` and turns each coordinate into a parameter
-//! value by the inverse of that parameter's distribution function,
-//! `x_d = F_d⁻¹(u_d)` (inverse transform sampling: if `u_d ~ U(0,1)` then
-//! `x_d ~ F_d`). One uniform gives one value, so a parameter's value depends on its
-//! own coordinate only, and the whole instance is a pure function of `u(i)`.
+//! A study with `s` uncertain parameters gives instance `i` a point `u(i) = (u_0, …,
+//! u_{s−1}) ∈ (0,1)^s` and turns each coordinate into a parameter value by the inverse of
+//! that parameter's distribution function, `x_d = F_d⁻¹(u_d)` (inverse transform
+//! sampling: if `u_d ~ U(0,1)` then `x_d ~ F_d`). One uniform gives one value, so a
+//! parameter's value depends on its own coordinate only, and the whole instance is a pure
+//! function of `u(i)`.
 //!
-//! The estimate of a mean `E g(x)` is the average of `f(u(i)) = g(F⁻¹(u(i)))` over
-//! the instances. With independent uniform points its error is `σ_f / √N`; points
-//! that fill the cube more evenly do better, by the Koksma–Hlawka inequality
-//! `|(1/N) Σ f(u(i)) − ∫ f| ≤ V(f) · D*_N`, where `V(f)` is the variation of `f` and
-//! `D*_N` the star discrepancy of the points. The three [`SamplerKind`]s:
+//! The estimate of a mean `E g(x)` is the average of `f(u(i)) = g(F⁻¹(u(i)))` over the
+//! instances. With independent uniform points its error is `σ_f / √N`; points that fill
+//! the cube more evenly do better, by the Koksma–Hlawka inequality `|(1/N) Σ f(u(i)) − ∫
+//! f| ≤ V(f) · D*_N`, where `V(f)` is the variation of `f` and `D*_N` the star
+//! discrepancy of the points. The three [`SamplerKind`]s:
 //!
 //! * **Random** — independent uniforms from the project's counter-based generator
-//!   ([`crate::rng`]): `u_d = uniform(hash4(seed, i as u32, 50_000 + d, (i >> 32) as u32))`
-//!   for the 0-based dimension index `d` (23 random bits per coordinate).
-//! * **Latin hypercube** — for each dimension `d` a pseudo-random permutation `π_d`
-//!   of `{0, …, N−1}` and `u_d = (π_d(i) + v_d(i)) / N` with a uniform jitter
-//!   `v_d(i) = uniform(hash4(seed, i as u32, 60_000 + d, (i >> 32) as u32))`. Every
-//!   one-dimensional projection then holds exactly one point in each stratum
-//!   `[k/N, (k+1)/N)`, which removes, as `N` grows, the variance of the additive
-//!   (main-effect) part of `f` (Stein 1987); each point is still uniform in the cube,
-//!   so the estimate stays unbiased. `π_d` is computed on the fly, never stored: a keyed Feistel
-//!   network on `{0, …, 2^k − 1}`, `2^k` the smallest power of two ≥ `N`, with cycle
-//!   walking (apply the bijection again until the value falls below `N`; this
-//!   restricts a bijection of `2^k` elements to a bijection of `N` elements, and the
-//!   expected number of applications is below 2).
+//!   ([`crate::rng`]): `u_d = uniform(hash4(seed, i as u32, 50_000 + d, (i >> 32) as
+//!   u32))` for the 0-based dimension index `d` (23 random bits per coordinate).
+//! * **Latin hypercube** — for each dimension `d` a pseudo-random permutation `π_d` of
+//!   `{0, …, N−1}` and `u_d = (π_d(i) + v_d(i)) / N` with a uniform jitter `v_d(i) =
+//!   uniform(hash4(seed, i as u32, 60_000 + d, (i >> 32) as u32))`. Every one-dimensional
+//!   projection then holds exactly one point in each stratum `[k/N, (k+1)/N)`, which
+//!   removes, as `N` grows, the variance of the additive (main-effect) part of `f` (Stein
+//!   1987); each point is still uniform in the cube, so the estimate stays unbiased.
+//!   `π_d` is computed on the fly, never stored: a keyed Feistel network on `{0, …, 2^k −
+//!   1}`, `2^k` the smallest power of two ≥ `N`, with cycle walking (apply the bijection
+//!   again until the value falls below `N`; this restricts a bijection of `2^k` elements
+//!   to a bijection of `N` elements, and the expected number of applications is below 2).
 //! * **Sobol** — the digital `(t, s)`-sequence in base 2 of Sobol (1967) with the
 //!   direction numbers of Joe & Kuo (2008, file `new-joe-kuo-6.21201`), 32-bit. With
 //!   `v_{d,k}` (`k = 0…31`) the direction numbers of dimension `d`, written as 32-bit
-//!   integers (`v_{d,k} = m_{d,k+1} · 2^{31−k}`), the integer coordinate of point `i`
-//!   is the XOR of the `v_{d,k}` over the set bits `k` of the Gray code
-//!   `g(i) = i ⊕ (i >> 1)` — the order of Antonov & Saleev, of Joe & Kuo's own
-//!   generator and of scipy's `Sobol(scramble=False)`; any first `2^m` points are the
-//!   same set as in natural order. Dimensions are numbered from 1 here, as in Joe &
-//!   Kuo's table; the code's 0-based index `d` is dimension `d + 1`. The first dimension is the van der Corput sequence
-//!   (`m_k = 1`); dimension `d > 1` takes `m_{d,1…s}` from the table and continues by
-//!   the recurrence of the primitive polynomial `x^s + a_1 x^{s−1} + … + a_{s−1} x + 1`:
-//!   `v_k = v_{k−s} ⊕ (v_{k−s} >> s) ⊕ a_1 v_{k−1} ⊕ … ⊕ a_{s−1} v_{k−s+1}`.
-//!   Each dimension is a `(0,1)`-sequence and dimensions 1–2 together a
-//!   `(0,2)`-sequence: among the first `2^m` points every elementary interval
-//!   `[a/2^p, (a+1)/2^p) × [b/2^q, (b+1)/2^q)` with `p + q = m` holds exactly one.
+//!   integers (`v_{d,k} = m_{d,k+1} · 2^{31−k}`), the integer coordinate of point `i` is
+//!   the XOR of the `v_{d,k}` over the set bits `k` of the Gray code `g(i) = i ⊕ (i >>
+//!   1)` — the order of Antonov & Saleev, of Joe & Kuo's own generator and of scipy's
+//!   `Sobol(scramble=False)`; any first `2^m` points are the same set as in natural
+//!   order. Dimensions are numbered from 1 here, as in Joe & Kuo's table; the code's
+//!   0-based index `d` is dimension `d + 1`. The first dimension is the van der Corput
+//!   sequence (`m_k = 1`); dimension `d > 1` takes `m_{d,1…s}` from the table and
+//!   continues by the recurrence of the primitive polynomial `x^s + a_1 x^{s−1} + … +
+//!   a_{s−1} x + 1`: `v_k = v_{k−s} ⊕ (v_{k−s} >> s) ⊕ a_1 v_{k−1} ⊕ … ⊕ a_{s−1}
+//!   v_{k−s+1}`. Each dimension is a `(0,1)`-sequence and dimensions 1–2 together a
+//!   `(0,2)`-sequence: among the first `2^m` points every elementary interval `[a/2^p,
+//!   (a+1)/2^p) × [b/2^q, (b+1)/2^q)` with `p + q = m` holds exactly one.
 //!
 //!   *Scrambling* is a random digital shift: each dimension's 32-bit integer is XORed
-//!   with a key `hash4(seed, d, 80_000, 0)` (`d` the 0-based index). A digital shift maps elementary
-//!   intervals onto elementary intervals, so it keeps every net and sequence
+//!   with a key `hash4(seed, d, 80_000, 0)` (`d` the 0-based index). A digital shift maps
+//!   elementary intervals onto elementary intervals, so it keeps every net and sequence
 //!   property above, and it makes each point uniform (at 2^-32 resolution) so the
-//!   estimate is unbiased; it is **not** Owen's nested scrambling, which also
-//!   permutes the digits below each prefix and can lower the variance for smooth
-//!   integrands. All points share one shift, so an error bar for a Sobol estimate
-//!   needs several seeds (randomised QMC), not the spread within one run. Integer
-//!   `x` maps to `(x + 0.5) / 2^32`, which keeps off 0 and 1 and stays inside `x`'s
-//!   cell of width 2^-32, so no net property is lost.
+//!   estimate is unbiased; it is **not** Owen's nested scrambling, which also permutes
+//!   the digits below each prefix and can lower the variance for smooth integrands. All
+//!   points share one shift, so an error bar for a Sobol estimate needs several seeds
+//!   (randomised QMC), not the spread within one run. Integer `x` maps to `(x + 0.5) /
+//!   2^32`, which keeps off 0 and 1 and stays inside `x`'s cell of width 2^-32, so no net
+//!   property is lost.
 //!
 //! The distributions ([`Distribution`]), with `F⁻¹`, mean and variance:
 //!
-//! * `Uniform[lo, hi]`: `F⁻¹(u) = lo + u (hi − lo)`, mean `(lo + hi)/2`, variance
-//!   `(hi − lo)²/12`.
-//! * `LogUniform[lo, hi]` (`ln X` uniform): `F⁻¹(u) = exp(ln lo + u ln(hi/lo))`,
-//!   `E X = (hi − lo)/ln(hi/lo)`, `E X² = (hi² − lo²)/(2 ln(hi/lo))`.
-//! * `Normal(μ, σ)`, optionally truncated to `[a, b]`: with `α = (a − μ)/σ`,
-//!   `β = (b − μ)/σ`, `Z = Φ(β) − Φ(α)` and the standard normal pdf `φ` and cdf `Φ`,
-//!   `F⁻¹(u) = μ + σ Φ⁻¹(Φ(α) + u Z)` (evaluated on the survival side
-//!   `1 − Φ` when `α > 0`, so the upper tail keeps its precision),
-//!   `E X = μ + σ (φ(α) − φ(β))/Z` and
-//!   `Var X = σ² [1 + (α φ(α) − β φ(β))/Z − ((φ(α) − φ(β))/Z)²]`. `Φ` is computed as
-//!   `Q(½, z²/2)/2` with statrs' regularised incomplete gamma function (statrs 0.18's
-//!   `erfc` is off by about 1e-10 relative, enough to spoil the tail moments), and
-//!   `Φ⁻¹` is statrs' `erfc_inv` polished by Newton steps on that `Φ`. Where the
-//!   closed-form variance would lose its digits to cancellation — a window narrow
-//!   for its distance from `μ`, such as `[μ + 3σ, μ + 3.01σ]`, or far in a tail —
-//!   mean and variance come instead from composite Gauss–Legendre quadrature of the
-//!   density (see `Window::moments`); both agree with 50-digit values to about
-//!   1e-12.
+//! * `Uniform[lo, hi]`: `F⁻¹(u) = lo + u (hi − lo)`, mean `(lo + hi)/2`, variance `(hi −
+//!   lo)²/12`.
+//! * `LogUniform[lo, hi]` (`ln X` uniform): `F⁻¹(u) = exp(ln lo + u ln(hi/lo))`, `E X =
+//!   (hi − lo)/ln(hi/lo)`, `E X² = (hi² − lo²)/(2 ln(hi/lo))`.
+//! * `Normal(μ, σ)`, optionally truncated to `[a, b]`: with `α = (a − μ)/σ`, `β = (b −
+//!   μ)/σ`, `Z = Φ(β) − Φ(α)` and the standard normal pdf `φ` and cdf `Φ`, `F⁻¹(u) = μ +
+//!   σ Φ⁻¹(Φ(α) + u Z)` (evaluated on the survival side `1 − Φ` when `α > 0`, so the
+//!   upper tail keeps its precision), `E X = μ + σ (φ(α) − φ(β))/Z` and `Var X = σ² [1 +
+//!   (α φ(α) − β φ(β))/Z − ((φ(α) − φ(β))/Z)²]`. `Φ` is computed as `Q(½, z²/2)/2` with
+//!   statrs' regularised incomplete gamma function (statrs 0.18's `erfc` is off by about
+//!   1e-10 relative, enough to spoil the tail moments), and `Φ⁻¹` is statrs' `erfc_inv`
+//!   polished by Newton steps on that `Φ`. Where the closed-form variance would lose its
+//!   digits to cancellation — a window narrow for its distance from `μ`, such as `[μ +
+//!   3σ, μ + 3.01σ]`, or far in a tail — mean and variance come instead from composite
+//!   Gauss–Legendre quadrature of the density (see `Window::moments`); both agree with
+//!   50-digit values to about 1e-12.
 //!
 //! # Reproducibility
 //!
-//! Nothing is drawn in sequence: [`Sampler::point`] is a pure function of
-//! `(kind, seed, dims, n, i)`, so any shard, thread or backend that knows the study's
-//! seed and size reproduces instance `i` alone. The generator streams used here
-//! (the third word of [`hash4`]) are 50 000 + d (random), 60 000 + d (Latin
-//! hypercube jitter), 70 000 + r (Feistel round r, with `d` in the instance word) and
-//! 80 000 (Sobol shift, `d` in the instance word); the simulation's own streams are
-//! below 2 000, and [`MAX_DIMS`] keeps the ranges apart.
+//! Nothing is drawn in sequence: [`Sampler::point`] is a pure function of `(kind, seed,
+//! dims, n, i)`, so any shard, thread or backend that knows the study's seed and size
+//! reproduces instance `i` alone. The generator streams used here (the third word of
+//! [`hash4`]) are 50 000 + d (random), 60 000 + d (Latin hypercube jitter), 70 000 + r
+//! (Feistel round r, with `d` in the instance word) and 80 000 (Sobol shift, `d` in the
+//! instance word); the simulation's own streams are below 2 000, and [`MAX_DIMS`] keeps
+//! the ranges apart.
 
 use crate::rng::{hash4, uniform};
 use statrs::function::erf::erfc_inv;
@@ -464,7 +461,7 @@ impl Window {
             0.0
         };
         let m = (pa - pb) / self.mass;
-        let v = 1.0 + (apa - bpb) / self.mass - 0.99 * m * m;
+        let v = 1.0 + (apa - bpb) / self.mass - m * m;
         (m, v, 1.0 + (apa.abs() + bpb.abs()) / self.mass + m * m)
     }
 
