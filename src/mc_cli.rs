@@ -80,11 +80,17 @@ pub fn run(
     adapter: Option<&str>,
     out: Option<PathBuf>,
 ) -> Result<()> {
+    if instances == Some(0) {
+        bail!("--instances: give at least one instance");
+    }
+    if !study.sweep.is_empty() {
+        if shard.is_some() {
+            bail!("--shard: a study with [sweep] is sharded by running its points as separate studies");
+        }
+        return run_sweep(study, sp, instances, seed, backend, adapter, out);
+    }
     let mut mc = study.montecarlo.clone().context("the study has no [montecarlo] table")?;
     if let Some(n) = instances {
-        if n == 0 {
-            bail!("--instances: give at least one instance");
-        }
         mc.instances = n;
     }
     if let Some(s) = seed {
@@ -144,6 +150,17 @@ pub fn run(
 /// The full report from all the rows: `instances.csv`, `summary.json`, the figures
 /// and `report.html`; then the one-line summary.
 fn finish(study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows: &[Row], run_info: Value, out: &Path) -> Result<()> {
+    let mut summary = Value::Null;
+    write_whole(out, |dir| {
+        summary = report_into(dir, study, mc, sp, rows, run_info)?;
+        Ok(())
+    })?;
+    println!("{}", one_line(study, &summary, out));
+    Ok(())
+}
+
+/// Writes one run's report files into `dir` and returns its summary.
+fn report_into(dir: &Path, study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows: &[Row], run_info: Value) -> Result<Value> {
     let mut summary = montecarlo::analyse(study, mc, rows);
     summary["run"] = run_info;
     // the worst instance of each controller, re-simulated for its time series
@@ -156,14 +173,170 @@ fn finish(study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows: &[Row], run_info
             worst.push((kind, i, sim::simulate::<f64>(&sc, sp, Record::Frames).1));
         }
     }
-    write_whole(out, |dir| {
-        montecarlo::write_csv(&dir.join("instances.csv"), mc, rows)?;
-        std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
-        report::montecarlo::write(dir, study, mc, &summary, rows, &worst)?;
+    montecarlo::write_csv(&dir.join("instances.csv"), mc, rows)?;
+    std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    report::montecarlo::write(dir, study, mc, &summary, rows, &worst)?;
+    Ok(summary)
+}
+
+/// A study with `[sweep]`: the Monte Carlo study at every grid point, on the same
+/// sampled platforms (same seed), each point's full report in `point-NNN/`, and the
+/// sweep's table in `sweep.csv`, `sweep.json` and `report.html`.
+#[allow(clippy::too_many_arguments)]
+fn run_sweep(
+    study: &Study,
+    sp: &Setpoints,
+    instances: Option<u64>,
+    seed: Option<u32>,
+    backend: BackendChoice,
+    adapter: Option<&str>,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    let points = hexrobust::uncertainty::grid(&study.sweep);
+    let fields: Vec<String> = study.sweep.iter().map(|a| a.field.clone()).collect();
+    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
+    let started = Instant::now();
+    let mut table: Vec<Value> = Vec::new();
+    write_whole(&out, |dir| {
+        for (k, values) in points.iter().enumerate() {
+            let point = study.sweep_point(values)?;
+            let mut mc = point.montecarlo.clone().context("the study has no [montecarlo] table")?;
+            if let Some(n) = instances {
+                mc.instances = n;
+            }
+            if let Some(s) = seed {
+                mc.seed = s;
+            }
+            let t = Instant::now();
+            let outcome = montecarlo::simulate(&point, &mc, sp, mc.instances, 0..mc.instances, backend, adapter, |_| {})?;
+            if k == 0 {
+                for n in &outcome.notices {
+                    eprintln!("{n}");
+                }
+            }
+            let run_info = json!({"engine": outcome.backends.join(", then "), "seconds": t.elapsed().as_secs_f64(),
+                                  "stopped_early_at": outcome.stopped_early_at, "control_steps": sp.len(),
+                                  "duration_s": (sp.len() - 1) as f64 * study.dt_s});
+            let name = format!("point-{k:03}");
+            let sub = dir.join(&name);
+            std::fs::create_dir_all(&sub)?;
+            let s = report_into(&sub, &point, &mc, sp, &outcome.rows, run_info)?;
+            let e = |c: &str| s["controllers"][c]["metrics"]["mean_abs_error_sum_mm"].clone();
+            let fails = |c: &str| s["controllers"][c]["failures"].clone();
+            let row = json!({"point": k, "report": format!("{name}/report.html"),
+                "values": fields.iter().zip(values).map(|(f, v)| (f.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
+                "pi_mean_abs_error_sum_mm": e("pi"), "smc_mean_abs_error_sum_mm": e("smc"),
+                "pi_failures": fails("pi"), "smc_failures": fails("smc"), "smc_win_rate": s["smc_win_rate"].clone()});
+            println!(
+                "point {k}/{}: {}: mean accumulated error PI {:.3} mm, SMC {:.3} mm",
+                points.len(),
+                fields.iter().zip(values).map(|(f, v)| format!("{f} = {v}")).collect::<Vec<_>>().join(", "),
+                e("pi")["mean"].as_f64().unwrap_or(f64::NAN),
+                e("smc")["mean"].as_f64().unwrap_or(f64::NAN)
+            );
+            table.push(row);
+        }
+        let sweep = json!({"study": study.name, "source": study.source, "axes": study.sweep, "points": table,
+                           "seconds": started.elapsed().as_secs_f64()});
+        std::fs::write(dir.join("sweep.json"), serde_json::to_string_pretty(&sweep)?)?;
+        write_sweep_csv(&dir.join("sweep.csv"), &fields, &table)?;
+        std::fs::write(dir.join("report.html"), sweep_page(study, &fields, &table))?;
         Ok(())
     })?;
-    println!("{}", one_line(study, &summary, out));
+    println!(
+        "{}: {} sweep points in {:.1} s; table in {}, one report per point beside it",
+        study.name,
+        points.len(),
+        started.elapsed().as_secs_f64(),
+        out.join("report.html").display()
+    );
     Ok(())
+}
+
+fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    let mut header: Vec<String> = vec!["point".into()];
+    header.extend(fields.iter().cloned());
+    header.extend(["pi_mean_abs_error_sum_mm", "smc_mean_abs_error_sum_mm", "smc_win_rate"].map(String::from));
+    let specs: Vec<String> = table.first().and_then(|r| r["pi_failures"].as_array()).map_or(Vec::new(), |a| {
+        a.iter().map(|f| f["spec"].as_str().unwrap_or("?").to_string()).collect()
+    });
+    for sp in &specs {
+        header.push(format!("pi_p_{sp}"));
+        header.push(format!("smc_p_{sp}"));
+    }
+    w.write_record(&header)?;
+    for r in table {
+        let mut rec = vec![r["point"].to_string()];
+        rec.extend(fields.iter().map(|f| format!("{:?}", r["values"][f].as_f64().unwrap_or(f64::NAN))));
+        for k in ["pi_mean_abs_error_sum_mm", "smc_mean_abs_error_sum_mm"] {
+            rec.push(format!("{:?}", r[k]["mean"].as_f64().unwrap_or(f64::NAN)));
+        }
+        rec.push(format!("{:?}", r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)));
+        for k in 0..specs.len() {
+            rec.push(format!("{:?}", r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)));
+            rec.push(format!("{:?}", r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)));
+        }
+        w.write_record(&rec)?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn html_escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+fn sweep_page(study: &Study, fields: &[String], table: &[Value]) -> String {
+    let ci = |v: &Value| {
+        format!(
+            "{:.3} [{:.3}, {:.3}]",
+            v["mean"].as_f64().unwrap_or(f64::NAN),
+            v["mean_ci95"][0].as_f64().unwrap_or(f64::NAN),
+            v["mean_ci95"][1].as_f64().unwrap_or(f64::NAN)
+        )
+    };
+    let mut h = format!(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{0} — gain sweep</title>\
+         <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}</style>\
+         </head><body><h1>{0}: gain sweep</h1><p>{1}</p><p>Each point runs the same sampled platforms (same sampler and seed) \
+         under both controllers; its full report is linked. Mean accumulated absolute error in mm with its 95 % Student-t interval; \
+         failure probabilities are fractions of instances (Clopper–Pearson intervals in each point's report).</p><table><tr><th>point</th>",
+        html_escape(&study.name),
+        html_escape(&study.description)
+    );
+    for f in fields {
+        h += &format!("<th>{}</th>", html_escape(f));
+    }
+    h += "<th>PI error (mm)</th><th>SMC error (mm)</th><th>SMC win rate</th>";
+    let specs: Vec<String> = table.first().and_then(|r| r["pi_failures"].as_array()).map_or(Vec::new(), |a| {
+        a.iter().map(|f| f["spec"].as_str().unwrap_or("?").to_string()).collect()
+    });
+    for s in &specs {
+        h += &format!("<th>P({0}) PI</th><th>P({0}) SMC</th>", html_escape(s));
+    }
+    h += "</tr>";
+    for r in table {
+        h += &format!("<tr><td><a href=\"{}\">{}</a></td>", r["report"].as_str().unwrap_or(""), r["point"]);
+        for f in fields {
+            h += &format!("<td>{}</td>", r["values"][f]);
+        }
+        h += &format!(
+            "<td>{}</td><td>{}</td><td>{:.3}</td>",
+            ci(&r["pi_mean_abs_error_sum_mm"]),
+            ci(&r["smc_mean_abs_error_sum_mm"]),
+            r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)
+        );
+        for k in 0..specs.len() {
+            h += &format!(
+                "<td>{:.3}</td><td>{:.3}</td>",
+                r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN),
+                r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        h += "</tr>";
+    }
+    h + "</table></body></html>"
 }
 
 fn one_line(study: &Study, s: &Value, out: &Path) -> String {

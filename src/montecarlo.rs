@@ -406,6 +406,32 @@ mod tests {
         let _ = std::fs::remove_dir_all(dir);
     }
 
+    /// With a target half-width the run stops at the first check that reaches it.
+    #[test]
+    fn a_reached_target_stops_the_run_early() {
+        let (study, mut mc) = robustness();
+        mc.instances = 400;
+        mc.check_every = 16;
+        mc.target = Some(crate::uncertainty::Target {
+            metric: "mean_power_w".into(),
+            controller: "pi".into(),
+            ci_half_width: None,
+            relative_ci_half_width: Some(0.05),
+        });
+        let sp = study.setpoints().unwrap().truncated(200);
+        let out = simulate(&study, &mc, &sp, 400, 0..400, BackendChoice::Cpu, None, |_| {}).unwrap();
+        let n = out.stopped_early_at.expect("a 5 % interval on the mean power is reached long before 400");
+        assert_eq!(n % 16, 0);
+        assert_eq!(out.rows.len() as u64, n);
+        let xs: Vec<f64> = out.rows.iter().map(|r| r.metrics[0][4]).collect();
+        let w: stats::Welford = xs.iter().copied().collect();
+        let mean = w.mean;
+        assert!(w.ci_half_width().unwrap() <= 0.05 * mean);
+        // and not one check earlier
+        let prev: stats::Welford = xs[..xs.len() - 16].iter().copied().collect();
+        assert!(n == 16 || prev.ci_half_width().unwrap() > 0.05 * prev.mean);
+    }
+
     /// Instances and their metrics do not depend on the shard split or the backend batch.
     #[test]
     fn a_split_run_gives_the_same_rows() {

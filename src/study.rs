@@ -67,6 +67,9 @@ pub struct RawStudy {
     /// Uncertain parameters: `[uncertainty.<section>] <key> = { … }`.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub uncertainty: crate::uncertainty::RawUncertainty,
+    /// Controller gains to sweep: `[sweep] "controllers.smc.eta" = [0.1, 0.2]`.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub sweep: crate::uncertainty::RawSweep,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -225,6 +228,8 @@ pub struct Study {
     pub paper: Option<PaperFigures>,
     /// The validated `[montecarlo]` and `[uncertainty]`, when the study has them.
     pub montecarlo: Option<crate::uncertainty::MonteCarlo>,
+    /// The validated `[sweep]` axes (empty: no sweep).
+    pub sweep: Vec<crate::uncertainty::SweepAxis>,
 }
 
 struct Check {
@@ -558,6 +563,10 @@ impl Study {
             crate::montecarlo::METRICS,
             &mut c.problems,
         );
+        let sweep = crate::uncertainty::validate_sweep(&raw.sweep, &mut c.problems);
+        if !sweep.is_empty() && raw.montecarlo.is_none() {
+            c.fail("sweep", "a gain sweep without a [montecarlo] table".into(), "add [montecarlo]: each point runs the Monte Carlo study");
+        }
         if !c.problems.is_empty() {
             return Err(StudyError::Invalid {
                 path: path.into(),
@@ -622,8 +631,26 @@ impl Study {
             focus_tol_m: raw.focus.z_tolerance_mm * mm,
             paper: raw.paper.clone(),
             montecarlo,
+            sweep,
             raw,
         })
+    }
+
+    /// The study at one point of its sweep (`values` in [`Study::sweep`] order), with
+    /// the sweep removed, validated again so that a non-physical point is an error.
+    pub fn sweep_point(&self, values: &[f64]) -> Result<Study, StudyError> {
+        let mut doc = toml::Value::try_from(&self.raw).map_err(|e| StudyError::Parse { path: self.source.clone(), message: e.to_string() })?;
+        for (axis, v) in self.sweep.iter().zip(values) {
+            let mut node = &mut doc;
+            let parts: Vec<&str> = axis.field.split('.').collect();
+            for part in &parts[..parts.len() - 1] {
+                node = node.get_mut(*part).expect("a sweepable field exists in every study");
+            }
+            node.as_table_mut().expect("a table").insert(parts[parts.len() - 1].to_string(), toml::Value::Float(*v));
+        }
+        doc.as_table_mut().expect("a table").remove("sweep");
+        let raw: RawStudy = doc.try_into().map_err(|e: toml::de::Error| StudyError::Parse { path: self.source.clone(), message: e.to_string() })?;
+        Study::validate(raw, &self.source)
     }
 
     /// Leg set-points and loads along the study's path, checked against the stroke and

@@ -337,6 +337,104 @@ impl MonteCarlo {
     }
 }
 
+/// One axis of a gain sweep as written: a list of values, or `{ from, to, steps }`
+/// (linear, or logarithmic with `log = true`).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(untagged)]
+pub enum RawSweepAxis {
+    List(Vec<f64>),
+    Range {
+        from: f64,
+        to: f64,
+        steps: usize,
+        #[serde(default)]
+        log: bool,
+    },
+}
+
+/// `[sweep]`: controller gain → values. Several axes make a grid.
+pub type RawSweep = BTreeMap<String, RawSweepAxis>;
+
+/// The controller gains a sweep may vary.
+pub const SWEEPABLE: &[&str] = &[
+    "controllers.pi.p_per_mm",
+    "controllers.pi.i_per_mm_s",
+    "controllers.smc.lambda_p_per_s",
+    "controllers.smc.lambda_i_per_s2",
+    "controllers.smc.eta",
+    "controllers.smc.phi_mm_s",
+];
+
+/// A validated sweep axis.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SweepAxis {
+    pub field: String,
+    pub values: Vec<f64>,
+}
+
+/// Validates `[sweep]` (values themselves are checked again when each point's study
+/// is validated).
+pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<SweepAxis> {
+    let mut out = Vec::new();
+    for (field, axis) in raw {
+        let name = format!("sweep.\"{field}\"");
+        if !SWEEPABLE.contains(&field.as_str()) {
+            problems.push(FieldProblem {
+                field: name,
+                reason: "is not a controller gain that can be swept".into(),
+                fix: format!("use one of: {}", SWEEPABLE.join(", ")),
+            });
+            continue;
+        }
+        let values = match axis {
+            RawSweepAxis::List(v) => v.clone(),
+            RawSweepAxis::Range { from, to, steps, log } => {
+                if *steps < 2 || !(from.is_finite() && to.is_finite()) || (*log && (*from <= 0.0 || *to <= 0.0)) {
+                    problems.push(FieldProblem {
+                        field: name,
+                        reason: format!("{{ from = {from}, to = {to}, steps = {steps} }} is not a range"),
+                        fix: "give finite ends, steps ≥ 2, and positive ends with log = true".into(),
+                    });
+                    continue;
+                }
+                (0..*steps)
+                    .map(|k| {
+                        let f = k as f64 / (*steps - 1) as f64;
+                        if *log {
+                            (from.ln() + f * (to.ln() - from.ln())).exp()
+                        } else {
+                            from + f * (to - from)
+                        }
+                    })
+                    .collect()
+            }
+        };
+        if values.is_empty() || values.iter().any(|v| !v.is_finite()) {
+            problems.push(FieldProblem { field: name, reason: "needs finite values".into(), fix: "e.g. [0.1, 0.2, 0.4]".into() });
+            continue;
+        }
+        out.push(SweepAxis { field: field.clone(), values });
+    }
+    let points: usize = out.iter().map(|a| a.values.len()).product();
+    if points > 10_000 {
+        problems.push(FieldProblem {
+            field: "sweep".into(),
+            reason: format!("{points} grid points"),
+            fix: "sweep at most 10,000 points; split the grid over several studies".into(),
+        });
+    }
+    out
+}
+
+/// The grid of a sweep: every combination, the first axis varying slowest.
+pub fn grid(axes: &[SweepAxis]) -> Vec<Vec<f64>> {
+    let mut points = vec![Vec::new()];
+    for a in axes {
+        points = points.into_iter().flat_map(|p| a.values.iter().map(move |v| [p.clone(), vec![*v]].concat())).collect();
+    }
+    points
+}
+
 #[cfg(test)]
 mod tests {
     use crate::study::Study;
@@ -347,6 +445,30 @@ mod tests {
     fn with(old: &str, new: &str) -> Result<Study, String> {
         assert!(ROBUST.contains(old), "fixture text `{old}` not in robustness.toml");
         Study::parse(&ROBUST.replacen(old, new, 1), Path::new("bad.toml")).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn sweeps_make_a_grid_and_reject_bad_axes() {
+        let axes = vec![
+            super::SweepAxis { field: "a".into(), values: vec![1.0, 2.0] },
+            super::SweepAxis { field: "b".into(), values: vec![10.0, 20.0, 30.0] },
+        ];
+        let g = super::grid(&axes);
+        assert_eq!(g.len(), 6);
+        assert_eq!(g[0], vec![1.0, 10.0]);
+        assert_eq!(g[5], vec![2.0, 30.0]);
+        let s = with("[montecarlo]", "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 3, log = true }\n\n[montecarlo]").unwrap();
+        let v = &s.sweep[0].values;
+        assert!((v[0] - 0.1).abs() < 1e-15 && (v[1] - 0.1f64.sqrt()).abs() < 1e-15 && (v[2] - 1.0).abs() < 1e-15);
+        let m = with("[montecarlo]", "[sweep]\n\"controllers.smc.etta\" = [0.1]\n\n[montecarlo]").unwrap_err();
+        assert!(m.contains("is not a controller gain that can be swept"), "{m}");
+        let m = with("[montecarlo]", "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 1 }\n\n[montecarlo]").unwrap_err();
+        assert!(m.contains("is not a range"), "{m}");
+        // a point with a non-physical value is caught when the point is validated
+        let s = with("[montecarlo]", "[sweep]\n\"controllers.smc.phi_mm_s\" = [10.0, -1.0]\n\n[montecarlo]").unwrap();
+        assert!(s.sweep_point(&[10.0]).is_ok());
+        let m = s.sweep_point(&[-1.0]).unwrap_err().to_string();
+        assert!(m.contains("controllers.smc.phi_mm_s"), "{m}");
     }
 
     #[test]

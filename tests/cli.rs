@@ -575,3 +575,35 @@ fn four_shards_merged_equal_the_unsharded_run() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+/// A `[sweep]` over two gains runs the Monte Carlo study at every grid point on the
+/// same platforms and writes one report per point and the sweep's table.
+#[test]
+fn a_gain_sweep_runs_every_grid_point() {
+    let dir = temp_dir("sweep");
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string("studies/robustness.toml").unwrap().replacen(
+        "[montecarlo]",
+        "[sweep]\n\"controllers.smc.eta\" = [0.2, 0.6]\n\"controllers.smc.phi_mm_s\" = { from = 10.0, to = 40.0, steps = 2, log = true }\n\n[montecarlo]",
+        1,
+    );
+    let study = dir.join("sweep.toml");
+    std::fs::write(&study, text).unwrap();
+    let out = dir.join("out");
+    let o = run_ok(&["run", study.to_str().unwrap(), "--instances", "12", "--duration-s", "0.5", "--backend", "cpu", "--out", out.to_str().unwrap()]);
+    assert!(stdout(&o).contains("4 sweep points"), "{}", stdout(&o));
+    let s = read_json(&out.join("sweep.json"));
+    let points = s["points"].as_array().unwrap();
+    assert_eq!(points.len(), 4);
+    assert_eq!(points[3]["values"]["controllers.smc.eta"], 0.6);
+    assert_eq!(points[3]["values"]["controllers.smc.phi_mm_s"], 40.0);
+    for k in 0..4 {
+        let sub = out.join(format!("point-{k:03}"));
+        assert!(sub.join("report.html").is_file() && sub.join("instances.csv").is_file());
+        // every point sampled the same platforms: the PI side does not change with SMC gains
+        let pi = |k: usize| read_json(&out.join(format!("point-{k:03}/summary.json")))["controllers"]["pi"]["metrics"]["mean_abs_error_sum_mm"]["mean"].clone();
+        assert_eq!(pi(k), pi(0));
+    }
+    assert_eq!(std::fs::read_to_string(out.join("sweep.csv")).unwrap().lines().count(), 5);
+    let _ = std::fs::remove_dir_all(dir);
+}
