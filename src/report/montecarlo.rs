@@ -213,6 +213,8 @@ fn criterion(s: &Spec) -> String {
 #[derive(Clone, Debug)]
 enum Scale {
     Linear,
+    /// Linear, ticked at whole numbers (instance counts).
+    Counts,
     Log,
     /// Named positions 0, 1, … (the first name at the top of a y-axis).
     Categories(Vec<String>),
@@ -235,6 +237,14 @@ impl Axis {
             scale: Scale::Linear,
         }
     }
+    fn counts(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
+        Axis {
+            label: label.into(),
+            lo,
+            hi,
+            scale: Scale::Counts,
+        }
+    }
     fn log(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
         Axis {
             label: label.into(),
@@ -248,6 +258,7 @@ impl Axis {
         match &self.scale {
             Scale::Linear => tick(v, tick_decimals(self.lo, self.hi)),
             Scale::Log => short(v),
+            Scale::Counts => format!("{v:.0}"),
             Scale::Categories(names) => {
                 let n = names.len();
                 let i = v.round();
@@ -262,7 +273,7 @@ impl Axis {
 }
 
 /// Tick positions 1-2-5 per decade inside `[lo, hi]` (every integer multiple when that
-/// gives fewer than four).
+/// gives fewer than three).
 fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     let mut out = Vec::new();
     if !(lo > 0.0 && hi > lo && hi.is_finite()) {
@@ -288,11 +299,23 @@ fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
             }
             e += 1;
         }
-        if out.len() >= 4 {
+        if out.len() >= 3 {
             break;
         }
     }
     out
+}
+
+/// Whole-number ticks from 0 to `hi`, about six, in steps of 1, 2 or 5 × 10^k.
+fn count_ticks(hi: f64) -> Vec<f64> {
+    let raw = (hi / 6.0).max(1.0);
+    let e = 10f64.powi(raw.log10().floor() as i32);
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * e)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * e);
+    (0..).map(|i| i as f64 * step).take_while(|v| *v <= hi).collect()
 }
 
 /// A range for a log axis: the positive data padded by 5 % of a decade either way.
@@ -323,6 +346,8 @@ enum Mark {
         color: RGBColor,
         points: Vec<(f64, f64)>,
         dashed: bool,
+        /// Solid lines only (dashed ones are 2 px).
+        width: u32,
     },
     /// A filled band: `(x, lower, upper)`.
     Band {
@@ -421,6 +446,7 @@ fn line(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> M
         color,
         points: decimate(points, MAX_POINTS),
         dashed: false,
+        width: 1,
     }
 }
 
@@ -434,6 +460,7 @@ fn hline(label: impl Into<String>, color: RGBColor, y: f64, (x0, x1): (f64, f64)
             Vec::new()
         },
         dashed: true,
+        width: 2,
     }
 }
 
@@ -696,7 +723,7 @@ fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         charts: vec![Chart {
             title: String::new(),
             x: Axis::linear(axis_label(metric), x_range),
-            y: Axis::linear(
+            y: Axis::counts(
                 format!("instances per bin (width {}{})", sig(bins.1), with_unit(metric)),
                 (0.0, top * 1.08),
             ),
@@ -751,6 +778,7 @@ fn ecdf_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
             color: controller_color(kind_of(c)),
             points: ecdf(s, ctx.n(), x_range),
             dashed: false,
+            width: 2,
         })
         .collect();
     let (t_marks, notes) = threshold_marks(ctx, metric, &|t| t >= x_range.0 && t <= x_range.1);
@@ -878,7 +906,7 @@ fn paired_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         charts: vec![Chart {
             title: String::new(),
             x: Axis::linear(format!("SMC − PI difference of {}", axis_label(metric)), x_range),
-            y: Axis::linear(
+            y: Axis::counts(
                 format!("instances per bin (width {}{u})", sig(bins.1)),
                 (0.0, top),
             ),
@@ -911,7 +939,7 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
     let y_log = y_data.is_some_and(|(lo, hi)| hi / lo > 3.0);
     let y_axis = if y_log {
         Axis::log(
-            format!("{} (log scale)", axis_label(ERROR_METRIC)),
+            format!("{ERROR_METRIC} ({}, log scale)", unit(ERROR_METRIC)),
             log_range(y_data),
         )
     } else {
@@ -1006,14 +1034,20 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
             .map(|p| (p.n as f64, p.mean - p.ci_half_width, p.mean + p.ci_half_width))
             .collect();
         let mean_line: Vec<(f64, f64)> = pts.iter().map(|p| (p.n as f64, p.mean)).collect();
-        let x_range = (1.0, n_max);
+        let x_range = (pts.first().map_or(1.0, |p| p.n as f64).min(n_max / 2.0), n_max);
         let mut marks = vec![
             Mark::Band {
                 label: format!("{} 95 % interval", kind.label()),
                 color,
                 points: band.clone(),
             },
-            line(format!("{} running mean", kind.label()), color, mean_line),
+            Mark::Line {
+                label: format!("{} running mean", kind.label()),
+                color,
+                points: mean_line,
+                dashed: false,
+                width: 2,
+            },
         ];
         if let Some(last) = pts.last() {
             marks.push(hline(
@@ -1110,7 +1144,7 @@ fn trace_note(trace: &Trace) -> String {
         0.0
     };
     let rate = if dt > 0.0 {
-        format!(" ({} Hz)", sig(1.0 / dt))
+        format!(" ({} Hz)", short(1.0 / dt))
     } else {
         String::new()
     };
@@ -1140,7 +1174,13 @@ fn worst_figure(ctx: &Ctx, kind: ControllerKind, index: u64, trace: &Trace) -> M
     };
     let acc = of(&|s| s.abs_error_sum_mm);
     let legs: Vec<Mark> = (0..6)
-        .map(|i| line(format!("leg {}", i + 1), LEG_COLORS[i], of(&|s| s.e_mm[i])))
+        .map(|i| {
+            line(
+                format!("leg {} e (bottom)", i + 1),
+                LEG_COLORS[i],
+                of(&|s| s.e_mm[i]),
+            )
+        })
         .collect();
     let acc_y = padded(extent(acc.iter().map(|p| p.1).chain([0.0])));
     let leg_y = padded(extent(trace.steps.iter().flat_map(|s| s.e_mm)));
@@ -1166,7 +1206,7 @@ fn worst_figure(ctx: &Ctx, kind: ControllerKind, index: u64, trace: &Trace) -> M
                 title: "accumulated absolute error".into(),
                 x: Axis::linear("time t (s)", t_range),
                 y: Axis::linear("Σ |l − l_d| over six legs (mm)", acc_y),
-                marks: vec![line(kind.label(), color, acc)],
+                marks: vec![line(format!("{} Σ |l − l_d| (top)", kind.label()), color, acc)],
             },
             Chart {
                 title: "leg errors".into(),
@@ -1186,47 +1226,48 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
     names.push("diverged".into());
     let n_cat = names.len();
     let mut marks = Vec::new();
-    let mut top: f64 = 0.0;
-    let mut zero_notes = Vec::new();
-    let mut items_by_c: [Vec<(f64, u64, u64, f64, [f64; 2])>; 2] = [Vec::new(), Vec::new()];
-    for (c, items) in items_by_c.iter_mut().enumerate() {
+    let mut zero_notes: Vec<String> = Vec::new();
+    for c in 0..2 {
+        let mut items = Vec::new();
         for i in 0..n_cat {
             let spec = (i < ctx.mc.specs.len()).then_some(i);
             let Some((k, n, p, ci)) = ctx.failure(c, spec) else {
                 continue;
             };
-            let ci = ci.unwrap_or([0.0, 1.0]);
-            top = top.max(ci[1]);
+            let [lo, hi] = ci.unwrap_or([0.0, 1.0]);
+            let note = if k == 0 {
+                let z = format!("0 of {n} gives [0, {}]", sig(hi));
+                if !zero_notes.contains(&z) {
+                    zero_notes.push(z);
+                }
+                format!("0/{n}, p ≤ {}", sig(hi))
+            } else {
+                format!("{k}/{n}")
+            };
             // The first category at the top, PI above SMC.
             let y = (n_cat - 1 - i) as f64 + if c == 0 { 0.16 } else { -0.16 };
-            items.push((y, k, n, p, ci));
-            if k == 0
-                && !zero_notes
-                    .iter()
-                    .any(|z: &String| z.contains(&format!("of {n} ")))
-            {
-                zero_notes.push(format!("0 of {n} gives [0, {}]", sig(ci[1])));
-            }
-        }
-    }
-    let x_hi = (top * 1.3).clamp(0.05, 1.0);
-    for (c, items) in items_by_c.iter().enumerate() {
-        let items = items
-            .iter()
-            .map(|&(y, k, n, p, [lo, hi])| Interval {
+            items.push(Interval {
                 y,
                 lo,
                 hi,
                 value: p,
-                note: format!("{k}/{n}"),
-            })
-            .collect();
+                note,
+            });
+        }
         marks.push(Mark::Intervals {
             label: format!("{} k/n with 95 % CI", kind_of(c).label()),
             color: controller_color(kind_of(c)),
             items,
         });
     }
+    let top = marks
+        .iter()
+        .flat_map(|m| match m {
+            Mark::Intervals { items, .. } => items.iter().map(|it| it.hi).collect(),
+            _ => Vec::new(),
+        })
+        .fold(0.0, f64::max);
+    let x_hi = (top * 1.3).clamp(0.05, 1.0);
     let specs: Vec<String> = ctx
         .mc
         .specs
@@ -1365,6 +1406,19 @@ where
     match &c.y.scale {
         Scale::Linear => draw_chart(area, c, xr, y0..y1, small),
         Scale::Log => draw_chart(area, c, xr, Ticked::log(y0, y1), small),
+        Scale::Counts => {
+            let keys = count_ticks(y1);
+            draw_chart(
+                area,
+                c,
+                xr,
+                Ticked {
+                    inner: RangedCoordf64::from(y0..y1),
+                    keys,
+                },
+                small,
+            )
+        }
         Scale::Categories(names) => {
             let keys = (0..names.len()).map(|i| i as f64).collect();
             draw_chart(
@@ -1532,6 +1586,7 @@ where
             color,
             points,
             dashed,
+            width,
             ..
         } = mk
         {
@@ -1546,7 +1601,7 @@ where
                     stroke(*color, 2),
                 ))?;
             } else {
-                chart.draw_series(LineSeries::new(points.iter().copied(), stroke(*color, 1)))?;
+                chart.draw_series(LineSeries::new(points.iter().copied(), stroke(*color, *width)))?;
             }
         }
     }
@@ -2012,15 +2067,17 @@ fn run_html(ctx: &Ctx) -> String {
     if let (Some(k), Some(d)) = (run["control_steps"].as_u64(), run["duration_s"].as_f64()) {
         parts.push(format!("each run {k} control steps ({} s simulated)", sig(d)));
     }
+    let shards = run["merged_from"].as_array().map_or(0, |a| a.len());
     let early = match run["stopped_early_at"].as_u64() {
         Some(k) => format!(
             "stopped early at {k} instances: the target half-width was reached (the study asked for {})",
             ctx.mc.instances
         ),
-        None if run.is_object() => format!(
-            "not stopped early: ran the instances asked for ({})",
-            ctx.mc.instances
+        None if shards > 0 => format!(
+            "merged from {shards} shard{} (any early stop was decided per shard)",
+            if shards == 1 { "" } else { "s" }
         ),
+        None if run.is_object() => "not stopped early".to_string(),
         None => "the run's details (engine, time, early stop) are not recorded in summary.json".to_string(),
     };
     parts.push(early);
@@ -2156,6 +2213,7 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
             METRICS.iter().map(|m| (m.to_string(), ctx.metric_summary(c, m))),
         ));
     }
+    h.push_str("<p class=\"note\">The <code>sliding_*</code> metrics are the SMC's sliding variable s; PI has none and reports 0.</p>\n");
     figures_where(&mut h, &mut number, &|n| {
         n.starts_with("hist_") || n.starts_with("ecdf_")
     });
@@ -2266,16 +2324,18 @@ mod tests {
 
     const ROBUST: &str = include_str!("../../studies/robustness.toml");
 
-    /// A 24-instance run of the robustness study over its first 300 control steps.
-    /// `HEXROBUST_MC_TEST_STEPS` and `HEXROBUST_MC_TEST_INSTANCES` enlarge it, and
-    /// `HEXROBUST_MC_TEST_DIR` keeps the report there, to look at.
-    fn run() -> (
+    type Fixture = (
         Study,
         MonteCarlo,
         Value,
         Vec<Row>,
         Vec<(ControllerKind, u64, Trace)>,
-    ) {
+    );
+
+    /// A 24-instance run of the robustness study over its first 300 control steps.
+    /// `HEXROBUST_MC_TEST_STEPS` and `HEXROBUST_MC_TEST_INSTANCES` enlarge it, and
+    /// `HEXROBUST_MC_TEST_DIR` keeps the report there, to look at.
+    fn run() -> Fixture {
         let env = |k: &str, d: u64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
         let (steps, n) = (
             env("HEXROBUST_MC_TEST_STEPS", 300),
@@ -2374,7 +2434,6 @@ mod tests {
             "id=\"win-rate\"",
             "Exact under <code>merge</code>",
             "checked per shard",
-            "24 instances (indices 0–23)",
             "engine cpu (f64)",
             "Latin hypercube",
             "not stopped early",
@@ -2391,6 +2450,8 @@ mod tests {
         ] {
             assert!(html.contains(needle), "the page lacks {needle:?}");
         }
+        let n = rows.len();
+        assert!(html.contains(&format!("{n} instances (indices 0–{})", n - 1)));
         // the summary tables: three (PI, SMC, paired) of every metric
         assert_eq!(html.matches("<table class=\"summary\">").count(), 3);
         for m in METRICS {
@@ -2428,6 +2489,29 @@ mod tests {
     }
 
     #[test]
+    fn the_run_line_says_how_the_run_ended() {
+        let (study, mc, mut summary, rows, _) = run();
+        let line = |summary: &Value| {
+            let ctx = Ctx {
+                study: &study,
+                mc: &mc,
+                summary,
+                rows: &rows,
+                columns: mc.columns(),
+            };
+            run_html(&ctx)
+        };
+        assert!(line(&summary).contains("not stopped early"));
+        summary["run"]["stopped_early_at"] = serde_json::json!(16);
+        assert!(line(&summary).contains("stopped early at 16 instances"));
+        summary["run"]["stopped_early_at"] = Value::Null;
+        summary["run"]["merged_from"] = serde_json::json!(["a", "b", "c"]);
+        assert!(line(&summary).contains("merged from 3 shards (any early stop was decided per shard)"));
+        summary["run"] = Value::Null;
+        assert!(line(&summary).contains("not recorded"));
+    }
+
+    #[test]
     fn a_failed_file_aborts_the_report() {
         let (study, mc, summary, rows, worst) = run();
         let dir = scratch("fail");
@@ -2461,7 +2545,7 @@ mod tests {
 
     #[test]
     fn numbers_ticks_and_bins() {
-        assert_eq!(sig(3.14159), "3.142");
+        assert_eq!(sig(1.23456), "1.235");
         assert_eq!(sig(0.012345), "0.01235");
         assert_eq!(sig(-1234.5), "-1234");
         assert_eq!(sig(0.0), "0");
@@ -2471,7 +2555,8 @@ mod tests {
             log_ticks(1.0, 2000.0),
             vec![1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0]
         );
-        assert_eq!(log_ticks(0.5, 3.0), vec![0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 2.0, 3.0]);
+        assert_eq!(log_ticks(0.5, 3.0), vec![0.5, 1.0, 2.0]);
+        assert_eq!(log_ticks(0.6, 1.5), vec![0.6, 0.7, 0.8, 0.9, 1.0]);
         let bins = shared_bins(&[&[1.0, 2.0, 3.0, 4.0, 5.0]], 1.0, 5.0);
         let h = histogram(&[1.0, 2.0, 3.0, 4.0, 5.0], bins);
         assert_eq!(h.iter().map(|b| b.2).sum::<f64>(), 5.0);
