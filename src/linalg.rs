@@ -14,12 +14,16 @@ pub enum LinalgError {
 
 /// Solves `A x = b`. A pivot smaller than `1e3·ε·max|A|` counts as singular.
 pub fn solve6<T: Real>(mut a: [[T; 6]; 6], mut b: [T; 6]) -> Result<[T; 6], LinalgError> {
-    let mut amax = T::zero();
+    // max|A| by columns, then over the columns: six independent chains instead of one
+    // of 36. The largest of a set of magnitudes (all ≥ +0; `max` skips NaN) is the same
+    // number in any order, so this is exactly the row-by-row fold.
+    let mut colmax = [T::zero(); 6];
     for row in &a {
-        for &v in row {
-            amax = amax.max(v.abs());
+        for (m, &v) in colmax.iter_mut().zip(row) {
+            *m = m.max(v.abs());
         }
     }
+    let amax = colmax.iter().fold(T::zero(), |m, &v| m.max(v));
     let tiny = amax * T::epsilon() * T::c(1e3);
     for col in 0..6 {
         let mut piv = col;

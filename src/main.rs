@@ -207,10 +207,22 @@ fn run(cli: Cli) -> Result<()> {
                 sp = sp.truncated((d / study.dt_s).round() as usize + 1);
             }
             if study.montecarlo.is_some() {
-                return mc_cli::run(&study, &sp, instances, seed, shard.as_deref(), backend, adapter.as_deref(), out);
+                return mc_cli::run(
+                    &study,
+                    &sp,
+                    instances,
+                    seed,
+                    shard.as_deref(),
+                    backend,
+                    adapter.as_deref(),
+                    out,
+                );
             }
             if seed.is_some() || shard.is_some() {
-                bail!("--seed and --shard apply to studies with a [montecarlo] table; {} has none", study.source.display());
+                bail!(
+                    "--seed and --shard apply to studies with a [montecarlo] table; {} has none",
+                    study.source.display()
+                );
             }
             if let Some(n) = instances {
                 return cli_many(&study, &sp, n, spread, backend, adapter.as_deref(), out);

@@ -129,7 +129,18 @@ mod tests {
             let x = i as f32 * 0.25 + 0.125 * (i % 3) as f32;
             assert_eq!(round_even(x).to_bits(), x.round_ties_even().to_bits(), "{x}");
         }
-        for x in [0.5f32, 1.5, 2.5, -0.5, -2.5, 4095.5, 4_194_303.5, -4_194_303.5, 1e7, -3e9] {
+        for x in [
+            0.5f32,
+            1.5,
+            2.5,
+            -0.5,
+            -2.5,
+            4095.5,
+            4_194_303.5,
+            -4_194_303.5,
+            1e7,
+            -3e9,
+        ] {
             assert_eq!(round_even(x), x.round_ties_even(), "{x}");
         }
     }

@@ -16,7 +16,9 @@ use std::time::Instant;
 
 /// `K/N`: shard K (0-based) of N.
 pub fn parse_shard(s: &str) -> Result<(u64, u64)> {
-    let (k, n) = s.split_once('/').context("--shard: expected K/N, e.g. 0/4 (K counts from 0)")?;
+    let (k, n) = s
+        .split_once('/')
+        .context("--shard: expected K/N, e.g. 0/4 (K counts from 0)")?;
     let (k, n): (u64, u64) = (
         k.trim().parse().context("--shard: K is not a whole number")?,
         n.trim().parse().context("--shard: N is not a whole number")?,
@@ -34,9 +36,16 @@ pub fn shard_range(n: u64, k: u64, shards: u64) -> std::ops::Range<u64> {
 
 /// Writes into a fresh temporary sibling of `out`, then swaps it in: whole or nothing.
 fn write_whole(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-    let name = out.file_name().context("--out needs a directory name")?.to_string_lossy().to_string();
+    let name = out
+        .file_name()
+        .context("--out needs a directory name")?
+        .to_string_lossy()
+        .to_string();
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
@@ -89,14 +98,22 @@ pub fn run(
         }
         return run_sweep(study, sp, instances, seed, backend, adapter, out);
     }
-    let mut mc = study.montecarlo.clone().context("the study has no [montecarlo] table")?;
+    let mut mc = study
+        .montecarlo
+        .clone()
+        .context("the study has no [montecarlo] table")?;
     if let Some(n) = instances {
         mc.instances = n;
     }
     if let Some(s) = seed {
         mc.seed = s;
     }
-    let opts = Options { n: mc.instances, shard: shard.map(parse_shard).transpose()?, backend, adapter: adapter.map(String::from) };
+    let opts = Options {
+        n: mc.instances,
+        shard: shard.map(parse_shard).transpose()?,
+        backend,
+        adapter: adapter.map(String::from),
+    };
     let range = match opts.shard {
         Some((k, of)) => shard_range(opts.n, k, of),
         None => 0..opts.n,
@@ -106,11 +123,20 @@ pub fn run(
     }
     let pb = progress_bar(range.end - range.start);
     let started = Instant::now();
-    let outcome = montecarlo::simulate(study, &mc, sp, opts.n, range.clone(), opts.backend, opts.adapter.as_deref(), |done| {
-        if let Some(pb) = &pb {
-            pb.set_position(done);
-        }
-    })?;
+    let outcome = montecarlo::simulate(
+        study,
+        &mc,
+        sp,
+        opts.n,
+        range.clone(),
+        opts.backend,
+        opts.adapter.as_deref(),
+        |done| {
+            if let Some(pb) = &pb {
+                pb.set_position(done);
+            }
+        },
+    )?;
     if let Some(pb) = pb {
         pb.finish_and_clear();
     }
@@ -149,7 +175,14 @@ pub fn run(
 
 /// The full report from all the rows: `instances.csv`, `summary.json`, the figures
 /// and `report.html`; then the one-line summary.
-fn finish(study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows: &[Row], run_info: Value, out: &Path) -> Result<()> {
+fn finish(
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    rows: &[Row],
+    run_info: Value,
+    out: &Path,
+) -> Result<()> {
     let mut summary = Value::Null;
     write_whole(out, |dir| {
         summary = report_into(dir, study, mc, sp, rows, run_info)?;
@@ -160,7 +193,14 @@ fn finish(study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows: &[Row], run_info
 }
 
 /// Writes one run's report files into `dir` and returns its summary.
-fn report_into(dir: &Path, study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows: &[Row], run_info: Value) -> Result<Value> {
+fn report_into(
+    dir: &Path,
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    rows: &[Row],
+    run_info: Value,
+) -> Result<Value> {
     let mut summary = montecarlo::analyse(study, mc, rows);
     summary["run"] = run_info;
     // the worst instance of each controller, re-simulated for its time series
@@ -169,7 +209,10 @@ fn report_into(dir: &Path, study: &Study, mc: &MonteCarlo, sp: &Setpoints, rows:
         if let Some(i) = summary["worst_instance"][kind.name()]["instance"].as_u64() {
             let sampler = mc.sampler(mc.instances)?;
             let (inst, _) = mc.instance(&sampler, &study.nominal_instance(), i);
-            let sc = sim::Scenario { run: study.run_spec(kind), instance: inst };
+            let sc = sim::Scenario {
+                run: study.run_spec(kind),
+                instance: inst,
+            };
             worst.push((kind, i, sim::simulate::<f64>(&sc, sp, Record::Frames).1));
         }
     }
@@ -200,7 +243,10 @@ fn run_sweep(
     write_whole(&out, |dir| {
         for (k, values) in points.iter().enumerate() {
             let point = study.sweep_point(values)?;
-            let mut mc = point.montecarlo.clone().context("the study has no [montecarlo] table")?;
+            let mut mc = point
+                .montecarlo
+                .clone()
+                .context("the study has no [montecarlo] table")?;
             if let Some(n) = instances {
                 mc.instances = n;
             }
@@ -208,7 +254,16 @@ fn run_sweep(
                 mc.seed = s;
             }
             let t = Instant::now();
-            let outcome = montecarlo::simulate(&point, &mc, sp, mc.instances, 0..mc.instances, backend, adapter, |_| {})?;
+            let outcome = montecarlo::simulate(
+                &point,
+                &mc,
+                sp,
+                mc.instances,
+                0..mc.instances,
+                backend,
+                adapter,
+                |_| {},
+            )?;
             if k == 0 {
                 for n in &outcome.notices {
                     eprintln!("{n}");
@@ -230,7 +285,12 @@ fn run_sweep(
             println!(
                 "point {k}/{}: {}: mean accumulated error PI {:.3} mm, SMC {:.3} mm",
                 points.len(),
-                fields.iter().zip(values).map(|(f, v)| format!("{f} = {v}")).collect::<Vec<_>>().join(", "),
+                fields
+                    .iter()
+                    .zip(values)
+                    .map(|(f, v)| format!("{f} = {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
                 e("pi")["mean"].as_f64().unwrap_or(f64::NAN),
                 e("smc")["mean"].as_f64().unwrap_or(f64::NAN)
             );
@@ -257,10 +317,23 @@ fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Result<()
     let mut w = csv::Writer::from_path(path)?;
     let mut header: Vec<String> = vec!["point".into()];
     header.extend(fields.iter().cloned());
-    header.extend(["pi_mean_abs_error_sum_mm", "smc_mean_abs_error_sum_mm", "smc_win_rate"].map(String::from));
-    let specs: Vec<String> = table.first().and_then(|r| r["pi_failures"].as_array()).map_or(Vec::new(), |a| {
-        a.iter().map(|f| f["spec"].as_str().unwrap_or("?").to_string()).collect()
-    });
+    header.extend(
+        [
+            "pi_mean_abs_error_sum_mm",
+            "smc_mean_abs_error_sum_mm",
+            "smc_win_rate",
+        ]
+        .map(String::from),
+    );
+    let specs: Vec<String> =
+        table
+            .first()
+            .and_then(|r| r["pi_failures"].as_array())
+            .map_or(Vec::new(), |a| {
+                a.iter()
+                    .map(|f| f["spec"].as_str().unwrap_or("?").to_string())
+                    .collect()
+            });
     for sp in &specs {
         header.push(format!("pi_p_{sp}"));
         header.push(format!("smc_p_{sp}"));
@@ -268,14 +341,27 @@ fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Result<()
     w.write_record(&header)?;
     for r in table {
         let mut rec = vec![r["point"].to_string()];
-        rec.extend(fields.iter().map(|f| format!("{:?}", r["values"][f].as_f64().unwrap_or(f64::NAN))));
+        rec.extend(
+            fields
+                .iter()
+                .map(|f| format!("{:?}", r["values"][f].as_f64().unwrap_or(f64::NAN))),
+        );
         for k in ["pi_mean_abs_error_sum_mm", "smc_mean_abs_error_sum_mm"] {
             rec.push(format!("{:?}", r[k]["mean"].as_f64().unwrap_or(f64::NAN)));
         }
-        rec.push(format!("{:?}", r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)));
+        rec.push(format!(
+            "{:?}",
+            r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)
+        ));
         for k in 0..specs.len() {
-            rec.push(format!("{:?}", r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)));
-            rec.push(format!("{:?}", r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)));
+            rec.push(format!(
+                "{:?}",
+                r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
+            ));
+            rec.push(format!(
+                "{:?}",
+                r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
+            ));
         }
         w.write_record(&rec)?;
     }
@@ -309,15 +395,25 @@ fn sweep_page(study: &Study, fields: &[String], table: &[Value]) -> String {
         h += &format!("<th>{}</th>", html_escape(f));
     }
     h += "<th>PI error (mm)</th><th>SMC error (mm)</th><th>SMC win rate</th>";
-    let specs: Vec<String> = table.first().and_then(|r| r["pi_failures"].as_array()).map_or(Vec::new(), |a| {
-        a.iter().map(|f| f["spec"].as_str().unwrap_or("?").to_string()).collect()
-    });
+    let specs: Vec<String> =
+        table
+            .first()
+            .and_then(|r| r["pi_failures"].as_array())
+            .map_or(Vec::new(), |a| {
+                a.iter()
+                    .map(|f| f["spec"].as_str().unwrap_or("?").to_string())
+                    .collect()
+            });
     for s in &specs {
         h += &format!("<th>P({0}) PI</th><th>P({0}) SMC</th>", html_escape(s));
     }
     h += "</tr>";
     for r in table {
-        h += &format!("<tr><td><a href=\"{}\">{}</a></td>", r["report"].as_str().unwrap_or(""), r["point"]);
+        h += &format!(
+            "<tr><td><a href=\"{}\">{}</a></td>",
+            r["report"].as_str().unwrap_or(""),
+            r["point"]
+        );
         for f in fields {
             h += &format!("<td>{}</td>", r["values"][f]);
         }
@@ -341,7 +437,13 @@ fn sweep_page(study: &Study, fields: &[String], table: &[Value]) -> String {
 
 fn one_line(study: &Study, s: &Value, out: &Path) -> String {
     let w = &s["smc_win_rate"];
-    let ci = |v: &Value| format!("[{:.3}, {:.3}]", v[0].as_f64().unwrap_or(f64::NAN), v[1].as_f64().unwrap_or(f64::NAN));
+    let ci = |v: &Value| {
+        format!(
+            "[{:.3}, {:.3}]",
+            v[0].as_f64().unwrap_or(f64::NAN),
+            v[1].as_f64().unwrap_or(f64::NAN)
+        )
+    };
     let mut line = format!(
         "{}: {} instances × PI and SMC in {:.1} s on {}; SMC has the smaller error in {:.1} % {} of them",
         study.name,
@@ -351,7 +453,10 @@ fn one_line(study: &Study, s: &Value, out: &Path) -> String {
         100.0 * w["rate"].as_f64().unwrap_or(f64::NAN),
         ci(&w["ci95"]),
     );
-    if let Some(f) = s["controllers"]["pi"]["failures"].as_array().and_then(|a| a.first()) {
+    if let Some(f) = s["controllers"]["pi"]["failures"]
+        .as_array()
+        .and_then(|a| a.first())
+    {
         let g = &s["controllers"]["smc"]["failures"][0];
         line += &format!(
             "; P({}): PI {:.3} {}, SMC {:.3} {}",
@@ -373,7 +478,8 @@ pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>) -> Result<()> {
     let mut metas = Vec::new();
     for d in dirs {
         let p = d.join("shard.json");
-        let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a shard (no shard.json)", d.display()))?;
+        let text = std::fs::read_to_string(&p)
+            .with_context(|| format!("{}: not a shard (no shard.json)", d.display()))?;
         let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: unreadable", p.display()))?;
         metas.push((d.clone(), v));
     }
@@ -381,15 +487,24 @@ pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>) -> Result<()> {
     for (d, m) in &metas[1..] {
         for key in ["study", "instances", "seed", "control_steps", "shards"] {
             if m[key] != first[key] {
-                bail!("{}: its `{key}` differs from {}'s: shards of different runs cannot be merged", d.display(), metas[0].0.display());
+                bail!(
+                    "{}: its `{key}` differs from {}'s: shards of different runs cannot be merged",
+                    d.display(),
+                    metas[0].0.display()
+                );
             }
         }
     }
     let text = first["study"].as_str().context("shard.json: no study")?;
     let source = PathBuf::from(first["source"].as_str().unwrap_or("merged"));
     let study = Study::parse(text, &source)?;
-    let mut mc = study.montecarlo.clone().context("the shards' study has no [montecarlo]")?;
-    mc.instances = first["instances"].as_u64().context("shard.json: no instance count")?;
+    let mut mc = study
+        .montecarlo
+        .clone()
+        .context("the shards' study has no [montecarlo]")?;
+    mc.instances = first["instances"]
+        .as_u64()
+        .context("shard.json: no instance count")?;
     mc.seed = first["seed"].as_u64().context("shard.json: no seed")? as u32;
     let mut rows = Vec::new();
     let mut secs = 0.0;
@@ -402,11 +517,22 @@ pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>) -> Result<()> {
     rows.sort_by_key(|r| r.index);
     for (k, r) in rows.iter().enumerate() {
         if r.index != k as u64 {
-            bail!("merge: instance {k} is {} (shards missing or given twice?)", if r.index > k as u64 { "missing" } else { "given twice" });
+            bail!(
+                "merge: instance {k} is {} (shards missing or given twice?)",
+                if r.index > k as u64 {
+                    "missing"
+                } else {
+                    "given twice"
+                }
+            );
         }
     }
     if rows.len() as u64 != mc.instances {
-        bail!("merge: {} of {} instances present: a shard is missing", rows.len(), mc.instances);
+        bail!(
+            "merge: {} of {} instances present: a shard is missing",
+            rows.len(),
+            mc.instances
+        );
     }
     let steps = first["control_steps"].as_u64().unwrap_or(0) as usize;
     let sp = study.setpoints()?.truncated(steps);

@@ -47,8 +47,13 @@ pub const METRICS: &[&str] = &[
 ];
 
 /// Metrics that get convergence curves and rank correlations in the report.
-pub const HEADLINE: &[&str] =
-    &["mean_abs_error_sum_mm", "peak_leg_error_mm", "mean_power_w", "focus_yield", "max_pose_error_z_mm"];
+pub const HEADLINE: &[&str] = &[
+    "mean_abs_error_sum_mm",
+    "peak_leg_error_mm",
+    "mean_power_w",
+    "focus_yield",
+    "max_pose_error_z_mm",
+];
 
 /// The metrics of one run in [`METRICS`] order; NaN throughout for a diverged run,
 /// whose partial sums would mislead.
@@ -131,7 +136,10 @@ pub fn simulate(
     names.dedup();
     let target = mc.target.as_ref();
     let target_idx = target.map(|t| {
-        (METRICS.iter().position(|m| *m == t.metric).unwrap(), usize::from(t.controller == "smc"))
+        (
+            METRICS.iter().position(|m| *m == t.metric).unwrap(),
+            usize::from(t.controller == "smc"),
+        )
     });
     let mut batch = backends.iter().map(|b| b.batch_size()).min().unwrap() as u64;
     if target.is_some() {
@@ -144,7 +152,8 @@ pub fn simulate(
     let mut i = range.start;
     while i < range.end {
         let end = (i + batch).min(range.end);
-        let (instances, values): (Vec<_>, Vec<_>) = (i..end).map(|k| mc.instance(&sampler, &nominal, k)).unzip();
+        let (instances, values): (Vec<_>, Vec<_>) =
+            (i..end).map(|k| mc.instance(&sampler, &nominal, k)).unzip();
         let mut metrics: [Vec<RunMetrics>; 2] = [Vec::new(), Vec::new()];
         for c in 0..2 {
             metrics[c] = match backends[c].run_batch(&instances) {
@@ -181,7 +190,9 @@ pub fn simulate(
         if let (Some(t), true) = (target, i >= next_check) {
             next_check = i + mc.check_every;
             if let Some(hw) = welford.ci_half_width() {
-                let goal = t.ci_half_width.unwrap_or_else(|| t.relative_ci_half_width.unwrap_or(0.0) * welford.mean.abs());
+                let goal = t
+                    .ci_half_width
+                    .unwrap_or_else(|| t.relative_ci_half_width.unwrap_or(0.0) * welford.mean.abs());
                 if hw <= goal {
                     stopped_early_at = Some(i);
                     break;
@@ -190,11 +201,24 @@ pub fn simulate(
         }
     }
     names.dedup();
-    Ok(Outcome { rows, backends: names, notices, stopped_early_at })
+    Ok(Outcome {
+        rows,
+        backends: names,
+        notices,
+        stopped_early_at,
+    })
 }
 
 fn slug(s: &str) -> String {
-    s.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '_' }).collect()
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 /// The columns of `instances.csv`.
@@ -216,7 +240,13 @@ pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
         for (c, kind) in ControllerKind::ALL.iter().enumerate() {
             let mut rec = vec![r.index.to_string(), kind.name().to_string()];
             rec.extend(r.values.iter().map(|v| format!("{v:?}")));
-            rec.extend(r.metrics[c].iter().map(|v| if v.is_nan() { "NaN".to_string() } else { format!("{v:?}") }));
+            rec.extend(r.metrics[c].iter().map(|v| {
+                if v.is_nan() {
+                    "NaN".to_string()
+                } else {
+                    format!("{v:?}")
+                }
+            }));
             for s in &mc.specs {
                 let k = METRICS.iter().position(|m| *m == s.metric).unwrap();
                 rec.push(u8::from(r.diverged[c] || s.fails(r.metrics[c][k])).to_string());
@@ -234,29 +264,54 @@ pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
     let mut r = csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
     let header: Vec<String> = r.headers()?.iter().map(String::from).collect();
     if header != csv_header(mc) {
-        bail!("{}: its columns are not this study's (was it written by another study or version?)", path.display());
+        bail!(
+            "{}: its columns are not this study's (was it written by another study or version?)",
+            path.display()
+        );
     }
     let nv = mc.columns().len();
     let mut rows: Vec<Row> = Vec::new();
     for (line, rec) in r.records().enumerate() {
         let rec = rec.with_context(|| format!("{}: row {}", path.display(), line + 2))?;
         let num = |s: &str| -> Result<f64> {
-            s.parse::<f64>().with_context(|| format!("{}: row {}: `{s}` is not a number", path.display(), line + 2))
+            s.parse::<f64>()
+                .with_context(|| format!("{}: row {}: `{s}` is not a number", path.display(), line + 2))
         };
-        let index: u64 = rec[0].parse().with_context(|| format!("{}: row {}: bad instance", path.display(), line + 2))?;
+        let index: u64 = rec[0]
+            .parse()
+            .with_context(|| format!("{}: row {}: bad instance", path.display(), line + 2))?;
         let c = match &rec[1] {
             "pi" => 0,
             "smc" => 1,
-            other => bail!("{}: row {}: unknown controller `{other}`", path.display(), line + 2),
+            other => bail!(
+                "{}: row {}: unknown controller `{other}`",
+                path.display(),
+                line + 2
+            ),
         };
         let values: Vec<f64> = (0..nv).map(|k| num(&rec[2 + k])).collect::<Result<_>>()?;
-        let metrics: Vec<f64> = (0..METRICS.len()).map(|k| num(&rec[2 + nv + k])).collect::<Result<_>>()?;
+        let metrics: Vec<f64> = (0..METRICS.len())
+            .map(|k| num(&rec[2 + nv + k]))
+            .collect::<Result<_>>()?;
         let diverged = &rec[rec.len() - 1] == "1";
         if c == 0 {
-            rows.push(Row { index, values, metrics: [metrics, Vec::new()], diverged: [diverged, false] });
+            rows.push(Row {
+                index,
+                values,
+                metrics: [metrics, Vec::new()],
+                diverged: [diverged, false],
+            });
         } else {
-            let last = rows.last_mut().filter(|r| r.index == index && r.metrics[1].is_empty());
-            let Some(last) = last else { bail!("{}: row {}: the smc row does not follow its pi row", path.display(), line + 2) };
+            let last = rows
+                .last_mut()
+                .filter(|r| r.index == index && r.metrics[1].is_empty());
+            let Some(last) = last else {
+                bail!(
+                    "{}: row {}: the smc row does not follow its pi row",
+                    path.display(),
+                    line + 2
+                )
+            };
             last.metrics[1] = metrics;
             last.diverged[1] = diverged;
         }
@@ -283,7 +338,10 @@ pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
             .iter()
             .map(|s| {
                 let m = METRICS.iter().position(|x| *x == s.metric).unwrap();
-                let k = rows.iter().filter(|r| r.diverged[c] || s.fails(r.metrics[c][m])).count() as u64;
+                let k = rows
+                    .iter()
+                    .filter(|r| r.diverged[c] || s.fails(r.metrics[c][m]))
+                    .count() as u64;
                 json!({"spec": s.name, "metric": s.metric, "above": s.above, "below": s.below,
                        "failures": k, "instances": n, "probability": k as f64 / n.max(1) as f64,
                        "ci95": stats::clopper_pearson(k, n, 0.95)})
@@ -295,8 +353,12 @@ pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
             let ys = column(rows, c, m);
             let mut per = serde_json::Map::new();
             for (d, col) in mc.columns().iter().enumerate() {
-                let (xs, yv): (Vec<f64>, Vec<f64>) =
-                    rows.iter().zip(&ys).filter(|(_, y)| y.is_finite()).map(|(r, y)| (r.values[d], *y)).unzip();
+                let (xs, yv): (Vec<f64>, Vec<f64>) = rows
+                    .iter()
+                    .zip(&ys)
+                    .filter(|(_, y)| y.is_finite())
+                    .map(|(r, y)| (r.values[d], *y))
+                    .unzip();
                 per.insert(col.clone(), json!(stats::spearman(&xs, &yv)));
             }
             corr.insert(name.to_string(), Value::Object(per));
@@ -305,7 +367,10 @@ pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
         for name in HEADLINE {
             let m = METRICS.iter().position(|x| x == name).unwrap();
             let ys: Vec<f64> = column(rows, c, m).into_iter().filter(|v| v.is_finite()).collect();
-            conv.insert(name.to_string(), json!(stats::convergence(&ys, &stats::checkpoints(ys.len()))));
+            conv.insert(
+                name.to_string(),
+                json!(stats::convergence(&ys, &stats::checkpoints(ys.len()))),
+            );
         }
         controllers.insert(
             kind.name().into(),
@@ -324,15 +389,24 @@ pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
         let d: Vec<f64> = rows.iter().map(|r| r.metrics[1][m] - r.metrics[0][m]).collect();
         paired.insert(name.to_string(), json!(stats::summarize(&d)));
     }
-    let e = METRICS.iter().position(|x| *x == "mean_abs_error_sum_mm").unwrap();
-    let both: Vec<&Row> = rows.iter().filter(|r| r.metrics[0][e].is_finite() && r.metrics[1][e].is_finite()).collect();
+    let e = METRICS
+        .iter()
+        .position(|x| *x == "mean_abs_error_sum_mm")
+        .unwrap();
+    let both: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.metrics[0][e].is_finite() && r.metrics[1][e].is_finite())
+        .collect();
     let wins = both.iter().filter(|r| r.metrics[1][e] < r.metrics[0][e]).count() as u64;
     let worst = ControllerKind::ALL.iter().enumerate().map(|(c, kind)| {
         let w = rows
             .iter()
             .filter(|r| r.metrics[c][e].is_finite())
             .max_by(|a, b| a.metrics[c][e].total_cmp(&b.metrics[c][e]));
-        (kind.name().to_string(), json!(w.map(|r| json!({"instance": r.index, "mean_abs_error_sum_mm": r.metrics[c][e]}))))
+        (
+            kind.name().to_string(),
+            json!(w.map(|r| json!({"instance": r.index, "mean_abs_error_sum_mm": r.metrics[c][e]}))),
+        )
     });
     json!({
         "study": study.name,
@@ -358,7 +432,11 @@ mod tests {
     use std::path::Path;
 
     fn robustness() -> (Study, MonteCarlo) {
-        let s = Study::parse(include_str!("../studies/robustness.toml"), Path::new("robustness.toml")).unwrap();
+        let s = Study::parse(
+            include_str!("../studies/robustness.toml"),
+            Path::new("robustness.toml"),
+        )
+        .unwrap();
         let mc = s.montecarlo.clone().unwrap();
         (s, mc)
     }
@@ -369,8 +447,15 @@ mod tests {
     fn diverging_instances_are_flagged_counted_and_do_not_end_the_run() {
         let (study, mut mc) = robustness();
         // bypass validation on purpose: a damping that can be negative runs away
-        let p = mc.params.iter_mut().find(|p| p.name == "actuator.damping_n_s_per_m").unwrap();
-        p.distribution = Distribution::Uniform { lo: -2.0e5, hi: 2.0e5 };
+        let p = mc
+            .params
+            .iter_mut()
+            .find(|p| p.name == "actuator.damping_n_s_per_m")
+            .unwrap();
+        p.distribution = Distribution::Uniform {
+            lo: -2.0e5,
+            hi: 2.0e5,
+        };
         p.per_leg = false; // one value for all legs: about half the platforms run away
         mc.instances = 16;
         let sp = study.setpoints().unwrap().truncated(300);
@@ -382,8 +467,13 @@ mod tests {
             assert!(r.metrics[0].iter().all(|v| v.is_nan()));
         }
         let s = analyse(&study, &mc, &out.rows);
-        assert_eq!(s["controllers"]["pi"]["diverged"]["count"].as_u64().unwrap(), diverged as u64);
-        let fails = s["controllers"]["pi"]["failures"][0]["failures"].as_u64().unwrap();
+        assert_eq!(
+            s["controllers"]["pi"]["diverged"]["count"].as_u64().unwrap(),
+            diverged as u64
+        );
+        let fails = s["controllers"]["pi"]["failures"][0]["failures"]
+            .as_u64()
+            .unwrap();
         assert!(fails >= diverged as u64, "diverged runs fail every spec");
         let dir = std::env::temp_dir().join(format!("hexrobust-mc-div-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -420,7 +510,9 @@ mod tests {
         });
         let sp = study.setpoints().unwrap().truncated(200);
         let out = simulate(&study, &mc, &sp, 400, 0..400, BackendChoice::Cpu, None, |_| {}).unwrap();
-        let n = out.stopped_early_at.expect("a 5 % interval on the mean power is reached long before 400");
+        let n = out
+            .stopped_early_at
+            .expect("a 5 % interval on the mean power is reached long before 400");
         assert_eq!(n % 16, 0);
         assert_eq!(out.rows.len() as u64, n);
         let xs: Vec<f64> = out.rows.iter().map(|r| r.metrics[0][4]).collect();
@@ -438,10 +530,16 @@ mod tests {
         let (study, mut mc) = robustness();
         mc.instances = 30;
         let sp = study.setpoints().unwrap().truncated(200);
-        let whole = simulate(&study, &mc, &sp, 30, 0..30, BackendChoice::Cpu, None, |_| {}).unwrap().rows;
+        let whole = simulate(&study, &mc, &sp, 30, 0..30, BackendChoice::Cpu, None, |_| {})
+            .unwrap()
+            .rows;
         let mut parts = Vec::new();
         for r in [0..7, 7..19, 19..30] {
-            parts.extend(simulate(&study, &mc, &sp, 30, r, BackendChoice::Cpu, None, |_| {}).unwrap().rows);
+            parts.extend(
+                simulate(&study, &mc, &sp, 30, r, BackendChoice::Cpu, None, |_| {})
+                    .unwrap()
+                    .rows,
+            );
         }
         assert_eq!(whole, parts);
     }

@@ -114,9 +114,21 @@ pub fn rk4_step<T: Real>(a: &Actuator<T>, x: T, v: T, f0: T, fm: T, f1: T, h: T)
 pub fn end_stops<T: Real>(x: T, v: T, stroke: T) -> (T, T, bool) {
     let below = x < T::zero();
     let above = x > stroke;
-    let x = if below { T::zero() } else if above { stroke } else { x };
-    let v = if below { v.max(T::zero()) } else if above { v.min(T::zero()) } else { v };
-    (x, v, below || above)
+    let x = if below {
+        T::zero()
+    } else if above {
+        stroke
+    } else {
+        x
+    };
+    let v = if below {
+        v.max(T::zero())
+    } else if above {
+        v.min(T::zero())
+    } else {
+        v
+    };
+    (x, v, below | above)
 }
 
 /// The disturbance phasor `(sin, cos)` turned by one half-substep.

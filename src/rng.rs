@@ -23,10 +23,22 @@ pub fn mix32(mut h: u32) -> u32 {
 /// (leg, and which draw of that leg and step).
 #[inline(always)]
 pub fn hash4(seed: u32, instance: u32, stream: u32, step: u32) -> u32 {
+    hash_step(hash_prefix(seed, instance, stream), step)
+}
+
+/// The first three rounds of [`hash4`], which do not depend on the step: a kernel
+/// keeps one per lane and stream and does only the last round per step.
+#[inline(always)]
+pub fn hash_prefix(seed: u32, instance: u32, stream: u32) -> u32 {
     let mut h = mix32(seed ^ 0x9e37_79b9);
     h = mix32(h ^ instance);
-    h = mix32(h ^ stream);
-    mix32(h ^ step)
+    mix32(h ^ stream)
+}
+
+/// The last round of [`hash4`]: `hash4(s, i, t, k) == hash_step(hash_prefix(s, i, t), k)`.
+#[inline(always)]
+pub fn hash_step(prefix: u32, step: u32) -> u32 {
+    mix32(prefix ^ step)
 }
 
 /// Uniform in the open interval (0, 1): `(2n + 1) / 2^24` with `n` the top 23 bits,
@@ -40,8 +52,18 @@ pub fn uniform<T: Real>(h: u32) -> T {
 /// `2·stream + 1`.
 #[inline(always)]
 pub fn normal<T: Real>(seed: u32, instance: u32, stream: u32, step: u32) -> T {
-    let u1: T = uniform(hash4(seed, instance, 2 * stream, step));
-    let u2: T = uniform(hash4(seed, instance, 2 * stream + 1, step));
+    normal_keyed(
+        hash_prefix(seed, instance, 2 * stream),
+        hash_prefix(seed, instance, 2 * stream + 1),
+        step,
+    )
+}
+
+/// [`normal`] from the [`hash_prefix`]es of its two streams.
+#[inline(always)]
+pub fn normal_keyed<T: Real>(prefix1: u32, prefix2: u32, step: u32) -> T {
+    let u1: T = uniform(hash_step(prefix1, step));
+    let u2: T = uniform(hash_step(prefix2, step));
     (T::c(-2.0) * u1.ln_k()).sqrt() * (T::c(2.0) * T::PI() * u2).sin_cos_k().1
 }
 

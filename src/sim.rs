@@ -252,7 +252,6 @@ pub struct Block<T: Real, const N: usize> {
     substeps: u32,
     log_every: usize,
     focus_tol: T,
-    seed: u32,
     fk_iterations: usize,
     fk_tol: T,
     runaway: T,
@@ -270,12 +269,16 @@ pub struct Block<T: Real, const N: usize> {
     payload: [T; N],
     payload_nominal: [T; N],
     noise: [T; N],
-    instance: [u32; N],
+    /// Per lane, the step-independent part of the hash of its two noise streams.
+    noise_key1: [u32; N],
+    noise_key2: [u32; N],
     // lane state
     x: [T; N],
     v: [T; N],
     in_contact: [bool; N],
-    sensors: [SensorState<T>; N],
+    // the sensors' filter memory ([`SensorState`]), one array per field
+    x_prev: [T; N],
+    v_est: [T; N],
     ctrl: [ControllerState<T>; N],
     prev_duty: [T; N],
     alive: [bool; N],
@@ -295,6 +298,8 @@ pub struct Block<T: Real, const N: usize> {
     guess: Vec<Pose<T>>,
     // this step's lane values (the trace reads them)
     last: LaneSnapshot<T, N>,
+    // this step's set-point load per kg (`row[4 * (j % 6) + 3]`) by lane
+    load_per_kg: [T; N],
 }
 
 #[derive(Clone, Copy)]
@@ -319,9 +324,19 @@ impl<T: Real, const N: usize> Block<T, N> {
         let half_substep = run.dt_s / run.substeps as f64 / 2.0;
         let dist = |j: usize| {
             let lg = leg(j);
-            Disturbance::<T>::new(lg.disturbance_amplitude_n, lg.disturbance_omega_rad_s, lg.disturbance_phase_rad, half_substep)
+            Disturbance::<T>::new(
+                lg.disturbance_amplitude_n,
+                lg.disturbance_omega_rad_s,
+                lg.disturbance_phase_rad,
+                half_substep,
+            )
         };
-        let sensor = Sensor::new(run.sensor_bits, run.geometry.stroke_m(), run.velocity_cutoff_hz, run.dt_s);
+        let sensor = Sensor::new(
+            run.sensor_bits,
+            run.geometry.stroke_m(),
+            run.velocity_cutoff_hz,
+            run.dt_s,
+        );
         let x: [T; N] = std::array::from_fn(|j| T::c(sp.x_d[0][j % 6]));
         let zero = [T::zero(); N];
         let lane = |f: &dyn Fn(usize) -> f64| -> [T; N] { std::array::from_fn(|j| T::c(f(j))) };
@@ -333,7 +348,6 @@ impl<T: Real, const N: usize> Block<T, N> {
             substeps: run.substeps,
             log_every: run.log_every,
             focus_tol: T::c(run.focus_tol_m),
-            seed: run.seed,
             fk_iterations: run.fk_iterations,
             fk_tol: T::c(run.fk_options::<T>().tolerance_m),
             runaway: T::c(RUNAWAY_SPEED_M_S),
@@ -350,11 +364,17 @@ impl<T: Real, const N: usize> Block<T, N> {
             payload: lane(&|j| inst(j).payload_kg),
             payload_nominal: lane(&|j| inst(j).payload_nominal_kg),
             noise: lane(&|j| inst(j).noise_counts),
-            instance: std::array::from_fn(|j| inst(j).index),
+            noise_key1: std::array::from_fn(|j| {
+                rng::hash_prefix(run.seed, inst(j).index, 2 * (j % 6) as u32)
+            }),
+            noise_key2: std::array::from_fn(|j| {
+                rng::hash_prefix(run.seed, inst(j).index, 2 * (j % 6) as u32 + 1)
+            }),
             x,
             v: std::array::from_fn(|j| T::c(sp.v_d[0][j % 6])),
             in_contact: [false; N],
-            sensors: std::array::from_fn(|j| sensor.start(sensor.read(x[j], T::zero()))),
+            x_prev: std::array::from_fn(|j| sensor.start(sensor.read(x[j], T::zero())).x_prev),
+            v_est: std::array::from_fn(|j| sensor.start(sensor.read(x[j], T::zero())).v_est),
             ctrl: [ControllerState::default(); N],
             prev_duty: zero,
             alive: [true; N],
@@ -370,13 +390,28 @@ impl<T: Real, const N: usize> Block<T, N> {
             contacts: [0; N],
             acc: vec![Accumulator::default(); l],
             guess: vec![sp.pose[0].map(T::c); l],
-            last: LaneSnapshot { meas: zero, v_est: zero, e: zero, duty: zero, unsaturated: zero, power: zero, s: zero },
+            last: LaneSnapshot {
+                meas: zero,
+                v_est: zero,
+                e: zero,
+                duty: zero,
+                unsaturated: zero,
+                power: zero,
+                s: zero,
+            },
+            load_per_kg: zero,
         }
     }
 
     /// Runs control steps `k0..k1` of the packed set-points `sp` (see [`pack_setpoints`]).
     #[inline(always)]
-    pub fn run_steps(&mut self, sp: &[T], k0: usize, k1: usize, mut record: impl FnMut(usize, &Self, Option<Pose<T>>)) {
+    pub fn run_steps(
+        &mut self,
+        sp: &[T],
+        k0: usize,
+        k1: usize,
+        mut record: impl FnMut(usize, &Self, Option<Pose<T>>),
+    ) {
         let n_steps = sp.len() / SETPOINT_STRIDE;
         for k in k0..k1 {
             let row = &sp[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
@@ -385,15 +420,23 @@ impl<T: Real, const N: usize> Block<T, N> {
                 Controller::Smc(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
             }
             self.accumulate(k);
-            let pose = if k % self.log_every == 0 { self.frame(row) } else { None };
+            let pose = if k % self.log_every == 0 {
+                self.frame(row)
+            } else {
+                None
+            };
             record(k, self, pose);
             if k + 1 < n_steps {
-                self.advance(k, row);
+                self.advance(k);
             }
         }
     }
 
     /// Steps 1–2: sensor and controller, lane by lane.
+    ///
+    /// Split into loops that each vectorise: the set-points spread over the lanes,
+    /// the noise draws, then sensor and controller. Every lane does the same
+    /// operations in the same order as one pass per lane would.
     #[inline(always)]
     fn control(
         &mut self,
@@ -401,28 +444,52 @@ impl<T: Real, const N: usize> Block<T, N> {
         row: &[T],
         law: impl Fn(&mut ControllerState<T>, &Observation<T>, T) -> crate::controller::Command<T>,
     ) {
-        let snap = &mut self.last;
+        // this step's set-points of legs 0..6, repeated for every instance, so that the
+        // lane loops read contiguous arrays instead of `row[4 * (j % 6) + ..]`
+        // (built as one 6-leg group copied N / 6 times: cheaper than a `j % 6` per lane)
+        let spread = |c: usize| -> [T; N] {
+            let legs: [T; 6] = std::array::from_fn(|i| row[4 * i + c]);
+            let mut out = [T::zero(); N];
+            for group in out.chunks_exact_mut(6) {
+                group.copy_from_slice(&legs);
+            }
+            out
+        };
+        let (x_d, v_d, a_d, load) = (spread(0), spread(1), spread(2), spread(3));
+        // the load per kg again in `advance`
+        self.load_per_kg = load;
+        // the noise is drawn for every lane (lanes without noise discard theirs), so
+        // that the loop has no branch
+        let mut noise = [T::zero(); N];
         for j in 0..N {
-            let i = j % 6;
-            let noise = if self.noise[j] > T::zero() {
-                self.noise[j] * rng::normal::<T>(self.seed, self.instance[j], i as u32, k as u32)
+            let z = rng::normal_keyed::<T>(self.noise_key1[j], self.noise_key2[j], k as u32);
+            noise[j] = if self.noise[j] > T::zero() {
+                self.noise[j] * z
             } else {
                 T::zero()
             };
-            let (xm, vm) = self.sensor.sample(&mut self.sensors[j], self.x[j], noise);
-            let x_d = row[4 * i];
+        }
+        let snap = &mut self.last;
+        for j in 0..N {
+            let mut st = SensorState {
+                x_prev: self.x_prev[j],
+                v_est: self.v_est[j],
+            };
+            let (xm, vm) = self.sensor.sample(&mut st, self.x[j], noise[j]);
+            self.x_prev[j] = st.x_prev;
+            self.v_est[j] = st.v_est;
             let obs = Observation {
                 x: xm,
                 v: vm,
-                x_d,
-                v_d: row[4 * i + 1],
-                a_d: row[4 * i + 2],
-                p_est: self.payload_nominal[j] * row[4 * i + 3],
+                x_d: x_d[j],
+                v_d: v_d[j],
+                a_d: a_d[j],
+                p_est: self.payload_nominal[j] * load[j],
             };
             let cmd = law(&mut self.ctrl[j], &obs, self.dt);
             snap.meas[j] = xm;
             snap.v_est[j] = vm;
-            snap.e[j] = self.x[j] - x_d;
+            snap.e[j] = self.x[j] - x_d[j];
             snap.duty[j] = cmd.duty;
             snap.unsaturated[j] = cmd.unsaturated;
             snap.power[j] = cmd.duty.abs() * self.power_max[j];
@@ -484,7 +551,13 @@ impl<T: Real, const N: usize> Block<T, N> {
             let lengths: [T; 6] = std::array::from_fn(|i| self.joints.stroke_min + self.x[6 * l + i]);
             let acc = &mut self.acc[l];
             acc.frames += 1;
-            match fk_fixed(&self.joints, &lengths, &self.guess[l], self.fk_iterations, self.fk_tol) {
+            match fk_fixed(
+                &self.joints,
+                &lengths,
+                &self.guess[l],
+                self.fk_iterations,
+                self.fk_tol,
+            ) {
                 Some(pose) => {
                     for c in 0..6 {
                         let err = pose[c] - row[24 + c];
@@ -512,34 +585,43 @@ impl<T: Real, const N: usize> Block<T, N> {
     /// [`plant::advance`], with the substep loop outside the lane loop so that the
     /// lanes vectorise), then the divergence check.
     #[inline(always)]
-    fn advance(&mut self, k: usize, row: &[T]) {
+    fn advance(&mut self, k: usize) {
         let t0 = T::c(k as f64) * self.dt;
         let h = self.dt / T::c(self.substeps as f64);
         let mut drive = [T::zero(); N];
         let mut sn = [T::zero(); N];
         let mut cs = [T::zero(); N];
         for j in 0..N {
-            let load = self.payload[j] * row[4 * (j % 6) + 3];
+            let load = self.payload[j] * self.load_per_kg[j];
             drive[j] = self.f_max[j] * self.last.duty[j] + load;
             (sn[j], cs[j]) = (self.omega[j] * t0 + self.phase[j]).sin_cos_k();
         }
         let stroke = self.sensor.stroke;
+        // The state in locals for the substeps, and the contact test with `&` rather
+        // than `&&` (no short circuit, so no branch): the lane loop vectorises.
+        let (mut xs, mut vs, mut in_contact, mut contacts) = (self.x, self.v, self.in_contact, self.contacts);
         for _ in 0..self.substeps {
             for j in 0..N {
-                let act = Actuator { m: self.m[j], b: self.b[j], k: self.k[j], f_max: self.f_max[j] };
+                let act = Actuator {
+                    m: self.m[j],
+                    b: self.b[j],
+                    k: self.k[j],
+                    f_max: self.f_max[j],
+                };
                 let f0 = drive[j] + self.amp[j] * sn[j];
                 (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
                 let fm = drive[j] + self.amp[j] * sn[j];
                 (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
                 let f1 = drive[j] + self.amp[j] * sn[j];
-                let (x, v) = plant::rk4_step(&act, self.x[j], self.v[j], f0, fm, f1, h);
+                let (x, v) = plant::rk4_step(&act, xs[j], vs[j], f0, fm, f1, h);
                 let (x, v, touching) = plant::end_stops(x, v, stroke);
-                self.x[j] = x;
-                self.v[j] = v;
-                self.contacts[j] += (touching && !self.in_contact[j] && self.alive[j]) as u32;
-                self.in_contact[j] = touching;
+                xs[j] = x;
+                vs[j] = v;
+                contacts[j] += (touching & !in_contact[j] & self.alive[j]) as u32;
+                in_contact[j] = touching;
             }
         }
+        (self.x, self.v, self.in_contact, self.contacts) = (xs, vs, in_contact, contacts);
         for l in 0..self.acc.len() {
             let ok = (0..6).all(|i| {
                 let j = 6 * l + i;

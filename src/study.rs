@@ -565,7 +565,11 @@ impl Study {
         );
         let sweep = crate::uncertainty::validate_sweep(&raw.sweep, &mut c.problems);
         if !sweep.is_empty() && raw.montecarlo.is_none() {
-            c.fail("sweep", "a gain sweep without a [montecarlo] table".into(), "add [montecarlo]: each point runs the Monte Carlo study");
+            c.fail(
+                "sweep",
+                "a gain sweep without a [montecarlo] table".into(),
+                "add [montecarlo]: each point runs the Monte Carlo study",
+            );
         }
         if !c.problems.is_empty() {
             return Err(StudyError::Invalid {
@@ -639,17 +643,27 @@ impl Study {
     /// The study at one point of its sweep (`values` in [`Study::sweep`] order), with
     /// the sweep removed, validated again so that a non-physical point is an error.
     pub fn sweep_point(&self, values: &[f64]) -> Result<Study, StudyError> {
-        let mut doc = toml::Value::try_from(&self.raw).map_err(|e| StudyError::Parse { path: self.source.clone(), message: e.to_string() })?;
+        let mut doc = toml::Value::try_from(&self.raw).map_err(|e| StudyError::Parse {
+            path: self.source.clone(),
+            message: e.to_string(),
+        })?;
         for (axis, v) in self.sweep.iter().zip(values) {
             let mut node = &mut doc;
             let parts: Vec<&str> = axis.field.split('.').collect();
             for part in &parts[..parts.len() - 1] {
-                node = node.get_mut(*part).expect("a sweepable field exists in every study");
+                node = node
+                    .get_mut(*part)
+                    .expect("a sweepable field exists in every study");
             }
-            node.as_table_mut().expect("a table").insert(parts[parts.len() - 1].to_string(), toml::Value::Float(*v));
+            node.as_table_mut()
+                .expect("a table")
+                .insert(parts[parts.len() - 1].to_string(), toml::Value::Float(*v));
         }
         doc.as_table_mut().expect("a table").remove("sweep");
-        let raw: RawStudy = doc.try_into().map_err(|e: toml::de::Error| StudyError::Parse { path: self.source.clone(), message: e.to_string() })?;
+        let raw: RawStudy = doc.try_into().map_err(|e: toml::de::Error| StudyError::Parse {
+            path: self.source.clone(),
+            message: e.to_string(),
+        })?;
         Study::validate(raw, &self.source)
     }
 

@@ -115,15 +115,60 @@ struct Param {
 }
 
 const PARAMS: &[Param] = &[
-    Param { section: "actuator", key: "mass_kg", per_leg_allowed: true, strictly_positive: true },
-    Param { section: "actuator", key: "damping_n_s_per_m", per_leg_allowed: true, strictly_positive: true },
-    Param { section: "actuator", key: "stiffness_n_per_m", per_leg_allowed: true, strictly_positive: false },
-    Param { section: "actuator", key: "force_max_n", per_leg_allowed: true, strictly_positive: true },
-    Param { section: "actuator", key: "power_max_w", per_leg_allowed: true, strictly_positive: true },
-    Param { section: "payload", key: "mass_kg", per_leg_allowed: false, strictly_positive: false },
-    Param { section: "disturbance", key: "amplitude_n", per_leg_allowed: true, strictly_positive: false },
-    Param { section: "disturbance", key: "frequency_hz", per_leg_allowed: true, strictly_positive: false },
-    Param { section: "sensor", key: "noise_counts", per_leg_allowed: false, strictly_positive: false },
+    Param {
+        section: "actuator",
+        key: "mass_kg",
+        per_leg_allowed: true,
+        strictly_positive: true,
+    },
+    Param {
+        section: "actuator",
+        key: "damping_n_s_per_m",
+        per_leg_allowed: true,
+        strictly_positive: true,
+    },
+    Param {
+        section: "actuator",
+        key: "stiffness_n_per_m",
+        per_leg_allowed: true,
+        strictly_positive: false,
+    },
+    Param {
+        section: "actuator",
+        key: "force_max_n",
+        per_leg_allowed: true,
+        strictly_positive: true,
+    },
+    Param {
+        section: "actuator",
+        key: "power_max_w",
+        per_leg_allowed: true,
+        strictly_positive: true,
+    },
+    Param {
+        section: "payload",
+        key: "mass_kg",
+        per_leg_allowed: false,
+        strictly_positive: false,
+    },
+    Param {
+        section: "disturbance",
+        key: "amplitude_n",
+        per_leg_allowed: true,
+        strictly_positive: false,
+    },
+    Param {
+        section: "disturbance",
+        key: "frequency_hz",
+        per_leg_allowed: true,
+        strictly_positive: false,
+    },
+    Param {
+        section: "sensor",
+        key: "noise_counts",
+        per_leg_allowed: false,
+        strictly_positive: false,
+    },
 ];
 
 /// One validated uncertain parameter.
@@ -172,22 +217,42 @@ pub fn validate(
     problems: &mut Vec<FieldProblem>,
 ) -> Option<MonteCarlo> {
     let mut fail = |field: String, reason: String, fix: &str| {
-        problems.push(FieldProblem { field, reason, fix: fix.into() });
+        problems.push(FieldProblem {
+            field,
+            reason,
+            fix: fix.into(),
+        });
     };
     let mut params = Vec::new();
     for (section, keys) in unc {
         for (key, raw) in keys {
             let field = format!("uncertainty.{section}.{key}");
             let Some(p) = PARAMS.iter().find(|p| p.section == section && p.key == key) else {
-                let list: Vec<String> = PARAMS.iter().map(|p| format!("{}.{}", p.section, p.key)).collect();
-                fail(field, "is not a parameter that can be uncertain".into(), &format!("use one of: {}", list.join(", ")));
+                let list: Vec<String> = PARAMS
+                    .iter()
+                    .map(|p| format!("{}.{}", p.section, p.key))
+                    .collect();
+                fail(
+                    field,
+                    "is not a parameter that can be uncertain".into(),
+                    &format!("use one of: {}", list.join(", ")),
+                );
                 continue;
             };
             if raw.per_leg && !p.per_leg_allowed {
-                fail(field.clone(), "is one value per platform, not per leg".into(), "remove `per_leg = true`");
+                fail(
+                    field.clone(),
+                    "is one value per platform, not per leg".into(),
+                    "remove `per_leg = true`",
+                );
             }
             let nom = raw.nominal.unwrap_or_else(|| nominal(section, key));
-            let given = [raw.percent.is_some(), raw.range.is_some(), raw.normal.is_some(), raw.log_uniform.is_some()];
+            let given = [
+                raw.percent.is_some(),
+                raw.range.is_some(),
+                raw.normal.is_some(),
+                raw.log_uniform.is_some(),
+            ];
             if given.iter().filter(|g| **g).count() != 1 {
                 fail(
                     field,
@@ -197,37 +262,68 @@ pub fn validate(
                 continue;
             }
             if raw.truncate.is_some() && raw.normal.is_none() {
-                fail(field.clone(), "`truncate` applies to `normal` only".into(), "remove `truncate` or use `normal`");
+                fail(
+                    field.clone(),
+                    "`truncate` applies to `normal` only".into(),
+                    "remove `truncate` or use `normal`",
+                );
             }
             let bad_interval = |iv: [f64; 2]| !(iv[0].is_finite() && iv[1].is_finite() && iv[0] < iv[1]);
             let dist = if let Some(pc) = raw.percent {
                 if !(pc.is_finite() && pc >= 0.0) {
-                    fail(format!("{field}.percent"), format!("{pc} must not be negative"), "give a percentage ≥ 0");
+                    fail(
+                        format!("{field}.percent"),
+                        format!("{pc} must not be negative"),
+                        "give a percentage ≥ 0",
+                    );
                     continue;
                 }
-                Distribution::Uniform { lo: nom * (1.0 - pc / 100.0), hi: nom * (1.0 + pc / 100.0) }
+                Distribution::Uniform {
+                    lo: nom * (1.0 - pc / 100.0),
+                    hi: nom * (1.0 + pc / 100.0),
+                }
             } else if let Some(r) = raw.range {
                 if bad_interval(r) {
-                    fail(format!("{field}.range"), format!("lower bound {} is not below upper bound {}", r[0], r[1]), "give [lo, hi] with lo < hi");
+                    fail(
+                        format!("{field}.range"),
+                        format!("lower bound {} is not below upper bound {}", r[0], r[1]),
+                        "give [lo, hi] with lo < hi",
+                    );
                     continue;
                 }
                 Distribution::Uniform { lo: r[0], hi: r[1] }
             } else if let Some([mean, sd]) = raw.normal {
                 if !(mean.is_finite() && sd.is_finite() && sd > 0.0) {
-                    fail(format!("{field}.normal"), format!("[{mean}, {sd}] is not [mean, sd > 0]"), "give [mean, standard deviation] with sd > 0");
+                    fail(
+                        format!("{field}.normal"),
+                        format!("[{mean}, {sd}] is not [mean, sd > 0]"),
+                        "give [mean, standard deviation] with sd > 0",
+                    );
                     continue;
                 }
                 if let Some(t) = raw.truncate {
                     if bad_interval(t) {
-                        fail(format!("{field}.truncate"), format!("lower bound {} is not below upper bound {}", t[0], t[1]), "give [lo, hi] with lo < hi");
+                        fail(
+                            format!("{field}.truncate"),
+                            format!("lower bound {} is not below upper bound {}", t[0], t[1]),
+                            "give [lo, hi] with lo < hi",
+                        );
                         continue;
                     }
                 }
-                Distribution::Normal { mean, sd, truncate: raw.truncate }
+                Distribution::Normal {
+                    mean,
+                    sd,
+                    truncate: raw.truncate,
+                }
             } else {
                 let r = raw.log_uniform.expect("one of the four");
                 if bad_interval(r) || r[0] <= 0.0 {
-                    fail(format!("{field}.log_uniform"), format!("[{}, {}] is not 0 < lo < hi", r[0], r[1]), "give positive bounds with lo < hi");
+                    fail(
+                        format!("{field}.log_uniform"),
+                        format!("[{}, {}] is not 0 < lo < hi", r[0], r[1]),
+                        "give positive bounds with lo < hi",
+                    );
                     continue;
                 }
                 Distribution::LogUniform { lo: r[0], hi: r[1] }
@@ -237,39 +333,79 @@ pub fn validate(
             if unphysical {
                 let what = if p.strictly_positive { "≤ 0" } else { "negative" };
                 let fix = if raw.normal.is_some() {
-                    format!("add `truncate = [lo, hi]` with lo {} 0", if p.strictly_positive { ">" } else { "≥" })
+                    format!(
+                        "add `truncate = [lo, hi]` with lo {} 0",
+                        if p.strictly_positive { ">" } else { "≥" }
+                    )
                 } else {
                     "narrow the distribution so that every value is physical".to_string()
                 };
-                fail(field, format!("can draw {what} values (lowest {lo}), which is not physical"), &fix);
+                fail(
+                    field,
+                    format!("can draw {what} values (lowest {lo}), which is not physical"),
+                    &fix,
+                );
                 continue;
             }
-            params.push(Uncertain { name: format!("{section}.{key}"), distribution: dist, per_leg: raw.per_leg, nominal: nom, raw: raw.clone() });
+            params.push(Uncertain {
+                name: format!("{section}.{key}"),
+                distribution: dist,
+                per_leg: raw.per_leg,
+                nominal: nom,
+                raw: raw.clone(),
+            });
         }
     }
     let mc = mc?;
     if mc.instances == 0 {
-        fail("montecarlo.instances".into(), "0 instances".into(), "give at least 1 (the CLI's --instances overrides it)");
+        fail(
+            "montecarlo.instances".into(),
+            "0 instances".into(),
+            "give at least 1 (the CLI's --instances overrides it)",
+        );
     }
     for (n, s) in mc.spec.iter().enumerate() {
         let field = format!("montecarlo.spec[{n}]");
         if !metric_names.contains(&s.metric.as_str()) {
-            fail(format!("{field}.metric"), format!("`{}` is not a metric", s.metric), &format!("use one of: {}", metric_names.join(", ")));
+            fail(
+                format!("{field}.metric"),
+                format!("`{}` is not a metric", s.metric),
+                &format!("use one of: {}", metric_names.join(", ")),
+            );
         }
         if s.above.is_none() == s.below.is_none() {
-            fail(field, "needs exactly one of `above` and `below`".into(), "e.g. `above = 0.5`");
+            fail(
+                field,
+                "needs exactly one of `above` and `below`".into(),
+                "e.g. `above = 0.5`",
+            );
         }
     }
     if let Some(t) = &mc.target {
         if !metric_names.contains(&t.metric.as_str()) {
-            fail("montecarlo.target.metric".into(), format!("`{}` is not a metric", t.metric), &format!("use one of: {}", metric_names.join(", ")));
+            fail(
+                "montecarlo.target.metric".into(),
+                format!("`{}` is not a metric", t.metric),
+                &format!("use one of: {}", metric_names.join(", ")),
+            );
         }
         if t.controller != "pi" && t.controller != "smc" {
-            fail("montecarlo.target.controller".into(), format!("`{}` is not a controller", t.controller), "give \"pi\" or \"smc\"");
+            fail(
+                "montecarlo.target.controller".into(),
+                format!("`{}` is not a controller", t.controller),
+                "give \"pi\" or \"smc\"",
+            );
         }
         let ok = |v: Option<f64>| v.is_none_or(|v| v.is_finite() && v > 0.0);
-        if t.ci_half_width.is_none() == t.relative_ci_half_width.is_none() || !ok(t.ci_half_width) || !ok(t.relative_ci_half_width) {
-            fail("montecarlo.target".into(), "needs exactly one positive `ci_half_width` or `relative_ci_half_width`".into(), "e.g. `relative_ci_half_width = 0.01`");
+        if t.ci_half_width.is_none() == t.relative_ci_half_width.is_none()
+            || !ok(t.ci_half_width)
+            || !ok(t.relative_ci_half_width)
+        {
+            fail(
+                "montecarlo.target".into(),
+                "needs exactly one positive `ci_half_width` or `relative_ci_half_width`".into(),
+                "e.g. `relative_ci_half_width = 0.01`",
+            );
         }
     }
     Some(MonteCarlo {
@@ -303,7 +439,10 @@ impl MonteCarlo {
     /// sampled values in column order.
     pub fn instance(&self, sampler: &Sampler, nominal: &InstanceSpec, i: u64) -> (InstanceSpec, Vec<f64>) {
         let u = sampler.point(i);
-        let mut inst = InstanceSpec { index: i as u32, ..*nominal };
+        let mut inst = InstanceSpec {
+            index: i as u32,
+            ..*nominal
+        };
         let mut values = Vec::with_capacity(self.dims());
         let mut d = 0;
         for p in &self.params {
@@ -322,7 +461,9 @@ impl MonteCarlo {
                         "actuator.force_max_n" => lg.actuator.f_max = v,
                         "actuator.power_max_w" => lg.power_max_w = v,
                         "disturbance.amplitude_n" => lg.disturbance_amplitude_n = v,
-                        "disturbance.frequency_hz" => lg.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * v,
+                        "disturbance.frequency_hz" => {
+                            lg.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * v
+                        }
                         _ => {}
                     }
                 }
@@ -389,7 +530,10 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
         let values = match axis {
             RawSweepAxis::List(v) => v.clone(),
             RawSweepAxis::Range { from, to, steps, log } => {
-                if *steps < 2 || !(from.is_finite() && to.is_finite()) || (*log && (*from <= 0.0 || *to <= 0.0)) {
+                if *steps < 2
+                    || !(from.is_finite() && to.is_finite())
+                    || (*log && (*from <= 0.0 || *to <= 0.0))
+                {
                     problems.push(FieldProblem {
                         field: name,
                         reason: format!("{{ from = {from}, to = {to}, steps = {steps} }} is not a range"),
@@ -410,10 +554,17 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
             }
         };
         if values.is_empty() || values.iter().any(|v| !v.is_finite()) {
-            problems.push(FieldProblem { field: name, reason: "needs finite values".into(), fix: "e.g. [0.1, 0.2, 0.4]".into() });
+            problems.push(FieldProblem {
+                field: name,
+                reason: "needs finite values".into(),
+                fix: "e.g. [0.1, 0.2, 0.4]".into(),
+            });
             continue;
         }
-        out.push(SweepAxis { field: field.clone(), values });
+        out.push(SweepAxis {
+            field: field.clone(),
+            values,
+        });
     }
     let points: usize = out.iter().map(|a| a.values.len()).product();
     if points > 10_000 {
@@ -430,7 +581,10 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
 pub fn grid(axes: &[SweepAxis]) -> Vec<Vec<f64>> {
     let mut points = vec![Vec::new()];
     for a in axes {
-        points = points.into_iter().flat_map(|p| a.values.iter().map(move |v| [p.clone(), vec![*v]].concat())).collect();
+        points = points
+            .into_iter()
+            .flat_map(|p| a.values.iter().map(move |v| [p.clone(), vec![*v]].concat()))
+            .collect();
     }
     points
 }
@@ -443,15 +597,24 @@ mod tests {
     const ROBUST: &str = include_str!("../studies/robustness.toml");
 
     fn with(old: &str, new: &str) -> Result<Study, String> {
-        assert!(ROBUST.contains(old), "fixture text `{old}` not in robustness.toml");
+        assert!(
+            ROBUST.contains(old),
+            "fixture text `{old}` not in robustness.toml"
+        );
         Study::parse(&ROBUST.replacen(old, new, 1), Path::new("bad.toml")).map_err(|e| e.to_string())
     }
 
     #[test]
     fn sweeps_make_a_grid_and_reject_bad_axes() {
         let axes = vec![
-            super::SweepAxis { field: "a".into(), values: vec![1.0, 2.0] },
-            super::SweepAxis { field: "b".into(), values: vec![10.0, 20.0, 30.0] },
+            super::SweepAxis {
+                field: "a".into(),
+                values: vec![1.0, 2.0],
+            },
+            super::SweepAxis {
+                field: "b".into(),
+                values: vec![10.0, 20.0, 30.0],
+            },
         ];
         let g = super::grid(&axes);
         assert_eq!(g.len(), 6);
@@ -459,13 +622,27 @@ mod tests {
         assert_eq!(g[5], vec![2.0, 30.0]);
         let s = with("[montecarlo]", "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 3, log = true }\n\n[montecarlo]").unwrap();
         let v = &s.sweep[0].values;
-        assert!((v[0] - 0.1).abs() < 1e-15 && (v[1] - 0.1f64.sqrt()).abs() < 1e-15 && (v[2] - 1.0).abs() < 1e-15);
-        let m = with("[montecarlo]", "[sweep]\n\"controllers.smc.etta\" = [0.1]\n\n[montecarlo]").unwrap_err();
+        assert!(
+            (v[0] - 0.1).abs() < 1e-15 && (v[1] - 0.1f64.sqrt()).abs() < 1e-15 && (v[2] - 1.0).abs() < 1e-15
+        );
+        let m = with(
+            "[montecarlo]",
+            "[sweep]\n\"controllers.smc.etta\" = [0.1]\n\n[montecarlo]",
+        )
+        .unwrap_err();
         assert!(m.contains("is not a controller gain that can be swept"), "{m}");
-        let m = with("[montecarlo]", "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 1 }\n\n[montecarlo]").unwrap_err();
+        let m = with(
+            "[montecarlo]",
+            "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 1 }\n\n[montecarlo]",
+        )
+        .unwrap_err();
         assert!(m.contains("is not a range"), "{m}");
         // a point with a non-physical value is caught when the point is validated
-        let s = with("[montecarlo]", "[sweep]\n\"controllers.smc.phi_mm_s\" = [10.0, -1.0]\n\n[montecarlo]").unwrap();
+        let s = with(
+            "[montecarlo]",
+            "[sweep]\n\"controllers.smc.phi_mm_s\" = [10.0, -1.0]\n\n[montecarlo]",
+        )
+        .unwrap();
         assert!(s.sweep_point(&[10.0]).is_ok());
         let m = s.sweep_point(&[-1.0]).unwrap_err().to_string();
         assert!(m.contains("controllers.smc.phi_mm_s"), "{m}");
@@ -485,30 +662,69 @@ mod tests {
     fn bad_uncertainty_is_rejected_with_the_field_named() {
         let m = with("range = [0.2, 2.0]", "range = [2.0, 0.2]").unwrap_err();
         assert!(m.contains("field `uncertainty.disturbance.frequency_hz.range`: lower bound 2 is not below upper bound 0.2"), "{m}");
-        let m = with("mass_kg = { percent = 15, per_leg = true }", "mass_kg = { percent = -15, per_leg = true }").unwrap_err();
-        assert!(m.contains("field `uncertainty.actuator.mass_kg.percent`: -15 must not be negative"), "{m}");
+        let m = with(
+            "mass_kg = { percent = 15, per_leg = true }",
+            "mass_kg = { percent = -15, per_leg = true }",
+        )
+        .unwrap_err();
+        assert!(
+            m.contains("field `uncertainty.actuator.mass_kg.percent`: -15 must not be negative"),
+            "{m}"
+        );
         let m = with("instances = 2000", "instances = 0").unwrap_err();
         assert!(m.contains("field `montecarlo.instances`: 0 instances"), "{m}");
         // a normal that can go negative on a mass
-        let m = with("normal = [3.0, 0.3], truncate = [2.0, 4.5]", "normal = [3.0, 0.3]").unwrap_err();
-        assert!(m.contains("field `uncertainty.payload.mass_kg`: can draw negative values") && m.contains("add `truncate"), "{m}");
+        let m = with(
+            "normal = [3.0, 0.3], truncate = [2.0, 4.5]",
+            "normal = [3.0, 0.3]",
+        )
+        .unwrap_err();
+        assert!(
+            m.contains("field `uncertainty.payload.mass_kg`: can draw negative values")
+                && m.contains("add `truncate"),
+            "{m}"
+        );
         // a percent band that reaches zero on a strictly positive parameter
-        let m = with("force_max_n = { percent = 10, per_leg = true }", "force_max_n = { percent = 100 }").unwrap_err();
-        assert!(m.contains("field `uncertainty.actuator.force_max_n`: can draw ≤ 0 values"), "{m}");
-        let m = with("[uncertainty.sensor]\nnoise_counts", "[uncertainty.sensor]\nnoise_count").unwrap_err();
-        assert!(m.contains("field `uncertainty.sensor.noise_count`: is not a parameter that can be uncertain"), "{m}");
-        let m = with("normal = [3.0, 0.3], truncate = [2.0, 4.5] }", "normal = [3.0, 0.3], truncate = [2.0, 4.5], per_leg = true }").unwrap_err();
+        let m = with(
+            "force_max_n = { percent = 10, per_leg = true }",
+            "force_max_n = { percent = 100 }",
+        )
+        .unwrap_err();
+        assert!(
+            m.contains("field `uncertainty.actuator.force_max_n`: can draw ≤ 0 values"),
+            "{m}"
+        );
+        let m = with(
+            "[uncertainty.sensor]\nnoise_counts",
+            "[uncertainty.sensor]\nnoise_count",
+        )
+        .unwrap_err();
+        assert!(
+            m.contains("field `uncertainty.sensor.noise_count`: is not a parameter that can be uncertain"),
+            "{m}"
+        );
+        let m = with(
+            "normal = [3.0, 0.3], truncate = [2.0, 4.5] }",
+            "normal = [3.0, 0.3], truncate = [2.0, 4.5], per_leg = true }",
+        )
+        .unwrap_err();
         assert!(m.contains("is one value per platform, not per leg"), "{m}");
         let m = with("{ range = [0.2, 1.0] }", "{ range = [0.2, 1.0], percent = 5 }").unwrap_err();
         assert!(m.contains("needs exactly one of"), "{m}");
         let m = with("metric = \"focus_yield\"", "metric = \"focus\"").unwrap_err();
-        assert!(m.contains("field `montecarlo.spec[0].metric`: `focus` is not a metric"), "{m}");
+        assert!(
+            m.contains("field `montecarlo.spec[0].metric`: `focus` is not a metric"),
+            "{m}"
+        );
         let m = with("below = 0.99", "below = 0.99\nabove = 0.5").unwrap_err();
         assert!(m.contains("needs exactly one of `above` and `below`"), "{m}");
         let m = with("sampler = \"latin_hypercube\"", "sampler = \"halton\"").unwrap_err();
         assert!(m.contains("halton"), "{m}");
         let m = with("log_uniform = [0.5, 4.0]", "log_uniform = [0.0, 4.0]").unwrap_err();
-        assert!(m.contains("uncertainty.disturbance.amplitude_n.log_uniform"), "{m}");
+        assert!(
+            m.contains("uncertainty.disturbance.amplitude_n.log_uniform"),
+            "{m}"
+        );
     }
 
     #[test]
@@ -536,7 +752,12 @@ mod tests {
             for p in &mc.params {
                 let (lo, hi) = p.distribution.support();
                 for _ in 0..p.columns().len() {
-                    assert!(v[d] >= lo && v[d] <= hi, "instance {i} {}: {} outside [{lo}, {hi}]", p.name, v[d]);
+                    assert!(
+                        v[d] >= lo && v[d] <= hi,
+                        "instance {i} {}: {} outside [{lo}, {hi}]",
+                        p.name,
+                        v[d]
+                    );
                     d += 1;
                 }
             }

@@ -364,7 +364,10 @@ fn gpu_backend_reproduces_the_cpu_summary() {
 #[test]
 fn without_an_adapter_auto_falls_back_and_gpu_refuses() {
     let out = temp_dir("noadapter");
-    let env = [("VK_DRIVER_FILES", "/nonexistent/icd.json"), ("VK_ICD_FILENAMES", "/nonexistent/icd.json")];
+    let env = [
+        ("VK_DRIVER_FILES", "/nonexistent/icd.json"),
+        ("VK_ICD_FILENAMES", "/nonexistent/icd.json"),
+    ];
     let o = hexrobust_env(
         &["run", "studies/paper.toml", "--out", out.to_str().unwrap()],
         &env,
@@ -490,8 +493,23 @@ fn read_json(p: &Path) -> serde_json::Value {
 #[test]
 fn robustness_report_statistics_agree_with_instances_csv() {
     let out = temp_dir("robust");
-    let o = run_ok(&["run", "studies/robustness.toml", "--instances", "60", "--duration-s", "1.5", "--backend", "cpu", "--out", out.to_str().unwrap()]);
-    assert!(stdout(&o).contains("robustness: 60 instances × PI and SMC"), "{}", stdout(&o));
+    let o = run_ok(&[
+        "run",
+        "studies/robustness.toml",
+        "--instances",
+        "60",
+        "--duration-s",
+        "1.5",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        stdout(&o).contains("robustness: 60 instances × PI and SMC"),
+        "{}",
+        stdout(&o)
+    );
     for f in ["instances.csv", "summary.json", "report.html"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
@@ -499,34 +517,60 @@ fn robustness_report_statistics_agree_with_instances_csv() {
     let s = read_json(&out.join("summary.json"));
     let mut rdr = csv::Reader::from_path(out.join("instances.csv")).unwrap();
     let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
-    let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    };
     let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
     assert_eq!(rows.len(), 120, "one row per instance and controller");
-    let (e, focus, ctrl) = (col("mean_abs_error_sum_mm"), col("fails_out_of_focus"), col("controller"));
+    let (e, focus, ctrl) = (
+        col("mean_abs_error_sum_mm"),
+        col("fails_out_of_focus"),
+        col("controller"),
+    );
     let mut per = std::collections::BTreeMap::new();
     for c in ["pi", "smc"] {
-        let xs: Vec<f64> = rows.iter().filter(|r| &r[ctrl] == c).map(|r| r[e].parse().unwrap()).collect();
+        let xs: Vec<f64> = rows
+            .iter()
+            .filter(|r| &r[ctrl] == c)
+            .map(|r| r[e].parse().unwrap())
+            .collect();
         let n = xs.len() as f64;
         let mean = xs.iter().sum::<f64>() / n;
         let sd = (xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1.0)).sqrt();
         let mut sorted = xs.clone();
         sorted.sort_by(f64::total_cmp);
         let h = (n - 1.0) * 0.5; // type-7 median
-        let p50 = sorted[h.floor() as usize] + (h - h.floor()) * (sorted[h.ceil() as usize] - sorted[h.floor() as usize]);
+        let p50 = sorted[h.floor() as usize]
+            + (h - h.floor()) * (sorted[h.ceil() as usize] - sorted[h.floor() as usize]);
         let m = &s["controllers"][c]["metrics"]["mean_abs_error_sum_mm"];
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
-        assert!(close(m["mean"].as_f64().unwrap(), mean), "{c} mean {} vs {mean}", m["mean"]);
+        assert!(
+            close(m["mean"].as_f64().unwrap(), mean),
+            "{c} mean {} vs {mean}",
+            m["mean"]
+        );
         assert!(close(m["sd"].as_f64().unwrap(), sd), "{c} sd {} vs {sd}", m["sd"]);
         assert_eq!(m["min"].as_f64().unwrap(), sorted[0]);
         assert_eq!(m["max"].as_f64().unwrap(), sorted[sorted.len() - 1]);
-        let q50 = m["quantiles"].as_array().unwrap().iter().find(|q| q["p"] == 0.5).unwrap();
+        let q50 = m["quantiles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|q| q["p"] == 0.5)
+            .unwrap();
         assert!(close(q50["value"].as_f64().unwrap(), p50), "{c} p50");
         let k = rows.iter().filter(|r| &r[ctrl] == c && &r[focus] == "1").count() as u64;
         let f = &s["controllers"][c]["failures"][0];
         assert_eq!(f["failures"].as_u64().unwrap(), k, "{c} out-of-focus count");
         if k == 0 {
             let upper = 1.0 - 0.025f64.powf(1.0 / 60.0);
-            assert!((f["ci95"][1].as_f64().unwrap() - upper).abs() < 1e-12, "{c} zero-failure bound");
+            assert!(
+                (f["ci95"][1].as_f64().unwrap() - upper).abs() < 1e-12,
+                "{c} zero-failure bound"
+            );
             assert_eq!(f["ci95"][0].as_f64().unwrap(), 0.0);
         }
         per.insert(c, xs);
@@ -547,12 +591,26 @@ fn as_refs(v: &[String]) -> Vec<&str> {
 #[test]
 fn four_shards_merged_equal_the_unsharded_run() {
     let whole = temp_dir("whole");
-    let base = ["run", "studies/robustness.toml", "--instances", "37", "--duration-s", "0.8", "--backend", "cpu"];
+    let base = [
+        "run",
+        "studies/robustness.toml",
+        "--instances",
+        "37",
+        "--duration-s",
+        "0.8",
+        "--backend",
+        "cpu",
+    ];
     let with = |extra: &[&str]| -> Vec<String> { base.iter().chain(extra).map(|s| s.to_string()).collect() };
     run_ok(&as_refs(&with(&["--out", whole.to_str().unwrap()])));
     let shards: Vec<PathBuf> = (0..4).map(|k| temp_dir(&format!("shard{k}"))).collect();
     for (k, d) in shards.iter().enumerate() {
-        let o = run_ok(&as_refs(&with(&["--shard", &format!("{k}/4"), "--out", d.to_str().unwrap()])));
+        let o = run_ok(&as_refs(&with(&[
+            "--shard",
+            &format!("{k}/4"),
+            "--out",
+            d.to_str().unwrap(),
+        ])));
         assert!(stdout(&o).contains(&format!("shard {k}/4")), "{}", stdout(&o));
         assert!(d.join("shard.json").is_file() && d.join("instances.csv").is_file());
     }
@@ -561,16 +619,36 @@ fn four_shards_merged_equal_the_unsharded_run() {
     args.extend(shards.iter().rev().map(|d| d.display().to_string())); // order does not matter
     args.extend(["--out".to_string(), merged.display().to_string()]);
     run_ok(&as_refs(&args));
-    assert_eq!(std::fs::read(whole.join("instances.csv")).unwrap(), std::fs::read(merged.join("instances.csv")).unwrap());
-    let (mut a, mut b) = (read_json(&whole.join("summary.json")), read_json(&merged.join("summary.json")));
+    assert_eq!(
+        std::fs::read(whole.join("instances.csv")).unwrap(),
+        std::fs::read(merged.join("instances.csv")).unwrap()
+    );
+    let (mut a, mut b) = (
+        read_json(&whole.join("summary.json")),
+        read_json(&merged.join("summary.json")),
+    );
     a.as_object_mut().unwrap().remove("run");
     b.as_object_mut().unwrap().remove("run");
     assert_eq!(a, b);
     // a missing shard is an error that names the gap
-    let o = hexrobust(&["merge", shards[0].to_str().unwrap(), shards[2].to_str().unwrap(), "--out", merged.to_str().unwrap()]);
-    assert!(!o.status.success() && stderr(&o).contains("missing"), "{}", stderr(&o));
+    let o = hexrobust(&[
+        "merge",
+        shards[0].to_str().unwrap(),
+        shards[2].to_str().unwrap(),
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("missing"),
+        "{}",
+        stderr(&o)
+    );
     let o = hexrobust(&["run", "studies/robustness.toml", "--shard", "4/4"]);
-    assert!(stderr(&o).contains("--shard 4/4: K must be in 0..N-1"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--shard 4/4: K must be in 0..N-1"),
+        "{}",
+        stderr(&o)
+    );
     for d in shards.iter().chain([&whole, &merged]) {
         let _ = std::fs::remove_dir_all(d);
     }
@@ -590,7 +668,18 @@ fn a_gain_sweep_runs_every_grid_point() {
     let study = dir.join("sweep.toml");
     std::fs::write(&study, text).unwrap();
     let out = dir.join("out");
-    let o = run_ok(&["run", study.to_str().unwrap(), "--instances", "12", "--duration-s", "0.5", "--backend", "cpu", "--out", out.to_str().unwrap()]);
+    let o = run_ok(&[
+        "run",
+        study.to_str().unwrap(),
+        "--instances",
+        "12",
+        "--duration-s",
+        "0.5",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(stdout(&o).contains("4 sweep points"), "{}", stdout(&o));
     let s = read_json(&out.join("sweep.json"));
     let points = s["points"].as_array().unwrap();
@@ -601,9 +690,19 @@ fn a_gain_sweep_runs_every_grid_point() {
         let sub = out.join(format!("point-{k:03}"));
         assert!(sub.join("report.html").is_file() && sub.join("instances.csv").is_file());
         // every point sampled the same platforms: the PI side does not change with SMC gains
-        let pi = |k: usize| read_json(&out.join(format!("point-{k:03}/summary.json")))["controllers"]["pi"]["metrics"]["mean_abs_error_sum_mm"]["mean"].clone();
+        let pi = |k: usize| {
+            read_json(&out.join(format!("point-{k:03}/summary.json")))["controllers"]["pi"]["metrics"]
+                ["mean_abs_error_sum_mm"]["mean"]
+                .clone()
+        };
         assert_eq!(pi(k), pi(0));
     }
-    assert_eq!(std::fs::read_to_string(out.join("sweep.csv")).unwrap().lines().count(), 5);
+    assert_eq!(
+        std::fs::read_to_string(out.join("sweep.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        5
+    );
     let _ = std::fs::remove_dir_all(dir);
 }
