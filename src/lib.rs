@@ -11,6 +11,7 @@
 // like the WGSL that mirrors them.
 #![allow(clippy::needless_range_loop)]
 
+pub mod bound;
 pub mod controller;
 pub mod engine;
 pub mod geometry;
