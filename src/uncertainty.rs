@@ -671,7 +671,7 @@ mod tests {
             m.contains("field `uncertainty.actuator.mass_kg.percent`: -15 must not be negative"),
             "{m}"
         );
-        let m = with("instances = 2000", "instances = 0").unwrap_err();
+        let m = with("instances = 15000", "instances = 0").unwrap_err();
         assert!(m.contains("field `montecarlo.instances`: 0 instances"), "{m}");
         // a normal that can go negative on a mass
         let m = with(
