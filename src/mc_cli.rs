@@ -313,6 +313,18 @@ fn run_sweep(
     Ok(())
 }
 
+/// The failure specs' names, from the first sweep point.
+fn spec_names(table: &[Value]) -> Vec<String> {
+    table
+        .first()
+        .and_then(|r| r["pi_failures"].as_array())
+        .map_or(Vec::new(), |a| {
+            a.iter()
+                .map(|f| f["spec"].as_str().unwrap_or("?").to_string())
+                .collect()
+        })
+}
+
 fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Result<()> {
     let mut w = csv::Writer::from_path(path)?;
     let mut header: Vec<String> = vec!["point".into()];
@@ -325,15 +337,7 @@ fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Result<()
         ]
         .map(String::from),
     );
-    let specs: Vec<String> =
-        table
-            .first()
-            .and_then(|r| r["pi_failures"].as_array())
-            .map_or(Vec::new(), |a| {
-                a.iter()
-                    .map(|f| f["spec"].as_str().unwrap_or("?").to_string())
-                    .collect()
-            });
+    let specs = spec_names(table);
     for sp in &specs {
         header.push(format!("pi_p_{sp}"));
         header.push(format!("smc_p_{sp}"));
@@ -395,15 +399,7 @@ fn sweep_page(study: &Study, fields: &[String], table: &[Value]) -> String {
         h += &format!("<th>{}</th>", html_escape(f));
     }
     h += "<th>PI error (mm)</th><th>SMC error (mm)</th><th>SMC win rate</th>";
-    let specs: Vec<String> =
-        table
-            .first()
-            .and_then(|r| r["pi_failures"].as_array())
-            .map_or(Vec::new(), |a| {
-                a.iter()
-                    .map(|f| f["spec"].as_str().unwrap_or("?").to_string())
-                    .collect()
-            });
+    let specs = spec_names(table);
     for s in &specs {
         h += &format!("<th>P({0}) PI</th><th>P({0}) SMC</th>", html_escape(s));
     }

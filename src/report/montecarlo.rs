@@ -675,7 +675,10 @@ fn stats_sentence(ctx: &Ctx, metric: &str) -> String {
     }
 }
 
-fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
+/// Both controllers' finite values of metric `m`, their extent, and the x range that
+/// shows them and the thresholds of the specs on that metric.
+#[allow(clippy::type_complexity)]
+fn metric_samples(ctx: &Ctx, metric: &str, m: usize) -> (Vec<Vec<f64>>, Option<(f64, f64)>, (f64, f64)) {
     let samples: Vec<Vec<f64>> = (0..2).map(|c| ctx.finite(c, m)).collect();
     let data = extent(samples.iter().flatten().copied());
     let thresholds: Vec<f64> = ctx
@@ -684,6 +687,11 @@ fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         .filter_map(|(_, s)| threshold(s).map(|t| t.0))
         .collect();
     let (x_range, _) = with_thresholds(data, &thresholds);
+    (samples, data, x_range)
+}
+
+fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
+    let (samples, data, x_range) = metric_samples(ctx, metric, m);
     let bins = match data {
         Some((lo, hi)) => shared_bins(&[&samples[0], &samples[1]], lo, hi),
         None => (x_range.0, x_range.1 - x_range.0, 1),
@@ -762,14 +770,7 @@ fn ecdf(values: &[f64], n: usize, (x0, x1): (f64, f64)) -> Vec<(f64, f64)> {
 }
 
 fn ecdf_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
-    let samples: Vec<Vec<f64>> = (0..2).map(|c| ctx.finite(c, m)).collect();
-    let data = extent(samples.iter().flatten().copied());
-    let thresholds: Vec<f64> = ctx
-        .specs_on(metric)
-        .iter()
-        .filter_map(|(_, s)| threshold(s).map(|t| t.0))
-        .collect();
-    let (x_range, _) = with_thresholds(data, &thresholds);
+    let (samples, _, x_range) = metric_samples(ctx, metric, m);
     let mut marks: Vec<Mark> = samples
         .iter()
         .enumerate()
