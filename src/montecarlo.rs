@@ -16,9 +16,33 @@ use crate::stats;
 use crate::study::Study;
 use crate::trajectory::Setpoints;
 use crate::uncertainty::MonteCarlo;
-use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 use std::path::Path;
+
+/// Why a Monte Carlo run or its files failed.
+#[derive(Debug, thiserror::Error)]
+pub enum McError {
+    #[error(transparent)]
+    Sampling(#[from] crate::sampling::SamplingError),
+    #[error(transparent)]
+    Gpu(#[from] crate::gpu::GpuError),
+    #[error(transparent)]
+    Engine(#[from] engine::EngineError),
+    #[error("{}: {message}", path.display())]
+    File {
+        path: std::path::PathBuf,
+        message: String,
+    },
+}
+
+type Result<T> = std::result::Result<T, McError>;
+
+fn file_err(path: &Path, message: impl std::fmt::Display) -> McError {
+    McError::File {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    }
+}
 
 /// Per-instance metrics, by the names used in `instances.csv` and the specs.
 pub const METRICS: &[&str] = &[
@@ -234,8 +258,8 @@ pub fn csv_header(mc: &MonteCarlo) -> Vec<String> {
 /// Writes `instances.csv`: one row per instance and controller, loadable by pandas
 /// or polars as is (NaN for the metrics of a diverged run).
 pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
-    let mut w = csv::Writer::from_path(path).with_context(|| format!("cannot create {}", path.display()))?;
-    w.write_record(csv_header(mc))?;
+    let mut w = csv::Writer::from_path(path).map_err(|e| file_err(path, format!("cannot create: {e}")))?;
+    w.write_record(csv_header(mc)).map_err(|e| file_err(path, e))?;
     for r in rows {
         for (c, kind) in ControllerKind::ALL.iter().enumerate() {
             let mut rec = vec![r.index.to_string(), kind.name().to_string()];
@@ -252,42 +276,44 @@ pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
                 rec.push(u8::from(r.diverged[c] || s.fails(r.metrics[c][k])).to_string());
             }
             rec.push(u8::from(r.diverged[c]).to_string());
-            w.write_record(&rec)?;
+            w.write_record(&rec).map_err(|e| file_err(path, e))?;
         }
     }
-    w.flush()?;
+    w.flush().map_err(|e| file_err(path, e))?;
     Ok(())
 }
 
 /// Reads `instances.csv` back into rows (for `merge`).
 pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
-    let mut r = csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let header: Vec<String> = r.headers()?.iter().map(String::from).collect();
+    let mut r = csv::Reader::from_path(path).map_err(|e| file_err(path, format!("cannot read: {e}")))?;
+    let header: Vec<String> = r
+        .headers()
+        .map_err(|e| file_err(path, e))?
+        .iter()
+        .map(String::from)
+        .collect();
     if header != csv_header(mc) {
-        bail!(
-            "{}: its columns are not this study's (was it written by another study or version?)",
-            path.display()
-        );
+        return Err(file_err(
+            path,
+            "its columns are not this study's (was it written by another study or version?)",
+        ));
     }
     let nv = mc.columns().len();
     let mut rows: Vec<Row> = Vec::new();
     for (line, rec) in r.records().enumerate() {
-        let rec = rec.with_context(|| format!("{}: row {}", path.display(), line + 2))?;
+        let row = line + 2;
+        let rec = rec.map_err(|e| file_err(path, format!("row {row}: {e}")))?;
         let num = |s: &str| -> Result<f64> {
             s.parse::<f64>()
-                .with_context(|| format!("{}: row {}: `{s}` is not a number", path.display(), line + 2))
+                .map_err(|_| file_err(path, format!("row {row}: `{s}` is not a number")))
         };
         let index: u64 = rec[0]
             .parse()
-            .with_context(|| format!("{}: row {}: bad instance", path.display(), line + 2))?;
+            .map_err(|_| file_err(path, format!("row {row}: bad instance number")))?;
         let c = match &rec[1] {
             "pi" => 0,
             "smc" => 1,
-            other => bail!(
-                "{}: row {}: unknown controller `{other}`",
-                path.display(),
-                line + 2
-            ),
+            other => return Err(file_err(path, format!("row {row}: unknown controller `{other}`"))),
         };
         let values: Vec<f64> = (0..nv).map(|k| num(&rec[2 + k])).collect::<Result<_>>()?;
         let metrics: Vec<f64> = (0..METRICS.len())
@@ -306,11 +332,10 @@ pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
                 .last_mut()
                 .filter(|r| r.index == index && r.metrics[1].is_empty());
             let Some(last) = last else {
-                bail!(
-                    "{}: row {}: the smc row does not follow its pi row",
-                    path.display(),
-                    line + 2
-                )
+                return Err(file_err(
+                    path,
+                    format!("row {row}: the smc row does not follow its pi row"),
+                ));
             };
             last.metrics[1] = metrics;
             last.diverged[1] = diverged;
