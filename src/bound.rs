@@ -144,6 +144,45 @@ pub fn eta_min(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64) -
     best
 }
 
+/// The legs' boxes of a study: each uncertain parameter's support from its
+/// `[uncertainty]` distribution, every other parameter at its nominal value. An
+/// untruncated normal has no finite box and is an error that names it.
+pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
+    let a = study.actuator;
+    let point = Interval::point;
+    let mut b = LegBox {
+        m: point(a.m),
+        b: point(a.b),
+        k: point(a.k),
+        f_max: point(a.f_max),
+        payload_kg: point(study.payload_kg),
+        disturbance_n: study.disturbance_amplitude_n,
+        nominal: [a.m, a.b, a.k, a.f_max, study.payload_kg],
+    };
+    if let Some(mc) = &study.montecarlo {
+        for p in &mc.params {
+            let (lo, hi) = p.distribution.support();
+            if !(lo.is_finite() && hi.is_finite()) {
+                return Err(format!(
+                    "uncertainty.{}: an untruncated normal has no finite bound; add `truncate`",
+                    p.name
+                ));
+            }
+            let iv = Interval { lo, hi };
+            match p.name.as_str() {
+                "actuator.mass_kg" => b.m = iv,
+                "actuator.damping_n_s_per_m" => b.b = iv,
+                "actuator.stiffness_n_per_m" => b.k = iv,
+                "actuator.force_max_n" => b.f_max = iv,
+                "payload.mass_kg" => b.payload_kg = iv,
+                "disturbance.amplitude_n" => b.disturbance_n = hi,
+                _ => {} // power, frequency and noise do not enter p̃
+            }
+        }
+    }
+    Ok([b; 6])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

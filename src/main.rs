@@ -81,6 +81,16 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The a-priori bound on the SMC's switching gain η over the study's uncertainty
+    /// box (continuous time; the sampled-data effects are not in it yet).
+    Bound {
+        study: PathBuf,
+        /// Margin ε of the reaching condition (N).
+        #[arg(long, default_value_t = 0.5)]
+        epsilon_n: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// List the GPU adapters wgpu can see.
     Devices {
         #[arg(long)]
@@ -239,6 +249,41 @@ fn run(cli: Cli) -> Result<()> {
             );
         }
         Command::Merge { dirs, out } => mc_cli::merge(&dirs, out)?,
+        Command::Bound {
+            study,
+            epsilon_n,
+            json,
+        } => {
+            let s = Study::load(&study)?;
+            let sp = s.setpoints()?;
+            let boxes =
+                hexrobust::bound::study_boxes(&s).map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
+            let c = &s.raw.controllers.smc;
+            let surface = hexrobust::bound::Surface {
+                lambda_p: c.lambda_p_per_s,
+                lambda_i: c.lambda_i_per_s2,
+            };
+            let b = hexrobust::bound::eta_min(&boxes, surface, &sp, epsilon_n);
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(
+                        &serde_json::json!({"bound": b, "eta": c.eta, "epsilon_n": epsilon_n, "boxes": boxes})
+                    )?
+                );
+            } else {
+                println!(
+                    "eta_min = {:.4} (|p~|max = {:.3} N, reached at t = {:.3} s on leg {}); the study's eta = {} is {:.2} x eta_min",
+                    b.eta_min,
+                    b.p_tilde_max_n,
+                    b.step as f64 * s.dt_s,
+                    b.leg + 1,
+                    c.eta,
+                    c.eta / b.eta_min
+                );
+                println!("continuous-time bound (MODEL.md erratum 5); sampling, quantisation, velocity filtering and saturation are not in it");
+            }
+        }
         Command::Devices { json } => {
             let list = hexrobust::gpu::adapters();
             if json {

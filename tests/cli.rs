@@ -706,3 +706,15 @@ fn a_gain_sweep_runs_every_grid_point() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// On the paper's study the model is exact, so |p̃| is the disturbance bound alone and
+/// η_min = (A + ε) / F_max = (1.35 + 0.5) / 150.
+#[test]
+fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
+    let o = run_ok(&["bound", "studies/paper.toml", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let eta_min = v["bound"]["eta_min"].as_f64().unwrap();
+    assert!((eta_min - 1.85 / 150.0).abs() < 1e-12, "{eta_min}");
+    let o = run_ok(&["bound", "studies/robustness.toml"]);
+    assert!(stdout(&o).contains("eta_min = "), "{}", stdout(&o));
+}
