@@ -138,6 +138,11 @@ fn check_stroke<T: Real>(joints: &Joints<T>, l: &[T; 6]) -> Result<(), OutOfStro
 /// The Jacobian of eq 13: row i is `[q̂_iᵀ, (R p_i × q̂_i)ᵀ]`, mapping `(ḋ, ω)` to `l̇`.
 pub fn jacobian<T: Real>(joints: &Joints<T>, pose: &Pose<T>) -> [[T; 6]; 6] {
     let (q, rp) = leg_vectors(joints, pose);
+    twist_rows(&q, &rp)
+}
+
+/// The rows of eq 13 from the leg vectors and the rotated platform joints.
+fn twist_rows<T: Real>(q: &[V3<T>; 6], rp: &[V3<T>; 6]) -> [[T; 6]; 6] {
     let mut j = [[T::zero(); 6]; 6];
     for i in 0..6 {
         let u = scale(q[i], T::one() / norm(q[i]));
@@ -150,7 +155,14 @@ pub fn jacobian<T: Real>(joints: &Joints<T>, pose: &Pose<T>) -> [[T; 6]; 6] {
 /// Jacobian of the lengths with respect to the pose coordinates `[x y z α β γ]`:
 /// the twist Jacobian times `diag(I, E)`, `E` the Euler-rate-to-ω map.
 pub fn pose_jacobian<T: Real>(joints: &Joints<T>, pose: &Pose<T>) -> [[T; 6]; 6] {
-    let j = jacobian(joints, pose);
+    pose_jacobian_and_lengths(joints, pose).0
+}
+
+/// [`pose_jacobian`] and the leg lengths at the same pose, from one evaluation of the
+/// leg vectors: what every Newton–Raphson iteration needs.
+pub fn pose_jacobian_and_lengths<T: Real>(joints: &Joints<T>, pose: &Pose<T>) -> ([[T; 6]; 6], [T; 6]) {
+    let (q, rp) = leg_vectors(joints, pose);
+    let j = twist_rows(&q, &rp);
     let (sa, ca) = pose[3].sin_cos_k();
     let (sb, cb) = pose[4].sin_cos_k();
     // columns of E: ω from α̇, β̇, γ̇
@@ -166,7 +178,7 @@ pub fn pose_jacobian<T: Real>(joints: &Joints<T>, pose: &Pose<T>) -> [[T; 6]; 6]
             ja[i][3 + k] = dot(w, *ek);
         }
     }
-    ja
+    (ja, q.map(norm))
 }
 
 /// Why forward kinematics gave no pose.
@@ -213,7 +225,7 @@ pub fn forward<T: Real>(
     let tol = T::c(opts.tolerance_m);
     let mut a = *guess;
     for it in 0..=opts.max_iterations {
-        let l = leg_lengths(joints, &a);
+        let (ja, l) = pose_jacobian_and_lengths(joints, &a);
         let mut r = [T::zero(); 6];
         let mut worst = T::zero();
         for i in 0..6 {
@@ -229,7 +241,6 @@ pub fn forward<T: Real>(
                 residual_mm: worst.f64() * 1e3,
             });
         }
-        let ja = pose_jacobian(joints, &a);
         let delta = match solve6(ja, r) {
             Ok(d) => d,
             Err(LinalgError::Singular) => return Err(FkError::Singular { iteration: it }),

@@ -59,6 +59,21 @@ fn write_whole(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()>
     std::fs::rename(&tmp, out).with_context(|| format!("cannot move the report into {}", out.display()))
 }
 
+/// The study's Monte Carlo settings with `--instances` and `--seed` applied.
+fn with_overrides(study: &Study, instances: Option<u64>, seed: Option<u32>) -> Result<MonteCarlo> {
+    let mut mc = study
+        .montecarlo
+        .clone()
+        .context("the study has no [montecarlo] table")?;
+    if let Some(n) = instances {
+        mc.instances = n;
+    }
+    if let Some(s) = seed {
+        mc.seed = s;
+    }
+    Ok(mc)
+}
+
 struct Options {
     n: u64,
     shard: Option<(u64, u64)>,
@@ -98,16 +113,7 @@ pub fn run(
         }
         return run_sweep(study, sp, instances, seed, backend, adapter, out);
     }
-    let mut mc = study
-        .montecarlo
-        .clone()
-        .context("the study has no [montecarlo] table")?;
-    if let Some(n) = instances {
-        mc.instances = n;
-    }
-    if let Some(s) = seed {
-        mc.seed = s;
-    }
+    let mc = with_overrides(study, instances, seed)?;
     let opts = Options {
         n: mc.instances,
         shard: shard.map(parse_shard).transpose()?,
@@ -243,16 +249,7 @@ fn run_sweep(
     write_whole(&out, |dir| {
         for (k, values) in points.iter().enumerate() {
             let point = study.sweep_point(values)?;
-            let mut mc = point
-                .montecarlo
-                .clone()
-                .context("the study has no [montecarlo] table")?;
-            if let Some(n) = instances {
-                mc.instances = n;
-            }
-            if let Some(s) = seed {
-                mc.seed = s;
-            }
+            let mc = with_overrides(&point, instances, seed)?;
             let t = Instant::now();
             let outcome = montecarlo::simulate(
                 &point,

@@ -673,9 +673,9 @@ pub fn fk_fixed<T: Real>(
 ) -> Option<Pose<T>> {
     let mut a = *guess;
     for _ in 0..iterations {
-        let l = kinematics::leg_lengths(joints, &a);
+        let (jac, l) = kinematics::pose_jacobian_and_lengths(joints, &a);
         let r: [T; 6] = std::array::from_fn(|i| lengths[i] - l[i]);
-        let delta = solve6(kinematics::pose_jacobian(joints, &a), r).ok()?;
+        let delta = solve6(jac, r).ok()?;
         for c in 0..6 {
             a[c] = a[c] + delta[c];
         }

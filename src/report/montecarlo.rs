@@ -1407,31 +1407,16 @@ where
     match &c.y.scale {
         Scale::Linear => draw_chart(area, c, xr, y0..y1, small),
         Scale::Log => draw_chart(area, c, xr, Ticked::log(y0, y1), small),
-        Scale::Counts => {
-            let keys = count_ticks(y1);
-            draw_chart(
-                area,
-                c,
-                xr,
-                Ticked {
-                    inner: RangedCoordf64::from(y0..y1),
-                    keys,
-                },
-                small,
-            )
-        }
-        Scale::Categories(names) => {
-            let keys = (0..names.len()).map(|i| i as f64).collect();
-            draw_chart(
-                area,
-                c,
-                xr,
-                Ticked {
-                    inner: RangedCoordf64::from(y0..y1),
-                    keys,
-                },
-                small,
-            )
+        Scale::Counts | Scale::Categories(_) => {
+            let keys = match &c.y.scale {
+                Scale::Categories(names) => (0..names.len()).map(|i| i as f64).collect(),
+                _ => count_ticks(y1),
+            };
+            let ticked = Ticked {
+                inner: RangedCoordf64::from(y0..y1),
+                keys,
+            };
+            draw_chart(area, c, xr, ticked, small)
         }
     }
 }
