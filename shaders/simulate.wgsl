@@ -46,7 +46,8 @@ struct Run {
     n_instances: u32,
     row_width: u32,
     fk_iterations: u32,
-    pad0: u32,
+    // the band of the bound check on |s_true| (m/s)
+    band: f32,
     pad1: u32,
     pad2: u32,
     base: array<f32, 18>,
@@ -117,6 +118,10 @@ struct Accum {
     contacts: array<u32, 6>,
     max_pose: array<f32, 6>,
     sum_sq_pose: array<f32, 6>,
+    // per leg: first step with |s_true| <= band (0xffffffff before), and the largest
+    // |s_true| from then on
+    reach_step: array<u32, 6>,
+    max_s_after: array<f32, 6>,
 }
 
 @group(0) @binding(0) var<storage, read> run: Run;
@@ -128,6 +133,7 @@ struct Accum {
 const SETPOINT_STRIDE: u32 = 32u;
 const PI_F32: f32 = 3.14159274;
 const FINITE_BOUND: f32 = 1e30;
+const NOT_REACHED: u32 = 0xffffffffu;
 const F32_EPSILON: f32 = 1.1920929e-7;
 
 // ---------------------------------------------------------------- src/rng.rs
@@ -433,6 +439,21 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             acc.sum_abs_s = acc.sum_abs_s + sa;
             acc.sum_sq_s = acc.sum_sq_s + sa * sa;
             acc.max_abs_s = max(acc.max_abs_s, sa);
+            // the bound check on the true state's sliding variable (PI: lambdas are 0)
+            var lam_p = 0.0;
+            var lam_i = 0.0;
+            if (run.kind == 1u) {
+                lam_p = run.lambda_p;
+                lam_i = run.lambda_i;
+            }
+            let s_true = ((st.legs[i].v - v_d) + lam_p * (x_true - x_d)) + lam_i * st.legs[i].integral;
+            let st_abs = abs(s_true);
+            if (acc.reach_step[i] == NOT_REACHED && st_abs <= run.band) {
+                acc.reach_step[i] = k;
+            }
+            if (acc.reach_step[i] != NOT_REACHED) {
+                acc.max_s_after[i] = max(acc.max_s_after[i], st_abs);
+            }
         }
         acc.peak_total_power = max(acc.peak_total_power, total);
         acc.steps += 1u;

@@ -128,9 +128,8 @@ impl Backend for GpuBackend {
         self.engine.capacity()
     }
     fn run_batch(&mut self, instances: &[InstanceSpec]) -> Result<Vec<RunMetrics>, EngineError> {
-        let kind = self.run.controller.kind();
         let acc = self.engine.run_batch(instances, &self.run)?;
-        Ok(acc.iter().map(|a| a.finish(kind, self.run.dt_s)).collect())
+        Ok(acc.iter().map(|a| a.finish(&self.run)).collect())
     }
 }
 

@@ -12,10 +12,16 @@
 //! - at the 50 Hz frames, the **pose error** from forward kinematics of the true leg
 //!   lengths against the desired pose, and the **focus yield**: the fraction of frames
 //!   with |z error| within the focus tolerance (1 mm);
-//! - for SMC, the sliding variable s.
+//! - for SMC, the sliding variable s the controller computes (from the sensor), and
+//!   the **band check** on the sliding variable of the *true* state,
+//!   `s_true = (ẋ − ẋ_d) + λ_P (x − x_d) + λ_I ∫ê`: per leg, the first step at which
+//!   `|s_true| ≤ band` (the band entered) and the largest `|s_true|` from then on, so
+//!   that a run says whether the band the theory promises was reached and kept
+//!   (issue 5; the band comes from [`crate::bound`]).
 
 use crate::controller::ControllerKind;
 use crate::real::Real;
+use crate::sim::{RunSpec, NOT_REACHED};
 use serde::{Deserialize, Serialize};
 
 /// Six pose coordinates in report units.
@@ -82,6 +88,22 @@ pub struct Sliding {
     pub max_abs_s_mm_s: f64,
 }
 
+/// The band check of an SMC run (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BandCheck {
+    /// The band on |s_true| (mm/s).
+    pub band_mm_s: f64,
+    /// Every leg's |s_true| entered the band.
+    pub reached: bool,
+    /// When the last leg entered it (s); none if one never did.
+    pub reach_time_s: Option<f64>,
+    /// The largest |s_true| after each leg entered the band, over the legs that did
+    /// (mm/s; 0 if none did).
+    pub max_abs_s_after_mm_s: f64,
+    /// Some leg left the band after entering it.
+    pub violated: bool,
+}
+
 /// The metrics of one run (one platform under one controller).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunMetrics {
@@ -102,6 +124,8 @@ pub struct RunMetrics {
     pub rms_pose_error: PoseError,
     pub chattering: Chattering,
     pub sliding: Option<Sliding>,
+    /// SMC runs with a finite band only.
+    pub band: Option<BandCheck>,
     pub legs: Vec<LegMetrics>,
     pub end_stop_contacts: u32,
     pub fk_failures: u32,
@@ -134,6 +158,10 @@ pub struct Accumulator<T> {
     pub max_pose: [T; 6],
     pub sum_sq_pose: [T; 6],
     pub contacts: [u32; 6],
+    /// Per leg: the first step with |s_true| ≤ band, or [`NOT_REACHED`].
+    pub reach_step: [u32; 6],
+    /// Per leg: the largest |s_true| from that step on.
+    pub max_s_after: [T; 6],
     pub fk_failures: u32,
     pub diverged: bool,
 }
@@ -161,6 +189,8 @@ impl<T: Real> Default for Accumulator<T> {
             max_pose: z,
             sum_sq_pose: z,
             contacts: [0; 6],
+            reach_step: [NOT_REACHED; 6],
+            max_s_after: z,
             fk_failures: 0,
             diverged: false,
         }
@@ -168,7 +198,10 @@ impl<T: Real> Default for Accumulator<T> {
 }
 
 impl<T: Real> Accumulator<T> {
-    pub fn finish(&self, controller: ControllerKind, dt_s: f64) -> RunMetrics {
+    /// The metrics of this run of `run`.
+    pub fn finish(&self, run: &RunSpec) -> RunMetrics {
+        let controller = run.controller.kind();
+        let dt_s = run.dt_s;
         let n = self.steps.max(1) as f64;
         let mm = |v: T| v.f64() * 1e3;
         let mut legs = Vec::with_capacity(6);
@@ -209,6 +242,24 @@ impl<T: Real> Accumulator<T> {
             rms_s_mm_s: (self.sum_sq_s.f64() / (6.0 * n)).sqrt() * 1e3,
             max_abs_s_mm_s: self.max_abs_s.f64() * 1e3,
         });
+        let band = (controller == ControllerKind::Smc && run.band_m_s.is_finite()).then(|| {
+            let reached = self.reach_step.iter().all(|&k| k != NOT_REACHED);
+            let last = self.reach_step.iter().copied().max().unwrap_or(NOT_REACHED);
+            let after = (0..6)
+                .filter(|&i| self.reach_step[i] != NOT_REACHED)
+                .map(|i| self.max_s_after[i].f64())
+                .fold(0.0, f64::max);
+            // compared at the run's precision, as the kernel compared on entry
+            let band_t = T::c(run.band_m_s);
+            let violated = (0..6).any(|i| self.reach_step[i] != NOT_REACHED && self.max_s_after[i] > band_t);
+            BandCheck {
+                band_mm_s: run.band_m_s * 1e3,
+                reached,
+                reach_time_s: reached.then_some(last as f64 * dt_s),
+                max_abs_s_after_mm_s: after * 1e3,
+                violated,
+            }
+        });
         RunMetrics {
             controller,
             duration_s: self.steps as f64 * dt_s,
@@ -231,6 +282,7 @@ impl<T: Real> Accumulator<T> {
                 duty_sign_reversals_per_s: rev,
             },
             sliding,
+            band,
             legs,
             end_stop_contacts: self.contacts.iter().sum(),
             fk_failures: self.fk_failures,

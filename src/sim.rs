@@ -81,7 +81,16 @@ pub struct RunSpec {
     pub seed: u32,
     /// Newton–Raphson iterations of forward kinematics per frame.
     pub fk_iterations: usize,
+    /// Every leg starts this much faster than its set-point (m/s), so that an SMC run
+    /// begins off the sliding surface and has a reaching phase (0: at rest on it).
+    pub initial_velocity_error_m_s: f64,
+    /// The band `|s| ≤ band` on the *true* sliding variable that the SMC's bound check
+    /// watches (m/s; see [`crate::metrics::BandCheck`]). Infinite: no check.
+    pub band_m_s: f64,
 }
+
+/// Marks a leg whose true sliding variable has not yet entered the band.
+pub const NOT_REACHED: u32 = u32::MAX;
 
 impl InstanceSpec {
     /// This instance with every plant, load and disturbance parameter scaled by an
@@ -241,6 +250,22 @@ impl RunSpec {
     }
 }
 
+impl RunSpec {
+    /// Leg `i`'s initial state at precision `T`: `(x, v, x_prev, v_est)`. The leg is
+    /// on its first set-point and moves at `v_d + initial_velocity_error`; the sensor
+    /// has been tracking it, so its filter holds that velocity and its previous
+    /// reading is of the position one period earlier. (At rest, as the paper's path
+    /// starts, this is `x_d`, 0, the reading of `x_d`, 0.) Computed in f64 and rounded
+    /// once, the same on every backend.
+    pub fn initial_leg<T: Real>(&self, sensor: &Sensor<T>, sp: &Setpoints, i: usize) -> (T, T, T, T) {
+        let x0 = sp.x_d[0][i];
+        let v0 = sp.v_d[0][i] + self.initial_velocity_error_m_s;
+        let x = T::c(x0);
+        let x_prev = sensor.read(T::c(x0 - v0 * self.dt_s), T::zero());
+        (x, T::c(v0), x_prev, T::c(v0))
+    }
+}
+
 /// `N` lanes (legs of `N / 6` instances) stepped together, as a structure of arrays:
 /// lane `j` is leg `j % 6` of instance `j / 6`.
 pub struct Block<T: Real, const N: usize> {
@@ -255,6 +280,7 @@ pub struct Block<T: Real, const N: usize> {
     fk_iterations: usize,
     fk_tol: T,
     runaway: T,
+    band: T,
     // lane parameters
     m: [T; N],
     b: [T; N],
@@ -293,6 +319,10 @@ pub struct Block<T: Real, const N: usize> {
     reversals: [u32; N],
     saturated: [u32; N],
     contacts: [u32; N],
+    /// First step at which |s_true| ≤ band ([`NOT_REACHED`] before), and the largest
+    /// |s_true| from then on.
+    reach_step: [u32; N],
+    max_s_after: [T; N],
     // per instance: the accumulator fields that mix legs, and the FK guess
     acc: Vec<Accumulator<T>>,
     guess: Vec<Pose<T>>,
@@ -311,6 +341,8 @@ struct LaneSnapshot<T, const N: usize> {
     unsaturated: [T; N],
     power: [T; N],
     s: [T; N],
+    /// The sliding variable of the true state (SMC only).
+    s_true: [T; N],
 }
 
 impl<T: Real, const N: usize> Block<T, N> {
@@ -337,7 +369,8 @@ impl<T: Real, const N: usize> Block<T, N> {
             run.velocity_cutoff_hz,
             run.dt_s,
         );
-        let x: [T; N] = std::array::from_fn(|j| T::c(sp.x_d[0][j % 6]));
+        let init: [(T, T, T, T); 6] = std::array::from_fn(|i| run.initial_leg(&sensor, sp, i));
+        let x: [T; N] = std::array::from_fn(|j| init[j % 6].0);
         let zero = [T::zero(); N];
         let lane = |f: &dyn Fn(usize) -> f64| -> [T; N] { std::array::from_fn(|j| T::c(f(j))) };
         Block {
@@ -351,6 +384,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             fk_iterations: run.fk_iterations,
             fk_tol: T::c(run.fk_options::<T>().tolerance_m),
             runaway: T::c(RUNAWAY_SPEED_M_S),
+            band: T::c(run.band_m_s),
             m: lane(&|j| leg(j).actuator.m),
             b: lane(&|j| leg(j).actuator.b),
             k: lane(&|j| leg(j).actuator.k),
@@ -371,10 +405,10 @@ impl<T: Real, const N: usize> Block<T, N> {
                 rng::hash_prefix(run.seed, inst(j).index, 2 * (j % 6) as u32 + 1)
             }),
             x,
-            v: std::array::from_fn(|j| T::c(sp.v_d[0][j % 6])),
+            v: std::array::from_fn(|j| init[j % 6].1),
             in_contact: [false; N],
-            x_prev: std::array::from_fn(|j| sensor.start(sensor.read(x[j], T::zero())).x_prev),
-            v_est: std::array::from_fn(|j| sensor.start(sensor.read(x[j], T::zero())).v_est),
+            x_prev: std::array::from_fn(|j| init[j % 6].2),
+            v_est: std::array::from_fn(|j| init[j % 6].3),
             ctrl: [ControllerState::default(); N],
             prev_duty: zero,
             alive: [true; N],
@@ -388,6 +422,8 @@ impl<T: Real, const N: usize> Block<T, N> {
             reversals: [0; N],
             saturated: [0; N],
             contacts: [0; N],
+            reach_step: [NOT_REACHED; N],
+            max_s_after: zero,
             acc: vec![Accumulator::default(); l],
             guess: vec![sp.pose[0].map(T::c); l],
             last: LaneSnapshot {
@@ -398,6 +434,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                 unsaturated: zero,
                 power: zero,
                 s: zero,
+                s_true: zero,
             },
             load_per_kg: zero,
         }
@@ -469,6 +506,11 @@ impl<T: Real, const N: usize> Block<T, N> {
                 T::zero()
             };
         }
+        // the true state's sliding variable, for the bound check (PI: unused)
+        let (lp, li) = match self.controller {
+            Controller::Smc(p) => (p.lambda_p, p.lambda_i),
+            Controller::Pi(_) => (T::zero(), T::zero()),
+        };
         let snap = &mut self.last;
         for j in 0..N {
             let mut st = SensorState {
@@ -494,6 +536,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             snap.unsaturated[j] = cmd.unsaturated;
             snap.power[j] = cmd.duty.abs() * self.power_max[j];
             snap.s[j] = cmd.s;
+            snap.s_true[j] = ((self.v[j] - v_d[j]) + lp * (self.x[j] - x_d[j])) + li * self.ctrl[j].integral;
         }
     }
 
@@ -522,6 +565,13 @@ impl<T: Real, const N: usize> Block<T, N> {
             }
             self.prev_duty[j] = d;
             self.saturated[j] += (snap.unsaturated[j].abs() > T::one()) as u32;
+            let a = snap.s_true[j].abs();
+            if self.reach_step[j] == NOT_REACHED && a <= self.band {
+                self.reach_step[j] = k as u32;
+            }
+            if self.reach_step[j] != NOT_REACHED {
+                self.max_s_after[j] = self.max_s_after[j].max(a);
+            }
         }
         for (l, acc) in self.acc.iter_mut().enumerate() {
             if !self.alive[6 * l] {
@@ -655,6 +705,8 @@ impl<T: Real, const N: usize> Block<T, N> {
                     reversals: counts(&self.reversals),
                     saturated: counts(&self.saturated),
                     contacts: counts(&self.contacts),
+                    reach_step: counts(&self.reach_step),
+                    max_s_after: lanes(&self.max_s_after),
                     ..self.acc[l].clone()
                 }
             })
@@ -731,17 +783,11 @@ fn run_instances_generic<T: Real, const N: usize>(
     sp: &Setpoints,
     packed: &[T],
 ) -> Vec<RunMetrics> {
-    let kind = run.controller.kind();
     let mut out = Vec::with_capacity(instances.len());
     for chunk in instances.chunks(N / 6) {
         let mut block = Block::<T, N>::new(run, chunk, sp);
         block.run_steps(packed, 0, sp.len(), |_, _, _| {});
-        out.extend(
-            block
-                .accumulators(chunk.len())
-                .iter()
-                .map(|a| a.finish(kind, run.dt_s)),
-        );
+        out.extend(block.accumulators(chunk.len()).iter().map(|a| a.finish(run)));
     }
     out
 }
@@ -774,10 +820,7 @@ pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunM
             });
         }
     });
-    (
-        block.accumulators(1)[0].finish(sc.run.controller.kind(), sc.run.dt_s),
-        trace,
-    )
+    (block.accumulators(1)[0].finish(&sc.run), trace)
 }
 
 #[cfg(test)]

@@ -713,6 +713,8 @@ impl Study {
             focus_tol_m: self.focus_tol_m,
             seed: self.seed,
             fk_iterations: FK_ITERATIONS,
+            initial_velocity_error_m_s: 0.0,
+            band_m_s: f64::INFINITY,
         }
     }
 

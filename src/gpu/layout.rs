@@ -43,7 +43,8 @@ pub struct GpuRun {
     pub n_instances: u32,
     pub row_width: u32,
     pub fk_iterations: u32,
-    pub pad0: u32,
+    /// The band of the bound check on |s_true| (m/s; +∞: none).
+    pub band: f32,
     pub pad1: u32,
     pub pad2: u32,
     pub base: [f32; 18],
@@ -129,6 +130,8 @@ pub struct GpuAccum {
     pub contacts: [u32; 6],
     pub max_pose: [f32; 6],
     pub sum_sq_pose: [f32; 6],
+    pub reach_step: [u32; 6],
+    pub max_s_after: [f32; 6],
 }
 
 impl GpuRun {
@@ -163,6 +166,7 @@ impl GpuRun {
             seed: run.seed,
             n_steps: n_steps as u32,
             fk_iterations: run.fk_iterations as u32,
+            band: run.band_m_s as f32,
             base: flat(&joints.base),
             platform: flat(&joints.platform),
             ..Zeroable::zeroed()
@@ -256,6 +260,8 @@ impl GpuAccum {
             max_pose: self.max_pose,
             sum_sq_pose: self.sum_sq_pose,
             contacts: self.contacts,
+            reach_step: self.reach_step,
+            max_s_after: self.max_s_after,
             fk_failures: self.fk_failures,
             diverged: self.diverged != 0,
         }
@@ -289,6 +295,8 @@ impl From<&Accumulator<f32>> for GpuAccum {
             contacts: a.contacts,
             max_pose: a.max_pose,
             sum_sq_pose: a.sum_sq_pose,
+            reach_step: a.reach_step,
+            max_s_after: a.max_s_after,
         }
     }
 }
@@ -366,7 +374,7 @@ mod tests {
                 n_instances,
                 row_width,
                 fk_iterations,
-                pad0,
+                band,
                 pad1,
                 pad2,
                 base,
@@ -416,7 +424,9 @@ mod tests {
                 saturated,
                 contacts,
                 max_pose,
-                sum_sq_pose
+                sum_sq_pose,
+                reach_step,
+                max_s_after
             ]
         );
     }

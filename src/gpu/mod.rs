@@ -229,8 +229,8 @@ pub struct GpuEngine {
     capacity: usize,
     n_steps: usize,
     first_pose: [f32; 6],
-    x0: [f32; 6],
-    v0: [f32; 6],
+    /// The first set-point alone, for the initial state.
+    setpoints0: Setpoints,
     sensor: crate::sensor::Sensor<f32>,
     /// Steps per dispatch, learned from the first dispatch.
     chunk: Option<usize>,
@@ -362,8 +362,7 @@ impl GpuEngine {
             capacity,
             n_steps,
             first_pose: sp.pose[0].map(|v| v as f32),
-            x0: sp.x_d[0].map(|v| v as f32),
-            v0: sp.v_d[0].map(|v| v as f32),
+            setpoints0: sp.truncated(1),
             sensor,
             chunk: None,
             max_groups: limits.max_compute_workgroups_per_dimension,
@@ -391,16 +390,19 @@ impl GpuEngine {
         }
         let n = instances.len();
         let gi: Vec<GpuInstance> = instances.iter().map(|i| GpuInstance::new(i, run)).collect();
-        // The initial state, as the CPU kernel starts it: at rest on the first set-point.
-        let legs: [GpuLegState; 6] = std::array::from_fn(|i| GpuLegState {
-            x: self.x0[i],
-            v: self.v0[i],
-            in_contact: 0,
-            x_prev: self.sensor.read(self.x0[i], 0.0),
-            v_est: 0.0,
-            integral: 0.0,
-            prev_duty: 0.0,
-            pad: 0.0,
+        // The initial state, as the CPU kernel starts it ([`RunSpec::initial_leg`]).
+        let legs: [GpuLegState; 6] = std::array::from_fn(|i| {
+            let (x, v, x_prev, v_est) = run.initial_leg(&self.sensor, &self.setpoints0, i);
+            GpuLegState {
+                x,
+                v,
+                in_contact: 0,
+                x_prev,
+                v_est,
+                integral: 0.0,
+                prev_duty: 0.0,
+                pad: 0.0,
+            }
         });
         let state = GpuState {
             legs,

@@ -57,6 +57,12 @@ fn fields(m: &RunMetrics) -> Vec<(String, f64)> {
         v.push(("sliding.rms_s_mm_s", s.rms_s_mm_s));
         v.push(("sliding.max_abs_s_mm_s", s.max_abs_s_mm_s));
     }
+    if let Some(b) = m.band {
+        v.push(("band.reached", b.reached as u8 as f64));
+        v.push(("band.reach_time_s", b.reach_time_s.unwrap_or(-1.0)));
+        v.push(("band.max_abs_s_after_mm_s", b.max_abs_s_after_mm_s));
+        v.push(("band.violated", b.violated as u8 as f64));
+    }
     let mut v: Vec<(String, f64)> = v.into_iter().map(|(n, x)| (n.to_string(), x)).collect();
     for (name, p) in [
         ("max_pose_error", m.max_pose_error),
@@ -103,15 +109,38 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
     let sp = study.setpoints().unwrap().truncated(3000);
     let nominal = study.nominal_instance();
     let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
-    for kind in ControllerKind::ALL {
-        let run = study.run_spec(kind);
+    // PI, SMC as in the study, and SMC with the sign function started off the surface
+    // with a band check (the bound check of issue 5: reach steps and max |s_true|)
+    let mut checked = study.run_spec(ControllerKind::Smc);
+    checked.initial_velocity_error_m_s = 0.05;
+    checked.band_m_s = 0.01;
+    if let crate::controller::Controller::Smc(p) = &mut checked.controller {
+        p.switching = crate::controller::Switching::Sign;
+    }
+    let runs = [
+        study.run_spec(ControllerKind::Pi),
+        study.run_spec(ControllerKind::Smc),
+        checked,
+    ];
+    for (r, run) in runs.iter().enumerate() {
+        let kind = run.controller.kind();
         let packed = crate::sim::pack_setpoints::<f32>(&sp);
-        let cpu = crate::sim::run_instances::<f32, 48>(&run, &instances, &sp, &packed);
-        let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 1000).unwrap();
-        let acc = engine.run_batch(&instances, &run).unwrap();
+        let cpu = crate::sim::run_instances::<f32, 48>(run, &instances, &sp, &packed);
+        if r == 2 {
+            // the check is exercised: some instances reach, some leave the band
+            let reached = cpu.iter().filter(|m| m.band.is_some_and(|b| b.reached)).count();
+            let violated = cpu.iter().filter(|m| m.band.is_some_and(|b| b.violated)).count();
+            eprintln!(
+                "band check: {reached} of {} reached, {violated} violated",
+                cpu.len()
+            );
+            assert!(reached > 0, "no instance reached the band");
+        }
+        let mut engine = GpuEngine::new(gpu.clone(), run, &sp, 1000).unwrap();
+        let acc = engine.run_batch(&instances, run).unwrap();
         let mut worst = (0.0f64, String::new());
         for (i, (a, c)) in acc.iter().zip(&cpu).enumerate() {
-            let g = a.finish(kind, run.dt_s);
+            let g = a.finish(run);
             for ((name, x), (_, y)) in fields(&g).into_iter().zip(fields(c)) {
                 let d = (x - y).abs() / y.abs().max(1e-6);
                 if d > worst.0 {
@@ -235,7 +264,7 @@ fn a_batch_past_one_grid_row_runs_every_instance() {
     for (i, (a, c)) in acc.iter().zip(&cpu).enumerate() {
         assert_eq!(a.steps, 3, "instance {i} did not run");
         assert_eq!(
-            a.finish(ControllerKind::Pi, run.dt_s).mean_abs_error_sum_mm,
+            a.finish(&run).mean_abs_error_sum_mm,
             c.mean_abs_error_sum_mm,
             "instance {i}"
         );
@@ -330,7 +359,7 @@ fn a_full_length_run_matches_the_cpu() {
         let packed = crate::sim::pack_setpoints::<f32>(&sp);
         let c = crate::sim::run_instances::<f32, 6>(&run, &instances, &sp, &packed).remove(0);
         let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 1).unwrap();
-        let g = engine.run_batch(&instances, &run).unwrap()[0].finish(kind, run.dt_s);
+        let g = engine.run_batch(&instances, &run).unwrap()[0].finish(&run);
         assert_eq!(g.control_steps, sp.len());
         assert_eq!(g, c, "{kind:?}");
     }
