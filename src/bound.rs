@@ -25,10 +25,44 @@
 //! `p̃ / F` is affine in `1/F` and in each of `b, k, m, M`, so its extremes over a box
 //! lie at the box's vertices, which are enumerated; the disturbance adds `A / F`.
 //!
-//! This is the continuous-time argument. Sampling at 1 kHz, 12-bit quantisation, the
-//! filtered velocity estimate and duty saturation are not in it; issue 5 asks for
-//! them to be accounted for (a bound that includes them, or a measured margin).
+//! **The ultimate bound** (erratum 6). With `σ(s) = tanh(s/φ)`, `ṡ` has the sign of
+//! `−s` wherever `tanh(|s|/φ) > |p̃|/(F η)`, so every trajectory ends in, and stays in,
+//!
+//! ```text
+//! |s| ≤ φ · atanh(r / η),      r = max |p̃| / F   (needs η > r).
+//! ```
+//!
+//! **What sampling breaks** ([`Sampled`]). The argument is in continuous time with
+//! the true state. The controller instead holds its duty for T = 1 ms and computes
+//! it from the 12-bit reading `x̂` and the filtered difference `v̂`. Three effects,
+//! each bounded from the study:
+//!
+//! 1. *Velocity-estimate error* `ε_v = |v̂ − ẋ|`. Quantisation (step `q = stroke/4095`)
+//!    through the backward difference and the filter `α` gives at most `α q / T`
+//!    (the filter's response to a difference of two errors each within ±q/2 is
+//!    `α (n_k − α Σ (1−α)^{j−1} n_{k−j}) / T`, at most `α q / T`); the filter's lag
+//!    `(1−α) T / α` on the path's own acceleration adds `(1−α) T / α · max|ẍ_d|`.
+//!    Gaussian noise of σ counts adds a standard deviation `(α/T) σ q √(2/(2−α))` to
+//!    `v̂`: it has no hard bound (a 4σ allowance per sample would make the bound
+//!    demand more than the saturation limit allows, though the plant averages the
+//!    noise over its ~20 ms time constant), so it is **not** in the bound; it and the
+//!    lag on the controller's own switching are what the Monte Carlo *measures*
+//!    (the margin of every instance's max |s| against its band).
+//! 2. The law cancels `(b₀ − m₀λ_P) ẋ + (k₀ − m₀λ_I) x` with the *estimates*, so the
+//!    errors enter the perturbation: `|p̃|` grows by
+//!    `f (|b₀ − m₀λ_P| ε_v + |k₀ − m₀λ_I| ε_x)`, `ε_x = q/2`. This is the
+//!    sampled `η_min` and `r`.
+//! 3. The switching acts on `ŝ = s + Δ`, `|Δ| ≤ ε_v + λ_P ε_x`, and a held duty lets
+//!    `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`. The band on the true `s` is
+//!    then `φ atanh(r_sampled/η) + Δ + T (|p̃| + F η)/m` (tanh) and `Δ + T (|p̃| + F η)/m`
+//!    (sign, whose continuous band is 0).
+//!
+//! **Saturation.** The law saturates wherever `|d_eq| + η > 1`; on the path, with the
+//! nominal model, `d_eq = (b₀ ẋ_d + k₀ x_d − p_est + m₀ ẍ_d)/F₀`, so `η ≤ η_sat =
+//! 1 − max |d_eq| − |b₀ − m₀λ_P| ε_v / F₀` keeps the argument intact; above it the
+//! reaching condition can fail, and the check reports saturated instances apart.
 
+use crate::controller::Switching;
 use crate::trajectory::Setpoints;
 
 /// An interval `[lo, hi]` of one plant parameter.
@@ -74,6 +108,8 @@ pub struct Bound {
     pub eta_min: f64,
     /// The largest mismatch `|p̃|` (N) over the box and the trajectory.
     pub p_tilde_max_n: f64,
+    /// `r = max |p̃| / F`: the ratio in the ultimate bound (no ε).
+    pub ratio_max: f64,
     /// Where `eta_min` is reached: control step and leg (0-based).
     pub step: usize,
     pub leg: usize,
@@ -107,9 +143,23 @@ fn p_tilde(
 /// The set-points' load per kilogram is the weight and inertia of the payload; the
 /// sign convention of [`crate::trajectory`] (`p = M · load_per_kg`) is used.
 pub fn eta_min(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64) -> Bound {
+    eta_min_sampled(legs, s, sp, epsilon_n, 0.0, 0.0)
+}
+
+/// [`eta_min`] with the state-estimate errors `ε_v` (m/s) and `ε_x` (m) added to the
+/// perturbation as the law's cancellation carries them (item 2 of the module docs).
+pub fn eta_min_sampled(
+    legs: &[LegBox; 6],
+    s: Surface,
+    sp: &Setpoints,
+    epsilon_n: f64,
+    eps_v: f64,
+    eps_x: f64,
+) -> Bound {
     let mut best = Bound {
         eta_min: f64::NEG_INFINITY,
         p_tilde_max_n: 0.0,
+        ratio_max: 0.0,
         step: 0,
         leg: 0,
     };
@@ -127,17 +177,18 @@ pub fn eta_min(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64) -
                     pick(3, lb.f_max),
                     pick(4, lb.payload_kg),
                 );
-                let pt = p_tilde(lb, s, m, b, kk, fm, pm, x, v, a, g).abs() + lb.disturbance_n;
+                let [m0, b0, k0, f0, _] = lb.nominal;
+                let estimate = fm / f0
+                    * ((b0 - m0 * s.lambda_p).abs() * eps_v + (k0 - m0 * s.lambda_i).abs() * eps_x);
+                let pt = p_tilde(lb, s, m, b, kk, fm, pm, x, v, a, g).abs() + lb.disturbance_n + estimate;
                 let eta = (pt + epsilon_n) / fm;
                 if eta > best.eta_min {
-                    best = Bound {
-                        eta_min: eta,
-                        p_tilde_max_n: best.p_tilde_max_n.max(pt),
-                        step: k,
-                        leg: i,
-                    };
+                    best.eta_min = eta;
+                    best.step = k;
+                    best.leg = i;
                 }
                 best.p_tilde_max_n = best.p_tilde_max_n.max(pt);
+                best.ratio_max = best.ratio_max.max(pt / fm);
             }
         }
     }
@@ -181,6 +232,154 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
         }
     }
     Ok([b; 6])
+}
+
+/// `φ · atanh(r / η)` (m/s), or `None` when `η ≤ r` (no ultimate bound).
+pub fn ultimate_band(phi_m_s: f64, eta: f64, ratio: f64) -> Option<f64> {
+    (eta > ratio).then(|| phi_m_s * (ratio / eta).atanh())
+}
+
+/// The sensor and sampling terms of the module docs, items 1–3 (SI units).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Sampled {
+    /// Quantisation step q (m).
+    pub q_m: f64,
+    /// Filter coefficient α.
+    pub alpha: f64,
+    /// `α q / T`: the velocity estimate's quantisation error (m/s).
+    pub velocity_quantisation_m_s: f64,
+    /// The standard deviation of the velocity estimate's noise at the study's
+    /// largest sensor noise (m/s); not in the bound (see the module docs).
+    pub velocity_noise_sd_m_s: f64,
+    /// The filter's lag on the path's acceleration (m/s).
+    pub velocity_lag_m_s: f64,
+    /// ε_v: quantisation and lag (m/s).
+    pub velocity_error_m_s: f64,
+    /// ε_x = q/2 (m).
+    pub position_error_m: f64,
+    /// Δ = ε_v + λ_P ε_x: the controller's ŝ against the true s (m/s).
+    pub surface_error_m_s: f64,
+    /// The smallest true mass (kg) and the largest force (N), for the held-duty term.
+    pub m_lo_kg: f64,
+    pub f_hi_n: f64,
+    pub dt_s: f64,
+}
+
+impl Sampled {
+    /// `T (|p̃| + F η) / m`: how far s runs on during one held period (m/s).
+    pub fn held_duty_m_s(&self, p_tilde_max_n: f64, eta: f64) -> f64 {
+        self.dt_s * (p_tilde_max_n + self.f_hi_n * eta) / self.m_lo_kg
+    }
+}
+
+/// Which band a run's check uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BandKind {
+    /// Above the sampled bound: the ultimate band with the sampling terms.
+    Ultimate,
+    /// At or below it there is no guaranteed band: the boundary layer itself
+    /// (φ for tanh, 0 for sign) with the sampling terms.
+    Layer,
+}
+
+/// The bound of a study, continuous and sampled, with the saturation limit.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Analysis {
+    pub epsilon_n: f64,
+    /// The continuous-time bound (the issue's η_min).
+    pub continuous: Bound,
+    /// With the sensor's estimate errors in the perturbation (items 1–2).
+    pub sampled: Bound,
+    pub terms: Sampled,
+    /// The largest nominal equivalent duty along the path.
+    pub max_equivalent_duty: f64,
+    /// η above which the law saturates on the path.
+    pub eta_saturation: f64,
+}
+
+impl Analysis {
+    /// The band on |s_true| (m/s) that a run at `eta` with boundary layer `phi_m_s`
+    /// and `switching` is checked against, and what it is.
+    pub fn band(&self, eta: f64, phi_m_s: f64, switching: Switching) -> (f64, BandKind) {
+        let run_on = self.terms.surface_error_m_s + self.terms.held_duty_m_s(self.sampled.p_tilde_max_n, eta);
+        let layer = match switching {
+            Switching::Tanh => phi_m_s,
+            Switching::Sign => 0.0,
+        };
+        match switching {
+            Switching::Tanh => match ultimate_band(phi_m_s, eta, self.sampled.ratio_max) {
+                Some(b) => (b + run_on, BandKind::Ultimate),
+                None => (layer + run_on, BandKind::Layer),
+            },
+            Switching::Sign if eta > self.sampled.ratio_max => (run_on, BandKind::Ultimate),
+            Switching::Sign => (run_on, BandKind::Layer),
+        }
+    }
+}
+
+/// The bound of a study's SMC over its uncertainty box ([`study_boxes`]), with margin ε.
+pub fn analyse(study: &crate::study::Study, epsilon_n: f64) -> Result<Analysis, String> {
+    let boxes = study_boxes(study)?;
+    let sp = study.setpoints().map_err(|e| e.to_string())?;
+    let crate::controller::Controller::Smc(smc) = study.controller(crate::controller::ControllerKind::Smc)
+    else {
+        unreachable!("the SMC controller of a study is an SMC")
+    };
+    let surface = Surface {
+        lambda_p: smc.lambda_p,
+        lambda_i: smc.lambda_i,
+    };
+    let continuous = eta_min(&boxes, surface, &sp, epsilon_n);
+    let sensor =
+        crate::sensor::Sensor::<f64>::new(study.sensor_bits, study.geometry.stroke_m(), study.velocity_cutoff_hz, study.dt_s);
+    let q = sensor.stroke / sensor.max_count;
+    let alpha = sensor.alpha;
+    let t = study.dt_s;
+    let mut sigma = study.sensor_noise_counts;
+    if let Some(mc) = &study.montecarlo {
+        for p in mc.params.iter().filter(|p| p.name == "sensor.noise_counts") {
+            sigma = p.distribution.support().1;
+        }
+    }
+    let a_ref = sp.a_d.iter().flatten().fold(0.0f64, |m, a| m.max(a.abs()));
+    let quant = alpha * q / t;
+    let noise_sd = alpha / t * sigma * q * (2.0 / (2.0 - alpha)).sqrt();
+    let lag = (1.0 - alpha) * t / alpha * a_ref;
+    let eps_v = quant + lag;
+    let eps_x = q / 2.0;
+    let sampled = eta_min_sampled(&boxes, surface, &sp, epsilon_n, eps_v, eps_x);
+    let lb = &boxes[0];
+    let [m0, b0, k0, f0, pm0] = lb.nominal;
+    let mut max_eq = 0.0f64;
+    for k in 0..sp.len() {
+        for i in 0..6 {
+            let p_est = pm0 * sp.load_per_kg[k][i];
+            let d = (b0 * sp.v_d[k][i] + k0 * sp.x_d[k][i] - p_est + m0 * sp.a_d[k][i]) / f0;
+            max_eq = max_eq.max(d.abs());
+        }
+    }
+    let terms = Sampled {
+        q_m: q,
+        alpha,
+        velocity_quantisation_m_s: quant,
+        velocity_noise_sd_m_s: noise_sd,
+        velocity_lag_m_s: lag,
+        velocity_error_m_s: eps_v,
+        position_error_m: eps_x,
+        surface_error_m_s: eps_v + smc.lambda_p * eps_x,
+        m_lo_kg: boxes.iter().map(|b| b.m.lo).fold(f64::INFINITY, f64::min),
+        f_hi_n: boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max),
+        dt_s: t,
+    };
+    Ok(Analysis {
+        epsilon_n,
+        continuous,
+        sampled,
+        terms,
+        max_equivalent_duty: max_eq,
+        eta_saturation: 1.0 - max_eq - (b0 - m0 * smc.lambda_p).abs() * eps_v / f0,
+    })
 }
 
 #[cfg(test)]

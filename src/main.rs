@@ -82,7 +82,7 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// The a-priori bound on the SMC's switching gain η over the study's uncertainty
-    /// box (continuous time; the sampled-data effects are not in it yet).
+    /// box: continuous time, and with the sensor's and the sampling's terms.
     Bound {
         study: PathBuf,
         /// Margin ε of the reaching condition (N).
@@ -255,25 +255,21 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             let s = Study::load(&study)?;
-            let sp = s.setpoints()?;
+            let a = hexrobust::bound::analyse(&s, epsilon_n)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
             let boxes =
                 hexrobust::bound::study_boxes(&s).map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
             let c = &s.raw.controllers.smc;
-            let surface = hexrobust::bound::Surface {
-                lambda_p: c.lambda_p_per_s,
-                lambda_i: c.lambda_i_per_s2,
-            };
-            let b = hexrobust::bound::eta_min(&boxes, surface, &sp, epsilon_n);
+            let b = a.continuous;
             if json {
                 println!(
                     "{}",
-                    serde_json::to_string_pretty(
-                        &serde_json::json!({"bound": b, "eta": c.eta, "epsilon_n": epsilon_n, "boxes": boxes})
-                    )?
+                    serde_json::to_string_pretty(&serde_json::json!({"bound": b, "analysis": a, "eta": c.eta,
+                        "epsilon_n": epsilon_n, "boxes": boxes}))?
                 );
             } else {
                 println!(
-                    "eta_min = {:.4} (|p~|max = {:.3} N, reached at t = {:.3} s on leg {}); the study's eta = {} is {:.2} x eta_min",
+                    "eta_min = {:.4} (continuous time; |p~|max = {:.3} N, reached at t = {:.3} s on leg {}); the study's eta = {} is {:.2} x eta_min",
                     b.eta_min,
                     b.p_tilde_max_n,
                     b.step as f64 * s.dt_s,
@@ -281,7 +277,20 @@ fn run(cli: Cli) -> Result<()> {
                     c.eta,
                     c.eta / b.eta_min
                 );
-                println!("continuous-time bound (MODEL.md erratum 5); sampling, quantisation, velocity filtering and saturation are not in it");
+                let t = a.terms;
+                println!(
+                    "sampled: eta_min = {:.4} with the velocity estimate's error {:.2} mm/s (quantisation {:.2}, filter lag {:.2}) and the position's {:.3} mm in the law's cancellation; sensor noise (v-hat sd {:.2} mm/s) is measured by Monte Carlo, not bounded",
+                    a.sampled.eta_min,
+                    t.velocity_error_m_s * 1e3,
+                    t.velocity_quantisation_m_s * 1e3,
+                    t.velocity_lag_m_s * 1e3,
+                    t.position_error_m * 1e3,
+                    t.velocity_noise_sd_m_s * 1e3
+                );
+                println!(
+                    "saturation: the law saturates on the path above eta = {:.3} (largest equivalent duty {:.3})",
+                    a.eta_saturation, a.max_equivalent_duty
+                );
             }
         }
         Command::Devices { json } => {
