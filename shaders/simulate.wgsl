@@ -48,7 +48,8 @@ struct Run {
     fk_iterations: u32,
     // the band of the bound check on |s_true| (m/s)
     band: f32,
-    pad1: u32,
+    // steps after entry before the settled maximum starts
+    settle_steps: u32,
     pad2: u32,
     base: array<f32, 18>,
     platform: array<f32, 18>,
@@ -122,6 +123,7 @@ struct Accum {
     // |s_true| from then on
     reach_step: array<u32, 6>,
     max_s_after: array<f32, 6>,
+    max_s_settled: array<f32, 6>,
 }
 
 @group(0) @binding(0) var<storage, read> run: Run;
@@ -453,6 +455,9 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
             if (acc.reach_step[i] != NOT_REACHED) {
                 acc.max_s_after[i] = max(acc.max_s_after[i], st_abs);
+                if (k >= acc.reach_step[i] + run.settle_steps) {
+                    acc.max_s_settled[i] = max(acc.max_s_settled[i], st_abs);
+                }
             }
         }
         acc.peak_total_power = max(acc.peak_total_power, total);

@@ -52,10 +52,15 @@
 //!    errors enter the perturbation: `|p̃|` grows by
 //!    `f (|b₀ − m₀λ_P| ε_v + |k₀ − m₀λ_I| ε_x)`, `ε_x = q/2`. This is the
 //!    sampled `η_min` and `r`.
-//! 3. The switching acts on `ŝ = s + Δ`, `|Δ| ≤ ε_v + λ_P ε_x`, and a held duty lets
-//!    `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`. The band on the true `s` is
-//!    then `φ atanh(r_sampled/η) + Δ + T (|p̃| + F η)/m` (tanh) and `Δ + T (|p̃| + F η)/m`
-//!    (sign, whose continuous band is 0).
+//! 3. The switching acts on `ŝ = s + Δ`, `|Δ| ≤ ε_v + λ_P ε_x + τ_f (|p̃| + F η)/m`
+//!    (the last term: the filter's lag `τ_f = (1−α) T/α` on the acceleration the
+//!    switching itself causes near the surface, at most `(|p̃| + F η)/m`; it grows
+//!    with η and is what bounds the sign function's limit cycle), and a held duty
+//!    lets `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`. The band on the true
+//!    `s` is then `φ atanh(r_sampled/η) + Δ + T (|p̃| + F η)/m` (tanh) and
+//!    `Δ + T (|p̃| + F η)/m` (sign, whose continuous band is 0). The lag term is left
+//!    out of the sampled η_min (it would make η appear on both sides); the Monte
+//!    Carlo shows whether that matters.
 //!
 //! **Saturation.** The law saturates wherever `|d_eq| + η > 1`; on the path, with the
 //! nominal model, `d_eq = (b₀ ẋ_d + k₀ x_d − p_est + m₀ ẍ_d)/F₀`, so `η ≤ η_sat =
@@ -178,8 +183,8 @@ pub fn eta_min_sampled(
                     pick(4, lb.payload_kg),
                 );
                 let [m0, b0, k0, f0, _] = lb.nominal;
-                let estimate = fm / f0
-                    * ((b0 - m0 * s.lambda_p).abs() * eps_v + (k0 - m0 * s.lambda_i).abs() * eps_x);
+                let estimate =
+                    fm / f0 * ((b0 - m0 * s.lambda_p).abs() * eps_v + (k0 - m0 * s.lambda_i).abs() * eps_x);
                 let pt = p_tilde(lb, s, m, b, kk, fm, pm, x, v, a, g).abs() + lb.disturbance_n + estimate;
                 let eta = (pt + epsilon_n) / fm;
                 if eta > best.eta_min {
@@ -263,12 +268,19 @@ pub struct Sampled {
     pub m_lo_kg: f64,
     pub f_hi_n: f64,
     pub dt_s: f64,
+    /// The velocity filter's lag τ_f = (1−α) T/α (s).
+    pub filter_lag_s: f64,
 }
 
 impl Sampled {
     /// `T (|p̃| + F η) / m`: how far s runs on during one held period (m/s).
     pub fn held_duty_m_s(&self, p_tilde_max_n: f64, eta: f64) -> f64 {
         self.dt_s * (p_tilde_max_n + self.f_hi_n * eta) / self.m_lo_kg
+    }
+
+    /// `τ_f (|p̃| + F η)/m`: the estimate's lag on the switching's own acceleration (m/s).
+    pub fn switching_lag_m_s(&self, p_tilde_max_n: f64, eta: f64) -> f64 {
+        self.filter_lag_s * (p_tilde_max_n + self.f_hi_n * eta) / self.m_lo_kg
     }
 }
 
@@ -302,7 +314,10 @@ impl Analysis {
     /// The band on |s_true| (m/s) that a run at `eta` with boundary layer `phi_m_s`
     /// and `switching` is checked against, and what it is.
     pub fn band(&self, eta: f64, phi_m_s: f64, switching: Switching) -> (f64, BandKind) {
-        let run_on = self.terms.surface_error_m_s + self.terms.held_duty_m_s(self.sampled.p_tilde_max_n, eta);
+        let p = self.sampled.p_tilde_max_n;
+        let run_on = self.terms.surface_error_m_s
+            + self.terms.switching_lag_m_s(p, eta)
+            + self.terms.held_duty_m_s(p, eta);
         let layer = match switching {
             Switching::Tanh => phi_m_s,
             Switching::Sign => 0.0,
@@ -318,10 +333,10 @@ impl Analysis {
     }
 }
 
-/// The bound of a study's SMC over its uncertainty box ([`study_boxes`]), with margin ε.
-pub fn analyse(study: &crate::study::Study, epsilon_n: f64) -> Result<Analysis, String> {
+/// The bound of a study's SMC over its uncertainty box ([`study_boxes`]) along the
+/// set-points `sp`, with margin ε.
+pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> Result<Analysis, String> {
     let boxes = study_boxes(study)?;
-    let sp = study.setpoints().map_err(|e| e.to_string())?;
     let crate::controller::Controller::Smc(smc) = study.controller(crate::controller::ControllerKind::Smc)
     else {
         unreachable!("the SMC controller of a study is an SMC")
@@ -330,9 +345,13 @@ pub fn analyse(study: &crate::study::Study, epsilon_n: f64) -> Result<Analysis, 
         lambda_p: smc.lambda_p,
         lambda_i: smc.lambda_i,
     };
-    let continuous = eta_min(&boxes, surface, &sp, epsilon_n);
-    let sensor =
-        crate::sensor::Sensor::<f64>::new(study.sensor_bits, study.geometry.stroke_m(), study.velocity_cutoff_hz, study.dt_s);
+    let continuous = eta_min(&boxes, surface, sp, epsilon_n);
+    let sensor = crate::sensor::Sensor::<f64>::new(
+        study.sensor_bits,
+        study.geometry.stroke_m(),
+        study.velocity_cutoff_hz,
+        study.dt_s,
+    );
     let q = sensor.stroke / sensor.max_count;
     let alpha = sensor.alpha;
     let t = study.dt_s;
@@ -348,7 +367,7 @@ pub fn analyse(study: &crate::study::Study, epsilon_n: f64) -> Result<Analysis, 
     let lag = (1.0 - alpha) * t / alpha * a_ref;
     let eps_v = quant + lag;
     let eps_x = q / 2.0;
-    let sampled = eta_min_sampled(&boxes, surface, &sp, epsilon_n, eps_v, eps_x);
+    let sampled = eta_min_sampled(&boxes, surface, sp, epsilon_n, eps_v, eps_x);
     let lb = &boxes[0];
     let [m0, b0, k0, f0, pm0] = lb.nominal;
     let mut max_eq = 0.0f64;
@@ -371,6 +390,7 @@ pub fn analyse(study: &crate::study::Study, epsilon_n: f64) -> Result<Analysis, 
         m_lo_kg: boxes.iter().map(|b| b.m.lo).fold(f64::INFINITY, f64::min),
         f_hi_n: boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max),
         dt_s: t,
+        filter_lag_s: (1.0 - alpha) * t / alpha,
     };
     Ok(Analysis {
         epsilon_n,

@@ -14,6 +14,7 @@
 pub mod bound;
 pub mod controller;
 pub mod engine;
+pub mod gain_study;
 pub mod geometry;
 pub mod gpu;
 pub mod kinematics;

@@ -255,7 +255,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             let s = Study::load(&study)?;
-            let a = hexrobust::bound::analyse(&s, epsilon_n)
+            let a = hexrobust::bound::analyse(&s, &s.setpoints()?, epsilon_n)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
             let boxes =
                 hexrobust::bound::study_boxes(&s).map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
@@ -264,8 +264,10 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 println!(
                     "{}",
-                    serde_json::to_string_pretty(&serde_json::json!({"bound": b, "analysis": a, "eta": c.eta,
-                        "epsilon_n": epsilon_n, "boxes": boxes}))?
+                    serde_json::to_string_pretty(
+                        &serde_json::json!({"bound": b, "analysis": a, "eta": c.eta,
+                        "epsilon_n": epsilon_n, "boxes": boxes})
+                    )?
                 );
             } else {
                 println!(

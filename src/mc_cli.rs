@@ -107,6 +107,12 @@ pub fn run(
     if instances == Some(0) {
         bail!("--instances: give at least one instance");
     }
+    if let Some(gs) = &study.gain_study {
+        if shard.is_some() {
+            bail!("--shard: a gain study runs whole; split its grid over several study files instead");
+        }
+        return run_gain_study(study, gs, sp, instances, backend, adapter, out);
+    }
     if !study.sweep.is_empty() {
         if shard.is_some() {
             bail!("--shard: a study with [sweep] is sharded by running its points as separate studies");
@@ -307,6 +313,59 @@ fn run_sweep(
         started.elapsed().as_secs_f64(),
         out.join("report.html").display()
     );
+    Ok(())
+}
+
+/// A gain study (`[switching_gain]`, `[chattering]` or `[gain_margin]`): every point
+/// over the same instances; `summary.json`, `points.csv`, `instances.csv`, the figures
+/// and `report.html`, written whole or not at all.
+fn run_gain_study(
+    study: &Study,
+    gs: &hexrobust::gain_study::GainStudy,
+    sp: &Setpoints,
+    instances: Option<u64>,
+    backend: BackendChoice,
+    adapter: Option<&str>,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    use hexrobust::gain_study;
+    let mc = with_overrides(study, instances, None)?;
+    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
+    let n_points = gain_study::points(study, gs, gain_study::analysis(study, gs, sp)?.as_ref()).len() as u64;
+    let pb = progress_bar(n_points * mc.instances);
+    let started = Instant::now();
+    let run = gain_study::run(study, gs, sp, mc.instances, backend, adapter, |done, _| {
+        if let Some(pb) = &pb {
+            pb.set_position(done);
+        }
+    })?;
+    if let Some(pb) = pb {
+        pb.finish_and_clear();
+    }
+    for n in &run.notices {
+        eprintln!("{n}");
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let summary = gain_study::summary(study, gs, &run, seconds);
+    write_whole(&out, |dir| {
+        std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+        gain_study::write_points_csv(&dir.join("points.csv"), &summary)?;
+        gain_study::write_instances_csv(&dir.join("instances.csv"), &run)?;
+        report::gain_study::write(dir, study, gs, &summary, &run)?;
+        Ok(())
+    })?;
+    println!(
+        "{}: {} points x {} instances in {:.1} s on {}",
+        study.name,
+        run.points.len(),
+        mc.instances,
+        seconds,
+        run.backends.join(", then ")
+    );
+    for line in report::gain_study::headline(gs, &summary) {
+        println!("{line}");
+    }
+    println!("report: {}", out.join("report.html").display());
     Ok(())
 }
 

@@ -100,6 +100,9 @@ pub struct BandCheck {
     /// The largest |s_true| after each leg entered the band, over the legs that did
     /// (mm/s; 0 if none did).
     pub max_abs_s_after_mm_s: f64,
+    /// The largest |s_true| from the settling time after entry on, over the legs
+    /// (mm/s): what the band's margin is once the entry transient is over.
+    pub max_abs_s_settled_mm_s: f64,
     /// Some leg left the band after entering it.
     pub violated: bool,
 }
@@ -162,6 +165,8 @@ pub struct Accumulator<T> {
     pub reach_step: [u32; 6],
     /// Per leg: the largest |s_true| from that step on.
     pub max_s_after: [T; 6],
+    /// Per leg: the largest |s_true| from `settle_steps` after that step on.
+    pub max_s_settled: [T; 6],
     pub fk_failures: u32,
     pub diverged: bool,
 }
@@ -191,6 +196,7 @@ impl<T: Real> Default for Accumulator<T> {
             contacts: [0; 6],
             reach_step: [NOT_REACHED; 6],
             max_s_after: z,
+            max_s_settled: z,
             fk_failures: 0,
             diverged: false,
         }
@@ -257,6 +263,11 @@ impl<T: Real> Accumulator<T> {
                 reached,
                 reach_time_s: reached.then_some(last as f64 * dt_s),
                 max_abs_s_after_mm_s: after * 1e3,
+                max_abs_s_settled_mm_s: (0..6)
+                    .filter(|&i| self.reach_step[i] != NOT_REACHED)
+                    .map(|i| self.max_s_settled[i].f64())
+                    .fold(0.0, f64::max)
+                    * 1e3,
                 violated,
             }
         });

@@ -28,6 +28,9 @@ pub enum McError {
     Gpu(#[from] crate::gpu::GpuError),
     #[error(transparent)]
     Engine(#[from] engine::EngineError),
+    /// A study that cannot be run as asked (the message names the file and field).
+    #[error("{0}")]
+    Study(String),
     #[error("{}: {message}", path.display())]
     File {
         path: std::path::PathBuf,

@@ -87,6 +87,9 @@ pub struct RunSpec {
     /// The band `|s| ≤ band` on the *true* sliding variable that the SMC's bound check
     /// watches (m/s; see [`crate::metrics::BandCheck`]). Infinite: no check.
     pub band_m_s: f64,
+    /// Steps after entering the band before the settled maximum starts (the entry
+    /// value itself is near the band, so the settled maximum shows the margin).
+    pub settle_steps: u32,
 }
 
 /// Marks a leg whose true sliding variable has not yet entered the band.
@@ -281,6 +284,7 @@ pub struct Block<T: Real, const N: usize> {
     fk_tol: T,
     runaway: T,
     band: T,
+    settle_steps: u32,
     // lane parameters
     m: [T; N],
     b: [T; N],
@@ -323,6 +327,7 @@ pub struct Block<T: Real, const N: usize> {
     /// |s_true| from then on.
     reach_step: [u32; N],
     max_s_after: [T; N],
+    max_s_settled: [T; N],
     // per instance: the accumulator fields that mix legs, and the FK guess
     acc: Vec<Accumulator<T>>,
     guess: Vec<Pose<T>>,
@@ -385,6 +390,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             fk_tol: T::c(run.fk_options::<T>().tolerance_m),
             runaway: T::c(RUNAWAY_SPEED_M_S),
             band: T::c(run.band_m_s),
+            settle_steps: run.settle_steps,
             m: lane(&|j| leg(j).actuator.m),
             b: lane(&|j| leg(j).actuator.b),
             k: lane(&|j| leg(j).actuator.k),
@@ -424,6 +430,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             contacts: [0; N],
             reach_step: [NOT_REACHED; N],
             max_s_after: zero,
+            max_s_settled: zero,
             acc: vec![Accumulator::default(); l],
             guess: vec![sp.pose[0].map(T::c); l],
             last: LaneSnapshot {
@@ -571,6 +578,9 @@ impl<T: Real, const N: usize> Block<T, N> {
             }
             if self.reach_step[j] != NOT_REACHED {
                 self.max_s_after[j] = self.max_s_after[j].max(a);
+                if k as u32 >= self.reach_step[j] + self.settle_steps {
+                    self.max_s_settled[j] = self.max_s_settled[j].max(a);
+                }
             }
         }
         for (l, acc) in self.acc.iter_mut().enumerate() {
@@ -707,6 +717,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                     contacts: counts(&self.contacts),
                     reach_step: counts(&self.reach_step),
                     max_s_after: lanes(&self.max_s_after),
+                    max_s_settled: lanes(&self.max_s_settled),
                     ..self.acc[l].clone()
                 }
             })

@@ -70,6 +70,13 @@ pub struct RawStudy {
     /// Controller gains to sweep: `[sweep] "controllers.smc.eta" = [0.1, 0.2]`.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub sweep: crate::uncertainty::RawSweep,
+    /// Gain studies (at most one): η against its bound, the chattering grid, gain margins.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switching_gain: Option<crate::gain_study::RawSwitchingGain>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chattering: Option<crate::gain_study::RawChattering>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain_margin: Option<crate::gain_study::RawGainMargin>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -230,6 +237,8 @@ pub struct Study {
     pub montecarlo: Option<crate::uncertainty::MonteCarlo>,
     /// The validated `[sweep]` axes (empty: no sweep).
     pub sweep: Vec<crate::uncertainty::SweepAxis>,
+    /// The validated gain study, if the study is one.
+    pub gain_study: Option<crate::gain_study::GainStudy>,
 }
 
 struct Check {
@@ -571,6 +580,25 @@ impl Study {
                 "add [montecarlo]: each point runs the Monte Carlo study",
             );
         }
+        let spec_names: Option<Vec<String>> = raw.montecarlo.as_ref().map(|_| {
+            montecarlo
+                .as_ref()
+                .map_or(Vec::new(), |m| m.specs.iter().map(|s| s.name.clone()).collect())
+        });
+        let gain_study = crate::gain_study::validate(
+            raw.switching_gain.as_ref(),
+            raw.chattering.as_ref(),
+            raw.gain_margin.as_ref(),
+            spec_names.as_deref(),
+            &mut c.problems,
+        );
+        if gain_study.is_some() && !sweep.is_empty() {
+            c.fail(
+                "sweep",
+                "a gain study sweeps its own gains".into(),
+                "remove [sweep] from a study with [switching_gain], [chattering] or [gain_margin]",
+            );
+        }
         if !c.problems.is_empty() {
             return Err(StudyError::Invalid {
                 path: path.into(),
@@ -636,6 +664,7 @@ impl Study {
             paper: raw.paper.clone(),
             montecarlo,
             sweep,
+            gain_study,
             raw,
         })
     }
@@ -715,6 +744,7 @@ impl Study {
             fk_iterations: FK_ITERATIONS,
             initial_velocity_error_m_s: 0.0,
             band_m_s: f64::INFINITY,
+            settle_steps: 0,
         }
     }
 

@@ -527,40 +527,9 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
             });
             continue;
         }
-        let values = match axis {
-            RawSweepAxis::List(v) => v.clone(),
-            RawSweepAxis::Range { from, to, steps, log } => {
-                if *steps < 2
-                    || !(from.is_finite() && to.is_finite())
-                    || (*log && (*from <= 0.0 || *to <= 0.0))
-                {
-                    problems.push(FieldProblem {
-                        field: name,
-                        reason: format!("{{ from = {from}, to = {to}, steps = {steps} }} is not a range"),
-                        fix: "give finite ends, steps ≥ 2, and positive ends with log = true".into(),
-                    });
-                    continue;
-                }
-                (0..*steps)
-                    .map(|k| {
-                        let f = k as f64 / (*steps - 1) as f64;
-                        if *log {
-                            (from.ln() + f * (to.ln() - from.ln())).exp()
-                        } else {
-                            from + f * (to - from)
-                        }
-                    })
-                    .collect()
-            }
-        };
-        if values.is_empty() || values.iter().any(|v| !v.is_finite()) {
-            problems.push(FieldProblem {
-                field: name,
-                reason: "needs finite values".into(),
-                fix: "e.g. [0.1, 0.2, 0.4]".into(),
-            });
+        let Some(values) = axis_values(&name, axis, problems) else {
             continue;
-        }
+        };
         out.push(SweepAxis {
             field: field.clone(),
             values,
@@ -575,6 +544,43 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
         });
     }
     out
+}
+
+/// The values of one axis (`name` is its field, for the message), or `None` with the
+/// problem recorded.
+pub fn axis_values(name: &str, axis: &RawSweepAxis, problems: &mut Vec<FieldProblem>) -> Option<Vec<f64>> {
+    let values: Vec<f64> = match axis {
+        RawSweepAxis::List(v) => v.clone(),
+        RawSweepAxis::Range { from, to, steps, log } => {
+            if *steps < 2 || !(from.is_finite() && to.is_finite()) || (*log && (*from <= 0.0 || *to <= 0.0)) {
+                problems.push(FieldProblem {
+                    field: name.into(),
+                    reason: format!("{{ from = {from}, to = {to}, steps = {steps} }} is not a range"),
+                    fix: "give finite ends, steps ≥ 2, and positive ends with log = true".into(),
+                });
+                return None;
+            }
+            (0..*steps)
+                .map(|k| {
+                    let f = k as f64 / (*steps - 1) as f64;
+                    if *log {
+                        (from.ln() + f * (to.ln() - from.ln())).exp()
+                    } else {
+                        from + f * (to - from)
+                    }
+                })
+                .collect()
+        }
+    };
+    if values.is_empty() || values.iter().any(|v| !v.is_finite()) {
+        problems.push(FieldProblem {
+            field: name.into(),
+            reason: "needs finite values".into(),
+            fix: "e.g. [0.1, 0.2, 0.4]".into(),
+        });
+        return None;
+    }
+    Some(values)
 }
 
 /// The grid of a sweep: every combination, the first axis varying slowest.

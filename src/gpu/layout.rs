@@ -45,7 +45,8 @@ pub struct GpuRun {
     pub fk_iterations: u32,
     /// The band of the bound check on |s_true| (m/s; +∞: none).
     pub band: f32,
-    pub pad1: u32,
+    /// Steps after entry before the settled maximum starts.
+    pub settle_steps: u32,
     pub pad2: u32,
     pub base: [f32; 18],
     pub platform: [f32; 18],
@@ -132,6 +133,7 @@ pub struct GpuAccum {
     pub sum_sq_pose: [f32; 6],
     pub reach_step: [u32; 6],
     pub max_s_after: [f32; 6],
+    pub max_s_settled: [f32; 6],
 }
 
 impl GpuRun {
@@ -167,6 +169,7 @@ impl GpuRun {
             n_steps: n_steps as u32,
             fk_iterations: run.fk_iterations as u32,
             band: run.band_m_s as f32,
+            settle_steps: run.settle_steps,
             base: flat(&joints.base),
             platform: flat(&joints.platform),
             ..Zeroable::zeroed()
@@ -262,6 +265,7 @@ impl GpuAccum {
             contacts: self.contacts,
             reach_step: self.reach_step,
             max_s_after: self.max_s_after,
+            max_s_settled: self.max_s_settled,
             fk_failures: self.fk_failures,
             diverged: self.diverged != 0,
         }
@@ -297,6 +301,7 @@ impl From<&Accumulator<f32>> for GpuAccum {
             sum_sq_pose: a.sum_sq_pose,
             reach_step: a.reach_step,
             max_s_after: a.max_s_after,
+            max_s_settled: a.max_s_settled,
         }
     }
 }
@@ -375,7 +380,7 @@ mod tests {
                 row_width,
                 fk_iterations,
                 band,
-                pad1,
+                settle_steps,
                 pad2,
                 base,
                 platform
@@ -426,7 +431,8 @@ mod tests {
                 max_pose,
                 sum_sq_pose,
                 reach_step,
-                max_s_after
+                max_s_after,
+                max_s_settled
             ]
         );
     }

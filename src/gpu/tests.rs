@@ -62,6 +62,7 @@ fn fields(m: &RunMetrics) -> Vec<(String, f64)> {
         v.push(("band.reach_time_s", b.reach_time_s.unwrap_or(-1.0)));
         v.push(("band.max_abs_s_after_mm_s", b.max_abs_s_after_mm_s));
         v.push(("band.violated", b.violated as u8 as f64));
+        v.push(("band.max_abs_s_settled_mm_s", b.max_abs_s_settled_mm_s));
     }
     let mut v: Vec<(String, f64)> = v.into_iter().map(|(n, x)| (n.to_string(), x)).collect();
     for (name, p) in [
@@ -114,6 +115,7 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
     let mut checked = study.run_spec(ControllerKind::Smc);
     checked.initial_velocity_error_m_s = 0.05;
     checked.band_m_s = 0.01;
+    checked.settle_steps = 50;
     if let crate::controller::Controller::Smc(p) = &mut checked.controller {
         p.switching = crate::controller::Switching::Sign;
     }

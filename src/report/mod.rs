@@ -20,6 +20,7 @@
 //! - `page` — the HTML page.
 
 mod figures;
+pub mod gain_study;
 mod model;
 pub mod montecarlo;
 mod page;

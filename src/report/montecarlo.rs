@@ -123,7 +123,7 @@ fn with_unit(name: &str) -> String {
 }
 
 /// A number to four significant digits (scientific outside 10⁻³…10⁶).
-fn sig(v: f64) -> String {
+pub(crate) fn sig(v: f64) -> String {
     if !v.is_finite() {
         return fmt_num(v, 0);
     }
@@ -152,7 +152,7 @@ fn sig_opt(v: Option<f64>) -> String {
     v.map_or_else(|| "—".into(), sig)
 }
 
-fn interval(ci: Option<[f64; 2]>) -> String {
+pub(crate) fn interval(ci: Option<[f64; 2]>) -> String {
     ci.map_or_else(String::new, |[a, b]| format!(" [{}, {}]", sig(a), sig(b)))
 }
 
@@ -211,7 +211,7 @@ fn criterion(s: &Spec) -> String {
 // ---------------------------------------------------------------------------------------
 
 #[derive(Clone, Debug)]
-enum Scale {
+pub(crate) enum Scale {
     Linear,
     /// Linear, ticked at whole numbers (instance counts).
     Counts,
@@ -221,15 +221,15 @@ enum Scale {
 }
 
 #[derive(Clone, Debug)]
-struct Axis {
-    label: String,
-    lo: f64,
-    hi: f64,
-    scale: Scale,
+pub(crate) struct Axis {
+    pub(crate) label: String,
+    pub(crate) lo: f64,
+    pub(crate) hi: f64,
+    pub(crate) scale: Scale,
 }
 
 impl Axis {
-    fn linear(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
+    pub(crate) fn linear(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
         Axis {
             label: label.into(),
             lo,
@@ -237,7 +237,7 @@ impl Axis {
             scale: Scale::Linear,
         }
     }
-    fn counts(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
+    pub(crate) fn counts(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
         Axis {
             label: label.into(),
             lo,
@@ -245,7 +245,7 @@ impl Axis {
             scale: Scale::Counts,
         }
     }
-    fn log(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
+    pub(crate) fn log(label: impl Into<String>, (lo, hi): (f64, f64)) -> Axis {
         Axis {
             label: label.into(),
             lo,
@@ -319,7 +319,7 @@ fn count_ticks(hi: f64) -> Vec<f64> {
 }
 
 /// A range for a log axis: the positive data padded by 5 % of a decade either way.
-fn log_range(r: Option<(f64, f64)>) -> (f64, f64) {
+pub(crate) fn log_range(r: Option<(f64, f64)>) -> (f64, f64) {
     match r {
         Some((lo, hi)) if lo > 0.0 && hi >= lo => {
             let (a, b) = (lo.log10(), hi.log10());
@@ -331,16 +331,16 @@ fn log_range(r: Option<(f64, f64)>) -> (f64, f64) {
 }
 
 #[derive(Clone, Debug)]
-struct Interval {
-    y: f64,
-    lo: f64,
-    hi: f64,
-    value: f64,
-    note: String,
+pub(crate) struct Interval {
+    pub(crate) y: f64,
+    pub(crate) lo: f64,
+    pub(crate) hi: f64,
+    pub(crate) value: f64,
+    pub(crate) note: String,
 }
 
 #[derive(Clone, Debug)]
-enum Mark {
+pub(crate) enum Mark {
     Line {
         label: String,
         color: RGBColor,
@@ -381,6 +381,43 @@ enum Mark {
         color: RGBColor,
         items: Vec<Interval>,
     },
+    /// Heat-map cells coloured by value on `[lo, hi]` (a light-to-dark ramp), each
+    /// with its value written in it; a NaN value is grey.
+    Cells {
+        label: String,
+        cells: Vec<Cell>,
+        lo: f64,
+        hi: f64,
+    },
+}
+
+/// One heat-map cell: its corners, centre (for the text), value and text.
+#[derive(Clone, Debug)]
+pub(crate) struct Cell {
+    pub(crate) x: (f64, f64),
+    pub(crate) y: (f64, f64),
+    pub(crate) centre: (f64, f64),
+    pub(crate) value: f64,
+    pub(crate) text: String,
+}
+
+/// The heat maps' colour for `t` in [0, 1]: pale yellow through orange to dark purple
+/// (a perceptually ordered ramp, readable in grey print).
+pub(crate) fn ramp(t: f64) -> RGBColor {
+    const STOPS: [(f64, (f64, f64, f64)); 5] = [
+        (0.0, (255.0, 250.0, 205.0)),
+        (0.25, (253.0, 190.0, 110.0)),
+        (0.5, (240.0, 110.0, 60.0)),
+        (0.75, (170.0, 40.0, 90.0)),
+        (1.0, (60.0, 15.0, 80.0)),
+    ];
+    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+    let k = STOPS.iter().position(|s| s.0 >= t).unwrap_or(4).max(1);
+    let (t0, a) = STOPS[k - 1];
+    let (t1, b) = STOPS[k];
+    let f = (t - t0) / (t1 - t0);
+    let mix = |x: f64, y: f64| (x + f * (y - x)).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -404,17 +441,18 @@ impl Mark {
                 label, color, dashed, ..
             } => (label, *color, if *dashed { Key::Dashed } else { Key::Line }),
             Mark::Intervals { label, color, .. } => (label, *color, Key::Bar),
+            Mark::Cells { label, .. } => (label, ramp(0.6), Key::Fill),
         };
         (!label.is_empty()).then_some((label.as_str(), color, key))
     }
 }
 
 #[derive(Clone, Debug)]
-struct Chart {
-    title: String,
-    x: Axis,
-    y: Axis,
-    marks: Vec<Mark>,
+pub(crate) struct Chart {
+    pub(crate) title: String,
+    pub(crate) x: Axis,
+    pub(crate) y: Axis,
+    pub(crate) marks: Vec<Mark>,
 }
 
 /// One figure of the Monte Carlo report.
@@ -425,22 +463,22 @@ pub(crate) struct McFigure {
     pub title: String,
     /// What the figure shows, for the page.
     pub caption: String,
-    charts: Vec<Chart>,
+    pub(crate) charts: Vec<Chart>,
     /// Charts per row (small multiples); 1 stacks them.
-    cols: usize,
-    height: u32,
+    pub(crate) cols: usize,
+    pub(crate) height: u32,
 }
 
 impl McFigure {
-    fn png(&self) -> PathBuf {
+    pub(crate) fn png(&self) -> PathBuf {
         Path::new(FIGURES_DIR).join(format!("{}.png", self.name))
     }
-    fn svg(&self) -> PathBuf {
+    pub(crate) fn svg(&self) -> PathBuf {
         Path::new(FIGURES_DIR).join(format!("{}.svg", self.name))
     }
 }
 
-fn line(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Mark {
+pub(crate) fn line(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Mark {
     Mark::Line {
         label: label.into(),
         color,
@@ -450,7 +488,7 @@ fn line(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> M
     }
 }
 
-fn hline(label: impl Into<String>, color: RGBColor, y: f64, (x0, x1): (f64, f64)) -> Mark {
+pub(crate) fn hline(label: impl Into<String>, color: RGBColor, y: f64, (x0, x1): (f64, f64)) -> Mark {
     Mark::Line {
         label: label.into(),
         color,
@@ -540,7 +578,7 @@ impl Ctx<'_> {
 // ---------------------------------------------------------------------------------------
 
 /// Freedman–Diaconis bins shared by the samples: `(lo, width, count)` over `[lo, hi]`.
-fn shared_bins(samples: &[&[f64]], lo: f64, hi: f64) -> (f64, f64, usize) {
+pub(crate) fn shared_bins(samples: &[&[f64]], lo: f64, hi: f64) -> (f64, f64, usize) {
     let span = hi - lo;
     if span <= f64::EPSILON * hi.abs().max(lo.abs()).max(1e-300) {
         let d = if lo == 0.0 { 0.5 } else { 0.025 * lo.abs() };
@@ -564,7 +602,7 @@ fn shared_bins(samples: &[&[f64]], lo: f64, hi: f64) -> (f64, f64, usize) {
     (lo, span / count as f64, count)
 }
 
-fn histogram(values: &[f64], (lo, width, count): (f64, f64, usize)) -> Vec<(f64, f64, f64)> {
+pub(crate) fn histogram(values: &[f64], (lo, width, count): (f64, f64, usize)) -> Vec<(f64, f64, f64)> {
     let mut counts = vec![0usize; count];
     for v in values {
         let i = ((v - lo) / width).floor();
@@ -1510,6 +1548,36 @@ where
     let font = |px: u32, h: HPos, v: VPos| (FONT_FAMILY, px).into_font().color(&BLACK).pos(Pos::new(h, v));
     // Fills first, then outlines and dots, lines, intervals and vertical lines on top.
     for mk in &c.marks {
+        if let Mark::Cells { cells, lo, hi, .. } = mk {
+            for cell in cells {
+                let t = if hi > lo {
+                    (cell.value - lo) / (hi - lo)
+                } else {
+                    0.5
+                };
+                let fill = if cell.value.is_finite() {
+                    ramp(t)
+                } else {
+                    RGBColor(225, 225, 225)
+                };
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(cell.x.0, cell.y.0), (cell.x.1, cell.y.1)],
+                    fill.filled(),
+                )))?;
+                let ink = if t > 0.55 && cell.value.is_finite() {
+                    WHITE
+                } else {
+                    BLACK
+                };
+                let style = (FONT_FAMILY, if small { 10 } else { 12 })
+                    .into_font()
+                    .color(&ink)
+                    .pos(Pos::new(HPos::Center, VPos::Center));
+                chart.draw_series(std::iter::once(Text::new(cell.text.clone(), cell.centre, style)))?;
+            }
+        }
+    }
+    for mk in &c.marks {
         match mk {
             Mark::Band { color, points, .. } if points.len() >= 2 => {
                 let poly: Vec<(f64, f64)> = points
@@ -1704,7 +1772,7 @@ fn plot_error(f: &McFigure, e: impl std::fmt::Display) -> ReportError {
 }
 
 /// Draws `f` as PNG and SVG; returns the PNG's bytes.
-fn render(f: &McFigure, staging: &mut Staging) -> Result<Vec<u8>, ReportError> {
+pub(crate) fn render(f: &McFigure, staging: &mut Staging) -> Result<Vec<u8>, ReportError> {
     ensure_font()?;
     let size = (WIDTH, f.height);
     let png = f.png();
@@ -1730,7 +1798,7 @@ fn render(f: &McFigure, staging: &mut Staging) -> Result<Vec<u8>, ReportError> {
 // The page
 // ---------------------------------------------------------------------------------------
 
-const CSS: &str = "
+pub(crate) const CSS: &str = "
 body { font-family: 'DejaVu Sans', Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; line-height: 1.45; padding: 0 1em; }
 h1 { font-size: 1.7em; margin-bottom: 0.2em; }
 h2 { border-bottom: 1px solid #ccc; padding-bottom: 0.2em; margin-top: 2em; }

@@ -1,0 +1,1060 @@
+//! Gain studies (issue 5): Monte Carlo over controller gains on one set of sampled
+//! platforms, answering "is my switching gain big enough, and what does it cost?".
+//!
+//! Three kinds, one per study-file section:
+//!
+//! - `[switching_gain]`: η swept as a multiple of the a-priori bound η_min
+//!   ([`crate::bound`]), with tanh(s/φ) and with sgn(s). Every SMC run starts off the
+//!   sliding surface (`initial_velocity_error_mm_s`) and carries the band check of
+//!   [`crate::metrics::BandCheck`]: whether and when the true sliding variable entered
+//!   the band the bound promises ([`crate::bound::Analysis::band`]) and the largest
+//!   |s| after that. A **violation** is an instance that left the band after entering
+//!   it, or diverged.
+//! - `[chattering]`: a grid over η and φ (tanh), and η alone (sign, where φ plays no
+//!   part): chattering, tracking error and power, and the error–chattering Pareto front.
+//! - `[gain_margin]`: two-dimensional sweeps of the surface gains (λ_P, λ_I) of the
+//!   SMC and of (P, I) of the PI, as multiples of the study's gains: p95 error,
+//!   failure probability (a named `[[montecarlo.spec]]`, or divergence) and the region
+//!   that diverges or saturates; the gain margin is how far each gain (and both
+//!   together) can be scaled before the failure probability passes the threshold.
+//!
+//! Every point runs the same instances (the `[montecarlo]` sampler and seed,
+//! `instances` per point), so differences between points are paired, not sampling noise.
+
+use crate::bound::{Analysis, BandKind};
+use crate::controller::{Controller, ControllerKind, Switching};
+use crate::engine::{self, Backend, BackendChoice, CpuBackend};
+use crate::metrics::{BandCheck, RunMetrics};
+use crate::montecarlo::{metric_values, McError, METRICS};
+use crate::sim::{InstanceSpec, RunSpec};
+use crate::stats;
+use crate::study::{FieldProblem, Study};
+use crate::trajectory::Setpoints;
+use crate::uncertainty::{axis_values, RawSweepAxis};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use std::path::Path;
+
+fn both() -> Vec<Switching> {
+    vec![Switching::Tanh, Switching::Sign]
+}
+fn half_newton() -> f64 {
+    0.5
+}
+fn one_percent() -> f64 {
+    0.01
+}
+
+/// `[switching_gain]` as written.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSwitchingGain {
+    /// η as multiples of the continuous-time η_min.
+    pub eta_over_eta_min: RawSweepAxis,
+    #[serde(default = "both")]
+    pub switching: Vec<Switching>,
+    /// Margin ε of the reaching condition (N).
+    #[serde(default = "half_newton")]
+    pub epsilon_n: f64,
+    /// Every leg starts this much faster than its set-point (mm/s): the reaching phase.
+    pub initial_velocity_error_mm_s: f64,
+}
+
+/// `[chattering]` as written.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawChattering {
+    pub eta: RawSweepAxis,
+    pub phi_mm_s: RawSweepAxis,
+    #[serde(default = "both")]
+    pub switching: Vec<Switching>,
+    #[serde(default)]
+    pub initial_velocity_error_mm_s: f64,
+}
+
+/// `[gain_margin]` as written.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawGainMargin {
+    /// Multiples of the study's gains, on both axes of both controllers.
+    pub scale: RawSweepAxis,
+    /// The `[[montecarlo.spec]]` whose failure (or a divergence) counts.
+    pub failure_spec: String,
+    /// The failure probability the margins are measured against.
+    pub failure_threshold: f64,
+    /// An instance saturates when its most saturated leg is saturated on more than
+    /// this fraction of the control steps.
+    #[serde(default = "one_percent")]
+    pub saturated_steps_fraction: f64,
+}
+
+/// A validated gain study.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum GainStudy {
+    SwitchingGain {
+        ratios: Vec<f64>,
+        switching: Vec<Switching>,
+        epsilon_n: f64,
+        initial_velocity_error_m_s: f64,
+    },
+    Chattering {
+        etas: Vec<f64>,
+        phis_m_s: Vec<f64>,
+        switching: Vec<Switching>,
+        initial_velocity_error_m_s: f64,
+    },
+    GainMargin {
+        scales: Vec<f64>,
+        /// Index into the `[montecarlo]` specs.
+        spec: usize,
+        spec_name: String,
+        threshold: f64,
+        saturated_steps_fraction: f64,
+    },
+}
+
+fn problem(problems: &mut Vec<FieldProblem>, field: &str, reason: String, fix: &str) {
+    problems.push(FieldProblem {
+        field: field.into(),
+        reason,
+        fix: fix.into(),
+    });
+}
+
+fn positive_axis(field: &str, axis: &RawSweepAxis, problems: &mut Vec<FieldProblem>) -> Option<Vec<f64>> {
+    let v = axis_values(field, axis, problems)?;
+    if v.iter().any(|x| *x <= 0.0) {
+        problem(
+            problems,
+            field,
+            format!("{v:?} has a value ≤ 0"),
+            "give positive values (the axes are logarithmic)",
+        );
+        return None;
+    }
+    Some(v)
+}
+
+fn switching_list(field: &str, s: &[Switching], problems: &mut Vec<FieldProblem>) -> Vec<Switching> {
+    if s.is_empty() {
+        problem(problems, field, "is empty".into(), "e.g. [\"tanh\", \"sign\"]");
+    }
+    let mut out = s.to_vec();
+    out.dedup();
+    out
+}
+
+/// Validates the gain-study sections of a study; `specs` are the `[[montecarlo.spec]]`
+/// names (`None`: no `[montecarlo]`).
+pub fn validate(
+    sg: Option<&RawSwitchingGain>,
+    ch: Option<&RawChattering>,
+    gm: Option<&RawGainMargin>,
+    specs: Option<&[String]>,
+    problems: &mut Vec<FieldProblem>,
+) -> Option<GainStudy> {
+    let given = [sg.is_some(), ch.is_some(), gm.is_some()]
+        .iter()
+        .filter(|b| **b)
+        .count();
+    if given == 0 {
+        return None;
+    }
+    if given > 1 {
+        problem(
+            problems,
+            "switching_gain / chattering / gain_margin",
+            "a study has at most one gain study".into(),
+            "split them into separate study files",
+        );
+        return None;
+    }
+    let Some(specs) = specs else {
+        problem(
+            problems,
+            "montecarlo",
+            "a gain study needs a [montecarlo] table".into(),
+            "add [montecarlo] with instances (per point), sampler and seed",
+        );
+        return None;
+    };
+    let v0 = |field: &str, v: f64, problems: &mut Vec<FieldProblem>| {
+        if !v.is_finite() || v.abs() > 1000.0 {
+            problem(
+                problems,
+                field,
+                format!("{v} mm/s"),
+                "give a finite speed within ±1000 mm/s (the actuators' no-load speed is ~100 mm/s)",
+            );
+        }
+        v * 1e-3
+    };
+    if let Some(r) = sg {
+        let ratios = positive_axis("switching_gain.eta_over_eta_min", &r.eta_over_eta_min, problems);
+        let switching = switching_list("switching_gain.switching", &r.switching, problems);
+        if !(r.epsilon_n.is_finite() && r.epsilon_n > 0.0) {
+            problem(
+                problems,
+                "switching_gain.epsilon_n",
+                format!("{} N", r.epsilon_n),
+                "give a positive margin in N, e.g. 0.5",
+            );
+        }
+        let v = v0(
+            "switching_gain.initial_velocity_error_mm_s",
+            r.initial_velocity_error_mm_s,
+            problems,
+        );
+        return Some(GainStudy::SwitchingGain {
+            ratios: ratios?,
+            switching,
+            epsilon_n: r.epsilon_n,
+            initial_velocity_error_m_s: v,
+        });
+    }
+    if let Some(r) = ch {
+        let etas = positive_axis("chattering.eta", &r.eta, problems);
+        let phis = positive_axis("chattering.phi_mm_s", &r.phi_mm_s, problems);
+        let switching = switching_list("chattering.switching", &r.switching, problems);
+        let v = v0(
+            "chattering.initial_velocity_error_mm_s",
+            r.initial_velocity_error_mm_s,
+            problems,
+        );
+        return Some(GainStudy::Chattering {
+            etas: etas?,
+            phis_m_s: phis?.iter().map(|p| p * 1e-3).collect(),
+            switching,
+            initial_velocity_error_m_s: v,
+        });
+    }
+    let r = gm?;
+    let scales = positive_axis("gain_margin.scale", &r.scale, problems);
+    let spec = specs.iter().position(|s| *s == r.failure_spec);
+    if spec.is_none() {
+        problem(
+            problems,
+            "gain_margin.failure_spec",
+            format!("`{}` is not a [[montecarlo.spec]] of this study", r.failure_spec),
+            &format!("use one of: {}", specs.join(", ")),
+        );
+    }
+    if !(r.failure_threshold > 0.0 && r.failure_threshold < 1.0) {
+        problem(
+            problems,
+            "gain_margin.failure_threshold",
+            format!("{}", r.failure_threshold),
+            "give a probability between 0 and 1, e.g. 0.05",
+        );
+    }
+    if !(r.saturated_steps_fraction >= 0.0 && r.saturated_steps_fraction < 1.0) {
+        problem(
+            problems,
+            "gain_margin.saturated_steps_fraction",
+            format!("{}", r.saturated_steps_fraction),
+            "give a fraction in [0, 1), e.g. 0.01",
+        );
+    }
+    Some(GainStudy::GainMargin {
+        scales: scales?,
+        spec: spec?,
+        spec_name: r.failure_spec.clone(),
+        threshold: r.failure_threshold,
+        saturated_steps_fraction: r.saturated_steps_fraction,
+    })
+}
+
+impl GainStudy {
+    /// The study's kind, as in file and directory names.
+    pub fn name(&self) -> &'static str {
+        match self {
+            GainStudy::SwitchingGain { .. } => "switching_gain",
+            GainStudy::Chattering { .. } => "chattering",
+            GainStudy::GainMargin { .. } => "gain_margin",
+        }
+    }
+}
+
+/// One point of a gain study: a controller with its gains, and the run it makes.
+#[derive(Clone, Debug)]
+pub struct Point {
+    pub controller: ControllerKind,
+    /// SMC only.
+    pub switching: Option<Switching>,
+    /// The point's coordinates by name, in report units (η, φ in mm/s, scales…).
+    pub coords: Vec<(&'static str, f64)>,
+    pub run: RunSpec,
+    /// The band of the check (switching-gain studies): m/s and what it is.
+    pub band: Option<(f64, BandKind)>,
+    /// The study's own gains (added to a chattering grid that lacks them).
+    pub paper: bool,
+}
+
+impl Point {
+    pub fn coord(&self, name: &str) -> f64 {
+        self.coords.iter().find(|c| c.0 == name).map_or(f64::NAN, |c| c.1)
+    }
+}
+
+fn with_smc(mut run: RunSpec, f: impl FnOnce(&mut crate::controller::SmcParams<f64>)) -> RunSpec {
+    if let Controller::Smc(p) = &mut run.controller {
+        f(p);
+    }
+    run
+}
+
+/// Five time constants of the approach to the band after entry, in control steps:
+/// the boundary layer's `m φ/(F η)` (tanh) and the velocity filter's lag.
+fn settle_steps(study: &Study, a: &Analysis, eta: f64, phi: f64, sw: Switching) -> u32 {
+    let act = study.actuator;
+    let layer = match sw {
+        Switching::Tanh => act.m * phi / (act.f_max * eta),
+        Switching::Sign => 0.0,
+    };
+    let tau = layer.max(a.terms.filter_lag_s);
+    (5.0 * tau / study.dt_s).ceil().min(1e6) as u32
+}
+
+/// The points of the study, in the order they run and are reported.
+pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec<Point> {
+    let smc = study.run_spec(ControllerKind::Smc);
+    let phi0 = match smc.controller {
+        Controller::Smc(p) => p.phi,
+        Controller::Pi(_) => unreachable!("run_spec(Smc) is an SMC"),
+    };
+    let mut out = Vec::new();
+    match gs {
+        GainStudy::SwitchingGain {
+            ratios,
+            switching,
+            initial_velocity_error_m_s,
+            ..
+        } => {
+            let a = analysis.expect("a switching-gain study has its bound");
+            for &sw in switching {
+                for &r in ratios {
+                    let eta = r * a.continuous.eta_min;
+                    let (band, kind) = a.band(eta, phi0, sw);
+                    let mut run = with_smc(smc.clone(), |p| {
+                        p.eta = eta;
+                        p.switching = sw;
+                    });
+                    run.initial_velocity_error_m_s = *initial_velocity_error_m_s;
+                    run.band_m_s = band;
+                    run.settle_steps = settle_steps(study, a, eta, phi0, sw);
+                    out.push(Point {
+                        controller: ControllerKind::Smc,
+                        switching: Some(sw),
+                        coords: vec![("eta_over_eta_min", r), ("eta", eta)],
+                        run,
+                        band: Some((band, kind)),
+                        paper: false,
+                    });
+                }
+            }
+        }
+        GainStudy::Chattering {
+            etas,
+            phis_m_s,
+            switching,
+            initial_velocity_error_m_s,
+        } => {
+            for &sw in switching {
+                for &eta in etas {
+                    let phis: Vec<f64> = match sw {
+                        Switching::Tanh => phis_m_s.clone(),
+                        Switching::Sign => vec![phi0],
+                    };
+                    for phi in phis {
+                        let mut run = with_smc(smc.clone(), |p| {
+                            p.eta = eta;
+                            p.phi = phi;
+                            p.switching = sw;
+                        });
+                        run.initial_velocity_error_m_s = *initial_velocity_error_m_s;
+                        let mut coords = vec![("eta", eta)];
+                        if sw == Switching::Tanh {
+                            coords.push(("phi_mm_s", phi * 1e3));
+                        }
+                        out.push(Point {
+                            controller: ControllerKind::Smc,
+                            switching: Some(sw),
+                            coords,
+                            run,
+                            band: None,
+                            paper: false,
+                        });
+                    }
+                }
+            }
+            // the study's own gains, for the trade-off figure
+            if let Controller::Smc(p0) = smc.controller {
+                let on_grid = out.iter().any(|p| {
+                    p.switching == Some(p0.switching)
+                        && (p.coord("eta") - p0.eta).abs() <= 1e-9 * p0.eta
+                        && (p0.switching == Switching::Sign
+                            || (p.coord("phi_mm_s") - p0.phi * 1e3).abs() <= 1e-9 * p0.phi * 1e3)
+                });
+                for p in out.iter_mut() {
+                    p.paper = on_grid
+                        && p.switching == Some(p0.switching)
+                        && (p.coord("eta") - p0.eta).abs() <= 1e-9 * p0.eta
+                        && (p0.switching == Switching::Sign
+                            || (p.coord("phi_mm_s") - p0.phi * 1e3).abs() <= 1e-9 * p0.phi * 1e3);
+                }
+                if !on_grid {
+                    let mut run = smc.clone();
+                    run.initial_velocity_error_m_s = *initial_velocity_error_m_s;
+                    let mut coords = vec![("eta", p0.eta)];
+                    if p0.switching == Switching::Tanh {
+                        coords.push(("phi_mm_s", p0.phi * 1e3));
+                    }
+                    out.push(Point {
+                        controller: ControllerKind::Smc,
+                        switching: Some(p0.switching),
+                        coords,
+                        run,
+                        band: None,
+                        paper: true,
+                    });
+                }
+            }
+        }
+        GainStudy::GainMargin { scales, .. } => {
+            for kind in [ControllerKind::Smc, ControllerKind::Pi] {
+                for &a in scales {
+                    for &b in scales {
+                        let mut run = study.run_spec(kind);
+                        let names = match &mut run.controller {
+                            Controller::Smc(p) => {
+                                p.lambda_p *= a;
+                                p.lambda_i *= b;
+                                ["lambda_p_scale", "lambda_i_scale"]
+                            }
+                            Controller::Pi(g) => {
+                                g.p_per_m *= a;
+                                g.i_per_m_s *= b;
+                                ["p_scale", "i_scale"]
+                            }
+                        };
+                        out.push(Point {
+                            controller: kind,
+                            switching: match run.controller {
+                                Controller::Smc(p) => Some(p.switching),
+                                Controller::Pi(_) => None,
+                            },
+                            coords: vec![(names[0], a), (names[1], b)],
+                            run,
+                            band: None,
+                            paper: a == 1.0 && b == 1.0,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// What one instance made of one point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Record {
+    pub index: u64,
+    /// [`METRICS`], NaN throughout for a diverged run.
+    pub metrics: Vec<f64>,
+    pub diverged: bool,
+    pub band: Option<BandCheck>,
+}
+
+impl Record {
+    fn new(index: u64, m: &RunMetrics) -> Record {
+        Record {
+            index,
+            metrics: metric_values(m),
+            diverged: m.diverged,
+            band: m.band,
+        }
+    }
+    pub fn metric(&self, name: &str) -> f64 {
+        METRICS
+            .iter()
+            .position(|m| *m == name)
+            .map_or(f64::NAN, |i| self.metrics[i])
+    }
+    /// Left the band after entering it, or diverged.
+    pub fn violated(&self) -> bool {
+        self.diverged || self.band.is_some_and(|b| b.violated)
+    }
+    /// Entered the band on every leg.
+    pub fn reached(&self) -> bool {
+        !self.diverged && self.band.is_some_and(|b| b.reached)
+    }
+}
+
+/// A point and its instances.
+#[derive(Clone, Debug)]
+pub struct PointResult {
+    pub point: Point,
+    pub records: Vec<Record>,
+}
+
+/// A gain study's run.
+#[derive(Debug)]
+pub struct StudyRun {
+    pub analysis: Option<Analysis>,
+    pub points: Vec<PointResult>,
+    pub instances_per_point: u64,
+    pub backends: Vec<String>,
+    pub notices: Vec<String>,
+}
+
+/// The bound a switching-gain study needs (none for the other kinds).
+pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<Analysis>, McError> {
+    match gs {
+        GainStudy::SwitchingGain { epsilon_n, .. } => crate::bound::analyse(study, sp, *epsilon_n)
+            .map(Some)
+            .map_err(|e| McError::Study(format!("{}: {e}", study.source.display()))),
+        _ => Ok(None),
+    }
+}
+
+/// Runs every point of the gain study over `n` instances each. `progress(done, total)`
+/// counts instance runs.
+pub fn run(
+    study: &Study,
+    gs: &GainStudy,
+    sp: &Setpoints,
+    n: u64,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<StudyRun, McError> {
+    let mc = study
+        .montecarlo
+        .as_ref()
+        .ok_or_else(|| McError::Study("a gain study needs [montecarlo]".into()))?;
+    let analysis = analysis(study, gs, sp)?;
+    let pts = points(study, gs, analysis.as_ref());
+    let sampler = mc.sampler(n)?;
+    let nominal = study.nominal_instance();
+    let instances: Vec<InstanceSpec> = (0..n).map(|k| mc.instance(&sampler, &nominal, k).0).collect();
+    let total = n * pts.len() as u64;
+    let mut done = 0;
+    let mut notices = Vec::new();
+    let mut backends = Vec::new();
+    let mut results = Vec::with_capacity(pts.len());
+    // `auto` probes the adapters once: a run that chose the CPU stays there
+    let mut choice_now = choice;
+    for point in pts {
+        let (mut backend, notice): (Box<dyn Backend>, _) =
+            engine::select(choice_now, adapter, &point.run, sp)?;
+        notices.extend(notice);
+        if choice == BackendChoice::Auto && backend.describe().starts_with("cpu") {
+            choice_now = BackendChoice::Cpu;
+        }
+        backends.push(backend.describe());
+        let mut records = Vec::with_capacity(n as usize);
+        for chunk in instances.chunks(backend.batch_size().max(1)) {
+            let metrics = match backend.run_batch(chunk) {
+                Ok(m) => m,
+                Err(e) if choice == BackendChoice::Auto => {
+                    notices.push(format!(
+                        "notice: {} failed ({e}); continuing on the CPU, keeping the finished batches",
+                        backend.describe()
+                    ));
+                    backend = Box::new(CpuBackend::new(&point.run, sp, 0));
+                    backends.push(backend.describe());
+                    backend.run_batch(chunk)?
+                }
+                Err(e) => return Err(e.into()),
+            };
+            for (m, inst) in metrics.iter().zip(chunk) {
+                records.push(Record::new(inst.index as u64, m));
+            }
+            done += chunk.len() as u64;
+            progress(done, total);
+        }
+        results.push(PointResult { point, records });
+    }
+    notices.dedup();
+    backends.dedup();
+    Ok(StudyRun {
+        analysis,
+        points: results,
+        instances_per_point: n,
+        backends,
+        notices,
+    })
+}
+
+// ---------------------------------------------------------------------------------------
+// Statistics
+// ---------------------------------------------------------------------------------------
+
+fn num(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        Value::Null
+    }
+}
+
+/// A count with its fraction and 95 % Clopper–Pearson interval.
+pub fn proportion(k: u64, n: u64) -> Value {
+    json!({"count": k, "instances": n, "probability": num(if n > 0 { k as f64 / n as f64 } else { f64::NAN }),
+           "ci95": stats::clopper_pearson(k, n, 0.95)})
+}
+
+/// The p-quantile of `metric` over the point's instances, a diverged instance counting
+/// as +∞ (so that a point where more than 5 % diverge has no finite p95).
+pub fn quantile_with_diverged(records: &[Record], metric: &str, p: f64) -> f64 {
+    let mut v: Vec<f64> = records
+        .iter()
+        .map(|r| {
+            let x = r.metric(metric);
+            if r.diverged || !x.is_finite() {
+                f64::INFINITY
+            } else {
+                x
+            }
+        })
+        .collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    stats::quantile_sorted(&v, p)
+}
+
+fn mean_of(records: &[Record], metric: &str) -> f64 {
+    let v: Vec<f64> = records
+        .iter()
+        .map(|r| r.metric(metric))
+        .filter(|x| x.is_finite())
+        .collect();
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// The measures every gain study reports per point.
+fn common(pr: &PointResult) -> serde_json::Map<String, Value> {
+    let r = &pr.records;
+    let n = r.len() as u64;
+    let mut m = serde_json::Map::new();
+    m.insert("controller".into(), json!(pr.point.controller.name()));
+    if let Some(sw) = pr.point.switching {
+        m.insert("switching".into(), json!(sw));
+    }
+    for (k, v) in &pr.point.coords {
+        m.insert(k.to_string(), num(*v));
+    }
+    m.insert("paper_gains".into(), json!(pr.point.paper));
+    m.insert("instances".into(), json!(n));
+    m.insert(
+        "diverged".into(),
+        proportion(r.iter().filter(|x| x.diverged).count() as u64, n),
+    );
+    m.insert(
+        "p95_error_sum_mm".into(),
+        num(quantile_with_diverged(r, "mean_abs_error_sum_mm", 0.95)),
+    );
+    m.insert(
+        "mean_error_sum_mm".into(),
+        num(mean_of(r, "mean_abs_error_sum_mm")),
+    );
+    m.insert(
+        "p95_peak_leg_error_mm".into(),
+        num(quantile_with_diverged(r, "peak_leg_error_mm", 0.95)),
+    );
+    m.insert(
+        "chattering".into(),
+        num(mean_of(r, "chattering_mean_abs_duty_change_per_step")),
+    );
+    m.insert(
+        "duty_sign_reversals_per_s".into(),
+        num(mean_of(r, "chattering_duty_sign_reversals_per_s")),
+    );
+    m.insert("mean_power_w".into(), num(mean_of(r, "mean_power_w")));
+    m.insert(
+        "mean_saturated_fraction".into(),
+        num(mean_of(r, "saturated_fraction")),
+    );
+    m
+}
+
+/// Whether an instance saturated on more than `fraction` of its steps (or diverged).
+fn saturated(r: &Record, fraction: f64) -> bool {
+    r.diverged || r.metric("saturated_fraction") > fraction
+}
+
+/// The switching-gain measures of a point.
+fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Value {
+    let mut m = common(pr);
+    let r = &pr.records;
+    let n = r.len() as u64;
+    let (band, kind) = pr.point.band.expect("switching-gain points carry a band");
+    let eta = pr.point.coord("eta");
+    let reached = r.iter().filter(|x| x.reached()).count() as u64;
+    let violations = r.iter().filter(|x| x.violated()).count() as u64;
+    let unsat: Vec<&Record> = r.iter().filter(|x| !saturated(x, 0.0)).collect();
+    let unsat_viol = unsat.iter().filter(|x| x.violated()).count() as u64;
+    let mut times: Vec<f64> = r
+        .iter()
+        .filter_map(|x| x.band.and_then(|b| b.reach_time_s).filter(|_| !x.diverged))
+        .collect();
+    times.sort_by(f64::total_cmp);
+    let mut ratios: Vec<f64> = r
+        .iter()
+        .filter(|x| x.reached())
+        .filter_map(|x| x.band.map(|b| b.max_abs_s_settled_mm_s / b.band_mm_s))
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    let q = |v: &[f64], p: f64| {
+        if v.is_empty() {
+            Value::Null
+        } else {
+            num(stats::quantile_sorted(v, p))
+        }
+    };
+    m.insert("eta_over_eta_min_sampled".into(), num(eta / eta_min_sampled));
+    m.insert("above_eta_min".into(), json!(eta > eta_min));
+    m.insert("above_eta_min_sampled".into(), json!(eta > eta_min_sampled));
+    m.insert("band_mm_s".into(), num(band * 1e3));
+    m.insert("band_kind".into(), json!(kind));
+    m.insert("reached".into(), json!(reached));
+    m.insert(
+        "reached_fraction".into(),
+        num(if n > 0 {
+            reached as f64 / n as f64
+        } else {
+            f64::NAN
+        }),
+    );
+    m.insert(
+        "reach_time_s".into(),
+        json!({"median": q(&times, 0.5), "p95": q(&times, 0.95), "max": times.last().copied().map_or(Value::Null, num)}),
+    );
+    m.insert("violations".into(), json!(violations));
+    m.insert(
+        "violations_ci95".into(),
+        json!(stats::clopper_pearson(violations, n, 0.95)),
+    );
+    m.insert(
+        "violation_probability".into(),
+        num(if n > 0 {
+            violations as f64 / n as f64
+        } else {
+            f64::NAN
+        }),
+    );
+    m.insert(
+        "unsaturated".into(),
+        json!({"instances": unsat.len(), "violations": unsat_viol}),
+    );
+    m.insert(
+        "max_s_over_band".into(),
+        json!({"median": q(&ratios, 0.5), "p99": q(&ratios, 0.99), "max": ratios.last().copied().map_or(Value::Null, num)}),
+    );
+    Value::Object(m)
+}
+
+/// The failure measures of a gain-margin point.
+fn margin_point(pr: &PointResult, spec: &crate::uncertainty::Spec, sat_fraction: f64) -> Value {
+    let mut m = common(pr);
+    let r = &pr.records;
+    let n = r.len() as u64;
+    let fails = r
+        .iter()
+        .filter(|x| x.diverged || spec.fails(x.metric(&spec.metric)))
+        .count() as u64;
+    let sat = r.iter().filter(|x| saturated(x, sat_fraction)).count() as u64;
+    m.insert("failures".into(), proportion(fails, n));
+    m.insert("diverged_or_saturated".into(), proportion(sat, n));
+    Value::Object(m)
+}
+
+/// The contiguous range of scales around 1 on a line of the grid whose failure
+/// probability stays at or under the threshold: `(lowest, highest)` passing scale, or
+/// `None` when the study's own gains fail.
+pub fn margin_along(line: &[(f64, f64)], threshold: f64) -> Option<(f64, f64)> {
+    // line: (scale, failure probability), sorted by scale
+    let home = line
+        .iter()
+        .enumerate()
+        .min_by(|a, b| (a.1 .0.ln().abs()).total_cmp(&b.1 .0.ln().abs()))?
+        .0;
+    if line[home].1 > threshold || (line[home].0.ln().abs() > 1e-9) {
+        return None;
+    }
+    let mut lo = home;
+    while lo > 0 && line[lo - 1].1 <= threshold {
+        lo -= 1;
+    }
+    let mut hi = home;
+    while hi + 1 < line.len() && line[hi + 1].1 <= threshold {
+        hi += 1;
+    }
+    Some((line[lo].0, line[hi].0))
+}
+
+/// The study's `summary.json`.
+pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> Value {
+    let mc = study
+        .montecarlo
+        .as_ref()
+        .expect("validated: a gain study has [montecarlo]");
+    let mut s = json!({
+        "study": study.name,
+        "source": study.source,
+        "kind": gs.name(),
+        "settings": gs,
+        "instances_per_point": run.instances_per_point,
+        "instances": run.instances_per_point * run.points.len() as u64,
+        "sampler": mc.sampler,
+        "seed": mc.seed,
+        "engine": run.backends.join(", then "),
+        "seconds": seconds,
+    });
+    match gs {
+        GainStudy::SwitchingGain { .. } => {
+            let a = run.analysis.expect("a switching-gain run has its bound");
+            let pts: Vec<Value> = run
+                .points
+                .iter()
+                .map(|p| switching_point(p, a.continuous.eta_min, a.sampled.eta_min))
+                .collect();
+            let tally = |f: &dyn Fn(&Value) -> bool| {
+                let (mut n, mut k) = (0u64, 0u64);
+                for p in pts.iter().filter(|p| f(p)) {
+                    n += p["instances"].as_u64().unwrap_or(0);
+                    k += p["violations"].as_u64().unwrap_or(0);
+                }
+                json!({"instances": n, "violations": k, "ci95": stats::clopper_pearson(k, n, 0.95)})
+            };
+            s["eta_min"] = json!(a.continuous.eta_min);
+            s["eta_min_sampled"] = json!(a.sampled.eta_min);
+            s["eta_saturation"] = json!(a.eta_saturation);
+            s["bound"] = json!(a);
+            s["verdict"] = json!({
+                "above_eta_min": tally(&|p| p["above_eta_min"] == json!(true)),
+                "above_eta_min_sampled": tally(&|p| p["above_eta_min_sampled"] == json!(true)),
+                "above_eta_min_sampled_unsaturated_path": tally(&|p| p["above_eta_min_sampled"] == json!(true)
+                    && p["eta"].as_f64().unwrap_or(f64::NAN) <= a.eta_saturation),
+                "below_eta_min": tally(&|p| p["above_eta_min"] == json!(false)),
+            });
+            s["points"] = Value::Array(pts);
+        }
+        GainStudy::Chattering { .. } => {
+            let pts: Vec<Value> = run.points.iter().map(|p| Value::Object(common(p))).collect();
+            let front = pareto(&pts);
+            s["points"] = Value::Array(pts);
+            s["pareto_front"] = json!(front);
+            s["paper_gains"] = paper_gains(study);
+        }
+        GainStudy::GainMargin {
+            spec,
+            threshold,
+            saturated_steps_fraction,
+            spec_name,
+            scales,
+        } => {
+            let sp = &mc.specs[*spec];
+            let pts: Vec<Value> = run
+                .points
+                .iter()
+                .map(|p| margin_point(p, sp, *saturated_steps_fraction))
+                .collect();
+            let mut margins = serde_json::Map::new();
+            for (kind, [a, b]) in [
+                (ControllerKind::Smc, ["lambda_p_scale", "lambda_i_scale"]),
+                (ControllerKind::Pi, ["p_scale", "i_scale"]),
+            ] {
+                let of = |pick: &dyn Fn(f64, f64) -> Option<f64>| -> Vec<(f64, f64)> {
+                    let mut v: Vec<(f64, f64)> = pts
+                        .iter()
+                        .filter(|p| p["controller"] == json!(kind.name()))
+                        .filter_map(|p| {
+                            let (x, y) = (p[a].as_f64()?, p[b].as_f64()?);
+                            Some((pick(x, y)?, p["failures"]["probability"].as_f64()?))
+                        })
+                        .collect();
+                    v.sort_by(|p, q| p.0.total_cmp(&q.0));
+                    v
+                };
+                let one = |v: f64| (v.ln().abs() < 1e-9).then_some(());
+                let axis_a = of(&|x, y| one(y).map(|_| x));
+                let axis_b = of(&|x, y| one(x).map(|_| y));
+                let both = of(&|x, y| ((x / y).ln().abs() < 1e-9).then_some(x));
+                let entry = |line: &[(f64, f64)]| match margin_along(line, *threshold) {
+                    Some((lo, hi)) => json!({"down_to": lo, "up_to": hi,
+                        "at_grid_edge": [lo <= scales[0] * (1.0 + 1e-9), hi >= scales[scales.len() - 1] * (1.0 - 1e-9)]}),
+                    None => {
+                        json!({"down_to": null, "up_to": null, "note": "the study's own gains fail, or 1 is not on the grid"})
+                    }
+                };
+                margins.insert(
+                    kind.name().into(),
+                    json!({a: entry(&axis_a), b: entry(&axis_b), "both": entry(&both)}),
+                );
+            }
+            s["failure_spec"] = json!(spec_name);
+            s["failure_threshold"] = json!(threshold);
+            s["gain_margins"] = Value::Object(margins);
+            s["paper_gains"] = paper_gains(study);
+            s["points"] = Value::Array(pts);
+        }
+    }
+    s
+}
+
+/// The study's own controller gains, in study-file units.
+fn paper_gains(study: &Study) -> Value {
+    let c = &study.raw.controllers;
+    json!({"pi": {"p_per_mm": c.pi.p_per_mm, "i_per_mm_s": c.pi.i_per_mm_s},
+           "smc": {"lambda_p_per_s": c.smc.lambda_p_per_s, "lambda_i_per_s2": c.smc.lambda_i_per_s2,
+                   "eta": c.smc.eta, "phi_mm_s": c.smc.phi_mm_s, "switching": c.smc.switching}})
+}
+
+/// The indices of the points on the Pareto front of (mean error, chattering), both
+/// minimised: no other point is at least as good on both and better on one.
+pub fn pareto(points: &[Value]) -> Vec<usize> {
+    let xy: Vec<Option<(f64, f64)>> = points
+        .iter()
+        .map(|p| Some((p["mean_error_sum_mm"].as_f64()?, p["chattering"].as_f64()?)))
+        .collect();
+    (0..points.len())
+        .filter(|&i| {
+            let Some((x, y)) = xy[i] else { return false };
+            !xy.iter()
+                .enumerate()
+                .any(|(j, o)| j != i && o.is_some_and(|(a, b)| a <= x && b <= y && (a < x || b < y)))
+        })
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------
+// Files
+// ---------------------------------------------------------------------------------------
+
+/// `points.csv`: one row per point with the headline measures.
+pub fn write_points_csv(path: &Path, summary: &Value) -> Result<(), McError> {
+    let err = |e: &dyn std::fmt::Display| McError::File {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let pts = summary["points"].as_array().cloned().unwrap_or_default();
+    let mut keys: Vec<String> = Vec::new();
+    for p in &pts {
+        for (k, v) in p.as_object().into_iter().flatten() {
+            let flat = matches!(
+                v,
+                Value::Number(_) | Value::String(_) | Value::Bool(_) | Value::Null
+            );
+            if flat && !keys.contains(k) {
+                keys.push(k.clone());
+            }
+        }
+    }
+    for extra in ["failures", "diverged", "diverged_or_saturated"] {
+        if pts.iter().any(|p| p.get(extra).is_some()) {
+            keys.push(format!("{extra}_probability"));
+        }
+    }
+    let mut w = csv::Writer::from_path(path).map_err(|e| err(&e))?;
+    w.write_record(&keys).map_err(|e| err(&e))?;
+    for p in &pts {
+        let rec: Vec<String> = keys
+            .iter()
+            .map(|k| {
+                let v = match k.strip_suffix("_probability") {
+                    Some(base) if p.get(k).is_none() => p[base]["probability"].clone(),
+                    _ => p[k].clone(),
+                };
+                match v {
+                    Value::Null => String::new(),
+                    Value::String(s) => s,
+                    Value::Number(n) => n.as_f64().map_or(n.to_string(), |f| format!("{f:?}")),
+                    other => other.to_string(),
+                }
+            })
+            .collect();
+        w.write_record(&rec).map_err(|e| err(&e))?;
+    }
+    w.flush().map_err(|e| err(&e))
+}
+
+/// `instances.csv`: one row per point and instance (shortest round-trip numbers).
+pub fn write_instances_csv(path: &Path, run: &StudyRun) -> Result<(), McError> {
+    let err = |e: &dyn std::fmt::Display| McError::File {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let mut w = csv::Writer::from_path(path).map_err(|e| err(&e))?;
+    let coord_names: Vec<&str> = {
+        let mut v: Vec<&str> = Vec::new();
+        for p in &run.points {
+            for (c, _) in &p.point.coords {
+                if !v.contains(c) {
+                    v.push(c);
+                }
+            }
+        }
+        v
+    };
+    let mut header = vec!["point".to_string(), "controller".into(), "switching".into()];
+    header.extend(coord_names.iter().map(|c| c.to_string()));
+    header.push("instance".into());
+    header.extend(METRICS.iter().map(|m| m.to_string()));
+    header.extend(
+        [
+            "diverged",
+            "band_mm_s",
+            "reached",
+            "reach_time_s",
+            "max_abs_s_after_mm_s",
+            "max_abs_s_settled_mm_s",
+            "violated",
+        ]
+        .map(String::from),
+    );
+    w.write_record(&header).map_err(|e| err(&e))?;
+    let f = |v: f64| {
+        if v.is_nan() {
+            "NaN".to_string()
+        } else {
+            format!("{v:?}")
+        }
+    };
+    for (k, p) in run.points.iter().enumerate() {
+        for r in &p.records {
+            let mut rec = vec![
+                k.to_string(),
+                p.point.controller.name().to_string(),
+                p.point
+                    .switching
+                    .map_or(String::new(), |s| format!("{s:?}").to_lowercase()),
+            ];
+            rec.extend(coord_names.iter().map(|c| f(p.point.coord(c))));
+            rec.push(r.index.to_string());
+            rec.extend(r.metrics.iter().map(|v| f(*v)));
+            rec.push(r.diverged.to_string());
+            match r.band {
+                Some(b) => {
+                    rec.push(f(b.band_mm_s));
+                    rec.push(b.reached.to_string());
+                    rec.push(b.reach_time_s.map_or(String::new(), f));
+                    rec.push(f(b.max_abs_s_after_mm_s));
+                    rec.push(f(b.max_abs_s_settled_mm_s));
+                    rec.push(r.violated().to_string());
+                }
+                None => rec.extend(std::iter::repeat_n(String::new(), 6)),
+            }
+            w.write_record(&rec).map_err(|e| err(&e))?;
+        }
+    }
+    w.flush().map_err(|e| err(&e))
+}
