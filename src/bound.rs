@@ -58,9 +58,12 @@
 //!    with η and is what bounds the sign function's limit cycle), and a held duty
 //!    lets `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`. The band on the true
 //!    `s` is then `φ atanh(r_sampled/η) + Δ + T (|p̃| + F η)/m` (tanh) and
-//!    `Δ + T (|p̃| + F η)/m` (sign, whose continuous band is 0). The lag term is left
-//!    out of the sampled η_min (it would make η appear on both sides); the Monte
-//!    Carlo shows whether that matters.
+//!    `Δ + T (|p̃| + F η)/m` (sign, whose continuous band is 0).
+//! 4. The same lag enters the law's cancellation of item 2: `|p̃|` grows by
+//!    `c (|p̃| + F η)` with `c = f |b₀ − m₀λ_P| τ_f / m`, so `|p̃_eff| = (|p̃| + c F η)/(1 − c)`
+//!    grows with η. The condition `F η > |p̃_eff| + ε` is linear in η and solved in
+//!    closed form: [`Analysis::eta_min_sampled`] (none when `c` is too large).
+//!    This is the bound the Monte Carlo checks.
 //!
 //! **Saturation.** The law saturates wherever `|d_eq| + η > 1`; on the path, with the
 //! nominal model, `d_eq = (b₀ ẋ_d + k₀ x_d − p_est + m₀ ẍ_d)/F₀`, so `η ≤ η_sat =
@@ -270,6 +273,10 @@ pub struct Sampled {
     pub dt_s: f64,
     /// The velocity filter's lag τ_f = (1−α) T/α (s).
     pub filter_lag_s: f64,
+    /// The smallest force (N).
+    pub f_lo_n: f64,
+    /// `c = f |b₀ − m₀λ_P| τ_f / m` of item 4.
+    pub lag_coupling: f64,
 }
 
 impl Sampled {
@@ -303,6 +310,9 @@ pub struct Analysis {
     pub continuous: Bound,
     /// With the sensor's estimate errors in the perturbation (items 1–2).
     pub sampled: Bound,
+    /// The complete sampled bound, with the lag on the switching (item 4); infinite
+    /// when no η satisfies it.
+    pub eta_min_sampled: f64,
     pub terms: Sampled,
     /// The largest nominal equivalent duty along the path.
     pub max_equivalent_duty: f64,
@@ -313,8 +323,20 @@ pub struct Analysis {
 impl Analysis {
     /// The band on |s_true| (m/s) that a run at `eta` with boundary layer `phi_m_s`
     /// and `switching` is checked against, and what it is.
+    /// `|p̃_eff|` at η (N): item 4.
+    pub fn p_tilde_eff_n(&self, eta: f64) -> f64 {
+        let c = self.terms.lag_coupling;
+        (self.sampled.p_tilde_max_n + c * self.terms.f_hi_n * eta) / (1.0 - c)
+    }
+
+    /// `r_eff = max |p̃_eff| / F` at η.
+    pub fn ratio_eff(&self, eta: f64) -> f64 {
+        self.sampled.ratio_max + (self.p_tilde_eff_n(eta) - self.sampled.p_tilde_max_n) / self.terms.f_lo_n
+    }
+
     pub fn band(&self, eta: f64, phi_m_s: f64, switching: Switching) -> (f64, BandKind) {
-        let p = self.sampled.p_tilde_max_n;
+        let p = self.p_tilde_eff_n(eta);
+        let ratio = self.ratio_eff(eta);
         let run_on = self.terms.surface_error_m_s
             + self.terms.switching_lag_m_s(p, eta)
             + self.terms.held_duty_m_s(p, eta);
@@ -323,11 +345,11 @@ impl Analysis {
             Switching::Sign => 0.0,
         };
         match switching {
-            Switching::Tanh => match ultimate_band(phi_m_s, eta, self.sampled.ratio_max) {
+            Switching::Tanh => match ultimate_band(phi_m_s, eta, ratio) {
                 Some(b) => (b + run_on, BandKind::Ultimate),
                 None => (layer + run_on, BandKind::Layer),
             },
-            Switching::Sign if eta > self.sampled.ratio_max => (run_on, BandKind::Ultimate),
+            Switching::Sign if eta > ratio => (run_on, BandKind::Ultimate),
             Switching::Sign => (run_on, BandKind::Layer),
         }
     }
@@ -391,11 +413,26 @@ pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> R
         f_hi_n: boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max),
         dt_s: t,
         filter_lag_s: (1.0 - alpha) * t / alpha,
+        f_lo_n: boxes.iter().map(|b| b.f_max.lo).fold(f64::INFINITY, f64::min),
+        lag_coupling: 0.0,
+    };
+    let mut terms = terms;
+    let f_ratio = terms.f_hi_n / lb.nominal[3];
+    let c =
+        f_ratio * (lb.nominal[1] - lb.nominal[0] * smc.lambda_p).abs() * terms.filter_lag_s / terms.m_lo_kg;
+    terms.lag_coupling = c;
+    // F_lo η > |p̃_eff| + ε with |p̃_eff| = (P + c F_hi η)/(1 − c), from the sampled η_min
+    let denominator = 1.0 - c * terms.f_hi_n / ((1.0 - c) * terms.f_lo_n);
+    let eta_min_full = if c < 1.0 && denominator > 0.0 {
+        (sampled.eta_min + c * sampled.p_tilde_max_n / ((1.0 - c) * terms.f_lo_n)) / denominator
+    } else {
+        f64::INFINITY
     };
     Ok(Analysis {
         epsilon_n,
         continuous,
         sampled,
+        eta_min_sampled: eta_min_full,
         terms,
         max_equivalent_duty: max_eq,
         eta_saturation: 1.0 - max_eq - (b0 - m0 * smc.lambda_p).abs() * eps_v / f0,

@@ -447,7 +447,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                             coords: vec![(names[0], a), (names[1], b)],
                             run,
                             band: None,
-                            paper: a == 1.0 && b == 1.0,
+                            paper: a.ln().abs() < 1e-9 && b.ln().abs() < 1e-9,
                         });
                     }
                 }
@@ -825,7 +825,7 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
             let pts: Vec<Value> = run
                 .points
                 .iter()
-                .map(|p| switching_point(p, a.continuous.eta_min, a.sampled.eta_min))
+                .map(|p| switching_point(p, a.continuous.eta_min, a.eta_min_sampled))
                 .collect();
             let tally = |f: &dyn Fn(&Value) -> bool| {
                 let (mut n, mut k) = (0u64, 0u64);
@@ -836,7 +836,7 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
                 json!({"instances": n, "violations": k, "ci95": stats::clopper_pearson(k, n, 0.95)})
             };
             s["eta_min"] = json!(a.continuous.eta_min);
-            s["eta_min_sampled"] = json!(a.sampled.eta_min);
+            s["eta_min_sampled"] = num(a.eta_min_sampled);
             s["eta_saturation"] = json!(a.eta_saturation);
             s["bound"] = json!(a);
             s["verdict"] = json!({
@@ -1057,4 +1057,174 @@ pub fn write_instances_csv(path: &Path, run: &StudyRun) -> Result<(), McError> {
         }
     }
     w.flush().map_err(|e| err(&e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SG: &str = include_str!("../studies/switching_gain.toml");
+
+    fn study_with(old: &str, new: &str) -> Study {
+        assert!(
+            SG.contains(old),
+            "fixture text `{old}` not in switching_gain.toml"
+        );
+        Study::parse(&SG.replacen(old, new, 1), Path::new("switching_gain.toml")).unwrap()
+    }
+
+    /// Issue 5's test: a deliberately too-small η (a tenth of the bound) produces
+    /// violations the study detects, and η above the sampled bound (8 η_min) none,
+    /// on the same 24 instances over the first 2 s of the path (the reaching phase
+    /// from 60 mm/s off the surface and the start of the sweep), on the CPU.
+    #[test]
+    fn a_too_small_eta_is_caught_and_a_large_enough_one_holds() {
+        let study = study_with(
+            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 9, log = true }",
+            "eta_over_eta_min = [0.1, 8.0]",
+        );
+        let gs = study.gain_study.clone().unwrap();
+        let sp = study.setpoints().unwrap().truncated(2000);
+        let run = run(&study, &gs, &sp, 24, BackendChoice::Cpu, None, |_, _| {}).unwrap();
+        let s = summary(&study, &gs, &run, 0.0);
+        let a = run.analysis.unwrap();
+        assert!(
+            8.0 * a.continuous.eta_min > a.eta_min_sampled,
+            "the test needs 8 η_min above the sampled bound"
+        );
+        for p in s["points"].as_array().unwrap() {
+            let (r, v, n) = (
+                p["eta_over_eta_min"].as_f64().unwrap(),
+                p["violations"].as_u64().unwrap(),
+                p["instances"].as_u64().unwrap(),
+            );
+            assert_eq!(n, 24);
+            if r < 1.0 {
+                assert!(
+                    v >= 12,
+                    "{} at η/η_min = {r}: only {v} of {n} violations",
+                    p["switching"]
+                );
+            } else {
+                assert_eq!(v, 0, "{} at η/η_min = {r}: {v} violations", p["switching"]);
+                assert_eq!(p["reached_fraction"].as_f64(), Some(1.0));
+            }
+        }
+        assert_eq!(
+            s["verdict"]["above_eta_min_sampled"]["violations"].as_u64(),
+            Some(0)
+        );
+        assert!(s["verdict"]["below_eta_min"]["violations"].as_u64().unwrap() >= 24);
+    }
+
+    /// The check itself on the nominal platform started 60 mm/s off the surface: a
+    /// band wider than that is entered at once and kept; a band too narrow to enter is
+    /// neither reached nor a violation.
+    #[test]
+    fn the_band_check_flags_leaving_the_band_only() {
+        let study = study_with("seed = 11", "seed = 11");
+        let sp = study.setpoints().unwrap().truncated(1500);
+        let mut run = study.run_spec(ControllerKind::Smc);
+        run.initial_velocity_error_m_s = 0.06;
+        let inst = study.nominal_instance();
+        let check = |band: f64| {
+            let mut r = run.clone();
+            r.band_m_s = band;
+            let (m, _) = crate::sim::simulate::<f64>(
+                &crate::sim::Scenario {
+                    run: r,
+                    instance: inst,
+                },
+                &sp,
+                crate::sim::Record::None,
+            );
+            m.band.unwrap()
+        };
+        let wide = check(0.07);
+        assert!(
+            wide.reached && !wide.violated && wide.reach_time_s == Some(0.0),
+            "{wide:?}"
+        );
+        let never = check(1e-9);
+        assert!(
+            !never.reached && !never.violated && never.reach_time_s.is_none(),
+            "{never:?}"
+        );
+        // the settled maximum never exceeds the maximum after entry
+        assert!(wide.max_abs_s_settled_mm_s <= wide.max_abs_s_after_mm_s);
+        assert!(wide.max_abs_s_after_mm_s <= 70.0);
+    }
+
+    #[test]
+    fn margins_are_the_contiguous_passing_run_around_one() {
+        let line = [(0.1, 0.5), (0.3, 0.0), (1.0, 0.02), (3.0, 0.04), (10.0, 0.2)];
+        assert_eq!(margin_along(&line, 0.05), Some((0.3, 3.0)));
+        assert_eq!(margin_along(&line, 0.01), None);
+        let gap = [(0.1, 0.0), (0.3, 0.9), (1.0, 0.0), (3.0, 0.0)];
+        assert_eq!(margin_along(&gap, 0.05), Some((1.0, 3.0)));
+        assert_eq!(
+            margin_along(&[(0.5, 0.0), (2.0, 0.0)], 0.05),
+            None,
+            "1 is not on the grid"
+        );
+    }
+
+    #[test]
+    fn the_pareto_front_keeps_only_undominated_points() {
+        let p = |e: f64, c: f64| json!({"mean_error_sum_mm": e, "chattering": c});
+        let pts = vec![
+            p(1.0, 5.0),
+            p(2.0, 2.0),
+            p(3.0, 3.0),
+            p(4.0, 1.0),
+            p(2.0, 2.0),
+            json!({}),
+        ];
+        // (3, 3) is dominated by (2, 2); the two equal points do not dominate each other
+        assert_eq!(pareto(&pts), vec![0, 1, 3, 4]);
+    }
+
+    #[test]
+    fn bad_gain_study_sections_name_the_field() {
+        let bad = |old: &str, new: &str, field: &str| {
+            let e = Study::parse(&SG.replacen(old, new, 1), Path::new("x.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        };
+        bad(
+            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 9, log = true }",
+            "eta_over_eta_min = [0.0, 1.0]",
+            "switching_gain.eta_over_eta_min",
+        );
+        bad("epsilon_n = 0.5", "epsilon_n = -1.0", "switching_gain.epsilon_n");
+        bad("[switching_gain]", "[switching_gain]\nbogus = 1", "bogus");
+        bad(
+            "[montecarlo]\ninstances",
+            "[montecarlox]\ninstances",
+            "montecarlox",
+        );
+        let gm = include_str!("../studies/gain_margin.toml");
+        let e = Study::parse(
+            &gm.replacen(
+                "failure_spec = \"leg error over 5 mm\"",
+                "failure_spec = \"nope\"",
+                1,
+            ),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("gain_margin.failure_spec") && e.contains("leg error over 5 mm"),
+            "{e}"
+        );
+        let e = Study::parse(
+            &gm.replacen("failure_threshold = 0.1", "failure_threshold = 1.5", 1),
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("gain_margin.failure_threshold"), "{e}");
+    }
 }

@@ -281,7 +281,8 @@ fn run(cli: Cli) -> Result<()> {
                 );
                 let t = a.terms;
                 println!(
-                    "sampled: eta_min = {:.4} with the velocity estimate's error {:.2} mm/s (quantisation {:.2}, filter lag {:.2}) and the position's {:.3} mm in the law's cancellation; sensor noise (v-hat sd {:.2} mm/s) is measured by Monte Carlo, not bounded",
+                    "sampled: eta_min = {:.4} ({:.4} before the filter's lag on the switching) with the velocity estimate's error {:.2} mm/s (quantisation {:.2}, filter lag {:.2}) and the position's {:.3} mm in the law's cancellation; sensor noise (v-hat sd {:.2} mm/s) is measured by Monte Carlo, not bounded",
+                    a.eta_min_sampled,
                     a.sampled.eta_min,
                     t.velocity_error_m_s * 1e3,
                     t.velocity_quantisation_m_s * 1e3,

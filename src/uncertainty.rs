@@ -564,7 +564,10 @@ pub fn axis_values(name: &str, axis: &RawSweepAxis, problems: &mut Vec<FieldProb
                 .map(|k| {
                     let f = k as f64 / (*steps - 1) as f64;
                     if *log {
-                        (from.ln() + f * (to.ln() - from.ln())).exp()
+                        // to 12 significant digits, so that a decade's ends and its
+                        // middle land on 1, 10, … exactly rather than 1.0000000000000004
+                        let v = (from.ln() + f * (to.ln() - from.ln())).exp();
+                        format!("{v:.11e}").parse().unwrap_or(v)
                     } else {
                         from + f * (to - from)
                     }
@@ -628,9 +631,7 @@ mod tests {
         assert_eq!(g[5], vec![2.0, 30.0]);
         let s = with("[montecarlo]", "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 3, log = true }\n\n[montecarlo]").unwrap();
         let v = &s.sweep[0].values;
-        assert!(
-            (v[0] - 0.1).abs() < 1e-15 && (v[1] - 0.1f64.sqrt()).abs() < 1e-15 && (v[2] - 1.0).abs() < 1e-15
-        );
+        assert!(v[0] == 0.1 && (v[1] - 0.1f64.sqrt()).abs() < 1e-12 && v[2] == 1.0);
         let m = with(
             "[montecarlo]",
             "[sweep]\n\"controllers.smc.etta\" = [0.1]\n\n[montecarlo]",

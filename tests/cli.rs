@@ -718,3 +718,102 @@ fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
     let o = run_ok(&["bound", "studies/robustness.toml"]);
     assert!(stdout(&o).contains("eta_min = "), "{}", stdout(&o));
 }
+
+/// The three gain studies of issue 5 run from the CLI (4 instances per point over the
+/// first second of the path, on the CPU) and write their reports whole; the
+/// switching-gain summary carries the keys the issue names.
+#[test]
+fn the_gain_studies_run_and_write_their_reports() {
+    let dir = temp_dir("gain-studies");
+    for (study, figures) in [
+        (
+            "switching_gain",
+            &[
+                "sg_violations",
+                "sg_reached",
+                "sg_p95_error",
+                "sg_chattering",
+                "sg_power",
+                "sg_band_margin",
+            ][..],
+        ),
+        (
+            "chattering",
+            &["ch_chattering", "ch_error", "ch_power", "ch_sign", "ch_tradeoff"][..],
+        ),
+        (
+            "gain_margin",
+            &[
+                "gm_p95_error",
+                "gm_failure",
+                "gm_diverged_or_saturated",
+                "gm_margins",
+            ][..],
+        ),
+    ] {
+        let out = dir.join(study);
+        let o = run_ok(&[
+            "run",
+            &format!("studies/{study}.toml"),
+            "--instances",
+            "4",
+            "--duration-s",
+            "1",
+            "--backend",
+            "cpu",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(stdout(&o).contains("report: "), "{}", stdout(&o));
+        for f in ["summary.json", "points.csv", "instances.csv", "report.html"] {
+            assert!(out.join(f).is_file(), "{study}: no {f}");
+        }
+        for f in figures {
+            for ext in ["png", "svg"] {
+                let p = out.join("figures").join(format!("{f}.{ext}"));
+                assert!(p.is_file(), "{study}: no {}", p.display());
+            }
+        }
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+        let points = s["points"].as_array().unwrap();
+        match study {
+            "switching_gain" => {
+                assert!(s["eta_min"].as_f64().unwrap() > 0.0);
+                assert_eq!(points.len(), 18);
+                for p in points {
+                    for k in [
+                        "eta_over_eta_min",
+                        "violations",
+                        "instances",
+                        "reached_fraction",
+                        "p95_error_sum_mm",
+                        "chattering",
+                        "mean_power_w",
+                    ] {
+                        assert!(p.get(k).is_some(), "switching_gain point lacks {k}: {p}");
+                    }
+                    assert_eq!(p["instances"].as_u64(), Some(4));
+                }
+            }
+            "chattering" => {
+                assert_eq!(points.len(), 42);
+                assert!(!s["pareto_front"].as_array().unwrap().is_empty());
+                assert_eq!(points.iter().filter(|p| p["paper_gains"] == true).count(), 1);
+            }
+            _ => {
+                assert_eq!(points.len(), 98);
+                for c in ["smc", "pi"] {
+                    assert!(s["gain_margins"][c].get("both").is_some(), "{s}");
+                }
+            }
+        }
+        let csv = std::fs::read_to_string(out.join("instances.csv")).unwrap();
+        assert_eq!(
+            csv.lines().count(),
+            1 + 4 * points.len(),
+            "{study}: one row per point and instance"
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}

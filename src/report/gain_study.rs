@@ -404,7 +404,7 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
     let pts = points(s);
     let tanh: Vec<&Value> = pts
         .iter()
-        .filter(|p| p["switching"] == "tanh" && !(p["paper_gains"] == true && !on_grid(&pts, p)))
+        .filter(|p| p["switching"] == "tanh" && (p["paper_gains"] != true || on_grid(&pts, p)))
         .collect();
     let sign: Vec<&Value> = pts.iter().filter(|p| p["switching"] == "sign").collect();
     let own = &s["paper_gains"]["smc"];
@@ -607,7 +607,9 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
     let n = s["instances_per_point"].as_u64().unwrap_or(0);
     let mut out = Vec::new();
     type Get = dyn Fn(&Value) -> f64;
-    let items: [(&str, String, &Get, &dyn Fn(f64) -> String, Option<(f64, f64)>); 3] = [
+    type Fmt = dyn Fn(f64) -> String;
+    type Item<'a> = (&'a str, String, &'a Get, &'a Fmt, Option<(f64, f64)>);
+    let items: [Item; 3] = [
         (
             "gm_p95_error",
             "p95 of the mean accumulated |error| (mm)".to_string(),
@@ -852,12 +854,15 @@ fn bound_html(s: &Value) -> String {
          <p>With σ = tanh(s/φ) every trajectory ends in |s| ≤ φ·atanh(r/η), r = max |p̃|/F = {:.4} (erratum 6).</p>\
          <p>Sampling breaks the continuous argument in three ways, each bounded from the study: the controller's \
          velocity is the filtered difference of 12-bit readings, wrong by up to ε<sub>v</sub> = {} mm/s \
-         (quantisation α q/T = {} mm/s, filter lag on the path {} mm/s; q = {} mm, α = {:.4}), and its position by \
-         ε<sub>x</sub> = {} mm; the law cancels the damping and stiffness with these estimates, which adds \
+         (quantisation α q/T = {} mm/s, filter lag on the path {} mm/s; q = {:.4} mm, α = {:.4}), and its position by \
+         ε<sub>x</sub> = {:.4} mm; the law cancels the damping and stiffness with these estimates, which adds \
          f(|b₀ − m₀λ<sub>P</sub>| ε<sub>v</sub> + |k₀ − m₀λ<sub>I</sub>| ε<sub>x</sub>) to |p̃|: \
-         <b>the sampled η_min = {:.4}</b> (r = {:.4}). The switching sees ŝ = s + Δ with |Δ| ≤ {} mm/s, and a held \
-         duty lets s run on for one 1 ms period at |ṡ| ≤ (|p̃| + F η)/m; the band checked on the true s is the \
-         ultimate bound plus these two. Sensor noise (v̂ standard deviation {} mm/s at the study's largest noise) \
+         η_min = {:.4} (r = {:.4}). The switching sees ŝ = s + Δ with |Δ| ≤ {} mm/s plus the filter's lag \
+         τ_f = {:.2} ms on the acceleration the switching itself causes, at most τ_f(|p̃| + Fη)/m; the same lag enters \
+         the cancellation, so |p̃| grows to (|p̃| + cFη)/(1 − c), c = {:.3}, and F η > |p̃_eff| + ε gives \
+         <b>the sampled η_min = {:.4}</b>, the bound this study checks. A held duty lets s run on for one 1 ms period \
+         at |ṡ| ≤ (|p̃| + F η)/m; the band checked on the true s is the ultimate bound φ·atanh(r_eff/η) plus these \
+         terms. Sensor noise (v̂ standard deviation {} mm/s at the study's largest noise) \
          has no hard bound and is not in it: its effect, and the filter's lag on the controller's own switching, are \
          measured — the margin histogram shows them.</p>\
          <p>Saturation: with the nominal model the equivalent duty on the path reaches {:.3}, so for η above \
@@ -871,12 +876,15 @@ fn bound_html(s: &Value) -> String {
         mm(&t["velocity_error_m_s"]),
         mm(&t["velocity_quantisation_m_s"]),
         mm(&t["velocity_lag_m_s"]),
-        format!("{:.4}", f(&t["q_m"]) * 1e3),
+        f(&t["q_m"]) * 1e3,
         f(&t["alpha"]),
-        format!("{:.4}", f(&t["position_error_m"]) * 1e3),
-        f(&s["eta_min_sampled"]),
+        f(&t["position_error_m"]) * 1e3,
+        f(&b["sampled"]["eta_min"]),
         f(&b["sampled"]["ratio_max"]),
         mm(&t["surface_error_m_s"]),
+        f(&t["filter_lag_s"]) * 1e3,
+        f(&t["lag_coupling"]),
+        f(&s["eta_min_sampled"]),
         mm(&t["velocity_noise_sd_m_s"]),
         f(&b["max_equivalent_duty"]),
         f(&s["eta_saturation"]),
