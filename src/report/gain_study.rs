@@ -584,14 +584,17 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
     out
 }
 
-/// Whether a chattering point's (η, φ) lies on the grid of the other points.
+/// Whether a chattering point's (η, φ) lies on the grid: both values occur among
+/// the points that are not the study's own (an added off-grid point does not).
 fn on_grid(pts: &[Value], p: &Value) -> bool {
-    pts.iter().any(|q| {
-        q["paper_gains"] != true
-            && q["switching"] == p["switching"]
-            && (f(&q["eta"]) - f(&p["eta"])).abs() <= 1e-9 * f(&p["eta"])
-            && (f(&q["phi_mm_s"]) - f(&p["phi_mm_s"])).abs() <= 1e-9 * f(&p["phi_mm_s"]).abs()
-    })
+    let same = |k: &str| {
+        pts.iter().any(|q| {
+            q["paper_gains"] != true
+                && q["switching"] == p["switching"]
+                && (f(&q[k]) - f(&p[k])).abs() <= 1e-9 * f(&p[k]).abs()
+        })
+    };
+    same("eta") && same("phi_mm_s")
 }
 
 // ---------------------------------------------------------------------------------------
