@@ -1080,7 +1080,7 @@ mod tests {
     #[test]
     fn a_too_small_eta_is_caught_and_a_large_enough_one_holds() {
         let study = study_with(
-            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 9, log = true }",
+            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
             "eta_over_eta_min = [0.1, 8.0]",
         );
         let gs = study.gain_study.clone().unwrap();
@@ -1193,7 +1193,7 @@ mod tests {
             assert!(e.contains(field), "{e}");
         };
         bad(
-            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 9, log = true }",
+            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
             "eta_over_eta_min = [0.0, 1.0]",
             "switching_gain.eta_over_eta_min",
         );

@@ -780,7 +780,7 @@ fn the_gain_studies_run_and_write_their_reports() {
         match study {
             "switching_gain" => {
                 assert!(s["eta_min"].as_f64().unwrap() > 0.0);
-                assert_eq!(points.len(), 18);
+                assert_eq!(points.len(), 26);
                 for p in points {
                     for k in [
                         "eta_over_eta_min",

@@ -373,18 +373,27 @@ fn heat_chart(
         });
     }
     let (lo, hi) = range.unwrap_or_else(|| finite_range(cells.iter().map(|c| c.value)).unwrap_or((0.0, 1.0)));
+    // the study's own cell gets an outline (a dot would hide its number)
+    let outline = mark.and_then(|(mx, my)| {
+        let c = cells
+            .iter()
+            .find(|c| (c.centre.0 - mx).abs() <= 1e-9 * mx && (c.centre.1 - my).abs() <= 1e-9 * my)?;
+        let ((x0, x1), (y0, y1)) = (c.x, c.y);
+        Some(vec![(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
+    });
     let mut marks = vec![Mark::Cells {
-        label: format!("colour: {title}, {} (light) to {} (dark)", sig(lo), sig(hi)),
+        label: "cell colour: light low, dark high".into(),
         cells,
         lo,
         hi,
     }];
-    if let Some(m) = mark {
-        marks.push(Mark::Dots {
-            label: "the study's gains".into(),
+    if let Some(points) = outline {
+        marks.push(Mark::Line {
+            label: "outlined: the study's gains".into(),
             color: BOUND,
-            points: vec![m],
-            radius: 6,
+            points,
+            dashed: false,
+            width: 3,
         });
     }
     let span = |e: &[(f64, f64)]| (e.first().map_or(0.1, |a| a.0), e.last().map_or(10.0, |a| a.1));
@@ -433,7 +442,7 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
                 name,
                 &format!("tanh(s/φ): {title} over η and φ"),
                 format!(
-                    "Each cell: the mean over the same {n} instances at that (η, φ); the dot marks the study's own gains."
+                    "Each cell: the mean over the same {n} instances at that (η, φ); the outlined cell is the study's own gains."
                 ),
                 vec![heat_chart(
                     &tanh,
@@ -667,7 +676,7 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
             &format!("{title} over the gains"),
             format!(
                 "Each cell: {n} instances of the randomised plant at the study's gains times the scales on the axes; \
-                 the dot marks the study's own gains (1, 1). A saturating instance has a leg saturated on more than \
+                 the outlined cell is the study's own gains (1, 1). A saturating instance has a leg saturated on more than \
                  the study's fraction of the control steps."
             ),
             charts,
@@ -721,7 +730,7 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
             marks.push(line(name, color, v));
         }
         let x = log_range(finite_range(all_x.into_iter()));
-        marks.push(hline(format!("threshold {}", sig(threshold)), GREY, threshold, x));
+        marks.push(hline(format!("threshold {threshold}"), GREY, threshold, x));
         charts.push(Chart {
             title: format!("{label}: gain margin"),
             x: Axis::log("scale on the study's gains", x),
@@ -773,7 +782,7 @@ pub fn headline(gs: &GainStudy, s: &Value) -> Vec<String> {
                     "above the sampled eta_min and below saturation: {}",
                     part("above_eta_min_sampled_unsaturated_path")
                 ),
-                format!("below eta_min: {}", part("below_eta_min")),
+                format!("at or below eta_min: {}", part("below_eta_min")),
             ]
         }
         GainStudy::Chattering { .. } => {
@@ -855,7 +864,7 @@ fn bound_html(s: &Value) -> String {
          <p class=\"meta\"><b>η_min = max over the uncertainty box and the path of (|p̃| + ε)/F = {:.4}</b> \
          (|p̃|<sub>max</sub> = {:.3} N, ε = {} N; reached {:.3} s into the path on leg {}).</p>\
          <p>With σ = tanh(s/φ) every trajectory ends in |s| ≤ φ·atanh(r/η), r = max |p̃|/F = {:.4} (erratum 6).</p>\
-         <p>Sampling breaks the continuous argument in three ways, each bounded from the study: the controller's \
+         <p>Sampling breaks the continuous argument in four ways, each bounded from the study: the controller's \
          velocity is the filtered difference of 12-bit readings, wrong by up to ε<sub>v</sub> = {} mm/s \
          (quantisation α q/T = {} mm/s, filter lag on the path {} mm/s; q = {:.4} mm, α = {:.4}), and its position by \
          ε<sub>x</sub> = {:.4} mm; the law cancels the damping and stiffness with these estimates, which adds \
@@ -866,8 +875,8 @@ fn bound_html(s: &Value) -> String {
          <b>the sampled η_min = {:.4}</b>, the bound this study checks. A held duty lets s run on for one 1 ms period \
          at |ṡ| ≤ (|p̃| + F η)/m; the band checked on the true s is the ultimate bound φ·atanh(r_eff/η) plus these \
          terms. Sensor noise (v̂ standard deviation {} mm/s at the study's largest noise) \
-         has no hard bound and is not in it: its effect, and the filter's lag on the controller's own switching, are \
-         measured — the margin histogram shows them.</p>\
+         has no hard bound and is not in it: its effect is measured — the margin histogram shows what it leaves of \
+         the band.</p>\
          <p>Saturation: with the nominal model the equivalent duty on the path reaches {:.3}, so for η above \
          <b>η_sat = {:.3}</b> the law saturates and the reaching condition can fail.</p>",
         f(&s["eta_min"]),
@@ -920,8 +929,8 @@ fn verdict_html(s: &Value) -> String {
              The continuous-time η_min alone is not enough in this sampled loop: instances between it and the sampled \
              bound violated."
         } else {
-            "No: instances with η above the sampled η_min left their band; the table below says where (the filter lag \
-             on the switching and the sensor noise are not in the a-priori band)."
+            "No: instances with η above the sampled η_min left their band; the table below says where (the sensor \
+             noise is not in the a-priori band)."
         },
         line("above_eta_min", "η above η_min (continuous)"),
         line("above_eta_min_sampled", "η above the sampled η_min"),
