@@ -366,3 +366,45 @@ fn a_full_length_run_matches_the_cpu() {
         assert_eq!(g, c, "{kind:?}");
     }
 }
+
+/// A gain study through the engine on the GPU gives the CPU's numbers: the
+/// switching-gain study's per-point statistics (violations, reach, error, chattering,
+/// power) over 8 instances and the first 0.6 s (the reaching phase), compared exactly
+/// (the kernels are bit-identical on an IEEE-conforming device; see the parity test's
+/// tolerance note for devices that fuse multiply-adds).
+#[test]
+fn a_gain_study_on_the_gpu_matches_the_cpu() {
+    if test_gpu().is_none() {
+        return;
+    }
+    let study = Study::parse(
+        include_str!("../../studies/switching_gain.toml"),
+        Path::new("studies/switching_gain.toml"),
+    )
+    .unwrap();
+    let gs = study.gain_study.clone().unwrap();
+    let sp = study.setpoints().unwrap().truncated(600);
+    let run = |choice| crate::gain_study::run(&study, &gs, &sp, 8, choice, None, |_, _| {}).unwrap();
+    let (g, c) = (
+        run(crate::engine::BackendChoice::Gpu),
+        run(crate::engine::BackendChoice::Cpu),
+    );
+    assert!(
+        g.backends.iter().all(|b| !b.starts_with("cpu")),
+        "{:?}",
+        g.backends
+    );
+    let (gs_, cs_) = (
+        crate::gain_study::summary(&study, &gs, &g, 0.0),
+        crate::gain_study::summary(&study, &gs, &c, 0.0),
+    );
+    for (i, (a, b)) in gs_["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(cs_["points"].as_array().unwrap())
+        .enumerate()
+    {
+        assert_eq!(a, b, "point {i}: gpu {a} vs cpu {b}");
+    }
+}
