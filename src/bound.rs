@@ -34,26 +34,28 @@
 //!
 //! **What sampling breaks** ([`Sampled`]). The argument is in continuous time with
 //! the true state. The controller instead holds its duty for T = 1 ms and computes
-//! it from the 12-bit reading `x̂` and the filtered difference `v̂`. Three effects,
+//! it from the 12-bit reading `x̂` and the filtered difference `v̂`. Four effects,
 //! each bounded from the study:
 //!
 //! 1. *Velocity-estimate error* `ε_v = |v̂ − ẋ|`. Quantisation (step `q = stroke/4095`)
 //!    through the backward difference and the filter `α` gives at most `α q / T`
 //!    (the filter's response to a difference of two errors each within ±q/2 is
-//!    `α (n_k − α Σ (1−α)^{j−1} n_{k−j}) / T`, at most `α q / T`); the filter's lag
-//!    `(1−α) T / α` on the path's own acceleration adds `(1−α) T / α · max|ẍ_d|`.
+//!    `α (n_k − α Σ (1−α)^{j−1} n_{k−j}) / T`, at most `α q / T`); the estimate's lag
+//!    `τ_f = T (1/α − 1/2)` (the filter's `T (1−α)/α` on a ramp plus the backward
+//!    difference's half period; checked against a simulated ramp in the tests) on the
+//!    path's own acceleration adds `τ_f · max|ẍ_d|`.
 //!    Gaussian noise of σ counts adds a standard deviation `(α/T) σ q √(2/(2−α))` to
 //!    `v̂`: it has no hard bound (a 4σ allowance per sample would make the bound
 //!    demand more than the saturation limit allows, though the plant averages the
-//!    noise over its ~20 ms time constant), so it is **not** in the bound; it and the
-//!    lag on the controller's own switching are what the Monte Carlo *measures*
-//!    (the margin of every instance's max |s| against its band).
+//!    noise over its ~20 ms time constant), so it is **not** in the bound; its effect
+//!    is what the Monte Carlo *measures* (the margin of every instance's max |s|
+//!    against its band).
 //! 2. The law cancels `(b₀ − m₀λ_P) ẋ + (k₀ − m₀λ_I) x` with the *estimates*, so the
 //!    errors enter the perturbation: `|p̃|` grows by
 //!    `f (|b₀ − m₀λ_P| ε_v + |k₀ − m₀λ_I| ε_x)`, `ε_x = q/2`. This is the
 //!    sampled `η_min` and `r`.
 //! 3. The switching acts on `ŝ = s + Δ`, `|Δ| ≤ ε_v + λ_P ε_x + τ_f (|p̃| + F η)/m`
-//!    (the last term: the filter's lag `τ_f = (1−α) T/α` on the acceleration the
+//!    (the last term: the estimate's lag `τ_f` on the acceleration the
 //!    switching itself causes near the surface, at most `(|p̃| + F η)/m`; it grows
 //!    with η and is what bounds the sign function's limit cycle), and a held duty
 //!    lets `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`. The band on the true
@@ -61,8 +63,11 @@
 //!    `Δ + T (|p̃| + F η)/m` (sign, whose continuous band is 0).
 //! 4. The same lag enters the law's cancellation of item 2: `|p̃|` grows by
 //!    `c (|p̃| + F η)` with `c = f |b₀ − m₀λ_P| τ_f / m`, so `|p̃_eff| = (|p̃| + c F η)/(1 − c)`
-//!    grows with η. The condition `F η > |p̃_eff| + ε` is linear in η and solved in
-//!    closed form: [`Analysis::eta_min_sampled`] (none when `c` is too large).
+//!    grows with η. The condition `F η > |p̃_eff| + ε` at every vertex holds when
+//!    `η > η_s + c (P + F_hi η) / ((1 − c) F_lo)` (η_s the sampled η_min of item 2,
+//!    `P` its largest |p̃|, `F_lo`, `F_hi` the box's force range), which is linear in
+//!    η and solved in closed form: [`Analysis::eta_min_sampled`] (infinite when `c`
+//!    is too large for any η).
 //!    This is the bound the Monte Carlo checks.
 //!
 //! **Saturation.** The law saturates wherever `|d_eq| + η > 1`; on the path, with the
@@ -271,7 +276,7 @@ pub struct Sampled {
     pub m_lo_kg: f64,
     pub f_hi_n: f64,
     pub dt_s: f64,
-    /// The velocity filter's lag τ_f = (1−α) T/α (s).
+    /// The velocity estimate's lag τ_f = T (1/α − 1/2) (s).
     pub filter_lag_s: f64,
     /// The smallest force (N).
     pub f_lo_n: f64,
@@ -321,12 +326,14 @@ pub struct Analysis {
 }
 
 impl Analysis {
-    /// The band on |s_true| (m/s) that a run at `eta` with boundary layer `phi_m_s`
-    /// and `switching` is checked against, and what it is.
-    /// `|p̃_eff|` at η (N): item 4.
+    /// `|p̃_eff|` at η (N): item 4 (infinite when `c ≥ 1`).
     pub fn p_tilde_eff_n(&self, eta: f64) -> f64 {
         let c = self.terms.lag_coupling;
-        (self.sampled.p_tilde_max_n + c * self.terms.f_hi_n * eta) / (1.0 - c)
+        if c < 1.0 {
+            (self.sampled.p_tilde_max_n + c * self.terms.f_hi_n * eta) / (1.0 - c)
+        } else {
+            f64::INFINITY
+        }
     }
 
     /// `r_eff = max |p̃_eff| / F` at η.
@@ -334,9 +341,16 @@ impl Analysis {
         self.sampled.ratio_max + (self.p_tilde_eff_n(eta) - self.sampled.p_tilde_max_n) / self.terms.f_lo_n
     }
 
+    /// The band on |s_true| (m/s) that a run at `eta` with boundary layer `phi_m_s`
+    /// and `switching` is checked against, and what it is: the ultimate band where
+    /// η exceeds `r_eff(η)` (so that the band exists), else the layer. Where the lag
+    /// coupling leaves no sampled bound at all, the layer with the un-lagged |p̃|.
     pub fn band(&self, eta: f64, phi_m_s: f64, switching: Switching) -> (f64, BandKind) {
-        let p = self.p_tilde_eff_n(eta);
-        let ratio = self.ratio_eff(eta);
+        let (p, ratio) = if self.eta_min_sampled.is_finite() {
+            (self.p_tilde_eff_n(eta), self.ratio_eff(eta))
+        } else {
+            (self.sampled.p_tilde_max_n, f64::INFINITY)
+        };
         let run_on = self.terms.surface_error_m_s
             + self.terms.switching_lag_m_s(p, eta)
             + self.terms.held_duty_m_s(p, eta);
@@ -386,7 +400,10 @@ pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> R
     let a_ref = sp.a_d.iter().flatten().fold(0.0f64, |m, a| m.max(a.abs()));
     let quant = alpha * q / t;
     let noise_sd = alpha / t * sigma * q * (2.0 / (2.0 - alpha)).sqrt();
-    let lag = (1.0 - alpha) * t / alpha * a_ref;
+    // the estimate's lag on a ramp: the filter's T (1 − α)/α plus the backward
+    // difference's T/2 (the difference is the velocity half a period ago)
+    let tau_f = t * (1.0 / alpha - 0.5);
+    let lag = tau_f * a_ref;
     let eps_v = quant + lag;
     let eps_x = q / 2.0;
     let sampled = eta_min_sampled(&boxes, surface, sp, epsilon_n, eps_v, eps_x);
@@ -412,7 +429,7 @@ pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> R
         m_lo_kg: boxes.iter().map(|b| b.m.lo).fold(f64::INFINITY, f64::min),
         f_hi_n: boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max),
         dt_s: t,
-        filter_lag_s: (1.0 - alpha) * t / alpha,
+        filter_lag_s: tau_f,
         f_lo_n: boxes.iter().map(|b| b.f_max.lo).fold(f64::INFINITY, f64::min),
         lag_coupling: 0.0,
     };
@@ -421,7 +438,7 @@ pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> R
     let c =
         f_ratio * (lb.nominal[1] - lb.nominal[0] * smc.lambda_p).abs() * terms.filter_lag_s / terms.m_lo_kg;
     terms.lag_coupling = c;
-    // F_lo η > |p̃_eff| + ε with |p̃_eff| = (P + c F_hi η)/(1 − c), from the sampled η_min
+    // item 4: η > η_s + c (P + F_hi η) / ((1 − c) F_lo), solved for η
     let denominator = 1.0 - c * terms.f_hi_n / ((1.0 - c) * terms.f_lo_n);
     let eta_min_full = if c < 1.0 && denominator > 0.0 {
         (sampled.eta_min + c * sampled.p_tilde_max_n / ((1.0 - c) * terms.f_lo_n)) / denominator
@@ -527,5 +544,64 @@ mod tests {
         let mut wider = wide;
         wider.payload_kg = Interval { lo: 2.0, hi: 4.5 };
         assert!(eta_min(&[wider; 6], s, &sp, 0.5).eta_min > b1.eta_min);
+    }
+
+    /// The estimate's lag `τ_f = T (1/α − 1/2)`: the real sensor (quantisation made
+    /// negligible with 30 bits) on a constant acceleration lags by `τ_f · a`.
+    #[test]
+    fn the_velocity_estimate_lags_a_ramp_by_tau_f() {
+        let study = crate::study::Study::parse(
+            include_str!("../studies/robustness.toml"),
+            std::path::Path::new("robustness.toml"),
+        )
+        .unwrap();
+        let sp = study.setpoints().unwrap();
+        let a = analyse(&study, &sp, 0.5).unwrap();
+        let sensor = crate::sensor::Sensor::<f64>::new(
+            30,
+            study.geometry.stroke_m(),
+            study.velocity_cutoff_hz,
+            study.dt_s,
+        );
+        let acc = 0.02; // m/s²: 9 cm in 3 s, inside the stroke
+        let t = study.dt_s;
+        let mut st = sensor.start(sensor.read(0.01, 0.0));
+        let mut v_hat = 0.0;
+        let k_end = 3000;
+        for k in 1..=k_end {
+            let tk = k as f64 * t;
+            v_hat = sensor.sample(&mut st, 0.01 + 0.5 * acc * tk * tk, 0.0).1;
+        }
+        let lag = (acc * k_end as f64 * t - v_hat) / acc;
+        assert!(
+            (lag - a.terms.filter_lag_s).abs() < 1e-6,
+            "measured {lag} s, τ_f {} s",
+            a.terms.filter_lag_s
+        );
+    }
+
+    /// Where the lag coupling leaves no sampled bound, every band is the layer with
+    /// the un-lagged perturbation: finite and positive, never a negative atanh.
+    #[test]
+    fn without_a_sampled_bound_the_band_is_the_layer() {
+        let study = crate::study::Study::parse(
+            include_str!("../studies/robustness.toml"),
+            std::path::Path::new("robustness.toml"),
+        )
+        .unwrap();
+        let sp = study.setpoints().unwrap().truncated(100);
+        let mut a = analyse(&study, &sp, 0.5).unwrap();
+        assert!(a.eta_min_sampled.is_finite());
+        a.terms.lag_coupling = 1.2;
+        a.eta_min_sampled = f64::INFINITY;
+        for eta in [0.1, 0.5, 0.9] {
+            for sw in [Switching::Tanh, Switching::Sign] {
+                let (b, kind) = a.band(eta, 0.02, sw);
+                assert!(
+                    b.is_finite() && b > 0.0 && kind == BandKind::Layer,
+                    "{eta} {sw:?}: {b} {kind:?}"
+                );
+            }
+        }
     }
 }

@@ -140,8 +140,15 @@ fn switching_list(field: &str, s: &[Switching], problems: &mut Vec<FieldProblem>
     if s.is_empty() {
         problem(problems, field, "is empty".into(), "e.g. [\"tanh\", \"sign\"]");
     }
-    let mut out = s.to_vec();
-    out.dedup();
+    let out = s.to_vec();
+    if out.iter().enumerate().any(|(i, x)| out[..i].contains(x)) {
+        problem(
+            problems,
+            field,
+            format!("{out:?} names a switching function twice"),
+            "list each once, e.g. [\"tanh\", \"sign\"]",
+        );
+    }
     out
 }
 
@@ -287,8 +294,10 @@ pub struct Point {
     pub run: RunSpec,
     /// The band of the check (switching-gain studies): m/s and what it is.
     pub band: Option<(f64, BandKind)>,
-    /// The study's own gains (added to a chattering grid that lacks them).
+    /// The study's own gains.
     pub paper: bool,
+    /// Added to a chattering grid that lacks the study's gains (not a grid cell).
+    pub off_grid: bool,
 }
 
 impl Point {
@@ -350,6 +359,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                         run,
                         band: Some((band, kind)),
                         paper: false,
+                        off_grid: false,
                     });
                 }
             }
@@ -384,6 +394,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                             run,
                             band: None,
                             paper: false,
+                            off_grid: false,
                         });
                     }
                 }
@@ -417,6 +428,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                         run,
                         band: None,
                         paper: true,
+                        off_grid: true,
                     });
                 }
             }
@@ -448,6 +460,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                             run,
                             band: None,
                             paper: a.ln().abs() < 1e-9 && b.ln().abs() < 1e-9,
+                            off_grid: false,
                         });
                     }
                 }
@@ -465,6 +478,8 @@ pub struct Record {
     pub metrics: Vec<f64>,
     pub diverged: bool,
     pub band: Option<BandCheck>,
+    /// Control steps run.
+    pub steps: usize,
 }
 
 impl Record {
@@ -474,7 +489,16 @@ impl Record {
             metrics: metric_values(m),
             diverged: m.diverged,
             band: m.band,
+            steps: m.control_steps,
         }
+    }
+
+    /// `max |s| settled / band`, for an instance that reached its band early enough
+    /// for the settled window (`settle_steps` after entry) to hold a step.
+    pub fn settled_ratio(&self, settle_steps: u32, dt_s: f64) -> Option<f64> {
+        let b = self.band.filter(|_| self.reached())?;
+        let entry = (b.reach_time_s? / dt_s).round() as usize;
+        (entry + (settle_steps as usize) < self.steps).then(|| b.max_abs_s_settled_mm_s / b.band_mm_s)
     }
     pub fn metric(&self, name: &str) -> f64 {
         METRICS
@@ -653,6 +677,7 @@ fn common(pr: &PointResult) -> serde_json::Map<String, Value> {
         m.insert(k.to_string(), num(*v));
     }
     m.insert("paper_gains".into(), json!(pr.point.paper));
+    m.insert("off_grid".into(), json!(pr.point.off_grid));
     m.insert("instances".into(), json!(n));
     m.insert(
         "diverged".into(),
@@ -709,8 +734,7 @@ fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Valu
     times.sort_by(f64::total_cmp);
     let mut ratios: Vec<f64> = r
         .iter()
-        .filter(|x| x.reached())
-        .filter_map(|x| x.band.map(|b| b.max_abs_s_settled_mm_s / b.band_mm_s))
+        .filter_map(|x| x.settled_ratio(pr.point.run.settle_steps, pr.point.run.dt_s))
         .collect();
     ratios.sort_by(f64::total_cmp);
     let q = |v: &[f64], p: f64| {
@@ -756,7 +780,7 @@ fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Valu
         json!({"instances": unsat.len(), "violations": unsat_viol}),
     );
     m.insert(
-        "max_s_over_band".into(),
+        "settled_max_s_over_band".into(),
         json!({"median": q(&ratios, 0.5), "p99": q(&ratios, 0.99), "max": ratios.last().copied().map_or(Value::Null, num)}),
     );
     Value::Object(m)
@@ -827,13 +851,24 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
                 .iter()
                 .map(|p| switching_point(p, a.continuous.eta_min, a.eta_min_sampled))
                 .collect();
+            // Every point runs the same platforms, so the runs of several points are not
+            // independent: the interval is over distinct platforms (a platform counts as
+            // violating if it violated at any of the points), the conservative reading.
             let tally = |f: &dyn Fn(&Value) -> bool| {
-                let (mut n, mut k) = (0u64, 0u64);
-                for p in pts.iter().filter(|p| f(p)) {
+                let (mut n, mut k, mut unreached) = (0u64, 0u64, 0u64);
+                let mut platforms = std::collections::BTreeMap::<u64, bool>::new();
+                for (p, pr) in pts.iter().zip(&run.points).filter(|(p, _)| f(p)) {
                     n += p["instances"].as_u64().unwrap_or(0);
                     k += p["violations"].as_u64().unwrap_or(0);
+                    for r in &pr.records {
+                        *platforms.entry(r.index).or_default() |= r.violated();
+                        unreached += u64::from(!r.violated() && !r.reached());
+                    }
                 }
-                json!({"instances": n, "violations": k, "ci95": stats::clopper_pearson(k, n, 0.95)})
+                let np = platforms.len() as u64;
+                let kp = platforms.values().filter(|v| **v).count() as u64;
+                json!({"instances": n, "violations": k, "not_reached": unreached, "platforms": np,
+                       "platforms_violating": kp, "ci95_platforms": stats::clopper_pearson(kp, np, 0.95)})
             };
             s["eta_min"] = json!(a.continuous.eta_min);
             s["eta_min_sampled"] = num(a.eta_min_sampled);
@@ -868,6 +903,8 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
                 .iter()
                 .map(|p| margin_point(p, sp, *saturated_steps_fraction))
                 .collect();
+            let lowest = scales.iter().copied().fold(f64::INFINITY, f64::min);
+            let highest = scales.iter().copied().fold(0.0, f64::max);
             let mut margins = serde_json::Map::new();
             for (kind, [a, b]) in [
                 (ControllerKind::Smc, ["lambda_p_scale", "lambda_i_scale"]),
@@ -891,9 +928,13 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
                 let both = of(&|x, y| ((x / y).ln().abs() < 1e-9).then_some(x));
                 let entry = |line: &[(f64, f64)]| match margin_along(line, *threshold) {
                     Some((lo, hi)) => json!({"down_to": lo, "up_to": hi,
-                        "at_grid_edge": [lo <= scales[0] * (1.0 + 1e-9), hi >= scales[scales.len() - 1] * (1.0 - 1e-9)]}),
+                        "at_grid_edge": [lo <= lowest * (1.0 + 1e-9), hi >= highest * (1.0 - 1e-9)]}),
                     None => {
-                        json!({"down_to": null, "up_to": null, "note": "the study's own gains fail, or 1 is not on the grid"})
+                        json!({"down_to": null, "up_to": null, "note": if line.iter().any(|p| p.0.ln().abs() < 1e-9) {
+                            "fails at the study's own gains"
+                        } else {
+                            "1 is not on the grid"
+                        }})
                     }
                 };
                 margins.insert(
@@ -920,11 +961,18 @@ fn paper_gains(study: &Study) -> Value {
 }
 
 /// The indices of the points on the Pareto front of (mean error, chattering), both
-/// minimised: no other point is at least as good on both and better on one.
+/// minimised: no other point is at least as good on both and better on one. A point
+/// where any instance diverged is kept off the front (its means are over the
+/// instances that did not).
 pub fn pareto(points: &[Value]) -> Vec<usize> {
     let xy: Vec<Option<(f64, f64)>> = points
         .iter()
-        .map(|p| Some((p["mean_error_sum_mm"].as_f64()?, p["chattering"].as_f64()?)))
+        .map(|p| {
+            if p["diverged"]["count"].as_u64().unwrap_or(0) > 0 {
+                return None;
+            }
+            Some((p["mean_error_sum_mm"].as_f64()?, p["chattering"].as_f64()?))
+        })
         .collect();
     (0..points.len())
         .filter(|&i| {
@@ -977,6 +1025,7 @@ pub fn write_points_csv(path: &Path, summary: &Value) -> Result<(), McError> {
                 match v {
                     Value::Null => String::new(),
                     Value::String(s) => s,
+                    Value::Number(n) if n.is_u64() || n.is_i64() => n.to_string(),
                     Value::Number(n) => n.as_f64().map_or(n.to_string(), |f| format!("{f:?}")),
                     other => other.to_string(),
                 }

@@ -92,6 +92,18 @@ pub struct RunSpec {
     pub settle_steps: u32,
 }
 
+impl RunSpec {
+    /// The band as the kernels get it: an infinite band ("no check") becomes the
+    /// finite [`FINITE_BOUND`], since WGSL may assume that no value is infinite.
+    pub fn kernel_band_m_s(&self) -> f64 {
+        if self.band_m_s.is_finite() {
+            self.band_m_s
+        } else {
+            FINITE_BOUND
+        }
+    }
+}
+
 /// Marks a leg whose true sliding variable has not yet entered the band.
 pub const NOT_REACHED: u32 = u32::MAX;
 
@@ -182,7 +194,7 @@ fn pose_report(p: &[f64; 6]) -> [f64; 6] {
 pub const RUNAWAY_SPEED_M_S: f64 = 10.0;
 
 /// Magnitude above which a state value counts as non-finite.
-const FINITE_BOUND: f64 = 1e30;
+pub const FINITE_BOUND: f64 = 1e30;
 
 /// Floats per control step in the packed set-point table: for each leg
 /// `x_d, v_d, a_d, load per kg` (24), then the desired pose (6) and 2 of padding, so
@@ -389,7 +401,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             fk_iterations: run.fk_iterations,
             fk_tol: T::c(run.fk_options::<T>().tolerance_m),
             runaway: T::c(RUNAWAY_SPEED_M_S),
-            band: T::c(run.band_m_s),
+            band: T::c(run.kernel_band_m_s()),
             settle_steps: run.settle_steps,
             m: lane(&|j| leg(j).actuator.m),
             b: lane(&|j| leg(j).actuator.b),

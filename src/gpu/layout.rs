@@ -168,7 +168,7 @@ impl GpuRun {
             seed: run.seed,
             n_steps: n_steps as u32,
             fk_iterations: run.fk_iterations as u32,
-            band: run.band_m_s as f32,
+            band: run.kernel_band_m_s() as f32,
             settle_steps: run.settle_steps,
             base: flat(&joints.base),
             platform: flat(&joints.platform),

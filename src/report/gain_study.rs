@@ -176,8 +176,8 @@ fn sg_figures(s: &Value, run: &StudyRun) -> Vec<McFigure> {
         &|p| f(&p["violation_probability"]),
         format!(
             "Fraction of the {n} instances per point whose true sliding variable left its band after entering it \
-             (or that diverged), with 95 % Clopper–Pearson bands. Above the sampled η_min the band is the ultimate \
-             bound φ·atanh(r/η) plus the sampling terms; below it, the boundary layer plus those terms."
+             (or that diverged), with 95 % Clopper–Pearson bands. Where the ultimate bound exists (η above r_eff(η)) \
+             the band is φ·atanh(r_eff/η) plus the sampling terms; elsewhere, the boundary layer plus those terms."
         ),
     );
     for (_, c, v) in switching_series(s) {
@@ -249,9 +249,10 @@ fn sg_figures(s: &Value, run: &StudyRun) -> Vec<McFigure> {
                     == Some(name)
                     && p.point.coord("eta") > eta_s
             })
-            .flat_map(|p| p.records.iter())
-            .filter(|r| r.reached())
-            .filter_map(|r| r.band.map(|b| b.max_abs_s_settled_mm_s / b.band_mm_s))
+            .flat_map(|p| {
+                let (settle, dt) = (p.point.run.settle_steps, p.point.run.dt_s);
+                p.records.iter().filter_map(move |r| r.settled_ratio(settle, dt))
+            })
             .filter(|x| x.is_finite())
             .collect();
         if !v.is_empty() {
@@ -282,15 +283,16 @@ fn sg_figures(s: &Value, run: &StudyRun) -> Vec<McFigure> {
         });
         out.push(figure(
             "sg_band_margin",
-            "How conservative the band is: measured max |s| over its band",
-            "For every instance above the sampled η_min that reached its band: the largest true |s| once settled \
-             (from five time constants after entering the band, so that the entry value itself, which is near the \
-             band, does not count), divided by the band. Left of 1: the bound held, and the gap is its \
-             conservatism; right of 1: a violation."
+            "How conservative the band is: settled max |s| over its band",
+            "For every instance above the sampled η_min that reached its band early enough: the largest true |s| once \
+             settled (from five time constants after entering the band, so that the entry value itself, which is \
+             near the band, does not count), divided by the band. The gap to 1 is the bound's conservatism. \
+             Violations are judged on the maximum from entry on, the entry transient included (the table's \
+             violation count), not on this settled value."
                 .into(),
             vec![Chart {
                 title: String::new(),
-                x: Axis::linear("max |s| after reaching / band (ratio)", (0.0, hi * 1.05)),
+                x: Axis::linear("settled max |s| / band (ratio)", (0.0, hi * 1.05)),
                 y: Axis::counts("instances", (0.0, top * 1.1)),
                 marks,
             }],
@@ -413,7 +415,7 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
     let pts = points(s);
     let tanh: Vec<&Value> = pts
         .iter()
-        .filter(|p| p["switching"] == "tanh" && (p["paper_gains"] != true || on_grid(&pts, p)))
+        .filter(|p| p["switching"] == "tanh" && p["off_grid"] != true)
         .collect();
     let sign: Vec<&Value> = pts.iter().filter(|p| p["switching"] == "sign").collect();
     let own = &s["paper_gains"]["smc"];
@@ -442,7 +444,8 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
                 name,
                 &format!("tanh(s/φ): {title} over η and φ"),
                 format!(
-                    "Each cell: the mean over the same {n} instances at that (η, φ); the outlined cell is the study's own gains."
+                    "Each cell: the mean over the same {n} instances at that (η, φ), over those that did not diverge (the \
+                     table gives the diverged count); the outlined cell is the study's own gains."
                 ),
                 vec![heat_chart(
                     &tanh,
@@ -591,19 +594,6 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
         560,
     ));
     out
-}
-
-/// Whether a chattering point's (η, φ) lies on the grid: both values occur among
-/// the points that are not the study's own (an added off-grid point does not).
-fn on_grid(pts: &[Value], p: &Value) -> bool {
-    let same = |k: &str| {
-        pts.iter().any(|q| {
-            q["paper_gains"] != true
-                && q["switching"] == p["switching"]
-                && (f(&q[k]) - f(&p[k])).abs() <= 1e-9 * f(&p[k]).abs()
-        })
-    };
-    same("eta") && same("phi_mm_s")
 }
 
 // ---------------------------------------------------------------------------------------
@@ -850,7 +840,7 @@ fn table(h: &mut String, head: &[&str], rows: Vec<Vec<String>>) {
     h.push_str("</table></div>");
 }
 
-fn bound_html(s: &Value) -> String {
+fn bound_html(study: &Study, s: &Value) -> String {
     let b = &s["bound"];
     let t = &b["terms"];
     let mm = |v: &Value| format!("{:.3}", f(v) * 1e3);
@@ -865,14 +855,14 @@ fn bound_html(s: &Value) -> String {
          (|p̃|<sub>max</sub> = {:.3} N, ε = {} N; reached {:.3} s into the path on leg {}).</p>\
          <p>With σ = tanh(s/φ) every trajectory ends in |s| ≤ φ·atanh(r/η), r = max |p̃|/F = {:.4} (erratum 6).</p>\
          <p>Sampling breaks the continuous argument in four ways, each bounded from the study: the controller's \
-         velocity is the filtered difference of 12-bit readings, wrong by up to ε<sub>v</sub> = {} mm/s \
+         velocity is the filtered difference of {}-bit readings, wrong by up to ε<sub>v</sub> = {} mm/s \
          (quantisation α q/T = {} mm/s, filter lag on the path {} mm/s; q = {:.4} mm, α = {:.4}), and its position by \
          ε<sub>x</sub> = {:.4} mm; the law cancels the damping and stiffness with these estimates, which adds \
          f(|b₀ − m₀λ<sub>P</sub>| ε<sub>v</sub> + |k₀ − m₀λ<sub>I</sub>| ε<sub>x</sub>) to |p̃|: \
          η_min = {:.4} (r = {:.4}). The switching sees ŝ = s + Δ with |Δ| ≤ {} mm/s plus the filter's lag \
          τ_f = {:.2} ms on the acceleration the switching itself causes, at most τ_f(|p̃| + Fη)/m; the same lag enters \
          the cancellation, so |p̃| grows to (|p̃| + cFη)/(1 − c), c = {:.3}, and F η > |p̃_eff| + ε gives \
-         <b>the sampled η_min = {:.4}</b>, the bound this study checks. A held duty lets s run on for one 1 ms period \
+         <b>the sampled η_min = {:.4}</b>, the bound this study checks. A held duty lets s run on for one {} ms period \
          at |ṡ| ≤ (|p̃| + F η)/m; the band checked on the true s is the ultimate bound φ·atanh(r_eff/η) plus these \
          terms. Sensor noise (v̂ standard deviation {} mm/s at the study's largest noise) \
          has no hard bound and is not in it: its effect is measured — the margin histogram shows what it leaves of \
@@ -882,9 +872,10 @@ fn bound_html(s: &Value) -> String {
         f(&s["eta_min"]),
         f(&b["continuous"]["p_tilde_max_n"]),
         f(&b["epsilon_n"]),
-        f(&b["continuous"]["step"]) * 1e-3,
+        f(&b["continuous"]["step"]) * study.dt_s,
         b["continuous"]["leg"].as_u64().unwrap_or(0) + 1,
         f(&b["continuous"]["ratio_max"]),
+        study.sensor_bits,
         mm(&t["velocity_error_m_s"]),
         mm(&t["velocity_quantisation_m_s"]),
         mm(&t["velocity_lag_m_s"]),
@@ -897,6 +888,7 @@ fn bound_html(s: &Value) -> String {
         f(&t["filter_lag_s"]) * 1e3,
         f(&t["lag_coupling"]),
         f(&s["eta_min_sampled"]),
+        study.dt_s * 1e3,
         mm(&t["velocity_noise_sd_m_s"]),
         f(&b["max_equivalent_duty"]),
         f(&s["eta_saturation"]),
@@ -906,31 +898,47 @@ fn bound_html(s: &Value) -> String {
 
 fn verdict_html(s: &Value) -> String {
     let v = &s["verdict"];
+    let count = |k: &str, f: &str| v[k][f].as_u64().unwrap_or(0);
     let line = |k: &str, what: &str| {
-        let (k_, n) = (
-            v[k]["violations"].as_u64().unwrap_or(0),
-            v[k]["instances"].as_u64().unwrap_or(0),
-        );
-        let ci = v[k]["ci95"].as_array().map(|a| [f(&a[0]), f(&a[1])]);
+        let ci = v[k]["ci95_platforms"].as_array().map(|a| [f(&a[0]), f(&a[1])]);
+        let unreached = count(k, "not_reached");
         format!(
-            "<li>{what}: <b>{k_} violations in {n} instances</b> (95 % interval {})</li>",
-            interval(ci)
+            "<li>{what}: <b>{} violations in {} runs</b>; {} of {} distinct platforms violated at one of these points \
+             (95 % interval over platforms {}){}</li>",
+            count(k, "violations"),
+            count(k, "instances"),
+            count(k, "platforms_violating"),
+            count(k, "platforms"),
+            interval(ci),
+            if unreached > 0 {
+                format!("; {unreached} runs never entered their band")
+            } else {
+                String::new()
+            }
         )
     };
-    let held = v["above_eta_min_sampled_unsaturated_path"]["violations"].as_u64() == Some(0);
-    let cont = v["above_eta_min"]["violations"].as_u64() == Some(0);
+    let tested = count("above_eta_min_sampled_unsaturated_path", "instances") > 0;
+    let held = tested
+        && count("above_eta_min_sampled_unsaturated_path", "violations") == 0
+        && count("above_eta_min_sampled_unsaturated_path", "not_reached") == 0;
+    let cont = count("above_eta_min", "instances") > 0 && count("above_eta_min", "violations") == 0;
     format!(
-        "<div class=\"{}\"><p><b>Did the bound hold?</b> {}</p><ul>{}{}{}{}</ul></div>",
+        "<div class=\"{}\"><p><b>Did the bound hold?</b> {}</p><ul>{}{}{}{}</ul>\
+         <p class=\"note\">Every point runs the same platforms, so runs at different points are not independent; \
+         the intervals are over distinct platforms (one that violated at any of the points counts once), the \
+         conservative reading.</p></div>",
         if held { "exact" } else { "warn" },
-        if held && cont {
+        if !tested {
+            "Untested: no point of the sweep has η above the sampled η_min and below η_sat; extend the sweep."
+        } else if held && cont {
             "Yes: no instance with η above η_min left its band."
         } else if held {
-            "The sampled bound held: no instance with η above the sampled η_min (and below saturation) left its band. \
-             The continuous-time η_min alone is not enough in this sampled loop: instances between it and the sampled \
-             bound violated."
+            "The sampled bound held: no instance with η above the sampled η_min (and below saturation) left its band \
+             or failed to enter it. The continuous-time η_min alone is not enough in this sampled loop: instances \
+             between it and the sampled bound violated."
         } else {
-            "No: instances with η above the sampled η_min left their band; the table below says where (the sensor \
-             noise is not in the a-priori band)."
+            "No: instances with η above the sampled η_min left their band or never entered it; the table below says \
+             where (the sensor noise is not in the a-priori band)."
         },
         line("above_eta_min", "η above η_min (continuous)"),
         line("above_eta_min_sampled", "η above the sampled η_min"),
@@ -940,7 +948,7 @@ fn verdict_html(s: &Value) -> String {
         ),
         line(
             "below_eta_min",
-            "η below η_min: how the failure rate behaves without the bound"
+            "η at or below η_min: how the failure rate behaves without the bound"
         ),
     )
 }
@@ -969,7 +977,7 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                 "violations",
                 "95 % interval",
                 "median reach (s)",
-                "p99 max|s|/band",
+                "p99 settled max|s|/band",
                 "p95 error (mm)",
                 "chattering",
                 "power (W)",
@@ -987,7 +995,7 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                         format!("{}/{}", p["violations"], p["instances"]),
                         interval(ci),
                         g(&p["reach_time_s"], "median"),
-                        g(&p["max_s_over_band"], "p99"),
+                        g(&p["settled_max_s_over_band"], "p99"),
                         g(p, "p95_error_sum_mm"),
                         g(p, "chattering"),
                         g(p, "mean_power_w"),
@@ -1011,6 +1019,7 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                     "chattering",
                     "reversals/s",
                     "power (W)",
+                    "diverged",
                     "Pareto",
                     "study's gains",
                 ],
@@ -1026,6 +1035,7 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                             g(p, "chattering"),
                             g(p, "duty_sign_reversals_per_s"),
                             g(p, "mean_power_w"),
+                            format!("{}/{}", p["diverged"]["count"], p["instances"]),
                             if front.contains(&(i as u64)) {
                                 "●".into()
                             } else {
@@ -1061,16 +1071,17 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                 ("PI", [("P", "p_scale"), ("I", "i_scale"), ("both", "both")]),
             ] {
                 let m = &s["gain_margins"][kind.to_lowercase()];
+                let none = |e: &Value| e["note"].as_str().unwrap_or("none").to_string();
                 for (label, k) in axes {
                     let e = &m[k];
                     let edge = |i: usize| e["at_grid_edge"][i] == true;
                     rows.push(vec![
                         kind.to_string(),
                         label.to_string(),
-                        e["down_to"].as_f64().map_or("fails at 1".into(), |v| {
+                        e["down_to"].as_f64().map_or(none(e), |v| {
                             format!("{}{}", if edge(0) { "≤ " } else { "" }, sig(v))
                         }),
-                        e["up_to"].as_f64().map_or("fails at 1".into(), |v| {
+                        e["up_to"].as_f64().map_or(none(e), |v| {
                             format!("{}{}", if edge(1) { "≥ " } else { "" }, sig(v))
                         }),
                     ]);
@@ -1143,7 +1154,7 @@ fn page(study: &Study, gs: &GainStudy, s: &Value, figs: &[McFigure], pngs: &[Vec
     );
     if let GainStudy::SwitchingGain { .. } = gs {
         h.push_str(&verdict_html(s));
-        h.push_str(&bound_html(s));
+        h.push_str(&bound_html(study, s));
     }
     if !matches!(gs, GainStudy::GainMargin { .. }) {
         h.push_str("<h2>Points</h2>");
