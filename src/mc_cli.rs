@@ -107,6 +107,9 @@ pub fn run(
     if instances == Some(0) {
         bail!("--instances: give at least one instance");
     }
+    if instances.is_some_and(|n| n > hexrobust::uncertainty::MAX_INSTANCES) {
+        bail!("--instances: at most 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed");
+    }
     if let Some(gs) = &study.gain_study {
         if shard.is_some() {
             bail!("--shard: a gain study runs whole; split its grid over several study files instead");

@@ -195,6 +195,10 @@ impl Uncertain {
     }
 }
 
+/// The most instances a study may draw: the random-number key of an instance is its
+/// 32-bit index.
+pub const MAX_INSTANCES: u64 = u32::MAX as u64;
+
 /// The validated Monte Carlo part of a study.
 #[derive(Clone, Debug)]
 pub struct MonteCarlo {
@@ -362,6 +366,13 @@ pub fn validate(
             "montecarlo.instances".into(),
             "0 instances".into(),
             "give at least 1 (the CLI's --instances overrides it)",
+        );
+    }
+    if mc.instances > MAX_INSTANCES {
+        fail(
+            "montecarlo.instances".into(),
+            format!("{} instances", mc.instances),
+            "give at most 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed",
         );
     }
     for (n, s) in mc.spec.iter().enumerate() {
