@@ -692,7 +692,10 @@ mod tests {
         let m = with("instances = 15000", "instances = 0").unwrap_err();
         assert!(m.contains("field `montecarlo.instances`: 0 instances"), "{m}");
         let m = with("instances = 15000", "instances = 5000000000").unwrap_err();
-        assert!(m.contains("field `montecarlo.instances`: 5000000000 instances"), "{m}");
+        assert!(
+            m.contains("field `montecarlo.instances`: 5000000000 instances"),
+            "{m}"
+        );
         // a normal that can go negative on a mass
         let m = with(
             "normal = [3.0, 0.3], truncate = [2.0, 4.5]",
