@@ -14,6 +14,22 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// `--backend auto` decided once, before the run, so that the notice saying why it
+/// runs on the CPU comes first rather than after minutes of work: the CPU when no
+/// usable GPU exists, else `auto` unchanged (which still falls back on a GPU fault).
+fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> BackendChoice {
+    if choice != BackendChoice::Auto {
+        return choice;
+    }
+    match hexrobust::engine::auto_gpu(adapter) {
+        Err(notice) => {
+            eprintln!("{notice}");
+            BackendChoice::Cpu
+        }
+        Ok(_) => BackendChoice::Auto,
+    }
+}
+
 /// `K/N`: shard K (0-based) of N.
 pub fn parse_shard(s: &str) -> Result<(u64, u64)> {
     let (k, n) = s
@@ -110,6 +126,7 @@ pub fn run(
     if instances.is_some_and(|n| n > hexrobust::uncertainty::MAX_INSTANCES) {
         bail!("--instances: at most 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed");
     }
+    let backend = decide_backend(backend, adapter);
     if let Some(gs) = &study.gain_study {
         if shard.is_some() {
             bail!("--shard: a gain study runs whole; split its grid over several study files instead");
