@@ -106,9 +106,12 @@ fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} instances  {rate}  ETA {eta}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
             // whole instances per second (indicatif's {per_sec} prints four decimals)
-            .with_key("rate", |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
-                let _ = write!(w, "{:.0} instances/s", s.per_sec());
-            }),
+            .with_key(
+                "rate",
+                |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                    let _ = write!(w, "{:.0} instances/s", s.per_sec());
+                },
+            ),
     );
     Some(pb)
 }
