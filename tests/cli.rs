@@ -731,6 +731,7 @@ fn the_gain_studies_run_and_write_their_reports() {
             &[
                 "sg_violations",
                 "sg_reached",
+                "sg_reach_time",
                 "sg_p95_error",
                 "sg_chattering",
                 "sg_power",

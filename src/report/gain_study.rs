@@ -4,7 +4,7 @@
 //!
 //! Figures, by file name (without extension):
 //!
-//! - switching gain: `sg_violations`, `sg_reached`, `sg_p95_error`, `sg_chattering`,
+//! - switching gain: `sg_violations`, `sg_reached`, `sg_reach_time`, `sg_p95_error`, `sg_chattering`,
 //!   `sg_power` against η/η_min (η_min, the sampled η_min and the saturation limit
 //!   marked), and `sg_band_margin`, the histogram of max |s| over its band;
 //! - chattering: `ch_chattering`, `ch_error`, `ch_power` (heat maps over η and φ for
@@ -205,6 +205,19 @@ fn sg_figures(s: &Value, run: &StudyRun) -> Vec<McFigure> {
         "Fraction of instances on which every leg's true |s| entered the band during the run (they start off the \
          surface by the study's initial velocity error)."
             .into(),
+    ));
+    out.push(sg_figure(
+        s,
+        "sg_reach_time",
+        "When the sliding variable reached its band",
+        "median time to enter the band (s)",
+        &|p| f(&p["reach_time_s"]["median"]),
+        format!(
+            "Median over the instances that entered their band of the time the last of the six legs' true |s| \
+             entered it, from the start {} mm/s off the surface (summary.json gives the p95 and the maximum, \
+             instances.csv every instance).",
+            sig(f(&s["settings"]["initial_velocity_error_m_s"]) * 1e3)
+        ),
     ));
     out.push(sg_figure(
         s,
