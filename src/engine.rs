@@ -144,20 +144,64 @@ pub fn select(
     run: &RunSpec,
     sp: &Setpoints,
 ) -> Result<(Box<dyn Backend>, Option<String>), GpuError> {
-    let cpu = || Box::new(CpuBackend::new(run, sp, 0)) as Box<dyn Backend>;
-    match choice {
-        BackendChoice::Cpu => Ok((cpu(), None)),
-        BackendChoice::Gpu => {
-            let gpu = Arc::new(Gpu::acquire(adapter)?);
-            Ok((Box::new(GpuBackend::new(gpu, run, sp, GPU_BATCH)?), None))
+    Selector::new(choice, adapter).backend(run, sp)
+}
+
+/// Picks the backends of several runs of one study (the two controllers, the points
+/// of a gain study) with one device: the GPU is acquired once and shared, and under
+/// `Auto` the adapters are probed once (the CPU notice is returned the first time).
+pub struct Selector<'a> {
+    choice: BackendChoice,
+    adapter: Option<&'a str>,
+    gpu: Option<Arc<Gpu>>,
+    /// `Auto` found no usable GPU.
+    cpu_only: bool,
+}
+
+impl<'a> Selector<'a> {
+    pub fn new(choice: BackendChoice, adapter: Option<&'a str>) -> Self {
+        Selector {
+            choice,
+            adapter,
+            gpu: None,
+            cpu_only: false,
         }
-        BackendChoice::Auto => match auto_gpu(adapter) {
-            Err(notice) => Ok((cpu(), Some(notice))),
-            Ok(g) => match GpuBackend::new(g, run, sp, GPU_BATCH) {
-                Ok(b) => Ok((Box::new(b), None)),
-                Err(e) => Ok((cpu(), Some(format!("notice: running on the CPU: {e}")))),
-            },
-        },
+    }
+
+    /// The backend for `run`, with a notice when `Auto` chose the CPU.
+    pub fn backend(
+        &mut self,
+        run: &RunSpec,
+        sp: &Setpoints,
+    ) -> Result<(Box<dyn Backend>, Option<String>), GpuError> {
+        let cpu = || Box::new(CpuBackend::new(run, sp, 0)) as Box<dyn Backend>;
+        match self.choice {
+            BackendChoice::Cpu => Ok((cpu(), None)),
+            BackendChoice::Gpu => {
+                let gpu = match &self.gpu {
+                    Some(g) => g.clone(),
+                    None => self.gpu.insert(Arc::new(Gpu::acquire(self.adapter)?)).clone(),
+                };
+                Ok((Box::new(GpuBackend::new(gpu, run, sp, GPU_BATCH)?), None))
+            }
+            BackendChoice::Auto if self.cpu_only => Ok((cpu(), None)),
+            BackendChoice::Auto => {
+                let gpu = match &self.gpu {
+                    Some(g) => g.clone(),
+                    None => match auto_gpu(self.adapter) {
+                        Ok(g) => self.gpu.insert(g).clone(),
+                        Err(notice) => {
+                            self.cpu_only = true;
+                            return Ok((cpu(), Some(notice)));
+                        }
+                    },
+                };
+                match GpuBackend::new(gpu, run, sp, GPU_BATCH) {
+                    Ok(b) => Ok((Box::new(b), None)),
+                    Err(e) => Ok((cpu(), Some(format!("notice: running on the CPU: {e}")))),
+                }
+            }
+        }
     }
 }
 

@@ -568,15 +568,11 @@ pub fn run(
     let mut notices = Vec::new();
     let mut backends = Vec::new();
     let mut results = Vec::with_capacity(pts.len());
-    // `auto` probes the adapters once: a run that chose the CPU stays there
-    let mut choice_now = choice;
+    // one device for every point, the adapters probed once
+    let mut selector = engine::Selector::new(choice, adapter);
     for point in pts {
-        let (mut backend, notice): (Box<dyn Backend>, _) =
-            engine::select(choice_now, adapter, &point.run, sp)?;
+        let (mut backend, notice): (Box<dyn Backend>, _) = selector.backend(&point.run, sp)?;
         notices.extend(notice);
-        if choice == BackendChoice::Auto && backend.describe().starts_with("cpu") {
-            choice_now = BackendChoice::Cpu;
-        }
         backends.push(backend.describe());
         let mut records = Vec::with_capacity(n as usize);
         for chunk in instances.chunks(backend.batch_size().max(1)) {

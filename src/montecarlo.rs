@@ -153,8 +153,9 @@ pub fn simulate(
     let runs = ControllerKind::ALL.map(|k| study.run_spec(k));
     let mut backends: Vec<Box<dyn Backend>> = Vec::new();
     let mut notices = Vec::new();
+    let mut selector = engine::Selector::new(choice, adapter);
     for run in &runs {
-        let (b, notice) = engine::select(choice, adapter, run, sp)?;
+        let (b, notice) = selector.backend(run, sp)?;
         notices.extend(notice);
         backends.push(b);
     }
