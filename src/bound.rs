@@ -248,6 +248,15 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
 }
 
 /// `φ · atanh(r / η)` (m/s), or `None` when `η ≤ r` (no ultimate bound).
+///
+/// ```
+/// use hexrobust::bound::ultimate_band;
+/// // r/η = tanh(1): the band is exactly one boundary layer
+/// let b = ultimate_band(0.02, 1.0, 1f64.tanh()).unwrap();
+/// assert!((b - 0.02).abs() < 1e-15);
+/// // the gain must exceed the perturbation ratio
+/// assert_eq!(ultimate_band(0.02, 0.1, 0.1), None);
+/// ```
 pub fn ultimate_band(phi_m_s: f64, eta: f64, ratio: f64) -> Option<f64> {
     (eta > ratio).then(|| phi_m_s * (ratio / eta).atanh())
 }

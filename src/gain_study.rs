@@ -799,7 +799,14 @@ fn margin_point(pr: &PointResult, spec: &crate::uncertainty::Spec, sat_fraction:
 
 /// The contiguous range of scales around 1 on a line of the grid whose failure
 /// probability stays at or under the threshold: `(lowest, highest)` passing scale, or
-/// `None` when the study's own gains fail.
+/// `None` when the study's own gains fail (or 1 is not on the line).
+///
+/// ```
+/// use hexrobust::gain_study::margin_along;
+/// // (scale, failure probability), sorted by scale
+/// let line = [(0.1, 0.6), (0.3, 0.04), (1.0, 0.0), (3.0, 0.02), (10.0, 0.3)];
+/// assert_eq!(margin_along(&line, 0.05), Some((0.3, 3.0)));
+/// ```
 pub fn margin_along(line: &[(f64, f64)], threshold: f64) -> Option<(f64, f64)> {
     // line: (scale, failure probability), sorted by scale
     let home = line
