@@ -138,7 +138,7 @@ pub fn run(
         if shard.is_some() {
             bail!("--shard: a gain study runs whole; split its grid over several study files instead");
         }
-        return run_gain_study(study, gs, sp, instances, backend, adapter, out);
+        return run_gain_study(study, gs, sp, instances, seed, backend, adapter, out);
     }
     if !study.sweep.is_empty() {
         if shard.is_some() {
@@ -346,17 +346,24 @@ fn run_sweep(
 /// A gain study (`[switching_gain]`, `[chattering]` or `[gain_margin]`): every point
 /// over the same instances; `summary.json`, `points.csv`, `instances.csv`, the figures
 /// and `report.html`, written whole or not at all.
+#[allow(clippy::too_many_arguments)]
 fn run_gain_study(
     study: &Study,
     gs: &hexrobust::gain_study::GainStudy,
     sp: &Setpoints,
     instances: Option<u64>,
+    seed: Option<u32>,
     backend: BackendChoice,
     adapter: Option<&str>,
     out: Option<PathBuf>,
 ) -> Result<()> {
     use hexrobust::gain_study;
-    let mc = with_overrides(study, instances, None)?;
+    let mc = with_overrides(study, instances, seed)?;
+    // the runner samples from the study's [montecarlo]: give it the overridden one
+    let study = &Study {
+        montecarlo: Some(mc.clone()),
+        ..study.clone()
+    };
     let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
     let n_points = gain_study::points(study, gs, gain_study::analysis(study, gs, sp)?.as_ref()).len() as u64;
     let pb = progress_bar(n_points * mc.instances);

@@ -818,3 +818,34 @@ fn the_gain_studies_run_and_write_their_reports() {
     }
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// `--seed` and `--instances` override a gain study's `[montecarlo]`: the summary says
+/// so, and a different seed draws different platforms.
+#[test]
+fn a_gain_study_takes_the_seed_override() {
+    let dir = temp_dir("gain-seed");
+    let run = |seed: &str| {
+        let out = dir.join(seed);
+        run_ok(&[
+            "run",
+            "studies/chattering.toml",
+            "--instances",
+            "2",
+            "--duration-s",
+            "0.3",
+            "--seed",
+            seed,
+            "--backend",
+            "cpu",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["seed"].as_u64(), Some(seed.parse().unwrap()));
+        assert_eq!(s["instances_per_point"].as_u64(), Some(2));
+        std::fs::read_to_string(out.join("instances.csv")).unwrap()
+    };
+    assert_ne!(run("5"), run("6"), "different seeds, same platforms");
+    let _ = std::fs::remove_dir_all(dir);
+}
