@@ -679,31 +679,26 @@ fn common(pr: &PointResult) -> serde_json::Map<String, Value> {
         "diverged".into(),
         proportion(r.iter().filter(|x| x.diverged).count() as u64, n),
     );
-    m.insert(
-        "p95_error_sum_mm".into(),
-        num(quantile_with_diverged(r, "mean_abs_error_sum_mm", 0.95)),
-    );
-    m.insert(
-        "mean_error_sum_mm".into(),
-        num(mean_of(r, "mean_abs_error_sum_mm")),
-    );
-    m.insert(
-        "p95_peak_leg_error_mm".into(),
-        num(quantile_with_diverged(r, "peak_leg_error_mm", 0.95)),
-    );
-    m.insert(
-        "chattering".into(),
-        num(mean_of(r, "chattering_mean_abs_duty_change_per_step")),
-    );
-    m.insert(
-        "duty_sign_reversals_per_s".into(),
-        num(mean_of(r, "chattering_duty_sign_reversals_per_s")),
-    );
-    m.insert("mean_power_w".into(), num(mean_of(r, "mean_power_w")));
-    m.insert(
-        "mean_saturated_fraction".into(),
-        num(mean_of(r, "saturated_fraction")),
-    );
+    // (key, metric of METRICS): the p95s count a diverged instance as +∞, the means
+    // are over the instances that did not diverge
+    for (key, metric) in [
+        ("p95_error_sum_mm", "mean_abs_error_sum_mm"),
+        ("p95_peak_leg_error_mm", "peak_leg_error_mm"),
+    ] {
+        m.insert(key.into(), num(quantile_with_diverged(r, metric, 0.95)));
+    }
+    for (key, metric) in [
+        ("mean_error_sum_mm", "mean_abs_error_sum_mm"),
+        ("chattering", "chattering_mean_abs_duty_change_per_step"),
+        (
+            "duty_sign_reversals_per_s",
+            "chattering_duty_sign_reversals_per_s",
+        ),
+        ("mean_power_w", "mean_power_w"),
+        ("mean_saturated_fraction", "saturated_fraction"),
+    ] {
+        m.insert(key.into(), num(mean_of(r, metric)));
+    }
     m
 }
 

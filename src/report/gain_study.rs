@@ -13,12 +13,12 @@
 //! - gain margin: `gm_p95_error`, `gm_failure`, `gm_diverged_or_saturated` (heat maps,
 //!   SMC and PI side by side) and `gm_margins` (failure probability along each axis).
 
-use super::figures::{ensure_font, GREY};
+use super::figures::{ensure_font, extent, GREY};
 use super::montecarlo::{
-    histogram, hline, interval, line, log_range, render, shared_bins, sig, Axis, Cell, Chart, Mark, McFigure,
-    CSS,
+    figure_html, histogram, hline, interval, line, log_range, render, shared_bins, sig, Axis, Cell, Chart,
+    Mark, McFigure, CSS,
 };
-use super::page::{base64, esc};
+use super::page::esc;
 use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
 use crate::gain_study::{GainStudy, StudyRun};
 use crate::study::Study;
@@ -60,18 +60,13 @@ fn figure(
     }
 }
 
-fn finite_range(v: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
-    v.filter(|x| x.is_finite()).fold(None, |r, x| {
-        Some(r.map_or((x, x), |(a, b): (f64, f64)| (a.min(x), b.max(x))))
-    })
-}
-
-fn padded_linear(r: Option<(f64, f64)>, floor_zero: bool) -> (f64, f64) {
+/// A linear range from 0 (or the data's negative minimum) to the data's top plus 8 %.
+fn from_zero(r: Option<(f64, f64)>) -> (f64, f64) {
     match r {
         Some((a, b)) => {
-            let lo = if floor_zero { a.min(0.0) } else { a };
+            let lo = a.min(0.0);
             let span = (b - lo).max(b.abs() * 1e-3).max(1e-12);
-            (lo - if floor_zero { 0.0 } else { 0.05 * span }, b + 0.08 * span)
+            (lo, b + 0.08 * span)
         }
         None => (0.0, 1.0),
     }
@@ -129,10 +124,10 @@ fn sg_figure(
     caption: String,
 ) -> McFigure {
     let series = switching_series(s);
-    let xs = finite_range(points(s).iter().map(|p| f(&p["eta_over_eta_min"])));
+    let xs = extent(points(s).iter().map(|p| f(&p["eta_over_eta_min"])));
     let x = log_range(xs);
-    let ys = finite_range(series.iter().flat_map(|(_, _, v)| v.iter().map(get)));
-    let y = padded_linear(ys, true);
+    let ys = extent(series.iter().flat_map(|(_, _, v)| v.iter().map(get)));
+    let y = from_zero(ys);
     let mut marks = Vec::new();
     for (label, c, v) in &series {
         let pts: Vec<(f64, f64)> = v
@@ -387,7 +382,7 @@ fn heat_chart(
             text: if v.is_finite() { fmt(v) } else { "–".into() },
         });
     }
-    let (lo, hi) = range.unwrap_or_else(|| finite_range(cells.iter().map(|c| c.value)).unwrap_or((0.0, 1.0)));
+    let (lo, hi) = range.unwrap_or_else(|| extent(cells.iter().map(|c| c.value)).unwrap_or((0.0, 1.0)));
     // the study's own cell gets an outline (a dot would hide its number)
     let outline = mark.and_then(|(mx, my)| {
         let c = cells
@@ -526,8 +521,8 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
             }
             charts.push(Chart {
                 title: label.into(),
-                x: Axis::log("η", log_range(finite_range(all.iter().map(|p| p.0)))),
-                y: Axis::linear(label, padded_linear(finite_range(all.iter().map(|p| p.1)), true)),
+                x: Axis::log("η", log_range(extent(all.iter().map(|p| p.0)))),
+                y: Axis::linear(label, from_zero(extent(all.iter().map(|p| p.1)))),
                 marks,
             });
         }
@@ -595,11 +590,11 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
             title: String::new(),
             x: Axis::log(
                 "mean accumulated |error| (mm)",
-                log_range(finite_range(all.iter().map(|p| p.0))),
+                log_range(extent(all.iter().map(|p| p.0))),
             ),
             y: Axis::log(
                 "chattering, mean |Δ duty| per step",
-                log_range(finite_range(all.iter().map(|p| p.1))),
+                log_range(extent(all.iter().map(|p| p.1))),
             ),
             marks,
         }],
@@ -732,7 +727,7 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
             });
             marks.push(line(name, color, v));
         }
-        let x = log_range(finite_range(all_x.into_iter()));
+        let x = log_range(extent(all_x.into_iter()));
         marks.push(hline(format!("threshold {threshold}"), GREY, threshold, x));
         charts.push(Chart {
             title: format!("{label}: gain margin"),
@@ -1175,17 +1170,7 @@ fn page(study: &Study, gs: &GainStudy, s: &Value, figs: &[McFigure], pngs: &[Vec
     h.push_str(&points_table(gs, s));
     h.push_str("<h2>Figures</h2>");
     for (i, (fig, png)) in figs.iter().zip(pngs).enumerate() {
-        let _ = write!(
-            h,
-            "<figure id=\"{name}\"><img src=\"data:image/png;base64,{data}\" alt=\"Fig. G{k}: {title}\">\
-             <figcaption><b>Fig. G{k}.</b> {caption} <a href=\"{svg}\">SVG</a></figcaption></figure>",
-            name = esc(&fig.name),
-            data = base64(png),
-            k = i + 1,
-            title = esc(&fig.title),
-            caption = esc(&fig.caption),
-            svg = esc(&fig.svg().to_string_lossy().replace('\\', "/")),
-        );
+        h.push_str(&figure_html(fig, &format!("G{}", i + 1), png));
     }
     h.push_str(
         "<p class=\"note\">Files beside this page: <code>summary.json</code> (every number here), <code>points.csv</code> \

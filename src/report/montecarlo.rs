@@ -2157,10 +2157,12 @@ fn run_html(ctx: &Ctx) -> String {
     h
 }
 
-fn figure_html(f: &McFigure, number: usize, png: &[u8]) -> String {
+/// A figure on a page: the PNG inline, its caption and a link to the SVG; `label` is
+/// its number with the page's prefix (`MC3`, `G3`).
+pub(crate) fn figure_html(f: &McFigure, label: &str, png: &[u8]) -> String {
     format!(
-        "<figure id=\"{name}\">\n<img src=\"data:image/png;base64,{data}\" alt=\"Fig. MC{number}: {title}\">\n\
-         <figcaption><b>Fig. MC{number}.</b> {caption} <a href=\"{svg}\">SVG</a></figcaption>\n</figure>\n",
+        "<figure id=\"{name}\">\n<img src=\"data:image/png;base64,{data}\" alt=\"Fig. {label}: {title}\">\n\
+         <figcaption><b>Fig. {label}.</b> {caption} <a href=\"{svg}\">SVG</a></figcaption>\n</figure>\n",
         name = esc(&f.name),
         data = base64(png),
         title = esc(&f.title),
@@ -2228,7 +2230,7 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
         for (f, png) in figs.iter().zip(pngs) {
             if pred(&f.name) {
                 *number += 1;
-                h.push_str(&figure_html(f, *number, png));
+                h.push_str(&figure_html(f, &format!("MC{number}"), png));
             }
         }
     };
