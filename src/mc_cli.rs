@@ -1,10 +1,10 @@
 //! `hexrobust run` on a study with `[montecarlo]`, and `hexrobust merge`.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use hexrobust::controller::ControllerKind;
 use hexrobust::engine::BackendChoice;
 use hexrobust::montecarlo::{self, Row};
-use hexrobust::report;
+use hexrobust::report::{self, ExistingFiles, ReportDir};
 use hexrobust::sim::{self, Record};
 use hexrobust::study::Study;
 use hexrobust::trajectory::Setpoints;
@@ -17,13 +17,13 @@ use std::time::Instant;
 /// `--backend auto` decided once, before the run, so that the notice saying why it
 /// runs on the CPU comes first rather than after minutes of work: the CPU when no
 /// usable GPU exists, else `auto` unchanged (which still falls back on a GPU fault).
-fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> BackendChoice {
+pub fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> BackendChoice {
     if choice != BackendChoice::Auto {
         return choice;
     }
     match hexrobust::engine::auto_gpu(adapter) {
         Err(notice) => {
-            eprintln!("{notice}");
+            warn!("{notice}");
             BackendChoice::Cpu
         }
         Ok(_) => BackendChoice::Auto,
@@ -32,15 +32,16 @@ fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> BackendChoice
 
 /// `K/N`: shard K (0-based) of N.
 pub fn parse_shard(s: &str) -> Result<(u64, u64)> {
-    let (k, n) = s
-        .split_once('/')
-        .context("--shard: expected K/N, e.g. 0/4 (K counts from 0)")?;
-    let (k, n): (u64, u64) = (
-        k.trim().parse().context("--shard: K is not a whole number")?,
-        n.trim().parse().context("--shard: N is not a whole number")?,
-    );
+    let bad = |why: &str| {
+        crate::usage(format!(
+            "--shard {s}: {why}; give K/N with N at least 1 and K from 0 to N-1, e.g. 0/4"
+        ))
+    };
+    let (k, n) = s.split_once('/').ok_or_else(|| bad("expected K/N"))?;
+    let k: u64 = k.trim().parse().map_err(|_| bad("K is not a whole number"))?;
+    let n: u64 = n.trim().parse().map_err(|_| bad("N is not a whole number"))?;
     if n == 0 || k >= n {
-        bail!("--shard {s}: K must be in 0..N-1 and N at least 1");
+        return Err(bad("K must be below N"));
     }
     Ok((k, n))
 }
@@ -50,29 +51,22 @@ pub fn shard_range(n: u64, k: u64, shards: u64) -> std::ops::Range<u64> {
     (n * k / shards)..(n * (k + 1) / shards)
 }
 
-/// Writes into a fresh temporary sibling of `out`, then swaps it in: whole or nothing.
-fn write_whole(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-    let name = out
-        .file_name()
-        .context("--out needs a directory name")?
-        .to_string_lossy()
-        .to_string();
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    if let Err(e) = fill(&tmp) {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
+/// Takes `out` for this run's report before any work starts (see
+/// [`report::writer`]): a destination that cannot be written, is busy or holds other
+/// files is refused now, not after the simulation.
+pub fn prepare_out(out: &Path, existing: ExistingFiles) -> Result<ReportDir> {
+    let dir = ReportDir::prepare(out, existing).map_err(crate::refusal)?;
+    for n in dir.notices() {
+        crate::warn_line(n);
     }
-    if out.exists() {
-        std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
-    }
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot move the report into {}", out.display()))
+    Ok(dir)
+}
+
+/// Fills the staged report and installs it: whole or nothing.
+fn write_whole(dir: ReportDir, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    fill(dir.path())?;
+    dir.commit()?;
+    Ok(())
 }
 
 /// The study's Monte Carlo settings with `--instances` and `--seed` applied.
@@ -126,30 +120,41 @@ pub fn run(
     backend: BackendChoice,
     adapter: Option<&str>,
     out: Option<PathBuf>,
+    existing: ExistingFiles,
 ) -> Result<()> {
     if instances == Some(0) {
-        bail!("--instances: give at least one instance");
+        return Err(crate::usage("--instances: give at least one instance"));
     }
     if instances.is_some_and(|n| n > hexrobust::uncertainty::MAX_INSTANCES) {
-        bail!("--instances: at most 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed");
+        return Err(crate::usage("--instances: at most 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed"));
     }
+    if study.gain_study.is_some() && shard.is_some() {
+        return Err(crate::usage(
+            "--shard: a gain study runs whole; split its grid over several study files instead",
+        ));
+    }
+    if !study.sweep.is_empty() && shard.is_some() {
+        return Err(crate::usage(
+            "--shard: a study with [sweep] is sharded by running its points as separate studies",
+        ));
+    }
+    let shard = shard.map(parse_shard).transpose()?;
+    let mc = with_overrides(study, instances, seed)?;
+    let default_out = match shard {
+        Some((k, of)) => PathBuf::from("reports").join(format!("{}-shard-{k}-of-{of}", study.name)),
+        None => PathBuf::from("reports").join(&study.name),
+    };
+    let dir = prepare_out(&out.unwrap_or(default_out), existing)?;
     let backend = decide_backend(backend, adapter);
     if let Some(gs) = &study.gain_study {
-        if shard.is_some() {
-            bail!("--shard: a gain study runs whole; split its grid over several study files instead");
-        }
-        return run_gain_study(study, gs, sp, instances, seed, backend, adapter, out);
+        return run_gain_study(study, gs, sp, instances, seed, backend, adapter, dir);
     }
     if !study.sweep.is_empty() {
-        if shard.is_some() {
-            bail!("--shard: a study with [sweep] is sharded by running its points as separate studies");
-        }
-        return run_sweep(study, sp, instances, seed, backend, adapter, out);
+        return run_sweep(study, sp, instances, seed, backend, adapter, dir);
     }
-    let mc = with_overrides(study, instances, seed)?;
     let opts = Options {
         n: mc.instances,
-        shard: shard.map(parse_shard).transpose()?,
+        shard,
         backend,
         adapter: adapter.map(String::from),
     };
@@ -158,7 +163,7 @@ pub fn run(
         None => 0..opts.n,
     };
     if opts.shard.is_some() && mc.target.is_some() {
-        eprintln!("notice: the target half-width is checked per shard, not over the merged run");
+        warn!("notice: the target half-width is checked per shard, not over the merged run");
     }
     let pb = progress_bar(range.end - range.start);
     let started = Instant::now();
@@ -180,27 +185,19 @@ pub fn run(
         pb.finish_and_clear();
     }
     for n in &outcome.notices {
-        eprintln!("{n}");
+        warn!("{n}");
     }
     let secs = started.elapsed().as_secs_f64();
     let engine = outcome.backends.join(", then ");
-    let default_out = match opts.shard {
-        Some((k, of)) => PathBuf::from("reports").join(format!("{}-shard-{k}-of-{of}", study.name)),
-        None => PathBuf::from("reports").join(&study.name),
-    };
-    let out = out.unwrap_or(default_out);
+    let out = dir.out().to_path_buf();
     let run_info = json!({"engine": engine, "seconds": secs, "stopped_early_at": outcome.stopped_early_at,
                           "control_steps": sp.len(), "duration_s": (sp.len() - 1) as f64 * study.dt_s});
     if let Some((k, of)) = opts.shard {
         let meta = json!({"shard": k, "shards": of, "first": range.start, "end": range.end, "instances": opts.n,
                           "seed": mc.seed, "control_steps": sp.len(), "study": toml::to_string(&study.raw)?,
                           "source": study.source, "run": run_info});
-        write_whole(&out, |dir| {
-            montecarlo::write_csv(&dir.join("instances.csv"), &mc, &outcome.rows)?;
-            std::fs::write(dir.join("shard.json"), serde_json::to_string_pretty(&meta)?)?;
-            Ok(())
-        })?;
-        println!(
+        write_whole(dir, |dir| write_shard(dir, &mc, &outcome.rows, meta))?;
+        say!(
             "{}: shard {k}/{of}: instances {}..{} in {secs:.1} s on {engine}; partial results in {} (combine with `hexrobust merge`)",
             study.name,
             range.start,
@@ -209,7 +206,7 @@ pub fn run(
         );
         return Ok(());
     }
-    finish(study, &mc, sp, &outcome.rows, run_info, &out)
+    finish(study, &mc, sp, &outcome.rows, run_info, dir)
 }
 
 /// The full report from all the rows: `instances.csv`, `summary.json`, the figures
@@ -220,14 +217,15 @@ fn finish(
     sp: &Setpoints,
     rows: &[Row],
     run_info: Value,
-    out: &Path,
+    dir: ReportDir,
 ) -> Result<()> {
     let mut summary = Value::Null;
-    write_whole(out, |dir| {
+    let out = dir.out().to_path_buf();
+    write_whole(dir, |dir| {
         summary = report_into(dir, study, mc, sp, rows, run_info)?;
         Ok(())
     })?;
-    println!("{}", one_line(study, &summary, out));
+    say!("{}", one_line(study, &summary, &out));
     Ok(())
 }
 
@@ -272,14 +270,14 @@ fn run_sweep(
     seed: Option<u32>,
     backend: BackendChoice,
     adapter: Option<&str>,
-    out: Option<PathBuf>,
+    dir: ReportDir,
 ) -> Result<()> {
     let points = hexrobust::uncertainty::grid(&study.sweep);
     let fields: Vec<String> = study.sweep.iter().map(|a| a.field.clone()).collect();
-    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
+    let out = dir.out().to_path_buf();
     let started = Instant::now();
     let mut table: Vec<Value> = Vec::new();
-    write_whole(&out, |dir| {
+    write_whole(dir, |dir| {
         for (k, values) in points.iter().enumerate() {
             let point = study.sweep_point(values)?;
             let mc = with_overrides(&point, instances, seed)?;
@@ -296,7 +294,7 @@ fn run_sweep(
             )?;
             if k == 0 {
                 for n in &outcome.notices {
-                    eprintln!("{n}");
+                    warn!("{n}");
                 }
             }
             let run_info = json!({"engine": outcome.backends.join(", then "), "seconds": t.elapsed().as_secs_f64(),
@@ -312,7 +310,7 @@ fn run_sweep(
                 "values": fields.iter().zip(values).map(|(f, v)| (f.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
                 "pi_mean_abs_error_sum_mm": e("pi"), "smc_mean_abs_error_sum_mm": e("smc"),
                 "pi_failures": fails("pi"), "smc_failures": fails("smc"), "smc_win_rate": s["smc_win_rate"].clone()});
-            println!(
+            say!(
                 "point {k}/{}: {}: mean accumulated error PI {:.3} mm, SMC {:.3} mm",
                 points.len(),
                 fields
@@ -333,7 +331,7 @@ fn run_sweep(
         std::fs::write(dir.join("report.html"), sweep_page(study, &fields, &table))?;
         Ok(())
     })?;
-    println!(
+    say!(
         "{}: {} sweep points in {:.1} s; table in {}, one report per point beside it",
         study.name,
         points.len(),
@@ -355,7 +353,7 @@ fn run_gain_study(
     seed: Option<u32>,
     backend: BackendChoice,
     adapter: Option<&str>,
-    out: Option<PathBuf>,
+    dir: ReportDir,
 ) -> Result<()> {
     use hexrobust::gain_study;
     let mc = with_overrides(study, instances, seed)?;
@@ -364,7 +362,7 @@ fn run_gain_study(
         montecarlo: Some(mc.clone()),
         ..study.clone()
     };
-    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
+    let out = dir.out().to_path_buf();
     let n_points = gain_study::points(study, gs, gain_study::analysis(study, gs, sp)?.as_ref()).len() as u64;
     let pb = progress_bar(n_points * mc.instances);
     let started = Instant::now();
@@ -377,18 +375,18 @@ fn run_gain_study(
         pb.finish_and_clear();
     }
     for n in &run.notices {
-        eprintln!("{n}");
+        warn!("{n}");
     }
     let seconds = started.elapsed().as_secs_f64();
     let summary = gain_study::summary(study, gs, &run, seconds);
-    write_whole(&out, |dir| {
+    write_whole(dir, |dir| {
         std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
         gain_study::write_points_csv(&dir.join("points.csv"), &summary)?;
         gain_study::write_instances_csv(&dir.join("instances.csv"), &run)?;
         report::gain_study::write(dir, study, gs, &summary, &run)?;
         Ok(())
     })?;
-    println!(
+    say!(
         "{}: {} points x {} instances in {:.1} s on {}",
         study.name,
         run.points.len(),
@@ -397,9 +395,9 @@ fn run_gain_study(
         run.backends.join(", then ")
     );
     for line in report::gain_study::headline(gs, &summary) {
-        println!("{line}");
+        say!("{line}");
     }
-    println!("report: {}", out.join("report.html").display());
+    say!("report: {}", out.join("report.html").display());
     Ok(())
 }
 
@@ -556,76 +554,247 @@ fn one_line(study: &Study, s: &Value, out: &Path) -> String {
     line + &format!("; report in {}", out.join("report.html").display())
 }
 
+/// FNV-1a, 64 bits, in hex: the content hash a shard records of its rows and of its
+/// run. It detects edits, truncation and mixed-up files; it is not a signature against
+/// deliberate forgery.
+fn fnv1a64(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// The fields of `shard.json` that identify the run and the shard, hashed together.
+const SHARD_IDENTITY: [&str; 8] = [
+    "shard",
+    "shards",
+    "first",
+    "end",
+    "instances",
+    "seed",
+    "control_steps",
+    "study",
+];
+
+fn identity_hash(meta: &Value) -> String {
+    let fields: Vec<&Value> = SHARD_IDENTITY.iter().map(|k| &meta[*k]).collect();
+    fnv1a64(serde_json::to_string(&fields).unwrap_or_default().as_bytes())
+}
+
+/// A shard's partial results: `instances.csv` and `shard.json` with the hashes that
+/// `merge` checks.
+fn write_shard(dir: &Path, mc: &MonteCarlo, rows: &[Row], mut meta: Value) -> Result<()> {
+    let csv = dir.join("instances.csv");
+    montecarlo::write_csv(&csv, mc, rows)?;
+    let bytes = std::fs::read(&csv).with_context(|| format!("cannot read back {}", csv.display()))?;
+    meta["rows_fnv1a64"] = json!(fnv1a64(&bytes));
+    meta["identity_fnv1a64"] = json!(identity_hash(&meta));
+    let path = dir.join("shard.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&meta)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// One shard as read back: its directory, its `shard.json` and the numbers in it.
+struct Shard {
+    dir: PathBuf,
+    meta: Value,
+    k: u64,
+    range: std::ops::Range<u64>,
+}
+
+fn read_shard(d: &Path) -> Result<Shard> {
+    let p = d.join("shard.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| {
+        crate::usage(format!(
+            "{}: not a shard ({}: {e}); give the directories that `run --shard K/N` wrote",
+            d.display(),
+            p.display()
+        ))
+    })?;
+    let meta: Value = serde_json::from_str(&text).map_err(|e| {
+        crate::usage(format!(
+            "{}: not valid JSON ({e}); the shard is damaged: run it again",
+            p.display()
+        ))
+    })?;
+    let num = |key: &str| {
+        meta[key].as_u64().ok_or_else(|| {
+            crate::usage(format!(
+                "{}: `{key}` is missing or not a whole number; the shard is damaged: run it again",
+                p.display()
+            ))
+        })
+    };
+    let (k, of, first, end, n) = (
+        num("shard")?,
+        num("shards")?,
+        num("first")?,
+        num("end")?,
+        num("instances")?,
+    );
+    if meta["identity_fnv1a64"].as_str() != Some(identity_hash(&meta).as_str()) {
+        return Err(crate::usage(format!(
+            "{}: edited after the shard was written (its content hash does not match its study, seed or range); run shard {k}/{of} again",
+            p.display()
+        )));
+    }
+    if of == 0 || k >= of || shard_range(n, k, of) != (first..end) {
+        return Err(crate::usage(format!(
+            "{}: shard {k}/{of} should hold instances {:?} of {n}, not {first}..{end}; run it again",
+            p.display(),
+            if of > k { shard_range(n, k, of) } else { 0..0 }
+        )));
+    }
+    Ok(Shard {
+        dir: d.to_path_buf(),
+        meta,
+        k,
+        range: first..end,
+    })
+}
+
 /// `hexrobust merge DIR...`: shards back into the report an unsharded run writes.
-pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>) -> Result<()> {
+/// Every shard is checked (its hashes, its range, its rows' instance numbers and their
+/// sampled parameters against the seed) before anything is written.
+pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>, existing: ExistingFiles) -> Result<()> {
     if dirs.is_empty() {
-        bail!("merge: give the shard directories");
+        return Err(crate::usage("merge: give the shard directories"));
     }
-    let mut metas = Vec::new();
-    for d in dirs {
-        let p = d.join("shard.json");
-        let text = std::fs::read_to_string(&p)
-            .with_context(|| format!("{}: not a shard (no shard.json)", d.display()))?;
-        let v: Value = serde_json::from_str(&text).with_context(|| format!("{}: unreadable", p.display()))?;
-        metas.push((d.clone(), v));
-    }
-    let first = &metas[0].1;
-    for (d, m) in &metas[1..] {
+    let shards: Vec<Shard> = dirs.iter().map(|d| read_shard(d)).collect::<Result<_>>()?;
+    let first = &shards[0];
+    for s in &shards[1..] {
         for key in ["study", "instances", "seed", "control_steps", "shards"] {
-            if m[key] != first[key] {
-                bail!(
+            if s.meta[key] != first.meta[key] {
+                return Err(crate::usage(format!(
                     "{}: its `{key}` differs from {}'s: shards of different runs cannot be merged",
-                    d.display(),
-                    metas[0].0.display()
-                );
+                    s.dir.display(),
+                    first.dir.display()
+                )));
             }
         }
     }
-    let text = first["study"].as_str().context("shard.json: no study")?;
-    let source = PathBuf::from(first["source"].as_str().unwrap_or("merged"));
-    let study = Study::parse(text, &source)?;
+    let of = first.meta["shards"].as_u64().unwrap_or(0);
+    let n = first.meta["instances"].as_u64().unwrap_or(0);
+    for (i, s) in shards.iter().enumerate() {
+        if let Some(t) = shards[..i].iter().find(|t| t.k == s.k) {
+            return Err(crate::usage(format!(
+                "merge: shard {}/{of} is given twice ({} and {}); give each shard once",
+                s.k,
+                t.dir.display(),
+                s.dir.display()
+            )));
+        }
+    }
+    let missing: Vec<String> = (0..of)
+        .filter(|k| !shards.iter().any(|s| s.k == *k))
+        .map(|k| {
+            let r = shard_range(n, k, of);
+            format!("{k}/{of} (instances {}..{})", r.start, r.end)
+        })
+        .collect();
+    if !missing.is_empty() {
+        return Err(crate::usage(format!(
+            "merge: shard{} {} missing; run {} with `hexrobust run STUDY --shard K/{of}` and merge again",
+            if missing.len() > 1 { "s" } else { "" },
+            missing.join(", "),
+            if missing.len() > 1 { "them" } else { "it" }
+        )));
+    }
+    let shard_json = first.dir.join("shard.json");
+    let text = first.meta["study"].as_str().context("shard.json: no study")?;
+    let study = Study::parse(text, &shard_json)
+        .map_err(|e| crate::usage(format!("the study carried in {}: {e}", shard_json.display())))?;
     let mut mc = study
         .montecarlo
         .clone()
         .context("the shards' study has no [montecarlo]")?;
-    mc.instances = first["instances"]
-        .as_u64()
-        .context("shard.json: no instance count")?;
-    mc.seed = first["seed"].as_u64().context("shard.json: no seed")? as u32;
+    mc.instances = n;
+    mc.seed = u32::try_from(first.meta["seed"].as_u64().unwrap_or(u64::MAX)).map_err(|_| {
+        crate::usage(format!(
+            "{}: the seed is not a 32-bit number",
+            shard_json.display()
+        ))
+    })?;
+    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
+    if let Ok(o) = out.canonicalize() {
+        if let Some(s) = shards.iter().find(|s| s.dir.canonicalize().is_ok_and(|d| d == o)) {
+            return Err(crate::usage(format!(
+                "--out {}: is the shard {} being merged; give a directory of its own for the merged report",
+                out.display(),
+                s.dir.display()
+            )));
+        }
+    }
+    let report_dir = prepare_out(&out, existing)?;
+    let sampler = mc.sampler(mc.instances)?;
+    let nominal = study.nominal_instance();
     let mut rows = Vec::new();
     let mut secs = 0.0;
     let mut engines = Vec::new();
-    for (d, m) in &metas {
-        rows.extend(montecarlo::read_csv(&d.join("instances.csv"), &mc)?);
-        secs += m["run"]["seconds"].as_f64().unwrap_or(0.0);
-        engines.push(m["run"]["engine"].as_str().unwrap_or("?").to_string());
-    }
-    rows.sort_by_key(|r| r.index);
-    for (k, r) in rows.iter().enumerate() {
-        if r.index != k as u64 {
-            bail!(
-                "merge: instance {k} is {} (shards missing or given twice?)",
-                if r.index > k as u64 {
-                    "missing"
-                } else {
-                    "given twice"
-                }
-            );
+    let mut ordered: Vec<&Shard> = shards.iter().collect();
+    ordered.sort_by_key(|s| s.k);
+    for s in ordered {
+        let csv = s.dir.join("instances.csv");
+        let bytes = std::fs::read(&csv).with_context(|| format!("cannot read {}", csv.display()))?;
+        if s.meta["rows_fnv1a64"].as_str() != Some(fnv1a64(&bytes).as_str()) {
+            return Err(crate::usage(format!(
+                "{}: edited or cut after shard {}/{of} was written (its content hash differs from the one in shard.json); run the shard again",
+                csv.display(),
+                s.k
+            )));
         }
+        let shard_rows = montecarlo::read_csv(&csv, &mc)?;
+        for (j, r) in shard_rows.iter().enumerate() {
+            let expected = s.range.start + j as u64;
+            if r.index != expected {
+                return Err(crate::usage(format!(
+                    "{}: instance {expected} is missing (row {} holds instance {}); run shard {}/{of} again",
+                    csv.display(),
+                    2 + 2 * j,
+                    r.index,
+                    s.k
+                )));
+            }
+            let (_, values) = mc.instance(&sampler, &nominal, r.index);
+            if values != r.values {
+                return Err(crate::usage(format!(
+                    "{}: instance {}'s sampled parameters are not those seed {} draws: the seed or the rows were edited; run shard {}/{of} again",
+                    csv.display(),
+                    r.index,
+                    mc.seed,
+                    s.k
+                )));
+            }
+        }
+        if !s.meta["run"]["stopped_early_at"].is_null() {
+            return Err(crate::usage(format!(
+                "{}: shard {}/{of} stopped early at its target half-width and does not hold all its instances; shards to be merged must run without `target`",
+                s.dir.display(),
+                s.k
+            )));
+        }
+        if shard_rows.len() as u64 != s.range.end - s.range.start {
+            return Err(crate::usage(format!(
+                "{}: holds {} of its {} instances (the last, {}, is missing); run shard {}/{of} again",
+                csv.display(),
+                shard_rows.len(),
+                s.range.end - s.range.start,
+                s.range.start + shard_rows.len() as u64,
+                s.k
+            )));
+        }
+        rows.extend(shard_rows);
+        secs += s.meta["run"]["seconds"].as_f64().unwrap_or(0.0);
+        engines.push(s.meta["run"]["engine"].as_str().unwrap_or("?").to_string());
     }
-    if rows.len() as u64 != mc.instances {
-        bail!(
-            "merge: {} of {} instances present: a shard is missing",
-            rows.len(),
-            mc.instances
-        );
-    }
-    let steps = first["control_steps"].as_u64().unwrap_or(0) as usize;
+    let steps = first.meta["control_steps"].as_u64().unwrap_or(0) as usize;
     let sp = study.setpoints()?.truncated(steps);
     engines.dedup();
     let run_info = json!({"engine": engines.join(", "), "seconds": secs, "stopped_early_at": null,
                           "control_steps": sp.len(), "duration_s": (sp.len() - 1) as f64 * study.dt_s,
                           "merged_from": dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>()});
-    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
-    finish(&study, &mc, &sp, &rows, run_info, &out)
+    finish(&study, &mc, &sp, &rows, run_info, report_dir)
 }

@@ -325,6 +325,12 @@ pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
             .collect::<Result<_>>()?;
         let diverged = &rec[rec.len() - 1] == "1";
         if c == 0 {
+            if let Some(prev) = rows.last().filter(|r| r.metrics[1].is_empty()) {
+                return Err(file_err(
+                    path,
+                    format!("row {row}: instance {} has a pi row but no smc row", prev.index),
+                ));
+            }
             rows.push(Row {
                 index,
                 values,
@@ -344,6 +350,15 @@ pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
             last.metrics[1] = metrics;
             last.diverged[1] = diverged;
         }
+    }
+    if let Some(last) = rows.last().filter(|r| r.metrics[1].is_empty()) {
+        return Err(file_err(
+            path,
+            format!(
+                "instance {} has a pi row but no smc row: the file is cut short",
+                last.index
+            ),
+        ));
     }
     Ok(rows)
 }

@@ -26,6 +26,7 @@ pub(crate) const FONT_FAMILY: &str = "sans-serif";
 pub(crate) const MAX_POINTS: usize = 2000;
 
 /// The figures' file names (without extension), in report order.
+#[cfg(test)]
 pub(crate) const NAMES: [&str; 8] = [
     "fig7a_trajectory",
     "fig7b_leg_setpoints",

@@ -10,14 +10,16 @@
 //! out_dir/figures/<name>.svg     … and as a vector drawing
 //! ```
 //!
-//! Reports are written whole or not at all: everything goes into a temporary sibling
-//! directory first, which replaces the report only once every file is written. On an
-//! error the temporary directory is removed and the previous report is left as it was.
+//! Reports are written whole or not at all, and never over files hexrobust did not
+//! write: every report and output file goes through [`writer`], which stages it beside
+//! its destination and installs it in one step once every file is written. On an error
+//! the staging directory is removed and the previous report is left as it was.
 //!
 //! - `summary` — `summary.json`, the comparison rows and the terminal table;
 //! - `figures` — the figures of the paper's Section 4 (Figs 7–10) and their drawing;
 //! - `model` — the page's "Model and calibration" section;
-//! - `page` — the HTML page.
+//! - `page` — the HTML page;
+//! - `writer` — staging, locking and atomic installation of every output.
 
 mod figures;
 pub mod gain_study;
@@ -27,6 +29,7 @@ mod page;
 mod summary;
 #[cfg(test)]
 mod tests;
+pub mod writer;
 
 pub use summary::{comparison_table, summary_json, summary_json_with};
 
@@ -35,7 +38,7 @@ use crate::metrics::RunMetrics;
 use crate::sim::Trace;
 use crate::study::Study;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+pub use writer::{ExistingFiles, ReportDir, WriteError};
 
 /// One controller's run of the study: what it measured and its time series.
 #[derive(Clone, Debug)]
@@ -54,6 +57,8 @@ pub enum ReportError {
     Plot { figure: String, message: String },
     #[error("cannot report these results: {message}")]
     Results { message: String },
+    #[error(transparent)]
+    Write(#[from] WriteError),
 }
 
 /// File names inside a report directory.
@@ -176,35 +181,20 @@ fn injected_failure(_written: usize, _path: &Path) -> Result<(), ReportError> {
     Ok(())
 }
 
-/// A sibling of `dir` named `<name>.<tag>-<pid>-<n>`, unique within this process.
-fn sibling(dir: &Path, tag: &str) -> PathBuf {
-    static COUNTER: AtomicUsize = AtomicUsize::new(0);
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let name = dir
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    dir.with_file_name(format!("{name}.{tag}-{}-{n}", std::process::id()))
-}
-
-/// Writes the whole report into `out_dir` (created if missing) and returns the paths
-/// of the files written, figures first.
+/// Writes the whole report into `out_dir` and returns the paths of the files written,
+/// figures first.
 ///
-/// Reports are written whole or not at all: everything is written into a temporary
-/// sibling directory (`<out_dir>.tmp-<pid>-<n>`), which then replaces the report. If
-/// `out_dir` holds only a previous report, the directories are swapped by renaming;
-/// if it holds other files too (or is a symbolic link), those are kept and only the
-/// report's files are replaced, each by a rename. On an error before that last step
-/// the temporary directory is removed and the previous report is left untouched.
+/// Reports are written whole or not at all, through [`writer::ReportDir`]: staged
+/// beside `out_dir`, then installed in one step; a directory holding files hexrobust
+/// did not write is refused (see [`write_paper_report_with`] to keep them).
 ///
-/// The metrics are taken to come from the CPU backend ([`CPU_ENGINE`]); see
-/// [`write_paper_report_with`].
+/// The metrics are taken to come from the CPU backend ([`CPU_ENGINE`]).
 pub fn write_paper_report(
     study: &Study,
     results: &[ControllerResult],
     out_dir: &Path,
 ) -> Result<Vec<PathBuf>, ReportError> {
-    write_paper_report_with(study, results, out_dir, CPU_ENGINE)
+    write_paper_report_with(study, results, out_dir, CPU_ENGINE, ExistingFiles::Refuse)
 }
 
 /// [`write_paper_report`] for metrics computed by the backend `engine` (e.g.
@@ -215,29 +205,31 @@ pub fn write_paper_report_with(
     results: &[ControllerResult],
     out_dir: &Path,
     engine: &str,
+    existing: ExistingFiles,
 ) -> Result<Vec<PathBuf>, ReportError> {
     check_results(results)?;
-    // `.`, `..` and `/` have no file name to put a sibling next to.
-    let out_dir = if out_dir.file_name().is_none() {
-        out_dir.canonicalize().map_err(io_error(out_dir))?
-    } else {
-        out_dir.to_path_buf()
-    };
-    if let Some(parent) = out_dir.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(io_error(parent))?;
-    }
-    let tmp = sibling(&out_dir, "tmp");
-    std::fs::create_dir(&tmp).map_err(io_error(&tmp))?;
+    let dir = ReportDir::prepare(out_dir, existing)?;
+    let files = write_paper_report_into(&dir, study, results, engine)?;
+    let out = dir.out().to_path_buf();
+    dir.commit()?;
+    Ok(files.iter().map(|rel| out.join(rel)).collect())
+}
+
+/// Fills a prepared report directory with the paper report; returns the files written
+/// (relative), figures first. [`ReportDir::commit`] installs them.
+pub fn write_paper_report_into(
+    dir: &ReportDir,
+    study: &Study,
+    results: &[ControllerResult],
+    engine: &str,
+) -> Result<Vec<PathBuf>, ReportError> {
+    check_results(results)?;
     let mut staging = Staging {
-        dir: tmp.clone(),
+        dir: dir.path().to_path_buf(),
         files: Vec::new(),
     };
-    let outcome = write_all(study, results, engine, &mut staging).and_then(|()| install(&staging, &out_dir));
-    // After a successful install the directory is gone or empty; on an error it is
-    // the partial report.
-    let _ = std::fs::remove_dir_all(&tmp);
-    outcome?;
-    Ok(staging.files.iter().map(|rel| out_dir.join(rel)).collect())
+    write_all(study, results, engine, &mut staging)?;
+    Ok(staging.files)
 }
 
 fn write_all(
@@ -263,84 +255,4 @@ fn write_all(
     staging.write(Path::new(SUMMARY_JSON), text.as_bytes())?;
     let html = page::render(study, results, engine, &figs, &pngs);
     staging.write(Path::new(REPORT_HTML), html.as_bytes())
-}
-
-/// Whether `dir` holds nothing but files a report writes.
-fn only_report_files(dir: &Path) -> Result<bool, ReportError> {
-    for entry in std::fs::read_dir(dir).map_err(io_error(dir))? {
-        let entry = entry.map_err(io_error(dir))?;
-        let name = entry.file_name();
-        let name = name.to_string_lossy();
-        let is_dir = entry.file_type().map_err(io_error(&entry.path()))?.is_dir();
-        let owned = match (name.as_ref(), is_dir) {
-            (REPORT_HTML | SUMMARY_JSON, false) => true,
-            (FIGURES_DIR, true) => {
-                let mut all = true;
-                for f in std::fs::read_dir(entry.path()).map_err(io_error(&entry.path()))? {
-                    let f = f.map_err(io_error(&entry.path()))?;
-                    let fname = f.file_name();
-                    let fname = fname.to_string_lossy();
-                    let known = figures::NAMES
-                        .iter()
-                        .any(|n| fname == format!("{n}.png") || fname == format!("{n}.svg"));
-                    all &= known && f.file_type().map(|t| t.is_file()).unwrap_or(false);
-                }
-                all
-            }
-            _ => false,
-        };
-        if !owned {
-            return Ok(false);
-        }
-    }
-    Ok(true)
-}
-
-/// Moves the staged report into `out_dir`.
-fn install(staging: &Staging, out_dir: &Path) -> Result<(), ReportError> {
-    let meta = match std::fs::symlink_metadata(out_dir) {
-        Ok(m) => Some(m),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
-        Err(e) => {
-            return Err(ReportError::Io {
-                path: out_dir.into(),
-                source: e,
-            })
-        }
-    };
-    // A symbolic link to a directory is written through (per file), not replaced.
-    let link = meta.as_ref().is_some_and(|m| m.file_type().is_symlink());
-    match meta {
-        None => std::fs::rename(&staging.dir, out_dir).map_err(io_error(out_dir)),
-        Some(m) if !(m.is_dir() || link && out_dir.is_dir()) => Err(ReportError::Io {
-            path: out_dir.into(),
-            source: std::io::Error::new(std::io::ErrorKind::AlreadyExists, "exists and is not a directory"),
-        }),
-        Some(_) if !link && only_report_files(out_dir)? => {
-            // Swap: old report aside, new one in, old one removed.
-            let old = sibling(out_dir, "old");
-            std::fs::rename(out_dir, &old).map_err(io_error(out_dir))?;
-            if let Err(source) = std::fs::rename(&staging.dir, out_dir) {
-                let _ = std::fs::rename(&old, out_dir);
-                return Err(ReportError::Io {
-                    path: out_dir.into(),
-                    source,
-                });
-            }
-            let _ = std::fs::remove_dir_all(&old);
-            Ok(())
-        }
-        Some(_) => {
-            // The directory holds other files: keep them, replace the report's own.
-            let figs = out_dir.join(FIGURES_DIR);
-            if !figs.is_dir() {
-                std::fs::create_dir(&figs).map_err(io_error(&figs))?;
-            }
-            for rel in &staging.files {
-                let to = out_dir.join(rel);
-                std::fs::rename(staging.path(rel), &to).map_err(io_error(&to))?;
-            }
-            Ok(())
-        }
-    }
 }

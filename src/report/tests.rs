@@ -6,6 +6,7 @@ use super::page::base64;
 use super::*;
 use crate::sim::{self, Record};
 use serde_json::Value;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
 const PAPER: &str = include_str!("../../studies/paper.toml");
@@ -193,7 +194,7 @@ fn writes_every_file_with_the_expected_content() {
     );
 
     // No staging directory is left next to the report.
-    assert!(entries_starting(out.parent().unwrap(), "report.").is_empty());
+    assert!(entries_starting(out.parent().unwrap(), ".report.").is_empty());
     std::fs::remove_dir_all(&base).unwrap();
 }
 
@@ -210,10 +211,17 @@ fn rewriting_replaces_the_report_and_keeps_foreign_files() {
         std::fs::read_to_string(out.join("summary.json")).unwrap(),
         "stale"
     );
-    // A directory with other files keeps them.
+    // A directory with other files is refused, and kept whole …
     std::fs::write(out.join("notes.txt"), "mine").unwrap();
     std::fs::write(out.join("summary.json"), "stale").unwrap();
-    write_paper_report(&study, results, &out).unwrap();
+    let err = write_paper_report(&study, results, &out).unwrap_err();
+    assert!(err.to_string().contains("notes.txt"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("summary.json")).unwrap(),
+        "stale"
+    );
+    // … unless asked to keep them: then only the report's own files are replaced.
+    write_paper_report_with(&study, results, &out, CPU_ENGINE, ExistingFiles::Keep).unwrap();
     assert_eq!(std::fs::read_to_string(out.join("notes.txt")).unwrap(), "mine");
     assert_ne!(
         std::fs::read_to_string(out.join("summary.json")).unwrap(),
@@ -222,8 +230,8 @@ fn rewriting_replaces_the_report_and_keeps_foreign_files() {
     assert!(out.join("figures").join("fig10_power.png").is_file());
     let name = out.file_name().unwrap().to_string_lossy().into_owned();
     assert!(
-        entries_starting(out.parent().unwrap(), &format!("{name}.")).is_empty(),
-        "no tmp/old directories left"
+        entries_starting(out.parent().unwrap(), &format!(".{name}.")).is_empty(),
+        "no staging, old or lock entries left"
     );
     std::fs::remove_dir_all(&out).unwrap();
 }
@@ -237,7 +245,11 @@ fn uncreatable_out_dir_is_an_error_and_leaves_nothing() {
     std::fs::write(&file, "not a directory").unwrap();
     let out = file.join("report");
     let err = write_paper_report(&study, results(), &out).unwrap_err();
-    assert!(matches!(err, ReportError::Io { .. }), "{err}");
+    assert!(
+        matches!(err, ReportError::Write(WriteError::Unusable { .. })),
+        "{err}"
+    );
+    assert!(err.to_string().contains("a-file"), "{err}");
     assert!(!out.exists());
     let left: Vec<_> = std::fs::read_dir(&base)
         .unwrap()
@@ -266,7 +278,7 @@ fn failure_mid_way_leaves_the_old_report_untouched() {
         );
         let name = out.file_name().unwrap().to_string_lossy().into_owned();
         assert!(
-            entries_starting(out.parent().unwrap(), &format!("{name}.")).is_empty(),
+            entries_starting(out.parent().unwrap(), &format!(".{name}.")).is_empty(),
             "staging removed after failing at {after}"
         );
     }
@@ -600,7 +612,14 @@ fn the_backend_is_named_in_the_page_and_the_summary() {
     let study = study();
     let results = results();
     let out = scratch("engine");
-    write_paper_report_with(&study, results, &out, "gpu (f32, test adapter)").unwrap();
+    write_paper_report_with(
+        &study,
+        results,
+        &out,
+        "gpu (f32, test adapter)",
+        ExistingFiles::Refuse,
+    )
+    .unwrap();
     let v: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(v["engine"], "gpu (f32, test adapter)");
     assert_eq!(v["figures_time_series_engine"], "cpu (f32)");
