@@ -73,7 +73,7 @@ pub fn run(study: &Study, seconds: f64, cpu_only: bool, adapter: Option<&str>) -
         match Gpu::acquire(adapter) {
             Ok(g) => Some(Arc::new(g)),
             Err(e) => {
-                eprintln!("notice: no GPU to time: {e}");
+                warn!("notice: no GPU to time: {e}");
                 None
             }
         }

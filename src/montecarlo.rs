@@ -537,6 +537,24 @@ mod tests {
             }
             assert_eq!(a.values, b.values, "sampled values round-trip exactly");
         }
+        // cut at a row boundary, with the last instance's smc row or a middle one gone:
+        // an error naming the instance, never a half row
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        let without = |skip: usize| {
+            let kept: Vec<&str> = lines
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != skip)
+                .map(|(_, l)| *l)
+                .collect();
+            std::fs::write(&csv, kept.join("\n") + "\n").unwrap();
+            read_csv(&csv, &mc).unwrap_err().to_string()
+        };
+        let e = without(lines.len() - 1);
+        assert!(e.contains("instance 15 has a pi row but no smc row"), "{e}");
+        let e = without(4); // instance 1's smc row
+        assert!(e.contains("instance 1 has a pi row but no smc row"), "{e}");
         let _ = std::fs::remove_dir_all(dir);
     }
 

@@ -193,18 +193,10 @@ impl Lock {
                 .create(true)
                 .truncate(false)
                 .open(&path)
-                .map_err(|source| match source.kind() {
-                    io::ErrorKind::PermissionDenied | io::ErrorKind::ReadOnlyFilesystem => {
-                        WriteError::Unusable {
-                            path: out.into(),
-                            reason: format!("cannot write in {}: {source}", parent.display()),
-                            fix: "choose an --out in a directory you can write to".into(),
-                        }
-                    }
-                    _ => WriteError::Io {
-                        path: path.clone(),
-                        source,
-                    },
+                .map_err(|source| WriteError::Unusable {
+                    path: out.into(),
+                    reason: format!("cannot create files in {}: {source}", parent.display()),
+                    fix: "choose an --out in a directory you can write to".into(),
                 })?;
             match file.try_lock() {
                 Ok(()) => {}

@@ -1,4 +1,11 @@
 //! Runs the real `hexrobust` binary against the fixtures in `studies/`.
+//!
+//! - this file: the commands and their reports;
+//! - `safety`: what no input may do (lose a file, crash, leave a half report);
+//! - `mutations`: valid studies mutated at random, each refused cleanly or run.
+
+mod mutations;
+mod safety;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -645,7 +652,7 @@ fn four_shards_merged_equal_the_unsharded_run() {
     );
     let o = hexrobust(&["run", "studies/robustness.toml", "--shard", "4/4"]);
     assert!(
-        stderr(&o).contains("--shard 4/4: K must be in 0..N-1"),
+        stderr(&o).contains("--shard 4/4: K must be below N"),
         "{}",
         stderr(&o)
     );
