@@ -1,4 +1,4 @@
-//! Inverse and forward kinematics (paper eqs 7–14, with MODEL.md errata 2 and 3).
+//! Inverse and forward kinematics (paper eqs 7–14, with docs/model.md errata 2 and 3).
 //!
 //! A pose `a = [x, y, z, α, β, γ]` places frame P in frame B: position `d = [x y z]ᵀ`
 //! and orientation `R = R_z(α) R_y(β) R_x(γ)`:

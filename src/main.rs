@@ -211,6 +211,20 @@ pub(crate) fn warn_line(line: &str) {
     let _ = writeln!(std::io::stderr(), "{line}");
 }
 
+/// The error and its causes, each once: a cause whose text the message already holds
+/// (an I/O error quoted by the error that wraps it) is not repeated.
+fn error_text(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            text += ": ";
+            text += &c;
+        }
+    }
+    text
+}
+
 fn exit_code(e: &anyhow::Error) -> i32 {
     let bad_input = e.chain().any(|c| {
         c.is::<InputError>()
@@ -232,7 +246,7 @@ fn main() {
     let code = match run(Cli::parse()) {
         Ok(()) => 0,
         Err(e) => {
-            warn!("error: {e:#}");
+            warn!("error: {}", error_text(&e));
             exit_code(&e)
         }
     };

@@ -17,7 +17,7 @@
 //!   `s_true = (ẋ − ẋ_d) + λ_P (x − x_d) + λ_I ∫ê`: per leg, the first step at which
 //!   `|s_true| ≤ band` (the band entered) and the largest `|s_true|` from then on, so
 //!   that a run says whether the band the theory promises was reached and kept
-//!   (issue 5; the band comes from [`crate::bound`]).
+//!   (the band comes from [`crate::bound`]).
 
 use crate::controller::ControllerKind;
 use crate::real::Real;

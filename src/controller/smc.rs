@@ -1,4 +1,4 @@
-//! The sliding mode controller (paper eqs 19–21 and 31, MODEL.md errata 4–6).
+//! The sliding mode controller (paper eqs 19–21 and 31, docs/model.md errata 4–6).
 //!
 //! With the error `e = x − x_d` and the PID sliding surface
 //! `s = ė + λ_P e + λ_I ∫ e dt` (eq 19), the plant `m ẍ + b ẋ + k x = F d + p` gives

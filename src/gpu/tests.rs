@@ -111,7 +111,7 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
     let nominal = study.nominal_instance();
     let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
     // PI, SMC as in the study, and SMC with the sign function started off the surface
-    // with a band check (the bound check of issue 5: reach steps and max |s_true|)
+    // with a band check (reach steps and max |s_true| after entering the band)
     let mut checked = study.run_spec(ControllerKind::Smc);
     checked.initial_velocity_error_m_s = 0.05;
     checked.band_m_s = 0.01;

@@ -858,7 +858,7 @@ fn bound_html(study: &Study, s: &Value) -> String {
         "<h2>The bound</h2><p>On the sliding surface s = ė + λ<sub>P</sub>e + λ<sub>I</sub>∫e the plant under the law \
          of eq 31 obeys m ṡ = p̃ − F η σ(s), where p̃ collects the mismatch between the true m, b, k, F, payload and \
          the controller's nominal ones along the path, and the disturbance. V = m s²/2 decreases at least as fast as \
-         ε|s| when F η ≥ |p̃| + ε, so (MODEL.md erratum 5; the printed eq 25 has the sign of ε wrong)</p>\
+         ε|s| when F η ≥ |p̃| + ε, so (docs/model.md erratum 5; the printed eq 25 has the sign of ε wrong)</p>\
          <p class=\"meta\"><b>η_min = max over the uncertainty box and the path of (|p̃| + ε)/F = {:.4}</b> \
          (|p̃|<sub>max</sub> = {:.3} N, ε = {} N; reached {:.3} s into the path on leg {}).</p>\
          <p>With σ = tanh(s/φ) every trajectory ends in |s| ≤ φ·atanh(r/η), r = max |p̃|/F = {:.4} (erratum 6).</p>\

@@ -274,7 +274,7 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         Switching::Tanh => (
             format!("σ(s) = tanh(s / φ),    φ = {} mm/s", v(c.smc.phi_mm_s)),
             format!(
-                "σ(s) = tanh(s / φ) is the boundary layer of eq 31 (MODEL.md erratum 6) with φ = {} mm/s{}",
+                "σ(s) = tanh(s / φ) is the boundary layer of eq 31 (docs/model.md erratum 6) with φ = {} mm/s{}",
                 v(c.smc.phi_mm_s),
                 cal("controllers.smc.phi_mm_s")
             ),
@@ -287,7 +287,7 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
     para(
         &mut h,
         &format!(
-            "Sliding mode (eqs 19–21, 31; MODEL.md errata 4–6): with the error e = x − x_d and the sliding surface s = ė + λ_P e + λ_I ∫ e dt (eq 19), λ_P = {} /s and λ_I = {} /s², the law cancels the modelled terms with the nominal m, b, k, F_max and the estimate p_est, and adds a switching term:",
+            "Sliding mode (eqs 19–21, 31; docs/model.md errata 4–6): with the error e = x − x_d and the sliding surface s = ė + λ_P e + λ_I ∫ e dt (eq 19), λ_P = {} /s and λ_I = {} /s², the law cancels the modelled terms with the nominal m, b, k, F_max and the estimate p_est, and adds a switching term:",
             v(c.smc.lambda_p_per_s),
             v(c.smc.lambda_i_per_s2),
         ),

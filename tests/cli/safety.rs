@@ -581,3 +581,34 @@ fn the_cpu_notice_prints_once_and_the_vulkan_loader_stays_quiet() {
     assert!(!stderr(&o).contains("XDG_RUNTIME_DIR"), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// A full disk, as a 64 KiB tmpfs (mounted where the tests run as root; skipped, and
+/// said so, where they cannot mount): the error names the file, nothing is left.
+#[test]
+fn a_full_disk_is_an_error_naming_the_file() {
+    let base = temp_dir("full");
+    std::fs::create_dir_all(&base).unwrap();
+    let mounted = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
+        .arg(&base)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("SKIPPED a_full_disk_is_an_error_naming_the_file: cannot mount a tmpfs here (needs root)");
+        return;
+    }
+    let out = base.join("t.csv");
+    let o = hexrobust(&["trace", "studies/paper.toml", "--controller", "pi", "--out", out.to_str().unwrap()]);
+    let e = stderr(&o);
+    assert_eq!(code(&o), Some(1), "{e}");
+    assert!(e.contains(out.to_str().unwrap()) && e.contains("No space left"), "{e}");
+    let o = hexrobust(&["run", "studies/paper.toml", "--out", base.join("r").to_str().unwrap()]);
+    let e = stderr(&o);
+    assert_eq!(code(&o), Some(1), "{e}");
+    assert_eq!(e.matches("No space left").count(), 1, "said once: {e}");
+    let left = std::fs::read_dir(&base).unwrap().count();
+    let _ = Command::new("umount").arg(&base).status();
+    assert_eq!(left, 0, "nothing left on the full disk");
+    let _ = std::fs::remove_dir_all(&base);
+}
