@@ -705,8 +705,12 @@ pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>, existing: ExistingFiles) ->
     }
     let shard_json = first.dir.join("shard.json");
     let text = first.meta["study"].as_str().context("shard.json: no study")?;
-    let study = Study::parse(text, &shard_json)
+    let mut study = Study::parse(text, &shard_json)
         .map_err(|e| crate::usage(format!("the study carried in {}: {e}", shard_json.display())))?;
+    // the report names the study file the shards were run from, as an unsharded run does
+    if let Some(src) = first.meta["source"].as_str() {
+        study.source = PathBuf::from(src);
+    }
     let mut mc = study
         .montecarlo
         .clone()

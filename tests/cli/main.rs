@@ -465,7 +465,7 @@ fn many_instances_give_the_same_statistics_on_every_backend() {
     assert_eq!(summaries[0]["controllers"]["pi"]["aggregate"]["instances"], 300);
     let o = hexrobust(&["run", "studies/paper.toml", "--instances", "0"]);
     assert!(
-        stderr(&o).contains("--instances: give at least one instance"),
+        stderr(&o).contains("invalid value '0' for '--instances") && stderr(&o).contains("from 1"),
         "{}",
         stderr(&o)
     );

@@ -599,11 +599,26 @@ fn a_full_disk_is_an_error_naming_the_file() {
         return;
     }
     let out = base.join("t.csv");
-    let o = hexrobust(&["trace", "studies/paper.toml", "--controller", "pi", "--out", out.to_str().unwrap()]);
+    let o = hexrobust(&[
+        "trace",
+        "studies/paper.toml",
+        "--controller",
+        "pi",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let e = stderr(&o);
     assert_eq!(code(&o), Some(1), "{e}");
-    assert!(e.contains(out.to_str().unwrap()) && e.contains("No space left"), "{e}");
-    let o = hexrobust(&["run", "studies/paper.toml", "--out", base.join("r").to_str().unwrap()]);
+    assert!(
+        e.contains(out.to_str().unwrap()) && e.contains("No space left"),
+        "{e}"
+    );
+    let o = hexrobust(&[
+        "run",
+        "studies/paper.toml",
+        "--out",
+        base.join("r").to_str().unwrap(),
+    ]);
     let e = stderr(&o);
     assert_eq!(code(&o), Some(1), "{e}");
     assert_eq!(e.matches("No space left").count(), 1, "said once: {e}");
