@@ -166,7 +166,7 @@ enum Command {
     },
     /// Forward kinematics: the pose for six leg lengths (mm), by Newton–Raphson.
     Fk {
-        #[arg(long, value_name = "l1,l2,l3,l4,l5,l6")]
+        #[arg(long, value_name = "l1,l2,l3,l4,l5,l6", allow_hyphen_values = true)]
         lengths: String,
         #[arg(long)]
         study: Option<PathBuf>,
@@ -615,7 +615,8 @@ fn run(cli: Cli) -> Result<()> {
                 Some(g) => pose_si(parse_six(&g, "--guess")?),
                 None => [0.0, 0.0, s.geometry.home_height_m, 0.0, 0.0, 0.0],
             };
-            let (pose, iterations) = kinematics::forward(&joints, &l, &g, FkOptions::for_precision::<f64>())?;
+            let (pose, iterations) = kinematics::forward(&joints, &l, &g, FkOptions::for_precision::<f64>())
+                .map_err(|e| usage(format!("--lengths: {e}")))?;
             let p = [
                 pose[0] * 1e3,
                 pose[1] * 1e3,

@@ -521,6 +521,8 @@ fn flags_out_of_range_are_refused_naming_the_flag() {
         ),
         (vec!["bench", "--seconds", "NaN"], "--seconds NaN"),
         (vec!["bench", "--seconds", "-2"], "--seconds -2"),
+        (vec!["fk", "--lengths", "-1,450,450,450,450,450"], "--lengths"),
+        (vec!["ik", "--pose", "0,0,1e400,0,0,0"], "--pose"),
     ] {
         let o = hexrobust(&args);
         refused(&o, needle);
