@@ -152,6 +152,21 @@ fn p_tilde(
         + (f * m0 - m) * q
 }
 
+/// The margin ε of the reaching condition (N) when neither the study (`[switching_gain]
+/// epsilon_n`, see [`crate::study::Study::epsilon_n`]) nor the command line gives one.
+pub const DEFAULT_EPSILON_N: f64 = 0.5;
+
+/// `epsilon_n` if it is a usable margin ε (finite and > 0), else why not.
+pub fn check_epsilon_n(epsilon_n: f64) -> Result<f64, String> {
+    if epsilon_n.is_finite() && epsilon_n > 0.0 {
+        Ok(epsilon_n)
+    } else {
+        Err(format!(
+            "epsilon_n = {epsilon_n} N: the margin of the reaching condition must be finite and greater than 0 (e.g. 0.5)"
+        ))
+    }
+}
+
 /// The bound for the legs' boxes `legs[i]` along the set-points, with margin `ε` (N).
 /// The set-points' load per kilogram is the weight and inertia of the payload; the
 /// sign convention of [`crate::trajectory`] (`p = M · load_per_kg`) is used.
@@ -381,6 +396,7 @@ impl Analysis {
 /// The bound of a study's SMC over its uncertainty box ([`study_boxes`]) along the
 /// set-points `sp`, with margin ε.
 pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> Result<Analysis, String> {
+    check_epsilon_n(epsilon_n)?;
     let boxes = study_boxes(study)?;
     let crate::controller::Controller::Smc(smc) = study.controller(crate::controller::ControllerKind::Smc)
     else {

@@ -39,7 +39,7 @@ fn both() -> Vec<Switching> {
     vec![Switching::Tanh, Switching::Sign]
 }
 fn half_newton() -> f64 {
-    0.5
+    crate::bound::DEFAULT_EPSILON_N
 }
 fn one_percent() -> f64 {
     0.01
@@ -273,6 +273,30 @@ pub fn validate(
 }
 
 impl GainStudy {
+    /// How many grid points the study runs (an upper bound for the chattering grid,
+    /// which adds the study's own gains per switching function): what validation
+    /// checks against [`crate::uncertainty::MAX_SWEEP_POINTS`].
+    pub fn grid_points(&self) -> u64 {
+        let n = |v: usize| v as u64;
+        match self {
+            GainStudy::SwitchingGain {
+                ratios, switching, ..
+            } => n(ratios.len()).saturating_mul(n(switching.len())),
+            GainStudy::Chattering {
+                etas,
+                phis_m_s,
+                switching,
+                ..
+            } => n(etas.len())
+                .saturating_mul(n(phis_m_s.len()))
+                .saturating_add(1)
+                .saturating_mul(n(switching.len())),
+            GainStudy::GainMargin { scales, .. } => {
+                n(scales.len()).saturating_mul(n(scales.len())).saturating_mul(2)
+            }
+        }
+    }
+
     /// The study's kind, as in file and directory names.
     pub fn name(&self) -> &'static str {
         match self {

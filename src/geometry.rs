@@ -72,6 +72,27 @@ impl Geometry {
         self.stroke_max_m - self.stroke_min_m
     }
 
+    /// The smallest distance between two base joints and between two platform joints
+    /// (m), from [`Geometry::joints`]: two coincident joints make the platform
+    /// singular, so a study must keep both well above zero.
+    pub fn min_joint_spacing_m(&self) -> (f64, f64) {
+        let j = self.joints::<f64>();
+        let closest = |pts: &[[f64; 3]; 6]| {
+            let mut best = f64::INFINITY;
+            for a in 0..6 {
+                for b in a + 1..6 {
+                    let d = ((pts[a][0] - pts[b][0]).powi(2)
+                        + (pts[a][1] - pts[b][1]).powi(2)
+                        + (pts[a][2] - pts[b][2]).powi(2))
+                    .sqrt();
+                    best = best.min(d);
+                }
+            }
+            best
+        };
+        (closest(&j.base), closest(&j.platform))
+    }
+
     /// Joint positions at precision `T`.
     pub fn joints<T: Real>(&self) -> Joints<T> {
         let mut base = [[T::zero(); 3]; 6];
@@ -134,5 +155,24 @@ mod tests {
         assert!((deg(2, true) - deg(0, true) - 120.0).abs() < 1e-12);
         assert!((deg(1, true) - deg(0, true) - 96.0).abs() < 1e-12);
         assert!((deg(1, false) - deg(0, false) - 23.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn joint_spacing_is_the_closest_pair_and_vanishes_for_coincident_joints() {
+        let g = paper_geometry();
+        let (b, p) = g.min_joint_spacing_m();
+        // base pairs 96° apart, neighbours across pairs 24°: the chord of 24° is closest
+        assert!((b - 2.0 * 0.170 * 12f64.to_radians().sin()).abs() < 1e-12, "{b}");
+        assert!(
+            (p - 2.0 * 0.130 * 11.5f64.to_radians().sin()).abs() < 1e-12,
+            "{p}"
+        );
+        let flat = Geometry {
+            theta_base_rad: 0.0,
+            theta_platform_rad: 120f64.to_radians(),
+            ..g
+        };
+        let (b, p) = flat.min_joint_spacing_m();
+        assert!(b < 1e-12 && p < 1e-12, "{b} {p}");
     }
 }

@@ -94,6 +94,11 @@ use thiserror::Error;
 /// dimensions, `50_000 + d` and `60_000 + d`, from running into each other).
 pub const MAX_DIMS: usize = 10_000;
 
+/// The least probability a study accepts in the truncation window of a truncated
+/// normal (relative to the untruncated normal): below it the window is so far in a
+/// tail that every instance draws (numerically) the same value.
+pub const MIN_TRUNCATION_MASS: f64 = 1e-9;
+
 /// The dimensions the Sobol table holds: the van der Corput dimension and Joe & Kuo's
 /// dimensions 2–64.
 pub const SOBOL_MAX_DIMS: usize = 64;
@@ -226,6 +231,21 @@ impl Distribution {
             }
         }
         Ok(())
+    }
+
+    /// The probability `Φ(β) − Φ(α)` the truncation window of a truncated normal
+    /// holds under the untruncated normal; `None` for any other distribution. A study
+    /// rejects a window below [`MIN_TRUNCATION_MASS`]: its quantiles would all round to
+    /// one value.
+    pub fn truncation_mass(&self) -> Option<f64> {
+        match *self {
+            Distribution::Normal {
+                mean,
+                sd,
+                truncate: Some([lo, hi]),
+            } => Some(Window::new(mean, sd, lo, hi).mass),
+            _ => None,
+        }
     }
 
     /// The value at probability u in (0,1) (inverse CDF).

@@ -362,6 +362,26 @@ impl Study {
     /// Validates the raw form; every problem found is reported, not just the first.
     pub fn validate(raw: RawStudy, path: &Path) -> Result<Study, StudyError> {
         let mut c = Check { problems: Vec::new() };
+        // Every float of the file, by its dotted path: TOML allows `nan` and `inf`.
+        let tree = toml::Value::try_from(&raw).ok();
+        let non_finite: Vec<FieldProblem> = tree
+            .as_ref()
+            .map(non_finite_fields)
+            .unwrap_or_default()
+            .into_iter()
+            .map(|(field, v)| FieldProblem {
+                field,
+                reason: format!("{v} is not a finite number"),
+                fix: "give a finite number (TOML's `nan` and `inf` are not values of a study)".into(),
+            })
+            .collect();
+        if let Some(why) = study_name_problem(&raw.study.name) {
+            c.fail(
+                "study.name",
+                why,
+                "a plain name such as `robustness` (it names the report directory under reports/)",
+            );
+        }
         let g = &raw.geometry;
         c.positive("geometry.r_base_mm", g.r_base_mm);
         c.positive("geometry.r_platform_mm", g.r_platform_mm);
@@ -375,22 +395,21 @@ impl Study {
                 "a Stewart platform's moving plate is smaller than its base: make r_platform_mm < r_base_mm",
             );
         }
-        c.range(
-            "geometry.theta_base_deg",
-            g.theta_base_deg,
-            0.0,
-            120.0,
-            "the angle between the joints of a pair lies in (0, 120) degrees",
-        );
-        c.range(
-            "geometry.theta_platform_deg",
-            g.theta_platform_deg,
-            0.0,
-            120.0,
-            "the angle between the joints of a pair lies in (0, 120) degrees",
-        );
+        for (f, v) in [
+            ("geometry.theta_base_deg", g.theta_base_deg),
+            ("geometry.theta_platform_deg", g.theta_platform_deg),
+        ] {
+            if c.finite(f, v) && !(v > 0.0 && v < 120.0) {
+                c.fail(
+                    f,
+                    format!("{v} is outside (0, 120)"),
+                    "the angle between the joints of a pair lies in (0, 120) degrees",
+                );
+            }
+        }
         c.positive("geometry.home_height_mm", g.home_height_mm);
         c.positive("geometry.stroke_min_mm", g.stroke_min_mm);
+        c.positive("geometry.stroke_max_mm", g.stroke_max_mm);
         if g.stroke_max_mm <= g.stroke_min_mm {
             c.fail(
                 "geometry.stroke_max_mm",
@@ -400,6 +419,34 @@ impl Study {
                 ),
                 "give the fully extended leg length, larger than the fully retracted one",
             );
+        }
+        let mm = 1e-3;
+        let geometry = Geometry {
+            r_base_m: g.r_base_mm * mm,
+            r_platform_m: g.r_platform_mm * mm,
+            theta_base_rad: g.theta_base_deg.to_radians(),
+            theta_platform_rad: g.theta_platform_deg.to_radians(),
+            home_height_m: g.home_height_mm * mm,
+            stroke_min_m: g.stroke_min_mm * mm,
+            stroke_max_m: g.stroke_max_mm * mm,
+        };
+        if c.problems.iter().all(|p| !p.field.starts_with("geometry.")) {
+            let (base, platform) = geometry.min_joint_spacing_m();
+            for (f, what, d) in [
+                ("geometry.theta_base_deg", "base", base),
+                ("geometry.theta_platform_deg", "platform", platform),
+            ] {
+                if !(d / mm >= MIN_JOINT_SPACING_MM) {
+                    c.fail(
+                        f,
+                        format!(
+                            "two {what} joints are {:.3} mm apart, closer than {MIN_JOINT_SPACING_MM} mm",
+                            d / mm
+                        ),
+                        "keep the pair angle away from 0 and 120 degrees (and the radius large enough) so that no two joints coincide",
+                    );
+                }
+            }
         }
         let a = &raw.actuator;
         c.positive("actuator.mass_kg", a.mass_kg);
@@ -528,12 +575,55 @@ impl Study {
         c.non_negative("controllers.smc.eta", smc.eta);
         c.positive("controllers.smc.phi_mm_s", smc.phi_mm_s);
         c.positive("focus.z_tolerance_mm", raw.focus.z_tolerance_mm);
+        if let Some(pf) = &raw.paper {
+            for (f, v) in [
+                ("paper.pi_mean_abs_error_sum_mm", pf.pi_mean_abs_error_sum_mm),
+                ("paper.smc_mean_abs_error_sum_mm", pf.smc_mean_abs_error_sum_mm),
+                ("paper.pi_peak_leg_error_mm", pf.pi_peak_leg_error_mm),
+                ("paper.smc_peak_leg_error_mm", pf.smc_peak_leg_error_mm),
+                ("paper.pi_mean_power_w", pf.pi_mean_power_w),
+                ("paper.smc_mean_power_w", pf.smc_mean_power_w),
+            ] {
+                c.non_negative(f, v);
+            }
+        }
 
-        if let Ok(tree) = toml::Value::try_from(&raw) {
+        let o = t.orientation_deg;
+        let path_params = InspectionPath {
+            start: [
+                t.start_x_mm * mm,
+                t.start_y_mm * mm,
+                t.start_z_mm * mm,
+                o[0].to_radians(),
+                o[1].to_radians(),
+                o[2].to_radians(),
+            ],
+            hold_start_s: t.hold_start_s,
+            sweep_length_m: t.sweep_length_mm * mm,
+            sweep_speed_m_s: t.sweep_speed_mm_s * mm,
+            sweep_blend_s: t.sweep_blend_s,
+            z_step_m: t.z_step_mm * mm,
+            z_speed_m_s: t.z_speed_mm_s * mm,
+            z_blend_s: t.z_blend_s,
+            hold_between_s: t.hold_between_s,
+            hold_end_s: t.hold_end_s,
+        };
+        // The step count, before anything is allocated for the path.
+        let timing_ok = c
+            .problems
+            .iter()
+            .all(|p| !p.field.starts_with("trajectory.") && p.field != "simulation.control_rate_hz");
+        let control_steps = if timing_ok {
+            control_step_count(&path_params, sim.control_rate_hz, t, &mut c)
+        } else {
+            None
+        };
+
+        if let Some(tree) = &tree {
             for (n, name) in raw.study.calibrated.iter().enumerate() {
                 let found = name
                     .split('.')
-                    .try_fold(&tree, |node, part| node.get(part))
+                    .try_fold(tree, |node, part| node.get(part))
                     .is_some();
                 if !found {
                     c.fail(
@@ -592,6 +682,30 @@ impl Study {
             spec_names.as_deref(),
             &mut c.problems,
         );
+        if let Some(gs) = &gain_study {
+            let points = gs.grid_points();
+            if points > crate::uncertainty::MAX_SWEEP_POINTS as u64 {
+                c.fail(
+                    gs.name(),
+                    format!(
+                        "{points} grid points, over {}",
+                        crate::uncertainty::MAX_SWEEP_POINTS
+                    ),
+                    "give at most 10,000 points; split the grid over several studies",
+                );
+            }
+        }
+        if let (Some(steps), Some(mc)) = (control_steps, &montecarlo) {
+            let points = match &gain_study {
+                Some(gs) => gs.grid_points(),
+                None => sweep
+                    .iter()
+                    .fold(1u64, |p, a| p.saturating_mul(a.values.len() as u64)),
+            };
+            if let Some(p) = workload_problem(mc.instances, points, steps) {
+                c.problems.push(p);
+            }
+        }
         if gain_study.is_some() && !sweep.is_empty() {
             c.fail(
                 "sweep",
@@ -599,42 +713,27 @@ impl Study {
                 "remove [sweep] from a study with [switching_gain], [chattering] or [gain_margin]",
             );
         }
+        if !non_finite.is_empty() {
+            // a non-finite value is reported once, by its own path, not again by the
+            // range check of the field (or of the entry) that holds it
+            let covered = |f: &str| {
+                f.contains('.')
+                    && non_finite.iter().any(|n| {
+                        n.field == f
+                            || n.field
+                                .strip_prefix(f)
+                                .is_some_and(|r| r.starts_with('[') || r.starts_with('.'))
+                    })
+            };
+            c.problems.retain(|p| !covered(&p.field));
+            c.problems.splice(0..0, non_finite);
+        }
         if !c.problems.is_empty() {
             return Err(StudyError::Invalid {
                 path: path.into(),
                 problems: c.problems,
             });
         }
-        let mm = 1e-3;
-        let geometry = Geometry {
-            r_base_m: g.r_base_mm * mm,
-            r_platform_m: g.r_platform_mm * mm,
-            theta_base_rad: g.theta_base_deg.to_radians(),
-            theta_platform_rad: g.theta_platform_deg.to_radians(),
-            home_height_m: g.home_height_mm * mm,
-            stroke_min_m: g.stroke_min_mm * mm,
-            stroke_max_m: g.stroke_max_mm * mm,
-        };
-        let o = t.orientation_deg;
-        let path_params = InspectionPath {
-            start: [
-                t.start_x_mm * mm,
-                t.start_y_mm * mm,
-                t.start_z_mm * mm,
-                o[0].to_radians(),
-                o[1].to_radians(),
-                o[2].to_radians(),
-            ],
-            hold_start_s: t.hold_start_s,
-            sweep_length_m: t.sweep_length_mm * mm,
-            sweep_speed_m_s: t.sweep_speed_mm_s * mm,
-            sweep_blend_s: t.sweep_blend_s,
-            z_step_m: t.z_step_mm * mm,
-            z_speed_m_s: t.z_speed_mm_s * mm,
-            z_blend_s: t.z_blend_s,
-            hold_between_s: t.hold_between_s,
-            hold_end_s: t.hold_end_s,
-        };
         Ok(Study {
             source: path.into(),
             name: raw.study.name.clone(),
@@ -667,6 +766,61 @@ impl Study {
             gain_study,
             raw,
         })
+    }
+
+    /// The control steps of one run (set-points along the path, the first included);
+    /// at most [`MAX_CONTROL_STEPS`] for a validated study.
+    pub fn control_steps(&self) -> u64 {
+        (self.path.path().duration_s / self.dt_s).round() as u64 + 1
+    }
+
+    /// The grid points each instance runs at: of the gain study or the `[sweep]`, 1
+    /// for a plain Monte Carlo study.
+    pub fn grid_points(&self) -> u64 {
+        match &self.gain_study {
+            Some(gs) => gs.grid_points(),
+            None => self
+                .sweep
+                .iter()
+                .fold(1u64, |p, a| p.saturating_mul(a.values.len() as u64)),
+        }
+    }
+
+    /// Checks `instances` (per grid point, e.g. from `--instances`) against
+    /// [`MAX_INSTANCE_STEPS`] and [`crate::uncertainty::MAX_INSTANCES`]: the same check
+    /// validation makes of `montecarlo.instances`.
+    pub fn check_workload(&self, instances: u64) -> Result<(), StudyError> {
+        let mut problems = Vec::new();
+        if instances == 0 || instances > crate::uncertainty::MAX_INSTANCES {
+            problems.push(FieldProblem {
+                field: "montecarlo.instances".into(),
+                reason: format!("{instances} instances"),
+                fix: "give between 1 and 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed".into(),
+            });
+        }
+        problems.extend(workload_problem(
+            instances,
+            self.grid_points(),
+            self.control_steps(),
+        ));
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(StudyError::Invalid {
+                path: self.source.clone(),
+                problems,
+            })
+        }
+    }
+
+    /// The margin ε of the reaching condition (N) the study gives in
+    /// `[switching_gain] epsilon_n` (validated finite and > 0), if it has one: the
+    /// default of `bound`'s `--epsilon-n`.
+    pub fn epsilon_n(&self) -> Option<f64> {
+        match &self.gain_study {
+            Some(crate::gain_study::GainStudy::SwitchingGain { epsilon_n, .. }) => Some(*epsilon_n),
+            _ => None,
+        }
     }
 
     /// The study at one point of its sweep (`values` in [`Study::sweep`] order), with
@@ -778,6 +932,205 @@ impl Study {
     }
 }
 
+/// The most control steps one run may have: the path's duration × the control rate,
+/// plus the first set-point. 4,000,000 is 4,000 s at 1 kHz, over 200 times the
+/// paper's 18 s path; step indices stay far inside the `u32` the kernels count in.
+pub const MAX_CONTROL_STEPS: u64 = 4_000_000;
+
+/// Bytes one control step of the path takes in memory: the set-points (`x_d`, `v_d`,
+/// `a_d`, `load_per_kg` and the pose, 5 × 6 `f64`) and their packed copy for the
+/// kernels ([`crate::sim::SETPOINT_STRIDE`] `f64`).
+pub const PATH_BYTES_PER_STEP: u64 = (5 * 6 + crate::sim::SETPOINT_STRIDE as u64) * 8;
+
+/// The most memory a path's set-points may take: [`MAX_CONTROL_STEPS`] ×
+/// [`PATH_BYTES_PER_STEP`], about 2 GB. Validation checks the step count, so the path
+/// is never built beyond this.
+pub const MAX_PATH_BYTES: u64 = MAX_CONTROL_STEPS * PATH_BYTES_PER_STEP;
+
+/// The most instance-steps a study may ask for: instances (per point) × grid points
+/// (of a `[sweep]` or gain study; 1 otherwise) × control steps per run. 10^14 keeps
+/// [`crate::uncertainty::MAX_INSTANCES`] instances of the paper's 18,001-step path
+/// possible (7.7 × 10^13) while refusing work that would run for years; the CLI
+/// checks `--instances` against it with [`Study::check_workload`].
+pub const MAX_INSTANCE_STEPS: u64 = 100_000_000_000_000;
+
+/// The longest study name, in bytes (it names the report directory).
+pub const MAX_NAME_BYTES: usize = 100;
+
+/// The least distance between two base joints or two platform joints (mm).
+pub const MIN_JOINT_SPACING_MM: f64 = 1.0;
+
+/// Why `name` cannot be a study name (it is used as a directory name under
+/// `reports/`), if it cannot.
+pub fn study_name_problem(name: &str) -> Option<String> {
+    if name.is_empty() {
+        return Some("the name is empty".into());
+    }
+    if name.len() > MAX_NAME_BYTES {
+        return Some(format!(
+            "the name is {} bytes long, over {MAX_NAME_BYTES}",
+            name.len()
+        ));
+    }
+    if name.trim() != name {
+        return Some(format!("{name:?} starts or ends with white space"));
+    }
+    if name.starts_with('.') {
+        return Some(format!("{name:?} starts with `.` (a hidden or parent directory)"));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| c.is_control() || matches!(c, '/' | '\\' | ':' | '*' | '?' | '"' | '<' | '>' | '|'))
+    {
+        return Some(format!(
+            "{name:?} contains {c:?}, which a directory name cannot hold"
+        ));
+    }
+    None
+}
+
+/// The control steps of a run along `path` at `rate_hz` (the set-points
+/// [`trajectory::setpoints`] makes: one per control period and the first), checked
+/// against [`MAX_CONTROL_STEPS`] and against a run shorter than one control period;
+/// `None` with the problem recorded.
+fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c: &mut Check) -> Option<u64> {
+    let duration = path.path().duration_s;
+    let dt = 1.0 / rate_hz;
+    let periods = (duration / dt).round();
+    if periods.is_finite() && periods + 1.0 <= MAX_CONTROL_STEPS as f64 {
+        if periods < 1.0 {
+            c.fail(
+                "simulation.control_rate_hz",
+                format!(
+                    "the path of {duration} s is shorter than one control period of {dt} s: the run would have no control step and every metric would be 0"
+                ),
+                "give the control rate of the loop (1000 Hz in the paper) or a longer path",
+            );
+            return None;
+        }
+        return Some(periods as u64 + 1);
+    }
+    // Name the field to change: the control rate if the path would fit at 1 kHz, else
+    // the longest part of the path.
+    let parts = [
+        (
+            "trajectory.hold_start_s",
+            t.hold_start_s,
+            "shorten `trajectory.hold_start_s`",
+        ),
+        (
+            "trajectory.sweep_length_mm",
+            2.0 * t.sweep_length_mm / t.sweep_speed_mm_s,
+            "shorten `trajectory.sweep_length_mm` or raise `trajectory.sweep_speed_mm_s`",
+        ),
+        (
+            "trajectory.sweep_blend_s",
+            2.0 * t.sweep_blend_s,
+            "shorten `trajectory.sweep_blend_s`",
+        ),
+        (
+            "trajectory.z_step_mm",
+            t.z_step_mm.abs() / t.z_speed_mm_s,
+            "shorten `trajectory.z_step_mm` or raise `trajectory.z_speed_mm_s`",
+        ),
+        (
+            "trajectory.z_blend_s",
+            t.z_blend_s,
+            "shorten `trajectory.z_blend_s`",
+        ),
+        (
+            "trajectory.hold_between_s",
+            2.0 * t.hold_between_s,
+            "shorten `trajectory.hold_between_s`",
+        ),
+        (
+            "trajectory.hold_end_s",
+            t.hold_end_s,
+            "shorten `trajectory.hold_end_s`",
+        ),
+    ];
+    let at_1khz = (duration * 1000.0).round() + 1.0;
+    let (field, fix) = if rate_hz > 1000.0 && at_1khz <= MAX_CONTROL_STEPS as f64 {
+        ("simulation.control_rate_hz", "lower `simulation.control_rate_hz`")
+    } else {
+        let (f, _, fix) = parts
+            .iter()
+            .copied()
+            .fold(parts[0], |best, p| if p.1 > best.1 { p } else { best });
+        (f, fix)
+    };
+    c.fail(
+        field,
+        format!(
+            "the run would have {:.3e} control steps ({duration:.6e} s of path at {rate_hz} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
+            periods + 1.0,
+            MAX_PATH_BYTES as f64 / 1e9
+        ),
+        &format!("{fix} so that the path's duration × the control rate ≤ {MAX_CONTROL_STEPS}"),
+    );
+    None
+}
+
+/// The problem with running `instances` instances at each of `points` grid points over
+/// `steps` control steps, if the work is over [`MAX_INSTANCE_STEPS`].
+fn workload_problem(instances: u64, points: u64, steps: u64) -> Option<FieldProblem> {
+    let total = instances as u128 * points as u128 * steps as u128;
+    if total <= MAX_INSTANCE_STEPS as u128 {
+        return None;
+    }
+    let most = MAX_INSTANCE_STEPS as u128 / (points.max(1) as u128 * steps.max(1) as u128);
+    Some(FieldProblem {
+        field: "montecarlo.instances".into(),
+        reason: format!(
+            "{instances} instances × {points} grid point(s) × {steps} control steps = {:.3e} instance-steps, over the cap of {:.0e}",
+            total as f64, MAX_INSTANCE_STEPS as f64
+        ),
+        fix: format!(
+            "give at most {most} instances (in the study or with --instances), a shorter path or a smaller grid"
+        ),
+    })
+}
+
+/// A TOML key as written in a dotted path: bare if it can be, quoted otherwise.
+fn key_in_path(k: &str) -> String {
+    if !k.is_empty()
+        && k.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
+        k.to_string()
+    } else {
+        format!("{k:?}")
+    }
+}
+
+/// The dotted paths (`montecarlo.spec[0].below`) of every non-finite float in `v`.
+pub fn non_finite_fields(v: &toml::Value) -> Vec<(String, f64)> {
+    fn walk(v: &toml::Value, path: &str, out: &mut Vec<(String, f64)>) {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => out.push((path.to_string(), *f)),
+            toml::Value::Array(a) => {
+                for (i, x) in a.iter().enumerate() {
+                    walk(x, &format!("{path}[{i}]"), out);
+                }
+            }
+            toml::Value::Table(t) => {
+                for (k, x) in t {
+                    let p = if path.is_empty() {
+                        key_in_path(k)
+                    } else {
+                        format!("{path}.{}", key_in_path(k))
+                    };
+                    walk(x, &p, out);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk(v, "", &mut out);
+    out
+}
+
 /// Newton–Raphson iterations of forward kinematics per 50 Hz frame (warm-started from
 /// the previous frame; see [`crate::sim`]).
 pub const FK_ITERATIONS: usize = 3;
@@ -856,6 +1209,240 @@ mod tests {
             m.contains("actuator.mass_kg") && m.contains("actuator.force_max_n"),
             "{m}"
         );
+    }
+
+    /// The problems of a rejected study, as (field, message).
+    fn problems(r: Result<Study, StudyError>) -> Vec<FieldProblem> {
+        match r {
+            Err(StudyError::Invalid { problems, .. }) => problems,
+            other => panic!("expected an invalid study, got {other:?}"),
+        }
+    }
+
+    fn names_field(r: Result<Study, StudyError>, field: &str) -> String {
+        let m = message(r);
+        assert!(m.contains(&format!("field `{field}`")), "{field}: {m}");
+        assert!(m.contains("(fix: "), "{m}");
+        m
+    }
+
+    #[test]
+    fn non_finite_numbers_anywhere_are_named_by_their_dotted_path() {
+        for (old, new, field) in [
+            ("mass_kg = 40.0", "mass_kg = nan", "actuator.mass_kg"),
+            (
+                "stroke_max_mm = 598.0",
+                "stroke_max_mm = inf",
+                "geometry.stroke_max_mm",
+            ),
+            (
+                "stroke_max_mm = 598.0",
+                "stroke_max_mm = -inf",
+                "geometry.stroke_max_mm",
+            ),
+            (
+                "com_offset_mm = [0.0, 0.0, 40.0]",
+                "com_offset_mm = [0.0, nan, 40.0]",
+                "payload.com_offset_mm[1]",
+            ),
+            ("hold_end_s = 0.5", "hold_end_s = +inf", "trajectory.hold_end_s"),
+            (
+                "control_rate_hz = 1000.0",
+                "control_rate_hz = inf",
+                "simulation.control_rate_hz",
+            ),
+            ("eta = 0.3", "eta = nan", "controllers.smc.eta"),
+            (
+                "smc_mean_power_w = 9.62",
+                "smc_mean_power_w = nan",
+                "paper.smc_mean_power_w",
+            ),
+            ("r_base_mm = 170.0", "r_base_mm = nan", "geometry.r_base_mm"),
+        ] {
+            let ps = problems(with(old, new));
+            assert!(ps.iter().any(|p| p.field == field), "{field}: {ps:?}");
+            // reported once, by its path, not again by the field's range check
+            assert_eq!(
+                ps.iter().filter(|p| p.field == field).count(),
+                1,
+                "{field}: {ps:?}"
+            );
+            assert!(ps.iter().all(|p| !p.fix.is_empty()), "{ps:?}");
+        }
+        let m = message(with("mass_kg = 40.0", "mass_kg = nan"));
+        assert!(
+            m.contains("field `actuator.mass_kg`: NaN is not a finite number"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn non_finite_numbers_given_with_set_are_rejected_too() {
+        let dir = std::env::temp_dir().join(format!("hexrobust-study-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("paper.toml");
+        std::fs::write(&f, PAPER).unwrap();
+        for (set, field) in [
+            ("actuator.mass_kg=nan", "actuator.mass_kg"),
+            ("controllers.smc.phi_mm_s=inf", "controllers.smc.phi_mm_s"),
+            ("study.name=\"\"", "study.name"),
+            ("study.name=\"../up\"", "study.name"),
+        ] {
+            let r = Study::load_with(&f, &[set.to_string()]);
+            names_field(r, field);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_study_name_must_be_a_plain_directory_name() {
+        for bad in [
+            "\"\"",
+            "\"/etc\"",
+            "\"a/b\"",
+            "'a\\b'",
+            "\"..\"",
+            "\"../reports\"",
+            "\".hidden\"",
+            "\"tab\\there\"",
+            "\"new\\nline\"",
+            "\" padded\"",
+            "\"C:drive\"",
+        ] {
+            let m = names_field(with("name = \"paper\"", &format!("name = {bad}")), "study.name");
+            assert!(m.contains("a plain name such as `robustness`"), "{m}");
+        }
+        let long = format!("name = \"{}\"", "x".repeat(MAX_NAME_BYTES + 1));
+        names_field(with("name = \"paper\"", &long), "study.name");
+        let ok = format!("name = \"{}\"", "x".repeat(MAX_NAME_BYTES));
+        assert!(with("name = \"paper\"", &ok).is_ok());
+        assert!(with("name = \"paper\"", "name = \"paper-v2_run 3\"").is_ok());
+    }
+
+    #[test]
+    fn step_counts_are_capped_before_the_path_is_built() {
+        for (old, new, field) in [
+            (
+                "control_rate_hz = 1000.0",
+                "control_rate_hz = 1e308",
+                "simulation.control_rate_hz",
+            ),
+            (
+                "control_rate_hz = 1000.0",
+                "control_rate_hz = 1e7",
+                "simulation.control_rate_hz",
+            ),
+            ("hold_end_s = 0.5", "hold_end_s = 1e308", "trajectory.hold_end_s"),
+            ("hold_end_s = 0.5", "hold_end_s = 1e7", "trajectory.hold_end_s"),
+            (
+                "hold_start_s = 0.5",
+                "hold_start_s = 1e5",
+                "trajectory.hold_start_s",
+            ),
+            (
+                "sweep_length_mm = 100.0",
+                "sweep_length_mm = 1e308",
+                "trajectory.sweep_length_mm",
+            ),
+            ("z_step_mm = 40.0", "z_step_mm = 1e12", "trajectory.z_step_mm"),
+        ] {
+            let m = names_field(with(old, new), field);
+            assert!(m.contains("control steps") && m.contains("4000000"), "{m}");
+        }
+        // just at the cap: 3999 s of hold at 1 kHz (the path is 18 s) is valid
+        let s = with("hold_end_s = 0.5", "hold_end_s = 3900.5").unwrap();
+        assert!(s.control_steps() <= MAX_CONTROL_STEPS, "{}", s.control_steps());
+        names_field(
+            with("hold_end_s = 0.5", "hold_end_s = 4000.5"),
+            "trajectory.hold_end_s",
+        );
+    }
+
+    #[test]
+    fn a_run_shorter_than_one_control_step_is_rejected() {
+        // 18 s of path at 0.01 Hz: no control step
+        let text = PAPER
+            .replacen("control_rate_hz = 1000.0", "control_rate_hz = 0.01", 1)
+            .replacen("log_rate_hz = 50.0", "log_rate_hz = 0.01", 1)
+            .replacen("velocity_cutoff_hz = 30.0", "velocity_cutoff_hz = 0.001", 1);
+        let m = names_field(
+            Study::parse(&text, Path::new("bad.toml")),
+            "simulation.control_rate_hz",
+        );
+        assert!(m.contains("shorter than one control period"), "{m}");
+    }
+
+    #[test]
+    fn the_control_step_count_is_the_setpoint_count() {
+        let s = Study::parse(PAPER, Path::new("paper.toml")).unwrap();
+        assert_eq!(s.control_steps(), s.setpoints().unwrap().len() as u64);
+        assert_eq!(s.grid_points(), 1);
+        assert!(s.check_workload(1000).is_ok());
+        assert!(s.check_workload(crate::uncertainty::MAX_INSTANCES).is_ok());
+        let m = s.check_workload(0).unwrap_err().to_string();
+        assert!(m.contains("montecarlo.instances"), "{m}");
+        let m = s
+            .check_workload(crate::uncertainty::MAX_INSTANCES + 1)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("montecarlo.instances"), "{m}");
+        // a 2000 s path: 2 × 10^6 steps × 4.3 × 10^9 instances is over the cap
+        let long = with("hold_end_s = 0.5", "hold_end_s = 2000.0").unwrap();
+        let m = long
+            .check_workload(crate::uncertainty::MAX_INSTANCES)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("instance-steps") && m.contains("give at most"), "{m}");
+        assert!(long.check_workload(1000).is_ok());
+        assert_eq!(long.epsilon_n(), None);
+    }
+
+    #[test]
+    fn pair_angles_are_exclusive_and_joints_may_not_coincide() {
+        for (old, new, field) in [
+            (
+                "theta_base_deg = 96.0",
+                "theta_base_deg = 0.0",
+                "geometry.theta_base_deg",
+            ),
+            (
+                "theta_base_deg = 96.0",
+                "theta_base_deg = 120.0",
+                "geometry.theta_base_deg",
+            ),
+            (
+                "theta_platform_deg = 23.0",
+                "theta_platform_deg = 120.0",
+                "geometry.theta_platform_deg",
+            ),
+            (
+                "theta_platform_deg = 23.0",
+                "theta_platform_deg = 0.0",
+                "geometry.theta_platform_deg",
+            ),
+            (
+                "theta_platform_deg = 23.0",
+                "theta_platform_deg = -5.0",
+                "geometry.theta_platform_deg",
+            ),
+        ] {
+            let m = names_field(with(old, new), field);
+            assert!(m.contains("(0, 120)"), "{m}");
+        }
+        // inside the open interval but so close to its end that two joints are < 1 mm apart
+        let m = names_field(
+            with("theta_platform_deg = 23.0", "theta_platform_deg = 0.2"),
+            "geometry.theta_platform_deg",
+        );
+        assert!(
+            m.contains("platform joints are") && m.contains("closer than 1 mm"),
+            "{m}"
+        );
+        let m = names_field(
+            with("theta_base_deg = 96.0", "theta_base_deg = 119.8"),
+            "geometry.theta_base_deg",
+        );
+        assert!(m.contains("base joints are"), "{m}");
     }
 
     #[test]

@@ -235,6 +235,15 @@ pub enum PathError {
         cause: kinematics::FkError,
     },
     #[error(
+        "a path of {duration_s} s at a control period of {dt_s} s has {steps:e} set-points, not between 1 and {max} (crate::study::MAX_CONTROL_STEPS)"
+    )]
+    StepCount {
+        duration_s: f64,
+        dt_s: f64,
+        steps: f64,
+        max: u64,
+    },
+    #[error(
         "at t = {t_s:.3} s the leg forces that carry the payload are undefined: the Jacobian is singular"
     )]
     SingularLoad { t_s: f64 },
@@ -252,7 +261,18 @@ pub fn setpoints(
     check_every: usize,
 ) -> Result<Setpoints, PathError> {
     let joints: Joints<f64> = geometry.joints();
-    let n = (path.duration_s / dt_s).round() as usize + 1;
+    // checked before anything is allocated (a validated study never fails this)
+    let steps = (path.duration_s / dt_s).round() + 1.0;
+    let max = crate::study::MAX_CONTROL_STEPS;
+    if !(steps >= 1.0 && steps <= max as f64) {
+        return Err(PathError::StepCount {
+            duration_s: path.duration_s,
+            dt_s,
+            steps,
+            max,
+        });
+    }
+    let n = steps as usize;
     let mut sp = Setpoints {
         dt_s,
         ..Default::default()

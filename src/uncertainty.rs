@@ -199,6 +199,36 @@ impl Uncertain {
 /// 32-bit index.
 pub const MAX_INSTANCES: u64 = u32::MAX as u64;
 
+/// The longest `[[montecarlo.spec]]` name, in bytes.
+pub const MAX_SPEC_NAME_BYTES: usize = 100;
+
+/// Why `name` cannot name a failure spec (it becomes a CSV column and a JSON key), if
+/// it cannot.
+pub fn spec_name_problem(name: &str) -> Option<String> {
+    if name.trim().is_empty() {
+        return Some("the name is empty".into());
+    }
+    if name.len() > MAX_SPEC_NAME_BYTES {
+        return Some(format!(
+            "the name is {} bytes long, over {MAX_SPEC_NAME_BYTES}",
+            name.len()
+        ));
+    }
+    if name.trim() != name {
+        return Some(format!("`{name}` starts or ends with white space"));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| c.is_control() || matches!(c, ',' | '"' | '\\'))
+    {
+        return Some(format!(
+            "{:?} contains {c:?}, which breaks a CSV header or a JSON key",
+            name
+        ));
+    }
+    None
+}
+
 /// The validated Monte Carlo part of a study.
 #[derive(Clone, Debug)]
 pub struct MonteCarlo {
@@ -251,6 +281,14 @@ pub fn validate(
                 );
             }
             let nom = raw.nominal.unwrap_or_else(|| nominal(section, key));
+            if !nom.is_finite() {
+                fail(
+                    format!("{field}.nominal"),
+                    format!("{nom} is not a finite number"),
+                    "give a finite nominal value, or leave `nominal` out to use the study's",
+                );
+                continue;
+            }
             let given = [
                 raw.percent.is_some(),
                 raw.range.is_some(),
@@ -274,11 +312,20 @@ pub fn validate(
             }
             let bad_interval = |iv: [f64; 2]| !(iv[0].is_finite() && iv[1].is_finite() && iv[0] < iv[1]);
             let dist = if let Some(pc) = raw.percent {
-                if !(pc.is_finite() && pc >= 0.0) {
+                if !(pc.is_finite() && pc > 0.0 && pc <= 100.0) {
+                    let why = if pc.is_finite() && pc <= 0.0 {
+                        if pc < 0.0 {
+                            format!("{pc} must not be negative")
+                        } else {
+                            "0 % is no uncertainty".to_string()
+                        }
+                    } else {
+                        format!("{pc} is not a percentage in (0, 100]")
+                    };
                     fail(
                         format!("{field}.percent"),
-                        format!("{pc} must not be negative"),
-                        "give a percentage ≥ 0",
+                        why,
+                        "give a percentage in (0, 100], e.g. `percent = 10`; remove the entry for a certain parameter",
                     );
                     continue;
                 }
@@ -332,7 +379,36 @@ pub fn validate(
                 }
                 Distribution::LogUniform { lo: r[0], hi: r[1] }
             };
-            let (lo, _) = dist.support();
+            if let Err(e) = dist.validate() {
+                fail(
+                    field,
+                    e.to_string(),
+                    "give finite parameters with lo < hi (and sd > 0 for a normal)",
+                );
+                continue;
+            }
+            if let Some(mass) = dist.truncation_mass() {
+                if !(mass >= crate::sampling::MIN_TRUNCATION_MASS) {
+                    fail(
+                        format!("{field}.truncate"),
+                        format!(
+                            "the window holds probability {mass:.3e} of the normal, below {:e}: every instance would draw the same value",
+                            crate::sampling::MIN_TRUNCATION_MASS
+                        ),
+                        "move `truncate` to within a few standard deviations of the mean, or use `range = [lo, hi]`",
+                    );
+                    continue;
+                }
+            }
+            let (lo, hi) = dist.support();
+            if lo.is_nan() || hi.is_nan() {
+                fail(
+                    field,
+                    format!("the distribution's support [{lo}, {hi}] is not a number"),
+                    "give finite parameters",
+                );
+                continue;
+            }
             let unphysical = if p.strictly_positive { lo <= 0.0 } else { lo < 0.0 };
             if unphysical {
                 let what = if p.strictly_positive { "≤ 0" } else { "negative" };
@@ -375,8 +451,39 @@ pub fn validate(
             "give at most 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed",
         );
     }
+    if mc.check_every == Some(0) {
+        fail(
+            "montecarlo.check_every".into(),
+            "0 instances between checks of the target".into(),
+            "give at least 1, or leave it out for the default 256",
+        );
+    }
     for (n, s) in mc.spec.iter().enumerate() {
         let field = format!("montecarlo.spec[{n}]");
+        if let Some(why) = spec_name_problem(&s.name) {
+            fail(
+                format!("{field}.name"),
+                why,
+                "give a short plain name such as \"leg error over 5 mm\" (no commas, quotes, backslashes or line breaks)",
+            );
+        } else if mc.spec[..n].iter().any(|o| o.name == s.name) {
+            fail(
+                format!("{field}.name"),
+                format!("`{}` names an earlier [[montecarlo.spec]] too", s.name),
+                "give each spec its own name (the names are CSV columns and JSON keys)",
+            );
+        }
+        for (side, v) in [("above", s.above), ("below", s.below)] {
+            if let Some(v) = v {
+                if !v.is_finite() {
+                    fail(
+                        format!("{field}.{side}"),
+                        format!("{v} is not a finite threshold"),
+                        "give a finite threshold in the metric's unit",
+                    );
+                }
+            }
+        }
         if !metric_names.contains(&s.metric.as_str()) {
             fail(
                 format!("{field}.metric"),
@@ -517,6 +624,16 @@ pub const SWEEPABLE: &[&str] = &[
     "controllers.smc.phi_mm_s",
 ];
 
+/// The most points a sweep's grid (or a gain study's grid) and any one of its axes
+/// may have; an axis's `steps` is checked against it before its values are made.
+pub const MAX_SWEEP_POINTS: usize = 10_000;
+
+/// Whether a sweepable gain must be > 0 (`true`) or ≥ 0 (`false`), as in the study's
+/// own checks of `[controllers]`.
+fn sweep_strictly_positive(field: &str) -> bool {
+    matches!(field, "controllers.pi.i_per_mm_s" | "controllers.smc.phi_mm_s")
+}
+
 /// A validated sweep axis.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SweepAxis {
@@ -524,8 +641,8 @@ pub struct SweepAxis {
     pub values: Vec<f64>,
 }
 
-/// Validates `[sweep]` (values themselves are checked again when each point's study
-/// is validated).
+/// Validates `[sweep]`: each value must be a physical value of its gain (each point's
+/// study is validated again when it runs).
 pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<SweepAxis> {
     let mut out = Vec::new();
     for (field, axis) in raw {
@@ -541,16 +658,37 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
         let Some(values) = axis_values(&name, axis, problems) else {
             continue;
         };
+        let strict = sweep_strictly_positive(field);
+        if let Some(v) = values
+            .iter()
+            .find(|v| if strict { **v <= 0.0 } else { **v < 0.0 })
+        {
+            problems.push(FieldProblem {
+                field: name,
+                reason: format!(
+                    "{v} is {} for `{field}`",
+                    if strict { "not above 0" } else { "negative" }
+                ),
+                fix: if strict {
+                    "give values greater than 0".into()
+                } else {
+                    "give values ≥ 0".into()
+                },
+            });
+            continue;
+        }
         out.push(SweepAxis {
             field: field.clone(),
             values,
         });
     }
-    let points: usize = out.iter().map(|a| a.values.len()).product();
-    if points > 10_000 {
+    let points = out
+        .iter()
+        .fold(1u128, |p, a| p.saturating_mul(a.values.len() as u128));
+    if points > MAX_SWEEP_POINTS as u128 {
         problems.push(FieldProblem {
             field: "sweep".into(),
-            reason: format!("{points} grid points"),
+            reason: format!("{points} grid points, over {MAX_SWEEP_POINTS}"),
             fix: "sweep at most 10,000 points; split the grid over several studies".into(),
         });
     }
@@ -561,6 +699,14 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
 /// problem recorded.
 pub fn axis_values(name: &str, axis: &RawSweepAxis, problems: &mut Vec<FieldProblem>) -> Option<Vec<f64>> {
     let values: Vec<f64> = match axis {
+        RawSweepAxis::List(v) if v.len() > MAX_SWEEP_POINTS => {
+            problems.push(FieldProblem {
+                field: name.into(),
+                reason: format!("{} values, over {MAX_SWEEP_POINTS}", v.len()),
+                fix: "give at most 10,000 values; split the axis over several studies".into(),
+            });
+            return None;
+        }
         RawSweepAxis::List(v) => v.clone(),
         RawSweepAxis::Range { from, to, steps, log } => {
             if *steps < 2 || !(from.is_finite() && to.is_finite()) || (*log && (*from <= 0.0 || *to <= 0.0)) {
@@ -568,6 +714,14 @@ pub fn axis_values(name: &str, axis: &RawSweepAxis, problems: &mut Vec<FieldProb
                     field: name.into(),
                     reason: format!("{{ from = {from}, to = {to}, steps = {steps} }} is not a range"),
                     fix: "give finite ends, steps ≥ 2, and positive ends with log = true".into(),
+                });
+                return None;
+            }
+            if *steps > MAX_SWEEP_POINTS {
+                problems.push(FieldProblem {
+                    field: format!("{name}.steps"),
+                    reason: format!("{steps} steps, over {MAX_SWEEP_POINTS}"),
+                    fix: "give at most 10,000 steps; split the range over several studies".into(),
                 });
                 return None;
             }
