@@ -1297,5 +1297,58 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("gain_margin.failure_threshold"), "{e}");
+        for (old, new, field) in [
+            ("epsilon_n = 0.5", "epsilon_n = nan", "switching_gain.epsilon_n"),
+            ("epsilon_n = 0.5", "epsilon_n = inf", "switching_gain.epsilon_n"),
+            ("epsilon_n = 0.5", "epsilon_n = 0.0", "switching_gain.epsilon_n"),
+            (
+                "initial_velocity_error_mm_s = 60.0",
+                "initial_velocity_error_mm_s = nan",
+                "switching_gain.initial_velocity_error_mm_s",
+            ),
+            (
+                "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
+                "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 100000000000, log = true }",
+                "switching_gain.eta_over_eta_min.steps",
+            ),
+            (
+                "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
+                "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 6000, log = true }",
+                "switching_gain",
+            ),
+        ] {
+            bad(old, new, &format!("field `{field}`"));
+        }
+        for (old, new, field) in [
+            (
+                "failure_threshold = 0.1",
+                "failure_threshold = nan",
+                "gain_margin.failure_threshold",
+            ),
+            (
+                "saturated_steps_fraction = 0.01",
+                "saturated_steps_fraction = 1.0",
+                "gain_margin.saturated_steps_fraction",
+            ),
+            (
+                "scale = { from = 0.1, to = 10.0, steps = 7, log = true }",
+                "scale = { from = 0.1, to = 10.0, steps = 100, log = true }",
+                "gain_margin",
+            ),
+        ] {
+            let e = Study::parse(&gm.replacen(old, new, 1), Path::new("x.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(&format!("field `{field}`")), "{e}");
+        }
+        let s = Study::parse(SG, Path::new("x.toml")).unwrap();
+        assert_eq!(s.epsilon_n(), Some(0.5));
+        assert_eq!(s.grid_points(), 26);
+        let s = Study::parse(
+            &SG.replacen("epsilon_n = 0.5", "epsilon_n = 0.25", 1),
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!(s.epsilon_n(), Some(0.25));
     }
 }

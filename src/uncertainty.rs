@@ -379,14 +379,6 @@ pub fn validate(
                 }
                 Distribution::LogUniform { lo: r[0], hi: r[1] }
             };
-            if let Err(e) = dist.validate() {
-                fail(
-                    field,
-                    e.to_string(),
-                    "give finite parameters with lo < hi (and sd > 0 for a normal)",
-                );
-                continue;
-            }
             if let Some(mass) = dist.truncation_mass() {
                 if !(mass >= crate::sampling::MIN_TRUNCATION_MASS) {
                     fail(
@@ -399,6 +391,14 @@ pub fn validate(
                     );
                     continue;
                 }
+            }
+            if let Err(e) = dist.validate() {
+                fail(
+                    field,
+                    e.to_string(),
+                    "give finite parameters with lo < hi (and sd > 0 for a normal)",
+                );
+                continue;
             }
             let (lo, hi) = dist.support();
             if lo.is_nan() || hi.is_nan() {
@@ -809,10 +809,17 @@ mod tests {
         )
         .unwrap_err();
         assert!(m.contains("is not a range"), "{m}");
-        // a point with a non-physical value is caught when the point is validated
-        let s = with(
+        // a non-physical value is caught at validation, before any point runs
+        let m = with(
             "[montecarlo]",
             "[sweep]\n\"controllers.smc.phi_mm_s\" = [10.0, -1.0]\n\n[montecarlo]",
+        )
+        .unwrap_err();
+        assert!(m.contains("field `sweep.\"controllers.smc.phi_mm_s\"`"), "{m}");
+        // and a point is validated again when it is made
+        let s = with(
+            "[montecarlo]",
+            "[sweep]\n\"controllers.smc.phi_mm_s\" = [10.0, 20.0]\n\n[montecarlo]",
         )
         .unwrap();
         assert!(s.sweep_point(&[10.0]).is_ok());
@@ -902,6 +909,166 @@ mod tests {
             m.contains("uncertainty.disturbance.amplitude_n.log_uniform"),
             "{m}"
         );
+    }
+
+    fn names_field(r: Result<Study, String>, field: &str) -> String {
+        let m = r.expect_err("the study should be rejected");
+        assert!(m.contains(&format!("field `{field}`")), "{field}: {m}");
+        assert!(m.contains("(fix: "), "{m}");
+        m
+    }
+
+    #[test]
+    fn non_finite_uncertainty_and_spec_values_are_named() {
+        for (old, new, field) in [
+            ("below = 0.99", "below = nan", "montecarlo.spec[0].below"),
+            ("above = 0.5", "above = inf", "montecarlo.spec[1].above"),
+            (
+                "mass_kg = { percent = 15, per_leg = true }",
+                "mass_kg = { percent = 15, per_leg = true, nominal = nan }",
+                "uncertainty.actuator.mass_kg.nominal",
+            ),
+            (
+                "mass_kg = { percent = 15, per_leg = true }",
+                "mass_kg = { percent = 15, per_leg = true, nominal = inf }",
+                "uncertainty.actuator.mass_kg.nominal",
+            ),
+            (
+                "normal = [3.0, 0.3], truncate = [2.0, 4.5]",
+                "normal = [3.0, 0.3], truncate = [2.0, inf]",
+                "uncertainty.payload.mass_kg.truncate[1]",
+            ),
+            (
+                "range = [0.2, 2.0]",
+                "range = [nan, 2.0]",
+                "uncertainty.disturbance.frequency_hz.range[0]",
+            ),
+            (
+                "percent = 20",
+                "percent = nan",
+                "uncertainty.actuator.damping_n_s_per_m.percent",
+            ),
+        ] {
+            names_field(with(old, new), field);
+        }
+    }
+
+    #[test]
+    fn percents_lie_in_zero_to_a_hundred() {
+        for pc in ["0", "0.0", "150", "-5"] {
+            names_field(
+                with("percent = 20", &format!("percent = {pc}")),
+                "uncertainty.actuator.damping_n_s_per_m.percent",
+            );
+        }
+        // 100 % on a parameter that may be 0 is physical
+        let text = ROBUST.replacen(
+            "[uncertainty.payload]",
+            "stiffness_n_per_m = { percent = 100, nominal = 50.0 }\n\n[uncertainty.payload]",
+            1,
+        );
+        assert!(Study::parse(&text, Path::new("ok.toml")).is_ok());
+    }
+
+    #[test]
+    fn a_truncation_window_without_probability_is_rejected() {
+        // 3.0 ± 0.3 truncated 50 to 100 standard deviations out: no probability
+        let m = names_field(
+            with("truncate = [2.0, 4.5]", "truncate = [18.0, 33.0]"),
+            "uncertainty.payload.mass_kg.truncate",
+        );
+        assert!(m.contains("every instance would draw the same value"), "{m}");
+        // a window in the tail that still holds probability is fine: 4σ to 5σ (3e-5)
+        assert!(with("truncate = [2.0, 4.5]", "truncate = [4.2, 4.5]").is_ok());
+    }
+
+    #[test]
+    fn spec_names_are_unique_and_plain() {
+        let m = names_field(
+            with(
+                "name = \"leg error over 2.5 mm\"",
+                "name = \"leg error over 0.5 mm\"",
+            ),
+            "montecarlo.spec[2].name",
+        );
+        assert!(m.contains("names an earlier"), "{m}");
+        for bad in [
+            "\"\"",
+            "\"  \"",
+            "\"a,b\"",
+            "'say \"x\"'",
+            "\"two\\nlines\"",
+            "\"back\\\\slash\"",
+            "\" padded\"",
+        ] {
+            names_field(
+                with("name = \"out of focus\"", &format!("name = {bad}")),
+                "montecarlo.spec[0].name",
+            );
+        }
+        let long = format!("name = \"{}\"", "x".repeat(super::MAX_SPEC_NAME_BYTES + 1));
+        names_field(with("name = \"out of focus\"", &long), "montecarlo.spec[0].name");
+        names_field(
+            with("seed = 7", "seed = 7\ncheck_every = 0"),
+            "montecarlo.check_every",
+        );
+    }
+
+    #[test]
+    fn sweep_axes_are_capped_before_their_values_are_made_and_range_checked() {
+        let sweep = |axis: &str| with("[montecarlo]", &format!("[sweep]\n{axis}\n\n[montecarlo]"));
+        // 10^11 steps: rejected without allocating the axis
+        let m = names_field(
+            sweep("\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 100000000000 }"),
+            "sweep.\"controllers.smc.eta\".steps",
+        );
+        assert!(m.contains("over 10000"), "{m}");
+        // grids multiply: 200 × 200 points
+        let m = names_field(
+            sweep("\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 200 }\n\"controllers.smc.phi_mm_s\" = { from = 1.0, to = 10.0, steps = 200 }"),
+            "sweep",
+        );
+        assert!(m.contains("40000 grid points"), "{m}");
+        names_field(
+            sweep("\"controllers.smc.phi_mm_s\" = [10.0, 0.0]"),
+            "sweep.\"controllers.smc.phi_mm_s\"",
+        );
+        names_field(
+            sweep("\"controllers.pi.p_per_mm\" = { from = -1.0, to = 1.0, steps = 3 }"),
+            "sweep.\"controllers.pi.p_per_mm\"",
+        );
+        names_field(
+            sweep("\"controllers.smc.eta\" = [0.1, nan]"),
+            "sweep.\"controllers.smc.eta\"[1]",
+        );
+        // a gain of 0 is physical where the study allows it
+        assert!(sweep("\"controllers.pi.p_per_mm\" = [0.0, 0.04]").is_ok());
+    }
+
+    #[test]
+    fn instances_times_control_steps_are_capped() {
+        // 4 × 10^9 instances of a 2000 s path
+        let text = ROBUST
+            .replacen("instances = 15000", "instances = 4000000000", 1)
+            .replacen("hold_end_s = 0.5", "hold_end_s = 2000.0", 1);
+        let m = names_field(
+            Study::parse(&text, Path::new("bad.toml")).map_err(|e| e.to_string()),
+            "montecarlo.instances",
+        );
+        assert!(m.contains("instance-steps"), "{m}");
+        // a sweep's points count: 10,000 points × 10^6 instances × 18,001 steps
+        let text = ROBUST
+            .replacen("instances = 15000", "instances = 1000000", 1)
+            .replacen(
+                "[montecarlo]",
+                "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 10000 }\n\n[montecarlo]",
+                1,
+            );
+        let m = names_field(
+            Study::parse(&text, Path::new("bad.toml")).map_err(|e| e.to_string()),
+            "montecarlo.instances",
+        );
+        assert!(m.contains("10000 grid point(s)"), "{m}");
     }
 
     #[test]
