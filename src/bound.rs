@@ -485,6 +485,15 @@ pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> R
 mod tests {
     use super::*;
 
+    #[test]
+    fn epsilon_must_be_finite_and_positive() {
+        assert_eq!(check_epsilon_n(DEFAULT_EPSILON_N), Ok(0.5));
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = check_epsilon_n(bad).unwrap_err();
+            assert!(e.contains("epsilon_n") && e.contains("greater than 0"), "{e}");
+        }
+    }
+
     /// One leg held still at x = 0.1 m with a known mismatch, solved by hand.
     ///
     /// Nominal m₀ = 40 kg, b₀ = 1500 N·s/m, k₀ = 0, F₀ = 150 N, M₀ = 3 kg; true

@@ -436,7 +436,7 @@ impl Study {
                 ("geometry.theta_base_deg", "base", base),
                 ("geometry.theta_platform_deg", "platform", platform),
             ] {
-                if !(d / mm >= MIN_JOINT_SPACING_MM) {
+                if d.is_nan() || d / mm < MIN_JOINT_SPACING_MM {
                     c.fail(
                         f,
                         format!(
@@ -1443,6 +1443,43 @@ mod tests {
             "geometry.theta_base_deg",
         );
         assert!(m.contains("base joints are"), "{m}");
+    }
+
+    #[test]
+    fn the_invalid_fixtures_name_their_field_and_the_studies_stay_valid() {
+        for (file, field) in [
+            ("nan_threshold", "montecarlo.spec[0].below"),
+            ("infinite_stroke", "geometry.stroke_max_mm"),
+            ("huge_control_rate", "simulation.control_rate_hz"),
+            ("long_hold", "trajectory.hold_end_s"),
+            ("huge_sweep_axis", "sweep.\"controllers.smc.eta\".steps"),
+            ("duplicate_spec_name", "montecarlo.spec[2].name"),
+            ("study_name_path", "study.name"),
+            ("coincident_joints", "geometry.theta_base_deg"),
+            ("empty_truncation_window", "uncertainty.payload.mass_kg.truncate"),
+            ("negative_mass", "actuator.mass_kg"),
+        ] {
+            let path = PathBuf::from(format!("studies/invalid/{file}.toml"));
+            let m = message(Study::load(&path));
+            assert!(m.starts_with(&format!("{}: ", path.display())), "{m}");
+            assert!(
+                m.contains(&format!("field `{field}`")) && m.contains("(fix: "),
+                "{file}: {m}"
+            );
+        }
+        for file in [
+            "paper",
+            "robustness",
+            "switching_gain",
+            "chattering",
+            "gain_margin",
+        ] {
+            let s = Study::load(Path::new(&format!("studies/{file}.toml"))).unwrap();
+            assert!(s.control_steps() <= MAX_CONTROL_STEPS);
+            assert!(s
+                .check_workload(s.montecarlo.as_ref().map_or(1, |m| m.instances))
+                .is_ok());
+        }
     }
 
     #[test]

@@ -346,6 +346,22 @@ mod tests {
     use super::*;
     use crate::geometry::paper_geometry;
 
+    #[test]
+    fn an_uncountable_path_is_an_error_not_an_allocation() {
+        let g = paper_geometry();
+        for (hold_end_s, dt_s) in [
+            (1e7, 1e-3),
+            (0.5, 1e-308),
+            (f64::INFINITY, 1e-3),
+            (f64::NAN, 1e-3),
+        ] {
+            let p = InspectionPath { hold_end_s, ..path() }.path();
+            let e = setpoints(&g, &p, dt_s, [0.0; 3], 9.81, 20).unwrap_err();
+            assert!(matches!(e, PathError::StepCount { .. }), "{e}");
+            assert!(e.to_string().contains("set-points, not between 1 and"), "{e}");
+        }
+    }
+
     fn path() -> InspectionPath {
         InspectionPath {
             start: [-0.05, 0.0, 0.48, 0.0, 0.0, 0.0],

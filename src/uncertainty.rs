@@ -380,7 +380,7 @@ pub fn validate(
                 Distribution::LogUniform { lo: r[0], hi: r[1] }
             };
             if let Some(mass) = dist.truncation_mass() {
-                if !(mass >= crate::sampling::MIN_TRUNCATION_MASS) {
+                if mass.is_nan() || mass < crate::sampling::MIN_TRUNCATION_MASS {
                     fail(
                         format!("{field}.truncate"),
                         format!(
