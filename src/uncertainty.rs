@@ -481,6 +481,12 @@ pub fn validate(
                         format!("{v} is not a finite threshold"),
                         "give a finite threshold in the metric's unit",
                     );
+                } else if FRACTION_METRICS.contains(&s.metric.as_str()) && !(0.0..=1.0).contains(&v) {
+                    fail(
+                        format!("{field}.{side}"),
+                        format!("{v} is outside [0, 1], the range of `{}`", s.metric),
+                        "give a fraction between 0 and 1, e.g. `below = 0.99`",
+                    );
                 }
             }
         }
@@ -526,7 +532,7 @@ pub fn validate(
             );
         }
     }
-    Some(MonteCarlo {
+    let out = MonteCarlo {
         instances: mc.instances,
         sampler: mc.sampler,
         seed: mc.seed,
@@ -534,8 +540,21 @@ pub fn validate(
         target: mc.target.clone(),
         check_every: mc.check_every.unwrap_or(256).max(1),
         params,
-    })
+    };
+    if (1..=MAX_INSTANCES).contains(&mc.instances) {
+        if let Err(e) = out.sampler(mc.instances) {
+            fail(
+                "montecarlo.sampler".into(),
+                e.to_string(),
+                "use \"latin_hypercube\" or \"random\", or fewer uncertain parameters",
+            );
+        }
+    }
+    Some(out)
 }
+
+/// Metrics that are fractions in [0, 1]: a spec's threshold on them must be one too.
+pub const FRACTION_METRICS: &[&str] = &["focus_yield", "saturated_fraction"];
 
 impl MonteCarlo {
     /// Dimensions of the sampler's hypercube.
@@ -1012,6 +1031,8 @@ mod tests {
             with("seed = 7", "seed = 7\ncheck_every = 0"),
             "montecarlo.check_every",
         );
+        names_field(with("below = 0.99", "below = 99.0"), "montecarlo.spec[0].below");
+        assert!(with("below = 0.99", "below = 1.0").is_ok());
     }
 
     #[test]
