@@ -993,6 +993,16 @@ pub fn study_name_problem(name: &str) -> Option<String> {
 /// [`trajectory::setpoints`] makes: one per control period and the first), checked
 /// against [`MAX_CONTROL_STEPS`] and against a run shorter than one control period;
 /// `None` with the problem recorded.
+/// `v` for a message: plainly, or in scientific notation when it is very large or
+/// very small.
+fn short(v: f64) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-3..1e6).contains(&v.abs()) {
+        format!("{v:.3e}")
+    } else {
+        format!("{v}")
+    }
+}
+
 fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c: &mut Check) -> Option<u64> {
     let duration = path.path().duration_s;
     let dt = 1.0 / rate_hz;
@@ -1002,7 +1012,9 @@ fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c:
             c.fail(
                 "simulation.control_rate_hz",
                 format!(
-                    "the path of {duration} s is shorter than one control period of {dt} s: the run would have no control step and every metric would be 0"
+                    "the path of {} s is shorter than one control period of {} s: the run would have no control step and every metric would be 0",
+                    short(duration),
+                    short(dt)
                 ),
                 "give the control rate of the loop (1000 Hz in the paper) or a longer path",
             );
@@ -1062,8 +1074,10 @@ fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c:
     c.fail(
         field,
         format!(
-            "the run would have {:.3e} control steps ({duration:.6e} s of path at {rate_hz} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
+            "the run would have {:.3e} control steps ({} s of path at {} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
             periods + 1.0,
+            short(duration),
+            short(rate_hz),
             MAX_PATH_BYTES as f64 / 1e9
         ),
         &format!("{fix} so that the path's duration × the control rate ≤ {MAX_CONTROL_STEPS}"),
