@@ -199,6 +199,36 @@ impl Uncertain {
 /// 32-bit index.
 pub const MAX_INSTANCES: u64 = u32::MAX as u64;
 
+/// The longest `[[montecarlo.spec]]` name, in bytes.
+pub const MAX_SPEC_NAME_BYTES: usize = 100;
+
+/// Why `name` cannot name a failure spec (it becomes a CSV column and a JSON key), if
+/// it cannot.
+pub fn spec_name_problem(name: &str) -> Option<String> {
+    if name.trim().is_empty() {
+        return Some("the name is empty".into());
+    }
+    if name.len() > MAX_SPEC_NAME_BYTES {
+        return Some(format!(
+            "the name is {} bytes long, over {MAX_SPEC_NAME_BYTES}",
+            name.len()
+        ));
+    }
+    if name.trim() != name {
+        return Some(format!("`{name}` starts or ends with white space"));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| c.is_control() || matches!(c, ',' | '"' | '\\'))
+    {
+        return Some(format!(
+            "{:?} contains {c:?}, which breaks a CSV header or a JSON key",
+            name
+        ));
+    }
+    None
+}
+
 /// The validated Monte Carlo part of a study.
 #[derive(Clone, Debug)]
 pub struct MonteCarlo {
@@ -251,6 +281,14 @@ pub fn validate(
                 );
             }
             let nom = raw.nominal.unwrap_or_else(|| nominal(section, key));
+            if !nom.is_finite() {
+                fail(
+                    format!("{field}.nominal"),
+                    format!("{nom} is not a finite number"),
+                    "give a finite nominal value, or leave `nominal` out to use the study's",
+                );
+                continue;
+            }
             let given = [
                 raw.percent.is_some(),
                 raw.range.is_some(),
@@ -274,11 +312,20 @@ pub fn validate(
             }
             let bad_interval = |iv: [f64; 2]| !(iv[0].is_finite() && iv[1].is_finite() && iv[0] < iv[1]);
             let dist = if let Some(pc) = raw.percent {
-                if !(pc.is_finite() && pc >= 0.0) {
+                if !(pc.is_finite() && pc > 0.0 && pc <= 100.0) {
+                    let why = if pc.is_finite() && pc <= 0.0 {
+                        if pc < 0.0 {
+                            format!("{pc} must not be negative")
+                        } else {
+                            "0 % is no uncertainty".to_string()
+                        }
+                    } else {
+                        format!("{pc} is not a percentage in (0, 100]")
+                    };
                     fail(
                         format!("{field}.percent"),
-                        format!("{pc} must not be negative"),
-                        "give a percentage ≥ 0",
+                        why,
+                        "give a percentage in (0, 100], e.g. `percent = 10`; remove the entry for a certain parameter",
                     );
                     continue;
                 }
@@ -332,7 +379,36 @@ pub fn validate(
                 }
                 Distribution::LogUniform { lo: r[0], hi: r[1] }
             };
-            let (lo, _) = dist.support();
+            if let Some(mass) = dist.truncation_mass() {
+                if mass.is_nan() || mass < crate::sampling::MIN_TRUNCATION_MASS {
+                    fail(
+                        format!("{field}.truncate"),
+                        format!(
+                            "the window holds probability {mass:.3e} of the normal, below {:e}: every instance would draw the same value",
+                            crate::sampling::MIN_TRUNCATION_MASS
+                        ),
+                        "move `truncate` to within a few standard deviations of the mean, or use `range = [lo, hi]`",
+                    );
+                    continue;
+                }
+            }
+            if let Err(e) = dist.validate() {
+                fail(
+                    field,
+                    e.to_string(),
+                    "give finite parameters with lo < hi (and sd > 0 for a normal)",
+                );
+                continue;
+            }
+            let (lo, hi) = dist.support();
+            if lo.is_nan() || hi.is_nan() {
+                fail(
+                    field,
+                    format!("the distribution's support [{lo}, {hi}] is not a number"),
+                    "give finite parameters",
+                );
+                continue;
+            }
             let unphysical = if p.strictly_positive { lo <= 0.0 } else { lo < 0.0 };
             if unphysical {
                 let what = if p.strictly_positive { "≤ 0" } else { "negative" };
@@ -375,8 +451,45 @@ pub fn validate(
             "give at most 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed",
         );
     }
+    if mc.check_every == Some(0) {
+        fail(
+            "montecarlo.check_every".into(),
+            "0 instances between checks of the target".into(),
+            "give at least 1, or leave it out for the default 256",
+        );
+    }
     for (n, s) in mc.spec.iter().enumerate() {
         let field = format!("montecarlo.spec[{n}]");
+        if let Some(why) = spec_name_problem(&s.name) {
+            fail(
+                format!("{field}.name"),
+                why,
+                "give a short plain name such as \"leg error over 5 mm\" (no commas, quotes, backslashes or line breaks)",
+            );
+        } else if mc.spec[..n].iter().any(|o| o.name == s.name) {
+            fail(
+                format!("{field}.name"),
+                format!("`{}` names an earlier [[montecarlo.spec]] too", s.name),
+                "give each spec its own name (the names are CSV columns and JSON keys)",
+            );
+        }
+        for (side, v) in [("above", s.above), ("below", s.below)] {
+            if let Some(v) = v {
+                if !v.is_finite() {
+                    fail(
+                        format!("{field}.{side}"),
+                        format!("{v} is not a finite threshold"),
+                        "give a finite threshold in the metric's unit",
+                    );
+                } else if FRACTION_METRICS.contains(&s.metric.as_str()) && !(0.0..=1.0).contains(&v) {
+                    fail(
+                        format!("{field}.{side}"),
+                        format!("{v} is outside [0, 1], the range of `{}`", s.metric),
+                        "give a fraction between 0 and 1, e.g. `below = 0.99`",
+                    );
+                }
+            }
+        }
         if !metric_names.contains(&s.metric.as_str()) {
             fail(
                 format!("{field}.metric"),
@@ -419,7 +532,7 @@ pub fn validate(
             );
         }
     }
-    Some(MonteCarlo {
+    let out = MonteCarlo {
         instances: mc.instances,
         sampler: mc.sampler,
         seed: mc.seed,
@@ -427,8 +540,21 @@ pub fn validate(
         target: mc.target.clone(),
         check_every: mc.check_every.unwrap_or(256).max(1),
         params,
-    })
+    };
+    if (1..=MAX_INSTANCES).contains(&mc.instances) {
+        if let Err(e) = out.sampler(mc.instances) {
+            fail(
+                "montecarlo.sampler".into(),
+                e.to_string(),
+                "use \"latin_hypercube\" or \"random\", or fewer uncertain parameters",
+            );
+        }
+    }
+    Some(out)
 }
+
+/// Metrics that are fractions in [0, 1]: a spec's threshold on them must be one too.
+pub const FRACTION_METRICS: &[&str] = &["focus_yield", "saturated_fraction"];
 
 impl MonteCarlo {
     /// Dimensions of the sampler's hypercube.
@@ -517,6 +643,16 @@ pub const SWEEPABLE: &[&str] = &[
     "controllers.smc.phi_mm_s",
 ];
 
+/// The most points a sweep's grid (or a gain study's grid) and any one of its axes
+/// may have; an axis's `steps` is checked against it before its values are made.
+pub const MAX_SWEEP_POINTS: usize = 10_000;
+
+/// Whether a sweepable gain must be > 0 (`true`) or ≥ 0 (`false`), as in the study's
+/// own checks of `[controllers]`.
+fn sweep_strictly_positive(field: &str) -> bool {
+    matches!(field, "controllers.pi.i_per_mm_s" | "controllers.smc.phi_mm_s")
+}
+
 /// A validated sweep axis.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SweepAxis {
@@ -524,8 +660,8 @@ pub struct SweepAxis {
     pub values: Vec<f64>,
 }
 
-/// Validates `[sweep]` (values themselves are checked again when each point's study
-/// is validated).
+/// Validates `[sweep]`: each value must be a physical value of its gain (each point's
+/// study is validated again when it runs).
 pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<SweepAxis> {
     let mut out = Vec::new();
     for (field, axis) in raw {
@@ -541,16 +677,37 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
         let Some(values) = axis_values(&name, axis, problems) else {
             continue;
         };
+        let strict = sweep_strictly_positive(field);
+        if let Some(v) = values
+            .iter()
+            .find(|v| if strict { **v <= 0.0 } else { **v < 0.0 })
+        {
+            problems.push(FieldProblem {
+                field: name,
+                reason: format!(
+                    "{v} is {} for `{field}`",
+                    if strict { "not above 0" } else { "negative" }
+                ),
+                fix: if strict {
+                    "give values greater than 0".into()
+                } else {
+                    "give values ≥ 0".into()
+                },
+            });
+            continue;
+        }
         out.push(SweepAxis {
             field: field.clone(),
             values,
         });
     }
-    let points: usize = out.iter().map(|a| a.values.len()).product();
-    if points > 10_000 {
+    let points = out
+        .iter()
+        .fold(1u128, |p, a| p.saturating_mul(a.values.len() as u128));
+    if points > MAX_SWEEP_POINTS as u128 {
         problems.push(FieldProblem {
             field: "sweep".into(),
-            reason: format!("{points} grid points"),
+            reason: format!("{points} grid points, over {MAX_SWEEP_POINTS}"),
             fix: "sweep at most 10,000 points; split the grid over several studies".into(),
         });
     }
@@ -561,6 +718,14 @@ pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<S
 /// problem recorded.
 pub fn axis_values(name: &str, axis: &RawSweepAxis, problems: &mut Vec<FieldProblem>) -> Option<Vec<f64>> {
     let values: Vec<f64> = match axis {
+        RawSweepAxis::List(v) if v.len() > MAX_SWEEP_POINTS => {
+            problems.push(FieldProblem {
+                field: name.into(),
+                reason: format!("{} values, over {MAX_SWEEP_POINTS}", v.len()),
+                fix: "give at most 10,000 values; split the axis over several studies".into(),
+            });
+            return None;
+        }
         RawSweepAxis::List(v) => v.clone(),
         RawSweepAxis::Range { from, to, steps, log } => {
             if *steps < 2 || !(from.is_finite() && to.is_finite()) || (*log && (*from <= 0.0 || *to <= 0.0)) {
@@ -568,6 +733,14 @@ pub fn axis_values(name: &str, axis: &RawSweepAxis, problems: &mut Vec<FieldProb
                     field: name.into(),
                     reason: format!("{{ from = {from}, to = {to}, steps = {steps} }} is not a range"),
                     fix: "give finite ends, steps ≥ 2, and positive ends with log = true".into(),
+                });
+                return None;
+            }
+            if *steps > MAX_SWEEP_POINTS {
+                problems.push(FieldProblem {
+                    field: format!("{name}.steps"),
+                    reason: format!("{steps} steps, over {MAX_SWEEP_POINTS}"),
+                    fix: "give at most 10,000 steps; split the range over several studies".into(),
                 });
                 return None;
             }
@@ -655,10 +828,17 @@ mod tests {
         )
         .unwrap_err();
         assert!(m.contains("is not a range"), "{m}");
-        // a point with a non-physical value is caught when the point is validated
-        let s = with(
+        // a non-physical value is caught at validation, before any point runs
+        let m = with(
             "[montecarlo]",
             "[sweep]\n\"controllers.smc.phi_mm_s\" = [10.0, -1.0]\n\n[montecarlo]",
+        )
+        .unwrap_err();
+        assert!(m.contains("field `sweep.\"controllers.smc.phi_mm_s\"`"), "{m}");
+        // and a point is validated again when it is made
+        let s = with(
+            "[montecarlo]",
+            "[sweep]\n\"controllers.smc.phi_mm_s\" = [10.0, 20.0]\n\n[montecarlo]",
         )
         .unwrap();
         assert!(s.sweep_point(&[10.0]).is_ok());
@@ -748,6 +928,168 @@ mod tests {
             m.contains("uncertainty.disturbance.amplitude_n.log_uniform"),
             "{m}"
         );
+    }
+
+    fn names_field(r: Result<Study, String>, field: &str) -> String {
+        let m = r.expect_err("the study should be rejected");
+        assert!(m.contains(&format!("field `{field}`")), "{field}: {m}");
+        assert!(m.contains("(fix: "), "{m}");
+        m
+    }
+
+    #[test]
+    fn non_finite_uncertainty_and_spec_values_are_named() {
+        for (old, new, field) in [
+            ("below = 0.99", "below = nan", "montecarlo.spec[0].below"),
+            ("above = 0.5", "above = inf", "montecarlo.spec[1].above"),
+            (
+                "mass_kg = { percent = 15, per_leg = true }",
+                "mass_kg = { percent = 15, per_leg = true, nominal = nan }",
+                "uncertainty.actuator.mass_kg.nominal",
+            ),
+            (
+                "mass_kg = { percent = 15, per_leg = true }",
+                "mass_kg = { percent = 15, per_leg = true, nominal = inf }",
+                "uncertainty.actuator.mass_kg.nominal",
+            ),
+            (
+                "normal = [3.0, 0.3], truncate = [2.0, 4.5]",
+                "normal = [3.0, 0.3], truncate = [2.0, inf]",
+                "uncertainty.payload.mass_kg.truncate[1]",
+            ),
+            (
+                "range = [0.2, 2.0]",
+                "range = [nan, 2.0]",
+                "uncertainty.disturbance.frequency_hz.range[0]",
+            ),
+            (
+                "percent = 20",
+                "percent = nan",
+                "uncertainty.actuator.damping_n_s_per_m.percent",
+            ),
+        ] {
+            names_field(with(old, new), field);
+        }
+    }
+
+    #[test]
+    fn percents_lie_in_zero_to_a_hundred() {
+        for pc in ["0", "0.0", "150", "-5"] {
+            names_field(
+                with("percent = 20", &format!("percent = {pc}")),
+                "uncertainty.actuator.damping_n_s_per_m.percent",
+            );
+        }
+        // 100 % on a parameter that may be 0 is physical
+        let text = ROBUST.replacen(
+            "[uncertainty.payload]",
+            "stiffness_n_per_m = { percent = 100, nominal = 50.0 }\n\n[uncertainty.payload]",
+            1,
+        );
+        assert!(Study::parse(&text, Path::new("ok.toml")).is_ok());
+    }
+
+    #[test]
+    fn a_truncation_window_without_probability_is_rejected() {
+        // 3.0 ± 0.3 truncated 50 to 100 standard deviations out: no probability
+        let m = names_field(
+            with("truncate = [2.0, 4.5]", "truncate = [18.0, 33.0]"),
+            "uncertainty.payload.mass_kg.truncate",
+        );
+        assert!(m.contains("every instance would draw the same value"), "{m}");
+        // a window in the tail that still holds probability is fine: 4σ to 5σ (3e-5)
+        assert!(with("truncate = [2.0, 4.5]", "truncate = [4.2, 4.5]").is_ok());
+    }
+
+    #[test]
+    fn spec_names_are_unique_and_plain() {
+        let m = names_field(
+            with(
+                "name = \"leg error over 2.5 mm\"",
+                "name = \"leg error over 0.5 mm\"",
+            ),
+            "montecarlo.spec[2].name",
+        );
+        assert!(m.contains("names an earlier"), "{m}");
+        for bad in [
+            "\"\"",
+            "\"  \"",
+            "\"a,b\"",
+            "'say \"x\"'",
+            "\"two\\nlines\"",
+            "\"back\\\\slash\"",
+            "\" padded\"",
+        ] {
+            names_field(
+                with("name = \"out of focus\"", &format!("name = {bad}")),
+                "montecarlo.spec[0].name",
+            );
+        }
+        let long = format!("name = \"{}\"", "x".repeat(super::MAX_SPEC_NAME_BYTES + 1));
+        names_field(with("name = \"out of focus\"", &long), "montecarlo.spec[0].name");
+        names_field(
+            with("seed = 7", "seed = 7\ncheck_every = 0"),
+            "montecarlo.check_every",
+        );
+        names_field(with("below = 0.99", "below = 99.0"), "montecarlo.spec[0].below");
+        assert!(with("below = 0.99", "below = 1.0").is_ok());
+    }
+
+    #[test]
+    fn sweep_axes_are_capped_before_their_values_are_made_and_range_checked() {
+        let sweep = |axis: &str| with("[montecarlo]", &format!("[sweep]\n{axis}\n\n[montecarlo]"));
+        // 10^11 steps: rejected without allocating the axis
+        let m = names_field(
+            sweep("\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 100000000000 }"),
+            "sweep.\"controllers.smc.eta\".steps",
+        );
+        assert!(m.contains("over 10000"), "{m}");
+        // grids multiply: 200 × 200 points
+        let m = names_field(
+            sweep("\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 200 }\n\"controllers.smc.phi_mm_s\" = { from = 1.0, to = 10.0, steps = 200 }"),
+            "sweep",
+        );
+        assert!(m.contains("40000 grid points"), "{m}");
+        names_field(
+            sweep("\"controllers.smc.phi_mm_s\" = [10.0, 0.0]"),
+            "sweep.\"controllers.smc.phi_mm_s\"",
+        );
+        names_field(
+            sweep("\"controllers.pi.p_per_mm\" = { from = -1.0, to = 1.0, steps = 3 }"),
+            "sweep.\"controllers.pi.p_per_mm\"",
+        );
+        names_field(
+            sweep("\"controllers.smc.eta\" = [0.1, nan]"),
+            "sweep.\"controllers.smc.eta\"[1]",
+        );
+        // a gain of 0 is physical where the study allows it
+        assert!(sweep("\"controllers.pi.p_per_mm\" = [0.0, 0.04]").is_ok());
+    }
+
+    #[test]
+    fn instances_times_control_steps_are_capped() {
+        // 4 × 10^9 instances of a 2000 s path
+        let text = ROBUST
+            .replacen("instances = 15000", "instances = 4000000000", 1)
+            .replacen("hold_end_s = 0.5", "hold_end_s = 2000.0", 1);
+        let m = names_field(
+            Study::parse(&text, Path::new("bad.toml")).map_err(|e| e.to_string()),
+            "montecarlo.instances",
+        );
+        assert!(m.contains("instance-steps"), "{m}");
+        // a sweep's points count: 10,000 points × 10^6 instances × 18,001 steps
+        let text = ROBUST
+            .replacen("instances = 15000", "instances = 1000000", 1)
+            .replacen(
+                "[montecarlo]",
+                "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 10000 }\n\n[montecarlo]",
+                1,
+            );
+        let m = names_field(
+            Study::parse(&text, Path::new("bad.toml")).map_err(|e| e.to_string()),
+            "montecarlo.instances",
+        );
+        assert!(m.contains("10000 grid point(s)"), "{m}");
     }
 
     #[test]
