@@ -1,4 +1,4 @@
-//! The a-priori bound on the SMC's switching gain (MODEL.md erratum 5).
+//! The a-priori bound on the SMC's switching gain (erratum 5 in docs/model.md).
 //!
 //! For a leg whose true plant is `m ẍ + b ẋ + k x = F d + p` with `p = −M g(t) + w(t)`
 //! (the payload's load, `g` the load per kilogram from the trajectory, and a bounded
@@ -61,10 +61,10 @@
 //!    lets `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`. The band on the true
 //!    `s` is then `φ atanh(r_sampled/η) + Δ + T (|p̃| + F η)/m` (tanh) and
 //!    `Δ + T (|p̃| + F η)/m` (sign, whose continuous band is 0).
-//! 4. The same lag enters the law's cancellation of item 2: `|p̃|` grows by
+//! 4. The same lag enters the law's cancellation of term 2: `|p̃|` grows by
 //!    `c (|p̃| + F η)` with `c = f |b₀ − m₀λ_P| τ_f / m`, so `|p̃_eff| = (|p̃| + c F η)/(1 − c)`
 //!    grows with η. The condition `F η > |p̃_eff| + ε` at every vertex holds when
-//!    `η > η_s + c (P + F_hi η) / ((1 − c) F_lo)` (η_s the sampled η_min of item 2,
+//!    `η > η_s + c (P + F_hi η) / ((1 − c) F_lo)` (η_s the sampled η_min of term 2,
 //!    `P` its largest |p̃|, `F_lo`, `F_hi` the box's force range), which is linear in
 //!    η and solved in closed form: [`Analysis::eta_min_sampled`] (infinite when `c`
 //!    is too large for any η).
@@ -175,7 +175,7 @@ pub fn eta_min(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64) -
 }
 
 /// [`eta_min`] with the state-estimate errors `ε_v` (m/s) and `ε_x` (m) added to the
-/// perturbation as the law's cancellation carries them (item 2 of the module docs).
+/// perturbation as the law's cancellation carries them (term 2 of the module docs).
 pub fn eta_min_sampled(
     legs: &[LegBox; 6],
     s: Surface,
@@ -276,7 +276,7 @@ pub fn ultimate_band(phi_m_s: f64, eta: f64, ratio: f64) -> Option<f64> {
     (eta > ratio).then(|| phi_m_s * (ratio / eta).atanh())
 }
 
-/// The sensor and sampling terms of the module docs, items 1–3 (SI units).
+/// The sensor and sampling terms of the module docs, terms 1–3 (SI units).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Sampled {
     /// Quantisation step q (m).
@@ -304,7 +304,7 @@ pub struct Sampled {
     pub filter_lag_s: f64,
     /// The smallest force (N).
     pub f_lo_n: f64,
-    /// `c = f |b₀ − m₀λ_P| τ_f / m` of item 4.
+    /// `c = f |b₀ − m₀λ_P| τ_f / m` of term 4.
     pub lag_coupling: f64,
 }
 
@@ -337,9 +337,9 @@ pub struct Analysis {
     pub epsilon_n: f64,
     /// The continuous-time bound (the η_min).
     pub continuous: Bound,
-    /// With the sensor's estimate errors in the perturbation (items 1–2).
+    /// With the sensor's estimate errors in the perturbation (terms 1–2).
     pub sampled: Bound,
-    /// The complete sampled bound, with the lag on the switching (item 4); infinite
+    /// The complete sampled bound, with the lag on the switching (term 4); infinite
     /// when no η satisfies it.
     pub eta_min_sampled: f64,
     pub terms: Sampled,
@@ -350,7 +350,7 @@ pub struct Analysis {
 }
 
 impl Analysis {
-    /// `|p̃_eff|` at η (N): item 4 (infinite when `c ≥ 1`).
+    /// `|p̃_eff|` at η (N): term 4 (infinite when `c ≥ 1`).
     pub fn p_tilde_eff_n(&self, eta: f64) -> f64 {
         let c = self.terms.lag_coupling;
         if c < 1.0 {
@@ -463,7 +463,7 @@ pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> R
     let c =
         f_ratio * (lb.nominal[1] - lb.nominal[0] * smc.lambda_p).abs() * terms.filter_lag_s / terms.m_lo_kg;
     terms.lag_coupling = c;
-    // item 4: η > η_s + c (P + F_hi η) / ((1 − c) F_lo), solved for η
+    // term 4: η > η_s + c (P + F_hi η) / ((1 − c) F_lo), solved for η
     let denominator = 1.0 - c * terms.f_hi_n / ((1.0 - c) * terms.f_lo_n);
     let eta_min_full = if c < 1.0 && denominator > 0.0 {
         (sampled.eta_min + c * sampled.p_tilde_max_n / ((1.0 - c) * terms.f_lo_n)) / denominator

@@ -1,4 +1,4 @@
-//! Gain studies (issue 5): Monte Carlo over controller gains on one set of sampled
+//! Gain studies: Monte Carlo over controller gains on one set of sampled
 //! platforms, answering "is my switching gain big enough, and what does it cost?".
 //!
 //! Three kinds, one per study-file section:
@@ -1144,7 +1144,7 @@ mod tests {
         Study::parse(&SG.replacen(old, new, 1), Path::new("switching_gain.toml")).unwrap()
     }
 
-    /// Issue 5's test: a deliberately too-small η (a tenth of the bound) produces
+    /// A deliberately too-small η (a tenth of the bound) produces
     /// violations the study detects, and η above the sampled bound (8 η_min) none,
     /// on the same 24 instances over the first 2 s of the path (the reaching phase
     /// from 60 mm/s off the surface and the start of the sweep), on the CPU.

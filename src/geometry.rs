@@ -1,4 +1,4 @@
-//! Joint positions of the Stewart platform (paper eqs 3–6, with MODEL.md erratum 1).
+//! Joint positions of the Stewart platform (paper eqs 3–6, with erratum 1 of docs/model.md).
 //!
 //! Base joints `b_i` lie on a circle of radius `r_B` in the base plane, platform joints
 //! `p_i` on a circle of radius `r_P` in the platform plane:

@@ -421,6 +421,9 @@ fn run(cli: Cli) -> Result<()> {
                 )));
             }
             if let Some(n) = instances {
+                study
+                    .check_workload(n)
+                    .map_err(|e| usage(format!("--instances {n}: {e}")))?;
                 let out =
                     out.unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-instances", study.name)));
                 let dir = mc_cli::prepare_out(&out, existing)?;

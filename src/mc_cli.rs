@@ -140,6 +140,11 @@ pub fn run(
     }
     let shard = shard.map(parse_shard).transpose()?;
     let mc = with_overrides(study, instances, seed)?;
+    if let Some(n) = instances {
+        study
+            .check_workload(n)
+            .map_err(|e| crate::usage(format!("--instances {n}: {e}")))?;
+    }
     let default_out = match shard {
         Some((k, of)) => PathBuf::from("reports").join(format!("{}-shard-{k}-of-{of}", study.name)),
         None => PathBuf::from("reports").join(&study.name),

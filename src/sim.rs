@@ -881,7 +881,7 @@ mod tests {
         v
     }
 
-    /// Item 3 of the model issue: refining the plant's internal step (RK4 substeps per
+    /// Convergence in the step size: refining the plant's internal step (RK4 substeps per
     /// 1 ms control period) sixteenfold from the study's value changes the study's
     /// metrics by less than 1e-3 relative.
     #[test]

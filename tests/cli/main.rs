@@ -726,7 +726,7 @@ fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
     assert!(stdout(&o).contains("eta_min = "), "{}", stdout(&o));
 }
 
-/// The three gain studies of issue 5 run from the CLI (4 instances per point over the
+/// The three gain studies run from the CLI (4 instances per point over the
 /// first second of the path, on the CPU) and write their reports whole; the
 /// switching-gain summary carries the keys the issue names.
 #[test]

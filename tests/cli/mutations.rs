@@ -150,7 +150,12 @@ fn check_refusal(o: &Output, file: &str, key: &str, what: &str) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, failure_persistence: None, ..ProptestConfig::default() })]
+    // 48 cases in the test suite (about 10 s); PROPTEST_CASES=2000 for a longer search
+    #![proptest_config(ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(48),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn a_mutated_study_is_refused_cleanly_or_runs(study in 0..STUDIES.len(), leaf in any::<prop::sample::Index>(), m in 0..MUTATIONS) {
