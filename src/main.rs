@@ -110,6 +110,9 @@ enum Command {
     /// box: continuous time, and with the sensor's and the sampling's terms.
     Bound {
         study: PathBuf,
+        /// Override a study value before validation (repeatable), as for `run`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
         /// Margin ε of the reaching condition (N) [default: the study's
         /// `switching_gain.epsilon_n`, else 0.5].
         #[arg(long, allow_negative_numbers = true)]
@@ -140,7 +143,12 @@ enum Command {
         json: bool,
     },
     /// Check a study file and its trajectory without running it.
-    Validate { study: PathBuf },
+    Validate {
+        study: PathBuf,
+        /// Override a study value before validation (repeatable), as for `run`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
     /// Write one run's full 1 kHz time series as CSV.
     Trace {
         study: PathBuf,
@@ -458,10 +466,11 @@ fn run(cli: Cli) -> Result<()> {
         } => mc_cli::merge(&dirs, out, existing_files(keep_other_files))?,
         Command::Bound {
             study,
+            overrides,
             epsilon_n,
             json,
         } => {
-            let s = Study::load(&study)?;
+            let s = Study::load_with(&study, &overrides)?;
             let epsilon_n = match epsilon_n {
                 Some(e) if !(e.is_finite() && e > 0.0) => {
                     return Err(usage(format!(
@@ -554,8 +563,8 @@ fn run(cli: Cli) -> Result<()> {
                 say!("{}", bench::table(&rows));
             }
         }
-        Command::Validate { study } => {
-            let s = Study::load(&study)?;
+        Command::Validate { study, overrides } => {
+            let s = Study::load_with(&study, &overrides)?;
             let sp = s.setpoints()?;
             say!(
                 "{}: valid; trajectory of {:.2} s ({} control steps) stays inside the stroke",

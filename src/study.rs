@@ -1074,8 +1074,12 @@ fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c:
     c.fail(
         field,
         format!(
-            "the run would have {:.3e} control steps ({} s of path at {} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
-            periods + 1.0,
+            "the run would have {} control steps ({} s of path at {} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
+            if (periods + 1.0).is_finite() {
+                format!("{:.3e}", periods + 1.0)
+            } else {
+                "more than 1e308".to_string()
+            },
             short(duration),
             short(rate_hz),
             MAX_PATH_BYTES as f64 / 1e9

@@ -617,7 +617,7 @@ impl MonteCarlo {
 
 /// One axis of a gain sweep as written: a list of values, or `{ from, to, steps }`
 /// (linear, or logarithmic with `log = true`).
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, PartialEq)]
 #[serde(untagged)]
 pub enum RawSweepAxis {
     List(Vec<f64>),
@@ -628,6 +628,58 @@ pub enum RawSweepAxis {
         #[serde(default)]
         log: bool,
     },
+}
+
+/// Read by hand rather than as an untagged enum, whose only error is "did not match
+/// any variant": a wrong key or value is named with what the axis expects.
+impl<'de> Deserialize<'de> for RawSweepAxis {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Axis;
+        const FORM: &str = "a list of numbers, or { from = .., to = .., steps = N, log = true|false }";
+        impl<'de> serde::de::Visitor<'de> for Axis {
+            type Value = RawSweepAxis;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(FORM)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+                let mut v = Vec::new();
+                while let Some(x) = seq
+                    .next_element::<f64>()
+                    .map_err(|e| serde::de::Error::custom(format!("a sweep list holds numbers only: {e}")))?
+                {
+                    v.push(x);
+                }
+                Ok(RawSweepAxis::List(v))
+            }
+            fn visit_map<M: serde::de::MapAccess<'de>>(self, mut map: M) -> Result<Self::Value, M::Error> {
+                use serde::de::Error;
+                let (mut from, mut to, mut steps, mut log) = (None, None, None, false);
+                while let Some(key) = map.next_key::<String>()? {
+                    // toml names the key and the line of a value of the wrong type
+                    match key.as_str() {
+                        "from" => from = Some(map.next_value::<f64>()?),
+                        "to" => to = Some(map.next_value::<f64>()?),
+                        "steps" => steps = Some(map.next_value::<usize>()?),
+                        "log" => log = map.next_value::<bool>()?,
+                        other => {
+                            return Err(M::Error::custom(format!(
+                                "unknown key `{other}` in a sweep range; expected {FORM}"
+                            )))
+                        }
+                    }
+                }
+                let need =
+                    |name: &str| M::Error::custom(format!("a sweep range needs `{name}`; expected {FORM}"));
+                Ok(RawSweepAxis::Range {
+                    from: from.ok_or_else(|| need("from"))?,
+                    to: to.ok_or_else(|| need("to"))?,
+                    steps: steps.ok_or_else(|| need("steps"))?,
+                    log,
+                })
+            }
+        }
+        d.deserialize_any(Axis)
+    }
 }
 
 /// `[sweep]`: controller gain → values. Several axes make a grid.

@@ -2,8 +2,10 @@
 //!
 //! - this file: the commands and their reports;
 //! - `safety`: what no input may do (lose a file, crash, leave a half report);
-//! - `mutations`: valid studies mutated at random, each refused cleanly or run.
+//! - `mutations`: valid studies mutated at random, each refused cleanly or run;
+//! - `baseline`: the recorded numbers of every study kind, unchanged.
 
+mod baseline;
 mod mutations;
 mod safety;
 

@@ -629,3 +629,27 @@ fn a_full_disk_is_an_error_naming_the_file() {
     assert_eq!(left, 0, "nothing left on the full disk");
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// Each broken fixture is refused by `validate` and `run` alike, naming its field.
+#[test]
+fn every_invalid_fixture_is_refused_naming_its_field() {
+    for (file, field) in [
+        ("nan_threshold", "montecarlo.spec[0].below"),
+        ("infinite_stroke", "geometry.stroke_max_mm"),
+        ("huge_control_rate", "simulation.control_rate_hz"),
+        ("long_hold", "trajectory.hold_end_s"),
+        ("huge_sweep_axis", "sweep.\"controllers.smc.eta\".steps"),
+        ("duplicate_spec_name", "montecarlo.spec[2].name"),
+        ("study_name_path", "study.name"),
+        ("coincident_joints", "geometry.theta_base_deg"),
+        ("empty_truncation_window", "uncertainty.payload.mass_kg.truncate"),
+        ("negative_mass", "actuator.mass_kg"),
+    ] {
+        let path = format!("studies/invalid/{file}.toml");
+        for cmd in ["validate", "run"] {
+            let o = hexrobust(&[cmd, &path]);
+            refused(&o, &format!("error: {path}: "));
+            refused(&o, &format!("field `{field}`"));
+        }
+    }
+}
