@@ -9,8 +9,8 @@
 //! minimum and maximum so that spikes survive.
 
 use super::{ordered, ControllerResult, ReportError, Staging, FIGURES_DIR};
-use crate::controller::ControllerKind;
-use crate::sim::{Trace, TraceStep};
+use crate::kernel::{Trace, TraceStep};
+use crate::model::controller::ControllerKind;
 use crate::study::Study;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -401,7 +401,7 @@ fn pose_errors(study: &Study, r: &ControllerResult) -> Figure {
 fn both(
     results: &[ControllerResult],
     value: fn(&TraceStep) -> f64,
-    mean: fn(&crate::metrics::RunMetrics) -> f64,
+    mean: fn(&crate::kernel::metrics::RunMetrics) -> f64,
     unit: &str,
 ) -> Vec<Series> {
     let mut series = Vec::new();
@@ -429,7 +429,7 @@ fn paper_pair(study: &Study, f: fn(&crate::study::PaperFigures) -> (f64, f64), u
 
 fn means_note(
     results: &[ControllerResult],
-    mean: fn(&crate::metrics::RunMetrics) -> f64,
+    mean: fn(&crate::kernel::metrics::RunMetrics) -> f64,
     unit: &str,
 ) -> String {
     ordered(results)

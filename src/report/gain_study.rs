@@ -1,6 +1,6 @@
-//! The reports of the gain studies ([`crate::gain_study`]): figures (PNG and SVG) and a
+//! The reports of the gain studies ([`crate::analysis::gain_study`]): figures (PNG and SVG) and a
 //! self-contained `report.html`, every number read from the study's `summary.json`
-//! (as [`crate::gain_study::summary`] builds it) or from its instances.
+//! (as [`crate::analysis::gain_study::summary`] builds it) or from its instances.
 //!
 //! Figures, by file name (without extension):
 //!
@@ -20,7 +20,7 @@ use super::montecarlo::{
 };
 use super::page::esc;
 use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
-use crate::gain_study::{GainStudy, StudyRun};
+use crate::analysis::gain_study::{GainStudy, StudyRun};
 use crate::study::Study;
 use plotters::style::RGBColor;
 use serde_json::Value;

@@ -33,9 +33,9 @@ pub mod writer;
 
 pub use summary::{comparison_table, summary_json, summary_json_with};
 
-use crate::controller::ControllerKind;
-use crate::metrics::RunMetrics;
-use crate::sim::Trace;
+use crate::kernel::metrics::RunMetrics;
+use crate::kernel::Trace;
+use crate::model::controller::ControllerKind;
 use crate::study::Study;
 use std::path::{Path, PathBuf};
 pub use writer::{ExistingFiles, ReportDir, WriteError};
@@ -67,7 +67,7 @@ pub const SUMMARY_JSON: &str = "summary.json";
 pub const FIGURES_DIR: &str = "figures";
 
 /// The backend [`write_paper_report`] names: the CPU reference kernel in `f64`
-/// ([`crate::sim::simulate`]), which also computes every figure's time series.
+/// ([`crate::kernel::simulate`]), which also computes every figure's time series.
 pub const CPU_ENGINE: &str = "cpu (f64)";
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {

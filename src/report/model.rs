@@ -10,7 +10,7 @@
 use super::page::{esc, value_text, CALIBRATION_BADGE};
 use super::summary::fmt_num;
 use super::{find, ControllerResult};
-use crate::controller::{ControllerKind, Switching};
+use crate::model::controller::{ControllerKind, Switching};
 use crate::study::{Study, FK_ITERATIONS};
 use serde_json::Value;
 use std::fmt::Write as _;

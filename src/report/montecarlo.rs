@@ -2,8 +2,8 @@
 //! `report.html` of a randomised study, written into a directory that already holds
 //! `instances.csv` and `summary.json` (see [`write`]).
 //!
-//! Every number on the page comes from `summary.json` (as [`crate::montecarlo::analyse`]
-//! builds it) or is recomputed from the rows with the same functions of [`crate::stats`];
+//! Every number on the page comes from `summary.json` (as [`crate::analysis::montecarlo::analyse`]
+//! builds it) or is recomputed from the rows with the same functions of [`crate::analysis::stats`];
 //! the figures are built as data ([`McFigure`]: charts of marks) and drawn by one routine
 //! onto a PNG bitmap and an SVG drawing, with the paper report's font and colours.
 //!
@@ -24,13 +24,13 @@ use super::figures::{
 use super::page::{base64, esc, flatten, is_calibrated, CALIBRATION_BADGE};
 use super::summary::fmt_num;
 use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
-use crate::controller::ControllerKind;
-use crate::montecarlo::{Row, HEADLINE, METRICS};
-use crate::sampling::{Distribution, SamplerKind};
-use crate::sim::Trace;
-use crate::stats::{self, Summary};
+use crate::analysis::montecarlo::{Row, HEADLINE, METRICS};
+use crate::analysis::stats::{self, Summary};
+use crate::kernel::Trace;
+use crate::model::controller::ControllerKind;
+use crate::study::sampling::{Distribution, SamplerKind};
+use crate::study::uncertainty::{MonteCarlo, Spec, Uncertain};
 use crate::study::Study;
-use crate::uncertainty::{MonteCarlo, Spec, Uncertain};
 use plotters::coord::ranged1d::{AsRangedCoord, DefaultFormatting, KeyPointHint, ValueFormatter};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
@@ -1198,7 +1198,7 @@ fn trace_note(trace: &Trace) -> String {
 
 fn worst_figure(ctx: &Ctx, kind: ControllerKind, index: u64, trace: &Trace) -> McFigure {
     let color = controller_color(kind);
-    let of = |f: &dyn Fn(&crate::sim::TraceStep) -> f64| -> Vec<(f64, f64)> {
+    let of = |f: &dyn Fn(&crate::kernel::TraceStep) -> f64| -> Vec<(f64, f64)> {
         trace.steps.iter().map(|s| (s.t_s, f(s))).collect()
     };
     let t_range = padded(extent(trace.steps.iter().map(|s| s.t_s))).0;
@@ -2344,10 +2344,14 @@ fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(ControllerKind, u64, Trace)]) 
 pub fn write(
     dir: &std::path::Path,
     study: &crate::study::Study,
-    mc: &crate::uncertainty::MonteCarlo,
+    mc: &crate::study::uncertainty::MonteCarlo,
     summary: &serde_json::Value,
-    rows: &[crate::montecarlo::Row],
-    worst: &[(crate::controller::ControllerKind, u64, crate::sim::Trace)],
+    rows: &[crate::analysis::montecarlo::Row],
+    worst: &[(
+        crate::model::controller::ControllerKind,
+        u64,
+        crate::kernel::Trace,
+    )],
 ) -> Result<(), super::ReportError> {
     check(mc, rows, worst)?;
     let fig_dir = dir.join(FIGURES_DIR);
@@ -2376,7 +2380,7 @@ pub fn write(
 mod tests {
     use super::*;
     use crate::engine::BackendChoice;
-    use crate::sim;
+    use crate::kernel;
 
     const ROBUST: &str = include_str!("../../studies/robustness.toml");
 
@@ -2401,9 +2405,18 @@ mod tests {
         let mut mc = study.montecarlo.clone().unwrap();
         mc.instances = n;
         let sp = study.setpoints().unwrap().truncated(steps as usize);
-        let out =
-            crate::montecarlo::simulate(&study, &mc, &sp, n, 0..n, BackendChoice::Cpu, None, |_| {}).unwrap();
-        let mut summary = crate::montecarlo::analyse(&study, &mc, &out.rows);
+        let out = crate::analysis::montecarlo::simulate(
+            &study,
+            &mc,
+            &sp,
+            n,
+            0..n,
+            BackendChoice::Cpu,
+            None,
+            |_| {},
+        )
+        .unwrap();
+        let mut summary = crate::analysis::montecarlo::analyse(&study, &mc, &out.rows);
         summary["run"] = serde_json::json!({
             "engine": "cpu (f64)", "seconds": 1.25, "stopped_early_at": null,
             "control_steps": sp.len(), "duration_s": sp.len() as f64 * sp.dt_s,
@@ -2417,11 +2430,11 @@ mod tests {
                     .as_u64()
                     .unwrap();
                 let instance = mc.instance(&sampler, &nominal, i).0;
-                let scenario = sim::Scenario {
+                let scenario = kernel::Scenario {
                     run: study.run_spec(kind),
                     instance,
                 };
-                let (_, trace) = sim::simulate::<f64>(&scenario, &sp, sim::Record::Frames);
+                let (_, trace) = kernel::simulate::<f64>(&scenario, &sp, kernel::Record::Frames);
                 (kind, i, trace)
             })
             .collect();

@@ -8,7 +8,7 @@ use super::summary::{
     relative_difference, table_cells,
 };
 use super::{ordered, ControllerResult};
-use crate::metrics::RunMetrics;
+use crate::kernel::metrics::RunMetrics;
 use crate::study::Study;
 use serde_json::Value;
 use std::fmt::Write as _;

@@ -3,7 +3,7 @@
 //! metrics, and number formatting.
 
 use super::{find, ordered, ControllerResult, CPU_ENGINE};
-use crate::controller::ControllerKind;
+use crate::model::controller::ControllerKind;
 use crate::study::Study;
 use serde_json::{json, Map, Value};
 
@@ -55,7 +55,7 @@ pub(crate) fn ratio_note(study: &Study) -> String {
 /// section or the paper gives no number; simulated values are `None` where a
 /// controller was not run.
 pub(crate) fn comparison_rows(study: &Study, results: &[ControllerResult]) -> Vec<ComparisonRow> {
-    let sim = |kind: ControllerKind, f: fn(&crate::metrics::RunMetrics) -> f64| {
+    let sim = |kind: ControllerKind, f: fn(&crate::kernel::metrics::RunMetrics) -> f64| {
         find(results, kind).map(|r| f(&r.metrics))
     };
     let p = study.paper.as_ref();

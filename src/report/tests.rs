@@ -4,7 +4,7 @@
 use super::figures::{self, decimate, MAX_POINTS, NAMES};
 use super::page::base64;
 use super::*;
-use crate::sim::{self, Record};
+use crate::kernel::{self, Record};
 use serde_json::Value;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
@@ -24,7 +24,7 @@ fn results() -> &'static [ControllerResult] {
         ControllerKind::ALL
             .iter()
             .map(|&kind| {
-                let (metrics, trace) = sim::simulate::<f64>(&study.scenario(kind), &sp, Record::Frames);
+                let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Frames);
                 ControllerResult { kind, metrics, trace }
             })
             .collect()
@@ -431,7 +431,7 @@ fn sample_report() {
         every = ControllerKind::ALL
             .iter()
             .map(|&kind| {
-                let (metrics, trace) = sim::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
+                let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
                 ControllerResult { kind, metrics, trace }
             })
             .collect();
@@ -453,7 +453,7 @@ fn every_step_traces_give_the_same_figures() {
     let results: Vec<ControllerResult> = ControllerKind::ALL
         .iter()
         .map(|&kind| {
-            let (metrics, trace) = sim::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
+            let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
             ControllerResult { kind, metrics, trace }
         })
         .collect();
@@ -677,7 +677,7 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
     let mut other = study.clone();
     other.raw.actuator.damping_n_s_per_m = 1234.5;
     other.raw.controllers.smc.eta = 0.123;
-    other.raw.controllers.smc.switching = crate::controller::Switching::Sign;
+    other.raw.controllers.smc.switching = crate::model::controller::Switching::Sign;
     other.raw.sensor.resolution_bits = 10;
     other.raw.study.calibrated.clear();
     let html = super::page::render(&other, results, CPU_ENGINE, &[], &[]);

@@ -1,0 +1,883 @@
+//! The `hexrobust` command line: a thin layer over the library.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use hexrobust::engine::gpu::Gpu;
+use hexrobust::engine::{self, Backend, BackendChoice, CpuBackend, GpuBackend, Population};
+use hexrobust::model::controller::ControllerKind;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// A line on standard output. A closed pipe (`hexrobust … | head -1`) stops the
+/// printing, not the work: the report is still written and the exit code is 0.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// A line on standard error, with the same tolerance of a closed pipe as [`say!`].
+macro_rules! warn {
+    ($($arg:tt)*) => {{
+        crate::warn_line(&format!($($arg)*));
+    }};
+}
+
+mod bench;
+mod mc_cli;
+use hexrobust::kernel::{self, Record, TraceStep};
+use hexrobust::model::kinematics::{self, FkOptions};
+use hexrobust::report::writer::OutputFile;
+use hexrobust::report::{self, ControllerResult, ExistingFiles, ReportDir};
+use hexrobust::study::Study;
+use std::path::{Path, PathBuf};
+
+/// The nominal study, built in so that `ik` and `fk` work from any directory.
+const PAPER_STUDY: &str = include_str!("../../../studies/paper.toml");
+
+#[derive(Parser)]
+#[command(
+    name = "hexrobust",
+    version,
+    about = "Robustness studies of PI and sliding-mode leg control for a Stewart platform"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a study under PI and SMC and write its report.
+    Run {
+        /// Study file (TOML).
+        study: PathBuf,
+        /// Report directory [default: reports/<study name>].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write the report into an --out that holds files hexrobust did not write,
+        /// keeping them (without it such a directory is refused).
+        #[arg(long)]
+        keep_other_files: bool,
+        /// Override a study value before validation, e.g. `--set controllers.smc.eta=0.5`
+        /// (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Where to compute: `auto` takes a hardware GPU when one exists and otherwise
+        /// the CPU, with a one-line notice (a software adapter such as lavapipe only
+        /// with `gpu`); `gpu` the GPU only; `cpu` the CPU only.
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+        /// Use the first adapter whose name contains this (see `hexrobust devices`).
+        #[arg(long)]
+        adapter: Option<String>,
+        /// Simulate this many instances and report their statistics instead of the
+        /// paper report (instance i differs by its sensor-noise draws and, with
+        /// --spread, by its plant parameters).
+        #[arg(long, allow_negative_numbers = true, value_parser = parse_count)]
+        instances: Option<u64>,
+        /// With --instances: scale every plant parameter of each instance by a factor
+        /// uniform in [1 - SPREAD, 1 + SPREAD] (e.g. 0.2).
+        #[arg(long, allow_negative_numbers = true)]
+        spread: Option<f64>,
+        /// Cut the trajectory to its first SECONDS (for scale tests and benchmarks).
+        #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+        duration_s: Option<f64>,
+        /// With a [montecarlo] study: override its seed.
+        #[arg(long, allow_negative_numbers = true, value_parser = parse_seed)]
+        seed: Option<u32>,
+        /// With a [montecarlo] study: run shard K of N (K from 0) and write partial
+        /// results for `hexrobust merge`.
+        #[arg(long, value_name = "K/N", allow_hyphen_values = true)]
+        shard: Option<String>,
+    },
+    /// Combine the partial results of `run --shard K/N` into the report an unsharded
+    /// run writes.
+    Merge {
+        /// The shard directories.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Report directory [default: reports/<study name>].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write into an --out that holds files hexrobust did not write (the shards'
+        /// parent, say), keeping them.
+        #[arg(long)]
+        keep_other_files: bool,
+    },
+    /// The a-priori bound on the SMC's switching gain η over the study's uncertainty
+    /// box: continuous time, and with the sensor's and the sampling's terms.
+    Bound {
+        study: PathBuf,
+        /// Override a study value before validation (repeatable), as for `run`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Margin ε of the reaching condition (N) [default: the study's
+        /// `switching_gain.epsilon_n`, else 0.5].
+        #[arg(long, allow_negative_numbers = true)]
+        epsilon_n: Option<f64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// List the GPU adapters wgpu can see.
+    Devices {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Throughput of each backend in actuator-steps per second.
+    Bench {
+        /// Study whose model and path are timed [default: the built-in studies/paper.toml].
+        #[arg(long)]
+        study: Option<PathBuf>,
+        /// Seconds of work per measurement (each backend is timed on a workload that
+        /// takes at least this long).
+        #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
+        seconds: f64,
+        /// Skip the GPU.
+        #[arg(long)]
+        cpu_only: bool,
+        #[arg(long)]
+        adapter: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check a study file and its trajectory without running it.
+    Validate {
+        study: PathBuf,
+        /// Override a study value before validation (repeatable), as for `run`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
+    /// Write one run's full 1 kHz time series as CSV.
+    Trace {
+        study: PathBuf,
+        #[arg(long, value_enum)]
+        controller: ControllerKind,
+        /// Output CSV file (replaced if it holds an earlier trace; any other file is
+        /// refused).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
+    /// Inverse kinematics: leg lengths (mm) for a pose.
+    Ik {
+        /// x,y,z in mm and alpha,beta,gamma in degrees (R = Rz(alpha) Ry(beta) Rx(gamma)).
+        #[arg(long, value_name = "x,y,z,alpha,beta,gamma", allow_hyphen_values = true)]
+        pose: String,
+        /// Take the geometry from this study [default: the built-in studies/paper.toml].
+        #[arg(long)]
+        study: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Forward kinematics: the pose for six leg lengths (mm), by Newton–Raphson.
+    Fk {
+        #[arg(long, value_name = "l1,l2,l3,l4,l5,l6", allow_hyphen_values = true)]
+        lengths: String,
+        #[arg(long)]
+        study: Option<PathBuf>,
+        /// Initial guess x,y,z (mm), alpha,beta,gamma (deg) [default: home pose].
+        #[arg(long, allow_hyphen_values = true)]
+        guess: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Exit codes: 0 success; 1 a failure while working (a file system or GPU error, a
+/// run that could not finish); 2 the input was refused before any work (a flag, a study
+/// file, an `--out` that cannot be used), as for clap's own usage errors.
+const EXIT_FAILURE: i32 = 1;
+const EXIT_BAD_INPUT: i32 = 2;
+
+/// What the user gave cannot be used: the message names the flag, file or field and
+/// the fix. Exits with [`EXIT_BAD_INPUT`].
+#[derive(Debug)]
+struct InputError(String);
+
+impl std::fmt::Display for InputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+pub(crate) fn usage(message: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(InputError(message.into()))
+}
+
+/// A destination refused before the work started is bad input, like a bad flag.
+pub(crate) fn refusal(e: hexrobust::report::WriteError) -> anyhow::Error {
+    usage(e.to_string())
+}
+
+pub(crate) fn warn_line(line: &str) {
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stderr(), "{line}");
+}
+
+/// The error and its causes, each once: a cause whose text the message already holds
+/// (an I/O error quoted by the error that wraps it) is not repeated.
+fn error_text(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            text += ": ";
+            text += &c;
+        }
+    }
+    text
+}
+
+fn exit_code(e: &anyhow::Error) -> i32 {
+    let bad_input = e.chain().any(|c| {
+        c.is::<InputError>()
+            || c.is::<hexrobust::study::StudyError>()
+            || matches!(
+                c.downcast_ref::<hexrobust::analysis::montecarlo::McError>(),
+                Some(hexrobust::analysis::montecarlo::McError::Study(_))
+            )
+    });
+    if bad_input {
+        EXIT_BAD_INPUT
+    } else {
+        EXIT_FAILURE
+    }
+}
+
+fn main() {
+    let runtime_dir = quiet_vulkan_loader();
+    let code = match run(Cli::parse()) {
+        Ok(()) => 0,
+        Err(e) => {
+            warn!("error: {}", error_text(&e));
+            exit_code(&e)
+        }
+    };
+    if let Some(d) = runtime_dir {
+        let _ = std::fs::remove_dir(d);
+    }
+    use std::io::Write as _;
+    let _ = std::io::stdout().flush();
+    std::process::exit(code);
+}
+
+/// Without `XDG_RUNTIME_DIR`, the Vulkan loader's window-system layers print
+/// "XDG_RUNTIME_DIR is invalid or not set" on every adapter probe, although hexrobust
+/// opens no window. Give it a private directory of its own so the noise does not bury
+/// the run's real notices. Runs first, before any other thread exists; returns the
+/// directory it made, removed again at exit.
+fn quiet_vulkan_loader() -> Option<PathBuf> {
+    let usable = std::env::var_os("XDG_RUNTIME_DIR")
+        .map(PathBuf::from)
+        .is_some_and(|d| d.is_absolute() && d.is_dir());
+    if usable {
+        return None;
+    }
+    let dir = std::env::temp_dir().join(format!("hexrobust-runtime-{}", std::process::id()));
+    #[cfg(unix)]
+    let made = {
+        use std::os::unix::fs::DirBuilderExt;
+        std::fs::DirBuilder::new().mode(0o700).create(&dir).is_ok()
+    };
+    #[cfg(not(unix))]
+    let made = std::fs::create_dir(&dir).is_ok();
+    if !made {
+        return None;
+    }
+    // At the top of main, before any thread is started.
+    std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    Some(dir)
+}
+
+/// `--instances`: a whole number of at least 1, within the 32-bit instance index.
+fn parse_count(text: &str) -> Result<u64, String> {
+    let fix = "give a whole number of instances from 1 to 4294967295";
+    match text.trim().parse::<i128>() {
+        Ok(n) if n >= 1 && n <= hexrobust::study::uncertainty::MAX_INSTANCES as i128 => Ok(n as u64),
+        Ok(_) => Err(format!("out of range; {fix}")),
+        Err(_) => Err(format!("not a whole number; {fix}")),
+    }
+}
+
+/// `--seed`: a 32-bit unsigned integer.
+fn parse_seed(text: &str) -> Result<u32, String> {
+    text.trim()
+        .parse::<u32>()
+        .map_err(|_| "give a whole number from 0 to 4294967295".to_string())
+}
+
+fn load_study(path: Option<&Path>) -> Result<Study> {
+    Ok(match path {
+        Some(p) => Study::load(p)?,
+        None => Study::parse(PAPER_STUDY, Path::new("studies/paper.toml (built in)"))?,
+    })
+}
+
+fn existing_files(keep: bool) -> ExistingFiles {
+    if keep {
+        ExistingFiles::Keep
+    } else {
+        ExistingFiles::Refuse
+    }
+}
+
+fn parse_six(text: &str, what: &str) -> Result<[f64; 6]> {
+    let vals: Vec<f64> = text
+        .split(',')
+        .map(|s| {
+            s.trim()
+                .parse::<f64>()
+                .map_err(|_| usage(format!("{what}: `{}` is not a number", s.trim())))
+        })
+        .collect::<Result<_>>()?;
+    if vals.len() != 6 {
+        return Err(usage(format!(
+            "{what}: expected 6 comma-separated numbers, got {}",
+            vals.len()
+        )));
+    }
+    if let Some(v) = vals.iter().find(|v| !v.is_finite()) {
+        return Err(usage(format!("{what}: {v} is not a finite number")));
+    }
+    Ok([vals[0], vals[1], vals[2], vals[3], vals[4], vals[5]])
+}
+
+fn pose_si(p: [f64; 6]) -> [f64; 6] {
+    [
+        p[0] * 1e-3,
+        p[1] * 1e-3,
+        p[2] * 1e-3,
+        p[3].to_radians(),
+        p[4].to_radians(),
+        p[5].to_radians(),
+    ]
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run {
+            study,
+            out,
+            keep_other_files,
+            overrides,
+            backend,
+            adapter,
+            instances,
+            spread,
+            duration_s,
+            seed,
+            shard,
+        } => {
+            let existing = existing_files(keep_other_files);
+            let study = Study::load_with(&study, &overrides)?;
+            if let Some(f) = spread {
+                if !(f.is_finite() && (0.0..1.0).contains(&f)) {
+                    return Err(usage(format!(
+                        "--spread {f}: give a fraction in [0, 1), e.g. 0.2 for ±20 %"
+                    )));
+                }
+                if study.montecarlo.is_some() {
+                    return Err(usage(format!(
+                        "--spread: {} is a Monte Carlo study, whose [uncertainty] tables give the spread; --spread applies to `--instances` runs of a study without [montecarlo]",
+                        study.source.display()
+                    )));
+                }
+                if instances.is_none() {
+                    return Err(usage(
+                        "--spread applies with --instances N; add it or leave --spread out",
+                    ));
+                }
+            }
+            let mut sp = study.setpoints()?;
+            if let Some(d) = duration_s {
+                let path_s = (sp.len() - 1) as f64 * study.dt_s;
+                if !(d.is_finite() && d >= study.dt_s) {
+                    return Err(usage(format!(
+                        "--duration-s {d}: give a number of seconds of at least one control step ({} s)",
+                        study.dt_s
+                    )));
+                }
+                if d > path_s + 0.5 * study.dt_s {
+                    return Err(usage(format!(
+                        "--duration-s {d}: longer than the study's path ({path_s:.3} s); give at most that, or leave the flag out"
+                    )));
+                }
+                sp = sp.truncated((d / study.dt_s).round() as usize + 1);
+            }
+            if study.montecarlo.is_some() {
+                return mc_cli::run(
+                    &study,
+                    &sp,
+                    instances,
+                    seed,
+                    shard.as_deref(),
+                    backend,
+                    adapter.as_deref(),
+                    out,
+                    existing,
+                );
+            }
+            if seed.is_some() || shard.is_some() {
+                return Err(usage(format!(
+                    "--seed and --shard apply to studies with a [montecarlo] table; {} has none",
+                    study.source.display()
+                )));
+            }
+            if let Some(n) = instances {
+                study
+                    .check_workload(n)
+                    .map_err(|e| usage(format!("--instances {n}: {e}")))?;
+                let out =
+                    out.unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-instances", study.name)));
+                let dir = mc_cli::prepare_out(&out, existing)?;
+                return cli_many(
+                    &study,
+                    &sp,
+                    n,
+                    spread.unwrap_or(0.0),
+                    backend,
+                    adapter.as_deref(),
+                    dir,
+                );
+            }
+            let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
+            let dir = mc_cli::prepare_out(&out, existing)?;
+            let (results, engine) = single_runs(&study, &sp, backend, adapter.as_deref())?;
+            let files = report::write_paper_report_into(&dir, &study, &results, &engine)?;
+            let out = dir.out().to_path_buf();
+            dir.commit()?;
+            say!("{}", report::comparison_table(&study, &results));
+            say!(
+                "backend: {engine}. Report written to {} ({} files): {}",
+                out.display(),
+                files.len(),
+                out.join("report.html").display()
+            );
+        }
+        Command::Merge {
+            dirs,
+            out,
+            keep_other_files,
+        } => mc_cli::merge(&dirs, out, existing_files(keep_other_files))?,
+        Command::Bound {
+            study,
+            overrides,
+            epsilon_n,
+            json,
+        } => {
+            let s = Study::load_with(&study, &overrides)?;
+            let epsilon_n = match epsilon_n {
+                Some(e) if !(e.is_finite() && e > 0.0) => {
+                    return Err(usage(format!(
+                        "--epsilon-n {e}: give the reaching margin as a positive force in N, e.g. 0.5"
+                    )))
+                }
+                Some(e) => e,
+                None => match &s.gain_study {
+                    Some(hexrobust::analysis::gain_study::GainStudy::SwitchingGain { epsilon_n, .. }) => {
+                        *epsilon_n
+                    }
+                    _ => 0.5,
+                },
+            };
+            let a = hexrobust::analysis::bound::analyse(&s, &s.setpoints()?, epsilon_n)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
+            let boxes = hexrobust::analysis::bound::study_boxes(&s)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
+            let c = &s.raw.controllers.smc;
+            let b = a.continuous;
+            if json {
+                say!(
+                    "{}",
+                    serde_json::to_string_pretty(
+                        &serde_json::json!({"bound": b, "analysis": a, "eta": c.eta,
+                        "epsilon_n": epsilon_n, "boxes": boxes})
+                    )?
+                );
+            } else {
+                say!(
+                    "eta_min = {:.4} (continuous time; |p~|max = {:.3} N, reached at t = {:.3} s on leg {}); the study's eta = {} is {:.2} x eta_min",
+                    b.eta_min,
+                    b.p_tilde_max_n,
+                    b.step as f64 * s.dt_s,
+                    b.leg + 1,
+                    c.eta,
+                    c.eta / b.eta_min
+                );
+                let t = a.terms;
+                say!(
+                    "sampled: eta_min = {:.4} ({:.4} before the filter's lag on the switching) with the velocity estimate's error {:.2} mm/s (quantisation {:.2}, filter lag {:.2}) and the position's {:.3} mm in the law's cancellation; sensor noise (v-hat sd {:.2} mm/s) is measured by Monte Carlo, not bounded",
+                    a.eta_min_sampled,
+                    a.sampled.eta_min,
+                    t.velocity_error_m_s * 1e3,
+                    t.velocity_quantisation_m_s * 1e3,
+                    t.velocity_lag_m_s * 1e3,
+                    t.position_error_m * 1e3,
+                    t.velocity_noise_sd_m_s * 1e3
+                );
+                say!(
+                    "saturation: the law saturates on the path above eta = {:.3} (largest equivalent duty {:.3})",
+                    a.eta_saturation, a.max_equivalent_duty
+                );
+            }
+        }
+        Command::Devices { json } => {
+            let list = hexrobust::engine::gpu::adapters();
+            if json {
+                say!("{}", serde_json::to_string_pretty(&list)?);
+            } else if list.is_empty() {
+                say!("no GPU adapters found (runs will use the CPU); on Debian, `apt-get install mesa-vulkan-drivers libvulkan1` gives a software one");
+            } else {
+                say!("{:<40} {:<8} {:<14} driver", "adapter", "backend", "type");
+                for a in &list {
+                    say!(
+                        "{:<40} {:<8} {:<14} {}",
+                        a.name,
+                        a.backend,
+                        a.device_type,
+                        a.driver
+                    );
+                }
+            }
+        }
+        Command::Bench {
+            study,
+            seconds,
+            cpu_only,
+            adapter,
+            json,
+        } => {
+            if !(seconds.is_finite() && seconds > 0.0 && seconds <= 600.0) {
+                return Err(usage(format!(
+                    "--seconds {seconds}: give the seconds of work per measurement, more than 0 and at most 600"
+                )));
+            }
+            let s = load_study(study.as_deref())?;
+            let rows = bench::run(&s, seconds, cpu_only, adapter.as_deref())?;
+            if json {
+                say!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                say!("{}", bench::table(&rows));
+            }
+        }
+        Command::Validate { study, overrides } => {
+            let s = Study::load_with(&study, &overrides)?;
+            let sp = s.setpoints()?;
+            say!(
+                "{}: valid; trajectory of {:.2} s ({} control steps) stays inside the stroke",
+                study.display(),
+                (sp.len() - 1) as f64 * s.dt_s,
+                sp.len()
+            );
+        }
+        Command::Trace {
+            study,
+            controller,
+            out,
+            overrides,
+        } => {
+            let s = Study::load_with(&study, &overrides)?;
+            let sp = s.setpoints()?;
+            let file = OutputFile::prepare(&out, TRACE_SIGNATURE.as_bytes()).map_err(refusal)?;
+            let (_, trace) = kernel::simulate::<f64>(&s.scenario(controller), &sp, Record::Every);
+            write_trace_csv(&trace.steps, file.path())
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            file.commit()?;
+            say!("wrote {} rows to {}", trace.steps.len(), out.display());
+        }
+        Command::Ik { pose, study, json } => {
+            let s = load_study(study.as_deref())?;
+            let p = parse_six(&pose, "--pose")?;
+            let joints = s.geometry.joints::<f64>();
+            let l = kinematics::leg_lengths(&joints, &pose_si(p));
+            let stroke = kinematics::inverse(&joints, &pose_si(p)).err();
+            let l_mm = l.map(|v| v * 1e3);
+            if json {
+                let v = serde_json::json!({
+                    "pose": {"x_mm": p[0], "y_mm": p[1], "z_mm": p[2], "alpha_deg": p[3], "beta_deg": p[4], "gamma_deg": p[5]},
+                    "lengths_mm": l_mm,
+                    "within_stroke": stroke.is_none(),
+                    "stroke_mm": [s.geometry.stroke_min_m * 1e3, s.geometry.stroke_max_m * 1e3],
+                });
+                say!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                say!("pose: x {:.3} mm, y {:.3} mm, z {:.3} mm, alpha {:.3} deg, beta {:.3} deg, gamma {:.3} deg", p[0], p[1], p[2], p[3], p[4], p[5]);
+                say!("{:<5} {:>12}", "leg", "length (mm)");
+                for (i, v) in l_mm.iter().enumerate() {
+                    say!("l{:<4} {:>12.4}", i + 1, v);
+                }
+            }
+            if let Some(e) = stroke {
+                return Err(usage(format!("the pose is unreachable: {e}")));
+            }
+        }
+        Command::Fk {
+            lengths,
+            study,
+            guess,
+            json,
+        } => {
+            let s = load_study(study.as_deref())?;
+            let l = parse_six(&lengths, "--lengths")?.map(|v| v * 1e-3);
+            let joints = s.geometry.joints::<f64>();
+            let g = match guess {
+                Some(g) => pose_si(parse_six(&g, "--guess")?),
+                None => [0.0, 0.0, s.geometry.home_height_m, 0.0, 0.0, 0.0],
+            };
+            let (pose, iterations) = kinematics::forward(&joints, &l, &g, FkOptions::for_precision::<f64>())
+                .map_err(|e| usage(format!("--lengths: {e}")))?;
+            let p = [
+                pose[0] * 1e3,
+                pose[1] * 1e3,
+                pose[2] * 1e3,
+                pose[3].to_degrees(),
+                pose[4].to_degrees(),
+                pose[5].to_degrees(),
+            ];
+            let residual = kinematics::leg_lengths(&joints, &pose)
+                .iter()
+                .zip(&l)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max)
+                * 1e3;
+            if json {
+                let v = serde_json::json!({
+                    "pose": {"x_mm": p[0], "y_mm": p[1], "z_mm": p[2], "alpha_deg": p[3], "beta_deg": p[4], "gamma_deg": p[5]},
+                    "iterations": iterations,
+                    "max_length_residual_mm": residual,
+                });
+                say!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                say!("{:<6} {:>12}", "coord", "value");
+                for (name, unit, v) in [
+                    ("x", "mm", p[0]),
+                    ("y", "mm", p[1]),
+                    ("z", "mm", p[2]),
+                    ("alpha", "deg", p[3]),
+                    ("beta", "deg", p[4]),
+                    ("gamma", "deg", p[5]),
+                ] {
+                    say!("{name:<6} {v:>12.6} {unit}");
+                }
+                say!("converged in {iterations} Newton–Raphson iterations; largest length residual {residual:.2e} mm");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The paper report's two runs: metrics on the chosen backend; time series replayed on
+/// the CPU (in f32 when the metrics came from the GPU, so they are the same model).
+fn single_runs(
+    study: &Study,
+    sp: &hexrobust::model::trajectory::Setpoints,
+    backend: BackendChoice,
+    adapter: Option<&str>,
+) -> Result<(Vec<ControllerResult>, String)> {
+    let gpu = match backend {
+        BackendChoice::Cpu => None,
+        BackendChoice::Gpu => Some(Arc::new(Gpu::acquire(adapter)?)),
+        BackendChoice::Auto => match engine::auto_gpu(adapter) {
+            Ok(g) => Some(g),
+            Err(notice) => {
+                warn!("{notice}");
+                None
+            }
+        },
+    };
+    let mut results = Vec::new();
+    let mut engine = report::CPU_ENGINE.to_string();
+    for kind in ControllerKind::ALL {
+        let sc = study.scenario(kind);
+        let (metrics, trace) = match &gpu {
+            None => kernel::simulate::<f64>(&sc, sp, Record::Every),
+            Some(g) => {
+                let mut b = GpuBackend::new(g.clone(), &sc.run, sp, 1)?;
+                engine = format!("{} (f32); figures replayed on the CPU in f32", b.describe());
+                let metrics = b.run_batch(std::slice::from_ref(&sc.instance))?.remove(0);
+                (metrics, kernel::simulate::<f32>(&sc, sp, Record::Every).1)
+            }
+        };
+        if metrics.diverged {
+            warn!(
+                "warning: the {} run diverged at t = {:.3} s; its metrics cover the steps before",
+                kind.label(),
+                metrics.duration_s
+            );
+        }
+        results.push(ControllerResult { kind, metrics, trace });
+    }
+    Ok((results, engine))
+}
+
+/// `run --instances N`: both controllers over N instances, statistics in bounded memory.
+fn cli_many(
+    study: &Study,
+    sp: &hexrobust::model::trajectory::Setpoints,
+    n: u64,
+    spread: f64,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    dir: ReportDir,
+) -> Result<()> {
+    // decided once, so that the CPU notice prints once and first
+    let choice = mc_cli::decide_backend(choice, adapter);
+    let population = Population {
+        nominal: study.nominal_instance(),
+        spread,
+        seed: study.seed,
+    };
+    let mut per_controller = serde_json::Map::new();
+    say!(
+        "{} instances over {:.3} s of the path ({} control steps), spread ±{:.0} %",
+        n,
+        (sp.len() - 1) as f64 * study.dt_s,
+        sp.len(),
+        spread * 100.0
+    );
+    for kind in ControllerKind::ALL {
+        let run = study.run_spec(kind);
+        let (backend, notice) = engine::select(choice, adapter, &run, sp)?;
+        if let Some(n) = notice {
+            warn!("{n}");
+        }
+        let fallback = || Box::new(CpuBackend::new(&run, sp, 0)) as Box<dyn Backend>;
+        let fb: Option<&dyn Fn() -> Box<dyn Backend>> = if choice == BackendChoice::Auto {
+            Some(&fallback)
+        } else {
+            None
+        };
+        let started = Instant::now();
+        let r = engine::run_many(backend, fb, &population, n, |_| {})?;
+        let secs = started.elapsed().as_secs_f64();
+        for notice in &r.notices {
+            warn!("{notice}");
+        }
+        let a = &r.aggregate;
+        let rate = n as f64 * sp.len() as f64 * 6.0 / secs;
+        say!(
+            "{:<4} on {}: {:.2} s, {:.3e} actuator-steps/s; diverged {}, FK failures {}",
+            kind.label(),
+            r.backends.join(" then "),
+            secs,
+            rate,
+            a.diverged,
+            a.fk_failures
+        );
+        say!("     {:<44} {:>12} {:>12} {:>12}", "metric", "mean", "min", "max");
+        for (name, s) in [
+            (
+                "average accumulated absolute error (mm)",
+                &a.mean_abs_error_sum_mm,
+            ),
+            ("peak leg error (mm)", &a.peak_leg_error_mm),
+            ("average total power (W)", &a.mean_power_w),
+            ("focus yield (fraction)", &a.focus_yield),
+            ("max |z error| (mm)", &a.max_pose_error_z_mm),
+            (
+                "chattering: mean |Δd| per step",
+                &a.chattering_mean_abs_duty_change_per_step,
+            ),
+        ] {
+            say!(
+                "     {:<44} {:>12.5} {:>12.5} {:>12.5}",
+                name,
+                s.mean,
+                s.min,
+                s.max
+            );
+        }
+        per_controller.insert(
+            kind.name().into(),
+            serde_json::json!({"aggregate": a, "backends": r.backends, "notices": r.notices, "seconds": secs, "actuator_steps_per_s": rate}),
+        );
+    }
+    let peak_rss_mib = peak_resident_mib();
+    if let Some(m) = peak_rss_mib {
+        say!("peak resident memory: {m:.1} MiB");
+    }
+    let summary = serde_json::json!({
+        "study": study.name, "source": study.source, "instances": n, "spread": spread,
+        "control_steps": sp.len(), "controllers": per_controller, "peak_resident_mib": peak_rss_mib,
+    });
+    let path = dir.out().join("summary.json");
+    let staged = dir.path().join("summary.json");
+    std::fs::write(&staged, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("cannot write {}", staged.display()))?;
+    dir.commit()?;
+    say!("summary written to {}", path.display());
+    Ok(())
+}
+
+/// The process's peak resident set (VmHWM) in MiB, where the OS reports it (Linux).
+fn peak_resident_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// The first bytes of every trace: an existing file is replaced only if it starts so.
+const TRACE_SIGNATURE: &str = "t_s,l_d1_mm,";
+
+/// Writes the trace as CSV to `path` (the staged file of an [`OutputFile`]).
+fn write_trace_csv(steps: &[TraceStep], path: &Path) -> Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    let mut header = vec!["t_s".to_string()];
+    for (name, unit) in [
+        ("l_d", "mm"),
+        ("l", "mm"),
+        ("l_meas", "mm"),
+        ("v_est", "mm_s"),
+        ("e", "mm"),
+        ("duty", ""),
+        ("power", "w"),
+        ("s", "mm_s"),
+    ] {
+        for i in 1..=6 {
+            header.push(if unit.is_empty() {
+                format!("{name}{i}")
+            } else {
+                format!("{name}{i}_{unit}")
+            });
+        }
+    }
+    header.extend(["abs_error_sum_mm", "total_power_w"].map(String::from));
+    for prefix in ["pose_d", "pose"] {
+        for c in ["x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"] {
+            header.push(format!("{prefix}_{c}"));
+        }
+    }
+    debug_assert!(header.join(",").starts_with(TRACE_SIGNATURE));
+    w.write_record(&header)?;
+    for st in steps {
+        let mut row = vec![format!("{:.4}", st.t_s)];
+        for arr in [
+            &st.l_d_mm,
+            &st.l_mm,
+            &st.l_meas_mm,
+            &st.v_est_mm_s,
+            &st.e_mm,
+            &st.duty,
+            &st.power_w,
+            &st.s_mm_s,
+        ] {
+            row.extend(arr.iter().map(|v| format!("{v:.6}")));
+        }
+        row.push(format!("{:.6}", st.abs_error_sum_mm));
+        row.push(format!("{:.6}", st.total_power_w));
+        row.extend(st.pose_d.iter().map(|v| format!("{v:.6}")));
+        match st.pose {
+            Some(p) => row.extend(p.iter().map(|v| format!("{v:.6}"))),
+            None => row.extend(std::iter::repeat_n(String::new(), 6)),
+        }
+        w.write_record(&row)?;
+    }
+    w.flush()?;
+    Ok(())
+}

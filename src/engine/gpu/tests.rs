@@ -1,0 +1,411 @@
+//! GPU tests on whatever adapter wgpu finds (Mesa's lavapipe in CI). Without an
+//! adapter they skip with a note, unless `HEXROBUST_REQUIRE_GPU=1`, under which a
+//! missing adapter fails them.
+
+use super::*;
+use crate::kernel::metrics::RunMetrics;
+use crate::model::controller::ControllerKind;
+use crate::study::Study;
+use std::path::Path;
+
+pub(crate) fn test_gpu() -> Option<Gpu> {
+    match Gpu::acquire(None) {
+        Ok(g) => Some(g),
+        Err(e) => {
+            if std::env::var("HEXROBUST_REQUIRE_GPU").as_deref() == Ok("1") {
+                panic!("HEXROBUST_REQUIRE_GPU=1 but {e}");
+            }
+            eprintln!("skipping a GPU test: {e}");
+            None
+        }
+    }
+}
+
+fn paper() -> Study {
+    Study::parse(
+        include_str!("../../../studies/paper.toml"),
+        Path::new("studies/paper.toml"),
+    )
+    .unwrap()
+}
+
+/// The per-instance metrics the parity tests compare, by name.
+fn fields(m: &RunMetrics) -> Vec<(String, f64)> {
+    let mut v = vec![
+        ("mean_abs_error_sum_mm", m.mean_abs_error_sum_mm),
+        ("peak_leg_error_mm", m.peak_leg_error_mm),
+        ("max_leg_error_mm", m.max_leg_error_mm),
+        ("min_leg_error_mm", m.min_leg_error_mm),
+        ("mean_power_w", m.mean_power_w),
+        ("peak_total_power_w", m.peak_total_power_w),
+        ("focus_yield", m.focus_yield),
+        (
+            "chattering.mean_abs_duty_change_per_step",
+            m.chattering.mean_abs_duty_change_per_step,
+        ),
+        (
+            "chattering.duty_sign_reversals_per_s",
+            m.chattering.duty_sign_reversals_per_s,
+        ),
+        ("end_stop_contacts", m.end_stop_contacts as f64),
+        ("fk_failures", m.fk_failures as f64),
+        ("diverged", m.diverged as u8 as f64),
+        ("control_steps", m.control_steps as f64),
+    ];
+    if let Some(s) = m.sliding {
+        v.push(("sliding.mean_abs_s_mm_s", s.mean_abs_s_mm_s));
+        v.push(("sliding.rms_s_mm_s", s.rms_s_mm_s));
+        v.push(("sliding.max_abs_s_mm_s", s.max_abs_s_mm_s));
+    }
+    if let Some(b) = m.band {
+        v.push(("band.reached", b.reached as u8 as f64));
+        v.push(("band.reach_time_s", b.reach_time_s.unwrap_or(-1.0)));
+        v.push(("band.max_abs_s_after_mm_s", b.max_abs_s_after_mm_s));
+        v.push(("band.violated", b.violated as u8 as f64));
+        v.push(("band.max_abs_s_settled_mm_s", b.max_abs_s_settled_mm_s));
+    }
+    let mut v: Vec<(String, f64)> = v.into_iter().map(|(n, x)| (n.to_string(), x)).collect();
+    for (name, p) in [
+        ("max_pose_error", m.max_pose_error),
+        ("rms_pose_error", m.rms_pose_error),
+    ] {
+        for (c, x) in ["x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"]
+            .iter()
+            .zip(p.to_array())
+        {
+            v.push((format!("{name}.{c}"), x));
+        }
+    }
+    for l in &m.legs {
+        v.push((format!("leg{}.max_abs_error_mm", l.leg), l.max_abs_error_mm));
+        v.push((format!("leg{}.rms_error_mm", l.leg), l.rms_error_mm));
+        v.push((format!("leg{}.mean_power_w", l.leg), l.mean_power_w));
+        v.push((format!("leg{}.max_power_w", l.leg), l.max_power_w));
+        v.push((format!("leg{}.saturated_fraction", l.leg), l.saturated_fraction));
+        v.push((
+            format!("leg{}.end_stop_contacts", l.leg),
+            l.end_stop_contacts as f64,
+        ));
+    }
+    v
+}
+
+/// The GPU against the CPU's f32 kernel, instance by instance, on 1000 instances of
+/// the paper's platform with every plant parameter jittered by ±20 %, over the first
+/// 3 s of the path (hold, then the sweep's acceleration), under PI and under SMC.
+///
+/// Tolerance: **1e-6 relative on every metric.** The shader mirrors the CPU kernel
+/// operation for operation, uses the same portable elementary functions
+/// (src/mathf.rs), the same counter-based noise, and reads the same f32 inputs, so
+/// on an IEEE-conforming device (lavapipe, measured: 0 difference) the results are
+/// bit-identical. The 1e-6 leaves room for the last bit of the f32 → f64 metric
+/// arithmetic only; a real GPU that fuses multiply-adds or approximates division
+/// will fail this tolerance and must be judged by the f64 comparison below instead,
+/// which is why that one is statistical.
+#[test]
+fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
+    let Some(gpu) = test_gpu() else { return };
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(3000);
+    let nominal = study.nominal_instance();
+    let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
+    // PI, SMC as in the study, and SMC with the sign function started off the surface
+    // with a band check (reach steps and max |s_true| after entering the band)
+    let mut checked = study.run_spec(ControllerKind::Smc);
+    checked.initial_velocity_error_m_s = 0.05;
+    checked.band_m_s = 0.01;
+    checked.settle_steps = 50;
+    if let crate::model::controller::Controller::Smc(p) = &mut checked.controller {
+        p.switching = crate::model::controller::Switching::Sign;
+    }
+    let runs = [
+        study.run_spec(ControllerKind::Pi),
+        study.run_spec(ControllerKind::Smc),
+        checked,
+    ];
+    for (r, run) in runs.iter().enumerate() {
+        let kind = run.controller.kind();
+        let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+        let cpu = crate::kernel::run_instances::<f32, 48>(run, &instances, &sp, &packed);
+        if r == 2 {
+            // the check is exercised: some instances reach, some leave the band
+            let reached = cpu.iter().filter(|m| m.band.is_some_and(|b| b.reached)).count();
+            let violated = cpu.iter().filter(|m| m.band.is_some_and(|b| b.violated)).count();
+            eprintln!(
+                "band check: {reached} of {} reached, {violated} violated",
+                cpu.len()
+            );
+            assert!(reached > 0, "no instance reached the band");
+        }
+        let mut engine = GpuEngine::new(gpu.clone(), run, &sp, 1000).unwrap();
+        let acc = engine.run_batch(&instances, run).unwrap();
+        let mut worst = (0.0f64, String::new());
+        for (i, (a, c)) in acc.iter().zip(&cpu).enumerate() {
+            let g = a.finish(run);
+            for ((name, x), (_, y)) in fields(&g).into_iter().zip(fields(c)) {
+                let d = (x - y).abs() / y.abs().max(1e-6);
+                if d > worst.0 {
+                    worst = (d, format!("instance {i} {name}: gpu {x} cpu {y}"));
+                }
+            }
+        }
+        eprintln!(
+            "{}: worst relative difference {:.3e} ({})",
+            kind.label(),
+            worst.0,
+            worst.1
+        );
+        assert!(worst.0 <= 1e-6, "{}: {}", kind.label(), worst.1);
+    }
+}
+
+/// Every `.wgsl` file in `shaders/` parses and validates (no device needed).
+#[test]
+fn every_shader_validates_with_naga() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("wgsl") {
+            continue;
+        }
+        seen += 1;
+        let name = path.display().to_string();
+        let source = std::fs::read_to_string(&path).unwrap();
+        let source = source.as_str();
+        let module = naga::front::wgsl::parse_str(source)
+            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::default(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+    }
+    assert!(seen >= 1, "no shaders found in {}", dir.display());
+    // the binary embeds the same file
+    assert_eq!(
+        SHADER,
+        std::fs::read_to_string(dir.join("simulate.wgsl")).unwrap()
+    );
+}
+
+#[test]
+fn a_shader_that_does_not_compile_is_a_clear_error() {
+    let Some(gpu) = test_gpu() else { return };
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(50);
+    let run = study.run_spec(ControllerKind::Pi);
+    let broken = SHADER.replace("fn simulate(", "fn simulate(oops");
+    let err = GpuEngine::with_shader(Arc::new(gpu), &run, &sp, 16, &broken)
+        .err()
+        .expect("must fail");
+    let msg = err.to_string();
+    assert!(matches!(err, GpuError::Shader(_)), "{msg}");
+    assert!(
+        msg.starts_with("the simulation shader failed to compile or validate"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn a_lost_device_is_reported_not_a_panic() {
+    let Some(gpu) = test_gpu() else { return };
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(50);
+    let run = study.run_spec(ControllerKind::Smc);
+    let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 16).unwrap();
+    gpu.device.destroy();
+    let err = engine
+        .run_batch(&[study.nominal_instance()], &run)
+        .expect_err("a destroyed device cannot run");
+    let msg = err.to_string();
+    assert!(
+        matches!(err, GpuError::DeviceLost(_) | GpuError::Wgpu(_)),
+        "{msg}"
+    );
+}
+
+#[test]
+fn batches_respect_the_adapter_limits() {
+    let limits = wgpu::Limits {
+        max_storage_buffer_binding_size: 128 << 20,
+        max_buffer_size: 2 << 30,
+        ..Default::default()
+    };
+    let n = batch_capacity(&limits, 1 << 40);
+    let biggest = std::mem::size_of::<layout::GpuAccum>()
+        .max(std::mem::size_of::<layout::GpuInstance>())
+        .max(std::mem::size_of::<layout::GpuState>());
+    assert!(n * biggest <= 128 << 20 && (n + 1) * biggest > 128 << 20);
+    // and the memory budget
+    let per = std::mem::size_of::<layout::GpuAccum>()
+        + std::mem::size_of::<layout::GpuInstance>()
+        + std::mem::size_of::<layout::GpuState>();
+    assert_eq!(batch_capacity(&limits, 100 * per as u64), 100);
+}
+
+/// A batch larger than 65,535 workgroups of 64 needs the second grid dimension.
+#[test]
+fn a_batch_past_one_grid_row_runs_every_instance() {
+    let Some(gpu) = test_gpu() else { return };
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(3);
+    let run = study.run_spec(ControllerKind::Pi);
+    let mut engine = GpuEngine::new(Arc::new(gpu), &run, &sp, 1 << 20).unwrap();
+    engine.max_groups = 16; // force a 2-D grid: 16 groups per row
+    let n = 16 * WORKGROUP_SIZE as usize * 3 + 5;
+    let pop: Vec<InstanceSpec> = (0..n as u32)
+        .map(|i| study.nominal_instance().jittered(3, i, 0.1))
+        .collect();
+    let acc = engine.run_batch(&pop, &run).unwrap();
+    let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+    let cpu = crate::kernel::run_instances::<f32, 48>(&run, &pop, &sp, &packed);
+    for (i, (a, c)) in acc.iter().zip(&cpu).enumerate() {
+        assert_eq!(a.steps, 3, "instance {i} did not run");
+        assert_eq!(
+            a.finish(&run).mean_abs_error_sum_mm,
+            c.mean_abs_error_sum_mm,
+            "instance {i}"
+        );
+    }
+}
+
+/// Both f32 paths against the f64 reference on the same 1000 instances. The loop is
+/// chaotic at the level of one quantisation count: a rounding difference flips a
+/// 12-bit count (0.05 mm), which changes the next duty, so f32 and f64 runs part ways
+/// within a few hundred steps and agree only statistically. Per instance, metrics that
+/// average over the run stay close: **5 % relative** on the mean accumulated error,
+/// the mean power and the RMS pose errors (measured worst on lavapipe and this CPU:
+/// 1.2e-4 under PI, 2.6e-2 under SMC, on the RMS z error of 0.05 mm); the means over
+/// the 1000 instances agree to **0.1 %** (measured worst: 3e-5).
+#[test]
+fn f32_paths_agree_with_the_f64_reference() {
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(3000);
+    let nominal = study.nominal_instance();
+    let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
+    for kind in ControllerKind::ALL {
+        let run = study.run_spec(kind);
+        let f32s = crate::kernel::run_instances::<f32, 48>(
+            &run,
+            &instances,
+            &sp,
+            &crate::kernel::pack_setpoints::<f32>(&sp),
+        );
+        let f64s = crate::kernel::run_instances::<f64, 48>(
+            &run,
+            &instances,
+            &sp,
+            &crate::kernel::pack_setpoints::<f64>(&sp),
+        );
+        type Get = fn(&RunMetrics) -> f64;
+        let checks: [(&str, Get); 4] = [
+            ("mean_abs_error_sum_mm", |m| m.mean_abs_error_sum_mm),
+            ("mean_power_w", |m| m.mean_power_w),
+            ("rms_pose_error.z_mm", |m| m.rms_pose_error.z_mm),
+            ("rms_pose_error.x_mm", |m| m.rms_pose_error.x_mm),
+        ];
+        for (name, get) in checks {
+            let mut worst = (0.0f64, 0usize);
+            let (mut s32, mut s64) = (0.0, 0.0);
+            for (i, (a, b)) in f32s.iter().zip(&f64s).enumerate() {
+                let (x, y) = (get(a), get(b));
+                s32 += x;
+                s64 += y;
+                let d = (x - y).abs() / y.abs().max(1e-9);
+                if d > worst.0 {
+                    worst = (d, i);
+                }
+            }
+            let i = worst.1;
+            eprintln!(
+                "{} {name}: worst per-instance {:.2e} (instance {i}: f32 {} f64 {}), means {:.2e}",
+                kind.label(),
+                worst.0,
+                get(&f32s[i]),
+                get(&f64s[i]),
+                (s32 - s64).abs() / s64
+            );
+            assert!(
+                worst.0 < 0.05,
+                "{} {name}: instance {i}: f32 {} vs f64 {}",
+                kind.label(),
+                get(&f32s[i]),
+                get(&f64s[i])
+            );
+            assert!(
+                (s32 - s64).abs() < 0.001 * s64.abs(),
+                "{} {name}: means {} vs {}",
+                kind.label(),
+                s32 / 1000.0,
+                s64 / 1000.0
+            );
+        }
+    }
+}
+
+/// The whole paper path (17,940 steps, many dispatches) for one instance: every step
+/// runs and the result is the CPU's.
+#[test]
+fn a_full_length_run_matches_the_cpu() {
+    let Some(gpu) = test_gpu() else { return };
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap();
+    let instances = vec![study.nominal_instance()];
+    for kind in ControllerKind::ALL {
+        let run = study.run_spec(kind);
+        let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+        let c = crate::kernel::run_instances::<f32, 6>(&run, &instances, &sp, &packed).remove(0);
+        let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 1).unwrap();
+        let g = engine.run_batch(&instances, &run).unwrap()[0].finish(&run);
+        assert_eq!(g.control_steps, sp.len());
+        assert_eq!(g, c, "{kind:?}");
+    }
+}
+
+/// A gain study through the engine on the GPU gives the CPU's numbers: the
+/// switching-gain study's per-point statistics (violations, reach, error, chattering,
+/// power) over 8 instances and the first 0.6 s (the reaching phase), compared exactly
+/// (the kernels are bit-identical on an IEEE-conforming device; see the parity test's
+/// tolerance note for devices that fuse multiply-adds).
+#[test]
+fn a_gain_study_on_the_gpu_matches_the_cpu() {
+    if test_gpu().is_none() {
+        return;
+    }
+    let study = Study::parse(
+        include_str!("../../../studies/switching_gain.toml"),
+        Path::new("studies/switching_gain.toml"),
+    )
+    .unwrap();
+    let gs = study.gain_study.clone().unwrap();
+    let sp = study.setpoints().unwrap().truncated(600);
+    let run =
+        |choice| crate::analysis::gain_study::run(&study, &gs, &sp, 8, choice, None, |_, _| {}).unwrap();
+    let (g, c) = (
+        run(crate::engine::BackendChoice::Gpu),
+        run(crate::engine::BackendChoice::Cpu),
+    );
+    assert!(
+        g.backends.iter().all(|b| !b.starts_with("cpu")),
+        "{:?}",
+        g.backends
+    );
+    let (gs_, cs_) = (
+        crate::analysis::gain_study::summary(&study, &gs, &g, 0.0),
+        crate::analysis::gain_study::summary(&study, &gs, &c, 0.0),
+    );
+    for (i, (a, b)) in gs_["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(cs_["points"].as_array().unwrap())
+        .enumerate()
+    {
+        assert_eq!(a, b, "point {i}: gpu {a} vs cpu {b}");
+    }
+}

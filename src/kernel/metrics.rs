@@ -1,0 +1,329 @@
+//! What one run measures, accumulated step by step in the run's precision.
+//!
+//! Per control step k and leg i, with the true error `e_ki = x_ki − x_d,ki`:
+//! - **accumulated absolute error** `E_k = Σ_i |e_ki|`; its time average is the paper's
+//!   "average accumulated absolute EMA error" (3.45 mm PI, 0.78 mm SMC);
+//! - **power** `P_ki = |d_ki| · P_max,i` (the paper estimates power from the duty and
+//!   each actuator's maximum consumption); the average of `Σ_i P_ki` is the average
+//!   total power (9.41 W PI, 9.62 W SMC);
+//! - **chattering**: the mean of `|d_ki − d_k−1,i|` per control step, and the number of
+//!   sign reversals of the duty per second and per leg (a reversal is a change of sign
+//!   between two consecutive nonzero duties);
+//! - at the 50 Hz frames, the **pose error** from forward kinematics of the true leg
+//!   lengths against the desired pose, and the **focus yield**: the fraction of frames
+//!   with |z error| within the focus tolerance (1 mm);
+//! - for SMC, the sliding variable s the controller computes (from the sensor), and
+//!   the **band check** on the sliding variable of the *true* state,
+//!   `s_true = (ẋ − ẋ_d) + λ_P (x − x_d) + λ_I ∫ê`: per leg, the first step at which
+//!   `|s_true| ≤ band` (the band entered) and the largest `|s_true|` from then on, so
+//!   that a run says whether the band the theory promises was reached and kept
+//!   (the band comes from [`crate::analysis::bound`]).
+
+use crate::kernel::{RunSpec, NOT_REACHED};
+use crate::model::controller::ControllerKind;
+use crate::model::real::Real;
+use serde::{Deserialize, Serialize};
+
+/// Per-instance metrics, by the names used in `instances.csv` and the specs.
+pub const METRICS: &[&str] = &[
+    "mean_abs_error_sum_mm",
+    "peak_leg_error_mm",
+    "max_leg_error_mm",
+    "min_leg_error_mm",
+    "mean_power_w",
+    "peak_total_power_w",
+    "max_actuator_power_w",
+    "focus_yield",
+    "max_pose_error_x_mm",
+    "max_pose_error_y_mm",
+    "max_pose_error_z_mm",
+    "max_pose_error_alpha_deg",
+    "max_pose_error_beta_deg",
+    "max_pose_error_gamma_deg",
+    "rms_pose_error_z_mm",
+    "chattering_mean_abs_duty_change_per_step",
+    "chattering_duty_sign_reversals_per_s",
+    "saturated_fraction",
+    "sliding_rms_s_mm_s",
+    "sliding_max_abs_s_mm_s",
+    "end_stop_contacts",
+    "fk_failures",
+];
+
+/// Six pose coordinates in report units.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseError {
+    pub x_mm: f64,
+    pub y_mm: f64,
+    pub z_mm: f64,
+    pub alpha_deg: f64,
+    pub beta_deg: f64,
+    pub gamma_deg: f64,
+}
+
+impl PoseError {
+    pub fn from_array(a: [f64; 6]) -> Self {
+        PoseError {
+            x_mm: a[0],
+            y_mm: a[1],
+            z_mm: a[2],
+            alpha_deg: a[3],
+            beta_deg: a[4],
+            gamma_deg: a[5],
+        }
+    }
+    pub fn to_array(self) -> [f64; 6] {
+        [
+            self.x_mm,
+            self.y_mm,
+            self.z_mm,
+            self.alpha_deg,
+            self.beta_deg,
+            self.gamma_deg,
+        ]
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LegMetrics {
+    /// 1-based leg number.
+    pub leg: usize,
+    pub max_abs_error_mm: f64,
+    pub rms_error_mm: f64,
+    pub max_error_mm: f64,
+    pub min_error_mm: f64,
+    pub mean_power_w: f64,
+    pub max_power_w: f64,
+    pub end_stop_contacts: u32,
+    /// Fraction of control steps whose command exceeded full duty.
+    pub saturated_fraction: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Chattering {
+    /// Mean |Δd_c| per control step, averaged over the legs.
+    pub mean_abs_duty_change_per_step: f64,
+    /// Duty sign reversals per second, averaged over the legs.
+    pub duty_sign_reversals_per_s: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sliding {
+    pub mean_abs_s_mm_s: f64,
+    pub rms_s_mm_s: f64,
+    pub max_abs_s_mm_s: f64,
+}
+
+/// The band check of an SMC run (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BandCheck {
+    /// The band on |s_true| (mm/s).
+    pub band_mm_s: f64,
+    /// Every leg's |s_true| entered the band.
+    pub reached: bool,
+    /// When the last leg entered it (s); none if one never did.
+    pub reach_time_s: Option<f64>,
+    /// The largest |s_true| after each leg entered the band, over the legs that did
+    /// (mm/s; 0 if none did).
+    pub max_abs_s_after_mm_s: f64,
+    /// The largest |s_true| from the settling time after entry on, over the legs
+    /// (mm/s): what the band's margin is once the entry transient is over.
+    pub max_abs_s_settled_mm_s: f64,
+    /// Some leg left the band after entering it.
+    pub violated: bool,
+}
+
+/// The metrics of one run (one platform under one controller).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    pub controller: ControllerKind,
+    pub duration_s: f64,
+    pub control_steps: usize,
+    pub mean_abs_error_sum_mm: f64,
+    /// Largest |e| over all legs and steps.
+    pub peak_leg_error_mm: f64,
+    /// Most positive and most negative leg error.
+    pub max_leg_error_mm: f64,
+    pub min_leg_error_mm: f64,
+    pub mean_power_w: f64,
+    pub peak_total_power_w: f64,
+    pub focus_yield: f64,
+    pub frames: usize,
+    pub max_pose_error: PoseError,
+    pub rms_pose_error: PoseError,
+    pub chattering: Chattering,
+    pub sliding: Option<Sliding>,
+    /// SMC runs with a finite band only.
+    pub band: Option<BandCheck>,
+    pub legs: Vec<LegMetrics>,
+    pub end_stop_contacts: u32,
+    pub fk_failures: u32,
+    /// The state became non-finite or ran away; the run stopped at that step.
+    pub diverged: bool,
+}
+
+/// The raw sums of one instance's run, from which [`Accumulator::finish`] derives
+/// the metrics. Every backend fills the same fields: the CPU kernel directly, the GPU
+/// through its `#[repr(C)]` mirror.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Accumulator<T> {
+    pub steps: usize,
+    pub sum_abs_e: [T; 6],
+    pub sum_sq_e: [T; 6],
+    pub max_e: [T; 6],
+    pub min_e: [T; 6],
+    pub sum_power: [T; 6],
+    pub max_power: [T; 6],
+    pub peak_total_power: T,
+    pub sum_abs_dd: [T; 6],
+    pub reversals: [u32; 6],
+    pub saturated: [u32; 6],
+    /// Sums over the six legs.
+    pub sum_abs_s: T,
+    pub sum_sq_s: T,
+    pub max_abs_s: T,
+    pub frames: usize,
+    pub focused: usize,
+    pub max_pose: [T; 6],
+    pub sum_sq_pose: [T; 6],
+    pub contacts: [u32; 6],
+    /// Per leg: the first step with |s_true| ≤ band, or [`NOT_REACHED`].
+    pub reach_step: [u32; 6],
+    /// Per leg: the largest |s_true| from that step on.
+    pub max_s_after: [T; 6],
+    /// Per leg: the largest |s_true| from `settle_steps` after that step on.
+    pub max_s_settled: [T; 6],
+    pub fk_failures: u32,
+    pub diverged: bool,
+}
+
+impl<T: Real> Default for Accumulator<T> {
+    fn default() -> Self {
+        let z = [T::zero(); 6];
+        Accumulator {
+            steps: 0,
+            sum_abs_e: z,
+            sum_sq_e: z,
+            max_e: [T::neg_infinity(); 6],
+            min_e: [T::infinity(); 6],
+            sum_power: z,
+            max_power: z,
+            peak_total_power: T::zero(),
+            sum_abs_dd: z,
+            reversals: [0; 6],
+            saturated: [0; 6],
+            sum_abs_s: T::zero(),
+            sum_sq_s: T::zero(),
+            max_abs_s: T::zero(),
+            frames: 0,
+            focused: 0,
+            max_pose: z,
+            sum_sq_pose: z,
+            contacts: [0; 6],
+            reach_step: [NOT_REACHED; 6],
+            max_s_after: z,
+            max_s_settled: z,
+            fk_failures: 0,
+            diverged: false,
+        }
+    }
+}
+
+impl<T: Real> Accumulator<T> {
+    /// The metrics of this run of `run`.
+    pub fn finish(&self, run: &RunSpec) -> RunMetrics {
+        let controller = run.controller.kind();
+        let dt_s = run.dt_s;
+        let n = self.steps.max(1) as f64;
+        let mm = |v: T| v.f64() * 1e3;
+        let mut legs = Vec::with_capacity(6);
+        let mut sum_abs = 0.0;
+        let mut mean_power = 0.0;
+        let (mut dd, mut rev) = (0.0, 0.0);
+        for i in 0..6 {
+            sum_abs += self.sum_abs_e[i].f64();
+            mean_power += self.sum_power[i].f64() / n;
+            dd += self.sum_abs_dd[i].f64() / (n - 1.0).max(1.0) / 6.0;
+            rev += self.reversals[i] as f64 / (n * dt_s) / 6.0;
+            legs.push(LegMetrics {
+                leg: i + 1,
+                max_abs_error_mm: mm(self.max_e[i].abs().max(self.min_e[i].abs())),
+                rms_error_mm: (self.sum_sq_e[i].f64() / n).sqrt() * 1e3,
+                max_error_mm: mm(self.max_e[i]),
+                min_error_mm: mm(self.min_e[i]),
+                mean_power_w: self.sum_power[i].f64() / n,
+                max_power_w: self.max_power[i].f64(),
+                end_stop_contacts: self.contacts[i],
+                saturated_fraction: self.saturated[i] as f64 / n,
+            });
+        }
+        let frames = self.frames.max(1) as f64;
+        let good = (self.frames - self.fk_failures as usize).max(1) as f64;
+        let pose_units = |v: [f64; 6]| {
+            PoseError::from_array([
+                v[0] * 1e3,
+                v[1] * 1e3,
+                v[2] * 1e3,
+                v[3].to_degrees(),
+                v[4].to_degrees(),
+                v[5].to_degrees(),
+            ])
+        };
+        let sliding = (controller == ControllerKind::Smc).then(|| Sliding {
+            mean_abs_s_mm_s: self.sum_abs_s.f64() / (6.0 * n) * 1e3,
+            rms_s_mm_s: (self.sum_sq_s.f64() / (6.0 * n)).sqrt() * 1e3,
+            max_abs_s_mm_s: self.max_abs_s.f64() * 1e3,
+        });
+        let band = (controller == ControllerKind::Smc && run.band_m_s.is_finite()).then(|| {
+            let reached = self.reach_step.iter().all(|&k| k != NOT_REACHED);
+            let last = self.reach_step.iter().copied().max().unwrap_or(NOT_REACHED);
+            let after = (0..6)
+                .filter(|&i| self.reach_step[i] != NOT_REACHED)
+                .map(|i| self.max_s_after[i].f64())
+                .fold(0.0, f64::max);
+            // compared at the run's precision, as the kernel compared on entry
+            let band_t = T::c(run.band_m_s);
+            let violated = (0..6).any(|i| self.reach_step[i] != NOT_REACHED && self.max_s_after[i] > band_t);
+            BandCheck {
+                band_mm_s: run.band_m_s * 1e3,
+                reached,
+                reach_time_s: reached.then_some(last as f64 * dt_s),
+                max_abs_s_after_mm_s: after * 1e3,
+                max_abs_s_settled_mm_s: (0..6)
+                    .filter(|&i| self.reach_step[i] != NOT_REACHED)
+                    .map(|i| self.max_s_settled[i].f64())
+                    .fold(0.0, f64::max)
+                    * 1e3,
+                violated,
+            }
+        });
+        RunMetrics {
+            controller,
+            duration_s: self.steps as f64 * dt_s,
+            control_steps: self.steps,
+            mean_abs_error_sum_mm: sum_abs / n * 1e3,
+            peak_leg_error_mm: legs.iter().map(|l| l.max_abs_error_mm).fold(0.0, f64::max),
+            max_leg_error_mm: legs
+                .iter()
+                .map(|l| l.max_error_mm)
+                .fold(f64::NEG_INFINITY, f64::max),
+            min_leg_error_mm: legs.iter().map(|l| l.min_error_mm).fold(f64::INFINITY, f64::min),
+            mean_power_w: mean_power,
+            peak_total_power_w: self.peak_total_power.f64(),
+            focus_yield: self.focused as f64 / frames,
+            frames: self.frames,
+            max_pose_error: pose_units(self.max_pose.map(|v| v.f64())),
+            rms_pose_error: pose_units(self.sum_sq_pose.map(|v| (v.f64() / good).sqrt())),
+            chattering: Chattering {
+                mean_abs_duty_change_per_step: dd,
+                duty_sign_reversals_per_s: rev,
+            },
+            sliding,
+            band,
+            legs,
+            end_stop_contacts: self.contacts.iter().sum(),
+            fk_failures: self.fk_failures,
+            diverged: self.diverged,
+        }
+    }
+}

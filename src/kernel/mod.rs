@@ -1,0 +1,959 @@
+//! The 1 kHz loop that ties the sensor, a controller, the plant and the metrics
+//! together: the CPU kernel, and the reference every other backend is checked against.
+//!
+//! Order within control step k (t_k = k T):
+//! 1. every leg's sensor samples the true extension `x(t_k)` (quantised, noisy) and
+//!    updates its velocity estimate;
+//! 2. the controller computes the duty from the reading and the set-point at t_k;
+//! 3. the metrics take the true error `x(t_k) − x_d(t_k)` and the duty;
+//! 4. every `log_every` steps (the 50 Hz frames), forward kinematics of the true leg
+//!    lengths gives the platform pose, compared with the desired pose;
+//! 5. the plant advances to t_{k+1} with the duty held.
+//!
+//! **Layout.** The kernel steps a [`Block`] of `N` *lanes*, one lane per leg of
+//! `N / 6` instances, as a structure of arrays: every per-leg phase is a loop over
+//! the lanes with no data dependence between them, which the compiler vectorises.
+//! Legs meet only in forward kinematics and the platform-level metrics, done per
+//! instance at the frames. A single run (`N = 6`) is the same code.
+//!
+//! Forward kinematics at the frames takes a fixed number of Newton–Raphson iterations
+//! from the previous frame's pose (the pose moves well under a millimetre in 20 ms, so
+//! three iterations reach the rounding floor); a frame whose residual is still above
+//! the precision's tolerance, or whose Jacobian is singular, counts as an FK failure
+//! and out of focus. A fixed count keeps every backend doing the same work.
+//!
+//! An instance whose state becomes non-finite or runs away is flagged as diverged and
+//! frozen; the other lanes go on.
+
+pub mod metrics;
+
+use crate::kernel::metrics::{Accumulator, RunMetrics};
+use crate::model::controller::{Controller, ControllerState, Observation};
+use crate::model::geometry::{Geometry, Joints};
+use crate::model::kinematics::{self, FkOptions, Pose};
+use crate::model::linalg::solve6;
+use crate::model::plant::{self, Actuator, Disturbance};
+use crate::model::real::Real;
+use crate::model::rng;
+use crate::model::sensor::{Sensor, SensorState};
+use crate::model::trajectory::Setpoints;
+
+/// One leg of one instance as the host describes it (SI units, f64).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegSpec {
+    /// The true actuator.
+    pub actuator: Actuator<f64>,
+    /// Power at full duty (W).
+    pub power_max_w: f64,
+    pub disturbance_amplitude_n: f64,
+    pub disturbance_omega_rad_s: f64,
+    pub disturbance_phase_rad: f64,
+}
+
+/// One platform instance: what may differ from one instance to the next.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InstanceSpec {
+    pub legs: [LegSpec; 6],
+    /// True payload mass (kg) and the controllers' value for it (kg).
+    pub payload_kg: f64,
+    pub payload_nominal_kg: f64,
+    /// Sensor noise standard deviation (counts).
+    pub noise_counts: f64,
+    /// The instance's number: the random-number key.
+    pub index: u32,
+}
+
+/// What every instance of a run shares.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunSpec {
+    pub geometry: Geometry,
+    pub sensor_bits: u32,
+    pub velocity_cutoff_hz: f64,
+    /// Control period (s).
+    pub dt_s: f64,
+    /// The controller, with the nominal model it uses.
+    pub controller: Controller<f64>,
+    /// RK4 substeps per control period.
+    pub substeps: u32,
+    /// Control steps per logged frame (20 for 50 Hz at 1 kHz).
+    pub log_every: usize,
+    /// Focus tolerance on the z error (m).
+    pub focus_tol_m: f64,
+    /// Random-number seed.
+    pub seed: u32,
+    /// Newton–Raphson iterations of forward kinematics per frame.
+    pub fk_iterations: usize,
+    /// Every leg starts this much faster than its set-point (m/s), so that an SMC run
+    /// begins off the sliding surface and has a reaching phase (0: at rest on it).
+    pub initial_velocity_error_m_s: f64,
+    /// The band `|s| ≤ band` on the *true* sliding variable that the SMC's bound check
+    /// watches (m/s; see [`crate::kernel::metrics::BandCheck`]). Infinite: no check.
+    pub band_m_s: f64,
+    /// Steps after entering the band before the settled maximum starts (the entry
+    /// value itself is near the band, so the settled maximum shows the margin).
+    pub settle_steps: u32,
+}
+
+impl RunSpec {
+    /// The band as the kernels get it: an infinite band ("no check") becomes the
+    /// finite [`FINITE_BOUND`], since WGSL may assume that no value is infinite.
+    pub fn kernel_band_m_s(&self) -> f64 {
+        if self.band_m_s.is_finite() {
+            self.band_m_s
+        } else {
+            FINITE_BOUND
+        }
+    }
+}
+
+/// Marks a leg whose true sliding variable has not yet entered the band.
+pub const NOT_REACHED: u32 = u32::MAX;
+
+impl InstanceSpec {
+    /// This instance with every plant, load and disturbance parameter scaled by an
+    /// independent factor uniform in `[1 − fraction, 1 + fraction]`, drawn from the
+    /// counter-based generator keyed by `(seed, index)`: the same instance on every
+    /// backend, shard and thread count. The controllers' values are left alone.
+    pub fn jittered(&self, seed: u32, index: u32, fraction: f64) -> InstanceSpec {
+        let mut draw = 0u32;
+        let mut f = || {
+            draw += 1;
+            let u: f64 = rng::uniform(rng::hash4(seed, index, 1000 + draw, 0));
+            1.0 + fraction * (2.0 * u - 1.0)
+        };
+        let mut out = *self;
+        for leg in &mut out.legs {
+            leg.actuator.m *= f();
+            leg.actuator.b *= f();
+            leg.actuator.k *= f();
+            leg.actuator.f_max *= f();
+            leg.power_max_w *= f();
+            leg.disturbance_amplitude_n *= f();
+            leg.disturbance_omega_rad_s *= f();
+            leg.disturbance_phase_rad += 2.0 * std::f64::consts::PI * (f() - 1.0);
+        }
+        out.payload_kg *= f();
+        out.noise_counts *= f();
+        out.index = index;
+        out
+    }
+}
+
+/// A single instance with its run: what [`simulate`] takes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    pub run: RunSpec,
+    pub instance: InstanceSpec,
+}
+
+/// One recorded control step, in report units (mm, mm/s, W, degrees).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct TraceStep {
+    pub t_s: f64,
+    pub l_d_mm: [f64; 6],
+    pub l_mm: [f64; 6],
+    pub l_meas_mm: [f64; 6],
+    pub v_est_mm_s: [f64; 6],
+    pub e_mm: [f64; 6],
+    pub duty: [f64; 6],
+    pub power_w: [f64; 6],
+    pub s_mm_s: [f64; 6],
+    pub abs_error_sum_mm: f64,
+    pub total_power_w: f64,
+    /// Desired pose (mm, deg).
+    pub pose_d: [f64; 6],
+    /// Pose from forward kinematics of the true lengths (mm, deg), on frames only.
+    pub pose: Option<[f64; 6]>,
+}
+
+/// A run's time series.
+#[derive(Clone, Debug, Default)]
+pub struct Trace {
+    pub steps: Vec<TraceStep>,
+}
+
+/// Which steps to record: none, frames only (50 Hz) or every control step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Record {
+    None,
+    Frames,
+    Every,
+}
+
+fn pose_report(p: &[f64; 6]) -> [f64; 6] {
+    [
+        p[0] * 1e3,
+        p[1] * 1e3,
+        p[2] * 1e3,
+        p[3].to_degrees(),
+        p[4].to_degrees(),
+        p[5].to_degrees(),
+    ]
+}
+
+/// Extension rate above which a run counts as diverged (m/s): a hundred times any
+/// actuator's plausible no-load speed.
+pub const RUNAWAY_SPEED_M_S: f64 = 10.0;
+
+/// Magnitude above which a state value counts as non-finite.
+pub const FINITE_BOUND: f64 = 1e30;
+
+/// Floats per control step in the packed set-point table: for each leg
+/// `x_d, v_d, a_d, load per kg` (24), then the desired pose (6) and 2 of padding, so
+/// that a step is eight `vec4<f32>` in the shader.
+pub const SETPOINT_STRIDE: usize = 32;
+
+/// The set-points packed at precision `T` (see [`SETPOINT_STRIDE`]).
+pub fn pack_setpoints<T: Real>(sp: &Setpoints) -> Vec<T> {
+    let mut out = vec![T::zero(); sp.len() * SETPOINT_STRIDE];
+    for k in 0..sp.len() {
+        let row = &mut out[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
+        for i in 0..6 {
+            row[4 * i] = T::c(sp.x_d[k][i]);
+            row[4 * i + 1] = T::c(sp.v_d[k][i]);
+            row[4 * i + 2] = T::c(sp.a_d[k][i]);
+            row[4 * i + 3] = T::c(sp.load_per_kg[k][i]);
+        }
+        for c in 0..6 {
+            row[24 + c] = T::c(sp.pose[k][c]);
+        }
+    }
+    out
+}
+
+impl<T: Real> Controller<T> {
+    /// The same controller at another precision.
+    pub fn cast<U: Real>(&self) -> Controller<U> {
+        let c = |v: T| U::c(v.f64());
+        match *self {
+            Controller::Pi(g) => Controller::Pi(crate::model::controller::PiGains {
+                p_per_m: c(g.p_per_m),
+                i_per_m_s: c(g.i_per_m_s),
+            }),
+            Controller::Smc(p) => Controller::Smc(crate::model::controller::SmcParams {
+                lambda_p: c(p.lambda_p),
+                lambda_i: c(p.lambda_i),
+                eta: c(p.eta),
+                phi: c(p.phi),
+                switching: p.switching,
+                model: p.model.cast(),
+            }),
+        }
+    }
+}
+
+impl<T: Real> Actuator<T> {
+    /// The same actuator at another precision.
+    pub fn cast<U: Real>(&self) -> Actuator<U> {
+        Actuator {
+            m: U::c(self.m.f64()),
+            b: U::c(self.b.f64()),
+            k: U::c(self.k.f64()),
+            f_max: U::c(self.f_max.f64()),
+        }
+    }
+}
+
+impl RunSpec {
+    /// FK tolerance at precision `T`.
+    pub fn fk_options<T: Real>(&self) -> FkOptions {
+        let mut o = FkOptions::for_precision::<T>();
+        if T::epsilon().f64() < 1e-10 {
+            // a fixed iteration count from a warm start: allow 1 nm in f64
+            o.tolerance_m = 1e-9;
+        }
+        o.max_iterations = self.fk_iterations;
+        o
+    }
+}
+
+impl RunSpec {
+    /// Leg `i`'s initial state at precision `T`: `(x, v, x_prev, v_est)`. The leg is
+    /// on its first set-point and moves at `v_d + initial_velocity_error`; the sensor
+    /// has been tracking it, so its filter holds that velocity and its previous
+    /// reading is of the position one period earlier. (At rest, as the paper's path
+    /// starts, this is `x_d`, 0, the reading of `x_d`, 0.) Computed in f64 and rounded
+    /// once, the same on every backend.
+    pub fn initial_leg<T: Real>(&self, sensor: &Sensor<T>, sp: &Setpoints, i: usize) -> (T, T, T, T) {
+        let x0 = sp.x_d[0][i];
+        let v0 = sp.v_d[0][i] + self.initial_velocity_error_m_s;
+        let x = T::c(x0);
+        let x_prev = sensor.read(T::c(x0 - v0 * self.dt_s), T::zero());
+        (x, T::c(v0), x_prev, T::c(v0))
+    }
+}
+
+/// `N` lanes (legs of `N / 6` instances) stepped together, as a structure of arrays:
+/// lane `j` is leg `j % 6` of instance `j / 6`.
+pub struct Block<T: Real, const N: usize> {
+    // shared
+    joints: Joints<T>,
+    sensor: Sensor<T>,
+    controller: Controller<T>,
+    dt: T,
+    substeps: u32,
+    log_every: usize,
+    focus_tol: T,
+    fk_iterations: usize,
+    fk_tol: T,
+    runaway: T,
+    band: T,
+    settle_steps: u32,
+    // lane parameters
+    m: [T; N],
+    b: [T; N],
+    k: [T; N],
+    f_max: [T; N],
+    power_max: [T; N],
+    amp: [T; N],
+    omega: [T; N],
+    phase: [T; N],
+    rot_c: [T; N],
+    rot_s: [T; N],
+    payload: [T; N],
+    payload_nominal: [T; N],
+    noise: [T; N],
+    /// Per lane, the step-independent part of the hash of its two noise streams.
+    noise_key1: [u32; N],
+    noise_key2: [u32; N],
+    // lane state
+    x: [T; N],
+    v: [T; N],
+    in_contact: [bool; N],
+    // the sensors' filter memory ([`SensorState`]), one array per field
+    x_prev: [T; N],
+    v_est: [T; N],
+    ctrl: [ControllerState<T>; N],
+    prev_duty: [T; N],
+    alive: [bool; N],
+    // lane accumulators
+    sum_abs_e: [T; N],
+    sum_sq_e: [T; N],
+    max_e: [T; N],
+    min_e: [T; N],
+    sum_power: [T; N],
+    max_power: [T; N],
+    sum_abs_dd: [T; N],
+    reversals: [u32; N],
+    saturated: [u32; N],
+    contacts: [u32; N],
+    /// First step at which |s_true| ≤ band ([`NOT_REACHED`] before), and the largest
+    /// |s_true| from then on.
+    reach_step: [u32; N],
+    max_s_after: [T; N],
+    max_s_settled: [T; N],
+    // per instance: the accumulator fields that mix legs, and the FK guess
+    acc: Vec<Accumulator<T>>,
+    guess: Vec<Pose<T>>,
+    // this step's lane values (the trace reads them)
+    last: LaneSnapshot<T, N>,
+    // this step's set-point load per kg (`row[4 * (j % 6) + 3]`) by lane
+    load_per_kg: [T; N],
+}
+
+#[derive(Clone, Copy)]
+struct LaneSnapshot<T, const N: usize> {
+    meas: [T; N],
+    v_est: [T; N],
+    e: [T; N],
+    duty: [T; N],
+    unsaturated: [T; N],
+    power: [T; N],
+    s: [T; N],
+    /// The sliding variable of the true state (SMC only).
+    s_true: [T; N],
+}
+
+impl<T: Real, const N: usize> Block<T, N> {
+    /// A block over `instances` (at most `N / 6`; missing lanes repeat the last
+    /// instance and are not reported), at rest on the first set-point.
+    pub fn new(run: &RunSpec, instances: &[InstanceSpec], sp: &Setpoints) -> Self {
+        assert!(N.is_multiple_of(6) && !instances.is_empty() && instances.len() <= N / 6);
+        let l = N / 6;
+        let inst = |j: usize| &instances[(j / 6).min(instances.len() - 1)];
+        let leg = |j: usize| &inst(j).legs[j % 6];
+        let half_substep = run.dt_s / run.substeps as f64 / 2.0;
+        let dist = |j: usize| {
+            let lg = leg(j);
+            Disturbance::<T>::new(
+                lg.disturbance_amplitude_n,
+                lg.disturbance_omega_rad_s,
+                lg.disturbance_phase_rad,
+                half_substep,
+            )
+        };
+        let sensor = Sensor::new(
+            run.sensor_bits,
+            run.geometry.stroke_m(),
+            run.velocity_cutoff_hz,
+            run.dt_s,
+        );
+        let init: [(T, T, T, T); 6] = std::array::from_fn(|i| run.initial_leg(&sensor, sp, i));
+        let x: [T; N] = std::array::from_fn(|j| init[j % 6].0);
+        let zero = [T::zero(); N];
+        let lane = |f: &dyn Fn(usize) -> f64| -> [T; N] { std::array::from_fn(|j| T::c(f(j))) };
+        Block {
+            joints: run.geometry.joints(),
+            sensor,
+            controller: run.controller.cast(),
+            dt: T::c(run.dt_s),
+            substeps: run.substeps,
+            log_every: run.log_every,
+            focus_tol: T::c(run.focus_tol_m),
+            fk_iterations: run.fk_iterations,
+            fk_tol: T::c(run.fk_options::<T>().tolerance_m),
+            runaway: T::c(RUNAWAY_SPEED_M_S),
+            band: T::c(run.kernel_band_m_s()),
+            settle_steps: run.settle_steps,
+            m: lane(&|j| leg(j).actuator.m),
+            b: lane(&|j| leg(j).actuator.b),
+            k: lane(&|j| leg(j).actuator.k),
+            f_max: lane(&|j| leg(j).actuator.f_max),
+            power_max: lane(&|j| leg(j).power_max_w),
+            amp: std::array::from_fn(|j| dist(j).amplitude_n),
+            omega: std::array::from_fn(|j| dist(j).omega_rad_s),
+            phase: std::array::from_fn(|j| dist(j).phase_rad),
+            rot_c: std::array::from_fn(|j| dist(j).rot_c),
+            rot_s: std::array::from_fn(|j| dist(j).rot_s),
+            payload: lane(&|j| inst(j).payload_kg),
+            payload_nominal: lane(&|j| inst(j).payload_nominal_kg),
+            noise: lane(&|j| inst(j).noise_counts),
+            noise_key1: std::array::from_fn(|j| {
+                rng::hash_prefix(run.seed, inst(j).index, 2 * (j % 6) as u32)
+            }),
+            noise_key2: std::array::from_fn(|j| {
+                rng::hash_prefix(run.seed, inst(j).index, 2 * (j % 6) as u32 + 1)
+            }),
+            x,
+            v: std::array::from_fn(|j| init[j % 6].1),
+            in_contact: [false; N],
+            x_prev: std::array::from_fn(|j| init[j % 6].2),
+            v_est: std::array::from_fn(|j| init[j % 6].3),
+            ctrl: [ControllerState::default(); N],
+            prev_duty: zero,
+            alive: [true; N],
+            sum_abs_e: zero,
+            sum_sq_e: zero,
+            max_e: [T::neg_infinity(); N],
+            min_e: [T::infinity(); N],
+            sum_power: zero,
+            max_power: zero,
+            sum_abs_dd: zero,
+            reversals: [0; N],
+            saturated: [0; N],
+            contacts: [0; N],
+            reach_step: [NOT_REACHED; N],
+            max_s_after: zero,
+            max_s_settled: zero,
+            acc: vec![Accumulator::default(); l],
+            guess: vec![sp.pose[0].map(T::c); l],
+            last: LaneSnapshot {
+                meas: zero,
+                v_est: zero,
+                e: zero,
+                duty: zero,
+                unsaturated: zero,
+                power: zero,
+                s: zero,
+                s_true: zero,
+            },
+            load_per_kg: zero,
+        }
+    }
+
+    /// Runs control steps `k0..k1` of the packed set-points `sp` (see [`pack_setpoints`]).
+    #[inline(always)]
+    pub fn run_steps(
+        &mut self,
+        sp: &[T],
+        k0: usize,
+        k1: usize,
+        mut record: impl FnMut(usize, &Self, Option<Pose<T>>),
+    ) {
+        let n_steps = sp.len() / SETPOINT_STRIDE;
+        for k in k0..k1 {
+            let row = &sp[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
+            match self.controller {
+                Controller::Pi(g) => self.control(k, row, |st, obs, dt| g.step(st, obs, dt)),
+                Controller::Smc(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
+            }
+            self.accumulate(k);
+            let pose = if k % self.log_every == 0 {
+                self.frame(row)
+            } else {
+                None
+            };
+            record(k, self, pose);
+            if k + 1 < n_steps {
+                self.advance(k);
+            }
+        }
+    }
+
+    /// Steps 1–2: sensor and controller, lane by lane.
+    ///
+    /// Split into loops that each vectorise: the set-points spread over the lanes,
+    /// the noise draws, then sensor and controller. Every lane does the same
+    /// operations in the same order as one pass per lane would.
+    #[inline(always)]
+    fn control(
+        &mut self,
+        k: usize,
+        row: &[T],
+        law: impl Fn(&mut ControllerState<T>, &Observation<T>, T) -> crate::model::controller::Command<T>,
+    ) {
+        // this step's set-points of legs 0..6, repeated for every instance, so that the
+        // lane loops read contiguous arrays instead of `row[4 * (j % 6) + ..]`
+        // (built as one 6-leg group copied N / 6 times: cheaper than a `j % 6` per lane)
+        let spread = |c: usize| -> [T; N] {
+            let legs: [T; 6] = std::array::from_fn(|i| row[4 * i + c]);
+            let mut out = [T::zero(); N];
+            for group in out.chunks_exact_mut(6) {
+                group.copy_from_slice(&legs);
+            }
+            out
+        };
+        let (x_d, v_d, a_d, load) = (spread(0), spread(1), spread(2), spread(3));
+        // the load per kg again in `advance`
+        self.load_per_kg = load;
+        // the noise is drawn for every lane (lanes without noise discard theirs), so
+        // that the loop has no branch
+        let mut noise = [T::zero(); N];
+        for j in 0..N {
+            let z = rng::normal_keyed::<T>(self.noise_key1[j], self.noise_key2[j], k as u32);
+            noise[j] = if self.noise[j] > T::zero() {
+                self.noise[j] * z
+            } else {
+                T::zero()
+            };
+        }
+        // the true state's sliding variable, for the bound check (PI: unused)
+        let (lp, li) = match self.controller {
+            Controller::Smc(p) => (p.lambda_p, p.lambda_i),
+            Controller::Pi(_) => (T::zero(), T::zero()),
+        };
+        let snap = &mut self.last;
+        for j in 0..N {
+            let mut st = SensorState {
+                x_prev: self.x_prev[j],
+                v_est: self.v_est[j],
+            };
+            let (xm, vm) = self.sensor.sample(&mut st, self.x[j], noise[j]);
+            self.x_prev[j] = st.x_prev;
+            self.v_est[j] = st.v_est;
+            let obs = Observation {
+                x: xm,
+                v: vm,
+                x_d: x_d[j],
+                v_d: v_d[j],
+                a_d: a_d[j],
+                p_est: self.payload_nominal[j] * load[j],
+            };
+            let cmd = law(&mut self.ctrl[j], &obs, self.dt);
+            snap.meas[j] = xm;
+            snap.v_est[j] = vm;
+            snap.e[j] = self.x[j] - x_d[j];
+            snap.duty[j] = cmd.duty;
+            snap.unsaturated[j] = cmd.unsaturated;
+            snap.power[j] = cmd.duty.abs() * self.power_max[j];
+            snap.s[j] = cmd.s;
+            snap.s_true[j] = ((self.v[j] - v_d[j]) + lp * (self.x[j] - x_d[j])) + li * self.ctrl[j].integral;
+        }
+    }
+
+    /// Step 3: the step metrics. Per-leg sums are lane arrays; the sums that mix legs
+    /// (total power, s over the legs) go per instance, legs in order.
+    #[inline(always)]
+    fn accumulate(&mut self, k: usize) {
+        let snap = &self.last;
+        let first = k == 0;
+        for j in 0..N {
+            if !self.alive[j] {
+                continue;
+            }
+            let e = snap.e[j];
+            self.sum_abs_e[j] = self.sum_abs_e[j] + e.abs();
+            self.sum_sq_e[j] = self.sum_sq_e[j] + e * e;
+            self.max_e[j] = self.max_e[j].max(e);
+            self.min_e[j] = self.min_e[j].min(e);
+            let p = snap.power[j];
+            self.sum_power[j] = self.sum_power[j] + p;
+            self.max_power[j] = self.max_power[j].max(p);
+            let d = snap.duty[j];
+            if !first {
+                self.sum_abs_dd[j] = self.sum_abs_dd[j] + (d - self.prev_duty[j]).abs();
+                self.reversals[j] += (d * self.prev_duty[j] < T::zero()) as u32;
+            }
+            self.prev_duty[j] = d;
+            self.saturated[j] += (snap.unsaturated[j].abs() > T::one()) as u32;
+            let a = snap.s_true[j].abs();
+            if self.reach_step[j] == NOT_REACHED && a <= self.band {
+                self.reach_step[j] = k as u32;
+            }
+            if self.reach_step[j] != NOT_REACHED {
+                self.max_s_after[j] = self.max_s_after[j].max(a);
+                if k as u32 >= self.reach_step[j] + self.settle_steps {
+                    self.max_s_settled[j] = self.max_s_settled[j].max(a);
+                }
+            }
+        }
+        for (l, acc) in self.acc.iter_mut().enumerate() {
+            if !self.alive[6 * l] {
+                continue;
+            }
+            let mut total = T::zero();
+            for i in 0..6 {
+                let j = 6 * l + i;
+                total = total + snap.power[j];
+                let a = snap.s[j].abs();
+                acc.sum_abs_s = acc.sum_abs_s + a;
+                acc.sum_sq_s = acc.sum_sq_s + a * a;
+                acc.max_abs_s = acc.max_abs_s.max(a);
+            }
+            acc.peak_total_power = acc.peak_total_power.max(total);
+            acc.steps += 1;
+        }
+    }
+
+    /// Step 4: forward kinematics of the true lengths at a frame. Returns instance 0's pose.
+    fn frame(&mut self, row: &[T]) -> Option<Pose<T>> {
+        let mut first = None;
+        for l in 0..self.acc.len() {
+            if !self.alive[6 * l] {
+                continue;
+            }
+            let lengths: [T; 6] = std::array::from_fn(|i| self.joints.stroke_min + self.x[6 * l + i]);
+            let acc = &mut self.acc[l];
+            acc.frames += 1;
+            match fk_fixed(
+                &self.joints,
+                &lengths,
+                &self.guess[l],
+                self.fk_iterations,
+                self.fk_tol,
+            ) {
+                Some(pose) => {
+                    for c in 0..6 {
+                        let err = pose[c] - row[24 + c];
+                        acc.max_pose[c] = acc.max_pose[c].max(err.abs());
+                        acc.sum_sq_pose[c] = acc.sum_sq_pose[c] + err * err;
+                    }
+                    if (pose[2] - row[26]).abs() <= self.focus_tol {
+                        acc.focused += 1;
+                    }
+                    self.guess[l] = pose;
+                    if l == 0 {
+                        first = Some(pose);
+                    }
+                }
+                None => {
+                    acc.fk_failures += 1;
+                    self.guess[l] = std::array::from_fn(|c| row[24 + c]);
+                }
+            }
+        }
+        first
+    }
+
+    /// Step 5: the plant over one control period (the same arithmetic as
+    /// [`plant::advance`], with the substep loop outside the lane loop so that the
+    /// lanes vectorise), then the divergence check.
+    #[inline(always)]
+    fn advance(&mut self, k: usize) {
+        let t0 = T::c(k as f64) * self.dt;
+        let h = self.dt / T::c(self.substeps as f64);
+        let mut drive = [T::zero(); N];
+        let mut sn = [T::zero(); N];
+        let mut cs = [T::zero(); N];
+        for j in 0..N {
+            let load = self.payload[j] * self.load_per_kg[j];
+            drive[j] = self.f_max[j] * self.last.duty[j] + load;
+            (sn[j], cs[j]) = (self.omega[j] * t0 + self.phase[j]).sin_cos_k();
+        }
+        let stroke = self.sensor.stroke;
+        // The state in locals for the substeps, and the contact test with `&` rather
+        // than `&&` (no short circuit, so no branch): the lane loop vectorises.
+        let (mut xs, mut vs, mut in_contact, mut contacts) = (self.x, self.v, self.in_contact, self.contacts);
+        for _ in 0..self.substeps {
+            for j in 0..N {
+                let act = Actuator {
+                    m: self.m[j],
+                    b: self.b[j],
+                    k: self.k[j],
+                    f_max: self.f_max[j],
+                };
+                let f0 = drive[j] + self.amp[j] * sn[j];
+                (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
+                let fm = drive[j] + self.amp[j] * sn[j];
+                (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
+                let f1 = drive[j] + self.amp[j] * sn[j];
+                let (x, v) = plant::rk4_step(&act, xs[j], vs[j], f0, fm, f1, h);
+                let (x, v, touching) = plant::end_stops(x, v, stroke);
+                xs[j] = x;
+                vs[j] = v;
+                contacts[j] += (touching & !in_contact[j] & self.alive[j]) as u32;
+                in_contact[j] = touching;
+            }
+        }
+        (self.x, self.v, self.in_contact, self.contacts) = (xs, vs, in_contact, contacts);
+        for l in 0..self.acc.len() {
+            let ok = (0..6).all(|i| {
+                let j = 6 * l + i;
+                // `abs() < bound` rather than `is_finite`: the shader has no is_finite,
+                // and NaN fails the comparison too.
+                self.x[j].abs() < T::c(FINITE_BOUND) && self.v[j].abs() < self.runaway
+            });
+            if self.alive[6 * l] && !ok {
+                self.acc[l].diverged = true;
+                for i in 0..6 {
+                    self.alive[6 * l + i] = false;
+                }
+            }
+        }
+    }
+
+    /// The raw sums of the first `n` instances.
+    pub fn accumulators(&self, n: usize) -> Vec<Accumulator<T>> {
+        (0..n)
+            .map(|l| {
+                let lanes = |a: &[T; N]| -> [T; 6] { std::array::from_fn(|i| a[6 * l + i]) };
+                let counts = |a: &[u32; N]| -> [u32; 6] { std::array::from_fn(|i| a[6 * l + i]) };
+                Accumulator {
+                    sum_abs_e: lanes(&self.sum_abs_e),
+                    sum_sq_e: lanes(&self.sum_sq_e),
+                    max_e: lanes(&self.max_e),
+                    min_e: lanes(&self.min_e),
+                    sum_power: lanes(&self.sum_power),
+                    max_power: lanes(&self.max_power),
+                    sum_abs_dd: lanes(&self.sum_abs_dd),
+                    reversals: counts(&self.reversals),
+                    saturated: counts(&self.saturated),
+                    contacts: counts(&self.contacts),
+                    reach_step: counts(&self.reach_step),
+                    max_s_after: lanes(&self.max_s_after),
+                    max_s_settled: lanes(&self.max_s_settled),
+                    ..self.acc[l].clone()
+                }
+            })
+            .collect()
+    }
+}
+
+/// Forward kinematics with exactly `iterations` Newton–Raphson steps from `guess`;
+/// `None` when the Jacobian is singular or the residual stays above `tol` (m).
+pub fn fk_fixed<T: Real>(
+    joints: &Joints<T>,
+    lengths: &[T; 6],
+    guess: &Pose<T>,
+    iterations: usize,
+    tol: T,
+) -> Option<Pose<T>> {
+    let mut a = *guess;
+    for _ in 0..iterations {
+        let (jac, l) = kinematics::pose_jacobian_and_lengths(joints, &a);
+        let r: [T; 6] = std::array::from_fn(|i| lengths[i] - l[i]);
+        let delta = solve6(jac, r).ok()?;
+        for c in 0..6 {
+            a[c] = a[c] + delta[c];
+        }
+    }
+    let l = kinematics::leg_lengths(joints, &a);
+    let worst = (0..6)
+        .map(|i| (lengths[i] - l[i]).abs())
+        .fold(T::zero(), |m, v| m.max(v));
+    (worst <= tol).then_some(a)
+}
+
+/// Runs instances through the set-points in blocks of `N / 6`, returning each one's
+/// metrics in order. This is the CPU backend's inner loop.
+///
+/// On x86-64 with AVX2 the same code is compiled a second time with AVX2 enabled and
+/// chosen at run time: the lane loops then run eight lanes per instruction, with
+/// 32-bit integer multiplies for the hash and blends for the selects. AVX2 adds no
+/// fused multiply-add (that is the separate `fma` feature, not enabled, and Rust
+/// never contracts `a * b + c` on its own), so every operation rounds as in the
+/// baseline build and the results are the same bits.
+pub fn run_instances<T: Real, const N: usize>(
+    run: &RunSpec,
+    instances: &[InstanceSpec],
+    sp: &Setpoints,
+    packed: &[T],
+) -> Vec<RunMetrics> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { run_instances_avx2::<T, N>(run, instances, sp, packed) };
+    }
+    run_instances_generic::<T, N>(run, instances, sp, packed)
+}
+
+/// [`run_instances_generic`] compiled with AVX2 (see [`run_instances`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_instances_avx2<T: Real, const N: usize>(
+    run: &RunSpec,
+    instances: &[InstanceSpec],
+    sp: &Setpoints,
+    packed: &[T],
+) -> Vec<RunMetrics> {
+    run_instances_generic::<T, N>(run, instances, sp, packed)
+}
+
+/// The body of [`run_instances`]: `inline(always)`, as are the block's step methods,
+/// so that it is compiled into each caller with that caller's target features.
+#[inline(always)]
+fn run_instances_generic<T: Real, const N: usize>(
+    run: &RunSpec,
+    instances: &[InstanceSpec],
+    sp: &Setpoints,
+    packed: &[T],
+) -> Vec<RunMetrics> {
+    let mut out = Vec::with_capacity(instances.len());
+    for chunk in instances.chunks(N / 6) {
+        let mut block = Block::<T, N>::new(run, chunk, sp);
+        block.run_steps(packed, 0, sp.len(), |_, _, _| {});
+        out.extend(block.accumulators(chunk.len()).iter().map(|a| a.finish(run)));
+    }
+    out
+}
+
+/// Runs one instance through the set-points, recording its time series as asked.
+pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunMetrics, Trace) {
+    let packed = pack_setpoints::<T>(sp);
+    let mut block = Block::<T, 6>::new(&sc.run, std::slice::from_ref(&sc.instance), sp);
+    let mut trace = Trace::default();
+    let stroke_min = sc.run.geometry.stroke_min_m;
+    block.run_steps(&packed, 0, sp.len(), |k, b, pose| {
+        let frame = k % b.log_every == 0;
+        if record == Record::Every || (record == Record::Frames && frame) {
+            let mm = |v: T| v.f64() * 1e3;
+            let s = &b.last;
+            trace.steps.push(TraceStep {
+                t_s: k as f64 * sc.run.dt_s,
+                l_d_mm: std::array::from_fn(|i| (sp.x_d[k][i] + stroke_min) * 1e3),
+                l_mm: std::array::from_fn(|i| (b.x[i].f64() + stroke_min) * 1e3),
+                l_meas_mm: std::array::from_fn(|i| (s.meas[i].f64() + stroke_min) * 1e3),
+                v_est_mm_s: std::array::from_fn(|i| mm(s.v_est[i])),
+                e_mm: std::array::from_fn(|i| mm(s.e[i])),
+                duty: std::array::from_fn(|i| s.duty[i].f64()),
+                power_w: std::array::from_fn(|i| s.power[i].f64()),
+                s_mm_s: std::array::from_fn(|i| mm(s.s[i])),
+                abs_error_sum_mm: (0..6).map(|i| mm(s.e[i].abs())).sum(),
+                total_power_w: (0..6).map(|i| s.power[i].f64()).sum(),
+                pose_d: pose_report(&sp.pose[k]),
+                pose: pose.map(|p| pose_report(&p.map(|v| v.f64()))),
+            });
+        }
+    });
+    (block.accumulators(1)[0].finish(&sc.run), trace)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::controller::ControllerKind;
+    use crate::study::Study;
+    use std::path::Path;
+
+    fn paper() -> Study {
+        Study::parse(
+            include_str!("../../studies/paper.toml"),
+            Path::new("studies/paper.toml"),
+        )
+        .unwrap()
+    }
+
+    fn headline(m: &RunMetrics) -> Vec<(&'static str, f64)> {
+        let mut v = vec![
+            ("mean_abs_error_sum_mm", m.mean_abs_error_sum_mm),
+            ("peak_leg_error_mm", m.peak_leg_error_mm),
+            ("mean_power_w", m.mean_power_w),
+            ("focus_yield", m.focus_yield),
+            (
+                "mean_abs_duty_change_per_step",
+                m.chattering.mean_abs_duty_change_per_step,
+            ),
+            ("max_pose_error.x_mm", m.max_pose_error.x_mm),
+            ("max_pose_error.z_mm", m.max_pose_error.z_mm),
+            ("rms_pose_error.z_mm", m.rms_pose_error.z_mm),
+        ];
+        for l in &m.legs {
+            v.push(("leg rms_error_mm", l.rms_error_mm));
+        }
+        v
+    }
+
+    /// Convergence in the step size: refining the plant's internal step (RK4 substeps per
+    /// 1 ms control period) sixteenfold from the study's value changes the study's
+    /// metrics by less than 1e-3 relative.
+    #[test]
+    fn refining_the_internal_step_changes_metrics_by_less_than_1e_3() {
+        let st = paper();
+        let sp = st.setpoints().unwrap();
+        for kind in ControllerKind::ALL {
+            let coarse = st.scenario(kind);
+            let mut fine = coarse.clone();
+            fine.run.substeps = 16 * coarse.run.substeps;
+            let (a, _) = simulate::<f64>(&coarse, &sp, Record::None);
+            let (b, _) = simulate::<f64>(&fine, &sp, Record::None);
+            for ((name, x), (_, y)) in headline(&a).into_iter().zip(headline(&b)) {
+                let rel = (x - y).abs() / y.abs().max(1e-12);
+                assert!(
+                    rel < 1e-3,
+                    "{}: {name}: {x} ({} substeps) vs {y} ({}): relative {rel:.2e}",
+                    kind.label(),
+                    coarse.run.substeps,
+                    fine.run.substeps
+                );
+            }
+        }
+    }
+
+    /// The f32 mirror against the f64 reference on the paper's study. The loop is
+    /// chaotic at the level of single quantisation counts (a rounding difference flips
+    /// a 12-bit count, which changes the next duty), so the paths are compared on the
+    /// run's statistics, not step by step: 2 % on averages over the run.
+    #[test]
+    fn f32_path_agrees_with_the_f64_reference_on_the_run_metrics() {
+        let st = paper();
+        let sp = st.setpoints().unwrap();
+        for kind in ControllerKind::ALL {
+            let (a, _) = simulate::<f32>(&st.scenario(kind), &sp, Record::None);
+            let (b, _) = simulate::<f64>(&st.scenario(kind), &sp, Record::None);
+            for (name, x, y) in [
+                (
+                    "mean_abs_error_sum_mm",
+                    a.mean_abs_error_sum_mm,
+                    b.mean_abs_error_sum_mm,
+                ),
+                ("mean_power_w", a.mean_power_w, b.mean_power_w),
+                (
+                    "rms_pose_error.z_mm",
+                    a.rms_pose_error.z_mm,
+                    b.rms_pose_error.z_mm,
+                ),
+            ] {
+                let rel = (x - y).abs() / y.abs();
+                assert!(
+                    rel < 0.02,
+                    "{}: {name}: f32 {x} vs f64 {y} ({rel:.2e})",
+                    kind.label()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_diverging_instance_is_flagged_and_stops() {
+        let st = paper();
+        let sp = st.setpoints().unwrap();
+        let mut sc = st.scenario(ControllerKind::Smc);
+        // a plant with negative damping runs away
+        for l in &mut sc.instance.legs {
+            l.actuator.b = -1e5;
+        }
+        let (m, _) = simulate::<f64>(&sc, &sp, Record::None);
+        assert!(m.diverged);
+        assert!(m.control_steps < sp.len());
+    }
+}

@@ -1,0 +1,74 @@
+//! The vendor's PI controller (Table 1: P = 0.04, I = 0.02).
+//!
+//! ```text
+//! e_c = x_d − x̂,     d = P e_c + I ∫ e_c dt,     d_c = sat(d)
+//! ```
+//!
+//! The paper gives no units for P and I. hexrobust reads them as per millimetre of
+//! error and per millimetre-second of integrated error — the vendor's software works
+//! in millimetres — and converts them to SI on load. The integral is clamped so that
+//! its contribution alone never exceeds full duty (a common anti-windup in vendor
+//! firmware; without it an end-stop contact would wind the integrator up without bound).
+
+use super::{saturate, Command, ControllerState, Observation};
+use crate::model::real::Real;
+
+/// PI gains in SI: duty per metre and per metre-second.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PiGains<T> {
+    pub p_per_m: T,
+    pub i_per_m_s: T,
+}
+
+impl<T: Real> PiGains<T> {
+    /// From the gains as the study file gives them (per mm, per mm·s).
+    pub fn from_mm(p_per_mm: f64, i_per_mm_s: f64) -> Self {
+        PiGains {
+            p_per_m: T::c(p_per_mm * 1e3),
+            i_per_m_s: T::c(i_per_mm_s * 1e3),
+        }
+    }
+
+    #[inline(always)]
+    pub fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
+        let e = obs.x_d - obs.x;
+        let limit = T::one() / self.i_per_m_s;
+        st.integral = (st.integral + e * dt).max(-limit).min(limit);
+        let u = self.p_per_m * e + self.i_per_m_s * st.integral;
+        Command {
+            duty: saturate(u),
+            unsaturated: u,
+            s: T::zero(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn proportional_and_integral_parts_and_the_clamp() {
+        let g = PiGains::<f64>::from_mm(0.04, 0.02);
+        let mut st = ControllerState::default();
+        let obs = Observation {
+            x: 0.100,
+            v: 0.0,
+            x_d: 0.102,
+            v_d: 0.0,
+            a_d: 0.0,
+            p_est: 0.0,
+        };
+        let c = g.step(&mut st, &obs, 1e-3);
+        // 2 mm error: P part 0.08, I part 0.02 · 2 mm · 1 ms = 4e-5
+        assert!((c.unsaturated - (0.08 + 4e-5)).abs() < 1e-12, "{}", c.unsaturated);
+        for _ in 0..100_000 {
+            g.step(&mut st, &obs, 1e-3);
+        }
+        assert!(
+            (g.i_per_m_s * st.integral - 1.0).abs() < 1e-12,
+            "integral clamped at full duty"
+        );
+        assert_eq!(g.step(&mut st, &obs, 1e-3).duty, 1.0);
+    }
+}

@@ -1,0 +1,186 @@
+//! The sliding mode controller (paper eqs 19–21 and 31, docs/model.md errata 4–6).
+//!
+//! With the error `e = x − x_d` and the PID sliding surface
+//! `s = ė + λ_P e + λ_I ∫ e dt` (eq 19), the plant `m ẍ + b ẋ + k x = F d + p` gives
+//! `m ṡ = F d + p − (b − mλ_P) ẋ − (k − mλ_I) x − m (ẍ_d + λ_P ẋ_d + λ_I x_d)`.
+//! The control law (eqs 20, 31) cancels the modelled terms with the *nominal*
+//! `m, b, k, F_max` and the estimate `p_est`, and adds a switching term:
+//!
+//! ```text
+//! d = [(b − mλ_P) ẋ + (k − mλ_I) x − p_est + m (ẍ_d + λ_P ẋ_d + λ_I x_d)] / F_max − η σ(s)
+//! σ(s) = tanh(s / φ)   (boundary layer of width φ, erratum 6)   or   sgn(s)   (eq 21)
+//! ```
+//!
+//! leaving `m ṡ = p̃ − F_max η σ(s)` with `p̃ = p − p_est` when the model is exact.
+//! `ẋ` and `x` are the sensor's `v̂` and `x̂`, so `ė = v̂ − ẋ_d`. The duty is then
+//! saturated to [−1, 1].
+//!
+//! Units: λ_P in 1/s, λ_I in 1/s², φ in m/s (the study file gives mm/s), η
+//! dimensionless (a fraction of full duty).
+
+use super::{saturate, Command, ControllerState, Observation};
+use crate::model::plant::Actuator;
+use crate::model::real::Real;
+
+/// The switching function σ(s).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Switching {
+    /// `tanh(s/φ)`: the boundary layer of eq 31.
+    Tanh,
+    /// `sgn(s)` of eq 21: ideal switching, chatters.
+    Sign,
+}
+
+/// SMC parameters in SI, with the nominal actuator model the law uses.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SmcParams<T> {
+    pub lambda_p: T,
+    pub lambda_i: T,
+    pub eta: T,
+    /// Boundary-layer width φ (m/s).
+    pub phi: T,
+    pub switching: Switching,
+    /// Nominal m, b, k, F_max.
+    pub model: Actuator<T>,
+}
+
+impl<T: Real> SmcParams<T> {
+    /// The sliding variable for an error integral already updated.
+    #[inline(always)]
+    pub fn surface(&self, st: &ControllerState<T>, obs: &Observation<T>) -> T {
+        let e = obs.x - obs.x_d;
+        let e_dot = obs.v - obs.v_d;
+        e_dot + self.lambda_p * e + self.lambda_i * st.integral
+    }
+
+    #[inline(always)]
+    pub fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
+        st.integral = st.integral + (obs.x - obs.x_d) * dt;
+        let s = self.surface(st, obs);
+        let m = self.model;
+        let equivalent = ((m.b - m.m * self.lambda_p) * obs.v + (m.k - m.m * self.lambda_i) * obs.x
+            - obs.p_est
+            + m.m * (obs.a_d + self.lambda_p * obs.v_d + self.lambda_i * obs.x_d))
+            / m.f_max;
+        let sigma = match self.switching {
+            Switching::Tanh => (s / self.phi).tanh_k(),
+            Switching::Sign => {
+                if s > T::zero() {
+                    T::one()
+                } else if s < T::zero() {
+                    -T::one()
+                } else {
+                    T::zero()
+                }
+            }
+        };
+        let u = equivalent - self.eta * sigma;
+        Command {
+            duty: saturate(u),
+            unsaturated: u,
+            s,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// On the exact model with p̃ = 0, continuous state and no saturation, the law
+    /// reduces the plant to m ṡ = −F η tanh(s/φ): check that algebra at one sample.
+    #[test]
+    fn law_cancels_the_model_exactly() {
+        let model: Actuator<f64> = Actuator {
+            m: 30.0,
+            b: 3000.0,
+            k: 200.0,
+            f_max: 150.0,
+        };
+        let p = SmcParams {
+            lambda_p: 0.4,
+            lambda_i: 0.02,
+            eta: 0.3,
+            phi: 1e-3,
+            switching: Switching::Tanh,
+            model,
+        };
+        let mut st = ControllerState { integral: 1e-5 };
+        let obs = Observation {
+            x: 0.1003,
+            v: 0.0101,
+            x_d: 0.1,
+            v_d: 0.01,
+            a_d: 0.02,
+            p_est: -12.0,
+        };
+        let c = p.step(&mut st, &obs, 1e-3);
+        let s = c.s;
+        // plant acceleration under this duty with p = p_est
+        let xdd = (model.f_max * c.unsaturated + obs.p_est - model.b * obs.v - model.k * obs.x) / model.m;
+        let s_dot = (xdd - obs.a_d) + p.lambda_p * (obs.v - obs.v_d) + p.lambda_i * (obs.x - obs.x_d);
+        let want = -model.f_max * p.eta * (s / p.phi).tanh() / model.m;
+        assert!((s_dot - want).abs() < 1e-9, "ṡ = {s_dot}, want {want}");
+    }
+
+    /// Exact model, no disturbance, true state fed back (no sensor): in closed loop
+    /// `m ṡ = −F η tanh(s/φ)`, whose solution is
+    /// `sinh(s(t)/φ) = sinh(s0/φ) · exp(−F η t / (m φ))`. The zero-order hold adds an
+    /// error of order the control period, so the loop runs at 10 kHz here and the
+    /// comparison allows 1 % of s0.
+    #[test]
+    fn sliding_variable_decays_as_the_surface_dynamics_predict() {
+        use crate::model::plant::{advance, Disturbance, LegState};
+        let model: Actuator<f64> = Actuator {
+            m: 40.0,
+            b: 1500.0,
+            k: 50.0,
+            f_max: 150.0,
+        };
+        let p = SmcParams {
+            lambda_p: 0.4,
+            lambda_i: 0.02,
+            eta: 0.3,
+            phi: 0.02,
+            switching: Switching::Tanh,
+            model,
+        };
+        let none = Disturbance::none();
+        let dt = 1e-4;
+        let x_d = 0.1;
+        let mut leg = LegState {
+            x: 0.1002,
+            v: 0.03,
+            in_contact: false,
+        };
+        let mut st = ControllerState::default();
+        let load = -5.0;
+        let mut s0 = None;
+        let rate = model.f_max * p.eta / (model.m * p.phi);
+        for k in 0..3000 {
+            let t = k as f64 * dt;
+            let obs = Observation {
+                x: leg.x,
+                v: leg.v,
+                x_d,
+                v_d: 0.0,
+                a_d: 0.0,
+                p_est: load,
+            };
+            let c = p.step(&mut st, &obs, dt);
+            assert!(c.unsaturated.abs() < 1.0, "the test must stay unsaturated");
+            let s0v = *s0.get_or_insert(c.s);
+            let want = p.phi * ((s0v / p.phi).sinh() * (-rate * t).exp()).asinh();
+            assert!(
+                (c.s - want).abs() < 0.01 * s0v.abs(),
+                "t = {t:.4} s: s = {} m/s, predicted {} m/s",
+                c.s,
+                want
+            );
+            advance(&model, &mut leg, c.duty, load, &none, t, dt, 4, 0.2);
+        }
+        // s0 was outside the boundary layer: the reaching phase was exercised
+        assert!(s0.unwrap() / p.phi > 1.4, "s0/φ = {}", s0.unwrap() / p.phi);
+    }
+}

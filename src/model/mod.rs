@@ -1,0 +1,22 @@
+//! The model: a Stewart platform with one electromechanical actuator per leg, its
+//! sensing and its leg controllers, and the path it follows. Nothing here knows about
+//! study files, backends or reports.
+//!
+//! - numbers: [`real`] (the `f32`/`f64` kernel scalar), [`mathf`] (portable `sin`,
+//!   `exp`, `ln`, `tanh` mirrored in the shader), [`linalg`] (the 6×6 solve), [`rng`]
+//!   (the counter-based hash and normals);
+//! - the platform: [`geometry`] (joints), [`kinematics`] (IK, Jacobian, FK),
+//!   [`trajectory`] (the inspection path and each leg's set-points and load);
+//! - one leg: [`plant`] (the actuator), [`sensor`] (quantisation, noise, velocity
+//!   filter), [`controller`] (PI and SMC).
+
+pub mod controller;
+pub mod geometry;
+pub mod kinematics;
+pub mod linalg;
+pub mod mathf;
+pub mod plant;
+pub mod real;
+pub mod rng;
+pub mod sensor;
+pub mod trajectory;

@@ -1,0 +1,79 @@
+//! The scalar type the numerics are written over.
+//!
+//! Everything that runs inside the simulation loop is generic over [`Real`], which
+//! `f32` and `f64` implement. The `f32` instantiation mirrors what the GPU shaders
+//! compute; the `f64` one is the reference the `f32` paths are compared with.
+
+use num_traits::{Float, FloatConst, FromPrimitive};
+use std::fmt::{Debug, Display};
+
+/// A floating-point scalar: `f32` (GPU mirror) or `f64` (reference).
+pub trait Real:
+    Float + FloatConst + FromPrimitive + Debug + Display + Default + Send + Sync + 'static
+{
+    /// Converts an `f64` constant or parameter into this precision.
+    fn c(x: f64) -> Self;
+    /// Widens to `f64` for reporting.
+    fn f64(self) -> f64;
+    /// The kernels' elementary functions: library ones in `f64`, the portable ones of
+    /// [`crate::model::mathf`] in `f32` (mirrored in the shader).
+    fn sin_cos_k(self) -> (Self, Self);
+    fn tanh_k(self) -> Self;
+    fn ln_k(self) -> Self;
+    /// Round half to even, as WGSL's `round`.
+    fn round_k(self) -> Self;
+}
+
+impl Real for f32 {
+    #[inline(always)]
+    fn c(x: f64) -> Self {
+        x as f32
+    }
+    #[inline(always)]
+    fn f64(self) -> f64 {
+        self as f64
+    }
+    #[inline(always)]
+    fn sin_cos_k(self) -> (Self, Self) {
+        crate::model::mathf::sin_cos(self)
+    }
+    #[inline(always)]
+    fn tanh_k(self) -> Self {
+        crate::model::mathf::tanh(self)
+    }
+    #[inline(always)]
+    fn ln_k(self) -> Self {
+        crate::model::mathf::ln(self)
+    }
+    #[inline(always)]
+    fn round_k(self) -> Self {
+        crate::model::mathf::round_even(self)
+    }
+}
+
+impl Real for f64 {
+    #[inline(always)]
+    fn c(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn f64(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn sin_cos_k(self) -> (Self, Self) {
+        self.sin_cos()
+    }
+    #[inline(always)]
+    fn tanh_k(self) -> Self {
+        self.tanh()
+    }
+    #[inline(always)]
+    fn ln_k(self) -> Self {
+        self.ln()
+    }
+    #[inline(always)]
+    fn round_k(self) -> Self {
+        self.round_ties_even()
+    }
+}

@@ -1,0 +1,1517 @@
+//! Study files: TOML parsed into a raw form, then validated into a typed [`Study`].
+//!
+//! Parsing rejects unknown keys and wrong types (with the line and column); validation
+//! rejects non-physical values (a mass ≤ 0, a platform radius ≥ the base radius, …).
+//! Every error names the file, the field, the reason and, where there is one, the fix.
+//! Units are in the key names: `_mm`, `_deg`, `_kg`, `_n`, `_s`, `_hz`, `_w`, …
+
+pub mod gain_study;
+pub mod sampling;
+pub mod uncertainty;
+
+use crate::kernel::{InstanceSpec, LegSpec, RunSpec, Scenario};
+use crate::model::controller::{Controller, ControllerKind, PiGains, SmcParams, Switching};
+use crate::model::geometry::Geometry;
+use crate::model::plant::Actuator;
+use crate::model::trajectory::{self, InspectionPath, PathError, Setpoints};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A study file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum StudyError {
+    #[error("{path}: cannot read the study file: {cause}")]
+    Io { path: PathBuf, cause: std::io::Error },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: {}", .problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("\n  "))]
+    Invalid {
+        path: PathBuf,
+        problems: Vec<FieldProblem>,
+    },
+    #[error("{path}: the trajectory cannot be followed: {cause}")]
+    Trajectory { path: PathBuf, cause: PathError },
+}
+
+/// One field that failed validation.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FieldProblem {
+    /// Dotted path, e.g. `actuator.mass_kg`.
+    pub field: String,
+    pub reason: String,
+    pub fix: String,
+}
+
+impl std::fmt::Display for FieldProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "field `{}`: {} (fix: {})", self.field, self.reason, self.fix)
+    }
+}
+
+// ---------------------------------------------------------------- raw form
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawStudy {
+    pub study: RawMeta,
+    pub geometry: RawGeometry,
+    pub actuator: RawActuator,
+    pub payload: RawPayload,
+    pub disturbance: RawDisturbance,
+    pub sensor: RawSensor,
+    pub simulation: RawSimulation,
+    pub trajectory: RawTrajectory,
+    pub controllers: RawControllers,
+    pub focus: RawFocus,
+    #[serde(default)]
+    pub paper: Option<PaperFigures>,
+    /// Monte Carlo settings (instances, sampler, failure specs), for robustness studies.
+    #[serde(default)]
+    pub montecarlo: Option<crate::study::uncertainty::RawMonteCarlo>,
+    /// Uncertain parameters: `[uncertainty.<section>] <key> = { … }`.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub uncertainty: crate::study::uncertainty::RawUncertainty,
+    /// Controller gains to sweep: `[sweep] "controllers.smc.eta" = [0.1, 0.2]`.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub sweep: crate::study::uncertainty::RawSweep,
+    /// Gain studies (at most one): η against its bound, the chattering grid, gain margins.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switching_gain: Option<crate::study::gain_study::RawSwitchingGain>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chattering: Option<crate::study::gain_study::RawChattering>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain_margin: Option<crate::study::gain_study::RawGainMargin>,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMeta {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Dotted names of the fields whose values are calibrations (fitted to the paper's
+    /// figures) rather than sourced or chosen; the report marks them.
+    #[serde(default)]
+    pub calibrated: Vec<String>,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawGeometry {
+    pub r_base_mm: f64,
+    pub r_platform_mm: f64,
+    pub theta_base_deg: f64,
+    pub theta_platform_deg: f64,
+    pub home_height_mm: f64,
+    pub stroke_min_mm: f64,
+    pub stroke_max_mm: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawActuator {
+    pub mass_kg: f64,
+    pub damping_n_s_per_m: f64,
+    pub stiffness_n_per_m: f64,
+    pub force_max_n: f64,
+    pub power_max_w: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPayload {
+    pub mass_kg: f64,
+    pub com_offset_mm: [f64; 3],
+    pub gravity_m_s2: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDisturbance {
+    pub amplitude_n: f64,
+    pub frequency_hz: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSensor {
+    pub resolution_bits: u32,
+    pub noise_counts: f64,
+    pub velocity_cutoff_hz: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSimulation {
+    pub control_rate_hz: f64,
+    pub log_rate_hz: f64,
+    pub substeps: u32,
+    pub seed: u32,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTrajectory {
+    pub start_x_mm: f64,
+    pub start_y_mm: f64,
+    pub start_z_mm: f64,
+    pub orientation_deg: [f64; 3],
+    pub hold_start_s: f64,
+    pub sweep_length_mm: f64,
+    pub sweep_speed_mm_s: f64,
+    pub sweep_blend_s: f64,
+    pub z_step_mm: f64,
+    pub z_speed_mm_s: f64,
+    pub z_blend_s: f64,
+    pub hold_between_s: f64,
+    pub hold_end_s: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawControllers {
+    pub pi: RawPi,
+    pub smc: RawSmc,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPi {
+    pub p_per_mm: f64,
+    pub i_per_mm_s: f64,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSmc {
+    pub lambda_p_per_s: f64,
+    pub lambda_i_per_s2: f64,
+    pub eta: f64,
+    pub phi_mm_s: f64,
+    pub switching: Switching,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFocus {
+    pub z_tolerance_mm: f64,
+}
+
+/// The paper's headline figures, for the comparison table.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PaperFigures {
+    pub pi_mean_abs_error_sum_mm: f64,
+    pub smc_mean_abs_error_sum_mm: f64,
+    pub pi_peak_leg_error_mm: f64,
+    pub smc_peak_leg_error_mm: f64,
+    pub pi_mean_power_w: f64,
+    pub smc_mean_power_w: f64,
+}
+
+// ---------------------------------------------------------------- typed form
+
+/// A validated study, in SI units inside.
+#[derive(Clone, Debug)]
+pub struct Study {
+    pub source: PathBuf,
+    pub name: String,
+    pub description: String,
+    pub raw: RawStudy,
+    pub geometry: Geometry,
+    /// The nominal actuator: the controllers' model and, in this study, the plant.
+    pub actuator: Actuator<f64>,
+    pub power_max_w: f64,
+    pub payload_kg: f64,
+    pub com_offset_m: [f64; 3],
+    pub gravity_m_s2: f64,
+    pub disturbance_amplitude_n: f64,
+    pub disturbance_frequency_hz: f64,
+    pub sensor_bits: u32,
+    pub sensor_noise_counts: f64,
+    pub velocity_cutoff_hz: f64,
+    pub dt_s: f64,
+    pub log_every: usize,
+    pub substeps: u32,
+    pub seed: u32,
+    pub path: InspectionPath,
+    pub focus_tol_m: f64,
+    pub paper: Option<PaperFigures>,
+    /// The validated `[montecarlo]` and `[uncertainty]`, when the study has them.
+    pub montecarlo: Option<crate::study::uncertainty::MonteCarlo>,
+    /// The validated `[sweep]` axes (empty: no sweep).
+    pub sweep: Vec<crate::study::uncertainty::SweepAxis>,
+    /// The validated gain study, if the study is one.
+    pub gain_study: Option<crate::study::gain_study::GainStudy>,
+}
+
+struct Check {
+    problems: Vec<FieldProblem>,
+}
+
+impl Check {
+    fn fail(&mut self, field: &str, reason: String, fix: &str) {
+        self.problems.push(FieldProblem {
+            field: field.into(),
+            reason,
+            fix: fix.into(),
+        });
+    }
+    fn finite(&mut self, field: &str, v: f64) -> bool {
+        if v.is_finite() {
+            true
+        } else {
+            self.fail(
+                field,
+                format!("{v} is not a finite number"),
+                "give a finite number",
+            );
+            false
+        }
+    }
+    fn positive(&mut self, field: &str, v: f64) {
+        if self.finite(field, v) && v <= 0.0 {
+            self.fail(
+                field,
+                format!("{v} must be greater than 0"),
+                "give a positive value",
+            );
+        }
+    }
+    fn non_negative(&mut self, field: &str, v: f64) {
+        if self.finite(field, v) && v < 0.0 {
+            self.fail(
+                field,
+                format!("{v} must not be negative"),
+                "give 0 or a positive value",
+            );
+        }
+    }
+    fn range(&mut self, field: &str, v: f64, lo: f64, hi: f64, fix: &str) {
+        if self.finite(field, v) && !(lo..=hi).contains(&v) {
+            self.fail(field, format!("{v} is outside [{lo}, {hi}]"), fix);
+        }
+    }
+}
+
+impl Study {
+    /// Reads, parses and validates a study file.
+    pub fn load(path: &Path) -> Result<Study, StudyError> {
+        let text = std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
+            path: path.into(),
+            cause,
+        })?;
+        Study::parse(&text, path)
+    }
+
+    /// Reads a study file and applies `--set section.key=value` overrides before
+    /// validation. A value is read as a TOML literal (`0.5`, `"sign"`, `[0, 0, 40]`);
+    /// the key must already be in the file, so a typo cannot add a field silently.
+    pub fn load_with(path: &Path, overrides: &[String]) -> Result<Study, StudyError> {
+        if overrides.is_empty() {
+            return Study::load(path);
+        }
+        let text = std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
+            path: path.into(),
+            cause,
+        })?;
+        let parse_err = |message: String| StudyError::Parse {
+            path: path.into(),
+            message,
+        };
+        let mut doc: toml::Value =
+            toml::from_str(&text).map_err(|e| parse_err(e.to_string().trim_end().replace('\n', "\n  ")))?;
+        for o in overrides {
+            let (key, value) = o
+                .split_once('=')
+                .ok_or_else(|| parse_err(format!("--set `{o}`: expected section.key=value")))?;
+            let key = key.trim();
+            let literal: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
+                .map(|mut t| t.remove("v").expect("parsed one key"))
+                .unwrap_or_else(|_| toml::Value::String(value.trim().to_string()));
+            let mut node = &mut doc;
+            let parts: Vec<&str> = key.split('.').collect();
+            for (depth, part) in parts.iter().enumerate() {
+                let table = node.as_table_mut().ok_or_else(|| {
+                    parse_err(format!(
+                        "--set `{key}`: `{}` is not a table",
+                        parts[..depth].join(".")
+                    ))
+                })?;
+                if !table.contains_key(*part) {
+                    return Err(parse_err(format!("--set `{key}`: the study has no field `{}`; check the spelling against the study file", parts[..=depth].join("."))));
+                }
+                if depth + 1 == parts.len() {
+                    table.insert(part.to_string(), literal.clone());
+                    break;
+                }
+                node = table.get_mut(*part).expect("checked above");
+            }
+        }
+        let raw: RawStudy = doc
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_err(format!("after --set: {}", e.to_string().trim_end())))?;
+        Study::validate(raw, path)
+    }
+
+    /// Parses and validates study text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
+        let raw: RawStudy = toml::from_str(text).map_err(|e| StudyError::Parse {
+            path: path.into(),
+            message: e.to_string().trim_end().replace('\n', "\n  "),
+        })?;
+        Study::validate(raw, path)
+    }
+
+    /// Validates the raw form; every problem found is reported, not just the first.
+    pub fn validate(raw: RawStudy, path: &Path) -> Result<Study, StudyError> {
+        let mut c = Check { problems: Vec::new() };
+        // Every float of the file, by its dotted path: TOML allows `nan` and `inf`.
+        let tree = toml::Value::try_from(&raw).ok();
+        let non_finite: Vec<FieldProblem> = tree
+            .as_ref()
+            .map(non_finite_fields)
+            .unwrap_or_default()
+            .into_iter()
+            .map(|(field, v)| FieldProblem {
+                field,
+                reason: format!("{v} is not a finite number"),
+                fix: "give a finite number (TOML's `nan` and `inf` are not values of a study)".into(),
+            })
+            .collect();
+        if let Some(why) = study_name_problem(&raw.study.name) {
+            c.fail(
+                "study.name",
+                why,
+                "a plain name such as `robustness` (it names the report directory under reports/)",
+            );
+        }
+        let g = &raw.geometry;
+        c.positive("geometry.r_base_mm", g.r_base_mm);
+        c.positive("geometry.r_platform_mm", g.r_platform_mm);
+        if g.r_platform_mm >= g.r_base_mm {
+            c.fail(
+                "geometry.r_platform_mm",
+                format!(
+                    "{} mm is not smaller than r_base_mm = {} mm",
+                    g.r_platform_mm, g.r_base_mm
+                ),
+                "a Stewart platform's moving plate is smaller than its base: make r_platform_mm < r_base_mm",
+            );
+        }
+        for (f, v) in [
+            ("geometry.theta_base_deg", g.theta_base_deg),
+            ("geometry.theta_platform_deg", g.theta_platform_deg),
+        ] {
+            if c.finite(f, v) && !(v > 0.0 && v < 120.0) {
+                c.fail(
+                    f,
+                    format!("{v} is outside (0, 120)"),
+                    "the angle between the joints of a pair lies in (0, 120) degrees",
+                );
+            }
+        }
+        c.positive("geometry.home_height_mm", g.home_height_mm);
+        c.positive("geometry.stroke_min_mm", g.stroke_min_mm);
+        c.positive("geometry.stroke_max_mm", g.stroke_max_mm);
+        if g.stroke_max_mm <= g.stroke_min_mm {
+            c.fail(
+                "geometry.stroke_max_mm",
+                format!(
+                    "{} mm is not above stroke_min_mm = {} mm",
+                    g.stroke_max_mm, g.stroke_min_mm
+                ),
+                "give the fully extended leg length, larger than the fully retracted one",
+            );
+        }
+        let mm = 1e-3;
+        let geometry = Geometry {
+            r_base_m: g.r_base_mm * mm,
+            r_platform_m: g.r_platform_mm * mm,
+            theta_base_rad: g.theta_base_deg.to_radians(),
+            theta_platform_rad: g.theta_platform_deg.to_radians(),
+            home_height_m: g.home_height_mm * mm,
+            stroke_min_m: g.stroke_min_mm * mm,
+            stroke_max_m: g.stroke_max_mm * mm,
+        };
+        if c.problems.iter().all(|p| !p.field.starts_with("geometry.")) {
+            let (base, platform) = geometry.min_joint_spacing_m();
+            for (f, what, d) in [
+                ("geometry.theta_base_deg", "base", base),
+                ("geometry.theta_platform_deg", "platform", platform),
+            ] {
+                if d.is_nan() || d / mm < MIN_JOINT_SPACING_MM {
+                    c.fail(
+                        f,
+                        format!(
+                            "two {what} joints are {:.3} mm apart, closer than {MIN_JOINT_SPACING_MM} mm",
+                            d / mm
+                        ),
+                        "keep the pair angle away from 0 and 120 degrees (and the radius large enough) so that no two joints coincide",
+                    );
+                }
+            }
+        }
+        let a = &raw.actuator;
+        c.positive("actuator.mass_kg", a.mass_kg);
+        c.positive("actuator.damping_n_s_per_m", a.damping_n_s_per_m);
+        c.non_negative("actuator.stiffness_n_per_m", a.stiffness_n_per_m);
+        c.positive("actuator.force_max_n", a.force_max_n);
+        c.positive("actuator.power_max_w", a.power_max_w);
+        let p = &raw.payload;
+        c.non_negative("payload.mass_kg", p.mass_kg);
+        for (i, v) in p.com_offset_mm.iter().enumerate() {
+            c.finite(&format!("payload.com_offset_mm[{i}]"), *v);
+        }
+        c.non_negative("payload.gravity_m_s2", p.gravity_m_s2);
+        c.non_negative("disturbance.amplitude_n", raw.disturbance.amplitude_n);
+        c.non_negative("disturbance.frequency_hz", raw.disturbance.frequency_hz);
+        let s = &raw.sensor;
+        if !(2..=24).contains(&s.resolution_bits) {
+            c.fail(
+                "sensor.resolution_bits",
+                format!("{} is outside [2, 24]", s.resolution_bits),
+                "the paper's sensor is read as 12-bit counts: give 12",
+            );
+        }
+        c.non_negative("sensor.noise_counts", s.noise_counts);
+        let sim = &raw.simulation;
+        c.positive("simulation.control_rate_hz", sim.control_rate_hz);
+        c.positive("simulation.log_rate_hz", sim.log_rate_hz);
+        c.positive("sensor.velocity_cutoff_hz", s.velocity_cutoff_hz);
+        if s.velocity_cutoff_hz.is_finite()
+            && sim.control_rate_hz.is_finite()
+            && s.velocity_cutoff_hz >= sim.control_rate_hz / 2.0
+        {
+            c.fail(
+                "sensor.velocity_cutoff_hz",
+                format!(
+                    "{} Hz is not below the Nyquist rate {} Hz",
+                    s.velocity_cutoff_hz,
+                    sim.control_rate_hz / 2.0
+                ),
+                "give a cutoff well below half the control rate",
+            );
+        }
+        let ratio = sim.control_rate_hz / sim.log_rate_hz;
+        if sim.log_rate_hz > 0.0 && ((ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0) {
+            c.fail(
+                "simulation.log_rate_hz",
+                format!(
+                    "{} Hz does not divide the control rate {} Hz",
+                    sim.log_rate_hz, sim.control_rate_hz
+                ),
+                "give a log rate that divides the control rate (50 Hz at 1 kHz)",
+            );
+        }
+        if !(1..=4096).contains(&sim.substeps) {
+            c.fail(
+                "simulation.substeps",
+                format!("{} is outside [1, 4096]", sim.substeps),
+                "give the number of RK4 steps per control period, e.g. 8",
+            );
+        }
+        let t = &raw.trajectory;
+        for (f, v) in [
+            ("trajectory.start_x_mm", t.start_x_mm),
+            ("trajectory.start_y_mm", t.start_y_mm),
+            ("trajectory.start_z_mm", t.start_z_mm),
+            ("trajectory.z_step_mm", t.z_step_mm),
+        ] {
+            c.finite(f, v);
+        }
+        for (i, v) in t.orientation_deg.iter().enumerate() {
+            c.range(
+                &format!("trajectory.orientation_deg[{i}]"),
+                *v,
+                -90.0,
+                90.0,
+                "give angles in degrees within ±90",
+            );
+        }
+        for (f, v) in [
+            ("trajectory.hold_start_s", t.hold_start_s),
+            ("trajectory.hold_between_s", t.hold_between_s),
+            ("trajectory.hold_end_s", t.hold_end_s),
+            ("trajectory.sweep_length_mm", t.sweep_length_mm),
+        ] {
+            c.non_negative(f, v);
+        }
+        for (f, v) in [
+            ("trajectory.sweep_speed_mm_s", t.sweep_speed_mm_s),
+            ("trajectory.sweep_blend_s", t.sweep_blend_s),
+            ("trajectory.z_speed_mm_s", t.z_speed_mm_s),
+            ("trajectory.z_blend_s", t.z_blend_s),
+        ] {
+            c.positive(f, v);
+        }
+        for (f, d, v, b) in [
+            (
+                "trajectory.sweep_blend_s",
+                t.sweep_length_mm,
+                t.sweep_speed_mm_s,
+                t.sweep_blend_s,
+            ),
+            (
+                "trajectory.z_blend_s",
+                t.z_step_mm.abs(),
+                t.z_speed_mm_s,
+                t.z_blend_s,
+            ),
+        ] {
+            if d > 0.0 && v > 0.0 && b > 0.0 && v * b > d {
+                c.fail(
+                    f,
+                    format!(
+                        "the two blends of {b} s at {v} mm/s cover {} mm, more than the move's {d} mm",
+                        v * b
+                    ),
+                    "shorten the blend or lower the speed so that speed × blend ≤ distance",
+                );
+            }
+        }
+        let pi = &raw.controllers.pi;
+        c.non_negative("controllers.pi.p_per_mm", pi.p_per_mm);
+        c.positive("controllers.pi.i_per_mm_s", pi.i_per_mm_s);
+        let smc = &raw.controllers.smc;
+        c.non_negative("controllers.smc.lambda_p_per_s", smc.lambda_p_per_s);
+        c.non_negative("controllers.smc.lambda_i_per_s2", smc.lambda_i_per_s2);
+        c.non_negative("controllers.smc.eta", smc.eta);
+        c.positive("controllers.smc.phi_mm_s", smc.phi_mm_s);
+        c.positive("focus.z_tolerance_mm", raw.focus.z_tolerance_mm);
+        if let Some(pf) = &raw.paper {
+            for (f, v) in [
+                ("paper.pi_mean_abs_error_sum_mm", pf.pi_mean_abs_error_sum_mm),
+                ("paper.smc_mean_abs_error_sum_mm", pf.smc_mean_abs_error_sum_mm),
+                ("paper.pi_peak_leg_error_mm", pf.pi_peak_leg_error_mm),
+                ("paper.smc_peak_leg_error_mm", pf.smc_peak_leg_error_mm),
+                ("paper.pi_mean_power_w", pf.pi_mean_power_w),
+                ("paper.smc_mean_power_w", pf.smc_mean_power_w),
+            ] {
+                c.non_negative(f, v);
+            }
+        }
+
+        let o = t.orientation_deg;
+        let path_params = InspectionPath {
+            start: [
+                t.start_x_mm * mm,
+                t.start_y_mm * mm,
+                t.start_z_mm * mm,
+                o[0].to_radians(),
+                o[1].to_radians(),
+                o[2].to_radians(),
+            ],
+            hold_start_s: t.hold_start_s,
+            sweep_length_m: t.sweep_length_mm * mm,
+            sweep_speed_m_s: t.sweep_speed_mm_s * mm,
+            sweep_blend_s: t.sweep_blend_s,
+            z_step_m: t.z_step_mm * mm,
+            z_speed_m_s: t.z_speed_mm_s * mm,
+            z_blend_s: t.z_blend_s,
+            hold_between_s: t.hold_between_s,
+            hold_end_s: t.hold_end_s,
+        };
+        // The step count, before anything is allocated for the path.
+        let timing_ok = c
+            .problems
+            .iter()
+            .all(|p| !p.field.starts_with("trajectory.") && p.field != "simulation.control_rate_hz");
+        let control_steps = if timing_ok {
+            control_step_count(&path_params, sim.control_rate_hz, t, &mut c)
+        } else {
+            None
+        };
+
+        if let Some(tree) = &tree {
+            for (n, name) in raw.study.calibrated.iter().enumerate() {
+                let found = name
+                    .split('.')
+                    .try_fold(tree, |node, part| node.get(part))
+                    .is_some();
+                if !found {
+                    c.fail(
+                        &format!("study.calibrated[{n}]"),
+                        format!("`{name}` is not a field of the study"),
+                        "list dotted field names such as \"actuator.damping_n_s_per_m\"",
+                    );
+                }
+            }
+        }
+        if !raw.uncertainty.is_empty() && raw.montecarlo.is_none() {
+            c.fail(
+                "uncertainty",
+                "uncertain parameters without a [montecarlo] table".into(),
+                "add [montecarlo] with instances, sampler and seed",
+            );
+        }
+        let nominal = |section: &str, key: &str| -> f64 {
+            match (section, key) {
+                ("actuator", "mass_kg") => a.mass_kg,
+                ("actuator", "damping_n_s_per_m") => a.damping_n_s_per_m,
+                ("actuator", "stiffness_n_per_m") => a.stiffness_n_per_m,
+                ("actuator", "force_max_n") => a.force_max_n,
+                ("actuator", "power_max_w") => a.power_max_w,
+                ("payload", "mass_kg") => p.mass_kg,
+                ("disturbance", "amplitude_n") => raw.disturbance.amplitude_n,
+                ("disturbance", "frequency_hz") => raw.disturbance.frequency_hz,
+                ("sensor", "noise_counts") => s.noise_counts,
+                _ => f64::NAN,
+            }
+        };
+        let montecarlo = crate::study::uncertainty::validate(
+            raw.montecarlo.as_ref(),
+            &raw.uncertainty,
+            nominal,
+            crate::kernel::metrics::METRICS,
+            &mut c.problems,
+        );
+        let sweep = crate::study::uncertainty::validate_sweep(&raw.sweep, &mut c.problems);
+        if !sweep.is_empty() && raw.montecarlo.is_none() {
+            c.fail(
+                "sweep",
+                "a gain sweep without a [montecarlo] table".into(),
+                "add [montecarlo]: each point runs the Monte Carlo study",
+            );
+        }
+        let spec_names: Option<Vec<String>> = raw.montecarlo.as_ref().map(|_| {
+            montecarlo
+                .as_ref()
+                .map_or(Vec::new(), |m| m.specs.iter().map(|s| s.name.clone()).collect())
+        });
+        let gain_study = crate::study::gain_study::validate(
+            raw.switching_gain.as_ref(),
+            raw.chattering.as_ref(),
+            raw.gain_margin.as_ref(),
+            spec_names.as_deref(),
+            &mut c.problems,
+        );
+        if let Some(gs) = &gain_study {
+            let points = gs.grid_points();
+            if points > crate::study::uncertainty::MAX_SWEEP_POINTS as u64 {
+                c.fail(
+                    gs.name(),
+                    format!(
+                        "{points} grid points, over {}",
+                        crate::study::uncertainty::MAX_SWEEP_POINTS
+                    ),
+                    "give at most 10,000 points; split the grid over several studies",
+                );
+            }
+        }
+        if let (Some(steps), Some(mc)) = (control_steps, &montecarlo) {
+            let points = match &gain_study {
+                Some(gs) => gs.grid_points(),
+                None => sweep
+                    .iter()
+                    .fold(1u64, |p, a| p.saturating_mul(a.values.len() as u64)),
+            };
+            if let Some(p) = workload_problem(mc.instances, points, steps) {
+                c.problems.push(p);
+            }
+        }
+        if gain_study.is_some() && !sweep.is_empty() {
+            c.fail(
+                "sweep",
+                "a gain study sweeps its own gains".into(),
+                "remove [sweep] from a study with [switching_gain], [chattering] or [gain_margin]",
+            );
+        }
+        if !non_finite.is_empty() {
+            // a non-finite value is reported once, by its own path, not again by the
+            // range check of the field (or of the entry) that holds it
+            let covered = |f: &str| {
+                f.contains('.')
+                    && non_finite.iter().any(|n| {
+                        n.field == f
+                            || n.field
+                                .strip_prefix(f)
+                                .is_some_and(|r| r.starts_with('[') || r.starts_with('.'))
+                    })
+            };
+            c.problems.retain(|p| !covered(&p.field));
+            c.problems.splice(0..0, non_finite);
+        }
+        if !c.problems.is_empty() {
+            return Err(StudyError::Invalid {
+                path: path.into(),
+                problems: c.problems,
+            });
+        }
+        Ok(Study {
+            source: path.into(),
+            name: raw.study.name.clone(),
+            description: raw.study.description.clone(),
+            geometry,
+            actuator: Actuator {
+                m: a.mass_kg,
+                b: a.damping_n_s_per_m,
+                k: a.stiffness_n_per_m,
+                f_max: a.force_max_n,
+            },
+            power_max_w: a.power_max_w,
+            payload_kg: p.mass_kg,
+            com_offset_m: p.com_offset_mm.map(|v| v * mm),
+            gravity_m_s2: p.gravity_m_s2,
+            disturbance_amplitude_n: raw.disturbance.amplitude_n,
+            disturbance_frequency_hz: raw.disturbance.frequency_hz,
+            sensor_bits: s.resolution_bits,
+            sensor_noise_counts: s.noise_counts,
+            velocity_cutoff_hz: s.velocity_cutoff_hz,
+            dt_s: 1.0 / sim.control_rate_hz,
+            log_every: ratio.round() as usize,
+            substeps: sim.substeps,
+            seed: sim.seed,
+            path: path_params,
+            focus_tol_m: raw.focus.z_tolerance_mm * mm,
+            paper: raw.paper.clone(),
+            montecarlo,
+            sweep,
+            gain_study,
+            raw,
+        })
+    }
+
+    /// The control steps of one run (set-points along the path, the first included);
+    /// at most [`MAX_CONTROL_STEPS`] for a validated study.
+    pub fn control_steps(&self) -> u64 {
+        (self.path.path().duration_s / self.dt_s).round() as u64 + 1
+    }
+
+    /// The grid points each instance runs at: of the gain study or the `[sweep]`, 1
+    /// for a plain Monte Carlo study.
+    pub fn grid_points(&self) -> u64 {
+        match &self.gain_study {
+            Some(gs) => gs.grid_points(),
+            None => self
+                .sweep
+                .iter()
+                .fold(1u64, |p, a| p.saturating_mul(a.values.len() as u64)),
+        }
+    }
+
+    /// Checks `instances` (per grid point, e.g. from `--instances`) against
+    /// [`MAX_INSTANCE_STEPS`] and [`crate::study::uncertainty::MAX_INSTANCES`]: the same check
+    /// validation makes of `montecarlo.instances`.
+    pub fn check_workload(&self, instances: u64) -> Result<(), StudyError> {
+        let mut problems = Vec::new();
+        if instances == 0 || instances > crate::study::uncertainty::MAX_INSTANCES {
+            problems.push(FieldProblem {
+                field: "montecarlo.instances".into(),
+                reason: format!("{instances} instances"),
+                fix: "give between 1 and 4,294,967,295 (instances are keyed by a 32-bit index); split larger runs by seed".into(),
+            });
+        }
+        problems.extend(workload_problem(
+            instances,
+            self.grid_points(),
+            self.control_steps(),
+        ));
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(StudyError::Invalid {
+                path: self.source.clone(),
+                problems,
+            })
+        }
+    }
+
+    /// The margin ε of the reaching condition (N) the study gives in
+    /// `[switching_gain] epsilon_n` (validated finite and > 0), if it has one: the
+    /// default of `bound`'s `--epsilon-n`.
+    pub fn epsilon_n(&self) -> Option<f64> {
+        match &self.gain_study {
+            Some(crate::study::gain_study::GainStudy::SwitchingGain { epsilon_n, .. }) => Some(*epsilon_n),
+            _ => None,
+        }
+    }
+
+    /// The study at one point of its sweep (`values` in [`Study::sweep`] order), with
+    /// the sweep removed, validated again so that a non-physical point is an error.
+    pub fn sweep_point(&self, values: &[f64]) -> Result<Study, StudyError> {
+        let mut doc = toml::Value::try_from(&self.raw).map_err(|e| StudyError::Parse {
+            path: self.source.clone(),
+            message: e.to_string(),
+        })?;
+        for (axis, v) in self.sweep.iter().zip(values) {
+            let mut node = &mut doc;
+            let parts: Vec<&str> = axis.field.split('.').collect();
+            for part in &parts[..parts.len() - 1] {
+                node = node
+                    .get_mut(*part)
+                    .expect("a sweepable field exists in every study");
+            }
+            node.as_table_mut()
+                .expect("a table")
+                .insert(parts[parts.len() - 1].to_string(), toml::Value::Float(*v));
+        }
+        doc.as_table_mut().expect("a table").remove("sweep");
+        let raw: RawStudy = doc.try_into().map_err(|e: toml::de::Error| StudyError::Parse {
+            path: self.source.clone(),
+            message: e.to_string(),
+        })?;
+        Study::validate(raw, &self.source)
+    }
+
+    /// Leg set-points and loads along the study's path, checked against the stroke and
+    /// forward kinematics.
+    pub fn setpoints(&self) -> Result<Setpoints, StudyError> {
+        trajectory::setpoints(
+            &self.geometry,
+            &self.path.path(),
+            self.dt_s,
+            self.com_offset_m,
+            self.gravity_m_s2,
+            self.log_every,
+        )
+        .map_err(|cause| StudyError::Trajectory {
+            path: self.source.clone(),
+            cause,
+        })
+    }
+
+    /// The controller of `kind` with the study's gains and nominal model.
+    pub fn controller(&self, kind: ControllerKind) -> Controller<f64> {
+        let c = &self.raw.controllers;
+        match kind {
+            ControllerKind::Pi => Controller::Pi(PiGains::from_mm(c.pi.p_per_mm, c.pi.i_per_mm_s)),
+            ControllerKind::Smc => Controller::Smc(SmcParams {
+                lambda_p: c.smc.lambda_p_per_s,
+                lambda_i: c.smc.lambda_i_per_s2,
+                eta: c.smc.eta,
+                phi: c.smc.phi_mm_s * 1e-3,
+                switching: c.smc.switching,
+                model: self.actuator,
+            }),
+        }
+    }
+
+    /// What every instance of this study shares under controller `kind`.
+    pub fn run_spec(&self, kind: ControllerKind) -> RunSpec {
+        RunSpec {
+            geometry: self.geometry.clone(),
+            sensor_bits: self.sensor_bits,
+            velocity_cutoff_hz: self.velocity_cutoff_hz,
+            dt_s: self.dt_s,
+            controller: self.controller(kind),
+            substeps: self.substeps,
+            log_every: self.log_every,
+            focus_tol_m: self.focus_tol_m,
+            seed: self.seed,
+            fk_iterations: FK_ITERATIONS,
+            initial_velocity_error_m_s: 0.0,
+            band_m_s: f64::INFINITY,
+            settle_steps: 0,
+        }
+    }
+
+    /// The nominal platform: the plant equals the controllers' model. The disturbance
+    /// on the mirror pair p (legs 1–6, 2–5, 3–4 are p = 0, 1, 2) has phase `2π p / 3`:
+    /// the pairs are out of step with one another, and the platform keeps the x–z
+    /// mirror symmetry of the paper's path.
+    pub fn nominal_instance(&self) -> InstanceSpec {
+        let omega = 2.0 * std::f64::consts::PI * self.disturbance_frequency_hz;
+        InstanceSpec {
+            legs: std::array::from_fn(|i| LegSpec {
+                actuator: self.actuator,
+                power_max_w: self.power_max_w,
+                disturbance_amplitude_n: self.disturbance_amplitude_n,
+                disturbance_omega_rad_s: omega,
+                disturbance_phase_rad: 2.0 * std::f64::consts::PI * i.min(5 - i) as f64 / 3.0,
+            }),
+            payload_kg: self.payload_kg,
+            payload_nominal_kg: self.payload_kg,
+            noise_counts: self.sensor_noise_counts,
+            index: 0,
+        }
+    }
+
+    /// The nominal platform under controller `kind`.
+    pub fn scenario(&self, kind: ControllerKind) -> Scenario {
+        Scenario {
+            run: self.run_spec(kind),
+            instance: self.nominal_instance(),
+        }
+    }
+}
+
+pub use crate::model::trajectory::MAX_CONTROL_STEPS;
+
+/// Bytes one control step of the path takes in memory: the set-points (`x_d`, `v_d`,
+/// `a_d`, `load_per_kg` and the pose, 5 × 6 `f64`) and their packed copy for the
+/// kernels ([`crate::kernel::SETPOINT_STRIDE`] `f64`).
+pub const PATH_BYTES_PER_STEP: u64 = (5 * 6 + crate::kernel::SETPOINT_STRIDE as u64) * 8;
+
+/// The most memory a path's set-points may take: [`MAX_CONTROL_STEPS`] ×
+/// [`PATH_BYTES_PER_STEP`], about 2 GB. Validation checks the step count, so the path
+/// is never built beyond this.
+pub const MAX_PATH_BYTES: u64 = MAX_CONTROL_STEPS * PATH_BYTES_PER_STEP;
+
+/// The most instance-steps a study may ask for: instances (per point) × grid points
+/// (of a `[sweep]` or gain study; 1 otherwise) × control steps per run. 10^14 keeps
+/// [`crate::study::uncertainty::MAX_INSTANCES`] instances of the paper's 18,001-step path
+/// possible (7.7 × 10^13) while refusing work that would run for years; the CLI
+/// checks `--instances` against it with [`Study::check_workload`].
+pub const MAX_INSTANCE_STEPS: u64 = 100_000_000_000_000;
+
+/// The longest study name, in bytes (it names the report directory).
+pub const MAX_NAME_BYTES: usize = 100;
+
+/// The least distance between two base joints or two platform joints (mm).
+pub const MIN_JOINT_SPACING_MM: f64 = 1.0;
+
+/// Why `name` cannot be a study name (it is used as a directory name under
+/// `reports/`), if it cannot.
+pub fn study_name_problem(name: &str) -> Option<String> {
+    if name.is_empty() {
+        return Some("the name is empty".into());
+    }
+    if name.len() > MAX_NAME_BYTES {
+        return Some(format!(
+            "the name is {} bytes long, over {MAX_NAME_BYTES}",
+            name.len()
+        ));
+    }
+    if name.trim() != name {
+        return Some(format!("{name:?} starts or ends with white space"));
+    }
+    if name.starts_with('.') {
+        return Some(format!("{name:?} starts with `.` (a hidden or parent directory)"));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| c.is_control() || matches!(c, '/' | '\\' | ':' | '*' | '?' | '"' | '<' | '>' | '|'))
+    {
+        return Some(format!(
+            "{name:?} contains {c:?}, which a directory name cannot hold"
+        ));
+    }
+    None
+}
+
+/// The control steps of a run along `path` at `rate_hz` (the set-points
+/// [`trajectory::setpoints`] makes: one per control period and the first), checked
+/// against [`MAX_CONTROL_STEPS`] and against a run shorter than one control period;
+/// `None` with the problem recorded.
+/// `v` for a message: plainly, or in scientific notation when it is very large or
+/// very small.
+fn short(v: f64) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-3..1e6).contains(&v.abs()) {
+        format!("{v:.3e}")
+    } else {
+        format!("{v}")
+    }
+}
+
+fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c: &mut Check) -> Option<u64> {
+    let duration = path.path().duration_s;
+    let dt = 1.0 / rate_hz;
+    let periods = (duration / dt).round();
+    if periods.is_finite() && periods + 1.0 <= MAX_CONTROL_STEPS as f64 {
+        if periods < 1.0 {
+            c.fail(
+                "simulation.control_rate_hz",
+                format!(
+                    "the path of {} s is shorter than one control period of {} s: the run would have no control step and every metric would be 0",
+                    short(duration),
+                    short(dt)
+                ),
+                "give the control rate of the loop (1000 Hz in the paper) or a longer path",
+            );
+            return None;
+        }
+        return Some(periods as u64 + 1);
+    }
+    // Name the field to change: the control rate if the path would fit at 1 kHz, else
+    // the longest part of the path.
+    let parts = [
+        (
+            "trajectory.hold_start_s",
+            t.hold_start_s,
+            "shorten `trajectory.hold_start_s`",
+        ),
+        (
+            "trajectory.sweep_length_mm",
+            2.0 * t.sweep_length_mm / t.sweep_speed_mm_s,
+            "shorten `trajectory.sweep_length_mm` or raise `trajectory.sweep_speed_mm_s`",
+        ),
+        (
+            "trajectory.sweep_blend_s",
+            2.0 * t.sweep_blend_s,
+            "shorten `trajectory.sweep_blend_s`",
+        ),
+        (
+            "trajectory.z_step_mm",
+            t.z_step_mm.abs() / t.z_speed_mm_s,
+            "shorten `trajectory.z_step_mm` or raise `trajectory.z_speed_mm_s`",
+        ),
+        (
+            "trajectory.z_blend_s",
+            t.z_blend_s,
+            "shorten `trajectory.z_blend_s`",
+        ),
+        (
+            "trajectory.hold_between_s",
+            2.0 * t.hold_between_s,
+            "shorten `trajectory.hold_between_s`",
+        ),
+        (
+            "trajectory.hold_end_s",
+            t.hold_end_s,
+            "shorten `trajectory.hold_end_s`",
+        ),
+    ];
+    let at_1khz = (duration * 1000.0).round() + 1.0;
+    let (field, fix) = if rate_hz > 1000.0 && at_1khz <= MAX_CONTROL_STEPS as f64 {
+        ("simulation.control_rate_hz", "lower `simulation.control_rate_hz`")
+    } else {
+        let (f, _, fix) = parts
+            .iter()
+            .copied()
+            .fold(parts[0], |best, p| if p.1 > best.1 { p } else { best });
+        (f, fix)
+    };
+    c.fail(
+        field,
+        format!(
+            "the run would have {} control steps ({} s of path at {} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
+            if (periods + 1.0).is_finite() {
+                format!("{:.3e}", periods + 1.0)
+            } else {
+                "more than 1e308".to_string()
+            },
+            short(duration),
+            short(rate_hz),
+            MAX_PATH_BYTES as f64 / 1e9
+        ),
+        &format!("{fix} so that the path's duration × the control rate ≤ {MAX_CONTROL_STEPS}"),
+    );
+    None
+}
+
+/// The problem with running `instances` instances at each of `points` grid points over
+/// `steps` control steps, if the work is over [`MAX_INSTANCE_STEPS`].
+fn workload_problem(instances: u64, points: u64, steps: u64) -> Option<FieldProblem> {
+    let total = instances as u128 * points as u128 * steps as u128;
+    if total <= MAX_INSTANCE_STEPS as u128 {
+        return None;
+    }
+    let most = MAX_INSTANCE_STEPS as u128 / (points.max(1) as u128 * steps.max(1) as u128);
+    Some(FieldProblem {
+        field: "montecarlo.instances".into(),
+        reason: format!(
+            "{instances} instances × {points} grid point(s) × {steps} control steps = {:.3e} instance-steps, over the cap of {:.0e}",
+            total as f64, MAX_INSTANCE_STEPS as f64
+        ),
+        fix: format!(
+            "give at most {most} instances (in the study or with --instances), a shorter path or a smaller grid"
+        ),
+    })
+}
+
+/// A TOML key as written in a dotted path: bare if it can be, quoted otherwise.
+fn key_in_path(k: &str) -> String {
+    if !k.is_empty()
+        && k.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
+        k.to_string()
+    } else {
+        format!("{k:?}")
+    }
+}
+
+/// The dotted paths (`montecarlo.spec[0].below`) of every non-finite float in `v`.
+pub fn non_finite_fields(v: &toml::Value) -> Vec<(String, f64)> {
+    fn walk(v: &toml::Value, path: &str, out: &mut Vec<(String, f64)>) {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => out.push((path.to_string(), *f)),
+            toml::Value::Array(a) => {
+                for (i, x) in a.iter().enumerate() {
+                    walk(x, &format!("{path}[{i}]"), out);
+                }
+            }
+            toml::Value::Table(t) => {
+                for (k, x) in t {
+                    let p = if path.is_empty() {
+                        key_in_path(k)
+                    } else {
+                        format!("{path}.{}", key_in_path(k))
+                    };
+                    walk(x, &p, out);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk(v, "", &mut out);
+    out
+}
+
+/// Newton–Raphson iterations of forward kinematics per 50 Hz frame (warm-started from
+/// the previous frame; see [`crate::kernel`]).
+pub const FK_ITERATIONS: usize = 3;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = include_str!("../../studies/paper.toml");
+
+    fn with(old: &str, new: &str) -> Result<Study, StudyError> {
+        assert!(PAPER.contains(old), "fixture text `{old}` not in paper.toml");
+        Study::parse(&PAPER.replacen(old, new, 1), Path::new("bad.toml"))
+    }
+
+    fn message(r: Result<Study, StudyError>) -> String {
+        r.expect_err("the study should be rejected").to_string()
+    }
+
+    #[test]
+    fn the_paper_study_is_valid_and_its_path_stays_in_the_stroke() {
+        let s = Study::parse(PAPER, Path::new("studies/paper.toml")).unwrap();
+        let sp = s.setpoints().unwrap();
+        assert_eq!(sp.len(), (s.path.path().duration_s / s.dt_s).round() as usize + 1);
+        assert_eq!(s.log_every, 20);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_place() {
+        let m = message(with("mass_kg = 40.0", "mass_kg = 40.0\nmas_kg = 3.0"));
+        assert!(m.starts_with("bad.toml: "), "{m}");
+        assert!(m.contains("unknown field `mas_kg`"), "{m}");
+        assert!(m.contains("line"), "{m}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let m = message(with("substeps = 2", "substeps = \"eight\""));
+        assert!(m.contains("substeps") || m.contains("invalid type"), "{m}");
+    }
+
+    #[test]
+    fn non_physical_values_are_rejected_with_field_reason_and_fix() {
+        let m = message(with("mass_kg = 40.0", "mass_kg = -1.0"));
+        assert!(
+            m.contains("field `actuator.mass_kg`: -1 must be greater than 0 (fix: give a positive value)"),
+            "{m}"
+        );
+        let m = message(with("r_platform_mm = 130.0", "r_platform_mm = 180.0"));
+        assert!(
+            m.contains("field `geometry.r_platform_mm`") && m.contains("r_platform_mm < r_base_mm"),
+            "{m}"
+        );
+        let m = message(with("stroke_max_mm = 598.0", "stroke_max_mm = 300.0"));
+        assert!(m.contains("field `geometry.stroke_max_mm`"), "{m}");
+        let m = message(with("log_rate_hz = 50.0", "log_rate_hz = 300.0"));
+        assert!(m.contains("field `simulation.log_rate_hz`"), "{m}");
+        let m = message(with("phi_mm_s = 20.0", "phi_mm_s = 0.0"));
+        assert!(m.contains("field `controllers.smc.phi_mm_s`"), "{m}");
+        let m = message(with("sweep_blend_s = 0.5", "sweep_blend_s = 5.0"));
+        assert!(
+            m.contains("field `trajectory.sweep_blend_s`") && m.contains("speed × blend ≤ distance"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn every_problem_is_reported_at_once() {
+        let text = PAPER.replacen("mass_kg = 40.0", "mass_kg = 0.0", 1).replacen(
+            "force_max_n = 150.0",
+            "force_max_n = -3.0",
+            1,
+        );
+        let m = message(Study::parse(&text, Path::new("bad.toml")));
+        assert!(
+            m.contains("actuator.mass_kg") && m.contains("actuator.force_max_n"),
+            "{m}"
+        );
+    }
+
+    /// The problems of a rejected study, as (field, message).
+    fn problems(r: Result<Study, StudyError>) -> Vec<FieldProblem> {
+        match r {
+            Err(StudyError::Invalid { problems, .. }) => problems,
+            other => panic!("expected an invalid study, got {other:?}"),
+        }
+    }
+
+    fn names_field(r: Result<Study, StudyError>, field: &str) -> String {
+        let m = message(r);
+        assert!(m.contains(&format!("field `{field}`")), "{field}: {m}");
+        assert!(m.contains("(fix: "), "{m}");
+        m
+    }
+
+    #[test]
+    fn non_finite_numbers_anywhere_are_named_by_their_dotted_path() {
+        for (old, new, field) in [
+            ("mass_kg = 40.0", "mass_kg = nan", "actuator.mass_kg"),
+            (
+                "stroke_max_mm = 598.0",
+                "stroke_max_mm = inf",
+                "geometry.stroke_max_mm",
+            ),
+            (
+                "stroke_max_mm = 598.0",
+                "stroke_max_mm = -inf",
+                "geometry.stroke_max_mm",
+            ),
+            (
+                "com_offset_mm = [0.0, 0.0, 40.0]",
+                "com_offset_mm = [0.0, nan, 40.0]",
+                "payload.com_offset_mm[1]",
+            ),
+            ("hold_end_s = 0.5", "hold_end_s = +inf", "trajectory.hold_end_s"),
+            (
+                "control_rate_hz = 1000.0",
+                "control_rate_hz = inf",
+                "simulation.control_rate_hz",
+            ),
+            ("eta = 0.3", "eta = nan", "controllers.smc.eta"),
+            (
+                "smc_mean_power_w = 9.62",
+                "smc_mean_power_w = nan",
+                "paper.smc_mean_power_w",
+            ),
+            ("r_base_mm = 170.0", "r_base_mm = nan", "geometry.r_base_mm"),
+        ] {
+            let ps = problems(with(old, new));
+            assert!(ps.iter().any(|p| p.field == field), "{field}: {ps:?}");
+            // reported once, by its path, not again by the field's range check
+            assert_eq!(
+                ps.iter().filter(|p| p.field == field).count(),
+                1,
+                "{field}: {ps:?}"
+            );
+            assert!(ps.iter().all(|p| !p.fix.is_empty()), "{ps:?}");
+        }
+        let m = message(with("mass_kg = 40.0", "mass_kg = nan"));
+        assert!(
+            m.contains("field `actuator.mass_kg`: NaN is not a finite number"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn non_finite_numbers_given_with_set_are_rejected_too() {
+        let dir = std::env::temp_dir().join(format!("hexrobust-study-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("paper.toml");
+        std::fs::write(&f, PAPER).unwrap();
+        for (set, field) in [
+            ("actuator.mass_kg=nan", "actuator.mass_kg"),
+            ("controllers.smc.phi_mm_s=inf", "controllers.smc.phi_mm_s"),
+            ("study.name=\"\"", "study.name"),
+            ("study.name=\"../up\"", "study.name"),
+        ] {
+            let r = Study::load_with(&f, &[set.to_string()]);
+            names_field(r, field);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_study_name_must_be_a_plain_directory_name() {
+        for bad in [
+            "\"\"",
+            "\"/etc\"",
+            "\"a/b\"",
+            "'a\\b'",
+            "\"..\"",
+            "\"../reports\"",
+            "\".hidden\"",
+            "\"tab\\there\"",
+            "\"new\\nline\"",
+            "\" padded\"",
+            "\"C:drive\"",
+        ] {
+            let m = names_field(with("name = \"paper\"", &format!("name = {bad}")), "study.name");
+            assert!(m.contains("a plain name such as `robustness`"), "{m}");
+        }
+        let long = format!("name = \"{}\"", "x".repeat(MAX_NAME_BYTES + 1));
+        names_field(with("name = \"paper\"", &long), "study.name");
+        let ok = format!("name = \"{}\"", "x".repeat(MAX_NAME_BYTES));
+        assert!(with("name = \"paper\"", &ok).is_ok());
+        assert!(with("name = \"paper\"", "name = \"paper-v2_run 3\"").is_ok());
+    }
+
+    #[test]
+    fn step_counts_are_capped_before_the_path_is_built() {
+        for (old, new, field) in [
+            (
+                "control_rate_hz = 1000.0",
+                "control_rate_hz = 1e308",
+                "simulation.control_rate_hz",
+            ),
+            (
+                "control_rate_hz = 1000.0",
+                "control_rate_hz = 1e7",
+                "simulation.control_rate_hz",
+            ),
+            ("hold_end_s = 0.5", "hold_end_s = 1e308", "trajectory.hold_end_s"),
+            ("hold_end_s = 0.5", "hold_end_s = 1e7", "trajectory.hold_end_s"),
+            (
+                "hold_start_s = 0.5",
+                "hold_start_s = 1e5",
+                "trajectory.hold_start_s",
+            ),
+            (
+                "sweep_length_mm = 100.0",
+                "sweep_length_mm = 1e308",
+                "trajectory.sweep_length_mm",
+            ),
+            ("z_step_mm = 40.0", "z_step_mm = 1e12", "trajectory.z_step_mm"),
+        ] {
+            let m = names_field(with(old, new), field);
+            assert!(m.contains("control steps") && m.contains("4000000"), "{m}");
+        }
+        // just at the cap: 3999 s of hold at 1 kHz (the path is 18 s) is valid
+        let s = with("hold_end_s = 0.5", "hold_end_s = 3900.5").unwrap();
+        assert!(s.control_steps() <= MAX_CONTROL_STEPS, "{}", s.control_steps());
+        names_field(
+            with("hold_end_s = 0.5", "hold_end_s = 4000.5"),
+            "trajectory.hold_end_s",
+        );
+    }
+
+    #[test]
+    fn a_run_shorter_than_one_control_step_is_rejected() {
+        // 18 s of path at 0.01 Hz: no control step
+        let text = PAPER
+            .replacen("control_rate_hz = 1000.0", "control_rate_hz = 0.01", 1)
+            .replacen("log_rate_hz = 50.0", "log_rate_hz = 0.01", 1)
+            .replacen("velocity_cutoff_hz = 30.0", "velocity_cutoff_hz = 0.001", 1);
+        let m = names_field(
+            Study::parse(&text, Path::new("bad.toml")),
+            "simulation.control_rate_hz",
+        );
+        assert!(m.contains("shorter than one control period"), "{m}");
+    }
+
+    #[test]
+    fn the_control_step_count_is_the_setpoint_count() {
+        let s = Study::parse(PAPER, Path::new("paper.toml")).unwrap();
+        assert_eq!(s.control_steps(), s.setpoints().unwrap().len() as u64);
+        assert_eq!(s.grid_points(), 1);
+        assert!(s.check_workload(1000).is_ok());
+        assert!(s.check_workload(crate::study::uncertainty::MAX_INSTANCES).is_ok());
+        let m = s.check_workload(0).unwrap_err().to_string();
+        assert!(m.contains("montecarlo.instances"), "{m}");
+        let m = s
+            .check_workload(crate::study::uncertainty::MAX_INSTANCES + 1)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("montecarlo.instances"), "{m}");
+        // a 2000 s path: 2 × 10^6 steps × 4.3 × 10^9 instances is over the cap
+        let long = with("hold_end_s = 0.5", "hold_end_s = 2000.0").unwrap();
+        let m = long
+            .check_workload(crate::study::uncertainty::MAX_INSTANCES)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("instance-steps") && m.contains("give at most"), "{m}");
+        assert!(long.check_workload(1000).is_ok());
+        assert_eq!(long.epsilon_n(), None);
+    }
+
+    #[test]
+    fn pair_angles_are_exclusive_and_joints_may_not_coincide() {
+        for (old, new, field) in [
+            (
+                "theta_base_deg = 96.0",
+                "theta_base_deg = 0.0",
+                "geometry.theta_base_deg",
+            ),
+            (
+                "theta_base_deg = 96.0",
+                "theta_base_deg = 120.0",
+                "geometry.theta_base_deg",
+            ),
+            (
+                "theta_platform_deg = 23.0",
+                "theta_platform_deg = 120.0",
+                "geometry.theta_platform_deg",
+            ),
+            (
+                "theta_platform_deg = 23.0",
+                "theta_platform_deg = 0.0",
+                "geometry.theta_platform_deg",
+            ),
+            (
+                "theta_platform_deg = 23.0",
+                "theta_platform_deg = -5.0",
+                "geometry.theta_platform_deg",
+            ),
+        ] {
+            let m = names_field(with(old, new), field);
+            assert!(m.contains("(0, 120)"), "{m}");
+        }
+        // inside the open interval but so close to its end that two joints are < 1 mm apart
+        let m = names_field(
+            with("theta_platform_deg = 23.0", "theta_platform_deg = 0.2"),
+            "geometry.theta_platform_deg",
+        );
+        assert!(
+            m.contains("platform joints are") && m.contains("closer than 1 mm"),
+            "{m}"
+        );
+        let m = names_field(
+            with("theta_base_deg = 96.0", "theta_base_deg = 119.8"),
+            "geometry.theta_base_deg",
+        );
+        assert!(m.contains("base joints are"), "{m}");
+    }
+
+    #[test]
+    fn the_invalid_fixtures_name_their_field_and_the_studies_stay_valid() {
+        for (file, field) in [
+            ("nan_threshold", "montecarlo.spec[0].below"),
+            ("infinite_stroke", "geometry.stroke_max_mm"),
+            ("huge_control_rate", "simulation.control_rate_hz"),
+            ("long_hold", "trajectory.hold_end_s"),
+            ("huge_sweep_axis", "sweep.\"controllers.smc.eta\".steps"),
+            ("duplicate_spec_name", "montecarlo.spec[2].name"),
+            ("study_name_path", "study.name"),
+            ("coincident_joints", "geometry.theta_base_deg"),
+            ("empty_truncation_window", "uncertainty.payload.mass_kg.truncate"),
+            ("negative_mass", "actuator.mass_kg"),
+        ] {
+            let path = PathBuf::from(format!("studies/invalid/{file}.toml"));
+            let m = message(Study::load(&path));
+            assert!(m.starts_with(&format!("{}: ", path.display())), "{m}");
+            assert!(
+                m.contains(&format!("field `{field}`")) && m.contains("(fix: "),
+                "{file}: {m}"
+            );
+        }
+        for file in [
+            "paper",
+            "robustness",
+            "switching_gain",
+            "chattering",
+            "gain_margin",
+        ] {
+            let s = Study::load(Path::new(&format!("studies/{file}.toml"))).unwrap();
+            assert!(s.control_steps() <= MAX_CONTROL_STEPS);
+            assert!(s
+                .check_workload(s.montecarlo.as_ref().map_or(1, |m| m.instances))
+                .is_ok());
+        }
+    }
+
+    #[test]
+    fn a_path_that_leaves_the_stroke_names_the_time_and_the_pose() {
+        let s = with("z_step_mm = 40.0", "z_step_mm = 140.0").unwrap();
+        let m = s.setpoints().unwrap_err().to_string();
+        assert!(
+            m.starts_with("bad.toml: the trajectory cannot be followed: at t = "),
+            "{m}"
+        );
+        assert!(
+            m.contains("pose (x, y, z) = (") && m.contains("outside the stroke"),
+            "{m}"
+        );
+    }
+}
