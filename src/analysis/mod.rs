@@ -1,8 +1,10 @@
 //! What a study computes from its runs: statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
-//! ([`montecarlo`]) and gain studies ([`gain_study`]).
+//! ([`montecarlo`]), split into [`shards`] and merged again, and gain studies
+//! ([`gain_study`]).
 
 pub mod bound;
 pub mod gain_study;
 pub mod montecarlo;
+pub mod shards;
 pub mod stats;

@@ -112,6 +112,76 @@ pub struct Outcome {
     pub stopped_early_at: Option<u64>,
 }
 
+/// How a run went: where it ran, how long it took, whether it stopped early; a merged
+/// run also lists the shards it came from. `summary.json` carries it as `run`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunInfo {
+    /// The backends, in the order they ran (", then " between them).
+    pub engine: String,
+    pub seconds: f64,
+    pub stopped_early_at: Option<u64>,
+    pub control_steps: usize,
+    pub duration_s: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub merged_from: Option<Vec<String>>,
+}
+
+impl RunInfo {
+    /// The record of `outcome`, which took `seconds` over `setpoints`.
+    pub fn of(outcome: &Outcome, seconds: f64, setpoints: &Setpoints, dt_s: f64) -> RunInfo {
+        RunInfo {
+            engine: outcome.backends.join(", then "),
+            seconds,
+            stopped_early_at: outcome.stopped_early_at,
+            control_steps: setpoints.len(),
+            duration_s: (setpoints.len() - 1) as f64 * dt_s,
+            merged_from: None,
+        }
+    }
+}
+
+/// The study's Monte Carlo settings with an instance count and a seed given in place
+/// of its own (the CLI's `--instances` and `--seed`).
+pub fn with_overrides(study: &Study, instances: Option<u64>, seed: Option<u32>) -> Result<MonteCarlo> {
+    let mut mc = study.montecarlo.clone().ok_or_else(|| {
+        McError::Study(format!(
+            "{}: the study has no [montecarlo] table",
+            study.source.display()
+        ))
+    })?;
+    if let Some(n) = instances {
+        mc.instances = n;
+    }
+    if let Some(s) = seed {
+        mc.seed = s;
+    }
+    Ok(mc)
+}
+
+/// The worst instance of each controller (by [`analyse`]'s `worst_instance`), run
+/// again on the CPU in `f64` for its time series at the 50 Hz frames.
+pub fn worst_traces(
+    study: &Study,
+    mc: &MonteCarlo,
+    setpoints: &Setpoints,
+    summary: &Value,
+) -> Result<Vec<(ControllerKind, u64, crate::kernel::Trace)>> {
+    let sampler = mc.sampler(mc.instances)?;
+    let mut worst = Vec::new();
+    for kind in ControllerKind::ALL {
+        if let Some(i) = summary["worst_instance"][kind.name()]["instance"].as_u64() {
+            let (instance, _) = mc.instance(&sampler, &study.nominal_instance(), i);
+            let scenario = crate::kernel::Scenario {
+                run: study.run_spec(kind),
+                instance,
+            };
+            let trace = crate::kernel::simulate::<f64>(&scenario, setpoints, crate::kernel::Record::Frames).1;
+            worst.push((kind, i, trace));
+        }
+    }
+    Ok(worst)
+}
+
 /// Runs instances `range` of an `n`-instance study under both controllers.
 #[allow(clippy::too_many_arguments)]
 pub fn simulate(

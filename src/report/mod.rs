@@ -26,7 +26,9 @@ pub mod gain_study;
 mod model;
 pub mod montecarlo;
 mod page;
+pub mod shard;
 mod summary;
+pub mod sweep;
 #[cfg(test)]
 mod tests;
 pub mod writer;
@@ -59,6 +61,8 @@ pub enum ReportError {
     Results { message: String },
     #[error(transparent)]
     Write(#[from] WriteError),
+    #[error(transparent)]
+    Run(#[from] crate::analysis::montecarlo::McError),
 }
 
 /// File names inside a report directory.

@@ -2338,6 +2338,71 @@ fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(ControllerKind, u64, Trace)]) 
     Ok(())
 }
 
+/// The whole report of a Monte Carlo run into `dir` (a prepared report directory's
+/// staging path): `instances.csv`, `summary.json` (with `run`), the figures and
+/// `report.html`, the worst instance of each controller simulated again for its time
+/// series. Returns the summary.
+pub fn write_run(
+    dir: &std::path::Path,
+    study: &crate::study::Study,
+    mc: &MonteCarlo,
+    setpoints: &crate::model::trajectory::Setpoints,
+    rows: &[Row],
+    run: &crate::analysis::montecarlo::RunInfo,
+) -> Result<serde_json::Value, ReportError> {
+    use crate::analysis::montecarlo;
+    let mut summary = montecarlo::analyse(study, mc, rows);
+    summary["run"] = serde_json::to_value(run).map_err(|e| ReportError::Results {
+        message: format!("the run record cannot be serialised: {e}"),
+    })?;
+    let worst = montecarlo::worst_traces(study, mc, setpoints, &summary)?;
+    montecarlo::write_csv(&dir.join(crate::analysis::shards::INSTANCES_CSV), mc, rows)?;
+    let path = dir.join(super::SUMMARY_JSON);
+    let text = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::Results {
+        message: format!("summary.json cannot be serialised: {e}"),
+    })?;
+    std::fs::write(&path, text).map_err(io_error(&path))?;
+    write(dir, study, mc, &summary, rows, &worst)?;
+    Ok(summary)
+}
+
+/// The run in one line: instances, time, engine, the paired win rate and the first
+/// spec's failure probabilities, and where the report is.
+pub fn one_line(study: &crate::study::Study, s: &serde_json::Value, out: &std::path::Path) -> String {
+    let w = &s["smc_win_rate"];
+    let ci = |v: &serde_json::Value| {
+        format!(
+            "[{:.3}, {:.3}]",
+            v[0].as_f64().unwrap_or(f64::NAN),
+            v[1].as_f64().unwrap_or(f64::NAN)
+        )
+    };
+    let mut line = format!(
+        "{}: {} instances × PI and SMC in {:.1} s on {}; SMC has the smaller error in {:.1} % {} of them",
+        study.name,
+        s["instances"],
+        s["run"]["seconds"].as_f64().unwrap_or(0.0),
+        s["run"]["engine"].as_str().unwrap_or("?"),
+        100.0 * w["rate"].as_f64().unwrap_or(f64::NAN),
+        ci(&w["ci95"]),
+    );
+    if let Some(f) = s["controllers"]["pi"]["failures"]
+        .as_array()
+        .and_then(|a| a.first())
+    {
+        let g = &s["controllers"]["smc"]["failures"][0];
+        line += &format!(
+            "; P({}): PI {:.3} {}, SMC {:.3} {}",
+            f["spec"].as_str().unwrap_or("?"),
+            f["probability"].as_f64().unwrap_or(f64::NAN),
+            ci(&f["ci95"]),
+            g["probability"].as_f64().unwrap_or(f64::NAN),
+            ci(&g["ci95"]),
+        );
+    }
+    line + &format!("; report in {}", out.join(REPORT_HTML).display())
+}
+
 /// Writes the Monte Carlo figures (PNG and SVG, `dir/figures/`) and `dir/report.html` into `dir`
 /// (a fresh temporary directory; the caller has already written instances.csv and summary.json there
 /// and swaps the directory in afterwards — so just write files, any error aborts the whole report).

@@ -1,10 +1,9 @@
 //! `hexrobust run` on a study with `[montecarlo]`, and `hexrobust merge`.
 
-use anyhow::{Context, Result};
-use hexrobust::analysis::montecarlo::{self, Row};
+use anyhow::Result;
+use hexrobust::analysis::montecarlo::{self, Row, RunInfo};
+use hexrobust::analysis::shards::{self, ShardMeta};
 use hexrobust::engine::BackendChoice;
-use hexrobust::kernel::{self, Record};
-use hexrobust::model::controller::ControllerKind;
 use hexrobust::model::trajectory::Setpoints;
 use hexrobust::report::{self, ExistingFiles, ReportDir};
 use hexrobust::study::uncertainty::MonteCarlo;
@@ -30,27 +29,6 @@ pub fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> BackendCh
     }
 }
 
-/// `K/N`: shard K (0-based) of N.
-pub fn parse_shard(s: &str) -> Result<(u64, u64)> {
-    let bad = |why: &str| {
-        crate::usage(format!(
-            "--shard {s}: {why}; give K/N with N at least 1 and K from 0 to N-1, e.g. 0/4"
-        ))
-    };
-    let (k, n) = s.split_once('/').ok_or_else(|| bad("expected K/N"))?;
-    let k: u64 = k.trim().parse().map_err(|_| bad("K is not a whole number"))?;
-    let n: u64 = n.trim().parse().map_err(|_| bad("N is not a whole number"))?;
-    if n == 0 || k >= n {
-        return Err(bad("K must be below N"));
-    }
-    Ok((k, n))
-}
-
-/// The instances of shard k of `shards` over `n`.
-pub fn shard_range(n: u64, k: u64, shards: u64) -> std::ops::Range<u64> {
-    (n * k / shards)..(n * (k + 1) / shards)
-}
-
 /// Takes `out` for this run's report before any work starts (see
 /// [`report::writer`]): a destination that cannot be written, is busy or holds other
 /// files is refused now, not after the simulation.
@@ -67,21 +45,6 @@ fn write_whole(dir: ReportDir, fill: impl FnOnce(&Path) -> Result<()>) -> Result
     fill(dir.path())?;
     dir.commit()?;
     Ok(())
-}
-
-/// The study's Monte Carlo settings with `--instances` and `--seed` applied.
-fn with_overrides(study: &Study, instances: Option<u64>, seed: Option<u32>) -> Result<MonteCarlo> {
-    let mut mc = study
-        .montecarlo
-        .clone()
-        .context("the study has no [montecarlo] table")?;
-    if let Some(n) = instances {
-        mc.instances = n;
-    }
-    if let Some(s) = seed {
-        mc.seed = s;
-    }
-    Ok(mc)
 }
 
 struct Options {
@@ -138,8 +101,11 @@ pub fn run(
             "--shard: a study with [sweep] is sharded by running its points as separate studies",
         ));
     }
-    let shard = shard.map(parse_shard).transpose()?;
-    let mc = with_overrides(study, instances, seed)?;
+    let shard = shard
+        .map(shards::parse_shard)
+        .transpose()
+        .map_err(|e| crate::usage(e.to_string()))?;
+    let mc = montecarlo::with_overrides(study, instances, seed)?;
     if let Some(n) = instances {
         study
             .check_workload(n)
@@ -164,7 +130,7 @@ pub fn run(
         adapter: adapter.map(String::from),
     };
     let range = match opts.shard {
-        Some((k, of)) => shard_range(opts.n, k, of),
+        Some((k, of)) => shards::shard_range(opts.n, k, of),
         None => 0..opts.n,
     };
     if opts.shard.is_some() && mc.target.is_some() {
@@ -193,25 +159,27 @@ pub fn run(
         warn!("{n}");
     }
     let secs = started.elapsed().as_secs_f64();
-    let engine = outcome.backends.join(", then ");
+    let run_info = RunInfo::of(&outcome, secs, sp, study.dt_s);
     let out = dir.out().to_path_buf();
-    let run_info = json!({"engine": engine, "seconds": secs, "stopped_early_at": outcome.stopped_early_at,
-                          "control_steps": sp.len(), "duration_s": (sp.len() - 1) as f64 * study.dt_s});
-    if let Some((k, of)) = opts.shard {
-        let meta = json!({"shard": k, "shards": of, "first": range.start, "end": range.end, "instances": opts.n,
-                          "seed": mc.seed, "control_steps": sp.len(), "study": toml::to_string(&study.raw)?,
-                          "source": study.source, "run": run_info});
-        write_whole(dir, |dir| write_shard(dir, &mc, &outcome.rows, meta))?;
+    if let Some(k_of) = opts.shard {
+        let meta =
+            ShardMeta::new(study, &mc, sp, k_of, run_info.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
+        write_whole(dir, |d| {
+            Ok(report::shard::write_shard(d, &mc, &outcome.rows, meta)?)
+        })?;
         say!(
-            "{}: shard {k}/{of}: instances {}..{} in {secs:.1} s on {engine}; partial results in {} (combine with `hexrobust merge`)",
+            "{}: shard {}/{}: instances {}..{} in {secs:.1} s on {}; partial results in {} (combine with `hexrobust merge`)",
             study.name,
+            k_of.0,
+            k_of.1,
             range.start,
             range.end,
+            run_info.engine,
             out.display()
         );
         return Ok(());
     }
-    finish(study, &mc, sp, &outcome.rows, run_info, dir)
+    finish(study, &mc, sp, &outcome.rows, &run_info, dir)
 }
 
 /// The full report from all the rows: `instances.csv`, `summary.json`, the figures
@@ -221,47 +189,17 @@ fn finish(
     mc: &MonteCarlo,
     sp: &Setpoints,
     rows: &[Row],
-    run_info: Value,
+    run_info: &RunInfo,
     dir: ReportDir,
 ) -> Result<()> {
     let mut summary = Value::Null;
     let out = dir.out().to_path_buf();
     write_whole(dir, |dir| {
-        summary = report_into(dir, study, mc, sp, rows, run_info)?;
+        summary = report::montecarlo::write_run(dir, study, mc, sp, rows, run_info)?;
         Ok(())
     })?;
-    say!("{}", one_line(study, &summary, &out));
+    say!("{}", report::montecarlo::one_line(study, &summary, &out));
     Ok(())
-}
-
-/// Writes one run's report files into `dir` and returns its summary.
-fn report_into(
-    dir: &Path,
-    study: &Study,
-    mc: &MonteCarlo,
-    sp: &Setpoints,
-    rows: &[Row],
-    run_info: Value,
-) -> Result<Value> {
-    let mut summary = montecarlo::analyse(study, mc, rows);
-    summary["run"] = run_info;
-    // the worst instance of each controller, re-simulated for its time series
-    let mut worst = Vec::new();
-    for kind in ControllerKind::ALL {
-        if let Some(i) = summary["worst_instance"][kind.name()]["instance"].as_u64() {
-            let sampler = mc.sampler(mc.instances)?;
-            let (inst, _) = mc.instance(&sampler, &study.nominal_instance(), i);
-            let sc = kernel::Scenario {
-                run: study.run_spec(kind),
-                instance: inst,
-            };
-            worst.push((kind, i, kernel::simulate::<f64>(&sc, sp, Record::Frames).1));
-        }
-    }
-    montecarlo::write_csv(&dir.join("instances.csv"), mc, rows)?;
-    std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
-    report::montecarlo::write(dir, study, mc, &summary, rows, &worst)?;
-    Ok(summary)
 }
 
 /// A study with `[sweep]`: the Monte Carlo study at every grid point, on the same
@@ -285,7 +223,7 @@ fn run_sweep(
     write_whole(dir, |dir| {
         for (k, values) in points.iter().enumerate() {
             let point = study.sweep_point(values)?;
-            let mc = with_overrides(&point, instances, seed)?;
+            let mc = montecarlo::with_overrides(&point, instances, seed)?;
             let t = Instant::now();
             let outcome = montecarlo::simulate(
                 &point,
@@ -302,13 +240,11 @@ fn run_sweep(
                     warn!("{n}");
                 }
             }
-            let run_info = json!({"engine": outcome.backends.join(", then "), "seconds": t.elapsed().as_secs_f64(),
-                                  "stopped_early_at": outcome.stopped_early_at, "control_steps": sp.len(),
-                                  "duration_s": (sp.len() - 1) as f64 * study.dt_s});
+            let run_info = RunInfo::of(&outcome, t.elapsed().as_secs_f64(), sp, study.dt_s);
             let name = format!("point-{k:03}");
             let sub = dir.join(&name);
             std::fs::create_dir_all(&sub)?;
-            let s = report_into(&sub, &point, &mc, sp, &outcome.rows, run_info)?;
+            let s = report::montecarlo::write_run(&sub, &point, &mc, sp, &outcome.rows, &run_info)?;
             let e = |c: &str| s["controllers"][c]["metrics"]["mean_abs_error_sum_mm"].clone();
             let fails = |c: &str| s["controllers"][c]["failures"].clone();
             let row = json!({"point": k, "report": format!("{name}/report.html"),
@@ -332,8 +268,11 @@ fn run_sweep(
         let sweep = json!({"study": study.name, "source": study.source, "axes": study.sweep, "points": table,
                            "seconds": started.elapsed().as_secs_f64()});
         std::fs::write(dir.join("sweep.json"), serde_json::to_string_pretty(&sweep)?)?;
-        write_sweep_csv(&dir.join("sweep.csv"), &fields, &table)?;
-        std::fs::write(dir.join("report.html"), sweep_page(study, &fields, &table))?;
+        report::sweep::write_sweep_csv(&dir.join("sweep.csv"), &fields, &table)?;
+        std::fs::write(
+            dir.join("report.html"),
+            report::sweep::sweep_page(study, &fields, &table),
+        )?;
         Ok(())
     })?;
     say!(
@@ -361,7 +300,7 @@ fn run_gain_study(
     dir: ReportDir,
 ) -> Result<()> {
     use hexrobust::analysis::gain_study;
-    let mc = with_overrides(study, instances, seed)?;
+    let mc = montecarlo::with_overrides(study, instances, seed)?;
     // the runner samples from the study's [montecarlo]: give it the overridden one
     let study = &Study {
         montecarlo: Some(mc.clone()),
@@ -406,404 +345,21 @@ fn run_gain_study(
     Ok(())
 }
 
-/// The failure specs' names, from the first sweep point.
-fn spec_names(table: &[Value]) -> Vec<String> {
-    table
-        .first()
-        .and_then(|r| r["pi_failures"].as_array())
-        .map_or(Vec::new(), |a| {
-            a.iter()
-                .map(|f| f["spec"].as_str().unwrap_or("?").to_string())
-                .collect()
-        })
-}
-
-fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Result<()> {
-    let mut w = csv::Writer::from_path(path)?;
-    let mut header: Vec<String> = vec!["point".into()];
-    header.extend(fields.iter().cloned());
-    header.extend(
-        [
-            "pi_mean_abs_error_sum_mm",
-            "smc_mean_abs_error_sum_mm",
-            "smc_win_rate",
-        ]
-        .map(String::from),
-    );
-    let specs = spec_names(table);
-    for sp in &specs {
-        header.push(format!("pi_p_{sp}"));
-        header.push(format!("smc_p_{sp}"));
-    }
-    w.write_record(&header)?;
-    for r in table {
-        let mut rec = vec![r["point"].to_string()];
-        rec.extend(
-            fields
-                .iter()
-                .map(|f| format!("{:?}", r["values"][f].as_f64().unwrap_or(f64::NAN))),
-        );
-        for k in ["pi_mean_abs_error_sum_mm", "smc_mean_abs_error_sum_mm"] {
-            rec.push(format!("{:?}", r[k]["mean"].as_f64().unwrap_or(f64::NAN)));
-        }
-        rec.push(format!(
-            "{:?}",
-            r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)
-        ));
-        for k in 0..specs.len() {
-            rec.push(format!(
-                "{:?}",
-                r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
-            ));
-            rec.push(format!(
-                "{:?}",
-                r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
-            ));
-        }
-        w.write_record(&rec)?;
-    }
-    w.flush()?;
-    Ok(())
-}
-
-fn html_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
-}
-
-fn sweep_page(study: &Study, fields: &[String], table: &[Value]) -> String {
-    let ci = |v: &Value| {
-        format!(
-            "{:.3} [{:.3}, {:.3}]",
-            v["mean"].as_f64().unwrap_or(f64::NAN),
-            v["mean_ci95"][0].as_f64().unwrap_or(f64::NAN),
-            v["mean_ci95"][1].as_f64().unwrap_or(f64::NAN)
-        )
-    };
-    let mut h = format!(
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{0} — gain sweep</title>\
-         <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}</style>\
-         </head><body><h1>{0}: gain sweep</h1><p>{1}</p><p>Each point runs the same sampled platforms (same sampler and seed) \
-         under both controllers; its full report is linked. Mean accumulated absolute error in mm with its 95 % Student-t interval; \
-         failure probabilities are fractions of instances (Clopper–Pearson intervals in each point's report).</p><table><tr><th>point</th>",
-        html_escape(&study.name),
-        html_escape(&study.description)
-    );
-    for f in fields {
-        h += &format!("<th>{}</th>", html_escape(f));
-    }
-    h += "<th>PI error (mm)</th><th>SMC error (mm)</th><th>SMC win rate</th>";
-    let specs = spec_names(table);
-    for s in &specs {
-        h += &format!("<th>P({0}) PI</th><th>P({0}) SMC</th>", html_escape(s));
-    }
-    h += "</tr>";
-    for r in table {
-        h += &format!(
-            "<tr><td><a href=\"{}\">{}</a></td>",
-            r["report"].as_str().unwrap_or(""),
-            r["point"]
-        );
-        for f in fields {
-            h += &format!("<td>{}</td>", r["values"][f]);
-        }
-        h += &format!(
-            "<td>{}</td><td>{}</td><td>{:.3}</td>",
-            ci(&r["pi_mean_abs_error_sum_mm"]),
-            ci(&r["smc_mean_abs_error_sum_mm"]),
-            r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)
-        );
-        for k in 0..specs.len() {
-            h += &format!(
-                "<td>{:.3}</td><td>{:.3}</td>",
-                r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN),
-                r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
-            );
-        }
-        h += "</tr>";
-    }
-    h + "</table></body></html>"
-}
-
-fn one_line(study: &Study, s: &Value, out: &Path) -> String {
-    let w = &s["smc_win_rate"];
-    let ci = |v: &Value| {
-        format!(
-            "[{:.3}, {:.3}]",
-            v[0].as_f64().unwrap_or(f64::NAN),
-            v[1].as_f64().unwrap_or(f64::NAN)
-        )
-    };
-    let mut line = format!(
-        "{}: {} instances × PI and SMC in {:.1} s on {}; SMC has the smaller error in {:.1} % {} of them",
-        study.name,
-        s["instances"],
-        s["run"]["seconds"].as_f64().unwrap_or(0.0),
-        s["run"]["engine"].as_str().unwrap_or("?"),
-        100.0 * w["rate"].as_f64().unwrap_or(f64::NAN),
-        ci(&w["ci95"]),
-    );
-    if let Some(f) = s["controllers"]["pi"]["failures"]
-        .as_array()
-        .and_then(|a| a.first())
-    {
-        let g = &s["controllers"]["smc"]["failures"][0];
-        line += &format!(
-            "; P({}): PI {:.3} {}, SMC {:.3} {}",
-            f["spec"].as_str().unwrap_or("?"),
-            f["probability"].as_f64().unwrap_or(f64::NAN),
-            ci(&f["ci95"]),
-            g["probability"].as_f64().unwrap_or(f64::NAN),
-            ci(&g["ci95"]),
-        );
-    }
-    line + &format!("; report in {}", out.join("report.html").display())
-}
-
-/// FNV-1a, 64 bits, in hex: the content hash a shard records of its rows and of its
-/// run. It detects edits, truncation and mixed-up files; it is not a signature against
-/// deliberate forgery.
-fn fnv1a64(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    format!("{h:016x}")
-}
-
-/// The fields of `shard.json` that identify the run and the shard, hashed together.
-const SHARD_IDENTITY: [&str; 8] = [
-    "shard",
-    "shards",
-    "first",
-    "end",
-    "instances",
-    "seed",
-    "control_steps",
-    "study",
-];
-
-fn identity_hash(meta: &Value) -> String {
-    let fields: Vec<&Value> = SHARD_IDENTITY.iter().map(|k| &meta[*k]).collect();
-    fnv1a64(serde_json::to_string(&fields).unwrap_or_default().as_bytes())
-}
-
-/// A shard's partial results: `instances.csv` and `shard.json` with the hashes that
-/// `merge` checks.
-fn write_shard(dir: &Path, mc: &MonteCarlo, rows: &[Row], mut meta: Value) -> Result<()> {
-    let csv = dir.join("instances.csv");
-    montecarlo::write_csv(&csv, mc, rows)?;
-    let bytes = std::fs::read(&csv).with_context(|| format!("cannot read back {}", csv.display()))?;
-    meta["rows_fnv1a64"] = json!(fnv1a64(&bytes));
-    meta["identity_fnv1a64"] = json!(identity_hash(&meta));
-    let path = dir.join("shard.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&meta)?)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
-}
-
-/// One shard as read back: its directory, its `shard.json` and the numbers in it.
-struct Shard {
-    dir: PathBuf,
-    meta: Value,
-    k: u64,
-    range: std::ops::Range<u64>,
-}
-
-fn read_shard(d: &Path) -> Result<Shard> {
-    let p = d.join("shard.json");
-    let text = std::fs::read_to_string(&p).map_err(|e| {
-        crate::usage(format!(
-            "{}: not a shard ({}: {e}); give the directories that `run --shard K/N` wrote",
-            d.display(),
-            p.display()
-        ))
-    })?;
-    let meta: Value = serde_json::from_str(&text).map_err(|e| {
-        crate::usage(format!(
-            "{}: not valid JSON ({e}); the shard is damaged: run it again",
-            p.display()
-        ))
-    })?;
-    let num = |key: &str| {
-        meta[key].as_u64().ok_or_else(|| {
-            crate::usage(format!(
-                "{}: `{key}` is missing or not a whole number; the shard is damaged: run it again",
-                p.display()
-            ))
-        })
-    };
-    let (k, of, first, end, n) = (
-        num("shard")?,
-        num("shards")?,
-        num("first")?,
-        num("end")?,
-        num("instances")?,
-    );
-    if meta["identity_fnv1a64"].as_str() != Some(identity_hash(&meta).as_str()) {
-        return Err(crate::usage(format!(
-            "{}: edited after the shard was written (its content hash does not match its study, seed or range); run shard {k}/{of} again",
-            p.display()
-        )));
-    }
-    if of == 0 || k >= of || shard_range(n, k, of) != (first..end) {
-        return Err(crate::usage(format!(
-            "{}: shard {k}/{of} should hold instances {:?} of {n}, not {first}..{end}; run it again",
-            p.display(),
-            if of > k { shard_range(n, k, of) } else { 0..0 }
-        )));
-    }
-    Ok(Shard {
-        dir: d.to_path_buf(),
-        meta,
-        k,
-        range: first..end,
-    })
-}
-
-/// `hexrobust merge DIR...`: shards back into the report an unsharded run writes.
-/// Every shard is checked (its hashes, its range, its rows' instance numbers and their
-/// sampled parameters against the seed) before anything is written.
+/// `hexrobust merge DIR...`: shards back into the report an unsharded run writes,
+/// every shard checked first ([`shards::read_shards`]).
 pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>, existing: ExistingFiles) -> Result<()> {
-    if dirs.is_empty() {
-        return Err(crate::usage("merge: give the shard directories"));
-    }
-    let shards: Vec<Shard> = dirs.iter().map(|d| read_shard(d)).collect::<Result<_>>()?;
-    let first = &shards[0];
-    for s in &shards[1..] {
-        for key in ["study", "instances", "seed", "control_steps", "shards"] {
-            if s.meta[key] != first.meta[key] {
-                return Err(crate::usage(format!(
-                    "{}: its `{key}` differs from {}'s: shards of different runs cannot be merged",
-                    s.dir.display(),
-                    first.dir.display()
-                )));
-            }
-        }
-    }
-    let of = first.meta["shards"].as_u64().unwrap_or(0);
-    let n = first.meta["instances"].as_u64().unwrap_or(0);
-    for (i, s) in shards.iter().enumerate() {
-        if let Some(t) = shards[..i].iter().find(|t| t.k == s.k) {
-            return Err(crate::usage(format!(
-                "merge: shard {}/{of} is given twice ({} and {}); give each shard once",
-                s.k,
-                t.dir.display(),
-                s.dir.display()
-            )));
-        }
-    }
-    let missing: Vec<String> = (0..of)
-        .filter(|k| !shards.iter().any(|s| s.k == *k))
-        .map(|k| {
-            let r = shard_range(n, k, of);
-            format!("{k}/{of} (instances {}..{})", r.start, r.end)
-        })
-        .collect();
-    if !missing.is_empty() {
+    let set = shards::read_shards(dirs).map_err(|e| match e {
+        shards::ShardError::Run(e) => anyhow::Error::new(e),
+        e => crate::usage(e.to_string()),
+    })?;
+    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&set.study.name));
+    if let Some(shard) = shards::is_one_of(&out, dirs) {
         return Err(crate::usage(format!(
-            "merge: shard{} {} missing; run {} with `hexrobust run STUDY --shard K/{of}` and merge again",
-            if missing.len() > 1 { "s" } else { "" },
-            missing.join(", "),
-            if missing.len() > 1 { "them" } else { "it" }
+            "--out {}: is the shard {} being merged; give a directory of its own for the merged report",
+            out.display(),
+            shard.display()
         )));
     }
-    let shard_json = first.dir.join("shard.json");
-    let text = first.meta["study"].as_str().context("shard.json: no study")?;
-    let mut study = Study::parse(text, &shard_json)
-        .map_err(|e| crate::usage(format!("the study carried in {}: {e}", shard_json.display())))?;
-    // the report names the study file the shards were run from, as an unsharded run does
-    if let Some(src) = first.meta["source"].as_str() {
-        study.source = PathBuf::from(src);
-    }
-    let mut mc = study
-        .montecarlo
-        .clone()
-        .context("the shards' study has no [montecarlo]")?;
-    mc.instances = n;
-    mc.seed = u32::try_from(first.meta["seed"].as_u64().unwrap_or(u64::MAX)).map_err(|_| {
-        crate::usage(format!(
-            "{}: the seed is not a 32-bit number",
-            shard_json.display()
-        ))
-    })?;
-    let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
-    if let Ok(o) = out.canonicalize() {
-        if let Some(s) = shards.iter().find(|s| s.dir.canonicalize().is_ok_and(|d| d == o)) {
-            return Err(crate::usage(format!(
-                "--out {}: is the shard {} being merged; give a directory of its own for the merged report",
-                out.display(),
-                s.dir.display()
-            )));
-        }
-    }
-    let report_dir = prepare_out(&out, existing)?;
-    let sampler = mc.sampler(mc.instances)?;
-    let nominal = study.nominal_instance();
-    let mut rows = Vec::new();
-    let mut secs = 0.0;
-    let mut engines = Vec::new();
-    let mut ordered: Vec<&Shard> = shards.iter().collect();
-    ordered.sort_by_key(|s| s.k);
-    for s in ordered {
-        let csv = s.dir.join("instances.csv");
-        let bytes = std::fs::read(&csv).with_context(|| format!("cannot read {}", csv.display()))?;
-        if s.meta["rows_fnv1a64"].as_str() != Some(fnv1a64(&bytes).as_str()) {
-            return Err(crate::usage(format!(
-                "{}: edited or cut after shard {}/{of} was written (its content hash differs from the one in shard.json); run the shard again",
-                csv.display(),
-                s.k
-            )));
-        }
-        let shard_rows = montecarlo::read_csv(&csv, &mc)?;
-        for (j, r) in shard_rows.iter().enumerate() {
-            let expected = s.range.start + j as u64;
-            if r.index != expected {
-                return Err(crate::usage(format!(
-                    "{}: instance {expected} is missing (row {} holds instance {}); run shard {}/{of} again",
-                    csv.display(),
-                    2 + 2 * j,
-                    r.index,
-                    s.k
-                )));
-            }
-            let (_, values) = mc.instance(&sampler, &nominal, r.index);
-            if values != r.values {
-                return Err(crate::usage(format!(
-                    "{}: instance {}'s sampled parameters are not those seed {} draws: the seed or the rows were edited; run shard {}/{of} again",
-                    csv.display(),
-                    r.index,
-                    mc.seed,
-                    s.k
-                )));
-            }
-        }
-        if !s.meta["run"]["stopped_early_at"].is_null() {
-            return Err(crate::usage(format!(
-                "{}: shard {}/{of} stopped early at its target half-width and does not hold all its instances; shards to be merged must run without `target`",
-                s.dir.display(),
-                s.k
-            )));
-        }
-        if shard_rows.len() as u64 != s.range.end - s.range.start {
-            return Err(crate::usage(format!(
-                "{}: holds {} of its {} instances (the last, {}, is missing); run shard {}/{of} again",
-                csv.display(),
-                shard_rows.len(),
-                s.range.end - s.range.start,
-                s.range.start + shard_rows.len() as u64,
-                s.k
-            )));
-        }
-        rows.extend(shard_rows);
-        secs += s.meta["run"]["seconds"].as_f64().unwrap_or(0.0);
-        engines.push(s.meta["run"]["engine"].as_str().unwrap_or("?").to_string());
-    }
-    let steps = first.meta["control_steps"].as_u64().unwrap_or(0) as usize;
-    let sp = study.setpoints()?.truncated(steps);
-    engines.dedup();
-    let run_info = json!({"engine": engines.join(", "), "seconds": secs, "stopped_early_at": null,
-                          "control_steps": sp.len(), "duration_s": (sp.len() - 1) as f64 * study.dt_s,
-                          "merged_from": dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>()});
-    finish(&study, &mc, &sp, &rows, run_info, report_dir)
+    let dir = prepare_out(&out, existing)?;
+    finish(&set.study, &set.mc, &set.setpoints, &set.rows, &set.run, dir)
 }
