@@ -31,24 +31,17 @@ mod summary;
 pub mod sweep;
 #[cfg(test)]
 mod tests;
+pub mod trace;
 pub mod writer;
 
 pub use summary::{comparison_table, summary_json, summary_json_with};
 
-use crate::kernel::metrics::RunMetrics;
-use crate::kernel::Trace;
 use crate::model::controller::ControllerKind;
 use crate::study::Study;
 use std::path::{Path, PathBuf};
 pub use writer::{ExistingFiles, ReportDir, WriteError};
 
-/// One controller's run of the study: what it measured and its time series.
-#[derive(Clone, Debug)]
-pub struct ControllerResult {
-    pub kind: ControllerKind,
-    pub metrics: RunMetrics,
-    pub trace: Trace,
-}
+pub use crate::analysis::paper::{ControllerResult, CPU_ENGINE};
 
 /// A report that could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -69,10 +62,6 @@ pub enum ReportError {
 pub const REPORT_HTML: &str = "report.html";
 pub const SUMMARY_JSON: &str = "summary.json";
 pub const FIGURES_DIR: &str = "figures";
-
-/// The backend [`write_paper_report`] names: the CPU reference kernel in `f64`
-/// ([`crate::kernel::simulate`]), which also computes every figure's time series.
-pub const CPU_ENGINE: &str = "cpu (f64)";
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
     move |source| ReportError::Io {

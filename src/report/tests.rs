@@ -4,6 +4,7 @@
 use super::figures::{self, decimate, MAX_POINTS, NAMES};
 use super::page::base64;
 use super::*;
+use crate::kernel::metrics::RunMetrics;
 use crate::kernel::{self, Record};
 use serde_json::Value;
 use std::sync::atomic::{AtomicUsize, Ordering};

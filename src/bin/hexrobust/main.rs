@@ -2,10 +2,8 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use hexrobust::engine::gpu::Gpu;
-use hexrobust::engine::{self, Backend, BackendChoice, CpuBackend, GpuBackend, Population};
+use hexrobust::engine::{self, Backend, BackendChoice, CpuBackend, Population};
 use hexrobust::model::controller::ControllerKind;
-use std::sync::Arc;
 use std::time::Instant;
 
 /// A line on standard output. A closed pipe (`hexrobust … | head -1`) stops the
@@ -26,10 +24,10 @@ macro_rules! warn {
 
 mod bench;
 mod mc_cli;
-use hexrobust::kernel::{self, Record, TraceStep};
+use hexrobust::kernel::{self, Record};
 use hexrobust::model::kinematics::{self, FkOptions};
 use hexrobust::report::writer::OutputFile;
-use hexrobust::report::{self, ControllerResult, ExistingFiles, ReportDir};
+use hexrobust::report::{self, ExistingFiles, ReportDir};
 use hexrobust::study::Study;
 use std::path::{Path, PathBuf};
 
@@ -447,7 +445,11 @@ fn run(cli: Cli) -> Result<()> {
             }
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join(&study.name));
             let dir = mc_cli::prepare_out(&out, existing)?;
-            let (results, engine) = single_runs(&study, &sp, backend, adapter.as_deref())?;
+            let runs = hexrobust::analysis::paper::run(&study, &sp, backend, adapter.as_deref())?;
+            for n in &runs.notices {
+                warn!("{n}");
+            }
+            let (results, engine) = (runs.results, runs.engine);
             let files = report::write_paper_report_into(&dir, &study, &results, &engine)?;
             let out = dir.out().to_path_buf();
             dir.commit()?;
@@ -583,9 +585,9 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let s = Study::load_with(&study, &overrides)?;
             let sp = s.setpoints()?;
-            let file = OutputFile::prepare(&out, TRACE_SIGNATURE.as_bytes()).map_err(refusal)?;
+            let file = OutputFile::prepare(&out, report::trace::SIGNATURE.as_bytes()).map_err(refusal)?;
             let (_, trace) = kernel::simulate::<f64>(&s.scenario(controller), &sp, Record::Every);
-            write_trace_csv(&trace.steps, file.path())
+            report::trace::write_csv(&trace.steps, file.path())
                 .with_context(|| format!("cannot write {}", out.display()))?;
             file.commit()?;
             say!("wrote {} rows to {}", trace.steps.len(), out.display());
@@ -669,50 +671,6 @@ fn run(cli: Cli) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// The paper report's two runs: metrics on the chosen backend; time series replayed on
-/// the CPU (in f32 when the metrics came from the GPU, so they are the same model).
-fn single_runs(
-    study: &Study,
-    sp: &hexrobust::model::trajectory::Setpoints,
-    backend: BackendChoice,
-    adapter: Option<&str>,
-) -> Result<(Vec<ControllerResult>, String)> {
-    let gpu = match backend {
-        BackendChoice::Cpu => None,
-        BackendChoice::Gpu => Some(Arc::new(Gpu::acquire(adapter)?)),
-        BackendChoice::Auto => match engine::auto_gpu(adapter) {
-            Ok(g) => Some(g),
-            Err(notice) => {
-                warn!("{notice}");
-                None
-            }
-        },
-    };
-    let mut results = Vec::new();
-    let mut engine = report::CPU_ENGINE.to_string();
-    for kind in ControllerKind::ALL {
-        let sc = study.scenario(kind);
-        let (metrics, trace) = match &gpu {
-            None => kernel::simulate::<f64>(&sc, sp, Record::Every),
-            Some(g) => {
-                let mut b = GpuBackend::new(g.clone(), &sc.run, sp, 1)?;
-                engine = format!("{} (f32); figures replayed on the CPU in f32", b.describe());
-                let metrics = b.run_batch(std::slice::from_ref(&sc.instance))?.remove(0);
-                (metrics, kernel::simulate::<f32>(&sc, sp, Record::Every).1)
-            }
-        };
-        if metrics.diverged {
-            warn!(
-                "warning: the {} run diverged at t = {:.3} s; its metrics cover the steps before",
-                kind.label(),
-                metrics.duration_s
-            );
-        }
-        results.push(ControllerResult { kind, metrics, trace });
-    }
-    Ok((results, engine))
 }
 
 /// `run --instances N`: both controllers over N instances, statistics in bounded memory.
@@ -820,64 +778,4 @@ fn peak_resident_mib() -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
-}
-
-/// The first bytes of every trace: an existing file is replaced only if it starts so.
-const TRACE_SIGNATURE: &str = "t_s,l_d1_mm,";
-
-/// Writes the trace as CSV to `path` (the staged file of an [`OutputFile`]).
-fn write_trace_csv(steps: &[TraceStep], path: &Path) -> Result<()> {
-    let mut w = csv::Writer::from_path(path)?;
-    let mut header = vec!["t_s".to_string()];
-    for (name, unit) in [
-        ("l_d", "mm"),
-        ("l", "mm"),
-        ("l_meas", "mm"),
-        ("v_est", "mm_s"),
-        ("e", "mm"),
-        ("duty", ""),
-        ("power", "w"),
-        ("s", "mm_s"),
-    ] {
-        for i in 1..=6 {
-            header.push(if unit.is_empty() {
-                format!("{name}{i}")
-            } else {
-                format!("{name}{i}_{unit}")
-            });
-        }
-    }
-    header.extend(["abs_error_sum_mm", "total_power_w"].map(String::from));
-    for prefix in ["pose_d", "pose"] {
-        for c in ["x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg"] {
-            header.push(format!("{prefix}_{c}"));
-        }
-    }
-    debug_assert!(header.join(",").starts_with(TRACE_SIGNATURE));
-    w.write_record(&header)?;
-    for st in steps {
-        let mut row = vec![format!("{:.4}", st.t_s)];
-        for arr in [
-            &st.l_d_mm,
-            &st.l_mm,
-            &st.l_meas_mm,
-            &st.v_est_mm_s,
-            &st.e_mm,
-            &st.duty,
-            &st.power_w,
-            &st.s_mm_s,
-        ] {
-            row.extend(arr.iter().map(|v| format!("{v:.6}")));
-        }
-        row.push(format!("{:.6}", st.abs_error_sum_mm));
-        row.push(format!("{:.6}", st.total_power_w));
-        row.extend(st.pose_d.iter().map(|v| format!("{v:.6}")));
-        match st.pose {
-            Some(p) => row.extend(p.iter().map(|v| format!("{v:.6}"))),
-            None => row.extend(std::iter::repeat_n(String::new(), 6)),
-        }
-        w.write_record(&row)?;
-    }
-    w.flush()?;
-    Ok(())
 }
