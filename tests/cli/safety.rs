@@ -653,3 +653,19 @@ fn every_invalid_fixture_is_refused_naming_its_field() {
         }
     }
 }
+
+/// The report kept in the repository carries its manifest, so the README's first
+/// command on a fresh clone replaces it rather than refusing it as foreign files.
+#[test]
+fn the_committed_paper_report_can_be_rewritten_in_place() {
+    let base = temp_dir("committed");
+    let out = base.join("paper");
+    std::fs::create_dir_all(out.join("figures")).unwrap();
+    for rel in snapshot(Path::new("reports/paper")).keys() {
+        std::fs::copy(Path::new("reports/paper").join(rel), out.join(rel)).unwrap();
+    }
+    let o = hexrobust(&["run", "studies/paper.toml", "--duration-s", "0.5", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_whole(&out);
+    let _ = std::fs::remove_dir_all(&base);
+}
