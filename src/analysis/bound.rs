@@ -248,14 +248,17 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
                 ));
             }
             let iv = Interval { lo, hi };
-            match p.name.as_str() {
-                "actuator.mass_kg" => b.m = iv,
-                "actuator.damping_n_s_per_m" => b.b = iv,
-                "actuator.stiffness_n_per_m" => b.k = iv,
-                "actuator.force_max_n" => b.f_max = iv,
-                "payload.mass_kg" => b.payload_kg = iv,
-                "disturbance.amplitude_n" => b.disturbance_n = hi,
-                _ => {} // power, frequency and noise do not enter p̃
+            use crate::study::uncertainty::UncertainParam::*;
+            match p.param {
+                ActuatorMass => b.m = iv,
+                ActuatorDamping => b.b = iv,
+                ActuatorStiffness => b.k = iv,
+                ActuatorForceMax => b.f_max = iv,
+                PayloadMass => b.payload_kg = iv,
+                DisturbanceAmplitude => b.disturbance_n = hi,
+                // the bound is on the force p̃: power, the disturbance's frequency and
+                // the sensor's noise do not enter it
+                ActuatorPowerMax | DisturbanceFrequency | SensorNoise => {}
             }
         }
     }

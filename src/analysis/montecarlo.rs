@@ -61,34 +61,10 @@ pub const HEADLINE: &[&str] = &[
 /// The metrics of one run in [`METRICS`] order; NaN throughout for a diverged run,
 /// whose partial sums would mislead.
 pub fn metric_values(m: &RunMetrics) -> Vec<f64> {
-    if m.diverged {
-        return vec![f64::NAN; METRICS.len()];
-    }
-    let s = m.sliding;
-    vec![
-        m.mean_abs_error_sum_mm,
-        m.peak_leg_error_mm,
-        m.max_leg_error_mm,
-        m.min_leg_error_mm,
-        m.mean_power_w,
-        m.peak_total_power_w,
-        m.legs.iter().map(|l| l.max_power_w).fold(0.0, f64::max),
-        m.focus_yield,
-        m.max_pose_error.x_mm,
-        m.max_pose_error.y_mm,
-        m.max_pose_error.z_mm,
-        m.max_pose_error.alpha_deg,
-        m.max_pose_error.beta_deg,
-        m.max_pose_error.gamma_deg,
-        m.rms_pose_error.z_mm,
-        m.chattering.mean_abs_duty_change_per_step,
-        m.chattering.duty_sign_reversals_per_s,
-        m.legs.iter().map(|l| l.saturated_fraction).fold(0.0, f64::max),
-        s.map_or(0.0, |s| s.rms_s_mm_s),
-        s.map_or(0.0, |s| s.max_abs_s_mm_s),
-        m.end_stop_contacts as f64,
-        m.fk_failures as f64,
-    ]
+    crate::kernel::metrics::Metric::ALL
+        .iter()
+        .map(|k| k.read(m))
+        .collect()
 }
 
 /// One sampled platform and what both controllers made of it.

@@ -24,31 +24,163 @@ use crate::model::controller::ControllerKind;
 use crate::model::real::Real;
 use serde::{Deserialize, Serialize};
 
-/// Per-instance metrics, by the names used in `instances.csv` and the specs.
-pub const METRICS: &[&str] = &[
-    "mean_abs_error_sum_mm",
-    "peak_leg_error_mm",
-    "max_leg_error_mm",
-    "min_leg_error_mm",
-    "mean_power_w",
-    "peak_total_power_w",
-    "max_actuator_power_w",
-    "focus_yield",
-    "max_pose_error_x_mm",
-    "max_pose_error_y_mm",
-    "max_pose_error_z_mm",
-    "max_pose_error_alpha_deg",
-    "max_pose_error_beta_deg",
-    "max_pose_error_gamma_deg",
-    "rms_pose_error_z_mm",
-    "chattering_mean_abs_duty_change_per_step",
-    "chattering_duty_sign_reversals_per_s",
-    "saturated_fraction",
-    "sliding_rms_s_mm_s",
-    "sliding_max_abs_s_mm_s",
-    "end_stop_contacts",
-    "fk_failures",
-];
+/// What one run measures, one variant per figure: its name (as in `instances.csv`,
+/// the failure specs and `summary.json`), its unit, and how it is read from
+/// [`RunMetrics`]. [`METRICS`] is derived from it, so the two cannot drift apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Metric {
+    MeanAbsErrorSum,
+    PeakLegError,
+    MaxLegError,
+    MinLegError,
+    MeanPower,
+    PeakTotalPower,
+    MaxActuatorPower,
+    FocusYield,
+    MaxPoseErrorX,
+    MaxPoseErrorY,
+    MaxPoseErrorZ,
+    MaxPoseErrorAlpha,
+    MaxPoseErrorBeta,
+    MaxPoseErrorGamma,
+    RmsPoseErrorZ,
+    ChatteringMeanAbsDutyChange,
+    ChatteringSignReversals,
+    SaturatedFraction,
+    SlidingRms,
+    SlidingMaxAbs,
+    EndStopContacts,
+    FkFailures,
+}
+
+impl Metric {
+    pub const COUNT: usize = 22;
+    pub const ALL: [Metric; Metric::COUNT] = {
+        use Metric::*;
+        [
+            MeanAbsErrorSum,
+            PeakLegError,
+            MaxLegError,
+            MinLegError,
+            MeanPower,
+            PeakTotalPower,
+            MaxActuatorPower,
+            FocusYield,
+            MaxPoseErrorX,
+            MaxPoseErrorY,
+            MaxPoseErrorZ,
+            MaxPoseErrorAlpha,
+            MaxPoseErrorBeta,
+            MaxPoseErrorGamma,
+            RmsPoseErrorZ,
+            ChatteringMeanAbsDutyChange,
+            ChatteringSignReversals,
+            SaturatedFraction,
+            SlidingRms,
+            SlidingMaxAbs,
+            EndStopContacts,
+            FkFailures,
+        ]
+    };
+
+    /// The name in `instances.csv`, the specs and `summary.json` (unit last).
+    pub const fn name(self) -> &'static str {
+        use Metric::*;
+        match self {
+            MeanAbsErrorSum => "mean_abs_error_sum_mm",
+            PeakLegError => "peak_leg_error_mm",
+            MaxLegError => "max_leg_error_mm",
+            MinLegError => "min_leg_error_mm",
+            MeanPower => "mean_power_w",
+            PeakTotalPower => "peak_total_power_w",
+            MaxActuatorPower => "max_actuator_power_w",
+            FocusYield => "focus_yield",
+            MaxPoseErrorX => "max_pose_error_x_mm",
+            MaxPoseErrorY => "max_pose_error_y_mm",
+            MaxPoseErrorZ => "max_pose_error_z_mm",
+            MaxPoseErrorAlpha => "max_pose_error_alpha_deg",
+            MaxPoseErrorBeta => "max_pose_error_beta_deg",
+            MaxPoseErrorGamma => "max_pose_error_gamma_deg",
+            RmsPoseErrorZ => "rms_pose_error_z_mm",
+            ChatteringMeanAbsDutyChange => "chattering_mean_abs_duty_change_per_step",
+            ChatteringSignReversals => "chattering_duty_sign_reversals_per_s",
+            SaturatedFraction => "saturated_fraction",
+            SlidingRms => "sliding_rms_s_mm_s",
+            SlidingMaxAbs => "sliding_max_abs_s_mm_s",
+            EndStopContacts => "end_stop_contacts",
+            FkFailures => "fk_failures",
+        }
+    }
+
+    /// The unit, spelled for axis labels and the data dictionary.
+    pub const fn unit(self) -> &'static str {
+        use Metric::*;
+        match self {
+            MeanAbsErrorSum | PeakLegError | MaxLegError | MinLegError => "mm",
+            MaxPoseErrorX | MaxPoseErrorY | MaxPoseErrorZ | RmsPoseErrorZ => "mm",
+            MaxPoseErrorAlpha | MaxPoseErrorBeta | MaxPoseErrorGamma => "deg",
+            MeanPower | PeakTotalPower | MaxActuatorPower => "W",
+            FocusYield => "fraction of frames",
+            SaturatedFraction => "fraction of steps",
+            ChatteringMeanAbsDutyChange => "duty per control step",
+            ChatteringSignReversals => "reversals per s per leg",
+            SlidingRms | SlidingMaxAbs => "mm/s",
+            EndStopContacts => "contacts",
+            FkFailures => "frames",
+        }
+    }
+
+    /// The metric by its name.
+    pub fn find(name: &str) -> Option<Metric> {
+        Metric::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// Its value in `m` (NaN for a diverged run: its figures cover only the steps
+    /// before it ran away). The sliding variable is 0 for a controller without one.
+    pub fn read(self, m: &RunMetrics) -> f64 {
+        use Metric::*;
+        if m.diverged {
+            return f64::NAN;
+        }
+        let s = m.sliding;
+        match self {
+            MeanAbsErrorSum => m.mean_abs_error_sum_mm,
+            PeakLegError => m.peak_leg_error_mm,
+            MaxLegError => m.max_leg_error_mm,
+            MinLegError => m.min_leg_error_mm,
+            MeanPower => m.mean_power_w,
+            PeakTotalPower => m.peak_total_power_w,
+            MaxActuatorPower => m.legs.iter().map(|l| l.max_power_w).fold(0.0, f64::max),
+            FocusYield => m.focus_yield,
+            MaxPoseErrorX => m.max_pose_error.x_mm,
+            MaxPoseErrorY => m.max_pose_error.y_mm,
+            MaxPoseErrorZ => m.max_pose_error.z_mm,
+            MaxPoseErrorAlpha => m.max_pose_error.alpha_deg,
+            MaxPoseErrorBeta => m.max_pose_error.beta_deg,
+            MaxPoseErrorGamma => m.max_pose_error.gamma_deg,
+            RmsPoseErrorZ => m.rms_pose_error.z_mm,
+            ChatteringMeanAbsDutyChange => m.chattering.mean_abs_duty_change_per_step,
+            ChatteringSignReversals => m.chattering.duty_sign_reversals_per_s,
+            SaturatedFraction => m.legs.iter().map(|l| l.saturated_fraction).fold(0.0, f64::max),
+            SlidingRms => s.map_or(0.0, |s| s.rms_s_mm_s),
+            SlidingMaxAbs => s.map_or(0.0, |s| s.max_abs_s_mm_s),
+            EndStopContacts => m.end_stop_contacts as f64,
+            FkFailures => m.fk_failures as f64,
+        }
+    }
+}
+
+/// Per-instance metrics, by the names used in `instances.csv` and the specs, in
+/// [`Metric::ALL`] order.
+pub const METRICS: [&str; Metric::COUNT] = {
+    let mut names = [""; Metric::COUNT];
+    let mut i = 0;
+    while i < Metric::COUNT {
+        names[i] = Metric::ALL[i].name();
+        i += 1;
+    }
+    names
+};
 
 /// Six pose coordinates in report units.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -325,5 +457,23 @@ impl<T: Real> Accumulator<T> {
             fk_failures: self.fk_failures,
             diverged: self.diverged,
         }
+    }
+}
+
+#[cfg(test)]
+mod registry_tests {
+    use super::*;
+
+    /// Names are unique, carry a unit suffix or are a dimensionless count or fraction,
+    /// and each one finds its metric again.
+    #[test]
+    fn every_metric_has_one_name_and_a_unit() {
+        for (i, m) in Metric::ALL.iter().enumerate() {
+            assert_eq!(METRICS[i], m.name());
+            assert_eq!(Metric::find(m.name()), Some(*m));
+            assert!(!m.unit().is_empty(), "{}", m.name());
+            assert_eq!(Metric::ALL.iter().filter(|o| o.name() == m.name()).count(), 1);
+        }
+        assert_eq!(Metric::find("no_such_metric"), None);
     }
 }

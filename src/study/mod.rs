@@ -645,25 +645,12 @@ impl Study {
                 "add [montecarlo] with instances, sampler and seed",
             );
         }
-        let nominal = |section: &str, key: &str| -> f64 {
-            match (section, key) {
-                ("actuator", "mass_kg") => a.mass_kg,
-                ("actuator", "damping_n_s_per_m") => a.damping_n_s_per_m,
-                ("actuator", "stiffness_n_per_m") => a.stiffness_n_per_m,
-                ("actuator", "force_max_n") => a.force_max_n,
-                ("actuator", "power_max_w") => a.power_max_w,
-                ("payload", "mass_kg") => p.mass_kg,
-                ("disturbance", "amplitude_n") => raw.disturbance.amplitude_n,
-                ("disturbance", "frequency_hz") => raw.disturbance.frequency_hz,
-                ("sensor", "noise_counts") => s.noise_counts,
-                _ => f64::NAN,
-            }
-        };
+        let nominal = |p: crate::study::uncertainty::UncertainParam| p.nominal(&raw);
         let montecarlo = crate::study::uncertainty::validate(
             raw.montecarlo.as_ref(),
             &raw.uncertainty,
             nominal,
-            crate::kernel::metrics::METRICS,
+            &crate::kernel::metrics::METRICS,
             &mut c.problems,
         );
         let sweep = crate::study::uncertainty::validate_sweep(&raw.sweep, &mut c.problems);

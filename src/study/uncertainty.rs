@@ -105,75 +105,138 @@ pub struct RawMonteCarlo {
     pub check_every: Option<u64>,
 }
 
-/// What a parameter is, physically: where it lives and what values make sense.
-struct Param {
-    section: &'static str,
-    key: &'static str,
-    per_leg_allowed: bool,
-    /// Values must be > 0 (`true`) or ≥ 0 (`false`).
-    strictly_positive: bool,
+/// The parameters a study may make uncertain, one variant each: where it lives in the
+/// study file, whether it may differ per leg, what values are physical, its nominal
+/// value, how a drawn value enters an instance. Matches on it have no catch-all arm,
+/// so a new parameter is refused by the compiler until every one of those says how to
+/// handle it (the bound's box in [`crate::analysis::bound`] too).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum UncertainParam {
+    ActuatorMass,
+    ActuatorDamping,
+    ActuatorStiffness,
+    ActuatorForceMax,
+    ActuatorPowerMax,
+    PayloadMass,
+    DisturbanceAmplitude,
+    DisturbanceFrequency,
+    SensorNoise,
 }
 
-const PARAMS: &[Param] = &[
-    Param {
-        section: "actuator",
-        key: "mass_kg",
-        per_leg_allowed: true,
-        strictly_positive: true,
-    },
-    Param {
-        section: "actuator",
-        key: "damping_n_s_per_m",
-        per_leg_allowed: true,
-        strictly_positive: true,
-    },
-    Param {
-        section: "actuator",
-        key: "stiffness_n_per_m",
-        per_leg_allowed: true,
-        strictly_positive: false,
-    },
-    Param {
-        section: "actuator",
-        key: "force_max_n",
-        per_leg_allowed: true,
-        strictly_positive: true,
-    },
-    Param {
-        section: "actuator",
-        key: "power_max_w",
-        per_leg_allowed: true,
-        strictly_positive: true,
-    },
-    Param {
-        section: "payload",
-        key: "mass_kg",
-        per_leg_allowed: false,
-        strictly_positive: false,
-    },
-    Param {
-        section: "disturbance",
-        key: "amplitude_n",
-        per_leg_allowed: true,
-        strictly_positive: false,
-    },
-    Param {
-        section: "disturbance",
-        key: "frequency_hz",
-        per_leg_allowed: true,
-        strictly_positive: false,
-    },
-    Param {
-        section: "sensor",
-        key: "noise_counts",
-        per_leg_allowed: false,
-        strictly_positive: false,
-    },
-];
+impl UncertainParam {
+    pub const ALL: [UncertainParam; 9] = [
+        UncertainParam::ActuatorMass,
+        UncertainParam::ActuatorDamping,
+        UncertainParam::ActuatorStiffness,
+        UncertainParam::ActuatorForceMax,
+        UncertainParam::ActuatorPowerMax,
+        UncertainParam::PayloadMass,
+        UncertainParam::DisturbanceAmplitude,
+        UncertainParam::DisturbanceFrequency,
+        UncertainParam::SensorNoise,
+    ];
+
+    /// Its `[uncertainty.<section>]` and key, as in the study file.
+    pub fn section_key(self) -> (&'static str, &'static str) {
+        use UncertainParam::*;
+        match self {
+            ActuatorMass => ("actuator", "mass_kg"),
+            ActuatorDamping => ("actuator", "damping_n_s_per_m"),
+            ActuatorStiffness => ("actuator", "stiffness_n_per_m"),
+            ActuatorForceMax => ("actuator", "force_max_n"),
+            ActuatorPowerMax => ("actuator", "power_max_w"),
+            PayloadMass => ("payload", "mass_kg"),
+            DisturbanceAmplitude => ("disturbance", "amplitude_n"),
+            DisturbanceFrequency => ("disturbance", "frequency_hz"),
+            SensorNoise => ("sensor", "noise_counts"),
+        }
+    }
+
+    /// The dotted name, e.g. `actuator.mass_kg`.
+    pub fn name(self) -> String {
+        let (s, k) = self.section_key();
+        format!("{s}.{k}")
+    }
+
+    /// The parameter of `[uncertainty.<section>] <key>`, if there is one.
+    pub fn find(section: &str, key: &str) -> Option<UncertainParam> {
+        Self::ALL.into_iter().find(|p| p.section_key() == (section, key))
+    }
+
+    /// Whether each leg may draw its own value (the payload and the sensor's noise are
+    /// one per platform).
+    pub fn per_leg_allowed(self) -> bool {
+        use UncertainParam::*;
+        match self {
+            ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => true,
+            DisturbanceAmplitude | DisturbanceFrequency => true,
+            PayloadMass | SensorNoise => false,
+        }
+    }
+
+    /// Values must be > 0 (`true`) or may be 0 (`false`; never negative).
+    pub fn strictly_positive(self) -> bool {
+        use UncertainParam::*;
+        match self {
+            ActuatorMass | ActuatorDamping | ActuatorForceMax | ActuatorPowerMax => true,
+            ActuatorStiffness | PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => {
+                false
+            }
+        }
+    }
+
+    /// The study's nominal value of the parameter.
+    pub fn nominal(self, raw: &crate::study::RawStudy) -> f64 {
+        use UncertainParam::*;
+        match self {
+            ActuatorMass => raw.actuator.mass_kg,
+            ActuatorDamping => raw.actuator.damping_n_s_per_m,
+            ActuatorStiffness => raw.actuator.stiffness_n_per_m,
+            ActuatorForceMax => raw.actuator.force_max_n,
+            ActuatorPowerMax => raw.actuator.power_max_w,
+            PayloadMass => raw.payload.mass_kg,
+            DisturbanceAmplitude => raw.disturbance.amplitude_n,
+            DisturbanceFrequency => raw.disturbance.frequency_hz,
+            SensorNoise => raw.sensor.noise_counts,
+        }
+    }
+
+    /// Puts the drawn value `v` into `instance`: into leg `leg` only, or into every leg
+    /// (and the platform) when `leg` is `None`.
+    pub fn apply(self, instance: &mut InstanceSpec, leg: Option<usize>, v: f64) {
+        use UncertainParam::*;
+        let legs = match leg {
+            Some(l) => l..l + 1,
+            None => 0..6,
+        };
+        for l in legs {
+            let lg = &mut instance.legs[l];
+            match self {
+                ActuatorMass => lg.actuator.m = v,
+                ActuatorDamping => lg.actuator.b = v,
+                ActuatorStiffness => lg.actuator.k = v,
+                ActuatorForceMax => lg.actuator.f_max = v,
+                ActuatorPowerMax => lg.power_max_w = v,
+                DisturbanceAmplitude => lg.disturbance_amplitude_n = v,
+                DisturbanceFrequency => lg.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * v,
+                PayloadMass | SensorNoise => {}
+            }
+        }
+        match self {
+            PayloadMass => instance.payload_kg = v,
+            SensorNoise => instance.noise_counts = v,
+            ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => {}
+            DisturbanceAmplitude | DisturbanceFrequency => {}
+        }
+    }
+}
 
 /// One validated uncertain parameter.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Uncertain {
+    /// Which parameter.
+    #[serde(skip)]
+    pub param: UncertainParam,
     /// Dotted name, e.g. `actuator.mass_kg`.
     pub name: String,
     pub distribution: Distribution,
@@ -246,7 +309,7 @@ pub struct MonteCarlo {
 pub fn validate(
     mc: Option<&RawMonteCarlo>,
     unc: &RawUncertainty,
-    nominal: impl Fn(&str, &str) -> f64,
+    nominal: impl Fn(UncertainParam) -> f64,
     metric_names: &[&str],
     problems: &mut Vec<FieldProblem>,
 ) -> Option<MonteCarlo> {
@@ -261,11 +324,8 @@ pub fn validate(
     for (section, keys) in unc {
         for (key, raw) in keys {
             let field = format!("uncertainty.{section}.{key}");
-            let Some(p) = PARAMS.iter().find(|p| p.section == section && p.key == key) else {
-                let list: Vec<String> = PARAMS
-                    .iter()
-                    .map(|p| format!("{}.{}", p.section, p.key))
-                    .collect();
+            let Some(p) = UncertainParam::find(section, key) else {
+                let list: Vec<String> = UncertainParam::ALL.iter().map(|p| p.name()).collect();
                 fail(
                     field,
                     "is not a parameter that can be uncertain".into(),
@@ -273,14 +333,14 @@ pub fn validate(
                 );
                 continue;
             };
-            if raw.per_leg && !p.per_leg_allowed {
+            if raw.per_leg && !p.per_leg_allowed() {
                 fail(
                     field.clone(),
                     "is one value per platform, not per leg".into(),
                     "remove `per_leg = true`",
                 );
             }
-            let nom = raw.nominal.unwrap_or_else(|| nominal(section, key));
+            let nom = raw.nominal.unwrap_or_else(|| nominal(p));
             if !nom.is_finite() {
                 fail(
                     format!("{field}.nominal"),
@@ -409,13 +469,21 @@ pub fn validate(
                 );
                 continue;
             }
-            let unphysical = if p.strictly_positive { lo <= 0.0 } else { lo < 0.0 };
+            let unphysical = if p.strictly_positive() {
+                lo <= 0.0
+            } else {
+                lo < 0.0
+            };
             if unphysical {
-                let what = if p.strictly_positive { "≤ 0" } else { "negative" };
+                let what = if p.strictly_positive() {
+                    "≤ 0"
+                } else {
+                    "negative"
+                };
                 let fix = if raw.normal.is_some() {
                     format!(
                         "add `truncate = [lo, hi]` with lo {} 0",
-                        if p.strictly_positive { ">" } else { "≥" }
+                        if p.strictly_positive() { ">" } else { "≥" }
                     )
                 } else {
                     "narrow the distribution so that every value is physical".to_string()
@@ -428,7 +496,8 @@ pub fn validate(
                 continue;
             }
             params.push(Uncertain {
-                name: format!("{section}.{key}"),
+                param: p,
+                name: p.name(),
                 distribution: dist,
                 per_leg: raw.per_leg,
                 nominal: nom,
@@ -588,27 +657,7 @@ impl MonteCarlo {
                 let v = p.distribution.quantile(u[d]);
                 d += 1;
                 values.push(v);
-                let targets: Vec<usize> = if p.per_leg { vec![l] } else { (0..6).collect() };
-                for leg in targets {
-                    let lg = &mut inst.legs[leg];
-                    match p.name.as_str() {
-                        "actuator.mass_kg" => lg.actuator.m = v,
-                        "actuator.damping_n_s_per_m" => lg.actuator.b = v,
-                        "actuator.stiffness_n_per_m" => lg.actuator.k = v,
-                        "actuator.force_max_n" => lg.actuator.f_max = v,
-                        "actuator.power_max_w" => lg.power_max_w = v,
-                        "disturbance.amplitude_n" => lg.disturbance_amplitude_n = v,
-                        "disturbance.frequency_hz" => {
-                            lg.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * v
-                        }
-                        _ => {}
-                    }
-                }
-                match p.name.as_str() {
-                    "payload.mass_kg" => inst.payload_kg = v,
-                    "sensor.noise_counts" => inst.noise_counts = v,
-                    _ => {}
-                }
+                p.param.apply(&mut inst, p.per_leg.then_some(l), v);
             }
         }
         (inst, values)

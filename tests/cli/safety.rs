@@ -664,7 +664,14 @@ fn the_committed_paper_report_can_be_rewritten_in_place() {
     for rel in snapshot(Path::new("reports/paper")).keys() {
         std::fs::copy(Path::new("reports/paper").join(rel), out.join(rel)).unwrap();
     }
-    let o = hexrobust(&["run", "studies/paper.toml", "--duration-s", "0.5", "--out", out.to_str().unwrap()]);
+    let o = hexrobust(&[
+        "run",
+        "studies/paper.toml",
+        "--duration-s",
+        "0.5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_whole(&out);
     let _ = std::fs::remove_dir_all(&base);
