@@ -587,7 +587,7 @@ mod tests {
     fn the_velocity_estimate_lags_a_ramp_by_tau_f() {
         let study = crate::study::Study::parse(
             include_str!("../../studies/robustness.toml"),
-            std::path::Path::new("robustness.toml"),
+            std::path::Path::new("studies/robustness.toml"),
         )
         .unwrap();
         let sp = study.setpoints().unwrap();
@@ -621,7 +621,7 @@ mod tests {
     fn without_a_sampled_bound_the_band_is_the_layer() {
         let study = crate::study::Study::parse(
             include_str!("../../studies/robustness.toml"),
-            std::path::Path::new("robustness.toml"),
+            std::path::Path::new("studies/robustness.toml"),
         )
         .unwrap();
         let sp = study.setpoints().unwrap().truncated(100);

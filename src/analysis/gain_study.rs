@@ -868,7 +868,11 @@ mod tests {
             SG.contains(old),
             "fixture text `{old}` not in switching_gain.toml"
         );
-        Study::parse(&SG.replacen(old, new, 1), Path::new("switching_gain.toml")).unwrap()
+        Study::parse(
+            &SG.replacen(old, new, 1),
+            Path::new("studies/switching_gain.toml"),
+        )
+        .unwrap()
     }
 
     /// A deliberately too-small η (a tenth of the bound) produces
@@ -985,7 +989,7 @@ mod tests {
     #[test]
     fn bad_gain_study_sections_name_the_field() {
         let bad = |old: &str, new: &str, field: &str| {
-            let e = Study::parse(&SG.replacen(old, new, 1), Path::new("x.toml"))
+            let e = Study::parse(&SG.replacen(old, new, 1), Path::new("studies/x.toml"))
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(field), "{e}");
@@ -1009,7 +1013,7 @@ mod tests {
                 "failure_spec = \"nope\"",
                 1,
             ),
-            Path::new("x.toml"),
+            Path::new("studies/x.toml"),
         )
         .unwrap_err()
         .to_string();
@@ -1019,7 +1023,7 @@ mod tests {
         );
         let e = Study::parse(
             &gm.replacen("failure_threshold = 0.1", "failure_threshold = 1.5", 1),
-            Path::new("x.toml"),
+            Path::new("studies/x.toml"),
         )
         .unwrap_err()
         .to_string();
@@ -1063,17 +1067,17 @@ mod tests {
                 "gain_margin",
             ),
         ] {
-            let e = Study::parse(&gm.replacen(old, new, 1), Path::new("x.toml"))
+            let e = Study::parse(&gm.replacen(old, new, 1), Path::new("studies/x.toml"))
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(&format!("field `{field}`")), "{e}");
         }
-        let s = Study::parse(SG, Path::new("x.toml")).unwrap();
+        let s = Study::parse(SG, Path::new("studies/x.toml")).unwrap();
         assert_eq!(s.epsilon_n(), Some(0.5));
         assert_eq!(s.grid_points(), 26);
         let s = Study::parse(
             &SG.replacen("epsilon_n = 0.5", "epsilon_n = 0.25", 1),
-            Path::new("x.toml"),
+            Path::new("studies/x.toml"),
         )
         .unwrap();
         assert_eq!(s.epsilon_n(), Some(0.25));

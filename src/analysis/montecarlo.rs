@@ -454,7 +454,7 @@ mod tests {
     fn robustness() -> (Study, MonteCarlo) {
         let s = Study::parse(
             include_str!("../../studies/robustness.toml"),
-            Path::new("robustness.toml"),
+            Path::new("studies/robustness.toml"),
         )
         .unwrap();
         let mc = s.montecarlo.clone().unwrap();

@@ -2401,7 +2401,7 @@ mod tests {
             env("HEXROBUST_MC_TEST_STEPS", 300),
             env("HEXROBUST_MC_TEST_INSTANCES", 24),
         );
-        let study = Study::parse(ROBUST, Path::new("robustness.toml")).unwrap();
+        let study = Study::parse(ROBUST, Path::new("studies/robustness.toml")).unwrap();
         let mut mc = study.montecarlo.clone().unwrap();
         mc.instances = n;
         let sp = study.setpoints().unwrap().truncated(steps as usize);

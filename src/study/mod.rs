@@ -6,6 +6,7 @@
 //! Units are in the key names: `_mm`, `_deg`, `_kg`, `_n`, `_s`, `_hz`, `_w`, …
 
 pub mod gain_study;
+pub mod inherit;
 pub mod sampling;
 pub mod uncertainty;
 
@@ -31,6 +32,9 @@ pub enum StudyError {
     },
     #[error("{path}: the trajectory cannot be followed: {cause}")]
     Trajectory { path: PathBuf, cause: PathError },
+    /// An `extends` chain that cannot be resolved (see [`inherit`]).
+    #[error("{path}: {message}")]
+    Extends { path: PathBuf, message: String },
 }
 
 /// One field that failed validation.
@@ -295,72 +299,72 @@ impl Check {
 }
 
 impl Study {
-    /// Reads, parses and validates a study file.
+    /// Reads, parses and validates a study file (resolving its `extends` chain, see
+    /// [`inherit`]).
     pub fn load(path: &Path) -> Result<Study, StudyError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
-            path: path.into(),
-            cause,
-        })?;
-        Study::parse(&text, path)
+        Study::load_with(path, &[])
     }
 
-    /// Reads a study file and applies `--set section.key=value` overrides before
-    /// validation. A value is read as a TOML literal (`0.5`, `"sign"`, `[0, 0, 40]`);
-    /// the key must already be in the file, so a typo cannot add a field silently.
+    /// Reads a study file and applies `--set section.key=value` overrides to the merged
+    /// study (after its `extends` chain is resolved) before validation. A value is read
+    /// as a TOML literal (`0.5`, `"sign"`, `[0, 0, 40]`); the key must already be in
+    /// the study (its own file or a parent), so a typo cannot add a field silently.
     pub fn load_with(path: &Path, overrides: &[String]) -> Result<Study, StudyError> {
-        if overrides.is_empty() {
-            return Study::load(path);
-        }
         let text = std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
             path: path.into(),
             cause,
         })?;
+        Study::parse_with(&text, path, overrides)
+    }
+
+    /// Parses and validates study text; `path` names it in errors, and its directory is
+    /// where an `extends` parent is looked up (a bare file name: the current directory).
+    pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
+        Study::parse_with(text, path, &[])
+    }
+
+    fn parse_with(text: &str, path: &Path, overrides: &[String]) -> Result<Study, StudyError> {
+        let resolved = inherit::resolve(text, path)?;
         let parse_err = |message: String| StudyError::Parse {
             path: path.into(),
             message,
         };
-        let mut doc: toml::Value =
-            toml::from_str(&text).map_err(|e| parse_err(e.to_string().trim_end().replace('\n', "\n  ")))?;
-        for o in overrides {
-            let (key, value) = o
-                .split_once('=')
-                .ok_or_else(|| parse_err(format!("--set `{o}`: expected section.key=value")))?;
-            let key = key.trim();
-            let literal: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
-                .map(|mut t| t.remove("v").expect("parsed one key"))
-                .unwrap_or_else(|_| toml::Value::String(value.trim().to_string()));
-            let mut node = &mut doc;
-            let parts: Vec<&str> = key.split('.').collect();
-            for (depth, part) in parts.iter().enumerate() {
-                let table = node.as_table_mut().ok_or_else(|| {
-                    parse_err(format!(
-                        "--set `{key}`: `{}` is not a table",
-                        parts[..depth].join(".")
-                    ))
-                })?;
-                if !table.contains_key(*part) {
-                    return Err(parse_err(format!("--set `{key}`: the study has no field `{}`; check the spelling against the study file", parts[..=depth].join("."))));
-                }
-                if depth + 1 == parts.len() {
-                    table.insert(part.to_string(), literal.clone());
-                    break;
-                }
-                node = table.get_mut(*part).expect("checked above");
+        let raw: RawStudy = if !resolved.extends() && overrides.is_empty() {
+            // from the text itself, so that errors give the line and column
+            toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().replace('\n', "\n  ")))?
+        } else {
+            let mut doc = toml::Value::Table(resolved.doc.clone());
+            apply_overrides(&mut doc, overrides, path)?;
+            let mut context = String::new();
+            if resolved.extends() {
+                let chain: Vec<String> = resolved.files().map(|p| p.display().to_string()).collect();
+                context = format!("in the merged study ({}): ", chain.join(" extends "));
             }
-        }
-        let raw: RawStudy = doc
-            .try_into()
-            .map_err(|e: toml::de::Error| parse_err(format!("after --set: {}", e.to_string().trim_end())))?;
-        Study::validate(raw, path)
-    }
-
-    /// Parses and validates study text; `path` names it in errors.
-    pub fn parse(text: &str, path: &Path) -> Result<Study, StudyError> {
-        let raw: RawStudy = toml::from_str(text).map_err(|e| StudyError::Parse {
-            path: path.into(),
-            message: e.to_string().trim_end().replace('\n', "\n  "),
-        })?;
-        Study::validate(raw, path)
+            if !overrides.is_empty() {
+                context.push_str("after --set: ");
+            }
+            doc.try_into().map_err(|e: toml::de::Error| {
+                parse_err(format!(
+                    "{context}{}",
+                    e.to_string().trim_end().replace('\n', "\n  ")
+                ))
+            })?
+        };
+        Study::validate(raw, path).map_err(|e| match e {
+            StudyError::Invalid { path, mut problems } if resolved.extends() => {
+                for p in &mut problems {
+                    let set = overrides.iter().any(|o| {
+                        let key = o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim();
+                        p.field == key || p.field.starts_with(&format!("{key}."))
+                    });
+                    if let Some(parent) = resolved.inherited_from(&p.field).filter(|_| !set) {
+                        p.reason = format!("{}, inherited from {}", p.reason, parent.display());
+                    }
+                }
+                StudyError::Invalid { path, problems }
+            }
+            other => other,
+        })
     }
 
     /// Validates the raw form; every problem found is reported, not just the first.
@@ -1148,6 +1152,45 @@ pub fn non_finite_fields(v: &toml::Value) -> Vec<(String, f64)> {
     let mut out = Vec::new();
     walk(v, "", &mut out);
     out
+}
+
+/// Applies `--set section.key=value` overrides to a study document.
+fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> Result<(), StudyError> {
+    let parse_err = |message: String| StudyError::Parse {
+        path: path.into(),
+        message,
+    };
+    for o in overrides {
+        let (key, value) = o
+            .split_once('=')
+            .ok_or_else(|| parse_err(format!("--set `{o}`: expected section.key=value")))?;
+        let key = key.trim();
+        let literal: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
+            .map(|mut t| t.remove("v").expect("parsed one key"))
+            .unwrap_or_else(|_| toml::Value::String(value.trim().to_string()));
+        let mut node = &mut *doc;
+        let parts: Vec<&str> = key.split('.').collect();
+        for (depth, part) in parts.iter().enumerate() {
+            let table = node.as_table_mut().ok_or_else(|| {
+                parse_err(format!(
+                    "--set `{key}`: `{}` is not a table",
+                    parts[..depth].join(".")
+                ))
+            })?;
+            if !table.contains_key(*part) {
+                return Err(parse_err(format!(
+                    "--set `{key}`: the study has no field `{}`; check the spelling against the study file",
+                    parts[..=depth].join(".")
+                )));
+            }
+            if depth + 1 == parts.len() {
+                table.insert(part.to_string(), literal.clone());
+                break;
+            }
+            node = table.get_mut(*part).expect("checked above");
+        }
+    }
+    Ok(())
 }
 
 /// Newton–Raphson iterations of forward kinematics per 50 Hz frame (warm-started from

@@ -846,7 +846,7 @@ mod tests {
             ROBUST.contains(old),
             "fixture text `{old}` not in robustness.toml"
         );
-        Study::parse(&ROBUST.replacen(old, new, 1), Path::new("bad.toml")).map_err(|e| e.to_string())
+        Study::parse(&ROBUST.replacen(old, new, 1), Path::new("studies/bad.toml")).map_err(|e| e.to_string())
     }
 
     #[test]
@@ -900,7 +900,7 @@ mod tests {
 
     #[test]
     fn the_robustness_study_validates_into_its_dimensions() {
-        let s = Study::parse(ROBUST, Path::new("robustness.toml")).unwrap();
+        let s = Study::parse(ROBUST, Path::new("studies/robustness.toml")).unwrap();
         let mc = s.montecarlo.unwrap();
         // 4 actuator parameters and 2 disturbance parameters per leg, payload and noise shared
         assert_eq!(mc.dims(), 6 * 6 + 2);
@@ -1038,7 +1038,7 @@ mod tests {
             "stiffness_n_per_m = { percent = 100, nominal = 50.0 }\n\n[uncertainty.payload]",
             1,
         );
-        assert!(Study::parse(&text, Path::new("ok.toml")).is_ok());
+        assert!(Study::parse(&text, Path::new("studies/ok.toml")).is_ok());
     }
 
     #[test]
@@ -1121,11 +1121,10 @@ mod tests {
     #[test]
     fn instances_times_control_steps_are_capped() {
         // 4 × 10^9 instances of a 2000 s path
-        let text = ROBUST
-            .replacen("instances = 15000", "instances = 4000000000", 1)
-            .replacen("hold_end_s = 0.5", "hold_end_s = 2000.0", 1);
+        let text = ROBUST.replacen("instances = 15000", "instances = 4000000000", 1)
+            + "\n[trajectory]\nhold_end_s = 2000.0\n";
         let m = names_field(
-            Study::parse(&text, Path::new("bad.toml")).map_err(|e| e.to_string()),
+            Study::parse(&text, Path::new("studies/bad.toml")).map_err(|e| e.to_string()),
             "montecarlo.instances",
         );
         assert!(m.contains("instance-steps"), "{m}");
@@ -1138,7 +1137,7 @@ mod tests {
                 1,
             );
         let m = names_field(
-            Study::parse(&text, Path::new("bad.toml")).map_err(|e| e.to_string()),
+            Study::parse(&text, Path::new("studies/bad.toml")).map_err(|e| e.to_string()),
             "montecarlo.instances",
         );
         assert!(m.contains("10000 grid point(s)"), "{m}");
@@ -1146,7 +1145,7 @@ mod tests {
 
     #[test]
     fn instances_are_pure_functions_of_seed_and_index_and_keep_the_nominal_controllers() {
-        let s = Study::parse(ROBUST, Path::new("robustness.toml")).unwrap();
+        let s = Study::parse(ROBUST, Path::new("studies/robustness.toml")).unwrap();
         let mc = s.montecarlo.clone().unwrap();
         let sampler = mc.sampler(100).unwrap();
         let nominal = s.nominal_instance();

@@ -669,10 +669,11 @@ fn four_shards_merged_equal_the_unsharded_run() {
 fn a_gain_sweep_runs_every_grid_point() {
     let dir = temp_dir("sweep");
     std::fs::create_dir_all(&dir).unwrap();
-    let text = std::fs::read_to_string("studies/robustness.toml").unwrap().replacen(
-        "[montecarlo]",
-        "[sweep]\n\"controllers.smc.eta\" = [0.2, 0.6]\n\"controllers.smc.phi_mm_s\" = { from = 10.0, to = 40.0, steps = 2, log = true }\n\n[montecarlo]",
-        1,
+    // the robustness study plus a sweep, as a study that extends it
+    let robustness = Path::new(env!("CARGO_MANIFEST_DIR")).join("studies/robustness.toml");
+    let text = format!(
+        "extends = {}\n\n[sweep]\n\"controllers.smc.eta\" = [0.2, 0.6]\n\"controllers.smc.phi_mm_s\" = {{ from = 10.0, to = 40.0, steps = 2, log = true }}\n",
+        toml::Value::String(robustness.display().to_string())
     );
     let study = dir.join("sweep.toml");
     std::fs::write(&study, text).unwrap();
@@ -856,5 +857,80 @@ fn a_gain_study_takes_the_seed_override() {
         std::fs::read_to_string(out.join("instances.csv")).unwrap()
     };
     assert_ne!(run("5"), run("6"), "different seeds, same platforms");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A study that extends another, run from another working directory: `extends` is
+/// looked up next to the file that names it, not in the working directory; `validate`
+/// and `run` see the merged study, and its shards merge.
+#[test]
+fn a_study_that_extends_another_validates_and_runs_from_another_directory() {
+    let dir = temp_dir("extends");
+    let studies = Path::new(env!("CARGO_MANIFEST_DIR")).join("studies");
+    std::fs::create_dir_all(dir.join("lib")).unwrap();
+    std::fs::create_dir_all(dir.join("mine")).unwrap();
+    for f in ["paper.toml", "robustness.toml"] {
+        std::fs::copy(studies.join(f), dir.join("lib").join(f)).unwrap();
+    }
+    std::fs::write(
+        dir.join("mine/child.toml"),
+        "extends = \"../lib/robustness.toml\"\n\n[study]\nname = \"child\"\n\n[montecarlo]\ninstances = 4\n\n[actuator]\nmass_kg = 45.0\n",
+    )
+    .unwrap();
+    let cli = |cwd: &Path, args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_hexrobust"))
+            .args(args)
+            .current_dir(cwd)
+            .output()
+            .expect("the binary runs")
+    };
+    // from the directory above, and from the study's own directory
+    for (cwd, file) in [(dir.clone(), "mine/child.toml"), (dir.join("mine"), "child.toml")] {
+        let o = cli(&cwd, &["validate", file]);
+        assert!(o.status.success(), "{}: {}", file, stderr(&o));
+    }
+    // a study of the repository, by absolute path, from elsewhere: its chain resolves
+    let chattering = studies.join("chattering.toml");
+    let o = cli(&dir, &["validate", chattering.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // a missing parent names the file, the value and the resolved path
+    std::fs::write(dir.join("mine/orphan.toml"), "extends = \"robustness.toml\"\n").unwrap();
+    let o = cli(&dir, &["validate", "mine/orphan.toml"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("mine/orphan.toml: `extends = \"robustness.toml\"`: cannot read the parent study mine/robustness.toml"),
+        "{}",
+        stderr(&o)
+    );
+    // a short run, whole and in two shards merged
+    let run = |out: &str, extra: &[&str]| {
+        let mut a = vec![
+            "run",
+            "mine/child.toml",
+            "--duration-s",
+            "0.05",
+            "--backend",
+            "cpu",
+            "--out",
+            out,
+        ];
+        a.extend(extra);
+        let o = cli(&dir, &a);
+        assert!(o.status.success(), "{a:?}: {}", stderr(&o));
+    };
+    run("whole", &[]);
+    assert!(read_json(&dir.join("whole/summary.json")).is_object());
+    run("shard0", &["--shard", "0/2"]);
+    run("shard1", &["--shard", "1/2"]);
+    let shard = std::fs::read_to_string(dir.join("shard0/shard.json")).unwrap();
+    assert!(!shard.contains("extends"), "the shard holds the merged study");
+    assert!(
+        shard.contains("mass_kg = 45.0") && shard.contains("sampler"),
+        "{shard}"
+    );
+    let o = cli(&dir, &["merge", "shard0", "shard1", "--out", "merged"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = |d: &str| std::fs::read_to_string(dir.join(d).join("instances.csv")).unwrap();
+    assert_eq!(csv("merged"), csv("whole"));
     let _ = std::fs::remove_dir_all(dir);
 }

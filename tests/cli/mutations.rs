@@ -2,7 +2,8 @@
 //! zero, of the wrong type, removed, or an unknown key added — and run through the
 //! CLI. Each mutant must be refused with exit code 2 and a message naming the file and
 //! the field, or be valid and run: never a panic, a hang, another exit code, a summary
-//! that does not parse, or a file written outside the report directory.
+//! that does not parse, or a file written outside the report directory. A study that
+//! extends another is mutated as the merged, self-contained study.
 
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
@@ -159,8 +160,9 @@ proptest! {
 
     #[test]
     fn a_mutated_study_is_refused_cleanly_or_runs(study in 0..STUDIES.len(), leaf in any::<prop::sample::Index>(), m in 0..MUTATIONS) {
-        let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join(STUDIES[study])).unwrap();
-        let mut doc: toml::Value = toml::from_str(&text).unwrap();
+        // the whole study, its `extends` chain merged: every leaf can be mutated
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join(STUDIES[study]);
+        let mut doc = toml::Value::Table(hexrobust::study::inherit::load(&file).unwrap().doc);
         let mut all = Vec::new();
         leaves(&doc, &mut Vec::new(), &mut all);
         let path = all[leaf.index(all.len())].clone();
