@@ -439,6 +439,14 @@ fn remove_any(path: &Path) -> Result<()> {
     }
 }
 
+/// Whether `dir` is this process's working directory or one of its ancestors.
+fn holds_current_dir(dir: &Path) -> bool {
+    match (std::env::current_dir(), dir.canonicalize()) {
+        (Ok(cwd), Ok(d)) => cwd.starts_with(d),
+        _ => false,
+    }
+}
+
 /// A report directory being written: locked, checked, with an empty staging directory
 /// to fill ([`ReportDir::path`]) and install ([`ReportDir::commit`]). Dropped without a
 /// commit, it removes the staging directory and leaves the destination as it was.
@@ -565,10 +573,15 @@ impl ReportDir {
         };
         match current {
             None => fs::rename(&self.staging, &self.out).map_err(WriteError::io(&self.out))?,
-            Some(c) if c.foreign.is_empty() => self.replace_whole(&c.owned, true)?,
+            // A directory some process works in (this one's, for `--out .`) keeps its
+            // inode: exchanging it would leave that process in a deleted directory.
+            Some(c) if c.foreign.is_empty() && !holds_current_dir(&self.out) => {
+                self.replace_whole(&c.owned, true)?
+            }
             Some(c) => {
-                // Foreign files: refused at `prepare` unless kept; any that appeared
-                // since are kept too, never deleted.
+                // Foreign files (refused at `prepare` unless kept; any that appeared
+                // since are kept too, never deleted), or the working directory:
+                // installed file by file.
                 if let Some(f) = c.foreign.iter().find(|f| files.contains(f)) {
                     return Err(WriteError::WouldOverwrite {
                         path: self.out.join(f),

@@ -676,3 +676,33 @@ fn the_committed_paper_report_can_be_rewritten_in_place() {
     assert_whole(&out);
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// `--out .`: the working directory is written in place, never swapped for another
+/// directory (the shell that ran the command would be left in a deleted one).
+#[cfg(unix)]
+#[test]
+fn the_working_directory_keeps_its_identity() {
+    use std::os::unix::fs::MetadataExt;
+    let base = temp_dir("cwd");
+    std::fs::create_dir_all(&base).unwrap();
+    let study = std::fs::canonicalize("studies/paper.toml").unwrap();
+    let ino = std::fs::metadata(&base).unwrap().ino();
+    for _ in 0..2 {
+        let o = Command::new(env!("CARGO_BIN_EXE_hexrobust"))
+            .args([
+                "run",
+                study.to_str().unwrap(),
+                "--duration-s",
+                "0.05",
+                "--out",
+                ".",
+            ])
+            .current_dir(&base)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    assert_eq!(std::fs::metadata(&base).unwrap().ino(), ino, "the same directory");
+    assert_whole(&base);
+    let _ = std::fs::remove_dir_all(&base);
+}
