@@ -1,4 +1,5 @@
-//! What a study computes from its runs: the paper's experiment ([`paper`]), statistics with their intervals ([`stats`]),
+//! What a study computes from its runs: the paper's experiment ([`paper`]), many copies of
+//! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, and gain studies
 //! ([`gain_study`]).
@@ -7,5 +8,6 @@ pub mod bound;
 pub mod gain_study;
 pub mod montecarlo;
 pub mod paper;
+pub mod population;
 pub mod shards;
 pub mod stats;

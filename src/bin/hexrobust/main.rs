@@ -2,9 +2,8 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use hexrobust::engine::{self, Backend, BackendChoice, CpuBackend, Population};
+use hexrobust::engine::BackendChoice;
 use hexrobust::model::controller::ControllerKind;
-use std::time::Instant;
 
 /// A line on standard output. A closed pipe (`hexrobust … | head -1`) stops the
 /// printing, not the work: the report is still written and the exit code is 0.
@@ -685,12 +684,6 @@ fn cli_many(
 ) -> Result<()> {
     // decided once, so that the CPU notice prints once and first
     let choice = mc_cli::decide_backend(choice, adapter);
-    let population = Population {
-        nominal: study.nominal_instance(),
-        spread,
-        seed: study.seed,
-    };
-    let mut per_controller = serde_json::Map::new();
     say!(
         "{} instances over {:.3} s of the path ({} control steps), spread ±{:.0} %",
         n,
@@ -698,71 +691,48 @@ fn cli_many(
         sp.len(),
         spread * 100.0
     );
-    for kind in ControllerKind::ALL {
-        let run = study.run_spec(kind);
-        let (backend, notice) = engine::select(choice, adapter, &run, sp)?;
-        if let Some(n) = notice {
-            warn!("{n}");
-        }
-        let fallback = || Box::new(CpuBackend::new(&run, sp, 0)) as Box<dyn Backend>;
-        let fb: Option<&dyn Fn() -> Box<dyn Backend>> = if choice == BackendChoice::Auto {
-            Some(&fallback)
-        } else {
-            None
-        };
-        let started = Instant::now();
-        let r = engine::run_many(backend, fb, &population, n, |_| {})?;
-        let secs = started.elapsed().as_secs_f64();
-        for notice in &r.notices {
-            warn!("{notice}");
-        }
-        let a = &r.aggregate;
-        let rate = n as f64 * sp.len() as f64 * 6.0 / secs;
-        say!(
-            "{:<4} on {}: {:.2} s, {:.3e} actuator-steps/s; diverged {}, FK failures {}",
-            kind.label(),
-            r.backends.join(" then "),
-            secs,
-            rate,
-            a.diverged,
-            a.fk_failures
-        );
-        say!("     {:<44} {:>12} {:>12} {:>12}", "metric", "mean", "min", "max");
-        for (name, s) in [
-            (
-                "average accumulated absolute error (mm)",
-                &a.mean_abs_error_sum_mm,
-            ),
-            ("peak leg error (mm)", &a.peak_leg_error_mm),
-            ("average total power (W)", &a.mean_power_w),
-            ("focus yield (fraction)", &a.focus_yield),
-            ("max |z error| (mm)", &a.max_pose_error_z_mm),
-            (
-                "chattering: mean |Δd| per step",
-                &a.chattering_mean_abs_duty_change_per_step,
-            ),
-        ] {
+    let (summary, _) =
+        hexrobust::analysis::population::run(study, sp, n, spread, choice, adapter, |kind, r| {
+            for notice in &r.notices {
+                warn!("{notice}");
+            }
+            let a = &r.aggregate;
             say!(
-                "     {:<44} {:>12.5} {:>12.5} {:>12.5}",
-                name,
-                s.mean,
-                s.min,
-                s.max
+                "{:<4} on {}: {:.2} s, {:.3e} actuator-steps/s; diverged {}, FK failures {}",
+                kind.label(),
+                r.backends.join(" then "),
+                r.seconds,
+                r.actuator_steps_per_s,
+                a.diverged,
+                a.fk_failures
             );
-        }
-        per_controller.insert(
-            kind.name().into(),
-            serde_json::json!({"aggregate": a, "backends": r.backends, "notices": r.notices, "seconds": secs, "actuator_steps_per_s": rate}),
-        );
-    }
-    let peak_rss_mib = peak_resident_mib();
-    if let Some(m) = peak_rss_mib {
+            say!("     {:<44} {:>12} {:>12} {:>12}", "metric", "mean", "min", "max");
+            for (name, s) in [
+                (
+                    "average accumulated absolute error (mm)",
+                    &a.mean_abs_error_sum_mm,
+                ),
+                ("peak leg error (mm)", &a.peak_leg_error_mm),
+                ("average total power (W)", &a.mean_power_w),
+                ("focus yield (fraction)", &a.focus_yield),
+                ("max |z error| (mm)", &a.max_pose_error_z_mm),
+                (
+                    "chattering: mean |Δd| per step",
+                    &a.chattering_mean_abs_duty_change_per_step,
+                ),
+            ] {
+                say!(
+                    "     {:<44} {:>12.5} {:>12.5} {:>12.5}",
+                    name,
+                    s.mean,
+                    s.min,
+                    s.max
+                );
+            }
+        })?;
+    if let Some(m) = summary.peak_resident_mib {
         say!("peak resident memory: {m:.1} MiB");
     }
-    let summary = serde_json::json!({
-        "study": study.name, "source": study.source, "instances": n, "spread": spread,
-        "control_steps": sp.len(), "controllers": per_controller, "peak_resident_mib": peak_rss_mib,
-    });
     let path = dir.out().join("summary.json");
     let staged = dir.path().join("summary.json");
     std::fs::write(&staged, serde_json::to_string_pretty(&summary)?)
@@ -770,12 +740,4 @@ fn cli_many(
     dir.commit()?;
     say!("summary written to {}", path.display());
     Ok(())
-}
-
-/// The process's peak resident set (VmHWM) in MiB, where the OS reports it (Linux).
-fn peak_resident_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
 }
