@@ -24,7 +24,7 @@
 use crate::analysis::bound::{Analysis, BandKind};
 use crate::analysis::montecarlo::{metric_values, McError, METRICS};
 use crate::analysis::stats;
-use crate::engine::{self, Backend, BackendChoice, CpuBackend};
+use crate::engine::{self, Backend, BackendChoice};
 use crate::kernel::metrics::{BandCheck, RunMetrics};
 use crate::kernel::{InstanceSpec, RunSpec};
 use crate::model::controller::{Controller, ControllerKind, Switching};
@@ -322,30 +322,22 @@ pub fn run(
     // one device for every point, the adapters probed once
     let mut selector = engine::Selector::new(choice, adapter);
     for point in pts {
-        let (mut backend, notice): (Box<dyn Backend>, _) = selector.backend(&point.run, sp)?;
+        let (backend, notice): (Box<dyn Backend>, _) = selector.backend(&point.run, sp)?;
         notices.extend(notice);
-        backends.push(backend.describe());
+        let run = point.run.clone();
+        let mut backend = engine::Fallible::cpu_under_auto(backend, choice, &run, sp);
         let mut records = Vec::with_capacity(n as usize);
-        for chunk in instances.chunks(backend.batch_size().max(1)) {
-            let metrics = match backend.run_batch(chunk) {
-                Ok(m) => m,
-                Err(e) if choice == BackendChoice::Auto => {
-                    notices.push(format!(
-                        "notice: {} failed ({e}); continuing on the CPU, keeping the finished batches",
-                        backend.describe()
-                    ));
-                    backend = Box::new(CpuBackend::new(&point.run, sp, 0));
-                    backends.push(backend.describe());
-                    backend.run_batch(chunk)?
-                }
-                Err(e) => return Err(e.into()),
-            };
+        let batch = backend.batch_size().max(1);
+        for (k, chunk) in instances.chunks(batch).enumerate() {
+            let metrics = backend.run_batch(chunk, (k * batch) as u64)?;
             for (m, inst) in metrics.iter().zip(chunk) {
                 records.push(Record::new(inst.index as u64, m));
             }
             done += chunk.len() as u64;
             progress(done, total);
         }
+        backends.extend(backend.backends);
+        notices.extend(backend.notices);
         results.push(PointResult { point, records });
     }
     notices.dedup();

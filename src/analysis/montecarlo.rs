@@ -10,7 +10,7 @@
 //! the file are the statistics of the run, bit for bit.
 
 use crate::analysis::stats;
-use crate::engine::{self, Backend, BackendChoice, CpuBackend};
+use crate::engine::{self, BackendChoice};
 use crate::kernel::metrics::RunMetrics;
 use crate::model::controller::ControllerKind;
 use crate::model::trajectory::Setpoints;
@@ -173,17 +173,15 @@ pub fn simulate(
     let sampler = mc.sampler(n)?;
     let nominal = study.nominal_instance();
     let runs = ControllerKind::ALL.map(|k| study.run_spec(k));
-    let mut backends: Vec<Box<dyn Backend>> = Vec::new();
+    let mut backends: Vec<engine::Fallible> = Vec::new();
     let mut notices = Vec::new();
     let mut selector = engine::Selector::new(choice, adapter);
     for run in &runs {
         let (b, notice) = selector.backend(run, sp)?;
         notices.extend(notice);
-        backends.push(b);
+        backends.push(engine::Fallible::cpu_under_auto(b, choice, run, sp));
     }
     notices.dedup();
-    let mut names: Vec<String> = backends.iter().map(|b| b.describe()).collect();
-    names.dedup();
     let target = mc.target.as_ref();
     let target_idx = target.map(|t| {
         (
@@ -206,19 +204,7 @@ pub fn simulate(
             (i..end).map(|k| mc.instance(&sampler, &nominal, k)).unzip();
         let mut metrics: [Vec<RunMetrics>; 2] = [Vec::new(), Vec::new()];
         for c in 0..2 {
-            metrics[c] = match backends[c].run_batch(&instances) {
-                Ok(m) => m,
-                Err(e) if choice == BackendChoice::Auto => {
-                    notices.push(format!(
-                        "notice: {} failed at instance {i} ({e}); continuing on the CPU, keeping the finished batches",
-                        backends[c].describe()
-                    ));
-                    backends[c] = Box::new(CpuBackend::new(&runs[c], sp, 0));
-                    names.push(backends[c].describe());
-                    backends[c].run_batch(&instances)?
-                }
-                Err(e) => return Err(e.into()),
-            };
+            metrics[c] = backends[c].run_batch(&instances, i - range.start)?;
         }
         for (j, v) in values.into_iter().enumerate() {
             let row = Row {
@@ -249,6 +235,15 @@ pub fn simulate(
                 }
             }
         }
+    }
+    let mut names: Vec<String> = Vec::new();
+    for b in &backends {
+        for n in &b.backends {
+            if names.last() != Some(n) {
+                names.push(n.clone());
+            }
+        }
+        notices.extend(b.notices.iter().cloned());
     }
     names.dedup();
     Ok(Outcome {

@@ -325,50 +325,101 @@ pub struct ManyResult {
     pub notices: Vec<String>,
 }
 
+/// A backend with the one fall-back policy every batch loop uses: when a batch fails
+/// and a fall-back is given (`--backend auto`), the failed batch and every later one
+/// run on the fall-back (the CPU), once, and the batches already finished are kept;
+/// without one, the error is returned. It records which backends ran and why it moved.
+pub struct Fallible<'a> {
+    current: Box<dyn Backend>,
+    fallback: Option<Box<dyn Fn() -> Box<dyn Backend> + 'a>>,
+    /// The backend of each stretch of batches, in order.
+    pub backends: Vec<String>,
+    /// One line per move to the fall-back.
+    pub notices: Vec<String>,
+}
+
+impl<'a> Fallible<'a> {
+    pub fn new(backend: Box<dyn Backend>, fallback: Option<Box<dyn Fn() -> Box<dyn Backend> + 'a>>) -> Self {
+        Fallible {
+            backends: vec![backend.describe()],
+            current: backend,
+            fallback,
+            notices: Vec::new(),
+        }
+    }
+
+    /// `backend` with the CPU as its fall-back when `choice` is `Auto`.
+    pub fn cpu_under_auto(
+        backend: Box<dyn Backend>,
+        choice: BackendChoice,
+        run: &'a RunSpec,
+        sp: &'a Setpoints,
+    ) -> Self {
+        let fallback = (choice == BackendChoice::Auto).then(|| {
+            Box::new(move || Box::new(CpuBackend::new(run, sp, 0)) as Box<dyn Backend>) as Box<dyn Fn() -> _>
+        });
+        Fallible::new(backend, fallback)
+    }
+
+    pub fn batch_size(&self) -> usize {
+        self.current.batch_size()
+    }
+
+    /// Runs one batch; `done` (the instances finished before it) goes into the notice.
+    pub fn run_batch(
+        &mut self,
+        instances: &[InstanceSpec],
+        done: u64,
+    ) -> Result<Vec<RunMetrics>, EngineError> {
+        match self.current.run_batch(instances) {
+            Ok(m) => Ok(m),
+            Err(e) => match self.fallback.take() {
+                Some(make) => {
+                    self.notices.push(format!(
+                        "notice: {} failed after {done} instances ({e}); continuing on the CPU, keeping the finished batches",
+                        self.current.describe()
+                    ));
+                    self.current = make();
+                    self.backends.push(self.current.describe());
+                    self.current.run_batch(instances)
+                }
+                None => Err(e),
+            },
+        }
+    }
+}
+
 /// Runs `n` instances of `population` through `backend` in batches, folding each into
 /// the aggregate. If the backend fails and `fallback` is given, the failed batch and
 /// the rest go to `fallback` (the finished batches are kept); otherwise the error is
 /// returned. `progress(done)` is called after each batch.
 pub fn run_many(
-    mut backend: Box<dyn Backend>,
+    backend: Box<dyn Backend>,
     fallback: Option<&dyn Fn() -> Box<dyn Backend>>,
     population: &Population,
     n: u64,
     mut progress: impl FnMut(u64),
 ) -> Result<ManyResult, EngineError> {
-    let mut out = ManyResult {
-        aggregate: Aggregate::default(),
-        backends: vec![backend.describe()],
-        notices: Vec::new(),
-    };
+    let mut backend = Fallible::new(
+        backend,
+        fallback.map(|f| Box::new(f) as Box<dyn Fn() -> Box<dyn Backend>>),
+    );
+    let mut aggregate = Aggregate::default();
     let mut done = 0u64;
-    let mut fell_back = false;
     while done < n {
         let size = (backend.batch_size() as u64).min(n - done);
         let batch: Vec<InstanceSpec> = (done..done + size).map(|i| population.instance(i)).collect();
-        match backend.run_batch(&batch) {
-            Ok(metrics) => {
-                for m in &metrics {
-                    out.aggregate.add(m);
-                }
-                done += size;
-                progress(done);
-            }
-            Err(e) => match fallback {
-                Some(make) if !fell_back => {
-                    out.notices.push(format!(
-                        "notice: {} failed after {done} instances ({e}); continuing on the CPU, keeping the finished batches",
-                        backend.describe()
-                    ));
-                    backend = make();
-                    out.backends.push(backend.describe());
-                    fell_back = true;
-                }
-                _ => return Err(e),
-            },
+        for m in &backend.run_batch(&batch, done)? {
+            aggregate.add(m);
         }
+        done += size;
+        progress(done);
     }
-    Ok(out)
+    Ok(ManyResult {
+        aggregate,
+        backends: backend.backends,
+        notices: backend.notices,
+    })
 }
 
 #[cfg(test)]
