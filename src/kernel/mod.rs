@@ -203,19 +203,26 @@ pub const FINITE_BOUND: f64 = 1e30;
 /// that a step is eight `vec4<f32>` in the shader.
 pub const SETPOINT_STRIDE: usize = 32;
 
+/// Floats per leg at the start of a packed set-point row (`x_d, v_d, a_d, load`).
+pub const SETPOINT_LEG_FLOATS: usize = 4;
+
+/// Where the desired pose starts in a packed set-point row.
+pub const SETPOINT_POSE: usize = 24;
+
 /// The set-points packed at precision `T` (see [`SETPOINT_STRIDE`]).
 pub fn pack_setpoints<T: Real>(sp: &Setpoints) -> Vec<T> {
     let mut out = vec![T::zero(); sp.len() * SETPOINT_STRIDE];
     for k in 0..sp.len() {
         let row = &mut out[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
         for i in 0..6 {
-            row[4 * i] = T::c(sp.x_d[k][i]);
-            row[4 * i + 1] = T::c(sp.v_d[k][i]);
-            row[4 * i + 2] = T::c(sp.a_d[k][i]);
-            row[4 * i + 3] = T::c(sp.load_per_kg[k][i]);
+            let leg = &mut row[SETPOINT_LEG_FLOATS * i..SETPOINT_LEG_FLOATS * (i + 1)];
+            leg[0] = T::c(sp.x_d[k][i]);
+            leg[1] = T::c(sp.v_d[k][i]);
+            leg[2] = T::c(sp.a_d[k][i]);
+            leg[3] = T::c(sp.load_per_kg[k][i]);
         }
         for c in 0..6 {
-            row[24 + c] = T::c(sp.pose[k][c]);
+            row[SETPOINT_POSE + c] = T::c(sp.pose[k][c]);
         }
     }
     out
@@ -506,7 +513,7 @@ impl<T: Real, const N: usize> Block<T, N> {
         // lane loops read contiguous arrays instead of `row[4 * (j % 6) + ..]`
         // (built as one 6-leg group copied N / 6 times: cheaper than a `j % 6` per lane)
         let spread = |c: usize| -> [T; N] {
-            let legs: [T; 6] = std::array::from_fn(|i| row[4 * i + c]);
+            let legs: [T; 6] = std::array::from_fn(|i| row[SETPOINT_LEG_FLOATS * i + c]);
             let mut out = [T::zero(); N];
             for group in out.chunks_exact_mut(6) {
                 group.copy_from_slice(&legs);
@@ -634,11 +641,11 @@ impl<T: Real, const N: usize> Block<T, N> {
             ) {
                 Some(pose) => {
                     for c in 0..6 {
-                        let err = pose[c] - row[24 + c];
+                        let err = pose[c] - row[SETPOINT_POSE + c];
                         acc.max_pose[c] = acc.max_pose[c].max(err.abs());
                         acc.sum_sq_pose[c] = acc.sum_sq_pose[c] + err * err;
                     }
-                    if (pose[2] - row[26]).abs() <= self.focus_tol {
+                    if (pose[2] - row[SETPOINT_POSE + 2]).abs() <= self.focus_tol {
                         acc.focused += 1;
                     }
                     self.guess[l] = pose;
@@ -648,7 +655,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                 }
                 None => {
                     acc.fk_failures += 1;
-                    self.guess[l] = std::array::from_fn(|c| row[24 + c]);
+                    self.guess[l] = std::array::from_fn(|c| row[SETPOINT_POSE + c]);
                 }
             }
         }

@@ -1,7 +1,7 @@
 //! A 6×6 linear solve by Gaussian elimination with partial pivoting.
 //!
 //! Written by hand rather than through nalgebra so that the same few lines can be
-//! mirrored in WGSL for forward kinematics on the GPU, and so that it is generic over
+//! mirrored in WGSL (`shaders/linalg.wgsl`) for forward kinematics on the GPU, and so that it is generic over
 //! [`Real`] in both precisions.
 
 use crate::model::real::Real;
@@ -11,6 +11,9 @@ pub enum LinalgError {
     /// A pivot was below the relative threshold: the matrix is (numerically) singular.
     Singular,
 }
+
+/// A pivot at most this many machine epsilons times `max|A|` counts as singular.
+pub const PIVOT_EPSILONS: f64 = 1e3;
 
 /// Solves `A x = b`. A pivot smaller than `1e3·ε·max|A|` counts as singular.
 pub fn solve6<T: Real>(mut a: [[T; 6]; 6], mut b: [T; 6]) -> Result<[T; 6], LinalgError> {
@@ -24,7 +27,7 @@ pub fn solve6<T: Real>(mut a: [[T; 6]; 6], mut b: [T; 6]) -> Result<[T; 6], Lina
         }
     }
     let amax = colmax.iter().fold(T::zero(), |m, &v| m.max(v));
-    let tiny = amax * T::epsilon() * T::c(1e3);
+    let tiny = amax * T::epsilon() * T::c(PIVOT_EPSILONS);
     for col in 0..6 {
         let mut piv = col;
         for r in col + 1..6 {

@@ -2,19 +2,27 @@
 //!
 //! There is no generator state: each draw is a hash of its key, so any instance of
 //! any run can be replayed alone, in any order, on any backend. Only 32-bit integer
-//! operations are used (WGSL has no 64-bit integers), and `shaders/` carries the same
-//! function line for line. The mixer is Chris Wellons' `lowbias32`, applied once per
+//! operations are used (WGSL has no 64-bit integers), and `shaders/rng.wgsl` carries the
+//! same functions line for line, with the constants below from the generated prelude. The mixer is Chris Wellons' `lowbias32`, applied once per
 //! key word (a sponge over the four words).
 
 use crate::model::real::Real;
+
+/// lowbias32's two multipliers.
+pub const MIX_MUL1: u32 = 0x7feb_352d;
+pub const MIX_MUL2: u32 = 0x846c_a68b;
+/// XORed into the seed before the first round (the golden-ratio constant).
+pub const SEED_KEY: u32 = 0x9e37_79b9;
+/// 2⁻²⁴: the uniform draw is `(2n + 1)` times this.
+pub const UNIFORM_SCALE: f64 = 1.0 / 16_777_216.0;
 
 /// lowbias32: a 32-bit integer hash with low avalanche bias.
 #[inline(always)]
 pub fn mix32(mut h: u32) -> u32 {
     h ^= h >> 16;
-    h = h.wrapping_mul(0x7feb_352d);
+    h = h.wrapping_mul(MIX_MUL1);
     h ^= h >> 15;
-    h = h.wrapping_mul(0x846c_a68b);
+    h = h.wrapping_mul(MIX_MUL2);
     h ^= h >> 16;
     h
 }
@@ -30,7 +38,7 @@ pub fn hash4(seed: u32, instance: u32, stream: u32, step: u32) -> u32 {
 /// keeps one per lane and stream and does only the last round per step.
 #[inline(always)]
 pub fn hash_prefix(seed: u32, instance: u32, stream: u32) -> u32 {
-    let mut h = mix32(seed ^ 0x9e37_79b9);
+    let mut h = mix32(seed ^ SEED_KEY);
     h = mix32(h ^ instance);
     mix32(h ^ stream)
 }
@@ -45,7 +53,7 @@ pub fn hash_step(prefix: u32, step: u32) -> u32 {
 /// exactly representable in f32, so every backend gets the same number.
 #[inline(always)]
 pub fn uniform<T: Real>(h: u32) -> T {
-    T::c((2 * (h >> 9) + 1) as f64 * (1.0 / 16_777_216.0))
+    T::c((2 * (h >> 9) + 1) as f64 * UNIFORM_SCALE)
 }
 
 /// Standard normal by Box–Muller from two draws of the key, streams `2·stream` and
@@ -100,7 +108,18 @@ mod tests {
         assert_ne!(hash4(1, 0, 0, 0), hash4(1, 1, 0, 0));
         assert_ne!(hash4(1, 0, 0, 0), hash4(1, 0, 1, 0));
         assert_ne!(hash4(1, 0, 0, 0), hash4(1, 0, 0, 1));
-        // pinned value: the WGSL copy is tested against the same number
-        assert_eq!(hash4(1, 2, 3, 4), hash4(1, 2, 3, 4));
+    }
+
+    /// Pinned values, computed apart from this code (a Python transcription of
+    /// lowbias32 and the four-word sponge, with explicit 32-bit masks). The WGSL copy
+    /// is compared with these functions bit for bit over thousands of keys by
+    /// `engine::gpu::probes::probe_mix32_and_hash4_match_rust`.
+    #[test]
+    fn the_hash_has_its_pinned_values() {
+        assert_eq!(mix32(0), 0);
+        assert_eq!(mix32(1), 0x6889_90c0);
+        assert_eq!(mix32(0x1234_5678), 0xf5e7_1c96);
+        assert_eq!(hash4(0, 0, 0, 0), 0x41f3_9e5e);
+        assert_eq!(hash4(1, 2, 3, 4), 0x8f0b_a4b8);
     }
 }

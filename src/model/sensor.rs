@@ -91,11 +91,17 @@ mod tests {
         assert!((s.read(0.3, 0.0) - 0.2032).abs() < 1e-15);
         // a noise draw of 1.2 counts moves the reading by whole counts
         assert!((counts(s.read(10.0 * lsb, 1.2)) - 11.0).abs() < 1e-9);
-        // ties go to even, as in WGSL
-        assert!(
-            (counts(s.read(10.5 * lsb, 0.0)) - 10.0).abs() < 1e-9
-                || (counts(s.read(10.5 * lsb, 0.0)) - 11.0).abs() < 1e-9
-        );
+        // ties go to even, as in WGSL. At x = 0 the count's argument is the noise
+        // draw itself, so 10.5, 11.5 and −0.5 are exact ties: half to even gives
+        // 10, 12 and −0 (clamped to 0), so the readings are exactly 10 and 12 counts
+        let count = |n: f64| n * 0.2032 / 4095.0;
+        assert_eq!(s.read(0.0, 10.5), count(10.0));
+        assert_eq!(s.read(0.0, 11.5), count(12.0));
+        assert_eq!(s.read(0.0, -0.5), 0.0);
+        // and in f32, the kernels' precision
+        let s32 = Sensor::<f32>::new(12, 0.2032, 30.0, 1e-3);
+        assert_eq!(s32.read(0.0, 10.5), 10.0 * s32.stroke / s32.max_count);
+        assert_eq!(s32.read(0.0, 11.5), 12.0 * s32.stroke / s32.max_count);
     }
 
     #[test]

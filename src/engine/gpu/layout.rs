@@ -1,5 +1,5 @@
 //! The buffers the shader reads and writes, as `#[repr(C)]` structs that bytemuck can
-//! cast. Each mirrors a struct of `shaders/simulate.wgsl` field for field; a test
+//! cast. Each mirrors a struct of `shaders/layout.wgsl` field for field; a test
 //! checks every field's offset and the struct's size against naga's layout of the
 //! WGSL. Only 4-byte scalars and arrays of them are used, so there is no padding
 //! rule to get wrong: WGSL's storage layout and `repr(C)` agree by construction.
@@ -9,6 +9,20 @@ use crate::kernel::{InstanceSpec, RunSpec};
 use crate::model::controller::{Controller, Switching};
 use crate::model::sensor::Sensor;
 use bytemuck::{Pod, Zeroable};
+
+/// Legs of the platform: the length of every per-leg array here and in the shader.
+pub const LEGS: usize = 6;
+
+/// Coordinates of a pose `[x, y, z, α, β, γ]`.
+pub const POSE_COORDS: usize = 6;
+
+/// `Run::kind`: which control law.
+pub const CONTROLLER_PI: u32 = 0;
+pub const CONTROLLER_SMC: u32 = 1;
+
+/// `Run::switching`: the SMC's switching function.
+pub const SWITCHING_TANH: u32 = 0;
+pub const SWITCHING_SIGN: u32 = 1;
 
 /// `struct Run`: what every instance of a dispatch shares.
 #[repr(C)]
@@ -48,8 +62,8 @@ pub struct GpuRun {
     /// Steps after entry before the settled maximum starts.
     pub settle_steps: u32,
     pub pad2: u32,
-    pub base: [f32; 18],
-    pub platform: [f32; 18],
+    pub base: [f32; 3 * LEGS],
+    pub platform: [f32; 3 * LEGS],
 }
 
 /// `struct Leg`.
@@ -72,7 +86,7 @@ pub struct GpuLeg {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct GpuInstance {
-    pub legs: [GpuLeg; 6],
+    pub legs: [GpuLeg; LEGS],
     pub payload: f32,
     pub payload_nominal: f32,
     pub noise: f32,
@@ -97,8 +111,8 @@ pub struct GpuLegState {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct GpuState {
-    pub legs: [GpuLegState; 6],
-    pub guess: [f32; 6],
+    pub legs: [GpuLegState; LEGS],
+    pub guess: [f32; POSE_COORDS],
     pub alive: u32,
     pub pad: u32,
 }
@@ -176,15 +190,15 @@ impl GpuRun {
         };
         match c {
             Controller::Pi(p) => {
-                g.kind = 0;
+                g.kind = CONTROLLER_PI;
                 g.p_per_m = p.p_per_m;
                 g.i_per_m_s = p.i_per_m_s;
             }
             Controller::Smc(s) => {
-                g.kind = 1;
+                g.kind = CONTROLLER_SMC;
                 g.switching = match s.switching {
-                    Switching::Tanh => 0,
-                    Switching::Sign => 1,
+                    Switching::Tanh => SWITCHING_TANH,
+                    Switching::Sign => SWITCHING_SIGN,
                 };
                 g.lambda_p = s.lambda_p;
                 g.lambda_i = s.lambda_i;
@@ -313,7 +327,8 @@ mod tests {
 
     /// naga's view of a WGSL struct: member name → offset, and the struct's size.
     fn wgsl_layout(name: &str) -> (Vec<(String, u32)>, u32) {
-        let module = naga::front::wgsl::parse_str(crate::engine::gpu::SHADER).expect("the shader parses");
+        let source = crate::engine::gpu::shader::shader_source();
+        let module = naga::front::wgsl::parse_str(&source).expect("the shader parses");
         let mut layouter = naga::proc::Layouter::default();
         layouter.update(module.to_ctx()).unwrap();
         for (handle, ty) in module.types.iter() {

@@ -1,4 +1,5 @@
-//! The GPU backend: `shaders/simulate.wgsl` run through wgpu (Vulkan, Metal, DX12).
+//! The GPU backend: the WGSL of `shaders/`, assembled with a prelude of the Rust
+//! constants by [`shader::shader_source`], run through wgpu (Vulkan, Metal, DX12).
 //!
 //! Device acquisition ([`Gpu::acquire`]) is kept apart from the work
 //! ([`GpuEngine`]), so that tests pass in a device of their own and "no adapter" is a
@@ -13,6 +14,7 @@
 //! callback and returned as [`GpuError`], never as a panic.
 
 pub mod layout;
+pub mod shader;
 
 use crate::kernel::metrics::Accumulator;
 use crate::kernel::{pack_setpoints, InstanceSpec, RunSpec};
@@ -21,10 +23,7 @@ use layout::{GpuAccum, GpuInstance, GpuLegState, GpuRun, GpuState};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// The simulation shader, compiled into the binary.
-pub const SHADER: &str = include_str!("../../../shaders/simulate.wgsl");
-
-/// Invocations per workgroup (`@workgroup_size` in the shader).
+/// Invocations per workgroup (`WORKGROUP_SIZE` in the shader's prelude).
 pub const WORKGROUP_SIZE: u32 = 64;
 
 /// The wall-clock length the host aims for per dispatch (s).
@@ -241,7 +240,7 @@ impl GpuEngine {
     /// Compiles the shader and allocates buffers for batches of up to `capacity`
     /// instances (clamped to [`batch_capacity`] with a 512 MiB budget).
     pub fn new(gpu: Arc<Gpu>, run: &RunSpec, sp: &Setpoints, capacity: usize) -> Result<Self, GpuError> {
-        Self::with_shader(gpu, run, sp, capacity, SHADER)
+        Self::with_shader(gpu, run, sp, capacity, &shader::shader_source())
     }
 
     /// As [`GpuEngine::new`] with another shader source (for the fault tests).
@@ -513,5 +512,7 @@ impl GpuEngine {
     }
 }
 
+#[cfg(test)]
+mod probes;
 #[cfg(test)]
 mod tests;

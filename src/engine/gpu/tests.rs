@@ -1,6 +1,7 @@
 //! GPU tests on whatever adapter wgpu finds (Mesa's lavapipe in CI). Without an
-//! adapter they skip with a note, unless `HEXROBUST_REQUIRE_GPU=1`, under which a
-//! missing adapter fails them.
+//! adapter each one says so on stderr, `SKIPPED <test>: no GPU adapter (...)`, and
+//! returns; under `HEXROBUST_REQUIRE_GPU=1` a missing adapter fails it instead. Every
+//! GPU test gets its device through [`test_gpu`].
 
 use super::*;
 use crate::kernel::metrics::RunMetrics;
@@ -8,20 +9,27 @@ use crate::model::controller::ControllerKind;
 use crate::study::Study;
 use std::path::Path;
 
-pub(crate) fn test_gpu() -> Option<Gpu> {
+/// A device for the GPU test `test`, or `None` after printing that it skips (a panic
+/// instead under `HEXROBUST_REQUIRE_GPU=1`).
+pub(crate) fn test_gpu(test: &str) -> Option<Gpu> {
     match Gpu::acquire(None) {
         Ok(g) => Some(g),
         Err(e) => {
             if std::env::var("HEXROBUST_REQUIRE_GPU").as_deref() == Ok("1") {
-                panic!("HEXROBUST_REQUIRE_GPU=1 but {e}");
+                panic!("{test}: HEXROBUST_REQUIRE_GPU=1 but {e}");
             }
-            eprintln!("skipping a GPU test: {e}");
+            eprintln!("{}", skip_line(test, &e.to_string()));
             None
         }
     }
 }
 
-fn paper() -> Study {
+/// The line a GPU test prints when it skips.
+fn skip_line(test: &str, why: &str) -> String {
+    format!("SKIPPED {test}: no GPU adapter ({why}) (set HEXROBUST_REQUIRE_GPU=1 to make this a failure)")
+}
+
+pub(crate) fn paper() -> Study {
     Study::parse(
         include_str!("../../../studies/paper.toml"),
         Path::new("studies/paper.toml"),
@@ -104,7 +112,9 @@ fn fields(m: &RunMetrics) -> Vec<(String, f64)> {
 /// which is why that one is statistical.
 #[test]
 fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
-    let Some(gpu) = test_gpu() else { return };
+    let Some(gpu) = test_gpu("gpu_matches_the_cpu_f32_path_instance_by_instance") else {
+        return;
+    };
     let gpu = Arc::new(gpu);
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(3000);
@@ -160,44 +170,110 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
     }
 }
 
-/// Every `.wgsl` file in `shaders/` parses and validates (no device needed).
+fn validate(name: &str, source: &str) -> naga::Module {
+    let module = naga::front::wgsl::parse_str(source)
+        .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::default(),
+    )
+    .validate(&module)
+    .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+    module
+}
+
+/// The assembled modules (the simulation, and with the probes) parse and validate
+/// (no device needed), and every `.wgsl` file in `shaders/` is part of them: the files
+/// alone need the prelude and each other, so they are checked as the module.
 #[test]
-fn every_shader_validates_with_naga() {
+fn the_assembled_shader_validates_with_naga() {
+    let module = validate("the simulation module", &shader::shader_source());
+    assert!(module.entry_points.iter().any(|e| e.name == "simulate"));
+    let probes = validate("the probe module", &shader::probe_source());
+    assert!(probes.entry_points.len() > 10);
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    let mut seen = 0;
+    let mut on_disk = Vec::new();
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
-        if path.extension().and_then(|e| e.to_str()) != Some("wgsl") {
-            continue;
+        if path.extension().and_then(|e| e.to_str()) == Some("wgsl") {
+            on_disk.push(path.file_name().unwrap().to_str().unwrap().to_string());
         }
-        seen += 1;
-        let name = path.display().to_string();
-        let source = std::fs::read_to_string(&path).unwrap();
-        let source = source.as_str();
-        let module = naga::front::wgsl::parse_str(source)
-            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
-        naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::default(),
-        )
-        .validate(&module)
-        .unwrap_or_else(|e| panic!("{name}: {e:?}"));
     }
-    assert!(seen >= 1, "no shaders found in {}", dir.display());
-    // the binary embeds the same file
+    on_disk.sort();
+    let mut used: Vec<String> = shader::FILES
+        .iter()
+        .chain([&shader::PROBES])
+        .map(|(n, _)| n.to_string())
+        .collect();
+    used.sort();
     assert_eq!(
-        SHADER,
-        std::fs::read_to_string(dir.join("simulate.wgsl")).unwrap()
+        on_disk, used,
+        "every file in shaders/ is assembled, and only those"
     );
+    // the binary embeds the files as they are on disk
+    for (name, text) in shader::FILES.iter().chain([&shader::PROBES]) {
+        assert_eq!(*text, std::fs::read_to_string(dir.join(name)).unwrap(), "{name}");
+    }
+}
+
+/// Every prelude constant reaches the shader as the Rust value, bit for bit: naga's
+/// evaluation of each `const` against the Rust constant.
+#[test]
+fn the_prelude_carries_the_rust_constants_bit_for_bit() {
+    let module = validate("the prelude", &shader::prelude());
+    let consts = shader::constants();
+    assert_eq!(module.constants.len(), consts.len());
+    for (name, want) in consts {
+        let (_, c) = module
+            .constants
+            .iter()
+            .find(|(_, c)| c.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("{name} is not in the prelude"));
+        let got = match module.global_expressions[c.init] {
+            naga::Expression::Literal(naga::Literal::U32(x)) => shader::Value::U32(x),
+            naga::Expression::Literal(naga::Literal::F32(x)) => shader::Value::F32(x),
+            ref e => panic!("{name}: not folded to a literal: {e:?}"),
+        };
+        match (got, want) {
+            (shader::Value::F32(g), shader::Value::F32(w)) => {
+                assert_eq!(g.to_bits(), w.to_bits(), "{name}: WGSL {g:e} vs Rust {w:e}")
+            }
+            _ => assert_eq!(got, want, "{name}"),
+        }
+    }
+    // and no number the prelude names is still written out by hand in the shader
+    // files (the values that are easiest to copy: the sentinels and codes' homes)
+    for (file, text) in shader::FILES {
+        for literal in [
+            "1e30",
+            "0xffffffff",
+            "0x7feb352d",
+            "0x9e3779b9",
+            "3.14159",
+            "0.16666667",
+            "1.1920929e-7",
+        ] {
+            assert!(!text.contains(literal), "shaders/{file} writes {literal} by hand");
+        }
+    }
+}
+
+#[test]
+fn a_skipped_gpu_test_says_so() {
+    let line = skip_line("some_test", "no adapters at all");
+    assert!(line.starts_with("SKIPPED some_test: no GPU adapter"), "{line}");
+    assert!(line.contains("HEXROBUST_REQUIRE_GPU=1"), "{line}");
 }
 
 #[test]
 fn a_shader_that_does_not_compile_is_a_clear_error() {
-    let Some(gpu) = test_gpu() else { return };
+    let Some(gpu) = test_gpu("a_shader_that_does_not_compile_is_a_clear_error") else {
+        return;
+    };
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(50);
     let run = study.run_spec(ControllerKind::Pi);
-    let broken = SHADER.replace("fn simulate(", "fn simulate(oops");
+    let broken = shader::shader_source().replace("fn simulate(", "fn simulate(oops");
     let err = GpuEngine::with_shader(Arc::new(gpu), &run, &sp, 16, &broken)
         .err()
         .expect("must fail");
@@ -211,7 +287,9 @@ fn a_shader_that_does_not_compile_is_a_clear_error() {
 
 #[test]
 fn a_lost_device_is_reported_not_a_panic() {
-    let Some(gpu) = test_gpu() else { return };
+    let Some(gpu) = test_gpu("a_lost_device_is_reported_not_a_panic") else {
+        return;
+    };
     let gpu = Arc::new(gpu);
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(50);
@@ -250,7 +328,9 @@ fn batches_respect_the_adapter_limits() {
 /// A batch larger than 65,535 workgroups of 64 needs the second grid dimension.
 #[test]
 fn a_batch_past_one_grid_row_runs_every_instance() {
-    let Some(gpu) = test_gpu() else { return };
+    let Some(gpu) = test_gpu("a_batch_past_one_grid_row_runs_every_instance") else {
+        return;
+    };
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(3);
     let run = study.run_spec(ControllerKind::Pi);
@@ -351,7 +431,9 @@ fn f32_paths_agree_with_the_f64_reference() {
 /// runs and the result is the CPU's.
 #[test]
 fn a_full_length_run_matches_the_cpu() {
-    let Some(gpu) = test_gpu() else { return };
+    let Some(gpu) = test_gpu("a_full_length_run_matches_the_cpu") else {
+        return;
+    };
     let gpu = Arc::new(gpu);
     let study = paper();
     let sp = study.setpoints().unwrap();
@@ -374,7 +456,7 @@ fn a_full_length_run_matches_the_cpu() {
 /// tolerance note for devices that fuse multiply-adds).
 #[test]
 fn a_gain_study_on_the_gpu_matches_the_cpu() {
-    if test_gpu().is_none() {
+    if test_gpu("a_gain_study_on_the_gpu_matches_the_cpu").is_none() {
         return;
     }
     let study = Study::parse(

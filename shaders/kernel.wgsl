@@ -1,0 +1,197 @@
+// hexrobust's simulation kernel on the GPU: whole platform instances through the
+// trajectory, mirroring the CPU kernel of src/kernel/mod.rs operation for operation in
+// f32 (sensor, PI or SMC, the RK4 plant, the step metrics and forward kinematics at
+// the 50 Hz frames). Host code: src/engine/gpu/. The module is assembled by
+// src/engine/gpu/shader.rs: a generated prelude of constants, then the files of
+// shaders/ (layout, rng, mathf, sensor, linalg, kinematics, controllers, this one).
+//
+// One invocation per instance, looping over its six legs. Forward kinematics couples
+// the legs at every frame (a 6x6 solve on the six lengths); with one invocation per
+// leg it would need a workgroup barrier and shared memory per frame and six times the
+// per-invocation bookkeeping, for work that is small next to the six plants. The cost
+// of one invocation per instance is register pressure: six legs of state (~60 floats)
+// live in private memory, which GPUs spill to cache; occupancy, not arithmetic, bounds
+// this kernel.
+//
+// The kernel runs control steps [step_begin, step_end) and keeps its state in `state`
+// between dispatches, so the host can split a long trajectory into dispatches that
+// each finish well inside an OS watchdog.
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let id = gid.y * run.row_width + gid.x;
+    if (id >= run.n_instances) {
+        return;
+    }
+    var st = states[id];
+    if (st.alive == 0u) {
+        return;
+    }
+    let inst = instances[id];
+    var acc = accums[id];
+    let dt = run.dt;
+    let h = dt / f32(run.substeps);
+    for (var k = run.step_begin; k < run.step_end; k++) {
+        let row = k * SETPOINT_STRIDE;
+        // 1-3: sensor, controller, step metrics
+        var duty: array<f32, LEGS>;
+        var total = 0.0;
+        for (var i = 0u; i < LEGS; i++) {
+            let lp = inst.legs[i];
+            var noise = 0.0;
+            if (inst.noise > 0.0) {
+                noise = inst.noise * normal(run.seed, inst.index, i, k);
+            }
+            let x_true = st.legs[i].x;
+            let xm = sensor_read(x_true, noise, run.stroke, run.max_count);
+            let raw = (xm - st.legs[i].x_prev) / dt;
+            let vm = st.legs[i].v_est + run.alpha * (raw - st.legs[i].v_est);
+            st.legs[i].v_est = vm;
+            st.legs[i].x_prev = xm;
+
+            let x_d = setpoints[row + SETPOINT_LEG_FLOATS * i];
+            let v_d = setpoints[row + SETPOINT_LEG_FLOATS * i + 1u];
+            let a_d = setpoints[row + SETPOINT_LEG_FLOATS * i + 2u];
+            let load_per_kg = setpoints[row + SETPOINT_LEG_FLOATS * i + 3u];
+            let p_est = inst.payload_nominal * load_per_kg;
+            let cmd = control(st.legs[i].integral, xm, vm, x_d, v_d, a_d, p_est, dt);
+            st.legs[i].integral = cmd.integral;
+            let u = cmd.u;
+            let s = cmd.s;
+            let d = min(max(u, -1.0), 1.0);
+            duty[i] = d;
+            if (abs(u) > 1.0) {
+                acc.saturated[i] += 1u;
+            }
+            let e = x_true - x_d;
+            acc.sum_abs_e[i] = acc.sum_abs_e[i] + abs(e);
+            acc.sum_sq_e[i] = acc.sum_sq_e[i] + e * e;
+            acc.max_e[i] = max(acc.max_e[i], e);
+            acc.min_e[i] = min(acc.min_e[i], e);
+            let p = abs(d) * lp.power_max;
+            acc.sum_power[i] = acc.sum_power[i] + p;
+            acc.max_power[i] = max(acc.max_power[i], p);
+            total = total + p;
+            if (k != 0u) {
+                acc.sum_abs_dd[i] = acc.sum_abs_dd[i] + abs(d - st.legs[i].prev_duty);
+                if (d * st.legs[i].prev_duty < 0.0) {
+                    acc.reversals[i] += 1u;
+                }
+            }
+            st.legs[i].prev_duty = d;
+            let sa = abs(s);
+            acc.sum_abs_s = acc.sum_abs_s + sa;
+            acc.sum_sq_s = acc.sum_sq_s + sa * sa;
+            acc.max_abs_s = max(acc.max_abs_s, sa);
+            // the bound check on the true state's sliding variable (PI: lambdas are 0)
+            var lam_p = 0.0;
+            var lam_i = 0.0;
+            if (run.kind == CONTROLLER_SMC) {
+                lam_p = run.lambda_p;
+                lam_i = run.lambda_i;
+            }
+            let s_true = ((st.legs[i].v - v_d) + lam_p * (x_true - x_d)) + lam_i * st.legs[i].integral;
+            let st_abs = abs(s_true);
+            if (acc.reach_step[i] == NOT_REACHED && st_abs <= run.band) {
+                acc.reach_step[i] = k;
+            }
+            if (acc.reach_step[i] != NOT_REACHED) {
+                acc.max_s_after[i] = max(acc.max_s_after[i], st_abs);
+                if (k >= acc.reach_step[i] + run.settle_steps) {
+                    acc.max_s_settled[i] = max(acc.max_s_settled[i], st_abs);
+                }
+            }
+        }
+        acc.peak_total_power = max(acc.peak_total_power, total);
+        acc.steps += 1u;
+
+        // 4: forward kinematics of the true lengths at the frames
+        if (k % run.log_every == 0u) {
+            acc.frames += 1u;
+            var goal: array<f32, LEGS>;
+            for (var i = 0u; i < LEGS; i++) {
+                goal[i] = run.stroke_min + st.legs[i].x;
+            }
+            let fk = fk_fixed(goal, st.guess);
+            let a = fk.pose;
+            let ok = fk.ok;
+            if (ok) {
+                for (var c = 0u; c < POSE_COORDS; c++) {
+                    let err = a[c] - setpoints[row + SETPOINT_POSE + c];
+                    acc.max_pose[c] = max(acc.max_pose[c], abs(err));
+                    acc.sum_sq_pose[c] = acc.sum_sq_pose[c] + err * err;
+                }
+                if (abs(a[2] - setpoints[row + SETPOINT_POSE + 2u]) <= run.focus_tol) {
+                    acc.focused += 1u;
+                }
+                st.guess = a;
+            } else {
+                acc.fk_failures += 1u;
+                for (var c = 0u; c < POSE_COORDS; c++) {
+                    st.guess[c] = setpoints[row + SETPOINT_POSE + c];
+                }
+            }
+        }
+
+        // 5: the plant over one control period (src/plant.rs)
+        if (k + 1u < run.n_steps) {
+            let t0 = f32(k) * dt;
+            var finite = true;
+            for (var i = 0u; i < LEGS; i++) {
+                let lp = inst.legs[i];
+                let load = inst.payload * setpoints[row + SETPOINT_LEG_FLOATS * i + 3u];
+                let drive = lp.f_max * duty[i] + load;
+                var x = st.legs[i].x;
+                var v = st.legs[i].v;
+                var contact = st.legs[i].in_contact;
+                let sc = sin_cos_k(lp.omega * t0 + lp.phase);
+                var sn = sc.x;
+                var cs = sc.y;
+                for (var j = 0u; j < run.substeps; j++) {
+                    let f0 = drive + lp.amp * sn;
+                    let sn1 = sn * lp.rot_c + cs * lp.rot_s;
+                    let cs1 = cs * lp.rot_c - sn * lp.rot_s;
+                    let fm = drive + lp.amp * sn1;
+                    sn = sn1 * lp.rot_c + cs1 * lp.rot_s;
+                    cs = cs1 * lp.rot_c - sn1 * lp.rot_s;
+                    let f1 = drive + lp.amp * sn;
+                    let k1x = v;
+                    let k1v = (f0 - lp.b * v - lp.k * x) / lp.m;
+                    let k2x = v + 0.5 * h * k1v;
+                    let k2v = (fm - lp.b * k2x - lp.k * (x + 0.5 * h * k1x)) / lp.m;
+                    let k3x = v + 0.5 * h * k2v;
+                    let k3v = (fm - lp.b * k3x - lp.k * (x + 0.5 * h * k2x)) / lp.m;
+                    let k4x = v + h * k3v;
+                    let k4v = (f1 - lp.b * k4x - lp.k * (x + h * k3x)) / lp.m;
+                    x = x + h * RK4_SIXTH * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
+                    v = v + h * RK4_SIXTH * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
+                    var touching = false;
+                    if (x < 0.0) {
+                        x = 0.0;
+                        v = max(v, 0.0);
+                        touching = true;
+                    } else if (x > run.stroke) {
+                        x = run.stroke;
+                        v = min(v, 0.0);
+                        touching = true;
+                    }
+                    if (touching && contact == 0u) {
+                        acc.contacts[i] += 1u;
+                    }
+                    contact = select(0u, 1u, touching);
+                }
+                st.legs[i].x = x;
+                st.legs[i].v = v;
+                st.legs[i].in_contact = contact;
+                finite = finite && abs(x) < FINITE_BOUND && abs(v) < run.runaway;
+            }
+            if (!finite) {
+                st.alive = 0u;
+                acc.diverged = 1u;
+                break;
+            }
+        }
+    }
+    states[id] = st;
+    accums[id] = acc;
+}

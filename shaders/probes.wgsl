@@ -1,0 +1,170 @@
+// Test entry points (src/engine/gpu/probes.rs): each reads fixed-size records of
+// 32-bit words from probe_in, calls one shader function, and writes its results as
+// words to probe_out, one invocation per record. Not part of the simulation module.
+
+@group(0) @binding(5) var<storage, read> probe_in: array<u32>;
+@group(0) @binding(6) var<storage, read_write> probe_out: array<u32>;
+
+fn in_f(i: u32) -> f32 {
+    return bitcast<f32>(probe_in[i]);
+}
+
+fn out_f(i: u32, v: f32) {
+    probe_out[i] = bitcast<u32>(v);
+}
+
+// The record index of this invocation, or NOT_REACHED past the last record.
+fn record(gid: vec3<u32>, out_words: u32) -> u32 {
+    if (gid.x >= arrayLength(&probe_out) / out_words) {
+        return NOT_REACHED;
+    }
+    return gid.x;
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_mix32(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    probe_out[n] = mix32(probe_in[n]);
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_hash4(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    let b = 4u * n;
+    probe_out[n] = hash4(probe_in[b], probe_in[b + 1u], probe_in[b + 2u], probe_in[b + 3u]);
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_uniform01(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    out_f(n, uniform01(probe_in[n]));
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_normal(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    let b = 4u * n;
+    out_f(n, normal(probe_in[b], probe_in[b + 1u], probe_in[b + 2u], probe_in[b + 3u]));
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_sin_cos(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 2u);
+    if (n == NOT_REACHED) { return; }
+    let sc = sin_cos_k(in_f(n));
+    out_f(2u * n, sc.x);
+    out_f(2u * n + 1u, sc.y);
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_exp(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    out_f(n, exp_k(in_f(n)));
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_ln(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    out_f(n, ln_k(in_f(n)));
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_tanh(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    out_f(n, tanh_k(in_f(n)));
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_round(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    out_f(n, round(in_f(n)));
+}
+
+// (x, noise, stroke, max_count) -> the reading
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_sensor_read(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    let b = 4u * n;
+    out_f(n, sensor_read(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u)));
+}
+
+// A row-major 6x6 matrix and a right side (42 words) -> ok (1 or 0), then x (zeros
+// when singular)
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_solve6(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 7u);
+    if (n == NOT_REACHED) { return; }
+    let b = 42u * n;
+    for (var i = 0u; i < 6u; i++) {
+        for (var j = 0u; j < 6u; j++) {
+            jac[i][j] = in_f(b + 6u * i + j);
+        }
+        rhs[i] = in_f(b + 36u + i);
+    }
+    let ok = solve6();
+    probe_out[7u * n] = select(0u, 1u, ok);
+    for (var i = 0u; i < 6u; i++) {
+        out_f(7u * n + 1u + i, select(0.0, rhs[i], ok));
+    }
+}
+
+fn in_pose(b: u32) -> array<f32, POSE_COORDS> {
+    var a: array<f32, POSE_COORDS>;
+    for (var c = 0u; c < POSE_COORDS; c++) {
+        a[c] = in_f(b + c);
+    }
+    return a;
+}
+
+// A pose -> the six leg lengths (joints from run)
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_leg_lengths(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, LEGS);
+    if (n == NOT_REACHED) { return; }
+    lengths_and_jacobian(in_pose(POSE_COORDS * n), false);
+    for (var i = 0u; i < LEGS; i++) {
+        out_f(LEGS * n + i, len6[i]);
+    }
+}
+
+// A pose -> the pose Jacobian (row-major) and the leg lengths
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_jacobian(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let w = LEGS * POSE_COORDS + LEGS;
+    let n = record(gid, w);
+    if (n == NOT_REACHED) { return; }
+    lengths_and_jacobian(in_pose(POSE_COORDS * n), true);
+    for (var i = 0u; i < LEGS; i++) {
+        for (var c = 0u; c < POSE_COORDS; c++) {
+            out_f(w * n + POSE_COORDS * i + c, jac[i][c]);
+        }
+        out_f(w * n + LEGS * POSE_COORDS + i, len6[i]);
+    }
+}
+
+// Leg lengths and a guess (12 words) -> ok (1 or 0), then the pose (zeros when not ok)
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_fk(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let w = 1u + POSE_COORDS;
+    let n = record(gid, w);
+    if (n == NOT_REACHED) { return; }
+    let b = (LEGS + POSE_COORDS) * n;
+    var goal: array<f32, LEGS>;
+    for (var i = 0u; i < LEGS; i++) {
+        goal[i] = in_f(b + i);
+    }
+    let fk = fk_fixed(goal, in_pose(b + LEGS));
+    probe_out[w * n] = select(0u, 1u, fk.ok);
+    for (var c = 0u; c < POSE_COORDS; c++) {
+        out_f(w * n + 1u + c, select(0.0, fk.pose[c], fk.ok));
+    }
+}

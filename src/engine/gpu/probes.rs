@@ -1,0 +1,643 @@
+//! Bit-for-bit tests of single shader functions against their Rust twins.
+//!
+//! `shaders/probes.wgsl` has one small entry point per function; [`Prober::check`]
+//! runs one on a batch of input records and compares every output word with what
+//! the Rust closure gives for the same record, `to_bits()` against `to_bits()`. A
+//! mismatch names the probe, the record index, the input and both outputs. Inputs
+//! are sweeps, deterministic pseudo-random values and the edge cases of each
+//! function (zeros of both signs, tiny and large magnitudes, the neighbours of its
+//! branch and rounding boundaries).
+
+use super::layout::{GpuRun, LEGS, POSE_COORDS};
+use super::tests::paper;
+use super::Gpu;
+use crate::kernel::RunSpec;
+use crate::model::controller::ControllerKind;
+use crate::model::geometry::Joints;
+use crate::model::{kinematics, linalg, mathf, rng, sensor::Sensor};
+
+/// The probe module compiled once, with its bind group layout and the run buffer
+/// (the kinematics probes read the joints and FK settings from `run`).
+struct Prober {
+    gpu: Gpu,
+    module: wgpu::ShaderModule,
+    layout: wgpu::PipelineLayout,
+    bgl: wgpu::BindGroupLayout,
+    run_buf: wgpu::Buffer,
+}
+
+fn storage_entry(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+/// Words as `f32 (hex)`, for failure messages.
+fn show(words: &[u32]) -> String {
+    let parts: Vec<String> = words
+        .iter()
+        .map(|&w| format!("{:e} (0x{w:08x})", f32::from_bits(w)))
+        .collect();
+    format!("[{}]", parts.join(", "))
+}
+
+impl Prober {
+    fn new(gpu: Gpu, run: &GpuRun) -> Prober {
+        use wgpu::util::DeviceExt;
+        let device = &gpu.device;
+        let source = super::shader::probe_source();
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("probes"),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        let bgl = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("probes"),
+            entries: &[
+                storage_entry(0, true),
+                storage_entry(5, true),
+                storage_entry(6, false),
+            ],
+        });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("probes"),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
+        let run_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("run"),
+            contents: bytemuck::bytes_of(run),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        Prober {
+            gpu,
+            module,
+            layout,
+            bgl,
+            run_buf,
+        }
+    }
+
+    /// Runs entry point `entry` on `inputs`: one invocation per record.
+    fn run<const I: usize, const O: usize>(&self, entry: &str, inputs: &[[u32; I]]) -> Vec<[u32; O]> {
+        use wgpu::util::DeviceExt;
+        let device = &self.gpu.device;
+        let n = inputs.len();
+        assert!(n > 0);
+        let out_bytes = (n * O * 4) as u64;
+        let val = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(entry),
+            layout: Some(&self.layout),
+            module: &self.module,
+            entry_point: Some(entry),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("probe_in"),
+            contents: bytemuck::cast_slice(inputs),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let output = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("probe_out"),
+            size: out_bytes,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let readback = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("probe_readback"),
+            size: out_bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(entry),
+            layout: &self.bgl,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: self.run_buf.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: input.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 6,
+                    resource: output.as_entire_binding(),
+                },
+            ],
+        });
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(entry) });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(entry),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups((n as u32).div_ceil(super::WORKGROUP_SIZE), 1, 1);
+        }
+        enc.copy_buffer_to_buffer(&output, 0, &readback, 0, out_bytes);
+        self.gpu.queue.submit([enc.finish()]);
+        if let Some(e) = pollster::block_on(val.pop()) {
+            panic!("probe {entry}: {e}");
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        readback.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.gpu.wait().unwrap();
+        rx.recv().unwrap().unwrap();
+        let words: Vec<u32> = bytemuck::cast_slice(&readback.slice(..).get_mapped_range().unwrap()).to_vec();
+        words.chunks_exact(O).map(|c| c.try_into().unwrap()).collect()
+    }
+
+    /// Runs `entry` on `inputs` and compares every output word with `rust`'s for
+    /// the same record, `to_bits()` for `to_bits()`; panics listing the first
+    /// mismatches (record index, input, both outputs).
+    fn check<const I: usize, const O: usize>(
+        &self,
+        entry: &str,
+        inputs: &[[u32; I]],
+        rust: impl Fn(&[u32; I]) -> [u32; O],
+    ) {
+        self.check_with(entry, inputs, rust, Compare::Bits)
+    }
+
+    fn check_with<const I: usize, const O: usize>(
+        &self,
+        entry: &str,
+        inputs: &[[u32; I]],
+        rust: impl Fn(&[u32; I]) -> [u32; O],
+        compare: Compare,
+    ) {
+        let gpu = self.run::<I, O>(entry, inputs);
+        let mut bad = Vec::new();
+        let mut zero_signs = 0;
+        for (i, (input, g)) in inputs.iter().zip(&gpu).enumerate() {
+            let r = rust(input);
+            if *g == r {
+                continue;
+            }
+            // only signs of zero apart?
+            let zeros_only = g
+                .iter()
+                .zip(&r)
+                .all(|(a, b)| a == b || (a | b) & 0x7fff_ffff == 0);
+            if compare == Compare::BitsUpToSignOfZero && zeros_only {
+                zero_signs += 1;
+                continue;
+            }
+            bad.push(format!(
+                "  input {i}: {}\n    gpu  {}\n    rust {}",
+                show(input),
+                show(g),
+                show(&r)
+            ));
+        }
+        eprintln!(
+            "probe {entry}: {} inputs, {} differ{}",
+            inputs.len(),
+            bad.len(),
+            if compare == Compare::BitsUpToSignOfZero {
+                format!(", {zero_signs} only in the sign of a zero")
+            } else {
+                String::new()
+            }
+        );
+        assert!(
+            bad.is_empty(),
+            "probe {entry}: {} of {} inputs differ from Rust; the first:\n{}",
+            bad.len(),
+            inputs.len(),
+            bad.iter().take(10).cloned().collect::<Vec<_>>().join("\n")
+        );
+    }
+}
+
+/// How [`Prober::check_with`] compares an output word with Rust's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Compare {
+    /// Identical bits.
+    Bits,
+    /// Identical bits, except that +0 and −0 count as equal.
+    BitsUpToSignOfZero,
+}
+
+/// The paper's PI run: the joints and the FK settings the kinematics probes use.
+fn run_spec() -> RunSpec {
+    paper().run_spec(ControllerKind::Pi)
+}
+
+fn prober(name: &str) -> Option<(Prober, RunSpec)> {
+    let gpu = super::tests::test_gpu(name)?;
+    let run = run_spec();
+    let g = GpuRun::new(&run, 1);
+    Some((Prober::new(gpu, &g), run))
+}
+
+/// Deterministic pseudo-random words (a counter through the hash under test's mixer
+/// is fine here: the inputs need spread, not independence from the function).
+struct Words(u32);
+
+impl Words {
+    fn next(&mut self) -> u32 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9);
+        rng::mix32(self.0 ^ 0x5bd1_e995)
+    }
+    /// Uniform in [lo, hi) at f32.
+    fn range(&mut self, lo: f64, hi: f64) -> f32 {
+        (lo + (hi - lo) * (self.next() as f64 / 4_294_967_296.0)) as f32
+    }
+    /// A finite f32 with a random sign, mantissa and exponent in `[e_lo, e_hi]`
+    /// (biased exponents, 1..=254 for normal numbers).
+    fn float(&mut self, e_lo: u32, e_hi: u32) -> f32 {
+        let w = self.next();
+        let e = e_lo + self.next() % (e_hi - e_lo + 1);
+        f32::from_bits((w & 0x8000_0000) | (e << 23) | (w & 0x007f_ffff))
+    }
+}
+
+/// `x` and its `k` neighbours on each side, in ulps.
+fn around(x: f32, k: i32) -> impl Iterator<Item = f32> {
+    (-k..=k).map(move |d| {
+        if x == 0.0 {
+            f32::from_bits(d.unsigned_abs()) * if d < 0 { -1.0 } else { 1.0 }
+        } else {
+            f32::from_bits((x.to_bits() as i64 + d as i64) as u32)
+        }
+    })
+}
+
+fn sweep(lo: f64, hi: f64, n: usize) -> impl Iterator<Item = f32> {
+    (0..=n).map(move |i| (lo + (hi - lo) * i as f64 / n as f64) as f32)
+}
+
+/// Zeros, the smallest normals and subnormals, ±1 and large magnitudes.
+fn common_edges() -> Vec<f32> {
+    let mut v = vec![0.0f32, -0.0, 1.0, -1.0, 0.5, -0.5, 2.0, -2.0];
+    for x in [f32::MIN_POSITIVE, 1e-30, 1e-20, 1e-10, 1e-7, 1e-3] {
+        v.extend([x, -x]);
+    }
+    v
+}
+
+fn one(x: f32) -> [u32; 1] {
+    [x.to_bits()]
+}
+
+fn f(w: u32) -> f32 {
+    f32::from_bits(w)
+}
+
+#[test]
+fn probe_mix32_and_hash4_match_rust() {
+    let Some((p, _)) = prober("probe_mix32_and_hash4_match_rust") else {
+        return;
+    };
+    let mut w = Words(1);
+    let mut ins: Vec<[u32; 1]> = (0..20_000).map(|_| [w.next()]).collect();
+    ins.extend([0, 1, u32::MAX, 0x8000_0000, 0x7fff_ffff, rng::SEED_KEY].map(|x| [x]));
+    ins.extend((0..1000).map(|i| [i]));
+    p.check("probe_mix32", &ins, |i| [rng::mix32(i[0])]);
+    let mut keys: Vec<[u32; 4]> = (0..20_000)
+        .map(|_| [w.next(), w.next(), w.next(), w.next()])
+        .collect();
+    for s in [0, 1, 7, u32::MAX] {
+        for k in [0, 1, 17_939, u32::MAX] {
+            keys.push([s, 3, 11, k]);
+        }
+    }
+    keys.extend((0..2000).map(|i| [7, i / 12, i % 12, i]));
+    p.check("probe_hash4", &keys, |k| [rng::hash4(k[0], k[1], k[2], k[3])]);
+}
+
+#[test]
+fn probe_uniform_and_normal_match_rust() {
+    let Some((p, _)) = prober("probe_uniform_and_normal_match_rust") else {
+        return;
+    };
+    let mut w = Words(2);
+    // the extreme draws (the smallest and largest uniform, where ln and sin_cos are
+    // at their ends) and random words
+    let mut ins: Vec<[u32; 1]> = vec![[0], [511], [512], [u32::MAX], [u32::MAX - 511], [0x8000_0000]];
+    ins.extend((0..20_000).map(|_| [w.next()]));
+    p.check("probe_uniform01", &ins, |i| one(rng::uniform::<f32>(i[0])));
+    let mut keys: Vec<[u32; 4]> = (0..20_000)
+        .map(|_| [w.next(), w.next(), w.next() % 12, w.next()])
+        .collect();
+    keys.extend((0..5000).map(|i| [7, i / 6, i % 6, i]));
+    keys.extend([[0, 0, 0, 0], [u32::MAX, u32::MAX, 5, u32::MAX]]);
+    p.check("probe_normal", &keys, |k| {
+        one(rng::normal::<f32>(k[0], k[1], k[2], k[3]))
+    });
+}
+
+#[test]
+fn probe_sin_cos_matches_rust() {
+    let Some((p, _)) = prober("probe_sin_cos_matches_rust") else {
+        return;
+    };
+    let mut w = Words(3);
+    let mut xs: Vec<f32> = common_edges();
+    xs.extend(sweep(-1e4, 1e4, 40_000));
+    xs.extend(sweep(-7.0, 7.0, 10_000));
+    xs.extend((0..20_000).map(|_| w.range(-1e4, 1e4)));
+    // the quadrant boundaries: x·2/π near a half-integer, where the rounding of k flips
+    for n in -200..200 {
+        let b = ((n as f64 + 0.5) * std::f64::consts::FRAC_PI_2) as f32;
+        xs.extend(around(b, 3));
+        let m = (n as f64 * std::f64::consts::FRAC_PI_2) as f32;
+        xs.extend(around(m, 2));
+    }
+    let ins: Vec<[u32; 1]> = xs.iter().map(|&x| one(x)).collect();
+    p.check("probe_sin_cos", &ins, |i| {
+        let (s, c) = mathf::sin_cos(f(i[0]));
+        [s.to_bits(), c.to_bits()]
+    });
+}
+
+#[test]
+fn probe_exp_matches_rust() {
+    let Some((p, _)) = prober("probe_exp_matches_rust") else {
+        return;
+    };
+    let mut w = Words(4);
+    let mut xs: Vec<f32> = common_edges();
+    xs.extend(sweep(-87.0, 88.0, 40_000));
+    xs.extend(sweep(-18.0, 0.0, 10_000)); // what tanh asks for
+    xs.extend((0..20_000).map(|_| w.range(-87.0, 88.0)));
+    xs.extend([-87.0, 88.0, 88.5, -87.3]);
+    // x·log2(e) near a half-integer, where k flips
+    for n in -125..127 {
+        xs.extend(around(((n as f64 + 0.5) * std::f64::consts::LN_2) as f32, 3));
+    }
+    let ins: Vec<[u32; 1]> = xs.iter().map(|&x| one(x)).collect();
+    p.check("probe_exp", &ins, |i| one(mathf::exp(f(i[0]))));
+}
+
+#[test]
+fn probe_ln_matches_rust() {
+    let Some((p, _)) = prober("probe_ln_matches_rust") else {
+        return;
+    };
+    let mut w = Words(5);
+    let mut xs: Vec<f32> = vec![1.0, 0.5, 2.0, f32::MIN_POSITIVE, f32::MAX, 1e-30, 1e30, 12345.678];
+    // every normal exponent, random mantissas
+    xs.extend((0..30_000).map(|_| w.float(1, 254).abs()));
+    // the uniform draws' range (0, 1) densely, and its ends
+    xs.extend((1..=20_000u32).map(|i| i as f32 / 20_000.0));
+    xs.extend([
+        (1.0f64 / 16_777_216.0) as f32,
+        1.0 - (1.0f64 / 16_777_216.0) as f32,
+    ]);
+    // the mantissa threshold 1/√2 at several exponents, and 1 ± ulps
+    for e in [-20, -1, 0, 1, 20] {
+        xs.extend(around(mathf::FRAC_1_SQRT_2 * 2f32.powi(e), 4));
+    }
+    xs.extend(around(1.0, 8));
+    let ins: Vec<[u32; 1]> = xs.iter().map(|&x| one(x)).collect();
+    p.check("probe_ln", &ins, |i| one(mathf::ln(f(i[0]))));
+}
+
+#[test]
+fn probe_tanh_matches_rust() {
+    let Some((p, _)) = prober("probe_tanh_matches_rust") else {
+        return;
+    };
+    let mut w = Words(6);
+    let mut xs: Vec<f32> = common_edges();
+    xs.extend(sweep(-20.0, 20.0, 40_000));
+    xs.extend(sweep(-0.01, 0.01, 4_000));
+    xs.extend((0..20_000).map(|_| w.range(-12.0, 12.0)));
+    xs.extend(around(mathf::TANH_SATURATION, 4));
+    xs.extend(around(-mathf::TANH_SATURATION, 4));
+    xs.extend([1e30, -1e30, 1e10, -1e10]);
+    let ins: Vec<[u32; 1]> = xs.iter().map(|&x| one(x)).collect();
+    p.check("probe_tanh", &ins, |i| one(mathf::tanh(f(i[0]))));
+}
+
+/// WGSL's `round` against [`mathf::round_even`], the rounding of the sensor's counts
+/// (and of the angle and exponent reductions), then the whole reading.
+#[test]
+fn probe_sensor_rounding_matches_rust() {
+    let Some((p, _)) = prober("probe_sensor_rounding_matches_rust") else {
+        return;
+    };
+    let mut w = Words(7);
+    let mut xs: Vec<f32> = common_edges();
+    // every tie n + 1/2 in the 12- and 16-bit count ranges, and its neighbours
+    for n in -70_000..70_000 {
+        let t = n as f32 + 0.5;
+        xs.push(t);
+        if n % 97 == 0 {
+            xs.extend(around(t, 1));
+        }
+    }
+    xs.extend([-0.3, -0.5, -1e-30, 0.49999997, -0.49999997]);
+    // either side of 2²² (where round_even switches method) and 2²³
+    for b in [4_194_304.0f32, 8_388_608.0, 16_777_216.0] {
+        xs.extend(around(b, 3));
+        xs.extend(around(-b, 3));
+        xs.extend(around(b - 0.5, 1));
+    }
+    xs.extend((0..20_000).map(|_| w.range(-1e5, 1e5)));
+    xs.extend((0..2_000).map(|_| w.float(100, 200)));
+    let ins: Vec<[u32; 1]> = xs.iter().map(|&x| one(x)).collect();
+    p.check("probe_round", &ins, |i| one(mathf::round_even(f(i[0]))));
+
+    let mut reads: Vec<[u32; 4]> = Vec::new();
+    for bits in [12u32, 16, 24] {
+        let s = Sensor::<f32>::new(bits, 0.2032, 30.0, 1e-3);
+        let rec = |x: f32, noise: f32| [x, noise, s.stroke, s.max_count].map(f32::to_bits);
+        for _ in 0..10_000 {
+            reads.push(rec(w.range(-0.01, 0.215), w.range(-4.0, 4.0)));
+        }
+        // noise that puts the count exactly on a tie, and the clamps
+        for n in 0..2000 {
+            reads.push(rec(0.0, n as f32 + 0.5));
+            reads.push(rec(0.0, -(n as f32) - 0.5));
+        }
+        for x in [0.0, -0.0, -1e-30, s.stroke, 0.3, -0.01, s.stroke / 2.0] {
+            reads.push(rec(x, 0.0));
+            reads.push(rec(x, 0.5));
+        }
+    }
+    p.check("probe_sensor_read", &reads, |r| {
+        let s = Sensor::<f32> {
+            max_count: f(r[3]),
+            stroke: f(r[2]),
+            alpha: 0.0,
+            dt: 1.0,
+        };
+        one(s.read(f(r[0]), f(r[1])))
+    });
+}
+
+fn pack_system(a: &[[f32; 6]; 6], b: &[f32; 6]) -> [u32; 42] {
+    let mut out = [0u32; 42];
+    for i in 0..6 {
+        for j in 0..6 {
+            out[6 * i + j] = a[i][j].to_bits();
+        }
+        out[36 + i] = b[i].to_bits();
+    }
+    out
+}
+
+/// Poses around the paper's home pose: within the workspace for `spread` 1, farther
+/// out for larger values.
+fn poses(w: &mut Words, home: [f32; 6], n: usize, spread: f64) -> Vec<[f32; 6]> {
+    let half = [0.03, 0.03, 0.03, 0.15, 0.15, 0.15];
+    (0..n)
+        .map(|_| std::array::from_fn(|c| home[c] + w.range(-half[c] * spread, half[c] * spread)))
+        .collect()
+}
+
+fn home() -> [f32; 6] {
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(1);
+    sp.pose[0].map(|v| v as f32)
+}
+
+#[test]
+fn probe_solve6_matches_rust() {
+    let Some((p, run)) = prober("probe_solve6_matches_rust") else {
+        return;
+    };
+    let joints: Joints<f32> = run.geometry.joints();
+    let mut w = Words(8);
+    let mut sys: Vec<[u32; 42]> = Vec::new();
+    let b6 = |w: &mut Words| -> [f32; 6] { std::array::from_fn(|_| w.range(-1.0, 1.0)) };
+    // random dense systems, at several scales
+    for scale in [1.0f32, 1e-20, 1e-3, 1e3, 1e20] {
+        for _ in 0..1000 {
+            let a: [[f32; 6]; 6] =
+                std::array::from_fn(|_| std::array::from_fn(|_| w.range(-1.0, 1.0) * scale));
+            sys.push(pack_system(&a, &b6(&mut w)));
+        }
+    }
+    // the pose Jacobians forward kinematics solves
+    for pose in poses(&mut w, home(), 2000, 2.0) {
+        let (a, _) = kinematics::pose_jacobian_and_lengths(&joints, &pose);
+        sys.push(pack_system(&a, &b6(&mut w)));
+    }
+    // singular and nearly singular: a row copied, then perturbed across the pivot
+    // threshold; the zero matrix
+    for k in 0..1000 {
+        let mut a: [[f32; 6]; 6] = std::array::from_fn(|_| std::array::from_fn(|_| w.range(-1.0, 1.0)));
+        let (r, s) = (k % 6, (k / 6) % 6);
+        if r != s {
+            a[r] = a[s];
+            let eps = [0.0f32, 1e-7, 1e-5, 1e-4, 1e-3][k % 5];
+            a[r][k % 6] += eps;
+        }
+        sys.push(pack_system(&a, &b6(&mut w)));
+    }
+    sys.push(pack_system(&[[0.0; 6]; 6], &[1.0; 6]));
+    let mut ident = [[0.0f32; 6]; 6];
+    for (i, row) in ident.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    sys.push(pack_system(&ident, &[1.0, -2.0, 3.0, 0.0, -0.0, 1e-30]));
+    p.check("probe_solve6", &sys, |r| {
+        let a: [[f32; 6]; 6] = std::array::from_fn(|i| std::array::from_fn(|j| f(r[6 * i + j])));
+        let b: [f32; 6] = std::array::from_fn(|i| f(r[36 + i]));
+        let mut out = [0u32; 7];
+        if let Ok(x) = linalg::solve6(a, b) {
+            out[0] = 1;
+            for i in 0..6 {
+                out[1 + i] = x[i].to_bits();
+            }
+        }
+        out
+    });
+}
+
+#[test]
+fn probe_leg_lengths_and_jacobian_match_rust() {
+    let Some((p, run)) = prober("probe_leg_lengths_and_jacobian_match_rust") else {
+        return;
+    };
+    let joints: Joints<f32> = run.geometry.joints();
+    let mut w = Words(9);
+    let mut ps = vec![home(), [0.0; 6]];
+    ps.extend(poses(&mut w, home(), 10_000, 1.0));
+    ps.extend(poses(&mut w, home(), 5_000, 5.0));
+    let ins: Vec<[u32; 6]> = ps.iter().map(|p| p.map(f32::to_bits)).collect();
+    p.check("probe_leg_lengths", &ins, |r| {
+        kinematics::leg_lengths(&joints, &r.map(f)).map(f32::to_bits)
+    });
+    // The Jacobian's Euler-rate columns are dots with (0, 0, 1), (−sin α, cos α, 0)
+    // and (cos α cos β, sin α cos β, −sin β). At the zero pose lavapipe gives −0 for
+    // row 0's α̇ column where Rust gives +0: Rust adds `w_z · 0 = +0` to a −0 partial
+    // sum (+0 in IEEE), the GPU evidently drops the `+ w_z · 0` term (a compiler
+    // folding `x · 0 + y` to `y`, exact except for the sign of a zero). So the
+    // comparison here is bit for bit up to the sign of zero; a signed zero in the
+    // matrix cannot change a nonzero solution (the FK probe compares poses bit for bit).
+    const W: usize = LEGS * POSE_COORDS + LEGS;
+    p.check_with(
+        "probe_jacobian",
+        &ins[..8000],
+        |r| {
+            let (a, l) = kinematics::pose_jacobian_and_lengths(&joints, &r.map(f));
+            let mut out = [0u32; W];
+            for i in 0..LEGS {
+                for c in 0..POSE_COORDS {
+                    out[POSE_COORDS * i + c] = a[i][c].to_bits();
+                }
+                out[LEGS * POSE_COORDS + i] = l[i].to_bits();
+            }
+            out
+        },
+        Compare::BitsUpToSignOfZero,
+    );
+}
+
+#[test]
+fn probe_fk_matches_rust() {
+    let Some((p, run)) = prober("probe_fk_matches_rust") else {
+        return;
+    };
+    let joints: Joints<f32> = run.geometry.joints();
+    let g = GpuRun::new(&run, 1);
+    let mut w = Words(10);
+    let mut recs: Vec<[u32; 12]> = Vec::new();
+    let rec = |l: &[f32; 6], guess: &[f32; 6]| -> [u32; 12] {
+        std::array::from_fn(|i| if i < 6 { l[i] } else { guess[i - 6] }.to_bits())
+    };
+    // lengths of a pose, from guesses near it (the kernel's case: last frame's pose),
+    // farther away, and the home pose
+    for (n, spread, off) in [(4000, 1.0, 0.001), (2000, 1.0, 0.02), (1000, 2.0, 0.1)] {
+        for pose in poses(&mut w, home(), n, spread) {
+            let l = kinematics::leg_lengths(&joints, &pose);
+            let guess: [f32; 6] = std::array::from_fn(|c| pose[c] + w.range(-off, off));
+            recs.push(rec(&l, &guess));
+        }
+    }
+    // unreachable lengths (too short, too long, inconsistent)
+    for _ in 0..500 {
+        let l: [f32; 6] = std::array::from_fn(|_| w.range(0.0, 2.0));
+        recs.push(rec(&l, &home()));
+    }
+    p.check("probe_fk", &recs, |r| {
+        let l: [f32; 6] = std::array::from_fn(|i| f(r[i]));
+        let guess: [f32; 6] = std::array::from_fn(|i| f(r[6 + i]));
+        let mut out = [0u32; 7];
+        if let Some(pose) = crate::kernel::fk_fixed(&joints, &l, &guess, g.fk_iterations as usize, g.fk_tol) {
+            out[0] = 1;
+            for c in 0..6 {
+                out[1 + c] = pose[c].to_bits();
+            }
+        }
+        out
+    });
+}

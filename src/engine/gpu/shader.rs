@@ -1,0 +1,163 @@
+//! The shader source, assembled from one Rust source of truth for its numbers.
+//!
+//! WGSL has no includes, so the host builds the module: a generated prelude of
+//! `const` declarations, then the files of `shaders/` in [`FILES`] order (each file
+//! mirrors a Rust module and uses the prelude's names instead of literals). The
+//! prelude is written from the Rust constants themselves: integers as `u32`
+//! literals, `f32` values in Rust's shortest round-trip form with the `f` suffix, so
+//! the WGSL front end parses them straight to the same `f32` bits (a test checks it
+//! through naga).
+
+use crate::engine::gpu::layout::{
+    CONTROLLER_PI, CONTROLLER_SMC, LEGS, POSE_COORDS, SWITCHING_SIGN, SWITCHING_TANH,
+};
+use crate::engine::gpu::WORKGROUP_SIZE;
+use crate::kernel::{FINITE_BOUND, NOT_REACHED, SETPOINT_LEG_FLOATS, SETPOINT_POSE, SETPOINT_STRIDE};
+use crate::model::{linalg, mathf, rng};
+
+/// The shader files in the order the module concatenates them.
+pub const FILES: &[(&str, &str)] = &[
+    ("layout.wgsl", include_str!("../../../shaders/layout.wgsl")),
+    ("rng.wgsl", include_str!("../../../shaders/rng.wgsl")),
+    ("mathf.wgsl", include_str!("../../../shaders/mathf.wgsl")),
+    ("sensor.wgsl", include_str!("../../../shaders/sensor.wgsl")),
+    ("linalg.wgsl", include_str!("../../../shaders/linalg.wgsl")),
+    (
+        "kinematics.wgsl",
+        include_str!("../../../shaders/kinematics.wgsl"),
+    ),
+    (
+        "controllers.wgsl",
+        include_str!("../../../shaders/controllers.wgsl"),
+    ),
+    ("kernel.wgsl", include_str!("../../../shaders/kernel.wgsl")),
+];
+
+/// Test entry points, appended to the module by [`probe_source`] only.
+pub const PROBES: (&str, &str) = ("probes.wgsl", include_str!("../../../shaders/probes.wgsl"));
+
+/// A constant of the prelude.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Value {
+    U32(u32),
+    F32(f32),
+}
+
+/// Every constant the shader takes from Rust, by its WGSL name.
+pub fn constants() -> Vec<(&'static str, Value)> {
+    use Value::{F32, U32};
+    let u = |x: usize| U32(u32::try_from(x).expect("fits a u32"));
+    vec![
+        // layout and codes
+        ("LEGS", u(LEGS)),
+        ("POSE_COORDS", u(POSE_COORDS)),
+        ("JOINT_FLOATS", u(3 * LEGS)),
+        ("WORKGROUP_SIZE", U32(WORKGROUP_SIZE)),
+        ("CONTROLLER_PI", U32(CONTROLLER_PI)),
+        ("CONTROLLER_SMC", U32(CONTROLLER_SMC)),
+        ("SWITCHING_TANH", U32(SWITCHING_TANH)),
+        ("SWITCHING_SIGN", U32(SWITCHING_SIGN)),
+        ("SETPOINT_STRIDE", u(SETPOINT_STRIDE)),
+        ("SETPOINT_LEG_FLOATS", u(SETPOINT_LEG_FLOATS)),
+        ("SETPOINT_POSE", u(SETPOINT_POSE)),
+        // sentinels
+        ("FINITE_BOUND", F32(FINITE_BOUND as f32)),
+        ("NOT_REACHED", U32(NOT_REACHED)),
+        // the plant's RK4 weight (`plant::rk4_step` converts 1/6 the same way)
+        ("RK4_SIXTH", F32((1.0f64 / 6.0) as f32)),
+        // rng
+        ("MIX_MUL1", U32(rng::MIX_MUL1)),
+        ("MIX_MUL2", U32(rng::MIX_MUL2)),
+        ("SEED_KEY", U32(rng::SEED_KEY)),
+        ("UNIFORM_SCALE", F32(rng::UNIFORM_SCALE as f32)),
+        ("PI_F32", F32(std::f32::consts::PI)),
+        // linalg
+        ("F32_EPSILON", F32(f32::EPSILON)),
+        ("PIVOT_EPSILONS", F32(linalg::PIVOT_EPSILONS as f32)),
+        // mathf
+        ("TWO_OVER_PI", F32(mathf::TWO_OVER_PI)),
+        ("PIO2_HI", F32(mathf::PIO2_HI)),
+        ("PIO2_LO", F32(mathf::PIO2_LO)),
+        ("SIN_S1", F32(mathf::SIN_S1)),
+        ("SIN_S2", F32(mathf::SIN_S2)),
+        ("SIN_S3", F32(mathf::SIN_S3)),
+        ("COS_C1", F32(mathf::COS_C1)),
+        ("COS_C2", F32(mathf::COS_C2)),
+        ("COS_C3", F32(mathf::COS_C3)),
+        ("LOG2_E", F32(mathf::LOG2_E)),
+        ("LN2_HI", F32(mathf::LN2_HI)),
+        ("LN2_LO", F32(mathf::LN2_LO)),
+        ("EXP_P0", F32(mathf::EXP_P0)),
+        ("EXP_P1", F32(mathf::EXP_P1)),
+        ("EXP_P2", F32(mathf::EXP_P2)),
+        ("EXP_P3", F32(mathf::EXP_P3)),
+        ("EXP_P4", F32(mathf::EXP_P4)),
+        ("EXP_P5", F32(mathf::EXP_P5)),
+        ("LN_P0", F32(mathf::LN_P0)),
+        ("LN_P1", F32(mathf::LN_P1)),
+        ("LN_P2", F32(mathf::LN_P2)),
+        ("LN_P3", F32(mathf::LN_P3)),
+        ("LN_P4", F32(mathf::LN_P4)),
+        ("LN_P5", F32(mathf::LN_P5)),
+        ("LN_P6", F32(mathf::LN_P6)),
+        ("LN_P7", F32(mathf::LN_P7)),
+        ("LN_P8", F32(mathf::LN_P8)),
+        ("FRAC_1_SQRT_2", F32(mathf::FRAC_1_SQRT_2)),
+        ("TANH_SATURATION", F32(mathf::TANH_SATURATION)),
+    ]
+}
+
+/// An `f32` as a WGSL literal that parses back to the same bits: Rust's shortest
+/// round-trip decimal with the `f` suffix (a concrete `f32` literal, parsed directly
+/// to `f32`, not through an abstract float). Negative values are a negated literal.
+pub fn wgsl_f32(x: f32) -> String {
+    assert!(x.is_finite(), "WGSL has no literal for {x}");
+    let s = format!("{:?}", x.abs());
+    let s = if s.contains(['.', 'e']) {
+        s
+    } else {
+        format!("{s}.0")
+    };
+    if x.is_sign_negative() {
+        format!("-{s}f")
+    } else {
+        format!("{s}f")
+    }
+}
+
+/// The generated `const` declarations.
+pub fn prelude() -> String {
+    let mut out =
+        String::from("// generated by src/engine/gpu/shader.rs from the Rust constants; do not edit\n");
+    for (name, v) in constants() {
+        let line = match v {
+            Value::U32(x) => format!("const {name}: u32 = {x}u;\n"),
+            Value::F32(x) => format!("const {name}: f32 = {};\n", wgsl_f32(x)),
+        };
+        out.push_str(&line);
+    }
+    out
+}
+
+fn assemble(files: &[(&str, &str)]) -> String {
+    let mut out = prelude();
+    for (name, text) in files {
+        out.push_str(&format!(
+            "\n// ---------------------------------------------------------------- shaders/{name}\n"
+        ));
+        out.push_str(text);
+    }
+    out
+}
+
+/// The simulation module: prelude, then [`FILES`].
+pub fn shader_source() -> String {
+    assemble(FILES)
+}
+
+/// The simulation module with the probe entry points of `shaders/probes.wgsl`.
+pub fn probe_source() -> String {
+    let mut files = FILES.to_vec();
+    files.push(PROBES);
+    assemble(&files)
+}
