@@ -258,7 +258,7 @@ impl GpuEngine {
         let module = {
             let val = device.push_error_scope(wgpu::ErrorFilter::Validation);
             let m = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some("simulate.wgsl"),
+                label: Some("simulate"),
                 source: wgpu::ShaderSource::Wgsl(source.into()),
             });
             if let Some(e) = pollster::block_on(val.pop()) {

@@ -10,7 +10,8 @@ use crate::study::Study;
 use std::path::Path;
 
 /// A device for the GPU test `test`, or `None` after printing that it skips (a panic
-/// instead under `HEXROBUST_REQUIRE_GPU=1`).
+/// instead under `HEXROBUST_REQUIRE_GPU=1`). The line goes to stderr past the test
+/// harness's capture, so a plain `cargo test` shows it.
 pub(crate) fn test_gpu(test: &str) -> Option<Gpu> {
     match Gpu::acquire(None) {
         Ok(g) => Some(g),
@@ -18,7 +19,10 @@ pub(crate) fn test_gpu(test: &str) -> Option<Gpu> {
             if std::env::var("HEXROBUST_REQUIRE_GPU").as_deref() == Ok("1") {
                 panic!("{test}: HEXROBUST_REQUIRE_GPU=1 but {e}");
             }
-            eprintln!("{}", skip_line(test, &e.to_string()));
+            // straight to the process's stderr, not through `eprintln!`, which the test
+            // harness captures (and shows only for failing tests)
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "{}", skip_line(test, &e.to_string()));
             None
         }
     }
@@ -26,7 +30,7 @@ pub(crate) fn test_gpu(test: &str) -> Option<Gpu> {
 
 /// The line a GPU test prints when it skips.
 fn skip_line(test: &str, why: &str) -> String {
-    format!("SKIPPED {test}: no GPU adapter ({why}) (set HEXROBUST_REQUIRE_GPU=1 to make this a failure)")
+    format!("SKIPPED {test}: no GPU adapter (set HEXROBUST_REQUIRE_GPU=1 to make this a failure): {why}")
 }
 
 pub(crate) fn paper() -> Study {
