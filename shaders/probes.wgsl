@@ -168,3 +168,33 @@ fn probe_fk(@builtin(global_invocation_id) gid: vec3<u32>) {
         out_f(w * n + 1u + c, select(0.0, fk.pose[c], fk.ok));
     }
 }
+
+// (integral, x̂, v̂, x_d, v_d, a_d, p_est, dt) -> (u, s, integral), under run's
+// controller
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_control(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 3u);
+    if (n == NOT_REACHED) { return; }
+    let b = 8u * n;
+    let cmd = control(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), in_f(b + 4u), in_f(b + 5u),
+        in_f(b + 6u), in_f(b + 7u));
+    out_f(3u * n, cmd.u);
+    out_f(3u * n + 1u, cmd.s);
+    out_f(3u * n + 2u, cmd.integral);
+}
+
+
+// As probe_control, with p_est formed as the kernel forms it, payload_nominal ×
+// load_per_kg: (integral, x̂, v̂, x_d, v_d, a_d, payload_nominal, dt, load_per_kg)
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_control_kernel_inputs(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 3u);
+    if (n == NOT_REACHED) { return; }
+    let b = 9u * n;
+    let p_est = in_f(b + 6u) * in_f(b + 8u);
+    let cmd = control(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), in_f(b + 4u), in_f(b + 5u),
+        p_est, in_f(b + 7u));
+    out_f(3u * n, cmd.u);
+    out_f(3u * n + 1u, cmd.s);
+    out_f(3u * n + 2u, cmd.integral);
+}

@@ -359,6 +359,37 @@ mod tests {
         }};
     }
 
+    /// Every struct the host shares with the shader (through a storage binding,
+    /// directly, as an array's element or as a member) is one the test below checks.
+    #[test]
+    fn every_host_shared_wgsl_struct_is_checked() {
+        let source = crate::engine::gpu::shader::shader_source();
+        let module = naga::front::wgsl::parse_str(&source).unwrap();
+        let mut shared = std::collections::BTreeSet::new();
+        let mut todo: Vec<naga::Handle<naga::Type>> = module
+            .global_variables
+            .iter()
+            .filter(|(_, g)| matches!(g.space, naga::AddressSpace::Storage { .. }))
+            .map(|(_, g)| g.ty)
+            .collect();
+        while let Some(t) = todo.pop() {
+            let ty = &module.types[t];
+            match &ty.inner {
+                naga::TypeInner::Struct { members, .. } => {
+                    shared.insert(ty.name.clone().unwrap());
+                    todo.extend(members.iter().map(|m| m.ty));
+                }
+                naga::TypeInner::Array { base, .. } => todo.push(*base),
+                _ => {}
+            }
+        }
+        let checked: std::collections::BTreeSet<String> =
+            ["Run", "Leg", "Instance", "LegState", "State", "Accum"]
+                .map(String::from)
+                .into();
+        assert_eq!(shared, checked);
+    }
+
     #[test]
     fn rust_structs_match_the_wgsl_layout() {
         check_layout!(

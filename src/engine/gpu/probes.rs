@@ -73,7 +73,7 @@ impl Prober {
         let run_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("run"),
             contents: bytemuck::bytes_of(run),
-            usage: wgpu::BufferUsages::STORAGE,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         });
         Prober {
             gpu,
@@ -82,6 +82,13 @@ impl Prober {
             bgl,
             run_buf,
         }
+    }
+
+    /// Replaces what the probes read from `run`.
+    fn set_run(&self, run: &GpuRun) {
+        self.gpu
+            .queue
+            .write_buffer(&self.run_buf, 0, bytemuck::bytes_of(run));
     }
 
     /// Runs entry point `entry` on `inputs`: one invocation per record.
@@ -640,4 +647,124 @@ fn probe_fk_matches_rust() {
         }
         out
     });
+}
+
+/// The control law of each run kind (PI, SMC with tanh, SMC with sign) on measured
+/// states around the set-point, on the surface and far from it, and at the PI
+/// integral's clamp.
+///
+/// `p_est` reaches the law as the kernel forms it, `payload_nominal × load per kg`.
+#[test]
+fn probe_control_matches_rust() {
+    control_probes("probe_control_matches_rust", false);
+}
+
+/// As [`probe_control_matches_rust`], and the same law with `p_est` read straight
+/// from the buffer (`probe_control`). That second form differs from Rust on lavapipe:
+/// about 9 % of the SMC records give a `u` one or two ulps apart. The cause, found
+/// with intermediate outputs: the products match, but the sum
+/// `t1 + t2 − p_est + t3` of the equivalent control comes out as a different
+/// association, e.g. `(t1 + (t2 − p_est)) + t3`: evidently lavapipe's compiler
+/// reassociates this chain when `p_est` is a plain load, and leaves it alone when
+/// `p_est` is a product, as in the kernel (where the parity test is bit-identical). WGSL cannot
+/// forbid reassociation, so the kernel's bit parity rests on the compiler's choices
+/// in its context; this test shows the hazard. Ignored because it fails there:
+/// run it with `--ignored`.
+#[test]
+#[ignore = "fails on lavapipe: the compiler reassociates the SMC's sum when p_est is a plain load"]
+fn probe_control_with_p_est_loaded_matches_rust() {
+    control_probes("probe_control_with_p_est_loaded_matches_rust", true);
+}
+
+fn control_probes(name: &str, loaded: bool) {
+    let Some((p, pi)) = prober(name) else {
+        return;
+    };
+    let study = paper();
+    let smc = study.run_spec(ControllerKind::Smc);
+    let mut sign = smc.clone();
+    if let crate::model::controller::Controller::Smc(c) = &mut sign.controller {
+        c.switching = crate::model::controller::Switching::Sign;
+    }
+    let mut w = Words(11);
+    for run in [pi, smc, sign] {
+        let c: crate::model::controller::Controller<f32> = run.controller.cast();
+        let dt = run.dt_s as f32;
+        let mut recs: Vec<[u32; 8]> = Vec::new();
+        let mut rec = |v: [f32; 8]| recs.push(v.map(f32::to_bits));
+        for scale in [1e-6, 1e-3, 1e-2, 0.1] {
+            for _ in 0..3000 {
+                let x_d = w.range(0.0, 0.2);
+                let v_d = w.range(-0.2, 0.2);
+                rec([
+                    w.range(-scale * 0.1, scale * 0.1),
+                    x_d + w.range(-scale, scale),
+                    v_d + w.range(-10.0 * scale, 10.0 * scale),
+                    x_d,
+                    v_d,
+                    w.range(-5.0, 5.0),
+                    w.range(-50.0, 50.0),
+                    dt,
+                ]);
+            }
+        }
+        // exactly on the set-point (s = 0: the sign function's middle branch), and
+        // the integral at and past the PI clamp
+        for i in 0..200 {
+            let x = i as f32 * 1e-3;
+            rec([0.0, x, 0.0, x, 0.0, 0.0, 0.0, dt]);
+            rec([-0.0, x, 0.0, x, 0.0, 0.0, 0.0, dt]);
+        }
+        if let crate::model::controller::Controller::Pi(g) = c {
+            let limit = 1.0 / g.i_per_m_s;
+            for k in [-1.0f32, 1.0] {
+                for d in [-1e-3f32, 0.0, 1e-3] {
+                    rec([k * limit, 0.05 + d, 0.0, 0.05, 0.0, 0.0, 0.0, dt]);
+                    rec([k * 2.0 * limit, 0.05 + d, 0.0, 0.05, 0.0, 0.0, 0.0, dt]);
+                }
+            }
+        }
+        p.set_run(&GpuRun::new(&run, 1));
+        let kernel_like: Vec<[u32; 9]> = recs
+            .iter()
+            .map(|r| {
+                let mut out = [0u32; 9];
+                out[..8].copy_from_slice(r);
+                // p_est as a product, (p_est / 2) × 2: exact, the same p_est
+                out[6] = (f(r[6]) / 2.0).to_bits();
+                out[8] = 2.0f32.to_bits();
+                out
+            })
+            .collect();
+        p.check("probe_control_kernel_inputs", &kernel_like, |r| {
+            let v = r.map(f);
+            let mut st = crate::model::controller::ControllerState { integral: v[0] };
+            let obs = crate::model::controller::Observation {
+                x: v[1],
+                v: v[2],
+                x_d: v[3],
+                v_d: v[4],
+                a_d: v[5],
+                p_est: v[6] * v[8],
+            };
+            let cmd = c.step(&mut st, &obs, v[7]);
+            [cmd.unsaturated.to_bits(), cmd.s.to_bits(), st.integral.to_bits()]
+        });
+        if loaded {
+            p.check("probe_control", &recs, |r| {
+                let v = r.map(f);
+                let mut st = crate::model::controller::ControllerState { integral: v[0] };
+                let obs = crate::model::controller::Observation {
+                    x: v[1],
+                    v: v[2],
+                    x_d: v[3],
+                    v_d: v[4],
+                    a_d: v[5],
+                    p_est: v[6],
+                };
+                let cmd = c.step(&mut st, &obs, v[7]);
+                [cmd.unsaturated.to_bits(), cmd.s.to_bits(), st.integral.to_bits()]
+            });
+        }
+    }
 }
