@@ -317,6 +317,18 @@ fn gpu_required() -> bool {
     std::env::var("HEXROBUST_REQUIRE_GPU").as_deref() == Ok("1")
 }
 
+/// Says that a GPU test skipped, past the test harness's capture of `eprintln!` (the
+/// line shows in a plain `cargo test`), and fails instead under HEXROBUST_REQUIRE_GPU=1.
+fn skip_without_gpu(test: &str, why: &str) {
+    use std::io::Write;
+    assert!(!gpu_required(), "{test}: HEXROBUST_REQUIRE_GPU=1 but: {why}");
+    let _ = writeln!(
+        std::io::stderr().lock(),
+        "SKIPPED {test}: no GPU adapter (set HEXROBUST_REQUIRE_GPU=1 to make this a failure): {}",
+        why.lines().next().unwrap_or("")
+    );
+}
+
 /// `--backend gpu` gives the CPU path's summary within the f32-vs-f64 tolerance of
 /// the parity tests: 1 % on run averages, 5 % on extremes (see src/gpu/tests.rs).
 #[test]
@@ -331,8 +343,7 @@ fn gpu_backend_reproduces_the_cpu_summary() {
         gpu_out.to_str().unwrap(),
     ]);
     if !o.status.success() {
-        assert!(!gpu_required(), "HEXROBUST_REQUIRE_GPU=1 but: {}", stderr(&o));
-        eprintln!("skipping: no GPU: {}", stderr(&o));
+        skip_without_gpu("gpu_backend_reproduces_the_cpu_summary", &stderr(&o));
         return;
     }
     assert!(stdout(&o).contains("backend: gpu: "), "{}", stdout(&o));
@@ -439,7 +450,11 @@ fn many_instances_give_the_same_statistics_on_every_backend() {
         let a = args(backend, &out);
         let o = hexrobust(&a.iter().map(String::as_str).collect::<Vec<_>>());
         if !o.status.success() {
-            assert!(backend == "gpu" && !gpu_required(), "{backend}: {}", stderr(&o));
+            assert!(backend == "gpu", "{backend}: {}", stderr(&o));
+            skip_without_gpu(
+                "many_instances_give_the_same_statistics_on_every_backend (gpu)",
+                &stderr(&o),
+            );
             continue;
         }
         assert!(
