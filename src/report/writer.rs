@@ -447,6 +447,55 @@ fn holds_current_dir(dir: &Path) -> bool {
     }
 }
 
+/// A destination taken for one writer: its parent created, the lock held, what dead
+/// runs left beside it cleaned up (the notices say what was repaired).
+struct Taken {
+    parent: PathBuf,
+    name: String,
+    out: PathBuf,
+    lock: Lock,
+    notices: Vec<String>,
+}
+
+impl Taken {
+    fn take(out: &Path) -> Result<Taken> {
+        let (parent, name) = split(out)?;
+        fs::create_dir_all(&parent).map_err(|source| WriteError::Unusable {
+            path: out.into(),
+            reason: format!("cannot create the directory {}: {source}", parent.display()),
+            fix: "choose an --out whose parent can be created".into(),
+        })?;
+        let out = parent.join(&name);
+        let lock = Lock::take(&parent, &name, &out)?;
+        let mut notices = Vec::new();
+        clean_up(&parent, &name, &out, &mut notices)?;
+        Ok(Taken {
+            parent,
+            name,
+            out,
+            lock,
+            notices,
+        })
+    }
+}
+
+/// A fresh staging entry beside the destination `out` in `parent`, made by `create` (a
+/// directory or a file): the check that the parent can be written.
+fn make_staging(
+    parent: &Path,
+    name: &str,
+    out: &Path,
+    create: impl FnOnce(&Path) -> io::Result<()>,
+) -> Result<PathBuf> {
+    let staging = sibling(parent, name, "stage");
+    create(&staging).map_err(|source| WriteError::Unusable {
+        path: out.to_path_buf(),
+        reason: format!("cannot write in {}: {source}", parent.display()),
+        fix: "choose an --out in a directory you can write to".into(),
+    })?;
+    Ok(staging)
+}
+
 /// A report directory being written: locked, checked, with an empty staging directory
 /// to fill ([`ReportDir::path`]) and install ([`ReportDir::commit`]). Dropped without a
 /// commit, it removes the staging directory and leaves the destination as it was.
@@ -474,16 +523,13 @@ impl ReportDir {
     /// # std::fs::remove_dir_all(&out).unwrap();
     /// ```
     pub fn prepare(out: &Path, existing: ExistingFiles) -> Result<ReportDir> {
-        let (parent, name) = split(out)?;
-        fs::create_dir_all(&parent).map_err(|source| WriteError::Unusable {
-            path: out.into(),
-            reason: format!("cannot create the directory {}: {source}", parent.display()),
-            fix: "choose an --out whose parent can be created".into(),
-        })?;
-        let out = parent.join(&name);
-        let lock = Lock::take(&parent, &name, &out)?;
-        let mut notices = Vec::new();
-        clean_up(&parent, &name, &out, &mut notices)?;
+        let Taken {
+            parent,
+            name,
+            out,
+            lock,
+            notices,
+        } = Taken::take(out)?;
         match fs::metadata(&out) {
             Ok(m) if !m.is_dir() => {
                 return Err(WriteError::Unusable {
@@ -513,12 +559,7 @@ impl ReportDir {
             }
             Err(_) => {}
         }
-        let staging = sibling(&parent, &name, "stage");
-        fs::create_dir(&staging).map_err(|source| WriteError::Unusable {
-            path: out.clone(),
-            reason: format!("cannot write in {}: {source}", parent.display()),
-            fix: "choose an --out in a directory you can write to".into(),
-        })?;
+        let staging = make_staging(&parent, &name, &out, |p| fs::create_dir(p))?;
         Ok(ReportDir {
             out,
             staging,
@@ -670,16 +711,13 @@ impl OutputFile {
                 fix: "give a file name such as trace.csv".into(),
             });
         }
-        let (parent, name) = split(out)?;
-        fs::create_dir_all(&parent).map_err(|source| WriteError::Unusable {
-            path: out.into(),
-            reason: format!("cannot create the directory {}: {source}", parent.display()),
-            fix: "choose an --out whose directory can be created".into(),
-        })?;
-        let out = parent.join(&name);
-        let lock = Lock::take(&parent, &name, &out)?;
-        let mut notices = Vec::new();
-        clean_up(&parent, &name, &out, &mut notices)?;
+        let Taken {
+            parent,
+            name,
+            out,
+            lock,
+            ..
+        } = Taken::take(out)?;
         if let Ok(m) = fs::metadata(&out) {
             if m.is_dir() {
                 return Err(WriteError::Unusable {
@@ -696,12 +734,7 @@ impl OutputFile {
                 return Err(WriteError::WouldOverwrite { path: out });
             }
         }
-        let staging = sibling(&parent, &name, "stage");
-        File::create(&staging).map_err(|source| WriteError::Unusable {
-            path: out.clone(),
-            reason: format!("cannot write in {}: {source}", parent.display()),
-            fix: "choose an --out in a directory you can write to".into(),
-        })?;
+        let staging = make_staging(&parent, &name, &out, |p| File::create(p).map(drop))?;
         Ok(OutputFile {
             out,
             staging,
