@@ -262,6 +262,34 @@ mod tests {
         [0.0, 0.0, paper_geometry().home_height_m, 0.0, 0.0, 0.0]
     }
 
+    /// Leg lengths against an independent computation: nalgebra's rotation from Euler
+    /// angles (its `from_euler_angles(roll, pitch, yaw)` is R_z(yaw) R_y(pitch) R_x(roll),
+    /// so roll = γ, pitch = β, yaw = α) and its vector arithmetic for |R p + d − b|.
+    #[test]
+    fn leg_lengths_agree_with_nalgebra() {
+        let joints = paper_geometry().joints::<f64>();
+        for &(x, y, dz, a, b, g) in &[
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            (0.02, -0.01, 0.03, 0.1, -0.05, 0.08),
+            (-0.05, 0.04, -0.02, -0.3, 0.2, -0.15),
+        ] {
+            let pose = [x, y, paper_geometry().home_height_m + dz, a, b, g];
+            let r = nalgebra::Rotation3::from_euler_angles(g, b, a);
+            let d = nalgebra::Vector3::new(x, y, pose[2]);
+            let l = leg_lengths(&joints, &pose);
+            for i in 0..6 {
+                let p = nalgebra::Vector3::from(joints.platform[i]);
+                let bj = nalgebra::Vector3::from(joints.base[i]);
+                let want = (r * p + d - bj).norm();
+                assert!(
+                    (l[i] - want).abs() < 1e-14,
+                    "leg {i}: {} vs nalgebra {want}",
+                    l[i]
+                );
+            }
+        }
+    }
+
     #[test]
     fn rotation_is_orthonormal_with_unit_determinant() {
         for &(a, b, g) in &[(0.3, -0.2, 0.1), (1.0, 0.5, -0.7), (-0.4, 0.52, 0.52)] {

@@ -89,4 +89,52 @@ mod tests {
         a[5] = a[4];
         assert_eq!(solve6(a, b), Err(LinalgError::Singular));
     }
+
+    /// Against an independent implementation: nalgebra's LU with partial pivoting, on
+    /// well-conditioned random systems and on the platform's own Jacobians' scale of
+    /// entries (0.01–1 with a few near-zero ones). The two agree to 1e-10 relative of
+    /// the solution's size (both are backward stable; the systems' condition numbers
+    /// stay below 1e4, so the forward errors stay far below that).
+    #[test]
+    fn agrees_with_nalgebra_on_random_systems() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for case in 0..500 {
+            let mut a = [[0.0f64; 6]; 6];
+            for (i, row) in a.iter_mut().enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = next()
+                        * if case % 3 == 0 && (i + j) % 5 == 0 {
+                            1e-6
+                        } else {
+                            1.0
+                        };
+                    if i == j {
+                        *v += 3.0;
+                    }
+                }
+            }
+            let b: [f64; 6] = std::array::from_fn(|_| next());
+            let x = solve6(a, b).unwrap();
+            let m = nalgebra::Matrix6::from_fn(|i, j| a[i][j]);
+            let y = m
+                .lu()
+                .solve(&nalgebra::Vector6::from_column_slice(&b))
+                .expect("nonsingular");
+            let scale = y.amax().max(1.0);
+            for i in 0..6 {
+                assert!(
+                    (x[i] - y[i]).abs() <= 1e-10 * scale,
+                    "case {case}, x[{i}]: solve6 {} vs nalgebra {}",
+                    x[i],
+                    y[i]
+                );
+            }
+        }
+    }
 }
