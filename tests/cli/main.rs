@@ -548,7 +548,11 @@ fn robustness_report_statistics_agree_with_instances_csv() {
             .unwrap_or_else(|| panic!("no column {name}"))
     };
     let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
-    assert_eq!(rows.len(), 120, "one row per instance and controller");
+    assert_eq!(
+        rows.len(),
+        60 * 2,
+        "one row per instance (60) and controller (PI, SMC)"
+    );
     let (e, focus, ctrl) = (
         col("mean_abs_error_sum_mm"),
         col("fails_out_of_focus"),
@@ -803,10 +807,38 @@ fn the_gain_studies_run_and_write_their_reports() {
         let s: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
         let points = s["points"].as_array().unwrap();
+        // the grid the study file asks for, read through the library
+        let gs = hexrobust::study::Study::load(Path::new(&format!("studies/{study}.toml")))
+            .unwrap()
+            .gain_study
+            .unwrap();
+        use hexrobust::study::gain_study::GainStudy;
+        let (tanh, sign) = (
+            hexrobust::model::controller::Switching::Tanh,
+            hexrobust::model::controller::Switching::Sign,
+        );
+        let expected = match &gs {
+            // every ratio under each switching function
+            GainStudy::SwitchingGain {
+                ratios, switching, ..
+            } => ratios.len() * switching.len(),
+            // the η × φ grid for tanh, η alone for sign (φ plays no part)
+            GainStudy::Chattering {
+                etas,
+                phis_m_s,
+                switching,
+                ..
+            } => {
+                etas.len() * phis_m_s.len() * usize::from(switching.contains(&tanh))
+                    + etas.len() * usize::from(switching.contains(&sign))
+            }
+            // a scale × scale grid for each controller's pair of gains
+            GainStudy::GainMargin { scales, .. } => scales.len() * scales.len() * 2,
+        };
+        assert_eq!(points.len(), expected, "{study}: points");
         match study {
             "switching_gain" => {
                 assert!(s["eta_min"].as_f64().unwrap() > 0.0);
-                assert_eq!(points.len(), 26);
                 for p in points {
                     for k in [
                         "eta_over_eta_min",
@@ -823,12 +855,10 @@ fn the_gain_studies_run_and_write_their_reports() {
                 }
             }
             "chattering" => {
-                assert_eq!(points.len(), 42);
                 assert!(!s["pareto_front"].as_array().unwrap().is_empty());
                 assert_eq!(points.iter().filter(|p| p["paper_gains"] == true).count(), 1);
             }
             _ => {
-                assert_eq!(points.len(), 98);
                 for c in ["smc", "pi"] {
                     assert!(s["gain_margins"][c].get("both").is_some(), "{s}");
                 }
