@@ -263,10 +263,10 @@ fn main() {
     std::process::exit(code);
 }
 
-/// Without `XDG_RUNTIME_DIR`, the Vulkan loader's window-system layers print
-/// "XDG_RUNTIME_DIR is invalid or not set" on every adapter probe, although hexrobust
-/// opens no window. Give it a private directory of its own so the noise does not bury
-/// the run's real notices. Runs first, before any other thread exists; returns the
+/// When `XDG_RUNTIME_DIR` is not set to an existing directory, the window-system code
+/// under the Vulkan driver prints "XDG_RUNTIME_DIR is invalid or not set" on adapter
+/// probes, although hexrobust opens no window. Give it a private directory of its own
+/// so the noise does not bury the run's real notices. Runs first, before any other thread exists; returns the
 /// directory it made, removed again at exit.
 fn quiet_vulkan_loader() -> Option<PathBuf> {
     let usable = std::env::var_os("XDG_RUNTIME_DIR")
