@@ -195,8 +195,23 @@ pub(crate) fn extent(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     })
 }
 
-/// A drawable range: padded by 5 %, never empty.
+/// The largest magnitude an axis reaches. Plotters' tick placement does not finish on
+/// ranges near the largest doubles, and no physical quantity of a run is near this.
+pub(crate) const AXIS_LIMIT: f64 = 1e12;
+
+/// A drawable range: padded by 5 %, never empty, within ±[`AXIS_LIMIT`].
 pub(crate) fn padded(r: Option<(f64, f64)>) -> (f64, f64) {
+    let (lo, hi) = padded_unclamped(r);
+    let c = |v: f64| v.clamp(-AXIS_LIMIT, AXIS_LIMIT);
+    if c(lo) < c(hi) {
+        (c(lo), c(hi))
+    } else {
+        // both beyond one end: the last stretch before the limit
+        (c(lo).min(c(hi) - 1.0), c(hi).max(c(lo) + 1.0))
+    }
+}
+
+fn padded_unclamped(r: Option<(f64, f64)>) -> (f64, f64) {
     match r {
         None => (-1.0, 1.0),
         Some((lo, hi)) if hi - lo <= f64::EPSILON * hi.abs().max(lo.abs()).max(1e-300) => {
@@ -204,8 +219,10 @@ pub(crate) fn padded(r: Option<(f64, f64)>) -> (f64, f64) {
             (lo - d, hi + d)
         }
         Some((lo, hi)) => {
-            let d = 0.05 * (hi - lo);
-            (lo - d, hi + d)
+            // 0.05 (hi − lo) written so that it stays finite for any finite lo and hi
+            // (0.1 and 0.5 make it the same number whenever hi − lo does not overflow)
+            let d = 0.1 * (0.5 * hi - 0.5 * lo);
+            ((lo - d).max(-f64::MAX), (hi + d).min(f64::MAX))
         }
     }
 }

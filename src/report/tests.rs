@@ -693,3 +693,27 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
     }
     assert!(!html.contains("tanh(s / φ)"));
 }
+
+/// Axis ranges stay finite and within the limit plotters can place ticks on, whatever
+/// the values (a focus band of ±1e308 mm once hung the figure).
+#[test]
+fn axis_ranges_stay_drawable() {
+    use super::figures::{padded, AXIS_LIMIT};
+    for r in [
+        Some((-1e308, 1e308)),
+        Some((1e300, 1e300)),
+        Some((-f64::MAX, 1.0)),
+        Some((2e12, 3e12)),
+        Some((0.0, 0.0)),
+        None,
+    ] {
+        let (lo, hi) = padded(r);
+        assert!(lo.is_finite() && hi.is_finite() && lo < hi, "{r:?}: {lo}..{hi}");
+        assert!(
+            lo >= -AXIS_LIMIT - 1.0 && hi <= AXIS_LIMIT + 1.0,
+            "{r:?}: {lo}..{hi}"
+        );
+    }
+    // ordinary ranges are the plain 5 % padding
+    assert_eq!(padded(Some((0.0, 10.0))), (-0.5, 10.5));
+}

@@ -377,10 +377,24 @@ impl Study {
             .map(non_finite_fields)
             .unwrap_or_default()
             .into_iter()
-            .map(|(field, v)| FieldProblem {
-                field,
-                reason: format!("{v} is not a finite number"),
-                fix: "give a finite number (TOML's `nan` and `inf` are not values of a study)".into(),
+            .map(|(field, v)| {
+                if v.is_finite() {
+                    FieldProblem {
+                        field,
+                        reason: format!(
+                            "{} is beyond ±{MAX_MAGNITUDE:e}, larger than any quantity of a study",
+                            short(v)
+                        ),
+                        fix: "give a value in the field's unit (see the key's suffix), of a physical size"
+                            .into(),
+                    }
+                } else {
+                    FieldProblem {
+                        field,
+                        reason: format!("{v} is not a finite number"),
+                        fix: "give a finite number (TOML's `nan` and `inf` are not values of a study)".into(),
+                    }
+                }
             })
             .collect();
         if let Some(why) = study_name_problem(&raw.study.name) {
@@ -583,6 +597,20 @@ impl Study {
         c.non_negative("controllers.smc.eta", smc.eta);
         c.positive("controllers.smc.phi_mm_s", smc.phi_mm_s);
         c.positive("focus.z_tolerance_mm", raw.focus.z_tolerance_mm);
+        let stroke_mm = g.stroke_max_mm - g.stroke_min_mm;
+        if raw.focus.z_tolerance_mm.is_finite()
+            && stroke_mm.is_finite()
+            && raw.focus.z_tolerance_mm > stroke_mm
+        {
+            c.fail(
+                "focus.z_tolerance_mm",
+                format!(
+                    "{} mm is more than the legs' whole stroke of {stroke_mm} mm: no pose error could exceed it",
+                    short(raw.focus.z_tolerance_mm)
+                ),
+                "give the camera's depth of focus, e.g. 1 mm",
+            );
+        }
         if let Some(pf) = &raw.paper {
             for (f, v) in [
                 ("paper.pi_mean_abs_error_sum_mm", pf.pi_mean_abs_error_sum_mm),
@@ -1113,11 +1141,19 @@ fn key_in_path(k: &str) -> String {
     }
 }
 
-/// The dotted paths (`montecarlo.spec[0].below`) of every non-finite float in `v`.
+/// The largest magnitude any number of a study may have, in its field's unit. No
+/// length, mass, force, rate, gain or count of a study comes near it, and beyond it
+/// sums overflow and figures cannot be drawn.
+pub const MAX_MAGNITUDE: f64 = 1e12;
+
+/// The dotted paths (`montecarlo.spec[0].below`) of every float in `v` that is not
+/// finite or is beyond ±[`MAX_MAGNITUDE`].
 pub fn non_finite_fields(v: &toml::Value) -> Vec<(String, f64)> {
     fn walk(v: &toml::Value, path: &str, out: &mut Vec<(String, f64)>) {
         match v {
-            toml::Value::Float(f) if !f.is_finite() => out.push((path.to_string(), *f)),
+            toml::Value::Float(f) if !(f.is_finite() && f.abs() <= MAX_MAGNITUDE) => {
+                out.push((path.to_string(), *f))
+            }
             toml::Value::Array(a) => {
                 for (i, x) in a.iter().enumerate() {
                     walk(x, &format!("{path}[{i}]"), out);
@@ -1396,7 +1432,13 @@ mod tests {
             ("z_step_mm = 40.0", "z_step_mm = 1e12", "trajectory.z_step_mm"),
         ] {
             let m = names_field(with(old, new), field);
-            assert!(m.contains("control steps") && m.contains("4000000"), "{m}");
+            let v: f64 = new.split('=').nth(1).unwrap().trim().parse().unwrap();
+            if v > MAX_MAGNITUDE {
+                // refused for its size before any step is counted
+                assert!(m.contains("beyond ±1e12"), "{m}");
+            } else {
+                assert!(m.contains("control steps") && m.contains("4000000"), "{m}");
+            }
         }
         // just at the cap: 3999 s of hold at 1 kHz (the path is 18 s) is valid
         let s = with("hold_end_s = 0.5", "hold_end_s = 3900.5").unwrap();
