@@ -401,8 +401,7 @@ impl Analysis {
 pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> Result<Analysis, String> {
     check_epsilon_n(epsilon_n)?;
     let boxes = study_boxes(study)?;
-    let crate::model::controller::Controller::Smc(smc) =
-        study.controller(crate::model::controller::ControllerKind::Smc)
+    let crate::model::controller::Controller::Smc(smc) = study.controller(crate::model::controller::Law::Smc)
     else {
         unreachable!("the SMC controller of a study is an SMC")
     };

@@ -27,7 +27,7 @@ use crate::analysis::stats;
 use crate::engine::{self, Backend, BackendChoice};
 use crate::kernel::metrics::{BandCheck, RunMetrics};
 use crate::kernel::{InstanceSpec, RunSpec};
-use crate::model::controller::{Controller, ControllerKind, Switching};
+use crate::model::controller::{Controller, Law, Switching};
 use crate::model::trajectory::Setpoints;
 pub use crate::study::gain_study::{GainStudy, RawChattering, RawGainMargin, RawSwitchingGain};
 use crate::study::Study;
@@ -37,7 +37,7 @@ use std::path::Path;
 /// One point of a gain study: a controller with its gains, and the run it makes.
 #[derive(Clone, Debug)]
 pub struct Point {
-    pub controller: ControllerKind,
+    pub controller: Law,
     /// SMC only.
     pub switching: Option<Switching>,
     /// The point's coordinates by name, in report units (η, φ in mm/s, scales…).
@@ -78,10 +78,10 @@ fn settle_steps(study: &Study, a: &Analysis, eta: f64, phi: f64, sw: Switching) 
 
 /// The points of the study, in the order they run and are reported.
 pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec<Point> {
-    let smc = study.run_spec(ControllerKind::Smc);
+    let smc = study.run_spec(Law::Smc);
     let phi0 = match smc.controller {
         Controller::Smc(p) => p.phi,
-        Controller::Pi(_) => unreachable!("run_spec(Smc) is an SMC"),
+        _ => unreachable!("run_spec(Smc) is an SMC"),
     };
     let mut out = Vec::new();
     match gs {
@@ -104,7 +104,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                     run.band_m_s = band;
                     run.settle_steps = settle_steps(study, a, eta, phi0, sw);
                     out.push(Point {
-                        controller: ControllerKind::Smc,
+                        controller: Law::Smc,
                         switching: Some(sw),
                         coords: vec![("eta_over_eta_min", r), ("eta", eta)],
                         run,
@@ -139,7 +139,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                             coords.push(("phi_mm_s", phi * 1e3));
                         }
                         out.push(Point {
-                            controller: ControllerKind::Smc,
+                            controller: Law::Smc,
                             switching: Some(sw),
                             coords,
                             run,
@@ -173,7 +173,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                         coords.push(("phi_mm_s", p0.phi * 1e3));
                     }
                     out.push(Point {
-                        controller: ControllerKind::Smc,
+                        controller: Law::Smc,
                         switching: Some(p0.switching),
                         coords,
                         run,
@@ -185,7 +185,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
             }
         }
         GainStudy::GainMargin { scales, .. } => {
-            for kind in [ControllerKind::Smc, ControllerKind::Pi] {
+            for kind in [Law::Smc, Law::Pi] {
                 for &a in scales {
                     for &b in scales {
                         let mut run = study.run_spec(kind);
@@ -200,12 +200,13 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                                 g.i_per_m_s *= b;
                                 ["p_scale", "i_scale"]
                             }
+                            Controller::SuperTwisting(_) => unreachable!(),
                         };
                         out.push(Point {
                             controller: kind,
                             switching: match run.controller {
                                 Controller::Smc(p) => Some(p.switching),
-                                Controller::Pi(_) => None,
+                                _ => None,
                             },
                             coords: vec![(names[0], a), (names[1], b)],
                             run,
@@ -648,8 +649,8 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
             let highest = scales.iter().copied().fold(0.0, f64::max);
             let mut margins = serde_json::Map::new();
             for (kind, [a, b]) in [
-                (ControllerKind::Smc, ["lambda_p_scale", "lambda_i_scale"]),
-                (ControllerKind::Pi, ["p_scale", "i_scale"]),
+                (Law::Smc, ["lambda_p_scale", "lambda_i_scale"]),
+                (Law::Pi, ["p_scale", "i_scale"]),
             ] {
                 let of = |pick: &dyn Fn(f64, f64) -> Option<f64>| -> Vec<(f64, f64)> {
                     let mut v: Vec<(f64, f64)> = pts
@@ -918,7 +919,7 @@ mod tests {
     fn the_band_check_flags_leaving_the_band_only() {
         let study = study_with("seed = 11", "seed = 11");
         let sp = study.setpoints().unwrap().truncated(1500);
-        let mut run = study.run_spec(ControllerKind::Smc);
+        let mut run = study.run_spec(Law::Smc);
         run.initial_velocity_error_m_s = 0.06;
         let inst = study.nominal_instance();
         let check = |band: f64| {

@@ -12,7 +12,7 @@
 use crate::analysis::stats;
 use crate::engine::{self, BackendChoice};
 use crate::kernel::metrics::RunMetrics;
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
 use crate::study::uncertainty::MonteCarlo;
 use crate::study::Study;
@@ -141,10 +141,10 @@ pub fn worst_traces(
     mc: &MonteCarlo,
     setpoints: &Setpoints,
     summary: &Value,
-) -> Result<Vec<(ControllerKind, u64, crate::kernel::Trace)>> {
+) -> Result<Vec<(Law, u64, crate::kernel::Trace)>> {
     let sampler = mc.sampler(mc.instances)?;
     let mut worst = Vec::new();
-    for kind in ControllerKind::ALL {
+    for kind in Law::PI_SMC {
         if let Some(i) = summary["worst_instance"][kind.name()]["instance"].as_u64() {
             let (instance, _) = mc.instance(&sampler, &study.nominal_instance(), i);
             let scenario = crate::kernel::Scenario {
@@ -172,7 +172,7 @@ pub fn simulate(
 ) -> Result<Outcome> {
     let sampler = mc.sampler(n)?;
     let nominal = study.nominal_instance();
-    let runs = ControllerKind::ALL.map(|k| study.run_spec(k));
+    let runs = Law::PI_SMC.map(|k| study.run_spec(k));
     let mut backends: Vec<engine::Fallible> = Vec::new();
     let mut notices = Vec::new();
     let mut selector = engine::Selector::new(choice, adapter);
@@ -282,7 +282,7 @@ pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
     let mut w = csv::Writer::from_path(path).map_err(|e| file_err(path, format!("cannot create: {e}")))?;
     w.write_record(csv_header(mc)).map_err(|e| file_err(path, e))?;
     for r in rows {
-        for (c, kind) in ControllerKind::ALL.iter().enumerate() {
+        for (c, kind) in Law::PI_SMC.iter().enumerate() {
             let mut rec = vec![r.index.to_string(), kind.name().to_string()];
             rec.extend(r.values.iter().map(|v| format!("{v:?}")));
             rec.extend(r.metrics[c].iter().map(|v| {
@@ -388,7 +388,7 @@ fn column(rows: &[Row], c: usize, m: usize) -> Vec<f64> {
 pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
     let n = rows.len() as u64;
     let mut controllers = serde_json::Map::new();
-    for (c, kind) in ControllerKind::ALL.iter().enumerate() {
+    for (c, kind) in Law::PI_SMC.iter().enumerate() {
         let mut metrics = serde_json::Map::new();
         for (m, name) in METRICS.iter().enumerate() {
             metrics.insert(name.to_string(), json!(stats::summarize(&column(rows, c, m))));
@@ -459,7 +459,7 @@ pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
         .filter(|r| r.metrics[0][e].is_finite() && r.metrics[1][e].is_finite())
         .collect();
     let wins = both.iter().filter(|r| r.metrics[1][e] < r.metrics[0][e]).count() as u64;
-    let worst = ControllerKind::ALL.iter().enumerate().map(|(c, kind)| {
+    let worst = Law::PI_SMC.iter().enumerate().map(|(c, kind)| {
         let w = rows
             .iter()
             .filter(|r| r.metrics[c][e].is_finite())

@@ -10,7 +10,7 @@ use crate::engine::gpu::Gpu;
 use crate::engine::{self, Backend, BackendChoice, GpuBackend};
 use crate::kernel::metrics::RunMetrics;
 use crate::kernel::{self as kern, Record, Trace};
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
 use crate::study::Study;
 use std::sync::Arc;
@@ -22,7 +22,7 @@ pub const CPU_ENGINE: &str = "cpu (f64)";
 /// One controller's run of the study: what it measured and its time series.
 #[derive(Clone, Debug)]
 pub struct ControllerResult {
-    pub kind: ControllerKind,
+    pub kind: Law,
     pub metrics: RunMetrics,
     pub trace: Trace,
 }
@@ -56,7 +56,7 @@ pub fn run(
     };
     let mut results = Vec::new();
     let mut engine = CPU_ENGINE.to_string();
-    for kind in ControllerKind::ALL {
+    for kind in Law::PI_SMC {
         let scenario = study.scenario(kind);
         let (metrics, trace) = match &gpu {
             None => kern::simulate::<f64>(&scenario, setpoints, Record::Every),

@@ -6,7 +6,7 @@
 
 use crate::analysis::montecarlo::McError;
 use crate::engine::{self, Aggregate, Backend, BackendChoice, CpuBackend, Population, Selector};
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
 use crate::study::Study;
 use serde::Serialize;
@@ -50,7 +50,7 @@ pub fn run(
     spread: f64,
     choice: BackendChoice,
     adapter: Option<&str>,
-    mut on_controller: impl FnMut(ControllerKind, &ControllerRun),
+    mut on_controller: impl FnMut(Law, &ControllerRun),
 ) -> Result<(PopulationSummary, Vec<String>), McError> {
     let population = Population {
         nominal: study.nominal_instance(),
@@ -60,7 +60,7 @@ pub fn run(
     let mut selector = Selector::new(choice, adapter);
     let mut notices = Vec::new();
     let mut controllers = BTreeMap::new();
-    for kind in ControllerKind::ALL {
+    for kind in Law::PI_SMC {
         let run = study.run_spec(kind);
         let (backend, notice) = selector.backend(&run, setpoints)?;
         notices.extend(notice);

@@ -425,7 +425,7 @@ pub fn run_many(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::controller::ControllerKind;
+    use crate::model::controller::Law;
     use crate::study::Study;
     use std::path::Path;
 
@@ -437,7 +437,7 @@ mod tests {
             spread: 0.2,
             seed: 11,
         };
-        (study.run_spec(ControllerKind::Smc), sp, pop)
+        (study.run_spec(Law::Smc), sp, pop)
     }
 
     fn same(a: &Aggregate, b: &Aggregate) {

@@ -20,7 +20,7 @@
 //!   (the band comes from [`crate::analysis::bound`]).
 
 use crate::kernel::{RunSpec, NOT_REACHED};
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::model::real::Real;
 use serde::{Deserialize, Serialize};
 
@@ -268,7 +268,7 @@ pub struct BandCheck {
 /// The metrics of one run (one platform under one controller).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunMetrics {
-    pub controller: ControllerKind,
+    pub controller: Law,
     pub duration_s: f64,
     pub control_steps: usize,
     pub mean_abs_error_sum_mm: f64,
@@ -364,7 +364,7 @@ impl<T: Real> Default for Accumulator<T> {
 impl<T: Real> Accumulator<T> {
     /// The metrics of this run of `run`.
     pub fn finish(&self, run: &RunSpec) -> RunMetrics {
-        let controller = run.controller.kind();
+        let controller = run.controller.law();
         let dt_s = run.dt_s;
         let n = self.steps.max(1) as f64;
         let mm = |v: T| v.f64() * 1e3;
@@ -401,12 +401,12 @@ impl<T: Real> Accumulator<T> {
                 v[5].to_degrees(),
             ])
         };
-        let sliding = (controller == ControllerKind::Smc).then(|| Sliding {
+        let sliding = controller.has_surface().then(|| Sliding {
             mean_abs_s_mm_s: self.sum_abs_s.f64() / (6.0 * n) * 1e3,
             rms_s_mm_s: (self.sum_sq_s.f64() / (6.0 * n)).sqrt() * 1e3,
             max_abs_s_mm_s: self.max_abs_s.f64() * 1e3,
         });
-        let band = (controller == ControllerKind::Smc && run.band_m_s.is_finite()).then(|| {
+        let band = (controller.has_surface() && run.band_m_s.is_finite()).then(|| {
             let reached = self.reach_step.iter().all(|&k| k != NOT_REACHED);
             let last = self.reach_step.iter().copied().max().unwrap_or(NOT_REACHED);
             let after = (0..6)

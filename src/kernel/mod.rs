@@ -245,6 +245,15 @@ impl<T: Real> Controller<T> {
                 switching: p.switching,
                 model: p.model.cast(),
             }),
+            Controller::SuperTwisting(p) => {
+                Controller::SuperTwisting(crate::model::controller::SuperTwistingParams {
+                    lambda_p: c(p.lambda_p),
+                    lambda_i: c(p.lambda_i),
+                    k1: c(p.k1),
+                    k2: c(p.k2),
+                    model: p.model.cast(),
+                })
+            }
         }
     }
 }
@@ -483,6 +492,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             match self.controller {
                 Controller::Pi(g) => self.control(k, row, |st, obs, dt| g.step(st, obs, dt)),
                 Controller::Smc(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
+                Controller::SuperTwisting(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
             }
             self.accumulate(k);
             let pose = if k % self.log_every == 0 {
@@ -535,10 +545,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             };
         }
         // the true state's sliding variable, for the bound check (PI: unused)
-        let (lp, li) = match self.controller {
-            Controller::Smc(p) => (p.lambda_p, p.lambda_i),
-            Controller::Pi(_) => (T::zero(), T::zero()),
-        };
+        let (lp, li) = self.controller.surface_gains();
         let snap = &mut self.last;
         for j in 0..N {
             let mut st = SensorState {
@@ -858,7 +865,7 @@ pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunM
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::controller::ControllerKind;
+    use crate::model::controller::Law;
     use crate::study::Study;
     use std::path::Path;
 
@@ -897,7 +904,7 @@ mod tests {
     fn refining_the_internal_step_changes_metrics_by_less_than_1e_3() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        for kind in ControllerKind::ALL {
+        for kind in Law::PI_SMC {
             let coarse = st.scenario(kind);
             let mut fine = coarse.clone();
             fine.run.substeps = 16 * coarse.run.substeps;
@@ -924,7 +931,7 @@ mod tests {
     fn f32_path_agrees_with_the_f64_reference_on_the_run_metrics() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        for kind in ControllerKind::ALL {
+        for kind in Law::PI_SMC {
             let (a, _) = simulate::<f32>(&st.scenario(kind), &sp, Record::None);
             let (b, _) = simulate::<f64>(&st.scenario(kind), &sp, Record::None);
             for (name, x, y) in [
@@ -954,7 +961,7 @@ mod tests {
     fn a_diverging_instance_is_flagged_and_stops() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        let mut sc = st.scenario(ControllerKind::Smc);
+        let mut sc = st.scenario(Law::Smc);
         // a plant with negative damping runs away
         for l in &mut sc.instance.legs {
             l.actuator.b = -1e5;

@@ -22,6 +22,10 @@ pub trait Real:
     fn ln_k(self) -> Self;
     /// Round half to even, as WGSL's `round`.
     fn round_k(self) -> Self;
+    /// The square root; IEEE 754 requires it correctly rounded, so the `f32` one is
+    /// the shader's `sqrt` wherever that is correctly rounded too (checked on lavapipe
+    /// by a probe test).
+    fn sqrt_k(self) -> Self;
 }
 
 impl Real for f32 {
@@ -49,6 +53,10 @@ impl Real for f32 {
     fn round_k(self) -> Self {
         crate::model::mathf::round_even(self)
     }
+    #[inline(always)]
+    fn sqrt_k(self) -> Self {
+        self.sqrt()
+    }
 }
 
 impl Real for f64 {
@@ -75,5 +83,9 @@ impl Real for f64 {
     #[inline(always)]
     fn round_k(self) -> Self {
         self.round_ties_even()
+    }
+    #[inline(always)]
+    fn sqrt_k(self) -> Self {
+        self.sqrt()
     }
 }

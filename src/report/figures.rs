@@ -10,7 +10,7 @@
 
 use super::{ordered, ControllerResult, ReportError, Staging, FIGURES_DIR};
 use crate::kernel::{Trace, TraceStep};
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::study::Study;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -60,10 +60,11 @@ const AXIS_COLORS: [RGBColor; 3] = [
 ];
 pub(crate) const GREY: RGBColor = RGBColor(110, 110, 110);
 
-pub(crate) fn controller_color(kind: ControllerKind) -> RGBColor {
+pub(crate) fn controller_color(kind: Law) -> RGBColor {
     match kind {
-        ControllerKind::Pi => RGBColor(31, 119, 180),
-        ControllerKind::Smc => RGBColor(214, 39, 40),
+        Law::Pi => RGBColor(31, 119, 180),
+        Law::Smc => RGBColor(214, 39, 40),
+        Law::SuperTwisting => RGBColor(44, 160, 44),
     }
 }
 
@@ -330,8 +331,8 @@ fn hidden_legs(trace: &Trace) -> String {
 
 fn leg_errors(r: &ControllerResult) -> Figure {
     let (name, number, other) = match r.kind {
-        ControllerKind::Pi => ("fig8a_leg_errors_pi", "Fig. 8a", "Fig. 8b"),
-        ControllerKind::Smc => ("fig8b_leg_errors_smc", "Fig. 8b", "Fig. 8a"),
+        Law::Pi => ("fig8a_leg_errors_pi", "Fig. 8a", "Fig. 8b"),
+        _ => ("fig8b_leg_errors_smc", "Fig. 8b", "Fig. 8a"),
     };
     let series = (0..6)
         .map(|i| {
@@ -359,8 +360,8 @@ fn leg_errors(r: &ControllerResult) -> Figure {
 
 fn pose_errors(study: &Study, r: &ControllerResult) -> Figure {
     let (name, number, other) = match r.kind {
-        ControllerKind::Pi => ("fig8c_pose_errors_pi", "Fig. 8c", "Fig. 8d"),
-        ControllerKind::Smc => ("fig8d_pose_errors_smc", "Fig. 8d", "Fig. 8c"),
+        Law::Pi => ("fig8c_pose_errors_pi", "Fig. 8c", "Fig. 8d"),
+        _ => ("fig8d_pose_errors_smc", "Fig. 8d", "Fig. 8c"),
     };
     let tol = study.raw.focus.z_tolerance_mm;
     let frames = Trace {

@@ -36,7 +36,7 @@ pub mod writer;
 
 pub use summary::{comparison_table, summary_json, summary_json_with};
 
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::study::Study;
 use std::path::{Path, PathBuf};
 pub use writer::{ExistingFiles, ReportDir, WriteError};
@@ -72,14 +72,11 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
 
 /// The results in report order (PI, then SMC), at most one per controller.
 pub(crate) fn ordered(results: &[ControllerResult]) -> Vec<&ControllerResult> {
-    ControllerKind::ALL
-        .iter()
-        .filter_map(|k| find(results, *k))
-        .collect()
+    Law::PI_SMC.iter().filter_map(|k| find(results, *k)).collect()
 }
 
 /// The first result of controller `kind`.
-pub(crate) fn find(results: &[ControllerResult], kind: ControllerKind) -> Option<&ControllerResult> {
+pub(crate) fn find(results: &[ControllerResult], kind: Law) -> Option<&ControllerResult> {
     results.iter().find(|r| r.kind == kind)
 }
 

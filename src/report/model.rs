@@ -10,7 +10,7 @@
 use super::page::{esc, value_text, CALIBRATION_BADGE};
 use super::summary::fmt_num;
 use super::{find, ControllerResult};
-use crate::model::controller::{ControllerKind, Switching};
+use crate::model::controller::{Law, Switching};
 use crate::study::{Study, FK_ITERATIONS};
 use serde_json::Value;
 use std::fmt::Write as _;
@@ -106,8 +106,8 @@ fn calibration_html(study: &Study, results: &[ControllerResult], h: &mut String)
         );
         return;
     };
-    let m = |k: ControllerKind| find(results, k).map(|r| &r.metrics);
-    let (pi, smc) = (m(ControllerKind::Pi), m(ControllerKind::Smc));
+    let m = |k: Law| find(results, k).map(|r| &r.metrics);
+    let (pi, smc) = (m(Law::Pi), m(Law::Smc));
     let sim = |x: Option<f64>, d: usize, unit: &str| {
         x.map_or_else(|| "not run".into(), |x| format!("{} {unit}", fmt_num(x, d)))
     };

@@ -27,7 +27,7 @@ use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
 use crate::analysis::montecarlo::{Row, HEADLINE, METRICS};
 use crate::analysis::stats::{self, Summary};
 use crate::kernel::Trace;
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::study::sampling::{Distribution, SamplerKind};
 use crate::study::uncertainty::{MonteCarlo, Spec, Uncertain};
 use crate::study::Study;
@@ -63,8 +63,8 @@ const MAX_DOTS: usize = 5000;
 /// Most steps of an ECDF curve.
 const MAX_ECDF_STEPS: usize = 2000;
 
-fn kind_of(c: usize) -> ControllerKind {
-    ControllerKind::ALL[c]
+fn kind_of(c: usize) -> Law {
+    Law::PI_SMC[c]
 }
 
 // ---------------------------------------------------------------------------------------
@@ -1196,7 +1196,7 @@ fn trace_note(trace: &Trace) -> String {
     }
 }
 
-fn worst_figure(ctx: &Ctx, kind: ControllerKind, index: u64, trace: &Trace) -> McFigure {
+fn worst_figure(ctx: &Ctx, kind: Law, index: u64, trace: &Trace) -> McFigure {
     let color = controller_color(kind);
     let of = |f: &dyn Fn(&crate::kernel::TraceStep) -> f64| -> Vec<(f64, f64)> {
         trace.steps.iter().map(|s| (s.t_s, f(s))).collect()
@@ -1342,7 +1342,7 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
 }
 
 /// Every figure, in page order.
-fn build(ctx: &Ctx, worst: &[(ControllerKind, u64, Trace)]) -> Vec<McFigure> {
+fn build(ctx: &Ctx, worst: &[(Law, u64, Trace)]) -> Vec<McFigure> {
     let mut figs = vec![failures_figure(ctx)];
     for metric in HEADLINE {
         let Some(m) = metric_index(metric) else {
@@ -1364,7 +1364,7 @@ fn build(ctx: &Ctx, worst: &[(ControllerKind, u64, Trace)]) -> Vec<McFigure> {
             d += p.columns().len();
         }
     }
-    for kind in ControllerKind::ALL {
+    for kind in Law::PI_SMC {
         if let Some((_, index, trace)) = worst.iter().find(|w| w.0 == kind) {
             figs.push(worst_figure(ctx, kind, *index, trace));
         }
@@ -1383,7 +1383,7 @@ pub fn figure_names(mc: &MonteCarlo) -> Vec<String> {
     names.extend(PAIRED.iter().map(|m| format!("paired_{m}")));
     names.push("convergence".into());
     names.extend(mc.params.iter().map(|p| format!("scatter_{}", slug(&p.name))));
-    names.extend(ControllerKind::ALL.iter().map(|k| format!("worst_{}", k.name())));
+    names.extend(Law::PI_SMC.iter().map(|k| format!("worst_{}", k.name())));
     names
 }
 
@@ -2304,7 +2304,7 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     h
 }
 
-fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(ControllerKind, u64, Trace)]) -> Result<(), ReportError> {
+fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(Law, u64, Trace)]) -> Result<(), ReportError> {
     let fail = |message: String| Err(ReportError::Results { message });
     if rows.is_empty() {
         return fail("there are no instances to report".into());
@@ -2412,11 +2412,7 @@ pub fn write(
     mc: &crate::study::uncertainty::MonteCarlo,
     summary: &serde_json::Value,
     rows: &[crate::analysis::montecarlo::Row],
-    worst: &[(
-        crate::model::controller::ControllerKind,
-        u64,
-        crate::kernel::Trace,
-    )],
+    worst: &[(crate::model::controller::Law, u64, crate::kernel::Trace)],
 ) -> Result<(), super::ReportError> {
     check(mc, rows, worst)?;
     let fig_dir = dir.join(FIGURES_DIR);
@@ -2449,13 +2445,7 @@ mod tests {
 
     const ROBUST: &str = include_str!("../../studies/robustness.toml");
 
-    type Fixture = (
-        Study,
-        MonteCarlo,
-        Value,
-        Vec<Row>,
-        Vec<(ControllerKind, u64, Trace)>,
-    );
+    type Fixture = (Study, MonteCarlo, Value, Vec<Row>, Vec<(Law, u64, Trace)>);
 
     /// A 24-instance run of the robustness study over its first 300 control steps.
     /// `HEXROBUST_MC_TEST_STEPS` and `HEXROBUST_MC_TEST_INSTANCES` enlarge it, and
@@ -2488,7 +2478,7 @@ mod tests {
         });
         let sampler = mc.sampler(n).unwrap();
         let nominal = study.nominal_instance();
-        let worst = ControllerKind::ALL
+        let worst = Law::PI_SMC
             .iter()
             .map(|&kind| {
                 let i = summary["worst_instance"][kind.name()]["instance"]

@@ -3,7 +3,7 @@
 //! metrics, and number formatting.
 
 use super::{find, ordered, ControllerResult, CPU_ENGINE};
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::study::Study;
 use serde_json::{json, Map, Value};
 
@@ -55,7 +55,7 @@ pub(crate) fn ratio_note(study: &Study) -> String {
 /// section or the paper gives no number; simulated values are `None` where a
 /// controller was not run.
 pub(crate) fn comparison_rows(study: &Study, results: &[ControllerResult]) -> Vec<ComparisonRow> {
-    let sim = |kind: ControllerKind, f: fn(&crate::kernel::metrics::RunMetrics) -> f64| {
+    let sim = |kind: Law, f: fn(&crate::kernel::metrics::RunMetrics) -> f64| {
         find(results, kind).map(|r| f(&r.metrics))
     };
     let p = study.paper.as_ref();
@@ -63,7 +63,7 @@ pub(crate) fn comparison_rows(study: &Study, results: &[ControllerResult]) -> Ve
         paper,
         sim: sim(kind, f),
     };
-    use ControllerKind::{Pi, Smc};
+    use Law::{Pi, Smc};
     let mut rows = vec![
         ComparisonRow {
             key: "mean_abs_error_sum_mm",
@@ -263,10 +263,7 @@ pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &s
             let cells: Vec<(&str, Cell)> = if row.ratio {
                 vec![("pi/smc", row.smc)]
             } else {
-                vec![
-                    (ControllerKind::Pi.name(), row.pi),
-                    (ControllerKind::Smc.name(), row.smc),
-                ]
+                vec![(Law::Pi.name(), row.pi), (Law::Smc.name(), row.smc)]
             };
             for (controller, c) in cells {
                 rows.push(json!({
@@ -289,7 +286,7 @@ pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &s
 pub(crate) fn table_cells(study: &Study, results: &[ControllerResult]) -> (Vec<String>, Vec<Vec<String>>) {
     let paper = study.paper.is_some();
     let mut header = vec!["metric".to_string()];
-    for k in ControllerKind::ALL {
+    for k in Law::PI_SMC {
         if paper {
             header.push(format!("{} paper", k.label()));
         }

@@ -22,7 +22,7 @@ fn results() -> &'static [ControllerResult] {
     RESULTS.get_or_init(|| {
         let study = study();
         let sp = study.setpoints().expect("the paper path is feasible");
-        ControllerKind::ALL
+        Law::PI_SMC
             .iter()
             .map(|&kind| {
                 let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Frames);
@@ -429,7 +429,7 @@ fn sample_report() {
     let every: Vec<ControllerResult>;
     let results = if std::env::var_os("HEXROBUST_REPORT_EVERY").is_some() {
         let sp = study.setpoints().unwrap();
-        every = ControllerKind::ALL
+        every = Law::PI_SMC
             .iter()
             .map(|&kind| {
                 let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
@@ -451,7 +451,7 @@ fn sample_report() {
 fn every_step_traces_give_the_same_figures() {
     let study = study();
     let sp = study.setpoints().unwrap();
-    let results: Vec<ControllerResult> = ControllerKind::ALL
+    let results: Vec<ControllerResult> = Law::PI_SMC
         .iter()
         .map(|&kind| {
             let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);

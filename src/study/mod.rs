@@ -11,7 +11,7 @@ pub mod sampling;
 pub mod uncertainty;
 
 use crate::kernel::{InstanceSpec, LegSpec, RunSpec, Scenario};
-use crate::model::controller::{Controller, ControllerKind, PiGains, SmcParams, Switching};
+use crate::model::controller::{Controller, Law, PiGains, SmcParams, Switching};
 use crate::model::geometry::Geometry;
 use crate::model::plant::Actuator;
 use crate::model::trajectory::{self, InspectionPath, PathError, Setpoints};
@@ -891,11 +891,11 @@ impl Study {
     }
 
     /// The controller of `kind` with the study's gains and nominal model.
-    pub fn controller(&self, kind: ControllerKind) -> Controller<f64> {
+    pub fn controller(&self, kind: Law) -> Controller<f64> {
         let c = &self.raw.controllers;
         match kind {
-            ControllerKind::Pi => Controller::Pi(PiGains::from_mm(c.pi.p_per_mm, c.pi.i_per_mm_s)),
-            ControllerKind::Smc => Controller::Smc(SmcParams {
+            Law::Pi => Controller::Pi(PiGains::from_mm(c.pi.p_per_mm, c.pi.i_per_mm_s)),
+            Law::Smc => Controller::Smc(SmcParams {
                 lambda_p: c.smc.lambda_p_per_s,
                 lambda_i: c.smc.lambda_i_per_s2,
                 eta: c.smc.eta,
@@ -903,11 +903,12 @@ impl Study {
                 switching: c.smc.switching,
                 model: self.actuator,
             }),
+            Law::SuperTwisting => unimplemented!("super-twisting in a study"),
         }
     }
 
     /// What every instance of this study shares under controller `kind`.
-    pub fn run_spec(&self, kind: ControllerKind) -> RunSpec {
+    pub fn run_spec(&self, kind: Law) -> RunSpec {
         RunSpec {
             geometry: self.geometry.clone(),
             sensor_bits: self.sensor_bits,
@@ -947,7 +948,7 @@ impl Study {
     }
 
     /// The nominal platform under controller `kind`.
-    pub fn scenario(&self, kind: ControllerKind) -> Scenario {
+    pub fn scenario(&self, kind: Law) -> Scenario {
         Scenario {
             run: self.run_spec(kind),
             instance: self.nominal_instance(),

@@ -5,7 +5,7 @@
 use anyhow::Result;
 use hexrobust::engine::gpu::Gpu;
 use hexrobust::engine::{Backend, CpuBackend, GpuBackend, Population};
-use hexrobust::model::controller::ControllerKind;
+use hexrobust::model::controller::Law;
 use hexrobust::study::Study;
 use std::sync::Arc;
 use std::time::Instant;
@@ -55,7 +55,7 @@ pub fn run(study: &Study, seconds: f64, cpu_only: bool, adapter: Option<&str>) -
         seed: study.seed,
     };
     let mut rows = Vec::new();
-    let mut record = |backend: &mut dyn Backend, kind: ControllerKind, start: usize| -> Result<()> {
+    let mut record = |backend: &mut dyn Backend, kind: Law, start: usize| -> Result<()> {
         let (n, secs) = time(backend, &pop, steps, seconds, start)?;
         rows.push(Row {
             backend: backend.describe(),
@@ -78,7 +78,7 @@ pub fn run(study: &Study, seconds: f64, cpu_only: bool, adapter: Option<&str>) -
             }
         }
     };
-    for kind in ControllerKind::ALL {
+    for kind in Law::PI_SMC {
         let run = study.run_spec(kind);
         record(&mut CpuBackend::new(&run, &sp, 1), kind, 64)?;
         record(&mut CpuBackend::new(&run, &sp, 0), kind, 128)?;

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use hexrobust::engine::BackendChoice;
-use hexrobust::model::controller::ControllerKind;
+use hexrobust::model::controller::Law;
 
 /// A line on standard output. A closed pipe (`hexrobust … | head -1`) stops the
 /// printing, not the work: the report is still written and the exit code is 0.
@@ -150,7 +150,7 @@ enum Command {
     Trace {
         study: PathBuf,
         #[arg(long, value_enum)]
-        controller: ControllerKind,
+        controller: Law,
         /// Output CSV file (replaced if it holds an earlier trace; any other file is
         /// refused).
         #[arg(long)]

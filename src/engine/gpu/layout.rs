@@ -209,6 +209,7 @@ impl GpuRun {
                 g.model_k = s.model.k;
                 g.model_f_max = s.model.f_max;
             }
+            Controller::SuperTwisting(_) => unimplemented!("super-twisting in the GPU layout"),
         }
         g
     }

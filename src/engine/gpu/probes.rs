@@ -12,7 +12,7 @@ use super::layout::{GpuRun, LEGS, POSE_COORDS};
 use super::tests::paper;
 use super::Gpu;
 use crate::kernel::RunSpec;
-use crate::model::controller::ControllerKind;
+use crate::model::controller::Law;
 use crate::model::geometry::Joints;
 use crate::model::{kinematics, linalg, mathf, rng, sensor::Sensor};
 
@@ -241,7 +241,7 @@ enum Compare {
 
 /// The paper's PI run: the joints and the FK settings the kinematics probes use.
 fn run_spec() -> RunSpec {
-    paper().run_spec(ControllerKind::Pi)
+    paper().run_spec(Law::Pi)
 }
 
 fn prober(name: &str) -> Option<(Prober, RunSpec)> {
@@ -681,7 +681,7 @@ fn control_probes(name: &str, loaded: bool) {
         return;
     };
     let study = paper();
-    let smc = study.run_spec(ControllerKind::Smc);
+    let smc = study.run_spec(Law::Smc);
     let mut sign = smc.clone();
     if let crate::model::controller::Controller::Smc(c) = &mut sign.controller {
         c.switching = crate::model::controller::Switching::Sign;
@@ -738,7 +738,10 @@ fn control_probes(name: &str, loaded: bool) {
             .collect();
         p.check("probe_control_kernel_inputs", &kernel_like, |r| {
             let v = r.map(f);
-            let mut st = crate::model::controller::ControllerState { integral: v[0] };
+            let mut st = crate::model::controller::ControllerState {
+                integral: v[0],
+                w: 0.0,
+            };
             let obs = crate::model::controller::Observation {
                 x: v[1],
                 v: v[2],
@@ -753,7 +756,10 @@ fn control_probes(name: &str, loaded: bool) {
         if loaded {
             p.check("probe_control", &recs, |r| {
                 let v = r.map(f);
-                let mut st = crate::model::controller::ControllerState { integral: v[0] };
+                let mut st = crate::model::controller::ControllerState {
+                    integral: v[0],
+                    w: 0.0,
+                };
                 let obs = crate::model::controller::Observation {
                     x: v[1],
                     v: v[2],

@@ -1,37 +1,53 @@
-//! The two leg controllers, both sampled at the control rate: the vendor's PI
-//! ([`pi`]) and the sliding mode controller of eq 31 ([`smc`]).
+//! The leg control laws, all sampled at the control rate: the vendor's PI ([`pi`]),
+//! the sliding mode controller of eq 31 ([`smc`]) and the second-order
+//! super-twisting SMC on the same surface ([`super_twisting`]).
 //!
 //! A controller sees only what the sensor reports (extension `x̂` and velocity `v̂`)
 //! and the set-point; it returns a duty in [−1, 1]. Positive duty extends the leg.
 
 pub mod pi;
 pub mod smc;
+pub mod super_twisting;
 
 pub use pi::PiGains;
 pub use smc::{SmcParams, Switching};
+pub use super_twisting::SuperTwistingParams;
 
 use crate::model::real::Real;
 
-/// Which controller runs the legs.
+/// A control law: what a study's `[controllers.<name>]` runs (`law = "…"`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum ControllerKind {
+#[serde(rename_all = "snake_case")]
+pub enum Law {
     Pi,
     Smc,
+    SuperTwisting,
 }
 
-impl ControllerKind {
-    pub const ALL: [ControllerKind; 2] = [ControllerKind::Pi, ControllerKind::Smc];
+impl Law {
+    pub const ALL: [Law; 3] = [Law::Pi, Law::Smc, Law::SuperTwisting];
+    /// The paper's two laws, in the order the reports still list them.
+    pub const PI_SMC: [Law; 2] = [Law::Pi, Law::Smc];
+    /// The name a study file uses.
     pub fn name(self) -> &'static str {
         match self {
-            ControllerKind::Pi => "pi",
-            ControllerKind::Smc => "smc",
+            Law::Pi => "pi",
+            Law::Smc => "smc",
+            Law::SuperTwisting => "super_twisting",
         }
     }
     pub fn label(self) -> &'static str {
         match self {
-            ControllerKind::Pi => "PI",
-            ControllerKind::Smc => "SMC",
+            Law::Pi => "PI",
+            Law::Smc => "SMC",
+            Law::SuperTwisting => "super-twisting SMC",
+        }
+    }
+    /// Whether the law drives a sliding variable `s` (and so reports one).
+    pub fn has_surface(self) -> bool {
+        match self {
+            Law::Pi => false,
+            Law::Smc | Law::SuperTwisting => true,
         }
     }
 }
@@ -41,6 +57,7 @@ impl ControllerKind {
 pub enum Controller<T> {
     Pi(PiGains<T>),
     Smc(SmcParams<T>),
+    SuperTwisting(SuperTwistingParams<T>),
 }
 
 /// What a controller sees at one sample.
@@ -58,10 +75,12 @@ pub struct Observation<T> {
     pub p_est: T,
 }
 
-/// Controller memory of one leg: the integral of the error (m·s).
+/// Controller memory of one leg: the integral of the error (m·s) and the
+/// super-twisting integrator `w` (duty; 0 for the other laws).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ControllerState<T> {
     pub integral: T,
+    pub w: T,
 }
 
 /// Output of one sample: the saturated duty, the unsaturated command and, for SMC,
@@ -74,10 +93,21 @@ pub struct Command<T> {
 }
 
 impl<T: Real> Controller<T> {
-    pub fn kind(&self) -> ControllerKind {
+    pub fn law(&self) -> Law {
         match self {
-            Controller::Pi(_) => ControllerKind::Pi,
-            Controller::Smc(_) => ControllerKind::Smc,
+            Controller::Pi(_) => Law::Pi,
+            Controller::Smc(_) => Law::Smc,
+            Controller::SuperTwisting(_) => Law::SuperTwisting,
+        }
+    }
+
+    /// The sliding surface's `(λ_P, λ_I)`; zeros for a law without one.
+    #[inline(always)]
+    pub fn surface_gains(&self) -> (T, T) {
+        match self {
+            Controller::Pi(_) => (T::zero(), T::zero()),
+            Controller::Smc(p) => (p.lambda_p, p.lambda_i),
+            Controller::SuperTwisting(p) => (p.lambda_p, p.lambda_i),
         }
     }
 
@@ -87,6 +117,7 @@ impl<T: Real> Controller<T> {
         match self {
             Controller::Pi(g) => g.step(st, obs, dt),
             Controller::Smc(p) => p.step(st, obs, dt),
+            Controller::SuperTwisting(p) => p.step(st, obs, dt),
         }
     }
 }

@@ -45,24 +45,41 @@ pub struct SmcParams<T> {
     pub model: Actuator<T>,
 }
 
+/// The sliding variable `s = ė + λ_P e + λ_I ∫e` (m/s) for an error integral already
+/// updated; shared by every law on this surface.
+#[inline(always)]
+pub fn sliding_variable<T: Real>(
+    lambda_p: T,
+    lambda_i: T,
+    st: &ControllerState<T>,
+    obs: &Observation<T>,
+) -> T {
+    let e = obs.x - obs.x_d;
+    let e_dot = obs.v - obs.v_d;
+    e_dot + lambda_p * e + lambda_i * st.integral
+}
+
+/// The equivalent control (duty) that cancels the nominal model's terms on the surface
+/// `(λ_P, λ_I)`: `[(b − mλ_P) v̂ + (k − mλ_I) x̂ − p_est + m (ẍ_d + λ_P ẋ_d + λ_I x_d)] / F_max`.
+#[inline(always)]
+pub fn equivalent_control<T: Real>(m: &Actuator<T>, lambda_p: T, lambda_i: T, obs: &Observation<T>) -> T {
+    ((m.b - m.m * lambda_p) * obs.v + (m.k - m.m * lambda_i) * obs.x - obs.p_est
+        + m.m * (obs.a_d + lambda_p * obs.v_d + lambda_i * obs.x_d))
+        / m.f_max
+}
+
 impl<T: Real> SmcParams<T> {
     /// The sliding variable for an error integral already updated.
     #[inline(always)]
     pub fn surface(&self, st: &ControllerState<T>, obs: &Observation<T>) -> T {
-        let e = obs.x - obs.x_d;
-        let e_dot = obs.v - obs.v_d;
-        e_dot + self.lambda_p * e + self.lambda_i * st.integral
+        sliding_variable(self.lambda_p, self.lambda_i, st, obs)
     }
 
     #[inline(always)]
     pub fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
         st.integral = st.integral + (obs.x - obs.x_d) * dt;
         let s = self.surface(st, obs);
-        let m = self.model;
-        let equivalent = ((m.b - m.m * self.lambda_p) * obs.v + (m.k - m.m * self.lambda_i) * obs.x
-            - obs.p_est
-            + m.m * (obs.a_d + self.lambda_p * obs.v_d + self.lambda_i * obs.x_d))
-            / m.f_max;
+        let equivalent = equivalent_control(&self.model, self.lambda_p, self.lambda_i, obs);
         let sigma = match self.switching {
             Switching::Tanh => (s / self.phi).tanh_k(),
             Switching::Sign => {
@@ -106,7 +123,10 @@ mod tests {
             switching: Switching::Tanh,
             model,
         };
-        let mut st = ControllerState { integral: 1e-5 };
+        let mut st = ControllerState {
+            integral: 1e-5,
+            ..Default::default()
+        };
         let obs = Observation {
             x: 0.1003,
             v: 0.0101,
