@@ -396,14 +396,22 @@ impl Analysis {
     }
 }
 
-/// The bound of a study's SMC over its uncertainty box ([`study_boxes`]) along the
+/// The bound of the study's SMC `controller` over its uncertainty box ([`study_boxes`]) along the
 /// set-points `sp`, with margin ε.
-pub fn analyse(study: &crate::study::Study, sp: &Setpoints, epsilon_n: f64) -> Result<Analysis, String> {
+pub fn analyse(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    epsilon_n: f64,
+) -> Result<Analysis, String> {
     check_epsilon_n(epsilon_n)?;
     let boxes = study_boxes(study)?;
-    let crate::model::controller::Controller::Smc(smc) = study.controller(crate::model::controller::Law::Smc)
-    else {
-        unreachable!("the SMC controller of a study is an SMC")
+    let crate::model::controller::Controller::Smc(smc) = controller.controller else {
+        return Err(format!(
+            "the bound is of a first-order SMC's switching gain; controller `{}` is {}",
+            controller.name,
+            controller.law.label()
+        ));
     };
     let surface = Surface {
         lambda_p: smc.lambda_p,
@@ -593,7 +601,13 @@ mod tests {
         )
         .unwrap();
         let sp = study.setpoints().unwrap();
-        let a = analyse(&study, &sp, 0.5).unwrap();
+        let a = analyse(
+            &study,
+            study.only_of_law(crate::model::controller::Law::Smc).unwrap(),
+            &sp,
+            0.5,
+        )
+        .unwrap();
         let sensor = crate::model::sensor::Sensor::<f64>::new(
             30,
             study.geometry.stroke_m(),
@@ -627,7 +641,13 @@ mod tests {
         )
         .unwrap();
         let sp = study.setpoints().unwrap().truncated(100);
-        let mut a = analyse(&study, &sp, 0.5).unwrap();
+        let mut a = analyse(
+            &study,
+            study.only_of_law(crate::model::controller::Law::Smc).unwrap(),
+            &sp,
+            0.5,
+        )
+        .unwrap();
         assert!(a.eta_min_sampled.is_finite());
         a.terms.lag_coupling = 1.2;
         a.eta_min_sampled = f64::INFINITY;

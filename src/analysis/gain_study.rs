@@ -78,7 +78,7 @@ fn settle_steps(study: &Study, a: &Analysis, eta: f64, phi: f64, sw: Switching) 
 
 /// The points of the study, in the order they run and are reported.
 pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec<Point> {
-    let smc = study.run_spec(Law::Smc);
+    let smc = study.run_spec(study.pi_smc()[1]);
     let phi0 = match smc.controller {
         Controller::Smc(p) => p.phi,
         _ => unreachable!("run_spec(Smc) is an SMC"),
@@ -188,7 +188,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
             for kind in [Law::Smc, Law::Pi] {
                 for &a in scales {
                     for &b in scales {
-                        let mut run = study.run_spec(kind);
+                        let mut run = study.run_spec(study.pi_smc()[kind as usize]);
                         let names = match &mut run.controller {
                             Controller::Smc(p) => {
                                 p.lambda_p *= a;
@@ -288,9 +288,11 @@ pub struct StudyRun {
 /// The bound a switching-gain study needs (none for the other kinds).
 pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<Analysis>, McError> {
     match gs {
-        GainStudy::SwitchingGain { epsilon_n, .. } => crate::analysis::bound::analyse(study, sp, *epsilon_n)
-            .map(Some)
-            .map_err(|e| McError::Study(format!("{}: {e}", study.source.display()))),
+        GainStudy::SwitchingGain { epsilon_n, .. } => {
+            crate::analysis::bound::analyse(study, study.pi_smc()[1], sp, *epsilon_n)
+                .map(Some)
+                .map_err(|e| McError::Study(format!("{}: {e}", study.source.display())))
+        }
         _ => Ok(None),
     }
 }
@@ -696,10 +698,8 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
 
 /// The study's own controller gains, in study-file units.
 fn paper_gains(study: &Study) -> Value {
-    let c = &study.raw.controllers;
-    json!({"pi": {"p_per_mm": c.pi.p_per_mm, "i_per_mm_s": c.pi.i_per_mm_s},
-           "smc": {"lambda_p_per_s": c.smc.lambda_p_per_s, "lambda_i_per_s2": c.smc.lambda_i_per_s2,
-                   "eta": c.smc.eta, "phi_mm_s": c.smc.phi_mm_s, "switching": c.smc.switching}})
+    let c = &study.written.controllers;
+    json!(c)
 }
 
 /// The indices of the points on the Pareto front of (mean error, chattering), both
@@ -919,7 +919,7 @@ mod tests {
     fn the_band_check_flags_leaving_the_band_only() {
         let study = study_with("seed = 11", "seed = 11");
         let sp = study.setpoints().unwrap().truncated(1500);
-        let mut run = study.run_spec(Law::Smc);
+        let mut run = study.run_spec(study.pi_smc()[1]);
         run.initial_velocity_error_m_s = 0.06;
         let inst = study.nominal_instance();
         let check = |band: f64| {

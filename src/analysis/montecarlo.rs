@@ -148,7 +148,7 @@ pub fn worst_traces(
         if let Some(i) = summary["worst_instance"][kind.name()]["instance"].as_u64() {
             let (instance, _) = mc.instance(&sampler, &study.nominal_instance(), i);
             let scenario = crate::kernel::Scenario {
-                run: study.run_spec(kind),
+                run: study.run_spec(study.pi_smc()[kind as usize]),
                 instance,
             };
             let trace = crate::kernel::simulate::<f64>(&scenario, setpoints, crate::kernel::Record::Frames).1;
@@ -172,7 +172,7 @@ pub fn simulate(
 ) -> Result<Outcome> {
     let sampler = mc.sampler(n)?;
     let nominal = study.nominal_instance();
-    let runs = Law::PI_SMC.map(|k| study.run_spec(k));
+    let runs = study.pi_smc().map(|c| study.run_spec(c));
     let mut backends: Vec<engine::Fallible> = Vec::new();
     let mut notices = Vec::new();
     let mut selector = engine::Selector::new(choice, adapter);

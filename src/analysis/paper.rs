@@ -10,9 +10,8 @@ use crate::engine::gpu::Gpu;
 use crate::engine::{self, Backend, BackendChoice, GpuBackend};
 use crate::kernel::metrics::RunMetrics;
 use crate::kernel::{self as kern, Record, Trace};
-use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
-use crate::study::Study;
+use crate::study::{NamedController, Study};
 use std::sync::Arc;
 
 /// The engine a CPU run names: the reference kernel in `f64`
@@ -22,7 +21,10 @@ pub const CPU_ENGINE: &str = "cpu (f64)";
 /// One controller's run of the study: what it measured and its time series.
 #[derive(Clone, Debug)]
 pub struct ControllerResult {
-    pub kind: Law,
+    /// The study's controller that ran: its name, law and gains.
+    pub controller: NamedController,
+    /// Its place in the study's list of controllers.
+    pub index: usize,
     pub metrics: RunMetrics,
     pub trace: Trace,
 }
@@ -56,8 +58,8 @@ pub fn run(
     };
     let mut results = Vec::new();
     let mut engine = CPU_ENGINE.to_string();
-    for kind in Law::PI_SMC {
-        let scenario = study.scenario(kind);
+    for (index, controller) in study.controllers.iter().enumerate() {
+        let scenario = study.scenario(controller);
         let (metrics, trace) = match &gpu {
             None => kern::simulate::<f64>(&scenario, setpoints, Record::Every),
             Some(g) => {
@@ -73,11 +75,16 @@ pub fn run(
         if metrics.diverged {
             notices.push(format!(
                 "warning: the {} run diverged at t = {:.3} s; its metrics cover the steps before",
-                kind.label(),
+                controller.label(),
                 metrics.duration_s
             ));
         }
-        results.push(ControllerResult { kind, metrics, trace });
+        results.push(ControllerResult {
+            controller: controller.clone(),
+            index,
+            metrics,
+            trace,
+        });
     }
     Ok(PaperRuns {
         results,

@@ -61,7 +61,7 @@ pub fn run(
     let mut notices = Vec::new();
     let mut controllers = BTreeMap::new();
     for kind in Law::PI_SMC {
-        let run = study.run_spec(kind);
+        let run = study.run_spec(study.pi_smc()[kind as usize]);
         let (backend, notice) = selector.backend(&run, setpoints)?;
         notices.extend(notice);
         let fallback = || Box::new(CpuBackend::new(&run, setpoints, 0)) as Box<dyn Backend>;

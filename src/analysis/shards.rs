@@ -116,7 +116,7 @@ impl ShardMeta {
             instances: mc.instances,
             seed: mc.seed,
             control_steps: setpoints.len(),
-            study: toml::to_string(&study.raw)
+            study: toml::to_string(&study.written)
                 .map_err(|e| invalid(format!("the study cannot be written as TOML: {e}")))?,
             source: study.source.clone(),
             run,

@@ -437,7 +437,7 @@ mod tests {
             spread: 0.2,
             seed: 11,
         };
-        (study.run_spec(Law::Smc), sp, pop)
+        (study.law_run_spec(Law::Smc), sp, pop)
     }
 
     fn same(a: &Aggregate, b: &Aggregate) {

@@ -905,7 +905,7 @@ mod tests {
         let st = paper();
         let sp = st.setpoints().unwrap();
         for kind in Law::PI_SMC {
-            let coarse = st.scenario(kind);
+            let coarse = st.law_scenario(kind);
             let mut fine = coarse.clone();
             fine.run.substeps = 16 * coarse.run.substeps;
             let (a, _) = simulate::<f64>(&coarse, &sp, Record::None);
@@ -932,8 +932,8 @@ mod tests {
         let st = paper();
         let sp = st.setpoints().unwrap();
         for kind in Law::PI_SMC {
-            let (a, _) = simulate::<f32>(&st.scenario(kind), &sp, Record::None);
-            let (b, _) = simulate::<f64>(&st.scenario(kind), &sp, Record::None);
+            let (a, _) = simulate::<f32>(&st.law_scenario(kind), &sp, Record::None);
+            let (b, _) = simulate::<f64>(&st.law_scenario(kind), &sp, Record::None);
             for (name, x, y) in [
                 (
                     "mean_abs_error_sum_mm",
@@ -961,7 +961,7 @@ mod tests {
     fn a_diverging_instance_is_flagged_and_stops() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        let mut sc = st.scenario(Law::Smc);
+        let mut sc = st.law_scenario(Law::Smc);
         // a plant with negative damping runs away
         for l in &mut sc.instance.legs {
             l.actuator.b = -1e5;

@@ -60,12 +60,20 @@ const AXIS_COLORS: [RGBColor; 3] = [
 ];
 pub(crate) const GREY: RGBColor = RGBColor(110, 110, 110);
 
-pub(crate) fn controller_color(kind: Law) -> RGBColor {
-    match kind {
-        Law::Pi => RGBColor(31, 119, 180),
-        Law::Smc => RGBColor(214, 39, 40),
-        Law::SuperTwisting => RGBColor(44, 160, 44),
-    }
+/// The colour of the study's `index`-th controller (the paper's PI first: blue, its
+/// SMC second: red), cycling after eight.
+pub(crate) fn controller_color(index: usize) -> RGBColor {
+    const PALETTE: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(23, 190, 207),
+    ];
+    PALETTE[index % PALETTE.len()]
 }
 
 /// One line of a panel.
@@ -93,10 +101,11 @@ pub(crate) struct Panel {
 /// A figure: one or two panels stacked.
 #[derive(Clone, Debug)]
 pub(crate) struct Figure {
-    /// File name without extension, one of [`NAMES`].
-    pub name: &'static str,
+    /// File name without extension: one of [`NAMES`] for the paper's figures,
+    /// `fig8_leg_errors_<name>` and `fig8_pose_errors_<name>` for another controller.
+    pub name: String,
     /// "Fig. 7a" etc.
-    pub number: &'static str,
+    pub number: String,
     pub title: String,
     /// What the figure shows, for the page.
     pub caption: String,
@@ -329,11 +338,37 @@ fn hidden_legs(trace: &Trace) -> String {
     }
 }
 
-fn leg_errors(r: &ControllerResult) -> Figure {
-    let (name, number, other) = match r.kind {
-        Law::Pi => ("fig8a_leg_errors_pi", "Fig. 8a", "Fig. 8b"),
-        _ => ("fig8b_leg_errors_smc", "Fig. 8b", "Fig. 8a"),
+/// File name, figure number and the number of the figure it pairs with: the paper's
+/// for its PI and SMC (named `pi` and `smc`), `fig8_<what>_<name>` for any other.
+fn per_controller(
+    r: &ControllerResult,
+    pi: [&str; 3],
+    smc: [&str; 3],
+    what: &str,
+) -> (String, String, String) {
+    let c = &r.controller;
+    let paper = match c.law {
+        Law::Pi if c.name == "pi" => Some(pi),
+        Law::Smc if c.name == "smc" => Some(smc),
+        _ => None,
     };
+    match paper {
+        Some([n, num, other]) => (n.into(), num.into(), other.into()),
+        None => (
+            format!("fig8_{what}_{}", c.name),
+            format!("Fig. 8 ({})", c.name),
+            "the other controllers' figures".into(),
+        ),
+    }
+}
+
+fn leg_errors(r: &ControllerResult) -> Figure {
+    let (name, number, other) = per_controller(
+        r,
+        ["fig8a_leg_errors_pi", "Fig. 8a", "Fig. 8b"],
+        ["fig8b_leg_errors_smc", "Fig. 8b", "Fig. 8a"],
+        "leg_errors",
+    );
     let series = (0..6)
         .map(|i| {
             line(
@@ -346,10 +381,10 @@ fn leg_errors(r: &ControllerResult) -> Figure {
     Figure {
         name,
         number,
-        title: format!("Leg length errors under {}", r.kind.label()),
+        title: format!("Leg length errors under {}", r.controller.label()),
         caption: format!(
             "Leg length error e = l − l_d (true minus desired leg length, mm) of the six legs under {} against time (s); same y-range as {other}. Peak |e| {} mm. From {}.{}",
-            r.kind.label(),
+            r.controller.label(),
             super::summary::fmt_num(r.metrics.peak_leg_error_mm, 2),
             rows_note(&r.trace),
             hidden_legs(&r.trace)
@@ -359,11 +394,13 @@ fn leg_errors(r: &ControllerResult) -> Figure {
 }
 
 fn pose_errors(study: &Study, r: &ControllerResult) -> Figure {
-    let (name, number, other) = match r.kind {
-        Law::Pi => ("fig8c_pose_errors_pi", "Fig. 8c", "Fig. 8d"),
-        _ => ("fig8d_pose_errors_smc", "Fig. 8d", "Fig. 8c"),
-    };
-    let tol = study.raw.focus.z_tolerance_mm;
+    let (name, number, other) = per_controller(
+        r,
+        ["fig8c_pose_errors_pi", "Fig. 8c", "Fig. 8d"],
+        ["fig8d_pose_errors_smc", "Fig. 8d", "Fig. 8c"],
+        "pose_errors",
+    );
+    let tol = study.focus_tol_mm;
     let frames = Trace {
         steps: r
             .trace
@@ -405,10 +442,10 @@ fn pose_errors(study: &Study, r: &ControllerResult) -> Figure {
     Figure {
         name,
         number,
-        title: format!("Platform pose errors under {}", r.kind.label()),
+        title: format!("Platform pose errors under {}", r.controller.label()),
         caption: format!(
             "Pose error under {}: forward kinematics of the true leg lengths minus the desired pose, at the {} 50 Hz frames. Top: position x, y, z (mm) with the ±{tol} mm focus tolerance on z dashed; bottom: orientation α, β, γ (degrees); against time (s). The y-ranges differ from {other}'s; the dashed tolerance gives the scale.{fk_note}",
-            r.kind.label(),
+            r.controller.label(),
             frames.steps.len()
         ),
         panels: vec![Panel::new("position error", "position error (mm)", pos), Panel::new("orientation error", "angle error (deg)", ang)],
@@ -425,15 +462,19 @@ fn both(
     let mut series = Vec::new();
     for r in ordered(results) {
         series.push(line(
-            r.kind.label(),
-            controller_color(r.kind),
+            r.controller.label(),
+            controller_color(r.index),
             of(&r.trace, |s| Some(value(s))),
         ));
     }
     for r in ordered(results) {
         let m = mean(&r.metrics);
-        let label = format!("{} mean {} {unit}", r.kind.label(), super::summary::fmt_num(m, 2));
-        series.push(hline(label, controller_color(r.kind), m, time_span(&r.trace)));
+        let label = format!(
+            "{} mean {} {unit}",
+            r.controller.label(),
+            super::summary::fmt_num(m, 2)
+        );
+        series.push(hline(label, controller_color(r.index), m, time_span(&r.trace)));
     }
     series
 }
@@ -455,7 +496,7 @@ fn means_note(
         .map(|r| {
             format!(
                 "{} {} {unit}",
-                r.kind.label(),
+                r.controller.label(),
                 super::summary::fmt_num(mean(&r.metrics), 2)
             )
         })
@@ -467,7 +508,7 @@ fn means_note(
 fn lines_note(results: &[ControllerResult]) -> String {
     let parts: Vec<String> = ordered(results)
         .iter()
-        .map(|r| format!("{}: {}", r.kind.label(), rows_note(&r.trace)))
+        .map(|r| format!("{}: {}", r.controller.label(), rows_note(&r.trace)))
         .collect();
     format!("Solid lines: {}.", parts.join("; "))
 }
@@ -494,24 +535,28 @@ fn power_figure(study: &Study, results: &[ControllerResult]) -> Figure {
             .collect();
         notes.push(format!(
             "{} {} frames, peak over every control step {} W",
-            r.kind.label(),
+            r.controller.label(),
             frames.len(),
             super::summary::fmt_num(r.metrics.peak_total_power_w, 2)
         ));
-        series.push(line(r.kind.label(), controller_color(r.kind), frames));
+        series.push(line(r.controller.label(), controller_color(r.index), frames));
     }
     for r in ordered(results) {
         let m = r.metrics.mean_power_w;
-        let label = format!("{} mean {} W", r.kind.label(), super::summary::fmt_num(m, 2));
-        series.push(hline(label, controller_color(r.kind), m, time_span(&r.trace)));
+        let label = format!(
+            "{} mean {} W",
+            r.controller.label(),
+            super::summary::fmt_num(m, 2)
+        );
+        series.push(hline(label, controller_color(r.index), m, time_span(&r.trace)));
     }
     let mut panel = Panel::new("", "total power (W)", series);
     let hi = panel.data_y().map_or(0.0, |(_, hi)| hi.max(0.0));
     let top = if hi > 0.0 { 1.1 * hi } else { 1.0 };
     panel.y_range = Some((-0.02 * top, top));
     Figure {
-        name: "fig10_power",
-        number: "Fig. 10",
+        name: "fig10_power".into(),
+        number: "Fig. 10".into(),
         title: "Total actuator power".into(),
         caption: format!(
             "Total power of the six actuators Σ_i |d_i| · P_max (W), with P_max = {} W at full duty, against time (s). Solid lines: the power at the 50 Hz frames only (one every {} control steps), the rate at which the paper logged its data; the duty's chattering between frames is not drawn ({}). The y-axis runs from 0 to 10 % above the largest value drawn ({} W), so nothing is clipped. Dashed: the average over every 1 kHz control step ({}).{}",
@@ -562,8 +607,8 @@ pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> 
         "position x, y (mm, top) and height z (mm, bottom)"
     };
     figs.push(Figure {
-        name: "fig7a_trajectory",
-        number: "Fig. 7a",
+        name: "fig7a_trajectory".into(),
+        number: "Fig. 7a".into(),
         title: "Desired platform trajectory".into(),
         caption: format!("Desired platform pose along the inspection path: {parts} of the platform frame against time (s).{orientation}"),
         panels,
@@ -572,12 +617,12 @@ pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> 
         .map(|i| line(format!("l{}", i + 1), LEG_COLORS[i], of(t, |s| Some(s.l_d_mm[i]))))
         .collect();
     figs.push(Figure {
-        name: "fig7b_leg_setpoints",
-        number: "Fig. 7b",
+        name: "fig7b_leg_setpoints".into(),
+        number: "Fig. 7b".into(),
         title: "Leg length set-points".into(),
         caption: format!(
             "Leg length set-points l_d of the six legs (mm), from inverse kinematics of the desired pose, against time (s); the stroke is {}–{} mm.",
-            study.raw.geometry.stroke_min_mm, study.raw.geometry.stroke_max_mm
+            study.stroke_mm[0], study.stroke_mm[1]
         ),
         panels: vec![Panel::new("", "leg length set-point l_d (mm)", legs)],
     });
@@ -592,8 +637,8 @@ pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> 
 
     let acc = both(results, |s| s.abs_error_sum_mm, |m| m.mean_abs_error_sum_mm, "mm");
     figs.push(Figure {
-        name: "fig9_accumulated_error",
-        number: "Fig. 9",
+        name: "fig9_accumulated_error".into(),
+        number: "Fig. 9".into(),
         title: "Accumulated absolute leg error".into(),
         caption: format!(
             "Accumulated absolute error Σ_i |l_i − l_d,i| over the six legs (mm) against time (s); dashed: its average over every 1 kHz control step ({}).{} {}",
@@ -726,7 +771,7 @@ fn draw<DB: DrawingBackend>(
 
 fn plot_error(fig: &Figure, e: impl std::fmt::Display) -> ReportError {
     ReportError::Plot {
-        figure: fig.name.into(),
+        figure: fig.name.clone(),
         message: e.to_string(),
     }
 }

@@ -70,14 +70,22 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
     }
 }
 
-/// The results in report order (PI, then SMC), at most one per controller.
+/// The results in report order: the study's order of its controllers.
 pub(crate) fn ordered(results: &[ControllerResult]) -> Vec<&ControllerResult> {
-    Law::PI_SMC.iter().filter_map(|k| find(results, *k)).collect()
+    results.iter().collect()
 }
 
-/// The first result of controller `kind`.
-pub(crate) fn find(results: &[ControllerResult], kind: Law) -> Option<&ControllerResult> {
-    results.iter().find(|r| r.kind == kind)
+/// The result the paper's figure for `law` is compared with: the controller named as
+/// the law, else the only controller of that law.
+pub(crate) fn find(results: &[ControllerResult], law: Law) -> Option<&ControllerResult> {
+    let named = results
+        .iter()
+        .find(|r| r.controller.law == law && r.controller.name == law.name());
+    let of_law: Vec<&ControllerResult> = results.iter().filter(|r| r.controller.law == law).collect();
+    named.or(match of_law.as_slice() {
+        [one] => Some(*one),
+        _ => None,
+    })
 }
 
 fn check_results(results: &[ControllerResult]) -> Result<(), ReportError> {
@@ -87,16 +95,19 @@ fn check_results(results: &[ControllerResult]) -> Result<(), ReportError> {
         });
     }
     for (i, r) in results.iter().enumerate() {
-        if results[..i].iter().any(|q| q.kind == r.kind) {
+        if results[..i]
+            .iter()
+            .any(|q| q.controller.name == r.controller.name)
+        {
             return Err(ReportError::Results {
-                message: format!("the {} controller is given twice", r.kind.label()),
+                message: format!("the {} controller is given twice", r.controller.label()),
             });
         }
-        if r.metrics.controller != r.kind {
+        if r.metrics.controller != r.controller.law {
             return Err(ReportError::Results {
                 message: format!(
                     "the {} result carries metrics of the {} controller",
-                    r.kind.label(),
+                    r.controller.label(),
                     r.metrics.controller.label()
                 ),
             });
@@ -105,7 +116,7 @@ fn check_results(results: &[ControllerResult]) -> Result<(), ReportError> {
             return Err(ReportError::Results {
                 message: format!(
                     "the {} run has no trace: simulate it with Record::Frames or Record::Every",
-                    r.kind.label()
+                    r.controller.label()
                 ),
             });
         }

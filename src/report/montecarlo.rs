@@ -738,7 +738,7 @@ fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
     for (c, s) in samples.iter().enumerate() {
         marks.push(Mark::Bars {
             label: format!("{} (n = {})", kind_of(c).label(), s.len()),
-            color: controller_color(kind_of(c)),
+            color: controller_color(c),
             bins: histogram(s, bins),
         });
     }
@@ -814,7 +814,7 @@ fn ecdf_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         .enumerate()
         .map(|(c, s)| Mark::Line {
             label: format!("{} (n = {})", kind_of(c).label(), s.len()),
-            color: controller_color(kind_of(c)),
+            color: controller_color(c),
             points: ecdf(s, ctx.n(), x_range),
             dashed: false,
             width: 2,
@@ -992,7 +992,7 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
         let marks = (0..2)
             .map(|c| Mark::Dots {
                 label: kind_of(c).label().into(),
-                color: controller_color(kind_of(c)),
+                color: controller_color(c),
                 points: dots(ctx.rows, |r| r.values[d], |r| r.metrics[c][m]),
                 radius: if per_leg { 2 } else { 3 },
             })
@@ -1065,9 +1065,9 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
     let n_max = ctx.n().max(2) as f64;
     for c in 0..2 {
         let kind = kind_of(c);
+        let color = controller_color(c);
         let ys = ctx.finite(c, m);
         let pts = stats::convergence(&ys, &fine_checkpoints(ys.len()));
-        let color = controller_color(kind);
         let band: Vec<(f64, f64, f64)> = pts
             .iter()
             .map(|p| (p.n as f64, p.mean - p.ci_half_width, p.mean + p.ci_half_width))
@@ -1197,7 +1197,7 @@ fn trace_note(trace: &Trace) -> String {
 }
 
 fn worst_figure(ctx: &Ctx, kind: Law, index: u64, trace: &Trace) -> McFigure {
-    let color = controller_color(kind);
+    let color = controller_color(kind as usize);
     let of = |f: &dyn Fn(&crate::kernel::TraceStep) -> f64| -> Vec<(f64, f64)> {
         trace.steps.iter().map(|s| (s.t_s, f(s))).collect()
     };
@@ -1295,7 +1295,7 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
         }
         marks.push(Mark::Intervals {
             label: format!("{} k/n with 95 % CI", kind_of(c).label()),
-            color: controller_color(kind_of(c)),
+            color: controller_color(c),
             items,
         });
     }
@@ -1915,11 +1915,11 @@ fn uncertain_html(mc: &MonteCarlo) -> String {
 /// have their own tables), calibrations marked as in the paper report and uncertain
 /// parameters marked.
 fn parameters_html(study: &Study, mc: &MonteCarlo) -> String {
-    let raw = serde_json::to_value(&study.raw).unwrap_or(Value::Null);
+    let raw = study.written_json();
     let mut h = String::from(
         "<p class=\"note\">The validated study, every section and key but the Monte Carlo ones; units are in the key names. Rows shaded blue are uncertain: the value shown is the nominal, the controllers' model; the plants are drawn as in “Uncertain parameters”.",
     );
-    if !study.raw.study.calibrated.is_empty() {
+    if !study.calibrated.is_empty() {
         let _ = write!(
             h,
             " Rows marked {CALIBRATION_BADGE} are calibrations (the study's <code>study.calibrated</code> list): fitted so that the nominal runs land near the paper's figures."
@@ -2486,7 +2486,7 @@ mod tests {
                     .unwrap();
                 let instance = mc.instance(&sampler, &nominal, i).0;
                 let scenario = kernel::Scenario {
-                    run: study.run_spec(kind),
+                    run: study.law_run_spec(kind),
                     instance,
                 };
                 let (_, trace) = kernel::simulate::<f64>(&scenario, &sp, kernel::Record::Frames);

@@ -148,7 +148,7 @@ pub(crate) fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) 
 /// Whether the parameter `field` (dotted, e.g. `actuator.mass_kg`) is listed in
 /// `study.calibrated`, itself or through a table above it.
 pub(crate) fn is_calibrated(study: &Study, field: &str) -> bool {
-    study.raw.study.calibrated.iter().any(|name| {
+    study.calibrated.iter().any(|name| {
         field == name
             || field
                 .strip_prefix(name.as_str())
@@ -157,8 +157,8 @@ pub(crate) fn is_calibrated(study: &Study, field: &str) -> bool {
 }
 
 fn parameters_html(study: &Study) -> String {
-    let raw = serde_json::to_value(&study.raw).unwrap_or(Value::Null);
-    let n = study.raw.study.calibrated.len();
+    let raw = study.written_json();
+    let n = study.calibrated.len();
     let mut h = String::new();
     if n > 0 {
         let _ = writeln!(
@@ -226,7 +226,7 @@ fn pose_html(results: &[&ControllerResult]) -> String {
         let _ = write!(
             h,
             "<th>{0} max |error|</th><th>{0} RMS error</th>",
-            r.kind.label()
+            r.controller.label()
         );
     }
     h.push_str("</tr>\n");
@@ -246,7 +246,7 @@ fn pose_html(results: &[&ControllerResult]) -> String {
 fn run_stats_html(results: &[&ControllerResult]) -> String {
     let mut h = String::from("<table>\n<tr><th>quantity</th>");
     for r in results {
-        let _ = write!(h, "<th>{}</th>", r.kind.label());
+        let _ = write!(h, "<th>{}</th>", r.controller.label());
     }
     h.push_str("</tr>\n");
     type Stat = fn(&RunMetrics) -> String;
@@ -297,7 +297,7 @@ fn warnings(results: &[&ControllerResult]) -> Vec<String> {
     let mut w = Vec::new();
     for r in results {
         let m = &r.metrics;
-        let l = r.kind.label();
+        let l = r.controller.label();
         if m.diverged {
             w.push(format!(
                 "The {l} run diverged and stopped after {} s; its metrics cover only that part.",
@@ -351,7 +351,10 @@ pub(crate) fn render(
     let _ = writeln!(
         h,
         "<p class=\"meta\">Controllers: {}. Written by hexrobust {}.</p>",
-        runs.iter().map(|r| r.kind.label()).collect::<Vec<_>>().join(", "),
+        runs.iter()
+            .map(|r| r.controller.label())
+            .collect::<Vec<_>>()
+            .join(", "),
         env!("CARGO_PKG_VERSION")
     );
     let _ = writeln!(
@@ -385,7 +388,7 @@ pub(crate) fn render(
              <figcaption><b>{number}.</b> {caption} <a href=\"{svg}\">SVG</a></figcaption>\n</figure>",
             name = fig.name,
             data = base64(png),
-            number = esc(fig.number),
+            number = esc(&fig.number),
             title = esc(&fig.title),
             caption = esc(&fig.caption),
             svg = esc(&fig.svg().to_string_lossy().replace('\\', "/")),
@@ -394,7 +397,7 @@ pub(crate) fn render(
 
     h.push_str("<h2>Per-leg metrics</h2>\n");
     for r in &runs {
-        let _ = writeln!(h, "<h3>{}</h3>", r.kind.label());
+        let _ = writeln!(h, "<h3>{}</h3>", r.controller.label());
         h.push_str(&legs_html(&r.metrics));
     }
     h.push_str("<h2>Pose error (50 Hz frames)</h2>\n");

@@ -34,7 +34,7 @@ pub(crate) struct ComparisonRow {
 pub(crate) fn focus_note(study: &Study) -> String {
     format!(
         "The paper gives no focus-yield figure; it only states the ±{} mm focus requirement on z.",
-        study.raw.focus.z_tolerance_mm
+        study.focus_tol_mm
     )
 }
 
@@ -98,7 +98,7 @@ pub(crate) fn comparison_rows(study: &Study, results: &[ControllerResult]) -> Ve
         },
         ComparisonRow {
             key: "focus_yield",
-            label: format!("focus yield (|z error| ≤ {} mm)", study.raw.focus.z_tolerance_mm),
+            label: format!("focus yield (|z error| ≤ {} mm)", study.focus_tol_mm),
             unit: "fraction",
             decimals: 3,
             pi: cell(Pi, None, |m| m.focus_yield),
@@ -165,7 +165,7 @@ pub(crate) fn definitions(study: &Study) -> Vec<(&'static str, String)> {
             "focus_yield",
             format!(
                 "Fraction of the 50 Hz frames whose |z error| ≤ the focus tolerance ({} mm); a frame whose pose cannot be computed counts as out of focus.",
-                study.raw.focus.z_tolerance_mm
+                study.focus_tol_mm
             ),
         ),
         (
@@ -190,7 +190,7 @@ pub(crate) fn definitions(study: &Study) -> Vec<(&'static str, String)> {
 /// The closing line of the terminal table about the calibrated parameters, pointing
 /// to `see` (e.g. " (see report.html)"); `None` where the study marks none.
 pub(crate) fn calibration_line(study: &Study, see: &str) -> Option<String> {
-    let n = study.raw.study.calibrated.len();
+    let n = study.calibrated.len();
     (n > 0).then(|| {
         format!(
             "Calibrated to the paper's figures: {n} parameter{}{see}; the simulated figures are a calibration, not a prediction.",
@@ -239,9 +239,9 @@ pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &s
         }),
     );
     root.insert("engine_note".into(), json!(backend_note(engine)));
-    root.insert("calibrated".into(), json!(study.raw.study.calibrated));
-    root.insert("geometry".into(), to(serde_json::to_value(&study.raw.geometry)));
-    root.insert("parameters".into(), to(serde_json::to_value(&study.raw)));
+    root.insert("calibrated".into(), json!(study.calibrated));
+    root.insert("geometry".into(), study.written_json()["geometry"].clone());
+    root.insert("parameters".into(), study.written_json());
     root.insert(
         "definitions".into(),
         Value::Object(
@@ -253,7 +253,7 @@ pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &s
     );
     let controllers: Map<String, Value> = ordered(results)
         .into_iter()
-        .map(|r| (r.kind.name().to_string(), to(serde_json::to_value(&r.metrics))))
+        .map(|r| (r.controller.name.clone(), to(serde_json::to_value(&r.metrics))))
         .collect();
     root.insert("controllers".into(), Value::Object(controllers));
     if let Some(paper) = &study.paper {

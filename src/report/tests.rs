@@ -17,18 +17,35 @@ fn study() -> Study {
 }
 
 /// Both controllers simulated once (50 Hz frames), shared by the tests.
+/// Every controller of `study` on its nominal platform, as `analysis::paper::run`
+/// gives them on the CPU.
+fn paper_results(
+    study: &Study,
+    sp: &crate::model::trajectory::Setpoints,
+    record: Record,
+) -> Vec<ControllerResult> {
+    study
+        .controllers
+        .iter()
+        .enumerate()
+        .map(|(index, c)| {
+            let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(c), sp, record);
+            ControllerResult {
+                controller: c.clone(),
+                index,
+                metrics,
+                trace,
+            }
+        })
+        .collect()
+}
+
 fn results() -> &'static [ControllerResult] {
     static RESULTS: OnceLock<Vec<ControllerResult>> = OnceLock::new();
     RESULTS.get_or_init(|| {
         let study = study();
         let sp = study.setpoints().expect("the paper path is feasible");
-        Law::PI_SMC
-            .iter()
-            .map(|&kind| {
-                let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Frames);
-                ControllerResult { kind, metrics, trace }
-            })
-            .collect()
+        paper_results(&study, &sp, Record::Frames)
     })
 }
 
@@ -137,7 +154,7 @@ fn writes_every_file_with_the_expected_content() {
         .unwrap()
         .contains("sign reversals"));
     for r in results {
-        let m = &v["controllers"][r.kind.name()];
+        let m = &v["controllers"][r.controller.name.as_str()];
         assert_eq!(num(&m["mean_abs_error_sum_mm"]), r.metrics.mean_abs_error_sum_mm);
         assert_eq!(num(&m["peak_leg_error_mm"]), r.metrics.peak_leg_error_mm);
         assert_eq!(num(&m["mean_power_w"]), r.metrics.mean_power_w);
@@ -351,7 +368,6 @@ fn comparison_table_has_paper_and_simulation_columns() {
 
     let mut bare = study.clone();
     bare.paper = None;
-    bare.raw.paper = None;
     let t = comparison_table(&bare, results);
     assert!(!t.contains("paper |") && !t.contains("PI paper"), "{t}");
     assert!(t.contains("SMC sim"));
@@ -429,13 +445,7 @@ fn sample_report() {
     let every: Vec<ControllerResult>;
     let results = if std::env::var_os("HEXROBUST_REPORT_EVERY").is_some() {
         let sp = study.setpoints().unwrap();
-        every = Law::PI_SMC
-            .iter()
-            .map(|&kind| {
-                let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
-                ControllerResult { kind, metrics, trace }
-            })
-            .collect();
+        every = paper_results(&study, &sp, Record::Every);
         &every[..]
     } else {
         results()
@@ -451,13 +461,7 @@ fn sample_report() {
 fn every_step_traces_give_the_same_figures() {
     let study = study();
     let sp = study.setpoints().unwrap();
-    let results: Vec<ControllerResult> = Law::PI_SMC
-        .iter()
-        .map(|&kind| {
-            let (metrics, trace) = kernel::simulate::<f64>(&study.scenario(kind), &sp, Record::Every);
-            ControllerResult { kind, metrics, trace }
-        })
-        .collect();
+    let results: Vec<ControllerResult> = paper_results(&study, &sp, Record::Every);
     assert!(
         results[0].trace.steps.len() > 5 * MAX_POINTS
             && results[0].trace.steps.iter().any(|s| s.pose.is_none())
@@ -545,7 +549,7 @@ fn parameter_row<'a>(html: &'a str, section: &str, key: &str) -> &'a str {
 fn calibrated_parameters_are_marked() {
     let study = study();
     let results = results();
-    let calibrated = &study.raw.study.calibrated;
+    let calibrated = &study.calibrated;
     assert_eq!(calibrated.len(), 7, "studies/paper.toml lists seven calibrations");
 
     let v = summary_json(&study, results);
@@ -599,7 +603,7 @@ fn calibrated_parameters_are_marked() {
 
     // A study that marks nothing gets no badges and no closing line.
     let mut plain = study.clone();
-    plain.raw.study.calibrated.clear();
+    plain.calibrated.clear();
     let t = comparison_table(&plain, results);
     assert!(!t.contains("Calibrated"), "{t}");
     assert_eq!(summary_json(&plain, results)["calibrated"], serde_json::json!([]));
@@ -675,12 +679,17 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
     }
 
     // The values come from the study, not from the text.
-    let mut other = study.clone();
-    other.raw.actuator.damping_n_s_per_m = 1234.5;
-    other.raw.controllers.smc.eta = 0.123;
-    other.raw.controllers.smc.switching = crate::model::controller::Switching::Sign;
-    other.raw.sensor.resolution_bits = 10;
-    other.raw.study.calibrated.clear();
+    let other = Study::load_with(
+        std::path::Path::new("studies/paper.toml"),
+        &[
+            "actuator.damping_n_s_per_m=1234.5".into(),
+            "controllers.smc.eta=0.123".into(),
+            "controllers.smc.switching=\"sign\"".into(),
+            "sensor.resolution_bits=10".into(),
+            "study.calibrated=[]".into(),
+        ],
+    )
+    .unwrap();
     let html = super::page::render(&other, results, CPU_ENGINE, &[], &[]);
     for s in [
         "b = 1234.5 N·s/m,",

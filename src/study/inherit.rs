@@ -26,7 +26,7 @@
 //!    number, a string, a boolean, an array, an array of tables such as
 //!    `[[montecarlo.spec]]` — replaces the parent's whole value.
 //! 4. **`extends` and `unset` are removed**: the merged study has neither, so
-//!    `toml::to_string(&study.raw)` (what a shard stores) is a self-contained study.
+//!    `Study::to_toml` (what a shard stores) is a self-contained study.
 //! 5. Then, as for any study, `--set` overrides apply to the merged study (a key may be
 //!    one the child inherited), and the merged study is parsed (unknown keys and wrong
 //!    types rejected) and validated.
@@ -344,7 +344,7 @@ mod tests {
     }
 
     fn value(s: &Study) -> Value {
-        Value::try_from(&s.raw).unwrap()
+        Value::try_from(&s.written).unwrap()
     }
 
     #[test]
@@ -473,7 +473,7 @@ mod tests {
             Some(d.join("top/../mid/../base/paper.toml").as_path())
         );
         // the shard's copy of the study is the merged one, self-contained
-        let text = toml::to_string(&s.raw).unwrap();
+        let text = s.to_toml();
         assert!(!text.contains("extends"), "{text}");
         let again = Study::parse(&text, Path::new("/nowhere/shard.json")).unwrap();
         assert_eq!(value(&again), c);

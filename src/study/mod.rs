@@ -5,16 +5,18 @@
 //! Every error names the file, the field, the reason and, where there is one, the fix.
 //! Units are in the key names: `_mm`, `_deg`, `_kg`, `_n`, `_s`, `_hz`, `_w`, …
 
+pub mod controllers;
 pub mod gain_study;
 pub mod inherit;
 pub mod sampling;
 pub mod uncertainty;
 
 use crate::kernel::{InstanceSpec, LegSpec, RunSpec, Scenario};
-use crate::model::controller::{Controller, Law, PiGains, SmcParams, Switching};
+use crate::model::controller::Law;
 use crate::model::geometry::Geometry;
 use crate::model::plant::Actuator;
 use crate::model::trajectory::{self, InspectionPath, PathError, Setpoints};
+pub use controllers::{NamedController, RawController, RawControllers};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -173,30 +175,6 @@ pub struct RawTrajectory {
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawControllers {
-    pub pi: RawPi,
-    pub smc: RawSmc,
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct RawPi {
-    pub p_per_mm: f64,
-    pub i_per_mm_s: f64,
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct RawSmc {
-    pub lambda_p_per_s: f64,
-    pub lambda_i_per_s2: f64,
-    pub eta: f64,
-    pub phi_mm_s: f64,
-    pub switching: Switching,
-}
-
-#[derive(Clone, Debug, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
 pub struct RawFocus {
     pub z_tolerance_mm: f64,
 }
@@ -221,7 +199,14 @@ pub struct Study {
     pub source: PathBuf,
     pub name: String,
     pub description: String,
-    pub raw: RawStudy,
+    /// The study as written (after `extends` and `--set`), kept to record the input
+    /// (a shard stores it, `summary.json` echoes it) and to derive a sweep point's
+    /// study; every value a run or a report uses is read from the typed fields below.
+    pub(crate) written: RawStudy,
+    /// Dotted names of the fields that are calibrations (`study.calibrated`).
+    pub calibrated: Vec<String>,
+    /// The study's controllers, in the order the study gives them.
+    pub controllers: Vec<NamedController>,
     pub geometry: Geometry,
     /// The nominal actuator: the controllers' model and, in this study, the plant.
     pub actuator: Actuator<f64>,
@@ -240,6 +225,10 @@ pub struct Study {
     pub seed: u32,
     pub path: InspectionPath,
     pub focus_tol_m: f64,
+    /// The same tolerance as written (mm), for labels.
+    pub focus_tol_mm: f64,
+    /// The leg stroke as written (mm): shortest and longest leg.
+    pub stroke_mm: [f64; 2],
     pub paper: Option<PaperFigures>,
     /// The validated `[montecarlo]` and `[uncertainty]`, when the study has them.
     pub montecarlo: Option<crate::study::uncertainty::MonteCarlo>,
@@ -588,14 +577,13 @@ impl Study {
                 );
             }
         }
-        let pi = &raw.controllers.pi;
-        c.non_negative("controllers.pi.p_per_mm", pi.p_per_mm);
-        c.positive("controllers.pi.i_per_mm_s", pi.i_per_mm_s);
-        let smc = &raw.controllers.smc;
-        c.non_negative("controllers.smc.lambda_p_per_s", smc.lambda_p_per_s);
-        c.non_negative("controllers.smc.lambda_i_per_s2", smc.lambda_i_per_s2);
-        c.non_negative("controllers.smc.eta", smc.eta);
-        c.positive("controllers.smc.phi_mm_s", smc.phi_mm_s);
+        let nominal_model = Actuator {
+            m: a.mass_kg,
+            b: a.damping_n_s_per_m,
+            k: a.stiffness_n_per_m,
+            f_max: a.force_max_n,
+        };
+        let controllers = controllers::validate(&raw.controllers, nominal_model, &mut c.problems);
         c.positive("focus.z_tolerance_mm", raw.focus.z_tolerance_mm);
         let stroke_mm = g.stroke_max_mm - g.stroke_min_mm;
         if raw.focus.z_tolerance_mm.is_finite()
@@ -685,7 +673,7 @@ impl Study {
             &crate::kernel::metrics::METRICS,
             &mut c.problems,
         );
-        let sweep = crate::study::uncertainty::validate_sweep(&raw.sweep, &mut c.problems);
+        let sweep = crate::study::uncertainty::validate_sweep(&raw.sweep, &raw.controllers, &mut c.problems);
         if !sweep.is_empty() && raw.montecarlo.is_none() {
             c.fail(
                 "sweep",
@@ -762,12 +750,11 @@ impl Study {
             name: raw.study.name.clone(),
             description: raw.study.description.clone(),
             geometry,
-            actuator: Actuator {
-                m: a.mass_kg,
-                b: a.damping_n_s_per_m,
-                k: a.stiffness_n_per_m,
-                f_max: a.force_max_n,
-            },
+            actuator: nominal_model,
+            calibrated: raw.study.calibrated.clone(),
+            controllers,
+            focus_tol_mm: raw.focus.z_tolerance_mm,
+            stroke_mm: [g.stroke_min_mm, g.stroke_max_mm],
             power_max_w: a.power_max_w,
             payload_kg: p.mass_kg,
             com_offset_m: p.com_offset_mm.map(|v| v * mm),
@@ -787,7 +774,7 @@ impl Study {
             montecarlo,
             sweep,
             gain_study,
-            raw,
+            written: raw,
         })
     }
 
@@ -849,7 +836,7 @@ impl Study {
     /// The study at one point of its sweep (`values` in [`Study::sweep`] order), with
     /// the sweep removed, validated again so that a non-physical point is an error.
     pub fn sweep_point(&self, values: &[f64]) -> Result<Study, StudyError> {
-        let mut doc = toml::Value::try_from(&self.raw).map_err(|e| StudyError::Parse {
+        let mut doc = toml::Value::try_from(&self.written).map_err(|e| StudyError::Parse {
             path: self.source.clone(),
             message: e.to_string(),
         })?;
@@ -890,31 +877,107 @@ impl Study {
         })
     }
 
-    /// The controller of `kind` with the study's gains and nominal model.
-    pub fn controller(&self, kind: Law) -> Controller<f64> {
-        let c = &self.raw.controllers;
-        match kind {
-            Law::Pi => Controller::Pi(PiGains::from_mm(c.pi.p_per_mm, c.pi.i_per_mm_s)),
-            Law::Smc => Controller::Smc(SmcParams {
-                lambda_p: c.smc.lambda_p_per_s,
-                lambda_i: c.smc.lambda_i_per_s2,
-                eta: c.smc.eta,
-                phi: c.smc.phi_mm_s * 1e-3,
-                switching: c.smc.switching,
-                model: self.actuator,
-            }),
-            Law::SuperTwisting => unimplemented!("super-twisting in a study"),
+    /// The controller named `name`, if the study has one.
+    pub fn controller(&self, name: &str) -> Option<&NamedController> {
+        self.controllers.iter().find(|c| c.name == name)
+    }
+
+    /// The study's one controller of `law`: `Err` says why there is not exactly one
+    /// (none, or several — then a study must say which).
+    pub fn only_of_law(&self, law: Law) -> Result<&NamedController, String> {
+        let of: Vec<&NamedController> = self.controllers.iter().filter(|c| c.law == law).collect();
+        match of.as_slice() {
+            [one] => Ok(one),
+            [] => Err(format!("the study has no {} controller", law.name())),
+            many => Err(format!(
+                "the study has {} {} controllers ({})",
+                many.len(),
+                law.name(),
+                many.iter()
+                    .map(|c| c.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )),
         }
     }
 
-    /// What every instance of this study shares under controller `kind`.
-    pub fn run_spec(&self, kind: Law) -> RunSpec {
+    /// The controller a command names (`--controller NAME`), which must be of `law`
+    /// when one is required; without a name, the study's only controller of `law`.
+    /// `Err` names the study's controllers.
+    pub fn pick(&self, name: Option<&str>, law: Option<Law>) -> Result<&NamedController, String> {
+        let names = || {
+            self.controllers
+                .iter()
+                .map(|c| format!("{} ({})", c.name, c.law.name()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        match (name, law) {
+            (Some(n), _) => {
+                let c = self
+                    .controller(n)
+                    .ok_or_else(|| format!("the study has no controller `{n}`; it has {}", names()))?;
+                match law {
+                    Some(l) if c.law != l => Err(format!(
+                        "controller `{n}` is {}, not {}; the study's controllers: {}",
+                        c.law.name(),
+                        l.name(),
+                        names()
+                    )),
+                    _ => Ok(c),
+                }
+            }
+            (None, Some(l)) => self
+                .only_of_law(l)
+                .map_err(|e| format!("{e}; name one with --controller (the study has {})", names())),
+            (None, None) => Err(format!("name a controller with --controller: {}", names())),
+        }
+    }
+
+    /// The controller reports compare a figure of the paper's `law` with: the one
+    /// named as the law (`pi`, `smc`), else the study's only controller of that law.
+    pub fn paper_controller(&self, law: Law) -> Option<&NamedController> {
+        self.controller(law.name())
+            .filter(|c| c.law == law)
+            .or_else(|| self.only_of_law(law).ok())
+    }
+
+    /// The paper's PI and SMC controllers of the study, which the Monte Carlo
+    /// comparison pairs.
+    pub fn pi_smc(&self) -> [&NamedController; 2] {
+        Law::PI_SMC.map(|l| {
+            self.paper_controller(l)
+                .expect("a Monte Carlo study has a PI and an SMC")
+        })
+    }
+
+    /// The same study with its `[montecarlo]` replaced (e.g. by `--instances` and
+    /// `--seed` overrides).
+    pub fn with_montecarlo(&self, mc: crate::study::uncertainty::MonteCarlo) -> Study {
+        Study {
+            montecarlo: Some(mc),
+            ..self.clone()
+        }
+    }
+
+    /// The study's input as TOML (after `extends` and `--set`): a self-contained study.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(&self.written).expect("a study serialises to TOML")
+    }
+
+    /// The study's input as JSON, for `summary.json`'s record of its parameters.
+    pub fn written_json(&self) -> serde_json::Value {
+        serde_json::to_value(&self.written).unwrap_or(serde_json::Value::Null)
+    }
+
+    /// What every instance of this study shares under `controller`.
+    pub fn run_spec(&self, controller: &NamedController) -> RunSpec {
         RunSpec {
             geometry: self.geometry.clone(),
             sensor_bits: self.sensor_bits,
             velocity_cutoff_hz: self.velocity_cutoff_hz,
             dt_s: self.dt_s,
-            controller: self.controller(kind),
+            controller: controller.controller,
             substeps: self.substeps,
             log_every: self.log_every,
             focus_tol_m: self.focus_tol_m,
@@ -947,10 +1010,31 @@ impl Study {
         }
     }
 
-    /// The nominal platform under controller `kind`.
-    pub fn scenario(&self, kind: Law) -> Scenario {
+    /// The run of the study's controller of `law` ([`Study::paper_controller`]).
+    ///
+    /// # Panics
+    /// If the study has no such controller: for tests and examples on studies known
+    /// to have one.
+    pub fn law_run_spec(&self, law: Law) -> RunSpec {
+        let c = self
+            .paper_controller(law)
+            .unwrap_or_else(|| panic!("the study has no {} controller", law.name()));
+        self.run_spec(c)
+    }
+
+    /// The nominal platform under the study's controller of `law` (panics as
+    /// [`Study::law_run_spec`]).
+    pub fn law_scenario(&self, law: Law) -> Scenario {
         Scenario {
-            run: self.run_spec(kind),
+            run: self.law_run_spec(law),
+            instance: self.nominal_instance(),
+        }
+    }
+
+    /// The nominal platform under `controller`.
+    pub fn scenario(&self, controller: &NamedController) -> Scenario {
+        Scenario {
+            run: self.run_spec(controller),
             instance: self.nominal_instance(),
         }
     }

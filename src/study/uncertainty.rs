@@ -30,8 +30,10 @@
 //! always keep the nominal values of the study's `[actuator]` and `[payload]`.
 
 use crate::kernel::InstanceSpec;
+use crate::model::controller::Law;
 use crate::study::sampling::{Distribution, Sampler, SamplerKind};
 use crate::study::FieldProblem;
+use crate::study::RawControllers;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -734,24 +736,28 @@ impl<'de> Deserialize<'de> for RawSweepAxis {
 /// `[sweep]`: controller gain → values. Several axes make a grid.
 pub type RawSweep = BTreeMap<String, RawSweepAxis>;
 
-/// The controller gains a sweep may vary.
-pub const SWEEPABLE: &[&str] = &[
-    "controllers.pi.p_per_mm",
-    "controllers.pi.i_per_mm_s",
-    "controllers.smc.lambda_p_per_s",
-    "controllers.smc.lambda_i_per_s2",
-    "controllers.smc.eta",
-    "controllers.smc.phi_mm_s",
-];
+/// The controller gains a sweep may vary: `controllers.<name>.<gain>` for every
+/// numeric gain of each controller's law (see [`crate::study::controllers::gains`]).
+pub fn sweepable(controllers: &RawControllers) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, c) in &controllers.0 {
+        let law = c.law.or_else(|| Law::ALL.into_iter().find(|l| l.name() == name));
+        for g in law.map(crate::study::controllers::gains).unwrap_or(&[]) {
+            out.push(format!("controllers.{name}.{}", g.key));
+        }
+    }
+    out
+}
 
 /// The most points a sweep's grid (or a gain study's grid) and any one of its axes
 /// may have; an axis's `steps` is checked against it before its values are made.
 pub const MAX_SWEEP_POINTS: usize = 10_000;
 
-/// Whether a sweepable gain must be > 0 (`true`) or ≥ 0 (`false`), as in the study's
-/// own checks of `[controllers]`.
+/// Whether a sweepable gain must be > 0 (`true`) or ≥ 0 (`false`), as the study's
+/// own checks of `[controllers]` require.
 fn sweep_strictly_positive(field: &str) -> bool {
-    matches!(field, "controllers.pi.i_per_mm_s" | "controllers.smc.phi_mm_s")
+    let key = field.rsplit('.').next().unwrap_or(field);
+    crate::study::controllers::gain_sign(key) == Some(crate::study::controllers::Sign::Positive)
 }
 
 /// A validated sweep axis.
@@ -763,15 +769,20 @@ pub struct SweepAxis {
 
 /// Validates `[sweep]`: each value must be a physical value of its gain (each point's
 /// study is validated again when it runs).
-pub fn validate_sweep(raw: &RawSweep, problems: &mut Vec<FieldProblem>) -> Vec<SweepAxis> {
+pub fn validate_sweep(
+    raw: &RawSweep,
+    controllers: &RawControllers,
+    problems: &mut Vec<FieldProblem>,
+) -> Vec<SweepAxis> {
     let mut out = Vec::new();
+    let sweepable = sweepable(controllers);
     for (field, axis) in raw {
         let name = format!("sweep.\"{field}\"");
-        if !SWEEPABLE.contains(&field.as_str()) {
+        if !sweepable.contains(field) {
             problems.push(FieldProblem {
                 field: name,
-                reason: "is not a controller gain that can be swept".into(),
-                fix: format!("use one of: {}", SWEEPABLE.join(", ")),
+                reason: "is not a controller gain of this study that can be swept".into(),
+                fix: format!("use one of: {}", sweepable.join(", ")),
             });
             continue;
         }
@@ -922,7 +933,10 @@ mod tests {
             "[sweep]\n\"controllers.smc.etta\" = [0.1]\n\n[montecarlo]",
         )
         .unwrap_err();
-        assert!(m.contains("is not a controller gain that can be swept"), "{m}");
+        assert!(
+            m.contains("is not a controller gain of this study that can be swept"),
+            "{m}"
+        );
         let m = with(
             "[montecarlo]",
             "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 1 }\n\n[montecarlo]",

@@ -5,7 +5,6 @@
 use anyhow::Result;
 use hexrobust::engine::gpu::Gpu;
 use hexrobust::engine::{Backend, CpuBackend, GpuBackend, Population};
-use hexrobust::model::controller::Law;
 use hexrobust::study::Study;
 use std::sync::Arc;
 use std::time::Instant;
@@ -55,11 +54,11 @@ pub fn run(study: &Study, seconds: f64, cpu_only: bool, adapter: Option<&str>) -
         seed: study.seed,
     };
     let mut rows = Vec::new();
-    let mut record = |backend: &mut dyn Backend, kind: Law, start: usize| -> Result<()> {
+    let mut record = |backend: &mut dyn Backend, name: &str, start: usize| -> Result<()> {
         let (n, secs) = time(backend, &pop, steps, seconds, start)?;
         rows.push(Row {
             backend: backend.describe(),
-            controller: kind.name().into(),
+            controller: name.into(),
             instances: n,
             control_steps: sp.len(),
             seconds: secs,
@@ -78,8 +77,9 @@ pub fn run(study: &Study, seconds: f64, cpu_only: bool, adapter: Option<&str>) -
             }
         }
     };
-    for kind in Law::PI_SMC {
-        let run = study.run_spec(kind);
+    for c in &study.controllers {
+        let run = study.run_spec(c);
+        let kind = c.name.as_str();
         record(&mut CpuBackend::new(&run, &sp, 1), kind, 64)?;
         record(&mut CpuBackend::new(&run, &sp, 0), kind, 128)?;
         if let Some(g) = &gpu {

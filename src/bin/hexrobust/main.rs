@@ -27,7 +27,7 @@ use hexrobust::kernel::{self, Record};
 use hexrobust::model::kinematics::{self, FkOptions};
 use hexrobust::report::writer::OutputFile;
 use hexrobust::report::{self, ExistingFiles, ReportDir};
-use hexrobust::study::Study;
+use hexrobust::study::{NamedController, Study};
 use std::path::{Path, PathBuf};
 
 /// The nominal study, built in so that `ik` and `fk` work from any directory.
@@ -114,6 +114,10 @@ enum Command {
         /// `switching_gain.epsilon_n`, else 0.5].
         #[arg(long, allow_negative_numbers = true)]
         epsilon_n: Option<f64>,
+        /// The SMC controller whose switching gain is bounded [default: the study's
+        /// only controller of law smc].
+        #[arg(long)]
+        controller: Option<String>,
         #[arg(long)]
         json: bool,
     },
@@ -149,8 +153,9 @@ enum Command {
     /// Write one run's full 1 kHz time series as CSV.
     Trace {
         study: PathBuf,
-        #[arg(long, value_enum)]
-        controller: Law,
+        /// The study's controller to run, by name (`pi`, `smc`, …).
+        #[arg(long)]
+        controller: String,
         /// Output CSV file (replaced if it holds an earlier trace; any other file is
         /// refused).
         #[arg(long)]
@@ -306,6 +311,17 @@ fn parse_seed(text: &str) -> Result<u32, String> {
     text.trim()
         .parse::<u32>()
         .map_err(|_| "give a whole number from 0 to 4294967295".to_string())
+}
+
+/// The study's controller a command names, or a refusal naming the ones it has.
+fn pick_controller<'a>(
+    s: &'a Study,
+    file: &Path,
+    name: Option<&str>,
+    law: Option<Law>,
+) -> Result<&'a NamedController> {
+    s.pick(name, law)
+        .map_err(|e| usage(format!("{}: --controller: {e}", file.display())))
 }
 
 fn load_study(path: Option<&Path>) -> Result<Study> {
@@ -469,9 +485,11 @@ fn run(cli: Cli) -> Result<()> {
             study,
             overrides,
             epsilon_n,
+            controller,
             json,
         } => {
             let s = Study::load_with(&study, &overrides)?;
+            let named = pick_controller(&s, &study, controller.as_deref(), Some(Law::Smc))?;
             let epsilon_n = match epsilon_n {
                 Some(e) if !(e.is_finite() && e > 0.0) => {
                     return Err(usage(format!(
@@ -486,17 +504,20 @@ fn run(cli: Cli) -> Result<()> {
                     _ => 0.5,
                 },
             };
-            let a = hexrobust::analysis::bound::analyse(&s, &s.setpoints()?, epsilon_n)
+            let a = hexrobust::analysis::bound::analyse(&s, named, &s.setpoints()?, epsilon_n)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
             let boxes = hexrobust::analysis::bound::study_boxes(&s)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
-            let c = &s.raw.controllers.smc;
+            let eta = match named.controller {
+                hexrobust::model::controller::Controller::Smc(p) => p.eta,
+                _ => unreachable!("analyse refuses any other law"),
+            };
             let b = a.continuous;
             if json {
                 say!(
                     "{}",
                     serde_json::to_string_pretty(
-                        &serde_json::json!({"bound": b, "analysis": a, "eta": c.eta,
+                        &serde_json::json!({"bound": b, "analysis": a, "eta": eta, "controller": named.name,
                         "epsilon_n": epsilon_n, "boxes": boxes})
                     )?
                 );
@@ -507,8 +528,8 @@ fn run(cli: Cli) -> Result<()> {
                     b.p_tilde_max_n,
                     b.step as f64 * s.dt_s,
                     b.leg + 1,
-                    c.eta,
-                    c.eta / b.eta_min
+                    eta,
+                    eta / b.eta_min
                 );
                 let t = a.terms;
                 say!(
@@ -585,7 +606,8 @@ fn run(cli: Cli) -> Result<()> {
             let s = Study::load_with(&study, &overrides)?;
             let sp = s.setpoints()?;
             let file = OutputFile::prepare(&out, report::trace::SIGNATURE.as_bytes()).map_err(refusal)?;
-            let (_, trace) = kernel::simulate::<f64>(&s.scenario(controller), &sp, Record::Every);
+            let named = pick_controller(&s, &study, Some(&controller), None)?;
+            let (_, trace) = kernel::simulate::<f64>(&s.scenario(named), &sp, Record::Every);
             report::trace::write_csv(&trace.steps, file.path())
                 .with_context(|| format!("cannot write {}", out.display()))?;
             file.commit()?;

@@ -302,10 +302,7 @@ fn run_gain_study(
     use hexrobust::analysis::gain_study;
     let mc = montecarlo::with_overrides(study, instances, seed)?;
     // the runner samples from the study's [montecarlo]: give it the overridden one
-    let study = &Study {
-        montecarlo: Some(mc.clone()),
-        ..study.clone()
-    };
+    let study = &study.with_montecarlo(mc.clone());
     let out = dir.out().to_path_buf();
     let n_points = gain_study::points(study, gs, gain_study::analysis(study, gs, sp)?.as_ref()).len() as u64;
     let pb = progress_bar(n_points * mc.instances);

@@ -241,7 +241,7 @@ enum Compare {
 
 /// The paper's PI run: the joints and the FK settings the kinematics probes use.
 fn run_spec() -> RunSpec {
-    paper().run_spec(Law::Pi)
+    paper().law_run_spec(Law::Pi)
 }
 
 fn prober(name: &str) -> Option<(Prober, RunSpec)> {
@@ -681,7 +681,7 @@ fn control_probes(name: &str, loaded: bool) {
         return;
     };
     let study = paper();
-    let smc = study.run_spec(Law::Smc);
+    let smc = study.law_run_spec(Law::Smc);
     let mut sign = smc.clone();
     if let crate::model::controller::Controller::Smc(c) = &mut sign.controller {
         c.switching = crate::model::controller::Switching::Sign;

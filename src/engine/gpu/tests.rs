@@ -126,14 +126,14 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
     let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
     // PI, SMC as in the study, and SMC with the sign function started off the surface
     // with a band check (reach steps and max |s_true| after entering the band)
-    let mut checked = study.run_spec(Law::Smc);
+    let mut checked = study.law_run_spec(Law::Smc);
     checked.initial_velocity_error_m_s = 0.05;
     checked.band_m_s = 0.01;
     checked.settle_steps = 50;
     if let crate::model::controller::Controller::Smc(p) = &mut checked.controller {
         p.switching = crate::model::controller::Switching::Sign;
     }
-    let runs = [study.run_spec(Law::Pi), study.run_spec(Law::Smc), checked];
+    let runs = [study.law_run_spec(Law::Pi), study.law_run_spec(Law::Smc), checked];
     for (r, run) in runs.iter().enumerate() {
         let kind = run.controller.law();
         let packed = crate::kernel::pack_setpoints::<f32>(&sp);
@@ -272,7 +272,7 @@ fn a_shader_that_does_not_compile_is_a_clear_error() {
     };
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(50);
-    let run = study.run_spec(Law::Pi);
+    let run = study.law_run_spec(Law::Pi);
     let broken = shader::shader_source().replace("fn simulate(", "fn simulate(oops");
     let err = GpuEngine::with_shader(Arc::new(gpu), &run, &sp, 16, &broken)
         .err()
@@ -293,7 +293,7 @@ fn a_lost_device_is_reported_not_a_panic() {
     let gpu = Arc::new(gpu);
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(50);
-    let run = study.run_spec(Law::Smc);
+    let run = study.law_run_spec(Law::Smc);
     let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 16).unwrap();
     gpu.device.destroy();
     let err = engine
@@ -333,7 +333,7 @@ fn a_batch_past_one_grid_row_runs_every_instance() {
     };
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(3);
-    let run = study.run_spec(Law::Pi);
+    let run = study.law_run_spec(Law::Pi);
     let mut engine = GpuEngine::new(Arc::new(gpu), &run, &sp, 1 << 20).unwrap();
     engine.max_groups = 16; // force a 2-D grid: 16 groups per row
     let n = 16 * WORKGROUP_SIZE as usize * 3 + 5;
@@ -368,7 +368,7 @@ fn f32_paths_agree_with_the_f64_reference() {
     let nominal = study.nominal_instance();
     let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
     for kind in Law::PI_SMC {
-        let run = study.run_spec(kind);
+        let run = study.law_run_spec(kind);
         let f32s = crate::kernel::run_instances::<f32, 48>(
             &run,
             &instances,
@@ -439,7 +439,7 @@ fn a_full_length_run_matches_the_cpu() {
     let sp = study.setpoints().unwrap();
     let instances = vec![study.nominal_instance()];
     for kind in Law::PI_SMC {
-        let run = study.run_spec(kind);
+        let run = study.law_run_spec(kind);
         let packed = crate::kernel::pack_setpoints::<f32>(&sp);
         let c = crate::kernel::run_instances::<f32, 6>(&run, &instances, &sp, &packed).remove(0);
         let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 1).unwrap();

@@ -1,0 +1,501 @@
+//! `[controllers.<name>]`: the study's named controllers, as written and validated.
+//!
+//! A study runs every controller it names, in the order the file (or its `extends`
+//! chain) gives them. Each names its control law and that law's gains:
+//!
+//! ```toml
+//! [controllers.pi]                # law = "pi" is implied by the name
+//! p_per_mm = 0.04
+//! i_per_mm_s = 0.02
+//!
+//! [controllers.stw]
+//! law = "super_twisting"
+//! lambda_p_per_s = 0.4
+//! lambda_i_per_s2 = 0.02
+//! k1_per_sqrt_m_s = 0.3
+//! k2_per_s = 1.0
+//! ```
+//!
+//! `law` may be left out when the controller's name is a law's name (`pi`, `smc`,
+//! `super_twisting`). A gain that does not belong to the law is refused by name, so a
+//! key meant for another law cannot be ignored silently. Every law that models the
+//! plant (SMC, super-twisting) uses the study's nominal `[actuator]`.
+//!
+//! Adding a law means adding it to [`Law`], its gains to [`RawController`], and one arm
+//! to [`RawController::gains`] and [`build`].
+
+use crate::model::controller::{Controller, Law, PiGains, SmcParams, SuperTwistingParams, Switching};
+use crate::model::plant::Actuator;
+use crate::study::FieldProblem;
+use serde::{Deserialize, Serialize};
+
+/// One `[controllers.<name>]` table as written. Every gain is optional here; which
+/// ones a controller needs is decided by its law in [`validate`].
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawController {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub law: Option<Law>,
+    // PI (per mm of error, per mm·s of its integral)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_per_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub i_per_mm_s: Option<f64>,
+    // the sliding surface of SMC and super-twisting
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lambda_p_per_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lambda_i_per_s2: Option<f64>,
+    // first-order SMC
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eta: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phi_mm_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switching: Option<Switching>,
+    // super-twisting
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k1_per_sqrt_m_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k2_per_s: Option<f64>,
+}
+
+/// How a numeric gain must be bounded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sign {
+    /// ≥ 0
+    NonNegative,
+    /// > 0
+    Positive,
+}
+
+/// A numeric gain of a law: its key, its bound, what it means.
+#[derive(Clone, Copy, Debug)]
+pub struct Gain {
+    pub key: &'static str,
+    pub sign: Sign,
+    pub meaning: &'static str,
+}
+
+const PI_GAINS: &[Gain] = &[
+    Gain {
+        key: "p_per_mm",
+        sign: Sign::NonNegative,
+        meaning: "proportional gain, duty per mm of error",
+    },
+    Gain {
+        key: "i_per_mm_s",
+        sign: Sign::Positive,
+        meaning: "integral gain, duty per mm·s of integrated error",
+    },
+];
+const SMC_GAINS: &[Gain] = &[
+    Gain {
+        key: "lambda_p_per_s",
+        sign: Sign::NonNegative,
+        meaning: "surface gain on the error, 1/s",
+    },
+    Gain {
+        key: "lambda_i_per_s2",
+        sign: Sign::NonNegative,
+        meaning: "surface gain on the error's integral, 1/s²",
+    },
+    Gain {
+        key: "eta",
+        sign: Sign::NonNegative,
+        meaning: "switching gain, fraction of full duty",
+    },
+    Gain {
+        key: "phi_mm_s",
+        sign: Sign::Positive,
+        meaning: "boundary-layer width of tanh(s/φ), mm/s",
+    },
+];
+const STW_GAINS: &[Gain] = &[
+    Gain {
+        key: "lambda_p_per_s",
+        sign: Sign::NonNegative,
+        meaning: "surface gain on the error, 1/s",
+    },
+    Gain {
+        key: "lambda_i_per_s2",
+        sign: Sign::NonNegative,
+        meaning: "surface gain on the error's integral, 1/s²",
+    },
+    Gain {
+        key: "k1_per_sqrt_m_s",
+        sign: Sign::Positive,
+        meaning: "gain of |s|^½ sgn(s), duty per √(m/s)",
+    },
+    Gain {
+        key: "k2_per_s",
+        sign: Sign::Positive,
+        meaning: "gain of the integrated sgn(s), duty per second",
+    },
+];
+
+/// The numeric gains of `law`, in the order reports list them.
+pub fn gains(law: Law) -> &'static [Gain] {
+    match law {
+        Law::Pi => PI_GAINS,
+        Law::Smc => SMC_GAINS,
+        Law::SuperTwisting => STW_GAINS,
+    }
+}
+
+/// The bound on numeric gain `key` of any law.
+pub fn gain_sign(key: &str) -> Option<Sign> {
+    Law::ALL
+        .into_iter()
+        .flat_map(|l| gains(l).iter())
+        .find(|g| g.key == key)
+        .map(|g| g.sign)
+}
+
+/// The two gains a gain-margin study scales for `law` (the loop's two axes).
+pub fn margin_axes(law: Law) -> [&'static str; 2] {
+    match law {
+        Law::Pi => ["p_per_mm", "i_per_mm_s"],
+        Law::Smc | Law::SuperTwisting => ["lambda_p_per_s", "lambda_i_per_s2"],
+    }
+}
+
+impl RawController {
+    /// The value of numeric gain `key`, if written.
+    pub fn gain(&self, key: &str) -> Option<f64> {
+        match key {
+            "p_per_mm" => self.p_per_mm,
+            "i_per_mm_s" => self.i_per_mm_s,
+            "lambda_p_per_s" => self.lambda_p_per_s,
+            "lambda_i_per_s2" => self.lambda_i_per_s2,
+            "eta" => self.eta,
+            "phi_mm_s" => self.phi_mm_s,
+            "k1_per_sqrt_m_s" => self.k1_per_sqrt_m_s,
+            "k2_per_s" => self.k2_per_s,
+            _ => None,
+        }
+    }
+
+    /// Every key written, numeric or not, beside `law`.
+    fn written(&self) -> Vec<&'static str> {
+        let mut out: Vec<&'static str> = ALL_NUMERIC
+            .iter()
+            .copied()
+            .filter(|k| self.gain(k).is_some())
+            .collect();
+        if self.switching.is_some() {
+            out.push("switching");
+        }
+        out
+    }
+}
+
+const ALL_NUMERIC: &[&str] = &[
+    "p_per_mm",
+    "i_per_mm_s",
+    "lambda_p_per_s",
+    "lambda_i_per_s2",
+    "eta",
+    "phi_mm_s",
+    "k1_per_sqrt_m_s",
+    "k2_per_s",
+];
+
+/// The keys `law` reads, numeric and not.
+fn keys(law: Law) -> Vec<&'static str> {
+    let mut k: Vec<&'static str> = gains(law).iter().map(|g| g.key).collect();
+    if law == Law::Smc {
+        k.push("switching");
+    }
+    k
+}
+
+/// `[controllers]` as written: name → table, in the order the study gives them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RawControllers(pub Vec<(String, RawController)>);
+
+impl RawControllers {
+    pub fn get(&self, name: &str) -> Option<&RawController> {
+        self.0.iter().find(|(n, _)| n == name).map(|(_, c)| c)
+    }
+}
+
+impl Serialize for RawControllers {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(self.0.len()))?;
+        for (k, v) in &self.0 {
+            m.serialize_entry(k, v)?;
+        }
+        m.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for RawControllers {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = RawControllers;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("tables [controllers.<name>], one per controller")
+            }
+            fn visit_map<M: serde::de::MapAccess<'de>>(self, mut map: M) -> Result<Self::Value, M::Error> {
+                let mut out = Vec::new();
+                while let Some((k, v)) = map.next_entry::<String, RawController>()? {
+                    out.push((k, v));
+                }
+                Ok(RawControllers(out))
+            }
+        }
+        d.deserialize_map(Visit)
+    }
+}
+
+/// A validated controller: its name in the study, its law and its parameters in SI.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedController {
+    pub name: String,
+    pub law: Law,
+    pub controller: Controller<f64>,
+}
+
+impl NamedController {
+    /// What reports call it: the name, and the law when the name is not the law's.
+    pub fn label(&self) -> String {
+        if self.name == self.law.name() {
+            self.law.label().to_string()
+        } else {
+            format!("{} ({})", self.name, self.law.label())
+        }
+    }
+}
+
+/// Whether `name` can name a controller: it is a CSV column value and part of file
+/// names (`fig_worst_<name>`), so letters, digits, `_` and `-` only, at most 40.
+fn name_problem(name: &str) -> Option<String> {
+    if name.is_empty() {
+        return Some("is empty".into());
+    }
+    if name.len() > 40 {
+        return Some(format!("is {} bytes long, over 40", name.len()));
+    }
+    if !name
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
+        return Some(format!(
+            "`{name}` has a character other than a–z, 0–9, `_` or `-`"
+        ));
+    }
+    None
+}
+
+fn law_of_name(name: &str) -> Option<Law> {
+    Law::ALL.into_iter().find(|l| l.name() == name)
+}
+
+/// Validates `[controllers]` into named controllers over the nominal `model`; every
+/// problem is recorded in `problems`.
+pub fn validate(
+    raw: &RawControllers,
+    model: Actuator<f64>,
+    problems: &mut Vec<FieldProblem>,
+) -> Vec<NamedController> {
+    let mut push =
+        |field: String, reason: String, fix: String| problems.push(FieldProblem { field, reason, fix });
+    if raw.0.is_empty() {
+        push(
+            "controllers".into(),
+            "names no controller".into(),
+            "add at least one [controllers.<name>] table with a `law`".into(),
+        );
+    }
+    let laws = Law::ALL.map(|l| format!("\"{}\"", l.name())).join(", ");
+    let mut out = Vec::new();
+    for (name, c) in &raw.0 {
+        let field = |k: &str| format!("controllers.{name}.{k}");
+        if let Some(why) = name_problem(name) {
+            push(
+                format!("controllers.{name}"),
+                format!("the controller name {why}"),
+                "name controllers with letters, digits, `_` or `-` (it names CSV rows and files)".into(),
+            );
+            continue;
+        }
+        let Some(law) = c.law.or_else(|| law_of_name(name)) else {
+            push(
+                field("law"),
+                "is missing, and the name is not a law's".into(),
+                format!("give law = one of {laws}"),
+            );
+            continue;
+        };
+        let wants = keys(law);
+        let mut ok = true;
+        for k in c.written() {
+            if !wants.contains(&k) {
+                ok = false;
+                push(
+                    field(k),
+                    format!("is not a gain of the {} law", law.name()),
+                    format!("a {} controller takes {}", law.name(), wants.join(", ")),
+                );
+            }
+        }
+        for g in gains(law) {
+            match c.gain(g.key) {
+                None => {
+                    ok = false;
+                    push(
+                        field(g.key),
+                        "is missing".into(),
+                        format!("give the {}", g.meaning),
+                    );
+                }
+                // reported once, by the study-wide check of every number
+                Some(v) if !v.is_finite() => ok = false,
+                Some(v) if g.sign == Sign::Positive && v <= 0.0 => {
+                    ok = false;
+                    push(
+                        field(g.key),
+                        format!("{v} must be greater than 0"),
+                        "give a positive value".into(),
+                    );
+                }
+                Some(v) if v < 0.0 => {
+                    ok = false;
+                    push(
+                        field(g.key),
+                        format!("{v} must not be negative"),
+                        "give 0 or a positive value".into(),
+                    );
+                }
+                Some(_) => {}
+            }
+        }
+        if law == Law::Smc && c.switching.is_none() {
+            ok = false;
+            push(
+                field("switching"),
+                "is missing".into(),
+                "give switching = \"tanh\" (boundary layer) or \"sign\"".into(),
+            );
+        }
+        if ok {
+            out.push(NamedController {
+                name: name.clone(),
+                law,
+                controller: build(law, c, model),
+            });
+        }
+    }
+    out
+}
+
+/// The controller of a table already checked to have every gain of `law`.
+fn build(law: Law, c: &RawController, model: Actuator<f64>) -> Controller<f64> {
+    let g = |k: &str| c.gain(k).expect("checked by validate");
+    match law {
+        Law::Pi => Controller::Pi(PiGains::from_mm(g("p_per_mm"), g("i_per_mm_s"))),
+        Law::Smc => Controller::Smc(SmcParams {
+            lambda_p: g("lambda_p_per_s"),
+            lambda_i: g("lambda_i_per_s2"),
+            eta: g("eta"),
+            phi: g("phi_mm_s") * 1e-3,
+            switching: c.switching.expect("checked by validate"),
+            model,
+        }),
+        Law::SuperTwisting => Controller::SuperTwisting(SuperTwistingParams {
+            lambda_p: g("lambda_p_per_s"),
+            lambda_i: g("lambda_i_per_s2"),
+            k1: g("k1_per_sqrt_m_s"),
+            k2: g("k2_per_s"),
+            model,
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> Actuator<f64> {
+        Actuator {
+            m: 40.0,
+            b: 1500.0,
+            k: 0.0,
+            f_max: 150.0,
+        }
+    }
+
+    fn parse(text: &str) -> RawControllers {
+        #[derive(Deserialize)]
+        struct Doc {
+            controllers: RawControllers,
+        }
+        toml::from_str::<Doc>(text).unwrap().controllers
+    }
+
+    #[test]
+    fn order_law_inference_and_si_units() {
+        let raw = parse(
+            "[controllers.smc]\nlambda_p_per_s = 0.4\nlambda_i_per_s2 = 0.02\neta = 0.3\nphi_mm_s = 20.0\nswitching = \"tanh\"\n\
+             [controllers.pi]\np_per_mm = 0.04\ni_per_mm_s = 0.02\n\
+             [controllers.stw]\nlaw = \"super_twisting\"\nlambda_p_per_s = 0.4\nlambda_i_per_s2 = 0.02\nk1_per_sqrt_m_s = 0.3\nk2_per_s = 1.0\n",
+        );
+        let mut problems = Vec::new();
+        let c = validate(&raw, model(), &mut problems);
+        assert!(problems.is_empty(), "{problems:?}");
+        let names: Vec<&str> = c.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["smc", "pi", "stw"], "the file's order");
+        assert_eq!(c[2].law, Law::SuperTwisting);
+        match c[0].controller {
+            Controller::Smc(p) => assert!((p.phi - 0.02).abs() < 1e-15),
+            _ => panic!("smc"),
+        }
+        match c[1].controller {
+            Controller::Pi(g) => assert!((g.p_per_m - 40.0).abs() < 1e-12),
+            _ => panic!("pi"),
+        }
+        assert_eq!(c[2].label(), "stw (super-twisting SMC)");
+        assert_eq!(c[1].label(), "PI");
+    }
+
+    #[test]
+    fn wrong_missing_and_foreign_gains_are_named() {
+        let raw = parse(
+            "[controllers.fast]\np_per_mm = 0.04\ni_per_mm_s = 0.02\n\
+             [controllers.pi]\np_per_mm = 0.04\neta = 0.3\n\
+             [controllers.stw]\nlaw = \"super_twisting\"\nlambda_p_per_s = 0.4\nlambda_i_per_s2 = 0.02\nk1_per_sqrt_m_s = -1.0\nk2_per_s = 1.0\n\
+             [\"controllers\".\"a b\"]\nlaw = \"pi\"\n",
+        );
+        let mut problems = Vec::new();
+        let c = validate(&raw, model(), &mut problems);
+        assert!(c.is_empty());
+        let fields: Vec<&str> = problems.iter().map(|p| p.field.as_str()).collect();
+        for want in [
+            "controllers.fast.law",
+            "controllers.pi.eta",
+            "controllers.pi.i_per_mm_s",
+            "controllers.stw.k1_per_sqrt_m_s",
+            "controllers.a b",
+        ] {
+            assert!(fields.contains(&want), "{want} not in {fields:?}");
+        }
+        let mut none = Vec::new();
+        validate(&RawControllers::default(), model(), &mut none);
+        assert_eq!(none[0].field, "controllers");
+    }
+
+    #[test]
+    fn round_trips_through_toml_in_order() {
+        let raw = parse("[controllers.b]\nlaw = \"pi\"\np_per_mm = 1.0\ni_per_mm_s = 2.0\n[controllers.a]\nlaw = \"pi\"\np_per_mm = 1.0\ni_per_mm_s = 2.0\n");
+        #[derive(Serialize)]
+        struct Doc<'a> {
+            controllers: &'a RawControllers,
+        }
+        let text = toml::to_string(&Doc { controllers: &raw }).unwrap();
+        assert_eq!(parse(&text), raw);
+        assert_eq!(raw.0[0].0, "b");
+    }
+}
