@@ -6,13 +6,11 @@
 //! on the CPU by the `f32` kernel the shader mirrors, so both are the same model.
 
 use crate::analysis::montecarlo::McError;
-use crate::engine::gpu::Gpu;
 use crate::engine::{self, Backend, BackendChoice, GpuBackend};
 use crate::kernel::metrics::RunMetrics;
 use crate::kernel::{self as kern, Record, Trace};
 use crate::model::trajectory::Setpoints;
 use crate::study::{NamedController, Study};
-use std::sync::Arc;
 
 /// The engine a CPU run names: the reference kernel in `f64`
 /// ([`crate::kernel::simulate`]), which also computes every figure's time series.
@@ -47,7 +45,7 @@ pub fn run(
     let mut notices = Vec::new();
     let gpu = match choice {
         BackendChoice::Cpu => None,
-        BackendChoice::Gpu => Some(Arc::new(Gpu::acquire(adapter)?)),
+        BackendChoice::Gpu => Some(engine::shared_gpu(adapter)?),
         BackendChoice::Auto => match engine::auto_gpu(adapter) {
             Ok(g) => Some(g),
             Err(notice) => {

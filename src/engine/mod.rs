@@ -182,7 +182,7 @@ impl<'a> Selector<'a> {
             BackendChoice::Gpu => {
                 let gpu = match &self.gpu {
                     Some(g) => g.clone(),
-                    None => self.gpu.insert(Arc::new(Gpu::acquire(self.adapter)?)).clone(),
+                    None => self.gpu.insert(shared_gpu(self.adapter)?).clone(),
                 };
                 Ok((Box::new(GpuBackend::new(gpu, run, sp, GPU_BATCH)?), None))
             }
@@ -212,14 +212,59 @@ impl<'a> Selector<'a> {
 /// is not taken under `auto`: it runs the same kernel several times slower than the
 /// CPU backend on the same cores. `--backend gpu` takes it.
 pub fn auto_gpu(adapter: Option<&str>) -> Result<Arc<Gpu>, String> {
-    match Gpu::acquire(adapter) {
+    match shared_gpu(adapter) {
         Err(e) => Err(format!("notice: running on the CPU: {e}")),
         Ok(g) if g.info.device_type == "Cpu" && adapter.is_none() => Err(format!(
             "notice: running on the CPU: the only adapter, {}, is a software one (use --backend gpu to run on it)",
             g.info.name
         )),
-        Ok(g) => Ok(Arc::new(g)),
+        Ok(g) => Ok(g),
     }
+}
+
+/// `--backend auto` decided before a run, so that the notice saying why it runs on
+/// the CPU can come first rather than after minutes of work: `Cpu` and the notice
+/// when no usable GPU exists, else the choice unchanged (`Auto` still falls back on
+/// a GPU fault mid-run). The GPU it found stays open for the run ([`shared_gpu`]).
+pub fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> (BackendChoice, Option<String>) {
+    if choice != BackendChoice::Auto {
+        return (choice, None);
+    }
+    match auto_gpu(adapter) {
+        Err(notice) => (BackendChoice::Cpu, Some(notice)),
+        Ok(_) => (BackendChoice::Auto, None),
+    }
+}
+
+/// The GPUs this process has acquired, one per adapter request (`None`: the
+/// high-performance adapter), and how many acquisitions were made.
+static SHARED_GPUS: std::sync::OnceLock<std::sync::Mutex<Vec<(Option<String>, Arc<Gpu>)>>> =
+    std::sync::OnceLock::new();
+static GPU_ACQUISITIONS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// The process's GPU for `adapter`, acquired on first use and shared after: deciding
+/// `--backend auto` up front, then running every controller's batches, opens the
+/// adapter once (a device is expensive to create and holds GPU memory). A failure is
+/// not remembered, so a later call tries again. Tests that need a device of their own
+/// call [`Gpu::acquire`].
+pub fn shared_gpu(adapter: Option<&str>) -> Result<Arc<Gpu>, GpuError> {
+    let mut cache = SHARED_GPUS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some((_, g)) = cache.iter().find(|(k, _)| k.as_deref() == adapter) {
+        return Ok(g.clone());
+    }
+    // held while acquiring, so that two threads asking at once open it once
+    let g = Arc::new(Gpu::acquire(adapter)?);
+    GPU_ACQUISITIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    cache.push((adapter.map(str::to_string), g.clone()));
+    Ok(g)
+}
+
+/// How many devices [`shared_gpu`] has opened in this process.
+pub fn gpu_acquisitions() -> usize {
+    GPU_ACQUISITIONS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Running statistics of one metric: count, mean (by a compensated sum in f64),
@@ -537,5 +582,29 @@ mod tests {
         assert_eq!(r.count, 5);
         assert!((r.mean - (11.0 + 1e-9) / 5.0).abs() < 1e-15);
         assert_eq!((r.min, r.max), (-1.0, 5.0));
+    }
+
+    /// Deciding `--backend auto` and then selecting a backend for every controller
+    /// opens the adapter once: the same device is handed out every time.
+    #[test]
+    fn the_gpu_is_acquired_once_per_process() {
+        let Some(_) = crate::engine::gpu::tests::test_gpu("the_gpu_is_acquired_once_per_process") else {
+            return;
+        };
+        let (run, sp, _) = setup();
+        let first = shared_gpu(None).unwrap();
+        let opened = gpu_acquisitions();
+        // what `auto` decides up front (lavapipe is a software adapter: the CPU is
+        // chosen, but the adapter was opened to find that out)
+        let _ = auto_gpu(None);
+        let mut selector = Selector::new(BackendChoice::Gpu, None);
+        for _ in 0..3 {
+            let (b, _) = selector.backend(&run, &sp).unwrap();
+            assert!(b.describe().contains(&first.info.name), "{}", b.describe());
+        }
+        let mut other = Selector::new(BackendChoice::Gpu, None);
+        other.backend(&run, &sp).unwrap();
+        assert!(Arc::ptr_eq(&first, &shared_gpu(None).unwrap()));
+        assert_eq!(gpu_acquisitions(), opened, "no further device was opened");
     }
 }

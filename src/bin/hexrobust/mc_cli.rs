@@ -13,20 +13,14 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// `--backend auto` decided once, before the run, so that the notice saying why it
-/// runs on the CPU comes first rather than after minutes of work: the CPU when no
-/// usable GPU exists, else `auto` unchanged (which still falls back on a GPU fault).
+/// `--backend auto` decided once, before the run ([`hexrobust::engine::decide_backend`]),
+/// its notice printed first.
 pub fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> BackendChoice {
-    if choice != BackendChoice::Auto {
-        return choice;
+    let (choice, notice) = hexrobust::engine::decide_backend(choice, adapter);
+    if let Some(n) = notice {
+        warn!("{n}");
     }
-    match hexrobust::engine::auto_gpu(adapter) {
-        Err(notice) => {
-            warn!("{notice}");
-            BackendChoice::Cpu
-        }
-        Ok(_) => BackendChoice::Auto,
-    }
+    choice
 }
 
 /// Takes `out` for this run's report before any work starts (see

@@ -515,4 +515,4 @@ impl GpuEngine {
 #[cfg(test)]
 mod probes;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
