@@ -238,8 +238,8 @@ pub fn decide_backend(choice: BackendChoice, adapter: Option<&str>) -> (BackendC
 
 /// The GPUs this process has acquired, one per adapter request (`None`: the
 /// high-performance adapter), and how many acquisitions were made.
-static SHARED_GPUS: std::sync::OnceLock<std::sync::Mutex<Vec<(Option<String>, Arc<Gpu>)>>> =
-    std::sync::OnceLock::new();
+type GpuCache = std::sync::Mutex<Vec<(Option<String>, Arc<Gpu>)>>;
+static SHARED_GPUS: std::sync::OnceLock<GpuCache> = std::sync::OnceLock::new();
 static GPU_ACQUISITIONS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 /// The process's GPU for `adapter`, acquired on first use and shared after: deciding

@@ -84,8 +84,11 @@ fn comparison_html(study: &Study, results: &[ControllerResult]) -> String {
     for c in &header {
         let _ = write!(h, "<th>{}</th>", esc(c));
     }
+    let cols = super::summary::columns(study, results);
     if study.paper.is_some() {
-        h.push_str("<th>PI sim − paper</th><th>SMC sim − paper</th>");
+        for c in cols.iter().filter(|c| c.paper_law.is_some()) {
+            let _ = write!(h, "<th>{} sim − paper</th>", esc(&c.result.controller.label()));
+        }
     }
     h.push_str("</tr>\n");
     let rel = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |r| format!("{:+.1} %", 100.0 * r));
@@ -99,8 +102,11 @@ fn comparison_html(study: &Study, results: &[ControllerResult]) -> String {
             }
         }
         if study.paper.is_some() {
-            h.push_str(&td_num(&rel(relative_difference(row.pi))));
-            h.push_str(&td_num(&rel(relative_difference(row.smc))));
+            for (col, c) in cols.iter().zip(&row.cells) {
+                if col.paper_law.is_some() {
+                    h.push_str(&td_num(&rel(relative_difference(*c))));
+                }
+            }
         }
         h.push_str("</tr>\n");
     }

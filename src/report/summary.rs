@@ -5,7 +5,8 @@
 use super::{find, ordered, ControllerResult, CPU_ENGINE};
 use crate::model::controller::Law;
 use crate::study::Study;
-use serde_json::{json, Map, Value};
+use serde::Serialize;
+use serde_json::Value;
 
 /// A paper value and a simulated one.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -14,7 +15,32 @@ pub(crate) struct Cell {
     pub sim: Option<f64>,
 }
 
-/// One metric of the comparison, for PI and for SMC.
+/// A column of the comparison: one controller that ran, with the paper's figures
+/// where it is the paper's PI or SMC ([`Study::paper_controller`]).
+#[derive(Clone, Debug)]
+pub(crate) struct Column<'a> {
+    pub result: &'a ControllerResult,
+    /// The paper law whose figures this column is compared with.
+    pub paper_law: Option<Law>,
+}
+
+/// The comparison's columns: every controller that ran, in the study's order.
+pub(crate) fn columns<'a>(study: &Study, results: &'a [ControllerResult]) -> Vec<Column<'a>> {
+    ordered(results)
+        .into_iter()
+        .map(|r| Column {
+            result: r,
+            paper_law: Law::PI_SMC.into_iter().find(|&l| {
+                study
+                    .paper_controller(l)
+                    .is_some_and(|c| c.name == r.controller.name)
+                    && find(results, l).is_some_and(|f| f.controller.name == r.controller.name)
+            }),
+        })
+        .collect()
+}
+
+/// One metric of the comparison, a cell per [`columns`] entry.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct ComparisonRow {
     /// Machine name (a `RunMetrics` field where there is one).
@@ -24,12 +50,11 @@ pub(crate) struct ComparisonRow {
     pub unit: &'static str,
     /// Decimals shown.
     pub decimals: usize,
-    pub pi: Cell,
-    pub smc: Cell,
-    /// True when the row compares the two controllers (shown in the SMC columns).
+    pub cells: Vec<Cell>,
+    /// True when the row compares the paper's two controllers (shown in the SMC's
+    /// column).
     pub ratio: bool,
 }
-
 /// The paper's ±1 mm focus requirement, worded for the table's footnote.
 pub(crate) fn focus_note(study: &Study) -> String {
     format!(
@@ -52,71 +77,92 @@ pub(crate) fn ratio_note(study: &Study) -> String {
 }
 
 /// The comparison's rows. Paper values are `None` where the study has no `[paper]`
-/// section or the paper gives no number; simulated values are `None` where a
-/// controller was not run.
+/// section, the paper gives no number, or the column is not the paper's PI or SMC.
 pub(crate) fn comparison_rows(study: &Study, results: &[ControllerResult]) -> Vec<ComparisonRow> {
-    let sim = |kind: Law, f: fn(&crate::kernel::metrics::RunMetrics) -> f64| {
-        find(results, kind).map(|r| f(&r.metrics))
-    };
+    type Metric = fn(&crate::kernel::metrics::RunMetrics) -> f64;
+    type Paper = fn(&crate::study::PaperFigures, Law) -> Option<f64>;
+    let cols = columns(study, results);
     let p = study.paper.as_ref();
-    let cell = |kind, paper: Option<f64>, f| Cell {
-        paper,
-        sim: sim(kind, f),
+    let row = |key, label: String, unit, decimals, paper: Paper, f: Metric| ComparisonRow {
+        key,
+        label,
+        unit,
+        decimals,
+        cells: cols
+            .iter()
+            .map(|c| Cell {
+                paper: p.zip(c.paper_law).and_then(|(p, l)| paper(p, l)),
+                sim: Some(f(&c.result.metrics)),
+            })
+            .collect(),
+        ratio: false,
     };
-    use Law::{Pi, Smc};
     let mut rows = vec![
-        ComparisonRow {
-            key: "mean_abs_error_sum_mm",
-            label: "average accumulated absolute error".into(),
-            unit: "mm",
-            decimals: 2,
-            pi: cell(Pi, p.map(|p| p.pi_mean_abs_error_sum_mm), |m| {
-                m.mean_abs_error_sum_mm
-            }),
-            smc: cell(Smc, p.map(|p| p.smc_mean_abs_error_sum_mm), |m| {
-                m.mean_abs_error_sum_mm
-            }),
-            ratio: false,
-        },
-        ComparisonRow {
-            key: "peak_leg_error_mm",
-            label: "peak leg error".into(),
-            unit: "mm",
-            decimals: 2,
-            pi: cell(Pi, p.map(|p| p.pi_peak_leg_error_mm), |m| m.peak_leg_error_mm),
-            smc: cell(Smc, p.map(|p| p.smc_peak_leg_error_mm), |m| m.peak_leg_error_mm),
-            ratio: false,
-        },
-        ComparisonRow {
-            key: "mean_power_w",
-            label: "average total power".into(),
-            unit: "W",
-            decimals: 2,
-            pi: cell(Pi, p.map(|p| p.pi_mean_power_w), |m| m.mean_power_w),
-            smc: cell(Smc, p.map(|p| p.smc_mean_power_w), |m| m.mean_power_w),
-            ratio: false,
-        },
-        ComparisonRow {
-            key: "focus_yield",
-            label: format!("focus yield (|z error| ≤ {} mm)", study.focus_tol_mm),
-            unit: "fraction",
-            decimals: 3,
-            pi: cell(Pi, None, |m| m.focus_yield),
-            smc: cell(Smc, None, |m| m.focus_yield),
-            ratio: false,
-        },
+        row(
+            "mean_abs_error_sum_mm",
+            "average accumulated absolute error".into(),
+            "mm",
+            2,
+            |p, l| match l {
+                Law::Pi => Some(p.pi_mean_abs_error_sum_mm),
+                Law::Smc => Some(p.smc_mean_abs_error_sum_mm),
+                Law::SuperTwisting => None,
+            },
+            |m| m.mean_abs_error_sum_mm,
+        ),
+        row(
+            "peak_leg_error_mm",
+            "peak leg error".into(),
+            "mm",
+            2,
+            |p, l| match l {
+                Law::Pi => Some(p.pi_peak_leg_error_mm),
+                Law::Smc => Some(p.smc_peak_leg_error_mm),
+                Law::SuperTwisting => None,
+            },
+            |m| m.peak_leg_error_mm,
+        ),
+        row(
+            "mean_power_w",
+            "average total power".into(),
+            "W",
+            2,
+            |p, l| match l {
+                Law::Pi => Some(p.pi_mean_power_w),
+                Law::Smc => Some(p.smc_mean_power_w),
+                Law::SuperTwisting => None,
+            },
+            |m| m.mean_power_w,
+        ),
+        row(
+            "focus_yield",
+            format!("focus yield (|z error| ≤ {} mm)", study.focus_tol_mm),
+            "fraction",
+            3,
+            |_, _| None,
+            |m| m.focus_yield,
+        ),
     ];
-    let e = |kind| sim(kind, |m| m.mean_abs_error_sum_mm);
+    let e = |l: Law| find(results, l).map(|r| r.metrics.mean_abs_error_sum_mm);
+    let ratio = Cell {
+        paper: p.map(|p| p.pi_mean_abs_error_sum_mm / p.smc_mean_abs_error_sum_mm),
+        sim: e(Law::Pi).zip(e(Law::Smc)).map(|(a, b)| a / b),
+    };
     rows.push(ComparisonRow {
         key: "error_ratio_pi_over_smc",
         label: "error ratio PI / SMC".into(),
         unit: "ratio",
         decimals: 2,
-        pi: Cell::default(),
-        smc: Cell {
-            paper: p.map(|p| p.pi_mean_abs_error_sum_mm / p.smc_mean_abs_error_sum_mm),
-            sim: e(Pi).zip(e(Smc)).map(|(a, b)| a / b),
-        },
+        cells: cols
+            .iter()
+            .map(|c| {
+                if c.paper_law == Some(Law::Smc) {
+                    ratio
+                } else {
+                    Cell::default()
+                }
+            })
+            .collect(),
         ratio: true,
     });
     rows
@@ -217,6 +263,61 @@ pub(crate) fn is_cpu(engine: &str) -> bool {
     engine.trim_start().to_ascii_lowercase().starts_with("cpu")
 }
 
+/// A list of named values that serialises as a JSON object in the list's order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Named<T>(pub Vec<(String, T)>);
+
+impl<T: Serialize> Serialize for Named<T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(self.0.len()))?;
+        for (k, v) in &self.0 {
+            m.serialize_entry(k, v)?;
+        }
+        m.end()
+    }
+}
+
+/// One row of the paper comparison in `summary.json`: a metric of one controller
+/// (or, for the ratio, of the pair `pi/smc`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ComparisonEntry {
+    pub metric: &'static str,
+    pub label: String,
+    pub unit: &'static str,
+    /// The controller's name, or `"<pi>/<smc>"` for the ratio.
+    pub controller: String,
+    pub paper: Option<f64>,
+    pub simulation: Option<f64>,
+    pub relative_difference: Option<f64>,
+}
+
+/// The paper study's `summary.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct PaperSummary {
+    pub study: String,
+    pub description: String,
+    pub source: String,
+    /// The backend that computed the metrics.
+    pub engine: String,
+    /// What computed the figures' time series.
+    pub figures_time_series_engine: String,
+    pub engine_note: String,
+    /// Dotted names of the calibrated fields.
+    pub calibrated: Vec<String>,
+    /// `[geometry]` as written (mm, degrees).
+    pub geometry: Value,
+    /// The study as written (after `extends` and `--set`), a record of the input.
+    pub parameters: Value,
+    pub definitions: Named<String>,
+    /// Each controller's metrics, by name, in the study's order.
+    pub controllers: Named<crate::kernel::metrics::RunMetrics>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper: Option<crate::study::PaperFigures>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comparison: Option<Vec<ComparisonEntry>>,
+}
+
 /// summary.json's content, for metrics computed by the CPU ([`CPU_ENGINE`]).
 pub fn summary_json(study: &Study, results: &[ControllerResult]) -> Value {
     summary_json_with(study, results, CPU_ENGINE)
@@ -224,73 +325,90 @@ pub fn summary_json(study: &Study, results: &[ControllerResult]) -> Value {
 
 /// summary.json's content, for metrics computed by the backend `engine`.
 pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &str) -> Value {
-    let to = |v: Result<Value, serde_json::Error>| v.unwrap_or(Value::Null);
-    let mut root = Map::new();
-    root.insert("study".into(), json!(study.name));
-    root.insert("description".into(), json!(study.description));
-    root.insert("source".into(), json!(study.source.display().to_string()));
-    root.insert("engine".into(), json!(engine));
-    root.insert(
-        "figures_time_series_engine".into(),
-        json!(if engine == CPU_ENGINE {
+    serde_json::to_value(paper_summary(study, results, engine)).expect("a summary serialises")
+}
+
+/// The paper study's summary, for metrics computed by the backend `engine`.
+pub fn paper_summary(study: &Study, results: &[ControllerResult], engine: &str) -> PaperSummary {
+    let written = study.written_json();
+    let comparison = study.paper.as_ref().map(|_| {
+        let cols = columns(study, results);
+        let pair = || {
+            let n = |l| find(results, l).map_or(l.name().to_string(), |r| r.controller.name.clone());
+            format!("{}/{}", n(Law::Pi), n(Law::Smc))
+        };
+        let mut rows = Vec::new();
+        for row in comparison_rows(study, results) {
+            for (col, c) in cols.iter().zip(&row.cells) {
+                // the paper's figures are compared for its PI and SMC; the ratio once
+                let shown = if row.ratio {
+                    col.paper_law == Some(Law::Smc)
+                } else {
+                    col.paper_law.is_some()
+                };
+                if !shown {
+                    continue;
+                }
+                rows.push(ComparisonEntry {
+                    metric: row.key,
+                    label: row.label.clone(),
+                    unit: row.unit,
+                    controller: if row.ratio {
+                        pair()
+                    } else {
+                        col.result.controller.name.clone()
+                    },
+                    paper: c.paper,
+                    simulation: c.sim,
+                    relative_difference: relative_difference(*c),
+                });
+            }
+        }
+        rows
+    });
+    PaperSummary {
+        study: study.name.clone(),
+        description: study.description.clone(),
+        source: study.source.display().to_string(),
+        engine: engine.to_string(),
+        figures_time_series_engine: if engine == CPU_ENGINE {
             CPU_ENGINE
         } else {
             "cpu (f32)"
-        }),
-    );
-    root.insert("engine_note".into(), json!(backend_note(engine)));
-    root.insert("calibrated".into(), json!(study.calibrated));
-    root.insert("geometry".into(), study.written_json()["geometry"].clone());
-    root.insert("parameters".into(), study.written_json());
-    root.insert(
-        "definitions".into(),
-        Value::Object(
+        }
+        .to_string(),
+        engine_note: backend_note(engine),
+        calibrated: study.calibrated.clone(),
+        geometry: written["geometry"].clone(),
+        parameters: written,
+        definitions: Named(
             definitions(study)
                 .into_iter()
-                .map(|(k, v)| (k.to_string(), Value::String(v)))
+                .map(|(k, v)| (k.to_string(), v))
                 .collect(),
         ),
-    );
-    let controllers: Map<String, Value> = ordered(results)
-        .into_iter()
-        .map(|r| (r.controller.name.clone(), to(serde_json::to_value(&r.metrics))))
-        .collect();
-    root.insert("controllers".into(), Value::Object(controllers));
-    if let Some(paper) = &study.paper {
-        root.insert("paper".into(), to(serde_json::to_value(paper)));
-        let mut rows = Vec::new();
-        for row in comparison_rows(study, results) {
-            let cells: Vec<(&str, Cell)> = if row.ratio {
-                vec![("pi/smc", row.smc)]
-            } else {
-                vec![(Law::Pi.name(), row.pi), (Law::Smc.name(), row.smc)]
-            };
-            for (controller, c) in cells {
-                rows.push(json!({
-                    "metric": row.key,
-                    "label": row.label,
-                    "unit": row.unit,
-                    "controller": controller,
-                    "paper": c.paper,
-                    "simulation": c.sim,
-                    "relative_difference": relative_difference(c),
-                }));
-            }
-        }
-        root.insert("comparison".into(), Value::Array(rows));
+        controllers: Named(
+            ordered(results)
+                .into_iter()
+                .map(|r| (r.controller.name.clone(), r.metrics.clone()))
+                .collect(),
+        ),
+        paper: study.paper.clone(),
+        comparison,
     }
-    Value::Object(root)
 }
 
 /// The header and body cells of the comparison table, as strings.
 pub(crate) fn table_cells(study: &Study, results: &[ControllerResult]) -> (Vec<String>, Vec<Vec<String>>) {
+    let cols = columns(study, results);
     let paper = study.paper.is_some();
     let mut header = vec!["metric".to_string()];
-    for k in Law::PI_SMC {
-        if paper {
-            header.push(format!("{} paper", k.label()));
+    for c in &cols {
+        let label = c.result.controller.label();
+        if paper && c.paper_law.is_some() {
+            header.push(format!("{label} paper"));
         }
-        header.push(format!("{} sim", k.label()));
+        header.push(format!("{label} sim"));
     }
     let rows = comparison_rows(study, results)
         .into_iter()
@@ -301,8 +419,8 @@ pub(crate) fn table_cells(study: &Study, results: &[ControllerResult]) -> (Vec<S
                 format!(" ({})", row.unit)
             };
             let mut cells = vec![format!("{}{unit}", row.label)];
-            for c in [row.pi, row.smc] {
-                if paper {
+            for (col, c) in cols.iter().zip(&row.cells) {
+                if paper && col.paper_law.is_some() {
                     cells.push(fmt_opt(c.paper, row.decimals));
                 }
                 cells.push(fmt_opt(c.sim, row.decimals));

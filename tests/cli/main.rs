@@ -72,6 +72,14 @@ fn rejected_study_files_say_file_field_and_fix() {
         e.contains("the trajectory cannot be followed: at t = ") && e.contains("outside the stroke"),
         "{e}"
     );
+    let e = rejected("studies/invalid/foreign_controller_gain.toml");
+    for want in [
+        "field `controllers.pi.eta`: is not a gain of the pi law (fix: a pi controller takes p_per_mm, i_per_mm_s)",
+        "field `controllers.fast.law`: is missing, and the name is not a law's",
+        "field `controllers.stw.k2_per_s`: is missing",
+    ] {
+        assert!(e.contains(want), "{want}: {e}");
+    }
     let o = hexrobust(&["validate", "studies/no_such_study.toml"]);
     assert!(
         stderr(&o).contains("studies/no_such_study.toml: cannot read the study file"),
@@ -289,6 +297,100 @@ fn run_writes_the_report_and_reproduces_the_headline_figures() {
     assert!(within(p_pi, 9.41, 0.25) && within(p_smc, 9.62, 0.25));
     assert!(within(m("pi", "peak_leg_error_mm"), 2.0, 0.25));
     assert!(m("smc", "peak_leg_error_mm") < 0.5);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+/// A study may name any number of controllers: the super-twisting study runs PI, the
+/// paper's SMC and a super-twisting SMC side by side; the report, the table and
+/// summary.json cover all three, and the paper's figures are compared only with its
+/// own two controllers. A command naming a controller the study lacks is refused
+/// with the names it has.
+#[test]
+fn a_study_with_three_named_controllers_reports_each() {
+    let out = temp_dir("three");
+    let o = hexrobust(&[
+        "run",
+        "studies/super_twisting.toml",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = stdout(&o);
+    assert!(
+        table.contains("PI paper")
+            && table.contains("SMC paper")
+            && table.contains("stw (super-twisting SMC) sim"),
+        "{table}"
+    );
+    assert!(!table.contains("stw (super-twisting SMC) paper"), "{table}");
+    let s = read_json(&out.join("summary.json"));
+    let names: Vec<&String> = s["controllers"].as_object().unwrap().keys().collect();
+    assert_eq!(names.len(), 3, "{names:?}");
+    let e = |c: &str| s["controllers"][c]["mean_abs_error_sum_mm"].as_f64().unwrap();
+    // the same surface and equivalent control as the SMC: it tracks as well, far
+    // better than PI, and reports its sliding variable
+    assert!(
+        e("stw") < 1.5 * e("smc") && e("stw") < 0.5 * e("pi"),
+        "{} {} {}",
+        e("pi"),
+        e("smc"),
+        e("stw")
+    );
+    assert!(s["controllers"]["stw"]["sliding"]["rms_s_mm_s"].is_number());
+    assert!(s["controllers"]["pi"]["sliding"].is_null());
+    let compared: Vec<&str> = s["comparison"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["controller"].as_str().unwrap())
+        .collect();
+    assert!(compared.contains(&"pi") && compared.contains(&"smc") && compared.contains(&"pi/smc"));
+    assert!(!compared.contains(&"stw"), "{compared:?}");
+    for fig in [
+        "fig8_leg_errors_stw",
+        "fig8_pose_errors_stw",
+        "fig8a_leg_errors_pi",
+        "fig8b_leg_errors_smc",
+    ] {
+        assert!(out.join("figures").join(format!("{fig}.png")).is_file(), "{fig}");
+    }
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("Super-twisting sliding mode") && html.contains("k₁ = 1 duty per √(m/s)"));
+
+    let csv = temp_dir("trace-stw").with_extension("csv");
+    let o = hexrobust(&[
+        "trace",
+        "studies/super_twisting.toml",
+        "--controller",
+        "stw",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = hexrobust(&[
+        "trace",
+        "studies/paper.toml",
+        "--controller",
+        "stw",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("no controller `stw`") && stderr(&o).contains("pi (pi), smc (smc)"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hexrobust(&["bound", "studies/super_twisting.toml", "--controller", "stw"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("is super_twisting, not smc"),
+        "{}",
+        stderr(&o)
+    );
+    let _ = std::fs::remove_file(csv);
     let _ = std::fs::remove_dir_all(out);
 }
 
