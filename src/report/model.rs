@@ -229,16 +229,12 @@ fn calibration_html(study: &Study, results: &[ControllerResult], h: &mut String)
 
 /// The "Model and calibration" section.
 pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String {
-    let r = &study.written;
-    let (g, a, pay, dist, sen, sim, t) = (
-        &r.geometry,
-        &r.actuator,
-        &r.payload,
-        &r.disturbance,
-        &r.sensor,
-        &r.simulation,
-        &r.trajectory,
-    );
+    // every value from the validated study, converted back to the file's units
+    let g = &study.geometry;
+    let a = &study.actuator;
+    let t = &study.path;
+    let control_rate_hz = 1.0 / study.dt_s;
+    let log_rate_hz = control_rate_hz / study.log_every.max(1) as f64;
     let mut h = String::from("<section class=\"model\" id=\"model\">\n<h2>Model and calibration</h2>\n");
     let marked = if study.calibrated.is_empty() {
         String::new()
@@ -263,34 +259,34 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         "Each of the six legs is an electromechanical actuator (paper eqs 15–16):",
     );
     eq(&mut h, "m ẍ + b ẋ + k x = F_max d_c + p(t),    d_c ∈ [−1, 1]");
-    let stroke_mm = g.stroke_max_mm - g.stroke_min_mm;
+    let stroke_mm = (g.stroke_max_m - g.stroke_min_m) * 1e3;
     para(
         &mut h,
         &format!(
             "x is the actuator's extension from full retraction, so the leg length is l = l_min + x (l_min = {} mm, stroke {} mm); d_c is the duty. The moving mass, viscous friction (dominated by back-EMF) and stiffness reflected to the rod are m = {} kg, b = {} N·s/m{}, k = {} N/m; the force at full duty is F_max = {} N. So the no-load speed F_max / b is {} mm/s and the mechanical time constant m / b is {} ms. End stops clamp the extension to [0, stroke], zero a velocity pointing further into the stop, and count a contact on arrival.",
-            v(g.stroke_min_mm),
+            si(g.stroke_min_m * 1e3),
             fmt_num(stroke_mm, 1),
-            v(a.mass_kg),
-            v(a.damping_n_s_per_m),
+            v(a.m),
+            v(a.b),
             cal("actuator.damping_n_s_per_m"),
-            v(a.stiffness_n_per_m),
-            v(a.force_max_n),
-            fmt_num(a.force_max_n / a.damping_n_s_per_m * 1e3, 1),
-            fmt_num(a.mass_kg / a.damping_n_s_per_m * 1e3, 1),
+            v(a.k),
+            v(a.f_max),
+            fmt_num(a.f_max / a.b * 1e3, 1),
+            fmt_num(a.m / a.b * 1e3, 1),
         ),
     );
 
     h.push_str("<h3>Perturbation</h3>\n");
-    let com = pay.com_offset_mm.map(v).join(", ");
+    let com = study.com_offset_m.map(|c| si(c * 1e3)).join(", ");
     para(
         &mut h,
         &format!(
             "The perturbation p is the payload's load on the leg plus a bounded disturbance. The payload (M = {} kg, centre of mass c = ({com}) mm in the platform frame, g = {} m/s²) needs the wrench w = M [a + g ẑ; (R c) × (a + g ẑ)], which the leg forces f supply through Jᵀ f = w (J of eq 13), evaluated at the set-point pose; the load on actuator i is p_i = −f_i, so the weight pushes every leg shorter. To it is added A sin(2π f t + φ) with A = {} N{} and f = {} Hz, |·| ≤ A; the mirror pairs of legs (1–6, 2–5, 3–4) have phases 0, 2π/3 and 4π/3, so the platform keeps the x–z mirror symmetry of the path.",
-            v(pay.mass_kg),
-            v(pay.gravity_m_s2),
-            v(dist.amplitude_n),
+            v(study.payload_kg),
+            v(study.gravity_m_s2),
+            v(study.disturbance_amplitude_n),
             cal("disturbance.amplitude_n"),
-            v(dist.frequency_hz),
+            v(study.disturbance_frequency_hz),
         ),
     );
     para(
@@ -303,25 +299,25 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         &mut h,
         &format!(
             "The controllers run at {} Hz (T = {} ms). Between two control samples the duty is held (zero-order hold), and so is the leg load at its sample value; the disturbance is evaluated at each stage time. The plant is advanced by classical fourth-order Runge–Kutta in {} equal substep{} per control period, end stops applied after each substep.",
-            v(sim.control_rate_hz),
-            v(1e3 / sim.control_rate_hz),
-            sim.substeps,
-            if sim.substeps == 1 { "" } else { "s" },
+            si(control_rate_hz),
+            si(study.dt_s * 1e3),
+            study.substeps,
+            if study.substeps == 1 { "" } else { "s" },
         ),
     );
 
     h.push_str("<h3>Sensing</h3>\n");
-    let max_count = (1u64 << sen.resolution_bits) - 1;
-    let t_s = 1.0 / sim.control_rate_hz;
-    let alpha = 1.0 - (-2.0 * std::f64::consts::PI * sen.velocity_cutoff_hz * t_s).exp();
+    let max_count = (1u64 << study.sensor_bits) - 1;
+    let t_s = study.dt_s;
+    let alpha = 1.0 - (-2.0 * std::f64::consts::PI * study.velocity_cutoff_hz * t_s).exp();
     para(
         &mut h,
         &format!(
             "At each control sample each leg's extension is read as {}-bit counts over the stroke (one count is {} mm), with σ = {} counts of Gaussian noise (ξ standard normal, from the seeded generator, seed {}), rounded half to even and clamped:",
-            sen.resolution_bits,
+            study.sensor_bits,
             fmt_num(stroke_mm / max_count as f64, 4),
-            v(sen.noise_counts),
-            sim.seed,
+            v(study.sensor_noise_counts),
+            study.seed,
         ),
     );
     eq(
@@ -332,7 +328,7 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         &mut h,
         &format!(
             "The velocity estimate is the backward difference of the readings through a first-order low-pass filter of cutoff f_c = {} Hz, discretised exactly for a held input (α = {}):",
-            v(sen.velocity_cutoff_hz),
+            v(study.velocity_cutoff_hz),
             fmt_num(alpha, 4),
         ),
     );
@@ -353,12 +349,12 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         &format!(
             "The platform holds for {} s, sweeps {} mm along +x at {} mm/s{}, holds {} s, steps {} mm in z at {} mm/s{}, holds {} s, sweeps back along −x and holds {} s, with its orientation constant: {} s in all. Each move's speed rises from 0 and falls back along raised-cosine blends ({} s for the sweeps, {} s for the z step), so the set-points' accelerations exist. Leg set-points l_d, l̇_d, l̈_d follow by inverse kinematics.",
             v(t.hold_start_s),
-            v(t.sweep_length_mm),
-            v(t.sweep_speed_mm_s),
+            si(t.sweep_length_m * 1e3),
+            si(t.sweep_speed_m_s * 1e3),
             cal("trajectory.sweep_speed_mm_s"),
             v(t.hold_between_s),
-            v(t.z_step_mm),
-            v(t.z_speed_mm_s),
+            si(t.z_step_m * 1e3),
+            si(t.z_speed_m_s * 1e3),
             cal("trajectory.z_speed_mm_s"),
             v(t.hold_between_s),
             v(t.hold_end_s),
@@ -373,7 +369,7 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         &mut h,
         &format!(
             "At every control step: the true leg errors e = l − l_d, whose sum of absolute values over the six legs, time-averaged, is the paper's average accumulated absolute error; and the power, each actuator's |d_c| · P_max with P_max = {} W{}, summed over the six (the paper's method) and time-averaged.",
-            v(a.power_max_w),
+            v(study.power_max_w),
             cal("actuator.power_max_w"),
         ),
     );
@@ -381,9 +377,9 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         &mut h,
         &format!(
             "At the {} Hz frames (one every {} control steps, the paper's logging rate): the platform pose from forward kinematics of the true leg lengths — {FK_ITERATIONS} Newton–Raphson iterations warm-started from the previous frame — minus the desired pose; a frame that does not converge counts as an FK failure and out of focus. The focus yield is the fraction of frames with |z error| ≤ {} mm.",
-            v(sim.log_rate_hz),
+            si(log_rate_hz),
             study.log_every,
-            v(r.focus.z_tolerance_mm),
+            v(study.focus_tol_mm),
         ),
     );
     para(
