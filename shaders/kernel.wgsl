@@ -1,9 +1,10 @@
 // hexrobust's simulation kernel on the GPU: whole platform instances through the
 // trajectory, mirroring the CPU kernel of src/kernel/mod.rs operation for operation in
-// f32 (sensor, PI or SMC, the RK4 plant, the step metrics and forward kinematics at
-// the 50 Hz frames). Host code: src/engine/gpu/. The module is assembled by
-// src/engine/gpu/shader.rs: a generated prelude of constants, then the files of
-// shaders/ (layout, rng, mathf, sensor, linalg, kinematics, controllers, this one).
+// f32 (sensor, PI, SMC or super-twisting SMC, the RK4 plant, the step metrics and
+// forward kinematics at the 50 Hz frames). Host code: src/engine/gpu/. The module is
+// assembled by src/engine/gpu/shader.rs: a generated prelude of constants, then the
+// files of shaders/ (layout, rng, mathf, sensor, linalg, kinematics, controllers, this
+// one).
 //
 // One invocation per instance, looping over its six legs. Forward kinematics couples
 // the legs at every frame (a 6x6 solve on the six lengths); with one invocation per
@@ -54,8 +55,9 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             let a_d = setpoints[row + SETPOINT_LEG_FLOATS * i + 2u];
             let load_per_kg = setpoints[row + SETPOINT_LEG_FLOATS * i + 3u];
             let p_est = inst.payload_nominal * load_per_kg;
-            let cmd = control(st.legs[i].integral, xm, vm, x_d, v_d, a_d, p_est, dt);
+            let cmd = control(st.legs[i].integral, st.legs[i].w, xm, vm, x_d, v_d, a_d, p_est, dt);
             st.legs[i].integral = cmd.integral;
+            st.legs[i].w = cmd.w;
             let u = cmd.u;
             let s = cmd.s;
             let d = min(max(u, -1.0), 1.0);
@@ -86,7 +88,7 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             // the bound check on the true state's sliding variable (PI: lambdas are 0)
             var lam_p = 0.0;
             var lam_i = 0.0;
-            if (run.kind == CONTROLLER_SMC) {
+            if (run.kind == CONTROLLER_SMC || run.kind == CONTROLLER_SUPER_TWISTING) {
                 lam_p = run.lambda_p;
                 lam_i = run.lambda_i;
             }

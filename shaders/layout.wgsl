@@ -12,7 +12,7 @@ struct Run {
     focus_tol: f32,
     fk_tol: f32,
     runaway: f32,
-    kind: u32,          // CONTROLLER_PI or CONTROLLER_SMC
+    kind: u32,          // CONTROLLER_PI, CONTROLLER_SMC or CONTROLLER_SUPER_TWISTING
     switching: u32,     // SWITCHING_TANH or SWITCHING_SIGN
     p_per_m: f32,
     i_per_m_s: f32,
@@ -20,6 +20,9 @@ struct Run {
     lambda_i: f32,
     eta: f32,
     phi: f32,
+    // the super-twisting gains (duty per sqrt(m/s), duty per second)
+    k1: f32,
+    k2: f32,
     model_m: f32,
     model_b: f32,
     model_k: f32,
@@ -71,7 +74,8 @@ struct LegState {
     v_est: f32,
     integral: f32,
     prev_duty: f32,
-    pad: f32,
+    // the super-twisting integrator (duty; 0 under the other laws)
+    w: f32,
 }
 
 struct State {

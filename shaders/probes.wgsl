@@ -82,6 +82,13 @@ fn probe_tanh(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 @compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_sqrt(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 1u);
+    if (n == NOT_REACHED) { return; }
+    out_f(n, sqrt(in_f(n)));
+}
+
+@compute @workgroup_size(WORKGROUP_SIZE)
 fn probe_round(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = record(gid, 1u);
     if (n == NOT_REACHED) { return; }
@@ -176,8 +183,8 @@ fn probe_control(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = record(gid, 3u);
     if (n == NOT_REACHED) { return; }
     let b = 8u * n;
-    let cmd = control(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), in_f(b + 4u), in_f(b + 5u),
-        in_f(b + 6u), in_f(b + 7u));
+    let cmd = control(in_f(b), 0.0, in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), in_f(b + 4u),
+        in_f(b + 5u), in_f(b + 6u), in_f(b + 7u));
     out_f(3u * n, cmd.u);
     out_f(3u * n + 1u, cmd.s);
     out_f(3u * n + 2u, cmd.integral);
@@ -192,9 +199,26 @@ fn probe_control_kernel_inputs(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (n == NOT_REACHED) { return; }
     let b = 9u * n;
     let p_est = in_f(b + 6u) * in_f(b + 8u);
-    let cmd = control(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), in_f(b + 4u), in_f(b + 5u),
-        p_est, in_f(b + 7u));
+    let cmd = control(in_f(b), 0.0, in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), in_f(b + 4u),
+        in_f(b + 5u), p_est, in_f(b + 7u));
     out_f(3u * n, cmd.u);
     out_f(3u * n + 1u, cmd.s);
     out_f(3u * n + 2u, cmd.integral);
+}
+
+// The control law with its state (integral and w) in and out, p_est formed as the
+// kernel forms it: (integral, w, x̂, v̂, x_d, v_d, a_d, payload_nominal, dt, load_per_kg)
+// -> (u, s, integral, w), under run's controller
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_control_with_state(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 4u);
+    if (n == NOT_REACHED) { return; }
+    let b = 10u * n;
+    let p_est = in_f(b + 7u) * in_f(b + 9u);
+    let cmd = control(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), in_f(b + 4u), in_f(b + 5u),
+        in_f(b + 6u), p_est, in_f(b + 8u));
+    out_f(4u * n, cmd.u);
+    out_f(4u * n + 1u, cmd.s);
+    out_f(4u * n + 2u, cmd.integral);
+    out_f(4u * n + 3u, cmd.w);
 }

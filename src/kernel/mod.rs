@@ -904,8 +904,8 @@ mod tests {
     fn refining_the_internal_step_changes_metrics_by_less_than_1e_3() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        for kind in Law::PI_SMC {
-            let coarse = st.scenario(kind);
+        for kind in Law::ALL {
+            let coarse = test_specs::scenario(&st, kind);
             let mut fine = coarse.clone();
             fine.run.substeps = 16 * coarse.run.substeps;
             let (a, _) = simulate::<f64>(&coarse, &sp, Record::None);
@@ -927,34 +927,101 @@ mod tests {
     /// chaotic at the level of single quantisation counts (a rounding difference flips
     /// a 12-bit count, which changes the next duty), so the paths are compared on the
     /// run's statistics, not step by step: 2 % on averages over the run.
+    ///
+    /// Under the super-twisting law that holds for the mean power only (measured
+    /// 6.7e-4). Its integrator switches on sgn(s) at every sample, so once a count flips
+    /// the two runs' `w` take different walks and the slow surface dynamics
+    /// (λ_P = 0.4 /s) turn that into a different error history: this is the law's own
+    /// sensitivity, not the precision's, since the f64 run started 1 µm/s faster moves
+    /// as far (mean error 0.866 → 0.875 mm, RMS z 0.058 → 0.096 mm; the SMC's stay
+    /// within 0.2 %). So the mean accumulated error is held to 20 % (measured: f32
+    /// 0.967 mm, f64 0.866 mm, 11.6 %) and the RMS z error is not compared here; the
+    /// population test in `engine::gpu::tests` compares both on means over 1000
+    /// instances.
     #[test]
     fn f32_path_agrees_with_the_f64_reference_on_the_run_metrics() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        for kind in Law::PI_SMC {
-            let (a, _) = simulate::<f32>(&st.scenario(kind), &sp, Record::None);
-            let (b, _) = simulate::<f64>(&st.scenario(kind), &sp, Record::None);
-            for (name, x, y) in [
+        for kind in Law::ALL {
+            let sc = test_specs::scenario(&st, kind);
+            let (a, _) = simulate::<f32>(&sc, &sp, Record::None);
+            let (b, _) = simulate::<f64>(&sc, &sp, Record::None);
+            let twisting = kind == Law::SuperTwisting;
+            for (name, x, y, tol) in [
                 (
                     "mean_abs_error_sum_mm",
                     a.mean_abs_error_sum_mm,
                     b.mean_abs_error_sum_mm,
+                    Some(if twisting { 0.2 } else { 0.02 }),
                 ),
-                ("mean_power_w", a.mean_power_w, b.mean_power_w),
+                ("mean_power_w", a.mean_power_w, b.mean_power_w, Some(0.02)),
                 (
                     "rms_pose_error.z_mm",
                     a.rms_pose_error.z_mm,
                     b.rms_pose_error.z_mm,
+                    (!twisting).then_some(0.02),
                 ),
             ] {
                 let rel = (x - y).abs() / y.abs();
-                assert!(
-                    rel < 0.02,
-                    "{}: {name}: f32 {x} vs f64 {y} ({rel:.2e})",
-                    kind.label()
-                );
+                eprintln!("{}: {name}: f32 {x} vs f64 {y} ({rel:.2e})", kind.label());
+                if let Some(tol) = tol {
+                    assert!(
+                        rel < tol,
+                        "{}: {name}: f32 {x} vs f64 {y} ({rel:.2e})",
+                        kind.label()
+                    );
+                }
             }
         }
+    }
+
+    /// The super-twisting run the tests use ([`test_specs`]) is a sensible closed loop on
+    /// the paper's path: on the nominal platform it does not diverge, stays off the end
+    /// stops and in focus, and tracks nearly as well as the SMC and much better than
+    /// the PI; on 100 platforms jittered by ±20 % (the GPU tests' population) no leg
+    /// strays far over the first 3 s.
+    #[test]
+    fn the_test_super_twisting_run_is_a_sane_closed_loop() {
+        let st = paper();
+        let sp = st.setpoints().unwrap();
+        let run = |law| simulate::<f64>(&test_specs::scenario(&st, law), &sp, Record::None).0;
+        let (pi, smc, sta) = (run(Law::Pi), run(Law::Smc), run(Law::SuperTwisting));
+        for (law, m) in [(Law::Pi, &pi), (Law::Smc, &smc), (Law::SuperTwisting, &sta)] {
+            eprintln!(
+                "{}: mean accumulated error {:.3} mm, peak leg error {:.3} mm, mean power {:.2} W, \
+                 focus {:.3}, duty change {:.2e}/step",
+                law.label(),
+                m.mean_abs_error_sum_mm,
+                m.peak_leg_error_mm,
+                m.mean_power_w,
+                m.focus_yield,
+                m.chattering.mean_abs_duty_change_per_step,
+            );
+        }
+        assert!(!sta.diverged && sta.control_steps == sp.len());
+        assert_eq!(sta.end_stop_contacts, 0);
+        assert_eq!(sta.focus_yield, 1.0);
+        // measured: 0.87 mm against the SMC's 0.78 mm and the PI's 3.4 mm
+        assert!(sta.mean_abs_error_sum_mm < 1.25 * smc.mean_abs_error_sum_mm);
+        assert!(sta.mean_abs_error_sum_mm < 0.5 * pi.mean_abs_error_sum_mm);
+        // measured: 0.61 mm against the SMC's 0.33 mm and the PI's 2.2 mm
+        assert!(sta.peak_leg_error_mm < 0.5 * pi.peak_leg_error_mm);
+        // the duty moves less per step than under the SMC (measured 1.9e-2 against 2.5e-2)
+        assert!(sta.chattering.mean_abs_duty_change_per_step < smc.chattering.mean_abs_duty_change_per_step);
+
+        // jittered plants (measured: largest peak 0.7 mm). With k₁ = 0.3 instead, a plant
+        // whose true damping is below what the equivalent control cancels with the
+        // nominal one runs away in a growing oscillation (up to 95 mm within 3 s, in f32
+        // and f64 alike): the `k₁ √|s|` term grows too slowly with |s| to dominate the
+        // residual negative damping beyond |s| ≈ 10 mm/s.
+        let short = sp.truncated(3000);
+        let nominal = st.nominal_instance();
+        let pop: Vec<InstanceSpec> = (0..100).map(|i| nominal.jittered(7, i, 0.2)).collect();
+        let spec = test_specs::run_spec(&st, Law::SuperTwisting);
+        let ms = run_instances::<f64, 48>(&spec, &pop, &short, &pack_setpoints::<f64>(&short));
+        let worst = ms.iter().map(|m| m.peak_leg_error_mm).fold(0.0, f64::max);
+        eprintln!("jittered: largest peak leg error {worst:.3} mm");
+        assert!(ms.iter().all(|m| !m.diverged) && worst < 2.0, "{worst} mm");
     }
 
     #[test]
@@ -969,5 +1036,54 @@ mod tests {
         let (m, _) = simulate::<f64>(&sc, &sp, Record::None);
         assert!(m.diverged);
         assert!(m.control_steps < sp.len());
+    }
+}
+
+/// Run specs for the tests that go through every law. The study cannot build a
+/// super-twisting controller yet, so its run is the study's SMC run with the
+/// controller replaced: the same surface `(λ_P, λ_I)` and nominal model, and the gains
+/// [`test_specs::K1`] and [`test_specs::K2`] (checked by
+/// `the_test_super_twisting_run_is_a_sane_closed_loop`).
+#[cfg(test)]
+pub(crate) mod test_specs {
+    use super::{RunSpec, Scenario};
+    use crate::model::controller::{Controller, Law, SuperTwistingParams};
+    use crate::study::Study;
+
+    /// Gain of the `√|s| sgn(s)` term (duty per √(m/s)). 0.3 tracks the nominal
+    /// platform well (0.97 mm) but lets some of the ±20 % jittered plants run away; 1
+    /// tracks better (0.87 mm) with less duty change per step, and holds them all.
+    pub(crate) const K1: f64 = 1.0;
+    /// Gain of the integrated `sgn(s)` (duty per second): `F k₂ / m` = 3.75 m/s³,
+    /// 35 times the rate bound of the nominal disturbance (0.11 m/s³).
+    pub(crate) const K2: f64 = 1.0;
+
+    /// The study's run under `law`.
+    pub(crate) fn run_spec(study: &Study, law: Law) -> RunSpec {
+        match law {
+            Law::Pi | Law::Smc => study.run_spec(law),
+            Law::SuperTwisting => {
+                let mut run = study.run_spec(Law::Smc);
+                let Controller::Smc(smc) = run.controller else {
+                    panic!("the study's SMC run has no SMC controller");
+                };
+                run.controller = Controller::SuperTwisting(SuperTwistingParams {
+                    lambda_p: smc.lambda_p,
+                    lambda_i: smc.lambda_i,
+                    k1: K1,
+                    k2: K2,
+                    model: smc.model,
+                });
+                run
+            }
+        }
+    }
+
+    /// The study's nominal instance under `law`.
+    pub(crate) fn scenario(study: &Study, law: Law) -> Scenario {
+        Scenario {
+            run: run_spec(study, law),
+            instance: study.nominal_instance(),
+        }
     }
 }

@@ -19,6 +19,7 @@ pub const POSE_COORDS: usize = 6;
 /// `Run::kind`: which control law.
 pub const CONTROLLER_PI: u32 = 0;
 pub const CONTROLLER_SMC: u32 = 1;
+pub const CONTROLLER_SUPER_TWISTING: u32 = 2;
 
 /// `Run::switching`: the SMC's switching function.
 pub const SWITCHING_TANH: u32 = 0;
@@ -44,6 +45,9 @@ pub struct GpuRun {
     pub lambda_i: f32,
     pub eta: f32,
     pub phi: f32,
+    /// The super-twisting gains (duty per √(m/s), duty per second).
+    pub k1: f32,
+    pub k2: f32,
     pub model_m: f32,
     pub model_b: f32,
     pub model_k: f32,
@@ -104,7 +108,8 @@ pub struct GpuLegState {
     pub v_est: f32,
     pub integral: f32,
     pub prev_duty: f32,
-    pub pad: f32,
+    /// The super-twisting integrator (duty; 0 under the other laws).
+    pub w: f32,
 }
 
 /// `struct State`.
@@ -209,7 +214,17 @@ impl GpuRun {
                 g.model_k = s.model.k;
                 g.model_f_max = s.model.f_max;
             }
-            Controller::SuperTwisting(_) => unimplemented!("super-twisting in the GPU layout"),
+            Controller::SuperTwisting(s) => {
+                g.kind = CONTROLLER_SUPER_TWISTING;
+                g.lambda_p = s.lambda_p;
+                g.lambda_i = s.lambda_i;
+                g.k1 = s.k1;
+                g.k2 = s.k2;
+                g.model_m = s.model.m;
+                g.model_b = s.model.b;
+                g.model_k = s.model.k;
+                g.model_f_max = s.model.f_max;
+            }
         }
         g
     }
@@ -413,6 +428,8 @@ mod tests {
                 lambda_i,
                 eta,
                 phi,
+                k1,
+                k2,
                 model_m,
                 model_b,
                 model_k,
@@ -446,7 +463,7 @@ mod tests {
         check_layout!(
             GpuLegState,
             "LegState",
-            [x, v, in_contact, x_prev, v_est, integral, prev_duty, pad]
+            [x, v, in_contact, x_prev, v_est, integral, prev_duty, w]
         );
         check_layout!(GpuState, "State", [legs, guess, alive, pad]);
         check_layout!(

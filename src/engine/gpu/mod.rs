@@ -400,7 +400,7 @@ impl GpuEngine {
                 v_est,
                 integral: 0.0,
                 prev_duty: 0.0,
-                pad: 0.0,
+                w: 0.0,
             }
         });
         let state = GpuState {

@@ -12,8 +12,9 @@ use super::layout::{GpuRun, LEGS, POSE_COORDS};
 use super::tests::paper;
 use super::Gpu;
 use crate::kernel::RunSpec;
-use crate::model::controller::Law;
+use crate::model::controller::{Controller, ControllerState, Law, Observation};
 use crate::model::geometry::Joints;
+use crate::model::real::Real;
 use crate::model::{kinematics, linalg, mathf, rng, sensor::Sensor};
 
 /// The probe module compiled once, with its bind group layout and the run buffer
@@ -649,9 +650,9 @@ fn probe_fk_matches_rust() {
     });
 }
 
-/// The control law of each run kind (PI, SMC with tanh, SMC with sign) on measured
-/// states around the set-point, on the surface and far from it, and at the PI
-/// integral's clamp.
+/// The control law of each run kind (PI, SMC with tanh, SMC with sign, super-twisting
+/// from `w = 0`) on measured states around the set-point, on the surface and far from
+/// it, and at the PI integral's clamp.
 ///
 /// `p_est` reaches the law as the kernel forms it, `payload_nominal × load per kg`.
 #[test]
@@ -686,8 +687,9 @@ fn control_probes(name: &str, loaded: bool) {
     if let crate::model::controller::Controller::Smc(c) = &mut sign.controller {
         c.switching = crate::model::controller::Switching::Sign;
     }
+    let st = crate::kernel::test_specs::run_spec(&study, Law::SuperTwisting);
     let mut w = Words(11);
-    for run in [pi, smc, sign] {
+    for run in [pi, smc, sign, st] {
         let c: crate::model::controller::Controller<f32> = run.controller.cast();
         let dt = run.dt_s as f32;
         let mut recs: Vec<[u32; 8]> = Vec::new();
@@ -772,5 +774,250 @@ fn control_probes(name: &str, loaded: bool) {
                 [cmd.unsaturated.to_bits(), cmd.s.to_bits(), st.integral.to_bits()]
             });
         }
+    }
+}
+
+/// WGSL's `sqrt` against Rust's `f32::sqrt` ([`Real::sqrt_k`], correctly rounded),
+/// which the super-twisting law takes of `|s|`: zeros, every one of the smallest
+/// subnormals and random ones, every exponent with random mantissas, the largest
+/// values, perfect squares and their neighbours, and the hardest cases for rounding
+/// (inputs whose square root lies next to a midpoint between two `f32`s).
+#[test]
+fn probe_sqrt_matches_rust() {
+    let Some((p, _)) = prober("probe_sqrt_matches_rust") else {
+        return;
+    };
+    let mut w = Words(12);
+    let mut xs: Vec<f32> = vec![0.0, -0.0, 1.0, 2.0, 0.25, 4.0, f32::MIN_POSITIVE, f32::MAX];
+    // subnormals: the smallest 2^16 in order, random ones, and the largest
+    xs.extend((1..=1u32 << 16).map(f32::from_bits));
+    xs.extend((0..20_000).map(|_| f32::from_bits(w.next() & 0x007f_ffff)));
+    xs.extend(around(f32::MIN_POSITIVE, 64));
+    // every exponent, random mantissas; the top of the range
+    xs.extend((0..100_000).map(|_| w.float(1, 254).abs()));
+    xs.extend(around(f32::MAX, 64).filter(|x| x.is_finite()));
+    // |s| as the law sees it: 1e-12 to 10 m/s
+    xs.extend((0..20_000).map(|_| 10f32.powf(w.range(-12.0, 1.0))));
+    // perfect squares n² (exact roots) and their neighbours, even and odd exponents
+    for n in 1..4096u32 {
+        for scale in [1.0f32, 2.0, 0.5, 2f32.powi(-100), 2f32.powi(60)] {
+            xs.extend(around((n * n) as f32 * scale, 2));
+        }
+    }
+    // near-ties: y + half an ulp squared (in f64), rounded to f32, and its neighbours
+    for _ in 0..20_000 {
+        let y = w.float(52, 190).abs() as f64;
+        let half = (f32::from_bits((y as f32).to_bits() + 1) as f64 - y) / 2.0;
+        xs.extend(around(((y + half) * (y + half)) as f32, 2));
+    }
+    // the law takes the root of |s| only: no negatives (nor the NaNs that `around`
+    // makes past the ends of the range)
+    xs.retain(|x| (x.is_finite() && !x.is_sign_negative()) || *x == 0.0);
+    let ins: Vec<[u32; 1]> = xs.iter().map(|&x| one(x)).collect();
+    p.check("probe_sqrt", &ins, |i| one(<f32 as Real>::sqrt_k(f(i[0]))));
+}
+
+/// One super-twisting sample with its state in and out, `(u, s, integral, w)`,
+/// against `SuperTwistingParams::step` at f32, under the tests' gains and under
+/// larger ones (`k₂ Δt` up to full duty, so the clamp of `w` acts every sample): on
+/// states around the set-point at several scales with `w` anywhere in [−1, 1]; on the
+/// surface exactly (`s = 0`: `sgn(0) = 0`, `w` unchanged); with `|s|` tiny (down to
+/// the subnormals) of both signs; with `w` at and near ±1 pushed outwards and
+/// inwards; and far off the set-point, where the duty saturates.
+///
+/// `p_est` reaches the law as the kernel forms it, `payload_nominal × load per kg`
+/// (see [`probe_control_with_p_est_loaded_matches_rust`] for why).
+#[test]
+fn probe_super_twisting_matches_rust() {
+    let Some((p, _)) = prober("probe_super_twisting_matches_rust") else {
+        return;
+    };
+    let study = paper();
+    let base = crate::kernel::test_specs::run_spec(&study, Law::SuperTwisting);
+    let mut strong = base.clone();
+    if let Controller::SuperTwisting(c) = &mut strong.controller {
+        c.k1 = 2.0;
+        c.k2 = 1e3;
+    }
+    let mut w = Words(13);
+    for run in [base, strong] {
+        let c: Controller<f32> = run.controller.cast();
+        let Controller::SuperTwisting(params) = c else {
+            panic!("not a super-twisting run");
+        };
+        let dt = run.dt_s as f32;
+        let k2dt = params.k2 * dt;
+        // (integral, w, x̂, v̂, x_d, v_d, a_d, p_est, dt)
+        let mut recs: Vec<[f32; 9]> = Vec::new();
+        for scale in [1e-6, 1e-3, 1e-2, 0.1] {
+            for _ in 0..3000 {
+                let x_d = w.range(0.0, 0.2);
+                let v_d = w.range(-0.2, 0.2);
+                recs.push([
+                    w.range(-scale * 0.1, scale * 0.1),
+                    w.range(-1.0, 1.0),
+                    x_d + w.range(-scale, scale),
+                    v_d + w.range(-10.0 * scale, 10.0 * scale),
+                    x_d,
+                    v_d,
+                    w.range(-5.0, 5.0),
+                    w.range(-50.0, 50.0),
+                    dt,
+                ]);
+            }
+        }
+        let walls = [
+            -1.0f32,
+            1.0,
+            -1.0 + k2dt / 2.0,
+            1.0 - k2dt / 2.0,
+            -1.0 + k2dt,
+            1.0 - k2dt,
+            f32::from_bits(1.0f32.to_bits() - 1),
+            -f32::from_bits(1.0f32.to_bits() - 1),
+            0.0,
+            -0.0,
+        ];
+        for i in 0..200 {
+            let x = i as f32 * 1e-3;
+            let w0 = walls[i % walls.len()];
+            // on the set-point at rest: s = 0 exactly
+            recs.push([0.0, w0, x, 0.0, x, 0.0, 0.0, 0.0, dt]);
+            recs.push([
+                -0.0,
+                w0,
+                x,
+                0.0,
+                x,
+                0.0,
+                w.range(-5.0, 5.0),
+                w.range(-50.0, 50.0),
+                dt,
+            ]);
+            // on the set-point, moving with it: s = v̂ − v_d = 0
+            let v_d = w.range(-0.2, 0.2);
+            recs.push([0.0, w0, x, v_d, x, v_d, 0.0, 0.0, dt]);
+        }
+        // |s| tiny, both signs: s = v̂ with everything else 0
+        let tiny = [
+            1e-3f32,
+            1e-6,
+            1e-10,
+            1e-20,
+            1e-30,
+            1e-37,
+            f32::MIN_POSITIVE,
+            1e-40,
+            1e-44,
+            1e-45,
+        ];
+        for (i, &t) in tiny.iter().enumerate() {
+            for sg in [1.0f32, -1.0] {
+                for &w0 in &walls {
+                    recs.push([0.0, w0, 0.05, sg * t, 0.05, 0.0, 0.0, 0.0, dt]);
+                    recs.push([
+                        0.0,
+                        w0,
+                        0.05 + i as f32 * 1e-3,
+                        sg * t,
+                        0.05 + i as f32 * 1e-3,
+                        0.0,
+                        0.1,
+                        3.0,
+                        dt,
+                    ]);
+                }
+            }
+        }
+        // w at and near the clamp, s of either sign, pushing w out and in
+        for &w0 in &walls {
+            for _ in 0..200 {
+                let x_d = w.range(0.0, 0.2);
+                recs.push([
+                    w.range(-1e-4, 1e-4),
+                    w0,
+                    x_d + w.range(-1e-3, 1e-3),
+                    w.range(-0.05, 0.05),
+                    x_d,
+                    0.0,
+                    0.0,
+                    w.range(-50.0, 50.0),
+                    dt,
+                ]);
+            }
+        }
+        // far off the set-point: the duty saturates
+        for _ in 0..2000 {
+            let x_d = w.range(0.0, 0.2);
+            recs.push([
+                w.range(-0.05, 0.05),
+                w.range(-1.0, 1.0),
+                w.range(0.0, 0.2032),
+                w.range(-1.0, 1.0),
+                x_d,
+                w.range(-0.2, 0.2),
+                w.range(-5.0, 5.0),
+                w.range(-500.0, 500.0),
+                dt,
+            ]);
+        }
+        // p_est as a product, (p_est / 2) × 2: exact, the same p_est
+        let ins: Vec<[u32; 10]> = recs
+            .iter()
+            .map(|r| [r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7] / 2.0, r[8], 2.0].map(f32::to_bits))
+            .collect();
+        // the cases are exercised: saturation, s = 0, |s| below the normals, the clamp
+        let (mut saturated, mut on_surface, mut subnormal, mut clamped) = (0, 0, 0, 0);
+        for r in &recs {
+            let mut st = ControllerState {
+                integral: r[0],
+                w: r[1],
+            };
+            let obs = Observation {
+                x: r[2],
+                v: r[3],
+                x_d: r[4],
+                v_d: r[5],
+                a_d: r[6],
+                p_est: r[7],
+            };
+            let cmd = params.step(&mut st, &obs, dt);
+            saturated += (cmd.unsaturated.abs() > 1.0) as usize;
+            on_surface += (cmd.s == 0.0) as usize;
+            subnormal += cmd.s.is_subnormal() as usize;
+            let sg = if cmd.s > 0.0 { 1.0 } else { -1.0 };
+            clamped += (cmd.s != 0.0 && (r[1] - k2dt * sg).abs() > 1.0) as usize;
+        }
+        eprintln!(
+            "k₁ {} k₂ {}: {} records, {saturated} saturate, {on_surface} with s = 0, \
+             {subnormal} with s subnormal, {clamped} with w clamped",
+            params.k1,
+            params.k2,
+            recs.len()
+        );
+        assert!(saturated > 100 && on_surface >= 600 && subnormal >= 40 && clamped > 100);
+        p.set_run(&GpuRun::new(&run, 1));
+        p.check("probe_control_with_state", &ins, |r| {
+            let v = r.map(f);
+            let mut st = ControllerState {
+                integral: v[0],
+                w: v[1],
+            };
+            let obs = Observation {
+                x: v[2],
+                v: v[3],
+                x_d: v[4],
+                v_d: v[5],
+                a_d: v[6],
+                p_est: v[7] * v[9],
+            };
+            let cmd = params.step(&mut st, &obs, v[8]);
+            [
+                cmd.unsaturated.to_bits(),
+                cmd.s.to_bits(),
+                st.integral.to_bits(),
+                st.w.to_bits(),
+            ]
+        });
     }
 }

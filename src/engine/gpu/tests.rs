@@ -5,6 +5,7 @@
 
 use super::*;
 use crate::kernel::metrics::RunMetrics;
+use crate::kernel::test_specs;
 use crate::model::controller::Law;
 use crate::study::Study;
 use std::path::Path;
@@ -104,7 +105,7 @@ fn fields(m: &RunMetrics) -> Vec<(String, f64)> {
 
 /// The GPU against the CPU's f32 kernel, instance by instance, on 1000 instances of
 /// the paper's platform with every plant parameter jittered by ±20 %, over the first
-/// 3 s of the path (hold, then the sweep's acceleration), under PI and under SMC.
+/// 3 s of the path (hold, then the sweep's acceleration), under every law.
 ///
 /// Tolerance: **1e-6 relative on every metric.** The shader mirrors the CPU kernel
 /// operation for operation, uses the same portable elementary functions
@@ -124,26 +125,35 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
     let sp = study.setpoints().unwrap().truncated(3000);
     let nominal = study.nominal_instance();
     let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
-    // PI, SMC as in the study, and SMC with the sign function started off the surface
-    // with a band check (reach steps and max |s_true| after entering the band)
-    let mut checked = study.run_spec(Law::Smc);
-    checked.initial_velocity_error_m_s = 0.05;
-    checked.band_m_s = 0.01;
-    checked.settle_steps = 50;
-    if let crate::model::controller::Controller::Smc(p) = &mut checked.controller {
-        p.switching = crate::model::controller::Switching::Sign;
-    }
-    let runs = [study.run_spec(Law::Pi), study.run_spec(Law::Smc), checked];
-    for (r, run) in runs.iter().enumerate() {
+    // every law as in the study (super-twisting: see `test_specs`), then the SMC with
+    // the sign function and the super-twisting, each started off the surface with a
+    // band check (reach steps and max |s_true| after entering the band)
+    let checked = |law| {
+        let mut run = test_specs::run_spec(&study, law);
+        run.initial_velocity_error_m_s = 0.05;
+        run.band_m_s = 0.01;
+        run.settle_steps = 50;
+        if let crate::model::controller::Controller::Smc(p) = &mut run.controller {
+            p.switching = crate::model::controller::Switching::Sign;
+        }
+        (run, true)
+    };
+    let mut runs: Vec<(RunSpec, bool)> = Law::ALL
+        .iter()
+        .map(|&law| (test_specs::run_spec(&study, law), false))
+        .collect();
+    runs.extend([checked(Law::Smc), checked(Law::SuperTwisting)]);
+    for (run, banded) in &runs {
         let kind = run.controller.law();
         let packed = crate::kernel::pack_setpoints::<f32>(&sp);
         let cpu = crate::kernel::run_instances::<f32, 48>(run, &instances, &sp, &packed);
-        if r == 2 {
+        if *banded {
             // the check is exercised: some instances reach, some leave the band
             let reached = cpu.iter().filter(|m| m.band.is_some_and(|b| b.reached)).count();
             let violated = cpu.iter().filter(|m| m.band.is_some_and(|b| b.violated)).count();
             eprintln!(
-                "band check: {reached} of {} reached, {violated} violated",
+                "{} band check: {reached} of {} reached, {violated} violated",
+                kind.label(),
                 cpu.len()
             );
             assert!(reached > 0, "no instance reached the band");
@@ -361,14 +371,25 @@ fn a_batch_past_one_grid_row_runs_every_instance() {
 /// the mean power and the RMS pose errors (measured worst on lavapipe and this CPU:
 /// 1.2e-4 under PI, 2.6e-2 under SMC, on the RMS z error of 0.05 mm); the means over
 /// the 1000 instances agree to **0.1 %** (measured worst: 3e-5).
+///
+/// Under the super-twisting law only the mean power agrees per instance (5 %;
+/// measured worst 2.1e-2): its integrator switches on sgn(s) every sample, so after a
+/// flipped count the two runs' `w` walk apart and the error histories differ like two
+/// noise realisations (measured worst per instance: 63 % on the mean accumulated
+/// error, a factor 5 on the RMS z error, 0.12 mm against 0.02 mm; an f64 run perturbed
+/// by 1 µm/s moves as far, see
+/// `kernel::tests::f32_path_agrees_with_the_f64_reference_on_the_run_metrics`).
+/// There the population is the test: the means agree to **0.1 %** on the error and
+/// the power (measured 4.9e-4, 1.4e-4) and to **3 %** on the RMS pose errors
+/// (measured 1.4e-2 on z, 4.0e-3 on x).
 #[test]
 fn f32_paths_agree_with_the_f64_reference() {
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(3000);
     let nominal = study.nominal_instance();
     let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
-    for kind in Law::PI_SMC {
-        let run = study.run_spec(kind);
+    for kind in Law::ALL {
+        let run = test_specs::run_spec(&study, kind);
         let f32s = crate::kernel::run_instances::<f32, 48>(
             &run,
             &instances,
@@ -382,13 +403,30 @@ fn f32_paths_agree_with_the_f64_reference() {
             &crate::kernel::pack_setpoints::<f64>(&sp),
         );
         type Get = fn(&RunMetrics) -> f64;
-        let checks: [(&str, Get); 4] = [
-            ("mean_abs_error_sum_mm", |m| m.mean_abs_error_sum_mm),
-            ("mean_power_w", |m| m.mean_power_w),
-            ("rms_pose_error.z_mm", |m| m.rms_pose_error.z_mm),
-            ("rms_pose_error.x_mm", |m| m.rms_pose_error.x_mm),
+        let twisting = kind == Law::SuperTwisting;
+        // (name, value, per-instance tolerance if compared, tolerance on the means)
+        let checks: [(&str, Get, Option<f64>, f64); 4] = [
+            (
+                "mean_abs_error_sum_mm",
+                |m| m.mean_abs_error_sum_mm,
+                (!twisting).then_some(0.05),
+                0.001,
+            ),
+            ("mean_power_w", |m| m.mean_power_w, Some(0.05), 0.001),
+            (
+                "rms_pose_error.z_mm",
+                |m| m.rms_pose_error.z_mm,
+                (!twisting).then_some(0.05),
+                if twisting { 0.03 } else { 0.001 },
+            ),
+            (
+                "rms_pose_error.x_mm",
+                |m| m.rms_pose_error.x_mm,
+                (!twisting).then_some(0.05),
+                if twisting { 0.03 } else { 0.001 },
+            ),
         ];
-        for (name, get) in checks {
+        for (name, get, per_instance, means) in checks {
             let mut worst = (0.0f64, 0usize);
             let (mut s32, mut s64) = (0.0, 0.0);
             for (i, (a, b)) in f32s.iter().zip(&f64s).enumerate() {
@@ -409,15 +447,17 @@ fn f32_paths_agree_with_the_f64_reference() {
                 get(&f64s[i]),
                 (s32 - s64).abs() / s64
             );
+            if let Some(tol) = per_instance {
+                assert!(
+                    worst.0 < tol,
+                    "{} {name}: instance {i}: f32 {} vs f64 {}",
+                    kind.label(),
+                    get(&f32s[i]),
+                    get(&f64s[i])
+                );
+            }
             assert!(
-                worst.0 < 0.05,
-                "{} {name}: instance {i}: f32 {} vs f64 {}",
-                kind.label(),
-                get(&f32s[i]),
-                get(&f64s[i])
-            );
-            assert!(
-                (s32 - s64).abs() < 0.001 * s64.abs(),
+                (s32 - s64).abs() < means * s64.abs(),
                 "{} {name}: means {} vs {}",
                 kind.label(),
                 s32 / 1000.0,
@@ -438,8 +478,8 @@ fn a_full_length_run_matches_the_cpu() {
     let study = paper();
     let sp = study.setpoints().unwrap();
     let instances = vec![study.nominal_instance()];
-    for kind in Law::PI_SMC {
-        let run = study.run_spec(kind);
+    for kind in Law::ALL {
+        let run = test_specs::run_spec(&study, kind);
         let packed = crate::kernel::pack_setpoints::<f32>(&sp);
         let c = crate::kernel::run_instances::<f32, 6>(&run, &instances, &sp, &packed).remove(0);
         let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 1).unwrap();
