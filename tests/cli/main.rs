@@ -477,6 +477,40 @@ fn gpu_backend_reproduces_the_cpu_summary() {
             assert!((x - y).abs() <= tol * y.abs(), "{ctrl}.{k}: gpu {x} cpu {y}");
         }
     }
+    let _ = std::fs::remove_dir_all(&gpu_out);
+    let _ = std::fs::remove_dir_all(&cpu_out);
+
+    // The super-twisting controller on the GPU, end to end. The shader is bit-identical
+    // with the f32 CPU kernel (the probe and conformance tests); against the f64
+    // reference the CPU backend uses here it agrees only loosely, because its
+    // integrator switches on sgn(s) every sample: once one sensor count flips, the f32
+    // and f64 runs take different (equally valid) paths. Measured on this study: mean
+    // error 3.4 %, power 0.4 %, peak error 17 %; the tolerances allow about twice that.
+    for args in [["--backend", "gpu"], ["--backend", "cpu"]] {
+        let out = if args[1] == "gpu" { &gpu_out } else { &cpu_out };
+        let o = hexrobust(&[
+            "run",
+            "studies/super_twisting.toml",
+            args[0],
+            args[1],
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let (g, c) = (read(&gpu_out), read(&cpu_out));
+    for (k, tol) in [
+        ("mean_abs_error_sum_mm", 0.08),
+        ("mean_power_w", 0.01),
+        ("focus_yield", 0.01),
+        ("peak_leg_error_mm", 0.35),
+    ] {
+        let (x, y) = (
+            g["controllers"]["stw"][k].as_f64().unwrap(),
+            c["controllers"]["stw"][k].as_f64().unwrap(),
+        );
+        assert!((x - y).abs() <= tol * y.abs(), "stw.{k}: gpu {x} cpu {y}");
+    }
     let _ = std::fs::remove_dir_all(gpu_out);
     let _ = std::fs::remove_dir_all(cpu_out);
 }
