@@ -30,7 +30,7 @@ pub(crate) fn columns<'a>(study: &Study, results: &'a [ControllerResult]) -> Vec
         .into_iter()
         .map(|r| Column {
             result: r,
-            paper_law: Law::PI_SMC.into_iter().find(|&l| {
+            paper_law: [Law::Pi, Law::Smc].into_iter().find(|&l| {
                 study
                     .paper_controller(l)
                     .is_some_and(|c| c.name == r.controller.name)
