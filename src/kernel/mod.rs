@@ -228,36 +228,6 @@ pub fn pack_setpoints<T: Real>(sp: &Setpoints) -> Vec<T> {
     out
 }
 
-impl<T: Real> Controller<T> {
-    /// The same controller at another precision.
-    pub fn cast<U: Real>(&self) -> Controller<U> {
-        let c = |v: T| U::c(v.f64());
-        match *self {
-            Controller::Pi(g) => Controller::Pi(crate::model::controller::PiGains {
-                p_per_m: c(g.p_per_m),
-                i_per_m_s: c(g.i_per_m_s),
-            }),
-            Controller::Smc(p) => Controller::Smc(crate::model::controller::SmcParams {
-                lambda_p: c(p.lambda_p),
-                lambda_i: c(p.lambda_i),
-                eta: c(p.eta),
-                phi: c(p.phi),
-                switching: p.switching,
-                model: p.model.cast(),
-            }),
-            Controller::SuperTwisting(p) => {
-                Controller::SuperTwisting(crate::model::controller::SuperTwistingParams {
-                    lambda_p: c(p.lambda_p),
-                    lambda_i: c(p.lambda_i),
-                    k1: c(p.k1),
-                    k2: c(p.k2),
-                    model: p.model.cast(),
-                })
-            }
-        }
-    }
-}
-
 impl<T: Real> Actuator<T> {
     /// The same actuator at another precision.
     pub fn cast<U: Real>(&self) -> Actuator<U> {
@@ -489,11 +459,9 @@ impl<T: Real, const N: usize> Block<T, N> {
         let n_steps = sp.len() / SETPOINT_STRIDE;
         for k in k0..k1 {
             let row = &sp[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
-            match self.controller {
-                Controller::Pi(g) => self.control(k, row, |st, obs, dt| g.step(st, obs, dt)),
-                Controller::Smc(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
-                Controller::SuperTwisting(p) => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)),
-            }
+            // one copy of the lane loop per law, each with its law inlined
+            let controller = self.controller;
+            crate::model::controller::with_law!(&controller, p => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)));
             self.accumulate(k);
             let pose = if k % self.log_every == 0 {
                 self.frame(row)

@@ -10,109 +10,33 @@
 use super::page::{esc, value_text, CALIBRATION_BADGE};
 use super::summary::fmt_num;
 use super::{find, ControllerResult};
-use crate::model::controller::Controller;
-use crate::model::controller::{Law, Switching};
+use crate::model::controller::Text;
+use crate::model::controller::{shown, Law};
 use crate::study::{NamedController, Study, FK_ITERATIONS};
 use serde_json::Value;
 use std::fmt::Write as _;
 
 /// A study value as written in the file (`1500`, `0.5`).
 fn v(x: f64) -> String {
-    fmt_short(x)
+    shown(x)
 }
 
 /// A value converted from SI back to the file's unit (`0.04` from 40 /m), shown to
 /// 12 significant digits so that the conversion's last-bit rounding does not show.
 fn si(x: f64) -> String {
-    fmt_short(format!("{x:.11e}").parse::<f64>().unwrap_or(x))
+    shown(x)
 }
 
-/// One controller's law in prose, with its gains read from the validated study.
+/// One controller's law in prose, with its gains read from the validated study (the
+/// text is the law's own, [`crate::model::controller::Controller::describe`]).
 fn controller_html(c: &NamedController, cal: &dyn Fn(&str) -> String, h: &mut String) {
-    let key = |k: &str| format!("controllers.{}.{k}", c.name);
     let _ = writeln!(h, "<h4>{}</h4>", esc(&c.label()));
-    match c.controller {
-        Controller::Pi(g) => {
-            para(h, "PI, the vendor's (Table 1):");
-            eq(h, "e_c = x_d − x̂,    d = P e_c + I ∫ e_c dt,    d_c = sat(d)");
-            para(
-                h,
-                &format!(
-                    "The paper prints no units for the gains; hexrobust reads them as duty per millimetre of error and per millimetre-second of its integral: P = {} /mm{}, I = {} /(mm·s){}. Anti-windup: the integral is clamped so that its contribution alone never exceeds full duty.",
-                    si(g.p_per_m * 1e-3),
-                    cal(&key("p_per_mm")),
-                    si(g.i_per_m_s * 1e-3),
-                    cal(&key("i_per_mm_s")),
-                ),
-            );
+    let mark = |key: &str| cal(&format!("controllers.{}.{key}", c.name));
+    for t in c.controller.describe(&mark) {
+        match t {
+            Text::Para(p) => para(h, &p),
+            Text::Eq(e) => eq(h, &e),
         }
-        Controller::Smc(p) => {
-            let (sigma, sigma_note) = match p.switching {
-                Switching::Tanh => (
-                    format!("σ(s) = tanh(s / φ),    φ = {} mm/s", si(p.phi * 1e3)),
-                    format!(
-                        "σ(s) = tanh(s / φ) is the boundary layer of eq 31 (docs/model.md erratum 6) with φ = {} mm/s{}",
-                        si(p.phi * 1e3),
-                        cal(&key("phi_mm_s"))
-                    ),
-                ),
-                Switching::Sign => (
-                    "σ(s) = sgn(s)".to_string(),
-                    "σ(s) = sgn(s), the ideal switching of eq 21 (switching = \"sign\")".to_string(),
-                ),
-            };
-            para(
-                h,
-                &format!(
-                    "Sliding mode (eqs 19–21, 31; docs/model.md errata 4–6): with the error e = x − x_d and the sliding surface s = ė + λ_P e + λ_I ∫ e dt (eq 19), λ_P = {} /s and λ_I = {} /s², the law cancels the modelled terms with the nominal m, b, k, F_max and the estimate p_est, and adds a switching term:",
-                    si(p.lambda_p),
-                    si(p.lambda_i),
-                ),
-            );
-            eq(
-                h,
-                "d = [(b − mλ_P) ẋ + (k − mλ_I) x − p_est + m (ẍ_d + λ_P ẋ_d + λ_I x_d)] / F_max − η σ(s)",
-            );
-            eq(h, &sigma);
-            para(
-                h,
-                &format!(
-                    "ẋ and x are the sensor's v̂ and x̂, so ė = v̂ − ẋ_d; η = {}{} is a fraction of full duty; {sigma_note}. The duty is then saturated to [−1, 1]. With an exact model the law leaves m ṡ = p̃ − F_max η σ(s), p̃ = p − p_est.",
-                    si(p.eta),
-                    cal(&key("eta")),
-                ),
-            );
-        }
-        Controller::SuperTwisting(p) => {
-            para(
-                h,
-                &format!(
-                    "Super-twisting sliding mode, the standard second-order SMC: the same surface s = ė + λ_P e + λ_I ∫ e dt (λ_P = {} /s, λ_I = {} /s²) and the same equivalent control u_eq as the SMC, with the switching term replaced by a continuous one whose discontinuity acts on the derivative of an integrator w:",
-                    si(p.lambda_p),
-                    si(p.lambda_i),
-                ),
-            );
-            eq(h, "d = u_eq − k₁ |s|^½ sgn(s) + w,    ẇ = −k₂ sgn(s)");
-            para(
-                h,
-                &format!(
-                    "k₁ = {} duty per √(m/s){}, k₂ = {} duty per second{}. At the 1 kHz sample k the duty uses w_k, then w_(k+1) = clamp(w_k − k₂ T sgn(s_k), −1, 1) (explicit Euler, w₀ = 0; the clamp keeps w from winding up while the duty saturates). With an exact model the loop is m ṡ = p̃ − F_max (k₁ |s|^½ sgn(s) − w): w learns −p̃ / F_max, so a slowly varying perturbation is cancelled rather than dominated, and the duty is continuous in s.",
-                    si(p.k1),
-                    cal(&key("k1_per_sqrt_m_s")),
-                    si(p.k2),
-                    cal(&key("k2_per_s")),
-                ),
-            );
-        }
-    }
-}
-
-/// A number in its shortest exact form, with a true minus sign.
-fn fmt_short(x: f64) -> String {
-    let s = format!("{x}");
-    match s.strip_prefix('-') {
-        Some(rest) => format!("−{rest}"),
-        None => s,
     }
 }
 

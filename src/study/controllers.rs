@@ -21,43 +21,24 @@
 //! key meant for another law cannot be ignored silently. Every law that models the
 //! plant (SMC, super-twisting) uses the study's nominal `[actuator]`.
 //!
-//! Adding a law means adding it to [`Law`], its gains to [`RawController`], and one arm
-//! to [`RawController::gains`] and [`build`].
+//! The keys of each law, and how they build it, are the law's own
+//! ([`Law::keys`], [`Law::build`] in `crate::model::controller`): this file knows no
+//! law by name, so a new law needs nothing here.
 
-use crate::model::controller::{Controller, Law, PiGains, SmcParams, SuperTwistingParams, Switching};
+use crate::model::controller::{Controller, Key, KeyKind, Law, Values};
 use crate::model::plant::Actuator;
 use crate::study::FieldProblem;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
-/// One `[controllers.<name>]` table as written. Every gain is optional here; which
-/// ones a controller needs is decided by its law in [`validate`].
+/// One `[controllers.<name>]` table as written: its law and the rest of its keys,
+/// which [`validate`] checks against the law's ([`Law::keys`]).
 #[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
 pub struct RawController {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub law: Option<Law>,
-    // PI (per mm of error, per mm·s of its integral)
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub p_per_mm: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub i_per_mm_s: Option<f64>,
-    // the sliding surface of SMC and super-twisting
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lambda_p_per_s: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lambda_i_per_s2: Option<f64>,
-    // first-order SMC
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub eta: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub phi_mm_s: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub switching: Option<Switching>,
-    // super-twisting
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub k1_per_sqrt_m_s: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub k2_per_s: Option<f64>,
+    #[serde(flatten)]
+    pub values: BTreeMap<String, toml::Value>,
 }
 
 /// How a numeric gain must be bounded.
@@ -77,137 +58,65 @@ pub struct Gain {
     pub meaning: &'static str,
 }
 
-const PI_GAINS: &[Gain] = &[
-    Gain {
-        key: "p_per_mm",
-        sign: Sign::NonNegative,
-        meaning: "proportional gain, duty per mm of error",
-    },
-    Gain {
-        key: "i_per_mm_s",
-        sign: Sign::Positive,
-        meaning: "integral gain, duty per mm·s of integrated error",
-    },
-];
-const SMC_GAINS: &[Gain] = &[
-    Gain {
-        key: "lambda_p_per_s",
-        sign: Sign::NonNegative,
-        meaning: "surface gain on the error, 1/s",
-    },
-    Gain {
-        key: "lambda_i_per_s2",
-        sign: Sign::NonNegative,
-        meaning: "surface gain on the error's integral, 1/s²",
-    },
-    Gain {
-        key: "eta",
-        sign: Sign::NonNegative,
-        meaning: "switching gain, fraction of full duty",
-    },
-    Gain {
-        key: "phi_mm_s",
-        sign: Sign::Positive,
-        meaning: "boundary-layer width of tanh(s/φ), mm/s",
-    },
-];
-const STW_GAINS: &[Gain] = &[
-    Gain {
-        key: "lambda_p_per_s",
-        sign: Sign::NonNegative,
-        meaning: "surface gain on the error, 1/s",
-    },
-    Gain {
-        key: "lambda_i_per_s2",
-        sign: Sign::NonNegative,
-        meaning: "surface gain on the error's integral, 1/s²",
-    },
-    Gain {
-        key: "k1_per_sqrt_m_s",
-        sign: Sign::Positive,
-        meaning: "gain of |s|^½ sgn(s), duty per √(m/s)",
-    },
-    Gain {
-        key: "k2_per_s",
-        sign: Sign::Positive,
-        meaning: "gain of the integrated sgn(s), duty per second",
-    },
-];
-
-/// The numeric gains of `law`, in the order reports list them.
-pub fn gains(law: Law) -> &'static [Gain] {
-    match law {
-        Law::Pi => PI_GAINS,
-        Law::Smc => SMC_GAINS,
-        Law::SuperTwisting => STW_GAINS,
-    }
+/// The numeric gains of `law` (its [`KeyKind::Gain`] keys), in the order reports list
+/// them.
+pub fn gains(law: Law) -> Vec<Gain> {
+    law.keys()
+        .iter()
+        .filter_map(|k| match k.kind {
+            KeyKind::Gain { positive } => Some(Gain {
+                key: k.name,
+                sign: if positive {
+                    Sign::Positive
+                } else {
+                    Sign::NonNegative
+                },
+                meaning: k.meaning,
+            }),
+            KeyKind::Choice(_) => None,
+        })
+        .collect()
 }
 
 /// The bound on numeric gain `key` of any law.
 pub fn gain_sign(key: &str) -> Option<Sign> {
     Law::ALL
         .into_iter()
-        .flat_map(|l| gains(l).iter())
+        .flat_map(gains)
         .find(|g| g.key == key)
         .map(|g| g.sign)
 }
 
 /// The two gains a gain-margin study scales for `law` (the loop's two axes).
 pub fn margin_axes(law: Law) -> [&'static str; 2] {
-    match law {
-        Law::Pi => ["p_per_mm", "i_per_mm_s"],
-        Law::Smc | Law::SuperTwisting => ["lambda_p_per_s", "lambda_i_per_s2"],
-    }
+    law.margin_axes()
 }
 
 impl RawController {
-    /// The value of numeric gain `key`, if written.
+    /// The value of numeric gain `key`, if written as a number.
     pub fn gain(&self, key: &str) -> Option<f64> {
-        match key {
-            "p_per_mm" => self.p_per_mm,
-            "i_per_mm_s" => self.i_per_mm_s,
-            "lambda_p_per_s" => self.lambda_p_per_s,
-            "lambda_i_per_s2" => self.lambda_i_per_s2,
-            "eta" => self.eta,
-            "phi_mm_s" => self.phi_mm_s,
-            "k1_per_sqrt_m_s" => self.k1_per_sqrt_m_s,
-            "k2_per_s" => self.k2_per_s,
+        match self.values.get(key)? {
+            toml::Value::Float(f) => Some(*f),
+            toml::Value::Integer(i) => Some(*i as f64),
             _ => None,
         }
     }
-
-    /// Every key written, numeric or not, beside `law`.
-    fn written(&self) -> Vec<&'static str> {
-        let mut out: Vec<&'static str> = ALL_NUMERIC
-            .iter()
-            .copied()
-            .filter(|k| self.gain(k).is_some())
-            .collect();
-        if self.switching.is_some() {
-            out.push("switching");
-        }
-        out
-    }
 }
 
-const ALL_NUMERIC: &[&str] = &[
-    "p_per_mm",
-    "i_per_mm_s",
-    "lambda_p_per_s",
-    "lambda_i_per_s2",
-    "eta",
-    "phi_mm_s",
-    "k1_per_sqrt_m_s",
-    "k2_per_s",
-];
+/// A table's values, checked against its law's keys.
+struct Checked<'a>(&'a RawController);
 
-/// The keys `law` reads, numeric and not.
-fn keys(law: Law) -> Vec<&'static str> {
-    let mut k: Vec<&'static str> = gains(law).iter().map(|g| g.key).collect();
-    if law == Law::Smc {
-        k.push("switching");
+impl Values for Checked<'_> {
+    fn number(&self, key: &str) -> f64 {
+        self.0.gain(key).expect("checked by validate")
     }
-    k
+    fn choice(&self, key: &str) -> &str {
+        self.0
+            .values
+            .get(key)
+            .and_then(|v| v.as_str())
+            .expect("checked by validate")
+    }
 }
 
 /// `[controllers]` as written: name → table, in the order the study gives them.
@@ -330,89 +239,85 @@ pub fn validate(
             );
             continue;
         };
-        let wants = keys(law);
+        let keys: &[Key] = law.keys();
+        let wants: Vec<&str> = keys.iter().map(|k| k.name).collect();
         let mut ok = true;
-        for k in c.written() {
-            if !wants.contains(&k) {
+        for k in c.values.keys() {
+            if !wants.contains(&k.as_str()) {
                 ok = false;
                 push(
                     field(k),
-                    format!("is not a gain of the {} law", law.name()),
+                    format!("is not a key of the {} law", law.name()),
                     format!("a {} controller takes {}", law.name(), wants.join(", ")),
                 );
             }
         }
-        for g in gains(law) {
-            match c.gain(g.key) {
-                None => {
-                    ok = false;
-                    push(
-                        field(g.key),
-                        "is missing".into(),
-                        format!("give the {}", g.meaning),
-                    );
+        for key in keys {
+            let Some(value) = c.values.get(key.name) else {
+                ok = false;
+                push(
+                    field(key.name),
+                    "is missing".into(),
+                    format!("give the {}", key.meaning),
+                );
+                continue;
+            };
+            match key.kind {
+                KeyKind::Gain { positive } => match c.gain(key.name) {
+                    None => {
+                        ok = false;
+                        push(
+                            field(key.name),
+                            format!("{value} is not a number"),
+                            format!("give the {} as a number", key.meaning),
+                        );
+                    }
+                    // reported once, by the study-wide check of every number
+                    Some(v) if !v.is_finite() => ok = false,
+                    Some(v) if positive && v <= 0.0 => {
+                        ok = false;
+                        push(
+                            field(key.name),
+                            format!("{v} must be greater than 0"),
+                            "give a positive value".into(),
+                        );
+                    }
+                    Some(v) if v < 0.0 => {
+                        ok = false;
+                        push(
+                            field(key.name),
+                            format!("{v} must not be negative"),
+                            "give 0 or a positive value".into(),
+                        );
+                    }
+                    Some(_) => {}
+                },
+                KeyKind::Choice(words) => {
+                    if !value.as_str().is_some_and(|w| words.contains(&w)) {
+                        ok = false;
+                        let list = words
+                            .iter()
+                            .map(|w| format!("\"{w}\""))
+                            .collect::<Vec<_>>()
+                            .join(" or ");
+                        push(
+                            field(key.name),
+                            format!("{value} is not one of {list}"),
+                            format!("give the {}", key.meaning),
+                        );
+                    }
                 }
-                // reported once, by the study-wide check of every number
-                Some(v) if !v.is_finite() => ok = false,
-                Some(v) if g.sign == Sign::Positive && v <= 0.0 => {
-                    ok = false;
-                    push(
-                        field(g.key),
-                        format!("{v} must be greater than 0"),
-                        "give a positive value".into(),
-                    );
-                }
-                Some(v) if v < 0.0 => {
-                    ok = false;
-                    push(
-                        field(g.key),
-                        format!("{v} must not be negative"),
-                        "give 0 or a positive value".into(),
-                    );
-                }
-                Some(_) => {}
             }
-        }
-        if law == Law::Smc && c.switching.is_none() {
-            ok = false;
-            push(
-                field("switching"),
-                "is missing".into(),
-                "give switching = \"tanh\" (boundary layer) or \"sign\"".into(),
-            );
         }
         if ok {
             out.push(NamedController {
                 name: name.clone(),
                 law,
-                controller: build(law, c, model),
+                controller: law.build(&Checked(c), model),
             });
         }
     }
     out
-}
-
-/// The controller of a table already checked to have every gain of `law`.
-fn build(law: Law, c: &RawController, model: Actuator<f64>) -> Controller<f64> {
-    let g = |k: &str| c.gain(k).expect("checked by validate");
-    match law {
-        Law::Pi => Controller::Pi(PiGains::from_mm(g("p_per_mm"), g("i_per_mm_s"))),
-        Law::Smc => Controller::Smc(SmcParams {
-            lambda_p: g("lambda_p_per_s"),
-            lambda_i: g("lambda_i_per_s2"),
-            eta: g("eta"),
-            phi: g("phi_mm_s") * 1e-3,
-            switching: c.switching.expect("checked by validate"),
-            model,
-        }),
-        Law::SuperTwisting => Controller::SuperTwisting(SuperTwistingParams {
-            lambda_p: g("lambda_p_per_s"),
-            lambda_i: g("lambda_i_per_s2"),
-            k1: g("k1_per_sqrt_m_s"),
-            k2: g("k2_per_s"),
-            model,
-        }),
-    }
 }
 
 #[cfg(test)]

@@ -742,7 +742,7 @@ pub fn sweepable(controllers: &RawControllers) -> Vec<String> {
     let mut out = Vec::new();
     for (name, c) in &controllers.0 {
         let law = c.law.or_else(|| Law::ALL.into_iter().find(|l| l.name() == name));
-        for g in law.map(crate::study::controllers::gains).unwrap_or(&[]) {
+        for g in law.map(crate::study::controllers::gains).unwrap_or_default() {
             out.push(format!("controllers.{name}.{}", g.key));
         }
     }

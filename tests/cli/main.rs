@@ -74,7 +74,7 @@ fn rejected_study_files_say_file_field_and_fix() {
     );
     let e = rejected("studies/invalid/foreign_controller_gain.toml");
     for want in [
-        "field `controllers.pi.eta`: is not a gain of the pi law (fix: a pi controller takes p_per_mm, i_per_mm_s)",
+        "field `controllers.pi.eta`: is not a key of the pi law (fix: a pi controller takes p_per_mm, i_per_mm_s)",
         "field `controllers.fast.law`: is missing, and the name is not a law's",
         "field `controllers.stw.k2_per_s`: is missing",
     ] {

@@ -4,6 +4,14 @@
 //!
 //! A controller sees only what the sensor reports (extension `x̂` and velocity `v̂`)
 //! and the set-point; it returns a duty in [−1, 1]. Positive duty extends the leg.
+//!
+//! **Adding a law.** A law lives in its own file: its parameters and `step`, the keys
+//! a study gives it ([`Key`]) and how they build it, its two loop gains for margin
+//! studies, its cast between precisions, its description for reports ([`Text`]), and
+//! its tests. This file registers it: a variant of [`Law`] and of [`Controller`], and
+//! one arm in each dispatch below and in [`with_law`]. The GPU needs its shader twin in
+//! `shaders/controllers.wgsl` with its parameters packed in `engine/gpu/layout.rs`,
+//! and a probe test against this file's `step`.
 
 pub mod pi;
 pub mod smc;
@@ -13,6 +21,7 @@ pub use pi::PiGains;
 pub use smc::{SmcParams, Switching};
 pub use super_twisting::SuperTwistingParams;
 
+use crate::model::plant::Actuator;
 use crate::model::real::Real;
 
 /// A control law: what a study's `[controllers.<name>]` runs (`law = "…"`).
@@ -43,6 +52,34 @@ impl Law {
             Law::SuperTwisting => "super-twisting SMC",
         }
     }
+    /// The keys a study's `[controllers.<name>]` of this law gives.
+    pub fn keys(self) -> &'static [Key] {
+        match self {
+            Law::Pi => pi::KEYS,
+            Law::Smc => smc::KEYS,
+            Law::SuperTwisting => super_twisting::KEYS,
+        }
+    }
+
+    /// The two loop gains a gain-margin study scales.
+    pub fn margin_axes(self) -> [&'static str; 2] {
+        match self {
+            Law::Pi => pi::MARGIN_AXES,
+            Law::Smc => smc::MARGIN_AXES,
+            Law::SuperTwisting => super_twisting::MARGIN_AXES,
+        }
+    }
+
+    /// The controller from its keys' values (all of [`Law::keys`] present and valid),
+    /// over the nominal actuator `model`.
+    pub fn build(self, values: &dyn Values, model: Actuator<f64>) -> Controller<f64> {
+        match self {
+            Law::Pi => Controller::Pi(PiGains::build(values)),
+            Law::Smc => Controller::Smc(SmcParams::build(values, model)),
+            Law::SuperTwisting => Controller::SuperTwisting(SuperTwistingParams::build(values, model)),
+        }
+    }
+
     /// Whether the law drives a sliding variable `s` (and so reports one).
     pub fn has_surface(self) -> bool {
         match self {
@@ -50,6 +87,39 @@ impl Law {
             Law::Smc | Law::SuperTwisting => true,
         }
     }
+}
+
+/// What a study key of a law holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KeyKind {
+    /// A number ≥ 0 (`positive: false`) or > 0.
+    Gain { positive: bool },
+    /// One of the listed words.
+    Choice(&'static [&'static str]),
+}
+
+/// One key of a law in a study file: its name (with its unit), what it holds, what it
+/// means.
+#[derive(Clone, Copy, Debug)]
+pub struct Key {
+    pub name: &'static str,
+    pub kind: KeyKind,
+    pub meaning: &'static str,
+}
+
+/// The validated values of a law's keys, as the study gives them.
+pub trait Values {
+    /// The number of a [`KeyKind::Gain`] key.
+    fn number(&self, key: &str) -> f64;
+    /// The word of a [`KeyKind::Choice`] key.
+    fn choice(&self, key: &str) -> &str;
+}
+
+/// A piece of a law's description in a report: a paragraph or a displayed equation.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Text {
+    Para(String),
+    Eq(String),
 }
 
 /// A controller with its parameters at precision `T`.
@@ -114,11 +184,48 @@ impl<T: Real> Controller<T> {
     /// One control sample with period `dt` (s).
     #[inline(always)]
     pub fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
+        with_law!(self, p => p.step(st, obs, dt))
+    }
+
+    /// The same controller at another precision.
+    pub fn cast<U: Real>(&self) -> Controller<U> {
         match self {
-            Controller::Pi(g) => g.step(st, obs, dt),
-            Controller::Smc(p) => p.step(st, obs, dt),
-            Controller::SuperTwisting(p) => p.step(st, obs, dt),
+            Controller::Pi(p) => Controller::Pi(p.cast()),
+            Controller::Smc(p) => Controller::Smc(p.cast()),
+            Controller::SuperTwisting(p) => Controller::SuperTwisting(p.cast()),
         }
+    }
+
+    /// The law in prose and equations for a report, with the study's values; `mark`
+    /// gives what to append after the value of a key (a calibration badge, or nothing).
+    pub fn describe(&self, mark: &dyn Fn(&str) -> String) -> Vec<Text> {
+        with_law!(self, p => p.describe(mark))
+    }
+}
+
+/// Evaluates `$body` with `$p` bound to the parameters of whichever law `$c` (a
+/// `&Controller<T>`) holds: one arm per law, each monomorphised, so that a loop over
+/// many steps is compiled once per law instead of matching inside.
+#[macro_export]
+macro_rules! with_law {
+    ($c:expr, $p:ident => $body:expr) => {
+        match $c {
+            $crate::model::controller::Controller::Pi($p) => $body,
+            $crate::model::controller::Controller::Smc($p) => $body,
+            $crate::model::controller::Controller::SuperTwisting($p) => $body,
+        }
+    };
+}
+pub use with_law;
+
+/// A number in its shortest exact form after rounding to 12 significant digits (so
+/// that a unit conversion's last-bit error does not show), with a true minus sign.
+pub fn shown(x: f64) -> String {
+    let x = format!("{x:.11e}").parse::<f64>().unwrap_or(x);
+    let s = format!("{x}");
+    match s.strip_prefix('-') {
+        Some(rest) => format!("−{rest}"),
+        None => s,
     }
 }
 

@@ -10,8 +10,25 @@
 //! its contribution alone never exceeds full duty (a common anti-windup in vendor
 //! firmware; without it an end-stop contact would wind the integrator up without bound).
 
-use super::{saturate, Command, ControllerState, Observation};
+use super::{saturate, shown, Command, ControllerState, Key, KeyKind, Observation, Text, Values};
 use crate::model::real::Real;
+
+/// The keys of `[controllers.<name>]` with `law = "pi"`.
+pub const KEYS: &[Key] = &[
+    Key {
+        name: "p_per_mm",
+        kind: KeyKind::Gain { positive: false },
+        meaning: "proportional gain, duty per mm of error",
+    },
+    Key {
+        name: "i_per_mm_s",
+        kind: KeyKind::Gain { positive: true },
+        meaning: "integral gain, duty per mm·s of integrated error",
+    },
+];
+
+/// The loop gains a gain-margin study scales.
+pub const MARGIN_AXES: [&str; 2] = ["p_per_mm", "i_per_mm_s"];
 
 /// PI gains in SI: duty per metre and per metre-second.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -27,6 +44,34 @@ impl<T: Real> PiGains<T> {
             p_per_m: T::c(p_per_mm * 1e3),
             i_per_m_s: T::c(i_per_mm_s * 1e3),
         }
+    }
+
+    /// From the values of [`KEYS`].
+    pub fn build(v: &dyn Values) -> Self {
+        PiGains::from_mm(v.number("p_per_mm"), v.number("i_per_mm_s"))
+    }
+
+    /// The same gains at another precision.
+    pub fn cast<U: Real>(&self) -> PiGains<U> {
+        PiGains {
+            p_per_m: U::c(self.p_per_m.f64()),
+            i_per_m_s: U::c(self.i_per_m_s.f64()),
+        }
+    }
+
+    /// The law in a report, with its gains in the study's units.
+    pub fn describe(&self, mark: &dyn Fn(&str) -> String) -> Vec<Text> {
+        vec![
+            Text::Para("PI, the vendor's (Table 1):".into()),
+            Text::Eq("e_c = x_d − x̂,    d = P e_c + I ∫ e_c dt,    d_c = sat(d)".into()),
+            Text::Para(format!(
+                "The paper prints no units for the gains; hexrobust reads them as duty per millimetre of error and per millimetre-second of its integral: P = {} /mm{}, I = {} /(mm·s){}. Anti-windup: the integral is clamped so that its contribution alone never exceeds full duty.",
+                shown(self.p_per_m.f64() * 1e-3),
+                mark("p_per_mm"),
+                shown(self.i_per_m_s.f64() * 1e-3),
+                mark("i_per_mm_s"),
+            )),
+        ]
     }
 
     #[inline(always)]

@@ -18,9 +18,47 @@
 //! Units: λ_P in 1/s, λ_I in 1/s², φ in m/s (the study file gives mm/s), η
 //! dimensionless (a fraction of full duty).
 
-use super::{saturate, Command, ControllerState, Observation};
+use super::{saturate, shown, Command, ControllerState, Key, KeyKind, Observation, Text, Values};
 use crate::model::plant::Actuator;
 use crate::model::real::Real;
+
+/// The keys of the sliding surface, shared by every law on it.
+pub const SURFACE_KEYS: [Key; 2] = [
+    Key {
+        name: "lambda_p_per_s",
+        kind: KeyKind::Gain { positive: false },
+        meaning: "surface gain on the error, 1/s",
+    },
+    Key {
+        name: "lambda_i_per_s2",
+        kind: KeyKind::Gain { positive: false },
+        meaning: "surface gain on the error's integral, 1/s²",
+    },
+];
+
+/// The keys of `[controllers.<name>]` with `law = "smc"`.
+pub const KEYS: &[Key] = &[
+    SURFACE_KEYS[0],
+    SURFACE_KEYS[1],
+    Key {
+        name: "eta",
+        kind: KeyKind::Gain { positive: false },
+        meaning: "switching gain, fraction of full duty",
+    },
+    Key {
+        name: "phi_mm_s",
+        kind: KeyKind::Gain { positive: true },
+        meaning: "boundary-layer width of tanh(s/φ), mm/s",
+    },
+    Key {
+        name: "switching",
+        kind: KeyKind::Choice(&["tanh", "sign"]),
+        meaning: "switching function: \"tanh\" (boundary layer) or \"sign\"",
+    },
+];
+
+/// The loop gains a gain-margin study scales: the surface's.
+pub const MARGIN_AXES: [&str; 2] = ["lambda_p_per_s", "lambda_i_per_s2"];
 
 /// The switching function σ(s).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -69,6 +107,66 @@ pub fn equivalent_control<T: Real>(m: &Actuator<T>, lambda_p: T, lambda_i: T, ob
 }
 
 impl<T: Real> SmcParams<T> {
+    /// From the values of [`KEYS`] over the nominal actuator `model`.
+    pub fn build(v: &dyn Values, model: Actuator<f64>) -> Self {
+        SmcParams {
+            lambda_p: T::c(v.number("lambda_p_per_s")),
+            lambda_i: T::c(v.number("lambda_i_per_s2")),
+            eta: T::c(v.number("eta")),
+            phi: T::c(v.number("phi_mm_s") * 1e-3),
+            switching: if v.choice("switching") == "sign" {
+                Switching::Sign
+            } else {
+                Switching::Tanh
+            },
+            model: model.cast(),
+        }
+    }
+
+    /// The same parameters at another precision.
+    pub fn cast<U: Real>(&self) -> SmcParams<U> {
+        SmcParams {
+            lambda_p: U::c(self.lambda_p.f64()),
+            lambda_i: U::c(self.lambda_i.f64()),
+            eta: U::c(self.eta.f64()),
+            phi: U::c(self.phi.f64()),
+            switching: self.switching,
+            model: self.model.cast(),
+        }
+    }
+
+    /// The law in a report, with its gains in the study's units.
+    pub fn describe(&self, mark: &dyn Fn(&str) -> String) -> Vec<Text> {
+        let phi_mm_s = shown(self.phi.f64() * 1e3);
+        let (sigma, sigma_note) = match self.switching {
+            Switching::Tanh => (
+                format!("σ(s) = tanh(s / φ),    φ = {phi_mm_s} mm/s"),
+                format!(
+                    "σ(s) = tanh(s / φ) is the boundary layer of eq 31 (docs/model.md erratum 6) with φ = {phi_mm_s} mm/s{}",
+                    mark("phi_mm_s")
+                ),
+            ),
+            Switching::Sign => (
+                "σ(s) = sgn(s)".to_string(),
+                "σ(s) = sgn(s), the ideal switching of eq 21 (switching = \"sign\")".to_string(),
+            ),
+        };
+        vec![
+            Text::Para(format!(
+                "Sliding mode (eqs 19–21, 31; docs/model.md errata 4–6): with the error e = x − x_d and the sliding surface s = ė + λ_P e + λ_I ∫ e dt (eq 19), λ_P = {} /s and λ_I = {} /s², the law cancels the modelled terms with the nominal m, b, k, F_max and the estimate p_est, and adds a switching term:",
+                shown(self.lambda_p.f64()),
+                shown(self.lambda_i.f64()),
+            )),
+            Text::Eq("d = [(b − mλ_P) ẋ + (k − mλ_I) x − p_est + m (ẍ_d + λ_P ẋ_d + λ_I x_d)] / F_max − η σ(s)".into()),
+            Text::Eq(sigma),
+            Text::Para(format!(
+                "ẋ and x are the sensor's v̂ and x̂, so ė = v̂ − ẋ_d; η = {}{} is a fraction of full duty; {sigma_note}. The duty is then saturated to [−1, 1]. With an exact model the law leaves m ṡ = p̃ − F_max η σ(s), p̃ = p − p_est.",
+                shown(self.eta.f64()),
+                mark("eta"),
+            )),
+        ]
+    }
+
     /// The sliding variable for an error integral already updated.
     #[inline(always)]
     pub fn surface(&self, st: &ControllerState<T>, obs: &Observation<T>) -> T {

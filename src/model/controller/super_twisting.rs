@@ -33,10 +33,29 @@
 //! Units: λ_P in 1/s, λ_I in 1/s², `k₁` in duty per √(m/s), `k₂` in duty per second,
 //! `w` in duty.
 
-use super::smc::{equivalent_control, sliding_variable};
-use super::{saturate, Command, ControllerState, Observation};
+use super::smc::{equivalent_control, sliding_variable, SURFACE_KEYS};
+use super::{saturate, shown, Command, ControllerState, Key, KeyKind, Observation, Text, Values};
 use crate::model::plant::Actuator;
 use crate::model::real::Real;
+
+/// The keys of `[controllers.<name>]` with `law = "super_twisting"`.
+pub const KEYS: &[Key] = &[
+    SURFACE_KEYS[0],
+    SURFACE_KEYS[1],
+    Key {
+        name: "k1_per_sqrt_m_s",
+        kind: KeyKind::Gain { positive: true },
+        meaning: "gain of |s|^½ sgn(s), duty per √(m/s)",
+    },
+    Key {
+        name: "k2_per_s",
+        kind: KeyKind::Gain { positive: true },
+        meaning: "gain of the integrated sgn(s), duty per second",
+    },
+];
+
+/// The loop gains a gain-margin study scales: the surface's.
+pub const MARGIN_AXES: [&str; 2] = ["lambda_p_per_s", "lambda_i_per_s2"];
 
 /// Super-twisting parameters in SI, with the nominal actuator model the law uses.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -63,6 +82,47 @@ fn sign<T: Real>(s: T) -> T {
 }
 
 impl<T: Real> SuperTwistingParams<T> {
+    /// From the values of [`KEYS`] over the nominal actuator `model`.
+    pub fn build(v: &dyn Values, model: Actuator<f64>) -> Self {
+        SuperTwistingParams {
+            lambda_p: T::c(v.number("lambda_p_per_s")),
+            lambda_i: T::c(v.number("lambda_i_per_s2")),
+            k1: T::c(v.number("k1_per_sqrt_m_s")),
+            k2: T::c(v.number("k2_per_s")),
+            model: model.cast(),
+        }
+    }
+
+    /// The same parameters at another precision.
+    pub fn cast<U: Real>(&self) -> SuperTwistingParams<U> {
+        SuperTwistingParams {
+            lambda_p: U::c(self.lambda_p.f64()),
+            lambda_i: U::c(self.lambda_i.f64()),
+            k1: U::c(self.k1.f64()),
+            k2: U::c(self.k2.f64()),
+            model: self.model.cast(),
+        }
+    }
+
+    /// The law in a report, with its gains in the study's units.
+    pub fn describe(&self, mark: &dyn Fn(&str) -> String) -> Vec<Text> {
+        vec![
+            Text::Para(format!(
+                "Super-twisting sliding mode, the standard second-order SMC: the same surface s = ė + λ_P e + λ_I ∫ e dt (λ_P = {} /s, λ_I = {} /s²) and the same equivalent control u_eq as the SMC, with the switching term replaced by a continuous one whose discontinuity acts on the derivative of an integrator w:",
+                shown(self.lambda_p.f64()),
+                shown(self.lambda_i.f64()),
+            )),
+            Text::Eq("d = u_eq − k₁ |s|^½ sgn(s) + w,    ẇ = −k₂ sgn(s)".into()),
+            Text::Para(format!(
+                "k₁ = {} duty per √(m/s){}, k₂ = {} duty per second{}. At the 1 kHz sample k the duty uses w_k, then w_(k+1) = clamp(w_k − k₂ T sgn(s_k), −1, 1) (explicit Euler, w₀ = 0; the clamp keeps w from winding up while the duty saturates). With an exact model the loop is m ṡ = p̃ − F_max (k₁ |s|^½ sgn(s) − w): w learns −p̃ / F_max, so a slowly varying perturbation is cancelled rather than dominated, and the duty is continuous in s.",
+                shown(self.k1.f64()),
+                mark("k1_per_sqrt_m_s"),
+                shown(self.k2.f64()),
+                mark("k2_per_s"),
+            )),
+        ]
+    }
+
     /// The sliding variable for an error integral already updated.
     #[inline(always)]
     pub fn surface(&self, st: &ControllerState<T>, obs: &Observation<T>) -> T {
