@@ -1,8 +1,8 @@
 //! What a study computes from its runs: the paper's experiment ([`paper`]), many copies of
 //! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
-//! ([`montecarlo`]), split into [`shards`] and merged again, and gain studies
-//! ([`gain_study`]).
+//! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
+//! ([`sweep`]), and gain studies ([`gain_study`]).
 
 pub mod bound;
 pub mod gain_study;
@@ -11,3 +11,4 @@ pub mod paper;
 pub mod population;
 pub mod shards;
 pub mod stats;
+pub mod sweep;

@@ -1,23 +1,33 @@
-//! Monte Carlo robustness studies: sampled platforms, each under both controllers
-//! (paired), their per-instance metrics, and the statistics a design review needs.
+//! Monte Carlo robustness studies: sampled platforms, each under every controller of
+//! the study (paired), their per-instance metrics, and the statistics a design review
+//! needs.
 //!
 //! Instance i's plant is drawn from the study's `[uncertainty]` at the sampler's point
-//! i (a pure function of the seed and i), and runs under PI and under SMC, so every
-//! comparison is paired. The rows are kept (sampled values and metrics, 8 bytes each:
-//! about `(columns + 2·metrics) · 8` bytes per instance) because quantiles, rank
-//! correlations and the merge of shards need them; they are written to
-//! `instances.csv` with shortest round-trip formatting, so statistics computed from
-//! the file are the statistics of the run, bit for bit.
+//! i (a pure function of the seed and i), and runs under each of the study's named
+//! controllers, so every comparison is paired. The rows are kept (sampled values and
+//! metrics, 8 bytes each: about `(columns + controllers · metrics) · 8` bytes per
+//! instance) because quantiles, rank correlations and the merge of shards need them;
+//! they are written to `instances.csv` with shortest round-trip formatting, so
+//! statistics computed from the file are the statistics of the run, bit for bit.
+//!
+//! [`analyse`] turns the rows into an [`McSummary`]: per controller ([`ControllerStats`])
+//! the metric distributions, failure and divergence probabilities with Clopper–Pearson
+//! intervals, rank correlations, convergence and the worst instance; per pair of
+//! controllers ([`Comparison`]) the paired differences and the win rate. `summary.json`
+//! is that struct serialised.
 
-use crate::analysis::stats;
+use crate::analysis::stats::{self, ConvergencePoint, Summary};
 use crate::engine::{self, BackendChoice};
 use crate::kernel::metrics::RunMetrics;
 use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
-use crate::study::uncertainty::MonteCarlo;
-use crate::study::Study;
-use serde_json::{json, Value};
-use std::path::Path;
+use crate::study::sampling::SamplerKind;
+use crate::study::uncertainty::{MonteCarlo, Uncertain};
+use crate::study::{NamedController, Study};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Why a Monte Carlo run or its files failed.
 #[derive(Debug, thiserror::Error)]
@@ -67,25 +77,53 @@ pub fn metric_values(m: &RunMetrics) -> Vec<f64> {
         .collect()
 }
 
-/// One sampled platform and what both controllers made of it.
+/// The position of `name` in [`METRICS`].
+pub fn metric_index(name: &str) -> Option<usize> {
+    METRICS.iter().position(|m| *m == name)
+}
+
+/// What one controller made of one sampled platform.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerRow {
+    /// [`METRICS`], in that order (NaN throughout for a diverged run).
+    pub metrics: Vec<f64>,
+    pub diverged: bool,
+}
+
+impl ControllerRow {
+    /// The row of one run's metrics.
+    pub fn of(m: &RunMetrics) -> ControllerRow {
+        ControllerRow {
+            metrics: metric_values(m),
+            diverged: m.diverged,
+        }
+    }
+}
+
+/// One sampled platform and what every controller made of it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Row {
     pub index: u64,
     /// Sampled values, in [`MonteCarlo::columns`] order.
     pub values: Vec<f64>,
-    /// [`METRICS`] under PI and under SMC.
-    pub metrics: [Vec<f64>; 2],
-    pub diverged: [bool; 2],
+    /// One per controller, in the study's order of its controllers.
+    pub runs: Vec<ControllerRow>,
+}
+
+impl Row {
+    /// Metric `m` (its [`METRICS`] position) under controller `c`.
+    pub fn metric(&self, c: usize, m: usize) -> f64 {
+        self.runs[c].metrics[m]
+    }
 }
 
 /// How a Monte Carlo run went.
 #[derive(Debug)]
 pub struct Outcome {
     pub rows: Vec<Row>,
-    pub backends: Vec<String>,
     pub notices: Vec<String>,
-    /// The instance count at which the target half-width was reached, if it was.
-    pub stopped_early_at: Option<u64>,
+    /// Where it ran, how long it took, whether it stopped early.
+    pub run: RunInfo,
 }
 
 /// How a run went: where it ran, how long it took, whether it stopped early; a merged
@@ -95,6 +133,7 @@ pub struct RunInfo {
     /// The backends, in the order they ran (", then " between them).
     pub engine: String,
     pub seconds: f64,
+    /// The instance count at which the target half-width was reached, if it was.
     pub stopped_early_at: Option<u64>,
     pub control_steps: usize,
     pub duration_s: f64,
@@ -103,12 +142,18 @@ pub struct RunInfo {
 }
 
 impl RunInfo {
-    /// The record of `outcome`, which took `seconds` over `setpoints`.
-    pub fn of(outcome: &Outcome, seconds: f64, setpoints: &Setpoints, dt_s: f64) -> RunInfo {
+    /// The record of a run on `backends` that took `seconds` over `setpoints`.
+    pub fn of(
+        backends: &[String],
+        stopped_early_at: Option<u64>,
+        seconds: f64,
+        setpoints: &Setpoints,
+        dt_s: f64,
+    ) -> RunInfo {
         RunInfo {
-            engine: outcome.backends.join(", then "),
+            engine: backends.join(", then "),
             seconds,
-            stopped_early_at: outcome.stopped_early_at,
+            stopped_early_at,
             control_steps: setpoints.len(),
             duration_s: (setpoints.len() - 1) as f64 * dt_s,
             merged_from: None,
@@ -134,31 +179,108 @@ pub fn with_overrides(study: &Study, instances: Option<u64>, seed: Option<u32>) 
     Ok(mc)
 }
 
-/// The worst instance of each controller (by [`analyse`]'s `worst_instance`), run
+/// What a run of a Monte Carlo study does: its settings after the overrides, and
+/// which instances it runs (all of them, or one shard's).
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub mc: MonteCarlo,
+    /// `(K, N)`: shard K of N, or the whole run.
+    pub shard: Option<(u64, u64)>,
+    pub range: std::ops::Range<u64>,
+}
+
+/// The plan of a run of `study` with `instances` and `seed` in place of the study's
+/// own, over shard `shard` (`(K, N)`, see [`crate::analysis::shards`]) or all of it.
+pub fn plan(
+    study: &Study,
+    instances: Option<u64>,
+    seed: Option<u32>,
+    shard: Option<(u64, u64)>,
+) -> Result<Plan> {
+    let mc = with_overrides(study, instances, seed)?;
+    if let Some(n) = instances {
+        study
+            .check_workload(n)
+            .map_err(|e| McError::Study(format!("--instances {n}: {e}")))?;
+    }
+    if let Some((k, of)) = shard {
+        if of == 0 || k >= of {
+            return Err(McError::Study(format!("shard {k}/{of}: K must be below N")));
+        }
+    }
+    let range = match shard {
+        Some((k, of)) => crate::analysis::shards::shard_range(mc.instances, k, of),
+        None => 0..mc.instances,
+    };
+    Ok(Plan { mc, shard, range })
+}
+
+/// The worst instance of one controller, run again for its time series.
+#[derive(Clone, Debug)]
+pub struct WorstTrace {
+    /// The controller's place in the study's list.
+    pub controller: usize,
+    pub instance: u64,
+    pub trace: crate::kernel::Trace,
+}
+
+/// The worst instance of each controller (by [`ControllerStats::worst_instance`]), run
 /// again on the CPU in `f64` for its time series at the 50 Hz frames.
 pub fn worst_traces(
     study: &Study,
     mc: &MonteCarlo,
     setpoints: &Setpoints,
-    summary: &Value,
-) -> Result<Vec<(Law, u64, crate::kernel::Trace)>> {
+    summary: &McSummary,
+) -> Result<Vec<WorstTrace>> {
     let sampler = mc.sampler(mc.instances)?;
     let mut worst = Vec::new();
-    for kind in Law::PI_SMC {
-        if let Some(i) = summary["worst_instance"][kind.name()]["instance"].as_u64() {
-            let (instance, _) = mc.instance(&sampler, &study.nominal_instance(), i);
+    for (c, (controller, stats)) in study.controllers.iter().zip(&summary.controllers).enumerate() {
+        if let Some(w) = &stats.worst_instance {
+            let (instance, _) = mc.instance(&sampler, &study.nominal_instance(), w.instance);
             let scenario = crate::kernel::Scenario {
-                run: study.run_spec(study.pi_smc()[kind as usize]),
+                run: study.run_spec(controller),
                 instance,
             };
             let trace = crate::kernel::simulate::<f64>(&scenario, setpoints, crate::kernel::Record::Frames).1;
-            worst.push((kind, i, trace));
+            worst.push(WorstTrace {
+                controller: c,
+                instance: w.instance,
+                trace,
+            });
         }
     }
     Ok(worst)
 }
 
-/// Runs instances `range` of an `n`-instance study under both controllers.
+/// The position in `study.controllers` of the controller `montecarlo.target.controller`
+/// names: the controller of that name, else (for a law's name, such as `pi`) the
+/// study's controller of that law.
+pub fn target_index(study: &Study, name: &str) -> Option<usize> {
+    let by_name = study.controllers.iter().position(|c| c.name == name);
+    let by_law = || {
+        let law = Law::ALL.into_iter().find(|l| l.name() == name)?;
+        let c = study.paper_controller(law)?;
+        study.controllers.iter().position(|x| x.name == c.name)
+    };
+    by_name.or_else(by_law)
+}
+
+fn target_controller(study: &Study, name: &str) -> Result<usize> {
+    target_index(study, name).ok_or_else(|| {
+        McError::Study(format!(
+            "{}: `montecarlo.target.controller = \"{name}\"`: the study has no controller of that name; give one of {}",
+            study.source.display(),
+            names(&study.controllers).join(", ")
+        ))
+    })
+}
+
+fn names(controllers: &[NamedController]) -> Vec<String> {
+    controllers.iter().map(|c| c.name.clone()).collect()
+}
+
+/// Runs instances `range` of an `n`-instance study under every controller of the
+/// study, timing the run.
 #[allow(clippy::too_many_arguments)]
 pub fn simulate(
     study: &Study,
@@ -170,9 +292,16 @@ pub fn simulate(
     adapter: Option<&str>,
     mut progress: impl FnMut(u64),
 ) -> Result<Outcome> {
+    let started = Instant::now();
+    if study.controllers.is_empty() {
+        return Err(McError::Study(format!(
+            "{}: the study has no controller to run",
+            study.source.display()
+        )));
+    }
     let sampler = mc.sampler(n)?;
     let nominal = study.nominal_instance();
-    let runs = study.pi_smc().map(|c| study.run_spec(c));
+    let runs: Vec<_> = study.controllers.iter().map(|c| study.run_spec(c)).collect();
     let mut backends: Vec<engine::Fallible> = Vec::new();
     let mut notices = Vec::new();
     let mut selector = engine::Selector::new(choice, adapter);
@@ -183,12 +312,19 @@ pub fn simulate(
     }
     notices.dedup();
     let target = mc.target.as_ref();
-    let target_idx = target.map(|t| {
-        (
-            METRICS.iter().position(|m| *m == t.metric).unwrap(),
-            usize::from(t.controller == "smc"),
-        )
-    });
+    let target_idx = match target {
+        Some(t) => Some((
+            metric_index(&t.metric).ok_or_else(|| {
+                McError::Study(format!(
+                    "{}: `montecarlo.target.metric = \"{}\"` is not a metric",
+                    study.source.display(),
+                    t.metric
+                ))
+            })?,
+            target_controller(study, &t.controller)?,
+        )),
+        None => None,
+    };
     let mut batch = backends.iter().map(|b| b.batch_size()).min().unwrap() as u64;
     if target.is_some() {
         batch = batch.min(mc.check_every);
@@ -202,19 +338,18 @@ pub fn simulate(
         let end = (i + batch).min(range.end);
         let (instances, values): (Vec<_>, Vec<_>) =
             (i..end).map(|k| mc.instance(&sampler, &nominal, k)).unzip();
-        let mut metrics: [Vec<RunMetrics>; 2] = [Vec::new(), Vec::new()];
-        for c in 0..2 {
-            metrics[c] = backends[c].run_batch(&instances, i - range.start)?;
-        }
+        let metrics: Vec<Vec<RunMetrics>> = backends
+            .iter_mut()
+            .map(|b| b.run_batch(&instances, i - range.start))
+            .collect::<std::result::Result<_, _>>()?;
         for (j, v) in values.into_iter().enumerate() {
             let row = Row {
                 index: i + j as u64,
                 values: v,
-                metrics: [metric_values(&metrics[0][j]), metric_values(&metrics[1][j])],
-                diverged: [metrics[0][j].diverged, metrics[1][j].diverged],
+                runs: metrics.iter().map(|m| ControllerRow::of(&m[j])).collect(),
             };
             if let Some((m, c)) = target_idx {
-                let x = row.metrics[c][m];
+                let x = row.metric(c, m);
                 if x.is_finite() {
                     welford.add(x);
                 }
@@ -236,22 +371,24 @@ pub fn simulate(
             }
         }
     }
-    let mut names: Vec<String> = Vec::new();
+    let mut engines: Vec<String> = Vec::new();
     for b in &backends {
         for n in &b.backends {
-            if names.last() != Some(n) {
-                names.push(n.clone());
+            if engines.last() != Some(n) {
+                engines.push(n.clone());
             }
         }
         notices.extend(b.notices.iter().cloned());
     }
-    names.dedup();
-    Ok(Outcome {
-        rows,
-        backends: names,
-        notices,
+    engines.dedup();
+    let run = RunInfo::of(
+        &engines,
         stopped_early_at,
-    })
+        started.elapsed().as_secs_f64(),
+        sp,
+        study.dt_s,
+    );
+    Ok(Outcome { rows, notices, run })
 }
 
 fn slug(s: &str) -> String {
@@ -276,16 +413,28 @@ pub fn csv_header(mc: &MonteCarlo) -> Vec<String> {
     h
 }
 
-/// Writes `instances.csv`: one row per instance and controller, loadable by pandas
-/// or polars as is (NaN for the metrics of a diverged run).
-pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
+/// Writes `instances.csv`: one row per instance and controller (the controller's name
+/// in the `controller` column, the study's controllers in its order), loadable by
+/// pandas or polars as is (NaN for the metrics of a diverged run).
+pub fn write_csv(path: &Path, study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
     let mut w = csv::Writer::from_path(path).map_err(|e| file_err(path, format!("cannot create: {e}")))?;
     w.write_record(csv_header(mc)).map_err(|e| file_err(path, e))?;
     for r in rows {
-        for (c, kind) in Law::PI_SMC.iter().enumerate() {
-            let mut rec = vec![r.index.to_string(), kind.name().to_string()];
+        if r.runs.len() != study.controllers.len() {
+            return Err(file_err(
+                path,
+                format!(
+                    "instance {} has {} controllers' runs, the study {} controllers",
+                    r.index,
+                    r.runs.len(),
+                    study.controllers.len()
+                ),
+            ));
+        }
+        for (run, controller) in r.runs.iter().zip(&study.controllers) {
+            let mut rec = vec![r.index.to_string(), controller.name.clone()];
             rec.extend(r.values.iter().map(|v| format!("{v:?}")));
-            rec.extend(r.metrics[c].iter().map(|v| {
+            rec.extend(run.metrics.iter().map(|v| {
                 if v.is_nan() {
                     "NaN".to_string()
                 } else {
@@ -293,10 +442,10 @@ pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
                 }
             }));
             for s in &mc.specs {
-                let k = METRICS.iter().position(|m| *m == s.metric).unwrap();
-                rec.push(u8::from(r.diverged[c] || s.fails(r.metrics[c][k])).to_string());
+                let k = metric_index(&s.metric).unwrap();
+                rec.push(u8::from(run.diverged || s.fails(run.metrics[k])).to_string());
             }
-            rec.push(u8::from(r.diverged[c]).to_string());
+            rec.push(u8::from(run.diverged).to_string());
             w.write_record(&rec).map_err(|e| file_err(path, e))?;
         }
     }
@@ -304,8 +453,10 @@ pub fn write_csv(path: &Path, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
     Ok(())
 }
 
-/// Reads `instances.csv` back into rows (for `merge`).
-pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
+/// Reads `instances.csv` back into rows (for `merge`): every instance must have one
+/// row per controller of the study, in the study's order; a missing one is an error
+/// naming the instance and the controller.
+pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>> {
     let mut r = csv::Reader::from_path(path).map_err(|e| file_err(path, format!("cannot read: {e}")))?;
     let header: Vec<String> = r
         .headers()
@@ -319,6 +470,14 @@ pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
             "its columns are not this study's (was it written by another study or version?)",
         ));
     }
+    let controllers = &study.controllers;
+    let missing = |row: &Row| {
+        format!(
+            "instance {} has no row for controller `{}`",
+            row.index,
+            controllers[row.runs.len()].name
+        )
+    };
     let nv = mc.columns().len();
     let mut rows: Vec<Row> = Vec::new();
     for (line, rec) in r.records().enumerate() {
@@ -331,159 +490,337 @@ pub fn read_csv(path: &Path, mc: &MonteCarlo) -> Result<Vec<Row>> {
         let index: u64 = rec[0]
             .parse()
             .map_err(|_| file_err(path, format!("row {row}: bad instance number")))?;
-        let c = match &rec[1] {
-            "pi" => 0,
-            "smc" => 1,
-            other => return Err(file_err(path, format!("row {row}: unknown controller `{other}`"))),
+        let Some(c) = controllers.iter().position(|x| x.name == rec[1]) else {
+            return Err(file_err(
+                path,
+                format!(
+                    "row {row}: unknown controller `{}` (the study's: {})",
+                    &rec[1],
+                    names(controllers).join(", ")
+                ),
+            ));
         };
         let values: Vec<f64> = (0..nv).map(|k| num(&rec[2 + k])).collect::<Result<_>>()?;
         let metrics: Vec<f64> = (0..METRICS.len())
             .map(|k| num(&rec[2 + nv + k]))
             .collect::<Result<_>>()?;
-        let diverged = &rec[rec.len() - 1] == "1";
-        if c == 0 {
-            if let Some(prev) = rows.last().filter(|r| r.metrics[1].is_empty()) {
+        let run = ControllerRow {
+            metrics,
+            diverged: &rec[rec.len() - 1] == "1",
+        };
+        let open = rows.last_mut().filter(|r| r.runs.len() < controllers.len());
+        match open {
+            Some(last) if last.index == index && last.runs.len() == c => {
+                if last.values != values {
+                    return Err(file_err(
+                        path,
+                        format!(
+                            "row {row}: instance {index}'s sampled values differ from those in its `{}` row",
+                            controllers[0].name
+                        ),
+                    ));
+                }
+                last.runs.push(run);
+            }
+            Some(last) => return Err(file_err(path, format!("row {row}: {}", missing(last)))),
+            None if c != 0 => {
                 return Err(file_err(
                     path,
-                    format!("row {row}: instance {} has a pi row but no smc row", prev.index),
-                ));
+                    format!(
+                        "row {row}: instance {index} has no row for controller `{}` before its `{}` row",
+                        controllers[0].name, controllers[c].name
+                    ),
+                ))
             }
-            rows.push(Row {
+            None => rows.push(Row {
                 index,
                 values,
-                metrics: [metrics, Vec::new()],
-                diverged: [diverged, false],
-            });
-        } else {
-            let last = rows
-                .last_mut()
-                .filter(|r| r.index == index && r.metrics[1].is_empty());
-            let Some(last) = last else {
-                return Err(file_err(
-                    path,
-                    format!("row {row}: the smc row does not follow its pi row"),
-                ));
-            };
-            last.metrics[1] = metrics;
-            last.diverged[1] = diverged;
+                runs: vec![run],
+            }),
         }
     }
-    if let Some(last) = rows.last().filter(|r| r.metrics[1].is_empty()) {
+    if let Some(last) = rows.last().filter(|r| r.runs.len() < controllers.len()) {
         return Err(file_err(
             path,
-            format!(
-                "instance {} has a pi row but no smc row: the file is cut short",
-                last.index
-            ),
+            format!("{}: the file is cut short", missing(last)),
         ));
     }
     Ok(rows)
 }
 
-fn column(rows: &[Row], c: usize, m: usize) -> Vec<f64> {
-    rows.iter().map(|r| r.metrics[c][m]).collect()
+// ---------------------------------------------------------------------------------------
+// The statistics: `summary.json`
+// ---------------------------------------------------------------------------------------
+
+/// The metric the win rate and the worst instance are judged by.
+pub const ERROR_METRIC: &str = "mean_abs_error_sum_mm";
+
+/// One failure specification under one controller.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Failure {
+    pub spec: String,
+    pub metric: String,
+    pub above: Option<f64>,
+    pub below: Option<f64>,
+    /// Instances that fail it (a diverged run fails every spec), of `instances`.
+    pub failures: u64,
+    pub instances: u64,
+    pub probability: f64,
+    /// The exact (Clopper–Pearson) 95 % interval of the probability.
+    pub ci95: Option<[f64; 2]>,
 }
 
-/// Every statistic of the study, as `summary.json` holds it.
-pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Value {
+/// The runs of one controller that diverged.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Divergence {
+    pub count: u64,
+    pub instances: u64,
+    pub probability: f64,
+    /// The exact (Clopper–Pearson) 95 % interval of the probability.
+    pub ci95: Option<[f64; 2]>,
+}
+
+/// The instance with the largest [`ERROR_METRIC`] under one controller.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WorstInstance {
+    pub instance: u64,
+    pub mean_abs_error_sum_mm: f64,
+}
+
+/// Every statistic of one controller.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ControllerStats {
+    /// Its name in the study.
+    pub name: String,
+    pub law: Law,
+    /// By metric name: the distribution over the runs that finished (`None` when none did).
+    pub metrics: BTreeMap<String, Option<Summary>>,
+    /// One per failure specification, in the study's order.
+    pub failures: Vec<Failure>,
+    pub diverged: Divergence,
+    /// Headline metric → sampled column → Spearman ρ over the runs that finished.
+    pub rank_correlation: BTreeMap<String, BTreeMap<String, Option<f64>>>,
+    /// Headline metric → the running mean and its 95 % half-width at checkpoints.
+    pub convergence: BTreeMap<String, Vec<ConvergencePoint>>,
+    /// By [`ERROR_METRIC`]; `None` when no run finished.
+    pub worst_instance: Option<WorstInstance>,
+}
+
+impl ControllerStats {
+    /// The distribution of `metric`, if the metric exists and a run finished.
+    pub fn metric(&self, metric: &str) -> Option<&Summary> {
+        self.metrics.get(metric).and_then(Option::as_ref)
+    }
+    /// ρ between `metric` and the sampled `column`.
+    pub fn rho(&self, metric: &str, column: &str) -> Option<f64> {
+        self.rank_correlation.get(metric)?.get(column).copied().flatten()
+    }
+}
+
+/// How often `b`'s value of `metric` is below `a`'s, over the instances where both
+/// runs finished.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WinRate {
+    pub metric: String,
+    pub wins: u64,
+    pub instances: u64,
+    pub rate: f64,
+    /// The exact (Clopper–Pearson) 95 % interval of the rate.
+    pub ci95: Option<[f64; 2]>,
+}
+
+/// Two controllers compared instance by instance: `b` against `a`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Comparison {
+    /// The controllers' names.
+    pub a: String,
+    pub b: String,
+    /// By metric name: the distribution of `b − a` over the instances.
+    pub paired_difference_b_minus_a: BTreeMap<String, Option<Summary>>,
+    /// `b` below `a` on [`ERROR_METRIC`].
+    pub b_win_rate: WinRate,
+}
+
+impl Comparison {
+    /// The distribution of `b − a` of `metric`.
+    pub fn difference(&self, metric: &str) -> Option<&Summary> {
+        self.paired_difference_b_minus_a
+            .get(metric)
+            .and_then(Option::as_ref)
+    }
+}
+
+/// Every statistic of a Monte Carlo study: `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct McSummary {
+    pub study: String,
+    pub source: PathBuf,
+    pub instances: u64,
+    pub sampler: SamplerKind,
+    pub seed: u32,
+    pub parameters: Vec<Uncertain>,
+    pub columns: Vec<String>,
+    /// One per controller, in the study's order.
+    pub controllers: Vec<ControllerStats>,
+    /// One per compared pair (by default every pair, the earlier controller as `a`).
+    pub comparisons: Vec<Comparison>,
+    /// How the run went; `None` until the caller records it.
+    pub run: Option<RunInfo>,
+}
+
+impl McSummary {
+    /// The statistics of the controller named `name`.
+    pub fn controller(&self, name: &str) -> Option<&ControllerStats> {
+        self.controllers.iter().find(|c| c.name == name)
+    }
+    /// The comparison of `b` against `a`.
+    pub fn comparison(&self, a: &str, b: &str) -> Option<&Comparison> {
+        self.comparisons.iter().find(|x| x.a == a && x.b == b)
+    }
+}
+
+/// Every pair `(a, b)` of `n` controllers with `a` before `b`, in order.
+pub fn all_pairs(n: usize) -> Vec<(usize, usize)> {
+    (0..n).flat_map(|a| (a + 1..n).map(move |b| (a, b))).collect()
+}
+
+fn column(rows: &[Row], c: usize, m: usize) -> Vec<f64> {
+    rows.iter().map(|r| r.metric(c, m)).collect()
+}
+
+/// The statistics of controller `c` (its place in `study.controllers`) over `rows`.
+pub fn controller_stats(study: &Study, mc: &MonteCarlo, rows: &[Row], c: usize) -> ControllerStats {
     let n = rows.len() as u64;
-    let mut controllers = serde_json::Map::new();
-    for (c, kind) in Law::PI_SMC.iter().enumerate() {
-        let mut metrics = serde_json::Map::new();
-        for (m, name) in METRICS.iter().enumerate() {
-            metrics.insert(name.to_string(), json!(stats::summarize(&column(rows, c, m))));
-        }
-        let diverged = rows.iter().filter(|r| r.diverged[c]).count() as u64;
-        let failures: Vec<Value> = mc
-            .specs
-            .iter()
-            .map(|s| {
-                let m = METRICS.iter().position(|x| *x == s.metric).unwrap();
-                let k = rows
-                    .iter()
-                    .filter(|r| r.diverged[c] || s.fails(r.metrics[c][m]))
-                    .count() as u64;
-                json!({"spec": s.name, "metric": s.metric, "above": s.above, "below": s.below,
-                       "failures": k, "instances": n, "probability": k as f64 / n.max(1) as f64,
-                       "ci95": stats::clopper_pearson(k, n, 0.95)})
-            })
-            .collect();
-        let mut corr = serde_json::Map::new();
-        for name in HEADLINE {
-            let m = METRICS.iter().position(|x| x == name).unwrap();
-            let ys = column(rows, c, m);
-            let mut per = serde_json::Map::new();
-            for (d, col) in mc.columns().iter().enumerate() {
-                let (xs, yv): (Vec<f64>, Vec<f64>) = rows
-                    .iter()
-                    .zip(&ys)
-                    .filter(|(_, y)| y.is_finite())
-                    .map(|(r, y)| (r.values[d], *y))
-                    .unzip();
-                per.insert(col.clone(), json!(stats::spearman(&xs, &yv)));
+    let controller = &study.controllers[c];
+    let metrics = METRICS
+        .iter()
+        .enumerate()
+        .map(|(m, name)| (name.to_string(), stats::summarize(&column(rows, c, m))))
+        .collect();
+    let diverged = rows.iter().filter(|r| r.runs[c].diverged).count() as u64;
+    let failures = mc
+        .specs
+        .iter()
+        .map(|s| {
+            let m = metric_index(&s.metric).unwrap();
+            let k = rows
+                .iter()
+                .filter(|r| r.runs[c].diverged || s.fails(r.metric(c, m)))
+                .count() as u64;
+            Failure {
+                spec: s.name.clone(),
+                metric: s.metric.clone(),
+                above: s.above,
+                below: s.below,
+                failures: k,
+                instances: n,
+                probability: k as f64 / n.max(1) as f64,
+                ci95: stats::clopper_pearson(k, n, 0.95),
             }
-            corr.insert(name.to_string(), Value::Object(per));
+        })
+        .collect();
+    let columns = mc.columns();
+    let mut rank_correlation = BTreeMap::new();
+    let mut convergence = BTreeMap::new();
+    for name in HEADLINE {
+        let m = metric_index(name).unwrap();
+        let ys = column(rows, c, m);
+        let mut per = BTreeMap::new();
+        for (d, col) in columns.iter().enumerate() {
+            let (xs, yv): (Vec<f64>, Vec<f64>) = rows
+                .iter()
+                .zip(&ys)
+                .filter(|(_, y)| y.is_finite())
+                .map(|(r, y)| (r.values[d], *y))
+                .unzip();
+            per.insert(col.clone(), stats::spearman(&xs, &yv));
         }
-        let mut conv = serde_json::Map::new();
-        for name in HEADLINE {
-            let m = METRICS.iter().position(|x| x == name).unwrap();
-            let ys: Vec<f64> = column(rows, c, m).into_iter().filter(|v| v.is_finite()).collect();
-            conv.insert(
-                name.to_string(),
-                json!(stats::convergence(&ys, &stats::checkpoints(ys.len()))),
-            );
-        }
-        controllers.insert(
-            kind.name().into(),
-            json!({
-                "metrics": metrics,
-                "failures": failures,
-                "diverged": {"count": diverged, "instances": n, "probability": diverged as f64 / n.max(1) as f64,
-                             "ci95": stats::clopper_pearson(diverged, n, 0.95)},
-                "rank_correlation": corr,
-                "convergence": conv,
-            }),
+        rank_correlation.insert(name.to_string(), per);
+        let finite: Vec<f64> = ys.into_iter().filter(|v| v.is_finite()).collect();
+        convergence.insert(
+            name.to_string(),
+            stats::convergence(&finite, &stats::checkpoints(finite.len())),
         );
     }
-    let mut paired = serde_json::Map::new();
-    for (m, name) in METRICS.iter().enumerate() {
-        let d: Vec<f64> = rows.iter().map(|r| r.metrics[1][m] - r.metrics[0][m]).collect();
-        paired.insert(name.to_string(), json!(stats::summarize(&d)));
-    }
-    let e = METRICS
+    let e = metric_index(ERROR_METRIC).unwrap();
+    let worst_instance = rows
         .iter()
-        .position(|x| *x == "mean_abs_error_sum_mm")
-        .unwrap();
+        .filter(|r| r.metric(c, e).is_finite())
+        .max_by(|a, b| a.metric(c, e).total_cmp(&b.metric(c, e)))
+        .map(|r| WorstInstance {
+            instance: r.index,
+            mean_abs_error_sum_mm: r.metric(c, e),
+        });
+    ControllerStats {
+        name: controller.name.clone(),
+        law: controller.law,
+        metrics,
+        failures,
+        diverged: Divergence {
+            count: diverged,
+            instances: n,
+            probability: diverged as f64 / n.max(1) as f64,
+            ci95: stats::clopper_pearson(diverged, n, 0.95),
+        },
+        rank_correlation,
+        convergence,
+        worst_instance,
+    }
+}
+
+/// Controller `b` against controller `a` (places in `study.controllers`), instance by
+/// instance over `rows`.
+pub fn compare(study: &Study, rows: &[Row], a: usize, b: usize) -> Comparison {
+    let paired = METRICS
+        .iter()
+        .enumerate()
+        .map(|(m, name)| {
+            let d: Vec<f64> = rows.iter().map(|r| r.metric(b, m) - r.metric(a, m)).collect();
+            (name.to_string(), stats::summarize(&d))
+        })
+        .collect();
+    let e = metric_index(ERROR_METRIC).unwrap();
     let both: Vec<&Row> = rows
         .iter()
-        .filter(|r| r.metrics[0][e].is_finite() && r.metrics[1][e].is_finite())
+        .filter(|r| r.metric(a, e).is_finite() && r.metric(b, e).is_finite())
         .collect();
-    let wins = both.iter().filter(|r| r.metrics[1][e] < r.metrics[0][e]).count() as u64;
-    let worst = Law::PI_SMC.iter().enumerate().map(|(c, kind)| {
-        let w = rows
-            .iter()
-            .filter(|r| r.metrics[c][e].is_finite())
-            .max_by(|a, b| a.metrics[c][e].total_cmp(&b.metrics[c][e]));
-        (
-            kind.name().to_string(),
-            json!(w.map(|r| json!({"instance": r.index, "mean_abs_error_sum_mm": r.metrics[c][e]}))),
-        )
-    });
-    json!({
-        "study": study.name,
-        "source": study.source,
-        "instances": n,
-        "sampler": mc.sampler,
-        "seed": mc.seed,
-        "parameters": mc.params,
-        "columns": mc.columns(),
-        "controllers": controllers,
-        "paired_difference_smc_minus_pi": paired,
-        "smc_win_rate": {"metric": "mean_abs_error_sum_mm", "wins": wins, "instances": both.len(),
-                         "rate": wins as f64 / (both.len().max(1)) as f64,
-                         "ci95": stats::clopper_pearson(wins, both.len() as u64, 0.95)},
-        "worst_instance": serde_json::Map::from_iter(worst),
-    })
+    let wins = both.iter().filter(|r| r.metric(b, e) < r.metric(a, e)).count() as u64;
+    Comparison {
+        a: study.controllers[a].name.clone(),
+        b: study.controllers[b].name.clone(),
+        paired_difference_b_minus_a: paired,
+        b_win_rate: WinRate {
+            metric: ERROR_METRIC.to_string(),
+            wins,
+            instances: both.len() as u64,
+            rate: wins as f64 / (both.len().max(1)) as f64,
+            ci95: stats::clopper_pearson(wins, both.len() as u64, 0.95),
+        },
+    }
+}
+
+/// Every statistic of the study, as `summary.json` holds it (without `run`, which the
+/// caller records): each controller's, and every pair's comparison ([`all_pairs`]).
+pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> McSummary {
+    analyse_pairs(study, mc, rows, &all_pairs(study.controllers.len()))
+}
+
+/// [`analyse`] with the comparisons `pairs` (places in `study.controllers`, `b − a`).
+pub fn analyse_pairs(study: &Study, mc: &MonteCarlo, rows: &[Row], pairs: &[(usize, usize)]) -> McSummary {
+    McSummary {
+        study: study.name.clone(),
+        source: study.source.clone(),
+        instances: rows.len() as u64,
+        sampler: mc.sampler,
+        seed: mc.seed,
+        parameters: mc.params.clone(),
+        columns: mc.columns(),
+        controllers: (0..study.controllers.len())
+            .map(|c| controller_stats(study, mc, rows, c))
+            .collect(),
+        comparisons: pairs.iter().map(|&(a, b)| compare(study, rows, a, b)).collect(),
+        run: None,
+    }
 }
 
 #[cfg(test)]
@@ -522,33 +859,31 @@ mod tests {
         let sp = study.setpoints().unwrap().truncated(300);
         let out = simulate(&study, &mc, &sp, 16, 0..16, BackendChoice::Cpu, None, |_| {}).unwrap();
         assert_eq!(out.rows.len(), 16, "every instance reported");
-        let diverged = out.rows.iter().filter(|r| r.diverged[0]).count();
+        let diverged = out.rows.iter().filter(|r| r.runs[0].diverged).count();
         assert!(diverged > 0 && diverged < 16, "{diverged} of 16 diverged");
-        for r in out.rows.iter().filter(|r| r.diverged[0]) {
-            assert!(r.metrics[0].iter().all(|v| v.is_nan()));
+        for r in out.rows.iter().filter(|r| r.runs[0].diverged) {
+            assert!(r.runs[0].metrics.iter().all(|v| v.is_nan()));
         }
         let s = analyse(&study, &mc, &out.rows);
-        assert_eq!(
-            s["controllers"]["pi"]["diverged"]["count"].as_u64().unwrap(),
-            diverged as u64
+        let pi = s.controller("pi").unwrap();
+        assert_eq!(pi.diverged.count, diverged as u64);
+        assert!(
+            pi.failures[0].failures >= diverged as u64,
+            "diverged runs fail every spec"
         );
-        let fails = s["controllers"]["pi"]["failures"][0]["failures"]
-            .as_u64()
-            .unwrap();
-        assert!(fails >= diverged as u64, "diverged runs fail every spec");
         let dir = std::env::temp_dir().join(format!("hexrobust-mc-div-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let csv = dir.join("instances.csv");
-        write_csv(&csv, &mc, &out.rows).unwrap();
-        let back = read_csv(&csv, &mc).unwrap();
+        write_csv(&csv, &study, &mc, &out.rows).unwrap();
+        let back = read_csv(&csv, &study, &mc).unwrap();
         // NaN != NaN, so compare through the bits
         for (a, b) in back.iter().zip(&out.rows) {
             assert_eq!(a.index, b.index);
-            assert_eq!(a.diverged, b.diverged);
-            for c in 0..2 {
-                let bits = |v: &Vec<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&a.metrics[c]).len(), bits(&b.metrics[c]).len());
-                for (x, y) in a.metrics[c].iter().zip(&b.metrics[c]) {
+            assert_eq!(a.runs.len(), 2);
+            for (p, q) in a.runs.iter().zip(&b.runs) {
+                assert_eq!(p.diverged, q.diverged);
+                assert_eq!(p.metrics.len(), q.metrics.len());
+                for (x, y) in p.metrics.iter().zip(&q.metrics) {
                     assert!(x == y || (x.is_nan() && y.is_nan()));
                 }
             }
@@ -566,12 +901,20 @@ mod tests {
                 .map(|(_, l)| *l)
                 .collect();
             std::fs::write(&csv, kept.join("\n") + "\n").unwrap();
-            read_csv(&csv, &mc).unwrap_err().to_string()
+            read_csv(&csv, &study, &mc).unwrap_err().to_string()
         };
         let e = without(lines.len() - 1);
-        assert!(e.contains("instance 15 has a pi row but no smc row"), "{e}");
+        assert!(
+            e.contains("instance 15 has no row for controller `smc`: the file is cut short"),
+            "{e}"
+        );
         let e = without(4); // instance 1's smc row
-        assert!(e.contains("instance 1 has a pi row but no smc row"), "{e}");
+        assert!(e.contains("instance 1 has no row for controller `smc`"), "{e}");
+        let e = without(3); // instance 1's pi row
+        assert!(
+            e.contains("instance 1 has no row for controller `pi` before its `smc` row"),
+            "{e}"
+        );
         let _ = std::fs::remove_dir_all(dir);
     }
 
@@ -590,17 +933,86 @@ mod tests {
         let sp = study.setpoints().unwrap().truncated(200);
         let out = simulate(&study, &mc, &sp, 400, 0..400, BackendChoice::Cpu, None, |_| {}).unwrap();
         let n = out
+            .run
             .stopped_early_at
             .expect("a 5 % interval on the mean power is reached long before 400");
         assert_eq!(n % 16, 0);
         assert_eq!(out.rows.len() as u64, n);
-        let xs: Vec<f64> = out.rows.iter().map(|r| r.metrics[0][4]).collect();
+        let xs: Vec<f64> = out.rows.iter().map(|r| r.metric(0, 4)).collect();
         let w: stats::Welford = xs.iter().copied().collect();
         let mean = w.mean;
         assert!(w.ci_half_width().unwrap() <= 0.05 * mean);
         // and not one check earlier
         let prev: stats::Welford = xs[..xs.len() - 16].iter().copied().collect();
         assert!(n == 16 || prev.ci_half_width().unwrap() > 0.05 * prev.mean);
+    }
+
+    /// A third controller runs on every instance, is keyed by its name in the rows'
+    /// file and is compared with both others; the paper pair's numbers are those of the
+    /// study without it.
+    #[test]
+    fn every_named_controller_runs_and_every_pair_is_compared() {
+        let (two, _) = robustness();
+        let three = Study::load(Path::new("tests/fixtures/three_controllers.toml")).unwrap();
+        let names: Vec<&str> = three.controllers.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["pi", "smc", "pi_fast"]);
+        let mut mc = three.montecarlo.clone().unwrap();
+        mc.instances = 6;
+        let sp = three.setpoints().unwrap().truncated(150);
+        let run = |study: &Study| {
+            simulate(study, &mc, &sp, 6, 0..6, BackendChoice::Cpu, None, |_| {})
+                .unwrap()
+                .rows
+        };
+        let rows = run(&three);
+        assert!(rows.iter().all(|r| r.runs.len() == 3));
+        let s = analyse(&three, &mc, &rows);
+        let pairs: Vec<(&str, &str)> = s
+            .comparisons
+            .iter()
+            .map(|c| (c.a.as_str(), c.b.as_str()))
+            .collect();
+        assert_eq!(pairs, [("pi", "smc"), ("pi", "pi_fast"), ("smc", "pi_fast")]);
+        assert_eq!(s.controllers[2].law, Law::Pi);
+        // the paper pair without the third controller: the same rows and statistics
+        let paper = run(&two);
+        for (r, p) in rows.iter().zip(&paper) {
+            assert_eq!(r.values, p.values);
+            assert_eq!(r.runs[..2], p.runs[..]);
+        }
+        let s2 = analyse(&two, &mc, &paper);
+        assert_eq!(s.controllers[..2], s2.controllers[..]);
+        assert_eq!(s.comparisons[0], s2.comparisons[0]);
+        // rows by name, read back; a missing controller's row is named
+        let dir = std::env::temp_dir().join(format!("hexrobust-mc-three-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("instances.csv");
+        write_csv(&csv, &three, &mc, &rows).unwrap();
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 1 + 6 * 3);
+        assert!(lines[9].starts_with("2,pi_fast,"), "{}", lines[9]);
+        assert_eq!(read_csv(&csv, &three, &mc).unwrap(), rows);
+        let kept: Vec<&str> = lines
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != 9)
+            .map(|(_, l)| *l)
+            .collect();
+        std::fs::write(&csv, kept.join("\n") + "\n").unwrap();
+        let e = read_csv(&csv, &three, &mc).unwrap_err().to_string();
+        assert!(
+            e.contains("instance 2 has no row for controller `pi_fast`"),
+            "{e}"
+        );
+        // a file of the two-controller study is not this study's
+        write_csv(&csv, &two, &mc, &paper).unwrap();
+        let e = read_csv(&csv, &three, &mc).unwrap_err().to_string();
+        assert!(
+            e.contains("instance 0 has no row for controller `pi_fast`"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(dir);
     }
 
     /// Instances and their metrics do not depend on the shard split or the backend batch.

@@ -1,14 +1,13 @@
 //! `run STUDY --instances N` on a study without `[montecarlo]`: N copies of the
-//! study's nominal platform under each controller, differing by their sensor-noise
+//! study's nominal platform under each of its controllers, differing by their sensor-noise
 //! draws and, with a spread, by every plant parameter scaled by a factor uniform in
 //! [1 − spread, 1 + spread]. Statistics are folded batch by batch, so memory stays flat
 //! in N; this is the mode the scale and throughput figures are measured in.
 
 use crate::analysis::montecarlo::McError;
 use crate::engine::{self, Aggregate, Backend, BackendChoice, CpuBackend, Population, Selector};
-use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
-use crate::study::Study;
+use crate::study::{NamedController, Study};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -33,14 +32,14 @@ pub struct PopulationSummary {
     pub instances: u64,
     pub spread: f64,
     pub control_steps: usize,
-    /// By controller name (`pi`, `smc`).
+    /// By controller name (the study's names, e.g. `pi`, `smc`).
     pub controllers: BTreeMap<String, ControllerRun>,
     /// The process's peak resident memory, where the OS reports it.
     pub peak_resident_mib: Option<f64>,
 }
 
 /// Runs `n` instances under each controller on the backend `choice` gives (one GPU
-/// device for both; under `Auto` a GPU fault moves the remaining batches to the CPU).
+/// device for all; under `Auto` a GPU fault moves the remaining batches to the CPU).
 /// `on_controller` sees each controller's result as it finishes; notices (no GPU, a
 /// fall-back) are in [`ControllerRun::notices`] and in the returned list.
 pub fn run(
@@ -50,7 +49,7 @@ pub fn run(
     spread: f64,
     choice: BackendChoice,
     adapter: Option<&str>,
-    mut on_controller: impl FnMut(Law, &ControllerRun),
+    mut on_controller: impl FnMut(&NamedController, &ControllerRun),
 ) -> Result<(PopulationSummary, Vec<String>), McError> {
     let population = Population {
         nominal: study.nominal_instance(),
@@ -60,8 +59,8 @@ pub fn run(
     let mut selector = Selector::new(choice, adapter);
     let mut notices = Vec::new();
     let mut controllers = BTreeMap::new();
-    for kind in Law::PI_SMC {
-        let run = study.run_spec(study.pi_smc()[kind as usize]);
+    for controller in &study.controllers {
+        let run = study.run_spec(controller);
         let (backend, notice) = selector.backend(&run, setpoints)?;
         notices.extend(notice);
         let fallback = || Box::new(CpuBackend::new(&run, setpoints, 0)) as Box<dyn Backend>;
@@ -77,8 +76,8 @@ pub fn run(
             notices: r.notices,
             seconds,
         };
-        on_controller(kind, &result);
-        controllers.insert(kind.name().to_string(), result);
+        on_controller(controller, &result);
+        controllers.insert(controller.name.clone(), result);
     }
     Ok((
         PopulationSummary {

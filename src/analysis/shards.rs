@@ -299,14 +299,14 @@ pub fn read_shards(dirs: &[PathBuf]) -> Result<ShardSet, ShardError> {
                 m.shard
             )));
         }
-        let shard_rows = montecarlo::read_csv(&csv, &mc)?;
+        let shard_rows = montecarlo::read_csv(&csv, &study, &mc)?;
         for (j, r) in shard_rows.iter().enumerate() {
             let expected = m.first + j as u64;
             if r.index != expected {
                 return Err(invalid(format!(
                     "{}: instance {expected} is missing (row {} holds instance {}); run shard {}/{of} again",
                     csv.display(),
-                    2 + 2 * j,
+                    2 + study.controllers.len() * j,
                     r.index,
                     m.shard
                 )));

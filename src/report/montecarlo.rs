@@ -10,12 +10,18 @@
 //! Figures, by file name (without extension):
 //!
 //! - `failures` — failure and divergence probabilities with Clopper–Pearson intervals;
-//! - `hist_<metric>`, `ecdf_<metric>` — PI and SMC distributions of each headline metric;
-//! - `paired_<metric>` — the paired difference SMC − PI;
-//! - `convergence` — the running mean and its 95 % band against N;
+//! - `hist_<metric>`, `ecdf_<metric>` — every controller's distribution of each
+//!   headline metric;
+//! - `paired_<metric>` — the paired difference b − a of the study's one comparison,
+//!   or `paired_<metric>_<b>_minus_<a>` for each of several;
+//! - `convergence` — the running mean and its 95 % band against N, per controller;
 //! - `scatter_<parameter>` — the error against each uncertain parameter (per-leg
 //!   parameters as small multiples, one panel per leg);
-//! - `worst_pi`, `worst_smc` — the worst instance's time series.
+//! - `worst_<name>` — each controller's worst instance's time series (`worst_pi`,
+//!   `worst_smc` for the paper's pair).
+//!
+//! Controllers are drawn in the study's order, each in its colour
+//! ([`controller_color`] of its place in the list).
 
 use super::figures::{
     controller_color, decimate, ensure_font, extent, padded, tick, tick_decimals, FONT_FAMILY, GREY,
@@ -24,10 +30,11 @@ use super::figures::{
 use super::page::{base64, esc, flatten, is_calibrated, CALIBRATION_BADGE};
 use super::summary::fmt_num;
 use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
-use crate::analysis::montecarlo::{Row, HEADLINE, METRICS};
+use crate::analysis::montecarlo::{
+    metric_index, Comparison, McSummary, Row, RunInfo, WorstTrace, HEADLINE, METRICS,
+};
 use crate::analysis::stats::{self, Summary};
 use crate::kernel::Trace;
-use crate::model::controller::Law;
 use crate::study::sampling::{Distribution, SamplerKind};
 use crate::study::uncertainty::{MonteCarlo, Spec, Uncertain};
 use crate::study::Study;
@@ -63,8 +70,22 @@ const MAX_DOTS: usize = 5000;
 /// Most steps of an ECDF curve.
 const MAX_ECDF_STEPS: usize = 2000;
 
-fn kind_of(c: usize) -> Law {
-    Law::PI_SMC[c]
+/// The names of [`controller_color`]'s colours, for captions.
+const COLOR_WORDS: [&str; 8] = [
+    "blue", "red", "green", "purple", "orange", "brown", "pink", "cyan",
+];
+
+fn color_word(c: usize) -> &'static str {
+    COLOR_WORDS[c % COLOR_WORDS.len()]
+}
+
+/// `a`, `a and b`, `a, b and c`.
+fn and_list(items: &[String]) -> String {
+    match items {
+        [] => String::new(),
+        [one] => one.clone(),
+        [init @ .., last] => format!("{} and {last}", init.join(", ")),
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -156,19 +177,11 @@ pub(crate) fn interval(ci: Option<[f64; 2]>) -> String {
     ci.map_or_else(String::new, |[a, b]| format!(" [{}, {}]", sig(a), sig(b)))
 }
 
-fn ci_of(v: &Value) -> Option<[f64; 2]> {
-    Some([v.get(0)?.as_f64()?, v.get(1)?.as_f64()?])
-}
-
 fn signed(v: Option<f64>) -> String {
     match v {
         Some(r) if r.is_finite() => format!("{r:+.2}").replace('-', "−"),
         _ => "—".into(),
     }
-}
-
-fn metric_index(name: &str) -> Option<usize> {
-    METRICS.iter().position(|m| *m == name)
 }
 
 fn slug(s: &str) -> String {
@@ -509,49 +522,85 @@ pub(crate) fn hline(label: impl Into<String>, color: RGBColor, y: f64, (x0, x1):
 struct Ctx<'a> {
     study: &'a Study,
     mc: &'a MonteCarlo,
-    summary: &'a Value,
+    summary: &'a McSummary,
     rows: &'a [Row],
     columns: Vec<String>,
+    /// Each controller's label, in the study's order.
+    labels: Vec<String>,
 }
 
-impl Ctx<'_> {
+impl<'a> Ctx<'a> {
+    fn new(study: &'a Study, mc: &'a MonteCarlo, summary: &'a McSummary, rows: &'a [Row]) -> Ctx<'a> {
+        Ctx {
+            study,
+            mc,
+            summary,
+            rows,
+            columns: mc.columns(),
+            labels: study.controllers.iter().map(|c| c.label()).collect(),
+        }
+    }
     fn n(&self) -> usize {
         self.rows.len()
     }
-    fn controller(&self, c: usize) -> &Value {
-        &self.summary["controllers"][kind_of(c).name()]
+    /// How many controllers ran.
+    fn k(&self) -> usize {
+        self.labels.len()
     }
-    fn metric_summary(&self, c: usize, metric: &str) -> Option<Summary> {
-        serde_json::from_value(self.controller(c)["metrics"][metric].clone()).ok()
+    fn label(&self, c: usize) -> &str {
+        &self.labels[c]
     }
-    fn paired_summary(&self, metric: &str) -> Option<Summary> {
-        serde_json::from_value(self.summary["paired_difference_smc_minus_pi"][metric].clone()).ok()
+    /// The place of the controller named `name`.
+    fn index(&self, name: &str) -> Option<usize> {
+        self.study.controllers.iter().position(|c| c.name == name)
+    }
+    fn comparison_label(&self, cmp: &Comparison) -> (String, String) {
+        let l = |name: &str| {
+            self.index(name)
+                .map_or_else(|| name.to_string(), |c| self.labels[c].clone())
+        };
+        (l(&cmp.a), l(&cmp.b))
+    }
+    /// Every controller's label with its colour: `PI (blue) and SMC (red)`.
+    fn who(&self) -> String {
+        let parts: Vec<String> = (0..self.k())
+            .map(|c| format!("{} ({})", self.label(c), color_word(c)))
+            .collect();
+        and_list(&parts)
+    }
+    fn metric_summary(&self, c: usize, metric: &str) -> Option<&Summary> {
+        self.summary.controllers.get(c)?.metric(metric)
     }
     /// The finite values of `metric` under controller `c`, in row order.
     fn finite(&self, c: usize, m: usize) -> Vec<f64> {
         self.rows
             .iter()
-            .map(|r| r.metrics[c][m])
+            .map(|r| r.metric(c, m))
             .filter(|v| v.is_finite())
             .collect()
     }
     fn diverged(&self, c: usize) -> usize {
-        self.rows.iter().filter(|r| r.diverged[c]).count()
+        self.rows.iter().filter(|r| r.runs[c].diverged).count()
     }
     /// The failure entry of spec `i` (or the divergence entry for `None`) of controller `c`:
     /// `(k, n, probability, ci95)`.
     fn failure(&self, c: usize, i: Option<usize>) -> Option<(u64, u64, f64, Option<[f64; 2]>)> {
-        let v = match i {
-            Some(i) => &self.controller(c)["failures"][i],
-            None => &self.controller(c)["diverged"],
-        };
-        let k = v.get("failures").or_else(|| v.get("count"))?.as_u64()?;
-        let n = v["instances"].as_u64()?;
-        let p = v["probability"].as_f64()?;
-        Some((k, n, p, ci_of(&v["ci95"])))
+        let s = self.summary.controllers.get(c)?;
+        match i {
+            Some(i) => s
+                .failures
+                .get(i)
+                .map(|f| (f.failures, f.instances, f.probability, f.ci95)),
+            None => Some((
+                s.diverged.count,
+                s.diverged.instances,
+                s.diverged.probability,
+                s.diverged.ci95,
+            )),
+        }
     }
     fn rho(&self, c: usize, metric: &str, column: &str) -> Option<f64> {
-        self.controller(c)["rank_correlation"][metric][column].as_f64()
+        self.summary.controllers.get(c)?.rho(metric, column)
     }
     fn specs_on(&self, metric: &str) -> Vec<(usize, &Spec)> {
         self.mc
@@ -561,15 +610,29 @@ impl Ctx<'_> {
             .filter(|(_, s)| s.metric == metric)
             .collect()
     }
-    /// "P(fail) PI p, SMC p" of spec `i`.
+    /// "PI k/n = p, SMC k/n = p" of spec `i`.
     fn failure_note(&self, i: usize) -> String {
-        let parts: Vec<String> = (0..2)
+        let parts: Vec<String> = (0..self.k())
             .filter_map(|c| {
                 self.failure(c, Some(i))
-                    .map(|(k, n, p, _)| format!("{} {k}/{n} = {}", kind_of(c).label(), sig(p)))
+                    .map(|(k, n, p, _)| format!("{} {k}/{n} = {}", self.label(c), sig(p)))
             })
             .collect();
         parts.join(", ")
+    }
+    /// The file name of comparison `j`'s paired figure of `metric`.
+    fn paired_name(&self, j: usize, metric: &str) -> String {
+        paired_name(&self.summary.comparisons, j, metric)
+    }
+}
+
+/// `paired_<metric>` when there is one comparison, else `paired_<metric>_<b>_minus_<a>`.
+fn paired_name(comparisons: &[Comparison], j: usize, metric: &str) -> String {
+    if comparisons.len() == 1 {
+        format!("paired_{metric}")
+    } else {
+        let c = &comparisons[j];
+        format!("paired_{metric}_{}_minus_{}", c.b, c.a)
     }
 }
 
@@ -678,14 +741,18 @@ fn thresholds_sentence(notes: &[String]) -> String {
 }
 
 fn diverged_sentence(ctx: &Ctx) -> String {
-    let d: Vec<usize> = (0..2).map(|c| ctx.diverged(c)).collect();
+    let d: Vec<usize> = (0..ctx.k()).map(|c| ctx.diverged(c)).collect();
     if d.iter().all(|k| *k == 0) {
         " No run diverged.".into()
     } else {
+        let parts: Vec<String> = d
+            .iter()
+            .enumerate()
+            .map(|(c, k)| format!("{} {k}", ctx.label(c)))
+            .collect();
         format!(
-            " Diverged runs have no metrics and are left out: PI {}, SMC {} of {}.",
-            d[0],
-            d[1],
+            " Diverged runs have no metrics and are left out: {} of {}.",
+            parts.join(", "),
             ctx.n()
         )
     }
@@ -693,13 +760,13 @@ fn diverged_sentence(ctx: &Ctx) -> String {
 
 fn stats_sentence(ctx: &Ctx, metric: &str) -> String {
     let u = with_unit(metric);
-    let parts: Vec<String> = (0..2)
+    let parts: Vec<String> = (0..ctx.k())
         .filter_map(|c| {
             let s = ctx.metric_summary(c, metric)?;
             let p95 = s.quantiles.iter().find(|q| (q.p - 0.95).abs() < 1e-9);
             Some(format!(
                 "{} mean {}{u}{}, p95 {}{u}",
-                kind_of(c).label(),
+                ctx.label(c),
                 sig(s.mean),
                 interval(Some(s.mean_ci95)),
                 sig_opt(p95.map(|q| q.value))
@@ -713,11 +780,11 @@ fn stats_sentence(ctx: &Ctx, metric: &str) -> String {
     }
 }
 
-/// Both controllers' finite values of metric `m`, their extent, and the x range that
+/// Every controller's finite values of metric `m`, their extent, and the x range that
 /// shows them and the thresholds of the specs on that metric.
 #[allow(clippy::type_complexity)]
 fn metric_samples(ctx: &Ctx, metric: &str, m: usize) -> (Vec<Vec<f64>>, Option<(f64, f64)>, (f64, f64)) {
-    let samples: Vec<Vec<f64>> = (0..2).map(|c| ctx.finite(c, m)).collect();
+    let samples: Vec<Vec<f64>> = (0..ctx.k()).map(|c| ctx.finite(c, m)).collect();
     let data = extent(samples.iter().flatten().copied());
     let thresholds: Vec<f64> = ctx
         .specs_on(metric)
@@ -731,13 +798,16 @@ fn metric_samples(ctx: &Ctx, metric: &str, m: usize) -> (Vec<Vec<f64>>, Option<(
 fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
     let (samples, data, x_range) = metric_samples(ctx, metric, m);
     let bins = match data {
-        Some((lo, hi)) => shared_bins(&[&samples[0], &samples[1]], lo, hi),
+        Some((lo, hi)) => {
+            let refs: Vec<&[f64]> = samples.iter().map(Vec::as_slice).collect();
+            shared_bins(&refs, lo, hi)
+        }
         None => (x_range.0, x_range.1 - x_range.0, 1),
     };
     let mut marks = Vec::new();
     for (c, s) in samples.iter().enumerate() {
         marks.push(Mark::Bars {
-            label: format!("{} (n = {})", kind_of(c).label(), s.len()),
+            label: format!("{} (n = {})", ctx.label(c), s.len()),
             color: controller_color(c),
             bins: histogram(s, bins),
         });
@@ -757,9 +827,10 @@ fn hist_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         name: format!("hist_{metric}"),
         title: format!("Distribution of {metric}"),
         caption: format!(
-            "Histogram of {} over the {} instances, PI (blue) and SMC (red) on shared bins of width {}{}; the bars are semi-transparent so that overlaps show, with solid outlines.{}{}{}",
+            "Histogram of {} over the {} instances, {} on shared bins of width {}{}; the bars are semi-transparent so that overlaps show, with solid outlines.{}{}{}",
             axis_label(metric),
             ctx.n(),
+            ctx.who(),
             sig(bins.1),
             with_unit(metric),
             stats_sentence(ctx, metric),
@@ -813,7 +884,7 @@ fn ecdf_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         .iter()
         .enumerate()
         .map(|(c, s)| Mark::Line {
-            label: format!("{} (n = {})", kind_of(c).label(), s.len()),
+            label: format!("{} (n = {})", ctx.label(c), s.len()),
             color: controller_color(c),
             points: ecdf(s, ctx.n(), x_range),
             dashed: false,
@@ -826,8 +897,9 @@ fn ecdf_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         name: format!("ecdf_{metric}"),
         title: format!("Empirical distribution function of {metric}"),
         caption: format!(
-            "Empirical cumulative distribution of {} under PI (blue) and SMC (red): the fraction of all {} instances whose value is at most x. A diverged run never reaches any x, so its controller's curve ends below 1 by the divergence fraction. Read a spec off the curves: the fraction above a threshold is 1 minus the curve there.{}{}{}",
+            "Empirical cumulative distribution of {} under {}: the fraction of all {} instances whose value is at most x. A diverged run never reaches any x, so its controller's curve ends below 1 by the divergence fraction. Read a spec off the curves: the fraction above a threshold is 1 minus the curve there.{}{}{}",
             axis_label(metric),
+            ctx.who(),
             ctx.n(),
             stats_sentence(ctx, metric),
             diverged_sentence(ctx),
@@ -847,20 +919,23 @@ fn ecdf_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
     }
 }
 
-/// Wins (SMC below PI), pairs with both values finite, and the win rate's 95 % interval.
-fn win_rate(ctx: &Ctx, metric: &str, m: usize) -> (u64, u64, Option<[f64; 2]>) {
-    let w = &ctx.summary["smc_win_rate"];
-    if w["metric"].as_str() == Some(metric) {
-        if let (Some(k), Some(n)) = (w["wins"].as_u64(), w["instances"].as_u64()) {
-            return (k, n, ci_of(&w["ci95"]));
-        }
+/// Wins of comparison `cmp` on metric `m` (`b` below `a`), pairs with both values
+/// finite, and the win rate's 95 % interval: summary.json's for its metric, else
+/// counted from the rows.
+fn win_rate(ctx: &Ctx, cmp: &Comparison, metric: &str, m: usize) -> (u64, u64, Option<[f64; 2]>) {
+    let w = &cmp.b_win_rate;
+    if w.metric == metric {
+        return (w.wins, w.instances, w.ci95);
     }
+    let (Some(a), Some(b)) = (ctx.index(&cmp.a), ctx.index(&cmp.b)) else {
+        return (0, 0, None);
+    };
     let pairs: Vec<&Row> = ctx
         .rows
         .iter()
-        .filter(|r| r.metrics[0][m].is_finite() && r.metrics[1][m].is_finite())
+        .filter(|r| r.metric(a, m).is_finite() && r.metric(b, m).is_finite())
         .collect();
-    let k = pairs.iter().filter(|r| r.metrics[1][m] < r.metrics[0][m]).count() as u64;
+    let k = pairs.iter().filter(|r| r.metric(b, m) < r.metric(a, m)).count() as u64;
     let n = pairs.len() as u64;
     (k, n, stats::clopper_pearson(k, n, 0.95))
 }
@@ -880,13 +955,19 @@ fn win_sentence(k: u64, n: u64, ci: Option<[f64; 2]>) -> String {
     )
 }
 
-fn paired_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
-    let d: Vec<f64> = ctx
-        .rows
-        .iter()
-        .map(|r| r.metrics[1][m] - r.metrics[0][m])
-        .filter(|v| v.is_finite())
-        .collect();
+/// The paired difference `b − a` of comparison `j` on `metric`.
+fn paired_figure(ctx: &Ctx, j: usize, metric: &str, m: usize) -> McFigure {
+    let cmp = &ctx.summary.comparisons[j];
+    let (la, lb) = ctx.comparison_label(cmp);
+    let d: Vec<f64> = match (ctx.index(&cmp.a), ctx.index(&cmp.b)) {
+        (Some(a), Some(b)) => ctx
+            .rows
+            .iter()
+            .map(|r| r.metric(b, m) - r.metric(a, m))
+            .filter(|v| v.is_finite())
+            .collect(),
+        _ => Vec::new(),
+    };
     let data = extent(d.iter().copied().chain([0.0]));
     let bins = match extent(d.iter().copied()) {
         Some((lo, hi)) => shared_bins(&[&d], lo, hi),
@@ -895,13 +976,13 @@ fn paired_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
     let x_range = padded(data.map(|(lo, hi)| (lo.min(bins.0), hi.max(bins.0 + bins.1 * bins.2 as f64))));
     let bars = histogram(&d, bins);
     let top = bars.iter().map(|b| b.2).fold(1.0, f64::max) * 1.08;
-    let s = ctx.paired_summary(metric);
-    let mean = s.as_ref().map_or(f64::NAN, |s| s.mean);
-    let (k, n, ci) = win_rate(ctx, metric, m);
+    let s = cmp.difference(metric);
+    let mean = s.map_or(f64::NAN, |s| s.mean);
+    let (k, n, ci) = win_rate(ctx, cmp, metric, m);
     let u = with_unit(metric);
     let marks = vec![
         Mark::Bars {
-            label: format!("SMC − PI (n = {})", d.len()),
+            label: format!("{lb} − {la} (n = {})", d.len()),
             color: DIFF_COLOR,
             bins: bars,
         },
@@ -920,7 +1001,7 @@ fn paired_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
             tag: "mean".into(),
         },
     ];
-    let mean_text = s.as_ref().map_or_else(String::new, |s| {
+    let mean_text = s.map_or_else(String::new, |s| {
         format!(
             " Mean difference {}{u} (95 % t interval{}), median {}{u}.",
             sig(s.mean),
@@ -934,17 +1015,17 @@ fn paired_figure(ctx: &Ctx, metric: &str, m: usize) -> McFigure {
         )
     });
     McFigure {
-        name: format!("paired_{metric}"),
-        title: format!("Paired difference SMC − PI of {metric}"),
+        name: ctx.paired_name(j, metric),
+        title: format!("Paired difference {lb} − {la} of {metric}"),
         caption: format!(
-            "Histogram of the paired difference SMC − PI of {} over the {} instances where both runs finished: each sampled platform runs under both controllers, so the difference is free of the platform-to-platform spread. Solid black line at 0 (no difference); left of it SMC did better. Dashed: the mean difference.{mean_text} SMC win rate (SMC below PI): {}.",
+            "Histogram of the paired difference {lb} − {la} of {} over the {} instances where both runs finished: each sampled platform runs under every controller, so the difference is free of the platform-to-platform spread. Solid black line at 0 (no difference); left of it {lb} did better. Dashed: the mean difference.{mean_text} {lb} win rate ({lb} below {la}): {}.",
             axis_label(metric),
             d.len(),
             win_sentence(k, n, ci)
         ),
         charts: vec![Chart {
             title: String::new(),
-            x: Axis::linear(format!("SMC − PI difference of {}", axis_label(metric)), x_range),
+            x: Axis::linear(format!("{lb} − {la} difference of {}", axis_label(metric)), x_range),
             y: Axis::counts(
                 format!("instances per bin (width {}{u})", sig(bins.1)),
                 (0.0, top),
@@ -972,7 +1053,7 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
     let y_data = extent(
         ctx.rows
             .iter()
-            .flat_map(|r| [r.metrics[0][m], r.metrics[1][m]])
+            .flat_map(|r| r.runs.iter().map(move |run| run.metrics[m]))
             .filter(|v| *v > 0.0),
     );
     let y_log = y_data.is_some_and(|(lo, hi)| hi / lo > 3.0);
@@ -989,21 +1070,24 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
     for (j, col) in cols.iter().enumerate() {
         let d = first_col + j;
         let x_data = extent(ctx.rows.iter().map(|r| r.values[d]));
-        let marks = (0..2)
+        let marks = (0..ctx.k())
             .map(|c| Mark::Dots {
-                label: kind_of(c).label().into(),
+                label: ctx.label(c).into(),
                 color: controller_color(c),
-                points: dots(ctx.rows, |r| r.values[d], |r| r.metrics[c][m]),
+                points: dots(ctx.rows, |r| r.values[d], |r| r.metric(c, m)),
                 radius: if per_leg { 2 } else { 3 },
             })
             .collect();
-        let rho = |c| signed(ctx.rho(c, ERROR_METRIC, col));
+        let rho = (0..ctx.k())
+            .map(|c| format!("{} {}", ctx.label(c), signed(ctx.rho(c, ERROR_METRIC, col))))
+            .collect::<Vec<_>>()
+            .join(", ");
         let title = if per_leg {
-            format!("leg {}: ρ PI {}, SMC {}", j + 1, rho(0), rho(1))
+            format!("leg {}: ρ {rho}", j + 1)
         } else {
-            format!("ρ PI {}, SMC {}", rho(0), rho(1))
+            format!("ρ {rho}")
         };
-        rhos.push(format!("{col} PI {}, SMC {}", rho(0), rho(1)));
+        rhos.push(format!("{col} {rho}"));
         charts.push(Chart {
             title,
             x: Axis::linear(axis_label(col), padded(x_data)),
@@ -1021,7 +1105,7 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
         name: format!("scatter_{}", slug(&p.name)),
         title: format!("{ERROR_METRIC} against {}", p.name),
         caption: format!(
-            "{} of each instance against its sampled {} ({}){}, PI blue and SMC red{}. Spearman rank correlation ρ over the instances whose run finished (from summary.json): {}. ρ near 0 means no monotone influence of this parameter; near ±1, a strong one.{thinned}{}",
+            "{} of each instance against its sampled {} ({}){}, {}{}. Spearman rank correlation ρ over the instances whose run finished (from summary.json): {}. ρ near 0 means no monotone influence of this parameter; near ±1, a strong one.{thinned}{}",
             axis_label(ERROR_METRIC),
             p.name,
             distribution_words(p),
@@ -1030,6 +1114,7 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
             } else {
                 ", one value shared by all six legs"
             },
+            ctx.who(),
             if y_log { "; log y-axis, so that both controllers' spreads show" } else { "" },
             rhos.join("; "),
             diverged_sentence(ctx)
@@ -1063,8 +1148,19 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
     let mut charts = Vec::new();
     let mut notes = Vec::new();
     let n_max = ctx.n().max(2) as f64;
-    for c in 0..2 {
-        let kind = kind_of(c);
+    let target = ctx
+        .mc
+        .target
+        .as_ref()
+        .filter(|t| t.metric == ERROR_METRIC)
+        .and_then(|t| {
+            Some((
+                t,
+                crate::analysis::montecarlo::target_index(ctx.study, &t.controller)?,
+            ))
+        });
+    for c in 0..ctx.k() {
+        let label = ctx.label(c).to_string();
         let color = controller_color(c);
         let ys = ctx.finite(c, m);
         let pts = stats::convergence(&ys, &fine_checkpoints(ys.len()));
@@ -1076,12 +1172,12 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
         let x_range = (pts.first().map_or(1.0, |p| p.n as f64).min(n_max / 2.0), n_max);
         let mut marks = vec![
             Mark::Band {
-                label: format!("{} 95 % interval", kind.label()),
+                label: format!("{label} 95 % interval"),
                 color,
                 points: band.clone(),
             },
             Mark::Line {
-                label: format!("{} running mean", kind.label()),
+                label: format!("{label} running mean"),
                 color,
                 points: mean_line,
                 dashed: false,
@@ -1090,25 +1186,19 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
         ];
         if let Some(last) = pts.last() {
             marks.push(hline(
-                format!("{} mean at N = {}", kind.label(), last.n),
+                format!("{label} mean at N = {}", last.n),
                 GREY,
                 last.mean,
                 x_range,
             ));
             notes.push(format!(
-                "{} {} ± {}{u} at N = {}",
-                kind.label(),
+                "{label} {} ± {}{u} at N = {}",
                 sig(last.mean),
                 sig(last.ci_half_width),
                 last.n
             ));
         }
-        if let Some(t) = ctx
-            .mc
-            .target
-            .as_ref()
-            .filter(|t| t.metric == ERROR_METRIC && t.controller == kind.name())
-        {
+        if let Some((t, _)) = target.filter(|(_, tc)| *tc == c) {
             if let Some(last) = pts.last() {
                 let goal = t
                     .ci_half_width
@@ -1121,8 +1211,7 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
                 ));
                 marks.push(hline("", RGBColor(0, 0, 0), last.mean - goal, x_range));
                 notes.push(format!(
-                    "early-stopping target on {}: half-width ≤ {}{u} (dotted black around the final mean)",
-                    kind.label(),
+                    "early-stopping target on {label}: half-width ≤ {}{u} (dotted black around the final mean)",
                     sig(goal)
                 ));
             }
@@ -1136,7 +1225,7 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
             .min(pts.len().saturating_sub(3));
         let y = extent(band[from.min(band.len())..].iter().flat_map(|b| [b.1, b.2]));
         charts.push(Chart {
-            title: kind.label().into(),
+            title: label.clone(),
             x: Axis::log("instances N (log scale)", x_range),
             y: Axis::linear(format!("running mean of {}", axis_label(ERROR_METRIC)), padded(y)),
             marks,
@@ -1146,14 +1235,15 @@ fn convergence_figure(ctx: &Ctx, m: usize) -> McFigure {
         name: "convergence".into(),
         title: format!("Convergence of the mean of {ERROR_METRIC}"),
         caption: format!(
-            "Running mean of {} over the first N instances (log x-axis), with its 95 % Student-t half-width shaded; top PI, bottom SMC, each with its own y-range, which covers the band from N = 10 on (earlier points may leave it). Dashed grey: the mean over all instances; {}. The band treats the instances as independent; for a Latin hypercube sample it is conservative for the full N (Owen 1997: the variance of the LHS mean is at most N/(N − 1) times that of independent sampling), and the first N < n points of a Latin hypercube of n are not themselves stratified.{}",
+            "Running mean of {} over the first N instances (log x-axis), with its 95 % Student-t half-width shaded; one panel per controller, from the top {}, each with its own y-range, which covers the band from N = 10 on (earlier points may leave it). Dashed grey: the mean over all instances; {}. The band treats the instances as independent; for a Latin hypercube sample it is conservative for the full N (Owen 1997: the variance of the LHS mean is at most N/(N − 1) times that of independent sampling), and the first N < n points of a Latin hypercube of n are not themselves stratified.{}",
             axis_label(ERROR_METRIC),
+            and_list(&ctx.labels),
             notes.join("; "),
             diverged_sentence(ctx)
         ),
         charts,
         cols: 1,
-        height: 760,
+        height: (380 * ctx.k() as u32).max(760),
     }
 }
 
@@ -1196,8 +1286,9 @@ fn trace_note(trace: &Trace) -> String {
     }
 }
 
-fn worst_figure(ctx: &Ctx, kind: Law, index: u64, trace: &Trace) -> McFigure {
-    let color = controller_color(kind as usize);
+fn worst_figure(ctx: &Ctx, c: usize, index: u64, trace: &Trace) -> McFigure {
+    let color = controller_color(c);
+    let label = ctx.label(c);
     let of = |f: &dyn Fn(&crate::kernel::TraceStep) -> f64| -> Vec<(f64, f64)> {
         trace.steps.iter().map(|s| (s.t_s, f(s))).collect()
     };
@@ -1223,19 +1314,21 @@ fn worst_figure(ctx: &Ctx, kind: Law, index: u64, trace: &Trace) -> McFigure {
         .collect();
     let acc_y = padded(extent(acc.iter().map(|p| p.1).chain([0.0])));
     let leg_y = padded(extent(trace.steps.iter().flat_map(|s| s.e_mm)));
-    let value = ctx.summary["worst_instance"][kind.name()]["mean_abs_error_sum_mm"].as_f64();
+    let value = ctx.summary.controllers[c]
+        .worst_instance
+        .as_ref()
+        .map(|w| w.mean_abs_error_sum_mm);
     let row = ctx.rows.iter().find(|r| r.index == index);
     let values = row.map_or_else(
         || " Its sampled values are not among the rows.".to_string(),
         |r| format!(" Its sampled values: {}.", sampled_values(ctx, r)),
     );
-    let name = format!("worst_{}", kind.name());
+    let name = format!("worst_{}", ctx.study.controllers[c].name);
     McFigure {
-        title: format!("Worst instance under {}: #{index}", kind.label()),
+        title: format!("Worst instance under {label}: #{index}"),
         caption: format!(
-            "Instance #{index}, the one with the largest {} under {} ({}{}), re-simulated on the CPU in f64 from its sampled platform and recorded at {}. Top: the accumulated absolute leg error Σ_i |l_i − l_d,i| over the six legs (mm); bottom: the six leg errors e = l − l_d (mm); both against time (s).{values}",
+            "Instance #{index}, the one with the largest {} under {label} ({}{}), re-simulated on the CPU in f64 from its sampled platform and recorded at {}. Top: the accumulated absolute leg error Σ_i |l_i − l_d,i| over the six legs (mm); bottom: the six leg errors e = l − l_d (mm); both against time (s).{values}",
             ERROR_METRIC,
-            kind.label(),
             sig_opt(value),
             with_unit(ERROR_METRIC),
             trace_note(trace)
@@ -1245,7 +1338,7 @@ fn worst_figure(ctx: &Ctx, kind: Law, index: u64, trace: &Trace) -> McFigure {
                 title: "accumulated absolute error".into(),
                 x: Axis::linear("time t (s)", t_range),
                 y: Axis::linear("Σ |l − l_d| over six legs (mm)", acc_y),
-                marks: vec![line(format!("{} Σ |l − l_d| (top)", kind.label()), color, acc)],
+                marks: vec![line(format!("{label} Σ |l − l_d| (top)"), color, acc)],
             },
             Chart {
                 title: "leg errors".into(),
@@ -1266,7 +1359,18 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
     let n_cat = names.len();
     let mut marks = Vec::new();
     let mut zero_notes: Vec<String> = Vec::new();
-    for c in 0..2 {
+    // each category's controllers side by side, the first at the top
+    let k = ctx.k();
+    let span = 0.16 * 2.0_f64.max(k as f64);
+    let span = span.min(0.7);
+    let offset = |c: usize| {
+        if k <= 1 {
+            0.0
+        } else {
+            span / 2.0 - c as f64 * span / (k - 1) as f64
+        }
+    };
+    for c in 0..k {
         let mut items = Vec::new();
         for i in 0..n_cat {
             let spec = (i < ctx.mc.specs.len()).then_some(i);
@@ -1283,8 +1387,8 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
             } else {
                 format!("{k}/{n}")
             };
-            // The first category at the top, PI above SMC.
-            let y = (n_cat - 1 - i) as f64 + if c == 0 { 0.16 } else { -0.16 };
+            // The first category at the top, the controllers in the study's order.
+            let y = (n_cat - 1 - i) as f64 + offset(c);
             items.push(Interval {
                 y,
                 lo,
@@ -1294,7 +1398,7 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
             });
         }
         marks.push(Mark::Intervals {
-            label: format!("{} k/n with 95 % CI", kind_of(c).label()),
+            label: format!("{} k/n with 95 % CI", ctx.label(c)),
             color: controller_color(c),
             items,
         });
@@ -1317,8 +1421,9 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
         name: "failures".into(),
         title: "Failure probabilities".into(),
         caption: format!(
-            "Probability that an instance fails each specification ({}), and that its run diverges, under PI (blue, upper of each pair) and SMC (red, lower): the dot is the observed fraction k/n (labelled), the bar its exact 95 % Clopper–Pearson interval. A diverged run fails every spec. With no failure the dot sits at 0 and the bar runs from 0 to the upper bound, the largest failure probability the data do not rule out at 95 % ({}). The x-axis is linear from 0.",
+            "Probability that an instance fails each specification ({}), and that its run diverges, under {} (from the top of each group down): the dot is the observed fraction k/n (labelled), the bar its exact 95 % Clopper–Pearson interval. A diverged run fails every spec. With no failure the dot sits at 0 and the bar runs from 0 to the upper bound, the largest failure probability the data do not rule out at 95 % ({}). The x-axis is linear from 0.",
             specs.join("; "),
+            ctx.who(),
             if zero_notes.is_empty() {
                 "no spec has zero failures here".to_string()
             } else {
@@ -1337,12 +1442,12 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
             marks,
         }],
         cols: 1,
-        height: (220 + 90 * n_cat as u32).clamp(420, 900),
+        height: (220 + 45 * k.max(2) as u32 * n_cat as u32).clamp(420, 900),
     }
 }
 
 /// Every figure, in page order.
-fn build(ctx: &Ctx, worst: &[(Law, u64, Trace)]) -> Vec<McFigure> {
+fn build(ctx: &Ctx, worst: &[WorstTrace]) -> Vec<McFigure> {
     let mut figs = vec![failures_figure(ctx)];
     for metric in HEADLINE {
         let Some(m) = metric_index(metric) else {
@@ -1351,9 +1456,11 @@ fn build(ctx: &Ctx, worst: &[(Law, u64, Trace)]) -> Vec<McFigure> {
         figs.push(hist_figure(ctx, metric, m));
         figs.push(ecdf_figure(ctx, metric, m));
     }
-    for metric in PAIRED {
-        if let Some(m) = metric_index(metric) {
-            figs.push(paired_figure(ctx, metric, m));
+    for j in 0..ctx.summary.comparisons.len() {
+        for metric in PAIRED {
+            if let Some(m) = metric_index(metric) {
+                figs.push(paired_figure(ctx, j, metric, m));
+            }
         }
     }
     if let Some(m) = metric_index(ERROR_METRIC) {
@@ -1364,26 +1471,29 @@ fn build(ctx: &Ctx, worst: &[(Law, u64, Trace)]) -> Vec<McFigure> {
             d += p.columns().len();
         }
     }
-    for kind in Law::PI_SMC {
-        if let Some((_, index, trace)) = worst.iter().find(|w| w.0 == kind) {
-            figs.push(worst_figure(ctx, kind, *index, trace));
+    for c in 0..ctx.k() {
+        if let Some(w) = worst.iter().find(|w| w.controller == c) {
+            figs.push(worst_figure(ctx, c, w.instance, &w.trace));
         }
     }
     figs
 }
 
-/// The file names (without extension) of the figures [`write`] draws for `mc`, in page
-/// order; `worst_pi` and `worst_smc` are drawn only for the traces given.
-pub fn figure_names(mc: &MonteCarlo) -> Vec<String> {
+/// The file names (without extension) of the figures [`write`] draws for `study`
+/// and its `summary`, in page order; each `worst_<name>` is drawn only for the traces
+/// given.
+pub fn figure_names(study: &Study, mc: &MonteCarlo, summary: &McSummary) -> Vec<String> {
     let mut names = vec!["failures".to_string()];
     for m in HEADLINE {
         names.push(format!("hist_{m}"));
         names.push(format!("ecdf_{m}"));
     }
-    names.extend(PAIRED.iter().map(|m| format!("paired_{m}")));
+    for j in 0..summary.comparisons.len() {
+        names.extend(PAIRED.iter().map(|m| paired_name(&summary.comparisons, j, m)));
+    }
     names.push("convergence".into());
     names.extend(mc.params.iter().map(|p| format!("scatter_{}", slug(&p.name))));
-    names.extend(Law::PI_SMC.iter().map(|k| format!("worst_{}", k.name())));
+    names.extend(study.controllers.iter().map(|c| format!("worst_{}", c.name)));
     names
 }
 
@@ -2028,15 +2138,13 @@ fn probability_cell(f: Option<(u64, u64, f64, Option<[f64; 2]>)>) -> [String; 2]
 }
 
 fn failures_html(ctx: &Ctx) -> String {
-    let mut h = String::from("<table class=\"failures\">\n");
-    h.push_str(&header(&[
-        "specification",
-        "fails when",
-        "PI failures k/n",
-        "PI probability [95 % CI]",
-        "SMC failures k/n",
-        "SMC probability [95 % CI]",
-    ]));
+    let mut h = String::from("<div class=\"scroll\"><table class=\"failures\">\n");
+    let mut cells = vec!["specification".to_string(), "fails when".to_string()];
+    for c in 0..ctx.k() {
+        cells.push(format!("{} failures k/n", ctx.label(c)));
+        cells.push(format!("{} probability [95 % CI]", ctx.label(c)));
+    }
+    h.push_str(&header(&cells.iter().map(String::as_str).collect::<Vec<_>>()));
     let n_specs = ctx.mc.specs.len();
     for i in (0..n_specs).map(Some).chain([None]) {
         let (name, when) = match i {
@@ -2046,27 +2154,21 @@ fn failures_html(ctx: &Ctx) -> String {
                 "the run diverges (counted as failing every spec)".to_string(),
             ),
         };
-        let [pk, pp] = probability_cell(ctx.failure(0, i));
-        let [sk, sp] = probability_cell(ctx.failure(1, i));
-        let _ = writeln!(
-            h,
-            "<tr>{}{}{}{}{}{}</tr>",
-            td(&name),
-            td_key(&when),
-            td_num(&pk),
-            td_num(&pp),
-            td_num(&sk),
-            td_num(&sp)
-        );
+        let _ = write!(h, "<tr>{}{}", td(&name), td_key(&when));
+        for c in 0..ctx.k() {
+            let [k, p] = probability_cell(ctx.failure(c, i));
+            let _ = write!(h, "{}{}", td_num(&k), td_num(&p));
+        }
+        h.push_str("</tr>\n");
     }
-    h.push_str("</table>\n<p class=\"note\">k of n instances fail; the interval is the exact (Clopper–Pearson) 95 % interval of the failure probability. With k = 0 it is [0, 1 − 0.025^(1/n)]: the data bound the probability from above only.</p>\n");
+    h.push_str("</table></div>\n<p class=\"note\">k of n instances fail; the interval is the exact (Clopper–Pearson) 95 % interval of the failure probability. With k = 0 it is [0, 1 − 0.025^(1/n)]: the data bound the probability from above only.</p>\n");
     h
 }
 
 fn rank_html(ctx: &Ctx) -> String {
     let mut h = String::new();
-    for c in 0..2 {
-        let _ = writeln!(h, "<h3>{}</h3>", kind_of(c).label());
+    for c in 0..ctx.k() {
+        let _ = writeln!(h, "<h3>{}</h3>", esc(ctx.label(c)));
         h.push_str("<div class=\"scroll\"><table class=\"rank\">\n<tr><th>sampled column</th>");
         for m in HEADLINE {
             let _ = write!(h, "<th>ρ with {}</th>", esc(m));
@@ -2094,8 +2196,8 @@ fn rank_html(ctx: &Ctx) -> String {
 
 fn run_html(ctx: &Ctx) -> String {
     let s = ctx.summary;
-    let run = &s["run"];
-    let n = s["instances"].as_u64().unwrap_or(ctx.n() as u64);
+    let run: Option<&RunInfo> = s.run.as_ref();
+    let n = s.instances;
     let mut parts = vec![format!("{n} instances")];
     if let (Some(a), Some(b)) = (
         ctx.rows.iter().map(|r| r.index).min(),
@@ -2107,22 +2209,24 @@ fn run_html(ctx: &Ctx) -> String {
             parts[0].push_str(&format!(" (indices {a}–{b}, not contiguous)"));
         }
     }
-    if let Some(e) = run["engine"].as_str() {
-        parts.push(format!("engine {e}"));
-    }
-    if let Some(t) = run["seconds"].as_f64() {
-        parts.push(format!("{} s of computing", sig(t)));
+    if let Some(r) = run {
+        parts.push(format!("engine {}", r.engine));
+        parts.push(format!("{} s of computing", sig(r.seconds)));
     }
     parts.push(format!(
         "sampler {} with seed {}",
         sampler_words(ctx.mc.sampler),
         ctx.mc.seed
     ));
-    if let (Some(k), Some(d)) = (run["control_steps"].as_u64(), run["duration_s"].as_f64()) {
-        parts.push(format!("each run {k} control steps ({} s simulated)", sig(d)));
+    if let Some(r) = run {
+        parts.push(format!(
+            "each run {} control steps ({} s simulated)",
+            r.control_steps,
+            sig(r.duration_s)
+        ));
     }
-    let shards = run["merged_from"].as_array().map_or(0, |a| a.len());
-    let early = match run["stopped_early_at"].as_u64() {
+    let shards = run.and_then(|r| r.merged_from.as_ref()).map_or(0, Vec::len);
+    let early = match run.and_then(|r| r.stopped_early_at) {
         Some(k) => format!(
             "stopped early at {k} instances: the target half-width was reached (the study asked for {})",
             ctx.mc.instances
@@ -2131,7 +2235,7 @@ fn run_html(ctx: &Ctx) -> String {
             "merged from {shards} shard{} (any early stop was decided per shard)",
             if shards == 1 { "" } else { "s" }
         ),
-        None if run.is_object() => "not stopped early".to_string(),
+        None if run.is_some() => "not stopped early".to_string(),
         None => "the run's details (engine, time, early stop) are not recorded in summary.json".to_string(),
     };
     parts.push(early);
@@ -2173,13 +2277,13 @@ pub(crate) fn figure_html(f: &McFigure, label: &str, png: &[u8]) -> String {
 
 fn warnings(ctx: &Ctx) -> Vec<String> {
     let mut w = Vec::new();
-    for c in 0..2 {
+    for c in 0..ctx.k() {
         let d = ctx.diverged(c);
         if d > 0 {
             w.push(format!(
                 "{d} of {} {} runs diverged: they have no metrics (NaN in instances.csv), are left out of the distributions and count as failing every spec.",
                 ctx.n(),
-                kind_of(c).label()
+                ctx.label(c)
             ));
         }
     }
@@ -2196,7 +2300,8 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     );
     let _ = writeln!(
         h,
-        "<h1>Monte Carlo robustness of PI and sliding mode control — study “{}”</h1>",
+        "<h1>Monte Carlo robustness of {} — study “{}”</h1>",
+        esc(&and_list(&ctx.labels)),
         esc(&study.name)
     );
     if !study.description.is_empty() {
@@ -2210,7 +2315,7 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     );
     h.push_str(&run_html(ctx));
     h.push_str(
-        "<div class=\"exact\"><p><b>Exact under <code>merge</code>.</b> Every statistic on this page and in summary.json — means with their Student-t intervals, standard deviations, extremes, quantiles with their distribution-free intervals, failure and divergence probabilities with their Clopper–Pearson intervals, the paired differences, the SMC win rate, the rank correlations and the convergence curves — is exact when shards are merged: <code>merge</code> recomputes all of them from the merged instances.csv, whose values are written with shortest round-trip formatting, so a merged study reports bit for bit what one run over the same instances would. Early stopping is the exception: when a study is sharded, the target is checked per shard, on that shard's instances only, so a merged study can hold more instances than one unsharded run would have needed.</p></div>\n",
+        "<div class=\"exact\"><p><b>Exact under <code>merge</code>.</b> Every statistic on this page and in summary.json — means with their Student-t intervals, standard deviations, extremes, quantiles with their distribution-free intervals, failure and divergence probabilities with their Clopper–Pearson intervals, the paired differences, the win rates, the rank correlations and the convergence curves — is exact when shards are merged: <code>merge</code> recomputes all of them from the merged instances.csv, whose values are written with shortest round-trip formatting, so a merged study reports bit for bit what one run over the same instances would. Early stopping is the exception: when a study is sharded, the target is checked per shard, on that shard's instances only, so a merged study can hold more instances than one unsharded run would have needed.</p></div>\n",
     );
     let warns = warnings(ctx);
     if !warns.is_empty() {
@@ -2222,7 +2327,9 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     }
     let _ = writeln!(
         h,
-        "<p class=\"note\">Every instance is one platform drawn from the uncertain parameters below, run under PI and under SMC (paired); the controllers keep the study's nominal model. Units are in the metric and parameter names (_mm, _w, _deg, _s, _per_s …).</p>"
+        "<p class=\"note\">Every instance is one platform drawn from the uncertain parameters below, run under each of the study's {} controllers — {} — (paired); the controllers keep the study's nominal model. Units are in the metric and parameter names (_mm, _w, _deg, _s, _per_s …).</p>",
+        ctx.k(),
+        esc(&and_list(&ctx.labels))
     );
 
     let mut number = 0;
@@ -2247,29 +2354,53 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     h.push_str(&failures_html(ctx));
     figures_where(&mut h, &mut number, &|n| n == "failures");
 
-    h.push_str("<h2 id=\"paired\">Paired comparison: SMC − PI</h2>\n");
+    h.push_str("<h2 id=\"paired\">Paired comparisons</h2>\n");
+    if ctx.summary.comparisons.is_empty() {
+        h.push_str("<p class=\"note\">The study has one controller: there is nothing to compare.</p>\n");
+    }
     let e = metric_index(ERROR_METRIC).unwrap_or(0);
-    let (k, n, ci) = win_rate(ctx, ERROR_METRIC, e);
-    let _ = writeln!(
-        h,
-        "<p id=\"win-rate\"><b>SMC win rate</b> on <code>{ERROR_METRIC}</code> (instances where SMC's value is below PI's, of those where both runs finished): {}.</p>",
-        esc(&win_sentence(k, n, ci))
-    );
-    h.push_str("<p class=\"note\">The difference SMC − PI of every metric, instance by instance (negative: SMC lower).</p>\n");
-    h.push_str(&summary_table(
-        METRICS.iter().map(|m| (m.to_string(), ctx.paired_summary(m))),
-    ));
-    figures_where(&mut h, &mut number, &|n| n.starts_with("paired_"));
+    for (j, cmp) in ctx.summary.comparisons.iter().enumerate() {
+        let (la, lb) = ctx.comparison_label(cmp);
+        let _ = writeln!(h, "<h3>{} − {}</h3>", esc(&lb), esc(&la));
+        let (k, n, ci) = win_rate(ctx, cmp, ERROR_METRIC, e);
+        let _ = writeln!(
+            h,
+            "<p id=\"win-rate-{}-{}\"><b>{} win rate over {}</b> on <code>{ERROR_METRIC}</code> (instances where {}'s value is below {}'s, of those where both runs finished): {}.</p>",
+            esc(&cmp.a),
+            esc(&cmp.b),
+            esc(&lb),
+            esc(&la),
+            esc(&lb),
+            esc(&la),
+            esc(&win_sentence(k, n, ci))
+        );
+        let _ = writeln!(
+            h,
+            "<p class=\"note\">The difference {} − {} of every metric, instance by instance (negative: {} lower).</p>",
+            esc(&lb),
+            esc(&la),
+            esc(&lb)
+        );
+        h.push_str(&summary_table(
+            METRICS
+                .iter()
+                .map(|m| (m.to_string(), cmp.difference(m).cloned())),
+        ));
+        let names: Vec<String> = PAIRED.iter().map(|m| ctx.paired_name(j, m)).collect();
+        figures_where(&mut h, &mut number, &|n| names.iter().any(|x| x == n));
+    }
 
     h.push_str("<h2 id=\"distributions\">Distributions of the metrics</h2>\n");
     h.push_str("<p class=\"note\">Per controller, over the instances whose run finished: the mean with its 95 % Student-t interval, the standard deviation, the extremes, and the type-7 quantiles p5, p50, p95 and p99 with their distribution-free (order-statistic) 95 % intervals where the sample is large enough to have one.</p>\n");
-    for c in 0..2 {
-        let _ = writeln!(h, "<h3>{}</h3>", kind_of(c).label());
+    for c in 0..ctx.k() {
+        let _ = writeln!(h, "<h3>{}</h3>", esc(ctx.label(c)));
         h.push_str(&summary_table(
-            METRICS.iter().map(|m| (m.to_string(), ctx.metric_summary(c, m))),
+            METRICS
+                .iter()
+                .map(|m| (m.to_string(), ctx.metric_summary(c, m).cloned())),
         ));
     }
-    h.push_str("<p class=\"note\">The <code>sliding_*</code> metrics are the SMC's sliding variable s; PI has none and reports 0.</p>\n");
+    h.push_str("<p class=\"note\">The <code>sliding_*</code> metrics are the sliding variable s of the laws that have one (SMC, super-twisting); PI has none and reports 0.</p>\n");
     figures_where(&mut h, &mut number, &|n| {
         n.starts_with("hist_") || n.starts_with("ecdf_")
     });
@@ -2304,10 +2435,35 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     h
 }
 
-fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(Law, u64, Trace)]) -> Result<(), ReportError> {
+fn check(
+    study: &Study,
+    mc: &MonteCarlo,
+    summary: &McSummary,
+    rows: &[Row],
+    worst: &[WorstTrace],
+) -> Result<(), ReportError> {
     let fail = |message: String| Err(ReportError::Results { message });
     if rows.is_empty() {
         return fail("there are no instances to report".into());
+    }
+    let names: Vec<&str> = study.controllers.iter().map(|c| c.name.as_str()).collect();
+    let in_summary: Vec<&str> = summary.controllers.iter().map(|c| c.name.as_str()).collect();
+    if names != in_summary {
+        return fail(format!(
+            "the summary's controllers ({}) are not the study's ({})",
+            in_summary.join(", "),
+            names.join(", ")
+        ));
+    }
+    for cmp in &summary.comparisons {
+        for n in [&cmp.a, &cmp.b] {
+            if !names.contains(&n.as_str()) {
+                return fail(format!(
+                    "the comparison {} − {} names no controller of the study",
+                    cmp.b, cmp.a
+                ));
+            }
+        }
     }
     let dims = mc.columns().len();
     for r in rows {
@@ -2319,7 +2475,15 @@ fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(Law, u64, Trace)]) -> Result<(
                 dims
             ));
         }
-        if r.metrics.iter().any(|m| m.len() != METRICS.len()) {
+        if r.runs.len() != names.len() {
+            return fail(format!(
+                "instance {} has runs of {} controllers, the study {}",
+                r.index,
+                r.runs.len(),
+                names.len()
+            ));
+        }
+        if r.runs.iter().any(|run| run.metrics.len() != METRICS.len()) {
             return fail(format!(
                 "instance {} does not have all {} metrics",
                 r.index,
@@ -2327,11 +2491,20 @@ fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(Law, u64, Trace)]) -> Result<(
             ));
         }
     }
-    for (kind, index, trace) in worst {
-        if trace.steps.is_empty() {
+    for w in worst {
+        let Some(c) = study.controllers.get(w.controller) else {
             return fail(format!(
-                "the worst {} instance (#{index}) has no trace: simulate it with Record::Frames or Record::Every",
-                kind.label()
+                "a worst-instance trace (#{}) is of controller {}, the study has {}",
+                w.instance,
+                w.controller,
+                names.len()
+            ));
+        };
+        if w.trace.steps.is_empty() {
+            return fail(format!(
+                "the worst {} instance (#{}) has no trace: simulate it with Record::Frames or Record::Every",
+                c.label(),
+                w.instance
             ));
         }
     }
@@ -2343,62 +2516,96 @@ fn check(mc: &MonteCarlo, rows: &[Row], worst: &[(Law, u64, Trace)]) -> Result<(
 /// `report.html`, the worst instance of each controller simulated again for its time
 /// series. Returns the summary.
 pub fn write_run(
-    dir: &std::path::Path,
-    study: &crate::study::Study,
+    dir: &Path,
+    study: &Study,
     mc: &MonteCarlo,
     setpoints: &crate::model::trajectory::Setpoints,
     rows: &[Row],
-    run: &crate::analysis::montecarlo::RunInfo,
-) -> Result<serde_json::Value, ReportError> {
-    use crate::analysis::montecarlo;
-    let mut summary = montecarlo::analyse(study, mc, rows);
-    summary["run"] = serde_json::to_value(run).map_err(|e| ReportError::Results {
-        message: format!("the run record cannot be serialised: {e}"),
-    })?;
-    let worst = montecarlo::worst_traces(study, mc, setpoints, &summary)?;
-    montecarlo::write_csv(&dir.join(crate::analysis::shards::INSTANCES_CSV), mc, rows)?;
-    let path = dir.join(super::SUMMARY_JSON);
-    let text = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::Results {
-        message: format!("summary.json cannot be serialised: {e}"),
-    })?;
-    std::fs::write(&path, text).map_err(io_error(&path))?;
-    write(dir, study, mc, &summary, rows, &worst)?;
+    run: &RunInfo,
+) -> Result<McSummary, ReportError> {
+    let mut summary = crate::analysis::montecarlo::analyse(study, mc, rows);
+    summary.run = Some(run.clone());
+    write_analysed(dir, study, mc, setpoints, rows, &summary)?;
     Ok(summary)
 }
 
-/// The run in one line: instances, time, engine, the paired win rate and the first
-/// spec's failure probabilities, and where the report is.
-pub fn one_line(study: &crate::study::Study, s: &serde_json::Value, out: &std::path::Path) -> String {
-    let w = &s["smc_win_rate"];
-    let ci = |v: &serde_json::Value| {
-        format!(
-            "[{:.3}, {:.3}]",
-            v[0].as_f64().unwrap_or(f64::NAN),
-            v[1].as_f64().unwrap_or(f64::NAN)
-        )
+/// [`write_run`] with the summary already computed (and its `run` recorded).
+pub fn write_analysed(
+    dir: &Path,
+    study: &Study,
+    mc: &MonteCarlo,
+    setpoints: &crate::model::trajectory::Setpoints,
+    rows: &[Row],
+    summary: &McSummary,
+) -> Result<(), ReportError> {
+    use crate::analysis::montecarlo;
+    check(study, mc, summary, rows, &[])?;
+    let worst = montecarlo::worst_traces(study, mc, setpoints, summary)?;
+    montecarlo::write_csv(&dir.join(crate::analysis::shards::INSTANCES_CSV), study, mc, rows)?;
+    write_summary_json(&dir.join(super::SUMMARY_JSON), summary)?;
+    write(dir, study, mc, summary, rows, &worst)
+}
+
+/// Writes `summary` to `path` as `summary.json`.
+pub fn write_summary_json(path: &Path, summary: &McSummary) -> Result<(), ReportError> {
+    let text = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
+        message: format!("summary.json cannot be serialised: {e}"),
+    })?;
+    std::fs::write(path, text).map_err(io_error(path))
+}
+
+/// The run in one line: instances, time, engine, each comparison's win rate and the
+/// first spec's failure probabilities, and where the report is.
+pub fn one_line(study: &Study, s: &McSummary, out: &Path) -> String {
+    let ci = |v: Option<[f64; 2]>| {
+        let [a, b] = v.unwrap_or([f64::NAN; 2]);
+        format!("[{a:.3}, {b:.3}]")
+    };
+    let labels: Vec<String> = study.controllers.iter().map(|c| c.label()).collect();
+    let label = |name: &str| {
+        study
+            .controller(name)
+            .map_or_else(|| name.to_string(), |c| c.label())
     };
     let mut line = format!(
-        "{}: {} instances × PI and SMC in {:.1} s on {}; SMC has the smaller error in {:.1} % {} of them",
+        "{}: {} instances × {} in {:.1} s on {}",
         study.name,
-        s["instances"],
-        s["run"]["seconds"].as_f64().unwrap_or(0.0),
-        s["run"]["engine"].as_str().unwrap_or("?"),
-        100.0 * w["rate"].as_f64().unwrap_or(f64::NAN),
-        ci(&w["ci95"]),
+        s.instances,
+        and_list(&labels),
+        s.run.as_ref().map_or(0.0, |r| r.seconds),
+        s.run.as_ref().map_or("?", |r| r.engine.as_str()),
     );
-    if let Some(f) = s["controllers"]["pi"]["failures"]
-        .as_array()
-        .and_then(|a| a.first())
-    {
-        let g = &s["controllers"]["smc"]["failures"][0];
-        line += &format!(
-            "; P({}): PI {:.3} {}, SMC {:.3} {}",
-            f["spec"].as_str().unwrap_or("?"),
-            f["probability"].as_f64().unwrap_or(f64::NAN),
-            ci(&f["ci95"]),
-            g["probability"].as_f64().unwrap_or(f64::NAN),
-            ci(&g["ci95"]),
-        );
+    let wins: Vec<String> = s
+        .comparisons
+        .iter()
+        .map(|c| {
+            let w = &c.b_win_rate;
+            let than = if s.comparisons.len() == 1 {
+                String::new()
+            } else {
+                format!(" than {}", label(&c.a))
+            };
+            format!(
+                "{} has the smaller error{than} in {:.1} % {} of them",
+                label(&c.b),
+                100.0 * w.rate,
+                ci(w.ci95)
+            )
+        })
+        .collect();
+    if !wins.is_empty() {
+        line += &format!("; {}", wins.join("; "));
+    }
+    if let Some(f) = s.controllers.first().and_then(|c| c.failures.first()) {
+        let parts: Vec<String> = s
+            .controllers
+            .iter()
+            .filter_map(|c| {
+                let g = c.failures.first()?;
+                Some(format!("{} {:.3} {}", label(&c.name), g.probability, ci(g.ci95)))
+            })
+            .collect();
+        line += &format!("; P({}): {}", f.spec, parts.join(", "));
     }
     line + &format!("; report in {}", out.join(REPORT_HTML).display())
 }
@@ -2407,23 +2614,17 @@ pub fn one_line(study: &crate::study::Study, s: &serde_json::Value, out: &std::p
 /// (a fresh temporary directory; the caller has already written instances.csv and summary.json there
 /// and swaps the directory in afterwards — so just write files, any error aborts the whole report).
 pub fn write(
-    dir: &std::path::Path,
-    study: &crate::study::Study,
-    mc: &crate::study::uncertainty::MonteCarlo,
-    summary: &serde_json::Value,
-    rows: &[crate::analysis::montecarlo::Row],
-    worst: &[(crate::model::controller::Law, u64, crate::kernel::Trace)],
-) -> Result<(), super::ReportError> {
-    check(mc, rows, worst)?;
+    dir: &Path,
+    study: &Study,
+    mc: &MonteCarlo,
+    summary: &McSummary,
+    rows: &[Row],
+    worst: &[WorstTrace],
+) -> Result<(), ReportError> {
+    check(study, mc, summary, rows, worst)?;
     let fig_dir = dir.join(FIGURES_DIR);
     std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
-    let ctx = Ctx {
-        study,
-        mc,
-        summary,
-        rows,
-        columns: mc.columns(),
-    };
+    let ctx = Ctx::new(study, mc, summary, rows);
     let figs = build(&ctx, worst);
     let mut staging = Staging {
         dir: dir.to_path_buf(),
@@ -2445,7 +2646,7 @@ mod tests {
 
     const ROBUST: &str = include_str!("../../studies/robustness.toml");
 
-    type Fixture = (Study, MonteCarlo, Value, Vec<Row>, Vec<(Law, u64, Trace)>);
+    type Fixture = (Study, MonteCarlo, McSummary, Vec<Row>, Vec<WorstTrace>);
 
     /// A 24-instance run of the robustness study over its first 300 control steps.
     /// `HEXROBUST_MC_TEST_STEPS` and `HEXROBUST_MC_TEST_INSTANCES` enlarge it, and
@@ -2472,25 +2673,33 @@ mod tests {
         )
         .unwrap();
         let mut summary = crate::analysis::montecarlo::analyse(&study, &mc, &out.rows);
-        summary["run"] = serde_json::json!({
-            "engine": "cpu (f64)", "seconds": 1.25, "stopped_early_at": null,
-            "control_steps": sp.len(), "duration_s": sp.len() as f64 * sp.dt_s,
+        summary.run = Some(RunInfo {
+            engine: "cpu (f64)".into(),
+            seconds: 1.25,
+            stopped_early_at: None,
+            control_steps: sp.len(),
+            duration_s: sp.len() as f64 * sp.dt_s,
+            merged_from: None,
         });
         let sampler = mc.sampler(n).unwrap();
         let nominal = study.nominal_instance();
-        let worst = Law::PI_SMC
+        let worst = study
+            .controllers
             .iter()
-            .map(|&kind| {
-                let i = summary["worst_instance"][kind.name()]["instance"]
-                    .as_u64()
-                    .unwrap();
+            .enumerate()
+            .map(|(c, controller)| {
+                let i = summary.controllers[c].worst_instance.as_ref().unwrap().instance;
                 let instance = mc.instance(&sampler, &nominal, i).0;
                 let scenario = kernel::Scenario {
-                    run: study.law_run_spec(kind),
+                    run: study.run_spec(controller),
                     instance,
                 };
                 let (_, trace) = kernel::simulate::<f64>(&scenario, &sp, kernel::Record::Frames);
-                (kind, i, trace)
+                WorstTrace {
+                    controller: c,
+                    instance: i,
+                    trace,
+                }
             })
             .collect();
         (study, mc, summary, out.rows, worst)
@@ -2516,13 +2725,15 @@ mod tests {
             None => scratch("all"),
         };
         write(&dir, &study, &mc, &summary, &rows, &worst).unwrap();
-        let names = figure_names(&mc);
+        let names = figure_names(&study, &mc, &summary);
         // 1 + 2·5 headline + 2 paired + convergence + 7 parameters + 2 worst
         assert_eq!(names.len(), 1 + 2 * HEADLINE.len() + 2 + 1 + mc.params.len() + 2);
         for n in [
             "hist_mean_abs_error_sum_mm",
             "ecdf_peak_leg_error_mm",
             "paired_peak_leg_error_mm",
+            "worst_pi",
+            "worst_smc",
         ] {
             assert!(names.iter().any(|x| x == n), "{n}");
         }
@@ -2555,7 +2766,8 @@ mod tests {
             "<table class=\"summary\">",
             "<table class=\"rank\">",
             "<table class=\"parameters\">",
-            "id=\"win-rate\"",
+            "id=\"win-rate-pi-smc\"",
+            "SMC win rate over PI",
             "Exact under <code>merge</code>",
             "checked per shard",
             "engine cpu (f64)",
@@ -2576,7 +2788,7 @@ mod tests {
         }
         let n = rows.len();
         assert!(html.contains(&format!("{n} instances (indices 0–{})", n - 1)));
-        // the summary tables: three (PI, SMC, paired) of every metric
+        // the summary tables: three (PI, SMC, SMC − PI) of every metric
         assert_eq!(html.matches("<table class=\"summary\">").count(), 3);
         for m in METRICS {
             assert!(
@@ -2585,8 +2797,8 @@ mod tests {
             );
         }
         // the win rate's numbers are summary.json's
-        let w = &summary["smc_win_rate"];
-        let wins = format!("{} of {}", w["wins"], w["instances"]);
+        let w = &summary.comparison("pi", "smc").unwrap().b_win_rate;
+        let wins = format!("{} of {}", w.wins, w.instances);
         assert!(html.contains(&wins), "{wins}");
         assert!(!html.contains("NaN"), "a NaN reached the page");
         if keep.is_none() {
@@ -2605,7 +2817,7 @@ mod tests {
         let e = write(&dir, &study, &mc, &summary, &short, &worst).unwrap_err();
         assert!(e.to_string().contains("instance 3 has 37 sampled values"), "{e}");
         let mut empty = worst.clone();
-        empty[1].2.steps.clear();
+        empty[1].trace.steps.clear();
         let e = write(&dir, &study, &mc, &summary, &rows, &empty).unwrap_err();
         assert!(e.to_string().contains("worst SMC instance"), "{e}");
         assert!(!dir.join(REPORT_HTML).exists());
@@ -2615,23 +2827,16 @@ mod tests {
     #[test]
     fn the_run_line_says_how_the_run_ended() {
         let (study, mc, mut summary, rows, _) = run();
-        let line = |summary: &Value| {
-            let ctx = Ctx {
-                study: &study,
-                mc: &mc,
-                summary,
-                rows: &rows,
-                columns: mc.columns(),
-            };
-            run_html(&ctx)
-        };
+        let line = |summary: &McSummary| run_html(&Ctx::new(&study, &mc, summary, &rows));
         assert!(line(&summary).contains("not stopped early"));
-        summary["run"]["stopped_early_at"] = serde_json::json!(16);
+        let run = summary.run.as_mut().unwrap();
+        run.stopped_early_at = Some(16);
         assert!(line(&summary).contains("stopped early at 16 instances"));
-        summary["run"]["stopped_early_at"] = Value::Null;
-        summary["run"]["merged_from"] = serde_json::json!(["a", "b", "c"]);
+        let run = summary.run.as_mut().unwrap();
+        run.stopped_early_at = None;
+        run.merged_from = Some(vec!["a".into(), "b".into(), "c".into()]);
         assert!(line(&summary).contains("merged from 3 shards (any early stop was decided per shard)"));
-        summary["run"] = Value::Null;
+        summary.run = None;
         assert!(line(&summary).contains("not recorded"));
     }
 

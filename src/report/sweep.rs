@@ -1,70 +1,111 @@
-//! A gain sweep's own files: `sweep.csv` (one row per grid point: the gains, each
-//! controller's mean accumulated error, the SMC's win rate and every spec's failure
-//! probability) and the `report.html` table that links each point's full report.
+//! A gain sweep's files: each point's full Monte Carlo report in `point-NNN/`, and the
+//! sweep's table in `sweep.json` ([`SweepSummary`]), `sweep.csv` (one row per grid
+//! point: the gains, each controller's mean accumulated error, each comparison's win
+//! rate and every spec's failure probability per controller) and the `report.html`
+//! table that links each point's report.
 
 use super::page::esc;
-use super::ReportError;
+use super::{io_error, ReportError};
+use crate::analysis::sweep::{self, PointRun, SweepSummary};
+use crate::engine::BackendChoice;
+use crate::model::trajectory::Setpoints;
 use crate::study::Study;
-use serde_json::Value;
 use std::path::Path;
 
-/// The failure specs' names, from the first sweep point.
-fn spec_names(table: &[Value]) -> Vec<String> {
-    table
-        .first()
-        .and_then(|r| r["pi_failures"].as_array())
-        .map_or(Vec::new(), |a| {
-            a.iter()
-                .map(|f| f["spec"].as_str().unwrap_or("?").to_string())
-                .collect()
-        })
+/// Runs the sweep of `study` ([`sweep::run`]) and writes its files into `dir` (a
+/// prepared report directory's staging path): every point's report as it finishes,
+/// then the table. `on_point` sees each point after its report is written.
+#[allow(clippy::too_many_arguments)]
+pub fn run_and_write(
+    dir: &Path,
+    study: &Study,
+    sp: &Setpoints,
+    instances: Option<u64>,
+    seed: Option<u32>,
+    backend: BackendChoice,
+    adapter: Option<&str>,
+    mut on_point: impl FnMut(&PointRun),
+) -> Result<SweepSummary, ReportError> {
+    let summary = sweep::run(study, sp, instances, seed, backend, adapter, |p: PointRun| {
+        let sub = dir.join(sweep::point_dir(p.point));
+        std::fs::create_dir_all(&sub).map_err(io_error(&sub))?;
+        super::montecarlo::write_analysed(&sub, p.study, p.mc, sp, &p.outcome.rows, p.summary)?;
+        on_point(&p);
+        Ok::<(), ReportError>(())
+    })?;
+    write(dir, study, &summary)?;
+    Ok(summary)
 }
 
-pub fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Result<(), ReportError> {
+/// Writes the sweep's table into `dir`: `sweep.json`, `sweep.csv` and `report.html`.
+pub fn write(dir: &Path, study: &Study, summary: &SweepSummary) -> Result<(), ReportError> {
+    let json = dir.join("sweep.json");
+    let text = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
+        message: format!("sweep.json cannot be serialised: {e}"),
+    })?;
+    std::fs::write(&json, text).map_err(io_error(&json))?;
+    write_sweep_csv(&dir.join("sweep.csv"), summary)?;
+    let html = dir.join(super::REPORT_HTML);
+    std::fs::write(&html, sweep_page(study, summary)).map_err(io_error(&html))
+}
+
+fn num(v: f64) -> String {
+    format!("{v:?}")
+}
+
+/// `sweep.csv`: `point`, the swept fields, `<name>_mean_abs_error_sum_mm` per
+/// controller, `<b>_win_rate_vs_<a>` per comparison, and `<name>_p_<spec>` per spec
+/// and controller.
+pub fn write_sweep_csv(path: &Path, summary: &SweepSummary) -> Result<(), ReportError> {
     let csv_err = |e: csv::Error| ReportError::Io {
         path: path.to_path_buf(),
         source: std::io::Error::other(e),
+    };
+    let fields = summary.fields();
+    let specs = summary.spec_names();
+    let Some(first) = summary.points.first() else {
+        return Err(ReportError::Results {
+            message: "the sweep has no points".into(),
+        });
     };
     let mut w = csv::Writer::from_path(path).map_err(csv_err)?;
     let mut header: Vec<String> = vec!["point".into()];
     header.extend(fields.iter().cloned());
     header.extend(
-        [
-            "pi_mean_abs_error_sum_mm",
-            "smc_mean_abs_error_sum_mm",
-            "smc_win_rate",
-        ]
-        .map(String::from),
+        first
+            .controllers
+            .iter()
+            .map(|c| format!("{}_mean_abs_error_sum_mm", c.name)),
     );
-    let specs = spec_names(table);
+    header.extend(
+        first
+            .comparisons
+            .iter()
+            .map(|c| format!("{}_win_rate_vs_{}", c.b, c.a)),
+    );
     for sp in &specs {
-        header.push(format!("pi_p_{sp}"));
-        header.push(format!("smc_p_{sp}"));
+        for c in &first.controllers {
+            header.push(format!("{}_p_{sp}", c.name));
+        }
     }
     w.write_record(&header).map_err(csv_err)?;
-    for r in table {
-        let mut rec = vec![r["point"].to_string()];
+    for r in &summary.points {
+        let mut rec = vec![r.point.to_string()];
         rec.extend(
             fields
                 .iter()
-                .map(|f| format!("{:?}", r["values"][f].as_f64().unwrap_or(f64::NAN))),
+                .map(|f| num(r.values.get(f).copied().unwrap_or(f64::NAN))),
         );
-        for k in ["pi_mean_abs_error_sum_mm", "smc_mean_abs_error_sum_mm"] {
-            rec.push(format!("{:?}", r[k]["mean"].as_f64().unwrap_or(f64::NAN)));
-        }
-        rec.push(format!(
-            "{:?}",
-            r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)
-        ));
+        rec.extend(
+            r.controllers
+                .iter()
+                .map(|c| num(c.mean_abs_error_sum_mm.as_ref().map_or(f64::NAN, |s| s.mean))),
+        );
+        rec.extend(r.comparisons.iter().map(|c| num(c.b_win_rate.rate)));
         for k in 0..specs.len() {
-            rec.push(format!(
-                "{:?}",
-                r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
-            ));
-            rec.push(format!(
-                "{:?}",
-                r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
-            ));
+            for c in &r.controllers {
+                rec.push(num(c.failures.get(k).map_or(f64::NAN, |f| f.probability)));
+            }
         }
         w.write_record(&rec).map_err(csv_err)?;
     }
@@ -75,54 +116,71 @@ pub fn write_sweep_csv(path: &Path, fields: &[String], table: &[Value]) -> Resul
     Ok(())
 }
 
-pub fn sweep_page(study: &Study, fields: &[String], table: &[Value]) -> String {
-    let ci = |v: &Value| {
-        format!(
-            "{:.3} [{:.3}, {:.3}]",
-            v["mean"].as_f64().unwrap_or(f64::NAN),
-            v["mean_ci95"][0].as_f64().unwrap_or(f64::NAN),
-            v["mean_ci95"][1].as_f64().unwrap_or(f64::NAN)
-        )
+/// The sweep's `report.html`: one row per point, linking its report.
+pub fn sweep_page(study: &Study, summary: &SweepSummary) -> String {
+    let ci = |s: Option<&crate::analysis::stats::Summary>| match s {
+        Some(s) => format!("{:.3} [{:.3}, {:.3}]", s.mean, s.mean_ci95[0], s.mean_ci95[1]),
+        None => "—".into(),
     };
+    let label = |name: &str| {
+        study
+            .controller(name)
+            .map_or_else(|| name.to_string(), |c| c.label())
+    };
+    let fields = summary.fields();
+    let specs = summary.spec_names();
     let mut h = format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>{0} — gain sweep</title>\
          <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}</style>\
          </head><body><h1>{0}: gain sweep</h1><p>{1}</p><p>Each point runs the same sampled platforms (same sampler and seed) \
-         under both controllers; its full report is linked. Mean accumulated absolute error in mm with its 95 % Student-t interval; \
+         under every controller; its full report is linked. Mean accumulated absolute error in mm with its 95 % Student-t interval; \
+         a win rate is the fraction of platforms where the second controller has the smaller error than the first; \
          failure probabilities are fractions of instances (Clopper–Pearson intervals in each point's report).</p><table><tr><th>point</th>",
         esc(&study.name),
         esc(&study.description)
     );
-    for f in fields {
+    for f in &fields {
         h += &format!("<th>{}</th>", esc(f));
     }
-    h += "<th>PI error (mm)</th><th>SMC error (mm)</th><th>SMC win rate</th>";
-    let specs = spec_names(table);
-    for s in &specs {
-        h += &format!("<th>P({0}) PI</th><th>P({0}) SMC</th>", esc(s));
+    if let Some(first) = summary.points.first() {
+        for c in &first.controllers {
+            h += &format!("<th>{} error (mm)</th>", esc(&label(&c.name)));
+        }
+        for c in &first.comparisons {
+            h += &format!(
+                "<th>{} win rate over {}</th>",
+                esc(&label(&c.b)),
+                esc(&label(&c.a))
+            );
+        }
+        for s in &specs {
+            for c in &first.controllers {
+                h += &format!("<th>P({}) {}</th>", esc(s), esc(&label(&c.name)));
+            }
+        }
     }
     h += "</tr>";
-    for r in table {
-        h += &format!(
-            "<tr><td><a href=\"{}\">{}</a></td>",
-            r["report"].as_str().unwrap_or(""),
-            r["point"]
-        );
-        for f in fields {
-            h += &format!("<td>{}</td>", r["values"][f]);
-        }
-        h += &format!(
-            "<td>{}</td><td>{}</td><td>{:.3}</td>",
-            ci(&r["pi_mean_abs_error_sum_mm"]),
-            ci(&r["smc_mean_abs_error_sum_mm"]),
-            r["smc_win_rate"]["rate"].as_f64().unwrap_or(f64::NAN)
-        );
-        for k in 0..specs.len() {
+    for r in &summary.points {
+        h += &format!("<tr><td><a href=\"{}\">{}</a></td>", esc(&r.report), r.point);
+        for f in &fields {
             h += &format!(
-                "<td>{:.3}</td><td>{:.3}</td>",
-                r["pi_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN),
-                r["smc_failures"][k]["probability"].as_f64().unwrap_or(f64::NAN)
+                "<td>{}</td>",
+                r.values.get(f).map_or_else(|| "—".into(), |v| v.to_string())
             );
+        }
+        for c in &r.controllers {
+            h += &format!("<td>{}</td>", ci(c.mean_abs_error_sum_mm.as_ref()));
+        }
+        for c in &r.comparisons {
+            h += &format!("<td>{:.3}</td>", c.b_win_rate.rate);
+        }
+        for k in 0..specs.len() {
+            for c in &r.controllers {
+                h += &format!(
+                    "<td>{:.3}</td>",
+                    c.failures.get(k).map_or(f64::NAN, |f| f.probability)
+                );
+            }
         }
         h += "</tr>";
     }

@@ -66,6 +66,53 @@ fn strip(mut v: serde_json::Value) -> serde_json::Value {
     v
 }
 
+/// A Monte Carlo `summary.json` in the layout the robustness baseline was recorded in,
+/// when the study had exactly the controllers `pi` and `smc`. Only keys move; no value
+/// is touched:
+///
+/// - `controllers[i]` (a list in study order, each with its `name`) becomes
+///   `controllers.<name>`, without the entry's `name` and `law`;
+/// - each entry's `worst_instance` becomes `worst_instance.<name>`;
+/// - the comparison with `a = "pi"`, `b = "smc"` gives `paired_difference_smc_minus_pi`
+///   (its `paired_difference_b_minus_a`) and `smc_win_rate` (its `b_win_rate`), and
+///   `comparisons` must hold that one comparison only.
+fn as_recorded_pi_smc(mut v: serde_json::Value) -> serde_json::Value {
+    use serde_json::{Map, Value};
+    let m = v.as_object_mut().expect("summary.json is an object");
+    let list = m.remove("controllers").expect("controllers");
+    let mut controllers = Map::new();
+    let mut worst = Map::new();
+    for mut c in list.as_array().expect("controllers is a list").clone() {
+        let c = c.as_object_mut().unwrap();
+        let name = c.remove("name").unwrap().as_str().unwrap().to_string();
+        assert_eq!(
+            c.remove("law").unwrap(),
+            Value::String(name.clone()),
+            "{name}'s law"
+        );
+        worst.insert(name.clone(), c.remove("worst_instance").unwrap());
+        controllers.insert(name, Value::Object(c.clone()));
+    }
+    assert_eq!(
+        controllers.keys().collect::<Vec<_>>(),
+        ["pi", "smc"],
+        "the recorded study's controllers"
+    );
+    let comparisons = m.remove("comparisons").expect("comparisons");
+    let [cmp] = comparisons.as_array().unwrap().as_slice() else {
+        panic!("one comparison expected: {comparisons}");
+    };
+    assert_eq!((&cmp["a"], &cmp["b"]), (&Value::from("pi"), &Value::from("smc")));
+    m.insert(
+        "paired_difference_smc_minus_pi".into(),
+        cmp["paired_difference_b_minus_a"].clone(),
+    );
+    m.insert("smc_win_rate".into(), cmp["b_win_rate"].clone());
+    m.insert("controllers".into(), Value::Object(controllers));
+    m.insert("worst_instance".into(), Value::Object(worst));
+    v
+}
+
 #[test]
 fn the_recorded_summaries_are_unchanged() {
     let base = temp_dir("baseline");
@@ -77,7 +124,10 @@ fn the_recorded_summaries_are_unchanged() {
         a.extend(["--backend", "cpu", "--out", out.to_str().unwrap()]);
         let o = hexrobust(&a);
         assert!(o.status.success(), "{name}: {}", stderr(&o));
-        let got = strip(read_json(&out.join("summary.json")));
+        let mut got = strip(read_json(&out.join("summary.json")));
+        if name == "robustness" {
+            got = as_recorded_pi_smc(got);
+        }
         let recorded = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/baseline/{name}.json"));
         if write {
             std::fs::write(&recorded, serde_json::to_string_pretty(&got).unwrap() + "\n").unwrap();

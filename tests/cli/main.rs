@@ -511,6 +511,16 @@ fn read_json(p: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
 }
 
+/// The entry of the controller named `name` in a Monte Carlo summary's `controllers`.
+fn controller<'a>(summary: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    summary["controllers"]
+        .as_array()
+        .expect("controllers is a list")
+        .iter()
+        .find(|c| c["name"] == name)
+        .unwrap_or_else(|| panic!("no controller {name} in the summary"))
+}
+
 /// The robustness study writes its whole report, and its statistics agree with an
 /// independent computation from `instances.csv` (plain two-pass sums, sorting, and the
 /// closed form of the zero-failure Clopper–Pearson bound).
@@ -573,7 +583,7 @@ fn robustness_report_statistics_agree_with_instances_csv() {
         let h = (n - 1.0) * 0.5; // type-7 median
         let p50 = sorted[h.floor() as usize]
             + (h - h.floor()) * (sorted[h.ceil() as usize] - sorted[h.floor() as usize]);
-        let m = &s["controllers"][c]["metrics"]["mean_abs_error_sum_mm"];
+        let m = &controller(&s, c)["metrics"]["mean_abs_error_sum_mm"];
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
         assert!(
             close(m["mean"].as_f64().unwrap(), mean),
@@ -591,7 +601,7 @@ fn robustness_report_statistics_agree_with_instances_csv() {
             .unwrap();
         assert!(close(q50["value"].as_f64().unwrap(), p50), "{c} p50");
         let k = rows.iter().filter(|r| &r[ctrl] == c && &r[focus] == "1").count() as u64;
-        let f = &s["controllers"][c]["failures"][0];
+        let f = &controller(&s, c)["failures"][0];
         assert_eq!(f["failures"].as_u64().unwrap(), k, "{c} out-of-focus count");
         if k == 0 {
             let upper = 1.0 - 0.025f64.powf(1.0 / 60.0);
@@ -604,7 +614,9 @@ fn robustness_report_statistics_agree_with_instances_csv() {
         per.insert(c, xs);
     }
     let wins = per["pi"].iter().zip(&per["smc"]).filter(|(p, q)| q < p).count() as u64;
-    assert_eq!(s["smc_win_rate"]["wins"].as_u64().unwrap(), wins);
+    let cmp = &s["comparisons"][0];
+    assert_eq!((cmp["a"].as_str(), cmp["b"].as_str()), (Some("pi"), Some("smc")));
+    assert_eq!(cmp["b_win_rate"]["wins"].as_u64().unwrap(), wins);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("data:image/png;base64,"));
     let _ = std::fs::remove_dir_all(out);
@@ -682,6 +694,137 @@ fn four_shards_merged_equal_the_unsharded_run() {
     }
 }
 
+/// A Monte Carlo study of three named controllers (the paper's PI and SMC and a PI
+/// with doubled gains, `tests/fixtures/three_controllers.toml`): every instance runs
+/// under all three, `instances.csv` keys its rows by name, the summary has the three
+/// controllers and the three pairwise comparisons, the report has each controller's
+/// figures, and three shards merged give the unsharded report.
+#[test]
+fn a_study_of_three_controllers_runs_compares_and_merges_them_all() {
+    let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/three_controllers.toml");
+    let base = [
+        "run",
+        study.to_str().unwrap(),
+        "--duration-s",
+        "0.5",
+        "--backend",
+        "cpu",
+    ];
+    let with = |extra: &[&str]| -> Vec<String> { base.iter().chain(extra).map(|s| s.to_string()).collect() };
+    let whole = temp_dir("three-whole");
+    let o = run_ok(&as_refs(&with(&["--out", whole.to_str().unwrap()])));
+    assert!(
+        stdout(&o).contains("three_controllers: 12 instances × PI, SMC and pi_fast (PI)"),
+        "{}",
+        stdout(&o)
+    );
+    // instances.csv: three rows per instance, keyed by name, in the study's order
+    let mut rdr = csv::Reader::from_path(whole.join("instances.csv")).unwrap();
+    let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let (inst, ctrl, e) = (col("instance"), col("controller"), col("mean_abs_error_sum_mm"));
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    assert_eq!(rows.len(), 12 * 3);
+    for (j, r) in rows.iter().enumerate() {
+        assert_eq!(r[inst].parse::<usize>().unwrap(), j / 3);
+        assert_eq!(&r[ctrl], ["pi", "smc", "pi_fast"][j % 3]);
+    }
+    let error = |name: &str| -> Vec<f64> {
+        rows.iter()
+            .filter(|r| &r[ctrl] == name)
+            .map(|r| r[e].parse().unwrap())
+            .collect()
+    };
+    // the summary: three controllers, every pair compared (b − a, a before b)
+    let s = read_json(&whole.join("summary.json"));
+    let controllers = s["controllers"].as_array().unwrap();
+    let named: Vec<(&str, &str)> = controllers
+        .iter()
+        .map(|c| (c["name"].as_str().unwrap(), c["law"].as_str().unwrap()))
+        .collect();
+    assert_eq!(named, [("pi", "pi"), ("smc", "smc"), ("pi_fast", "pi")]);
+    let comparisons = s["comparisons"].as_array().unwrap();
+    let pairs: Vec<(&str, &str)> = comparisons
+        .iter()
+        .map(|c| (c["a"].as_str().unwrap(), c["b"].as_str().unwrap()))
+        .collect();
+    assert_eq!(pairs, [("pi", "smc"), ("pi", "pi_fast"), ("smc", "pi_fast")]);
+    for (cmp, (a, b)) in comparisons.iter().zip(pairs) {
+        let (xa, xb) = (error(a), error(b));
+        let wins = xa.iter().zip(&xb).filter(|(p, q)| q < p).count() as u64;
+        assert_eq!(cmp["b_win_rate"]["wins"].as_u64().unwrap(), wins, "{b} over {a}");
+        let mean = xa.iter().zip(&xb).map(|(p, q)| q - p).sum::<f64>() / xa.len() as f64;
+        let got = cmp["paired_difference_b_minus_a"]["mean_abs_error_sum_mm"]["mean"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            (got - mean).abs() <= 1e-12 * mean.abs().max(1e-9),
+            "{b} − {a}: {got} vs {mean}"
+        );
+    }
+    for c in ["pi", "smc", "pi_fast"] {
+        let mean = error(c).iter().sum::<f64>() / 12.0;
+        let got = controller(&s, c)["metrics"]["mean_abs_error_sum_mm"]["mean"]
+            .as_f64()
+            .unwrap();
+        assert!((got - mean).abs() <= 1e-12 * mean, "{c}: {got} vs {mean}");
+    }
+    // the report: each controller's worst instance, each comparison's paired figures
+    let fig = |n: &str| whole.join("figures").join(format!("{n}.png"));
+    for n in [
+        "worst_pi",
+        "worst_smc",
+        "worst_pi_fast",
+        "paired_mean_abs_error_sum_mm_smc_minus_pi",
+        "paired_mean_abs_error_sum_mm_pi_fast_minus_pi",
+        "paired_peak_leg_error_mm_pi_fast_minus_smc",
+    ] {
+        assert!(fig(n).is_file(), "{n}.png missing");
+    }
+    let html = std::fs::read_to_string(whole.join("report.html")).unwrap();
+    for needle in [
+        "<h3>pi_fast (PI)</h3>",
+        "pi_fast (PI) failures k/n",
+        "id=\"win-rate-smc-pi_fast\"",
+        "Worst instance under pi_fast (PI)",
+    ] {
+        assert!(html.contains(needle), "the page lacks {needle:?}");
+    }
+    // three shards, merged in any order, give the same rows and summary
+    let shards: Vec<PathBuf> = (0..3).map(|k| temp_dir(&format!("three-shard{k}"))).collect();
+    for (k, d) in shards.iter().enumerate() {
+        run_ok(&as_refs(&with(&[
+            "--shard",
+            &format!("{k}/3"),
+            "--out",
+            d.to_str().unwrap(),
+        ])));
+        let text = std::fs::read_to_string(d.join("instances.csv")).unwrap();
+        assert_eq!(
+            text.lines().count(),
+            1 + 4 * 3,
+            "shard {k}: 4 instances × 3 controllers"
+        );
+    }
+    let merged = temp_dir("three-merged");
+    let mut args = vec!["merge".to_string()];
+    args.extend(shards.iter().rev().map(|d| d.display().to_string()));
+    args.extend(["--out".to_string(), merged.display().to_string()]);
+    run_ok(&as_refs(&args));
+    assert_eq!(
+        std::fs::read(whole.join("instances.csv")).unwrap(),
+        std::fs::read(merged.join("instances.csv")).unwrap()
+    );
+    let (mut a, mut b) = (s.clone(), read_json(&merged.join("summary.json")));
+    a.as_object_mut().unwrap().remove("run");
+    b.as_object_mut().unwrap().remove("run");
+    assert_eq!(a, b);
+    assert!(merged.join("figures/worst_pi_fast.png").is_file());
+    for d in shards.iter().chain([&whole, &merged]) {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
 /// A `[sweep]` over two gains runs the Monte Carlo study at every grid point on the
 /// same platforms and writes one report per point and the sweep's table.
 #[test]
@@ -715,12 +858,34 @@ fn a_gain_sweep_runs_every_grid_point() {
     assert_eq!(points.len(), 4);
     assert_eq!(points[3]["values"]["controllers.smc.eta"], 0.6);
     assert_eq!(points[3]["values"]["controllers.smc.phi_mm_s"], 40.0);
+    // typed rows: each controller by name, the comparison naming both
+    assert_eq!(points[0]["controllers"][0]["name"], "pi");
+    assert_eq!(points[0]["controllers"][1]["name"], "smc");
+    assert_eq!(points[0]["comparisons"][0]["a"], "pi");
+    assert_eq!(points[0]["comparisons"][0]["b"], "smc");
+    assert!(points[0]["comparisons"][0]["b_win_rate"]["rate"].is_number());
+    assert_eq!(
+        points[2]["controllers"][1]["mean_abs_error_sum_mm"],
+        controller(&read_json(&out.join("point-002/summary.json")), "smc")["metrics"]
+            ["mean_abs_error_sum_mm"]
+    );
+    let table = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    let header = table.lines().next().unwrap();
+    for c in [
+        "pi_mean_abs_error_sum_mm",
+        "smc_mean_abs_error_sum_mm",
+        "smc_win_rate_vs_pi",
+        "pi_p_out of focus",
+        "smc_p_out of focus",
+    ] {
+        assert!(header.split(',').any(|h| h == c), "sweep.csv lacks {c}: {header}");
+    }
     for k in 0..4 {
         let sub = out.join(format!("point-{k:03}"));
         assert!(sub.join("report.html").is_file() && sub.join("instances.csv").is_file());
         // every point sampled the same platforms: the PI side does not change with SMC gains
         let pi = |k: usize| {
-            read_json(&out.join(format!("point-{k:03}/summary.json")))["controllers"]["pi"]["metrics"]
+            controller(&read_json(&out.join(format!("point-{k:03}/summary.json"))), "pi")["metrics"]
                 ["mean_abs_error_sum_mm"]["mean"]
                 .clone()
         };

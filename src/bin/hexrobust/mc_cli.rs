@@ -2,13 +2,12 @@
 
 use anyhow::Result;
 use hexrobust::analysis::montecarlo::{self, Row, RunInfo};
-use hexrobust::analysis::shards::{self, ShardMeta};
+use hexrobust::analysis::shards;
 use hexrobust::engine::BackendChoice;
 use hexrobust::model::trajectory::Setpoints;
 use hexrobust::report::{self, ExistingFiles, ReportDir};
 use hexrobust::study::uncertainty::MonteCarlo;
 use hexrobust::study::Study;
-use serde_json::{json, Value};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -45,13 +44,6 @@ fn write_whole(dir: ReportDir, fill: impl FnOnce(&Path) -> Result<()>) -> Result
     fill(dir.path())?;
     dir.commit()?;
     Ok(())
-}
-
-struct Options {
-    n: u64,
-    shard: Option<(u64, u64)>,
-    backend: BackendChoice,
-    adapter: Option<String>,
 }
 
 fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
@@ -105,12 +97,7 @@ pub fn run(
         .map(shards::parse_shard)
         .transpose()
         .map_err(|e| crate::usage(e.to_string()))?;
-    let mc = montecarlo::with_overrides(study, instances, seed)?;
-    if let Some(n) = instances {
-        study
-            .check_workload(n)
-            .map_err(|e| crate::usage(format!("--instances {n}: {e}")))?;
-    }
+    let plan = montecarlo::plan(study, instances, seed, shard)?;
     let default_out = match shard {
         Some((k, of)) => PathBuf::from("reports").join(format!("{}-shard-{k}-of-{of}", study.name)),
         None => PathBuf::from("reports").join(&study.name),
@@ -123,29 +110,19 @@ pub fn run(
     if !study.sweep.is_empty() {
         return run_sweep(study, sp, instances, seed, backend, adapter, dir);
     }
-    let opts = Options {
-        n: mc.instances,
-        shard,
-        backend,
-        adapter: adapter.map(String::from),
-    };
-    let range = match opts.shard {
-        Some((k, of)) => shards::shard_range(opts.n, k, of),
-        None => 0..opts.n,
-    };
-    if opts.shard.is_some() && mc.target.is_some() {
+    let (mc, range) = (&plan.mc, plan.range.clone());
+    if plan.shard.is_some() && mc.target.is_some() {
         warn!("notice: the target half-width is checked per shard, not over the merged run");
     }
     let pb = progress_bar(range.end - range.start);
-    let started = Instant::now();
     let outcome = montecarlo::simulate(
         study,
-        &mc,
+        mc,
         sp,
-        opts.n,
+        mc.instances,
         range.clone(),
-        opts.backend,
-        opts.adapter.as_deref(),
+        backend,
+        adapter,
         |done| {
             if let Some(pb) = &pb {
                 pb.set_position(done);
@@ -158,28 +135,26 @@ pub fn run(
     for n in &outcome.notices {
         warn!("{n}");
     }
-    let secs = started.elapsed().as_secs_f64();
-    let run_info = RunInfo::of(&outcome, secs, sp, study.dt_s);
     let out = dir.out().to_path_buf();
-    if let Some(k_of) = opts.shard {
-        let meta =
-            ShardMeta::new(study, &mc, sp, k_of, run_info.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(k_of) = plan.shard {
         write_whole(dir, |d| {
-            Ok(report::shard::write_shard(d, &mc, &outcome.rows, meta)?)
+            report::shard::write_shard(d, study, mc, sp, k_of, &outcome)?;
+            Ok(())
         })?;
         say!(
-            "{}: shard {}/{}: instances {}..{} in {secs:.1} s on {}; partial results in {} (combine with `hexrobust merge`)",
+            "{}: shard {}/{}: instances {}..{} in {:.1} s on {}; partial results in {} (combine with `hexrobust merge`)",
             study.name,
             k_of.0,
             k_of.1,
             range.start,
             range.end,
-            run_info.engine,
+            outcome.run.seconds,
+            outcome.run.engine,
             out.display()
         );
         return Ok(());
     }
-    finish(study, &mc, sp, &outcome.rows, &run_info, dir)
+    finish(study, mc, sp, &outcome.rows, &outcome.run, dir)
 }
 
 /// The full report from all the rows: `instances.csv`, `summary.json`, the figures
@@ -192,19 +167,22 @@ fn finish(
     run_info: &RunInfo,
     dir: ReportDir,
 ) -> Result<()> {
-    let mut summary = Value::Null;
     let out = dir.out().to_path_buf();
+    let mut summary = None;
     write_whole(dir, |dir| {
-        summary = report::montecarlo::write_run(dir, study, mc, sp, rows, run_info)?;
+        summary = Some(report::montecarlo::write_run(dir, study, mc, sp, rows, run_info)?);
         Ok(())
     })?;
-    say!("{}", report::montecarlo::one_line(study, &summary, &out));
+    if let Some(s) = summary {
+        say!("{}", report::montecarlo::one_line(study, &s, &out));
+    }
     Ok(())
 }
 
 /// A study with `[sweep]`: the Monte Carlo study at every grid point, on the same
 /// sampled platforms (same seed), each point's full report in `point-NNN/`, and the
-/// sweep's table in `sweep.csv`, `sweep.json` and `report.html`.
+/// sweep's table in `sweep.csv`, `sweep.json` and `report.html`
+/// ([`report::sweep::run_and_write`]).
 #[allow(clippy::too_many_arguments)]
 fn run_sweep(
     study: &Study,
@@ -215,73 +193,56 @@ fn run_sweep(
     adapter: Option<&str>,
     dir: ReportDir,
 ) -> Result<()> {
-    let points = hexrobust::study::uncertainty::grid(&study.sweep);
-    let fields: Vec<String> = study.sweep.iter().map(|a| a.field.clone()).collect();
     let out = dir.out().to_path_buf();
-    let started = Instant::now();
-    let mut table: Vec<Value> = Vec::new();
+    let mut summary = None;
     write_whole(dir, |dir| {
-        for (k, values) in points.iter().enumerate() {
-            let point = study.sweep_point(values)?;
-            let mc = montecarlo::with_overrides(&point, instances, seed)?;
-            let t = Instant::now();
-            let outcome = montecarlo::simulate(
-                &point,
-                &mc,
-                sp,
-                mc.instances,
-                0..mc.instances,
-                backend,
-                adapter,
-                |_| {},
-            )?;
-            if k == 0 {
-                for n in &outcome.notices {
+        let s = report::sweep::run_and_write(dir, study, sp, instances, seed, backend, adapter, |p| {
+            if p.point == 0 {
+                for n in &p.outcome.notices {
                     warn!("{n}");
                 }
             }
-            let run_info = RunInfo::of(&outcome, t.elapsed().as_secs_f64(), sp, study.dt_s);
-            let name = format!("point-{k:03}");
-            let sub = dir.join(&name);
-            std::fs::create_dir_all(&sub)?;
-            let s = report::montecarlo::write_run(&sub, &point, &mc, sp, &outcome.rows, &run_info)?;
-            let e = |c: &str| s["controllers"][c]["metrics"]["mean_abs_error_sum_mm"].clone();
-            let fails = |c: &str| s["controllers"][c]["failures"].clone();
-            let row = json!({"point": k, "report": format!("{name}/report.html"),
-                "values": fields.iter().zip(values).map(|(f, v)| (f.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
-                "pi_mean_abs_error_sum_mm": e("pi"), "smc_mean_abs_error_sum_mm": e("smc"),
-                "pi_failures": fails("pi"), "smc_failures": fails("smc"), "smc_win_rate": s["smc_win_rate"].clone()});
+            let values: Vec<String> = study
+                .sweep
+                .iter()
+                .map(|a| {
+                    let v = p.row.values.get(&a.field).copied().unwrap_or(f64::NAN);
+                    format!("{} = {v}", a.field)
+                })
+                .collect();
+            let errors: Vec<String> = p
+                .row
+                .controllers
+                .iter()
+                .zip(&p.study.controllers)
+                .map(|(c, named)| {
+                    format!(
+                        "{} {:.3} mm",
+                        named.label(),
+                        c.mean_abs_error_sum_mm.as_ref().map_or(f64::NAN, |s| s.mean)
+                    )
+                })
+                .collect();
             say!(
-                "point {k}/{}: {}: mean accumulated error PI {:.3} mm, SMC {:.3} mm",
-                points.len(),
-                fields
-                    .iter()
-                    .zip(values)
-                    .map(|(f, v)| format!("{f} = {v}"))
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                e("pi")["mean"].as_f64().unwrap_or(f64::NAN),
-                e("smc")["mean"].as_f64().unwrap_or(f64::NAN)
+                "point {}/{}: {}: mean accumulated error {}",
+                p.point,
+                p.points,
+                values.join(", "),
+                errors.join(", ")
             );
-            table.push(row);
-        }
-        let sweep = json!({"study": study.name, "source": study.source, "axes": study.sweep, "points": table,
-                           "seconds": started.elapsed().as_secs_f64()});
-        std::fs::write(dir.join("sweep.json"), serde_json::to_string_pretty(&sweep)?)?;
-        report::sweep::write_sweep_csv(&dir.join("sweep.csv"), &fields, &table)?;
-        std::fs::write(
-            dir.join("report.html"),
-            report::sweep::sweep_page(study, &fields, &table),
-        )?;
+        })?;
+        summary = Some(s);
         Ok(())
     })?;
-    say!(
-        "{}: {} sweep points in {:.1} s; table in {}, one report per point beside it",
-        study.name,
-        points.len(),
-        started.elapsed().as_secs_f64(),
-        out.join("report.html").display()
-    );
+    if let Some(s) = summary {
+        say!(
+            "{}: {} sweep points in {:.1} s; table in {}, one report per point beside it",
+            study.name,
+            s.points.len(),
+            s.seconds,
+            out.join("report.html").display()
+        );
+    }
     Ok(())
 }
 
