@@ -2253,7 +2253,10 @@ fn run_html(ctx: &Ctx) -> String {
             h,
             "<p class=\"meta\">Early-stopping target: the 95 % half-width of the mean of <code>{}</code> under {} at most {}, checked every {} instances.</p>",
             esc(&t.metric),
-            esc(&t.controller.to_uppercase()),
+            esc(
+                &crate::analysis::montecarlo::target_index(ctx.study, &t.controller)
+                    .map_or_else(|| t.controller.clone(), |c| ctx.label(c).to_string())
+            ),
             esc(&goal),
             ctx.mc.check_every
         );
