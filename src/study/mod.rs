@@ -671,6 +671,11 @@ impl Study {
             &raw.uncertainty,
             nominal,
             &crate::kernel::metrics::METRICS,
+            &raw.controllers
+                .0
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect::<Vec<_>>(),
             &mut c.problems,
         );
         let sweep = crate::study::uncertainty::validate_sweep(&raw.sweep, &raw.controllers, &mut c.problems);

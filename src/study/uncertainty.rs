@@ -86,7 +86,7 @@ impl Spec {
 #[serde(deny_unknown_fields)]
 pub struct Target {
     pub metric: String,
-    /// `pi` or `smc`.
+    /// The name of one of the study's controllers.
     pub controller: String,
     /// Absolute half-width, in the metric's unit.
     pub ci_half_width: Option<f64>,
@@ -313,6 +313,7 @@ pub fn validate(
     unc: &RawUncertainty,
     nominal: impl Fn(UncertainParam) -> f64,
     metric_names: &[&str],
+    controller_names: &[&str],
     problems: &mut Vec<FieldProblem>,
 ) -> Option<MonteCarlo> {
     let mut fail = |field: String, reason: String, fix: &str| {
@@ -584,11 +585,11 @@ pub fn validate(
                 &format!("use one of: {}", metric_names.join(", ")),
             );
         }
-        if t.controller != "pi" && t.controller != "smc" {
+        if !controller_names.contains(&t.controller.as_str()) {
             fail(
                 "montecarlo.target.controller".into(),
-                format!("`{}` is not a controller", t.controller),
-                "give \"pi\" or \"smc\"",
+                format!("`{}` is not a controller of the study", t.controller),
+                &format!("give one of: {}", controller_names.join(", ")),
             );
         }
         let ok = |v: Option<f64>| v.is_none_or(|v| v.is_finite() && v > 0.0);
