@@ -1,47 +1,112 @@
 //! Gain studies: Monte Carlo over controller gains on one set of sampled
 //! platforms, answering "is my switching gain big enough, and what does it cost?".
 //!
-//! Three kinds, one per study-file section:
+//! Three kinds, one per study-file section, each over the study's named controllers:
 //!
-//! - `[switching_gain]`: η swept as a multiple of the a-priori bound η_min
+//! - `[switching_gain]`: one SMC's η swept as a multiple of the a-priori bound η_min
 //!   ([`crate::analysis::bound`]), with tanh(s/φ) and with sgn(s). Every SMC run starts off the
 //!   sliding surface (`initial_velocity_error_mm_s`) and carries the band check of
 //!   [`crate::kernel::metrics::BandCheck`]: whether and when the true sliding variable entered
 //!   the band the bound promises ([`crate::analysis::bound::Analysis::band`]) and the largest
 //!   |s| after that. A **violation** is an instance that left the band after entering
 //!   it, or diverged.
-//! - `[chattering]`: a grid over η and φ (tanh), and η alone (sign, where φ plays no
-//!   part): chattering, tracking error and power, and the error–chattering Pareto front.
-//! - `[gain_margin]`: two-dimensional sweeps of the surface gains (λ_P, λ_I) of the
-//!   SMC and of (P, I) of the PI, as multiples of the study's gains: p95 error,
-//!   failure probability (a named `[[montecarlo.spec]]`, or divergence) and the region
-//!   that diverges or saturates; the gain margin is how far each gain (and both
-//!   together) can be scaled before the failure probability passes the threshold.
+//! - `[chattering]`: a grid over one SMC's η and φ (tanh), and η alone (sign, where φ
+//!   plays no part), and optionally over a super-twisting controller's k₁ × k₂:
+//!   chattering, tracking error and power, and the error–chattering Pareto front.
+//! - `[gain_margin]`: two-dimensional sweeps of the two loop gains
+//!   ([`crate::study::controllers::margin_axes`]) of every controller of the study, as
+//!   multiples of the study's gains: p95 error, failure probability (a named
+//!   `[[montecarlo.spec]]`, or divergence) and the region that diverges or saturates;
+//!   the gain margin is how far each gain (and both together) can be scaled before the
+//!   failure probability passes the threshold.
+//!
+//! In a switching-gain or chattering study every controller the study does not sweep
+//! runs once at its own gains, a **reference point** beside the grid.
 //!
 //! Every point runs the same instances (the `[montecarlo]` sampler and seed,
 //! `instances` per point), so differences between points are paired, not sampling noise.
+//!
+//! [`execute`] runs a study and returns its [`Summary`], the typed content of
+//! `summary.json`; `crate::report::gain_study` writes the files.
 
 use crate::analysis::bound::{Analysis, BandKind};
-use crate::analysis::montecarlo::{metric_values, McError, METRICS};
+use crate::analysis::montecarlo::{metric_values, with_overrides, McError, METRICS};
 use crate::analysis::stats;
 use crate::engine::{self, Backend, BackendChoice};
 use crate::kernel::metrics::{BandCheck, RunMetrics};
 use crate::kernel::{InstanceSpec, RunSpec};
 use crate::model::controller::{Controller, Law, Switching};
 use crate::model::trajectory::Setpoints;
-pub use crate::study::gain_study::{GainStudy, RawChattering, RawGainMargin, RawSwitchingGain};
-use crate::study::Study;
-use serde_json::{json, Value};
-use std::path::Path;
+use crate::study::controllers::{margin_axes, NamedController};
+pub use crate::study::gain_study::{
+    GainStudy, RawChattering, RawGainMargin, RawSuperTwistingGrid, RawSwitchingGain, SuperTwistingGrid,
+};
+use crate::study::sampling::SamplerKind;
+use crate::study::{RawControllers, Study};
+use serde::Serialize;
+use std::path::PathBuf;
+
+/// A point's coordinates in report units: the gains its grid sets (η, φ in mm/s,
+/// k₁, k₂), or the multiples of a controller's two margin axes. A reference point
+/// carries its controller's own gains.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Coords {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eta_over_eta_min: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eta: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub phi_mm_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub k1_per_sqrt_m_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub k2_per_s: Option<f64>,
+    /// Gain margin: the multiples of the controller's [`margin_axes`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scales: Option<[f64; 2]>,
+}
+
+impl Coords {
+    /// The coordinates as CSV columns, `scales` as `scale_1` and `scale_2`.
+    pub fn columns(&self) -> [(&'static str, Option<f64>); 7] {
+        [
+            ("eta_over_eta_min", self.eta_over_eta_min),
+            ("eta", self.eta),
+            ("phi_mm_s", self.phi_mm_s),
+            ("k1_per_sqrt_m_s", self.k1_per_sqrt_m_s),
+            ("k2_per_s", self.k2_per_s),
+            ("scale_1", self.scales.map(|s| s[0])),
+            ("scale_2", self.scales.map(|s| s[1])),
+        ]
+    }
+
+    /// A controller's own gains.
+    fn own(c: &Controller<f64>) -> Coords {
+        match c {
+            Controller::Pi(_) => Coords::default(),
+            Controller::Smc(p) => Coords {
+                eta: Some(p.eta),
+                phi_mm_s: (p.switching == Switching::Tanh).then_some(p.phi * 1e3),
+                ..Coords::default()
+            },
+            Controller::SuperTwisting(p) => Coords {
+                k1_per_sqrt_m_s: Some(p.k1),
+                k2_per_s: Some(p.k2),
+                ..Coords::default()
+            },
+        }
+    }
+}
 
 /// One point of a gain study: a controller with its gains, and the run it makes.
 #[derive(Clone, Debug)]
 pub struct Point {
-    pub controller: Law,
-    /// SMC only.
+    /// The controller's name in the study.
+    pub controller: String,
+    pub law: Law,
+    /// First-order SMC only.
     pub switching: Option<Switching>,
-    /// The point's coordinates by name, in report units (η, φ in mm/s, scales…).
-    pub coords: Vec<(&'static str, f64)>,
+    pub coords: Coords,
     pub run: RunSpec,
     /// The band of the check (switching-gain studies): m/s and what it is.
     pub band: Option<(f64, BandKind)>,
@@ -49,19 +114,40 @@ pub struct Point {
     pub paper: bool,
     /// Added to a chattering grid that lacks the study's gains (not a grid cell).
     pub off_grid: bool,
+    /// A controller the study does not sweep, at its own gains.
+    pub reference: bool,
 }
 
-impl Point {
-    pub fn coord(&self, name: &str) -> f64 {
-        self.coords.iter().find(|c| c.0 == name).map_or(f64::NAN, |c| c.1)
+/// The controller a validated gain study names.
+fn named<'a>(study: &'a Study, name: &str) -> &'a NamedController {
+    study
+        .controller(name)
+        .expect("validated: a gain study names controllers of its study")
+}
+
+fn smc_of(run: &mut RunSpec) -> &mut crate::model::controller::SmcParams<f64> {
+    match &mut run.controller {
+        Controller::Smc(p) => p,
+        _ => unreachable!("validated: the controller is an SMC"),
     }
 }
 
-fn with_smc(mut run: RunSpec, f: impl FnOnce(&mut crate::model::controller::SmcParams<f64>)) -> RunSpec {
-    if let Controller::Smc(p) = &mut run.controller {
-        f(p);
+/// Scales the two [`margin_axes`] of a controller by `s`.
+fn scale_axes(c: &mut Controller<f64>, s: [f64; 2]) {
+    match c {
+        Controller::Pi(g) => {
+            g.p_per_m *= s[0];
+            g.i_per_m_s *= s[1];
+        }
+        Controller::Smc(p) => {
+            p.lambda_p *= s[0];
+            p.lambda_i *= s[1];
+        }
+        Controller::SuperTwisting(p) => {
+            p.lambda_p *= s[0];
+            p.lambda_i *= s[1];
+        }
     }
-    run
 }
 
 /// Five time constants of the approach to the band after entry, in control steps:
@@ -76,143 +162,206 @@ fn settle_steps(study: &Study, a: &Analysis, eta: f64, phi: f64, sw: Switching) 
     (5.0 * tau / study.dt_s).ceil().min(1e6) as u32
 }
 
-/// The points of the study, in the order they run and are reported.
+/// Whether `x` is `target` to nine digits.
+fn same(x: Option<f64>, target: f64) -> bool {
+    x.is_some_and(|x| (x - target).abs() <= 1e-9 * target.abs())
+}
+
+/// The reference points: each named controller at its own gains.
+fn references(study: &Study, names: &[String], v0: f64) -> Vec<Point> {
+    names
+        .iter()
+        .map(|n| {
+            let c = named(study, n);
+            let mut run = study.run_spec(c);
+            run.initial_velocity_error_m_s = v0;
+            Point {
+                controller: c.name.clone(),
+                law: c.law,
+                switching: match c.controller {
+                    Controller::Smc(p) => Some(p.switching),
+                    _ => None,
+                },
+                coords: Coords::own(&c.controller),
+                run,
+                band: None,
+                paper: true,
+                off_grid: false,
+                reference: true,
+            }
+        })
+        .collect()
+}
+
+/// The points of the study, in the order they run and are reported: the grid (or
+/// grids), then the reference points.
 pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec<Point> {
-    let smc = study.run_spec(study.pi_smc()[1]);
-    let phi0 = match smc.controller {
-        Controller::Smc(p) => p.phi,
-        _ => unreachable!("run_spec(Smc) is an SMC"),
-    };
     let mut out = Vec::new();
     match gs {
         GainStudy::SwitchingGain {
+            controller,
             ratios,
             switching,
             initial_velocity_error_m_s,
+            references: refs,
             ..
         } => {
             let a = analysis.expect("a switching-gain study has its bound");
+            let smc = study.run_spec(named(study, controller));
+            let phi0 = smc_of(&mut smc.clone()).phi;
             for &sw in switching {
                 for &r in ratios {
                     let eta = r * a.continuous.eta_min;
                     let (band, kind) = a.band(eta, phi0, sw);
-                    let mut run = with_smc(smc.clone(), |p| {
-                        p.eta = eta;
-                        p.switching = sw;
-                    });
+                    let mut run = smc.clone();
+                    let p = smc_of(&mut run);
+                    p.eta = eta;
+                    p.switching = sw;
                     run.initial_velocity_error_m_s = *initial_velocity_error_m_s;
                     run.band_m_s = band;
                     run.settle_steps = settle_steps(study, a, eta, phi0, sw);
                     out.push(Point {
-                        controller: Law::Smc,
+                        controller: controller.clone(),
+                        law: Law::Smc,
                         switching: Some(sw),
-                        coords: vec![("eta_over_eta_min", r), ("eta", eta)],
+                        coords: Coords {
+                            eta_over_eta_min: Some(r),
+                            eta: Some(eta),
+                            ..Coords::default()
+                        },
                         run,
                         band: Some((band, kind)),
                         paper: false,
                         off_grid: false,
+                        reference: false,
                     });
                 }
             }
+            out.extend(references(study, refs, *initial_velocity_error_m_s));
         }
         GainStudy::Chattering {
+            controller,
             etas,
             phis_m_s,
             switching,
             initial_velocity_error_m_s,
+            super_twisting,
+            references: refs,
         } => {
+            let v0 = *initial_velocity_error_m_s;
+            let mut smc = study.run_spec(named(study, controller));
+            let p0 = *smc_of(&mut smc);
+            let grid_point = |run: RunSpec, law, switching, coords| Point {
+                controller: String::new(),
+                law,
+                switching,
+                coords,
+                run,
+                band: None,
+                paper: false,
+                off_grid: false,
+                reference: false,
+            };
+            let mut grid = Vec::new();
             for &sw in switching {
                 for &eta in etas {
                     let phis: Vec<f64> = match sw {
                         Switching::Tanh => phis_m_s.clone(),
-                        Switching::Sign => vec![phi0],
+                        Switching::Sign => vec![p0.phi],
                     };
                     for phi in phis {
-                        let mut run = with_smc(smc.clone(), |p| {
-                            p.eta = eta;
-                            p.phi = phi;
-                            p.switching = sw;
-                        });
-                        run.initial_velocity_error_m_s = *initial_velocity_error_m_s;
-                        let mut coords = vec![("eta", eta)];
-                        if sw == Switching::Tanh {
-                            coords.push(("phi_mm_s", phi * 1e3));
-                        }
-                        out.push(Point {
-                            controller: Law::Smc,
-                            switching: Some(sw),
-                            coords,
-                            run,
-                            band: None,
-                            paper: false,
-                            off_grid: false,
-                        });
+                        let mut run = smc.clone();
+                        let p = smc_of(&mut run);
+                        p.eta = eta;
+                        p.phi = phi;
+                        p.switching = sw;
+                        run.initial_velocity_error_m_s = v0;
+                        let coords = Coords {
+                            eta: Some(eta),
+                            phi_mm_s: (sw == Switching::Tanh).then_some(phi * 1e3),
+                            ..Coords::default()
+                        };
+                        grid.push(grid_point(run, Law::Smc, Some(sw), coords));
                     }
                 }
             }
             // the study's own gains, for the trade-off figure
-            if let Controller::Smc(p0) = smc.controller {
-                let on_grid = out.iter().any(|p| {
-                    p.switching == Some(p0.switching)
-                        && (p.coord("eta") - p0.eta).abs() <= 1e-9 * p0.eta
-                        && (p0.switching == Switching::Sign
-                            || (p.coord("phi_mm_s") - p0.phi * 1e3).abs() <= 1e-9 * p0.phi * 1e3)
-                });
-                for p in out.iter_mut() {
-                    p.paper = on_grid
-                        && p.switching == Some(p0.switching)
-                        && (p.coord("eta") - p0.eta).abs() <= 1e-9 * p0.eta
-                        && (p0.switching == Switching::Sign
-                            || (p.coord("phi_mm_s") - p0.phi * 1e3).abs() <= 1e-9 * p0.phi * 1e3);
-                }
-                if !on_grid {
-                    let mut run = smc.clone();
-                    run.initial_velocity_error_m_s = *initial_velocity_error_m_s;
-                    let mut coords = vec![("eta", p0.eta)];
-                    if p0.switching == Switching::Tanh {
-                        coords.push(("phi_mm_s", p0.phi * 1e3));
-                    }
-                    out.push(Point {
-                        controller: Law::Smc,
-                        switching: Some(p0.switching),
-                        coords,
-                        run,
-                        band: None,
-                        paper: true,
-                        off_grid: true,
-                    });
-                }
+            let own = Coords::own(&smc.controller);
+            let is_own = |p: &Point| {
+                p.switching == Some(p0.switching)
+                    && same(p.coords.eta, p0.eta)
+                    && (p0.switching == Switching::Sign || same(p.coords.phi_mm_s, p0.phi * 1e3))
+            };
+            mark_own(&mut grid, &is_own, || {
+                let mut run = smc.clone();
+                run.initial_velocity_error_m_s = v0;
+                grid_point(run, Law::Smc, Some(p0.switching), own)
+            });
+            for p in &mut grid {
+                p.controller = controller.clone();
             }
+            out.append(&mut grid);
+            if let Some(g) = super_twisting {
+                let c = named(study, &g.controller);
+                let base = study.run_spec(c);
+                let Controller::SuperTwisting(q0) = base.controller else {
+                    unreachable!("validated: the controller is super-twisting")
+                };
+                for &k1 in &g.k1s {
+                    for &k2 in &g.k2s {
+                        let mut run = base.clone();
+                        if let Controller::SuperTwisting(q) = &mut run.controller {
+                            q.k1 = k1;
+                            q.k2 = k2;
+                        }
+                        run.initial_velocity_error_m_s = v0;
+                        let coords = Coords {
+                            k1_per_sqrt_m_s: Some(k1),
+                            k2_per_s: Some(k2),
+                            ..Coords::default()
+                        };
+                        grid.push(grid_point(run, Law::SuperTwisting, None, coords));
+                    }
+                }
+                let is_own =
+                    |p: &Point| same(p.coords.k1_per_sqrt_m_s, q0.k1) && same(p.coords.k2_per_s, q0.k2);
+                mark_own(&mut grid, &is_own, || {
+                    let mut run = base.clone();
+                    run.initial_velocity_error_m_s = v0;
+                    grid_point(run, Law::SuperTwisting, None, Coords::own(&base.controller))
+                });
+                for p in &mut grid {
+                    p.controller = g.controller.clone();
+                }
+                out.append(&mut grid);
+            }
+            out.extend(references(study, refs, v0));
         }
-        GainStudy::GainMargin { scales, .. } => {
-            for kind in [Law::Smc, Law::Pi] {
+        GainStudy::GainMargin {
+            controllers, scales, ..
+        } => {
+            for name in controllers {
+                let c = named(study, name);
                 for &a in scales {
                     for &b in scales {
-                        let mut run = study.run_spec(study.pi_smc()[kind as usize]);
-                        let names = match &mut run.controller {
-                            Controller::Smc(p) => {
-                                p.lambda_p *= a;
-                                p.lambda_i *= b;
-                                ["lambda_p_scale", "lambda_i_scale"]
-                            }
-                            Controller::Pi(g) => {
-                                g.p_per_m *= a;
-                                g.i_per_m_s *= b;
-                                ["p_scale", "i_scale"]
-                            }
-                            Controller::SuperTwisting(_) => unreachable!(),
-                        };
+                        let mut run = study.run_spec(c);
+                        scale_axes(&mut run.controller, [a, b]);
                         out.push(Point {
-                            controller: kind,
+                            controller: c.name.clone(),
+                            law: c.law,
                             switching: match run.controller {
                                 Controller::Smc(p) => Some(p.switching),
                                 _ => None,
                             },
-                            coords: vec![(names[0], a), (names[1], b)],
+                            coords: Coords {
+                                scales: Some([a, b]),
+                                ..Coords::default()
+                            },
                             run,
                             band: None,
                             paper: a.ln().abs() < 1e-9 && b.ln().abs() < 1e-9,
                             off_grid: false,
+                            reference: false,
                         });
                     }
                 }
@@ -220,6 +369,21 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
         }
     }
     out
+}
+
+/// Marks the grid's points at the study's own gains; when there is none, adds one
+/// (`off_grid`) made by `extra`.
+fn mark_own(grid: &mut Vec<Point>, is_own: &dyn Fn(&Point) -> bool, extra: impl FnOnce() -> Point) {
+    let on_grid = grid.iter().any(is_own);
+    for p in grid.iter_mut() {
+        p.paper = on_grid && is_own(p);
+    }
+    if !on_grid {
+        let mut p = extra();
+        p.paper = true;
+        p.off_grid = true;
+        grid.push(p);
+    }
 }
 
 /// What one instance made of one point.
@@ -288,11 +452,13 @@ pub struct StudyRun {
 /// The bound a switching-gain study needs (none for the other kinds).
 pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<Analysis>, McError> {
     match gs {
-        GainStudy::SwitchingGain { epsilon_n, .. } => {
-            crate::analysis::bound::analyse(study, study.pi_smc()[1], sp, *epsilon_n)
-                .map(Some)
-                .map_err(|e| McError::Study(format!("{}: {e}", study.source.display())))
-        }
+        GainStudy::SwitchingGain {
+            controller,
+            epsilon_n,
+            ..
+        } => crate::analysis::bound::analyse(study, named(study, controller), sp, *epsilon_n)
+            .map(Some)
+            .map_err(|e| McError::Study(format!("{}: {e}", study.source.display()))),
         _ => Ok(None),
     }
 }
@@ -354,22 +520,60 @@ pub fn run(
     })
 }
 
+/// A gain study run with `instances` and `seed` overriding its `[montecarlo]`, and
+/// its summary.
+#[derive(Debug)]
+pub struct Executed {
+    /// The study as run: its `[montecarlo]` with the overrides.
+    pub study: Study,
+    pub run: StudyRun,
+    pub summary: Summary,
+}
+
+/// Runs the gain study `gs` of `study` (`instances` per point and `seed` overriding
+/// its `[montecarlo]`) and summarises it. `progress(done, total)` counts instance runs.
+#[allow(clippy::too_many_arguments)]
+pub fn execute(
+    study: &Study,
+    gs: &GainStudy,
+    sp: &Setpoints,
+    instances: Option<u64>,
+    seed: Option<u32>,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    progress: impl FnMut(u64, u64),
+) -> Result<Executed, McError> {
+    let mc = with_overrides(study, instances, seed)?;
+    // the runner samples from the study's [montecarlo]: give it the overridden one
+    let study = study.with_montecarlo(mc.clone());
+    let started = std::time::Instant::now();
+    let run = run(&study, gs, sp, mc.instances, choice, adapter, progress)?;
+    let summary = summary(&study, gs, &run, started.elapsed().as_secs_f64());
+    Ok(Executed { study, run, summary })
+}
+
 // ---------------------------------------------------------------------------------------
 // Statistics
 // ---------------------------------------------------------------------------------------
 
-fn num(v: f64) -> Value {
-    if v.is_finite() {
-        json!(v)
-    } else {
-        Value::Null
-    }
+/// A count with its fraction and 95 % Clopper–Pearson interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Proportion {
+    pub count: u64,
+    pub instances: u64,
+    /// NaN (`null` in JSON) over no instances.
+    pub probability: f64,
+    pub ci95: Option<[f64; 2]>,
 }
 
-/// A count with its fraction and 95 % Clopper–Pearson interval.
-pub fn proportion(k: u64, n: u64) -> Value {
-    json!({"count": k, "instances": n, "probability": num(if n > 0 { k as f64 / n as f64 } else { f64::NAN }),
-           "ci95": stats::clopper_pearson(k, n, 0.95)})
+/// A count `k` of `n`, with its interval.
+pub fn proportion(k: u64, n: u64) -> Proportion {
+    Proportion {
+        count: k,
+        instances: n,
+        probability: if n > 0 { k as f64 / n as f64 } else { f64::NAN },
+        ci95: stats::clopper_pearson(k, n, 0.95),
+    }
 }
 
 /// The p-quantile of `metric` over the point's instances, a diverged instance counting
@@ -406,46 +610,316 @@ fn mean_of(records: &[Record], metric: &str) -> f64 {
     }
 }
 
-/// The measures every gain study reports per point.
-fn common(pr: &PointResult) -> serde_json::Map<String, Value> {
-    let r = &pr.records;
-    let n = r.len() as u64;
-    let mut m = serde_json::Map::new();
-    m.insert("controller".into(), json!(pr.point.controller.name()));
-    if let Some(sw) = pr.point.switching {
-        m.insert("switching".into(), json!(sw));
+/// Which point a row of the summary is.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PointId {
+    /// The controller's name in the study.
+    pub controller: String,
+    pub law: Law,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub switching: Option<Switching>,
+    /// At the study's own gains.
+    pub paper_gains: bool,
+    /// Added to a grid that lacks the study's gains.
+    pub off_grid: bool,
+}
+
+/// The measures every gain study reports per point. Every value is NaN (`null` in
+/// JSON) where nothing is left to measure. The p95s count a diverged instance as +∞,
+/// the means are over the instances that did not diverge.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Measures {
+    pub instances: u64,
+    pub diverged: Proportion,
+    /// p95 of the mean accumulated |error| of the six legs (mm).
+    pub p95_error_sum_mm: f64,
+    pub p95_peak_leg_error_mm: f64,
+    pub mean_error_sum_mm: f64,
+    /// Mean |Δ duty| per control step.
+    pub chattering: f64,
+    pub duty_sign_reversals_per_s: f64,
+    pub mean_power_w: f64,
+    pub mean_saturated_fraction: f64,
+}
+
+impl PointId {
+    fn of(p: &Point) -> PointId {
+        PointId {
+            controller: p.controller.clone(),
+            law: p.law,
+            switching: p.switching,
+            paper_gains: p.paper,
+            off_grid: p.off_grid,
+        }
     }
-    for (k, v) in &pr.point.coords {
-        m.insert(k.to_string(), num(*v));
+
+    /// What the reports call the point's law: `tanh`, `sign`, `super-twisting`, `PI`.
+    pub fn law_label(&self) -> &'static str {
+        match (self.law, self.switching) {
+            (Law::Smc, Some(Switching::Sign)) => "sign",
+            (Law::Smc, _) => "tanh",
+            (Law::SuperTwisting, _) => "super-twisting",
+            (Law::Pi, _) => "PI",
+        }
     }
-    m.insert("paper_gains".into(), json!(pr.point.paper));
-    m.insert("off_grid".into(), json!(pr.point.off_grid));
-    m.insert("instances".into(), json!(n));
-    m.insert(
-        "diverged".into(),
-        proportion(r.iter().filter(|x| x.diverged).count() as u64, n),
-    );
-    // (key, metric of METRICS): the p95s count a diverged instance as +∞, the means
-    // are over the instances that did not diverge
-    for (key, metric) in [
-        ("p95_error_sum_mm", "mean_abs_error_sum_mm"),
-        ("p95_peak_leg_error_mm", "peak_leg_error_mm"),
-    ] {
-        m.insert(key.into(), num(quantile_with_diverged(r, metric, 0.95)));
+}
+
+impl Measures {
+    fn of(records: &[Record]) -> Measures {
+        let n = records.len() as u64;
+        Measures {
+            instances: n,
+            diverged: proportion(records.iter().filter(|x| x.diverged).count() as u64, n),
+            p95_error_sum_mm: quantile_with_diverged(records, "mean_abs_error_sum_mm", 0.95),
+            p95_peak_leg_error_mm: quantile_with_diverged(records, "peak_leg_error_mm", 0.95),
+            mean_error_sum_mm: mean_of(records, "mean_abs_error_sum_mm"),
+            chattering: mean_of(records, "chattering_mean_abs_duty_change_per_step"),
+            duty_sign_reversals_per_s: mean_of(records, "chattering_duty_sign_reversals_per_s"),
+            mean_power_w: mean_of(records, "mean_power_w"),
+            mean_saturated_fraction: mean_of(records, "saturated_fraction"),
+        }
     }
-    for (key, metric) in [
-        ("mean_error_sum_mm", "mean_abs_error_sum_mm"),
-        ("chattering", "chattering_mean_abs_duty_change_per_step"),
-        (
-            "duty_sign_reversals_per_s",
-            "chattering_duty_sign_reversals_per_s",
-        ),
-        ("mean_power_w", "mean_power_w"),
-        ("mean_saturated_fraction", "saturated_fraction"),
-    ] {
-        m.insert(key.into(), num(mean_of(r, metric)));
+
+    /// (mean error, chattering) for the Pareto front; `None` for a point where an
+    /// instance diverged (its means are over the instances that did not) or a measure
+    /// is missing.
+    pub fn front_xy(&self) -> Option<(f64, f64)> {
+        (self.diverged.count == 0 && self.mean_error_sum_mm.is_finite() && self.chattering.is_finite())
+            .then_some((self.mean_error_sum_mm, self.chattering))
     }
-    m
+}
+
+/// A controller at its own gains, beside a switching-gain or chattering grid.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ReferencePoint {
+    #[serde(flatten)]
+    pub id: PointId,
+    #[serde(flatten)]
+    pub coords: Coords,
+    #[serde(flatten)]
+    pub measures: Measures,
+}
+
+/// The median, p95 and largest time to enter the band (s), `None` when no instance
+/// entered it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ReachTimes {
+    pub median: Option<f64>,
+    pub p95: Option<f64>,
+    pub max: Option<f64>,
+}
+
+/// The median, p99 and largest settled max |s| / band, `None` when no instance
+/// settled in its band.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct SettledRatios {
+    pub median: Option<f64>,
+    pub p99: Option<f64>,
+    pub max: Option<f64>,
+}
+
+/// The instances of a point that never saturated, and their violations.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Unsaturated {
+    pub instances: u64,
+    pub violations: u64,
+}
+
+/// A point of a switching-gain study: the band check's statistics.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SwitchingPoint {
+    #[serde(flatten)]
+    pub id: PointId,
+    #[serde(flatten)]
+    pub coords: Coords,
+    #[serde(flatten)]
+    pub measures: Measures,
+    pub eta_over_eta_min_sampled: f64,
+    pub above_eta_min: bool,
+    pub above_eta_min_sampled: bool,
+    pub band_mm_s: f64,
+    pub band_kind: BandKind,
+    /// Instances whose sliding variable entered the band on every leg.
+    pub reached: u64,
+    pub reached_fraction: f64,
+    pub reach_time_s: ReachTimes,
+    pub violations: u64,
+    pub violations_ci95: Option<[f64; 2]>,
+    pub violation_probability: f64,
+    pub unsaturated: Unsaturated,
+    pub settled_max_s_over_band: SettledRatios,
+}
+
+impl SwitchingPoint {
+    /// η of the point.
+    pub fn eta(&self) -> f64 {
+        self.coords.eta.unwrap_or(f64::NAN)
+    }
+    /// η / η_min of the point.
+    pub fn ratio(&self) -> f64 {
+        self.coords.eta_over_eta_min.unwrap_or(f64::NAN)
+    }
+}
+
+/// Violations over a set of points, with the interval over distinct platforms.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Tally {
+    pub instances: u64,
+    pub violations: u64,
+    /// Runs that neither violated nor entered their band.
+    pub not_reached: u64,
+    pub platforms: u64,
+    pub platforms_violating: u64,
+    pub ci95_platforms: Option<[f64; 2]>,
+}
+
+/// Whether the bound held: the tallies above and below it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Verdict {
+    pub above_eta_min: Tally,
+    pub above_eta_min_sampled: Tally,
+    pub above_eta_min_sampled_unsaturated_path: Tally,
+    pub below_eta_min: Tally,
+}
+
+/// A switching-gain study's results.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SwitchingGainResults {
+    pub eta_min: f64,
+    pub eta_min_sampled: f64,
+    pub eta_saturation: f64,
+    pub bound: Analysis,
+    pub verdict: Verdict,
+    pub points: Vec<SwitchingPoint>,
+    pub references: Vec<ReferencePoint>,
+}
+
+/// A point of a chattering study.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ChatteringPoint {
+    #[serde(flatten)]
+    pub id: PointId,
+    #[serde(flatten)]
+    pub coords: Coords,
+    #[serde(flatten)]
+    pub measures: Measures,
+    /// On the error–chattering Pareto front of every point of the study.
+    pub pareto: bool,
+    /// On the front of its own controller's points alone (the SMC's: tanh and sign
+    /// together).
+    pub pareto_within_controller: bool,
+}
+
+/// A chattering study's results.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ChatteringResults {
+    pub points: Vec<ChatteringPoint>,
+    /// The indices of [`ChatteringResults::points`] on the front of every point.
+    pub pareto_front: Vec<usize>,
+    pub references: Vec<ReferencePoint>,
+    /// The study's controller gains, as written.
+    pub paper_gains: RawControllers,
+}
+
+/// A point of a gain-margin study.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MarginPoint {
+    #[serde(flatten)]
+    pub id: PointId,
+    /// The gains scaled ([`margin_axes`]); `scales` are their multiples.
+    pub axes: [&'static str; 2],
+    #[serde(flatten)]
+    pub coords: Coords,
+    #[serde(flatten)]
+    pub measures: Measures,
+    pub failures: Proportion,
+    pub diverged_or_saturated: Proportion,
+}
+
+impl MarginPoint {
+    /// The multiples of the two axes.
+    pub fn scales(&self) -> [f64; 2] {
+        self.coords.scales.unwrap_or([f64::NAN; 2])
+    }
+}
+
+/// How far a line of the grid scales before the failure probability passes the
+/// threshold.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Margin {
+    pub down_to: Option<f64>,
+    pub up_to: Option<f64>,
+    /// Whether each end is the grid's (the margin may extend beyond it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub at_grid_edge: Option<[bool; 2]>,
+    /// Why there is no margin.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub note: Option<&'static str>,
+}
+
+/// One controller's gain margins.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ControllerMargins {
+    /// The controller's name (the key in `summary.json`).
+    #[serde(skip)]
+    pub controller: String,
+    pub law: Law,
+    /// The gains scaled.
+    pub axes: [&'static str; 2],
+    /// Each axis scaled with the other at the study's value.
+    pub along: [Margin; 2],
+    /// Both scaled together.
+    pub both: Margin,
+}
+
+fn by_controller<S: serde::Serializer>(v: &[ControllerMargins], s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeMap;
+    let mut m = s.serialize_map(Some(v.len()))?;
+    for c in v {
+        m.serialize_entry(&c.controller, c)?;
+    }
+    m.end()
+}
+
+/// A gain-margin study's results.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct GainMarginResults {
+    pub failure_spec: String,
+    pub failure_threshold: f64,
+    /// In study order; `summary.json` keys them by controller name.
+    #[serde(serialize_with = "by_controller")]
+    pub gain_margins: Vec<ControllerMargins>,
+    /// The study's controller gains, as written.
+    pub paper_gains: RawControllers,
+    pub points: Vec<MarginPoint>,
+}
+
+/// The results of one kind of gain study.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Results {
+    SwitchingGain(Box<SwitchingGainResults>),
+    Chattering(ChatteringResults),
+    GainMargin(GainMarginResults),
+}
+
+/// A gain study's `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    pub study: String,
+    pub source: PathBuf,
+    /// [`GainStudy::name`].
+    pub kind: &'static str,
+    pub settings: GainStudy,
+    pub instances_per_point: u64,
+    /// Every instance run, reference points included.
+    pub instances: u64,
+    pub sampler: SamplerKind,
+    pub seed: u32,
+    pub engine: String,
+    pub seconds: f64,
+    #[serde(flatten)]
+    pub results: Results,
 }
 
 /// Whether an instance saturated on more than `fraction` of its steps (or diverged).
@@ -453,13 +927,16 @@ fn saturated(r: &Record, fraction: f64) -> bool {
     r.diverged || r.metric("saturated_fraction") > fraction
 }
 
+fn quantile(v: &[f64], p: f64) -> Option<f64> {
+    (!v.is_empty()).then(|| stats::quantile_sorted(v, p))
+}
+
 /// The switching-gain measures of a point.
-fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Value {
-    let mut m = common(pr);
+fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> SwitchingPoint {
     let r = &pr.records;
     let n = r.len() as u64;
     let (band, kind) = pr.point.band.expect("switching-gain points carry a band");
-    let eta = pr.point.coord("eta");
+    let eta = pr.point.coords.eta.unwrap_or(f64::NAN);
     let reached = r.iter().filter(|x| x.reached()).count() as u64;
     let violations = r.iter().filter(|x| x.violated()).count() as u64;
     let unsat: Vec<&Record> = r.iter().filter(|x| !saturated(x, 0.0)).collect();
@@ -474,58 +951,40 @@ fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Valu
         .filter_map(|x| x.settled_ratio(pr.point.run.settle_steps, pr.point.run.dt_s))
         .collect();
     ratios.sort_by(f64::total_cmp);
-    let q = |v: &[f64], p: f64| {
-        if v.is_empty() {
-            Value::Null
-        } else {
-            num(stats::quantile_sorted(v, p))
-        }
-    };
-    m.insert("eta_over_eta_min_sampled".into(), num(eta / eta_min_sampled));
-    m.insert("above_eta_min".into(), json!(eta > eta_min));
-    m.insert("above_eta_min_sampled".into(), json!(eta > eta_min_sampled));
-    m.insert("band_mm_s".into(), num(band * 1e3));
-    m.insert("band_kind".into(), json!(kind));
-    m.insert("reached".into(), json!(reached));
-    m.insert(
-        "reached_fraction".into(),
-        num(if n > 0 {
-            reached as f64 / n as f64
-        } else {
-            f64::NAN
-        }),
-    );
-    m.insert(
-        "reach_time_s".into(),
-        json!({"median": q(&times, 0.5), "p95": q(&times, 0.95), "max": times.last().copied().map_or(Value::Null, num)}),
-    );
-    m.insert("violations".into(), json!(violations));
-    m.insert(
-        "violations_ci95".into(),
-        json!(stats::clopper_pearson(violations, n, 0.95)),
-    );
-    m.insert(
-        "violation_probability".into(),
-        num(if n > 0 {
-            violations as f64 / n as f64
-        } else {
-            f64::NAN
-        }),
-    );
-    m.insert(
-        "unsaturated".into(),
-        json!({"instances": unsat.len(), "violations": unsat_viol}),
-    );
-    m.insert(
-        "settled_max_s_over_band".into(),
-        json!({"median": q(&ratios, 0.5), "p99": q(&ratios, 0.99), "max": ratios.last().copied().map_or(Value::Null, num)}),
-    );
-    Value::Object(m)
+    let fraction = |k: u64| if n > 0 { k as f64 / n as f64 } else { f64::NAN };
+    SwitchingPoint {
+        id: PointId::of(&pr.point),
+        coords: pr.point.coords,
+        measures: Measures::of(r),
+        eta_over_eta_min_sampled: eta / eta_min_sampled,
+        above_eta_min: eta > eta_min,
+        above_eta_min_sampled: eta > eta_min_sampled,
+        band_mm_s: band * 1e3,
+        band_kind: kind,
+        reached,
+        reached_fraction: fraction(reached),
+        reach_time_s: ReachTimes {
+            median: quantile(&times, 0.5),
+            p95: quantile(&times, 0.95),
+            max: times.last().copied(),
+        },
+        violations,
+        violations_ci95: stats::clopper_pearson(violations, n, 0.95),
+        violation_probability: fraction(violations),
+        unsaturated: Unsaturated {
+            instances: unsat.len() as u64,
+            violations: unsat_viol,
+        },
+        settled_max_s_over_band: SettledRatios {
+            median: quantile(&ratios, 0.5),
+            p99: quantile(&ratios, 0.99),
+            max: ratios.last().copied(),
+        },
+    }
 }
 
 /// The failure measures of a gain-margin point.
-fn margin_point(pr: &PointResult, spec: &crate::study::uncertainty::Spec, sat_fraction: f64) -> Value {
-    let mut m = common(pr);
+fn margin_point(pr: &PointResult, spec: &crate::study::uncertainty::Spec, sat_fraction: f64) -> MarginPoint {
     let r = &pr.records;
     let n = r.len() as u64;
     let fails = r
@@ -533,9 +992,22 @@ fn margin_point(pr: &PointResult, spec: &crate::study::uncertainty::Spec, sat_fr
         .filter(|x| x.diverged || spec.fails(x.metric(&spec.metric)))
         .count() as u64;
     let sat = r.iter().filter(|x| saturated(x, sat_fraction)).count() as u64;
-    m.insert("failures".into(), proportion(fails, n));
-    m.insert("diverged_or_saturated".into(), proportion(sat, n));
-    Value::Object(m)
+    MarginPoint {
+        id: PointId::of(&pr.point),
+        axes: margin_axes(pr.point.law),
+        coords: pr.point.coords,
+        measures: Measures::of(r),
+        failures: proportion(fails, n),
+        diverged_or_saturated: proportion(sat, n),
+    }
+}
+
+fn reference_point(pr: &PointResult) -> ReferencePoint {
+    ReferencePoint {
+        id: PointId::of(&pr.point),
+        coords: pr.point.coords,
+        measures: Measures::of(&pr.records),
+    }
 }
 
 /// The contiguous range of scales around 1 on a line of the grid whose failure
@@ -569,41 +1041,31 @@ pub fn margin_along(line: &[(f64, f64)], threshold: f64) -> Option<(f64, f64)> {
     Some((line[lo].0, line[hi].0))
 }
 
-/// The study's `summary.json`.
-pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> Value {
+/// The study's summary: what `summary.json` holds.
+pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> Summary {
     let mc = study
         .montecarlo
         .as_ref()
         .expect("validated: a gain study has [montecarlo]");
-    let mut s = json!({
-        "study": study.name,
-        "source": study.source,
-        "kind": gs.name(),
-        "settings": gs,
-        "instances_per_point": run.instances_per_point,
-        "instances": run.instances_per_point * run.points.len() as u64,
-        "sampler": mc.sampler,
-        "seed": mc.seed,
-        "engine": run.backends.join(", then "),
-        "seconds": seconds,
-    });
-    match gs {
+    let (grid, refs): (Vec<&PointResult>, Vec<&PointResult>) =
+        run.points.iter().partition(|p| !p.point.reference);
+    let references: Vec<ReferencePoint> = refs.iter().map(|p| reference_point(p)).collect();
+    let results = match gs {
         GainStudy::SwitchingGain { .. } => {
             let a = run.analysis.expect("a switching-gain run has its bound");
-            let pts: Vec<Value> = run
-                .points
+            let pts: Vec<SwitchingPoint> = grid
                 .iter()
                 .map(|p| switching_point(p, a.continuous.eta_min, a.eta_min_sampled))
                 .collect();
             // Every point runs the same platforms, so the runs of several points are not
             // independent: the interval is over distinct platforms (a platform counts as
             // violating if it violated at any of the points), the conservative reading.
-            let tally = |f: &dyn Fn(&Value) -> bool| {
+            let tally = |f: &dyn Fn(&SwitchingPoint) -> bool| {
                 let (mut n, mut k, mut unreached) = (0u64, 0u64, 0u64);
                 let mut platforms = std::collections::BTreeMap::<u64, bool>::new();
-                for (p, pr) in pts.iter().zip(&run.points).filter(|(p, _)| f(p)) {
-                    n += p["instances"].as_u64().unwrap_or(0);
-                    k += p["violations"].as_u64().unwrap_or(0);
+                for (p, pr) in pts.iter().zip(&grid).filter(|(p, _)| f(p)) {
+                    n += p.measures.instances;
+                    k += p.violations;
                     for r in &pr.records {
                         *platforms.entry(r.index).or_default() |= r.violated();
                         unreached += u64::from(!r.violated() && !r.reached());
@@ -611,28 +1073,68 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
                 }
                 let np = platforms.len() as u64;
                 let kp = platforms.values().filter(|v| **v).count() as u64;
-                json!({"instances": n, "violations": k, "not_reached": unreached, "platforms": np,
-                       "platforms_violating": kp, "ci95_platforms": stats::clopper_pearson(kp, np, 0.95)})
+                Tally {
+                    instances: n,
+                    violations: k,
+                    not_reached: unreached,
+                    platforms: np,
+                    platforms_violating: kp,
+                    ci95_platforms: stats::clopper_pearson(kp, np, 0.95),
+                }
             };
-            s["eta_min"] = json!(a.continuous.eta_min);
-            s["eta_min_sampled"] = num(a.eta_min_sampled);
-            s["eta_saturation"] = json!(a.eta_saturation);
-            s["bound"] = json!(a);
-            s["verdict"] = json!({
-                "above_eta_min": tally(&|p| p["above_eta_min"] == json!(true)),
-                "above_eta_min_sampled": tally(&|p| p["above_eta_min_sampled"] == json!(true)),
-                "above_eta_min_sampled_unsaturated_path": tally(&|p| p["above_eta_min_sampled"] == json!(true)
-                    && p["eta"].as_f64().unwrap_or(f64::NAN) <= a.eta_saturation),
-                "below_eta_min": tally(&|p| p["above_eta_min"] == json!(false)),
-            });
-            s["points"] = Value::Array(pts);
+            let verdict = Verdict {
+                above_eta_min: tally(&|p| p.above_eta_min),
+                above_eta_min_sampled: tally(&|p| p.above_eta_min_sampled),
+                above_eta_min_sampled_unsaturated_path: tally(&|p| {
+                    p.above_eta_min_sampled && p.eta() <= a.eta_saturation
+                }),
+                below_eta_min: tally(&|p| !p.above_eta_min),
+            };
+            Results::SwitchingGain(Box::new(SwitchingGainResults {
+                eta_min: a.continuous.eta_min,
+                eta_min_sampled: a.eta_min_sampled,
+                eta_saturation: a.eta_saturation,
+                bound: a,
+                verdict,
+                points: pts,
+                references,
+            }))
         }
         GainStudy::Chattering { .. } => {
-            let pts: Vec<Value> = run.points.iter().map(|p| Value::Object(common(p))).collect();
-            let front = pareto(&pts);
-            s["points"] = Value::Array(pts);
-            s["pareto_front"] = json!(front);
-            s["paper_gains"] = paper_gains(study);
+            let measures: Vec<Measures> = grid.iter().map(|p| Measures::of(&p.records)).collect();
+            let xy: Vec<Option<(f64, f64)>> = measures.iter().map(Measures::front_xy).collect();
+            let front = pareto(&xy);
+            // the front of each controller's points alone
+            let mut within = vec![false; grid.len()];
+            let mut names: Vec<&str> = grid.iter().map(|p| p.point.controller.as_str()).collect();
+            names.dedup();
+            for name in names {
+                let of: Vec<usize> = (0..grid.len())
+                    .filter(|&i| grid[i].point.controller == name)
+                    .collect();
+                let sub: Vec<Option<(f64, f64)>> = of.iter().map(|&i| xy[i]).collect();
+                for k in pareto(&sub) {
+                    within[of[k]] = true;
+                }
+            }
+            let points = grid
+                .iter()
+                .zip(measures)
+                .enumerate()
+                .map(|(i, (p, measures))| ChatteringPoint {
+                    id: PointId::of(&p.point),
+                    coords: p.point.coords,
+                    measures,
+                    pareto: front.contains(&i),
+                    pareto_within_controller: within[i],
+                })
+                .collect();
+            Results::Chattering(ChatteringResults {
+                points,
+                pareto_front: front,
+                references,
+                paper_gains: study.written.controllers.clone(),
+            })
         }
         GainStudy::GainMargin {
             spec,
@@ -640,83 +1142,92 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> V
             saturated_steps_fraction,
             spec_name,
             scales,
+            controllers,
         } => {
             let sp = &mc.specs[*spec];
-            let pts: Vec<Value> = run
-                .points
+            let pts: Vec<MarginPoint> = grid
                 .iter()
                 .map(|p| margin_point(p, sp, *saturated_steps_fraction))
                 .collect();
             let lowest = scales.iter().copied().fold(f64::INFINITY, f64::min);
             let highest = scales.iter().copied().fold(0.0, f64::max);
-            let mut margins = serde_json::Map::new();
-            for (kind, [a, b]) in [
-                (Law::Smc, ["lambda_p_scale", "lambda_i_scale"]),
-                (Law::Pi, ["p_scale", "i_scale"]),
-            ] {
-                let of = |pick: &dyn Fn(f64, f64) -> Option<f64>| -> Vec<(f64, f64)> {
-                    let mut v: Vec<(f64, f64)> = pts
-                        .iter()
-                        .filter(|p| p["controller"] == json!(kind.name()))
-                        .filter_map(|p| {
-                            let (x, y) = (p[a].as_f64()?, p[b].as_f64()?);
-                            Some((pick(x, y)?, p["failures"]["probability"].as_f64()?))
-                        })
-                        .collect();
-                    v.sort_by(|p, q| p.0.total_cmp(&q.0));
-                    v
-                };
-                let one = |v: f64| (v.ln().abs() < 1e-9).then_some(());
-                let axis_a = of(&|x, y| one(y).map(|_| x));
-                let axis_b = of(&|x, y| one(x).map(|_| y));
-                let both = of(&|x, y| ((x / y).ln().abs() < 1e-9).then_some(x));
-                let entry = |line: &[(f64, f64)]| match margin_along(line, *threshold) {
-                    Some((lo, hi)) => json!({"down_to": lo, "up_to": hi,
-                        "at_grid_edge": [lo <= lowest * (1.0 + 1e-9), hi >= highest * (1.0 - 1e-9)]}),
-                    None => {
-                        json!({"down_to": null, "up_to": null, "note": if line.iter().any(|p| p.0.ln().abs() < 1e-9) {
-                            "fails at the study's own gains"
-                        } else {
-                            "1 is not on the grid"
-                        }})
+            let margins = controllers
+                .iter()
+                .map(|name| {
+                    let of = |pick: &dyn Fn(f64, f64) -> Option<f64>| -> Vec<(f64, f64)> {
+                        let mut v: Vec<(f64, f64)> = pts
+                            .iter()
+                            .filter(|p| p.id.controller == *name)
+                            .filter_map(|p| {
+                                let [x, y] = p.scales();
+                                Some((pick(x, y)?, p.failures.probability))
+                            })
+                            .collect();
+                        v.sort_by(|p, q| p.0.total_cmp(&q.0));
+                        v
+                    };
+                    let one = |v: f64| (v.ln().abs() < 1e-9).then_some(());
+                    let entry = |line: &[(f64, f64)]| match margin_along(line, *threshold) {
+                        Some((lo, hi)) => Margin {
+                            down_to: Some(lo),
+                            up_to: Some(hi),
+                            at_grid_edge: Some([lo <= lowest * (1.0 + 1e-9), hi >= highest * (1.0 - 1e-9)]),
+                            note: None,
+                        },
+                        None => Margin {
+                            down_to: None,
+                            up_to: None,
+                            at_grid_edge: None,
+                            note: Some(if line.iter().any(|p| p.0.ln().abs() < 1e-9) {
+                                "fails at the study's own gains"
+                            } else {
+                                "1 is not on the grid"
+                            }),
+                        },
+                    };
+                    let law = named(study, name).law;
+                    ControllerMargins {
+                        controller: name.clone(),
+                        law,
+                        axes: margin_axes(law),
+                        along: [
+                            entry(&of(&|x, y| one(y).map(|_| x))),
+                            entry(&of(&|x, y| one(x).map(|_| y))),
+                        ],
+                        both: entry(&of(&|x, y| ((x / y).ln().abs() < 1e-9).then_some(x))),
                     }
-                };
-                margins.insert(
-                    kind.name().into(),
-                    json!({a: entry(&axis_a), b: entry(&axis_b), "both": entry(&both)}),
-                );
-            }
-            s["failure_spec"] = json!(spec_name);
-            s["failure_threshold"] = json!(threshold);
-            s["gain_margins"] = Value::Object(margins);
-            s["paper_gains"] = paper_gains(study);
-            s["points"] = Value::Array(pts);
+                })
+                .collect();
+            Results::GainMargin(GainMarginResults {
+                failure_spec: spec_name.clone(),
+                failure_threshold: *threshold,
+                gain_margins: margins,
+                paper_gains: study.written.controllers.clone(),
+                points: pts,
+            })
         }
+    };
+    Summary {
+        study: study.name.clone(),
+        source: study.source.clone(),
+        kind: gs.name(),
+        settings: gs.clone(),
+        instances_per_point: run.instances_per_point,
+        instances: run.instances_per_point * run.points.len() as u64,
+        sampler: mc.sampler,
+        seed: mc.seed,
+        engine: run.backends.join(", then "),
+        seconds,
+        results,
     }
-    s
-}
-
-/// The study's own controller gains, in study-file units.
-fn paper_gains(study: &Study) -> Value {
-    let c = &study.written.controllers;
-    json!(c)
 }
 
 /// The indices of the points on the Pareto front of (mean error, chattering), both
 /// minimised: no other point is at least as good on both and better on one. A point
-/// where any instance diverged is kept off the front (its means are over the
-/// instances that did not).
-pub fn pareto(points: &[Value]) -> Vec<usize> {
-    let xy: Vec<Option<(f64, f64)>> = points
-        .iter()
-        .map(|p| {
-            if p["diverged"]["count"].as_u64().unwrap_or(0) > 0 {
-                return None;
-            }
-            Some((p["mean_error_sum_mm"].as_f64()?, p["chattering"].as_f64()?))
-        })
-        .collect();
-    (0..points.len())
+/// without a position (`None`: one where an instance diverged, see
+/// [`Measures::front_xy`]) is kept off the front and dominates none.
+pub fn pareto(xy: &[Option<(f64, f64)>]) -> Vec<usize> {
+    (0..xy.len())
         .filter(|&i| {
             let Some((x, y)) = xy[i] else { return false };
             !xy.iter()
@@ -726,133 +1237,10 @@ pub fn pareto(points: &[Value]) -> Vec<usize> {
         .collect()
 }
 
-// ---------------------------------------------------------------------------------------
-// Files
-// ---------------------------------------------------------------------------------------
-
-/// `points.csv`: one row per point with the headline measures.
-pub fn write_points_csv(path: &Path, summary: &Value) -> Result<(), McError> {
-    let err = |e: &dyn std::fmt::Display| McError::File {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
-    let pts = summary["points"].as_array().cloned().unwrap_or_default();
-    let mut keys: Vec<String> = Vec::new();
-    for p in &pts {
-        for (k, v) in p.as_object().into_iter().flatten() {
-            let flat = matches!(
-                v,
-                Value::Number(_) | Value::String(_) | Value::Bool(_) | Value::Null
-            );
-            if flat && !keys.contains(k) {
-                keys.push(k.clone());
-            }
-        }
-    }
-    for extra in ["failures", "diverged", "diverged_or_saturated"] {
-        if pts.iter().any(|p| p.get(extra).is_some()) {
-            keys.push(format!("{extra}_probability"));
-        }
-    }
-    let mut w = csv::Writer::from_path(path).map_err(|e| err(&e))?;
-    w.write_record(&keys).map_err(|e| err(&e))?;
-    for p in &pts {
-        let rec: Vec<String> = keys
-            .iter()
-            .map(|k| {
-                let v = match k.strip_suffix("_probability") {
-                    Some(base) if p.get(k).is_none() => p[base]["probability"].clone(),
-                    _ => p[k].clone(),
-                };
-                match v {
-                    Value::Null => String::new(),
-                    Value::String(s) => s,
-                    Value::Number(n) if n.is_u64() || n.is_i64() => n.to_string(),
-                    Value::Number(n) => n.as_f64().map_or(n.to_string(), |f| format!("{f:?}")),
-                    other => other.to_string(),
-                }
-            })
-            .collect();
-        w.write_record(&rec).map_err(|e| err(&e))?;
-    }
-    w.flush().map_err(|e| err(&e))
-}
-
-/// `instances.csv`: one row per point and instance (shortest round-trip numbers).
-pub fn write_instances_csv(path: &Path, run: &StudyRun) -> Result<(), McError> {
-    let err = |e: &dyn std::fmt::Display| McError::File {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
-    let mut w = csv::Writer::from_path(path).map_err(|e| err(&e))?;
-    let coord_names: Vec<&str> = {
-        let mut v: Vec<&str> = Vec::new();
-        for p in &run.points {
-            for (c, _) in &p.point.coords {
-                if !v.contains(c) {
-                    v.push(c);
-                }
-            }
-        }
-        v
-    };
-    let mut header = vec!["point".to_string(), "controller".into(), "switching".into()];
-    header.extend(coord_names.iter().map(|c| c.to_string()));
-    header.push("instance".into());
-    header.extend(METRICS.iter().map(|m| m.to_string()));
-    header.extend(
-        [
-            "diverged",
-            "band_mm_s",
-            "reached",
-            "reach_time_s",
-            "max_abs_s_after_mm_s",
-            "max_abs_s_settled_mm_s",
-            "violated",
-        ]
-        .map(String::from),
-    );
-    w.write_record(&header).map_err(|e| err(&e))?;
-    let f = |v: f64| {
-        if v.is_nan() {
-            "NaN".to_string()
-        } else {
-            format!("{v:?}")
-        }
-    };
-    for (k, p) in run.points.iter().enumerate() {
-        for r in &p.records {
-            let mut rec = vec![
-                k.to_string(),
-                p.point.controller.name().to_string(),
-                p.point
-                    .switching
-                    .map_or(String::new(), |s| format!("{s:?}").to_lowercase()),
-            ];
-            rec.extend(coord_names.iter().map(|c| f(p.point.coord(c))));
-            rec.push(r.index.to_string());
-            rec.extend(r.metrics.iter().map(|v| f(*v)));
-            rec.push(r.diverged.to_string());
-            match r.band {
-                Some(b) => {
-                    rec.push(f(b.band_mm_s));
-                    rec.push(b.reached.to_string());
-                    rec.push(b.reach_time_s.map_or(String::new(), f));
-                    rec.push(f(b.max_abs_s_after_mm_s));
-                    rec.push(f(b.max_abs_s_settled_mm_s));
-                    rec.push(r.violated().to_string());
-                }
-                None => rec.extend(std::iter::repeat_n(String::new(), 6)),
-            }
-            w.write_record(&rec).map_err(|e| err(&e))?;
-        }
-    }
-    w.flush().map_err(|e| err(&e))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     const SG: &str = include_str!("../../studies/switching_gain.toml");
 
@@ -887,29 +1275,31 @@ mod tests {
             8.0 * a.continuous.eta_min > a.eta_min_sampled,
             "the test needs 8 η_min above the sampled bound"
         );
-        for p in s["points"].as_array().unwrap() {
-            let (r, v, n) = (
-                p["eta_over_eta_min"].as_f64().unwrap(),
-                p["violations"].as_u64().unwrap(),
-                p["instances"].as_u64().unwrap(),
-            );
+        let Results::SwitchingGain(sg) = &s.results else {
+            panic!("a switching-gain summary")
+        };
+        assert_eq!(sg.points.len(), 4);
+        for p in &sg.points {
+            let (r, v, n) = (p.ratio(), p.violations, p.measures.instances);
+            let sw = p.id.switching;
             assert_eq!(n, 24);
             if r < 1.0 {
-                assert!(
-                    v >= 12,
-                    "{} at η/η_min = {r}: only {v} of {n} violations",
-                    p["switching"]
-                );
+                assert!(v >= 12, "{sw:?} at η/η_min = {r}: only {v} of {n} violations");
             } else {
-                assert_eq!(v, 0, "{} at η/η_min = {r}: {v} violations", p["switching"]);
-                assert_eq!(p["reached_fraction"].as_f64(), Some(1.0));
+                assert_eq!(v, 0, "{sw:?} at η/η_min = {r}: {v} violations");
+                assert_eq!(p.reached_fraction, 1.0);
             }
         }
-        assert_eq!(
-            s["verdict"]["above_eta_min_sampled"]["violations"].as_u64(),
-            Some(0)
-        );
-        assert!(s["verdict"]["below_eta_min"]["violations"].as_u64().unwrap() >= 24);
+        assert_eq!(sg.verdict.above_eta_min_sampled.violations, 0);
+        assert!(sg.verdict.below_eta_min.violations >= 24);
+        // the study's other controller runs at its own gains beside the grid, and
+        // counts in no tally
+        let names: Vec<&str> = sg.references.iter().map(|r| r.id.controller.as_str()).collect();
+        assert_eq!(names, ["pi"]);
+        assert_eq!(sg.references[0].measures.instances, 24);
+        assert_eq!(s.instances, 24 * 5);
+        let tallied = sg.verdict.above_eta_min.instances + sg.verdict.below_eta_min.instances;
+        assert_eq!(tallied, 24 * 4);
     }
 
     /// The check itself on the nominal platform started 60 mm/s off the surface: a
@@ -919,7 +1309,7 @@ mod tests {
     fn the_band_check_flags_leaving_the_band_only() {
         let study = study_with("seed = 11", "seed = 11");
         let sp = study.setpoints().unwrap().truncated(1500);
-        let mut run = study.run_spec(study.pi_smc()[1]);
+        let mut run = study.run_spec(study.controller("smc").unwrap());
         run.initial_velocity_error_m_s = 0.06;
         let inst = study.nominal_instance();
         let check = |band: f64| {
@@ -966,17 +1356,18 @@ mod tests {
 
     #[test]
     fn the_pareto_front_keeps_only_undominated_points() {
-        let p = |e: f64, c: f64| json!({"mean_error_sum_mm": e, "chattering": c});
-        let pts = vec![
-            p(1.0, 5.0),
-            p(2.0, 2.0),
-            p(3.0, 3.0),
-            p(4.0, 1.0),
-            p(2.0, 2.0),
-            json!({}),
+        let pts = [
+            Some((1.0, 5.0)),
+            Some((2.0, 2.0)),
+            Some((3.0, 3.0)),
+            Some((4.0, 1.0)),
+            Some((2.0, 2.0)),
+            None,
         ];
         // (3, 3) is dominated by (2, 2); the two equal points do not dominate each other
         assert_eq!(pareto(&pts), vec![0, 1, 3, 4]);
+        // a point off the front (diverged) dominates none
+        assert_eq!(pareto(&[Some((2.0, 2.0)), None]), vec![0]);
     }
 
     #[test]
@@ -1067,12 +1458,160 @@ mod tests {
         }
         let s = Study::parse(SG, Path::new("studies/x.toml")).unwrap();
         assert_eq!(s.epsilon_n(), Some(0.5));
-        assert_eq!(s.grid_points(), 26);
+        // 13 ratios × 2 switching functions, and the PI at its own gains
+        assert_eq!(s.grid_points(), 27);
         let s = Study::parse(
             &SG.replacen("epsilon_n = 0.5", "epsilon_n = 0.25", 1),
             Path::new("studies/x.toml"),
         )
         .unwrap();
         assert_eq!(s.epsilon_n(), Some(0.25));
+    }
+
+    const CH: &str = include_str!("../../studies/chattering.toml");
+
+    fn refused(text: &str) -> String {
+        Study::parse(text, Path::new("studies/chattering.toml"))
+            .unwrap_err()
+            .to_string()
+    }
+
+    /// `controller` keys name a controller of the study, of the law the section
+    /// studies; without one, the study's only controller of that law.
+    #[test]
+    fn the_gain_studies_name_their_controllers() {
+        let e = refused(&SG.replacen(
+            "[switching_gain]\n",
+            "[switching_gain]\ncontroller = \"nope\"\n",
+            1,
+        ));
+        assert!(
+            e.contains("field `switching_gain.controller`: `nope` is not a controller of this study")
+                && e.contains("pi (pi), smc (smc)"),
+            "{e}"
+        );
+        let e = refused(&SG.replacen("[switching_gain]\n", "[switching_gain]\ncontroller = \"pi\"\n", 1));
+        assert!(
+            e.contains("field `switching_gain.controller`: `pi` is a pi controller, not smc"),
+            "{e}"
+        );
+        // two SMCs: the section must say which
+        let two = "\n[controllers.fast]\nlaw = \"smc\"\nlambda_p_per_s = 0.8\nlambda_i_per_s2 = 0.02\neta = 0.3\nphi_mm_s = 20.0\nswitching = \"tanh\"\n";
+        let e = refused(&format!("{CH}{two}"));
+        assert!(
+            e.contains("field `chattering.controller`: is not given, and the study has 2 smc controllers"),
+            "{e}"
+        );
+        let s = Study::parse(
+            &format!("{CH}{two}").replacen("[chattering]\n", "[chattering]\ncontroller = \"fast\"\n", 1),
+            Path::new("studies/chattering.toml"),
+        )
+        .unwrap();
+        match s.gain_study.unwrap() {
+            GainStudy::Chattering {
+                controller,
+                references,
+                super_twisting,
+                ..
+            } => {
+                assert_eq!(controller, "fast");
+                assert_eq!(super_twisting.unwrap().controller, "stw");
+                assert_eq!(references, ["pi", "smc"], "the others, in study order");
+            }
+            other => panic!("{other:?}"),
+        }
+        // the super-twisting grid: a controller of that law, positive gains, known keys
+        for (old, new, want) in [
+            (
+                "controller = \"stw\"\n",
+                "controller = \"smc\"\n",
+                "field `chattering.super_twisting.controller`: `smc` is a smc controller, not super_twisting",
+            ),
+            (
+                "controller = \"stw\"\n",
+                "controller = \"twister\"\n",
+                "field `chattering.super_twisting.controller`: `twister` is not a controller of this study",
+            ),
+            (
+                "k1_per_sqrt_m_s = [",
+                "k1_per_sqrt_m_s = [0.0, ",
+                "field `chattering.super_twisting.k1_per_sqrt_m_s`",
+            ),
+            (
+                "k2_per_s = [",
+                "k2_per_s = [-1.0, ",
+                "field `chattering.super_twisting.k2_per_s`",
+            ),
+            ("controller = \"stw\"\n", "controller = \"stw\"\nk3 = 1.0\n", "k3"),
+        ] {
+            assert!(CH.contains(old), "fixture text `{old}` not in chattering.toml");
+            let e = refused(&CH.replacen(old, new, 1));
+            assert!(e.contains(want), "{want}: {e}");
+        }
+        // a grid over super-twisting gains in a study without a super-twisting
+        // controller (the file's last table)
+        let without = &CH[..CH.find("[controllers.stw]").unwrap()];
+        let e = refused(without);
+        assert!(
+            e.contains(
+                "field `chattering.super_twisting.controller`: `stw` is not a controller of this study"
+            ) && e.contains("pi (pi), smc (smc)"),
+            "{e}"
+        );
+        let e = refused(&without.replacen("controller = \"stw\"\n", "", 1));
+        assert!(
+            e.contains(
+                "field `chattering.super_twisting.controller`: is not given, and the study has no super_twisting controller"
+            ),
+            "{e}"
+        );
+    }
+
+    /// The gain-margin grid covers every controller, the super-twisting one
+    /// included, with the two gains of each law.
+    #[test]
+    fn the_gain_margin_scales_every_controller() {
+        let gm = include_str!("../../studies/gain_margin.toml");
+        let study = Study::parse(gm, Path::new("studies/gain_margin.toml")).unwrap();
+        let gs = study.gain_study.clone().unwrap();
+        let GainStudy::GainMargin {
+            controllers, scales, ..
+        } = &gs
+        else {
+            panic!("{gs:?}")
+        };
+        assert_eq!(controllers, &["pi", "smc", "stw"]);
+        let pts = points(&study, &gs, None);
+        assert_eq!(pts.len(), 3 * scales.len() * scales.len());
+        let at = |name: &str, s: [f64; 2]| {
+            pts.iter()
+                .find(|p| p.controller == name && p.coords.scales == Some(s))
+                .unwrap()
+        };
+        let (one, two) = (1.0, scales.iter().copied().find(|s| *s > 2.0).unwrap());
+        match (
+            at("stw", [one, one]).run.controller,
+            at("stw", [two, one]).run.controller,
+        ) {
+            (Controller::SuperTwisting(a), Controller::SuperTwisting(b)) => {
+                assert_eq!(b.lambda_p, a.lambda_p * two);
+                assert_eq!(b.lambda_i, a.lambda_i);
+                assert_eq!((b.k1, b.k2), (a.k1, a.k2), "k₁, k₂ are not margin axes");
+            }
+            other => panic!("{other:?}"),
+        }
+        match at("pi", [one, two]).run.controller {
+            Controller::Pi(g) => {
+                let base = match study.controller("pi").unwrap().controller {
+                    Controller::Pi(g) => g,
+                    _ => unreachable!(),
+                };
+                assert_eq!(g.i_per_m_s, base.i_per_m_s * two);
+                assert_eq!(g.p_per_m, base.p_per_m);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(at("stw", [one, one]).paper && !at("stw", [two, one]).paper);
+        assert_eq!(study.grid_points(), 3 * 49);
     }
 }

@@ -1,17 +1,22 @@
-//! The reports of the gain studies ([`crate::analysis::gain_study`]): figures (PNG and SVG) and a
-//! self-contained `report.html`, every number read from the study's `summary.json`
-//! (as [`crate::analysis::gain_study::summary`] builds it) or from its instances.
+//! The reports of the gain studies ([`crate::analysis::gain_study`]): `summary.json`,
+//! `points.csv` and `instances.csv`, figures (PNG and SVG) and a self-contained
+//! `report.html`, every number read from the study's typed
+//! [`Summary`] or from its instances. [`run_study`] runs a study and writes its
+//! report whole.
 //!
 //! Figures, by file name (without extension):
 //!
 //! - switching gain: `sg_violations`, `sg_reached`, `sg_reach_time`, `sg_p95_error`, `sg_chattering`,
 //!   `sg_power` against η/η_min (η_min, the sampled η_min and the saturation limit
-//!   marked), and `sg_band_margin`, the histogram of max |s| over its band;
+//!   marked; the reference controllers at their own gains as dashed lines where they
+//!   have the measure), and `sg_band_margin`, the histogram of max |s| over its band;
 //! - chattering: `ch_chattering`, `ch_error`, `ch_power` (heat maps over η and φ for
-//!   tanh), `ch_sign` (sign against tanh along η) and `ch_tradeoff` (error against
-//!   chattering, Pareto front and the study's gains);
+//!   tanh, and over k₁ and k₂ for super-twisting), `ch_sign` (sign against tanh along
+//!   η, super-twisting at its own gains as a line) and `ch_tradeoff` (error against
+//!   chattering for every law, Pareto front, the study's gains and the reference
+//!   controllers);
 //! - gain margin: `gm_p95_error`, `gm_failure`, `gm_diverged_or_saturated` (heat maps,
-//!   SMC and PI side by side) and `gm_margins` (failure probability along each axis).
+//!   one per controller) and `gm_margins` (failure probability along each axis).
 
 use super::figures::{ensure_font, extent, GREY};
 use super::montecarlo::{
@@ -19,27 +24,60 @@ use super::montecarlo::{
     Mark, McFigure, CSS,
 };
 use super::page::esc;
-use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
-use crate::analysis::gain_study::{GainStudy, StudyRun};
+use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
+use crate::analysis::gain_study::{
+    execute, ChatteringPoint, ChatteringResults, Coords, GainMarginResults, GainStudy, MarginPoint, Measures,
+    PointId, ReferencePoint, Results, StudyRun, Summary, SwitchingGainResults, SwitchingPoint, Verdict,
+};
+use crate::engine::BackendChoice;
+use crate::kernel::metrics::METRICS;
+use crate::model::controller::{Controller, Law, Switching};
+use crate::model::trajectory::Setpoints;
 use crate::study::Study;
 use plotters::style::RGBColor;
-use serde_json::Value;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 const TANH: RGBColor = RGBColor(31, 119, 180);
 const SIGN: RGBColor = RGBColor(214, 39, 40);
+const STW: RGBColor = RGBColor(23, 160, 170);
 const PI_COLOR: RGBColor = RGBColor(255, 127, 14);
 const BOUND: RGBColor = RGBColor(30, 30, 30);
 const SAMPLED: RGBColor = RGBColor(44, 160, 44);
 const SATURATION: RGBColor = RGBColor(148, 103, 189);
 
-fn f(v: &Value) -> f64 {
-    v.as_f64().unwrap_or(f64::NAN)
+/// The colour of a point's law: tanh, sign, super-twisting, PI.
+fn law_color(id: &PointId) -> RGBColor {
+    match (id.law, id.switching) {
+        (Law::Smc, Some(Switching::Sign)) => SIGN,
+        (Law::Smc, _) => TANH,
+        (Law::SuperTwisting, _) => STW,
+        (Law::Pi, _) => PI_COLOR,
+    }
 }
 
-fn points(s: &Value) -> Vec<Value> {
-    s["points"].as_array().cloned().unwrap_or_default()
+/// What the page calls a controller: its name, and its law when the name is not the law's.
+fn controller_label(study: &Study, name: &str) -> String {
+    study
+        .controller(name)
+        .map_or_else(|| name.to_string(), |c| c.label())
+}
+
+/// Nine-digit equality, for grid coordinates.
+fn same(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-9 * b.abs()
+}
+
+fn or_dash(v: f64) -> String {
+    if v.is_finite() {
+        sig(v)
+    } else {
+        "–".into()
+    }
+}
+
+fn opt(v: Option<f64>) -> f64 {
+    v.unwrap_or(f64::NAN)
 }
 
 fn figure(
@@ -76,20 +114,19 @@ fn from_zero(r: Option<(f64, f64)>) -> (f64, f64) {
 // Switching gain
 // ---------------------------------------------------------------------------------------
 
-fn switching_series(s: &Value) -> Vec<(&'static str, RGBColor, Vec<Value>)> {
-    let pts = points(s);
-    [("tanh", TANH), ("sign", SIGN)]
+fn switching_series(r: &SwitchingGainResults) -> Vec<(&'static str, RGBColor, Vec<&SwitchingPoint>)> {
+    [(Switching::Tanh, "tanh", TANH), (Switching::Sign, "sign", SIGN)]
         .into_iter()
-        .map(|(name, c)| {
-            let v: Vec<Value> = pts.iter().filter(|p| p["switching"] == name).cloned().collect();
+        .map(|(sw, name, c)| {
+            let v: Vec<&SwitchingPoint> = r.points.iter().filter(|p| p.id.switching == Some(sw)).collect();
             (name, c, v)
         })
         .filter(|x| !x.2.is_empty())
         .collect()
 }
 
-fn eta_marks(s: &Value) -> Vec<Mark> {
-    let eta_min = f(&s["eta_min"]);
+fn eta_marks(r: &SwitchingGainResults) -> Vec<Mark> {
+    let eta_min = r.eta_min;
     vec![
         Mark::VLine {
             label: "η_min (continuous)".into(),
@@ -101,38 +138,57 @@ fn eta_marks(s: &Value) -> Vec<Mark> {
         Mark::VLine {
             label: "η_min with sampling terms".into(),
             color: SAMPLED,
-            x: f(&s["eta_min_sampled"]) / eta_min,
+            x: r.eta_min_sampled / eta_min,
             dashed: true,
             tag: "sampled".into(),
         },
         Mark::VLine {
             label: "saturation limit η_sat".into(),
             color: SATURATION,
-            x: f(&s["eta_saturation"]) / eta_min,
+            x: r.eta_saturation / eta_min,
             dashed: true,
             tag: "η_sat".into(),
         },
     ]
 }
 
+/// One measure against η/η_min for each switching function; `reference` gives the
+/// measure of a reference point, drawn as a dashed line across.
+#[allow(clippy::too_many_arguments)]
 fn sg_figure(
-    s: &Value,
+    study: &Study,
+    r: &SwitchingGainResults,
     name: &str,
     title: &str,
     ylabel: &str,
-    get: &dyn Fn(&Value) -> f64,
+    get: &dyn Fn(&SwitchingPoint) -> f64,
+    reference: Option<&dyn Fn(&Measures) -> f64>,
     caption: String,
 ) -> McFigure {
-    let series = switching_series(s);
-    let xs = extent(points(s).iter().map(|p| f(&p["eta_over_eta_min"])));
+    let series = switching_series(r);
+    let xs = extent(r.points.iter().map(SwitchingPoint::ratio));
     let x = log_range(xs);
-    let ys = extent(series.iter().flat_map(|(_, _, v)| v.iter().map(get)));
+    let refs: Vec<(&ReferencePoint, f64)> = match reference {
+        Some(g) => r
+            .references
+            .iter()
+            .map(|p| (p, g(&p.measures)))
+            .filter(|p| p.1.is_finite())
+            .collect(),
+        None => Vec::new(),
+    };
+    let ys = extent(
+        series
+            .iter()
+            .flat_map(|(_, _, v)| v.iter().map(|p| get(p)))
+            .chain(refs.iter().map(|p| p.1)),
+    );
     let y = from_zero(ys);
     let mut marks = Vec::new();
     for (label, c, v) in &series {
         let pts: Vec<(f64, f64)> = v
             .iter()
-            .map(|p| (f(&p["eta_over_eta_min"]), get(p)))
+            .map(|p| (p.ratio(), get(p)))
             .filter(|p| p.1.is_finite())
             .collect();
         marks.push(Mark::Dots {
@@ -143,7 +199,15 @@ fn sg_figure(
         });
         marks.push(line(format!("σ = {label}"), *c, pts));
     }
-    marks.extend(eta_marks(s));
+    for (p, v) in &refs {
+        marks.push(hline(
+            format!("{} at its own gains", controller_label(study, &p.id.controller)),
+            law_color(&p.id),
+            *v,
+            x,
+        ));
+    }
+    marks.extend(eta_marks(r));
     figure(
         name,
         title,
@@ -159,28 +223,42 @@ fn sg_figure(
     )
 }
 
-fn sg_figures(s: &Value, run: &StudyRun) -> Vec<McFigure> {
-    let n = s["instances_per_point"].as_u64().unwrap_or(0);
+fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyRun) -> Vec<McFigure> {
+    let n = s.instances_per_point;
+    let v0 = match &s.settings {
+        GainStudy::SwitchingGain {
+            initial_velocity_error_m_s,
+            ..
+        } => *initial_velocity_error_m_s,
+        _ => f64::NAN,
+    };
+    let refs_note = if r.references.is_empty() {
+        ""
+    } else {
+        " Dashed lines across: the study's other controllers at their own gains, from the same start."
+    };
     let mut out = Vec::new();
     // violation probability with its Clopper–Pearson band
     let mut fig = sg_figure(
-        s,
+        study,
+        r,
         "sg_violations",
         "Band violations against the switching gain",
         "violation probability (fraction of instances)",
-        &|p| f(&p["violation_probability"]),
+        &|p| p.violation_probability,
+        None,
         format!(
             "Fraction of the {n} instances per point whose true sliding variable left its band after entering it \
              (or that diverged), with 95 % Clopper–Pearson bands. Where the ultimate bound exists (η above r_eff(η)) \
              the band is φ·atanh(r_eff/η) plus the sampling terms; elsewhere, the boundary layer plus those terms."
         ),
     );
-    for (_, c, v) in switching_series(s) {
+    for (_, c, v) in switching_series(r) {
         let band: Vec<(f64, f64, f64)> = v
             .iter()
             .filter_map(|p| {
-                let ci = p["violations_ci95"].as_array()?;
-                Some((f(&p["eta_over_eta_min"]), f(&ci[0]), f(&ci[1])))
+                let [lo, hi] = p.violations_ci95?;
+                Some((p.ratio(), lo, hi))
             })
             .collect();
         fig.charts[0].marks.push(Mark::Band {
@@ -192,70 +270,77 @@ fn sg_figures(s: &Value, run: &StudyRun) -> Vec<McFigure> {
     fig.charts[0].y = Axis::linear("violation probability (fraction of instances)", (0.0, 1.05));
     out.push(fig);
     out.push(sg_figure(
-        s,
+        study,
+        r,
         "sg_reached",
         "Instances whose sliding variable reached its band",
         "fraction reached (all six legs)",
-        &|p| f(&p["reached_fraction"]),
+        &|p| p.reached_fraction,
+        None,
         "Fraction of instances on which every leg's true |s| entered the band during the run (they start off the \
          surface by the study's initial velocity error)."
             .into(),
     ));
     out.push(sg_figure(
-        s,
+        study,
+        r,
         "sg_reach_time",
         "When the sliding variable reached its band",
         "median time to enter the band (s)",
-        &|p| f(&p["reach_time_s"]["median"]),
+        &|p| opt(p.reach_time_s.median),
+        None,
         format!(
             "Median over the instances that entered their band of the time the last of the six legs' true |s| \
              entered it, from the start {} mm/s off the surface (summary.json gives the p95 and the maximum, \
              instances.csv every instance).",
-            sig(f(&s["settings"]["initial_velocity_error_m_s"]) * 1e3)
+            sig(v0 * 1e3)
         ),
     ));
     out.push(sg_figure(
-        s,
+        study,
+        r,
         "sg_p95_error",
         "Tracking error against the switching gain",
         "p95 of the mean accumulated |error| (mm)",
-        &|p| f(&p["p95_error_sum_mm"]),
-        "95th percentile over the instances of the time-averaged sum of the six legs' |error| (diverged instances \
-         count as infinite)."
-            .into(),
+        &|p| p.measures.p95_error_sum_mm,
+        Some(&|m| m.p95_error_sum_mm),
+        format!(
+            "95th percentile over the instances of the time-averaged sum of the six legs' |error| (diverged instances \
+             count as infinite).{refs_note}"
+        ),
     ));
     out.push(sg_figure(
-        s,
+        study,
+        r,
         "sg_chattering",
         "Chattering against the switching gain",
         "mean |Δ duty| per control step",
-        &|p| f(&p["chattering"]),
-        "Mean over the instances of the mean absolute change of the duty between control steps (a fraction of full \
-         duty per 1 ms)."
-            .into(),
+        &|p| p.measures.chattering,
+        Some(&|m| m.chattering),
+        format!(
+            "Mean over the instances of the mean absolute change of the duty between control steps (a fraction of full \
+             duty per 1 ms).{refs_note}"
+        ),
     ));
     out.push(sg_figure(
-        s,
+        study,
+        r,
         "sg_power",
         "Power against the switching gain",
         "mean total power (W)",
-        &|p| f(&p["mean_power_w"]),
-        "Mean over the instances of the six actuators' average total power.".into(),
+        &|p| p.measures.mean_power_w,
+        Some(&|m| m.mean_power_w),
+        format!("Mean over the instances of the six actuators' average total power.{refs_note}"),
     ));
     // histogram of max |s| / band, above the sampled bound
-    let eta_s = f(&s["eta_min_sampled"]);
+    let eta_s = r.eta_min_sampled;
     let mut samples: Vec<(&str, RGBColor, Vec<f64>)> = Vec::new();
-    for (name, c) in [("tanh", TANH), ("sign", SIGN)] {
+    for (sw, name, c) in [(Switching::Tanh, "tanh", TANH), (Switching::Sign, "sign", SIGN)] {
         let v: Vec<f64> = run
             .points
             .iter()
             .filter(|p| {
-                p.point
-                    .switching
-                    .map(|s| format!("{s:?}").to_lowercase())
-                    .as_deref()
-                    == Some(name)
-                    && p.point.coord("eta") > eta_s
+                !p.point.reference && p.point.switching == Some(sw) && opt(p.point.coords.eta) > eta_s
             })
             .flat_map(|p| {
                 let (settle, dt) = (p.point.run.settle_steps, p.point.run.dt_s);
@@ -350,30 +435,27 @@ fn sorted_unique(v: impl Iterator<Item = f64>) -> Vec<f64> {
     out
 }
 
-/// A heat map of `value` over the points' `(xk, yk)` coordinates.
+/// A heat map over `(x, y, value)` cells on log-spaced axes; `mark` outlines the cell
+/// at the study's own gains.
 #[allow(clippy::too_many_arguments)]
 fn heat_chart(
-    pts: &[&Value],
-    xk: &str,
-    yk: &str,
+    data: &[(f64, f64, f64)],
     xlabel: &str,
     ylabel: &str,
     title: &str,
-    value: &dyn Fn(&Value) -> f64,
     fmt: &dyn Fn(f64) -> String,
     range: Option<(f64, f64)>,
     mark: Option<(f64, f64)>,
 ) -> Chart {
-    let xs = sorted_unique(pts.iter().map(|p| f(&p[xk])));
-    let ys = sorted_unique(pts.iter().map(|p| f(&p[yk])));
+    let xs = sorted_unique(data.iter().map(|d| d.0));
+    let ys = sorted_unique(data.iter().map(|d| d.1));
     let (xe, ye) = (log_edges(&xs), log_edges(&ys));
     let find = |v: &[f64], x: f64| v.iter().position(|a| (a - x).abs() <= 1e-9 * a.abs());
     let mut cells = Vec::new();
-    for p in pts {
-        let (Some(i), Some(j)) = (find(&xs, f(&p[xk])), find(&ys, f(&p[yk]))) else {
+    for &(x, y, v) in data {
+        let (Some(i), Some(j)) = (find(&xs, x), find(&ys, y)) else {
             continue;
         };
-        let v = value(p);
         cells.push(Cell {
             x: xe[i],
             y: ye[j],
@@ -419,86 +501,167 @@ fn heat_chart(
 // Chattering
 // ---------------------------------------------------------------------------------------
 
-fn ch_figures(s: &Value) -> Vec<McFigure> {
-    let pts = points(s);
-    let tanh: Vec<&Value> = pts
-        .iter()
-        .filter(|p| p["switching"] == "tanh" && p["off_grid"] != true)
-        .collect();
-    let sign: Vec<&Value> = pts.iter().filter(|p| p["switching"] == "sign").collect();
-    let own = &s["paper_gains"]["smc"];
-    let mark = (own["switching"] == "tanh").then(|| (f(&own["eta"]), f(&own["phi_mm_s"])));
-    let n = s["instances_per_point"].as_u64().unwrap_or(0);
+/// The chattering study's SMC and super-twisting controllers' own gains: (η, φ in
+/// mm/s when tanh) and (k₁, k₂).
+struct OwnGains {
+    smc: Option<(f64, Option<f64>, Switching)>,
+    stw: Option<(f64, f64)>,
+}
+
+fn own_gains(study: &Study, gs: &GainStudy) -> OwnGains {
+    let GainStudy::Chattering {
+        controller,
+        super_twisting,
+        ..
+    } = gs
+    else {
+        return OwnGains { smc: None, stw: None };
+    };
+    let smc = match study.controller(controller).map(|c| c.controller) {
+        Some(Controller::Smc(p)) => Some((
+            p.eta,
+            (p.switching == Switching::Tanh).then_some(p.phi * 1e3),
+            p.switching,
+        )),
+        _ => None,
+    };
+    let stw =
+        super_twisting
+            .as_ref()
+            .and_then(|g| match study.controller(&g.controller).map(|c| c.controller) {
+                Some(Controller::SuperTwisting(p)) => Some((p.k1, p.k2)),
+                _ => None,
+            });
+    OwnGains { smc, stw }
+}
+
+type Get<'a> = &'a dyn Fn(&Measures) -> f64;
+type Fmt<'a> = &'a dyn Fn(f64) -> String;
+
+fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure> {
+    let pts = &r.points;
+    let of = |law: Law, sw: Option<Switching>| -> Vec<&ChatteringPoint> {
+        pts.iter()
+            .filter(|p| p.id.law == law && (sw.is_none() || p.id.switching == sw) && !p.id.off_grid)
+            .collect()
+    };
+    let tanh = of(Law::Smc, Some(Switching::Tanh));
+    let sign = of(Law::Smc, Some(Switching::Sign));
+    let stw = of(Law::SuperTwisting, None);
+    let own = own_gains(study, &s.settings);
+    let smc_mark = own.smc.and_then(|(eta, phi, _)| Some((eta, phi?)));
+    let n = s.instances_per_point;
     let mut out = Vec::new();
-    if !tanh.is_empty() {
-        for (name, title, key, fmt) in [
-            (
-                "ch_chattering",
-                "chattering, mean |Δ duty| per step",
-                "chattering",
-                &(|v: f64| format!("{v:.3}")) as &dyn Fn(f64) -> String,
-            ),
-            (
-                "ch_error",
-                "mean accumulated |error| (mm)",
-                "mean_error_sum_mm",
-                &|v: f64| format!("{v:.2}"),
-            ),
-            ("ch_power", "mean total power (W)", "mean_power_w", &|v: f64| {
-                format!("{v:.1}")
-            }),
-        ] {
-            out.push(figure(
-                name,
-                &format!("tanh(s/φ): {title} over η and φ"),
-                format!(
-                    "Each cell: the mean over the same {n} instances at that (η, φ), over those that did not diverge (the \
-                     table gives the diverged count); the outlined cell is the study's own gains."
-                ),
-                vec![heat_chart(
-                    &tanh,
-                    "eta",
-                    "phi_mm_s",
-                    "switching gain η (fraction of full duty)",
-                    "boundary layer φ (mm/s)",
-                    title,
-                    &|p| f(&p[key]),
-                    fmt,
-                    None,
-                    mark,
-                )],
-                1,
-                560,
+    let items: [(&str, &str, Get, Fmt); 3] = [
+        (
+            "ch_chattering",
+            "chattering, mean |Δ duty| per step",
+            &|m| m.chattering,
+            &|v| format!("{v:.3}"),
+        ),
+        (
+            "ch_error",
+            "mean accumulated |error| (mm)",
+            &|m| m.mean_error_sum_mm,
+            &|v| format!("{v:.2}"),
+        ),
+        ("ch_power", "mean total power (W)", &|m| m.mean_power_w, &|v| {
+            format!("{v:.1}")
+        }),
+    ];
+    for (name, title, get, fmt) in items {
+        let mut charts = Vec::new();
+        if !tanh.is_empty() {
+            let data: Vec<(f64, f64, f64)> = tanh
+                .iter()
+                .map(|p| (opt(p.coords.eta), opt(p.coords.phi_mm_s), get(&p.measures)))
+                .collect();
+            charts.push(heat_chart(
+                &data,
+                "switching gain η (fraction of full duty)",
+                "boundary layer φ (mm/s)",
+                &format!("tanh(s/φ): {title}"),
+                fmt,
+                None,
+                smc_mark,
             ));
         }
+        if !stw.is_empty() {
+            let data: Vec<(f64, f64, f64)> = stw
+                .iter()
+                .map(|p| {
+                    (
+                        opt(p.coords.k1_per_sqrt_m_s),
+                        opt(p.coords.k2_per_s),
+                        get(&p.measures),
+                    )
+                })
+                .collect();
+            charts.push(heat_chart(
+                &data,
+                "k₁ (duty per √(m/s))",
+                "k₂ (duty per s)",
+                &format!("super-twisting: {title}"),
+                fmt,
+                None,
+                own.stw,
+            ));
+        }
+        if charts.is_empty() {
+            continue;
+        }
+        let what = match (tanh.is_empty(), stw.is_empty()) {
+            (false, false) => "over η and φ for tanh(s/φ), over k₁ and k₂ for super-twisting",
+            (false, true) => "over η and φ for tanh(s/φ)",
+            _ => "over k₁ and k₂ for super-twisting",
+        };
+        let cols = charts.len();
+        out.push(figure(
+            name,
+            &format!("{} {what}", capitalised(title)),
+            format!(
+                "Each cell: the mean over the same {n} instances at those gains, over those that did not diverge (the \
+                 table gives the diverged count); the outlined cell is the study's own gains."
+            ),
+            charts,
+            cols,
+            560,
+        ));
     }
     if !sign.is_empty() {
         let mut charts = Vec::new();
-        let phi0 = f(&own["phi_mm_s"]);
-        for (key, label) in [
-            ("chattering", "mean |Δ duty| per step"),
-            ("mean_error_sum_mm", "mean accumulated |error| (mm)"),
-            ("mean_power_w", "mean total power (W)"),
-        ] {
-            let xy = |v: &[&Value]| -> Vec<(f64, f64)> {
-                let mut o: Vec<(f64, f64)> = v.iter().map(|p| (f(&p["eta"]), f(&p[key]))).collect();
+        let phi0 = own.smc.and_then(|o| o.1).unwrap_or(f64::NAN);
+        let stw_own = pts
+            .iter()
+            .find(|p| p.id.law == Law::SuperTwisting && p.id.paper_gains);
+        let items: [(Get, &str); 3] = [
+            (&|m| m.chattering, "mean |Δ duty| per step"),
+            (&|m| m.mean_error_sum_mm, "mean accumulated |error| (mm)"),
+            (&|m| m.mean_power_w, "mean total power (W)"),
+        ];
+        for (get, label) in items {
+            let xy = |v: &[&ChatteringPoint]| -> Vec<(f64, f64)> {
+                let mut o: Vec<(f64, f64)> =
+                    v.iter().map(|p| (opt(p.coords.eta), get(&p.measures))).collect();
                 o.sort_by(|a, b| a.0.total_cmp(&b.0));
                 o
             };
-            let near: Vec<&Value> = {
-                let phis = sorted_unique(tanh.iter().map(|p| f(&p["phi_mm_s"])));
+            let near: Vec<&ChatteringPoint> = {
+                let phis = sorted_unique(tanh.iter().map(|p| opt(p.coords.phi_mm_s)));
                 let best = phis
                     .iter()
                     .copied()
                     .min_by(|a, b| (a / phi0).ln().abs().total_cmp(&(b / phi0).ln().abs()));
                 tanh.iter()
-                    .filter(|p| best.is_some_and(|b| (f(&p["phi_mm_s"]) - b).abs() <= 1e-9 * b))
+                    .filter(|p| best.is_some_and(|b| same(opt(p.coords.phi_mm_s), b)))
                     .copied()
                     .collect()
             };
-            let phi_near = near.first().map_or(f64::NAN, |p| f(&p["phi_mm_s"]));
+            let phi_near = near.first().map_or(f64::NAN, |p| opt(p.coords.phi_mm_s));
             let (a, b) = (xy(&sign), xy(&near));
+            let stw_y = stw_own.map(|p| get(&p.measures)).filter(|v| v.is_finite());
             let all: Vec<(f64, f64)> = a.iter().chain(&b).copied().collect();
+            let x = log_range(extent(all.iter().map(|p| p.0)));
             let mut marks = vec![line("σ = sign", SIGN, a.clone())];
             marks.push(Mark::Dots {
                 label: String::new(),
@@ -519,72 +682,129 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
                     radius: 4,
                 });
             }
+            if let (Some(y), Some(p)) = (stw_y, stw_own) {
+                marks.push(hline(
+                    format!(
+                        "super-twisting at its own gains (k₁ = {}, k₂ = {})",
+                        sig(opt(p.coords.k1_per_sqrt_m_s)),
+                        sig(opt(p.coords.k2_per_s))
+                    ),
+                    STW,
+                    y,
+                    x,
+                ));
+            }
+            let ys = extent(all.iter().map(|p| p.1).chain(stw_y));
             charts.push(Chart {
                 title: label.into(),
-                x: Axis::log("η", log_range(extent(all.iter().map(|p| p.0)))),
-                y: Axis::linear(label, from_zero(extent(all.iter().map(|p| p.1)))),
+                x: Axis::log("η", x),
+                y: Axis::linear(label, from_zero(ys)),
                 marks,
             });
         }
         out.push(figure(
             "ch_sign",
             "sgn(s) against tanh(s/φ) along η",
-            "The sign function (eq 21) against the boundary layer at the φ nearest the study's, on the same instances."
-                .into(),
+            format!(
+                "The sign function (eq 21) against the boundary layer at the φ nearest the study's, on the same \
+                 instances.{}",
+                if stw_own.is_some() {
+                    " The dashed line across: the super-twisting controller at its own gains (its duty is continuous: \
+                     the discontinuity acts on the integrator)."
+                } else {
+                    ""
+                }
+            ),
             charts,
             1,
             900,
         ));
     }
     // the trade-off
-    let front: Vec<usize> = s["pareto_front"]
-        .as_array()
-        .map(|a| a.iter().filter_map(|v| v.as_u64().map(|x| x as usize)).collect())
-        .unwrap_or_default();
-    let xy = |p: &Value| (f(&p["mean_error_sum_mm"]), f(&p["chattering"]));
+    let xy = |m: &Measures| (m.mean_error_sum_mm, m.chattering);
     let mut marks = Vec::new();
-    for (name, c) in [("tanh", TANH), ("sign", SIGN)] {
+    for (label, c, keep) in [
+        (
+            "σ = tanh",
+            TANH,
+            &(|p: &ChatteringPoint| p.id.law == Law::Smc && p.id.switching == Some(Switching::Tanh))
+                as &dyn Fn(&ChatteringPoint) -> bool,
+        ),
+        ("σ = sign", SIGN, &|p: &ChatteringPoint| {
+            p.id.law == Law::Smc && p.id.switching == Some(Switching::Sign)
+        }),
+        ("super-twisting", STW, &|p: &ChatteringPoint| {
+            p.id.law == Law::SuperTwisting
+        }),
+    ] {
         let v: Vec<(f64, f64)> = pts
             .iter()
-            .filter(|p| p["switching"] == name)
-            .map(xy)
+            .filter(|p| keep(p))
+            .map(|p| xy(&p.measures))
             .filter(|p| p.0.is_finite() && p.1.is_finite())
             .collect();
         if !v.is_empty() {
             marks.push(Mark::Dots {
-                label: format!("σ = {name} ({} gain points)", v.len()),
+                label: format!("{label} ({} gain points)", v.len()),
                 color: c,
                 points: v,
                 radius: 4,
             });
         }
     }
-    let mut fp: Vec<(f64, f64)> = front.iter().filter_map(|&i| pts.get(i)).map(xy).collect();
+    let mut fp: Vec<(f64, f64)> = pts.iter().filter(|p| p.pareto).map(|p| xy(&p.measures)).collect();
     fp.sort_by(|a, b| a.0.total_cmp(&b.0));
     marks.push(line("Pareto front (no point better on both)", BOUND, fp));
-    if let Some(p) = pts.iter().find(|p| p["paper_gains"] == true) {
+    for p in pts.iter().filter(|p| p.id.paper_gains) {
+        let gains = match p.id.law {
+            Law::SuperTwisting => format!(
+                "k₁ = {}, k₂ = {}",
+                sig(opt(p.coords.k1_per_sqrt_m_s)),
+                sig(opt(p.coords.k2_per_s))
+            ),
+            _ => match p.coords.phi_mm_s {
+                Some(phi) => format!("η = {}, φ = {} mm/s, tanh", sig(opt(p.coords.eta)), sig(phi)),
+                None => format!("η = {}, sign", sig(opt(p.coords.eta))),
+            },
+        };
         marks.push(Mark::Dots {
             label: format!(
-                "the study's gains (η = {}, φ = {} mm/s, {})",
-                sig(f(&own["eta"])),
-                sig(f(&own["phi_mm_s"])),
-                own["switching"].as_str().unwrap_or("?")
+                "{}'s own gains ({gains})",
+                controller_label(study, &p.id.controller)
             ),
-            color: SATURATION,
-            points: vec![xy(p)],
+            color: if p.id.law == Law::SuperTwisting {
+                STW
+            } else {
+                SATURATION
+            },
+            points: vec![xy(&p.measures)],
             radius: 8,
+        });
+    }
+    for p in &r.references {
+        marks.push(Mark::Dots {
+            label: format!(
+                "reference: {} at its own gains",
+                controller_label(study, &p.id.controller)
+            ),
+            color: law_color(&p.id),
+            points: vec![xy(&p.measures)],
+            radius: 7,
         });
     }
     let all: Vec<(f64, f64)> = pts
         .iter()
+        .map(|p| &p.measures)
+        .chain(r.references.iter().map(|p| &p.measures))
         .map(xy)
         .filter(|p| p.0.is_finite() && p.1 > 0.0)
         .collect();
     out.push(figure(
         "ch_tradeoff",
         "Tracking error against chattering",
-        "Every gain point of the grid (mean over the same instances); the line joins the Pareto-optimal points. A \
-         point above and right of the front is dominated: another gain has less error and less chattering."
+        "Every gain point of the grids (mean over the same instances), by law; the line joins the Pareto-optimal \
+         points of all of them. A point above and right of the front is dominated: another gain (or law) has less \
+         error and less chattering. Reference controllers, at their own gains, are drawn but not on the front."
             .into(),
         vec![Chart {
             title: String::new(),
@@ -604,71 +824,85 @@ fn ch_figures(s: &Value) -> Vec<McFigure> {
     out
 }
 
+fn capitalised(s: &str) -> String {
+    let mut c = s.chars();
+    c.next()
+        .map_or_else(String::new, |f| f.to_uppercase().collect::<String>() + c.as_str())
+}
+
 // ---------------------------------------------------------------------------------------
 // Gain margin
 // ---------------------------------------------------------------------------------------
 
-fn gm_figures(s: &Value) -> Vec<McFigure> {
-    let pts = points(s);
-    let smc: Vec<&Value> = pts.iter().filter(|p| p["controller"] == "smc").collect();
-    let pi: Vec<&Value> = pts.iter().filter(|p| p["controller"] == "pi").collect();
-    let threshold = f(&s["failure_threshold"]);
-    let spec = s["failure_spec"].as_str().unwrap_or("?");
-    let n = s["instances_per_point"].as_u64().unwrap_or(0);
+/// A gain's symbol on the page.
+fn gain_symbol(key: &str) -> &str {
+    match key {
+        "p_per_mm" => "P",
+        "i_per_mm_s" => "I",
+        "lambda_p_per_s" => "λ_P",
+        "lambda_i_per_s2" => "λ_I",
+        other => other,
+    }
+}
+
+fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure> {
+    let threshold = r.failure_threshold;
+    let spec = &r.failure_spec;
+    let n = s.instances_per_point;
+    let of =
+        |name: &str| -> Vec<&MarginPoint> { r.points.iter().filter(|p| p.id.controller == name).collect() };
+    let cols = r.gain_margins.len().clamp(1, 2);
+    let rows = r.gain_margins.len().div_ceil(cols).max(1) as u32;
     let mut out = Vec::new();
-    type Get = dyn Fn(&Value) -> f64;
-    type Fmt = dyn Fn(f64) -> String;
-    type Item<'a> = (&'a str, String, &'a Get, &'a Fmt, Option<(f64, f64)>);
+    type GetM<'a> = &'a dyn Fn(&MarginPoint) -> f64;
+    type Item<'a> = (&'a str, String, GetM<'a>, Fmt<'a>, Option<(f64, f64)>);
     let items: [Item; 3] = [
         (
             "gm_p95_error",
             "p95 of the mean accumulated |error| (mm)".to_string(),
-            &|p| f(&p["p95_error_sum_mm"]),
+            &|p| p.measures.p95_error_sum_mm,
             &|v| format!("{v:.2}"),
             None,
         ),
         (
             "gm_failure",
             format!("P(fail: {spec} or diverged)"),
-            &|p| f(&p["failures"]["probability"]),
+            &|p| p.failures.probability,
             &|v| format!("{v:.2}"),
             Some((0.0, 1.0)),
         ),
         (
             "gm_diverged_or_saturated",
             "fraction diverged or saturating".to_string(),
-            &|p| f(&p["diverged_or_saturated"]["probability"]),
+            &|p| p.diverged_or_saturated.probability,
             &|v| format!("{v:.2}"),
             Some((0.0, 1.0)),
         ),
     ];
     for (name, title, get, fmt, range) in items {
-        let charts = vec![
-            heat_chart(
-                &smc,
-                "lambda_p_scale",
-                "lambda_i_scale",
-                "λ_P / study's λ_P",
-                "λ_I / study's λ_I",
-                &format!("SMC: {title}"),
-                get,
-                fmt,
-                range,
-                Some((1.0, 1.0)),
-            ),
-            heat_chart(
-                &pi,
-                "p_scale",
-                "i_scale",
-                "P / study's P",
-                "I / study's I",
-                &format!("PI: {title}"),
-                get,
-                fmt,
-                range,
-                Some((1.0, 1.0)),
-            ),
-        ];
+        let charts = r
+            .gain_margins
+            .iter()
+            .map(|m| {
+                let data: Vec<(f64, f64, f64)> = of(&m.controller)
+                    .iter()
+                    .map(|p| {
+                        let [a, b] = p.scales();
+                        (a, b, get(p))
+                    })
+                    .collect();
+                let [a, b] = m.axes.map(gain_symbol);
+                heat_chart(
+                    &data,
+                    &format!("{a} / study's {a}"),
+                    &format!("{b} / study's {b}"),
+                    &format!("{}: {title}", controller_label(study, &m.controller)),
+                    fmt,
+                    range,
+                    Some((1.0, 1.0)),
+                )
+            })
+            .collect();
         out.push(figure(
             name,
             &format!("{title} over the gains"),
@@ -678,44 +912,34 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
                  the study's fraction of the control steps."
             ),
             charts,
-            2,
-            560,
+            cols,
+            560 * rows,
         ));
     }
     // failure probability along each axis through (1, 1) and the diagonal
     let mut charts = Vec::new();
-    for (kind, label, [a, b], names) in [
-        ("smc", "SMC", ["lambda_p_scale", "lambda_i_scale"], ["λ_P", "λ_I"]),
-        ("pi", "PI", ["p_scale", "i_scale"], ["P", "I"]),
-    ] {
-        let sel: Vec<&Value> = pts.iter().filter(|p| p["controller"] == kind).collect();
+    for m in &r.gain_margins {
+        let sel = of(&m.controller);
         let one = |v: f64| (v.ln()).abs() < 1e-9;
+        let names = m.axes.map(gain_symbol);
         let mut marks = Vec::new();
         let mut all_x = Vec::new();
-        for (name, color, keep, xk) in [
-            (
-                format!("{} scaled", names[0]),
-                TANH,
-                &(|p: &Value| one(f(&p[b]))) as &dyn Fn(&Value) -> bool,
-                a,
-            ),
-            (
-                format!("{} scaled", names[1]),
-                SIGN,
-                &|p: &Value| one(f(&p[a])),
-                b,
-            ),
+        type Keep<'a> = &'a dyn Fn([f64; 2]) -> bool;
+        let lines: [(String, RGBColor, Keep, usize); 3] = [
+            (format!("{} scaled", names[0]), TANH, &|s| one(s[1]), 0),
+            (format!("{} scaled", names[1]), SIGN, &|s| one(s[0]), 1),
             (
                 "both scaled together".into(),
                 PI_COLOR,
-                &|p: &Value| (f(&p[a]) / f(&p[b])).ln().abs() < 1e-9,
-                a,
+                &|s| (s[0] / s[1]).ln().abs() < 1e-9,
+                0,
             ),
-        ] {
+        ];
+        for (name, color, keep, axis) in lines {
             let mut v: Vec<(f64, f64)> = sel
                 .iter()
-                .filter(|p| keep(p))
-                .map(|p| (f(&p[xk]), f(&p["failures"]["probability"])))
+                .filter(|p| keep(p.scales()))
+                .map(|p| (p.scales()[axis], p.failures.probability))
                 .collect();
             v.sort_by(|x, y| x.0.total_cmp(&y.0));
             all_x.extend(v.iter().map(|p| p.0));
@@ -730,7 +954,7 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
         let x = log_range(extent(all_x.into_iter()));
         marks.push(hline(format!("threshold {threshold}"), GREY, threshold, x));
         charts.push(Chart {
-            title: format!("{label}: gain margin"),
+            title: format!("{}: gain margin", controller_label(study, &m.controller)),
             x: Axis::log("scale on the study's gains", x),
             y: Axis::linear(format!("P(fail: {spec} or diverged)"), (0.0, 1.05)),
             marks,
@@ -746,8 +970,8 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
             sig(threshold)
         ),
         charts,
-        2,
-        520,
+        cols,
+        520 * rows,
     ));
     out
 }
@@ -757,78 +981,67 @@ fn gm_figures(s: &Value) -> Vec<McFigure> {
 // ---------------------------------------------------------------------------------------
 
 /// The lines `hexrobust run` prints after a gain study.
-pub fn headline(gs: &GainStudy, s: &Value) -> Vec<String> {
-    match gs {
-        GainStudy::SwitchingGain { .. } => {
-            let v = &s["verdict"];
-            let part = |k: &str| {
-                format!(
-                    "{} violations in {} instances",
-                    v[k]["violations"], v[k]["instances"]
-                )
+pub fn headline(s: &Summary) -> Vec<String> {
+    match &s.results {
+        Results::SwitchingGain(r) => {
+            let v = &r.verdict;
+            let part = |t: &crate::analysis::gain_study::Tally| {
+                format!("{} violations in {} instances", t.violations, t.instances)
             };
             vec![
                 format!(
                     "eta_min = {:.4} (continuous), {:.4} (with sampling terms); saturation above eta = {:.3}",
-                    f(&s["eta_min"]),
-                    f(&s["eta_min_sampled"]),
-                    f(&s["eta_saturation"])
+                    r.eta_min, r.eta_min_sampled, r.eta_saturation
                 ),
-                format!("above eta_min: {}", part("above_eta_min")),
-                format!("above the sampled eta_min: {}", part("above_eta_min_sampled")),
+                format!("above eta_min: {}", part(&v.above_eta_min)),
+                format!("above the sampled eta_min: {}", part(&v.above_eta_min_sampled)),
                 format!(
                     "above the sampled eta_min and below saturation: {}",
-                    part("above_eta_min_sampled_unsaturated_path")
+                    part(&v.above_eta_min_sampled_unsaturated_path)
                 ),
-                format!("at or below eta_min: {}", part("below_eta_min")),
+                format!("at or below eta_min: {}", part(&v.below_eta_min)),
             ]
         }
-        GainStudy::Chattering { .. } => {
-            let n = s["pareto_front"].as_array().map_or(0, |a| a.len());
-            let own = points(s).into_iter().find(|p| p["paper_gains"] == true);
-            let on = own
-                .as_ref()
-                .and_then(|o| {
-                    let pts = points(s);
-                    let i = pts.iter().position(|p| p == o)?;
-                    Some(
-                        s["pareto_front"]
-                            .as_array()?
-                            .iter()
-                            .any(|v| v.as_u64() == Some(i as u64)),
-                    )
-                })
-                .unwrap_or(false);
-            vec![format!(
-                "{n} points on the error-chattering Pareto front; the study's gains are {}on it",
-                if on { "" } else { "not " }
-            )]
-        }
-        GainStudy::GainMargin { .. } => {
-            let mut v = Vec::new();
-            for (kind, axes) in [
-                ("smc", ["lambda_p_scale", "lambda_i_scale", "both"]),
-                ("pi", ["p_scale", "i_scale", "both"]),
-            ] {
-                let m = &s["gain_margins"][kind];
-                let parts: Vec<String> = axes
-                    .iter()
-                    .map(|a| {
-                        format!(
-                            "{a} {}..{}",
-                            m[a]["down_to"].as_f64().map_or("-".into(), sig),
-                            m[a]["up_to"].as_f64().map_or("-".into(), sig)
-                        )
-                    })
-                    .collect();
-                v.push(format!(
-                    "{kind} gain margin (failure probability <= {}): {}",
-                    sig(f(&s["failure_threshold"])),
-                    parts.join(", ")
+        Results::Chattering(r) => {
+            let mut out = vec![format!(
+                "{} points on the error-chattering Pareto front",
+                r.pareto_front.len()
+            )];
+            let mut names: Vec<&str> = r.points.iter().map(|p| p.id.controller.as_str()).collect();
+            names.dedup();
+            for name in names {
+                let of: Vec<&ChatteringPoint> = r.points.iter().filter(|p| p.id.controller == name).collect();
+                let on = of.iter().filter(|p| p.pareto).count();
+                let own = of.iter().find(|p| p.id.paper_gains).is_some_and(|p| p.pareto);
+                out.push(format!(
+                    "{name}: {on} of {} points on the front; its own gains are {}on it",
+                    of.len(),
+                    if own { "" } else { "not " }
                 ));
             }
-            v
+            out
         }
+        Results::GainMargin(r) => r
+            .gain_margins
+            .iter()
+            .map(|m| {
+                let part = |label: &str, e: &crate::analysis::gain_study::Margin| {
+                    format!(
+                        "{label} {}..{}",
+                        e.down_to.map_or("-".into(), sig),
+                        e.up_to.map_or("-".into(), sig)
+                    )
+                };
+                format!(
+                    "{} gain margin (failure probability <= {}): {}, {}, {}",
+                    m.controller,
+                    sig(r.failure_threshold),
+                    part(m.axes[0], &m.along[0]),
+                    part(m.axes[1], &m.along[1]),
+                    part("both", &m.both)
+                )
+            })
+            .collect(),
     }
 }
 
@@ -848,10 +1061,10 @@ fn table(h: &mut String, head: &[&str], rows: Vec<Vec<String>>) {
     h.push_str("</table></div>");
 }
 
-fn bound_html(study: &Study, s: &Value) -> String {
-    let b = &s["bound"];
-    let t = &b["terms"];
-    let mm = |v: &Value| format!("{:.3}", f(v) * 1e3);
+fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
+    let b = &r.bound;
+    let t = &b.terms;
+    let mm = |v: f64| format!("{:.3}", v * 1e3);
     let mut h = String::new();
     let _ = write!(
         h,
@@ -877,59 +1090,55 @@ fn bound_html(study: &Study, s: &Value) -> String {
          the band.</p>\
          <p>Saturation: with the nominal model the equivalent duty on the path reaches {:.3}, so for η above \
          <b>η_sat = {:.3}</b> the law saturates and the reaching condition can fail.</p>",
-        f(&s["eta_min"]),
-        f(&b["continuous"]["p_tilde_max_n"]),
-        f(&b["epsilon_n"]),
-        f(&b["continuous"]["step"]) * study.dt_s,
-        b["continuous"]["leg"].as_u64().unwrap_or(0) + 1,
-        f(&b["continuous"]["ratio_max"]),
+        r.eta_min,
+        b.continuous.p_tilde_max_n,
+        b.epsilon_n,
+        b.continuous.step as f64 * study.dt_s,
+        b.continuous.leg + 1,
+        b.continuous.ratio_max,
         study.sensor_bits,
-        mm(&t["velocity_error_m_s"]),
-        mm(&t["velocity_quantisation_m_s"]),
-        mm(&t["velocity_lag_m_s"]),
-        f(&t["q_m"]) * 1e3,
-        f(&t["alpha"]),
-        f(&t["position_error_m"]) * 1e3,
-        f(&b["sampled"]["eta_min"]),
-        f(&b["sampled"]["ratio_max"]),
-        mm(&t["surface_error_m_s"]),
-        f(&t["filter_lag_s"]) * 1e3,
-        f(&t["lag_coupling"]),
-        f(&s["eta_min_sampled"]),
+        mm(t.velocity_error_m_s),
+        mm(t.velocity_quantisation_m_s),
+        mm(t.velocity_lag_m_s),
+        t.q_m * 1e3,
+        t.alpha,
+        t.position_error_m * 1e3,
+        b.sampled.eta_min,
+        b.sampled.ratio_max,
+        mm(t.surface_error_m_s),
+        t.filter_lag_s * 1e3,
+        t.lag_coupling,
+        r.eta_min_sampled,
         study.dt_s * 1e3,
-        mm(&t["velocity_noise_sd_m_s"]),
-        f(&b["max_equivalent_duty"]),
-        f(&s["eta_saturation"]),
+        mm(t.velocity_noise_sd_m_s),
+        b.max_equivalent_duty,
+        r.eta_saturation,
     );
     h
 }
 
-fn verdict_html(s: &Value) -> String {
-    let v = &s["verdict"];
-    let count = |k: &str, f: &str| v[k][f].as_u64().unwrap_or(0);
-    let line = |k: &str, what: &str| {
-        let ci = v[k]["ci95_platforms"].as_array().map(|a| [f(&a[0]), f(&a[1])]);
-        let unreached = count(k, "not_reached");
+fn verdict_html(v: &Verdict) -> String {
+    use crate::analysis::gain_study::Tally;
+    let line = |t: &Tally, what: &str| {
         format!(
             "<li>{what}: <b>{} violations in {} runs</b>; {} of {} distinct platforms violated at one of these points \
              (95 % interval over platforms {}){}</li>",
-            count(k, "violations"),
-            count(k, "instances"),
-            count(k, "platforms_violating"),
-            count(k, "platforms"),
-            interval(ci),
-            if unreached > 0 {
-                format!("; {unreached} runs never entered their band")
+            t.violations,
+            t.instances,
+            t.platforms_violating,
+            t.platforms,
+            interval(t.ci95_platforms),
+            if t.not_reached > 0 {
+                format!("; {} runs never entered their band", t.not_reached)
             } else {
                 String::new()
             }
         )
     };
-    let tested = count("above_eta_min_sampled_unsaturated_path", "instances") > 0;
-    let held = tested
-        && count("above_eta_min_sampled_unsaturated_path", "violations") == 0
-        && count("above_eta_min_sampled_unsaturated_path", "not_reached") == 0;
-    let cont = count("above_eta_min", "instances") > 0 && count("above_eta_min", "violations") == 0;
+    let u = &v.above_eta_min_sampled_unsaturated_path;
+    let tested = u.instances > 0;
+    let held = tested && u.violations == 0 && u.not_reached == 0;
+    let cont = v.above_eta_min.instances > 0 && v.above_eta_min.violations == 0;
     format!(
         "<div class=\"{}\"><p><b>Did the bound hold?</b> {}</p><ul>{}{}{}{}</ul>\
          <p class=\"note\">Every point runs the same platforms, so runs at different points are not independent; \
@@ -948,80 +1157,145 @@ fn verdict_html(s: &Value) -> String {
             "No: instances with η above the sampled η_min left their band or never entered it; the table below says \
              where (the sensor noise is not in the a-priori band)."
         },
-        line("above_eta_min", "η above η_min (continuous)"),
-        line("above_eta_min_sampled", "η above the sampled η_min"),
+        line(&v.above_eta_min, "η above η_min (continuous)"),
+        line(&v.above_eta_min_sampled, "η above the sampled η_min"),
+        line(u, "η above the sampled η_min and below η_sat"),
         line(
-            "above_eta_min_sampled_unsaturated_path",
-            "η above the sampled η_min and below η_sat"
-        ),
-        line(
-            "below_eta_min",
+            &v.below_eta_min,
             "η at or below η_min: how the failure rate behaves without the bound"
         ),
     )
 }
 
-fn points_table(gs: &GainStudy, s: &Value) -> String {
-    let pts = points(s);
-    let g = |p: &Value, k: &str| {
-        let v = f(&p[k]);
-        if v.is_finite() {
-            sig(v)
-        } else {
-            "–".into()
+fn sampler_text(k: crate::study::sampling::SamplerKind) -> &'static str {
+    use crate::study::sampling::SamplerKind;
+    match k {
+        SamplerKind::Random => "random",
+        SamplerKind::LatinHypercube => "latin hypercube",
+        SamplerKind::Sobol => "sobol",
+    }
+}
+
+fn mark(b: bool) -> String {
+    if b {
+        "●".into()
+    } else {
+        String::new()
+    }
+}
+
+/// The study's own gains of a point, as the tables print them.
+fn gains_text(c: &Coords) -> String {
+    let mut parts = Vec::new();
+    for (k, v) in [
+        ("η", c.eta),
+        ("φ", c.phi_mm_s),
+        ("k₁", c.k1_per_sqrt_m_s),
+        ("k₂", c.k2_per_s),
+    ] {
+        if let Some(v) = v {
+            parts.push(format!("{k} = {}", sig(v)));
         }
-    };
+    }
+    parts.join(", ")
+}
+
+fn references_table(h: &mut String, study: &Study, refs: &[ReferencePoint]) {
+    if refs.is_empty() {
+        return;
+    }
+    h.push_str(
+        "<h2>Reference points</h2><p>The study's other controllers, each at its own gains, on the same instances \
+         and from the same start.</p>",
+    );
+    table(
+        h,
+        &[
+            "controller",
+            "gains",
+            "mean error (mm)",
+            "p95 error (mm)",
+            "chattering",
+            "reversals/s",
+            "power (W)",
+            "diverged",
+        ],
+        refs.iter()
+            .map(|p| {
+                let m = &p.measures;
+                vec![
+                    controller_label(study, &p.id.controller),
+                    gains_text(&p.coords),
+                    or_dash(m.mean_error_sum_mm),
+                    or_dash(m.p95_error_sum_mm),
+                    or_dash(m.chattering),
+                    or_dash(m.duty_sign_reversals_per_s),
+                    or_dash(m.mean_power_w),
+                    format!("{}/{}", m.diverged.count, m.instances),
+                ]
+            })
+            .collect(),
+    );
+}
+
+fn points_table(study: &Study, s: &Summary) -> String {
     let mut h = String::new();
-    match gs {
-        GainStudy::SwitchingGain { .. } => table(
-            &mut h,
-            &[
-                "σ",
-                "η/η_min",
-                "η",
-                "band (mm/s)",
-                "band",
-                "reached",
-                "violations",
-                "95 % interval",
-                "median reach (s)",
-                "p99 settled max|s|/band",
-                "p95 error (mm)",
-                "chattering",
-                "power (W)",
-            ],
-            pts.iter()
-                .map(|p| {
-                    let ci = p["violations_ci95"].as_array().map(|a| [f(&a[0]), f(&a[1])]);
-                    vec![
-                        p["switching"].as_str().unwrap_or("").into(),
-                        g(p, "eta_over_eta_min"),
-                        g(p, "eta"),
-                        g(p, "band_mm_s"),
-                        p["band_kind"].as_str().unwrap_or("").into(),
-                        g(p, "reached_fraction"),
-                        format!("{}/{}", p["violations"], p["instances"]),
-                        interval(ci),
-                        g(&p["reach_time_s"], "median"),
-                        g(&p["settled_max_s_over_band"], "p99"),
-                        g(p, "p95_error_sum_mm"),
-                        g(p, "chattering"),
-                        g(p, "mean_power_w"),
-                    ]
-                })
-                .collect(),
-        ),
-        GainStudy::Chattering { .. } => {
-            let front: Vec<u64> = s["pareto_front"]
-                .as_array()
-                .map(|a| a.iter().filter_map(|v| v.as_u64()).collect())
-                .unwrap_or_default();
+    match &s.results {
+        Results::SwitchingGain(r) => {
             table(
                 &mut h,
                 &[
                     "σ",
+                    "η/η_min",
+                    "η",
+                    "band (mm/s)",
+                    "band",
+                    "reached",
+                    "violations",
+                    "95 % interval",
+                    "median reach (s)",
+                    "p99 settled max|s|/band",
+                    "p95 error (mm)",
+                    "chattering",
+                    "power (W)",
+                ],
+                r.points
+                    .iter()
+                    .map(|p| {
+                        vec![
+                            p.id.law_label().into(),
+                            or_dash(p.ratio()),
+                            or_dash(p.eta()),
+                            or_dash(p.band_mm_s),
+                            match p.band_kind {
+                                crate::analysis::bound::BandKind::Ultimate => "ultimate",
+                                crate::analysis::bound::BandKind::Layer => "layer",
+                            }
+                            .into(),
+                            or_dash(p.reached_fraction),
+                            format!("{}/{}", p.violations, p.measures.instances),
+                            interval(p.violations_ci95),
+                            or_dash(opt(p.reach_time_s.median)),
+                            or_dash(opt(p.settled_max_s_over_band.p99)),
+                            or_dash(p.measures.p95_error_sum_mm),
+                            or_dash(p.measures.chattering),
+                            or_dash(p.measures.mean_power_w),
+                        ]
+                    })
+                    .collect(),
+            );
+            references_table(&mut h, study, &r.references);
+        }
+        Results::Chattering(r) => {
+            table(
+                &mut h,
+                &[
+                    "controller",
+                    "law",
                     "η",
                     "φ (mm/s)",
+                    "k₁",
+                    "k₂",
                     "mean error (mm)",
                     "p95 error (mm)",
                     "chattering",
@@ -1029,69 +1303,55 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                     "power (W)",
                     "diverged",
                     "Pareto",
+                    "Pareto (own law)",
                     "study's gains",
                 ],
-                pts.iter()
-                    .enumerate()
-                    .map(|(i, p)| {
+                r.points
+                    .iter()
+                    .map(|p| {
+                        let m = &p.measures;
                         vec![
-                            p["switching"].as_str().unwrap_or("").into(),
-                            g(p, "eta"),
-                            g(p, "phi_mm_s"),
-                            g(p, "mean_error_sum_mm"),
-                            g(p, "p95_error_sum_mm"),
-                            g(p, "chattering"),
-                            g(p, "duty_sign_reversals_per_s"),
-                            g(p, "mean_power_w"),
-                            format!("{}/{}", p["diverged"]["count"], p["instances"]),
-                            if front.contains(&(i as u64)) {
-                                "●".into()
-                            } else {
-                                String::new()
-                            },
-                            if p["paper_gains"] == true {
-                                "●".into()
-                            } else {
-                                String::new()
-                            },
+                            p.id.controller.clone(),
+                            p.id.law_label().into(),
+                            or_dash(opt(p.coords.eta)),
+                            or_dash(opt(p.coords.phi_mm_s)),
+                            or_dash(opt(p.coords.k1_per_sqrt_m_s)),
+                            or_dash(opt(p.coords.k2_per_s)),
+                            or_dash(m.mean_error_sum_mm),
+                            or_dash(m.p95_error_sum_mm),
+                            or_dash(m.chattering),
+                            or_dash(m.duty_sign_reversals_per_s),
+                            or_dash(m.mean_power_w),
+                            format!("{}/{}", m.diverged.count, m.instances),
+                            mark(p.pareto),
+                            mark(p.pareto_within_controller),
+                            mark(p.id.paper_gains),
                         ]
                     })
                     .collect(),
-            )
+            );
+            references_table(&mut h, study, &r.references);
         }
-        GainStudy::GainMargin { .. } => {
+        Results::GainMargin(r) => {
             let _ = write!(
                 h,
                 "<h2>Gain margins</h2><p>The range of scales on the study's gains, around 1, over which the failure \
                  probability stays at or under {} (a range that ends at the grid's edge may extend beyond it).</p>",
-                sig(f(&s["failure_threshold"]))
+                sig(r.failure_threshold)
             );
             let mut rows = Vec::new();
-            for (kind, axes) in [
-                (
-                    "SMC",
-                    [
-                        ("λ_P", "lambda_p_scale"),
-                        ("λ_I", "lambda_i_scale"),
-                        ("both", "both"),
-                    ],
-                ),
-                ("PI", [("P", "p_scale"), ("I", "i_scale"), ("both", "both")]),
-            ] {
-                let m = &s["gain_margins"][kind.to_lowercase()];
-                let none = |e: &Value| e["note"].as_str().unwrap_or("none").to_string();
-                for (label, k) in axes {
-                    let e = &m[k];
-                    let edge = |i: usize| e["at_grid_edge"][i] == true;
+            for m in &r.gain_margins {
+                let [a, b] = m.axes.map(gain_symbol);
+                for (label, e) in [(a, &m.along[0]), (b, &m.along[1]), ("both", &m.both)] {
+                    let none = || e.note.unwrap_or("none").to_string();
+                    let edge = |i: usize| e.at_grid_edge.is_some_and(|g| g[i]);
                     rows.push(vec![
-                        kind.to_string(),
+                        controller_label(study, &m.controller),
                         label.to_string(),
-                        e["down_to"].as_f64().map_or(none(e), |v| {
-                            format!("{}{}", if edge(0) { "≤ " } else { "" }, sig(v))
-                        }),
-                        e["up_to"].as_f64().map_or(none(e), |v| {
-                            format!("{}{}", if edge(1) { "≥ " } else { "" }, sig(v))
-                        }),
+                        e.down_to
+                            .map_or_else(none, |v| format!("{}{}", if edge(0) { "≤ " } else { "" }, sig(v))),
+                        e.up_to
+                            .map_or_else(none, |v| format!("{}{}", if edge(1) { "≥ " } else { "" }, sig(v))),
                     ]);
                 }
             }
@@ -1105,6 +1365,7 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                 &mut h,
                 &[
                     "controller",
+                    "gains scaled",
                     "scale 1",
                     "scale 2",
                     "P(fail)",
@@ -1113,22 +1374,20 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
                     "chattering",
                     "power (W)",
                 ],
-                pts.iter()
+                r.points
+                    .iter()
                     .map(|p| {
-                        let (a, b) = if p["controller"] == "smc" {
-                            ("lambda_p_scale", "lambda_i_scale")
-                        } else {
-                            ("p_scale", "i_scale")
-                        };
+                        let [a, b] = p.scales();
                         vec![
-                            p["controller"].as_str().unwrap_or("").into(),
-                            g(p, a),
-                            g(p, b),
-                            g(&p["failures"], "probability"),
-                            g(&p["diverged_or_saturated"], "probability"),
-                            g(p, "p95_error_sum_mm"),
-                            g(p, "chattering"),
-                            g(p, "mean_power_w"),
+                            p.id.controller.clone(),
+                            p.axes.map(gain_symbol).join(", "),
+                            or_dash(a),
+                            or_dash(b),
+                            or_dash(p.failures.probability),
+                            or_dash(p.diverged_or_saturated.probability),
+                            or_dash(p.measures.p95_error_sum_mm),
+                            or_dash(p.measures.chattering),
+                            or_dash(p.measures.mean_power_w),
                         ]
                     })
                     .collect(),
@@ -1138,67 +1397,326 @@ fn points_table(gs: &GainStudy, s: &Value) -> String {
     h
 }
 
-fn page(study: &Study, gs: &GainStudy, s: &Value, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
-    let title = match gs {
-        GainStudy::SwitchingGain { .. } => "the switching-gain bound, validated",
-        GainStudy::Chattering { .. } => "chattering against gain",
-        GainStudy::GainMargin { .. } => "gain margins",
+fn page(study: &Study, s: &Summary, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
+    let (title, points) = match &s.results {
+        Results::SwitchingGain(r) => ("the switching-gain bound, validated", r.points.len()),
+        Results::Chattering(r) => ("chattering against gain", r.points.len()),
+        Results::GainMargin(r) => ("gain margins", r.points.len()),
+    };
+    let refs = match &s.results {
+        Results::SwitchingGain(r) => r.references.len(),
+        Results::Chattering(r) => r.references.len(),
+        Results::GainMargin(_) => 0,
     };
     let mut h = format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>{name} — {title}</title><style>{CSS}</style></head><body>\
-         <h1>{name}: {title}</h1><p>{desc}</p><p class=\"meta\">{pts} gain points × {n} instances ({total} runs), \
+         <h1>{name}: {title}</h1><p>{desc}</p><p class=\"meta\">{points} gain points{refs} × {n} instances ({total} runs), \
          {sampler} sampler, seed {seed}, on {engine} in {secs:.1} s. Every point runs the same sampled platforms. \
          Source: <code>{src}</code>.</p>",
         name = esc(&study.name),
         desc = esc(&study.description),
-        pts = points(s).len(),
-        n = s["instances_per_point"],
-        total = s["instances"],
-        sampler = esc(&s["sampler"].as_str().unwrap_or("").replace('_', " ")),
-        seed = s["seed"],
-        engine = esc(s["engine"].as_str().unwrap_or("")),
-        secs = f(&s["seconds"]),
+        refs = if refs > 0 {
+            format!(" and {refs} reference point{}", if refs == 1 { "" } else { "s" })
+        } else {
+            String::new()
+        },
+        n = s.instances_per_point,
+        total = s.instances,
+        sampler = esc(sampler_text(s.sampler)),
+        seed = s.seed,
+        engine = esc(&s.engine),
+        secs = s.seconds,
         src = esc(&study.source.display().to_string()),
     );
-    if let GainStudy::SwitchingGain { .. } = gs {
-        h.push_str(&verdict_html(s));
-        h.push_str(&bound_html(study, s));
+    if let Results::SwitchingGain(r) = &s.results {
+        h.push_str(&verdict_html(&r.verdict));
+        h.push_str(&bound_html(study, r));
     }
-    if !matches!(gs, GainStudy::GainMargin { .. }) {
+    if !matches!(s.results, Results::GainMargin(_)) {
         h.push_str("<h2>Points</h2>");
     }
-    h.push_str(&points_table(gs, s));
+    h.push_str(&points_table(study, s));
     h.push_str("<h2>Figures</h2>");
     for (i, (fig, png)) in figs.iter().zip(pngs).enumerate() {
         h.push_str(&figure_html(fig, &format!("G{}", i + 1), png));
     }
     h.push_str(
         "<p class=\"note\">Files beside this page: <code>summary.json</code> (every number here), <code>points.csv</code> \
-         (one row per gain point), <code>instances.csv</code> (one row per point and instance).</p></body></html>",
+         (one row per gain point and reference point), <code>instances.csv</code> (one row per point and instance).</p></body></html>",
     );
     h
 }
 
-/// Writes the figures (`dir/figures/`) and `dir/report.html` of a gain study into
-/// `dir` (a fresh staging directory the caller swaps in whole).
-pub fn write(
-    dir: &Path,
-    study: &Study,
-    gs: &GainStudy,
-    summary: &Value,
-    run: &StudyRun,
-) -> Result<(), ReportError> {
-    ensure_font()?;
-    let fig_dir = dir.join(FIGURES_DIR);
-    std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
-    let figs = match gs {
-        GainStudy::SwitchingGain { .. } => sg_figures(summary, run),
-        GainStudy::Chattering { .. } => ch_figures(summary),
-        GainStudy::GainMargin { .. } => gm_figures(summary),
+// ---------------------------------------------------------------------------------------
+// Files
+// ---------------------------------------------------------------------------------------
+
+fn csv_bytes(path: &Path, header: &[String], rows: &[Vec<String>]) -> Result<Vec<u8>, ReportError> {
+    let err = |e: csv::Error| ReportError::Io {
+        path: path.to_path_buf(),
+        source: e.into(),
     };
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(header).map_err(err)?;
+    for r in rows {
+        w.write_record(r).map_err(err)?;
+    }
+    w.into_inner().map_err(|e| ReportError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(e.to_string()),
+    })
+}
+
+/// Shortest round-trip text of a number; empty for a missing one.
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:?}")
+    } else {
+        String::new()
+    }
+}
+
+fn onum(v: Option<f64>) -> String {
+    v.map_or(String::new(), num)
+}
+
+/// A row of `points.csv`: (column, value).
+type CsvRow = Vec<(&'static str, String)>;
+
+fn id_and_coords(role: &str, id: &PointId, c: &Coords) -> CsvRow {
+    let mut row = vec![
+        ("role", role.to_string()),
+        ("controller", id.controller.clone()),
+        ("law", id.law.name().to_string()),
+        (
+            "switching",
+            id.switching.map_or(String::new(), |s| match s {
+                Switching::Tanh => "tanh".into(),
+                Switching::Sign => "sign".into(),
+            }),
+        ),
+        ("paper_gains", id.paper_gains.to_string()),
+        ("off_grid", id.off_grid.to_string()),
+    ];
+    row.extend(c.columns().map(|(k, v)| (k, onum(v))));
+    row
+}
+
+fn measure_columns(m: &Measures) -> CsvRow {
+    vec![
+        ("instances", m.instances.to_string()),
+        ("diverged", m.diverged.count.to_string()),
+        ("diverged_probability", num(m.diverged.probability)),
+        ("p95_error_sum_mm", num(m.p95_error_sum_mm)),
+        ("p95_peak_leg_error_mm", num(m.p95_peak_leg_error_mm)),
+        ("mean_error_sum_mm", num(m.mean_error_sum_mm)),
+        ("chattering", num(m.chattering)),
+        ("duty_sign_reversals_per_s", num(m.duty_sign_reversals_per_s)),
+        ("mean_power_w", num(m.mean_power_w)),
+        ("mean_saturated_fraction", num(m.mean_saturated_fraction)),
+    ]
+}
+
+fn reference_row(p: &ReferencePoint) -> CsvRow {
+    let mut row = id_and_coords("reference", &p.id, &p.coords);
+    row.extend(measure_columns(&p.measures));
+    row
+}
+
+/// The rows of `points.csv`, from the summary.
+fn points_rows(s: &Summary) -> Vec<CsvRow> {
+    match &s.results {
+        Results::SwitchingGain(r) => r
+            .points
+            .iter()
+            .map(|p| {
+                let mut row = id_and_coords("grid", &p.id, &p.coords);
+                row.extend(measure_columns(&p.measures));
+                row.extend([
+                    ("eta_over_eta_min_sampled", num(p.eta_over_eta_min_sampled)),
+                    ("above_eta_min", p.above_eta_min.to_string()),
+                    ("above_eta_min_sampled", p.above_eta_min_sampled.to_string()),
+                    ("band_mm_s", num(p.band_mm_s)),
+                    (
+                        "band_kind",
+                        match p.band_kind {
+                            crate::analysis::bound::BandKind::Ultimate => "ultimate",
+                            crate::analysis::bound::BandKind::Layer => "layer",
+                        }
+                        .into(),
+                    ),
+                    ("reached", p.reached.to_string()),
+                    ("reached_fraction", num(p.reached_fraction)),
+                    ("reach_time_median_s", onum(p.reach_time_s.median)),
+                    ("reach_time_p95_s", onum(p.reach_time_s.p95)),
+                    ("violations", p.violations.to_string()),
+                    ("violation_probability", num(p.violation_probability)),
+                    ("violations_ci95_lo", onum(p.violations_ci95.map(|c| c[0]))),
+                    ("violations_ci95_hi", onum(p.violations_ci95.map(|c| c[1]))),
+                    ("settled_max_s_over_band_p99", onum(p.settled_max_s_over_band.p99)),
+                ]);
+                row
+            })
+            .chain(r.references.iter().map(reference_row))
+            .collect(),
+        Results::Chattering(r) => r
+            .points
+            .iter()
+            .map(|p| {
+                let mut row = id_and_coords("grid", &p.id, &p.coords);
+                row.extend(measure_columns(&p.measures));
+                row.push(("pareto", p.pareto.to_string()));
+                row.push(("pareto_within_controller", p.pareto_within_controller.to_string()));
+                row
+            })
+            .chain(r.references.iter().map(reference_row))
+            .collect(),
+        Results::GainMargin(r) => r
+            .points
+            .iter()
+            .map(|p| {
+                let mut row = id_and_coords("grid", &p.id, &p.coords);
+                row.insert(6, ("axis_1", p.axes[0].to_string()));
+                row.insert(7, ("axis_2", p.axes[1].to_string()));
+                row.extend(measure_columns(&p.measures));
+                row.push(("failures", p.failures.count.to_string()));
+                row.push(("failures_probability", num(p.failures.probability)));
+                row.push((
+                    "diverged_or_saturated_probability",
+                    num(p.diverged_or_saturated.probability),
+                ));
+                row
+            })
+            .collect(),
+    }
+}
+
+/// `points.csv`: one row per point (grid and reference) with the headline measures;
+/// the columns are every row's, in order (a row lacking one leaves it empty), and a
+/// coordinate no point has is left out.
+fn points_csv(path: &Path, s: &Summary) -> Result<Vec<u8>, ReportError> {
+    let rows = points_rows(s);
+    let coord_cols = Coords::default().columns().map(|c| c.0);
+    let mut header: Vec<&str> = Vec::new();
+    for r in &rows {
+        for (k, v) in r {
+            let empty_coord = coord_cols.contains(k) && v.is_empty();
+            if !header.contains(k) && !empty_coord {
+                header.push(k);
+            }
+        }
+    }
+    let body: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            header
+                .iter()
+                .map(|k| {
+                    r.iter()
+                        .find(|(c, _)| c == k)
+                        .map_or(String::new(), |(_, v)| v.clone())
+                })
+                .collect()
+        })
+        .collect();
+    let header: Vec<String> = header.into_iter().map(String::from).collect();
+    csv_bytes(path, &header, &body)
+}
+
+/// `instances.csv`: one row per point and instance (shortest round-trip numbers).
+fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
+    let cols = Coords::default().columns().map(|c| c.0);
+    let used: Vec<usize> = (0..cols.len())
+        .filter(|&i| run.points.iter().any(|p| p.point.coords.columns()[i].1.is_some()))
+        .collect();
+    let mut header = vec![
+        "point".to_string(),
+        "controller".into(),
+        "law".into(),
+        "switching".into(),
+    ];
+    header.extend(used.iter().map(|&i| cols[i].to_string()));
+    header.push("instance".into());
+    header.extend(METRICS.iter().map(|m| m.to_string()));
+    header.extend(
+        [
+            "diverged",
+            "band_mm_s",
+            "reached",
+            "reach_time_s",
+            "max_abs_s_after_mm_s",
+            "max_abs_s_settled_mm_s",
+            "violated",
+        ]
+        .map(String::from),
+    );
+    let f = |v: f64| {
+        if v.is_nan() {
+            "NaN".to_string()
+        } else {
+            format!("{v:?}")
+        }
+    };
+    let mut rows = Vec::new();
+    for (k, p) in run.points.iter().enumerate() {
+        let coords = p.point.coords.columns();
+        for r in &p.records {
+            let mut rec = vec![
+                k.to_string(),
+                p.point.controller.clone(),
+                p.point.law.name().to_string(),
+                p.point.switching.map_or(String::new(), |s| match s {
+                    Switching::Tanh => "tanh".into(),
+                    Switching::Sign => "sign".into(),
+                }),
+            ];
+            rec.extend(
+                used.iter()
+                    .map(|&i| coords[i].1.map_or_else(|| "NaN".to_string(), f)),
+            );
+            rec.push(r.index.to_string());
+            rec.extend(r.metrics.iter().map(|v| f(*v)));
+            rec.push(r.diverged.to_string());
+            match r.band {
+                Some(b) => {
+                    rec.push(f(b.band_mm_s));
+                    rec.push(b.reached.to_string());
+                    rec.push(b.reach_time_s.map_or(String::new(), f));
+                    rec.push(f(b.max_abs_s_after_mm_s));
+                    rec.push(f(b.max_abs_s_settled_mm_s));
+                    rec.push(r.violated().to_string());
+                }
+                None => rec.extend(std::iter::repeat_n(String::new(), 6)),
+            }
+            rows.push(rec);
+        }
+    }
+    csv_bytes(path, &header, &rows)
+}
+
+/// Writes a gain study's report into `dir` (a fresh staging directory the caller
+/// installs whole): `summary.json`, `points.csv` and `instances.csv` from the summary
+/// and the run, the figures (`dir/figures/`) and `report.html`.
+pub fn write(dir: &Path, study: &Study, summary: &Summary, run: &StudyRun) -> Result<(), ReportError> {
+    ensure_font()?;
     let mut staging = Staging {
         dir: dir.to_path_buf(),
         files: Vec::new(),
+    };
+    let json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
+        message: format!("summary.json: {e}"),
+    })?;
+    staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
+    let csv = points_csv(&staging.path(Path::new("points.csv")), summary)?;
+    staging.write(Path::new("points.csv"), &csv)?;
+    let csv = instances_csv(&staging.path(Path::new("instances.csv")), run)?;
+    staging.write(Path::new("instances.csv"), &csv)?;
+    let fig_dir = dir.join(FIGURES_DIR);
+    std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
+    let figs = match &summary.results {
+        Results::SwitchingGain(r) => sg_figures(study, summary, r, run),
+        Results::Chattering(r) => ch_figures(study, summary, r),
+        Results::GainMargin(r) => gm_figures(study, summary, r),
     };
     let mut pngs = Vec::with_capacity(figs.len());
     for fig in &figs {
@@ -1206,6 +1724,48 @@ pub fn write(
     }
     staging.write(
         Path::new(REPORT_HTML),
-        page(study, gs, summary, &figs, &pngs).as_bytes(),
+        page(study, summary, &figs, &pngs).as_bytes(),
     )
+}
+
+/// What [`run_study`] did, for the caller to print.
+#[derive(Debug)]
+pub struct Outcome {
+    pub summary: Summary,
+    /// Every point run, reference points included.
+    pub points: usize,
+    /// The engine's notices (a fallback, a device it could not use).
+    pub notices: Vec<String>,
+    /// Where the report was installed.
+    pub out: PathBuf,
+    /// The lines to print ([`headline`]).
+    pub headline: Vec<String>,
+}
+
+/// Runs the gain study `gs` of `study` ([`execute`]: `instances` per point and `seed`
+/// overriding its `[montecarlo]`) and writes its report into `dir`, installed whole
+/// or not at all. `progress(done, total)` counts instance runs.
+#[allow(clippy::too_many_arguments)]
+pub fn run_study(
+    study: &Study,
+    gs: &GainStudy,
+    sp: &Setpoints,
+    instances: Option<u64>,
+    seed: Option<u32>,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    dir: ReportDir,
+    progress: impl FnMut(u64, u64),
+) -> Result<Outcome, ReportError> {
+    let done = execute(study, gs, sp, instances, seed, choice, adapter, progress)?;
+    write(dir.path(), &done.study, &done.summary, &done.run)?;
+    let out = dir.out().to_path_buf();
+    dir.commit()?;
+    Ok(Outcome {
+        headline: headline(&done.summary),
+        points: done.run.points.len(),
+        notices: done.run.notices,
+        summary: done.summary,
+        out,
+    })
 }

@@ -1,8 +1,21 @@
 //! The gain-study sections of a study file — `[switching_gain]`, `[chattering]` and
 //! `[gain_margin]` — as written (`Raw*`) and validated ([`GainStudy`]). The runner and
 //! its statistics are in `crate::analysis::gain_study`.
+//!
+//! Each names the controllers it studies by their `[controllers.<name>]`:
+//!
+//! - `[switching_gain]` and `[chattering]` study one first-order SMC, `controller`
+//!   (default: the study's only controller of law `smc`);
+//! - `[chattering.super_twisting]` adds a grid over a super-twisting controller's
+//!   `k1_per_sqrt_m_s` × `k2_per_s` (its `controller`, default: the study's only
+//!   super-twisting controller);
+//! - every other controller of a switching-gain or chattering study runs too, at its
+//!   own gains, as a reference point;
+//! - `[gain_margin]` scales the two loop gains ([`margin_axes`]) of every controller
+//!   of the study.
 
-use crate::model::controller::Switching;
+use crate::model::controller::{Law, Switching};
+use crate::study::controllers::NamedController;
 use crate::study::uncertainty::{axis_values, RawSweepAxis};
 use crate::study::FieldProblem;
 use serde::{Deserialize, Serialize};
@@ -24,6 +37,9 @@ fn one_percent() -> f64 {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawSwitchingGain {
+    /// The SMC studied (a `[controllers.<name>]` of law `smc`); default: the only one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<String>,
     /// η as multiples of the continuous-time η_min.
     pub eta_over_eta_min: RawSweepAxis,
     #[serde(default = "both")]
@@ -39,19 +55,38 @@ pub struct RawSwitchingGain {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawChattering {
+    /// The SMC studied (a `[controllers.<name>]` of law `smc`); default: the only one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<String>,
     pub eta: RawSweepAxis,
     pub phi_mm_s: RawSweepAxis,
     #[serde(default = "both")]
     pub switching: Vec<Switching>,
     #[serde(default)]
     pub initial_velocity_error_mm_s: f64,
+    /// A grid over a super-twisting controller's two gains, beside the SMC's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub super_twisting: Option<RawSuperTwistingGrid>,
+}
+
+/// `[chattering.super_twisting]` as written.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSuperTwistingGrid {
+    /// The super-twisting controller (law `super_twisting`); default: the only one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<String>,
+    /// Gain of |s|^½ sgn(s), duty per √(m/s).
+    pub k1_per_sqrt_m_s: RawSweepAxis,
+    /// Gain of the integrated sgn(s), duty per second.
+    pub k2_per_s: RawSweepAxis,
 }
 
 /// `[gain_margin]` as written.
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawGainMargin {
-    /// Multiples of the study's gains, on both axes of both controllers.
+    /// Multiples of the study's gains, on both axes of every controller.
     pub scale: RawSweepAxis,
     /// The `[[montecarlo.spec]]` whose failure (or a divergence) counts.
     pub failure_spec: String,
@@ -63,23 +98,45 @@ pub struct RawGainMargin {
     pub saturated_steps_fraction: f64,
 }
 
-/// A validated gain study.
+/// A validated `[chattering.super_twisting]`: the controller and its gain grid.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SuperTwistingGrid {
+    /// The super-twisting controller's name.
+    pub controller: String,
+    pub k1s: Vec<f64>,
+    pub k2s: Vec<f64>,
+}
+
+/// A validated gain study. Controllers are named as in [`crate::study::Study::controllers`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum GainStudy {
     SwitchingGain {
+        /// The SMC whose η is swept.
+        controller: String,
         ratios: Vec<f64>,
         switching: Vec<Switching>,
         epsilon_n: f64,
         initial_velocity_error_m_s: f64,
+        /// The study's other controllers, run at their own gains.
+        references: Vec<String>,
     },
     Chattering {
+        /// The SMC whose η and φ are swept.
+        controller: String,
         etas: Vec<f64>,
         phis_m_s: Vec<f64>,
         switching: Vec<Switching>,
         initial_velocity_error_m_s: f64,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        super_twisting: Option<SuperTwistingGrid>,
+        /// The study's other controllers, run at their own gains.
+        references: Vec<String>,
     },
     GainMargin {
+        /// Every controller of the study, in study order; each has its
+        /// [`crate::study::controllers::margin_axes`] scaled.
+        controllers: Vec<String>,
         scales: Vec<f64>,
         /// Index into the `[montecarlo]` specs.
         spec: usize,
@@ -127,13 +184,116 @@ fn switching_list(field: &str, s: &[Switching], problems: &mut Vec<FieldProblem>
     out
 }
 
+/// The controller a gain study names in `field` (`name`), which must be of `law`;
+/// without a name, the study's only controller of `law`. `written` are the names of
+/// every `[controllers.<name>]` as written: one that failed its own validation is
+/// reported there, not again here.
+fn resolve(
+    field: &str,
+    name: Option<&str>,
+    law: Law,
+    controllers: &[NamedController],
+    written: &[&str],
+    problems: &mut Vec<FieldProblem>,
+) -> Option<String> {
+    let listing = || {
+        if controllers.is_empty() {
+            "none".to_string()
+        } else {
+            controllers
+                .iter()
+                .map(|c| format!("{} ({})", c.name, c.law.name()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    };
+    match name {
+        Some(n) => match controllers.iter().find(|c| c.name == n) {
+            Some(c) if c.law == law => Some(n.to_string()),
+            Some(c) => {
+                problem(
+                    problems,
+                    field,
+                    format!("`{n}` is a {} controller, not {}", c.law.name(), law.name()),
+                    &format!(
+                        "name a controller of law {}; the study's controllers: {}",
+                        law.name(),
+                        listing()
+                    ),
+                );
+                None
+            }
+            None if written.contains(&n) => None,
+            None => {
+                problem(
+                    problems,
+                    field,
+                    format!("`{n}` is not a controller of this study"),
+                    &format!("name one of the study's controllers: {}", listing()),
+                );
+                None
+            }
+        },
+        None => {
+            let of: Vec<&NamedController> = controllers.iter().filter(|c| c.law == law).collect();
+            match of.as_slice() {
+                [one] => Some(one.name.clone()),
+                _ if written.len() > controllers.len() => None,
+                [] => {
+                    problem(
+                        problems,
+                        field,
+                        format!("is not given, and the study has no {} controller", law.name()),
+                        &format!(
+                            "add a [controllers.<name>] with law = \"{}\" (the study's controllers: {})",
+                            law.name(),
+                            listing()
+                        ),
+                    );
+                    None
+                }
+                many => {
+                    problem(
+                        problems,
+                        field,
+                        format!(
+                            "is not given, and the study has {} {} controllers",
+                            many.len(),
+                            law.name()
+                        ),
+                        &format!(
+                            "say which, e.g. controller = \"{}\" (the study's controllers: {})",
+                            many[0].name,
+                            listing()
+                        ),
+                    );
+                    None
+                }
+            }
+        }
+    }
+}
+
+/// The study's controllers other than `studied`, in study order: a gain study's
+/// reference points.
+fn others(controllers: &[NamedController], studied: &[&str]) -> Vec<String> {
+    controllers
+        .iter()
+        .filter(|c| !studied.contains(&c.name.as_str()))
+        .map(|c| c.name.clone())
+        .collect()
+}
+
 /// Validates the gain-study sections of a study; `specs` are the `[[montecarlo.spec]]`
-/// names (`None`: no `[montecarlo]`).
+/// names (`None`: no `[montecarlo]`), `controllers` the study's validated controllers
+/// and `written` the names of every `[controllers.<name>]` as written.
 pub fn validate(
     sg: Option<&RawSwitchingGain>,
     ch: Option<&RawChattering>,
     gm: Option<&RawGainMargin>,
     specs: Option<&[String]>,
+    controllers: &[NamedController],
+    written: &[&str],
     problems: &mut Vec<FieldProblem>,
 ) -> Option<GainStudy> {
     let given = [sg.is_some(), ch.is_some(), gm.is_some()]
@@ -173,6 +333,14 @@ pub fn validate(
         v * 1e-3
     };
     if let Some(r) = sg {
+        let controller = resolve(
+            "switching_gain.controller",
+            r.controller.as_deref(),
+            Law::Smc,
+            controllers,
+            written,
+            problems,
+        );
         let ratios = positive_axis("switching_gain.eta_over_eta_min", &r.eta_over_eta_min, problems);
         let switching = switching_list("switching_gain.switching", &r.switching, problems);
         if !(r.epsilon_n.is_finite() && r.epsilon_n > 0.0) {
@@ -188,7 +356,10 @@ pub fn validate(
             r.initial_velocity_error_mm_s,
             problems,
         );
+        let controller = controller?;
         return Some(GainStudy::SwitchingGain {
+            references: others(controllers, &[&controller]),
+            controller,
             ratios: ratios?,
             switching,
             epsilon_n: r.epsilon_n,
@@ -196,6 +367,14 @@ pub fn validate(
         });
     }
     if let Some(r) = ch {
+        let controller = resolve(
+            "chattering.controller",
+            r.controller.as_deref(),
+            Law::Smc,
+            controllers,
+            written,
+            problems,
+        );
         let etas = positive_axis("chattering.eta", &r.eta, problems);
         let phis = positive_axis("chattering.phi_mm_s", &r.phi_mm_s, problems);
         let switching = switching_list("chattering.switching", &r.switching, problems);
@@ -204,11 +383,42 @@ pub fn validate(
             r.initial_velocity_error_mm_s,
             problems,
         );
+        let stw = match &r.super_twisting {
+            None => Ok(None),
+            Some(g) => {
+                let c = resolve(
+                    "chattering.super_twisting.controller",
+                    g.controller.as_deref(),
+                    Law::SuperTwisting,
+                    controllers,
+                    written,
+                    problems,
+                );
+                let k1s = positive_axis(
+                    "chattering.super_twisting.k1_per_sqrt_m_s",
+                    &g.k1_per_sqrt_m_s,
+                    problems,
+                );
+                let k2s = positive_axis("chattering.super_twisting.k2_per_s", &g.k2_per_s, problems);
+                match (c, k1s, k2s) {
+                    (Some(controller), Some(k1s), Some(k2s)) => {
+                        Ok(Some(SuperTwistingGrid { controller, k1s, k2s }))
+                    }
+                    _ => Err(()),
+                }
+            }
+        };
+        let (controller, super_twisting) = (controller?, stw.ok()?);
+        let mut studied = vec![controller.as_str()];
+        studied.extend(super_twisting.as_ref().map(|g| g.controller.as_str()));
         return Some(GainStudy::Chattering {
+            references: others(controllers, &studied),
+            controller,
             etas: etas?,
             phis_m_s: phis?.iter().map(|p| p * 1e-3).collect(),
             switching,
             initial_velocity_error_m_s: v,
+            super_twisting,
         });
     }
     let r = gm?;
@@ -239,6 +449,7 @@ pub fn validate(
         );
     }
     Some(GainStudy::GainMargin {
+        controllers: controllers.iter().map(|c| c.name.clone()).collect(),
         scales: scales?,
         spec: spec?,
         spec_name: r.failure_spec.clone(),
@@ -248,27 +459,41 @@ pub fn validate(
 }
 
 impl GainStudy {
-    /// How many grid points the study runs (an upper bound for the chattering grid,
-    /// which adds the study's own gains per switching function): what validation
-    /// checks against [`crate::study::uncertainty::MAX_SWEEP_POINTS`].
+    /// How many points the study runs (an upper bound for the chattering grids, which
+    /// add the study's own gains when they are off the grid), reference points
+    /// included: what validation checks against
+    /// [`crate::study::uncertainty::MAX_SWEEP_POINTS`].
     pub fn grid_points(&self) -> u64 {
         let n = |v: usize| v as u64;
         match self {
             GainStudy::SwitchingGain {
-                ratios, switching, ..
-            } => n(ratios.len()).saturating_mul(n(switching.len())),
+                ratios,
+                switching,
+                references,
+                ..
+            } => n(ratios.len())
+                .saturating_mul(n(switching.len()))
+                .saturating_add(n(references.len())),
             GainStudy::Chattering {
                 etas,
                 phis_m_s,
                 switching,
+                super_twisting,
+                references,
                 ..
             } => n(etas.len())
                 .saturating_mul(n(phis_m_s.len()))
                 .saturating_add(1)
-                .saturating_mul(n(switching.len())),
-            GainStudy::GainMargin { scales, .. } => {
-                n(scales.len()).saturating_mul(n(scales.len())).saturating_mul(2)
-            }
+                .saturating_mul(n(switching.len()))
+                .saturating_add(super_twisting.as_ref().map_or(0, |g| {
+                    n(g.k1s.len()).saturating_mul(n(g.k2s.len())).saturating_add(1)
+                }))
+                .saturating_add(n(references.len())),
+            GainStudy::GainMargin {
+                scales, controllers, ..
+            } => n(scales.len())
+                .saturating_mul(n(scales.len()))
+                .saturating_mul(n(controllers.len())),
         }
     }
 

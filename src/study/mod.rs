@@ -691,6 +691,12 @@ impl Study {
             raw.chattering.as_ref(),
             raw.gain_margin.as_ref(),
             spec_names.as_deref(),
+            &controllers,
+            &raw.controllers
+                .0
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect::<Vec<_>>(),
             &mut c.problems,
         );
         if let Some(gs) = &gain_study {

@@ -5,6 +5,13 @@
 //!
 //! `HEXROBUST_WRITE_BASELINE=1 cargo test --test cli baseline` records them anew, for a
 //! change that is meant to alter the numbers (say so in its commit).
+//!
+//! The gain studies have since grown: they name their controllers, run the study's
+//! other controllers as reference points, and the chattering and gain-margin studies
+//! run a super-twisting controller. [`split`] takes a summary apart into the part
+//! the recorded file holds — in its layout, every value as it comes out — and what was
+//! added; the first is compared with `tests/baseline/<name>.json`, the second with
+//! `tests/baseline/<name>_added.json` (recorded the same way).
 
 use super::{hexrobust, read_json, stderr, temp_dir};
 use std::path::Path;
@@ -77,21 +84,150 @@ fn the_recorded_summaries_are_unchanged() {
         a.extend(["--backend", "cpu", "--out", out.to_str().unwrap()]);
         let o = hexrobust(&a);
         assert!(o.status.success(), "{name}: {}", stderr(&o));
-        let got = strip(read_json(&out.join("summary.json")));
-        let recorded = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/baseline/{name}.json"));
-        if write {
-            std::fs::write(&recorded, serde_json::to_string_pretty(&got).unwrap() + "\n").unwrap();
-            continue;
+        let (got, added) = split(name, strip(read_json(&out.join("summary.json"))));
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/baseline");
+        let mut files = vec![(dir.join(format!("{name}.json")), got)];
+        files.extend(added.map(|a| (dir.join(format!("{name}_added.json")), a)));
+        for (recorded, got) in files {
+            if write {
+                std::fs::write(&recorded, serde_json::to_string_pretty(&got).unwrap() + "\n").unwrap();
+                continue;
+            }
+            let mut want = read_json(&recorded);
+            let mut got = got;
+            if name == "gain_margin" && !recorded.ends_with(format!("{name}_added.json")) {
+                // recorded with the SMC's points first, now in the study's order
+                // (PI, SMC): the same points, each controller's in its order
+                by_controller(&mut want);
+                by_controller(&mut got);
+            }
+            assert!(
+                got == want,
+                "{name}: summary.json differs from {} (first difference at {})",
+                recorded.display(),
+                first_difference(&want, &got, String::new()).unwrap_or_default()
+            );
         }
-        let want = read_json(&recorded);
-        assert!(
-            got == want,
-            "{name}: summary.json differs from {} (first difference at {})",
-            recorded.display(),
-            first_difference(&want, &got, String::new()).unwrap_or_default()
-        );
     }
     let _ = std::fs::remove_dir_all(&base);
+}
+
+/// A gain study's summary as `tests/baseline/<name>.json` recorded it, and what has
+/// been added since (`None` for the other studies, which are compared whole):
+///
+/// - points of a super-twisting controller and the reference points (`references`)
+///   go to the added part, and `instances` counts the runs of the recorded points only;
+/// - the keys points have gained (`law`; in a chattering study `pareto` and
+///   `pareto_within_controller`) are dropped, and a chattering study's recorded
+///   `pareto_front` — the front over the SMC's points, the only ones it had — is the
+///   recorded points' `pareto_within_controller` flags;
+/// - a gain-margin point's `scales` (of its `axes`) become `lambda_p_scale` and
+///   `lambda_i_scale` (SMC) or `p_scale` and `i_scale` (PI), and each controller's
+///   margins `{along: [a, b], both}` become `{<axis a>_scale, <axis b>_scale, both}`;
+/// - the settings' new keys (`controller`, `references`, `super_twisting`,
+///   `controllers`) and the super-twisting controller's `paper_gains` go to the added
+///   part.
+fn split(name: &str, mut v: serde_json::Value) -> (serde_json::Value, Option<serde_json::Value>) {
+    use serde_json::{json, Map, Value};
+    if !matches!(name, "switching_gain" | "chattering" | "gain_margin") {
+        return (v, None);
+    }
+    let mut added = Map::new();
+    let obj = v.as_object_mut().unwrap();
+    let stw = |p: &Value| p["law"] == "super_twisting";
+    // the settings
+    let settings = obj["settings"].as_object_mut().unwrap();
+    let mut new_settings = Map::new();
+    for k in ["controller", "references", "super_twisting", "controllers"] {
+        if let Some(x) = settings.remove(k) {
+            new_settings.insert(k.into(), x);
+        }
+    }
+    added.insert("settings".into(), Value::Object(new_settings));
+    // the points
+    let points = obj.remove("points").unwrap();
+    let (mut old, new): (Vec<Value>, Vec<Value>) =
+        points.as_array().unwrap().iter().cloned().partition(|p| !stw(p));
+    let references = obj.remove("references").unwrap_or(json!([]));
+    let extra_runs = (new.len() + references.as_array().unwrap().len()) as u64;
+    let per_point = obj["instances_per_point"].as_u64().unwrap();
+    let instances = obj["instances"].as_u64().unwrap();
+    obj.insert("instances".into(), json!(instances - per_point * extra_runs));
+    if name == "chattering" {
+        let front: Vec<usize> = (0..old.len())
+            .filter(|&i| old[i]["pareto_within_controller"] == true)
+            .collect();
+        added.insert("pareto_front".into(), obj["pareto_front"].take());
+        obj.insert("pareto_front".into(), json!(front));
+    }
+    for p in &mut old {
+        let m = p.as_object_mut().unwrap();
+        for k in ["law", "pareto", "pareto_within_controller"] {
+            m.remove(k);
+        }
+        if let (Some(axes), Some(scales)) = (m.remove("axes"), m.remove("scales")) {
+            for i in 0..2 {
+                m.insert(legacy_axis(&axes[i]), scales[i].clone());
+            }
+        }
+    }
+    obj.insert("points".into(), Value::Array(old));
+    added.insert("points".into(), Value::Array(new));
+    added.insert("references".into(), references);
+    // the study's controllers' gains
+    if let Some(Value::Object(gains)) = obj.get_mut("paper_gains") {
+        let names: Vec<String> = gains
+            .iter()
+            .filter(|(_, g)| stw(g))
+            .map(|(k, _)| k.clone())
+            .collect();
+        let moved: Map<String, Value> = names
+            .iter()
+            .map(|k| (k.clone(), gains.remove(k).unwrap()))
+            .collect();
+        added.insert("paper_gains".into(), Value::Object(moved));
+    }
+    // the gain margins
+    if let Some(Value::Object(margins)) = obj.get_mut("gain_margins") {
+        let names: Vec<String> = margins
+            .iter()
+            .filter(|(_, m)| stw(m))
+            .map(|(k, _)| k.clone())
+            .collect();
+        let moved: Map<String, Value> = names
+            .iter()
+            .map(|k| (k.clone(), margins.remove(k).unwrap()))
+            .collect();
+        added.insert("gain_margins".into(), Value::Object(moved));
+        for m in margins.values_mut() {
+            let axes = m["axes"].clone();
+            *m = json!({
+                legacy_axis(&axes[0]): m["along"][0].clone(),
+                legacy_axis(&axes[1]): m["along"][1].clone(),
+                "both": m["both"].clone(),
+            });
+        }
+    }
+    (v, Some(Value::Object(added)))
+}
+
+/// What a recorded gain-margin point called the scale of gain `axis`.
+fn legacy_axis(axis: &serde_json::Value) -> String {
+    match axis.as_str().unwrap() {
+        "lambda_p_per_s" => "lambda_p_scale",
+        "lambda_i_per_s2" => "lambda_i_scale",
+        "p_per_mm" => "p_scale",
+        "i_per_mm_s" => "i_scale",
+        other => panic!("no recorded name for the axis {other}"),
+    }
+    .into()
+}
+
+/// Orders a summary's points by controller, each controller's in its order.
+fn by_controller(v: &mut serde_json::Value) {
+    if let Some(points) = v["points"].as_array_mut() {
+        points.sort_by(|a, b| a["controller"].as_str().cmp(&b["controller"].as_str()));
+    }
 }
 
 /// The path of the first value that differs, with both values.

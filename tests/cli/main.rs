@@ -817,25 +817,37 @@ fn the_gain_studies_run_and_write_their_reports() {
             hexrobust::model::controller::Switching::Tanh,
             hexrobust::model::controller::Switching::Sign,
         );
-        let expected = match &gs {
-            // every ratio under each switching function
+        let (expected, references) = match &gs {
+            // every ratio under each switching function; the PI beside them
             GainStudy::SwitchingGain {
-                ratios, switching, ..
-            } => ratios.len() * switching.len(),
-            // the η × φ grid for tanh, η alone for sign (φ plays no part)
+                ratios,
+                switching,
+                references,
+                ..
+            } => (ratios.len() * switching.len(), references.len()),
+            // the η × φ grid for tanh, η alone for sign (φ plays no part), the
+            // super-twisting k₁ × k₂ grid; the PI beside them
             GainStudy::Chattering {
                 etas,
                 phis_m_s,
                 switching,
+                super_twisting,
+                references,
                 ..
-            } => {
+            } => (
                 etas.len() * phis_m_s.len() * usize::from(switching.contains(&tanh))
                     + etas.len() * usize::from(switching.contains(&sign))
-            }
+                    + super_twisting.as_ref().map_or(0, |g| g.k1s.len() * g.k2s.len()),
+                references.len(),
+            ),
             // a scale × scale grid for each controller's pair of gains
-            GainStudy::GainMargin { scales, .. } => scales.len() * scales.len() * 2,
+            GainStudy::GainMargin {
+                scales, controllers, ..
+            } => (scales.len() * scales.len() * controllers.len(), 0),
         };
         assert_eq!(points.len(), expected, "{study}: points");
+        let refs = s["references"].as_array().map_or(0, |r| r.len());
+        assert_eq!(refs, references, "{study}: reference points");
         match study {
             "switching_gain" => {
                 assert!(s["eta_min"].as_f64().unwrap() > 0.0);
@@ -856,10 +868,11 @@ fn the_gain_studies_run_and_write_their_reports() {
             }
             "chattering" => {
                 assert!(!s["pareto_front"].as_array().unwrap().is_empty());
-                assert_eq!(points.iter().filter(|p| p["paper_gains"] == true).count(), 1);
+                // the SMC's own gains and the super-twisting controller's
+                assert_eq!(points.iter().filter(|p| p["paper_gains"] == true).count(), 2);
             }
             _ => {
-                for c in ["smc", "pi"] {
+                for c in ["smc", "pi", "stw"] {
                     assert!(s["gain_margins"][c].get("both").is_some(), "{s}");
                 }
             }
@@ -867,7 +880,7 @@ fn the_gain_studies_run_and_write_their_reports() {
         let csv = std::fs::read_to_string(out.join("instances.csv")).unwrap();
         assert_eq!(
             csv.lines().count(),
-            1 + 4 * points.len(),
+            1 + 4 * (points.len() + refs),
             "{study}: one row per point and instance"
         );
     }
@@ -902,6 +915,133 @@ fn a_gain_study_takes_the_seed_override() {
         std::fs::read_to_string(out.join("instances.csv")).unwrap()
     };
     assert_ne!(run("5"), run("6"), "different seeds, same platforms");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The chattering study compares the super-twisting controller with tanh and sign:
+/// its k₁ × k₂ grid is in summary.json (labelled by law and controller, with Pareto
+/// flags, on the one front with the SMC's points) and in points.csv, and the PI runs
+/// at its own gains as a reference point.
+#[test]
+fn the_chattering_study_runs_the_super_twisting_grid() {
+    let dir = temp_dir("chattering-stw");
+    let out = dir.join("ch");
+    let o = run_ok(&[
+        "run",
+        "studies/chattering.toml",
+        "--instances",
+        "2",
+        "--duration-s",
+        "0.5",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(stdout(&o).contains("stw: "), "{}", stdout(&o));
+    let s = read_json(&out.join("summary.json"));
+    let points = s["points"].as_array().unwrap();
+    let stw: Vec<&serde_json::Value> = points.iter().filter(|p| p["law"] == "super_twisting").collect();
+    assert_eq!(stw.len(), 4 * 3, "the k₁ × k₂ grid");
+    for p in &stw {
+        assert_eq!(p["controller"], "stw");
+        assert!(p["k1_per_sqrt_m_s"].as_f64().unwrap() > 0.0, "{p}");
+        assert!(p["k2_per_s"].as_f64().unwrap() > 0.0, "{p}");
+        assert!(p.get("eta").is_none() && p.get("switching").is_none(), "{p}");
+        assert!(p["mean_error_sum_mm"].as_f64().is_some(), "{p}");
+        assert!(p["pareto"].is_boolean() && p["pareto_within_controller"].is_boolean());
+    }
+    let own: Vec<&&serde_json::Value> = stw.iter().filter(|p| p["paper_gains"] == true).collect();
+    assert_eq!(own.len(), 1);
+    assert_eq!(own[0]["k1_per_sqrt_m_s"].as_f64(), Some(0.75));
+    assert_eq!(own[0]["k2_per_s"].as_f64(), Some(1.0));
+    // the front is over every point: its indices carry the flag, and the super-twisting
+    // grid has a front of its own
+    let front: Vec<u64> = s["pareto_front"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i.as_u64().unwrap())
+        .collect();
+    for (i, p) in points.iter().enumerate() {
+        assert_eq!(p["pareto"] == true, front.contains(&(i as u64)), "{i}: {p}");
+    }
+    assert!(stw.iter().any(|p| p["pareto_within_controller"] == true));
+    assert_eq!(s["references"][0]["controller"], "pi");
+    assert_eq!(s["settings"]["super_twisting"]["controller"], "stw");
+    // points.csv: a row per point, the reference last, the law and the gains as columns
+    let csv = std::fs::read_to_string(out.join("points.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |k: &str| {
+        header
+            .iter()
+            .position(|h| *h == k)
+            .unwrap_or_else(|| panic!("{k} not in {header:?}"))
+    };
+    let (law, k1, role) = (col("law"), col("k1_per_sqrt_m_s"), col("role"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), points.len() + 1);
+    let stw_rows: Vec<&Vec<&str>> = rows.iter().filter(|r| r[law] == "super_twisting").collect();
+    assert_eq!(stw_rows.len(), 12);
+    assert!(stw_rows.iter().all(|r| r[k1].parse::<f64>().unwrap() > 0.0));
+    assert_eq!(rows.last().unwrap()[role], "reference");
+    assert_eq!(rows.last().unwrap()[law], "pi");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("super-twisting"), "the page labels the law");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A gain-margin study scales every controller it names, here three (PI, SMC and
+/// super-twisting), its points and margins keyed by the controllers' names.
+#[test]
+fn a_gain_margin_study_scales_three_named_controllers() {
+    let dir = temp_dir("gain-margin-three");
+    let out = dir.join("gm");
+    let o = run_ok(&[
+        "run",
+        "studies/gain_margin.toml",
+        "--set",
+        "gain_margin.scale=[0.5, 1.0, 2.0]",
+        "--instances",
+        "2",
+        "--duration-s",
+        "0.3",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    for name in ["pi", "smc", "stw"] {
+        assert!(
+            stdout(&o).contains(&format!("{name} gain margin")),
+            "{}",
+            stdout(&o)
+        );
+    }
+    let s = read_json(&out.join("summary.json"));
+    let points = s["points"].as_array().unwrap();
+    assert_eq!(points.len(), 3 * 3 * 3);
+    for (name, law, axes) in [
+        ("pi", "pi", ["p_per_mm", "i_per_mm_s"]),
+        ("smc", "smc", ["lambda_p_per_s", "lambda_i_per_s2"]),
+        ("stw", "super_twisting", ["lambda_p_per_s", "lambda_i_per_s2"]),
+    ] {
+        let of: Vec<&serde_json::Value> = points.iter().filter(|p| p["controller"] == name).collect();
+        assert_eq!(of.len(), 9, "{name}");
+        assert!(of
+            .iter()
+            .all(|p| p["law"] == law && p["axes"] == serde_json::json!(axes)));
+        assert_eq!(of.iter().filter(|p| p["paper_gains"] == true).count(), 1);
+        let m = &s["gain_margins"][name];
+        assert_eq!(m["law"], law, "{s}");
+        assert_eq!(m["axes"], serde_json::json!(axes));
+        assert!(
+            m["along"].as_array().unwrap().len() == 2 && m.get("both").is_some(),
+            "{m}"
+        );
+        assert!(s["paper_gains"].get(name).is_some());
+    }
     let _ = std::fs::remove_dir_all(dir);
 }
 

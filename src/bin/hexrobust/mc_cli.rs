@@ -287,7 +287,8 @@ fn run_sweep(
 
 /// A gain study (`[switching_gain]`, `[chattering]` or `[gain_margin]`): every point
 /// over the same instances; `summary.json`, `points.csv`, `instances.csv`, the figures
-/// and `report.html`, written whole or not at all.
+/// and `report.html`, written whole or not at all (by the library's
+/// [`report::gain_study::run_study`]); here, the progress bar and what is printed.
 #[allow(clippy::too_many_arguments)]
 fn run_gain_study(
     study: &Study,
@@ -299,46 +300,46 @@ fn run_gain_study(
     adapter: Option<&str>,
     dir: ReportDir,
 ) -> Result<()> {
-    use hexrobust::analysis::gain_study;
-    let mc = montecarlo::with_overrides(study, instances, seed)?;
-    // the runner samples from the study's [montecarlo]: give it the overridden one
-    let study = &study.with_montecarlo(mc.clone());
-    let out = dir.out().to_path_buf();
-    let n_points = gain_study::points(study, gs, gain_study::analysis(study, gs, sp)?.as_ref()).len() as u64;
-    let pb = progress_bar(n_points * mc.instances);
-    let started = Instant::now();
-    let run = gain_study::run(study, gs, sp, mc.instances, backend, adapter, |done, _| {
-        if let Some(pb) = &pb {
-            pb.set_position(done);
-        }
+    let mut pb: Option<Option<indicatif::ProgressBar>> = None;
+    let done = report::gain_study::run_study(
+        study,
+        gs,
+        sp,
+        instances,
+        seed,
+        backend,
+        adapter,
+        dir,
+        |done, total| {
+            if let Some(pb) = pb.get_or_insert_with(|| progress_bar(total)) {
+                pb.set_position(done);
+            }
+        },
+    )
+    .map_err(|e| match e {
+        // a study that cannot be run as asked keeps its exit status
+        report::ReportError::Run(e) => anyhow::Error::new(e),
+        e => anyhow::Error::new(e),
     })?;
-    if let Some(pb) = pb {
+    if let Some(Some(pb)) = pb {
         pb.finish_and_clear();
     }
-    for n in &run.notices {
+    for n in &done.notices {
         warn!("{n}");
     }
-    let seconds = started.elapsed().as_secs_f64();
-    let summary = gain_study::summary(study, gs, &run, seconds);
-    write_whole(dir, |dir| {
-        std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
-        gain_study::write_points_csv(&dir.join("points.csv"), &summary)?;
-        gain_study::write_instances_csv(&dir.join("instances.csv"), &run)?;
-        report::gain_study::write(dir, study, gs, &summary, &run)?;
-        Ok(())
-    })?;
+    let s = &done.summary;
     say!(
         "{}: {} points x {} instances in {:.1} s on {}",
-        study.name,
-        run.points.len(),
-        mc.instances,
-        seconds,
-        run.backends.join(", then ")
+        s.study,
+        done.points,
+        s.instances_per_point,
+        s.seconds,
+        s.engine
     );
-    for line in report::gain_study::headline(gs, &summary) {
+    for line in &done.headline {
         say!("{line}");
     }
-    say!("report: {}", out.join("report.html").display());
+    say!("report: {}", done.out.join("report.html").display());
     Ok(())
 }
 

@@ -481,13 +481,13 @@ fn a_gain_study_on_the_gpu_matches_the_cpu() {
         crate::analysis::gain_study::summary(&study, &gs, &g, 0.0),
         crate::analysis::gain_study::summary(&study, &gs, &c, 0.0),
     );
-    for (i, (a, b)) in gs_["points"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .zip(cs_["points"].as_array().unwrap())
-        .enumerate()
-    {
-        assert_eq!(a, b, "point {i}: gpu {a} vs cpu {b}");
+    use crate::analysis::gain_study::Results;
+    let (Results::SwitchingGain(g), Results::SwitchingGain(c)) = (&gs_.results, &cs_.results) else {
+        panic!("switching-gain summaries")
+    };
+    assert_eq!(g.points.len(), c.points.len());
+    for (i, (a, b)) in g.points.iter().zip(&c.points).enumerate() {
+        assert_eq!(a, b, "point {i}: gpu {a:?} vs cpu {b:?}");
     }
+    assert_eq!(g.references, c.references, "the reference points");
 }
