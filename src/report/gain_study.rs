@@ -769,7 +769,7 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
         };
         marks.push(Mark::Dots {
             label: format!(
-                "{}'s own gains ({gains})",
+                "own gains of {}: {gains}",
                 controller_label(study, &p.id.controller)
             ),
             color: if p.id.law == Law::SuperTwisting {
@@ -1599,13 +1599,18 @@ fn points_csv(path: &Path, s: &Summary) -> Result<Vec<u8>, ReportError> {
     let coord_cols = Coords::default().columns().map(|c| c.0);
     let mut header: Vec<&str> = Vec::new();
     for r in &rows {
-        for (k, v) in r {
-            let empty_coord = coord_cols.contains(k) && v.is_empty();
-            if !header.contains(k) && !empty_coord {
+        for (k, _) in r {
+            if !header.contains(k) {
                 header.push(k);
             }
         }
     }
+    header.retain(|k| {
+        !coord_cols.contains(k)
+            || rows
+                .iter()
+                .any(|r| r.iter().any(|(c, v)| c == k && !v.is_empty()))
+    });
     let body: Vec<Vec<String>> = rows
         .iter()
         .map(|r| {
