@@ -696,6 +696,12 @@ impl Study {
             raw.chattering.as_ref(),
             raw.gain_margin.as_ref(),
             spec_names.as_deref(),
+            &controllers,
+            &raw.controllers
+                .0
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect::<Vec<_>>(),
             &mut c.problems,
         );
         if let Some(gs) = &gain_study {
@@ -945,15 +951,6 @@ impl Study {
         self.controller(law.name())
             .filter(|c| c.law == law)
             .or_else(|| self.only_of_law(law).ok())
-    }
-
-    /// The paper's PI and SMC controllers of the study, which the Monte Carlo
-    /// comparison pairs.
-    pub fn pi_smc(&self) -> [&NamedController; 2] {
-        Law::PI_SMC.map(|l| {
-            self.paper_controller(l)
-                .expect("a Monte Carlo study has a PI and an SMC")
-        })
     }
 
     /// The same study with its `[montecarlo]` replaced (e.g. by `--instances` and

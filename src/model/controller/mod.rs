@@ -35,8 +35,6 @@ pub enum Law {
 
 impl Law {
     pub const ALL: [Law; 3] = [Law::Pi, Law::Smc, Law::SuperTwisting];
-    /// The paper's two laws, in the order the reports still list them.
-    pub const PI_SMC: [Law; 2] = [Law::Pi, Law::Smc];
     /// The name a study file uses.
     pub fn name(self) -> &'static str {
         match self {
