@@ -7,10 +7,12 @@
 //!   (the counter-based hash and normals);
 //! - the platform: [`geometry`] (joints), [`kinematics`] (IK, Jacobian, FK),
 //!   [`trajectory`] (the inspection path and each leg's set-points and load);
-//! - one leg: [`plant`] (the actuator), [`sensor`] (quantisation, noise, velocity
+//! - one leg: [`plant`] (the actuator), [`friction`] (its friction and the lead
+//!   screw's back-drive, and stick–slip), [`sensor`] (quantisation, noise, velocity
 //!   filter), [`controller`] (PI and SMC).
 
 pub mod controller;
+pub mod friction;
 pub mod geometry;
 pub mod kinematics;
 pub mod linalg;

@@ -20,7 +20,13 @@
 //! `n_sub` equal substeps per control period. After each substep the end-stops are
 //! applied: the extension is clamped to `[0, stroke]` and a velocity pointing further
 //! into the stop is zeroed; an arrival at a stop counts one contact.
+//!
+//! **Friction.** [`advance_with_friction`] adds dry friction and the lead screw's
+//! load-dependent losses and self-locking ([`crate::model::friction`]): the same
+//! substeps, each split at the stops, breakaways and load reversals inside it. With
+//! [`Friction::none`] it is [`advance`], bit for bit.
 
+use crate::model::friction::{self, Friction};
 use crate::model::real::Real;
 
 /// Actuator parameters in SI units.
@@ -166,6 +172,63 @@ pub fn advance<T: Real>(
         (x, v) = rk4_step(act, x, v, f0, fm, f1, h);
         let touching;
         (x, v, touching) = end_stops(x, v, stroke);
+        if touching && !st.in_contact {
+            contacts += 1;
+        }
+        st.in_contact = touching;
+    }
+    st.x = x;
+    st.v = v;
+    contacts
+}
+
+/// Whether a leg that the end-stops did not clamp this substep still rests on a stop:
+/// it was in contact, and it is stuck (`v == 0`) exactly at a stop. With friction a
+/// leg pressed into a stop by less than its breakaway force stays there without
+/// crossing it, and must not count a new contact when it is later pushed harder.
+#[inline(always)]
+pub fn held_on_stop<T: Real>(in_contact: bool, x: T, v: T, stroke: T) -> bool {
+    in_contact & (v == T::zero()) & ((x == T::zero()) | (x == stroke))
+}
+
+/// [`advance`] with actuator friction and the lead screw's losses
+/// ([`crate::model::friction`]): the motor force `F_max d` on the motor side, the leg
+/// load and the disturbance on the rod side, each substep by
+/// [`friction::substep`](crate::model::friction::substep), then the end-stops. A leg
+/// stuck on a stop keeps its contact ([`held_on_stop`]). With [`Friction::none`] this
+/// is [`advance`] itself, bit for bit.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn advance_with_friction<T: Real>(
+    act: &Actuator<T>,
+    fr: &Friction<T>,
+    st: &mut LegState<T>,
+    duty: T,
+    load_n: T,
+    dist: &Disturbance<T>,
+    t0: T,
+    dt: T,
+    n_sub: u32,
+    stroke: T,
+) -> u32 {
+    if fr.is_none() {
+        return advance(act, st, duty, load_n, dist, t0, dt, n_sub, stroke);
+    }
+    let h = dt / T::c(n_sub as f64);
+    let fm = act.f_max * duty;
+    let mut contacts = 0;
+    let (mut x, mut v) = (st.x, st.v);
+    let (mut sn, mut cs) = (dist.omega_rad_s * t0 + dist.phase_rad).sin_cos_k();
+    for _ in 0..n_sub {
+        let l0 = load_n + dist.amplitude_n * sn;
+        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
+        let lm = load_n + dist.amplitude_n * sn;
+        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
+        let l1 = load_n + dist.amplitude_n * sn;
+        (x, v) = friction::substep(act, fr, x, v, fm, l0, lm, l1, h);
+        let hit;
+        (x, v, hit) = end_stops(x, v, stroke);
+        let touching = hit | held_on_stop(st.in_contact, x, v, stroke);
         if touching && !st.in_contact {
             contacts += 1;
         }

@@ -18,6 +18,7 @@ pub trait Real:
     /// The kernels' elementary functions: library ones in `f64`, the portable ones of
     /// [`crate::model::mathf`] in `f32` (mirrored in the shader).
     fn sin_cos_k(self) -> (Self, Self);
+    fn exp_k(self) -> Self;
     fn tanh_k(self) -> Self;
     fn ln_k(self) -> Self;
     /// Round half to even, as WGSL's `round`.
@@ -40,6 +41,10 @@ impl Real for f32 {
     #[inline(always)]
     fn sin_cos_k(self) -> (Self, Self) {
         crate::model::mathf::sin_cos(self)
+    }
+    #[inline(always)]
+    fn exp_k(self) -> Self {
+        crate::model::mathf::exp(self)
     }
     #[inline(always)]
     fn tanh_k(self) -> Self {
@@ -71,6 +76,10 @@ impl Real for f64 {
     #[inline(always)]
     fn sin_cos_k(self) -> (Self, Self) {
         self.sin_cos()
+    }
+    #[inline(always)]
+    fn exp_k(self) -> Self {
+        self.exp()
     }
     #[inline(always)]
     fn tanh_k(self) -> Self {

@@ -1,0 +1,1594 @@
+//! Actuator friction and the lead screw's back-drive behaviour, and how a leg sticks
+//! and slips at the plant's fixed step.
+//!
+//! # The model
+//!
+//! Every force is reflected to the rod through the screw's ideal lead `L`: a torque `τ`
+//! on the screw counts as the force `2π τ / L` on the rod. The screw's thread joins
+//! two sides of the leg:
+//!
+//! - the **motor side**: the reflected inertia `m` (rotor and gears; `m` is tens of
+//!   kilograms reflected, the rod's own mass a fraction of one), the drive `F_max d`,
+//!   the back-EMF and viscous term `b v`, and the load-independent friction of brushes,
+//!   gearbox, bearings and seals, a Stribeck curve
+//!   `F₀(v) = F_c + (F_s − F_c) exp(−(v/v_s)²)`;
+//! - the **rod side**: the axial load `F_L = p − k x` (payload and disturbance through
+//!   the Jacobian, and the spring), positive when it pushes the leg longer. With the
+//!   rod massless the thread carries exactly `F_L`.
+//!
+//! The thread's friction grows with the force it carries, by an amount that depends on
+//! the way power flows through it:
+//!
+//! - **motor driving** (the load opposes the motion, `F_L v < 0`): to move the load
+//!   `|F_L|` the screw's input must supply `|F_L| / η_f` (`η_f` the forward efficiency),
+//!   a loss `c_d |F_L|` with `c_d = 1/η_f − 1`;
+//! - **load driving** (the load pushes along the motion, `F_L v > 0`): of the load's
+//!   `|F_L|` only `η_b |F_L|` reaches the motor side (`η_b` the back-drive efficiency),
+//!   a loss `c_b |F_L|` with `c_b = 1 − η_b`. When `η_b ≤ 0` the loss is at least the
+//!   load itself, so the load cannot move the leg on its own: the screw is
+//!   **self-locking**.
+//!
+//! Adding both losses to the motor side, while the leg slides (`v ≠ 0`, `σ = sgn v`):
+//!
+//! ```text
+//! m v̇ = F_max d − b v + F_L − σ [F₀(v) + c(σ F_L) |F_L|],
+//! c(y) = c_b = 1 − η_b   if y > 0 (load driving),
+//!        c_d = 1/η_f − 1  otherwise (motor driving).
+//! ```
+//!
+//! With `F_c = F_s = 0` and `η_f = η_b = 1` this is the plant of
+//! [`crate::model::plant`]: `m v̇ = F_max d + p − b v − k x`. The friction term is
+//! continuous in `F_L` (both branches vanish at `F_L = 0`) and smooth in `v` on each
+//! side of zero; the Stribeck part uses the same static and sliding values for every
+//! load (the thread's own static-to-sliding drop is lumped into `F_s − F_c`).
+//!
+//! # The efficiencies of a sliding screw
+//!
+//! For a thread of lead angle `λ` (`tan λ = L / (π d_m)`, `d_m` the mean diameter) and
+//! friction coefficient `μ = tan φ` (for an acme or trapezoidal thread, the flank
+//! friction coefficient divided by the cosine of the flank half-angle, 14.5° or 15°), the
+//! force balance on the nut gives the torque that moves an axial load `W`: raising it
+//! (the screw drives) `τ = W (d_m/2) tan(λ + φ)`, lowering it (the load drives, the torque
+//! holds back) `τ = W (d_m/2) tan(λ − φ)`. The ideal lead turns `τ` into the force
+//! `τ / ((d_m/2) tan λ)`, so
+//!
+//! ```text
+//! η_f = tan λ / tan(λ + φ),      η_b = tan(λ − φ) / tan λ,
+//! ```
+//!
+//! and the screw is self-locking, `η_b ≤ 0`, exactly when `μ ≥ tan λ`. For small angles
+//! `c_d ≈ c_b ≈ μ / tan λ`: the load-dependent loss per newton of load is about the
+//! thread friction over the lead angle, in both directions. [`LeadScrew`] computes the
+//! efficiencies, including from a catalogue's forward efficiency.
+//!
+//! # Sticking
+//!
+//! At rest (`v = 0`) the force that would move the leg is `F_a = F_max d + F_L`. The leg
+//! stays put while `F_a` is within the static capacity in its direction `σ = sgn F_a`:
+//!
+//! ```text
+//! |F_a| ≤ F_s + c(σ F_L) |F_L|,
+//! ```
+//!
+//! which is the sliding friction at `v → 0` in the direction `σ`, so a leg that breaks
+//! away starts with zero net force (no jump in the acceleration). The cases of power
+//! flow, for a load of magnitude `W` (steady speeds for `|v| ≫ v_s`, where `F₀ = F_c`):
+//!
+//! - zero duty, `F_a = F_L`: the leg sticks while `η_b W ≤ F_s`; with `η_b ≤ 0` for
+//!   every load: **a self-locking leg does not sag**. A back-drivable one (`η_b W > F_s`)
+//!   sags at `|v| = (η_b W − F_c) / b`;
+//! - the motor raising the leg against the load: breakaway at `F_max d > F_s + W/η_f`,
+//!   steady `v = (F_max d − F_c − W/η_f) / b`;
+//! - the motor lowering the leg with the load: breakaway at `|F_max d| > F_s − η_b W`,
+//!   steady `|v| = (|F_max d| − F_c + η_b W) / b`. For a self-locking screw the load now
+//!   *costs* the motor `|η_b| W`.
+//!
+//! # Stick–slip at a fixed step
+//!
+//! The stick state is `v == 0` exactly; there is no other state
+//! ([`crate::model::plant::LegState`] is unchanged). Each RK4 substep of length `h` is
+//! split at the events inside it, in two phases with bounded work:
+//!
+//! 1. **Sliding** (`v ≠ 0`, direction `σ`): one RK4 step with the friction's sign held at
+//!    `σ` (the force law is smooth in `v` through zero on one branch, so the step keeps
+//!    its order past a stop, and the stop can be found on it).
+//!    - If the thread load `F_L` has changed sign over the step, `c(σ F_L) |F_L|` has a
+//!      corner there; its time is located and, if the leg still slides at it, the step
+//!      is redone in two parts (otherwise the stop below comes first). Without this the
+//!      order drops to about 2 wherever the load reverses during a slide.
+//!    - If the velocity keeps its sign, that is the substep. If not, the leg stopped
+//!      inside it: the stopping time `t*` is located on `σ v(t)`, each `v(t)` an RK4 step
+//!      from the start of the slide to `t`, and the leg is set at rest at `x(t*)`.
+//! 2. **At rest** from `t₀` (the substep's start, or `t*`): the static test above at
+//!    `t₀`. If it holds there and at the substep's end, the leg stays put (`x`
+//!    unchanged, `v = 0`). If it holds at `t₀` but not at the end, the breakaway time is
+//!    located on the margin `σ F_a − F_static`. From the breakaway (at once or located)
+//!    the leg slides, in the direction of the net force, for the rest of the substep, by
+//!    one RK4 step. Should that step's velocity end reversed (the force fell back within
+//!    it), the leg ends the substep at rest.
+//!
+//! Every location is [`LOCATE_ITERATIONS`] Illinois (modified regula falsi) iterations
+//! on a bracket of opposite signs, and returns the bracket's end on the far side of the
+//! event. Within a substep the load is known at the RK4 stage times (`l0`, `lm`, `l1` at
+//! the start, middle and end); at other times it is the quadratic through them, exact for
+//! the held leg load and `O(h³)` for the disturbance. A substep with no event is one RK4
+//! step on the stage values, as in the frictionless plant.
+//!
+//! Why event location and not a Karnopp band: a Karnopp model sticks the leg while `|v|`
+//! is inside a band `Δv` that must be wider than one step's velocity change (`|v̇| h`),
+//! so it ties the model to the step, lets the leg creep inside the band and makes the
+//! scheme first order at every transition; a naive `sgn v` chatters about zero. Locating
+//! the events keeps the velocity exactly zero while stuck (a self-locking leg's
+//! extension is frozen bit for bit), keeps RK4's fourth order through the transitions
+//! (observed in the tests), needs no extra state for the kernels, and is deterministic:
+//! fixed iteration counts, no recursion, two phases. Its cost falls only on substeps with
+//! an event.
+//!
+//! Not resolved inside a substep: a second reversal of the thread load, a reversal
+//! during the slide that follows a breakaway, and a force that rises above breakaway and
+//! falls back within the substep (the breakaway test looks at the substep's end). Each
+//! is two events in one substep (well under 1 ms) or a force varying at kilohertz rates;
+//! when it happens the error is that of one RK4 step across a corner, or a slip shorter
+//! than one substep that is missed.
+
+use crate::model::plant::Actuator;
+use crate::model::real::Real;
+
+/// Illinois iterations that locate an event (a stop, a breakaway, a reversal of the
+/// thread load) inside a substep. The iteration converges superlinearly (order ≈ 1.44)
+/// from the bracket of the whole substep; 12 iterations bring the event times of the
+/// tests to rounding in `f64` (their convergence runs reach the rounding floor with the
+/// order intact).
+pub const LOCATE_ITERATIONS: u32 = 12;
+
+/// The Stribeck exponent `−(v/v_s)²` is floored here, inside the domain of
+/// [`crate::model::mathf::exp`] (`e^−80 ≈ 2e-35`, zero next to `F_s − F_c`).
+pub const STRIBECK_EXP_FLOOR: f64 = -80.0;
+
+/// Friction parameters as a datasheet or a bench test gives them, in SI units.
+///
+/// The load-independent part (`coulomb_n`, `breakaway_n`, `stribeck_velocity_m_s`) is
+/// what the actuator needs to move with no load: its no-load current times `F_max` over
+/// the stall current, and the force that first moves it (a push test, or the current at
+/// which it starts). The load-dependent part is the screw's two efficiencies: the
+/// forward one is printed in lead-screw catalogues (acme 20–40 %, ball 80–90 %), and the
+/// back-drive one follows from the same screw (see [`LeadScrew`]) or from the
+/// datasheet's "self-locking" (any `η_b ≤ 0`) and a test of the motor force needed to
+/// lower a known load (`F_s − η_b W`). Efficiencies rather than a lead angle and a
+/// friction coefficient because they are what is printed and what can be measured on
+/// the assembled actuator, and they stay meaningful when the gearbox adds its own
+/// losses; [`LeadScrew`] converts from the thread's geometry where that is what is known.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrictionParams {
+    /// Coulomb (sliding) friction F_c (N).
+    pub coulomb_n: f64,
+    /// Static (breakaway) friction F_s ≥ F_c (N).
+    pub breakaway_n: f64,
+    /// Stribeck velocity v_s > 0 (m/s).
+    pub stribeck_velocity_m_s: f64,
+    /// Forward efficiency η_f of the screw, in (0, 1].
+    pub forward_efficiency: f64,
+    /// Back-drive efficiency η_b ≤ η_f; η_b ≤ 0 is a self-locking screw.
+    pub backdrive_efficiency: f64,
+}
+
+/// Why a [`FrictionParams`] is not physical.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum FrictionError {
+    #[error("Coulomb friction must be finite and ≥ 0 N, got {0}")]
+    Coulomb(f64),
+    #[error("breakaway friction must be finite and ≥ the Coulomb friction {coulomb} N, got {breakaway}")]
+    Breakaway { breakaway: f64, coulomb: f64 },
+    #[error("Stribeck velocity must be finite and > 0 m/s, got {0}")]
+    Stribeck(f64),
+    #[error("forward efficiency must be in (0, 1], got {0}")]
+    Forward(f64),
+    #[error("back-drive efficiency must be finite and ≤ the forward efficiency {forward}, got {backdrive}")]
+    Backdrive { backdrive: f64, forward: f64 },
+}
+
+impl FrictionParams {
+    /// No friction and an ideal screw: the frictionless plant.
+    pub const fn none() -> Self {
+        FrictionParams {
+            coulomb_n: 0.0,
+            breakaway_n: 0.0,
+            // any positive value: it multiplies F_s − F_c = 0
+            stribeck_velocity_m_s: 1.0,
+            forward_efficiency: 1.0,
+            backdrive_efficiency: 1.0,
+        }
+    }
+
+    /// Typical values for a small 12 V acme-screw linear actuator of about 150 N at full
+    /// duty, as assumptions (ranges in `docs/model.md`): F_c = 6 N and F_s = 9 N (4 % and
+    /// 6 % of the full-duty force), v_s = 2 mm/s, and the efficiencies of
+    /// [`LeadScrew::typical_acme`] (2 mm lead on a 7 mm mean diameter, μ = 0.15):
+    /// η_f ≈ 0.37, η_b ≈ −0.64, self-locking.
+    pub fn typical_acme_12v() -> Self {
+        let screw = LeadScrew::typical_acme();
+        FrictionParams {
+            coulomb_n: 6.0,
+            breakaway_n: 9.0,
+            stribeck_velocity_m_s: 2e-3,
+            forward_efficiency: screw.forward_efficiency(),
+            backdrive_efficiency: screw.backdrive_efficiency(),
+        }
+    }
+
+    /// Checks that the parameters describe a physical actuator.
+    pub fn validate(&self) -> Result<(), FrictionError> {
+        let fin = |x: f64| x.is_finite();
+        if !(fin(self.coulomb_n) && self.coulomb_n >= 0.0) {
+            return Err(FrictionError::Coulomb(self.coulomb_n));
+        }
+        if !(fin(self.breakaway_n) && self.breakaway_n >= self.coulomb_n) {
+            return Err(FrictionError::Breakaway {
+                breakaway: self.breakaway_n,
+                coulomb: self.coulomb_n,
+            });
+        }
+        if !(fin(self.stribeck_velocity_m_s) && self.stribeck_velocity_m_s > 0.0) {
+            return Err(FrictionError::Stribeck(self.stribeck_velocity_m_s));
+        }
+        if !(self.forward_efficiency > 0.0 && self.forward_efficiency <= 1.0) {
+            return Err(FrictionError::Forward(self.forward_efficiency));
+        }
+        if !(fin(self.backdrive_efficiency) && self.backdrive_efficiency <= self.forward_efficiency) {
+            return Err(FrictionError::Backdrive {
+                backdrive: self.backdrive_efficiency,
+                forward: self.forward_efficiency,
+            });
+        }
+        Ok(())
+    }
+
+    /// The load alone cannot move the leg: η_b ≤ 0.
+    pub fn self_locking(&self) -> bool {
+        self.backdrive_efficiency <= 0.0
+    }
+
+    /// Load-dependent loss per newton of load while the motor drives, `1/η_f − 1`.
+    pub fn drive_coefficient(&self) -> f64 {
+        1.0 / self.forward_efficiency - 1.0
+    }
+
+    /// Load-dependent loss per newton of load while the load drives, `1 − η_b`.
+    pub fn backdrive_coefficient(&self) -> f64 {
+        1.0 - self.backdrive_efficiency
+    }
+
+    /// The load-independent friction at speed `v`, `F_c + (F_s − F_c) exp(−(v/v_s)²)`.
+    pub fn stribeck(&self, v: f64) -> f64 {
+        let u = v / self.stribeck_velocity_m_s;
+        self.coulomb_n + (self.breakaway_n - self.coulomb_n) * (-(u * u)).exp()
+    }
+
+    /// The largest friction force the plant can produce while the leg's velocity stays in
+    /// `[v_lo, v_hi]` (m/s) and the axial load on the screw within `±load_max_n`:
+    ///
+    /// ```text
+    /// F₀(v*) + max(c_d, c_b) load_max,     v* = the v in [v_lo, v_hi] nearest zero.
+    /// ```
+    ///
+    /// Sliding friction is `F₀(|v|) + c |F_L|` with `F₀` largest at the smallest speed and
+    /// both branches `c` reachable at either sign of `v`; at rest (when the range holds
+    /// zero) the static friction balances the applied force up to `F_s + c |F_L|`, the
+    /// same bound. This is the friction's share of the bound on `|p̃|` that the
+    /// controllers' nominal model leaves out.
+    pub fn max_force(&self, v_lo: f64, v_hi: f64, load_max_n: f64) -> f64 {
+        assert!(v_lo <= v_hi, "empty velocity range [{v_lo}, {v_hi}]");
+        let v_star = if v_lo <= 0.0 && v_hi >= 0.0 {
+            0.0
+        } else {
+            v_lo.abs().min(v_hi.abs())
+        };
+        let c = self.drive_coefficient().max(self.backdrive_coefficient());
+        self.stribeck(v_star) + c * load_max_n.abs()
+    }
+}
+
+/// A sliding lead screw (acme or trapezoidal), as a catalogue describes it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LeadScrew {
+    /// Advance per turn L (m).
+    pub lead_m: f64,
+    /// Mean (pitch) diameter d_m (m).
+    pub mean_diameter_m: f64,
+    /// Effective thread friction coefficient μ = tan φ (for an acme thread the flank
+    /// coefficient divided by cos 14.5°).
+    pub friction_coefficient: f64,
+}
+
+impl LeadScrew {
+    /// A small actuator's screw (an assumption): 2 mm lead on a 7 mm mean diameter
+    /// (λ ≈ 5.2°), μ = 0.15 (lubricated steel on bronze or acetal, thread angle
+    /// included).
+    pub const fn typical_acme() -> Self {
+        LeadScrew {
+            lead_m: 2e-3,
+            mean_diameter_m: 7e-3,
+            friction_coefficient: 0.15,
+        }
+    }
+
+    /// The screw with this lead and diameter whose forward efficiency is `eta_f`, the
+    /// figure catalogues print: `tan(λ + φ) = tan λ / η_f`.
+    pub fn from_forward_efficiency(lead_m: f64, mean_diameter_m: f64, eta_f: f64) -> Self {
+        let lam = (lead_m / (std::f64::consts::PI * mean_diameter_m)).atan();
+        let phi = (lam.tan() / eta_f).atan() - lam;
+        LeadScrew {
+            lead_m,
+            mean_diameter_m,
+            friction_coefficient: phi.tan(),
+        }
+    }
+
+    /// tan λ = L / (π d_m).
+    pub fn tan_lead_angle(&self) -> f64 {
+        self.lead_m / (std::f64::consts::PI * self.mean_diameter_m)
+    }
+
+    /// η_f = tan λ / tan(λ + φ).
+    pub fn forward_efficiency(&self) -> f64 {
+        let t = self.tan_lead_angle();
+        let mu = self.friction_coefficient;
+        // tan(λ + φ) = (tan λ + μ) / (1 − μ tan λ)
+        t * (1.0 - mu * t) / (t + mu)
+    }
+
+    /// η_b = tan(λ − φ) / tan λ.
+    pub fn backdrive_efficiency(&self) -> f64 {
+        let t = self.tan_lead_angle();
+        let mu = self.friction_coefficient;
+        // tan(λ − φ) = (tan λ − μ) / (1 + μ tan λ)
+        (t - mu) / ((1.0 + mu * t) * t)
+    }
+
+    /// The load cannot turn the screw: μ ≥ tan λ.
+    pub fn self_locking(&self) -> bool {
+        self.friction_coefficient >= self.tan_lead_angle()
+    }
+}
+
+/// The friction in the simulation's precision, as the kernels use it.
+///
+/// The coefficients are computed once in `f64` from [`FrictionParams`] and rounded,
+/// so every backend uses the same numbers.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Friction<T> {
+    /// Coulomb friction F_c (N).
+    pub f_c: T,
+    /// Stribeck excess F_s − F_c (N).
+    pub f_sc: T,
+    /// 1 / v_s (s/m).
+    pub inv_vs: T,
+    /// Loss per newton of load while the motor drives, 1/η_f − 1.
+    pub c_drive: T,
+    /// Loss per newton of load while the load drives, 1 − η_b.
+    pub c_back: T,
+}
+
+impl<T: Real> Friction<T> {
+    /// From validated parameters.
+    pub fn new(p: &FrictionParams) -> Self {
+        Friction {
+            f_c: T::c(p.coulomb_n),
+            f_sc: T::c(p.breakaway_n - p.coulomb_n),
+            inv_vs: T::c(1.0 / p.stribeck_velocity_m_s),
+            c_drive: T::c(p.drive_coefficient()),
+            c_back: T::c(p.backdrive_coefficient()),
+        }
+    }
+
+    /// No friction: [`crate::model::plant::advance_with_friction`] is then the
+    /// frictionless [`crate::model::plant::advance`].
+    pub fn none() -> Self {
+        Friction::new(&FrictionParams::none())
+    }
+
+    /// All friction coefficients zero.
+    #[inline(always)]
+    pub fn is_none(&self) -> bool {
+        let z = T::zero();
+        (self.f_c == z) & (self.f_sc == z) & (self.c_drive == z) & (self.c_back == z)
+    }
+
+    /// The load-independent friction at speed `v`, `F_c + (F_s − F_c) exp(−(v/v_s)²)`.
+    #[inline(always)]
+    pub fn stribeck(&self, v: T) -> T {
+        let u = v * self.inv_vs;
+        self.f_c + self.f_sc * (-(u * u)).max(T::c(STRIBECK_EXP_FLOOR)).exp_k()
+    }
+
+    /// Loss per newton of the thread load `fl` for motion in the direction `s` (±1):
+    /// `1 − η_b` when the load pushes along the motion, `1/η_f − 1` otherwise.
+    #[inline(always)]
+    pub fn load_coefficient(&self, s: T, fl: T) -> T {
+        if s * fl > T::zero() {
+            self.c_back
+        } else {
+            self.c_drive
+        }
+    }
+
+    /// The friction force (N, signed, opposing motion in the direction `s`) on a leg
+    /// sliding at `v` in the direction `s` (±1) under the thread load `fl`.
+    #[inline(always)]
+    pub fn sliding(&self, s: T, v: T, fl: T) -> T {
+        s * (self.stribeck(v) + self.load_coefficient(s, fl) * fl.abs())
+    }
+
+    /// The static capacity (N) against motion in the direction `s` (±1) under the thread
+    /// load `fl`: `F_s + c |F_L|`, the sliding friction at `v → 0` (`x · 1 = x`, so the
+    /// two agree to the bit).
+    #[inline(always)]
+    pub fn static_capacity(&self, s: T, fl: T) -> T {
+        self.f_c + self.f_sc + self.load_coefficient(s, fl) * fl.abs()
+    }
+
+    /// How far the force `fa` that would move a resting leg in the direction `s` exceeds
+    /// the static capacity: the leg breaks away when this is positive.
+    #[inline(always)]
+    pub fn breakaway_margin(&self, s: T, fa: T, fl: T) -> T {
+        s * fa - self.static_capacity(s, fl)
+    }
+}
+
+/// The load at the fraction `u` of a substep, on the quadratic through the stage values
+/// `l0`, `lm`, `l1`: `l0 + u (c1 + u c2)` with `c1 = 4 lm − 3 l0 − l1`,
+/// `c2 = 2 (l0 + l1) − 4 lm` (the caller computes `c1`, `c2` once per substep).
+#[inline(always)]
+pub fn interp<T: Real>(l0: T, c1: T, c2: T, u: T) -> T {
+    l0 + u * (c1 + u * c2)
+}
+
+/// The acceleration of a leg sliding in the direction `s` under the motor force `fm`
+/// and the rod-side load `l` (before the spring).
+#[inline(always)]
+fn slide_accel<T: Real>(a: &Actuator<T>, fr: &Friction<T>, s: T, x: T, v: T, fm: T, l: T) -> T {
+    let fl = l - a.k * x;
+    (fm + fl - a.b * v - fr.sliding(s, v, fl)) / a.m
+}
+
+/// One classical RK4 step of length `h` of a leg sliding in the direction `s` (the
+/// friction's sign held), with the load `la`, `lmid`, `lb` at its start, middle and end.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn slide_step<T: Real>(
+    a: &Actuator<T>,
+    fr: &Friction<T>,
+    s: T,
+    x: T,
+    v: T,
+    fm: T,
+    la: T,
+    lmid: T,
+    lb: T,
+    h: T,
+) -> (T, T) {
+    let half = T::c(0.5);
+    let sixth = T::c(1.0 / 6.0);
+    let two = T::c(2.0);
+    let k1x = v;
+    let k1v = slide_accel(a, fr, s, x, v, fm, la);
+    let k2x = v + half * h * k1v;
+    let k2v = slide_accel(a, fr, s, x + half * h * k1x, k2x, fm, lmid);
+    let k3x = v + half * h * k2v;
+    let k3v = slide_accel(a, fr, s, x + half * h * k2x, k3x, fm, lmid);
+    let k4x = v + h * k3v;
+    let k4v = slide_accel(a, fr, s, x + h * k3x, k4x, fm, lb);
+    (
+        x + h * sixth * (k1x + two * k2x + two * k3x + k4x),
+        v + h * sixth * (k1v + two * k2v + two * k3v + k4v),
+    )
+}
+
+/// A sliding step from `(xa, va)` at the time `ta` into the substep (the fraction
+/// `ua = ta/h`) to the time `t`, with the load on the substep's quadratic.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn slide_from<T: Real>(
+    a: &Actuator<T>,
+    fr: &Friction<T>,
+    s: T,
+    xa: T,
+    va: T,
+    fm: T,
+    l0: T,
+    c1: T,
+    c2: T,
+    ta: T,
+    t: T,
+    h: T,
+) -> (T, T) {
+    let ua = ta / h;
+    let u = t / h;
+    slide_step(
+        a,
+        fr,
+        s,
+        xa,
+        va,
+        fm,
+        interp(l0, c1, c2, ua),
+        interp(l0, c1, c2, T::c(0.5) * (ua + u)),
+        interp(l0, c1, c2, u),
+        t - ta,
+    )
+}
+
+/// Locates the stop of a leg sliding in the direction `s` from `(xa, va)` at `ta`
+/// whose velocity has changed sign by the end `h` of the substep (`v1` there):
+/// Illinois on `s v(t)`, `v(t)` a sliding step from `ta` to `t`. Returns the end of the
+/// final bracket, where the leg has stopped, and its extension there.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn locate_stop<T: Real>(
+    a: &Actuator<T>,
+    fr: &Friction<T>,
+    s: T,
+    ta: T,
+    xa: T,
+    va: T,
+    x1: T,
+    v1: T,
+    fm: T,
+    l0: T,
+    c1: T,
+    c2: T,
+    h: T,
+) -> (T, T) {
+    let half = T::c(0.5);
+    let (mut lo, mut flo) = (ta, s * va);
+    let (mut hi, mut fhi, mut xhi) = (h, s * v1, x1);
+    let mut side = 0i32;
+    for _ in 0..LOCATE_ITERATIONS {
+        // flo > 0 ≥ fhi, so the secant's root lies in [lo, hi]
+        let t = (lo * fhi - hi * flo) / (fhi - flo);
+        let (xt, vt) = slide_from(a, fr, s, xa, va, fm, l0, c1, c2, ta, t, h);
+        let ft = s * vt;
+        if ft > T::zero() {
+            lo = t;
+            flo = ft;
+            if side == 1 {
+                fhi = fhi * half;
+            }
+            side = 1;
+        } else {
+            hi = t;
+            fhi = ft;
+            xhi = xt;
+            if side == -1 {
+                flo = flo * half;
+            }
+            side = -1;
+        }
+    }
+    (xhi, hi)
+}
+
+/// Locates the reversal of the thread load `F_L = l(t) − k x(t)` of a leg sliding in the
+/// direction `s` from `(x0, v0)` at the substep's start, where `F_L` is `fl0` and at the
+/// end `fl1` on the other side of zero: Illinois on `±F_L(t)`, `x(t)` a sliding step
+/// of length `t`. Returns the state and the time at the end of the final bracket, where
+/// the load has reversed.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn locate_load_reversal<T: Real>(
+    a: &Actuator<T>,
+    fr: &Friction<T>,
+    s: T,
+    x0: T,
+    v0: T,
+    x1: T,
+    v1: T,
+    fl0: T,
+    fl1: T,
+    fm: T,
+    l0: T,
+    c1: T,
+    c2: T,
+    h: T,
+) -> (T, T, T) {
+    let half = T::c(0.5);
+    let zero = T::zero();
+    // oriented so that the start is ≥ 0 and the end ≤ 0 (not both zero)
+    let o = if fl0 > zero { T::one() } else { -T::one() };
+    let (mut lo, mut flo) = (zero, o * fl0);
+    let (mut hi, mut fhi, mut xhi, mut vhi) = (h, o * fl1, x1, v1);
+    let mut side = 0i32;
+    for _ in 0..LOCATE_ITERATIONS {
+        let t = (lo * fhi - hi * flo) / (fhi - flo);
+        let (xt, vt) = slide_from(a, fr, s, x0, v0, fm, l0, c1, c2, zero, t, h);
+        let ft = o * (interp(l0, c1, c2, t / h) - a.k * xt);
+        if ft > zero {
+            lo = t;
+            flo = ft;
+            if side == 1 {
+                fhi = fhi * half;
+            }
+            side = 1;
+        } else {
+            hi = t;
+            fhi = ft;
+            xhi = xt;
+            vhi = vt;
+            if side == -1 {
+                flo = flo * half;
+            }
+            side = -1;
+        }
+    }
+    (xhi, vhi, hi)
+}
+
+/// Locates the breakaway of a leg resting at `x` between `t0` (margin `m0 ≤ 0`) and the
+/// substep's end `h` (margin `m1 > 0`) in the direction `s`: Illinois on the margin.
+/// Returns the end of the final bracket, where the leg has broken away.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn locate_breakaway<T: Real>(
+    fr: &Friction<T>,
+    s: T,
+    fm: T,
+    kx: T,
+    l0: T,
+    c1: T,
+    c2: T,
+    t0: T,
+    m0: T,
+    h: T,
+    m1: T,
+) -> T {
+    let half = T::c(0.5);
+    let (mut lo, mut flo) = (t0, m0);
+    let (mut hi, mut fhi) = (h, m1);
+    let mut side = 0i32;
+    for _ in 0..LOCATE_ITERATIONS {
+        // flo ≤ 0 < fhi
+        let t = (lo * fhi - hi * flo) / (fhi - flo);
+        let fl = interp(l0, c1, c2, t / h) - kx;
+        let ft = fr.breakaway_margin(s, fm + fl, fl);
+        if ft > T::zero() {
+            hi = t;
+            fhi = ft;
+            if side == 1 {
+                flo = flo * half;
+            }
+            side = 1;
+        } else {
+            lo = t;
+            flo = ft;
+            if side == -1 {
+                fhi = fhi * half;
+            }
+            side = -1;
+        }
+    }
+    hi
+}
+
+/// `+1` unless `y < 0`.
+#[inline(always)]
+fn dir<T: Real>(y: T) -> T {
+    if y < T::zero() {
+        -T::one()
+    } else {
+        T::one()
+    }
+}
+
+/// One plant substep of length `h` with friction: the motor force `fm = F_max d` held,
+/// the rod-side load (leg load plus disturbance, before the spring) `l0`, `lm`, `l1` at
+/// the substep's start, middle and end. Stops, breakaways and reversals of the thread
+/// load inside the substep are located (see the module documentation). Returns the new
+/// `(x, v)`; `v == 0` is the stick state. The end-stops are the caller's, as in the
+/// frictionless plant.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn substep<T: Real>(
+    a: &Actuator<T>,
+    fr: &Friction<T>,
+    x: T,
+    v: T,
+    fm: T,
+    l0: T,
+    lm: T,
+    l1: T,
+    h: T,
+) -> (T, T) {
+    let zero = T::zero();
+    let c1 = T::c(4.0) * lm - T::c(3.0) * l0 - l1;
+    let c2 = T::c(2.0) * (l0 + l1) - T::c(4.0) * lm;
+    let (mut x, mut t0) = (x, zero);
+    // Phase 1: sliding.
+    if v != zero {
+        let s = dir(v);
+        let (mut xa, mut va, mut ta) = (x, v, zero);
+        let (mut x1, mut v1) = slide_step(a, fr, s, x, v, fm, l0, lm, l1, h);
+        // the thread load changing sign puts a corner in c |F_L|: split the step there,
+        // unless the leg stops first (then the stop is located before the corner)
+        let fl0 = l0 - a.k * x;
+        let fl1 = l1 - a.k * x1;
+        let loaded = (fr.c_drive > zero) | (fr.c_back > zero);
+        if loaded & ((fl0 > zero) != (fl1 > zero)) {
+            let (xr, vr, tr) = locate_load_reversal(a, fr, s, x, v, x1, v1, fl0, fl1, fm, l0, c1, c2, h);
+            if s * vr > zero {
+                (xa, va, ta) = (xr, vr, tr);
+                (x1, v1) = slide_from(a, fr, s, xr, vr, fm, l0, c1, c2, tr, h, h);
+            }
+        }
+        if s * v1 > zero {
+            return (x1, v1);
+        }
+        (x, t0) = locate_stop(a, fr, s, ta, xa, va, x1, v1, fm, l0, c1, c2, h);
+    }
+    // Phase 2: at rest from t0.
+    let kx = a.k * x;
+    let fl0 = interp(l0, c1, c2, t0 / h) - kx;
+    let fa0 = fm + fl0;
+    let s0 = dir(fa0);
+    let m0 = fr.breakaway_margin(s0, fa0, fl0);
+    let (tb, s) = if m0 > zero {
+        (t0, s0)
+    } else {
+        let fl1 = l1 - kx;
+        let fa1 = fm + fl1;
+        let s1 = dir(fa1);
+        let m1 = fr.breakaway_margin(s1, fa1, fl1);
+        if m1 <= zero {
+            return (x, zero);
+        }
+        // the margin at t0 in the direction s1 is ≤ 0: it is m0 when s1 = s0, and
+        // −|F_a| − capacity otherwise
+        let m0s = fr.breakaway_margin(s1, fa0, fl0);
+        (locate_breakaway(fr, s1, fm, kx, l0, c1, c2, t0, m0s, h, m1), s1)
+    };
+    // Slide from rest over [tb, h].
+    let (x1, v1) = if tb == zero {
+        slide_step(a, fr, s, x, zero, fm, l0, lm, l1, h)
+    } else {
+        slide_from(a, fr, s, x, zero, fm, l0, c1, c2, tb, h, h)
+    };
+    if s * v1 > zero {
+        (x1, v1)
+    } else {
+        (x1, zero)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::plant::{advance, advance_with_friction, Disturbance, LegState};
+    use crate::model::rng::{hash4, uniform};
+
+    const DT: f64 = 1e-3;
+
+    /// A leg, its friction and its inputs; the duty is a function of the period index.
+    #[derive(Clone, Copy)]
+    struct Scenario {
+        act: Actuator<f64>,
+        fr: FrictionParams,
+        x0: f64,
+        v0: f64,
+        load: f64,
+        amp: f64,
+        omega: f64,
+        phase: f64,
+        stroke: f64,
+        periods: usize,
+        duty: fn(usize) -> f64,
+    }
+
+    fn act_t<T: Real>(a: &Actuator<f64>) -> Actuator<T> {
+        Actuator {
+            m: T::c(a.m),
+            b: T::c(a.b),
+            k: T::c(a.k),
+            f_max: T::c(a.f_max),
+        }
+    }
+
+    /// `(x, v, contacts)` at the end of every period.
+    fn simulate<T: Real>(sc: &Scenario, n_sub: u32) -> Vec<(f64, f64, u32)> {
+        let a = act_t::<T>(&sc.act);
+        let fr = Friction::<T>::new(&sc.fr);
+        let d = Disturbance::<T>::new(sc.amp, sc.omega, sc.phase, DT / n_sub as f64 / 2.0);
+        let mut st = LegState {
+            x: T::c(sc.x0),
+            v: T::c(sc.v0),
+            in_contact: false,
+        };
+        let mut contacts = 0;
+        (0..sc.periods)
+            .map(|k| {
+                contacts += advance_with_friction(
+                    &a,
+                    &fr,
+                    &mut st,
+                    T::c((sc.duty)(k)),
+                    T::c(sc.load),
+                    &d,
+                    T::c(k as f64 * DT),
+                    T::c(DT),
+                    n_sub,
+                    T::c(sc.stroke),
+                );
+                (st.x.f64(), st.v.f64(), contacts)
+            })
+            .collect()
+    }
+
+    /// Pure Coulomb friction (F_s = F_c), an ideal screw.
+    fn coulomb(f_c: f64) -> FrictionParams {
+        FrictionParams {
+            coulomb_n: f_c,
+            breakaway_n: f_c,
+            ..FrictionParams::none()
+        }
+    }
+
+    fn block(m: f64, b: f64) -> Actuator<f64> {
+        Actuator {
+            m,
+            b,
+            k: 0.0,
+            f_max: 100.0,
+        }
+    }
+
+    /// The study's actuator: 40 kg reflected, 1500 N·s/m, no spring, 150 N.
+    fn leg() -> Actuator<f64> {
+        Actuator {
+            m: 40.0,
+            b: 1500.0,
+            k: 0.0,
+            f_max: 150.0,
+        }
+    }
+
+    fn base(act: Actuator<f64>, fr: FrictionParams) -> Scenario {
+        Scenario {
+            act,
+            fr,
+            x0: 0.1,
+            v0: 0.0,
+            load: 0.0,
+            amp: 0.0,
+            omega: 0.0,
+            phase: 0.0,
+            stroke: 0.2,
+            periods: 1000,
+            duty: |_| 0.0,
+        }
+    }
+
+    #[test]
+    fn none_is_bit_identical_to_the_frictionless_plant() {
+        fn check<T: Real>(case: u32) {
+            let r = |stream: u32| uniform::<f64>(hash4(17, case, stream, 0));
+            let a = Actuator {
+                m: T::c(1.0 + 59.0 * r(0)),
+                b: T::c(3000.0 * r(1)),
+                k: T::c(if case.is_multiple_of(3) { 0.0 } else { 500.0 * r(2) }),
+                f_max: T::c(50.0 + 250.0 * r(3)),
+            };
+            let n_sub = 1 + (hash4(17, case, 4, 0) % 8);
+            let d = Disturbance::<T>::new(30.0 * r(5), 100.0 * r(6), 6.0 * r(7), DT / n_sub as f64 / 2.0);
+            let stroke = T::c(0.2);
+            let x0 = match case % 5 {
+                0 => 0.0,
+                1 => 0.2,
+                _ => -0.01 + 0.22 * r(8),
+            };
+            let v0 = if case.is_multiple_of(7) {
+                0.0
+            } else {
+                0.4 * r(9) - 0.2
+            };
+            let mut old = LegState {
+                x: T::c(x0),
+                v: T::c(v0),
+                in_contact: case.is_multiple_of(2),
+            };
+            let mut new = old;
+            let load = T::c(100.0 * r(10) - 50.0);
+            let t_start = 10.0 * r(11);
+            for k in 0..20u32 {
+                let duty = T::c(if k % 4 == 3 {
+                    0.0
+                } else {
+                    2.4 * uniform::<f64>(hash4(17, case, 12, k)) - 1.2
+                });
+                let t0 = T::c(t_start + k as f64 * DT);
+                let c_old = advance(&a, &mut old, duty, load, &d, t0, T::c(DT), n_sub, stroke);
+                let c_new = advance_with_friction(
+                    &a,
+                    &Friction::none(),
+                    &mut new,
+                    duty,
+                    load,
+                    &d,
+                    t0,
+                    T::c(DT),
+                    n_sub,
+                    stroke,
+                );
+                assert_eq!(c_old, c_new, "case {case} period {k}");
+                // f32 → f64 is exact and injective, so equal f64 bits are equal bits
+                assert_eq!(
+                    old.x.f64().to_bits(),
+                    new.x.f64().to_bits(),
+                    "case {case} period {k}"
+                );
+                assert_eq!(
+                    old.v.f64().to_bits(),
+                    new.v.f64().to_bits(),
+                    "case {case} period {k}"
+                );
+                assert_eq!(old.in_contact, new.in_contact, "case {case} period {k}");
+            }
+        }
+        assert!(Friction::<f32>::none().is_none() && Friction::<f64>::none().is_none());
+        assert!(!Friction::<f64>::new(&FrictionParams::typical_acme_12v()).is_none());
+        for case in 0..3000 {
+            check::<f32>(case);
+            check::<f64>(case);
+        }
+    }
+
+    /// A mass under Coulomb friction alone (b = 0): constant deceleration
+    /// `a = (F − F_c)/m` while it slides forward, so it stops at `t_s = m v₀/(F_c − F)`
+    /// after `d = v₀ t_s / 2`, and stays stopped since `|F| < F_s`. RK4 integrates
+    /// constant accelerations exactly and the stop is located on a linear `v(t)`, so the
+    /// closed form holds to rounding.
+    #[test]
+    fn coulomb_block_stops_in_closed_form_and_stays_stopped() {
+        let (m, f_c, v0, x0) = (10.0, 20.0, 0.1037, 0.3);
+        for f in [8.0, 0.0, -8.0] {
+            let sc = Scenario {
+                x0,
+                v0,
+                stroke: 1.0,
+                duty: if f == 8.0 {
+                    |_| 0.08
+                } else if f == 0.0 {
+                    |_| 0.0
+                } else {
+                    |_| -0.08
+                },
+                ..base(block(m, 0.0), coulomb(f_c))
+            };
+            let a = (f - f_c) / m;
+            let t_s = -v0 / a;
+            let d = v0 * t_s / 2.0;
+            for n_sub in [1, 4] {
+                for (k, &(x, v, _)) in simulate::<f64>(&sc, n_sub).iter().enumerate() {
+                    let t = (k + 1) as f64 * DT;
+                    if t < t_s {
+                        assert!((v - (v0 + a * t)).abs() < 1e-14, "F {f} t {t}: v {v}");
+                        assert!((x - (x0 + v0 * t + a * t * t / 2.0)).abs() < 1e-14);
+                    } else {
+                        assert_eq!(v, 0.0, "F {f} t {t}: stuck");
+                        assert!((x - (x0 + d)).abs() < 1e-14, "F {f}: x {x} vs {}", x0 + d);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Coulomb friction and a force beyond it. Along the motion the block never stops:
+    /// `x = x₀ + v₀ t + (F − F_c) t²/(2m)`. Against it with `|F| > F_s` it stops at
+    /// `t_s = m v₀/(|F| + F_c)`, `x_s = x₀ + v₀ t_s/2`, breaks away backwards at once and
+    /// slides with `a₂ = (F + F_c)/m`: `x = x_s + a₂ (t − t_s)²/2`, which puts the located
+    /// stop time to the test (an error δ in `t_s` moves `x` by `a₂ (t − t_s) δ`).
+    #[test]
+    fn coulomb_block_above_friction_slides_and_reverses_in_closed_form() {
+        let (m, f_c, v0, x0) = (10.0, 20.0, 0.1037, 0.3);
+        let fwd = Scenario {
+            x0,
+            v0,
+            stroke: 1.0,
+            duty: |_| 0.3,
+            periods: 500,
+            ..base(block(m, 0.0), coulomb(f_c))
+        };
+        let a = (30.0 - f_c) / m;
+        for (k, &(x, v, _)) in simulate::<f64>(&fwd, 3).iter().enumerate() {
+            let t = (k + 1) as f64 * DT;
+            assert!((v - (v0 + a * t)).abs() < 1e-13 && (x - (x0 + v0 * t + a * t * t / 2.0)).abs() < 1e-13);
+        }
+        let back = Scenario {
+            duty: |_| -0.3,
+            ..fwd
+        };
+        let a1 = (-30.0 - f_c) / m;
+        let t_s = -v0 / a1;
+        let x_s = x0 + v0 * t_s / 2.0;
+        let a2 = (-30.0 + f_c) / m;
+        for n_sub in [1, 3, 8] {
+            for (k, &(x, v, _)) in simulate::<f64>(&back, n_sub).iter().enumerate() {
+                let t = (k + 1) as f64 * DT;
+                let (xe, ve) = if t < t_s {
+                    (x0 + v0 * t + a1 * t * t / 2.0, v0 + a1 * t)
+                } else {
+                    (x_s + a2 * (t - t_s).powi(2) / 2.0, a2 * (t - t_s))
+                };
+                assert!((x - xe).abs() < 1e-13, "n_sub {n_sub} t {t}: x {x} vs {xe}");
+                assert!((v - ve).abs() < 1e-13, "n_sub {n_sub} t {t}: v {v} vs {ve}");
+            }
+        }
+    }
+
+    /// Coulomb and viscous friction: while sliding, `v = v∞ + (v₀ − v∞) e^{−t/τ}` with
+    /// `τ = m/b`, `v∞ = (F − F_c)/b < 0`; the block stops at
+    /// `t_s = τ ln((v₀ − v∞)/(−v∞))` having moved
+    /// `v∞ t_s + (v₀ − v∞) τ (1 − e^{−t_s/τ})`. RK4's error at `h/τ ≈ 1/100` is about
+    /// `(h/τ)⁵/120` per step, far below the tolerance.
+    #[test]
+    fn viscous_coulomb_block_stops_in_closed_form() {
+        let (m, b, f_c, f, v0, x0) = (40.0, 1500.0, 10.0, 4.0, 0.02, 0.05);
+        let sc = Scenario {
+            x0,
+            v0,
+            duty: |_| 0.04,
+            periods: 300,
+            ..base(block(m, b), coulomb(f_c))
+        };
+        let tau = m / b;
+        let v_inf = (f - f_c) / b;
+        let t_s = tau * ((v0 - v_inf) / -v_inf).ln();
+        let x_s = x0 + v_inf * t_s + (v0 - v_inf) * tau * (1.0 - (-t_s / tau).exp());
+        for (k, &(x, v, _)) in simulate::<f64>(&sc, 4).iter().enumerate() {
+            let t = (k + 1) as f64 * DT;
+            if t < t_s {
+                let e = (-t / tau).exp();
+                assert!((v - (v_inf + (v0 - v_inf) * e)).abs() < 1e-12, "t {t}");
+                assert!((x - (x0 + v_inf * t + (v0 - v_inf) * tau * (1.0 - e))).abs() < 1e-12);
+            } else {
+                assert_eq!(v, 0.0, "t {t}");
+                assert!((x - x_s).abs() < 1e-12, "x {x} vs {x_s}");
+            }
+        }
+    }
+
+    /// The study's leg with F_c = 6 N, F_s = 9 N, v_s = 2 mm/s and an ideal screw, from
+    /// rest under a constant force `F`. Just below F_s it never moves; just above it breaks
+    /// away and, since the friction lies between F_c and F_s, its velocity lies between
+    /// the constant-friction responses `(F − F_s)/b (1 − e^{−t/τ})` and
+    /// `(F − F_c)/b (1 − e^{−t/τ})` (a comparison argument); both signs.
+    #[test]
+    fn resting_leg_sticks_below_breakaway_and_breaks_away_above() {
+        let fr = FrictionParams {
+            coulomb_n: 6.0,
+            breakaway_n: 9.0,
+            stribeck_velocity_m_s: 2e-3,
+            ..FrictionParams::none()
+        };
+        let tau = 40.0 / 1500.0;
+        for sign in [1.0, -1.0] {
+            for (rel, moves) in [(1.0 - 1e-6, false), (1.0 + 1e-3, true), (1.5, true)] {
+                let f = sign * 9.0 * rel;
+                let mut sc = base(leg(), fr);
+                sc.periods = 2000;
+                // the force acts on the rod; with an ideal screw that is the same as a
+                // duty F/F_max
+                sc.load = f;
+                for (k, &(x, v, _)) in simulate::<f64>(&sc, 4).iter().enumerate() {
+                    let t = (k + 1) as f64 * DT;
+                    if !moves {
+                        assert_eq!((x, v), (0.1, 0.0), "F {f} t {t}");
+                    } else {
+                        let g = 1.0 - (-t / tau).exp();
+                        let lo = (f.abs() - 9.0) / 1500.0 * g;
+                        let hi = (f.abs() - 6.0) / 1500.0 * g;
+                        let s = v * sign;
+                        assert!(
+                            s > 0.0 && s >= lo * (1.0 - 1e-9) && s <= hi * (1.0 + 1e-9),
+                            "F {f} t {t}: {s} not in [{lo}, {hi}]"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A screw with the typical actuator's load-independent friction and the given
+    /// efficiencies; `v_s` small so that, at the millimetre-per-second speeds below,
+    /// `exp(−(v/v_s)²)` is below `e^{−100}` and the sliding friction is `F_c`.
+    fn screw(eta_f: f64, eta_b: f64, v_s: f64) -> FrictionParams {
+        FrictionParams {
+            coulomb_n: 6.0,
+            breakaway_n: 9.0,
+            stribeck_velocity_m_s: v_s,
+            forward_efficiency: eta_f,
+            backdrive_efficiency: eta_b,
+        }
+    }
+
+    /// The four ways power can flow through the screw, for a load of magnitude W = 20 N
+    /// on the study's leg (b = 1500 N·s/m, τ = m/b = 27 ms, so after 1.5 s the transient
+    /// is `e^{−56}` of itself): the steady speed of the module's equations and, for the
+    /// same leg from rest, the breakaway threshold (1e-6 below: stuck bit for bit;
+    /// 1e-3 above: it moves).
+    #[test]
+    fn the_load_costs_motor_force_in_every_direction_of_power_flow() {
+        let lock = FrictionParams::typical_acme_12v();
+        let (eta_f, eta_b) = (lock.forward_efficiency, lock.backdrive_efficiency);
+        assert!(eta_b < 0.0 && lock.self_locking());
+        let fr = FrictionParams {
+            stribeck_velocity_m_s: 2e-5,
+            ..lock
+        };
+        let (w, f_c, f_s, b) = (20.0, 6.0, 9.0, 1500.0);
+        // (load on the rod, motor force at breakaway, steady speed per newton of motor
+        // force beyond it at F_c): raising against the load (motor drives, the loss is
+        // W/η_f − W), lowering with it (load drives: η_b W reaches the motor side,
+        // negative for this screw), and the mirror images (load pulling the leg longer)
+        let cases = [
+            (-w, f_s + w / eta_f, f_c + w / eta_f),
+            (-w, -(f_s - eta_b * w), -(f_c - eta_b * w)),
+            (w, -(f_s + w / eta_f), -(f_c + w / eta_f)),
+            (w, f_s - eta_b * w, f_c - eta_b * w),
+        ];
+        for (load, f_break, f_slide) in cases {
+            // steady speed at a motor force 30 N beyond breakaway, in its direction
+            let f_m = f_break + 30.0 * f_break.signum();
+            let v_ss = (f_m - f_slide) / b;
+            let sc = Scenario {
+                load,
+                periods: 1500,
+                ..base(leg(), fr)
+            };
+            let run = |f: f64| {
+                // the duty closure cannot capture, so the force goes in through f_max
+                let act = Actuator { f_max: f, ..leg() };
+                simulate::<f64>(
+                    &Scenario {
+                        act,
+                        duty: |_| 1.0,
+                        ..sc
+                    },
+                    4,
+                )
+            };
+            let end = *run(f_m).last().unwrap();
+            assert!(
+                v_ss.abs() > 5e-3 && (end.1 - v_ss).abs() < 1e-12 * v_ss.abs().max(1.0),
+                "load {load} F_m {f_m}: v {} vs {v_ss}",
+                end.1
+            );
+            let stuck = run(f_break * (1.0 - 1e-6));
+            assert!(
+                stuck.iter().all(|&(x, v, _)| x == 0.1 && v == 0.0),
+                "load {load}: moved below {f_break}"
+            );
+            let moved = run(f_break * (1.0 + 1e-3)).last().unwrap().1;
+            assert!(moved * f_break > 0.0, "load {load}: no breakaway above {f_break}");
+        }
+        // the load costs the motor force in both directions: with W the raising
+        // threshold grows by W/η_f − W beyond W itself, the lowering one by −η_b W
+        assert!(cases[0].1 - f_s > w && -cases[1].1 > f_s);
+    }
+
+    /// A self-locking leg (the typical acme screw, η_b ≈ −0.64) carrying its payload
+    /// (20 N pushing it shorter, plus a 5 N disturbance) at zero duty does not sag over
+    /// five seconds: its extension is bit for bit the start, in both precisions, even
+    /// with no load-independent friction at all (the screw alone holds it). Moving when
+    /// the duty drops, it stops: sliding with the load, the net force is
+    /// `−(b |v| + F₀ − η_b |F_L|) sgn v`, at least the viscous part, so it travels less
+    /// than `|v₀| τ`, and then stays put.
+    #[test]
+    fn self_locking_leg_holds_its_payload_at_zero_duty() {
+        let typical = FrictionParams::typical_acme_12v();
+        let screw_only = FrictionParams {
+            coulomb_n: 0.0,
+            breakaway_n: 0.0,
+            ..typical
+        };
+        for fr in [typical, screw_only] {
+            let sc = Scenario {
+                load: -20.0,
+                amp: 5.0,
+                omega: 2.0 * std::f64::consts::TAU,
+                phase: 0.4,
+                periods: 5000,
+                ..base(leg(), fr)
+            };
+            for n_sub in [1, 4] {
+                assert!(simulate::<f64>(&sc, n_sub)
+                    .iter()
+                    .all(|&(x, v, _)| x == 0.1 && v == 0.0));
+                assert!(simulate::<f32>(&sc, n_sub)
+                    .iter()
+                    .all(|&(x, v, _)| x == 0.1f32 as f64 && v == 0.0));
+            }
+            let v0 = -0.01;
+            let moving = Scenario { v0, ..sc };
+            let tau = 40.0 / 1500.0;
+            let run = simulate::<f64>(&moving, 4);
+            let k_stop = run.iter().position(|&(_, v, _)| v == 0.0).expect("stops");
+            let (x_stop, _, _) = run[k_stop];
+            assert!(
+                x_stop < 0.1 && 0.1 - x_stop < v0.abs() * tau,
+                "travel {}",
+                0.1 - x_stop
+            );
+            assert!(run[k_stop..].iter().all(|&(x, v, _)| x == x_stop && v == 0.0));
+        }
+    }
+
+    /// A back-drivable leg (η_f = 0.9, η_b = 0.6, a ball-screw-like drive) under the same
+    /// 20 N payload at zero duty: η_b W = 12 N exceeds F_s = 9 N, so it sags, at the
+    /// steady speed `(η_b W − F_c)/b = 4 mm/s` once the transient (τ = 27 ms) has died; it
+    /// sags by exactly that speed times two seconds between t = 1 s and 3 s. A payload of
+    /// 14 N (η_b W = 8.4 N < F_s) it holds.
+    #[test]
+    fn back_drivable_leg_sags_at_the_predicted_rate() {
+        let fr = screw(0.9, 0.6, 2e-5);
+        let sc = Scenario {
+            load: -20.0,
+            periods: 3000,
+            ..base(leg(), fr)
+        };
+        let v_ss = -(0.6 * 20.0 - 6.0) / 1500.0;
+        let run = simulate::<f64>(&sc, 4);
+        let (x1, v1, _) = run[999];
+        let (x3, v3, _) = run[2999];
+        assert!(
+            (v1 - v_ss).abs() < 1e-14 && (v3 - v_ss).abs() < 1e-14,
+            "v {v3} vs {v_ss}"
+        );
+        assert!(
+            ((x3 - x1) - 2.0 * v_ss).abs() < 1e-12,
+            "sag {} vs {}",
+            x3 - x1,
+            2.0 * v_ss
+        );
+        // f32: near the steady state a substep changes v by h (b/m) (v_ss − v), and the
+        // rounded sum v + Δv stops moving once that is below half an ulp of v, anywhere
+        // within ulp(v) m / (2 h b) of v_ss (53 ulps here); twice that is the tolerance
+        let run32 = simulate::<f32>(&sc, 4);
+        let x32 = v_ss as f32;
+        let ulp = (f32::from_bits(x32.to_bits() + 1) - x32).abs() as f64;
+        let tol = ulp * 40.0 / (DT / 4.0 * 1500.0);
+        assert!(
+            (run32[2999].1 - v_ss).abs() < tol,
+            "f32 v {} vs {v_ss}",
+            run32[2999].1
+        );
+        let light = Scenario { load: -14.0, ..sc };
+        assert!(simulate::<f64>(&light, 4)
+            .iter()
+            .all(|&(x, v, _)| x == 0.1 && v == 0.0));
+    }
+
+    /// A light leg (m = 4 kg, τ = m/b ≈ 2.7 ms) so that the integration errors at a few
+    /// substeps stand well above rounding.
+    fn light_leg() -> Actuator<f64> {
+        Actuator { m: 4.0, ..leg() }
+    }
+
+    /// Stick–slip driven by the disturbance through a back-drivable screw: the leg
+    /// breaks away and stops inside substeps, both ways, about ten times a second, the
+    /// thread load (−5 N ± 40 N) reverses while it slides, with a spring and the duty
+    /// switching every 150 ms.
+    fn stick_slip_disturbed() -> Scenario {
+        Scenario {
+            act: Actuator {
+                k: 200.0,
+                ..light_leg()
+            },
+            fr: screw(0.6, 0.35, 2e-3),
+            load: -5.0,
+            amp: 40.0,
+            omega: 5.0 * std::f64::consts::TAU,
+            phase: 0.3,
+            duty: |k| if (k / 150) % 2 == 0 { 0.1 } else { -0.1 },
+            ..base(leg(), FrictionParams::none())
+        }
+    }
+
+    /// Stick–slip driven by the motor through the typical self-locking screw: a slow
+    /// sinusoidal duty that stalls the leg near each reversal (breakaways at the control
+    /// samples, stops inside substeps).
+    fn stick_slip_driven() -> Scenario {
+        Scenario {
+            act: light_leg(),
+            fr: FrictionParams::typical_acme_12v(),
+            load: -5.0,
+            amp: 2.0,
+            omega: 0.5 * std::f64::consts::TAU,
+            duty: |k| 0.2 * (k as f64 * 3.0 * std::f64::consts::TAU * DT).sin(),
+            ..base(leg(), FrictionParams::none())
+        }
+    }
+
+    /// The largest difference in the extension at the period ends.
+    fn max_dx(a: &[(f64, f64, u32)], b: &[(f64, f64, u32)]) -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (p.0 - q.0).abs())
+            .fold(0.0, f64::max)
+    }
+
+    fn stuck_periods(run: &[(f64, f64, u32)]) -> usize {
+        run.iter().filter(|p| p.1 == 0.0).count()
+    }
+
+    /// Halving the substep through stick–slip transitions: the error (largest over the
+    /// period ends) against a 1024-substep reference falls at every halving. Between
+    /// events the scheme is RK4 and the stops, breakaways and load reversals are located,
+    /// so the order stays about 4 through them: observed (printed) 2.8, 7.0, 5.7, 3.2
+    /// from 1 to 16 substeps for the disturbance-driven case (pre-asymptotic at first) and
+    /// 4.2, 4.1, 4.1 for the motor-driven one, whose error at 16 substeps is at rounding.
+    /// The test asks for more than a factor 4 (order 2) at each halving and a mean order
+    /// above 3.5 over at least three halvings, counting those whose finer error is above
+    /// ten times the rounding floor (the 512-substep run's distance from the reference).
+    #[test]
+    fn stick_slip_converges_as_the_substep_halves() {
+        for (name, sc) in [
+            ("disturbed", stick_slip_disturbed()),
+            ("driven", stick_slip_driven()),
+        ] {
+            let reference = simulate::<f64>(&sc, 1024);
+            let stuck = stuck_periods(&reference);
+            assert!(
+                stuck > 100 && stuck < 900,
+                "{name}: {stuck} stuck periods, not stick–slip"
+            );
+            let floor = max_dx(&simulate::<f64>(&sc, 512), &reference);
+            let errs: Vec<f64> = [1, 2, 4, 8, 16]
+                .iter()
+                .map(|&n| max_dx(&simulate::<f64>(&sc, n), &reference))
+                .take_while(|&e| e > 10.0 * floor)
+                .collect();
+            let orders: Vec<f64> = errs.windows(2).map(|e| (e[0] / e[1]).log2()).collect();
+            let shown: Vec<String> = errs.iter().map(|e| format!("{e:.3e}")).collect();
+            println!("{name}: errors {shown:?} m (floor {floor:.1e}), observed orders {orders:.2?}");
+            assert!(
+                orders.len() >= 3,
+                "{name}: too few halvings above the floor: {shown:?}"
+            );
+            assert!(orders.iter().all(|&p| p > 2.0), "{name}: errors {shown:?}");
+            let mean = orders.iter().sum::<f64>() / orders.len() as f64;
+            assert!(mean > 3.5, "{name}: mean order {mean}");
+        }
+    }
+
+    /// The f32 mirror against the f64 reference through stick–slip, four substeps, one
+    /// second. Stuck, both hold `x` exactly; sliding, each substep rounds the f32 `x` to
+    /// half an ulp (ulp 7.5e-9 m for 0.0625 m ≤ x < 0.125 m), and the located event times
+    /// to f32 precision, which at a stop (v = 0) moves `x` only to second order. The
+    /// worst case is the rounding adding up in one direction, `4000 · ulp/2 ≈ 1.5e-5 m`;
+    /// the observed difference (printed, about 1e-7 m) is the random walk's `√4000`
+    /// scale. The periods where the leg is stuck must be the same in both.
+    #[test]
+    fn f32_mirror_agrees_with_f64_through_stick_slip() {
+        for (name, sc) in [
+            ("disturbed", stick_slip_disturbed()),
+            ("driven", stick_slip_driven()),
+        ] {
+            let r64 = simulate::<f64>(&sc, 4);
+            let r32 = simulate::<f32>(&sc, 4);
+            let x_max = r32.iter().map(|p| p.0.abs()).fold(0.0, f64::max) as f32;
+            let ulp = (f32::from_bits(x_max.to_bits() + 1) - x_max) as f64;
+            let tol = 4000.0 * ulp / 2.0;
+            let dx = max_dx(&r64, &r32);
+            println!("{name}: max |x32 − x64| = {dx:.2e} m (bound {tol:.1e}, x ≤ {x_max})");
+            assert!(dx < tol, "{name}: {dx}");
+            let differ = r64
+                .iter()
+                .zip(&r32)
+                .filter(|(p, q)| (p.1 == 0.0) != (q.1 == 0.0))
+                .count();
+            assert_eq!(differ, 0, "{name}: stuck in different periods");
+        }
+    }
+
+    /// Friction and the end-stops. Driven into the retracted stop the leg is clamped and
+    /// counts one contact; pressed on by less than its breakaway force it stays there,
+    /// still in contact, and pressing harder again counts nothing new; pulled away by
+    /// more than its breakaway force it leaves, and coming back counts a second contact.
+    #[test]
+    fn friction_and_end_stops_count_contacts_once() {
+        let fr = FrictionParams::typical_acme_12v();
+        let a = Friction::<f64>::new(&fr);
+        let act = leg();
+        let d = Disturbance::none();
+        let mut st = LegState {
+            x: 0.002,
+            v: -0.05,
+            in_contact: false,
+        };
+        let mut contacts = 0;
+        let mut step = |st: &mut LegState<f64>, duty: f64, periods: usize| {
+            for k in 0..periods {
+                contacts += advance_with_friction(&act, &a, st, duty, -5.0, &d, k as f64 * DT, DT, 4, 0.2);
+            }
+            contacts
+        };
+        assert_eq!(step(&mut st, -1.0, 200), 1);
+        assert_eq!((st.x, st.v, st.in_contact), (0.0, 0.0, true));
+        // duty −0.02: 3 N plus the 5 N payload press the leg on the stop, far below the
+        // capacity; it stays stuck in contact
+        assert_eq!(step(&mut st, -0.02, 200), 1);
+        assert_eq!((st.x, st.v, st.in_contact), (0.0, 0.0, true));
+        assert_eq!(step(&mut st, -1.0, 200), 1);
+        assert_eq!((st.x, st.v, st.in_contact), (0.0, 0.0, true));
+        // +0.05 duty: 7.5 N against the payload, below F_s + W/η_f ≈ 22.5 N: stuck
+        assert_eq!(step(&mut st, 0.05, 200), 1);
+        assert_eq!((st.x, st.v), (0.0, 0.0));
+        assert!(st.in_contact);
+        // full duty raises it off the stop
+        assert_eq!(step(&mut st, 1.0, 100), 1);
+        assert!(st.x > 0.0 && st.v > 0.0 && !st.in_contact);
+        assert_eq!(step(&mut st, -1.0, 400), 2);
+        assert_eq!((st.x, st.v, st.in_contact), (0.0, 0.0, true));
+        // and the extended stop
+        let mut st = LegState {
+            x: 0.198,
+            v: 0.05,
+            in_contact: false,
+        };
+        contacts = 0;
+        let mut step = |st: &mut LegState<f64>, duty: f64, periods: usize| {
+            for k in 0..periods {
+                contacts += advance_with_friction(&act, &a, st, duty, -5.0, &d, k as f64 * DT, DT, 4, 0.2);
+            }
+            contacts
+        };
+        assert_eq!(step(&mut st, 1.0, 200), 1);
+        assert_eq!(step(&mut st, 0.0, 500), 1);
+        assert_eq!((st.x, st.v, st.in_contact), (0.2, 0.0, true));
+    }
+
+    /// The bound's friction: dense samples of the sliding friction `|F₀(v) + c |F_L||` and
+    /// of the static capacity over the velocity range and `|F_L| ≤ L` never exceed
+    /// [`FrictionParams::max_force`], and its value is attained (the grid holds `v*`
+    /// and `±L`).
+    #[test]
+    fn max_force_bounds_the_friction_over_a_velocity_range() {
+        let fr64 = FrictionParams::typical_acme_12v();
+        let fr = Friction::<f64>::new(&fr64);
+        let load_max = 25.0;
+        for (v_lo, v_hi) in [(-0.1, 0.1), (0.005, 0.05), (-0.05, -0.01), (0.0, 0.02)] {
+            let bound = fr64.max_force(v_lo, v_hi, load_max);
+            let mut worst: f64 = 0.0;
+            for i in 0..=400 {
+                let v = v_lo + (v_hi - v_lo) * i as f64 / 400.0;
+                for j in 0..=50 {
+                    let fl = -load_max + 2.0 * load_max * j as f64 / 50.0;
+                    for s in [-1.0, 1.0] {
+                        let f = if v == 0.0 {
+                            fr.static_capacity(s, fl)
+                        } else {
+                            fr.sliding(v.signum(), v, fl).abs()
+                        };
+                        worst = worst.max(f);
+                    }
+                }
+            }
+            assert!(
+                worst <= bound * (1.0 + 1e-12),
+                "[{v_lo}, {v_hi}]: {worst} > {bound}"
+            );
+            assert!(
+                worst >= bound * (1.0 - 1e-12),
+                "[{v_lo}, {v_hi}]: {worst} < {bound}"
+            );
+        }
+        // by hand: a range through zero gives F_s + max(c) L; the typical screw's largest
+        // coefficient is the driving one, 1/η_f − 1 ≈ 1.69 (against 1 − η_b ≈ 1.64)
+        let c = 1.0 / fr64.forward_efficiency - 1.0;
+        assert!(c > fr64.backdrive_coefficient());
+        assert!((fr64.max_force(-0.1, 0.1, load_max) - (9.0 + c * load_max)).abs() < 1e-12);
+        // away from zero the Stribeck excess has decayed: at 5 mm/s, e^{−6.25}
+        let at5 = 6.0 + 3.0 * (-(2.5f64 * 2.5)).exp() + c * load_max;
+        assert!((fr64.max_force(0.005, 0.05, load_max) - at5).abs() < 1e-12);
+        assert_eq!(FrictionParams::none().max_force(-1.0, 1.0, 100.0), 0.0);
+    }
+
+    /// The sliding-screw efficiencies against the textbook forms with angles:
+    /// `η_f = tan λ / tan(λ + φ)`, `η_b = tan(λ − φ) / tan λ`; self-locking exactly when
+    /// `μ ≥ tan λ`; the catalogue route (lead, diameter, η_f) back to μ; and the small-angle
+    /// reading `c_d ≈ c_b ≈ μ / tan λ`.
+    #[test]
+    fn lead_screw_efficiencies_follow_the_thread_geometry() {
+        let s = LeadScrew::typical_acme();
+        let lam = s.tan_lead_angle().atan();
+        let phi = s.friction_coefficient.atan();
+        assert!((s.forward_efficiency() - lam.tan() / (lam + phi).tan()).abs() < 1e-14);
+        assert!((s.backdrive_efficiency() - (lam - phi).tan() / lam.tan()).abs() < 1e-14);
+        // the typical actuator: forward 37 %, self-locking with η_b ≈ −0.64
+        assert!(
+            (s.forward_efficiency() - 0.3723).abs() < 1e-4,
+            "{}",
+            s.forward_efficiency()
+        );
+        assert!(
+            (s.backdrive_efficiency() + 0.6406).abs() < 1e-4,
+            "{}",
+            s.backdrive_efficiency()
+        );
+        assert!(s.self_locking());
+        for mu in [0.0, 0.02, 0.05, 0.09, 0.0909, 0.1, 0.2] {
+            let t = LeadScrew {
+                friction_coefficient: mu,
+                ..s
+            };
+            assert_eq!(t.self_locking(), t.backdrive_efficiency() <= 0.0, "μ {mu}");
+            assert_eq!(t.self_locking(), mu >= s.tan_lead_angle(), "μ {mu}");
+            let back =
+                LeadScrew::from_forward_efficiency(t.lead_m, t.mean_diameter_m, t.forward_efficiency());
+            assert!((back.friction_coefficient - mu).abs() < 1e-12, "μ {mu}: {back:?}");
+        }
+        // a ball-screw-like μ = 0.005 on a 5 mm lead, 16 mm diameter: about 95 %, back-drivable
+        let ball = LeadScrew {
+            lead_m: 5e-3,
+            mean_diameter_m: 16e-3,
+            friction_coefficient: 0.005,
+        };
+        assert!(ball.forward_efficiency() > 0.9 && ball.backdrive_efficiency() > 0.9 && !ball.self_locking());
+        // small angles: 1/η_f − 1 and 1 − η_b both approach μ / tan λ
+        let fine = LeadScrew {
+            lead_m: 1e-4,
+            mean_diameter_m: 10e-3,
+            friction_coefficient: 0.004,
+        };
+        let p = FrictionParams {
+            forward_efficiency: fine.forward_efficiency(),
+            backdrive_efficiency: fine.backdrive_efficiency(),
+            ..FrictionParams::none()
+        };
+        let ratio = fine.friction_coefficient / fine.tan_lead_angle();
+        assert!((p.drive_coefficient() / ratio - 1.0).abs() < 1e-2);
+        assert!((p.backdrive_coefficient() / ratio - 1.0).abs() < 1e-2);
+    }
+
+    #[test]
+    fn unphysical_parameters_are_rejected() {
+        let ok = FrictionParams::typical_acme_12v();
+        assert_eq!(ok.validate(), Ok(()));
+        assert_eq!(FrictionParams::none().validate(), Ok(()));
+        let bad = [
+            FrictionParams {
+                coulomb_n: -1.0,
+                ..ok
+            },
+            FrictionParams {
+                breakaway_n: 5.0,
+                ..ok
+            },
+            FrictionParams {
+                stribeck_velocity_m_s: 0.0,
+                ..ok
+            },
+            FrictionParams {
+                forward_efficiency: 0.0,
+                ..ok
+            },
+            FrictionParams {
+                forward_efficiency: 1.1,
+                ..ok
+            },
+            FrictionParams {
+                backdrive_efficiency: 0.5,
+                ..ok
+            },
+            FrictionParams {
+                backdrive_efficiency: f64::NEG_INFINITY,
+                ..ok
+            },
+            FrictionParams {
+                coulomb_n: f64::NAN,
+                ..ok
+            },
+        ];
+        for p in bad {
+            assert!(p.validate().is_err(), "{p:?}");
+        }
+    }
+}
