@@ -784,6 +784,22 @@ fn four_shards_merged_equal_the_unsharded_run() {
     }
 }
 
+/// The README's Slurm job array is `docs/slurm/` as it is: the files that
+/// `tests/slurm/run.sh` submits to a real Slurm.
+#[test]
+fn the_readme_shows_the_slurm_scripts_as_they_are() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    for f in ["submit.sh", "shards.sbatch", "merge.sbatch"] {
+        let text = std::fs::read_to_string(root.join("docs/slurm").join(f)).unwrap();
+        let shown = format!("`docs/slurm/{f}`:\n\n```sh\n{text}```\n");
+        assert!(
+            readme.contains(&shown),
+            "README.md does not show docs/slurm/{f} as it is"
+        );
+    }
+}
+
 /// A `[sweep]` over two gains runs the Monte Carlo study at every grid point on the
 /// same platforms and writes one report per point and the sweep's table.
 #[test]
