@@ -959,6 +959,21 @@ fn a_study_of_three_controllers_runs_compares_and_merges_them_all() {
     for d in shards.iter().chain([&whole, &merged]) {
         let _ = std::fs::remove_dir_all(d);
     }
+
+/// The README's Slurm job array is `docs/slurm/` as it is: the files that
+/// `tests/slurm/run.sh` submits to a real Slurm.
+#[test]
+fn the_readme_shows_the_slurm_scripts_as_they_are() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    for f in ["submit.sh", "shards.sbatch", "merge.sbatch"] {
+        let text = std::fs::read_to_string(root.join("docs/slurm").join(f)).unwrap();
+        let shown = format!("`docs/slurm/{f}`:\n\n```sh\n{text}```\n");
+        assert!(
+            readme.contains(&shown),
+            "README.md does not show docs/slurm/{f} as it is"
+        );
+    }
 }
 
 /// A `[sweep]` over two gains runs the Monte Carlo study at every grid point on the
