@@ -959,21 +959,6 @@ fn a_study_of_three_controllers_runs_compares_and_merges_them_all() {
     for d in shards.iter().chain([&whole, &merged]) {
         let _ = std::fs::remove_dir_all(d);
     }
-
-/// The README's Slurm job array is `docs/slurm/` as it is: the files that
-/// `tests/slurm/run.sh` submits to a real Slurm.
-#[test]
-fn the_readme_shows_the_slurm_scripts_as_they_are() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
-    for f in ["submit.sh", "shards.sbatch", "merge.sbatch"] {
-        let text = std::fs::read_to_string(root.join("docs/slurm").join(f)).unwrap();
-        let shown = format!("`docs/slurm/{f}`:\n\n```sh\n{text}```\n");
-        assert!(
-            readme.contains(&shown),
-            "README.md does not show docs/slurm/{f} as it is"
-        );
-    }
 }
 
 /// A `[sweep]` over two gains runs the Monte Carlo study at every grid point on the
@@ -1434,4 +1419,20 @@ fn a_study_that_extends_another_validates_and_runs_from_another_directory() {
     let csv = |d: &str| std::fs::read_to_string(dir.join(d).join("instances.csv")).unwrap();
     assert_eq!(csv("merged"), csv("whole"));
     let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The README's Slurm job array is `docs/slurm/` as it is: the files that
+/// `tests/slurm/run.sh` submits to a real Slurm.
+#[test]
+fn the_readme_shows_the_slurm_scripts_as_they_are() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    for f in ["submit.sh", "shards.sbatch", "merge.sbatch"] {
+        let text = std::fs::read_to_string(root.join("docs/slurm").join(f)).unwrap();
+        let shown = format!("`docs/slurm/{f}`:\n\n```sh\n{text}```\n");
+        assert!(
+            readme.contains(&shown),
+            "README.md does not show docs/slurm/{f} as it is"
+        );
+    }
 }
