@@ -228,18 +228,6 @@ pub fn pack_setpoints<T: Real>(sp: &Setpoints) -> Vec<T> {
     out
 }
 
-impl<T: Real> Actuator<T> {
-    /// The same actuator at another precision.
-    pub fn cast<U: Real>(&self) -> Actuator<U> {
-        Actuator {
-            m: U::c(self.m.f64()),
-            b: U::c(self.b.f64()),
-            k: U::c(self.k.f64()),
-            f_max: U::c(self.f_max.f64()),
-        }
-    }
-}
-
 impl RunSpec {
     /// FK tolerance at precision `T`.
     pub fn fk_options<T: Real>(&self) -> FkOptions {

@@ -239,6 +239,18 @@ pub fn advance_with_friction<T: Real>(
     contacts
 }
 
+impl<T: Real> Actuator<T> {
+    /// The same actuator at another precision.
+    pub fn cast<U: Real>(&self) -> Actuator<U> {
+        Actuator {
+            m: U::c(self.m.f64()),
+            b: U::c(self.b.f64()),
+            k: U::c(self.k.f64()),
+            f_max: U::c(self.f_max.f64()),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
