@@ -1436,3 +1436,87 @@ fn the_readme_shows_the_slurm_scripts_as_they_are() {
         );
     }
 }
+
+/// The super-twisting controller in the Monte Carlo kinds of study, on the CPU and on
+/// the GPU backend: a sweep of its k2 (each point a Monte Carlo study of PI, SMC and
+/// super-twisting on the same sampled platforms) and the `--instances` population of
+/// the paper's experiment. Both backends run the same f32 kernel (the shader is its
+/// bit-for-bit twin), so every instance's row of `instances.csv` is the same.
+#[test]
+fn super_twisting_runs_in_every_monte_carlo_kind_on_both_backends() {
+    let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/super_twisting_sweep.toml");
+    let run = |backend: &str| -> Option<PathBuf> {
+        let out = temp_dir(&format!("stw-sweep-{backend}"));
+        let o = hexrobust(&[
+            "run",
+            study.to_str().unwrap(),
+            "--duration-s",
+            "1.0",
+            "--backend",
+            backend,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        if backend == "gpu" && !o.status.success() {
+            skip_without_gpu(
+                "super_twisting_runs_in_every_monte_carlo_kind_on_both_backends",
+                &stderr(&o),
+            );
+            return None;
+        }
+        assert!(o.status.success(), "{backend}: {}", stderr(&o));
+        Some(out)
+    };
+    let cpu = run("cpu").unwrap();
+    let Some(gpu) = run("gpu") else { return };
+    for point in ["point-000", "point-001"] {
+        let rows = |d: &Path| std::fs::read_to_string(d.join(point).join("instances.csv")).unwrap();
+        let (c, g) = (rows(&cpu), rows(&gpu));
+        let stw: Vec<&str> = c.lines().filter(|l| l.contains(",stw,")).collect();
+        assert_eq!(stw.len(), 8, "{point}: one super-twisting row per instance");
+        assert_eq!(
+            c, g,
+            "{point}: instances.csv differs between the CPU and GPU backends"
+        );
+        let s = read_json(&cpu.join(point).join("summary.json"));
+        let names: Vec<&str> = s["controllers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(names, ["pi", "smc", "stw"]);
+    }
+    let table = std::fs::read_to_string(cpu.join("sweep.csv")).unwrap();
+    assert!(
+        table
+            .lines()
+            .next()
+            .unwrap()
+            .contains("stw_mean_abs_error_sum_mm"),
+        "{table}"
+    );
+
+    // the paper's experiment as a population of jittered platforms
+    for backend in ["cpu", "gpu"] {
+        let out = temp_dir(&format!("stw-pop-{backend}"));
+        let o = hexrobust(&[
+            "run",
+            "studies/super_twisting.toml",
+            "--instances",
+            "12",
+            "--duration-s",
+            "1.0",
+            "--backend",
+            backend,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{backend}: {}", stderr(&o));
+        let s = read_json(&out.join("summary.json"));
+        assert!(s.to_string().contains("stw"), "{backend}: {s}");
+        let _ = std::fs::remove_dir_all(out);
+    }
+    let _ = std::fs::remove_dir_all(cpu);
+    let _ = std::fs::remove_dir_all(gpu);
+}
