@@ -338,7 +338,7 @@ pub enum BandKind {
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Analysis {
     pub epsilon_n: f64,
-    /// The continuous-time bound (the η_min).
+    /// The continuous-time bound (η_min of the reaching condition in continuous time).
     pub continuous: Bound,
     /// With the sensor's estimate errors in the perturbation (terms 1–2).
     pub sampled: Bound,

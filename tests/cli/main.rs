@@ -1051,7 +1051,7 @@ fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
 
 /// The three gain studies run from the CLI (4 instances per point over the
 /// first second of the path, on the CPU) and write their reports whole; the
-/// switching-gain summary carries the keys the issue names.
+/// switching-gain summary carries the keys a reader of the verdict needs.
 #[test]
 fn the_gain_studies_run_and_write_their_reports() {
     let dir = temp_dir("gain-studies");
