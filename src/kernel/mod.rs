@@ -154,6 +154,12 @@ pub struct TraceStep {
     pub l_mm: [f64; 6],
     pub l_meas_mm: [f64; 6],
     pub v_est_mm_s: [f64; 6],
+    /// The true extension rate (mm/s), which the controllers do not see.
+    pub v_mm_s: [f64; 6],
+    /// The payload's load on each leg at this sample (N; negative pushes it shorter).
+    pub load_n: [f64; 6],
+    /// The bounded disturbance `A sin(ω t + φ)` on each leg at this sample (N).
+    pub disturbance_n: [f64; 6],
     pub e_mm: [f64; 6],
     pub duty: [f64; 6],
     pub power_w: [f64; 6],
@@ -804,6 +810,14 @@ pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunM
                 l_mm: std::array::from_fn(|i| (b.x[i].f64() + stroke_min) * 1e3),
                 l_meas_mm: std::array::from_fn(|i| (s.meas[i].f64() + stroke_min) * 1e3),
                 v_est_mm_s: std::array::from_fn(|i| mm(s.v_est[i])),
+                v_mm_s: std::array::from_fn(|i| mm(b.v[i])),
+                load_n: std::array::from_fn(|i| (b.payload[i] * b.load_per_kg[i]).f64()),
+                disturbance_n: std::array::from_fn(|i| {
+                    let lg = &sc.instance.legs[i];
+                    let t = k as f64 * sc.run.dt_s;
+                    lg.disturbance_amplitude_n
+                        * (lg.disturbance_omega_rad_s * t + lg.disturbance_phase_rad).sin()
+                }),
                 e_mm: std::array::from_fn(|i| mm(s.e[i])),
                 duty: std::array::from_fn(|i| s.duty[i].f64()),
                 power_w: std::array::from_fn(|i| s.power[i].f64()),

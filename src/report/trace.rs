@@ -1,7 +1,8 @@
 //! `hexrobust trace`: one run's full 1 kHz time series as CSV, one row per control
-//! step — set-points, true and measured lengths, the velocity estimate, the error, the
-//! duty, the power and the sliding variable of each leg, then the desired and the
-//! actual pose (empty where forward kinematics did not converge).
+//! step — set-points, true and measured lengths, the velocity estimate and the true
+//! velocity, the payload's load and the disturbance force, the error, the duty, the
+//! power and the sliding variable of each leg, then the desired and the actual pose
+//! (empty where forward kinematics did not converge).
 
 use crate::kernel::TraceStep;
 use std::path::Path;
@@ -18,6 +19,9 @@ pub fn write_csv(steps: &[TraceStep], path: &Path) -> Result<(), csv::Error> {
         ("l", "mm"),
         ("l_meas", "mm"),
         ("v_est", "mm_s"),
+        ("v", "mm_s"),
+        ("load", "n"),
+        ("disturbance", "n"),
         ("e", "mm"),
         ("duty", ""),
         ("power", "w"),
@@ -46,6 +50,9 @@ pub fn write_csv(steps: &[TraceStep], path: &Path) -> Result<(), csv::Error> {
             &st.l_mm,
             &st.l_meas_mm,
             &st.v_est_mm_s,
+            &st.v_mm_s,
+            &st.load_n,
+            &st.disturbance_n,
             &st.e_mm,
             &st.duty,
             &st.power_w,

@@ -210,6 +210,41 @@ fn trace_writes_the_full_time_series() {
         assert!(header.contains(&col), "missing column {col}");
     }
     let rows: Vec<&str> = lines.collect();
+    // the forces on the leg and its true velocity: the weight pushes every leg
+    // shorter; the disturbance stays within its amplitude (1.35 N) and reaches it
+    // (0.5 Hz over a path of more than 10 s); the true velocity is the derivative of
+    // the true length (its backward difference over one step, to within the change
+    // of velocity in 1 ms)
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    };
+    let (l1, v1, load1, d1) = (
+        col("l1_mm"),
+        col("v1_mm_s"),
+        col("load1_n"),
+        col("disturbance1_n"),
+    );
+    let num = |r: &str, c: usize| -> f64 { r.split(',').nth(c).unwrap().parse().unwrap() };
+    assert!(
+        rows.iter().all(|r| num(r, load1) < 0.0),
+        "the payload pushes leg 1 shorter"
+    );
+    let d_max = rows.iter().map(|r| num(r, d1).abs()).fold(0.0, f64::max);
+    assert!(d_max <= 1.35 + 1e-9 && d_max > 1.3, "max |disturbance| {d_max} N");
+    let worst = rows
+        .windows(2)
+        .map(|w| {
+            let fd = (num(w[1], l1) - num(w[0], l1)) / 1e-3;
+            (fd - num(w[1], v1)).abs() - (num(w[1], v1) - num(w[0], v1)).abs()
+        })
+        .fold(f64::MIN, f64::max);
+    assert!(
+        worst < 0.01,
+        "backward difference of l1 against v1: {worst} mm/s beyond the step's change"
+    );
     // 1 kHz over the whole path: one row per control step, t = 0 to the end
     let last_t: f64 = rows.last().unwrap().split(',').next().unwrap().parse().unwrap();
     assert!(last_t > 10.0, "the path lasts {last_t} s");
