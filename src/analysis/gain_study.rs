@@ -445,6 +445,10 @@ pub struct StudyRun {
     pub analysis: Option<Analysis>,
     pub points: Vec<PointResult>,
     pub instances_per_point: u64,
+    /// The sampled columns (`MonteCarlo::columns`), as in a Monte Carlo `instances.csv`.
+    pub columns: Vec<String>,
+    /// Instance i's sampled values in column order, as it ran at every point.
+    pub values: Vec<Vec<f64>>,
     pub backends: Vec<String>,
     pub notices: Vec<String>,
 }
@@ -482,7 +486,8 @@ pub fn run(
     let pts = points(study, gs, analysis.as_ref());
     let sampler = mc.sampler(n)?;
     let nominal = study.nominal_instance();
-    let instances: Vec<InstanceSpec> = (0..n).map(|k| mc.instance(&sampler, &nominal, k).0).collect();
+    let (instances, values): (Vec<InstanceSpec>, Vec<Vec<f64>>) =
+        (0..n).map(|k| mc.instance(&sampler, &nominal, k)).unzip();
     let total = n * pts.len() as u64;
     let mut done = 0;
     let mut notices = Vec::new();
@@ -515,6 +520,8 @@ pub fn run(
         analysis,
         points: results,
         instances_per_point: n,
+        columns: mc.columns(),
+        values,
         backends,
         notices,
     })

@@ -1628,7 +1628,8 @@ fn points_csv(path: &Path, s: &Summary) -> Result<Vec<u8>, ReportError> {
     csv_bytes(path, &header, &body)
 }
 
-/// `instances.csv`: one row per point and instance (shortest round-trip numbers).
+/// `instances.csv`: one row per point and instance (shortest round-trip numbers), with
+/// the instance's sampled values under the Monte Carlo `instances.csv`'s column names.
 fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
     let cols = Coords::default().columns().map(|c| c.0);
     let used: Vec<usize> = (0..cols.len())
@@ -1642,6 +1643,7 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
     ];
     header.extend(used.iter().map(|&i| cols[i].to_string()));
     header.push("instance".into());
+    header.extend(run.columns.iter().cloned());
     header.extend(METRICS.iter().map(|m| m.to_string()));
     header.extend(
         [
@@ -1680,6 +1682,14 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
                     .map(|&i| coords[i].1.map_or_else(|| "NaN".to_string(), f)),
             );
             rec.push(r.index.to_string());
+            let values = run
+                .values
+                .get(r.index as usize)
+                .filter(|v| v.len() == run.columns.len());
+            let values = values.ok_or_else(|| ReportError::Results {
+                message: format!("instances.csv: no sampled values for instance {}", r.index),
+            })?;
+            rec.extend(values.iter().map(|v| f(*v)));
             rec.extend(r.metrics.iter().map(|v| f(*v)));
             rec.push(r.diverged.to_string());
             match r.band {

@@ -1184,6 +1184,45 @@ fn the_gain_studies_run_and_write_their_reports() {
             1 + 4 * (points.len() + refs),
             "{study}: one row per point and instance"
         );
+        // each row carries its instance's sampled parameters under the Monte Carlo
+        // CSV's column names: the values the sampler draws for that index (4 in all,
+        // the run's seed), the same at every point
+        let loaded = hexrobust::study::Study::load(Path::new(&format!("studies/{study}.toml"))).unwrap();
+        let mut mc = loaded.montecarlo.clone().unwrap();
+        mc.seed = s["seed"].as_u64().unwrap() as u32;
+        let sampler = mc.sampler(4).unwrap();
+        let nominal = loaded.nominal_instance();
+        let drawn: Vec<Vec<f64>> = (0..4).map(|i| mc.instance(&sampler, &nominal, i).1).collect();
+        let cols = mc.columns();
+        assert!(!cols.is_empty(), "{study}: no sampled parameters");
+        let mut rdr = csv::Reader::from_path(out.join("instances.csv")).unwrap();
+        let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
+        let at = |name: &str| {
+            header
+                .iter()
+                .position(|h| h == name)
+                .unwrap_or_else(|| panic!("{study}: no {name}"))
+        };
+        let idx: Vec<usize> = cols.iter().map(|c| at(c)).collect();
+        assert_eq!(
+            idx,
+            (at("instance") + 1..=at("instance") + cols.len()).collect::<Vec<_>>()
+        );
+        let mut rows = 0;
+        for rec in rdr.records() {
+            let rec = rec.unwrap();
+            let i: usize = rec[at("instance")].parse().unwrap();
+            for (c, &k) in idx.iter().enumerate() {
+                assert_eq!(
+                    rec[k],
+                    format!("{:?}", drawn[i][c]),
+                    "{study}: instance {i}, {}",
+                    cols[c]
+                );
+            }
+            rows += 1;
+        }
+        assert_eq!(rows, 4 * (points.len() + refs));
     }
     let _ = std::fs::remove_dir_all(dir);
 }
