@@ -97,6 +97,18 @@ pub fn sliding_variable<T: Real>(
     e_dot + lambda_p * e + lambda_i * st.integral
 }
 
+/// `sgn(s)` with `sgn(0) = 0`, shared by every law that switches on the surface.
+#[inline(always)]
+pub fn sign<T: Real>(s: T) -> T {
+    if s > T::zero() {
+        T::one()
+    } else if s < T::zero() {
+        -T::one()
+    } else {
+        T::zero()
+    }
+}
+
 /// The equivalent control (duty) that cancels the nominal model's terms on the surface
 /// `(λ_P, λ_I)`: `[(b − mλ_P) v̂ + (k − mλ_I) x̂ − p_est + m (ẍ_d + λ_P ẋ_d + λ_I x_d)] / F_max`.
 #[inline(always)]
@@ -180,15 +192,7 @@ impl<T: Real> SmcParams<T> {
         let equivalent = equivalent_control(&self.model, self.lambda_p, self.lambda_i, obs);
         let sigma = match self.switching {
             Switching::Tanh => (s / self.phi).tanh_k(),
-            Switching::Sign => {
-                if s > T::zero() {
-                    T::one()
-                } else if s < T::zero() {
-                    -T::one()
-                } else {
-                    T::zero()
-                }
-            }
+            Switching::Sign => sign(s),
         };
         let u = equivalent - self.eta * sigma;
         Command {

@@ -33,7 +33,7 @@
 //! Units: λ_P in 1/s, λ_I in 1/s², `k₁` in duty per √(m/s), `k₂` in duty per second,
 //! `w` in duty.
 
-use super::smc::{equivalent_control, sliding_variable, SURFACE_KEYS};
+use super::smc::{equivalent_control, sign, sliding_variable, SURFACE_KEYS};
 use super::{saturate, shown, Command, ControllerState, Key, KeyKind, Observation, Text, Values};
 use crate::model::plant::Actuator;
 use crate::model::real::Real;
@@ -68,17 +68,6 @@ pub struct SuperTwistingParams<T> {
     pub k2: T,
     /// Nominal m, b, k, F_max.
     pub model: Actuator<T>,
-}
-
-#[inline(always)]
-fn sign<T: Real>(s: T) -> T {
-    if s > T::zero() {
-        T::one()
-    } else if s < T::zero() {
-        -T::one()
-    } else {
-        T::zero()
-    }
 }
 
 impl<T: Real> SuperTwistingParams<T> {
