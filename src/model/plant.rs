@@ -143,6 +143,17 @@ pub fn rotate<T: Real>(sn: T, cs: T, rot_c: T, rot_s: T) -> (T, T) {
     (sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s)
 }
 
+/// The disturbance at one substep's three RK4 stage times (its start, middle and
+/// end) from the phasor `(sn, cs)` at its start, and the phasor at its end.
+#[inline(always)]
+fn stage_disturbance<T: Real>(dist: &Disturbance<T>, sn: T, cs: T) -> ([T; 3], T, T) {
+    let d0 = dist.amplitude_n * sn;
+    let (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
+    let dm = dist.amplitude_n * sn;
+    let (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
+    ([d0, dm, dist.amplitude_n * sn], sn, cs)
+}
+
 /// Advances one leg over one control period `dt` from time `t0` with the duty held.
 /// Returns the number of new end-stop contacts.
 #[allow(clippy::too_many_arguments)]
@@ -164,12 +175,9 @@ pub fn advance<T: Real>(
     let (mut x, mut v) = (st.x, st.v);
     let (mut sn, mut cs) = (dist.omega_rad_s * t0 + dist.phase_rad).sin_cos_k();
     for _ in 0..n_sub {
-        let f0 = drive + dist.amplitude_n * sn;
-        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
-        let fm = drive + dist.amplitude_n * sn;
-        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
-        let f1 = drive + dist.amplitude_n * sn;
-        (x, v) = rk4_step(act, x, v, f0, fm, f1, h);
+        let [d0, dm, d1];
+        ([d0, dm, d1], sn, cs) = stage_disturbance(dist, sn, cs);
+        (x, v) = rk4_step(act, x, v, drive + d0, drive + dm, drive + d1, h);
         let touching;
         (x, v, touching) = end_stops(x, v, stroke);
         if touching && !st.in_contact {
@@ -220,12 +228,9 @@ pub fn advance_with_friction<T: Real>(
     let (mut x, mut v) = (st.x, st.v);
     let (mut sn, mut cs) = (dist.omega_rad_s * t0 + dist.phase_rad).sin_cos_k();
     for _ in 0..n_sub {
-        let l0 = load_n + dist.amplitude_n * sn;
-        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
-        let lm = load_n + dist.amplitude_n * sn;
-        (sn, cs) = rotate(sn, cs, dist.rot_c, dist.rot_s);
-        let l1 = load_n + dist.amplitude_n * sn;
-        (x, v) = friction::substep(act, fr, x, v, fm, l0, lm, l1, h);
+        let [d0, dm, d1];
+        ([d0, dm, d1], sn, cs) = stage_disturbance(dist, sn, cs);
+        (x, v) = friction::substep(act, fr, x, v, fm, load_n + d0, load_n + dm, load_n + d1, h);
         let hit;
         (x, v, hit) = end_stops(x, v, stroke);
         let touching = hit | held_on_stop(st.in_contact, x, v, stroke);
