@@ -29,10 +29,11 @@ pub mod metrics;
 
 use crate::kernel::metrics::{Accumulator, RunMetrics};
 use crate::model::controller::{Controller, ControllerState, Observation};
+use crate::model::friction::{Friction, FrictionParams};
 use crate::model::geometry::{Geometry, Joints};
 use crate::model::kinematics::{self, FkOptions, Pose};
 use crate::model::linalg::solve6;
-use crate::model::plant::{self, Actuator, Disturbance};
+use crate::model::plant::{self, Actuator, Disturbance, LegState};
 use crate::model::real::Real;
 use crate::model::rng;
 use crate::model::sensor::{Sensor, SensorState};
@@ -48,6 +49,9 @@ pub struct LegSpec {
     pub disturbance_amplitude_n: f64,
     pub disturbance_omega_rad_s: f64,
     pub disturbance_phase_rad: f64,
+    /// The actuator's dry friction and its screw's efficiencies
+    /// ([`FrictionParams::none`]: the frictionless plant).
+    pub friction: FrictionParams,
 }
 
 /// One platform instance: what may differ from one instance to the next.
@@ -160,6 +164,10 @@ pub struct TraceStep {
     pub load_n: [f64; 6],
     /// The bounded disturbance `A sin(ω t + φ)` on each leg at this sample (N).
     pub disturbance_n: [f64; 6],
+    /// The friction force on each leg at this sample, with this sample's duty (N,
+    /// positive pushes it longer): sliding, `−sgn v [F₀(v) + c |F_L|]`; at rest, the
+    /// static force that holds it, up to the breakaway capacity.
+    pub friction_n: [f64; 6],
     pub e_mm: [f64; 6],
     pub duty: [f64; 6],
     pub power_w: [f64; 6],
@@ -290,6 +298,13 @@ pub struct Block<T: Real, const N: usize> {
     phase: [T; N],
     rot_c: [T; N],
     rot_s: [T; N],
+    // friction ([`Friction`]) by lane, and whether any lane has any
+    f_c: [T; N],
+    f_sc: [T; N],
+    inv_vs: [T; N],
+    c_drive: [T; N],
+    c_back: [T; N],
+    friction_any: bool,
     payload: [T; N],
     payload_nominal: [T; N],
     noise: [T; N],
@@ -372,6 +387,7 @@ impl<T: Real, const N: usize> Block<T, N> {
         let x: [T; N] = std::array::from_fn(|j| init[j % 6].0);
         let zero = [T::zero(); N];
         let lane = |f: &dyn Fn(usize) -> f64| -> [T; N] { std::array::from_fn(|j| T::c(f(j))) };
+        let fric: [Friction<T>; N] = std::array::from_fn(|j| Friction::new(&leg(j).friction));
         Block {
             joints: run.geometry.joints(),
             sensor,
@@ -395,6 +411,12 @@ impl<T: Real, const N: usize> Block<T, N> {
             phase: std::array::from_fn(|j| dist(j).phase_rad),
             rot_c: std::array::from_fn(|j| dist(j).rot_c),
             rot_s: std::array::from_fn(|j| dist(j).rot_s),
+            f_c: fric.map(|f| f.f_c),
+            f_sc: fric.map(|f| f.f_sc),
+            inv_vs: fric.map(|f| f.inv_vs),
+            c_drive: fric.map(|f| f.c_drive),
+            c_back: fric.map(|f| f.c_back),
+            friction_any: fric.iter().any(|f| !f.is_none()),
             payload: lane(&|j| inst(j).payload_kg),
             payload_nominal: lane(&|j| inst(j).payload_nominal_kg),
             noise: lane(&|j| inst(j).noise_counts),
@@ -561,7 +583,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                 self.reversals[j] += (d * self.prev_duty[j] < T::zero()) as u32;
             }
             self.prev_duty[j] = d;
-            self.saturated[j] += (snap.unsaturated[j].abs() > T::one()) as u32;
+            self.saturated[j] += (snap.unsaturated[j].abs() > T::c(1.0)) as u32;
             let a = snap.s_true[j].abs();
             if self.reach_step[j] == NOT_REACHED && a <= self.band {
                 self.reach_step[j] = k as u32;
@@ -647,6 +669,11 @@ impl<T: Real, const N: usize> Block<T, N> {
             (sn[j], cs[j]) = (self.omega[j] * t0 + self.phase[j]).sin_cos_k();
         }
         let stroke = self.sensor.stroke;
+        if self.friction_any {
+            self.advance_with_friction(t0, stroke);
+            self.check_divergence();
+            return;
+        }
         // The state in locals for the substeps, and the contact test with `&` rather
         // than `&&` (no short circuit, so no branch): the lane loop vectorises.
         let (mut xs, mut vs, mut in_contact, mut contacts) = (self.x, self.v, self.in_contact, self.contacts);
@@ -672,6 +699,86 @@ impl<T: Real, const N: usize> Block<T, N> {
             }
         }
         (self.x, self.v, self.in_contact, self.contacts) = (xs, vs, in_contact, contacts);
+        self.check_divergence();
+    }
+
+    /// Lane `j`'s friction.
+    #[inline(always)]
+    fn friction(&self, j: usize) -> Friction<T> {
+        Friction {
+            f_c: self.f_c[j],
+            f_sc: self.f_sc[j],
+            inv_vs: self.inv_vs[j],
+            c_drive: self.c_drive[j],
+            c_back: self.c_back[j],
+        }
+    }
+
+    /// Step 5 when some lane has friction: each lane by
+    /// [`plant::advance_with_friction`], whose substeps branch at the stick–slip events
+    /// and so do not vectorise across lanes. A lane without friction takes the same
+    /// arithmetic as the vectorised loop (`advance_with_friction` is then
+    /// [`plant::advance`], which that loop mirrors), so mixing lanes changes no number.
+    #[inline(always)]
+    fn advance_with_friction(&mut self, t0: T, stroke: T) {
+        for j in 0..N {
+            let act = Actuator {
+                m: self.m[j],
+                b: self.b[j],
+                k: self.k[j],
+                f_max: self.f_max[j],
+            };
+            let dist = Disturbance {
+                amplitude_n: self.amp[j],
+                omega_rad_s: self.omega[j],
+                phase_rad: self.phase[j],
+                rot_c: self.rot_c[j],
+                rot_s: self.rot_s[j],
+            };
+            let mut st = LegState {
+                x: self.x[j],
+                v: self.v[j],
+                in_contact: self.in_contact[j],
+            };
+            let load = self.payload[j] * self.load_per_kg[j];
+            let new_contacts = plant::advance_with_friction(
+                &act,
+                &self.friction(j),
+                &mut st,
+                self.last.duty[j],
+                load,
+                &dist,
+                t0,
+                self.dt,
+                self.substeps,
+                stroke,
+            );
+            self.x[j] = st.x;
+            self.v[j] = st.v;
+            self.in_contact[j] = st.in_contact;
+            self.contacts[j] += new_contacts * self.alive[j] as u32;
+        }
+    }
+
+    /// Lane `j`'s friction force at this sample with this sample's duty (N, positive
+    /// pushes the leg longer), for the trace.
+    fn friction_force(&self, j: usize, disturbance: T) -> T {
+        let fr = self.friction(j);
+        let fl = self.payload[j] * self.load_per_kg[j] + disturbance - self.k[j] * self.x[j];
+        let v = self.v[j];
+        if v != T::zero() {
+            let s = if v > T::zero() { T::c(1.0) } else { -T::c(1.0) };
+            return -fr.sliding(s, v, fl);
+        }
+        let fa = self.f_max[j] * self.last.duty[j] + fl;
+        let s = if fa > T::zero() { T::c(1.0) } else { -T::c(1.0) };
+        let cap = fr.static_capacity(s, fl);
+        -(s * (s * fa).min(cap))
+    }
+
+    /// Flags and freezes every instance whose state became non-finite or ran away.
+    #[inline(always)]
+    fn check_divergence(&mut self) {
         for l in 0..self.acc.len() {
             let ok = (0..6).all(|i| {
                 let j = 6 * l + i;
@@ -817,6 +924,13 @@ pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunM
                     let t = k as f64 * sc.run.dt_s;
                     lg.disturbance_amplitude_n
                         * (lg.disturbance_omega_rad_s * t + lg.disturbance_phase_rad).sin()
+                }),
+                friction_n: std::array::from_fn(|i| {
+                    let lg = &sc.instance.legs[i];
+                    let t = k as f64 * sc.run.dt_s;
+                    let d = lg.disturbance_amplitude_n
+                        * (lg.disturbance_omega_rad_s * t + lg.disturbance_phase_rad).sin();
+                    b.friction_force(i, T::c(d)).f64()
                 }),
                 e_mm: std::array::from_fn(|i| mm(s.e[i])),
                 duty: std::array::from_fn(|i| s.duty[i].f64()),

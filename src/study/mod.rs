@@ -13,6 +13,7 @@ pub mod uncertainty;
 
 use crate::kernel::{InstanceSpec, LegSpec, RunSpec, Scenario};
 use crate::model::controller::Law;
+use crate::model::friction::{FrictionError, FrictionParams};
 use crate::model::geometry::Geometry;
 use crate::model::plant::Actuator;
 use crate::model::trajectory::{self, InspectionPath, PathError, Setpoints};
@@ -64,6 +65,10 @@ pub struct RawStudy {
     pub actuator: RawActuator,
     pub payload: RawPayload,
     pub disturbance: RawDisturbance,
+    /// The actuators' dry friction and screw efficiencies (absent: none, the plant is
+    /// only viscous).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub friction: Option<RawFriction>,
     pub sensor: RawSensor,
     pub simulation: RawSimulation,
     pub trajectory: RawTrajectory,
@@ -136,6 +141,36 @@ pub struct RawPayload {
 pub struct RawDisturbance {
     pub amplitude_n: f64,
     pub frequency_hz: f64,
+}
+
+/// `[friction]`: every leg's dry friction and lead-screw efficiencies
+/// ([`crate::model::friction`]).
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFriction {
+    /// Coulomb (sliding) friction F_c (N).
+    pub coulomb_n: f64,
+    /// Static (breakaway) friction F_s ≥ F_c (N).
+    pub breakaway_n: f64,
+    /// Stribeck velocity v_s (mm/s).
+    pub stribeck_velocity_mm_s: f64,
+    /// The screw's forward efficiency η_f in (0, 1].
+    pub forward_efficiency: f64,
+    /// The screw's back-drive efficiency η_b ≤ η_f (≤ 0: self-locking).
+    pub backdrive_efficiency: f64,
+}
+
+impl RawFriction {
+    /// In SI units.
+    pub fn params(&self) -> FrictionParams {
+        FrictionParams {
+            coulomb_n: self.coulomb_n,
+            breakaway_n: self.breakaway_n,
+            stribeck_velocity_m_s: self.stribeck_velocity_mm_s * 1e-3,
+            forward_efficiency: self.forward_efficiency,
+            backdrive_efficiency: self.backdrive_efficiency,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -216,6 +251,9 @@ pub struct Study {
     pub gravity_m_s2: f64,
     pub disturbance_amplitude_n: f64,
     pub disturbance_frequency_hz: f64,
+    /// Every leg's dry friction and screw efficiencies ([`FrictionParams::none`] when
+    /// the study has no `[friction]`).
+    pub friction: FrictionParams,
     pub sensor_bits: u32,
     pub sensor_noise_counts: f64,
     pub velocity_cutoff_hz: f64,
@@ -471,6 +509,20 @@ impl Study {
             c.finite(&format!("payload.com_offset_mm[{i}]"), *v);
         }
         c.non_negative("payload.gravity_m_s2", p.gravity_m_s2);
+        let friction = raw
+            .friction
+            .as_ref()
+            .map_or(FrictionParams::none(), RawFriction::params);
+        if let Err(e) = friction.validate() {
+            let (field, fix) = match e {
+                FrictionError::Coulomb(_) => ("friction.coulomb_n", "give the sliding friction in newtons, 0 or more"),
+                FrictionError::Breakaway { .. } => ("friction.breakaway_n", "give the breakaway force, at least the Coulomb friction"),
+                FrictionError::Stribeck(_) => ("friction.stribeck_velocity_mm_s", "give the speed below which friction rises to breakaway, e.g. 2 mm/s"),
+                FrictionError::Forward(_) => ("friction.forward_efficiency", "give the screw's forward efficiency as a fraction, e.g. 0.35 for an acme screw"),
+                FrictionError::Backdrive { .. } => ("friction.backdrive_efficiency", "give a back-drive efficiency no larger than the forward one (0 or below for a self-locking screw)"),
+            };
+            c.fail(field, e.to_string(), fix);
+        }
         c.non_negative("disturbance.amplitude_n", raw.disturbance.amplitude_n);
         c.non_negative("disturbance.frequency_hz", raw.disturbance.frequency_hz);
         let s = &raw.sensor;
@@ -772,6 +824,7 @@ impl Study {
             gravity_m_s2: p.gravity_m_s2,
             disturbance_amplitude_n: raw.disturbance.amplitude_n,
             disturbance_frequency_hz: raw.disturbance.frequency_hz,
+            friction,
             sensor_bits: s.resolution_bits,
             sensor_noise_counts: s.noise_counts,
             velocity_cutoff_hz: s.velocity_cutoff_hz,
@@ -1004,6 +1057,7 @@ impl Study {
                 disturbance_amplitude_n: self.disturbance_amplitude_n,
                 disturbance_omega_rad_s: omega,
                 disturbance_phase_rad: 2.0 * std::f64::consts::PI * i.min(5 - i) as f64 / 3.0,
+                friction: self.friction,
             }),
             payload_kg: self.payload_kg,
             payload_nominal_kg: self.payload_kg,

@@ -52,6 +52,8 @@ pub enum GpuError {
     Shader(String),
     #[error("wgpu reported an error: {0}")]
     Wgpu(String),
+    #[error("the GPU shader does not model {0} yet; use --backend cpu")]
+    Unsupported(&'static str),
 }
 
 /// One adapter as `hexrobust devices` lists it.
@@ -386,6 +388,13 @@ impl GpuEngine {
         );
         if instances.is_empty() {
             return Ok(Vec::new());
+        }
+        if instances.iter().any(|i| {
+            i.legs
+                .iter()
+                .any(|l| l.friction != crate::model::friction::FrictionParams::none())
+        }) {
+            return Err(GpuError::Unsupported("actuator friction"));
         }
         let n = instances.len();
         let gi: Vec<GpuInstance> = instances.iter().map(|i| GpuInstance::new(i, run)).collect();
