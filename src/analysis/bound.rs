@@ -1,82 +1,85 @@
-//! The a-priori bound on the SMC's switching gain (erratum 5 in docs/model.md).
+//! The a-priori bound on the SMC's switching gain, and the band it promises.
 //!
-//! For a leg whose true plant is `m ẍ + b ẋ + k x = F d + p` with `p = −M g(t) + w(t)`
-//! (the payload's load, `g` the load per kilogram from the trajectory, and a bounded
-//! disturbance `|w| ≤ A`), and a controller built on the nominal `m₀, b₀, k₀, F₀, M₀`
+//! # The perturbation
+//!
+//! For a leg whose true plant is `m ẍ + b ẋ + k x = F d + p + w − F_fr` — `p = −M g(t)`
+//! the payload's load (`g` the load per kilogram from the trajectory), `|w| ≤ A` a
+//! bounded disturbance, `F_fr` the actuator's friction ([`crate::model::friction`]) — and
+//! a controller built on the nominal `m₀, b₀, k₀, F₀, M₀` with no friction in its model
 //! (eq 31, `p_est = −M₀ g`), the sliding variable `s = ė + λ_P e + λ_I ∫e` obeys
 //!
 //! ```text
-//! m ṡ = −F η σ(s) + p̃,
-//! p̃ = f (b₀ − m₀λ_P) ẋ − (b − mλ_P) ẋ + f (k₀ − m₀λ_I) x − (k − mλ_I) x
-//!     − (M − f M₀) g + w + (f m₀ − m) Q,        f = F / F₀,  Q = ẍ_d + λ_P ẋ_d + λ_I x_d .
+//! m ṡ = −F η σ(ŝ) + p̃,
+//! p̃ = [f (b₀ − m₀λ_P) − (b − mλ_P)] ẋ + [f (k₀ − m₀λ_I) − (k − mλ_I)] x
+//!     − (M − f M₀) g + (f m₀ − m) Q + w − F_fr + f [(b₀ − m₀λ_P)(v̂ − ẋ) + (k₀ − m₀λ_I)(x̂ − x)],
+//! f = F / F₀,   Q = ẍ_d + λ_P ẋ_d + λ_I x_d .
 //! ```
 //!
-//! With the exact model (`f = 1`, `m = m₀`, …) this is `m ṡ = p − p_est − F η σ(s)`,
-//! the paper's eq 24. The Lyapunov function `V = m s² / 2` then has
-//! `V̇ = s (p̃ − F η σ(s)) ≤ −ε |s|` for the sign function whenever `F η ≥ |p̃| + ε`,
-//! so the switching gain must satisfy
+//! `x`, `ẋ` are the *true* state, not the path: during the reaching phase the leg is off
+//! its set-point and the mismatch acts on the velocity error too. The last bracket is
+//! what the law's cancellation carries from the sensor's estimates `x̂`, `v̂`.
+//!
+//! With the exact model, exact sensing and no friction this is `m ṡ = p − p_est − F η
+//! σ(s)`, the paper's eq 24. `V = m s² / 2` has `V̇ = s (p̃ − F η σ(s)) ≤ −ε |s|` for the
+//! sign function wherever `F η ≥ |p̃| + ε`, so
 //!
 //! ```text
-//! η  >  η_min = max over the uncertainty box and the trajectory of (|p̃| + ε) / F .
+//! η  >  η_min = max (|p̃| + ε) / F   over the box, the path and the allowances below.
 //! ```
 //!
-//! (The printed eq 25 has the sign of ε wrong.) The bound is evaluated on the desired
-//! trajectory (`x ≈ x_d`, `ẋ ≈ ẋ_d`: on the sliding surface the error is small);
-//! `p̃ / F` is affine in `1/F` and in each of `b, k, m, M`, so its extremes over a box
-//! lie at the box's vertices, which are enumerated; the disturbance adds `A / F`.
+//! (The printed eq 25 has the sign of ε wrong.) `p̃ / F` is affine in `1/F`, in each of
+//! `b, k, m, M` and in the state errors, so its extremes lie at vertices, which are
+//! enumerated at every control step and leg.
 //!
-//! **The ultimate bound** (erratum 6). With `σ(s) = tanh(s/φ)`, `ṡ` has the sign of
-//! `−s` wherever `tanh(|s|/φ) > |p̃|/(F η)`, so every trajectory ends in, and stays in,
+//! # The allowances
 //!
-//! ```text
-//! |s| ≤ φ · atanh(r / η),      r = max |p̃| / F   (needs η > r).
-//! ```
+//! - **Reaching phase.** A run starts at `s(0) = s₀` (an initial velocity error, `e = 0`).
+//!   While `|s|` does not grow beyond `s₀` (which the reaching condition ensures), the
+//!   errors are the surface's filters of `s`: `z = ∫e` obeys `z̈ + λ_P ż + λ_I z = s`, so
+//!   `|ė| ≤ ‖G_v‖₁ s₀` and `|e| ≤ ‖G_x‖₁ s₀` with `G_v(p) = p²/(p² + λ_P p + λ_I)`,
+//!   `G_x(p) = p/(p² + λ_P p + λ_I)` and `‖·‖₁` the L1 norm of the impulse response
+//!   ([`surface_gains`]; `‖G_v‖₁ = 2`, `‖G_x‖₁ = 1/λ_P` when `λ_I = 0`).
+//! - **Friction.** The controller's model has none, so all of it enters `p̃`: at most
+//!   `F_s + max(c_d, c_b) |F_L|max` ([`crate::model::friction::FrictionParams::max_force`]),
+//!   the breakaway force (the velocity range holds zero) plus the screw's load-dependent
+//!   loss at the largest thread load, over the friction box.
+//! - **Quantisation and the filter.** The step `q = stroke/(2^bits − 1)` gives
+//!   `|x̂ − x| ≤ q/2` and, through the backward difference and the filter `α`, at most
+//!   `α q / T` in `v̂`; the filter's lag `τ_f = T (1/α − 1/2)` on the path's acceleration
+//!   adds `τ_f · max|ẍ_d|`.
+//! - **Sensor noise**, explicitly: Gaussian noise of σ counts adds `σ q` to `x̂` and
+//!   `σ_v = (α/T) σ q √(2/(2−α))` to `v̂`, both without a hard bound. The bound allows
+//!   `k σ` with `k = Φ⁻¹(1 − P/(2 n))` for the `n` samples of a run (every step and leg),
+//!   so that by the union bound a run's noise exceeds the allowance anywhere with
+//!   probability at most `P` ([`DEFAULT_NOISE_PROBABILITY`]): **the bound holds with
+//!   probability at least `1 − P` per run**. [`Analysis::void_noise_counts`] is the noise
+//!   level beyond which no admissible η remains.
 //!
-//! **What sampling breaks** ([`Sampled`]). The argument is in continuous time with
-//! the true state. The controller instead holds its duty for T = 1 ms and computes
-//! it from the 12-bit reading `x̂` and the filtered difference `v̂`. Four effects,
-//! each bounded from the study:
+//! # The band
 //!
-//! 1. *Velocity-estimate error* `ε_v = |v̂ − ẋ|`. Quantisation (step `q = stroke/4095`)
-//!    through the backward difference and the filter `α` gives at most `α q / T`
-//!    (the filter's response to a difference of two errors each within ±q/2 is
-//!    `α (n_k − α Σ (1−α)^{j−1} n_{k−j}) / T`, at most `α q / T`); the estimate's lag
-//!    `τ_f = T (1/α − 1/2)` (the filter's `T (1−α)/α` on a ramp plus the backward
-//!    difference's half period; checked against a simulated ramp in the tests) on the
-//!    path's own acceleration adds `τ_f · max|ẍ_d|`.
-//!    Gaussian noise of σ counts adds a standard deviation `(α/T) σ q √(2/(2−α))` to
-//!    `v̂`: it has no hard bound (a 4σ allowance per sample would make the bound
-//!    demand more than the saturation limit allows, though the plant averages the
-//!    noise over its ~20 ms time constant), so it is **not** in the bound; its effect
-//!    is what the Monte Carlo *measures* (the margin of every instance's max |s|
-//!    against its band).
-//! 2. The law cancels `(b₀ − m₀λ_P) ẋ + (k₀ − m₀λ_I) x` with the *estimates*, so the
-//!    errors enter the perturbation: `|p̃|` grows by
-//!    `f (|b₀ − m₀λ_P| ε_v + |k₀ − m₀λ_I| ε_x)`, `ε_x = q/2`. This is the
-//!    sampled `η_min` and `r`.
-//! 3. The switching acts on `ŝ = s + Δ`, `|Δ| ≤ ε_v + λ_P ε_x + τ_f (|p̃| + F η)/m`
-//!    (the last term: the estimate's lag `τ_f` on the acceleration the
-//!    switching itself causes near the surface, at most `(|p̃| + F η)/m`; it grows
-//!    with η and is what bounds the sign function's limit cycle), and a held duty
-//!    lets `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`. The band on the true
-//!    `s` is then `φ atanh(r_sampled/η) + Δ + T (|p̃| + F η)/m` (tanh) and
-//!    `Δ + T (|p̃| + F η)/m` (sign, whose continuous band is 0).
-//! 4. The same lag enters the law's cancellation of term 2: `|p̃|` grows by
-//!    `c (|p̃| + F η)` with `c = f |b₀ − m₀λ_P| τ_f / m`, so `|p̃_eff| = (|p̃| + c F η)/(1 − c)`
-//!    grows with η. The condition `F η > |p̃_eff| + ε` at every vertex holds when
-//!    `η > η_s + c (P + F_hi η) / ((1 − c) F_lo)` (η_s the sampled η_min of term 2,
-//!    `P` its largest |p̃|, `F_lo`, `F_hi` the box's force range), which is linear in
-//!    η and solved in closed form: [`Analysis::eta_min_sampled`] (infinite when `c`
-//!    is too large for any η).
-//!    This is the bound the Monte Carlo checks.
+//! With `σ = tanh(s/φ)`, `ṡ` has the sign of `−s` wherever `tanh(|s|/φ) > r/η`, `r =
+//! max |p̃| / F`, so the true `s` ends in and keeps to `|s| ≤ φ atanh(r/η)`, widened by
+//! what sampling adds: the switching acts on `ŝ = s + Δ`, `|Δ| ≤ ε_v + λ_P ε_x`; the
+//! held duty lets `s` run on for one period at `|ṡ| ≤ (|p̃| + F η)/m`; the filter's lag
+//! `τ_f` on that same acceleration. For the sign function the continuous band is 0.
 //!
-//! **Saturation.** The law saturates wherever `|d_eq| + η > 1`; on the path, with the
-//! nominal model, `d_eq = (b₀ ẋ_d + k₀ x_d − p_est + m₀ ẍ_d)/F₀`, so `η ≤ η_sat =
-//! 1 − max |d_eq| − |b₀ − m₀λ_P| ε_v / F₀` keeps the argument intact; above it the
-//! reaching condition can fail, and the check reports saturated instances apart.
+//! One definition at every η, continuous in η ([`Analysis::band`]): above the bound the
+//! band is the one above; at and below it, the band **at the bound**, `φ atanh(r/η_min)`
+//! plus the sampling terms at the run's own η. Below the bound the theory promises
+//! nothing, so a run that keeps to the band there measures how conservative the bound
+//! is, and one that leaves it shows that a gain that small was not enough.
+//!
+//! # Saturation
+//!
+//! The law saturates wherever `|d_eq| + η > 1`; `d_eq` is evaluated with the nominal
+//! model over the path and the reaching-phase errors, and `η ≤ η_sat = 1 − max |d_eq|
+//! − f |b₀ − m₀λ_P| ε_v / F₀` keeps the argument intact. A bound above `η_sat` is **no
+//! admissible η** for the box ([`Analysis::admissible`]), with the vertex responsible.
 
 use crate::model::controller::Switching;
+use crate::model::friction::FrictionParams;
 use crate::model::trajectory::Setpoints;
+use statrs::distribution::{ContinuousCDF, Normal};
 
 /// An interval `[lo, hi]` of one plant parameter.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -114,8 +117,9 @@ pub struct Surface {
     pub lambda_i: f64,
 }
 
+
 /// The bound and where it is reached.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Bound {
     /// `max (|p̃| + ε) / F` (dimensionless, a fraction of full duty).
     pub eta_min: f64,
@@ -126,30 +130,59 @@ pub struct Bound {
     /// Where `eta_min` is reached: control step and leg (0-based).
     pub step: usize,
     pub leg: usize,
+    /// The vertex of the box (and the sign of the state errors) that reaches it.
+    pub vertex: String,
 }
 
-/// `p̃ / F` at one vertex and one set-point.
+/// What the perturbation covers besides the box and the path (SI units).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Allowances {
+    /// `|ẋ − ẋ_d|` during the reaching phase (m/s).
+    pub velocity_error_m_s: f64,
+    /// `|x − x_d|` during the reaching phase (m).
+    pub position_error_m: f64,
+    /// The friction the controller's model leaves out, at most (N).
+    pub friction_n: f64,
+    /// The sensor's errors in the cancellation: `|v̂ − ẋ|` (m/s) and `|x̂ − x|` (m).
+    pub estimate_velocity_m_s: f64,
+    pub estimate_position_m: f64,
+}
+
+/// `p̃` at one vertex: the true state `x = x_d + dx`, `ẋ = v_d + dv`.
 #[allow(clippy::too_many_arguments)]
 fn p_tilde(
     lb: &LegBox,
     s: Surface,
-    m: f64,
-    b: f64,
-    k: f64,
-    f_max: f64,
-    payload: f64,
-    x: f64,
-    v: f64,
-    a: f64,
-    g: f64,
+    [m, b, k, f_max, payload]: [f64; 5],
+    [x_d, v_d, a_d, g]: [f64; 4],
+    dx: f64,
+    dv: f64,
 ) -> f64 {
     let [m0, b0, k0, f0, pm0] = lb.nominal;
     let f = f_max / f0;
-    let q = a + s.lambda_p * v + s.lambda_i * x;
-    f * (b0 - m0 * s.lambda_p) * v - (b - m * s.lambda_p) * v + f * (k0 - m0 * s.lambda_i) * x
-        - (k - m * s.lambda_i) * x
+    let q = a_d + s.lambda_p * v_d + s.lambda_i * x_d;
+    let (x, v) = (x_d + dx, v_d + dv);
+    (f * (b0 - m0 * s.lambda_p) - (b - m * s.lambda_p)) * v
+        + (f * (k0 - m0 * s.lambda_i) - (k - m * s.lambda_i)) * x
         - (payload - f * pm0) * g
         + (f * m0 - m) * q
+}
+
+const VERTEX_NAMES: [&str; 5] = ["m", "b", "k", "F_max", "payload"];
+
+fn vertex_name(vertex: u32, dv: f64, dx: f64) -> String {
+    let mut parts: Vec<String> = VERTEX_NAMES
+        .iter()
+        .enumerate()
+        .map(|(bit, n)| format!("{n} {}", if vertex & (1 << bit) == 0 { "low" } else { "high" }))
+        .collect();
+    if dv != 0.0 {
+        parts.push(format!("velocity error {}", if dv > 0.0 { "+" } else { "−" }));
+    }
+    if dx != 0.0 {
+        parts.push(format!("position error {}", if dx > 0.0 { "+" } else { "−" }));
+    }
+    parts.join(", ")
 }
 
 /// The margin ε of the reaching condition (N) when neither the study (`[switching_gain]
@@ -167,60 +200,125 @@ pub fn check_epsilon_n(epsilon_n: f64) -> Result<f64, String> {
     }
 }
 
-/// The bound for the legs' boxes `legs[i]` along the set-points, with margin `ε` (N).
-/// The set-points' load per kilogram is the weight and inertia of the payload; the
-/// sign convention of [`crate::model::trajectory`] (`p = M · load_per_kg`) is used.
+
+/// The continuous-time bound for the legs' boxes along the set-points with margin `ε`
+/// (N) and nothing else: on the path, exact sensing, no friction. The set-points' load
+/// per kilogram is the weight and inertia of the payload; the sign convention of
+/// [`crate::model::trajectory`] (`p = M · load_per_kg`) is used.
 pub fn eta_min(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64) -> Bound {
-    eta_min_sampled(legs, s, sp, epsilon_n, 0.0, 0.0)
+    eta_min_with(legs, s, sp, epsilon_n, &Allowances::default())
 }
 
-/// [`eta_min`] with the state-estimate errors `ε_v` (m/s) and `ε_x` (m) added to the
-/// perturbation as the law's cancellation carries them (term 2 of the module docs).
-pub fn eta_min_sampled(
-    legs: &[LegBox; 6],
-    s: Surface,
-    sp: &Setpoints,
-    epsilon_n: f64,
-    eps_v: f64,
-    eps_x: f64,
-) -> Bound {
+/// [`eta_min`] with the allowances of the module docs.
+pub fn eta_min_with(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64, al: &Allowances) -> Bound {
     let mut best = Bound {
         eta_min: f64::NEG_INFINITY,
         p_tilde_max_n: 0.0,
         ratio_max: 0.0,
         step: 0,
         leg: 0,
+        vertex: String::new(),
     };
+    let mut best_at = (0u32, 0.0, 0.0);
+    let dvs = [-al.velocity_error_m_s, al.velocity_error_m_s];
+    let dxs = [-al.position_error_m, al.position_error_m];
     for k in 0..sp.len() {
         for (i, lb) in legs.iter().enumerate() {
-            let (x, v, a) = (sp.x_d[k][i], sp.v_d[k][i], sp.a_d[k][i]);
-            // p = M·load (load < 0 under gravity); the formula above uses p = −M g
-            let g = -sp.load_per_kg[k][i];
+            let path = [sp.x_d[k][i], sp.v_d[k][i], sp.a_d[k][i], -sp.load_per_kg[k][i]];
+            let [m0, b0, k0, f0, _] = lb.nominal;
             for vertex in 0..32u32 {
                 let pick = |bit: u32, iv: Interval| if vertex & (1 << bit) == 0 { iv.lo } else { iv.hi };
-                let (m, b, kk, fm, pm) = (
+                let params = [
                     pick(0, lb.m),
                     pick(1, lb.b),
                     pick(2, lb.k),
                     pick(3, lb.f_max),
                     pick(4, lb.payload_kg),
-                );
-                let [m0, b0, k0, f0, _] = lb.nominal;
-                let estimate =
-                    fm / f0 * ((b0 - m0 * s.lambda_p).abs() * eps_v + (k0 - m0 * s.lambda_i).abs() * eps_x);
-                let pt = p_tilde(lb, s, m, b, kk, fm, pm, x, v, a, g).abs() + lb.disturbance_n + estimate;
-                let eta = (pt + epsilon_n) / fm;
-                if eta > best.eta_min {
-                    best.eta_min = eta;
-                    best.step = k;
-                    best.leg = i;
+                ];
+                let fm = params[3];
+                let estimate = fm / f0
+                    * ((b0 - m0 * s.lambda_p).abs() * al.estimate_velocity_m_s
+                        + (k0 - m0 * s.lambda_i).abs() * al.estimate_position_m);
+                let extra = lb.disturbance_n + al.friction_n + estimate;
+                // affine in the state errors: the extremes are at their ends
+                for dv in dvs {
+                    for dx in dxs {
+                        let pt = p_tilde(lb, s, params, path, dx, dv).abs() + extra;
+                        let eta = (pt + epsilon_n) / fm;
+                        if eta > best.eta_min {
+                            best.eta_min = eta;
+                            best.step = k;
+                            best.leg = i;
+                            best_at = (vertex, dv, dx);
+                        }
+                        best.p_tilde_max_n = best.p_tilde_max_n.max(pt);
+                        best.ratio_max = best.ratio_max.max(pt / fm);
+                    }
                 }
-                best.p_tilde_max_n = best.p_tilde_max_n.max(pt);
-                best.ratio_max = best.ratio_max.max(pt / fm);
             }
         }
     }
+    best.vertex = vertex_name(best_at.0, best_at.1, best_at.2);
     best
+}
+
+/// The L1 norms `(‖G_v‖₁, ‖G_x‖₁)` of the surface's filters from `s` to `ė` and to `e`
+/// (module docs): how large the velocity and position errors can be for `|s| ≤ 1`.
+/// Infinite when the surface is not asymptotically stable (`λ_P ≤ 0`, or `λ_I < 0`).
+///
+/// ```
+/// use hexrobust::analysis::bound::surface_gains;
+/// // λ_I = 0: ė = s − λ_P e, e = e^{−λ_P t} * s: ‖G_v‖₁ = 1 + 1, ‖G_x‖₁ = 1/λ_P
+/// let (gv, gx) = surface_gains(400.0, 0.0);
+/// assert!((gv - 2.0).abs() < 1e-3 && (gx - 1.0 / 400.0).abs() < 1e-6);
+/// ```
+pub fn surface_gains(lambda_p: f64, lambda_i: f64) -> (f64, f64) {
+    if !(lambda_p > 0.0 && lambda_i >= 0.0) {
+        return (f64::INFINITY, f64::INFINITY);
+    }
+    // roots of p² + λ_P p + λ_I, nudged apart when repeated
+    let disc = lambda_p * lambda_p - 4.0 * lambda_i;
+    let sq = disc.abs().sqrt().max(1e-9 * lambda_p);
+    // impulse response of the homogeneous system from e(0) = 1, z(0) = 0:
+    // e(t), and ė(t) − δ(t) = −λ_P e − λ_I z
+    let (e_at, de_at): (Box<dyn Fn(f64) -> f64>, Box<dyn Fn(f64) -> f64>);
+    let (slow, fast, period);
+    if disc >= 0.0 {
+        let (p1, p2) = ((-lambda_p + sq) / 2.0, (-lambda_p - sq) / 2.0);
+        e_at = Box::new(move |t| (p1 * (p1 * t).exp() - p2 * (p2 * t).exp()) / (p1 - p2));
+        de_at = Box::new(move |t| (p1 * p1 * (p1 * t).exp() - p2 * p2 * (p2 * t).exp()) / (p1 - p2));
+        // z = (e^{p1 t} − e^{p2 t})/(p1 − p2) decays at p1; with λ_I = 0, p1 = 0 and
+        // only e (at p2) matters
+        slow = if lambda_i > 0.0 { -p1 } else { -p2 };
+        fast = -p2;
+        period = f64::INFINITY;
+    } else {
+        let (re, w) = (-lambda_p / 2.0, sq / 2.0);
+        // e = e^{re t} (cos wt + (re/w) sin wt), ė = d/dt of it
+        e_at = Box::new(move |t| (re * t).exp() * ((w * t).cos() + re / w * (w * t).sin()));
+        de_at = Box::new(move |t| {
+            (re * t).exp() * ((re * re / w - w) * (w * t).sin() + 2.0 * re * (w * t).cos())
+        });
+        slow = -re;
+        fast = (re * re + w * w).sqrt();
+        period = 2.0 * std::f64::consts::PI / w;
+    }
+    // trapezoids on a grid that resolves the fast decay, the slow one and any
+    // oscillation: log-spaced early, then at most a 200th of a period
+    let t_end = 40.0 / slow;
+    let mut t = 0.0;
+    let mut dt = 1e-4 / fast;
+    let (mut ie, mut ide) = (0.0, 0.0);
+    let (mut e0, mut d0) = (e_at(0.0).abs(), de_at(0.0).abs());
+    while t < t_end {
+        let t1 = t + dt;
+        let (e1, d1) = (e_at(t1).abs(), de_at(t1).abs());
+        ie += 0.5 * dt * (e0 + e1);
+        ide += 0.5 * dt * (d0 + d1);
+        (t, e0, d0) = (t1, e1, d1);
+        dt = (dt * 1.01).min(period / 200.0).min(t_end / 2000.0).max(1e-4 / fast);
+    }
+    (1.0 + ide, ie)
 }
 
 /// The legs' boxes of a study: each uncertain parameter's support from its
@@ -265,6 +363,37 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
     Ok([b; 6])
 }
 
+
+/// The friction the controller's model leaves out, at most (N), with the thread load at
+/// most `load_max_n`: the study's `[friction]` with each uncertain friction parameter
+/// at its worst end (largest breakaway force, smallest efficiencies).
+pub fn friction_allowance(study: &crate::study::Study, load_max_n: f64) -> f64 {
+    let mut f: FrictionParams = study.friction;
+    if f == FrictionParams::none() {
+        let uncertain = study
+            .montecarlo
+            .as_ref()
+            .is_some_and(|mc| mc.params.iter().any(|p| p.name.starts_with("friction.")));
+        if !uncertain {
+            return 0.0;
+        }
+    }
+    if let Some(mc) = &study.montecarlo {
+        for p in &mc.params {
+            let (lo, hi) = p.distribution.support();
+            match p.name.as_str() {
+                "friction.coulomb_n" => f.coulomb_n = f.coulomb_n.max(hi),
+                "friction.breakaway_n" => f.breakaway_n = f.breakaway_n.max(hi),
+                "friction.forward_efficiency" => f.forward_efficiency = f.forward_efficiency.min(lo),
+                "friction.backdrive_efficiency" => f.backdrive_efficiency = f.backdrive_efficiency.min(lo),
+                _ => {}
+            }
+        }
+    }
+    f.breakaway_n = f.breakaway_n.max(f.coulomb_n);
+    f.max_force(-1.0, 1.0, load_max_n)
+}
+
 /// `φ · atanh(r / η)` (m/s), or `None` when `η ≤ r` (no ultimate bound).
 ///
 /// ```
@@ -279,7 +408,12 @@ pub fn ultimate_band(phi_m_s: f64, eta: f64, ratio: f64) -> Option<f64> {
     (eta > ratio).then(|| phi_m_s * (ratio / eta).atanh())
 }
 
-/// The sensor and sampling terms of the module docs, terms 1–3 (SI units).
+
+/// The probability per run with which the bound may be exceeded by the sensor's noise
+/// (the noise allowance `k σ`, module docs) when the study does not say.
+pub const DEFAULT_NOISE_PROBABILITY: f64 = 0.01;
+
+/// The sensor and sampling terms of the module docs (SI units).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Sampled {
     /// Quantisation step q (m).
@@ -288,27 +422,30 @@ pub struct Sampled {
     pub alpha: f64,
     /// `α q / T`: the velocity estimate's quantisation error (m/s).
     pub velocity_quantisation_m_s: f64,
-    /// The standard deviation of the velocity estimate's noise at the study's
-    /// largest sensor noise (m/s); not in the bound (see the module docs).
+    /// The standard deviation of the velocity estimate's noise at the box's largest
+    /// sensor noise (m/s).
     pub velocity_noise_sd_m_s: f64,
+    /// The largest sensor noise of the box (counts).
+    pub noise_counts: f64,
+    /// The probability per run that the noise exceeds its allowance somewhere.
+    pub noise_probability: f64,
+    /// The allowance's multiple `k` of each noise standard deviation.
+    pub noise_k: f64,
     /// The filter's lag on the path's acceleration (m/s).
     pub velocity_lag_m_s: f64,
-    /// ε_v: quantisation and lag (m/s).
+    /// ε_v: quantisation, lag and the noise allowance (m/s).
     pub velocity_error_m_s: f64,
-    /// ε_x = q/2 (m).
+    /// ε_x = q/2 + k σ q (m).
     pub position_error_m: f64,
     /// Δ = ε_v + λ_P ε_x: the controller's ŝ against the true s (m/s).
     pub surface_error_m_s: f64,
-    /// The smallest true mass (kg) and the largest force (N), for the held-duty term.
+    /// The smallest true mass (kg) and the largest and smallest force (N).
     pub m_lo_kg: f64,
     pub f_hi_n: f64,
+    pub f_lo_n: f64,
     pub dt_s: f64,
     /// The velocity estimate's lag τ_f = T (1/α − 1/2) (s).
     pub filter_lag_s: f64,
-    /// The smallest force (N).
-    pub f_lo_n: f64,
-    /// `c = f |b₀ − m₀λ_P| τ_f / m` of term 4.
-    pub lag_coupling: f64,
 }
 
 impl Sampled {
@@ -323,88 +460,188 @@ impl Sampled {
     }
 }
 
-/// Which band a run's check uses.
+/// Which side of the bound a run's band is on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BandKind {
-    /// Above the sampled bound: the ultimate band with the sampling terms.
+    /// Above the sampled bound: the ultimate band at the run's η.
     Ultimate,
-    /// At or below it there is no guaranteed band: the boundary layer itself
-    /// (φ for tanh, 0 for sign) with the sampling terms.
-    Layer,
+    /// At or below it: the band at the bound (no guarantee; the check measures).
+    AtBound,
+}
+
+/// The reaching phase the bound allows for.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Reaching {
+    /// `|s(0)|` of every run (m/s).
+    pub initial_s_m_s: f64,
+    /// `‖G_v‖₁`, `‖G_x‖₁` (module docs; the second in s).
+    pub velocity_gain: f64,
+    pub position_gain_s: f64,
+    /// The allowances they give: `‖G_v‖₁ s₀` (m/s), `‖G_x‖₁ s₀` (m).
+    pub velocity_error_m_s: f64,
+    pub position_error_m: f64,
 }
 
 /// The bound of a study, continuous and sampled, with the saturation limit.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Analysis {
     pub epsilon_n: f64,
-    /// The continuous-time bound (η_min of the reaching condition in continuous time).
+    pub reaching: Reaching,
+    /// The friction the controller's model leaves out, at most (N).
+    pub friction_n: f64,
+    /// The largest thread load the friction allowance assumes (N).
+    pub thread_load_max_n: f64,
+    /// The continuous-time bound: the box, the reaching phase and friction, with exact
+    /// sensing.
     pub continuous: Bound,
-    /// With the sensor's estimate errors in the perturbation (terms 1–2).
+    /// With the sensor's errors (quantisation, filter lag, noise allowance) too.
     pub sampled: Bound,
-    /// The complete sampled bound, with the lag on the switching (term 4); infinite
-    /// when no η satisfies it.
+    /// [`Analysis::sampled`] with no velocity error: the perturbation once the errors
+    /// have settled, from which the band's perturbation is interpolated.
+    pub settled: Bound,
+    /// The complete bound, `sampled.eta_min`.
     pub eta_min_sampled: f64,
     pub terms: Sampled,
-    /// The largest nominal equivalent duty along the path.
+    /// The largest nominal equivalent duty along the path and the reaching errors.
     pub max_equivalent_duty: f64,
-    /// η above which the law saturates on the path.
+    /// η above which the law saturates.
     pub eta_saturation: f64,
+    /// `None` when the bound is below saturation; else why no η is admissible.
+    pub admissible: Option<String>,
+    /// The sensor noise (counts) beyond which the bound passes saturation, other
+    /// things equal; `None` when it never does below 100 counts or is past already.
+    pub void_noise_counts: Option<f64>,
 }
 
 impl Analysis {
-    /// `|p̃_eff|` at η (N): term 4 (infinite when `c ≥ 1`).
-    pub fn p_tilde_eff_n(&self, eta: f64) -> f64 {
-        let c = self.terms.lag_coupling;
-        if c < 1.0 {
-            (self.sampled.p_tilde_max_n + c * self.terms.f_hi_n * eta) / (1.0 - c)
-        } else {
-            f64::INFINITY
-        }
-    }
-
-    /// `r_eff = max |p̃_eff| / F` at η.
-    pub fn ratio_eff(&self, eta: f64) -> f64 {
-        self.sampled.ratio_max + (self.p_tilde_eff_n(eta) - self.sampled.p_tilde_max_n) / self.terms.f_lo_n
-    }
-
     /// The band on |s_true| (m/s) that a run at `eta` with boundary layer `phi_m_s`
-    /// and `switching` is checked against, and what it is: the ultimate band where
-    /// η exceeds `r_eff(η)` (so that the band exists), else the layer. Where the lag
-    /// coupling leaves no sampled bound at all, the layer with the un-lagged |p̃|.
+    /// and `switching` is checked against, and which side of the bound it is on: above
+    /// the bound the ultimate band at η; at and below it the band at the bound, with the
+    /// sampling terms at the run's own η. Continuous in η.
     pub fn band(&self, eta: f64, phi_m_s: f64, switching: Switching) -> (f64, BandKind) {
-        let (p, ratio) = if self.eta_min_sampled.is_finite() {
-            (self.p_tilde_eff_n(eta), self.ratio_eff(eta))
-        } else {
-            (self.sampled.p_tilde_max_n, f64::INFINITY)
-        };
-        let run_on = self.terms.surface_error_m_s
-            + self.terms.switching_lag_m_s(p, eta)
-            + self.terms.held_duty_m_s(p, eta);
-        let layer = match switching {
-            Switching::Tanh => phi_m_s,
-            Switching::Sign => 0.0,
-        };
-        match switching {
-            Switching::Tanh => match ultimate_band(phi_m_s, eta, ratio) {
-                Some(b) => (b + run_on, BandKind::Ultimate),
-                None => (layer + run_on, BandKind::Layer),
-            },
-            Switching::Sign if eta > ratio => (run_on, BandKind::Ultimate),
-            Switching::Sign => (run_on, BandKind::Layer),
+        let at = eta.max(self.eta_min_sampled);
+        let (p0, pr) = (self.settled.p_tilde_max_n, self.sampled.p_tilde_max_n);
+        let (r0, rr) = (self.settled.ratio_max, self.sampled.ratio_max);
+        let ur = self.reaching.velocity_error_m_s;
+        let re = &self.reaching;
+        // the perturbation per unit of velocity error (convex in it, so the chord from
+        // no error to the reaching allowance bounds it in between)
+        let slope = if ur > 0.0 { (pr - p0) / ur } else { 0.0 };
+        // the errors the reaching phase leaves at entry, |e| ≤ ‖G_x‖₁ s₀, decay through
+        // the surface's filters; what they add to p̃ moves s by at most
+        // slope · ‖G_v‖₁ · ‖G_x‖₁ s₀ / m after entry
+        let overshoot = slope * re.velocity_gain * re.position_gain_s * re.initial_s_m_s / self.terms.m_lo_kg;
+        let mut b = 0.0f64;
+        for _ in 0..200 {
+            // inside the band |ė| ≤ ‖G_v‖₁ |s|: the band's own perturbation
+            let frac = if ur > 0.0 { (re.velocity_gain * b / ur).min(1.0) } else { 0.0 };
+            let p = p0 + (pr - p0) * frac;
+            let r = r0 + (rr - r0) * frac;
+            let run_on =
+                self.terms.surface_error_m_s + self.terms.switching_lag_m_s(p, eta) + self.terms.held_duty_m_s(p, eta);
+            let core = match switching {
+                Switching::Tanh => ultimate_band(phi_m_s, at, r).unwrap_or(f64::INFINITY),
+                Switching::Sign => 0.0,
+            };
+            let next = core + run_on + overshoot;
+            let done = (next - b).abs() <= 1e-12 * next.max(1e-12);
+            b = next;
+            if done || !b.is_finite() {
+                break;
+            }
         }
+        let kind = if eta > self.eta_min_sampled {
+            BandKind::Ultimate
+        } else {
+            BandKind::AtBound
+        };
+        (b, kind)
     }
 }
 
-/// The bound of the study's SMC `controller` over its uncertainty box ([`study_boxes`]) along the
-/// set-points `sp`, with margin ε.
+/// The bound of the study's SMC `controller` over its uncertainty box ([`study_boxes`])
+/// along the set-points `sp`, with margin ε, for runs that start at `|s| =
+/// initial_s_m_s`, allowing the noise to exceed its allowance with probability
+/// `noise_probability` per run.
 pub fn analyse(
     study: &crate::study::Study,
     controller: &crate::study::NamedController,
     sp: &Setpoints,
     epsilon_n: f64,
+    initial_s_m_s: f64,
+    noise_probability: f64,
+) -> Result<Analysis, String> {
+    let mut a = analyse_at(study, controller, sp, epsilon_n, initial_s_m_s, noise_probability, None)?;
+    a.void_noise_counts = void_noise(study, controller, sp, epsilon_n, initial_s_m_s, noise_probability, &a);
+    Ok(a)
+}
+
+/// [`analyse`] without [`Analysis::void_noise_counts`] (a bisection of a dozen more
+/// analyses), for iterations that need only the bound and the bands.
+pub fn analyse_quick(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    epsilon_n: f64,
+    initial_s_m_s: f64,
+    noise_probability: f64,
+) -> Result<Analysis, String> {
+    analyse_at(study, controller, sp, epsilon_n, initial_s_m_s, noise_probability, None)
+}
+
+/// The smallest noise (counts) at which the bound passes saturation, by bisection.
+fn void_noise(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    epsilon_n: f64,
+    s0: f64,
+    p: f64,
+    a: &Analysis,
+) -> Option<f64> {
+    if a.admissible.is_some() {
+        return None;
+    }
+    let void = |sigma: f64| {
+        analyse_at(study, controller, sp, epsilon_n, s0, p, Some(sigma))
+            .map(|x| x.admissible.is_some())
+            .unwrap_or(true)
+    };
+    let (mut lo, mut hi) = (a.terms.noise_counts, 100.0f64);
+    if !void(hi) {
+        return None;
+    }
+    for _ in 0..14 {
+        let mid = 0.5 * (lo + hi);
+        if void(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(hi)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn analyse_at(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    epsilon_n: f64,
+    initial_s_m_s: f64,
+    noise_probability: f64,
+    noise_override: Option<f64>,
 ) -> Result<Analysis, String> {
     check_epsilon_n(epsilon_n)?;
+    if !(initial_s_m_s.is_finite() && initial_s_m_s >= 0.0) {
+        return Err(format!("the initial |s| must be finite and ≥ 0, got {initial_s_m_s} m/s"));
+    }
+    if !(noise_probability > 0.0 && noise_probability < 1.0) {
+        return Err(format!(
+            "noise_probability = {noise_probability}: the probability per run must be in (0, 1), e.g. 0.01"
+        ));
+    }
     let boxes = study_boxes(study)?;
     let crate::model::controller::Controller::Smc(smc) = controller.controller else {
         return Err(format!(
@@ -417,7 +654,40 @@ pub fn analyse(
         lambda_p: smc.lambda_p,
         lambda_i: smc.lambda_i,
     };
-    let continuous = eta_min(&boxes, surface, sp, epsilon_n);
+    let (gv, gx) = surface_gains(smc.lambda_p, smc.lambda_i);
+    let reaching = Reaching {
+        initial_s_m_s,
+        velocity_gain: gv,
+        position_gain_s: gx,
+        velocity_error_m_s: gv * initial_s_m_s,
+        position_error_m: gx * initial_s_m_s,
+    };
+    if !(reaching.velocity_error_m_s.is_finite() && reaching.position_error_m.is_finite()) {
+        return Err(format!(
+            "controller `{}`: the sliding surface with λ_P = {} 1/s, λ_I = {} 1/s² is not asymptotically stable, so the reaching phase has no bound",
+            controller.name, smc.lambda_p, smc.lambda_i
+        ));
+    }
+    // the largest thread load: payload and disturbance, and the spring at the largest
+    // extension the reaching phase allows
+    let mut load_max = 0.0f64;
+    for k in 0..sp.len() {
+        for (i, lb) in boxes.iter().enumerate() {
+            let l = lb.payload_kg.hi * sp.load_per_kg[k][i].abs()
+                + lb.k.hi * (sp.x_d[k][i] + reaching.position_error_m).abs()
+                + lb.disturbance_n;
+            load_max = load_max.max(l);
+        }
+    }
+    let friction_n = friction_allowance(study, load_max);
+    let base = Allowances {
+        velocity_error_m_s: reaching.velocity_error_m_s,
+        position_error_m: reaching.position_error_m,
+        friction_n,
+        estimate_velocity_m_s: 0.0,
+        estimate_position_m: 0.0,
+    };
+    let continuous = eta_min_with(&boxes, surface, sp, epsilon_n, &base);
     let sensor = crate::model::sensor::Sensor::<f64>::new(
         study.sensor_bits,
         study.geometry.stroke_m(),
@@ -433,6 +703,16 @@ pub fn analyse(
             sigma = p.distribution.support().1;
         }
     }
+    if let Some(s) = noise_override {
+        sigma = s;
+    }
+    // union bound over every sample of a run: P(any |n| > k σ) ≤ n · 2 (1 − Φ(k)) = P
+    let samples = (sp.len() * 6) as f64;
+    let k_noise = if sigma > 0.0 {
+        Normal::standard().inverse_cdf(1.0 - noise_probability / (2.0 * samples))
+    } else {
+        0.0
+    };
     let a_ref = sp.a_d.iter().flatten().fold(0.0f64, |m, a| m.max(a.abs()));
     let quant = alpha * q / t;
     let noise_sd = alpha / t * sigma * q * (2.0 / (2.0 - alpha)).sqrt();
@@ -440,55 +720,87 @@ pub fn analyse(
     // difference's T/2 (the difference is the velocity half a period ago)
     let tau_f = t * (1.0 / alpha - 0.5);
     let lag = tau_f * a_ref;
-    let eps_v = quant + lag;
-    let eps_x = q / 2.0;
-    let sampled = eta_min_sampled(&boxes, surface, sp, epsilon_n, eps_v, eps_x);
+    let eps_v = quant + lag + k_noise * noise_sd;
+    let eps_x = q / 2.0 + k_noise * sigma * q;
+    let with_sensing = Allowances {
+        estimate_velocity_m_s: eps_v,
+        estimate_position_m: eps_x,
+        ..base
+    };
+    let sampled = eta_min_with(&boxes, surface, sp, epsilon_n, &with_sensing);
+    let settled = eta_min_with(
+        &boxes,
+        surface,
+        sp,
+        epsilon_n,
+        &Allowances {
+            velocity_error_m_s: 0.0,
+            ..with_sensing
+        },
+    );
     let lb = &boxes[0];
     let [m0, b0, k0, f0, pm0] = lb.nominal;
+    let f_hi = boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max);
     let mut max_eq = 0.0f64;
     for k in 0..sp.len() {
         for i in 0..6 {
             let p_est = pm0 * sp.load_per_kg[k][i];
-            let d = (b0 * sp.v_d[k][i] + k0 * sp.x_d[k][i] - p_est + m0 * sp.a_d[k][i]) / f0;
-            max_eq = max_eq.max(d.abs());
+            for dv in [-1.0, 1.0].map(|s| s * reaching.velocity_error_m_s) {
+                for dx in [-1.0, 1.0].map(|s| s * reaching.position_error_m) {
+                    let d = (m0 * (sp.a_d[k][i] - smc.lambda_p * dv - smc.lambda_i * dx)
+                        + b0 * (sp.v_d[k][i] + dv)
+                        + k0 * (sp.x_d[k][i] + dx)
+                        - p_est)
+                        / f0;
+                    max_eq = max_eq.max(d.abs());
+                }
+            }
         }
     }
+    let eta_saturation = 1.0 - max_eq - (f_hi / f0) * (b0 - m0 * smc.lambda_p).abs() * eps_v / f0;
     let terms = Sampled {
         q_m: q,
         alpha,
         velocity_quantisation_m_s: quant,
         velocity_noise_sd_m_s: noise_sd,
+        noise_counts: sigma,
+        noise_probability,
+        noise_k: k_noise,
         velocity_lag_m_s: lag,
         velocity_error_m_s: eps_v,
         position_error_m: eps_x,
         surface_error_m_s: eps_v + smc.lambda_p * eps_x,
         m_lo_kg: boxes.iter().map(|b| b.m.lo).fold(f64::INFINITY, f64::min),
-        f_hi_n: boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max),
+        f_hi_n: f_hi,
+        f_lo_n: boxes.iter().map(|b| b.f_max.lo).fold(f64::INFINITY, f64::min),
         dt_s: t,
         filter_lag_s: tau_f,
-        f_lo_n: boxes.iter().map(|b| b.f_max.lo).fold(f64::INFINITY, f64::min),
-        lag_coupling: 0.0,
     };
-    let mut terms = terms;
-    let f_ratio = terms.f_hi_n / lb.nominal[3];
-    let c =
-        f_ratio * (lb.nominal[1] - lb.nominal[0] * smc.lambda_p).abs() * terms.filter_lag_s / terms.m_lo_kg;
-    terms.lag_coupling = c;
-    // term 4: η > η_s + c (P + F_hi η) / ((1 − c) F_lo), solved for η
-    let denominator = 1.0 - c * terms.f_hi_n / ((1.0 - c) * terms.f_lo_n);
-    let eta_min_full = if c < 1.0 && denominator > 0.0 {
-        (sampled.eta_min + c * sampled.p_tilde_max_n / ((1.0 - c) * terms.f_lo_n)) / denominator
-    } else {
-        f64::INFINITY
-    };
+    let admissible = (sampled.eta_min >= eta_saturation).then(|| {
+        format!(
+            "no admissible η for this box: the bound {:.3} is at or above the saturation limit {:.3}; it is reached at leg {}, step {} (t = {:.3} s), vertex {}",
+            sampled.eta_min,
+            eta_saturation,
+            sampled.leg + 1,
+            sampled.step,
+            sampled.step as f64 * t,
+            sampled.vertex
+        )
+    });
     Ok(Analysis {
         epsilon_n,
+        reaching,
+        friction_n,
+        thread_load_max_n: load_max,
+        eta_min_sampled: sampled.eta_min,
         continuous,
         sampled,
-        eta_min_sampled: eta_min_full,
+        settled,
         terms,
         max_equivalent_duty: max_eq,
-        eta_saturation: 1.0 - max_eq - (b0 - m0 * smc.lambda_p).abs() * eps_v / f0,
+        eta_saturation,
+        admissible,
+        void_noise_counts: None,
     })
 }
 

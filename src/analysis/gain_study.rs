@@ -217,7 +217,8 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                     let p = smc_of(&mut run);
                     p.eta = eta;
                     p.switching = sw;
-                    run.initial_velocity_error_m_s = *initial_velocity_error_m_s;
+                    // every run starts outside every point's band ([`analysis`])
+                    run.initial_velocity_error_m_s = a.reaching.initial_s_m_s.max(*initial_velocity_error_m_s);
                     run.band_m_s = band;
                     run.settle_steps = settle_steps(study, a, eta, phi0, sw);
                     out.push(Point {
@@ -237,7 +238,11 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                     });
                 }
             }
-            out.extend(references(study, refs, *initial_velocity_error_m_s));
+            out.extend(references(
+                study,
+                refs,
+                a.reaching.initial_s_m_s.max(*initial_velocity_error_m_s),
+            ));
         }
         GainStudy::Chattering {
             controller,
@@ -453,18 +458,121 @@ pub struct StudyRun {
     pub notices: Vec<String>,
 }
 
+/// How far above the largest band of a switching-gain study every run starts: `|s(0)|`
+/// is at least this multiple of every point's band, so that every run has a reaching
+/// phase and the check can fail at every η.
+pub const START_OUTSIDE: f64 = 1.25;
+
 /// The bound a switching-gain study needs (none for the other kinds).
+///
+/// The bound allows for the reaching phase from `|s(0)| = s₀`, and every point's band
+/// depends on the bound, so `s₀` is found by iteration: from the study's
+/// `initial_velocity_error_mm_s`, raised to [`START_OUTSIDE`] × the largest band of the
+/// study's points until it is above all of them. If it keeps growing (the bands grow
+/// faster than the start), no run can start outside its band, and the study says so.
 pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<Analysis>, McError> {
-    match gs {
-        GainStudy::SwitchingGain {
-            controller,
-            epsilon_n,
-            ..
-        } => crate::analysis::bound::analyse(study, named(study, controller), sp, *epsilon_n)
-            .map(Some)
-            .map_err(|e| McError::Study(format!("{}: {e}", study.source.display()))),
-        _ => Ok(None),
+    let GainStudy::SwitchingGain {
+        controller,
+        epsilon_n,
+        initial_velocity_error_m_s,
+        noise_probability,
+        ratios,
+        switching,
+        ..
+    } = gs
+    else {
+        return Ok(None);
+    };
+    let c = named(study, controller);
+    let err = |e: String| McError::Study(format!("{}: {e}", study.source.display()));
+    let phi = match c.controller {
+        Controller::Smc(p) => p.phi,
+        _ => f64::NAN,
+    };
+    let quick = |s0: f64| {
+        crate::analysis::bound::analyse_quick(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err)
+    };
+    let full = |s0: f64| crate::analysis::bound::analyse(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err);
+    let user = *initial_velocity_error_m_s;
+    let mut s0 = user;
+    for _ in 0..32 {
+        let a = quick(s0)?;
+        if a.admissible.is_some() {
+            // no η works from this start; a wider start only needs more
+            let mut a = full(s0)?;
+            if s0 > user {
+                a.admissible = a.admissible.map(|why| {
+                    format!(
+                        "{why}; starting every run outside its band needs |s(0)| ≥ {:.1} mm/s (the study gives {:.1} mm/s)",
+                        s0 * 1e3,
+                        user * 1e3
+                    )
+                });
+            }
+            return Ok(Some(a));
+        }
+        // above saturation the reaching condition fails whatever the start, so the
+        // start is set by the points below it (those above are flagged when they
+        // start inside their band)
+        let widest = switching
+            .iter()
+            .flat_map(|&sw| ratios.iter().map(move |&r| (sw, r)))
+            .map(|(sw, r)| (sw, r * a.continuous.eta_min))
+            .filter(|&(_, eta)| eta <= a.eta_saturation.max(a.eta_min_sampled))
+            .map(|(sw, eta)| a.band(eta, phi, sw).0)
+            .fold(0.0f64, f64::max);
+        let need = START_OUTSIDE * widest;
+        if need <= s0 {
+            return full(s0).map(Some);
+        }
+        if !need.is_finite() {
+            break;
+        }
+        s0 = need.max(1.02 * s0);
     }
+    let mut a = full(s0)?;
+    a.admissible = Some(format!(
+        "no start outside every band: raising |s(0)| to {:.1} mm/s widens the bands beyond it (through the reaching phase's allowance); narrow the boundary layer (controllers.{}.phi_mm_s), the η range or the uncertainty box",
+        s0 * 1e3,
+        c.name
+    ));
+    Ok(Some(a))
+}
+
+/// The bound of `controller` as the study checks it: a switching-gain study's
+/// ([`analysis`]) for the SMC it studies, else one for runs that start on the surface
+/// (`|s(0)| = 0`) with the default noise probability. `epsilon_n` overrides the
+/// study's margin.
+pub fn bound_of(
+    study: &Study,
+    controller: &NamedController,
+    sp: &Setpoints,
+    epsilon_n: Option<f64>,
+) -> Result<Analysis, McError> {
+    if let Some(gs @ GainStudy::SwitchingGain { controller: c, .. }) = &study.gain_study {
+        if *c == controller.name {
+            let gs = match (gs.clone(), epsilon_n) {
+                (GainStudy::SwitchingGain { epsilon_n: _, .. }, None) => gs.clone(),
+                (mut g, Some(e)) => {
+                    if let GainStudy::SwitchingGain { epsilon_n, .. } = &mut g {
+                        *epsilon_n = e;
+                    }
+                    g
+                }
+                (g, None) => g,
+            };
+            return Ok(analysis(study, &gs, sp)?.expect("a switching-gain study has its bound"));
+        }
+    }
+    crate::analysis::bound::analyse(
+        study,
+        controller,
+        sp,
+        epsilon_n.unwrap_or(crate::analysis::bound::DEFAULT_EPSILON_N),
+        0.0,
+        crate::analysis::bound::DEFAULT_NOISE_PROBABILITY,
+    )
+    .map_err(|e| McError::Study(format!("{}: {e}", study.source.display())))
 }
 
 /// Runs every point of the gain study over `n` instances each. `progress(done, total)`
@@ -744,6 +852,12 @@ pub struct SwitchingPoint {
     pub eta_over_eta_min_sampled: f64,
     pub above_eta_min: bool,
     pub above_eta_min_sampled: bool,
+    /// Above the saturation limit, where the reaching condition can fail whatever η.
+    pub above_saturation: bool,
+    /// The runs start outside the band (`|s(0)|` above it): the check can fail.
+    pub starts_outside_band: bool,
+    /// `|s(0)|` of the runs (mm/s).
+    pub initial_s_mm_s: f64,
     pub band_mm_s: f64,
     pub band_kind: BandKind,
     /// Instances whose sliding variable entered the band on every leg.
@@ -755,6 +869,18 @@ pub struct SwitchingPoint {
     pub violation_probability: f64,
     pub unsaturated: Unsaturated,
     pub settled_max_s_over_band: SettledRatios,
+    /// How far past the band the runs that left it went, `max |s| after entry / band`
+    /// over the runs that entered it (1 or less for a run that kept to it).
+    pub overshoot_after_entry: Overshoot,
+}
+
+/// The distribution of `max |s| after entry / band` over the runs that entered the band.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Overshoot {
+    pub median: Option<f64>,
+    pub p95: Option<f64>,
+    pub p99: Option<f64>,
+    pub max: Option<f64>,
 }
 
 impl SwitchingPoint {
@@ -939,7 +1065,7 @@ fn quantile(v: &[f64], p: f64) -> Option<f64> {
 }
 
 /// The switching-gain measures of a point.
-fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> SwitchingPoint {
+fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64, eta_saturation: f64) -> SwitchingPoint {
     let r = &pr.records;
     let n = r.len() as u64;
     let (band, kind) = pr.point.band.expect("switching-gain points carry a band");
@@ -958,6 +1084,13 @@ fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Swit
         .filter_map(|x| x.settled_ratio(pr.point.run.settle_steps, pr.point.run.dt_s))
         .collect();
     ratios.sort_by(f64::total_cmp);
+    let mut over: Vec<f64> = r
+        .iter()
+        .filter(|x| !x.diverged)
+        .filter_map(|x| x.band.filter(|b| b.reached || b.violated))
+        .map(|b| b.max_abs_s_after_mm_s / b.band_mm_s)
+        .collect();
+    over.sort_by(f64::total_cmp);
     let fraction = |k: u64| if n > 0 { k as f64 / n as f64 } else { f64::NAN };
     SwitchingPoint {
         id: PointId::of(&pr.point),
@@ -966,6 +1099,9 @@ fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Swit
         eta_over_eta_min_sampled: eta / eta_min_sampled,
         above_eta_min: eta > eta_min,
         above_eta_min_sampled: eta > eta_min_sampled,
+        above_saturation: eta > eta_saturation,
+        starts_outside_band: pr.point.run.initial_velocity_error_m_s > band,
+        initial_s_mm_s: pr.point.run.initial_velocity_error_m_s * 1e3,
         band_mm_s: band * 1e3,
         band_kind: kind,
         reached,
@@ -986,6 +1122,12 @@ fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64) -> Swit
             median: quantile(&ratios, 0.5),
             p99: quantile(&ratios, 0.99),
             max: ratios.last().copied(),
+        },
+        overshoot_after_entry: Overshoot {
+            median: quantile(&over, 0.5),
+            p95: quantile(&over, 0.95),
+            p99: quantile(&over, 0.99),
+            max: over.last().copied(),
         },
     }
 }
@@ -1059,10 +1201,10 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
     let references: Vec<ReferencePoint> = refs.iter().map(|p| reference_point(p)).collect();
     let results = match gs {
         GainStudy::SwitchingGain { .. } => {
-            let a = run.analysis.expect("a switching-gain run has its bound");
+            let a = run.analysis.clone().expect("a switching-gain run has its bound");
             let pts: Vec<SwitchingPoint> = grid
                 .iter()
-                .map(|p| switching_point(p, a.continuous.eta_min, a.eta_min_sampled))
+                .map(|p| switching_point(p, a.continuous.eta_min, a.eta_min_sampled, a.eta_saturation))
                 .collect();
             // Every point runs the same platforms, so the runs of several points are not
             // independent: the interval is over distinct platforms (a platform counts as

@@ -5,6 +5,7 @@
 //! ([`sweep`]), and gain studies ([`gain_study`]).
 
 pub mod bound;
+pub mod calibration;
 pub mod gain_study;
 pub mod montecarlo;
 pub mod paper;

@@ -5,6 +5,7 @@
 //! On a GPU the metrics come from the shader (`f32`) and the time series are replayed
 //! on the CPU by the `f32` kernel the shader mirrors, so both are the same model.
 
+use crate::analysis::calibration::{self, Calibration};
 use crate::analysis::montecarlo::McError;
 use crate::engine::{self, Backend, BackendChoice, GpuBackend};
 use crate::kernel::metrics::RunMetrics;
@@ -33,6 +34,9 @@ pub struct PaperRuns {
     pub results: Vec<ControllerResult>,
     pub engine: String,
     pub notices: Vec<String>,
+    /// The comparison with the paper's figures and facts, when the study has a
+    /// `[paper]` section and a PI and an SMC controller.
+    pub calibration: Option<Calibration>,
 }
 
 /// Runs every controller over `setpoints` on the backend `choice` asks for.
@@ -84,9 +88,19 @@ pub fn run(
             trace,
         });
     }
+    let of = |law| {
+        let c = study.paper_controller(law)?;
+        results.iter().find(|r| r.controller.name == c.name)
+    };
+    let calibration = match (of(crate::model::controller::Law::Pi), of(crate::model::controller::Law::Smc)) {
+        (Some(pi), Some(smc)) => calibration::check(study, (&pi.metrics, &pi.trace), (&smc.metrics, &smc.trace))
+            .map_err(|e| McError::Study(e.to_string()))?,
+        _ => None,
+    };
     Ok(PaperRuns {
         results,
         engine,
         notices,
+        calibration,
     })
 }

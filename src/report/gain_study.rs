@@ -1064,55 +1064,80 @@ fn table(h: &mut String, head: &[&str], rows: Vec<Vec<String>>) {
 fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
     let b = &r.bound;
     let t = &b.terms;
+    let re = &b.reaching;
     let mm = |v: f64| format!("{:.3}", v * 1e3);
     let mut h = String::new();
     let _ = write!(
         h,
-        "<h2>The bound</h2><p>On the sliding surface s = ė + λ<sub>P</sub>e + λ<sub>I</sub>∫e the plant under the law \
-         of eq 31 obeys m ṡ = p̃ − F η σ(s), where p̃ collects the mismatch between the true m, b, k, F, payload and \
-         the controller's nominal ones along the path, and the disturbance. V = m s²/2 decreases at least as fast as \
-         ε|s| when F η ≥ |p̃| + ε, so (docs/model.md erratum 5; the printed eq 25 has the sign of ε wrong)</p>\
-         <p class=\"meta\"><b>η_min = max over the uncertainty box and the path of (|p̃| + ε)/F = {:.4}</b> \
-         (|p̃|<sub>max</sub> = {:.3} N, ε = {} N; reached {:.3} s into the path on leg {}).</p>\
-         <p>With σ = tanh(s/φ) every trajectory ends in |s| ≤ φ·atanh(r/η), r = max |p̃|/F = {:.4} (erratum 6).</p>\
-         <p>Sampling breaks the continuous argument in four ways, each bounded from the study: the controller's \
-         velocity is the filtered difference of {}-bit readings, wrong by up to ε<sub>v</sub> = {} mm/s \
-         (quantisation α q/T = {} mm/s, filter lag on the path {} mm/s; q = {:.4} mm, α = {:.4}), and its position by \
-         ε<sub>x</sub> = {:.4} mm; the law cancels the damping and stiffness with these estimates, which adds \
-         f(|b₀ − m₀λ<sub>P</sub>| ε<sub>v</sub> + |k₀ − m₀λ<sub>I</sub>| ε<sub>x</sub>) to |p̃|: \
-         η_min = {:.4} (r = {:.4}). The switching sees ŝ = s + Δ with |Δ| ≤ {} mm/s plus the filter's lag \
-         τ_f = {:.2} ms on the acceleration the switching itself causes, at most τ_f(|p̃| + Fη)/m; the same lag enters \
-         the cancellation, so |p̃| grows to (|p̃| + cFη)/(1 − c), c = {:.3}, and F η > |p̃_eff| + ε gives \
-         <b>the sampled η_min = {:.4}</b>, the bound this study checks. A held duty lets s run on for one {} ms period \
-         at |ṡ| ≤ (|p̃| + F η)/m; the band checked on the true s is the ultimate bound φ·atanh(r_eff/η) plus these \
-         terms. Sensor noise (v̂ standard deviation {} mm/s at the study's largest noise) \
-         has no hard bound and is not in it: its effect is measured — the margin histogram shows what it leaves of \
-         the band.</p>\
-         <p>Saturation: with the nominal model the equivalent duty on the path reaches {:.3}, so for η above \
-         <b>η_sat = {:.3}</b> the law saturates and the reaching condition can fail.</p>",
+        "<h2 id=\"bound\">The bound</h2><p>On the sliding surface s = ė + λ<sub>P</sub>e + λ<sub>I</sub>∫e the plant \
+         under the law of eq 31 obeys m ṡ = p̃ − F η σ(ŝ), where p̃ collects the mismatch between the true m, b, k, F, \
+         payload and the controller's nominal ones at the <i>true</i> state, the disturbance, the friction the \
+         controller's model leaves out and what the sensor's estimates carry into the law's cancellation. \
+         V = m s²/2 decreases at least as fast as ε|s| when F η ≥ |p̃| + ε (docs/model.md; the printed eq 25 has the \
+         sign of ε wrong).</p>\
+         <p><b>Reaching phase.</b> Every run starts at |s(0)| = {} mm/s, {} × the widest band of the study's points \
+         (or the study's own value if larger), so that every run starts outside its band. While |s| ≤ s₀ the \
+         surface's filters bound the errors: |ė| ≤ ‖G<sub>v</sub>‖₁ s₀ = {} mm/s and |e| ≤ ‖G<sub>x</sub>‖₁ s₀ = {:.4} mm \
+         (‖G<sub>v</sub>‖₁ = {:.3}, ‖G<sub>x</sub>‖₁ = {:.3e} s), and p̃ is evaluated over those errors.</p>\
+         <p><b>Friction.</b> At most {:.3} N (breakaway force plus the screw's load-dependent loss at the largest thread \
+         load {:.2} N).</p>\
+         <p class=\"meta\">Continuous time: <b>η_min = {:.4}</b> (|p̃|<sub>max</sub> = {:.3} N, ε = {} N; reached \
+         {:.3} s into the path on leg {}, at {}).</p>\
+         <p><b>Sensing.</b> The controller's velocity is the filtered difference of {}-bit readings: quantisation \
+         α q/T = {} mm/s, the filter's lag on the path's acceleration {} mm/s (q = {:.4} mm, α = {:.4}); sensor noise \
+         of {} counts (v̂ standard deviation {} mm/s) is allowed at k = {:.2} standard deviations, so that a run's \
+         noise exceeds the allowance anywhere with probability at most {} (union bound over its samples): \
+         ε<sub>v</sub> = {} mm/s, ε<sub>x</sub> = {:.4} mm. <b>The bound holds with probability at least {} per run.</b> \
+         {}</p>\
+         <p class=\"meta\"><b>The bound this study checks: η_min = {:.4}</b> (r = max |p̃|/F = {:.4}; reached at {}).</p>\
+         <p><b>The band</b>, one definition at every η: above the bound φ·atanh(r/η), at and below it the band at the \
+         bound φ·atanh(r/η_min) (the theory promises nothing there; a run that keeps to it shows how conservative \
+         the bound is), plus the sampling terms at the run's η: |ŝ − s| ≤ {} mm/s, the filter's lag τ_f = {:.2} ms and \
+         one held {} ms period on the acceleration (|p̃| + Fη)/m. For sgn(s) the continuous band is 0.</p>\
+         <p>Saturation: with the nominal model the equivalent duty on the path and the reaching errors reaches {:.3}, \
+         so for η above <b>η_sat = {:.3}</b> the law saturates and the reaching condition can fail.{}</p>",
+        mm(re.initial_s_m_s),
+        crate::analysis::gain_study::START_OUTSIDE,
+        mm(re.velocity_error_m_s),
+        re.position_error_m * 1e3,
+        re.velocity_gain,
+        re.position_gain_s,
+        b.friction_n,
+        b.thread_load_max_n,
         r.eta_min,
         b.continuous.p_tilde_max_n,
         b.epsilon_n,
         b.continuous.step as f64 * study.dt_s,
         b.continuous.leg + 1,
-        b.continuous.ratio_max,
+        esc(&b.continuous.vertex),
         study.sensor_bits,
-        mm(t.velocity_error_m_s),
         mm(t.velocity_quantisation_m_s),
         mm(t.velocity_lag_m_s),
         t.q_m * 1e3,
         t.alpha,
+        t.noise_counts,
+        mm(t.velocity_noise_sd_m_s),
+        t.noise_k,
+        t.noise_probability,
+        mm(t.velocity_error_m_s),
         t.position_error_m * 1e3,
-        b.sampled.eta_min,
+        1.0 - t.noise_probability,
+        match b.void_noise_counts {
+            Some(v) => format!("Beyond {v:.2} counts of noise no η below saturation satisfies the bound: there it is void."),
+            None => String::new(),
+        },
+        r.eta_min_sampled,
         b.sampled.ratio_max,
+        esc(&b.sampled.vertex),
         mm(t.surface_error_m_s),
         t.filter_lag_s * 1e3,
-        t.lag_coupling,
-        r.eta_min_sampled,
         study.dt_s * 1e3,
-        mm(t.velocity_noise_sd_m_s),
         b.max_equivalent_duty,
         r.eta_saturation,
+        match &b.admissible {
+            Some(why) => format!(" <b>{}</b>", esc(why)),
+            None => String::new(),
+        },
     );
     h
 }
@@ -1269,7 +1294,7 @@ fn points_table(study: &Study, s: &Summary) -> String {
                             or_dash(p.band_mm_s),
                             match p.band_kind {
                                 crate::analysis::bound::BandKind::Ultimate => "ultimate",
-                                crate::analysis::bound::BandKind::Layer => "layer",
+                                crate::analysis::bound::BandKind::AtBound => "at bound",
                             }
                             .into(),
                             or_dash(p.reached_fraction),
@@ -1541,7 +1566,7 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
                         "band_kind",
                         match p.band_kind {
                             crate::analysis::bound::BandKind::Ultimate => "ultimate",
-                            crate::analysis::bound::BandKind::Layer => "layer",
+                            crate::analysis::bound::BandKind::AtBound => "at bound",
                         }
                         .into(),
                     ),

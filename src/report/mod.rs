@@ -21,6 +21,7 @@
 //! - `page` — the HTML page;
 //! - `writer` — staging, locking and atomic installation of every output.
 
+pub mod calibration;
 mod figures;
 pub mod gain_study;
 mod model;
@@ -34,7 +35,8 @@ mod tests;
 pub mod trace;
 pub mod writer;
 
-pub use summary::{comparison_table, summary_json, summary_json_with};
+pub use calibration::targets_table;
+pub use summary::{comparison_table, summary_json, summary_json_calibrated, summary_json_with};
 
 use crate::model::controller::Law;
 use crate::study::Study;
@@ -224,12 +226,24 @@ pub fn write_paper_report_into(
     results: &[ControllerResult],
     engine: &str,
 ) -> Result<Vec<PathBuf>, ReportError> {
+    write_paper_report_calibrated(dir, study, results, engine, None)
+}
+
+/// [`write_paper_report_into`] with the comparison with the paper's figures and facts
+/// ([`crate::analysis::calibration::check`]).
+pub fn write_paper_report_calibrated(
+    dir: &ReportDir,
+    study: &Study,
+    results: &[ControllerResult],
+    engine: &str,
+    calibration: Option<&crate::analysis::calibration::Calibration>,
+) -> Result<Vec<PathBuf>, ReportError> {
     check_results(results)?;
     let mut staging = Staging {
         dir: dir.path().to_path_buf(),
         files: Vec::new(),
     };
-    write_all(study, results, engine, &mut staging)?;
+    write_all(study, results, engine, calibration, &mut staging)?;
     Ok(staging.files)
 }
 
@@ -237,6 +251,7 @@ fn write_all(
     study: &Study,
     results: &[ControllerResult],
     engine: &str,
+    calibration: Option<&crate::analysis::calibration::Calibration>,
     staging: &mut Staging,
 ) -> Result<(), ReportError> {
     let fig_dir = staging.path(Path::new(FIGURES_DIR));
@@ -248,12 +263,12 @@ fn write_all(
         let bytes = std::fs::read(staging.path(&png)).map_err(io_error(&staging.path(&png)))?;
         pngs.push(bytes);
     }
-    let summary = summary_json_with(study, results, engine);
+    let summary = summary::summary_json_calibrated(study, results, engine, calibration);
     let mut text = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::Results {
         message: format!("summary.json cannot be serialised: {e}"),
     })?;
     text.push('\n');
     staging.write(Path::new(SUMMARY_JSON), text.as_bytes())?;
-    let html = page::render(study, results, engine, &figs, &pngs);
+    let html = page::render(study, results, engine, &figs, &pngs, calibration);
     staging.write(Path::new(REPORT_HTML), html.as_bytes())
 }

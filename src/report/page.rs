@@ -333,6 +333,7 @@ pub(crate) fn render(
     engine: &str,
     figs: &[Figure],
     pngs: &[Vec<u8>],
+    calibration: Option<&crate::analysis::calibration::Calibration>,
 ) -> String {
     let runs = ordered(results);
     let mut h = String::new();
@@ -384,6 +385,9 @@ pub(crate) fn render(
     };
     let _ = writeln!(h, "<h2>{title}</h2>");
     h.push_str(&comparison_html(study, results));
+    if let Some(c) = calibration {
+        h.push_str(&super::calibration::html(c));
+    }
     h.push_str(&super::model::model_html(study, results));
 
     h.push_str("<h2>Figures</h2>\n");

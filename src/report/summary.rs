@@ -316,6 +316,10 @@ pub struct PaperSummary {
     pub paper: Option<crate::study::PaperFigures>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub comparison: Option<Vec<ComparisonEntry>>,
+    /// The paper's figures and qualitative facts beside the model's, the calibrated
+    /// figures' sensitivities and the readings of the gains' units.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::analysis::calibration::Calibration>,
 }
 
 /// summary.json's content, for metrics computed by the CPU ([`CPU_ENGINE`]).
@@ -325,7 +329,19 @@ pub fn summary_json(study: &Study, results: &[ControllerResult]) -> Value {
 
 /// summary.json's content, for metrics computed by the backend `engine`.
 pub fn summary_json_with(study: &Study, results: &[ControllerResult], engine: &str) -> Value {
-    serde_json::to_value(paper_summary(study, results, engine)).expect("a summary serialises")
+    summary_json_calibrated(study, results, engine, None)
+}
+
+/// [`summary_json_with`] with the comparison with the paper.
+pub fn summary_json_calibrated(
+    study: &Study,
+    results: &[ControllerResult],
+    engine: &str,
+    calibration: Option<&crate::analysis::calibration::Calibration>,
+) -> Value {
+    let mut s = paper_summary(study, results, engine);
+    s.calibration = calibration.cloned();
+    serde_json::to_value(s).expect("a summary serialises")
 }
 
 /// The paper study's summary, for metrics computed by the backend `engine`.
@@ -395,6 +411,7 @@ pub fn paper_summary(study: &Study, results: &[ControllerResult], engine: &str) 
         ),
         paper: study.paper.clone(),
         comparison,
+        calibration: None,
     }
 }
 

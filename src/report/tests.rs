@@ -607,7 +607,7 @@ fn calibrated_parameters_are_marked() {
     let t = comparison_table(&plain, results);
     assert!(!t.contains("Calibrated"), "{t}");
     assert_eq!(summary_json(&plain, results)["calibrated"], serde_json::json!([]));
-    let html = super::page::render(&plain, results, CPU_ENGINE, &[], &[]);
+    let html = super::page::render(&plain, results, CPU_ENGINE, &[], &[], None);
     assert!(!html.contains("class=\"calibrated\"") && !html.contains(">CALIBRATION<"));
     assert!(html.contains("marks no parameter as calibrated"));
 }
@@ -650,7 +650,7 @@ fn the_backend_is_named_in_the_page_and_the_summary() {
 fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study() {
     let study = study();
     let results = results();
-    let html = super::page::render(&study, results, CPU_ENGINE, &[], &[]);
+    let html = super::page::render(&study, results, CPU_ENGINE, &[], &[], None);
     let at = |s: &str| html.find(s).unwrap_or_else(|| panic!("no {s}"));
     let model = at("<h2>Model and calibration</h2>");
     assert!(at("<table class=\"comparison\">") < model && model < at("<h2>Parameters</h2>"));
@@ -690,7 +690,7 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
         ],
     )
     .unwrap();
-    let html = super::page::render(&other, results, CPU_ENGINE, &[], &[]);
+    let html = super::page::render(&other, results, CPU_ENGINE, &[], &[], None);
     for s in [
         "b = 1234.5 N·s/m,",
         "η = 0.123 is",

@@ -47,8 +47,14 @@ pub struct RawSwitchingGain {
     /// Margin ε of the reaching condition (N).
     #[serde(default = "half_newton")]
     pub epsilon_n: f64,
-    /// Every leg starts this much faster than its set-point (mm/s): the reaching phase.
+    /// Every leg starts at least this much faster than its set-point (mm/s): the
+    /// reaching phase. The study raises it, for every run, above every point's band,
+    /// so that each run starts outside its band.
     pub initial_velocity_error_mm_s: f64,
+    /// The probability per run with which the sensor's noise may exceed the bound's
+    /// allowance for it (default 0.01).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_probability: Option<f64>,
 }
 
 /// `[chattering]` as written.
@@ -118,6 +124,8 @@ pub enum GainStudy {
         switching: Vec<Switching>,
         epsilon_n: f64,
         initial_velocity_error_m_s: f64,
+        /// The probability per run of noise beyond the bound's allowance.
+        noise_probability: f64,
         /// The study's other controllers, run at their own gains.
         references: Vec<String>,
     },
@@ -356,6 +364,17 @@ pub fn validate(
             r.initial_velocity_error_mm_s,
             problems,
         );
+        let noise_probability = r
+            .noise_probability
+            .unwrap_or(crate::analysis::bound::DEFAULT_NOISE_PROBABILITY);
+        if !(noise_probability > 0.0 && noise_probability < 1.0) {
+            problem(
+                problems,
+                "switching_gain.noise_probability",
+                format!("{noise_probability}"),
+                "give the probability per run, between 0 and 1 exclusive, e.g. 0.01",
+            );
+        }
         let controller = controller?;
         return Some(GainStudy::SwitchingGain {
             references: others(controllers, &[&controller]),
@@ -364,6 +383,7 @@ pub fn validate(
             switching,
             epsilon_n: r.epsilon_n,
             initial_velocity_error_m_s: v,
+            noise_probability,
         });
     }
     if let Some(r) = ch {

@@ -465,10 +465,14 @@ fn run(cli: Cli) -> Result<()> {
                 warn!("{n}");
             }
             let (results, engine) = (runs.results, runs.engine);
-            let files = report::write_paper_report_into(&dir, &study, &results, &engine)?;
+            let files =
+                report::write_paper_report_calibrated(&dir, &study, &results, &engine, runs.calibration.as_ref())?;
             let out = dir.out().to_path_buf();
             dir.commit()?;
             say!("{}", report::comparison_table(&study, &results));
+            if let Some(c) = &runs.calibration {
+                say!("{}", report::targets_table(c));
+            }
             say!(
                 "backend: {engine}. Report written to {} ({} files): {}",
                 out.display(),
@@ -490,62 +494,62 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let s = Study::load_with(&study, &overrides)?;
             let named = pick_controller(&s, &study, controller.as_deref(), Some(Law::Smc))?;
-            let epsilon_n = match epsilon_n {
-                Some(e) if !(e.is_finite() && e > 0.0) => {
+            if let Some(e) = epsilon_n {
+                if !(e.is_finite() && e > 0.0) {
                     return Err(usage(format!(
                         "--epsilon-n {e}: give the reaching margin as a positive force in N, e.g. 0.5"
-                    )))
+                    )));
                 }
-                Some(e) => e,
-                None => match &s.gain_study {
-                    Some(hexrobust::analysis::gain_study::GainStudy::SwitchingGain { epsilon_n, .. }) => {
-                        *epsilon_n
-                    }
-                    _ => 0.5,
-                },
-            };
-            let a = hexrobust::analysis::bound::analyse(&s, named, &s.setpoints()?, epsilon_n)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
+            }
+            let a = hexrobust::analysis::gain_study::bound_of(&s, named, &s.setpoints()?, epsilon_n)?;
             let boxes = hexrobust::analysis::bound::study_boxes(&s)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", study.display()))?;
             let eta = match named.controller {
                 hexrobust::model::controller::Controller::Smc(p) => p.eta,
-                _ => unreachable!("analyse refuses any other law"),
+                _ => unreachable!("the bound refuses any other law"),
             };
-            let b = a.continuous;
+            let b = &a.continuous;
             if json {
                 say!(
                     "{}",
-                    serde_json::to_string_pretty(
-                        &serde_json::json!({"bound": b, "analysis": a, "eta": eta, "controller": named.name,
-                        "epsilon_n": epsilon_n, "boxes": boxes})
-                    )?
+                    serde_json::to_string_pretty(&serde_json::json!({"bound": b, "analysis": a, "eta": eta,
+                        "controller": named.name, "epsilon_n": a.epsilon_n, "boxes": boxes}))?
                 );
             } else {
                 say!(
-                    "eta_min = {:.4} (continuous time; |p~|max = {:.3} N, reached at t = {:.3} s on leg {}); the study's eta = {} is {:.2} x eta_min",
+                    "continuous time: eta_min = {:.4} (|p~|max = {:.3} N with friction {:.3} N and the reaching phase from |s(0)| = {:.2} mm/s; reached at t = {:.3} s on leg {}, {})",
                     b.eta_min,
                     b.p_tilde_max_n,
+                    a.friction_n,
+                    a.reaching.initial_s_m_s * 1e3,
                     b.step as f64 * s.dt_s,
                     b.leg + 1,
-                    eta,
-                    eta / b.eta_min
+                    b.vertex
                 );
                 let t = a.terms;
                 say!(
-                    "sampled: eta_min = {:.4} ({:.4} before the filter's lag on the switching) with the velocity estimate's error {:.2} mm/s (quantisation {:.2}, filter lag {:.2}) and the position's {:.3} mm in the law's cancellation; sensor noise (v-hat sd {:.2} mm/s) is measured by Monte Carlo, not bounded",
+                    "sampled: eta_min = {:.4}, the study's eta = {} is {:.2} x it; the velocity estimate's error {:.2} mm/s (quantisation {:.2}, filter lag {:.2}, noise {:.2} counts at k = {:.2} sd) and the position's {:.3} mm in the law's cancellation; the bound holds with probability at least {} per run",
                     a.eta_min_sampled,
-                    a.sampled.eta_min,
+                    eta,
+                    eta / a.eta_min_sampled,
                     t.velocity_error_m_s * 1e3,
                     t.velocity_quantisation_m_s * 1e3,
                     t.velocity_lag_m_s * 1e3,
+                    t.noise_counts,
+                    t.noise_k,
                     t.position_error_m * 1e3,
-                    t.velocity_noise_sd_m_s * 1e3
+                    1.0 - t.noise_probability
                 );
                 say!(
-                    "saturation: the law saturates on the path above eta = {:.3} (largest equivalent duty {:.3})",
+                    "saturation: the law saturates above eta = {:.3} (largest equivalent duty {:.3})",
                     a.eta_saturation, a.max_equivalent_duty
                 );
+                if let Some(why) = &a.admissible {
+                    say!("{why}");
+                }
+                if let Some(v) = a.void_noise_counts {
+                    say!("the bound is void beyond {v:.2} counts of sensor noise");
+                }
             }
         }
         Command::Devices { json } => {

@@ -1,0 +1,115 @@
+//! The paper report's comparison with the paper beyond its averages: each of the
+//! paper's figures and qualitative facts beside the model's, met or not; how much each
+//! calibrated figure moves when a calibrated value, or a plant value the controllers
+//! assume, moves by ±5 %; and which readings of the units of the paper's gains
+//! reproduce its facts.
+
+use super::page::esc;
+use crate::analysis::calibration::Calibration;
+use std::fmt::Write as _;
+
+fn num(v: f64) -> String {
+    format!("<td class=\"num\">{v:.3}</td>")
+}
+
+/// The section, opening with how many targets are met.
+pub(crate) fn html(c: &Calibration) -> String {
+    let mut h = String::new();
+    let met = c.targets.iter().filter(|t| t.met).count();
+    let _ = writeln!(
+        h,
+        "<h2 id=\"targets\">The paper's targets</h2>\n<p class=\"meta\">{met} of {} targets met. \
+         The headline figures are judged within 10 %, the qualitative facts as stated; the paper's error \
+         is read as set-point minus length (a leg lagging while it extends is short of its set-point).</p>",
+        c.targets.len()
+    );
+    h.push_str("<table>\n<tr><th>target</th><th>paper</th><th>model</th><th>judged by</th><th>met</th></tr>\n");
+    for t in &c.targets {
+        let _ = writeln!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            esc(&t.target),
+            esc(&t.paper),
+            esc(&t.model),
+            esc(&t.judged_by),
+            if t.met { "yes" } else { "<b>no</b>" }
+        );
+    }
+    h.push_str("</table>\n");
+
+    let s = &c.sensitivities;
+    let _ = writeln!(
+        h,
+        "<h3 id=\"sensitivities\">Sensitivity of the calibrated figures</h3>\n<p class=\"note\">Each row moves one value by \
+         −{p:.0} % and +{p:.0} % and reruns the nominal platform (CPU, f64). <i>calibrated</i>: the study's value moves \
+         for the plant and the controllers alike; <i>plant only</i>: the true plant moves and the controllers keep \
+         their nominal model, which is how far the figure rests on a perfect model.</p>",
+        p = 100.0 * s.step
+    );
+    h.push_str("<div style=\"overflow-x:auto\"><table>\n<tr><th>value</th><th>moved</th>");
+    for f in &s.figures {
+        let _ = write!(h, "<th>{} −{:.0} %</th><th>+{:.0} %</th>", esc(f), 100.0 * s.step, 100.0 * s.step);
+    }
+    h.push_str("</tr>\n<tr><td>nominal</td><td></td>");
+    for v in s.nominal {
+        let _ = write!(h, "{}<td></td>", num(v));
+    }
+    h.push_str("</tr>\n");
+    for r in &s.rows {
+        let _ = write!(h, "<tr><td class=\"key\">{}</td><td>{}</td>", esc(&r.parameter), esc(&r.kind));
+        for (a, b) in r.minus.iter().zip(&r.plus) {
+            h.push_str(&num(*a));
+            h.push_str(&num(*b));
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table></div>\n");
+
+    if !c.readings.is_empty() {
+        h.push_str(
+            "<h3 id=\"readings\">Readings of the units of the paper's gains</h3>\n<p class=\"note\">Table 1 prints the \
+             gains without units. Each row reads them one way (T is the 1 ms control period) and reruns the study with \
+             every other value as calibrated.</p>\n<div style=\"overflow-x:auto\"><table>\n<tr><th>reading</th>\
+             <th>PI p (1/mm)</th><th>PI i (1/(mm·s))</th><th>SMC λ_P (1/s)</th><th>SMC λ_I (1/s²)</th>\
+             <th>targets met</th><th>PI mean error (mm)</th><th>SMC mean error (mm)</th><th>missed</th></tr>\n",
+        );
+        for r in &c.readings {
+            let _ = writeln!(
+                h,
+                "<tr><td>{}{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>\
+                 <td class=\"num\">{}</td><td class=\"num\">{} of {}</td>{}{}<td>{}</td></tr>",
+                esc(&r.reading),
+                if r.the_studys { " (the study's)" } else { "" },
+                r.pi_p_per_mm,
+                r.pi_i_per_mm_s,
+                r.smc_lambda_p_per_s,
+                r.smc_lambda_i_per_s2,
+                r.met,
+                r.of,
+                num(r.figures[0]),
+                num(r.figures[1]),
+                esc(&r.missed.join("; "))
+            );
+        }
+        h.push_str("</table></div>\n");
+    }
+    h
+}
+
+/// The targets as plain text for the terminal: one line each.
+pub fn targets_table(c: &Calibration) -> String {
+    let met = c.targets.iter().filter(|t| t.met).count();
+    let mut out = format!("The paper's targets: {met} of {} met\n", c.targets.len());
+    for t in &c.targets {
+        let _ = writeln!(
+            out,
+            "  [{}] {}: paper {}, model {}",
+            if t.met { "met" } else { "MISSED" },
+            t.target,
+            t.paper,
+            t.model
+        );
+    }
+    out.pop();
+    out
+}
