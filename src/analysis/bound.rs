@@ -76,6 +76,7 @@
 //! reaching condition can fail, and the check reports saturated instances apart.
 
 use crate::model::controller::Switching;
+use crate::model::friction::FrictionParams;
 use crate::model::trajectory::Setpoints;
 
 /// An interval `[lo, hi]` of one plant parameter.
@@ -92,6 +93,36 @@ impl Interval {
     }
 }
 
+/// The friction of one leg's actuator as an interval per parameter (SI units): the
+/// study's `[friction]` value, or the uncertain parameter's support. Carried with the
+/// box; the bound's p̃ does not use it (the controllers model no friction).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct FrictionBox {
+    /// Coulomb friction F_c (N).
+    pub coulomb_n: Interval,
+    /// Breakaway friction F_s (N).
+    pub breakaway_n: Interval,
+    /// Stribeck velocity v_s (m/s).
+    pub stribeck_velocity_m_s: Interval,
+    /// Forward efficiency η_f.
+    pub forward_efficiency: Interval,
+    /// Back-drive efficiency η_b.
+    pub backdrive_efficiency: Interval,
+}
+
+impl FrictionBox {
+    /// Known friction.
+    pub fn point(f: &FrictionParams) -> FrictionBox {
+        FrictionBox {
+            coulomb_n: Interval::point(f.coulomb_n),
+            breakaway_n: Interval::point(f.breakaway_n),
+            stribeck_velocity_m_s: Interval::point(f.stribeck_velocity_m_s),
+            forward_efficiency: Interval::point(f.forward_efficiency),
+            backdrive_efficiency: Interval::point(f.backdrive_efficiency),
+        }
+    }
+}
+
 /// The uncertainty box of one leg and the controller's nominal model.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct LegBox {
@@ -103,6 +134,8 @@ pub struct LegBox {
     pub payload_kg: Interval,
     /// Largest disturbance amplitude (N).
     pub disturbance_n: f64,
+    /// The actuator's friction (not in the bound's p̃).
+    pub friction: FrictionBox,
     /// The controller's m₀, b₀, k₀, F₀ and payload M₀.
     pub nominal: [f64; 5],
 }
@@ -224,8 +257,10 @@ pub fn eta_min_sampled(
 }
 
 /// The legs' boxes of a study: each uncertain parameter's support from its
-/// `[uncertainty]` distribution, every other parameter at its nominal value. An
-/// untruncated normal has no finite box and is an error that names it.
+/// `[uncertainty]` distribution (in SI units), every other parameter at its nominal
+/// value, the friction at the study's `[friction]`. An untruncated normal has no
+/// finite box and is an error that names it — except on the disturbance phase, which
+/// has no box: `w = A sin(ω t + φ)` keeps `|w| ≤ A` for every phase.
 pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
     let a = study.actuator;
     let point = Interval::point;
@@ -236,10 +271,12 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
         f_max: point(a.f_max),
         payload_kg: point(study.payload_kg),
         disturbance_n: study.disturbance_amplitude_n,
+        friction: FrictionBox::point(&study.friction),
         nominal: [a.m, a.b, a.k, a.f_max, study.payload_kg],
     };
     if let Some(mc) = &study.montecarlo {
-        for p in &mc.params {
+        use crate::study::uncertainty::UncertainParam::*;
+        for p in mc.params.iter().filter(|p| p.param != DisturbancePhase) {
             let (lo, hi) = p.distribution.support();
             if !(lo.is_finite() && hi.is_finite()) {
                 return Err(format!(
@@ -247,18 +284,26 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
                     p.name
                 ));
             }
-            let iv = Interval { lo, hi };
-            use crate::study::uncertainty::UncertainParam::*;
+            let iv = Interval {
+                lo: p.param.to_si(lo),
+                hi: p.param.to_si(hi),
+            };
+            let f = &mut b.friction;
             match p.param {
                 ActuatorMass => b.m = iv,
                 ActuatorDamping => b.b = iv,
                 ActuatorStiffness => b.k = iv,
                 ActuatorForceMax => b.f_max = iv,
                 PayloadMass => b.payload_kg = iv,
-                DisturbanceAmplitude => b.disturbance_n = hi,
+                DisturbanceAmplitude => b.disturbance_n = iv.hi,
+                FrictionCoulomb => f.coulomb_n = iv,
+                FrictionBreakaway => f.breakaway_n = iv,
+                FrictionStribeck => f.stribeck_velocity_m_s = iv,
+                FrictionForward => f.forward_efficiency = iv,
+                FrictionBackdrive => f.backdrive_efficiency = iv,
                 // the bound is on the force p̃: power, the disturbance's frequency and
-                // the sensor's noise do not enter it
-                ActuatorPowerMax | DisturbanceFrequency | SensorNoise => {}
+                // phase (|w| ≤ A whatever they are) and the sensor's noise do not enter it
+                ActuatorPowerMax | DisturbanceFrequency | DisturbancePhase | SensorNoise => {}
             }
         }
     }
@@ -524,6 +569,7 @@ mod tests {
             f_max: Interval::point(120.0),
             payload_kg: Interval::point(3.3),
             disturbance_n: 1.0,
+            friction: FrictionBox::point(&FrictionParams::none()),
             nominal: [40.0, 1500.0, 0.0, 150.0, 3.0],
         };
         let sp = Setpoints {
@@ -565,6 +611,7 @@ mod tests {
             f_max: Interval::point(a.f_max),
             payload_kg: Interval::point(study.payload_kg),
             disturbance_n: 0.0,
+            friction: FrictionBox::point(&study.friction),
             nominal: [a.m, a.b, a.k, a.f_max, study.payload_kg],
         };
         let s = Surface {
@@ -660,5 +707,49 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Uncertain friction widens the box's friction intervals (in SI units) and
+    /// leaves the bound as it was; a phase, even from an untruncated normal, has no box.
+    #[test]
+    fn the_box_carries_the_friction_supports_and_the_phase_stays_out() {
+        let base = include_str!("../../studies/robustness.toml");
+        let path = std::path::Path::new("studies/robustness.toml");
+        let plain = crate::study::Study::parse(base, path).unwrap();
+        let text = base.replacen(
+            "frequency_hz = { range = [0.2, 2.0], per_leg = true }",
+            "frequency_hz = { range = [0.2, 2.0], per_leg = true }\nphase_deg = { normal = [0.0, 90.0], per_leg = true }",
+            1,
+        ) + "\n[friction]\ncoulomb_n = 6.0\nbreakaway_n = 9.0\nstribeck_velocity_mm_s = 2.0\nforward_efficiency = 0.37\nbackdrive_efficiency = -0.64\n\
+             \n[uncertainty.friction]\ncoulomb_n = { range = [4.0, 7.0], per_leg = true }\nstribeck_velocity_mm_s = { range = [1.0, 4.0] }\nbackdrive_efficiency = { range = [-0.8, -0.3] }\n";
+        let study = crate::study::Study::parse(&text, path).unwrap();
+        let boxes = study_boxes(&study).unwrap();
+        let f = boxes[0].friction;
+        assert_eq!(f.coulomb_n, Interval { lo: 4.0, hi: 7.0 });
+        assert_eq!(f.breakaway_n, Interval::point(9.0));
+        assert_eq!(f.stribeck_velocity_m_s, Interval { lo: 1e-3, hi: 4e-3 });
+        assert_eq!(f.forward_efficiency, Interval::point(0.37));
+        assert_eq!(f.backdrive_efficiency, Interval { lo: -0.8, hi: -0.3 });
+        // the rest of the box and the bound are the study's without friction or phase
+        let plain_boxes = study_boxes(&plain).unwrap();
+        assert_eq!(
+            plain_boxes[0].friction,
+            FrictionBox::point(&FrictionParams::none())
+        );
+        for (a, b) in boxes.iter().zip(&plain_boxes) {
+            assert_eq!(
+                LegBox {
+                    friction: b.friction,
+                    ..*a
+                },
+                *b
+            );
+        }
+        let sp = plain.setpoints().unwrap().truncated(400);
+        let s = Surface {
+            lambda_p: 0.4,
+            lambda_i: 0.02,
+        };
+        assert_eq!(eta_min(&boxes, s, &sp, 0.5), eta_min(&plain_boxes, s, &sp, 0.5));
     }
 }

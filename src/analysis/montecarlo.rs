@@ -854,7 +854,7 @@ mod tests {
             lo: -2.0e5,
             hi: 2.0e5,
         };
-        p.per_leg = false; // one value for all legs: about half the platforms run away
+        p.legs = crate::study::uncertainty::Legs::Shared; // one value for all legs: about half the platforms run away
         mc.instances = 16;
         let sp = study.setpoints().unwrap().truncated(300);
         let out = simulate(&study, &mc, &sp, 16, 0..16, BackendChoice::Cpu, None, |_| {}).unwrap();

@@ -36,7 +36,7 @@ use crate::analysis::montecarlo::{
 use crate::analysis::stats::{self, Summary};
 use crate::kernel::Trace;
 use crate::study::sampling::{Distribution, SamplerKind};
-use crate::study::uncertainty::{MonteCarlo, Spec, Uncertain};
+use crate::study::uncertainty::{Legs, MonteCarlo, Spec, Uncertain, UncertainParam};
 use crate::study::Study;
 use plotters::coord::ranged1d::{AsRangedCoord, DefaultFormatting, KeyPointHint, ValueFormatter};
 use plotters::coord::types::RangedCoordf64;
@@ -1049,6 +1049,7 @@ fn dots(rows: &[Row], x: impl Fn(&Row) -> f64, y: impl Fn(&Row) -> f64) -> Vec<(
 
 fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFigure {
     let cols = p.columns();
+    // a panel per leg (or mirror pair) for a parameter drawn per leg (or pair)
     let per_leg = cols.len() > 1;
     let y_data = extent(
         ctx.rows
@@ -1083,7 +1084,7 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
             .collect::<Vec<_>>()
             .join(", ");
         let title = if per_leg {
-            format!("leg {}: ρ {rho}", j + 1)
+            format!("{}: ρ {rho}", p.legs.label(j))
         } else {
             format!("ρ {rho}")
         };
@@ -1109,10 +1110,10 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
             axis_label(ERROR_METRIC),
             p.name,
             distribution_words(p),
-            if per_leg {
-                ", one value per leg: one panel per leg (legs 1–6), the y-axes shared"
-            } else {
-                ", one value shared by all six legs"
+            match p.legs {
+                Legs::PerLeg => ", one value per leg: one panel per leg (legs 1–6), the y-axes shared",
+                Legs::PerPair => ", one value per mirror pair (legs 1 and 6, 2 and 5, 3 and 4): one panel per pair, the y-axes shared",
+                Legs::Shared => ", one value shared by all six legs",
             },
             ctx.who(),
             if y_log { "; log y-axis, so that both controllers' spreads show" } else { "" },
@@ -1121,7 +1122,8 @@ fn scatter_figure(ctx: &Ctx, p: &Uncertain, first_col: usize, m: usize) -> McFig
         ),
         charts,
         cols: if per_leg { 3 } else { 1 },
-        height: if per_leg { 760 } else { 560 },
+        // two rows of panels for six legs, one for three pairs
+        height: if cols.len() > 3 { 760 } else { 560 },
     }
 }
 
@@ -1256,10 +1258,14 @@ fn sampled_values(ctx: &Ctx, row: &Row) -> String {
         let vals: Vec<String> = row.values[d..d + k].iter().map(|v| sig(*v)).collect();
         d += k;
         let u = with_unit(&p.name);
-        if k == 1 {
-            parts.push(format!("{} = {}{u}", p.name, vals[0]));
-        } else {
-            parts.push(format!("{} (legs 1–6) = [{}]{u}", p.name, vals.join(", ")));
+        match p.legs {
+            Legs::Shared => parts.push(format!("{} = {}{u}", p.name, vals[0])),
+            Legs::PerLeg => parts.push(format!("{} (legs 1–6) = [{}]{u}", p.name, vals.join(", "))),
+            Legs::PerPair => parts.push(format!(
+                "{} (legs 1 and 6, 2 and 5, 3 and 4) = [{}]{u}",
+                p.name,
+                vals.join(", ")
+            )),
         }
     }
     parts.join("; ")
@@ -2001,12 +2007,18 @@ fn uncertain_html(mc: &MonteCarlo) -> String {
             "<tr>{}{}{}{}{}</tr>",
             td_key(&p.name),
             td(&distribution_words(p)),
-            td(if p.per_leg {
-                "per leg: six independent values"
-            } else {
-                "shared: one value for all six legs"
+            td(match p.legs {
+                Legs::PerLeg => "per leg: six independent values",
+                Legs::PerPair =>
+                    "per mirror pair: three values, legs 1 and 6, 2 and 5, 3 and 4 sharing one each",
+                Legs::Shared => "shared: one value for all six legs",
             }),
-            td_num(&format!("{}{}", short(p.nominal), with_unit(&p.name))),
+            td_num(&if p.param == UncertainParam::DisturbancePhase {
+                // the nominal platform's phases are one per mirror pair
+                "0, 120, 240 deg (legs 1 and 6, 2 and 5, 3 and 4)".to_string()
+            } else {
+                format!("{}{}", short(p.nominal), with_unit(&p.name))
+            }),
             td_key(&if cols.len() > 1 {
                 format!("{} … {}", cols[0], cols[cols.len() - 1])
             } else {

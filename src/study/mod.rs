@@ -1690,6 +1690,7 @@ mod tests {
             ("coincident_joints", "geometry.theta_base_deg"),
             ("empty_truncation_window", "uncertainty.payload.mass_kg.truncate"),
             ("negative_mass", "actuator.mass_kg"),
+            ("breakaway_below_coulomb", "uncertainty.friction.breakaway_n"),
         ] {
             let path = PathBuf::from(format!("studies/invalid/{file}.toml"));
             let m = message(Study::load(&path));

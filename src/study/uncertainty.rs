@@ -21,16 +21,62 @@
 //! mass_kg = { normal = [3.0, 0.3], truncate = [2.0, 4.5] }
 //! [uncertainty.disturbance]
 //! amplitude_n = { log_uniform = [0.5, 3.0], per_leg = true }
+//! phase_deg = { range = [0, 360], per_pair = true }    # one phase per mirror pair
+//! [uncertainty.friction]
+//! coulomb_n = { range = [4, 8], per_leg = true }
+//! breakaway_n = { range = [8, 12], per_leg = true }    # never below the Coulomb range
+//! backdrive_efficiency = { range = [-0.8, -0.4] }      # self-locking screws
 //! ```
 //!
-//! Each uncertain parameter takes one dimension of the sampler's unit hypercube, or
-//! six with `per_leg = true`; instance i's values are the distributions' quantiles at
-//! the sampler's point i, a pure function of (seed, i) — and of N for the Latin
-//! hypercube — so every shard and backend draws the same platforms. The controllers
-//! always keep the nominal values of the study's `[actuator]` and `[payload]`.
+//! The parameters, with their units and the values that are physical:
+//!
+//! | parameter | unit | values | per leg |
+//! | --- | --- | --- | --- |
+//! | `actuator.mass_kg` | kg | > 0 | yes |
+//! | `actuator.damping_n_s_per_m` | N·s/m | > 0 | yes |
+//! | `actuator.stiffness_n_per_m` | N/m | ≥ 0 | yes |
+//! | `actuator.force_max_n` | N | > 0 | yes |
+//! | `actuator.power_max_w` | W | > 0 | yes |
+//! | `payload.mass_kg` | kg | ≥ 0 | no |
+//! | `disturbance.amplitude_n` | N | ≥ 0 | yes |
+//! | `disturbance.frequency_hz` | Hz | ≥ 0 | yes |
+//! | `disturbance.phase_deg` | degrees | any | yes, or per mirror pair |
+//! | `friction.coulomb_n` | N | ≥ 0 | yes |
+//! | `friction.breakaway_n` | N | ≥ 0, and ≥ every Coulomb draw | yes |
+//! | `friction.stribeck_velocity_mm_s` | mm/s | > 0 | yes |
+//! | `friction.forward_efficiency` | fraction | in (0, 1] | yes |
+//! | `friction.backdrive_efficiency` | fraction | any (≤ 0: self-locking), and ≤ every forward draw | yes |
+//! | `sensor.noise_counts` | counts | ≥ 0 | no |
+//!
+//! Each uncertain parameter takes one dimension of the sampler's unit hypercube, six
+//! with `per_leg = true`, or three with `per_pair = true`; instance i's values are the
+//! distributions' quantiles at the sampler's point i, a pure function of (seed, i) —
+//! and of N for the Latin hypercube — so every shard and backend draws the same
+//! platforms. Values are drawn, and written to `instances.csv`, in the units above;
+//! the Stribeck velocity enters the legs in m/s and the phase in radians. The
+//! controllers always keep the nominal values of the study's `[actuator]` and
+//! `[payload]`, and model no friction.
+//!
+//! `percent` is a band around the study's nominal value (`nominal = …` overrides it);
+//! it is refused where that value is 0 (a band of 0 % of nothing) and for the phase,
+//! which has no scale. The friction parameters' nominal values are the study's
+//! `[friction]` (without one: no friction, an ideal screw — 0 N, 0 N, 1000 mm/s, 1, 1).
+//! Every drawn instance must keep breakaway ≥ Coulomb friction and back-drive ≤
+//! forward efficiency, so the study is refused at validation unless the supports of
+//! the two distributions (or the nominal value of one that is not uncertain) keep
+//! them apart for any draw; a normal on one of them needs `truncate`.
+//!
+//! Without `per_leg` or `per_pair` one disturbance phase is shared by all six legs;
+//! with `per_leg = true` each leg draws its own (columns `disturbance.phase_deg[1]` … `[6]`); with
+//! `per_pair = true` the mirror pairs — legs 1 and 6, 2 and 5, 3 and 4 — draw one
+//! phase each, three dimensions of the sampler, so the platform keeps the x–z mirror
+//! symmetry of the nominal phases (0°, 120°, 240° by pair); their columns are
+//! `disturbance.phase_deg[pair1]` (legs 1 and 6), `[pair2]` (2 and 5) and `[pair3]`
+//! (3 and 4).
 
 use crate::kernel::InstanceSpec;
 use crate::model::controller::Law;
+use crate::model::friction::FrictionParams;
 use crate::study::sampling::{Distribution, Sampler, SamplerKind};
 use crate::study::FieldProblem;
 use crate::study::RawControllers;
@@ -56,6 +102,10 @@ pub struct RawUncertain {
     /// One independent value per leg (default: one value shared by all six).
     #[serde(default)]
     pub per_leg: bool,
+    /// One value per mirror pair (legs 1 and 6, 2 and 5, 3 and 4); the disturbance
+    /// phase only, and not with `per_leg`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub per_pair: bool,
 }
 
 /// `section → parameter → distribution`.
@@ -107,11 +157,147 @@ pub struct RawMonteCarlo {
     pub check_every: Option<u64>,
 }
 
+/// The values of an uncertain parameter that are physical.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Domain {
+    /// `> 0` (a mass, a damping, a speed).
+    Positive,
+    /// `≥ 0` (a stiffness, a friction force, an amplitude).
+    NonNegative,
+    /// `(0, 1]`: a fraction that cannot be 0 (the screw's forward efficiency).
+    UnitInterval,
+    /// Any real value (a phase; a back-drive efficiency, ≤ 0 for a self-locking
+    /// screw, is bounded by the forward efficiency instead).
+    Any,
+}
+
+impl Domain {
+    /// Whether every value of `[lo, hi]` is physical.
+    pub fn holds(self, lo: f64, hi: f64) -> bool {
+        match self {
+            Domain::Positive => lo > 0.0,
+            Domain::NonNegative => lo >= 0.0,
+            Domain::UnitInterval => lo > 0.0 && hi <= 1.0,
+            Domain::Any => true,
+        }
+    }
+
+    /// The physical values in words, e.g. `> 0`.
+    pub fn words(self) -> &'static str {
+        match self {
+            Domain::Positive => "> 0",
+            Domain::NonNegative => "≥ 0",
+            Domain::UnitInterval => "in (0, 1]",
+            Domain::Any => "any real",
+        }
+    }
+
+    /// Why the support `[lo, hi]` is not physical, if it is not.
+    fn problem(self, lo: f64, hi: f64) -> Option<String> {
+        if self.holds(lo, hi) {
+            return None;
+        }
+        Some(match self {
+            Domain::Positive => format!("can draw ≤ 0 values (lowest {lo}), which is not physical"),
+            Domain::NonNegative => format!("can draw negative values (lowest {lo}), which is not physical"),
+            Domain::UnitInterval => format!(
+                "can draw values outside (0, 1] (lowest {lo}, highest {hi}), which is not a physical efficiency"
+            ),
+            Domain::Any => unreachable!("every value is physical"),
+        })
+    }
+
+    /// The fix for [`Domain::problem`]: a truncation for an untruncated normal, else
+    /// a narrower distribution.
+    fn fix(self, untruncated_normal: bool) -> String {
+        if !untruncated_normal {
+            return format!(
+                "narrow the distribution (its range or truncation) so that every value is {}",
+                self.words()
+            );
+        }
+        match self {
+            Domain::Positive => "add `truncate = [lo, hi]` with lo > 0".into(),
+            Domain::NonNegative => "add `truncate = [lo, hi]` with lo ≥ 0".into(),
+            Domain::UnitInterval => "add `truncate = [lo, hi]` with 0 < lo < hi ≤ 1".into(),
+            Domain::Any => unreachable!("every value is physical"),
+        }
+    }
+}
+
+/// How a parameter's draws are spread over the six legs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Legs {
+    /// One value for all six legs (and the platform).
+    Shared,
+    /// An independent value for each leg: six dimensions of the sampler.
+    PerLeg,
+    /// One value per mirror pair — legs 1 and 6, 2 and 5, 3 and 4 — three dimensions
+    /// of the sampler, so that the platform keeps its x–z mirror symmetry.
+    PerPair,
+}
+
+impl Legs {
+    /// The values drawn per instance (the sampler dimensions taken).
+    pub fn draws(self) -> usize {
+        match self {
+            Legs::Shared => 1,
+            Legs::PerLeg => 6,
+            Legs::PerPair => 3,
+        }
+    }
+
+    /// The 0-based legs that draw `j` goes to: `[None, None]` for all six legs and the
+    /// platform, else one or two legs.
+    pub fn targets(self, j: usize) -> [Option<usize>; 2] {
+        match self {
+            Legs::Shared => [None, None],
+            Legs::PerLeg => [Some(j), None],
+            // pair j holds legs j and 5 − j (legs 1 and 6, 2 and 5, 3 and 4)
+            Legs::PerPair => [Some(j), Some(5 - j)],
+        }
+    }
+
+    /// The column suffix of draw `j`: `[leg]` (1–6) or `[pairP]` (P = 1–3), none
+    /// for a shared value.
+    pub fn suffix(self, j: usize) -> String {
+        match self {
+            Legs::Shared => String::new(),
+            Legs::PerLeg => format!("[{}]", j + 1),
+            Legs::PerPair => format!("[pair{}]", j + 1),
+        }
+    }
+
+    /// Which legs draw `j` is, in words: `leg 3`, `legs 1 and 6`, `all six legs`.
+    pub fn label(self, j: usize) -> String {
+        match self {
+            Legs::Shared => "all six legs".into(),
+            Legs::PerLeg => format!("leg {}", j + 1),
+            Legs::PerPair => format!("legs {} and {}", j + 1, 6 - j),
+        }
+    }
+}
+
+/// Written as the study file's flags: `per_leg`, and `per_pair` only when it is set
+/// (so that a summary of a study without paired draws reads as it always has).
+impl Serialize for Legs {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(None)?;
+        m.serialize_entry("per_leg", &(*self == Legs::PerLeg))?;
+        if *self == Legs::PerPair {
+            m.serialize_entry("per_pair", &true)?;
+        }
+        m.end()
+    }
+}
+
 /// The parameters a study may make uncertain, one variant each: where it lives in the
-/// study file, whether it may differ per leg, what values are physical, its nominal
-/// value, how a drawn value enters an instance. Matches on it have no catch-all arm,
-/// so a new parameter is refused by the compiler until every one of those says how to
-/// handle it (the bound's box in [`crate::analysis::bound`] too).
+/// study file, how its draws may spread over the legs, what values are physical,
+/// whether a percentage of it makes sense, its nominal value, how a drawn value enters
+/// an instance. Matches on it have no catch-all arm, so a new parameter is refused by
+/// the compiler until every one of those says how to handle it (the bound's box in
+/// [`crate::analysis::bound`] too).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum UncertainParam {
     ActuatorMass,
@@ -122,11 +308,17 @@ pub enum UncertainParam {
     PayloadMass,
     DisturbanceAmplitude,
     DisturbanceFrequency,
+    DisturbancePhase,
+    FrictionCoulomb,
+    FrictionBreakaway,
+    FrictionStribeck,
+    FrictionForward,
+    FrictionBackdrive,
     SensorNoise,
 }
 
 impl UncertainParam {
-    pub const ALL: [UncertainParam; 9] = [
+    pub const ALL: [UncertainParam; 15] = [
         UncertainParam::ActuatorMass,
         UncertainParam::ActuatorDamping,
         UncertainParam::ActuatorStiffness,
@@ -135,6 +327,12 @@ impl UncertainParam {
         UncertainParam::PayloadMass,
         UncertainParam::DisturbanceAmplitude,
         UncertainParam::DisturbanceFrequency,
+        UncertainParam::DisturbancePhase,
+        UncertainParam::FrictionCoulomb,
+        UncertainParam::FrictionBreakaway,
+        UncertainParam::FrictionStribeck,
+        UncertainParam::FrictionForward,
+        UncertainParam::FrictionBackdrive,
         UncertainParam::SensorNoise,
     ];
 
@@ -150,6 +348,12 @@ impl UncertainParam {
             PayloadMass => ("payload", "mass_kg"),
             DisturbanceAmplitude => ("disturbance", "amplitude_n"),
             DisturbanceFrequency => ("disturbance", "frequency_hz"),
+            DisturbancePhase => ("disturbance", "phase_deg"),
+            FrictionCoulomb => ("friction", "coulomb_n"),
+            FrictionBreakaway => ("friction", "breakaway_n"),
+            FrictionStribeck => ("friction", "stribeck_velocity_mm_s"),
+            FrictionForward => ("friction", "forward_efficiency"),
+            FrictionBackdrive => ("friction", "backdrive_efficiency"),
             SensorNoise => ("sensor", "noise_counts"),
         }
     }
@@ -171,25 +375,68 @@ impl UncertainParam {
         use UncertainParam::*;
         match self {
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => true,
-            DisturbanceAmplitude | DisturbanceFrequency => true,
+            DisturbanceAmplitude | DisturbanceFrequency | DisturbancePhase => true,
+            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
+                true
+            }
             PayloadMass | SensorNoise => false,
         }
     }
 
-    /// Values must be > 0 (`true`) or may be 0 (`false`; never negative).
-    pub fn strictly_positive(self) -> bool {
+    /// Whether the mirror pairs may draw one value each: the disturbance phase only,
+    /// whose nominal values are themselves one per pair.
+    pub fn per_pair_allowed(self) -> bool {
         use UncertainParam::*;
         match self {
-            ActuatorMass | ActuatorDamping | ActuatorForceMax | ActuatorPowerMax => true,
-            ActuatorStiffness | PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => {
+            DisturbancePhase => true,
+            ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => false,
+            DisturbanceAmplitude | DisturbanceFrequency => false,
+            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
                 false
+            }
+            PayloadMass | SensorNoise => false,
+        }
+    }
+
+    /// The values that are physical (the coupled friction bounds, breakaway ≥ Coulomb
+    /// and back-drive ≤ forward, are checked across parameters at validation).
+    pub fn domain(self) -> Domain {
+        use UncertainParam::*;
+        match self {
+            ActuatorMass | ActuatorDamping | ActuatorForceMax | ActuatorPowerMax => Domain::Positive,
+            ActuatorStiffness | PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => {
+                Domain::NonNegative
+            }
+            FrictionCoulomb | FrictionBreakaway => Domain::NonNegative,
+            FrictionStribeck => Domain::Positive,
+            FrictionForward => Domain::UnitInterval,
+            FrictionBackdrive | DisturbancePhase => Domain::Any,
+        }
+    }
+
+    /// Whether `percent` (a band relative to the nominal value) makes sense: not for
+    /// the phase, an angle with no natural scale.
+    pub fn percent_allowed(self) -> bool {
+        use UncertainParam::*;
+        match self {
+            DisturbancePhase => false,
+            ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => true,
+            PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => true,
+            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
+                true
             }
         }
     }
 
-    /// The study's nominal value of the parameter.
+    /// The study's nominal value of the parameter, in the study file's unit. The
+    /// friction parameters' come from `[friction]`, or are those of
+    /// [`FrictionParams::none`] when the study has none; the phase's is 0°, that of
+    /// legs 1 and 6 (the other pairs are at 120° and 240°, see
+    /// [`crate::study::Study::nominal_instance`]).
     pub fn nominal(self, raw: &crate::study::RawStudy) -> f64 {
         use UncertainParam::*;
+        let none = FrictionParams::none();
+        let f = raw.friction.as_ref();
         match self {
             ActuatorMass => raw.actuator.mass_kg,
             ActuatorDamping => raw.actuator.damping_n_s_per_m,
@@ -199,36 +446,65 @@ impl UncertainParam {
             PayloadMass => raw.payload.mass_kg,
             DisturbanceAmplitude => raw.disturbance.amplitude_n,
             DisturbanceFrequency => raw.disturbance.frequency_hz,
+            DisturbancePhase => 0.0,
+            FrictionCoulomb => f.map_or(none.coulomb_n, |f| f.coulomb_n),
+            FrictionBreakaway => f.map_or(none.breakaway_n, |f| f.breakaway_n),
+            FrictionStribeck => f.map_or(none.stribeck_velocity_m_s * 1e3, |f| f.stribeck_velocity_mm_s),
+            FrictionForward => f.map_or(none.forward_efficiency, |f| f.forward_efficiency),
+            FrictionBackdrive => f.map_or(none.backdrive_efficiency, |f| f.backdrive_efficiency),
             SensorNoise => raw.sensor.noise_counts,
         }
     }
 
-    /// Puts the drawn value `v` into `instance`: into leg `leg` only, or into every leg
-    /// (and the platform) when `leg` is `None`.
+    /// A value in the study file's unit in the unit of the instance's field: mm/s to
+    /// m/s for the Stribeck velocity, degrees to radians for the phase, the others
+    /// unchanged (the frequency stays in Hz; [`UncertainParam::apply`] turns it into
+    /// rad/s).
+    pub fn to_si(self, v: f64) -> f64 {
+        use UncertainParam::*;
+        match self {
+            FrictionStribeck => v * 1e-3,
+            DisturbancePhase => v.to_radians(),
+            ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => v,
+            PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => v,
+            FrictionCoulomb | FrictionBreakaway | FrictionForward | FrictionBackdrive => v,
+        }
+    }
+
+    /// Puts the drawn value `v` (in the study file's unit) into `instance`: into leg
+    /// `leg` only, or into every leg (and the platform) when `leg` is `None`.
     pub fn apply(self, instance: &mut InstanceSpec, leg: Option<usize>, v: f64) {
         use UncertainParam::*;
         let legs = match leg {
             Some(l) => l..l + 1,
             None => 0..6,
         };
+        let si = self.to_si(v);
         for l in legs {
             let lg = &mut instance.legs[l];
             match self {
-                ActuatorMass => lg.actuator.m = v,
-                ActuatorDamping => lg.actuator.b = v,
-                ActuatorStiffness => lg.actuator.k = v,
-                ActuatorForceMax => lg.actuator.f_max = v,
-                ActuatorPowerMax => lg.power_max_w = v,
-                DisturbanceAmplitude => lg.disturbance_amplitude_n = v,
-                DisturbanceFrequency => lg.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * v,
+                ActuatorMass => lg.actuator.m = si,
+                ActuatorDamping => lg.actuator.b = si,
+                ActuatorStiffness => lg.actuator.k = si,
+                ActuatorForceMax => lg.actuator.f_max = si,
+                ActuatorPowerMax => lg.power_max_w = si,
+                DisturbanceAmplitude => lg.disturbance_amplitude_n = si,
+                DisturbanceFrequency => lg.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * si,
+                DisturbancePhase => lg.disturbance_phase_rad = si,
+                FrictionCoulomb => lg.friction.coulomb_n = si,
+                FrictionBreakaway => lg.friction.breakaway_n = si,
+                FrictionStribeck => lg.friction.stribeck_velocity_m_s = si,
+                FrictionForward => lg.friction.forward_efficiency = si,
+                FrictionBackdrive => lg.friction.backdrive_efficiency = si,
                 PayloadMass | SensorNoise => {}
             }
         }
         match self {
-            PayloadMass => instance.payload_kg = v,
-            SensorNoise => instance.noise_counts = v,
+            PayloadMass => instance.payload_kg = si,
+            SensorNoise => instance.noise_counts = si,
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => {}
-            DisturbanceAmplitude | DisturbanceFrequency => {}
+            DisturbanceAmplitude | DisturbanceFrequency | DisturbancePhase => {}
+            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {}
         }
     }
 }
@@ -242,7 +518,10 @@ pub struct Uncertain {
     /// Dotted name, e.g. `actuator.mass_kg`.
     pub name: String,
     pub distribution: Distribution,
-    pub per_leg: bool,
+    /// How the draws spread over the legs (written as `per_leg`, and `per_pair` when
+    /// set).
+    #[serde(flatten)]
+    pub legs: Legs,
     /// The study's nominal value.
     pub nominal: f64,
     /// What the file said, for the report.
@@ -250,13 +529,13 @@ pub struct Uncertain {
 }
 
 impl Uncertain {
-    /// Names of the sampled columns: `name` or `name[leg]` for legs 1–6.
+    /// Names of the sampled columns, one per draw: `name`, `name[leg]` for legs 1–6
+    /// with `per_leg`, `name[pairP]` for the mirror pairs P = 1–3 (legs P and 7 − P)
+    /// with `per_pair`.
     pub fn columns(&self) -> Vec<String> {
-        if self.per_leg {
-            (1..=6).map(|l| format!("{}[{l}]", self.name)).collect()
-        } else {
-            vec![self.name.clone()]
-        }
+        (0..self.legs.draws())
+            .map(|j| format!("{}{}", self.name, self.legs.suffix(j)))
+            .collect()
     }
 }
 
@@ -306,8 +585,10 @@ pub struct MonteCarlo {
     pub params: Vec<Uncertain>,
 }
 
-/// Validates `[montecarlo]` and `[uncertainty]`; `nominal(section, key)` gives the
-/// study's value. Problems are pushed to `problems`.
+/// Validates `[montecarlo]` and `[uncertainty]`; `nominal(param)` gives the study's
+/// value. Each parameter's support must lie in its [`Domain`], and the friction
+/// parameters' supports must keep breakaway ≥ Coulomb and back-drive ≤ forward for
+/// every draw. Problems are pushed to `problems`.
 pub fn validate(
     mc: Option<&RawMonteCarlo>,
     unc: &RawUncertainty,
@@ -342,6 +623,43 @@ pub fn validate(
                     "is one value per platform, not per leg".into(),
                     "remove `per_leg = true`",
                 );
+            }
+            if raw.per_pair && !p.per_pair_allowed() {
+                fail(
+                    field.clone(),
+                    "cannot be drawn per mirror pair (only `disturbance.phase_deg` can)".into(),
+                    if p.per_leg_allowed() {
+                        "remove `per_pair = true`, or use `per_leg = true` for one value per leg"
+                    } else {
+                        "remove `per_pair = true`"
+                    },
+                );
+            }
+            if raw.per_leg && raw.per_pair {
+                fail(
+                    field.clone(),
+                    "has both `per_leg = true` and `per_pair = true`".into(),
+                    "keep one: `per_leg = true` for six independent values, `per_pair = true` for one value per mirror pair (legs 1 and 6, 2 and 5, 3 and 4)",
+                );
+                continue;
+            }
+            let legs = if raw.per_leg {
+                Legs::PerLeg
+            } else if raw.per_pair {
+                Legs::PerPair
+            } else {
+                Legs::Shared
+            };
+            if raw.percent.is_some() && !p.percent_allowed() {
+                fail(
+                    format!("{field}.percent"),
+                    format!(
+                        "`{}` has no natural zero, so a percentage of it means nothing",
+                        p.name()
+                    ),
+                    "give the values with `range = [lo, hi]`, e.g. `range = [0, 360]` for phases in degrees",
+                );
+                continue;
             }
             let nom = raw.nominal.unwrap_or_else(|| nominal(p));
             if !nom.is_finite() {
@@ -392,9 +710,20 @@ pub fn validate(
                     );
                     continue;
                 }
+                if nom == 0.0 {
+                    fail(
+                        format!("{field}.percent"),
+                        format!("the nominal value is 0, and ± {pc} % of 0 is no uncertainty"),
+                        "give the values with `range = [lo, hi]`, or a nonzero centre with `nominal = …`",
+                    );
+                    continue;
+                }
+                // a negative nominal (a self-locking screw's back-drive efficiency)
+                // has its band's ends the other way round
+                let (a, b) = (nom * (1.0 - pc / 100.0), nom * (1.0 + pc / 100.0));
                 Distribution::Uniform {
-                    lo: nom * (1.0 - pc / 100.0),
-                    hi: nom * (1.0 + pc / 100.0),
+                    lo: a.min(b),
+                    hi: a.max(b),
                 }
             } else if let Some(r) = raw.range {
                 if bad_interval(r) {
@@ -472,41 +801,23 @@ pub fn validate(
                 );
                 continue;
             }
-            let unphysical = if p.strictly_positive() {
-                lo <= 0.0
-            } else {
-                lo < 0.0
-            };
-            if unphysical {
-                let what = if p.strictly_positive() {
-                    "≤ 0"
-                } else {
-                    "negative"
-                };
-                let fix = if raw.normal.is_some() {
-                    format!(
-                        "add `truncate = [lo, hi]` with lo {} 0",
-                        if p.strictly_positive() { ">" } else { "≥" }
-                    )
-                } else {
-                    "narrow the distribution so that every value is physical".to_string()
-                };
-                fail(
-                    field,
-                    format!("can draw {what} values (lowest {lo}), which is not physical"),
-                    &fix,
-                );
+            if let Some(why) = p.domain().problem(lo, hi) {
+                let untruncated = raw.normal.is_some() && raw.truncate.is_none();
+                fail(field, why, &p.domain().fix(untruncated));
                 continue;
             }
             params.push(Uncertain {
                 param: p,
                 name: p.name(),
                 distribution: dist,
-                per_leg: raw.per_leg,
+                legs,
                 nominal: nom,
                 raw: raw.clone(),
             });
         }
+    }
+    for pr in friction_coupling(&params, unc, &nominal) {
+        fail(pr.field, pr.reason, &pr.fix);
     }
     let mc = mc?;
     if mc.instances == 0 {
@@ -625,13 +936,172 @@ pub fn validate(
     Some(out)
 }
 
+/// One side of a coupled friction bound: an uncertain parameter's support, or the
+/// study's nominal value when it is not uncertain.
+struct Side {
+    param: UncertainParam,
+    lo: f64,
+    hi: f64,
+    uncertain: bool,
+}
+
+impl Side {
+    fn of(p: UncertainParam, params: &[Uncertain], nominal: &impl Fn(UncertainParam) -> f64) -> Side {
+        match params.iter().find(|u| u.param == p) {
+            Some(u) => {
+                let (lo, hi) = u.distribution.support();
+                Side {
+                    param: p,
+                    lo,
+                    hi,
+                    uncertain: true,
+                }
+            }
+            None => {
+                let v = nominal(p);
+                Side {
+                    param: p,
+                    lo: v,
+                    hi: v,
+                    uncertain: false,
+                }
+            }
+        }
+    }
+
+    fn key(&self) -> &'static str {
+        self.param.section_key().1
+    }
+
+    fn unbounded(&self) -> bool {
+        self.lo.is_infinite() || self.hi.is_infinite()
+    }
+
+    /// What the side draws, e.g. `the breakaway_n range [5, 8] N`, `the nominal
+    /// friction.coulomb_n 6 N`, `backdrive_efficiency's untruncated normal`.
+    fn words(&self, unit: &str) -> String {
+        if !self.uncertain {
+            format!("the nominal friction.{} {}{unit}", self.key(), self.lo)
+        } else if self.unbounded() {
+            format!("{}'s untruncated normal", self.key())
+        } else {
+            format!("the {} range [{}, {}]{unit}", self.key(), self.lo, self.hi)
+        }
+    }
+}
+
+/// The friction bounds every drawn instance must keep — breakaway ≥ Coulomb friction
+/// and back-drive ≤ forward efficiency — checked on the supports: the lowest draw of
+/// the upper side must not be below the highest draw of the lower side. A parameter
+/// that is not uncertain counts with its nominal value; one whose distribution was
+/// refused (it is in `unc` but not in `params`) is left to that refusal. The problem
+/// names the uncertain side, the breakaway or the back-drive efficiency when both are.
+fn friction_coupling(
+    params: &[Uncertain],
+    unc: &RawUncertainty,
+    nominal: &impl Fn(UncertainParam) -> f64,
+) -> Vec<FieldProblem> {
+    use UncertainParam::*;
+    let refused = |p: UncertainParam| {
+        let (s, k) = p.section_key();
+        unc.get(s).is_some_and(|t| t.contains_key(k)) && !params.iter().any(|u| u.param == p)
+    };
+    let mut out = Vec::new();
+    for (lower, upper, unit) in [
+        (FrictionCoulomb, FrictionBreakaway, " N"),
+        (FrictionBackdrive, FrictionForward, ""),
+    ] {
+        if refused(lower) || refused(upper) {
+            continue;
+        }
+        let lo = Side::of(lower, params, nominal);
+        let up = Side::of(upper, params, nominal);
+        if !(lo.uncertain || up.uncertain) || up.lo >= lo.hi {
+            continue;
+        }
+        let (lk, uk) = (lo.key(), up.key());
+        let name_upper = up.uncertain && (!lo.uncertain || upper == FrictionBreakaway);
+        let (named, other) = if name_upper { (&up, &lo) } else { (&lo, &up) };
+        // an uncertain other side is named by its field; a nominal one names itself
+        let other_field = if other.uncertain {
+            format!(" (uncertainty.{})", other.param.name())
+        } else {
+            String::new()
+        };
+        let (direction, end) = if name_upper {
+            ("below", "top")
+        } else {
+            ("above", "bottom")
+        };
+        let other_words = if other.uncertain {
+            format!("the {end} of {}", other.words(unit))
+        } else {
+            other.words(unit)
+        };
+        let (first, second) = if name_upper { (uk, lk) } else { (lk, uk) };
+        let relation = if name_upper { "<" } else { ">" };
+        let reason = format!(
+            "{} reaches {direction} {other_words}{other_field}: some instances would draw {first} {relation} {second}",
+            named.words(unit),
+        );
+        // the bound the named side must keep to, and what the other side could do
+        let fix = if named.unbounded() {
+            if name_upper {
+                format!(
+                    "add `truncate = [lo, hi]` to {uk}'s normal with lo ≥ {}{unit}",
+                    lo.hi
+                )
+            } else {
+                format!(
+                    "add `truncate = [lo, hi]` to {lk}'s normal with hi ≤ {}{unit}",
+                    up.lo
+                )
+            }
+        } else {
+            // move the upper side up to the lower side's top, or the lower side down to
+            // the upper side's bottom; a forward efficiency cannot be raised past 1, nor
+            // a range of Coulomb friction lowered to end at 0
+            let raise_ok =
+                |strict: bool| upper != FrictionForward || if strict { lo.hi < 1.0 } else { lo.hi <= 1.0 };
+            let lower_ok = |range: bool| lower != FrictionCoulomb || !range || up.lo > 0.0;
+            let raise = if up.uncertain {
+                raise_ok(true).then(|| format!("raise {uk}'s range to start at {}{unit} or more", lo.hi))
+            } else {
+                raise_ok(false).then(|| {
+                    format!(
+                        "raise friction.{uk} to {}{unit} or more, or draw {uk} too, from {}{unit} up",
+                        lo.hi, lo.hi
+                    )
+                })
+            };
+            let lower_it = if lo.uncertain {
+                lower_ok(true).then(|| format!("lower {lk}'s range to end at {}{unit} or less", up.lo))
+            } else {
+                lower_ok(false).then(|| format!("lower friction.{lk} to {}{unit} or less", up.lo))
+            };
+            let options = if name_upper {
+                [raise, lower_it]
+            } else {
+                [lower_it, raise]
+            };
+            options.into_iter().flatten().collect::<Vec<_>>().join(", or ")
+        };
+        out.push(FieldProblem {
+            field: format!("uncertainty.{}", named.param.name()),
+            reason,
+            fix,
+        });
+    }
+    out
+}
+
 /// Metrics that are fractions in [0, 1]: a spec's threshold on them must be one too.
 pub const FRACTION_METRICS: &[&str] = &["focus_yield", "saturated_fraction"];
 
 impl MonteCarlo {
     /// Dimensions of the sampler's hypercube.
     pub fn dims(&self) -> usize {
-        self.params.iter().map(|p| if p.per_leg { 6 } else { 1 }).sum()
+        self.params.iter().map(|p| p.legs.draws()).sum()
     }
 
     /// Column names of the sampled values, in sampler-dimension order.
@@ -655,12 +1125,18 @@ impl MonteCarlo {
         let mut values = Vec::with_capacity(self.dims());
         let mut d = 0;
         for p in &self.params {
-            let legs = if p.per_leg { 6 } else { 1 };
-            for l in 0..legs {
+            for j in 0..p.legs.draws() {
                 let v = p.distribution.quantile(u[d]);
                 d += 1;
                 values.push(v);
-                p.param.apply(&mut inst, p.per_leg.then_some(l), v);
+                match p.legs.targets(j) {
+                    [None, None] => p.param.apply(&mut inst, None, v),
+                    legs => {
+                        for l in legs.into_iter().flatten() {
+                            p.param.apply(&mut inst, Some(l), v);
+                        }
+                    }
+                }
             }
         }
         (inst, values)
@@ -1242,5 +1718,385 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The robustness study with `[friction]` (an acme screw: F_c 6 N, F_s 9 N, v_s
+    /// 2 mm/s, η_f 0.37, η_b −0.64; left out when `friction` is false) and the
+    /// `[uncertainty.friction]` entries `entries`.
+    fn with_friction(friction: bool, entries: &str) -> Result<Study, String> {
+        let mut text = ROBUST.to_string();
+        if friction {
+            text.push_str(
+                "\n[friction]\ncoulomb_n = 6.0\nbreakaway_n = 9.0\nstribeck_velocity_mm_s = 2.0\nforward_efficiency = 0.37\nbackdrive_efficiency = -0.64\n",
+            );
+        }
+        text.push_str(&format!("\n[uncertainty.friction]\n{entries}\n"));
+        Study::parse(&text, Path::new("studies/bad.toml")).map_err(|e| e.to_string())
+    }
+
+    /// The robustness study with `phase` as `disturbance.phase_deg`'s distribution.
+    fn with_phase(phase: &str) -> Result<Study, String> {
+        with(
+            "frequency_hz = { range = [0.2, 2.0], per_leg = true }",
+            &format!("frequency_hz = {{ range = [0.2, 2.0], per_leg = true }}\nphase_deg = {phase}"),
+        )
+    }
+
+    /// The first index of `name`'s columns among the sampled values.
+    fn first_column(mc: &super::MonteCarlo, name: &str) -> usize {
+        mc.columns()
+            .iter()
+            .position(|c| c == name || c.starts_with(&format!("{name}[")))
+            .unwrap_or_else(|| panic!("no column of {name}"))
+    }
+
+    #[test]
+    fn friction_parameters_are_drawn_in_their_supports_into_the_legs_in_si_units() {
+        let s = with_friction(
+            true,
+            "coulomb_n = { range = [4.0, 6.0], per_leg = true }\n\
+             breakaway_n = { range = [7.0, 10.0], per_leg = true }\n\
+             stribeck_velocity_mm_s = { log_uniform = [1.0, 4.0], per_leg = true }\n\
+             forward_efficiency = { percent = 10, per_leg = true }\n\
+             backdrive_efficiency = { percent = 20, per_leg = true }",
+        )
+        .unwrap();
+        let mc = s.montecarlo.clone().unwrap();
+        assert_eq!(mc.dims(), 6 * 6 + 2 + 5 * 6);
+        for (name, nominal) in [
+            ("friction.coulomb_n", 6.0),
+            ("friction.breakaway_n", 9.0),
+            ("friction.stribeck_velocity_mm_s", 2.0),
+            ("friction.forward_efficiency", 0.37),
+            ("friction.backdrive_efficiency", -0.64),
+        ] {
+            let p = mc.params.iter().find(|p| p.name == name).unwrap();
+            assert_eq!(
+                p.nominal, nominal,
+                "{name}: the nominal is the study's [friction]"
+            );
+            assert_eq!(mc.columns()[first_column(&mc, name)], format!("{name}[1]"));
+        }
+        // a percent band on a negative back-drive efficiency: ends in order
+        let back = mc
+            .params
+            .iter()
+            .find(|p| p.name == "friction.backdrive_efficiency")
+            .unwrap();
+        let (lo, hi) = back.distribution.support();
+        assert!(
+            (lo + 0.768).abs() < 1e-12 && (hi + 0.512).abs() < 1e-12,
+            "[{lo}, {hi}]"
+        );
+        let sampler = mc.sampler(64).unwrap();
+        let nominal = s.nominal_instance();
+        let mut coulomb_legs_differ = false;
+        for i in 0..64 {
+            let (inst, v) = mc.instance(&sampler, &nominal, i);
+            let c = |name: &str| first_column(&mc, name);
+            for (l, leg) in inst.legs.iter().enumerate() {
+                let f = leg.friction;
+                assert_eq!(f.coulomb_n, v[c("friction.coulomb_n") + l]);
+                assert_eq!(f.breakaway_n, v[c("friction.breakaway_n") + l]);
+                assert_eq!(
+                    f.stribeck_velocity_m_s,
+                    v[c("friction.stribeck_velocity_mm_s") + l] * 1e-3,
+                    "mm/s in the file, m/s in the leg"
+                );
+                assert_eq!(f.forward_efficiency, v[c("friction.forward_efficiency") + l]);
+                assert_eq!(f.backdrive_efficiency, v[c("friction.backdrive_efficiency") + l]);
+                assert!((4.0..=6.0).contains(&f.coulomb_n), "{f:?}");
+                assert!((7.0..=10.0).contains(&f.breakaway_n), "{f:?}");
+                assert!((1e-3..=4e-3).contains(&f.stribeck_velocity_m_s), "{f:?}");
+                assert!(
+                    (0.333 - 1e-12..=0.407 + 1e-12).contains(&f.forward_efficiency),
+                    "{f:?}"
+                );
+                assert!(f.backdrive_efficiency < 0.0 && f.self_locking(), "{f:?}");
+                assert!(f.validate().is_ok(), "instance {i} leg {l}: {f:?}");
+            }
+            coulomb_legs_differ |= inst.legs[0].friction.coulomb_n != inst.legs[1].friction.coulomb_n;
+            // the parameters not drawn keep the nominal platform's values
+            assert_eq!(
+                inst.legs[0].disturbance_phase_rad,
+                nominal.legs[0].disturbance_phase_rad
+            );
+        }
+        assert!(coulomb_legs_differ);
+        // one value for all six legs without per_leg
+        let s = with_friction(true, "coulomb_n = { range = [4.0, 6.0] }").unwrap();
+        let mc = s.montecarlo.clone().unwrap();
+        let (inst, v) = mc.instance(&mc.sampler(8).unwrap(), &s.nominal_instance(), 3);
+        let c = v[first_column(&mc, "friction.coulomb_n")];
+        assert!(inst.legs.iter().all(|l| l.friction.coulomb_n == c));
+        assert!(inst.legs.iter().all(|l| l.friction.breakaway_n == 9.0));
+    }
+
+    #[test]
+    fn friction_values_outside_their_domains_are_refused_by_field() {
+        let m = names_field(
+            with_friction(true, "forward_efficiency = { range = [0.3, 1.2] }"),
+            "uncertainty.friction.forward_efficiency",
+        );
+        assert!(m.contains("outside (0, 1]") && m.contains("highest 1.2"), "{m}");
+        names_field(
+            with_friction(true, "forward_efficiency = { normal = [0.37, 0.05] }"),
+            "uncertainty.friction.forward_efficiency",
+        );
+        let m = names_field(
+            with_friction(true, "stribeck_velocity_mm_s = { range = [0.0, 3.0] }"),
+            "uncertainty.friction.stribeck_velocity_mm_s",
+        );
+        assert!(m.contains("can draw ≤ 0 values"), "{m}");
+        let m = names_field(
+            with_friction(true, "coulomb_n = { range = [-1.0, 5.0] }"),
+            "uncertainty.friction.coulomb_n",
+        );
+        assert!(m.contains("can draw negative values"), "{m}");
+        // a negative back-drive efficiency is a self-locking screw: physical
+        let s = with_friction(
+            true,
+            "backdrive_efficiency = { range = [-0.9, -0.2], per_leg = true }",
+        )
+        .unwrap();
+        assert_eq!(s.montecarlo.unwrap().dims(), 6 * 6 + 2 + 6);
+        // as is a back-drivable one, up to the forward efficiency
+        assert!(with_friction(true, "backdrive_efficiency = { range = [0.1, 0.37] }").is_ok());
+    }
+
+    #[test]
+    fn every_draw_keeps_breakaway_above_coulomb_and_backdrive_below_forward() {
+        // both uncertain: the breakaway range must start above the Coulomb range's top
+        let m = names_field(
+            with_friction(
+                true,
+                "coulomb_n = { range = [4.0, 6.0] }\nbreakaway_n = { range = [5.0, 8.0] }",
+            ),
+            "uncertainty.friction.breakaway_n",
+        );
+        assert!(
+            m.contains(
+                "the breakaway_n range [5, 8] N reaches below the top of the coulomb_n range [4, 6] N"
+            ) && m.contains("raise breakaway_n's range to start at 6 N or more")
+                && m.contains("lower coulomb_n's range to end at 5 N or less"),
+            "{m}"
+        );
+        // touching ends are fine: F_s = F_c is physical
+        assert!(with_friction(
+            true,
+            "coulomb_n = { range = [4.0, 6.0] }\nbreakaway_n = { range = [6.0, 8.0] }"
+        )
+        .is_ok());
+        // one uncertain against the other's nominal value
+        let m = names_field(
+            with_friction(true, "breakaway_n = { range = [5.0, 8.0] }"),
+            "uncertainty.friction.breakaway_n",
+        );
+        assert!(m.contains("the nominal friction.coulomb_n 6 N"), "{m}");
+        let m = names_field(
+            with_friction(true, "coulomb_n = { range = [5.0, 10.0] }"),
+            "uncertainty.friction.coulomb_n",
+        );
+        assert!(
+            m.contains("reaches above the nominal friction.breakaway_n 9 N")
+                && m.contains("raise friction.breakaway_n to 10 N or more"),
+            "{m}"
+        );
+        // without [friction] the breakaway friction is 0: a Coulomb range needs one too
+        let m = names_field(
+            with_friction(false, "coulomb_n = { range = [1.0, 3.0] }"),
+            "uncertainty.friction.coulomb_n",
+        );
+        assert!(m.contains("draw breakaway_n too, from 3 N up"), "{m}");
+        assert!(with_friction(
+            false,
+            "coulomb_n = { range = [1.0, 3.0] }\nbreakaway_n = { range = [3.0, 5.0] }"
+        )
+        .is_ok());
+        // back-drive above the forward efficiency: the nominal one, then a drawn one
+        let m = names_field(
+            with_friction(true, "backdrive_efficiency = { range = [0.2, 0.5] }"),
+            "uncertainty.friction.backdrive_efficiency",
+        );
+        assert!(
+            m.contains("reaches above the nominal friction.forward_efficiency 0.37")
+                && m.contains("lower backdrive_efficiency's range to end at 0.37 or less"),
+            "{m}"
+        );
+        let m = names_field(
+            with_friction(
+                true,
+                "forward_efficiency = { range = [0.3, 0.4] }\nbackdrive_efficiency = { range = [-0.5, 0.35] }",
+            ),
+            "uncertainty.friction.backdrive_efficiency",
+        );
+        assert!(
+            m.contains("the bottom of the forward_efficiency range [0.3, 0.4]")
+                && m.contains("raise forward_efficiency's range to start at 0.35 or more"),
+            "{m}"
+        );
+        // a drawn forward efficiency below the nominal back-drive one
+        let m = names_field(
+            with_friction(false, "forward_efficiency = { range = [0.5, 0.9] }"),
+            "uncertainty.friction.forward_efficiency",
+        );
+        assert!(
+            m.contains("reaches below the nominal friction.backdrive_efficiency 1"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn an_unbounded_normal_on_a_coupled_friction_parameter_needs_a_truncation() {
+        // the back-drive efficiency may be any real, but not above the forward one
+        let m = names_field(
+            with_friction(true, "backdrive_efficiency = { normal = [-0.64, 0.1] }"),
+            "uncertainty.friction.backdrive_efficiency",
+        );
+        assert!(
+            m.contains("backdrive_efficiency's untruncated normal")
+                && m.contains("add `truncate = [lo, hi]` to backdrive_efficiency's normal with hi ≤ 0.37"),
+            "{m}"
+        );
+        assert!(with_friction(
+            true,
+            "backdrive_efficiency = { normal = [-0.64, 0.1], truncate = [-1.0, -0.3] }"
+        )
+        .is_ok());
+        for key in ["coulomb_n", "breakaway_n"] {
+            let m = names_field(
+                with_friction(true, &format!("{key} = {{ normal = [7.5, 0.5] }}")),
+                &format!("uncertainty.friction.{key}"),
+            );
+            assert!(m.contains("add `truncate"), "{m}");
+        }
+    }
+
+    #[test]
+    fn a_percent_of_a_zero_nominal_is_refused() {
+        // the robustness study has no [friction]: its Coulomb friction is 0
+        let m = names_field(
+            with_friction(false, "coulomb_n = { percent = 10 }"),
+            "uncertainty.friction.coulomb_n.percent",
+        );
+        assert!(
+            m.contains("the nominal value is 0") && m.contains("range = [lo, hi]"),
+            "{m}"
+        );
+        // and its stiffness
+        let m = names_field(
+            with(
+                "[uncertainty.payload]",
+                "stiffness_n_per_m = { percent = 50 }\n\n[uncertainty.payload]",
+            ),
+            "uncertainty.actuator.stiffness_n_per_m.percent",
+        );
+        assert!(m.contains("nominal value is 0"), "{m}");
+        // a nominal of its own gives the band a centre
+        assert!(with_friction(
+            false,
+            "coulomb_n = { percent = 10, nominal = 2.0 }\nbreakaway_n = { range = [3.0, 4.0] }"
+        )
+        .is_ok());
+    }
+
+    #[test]
+    fn paired_phases_are_shared_by_each_mirror_pair_and_take_three_dimensions() {
+        let s = with_phase("{ range = [0.0, 360.0], per_pair = true }").unwrap();
+        let mc = s.montecarlo.clone().unwrap();
+        assert_eq!(mc.dims(), 6 * 6 + 2 + 3);
+        let d = first_column(&mc, "disturbance.phase_deg");
+        assert_eq!(
+            mc.columns()[d..d + 3],
+            [
+                "disturbance.phase_deg[pair1]",
+                "disturbance.phase_deg[pair2]",
+                "disturbance.phase_deg[pair3]"
+            ]
+        );
+        let sampler = mc.sampler(50).unwrap();
+        let nominal = s.nominal_instance();
+        for i in 0..50 {
+            let (inst, v) = mc.instance(&sampler, &nominal, i);
+            let phase = |l: usize| inst.legs[l].disturbance_phase_rad;
+            for (pair, (a, b)) in [(0, 5), (1, 4), (2, 3)].into_iter().enumerate() {
+                assert_eq!(phase(a), phase(b), "instance {i}: legs {} and {}", a + 1, b + 1);
+                assert!((0.0..=360.0).contains(&v[d + pair]));
+                assert_eq!(phase(a), v[d + pair].to_radians(), "degrees in, radians out");
+            }
+            assert!(phase(0) != phase(1) && phase(1) != phase(2) && phase(0) != phase(2));
+        }
+        // per leg: six phases; shared: one for all six legs
+        let s = with_phase("{ range = [-90.0, 90.0], per_leg = true }").unwrap();
+        let mc = s.montecarlo.clone().unwrap();
+        assert_eq!(mc.dims(), 6 * 6 + 2 + 6);
+        let d = first_column(&mc, "disturbance.phase_deg");
+        assert_eq!(mc.columns()[d + 5], "disturbance.phase_deg[6]");
+        let (inst, v) = mc.instance(&mc.sampler(4).unwrap(), &s.nominal_instance(), 1);
+        for l in 0..6 {
+            assert_eq!(inst.legs[l].disturbance_phase_rad, v[d + l].to_radians());
+        }
+        assert_ne!(
+            inst.legs[0].disturbance_phase_rad,
+            inst.legs[5].disturbance_phase_rad
+        );
+        // any real phase, even from an untruncated normal
+        let s = with_phase("{ normal = [0.0, 400.0] }").unwrap();
+        let mc = s.montecarlo.clone().unwrap();
+        assert_eq!(mc.dims(), 6 * 6 + 2 + 1);
+        let (inst, _) = mc.instance(&mc.sampler(4).unwrap(), &s.nominal_instance(), 2);
+        assert!(inst
+            .legs
+            .iter()
+            .all(|l| l.disturbance_phase_rad == inst.legs[0].disturbance_phase_rad));
+    }
+
+    #[test]
+    fn pairs_legs_and_percents_are_refused_where_they_make_no_sense() {
+        let m = names_field(
+            with_phase("{ range = [0.0, 360.0], per_pair = true, per_leg = true }"),
+            "uncertainty.disturbance.phase_deg",
+        );
+        assert!(m.contains("both `per_leg = true` and `per_pair = true`"), "{m}");
+        let m = names_field(
+            with_phase("{ percent = 10 }"),
+            "uncertainty.disturbance.phase_deg.percent",
+        );
+        assert!(m.contains("range = [0, 360]"), "{m}");
+        let m = names_field(
+            with(
+                "amplitude_n = { log_uniform = [0.5, 4.0], per_leg = true }",
+                "amplitude_n = { log_uniform = [0.5, 4.0], per_pair = true }",
+            ),
+            "uncertainty.disturbance.amplitude_n",
+        );
+        assert!(m.contains("cannot be drawn per mirror pair"), "{m}");
+        names_field(
+            with_friction(true, "coulomb_n = { range = [4.0, 6.0], per_pair = true }"),
+            "uncertainty.friction.coulomb_n",
+        );
+    }
+
+    #[test]
+    fn a_study_without_paired_draws_writes_its_parameters_as_before() {
+        let s = Study::parse(ROBUST, Path::new("studies/robustness.toml")).unwrap();
+        let v = serde_json::to_value(&s.montecarlo.unwrap().params[0]).unwrap();
+        assert_eq!(v["per_leg"], true);
+        assert!(
+            v.get("per_pair").is_none() && v["raw"].get("per_pair").is_none(),
+            "{v}"
+        );
+        let s = with_phase("{ range = [0.0, 360.0], per_pair = true }").unwrap();
+        let mc = s.montecarlo.unwrap();
+        let p = mc
+            .params
+            .iter()
+            .find(|p| p.name == "disturbance.phase_deg")
+            .unwrap();
+        let v = serde_json::to_value(p).unwrap();
+        assert_eq!(
+            (&v["per_leg"], &v["per_pair"], &v["raw"]["per_pair"]),
+            (&false.into(), &true.into(), &true.into())
+        );
     }
 }

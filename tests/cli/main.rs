@@ -72,6 +72,12 @@ fn rejected_study_files_say_file_field_and_fix() {
         e.contains("the trajectory cannot be followed: at t = ") && e.contains("outside the stroke"),
         "{e}"
     );
+    let e = rejected("studies/invalid/breakaway_below_coulomb.toml");
+    assert!(
+        e.contains("field `uncertainty.friction.breakaway_n`: the breakaway_n range [5, 8] N reaches below the top of the coulomb_n range [4, 6] N")
+            && e.contains("(fix: raise breakaway_n's range to start at 6 N or more"),
+        "{e}"
+    );
     let e = rejected("studies/invalid/foreign_controller_gain.toml");
     for want in [
         "field `controllers.pi.eta`: is not a key of the pi law (fix: a pi controller takes p_per_mm, i_per_mm_s)",
@@ -790,6 +796,125 @@ fn robustness_report_statistics_agree_with_instances_csv() {
     assert_eq!(cmp["b_win_rate"]["wins"].as_u64().unwrap(), wins);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("data:image/png;base64,"));
+    let _ = std::fs::remove_dir_all(out);
+}
+
+/// A study with uncertain friction and disturbance phases drawn per mirror pair
+/// (`tests/fixtures/uncertain_friction.toml`) runs on the CPU: `instances.csv` has a
+/// column per leg, pair or shared value of each new parameter, every value inside its
+/// range and the one the sampler draws for the instance, and every leg keeps its
+/// breakaway friction above its Coulomb friction and its back-drive efficiency below
+/// the forward one.
+#[test]
+fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
+    let out = temp_dir("uncertain-friction");
+    let fixture = "tests/fixtures/uncertain_friction.toml";
+    let o = run_ok(&[
+        "run",
+        fixture,
+        "--instances",
+        "5",
+        "--duration-s",
+        "1",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        stdout(&o).contains("uncertain_friction: 5 instances × PI and SMC"),
+        "{}",
+        stdout(&o)
+    );
+    let mut rdr = csv::Reader::from_path(out.join("instances.csv")).unwrap();
+    let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    assert_eq!(rows.len(), 5 * 2);
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {header:?}"))
+    };
+    let value = |r: &csv::StringRecord, name: &str| -> f64 { r[col(name)].parse().unwrap() };
+    let legs: Vec<String> = (1..=6).map(|l| format!("[{l}]")).collect();
+    let pairs: Vec<String> = (1..=3).map(|p| format!("[pair{p}]")).collect();
+    let shared = vec![String::new()];
+    for (name, suffixes, lo, hi) in [
+        ("friction.coulomb_n", &legs, 4.0, 6.0),
+        ("friction.breakaway_n", &legs, 6.0, 9.0),
+        ("friction.stribeck_velocity_mm_s", &shared, 1.0, 4.0),
+        ("friction.forward_efficiency", &shared, 0.3, 0.45),
+        ("friction.backdrive_efficiency", &legs, -0.8, -0.4),
+        ("disturbance.phase_deg", &pairs, 0.0, 360.0),
+    ] {
+        for sfx in suffixes {
+            let c = format!("{name}{sfx}");
+            for r in &rows {
+                let v = value(r, &c);
+                assert!(
+                    (lo..=hi).contains(&v),
+                    "instance {}: {c} = {v} outside [{lo}, {hi}]",
+                    &r[0]
+                );
+            }
+        }
+        // no column of another spread
+        for other in [&legs, &pairs, &shared] {
+            if other != suffixes {
+                assert!(
+                    !header.contains(&format!("{name}{}", other[0])),
+                    "{name}{}",
+                    other[0]
+                );
+            }
+        }
+    }
+    for r in &rows {
+        for l in &legs {
+            assert!(
+                value(r, &format!("friction.breakaway_n{l}")) >= value(r, &format!("friction.coulomb_n{l}"))
+            );
+            assert!(
+                value(r, &format!("friction.backdrive_efficiency{l}"))
+                    <= value(r, "friction.forward_efficiency")
+            );
+        }
+    }
+    // the values the sampler draws for each instance, the same on its PI and SMC rows
+    let study = hexrobust::study::Study::load(Path::new(fixture)).unwrap();
+    let mc = study.montecarlo.clone().unwrap();
+    let sampler = mc.sampler(5).unwrap();
+    let nominal = study.nominal_instance();
+    for r in &rows {
+        let i: u64 = r[col("instance")].parse().unwrap();
+        let (instance, drawn) = mc.instance(&sampler, &nominal, i);
+        for (c, v) in mc.columns().iter().zip(&drawn) {
+            assert_eq!(r[col(c)], format!("{v:?}"), "instance {i}, {c}");
+        }
+        // pair p's phase is the phase of legs p and 7 − p, in radians
+        for (p, (a, b)) in [(0, 5), (1, 4), (2, 3)].into_iter().enumerate() {
+            let deg = value(r, &format!("disturbance.phase_deg[pair{}]", p + 1));
+            assert_eq!(instance.legs[a].disturbance_phase_rad, deg.to_radians());
+            assert_eq!(instance.legs[b].disturbance_phase_rad, deg.to_radians());
+        }
+    }
+    let s = read_json(&out.join("summary.json"));
+    let phase = s["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "disturbance.phase_deg")
+        .unwrap();
+    assert_eq!(
+        (&phase["per_leg"], &phase["per_pair"]),
+        (&false.into(), &true.into())
+    );
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.contains("per mirror pair"),
+        "the report says how the phases are drawn"
+    );
     let _ = std::fs::remove_dir_all(out);
 }
 

@@ -644,6 +644,7 @@ fn every_invalid_fixture_is_refused_naming_its_field() {
         ("coincident_joints", "geometry.theta_base_deg"),
         ("empty_truncation_window", "uncertainty.payload.mass_kg.truncate"),
         ("negative_mass", "actuator.mass_kg"),
+        ("breakaway_below_coulomb", "uncertainty.friction.breakaway_n"),
     ] {
         let path = format!("studies/invalid/{file}.toml");
         for cmd in ["validate", "run"] {
