@@ -959,11 +959,13 @@ mod tests {
         )
         .unwrap();
         let sp = study.setpoints().unwrap();
-        let a = analyse(
+        let a = analyse_quick(
             &study,
             study.only_of_law(crate::model::controller::Law::Smc).unwrap(),
             &sp,
             0.5,
+            0.0,
+            DEFAULT_NOISE_PROBABILITY,
         )
         .unwrap();
         let sensor = crate::model::sensor::Sensor::<f64>::new(
@@ -989,35 +991,176 @@ mod tests {
         );
     }
 
-    /// Where the lag coupling leaves no sampled bound, every band is the layer with
-    /// the un-lagged perturbation: finite and positive, never a negative atanh.
+    /// The switching-gain study's bound (truncated path, for speed).
+    fn switching_analysis(s0: f64) -> (crate::study::Study, Analysis) {
+        let study = crate::study::Study::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/studies/switching_gain.toml"
+        )))
+        .unwrap();
+        let sp = study.setpoints().unwrap().truncated(2000);
+        let smc = study.only_of_law(crate::model::controller::Law::Smc).unwrap().clone();
+        let a = analyse_quick(&study, &smc, &sp, 2.0, s0, DEFAULT_NOISE_PROBABILITY).unwrap();
+        (study, a)
+    }
+
+    /// One band at every η: continuous across the bound (the left and right limits
+    /// agree), the band at the bound below it, and never below the sampling terms.
     #[test]
-    fn without_a_sampled_bound_the_band_is_the_layer() {
-        let study = crate::study::Study::parse(
-            include_str!("../../studies/robustness.toml"),
-            std::path::Path::new("studies/robustness.toml"),
-        )
-        .unwrap();
-        let sp = study.setpoints().unwrap().truncated(100);
-        let mut a = analyse(
-            &study,
-            study.only_of_law(crate::model::controller::Law::Smc).unwrap(),
-            &sp,
-            0.5,
-        )
-        .unwrap();
-        assert!(a.eta_min_sampled.is_finite());
-        a.terms.lag_coupling = 1.2;
-        a.eta_min_sampled = f64::INFINITY;
-        for eta in [0.1, 0.5, 0.9] {
-            for sw in [Switching::Tanh, Switching::Sign] {
-                let (b, kind) = a.band(eta, 0.02, sw);
-                assert!(
-                    b.is_finite() && b > 0.0 && kind == BandKind::Layer,
-                    "{eta} {sw:?}: {b} {kind:?}"
-                );
+    fn the_band_is_continuous_in_eta_across_the_bound() {
+        let (_, a) = switching_analysis(0.05);
+        let e = a.eta_min_sampled;
+        for sw in [Switching::Tanh, Switching::Sign] {
+            let (below, kb) = a.band(e * (1.0 - 1e-9), 0.005, sw);
+            let (above, ka) = a.band(e * (1.0 + 1e-9), 0.005, sw);
+            assert_eq!((kb, ka), (BandKind::AtBound, BandKind::Ultimate));
+            assert!((below - above).abs() <= 1e-6 * above, "{sw:?}: {below} | {above}");
+            // below the bound only the sampling terms change with η, and they grow with it
+            let (lo, _) = a.band(0.25 * e, 0.005, sw);
+            assert!(lo < below && lo >= a.terms.surface_error_m_s, "{sw:?}: {lo} vs {below}");
+            // above it the tanh band narrows towards the sampling terms as η grows
+            if sw == Switching::Tanh {
+                let (b2, _) = a.band(2.0 * e, 0.005, sw);
+                let (b4, _) = a.band(4.0 * e, 0.005, sw);
+                let (_, k) = a.band(4.0 * e, 0.0, sw);
+                assert!(b2 < above && k == BandKind::Ultimate, "{b2} vs {above}");
+                assert!(b4.is_finite());
             }
         }
+    }
+
+    /// A static set-point with the exact model but the damping in `b₀ ± δ`: the
+    /// mismatch is `−(b − b₀) u` on a velocity error `u`, so a reaching allowance `U`
+    /// raises the bound by exactly `δ U / F`.
+    #[test]
+    fn the_reaching_allowance_acts_through_the_mismatch_on_the_velocity_error() {
+        let delta = 150.0;
+        let lb = LegBox {
+            m: Interval::point(40.0),
+            b: Interval {
+                lo: 1500.0 - delta,
+                hi: 1500.0 + delta,
+            },
+            k: Interval::point(0.0),
+            f_max: Interval::point(150.0),
+            payload_kg: Interval::point(3.0),
+            disturbance_n: 0.0,
+            friction: FrictionBox::point(&FrictionParams::none()),
+            nominal: [40.0, 1500.0, 0.0, 150.0, 3.0],
+        };
+        let sp = Setpoints {
+            dt_s: 1e-3,
+            x_d: vec![[0.1; 6]],
+            v_d: vec![[0.0; 6]],
+            a_d: vec![[0.0; 6]],
+            load_per_kg: vec![[-1.6; 6]],
+            pose: vec![[0.0; 6]],
+        };
+        let s = Surface {
+            lambda_p: 40.0,
+            lambda_i: 0.0,
+        };
+        let still = eta_min(&[lb; 6], s, &sp, 0.5);
+        assert!((still.eta_min - 0.5 / 150.0).abs() < 1e-12, "{}", still.eta_min);
+        let u = 0.08;
+        let moving = eta_min_with(
+            &[lb; 6],
+            s,
+            &sp,
+            0.5,
+            &Allowances {
+                velocity_error_m_s: u,
+                ..Allowances::default()
+            },
+        );
+        assert!(
+            (moving.eta_min - (delta * u + 0.5) / 150.0).abs() < 1e-12,
+            "{} vs {}",
+            moving.eta_min,
+            (delta * u + 0.5) / 150.0
+        );
+        assert!(moving.vertex.contains("velocity error"), "{}", moving.vertex);
+    }
+
+    /// The surface's L1 gains against a direct integration of `z̈ + λ_P ż + λ_I z = s`
+    /// driven by a unit pulse, for a fast overdamped, a slow underdamped and a
+    /// critically damped surface.
+    #[test]
+    fn the_surface_gains_match_a_direct_integration() {
+        for (lp, li) in [(400.0, 20.0), (0.4, 0.02), (40.0, 400.0), (40.0, 0.2)] {
+            let (gv, gx) = surface_gains(lp, li);
+            // the homogeneous response from e = 1, z = 0 by RK4, |e| and |ė| integrated
+            let slow = if lp * lp >= 4.0 * li {
+                (lp - (lp * lp - 4.0 * li).sqrt()) / 2.0
+            } else {
+                lp / 2.0
+            };
+            let slow = if li > 0.0 { slow } else { lp };
+            let fast = lp.max(li.sqrt());
+            let h = 0.01 / fast;
+            let n = (40.0 / slow / h) as usize;
+            let f = |z: f64, e: f64| (e, -lp * e - li * z);
+            let (mut z, mut e) = (0.0, 1.0);
+            let (mut ie, mut ide) = (0.0, 0.0);
+            for _ in 0..n.min(200_000_000) {
+                let de = -lp * e - li * z;
+                ie += e.abs() * h;
+                ide += de.abs() * h;
+                let (a1, b1) = f(z, e);
+                let (a2, b2) = f(z + 0.5 * h * a1, e + 0.5 * h * b1);
+                let (a3, b3) = f(z + 0.5 * h * a2, e + 0.5 * h * b2);
+                let (a4, b4) = f(z + h * a3, e + h * b3);
+                z += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+                e += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
+            }
+            assert!((gx - ie).abs() < 1e-2 * ie, "λ = ({lp}, {li}): ‖G_x‖ {gx} vs {ie}");
+            assert!((gv - 1.0 - ide).abs() < 1e-2 * ide, "λ = ({lp}, {li}): ‖G_v‖ {gv} vs 1 + {ide}");
+        }
+        assert_eq!(surface_gains(0.0, 1.0).0, f64::INFINITY);
+    }
+
+    /// The noise allowance: `k` solves `n · 2 (1 − Φ(k)) = P` for the run's samples,
+    /// and the bound grows with the noise until it passes saturation, where it is void.
+    #[test]
+    fn the_noise_allowance_holds_with_the_stated_probability_per_run() {
+        let (study, a) = switching_analysis(0.05);
+        let n = (2000 * 6) as f64;
+        let tail = 1.0 - Normal::standard().cdf(a.terms.noise_k);
+        assert!(
+            (n * 2.0 * tail - DEFAULT_NOISE_PROBABILITY).abs() < 1e-9,
+            "k = {}: {}",
+            a.terms.noise_k,
+            n * 2.0 * tail
+        );
+        let sp = study.setpoints().unwrap().truncated(2000);
+        let smc = study.only_of_law(crate::model::controller::Law::Smc).unwrap().clone();
+        let noisy = analyse_at(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY, Some(1.0)).unwrap();
+        assert!(noisy.eta_min_sampled > a.eta_min_sampled);
+        let full = analyse(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY).unwrap();
+        let void = full.void_noise_counts.expect("the bound passes saturation at some noise");
+        let at = analyse_at(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY, Some(void)).unwrap();
+        assert!(at.admissible.is_some(), "void at {void} counts");
+        let below = analyse_at(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY, Some(0.95 * void)).unwrap();
+        assert!(below.admissible.is_none(), "admissible below {void} counts");
+    }
+
+    /// The friction allowance of a study with a `[friction]` and no uncertain friction:
+    /// the breakaway force plus the larger load coefficient times the thread load.
+    #[test]
+    fn the_friction_allowance_is_breakaway_plus_the_screw_loss() {
+        let study = crate::study::Study::parse(
+            include_str!("../../studies/paper.toml"),
+            std::path::Path::new("studies/paper.toml"),
+        )
+        .unwrap();
+        let f = study.friction;
+        let c = f.drive_coefficient().max(f.backdrive_coefficient());
+        let got = friction_allowance(&study, 10.0);
+        assert!((got - (f.breakaway_n + 10.0 * c)).abs() < 1e-12, "{got}");
+        let mut none = study.clone();
+        none.friction = FrictionParams::none();
+        none.montecarlo = None;
+        assert_eq!(friction_allowance(&none, 10.0), 0.0);
     }
 
     /// Uncertain friction widens the box's friction intervals (in SI units) and

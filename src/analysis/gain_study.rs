@@ -922,6 +922,20 @@ pub struct Verdict {
     pub below_eta_min: Tally,
 }
 
+/// How close the bound is to what the runs needed, for one switching function.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Tightness {
+    pub switching: Switching,
+    /// The smallest grid η from which on no point (up to saturation) had a violation;
+    /// `None` when even the largest had one.
+    pub smallest_clean_eta: Option<f64>,
+    /// `η_min (sampled) / smallest_clean_eta`: how conservative the bound is (above 1)
+    /// or, below 1, how far under it the runs already held.
+    pub bound_over_smallest_clean: Option<f64>,
+    /// The largest grid η at which a run violated, if any.
+    pub largest_violating_eta: Option<f64>,
+}
+
 /// A switching-gain study's results.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SwitchingGainResults {
@@ -930,8 +944,37 @@ pub struct SwitchingGainResults {
     pub eta_saturation: f64,
     pub bound: Analysis,
     pub verdict: Verdict,
+    /// Per switching function: the smallest η with no violation against the bound.
+    pub tightness: Vec<Tightness>,
     pub points: Vec<SwitchingPoint>,
     pub references: Vec<ReferencePoint>,
+}
+
+/// [`Tightness`] of each switching function over the points below saturation.
+fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64) -> Vec<Tightness> {
+    let mut out = Vec::new();
+    for sw in [Switching::Tanh, Switching::Sign] {
+        let mut pts: Vec<&SwitchingPoint> = points
+            .iter()
+            .filter(|p| p.id.switching == Some(sw) && !p.above_saturation)
+            .collect();
+        if pts.is_empty() {
+            continue;
+        }
+        pts.sort_by(|a, b| a.eta().total_cmp(&b.eta()));
+        let last_bad = pts.iter().rposition(|p| p.violations > 0);
+        let clean = match last_bad {
+            None => Some(pts[0].eta()),
+            Some(i) => pts.get(i + 1).map(|p| p.eta()),
+        };
+        out.push(Tightness {
+            switching: sw,
+            smallest_clean_eta: clean,
+            bound_over_smallest_clean: clean.map(|c| eta_min_sampled / c),
+            largest_violating_eta: last_bad.map(|i| pts[i].eta()),
+        });
+    }
+    out
 }
 
 /// A point of a chattering study.
@@ -1250,6 +1293,7 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
                 eta_min: a.continuous.eta_min,
                 eta_min_sampled: a.eta_min_sampled,
                 eta_saturation: a.eta_saturation,
+                tightness: tightness(&pts, a.eta_min_sampled),
                 bound: a,
                 verdict,
                 points: pts,
@@ -1412,15 +1456,16 @@ mod tests {
         .unwrap()
     }
 
-    /// A deliberately too-small η (a tenth of the bound) produces
-    /// violations the study detects, and η above the sampled bound (8 η_min) none,
-    /// on the same 24 instances over the first 2 s of the path (the reaching phase
-    /// from 60 mm/s off the surface and the start of the sweep), on the CPU.
+    /// A deliberately too-small η (a tenth of the bound) produces violations the study
+    /// detects, and η above the sampled bound (1.5 η_min, below saturation) none, on
+    /// the same 24 instances over the first 2 s of the path (the reaching phase from
+    /// outside every band and the start of the sweep), on the CPU; every run starts
+    /// outside its band.
     #[test]
     fn a_too_small_eta_is_caught_and_a_large_enough_one_holds() {
         let study = study_with(
-            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
-            "eta_over_eta_min = [0.1, 8.0]",
+            "eta_over_eta_min = [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]",
+            "eta_over_eta_min = [0.1, 1.5]",
         );
         let gs = study.gain_study.clone().unwrap();
         let sp = study.setpoints().unwrap().truncated(2000);
@@ -1428,8 +1473,8 @@ mod tests {
         let s = summary(&study, &gs, &run, 0.0);
         let a = run.analysis.unwrap();
         assert!(
-            8.0 * a.continuous.eta_min > a.eta_min_sampled,
-            "the test needs 8 η_min above the sampled bound"
+            1.5 * a.continuous.eta_min > a.eta_min_sampled && 1.5 * a.continuous.eta_min < a.eta_saturation,
+            "the test needs 1.5 η_min above the sampled bound and below saturation"
         );
         let Results::SwitchingGain(sg) = &s.results else {
             panic!("a switching-gain summary")
@@ -1439,6 +1484,7 @@ mod tests {
             let (r, v, n) = (p.ratio(), p.violations, p.measures.instances);
             let sw = p.id.switching;
             assert_eq!(n, 24);
+            assert!(p.starts_outside_band, "{sw:?} at {r}: |s(0)| {} mm/s, band {} mm/s", p.initial_s_mm_s, p.band_mm_s);
             if r < 1.0 {
                 assert!(v >= 12, "{sw:?} at η/η_min = {r}: only {v} of {n} violations");
             } else {
@@ -1535,11 +1581,11 @@ mod tests {
             assert!(e.contains(field), "{e}");
         };
         bad(
-            "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
+            "eta_over_eta_min = [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]",
             "eta_over_eta_min = [0.0, 1.0]",
             "switching_gain.eta_over_eta_min",
         );
-        bad("epsilon_n = 0.5", "epsilon_n = -1.0", "switching_gain.epsilon_n");
+        bad("epsilon_n = 2.0", "epsilon_n = -1.0", "switching_gain.epsilon_n");
         bad("[switching_gain]", "[switching_gain]\nbogus = 1", "bogus");
         bad(
             "[montecarlo]\ninstances",
@@ -1569,21 +1615,21 @@ mod tests {
         .to_string();
         assert!(e.contains("gain_margin.failure_threshold"), "{e}");
         for (old, new, field) in [
-            ("epsilon_n = 0.5", "epsilon_n = nan", "switching_gain.epsilon_n"),
-            ("epsilon_n = 0.5", "epsilon_n = inf", "switching_gain.epsilon_n"),
-            ("epsilon_n = 0.5", "epsilon_n = 0.0", "switching_gain.epsilon_n"),
+            ("epsilon_n = 2.0", "epsilon_n = nan", "switching_gain.epsilon_n"),
+            ("epsilon_n = 2.0", "epsilon_n = inf", "switching_gain.epsilon_n"),
+            ("epsilon_n = 2.0", "epsilon_n = 0.0", "switching_gain.epsilon_n"),
             (
-                "initial_velocity_error_mm_s = 60.0",
+                "initial_velocity_error_mm_s = 20.0",
                 "initial_velocity_error_mm_s = nan",
                 "switching_gain.initial_velocity_error_mm_s",
             ),
             (
-                "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
+                "eta_over_eta_min = [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]",
                 "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 100000000000, log = true }",
                 "switching_gain.eta_over_eta_min.steps",
             ),
             (
-                "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 13, log = true }",
+                "eta_over_eta_min = [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]",
                 "eta_over_eta_min = { from = 0.1, to = 10.0, steps = 6000, log = true }",
                 "switching_gain",
             ),
@@ -1617,7 +1663,7 @@ mod tests {
         // 13 ratios × 2 switching functions, and the PI at its own gains
         assert_eq!(s.grid_points(), 27);
         let s = Study::parse(
-            &SG.replacen("epsilon_n = 0.5", "epsilon_n = 0.25", 1),
+            &SG.replacen("epsilon_n = 2.0", "epsilon_n = 0.25", 1),
             Path::new("studies/x.toml"),
         )
         .unwrap();

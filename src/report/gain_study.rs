@@ -1142,6 +1142,34 @@ fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
     h
 }
 
+fn tightness_html(r: &SwitchingGainResults) -> String {
+    let mut h = String::from("<h3 id=\"tightness\">How tight the bound is</h3>");
+    if let Some(why) = &r.bound.admissible {
+        let _ = write!(h, "<p class=\"meta\"><b>{}</b></p>", esc(why));
+    }
+    h.push_str("<ul>");
+    for t in &r.tightness {
+        let name = match t.switching {
+            Switching::Tanh => "tanh(s/φ)",
+            Switching::Sign => "sgn(s)",
+        };
+        let line = match (t.smallest_clean_eta, t.bound_over_smallest_clean) {
+            (Some(c), Some(ratio)) => format!(
+                "{name}: no violation from η = {c:.4} on (the grid's points up to saturation); the bound {:.4} is {ratio:.2} × that{}",
+                r.eta_min_sampled,
+                match t.largest_violating_eta {
+                    Some(v) => format!("; the largest η with a violation is {v:.4}"),
+                    None => "; no point had a violation".into(),
+                }
+            ),
+            _ => format!("{name}: every point up to saturation had a violation"),
+        };
+        let _ = write!(h, "<li>{}</li>", esc(&line));
+    }
+    h.push_str("</ul>");
+    h
+}
+
 fn verdict_html(v: &Verdict) -> String {
     use crate::analysis::gain_study::Tally;
     let line = |t: &Tally, what: &str| {
@@ -1278,8 +1306,10 @@ fn points_table(study: &Study, s: &Summary) -> String {
                     "reached",
                     "violations",
                     "95 % interval",
+                    "|s(0)| (mm/s)",
                     "median reach (s)",
                     "p99 settled max|s|/band",
+                    "max|s| after entry / band: p95, max",
                     "p95 error (mm)",
                     "chattering",
                     "power (W)",
@@ -1300,8 +1330,18 @@ fn points_table(study: &Study, s: &Summary) -> String {
                             or_dash(p.reached_fraction),
                             format!("{}/{}", p.violations, p.measures.instances),
                             interval(p.violations_ci95),
+                            format!(
+                                "{}{}",
+                                or_dash(p.initial_s_mm_s),
+                                if p.starts_outside_band { "" } else { " (inside the band)" }
+                            ),
                             or_dash(opt(p.reach_time_s.median)),
                             or_dash(opt(p.settled_max_s_over_band.p99)),
+                            format!(
+                                "{}, {}",
+                                or_dash(opt(p.overshoot_after_entry.p95)),
+                                or_dash(opt(p.overshoot_after_entry.max))
+                            ),
                             or_dash(p.measures.p95_error_sum_mm),
                             or_dash(p.measures.chattering),
                             or_dash(p.measures.mean_power_w),
@@ -1455,6 +1495,7 @@ fn page(study: &Study, s: &Summary, figs: &[McFigure], pngs: &[Vec<u8>]) -> Stri
     );
     if let Results::SwitchingGain(r) = &s.results {
         h.push_str(&verdict_html(&r.verdict));
+        h.push_str(&tightness_html(r));
         h.push_str(&bound_html(study, r));
     }
     if !matches!(s.results, Results::GainMargin(_)) {
@@ -1579,6 +1620,13 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
                     ("violations_ci95_lo", onum(p.violations_ci95.map(|c| c[0]))),
                     ("violations_ci95_hi", onum(p.violations_ci95.map(|c| c[1]))),
                     ("settled_max_s_over_band_p99", onum(p.settled_max_s_over_band.p99)),
+                    ("above_saturation", p.above_saturation.to_string()),
+                    ("starts_outside_band", p.starts_outside_band.to_string()),
+                    ("initial_s_mm_s", num(p.initial_s_mm_s)),
+                    ("overshoot_after_entry_median", onum(p.overshoot_after_entry.median)),
+                    ("overshoot_after_entry_p95", onum(p.overshoot_after_entry.p95)),
+                    ("overshoot_after_entry_p99", onum(p.overshoot_after_entry.p99)),
+                    ("overshoot_after_entry_max", onum(p.overshoot_after_entry.max)),
                 ]);
                 row
             })

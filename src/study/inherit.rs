@@ -458,7 +458,7 @@ mod tests {
         let c = value(&s);
         assert_eq!(c["controllers"]["smc"]["eta"].as_float(), Some(0.4));
         assert_eq!(c["controllers"]["smc"]["phi_mm_s"].as_float(), Some(15.0));
-        assert_eq!(c["controllers"]["smc"]["lambda_p_per_s"].as_float(), Some(0.4));
+        assert_eq!(c["controllers"]["smc"]["lambda_p_per_s"].as_float(), Some(400.0));
         assert_eq!(s.name, "child");
         assert_eq!(s.source, d.join("top/child.toml"));
         let r = load(&d.join("top/child.toml")).unwrap();
@@ -505,7 +505,7 @@ mod tests {
         // an inherited key can be set, and a set wins over the child
         assert_eq!(c["actuator"]["force_max_n"].as_float(), Some(140.0));
         assert_eq!(c["actuator"]["mass_kg"].as_float(), Some(42.0));
-        assert_eq!(c["actuator"]["damping_n_s_per_m"].as_float(), Some(1500.0));
+        assert_eq!(c["actuator"]["damping_n_s_per_m"].as_float(), Some(1020.0));
         // a typo is still refused, naming the child
         let m = message(Study::load_with(&f, &["actuator.mas_kg=1".into()]));
         assert!(
@@ -523,7 +523,7 @@ mod tests {
 
     #[test]
     fn validation_errors_name_the_child_and_the_file_a_value_came_from() {
-        let bad_parent = PAPER.replacen("mass_kg = 40.0", "mass_kg = -40.0", 1);
+        let bad_parent = PAPER.replacen("mass_kg = 5.0", "mass_kg = -5.0", 1);
         let d = dir(
             "invalid",
             &[
@@ -544,7 +544,7 @@ mod tests {
         let parent = d.join("paper.toml");
         assert!(
             m.contains(&format!(
-                "field `actuator.mass_kg`: -40 must be greater than 0, inherited from {} (fix: give a positive value)",
+                "field `actuator.mass_kg`: -5 must be greater than 0, inherited from {} (fix: give a positive value)",
                 parent.display()
             )),
             "{m}"

@@ -1386,7 +1386,7 @@ mod tests {
 
     #[test]
     fn unknown_key_is_named_with_its_place() {
-        let m = message(with("mass_kg = 40.0", "mass_kg = 40.0\nmas_kg = 3.0"));
+        let m = message(with("mass_kg = 5.0", "mass_kg = 5.0\nmas_kg = 3.0"));
         assert!(m.starts_with("bad.toml: "), "{m}");
         assert!(m.contains("unknown field `mas_kg`"), "{m}");
         assert!(m.contains("line"), "{m}");
@@ -1400,7 +1400,7 @@ mod tests {
 
     #[test]
     fn non_physical_values_are_rejected_with_field_reason_and_fix() {
-        let m = message(with("mass_kg = 40.0", "mass_kg = -1.0"));
+        let m = message(with("mass_kg = 5.0", "mass_kg = -1.0"));
         assert!(
             m.contains("field `actuator.mass_kg`: -1 must be greater than 0 (fix: give a positive value)"),
             "{m}"
@@ -1414,7 +1414,7 @@ mod tests {
         assert!(m.contains("field `geometry.stroke_max_mm`"), "{m}");
         let m = message(with("log_rate_hz = 50.0", "log_rate_hz = 300.0"));
         assert!(m.contains("field `simulation.log_rate_hz`"), "{m}");
-        let m = message(with("phi_mm_s = 20.0", "phi_mm_s = 0.0"));
+        let m = message(with("phi_mm_s = 250.0", "phi_mm_s = 0.0"));
         assert!(m.contains("field `controllers.smc.phi_mm_s`"), "{m}");
         let m = message(with("sweep_blend_s = 0.5", "sweep_blend_s = 5.0"));
         assert!(
@@ -1425,7 +1425,7 @@ mod tests {
 
     #[test]
     fn every_problem_is_reported_at_once() {
-        let text = PAPER.replacen("mass_kg = 40.0", "mass_kg = 0.0", 1).replacen(
+        let text = PAPER.replacen("mass_kg = 5.0", "mass_kg = 0.0", 1).replacen(
             "force_max_n = 150.0",
             "force_max_n = -3.0",
             1,
@@ -1455,7 +1455,7 @@ mod tests {
     #[test]
     fn non_finite_numbers_anywhere_are_named_by_their_dotted_path() {
         for (old, new, field) in [
-            ("mass_kg = 40.0", "mass_kg = nan", "actuator.mass_kg"),
+            ("mass_kg = 5.0", "mass_kg = nan", "actuator.mass_kg"),
             (
                 "stroke_max_mm = 598.0",
                 "stroke_max_mm = inf",
@@ -1477,7 +1477,7 @@ mod tests {
                 "control_rate_hz = inf",
                 "simulation.control_rate_hz",
             ),
-            ("eta = 0.3", "eta = nan", "controllers.smc.eta"),
+            ("eta = 0.13", "eta = nan", "controllers.smc.eta"),
             (
                 "smc_mean_power_w = 9.62",
                 "smc_mean_power_w = nan",
@@ -1495,7 +1495,7 @@ mod tests {
             );
             assert!(ps.iter().all(|p| !p.fix.is_empty()), "{ps:?}");
         }
-        let m = message(with("mass_kg = 40.0", "mass_kg = nan"));
+        let m = message(with("mass_kg = 5.0", "mass_kg = nan"));
         assert!(
             m.contains("field `actuator.mass_kg`: NaN is not a finite number"),
             "{m}"
@@ -1610,7 +1610,26 @@ mod tests {
         assert_eq!(s.control_steps(), s.setpoints().unwrap().len() as u64);
         assert_eq!(s.grid_points(), 1);
         assert!(s.check_workload(1000).is_ok());
-        assert!(s.check_workload(crate::study::uncertainty::MAX_INSTANCES).is_ok());
+        // the paper's path (24.4 s, 24,4xx steps) takes at most MAX_INSTANCE_STEPS / steps
+        // instances, fewer than the 32-bit index allows: the cap is exact at its edge
+        let most = MAX_INSTANCE_STEPS / s.control_steps();
+        assert!(most < crate::study::uncertainty::MAX_INSTANCES, "{most}");
+        assert!(s.check_workload(most).is_ok());
+        let m = s.check_workload(most + 1).unwrap_err().to_string();
+        assert!(
+            m.contains("instance-steps") && m.contains(&format!("give at most {most} instances")),
+            "{m}"
+        );
+        // a path short enough (a faster sweep and z step: 18 s) takes every 32-bit index
+        let short = Study::parse(
+            &PAPER
+                .replacen("sweep_speed_mm_s = 20.3", "sweep_speed_mm_s = 30.0", 1)
+                .replacen("z_speed_mm_s = 4.0", "z_speed_mm_s = 5.5", 1),
+            Path::new("paper.toml"),
+        )
+        .unwrap();
+        assert!(short.control_steps() * crate::study::uncertainty::MAX_INSTANCES <= MAX_INSTANCE_STEPS);
+        assert!(short.check_workload(crate::study::uncertainty::MAX_INSTANCES).is_ok());
         let m = s.check_workload(0).unwrap_err().to_string();
         assert!(m.contains("montecarlo.instances"), "{m}");
         let m = s

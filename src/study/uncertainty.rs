@@ -1721,14 +1721,19 @@ mod tests {
     }
 
     /// The robustness study with `[friction]` (an acme screw: F_c 6 N, F_s 9 N, v_s
-    /// 2 mm/s, η_f 0.37, η_b −0.64; left out when `friction` is false) and the
-    /// `[uncertainty.friction]` entries `entries`.
+    /// 2 mm/s, η_f 0.37, η_b −0.64, over the paper study's; when `friction` is false,
+    /// the friction it inherits from the paper study is unset: no friction and an ideal
+    /// screw) and the `[uncertainty.friction]` entries `entries`.
     fn with_friction(friction: bool, entries: &str) -> Result<Study, String> {
         let mut text = ROBUST.to_string();
         if friction {
             text.push_str(
                 "\n[friction]\ncoulomb_n = 6.0\nbreakaway_n = 9.0\nstribeck_velocity_mm_s = 2.0\nforward_efficiency = 0.37\nbackdrive_efficiency = -0.64\n",
             );
+        } else {
+            let unset = "unset = [\"paper\"]";
+            assert!(text.contains(unset), "robustness.toml no longer has `{unset}`");
+            text = text.replacen(unset, "unset = [\"paper\", \"friction\"]", 1);
         }
         text.push_str(&format!("\n[uncertainty.friction]\n{entries}\n"));
         Study::parse(&text, Path::new("studies/bad.toml")).map_err(|e| e.to_string())
@@ -1974,7 +1979,7 @@ mod tests {
 
     #[test]
     fn a_percent_of_a_zero_nominal_is_refused() {
-        // the robustness study has no [friction]: its Coulomb friction is 0
+        // the robustness study without its inherited [friction]: its Coulomb friction is 0
         let m = names_field(
             with_friction(false, "coulomb_n = { percent = 10 }"),
             "uncertainty.friction.coulomb_n.percent",
