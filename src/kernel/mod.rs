@@ -1109,6 +1109,32 @@ mod tests {
     }
 
     #[test]
+    #[ignore]
+    fn zz_scan_super_twisting_gains() {
+        let st = paper();
+        let sp = st.setpoints().unwrap();
+        let smc = simulate::<f64>(&test_specs::scenario(&st, Law::Smc), &sp, Record::None).0;
+        eprintln!("SMC: {:.3} mm peak {:.3} {:.2} W chat {:.2e}", smc.mean_abs_error_sum_mm, smc.peak_leg_error_mm, smc.mean_power_w, smc.chattering.mean_abs_duty_change_per_step);
+        let short = sp.truncated(3000);
+        let nominal = st.nominal_instance();
+        let pop: Vec<InstanceSpec> = (0..100).map(|i| nominal.jittered(7, i, 0.2)).collect();
+        for k1 in [0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0] {
+            for k2 in [0.1, 0.3, 1.0, 3.0, 10.0] {
+                let mut sc = test_specs::scenario(&st, Law::SuperTwisting);
+                if let crate::model::controller::Controller::SuperTwisting(p) = &mut sc.run.controller {
+                    p.k1 = k1;
+                    p.k2 = k2;
+                }
+                let m = simulate::<f64>(&sc, &sp, Record::None).0;
+                let ms = run_instances::<f64, 48>(&sc.run, &pop, &short, &pack_setpoints::<f64>(&short));
+                let worst = ms.iter().map(|m| m.peak_leg_error_mm).fold(0.0, f64::max);
+                let div = ms.iter().filter(|m| m.diverged).count();
+                eprintln!("k1 {k1} k2 {k2}: {:.3} mm peak {:.3} {:.2} W chat {:.2e} focus {:.3} ends {} div {} | jitter worst {worst:.3} div {div}", m.mean_abs_error_sum_mm, m.peak_leg_error_mm, m.mean_power_w, m.chattering.mean_abs_duty_change_per_step, m.focus_yield, m.end_stop_contacts, m.diverged);
+            }
+        }
+    }
+
+    #[test]
     fn a_diverging_instance_is_flagged_and_stops() {
         let st = paper();
         let sp = st.setpoints().unwrap();
