@@ -18,14 +18,27 @@ fn main() {
         let mut maxabs_move = 0.0f64;
         for (k, st) in tr.steps.iter().enumerate() {
             let moving = (0..6).any(|i| sp.v_d[k][i].abs() > 1e-9);
-            if st.t_s < 0.5 { first += st.abs_error_sum_mm; nf += 1; }
-            if !moving { hold += st.abs_error_sum_mm; nh += 1; }
+            if st.t_s < 0.5 {
+                first += st.abs_error_sum_mm;
+                nf += 1;
+            }
+            if !moving {
+                hold += st.abs_error_sum_mm;
+                nh += 1;
+            }
             for i in 0..6 {
                 let e = st.e_mm[i]; // x - x_d
-                up = up.max(-e); lo = lo.min(-e);
-                if sp.v_d[k][i] > 1e-6 { ext_lag = ext_lag.max(-e); }
-                if sp.v_d[k][i] < -1e-6 { ret_lag = ret_lag.max(e); }
-                if moving { maxabs_move = maxabs_move.max(e.abs()); }
+                up = up.max(-e);
+                lo = lo.min(-e);
+                if sp.v_d[k][i] > 1e-6 {
+                    ext_lag = ext_lag.max(-e);
+                }
+                if sp.v_d[k][i] < -1e-6 {
+                    ret_lag = ret_lag.max(e);
+                }
+                if moving {
+                    maxabs_move = maxabs_move.max(e.abs());
+                }
             }
         }
         let _ = n;

@@ -149,7 +149,6 @@ pub struct Surface {
     pub lambda_i: f64,
 }
 
-
 /// The bound and where it is reached.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Bound {
@@ -232,7 +231,6 @@ pub fn check_epsilon_n(epsilon_n: f64) -> Result<f64, String> {
     }
 }
 
-
 /// The continuous-time bound for the legs' boxes along the set-points with margin `ε`
 /// (N) and nothing else: on the path, exact sensing, no friction. The set-points' load
 /// per kilogram is the weight and inertia of the payload; the sign convention of
@@ -242,7 +240,13 @@ pub fn eta_min(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64) -
 }
 
 /// [`eta_min`] with the allowances of the module docs.
-pub fn eta_min_with(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64, al: &Allowances) -> Bound {
+pub fn eta_min_with(
+    legs: &[LegBox; 6],
+    s: Surface,
+    sp: &Setpoints,
+    epsilon_n: f64,
+    al: &Allowances,
+) -> Bound {
     let mut best = Bound {
         eta_min: f64::NEG_INFINITY,
         p_tilde_max_n: 0.0,
@@ -348,7 +352,10 @@ pub fn surface_gains(lambda_p: f64, lambda_i: f64) -> (f64, f64) {
         ie += 0.5 * dt * (e0 + e1);
         ide += 0.5 * dt * (d0 + d1);
         (t, e0, d0) = (t1, e1, d1);
-        dt = (dt * 1.01).min(period / 200.0).min(t_end / 2000.0).max(1e-4 / fast);
+        dt = (dt * 1.01)
+            .min(period / 200.0)
+            .min(t_end / 2000.0)
+            .max(1e-4 / fast);
     }
     (1.0 + ide, ie)
 }
@@ -407,7 +414,6 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
     Ok([b; 6])
 }
 
-
 /// The friction the controller's model leaves out, at most (N), with the thread load at
 /// most `load_max_n`: the study's `[friction]` with each uncertain friction parameter
 /// at its worst end (largest breakaway force, smallest efficiencies).
@@ -451,7 +457,6 @@ pub fn friction_allowance(study: &crate::study::Study, load_max_n: f64) -> f64 {
 pub fn ultimate_band(phi_m_s: f64, eta: f64, ratio: f64) -> Option<f64> {
     (eta > ratio).then(|| phi_m_s * (ratio / eta).atanh())
 }
-
 
 /// The probability per run with which the bound may be exceeded by the sensor's noise
 /// (the noise allowance `k σ`, module docs) when the study does not say.
@@ -579,11 +584,16 @@ impl Analysis {
         let mut b = 0.0f64;
         for _ in 0..200 {
             // inside the band |ė| ≤ ‖G_v‖₁ |s|: the band's own perturbation
-            let frac = if ur > 0.0 { (re.velocity_gain * b / ur).min(1.0) } else { 0.0 };
+            let frac = if ur > 0.0 {
+                (re.velocity_gain * b / ur).min(1.0)
+            } else {
+                0.0
+            };
             let p = p0 + (pr - p0) * frac;
             let r = r0 + (rr - r0) * frac;
-            let run_on =
-                self.terms.surface_error_m_s + self.terms.switching_lag_m_s(p, eta) + self.terms.held_duty_m_s(p, eta);
+            let run_on = self.terms.surface_error_m_s
+                + self.terms.switching_lag_m_s(p, eta)
+                + self.terms.held_duty_m_s(p, eta);
             let core = match switching {
                 Switching::Tanh => ultimate_band(phi_m_s, at, r).unwrap_or(f64::INFINITY),
                 Switching::Sign => 0.0,
@@ -616,8 +626,24 @@ pub fn analyse(
     initial_s_m_s: f64,
     noise_probability: f64,
 ) -> Result<Analysis, String> {
-    let mut a = analyse_at(study, controller, sp, epsilon_n, initial_s_m_s, noise_probability, None)?;
-    a.void_noise_counts = void_noise(study, controller, sp, epsilon_n, initial_s_m_s, noise_probability, &a);
+    let mut a = analyse_at(
+        study,
+        controller,
+        sp,
+        epsilon_n,
+        initial_s_m_s,
+        noise_probability,
+        None,
+    )?;
+    a.void_noise_counts = void_noise(
+        study,
+        controller,
+        sp,
+        epsilon_n,
+        initial_s_m_s,
+        noise_probability,
+        &a,
+    );
     Ok(a)
 }
 
@@ -631,7 +657,15 @@ pub fn analyse_quick(
     initial_s_m_s: f64,
     noise_probability: f64,
 ) -> Result<Analysis, String> {
-    analyse_at(study, controller, sp, epsilon_n, initial_s_m_s, noise_probability, None)
+    analyse_at(
+        study,
+        controller,
+        sp,
+        epsilon_n,
+        initial_s_m_s,
+        noise_probability,
+        None,
+    )
 }
 
 /// The smallest noise (counts) at which the bound passes saturation, by bisection.
@@ -679,7 +713,9 @@ fn analyse_at(
 ) -> Result<Analysis, String> {
     check_epsilon_n(epsilon_n)?;
     if !(initial_s_m_s.is_finite() && initial_s_m_s >= 0.0) {
-        return Err(format!("the initial |s| must be finite and ≥ 0, got {initial_s_m_s} m/s"));
+        return Err(format!(
+            "the initial |s| must be finite and ≥ 0, got {initial_s_m_s} m/s"
+        ));
     }
     if !(noise_probability > 0.0 && noise_probability < 1.0) {
         return Err(format!(
@@ -999,7 +1035,10 @@ mod tests {
         )))
         .unwrap();
         let sp = study.setpoints().unwrap().truncated(2000);
-        let smc = study.only_of_law(crate::model::controller::Law::Smc).unwrap().clone();
+        let smc = study
+            .only_of_law(crate::model::controller::Law::Smc)
+            .unwrap()
+            .clone();
         let a = analyse_quick(&study, &smc, &sp, 2.0, s0, DEFAULT_NOISE_PROBABILITY).unwrap();
         (study, a)
     }
@@ -1017,7 +1056,10 @@ mod tests {
             assert!((below - above).abs() <= 1e-6 * above, "{sw:?}: {below} | {above}");
             // below the bound only the sampling terms change with η, and they grow with it
             let (lo, _) = a.band(0.25 * e, 0.005, sw);
-            assert!(lo < below && lo >= a.terms.surface_error_m_s, "{sw:?}: {lo} vs {below}");
+            assert!(
+                lo < below && lo >= a.terms.surface_error_m_s,
+                "{sw:?}: {lo} vs {below}"
+            );
             // above it the tanh band narrows towards the sampling terms as η grows
             if sw == Switching::Tanh {
                 let (b2, _) = a.band(2.0 * e, 0.005, sw);
@@ -1113,8 +1155,14 @@ mod tests {
                 z += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
                 e += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
             }
-            assert!((gx - ie).abs() < 1e-2 * ie, "λ = ({lp}, {li}): ‖G_x‖ {gx} vs {ie}");
-            assert!((gv - 1.0 - ide).abs() < 1e-2 * ide, "λ = ({lp}, {li}): ‖G_v‖ {gv} vs 1 + {ide}");
+            assert!(
+                (gx - ie).abs() < 1e-2 * ie,
+                "λ = ({lp}, {li}): ‖G_x‖ {gx} vs {ie}"
+            );
+            assert!(
+                (gv - 1.0 - ide).abs() < 1e-2 * ide,
+                "λ = ({lp}, {li}): ‖G_v‖ {gv} vs 1 + {ide}"
+            );
         }
         assert_eq!(surface_gains(0.0, 1.0).0, f64::INFINITY);
     }
@@ -1133,14 +1181,37 @@ mod tests {
             n * 2.0 * tail
         );
         let sp = study.setpoints().unwrap().truncated(2000);
-        let smc = study.only_of_law(crate::model::controller::Law::Smc).unwrap().clone();
+        let smc = study
+            .only_of_law(crate::model::controller::Law::Smc)
+            .unwrap()
+            .clone();
         let noisy = analyse_at(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY, Some(1.0)).unwrap();
         assert!(noisy.eta_min_sampled > a.eta_min_sampled);
         let full = analyse(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY).unwrap();
-        let void = full.void_noise_counts.expect("the bound passes saturation at some noise");
-        let at = analyse_at(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY, Some(void)).unwrap();
+        let void = full
+            .void_noise_counts
+            .expect("the bound passes saturation at some noise");
+        let at = analyse_at(
+            &study,
+            &smc,
+            &sp,
+            2.0,
+            0.05,
+            DEFAULT_NOISE_PROBABILITY,
+            Some(void),
+        )
+        .unwrap();
         assert!(at.admissible.is_some(), "void at {void} counts");
-        let below = analyse_at(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY, Some(0.95 * void)).unwrap();
+        let below = analyse_at(
+            &study,
+            &smc,
+            &sp,
+            2.0,
+            0.05,
+            DEFAULT_NOISE_PROBABILITY,
+            Some(0.95 * void),
+        )
+        .unwrap();
         assert!(below.admissible.is_none(), "admissible below {void} counts");
     }
 
@@ -1184,12 +1255,11 @@ mod tests {
         assert_eq!(f.stribeck_velocity_m_s, Interval { lo: 1e-3, hi: 4e-3 });
         assert_eq!(f.forward_efficiency, Interval::point(0.37));
         assert_eq!(f.backdrive_efficiency, Interval { lo: -0.8, hi: -0.3 });
-        // the rest of the box and the bound are the study's without friction or phase
+        // the rest of the box and the bound are the study's without the friction
+        // override or the phase: its nominal friction (the paper study's) as a point
         let plain_boxes = study_boxes(&plain).unwrap();
-        assert_eq!(
-            plain_boxes[0].friction,
-            FrictionBox::point(&FrictionParams::none())
-        );
+        assert_ne!(plain.friction, FrictionParams::none());
+        assert_eq!(plain_boxes[0].friction, FrictionBox::point(&plain.friction));
         for (a, b) in boxes.iter().zip(&plain_boxes) {
             assert_eq!(
                 LegBox {
@@ -1200,9 +1270,10 @@ mod tests {
             );
         }
         let sp = plain.setpoints().unwrap().truncated(400);
+        // the study's SMC surface
         let s = Surface {
-            lambda_p: 0.4,
-            lambda_i: 0.02,
+            lambda_p: 400.0,
+            lambda_i: 20.0,
         };
         assert_eq!(eta_min(&boxes, s, &sp, 0.5), eta_min(&plain_boxes, s, &sp, 0.5));
     }

@@ -58,7 +58,8 @@ pub struct Facts {
 /// The facts of one run's time series (every control step recorded).
 pub fn facts(trace: &Trace) -> Facts {
     let steps = &trace.steps;
-    let moves = |a: usize, b: usize| (0..6).any(|i| (steps[a].l_d_mm[i] - steps[b].l_d_mm[i]).abs() > MOVING_MM);
+    let moves =
+        |a: usize, b: usize| (0..6).any(|i| (steps[a].l_d_mm[i] - steps[b].l_d_mm[i]).abs() > MOVING_MM);
     let mut first_moving = steps.len();
     let (mut hold_sum, mut hold_n, mut move_sum, mut move_n) = (0.0, 0usize, 0.0, 0usize);
     let (mut upper, mut lower, mut peak) = (f64::NEG_INFINITY, f64::INFINITY, 0.0f64);
@@ -278,7 +279,11 @@ fn number_at(study: &Study, field: &str) -> Option<f64> {
     let table: toml::Table = toml::from_str(&study.to_toml()).ok()?;
     let mut v: Option<&toml::Value> = None;
     for (n, part) in field.split('.').enumerate() {
-        v = if n == 0 { table.get(part) } else { v.and_then(|v| v.get(part)) };
+        v = if n == 0 {
+            table.get(part)
+        } else {
+            v.and_then(|v| v.get(part))
+        };
     }
     v.and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
 }
@@ -306,7 +311,11 @@ fn edited(study: &Study, field: &str, f: &dyn Fn(f64) -> f64) -> Result<Study, S
                 .ok_or_else(|| bad(format!("study.calibrated names `{field}`, which is not a number")))?;
             *v = toml::Value::Float(f(x));
         }
-        None => return Err(bad(format!("study.calibrated names `{field}`, which the study does not have"))),
+        None => {
+            return Err(bad(format!(
+                "study.calibrated names `{field}`, which the study does not have"
+            )))
+        }
     }
     Study::parse(&toml::to_string(&table).expect("TOML"), &study.source)
 }
@@ -315,18 +324,7 @@ fn edited(study: &Study, field: &str, f: &dyn Fn(f64) -> f64) -> Result<Study, S
 /// the controllers assume (m, b, k, F_max and the payload) at ±5 %. A parameter whose
 /// nominal value is 0 is left out (±5 % of it is no change).
 pub fn sensitivities(study: &Study) -> Result<Sensitivities, StudyError> {
-    let nominal = pair(study, &|_| {})?;
-    let mut rows = Vec::new();
-    for field in &study.calibrated {
-        let [minus, plus] = [1.0 - SENSITIVITY_STEP, 1.0 + SENSITIVITY_STEP]
-            .map(|f| scaled(study, field, f).and_then(|s| pair(&s, &|_| {})));
-        rows.push(Sensitivity {
-            parameter: field.clone(),
-            kind: "calibrated".into(),
-            minus: minus?,
-            plus: plus?,
-        });
-    }
+    use rayon::prelude::*;
     type Edit = fn(&mut crate::kernel::InstanceSpec, f64);
     let plant: [(&str, f64, Edit); 5] = [
         ("actuator mass m", study.actuator.m, |i, f| {
@@ -343,17 +341,41 @@ pub fn sensitivities(study: &Study) -> Result<Sensitivities, StudyError> {
         }),
         ("payload mass", study.payload_kg, |i, f| i.payload_kg *= f),
     ];
-    for (name, value, edit) in plant {
-        if value == 0.0 {
-            continue;
-        }
-        let [minus, plus] =
-            [1.0 - SENSITIVITY_STEP, 1.0 + SENSITIVITY_STEP].map(|f| pair(study, &|i| edit(i, f)));
+    // every rerun is independent: one task per parameter and side, in a fixed order
+    enum Job<'a> {
+        Calibrated(&'a str),
+        Plant(&'a str, Edit),
+    }
+    let mut jobs: Vec<Job> = study.calibrated.iter().map(|f| Job::Calibrated(f)).collect();
+    jobs.extend(
+        plant
+            .iter()
+            .filter(|(_, value, _)| *value != 0.0)
+            .map(|(name, _, edit)| Job::Plant(name, *edit)),
+    );
+    let sides = [1.0 - SENSITIVITY_STEP, 1.0 + SENSITIVITY_STEP];
+    let tasks: Vec<(usize, f64)> = (0..jobs.len()).flat_map(|j| sides.map(|f| (j, f))).collect();
+    let mut results: Vec<Result<[f64; 6], StudyError>> = tasks
+        .par_iter()
+        .map(|&(j, f)| match &jobs[j] {
+            Job::Calibrated(field) => scaled(study, field, f).and_then(|s| pair(&s, &|_| {})),
+            Job::Plant(_, edit) => pair(study, &|i| edit(i, f)),
+        })
+        .collect();
+    let nominal = pair(study, &|_| {})?;
+    let mut rows = Vec::new();
+    let mut it = results.drain(..);
+    for job in &jobs {
+        let (minus, plus) = (it.next().expect("two per job")?, it.next().expect("two per job")?);
+        let (parameter, kind) = match job {
+            Job::Calibrated(f) => (f.to_string(), "calibrated"),
+            Job::Plant(n, _) => (n.to_string(), "plant only"),
+        };
         rows.push(Sensitivity {
-            parameter: name.into(),
-            kind: "plant only".into(),
-            minus: minus?,
-            plus: plus?,
+            parameter,
+            kind: kind.into(),
+            minus,
+            plus,
         });
     }
     Ok(Sensitivities {
@@ -400,52 +422,88 @@ pub fn readings(study: &Study) -> Result<Vec<Reading>, StudyError> {
     let (pi_p, pi_i, l_p, l_i) = (TABLE1_PI_P, TABLE1_PI_I, TABLE1_SMC_LAMBDA_P, TABLE1_SMC_LAMBDA_I);
     let options: [(&str, f64, f64, f64, f64); 5] = [
         ("PI per mm and per mm·s; λ per s and per s²", pi_p, pi_i, l_p, l_i),
-        ("PI per mm and per mm·s; λ_P per period, λ_I per period²", pi_p, pi_i, l_p / t, l_i / (t * t)),
-        ("PI per mm and per mm·s; λ_P per period, λ_I per s·period", pi_p, pi_i, l_p / t, l_i / t),
-        ("PI per mm and per mm·period; λ_P per period, λ_I per s·period", pi_p, pi_i / t, l_p / t, l_i / t),
-        ("PI per m and per m·s; λ_P per period, λ_I per s·period", pi_p * 1e-3, pi_i * 1e-3, l_p / t, l_i / t),
+        (
+            "PI per mm and per mm·s; λ_P per period, λ_I per period²",
+            pi_p,
+            pi_i,
+            l_p / t,
+            l_i / (t * t),
+        ),
+        (
+            "PI per mm and per mm·s; λ_P per period, λ_I per s·period",
+            pi_p,
+            pi_i,
+            l_p / t,
+            l_i / t,
+        ),
+        (
+            "PI per mm and per mm·period; λ_P per period, λ_I per s·period",
+            pi_p,
+            pi_i / t,
+            l_p / t,
+            l_i / t,
+        ),
+        (
+            "PI per m and per m·s; λ_P per period, λ_I per s·period",
+            pi_p * 1e-3,
+            pi_i * 1e-3,
+            l_p / t,
+            l_i / t,
+        ),
     ];
     let Some(paper) = &study.paper else {
         return Ok(Vec::new());
     };
     let count_mm = study.geometry.stroke_m() * 1e3 / ((1u64 << study.sensor_bits) - 1) as f64;
-    let mut out = Vec::new();
-    for (reading, p, i, lp, li) in options {
-        let mut s = study.clone();
-        for (field, v) in [
-            ("controllers.pi.p_per_mm", p),
-            ("controllers.pi.i_per_mm_s", i),
-            ("controllers.smc.lambda_p_per_s", lp),
-            ("controllers.smc.lambda_i_per_s2", li),
-        ] {
-            s = edited(&s, field, &|_| v)?;
-        }
-        let sp = s.setpoints()?;
-        let mut runs = Vec::new();
-        for law in [Law::Pi, Law::Smc] {
-            let c = s.paper_controller(law).expect("checked by the study's own run");
-            let (m, tr) = kernel::simulate::<f64>(&s.scenario(c), &sp, Record::Every);
-            runs.push((m, facts(&tr)));
-        }
-        let checks = targets(paper, (&runs[0].0, &runs[0].1), (&runs[1].0, &runs[1].1), count_mm);
-        let close = |a: Option<f64>, b: f64| a.is_some_and(|a| (a - b).abs() <= 1e-9 * b.abs().max(1e-12));
-        out.push(Reading {
-            reading: reading.into(),
-            pi_p_per_mm: p,
-            pi_i_per_mm_s: i,
-            smc_lambda_p_per_s: lp,
-            smc_lambda_i_per_s2: li,
-            the_studys: close(number_at(study, "controllers.pi.p_per_mm"), p)
-                && close(number_at(study, "controllers.pi.i_per_mm_s"), i)
-                && close(number_at(study, "controllers.smc.lambda_p_per_s"), lp)
-                && close(number_at(study, "controllers.smc.lambda_i_per_s2"), li),
-            met: checks.iter().filter(|c| c.met).count(),
-            of: checks.len(),
-            figures: figures_of((&runs[0].0, &runs[0].1), (&runs[1].0, &runs[1].1)),
-            missed: checks.iter().filter(|c| !c.met).map(|c| c.target.clone()).collect(),
-        });
-    }
-    Ok(out)
+    use rayon::prelude::*;
+    options
+        .par_iter()
+        .map(|&(reading, p, i, lp, li)| {
+            let mut s = study.clone();
+            for (field, v) in [
+                ("controllers.pi.p_per_mm", p),
+                ("controllers.pi.i_per_mm_s", i),
+                ("controllers.smc.lambda_p_per_s", lp),
+                ("controllers.smc.lambda_i_per_s2", li),
+            ] {
+                s = edited(&s, field, &|_| v)?;
+            }
+            let sp = s.setpoints()?;
+            let mut runs = Vec::new();
+            for law in [Law::Pi, Law::Smc] {
+                let c = s.paper_controller(law).expect("checked by the study's own run");
+                let (m, tr) = kernel::simulate::<f64>(&s.scenario(c), &sp, Record::Every);
+                runs.push((m, facts(&tr)));
+            }
+            let checks = targets(
+                paper,
+                (&runs[0].0, &runs[0].1),
+                (&runs[1].0, &runs[1].1),
+                count_mm,
+            );
+            let close =
+                |a: Option<f64>, b: f64| a.is_some_and(|a| (a - b).abs() <= 1e-9 * b.abs().max(1e-12));
+            Ok(Reading {
+                reading: reading.into(),
+                pi_p_per_mm: p,
+                pi_i_per_mm_s: i,
+                smc_lambda_p_per_s: lp,
+                smc_lambda_i_per_s2: li,
+                the_studys: close(number_at(study, "controllers.pi.p_per_mm"), p)
+                    && close(number_at(study, "controllers.pi.i_per_mm_s"), i)
+                    && close(number_at(study, "controllers.smc.lambda_p_per_s"), lp)
+                    && close(number_at(study, "controllers.smc.lambda_i_per_s2"), li),
+                met: checks.iter().filter(|c| c.met).count(),
+                of: checks.len(),
+                figures: figures_of((&runs[0].0, &runs[0].1), (&runs[1].0, &runs[1].1)),
+                missed: checks
+                    .iter()
+                    .filter(|c| !c.met)
+                    .map(|c| c.target.clone())
+                    .collect(),
+            })
+        })
+        .collect()
 }
 
 /// The whole comparison with the paper: the targets, the sensitivities and the

@@ -218,7 +218,8 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                     p.eta = eta;
                     p.switching = sw;
                     // every run starts outside every point's band ([`analysis`])
-                    run.initial_velocity_error_m_s = a.reaching.initial_s_m_s.max(*initial_velocity_error_m_s);
+                    run.initial_velocity_error_m_s =
+                        a.reaching.initial_s_m_s.max(*initial_velocity_error_m_s);
                     run.band_m_s = band;
                     run.settle_steps = settle_steps(study, a, eta, phi0, sw);
                     out.push(Point {
@@ -492,7 +493,9 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
     let quick = |s0: f64| {
         crate::analysis::bound::analyse_quick(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err)
     };
-    let full = |s0: f64| crate::analysis::bound::analyse(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err);
+    let full = |s0: f64| {
+        crate::analysis::bound::analyse(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err)
+    };
     let user = *initial_velocity_error_m_s;
     let mut s0 = user;
     for _ in 0..32 {
@@ -1115,7 +1118,12 @@ fn quantile(v: &[f64], p: f64) -> Option<f64> {
 }
 
 /// The switching-gain measures of a point.
-fn switching_point(pr: &PointResult, eta_min: f64, eta_min_sampled: f64, eta_saturation: f64) -> SwitchingPoint {
+fn switching_point(
+    pr: &PointResult,
+    eta_min: f64,
+    eta_min_sampled: f64,
+    eta_saturation: f64,
+) -> SwitchingPoint {
     let r = &pr.records;
     let n = r.len() as u64;
     let (band, kind) = pr.point.band.expect("switching-gain points carry a band");
@@ -1484,7 +1492,11 @@ mod tests {
             let (r, v, n) = (p.ratio(), p.violations, p.measures.instances);
             let sw = p.id.switching;
             assert_eq!(n, 24);
-            assert!(p.starts_outside_band, "{sw:?} at {r}: |s(0)| {} mm/s, band {} mm/s", p.initial_s_mm_s, p.band_mm_s);
+            assert!(
+                p.starts_outside_band,
+                "{sw:?} at {r}: |s(0)| {} mm/s, band {} mm/s",
+                p.initial_s_mm_s, p.band_mm_s
+            );
             if r < 1.0 {
                 assert!(v >= 12, "{sw:?} at η/η_min = {r}: only {v} of {n} violations");
             } else {

@@ -92,9 +92,14 @@ pub fn run(
         let c = study.paper_controller(law)?;
         results.iter().find(|r| r.controller.name == c.name)
     };
-    let calibration = match (of(crate::model::controller::Law::Pi), of(crate::model::controller::Law::Smc)) {
-        (Some(pi), Some(smc)) => calibration::check(study, (&pi.metrics, &pi.trace), (&smc.metrics, &smc.trace))
-            .map_err(|e| McError::Study(e.to_string()))?,
+    let calibration = match (
+        of(crate::model::controller::Law::Pi),
+        of(crate::model::controller::Law::Smc),
+    ) {
+        (Some(pi), Some(smc)) => {
+            calibration::check(study, (&pi.metrics, &pi.trace), (&smc.metrics, &smc.trace))
+                .map_err(|e| McError::Study(e.to_string()))?
+        }
         _ => None,
     };
     Ok(PaperRuns {

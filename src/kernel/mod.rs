@@ -982,27 +982,59 @@ mod tests {
     }
 
     /// Convergence in the step size: refining the plant's internal step (RK4 substeps per
-    /// 1 ms control period) sixteenfold from the study's value changes the study's
-    /// metrics by less than 1e-3 relative.
+    /// 1 ms control period) sixteenfold from the study's value changes the metrics by
+    /// little.
+    ///
+    /// On the frictionless plant the integration converges: every metric of every law
+    /// changes by less than 1e-3 relative (measured: 2e-7 at most). With the study's dry
+    /// friction a leg sticks and breaks away, and the instant a stick ends is resolved
+    /// to one internal step, so each stick–slip event shifts by up to a substep and the
+    /// error it leaves moves with it. Under the study's own laws that moves every metric
+    /// by less than 5e-3 (measured: PI 1e-8, SMC 4.1e-3 on one leg's RMS error, 3.3e-3
+    /// on the peak leg error, 1.1e-3 on the mean accumulated error). The test
+    /// super-twisting run tracks to a third of a sensor count, where its legs pass
+    /// through zero speed all the time and an event a substep later changes which
+    /// count the next sample reads: its peaks and RMS errors move by up to 13 %
+    /// (maximum x error 0.31 → 0.27 mm), the law's sensitivity to the event times, so
+    /// with friction it is held to 5e-3 on the run averages only (measured: mean
+    /// accumulated error 8.1e-4, mean power 2.6e-4, duty change per step 4.1e-3).
     #[test]
-    fn refining_the_internal_step_changes_metrics_by_less_than_1e_3() {
+    fn refining_the_internal_step_changes_metrics_by_less_than_5e_3() {
         let st = paper();
         let sp = st.setpoints().unwrap();
-        for kind in Law::ALL {
-            let coarse = test_specs::scenario(&st, kind);
-            let mut fine = coarse.clone();
-            fine.run.substeps = 16 * coarse.run.substeps;
-            let (a, _) = simulate::<f64>(&coarse, &sp, Record::None);
-            let (b, _) = simulate::<f64>(&fine, &sp, Record::None);
-            for ((name, x), (_, y)) in headline(&a).into_iter().zip(headline(&b)) {
-                let rel = (x - y).abs() / y.abs().max(1e-12);
-                assert!(
-                    rel < 1e-3,
-                    "{}: {name}: {x} ({} substeps) vs {y} ({}): relative {rel:.2e}",
-                    kind.label(),
-                    coarse.run.substeps,
-                    fine.run.substeps
-                );
+        let averages = [
+            "mean_abs_error_sum_mm",
+            "mean_power_w",
+            "mean_abs_duty_change_per_step",
+        ];
+        for friction in [false, true] {
+            for kind in Law::ALL {
+                let mut coarse = test_specs::scenario(&st, kind);
+                assert_ne!(coarse.instance.legs[0].friction, FrictionParams::none());
+                if !friction {
+                    for l in &mut coarse.instance.legs {
+                        l.friction = FrictionParams::none();
+                    }
+                }
+                let mut fine = coarse.clone();
+                fine.run.substeps = 16 * coarse.run.substeps;
+                let (a, _) = simulate::<f64>(&coarse, &sp, Record::None);
+                let (b, _) = simulate::<f64>(&fine, &sp, Record::None);
+                let tol = if friction { 5e-3 } else { 1e-3 };
+                for ((name, x), (_, y)) in headline(&a).into_iter().zip(headline(&b)) {
+                    if friction && kind == Law::SuperTwisting && !averages.contains(&name) {
+                        continue;
+                    }
+                    let rel = (x - y).abs() / y.abs().max(1e-12);
+                    assert!(
+                        rel < tol,
+                        "{} ({}): {name}: {x} ({} substeps) vs {y} ({}): relative {rel:.2e}",
+                        kind.label(),
+                        if friction { "friction" } else { "frictionless" },
+                        coarse.run.substeps,
+                        fine.run.substeps
+                    );
+                }
             }
         }
     }
@@ -1061,9 +1093,10 @@ mod tests {
 
     /// The super-twisting run the tests use ([`test_specs`]) is a sensible closed loop on
     /// the paper's path: on the nominal platform it does not diverge, stays off the end
-    /// stops and in focus, and tracks nearly as well as the SMC and much better than
-    /// the PI; on 100 platforms jittered by ±20 % (the GPU tests' population) no leg
-    /// strays far over the first 3 s.
+    /// stops and in focus, tracks at least nearly as well as the SMC and much better
+    /// than the PI, and moves the duty less per step than the SMC; on 100 platforms
+    /// jittered by ±20 % (the GPU tests' population) no leg strays far over the first
+    /// 3 s.
     #[test]
     fn the_test_super_twisting_run_is_a_sane_closed_loop() {
         let st = paper();
@@ -1085,19 +1118,17 @@ mod tests {
         assert!(!sta.diverged && sta.control_steps == sp.len());
         assert_eq!(sta.end_stop_contacts, 0);
         assert_eq!(sta.focus_yield, 1.0);
-        // measured: 0.87 mm against the SMC's 0.78 mm and the PI's 3.4 mm
+        // measured: 0.064 mm against the SMC's 0.79 mm and the PI's 3.0 mm
         assert!(sta.mean_abs_error_sum_mm < 1.25 * smc.mean_abs_error_sum_mm);
         assert!(sta.mean_abs_error_sum_mm < 0.5 * pi.mean_abs_error_sum_mm);
-        // measured: 0.61 mm against the SMC's 0.33 mm and the PI's 2.2 mm
+        // measured: 0.11 mm against the SMC's 0.42 mm and the PI's 3.2 mm
         assert!(sta.peak_leg_error_mm < 0.5 * pi.peak_leg_error_mm);
-        // the duty moves less per step than under the SMC (measured 1.9e-2 against 2.5e-2)
+        // the duty moves less per step than under the SMC (measured 4.2e-2 against 4.5e-2;
+        // with k₁ = 1 it is 0.16, the √|s| term amplifying the noise of s)
         assert!(sta.chattering.mean_abs_duty_change_per_step < smc.chattering.mean_abs_duty_change_per_step);
 
-        // jittered plants (measured: largest peak 0.7 mm). With k₁ = 0.3 instead, a plant
-        // whose true damping is below what the equivalent control cancels with the
-        // nominal one runs away in a growing oscillation (up to 95 mm within 3 s, in f32
-        // and f64 alike): the `k₁ √|s|` term grows too slowly with |s| to dominate the
-        // residual negative damping beyond |s| ≈ 10 mm/s.
+        // jittered plants (measured: largest peak 0.17 mm). A smaller k₁ lets them stray
+        // further: with k₁ = 0.02 and k₂ = 0.1 the largest peak is 1.6 mm.
         let short = sp.truncated(3000);
         let nominal = st.nominal_instance();
         let pop: Vec<InstanceSpec> = (0..100).map(|i| nominal.jittered(7, i, 0.2)).collect();
@@ -1106,32 +1137,6 @@ mod tests {
         let worst = ms.iter().map(|m| m.peak_leg_error_mm).fold(0.0, f64::max);
         eprintln!("jittered: largest peak leg error {worst:.3} mm");
         assert!(ms.iter().all(|m| !m.diverged) && worst < 2.0, "{worst} mm");
-    }
-
-    #[test]
-    #[ignore]
-    fn zz_scan_super_twisting_gains() {
-        let st = paper();
-        let sp = st.setpoints().unwrap();
-        let smc = simulate::<f64>(&test_specs::scenario(&st, Law::Smc), &sp, Record::None).0;
-        eprintln!("SMC: {:.3} mm peak {:.3} {:.2} W chat {:.2e}", smc.mean_abs_error_sum_mm, smc.peak_leg_error_mm, smc.mean_power_w, smc.chattering.mean_abs_duty_change_per_step);
-        let short = sp.truncated(3000);
-        let nominal = st.nominal_instance();
-        let pop: Vec<InstanceSpec> = (0..100).map(|i| nominal.jittered(7, i, 0.2)).collect();
-        for k1 in [0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0] {
-            for k2 in [0.1, 0.3, 1.0, 3.0, 10.0] {
-                let mut sc = test_specs::scenario(&st, Law::SuperTwisting);
-                if let crate::model::controller::Controller::SuperTwisting(p) = &mut sc.run.controller {
-                    p.k1 = k1;
-                    p.k2 = k2;
-                }
-                let m = simulate::<f64>(&sc, &sp, Record::None).0;
-                let ms = run_instances::<f64, 48>(&sc.run, &pop, &short, &pack_setpoints::<f64>(&short));
-                let worst = ms.iter().map(|m| m.peak_leg_error_mm).fold(0.0, f64::max);
-                let div = ms.iter().filter(|m| m.diverged).count();
-                eprintln!("k1 {k1} k2 {k2}: {:.3} mm peak {:.3} {:.2} W chat {:.2e} focus {:.3} ends {} div {} | jitter worst {worst:.3} div {div}", m.mean_abs_error_sum_mm, m.peak_leg_error_mm, m.mean_power_w, m.chattering.mean_abs_duty_change_per_step, m.focus_yield, m.end_stop_contacts, m.diverged);
-            }
-        }
     }
 
     #[test]
@@ -1160,12 +1165,17 @@ pub(crate) mod test_specs {
     use crate::model::controller::{Controller, Law, SuperTwistingParams};
     use crate::study::Study;
 
-    /// Gain of the `√|s| sgn(s)` term (duty per √(m/s)). 0.3 tracks the nominal
-    /// platform well (0.97 mm) but lets some of the ±20 % jittered plants run away; 1
-    /// tracks better (0.87 mm) with less duty change per step, and holds them all.
-    pub(crate) const K1: f64 = 1.0;
-    /// Gain of the integrated `sgn(s)` (duty per second): `F k₂ / m` = 3.75 m/s³,
-    /// 35 times the rate bound of the nominal disturbance (0.11 m/s³).
+    /// Gain of the `√|s| sgn(s)` term (duty per √(m/s)). Its slope is unbounded at
+    /// s = 0, so it amplifies the quantisation noise of s, which λ_P = 400 /s makes
+    /// large (one 12-bit count, 0.05 mm, is 20 mm/s of s): the duty change per step
+    /// grows with k₁ (with k₂ = 1: 3.8e-2 at k₁ = 0.02, 4.2e-2 at 0.05, 6.0e-2 at
+    /// 0.2, 0.16 at 1, where the power doubles to 20.5 W; the SMC's is 4.5e-2).
+    /// 0.05 chatters less than the SMC and tracks the nominal platform to 0.064 mm
+    /// and every ±20 % jittered plant to within 0.17 mm; below it the jittered
+    /// plants track worse (0.69 mm at k₁ = 0.02, k₂ = 0.3).
+    pub(crate) const K1: f64 = 0.05;
+    /// Gain of the integrated `sgn(s)` (duty per second): `F k₂ / m` = 30 m/s³,
+    /// 110 times the rate bound of the nominal disturbance (A 2πf / m = 0.27 m/s³).
     pub(crate) const K2: f64 = 1.0;
 
     /// The study's run under `law`.

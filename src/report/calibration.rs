@@ -23,7 +23,9 @@ pub(crate) fn html(c: &Calibration) -> String {
          is read as set-point minus length (a leg lagging while it extends is short of its set-point).</p>",
         c.targets.len()
     );
-    h.push_str("<table>\n<tr><th>target</th><th>paper</th><th>model</th><th>judged by</th><th>met</th></tr>\n");
+    h.push_str(
+        "<table>\n<tr><th>target</th><th>paper</th><th>model</th><th>judged by</th><th>met</th></tr>\n",
+    );
     for t in &c.targets {
         let _ = writeln!(
             h,
@@ -48,7 +50,13 @@ pub(crate) fn html(c: &Calibration) -> String {
     );
     h.push_str("<div style=\"overflow-x:auto\"><table>\n<tr><th>value</th><th>moved</th>");
     for f in &s.figures {
-        let _ = write!(h, "<th>{} −{:.0} %</th><th>+{:.0} %</th>", esc(f), 100.0 * s.step, 100.0 * s.step);
+        let _ = write!(
+            h,
+            "<th>{} −{:.0} %</th><th>+{:.0} %</th>",
+            esc(f),
+            100.0 * s.step,
+            100.0 * s.step
+        );
     }
     h.push_str("</tr>\n<tr><td>nominal</td><td></td>");
     for v in s.nominal {
@@ -56,7 +64,12 @@ pub(crate) fn html(c: &Calibration) -> String {
     }
     h.push_str("</tr>\n");
     for r in &s.rows {
-        let _ = write!(h, "<tr><td class=\"key\">{}</td><td>{}</td>", esc(&r.parameter), esc(&r.kind));
+        let _ = write!(
+            h,
+            "<tr><td class=\"key\">{}</td><td>{}</td>",
+            esc(&r.parameter),
+            esc(&r.kind)
+        );
         for (a, b) in r.minus.iter().zip(&r.plus) {
             h.push_str(&num(*a));
             h.push_str(&num(*b));

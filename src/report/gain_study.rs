@@ -1333,7 +1333,11 @@ fn points_table(study: &Study, s: &Summary) -> String {
                             format!(
                                 "{}{}",
                                 or_dash(p.initial_s_mm_s),
-                                if p.starts_outside_band { "" } else { " (inside the band)" }
+                                if p.starts_outside_band {
+                                    ""
+                                } else {
+                                    " (inside the band)"
+                                }
                             ),
                             or_dash(opt(p.reach_time_s.median)),
                             or_dash(opt(p.settled_max_s_over_band.p99)),
@@ -1623,7 +1627,10 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
                     ("above_saturation", p.above_saturation.to_string()),
                     ("starts_outside_band", p.starts_outside_band.to_string()),
                     ("initial_s_mm_s", num(p.initial_s_mm_s)),
-                    ("overshoot_after_entry_median", onum(p.overshoot_after_entry.median)),
+                    (
+                        "overshoot_after_entry_median",
+                        onum(p.overshoot_after_entry.median),
+                    ),
                     ("overshoot_after_entry_p95", onum(p.overshoot_after_entry.p95)),
                     ("overshoot_after_entry_p99", onum(p.overshoot_after_entry.p99)),
                     ("overshoot_after_entry_max", onum(p.overshoot_after_entry.max)),

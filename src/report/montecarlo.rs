@@ -2790,7 +2790,7 @@ mod tests {
             "not stopped early",
             "log-uniform on [0.5, 4] N",
             "normal, mean 3 kg, standard deviation 0.3 kg, truncated to [2, 4.5] kg",
-            "uniform, nominal 40 kg ± 15 % (34 to 46 kg)",
+            "uniform, nominal 5 kg ± 15 % (4.25 to 5.75 kg)",
             "per leg: six independent values",
             "shared: one value for all six legs",
             "leg error over 0.5 mm",

@@ -550,7 +550,11 @@ fn calibrated_parameters_are_marked() {
     let study = study();
     let results = results();
     let calibrated = &study.calibrated;
-    assert_eq!(calibrated.len(), 7, "studies/paper.toml lists seven calibrations");
+    assert_eq!(
+        calibrated.len(),
+        12,
+        "studies/paper.toml lists twelve calibrations"
+    );
 
     let v = summary_json(&study, results);
     let listed: Vec<&str> = v["calibrated"]
@@ -564,7 +568,7 @@ fn calibrated_parameters_are_marked() {
     let t = comparison_table(&study, results);
     assert_eq!(
         t.lines().last().unwrap(),
-        "Calibrated to the paper's figures: 7 parameters (see report.html); the simulated figures are a calibration, not a prediction."
+        "Calibrated to the paper's figures: 12 parameters (see report.html); the simulated figures are a calibration, not a prediction."
     );
 
     let out = scratch("calibrated");
@@ -589,7 +593,7 @@ fn calibrated_parameters_are_marked() {
         );
     }
     for (section, key) in [
-        ("actuator", "mass_kg"),
+        ("actuator", "force_max_n"),
         ("controllers", "pi.p_per_mm"),
         ("sensor", "noise_counts"),
     ] {
@@ -657,17 +661,18 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
     let section = &html[model..model + html[model..].find("</section>").unwrap()];
     for s in [
         "m ẍ + b ẋ + k x = F_max d_c + p(t)",
-        "b = 1500 N·s/m <span class=\"badge\">CALIBRATION</span>",
-        "A = 1.35 N <span class=\"badge\">CALIBRATION</span>",
+        "m = 5 kg <span class=\"badge\">CALIBRATION</span>",
+        "b = 1020 N·s/m <span class=\"badge\">CALIBRATION</span>",
+        "A = 0.43 N <span class=\"badge\">CALIBRATION</span>",
         "fourth-order Runge–Kutta in 2 equal substeps",
         "12-bit counts",
         "σ = 0.5 counts",
         "f_c = 30 Hz",
         "P = 0.04 /mm, I = 0.02 /(mm·s)",
         "Anti-windup",
-        "σ(s) = tanh(s / φ),    φ = 20 mm/s",
-        "η = 0.3 <span class=\"badge\">CALIBRATION</span>",
-        "P_max = 25.3 W <span class=\"badge\">CALIBRATION</span>",
+        "σ(s) = tanh(s / φ),    φ = 250 mm/s",
+        "η = 0.13 <span class=\"badge\">CALIBRATION</span>",
+        "P_max = 23.5 W <span class=\"badge\">CALIBRATION</span>",
         "3 Newton–Raphson iterations",
         "one every 20 control steps",
         "sign reversals per second per leg",

@@ -1629,7 +1629,9 @@ mod tests {
         )
         .unwrap();
         assert!(short.control_steps() * crate::study::uncertainty::MAX_INSTANCES <= MAX_INSTANCE_STEPS);
-        assert!(short.check_workload(crate::study::uncertainty::MAX_INSTANCES).is_ok());
+        assert!(short
+            .check_workload(crate::study::uncertainty::MAX_INSTANCES)
+            .is_ok());
         let m = s.check_workload(0).unwrap_err().to_string();
         assert!(m.contains("montecarlo.instances"), "{m}");
         let m = s

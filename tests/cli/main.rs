@@ -8,6 +8,7 @@
 mod baseline;
 mod mutations;
 mod safety;
+mod switching_boxes;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

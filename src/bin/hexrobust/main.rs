@@ -465,8 +465,13 @@ fn run(cli: Cli) -> Result<()> {
                 warn!("{n}");
             }
             let (results, engine) = (runs.results, runs.engine);
-            let files =
-                report::write_paper_report_calibrated(&dir, &study, &results, &engine, runs.calibration.as_ref())?;
+            let files = report::write_paper_report_calibrated(
+                &dir,
+                &study,
+                &results,
+                &engine,
+                runs.calibration.as_ref(),
+            )?;
             let out = dir.out().to_path_buf();
             dir.commit()?;
             say!("{}", report::comparison_table(&study, &results));
@@ -542,7 +547,8 @@ fn run(cli: Cli) -> Result<()> {
                 );
                 say!(
                     "saturation: the law saturates above eta = {:.3} (largest equivalent duty {:.3})",
-                    a.eta_saturation, a.max_equivalent_duty
+                    a.eta_saturation,
+                    a.max_equivalent_duty
                 );
                 if let Some(why) = &a.admissible {
                     say!("{why}");
