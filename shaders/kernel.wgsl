@@ -1,10 +1,10 @@
 // hexrobust's simulation kernel on the GPU: whole platform instances through the
 // trajectory, mirroring the CPU kernel of src/kernel/mod.rs operation for operation in
-// f32 (sensor, PI, SMC or super-twisting SMC, the RK4 plant, the step metrics and
-// forward kinematics at the 50 Hz frames). Host code: src/engine/gpu/. The module is
-// assembled by src/engine/gpu/shader.rs: a generated prelude of constants, then the
-// files of shaders/ (layout, rng, mathf, sensor, linalg, kinematics, controllers, this
-// one).
+// f32 (sensor, PI, SMC or super-twisting SMC, the RK4 plant with or without actuator
+// friction, the step metrics and forward kinematics at the 50 Hz frames). Host code:
+// src/engine/gpu/. The module is assembled by src/engine/gpu/shader.rs: a generated
+// prelude of constants, then the files of shaders/ (layout, rng, mathf, sensor, linalg,
+// kinematics, controllers, friction, this one).
 //
 // One invocation per instance, looping over its six legs. Forward kinematics couples
 // the legs at every frame (a 6x6 solve on the six lengths); with one invocation per
@@ -17,6 +17,69 @@
 // The kernel runs control steps [step_begin, step_end) and keeps its state in `state`
 // between dispatches, so the host can split a long trajectory into dispatches that
 // each finish well inside an OS watchdog.
+
+// Whether the plant models friction at all. The host compiles the kernel twice: with
+// FRICTION = false for batches whose legs have no friction, which then run the
+// frictionless plant alone (no friction code to execute under a lane mask, as lavapipe
+// does with branches, or to hold registers for), and with FRICTION = true for batches
+// with friction, where each leg takes the frictionless plant or advance_with_friction
+// by its own coefficients.
+override FRICTION: bool = true;
+
+// A leg's state after one control period with friction, and its new end-stop contacts.
+struct FrictionAdvance {
+    x: f32,
+    v: f32,
+    in_contact: u32,
+    contacts: u32,
+}
+
+// plant::advance_with_friction for a leg with friction, from (x, v, contact) over one
+// control period from t0 with the duty held: the motor force F_max d on the motor side,
+// the leg load and the disturbance (at the RK4 stage times, by rotating its phasor) on
+// the rod side, each substep by friction_substep, then the end-stops. A leg stuck on a
+// stop keeps its contact (plant::held_on_stop), so pressing it harder later counts no
+// new arrival.
+fn advance_with_friction(lp: Leg, x0: f32, v0: f32, contact0: u32, duty: f32, load: f32, t0: f32, h: f32,
+    substeps: u32, stroke: f32) -> FrictionAdvance {
+    let fm = lp.f_max * duty;
+    var x = x0;
+    var v = v0;
+    var contact = contact0;
+    var contacts = 0u;
+    let sc = sin_cos_k(lp.omega * t0 + lp.phase);
+    var sn = sc.x;
+    var cs = sc.y;
+    for (var j = 0u; j < substeps; j++) {
+        let d0 = lp.amp * sn;
+        let sn1 = sn * lp.rot_c + cs * lp.rot_s;
+        let cs1 = cs * lp.rot_c - sn * lp.rot_s;
+        let dm = lp.amp * sn1;
+        sn = sn1 * lp.rot_c + cs1 * lp.rot_s;
+        cs = cs1 * lp.rot_c - sn1 * lp.rot_s;
+        let d1 = lp.amp * sn;
+        let e = friction_substep(lp, x, v, fm, load + d0, load + dm, load + d1, h);
+        x = e.x;
+        v = e.y;
+        var hit = false;
+        if (x < 0.0) {
+            x = 0.0;
+            v = max(v, 0.0);
+            hit = true;
+        } else if (x > stroke) {
+            x = stroke;
+            v = min(v, 0.0);
+            hit = true;
+        }
+        let held = (contact != 0u) & (v == 0.0) & ((x == 0.0) | (x == stroke));
+        let touching = hit | held;
+        if (touching && contact == 0u) {
+            contacts += 1u;
+        }
+        contact = select(0u, 1u, touching);
+    }
+    return FrictionAdvance(x, v, contact, contacts);
+}
 
 @compute @workgroup_size(WORKGROUP_SIZE)
 fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -135,52 +198,62 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
 
-        // 5: the plant over one control period (src/plant.rs)
+        // 5: the plant over one control period (src/model/plant.rs): a leg without friction
+        // by the RK4 of plant::advance, one with it by advance_with_friction
         if (k + 1u < run.n_steps) {
             let t0 = f32(k) * dt;
             var finite = true;
             for (var i = 0u; i < LEGS; i++) {
                 let lp = inst.legs[i];
                 let load = inst.payload * setpoints[row + SETPOINT_LEG_FLOATS * i + 3u];
-                let drive = lp.f_max * duty[i] + load;
                 var x = st.legs[i].x;
                 var v = st.legs[i].v;
                 var contact = st.legs[i].in_contact;
-                let sc = sin_cos_k(lp.omega * t0 + lp.phase);
-                var sn = sc.x;
-                var cs = sc.y;
-                for (var j = 0u; j < run.substeps; j++) {
-                    let f0 = drive + lp.amp * sn;
-                    let sn1 = sn * lp.rot_c + cs * lp.rot_s;
-                    let cs1 = cs * lp.rot_c - sn * lp.rot_s;
-                    let fm = drive + lp.amp * sn1;
-                    sn = sn1 * lp.rot_c + cs1 * lp.rot_s;
-                    cs = cs1 * lp.rot_c - sn1 * lp.rot_s;
-                    let f1 = drive + lp.amp * sn;
-                    let k1x = v;
-                    let k1v = (f0 - lp.b * v - lp.k * x) / lp.m;
-                    let k2x = v + 0.5 * h * k1v;
-                    let k2v = (fm - lp.b * k2x - lp.k * (x + 0.5 * h * k1x)) / lp.m;
-                    let k3x = v + 0.5 * h * k2v;
-                    let k3v = (fm - lp.b * k3x - lp.k * (x + 0.5 * h * k2x)) / lp.m;
-                    let k4x = v + h * k3v;
-                    let k4v = (f1 - lp.b * k4x - lp.k * (x + h * k3x)) / lp.m;
-                    x = x + h * RK4_SIXTH * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
-                    v = v + h * RK4_SIXTH * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
-                    var touching = false;
-                    if (x < 0.0) {
-                        x = 0.0;
-                        v = max(v, 0.0);
-                        touching = true;
-                    } else if (x > run.stroke) {
-                        x = run.stroke;
-                        v = min(v, 0.0);
-                        touching = true;
+                if (!FRICTION || friction_is_none(lp)) {
+                    let drive = lp.f_max * duty[i] + load;
+                    let sc = sin_cos_k(lp.omega * t0 + lp.phase);
+                    var sn = sc.x;
+                    var cs = sc.y;
+                    for (var j = 0u; j < run.substeps; j++) {
+                        let f0 = drive + lp.amp * sn;
+                        let sn1 = sn * lp.rot_c + cs * lp.rot_s;
+                        let cs1 = cs * lp.rot_c - sn * lp.rot_s;
+                        let fm = drive + lp.amp * sn1;
+                        sn = sn1 * lp.rot_c + cs1 * lp.rot_s;
+                        cs = cs1 * lp.rot_c - sn1 * lp.rot_s;
+                        let f1 = drive + lp.amp * sn;
+                        let k1x = v;
+                        let k1v = (f0 - lp.b * v - lp.k * x) / lp.m;
+                        let k2x = v + 0.5 * h * k1v;
+                        let k2v = (fm - lp.b * k2x - lp.k * (x + 0.5 * h * k1x)) / lp.m;
+                        let k3x = v + 0.5 * h * k2v;
+                        let k3v = (fm - lp.b * k3x - lp.k * (x + 0.5 * h * k2x)) / lp.m;
+                        let k4x = v + h * k3v;
+                        let k4v = (f1 - lp.b * k4x - lp.k * (x + h * k3x)) / lp.m;
+                        x = x + h * RK4_SIXTH * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
+                        v = v + h * RK4_SIXTH * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
+                        var touching = false;
+                        if (x < 0.0) {
+                            x = 0.0;
+                            v = max(v, 0.0);
+                            touching = true;
+                        } else if (x > run.stroke) {
+                            x = run.stroke;
+                            v = min(v, 0.0);
+                            touching = true;
+                        }
+                        if (touching && contact == 0u) {
+                            acc.contacts[i] += 1u;
+                        }
+                        contact = select(0u, 1u, touching);
                     }
-                    if (touching && contact == 0u) {
-                        acc.contacts[i] += 1u;
-                    }
-                    contact = select(0u, 1u, touching);
+                } else {
+                    let r = advance_with_friction(lp, x, v, contact, duty[i], load, t0, h, run.substeps,
+                        run.stroke);
+                    x = r.x;
+                    v = r.v;
+                    contact = r.in_contact;
+                    acc.contacts[i] += r.contacts;
                 }
                 st.legs[i].x = x;
                 st.legs[i].v = v;

@@ -40,7 +40,9 @@ struct Run {
     band: f32,
     // steps after entry before the settled maximum starts
     settle_steps: u32,
-    pad2: u32,
+    // 0: the velocity a leg at rest breaks away from, read from here so that the
+    // compiler cannot specialise the friction substep's RK4 step on a constant zero
+    rest_v: f32,
     base: array<f32, JOINT_FLOATS>,
     platform: array<f32, JOINT_FLOATS>,
 }
@@ -56,6 +58,15 @@ struct Leg {
     phase: f32,
     rot_c: f32,
     rot_s: f32,
+    // the actuator's friction as friction::Friction::<f32>::new gives it: F_c, F_s − F_c,
+    // 1/v_s, the screw's losses per newton of load 1/η_f − 1 and 1 − η_b (all zero but
+    // inv_vs: no friction); the pad makes the leg 16 words
+    f_c: f32,
+    f_sc: f32,
+    inv_vs: f32,
+    c_drive: f32,
+    c_back: f32,
+    pad: f32,
 }
 
 struct Instance {

@@ -222,3 +222,102 @@ fn probe_control_with_state(@builtin(global_invocation_id) gid: vec3<u32>) {
     out_f(4u * n + 2u, cmd.integral);
     out_f(4u * n + 3u, cmd.w);
 }
+
+// A leg for the friction probes from 14 words at b: (m, b, k, f_max, amp, omega, phase,
+// rot_c, rot_s, f_c, f_sc, inv_vs, c_drive, c_back); power_max is not used there
+fn in_leg(b: u32) -> Leg {
+    return Leg(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), 0.0, in_f(b + 4u), in_f(b + 5u),
+        in_f(b + 6u), in_f(b + 7u), in_f(b + 8u), in_f(b + 9u), in_f(b + 10u), in_f(b + 11u), in_f(b + 12u),
+        in_f(b + 13u), 0.0);
+}
+
+// One friction substep: the leg (14 words), then (x, v, fm, l0, lm, l1, h) -> (x, v)
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_friction_substep(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 2u);
+    if (n == NOT_REACHED) { return; }
+    let b = 21u * n;
+    let e = friction_substep(in_leg(b), in_f(b + 14u), in_f(b + 15u), in_f(b + 16u), in_f(b + 17u),
+        in_f(b + 18u), in_f(b + 19u), in_f(b + 20u));
+    out_f(2u * n, e.x);
+    out_f(2u * n + 1u, e.y);
+}
+
+// One control period of a leg with friction, h formed as the kernel forms it: the leg
+// (14 words), then (x, v, in_contact, duty, load, t0, dt, substeps, stroke) ->
+// (x, v, in_contact, contacts)
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_advance_with_friction(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 4u);
+    if (n == NOT_REACHED) { return; }
+    let b = 23u * n;
+    let substeps = probe_in[b + 21u];
+    let h = in_f(b + 20u) / f32(substeps);
+    let r = advance_with_friction(in_leg(b), in_f(b + 14u), in_f(b + 15u), probe_in[b + 16u], in_f(b + 17u),
+        in_f(b + 18u), in_f(b + 19u), h, substeps, in_f(b + 22u));
+    out_f(4u * n, r.x);
+    out_f(4u * n + 1u, r.v);
+    probe_out[4u * n + 2u] = r.in_contact;
+    probe_out[4u * n + 3u] = r.contacts;
+}
+
+// The pieces of the friction substep: the leg (14 words), then (s, x, v, fm, la, lmid,
+// lb, h) -> (stribeck(v), the sliding friction at (s, v, fl = la − k x), the sliding
+// acceleration, and slide_step's (x, v))
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_friction_parts(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 5u);
+    if (n == NOT_REACHED) { return; }
+    let b = 22u * n;
+    let lp = in_leg(b);
+    let s = in_f(b + 14u);
+    let x = in_f(b + 15u);
+    let v = in_f(b + 16u);
+    let fm = in_f(b + 17u);
+    let la = in_f(b + 18u);
+    out_f(5u * n, stribeck(lp, v));
+    out_f(5u * n + 1u, sliding_friction(lp, s, v, la - lp.k * x));
+    out_f(5u * n + 2u, slide_accel(lp, s, x, v, fm, la));
+    let e = slide_step(lp, s, x, v, fm, la, in_f(b + 19u), in_f(b + 20u), in_f(b + 21u));
+    out_f(5u * n + 3u, e.x);
+    out_f(5u * n + 4u, e.y);
+}
+
+// The event locations and slide_from: the leg (14 words), a selector, then 12
+// arguments -> 3 words
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_friction_locate(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 3u);
+    if (n == NOT_REACHED) { return; }
+    let b = 27u * n;
+    let lp = in_leg(b);
+    let a = b + 15u;
+    var o = vec3<f32>(0.0);
+    switch (probe_in[b + 14u]) {
+        case 0u: {
+            // slide_from(s, xa, va, fm, l0, c1, c2, ta, t, h)
+            let e = slide_from(lp, in_f(a), in_f(a + 1u), in_f(a + 2u), in_f(a + 3u), in_f(a + 4u), in_f(a + 5u),
+                in_f(a + 6u), in_f(a + 7u), in_f(a + 8u), in_f(a + 9u));
+            o = vec3<f32>(e, 0.0);
+        }
+        case 1u: {
+            // locate_stop(s, ta, xa, va, x1, v1, fm, l0, c1, c2, h)
+            let e = locate_stop(lp, in_f(a), in_f(a + 1u), in_f(a + 2u), in_f(a + 3u), in_f(a + 4u), in_f(a + 5u),
+                in_f(a + 6u), in_f(a + 7u), in_f(a + 8u), in_f(a + 9u), in_f(a + 10u));
+            o = vec3<f32>(e, 0.0);
+        }
+        case 2u: {
+            // locate_load_reversal(s, x0, v0, x1, v1, fl0, fl1, fm, l0, c1, c2, h)
+            o = locate_load_reversal(lp, in_f(a), in_f(a + 1u), in_f(a + 2u), in_f(a + 3u), in_f(a + 4u),
+                in_f(a + 5u), in_f(a + 6u), in_f(a + 7u), in_f(a + 8u), in_f(a + 9u), in_f(a + 10u), in_f(a + 11u));
+        }
+        default: {
+            // locate_breakaway(s, fm, kx, l0, c1, c2, t0, m0, h, m1)
+            o = vec3<f32>(locate_breakaway(lp, in_f(a), in_f(a + 1u), in_f(a + 2u), in_f(a + 3u), in_f(a + 4u),
+                in_f(a + 5u), in_f(a + 6u), in_f(a + 7u), in_f(a + 8u), in_f(a + 9u)), 0.0, 0.0);
+        }
+    }
+    out_f(3u * n, o.x);
+    out_f(3u * n + 1u, o.y);
+    out_f(3u * n + 2u, o.z);
+}

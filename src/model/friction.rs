@@ -437,7 +437,10 @@ impl<T: Real> Friction<T> {
 
 /// The load at the fraction `u` of a substep, on the quadratic through the stage values
 /// `l0`, `lm`, `l1`: `l0 + u (c1 + u c2)` with `c1 = 4 lm − 3 l0 − l1`,
-/// `c2 = 2 (l0 + l1) − 4 lm` (the caller computes `c1`, `c2` once per substep).
+/// `c2 = 2 (l0 + l1) − 4 lm` (the caller computes `c1`, `c2` once per substep, from the
+/// differences `d1 = lm − l0`, `d2 = l1 − lm` as `c1 = 3 d1 − d2`, `c2 = 2 (d2 − d1)`:
+/// every sum then has two operands, so a shader compiler that reorders longer sums
+/// (Mesa's does, by its own ranking of the operands) computes the same numbers).
 #[inline(always)]
 pub fn interp<T: Real>(l0: T, c1: T, c2: T, u: T) -> T {
     l0 + u * (c1 + u * c2)
@@ -446,7 +449,7 @@ pub fn interp<T: Real>(l0: T, c1: T, c2: T, u: T) -> T {
 /// The acceleration of a leg sliding in the direction `s` under the motor force `fm`
 /// and the rod-side load `l` (before the spring).
 #[inline(always)]
-fn slide_accel<T: Real>(a: &Actuator<T>, fr: &Friction<T>, s: T, x: T, v: T, fm: T, l: T) -> T {
+pub(crate) fn slide_accel<T: Real>(a: &Actuator<T>, fr: &Friction<T>, s: T, x: T, v: T, fm: T, l: T) -> T {
     let fl = l - a.k * x;
     (fm + fl - a.b * v - fr.sliding(s, v, fl)) / a.m
 }
@@ -488,7 +491,7 @@ pub fn slide_step<T: Real>(
 /// `ua = ta/h`) to the time `t`, with the load on the substep's quadratic.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn slide_from<T: Real>(
+pub(crate) fn slide_from<T: Real>(
     a: &Actuator<T>,
     fr: &Friction<T>,
     s: T,
@@ -524,7 +527,7 @@ fn slide_from<T: Real>(
 /// final bracket, where the leg has stopped, and its extension there.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn locate_stop<T: Real>(
+pub(crate) fn locate_stop<T: Real>(
     a: &Actuator<T>,
     fr: &Friction<T>,
     s: T,
@@ -575,7 +578,7 @@ fn locate_stop<T: Real>(
 /// the load has reversed.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn locate_load_reversal<T: Real>(
+pub(crate) fn locate_load_reversal<T: Real>(
     a: &Actuator<T>,
     fr: &Friction<T>,
     s: T,
@@ -628,7 +631,7 @@ fn locate_load_reversal<T: Real>(
 /// Returns the end of the final bracket, where the leg has broken away.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn locate_breakaway<T: Real>(
+pub(crate) fn locate_breakaway<T: Real>(
     fr: &Friction<T>,
     s: T,
     fm: T,
@@ -699,8 +702,10 @@ pub fn substep<T: Real>(
     h: T,
 ) -> (T, T) {
     let zero = T::zero();
-    let c1 = T::c(4.0) * lm - T::c(3.0) * l0 - l1;
-    let c2 = T::c(2.0) * (l0 + l1) - T::c(4.0) * lm;
+    let d1 = lm - l0;
+    let d2 = l1 - lm;
+    let c1 = T::c(3.0) * d1 - d2;
+    let c2 = T::c(2.0) * (d2 - d1);
     let (mut x, mut t0) = (x, zero);
     // Phase 1: sliding.
     if v != zero {
@@ -745,7 +750,9 @@ pub fn substep<T: Real>(
         let m0s = fr.breakaway_margin(s1, fa0, fl0);
         (locate_breakaway(fr, s1, fm, kx, l0, c1, c2, t0, m0s, h, m1), s1)
     };
-    // Slide from rest over [tb, h].
+    // Slide from rest over [tb, h] (the shader reads this zero velocity from its run
+    // buffer, so that its compiler cannot fold the RK4 step on a constant: see
+    // shaders/friction.wgsl).
     let (x1, v1) = if tb == zero {
         slide_step(a, fr, s, x, zero, fm, l0, lm, l1, h)
     } else {

@@ -7,6 +7,7 @@
 use crate::kernel::metrics::Accumulator;
 use crate::kernel::{InstanceSpec, RunSpec};
 use crate::model::controller::{Controller, Switching};
+use crate::model::friction::Friction;
 use crate::model::sensor::Sensor;
 use bytemuck::{Pod, Zeroable};
 
@@ -65,7 +66,12 @@ pub struct GpuRun {
     pub band: f32,
     /// Steps after entry before the settled maximum starts.
     pub settle_steps: u32,
-    pub pad2: u32,
+    /// The velocity a leg at rest breaks away from: 0 (m/s). The friction substep reads
+    /// it from here rather than writing the literal, so that the shader compiler cannot
+    /// specialise the RK4 step on a constant zero velocity (Mesa then factors
+    /// `(h/2) k1v + (h/2) k2v` into `(h/2) (k1v + k2v)`, which rounds differently from
+    /// the CPU's step).
+    pub rest_v: f32,
     pub base: [f32; 3 * LEGS],
     pub platform: [f32; 3 * LEGS],
 }
@@ -84,6 +90,16 @@ pub struct GpuLeg {
     pub phase: f32,
     pub rot_c: f32,
     pub rot_s: f32,
+    /// The actuator's friction, [`Friction::<f32>::new`]'s coefficients: Coulomb F_c,
+    /// Stribeck excess F_s − F_c, 1/v_s, and the screw's losses per newton of load while
+    /// the motor drives (1/η_f − 1) and while the load drives (1 − η_b).
+    pub f_c: f32,
+    pub f_sc: f32,
+    pub inv_vs: f32,
+    pub c_drive: f32,
+    pub c_back: f32,
+    /// Makes the leg 16 words (an instance a whole number of 16-byte rows).
+    pub pad: f32,
 }
 
 /// `struct Instance`.
@@ -189,6 +205,7 @@ impl GpuRun {
             fk_iterations: run.fk_iterations as u32,
             band: run.kernel_band_m_s() as f32,
             settle_steps: run.settle_steps,
+            rest_v: 0.0,
             base: flat(&joints.base),
             platform: flat(&joints.platform),
             ..Zeroable::zeroed()
@@ -231,8 +248,8 @@ impl GpuRun {
 }
 
 impl GpuInstance {
-    /// An instance at f32, with the disturbance's half-substep rotation computed in f64
-    /// exactly as the CPU kernel computes it.
+    /// An instance at f32, with the disturbance's half-substep rotation and the friction
+    /// coefficients computed in f64 exactly as the CPU kernel computes them.
     pub fn new(inst: &InstanceSpec, run: &RunSpec) -> Self {
         let half_substep = run.dt_s / run.substeps as f64 / 2.0;
         GpuInstance {
@@ -244,6 +261,7 @@ impl GpuInstance {
                     l.disturbance_phase_rad,
                     half_substep,
                 );
+                let fr = Friction::<f32>::new(&l.friction);
                 GpuLeg {
                     m: l.actuator.m as f32,
                     b: l.actuator.b as f32,
@@ -255,6 +273,12 @@ impl GpuInstance {
                     phase: d.phase_rad,
                     rot_c: d.rot_c,
                     rot_s: d.rot_s,
+                    f_c: fr.f_c,
+                    f_sc: fr.f_sc,
+                    inv_vs: fr.inv_vs,
+                    c_drive: fr.c_drive,
+                    c_back: fr.c_back,
+                    pad: 0.0,
                 }
             }),
             payload: inst.payload_kg as f32,
@@ -445,7 +469,7 @@ mod tests {
                 fk_iterations,
                 band,
                 settle_steps,
-                pad2,
+                rest_v,
                 base,
                 platform
             ]
@@ -453,7 +477,10 @@ mod tests {
         check_layout!(
             GpuLeg,
             "Leg",
-            [m, b, k, f_max, power_max, amp, omega, phase, rot_c, rot_s]
+            [
+                m, b, k, f_max, power_max, amp, omega, phase, rot_c, rot_s, f_c, f_sc, inv_vs, c_drive,
+                c_back, pad
+            ]
         );
         check_layout!(
             GpuInstance,

@@ -3,7 +3,7 @@
 //!
 //! Device acquisition ([`Gpu::acquire`]) is kept apart from the work
 //! ([`GpuEngine`]), so that tests pass in a device of their own and "no adapter" is a
-//! plain error the caller can turn into the CPU path. An engine builds its pipeline and
+//! plain error the caller can turn into the CPU path. An engine builds its pipelines and
 //! its buffers once, for a batch capacity that respects the adapter's limits, and then
 //! runs any number of batches through them. A batch's trajectory is split into
 //! dispatches of about [`TARGET_DISPATCH_S`] each (measured on the first dispatch), so
@@ -18,6 +18,7 @@ pub mod shader;
 
 use crate::kernel::metrics::Accumulator;
 use crate::kernel::{pack_setpoints, InstanceSpec, RunSpec};
+use crate::model::friction::{self, Friction};
 use crate::model::trajectory::Setpoints;
 use layout::{GpuAccum, GpuInstance, GpuLegState, GpuRun, GpuState};
 use std::sync::{Arc, Mutex};
@@ -31,9 +32,81 @@ pub const TARGET_DISPATCH_S: f64 = 0.25;
 
 /// The most control steps one dispatch runs. Measured on Mesa's lavapipe: an
 /// invocation stops after 979 iterations of the step loop in one dispatch, silently,
-/// so dispatches stay well below that, and every batch is checked afterwards for
-/// instances that did not run every step.
+/// so dispatches stay well below that (and within [`max_steps_per_dispatch`]), and
+/// every batch is checked afterwards for instances that did not run every step.
 pub const MAX_STEPS_PER_DISPATCH: usize = 256;
+
+/// The loop passes lavapipe allows one shader invocation in one dispatch. Its compiler
+/// (Mesa's gallivm, 22.3 here) keeps one counter per invocation, set to 65,535
+/// (`LP_MAX_TGSI_LOOP_ITERATIONS`) when the invocation starts and decremented at the
+/// end of every pass through any loop (`lp_exec_endloop`); once it reaches zero every
+/// loop ends at its next pass, silently. This is what ends the frictionless kernel's
+/// invocations after 979 steps (about 67 loop passes a step; see
+/// [`MAX_STEPS_PER_DISPATCH`]). With friction each substep locates its events by loops,
+/// so the budget lasts fewer steps: dispatches of 256 steps ended after 155 steps at 8
+/// substeps and after 196 at 32, with the SMC's sign function keeping the event
+/// locations busy. Code that no lane runs still counts: lavapipe runs both sides of a
+/// branch under a lane mask, so a loop in a branch that no lane takes makes one pass.
+pub const LOOP_BUDGET: u64 = 65_535;
+
+/// Upper bounds on the loop passes one invocation of the simulation shader makes in a
+/// control step, `(every step, the extra at a frame, the pass that leaves the step
+/// loop)`. Every loop counts at its largest trip count, none unrolled: a loop of `n`
+/// trips makes `n + 1` passes (the last one leaves it, with its body masked off, so
+/// each loop inside makes one more pass), and a loop in code that no lane runs makes
+/// one pass, as does each loop inside it. `friction`: whether any leg of the batch has
+/// friction (the friction substep's loops then run). The counts follow the loops of
+/// `shaders/kernel.wgsl`, `kinematics.wgsl`, `linalg.wgsl` and `friction.wgsl` one by
+/// one.
+pub fn loop_passes(run: &RunSpec, friction: bool) -> (u64, u64, u64) {
+    // passes of a loop of `trips` trips whose body makes `inner` passes a trip through
+    // `nested` loops
+    let pass = |trips: u64, inner: u64, nested: u64| trips * (1 + inner) + 1 + nested;
+    let legs = layout::LEGS as u64;
+    let coords = layout::POSE_COORDS as u64;
+    // linalg.wgsl, solve6 (8 loops): the largest entry (rows, columns); per column the
+    // pivot search over the rows below and the elimination of each (its columns); the
+    // back substitution
+    let columns: u64 = (0..6u64)
+        .map(|col| 1 + pass(5 - col, 0, 0) + pass(5 - col, pass(6 - col, 0, 0), 1))
+        .sum();
+    let back: u64 = (0..6u64).map(|rr| 1 + pass(rr, 0, 0)).sum();
+    let solve6 = pass(legs, pass(coords, 0, 0), 1) + (columns + 1 + 3) + (back + 1 + 1);
+    // kinematics.wgsl: lengths_and_jacobian (1 loop); fk_fixed (7 loops): per
+    // iteration the lengths, the residual, the solve and the update, then the lengths
+    // and the residual check
+    let lengths = pass(legs, 0, 0);
+    let iteration = lengths + pass(legs, 0, 0) + solve6 + pass(coords, 0, 0);
+    let fk_fixed = pass(run.fk_iterations as u64, iteration, 11) + lengths + pass(legs, 0, 0);
+    // kernel.wgsl at a frame: the lengths, fk_fixed, the pose error or the new guess
+    // (3 loops); off a frame these 17 loops make one pass each
+    let frame = pass(legs, 0, 0) + fk_fixed + 2 * pass(coords, 0, 0);
+    let frame_masked = 3 + 14;
+    // the plant, per leg: the frictionless substeps, then advance_with_friction's, each
+    // substep with its three event locations (4 loops)
+    let n = run.substeps as u64;
+    let locate = pass(friction::LOCATE_ITERATIONS as u64, 0, 0);
+    let plain = pass(n, 0, 0);
+    let with_friction = if friction { pass(n, 3 * locate, 3) } else { 4 };
+    let plant = pass(legs, plain + with_friction, 5);
+    // the step loop's pass, the sensor and control loop over the legs, the frame, the
+    // plant; leaving the step loop: one pass of it and of the 24 loops inside
+    let step = 1 + pass(legs, 0, 0) + frame_masked + plant;
+    (step, frame - frame_masked, 1 + 24)
+}
+
+/// The most control steps a dispatch of `run` may take so that no invocation comes near
+/// [`LOOP_BUDGET`], by [`loop_passes`] (at most [`MAX_STEPS_PER_DISPATCH`]).
+pub fn max_steps_per_dispatch(run: &RunSpec, friction: bool) -> usize {
+    let (step, frame, leave) = loop_passes(run, friction);
+    let log_every = run.log_every.max(1) as u64;
+    // a dispatch of s steps from any step holds at most (s − 1) / log_every + 1 frames
+    let passes = |s: u64| leave + s * step + ((s - 1) / log_every + 1) * frame;
+    (1..=MAX_STEPS_PER_DISPATCH as u64)
+        .rev()
+        .find(|&s| passes(s) < LOOP_BUDGET)
+        .unwrap_or(1) as usize
+}
 
 /// Why the GPU could not do the work.
 #[derive(Debug, thiserror::Error)]
@@ -52,8 +125,6 @@ pub enum GpuError {
     Shader(String),
     #[error("wgpu reported an error: {0}")]
     Wgpu(String),
-    #[error("the GPU shader does not model {0} yet; use --backend cpu")]
-    Unsupported(&'static str),
 }
 
 /// One adapter as `hexrobust devices` lists it.
@@ -200,6 +271,60 @@ impl Gpu {
     }
 }
 
+/// The simulation entry point with the override `FRICTION = friction`, bound to the
+/// run, set-point, instance, state and sum buffers.
+fn build_kernel(
+    gpu: &Gpu,
+    module: &wgpu::ShaderModule,
+    friction: bool,
+    buffers: [&wgpu::Buffer; 5],
+) -> Result<Kernel, GpuError> {
+    let device = &gpu.device;
+    let pipeline = {
+        let val = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let constants = [("FRICTION", if friction { 1.0 } else { 0.0 })];
+        let p = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(if friction {
+                "simulate (friction)"
+            } else {
+                "simulate"
+            }),
+            layout: None,
+            module,
+            entry_point: Some("simulate"),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &constants,
+                ..Default::default()
+            },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(val.pop()) {
+            return Err(GpuError::Shader(e.to_string()));
+        }
+        p
+    };
+    let bind_group = gpu.scoped("binding buffers", || {
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
+            .iter()
+            .enumerate()
+            .map(|(binding, buffer)| wgpu::BindGroupEntry {
+                binding: binding as u32,
+                resource: buffer.as_entire_binding(),
+            })
+            .collect();
+        device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("simulate"),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        })
+    })?;
+    Ok(Kernel {
+        pipeline,
+        bind_group,
+        chunk: None,
+    })
+}
+
 /// The most instances one batch may hold on this device: every buffer within the
 /// storage-binding and buffer limits, and the three per-instance buffers together
 /// within `memory_budget` bytes.
@@ -216,12 +341,29 @@ pub fn batch_capacity(limits: &wgpu::Limits, memory_budget: u64) -> usize {
     by_binding.min(by_budget).max(1) as usize
 }
 
-/// A pipeline and buffers for one run (one controller over one set of set-points).
-pub struct GpuEngine {
-    gpu: Arc<Gpu>,
+/// The simulation entry point compiled for one value of the shader's `FRICTION`
+/// override, with its bind group.
+struct Kernel {
     pipeline: wgpu::ComputePipeline,
     bind_group: wgpu::BindGroup,
+    /// Steps per dispatch, learned from this kernel's first dispatch.
+    chunk: Option<usize>,
+}
+
+/// A pipeline and buffers for one run (one controller over one set of set-points).
+///
+/// The shader is compiled without friction (`FRICTION = false`: the plant is the
+/// frictionless RK4 alone) when the engine is made, and with friction the first time a
+/// batch has a leg with friction. A batch without friction runs on the first, so it
+/// neither executes the friction substep under a lane mask (as lavapipe does with a
+/// branch) nor holds registers for it.
+pub struct GpuEngine {
+    gpu: Arc<Gpu>,
+    module: wgpu::ShaderModule,
+    plain: Kernel,
+    friction: Option<Kernel>,
     run_buf: wgpu::Buffer,
+    sp_buf: wgpu::Buffer,
     instances_buf: wgpu::Buffer,
     states_buf: wgpu::Buffer,
     accums_buf: wgpu::Buffer,
@@ -233,8 +375,6 @@ pub struct GpuEngine {
     /// The first set-point alone, for the initial state.
     setpoints0: Setpoints,
     sensor: crate::model::sensor::Sensor<f32>,
-    /// Steps per dispatch, learned from the first dispatch.
-    chunk: Option<usize>,
     max_groups: u32,
 }
 
@@ -267,21 +407,6 @@ impl GpuEngine {
                 return Err(GpuError::Shader(e.to_string()));
             }
             m
-        };
-        let pipeline = {
-            let val = device.push_error_scope(wgpu::ErrorFilter::Validation);
-            let p = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some("simulate"),
-                layout: None,
-                module: &module,
-                entry_point: Some("simulate"),
-                compilation_options: Default::default(),
-                cache: None,
-            });
-            if let Some(e) = pollster::block_on(val.pop()) {
-                return Err(GpuError::Shader(e.to_string()));
-            }
-            p
         };
         let packed = pack_setpoints::<f32>(sp);
         let n_steps = sp.len();
@@ -325,36 +450,25 @@ impl GpuEngine {
                 );
                 (run_buf, sp_buf, instances_buf, states_buf, accums_buf, readback)
             })?;
-        let bind_group = gpu.scoped("binding buffers", || {
-            fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
-                wgpu::BindGroupEntry {
-                    binding,
-                    resource: buffer.as_entire_binding(),
-                }
-            }
-            device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("simulate"),
-                layout: &pipeline.get_bind_group_layout(0),
-                entries: &[
-                    entry(0, &run_buf),
-                    entry(1, &sp_buf),
-                    entry(2, &instances_buf),
-                    entry(3, &states_buf),
-                    entry(4, &accums_buf),
-                ],
-            })
-        })?;
         let sensor = crate::model::sensor::Sensor::<f32>::new(
             run.sensor_bits,
             run.geometry.stroke_m(),
             run.velocity_cutoff_hz,
             run.dt_s,
         );
+        let plain = build_kernel(
+            &gpu,
+            &module,
+            false,
+            [&run_buf, &sp_buf, &instances_buf, &states_buf, &accums_buf],
+        )?;
         Ok(GpuEngine {
             gpu,
-            pipeline,
-            bind_group,
+            module,
+            plain,
+            friction: None,
             run_buf,
+            sp_buf,
             instances_buf,
             states_buf,
             accums_buf,
@@ -365,9 +479,27 @@ impl GpuEngine {
             first_pose: sp.pose[0].map(|v| v as f32),
             setpoints0: sp.truncated(1),
             sensor,
-            chunk: None,
             max_groups: limits.max_compute_workgroups_per_dimension,
         })
+    }
+
+    /// The kernel for batches with (`friction`) or without friction, compiling it the
+    /// first time it is needed.
+    fn kernel(&mut self, friction: bool) -> Result<&mut Kernel, GpuError> {
+        if !friction {
+            return Ok(&mut self.plain);
+        }
+        if self.friction.is_none() {
+            let buffers = [
+                &self.run_buf,
+                &self.sp_buf,
+                &self.instances_buf,
+                &self.states_buf,
+                &self.accums_buf,
+            ];
+            self.friction = Some(build_kernel(&self.gpu, &self.module, true, buffers)?);
+        }
+        Ok(self.friction.as_mut().expect("just built"))
     }
 
     /// Instances per batch.
@@ -389,14 +521,14 @@ impl GpuEngine {
         if instances.is_empty() {
             return Ok(Vec::new());
         }
-        if instances.iter().any(|i| {
+        let n = instances.len();
+        let friction = instances.iter().any(|i| {
             i.legs
                 .iter()
-                .any(|l| l.friction != crate::model::friction::FrictionParams::none())
-        }) {
-            return Err(GpuError::Unsupported("actuator friction"));
-        }
-        let n = instances.len();
+                .any(|l| !Friction::<f32>::new(&l.friction).is_none())
+        });
+        let max_steps = max_steps_per_dispatch(run, friction);
+        self.kernel(friction)?;
         let gi: Vec<GpuInstance> = instances.iter().map(|i| GpuInstance::new(i, run)).collect();
         // The initial state, as the CPU kernel starts it ([`RunSpec::initial_leg`]).
         let legs: [GpuLegState; 6] = std::array::from_fn(|i| {
@@ -430,14 +562,16 @@ impl GpuEngine {
         let gy = groups.div_ceil(gx);
         self.run.n_instances = n as u32;
         self.run.row_width = gx * WORKGROUP_SIZE;
+        let capacity = self.capacity;
+        let kernel = if friction {
+            self.friction.as_mut().expect("built above")
+        } else {
+            &mut self.plain
+        };
         let mut k = 0usize;
         while k < self.n_steps {
             // The first dispatch is short and timed; later ones aim at TARGET_DISPATCH_S.
-            let steps = self
-                .chunk
-                .unwrap_or(20)
-                .min(MAX_STEPS_PER_DISPATCH)
-                .min(self.n_steps - k);
+            let steps = kernel.chunk.unwrap_or(20).min(max_steps).min(self.n_steps - k);
             self.run.step_begin = k as u32;
             self.run.step_end = (k + steps) as u32;
             let started = Instant::now();
@@ -454,17 +588,18 @@ impl GpuEngine {
                         label: Some("simulate"),
                         timestamp_writes: None,
                     });
-                    pass.set_pipeline(&self.pipeline);
-                    pass.set_bind_group(0, &self.bind_group, &[]);
+                    pass.set_pipeline(&kernel.pipeline);
+                    pass.set_bind_group(0, &kernel.bind_group, &[]);
                     pass.dispatch_workgroups(gx, gy, 1);
                 }
                 q.submit([enc.finish()]);
             })?;
             self.gpu.wait()?;
-            if self.chunk.is_none() {
+            if kernel.chunk.is_none() {
                 let secs = started.elapsed().as_secs_f64().max(1e-4);
-                let per_step = secs / steps as f64 * self.capacity as f64 / n as f64;
-                self.chunk = Some(((TARGET_DISPATCH_S / per_step) as usize).clamp(1, MAX_STEPS_PER_DISPATCH));
+                let per_step = secs / steps as f64 * capacity as f64 / n as f64;
+                kernel.chunk =
+                    Some(((TARGET_DISPATCH_S / per_step) as usize).clamp(1, MAX_STEPS_PER_DISPATCH));
             }
             k += steps;
         }

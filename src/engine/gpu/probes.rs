@@ -13,7 +13,9 @@ use super::tests::paper;
 use super::Gpu;
 use crate::kernel::RunSpec;
 use crate::model::controller::{Controller, ControllerState, Law, Observation};
+use crate::model::friction::{self, Friction, FrictionParams};
 use crate::model::geometry::Joints;
+use crate::model::plant::{self, Actuator, Disturbance, LegState};
 use crate::model::real::Real;
 use crate::model::{kinematics, linalg, mathf, rng, sensor::Sensor};
 
@@ -1019,5 +1021,601 @@ fn probe_super_twisting_matches_rust() {
                 st.w.to_bits(),
             ]
         });
+    }
+}
+
+/// A leg as the friction probes pass it: the actuator, the disturbance (its half-substep
+/// rotation from the host's f64, as the kernels get it) and the friction
+/// (`Friction::<f32>::new`, as the kernels get it).
+#[derive(Clone, Copy, Debug)]
+struct FrictionLeg {
+    act: Actuator<f32>,
+    dist: Disturbance<f32>,
+    fr: Friction<f32>,
+}
+
+impl FrictionLeg {
+    fn new(act: &Actuator<f64>, fr: &FrictionParams, dist: (f64, f64, f64), half_substep: f64) -> Self {
+        FrictionLeg {
+            act: act.cast(),
+            dist: Disturbance::new(dist.0, dist.1, dist.2, half_substep),
+            fr: Friction::new(fr),
+        }
+    }
+
+    /// `in_leg`'s 14 words.
+    fn words(&self) -> [u32; 14] {
+        let (a, d, r) = (&self.act, &self.dist, &self.fr);
+        [
+            a.m,
+            a.b,
+            a.k,
+            a.f_max,
+            d.amplitude_n,
+            d.omega_rad_s,
+            d.phase_rad,
+            d.rot_c,
+            d.rot_s,
+            r.f_c,
+            r.f_sc,
+            r.inv_vs,
+            r.c_drive,
+            r.c_back,
+        ]
+        .map(f32::to_bits)
+    }
+
+    fn from_words(w: &[u32]) -> Self {
+        let v: Vec<f32> = w[..14].iter().map(|&x| f(x)).collect();
+        FrictionLeg {
+            act: Actuator {
+                m: v[0],
+                b: v[1],
+                k: v[2],
+                f_max: v[3],
+            },
+            dist: Disturbance {
+                amplitude_n: v[4],
+                omega_rad_s: v[5],
+                phase_rad: v[6],
+                rot_c: v[7],
+                rot_s: v[8],
+            },
+            fr: Friction {
+                f_c: v[9],
+                f_sc: v[10],
+                inv_vs: v[11],
+                c_drive: v[12],
+                c_back: v[13],
+            },
+        }
+    }
+}
+
+/// The actuators of the friction probes: the paper's leg (40 kg, 1500 N·s/m, no
+/// spring), a light leg with a spring (fast, so that it stops and breaks away inside
+/// substeps), and the paper's leg with a stiff spring (the thread load then moves
+/// with `x` inside a substep).
+fn friction_actuators() -> [Actuator<f64>; 3] {
+    let paper = Actuator {
+        m: 40.0,
+        b: 1500.0,
+        k: 0.0,
+        f_max: 150.0,
+    };
+    [
+        paper,
+        Actuator {
+            m: 4.0,
+            k: 200.0,
+            ..paper
+        },
+        Actuator { k: 2000.0, ..paper },
+    ]
+}
+
+/// The frictions of the probes: the typical self-locking acme actuator, a
+/// back-drivable screw (η_f 0.8, η_b 0.6), dry friction with an ideal screw (no
+/// load-dependent loss: the thread-load reversal is not located), a strongly
+/// self-locking screw with a large breakaway, and Coulomb friction without a Stribeck
+/// excess.
+fn friction_variants() -> [(&'static str, FrictionParams); 5] {
+    let acme = FrictionParams::typical_acme_12v();
+    [
+        ("self-locking", acme),
+        (
+            "back-drivable",
+            FrictionParams {
+                forward_efficiency: 0.8,
+                backdrive_efficiency: 0.6,
+                ..acme
+            },
+        ),
+        (
+            "ideal screw",
+            FrictionParams {
+                forward_efficiency: 1.0,
+                backdrive_efficiency: 1.0,
+                ..acme
+            },
+        ),
+        (
+            "strongly self-locking",
+            FrictionParams {
+                coulomb_n: 15.0,
+                breakaway_n: 30.0,
+                stribeck_velocity_m_s: 5e-3,
+                forward_efficiency: 0.3,
+                backdrive_efficiency: -1.0,
+            },
+        ),
+        (
+            "Coulomb only",
+            FrictionParams {
+                coulomb_n: 5.0,
+                breakaway_n: 5.0,
+                ..acme
+            },
+        ),
+    ]
+}
+
+/// The substep probe's records: the leg (14 words), then `(x, v, fm, l0, lm, l1, h)`.
+fn substep_records() -> Vec<[u32; 21]> {
+    let mut w = Words(14);
+    let stroke = 0.2032f32;
+    let mut recs: Vec<[u32; 21]> = Vec::new();
+    for act in friction_actuators() {
+        for (_, fr) in friction_variants() {
+            let leg = FrictionLeg::new(&act, &fr, (0.0, 0.0, 0.0), 0.0);
+            let words = leg.words();
+            for h in [1e-3f32, 5e-4, 2.5e-4] {
+                let mut rec = |x: f32, v: f32, fm: f32, l0: f32, lm: f32, l1: f32| {
+                    let mut r = [0u32; 21];
+                    r[..14].copy_from_slice(&words);
+                    r[14..].copy_from_slice(&[x, v, fm, l0, lm, l1, h].map(f32::to_bits));
+                    recs.push(r);
+                };
+                // a smooth load over the substep: l0, then the slope and a little curvature
+                let load = |w: &mut Words, scale: f64| {
+                    let l0 = w.range(-scale, scale);
+                    let d = w.range(-0.3 * scale, 0.3 * scale);
+                    let c = w.range(-0.05 * scale, 0.05 * scale);
+                    (l0, l0 + 0.5 * d + 0.25 * c, l0 + d + c)
+                };
+                for _ in 0..300 {
+                    // sliding at speed
+                    let (l0, lm, l1) = load(&mut w, 40.0);
+                    let v = w.range(1e-3, 0.12) * if w.next() & 1 == 0 { 1.0 } else { -1.0 };
+                    rec(w.range(0.0, 0.2), v, w.range(-150.0, 150.0), l0, lm, l1);
+                    // slow, into a stop (or not): |v| from 1e-8 to 1e-2 m/s
+                    let (l0, lm, l1) = load(&mut w, 40.0);
+                    let v = 10f32.powf(w.range(-8.0, -2.0)) * if w.next() & 1 == 0 { 1.0 } else { -1.0 };
+                    rec(w.range(0.0, 0.2), v, w.range(-40.0, 40.0), l0, lm, l1);
+                    // at rest: stuck, or breaking away at the start or inside
+                    let (l0, lm, l1) = load(&mut w, 60.0);
+                    rec(w.range(0.0, 0.2), 0.0, w.range(-40.0, 40.0), l0, lm, l1);
+                    // the thread load reversing: l0 and l1 of opposite signs
+                    let a = w.range(0.1, 30.0);
+                    let b = -w.range(0.1, 30.0);
+                    let (a, b) = if w.next() & 1 == 0 { (a, b) } else { (b, a) };
+                    let lm = 0.5 * (a + b) + w.range(-1.0, 1.0);
+                    let v = if w.next() & 1 == 0 {
+                        w.range(-0.05, 0.05)
+                    } else {
+                        10f32.powf(w.range(-7.0, -3.0)) * if w.next() & 1 == 0 { 1.0 } else { -1.0 }
+                    };
+                    let x = if act.k == 0.0 {
+                        w.range(0.0, 0.2)
+                    } else {
+                        w.range(0.0, 0.01)
+                    };
+                    rec(x, v, w.range(-40.0, 40.0), a, lm, b);
+                    // at an end-stop
+                    let (l0, lm, l1) = load(&mut w, 60.0);
+                    let at = if w.next() & 1 == 0 { 0.0 } else { stroke };
+                    let v = match w.next() % 3 {
+                        0 => 0.0,
+                        1 => w.range(-0.05, 0.05),
+                        _ => w.range(-1e-4, 1e-4),
+                    };
+                    rec(at, v, w.range(-150.0, 150.0), l0, lm, l1);
+                }
+                // breakaway located inside the substep: the applied force crosses the
+                // static capacity (in either direction) between the start and the end
+                for _ in 0..100 {
+                    let x = w.range(0.0, 0.2);
+                    let kx = leg.act.k * x;
+                    let fm = w.range(-30.0, 30.0);
+                    let s = if w.next() & 1 == 0 { 1.0f32 } else { -1.0 };
+                    // a load whose applied force ends past the capacity of the direction
+                    let fl_end = s * w.range(0.0, 30.0);
+                    let cap = leg.fr.static_capacity(s, fl_end);
+                    let l1 = s * (cap + w.range(0.01, 5.0)) - fm + kx;
+                    let l0 = l1 - s * w.range(1.0, 40.0);
+                    let lm = 0.5 * (l0 + l1) + w.range(-0.5, 0.5);
+                    rec(x, 0.0, fm, l0, lm, l1);
+                }
+            }
+        }
+    }
+    recs
+}
+
+/// `friction::substep` at f32 against the shader's `friction_substep`, bit for bit, on
+/// each probe actuator and friction at three substep lengths: legs sliding through the
+/// substep; sliding slowly into a stop inside it; stuck, and breaking away inside it
+/// (the applied force crossing the static capacity between its start and end) or at
+/// its start; the thread load reversing while the leg slides (located and split there
+/// when the screw has load-dependent losses), including into a stop; resting at
+/// either end-stop with the force into it or away from it; and random states. Every
+/// branch is counted and must be exercised (the counts are printed).
+#[test]
+fn probe_friction_substep_matches_rust() {
+    let Some((p, _)) = prober("probe_friction_substep_matches_rust") else {
+        return;
+    };
+    let recs = substep_records();
+    let stroke = 0.2032f32;
+    let out = |r: &[u32; 21]| {
+        let leg = FrictionLeg::from_words(r);
+        let v: Vec<f32> = r[14..].iter().map(|&x| f(x)).collect();
+        friction::substep(&leg.act, &leg.fr, v[0], v[1], v[2], v[3], v[4], v[5], v[6])
+    };
+    // the branches the records take, from the inputs and the Rust results
+    let mut counts = std::collections::BTreeMap::<&str, usize>::new();
+    for r in &recs {
+        let leg = FrictionLeg::from_words(r);
+        let v: Vec<f32> = r[14..].iter().map(|&x| f(x)).collect();
+        let (x, v0, fm, l0, lm, l1, h) = (v[0], v[1], v[2], v[3], v[4], v[5], v[6]);
+        let (x1, v1) = out(r);
+        let mut hit = |k| *counts.entry(k).or_default() += 1;
+        if v0 != 0.0 {
+            let s = if v0 < 0.0 { -1.0 } else { 1.0 };
+            let (xs, _) = friction::slide_step(&leg.act, &leg.fr, s, x, v0, fm, l0, lm, l1, h);
+            let loaded = leg.fr.c_drive > 0.0 || leg.fr.c_back > 0.0;
+            if loaded && ((l0 - leg.act.k * x > 0.0) != (l1 - leg.act.k * xs > 0.0)) {
+                hit("thread load reversed while sliding");
+            }
+            if v1 == 0.0 {
+                hit("slid into a stop");
+            } else if v1 * s < 0.0 {
+                hit("stopped and broke away the other way");
+            } else {
+                hit("slid through");
+            }
+        } else if v1 != 0.0 {
+            hit("broke away");
+        } else if x1 != x {
+            hit("broke away and stopped again");
+        } else {
+            hit("stuck");
+        }
+        if x == 0.0 || x == stroke {
+            hit("at an end-stop");
+        }
+        if leg.fr.c_back >= 1.0 {
+            hit("self-locking screw");
+        } else if leg.fr.c_back > 0.0 {
+            hit("back-drivable screw");
+        }
+    }
+    eprintln!("probe_friction_substep records: {counts:?}");
+    for (k, min) in [
+        ("thread load reversed while sliding", 1000),
+        ("slid into a stop", 1000),
+        ("slid through", 1000),
+        ("stuck", 1000),
+        ("broke away", 1000),
+        ("at an end-stop", 1000),
+        ("self-locking screw", 1000),
+        ("back-drivable screw", 1000),
+    ] {
+        let n = counts.get(k).copied().unwrap_or(0);
+        assert!(n >= min, "only {n} records {k}");
+    }
+    p.check("probe_friction_substep", &recs, |r| {
+        let (x, v) = out(r);
+        [x.to_bits(), v.to_bits()]
+    });
+}
+
+/// `plant::advance_with_friction` at f32 (one control period: the disturbance at the
+/// stage times, the friction substeps, the end-stops and the contact logic) against
+/// the shader's `advance_with_friction`, bit for bit, on each probe actuator and
+/// friction, 1, 2 and 4 substeps: legs in mid-stroke moving or at rest under any
+/// duty, load and disturbance; legs arriving at a stop; legs resting on a stop, in
+/// contact or not, pressed into it or pulled away by less or more than their
+/// breakaway. The cases (a new contact, held on a stop, leaving it, stuck, sliding)
+/// are counted and must each be exercised.
+#[test]
+fn probe_advance_with_friction_matches_rust() {
+    let Some((p, _)) = prober("probe_advance_with_friction_matches_rust") else {
+        return;
+    };
+    let mut w = Words(15);
+    let stroke = 0.2032f32;
+    let dt = 1e-3f32;
+    let mut recs: Vec<[u32; 23]> = Vec::new();
+    for act in friction_actuators() {
+        for (_, fr) in friction_variants() {
+            for substeps in [1u32, 2, 4] {
+                let half_substep = dt as f64 / substeps as f64 / 2.0;
+                for _ in 0..150 {
+                    let dist = (
+                        w.range(0.0, 40.0) as f64,
+                        w.range(0.0, 60.0) as f64,
+                        w.range(-3.2, 3.2) as f64,
+                    );
+                    let leg = FrictionLeg::new(&act, &fr, dist, half_substep);
+                    let words = leg.words();
+                    let mut rec = |x: f32, v: f32, contact: u32, duty: f32, load: f32, t0: f32| {
+                        let mut r = [0u32; 23];
+                        r[..14].copy_from_slice(&words);
+                        r[14] = x.to_bits();
+                        r[15] = v.to_bits();
+                        r[16] = contact;
+                        r[17..21].copy_from_slice(&[duty, load, t0, dt].map(f32::to_bits));
+                        r[21] = substeps;
+                        r[22] = stroke.to_bits();
+                        recs.push(r);
+                    };
+                    let t0 = (w.next() % 18_000) as f32 * dt;
+                    // mid-stroke, any state
+                    rec(
+                        w.range(0.0, 0.2),
+                        w.range(-0.1, 0.1),
+                        0,
+                        w.range(-1.0, 1.0),
+                        w.range(-30.0, 30.0),
+                        t0,
+                    );
+                    // mid-stroke at rest, small duty: stuck or breaking away
+                    rec(
+                        w.range(0.0, 0.2),
+                        0.0,
+                        0,
+                        w.range(-0.2, 0.2),
+                        w.range(-30.0, 30.0),
+                        t0,
+                    );
+                    // arriving at a stop
+                    let near = w.range(0.0, 2e-4);
+                    let (x, v, duty) = if w.next() & 1 == 0 {
+                        (near, -w.range(0.0, 0.1), -w.range(0.0, 1.0))
+                    } else {
+                        (stroke - near, w.range(0.0, 0.1), w.range(0.0, 1.0))
+                    };
+                    rec(x, v, 0, duty, w.range(-10.0, 10.0), t0);
+                    // on a stop, in contact or not, pressed on or pulled away
+                    let at = if w.next() & 1 == 0 { 0.0 } else { stroke };
+                    let duty = if w.next() & 1 == 0 {
+                        w.range(-0.3, 0.3)
+                    } else {
+                        w.range(-1.0, 1.0)
+                    };
+                    rec(at, 0.0, w.next() & 1, duty, w.range(-20.0, 20.0), t0);
+                }
+            }
+        }
+    }
+    let out = |r: &[u32; 23]| {
+        let leg = FrictionLeg::from_words(r);
+        let mut st = LegState {
+            x: f(r[14]),
+            v: f(r[15]),
+            in_contact: r[16] != 0,
+        };
+        let contacts = plant::advance_with_friction(
+            &leg.act,
+            &leg.fr,
+            &mut st,
+            f(r[17]),
+            f(r[18]),
+            &leg.dist,
+            f(r[19]),
+            f(r[20]),
+            r[21],
+            f(r[22]),
+        );
+        [st.x.to_bits(), st.v.to_bits(), st.in_contact as u32, contacts]
+    };
+    let mut counts = std::collections::BTreeMap::<&str, usize>::new();
+    for r in &recs {
+        let o = out(r);
+        let (x0, v0, c0) = (f(r[14]), f(r[15]), r[16] != 0);
+        let (x1, v1, c1) = (f(o[0]), f(o[1]), o[2] != 0);
+        let mut hit = |k| *counts.entry(k).or_default() += 1;
+        let on_stop = |x: f32| x == 0.0 || x == stroke;
+        if o[3] > 0 {
+            hit("a new contact");
+        }
+        if c0 && c1 && o[3] == 0 && v1 == 0.0 && x1 == x0 {
+            hit("held on a stop");
+        }
+        if on_stop(x0) && v0 == 0.0 && !on_stop(x1) {
+            hit("left a stop");
+        }
+        if !on_stop(x0) && v0 == 0.0 && x1 == x0 && v1 == 0.0 {
+            hit("stuck in mid-stroke");
+        }
+        if v1 != 0.0 {
+            hit("sliding at the end");
+        }
+        if !c0 && c1 && on_stop(x0) && v0 == 0.0 {
+            hit("on a stop, not in contact, pushed past breakaway");
+        }
+    }
+    eprintln!("probe_advance_with_friction records: {counts:?}");
+    for k in [
+        "a new contact",
+        "held on a stop",
+        "left a stop",
+        "stuck in mid-stroke",
+        "sliding at the end",
+        "on a stop, not in contact, pushed past breakaway",
+    ] {
+        let n = counts.get(k).copied().unwrap_or(0);
+        assert!(n >= 100, "only {n} records: {k}");
+    }
+    p.check("probe_advance_with_friction", &recs, out);
+}
+
+/// The pieces of the friction substep against their Rust twins, bit for bit: the
+/// Stribeck curve, the sliding friction, the sliding acceleration and one sliding RK4
+/// step, on each probe actuator and friction, for speeds from 1e-8 m/s to 0.1 m/s of
+/// either sign, in either sliding direction, under any motor force and load.
+#[test]
+fn probe_friction_parts_match_rust() {
+    let Some((p, _)) = prober("probe_friction_parts_match_rust") else {
+        return;
+    };
+    let mut w = Words(16);
+    let mut recs: Vec<[u32; 22]> = Vec::new();
+    for act in friction_actuators() {
+        for (_, fr) in friction_variants() {
+            let leg = FrictionLeg::new(&act, &fr, (0.0, 0.0, 0.0), 0.0);
+            for _ in 0..1000 {
+                let mut r = [0u32; 22];
+                r[..14].copy_from_slice(&leg.words());
+                let s = if w.next() & 1 == 0 { 1.0f32 } else { -1.0 };
+                let v = if w.next() & 1 == 0 {
+                    w.range(-0.1, 0.1)
+                } else {
+                    10f32.powf(w.range(-8.0, -2.0)) * s
+                };
+                let la = w.range(-40.0, 40.0);
+                r[14..].copy_from_slice(
+                    &[
+                        s,
+                        w.range(0.0, 0.2),
+                        v,
+                        w.range(-150.0, 150.0),
+                        la,
+                        la + w.range(-3.0, 3.0),
+                        la + w.range(-6.0, 6.0),
+                        [1e-3f32, 5e-4, 2.5e-4][w.next() as usize % 3],
+                    ]
+                    .map(f32::to_bits),
+                );
+                recs.push(r);
+            }
+        }
+    }
+    p.check("probe_friction_parts", &recs, |r| {
+        let leg = FrictionLeg::from_words(r);
+        let v: Vec<f32> = r[14..].iter().map(|&x| f(x)).collect();
+        let (s, x, vv, fm, la, lm, lb, h) = (v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]);
+        let fl = la - leg.act.k * x;
+        let acc = friction::slide_accel(&leg.act, &leg.fr, s, x, vv, fm, la);
+        let (x1, v1) = friction::slide_step(&leg.act, &leg.fr, s, x, vv, fm, la, lm, lb, h);
+        [
+            leg.fr.stribeck(vv).to_bits(),
+            leg.fr.sliding(s, vv, fl).to_bits(),
+            acc.to_bits(),
+            x1.to_bits(),
+            v1.to_bits(),
+        ]
+    });
+}
+
+/// The calls `friction::substep` makes on a substep record, as `probe_friction_locate`
+/// records (the leg, a selector, 12 arguments), with the Rust results: the substep's
+/// branches followed step by step to find each call's arguments (this only chooses the
+/// inputs of that probe; the results are those of the Rust functions themselves).
+fn substep_calls(r: &[u32; 21]) -> Vec<([u32; 27], [u32; 3])> {
+    let leg = FrictionLeg::from_words(r);
+    let (a, fr) = (&leg.act, &leg.fr);
+    let v: Vec<f32> = r[14..].iter().map(|&x| f(x)).collect();
+    let (x, v, fm, l0, lm, l1, h) = (v[0], v[1], v[2], v[3], v[4], v[5], v[6]);
+    let mut calls = Vec::new();
+    let mut call = |sel: u32, args: &[f32], out: [f32; 3]| {
+        let mut rec = [0u32; 27];
+        rec[..14].copy_from_slice(&r[..14]);
+        rec[14] = sel;
+        for (i, x) in args.iter().enumerate() {
+            rec[15 + i] = x.to_bits();
+        }
+        calls.push((rec, out.map(f32::to_bits)));
+    };
+    let c1 = 3.0 * (lm - l0) - (l1 - lm);
+    let c2 = 2.0 * ((l1 - lm) - (lm - l0));
+    let (mut x, mut t0) = (x, 0.0f32);
+    let dir = |y: f32| if y < 0.0 { -1.0f32 } else { 1.0 };
+    if v != 0.0 {
+        let s = dir(v);
+        let (mut xa, mut va, mut ta) = (x, v, 0.0f32);
+        let (mut x1, mut v1) = friction::slide_step(a, fr, s, x, v, fm, l0, lm, l1, h);
+        let fl0 = l0 - a.k * x;
+        let fl1 = l1 - a.k * x1;
+        let loaded = (fr.c_drive > 0.0) | (fr.c_back > 0.0);
+        if loaded & ((fl0 > 0.0) != (fl1 > 0.0)) {
+            let (xr, vr, tr) =
+                friction::locate_load_reversal(a, fr, s, x, v, x1, v1, fl0, fl1, fm, l0, c1, c2, h);
+            call(2, &[s, x, v, x1, v1, fl0, fl1, fm, l0, c1, c2, h], [xr, vr, tr]);
+            if s * vr > 0.0 {
+                (xa, va, ta) = (xr, vr, tr);
+                (x1, v1) = friction::slide_from(a, fr, s, xr, vr, fm, l0, c1, c2, tr, h, h);
+                call(0, &[s, xr, vr, fm, l0, c1, c2, tr, h, h], [x1, v1, 0.0]);
+            }
+        }
+        if s * v1 > 0.0 {
+            return calls;
+        }
+        (x, t0) = friction::locate_stop(a, fr, s, ta, xa, va, x1, v1, fm, l0, c1, c2, h);
+        call(1, &[s, ta, xa, va, x1, v1, fm, l0, c1, c2, h], [x, t0, 0.0]);
+    }
+    let kx = a.k * x;
+    let fl0 = friction::interp(l0, c1, c2, t0 / h) - kx;
+    let fa0 = fm + fl0;
+    let s0 = dir(fa0);
+    let m0 = fr.breakaway_margin(s0, fa0, fl0);
+    let (tb, s) = if m0 > 0.0 {
+        (t0, s0)
+    } else {
+        let fl1 = l1 - kx;
+        let fa1 = fm + fl1;
+        let s1 = dir(fa1);
+        let m1 = fr.breakaway_margin(s1, fa1, fl1);
+        if m1 <= 0.0 {
+            return calls;
+        }
+        let m0s = fr.breakaway_margin(s1, fa0, fl0);
+        let tb = friction::locate_breakaway(fr, s1, fm, kx, l0, c1, c2, t0, m0s, h, m1);
+        call(3, &[s1, fm, kx, l0, c1, c2, t0, m0s, h, m1], [tb, 0.0, 0.0]);
+        (tb, s1)
+    };
+    if tb != 0.0 {
+        let (x1, v1) = friction::slide_from(a, fr, s, x, 0.0, fm, l0, c1, c2, tb, h, h);
+        call(0, &[s, x, 0.0, fm, l0, c1, c2, tb, h, h], [x1, v1, 0.0]);
+    }
+    calls
+}
+
+/// The event locations and `slide_from` of the friction substep, each against its Rust
+/// twin, bit for bit, on the arguments `friction::substep` passes them on the
+/// records of [`probe_friction_substep_matches_rust`] (found by [`substep_calls`]):
+/// where that probe says that a substep differs, this one says which piece does.
+#[test]
+fn probe_friction_locate_matches_rust() {
+    let Some((p, _)) = prober("probe_friction_locate_matches_rust") else {
+        return;
+    };
+    let calls: Vec<([u32; 27], [u32; 3])> = substep_records().iter().flat_map(substep_calls).collect();
+    for (sel, name) in [
+        "slide_from",
+        "locate_stop",
+        "locate_load_reversal",
+        "locate_breakaway",
+    ]
+    .iter()
+    .enumerate()
+    {
+        let these: Vec<&([u32; 27], [u32; 3])> = calls.iter().filter(|c| c.0[14] == sel as u32).collect();
+        eprintln!("{name}: {} calls", these.len());
+        assert!(these.len() >= 1000, "only {} calls of {name}", these.len());
+        let recs: Vec<[u32; 27]> = these.iter().map(|c| c.0).collect();
+        let want: std::collections::HashMap<[u32; 27], [u32; 3]> = these.iter().map(|c| (c.0, c.1)).collect();
+        p.check("probe_friction_locate", &recs, |r| want[r]);
     }
 }

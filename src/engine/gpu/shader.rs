@@ -14,7 +14,7 @@ use crate::engine::gpu::layout::{
 };
 use crate::engine::gpu::WORKGROUP_SIZE;
 use crate::kernel::{FINITE_BOUND, NOT_REACHED, SETPOINT_LEG_FLOATS, SETPOINT_POSE, SETPOINT_STRIDE};
-use crate::model::{linalg, mathf, rng};
+use crate::model::{friction, linalg, mathf, rng};
 
 /// The shader files in the order the module concatenates them.
 pub const FILES: &[(&str, &str)] = &[
@@ -31,6 +31,7 @@ pub const FILES: &[(&str, &str)] = &[
         "controllers.wgsl",
         include_str!("../../../shaders/controllers.wgsl"),
     ),
+    ("friction.wgsl", include_str!("../../../shaders/friction.wgsl")),
     ("kernel.wgsl", include_str!("../../../shaders/kernel.wgsl")),
 ];
 
@@ -106,6 +107,10 @@ pub fn constants() -> Vec<(&'static str, Value)> {
         ("LN_P8", F32(mathf::LN_P8)),
         ("FRAC_1_SQRT_2", F32(mathf::FRAC_1_SQRT_2)),
         ("TANH_SATURATION", F32(mathf::TANH_SATURATION)),
+        // friction: the event locations' iteration count and the Stribeck exponent's floor
+        // (`Friction::stribeck` converts it the same way)
+        ("LOCATE_ITERATIONS", U32(friction::LOCATE_ITERATIONS)),
+        ("STRIBECK_EXP_FLOOR", F32(friction::STRIBECK_EXP_FLOOR as f32)),
     ]
 }
 

@@ -7,6 +7,7 @@ use super::*;
 use crate::kernel::metrics::RunMetrics;
 use crate::kernel::test_specs;
 use crate::model::controller::Law;
+use crate::model::friction::FrictionParams;
 use crate::study::Study;
 use std::path::Path;
 
@@ -467,8 +468,9 @@ fn f32_paths_agree_with_the_f64_reference() {
     }
 }
 
-/// The whole paper path (17,940 steps, many dispatches) for one instance: every step
-/// runs and the result is the CPU's.
+/// The whole paper path (17,940 steps, many dispatches) for one instance, without
+/// friction and with the typical self-locking actuator's: every step runs and the
+/// result is the CPU's.
 #[test]
 fn a_full_length_run_matches_the_cpu() {
     let Some(gpu) = test_gpu("a_full_length_run_matches_the_cpu") else {
@@ -477,15 +479,18 @@ fn a_full_length_run_matches_the_cpu() {
     let gpu = Arc::new(gpu);
     let study = paper();
     let sp = study.setpoints().unwrap();
-    let instances = vec![study.nominal_instance()];
-    for kind in Law::ALL {
-        let run = test_specs::run_spec(&study, kind);
-        let packed = crate::kernel::pack_setpoints::<f32>(&sp);
-        let c = crate::kernel::run_instances::<f32, 6>(&run, &instances, &sp, &packed).remove(0);
-        let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 1).unwrap();
-        let g = engine.run_batch(&instances, &run).unwrap()[0].finish(&run);
-        assert_eq!(g.control_steps, sp.len());
-        assert_eq!(g, c, "{kind:?}");
+    let nominal = study.nominal_instance();
+    let [(_, locking), _] = parity_frictions();
+    for instances in [vec![nominal], vec![with_friction(&nominal, locking, |_| true)]] {
+        for kind in Law::ALL {
+            let run = test_specs::run_spec(&study, kind);
+            let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+            let c = crate::kernel::run_instances::<f32, 6>(&run, &instances, &sp, &packed).remove(0);
+            let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 1).unwrap();
+            let g = engine.run_batch(&instances, &run).unwrap()[0].finish(&run);
+            assert_eq!(g.control_steps, sp.len());
+            assert_eq!(g, c, "{kind:?}");
+        }
     }
 }
 
@@ -530,4 +535,283 @@ fn a_gain_study_on_the_gpu_matches_the_cpu() {
         assert_eq!(a, b, "point {i}: gpu {a:?} vs cpu {b:?}");
     }
     assert_eq!(g.references, c.references, "the reference points");
+}
+
+/// `inst` with the friction `fr` in the legs that `legs` selects.
+fn with_friction(inst: &InstanceSpec, fr: FrictionParams, legs: impl Fn(usize) -> bool) -> InstanceSpec {
+    let mut out = *inst;
+    for (i, leg) in out.legs.iter_mut().enumerate() {
+        if legs(i) {
+            leg.friction = fr;
+        }
+    }
+    out
+}
+
+/// The frictions of the parity tests: the typical self-locking acme actuator, and a
+/// back-drivable screw (η_f 0.8, η_b 0.6) with the same dry friction.
+fn parity_frictions() -> [(&'static str, FrictionParams); 2] {
+    let acme = FrictionParams::typical_acme_12v();
+    [
+        ("self-locking", acme),
+        (
+            "back-drivable",
+            FrictionParams {
+                forward_efficiency: 0.8,
+                backdrive_efficiency: 0.6,
+                ..acme
+            },
+        ),
+    ]
+}
+
+/// The runs of the friction parity tests: every law as in the study, then the SMC with
+/// the sign function and the super-twisting started off the surface with a band check.
+fn parity_runs(study: &Study) -> Vec<RunSpec> {
+    let mut runs: Vec<RunSpec> = Law::ALL
+        .iter()
+        .map(|&law| test_specs::run_spec(study, law))
+        .collect();
+    for law in [Law::Smc, Law::SuperTwisting] {
+        let mut run = test_specs::run_spec(study, law);
+        run.initial_velocity_error_m_s = 0.05;
+        run.band_m_s = 0.01;
+        run.settle_steps = 50;
+        if let crate::model::controller::Controller::Smc(p) = &mut run.controller {
+            p.switching = crate::model::controller::Switching::Sign;
+        }
+        runs.push(run);
+    }
+    runs
+}
+
+/// The GPU's metrics against the CPU f32 kernel's, instance by instance: every field
+/// bit for bit (the first differences are listed), then the whole metrics equal.
+fn assert_bit_identical(what: &str, gpu: &[RunMetrics], cpu: &[RunMetrics]) {
+    assert_eq!(gpu.len(), cpu.len());
+    let mut bad = Vec::new();
+    for (i, (g, c)) in gpu.iter().zip(cpu).enumerate() {
+        for ((name, x), (_, y)) in fields(g).into_iter().zip(fields(c)) {
+            if x.to_bits() != y.to_bits() {
+                bad.push(format!("instance {i} {name}: gpu {x:e} cpu {y:e}"));
+            }
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "{what}: {} fields differ; the first:\n{}",
+        bad.len(),
+        bad.iter().take(10).cloned().collect::<Vec<_>>().join("\n")
+    );
+    for (i, (g, c)) in gpu.iter().zip(cpu).enumerate() {
+        assert_eq!(g, c, "{what}: instance {i}");
+    }
+}
+
+/// The GPU against the CPU's f32 kernel with actuator friction in every leg: the
+/// typical self-locking acme actuator and a back-drivable screw, on 32 instances of
+/// the paper's platform jittered by ±20 %, over the first 3 s of the path, under every
+/// law (and the SMC with the sign function and the super-twisting started off the
+/// surface). The shader's friction substep mirrors `friction::substep` operation for
+/// operation (the probes compare it bit for bit), so every metric must be identical to
+/// the bit. The friction changes the runs (the tracking error differs from the
+/// frictionless run's), so the comparison is of the friction model.
+#[test]
+fn gpu_matches_the_cpu_f32_path_with_friction() {
+    let Some(gpu) = test_gpu("gpu_matches_the_cpu_f32_path_with_friction") else {
+        return;
+    };
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(3000);
+    let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+    let nominal = study.nominal_instance();
+    let bare: Vec<InstanceSpec> = (0..32).map(|i| nominal.jittered(7, i, 0.2)).collect();
+    for run in &parity_runs(&study) {
+        let label = run.controller.law().label();
+        let frictionless = crate::kernel::run_instances::<f32, 48>(run, &bare, &sp, &packed);
+        for (name, fr) in parity_frictions() {
+            let instances: Vec<InstanceSpec> = bare.iter().map(|i| with_friction(i, fr, |_| true)).collect();
+            let cpu = crate::kernel::run_instances::<f32, 48>(run, &instances, &sp, &packed);
+            let mut engine = GpuEngine::new(gpu.clone(), run, &sp, instances.len()).unwrap();
+            let g: Vec<RunMetrics> = engine
+                .run_batch(&instances, run)
+                .unwrap()
+                .iter()
+                .map(|a| a.finish(run))
+                .collect();
+            let mean =
+                |m: &[RunMetrics]| m.iter().map(|m| m.mean_abs_error_sum_mm).sum::<f64>() / m.len() as f64;
+            let contacts: usize = cpu.iter().map(|m| m.end_stop_contacts as usize).sum();
+            eprintln!(
+                "{label}, {name}: mean accumulated error {:.4} mm (frictionless {:.4} mm), {contacts} end-stop contacts",
+                mean(&cpu),
+                mean(&frictionless)
+            );
+            assert_ne!(
+                mean(&cpu),
+                mean(&frictionless),
+                "{label}, {name}: friction changed nothing"
+            );
+            assert_bit_identical(&format!("{label}, {name}"), &g, &cpu);
+        }
+    }
+}
+
+/// One batch mixing instances without friction, with friction in every leg (both
+/// screws), with friction in some legs only, and overloaded (40 times the payload, more
+/// than full duty holds) on back-drivable screws, which sag into the retracted
+/// end-stops, under every law: the GPU's metrics are the CPU f32 kernel's to the bit,
+/// and the frictionless instances' are those of a batch without any friction (a leg
+/// without friction takes the frictionless plant's arithmetic on both backends,
+/// whatever its neighbours have).
+#[test]
+fn a_batch_mixing_friction_and_none_matches_the_cpu() {
+    let Some(gpu) = test_gpu("a_batch_mixing_friction_and_none_matches_the_cpu") else {
+        return;
+    };
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(1500);
+    let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+    let nominal = study.nominal_instance();
+    let [(_, locking), (_, drivable)] = parity_frictions();
+    let instances: Vec<InstanceSpec> = (0..48)
+        .map(|i| {
+            let inst = nominal.jittered(11, i, 0.2);
+            match i % 6 {
+                0 | 3 => inst,
+                1 => with_friction(&inst, locking, |_| true),
+                2 => with_friction(&inst, drivable, |_| true),
+                4 => with_friction(&inst, locking, |leg| leg % 2 == 0),
+                _ => InstanceSpec {
+                    payload_kg: 40.0 * inst.payload_kg,
+                    ..with_friction(&inst, drivable, |_| true)
+                },
+            }
+        })
+        .collect();
+    let plain: Vec<InstanceSpec> = instances
+        .iter()
+        .filter(|i| i.legs.iter().all(|l| l.friction == FrictionParams::none()))
+        .copied()
+        .collect();
+    for run in &parity_runs(&study) {
+        let label = run.controller.law().label();
+        let cpu = crate::kernel::run_instances::<f32, 48>(run, &instances, &sp, &packed);
+        let mut engine = GpuEngine::new(gpu.clone(), run, &sp, instances.len()).unwrap();
+        let g: Vec<RunMetrics> = engine
+            .run_batch(&instances, run)
+            .unwrap()
+            .iter()
+            .map(|a| a.finish(run))
+            .collect();
+        let contacts: u32 = cpu.iter().skip(5).step_by(6).map(|m| m.end_stop_contacts).sum();
+        eprintln!("{label}: {contacts} end-stop contacts of the overloaded instances");
+        assert!(contacts > 0, "{label}: the overloaded legs never reached a stop");
+        assert_bit_identical(&format!("{label}, mixed batch"), &g, &cpu);
+        // the frictionless instances, alone: the vectorised CPU path and the GPU again
+        let alone = crate::kernel::run_instances::<f32, 48>(run, &plain, &sp, &packed);
+        let mut engine = GpuEngine::new(gpu.clone(), run, &sp, plain.len()).unwrap();
+        let g_alone: Vec<RunMetrics> = engine
+            .run_batch(&plain, run)
+            .unwrap()
+            .iter()
+            .map(|a| a.finish(run))
+            .collect();
+        assert_bit_identical(&format!("{label}, frictionless alone"), &g_alone, &alone);
+        let mixed: Vec<RunMetrics> = instances
+            .iter()
+            .zip(&g)
+            .filter(|(i, _)| i.legs.iter().all(|l| l.friction == FrictionParams::none()))
+            .map(|(_, m)| m.clone())
+            .collect();
+        assert_bit_identical(
+            &format!("{label}, frictionless in the mixed batch"),
+            &mixed,
+            &alone,
+        );
+    }
+}
+
+/// The dispatch lengths that [`max_steps_per_dispatch`] allows. Without friction the
+/// paper's runs keep [`MAX_STEPS_PER_DISPATCH`]. The bound is at least as cautious as
+/// lavapipe itself: the frictionless kernel was measured to stop after 979 steps in
+/// one dispatch, and [`loop_passes`] allows fewer. With friction, dispatches shorten
+/// as the substeps (each with its three event locations) grow.
+#[test]
+fn dispatches_stay_within_the_loop_budget() {
+    let study = paper();
+    for law in Law::ALL {
+        let run = test_specs::run_spec(&study, law);
+        assert_eq!(max_steps_per_dispatch(&run, false), MAX_STEPS_PER_DISPATCH);
+        let (step, frame, leave) = loop_passes(&run, false);
+        let allowed = (LOOP_BUDGET - leave) as f64 / (step as f64 + frame as f64 / run.log_every as f64);
+        assert!(allowed < 979.0, "{allowed} steps of {step} passes");
+    }
+    let mut run = test_specs::run_spec(&study, Law::Smc);
+    let mut last = usize::MAX;
+    for substeps in [1, 2, 4, 8, 16, 32, 64] {
+        run.substeps = substeps;
+        let n = max_steps_per_dispatch(&run, true);
+        eprintln!("{substeps} substeps with friction: {n} steps per dispatch");
+        assert!(
+            n >= 1 && n < last && n < MAX_STEPS_PER_DISPATCH,
+            "{substeps}: {n}"
+        );
+        last = n;
+    }
+}
+
+/// Batches in dispatches as long as [`max_steps_per_dispatch`] allows, where the
+/// friction substep's event locations are busiest (the SMC with the sign function
+/// chatters, so that legs stop and break away all the time), at 2, 8 and 32 substeps:
+/// every instance runs every step, and the metrics are the CPU f32 kernel's to the bit.
+/// And the same without friction at 32 substeps. (Without the bound, lavapipe's loop
+/// budget ends a dispatch of 256 steps early from 8 substeps on.)
+#[test]
+fn dispatches_at_the_loop_budget_run_every_step() {
+    let Some(gpu) = test_gpu("dispatches_at_the_loop_budget_run_every_step") else {
+        return;
+    };
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(1024);
+    let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+    let nominal = study.nominal_instance();
+    let [(_, locking), (_, drivable)] = parity_frictions();
+    let plain: Vec<InstanceSpec> = (0..64).map(|i| nominal.jittered(5, i, 0.2)).collect();
+    let with: Vec<InstanceSpec> = plain
+        .iter()
+        .enumerate()
+        .map(|(i, inst)| with_friction(inst, if i % 2 == 0 { locking } else { drivable }, |_| true))
+        .collect();
+    let sign = parity_runs(&study).remove(3);
+    assert!(matches!(
+        sign.controller,
+        crate::model::controller::Controller::Smc(p) if p.switching == crate::model::controller::Switching::Sign
+    ));
+    for (instances, friction, substeps) in [
+        (&with, true, 2),
+        (&with, true, 8),
+        (&with, true, 32),
+        (&plain, false, 32),
+    ] {
+        let mut run = sign.clone();
+        run.substeps = substeps;
+        let cpu = crate::kernel::run_instances::<f32, 48>(&run, instances, &sp, &packed);
+        let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, instances.len()).unwrap();
+        engine.kernel(friction).unwrap().chunk = Some(MAX_STEPS_PER_DISPATCH);
+        let g: Vec<RunMetrics> = engine
+            .run_batch(instances, &run)
+            .unwrap_or_else(|e| panic!("{substeps} substeps, friction {friction}: {e}"))
+            .iter()
+            .map(|a| a.finish(&run))
+            .collect();
+        eprintln!(
+            "{substeps} substeps, friction {friction}: {} steps per dispatch",
+            max_steps_per_dispatch(&run, friction)
+        );
+        assert_bit_identical(&format!("{substeps} substeps, friction {friction}"), &g, &cpu);
+    }
 }
