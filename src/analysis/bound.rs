@@ -317,7 +317,8 @@ pub fn surface_gains(lambda_p: f64, lambda_i: f64) -> (f64, f64) {
     let sq = disc.abs().sqrt().max(1e-9 * lambda_p);
     // impulse response of the homogeneous system from e(0) = 1, z(0) = 0:
     // e(t), and ė(t) − δ(t) = −λ_P e − λ_I z
-    let (e_at, de_at): (Box<dyn Fn(f64) -> f64>, Box<dyn Fn(f64) -> f64>);
+    type Response = Box<dyn Fn(f64) -> f64>;
+    let (e_at, de_at): (Response, Response);
     let (slow, fast, period);
     if disc >= 0.0 {
         let (p1, p2) = ((-lambda_p + sq) / 2.0, (-lambda_p - sq) / 2.0);
@@ -460,7 +461,7 @@ pub fn ultimate_band(phi_m_s: f64, eta: f64, ratio: f64) -> Option<f64> {
 
 /// The probability per run with which the bound may be exceeded by the sensor's noise
 /// (the noise allowance `k σ`, module docs) when the study does not say.
-pub const DEFAULT_NOISE_PROBABILITY: f64 = 0.01;
+pub use crate::study::gain_study::DEFAULT_NOISE_PROBABILITY;
 
 /// The sensor and sampling terms of the module docs (SI units).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]

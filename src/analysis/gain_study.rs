@@ -525,13 +525,6 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
             .map(|(sw, eta)| a.band(eta, phi, sw).0)
             .fold(0.0f64, f64::max);
         let need = START_OUTSIDE * widest;
-        if std::env::var_os("HEXROBUST_DEBUG_BOUND").is_some() {
-            eprintln!(
-                "s0 {:.4}: cont {:.4} sampled {:.4} sat {:.4} eq {:.3} p settled {:.2} sampled {:.2} widest {:.4} Δ {:.4} friction {:.2}",
-                s0, a.continuous.eta_min, a.eta_min_sampled, a.eta_saturation, a.max_equivalent_duty,
-                a.settled.p_tilde_max_n, a.sampled.p_tilde_max_n, widest, a.terms.surface_error_m_s, a.friction_n
-            );
-        }
         if need <= s0 {
             return full(s0).map(Some);
         }
@@ -1671,9 +1664,9 @@ mod tests {
             assert!(e.contains(&format!("field `{field}`")), "{e}");
         }
         let s = Study::parse(SG, Path::new("studies/x.toml")).unwrap();
-        assert_eq!(s.epsilon_n(), Some(0.5));
-        // 13 ratios × 2 switching functions, and the PI at its own gains
-        assert_eq!(s.grid_points(), 27);
+        assert_eq!(s.epsilon_n(), Some(2.0));
+        // 7 ratios × 2 switching functions, and the PI at its own gains
+        assert_eq!(s.grid_points(), 15);
         let s = Study::parse(
             &SG.replacen("epsilon_n = 2.0", "epsilon_n = 0.25", 1),
             Path::new("studies/x.toml"),

@@ -839,39 +839,6 @@ mod tests {
         (s, mc)
     }
 
-    #[test]
-    #[ignore]
-    fn zz_scan_divergence() {
-        for steps in [300usize, 600, 700, 800, 1000] {
-            for range in [2.0e3, 5.0e3, 1.0e4, 2.0e4, 5.0e4, 2.0e5] {
-                let (study, mut mc) = robustness();
-                let p = mc
-                    .params
-                    .iter_mut()
-                    .find(|p| p.name == "actuator.damping_n_s_per_m")
-                    .unwrap();
-                p.distribution = Distribution::Uniform {
-                    lo: -range,
-                    hi: range,
-                };
-                p.legs = crate::study::uncertainty::Legs::Shared;
-                mc.instances = 16;
-                let sp = study.setpoints().unwrap().truncated(steps);
-                let out = simulate(&study, &mc, &sp, 16, 0..16, BackendChoice::Cpu, None, |_| {}).unwrap();
-                let dpi = out.rows.iter().filter(|r| r.runs[0].diverged).count();
-                let dsmc = out.rows.iter().filter(|r| r.runs[1].diverged).count();
-                let neg = out.rows.iter().filter(|r| r.values[0] < 0.0).count();
-                eprintln!(
-                    "SCAN steps {steps} range {range}: pi {dpi} smc {dsmc} negative {neg} values0 {:?}",
-                    out.rows
-                        .iter()
-                        .map(|r| (r.values[0], r.runs[0].diverged))
-                        .collect::<Vec<_>>()
-                );
-            }
-        }
-    }
-
     /// Diverging instances are flagged, count as failures and in their own column,
     /// and the run goes on to the end.
     #[test]
@@ -889,7 +856,11 @@ mod tests {
         };
         p.legs = crate::study::uncertainty::Legs::Shared; // one value for all legs: about half the platforms run away
         mc.instances = 16;
-        let sp = study.setpoints().unwrap().truncated(300);
+        // through the first 0.5 s of the sweep: over the 0.5 s hold before it the legs
+        // stay stuck (the duty is under the breakaway force and the self-locking screw
+        // carries the payload), so a negative damping has no speed to amplify until the
+        // path moves the legs (measured: 8 of the 16 run away under the PI)
+        let sp = study.setpoints().unwrap().truncated(1000);
         let out = simulate(&study, &mc, &sp, 16, 0..16, BackendChoice::Cpu, None, |_| {}).unwrap();
         assert_eq!(out.rows.len(), 16, "every instance reported");
         let diverged = out.rows.iter().filter(|r| r.runs[0].diverged).count();

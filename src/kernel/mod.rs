@@ -1045,14 +1045,15 @@ mod tests {
     /// run's statistics, not step by step: 2 % on averages over the run.
     ///
     /// Under the super-twisting law that holds for the mean power only (measured
-    /// 6.7e-4). Its integrator switches on sgn(s) at every sample, so once a count flips
-    /// the two runs' `w` take different walks and the slow surface dynamics
-    /// (λ_P = 0.4 /s) turn that into a different error history: this is the law's own
-    /// sensitivity, not the precision's, since the f64 run started 1 µm/s faster moves
-    /// as far (mean error 0.866 → 0.875 mm, RMS z 0.058 → 0.096 mm; the SMC's stay
-    /// within 0.2 %). So the mean accumulated error is held to 20 % (measured: f32
-    /// 0.967 mm, f64 0.866 mm, 11.6 %) and the RMS z error is not compared here; the
-    /// population test in `engine::gpu::tests` compares both on means over 1000
+    /// 5.2e-4). Its integrator switches on sgn(s) at every sample and the test gains
+    /// track to a third of a sensor count, so once a count flips the two runs' `w` take
+    /// different walks and the error history differs: this is the law's own
+    /// sensitivity to single counts, not the precision's, since refining the plant's
+    /// step moves the same figures by the same order (see
+    /// `refining_the_internal_step_changes_metrics_by_less_than_5e_3`; the SMC's stay
+    /// within 3e-4 here). So the mean accumulated error is held to 20 % (measured: f32
+    /// 0.062 mm, f64 0.064 mm, 3.4 %) and the RMS z error is not compared here (7 %);
+    /// the population test in `engine::gpu::tests` compares both on means over 1000
     /// instances.
     #[test]
     fn f32_path_agrees_with_the_f64_reference_on_the_run_metrics() {

@@ -62,6 +62,11 @@ fn eq(h: &mut String, text: &str) {
 fn what_it_sets(field: &str) -> Option<&'static str> {
     Some(match field {
         "actuator.damping_n_s_per_m" => "the no-load speed F_max / b, hence the PI's lag and so its error",
+        "actuator.mass_kg" => "the mechanical time constant m / b",
+        "friction.coulomb_n" | "friction.breakaway_n" => "the dead band every controller must cross, and the holds",
+        "friction.forward_efficiency" | "friction.backdrive_efficiency" => {
+            "how much the payload impedes extension against retraction: the PI's upper against lower error"
+        }
         "actuator.power_max_w" => "the scale of every power figure (power = |duty| · P_max)",
         "disturbance.amplitude_n" => {
             "the SMC's residual error: the SMC cancels the modelled load, and what is left is the unmodelled force"
@@ -190,7 +195,7 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
             "x is the actuator's extension from full retraction, so the leg length is l = l_min + x (l_min = {} mm, stroke {} mm); d_c is the duty. The moving mass, viscous friction (dominated by back-EMF) and stiffness reflected to the rod are m = {} kg, b = {} N·s/m{}, k = {} N/m; the force at full duty is F_max = {} N. So the no-load speed F_max / b is {} mm/s and the mechanical time constant m / b is {} ms. End stops clamp the extension to [0, stroke], zero a velocity pointing further into the stop, and count a contact on arrival.",
             si(g.stroke_min_m * 1e3),
             fmt_num(stroke_mm, 1),
-            v(a.m),
+            format!("{}{}", v(a.m), cal("actuator.mass_kg")),
             v(a.b),
             cal("actuator.damping_n_s_per_m"),
             v(a.k),
@@ -199,6 +204,31 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
             fmt_num(a.m / a.b * 1e3, 1),
         ),
     );
+
+    let f = &study.friction;
+    if *f != crate::model::friction::FrictionParams::none() {
+        h.push_str("<h3>Friction</h3>\n");
+        para(
+            &mut h,
+            &format!(
+                "Dry friction and the lead screw (docs/model.md, Friction): Coulomb F_c = {} N{}, breakaway F_s = {} N{}, Stribeck velocity {} mm/s; the screw's forward efficiency η_f = {}{} and back-drive efficiency η_b = {}{}{}. The friction acts as m v̇ = F_max d − b v + F_L − sgn(v) [F₀(v) + c |F_L|], c = 1 − η_b when the load drives, 1/η_f − 1 when the motor does; a leg at rest stays put while the applied force is within F_s + c |F_L|. The controllers' model has no friction.",
+                v(f.coulomb_n),
+                cal("friction.coulomb_n"),
+                v(f.breakaway_n),
+                cal("friction.breakaway_n"),
+                v(f.stribeck_velocity_m_s * 1e3),
+                v(f.forward_efficiency),
+                cal("friction.forward_efficiency"),
+                v(f.backdrive_efficiency),
+                cal("friction.backdrive_efficiency"),
+                if f.self_locking() {
+                    ": self-locking, so a held leg does not sag under the payload"
+                } else {
+                    ""
+                },
+            ),
+        );
+    }
 
     h.push_str("<h3>Perturbation</h3>\n");
     let com = study.com_offset_m.map(|c| si(c * 1e3)).join(", ");

@@ -23,6 +23,11 @@ use serde::{Deserialize, Serialize};
 /// The margin ε (N) of the reaching condition F η > |p̃| + ε when a study gives none.
 pub const DEFAULT_EPSILON_N: f64 = 0.5;
 
+/// The probability per run with which the sensor's noise may exceed the switching-gain
+/// bound's allowance for it (`switching_gain.noise_probability`) when the study does
+/// not say.
+pub const DEFAULT_NOISE_PROBABILITY: f64 = 0.01;
+
 fn both() -> Vec<Switching> {
     vec![Switching::Tanh, Switching::Sign]
 }
@@ -364,9 +369,7 @@ pub fn validate(
             r.initial_velocity_error_mm_s,
             problems,
         );
-        let noise_probability = r
-            .noise_probability
-            .unwrap_or(crate::analysis::bound::DEFAULT_NOISE_PROBABILITY);
+        let noise_probability = r.noise_probability.unwrap_or(DEFAULT_NOISE_PROBABILITY);
         if !(noise_probability > 0.0 && noise_probability < 1.0) {
             problem(
                 problems,

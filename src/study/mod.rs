@@ -1610,7 +1610,7 @@ mod tests {
         assert_eq!(s.control_steps(), s.setpoints().unwrap().len() as u64);
         assert_eq!(s.grid_points(), 1);
         assert!(s.check_workload(1000).is_ok());
-        // the paper's path (24.4 s, 24,4xx steps) takes at most MAX_INSTANCE_STEPS / steps
+        // the paper's path (23.85 s, 23,853 steps) takes at most MAX_INSTANCE_STEPS / steps
         // instances, fewer than the 32-bit index allows: the cap is exact at its edge
         let most = MAX_INSTANCE_STEPS / s.control_steps();
         assert!(most < crate::study::uncertainty::MAX_INSTANCES, "{most}");

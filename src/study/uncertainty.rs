@@ -1722,8 +1722,9 @@ mod tests {
 
     /// The robustness study with `[friction]` (an acme screw: F_c 6 N, F_s 9 N, v_s
     /// 2 mm/s, η_f 0.37, η_b −0.64, over the paper study's; when `friction` is false,
-    /// the friction it inherits from the paper study is unset: no friction and an ideal
-    /// screw) and the `[uncertainty.friction]` entries `entries`.
+    /// the friction it inherits from the paper study is unset, and with it the list of
+    /// calibrated fields, which names friction fields: no friction and an ideal screw)
+    /// and the `[uncertainty.friction]` entries `entries`.
     fn with_friction(friction: bool, entries: &str) -> Result<Study, String> {
         let mut text = ROBUST.to_string();
         if friction {
@@ -1733,7 +1734,11 @@ mod tests {
         } else {
             let unset = "unset = [\"paper\"]";
             assert!(text.contains(unset), "robustness.toml no longer has `{unset}`");
-            text = text.replacen(unset, "unset = [\"paper\", \"friction\"]", 1);
+            text = text.replacen(
+                unset,
+                "unset = [\"paper\", \"friction\", \"study.calibrated\"]",
+                1,
+            );
         }
         text.push_str(&format!("\n[uncertainty.friction]\n{entries}\n"));
         Study::parse(&text, Path::new("studies/bad.toml")).map_err(|e| e.to_string())

@@ -218,7 +218,7 @@ fn trace_writes_the_full_time_series() {
     }
     let rows: Vec<&str> = lines.collect();
     // the forces on the leg and its true velocity: the weight pushes every leg
-    // shorter; the disturbance stays within its amplitude (1.35 N) and reaches it
+    // shorter; the disturbance stays within its amplitude (0.43 N) and reaches it
     // (0.5 Hz over a path of more than 10 s); the true velocity is the derivative of
     // the true length (its backward difference over one step, to within the change
     // of velocity in 1 ms)
@@ -240,7 +240,10 @@ fn trace_writes_the_full_time_series() {
         "the payload pushes leg 1 shorter"
     );
     let d_max = rows.iter().map(|r| num(r, d1).abs()).fold(0.0, f64::max);
-    assert!(d_max <= 1.35 + 1e-9 && d_max > 1.3, "max |disturbance| {d_max} N");
+    assert!(
+        d_max <= 0.43 + 1e-9 && d_max > 0.41,
+        "max |disturbance| {d_max} N"
+    );
     let worst = rows
         .windows(2)
         .map(|w| {
@@ -334,11 +337,41 @@ fn run_writes_the_report_and_reproduces_the_headline_figures() {
         "errors {e_pi} / {e_smc}"
     );
     assert!(within(e_pi / e_smc, 3.45 / 0.78, 0.25), "ratio {}", e_pi / e_smc);
+    // the SMC draws a little more power than the PI (paper: 9.62 against 9.41 W), and
+    // each is within the calibration's 10 % of the paper's figure
     let (p_pi, p_smc) = (m("pi", "mean_power_w"), m("smc", "mean_power_w"));
-    assert!(within(p_smc, p_pi, 0.10), "powers {p_pi} / {p_smc}");
-    assert!(within(p_pi, 9.41, 0.25) && within(p_smc, 9.62, 0.25));
-    assert!(within(m("pi", "peak_leg_error_mm"), 2.0, 0.25));
-    assert!(m("smc", "peak_leg_error_mm") < 0.5);
+    assert!(
+        p_smc > p_pi && within(p_pi, 9.41, 0.10) && within(p_smc, 9.62, 0.10),
+        "powers {p_pi} / {p_smc}"
+    );
+    // the SMC keeps every leg within the paper's 0.5 mm, and the PI's peak is at least
+    // the paper's four times the SMC's (2 mm against 0.5 mm). The PI's peak near 2 mm
+    // is a target the calibration misses (docs/model.md, "What the calibration
+    // meets"), and summary.json says so beside the targets it meets
+    let (peak_pi, peak_smc) = (m("pi", "peak_leg_error_mm"), m("smc", "peak_leg_error_mm"));
+    assert!(
+        peak_smc < 0.5 && peak_pi > 4.0 * peak_smc,
+        "peaks {peak_pi} / {peak_smc}"
+    );
+    let met = |target: &str| {
+        s["calibration"]["targets"]
+            .as_array()
+            .expect("summary.json has calibration.targets")
+            .iter()
+            .find(|t| t["target"] == target)
+            .unwrap_or_else(|| panic!("no calibration target {target:?}"))["met"]
+            .as_bool()
+            .unwrap()
+    };
+    assert!(!met("PI upper error near +2 mm"));
+    for target in [
+        "SMC mean accumulated error",
+        "PI mean power",
+        "SMC mean power",
+        "SMC within 0.5 mm on every leg while the set-points move",
+    ] {
+        assert!(met(target), "{target}");
+    }
     let _ = std::fs::remove_dir_all(out);
 }
 
@@ -399,7 +432,7 @@ fn a_study_with_three_named_controllers_reports_each() {
         assert!(out.join("figures").join(format!("{fig}.png")).is_file(), "{fig}");
     }
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(html.contains("Super-twisting sliding mode") && html.contains("k₁ = 1 duty per √(m/s)"));
+    assert!(html.contains("Super-twisting sliding mode") && html.contains("k₁ = 0.1 duty per √(m/s)"));
 
     let csv = temp_dir("trace-stw").with_extension("csv");
     let o = hexrobust(&[
@@ -1198,14 +1231,31 @@ fn a_gain_sweep_runs_every_grid_point() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
-/// On the paper's study the model is exact, so |p̃| is the disturbance bound alone and
-/// η_min = (A + ε) / F_max = (1.35 + 0.5) / 150.
+/// On the paper's study the model of m, b, k and F_max is exact, so |p̃| is the
+/// disturbance bound and the friction the controllers do not model, and
+/// η_min = (A + F_fr + ε) / F_max = (0.43 + F_fr + 0.5) / 150. The friction allowance
+/// is the breakaway force plus the thread's loss on the largest load the screw carries
+/// while the load drives, F_fr = F_s + (1 − η_b) W = 1.67 + 1.15 W (the self-locking
+/// screw's load-driving loss, 1.15, is above its motor-driving one, 1/0.59 − 1 = 0.69).
 #[test]
 fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
     let o = run_ok(&["bound", "studies/paper.toml", "--json"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    let eta_min = v["bound"]["eta_min"].as_f64().unwrap();
-    assert!((eta_min - 1.85 / 150.0).abs() < 1e-12, "{eta_min}");
+    let num = |x: &serde_json::Value| x.as_f64().unwrap_or_else(|| panic!("not a number: {x}"));
+    let load = num(&v["analysis"]["thread_load_max_n"]);
+    let friction = num(&v["analysis"]["friction_n"]);
+    assert!(load > 0.0, "{load}");
+    assert!(
+        (friction - (1.67 + 1.15 * load)).abs() < 1e-9,
+        "{friction} N for {load} N"
+    );
+    let p_tilde = num(&v["bound"]["p_tilde_max_n"]);
+    assert!((p_tilde - (0.43 + friction)).abs() < 1e-9, "{p_tilde}");
+    let eta_min = num(&v["bound"]["eta_min"]);
+    assert!(
+        (eta_min - (0.43 + friction + 0.5) / 150.0).abs() < 1e-12,
+        "{eta_min}"
+    );
     let o = run_ok(&["bound", "studies/robustness.toml"]);
     assert!(stdout(&o).contains("eta_min = "), "{}", stdout(&o));
 }
@@ -1454,7 +1504,7 @@ fn the_chattering_study_runs_the_super_twisting_grid() {
     }
     let own: Vec<&&serde_json::Value> = stw.iter().filter(|p| p["paper_gains"] == true).collect();
     assert_eq!(own.len(), 1);
-    assert_eq!(own[0]["k1_per_sqrt_m_s"].as_f64(), Some(0.75));
+    assert_eq!(own[0]["k1_per_sqrt_m_s"].as_f64(), Some(0.1));
     assert_eq!(own[0]["k2_per_s"].as_f64(), Some(1.0));
     // the front is over every point: its indices carry the flag, and the super-twisting
     // grid has a front of its own
