@@ -192,10 +192,11 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
     para(
         &mut h,
         &format!(
-            "x is the actuator's extension from full retraction, so the leg length is l = l_min + x (l_min = {} mm, stroke {} mm); d_c is the duty. The moving mass, viscous friction (dominated by back-EMF) and stiffness reflected to the rod are m = {} kg, b = {} N·s/m{}, k = {} N/m; the force at full duty is F_max = {} N. So the no-load speed F_max / b is {} mm/s and the mechanical time constant m / b is {} ms. End stops clamp the extension to [0, stroke], zero a velocity pointing further into the stop, and count a contact on arrival.",
+            "x is the actuator's extension from full retraction, so the leg length is l = l_min + x (l_min = {} mm, stroke {} mm); d_c is the duty. The moving mass, viscous friction (dominated by back-EMF) and stiffness reflected to the rod are m = {} kg{}, b = {} N·s/m{}, k = {} N/m; the force at full duty is F_max = {} N. So the no-load speed F_max / b is {} mm/s and the mechanical time constant m / b is {} ms. End stops clamp the extension to [0, stroke], zero a velocity pointing further into the stop, and count a contact on arrival.",
             si(g.stroke_min_m * 1e3),
             fmt_num(stroke_mm, 1),
-            format!("{}{}", v(a.m), cal("actuator.mass_kg")),
+            v(a.m),
+            cal("actuator.mass_kg"),
             v(a.b),
             cal("actuator.damping_n_s_per_m"),
             v(a.k),

@@ -661,7 +661,7 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
     let section = &html[model..model + html[model..].find("</section>").unwrap()];
     for s in [
         "m ẍ + b ẋ + k x = F_max d_c + p(t)",
-        "m = 5 kg, b = 1020 N·s/m <span class=\"badge\">CALIBRATION</span>",
+        "m = 5 kg <span class=\"badge\">CALIBRATION</span>, b = 1020 N·s/m <span class=\"badge\">CALIBRATION</span>",
         "A = 0.43 N <span class=\"badge\">CALIBRATION</span>",
         "fourth-order Runge–Kutta in 2 equal substeps",
         "12-bit counts",

@@ -1461,9 +1461,9 @@ mod tests {
             m.contains("field `uncertainty.actuator.mass_kg.percent`: -15 must not be negative"),
             "{m}"
         );
-        let m = with("instances = 15000", "instances = 0").unwrap_err();
+        let m = with("instances = 3000", "instances = 0").unwrap_err();
         assert!(m.contains("field `montecarlo.instances`: 0 instances"), "{m}");
-        let m = with("instances = 15000", "instances = 5000000000").unwrap_err();
+        let m = with("instances = 3000", "instances = 5000000000").unwrap_err();
         assert!(
             m.contains("field `montecarlo.instances`: 5000000000 instances"),
             "{m}"
@@ -1661,7 +1661,7 @@ mod tests {
     #[test]
     fn instances_times_control_steps_are_capped() {
         // 4 × 10^9 instances of a 2000 s path
-        let text = ROBUST.replacen("instances = 15000", "instances = 4000000000", 1)
+        let text = ROBUST.replacen("instances = 3000", "instances = 4000000000", 1)
             + "\n[trajectory]\nhold_end_s = 2000.0\n";
         let m = names_field(
             Study::parse(&text, Path::new("studies/bad.toml")).map_err(|e| e.to_string()),
@@ -1670,7 +1670,7 @@ mod tests {
         assert!(m.contains("instance-steps"), "{m}");
         // a sweep's points count: 10,000 points × 10^6 instances × 18,001 steps
         let text = ROBUST
-            .replacen("instances = 15000", "instances = 1000000", 1)
+            .replacen("instances = 3000", "instances = 1000000", 1)
             .replacen(
                 "[montecarlo]",
                 "[sweep]\n\"controllers.smc.eta\" = { from = 0.1, to = 1.0, steps = 10000 }\n\n[montecarlo]",
