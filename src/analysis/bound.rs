@@ -627,7 +627,7 @@ pub fn analyse(
     initial_s_m_s: f64,
     noise_probability: f64,
 ) -> Result<Analysis, String> {
-    let mut a = analyse_at(
+    let a = analyse_at(
         study,
         controller,
         sp,
@@ -636,16 +636,19 @@ pub fn analyse(
         noise_probability,
         None,
     )?;
-    a.void_noise_counts = void_noise(
-        study,
-        controller,
-        sp,
-        epsilon_n,
-        initial_s_m_s,
-        noise_probability,
-        &a,
-    );
-    Ok(a)
+    Ok(with_void_noise(study, controller, sp, a))
+}
+
+/// An analysis of [`analyse_quick`] completed with [`Analysis::void_noise_counts`], for
+/// the same study, controller and set-points.
+pub fn with_void_noise(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    mut a: Analysis,
+) -> Analysis {
+    a.void_noise_counts = void_noise(study, controller, sp, &a);
+    a
 }
 
 /// [`analyse`] without [`Analysis::void_noise_counts`] (a bisection of a dozen more
@@ -674,11 +677,9 @@ fn void_noise(
     study: &crate::study::Study,
     controller: &crate::study::NamedController,
     sp: &Setpoints,
-    epsilon_n: f64,
-    s0: f64,
-    p: f64,
     a: &Analysis,
 ) -> Option<f64> {
+    let (epsilon_n, s0, p) = (a.epsilon_n, a.reaching.initial_s_m_s, a.terms.noise_probability);
     if a.admissible.is_some() {
         return None;
     }

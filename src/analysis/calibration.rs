@@ -276,47 +276,40 @@ fn scaled(study: &Study, field: &str, factor: f64) -> Result<Study, StudyError> 
 
 /// The number at the dotted `field` of the study as written, if there is one.
 fn number_at(study: &Study, field: &str) -> Option<f64> {
-    let table: toml::Table = toml::from_str(&study.to_toml()).ok()?;
-    let mut v: Option<&toml::Value> = None;
-    for (n, part) in field.split('.').enumerate() {
-        v = if n == 0 {
-            table.get(part)
-        } else {
-            v.and_then(|v| v.get(part))
-        };
+    let mut table: toml::Table = toml::from_str(&study.to_toml()).ok()?;
+    slot(&mut table, field).and_then(|v| as_number(v))
+}
+
+/// The value at the dotted `field` of a study's table.
+fn slot<'a>(table: &'a mut toml::Table, field: &str) -> Option<&'a mut toml::Value> {
+    let mut parts = field.split('.');
+    let mut v = table.get_mut(parts.next()?)?;
+    for part in parts {
+        v = v.get_mut(part)?;
     }
-    v.and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+    Some(v)
+}
+
+/// A TOML number as `f64`.
+fn as_number(v: &toml::Value) -> Option<f64> {
+    v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
 }
 
 /// The study with the number `x` at the dotted `field` replaced by `f(x)`.
 fn edited(study: &Study, field: &str, f: &dyn Fn(f64) -> f64) -> Result<Study, StudyError> {
     let mut table: toml::Table = toml::from_str(&study.to_toml()).expect("a study's TOML parses");
-    let mut slot: Option<&mut toml::Value> = None;
-    for (n, part) in field.split('.').enumerate() {
-        slot = if n == 0 {
-            table.get_mut(part)
-        } else {
-            slot.and_then(|v| v.get_mut(part))
-        };
-    }
     let bad = |message: String| StudyError::Parse {
         path: study.source.clone(),
         message,
     };
-    match slot {
-        Some(v) => {
-            let x = v
-                .as_float()
-                .or_else(|| v.as_integer().map(|i| i as f64))
-                .ok_or_else(|| bad(format!("study.calibrated names `{field}`, which is not a number")))?;
-            *v = toml::Value::Float(f(x));
-        }
-        None => {
-            return Err(bad(format!(
-                "study.calibrated names `{field}`, which the study does not have"
-            )))
-        }
-    }
+    let v = slot(&mut table, field).ok_or_else(|| {
+        bad(format!(
+            "study.calibrated names `{field}`, which the study does not have"
+        ))
+    })?;
+    let x = as_number(v)
+        .ok_or_else(|| bad(format!("study.calibrated names `{field}`, which is not a number")))?;
+    *v = toml::Value::Float(f(x));
     Study::parse(&toml::to_string(&table).expect("TOML"), &study.source)
 }
 
@@ -384,6 +377,11 @@ pub fn sensitivities(study: &Study) -> Result<Sensitivities, StudyError> {
         nominal,
         rows,
     })
+}
+
+/// One count of the study's position sensor (mm).
+fn count_mm(study: &Study) -> f64 {
+    study.geometry.stroke_m() * 1e3 / ((1u64 << study.sensor_bits) - 1) as f64
 }
 
 /// The gains of the paper's Table 1 as printed, without units.
@@ -454,7 +452,7 @@ pub fn readings(study: &Study) -> Result<Vec<Reading>, StudyError> {
     let Some(paper) = &study.paper else {
         return Ok(Vec::new());
     };
-    let count_mm = study.geometry.stroke_m() * 1e3 / ((1u64 << study.sensor_bits) - 1) as f64;
+    let count_mm = count_mm(study);
     use rayon::prelude::*;
     options
         .par_iter()
@@ -526,7 +524,7 @@ pub fn check(
     let Some(paper) = &study.paper else {
         return Ok(None);
     };
-    let count_mm = study.geometry.stroke_m() * 1e3 / ((1u64 << study.sensor_bits) - 1) as f64;
+    let count_mm = count_mm(study);
     let (fp, fs) = (facts(pi.1), facts(smc.1));
     Ok(Some(Calibration {
         targets: targets(paper, (pi.0, &fp), (smc.0, &fs), count_mm),

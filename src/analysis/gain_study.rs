@@ -493,16 +493,15 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
     let quick = |s0: f64| {
         crate::analysis::bound::analyse_quick(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err)
     };
-    let full = |s0: f64| {
-        crate::analysis::bound::analyse(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err)
-    };
+    // the iteration's last analysis, completed with the noise level that voids it
+    let full = |a: Analysis| crate::analysis::bound::with_void_noise(study, c, sp, a);
     let user = *initial_velocity_error_m_s;
     let mut s0 = user;
     for _ in 0..32 {
         let a = quick(s0)?;
         if a.admissible.is_some() {
             // no η works from this start; a wider start only needs more
-            let mut a = full(s0)?;
+            let mut a = full(a);
             if s0 > user {
                 a.admissible = a.admissible.map(|why| {
                     format!(
@@ -526,14 +525,14 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
             .fold(0.0f64, f64::max);
         let need = START_OUTSIDE * widest;
         if need <= s0 {
-            return full(s0).map(Some);
+            return Ok(Some(full(a)));
         }
         if !need.is_finite() {
             break;
         }
         s0 = need.max(1.02 * s0);
     }
-    let mut a = full(s0)?;
+    let mut a = full(quick(s0)?);
     a.admissible = Some(format!(
         "no start outside every band: raising |s(0)| to {:.1} mm/s widens the bands beyond it (through the reaching phase's allowance); narrow the boundary layer (controllers.{}.phi_mm_s), the η range or the uncertainty box",
         s0 * 1e3,
@@ -554,16 +553,10 @@ pub fn bound_of(
 ) -> Result<Analysis, McError> {
     if let Some(gs @ GainStudy::SwitchingGain { controller: c, .. }) = &study.gain_study {
         if *c == controller.name {
-            let gs = match (gs.clone(), epsilon_n) {
-                (GainStudy::SwitchingGain { epsilon_n: _, .. }, None) => gs.clone(),
-                (mut g, Some(e)) => {
-                    if let GainStudy::SwitchingGain { epsilon_n, .. } = &mut g {
-                        *epsilon_n = e;
-                    }
-                    g
-                }
-                (g, None) => g,
-            };
+            let mut gs = gs.clone();
+            if let (GainStudy::SwitchingGain { epsilon_n: e, .. }, Some(over)) = (&mut gs, epsilon_n) {
+                *e = over;
+            }
             return Ok(analysis(study, &gs, sp)?.expect("a switching-gain study has its bound"));
         }
     }
