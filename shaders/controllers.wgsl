@@ -37,9 +37,14 @@ fn control(integral0: f32, w0: f32, xm: f32, vm: f32, x_d: f32, v_d: f32, a_d: f
         let e = xm - x_d;
         let e_dot = vm - v_d;
         s = e_dot + run.lambda_p * e + run.lambda_i * integral;
-        let equivalent = ((run.model_b - run.model_m * run.lambda_p) * vm
+        var f = (run.model_b - run.model_m * run.lambda_p) * vm
             + (run.model_k - run.model_m * run.lambda_i) * xm - p_est
-            + run.model_m * (a_d + run.lambda_p * v_d + run.lambda_i * x_d)) / run.model_f_max;
+            + run.model_m * (a_d + run.lambda_p * v_d + run.lambda_i * x_d);
+        // the nominal Coulomb term, only when there is one (smc.rs: CoulombModel)
+        if (run.coulomb_model > 0.0) {
+            f = f + run.coulomb_model * tanh_k(vm / run.coulomb_width);
+        }
+        let equivalent = f / run.model_f_max;
         if (run.kind == CONTROLLER_SUPER_TWISTING) {
             // super_twisting.rs: w enters the duty before its own (clamped) update
             let sg = sign_k(s);

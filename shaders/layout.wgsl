@@ -27,6 +27,10 @@ struct Run {
     model_b: f32,
     model_k: f32,
     model_f_max: f32,
+    // the surface laws' nominal Coulomb term F_c (N; 0: none) and its smooth sign's
+    // width (m/s)
+    coulomb_model: f32,
+    coulomb_width: f32,
     substeps: u32,
     log_every: u32,
     seed: u32,

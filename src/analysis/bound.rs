@@ -39,10 +39,14 @@
 //!   `|ė| ≤ ‖G_v‖₁ s₀` and `|e| ≤ ‖G_x‖₁ s₀` with `G_v(p) = p²/(p² + λ_P p + λ_I)`,
 //!   `G_x(p) = p/(p² + λ_P p + λ_I)` and `‖·‖₁` the L1 norm of the impulse response
 //!   ([`surface_gains`]; `‖G_v‖₁ = 2`, `‖G_x‖₁ = 1/λ_P` when `λ_I = 0`).
-//! - **Friction.** The controller's model has none, so all of it enters `p̃`: at most
+//! - **Friction.** A law with no Coulomb term leaves all of it in `p̃`: at most
 //!   `F_s + max(c_d, c_b) |F_L|max` ([`crate::model::friction::FrictionParams::max_force`]),
 //!   the breakaway force (the velocity range holds zero) plus the screw's load-dependent
-//!   loss at the largest thread load, over the friction box.
+//!   loss at the largest thread load, over the friction box. A law with a nominal
+//!   Coulomb term `F̂_c tanh(v̂/w)` leaves the residual of [`residual_friction`]: the
+//!   breakaway excess and the thread loss stay, and near rest, where `v̂` may have the
+//!   wrong sign, the term adds up to `f F̂_c tanh(ε_v/w)`; the saturation limit loses
+//!   `F̂_c / F₀`.
 //! - **Quantisation and the filter.** The step `q = stroke/(2^bits − 1)` gives
 //!   `|x̂ − x| ≤ q/2` and, through the backward difference and the filter `α`, at most
 //!   `α q / T` in `v̂`; the filter's lag `τ_f = T (1/α − 1/2)` on the path's acceleration
@@ -445,6 +449,40 @@ pub fn friction_allowance(study: &crate::study::Study, load_max_n: f64) -> f64 {
     f.max_force(-1.0, 1.0, load_max_n)
 }
 
+/// What a law's nominal Coulomb term leaves of the friction, at most (N).
+///
+/// The law adds `f F̂_c tanh(v̂/w)` of force (`f = F/F₀` the force ratio, at most
+/// `force_ratio_hi`) against a friction `σ_v (F₀(|v|) + c|F_L|)` while sliding, and the
+/// static force (at most `uncompensated_n = F_s + c L`) at rest; `|v̂ − v| ≤ ε_v`. The
+/// residual is largest either as the leg starts or stops, where the term may point
+/// either way, `F_s + c L + f F̂_c tanh(ε_v/w)` (sliding, `F₀ + c|F_L| − f F̂_c
+/// tanh((|v| − ε_v)/w)` falls with `|v|` towards that value at `v → 0`), or at speed and
+/// no load, where the term exceeds a weaker plant's Coulomb friction, `f F̂_c − F_c,lo`.
+/// With no term this is `uncompensated_n`.
+///
+/// ```
+/// use hexrobust::analysis::bound::residual_friction;
+/// // no term: the friction as it is
+/// assert_eq!(residual_friction(12.0, 3.0, 0.0, 1e-3, 5e-3), 12.0);
+/// // exact sensing: the term costs nothing at rest and cancels nothing there either
+/// assert_eq!(residual_friction(12.0, 3.0, 3.0, 1e-3, 0.0), 12.0);
+/// // a frictionless plant: the term is all perturbation
+/// assert_eq!(residual_friction(0.0, 0.0, 3.0, 1e-3, 0.0), 3.0);
+/// ```
+pub fn residual_friction(
+    uncompensated_n: f64,
+    coulomb_lo_n: f64,
+    compensation_n: f64,
+    width_m_s: f64,
+    velocity_error_m_s: f64,
+) -> f64 {
+    if compensation_n <= 0.0 {
+        return uncompensated_n;
+    }
+    let near_rest = uncompensated_n + compensation_n * (velocity_error_m_s / width_m_s).tanh();
+    near_rest.max(compensation_n - coulomb_lo_n)
+}
+
 /// `φ · atanh(r / η)` (m/s), or `None` when `η ≤ r` (no ultimate bound).
 ///
 /// ```
@@ -538,8 +576,18 @@ pub struct Reaching {
 pub struct Analysis {
     pub epsilon_n: f64,
     pub reaching: Reaching,
-    /// The friction the controller's model leaves out, at most (N).
+    /// The friction the controller's model leaves out, at most (N), with exact sensing
+    /// (the continuous bound's).
     pub friction_n: f64,
+    /// The same with the estimate's velocity error `ε_v` (the sampled bounds'); larger
+    /// than `friction_n` only when the law has a Coulomb term, whose direction near rest
+    /// is then the estimate's ([`residual_friction`]).
+    pub friction_sampled_n: f64,
+    /// The friction itself at its worst, `F_s + c L` (N): what a law with no Coulomb
+    /// term leaves out.
+    pub friction_uncompensated_n: f64,
+    /// The law's nominal Coulomb force `F̂_c` (N; 0: none).
+    pub coulomb_model_n: f64,
     /// The largest thread load the friction allowance assumes (N).
     pub thread_load_max_n: f64,
     /// The continuous-time bound: the box, the reaching phase and friction, with exact
@@ -761,7 +809,25 @@ fn analyse_at(
             load_max = load_max.max(l);
         }
     }
-    let friction_n = friction_allowance(study, load_max);
+    let friction_uncompensated_n = friction_allowance(study, load_max);
+    let [_, _, _, f0, _] = boxes[0].nominal;
+    let f_hi = boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max);
+    let coulomb_lo = boxes
+        .iter()
+        .map(|b| b.friction.coulomb_n.lo)
+        .fold(f64::INFINITY, f64::min);
+    // the law's Coulomb term reaches the plant as f F̂_c, f = F/F₀ ≤ F_hi/F₀
+    let compensation_n = smc.coulomb.force * f_hi / f0;
+    let residual = |eps_v: f64| {
+        residual_friction(
+            friction_uncompensated_n,
+            coulomb_lo,
+            compensation_n,
+            smc.coulomb.width,
+            eps_v,
+        )
+    };
+    let friction_n = residual(0.0);
     let base = Allowances {
         velocity_error_m_s: reaching.velocity_error_m_s,
         position_error_m: reaching.position_error_m,
@@ -804,9 +870,11 @@ fn analyse_at(
     let lag = tau_f * a_ref;
     let eps_v = quant + lag + k_noise * noise_sd;
     let eps_x = q / 2.0 + k_noise * sigma * q;
+    let friction_sampled_n = residual(eps_v);
     let with_sensing = Allowances {
         estimate_velocity_m_s: eps_v,
         estimate_position_m: eps_x,
+        friction_n: friction_sampled_n,
         ..base
     };
     let sampled = eta_min_with(&boxes, surface, sp, epsilon_n, &with_sensing);
@@ -821,8 +889,9 @@ fn analyse_at(
         },
     );
     let lb = &boxes[0];
-    let [m0, b0, k0, f0, pm0] = lb.nominal;
-    let f_hi = boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max);
+    let [m0, b0, k0, _, pm0] = lb.nominal;
+    // the Coulomb term's duty, at most F̂_c / F₀ (|tanh| ≤ 1)
+    let coulomb_duty = smc.coulomb.force / f0;
     let mut max_eq = 0.0f64;
     for k in 0..sp.len() {
         for i in 0..6 {
@@ -834,7 +903,7 @@ fn analyse_at(
                         + k0 * (sp.x_d[k][i] + dx)
                         - p_est)
                         / f0;
-                    max_eq = max_eq.max(d.abs());
+                    max_eq = max_eq.max(d.abs() + coulomb_duty);
                 }
             }
         }
@@ -873,6 +942,9 @@ fn analyse_at(
         epsilon_n,
         reaching,
         friction_n,
+        friction_sampled_n,
+        friction_uncompensated_n,
+        coulomb_model_n: smc.coulomb.force,
         thread_load_max_n: load_max,
         eta_min_sampled: sampled.eta_min,
         continuous,
@@ -1215,6 +1287,113 @@ mod tests {
         )
         .unwrap();
         assert!(below.admissible.is_none(), "admissible below {void} counts");
+    }
+
+    /// [`residual_friction`] bounds what a law's Coulomb term `f F̂_c tanh(v̂/w)` leaves
+    /// of the friction, and is attained: dense samples of the true velocity (zero
+    /// included), of the estimate within `ε_v` of it, and of the thread load, against
+    /// the sliding friction `σ (F₀(|v|) + c|F_L|)` (or, at rest, any static force up to
+    /// the capacity), on cases where the near-rest residual dominates and one (a large
+    /// term on a lightly loaded screw) where overcompensation at speed does.
+    #[test]
+    fn the_residual_friction_bounds_what_a_coulomb_term_leaves() {
+        use crate::model::friction::Friction;
+        let fr64 = FrictionParams::typical_acme_12v();
+        let fr = Friction::<f64>::new(&fr64);
+        for (comp, width, eps, load_max) in [
+            (6.0, 1e-3, 0.0, 25.0),
+            (6.0, 1e-3, 2e-3, 25.0),
+            (3.0, 5e-4, 1e-3, 25.0),
+            (9.0, 2e-3, 5e-4, 10.0),
+            (20.0, 1e-3, 0.0, 0.5),
+            (20.0, 1e-3, 3e-4, 0.5),
+        ] {
+            let uncompensated = fr64.max_force(-1.0, 1.0, load_max);
+            let bound = residual_friction(uncompensated, fr64.coulomb_n, comp, width, eps);
+            let mut worst: f64 = 0.0;
+            for i in 0..=800 {
+                let v = -0.1 + 0.2 * i as f64 / 800.0;
+                let v = if i == 400 { 0.0 } else { v };
+                for j in 0..=20 {
+                    let fl = -load_max + 2.0 * load_max * j as f64 / 20.0;
+                    for k in 0..=10 {
+                        let v_hat = v - eps + 2.0 * eps * k as f64 / 10.0;
+                        let term = comp * (v_hat / width).tanh();
+                        let r = if v == 0.0 {
+                            fr.static_capacity(1.0, fl).max(fr.static_capacity(-1.0, fl)) + term.abs()
+                        } else {
+                            (term - fr.sliding(v.signum(), v, fl)).abs()
+                        };
+                        worst = worst.max(r);
+                    }
+                }
+            }
+            assert!(
+                worst <= bound * (1.0 + 1e-12),
+                "F̂ {comp}, w {width}, ε {eps}, L {load_max}: sampled {worst} > bound {bound}"
+            );
+            assert!(
+                worst >= bound * (1.0 - 1e-9),
+                "F̂ {comp}, w {width}, ε {eps}, L {load_max}: bound {bound} not attained ({worst})"
+            );
+        }
+    }
+
+    /// A Coulomb term in the study's SMC: the exact-sensing allowance is the friction
+    /// itself (at rest the term is zero and at speed it cancels no more than F_c),
+    /// the sampled one adds `f F̂_c tanh(ε_v/w)`, and the saturation limit loses
+    /// `F̂_c/F₀`; with no term all three are as before.
+    #[test]
+    fn a_coulomb_term_enters_the_bound_as_its_residual() {
+        let study = crate::study::Study::parse(
+            include_str!("../../studies/paper.toml"),
+            std::path::Path::new("studies/paper.toml"),
+        )
+        .unwrap();
+        let smc = study
+            .controllers
+            .iter()
+            .find(|c| c.law == crate::model::controller::Law::Smc)
+            .unwrap()
+            .clone();
+        let sp = study.setpoints().unwrap();
+        let quick =
+            |c| analyse_quick(&study, c, &sp, DEFAULT_EPSILON_N, 0.05, DEFAULT_NOISE_PROBABILITY).unwrap();
+        let plain = quick(&smc);
+        assert_eq!(plain.coulomb_model_n, 0.0);
+        assert_eq!(plain.friction_n, plain.friction_uncompensated_n);
+        assert_eq!(plain.friction_sampled_n, plain.friction_n);
+        let mut comp = smc.clone();
+        let width = 1e-3;
+        let f_c = study.friction.coulomb_n;
+        let crate::model::controller::Controller::Smc(p) = &mut comp.controller else {
+            panic!("smc")
+        };
+        p.coulomb = crate::model::controller::smc::CoulombModel { force: f_c, width };
+        let a = quick(&comp);
+        assert_eq!(a.coulomb_model_n, f_c);
+        assert_eq!(a.friction_uncompensated_n, plain.friction_uncompensated_n);
+        assert_eq!(
+            a.friction_n, plain.friction_n,
+            "exact sensing: nothing gained, nothing lost"
+        );
+        let eps_v = a.terms.velocity_error_m_s;
+        assert!(eps_v > 0.0);
+        let want = plain.friction_n + f_c * (eps_v / width).tanh();
+        assert!(
+            (a.friction_sampled_n - want).abs() < 1e-12,
+            "{} vs {want}",
+            a.friction_sampled_n
+        );
+        assert!(a.eta_min_sampled > plain.eta_min_sampled);
+        let f0 = study.actuator.f_max;
+        assert!(
+            (plain.eta_saturation - a.eta_saturation - f_c / f0).abs() < 1e-12,
+            "{} − {} vs {}",
+            plain.eta_saturation,
+            a.eta_saturation,
+            f_c / f0
+        );
     }
 
     /// The friction allowance of a study with a `[friction]` and no uncertain friction:

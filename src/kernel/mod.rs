@@ -1194,6 +1194,7 @@ pub(crate) mod test_specs {
                     k1: K1,
                     k2: K2,
                     model: smc.model,
+                    coulomb: smc.coulomb,
                 });
                 run
             }

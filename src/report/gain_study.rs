@@ -1061,6 +1061,29 @@ fn table(h: &mut String, head: &[&str], rows: Vec<Vec<String>>) {
     h.push_str("</table></div>");
 }
 
+/// The bound's friction allowance in words: the friction itself, or what the law's
+/// nominal Coulomb term leaves of it.
+fn friction_html(b: &crate::analysis::bound::Analysis) -> String {
+    let own = format!(
+        "breakaway force plus the screw's load-dependent loss at the largest thread load {:.2} N",
+        b.thread_load_max_n
+    );
+    if b.coulomb_model_n > 0.0 {
+        format!(
+            "The law cancels a nominal Coulomb force F̂<sub>c</sub> = {} N; the friction ({:.3} N at most: {own})              leaves a residual of at most {:.3} N with exact sensing and {:.3} N with the velocity estimate's error              ε<sub>v</sub>, near rest, where the term's direction is the estimate's.",
+            crate::model::controller::shown(b.coulomb_model_n),
+            b.friction_uncompensated_n,
+            b.friction_n,
+            b.friction_sampled_n
+        )
+    } else {
+        format!(
+            "At most {:.3} N ({own}); the law's model has no friction term.",
+            b.friction_n
+        )
+    }
+}
+
 fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
     let b = &r.bound;
     let t = &b.terms;
@@ -1079,8 +1102,7 @@ fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
          (or the study's own value if larger), so that every run starts outside its band. While |s| ≤ s₀ the \
          surface's filters bound the errors: |ė| ≤ ‖G<sub>v</sub>‖₁ s₀ = {} mm/s and |e| ≤ ‖G<sub>x</sub>‖₁ s₀ = {:.4} mm \
          (‖G<sub>v</sub>‖₁ = {:.3}, ‖G<sub>x</sub>‖₁ = {:.3e} s), and p̃ is evaluated over those errors.</p>\
-         <p><b>Friction.</b> At most {:.3} N (breakaway force plus the screw's load-dependent loss at the largest thread \
-         load {:.2} N).</p>\
+         <p><b>Friction.</b> {}</p>\
          <p class=\"meta\">Continuous time: <b>η_min = {:.4}</b> (|p̃|<sub>max</sub> = {:.3} N, ε = {} N; reached \
          {:.3} s into the path on leg {}, at {}).</p>\
          <p><b>Sensing.</b> The controller's velocity is the filtered difference of {}-bit readings: quantisation \
@@ -1102,8 +1124,7 @@ fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
         re.position_error_m * 1e3,
         re.velocity_gain,
         re.position_gain_s,
-        b.friction_n,
-        b.thread_load_max_n,
+        friction_html(b),
         r.eta_min,
         b.continuous.p_tilde_max_n,
         b.epsilon_n,

@@ -103,12 +103,15 @@ impl RawController {
     }
 }
 
-/// A table's values, checked against its law's keys.
-struct Checked<'a>(&'a RawController);
+/// A table's values, checked against its law's keys; a key left out takes its default.
+struct Checked<'a>(&'a RawController, &'static [Key]);
 
 impl Values for Checked<'_> {
     fn number(&self, key: &str) -> f64 {
-        self.0.gain(key).expect("checked by validate")
+        self.0
+            .gain(key)
+            .or_else(|| self.1.iter().find(|k| k.name == key).and_then(|k| k.default))
+            .expect("checked by validate")
     }
     fn choice(&self, key: &str) -> &str {
         self.0
@@ -239,7 +242,7 @@ pub fn validate(
             );
             continue;
         };
-        let keys: &[Key] = law.keys();
+        let keys: &'static [Key] = law.keys();
         let wants: Vec<&str> = keys.iter().map(|k| k.name).collect();
         let mut ok = true;
         for k in c.values.keys() {
@@ -254,6 +257,9 @@ pub fn validate(
         }
         for key in keys {
             let Some(value) = c.values.get(key.name) else {
+                if key.default.is_some() {
+                    continue;
+                }
                 ok = false;
                 push(
                     field(key.name),
@@ -313,7 +319,7 @@ pub fn validate(
             out.push(NamedController {
                 name: name.clone(),
                 law,
-                controller: law.build(&Checked(c), model),
+                controller: law.build(&Checked(c, keys), model),
             });
         }
     }
@@ -390,6 +396,68 @@ mod tests {
         let mut none = Vec::new();
         validate(&RawControllers::default(), model(), &mut none);
         assert_eq!(none[0].field, "controllers");
+    }
+
+    /// The Coulomb term's keys are optional on both surface laws: left out, the law has
+    /// none (the paper's); given, they reach the law in SI; a negative force and a zero
+    /// width are refused by name; the PI refuses them as foreign keys.
+    #[test]
+    fn the_coulomb_term_is_optional_and_checked() {
+        use crate::model::controller::smc::{CoulombModel, DEFAULT_COULOMB_WIDTH_MM_S};
+        let surface = "lambda_p_per_s = 400.0\nlambda_i_per_s2 = 20.0\n";
+        let smc = format!("{surface}eta = 0.3\nphi_mm_s = 20.0\nswitching = \"tanh\"\n");
+        let stw = format!("law = \"super_twisting\"\n{surface}k1_per_sqrt_m_s = 0.3\nk2_per_s = 1.0\n");
+        let raw = parse(&format!(
+            "[controllers.smc]\n{smc}[controllers.comp]\nlaw = \"smc\"\n{smc}coulomb_model_n = 1.5\ncoulomb_width_mm_s = 2.0\n\
+             [controllers.stw]\n{stw}coulomb_model_n = 1.5\n"
+        ));
+        let mut problems = Vec::new();
+        let c = validate(&raw, model(), &mut problems);
+        assert!(problems.is_empty(), "{problems:?}");
+        let Controller::Smc(plain) = c[0].controller else {
+            panic!("smc")
+        };
+        assert_eq!(plain.coulomb, CoulombModel::none());
+        assert_eq!(plain.coulomb.width, DEFAULT_COULOMB_WIDTH_MM_S * 1e-3);
+        let Controller::Smc(comp) = c[1].controller else {
+            panic!("smc")
+        };
+        assert_eq!(
+            comp.coulomb,
+            CoulombModel {
+                force: 1.5,
+                width: 2e-3
+            }
+        );
+        let Controller::SuperTwisting(st) = c[2].controller else {
+            panic!("stw")
+        };
+        assert_eq!(st.coulomb.force, 1.5);
+        assert_eq!(st.coulomb.width, DEFAULT_COULOMB_WIDTH_MM_S * 1e-3);
+
+        let raw = parse(&format!(
+            "[controllers.smc]\n{smc}coulomb_model_n = -1.0\n[controllers.stw]\n{stw}coulomb_width_mm_s = 0.0\n\
+             [controllers.pi]\np_per_mm = 0.04\ni_per_mm_s = 0.02\ncoulomb_model_n = 1.0\n"
+        ));
+        let mut problems = Vec::new();
+        assert!(validate(&raw, model(), &mut problems).is_empty());
+        let said = |field: &str, what: &str| {
+            problems
+                .iter()
+                .any(|p| p.field == field && p.reason.contains(what))
+        };
+        assert!(
+            said("controllers.smc.coulomb_model_n", "must not be negative"),
+            "{problems:?}"
+        );
+        assert!(
+            said("controllers.stw.coulomb_width_mm_s", "greater than 0"),
+            "{problems:?}"
+        );
+        assert!(
+            said("controllers.pi.coulomb_model_n", "not a key of the pi law"),
+            "{problems:?}"
+        );
     }
 
     #[test]

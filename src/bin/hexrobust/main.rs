@@ -522,10 +522,18 @@ fn run(cli: Cli) -> Result<()> {
                 );
             } else {
                 say!(
-                    "continuous time: eta_min = {:.4} (|p~|max = {:.3} N with friction {:.3} N and the reaching phase from |s(0)| = {:.2} mm/s; reached at t = {:.3} s on leg {}, {})",
+                    "continuous time: eta_min = {:.4} (|p~|max = {:.3} N with friction {:.3} N{} and the reaching phase from |s(0)| = {:.2} mm/s; reached at t = {:.3} s on leg {}, {})",
                     b.eta_min,
                     b.p_tilde_max_n,
                     a.friction_n,
+                    if a.coulomb_model_n > 0.0 {
+                        format!(
+                            " left by the law's Coulomb term of {} N ({:.3} N with the estimate's error; {:.3} N without the term)",
+                            a.coulomb_model_n, a.friction_sampled_n, a.friction_uncompensated_n
+                        )
+                    } else {
+                        String::new()
+                    },
                     a.reaching.initial_s_m_s * 1e3,
                     b.step as f64 * s.dt_s,
                     b.leg + 1,

@@ -53,6 +53,10 @@ pub struct GpuRun {
     pub model_b: f32,
     pub model_k: f32,
     pub model_f_max: f32,
+    /// The surface laws' nominal Coulomb term: `F̂_c` (N; 0: none) and the width `w` of
+    /// its smooth sign (m/s).
+    pub coulomb_model: f32,
+    pub coulomb_width: f32,
     pub substeps: u32,
     pub log_every: u32,
     pub seed: u32,
@@ -230,6 +234,8 @@ impl GpuRun {
                 g.model_b = s.model.b;
                 g.model_k = s.model.k;
                 g.model_f_max = s.model.f_max;
+                g.coulomb_model = s.coulomb.force;
+                g.coulomb_width = s.coulomb.width;
             }
             Controller::SuperTwisting(s) => {
                 g.kind = CONTROLLER_SUPER_TWISTING;
@@ -241,6 +247,8 @@ impl GpuRun {
                 g.model_b = s.model.b;
                 g.model_k = s.model.k;
                 g.model_f_max = s.model.f_max;
+                g.coulomb_model = s.coulomb.force;
+                g.coulomb_width = s.coulomb.width;
             }
         }
         g
@@ -458,6 +466,8 @@ mod tests {
                 model_b,
                 model_k,
                 model_f_max,
+                coulomb_model,
+                coulomb_width,
                 substeps,
                 log_every,
                 seed,

@@ -653,7 +653,7 @@ fn probe_fk_matches_rust() {
 }
 
 /// The control law of each run kind (PI, SMC with tanh, SMC with sign, super-twisting
-/// from `w = 0`) on measured states around the set-point, on the surface and far from
+/// from `w = 0`, both surface laws with a nominal Coulomb term) on measured states around the set-point, on the surface and far from
 /// it, and at the PI integral's clamp.
 ///
 /// `p_est` reaches the law as the kernel forms it, `payload_nominal × load per kg`.
@@ -690,8 +690,22 @@ fn control_probes(name: &str, loaded: bool) {
         c.switching = crate::model::controller::Switching::Sign;
     }
     let st = crate::kernel::test_specs::run_spec(&study, Law::SuperTwisting);
+    // both surface laws with a nominal Coulomb term: the records' v̂ span the smooth
+    // sign's whole range, from deep inside its width to saturation
+    let coulomb = crate::model::controller::smc::CoulombModel {
+        force: 6.0,
+        width: 1e-3,
+    };
+    let mut smc_coulomb = smc.clone();
+    if let Controller::Smc(c) = &mut smc_coulomb.controller {
+        c.coulomb = coulomb;
+    }
+    let mut st_coulomb = st.clone();
+    if let Controller::SuperTwisting(c) = &mut st_coulomb.controller {
+        c.coulomb = coulomb;
+    }
     let mut w = Words(11);
-    for run in [pi, smc, sign, st] {
+    for run in [pi, smc, sign, st, smc_coulomb, st_coulomb] {
         let c: crate::model::controller::Controller<f32> = run.controller.cast();
         let dt = run.dt_s as f32;
         let mut recs: Vec<[u32; 8]> = Vec::new();

@@ -566,7 +566,8 @@ fn parity_frictions() -> [(&'static str, FrictionParams); 2] {
 }
 
 /// The runs of the friction parity tests: every law as in the study, then the SMC with
-/// the sign function and the super-twisting started off the surface with a band check.
+/// the sign function and the super-twisting started off the surface with a band check,
+/// then both surface laws cancelling a nominal Coulomb force.
 fn parity_runs(study: &Study) -> Vec<RunSpec> {
     let mut runs: Vec<RunSpec> = Law::ALL
         .iter()
@@ -579,6 +580,20 @@ fn parity_runs(study: &Study) -> Vec<RunSpec> {
         run.settle_steps = 50;
         if let crate::model::controller::Controller::Smc(p) = &mut run.controller {
             p.switching = crate::model::controller::Switching::Sign;
+        }
+        runs.push(run);
+    }
+    // both surface laws with a nominal Coulomb term (the typical screw's F_c)
+    for law in [Law::Smc, Law::SuperTwisting] {
+        let mut run = test_specs::run_spec(study, law);
+        let coulomb = crate::model::controller::smc::CoulombModel {
+            force: FrictionParams::typical_acme_12v().coulomb_n,
+            width: 1e-3,
+        };
+        match &mut run.controller {
+            crate::model::controller::Controller::Smc(p) => p.coulomb = coulomb,
+            crate::model::controller::Controller::SuperTwisting(p) => p.coulomb = coulomb,
+            crate::model::controller::Controller::Pi(_) => unreachable!(),
         }
         runs.push(run);
     }

@@ -103,6 +103,9 @@ pub struct Key {
     pub name: &'static str,
     pub kind: KeyKind,
     pub meaning: &'static str,
+    /// The value a [`KeyKind::Gain`] key takes when the study leaves it out; `None`:
+    /// the study must give it.
+    pub default: Option<f64>,
 }
 
 /// The validated values of a law's keys, as the study gives them.

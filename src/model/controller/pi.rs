@@ -19,11 +19,13 @@ pub const KEYS: &[Key] = &[
         name: "p_per_mm",
         kind: KeyKind::Gain { positive: false },
         meaning: "proportional gain, duty per mm of error",
+        default: None,
     },
     Key {
         name: "i_per_mm_s",
         kind: KeyKind::Gain { positive: true },
         meaning: "integral gain, duty per mm·s of integrated error",
+        default: None,
     },
 ];
 

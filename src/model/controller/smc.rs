@@ -15,6 +15,21 @@
 //! `ẋ` and `x` are the sensor's `v̂` and `x̂`, so `ė = v̂ − ẋ_d`. The duty is then
 //! saturated to [−1, 1].
 //!
+//! **A nominal Coulomb term (optional).** The plant's dry friction opposes the motion
+//! (docs/model.md, *Friction and back-drive*). A study may give the law a nominal
+//! Coulomb force `F̂_c` to cancel, `coulomb_model_n`, with the direction read from the
+//! estimated velocity through a smooth sign of width `w`, `coulomb_width_mm_s`:
+//!
+//! ```text
+//! u_eq ← u_eq + F̂_c tanh(v̂ / w) / F_max
+//! ```
+//!
+//! With `F̂_c = 0` (the default) the law is the paper's. What the term leaves out of
+//! the friction (its breakaway excess, the thread loss, and a wrong direction while
+//! `|v̂|` is within the estimate's error of zero) is counted by the switching-gain
+//! bound (`crate::analysis::bound`). The smooth sign keeps the estimate's noise at
+//! rest from switching `±F̂_c` every sample.
+//!
 //! Units: λ_P in 1/s, λ_I in 1/s², φ in m/s (the study file gives mm/s), η
 //! dimensionless (a fraction of full duty).
 
@@ -28,32 +43,112 @@ pub const SURFACE_KEYS: [Key; 2] = [
         name: "lambda_p_per_s",
         kind: KeyKind::Gain { positive: false },
         meaning: "surface gain on the error, 1/s",
+        default: None,
     },
     Key {
         name: "lambda_i_per_s2",
         kind: KeyKind::Gain { positive: false },
         meaning: "surface gain on the error's integral, 1/s²",
+        default: None,
     },
 ];
+
+/// The optional keys of the nominal Coulomb term, shared by every law on the surface.
+pub const COULOMB_KEYS: [Key; 2] = [
+    Key {
+        name: "coulomb_model_n",
+        kind: KeyKind::Gain { positive: false },
+        meaning: "nominal Coulomb friction the law cancels, N (0: none)",
+        default: Some(0.0),
+    },
+    Key {
+        name: "coulomb_width_mm_s",
+        kind: KeyKind::Gain { positive: true },
+        meaning: "velocity width of the Coulomb term's smooth sign tanh(v̂/w), mm/s",
+        default: Some(DEFAULT_COULOMB_WIDTH_MM_S),
+    },
+];
+
+/// The width of the Coulomb term's smooth sign when a study does not give one (mm/s):
+/// about a small screw's Stribeck velocity, so the term is whole once the leg slides.
+pub const DEFAULT_COULOMB_WIDTH_MM_S: f64 = 1.0;
+
+/// The nominal Coulomb friction a law on the surface cancels: `F̂_c tanh(v̂ / w)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoulombModel<T> {
+    /// `F̂_c` (N); 0: the law has no friction term.
+    pub force: T,
+    /// `w` (m/s).
+    pub width: T,
+}
+
+impl<T: Real> CoulombModel<T> {
+    /// No friction term: the paper's law.
+    pub fn none() -> Self {
+        CoulombModel {
+            force: T::zero(),
+            width: T::c(DEFAULT_COULOMB_WIDTH_MM_S * 1e-3),
+        }
+    }
+
+    /// From the values of [`COULOMB_KEYS`].
+    pub fn build(v: &dyn Values) -> Self {
+        CoulombModel {
+            force: T::c(v.number("coulomb_model_n")),
+            width: T::c(v.number("coulomb_width_mm_s") * 1e-3),
+        }
+    }
+
+    pub fn cast<U: Real>(&self) -> CoulombModel<U> {
+        CoulombModel {
+            force: U::c(self.force.f64()),
+            width: U::c(self.width.f64()),
+        }
+    }
+
+    /// The force the law assumes at the estimated velocity `v` (N).
+    #[inline(always)]
+    pub fn force_at(&self, v: T) -> T {
+        self.force * (v / self.width).tanh_k()
+    }
+
+    /// The term in a report, or nothing when there is none.
+    pub fn describe(&self, mark: &dyn Fn(&str) -> String) -> Option<Text> {
+        (self.force.f64() > 0.0).then(|| {
+            Text::Para(format!(
+                "The equivalent control also cancels a nominal Coulomb friction: u_eq gains F̂_c tanh(v̂ / w) / F_max with F̂_c = {} N{} and w = {} mm/s{}, the friction's direction read from the estimated velocity through a smooth sign. What it leaves out (the breakaway excess, the thread loss, a wrong direction near rest) is counted in the switching-gain bound.",
+                shown(self.force.f64()),
+                mark("coulomb_model_n"),
+                shown(self.width.f64() * 1e3),
+                mark("coulomb_width_mm_s"),
+            ))
+        })
+    }
+}
 
 /// The keys of `[controllers.<name>]` with `law = "smc"`.
 pub const KEYS: &[Key] = &[
     SURFACE_KEYS[0],
     SURFACE_KEYS[1],
+    COULOMB_KEYS[0],
+    COULOMB_KEYS[1],
     Key {
         name: "eta",
         kind: KeyKind::Gain { positive: false },
         meaning: "switching gain, fraction of full duty",
+        default: None,
     },
     Key {
         name: "phi_mm_s",
         kind: KeyKind::Gain { positive: true },
         meaning: "boundary-layer width of tanh(s/φ), mm/s",
+        default: None,
     },
     Key {
         name: "switching",
         kind: KeyKind::Choice(&["tanh", "sign"]),
         meaning: "switching function: \"tanh\" (boundary layer) or \"sign\"",
+        default: None,
     },
 ];
 
@@ -81,6 +176,8 @@ pub struct SmcParams<T> {
     pub switching: Switching,
     /// Nominal m, b, k, F_max.
     pub model: Actuator<T>,
+    /// The nominal Coulomb term, if any.
+    pub coulomb: CoulombModel<T>,
 }
 
 /// The sliding variable `s = ė + λ_P e + λ_I ∫e` (m/s) for an error integral already
@@ -110,12 +207,24 @@ pub fn sign<T: Real>(s: T) -> T {
 }
 
 /// The equivalent control (duty) that cancels the nominal model's terms on the surface
-/// `(λ_P, λ_I)`: `[(b − mλ_P) v̂ + (k − mλ_I) x̂ − p_est + m (ẍ_d + λ_P ẋ_d + λ_I x_d)] / F_max`.
+/// `(λ_P, λ_I)`:
+/// `[(b − mλ_P) v̂ + (k − mλ_I) x̂ − p_est + m (ẍ_d + λ_P ẋ_d + λ_I x_d) + F̂_c tanh(v̂/w)] / F_max`.
+///
+/// The Coulomb term is added only when `F̂_c > 0`, so the paper's law keeps its bits.
 #[inline(always)]
-pub fn equivalent_control<T: Real>(m: &Actuator<T>, lambda_p: T, lambda_i: T, obs: &Observation<T>) -> T {
-    ((m.b - m.m * lambda_p) * obs.v + (m.k - m.m * lambda_i) * obs.x - obs.p_est
-        + m.m * (obs.a_d + lambda_p * obs.v_d + lambda_i * obs.x_d))
-        / m.f_max
+pub fn equivalent_control<T: Real>(
+    m: &Actuator<T>,
+    coulomb: &CoulombModel<T>,
+    lambda_p: T,
+    lambda_i: T,
+    obs: &Observation<T>,
+) -> T {
+    let mut f = (m.b - m.m * lambda_p) * obs.v + (m.k - m.m * lambda_i) * obs.x - obs.p_est
+        + m.m * (obs.a_d + lambda_p * obs.v_d + lambda_i * obs.x_d);
+    if coulomb.force > T::zero() {
+        f = f + coulomb.force_at(obs.v);
+    }
+    f / m.f_max
 }
 
 impl<T: Real> SmcParams<T> {
@@ -132,6 +241,7 @@ impl<T: Real> SmcParams<T> {
                 Switching::Tanh
             },
             model: model.cast(),
+            coulomb: CoulombModel::build(v),
         }
     }
 
@@ -144,6 +254,7 @@ impl<T: Real> SmcParams<T> {
             phi: U::c(self.phi.f64()),
             switching: self.switching,
             model: self.model.cast(),
+            coulomb: self.coulomb.cast(),
         }
     }
 
@@ -163,7 +274,7 @@ impl<T: Real> SmcParams<T> {
                 "σ(s) = sgn(s), the ideal switching of eq 21 (switching = \"sign\")".to_string(),
             ),
         };
-        vec![
+        let mut text = vec![
             Text::Para(format!(
                 "Sliding mode (eqs 19–21, 31; docs/model.md errata 4–6): with the error e = x − x_d and the sliding surface s = ė + λ_P e + λ_I ∫ e dt (eq 19), λ_P = {} /s and λ_I = {} /s², the law cancels the modelled terms with the nominal m, b, k, F_max and the estimate p_est, and adds a switching term:",
                 shown(self.lambda_p.f64()),
@@ -176,7 +287,9 @@ impl<T: Real> SmcParams<T> {
                 shown(self.eta.f64()),
                 mark("eta"),
             )),
-        ]
+        ];
+        text.extend(self.coulomb.describe(mark));
+        text
     }
 
     /// The sliding variable for an error integral already updated.
@@ -189,7 +302,7 @@ impl<T: Real> SmcParams<T> {
     pub fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
         st.integral = st.integral + (obs.x - obs.x_d) * dt;
         let s = self.surface(st, obs);
-        let equivalent = equivalent_control(&self.model, self.lambda_p, self.lambda_i, obs);
+        let equivalent = equivalent_control(&self.model, &self.coulomb, self.lambda_p, self.lambda_i, obs);
         let sigma = match self.switching {
             Switching::Tanh => (s / self.phi).tanh_k(),
             Switching::Sign => sign(s),
@@ -224,6 +337,7 @@ mod tests {
             phi: 1e-3,
             switching: Switching::Tanh,
             model,
+            coulomb: CoulombModel::none(),
         };
         let mut st = ControllerState {
             integral: 1e-5,
@@ -244,6 +358,95 @@ mod tests {
         let s_dot = (xdd - obs.a_d) + p.lambda_p * (obs.v - obs.v_d) + p.lambda_i * (obs.x - obs.x_d);
         let want = -model.f_max * p.eta * (s / p.phi).tanh() / model.m;
         assert!((s_dot - want).abs() < 1e-9, "ṡ = {s_dot}, want {want}");
+    }
+
+    /// With a plant whose only unmodelled force is a Coulomb friction `F_c sgn(v)`, a law
+    /// whose nominal Coulomb term is that force leaves `m ṡ = −F η tanh(s/φ)` once the
+    /// leg slides well outside the term's width (`tanh(v/w) = 1` to rounding at 50 w),
+    /// and the residual `F_c (1 − tanh(v/w))` inside it; without the term the whole
+    /// `F_c` remains. The term is absent from the duty when `F̂_c = 0`.
+    #[test]
+    fn the_coulomb_term_cancels_a_matching_coulomb_friction() {
+        let model: Actuator<f64> = Actuator {
+            m: 5.0,
+            b: 1020.0,
+            k: 0.0,
+            f_max: 150.0,
+        };
+        let f_c = 1.0;
+        let width = 1e-3;
+        let with = SmcParams {
+            lambda_p: 400.0,
+            lambda_i: 20.0,
+            eta: 0.1,
+            phi: 0.25,
+            switching: Switching::Tanh,
+            model,
+            coulomb: CoulombModel { force: f_c, width },
+        };
+        let without = SmcParams {
+            coulomb: CoulombModel::none(),
+            ..with
+        };
+        let dt = 1e-3;
+        for v in [50.0 * width, -80.0 * width, 0.3 * width, -0.7 * width] {
+            let obs = Observation {
+                x: 0.1003,
+                v,
+                x_d: 0.1,
+                v_d: 0.01,
+                a_d: 0.02,
+                p_est: -12.0,
+            };
+            let s_dot = |p: &SmcParams<f64>| {
+                let mut st = ControllerState {
+                    integral: 1e-5,
+                    ..Default::default()
+                };
+                let c = p.step(&mut st, &obs, dt);
+                let friction = f_c * v.signum();
+                let xdd =
+                    (model.f_max * c.unsaturated + obs.p_est - model.b * obs.v - model.k * obs.x - friction)
+                        / model.m;
+                let s_dot = (xdd - obs.a_d) + p.lambda_p * (obs.v - obs.v_d) + p.lambda_i * (obs.x - obs.x_d);
+                (s_dot, c.s)
+            };
+            let (sd_with, s) = s_dot(&with);
+            let (sd_without, _) = s_dot(&without);
+            let ideal = -model.f_max * with.eta * (s / with.phi).tanh() / model.m;
+            let residual = -f_c * (v.signum() - (v / width).tanh()) / model.m;
+            assert!(
+                (sd_with - ideal - residual).abs() < 1e-9,
+                "v = {v}: ṡ = {sd_with}, want {ideal} + {residual}"
+            );
+            assert!(
+                (sd_without - ideal + f_c * v.signum() / model.m).abs() < 1e-9,
+                "v = {v}: without the term ṡ = {sd_without}"
+            );
+            if v.abs() >= 50.0 * width {
+                assert!(residual.abs() < 1e-12, "v = {v}: residual {residual}");
+            }
+        }
+        // F̂_c = 0 adds nothing, bit for bit
+        let obs = Observation {
+            x: 0.05,
+            v: 3e-4,
+            x_d: 0.05,
+            v_d: 0.0,
+            a_d: 0.0,
+            p_est: -3.0,
+        };
+        let zero = SmcParams {
+            coulomb: CoulombModel { force: 0.0, width },
+            ..with
+        };
+        let eq = |p: &SmcParams<f64>| equivalent_control(&p.model, &p.coulomb, p.lambda_p, p.lambda_i, &obs);
+        let bare = ((model.b - model.m * 400.0) * obs.v + (model.k - model.m * 20.0) * obs.x - obs.p_est
+            + model.m * (obs.a_d + 400.0 * obs.v_d + 20.0 * obs.x_d))
+            / model.f_max;
+        assert_eq!(eq(&zero).to_bits(), bare.to_bits());
+        assert_eq!(eq(&without).to_bits(), bare.to_bits());
+        assert!((eq(&with) - bare - f_c * (obs.v / width).tanh() / model.f_max).abs() < 1e-15);
     }
 
     /// Exact model, no disturbance, true state fed back (no sensor): in closed loop
@@ -267,6 +470,7 @@ mod tests {
             phi: 0.02,
             switching: Switching::Tanh,
             model,
+            coulomb: CoulombModel::none(),
         };
         let none = Disturbance::none();
         let dt = 1e-4;

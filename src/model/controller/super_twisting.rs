@@ -33,7 +33,7 @@
 //! Units: λ_P in 1/s, λ_I in 1/s², `k₁` in duty per √(m/s), `k₂` in duty per second,
 //! `w` in duty.
 
-use super::smc::{equivalent_control, sign, sliding_variable, SURFACE_KEYS};
+use super::smc::{equivalent_control, sign, sliding_variable, CoulombModel, COULOMB_KEYS, SURFACE_KEYS};
 use super::{saturate, shown, Command, ControllerState, Key, KeyKind, Observation, Text, Values};
 use crate::model::plant::Actuator;
 use crate::model::real::Real;
@@ -42,15 +42,19 @@ use crate::model::real::Real;
 pub const KEYS: &[Key] = &[
     SURFACE_KEYS[0],
     SURFACE_KEYS[1],
+    COULOMB_KEYS[0],
+    COULOMB_KEYS[1],
     Key {
         name: "k1_per_sqrt_m_s",
         kind: KeyKind::Gain { positive: true },
         meaning: "gain of |s|^½ sgn(s), duty per √(m/s)",
+        default: None,
     },
     Key {
         name: "k2_per_s",
         kind: KeyKind::Gain { positive: true },
         meaning: "gain of the integrated sgn(s), duty per second",
+        default: None,
     },
 ];
 
@@ -68,6 +72,8 @@ pub struct SuperTwistingParams<T> {
     pub k2: T,
     /// Nominal m, b, k, F_max.
     pub model: Actuator<T>,
+    /// The nominal Coulomb term of the equivalent control, if any.
+    pub coulomb: CoulombModel<T>,
 }
 
 impl<T: Real> SuperTwistingParams<T> {
@@ -79,6 +85,7 @@ impl<T: Real> SuperTwistingParams<T> {
             k1: T::c(v.number("k1_per_sqrt_m_s")),
             k2: T::c(v.number("k2_per_s")),
             model: model.cast(),
+            coulomb: CoulombModel::build(v),
         }
     }
 
@@ -90,12 +97,13 @@ impl<T: Real> SuperTwistingParams<T> {
             k1: U::c(self.k1.f64()),
             k2: U::c(self.k2.f64()),
             model: self.model.cast(),
+            coulomb: self.coulomb.cast(),
         }
     }
 
     /// The law in a report, with its gains in the study's units.
     pub fn describe(&self, mark: &dyn Fn(&str) -> String) -> Vec<Text> {
-        vec![
+        let mut text = vec![
             Text::Para(format!(
                 "Super-twisting sliding mode, the standard second-order SMC: the same surface s = ė + λ_P e + λ_I ∫ e dt (λ_P = {} /s, λ_I = {} /s²) and the same equivalent control u_eq as the SMC, with the switching term replaced by a continuous one whose discontinuity acts on the derivative of an integrator w:",
                 shown(self.lambda_p.f64()),
@@ -109,7 +117,9 @@ impl<T: Real> SuperTwistingParams<T> {
                 shown(self.k2.f64()),
                 mark("k2_per_s"),
             )),
-        ]
+        ];
+        text.extend(self.coulomb.describe(mark));
+        text
     }
 
     /// The sliding variable for an error integral already updated.
@@ -122,7 +132,7 @@ impl<T: Real> SuperTwistingParams<T> {
     pub fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
         st.integral = st.integral + (obs.x - obs.x_d) * dt;
         let s = self.surface(st, obs);
-        let equivalent = equivalent_control(&self.model, self.lambda_p, self.lambda_i, obs);
+        let equivalent = equivalent_control(&self.model, &self.coulomb, self.lambda_p, self.lambda_i, obs);
         let sg = sign(s);
         let u = equivalent - self.k1 * s.abs().sqrt_k() * sg + st.w;
         st.w = (st.w - self.k2 * dt * sg).max(-T::one()).min(T::one());
@@ -169,6 +179,7 @@ mod tests {
             k1: 0.5,
             k2: 2.0,
             model: m,
+            coulomb: CoulombModel::none(),
         };
         let obs = Observation {
             x: 0.1003,
@@ -206,6 +217,7 @@ mod tests {
             phi: 1.0,
             switching: super::super::Switching::Sign,
             model: m,
+            coulomb: CoulombModel::none(),
         };
         let mut a = ControllerState {
             integral: 1e-5,
@@ -228,6 +240,7 @@ mod tests {
             k1: 1.0,
             k2: 1e4,
             model: model(),
+            coulomb: CoulombModel::none(),
         };
         let still = Observation {
             x: 0.1,
@@ -267,6 +280,7 @@ mod tests {
             k1: 0.2,
             k2: 0.0,
             model: m,
+            coulomb: CoulombModel::none(),
         };
         let bp = m.f_max / m.m;
         let dt = 1e-3;
@@ -330,6 +344,7 @@ mod tests {
             k1: 0.3,
             k2: 0.5,
             model: m,
+            coulomb: CoulombModel::none(),
         };
         let bp = m.f_max / m.m;
         let p_tilde = 6.0; // N: the true load is 6 N more than the estimate
