@@ -1689,8 +1689,9 @@ fn the_readme_shows_the_slurm_scripts_as_they_are() {
 
 /// The super-twisting controller in the Monte Carlo kinds of study, on the CPU and on
 /// the GPU backend: a sweep of its k2 (each point a Monte Carlo study of PI, SMC and
-/// super-twisting on the same sampled platforms) and the `--instances` population of
-/// the paper's experiment. Both backends run the same f32 kernel (the shader is its
+/// super-twisting on the same sampled platforms, with an SMC cancelling a nominal
+/// Coulomb friction beside them) and the `--instances` population of the paper's
+/// experiment. Both backends run the same f32 kernel (the shader is its
 /// bit-for-bit twin), so every instance's row of `instances.csv` is the same.
 #[test]
 fn super_twisting_runs_in_every_monte_carlo_kind_on_both_backends() {
@@ -1735,7 +1736,9 @@ fn super_twisting_runs_in_every_monte_carlo_kind_on_both_backends() {
             .iter()
             .map(|c| c["name"].as_str().unwrap())
             .collect();
-        assert_eq!(names, ["pi", "smc", "stw"]);
+        assert_eq!(names, ["pi", "smc", "stw", "smc_coulomb"]);
+        let comp: Vec<&str> = c.lines().filter(|l| l.contains(",smc_coulomb,")).collect();
+        assert_eq!(comp.len(), 8, "{point}: one Coulomb-term SMC row per instance");
     }
     let table = std::fs::read_to_string(cpu.join("sweep.csv")).unwrap();
     assert!(

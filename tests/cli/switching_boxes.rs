@@ -1,18 +1,19 @@
-//! The switching-gain study and its five boxes (`studies/switching_gain_boxes/`), each
+//! The switching-gain study and its boxes (`studies/switching_gain_boxes/`), each
 //! run small through the real CLI: every run below saturation starts outside its band,
 //! no run above the sampled bound leaves its band, and a box with a bound close to
 //! what it needs (high friction) shows violations below it. The full-size runs (10^5
-//! of them over the five boxes) are the README's.
+//! of them over the boxes) are the README's.
 
 use super::{hexrobust, read_json, stderr, temp_dir};
 
-const BOXES: [&str; 6] = [
+const BOXES: [&str; 7] = [
     "studies/switching_gain.toml",
     "studies/switching_gain_boxes/more_noise.toml",
     "studies/switching_gain_boxes/narrow_layer.toml",
     "studies/switching_gain_boxes/fast_disturbance.toml",
     "studies/switching_gain_boxes/light_actuator.toml",
     "studies/switching_gain_boxes/high_friction.toml",
+    "studies/switching_gain_boxes/coulomb_model.toml",
 ];
 
 #[test]
