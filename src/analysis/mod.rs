@@ -2,10 +2,12 @@
 //! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
-//! ([`sweep`]), and gain studies ([`gain_study`]).
+//! ([`sweep`]), and gain studies ([`gain_study`]); points an algorithm chooses
+//! ([`design`]), the worst platform of a box ([`worst_case`]).
 
 pub mod bound;
 pub mod calibration;
+pub mod design;
 pub mod gain_study;
 pub mod montecarlo;
 pub mod paper;
@@ -13,3 +15,4 @@ pub mod population;
 pub mod shards;
 pub mod stats;
 pub mod sweep;
+pub mod worst_case;

@@ -1117,11 +1117,15 @@ impl MonteCarlo {
     /// Instance `i`: the nominal instance with the sampled values put in, and the
     /// sampled values in column order.
     pub fn instance(&self, sampler: &Sampler, nominal: &InstanceSpec, i: u64) -> (InstanceSpec, Vec<f64>) {
-        let u = sampler.point(i);
-        let mut inst = InstanceSpec {
-            index: i as u32,
-            ..*nominal
-        };
+        self.instance_at(&sampler.point(i), nominal, i as u32)
+    }
+
+    /// The instance at the point `u` of the unit hypercube (one coordinate per
+    /// [`MonteCarlo::dims`], each in (0, 1)), with `index` keying its noise draws: what
+    /// [`MonteCarlo::instance`] makes of the sampler's point, for any point a search or
+    /// an estimator chooses.
+    pub fn instance_at(&self, u: &[f64], nominal: &InstanceSpec, index: u32) -> (InstanceSpec, Vec<f64>) {
+        let mut inst = InstanceSpec { index, ..*nominal };
         let mut values = Vec::with_capacity(self.dims());
         let mut d = 0;
         for p in &self.params {

@@ -1,0 +1,604 @@
+//! The worst platform in the uncertainty box: a derivative-free search for the platform
+//! that fails a spec by the most.
+//!
+//! # The problem
+//!
+//! For one controller and one failure spec, find `y* = argmax J(y)` over the search box
+//! `B = Π [a_d, b_d]` of the sampler's cube ([`crate::analysis::design::search_box`]),
+//! `J(y)` the spec margin of the platform at `y` ([`crate::analysis::design::spec_margin`]:
+//! how far the metric is past the threshold, `+∞` for a diverged run). `J` is a whole
+//! closed-loop simulation: no gradient, possibly discontinuous (sticking, end stops), and
+//! its largest values often sit on the box's faces. A sample of `N` instances sees the
+//! worst of `N` random points; a search spends its runs where `J` is large.
+//!
+//! # Differential evolution
+//!
+//! DE/rand/1/bin (Storn & Price 1997) on a population of `P` points, one engine batch per
+//! generation. For each member `x_i`: three other distinct members `r₁, r₂, r₃`, the
+//! mutant `v = x_{r₁} + F (x_{r₂} − x_{r₃})`, the trial `t_d = v_d` where a uniform draw is
+//! below `CR` (and at one random coordinate always), else `x_{i,d}`, then clamped to `B`
+//! (so the faces and vertices, where a monotone `J` peaks, are reached exactly); `t`
+//! replaces `x_i` when `J(t) ≥ J(x_i)`. The best member never gets worse. The first
+//! population is a Latin hypercube over `B` with the given seed points (the worst sampled
+//! instance, when there is one) in place of its first members, so the search starts from
+//! the sample's answer and can only improve on it.
+//!
+//! Every random choice is `uniform(hash4(seed, generation, member, k))`, so a search is a
+//! pure function of its settings: the same on every run, thread count and backend (up to
+//! the backend's own agreement).
+//!
+//! **Noise.** Every point runs with the noise draws of one instance (common random
+//! numbers): the worst sampled instance's when searching from a sample, so the two are
+//! compared under the same noise. The found platform is then run again under other noise
+//! draws ([`Settings::noise_replicates`]), beside the sampled worst, so that a platform is
+//! not called worse for a lucky draw.
+
+use crate::analysis::design::{row_margin, search_box, Evaluated, Evaluator};
+use crate::analysis::montecarlo::{metric_index, McError, Row};
+use crate::engine::BackendChoice;
+use crate::model::rng;
+use crate::model::trajectory::Setpoints;
+use crate::study::sampling::{Sampler, SamplerKind};
+use crate::study::uncertainty::{MonteCarlo, Spec};
+use crate::study::Study;
+use serde::Serialize;
+
+type Result<T> = std::result::Result<T, McError>;
+
+/// The search's settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Settings {
+    /// Members of the population (≥ 4): one engine batch per generation.
+    pub population: usize,
+    /// Generations after the first population.
+    pub generations: usize,
+    /// The differential weight F.
+    pub weight: f64,
+    /// The crossover probability CR.
+    pub crossover: f64,
+    pub seed: u32,
+    /// Other noise draws the found and the sampled worst are run under.
+    pub noise_replicates: u32,
+}
+
+impl Default for Settings {
+    /// 24 members over 20 generations (504 runs), F = 0.6, CR = 0.9: Storn and Price's
+    /// usual range (F 0.5–1, CR 0.8–1 for dependent parameters), a population about the
+    /// box's dimension for the studies here.
+    fn default() -> Self {
+        Settings {
+            population: 24,
+            generations: 20,
+            weight: 0.6,
+            crossover: 0.9,
+            seed: 1,
+            noise_replicates: 8,
+        }
+    }
+}
+
+impl Settings {
+    /// Whether the settings can run, else what to change.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.population < 4 {
+            return Err(format!(
+                "population = {}: differential evolution needs at least 4 members (give 4 or more)",
+                self.population
+            ));
+        }
+        if !(self.weight > 0.0 && self.weight <= 2.0) {
+            return Err(format!("weight = {}: F must be in (0, 2]", self.weight));
+        }
+        if !(0.0..=1.0).contains(&self.crossover) {
+            return Err(format!("crossover = {}: CR must be in [0, 1]", self.crossover));
+        }
+        Ok(())
+    }
+}
+
+/// The best member after each generation.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Generation {
+    pub generation: usize,
+    /// Objective evaluations so far.
+    pub evaluations: usize,
+    pub best: f64,
+    /// The population's median objective.
+    pub median: f64,
+}
+
+/// What a search found: the best point of the cube and its objective, and how it got
+/// there.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Found {
+    pub u: Vec<f64>,
+    pub value: f64,
+    pub trace: Vec<Generation>,
+    pub evaluations: usize,
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s: Vec<f64> = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
+}
+
+/// Maximises `objective` over `bounds` by DE/rand/1/bin (module docs); `objective` is
+/// called once per generation with the whole population and returns one value each.
+/// `seeds` replace the first members of the first population.
+///
+/// ```
+/// use hexrobust::analysis::worst_case::{maximise, Settings};
+/// // a linear objective peaks at a vertex: (1, 0, 1)
+/// let f = |pts: &[Vec<f64>]| -> Result<Vec<f64>, String> {
+///     Ok(pts.iter().map(|u| 2.0 * u[0] - u[1] + 0.5 * u[2]).collect())
+/// };
+/// let found = maximise(&[[0.0, 1.0]; 3], &Settings::default(), &[], f).unwrap();
+/// assert_eq!(found.u, vec![1.0, 0.0, 1.0]);
+/// ```
+pub fn maximise<E>(
+    bounds: &[[f64; 2]],
+    settings: &Settings,
+    seeds: &[Vec<f64>],
+    mut objective: impl FnMut(&[Vec<f64>]) -> std::result::Result<Vec<f64>, E>,
+) -> std::result::Result<Found, E> {
+    let dims = bounds.len();
+    let np = settings.population.max(4);
+    let draw = |g: usize, i: usize, k: usize| {
+        rng::uniform::<f64>(rng::hash4(settings.seed, g as u32, i as u32, k as u32))
+    };
+    let clamp = |d: usize, x: f64| x.clamp(bounds[d][0], bounds[d][1]);
+    // the first population: a Latin hypercube over the box, the seeds first
+    let lhs = Sampler::new(SamplerKind::LatinHypercube, settings.seed, dims.max(1), np as u64)
+        .expect("a Latin hypercube of a few dimensions and members");
+    let mut pop: Vec<Vec<f64>> = (0..np)
+        .map(|i| {
+            if let Some(s) = seeds.get(i) {
+                return (0..dims).map(|d| clamp(d, s[d])).collect();
+            }
+            let u = lhs.point(i as u64);
+            (0..dims)
+                .map(|d| bounds[d][0] + u[d] * (bounds[d][1] - bounds[d][0]))
+                .collect()
+        })
+        .collect();
+    let mut fit = objective(&pop)?;
+    let mut evaluations = np;
+    let best_of = |fit: &[f64]| {
+        (0..fit.len())
+            .max_by(|&a, &b| fit[a].total_cmp(&fit[b]).then(b.cmp(&a)))
+            .unwrap()
+    };
+    let mut trace = vec![Generation {
+        generation: 0,
+        evaluations,
+        best: fit[best_of(&fit)],
+        median: median(&fit),
+    }];
+    for g in 1..=settings.generations {
+        let trials: Vec<Vec<f64>> = (0..np)
+            .map(|i| {
+                // three distinct members other than i, by rejection on the hash stream
+                let mut picks = [usize::MAX; 3];
+                let mut k = 0;
+                for slot in 0..3 {
+                    loop {
+                        let r = ((draw(g, i, k) * np as f64) as usize).min(np - 1);
+                        k += 1;
+                        if r != i && !picks[..slot].contains(&r) {
+                            picks[slot] = r;
+                            break;
+                        }
+                    }
+                }
+                let [r1, r2, r3] = picks;
+                let always = ((draw(g, i, 1000) * dims as f64) as usize).min(dims.saturating_sub(1));
+                (0..dims)
+                    .map(|d| {
+                        if d == always || draw(g, i, 2000 + d) < settings.crossover {
+                            clamp(d, pop[r1][d] + settings.weight * (pop[r2][d] - pop[r3][d]))
+                        } else {
+                            pop[i][d]
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let tf = objective(&trials)?;
+        evaluations += np;
+        for (i, (t, f)) in trials.into_iter().zip(tf).enumerate() {
+            if f >= fit[i] || (fit[i].is_nan() && !f.is_nan()) {
+                pop[i] = t;
+                fit[i] = f;
+            }
+        }
+        trace.push(Generation {
+            generation: g,
+            evaluations,
+            best: fit[best_of(&fit)],
+            median: median(&fit),
+        });
+    }
+    let b = best_of(&fit);
+    Ok(Found {
+        u: pop[b].clone(),
+        value: fit[b],
+        trace,
+        evaluations,
+    })
+}
+
+/// A platform with its parameters and what one controller made of it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Platform {
+    /// The sampler's coordinates.
+    pub u: Vec<f64>,
+    /// `(column, value)` in [`MonteCarlo::columns`] order, in the study's units.
+    pub parameters: Vec<(String, f64)>,
+}
+
+/// One controller on the found platform.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct UnderController {
+    pub controller: String,
+    /// The spec's metric (its unit is the metric's).
+    pub metric: f64,
+    /// The margin to the spec (positive: fails), under the search's noise draw.
+    pub margin: f64,
+    pub fails: bool,
+    pub diverged: bool,
+}
+
+/// The worst platform found for one spec and controller.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WorstCase {
+    pub spec: String,
+    pub metric: String,
+    pub controller: String,
+    pub settings: Settings,
+    /// The noise draw (instance index) every point ran with.
+    pub noise_index: u32,
+    pub platform: Platform,
+    /// The spec's metric and margin on the found platform.
+    pub metric_value: f64,
+    pub margin: f64,
+    /// The worst sampled instance (by the same margin), when a sample was given.
+    pub sampled_worst: Option<SampledWorst>,
+    /// The found platform under every controller of the study (same noise draw).
+    pub every_controller: Vec<UnderController>,
+    /// The margin of the found platform and of the sampled worst under
+    /// `noise_replicates` other noise draws: mean and smallest.
+    pub replicates: Option<Replicates>,
+    pub trace: Vec<Generation>,
+    pub runs: u64,
+}
+
+/// The sample's own worst instance.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SampledWorst {
+    pub instance: u64,
+    /// Of this many sampled instances.
+    pub of: usize,
+    pub metric_value: f64,
+    pub margin: f64,
+}
+
+/// Margins under other noise draws.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Replicates {
+    pub draws: u32,
+    pub found_mean_margin: f64,
+    pub found_min_margin: f64,
+    pub sampled_mean_margin: Option<f64>,
+    pub sampled_max_margin: Option<f64>,
+}
+
+/// Searches the worst platform for `spec` under controller `controller` (its position
+/// in the study's list). `sample` (the rows of a Monte Carlo run of the same study,
+/// with `mc`'s sampler over `sample_n` instances) seeds the search with its worst
+/// instance and is compared against it.
+#[allow(clippy::too_many_arguments)]
+pub fn search(
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    spec: &Spec,
+    controller: usize,
+    settings: &Settings,
+    sample: Option<(&[Row], u64)>,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+) -> Result<WorstCase> {
+    settings.check().map_err(McError::Study)?;
+    let m = metric_index(&spec.metric)
+        .ok_or_else(|| McError::Study(format!("spec `{}`: `{}` is not a metric", spec.name, spec.metric)))?;
+    if mc.dims() == 0 {
+        return Err(McError::Study(format!(
+            "{}: the study has no uncertain parameter, so there is no box to search",
+            study.source.display()
+        )));
+    }
+    let name = study.controllers[controller].name.clone();
+    // the sample's worst instance under this controller, by the same margin
+    let mut sampled_worst = None;
+    let mut seeds = Vec::new();
+    let mut noise_index = 0u32;
+    if let Some((rows, n)) = sample {
+        let sampler = mc.sampler(n)?;
+        let mut worst: Option<(usize, f64)> = None;
+        for (j, r) in rows.iter().enumerate() {
+            let g = row_margin(spec, &r.runs[controller])?;
+            if worst.is_none_or(|(_, w)| g > w) {
+                worst = Some((j, g));
+            }
+        }
+        if let Some((j, g)) = worst {
+            let r = &rows[j];
+            noise_index = r.index as u32;
+            seeds.push(sampler.point(r.index));
+            sampled_worst = Some(SampledWorst {
+                instance: r.index,
+                of: rows.len(),
+                metric_value: r.metric(controller, m),
+                margin: g,
+            });
+        }
+    }
+    let bounds = search_box(mc);
+    let mut ev = Evaluator::new(study, mc, sp, &[controller], choice, adapter)?;
+    let found = maximise(&bounds, settings, &seeds, |pts| -> Result<Vec<f64>> {
+        ev.evaluate(pts, noise_index)?
+            .iter()
+            .map(|e| row_margin(spec, &e.runs[0]))
+            .collect()
+    })?;
+    // the found platform under every controller, then under other noise draws
+    let mut all = Evaluator::new(study, mc, sp, &[], choice, adapter)?;
+    let e: Evaluated = all
+        .evaluate(std::slice::from_ref(&found.u), noise_index)?
+        .remove(0);
+    let every_controller = study
+        .controllers
+        .iter()
+        .zip(&e.runs)
+        .map(|(c, r)| {
+            let margin = row_margin(spec, r)?;
+            Ok(UnderController {
+                controller: c.name.clone(),
+                metric: r.metrics[m],
+                margin,
+                fails: margin > 0.0,
+                diverged: r.diverged,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let replicates = if settings.noise_replicates > 0 {
+        let draws: Vec<u32> = (1..=settings.noise_replicates)
+            .map(|k| noise_index.wrapping_add(1_000_003u32.wrapping_mul(k)))
+            .collect();
+        let mut margins = |u: &[f64]| -> Result<Vec<f64>> {
+            let mut out = Vec::new();
+            for &d in &draws {
+                let r = ev.evaluate(&[u.to_vec()], d)?;
+                out.push(row_margin(spec, &r[0].runs[0])?);
+            }
+            Ok(out)
+        };
+        let f = margins(&found.u)?;
+        let s = match seeds.first() {
+            Some(u) => Some(margins(u)?),
+            None => None,
+        };
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        Some(Replicates {
+            draws: settings.noise_replicates,
+            found_mean_margin: mean(&f),
+            found_min_margin: f.iter().copied().fold(f64::INFINITY, f64::min),
+            sampled_mean_margin: s.as_deref().map(mean),
+            sampled_max_margin: s
+                .as_deref()
+                .map(|v| v.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+        })
+    } else {
+        None
+    };
+    let runs = ev.runs + all.runs;
+    let columns = mc.columns();
+    Ok(WorstCase {
+        spec: spec.name.clone(),
+        metric: spec.metric.clone(),
+        controller: name,
+        settings: *settings,
+        noise_index,
+        platform: Platform {
+            u: found.u.clone(),
+            parameters: columns.into_iter().zip(e.values.iter().copied()).collect(),
+        },
+        metric_value: e.runs[controller].metrics[m],
+        margin: found.value,
+        sampled_worst,
+        every_controller,
+        replicates,
+        trace: found.trace,
+        runs,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A linear objective's maximum is the vertex its signs pick, reached exactly (the
+    /// clamp puts trials on the faces), in 10 dimensions and from any seed.
+    #[test]
+    fn a_linear_objective_is_maximised_at_its_vertex() {
+        let w = [1.0, -2.0, 0.5, -0.1, 3.0, -0.7, 0.2, 1.5, -1.0, 0.05];
+        let bounds: Vec<[f64; 2]> = (0..10)
+            .map(|d| [0.1 * (d % 3) as f64, 0.9 + 0.01 * d as f64])
+            .collect();
+        let want: Vec<f64> = w
+            .iter()
+            .zip(&bounds)
+            .map(|(w, b)| if *w > 0.0 { b[1] } else { b[0] })
+            .collect();
+        for seed in [1, 2, 3] {
+            let settings = Settings {
+                population: 30,
+                generations: 300,
+                seed,
+                ..Settings::default()
+            };
+            let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<f64>, ()> {
+                Ok(pts
+                    .iter()
+                    .map(|u| u.iter().zip(&w).map(|(x, w)| x * w).sum())
+                    .collect())
+            };
+            let found = maximise(&bounds, &settings, &[], f).unwrap();
+            for d in 0..10 {
+                assert!(
+                    (found.u[d] - want[d]).abs() < 1e-6,
+                    "seed {seed}, coordinate {d}: {} against the vertex's {}",
+                    found.u[d],
+                    want[d]
+                );
+            }
+            // the best never gets worse
+            for g in found.trace.windows(2) {
+                assert!(g[1].best >= g[0].best, "{g:?}");
+            }
+            assert_eq!(found.evaluations, 30 * 301);
+        }
+    }
+
+    /// An interior maximum with a narrow peak among broad local ones (a Rastrigin-like
+    /// landscape): the search ends near the global peak, and a seed at the answer
+    /// is kept.
+    #[test]
+    fn a_multimodal_objective_reaches_its_global_peak() {
+        let peak = [0.31, 0.72, 0.55, 0.18];
+        let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<f64>, ()> {
+            Ok(pts
+                .iter()
+                .map(|u| {
+                    -u.iter()
+                        .zip(&peak)
+                        .map(|(x, p)| {
+                            let z = 10.0 * (x - p);
+                            z * z - 3.0 * (2.0 * std::f64::consts::PI * z).cos() + 3.0
+                        })
+                        .sum::<f64>()
+                })
+                .collect())
+        };
+        let settings = Settings {
+            population: 40,
+            generations: 150,
+            ..Settings::default()
+        };
+        let found = maximise(&[[0.0, 1.0]; 4], &settings, &[], f).unwrap();
+        for d in 0..4 {
+            assert!(
+                (found.u[d] - peak[d]).abs() < 1e-3,
+                "coordinate {d}: {:?}",
+                found.u
+            );
+        }
+        let seeded = maximise(
+            &[[0.0, 1.0]; 4],
+            &Settings {
+                generations: 0,
+                ..settings
+            },
+            &[peak.to_vec()],
+            f,
+        )
+        .unwrap();
+        assert_eq!(seeded.u, peak.to_vec());
+    }
+
+    /// The same settings give the same search; another seed another path.
+    #[test]
+    fn a_search_is_a_pure_function_of_its_settings() {
+        let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<f64>, ()> {
+            Ok(pts
+                .iter()
+                .map(|u| (7.0 * u[0]).sin() * (5.0 * u[1]).cos())
+                .collect())
+        };
+        let s = Settings::default();
+        let a = maximise(&[[0.0, 1.0]; 2], &s, &[], f).unwrap();
+        let b = maximise(&[[0.0, 1.0]; 2], &s, &[], f).unwrap();
+        assert_eq!(a, b);
+        let c = maximise(&[[0.0, 1.0]; 2], &Settings { seed: 9, ..s }, &[], f).unwrap();
+        assert_ne!(a.trace, c.trace);
+        assert!(Settings { population: 3, ..s }.check().is_err());
+    }
+
+    /// On a real closed loop with a known worst vertex: the PI on the paper platform
+    /// with the actuator's force and the payload uncertain (a weaker actuator carrying
+    /// more tracks worse; a grid over the box confirms the corner is the worst there),
+    /// the search ends at that corner.
+    #[test]
+    fn the_search_finds_the_known_worst_vertex_of_a_closed_loop() {
+        let text = format!(
+            "{}\n[montecarlo]\ninstances = 8\nsampler = \"random\"\nseed = 3\n\
+             [[montecarlo.spec]]\nname = \"error\"\nmetric = \"mean_abs_error_sum_mm\"\nabove = 1.0\n\
+             [uncertainty.actuator]\nforce_max_n = {{ range = [120.0, 180.0] }}\n\
+             [uncertainty.payload]\nmass_kg = {{ range = [2.0, 4.0] }}\n",
+            include_str!("../../studies/paper.toml")
+        );
+        let study = Study::parse(&text, std::path::Path::new("studies/paper.toml")).unwrap();
+        let mc = study.montecarlo.clone().unwrap();
+        let sp = study.setpoints().unwrap().truncated(1500);
+        let spec = mc.specs[0].clone();
+        let pi = study.controllers.iter().position(|c| c.name == "pi").unwrap();
+        // the grid's worst, as the reference
+        let mut ev = Evaluator::new(&study, &mc, &sp, &[pi], BackendChoice::Cpu, None).unwrap();
+        let grid: Vec<Vec<f64>> = (0..=4)
+            .flat_map(|i| (0..=4).map(move |j| vec![i as f64 / 4.0, j as f64 / 4.0]))
+            .collect();
+        let got = ev.evaluate(&grid, 0).unwrap();
+        let (g_best, g_val) = got
+            .iter()
+            .map(|e| (e.u.clone(), row_margin(&spec, &e.runs[0]).unwrap()))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        assert_eq!(
+            g_best,
+            vec![0.0, 1.0],
+            "the grid's worst is the weak, heavy corner"
+        );
+        let settings = Settings {
+            population: 8,
+            generations: 6,
+            noise_replicates: 0,
+            ..Settings::default()
+        };
+        let w = search(
+            &study,
+            &mc,
+            &sp,
+            &spec,
+            pi,
+            &settings,
+            None,
+            BackendChoice::Cpu,
+            None,
+        )
+        .unwrap();
+        assert!(w.margin >= g_val, "search {} below the grid's {g_val}", w.margin);
+        assert!(
+            w.platform.u[0] < 0.02 && w.platform.u[1] > 0.98,
+            "{:?}",
+            w.platform.u
+        );
+        assert_eq!(w.every_controller.len(), study.controllers.len());
+        assert_eq!(w.every_controller[pi].margin, w.margin);
+    }
+}
