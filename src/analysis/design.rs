@@ -111,6 +111,12 @@ impl<'a> Evaluator<'a> {
     /// Runs every point of `points` (coordinates in the cube) with the noise draws of
     /// instance `noise_index`, in the order given.
     pub fn evaluate(&mut self, points: &[Vec<f64>], noise_index: u32) -> Result<Vec<Evaluated>> {
+        self.evaluate_each(points, &vec![noise_index; points.len()])
+    }
+
+    /// Runs every point of `points` with its own noise draw, `noise[j]` for point `j`.
+    pub fn evaluate_each(&mut self, points: &[Vec<f64>], noise: &[u32]) -> Result<Vec<Evaluated>> {
+        assert_eq!(points.len(), noise.len(), "one noise draw per point");
         let dims = self.mc.dims();
         if let Some(bad) = points.iter().find(|u| u.len() != dims) {
             return Err(McError::Study(format!(
@@ -127,10 +133,11 @@ impl<'a> Evaluator<'a> {
             .unwrap_or(1)
             .max(1);
         let mut out = Vec::with_capacity(points.len());
-        for chunk in points.chunks(batch) {
+        for (chunk, draws) in points.chunks(batch).zip(noise.chunks(batch)) {
             let (instances, values): (Vec<_>, Vec<_>) = chunk
                 .iter()
-                .map(|u| self.mc.instance_at(u, &nominal, noise_index))
+                .zip(draws)
+                .map(|(u, &k)| self.mc.instance_at(u, &nominal, k))
                 .unzip();
             let mut per_controller = Vec::with_capacity(self.backends.len());
             for b in &mut self.backends {

@@ -3,7 +3,8 @@
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
 //! ([`sweep`]), and gain studies ([`gain_study`]); points an algorithm chooses
-//! ([`design`]), the worst platform of a box ([`worst_case`]).
+//! ([`design`]), the worst platform of a box ([`worst_case`]), and failure probabilities too small
+//! to sample plainly ([`rare`]).
 
 pub mod bound;
 pub mod calibration;
@@ -12,6 +13,7 @@ pub mod gain_study;
 pub mod montecarlo;
 pub mod paper;
 pub mod population;
+pub mod rare;
 pub mod shards;
 pub mod stats;
 pub mod sweep;

@@ -568,6 +568,9 @@ pub struct Failure {
     pub probability: f64,
     /// The exact (Clopper–Pearson) 95 % interval of the probability.
     pub ci95: Option<[f64; 2]>,
+    /// When the sample does not resolve the probability (fewer than 5 failures), what
+    /// it does say ([`crate::analysis::rare::resolution`]).
+    pub resolution: Option<String>,
 }
 
 /// The runs of one controller that diverged.
@@ -716,6 +719,7 @@ pub fn controller_stats(study: &Study, mc: &MonteCarlo, rows: &[Row], c: usize) 
                 instances: n,
                 probability: k as f64 / n.max(1) as f64,
                 ci95: stats::clopper_pearson(k, n, 0.95),
+                resolution: crate::analysis::rare::resolution(k, n),
             }
         })
         .collect();

@@ -23,6 +23,11 @@
 //! instance, when there is one) in place of its first members, so the search starts from
 //! the sample's answer and can only improve on it.
 //!
+//! A spec's margin can be flat over much of the box (a fraction of frames in focus is
+//! 1 for most platforms, and moves in steps of one frame), and DE cannot climb a
+//! plateau; ties are broken by the controller's accumulated leg error, so the search
+//! moves towards worse tracking until the margin itself moves.
+//!
 //! Every random choice is `uniform(hash4(seed, generation, member, k))`, so a search is a
 //! pure function of its settings: the same on every run, thread count and backend (up to
 //! the backend's own agreement).
@@ -117,6 +122,16 @@ pub struct Found {
     pub evaluations: usize,
 }
 
+/// The order of two scores `[value, tie-break]`: by value, then by the tie-break (which
+/// lets the search move across a plateau of the value, such as a quantised fraction);
+/// NaN below everything.
+fn better(a: [f64; 2], b: [f64; 2]) -> std::cmp::Ordering {
+    let key = |x: f64| if x.is_nan() { f64::NEG_INFINITY } else { x };
+    key(a[0])
+        .total_cmp(&key(b[0]))
+        .then(key(a[1]).total_cmp(&key(b[1])))
+}
+
 fn median(v: &[f64]) -> f64 {
     let mut s: Vec<f64> = v.to_vec();
     s.sort_by(|a, b| a.total_cmp(b));
@@ -129,14 +144,15 @@ fn median(v: &[f64]) -> f64 {
 }
 
 /// Maximises `objective` over `bounds` by DE/rand/1/bin (module docs); `objective` is
-/// called once per generation with the whole population and returns one value each.
-/// `seeds` replace the first members of the first population.
+/// called once per generation with the whole population and returns one score each,
+/// `[value, tie-break]`, compared by value and then by the tie-break. `seeds` replace
+/// the first members of the first population.
 ///
 /// ```
 /// use hexrobust::analysis::worst_case::{maximise, Settings};
 /// // a linear objective peaks at a vertex: (1, 0, 1)
-/// let f = |pts: &[Vec<f64>]| -> Result<Vec<f64>, String> {
-///     Ok(pts.iter().map(|u| 2.0 * u[0] - u[1] + 0.5 * u[2]).collect())
+/// let f = |pts: &[Vec<f64>]| -> Result<Vec<[f64; 2]>, String> {
+///     Ok(pts.iter().map(|u| [2.0 * u[0] - u[1] + 0.5 * u[2], 0.0]).collect())
 /// };
 /// let found = maximise(&[[0.0, 1.0]; 3], &Settings::default(), &[], f).unwrap();
 /// assert_eq!(found.u, vec![1.0, 0.0, 1.0]);
@@ -145,7 +161,7 @@ pub fn maximise<E>(
     bounds: &[[f64; 2]],
     settings: &Settings,
     seeds: &[Vec<f64>],
-    mut objective: impl FnMut(&[Vec<f64>]) -> std::result::Result<Vec<f64>, E>,
+    mut objective: impl FnMut(&[Vec<f64>]) -> std::result::Result<Vec<[f64; 2]>, E>,
 ) -> std::result::Result<Found, E> {
     let dims = bounds.len();
     let np = settings.population.max(4);
@@ -169,16 +185,17 @@ pub fn maximise<E>(
         .collect();
     let mut fit = objective(&pop)?;
     let mut evaluations = np;
-    let best_of = |fit: &[f64]| {
+    let best_of = |fit: &[[f64; 2]]| {
         (0..fit.len())
-            .max_by(|&a, &b| fit[a].total_cmp(&fit[b]).then(b.cmp(&a)))
+            .max_by(|&a, &b| better(fit[a], fit[b]).then(b.cmp(&a)))
             .unwrap()
     };
+    let values = |fit: &[[f64; 2]]| fit.iter().map(|f| f[0]).collect::<Vec<f64>>();
     let mut trace = vec![Generation {
         generation: 0,
         evaluations,
-        best: fit[best_of(&fit)],
-        median: median(&fit),
+        best: fit[best_of(&fit)][0],
+        median: median(&values(&fit)),
     }];
     for g in 1..=settings.generations {
         let trials: Vec<Vec<f64>> = (0..np)
@@ -212,7 +229,7 @@ pub fn maximise<E>(
         let tf = objective(&trials)?;
         evaluations += np;
         for (i, (t, f)) in trials.into_iter().zip(tf).enumerate() {
-            if f >= fit[i] || (fit[i].is_nan() && !f.is_nan()) {
+            if better(f, fit[i]) != std::cmp::Ordering::Less {
                 pop[i] = t;
                 fit[i] = f;
             }
@@ -220,14 +237,14 @@ pub fn maximise<E>(
         trace.push(Generation {
             generation: g,
             evaluations,
-            best: fit[best_of(&fit)],
-            median: median(&fit),
+            best: fit[best_of(&fit)][0],
+            median: median(&values(&fit)),
         });
     }
     let b = best_of(&fit);
     Ok(Found {
         u: pop[b].clone(),
-        value: fit[b],
+        value: fit[b][0],
         trace,
         evaluations,
     })
@@ -351,10 +368,13 @@ pub fn search(
     }
     let bounds = search_box(mc);
     let mut ev = Evaluator::new(study, mc, sp, &[controller], choice, adapter)?;
-    let found = maximise(&bounds, settings, &seeds, |pts| -> Result<Vec<f64>> {
+    // ties in the margin (a quantised metric such as a fraction of frames) are broken
+    // by the accumulated error, so the search can cross the plateau
+    let e_m = metric_index(crate::analysis::montecarlo::ERROR_METRIC).expect("the error metric");
+    let found = maximise(&bounds, settings, &seeds, |pts| -> Result<Vec<[f64; 2]>> {
         ev.evaluate(pts, noise_index)?
             .iter()
-            .map(|e| row_margin(spec, &e.runs[0]))
+            .map(|e| Ok([row_margin(spec, &e.runs[0])?, e.runs[0].metrics[e_m]]))
             .collect()
     })?;
     // the found platform under every controller, then under other noise draws
@@ -453,10 +473,10 @@ mod tests {
                 seed,
                 ..Settings::default()
             };
-            let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<f64>, ()> {
+            let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<[f64; 2]>, ()> {
                 Ok(pts
                     .iter()
-                    .map(|u| u.iter().zip(&w).map(|(x, w)| x * w).sum())
+                    .map(|u| [u.iter().zip(&w).map(|(x, w)| x * w).sum(), 0.0])
                     .collect())
             };
             let found = maximise(&bounds, &settings, &[], f).unwrap();
@@ -482,17 +502,19 @@ mod tests {
     #[test]
     fn a_multimodal_objective_reaches_its_global_peak() {
         let peak = [0.31, 0.72, 0.55, 0.18];
-        let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<f64>, ()> {
+        let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<[f64; 2]>, ()> {
             Ok(pts
                 .iter()
                 .map(|u| {
-                    -u.iter()
+                    let v = -u
+                        .iter()
                         .zip(&peak)
                         .map(|(x, p)| {
                             let z = 10.0 * (x - p);
                             z * z - 3.0 * (2.0 * std::f64::consts::PI * z).cos() + 3.0
                         })
-                        .sum::<f64>()
+                        .sum::<f64>();
+                    [v, 0.0]
                 })
                 .collect())
         };
@@ -525,10 +547,10 @@ mod tests {
     /// The same settings give the same search; another seed another path.
     #[test]
     fn a_search_is_a_pure_function_of_its_settings() {
-        let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<f64>, ()> {
+        let f = |pts: &[Vec<f64>]| -> std::result::Result<Vec<[f64; 2]>, ()> {
             Ok(pts
                 .iter()
-                .map(|u| (7.0 * u[0]).sin() * (5.0 * u[1]).cos())
+                .map(|u| [(7.0 * u[0]).sin() * (5.0 * u[1]).cos(), 0.0])
                 .collect())
         };
         let s = Settings::default();

@@ -93,7 +93,7 @@ fn and_list(items: &[String]) -> String {
 // ---------------------------------------------------------------------------------------
 
 /// The unit a metric or parameter name carries in its suffix (`_mm`, `_w`, `_n_s_per_m`, …).
-fn unit(name: &str) -> &'static str {
+pub fn unit(name: &str) -> &'static str {
     let key = name.rsplit('.').next().unwrap_or(name);
     let key = key.split('[').next().unwrap_or(key);
     match key {
@@ -2174,6 +2174,27 @@ fn failures_html(ctx: &Ctx) -> String {
         h.push_str("</tr>\n");
     }
     h.push_str("</table></div>\n<p class=\"note\">k of n instances fail; the interval is the exact (Clopper–Pearson) 95 % interval of the failure probability. With k = 0 it is [0, 1 − 0.025^(1/n)]: the data bound the probability from above only.</p>\n");
+    // what the sample does not resolve, spec by spec
+    let mut unresolved = Vec::new();
+    for (c, st) in ctx.summary.controllers.iter().enumerate() {
+        for f in &st.failures {
+            if let Some(r) = &f.resolution {
+                unresolved.push(format!(
+                    "<li>{}, {}: {}</li>",
+                    esc(ctx.label(c)),
+                    esc(&f.spec),
+                    esc(r)
+                ));
+            }
+        }
+    }
+    if !unresolved.is_empty() {
+        let _ = write!(
+            h,
+            "<p><b>Not resolved by this sample</b> (fewer than 5 failures):</p><ul>{}</ul>",
+            unresolved.join("")
+        );
+    }
     h
 }
 

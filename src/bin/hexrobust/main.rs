@@ -23,6 +23,7 @@ macro_rules! warn {
 
 mod bench;
 mod mc_cli;
+mod search_cli;
 use hexrobust::kernel::{self, Record};
 use hexrobust::model::kinematics::{self, FkOptions};
 use hexrobust::report::writer::OutputFile;
@@ -120,6 +121,20 @@ enum Command {
         controller: Option<String>,
         #[arg(long)]
         json: bool,
+    },
+    /// Search the uncertainty box for the platform that fails a spec by the most
+    /// (differential evolution; one engine batch per generation), per controller.
+    Worst {
+        study: PathBuf,
+        #[command(flatten)]
+        args: search_cli::WorstArgs,
+    },
+    /// Estimate a failure probability too small for plain sampling, by subset
+    /// simulation.
+    Rare {
+        study: PathBuf,
+        #[command(flatten)]
+        args: search_cli::RareArgs,
     },
     /// List the GPU adapters wgpu can see.
     Devices {
@@ -324,6 +339,30 @@ fn pick_controller<'a>(
         .map_err(|e| usage(format!("{}: --controller: {e}", file.display())))
 }
 
+/// The study's set-points, cut to their first `duration_s` seconds when given.
+pub(crate) fn setpoints_for(
+    study: &Study,
+    duration_s: Option<f64>,
+) -> Result<hexrobust::model::trajectory::Setpoints> {
+    let sp = study.setpoints()?;
+    let Some(d) = duration_s else {
+        return Ok(sp);
+    };
+    let path_s = (sp.len() - 1) as f64 * study.dt_s;
+    if !(d.is_finite() && d >= study.dt_s) {
+        return Err(usage(format!(
+            "--duration-s {d}: give a number of seconds of at least one control step ({} s)",
+            study.dt_s
+        )));
+    }
+    if d > path_s + 0.5 * study.dt_s {
+        return Err(usage(format!(
+            "--duration-s {d}: longer than the study's path ({path_s:.3} s); give at most that, or leave the flag out"
+        )));
+    }
+    Ok(sp.truncated((d / study.dt_s).round() as usize + 1))
+}
+
 fn load_study(path: Option<&Path>) -> Result<Study> {
     Ok(match path {
         Some(p) => Study::load(p)?,
@@ -406,22 +445,7 @@ fn run(cli: Cli) -> Result<()> {
                     ));
                 }
             }
-            let mut sp = study.setpoints()?;
-            if let Some(d) = duration_s {
-                let path_s = (sp.len() - 1) as f64 * study.dt_s;
-                if !(d.is_finite() && d >= study.dt_s) {
-                    return Err(usage(format!(
-                        "--duration-s {d}: give a number of seconds of at least one control step ({} s)",
-                        study.dt_s
-                    )));
-                }
-                if d > path_s + 0.5 * study.dt_s {
-                    return Err(usage(format!(
-                        "--duration-s {d}: longer than the study's path ({path_s:.3} s); give at most that, or leave the flag out"
-                    )));
-                }
-                sp = sp.truncated((d / study.dt_s).round() as usize + 1);
-            }
+            let sp = setpoints_for(&study, duration_s)?;
             if study.montecarlo.is_some() {
                 return mc_cli::run(
                     &study,
@@ -490,6 +514,8 @@ fn run(cli: Cli) -> Result<()> {
             out,
             keep_other_files,
         } => mc_cli::merge(&dirs, out, existing_files(keep_other_files))?,
+        Command::Worst { study, args } => search_cli::worst(&study, &args)?,
+        Command::Rare { study, args } => search_cli::rare(&study, &args)?,
         Command::Bound {
             study,
             overrides,
