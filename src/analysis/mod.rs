@@ -2,7 +2,8 @@
 //! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
-//! ([`sweep`]), and gain studies ([`gain_study`]).
+//! ([`sweep`]), gain studies ([`gain_study`]), and variance-based sensitivity indices
+//! ([`sobol`]).
 
 pub mod bound;
 pub mod calibration;
@@ -11,5 +12,6 @@ pub mod montecarlo;
 pub mod paper;
 pub mod population;
 pub mod shards;
+pub mod sobol;
 pub mod stats;
 pub mod sweep;

@@ -290,7 +290,30 @@ pub fn simulate(
     range: std::ops::Range<u64>,
     choice: BackendChoice,
     adapter: Option<&str>,
+    progress: impl FnMut(u64),
+) -> Result<Outcome> {
+    let sampler = mc.sampler(n)?;
+    let nominal = study.nominal_instance();
+    simulate_with(study, mc, sp, range, choice, adapter, progress, |k| {
+        mc.instance(&sampler, &nominal, k)
+    })
+}
+
+/// [`simulate`] with the instances given by `instance(k)` (the instance and its
+/// sampled values in [`MonteCarlo::columns`] order) for `k` in `range`, in place of
+/// the study's sampler: the batches, backends, fall-back, early stopping (with
+/// `mc.target`) and rows of a Monte Carlo run, for any design of parameter points
+/// (the sensitivity analysis's, [`crate::analysis::sobol`]).
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_with(
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    range: std::ops::Range<u64>,
+    choice: BackendChoice,
+    adapter: Option<&str>,
     mut progress: impl FnMut(u64),
+    instance: impl Fn(u64) -> (crate::kernel::InstanceSpec, Vec<f64>),
 ) -> Result<Outcome> {
     let started = Instant::now();
     if study.controllers.is_empty() {
@@ -299,8 +322,6 @@ pub fn simulate(
             study.source.display()
         )));
     }
-    let sampler = mc.sampler(n)?;
-    let nominal = study.nominal_instance();
     let runs: Vec<_> = study.controllers.iter().map(|c| study.run_spec(c)).collect();
     let mut backends: Vec<engine::Fallible> = Vec::new();
     let mut notices = Vec::new();
@@ -337,7 +358,7 @@ pub fn simulate(
     while i < range.end {
         let end = (i + batch).min(range.end);
         let (instances, values): (Vec<_>, Vec<_>) =
-            (i..end).map(|k| mc.instance(&sampler, &nominal, k)).unzip();
+            (i..end).map(&instance).unzip();
         let metrics: Vec<Vec<RunMetrics>> = backends
             .iter_mut()
             .map(|b| b.run_batch(&instances, i - range.start))

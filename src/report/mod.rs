@@ -19,6 +19,7 @@
 //! - `figures` — the figures of the paper's Section 4 (Figs 7–10) and their drawing;
 //! - `model` — the page's "Model and calibration" section;
 //! - `page` — the HTML page;
+//! - `sobol` — the sensitivity analysis's report (Sobol' indices, tornado charts);
 //! - `writer` — staging, locking and atomic installation of every output.
 
 pub mod calibration;
@@ -28,6 +29,7 @@ mod model;
 pub mod montecarlo;
 mod page;
 pub mod shard;
+pub mod sobol;
 mod summary;
 pub mod sweep;
 #[cfg(test)]

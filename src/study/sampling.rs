@@ -56,6 +56,18 @@
 //!   2^32`, which keeps off 0 and 1 and stays inside `x`'s cell of width 2^-32, so no net
 //!   property is lost.
 //!
+//!   *Owen's nested scrambling* ([`OwenSobol`], the design of
+//!   [`crate::analysis::sobol`]; not a study sampler) permutes digits recursively:
+//!   with `x = 0.x_1 x_2 … x_32` in base 2, digit `k` becomes `x_k ⊕ π_k(x_1 … x_{k−1})`,
+//!   where each `π_k(prefix)` is an independent fair bit (here the top bit of
+//!   `hash_step(hash_prefix(seed, d, 90 000 + k − 1), prefix)`). Within every
+//!   elementary interval the two halves are swapped or not independently, so
+//!   elementary intervals go to elementary intervals of the same size (the nets
+//!   stay nets) and each point is uniform on the cube (Owen 1995); unlike a digital
+//!   shift, the differences between points are randomised too, and for smooth
+//!   integrands the variance of the estimate falls as `O(N^{−3} (log N)^{s−1})`
+//!   (Owen 1997).
+//!
 //! The distributions ([`Distribution`]), with `F⁻¹`, mean and variance:
 //!
 //! * `Uniform[lo, hi]`: `F⁻¹(u) = lo + u (hi − lo)`, mean `(lo + hi)/2`, variance `(hi −
@@ -81,11 +93,12 @@
 //! dims, n, i)`, so any shard, thread or backend that knows the study's seed and size
 //! reproduces instance `i` alone. The generator streams used here (the third word of
 //! [`hash4`]) are 50 000 + d (random), 60 000 + d (Latin hypercube jitter), 70 000 + r
-//! (Feistel round r, with `d` in the instance word) and 80 000 (Sobol shift, `d` in the
-//! instance word); the simulation's own streams are below 2 000, and [`MAX_DIMS`] keeps
-//! the ranges apart.
+//! (Feistel round r, with `d` in the instance word), 80 000 (Sobol shift, `d` in the
+//! instance word) and 90 000 + k (Owen's scramble, digit k, `d` in the instance word);
+//! the simulation's own streams are below 2 000, and [`MAX_DIMS`] keeps the ranges
+//! apart.
 
-use crate::model::rng::{hash4, uniform};
+use crate::model::rng::{hash4, hash_prefix, hash_step, uniform};
 use statrs::function::erf::erfc_inv;
 use statrs::function::gamma::gamma_ur;
 use thiserror::Error;
@@ -100,8 +113,10 @@ pub const MAX_DIMS: usize = 10_000;
 pub const MIN_TRUNCATION_MASS: f64 = 1e-9;
 
 /// The dimensions the Sobol table holds: the van der Corput dimension and Joe & Kuo's
-/// dimensions 2–64.
-pub const SOBOL_MAX_DIMS: usize = 64;
+/// dimensions 2–161 (every primitive polynomial of degree 1 to 10). A Saltelli design
+/// ([`crate::analysis::sobol`]) takes two dimensions per sampled column, so it reaches
+/// 80 columns, every per-leg parameter of a study.
+pub const SOBOL_MAX_DIMS: usize = 161;
 
 /// The most instances the 32-bit Sobol sequence has: `2^32`.
 pub const SOBOL_MAX_POINTS: u64 = 1 << 32;
@@ -110,6 +125,8 @@ const RANDOM_STREAM: u32 = 50_000;
 const LHS_JITTER_STREAM: u32 = 60_000;
 const LHS_ROUND_STREAM: u32 = 70_000;
 const SOBOL_SHIFT_STREAM: u32 = 80_000;
+/// Owen's scramble: `90 000 + level` for the 32 digit levels.
+const OWEN_STREAM: u32 = 90_000;
 /// Feistel rounds of the Latin hypercube permutation (each half is rewritten four
 /// times).
 const LHS_ROUNDS: u32 = 8;
@@ -691,14 +708,7 @@ impl Sampler {
     /// the XOR of the direction numbers over the set bits of the Gray code of `i`,
     /// then the dimension's digital shift.
     fn sobol_u32(&self, i: u64, d: usize) -> u32 {
-        let v = &SOBOL_DIRECTIONS[d];
-        let mut g = (i ^ (i >> 1)) as u32;
-        let mut x = self.shifts[d];
-        while g != 0 {
-            x ^= v[g.trailing_zeros() as usize];
-            g &= g - 1;
-        }
-        x
+        sobol_unscrambled(i, d) ^ self.shifts[d]
     }
 
     /// The unscrambled Sobol sequence (zero shift), to compare with published points.
@@ -715,74 +725,265 @@ fn low_mask(bits: u32) -> u64 {
     (1u64 << bits) - 1
 }
 
-/// Joe & Kuo's `new-joe-kuo-6.21201`, dimensions 2–64: `(s, a, m_1 … m_s)` with `s`
+/// The unscrambled 32-bit coordinate of Sobol point `i < 2^32` in dimension `d`
+/// (Gray-code order).
+fn sobol_unscrambled(i: u64, d: usize) -> u32 {
+    let v = &SOBOL_DIRECTIONS[d];
+    let mut g = (i ^ (i >> 1)) as u32;
+    let mut x = 0;
+    while g != 0 {
+        x ^= v[g.trailing_zeros() as usize];
+        g &= g - 1;
+    }
+    x
+}
+
+/// Sobol' points under Owen's nested uniform scrambling (see the module docs): the
+/// design of a variance-based sensitivity analysis ([`crate::analysis::sobol`]).
+/// Separate from [`Sampler`], whose `sobol` kind keeps its digital shift, so that a
+/// study's instances do not change.
+///
+/// ```
+/// use hexrobust::study::sampling::OwenSobol;
+/// let s = OwenSobol::new(7, 3).unwrap();
+/// // the first 2^m points put one point in each 1/2^m of every dimension
+/// let mut cells: Vec<usize> = (0..8).map(|i| (s.point(i).unwrap()[2] * 8.0) as usize).collect();
+/// cells.sort_unstable();
+/// assert_eq!(cells, (0..8).collect::<Vec<_>>());
+/// ```
+#[derive(Clone, Debug)]
+pub struct OwenSobol {
+    dims: usize,
+    /// Per dimension and digit: `hash_prefix(seed, d, 90 000 + level)`, the key of the
+    /// flips at that level.
+    keys: Vec<[u32; 32]>,
+}
+
+impl OwenSobol {
+    /// The scrambled sequence keyed by `seed`, in `dims` dimensions (at most
+    /// [`SOBOL_MAX_DIMS`]).
+    pub fn new(seed: u32, dims: usize) -> Result<OwenSobol, SamplingError> {
+        if dims == 0 {
+            return Err(SamplingError::NoDimensions);
+        }
+        if dims > SOBOL_MAX_DIMS {
+            return Err(SamplingError::TooManyDimensions {
+                kind: SamplerKind::Sobol,
+                dims,
+                max: SOBOL_MAX_DIMS,
+            });
+        }
+        let keys = (0..dims as u32)
+            .map(|d| std::array::from_fn(|level| hash_prefix(seed, d, OWEN_STREAM + level as u32)))
+            .collect();
+        Ok(OwenSobol { dims, keys })
+    }
+
+    /// The dimensions of each point.
+    pub fn dims(&self) -> usize {
+        self.dims
+    }
+
+    /// Point `i` in (0,1)^dims, a pure function of `(seed, dims, i)`; `i` below 2^32.
+    pub fn point(&self, i: u64) -> Result<Vec<f64>, SamplingError> {
+        if i >= SOBOL_MAX_POINTS {
+            return Err(SamplingError::InstanceOutOfRange {
+                i,
+                len: SOBOL_MAX_POINTS,
+            });
+        }
+        Ok((0..self.dims)
+            .map(|d| (self.coordinate_u32(i, d) as f64 + 0.5) * (1.0 / SOBOL_MAX_POINTS as f64))
+            .collect())
+    }
+
+    /// The scrambled 32-bit integer coordinate of point `i` in dimension `d`.
+    fn coordinate_u32(&self, i: u64, d: usize) -> u32 {
+        owen_scramble(sobol_unscrambled(i, d), &self.keys[d])
+    }
+}
+
+/// Owen's nested uniform scramble of a 32-bit coordinate: digit `level` (0 the most
+/// significant) is flipped by the top bit of `hash_step(keys[level], prefix)`, where
+/// `prefix` is the `level` digits above it. The flip depends on those digits only, so
+/// the map permutes each elementary interval's two halves independently of every
+/// other interval (a bijection of the 2^32 cells that maps elementary intervals onto
+/// elementary intervals).
+fn owen_scramble(x: u32, keys: &[u32; 32]) -> u32 {
+    let mut out = x;
+    for (level, &key) in keys.iter().enumerate() {
+        let prefix = x.checked_shr(32 - level as u32).unwrap_or(0);
+        let flip = hash_step(key, prefix) >> 31;
+        out ^= flip << (31 - level);
+    }
+    out
+}
+
+/// Joe & Kuo's `new-joe-kuo-6.21201`, dimensions 2–161: `(s, a, m_1 … m_s)` with `s`
 /// the degree of the primitive polynomial, `a` its inner coefficients `a_1 … a_{s−1}`
 /// as a binary number (`a_1` the most significant bit) and `m_k` the initial
 /// direction numbers (odd, `< 2^k`; unused entries 0).
-const JOE_KUO: [(u32, u32, [u32; 9]); SOBOL_MAX_DIMS - 1] = [
-    (1, 0, [1, 0, 0, 0, 0, 0, 0, 0, 0]),
-    (2, 1, [1, 3, 0, 0, 0, 0, 0, 0, 0]),
-    (3, 1, [1, 3, 1, 0, 0, 0, 0, 0, 0]),
-    (3, 2, [1, 1, 1, 0, 0, 0, 0, 0, 0]),
-    (4, 1, [1, 1, 3, 3, 0, 0, 0, 0, 0]),
-    (4, 4, [1, 3, 5, 13, 0, 0, 0, 0, 0]),
-    (5, 2, [1, 1, 5, 5, 17, 0, 0, 0, 0]),
-    (5, 4, [1, 1, 5, 5, 5, 0, 0, 0, 0]),
-    (5, 7, [1, 1, 7, 11, 19, 0, 0, 0, 0]),
-    (5, 11, [1, 1, 5, 1, 1, 0, 0, 0, 0]),
-    (5, 13, [1, 1, 1, 3, 11, 0, 0, 0, 0]),
-    (5, 14, [1, 3, 5, 5, 31, 0, 0, 0, 0]),
-    (6, 1, [1, 3, 3, 9, 7, 49, 0, 0, 0]),
-    (6, 13, [1, 1, 1, 15, 21, 21, 0, 0, 0]),
-    (6, 16, [1, 3, 1, 13, 27, 49, 0, 0, 0]),
-    (6, 19, [1, 1, 1, 15, 7, 5, 0, 0, 0]),
-    (6, 22, [1, 3, 1, 15, 13, 25, 0, 0, 0]),
-    (6, 25, [1, 1, 5, 5, 19, 61, 0, 0, 0]),
-    (7, 1, [1, 3, 7, 11, 23, 15, 103, 0, 0]),
-    (7, 4, [1, 3, 7, 13, 13, 15, 69, 0, 0]),
-    (7, 7, [1, 1, 3, 13, 7, 35, 63, 0, 0]),
-    (7, 8, [1, 3, 5, 9, 1, 25, 53, 0, 0]),
-    (7, 14, [1, 3, 1, 13, 9, 35, 107, 0, 0]),
-    (7, 19, [1, 3, 1, 5, 27, 61, 31, 0, 0]),
-    (7, 21, [1, 1, 5, 11, 19, 41, 61, 0, 0]),
-    (7, 28, [1, 3, 5, 3, 3, 13, 69, 0, 0]),
-    (7, 31, [1, 1, 7, 13, 1, 19, 1, 0, 0]),
-    (7, 32, [1, 3, 7, 5, 13, 19, 59, 0, 0]),
-    (7, 37, [1, 1, 3, 9, 25, 29, 41, 0, 0]),
-    (7, 41, [1, 3, 5, 13, 23, 1, 55, 0, 0]),
-    (7, 42, [1, 3, 7, 3, 13, 59, 17, 0, 0]),
-    (7, 50, [1, 3, 1, 3, 5, 53, 69, 0, 0]),
-    (7, 55, [1, 1, 5, 5, 23, 33, 13, 0, 0]),
-    (7, 56, [1, 1, 7, 7, 1, 61, 123, 0, 0]),
-    (7, 59, [1, 1, 7, 9, 13, 61, 49, 0, 0]),
-    (7, 62, [1, 3, 3, 5, 3, 55, 33, 0, 0]),
-    (8, 14, [1, 3, 1, 15, 31, 13, 49, 245, 0]),
-    (8, 21, [1, 3, 5, 15, 31, 59, 63, 97, 0]),
-    (8, 22, [1, 3, 1, 11, 11, 11, 77, 249, 0]),
-    (8, 38, [1, 3, 1, 11, 27, 43, 71, 9, 0]),
-    (8, 47, [1, 1, 7, 15, 21, 11, 81, 45, 0]),
-    (8, 49, [1, 3, 7, 3, 25, 31, 65, 79, 0]),
-    (8, 50, [1, 3, 1, 1, 19, 11, 3, 205, 0]),
-    (8, 52, [1, 1, 5, 9, 19, 21, 29, 157, 0]),
-    (8, 56, [1, 3, 7, 11, 1, 33, 89, 185, 0]),
-    (8, 67, [1, 3, 3, 3, 15, 9, 79, 71, 0]),
-    (8, 70, [1, 3, 7, 11, 15, 39, 119, 27, 0]),
-    (8, 84, [1, 1, 3, 1, 11, 31, 97, 225, 0]),
-    (8, 97, [1, 1, 1, 3, 23, 43, 57, 177, 0]),
-    (8, 103, [1, 3, 7, 7, 17, 17, 37, 71, 0]),
-    (8, 115, [1, 3, 1, 5, 27, 63, 123, 213, 0]),
-    (8, 122, [1, 1, 3, 5, 11, 43, 53, 133, 0]),
-    (9, 8, [1, 3, 5, 5, 29, 17, 47, 173, 479]),
-    (9, 13, [1, 3, 3, 11, 3, 1, 109, 9, 69]),
-    (9, 16, [1, 1, 1, 5, 17, 39, 23, 5, 343]),
-    (9, 22, [1, 3, 1, 5, 25, 15, 31, 103, 499]),
-    (9, 25, [1, 1, 1, 11, 11, 17, 63, 105, 183]),
-    (9, 44, [1, 1, 5, 11, 9, 29, 97, 231, 363]),
-    (9, 47, [1, 1, 5, 15, 19, 45, 41, 7, 383]),
-    (9, 52, [1, 3, 7, 7, 31, 19, 83, 137, 221]),
-    (9, 55, [1, 1, 1, 3, 23, 15, 111, 223, 83]),
-    (9, 59, [1, 1, 5, 13, 31, 15, 55, 25, 161]),
-    (9, 62, [1, 1, 3, 13, 25, 47, 39, 87, 257]),
+const JOE_KUO: [(u32, u32, [u32; 10]); SOBOL_MAX_DIMS - 1] = [
+    (1, 0, [1, 0, 0, 0, 0, 0, 0, 0, 0, 0]),
+    (2, 1, [1, 3, 0, 0, 0, 0, 0, 0, 0, 0]),
+    (3, 1, [1, 3, 1, 0, 0, 0, 0, 0, 0, 0]),
+    (3, 2, [1, 1, 1, 0, 0, 0, 0, 0, 0, 0]),
+    (4, 1, [1, 1, 3, 3, 0, 0, 0, 0, 0, 0]),
+    (4, 4, [1, 3, 5, 13, 0, 0, 0, 0, 0, 0]),
+    (5, 2, [1, 1, 5, 5, 17, 0, 0, 0, 0, 0]),
+    (5, 4, [1, 1, 5, 5, 5, 0, 0, 0, 0, 0]),
+    (5, 7, [1, 1, 7, 11, 19, 0, 0, 0, 0, 0]),
+    (5, 11, [1, 1, 5, 1, 1, 0, 0, 0, 0, 0]),
+    (5, 13, [1, 1, 1, 3, 11, 0, 0, 0, 0, 0]),
+    (5, 14, [1, 3, 5, 5, 31, 0, 0, 0, 0, 0]),
+    (6, 1, [1, 3, 3, 9, 7, 49, 0, 0, 0, 0]),
+    (6, 13, [1, 1, 1, 15, 21, 21, 0, 0, 0, 0]),
+    (6, 16, [1, 3, 1, 13, 27, 49, 0, 0, 0, 0]),
+    (6, 19, [1, 1, 1, 15, 7, 5, 0, 0, 0, 0]),
+    (6, 22, [1, 3, 1, 15, 13, 25, 0, 0, 0, 0]),
+    (6, 25, [1, 1, 5, 5, 19, 61, 0, 0, 0, 0]),
+    (7, 1, [1, 3, 7, 11, 23, 15, 103, 0, 0, 0]),
+    (7, 4, [1, 3, 7, 13, 13, 15, 69, 0, 0, 0]),
+    (7, 7, [1, 1, 3, 13, 7, 35, 63, 0, 0, 0]),
+    (7, 8, [1, 3, 5, 9, 1, 25, 53, 0, 0, 0]),
+    (7, 14, [1, 3, 1, 13, 9, 35, 107, 0, 0, 0]),
+    (7, 19, [1, 3, 1, 5, 27, 61, 31, 0, 0, 0]),
+    (7, 21, [1, 1, 5, 11, 19, 41, 61, 0, 0, 0]),
+    (7, 28, [1, 3, 5, 3, 3, 13, 69, 0, 0, 0]),
+    (7, 31, [1, 1, 7, 13, 1, 19, 1, 0, 0, 0]),
+    (7, 32, [1, 3, 7, 5, 13, 19, 59, 0, 0, 0]),
+    (7, 37, [1, 1, 3, 9, 25, 29, 41, 0, 0, 0]),
+    (7, 41, [1, 3, 5, 13, 23, 1, 55, 0, 0, 0]),
+    (7, 42, [1, 3, 7, 3, 13, 59, 17, 0, 0, 0]),
+    (7, 50, [1, 3, 1, 3, 5, 53, 69, 0, 0, 0]),
+    (7, 55, [1, 1, 5, 5, 23, 33, 13, 0, 0, 0]),
+    (7, 56, [1, 1, 7, 7, 1, 61, 123, 0, 0, 0]),
+    (7, 59, [1, 1, 7, 9, 13, 61, 49, 0, 0, 0]),
+    (7, 62, [1, 3, 3, 5, 3, 55, 33, 0, 0, 0]),
+    (8, 14, [1, 3, 1, 15, 31, 13, 49, 245, 0, 0]),
+    (8, 21, [1, 3, 5, 15, 31, 59, 63, 97, 0, 0]),
+    (8, 22, [1, 3, 1, 11, 11, 11, 77, 249, 0, 0]),
+    (8, 38, [1, 3, 1, 11, 27, 43, 71, 9, 0, 0]),
+    (8, 47, [1, 1, 7, 15, 21, 11, 81, 45, 0, 0]),
+    (8, 49, [1, 3, 7, 3, 25, 31, 65, 79, 0, 0]),
+    (8, 50, [1, 3, 1, 1, 19, 11, 3, 205, 0, 0]),
+    (8, 52, [1, 1, 5, 9, 19, 21, 29, 157, 0, 0]),
+    (8, 56, [1, 3, 7, 11, 1, 33, 89, 185, 0, 0]),
+    (8, 67, [1, 3, 3, 3, 15, 9, 79, 71, 0, 0]),
+    (8, 70, [1, 3, 7, 11, 15, 39, 119, 27, 0, 0]),
+    (8, 84, [1, 1, 3, 1, 11, 31, 97, 225, 0, 0]),
+    (8, 97, [1, 1, 1, 3, 23, 43, 57, 177, 0, 0]),
+    (8, 103, [1, 3, 7, 7, 17, 17, 37, 71, 0, 0]),
+    (8, 115, [1, 3, 1, 5, 27, 63, 123, 213, 0, 0]),
+    (8, 122, [1, 1, 3, 5, 11, 43, 53, 133, 0, 0]),
+    (9, 8, [1, 3, 5, 5, 29, 17, 47, 173, 479, 0]),
+    (9, 13, [1, 3, 3, 11, 3, 1, 109, 9, 69, 0]),
+    (9, 16, [1, 1, 1, 5, 17, 39, 23, 5, 343, 0]),
+    (9, 22, [1, 3, 1, 5, 25, 15, 31, 103, 499, 0]),
+    (9, 25, [1, 1, 1, 11, 11, 17, 63, 105, 183, 0]),
+    (9, 44, [1, 1, 5, 11, 9, 29, 97, 231, 363, 0]),
+    (9, 47, [1, 1, 5, 15, 19, 45, 41, 7, 383, 0]),
+    (9, 52, [1, 3, 7, 7, 31, 19, 83, 137, 221, 0]),
+    (9, 55, [1, 1, 1, 3, 23, 15, 111, 223, 83, 0]),
+    (9, 59, [1, 1, 5, 13, 31, 15, 55, 25, 161, 0]),
+    (9, 62, [1, 1, 3, 13, 25, 47, 39, 87, 257, 0]),
+    (9, 67, [1, 1, 1, 11, 21, 53, 125, 249, 293, 0]),
+    (9, 74, [1, 1, 7, 11, 11, 7, 57, 79, 323, 0]),
+    (9, 81, [1, 1, 5, 5, 17, 13, 81, 3, 131, 0]),
+    (9, 82, [1, 1, 7, 13, 23, 7, 65, 251, 475, 0]),
+    (9, 87, [1, 3, 5, 1, 9, 43, 3, 149, 11, 0]),
+    (9, 91, [1, 1, 3, 13, 31, 13, 13, 255, 487, 0]),
+    (9, 94, [1, 3, 3, 1, 5, 63, 89, 91, 127, 0]),
+    (9, 103, [1, 1, 3, 3, 1, 19, 123, 127, 237, 0]),
+    (9, 104, [1, 1, 5, 7, 23, 31, 37, 243, 289, 0]),
+    (9, 109, [1, 1, 5, 11, 17, 53, 117, 183, 491, 0]),
+    (9, 122, [1, 1, 1, 5, 1, 13, 13, 209, 345, 0]),
+    (9, 124, [1, 1, 3, 15, 1, 57, 115, 7, 33, 0]),
+    (9, 137, [1, 3, 1, 11, 7, 43, 81, 207, 175, 0]),
+    (9, 138, [1, 3, 1, 1, 15, 27, 63, 255, 49, 0]),
+    (9, 143, [1, 3, 5, 3, 27, 61, 105, 171, 305, 0]),
+    (9, 145, [1, 1, 5, 3, 1, 3, 57, 249, 149, 0]),
+    (9, 152, [1, 1, 3, 5, 5, 57, 15, 13, 159, 0]),
+    (9, 157, [1, 1, 1, 11, 7, 11, 105, 141, 225, 0]),
+    (9, 167, [1, 3, 3, 5, 27, 59, 121, 101, 271, 0]),
+    (9, 173, [1, 3, 5, 9, 11, 49, 51, 59, 115, 0]),
+    (9, 176, [1, 1, 7, 1, 23, 45, 125, 71, 419, 0]),
+    (9, 181, [1, 1, 3, 5, 23, 5, 105, 109, 75, 0]),
+    (9, 182, [1, 1, 7, 15, 7, 11, 67, 121, 453, 0]),
+    (9, 185, [1, 3, 7, 3, 9, 13, 31, 27, 449, 0]),
+    (9, 191, [1, 3, 1, 15, 19, 39, 39, 89, 15, 0]),
+    (9, 194, [1, 1, 1, 1, 1, 33, 73, 145, 379, 0]),
+    (9, 199, [1, 3, 1, 15, 15, 43, 29, 13, 483, 0]),
+    (9, 218, [1, 1, 7, 3, 19, 27, 85, 131, 431, 0]),
+    (9, 220, [1, 3, 3, 3, 5, 35, 23, 195, 349, 0]),
+    (9, 227, [1, 3, 3, 7, 9, 27, 39, 59, 297, 0]),
+    (9, 229, [1, 1, 3, 9, 11, 17, 13, 241, 157, 0]),
+    (9, 230, [1, 3, 7, 15, 25, 57, 33, 189, 213, 0]),
+    (9, 234, [1, 1, 7, 1, 9, 55, 73, 83, 217, 0]),
+    (9, 236, [1, 3, 3, 13, 19, 27, 23, 113, 249, 0]),
+    (9, 241, [1, 3, 5, 3, 23, 43, 3, 253, 479, 0]),
+    (9, 244, [1, 1, 5, 5, 11, 5, 45, 117, 217, 0]),
+    (9, 253, [1, 3, 3, 7, 29, 37, 33, 123, 147, 0]),
+    (10, 4, [1, 3, 1, 15, 5, 5, 37, 227, 223, 459]),
+    (10, 13, [1, 1, 7, 5, 5, 39, 63, 255, 135, 487]),
+    (10, 19, [1, 3, 1, 7, 9, 7, 87, 249, 217, 599]),
+    (10, 22, [1, 1, 3, 13, 9, 47, 7, 225, 363, 247]),
+    (10, 50, [1, 3, 7, 13, 19, 13, 9, 67, 9, 737]),
+    (10, 55, [1, 3, 5, 5, 19, 59, 7, 41, 319, 677]),
+    (10, 64, [1, 1, 5, 3, 31, 63, 15, 43, 207, 789]),
+    (10, 69, [1, 1, 7, 9, 13, 39, 3, 47, 497, 169]),
+    (10, 98, [1, 3, 1, 7, 21, 17, 97, 19, 415, 905]),
+    (10, 107, [1, 3, 7, 1, 3, 31, 71, 111, 165, 127]),
+    (10, 115, [1, 1, 5, 11, 1, 61, 83, 119, 203, 847]),
+    (10, 121, [1, 3, 3, 13, 9, 61, 19, 97, 47, 35]),
+    (10, 127, [1, 1, 7, 7, 15, 29, 63, 95, 417, 469]),
+    (10, 134, [1, 3, 1, 9, 25, 9, 71, 57, 213, 385]),
+    (10, 140, [1, 3, 5, 13, 31, 47, 101, 57, 39, 341]),
+    (10, 145, [1, 1, 3, 3, 31, 57, 125, 173, 365, 551]),
+    (10, 152, [1, 3, 7, 1, 13, 57, 67, 157, 451, 707]),
+    (10, 158, [1, 1, 1, 7, 21, 13, 105, 89, 429, 965]),
+    (10, 161, [1, 1, 5, 9, 17, 51, 45, 119, 157, 141]),
+    (10, 171, [1, 3, 7, 7, 13, 45, 91, 9, 129, 741]),
+    (10, 181, [1, 3, 7, 1, 23, 57, 67, 141, 151, 571]),
+    (10, 194, [1, 1, 3, 11, 17, 47, 93, 107, 375, 157]),
+    (10, 199, [1, 3, 3, 5, 11, 21, 43, 51, 169, 915]),
+    (10, 203, [1, 1, 5, 3, 15, 55, 101, 67, 455, 625]),
+    (10, 208, [1, 3, 5, 9, 1, 23, 29, 47, 345, 595]),
+    (10, 227, [1, 3, 7, 7, 5, 49, 29, 155, 323, 589]),
+    (10, 242, [1, 3, 3, 7, 5, 41, 127, 61, 261, 717]),
+    (10, 251, [1, 3, 7, 7, 17, 23, 117, 67, 129, 1009]),
+    (10, 253, [1, 1, 3, 13, 11, 39, 21, 207, 123, 305]),
+    (10, 265, [1, 1, 3, 9, 29, 3, 95, 47, 231, 73]),
+    (10, 266, [1, 3, 1, 9, 1, 29, 117, 21, 441, 259]),
+    (10, 274, [1, 3, 1, 13, 21, 39, 125, 211, 439, 723]),
+    (10, 283, [1, 1, 7, 3, 17, 63, 115, 89, 49, 773]),
+    (10, 289, [1, 3, 7, 13, 11, 33, 101, 107, 63, 73]),
+    (10, 295, [1, 1, 5, 5, 13, 57, 63, 135, 437, 177]),
+    (10, 301, [1, 1, 3, 7, 27, 63, 93, 47, 417, 483]),
+    (10, 316, [1, 1, 3, 1, 23, 29, 1, 191, 49, 23]),
+    (10, 319, [1, 1, 3, 15, 25, 55, 9, 101, 219, 607]),
+    (10, 324, [1, 3, 1, 7, 7, 19, 51, 251, 393, 307]),
+    (10, 346, [1, 3, 3, 3, 25, 55, 17, 75, 337, 3]),
+    (10, 352, [1, 1, 1, 13, 25, 17, 65, 45, 479, 413]),
+    (10, 361, [1, 1, 7, 7, 27, 49, 99, 161, 213, 727]),
+    (10, 367, [1, 3, 5, 1, 23, 5, 43, 41, 251, 857]),
+    (10, 382, [1, 3, 3, 7, 11, 61, 39, 87, 383, 835]),
+    (10, 395, [1, 1, 3, 15, 13, 7, 29, 7, 505, 923]),
+    (10, 398, [1, 3, 7, 1, 5, 31, 47, 157, 445, 501]),
+    (10, 400, [1, 1, 3, 7, 1, 43, 9, 147, 115, 605]),
+    (10, 412, [1, 3, 3, 13, 5, 1, 119, 211, 455, 1001]),
+    (10, 419, [1, 1, 3, 5, 13, 19, 3, 243, 75, 843]),
+    (10, 422, [1, 3, 7, 7, 1, 19, 91, 249, 357, 589]),
+    (10, 426, [1, 1, 1, 9, 1, 25, 109, 197, 279, 411]),
+    (10, 428, [1, 3, 1, 15, 23, 57, 59, 135, 191, 75]),
+    (10, 433, [1, 1, 5, 15, 29, 21, 39, 253, 383, 349]),
+    (10, 446, [1, 3, 3, 5, 19, 45, 61, 151, 199, 981]),
+    (10, 454, [1, 3, 5, 13, 9, 61, 107, 141, 141, 1]),
+    (10, 457, [1, 3, 1, 11, 27, 25, 85, 105, 309, 979]),
+    (10, 472, [1, 3, 3, 11, 19, 7, 115, 223, 349, 43]),
+    (10, 493, [1, 1, 7, 9, 21, 39, 123, 21, 275, 927]),
+    (10, 505, [1, 1, 7, 13, 15, 41, 47, 243, 303, 437]),
+    (10, 508, [1, 1, 1, 7, 7, 3, 15, 99, 409, 719]),
 ];
 
 /// The 32 direction numbers `v_{d,k}` of each dimension, as 32-bit integers
@@ -1394,12 +1595,29 @@ mod tests {
             assert_eq!(s.sobol_u32(1000, d), at_1000[d], "dim {}", d + 1);
             assert_eq!(s.sobol_u32(777_777, d), at_777777[d], "dim {}", d + 1);
         }
+        // scipy, dims 65–72 and 153–161 of point 1000: the extended table
+        let s = Sampler::unscrambled_sobol(SOBOL_MAX_DIMS);
+        let dims_65: [u32; 8] = [
+            557842432, 2134900736, 2403336192, 255852544, 826277888, 3678404608, 658505728, 1094713344,
+        ];
+        let dims_153: [u32; 9] = [
+            2059403264, 4013948928, 1564475392, 943718400, 3166699520, 1119879168, 1069547520, 624951296,
+            3686793216,
+        ];
+        for (k, &x) in dims_65.iter().enumerate() {
+            assert_eq!(s.sobol_u32(1000, 64 + k), x, "dim {}", 65 + k);
+        }
+        for (k, &x) in dims_153.iter().enumerate() {
+            assert_eq!(s.sobol_u32(1000, 152 + k), x, "dim {}", 153 + k);
+        }
     }
 
     #[test]
     fn sobol_direction_numbers_match_scipy() {
-        // Σ_k (k+1) v_{d,k} of scipy 1.17's `Sobol(d=64, bits=32)._sv` (Joe & Kuo's
-        // new-joe-kuo-6.21201); any single wrong direction number changes the sum
+        // Σ_k (k+1) v_{d,k} of scipy 1.17's `Sobol(d=161, bits=32)._sv` (Joe & Kuo's
+        // new-joe-kuo-6.21201; dimensions 38–128 of the table also agree with a second,
+        // independently transcribed copy); any single wrong direction number changes
+        // the sum
         const FINGERPRINT: [u64; SOBOL_MAX_DIMS] = [
             8589934558,
             1675475290854,
@@ -1465,6 +1683,103 @@ mod tests {
             1043220837098,
             1381716660246,
             973040799462,
+            1096003759170,
+            1255347540306,
+            1059341116830,
+            1274329305918,
+            1175246206166,
+            1028775627614,
+            1170470743910,
+            1135827127218,
+            1092198418282,
+            1297395829810,
+            1279320947310,
+            1154062031978,
+            1123113756606,
+            1176424669898,
+            1026556681182,
+            1201122944238,
+            1403019768618,
+            996323334414,
+            999555265802,
+            1087946046682,
+            1228651625986,
+            1225392783514,
+            1191410164670,
+            1187081460758,
+            1273560165478,
+            955903010738,
+            910727711182,
+            1076611480190,
+            1044973834862,
+            1103945616726,
+            1071526367178,
+            1084870826294,
+            1057558730474,
+            1211167767234,
+            1242764906294,
+            1273628471738,
+            1007154605302,
+            1043516414462,
+            1196952548446,
+            1213149159342,
+            1102744184254,
+            1184616578430,
+            893512315982,
+            1173554929278,
+            1199699832302,
+            1101123105790,
+            1000010733438,
+            1213535427822,
+            966223623758,
+            1107855678894,
+            1270334757302,
+            1095056528598,
+            1397487591686,
+            1256981409894,
+            1035880736662,
+            1133144673142,
+            1304414079926,
+            1240963618182,
+            1010427584070,
+            1020987939062,
+            1160254965158,
+            981423231478,
+            1201478384358,
+            1109659385574,
+            1260033059622,
+            1143150711686,
+            1192083870418,
+            1303845193770,
+            1109160129706,
+            1113438001410,
+            1421417384562,
+            979444852178,
+            1218302724810,
+            852506358490,
+            1326027476890,
+            1188791717242,
+            1051035555002,
+            945196982546,
+            1381686776746,
+            977680256770,
+            1215302393402,
+            1241326020322,
+            1139474536394,
+            840542331482,
+            972061756074,
+            1242889291858,
+            999607091018,
+            1169687132338,
+            1207507803634,
+            966053105178,
+            1137107922618,
+            1215376492458,
+            1188282230226,
+            1320992875346,
+            1265292742770,
+            1184387592234,
+            1241355870530,
         ];
         for d in 0..SOBOL_MAX_DIMS {
             let fp: u64 = SOBOL_DIRECTIONS[d]
@@ -1496,9 +1811,9 @@ mod tests {
 
     #[test]
     fn sobol_table_is_well_formed() {
-        // degrees 1–8 complete, in order of a, with the number of primitive polynomials
-        // φ(2^s − 1)/s of each degree
-        let mut per_degree = [0usize; 10];
+        // degrees 1–10 complete, in order of a, with the number of primitive
+        // polynomials φ(2^s − 1)/s of each degree
+        let mut per_degree = [0usize; 11];
         let mut last = (0, 0);
         for (row, &(s, a, m)) in JOE_KUO.iter().enumerate() {
             assert!(is_primitive(s, a), "dimension {}: s = {s}, a = {a}", row + 2);
@@ -1506,7 +1821,7 @@ mod tests {
             assert!((s, a) > last, "dimension {}", row + 2);
             last = (s, a);
             per_degree[s as usize] += 1;
-            for k in 0..9 {
+            for k in 0..10 {
                 if k < s as usize {
                     assert!(
                         m[k] % 2 == 1 && m[k] < 1 << (k + 1),
@@ -1519,7 +1834,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(per_degree[1..9], [1, 1, 2, 2, 6, 6, 18, 16]);
+        assert_eq!(per_degree[1..11], [1, 1, 2, 2, 6, 6, 18, 16, 48, 60]);
         assert!(
             !is_primitive(2, 0) && !is_primitive(4, 3),
             "the check must be able to fail"
@@ -1607,6 +1922,112 @@ mod tests {
         assert!(!(1..=8).all(|m| is_net(m, 0, 2)));
     }
 
+    /// Elementary boxes `2^-p × 2^-q` (`p + q = m`) of dims `a`, `b` hit by the points
+    /// `j·2^m … (j+1)·2^m − 1` of `coord`: a (0,m,2)-net has each exactly once.
+    fn is_net_block(coord: &dyn Fn(u64, usize) -> u32, m: u32, j: u64, a: usize, b: usize) -> bool {
+        let pts: Vec<(u32, u32)> = (j << m..(j + 1) << m).map(|i| (coord(i, a), coord(i, b))).collect();
+        (0..=m).all(|p| {
+            let q = m - p;
+            let mut boxes: Vec<u32> = pts
+                .iter()
+                .map(|&(x, y)| (x.checked_shr(32 - p).unwrap_or(0) << q) | y.checked_shr(32 - q).unwrap_or(0))
+                .collect();
+            boxes.sort_unstable();
+            boxes.iter().enumerate().all(|(k, &b)| b == k as u32)
+        })
+    }
+
+    #[test]
+    fn owen_scrambled_sobol_keeps_every_net_property() {
+        for seed in [0u32, 1, 2024] {
+            let s = OwenSobol::new(seed, SOBOL_MAX_DIMS).unwrap();
+            let coord = |i: u64, d: usize| s.coordinate_u32(i, d);
+            // dims 1–2: a (0,2)-sequence, kept by the scramble
+            for m in 1..=10u32 {
+                for j in [0u64, 1, 37] {
+                    assert!(is_net_block(&coord, m, j, 0, 1), "seed {seed} m {m} block {j}");
+                }
+            }
+            // every dimension alone: one point per 1/2^m for the first 2^m points
+            for d in 0..SOBOL_MAX_DIMS {
+                let m = 12;
+                let mut cells: Vec<u32> = (0..1u64 << m).map(|i| coord(i, d) >> (32 - m)).collect();
+                cells.sort_unstable();
+                assert!(
+                    cells.iter().enumerate().all(|(k, &c)| c == k as u32),
+                    "seed {seed} dim {}",
+                    d + 1
+                );
+            }
+            // and every point is inside (0, 1)
+            assert!((0..64).all(|i| s.point(i).unwrap().iter().all(|&u| u > 0.0 && u < 1.0)));
+        }
+        assert!(matches!(OwenSobol::new(0, SOBOL_MAX_DIMS + 1), Err(SamplingError::TooManyDimensions { .. })));
+        assert!(OwenSobol::new(0, 2).unwrap().point(SOBOL_MAX_POINTS).is_err());
+    }
+
+    /// Over seeds, a scrambled point is uniform on (0,1): the Kolmogorov–Smirnov
+    /// distance of 4000 seeds' values of one coordinate stays below 1.95/√n (the 0.1 %
+    /// critical value; the seeds are fixed, so the test is deterministic), for the
+    /// first point (all of whose digits are flipped at random) and a later one.
+    #[test]
+    fn owen_scrambled_points_are_uniform_over_seeds() {
+        let n = 4000usize;
+        for (i, d) in [(0u64, 0usize), (0, 70), (5, 3), (1000, 150)] {
+            let mut us: Vec<f64> = (0..n as u32)
+                .map(|seed| OwenSobol::new(seed, d + 1).unwrap().point(i).unwrap()[d])
+                .collect();
+            us.sort_by(f64::total_cmp);
+            let ks = us
+                .iter()
+                .enumerate()
+                .map(|(k, &u)| (u - k as f64 / n as f64).abs().max(((k + 1) as f64 / n as f64 - u).abs()))
+                .fold(0.0, f64::max);
+            assert!(ks < 1.95 / (n as f64).sqrt(), "point {i} dim {d}: KS distance {ks}");
+        }
+        // the check can fail: the unscrambled coordinate is the same for every seed
+        let fixed: Vec<f64> = (0..n).map(|_| sobol_unscrambled(5, 3) as f64 / 2f64.powi(32)).collect();
+        assert!(fixed.iter().all(|&u| u == fixed[0]));
+    }
+
+    /// A digital shift keeps the XOR difference of two points for every seed; Owen's
+    /// scramble randomises it (the nested part of the scramble is there).
+    #[test]
+    fn owen_scrambling_is_not_a_digital_shift() {
+        let diff = |seed: u32| {
+            let s = OwenSobol::new(seed, 2).unwrap();
+            s.coordinate_u32(3, 1) ^ s.coordinate_u32(6, 1)
+        };
+        let shifted = |seed: u32| {
+            let s = Sampler::new(SamplerKind::Sobol, seed, 2, 16).unwrap();
+            s.sobol_u32(3, 1) ^ s.sobol_u32(6, 1)
+        };
+        let owen: std::collections::BTreeSet<u32> = (0..50).map(diff).collect();
+        let shift: std::collections::BTreeSet<u32> = (0..50).map(shifted).collect();
+        assert_eq!(shift.len(), 1, "a digital shift keeps differences");
+        assert!(owen.len() > 40, "{} distinct differences in 50 seeds", owen.len());
+    }
+
+    /// Randomised QMC: the mean of the smooth `f(u) = u_1 u_2 u_3` (integral 1/8) over
+    /// 256 scrambled points is unbiased over seeds, and its spread over seeds is far
+    /// below plain Monte Carlo's `σ_f/√N = 0.0092` (σ_f² = 1/27 − 1/64).
+    #[test]
+    fn owen_scrambled_means_are_unbiased_and_tight() {
+        let n = 256u64;
+        let means: Vec<f64> = (0..200u32)
+            .map(|seed| {
+                let s = OwenSobol::new(seed, 3).unwrap();
+                (0..n).map(|i| s.point(i).unwrap().iter().product::<f64>()).sum::<f64>() / n as f64
+            })
+            .collect();
+        let m = means.iter().sum::<f64>() / means.len() as f64;
+        let sd = (means.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (means.len() - 1) as f64).sqrt();
+        let mc = ((1.0 / 27.0 - 1.0 / 64.0) / n as f64).sqrt();
+        // the mean of 200 seeds: within 4 standard errors of 1/8
+        assert!((m - 0.125).abs() < 4.0 * sd / (200f64).sqrt() + 1e-12, "mean {m}, sd {sd}");
+        assert!(sd < mc / 10.0, "spread over seeds {sd} against Monte Carlo's {mc}");
+    }
+
     #[test]
     fn bad_samplers_and_indices_are_errors() {
         use SamplingError::*;
@@ -1619,10 +2040,10 @@ mod tests {
             NoDimensions
         );
         assert_eq!(
-            Sampler::new(SamplerKind::Sobol, 0, 65, 5).unwrap_err(),
+            Sampler::new(SamplerKind::Sobol, 0, 162, 5).unwrap_err(),
             TooManyDimensions {
                 kind: SamplerKind::Sobol,
-                dims: 65,
+                dims: 162,
                 max: SOBOL_MAX_DIMS
             }
         );

@@ -1117,9 +1117,16 @@ impl MonteCarlo {
     /// Instance `i`: the nominal instance with the sampled values put in, and the
     /// sampled values in column order.
     pub fn instance(&self, sampler: &Sampler, nominal: &InstanceSpec, i: u64) -> (InstanceSpec, Vec<f64>) {
-        let u = sampler.point(i);
+        self.instance_at(&sampler.point(i), nominal, i as u32)
+    }
+
+    /// The instance at the point `u` of the unit hypercube ([`dims`](Self::dims)
+    /// coordinates, in column order), its simulation's random numbers (the sensor
+    /// noise) keyed by `key`; and the sampled values in column order. [`instance`](Self::instance)
+    /// is this at the sampler's point `i`, keyed by `i`.
+    pub fn instance_at(&self, u: &[f64], nominal: &InstanceSpec, key: u32) -> (InstanceSpec, Vec<f64>) {
         let mut inst = InstanceSpec {
-            index: i as u32,
+            index: key,
             ..*nominal
         };
         let mut values = Vec::with_capacity(self.dims());

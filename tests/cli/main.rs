@@ -8,6 +8,7 @@
 mod baseline;
 mod mutations;
 mod safety;
+mod sensitivity;
 mod switching_boxes;
 
 use std::path::{Path, PathBuf};

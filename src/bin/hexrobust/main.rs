@@ -23,6 +23,7 @@ macro_rules! warn {
 
 mod bench;
 mod mc_cli;
+mod sensitivity_cli;
 use hexrobust::kernel::{self, Record};
 use hexrobust::model::kinematics::{self, FkOptions};
 use hexrobust::report::writer::OutputFile;
@@ -118,6 +119,51 @@ enum Command {
         /// only controller of law smc].
         #[arg(long)]
         controller: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Variance-based global sensitivity: Sobol' indices (first order and total, with
+    /// bootstrap intervals) of every headline metric and failure indicator of a
+    /// [montecarlo] study, by the Saltelli design; or of the outputs in a design file.
+    Sensitivity {
+        /// Study file with [montecarlo] and [uncertainty] tables (or give --design).
+        #[arg(required_unless_present = "design", conflicts_with = "design")]
+        study: Option<PathBuf>,
+        /// Estimate the indices of a design and its outputs given as CSV (the layout:
+        /// README, "Sensitivity"), e.g. from SALib, instead of running a study.
+        #[arg(long, value_name = "FILE.csv")]
+        design: Option<PathBuf>,
+        /// N, the base rows of the design (a power of two): N (k + 2) parameter points
+        /// for k factors.
+        #[arg(long, default_value_t = hexrobust::analysis::sobol::DEFAULT_BASE_SAMPLES, value_parser = sensitivity_cli::parse_base_samples)]
+        base_samples: u64,
+        /// One factor per sampled column (each leg's value its own factor) instead of
+        /// one per parameter with its six legs grouped.
+        #[arg(long)]
+        per_leg: bool,
+        /// The seed of the scrambled design and the bootstrap [default: the study's
+        /// montecarlo seed; 0 for a design file].
+        #[arg(long, value_parser = parse_seed)]
+        seed: Option<u32>,
+        /// Bootstrap resamples of the base rows for the 95 % intervals.
+        #[arg(long, default_value_t = hexrobust::analysis::sobol::DEFAULT_RESAMPLES)]
+        bootstrap: usize,
+        /// Report directory [default: reports/<study name>-sensitivity].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        keep_other_files: bool,
+        /// Override a study value before validation (repeatable), as for `run`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendChoice,
+        #[arg(long)]
+        adapter: Option<String>,
+        /// Cut the trajectory to its first SECONDS.
+        #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+        duration_s: Option<f64>,
+        /// Print summary.json on standard output instead of the table.
         #[arg(long)]
         json: bool,
     },
@@ -558,6 +604,35 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
         }
+        Command::Sensitivity {
+            study,
+            design,
+            base_samples,
+            per_leg,
+            seed,
+            bootstrap,
+            out,
+            keep_other_files,
+            overrides,
+            backend,
+            adapter,
+            duration_s,
+            json,
+        } => sensitivity_cli::run(sensitivity_cli::Args {
+            study,
+            design,
+            base_samples,
+            per_leg,
+            seed,
+            bootstrap,
+            out,
+            existing: existing_files(keep_other_files),
+            overrides,
+            backend,
+            adapter,
+            duration_s,
+            json,
+        })?,
         Command::Devices { json } => {
             let list = hexrobust::engine::gpu::adapters();
             if json {
