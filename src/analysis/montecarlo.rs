@@ -357,8 +357,7 @@ pub fn simulate_with(
     let mut i = range.start;
     while i < range.end {
         let end = (i + batch).min(range.end);
-        let (instances, values): (Vec<_>, Vec<_>) =
-            (i..end).map(&instance).unzip();
+        let (instances, values): (Vec<_>, Vec<_>) = (i..end).map(&instance).unzip();
         let metrics: Vec<Vec<RunMetrics>> = backends
             .iter_mut()
             .map(|b| b.run_batch(&instances, i - range.start))

@@ -168,7 +168,9 @@ impl Default for Bootstrap {
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum NoIndices {
     /// Fewer than two base rows had a finite block.
-    #[error("{finite} of {rows} base rows have finite outputs in every row of their block; at least 2 are needed")]
+    #[error(
+        "{finite} of {rows} base rows have finite outputs in every row of their block; at least 2 are needed"
+    )]
     TooFewRows { finite: usize, rows: usize },
     /// The output takes one value at every row of `A` and `B`.
     #[error("the output does not vary (every run gives {value})")]
@@ -220,7 +222,12 @@ fn point(a: &[f64], b: &[f64], ab: &[Vec<f64>], rows: &[usize]) -> Option<(Vec<f
 /// assert_eq!(s.first_order.len(), 2);
 /// assert!(s.total[1].value > s.total[0].value); // X2 has four times X1's share
 /// ```
-pub fn estimate(a: &[f64], b: &[f64], ab: &[Vec<f64>], boot: Bootstrap) -> std::result::Result<Indices, NoIndices> {
+pub fn estimate(
+    a: &[f64],
+    b: &[f64],
+    ab: &[Vec<f64>],
+    boot: Bootstrap,
+) -> std::result::Result<Indices, NoIndices> {
     let n = a.len();
     if b.len() != n || ab.iter().any(|x| x.len() != n) {
         return Err(NoIndices::Shape(format!(
@@ -275,7 +282,10 @@ pub fn estimate(a: &[f64], b: &[f64], ab: &[Vec<f64>], boot: Bootstrap) -> std::
             return None;
         }
         xs.sort_by(f64::total_cmp);
-        Some([stats::quantile_sorted(&xs, 0.025), stats::quantile_sorted(&xs, 0.975)])
+        Some([
+            stats::quantile_sorted(&xs, 0.025),
+            stats::quantile_sorted(&xs, 0.975),
+        ])
     };
     let k = ab.len();
     let first_order = (0..k)
@@ -407,7 +417,13 @@ impl Design {
     /// `seed`. `N` must be a power of two (the scrambled sequence's first `2^m` points
     /// are a net; another `N` loses that balance) and the study at most
     /// `SOBOL_MAX_DIMS / 2` sampled columns.
-    pub fn new(study: &Study, mc: &MonteCarlo, base_samples: u64, per_leg: bool, seed: u32) -> Result<Design> {
+    pub fn new(
+        study: &Study,
+        mc: &MonteCarlo,
+        base_samples: u64,
+        per_leg: bool,
+        seed: u32,
+    ) -> Result<Design> {
         if base_samples < 4 || !base_samples.is_power_of_two() {
             return Err(SobolError::Design(format!(
                 "--base-samples {base_samples}: give a power of two of at least 4 (e.g. 256): the scrambled Sobol' points are balanced in every power-of-two prefix"
@@ -773,7 +789,13 @@ pub fn failure_output(spec: &str) -> String {
 
 /// The indices of every output of the study from the design's rows (in design
 /// order), with the bootstrap `boot`.
-pub fn analyse(study: &Study, mc: &MonteCarlo, design: &Design, rows: &[Row], boot: Bootstrap) -> Result<SensitivitySummary> {
+pub fn analyse(
+    study: &Study,
+    mc: &MonteCarlo,
+    design: &Design,
+    rows: &[Row],
+    boot: Bootstrap,
+) -> Result<SensitivitySummary> {
     if rows.len() as u64 != design.evaluations() {
         return Err(SobolError::Design(format!(
             "{} rows for a design of {} evaluations",
@@ -900,7 +922,9 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
         .filter(|&c| header[c].starts_with(OUTPUT_PREFIX))
         .collect();
     if inputs.is_empty() {
-        return Err(err("line 1: no input column (every column but `matrix` starts with `y:`)".into()));
+        return Err(err(
+            "line 1: no input column (every column but `matrix` starts with `y:`)".into(),
+        ));
     }
     if outs.is_empty() {
         return Err(err(format!(
@@ -947,13 +971,18 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
         }
     }
     if factor_names.is_empty() {
-        return Err(err("line 3: the first block has no `AB:<factor>` row; a design needs at least one factor".into()));
+        return Err(err(
+            "line 3: the first block has no `AB:<factor>` row; a design needs at least one factor".into(),
+        ));
     }
     let columns: Vec<String> = inputs.iter().map(|&c| header[c].clone()).collect();
     let mut factors = Vec::new();
     for (i, name) in factor_names.iter().enumerate() {
         if factor_names[..i].contains(name) {
-            return Err(err(format!("line {}: factor `{name}` has two AB rows in a block", i + 3)));
+            return Err(err(format!(
+                "line {}: factor `{name}` has two AB rows in a block",
+                i + 3
+            )));
         }
         let dims: Vec<usize> = (0..columns.len()).filter(|&c| owns(name, &columns[c])).collect();
         if dims.is_empty() {
@@ -1034,7 +1063,12 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
                 ))),
             }
         };
-        x.push(inputs.iter().map(|&c| num(c, false)).collect::<Result<Vec<f64>>>()?);
+        x.push(
+            inputs
+                .iter()
+                .map(|&c| num(c, false))
+                .collect::<Result<Vec<f64>>>()?,
+        );
         for (o, &c) in outs.iter().enumerate() {
             y[o].push(num(c, true)?);
         }
@@ -1120,7 +1154,13 @@ pub fn output_column(controller: &str, output: &str) -> String {
 /// the sampled columns, [`NOISE_FACTOR`]'s key when the design has it, and every
 /// output of [`outputs`] (shortest round-trip numbers, `NaN` for a diverged run's
 /// metric), so that `read_design` and [`analyse_design`] give the same indices.
-pub fn write_design(path: &Path, study: &Study, mc: &MonteCarlo, design: &Design, rows: &[Row]) -> Result<()> {
+pub fn write_design(
+    path: &Path,
+    study: &Study,
+    mc: &MonteCarlo,
+    design: &Design,
+    rows: &[Row],
+) -> Result<()> {
     let err = |e: &dyn std::fmt::Display| SobolError::File {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -1154,7 +1194,11 @@ pub fn write_design(path: &Path, study: &Study, mc: &MonteCarlo, design: &Design
         }
         for o in &outs {
             let v = value(mc, row, o);
-            rec.push(if v.is_nan() { "NaN".into() } else { format!("{v:?}") });
+            rec.push(if v.is_nan() {
+                "NaN".into()
+            } else {
+                format!("{v:?}")
+            });
         }
         w.write_record(&rec).map_err(|e| err(&e))?;
     }
@@ -1249,24 +1293,62 @@ mod tests {
         let v = v1 + v2 + v13;
         let truth = [(v1 / v, (v1 + v13) / v), (v2 / v, v2 / v), (0.0, v13 / v)];
         // the published four-digit values
-        for (t, p) in truth.iter().zip([(0.3139, 0.5576), (0.4424, 0.4424), (0.0, 0.2437)]) {
-            assert!((t.0 - p.0).abs() < 1e-4 && (t.1 - p.1).abs() < 1e-4, "{t:?} {p:?}");
+        for (t, p) in truth
+            .iter()
+            .zip([(0.3139, 0.5576), (0.4424, 0.4424), (0.0, 0.2437)])
+        {
+            assert!(
+                (t.0 - p.0).abs() < 1e-4 && (t.1 - p.1).abs() < 1e-4,
+                "{t:?} {p:?}"
+            );
         }
-        let design = closed_form(&f, &["x1", "x2", "x3"], &["x1", "x2", "x3"], (-PI, PI), 1 << 12, 3);
-        let s = analyse_design(&design, Bootstrap { resamples: 1000, seed: 9 });
+        let design = closed_form(
+            &f,
+            &["x1", "x2", "x3"],
+            &["x1", "x2", "x3"],
+            (-PI, PI),
+            1 << 12,
+            3,
+        );
+        let s = analyse_design(
+            &design,
+            Bootstrap {
+                resamples: 1000,
+                seed: 9,
+            },
+        );
         let o = &s.outputs[0];
         check_within(o, &truth, 0.0);
         for (fi, t) in o.factors.iter().zip(&truth) {
-            assert!((fi.first_order.value - t.0).abs() < 0.02, "{}: S {} vs {}", fi.factor, fi.first_order.value, t.0);
-            assert!((fi.total.value - t.1).abs() < 0.02, "{}: S_T {} vs {}", fi.factor, fi.total.value, t.1);
+            assert!(
+                (fi.first_order.value - t.0).abs() < 0.02,
+                "{}: S {} vs {}",
+                fi.factor,
+                fi.first_order.value,
+                t.0
+            );
+            assert!(
+                (fi.total.value - t.1).abs() < 0.02,
+                "{}: S_T {} vs {}",
+                fi.factor,
+                fi.total.value,
+                t.1
+            );
         }
         // 1 − Σ S_i = V_13 / V = 0.2437
         let inter = o.interaction_share.unwrap();
         let [lo, hi] = inter.ci95.unwrap();
-        assert!(lo <= v13 / v && v13 / v <= hi, "interaction {inter:?} vs {}", v13 / v);
+        assert!(
+            lo <= v13 / v && v13 / v <= hi,
+            "interaction {inter:?} vs {}",
+            v13 / v
+        );
         // x3 acts only with x1: Spearman sees nothing of it, S_T does
         let x3 = o.factor("x3").unwrap();
-        assert!(x3.spearman_rho.unwrap().abs() < 0.05 && x3.total.value > 0.2, "{x3:?}");
+        assert!(
+            x3.spearman_rho.unwrap().abs() < 0.05 && x3.total.value > 0.2,
+            "{x3:?}"
+        );
     }
 
     /// A linear model `Y = Σ c_i X_i`, `X_i ~ U(0, 1)`: `S_i = S_Ti = c_i² / Σ c²` and no
@@ -1277,8 +1359,22 @@ mod tests {
         let c = [1.0, 2.0, 3.0];
         let f = |x: &[f64]| c.iter().zip(x).map(|(c, x)| c * x).sum::<f64>();
         let total: f64 = c.iter().map(|c| c * c).sum();
-        let design = closed_form(&f, &["x1", "x2", "x3"], &["x1", "x2", "x3"], (0.0, 1.0), 1 << 10, 5);
-        let o = &analyse_design(&design, Bootstrap { resamples: 500, seed: 1 }).outputs[0];
+        let design = closed_form(
+            &f,
+            &["x1", "x2", "x3"],
+            &["x1", "x2", "x3"],
+            (0.0, 1.0),
+            1 << 10,
+            5,
+        );
+        let o = &analyse_design(
+            &design,
+            Bootstrap {
+                resamples: 500,
+                seed: 1,
+            },
+        )
+        .outputs[0];
         let truth: Vec<(f64, f64)> = c.iter().map(|c| (c * c / total, c * c / total)).collect();
         check_within(o, &truth, 0.0);
         for (fi, t) in o.factors.iter().zip(&truth) {
@@ -1289,11 +1385,22 @@ mod tests {
         assert!(o.interaction_share.unwrap().value.abs() < 1e-2);
         // grouped: g = {x1, x2}
         let design = closed_form(&f, &["g[1]", "g[2]", "x3"], &["g", "x3"], (0.0, 1.0), 1 << 10, 5);
-        let o = &analyse_design(&design, Bootstrap { resamples: 500, seed: 1 }).outputs[0];
+        let o = &analyse_design(
+            &design,
+            Bootstrap {
+                resamples: 500,
+                seed: 1,
+            },
+        )
+        .outputs[0];
         assert_eq!(o.factors[0].factor, "g");
         let g = (c[0] * c[0] + c[1] * c[1]) / total;
         check_within(o, &[(g, g), (c[2] * c[2] / total, c[2] * c[2] / total)], 0.0);
-        assert_eq!(o.factors[0].spearman_column.as_deref(), Some("g[2]"), "the larger coefficient");
+        assert_eq!(
+            o.factors[0].spearman_column.as_deref(),
+            Some("g[2]"),
+            "the larger coefficient"
+        );
     }
 
     /// `Y = (X1 − ½)² + 0.1 X2`: a V-shaped effect of X1 that a rank correlation misses
@@ -1303,14 +1410,28 @@ mod tests {
     fn non_monotonic_and_pure_interaction_effects() {
         let f = |x: &[f64]| (x[0] - 0.5).powi(2) + 0.1 * x[1];
         let design = closed_form(&f, &["x1", "x2"], &["x1", "x2"], (0.0, 1.0), 1 << 10, 2);
-        let o = &analyse_design(&design, Bootstrap { resamples: 500, seed: 2 }).outputs[0];
+        let o = &analyse_design(
+            &design,
+            Bootstrap {
+                resamples: 500,
+                seed: 2,
+            },
+        )
+        .outputs[0];
         let s1 = (1.0 / 180.0) / (1.0 / 180.0 + 1.0 / 1200.0);
         check_within(o, &[(s1, s1), (1.0 - s1, 1.0 - s1)], 0.0);
         let x1 = o.factor("x1").unwrap();
         assert!(x1.spearman_rho.unwrap().abs() < 0.1, "{x1:?}");
         let f = |x: &[f64]| (x[0] - 0.5) * (x[1] - 0.5);
         let design = closed_form(&f, &["x1", "x2"], &["x1", "x2"], (0.0, 1.0), 1 << 10, 2);
-        let o = &analyse_design(&design, Bootstrap { resamples: 500, seed: 2 }).outputs[0];
+        let o = &analyse_design(
+            &design,
+            Bootstrap {
+                resamples: 500,
+                seed: 2,
+            },
+        )
+        .outputs[0];
         check_within(o, &[(0.0, 1.0), (0.0, 1.0)], 0.0);
         let i = o.interaction_share.unwrap();
         assert!((i.value - 1.0).abs() < 0.05, "{i:?}");
@@ -1326,10 +1447,27 @@ mod tests {
     fn the_estimator_matches_salib_on_salibs_design() {
         let d = read_design(Path::new("tests/fixtures/sobol/ishigami_salib.csv")).unwrap();
         assert_eq!(d.n, 256);
-        let o = &analyse_design(&d, Bootstrap { resamples: 100, seed: 0 }).outputs[0];
+        let o = &analyse_design(
+            &d,
+            Bootstrap {
+                resamples: 100,
+                seed: 0,
+            },
+        )
+        .outputs[0];
         for (f, (s1, st)) in o.factors.iter().zip(SALIB_ISHIGAMI) {
-            assert!((f.first_order.value - s1).abs() < 1e-12, "{}: S {} SALib {s1}", f.factor, f.first_order.value);
-            assert!((f.total.value - st).abs() < 1e-12, "{}: S_T {} SALib {st}", f.factor, f.total.value);
+            assert!(
+                (f.first_order.value - s1).abs() < 1e-12,
+                "{}: S {} SALib {s1}",
+                f.factor,
+                f.first_order.value
+            );
+            assert!(
+                (f.total.value - st).abs() < 1e-12,
+                "{}: S_T {} SALib {st}",
+                f.factor,
+                f.total.value
+            );
         }
     }
 
@@ -1374,7 +1512,16 @@ mod tests {
         let mut b: Vec<f64> = (0..n).map(|j| (j * 3 % 8) as f64).collect();
         b[2] = f64::NAN;
         let ab = vec![a.iter().map(|x| x + 1.0).collect::<Vec<f64>>()];
-        let s = estimate(&a, &b, &ab, Bootstrap { resamples: 50, seed: 0 }).unwrap();
+        let s = estimate(
+            &a,
+            &b,
+            &ab,
+            Bootstrap {
+                resamples: 50,
+                seed: 0,
+            },
+        )
+        .unwrap();
         assert_eq!((s.rows_used, s.rows_dropped), (7, 1));
         assert!(matches!(
             estimate(&a, &b[..3], &ab, Bootstrap::default()),

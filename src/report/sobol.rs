@@ -324,7 +324,10 @@ pub fn write(
     for f in &figs {
         pngs.push(render(f, &mut staging)?);
     }
-    staging.write(Path::new(REPORT_HTML), page(study, summary, &figs, &pngs).as_bytes())
+    staging.write(
+        Path::new(REPORT_HTML),
+        page(study, summary, &figs, &pngs).as_bytes(),
+    )
 }
 
 /// What [`run_and_write`] did.
@@ -384,7 +387,11 @@ pub fn table(study: &Study, s: &SensitivitySummary) -> String {
                 let _ = writeln!(t, "  no indices: {why}");
             }
             None => {
-                let _ = writeln!(t, "  {:<36} {:>26} {:>26} {:>8}", "factor", "S_i [95 % CI]", "S_Ti [95 % CI]", "rho");
+                let _ = writeln!(
+                    t,
+                    "  {:<36} {:>26} {:>26} {:>8}",
+                    "factor", "S_i [95 % CI]", "S_Ti [95 % CI]", "rho"
+                );
                 for f in sorted(o) {
                     let _ = writeln!(
                         t,
@@ -414,7 +421,11 @@ pub fn design_table(s: &sobol::DesignSummary) -> String {
                 let _ = writeln!(t, "  no indices: {why}");
             }
             None => {
-                let _ = writeln!(t, "  {:<36} {:>26} {:>26}", "factor", "S_i [95 % CI]", "S_Ti [95 % CI]");
+                let _ = writeln!(
+                    t,
+                    "  {:<36} {:>26} {:>26}",
+                    "factor", "S_i [95 % CI]", "S_Ti [95 % CI]"
+                );
                 for f in &o.factors {
                     let _ = writeln!(
                         t,

@@ -1925,7 +1925,9 @@ mod tests {
     /// Elementary boxes `2^-p × 2^-q` (`p + q = m`) of dims `a`, `b` hit by the points
     /// `j·2^m … (j+1)·2^m − 1` of `coord`: a (0,m,2)-net has each exactly once.
     fn is_net_block(coord: &dyn Fn(u64, usize) -> u32, m: u32, j: u64, a: usize, b: usize) -> bool {
-        let pts: Vec<(u32, u32)> = (j << m..(j + 1) << m).map(|i| (coord(i, a), coord(i, b))).collect();
+        let pts: Vec<(u32, u32)> = (j << m..(j + 1) << m)
+            .map(|i| (coord(i, a), coord(i, b)))
+            .collect();
         (0..=m).all(|p| {
             let q = m - p;
             let mut boxes: Vec<u32> = pts
@@ -1962,7 +1964,10 @@ mod tests {
             // and every point is inside (0, 1)
             assert!((0..64).all(|i| s.point(i).unwrap().iter().all(|&u| u > 0.0 && u < 1.0)));
         }
-        assert!(matches!(OwenSobol::new(0, SOBOL_MAX_DIMS + 1), Err(SamplingError::TooManyDimensions { .. })));
+        assert!(matches!(
+            OwenSobol::new(0, SOBOL_MAX_DIMS + 1),
+            Err(SamplingError::TooManyDimensions { .. })
+        ));
         assert!(OwenSobol::new(0, 2).unwrap().point(SOBOL_MAX_POINTS).is_err());
     }
 
@@ -1981,12 +1986,21 @@ mod tests {
             let ks = us
                 .iter()
                 .enumerate()
-                .map(|(k, &u)| (u - k as f64 / n as f64).abs().max(((k + 1) as f64 / n as f64 - u).abs()))
+                .map(|(k, &u)| {
+                    (u - k as f64 / n as f64)
+                        .abs()
+                        .max(((k + 1) as f64 / n as f64 - u).abs())
+                })
                 .fold(0.0, f64::max);
-            assert!(ks < 1.95 / (n as f64).sqrt(), "point {i} dim {d}: KS distance {ks}");
+            assert!(
+                ks < 1.95 / (n as f64).sqrt(),
+                "point {i} dim {d}: KS distance {ks}"
+            );
         }
         // the check can fail: the unscrambled coordinate is the same for every seed
-        let fixed: Vec<f64> = (0..n).map(|_| sobol_unscrambled(5, 3) as f64 / 2f64.powi(32)).collect();
+        let fixed: Vec<f64> = (0..n)
+            .map(|_| sobol_unscrambled(5, 3) as f64 / 2f64.powi(32))
+            .collect();
         assert!(fixed.iter().all(|&u| u == fixed[0]));
     }
 
@@ -2017,15 +2031,24 @@ mod tests {
         let means: Vec<f64> = (0..200u32)
             .map(|seed| {
                 let s = OwenSobol::new(seed, 3).unwrap();
-                (0..n).map(|i| s.point(i).unwrap().iter().product::<f64>()).sum::<f64>() / n as f64
+                (0..n)
+                    .map(|i| s.point(i).unwrap().iter().product::<f64>())
+                    .sum::<f64>()
+                    / n as f64
             })
             .collect();
         let m = means.iter().sum::<f64>() / means.len() as f64;
         let sd = (means.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (means.len() - 1) as f64).sqrt();
         let mc = ((1.0 / 27.0 - 1.0 / 64.0) / n as f64).sqrt();
         // the mean of 200 seeds: within 4 standard errors of 1/8
-        assert!((m - 0.125).abs() < 4.0 * sd / (200f64).sqrt() + 1e-12, "mean {m}, sd {sd}");
-        assert!(sd < mc / 10.0, "spread over seeds {sd} against Monte Carlo's {mc}");
+        assert!(
+            (m - 0.125).abs() < 4.0 * sd / (200f64).sqrt() + 1e-12,
+            "mean {m}, sd {sd}"
+        );
+        assert!(
+            sd < mc / 10.0,
+            "spread over seeds {sd} against Monte Carlo's {mc}"
+        );
     }
 
     #[test]

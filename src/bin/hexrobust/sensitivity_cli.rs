@@ -53,7 +53,8 @@ pub fn run(a: Args) -> Result<()> {
         )));
     };
     let seed = a.seed.unwrap_or(mc.seed);
-    let design = Design::new(&study, &mc, a.base_samples, a.per_leg, seed).map_err(|e| crate::usage(e.to_string()))?;
+    let design =
+        Design::new(&study, &mc, a.base_samples, a.per_leg, seed).map_err(|e| crate::usage(e.to_string()))?;
     let mut sp = study.setpoints()?;
     if let Some(d) = a.duration_s {
         let path_s = (sp.len() - 1) as f64 * study.dt_s;
@@ -85,7 +86,17 @@ pub fn run(a: Args) -> Result<()> {
         resamples: a.bootstrap,
         seed,
     };
-    let done = report::sobol::run_and_write(&study, &mc, &sp, &design, boot, backend, a.adapter.as_deref(), dir, |_| {})?;
+    let done = report::sobol::run_and_write(
+        &study,
+        &mc,
+        &sp,
+        &design,
+        boot,
+        backend,
+        a.adapter.as_deref(),
+        dir,
+        |_| {},
+    )?;
     for n in &done.notices {
         warn!("{n}");
     }
