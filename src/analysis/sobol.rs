@@ -695,7 +695,8 @@ fn output_indices(
     let ab_rows: Vec<usize> = (0..n).flat_map(|j| [j * block, j * block + k + 1]).collect();
     let yab: Vec<f64> = ab_rows.iter().map(|&r| y[r]).collect();
     let rho = |f: &Factor| -> (Option<f64>, Option<String>) {
-        if f.dims.is_empty() || x.is_empty() {
+        // the noise draw's key is a label, not a magnitude: no rank correlation
+        if f.dims.is_empty() || x.is_empty() || f.name == NOISE_FACTOR {
             return (None, None);
         }
         let xs: Vec<Vec<f64>> = f

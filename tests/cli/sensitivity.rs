@@ -53,16 +53,17 @@ fn sensitivity_writes_its_report_and_its_design_file_reproduces_it() {
         .iter()
         .map(|f| f["name"].as_str().unwrap())
         .collect();
+    // the study's parameters in its order (sections and keys sorted), then the noise draw
     assert_eq!(
         factors,
         [
-            "actuator.mass_kg",
             "actuator.damping_n_s_per_m",
             "actuator.force_max_n",
+            "actuator.mass_kg",
             "actuator.power_max_w",
-            "payload.mass_kg",
             "disturbance.amplitude_n",
             "disturbance.frequency_hz",
+            "payload.mass_kg",
             "sensor.noise_counts",
             "sensor.noise_realisation"
         ]
