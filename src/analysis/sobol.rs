@@ -190,7 +190,8 @@ fn point(a: &[f64], b: &[f64], ab: &[Vec<f64>], rows: &[usize]) -> Option<(Vec<f
         .map(|&j| (a[j] - mean).powi(2) + (b[j] - mean).powi(2))
         .sum::<f64>()
         / (2.0 * n);
-    if !(var > 0.0) {
+    // zero, or NaN: no variance to share out
+    if var.is_nan() || var <= 0.0 {
         return None;
     }
     let s1 = ab
@@ -676,6 +677,7 @@ fn strongest_rho(xs: &[Vec<f64>], names: &[String], y: &[f64]) -> (Option<f64>, 
 /// The indices of one output given its values at every design row in block order,
 /// and the input columns at those rows (`x[row][column]`, `None` for outputs without
 /// inputs to correlate).
+#[allow(clippy::too_many_arguments)]
 fn output_indices(
     controller: String,
     output: String,
@@ -1021,7 +1023,7 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
     }
     let k = factors.len();
     let block = k + 2;
-    if records.len() % block != 0 {
+    if !records.len().is_multiple_of(block) {
         return Err(err(format!(
             "{} rows do not make whole blocks of {block} (A, {k} AB rows, B): the file is cut short or a row is missing",
             records.len()

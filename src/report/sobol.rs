@@ -277,16 +277,16 @@ fn page(study: &Study, s: &SensitivitySummary, figs: &[McFigure], pngs: &[Vec<u8
         if o.no_indices.is_some() {
             continue;
         }
-        let _ = write!(h, "<h2>{}</h2>\n", esc(&output_label(study, o)));
+        let _ = writeln!(h, "<h2>{}</h2>", esc(&output_label(study, o)));
         if let Some(f) = figs.get(fig) {
             h.push_str(&figure_html(f, &(fig + 1).to_string(), &pngs[fig]));
         }
         fig += 1;
         h.push_str(&output_table(o));
     }
-    let _ = write!(
+    let _ = writeln!(
         h,
-        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code>; the design and every output in <code>{DESIGN_CSV}</code> (the layout <code>hexrobust sensitivity --design FILE</code> reads).</p></body></html>\n"
+        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code>; the design and every output in <code>{DESIGN_CSV}</code> (the layout <code>hexrobust sensitivity --design FILE</code> reads).</p></body></html>"
     );
     h
 }
