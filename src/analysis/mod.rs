@@ -2,9 +2,9 @@
 //! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
-//! ([`sweep`]), and gain studies ([`gain_study`]); points an algorithm chooses
-//! ([`design`]), the worst platform of a box ([`worst_case`]), and failure probabilities too small
-//! to sample plainly ([`rare`]).
+//! ([`sweep`]), gain studies ([`gain_study`]), variance-based sensitivity indices
+//! ([`sobol`]); points an algorithm chooses ([`design`]), the worst platform of a box
+//! ([`worst_case`]), and failure probabilities too small to sample plainly ([`rare`]).
 
 pub mod bound;
 pub mod calibration;
@@ -15,6 +15,7 @@ pub mod paper;
 pub mod population;
 pub mod rare;
 pub mod shards;
+pub mod sobol;
 pub mod stats;
 pub mod sweep;
 pub mod worst_case;
