@@ -8,6 +8,7 @@
 mod baseline;
 mod mutations;
 mod safety;
+mod search;
 mod sensitivity;
 mod switching_boxes;
 
