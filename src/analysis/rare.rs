@@ -166,6 +166,15 @@ pub struct Estimate {
     pub settings: Settings,
 }
 
+/// The order of two scores `[margin, tie-break]`: by margin, then by the tie-break;
+/// NaN below everything.
+fn better(a: [f64; 2], b: [f64; 2]) -> std::cmp::Ordering {
+    let key = |x: f64| if x.is_nan() { f64::NEG_INFINITY } else { x };
+    key(a[0])
+        .total_cmp(&key(b[0]))
+        .then(key(a[1]).total_cmp(&key(b[1])))
+}
+
 /// The correlation factor γ of one level: `chains[c][l]` the failure indicator of state
 /// `l` of chain `c` (Au & Beck 2001, eqs 27–29).
 fn gamma(chains: &[Vec<bool>], p: f64) -> f64 {
@@ -198,8 +207,11 @@ pub fn subset_simulation<E>(
     dims: usize,
     settings: &Settings,
     level0: &dyn Fn(usize) -> (Vec<f64>, u32),
-    mut y: impl FnMut(&[Vec<f64>], &[u32]) -> std::result::Result<Vec<f64>, E>,
+    mut y: impl FnMut(&[Vec<f64>], &[u32]) -> std::result::Result<Vec<[f64; 2]>, E>,
 ) -> std::result::Result<Estimate, E> {
+    // scores [margin, tie-break] in lexicographic order: a total order, so the events
+    // {score > b_j} are nested even where the margin is flat (a focus yield of 1)
+    let gt = |a: [f64; 2], b: [f64; 2]| better(a, b) == std::cmp::Ordering::Greater;
     let n = settings.per_level;
     let normal = Normal::standard();
     let to_u = |z: &[f64]| -> Vec<f64> {
@@ -230,22 +242,25 @@ pub fn subset_simulation<E>(
     let mut acceptance = None;
     for level in 0..settings.max_levels {
         let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &b| ys[b].total_cmp(&ys[a]).then(a.cmp(&b)));
-        // the threshold: between the nc-th and (nc+1)-th largest margins
-        let b = (ys[order[nc - 1]] + ys[order[nc]]) / 2.0;
-        let failing = ys.iter().filter(|&&v| v > 0.0).count();
-        let last = b >= 0.0 || level + 1 == settings.max_levels;
-        let threshold = if b >= 0.0 { 0.0 } else { b };
-        let exceed = if threshold == 0.0 {
+        order.sort_by(|&a, &b| better(ys[b], ys[a]).then(a.cmp(&b)));
+        // the threshold: the (nc+1)-th largest score, so that nc samples exceed it
+        let b = ys[order[nc]];
+        let failing = ys.iter().filter(|v| v[0] > 0.0).count();
+        let reached_now = b[0] >= 0.0;
+        let last = reached_now || level + 1 == settings.max_levels;
+        // the final event is the spec's, margin > 0, whatever the tie-break
+        let exceeds = |v: [f64; 2]| if reached_now { v[0] > 0.0 } else { gt(v, b) };
+        let threshold = if reached_now { 0.0 } else { b[0] };
+        let exceed = if reached_now {
             failing
         } else {
-            ys.iter().filter(|&&v| v > threshold).count()
+            ys.iter().filter(|&&v| gt(v, b)).count()
         };
         let p = exceed as f64 / n as f64;
         // γ of this level's indicator I(Y > threshold) along the chains that made it
         let gamma_j = if from_chains {
             let chains: Vec<Vec<bool>> = (0..nc)
-                .map(|c| (0..ns).map(|l| ys[c * ns + l] > threshold).collect())
+                .map(|c| (0..ns).map(|l| exceeds(ys[c * ns + l])).collect())
                 .collect();
             gamma(&chains, p)
         } else {
@@ -271,7 +286,7 @@ pub fn subset_simulation<E>(
                 cov: cov2.sqrt(),
                 levels,
                 runs,
-                reached: threshold == 0.0,
+                reached: reached_now,
                 settings: *settings,
             });
         }
@@ -280,10 +295,10 @@ pub fn subset_simulation<E>(
         let seeds: Vec<usize> = order[..nc].to_vec();
         let mut cz: Vec<Vec<f64>> = seeds.iter().map(|&i| zs[i].clone()).collect();
         let mut cn: Vec<u32> = seeds.iter().map(|&i| noises[i]).collect();
-        let mut cy: Vec<f64> = seeds.iter().map(|&i| ys[i]).collect();
+        let mut cy: Vec<[f64; 2]> = seeds.iter().map(|&i| ys[i]).collect();
         let mut new_z = vec![Vec::new(); n];
         let mut new_n = vec![0u32; n];
-        let mut new_y = vec![0.0; n];
+        let mut new_y = vec![[0.0; 2]; n];
         for c in 0..nc {
             new_z[c * ns] = cz[c].clone();
             new_n[c * ns] = cn[c];
@@ -318,7 +333,7 @@ pub fn subset_simulation<E>(
             let cyv = y(&cu, &cand_noise)?;
             runs += nc;
             for c in 0..nc {
-                if cyv[c] > threshold {
+                if gt(cyv[c], b) {
                     cz[c] = cand[c].clone();
                     cn[c] = cand_noise[c];
                     cy[c] = cyv[c];
@@ -362,10 +377,14 @@ pub fn estimate(
     let sampler = mc.sampler(settings.per_level as u64)?;
     let mut ev = Evaluator::new(study, mc, sp, &[controller], choice, adapter)?;
     let level0 = |i: usize| (sampler.point(i as u64), i as u32);
-    subset_simulation(dims, settings, &level0, |pts, noise| -> Result<Vec<f64>> {
+    // ties in the margin are broken by the accumulated leg error (as in the worst-case
+    // search), so the levels can climb a margin that is flat over most of the box
+    let e_m = crate::analysis::montecarlo::metric_index(crate::analysis::montecarlo::ERROR_METRIC)
+        .expect("the error metric");
+    subset_simulation(dims, settings, &level0, |pts, noise| -> Result<Vec<[f64; 2]>> {
         ev.evaluate_each(pts, noise)?
             .iter()
-            .map(|e| row_margin(spec, &e.runs[0]))
+            .map(|e| Ok([row_margin(spec, &e.runs[0])?, e.runs[0].metrics[e_m]]))
             .collect()
     })
 }
@@ -406,11 +425,15 @@ mod tests {
                 dims,
                 &settings,
                 &level0(seed, dims),
-                |pts, _| -> std::result::Result<Vec<f64>, ()> {
+                |pts, _| -> std::result::Result<Vec<[f64; 2]>, ()> {
                     Ok(pts
                         .iter()
                         .map(|u| {
-                            u.iter().map(|&x| n.inverse_cdf(x)).sum::<f64>() / (dims as f64).sqrt() - beta
+                            [
+                                u.iter().map(|&x| n.inverse_cdf(x)).sum::<f64>() / (dims as f64).sqrt()
+                                    - beta,
+                                0.0,
+                            ]
                         })
                         .collect())
                 },
@@ -446,6 +469,45 @@ mod tests {
         );
     }
 
+    /// A margin that is flat except in the failure region (a yield of 1 nearly
+    /// everywhere) gives the levels nothing to climb; its tie-break does. With the
+    /// margin −0.01 unless z₁ > 3.09 (then +1) and z₁ as the tie-break, P = Φ(−3.09):
+    /// recovered within 4 δ, where without the tie-break the first level would hold no
+    /// sample above its threshold.
+    #[test]
+    fn a_flat_margin_is_climbed_by_its_tie_break() {
+        let n = Normal::standard();
+        let truth = n.cdf(-3.09);
+        for seed in [1u32, 2, 3] {
+            let settings = Settings {
+                seed,
+                ..Settings::default()
+            };
+            let e = subset_simulation(
+                4,
+                &settings,
+                &level0(seed, 4),
+                |pts, _| -> std::result::Result<Vec<[f64; 2]>, ()> {
+                    Ok(pts
+                        .iter()
+                        .map(|u| {
+                            let z = n.inverse_cdf(u[0]);
+                            [if z > 3.09 { 1.0 } else { -0.01 }, z]
+                        })
+                        .collect())
+                },
+            )
+            .unwrap();
+            assert!(e.reached, "seed {seed}: {e:?}");
+            assert!(
+                (e.probability - truth).abs() < 4.0 * e.cov * truth,
+                "seed {seed}: {} against {truth} (δ {})",
+                e.probability,
+                e.cov
+            );
+        }
+    }
+
     /// A probability above p₀ needs no conditional level: the estimate is plain
     /// sampling's fraction of the first level.
     #[test]
@@ -454,7 +516,9 @@ mod tests {
             2,
             &Settings::default(),
             &level0(3, 2),
-            |pts, _| -> std::result::Result<Vec<f64>, ()> { Ok(pts.iter().map(|u| u[0] - 0.7).collect()) },
+            |pts, _| -> std::result::Result<Vec<[f64; 2]>, ()> {
+                Ok(pts.iter().map(|u| [u[0] - 0.7, 0.0]).collect())
+            },
         )
         .unwrap();
         assert_eq!(e.levels.len(), 1);
