@@ -2,7 +2,8 @@
 //! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
-//! ([`sweep`]), and gain studies ([`gain_study`]).
+//! ([`sweep`]), gain studies ([`gain_study`]), the verdict a report opens with and a
+//! CI gate reads ([`verdict`]), and any instance of a run replayed alone ([`replay`]).
 
 pub mod bound;
 pub mod calibration;
@@ -10,6 +11,8 @@ pub mod gain_study;
 pub mod montecarlo;
 pub mod paper;
 pub mod population;
+pub mod replay;
 pub mod shards;
 pub mod stats;
 pub mod sweep;
+pub mod verdict;

@@ -224,8 +224,9 @@ pub struct WorstTrace {
     pub trace: crate::kernel::Trace,
 }
 
-/// The worst instance of each controller (by [`ControllerStats::worst_instance`]), run
-/// again on the CPU in `f64` for its time series at the 50 Hz frames.
+/// The worst instance of each controller (by [`ControllerStats::worst_instance`]),
+/// replayed as the batch ran it ([`crate::analysis::replay`]: the CPU backend's `f32`
+/// kernel) for its time series at the 50 Hz frames.
 pub fn worst_traces(
     study: &Study,
     mc: &MonteCarlo,
@@ -234,14 +235,10 @@ pub fn worst_traces(
 ) -> Result<Vec<WorstTrace>> {
     let sampler = mc.sampler(mc.instances)?;
     let mut worst = Vec::new();
-    for (c, (controller, stats)) in study.controllers.iter().zip(&summary.controllers).enumerate() {
+    for (c, stats) in summary.controllers.iter().enumerate() {
         if let Some(w) = &stats.worst_instance {
-            let (instance, _) = mc.instance(&sampler, &study.nominal_instance(), w.instance);
-            let scenario = crate::kernel::Scenario {
-                run: study.run_spec(controller),
-                instance,
-            };
-            let trace = crate::kernel::simulate::<f64>(&scenario, setpoints, crate::kernel::Record::Frames).1;
+            let scenario = crate::analysis::replay::scenario_of(study, mc, &sampler, c, w.instance);
+            let trace = crate::kernel::simulate::<f32>(&scenario, setpoints, crate::kernel::Record::Frames).1;
             worst.push(WorstTrace {
                 controller: c,
                 instance: w.instance,
@@ -666,6 +663,9 @@ pub struct McSummary {
     pub comparisons: Vec<Comparison>,
     /// How the run went; `None` until the caller records it.
     pub run: Option<RunInfo>,
+    /// The specs' failure probabilities against their limits, the win rates and the
+    /// gate ([`crate::analysis::verdict`]).
+    pub verdict: crate::analysis::verdict::Verdict,
 }
 
 impl McSummary {
@@ -807,6 +807,10 @@ pub fn analyse(study: &Study, mc: &MonteCarlo, rows: &[Row]) -> McSummary {
 
 /// [`analyse`] with the comparisons `pairs` (places in `study.controllers`, `b − a`).
 pub fn analyse_pairs(study: &Study, mc: &MonteCarlo, rows: &[Row], pairs: &[(usize, usize)]) -> McSummary {
+    let controllers: Vec<ControllerStats> = (0..study.controllers.len())
+        .map(|c| controller_stats(study, mc, rows, c))
+        .collect();
+    let comparisons: Vec<Comparison> = pairs.iter().map(|&(a, b)| compare(study, rows, a, b)).collect();
     McSummary {
         study: study.name.clone(),
         source: study.source.clone(),
@@ -815,10 +819,9 @@ pub fn analyse_pairs(study: &Study, mc: &MonteCarlo, rows: &[Row], pairs: &[(usi
         seed: mc.seed,
         parameters: mc.params.clone(),
         columns: mc.columns(),
-        controllers: (0..study.controllers.len())
-            .map(|c| controller_stats(study, mc, rows, c))
-            .collect(),
-        comparisons: pairs.iter().map(|&(a, b)| compare(study, rows, a, b)).collect(),
+        verdict: crate::analysis::verdict::of_montecarlo(&mc.specs, &controllers, &comparisons),
+        controllers,
+        comparisons,
         run: None,
     }
 }

@@ -94,6 +94,9 @@ pub struct SweepSummary {
     pub axes: Vec<SweepAxis>,
     pub points: Vec<SweepPoint>,
     pub seconds: f64,
+    /// Every point's specs against their limits, win rates and the gate over all
+    /// points ([`crate::analysis::verdict::of_sweep`]).
+    pub verdict: crate::analysis::verdict::Verdict,
 }
 
 impl SweepSummary {
@@ -177,10 +180,12 @@ pub fn run<E: From<McError>>(
         })?;
         points.push(row);
     }
+    let specs = study.montecarlo.as_ref().map_or(&[][..], |m| &m.specs[..]);
     Ok(SweepSummary {
         study: study.name.clone(),
         source: study.source.clone(),
         axes: study.sweep.clone(),
+        verdict: crate::analysis::verdict::of_sweep(specs, &points),
         points,
         seconds: started.elapsed().as_secs_f64(),
     })

@@ -1487,7 +1487,7 @@ fn points_table(study: &Study, s: &Summary) -> String {
     h
 }
 
-fn page(study: &Study, s: &Summary, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
+fn page(study: &Study, s: &Summary, verdict: &crate::analysis::verdict::Verdict, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     let (title, points) = match &s.results {
         Results::SwitchingGain(r) => ("the switching-gain bound, validated", r.points.len()),
         Results::Chattering(r) => ("chattering against gain", r.points.len()),
@@ -1498,13 +1498,22 @@ fn page(study: &Study, s: &Summary, figs: &[McFigure], pngs: &[Vec<u8>]) -> Stri
         Results::Chattering(r) => r.references.len(),
         Results::GainMargin(_) => 0,
     };
+    let label = |name: &str| controller_label(study, name);
+    let own_note = match &s.results {
+        Results::SwitchingGain(_) => "The specs are judged at the reference points (the study's other controllers at their own gains); the grid of the studied SMC is in units of the bound, so its own η is judged against the bound instead.",
+        _ => "The specs are judged at the points at each controller's own gains (the grid's own-gains point, or the reference point); the point numbers are those of points.csv and instances.csv.",
+    };
     let mut h = format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>{name} — {title}</title><style>{CSS}</style></head><body>\
-         <h1>{name}: {title}</h1><p>{desc}</p><p class=\"meta\">{points} gain points{refs} × {n} instances ({total} runs), \
-         {sampler} sampler, seed {seed}, on {engine} in {secs:.1} s. Every point runs the same sampled platforms. \
-         Source: <code>{src}</code>.</p>",
+         <h1>{name}: {title}</h1>{verdict}<p>{desc}</p>",
         name = esc(&study.name),
         desc = esc(&study.description),
+        verdict = super::verdict::html(verdict, &label, &[own_note.to_string()]),
+    );
+    let meta = format!(
+        "<p class=\"meta\">{points} gain points{refs} × {n} instances ({total} runs), \
+         {sampler} sampler, seed {seed}, on {engine} in {secs:.1} s. Every point runs the same sampled platforms. \
+         Source: <code>{src}</code>.</p>",
         refs = if refs > 0 {
             format!(" and {refs} reference point{}", if refs == 1 { "" } else { "s" })
         } else {
@@ -1533,8 +1542,11 @@ fn page(study: &Study, s: &Summary, figs: &[McFigure], pngs: &[Vec<u8>]) -> Stri
     }
     h.push_str(
         "<p class=\"note\">Files beside this page: <code>summary.json</code> (every number here), <code>points.csv</code> \
-         (one row per gain point and reference point), <code>instances.csv</code> (one row per point and instance).</p></body></html>",
+         (one row per gain point and reference point), <code>instances.csv</code> (one row per point and instance).</p>",
     );
+    h.push_str("<h2 id=\"implementation\">Implementation notes</h2>");
+    h.push_str(&meta);
+    h.push_str("</body></html>");
     h
 }
 
@@ -1819,9 +1831,8 @@ pub fn write(dir: &Path, study: &Study, summary: &Summary, run: &StudyRun) -> Re
         dir: dir.to_path_buf(),
         files: Vec::new(),
     };
-    let json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
-        message: format!("summary.json: {e}"),
-    })?;
+    let verdict = crate::analysis::verdict::of_gain_study(study, summary, run);
+    let json = summary_json(summary, &verdict)?;
     staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
     let csv = points_csv(&staging.path(Path::new("points.csv")), summary)?;
     staging.write(Path::new("points.csv"), &csv)?;
@@ -1840,8 +1851,21 @@ pub fn write(dir: &Path, study: &Study, summary: &Summary, run: &StudyRun) -> Re
     }
     staging.write(
         Path::new(REPORT_HTML),
-        page(study, summary, &figs, &pngs).as_bytes(),
+        page(study, summary, &verdict, &figs, &pngs).as_bytes(),
     )
+}
+
+/// `summary.json`: the summary with its `verdict` ([`crate::analysis::verdict::of_gain_study`]),
+/// which keeps a switching-gain study's tallies at its top level.
+fn summary_json(summary: &Summary, verdict: &crate::analysis::verdict::Verdict) -> Result<String, ReportError> {
+    let err = |e: serde_json::Error| ReportError::Results {
+        message: format!("summary.json: {e}"),
+    };
+    let mut v = serde_json::to_value(summary).map_err(err)?;
+    if let Some(m) = v.as_object_mut() {
+        m.insert("verdict".into(), serde_json::to_value(verdict).map_err(err)?);
+    }
+    serde_json::to_string_pretty(&v).map_err(err)
 }
 
 /// What [`run_study`] did, for the caller to print.
@@ -1856,6 +1880,8 @@ pub struct Outcome {
     pub out: PathBuf,
     /// The lines to print ([`headline`]).
     pub headline: Vec<String>,
+    /// The study's verdict, as `summary.json` holds it.
+    pub verdict: crate::analysis::verdict::Verdict,
 }
 
 /// Runs the gain study `gs` of `study` ([`execute`]: `instances` per point and `seed`
@@ -1877,7 +1903,9 @@ pub fn run_study(
     write(dir.path(), &done.study, &done.summary, &done.run)?;
     let out = dir.out().to_path_buf();
     dir.commit()?;
+    let verdict = crate::analysis::verdict::of_gain_study(&done.study, &done.summary, &done.run);
     Ok(Outcome {
+        verdict,
         headline: headline(&done.summary),
         points: done.run.points.len(),
         notices: done.run.notices,

@@ -33,6 +33,7 @@ pub mod sweep;
 #[cfg(test)]
 mod tests;
 pub mod trace;
+pub mod verdict;
 pub mod writer;
 
 pub use calibration::targets_table;

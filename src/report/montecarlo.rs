@@ -33,6 +33,7 @@ use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
 use crate::analysis::montecarlo::{
     metric_index, Comparison, McSummary, Row, RunInfo, WorstTrace, HEADLINE, METRICS,
 };
+use crate::analysis::replay::{Bands, SpecWorst, BAND_INSTANCES};
 use crate::analysis::stats::{self, Summary};
 use crate::kernel::Trace;
 use crate::study::sampling::{Distribution, SamplerKind};
@@ -1333,7 +1334,7 @@ fn worst_figure(ctx: &Ctx, c: usize, index: u64, trace: &Trace) -> McFigure {
     McFigure {
         title: format!("Worst instance under {label}: #{index}"),
         caption: format!(
-            "Instance #{index}, the one with the largest {} under {label} ({}{}), re-simulated on the CPU in f64 from its sampled platform and recorded at {}. Top: the accumulated absolute leg error Σ_i |l_i − l_d,i| over the six legs (mm); bottom: the six leg errors e = l − l_d (mm); both against time (s).{values}",
+            "Instance #{index}, the one with the largest {} under {label} ({}{}), replayed as the batch ran it (the same sampled platform and noise stream, the CPU backend's f32 kernel) and recorded at {}. Top: the accumulated absolute leg error Σ_i |l_i − l_d,i| over the six legs (mm); bottom: the six leg errors e = l − l_d (mm); both against time (s).{values}",
             ERROR_METRIC,
             sig_opt(value),
             with_unit(ERROR_METRIC),
@@ -1452,8 +1453,222 @@ fn failures_figure(ctx: &Ctx) -> McFigure {
     }
 }
 
+/// The file name of the worst-instance figure of spec `i` under controller `c`.
+fn spec_worst_name(ctx: &Ctx, i: usize, c: usize) -> String {
+    format!("spec{}_worst_{}", i + 1, ctx.study.controllers[c].name)
+}
+
+fn has_surface(law: crate::model::controller::Law) -> bool {
+    !matches!(law, crate::model::controller::Law::Pi)
+}
+
+/// The time range of a series, from its first to its last sample.
+fn time_range(t: &[f64]) -> (f64, f64) {
+    match (t.first(), t.last()) {
+        (Some(a), Some(b)) if b > a => (*a, *b),
+        _ => padded(extent(t.iter().copied())),
+    }
+}
+
+fn spec_worst_figure(ctx: &Ctx, w: &SpecWorst) -> McFigure {
+    let spec = &ctx.mc.specs[w.spec];
+    let c = w.controller;
+    let label = ctx.label(c).to_string();
+    let law = ctx.study.controllers[c].law;
+    let sr = &w.series;
+    let t_range = time_range(&sr.t_s);
+    let per_leg = |f: &dyn Fn(usize, usize) -> f64, what: &str| -> Vec<Mark> {
+        (0..6)
+            .map(|i| {
+                line(
+                    format!("leg {} {what}", i + 1),
+                    LEG_COLORS[i],
+                    sr.t_s.iter().enumerate().map(|(k, t)| (*t, f(k, i))).collect(),
+                )
+            })
+            .collect()
+    };
+    let duty = per_leg(&|k, i| sr.duty[k][i], "duty");
+    let duty_y = padded(extent(sr.duty.iter().flatten().copied().chain([0.0])));
+    let mut charts = vec![Chart {
+        title: "duty".into(),
+        x: Axis::linear("time t (s)", t_range),
+        y: Axis::linear("duty d (fraction of full duty)", duty_y),
+        marks: duty,
+    }];
+    if has_surface(law) {
+        let s_y = padded(extent(sr.s_mm_s.iter().flatten().copied()));
+        charts.push(Chart {
+            title: "sliding variable".into(),
+            x: Axis::linear("time t (s)", t_range),
+            y: Axis::linear("sliding variable s (mm/s)", s_y),
+            marks: per_leg(&|k, i| sr.s_mm_s[k][i], "s"),
+        });
+    }
+    let tol = ctx.study.focus_tol_mm;
+    let z_y = padded(extent(
+        sr.z_error_mm.iter().map(|p| p.1).chain([tol, -tol]),
+    ));
+    charts.push(Chart {
+        title: "platform height error".into(),
+        x: Axis::linear("time t (s)", t_range),
+        y: Axis::linear("z error z − z_d (mm)", z_y),
+        marks: vec![
+            line(format!("{label} z − z_d"), controller_color(c), sr.z_error_mm.clone()),
+            hline(format!("focus band ±{} mm", sig(tol)), GREY, tol, t_range),
+            hline("", GREY, -tol, t_range),
+        ],
+    });
+    let row = ctx.rows.iter().find(|r| r.index == w.instance);
+    let values = row.map_or_else(String::new, |r| format!(" Its sampled values: {}.", sampled_values(ctx, r)));
+    let fails = if spec.fails(w.value) { "fails" } else { "passes" };
+    let frames_missing = if sr.z_error_mm.len() * ctx.study.log_every + ctx.study.log_every < sr.t_s.len() {
+        " (frames where forward kinematics did not converge are left out)"
+    } else {
+        ""
+    };
+    let n = ctx.rows.iter().filter(|r| r.metric(c, metric_index(&spec.metric).unwrap_or(0)).is_finite()).count();
+    McFigure {
+        name: spec_worst_name(ctx, w.spec, c),
+        title: format!("Worst instance for “{}” under {label}: #{}", spec.name, w.instance),
+        caption: format!(
+            "Instance #{}, the one furthest on the failing side of “{}” ({}) under {label} of the {n} whose run finished: {} = {}{}, so it {fails} the spec. Replayed as the batch ran it (the same sampled platform and noise stream, the CPU backend's f32 kernel: `hexrobust trace --instance {}` writes the same run). From the top: each leg's duty (fraction of full duty){} at every 1 kHz control step ({}), and the platform's height error z − z_d (mm) at the 50 Hz frames{frames_missing} against the ±{} mm focus band (dashed grey); all against time (s).{values}",
+            w.instance,
+            spec.name,
+            criterion(spec),
+            spec.metric,
+            sig(w.value),
+            with_unit(&spec.metric),
+            w.instance,
+            if has_surface(law) { " and its sliding variable s (mm/s)" } else { "" },
+            if sr.t_s.len() > MAX_POINTS {
+                format!("{} steps, drawn as a min/max envelope of at most {MAX_POINTS} points per line", sr.t_s.len())
+            } else {
+                format!("{} steps", sr.t_s.len())
+            },
+            sig(tol),
+        ),
+        height: 300 * charts.len() as u32 + 100,
+        charts,
+        cols: 1,
+    }
+}
+
+fn bands_figure(ctx: &Ctx, bands: &[Bands]) -> McFigure {
+    let tol = ctx.study.focus_tol_mm;
+    let t_all: Vec<f64> = bands.iter().flat_map(|b| b.t_s.iter().copied()).collect();
+    let t_range = time_range(&t_all);
+    let mut leg_marks = Vec::new();
+    let mut z_marks = Vec::new();
+    let mut covers = Vec::new();
+    for b in bands {
+        let c = b.controller;
+        let label = ctx.label(c).to_string();
+        let color = controller_color(c);
+        let band = |v: &[[f64; 3]]| -> Vec<(f64, f64, f64)> {
+            b.t_s
+                .iter()
+                .zip(v)
+                .filter(|(_, q)| q[0].is_finite() && q[2].is_finite())
+                .map(|(t, q)| (*t, q[0], q[2]))
+                .collect()
+        };
+        let mid = |v: &[[f64; 3]]| -> Vec<(f64, f64)> {
+            b.t_s
+                .iter()
+                .zip(v)
+                .filter(|(_, q)| q[1].is_finite())
+                .map(|(t, q)| (*t, q[1]))
+                .collect()
+        };
+        leg_marks.push(Mark::Band {
+            label: format!("{label} p5–p95"),
+            color,
+            points: band(&b.leg_error_mm),
+        });
+        leg_marks.push(line(format!("{label} median"), color, mid(&b.leg_error_mm)));
+        z_marks.push(Mark::Band {
+            label: format!("{label} p5–p95"),
+            color,
+            points: band(&b.z_error_mm),
+        });
+        z_marks.push(line(format!("{label} median"), color, mid(&b.z_error_mm)));
+        let mut cover = format!("{label}: {} instances", b.instances.len());
+        if let (Some(a), Some(z)) = (b.instances.first(), b.instances.last()) {
+            cover += &format!(" (#{a}–#{z})");
+        }
+        if b.diverged > 0 {
+            cover += &format!(", {} diverged left out", b.diverged);
+        }
+        if b.fk_missing > 0 {
+            cover += &format!(", {} frame values without a converged pose left out of the z band", b.fk_missing);
+        }
+        covers.push(cover);
+    }
+    z_marks.push(hline(format!("focus band ±{} mm", sig(tol)), GREY, tol, t_range));
+    z_marks.push(hline("", GREY, -tol, t_range));
+    let y_of = |v: &dyn Fn(&Bands) -> Vec<f64>, extra: &[f64]| {
+        padded(extent(bands.iter().flat_map(v).filter(|x| x.is_finite()).chain(extra.iter().copied())))
+    };
+    let leg_y = y_of(&|b| b.leg_error_mm.iter().flat_map(|q| [q[0], q[2]]).collect(), &[0.0]);
+    let z_y = y_of(&|b| b.z_error_mm.iter().flat_map(|q| [q[0], q[2]]).collect(), &[tol, -tol]);
+    let shown = bands.iter().map(|b| b.instances.len() + b.diverged).max().unwrap_or(0);
+    McFigure {
+        name: "bands".into(),
+        title: "The ensemble over time: leg error and z error".into(),
+        caption: format!(
+            "Frame by frame (50 Hz), the 5th to 95th percentile (shaded) and the median (line) across the first {shown} of the {} instances, replayed as the batch ran them (the CPU backend's f32 kernel), under {}. Top: the largest leg error max_i |l_i − l_d,i| over the six legs (mm); bottom: the platform's height error z − z_d (mm) against the ±{} mm focus band (dashed grey); both against time (s). The bands cover {}. Percentiles of a sample of this size are rough at the tails (the p5 and p95 of 64 values are their 4th and 61st order statistics).",
+            ctx.n(),
+            ctx.who(),
+            sig(tol),
+            covers.join("; ")
+        ),
+        charts: vec![
+            Chart {
+                title: "largest leg error".into(),
+                x: Axis::linear("time t (s)", t_range),
+                y: Axis::linear("max over legs |l − l_d| (mm)", leg_y),
+                marks: leg_marks,
+            },
+            Chart {
+                title: "platform height error".into(),
+                x: Axis::linear("time t (s)", t_range),
+                y: Axis::linear("z error z − z_d (mm)", z_y),
+                marks: z_marks,
+            },
+        ],
+        cols: 1,
+        height: 760,
+    }
+}
+
+/// The instances replayed for the report beyond each controller's worst: each spec's
+/// worst instance under each controller, and the ensemble bands.
+#[derive(Clone, Debug, Default)]
+pub struct Replayed {
+    pub spec_worst: Vec<SpecWorst>,
+    pub bands: Vec<Bands>,
+}
+
+impl Replayed {
+    /// Replays what the report draws from the run's `rows`
+    /// ([`crate::analysis::replay::spec_worst`], [`crate::analysis::replay::ensemble_bands`]
+    /// over the first [`BAND_INSTANCES`] rows).
+    pub fn of(
+        study: &Study,
+        mc: &MonteCarlo,
+        setpoints: &crate::model::trajectory::Setpoints,
+        rows: &[Row],
+    ) -> Result<Replayed, ReportError> {
+        Ok(Replayed {
+            spec_worst: crate::analysis::replay::spec_worst(study, mc, rows, setpoints)?,
+            bands: crate::analysis::replay::ensemble_bands(study, mc, rows, setpoints, BAND_INSTANCES)?,
+        })
+    }
+}
+
 /// Every figure, in page order.
-fn build(ctx: &Ctx, worst: &[WorstTrace]) -> Vec<McFigure> {
+fn build(ctx: &Ctx, worst: &[WorstTrace], replayed: &Replayed) -> Vec<McFigure> {
     let mut figs = vec![failures_figure(ctx)];
     for metric in HEADLINE {
         let Some(m) = metric_index(metric) else {
@@ -1482,6 +1697,12 @@ fn build(ctx: &Ctx, worst: &[WorstTrace]) -> Vec<McFigure> {
             figs.push(worst_figure(ctx, c, w.instance, &w.trace));
         }
     }
+    for w in &replayed.spec_worst {
+        figs.push(spec_worst_figure(ctx, w));
+    }
+    if replayed.bands.iter().any(|b| !b.t_s.is_empty()) {
+        figs.push(bands_figure(ctx, &replayed.bands));
+    }
     figs
 }
 
@@ -1500,6 +1721,20 @@ pub fn figure_names(study: &Study, mc: &MonteCarlo, summary: &McSummary) -> Vec<
     names.push("convergence".into());
     names.extend(mc.params.iter().map(|p| format!("scatter_{}", slug(&p.name))));
     names.extend(study.controllers.iter().map(|c| format!("worst_{}", c.name)));
+    names
+}
+
+/// The file names of the figures [`write_with`] adds for `replayed`, in page order:
+/// `spec<i>_worst_<name>` for spec i (from 1) under each controller, then `bands`.
+pub fn replayed_figure_names(study: &Study, replayed: &Replayed) -> Vec<String> {
+    let mut names: Vec<String> = replayed
+        .spec_worst
+        .iter()
+        .map(|w| format!("spec{}_worst_{}", w.spec + 1, study.controllers[w.controller].name))
+        .collect();
+    if replayed.bands.iter().any(|b| !b.t_s.is_empty()) {
+        names.push("bands".into());
+    }
     names
 }
 
@@ -2305,6 +2540,29 @@ fn warnings(ctx: &Ctx) -> Vec<String> {
     w
 }
 
+/// The verdict box of a Monte Carlo report.
+fn verdict_html(ctx: &Ctx) -> String {
+    let label = |name: &str| {
+        ctx.index(name)
+            .map_or_else(|| name.to_string(), |c| ctx.labels[c].clone())
+    };
+    let criteria: Vec<String> = ctx
+        .mc
+        .specs
+        .iter()
+        .map(|s| format!("“{}”: {}", s.name, criterion(s)))
+        .collect();
+    let mut notes = Vec::new();
+    if !criteria.is_empty() {
+        notes.push(format!(
+            "Over the {} instances of this run. The specs fail when {}. The worst instance of each spec under each controller is drawn in “Worst instance of each spec” below.",
+            ctx.n(),
+            criteria.join("; ")
+        ));
+    }
+    super::verdict::html(&ctx.summary.verdict, &label, &notes)
+}
+
 fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     let study = ctx.study;
     let mut h = String::new();
@@ -2319,18 +2577,15 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
         esc(&and_list(&ctx.labels)),
         esc(&study.name)
     );
+    h.push_str(&verdict_html(ctx));
     if !study.description.is_empty() {
         let _ = writeln!(h, "<p class=\"meta\">{}</p>", esc(&study.description));
     }
     let _ = writeln!(
         h,
-        "<p class=\"meta\">Study file: <code>{}</code>. Written by hexrobust {}. Data: <a href=\"instances.csv\">instances.csv</a> (one row per instance and controller), <a href=\"summary.json\">summary.json</a> (every statistic below).</p>",
+        "<p class=\"meta\">Study file: <code>{}</code>. Written by hexrobust {}. Data: <a href=\"instances.csv\">instances.csv</a> (one row per instance and controller), <a href=\"summary.json\">summary.json</a> (every statistic below). How it was run: <a href=\"#implementation\">Implementation notes</a> at the end.</p>",
         esc(&study.source.display().to_string()),
         env!("CARGO_PKG_VERSION")
-    );
-    h.push_str(&run_html(ctx));
-    h.push_str(
-        "<div class=\"exact\"><p><b>Exact under <code>merge</code>.</b> Every statistic on this page and in summary.json — means with their Student-t intervals, standard deviations, extremes, quantiles with their distribution-free intervals, failure and divergence probabilities with their Clopper–Pearson intervals, the paired differences, the win rates, the rank correlations and the convergence curves — is exact when shards are merged: <code>merge</code> recomputes all of them from the merged instances.csv, whose values are written with shortest round-trip formatting, so a merged study reports bit for bit what one run over the same instances would. Early stopping is the exception: when a study is sharded, the target is checked per shard, on that shard's instances only, so a merged study can hold more instances than one unsharded run would have needed.</p></div>\n",
     );
     let warns = warnings(ctx);
     if !warns.is_empty() {
@@ -2434,6 +2689,22 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
         h.push_str("<p class=\"note\">The worst instances were not re-simulated for this report.</p>\n");
     }
 
+    if !ctx.mc.specs.is_empty() {
+        h.push_str("<h2 id=\"spec-worst\">Worst instance of each spec</h2>\n");
+        let before = number;
+        figures_where(&mut h, &mut number, &|n| n.starts_with("spec") && n.contains("_worst_"));
+        if number == before {
+            h.push_str("<p class=\"note\">The specs' worst instances were not replayed for this report.</p>\n");
+        }
+    }
+
+    h.push_str("<h2 id=\"bands\">The ensemble over time</h2>\n");
+    let before = number;
+    figures_where(&mut h, &mut number, &|n| n == "bands");
+    if number == before {
+        h.push_str("<p class=\"note\">The ensemble bands were not replayed for this report.</p>\n");
+    }
+
     h.push_str("<h2 id=\"parameters\">Study parameters</h2>\n");
     let _ = writeln!(
         h,
@@ -2446,6 +2717,11 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
         ctx.mc.check_every
     );
     h.push_str(&parameters_html(study, ctx.mc));
+    h.push_str("<h2 id=\"implementation\">Implementation notes</h2>\n");
+    h.push_str(&run_html(ctx));
+    h.push_str(
+        "<div class=\"exact\"><p><b>Exact under <code>merge</code>.</b> Every statistic on this page and in summary.json — means with their Student-t intervals, standard deviations, extremes, quantiles with their distribution-free intervals, failure and divergence probabilities with their Clopper–Pearson intervals, the paired differences, the win rates, the rank correlations and the convergence curves — is exact when shards are merged: <code>merge</code> recomputes all of them from the merged instances.csv, whose values are written with shortest round-trip formatting, so a merged study reports bit for bit what one run over the same instances would. Early stopping is the exception: when a study is sharded, the target is checked per shard, on that shard's instances only, so a merged study can hold more instances than one unsharded run would have needed.</p></div>\n",
+    );
     h.push_str("</body>\n</html>\n");
     h
 }
@@ -2556,9 +2832,10 @@ pub fn write_analysed(
     use crate::analysis::montecarlo;
     check(study, mc, summary, rows, &[])?;
     let worst = montecarlo::worst_traces(study, mc, setpoints, summary)?;
+    let replayed = Replayed::of(study, mc, setpoints, rows)?;
     montecarlo::write_csv(&dir.join(crate::analysis::shards::INSTANCES_CSV), study, mc, rows)?;
     write_summary_json(&dir.join(super::SUMMARY_JSON), summary)?;
-    write(dir, study, mc, summary, rows, &worst)
+    write_with(dir, study, mc, summary, rows, &worst, &replayed)
 }
 
 /// Writes `summary` to `path` as `summary.json`.
@@ -2636,11 +2913,25 @@ pub fn write(
     rows: &[Row],
     worst: &[WorstTrace],
 ) -> Result<(), ReportError> {
+    write_with(dir, study, mc, summary, rows, worst, &Replayed::default())
+}
+
+/// [`write`] with the instances replayed beyond each controller's worst: each spec's
+/// worst instance under each controller and the ensemble bands ([`Replayed::of`]).
+pub fn write_with(
+    dir: &Path,
+    study: &Study,
+    mc: &MonteCarlo,
+    summary: &McSummary,
+    rows: &[Row],
+    worst: &[WorstTrace],
+    replayed: &Replayed,
+) -> Result<(), ReportError> {
     check(study, mc, summary, rows, worst)?;
     let fig_dir = dir.join(FIGURES_DIR);
     std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
     let ctx = Ctx::new(study, mc, summary, rows);
-    let figs = build(&ctx, worst);
+    let figs = build(&ctx, worst, replayed);
     let mut staging = Staging {
         dir: dir.to_path_buf(),
         files: Vec::new(),

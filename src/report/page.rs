@@ -347,6 +347,19 @@ pub(crate) fn render(
         "<h1>Stewart platform leg control: PI vs sliding mode — study “{}”</h1>",
         esc(&study.name)
     );
+    let label = |name: &str| {
+        results
+            .iter()
+            .find(|r| r.controller.name == name)
+            .map_or_else(|| name.to_string(), |r| r.controller.label())
+    };
+    let verdict = crate::analysis::verdict::of_paper(calibration);
+    let note = if calibration.is_some() {
+        "Each target, with how it is judged, is in “The paper's targets” below."
+    } else {
+        "The study has no [paper] figures, so there are no calibration targets to meet."
+    };
+    h.push_str(&super::verdict::html(&verdict, &label, &[note.to_string()]));
     if !study.description.is_empty() {
         let _ = writeln!(h, "<p class=\"meta\">{}</p>", esc(&study.description));
     }
@@ -363,11 +376,6 @@ pub(crate) fn render(
             .collect::<Vec<_>>()
             .join(", "),
         env!("CARGO_PKG_VERSION")
-    );
-    let _ = writeln!(
-        h,
-        "<p class=\"meta\" id=\"backend\">Backend: {}</p>",
-        esc(&backend_note(engine))
     );
     let warns = warnings(&runs);
     if !warns.is_empty() {
@@ -423,6 +431,12 @@ pub(crate) fn render(
 
     h.push_str("<h2>Parameters</h2>\n<p class=\"note\">The validated study, every section and key; units are in the key names.</p>\n");
     h.push_str(&parameters_html(study));
+    h.push_str("<h2 id=\"implementation\">Implementation notes</h2>\n");
+    let _ = writeln!(
+        h,
+        "<p class=\"meta\" id=\"backend\">Backend: {}</p>",
+        esc(&backend_note(engine))
+    );
     h.push_str("</body>\n</html>\n");
     h
 }

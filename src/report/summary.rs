@@ -320,6 +320,8 @@ pub struct PaperSummary {
     /// figures' sensitivities and the readings of the gains' units.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calibration: Option<crate::analysis::calibration::Calibration>,
+    /// The calibration targets met ([`crate::analysis::verdict::of_paper`]).
+    pub verdict: crate::analysis::verdict::Verdict,
 }
 
 /// summary.json's content, for metrics computed by the CPU ([`CPU_ENGINE`]).
@@ -341,6 +343,7 @@ pub fn summary_json_calibrated(
 ) -> Value {
     let mut s = paper_summary(study, results, engine);
     s.calibration = calibration.cloned();
+    s.verdict = crate::analysis::verdict::of_paper(calibration);
     serde_json::to_value(s).expect("a summary serialises")
 }
 
@@ -412,6 +415,7 @@ pub fn paper_summary(study: &Study, results: &[ControllerResult], engine: &str) 
         paper: study.paper.clone(),
         comparison,
         calibration: None,
+        verdict: crate::analysis::verdict::of_paper(None),
     }
 }
 

@@ -132,12 +132,17 @@ pub fn sweep_page(study: &Study, summary: &SweepSummary) -> String {
     let mut h = format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>{0} — gain sweep</title>\
          <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}</style>\
-         </head><body><h1>{0}: gain sweep</h1><p>{1}</p><p>Each point runs the same sampled platforms (same sampler and seed) \
+         </head><body><h1>{0}: gain sweep</h1>{2}<p>{1}</p><p>Each point runs the same sampled platforms (same sampler and seed) \
          under every controller; its full report is linked. Mean accumulated absolute error in mm with its 95 % Student-t interval; \
          a win rate is the fraction of platforms where the second controller has the smaller error than the first; \
          failure probabilities are fractions of instances (Clopper–Pearson intervals in each point's report).</p><table><tr><th>point</th>",
         esc(&study.name),
-        esc(&study.description)
+        esc(&study.description),
+        super::verdict::html(
+            &summary.verdict,
+            &label,
+            &["Each spec is judged at every point; the gate passes only when every gated spec is met at every point. The point numbers link to each point's report in the table below.".to_string()]
+        )
     );
     for f in &fields {
         h += &format!("<th>{}</th>", esc(f));

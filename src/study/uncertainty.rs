@@ -122,6 +122,16 @@ pub struct Spec {
     pub above: Option<f64>,
     /// Fails when the metric is below this.
     pub below: Option<f64>,
+    /// The largest failure probability the spec allows: the verdict says whether the
+    /// run shows the probability at or below it (the upper end of its 95 %
+    /// Clopper–Pearson interval at most this). A fraction in (0, 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_probability: Option<f64>,
+    /// A gated spec that the run does not show within `max_probability` makes
+    /// `hexrobust run` exit with its gate status, after the whole report is written.
+    /// Needs `max_probability`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub gate: bool,
 }
 
 impl Spec {
@@ -880,6 +890,21 @@ pub fn validate(
                 &format!("use one of: {}", metric_names.join(", ")),
             );
         }
+        if let Some(p) = s.max_probability {
+            if !(p.is_finite() && p > 0.0 && p < 1.0) {
+                fail(
+                    format!("{field}.max_probability"),
+                    format!("{p} is not a probability strictly between 0 and 1 (no run can show a probability of 0, and every run shows one of at most 1)"),
+                    "give the largest failure probability the spec allows as a fraction, e.g. `max_probability = 0.01`",
+                );
+            }
+        } else if s.gate {
+            fail(
+                format!("{field}.gate"),
+                "a gated spec needs the failure probability it allows".into(),
+                "add `max_probability = 0.01` (a fraction in (0, 1)) to the spec, or remove `gate = true`",
+            );
+        }
         if s.above.is_none() == s.below.is_none() {
             fail(
                 field,
@@ -1527,6 +1552,30 @@ mod tests {
         assert!(m.contains(&format!("field `{field}`")), "{field}: {m}");
         assert!(m.contains("(fix: "), "{m}");
         m
+    }
+
+    /// A gated spec needs its allowed probability, and that is a probability strictly
+    /// between 0 and 1; both keys are optional otherwise.
+    #[test]
+    fn a_gate_needs_an_allowed_probability_in_the_open_unit_interval() {
+        let m = names_field(
+            with("below = 0.99", "below = 0.99\ngate = true"),
+            "montecarlo.spec[0].gate",
+        );
+        assert!(m.contains("add `max_probability = 0.01`"), "{m}");
+        for bad in ["0.0", "1.0", "-0.1", "1.5", "nan"] {
+            names_field(
+                with("below = 0.99", &format!("below = 0.99\nmax_probability = {bad}")),
+                "montecarlo.spec[0].max_probability",
+            );
+        }
+        let s = with("below = 0.99", "below = 0.99\nmax_probability = 0.01\ngate = true").unwrap();
+        let spec = &s.montecarlo.as_ref().unwrap().specs[0];
+        assert_eq!((spec.max_probability, spec.gate), (Some(0.01), true));
+        let s = with("below = 0.99", "below = 0.99\nmax_probability = 0.2").unwrap();
+        assert!(!s.montecarlo.as_ref().unwrap().specs[0].gate, "ungated by default");
+        let m = with("below = 0.99", "below = 0.99\ngate = 1").unwrap_err();
+        assert!(m.contains("gate"), "{m}");
     }
 
     #[test]

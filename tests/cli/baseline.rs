@@ -11,7 +11,9 @@
 //! run a super-twisting controller. [`split`] takes a summary apart into the part
 //! the recorded file holds — in its layout, every value as it comes out — and what was
 //! added; the first is compared with `tests/baseline/<name>.json`, the second with
-//! `tests/baseline/<name>_added.json` (recorded the same way).
+//! `tests/baseline/<name>_added.json` (recorded the same way). The verdict's keys
+//! (`verdict` in every summary; a switching-gain study's tallies under it were there
+//! before) are compared with `tests/baseline/<name>_verdict.json`.
 
 use super::{hexrobust, read_json, stderr, temp_dir};
 use std::path::Path;
@@ -135,10 +137,12 @@ fn the_recorded_summaries_are_unchanged() {
         if name == "robustness" {
             summary = as_recorded_pi_smc(summary);
         }
+        let (summary, verdict) = take_verdict(summary);
         let (got, added) = split(name, summary);
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/baseline");
         let mut files = vec![(dir.join(format!("{name}.json")), got)];
         files.extend(added.map(|a| (dir.join(format!("{name}_added.json")), a)));
+        files.push((dir.join(format!("{name}_verdict.json")), verdict));
         for (recorded, got) in files {
             if write {
                 std::fs::write(&recorded, serde_json::to_string_pretty(&got).unwrap() + "\n").unwrap();
@@ -161,6 +165,27 @@ fn the_recorded_summaries_are_unchanged() {
         }
     }
     let _ = std::fs::remove_dir_all(&base);
+}
+
+/// The keys the summaries' `verdict` has gained (the failure specs against their
+/// limits, the win rates, the switching-gain and calibration answers, the gate),
+/// taken out to be compared with `tests/baseline/<name>_verdict.json`; what the
+/// recorded summary had under `verdict` (a switching-gain study's tallies) stays.
+fn take_verdict(mut v: serde_json::Value) -> (serde_json::Value, serde_json::Value) {
+    use serde_json::{Map, Value};
+    let obj = v.as_object_mut().expect("summary.json is an object");
+    let mut taken = Map::new();
+    if let Some(Value::Object(mut verdict)) = obj.remove("verdict") {
+        for k in ["specs", "win_rates", "switching_gain", "calibration", "gate"] {
+            if let Some(x) = verdict.remove(k) {
+                taken.insert(k.into(), x);
+            }
+        }
+        if !verdict.is_empty() {
+            obj.insert("verdict".into(), Value::Object(verdict));
+        }
+    }
+    (v, Value::Object(taken))
 }
 
 /// A gain study's summary as `tests/baseline/<name>.json` recorded it, and what has

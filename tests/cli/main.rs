@@ -9,6 +9,7 @@ mod baseline;
 mod mutations;
 mod safety;
 mod switching_boxes;
+mod verdict;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -1360,6 +1361,32 @@ fn the_gain_studies_run_and_write_their_reports() {
         assert_eq!(points.len(), expected, "{study}: points");
         let refs = s["references"].as_array().map_or(0, |r| r.len());
         assert_eq!(refs, references, "{study}: reference points");
+        // the verdict: the page opens with it, and it agrees with the summary's numbers
+        let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+        let verdict_at = html.find("<section id=\"verdict\"").expect("a verdict box");
+        assert!(verdict_at < html.find("<h2").unwrap(), "{study}: the verdict comes first");
+        assert!(
+            html.find("<h2 id=\"implementation\">").unwrap() > html.find("<h2>Figures</h2>").unwrap(),
+            "{study}: the implementation notes are at the end"
+        );
+        let v = &s["verdict"];
+        assert_eq!(v["gate"]["passed"], true, "{study}: no gated spec");
+        let spec_rows = v["specs"].as_array().unwrap();
+        let n_specs = loaded_specs(study);
+        // each spec at each controller's own-gains point, 4 instances each
+        assert!(spec_rows.iter().all(|r| r["instances"] == 4), "{study}: {v}");
+        assert_eq!(spec_rows.len() % n_specs.max(1), 0, "{study}: {v}");
+        if study == "switching_gain" {
+            let sg = &v["switching_gain"];
+            assert_eq!(sg["eta_min_sampled"], s["eta_min_sampled"]);
+            assert_eq!(
+                sg["violations_above_bound"],
+                v["above_eta_min_sampled"]["violations"],
+                "the tallies stay at the top of the verdict"
+            );
+            assert_eq!(sg["eta_above_eta_min_sampled"], sg["eta"].as_f64() > sg["eta_min_sampled"].as_f64());
+            assert!(stdout(&o).contains("eta_min (sampled)"), "{}", stdout(&o));
+        }
         match study {
             "switching_gain" => {
                 assert!(s["eta_min"].as_f64().unwrap() > 0.0);
@@ -1436,6 +1463,14 @@ fn the_gain_studies_run_and_write_their_reports() {
         assert_eq!(rows, 4 * (points.len() + refs));
     }
     let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The number of failure specs of `studies/<study>.toml`.
+fn loaded_specs(study: &str) -> usize {
+    hexrobust::study::Study::load(Path::new(&format!("studies/{study}.toml")))
+        .unwrap()
+        .montecarlo
+        .map_or(0, |m| m.specs.len())
 }
 
 /// `--seed` and `--instances` override a gain study's `[montecarlo]`: the summary says

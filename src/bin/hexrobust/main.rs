@@ -150,18 +150,39 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
     },
-    /// Write one run's full 1 kHz time series as CSV.
+    /// Write one run's full 1 kHz time series as CSV: the nominal platform, or with
+    /// --instance any instance of a Monte Carlo study replayed as its batch ran it.
     Trace {
         study: PathBuf,
-        /// The study's controller to run, by name (`pi`, `smc`, …).
+        /// The study's controller to run, by name (`pi`, `smc`, …); with --point in a
+        /// gain study, the point's own (may be left out).
         #[arg(long)]
-        controller: String,
+        controller: Option<String>,
         /// Output CSV file (replaced if it holds an earlier trace; any other file is
         /// refused).
         #[arg(long)]
         out: PathBuf,
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
+        /// Replay instance K of the study's Monte Carlo run (the `instance` column of
+        /// its instances.csv): the same sampled platform and noise stream, on the CPU
+        /// in f32 as the CPU backend runs it; prints its metrics.
+        #[arg(long, value_name = "K", allow_negative_numbers = true, value_parser = parse_index)]
+        instance: Option<u64>,
+        /// With --instance: the point of a sweep (point-NNN) or gain study (the `point`
+        /// column of its instances.csv).
+        #[arg(long, value_name = "P", allow_negative_numbers = true, value_parser = parse_index)]
+        point: Option<u64>,
+        /// With --instance: the run's --instances, if it gave one (the samplers are
+        /// built for the instance count).
+        #[arg(long, allow_negative_numbers = true, value_parser = parse_count)]
+        instances: Option<u64>,
+        /// With --instance: the run's --seed, if it gave one.
+        #[arg(long, allow_negative_numbers = true, value_parser = parse_seed)]
+        seed: Option<u32>,
+        /// The run's --duration-s, if it gave one: the path cut to its first SECONDS.
+        #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+        duration_s: Option<f64>,
     },
     /// Inverse kinematics: leg lengths (mm) for a pose.
     Ik {
@@ -190,9 +211,25 @@ enum Command {
 
 /// Exit codes: 0 success; 1 a failure while working (a file system or GPU error, a
 /// run that could not finish); 2 the input was refused before any work (a flag, a study
-/// file, an `--out` that cannot be used), as for clap's own usage errors.
+/// file, an `--out` that cannot be used), as for clap's own usage errors; 3 the run
+/// and its whole report finished, but a spec with `gate = true` was not shown within
+/// its `max_probability` (the upper end of its 95 % Clopper–Pearson interval is above it).
 const EXIT_FAILURE: i32 = 1;
 const EXIT_BAD_INPUT: i32 = 2;
+const EXIT_GATE: i32 = 3;
+
+/// A gated failure spec that the run did not show within its allowed probability.
+/// The report is written; exits with [`EXIT_GATE`].
+#[derive(Debug)]
+struct GateFailed(String);
+
+impl std::fmt::Display for GateFailed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for GateFailed {}
 
 /// What the user gave cannot be used: the message names the flag, file or field and
 /// the fix. Exits with [`EXIT_BAD_INPUT`].
@@ -236,6 +273,9 @@ fn error_text(e: &anyhow::Error) -> String {
 }
 
 fn exit_code(e: &anyhow::Error) -> i32 {
+    if e.is::<GateFailed>() {
+        return EXIT_GATE;
+    }
     let bad_input = e.chain().any(|c| {
         c.is::<InputError>()
             || c.is::<hexrobust::study::StudyError>()
@@ -255,6 +295,10 @@ fn main() {
     let runtime_dir = quiet_vulkan_loader();
     let code = match run(Cli::parse()) {
         Ok(()) => 0,
+        Err(e) if e.is::<GateFailed>() => {
+            warn!("gate failed (the report is written):\n{e}");
+            exit_code(&e)
+        }
         Err(e) => {
             warn!("error: {}", error_text(&e));
             exit_code(&e)
@@ -304,6 +348,13 @@ fn parse_count(text: &str) -> Result<u64, String> {
         Ok(_) => Err(format!("out of range; {fix}")),
         Err(_) => Err(format!("not a whole number; {fix}")),
     }
+}
+
+/// `--instance`, `--point`: a whole number from 0.
+fn parse_index(text: &str) -> Result<u64, String> {
+    text.trim()
+        .parse::<u64>()
+        .map_err(|_| "give a whole number from 0 (the instance or point as its files number it)".to_string())
 }
 
 /// `--seed`: a 32-bit unsigned integer.
@@ -371,6 +422,38 @@ fn pose_si(p: [f64; 6]) -> [f64; 6] {
     ]
 }
 
+/// The study's set-points, cut to the first `duration_s` seconds (`--duration-s`).
+fn setpoints_for(study: &Study, duration_s: Option<f64>) -> Result<hexrobust::model::trajectory::Setpoints> {
+    let mut sp = study.setpoints()?;
+    if let Some(d) = duration_s {
+        let path_s = (sp.len() - 1) as f64 * study.dt_s;
+        if !(d.is_finite() && d >= study.dt_s) {
+            return Err(usage(format!(
+                "--duration-s {d}: give a number of seconds of at least one control step ({} s)",
+                study.dt_s
+            )));
+        }
+        if d > path_s + 0.5 * study.dt_s {
+            return Err(usage(format!(
+                "--duration-s {d}: longer than the study's path ({path_s:.3} s); give at most that, or leave the flag out"
+            )));
+        }
+        sp = sp.truncated((d / study.dt_s).round() as usize + 1);
+    }
+    Ok(sp)
+}
+
+/// Prints the verdict's table and, when a gated spec failed, returns the error that
+/// exits with [`EXIT_GATE`] (the report is already written).
+pub(crate) fn verdict_and_gate(study: &Study, v: &hexrobust::analysis::verdict::Verdict) -> Result<()> {
+    let label = |name: &str| study.controller(name).map_or_else(|| name.to_string(), |c| c.label());
+    say!("{}", v.table(&label).trim_end());
+    if v.gate.passed {
+        return Ok(());
+    }
+    Err(anyhow::Error::new(GateFailed(v.gate_message(&label))))
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run {
@@ -406,22 +489,7 @@ fn run(cli: Cli) -> Result<()> {
                     ));
                 }
             }
-            let mut sp = study.setpoints()?;
-            if let Some(d) = duration_s {
-                let path_s = (sp.len() - 1) as f64 * study.dt_s;
-                if !(d.is_finite() && d >= study.dt_s) {
-                    return Err(usage(format!(
-                        "--duration-s {d}: give a number of seconds of at least one control step ({} s)",
-                        study.dt_s
-                    )));
-                }
-                if d > path_s + 0.5 * study.dt_s {
-                    return Err(usage(format!(
-                        "--duration-s {d}: longer than the study's path ({path_s:.3} s); give at most that, or leave the flag out"
-                    )));
-                }
-                sp = sp.truncated((d / study.dt_s).round() as usize + 1);
-            }
+            let sp = setpoints_for(&study, duration_s)?;
             if study.montecarlo.is_some() {
                 return mc_cli::run(
                     &study,
@@ -478,12 +546,14 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(c) = &runs.calibration {
                 say!("{}", report::targets_table(c));
             }
+            let verdict = hexrobust::analysis::verdict::of_paper(runs.calibration.as_ref());
             say!(
                 "backend: {engine}. Report written to {} ({} files): {}",
                 out.display(),
                 files.len(),
                 out.join("report.html").display()
             );
+            verdict_and_gate(&study, &verdict)?;
         }
         Command::Merge {
             dirs,
@@ -620,16 +690,67 @@ fn run(cli: Cli) -> Result<()> {
             controller,
             out,
             overrides,
+            instance,
+            point,
+            instances,
+            seed,
+            duration_s,
         } => {
             let s = Study::load_with(&study, &overrides)?;
-            let sp = s.setpoints()?;
+            let sp = setpoints_for(&s, duration_s)?;
+            let Some(k) = instance else {
+                if point.is_some() || instances.is_some() || seed.is_some() {
+                    return Err(usage(
+                        "--point, --instances and --seed name an instance of a Monte Carlo run: give --instance K with them",
+                    ));
+                }
+                let Some(controller) = controller else {
+                    return Err(usage(format!(
+                        "{}: --controller: name the controller to trace",
+                        study.display()
+                    )));
+                };
+                let file = OutputFile::prepare(&out, report::trace::SIGNATURE.as_bytes()).map_err(refusal)?;
+                let named = pick_controller(&s, &study, Some(&controller), None)?;
+                let (_, trace) = kernel::simulate::<f64>(&s.scenario(named), &sp, Record::Every);
+                report::trace::write_csv(&trace.steps, file.path())
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+                file.commit()?;
+                say!("wrote {} rows to {}", trace.steps.len(), out.display());
+                return Ok(());
+            };
+            use hexrobust::analysis::replay;
+            let which = replay::Which {
+                instance: k,
+                point: point.map(|p| p as usize),
+                controller: controller.as_deref(),
+                instances,
+                seed,
+            };
+            let located = replay::locate(&s, &sp, &which)?;
             let file = OutputFile::prepare(&out, report::trace::SIGNATURE.as_bytes()).map_err(refusal)?;
-            let named = pick_controller(&s, &study, Some(&controller), None)?;
-            let (_, trace) = kernel::simulate::<f64>(&s.scenario(named), &sp, Record::Every);
+            let (metrics, trace) = replay::replay(&located, &sp, Record::Every);
             report::trace::write_csv(&trace.steps, file.path())
                 .with_context(|| format!("cannot write {}", out.display()))?;
             file.commit()?;
-            say!("wrote {} rows to {}", trace.steps.len(), out.display());
+            say!(
+                "instance {} of {}{} under {} (of {} instances), replayed on the CPU in f32 as the batch ran it: wrote {} rows to {}",
+                k,
+                s.name,
+                located.point.map_or(String::new(), |p| format!(", point {p}")),
+                located.controller,
+                located.instances,
+                trace.steps.len(),
+                out.display()
+            );
+            for (c, v) in located.columns.iter().zip(&located.values) {
+                say!("sampled {c} = {v:?}");
+            }
+            let values = hexrobust::analysis::montecarlo::metric_values(&metrics);
+            for (m, v) in hexrobust::analysis::montecarlo::METRICS.iter().zip(&values) {
+                say!("metric {m} = {v:?}");
+            }
+            say!("diverged = {}", metrics.diverged);
         }
         Command::Ik { pose, study, json } => {
             let s = load_study(study.as_deref())?;

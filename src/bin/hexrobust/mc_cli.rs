@@ -168,6 +168,7 @@ fn finish(
     })?;
     if let Some(s) = summary {
         say!("{}", report::montecarlo::one_line(study, &s, &out));
+        crate::verdict_and_gate(study, &s.verdict)?;
     }
     Ok(())
 }
@@ -235,6 +236,7 @@ fn run_sweep(
             s.seconds,
             out.join("report.html").display()
         );
+        crate::verdict_and_gate(study, &s.verdict)?;
     }
     Ok(())
 }
@@ -294,7 +296,7 @@ fn run_gain_study(
         say!("{line}");
     }
     say!("report: {}", done.out.join("report.html").display());
-    Ok(())
+    crate::verdict_and_gate(study, &done.verdict)
 }
 
 /// `hexrobust merge DIR...`: shards back into the report an unsharded run writes,
