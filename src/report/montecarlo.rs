@@ -1477,18 +1477,19 @@ fn spec_worst_figure(ctx: &Ctx, w: &SpecWorst) -> McFigure {
     let law = ctx.study.controllers[c].law;
     let sr = &w.series;
     let t_range = time_range(&sr.t_s);
-    let per_leg = |f: &dyn Fn(usize, usize) -> f64, what: &str| -> Vec<Mark> {
+    // one legend entry per leg colour, on the first chart
+    let per_leg = |f: &dyn Fn(usize, usize) -> f64, legend: bool| -> Vec<Mark> {
         (0..6)
             .map(|i| {
                 line(
-                    format!("leg {} {what}", i + 1),
+                    if legend { format!("leg {}", i + 1) } else { String::new() },
                     LEG_COLORS[i],
                     sr.t_s.iter().enumerate().map(|(k, t)| (*t, f(k, i))).collect(),
                 )
             })
             .collect()
     };
-    let duty = per_leg(&|k, i| sr.duty[k][i], "duty");
+    let duty = per_leg(&|k, i| sr.duty[k][i], true);
     let duty_y = padded(extent(sr.duty.iter().flatten().copied().chain([0.0])));
     let mut charts = vec![Chart {
         title: "duty".into(),
@@ -1502,7 +1503,7 @@ fn spec_worst_figure(ctx: &Ctx, w: &SpecWorst) -> McFigure {
             title: "sliding variable".into(),
             x: Axis::linear("time t (s)", t_range),
             y: Axis::linear("sliding variable s (mm/s)", s_y),
-            marks: per_leg(&|k, i| sr.s_mm_s[k][i], "s"),
+            marks: per_leg(&|k, i| sr.s_mm_s[k][i], false),
         });
     }
     let tol = ctx.study.focus_tol_mm;
@@ -1515,7 +1516,7 @@ fn spec_worst_figure(ctx: &Ctx, w: &SpecWorst) -> McFigure {
         y: Axis::linear("z error z − z_d (mm)", z_y),
         marks: vec![
             line(format!("{label} z − z_d"), controller_color(c), sr.z_error_mm.clone()),
-            hline(format!("focus band ±{} mm", sig(tol)), GREY, tol, t_range),
+            hline(format!("focus band ±{} mm", short(tol)), GREY, tol, t_range),
             hline("", GREY, -tol, t_range),
         ],
     });
@@ -1546,7 +1547,7 @@ fn spec_worst_figure(ctx: &Ctx, w: &SpecWorst) -> McFigure {
             } else {
                 format!("{} steps", sr.t_s.len())
             },
-            sig(tol),
+            short(tol),
         ),
         height: 300 * charts.len() as u32 + 100,
         charts,
@@ -1605,7 +1606,7 @@ fn bands_figure(ctx: &Ctx, bands: &[Bands]) -> McFigure {
         }
         covers.push(cover);
     }
-    z_marks.push(hline(format!("focus band ±{} mm", sig(tol)), GREY, tol, t_range));
+    z_marks.push(hline(format!("focus band ±{} mm", short(tol)), GREY, tol, t_range));
     z_marks.push(hline("", GREY, -tol, t_range));
     let y_of = |v: &dyn Fn(&Bands) -> Vec<f64>, extra: &[f64]| {
         padded(extent(bands.iter().flat_map(v).filter(|x| x.is_finite()).chain(extra.iter().copied())))
@@ -1620,7 +1621,7 @@ fn bands_figure(ctx: &Ctx, bands: &[Bands]) -> McFigure {
             "Frame by frame (50 Hz), the 5th to 95th percentile (shaded) and the median (line) across the first {shown} of the {} instances, replayed as the batch ran them (the CPU backend's f32 kernel), under {}. Top: the largest leg error max_i |l_i − l_d,i| over the six legs (mm); bottom: the platform's height error z − z_d (mm) against the ±{} mm focus band (dashed grey); both against time (s). The bands cover {}. Percentiles of a sample of this size are rough at the tails (the p5 and p95 of 64 values are their 4th and 61st order statistics).",
             ctx.n(),
             ctx.who(),
-            sig(tol),
+            short(tol),
             covers.join("; ")
         ),
         charts: vec![
