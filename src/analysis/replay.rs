@@ -82,11 +82,16 @@ pub fn locate(study: &Study, sp: &Setpoints, which: &Which) -> Result<Located, M
     if which.point.is_some() && !is_grid {
         return Err(refuse(
             study,
-            "--point: the study has no [sweep] or gain-study section, so it has no points; leave --point out".into(),
+            "--point: the study has no [sweep] or gain-study section, so it has no points; leave --point out"
+                .into(),
         ));
     }
     if is_grid && which.point.is_none() {
-        let what = if study.gain_study.is_some() { "gain study" } else { "sweep" };
+        let what = if study.gain_study.is_some() {
+            "gain study"
+        } else {
+            "sweep"
+        };
         return Err(refuse(
             study,
             format!("--instance: a {what} runs every instance at every point; name one with --point P (the `point` column of its instances.csv, or the NNN of point-NNN/)"),
@@ -130,7 +135,10 @@ pub fn locate(study: &Study, sp: &Setpoints, which: &Which) -> Result<Located, M
             Some(p) => {
                 let grid = crate::study::uncertainty::grid(&study.sweep);
                 let values = grid.get(p).ok_or_else(|| {
-                    refuse(&study, format!("--point {p}: the sweep has points 0 to {}", grid.len() - 1))
+                    refuse(
+                        &study,
+                        format!("--point {p}: the sweep has points 0 to {}", grid.len() - 1),
+                    )
                 })?;
                 let s = study
                     .sweep_point(values)
@@ -146,7 +154,11 @@ pub fn locate(study: &Study, sp: &Setpoints, which: &Which) -> Result<Located, M
                 .pick(name, None)
                 .map_err(|e| refuse(&point_study, format!("--controller: {e}")))?,
         };
-        (point_study.clone(), point_study.run_spec(named), named.name.clone())
+        (
+            point_study.clone(),
+            point_study.run_spec(named),
+            named.name.clone(),
+        )
     };
     let mc = point_study
         .montecarlo
@@ -271,7 +283,9 @@ pub fn spec_worst(
     Ok(picks
         .into_iter()
         .map(|(spec, controller, instance, value)| {
-            let j = jobs.binary_search(&(controller, instance)).expect("replayed above");
+            let j = jobs
+                .binary_search(&(controller, instance))
+                .expect("replayed above");
             SpecWorst {
                 spec,
                 controller,
@@ -423,7 +437,8 @@ mod tests {
         let s = study("studies/switching_gain.toml");
         let sp = s.setpoints().unwrap().truncated(300);
         let gs = s.gain_study.clone().unwrap();
-        let ex = gain_study::execute(&s, &gs, &sp, Some(3), None, BackendChoice::Cpu, None, |_, _| {}).unwrap();
+        let ex =
+            gain_study::execute(&s, &gs, &sp, Some(3), None, BackendChoice::Cpu, None, |_, _| {}).unwrap();
         for p in [0, ex.run.points.len() - 1] {
             let pr = &ex.run.points[p];
             for rec in &pr.records {
@@ -466,11 +481,18 @@ mod tests {
         };
         let e = locate(&s, &sp, &w(5, None, Some("smc"))).unwrap_err().to_string();
         assert!(e.contains("--instance 5: the run has instances 0 to 4"), "{e}");
-        let e = locate(&s, &sp, &w(1, Some(0), Some("smc"))).unwrap_err().to_string();
+        let e = locate(&s, &sp, &w(1, Some(0), Some("smc")))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--point: the study has no [sweep]"), "{e}");
         let e = locate(&s, &sp, &w(1, None, None)).unwrap_err().to_string();
-        assert!(e.contains("--controller: name a controller") && e.contains("pi (pi), smc (smc)"), "{e}");
-        let e = locate(&s, &sp, &w(1, None, Some("nope"))).unwrap_err().to_string();
+        assert!(
+            e.contains("--controller: name a controller") && e.contains("pi (pi), smc (smc)"),
+            "{e}"
+        );
+        let e = locate(&s, &sp, &w(1, None, Some("nope")))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--controller"), "{e}");
         let g = study("studies/switching_gain.toml");
         let e = locate(&g, &sp, &w(1, None, None)).unwrap_err().to_string();

@@ -442,7 +442,11 @@ fn text_table(header: &[&str], rows: &[Vec<String>]) -> String {
         s.trim_end().to_string() + "\n"
     };
     let mut out = line(header.to_vec());
-    out += &widths.iter().map(|w| "-".repeat(*w)).collect::<Vec<_>>().join("-|-");
+    out += &widths
+        .iter()
+        .map(|w| "-".repeat(*w))
+        .collect::<Vec<_>>()
+        .join("-|-");
     out.push('\n');
     for r in rows {
         out += &line(r.iter().map(String::as_str).collect());
@@ -610,7 +614,11 @@ mod tests {
         for n in [1u64, 10, 100, 1000, 100_000] {
             let hi = 1.0 - 0.025f64.powf(1.0 / n as f64);
             let ci = clopper_pearson(0, n, 0.95).unwrap();
-            assert!((ci[1] - hi).abs() <= 1e-12 * hi.max(1e-300), "n = {n}: {} vs {hi}", ci[1]);
+            assert!(
+                (ci[1] - hi).abs() <= 1e-12 * hi.max(1e-300),
+                "n = {n}: {} vs {hi}",
+                ci[1]
+            );
             // just above and just below the bound
             let s = spec(Some(hi * (1.0 + 1e-9)), true);
             let r = spec_row(&s, "smc", None, 0, n);
@@ -635,7 +643,10 @@ mod tests {
         assert!(r.probability.is_nan() && r.ci95.is_none());
         assert!(r.fails_gate());
         // no limit
-        assert_eq!(spec_row(&spec(None, false), "pi", None, 3, 10).status, Status::NoLimit);
+        assert_eq!(
+            spec_row(&spec(None, false), "pi", None, 3, 10).status,
+            Status::NoLimit
+        );
     }
 
     /// The gate counts gated rows and fails when any of them is not met.
@@ -645,15 +656,32 @@ mod tests {
         let bad = spec_row(&spec(Some(0.01), true), "pi", None, 50, 100);
         let free = spec_row(&spec(Some(0.01), false), "pi", None, 50, 100);
         let v = Verdict::new(vec![met.clone(), free.clone()], Vec::new());
-        assert_eq!(v.gate, Gate { gated: 1, failed: 0, passed: true });
+        assert_eq!(
+            v.gate,
+            Gate {
+                gated: 1,
+                failed: 0,
+                passed: true
+            }
+        );
         let v = Verdict::new(vec![met, bad, free], Vec::new());
-        assert_eq!(v.gate, Gate { gated: 2, failed: 1, passed: false });
+        assert_eq!(
+            v.gate,
+            Gate {
+                gated: 2,
+                failed: 1,
+                passed: false
+            }
+        );
         assert_eq!(v.gate_failures().len(), 1);
         let msg = v.gate_message(&|n| n.to_uppercase());
         assert!(msg.contains("under PI: 50 failures of 100"), "{msg}");
         assert!(msg.contains("allowed 1.00 % (exceeded)"), "{msg}");
         let table = v.table(&|n| n.to_string());
-        assert!(table.contains("GATE FAILS") && table.contains("gate passes"), "{table}");
+        assert!(
+            table.contains("GATE FAILS") && table.contains("gate passes"),
+            "{table}"
+        );
         assert!(table.contains("gate: 1 of 2 gated rows fail"), "{table}");
         // no gated spec: no gate line, and it passes
         let v = Verdict::new(Vec::new(), Vec::new());

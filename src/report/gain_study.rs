@@ -1487,7 +1487,13 @@ fn points_table(study: &Study, s: &Summary) -> String {
     h
 }
 
-fn page(study: &Study, s: &Summary, verdict: &crate::analysis::verdict::Verdict, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
+fn page(
+    study: &Study,
+    s: &Summary,
+    verdict: &crate::analysis::verdict::Verdict,
+    figs: &[McFigure],
+    pngs: &[Vec<u8>],
+) -> String {
     let (title, points) = match &s.results {
         Results::SwitchingGain(r) => ("the switching-gain bound, validated", r.points.len()),
         Results::Chattering(r) => ("chattering against gain", r.points.len()),
@@ -1503,12 +1509,16 @@ fn page(study: &Study, s: &Summary, verdict: &crate::analysis::verdict::Verdict,
         Results::SwitchingGain(_) => "The specs are judged at the reference points (the study's other controllers at their own gains); the grid of the studied SMC is in units of the bound, so its own η is judged against the bound instead.",
         _ => "The specs are judged at the points at each controller's own gains (the grid's own-gains point, or the reference point); the point numbers are those of points.csv and instances.csv.",
     };
+    let mut own_note = own_note.to_string();
+    if verdict.specs.is_empty() && study.montecarlo.as_ref().is_some_and(|m| !m.specs.is_empty()) {
+        own_note += " This study has no such point, so no spec is judged here.";
+    }
     let mut h = format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>{name} — {title}</title><style>{CSS}</style></head><body>\
          <h1>{name}: {title}</h1>{verdict}<p>{desc}</p>",
         name = esc(&study.name),
         desc = esc(&study.description),
-        verdict = super::verdict::html(verdict, &label, &[own_note.to_string()]),
+        verdict = super::verdict::html(verdict, &label, &[own_note]),
     );
     let meta = format!(
         "<p class=\"meta\">{points} gain points{refs} × {n} instances ({total} runs), \
@@ -1857,7 +1867,10 @@ pub fn write(dir: &Path, study: &Study, summary: &Summary, run: &StudyRun) -> Re
 
 /// `summary.json`: the summary with its `verdict` ([`crate::analysis::verdict::of_gain_study`]),
 /// which keeps a switching-gain study's tallies at its top level.
-fn summary_json(summary: &Summary, verdict: &crate::analysis::verdict::Verdict) -> Result<String, ReportError> {
+fn summary_json(
+    summary: &Summary,
+    verdict: &crate::analysis::verdict::Verdict,
+) -> Result<String, ReportError> {
     let err = |e: serde_json::Error| ReportError::Results {
         message: format!("summary.json: {e}"),
     };

@@ -1482,7 +1482,11 @@ fn spec_worst_figure(ctx: &Ctx, w: &SpecWorst) -> McFigure {
         (0..6)
             .map(|i| {
                 line(
-                    if legend { format!("leg {}", i + 1) } else { String::new() },
+                    if legend {
+                        format!("leg {}", i + 1)
+                    } else {
+                        String::new()
+                    },
                     LEG_COLORS[i],
                     sr.t_s.iter().enumerate().map(|(k, t)| (*t, f(k, i))).collect(),
                 )
@@ -1507,28 +1511,36 @@ fn spec_worst_figure(ctx: &Ctx, w: &SpecWorst) -> McFigure {
         });
     }
     let tol = ctx.study.focus_tol_mm;
-    let z_y = padded(extent(
-        sr.z_error_mm.iter().map(|p| p.1).chain([tol, -tol]),
-    ));
+    let z_y = padded(extent(sr.z_error_mm.iter().map(|p| p.1).chain([tol, -tol])));
     charts.push(Chart {
         title: "platform height error".into(),
         x: Axis::linear("time t (s)", t_range),
         y: Axis::linear("z error z − z_d (mm)", z_y),
         marks: vec![
-            line(format!("{label} z − z_d"), controller_color(c), sr.z_error_mm.clone()),
+            line(
+                format!("{label} z − z_d"),
+                controller_color(c),
+                sr.z_error_mm.clone(),
+            ),
             hline(format!("focus band ±{} mm", short(tol)), GREY, tol, t_range),
             hline("", GREY, -tol, t_range),
         ],
     });
     let row = ctx.rows.iter().find(|r| r.index == w.instance);
-    let values = row.map_or_else(String::new, |r| format!(" Its sampled values: {}.", sampled_values(ctx, r)));
+    let values = row.map_or_else(String::new, |r| {
+        format!(" Its sampled values: {}.", sampled_values(ctx, r))
+    });
     let fails = if spec.fails(w.value) { "fails" } else { "passes" };
     let frames_missing = if sr.z_error_mm.len() * ctx.study.log_every + ctx.study.log_every < sr.t_s.len() {
         " (frames where forward kinematics did not converge are left out)"
     } else {
         ""
     };
-    let n = ctx.rows.iter().filter(|r| r.metric(c, metric_index(&spec.metric).unwrap_or(0)).is_finite()).count();
+    let n = ctx
+        .rows
+        .iter()
+        .filter(|r| r.metric(c, metric_index(&spec.metric).unwrap_or(0)).is_finite())
+        .count();
     McFigure {
         name: spec_worst_name(ctx, w.spec, c),
         title: format!("Worst instance for “{}” under {label}: #{}", spec.name, w.instance),
@@ -1602,18 +1614,42 @@ fn bands_figure(ctx: &Ctx, bands: &[Bands]) -> McFigure {
             cover += &format!(", {} diverged left out", b.diverged);
         }
         if b.fk_missing > 0 {
-            cover += &format!(", {} frame values without a converged pose left out of the z band", b.fk_missing);
+            cover += &format!(
+                ", {} frame values without a converged pose left out of the z band",
+                b.fk_missing
+            );
         }
         covers.push(cover);
     }
-    z_marks.push(hline(format!("focus band ±{} mm", short(tol)), GREY, tol, t_range));
+    z_marks.push(hline(
+        format!("focus band ±{} mm", short(tol)),
+        GREY,
+        tol,
+        t_range,
+    ));
     z_marks.push(hline("", GREY, -tol, t_range));
     let y_of = |v: &dyn Fn(&Bands) -> Vec<f64>, extra: &[f64]| {
-        padded(extent(bands.iter().flat_map(v).filter(|x| x.is_finite()).chain(extra.iter().copied())))
+        padded(extent(
+            bands
+                .iter()
+                .flat_map(v)
+                .filter(|x| x.is_finite())
+                .chain(extra.iter().copied()),
+        ))
     };
-    let leg_y = y_of(&|b| b.leg_error_mm.iter().flat_map(|q| [q[0], q[2]]).collect(), &[0.0]);
-    let z_y = y_of(&|b| b.z_error_mm.iter().flat_map(|q| [q[0], q[2]]).collect(), &[tol, -tol]);
-    let shown = bands.iter().map(|b| b.instances.len() + b.diverged).max().unwrap_or(0);
+    let leg_y = y_of(
+        &|b| b.leg_error_mm.iter().flat_map(|q| [q[0], q[2]]).collect(),
+        &[0.0],
+    );
+    let z_y = y_of(
+        &|b| b.z_error_mm.iter().flat_map(|q| [q[0], q[2]]).collect(),
+        &[tol, -tol],
+    );
+    let shown = bands
+        .iter()
+        .map(|b| b.instances.len() + b.diverged)
+        .max()
+        .unwrap_or(0);
     McFigure {
         name: "bands".into(),
         title: "The ensemble over time: leg error and z error".into(),
@@ -1731,7 +1767,13 @@ pub fn replayed_figure_names(study: &Study, replayed: &Replayed) -> Vec<String> 
     let mut names: Vec<String> = replayed
         .spec_worst
         .iter()
-        .map(|w| format!("spec{}_worst_{}", w.spec + 1, study.controllers[w.controller].name))
+        .map(|w| {
+            format!(
+                "spec{}_worst_{}",
+                w.spec + 1,
+                study.controllers[w.controller].name
+            )
+        })
         .collect();
     if replayed.bands.iter().any(|b| !b.t_s.is_empty()) {
         names.push("bands".into());
@@ -2693,9 +2735,13 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     if !ctx.mc.specs.is_empty() {
         h.push_str("<h2 id=\"spec-worst\">Worst instance of each spec</h2>\n");
         let before = number;
-        figures_where(&mut h, &mut number, &|n| n.starts_with("spec") && n.contains("_worst_"));
+        figures_where(&mut h, &mut number, &|n| {
+            n.starts_with("spec") && n.contains("_worst_")
+        });
         if number == before {
-            h.push_str("<p class=\"note\">The specs' worst instances were not replayed for this report.</p>\n");
+            h.push_str(
+                "<p class=\"note\">The specs' worst instances were not replayed for this report.</p>\n",
+            );
         }
     }
 

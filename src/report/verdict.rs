@@ -77,7 +77,7 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
             "<span style=\"color:#cf222e\">not above the bound</span>".to_string()
         };
         let violations = if s.violations_above_bound == 0 {
-            format!("<span style=\"color:#1a7f37\">none</span> of the {} runs at grid points above the sampled bound left its band", s.runs_above_bound)
+            format!("<span style=\"color:#1a7f37\">None</span> of the {} runs at grid points above the sampled bound left its band", s.runs_above_bound)
         } else {
             format!(
                 "<span style=\"color:#cf222e\">{} of the {} runs</span> at grid points above the sampled bound left their band",
@@ -95,12 +95,20 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
     }
     if !v.specs.is_empty() {
         let with_point = v.specs.iter().any(|s| s.point.is_some());
-        h.push_str("<div class=\"scroll\"><table class=\"verdict\" style=\"border-collapse:collapse\">\n<tr>");
+        h.push_str(
+            "<div class=\"scroll\"><table class=\"verdict\" style=\"border-collapse:collapse\">\n<tr>",
+        );
         let mut head = vec!["failure spec"];
         if with_point {
             head.push("point");
         }
-        head.extend(["controller", "failures k/n", "P(fail) [95 % CI]", "allowed", "status"]);
+        head.extend([
+            "controller",
+            "failures k/n",
+            "P(fail) [95 % CI]",
+            "allowed",
+            "status",
+        ]);
         for c in head {
             let _ = write!(h, "<th style=\"{TH}\">{c}</th>");
         }
@@ -108,7 +116,11 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
         for s in &v.specs {
             let _ = write!(h, "<tr><td style=\"{TD}\">{}</td>", esc(&s.spec));
             if with_point {
-                let _ = write!(h, "<td style=\"{TDN}\">{}</td>", s.point.map_or(String::new(), |p| p.to_string()));
+                let _ = write!(
+                    h,
+                    "<td style=\"{TDN}\">{}</td>",
+                    s.point.map_or(String::new(), |p| p.to_string())
+                );
             }
             let gate = if s.fails_gate() {
                 " — <b>gate fails</b>"
@@ -135,7 +147,9 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
     }
     if !v.win_rates.is_empty() {
         let with_point = v.win_rates.iter().any(|s| s.point.is_some());
-        h.push_str("<div class=\"scroll\"><table class=\"verdict-wins\" style=\"border-collapse:collapse\">\n<tr>");
+        h.push_str(
+            "<div class=\"scroll\"><table class=\"verdict-wins\" style=\"border-collapse:collapse\">\n<tr>",
+        );
         let mut head = vec!["paired comparison"];
         if with_point {
             head.push("point");
@@ -154,7 +168,11 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
                 esc(&label(&w.a))
             );
             if with_point {
-                let _ = write!(h, "<td style=\"{TDN}\">{}</td>", w.point.map_or(String::new(), |p| p.to_string()));
+                let _ = write!(
+                    h,
+                    "<td style=\"{TDN}\">{}</td>",
+                    w.point.map_or(String::new(), |p| p.to_string())
+                );
             }
             let _ = writeln!(
                 h,
@@ -205,12 +223,18 @@ mod tests {
         };
         let h = html(&v, &|n| n.to_uppercase(), &["a note".into()]);
         assert!(h.contains("out of &lt;focus&gt;"), "escaped: {h}");
-        assert!(h.contains("Gate: <span style=\"color:#cf222e\">FAILED</span>"), "{h}");
+        assert!(
+            h.contains("Gate: <span style=\"color:#cf222e\">FAILED</span>"),
+            "{h}"
+        );
         assert!(h.contains(">PI<") && h.contains(">SMC<"), "{h}");
         assert!(h.contains("30/30") && h.contains("0/300"), "{h}");
         // 0 of 300: upper end 1 − 0.025^(1/300) = 1.22 %
         assert!(h.contains("0.00 % [0.00 %, 1.22 %]"), "{h}");
-        assert!(h.contains("exceeded — <b>gate fails</b>") && h.contains("met — gate passes"), "{h}");
+        assert!(
+            h.contains("exceeded — <b>gate fails</b>") && h.contains("met — gate passes"),
+            "{h}"
+        );
         assert!(h.contains("<p class=\"note\">a note</p>"));
     }
 }

@@ -1569,11 +1569,18 @@ mod tests {
                 "montecarlo.spec[0].max_probability",
             );
         }
-        let s = with("below = 0.99", "below = 0.99\nmax_probability = 0.01\ngate = true").unwrap();
+        let s = with(
+            "below = 0.99",
+            "below = 0.99\nmax_probability = 0.01\ngate = true",
+        )
+        .unwrap();
         let spec = &s.montecarlo.as_ref().unwrap().specs[0];
         assert_eq!((spec.max_probability, spec.gate), (Some(0.01), true));
         let s = with("below = 0.99", "below = 0.99\nmax_probability = 0.2").unwrap();
-        assert!(!s.montecarlo.as_ref().unwrap().specs[0].gate, "ungated by default");
+        assert!(
+            !s.montecarlo.as_ref().unwrap().specs[0].gate,
+            "ungated by default"
+        );
         let m = with("below = 0.99", "below = 0.99\ngate = 1").unwrap_err();
         assert!(m.contains("gate"), "{m}");
     }

@@ -1364,7 +1364,10 @@ fn the_gain_studies_run_and_write_their_reports() {
         // the verdict: the page opens with it, and it agrees with the summary's numbers
         let html = std::fs::read_to_string(out.join("report.html")).unwrap();
         let verdict_at = html.find("<section id=\"verdict\"").expect("a verdict box");
-        assert!(verdict_at < html.find("<h2").unwrap(), "{study}: the verdict comes first");
+        assert!(
+            verdict_at < html.find("<h2").unwrap(),
+            "{study}: the verdict comes first"
+        );
         assert!(
             html.find("<h2 id=\"implementation\">").unwrap() > html.find("<h2>Figures</h2>").unwrap(),
             "{study}: the implementation notes are at the end"
@@ -1380,11 +1383,13 @@ fn the_gain_studies_run_and_write_their_reports() {
             let sg = &v["switching_gain"];
             assert_eq!(sg["eta_min_sampled"], s["eta_min_sampled"]);
             assert_eq!(
-                sg["violations_above_bound"],
-                v["above_eta_min_sampled"]["violations"],
+                sg["violations_above_bound"], v["above_eta_min_sampled"]["violations"],
                 "the tallies stay at the top of the verdict"
             );
-            assert_eq!(sg["eta_above_eta_min_sampled"], sg["eta"].as_f64() > sg["eta_min_sampled"].as_f64());
+            assert_eq!(
+                sg["eta_above_eta_min_sampled"],
+                sg["eta"].as_f64() > sg["eta_min_sampled"].as_f64()
+            );
             assert!(stdout(&o).contains("eta_min (sampled)"), "{}", stdout(&o));
         }
         match study {

@@ -12,7 +12,13 @@ fn csv_rows(path: &Path) -> Vec<HashMap<String, String>> {
     let mut lines = text.lines();
     let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
     lines
-        .map(|l| header.iter().cloned().zip(l.split(',').map(String::from)).collect())
+        .map(|l| {
+            header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(String::from))
+                .collect()
+        })
         .collect()
 }
 
@@ -28,7 +34,13 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
     args.extend(RUN);
     args.extend(["--out", out.to_str().unwrap()]);
     let o = hexrobust(&args);
-    assert_eq!(o.status.code(), Some(3), "stdout: {}\nstderr: {}", stdout(&o), stderr(&o));
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "stdout: {}\nstderr: {}",
+        stdout(&o),
+        stderr(&o)
+    );
     let err = stderr(&o);
     assert!(err.starts_with("gate failed (the report is written):"), "{err}");
     assert!(
@@ -36,13 +48,24 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
             && err.contains("allowed 5.00 % (exceeded)"),
         "{err}"
     );
-    assert!(!err.contains("power over 40 W"), "the passing spec is not named: {err}");
-    for f in ["instances.csv", "summary.json", "report.html", "figures/bands.png"] {
+    assert!(
+        !err.contains("power over 40 W"),
+        "the passing spec is not named: {err}"
+    );
+    for f in [
+        "instances.csv",
+        "summary.json",
+        "report.html",
+        "figures/bands.png",
+    ] {
         assert!(out.join(f).is_file(), "{f} missing after a failed gate");
     }
     let text = stdout(&o);
     assert!(text.contains("Verdict\n"), "{text}");
-    assert!(text.contains("exceeded (GATE FAILS)") && text.contains("met (gate passes)"), "{text}");
+    assert!(
+        text.contains("exceeded (GATE FAILS)") && text.contains("met (gate passes)"),
+        "{text}"
+    );
     assert!(text.contains("gate: 1 of 2 gated rows fail"), "{text}");
 
     // summary.json against instances.csv
@@ -75,7 +98,10 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
     }
     // the page opens with the verdict; the implementation notes are at its end
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    let at = |needle: &str| html.find(needle).unwrap_or_else(|| panic!("{needle} not on the page"));
+    let at = |needle: &str| {
+        html.find(needle)
+            .unwrap_or_else(|| panic!("{needle} not on the page"))
+    };
     assert!(at("<section id=\"verdict\"") < at("<h2 id=\"uncertain\">"));
     assert!(at("FAILED") < at("<h2 id=\"uncertain\">"));
     assert!(at("<h2 id=\"implementation\">") > at("<h2 id=\"parameters\">"));
@@ -92,7 +118,11 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
     args.extend(["--out", out.to_str().unwrap()]);
     let o = hexrobust(&args);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    assert!(stdout(&o).contains("gate: 0 of 1 gated rows fail (passed)"), "{}", stdout(&o));
+    assert!(
+        stdout(&o).contains("gate: 0 of 1 gated rows fail (passed)"),
+        "{}",
+        stdout(&o)
+    );
     let s = read_json(&out.join("summary.json"));
     assert_eq!(s["verdict"]["gate"]["passed"], true);
     let _ = std::fs::remove_dir_all(&out);
@@ -106,7 +136,15 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
 fn trace_instance_replays_the_row_of_instances_csv_bit_for_bit() {
     let out = temp_dir("replay");
     let mut args = vec!["run", "studies/robustness.toml"];
-    args.extend(["--instances", "12", "--duration-s", "1.5", "--backend", "cpu", "--out"]);
+    args.extend([
+        "--instances",
+        "12",
+        "--duration-s",
+        "1.5",
+        "--backend",
+        "cpu",
+        "--out",
+    ]);
     args.push(out.to_str().unwrap());
     let o = hexrobust(&args);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -135,7 +173,10 @@ fn trace_instance_replays_the_row_of_instances_csv_bit_for_bit() {
             .unwrap();
         let mut compared = 0;
         for line in text.lines() {
-            let Some(rest) = line.strip_prefix("metric ").or_else(|| line.strip_prefix("sampled ")) else {
+            let Some(rest) = line
+                .strip_prefix("metric ")
+                .or_else(|| line.strip_prefix("sampled "))
+            else {
                 continue;
             };
             let (name, value) = rest.split_once(" = ").unwrap();
@@ -147,7 +188,10 @@ fn trace_instance_replays_the_row_of_instances_csv_bit_for_bit() {
             compared += 1;
         }
         assert!(compared > 40, "{compared} values compared: {text}");
-        assert!(text.contains(&format!("diverged = {}", row["diverged"] == "1")), "{text}");
+        assert!(
+            text.contains(&format!("diverged = {}", row["diverged"] == "1")),
+            "{text}"
+        );
         let trace = std::fs::read_to_string(&csv).unwrap();
         assert_eq!(trace.lines().count(), 1 + 1501, "header and 1.5 s at 1 kHz");
     }
@@ -165,7 +209,11 @@ fn trace_instance_replays_the_row_of_instances_csv_bit_for_bit() {
         csv.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("--instance 12: the run has instances 0 to 11"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--instance 12: the run has instances 0 to 11"),
+        "{}",
+        stderr(&o)
+    );
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_file(&csv);
 }

@@ -446,7 +446,11 @@ fn setpoints_for(study: &Study, duration_s: Option<f64>) -> Result<hexrobust::mo
 /// Prints the verdict's table and, when a gated spec failed, returns the error that
 /// exits with [`EXIT_GATE`] (the report is already written).
 pub(crate) fn verdict_and_gate(study: &Study, v: &hexrobust::analysis::verdict::Verdict) -> Result<()> {
-    let label = |name: &str| study.controller(name).map_or_else(|| name.to_string(), |c| c.label());
+    let label = |name: &str| {
+        study
+            .controller(name)
+            .map_or_else(|| name.to_string(), |c| c.label())
+    };
     say!("{}", v.table(&label).trim_end());
     if v.gate.passed {
         return Ok(());
