@@ -467,6 +467,48 @@ mod tests {
         }
     }
 
+    /// A sweep's point is replayed with the point's gains: the swept controller's
+    /// metrics at each point are the batch's, bit for bit.
+    #[test]
+    fn a_sweep_point_is_replayed_with_its_gains() {
+        let s = study("tests/fixtures/super_twisting_sweep.toml");
+        let sp = s.setpoints().unwrap().truncated(400);
+        let mut seen = 0;
+        crate::analysis::sweep::run(&s, &sp, Some(3), None, BackendChoice::Cpu, None, |p| {
+            for row in &p.outcome.rows {
+                let which = Which {
+                    instance: row.index,
+                    point: Some(p.point),
+                    controller: Some("stw"),
+                    instances: Some(3),
+                    seed: None,
+                };
+                let r = locate(&s, &sp, &which).unwrap();
+                let c = p.study.controllers.iter().position(|c| c.name == "stw").unwrap();
+                assert_eq!(
+                    r.scenario.run,
+                    p.study.run_spec(&p.study.controllers[c]),
+                    "point {}",
+                    p.point
+                );
+                let got = metric_values(&replay(&r, &sp, Record::None).0);
+                for (k, (a, b)) in got.iter().zip(&row.runs[c].metrics).enumerate() {
+                    assert!(
+                        a.to_bits() == b.to_bits(),
+                        "point {} instance {}: metric {} replayed {a:?}, batch {b:?}",
+                        p.point,
+                        row.index,
+                        montecarlo::METRICS[k]
+                    );
+                }
+                seen += 1;
+            }
+            Ok::<(), McError>(())
+        })
+        .unwrap();
+        assert_eq!(seen, 2 * 3, "two points of three instances");
+    }
+
     /// Out-of-range and missing names are refused with the fix.
     #[test]
     fn bad_instances_and_points_are_refused_by_name() {

@@ -555,6 +555,13 @@ impl Verdict {
                 .collect();
             out += &text_table(&header, &rows);
         }
+        if self.specs.is_empty()
+            && self.win_rates.is_empty()
+            && self.calibration.is_none()
+            && self.switching_gain.is_none()
+        {
+            out += "nothing to judge: no failure specs, no paired comparison, no calibration targets\n";
+        }
         if self.has_gate() {
             out += &format!(
                 "gate: {} of {} gated rows fail{}\n",
@@ -686,6 +693,7 @@ mod tests {
         // no gated spec: no gate line, and it passes
         let v = Verdict::new(Vec::new(), Vec::new());
         assert!(v.gate.passed && !v.has_gate());
+        assert!(v.table(&|n| n.to_string()).contains("nothing to judge"));
     }
 
     /// The serialised verdict carries a switching-gain study's tallies at its top

@@ -18,7 +18,16 @@
 //! - `scatter_<parameter>` — the error against each uncertain parameter (per-leg
 //!   parameters as small multiples, one panel per leg);
 //! - `worst_<name>` — each controller's worst instance's time series (`worst_pi`,
-//!   `worst_smc` for the paper's pair).
+//!   `worst_smc` for the paper's pair);
+//! - `spec<i>_worst_<name>` — spec i's (from 1) worst instance under each controller:
+//!   the duty, the sliding variable (surface laws) and the z error against the focus
+//!   band over time;
+//! - `bands` — the p5–p95 band and median over time of the largest leg error and of
+//!   the z error across the first [`BAND_INSTANCES`] instances.
+//!
+//! Every time series is the instance replayed as the batch ran it
+//! ([`crate::analysis::replay`]). The page opens with the verdict
+//! ([`crate::analysis::verdict`]); how the run was made closes it.
 //!
 //! Controllers are drawn in the study's order, each in its colour
 //! ([`controller_color`] of its place in the list).
