@@ -32,7 +32,7 @@ fn status_color(s: Status) -> &'static str {
 }
 
 const TH: &str = "border:1px solid #bbb;padding:3px 8px;background:#eee;text-align:left";
-const TD: &str = "border:1px solid #bbb;padding:3px 8px";
+const TD: &str = "border:1px solid #bbb;padding:3px 8px;text-align:left";
 const TDN: &str = "border:1px solid #bbb;padding:3px 8px;text-align:right;font-variant-numeric:tabular-nums";
 
 /// The verdict box as HTML; `label` turns a controller's name into its label, `notes`
