@@ -4,7 +4,9 @@
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
 //! ([`sweep`]), gain studies ([`gain_study`]), variance-based sensitivity indices
 //! ([`sobol`]); points an algorithm chooses ([`design`]), the worst platform of a box
-//! ([`worst_case`]), and failure probabilities too small to sample plainly ([`rare`]).
+//! ([`worst_case`]), and failure probabilities too small to sample plainly ([`rare`]);
+//! the verdict a report opens with and a CI gate reads ([`verdict`]), and any instance
+//! of a run replayed alone ([`replay`]).
 
 pub mod bound;
 pub mod calibration;
@@ -14,8 +16,10 @@ pub mod montecarlo;
 pub mod paper;
 pub mod population;
 pub mod rare;
+pub mod replay;
 pub mod shards;
 pub mod sobol;
 pub mod stats;
 pub mod sweep;
+pub mod verdict;
 pub mod worst_case;
