@@ -7,6 +7,7 @@
 pub mod bound;
 pub mod calibration;
 pub mod gain_study;
+pub mod margins;
 pub mod montecarlo;
 pub mod paper;
 pub mod population;

@@ -1118,17 +1118,34 @@ impl MonteCarlo {
     /// sampled values in column order.
     pub fn instance(&self, sampler: &Sampler, nominal: &InstanceSpec, i: u64) -> (InstanceSpec, Vec<f64>) {
         let u = sampler.point(i);
+        let mut values = Vec::with_capacity(self.dims());
+        let mut d = 0;
+        for p in &self.params {
+            for _ in 0..p.legs.draws() {
+                values.push(p.distribution.quantile(u[d]));
+                d += 1;
+            }
+        }
+        (self.instance_of_values(nominal, i, &values), values)
+    }
+
+    /// Instance `i` from its sampled values in column order (a row of `instances.csv`):
+    /// the nominal instance with each value put in, as [`MonteCarlo::instance`] puts
+    /// in the values it draws.
+    ///
+    /// # Panics
+    /// If `values` does not hold one value per column.
+    pub fn instance_of_values(&self, nominal: &InstanceSpec, i: u64, values: &[f64]) -> InstanceSpec {
+        assert_eq!(values.len(), self.dims(), "one value per sampled column");
         let mut inst = InstanceSpec {
             index: i as u32,
             ..*nominal
         };
-        let mut values = Vec::with_capacity(self.dims());
         let mut d = 0;
         for p in &self.params {
             for j in 0..p.legs.draws() {
-                let v = p.distribution.quantile(u[d]);
+                let v = values[d];
                 d += 1;
-                values.push(v);
                 match p.legs.targets(j) {
                     [None, None] => p.param.apply(&mut inst, None, v),
                     legs => {
@@ -1139,7 +1156,7 @@ impl MonteCarlo {
                 }
             }
         }
-        (inst, values)
+        inst
     }
 }
 
