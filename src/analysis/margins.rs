@@ -1627,6 +1627,64 @@ mod tests {
         assert_eq!(an.margins, None);
     }
 
+    /// Over sampled platforms each platform counts by its weakest leg, the quantiles
+    /// are the type-7 quantiles of those, the result does not depend on the thread
+    /// count, and a platform with a leg wired backwards (F < 0: positive feedback)
+    /// counts as unstable and is left out of the quantiles.
+    #[test]
+    fn platforms_count_by_their_weakest_leg() {
+        let study = Study::parse(
+            include_str!("../../studies/robustness.toml"),
+            std::path::Path::new("studies/robustness.toml"),
+        )
+        .unwrap();
+        let mc = study.montecarlo.clone().unwrap();
+        let sampler = mc.sampler(12).unwrap();
+        let nominal = study.nominal_instance();
+        let mut drawn: Vec<(u64, Vec<f64>)> = (0..12).map(|i| (i, mc.instance(&sampler, &nominal, i).1)).collect();
+        // instance 11 with leg 3's force reversed: F is a sampled per-leg column
+        let col = mc.columns().iter().position(|c| c == "actuator.force_max_n[3]").unwrap();
+        drawn[11].1[col] = -drawn[11].1[col];
+        let rows: Vec<(u64, &[f64])> = drawn.iter().map(|(i, v)| (*i, v.as_slice())).collect();
+        let d = over_platforms(&study, &mc, &rows);
+        let single = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| over_platforms(&study, &mc, &rows));
+        assert_eq!(d, single, "the same on one thread");
+        for (k, c) in study.controllers.iter().enumerate() {
+            assert_eq!((d[k].platforms, d[k].unstable), (12, 1), "{}", c.name);
+            let mut gms = Vec::new();
+            for (i, v) in &rows[..11] {
+                let inst = mc.instance_of_values(&nominal, *i, v);
+                let legs: Vec<Margins> = inst
+                    .legs
+                    .iter()
+                    .map(|l| LegLoop::of_study(&study, c, &l.actuator).analyse().margins.unwrap())
+                    .collect();
+                let gm = legs.iter().map(|m| m.gain_margin_db.unwrap()).fold(f64::INFINITY, f64::min);
+                let p = platform(&study, c, &inst);
+                assert_eq!(p.gain_margin_db, gm, "{} #{i}", c.name);
+                let disk = legs.iter().map(|m| m.disk_margin).fold(f64::INFINITY, f64::min);
+                assert_eq!(p.disk_margin, disk, "{} #{i}", c.name);
+                assert_eq!(legs[p.weakest_leg].disk_margin, disk);
+                gms.push(gm);
+            }
+            gms.sort_by(f64::total_cmp);
+            let q = |p: f64| Some(crate::analysis::stats::quantile_sorted(&gms, p));
+            let want = MarginQuantiles {
+                min: q(0.0),
+                p5: q(0.05),
+                p50: q(0.5),
+                p95: q(0.95),
+            };
+            assert_eq!(d[k].gain_margin_db, want, "{}", c.name);
+        }
+        let reversed = mc.instance_of_values(&nominal, 11, &drawn[11].1);
+        assert!(!platform(&study, &study.controllers[0], &reversed).stable);
+    }
+
     /// The quantile with +∞ values agrees with the statistics module's type-7 quantile
     /// on finite data, and is unbounded where it reaches an infinite value.
     #[test]

@@ -13,8 +13,9 @@
 //! [`analyse`] turns the rows into an [`McSummary`]: per controller ([`ControllerStats`])
 //! the metric distributions, failure and divergence probabilities with Clopper–Pearson
 //! intervals, rank correlations, convergence and the worst instance; per pair of
-//! controllers ([`Comparison`]) the paired differences and the win rate. `summary.json`
-//! is that struct serialised.
+//! controllers ([`Comparison`]) the paired differences and the win rate; and each
+//! controller's classical loop margins over the sampled platforms
+//! ([`crate::analysis::margins`]). `summary.json` is that struct serialised.
 
 use crate::analysis::stats::{self, ConvergencePoint, Summary};
 use crate::engine::{self, BackendChoice};
@@ -666,6 +667,9 @@ pub struct McSummary {
     pub comparisons: Vec<Comparison>,
     /// How the run went; `None` until the caller records it.
     pub run: Option<RunInfo>,
+    /// Each controller's linearised leg loop: its classical margins on the nominal
+    /// actuator and over the sampled platforms ([`crate::analysis::margins`]).
+    pub classical_margins: crate::analysis::margins::ClassicalMargins,
 }
 
 impl McSummary {
@@ -820,6 +824,14 @@ pub fn analyse_pairs(study: &Study, mc: &MonteCarlo, rows: &[Row], pairs: &[(usi
             .collect(),
         comparisons: pairs.iter().map(|&(a, b)| compare(study, rows, a, b)).collect(),
         run: None,
+        classical_margins: crate::analysis::margins::ClassicalMargins {
+            nominal: crate::analysis::margins::nominal(study),
+            platforms: crate::analysis::margins::over_platforms(
+                study,
+                mc,
+                &rows.iter().map(|r| (r.index, r.values.as_slice())).collect::<Vec<_>>(),
+            ),
+        },
     }
 }
 

@@ -18,12 +18,14 @@
 //! - `summary` — `summary.json`, the comparison rows and the terminal table;
 //! - `figures` — the figures of the paper's Section 4 (Figs 7–10) and their drawing;
 //! - `model` — the page's "Model and calibration" section;
+//! - `margins` — the "Classical margins" section (Bode and Nyquist figures, tables);
 //! - `page` — the HTML page;
 //! - `writer` — staging, locking and atomic installation of every output.
 
 pub mod calibration;
 mod figures;
 pub mod gain_study;
+pub mod margins;
 mod model;
 pub mod montecarlo;
 mod page;
@@ -263,12 +265,19 @@ fn write_all(
         let bytes = std::fs::read(staging.path(&png)).map_err(io_error(&staging.path(&png)))?;
         pngs.push(bytes);
     }
+    let margins = crate::analysis::margins::nominal(study);
+    let margin_figs = margins::figures(study, &margins);
+    let mut margin_pngs = Vec::with_capacity(margin_figs.len());
+    for fig in &margin_figs {
+        margin_pngs.push(montecarlo::render(fig, staging)?);
+    }
+    let margins_html = margins::html(study, &margins, &[], &margin_figs, &margin_pngs, ("M", 1));
     let summary = summary::summary_json_calibrated(study, results, engine, calibration);
     let mut text = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::Results {
         message: format!("summary.json cannot be serialised: {e}"),
     })?;
     text.push('\n');
     staging.write(Path::new(SUMMARY_JSON), text.as_bytes())?;
-    let html = page::render(study, results, engine, &figs, &pngs, calibration);
+    let html = page::render(study, results, engine, &figs, &pngs, calibration, &margins_html);
     staging.write(Path::new(REPORT_HTML), html.as_bytes())
 }

@@ -18,7 +18,9 @@
 //! - `scatter_<parameter>` — the error against each uncertain parameter (per-leg
 //!   parameters as small multiples, one panel per leg);
 //! - `worst_<name>` — each controller's worst instance's time series (`worst_pi`,
-//!   `worst_smc` for the paper's pair).
+//!   `worst_smc` for the paper's pair);
+//! - `margins_bode_<name>`, `margins_nyquist_<name>` — each controller's linearised
+//!   leg loop ([`super::margins`]).
 //!
 //! Controllers are drawn in the study's order, each in its colour
 //! ([`controller_color`] of its place in the list).
@@ -1482,6 +1484,7 @@ fn build(ctx: &Ctx, worst: &[WorstTrace]) -> Vec<McFigure> {
             figs.push(worst_figure(ctx, c, w.instance, &w.trace));
         }
     }
+    figs.extend(super::margins::figures(ctx.study, &ctx.summary.classical_margins.nominal));
     figs
 }
 
@@ -1500,6 +1503,7 @@ pub fn figure_names(study: &Study, mc: &MonteCarlo, summary: &McSummary) -> Vec<
     names.push("convergence".into());
     names.extend(mc.params.iter().map(|p| format!("scatter_{}", slug(&p.name))));
     names.extend(study.controllers.iter().map(|c| format!("worst_{}", c.name)));
+    names.extend(super::margins::figure_names(study));
     names
 }
 
@@ -2434,6 +2438,21 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
         h.push_str("<p class=\"note\">The worst instances were not re-simulated for this report.</p>\n");
     }
 
+    let (margin_figs, margin_pngs): (Vec<McFigure>, Vec<Vec<u8>>) = figs
+        .iter()
+        .zip(pngs)
+        .filter(|(f, _)| f.name.starts_with("margins_"))
+        .map(|(f, p)| (f.clone(), p.clone()))
+        .unzip();
+    h.push_str(&super::margins::html(
+        study,
+        &ctx.summary.classical_margins.nominal,
+        &ctx.summary.classical_margins.platforms,
+        &margin_figs,
+        &margin_pngs,
+        ("MC", number + 1),
+    ));
+
     h.push_str("<h2 id=\"parameters\">Study parameters</h2>\n");
     let _ = writeln!(
         h,
@@ -2741,8 +2760,9 @@ mod tests {
         };
         write(&dir, &study, &mc, &summary, &rows, &worst).unwrap();
         let names = figure_names(&study, &mc, &summary);
-        // 1 + 2·5 headline + 2 paired + convergence + 7 parameters + 2 worst
-        assert_eq!(names.len(), 1 + 2 * HEADLINE.len() + 2 + 1 + mc.params.len() + 2);
+        // 1 + 2·5 headline + 2 paired + convergence + 7 parameters + 2 worst + 2·2 margins
+        assert_eq!(names.len(), 1 + 2 * HEADLINE.len() + 2 + 1 + mc.params.len() + 2 + 4);
+        assert!(names.iter().any(|x| x == "margins_nyquist_smc"));
         for n in [
             "hist_mean_abs_error_sum_mm",
             "ecdf_peak_leg_error_mm",
@@ -2798,6 +2818,8 @@ mod tests {
             "diverged",
             "actuator.damping_n_s_per_m[6]",
             "Fig. MC1.",
+            "<h2 id=\"margins\">Classical margins of the leg loop</h2>",
+            "Over the sampled platforms",
         ] {
             assert!(html.contains(needle), "the page lacks {needle:?}");
         }

@@ -326,7 +326,8 @@ fn warnings(results: &[&ControllerResult]) -> Vec<String> {
     w
 }
 
-/// The whole page. `pngs[i]` holds the bytes of `figs[i]`'s PNG.
+/// The whole page. `pngs[i]` holds the bytes of `figs[i]`'s PNG; `margins` is the
+/// "Classical margins" section, figures included ([`super::margins::html`]).
 pub(crate) fn render(
     study: &Study,
     results: &[ControllerResult],
@@ -334,6 +335,7 @@ pub(crate) fn render(
     figs: &[Figure],
     pngs: &[Vec<u8>],
     calibration: Option<&crate::analysis::calibration::Calibration>,
+    margins: &str,
 ) -> String {
     let runs = ordered(results);
     let mut h = String::new();
@@ -414,6 +416,7 @@ pub(crate) fn render(
     h.push_str(&pose_html(&runs));
     h.push_str("<h2>Chattering, sliding variable and run statistics</h2>\n");
     h.push_str(&run_stats_html(&runs));
+    h.push_str(margins);
 
     h.push_str("<h2>Definitions</h2>\n<dl>\n");
     for (k, v) in definitions(study) {

@@ -320,6 +320,9 @@ pub struct PaperSummary {
     /// figures' sensitivities and the readings of the gains' units.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calibration: Option<crate::analysis::calibration::Calibration>,
+    /// Each controller's linearised leg loop on the nominal actuator: its stability
+    /// and classical margins ([`crate::analysis::margins`]).
+    pub classical_margins: Vec<crate::analysis::margins::NominalMargins>,
 }
 
 /// summary.json's content, for metrics computed by the CPU ([`CPU_ENGINE`]).
@@ -412,6 +415,7 @@ pub fn paper_summary(study: &Study, results: &[ControllerResult], engine: &str) 
         paper: study.paper.clone(),
         comparison,
         calibration: None,
+        classical_margins: crate::analysis::margins::nominal(study),
     }
 }
 

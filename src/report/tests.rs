@@ -106,7 +106,9 @@ fn writes_every_file_with_the_expected_content() {
     let files = write_paper_report(&study, results, &out).expect("report written");
 
     let mut expected: Vec<PathBuf> = Vec::new();
-    for n in NAMES {
+    let margins = super::margins::figure_names(&study);
+    assert_eq!(margins.len(), 2 * study.controllers.len(), "a Bode and a Nyquist diagram each");
+    for n in NAMES.iter().map(|n| n.to_string()).chain(margins.clone()) {
         expected.push(out.join("figures").join(format!("{n}.png")));
         expected.push(out.join("figures").join(format!("{n}.svg")));
     }
@@ -134,6 +136,14 @@ fn writes_every_file_with_the_expected_content() {
     assert_close(&file, &v, "summary.json");
     assert_eq!(v["study"], "paper");
     assert_eq!(v["source"], "test.toml");
+    let cm = v["classical_margins"].as_array().expect("classical_margins");
+    assert_eq!(cm.len(), study.controllers.len());
+    for (m, c) in cm.iter().zip(&study.controllers) {
+        assert_eq!(m["controller"], c.name.as_str());
+        assert_eq!(m["stable"], true, "{m}");
+        assert!(num(&m["margins"]["gain_margin_db"]) > 0.0, "{m}");
+        assert!(num(&m["margins"]["disk_margin"]) > 0.0, "{m}");
+    }
     assert_eq!(v["description"], study.description.as_str());
     for k in [
         "r_base_mm",
@@ -194,8 +204,12 @@ fn writes_every_file_with_the_expected_content() {
     assert!(html.contains("average accumulated absolute error (mm)"));
     assert_eq!(
         html.matches("<img src=\"data:image/png;base64,").count(),
-        NAMES.len()
+        NAMES.len() + margins.len()
     );
+    for n in &margins {
+        assert!(html.contains(&format!("<figure id=\"{n}\">")), "{n} not on the page");
+    }
+    assert!(html.contains("<h2 id=\"margins\">Classical margins of the leg loop</h2>"));
     for n in [
         "Fig. 7a", "Fig. 7b", "Fig. 8a", "Fig. 8b", "Fig. 8c", "Fig. 8d", "Fig. 9", "Fig. 10",
     ] {
@@ -468,7 +482,10 @@ fn every_step_traces_give_the_same_figures() {
     );
     let out = scratch("every");
     let files = write_paper_report(&study, &results, &out).unwrap();
-    assert_eq!(files.len(), 2 * NAMES.len() + 2);
+    assert_eq!(
+        files.len(),
+        2 * (NAMES.len() + super::margins::figure_names(&study).len()) + 2
+    );
     for n in NAMES {
         let svg = std::fs::read_to_string(out.join("figures").join(format!("{n}.svg"))).unwrap();
         // Six legs of at most MAX_POINTS points each, plus axes and text.
@@ -611,7 +628,7 @@ fn calibrated_parameters_are_marked() {
     let t = comparison_table(&plain, results);
     assert!(!t.contains("Calibrated"), "{t}");
     assert_eq!(summary_json(&plain, results)["calibrated"], serde_json::json!([]));
-    let html = super::page::render(&plain, results, CPU_ENGINE, &[], &[], None);
+    let html = super::page::render(&plain, results, CPU_ENGINE, &[], &[], None, "");
     assert!(!html.contains("class=\"calibrated\"") && !html.contains(">CALIBRATION<"));
     assert!(html.contains("marks no parameter as calibrated"));
 }
@@ -654,7 +671,7 @@ fn the_backend_is_named_in_the_page_and_the_summary() {
 fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study() {
     let study = study();
     let results = results();
-    let html = super::page::render(&study, results, CPU_ENGINE, &[], &[], None);
+    let html = super::page::render(&study, results, CPU_ENGINE, &[], &[], None, "");
     let at = |s: &str| html.find(s).unwrap_or_else(|| panic!("no {s}"));
     let model = at("<h2>Model and calibration</h2>");
     assert!(at("<table class=\"comparison\">") < model && model < at("<h2>Parameters</h2>"));
@@ -694,7 +711,7 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
         ],
     )
     .unwrap();
-    let html = super::page::render(&other, results, CPU_ENGINE, &[], &[], None);
+    let html = super::page::render(&other, results, CPU_ENGINE, &[], &[], None, "");
     for s in [
         "b = 1234.5 N·s/m,",
         "η = 0.123 is",

@@ -121,6 +121,17 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Classical stability margins of each controller's linearised leg loop on the
+    /// nominal actuator: gain, phase, delay and disk margins, or that the loop is
+    /// unstable.
+    Margins {
+        study: PathBuf,
+        /// Override a study value before validation (repeatable), as for `run`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
     /// List the GPU adapters wgpu can see.
     Devices {
         #[arg(long)]
@@ -556,6 +567,19 @@ fn run(cli: Cli) -> Result<()> {
                 if let Some(v) = a.void_noise_counts {
                     say!("the bound is void beyond {v:.2} counts of sensor noise");
                 }
+            }
+        }
+        Command::Margins {
+            study,
+            overrides,
+            json,
+        } => {
+            let s = Study::load_with(&study, &overrides)?;
+            let m = hexrobust::analysis::margins::nominal(&s);
+            if json {
+                say!("{}", serde_json::to_string_pretty(&m)?);
+            } else {
+                say!("{}", report::margins::nominal_table(&s, &m));
             }
         }
         Command::Devices { json } => {
