@@ -17,8 +17,13 @@
 //!   ([`crate::study::controllers::margin_axes`]) of every controller of the study, as
 //!   multiples of the study's gains: p95 error, failure probability (a named
 //!   `[[montecarlo.spec]]`, or divergence) and the region that diverges or saturates;
-//!   the gain margin is how far each gain (and both together) can be scaled before the
-//!   failure probability passes the threshold.
+//!   the **gain tolerance range** is how far each gain (and both together) can be
+//!   scaled before the failure probability passes the threshold, each edge with a
+//!   confidence interval ([`edge_intervals`]). It is a range of multiples on the gains
+//!   over which a *performance* specification holds on the sampled platforms, not a
+//!   classical gain margin (a loop-gain factor at which the linear loop loses
+//!   stability, in dB: [`crate::analysis::margins`]). The section keeps its name
+//!   `[gain_margin]`, so that existing study files run.
 //!
 //! In a switching-gain or chattering study every controller the study does not sweep
 //! runs once at its own gains, a **reference point** beside the grid.
@@ -1016,22 +1021,47 @@ impl MarginPoint {
 }
 
 /// How far a line of the grid scales before the failure probability passes the
-/// threshold.
+/// threshold: the gain tolerance range along that line.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Margin {
+pub struct ToleranceRange {
     pub down_to: Option<f64>,
     pub up_to: Option<f64>,
-    /// Whether each end is the grid's (the margin may extend beyond it).
+    /// Whether each end is the grid's (the range may extend beyond it).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub at_grid_edge: Option<[bool; 2]>,
-    /// Why there is no margin.
+    /// Where the lower edge lies, from the points' intervals ([`edge_intervals`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub down_to_interval: Option<EdgeInterval>,
+    /// Where the upper edge lies.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub up_to_interval: Option<EdgeInterval>,
+    /// Why there is no range.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub note: Option<&'static str>,
 }
 
-/// One controller's gain margins.
+/// Where one edge of a tolerance range lies: with the joint confidence of
+/// [`EDGE_CONFIDENCE`], the true edge is between `inner` and `outer` (see
+/// [`edge_intervals`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct EdgeInterval {
+    /// The edge is at least this far out from 1: every point from 1 out to it passes
+    /// with confidence (the upper end of its interval is below the threshold). `None`
+    /// when the study's own gains are not confirmed to pass: the range may be empty.
+    pub inner: Option<f64>,
+    /// The edge is at most this far out: the last point before the first one that
+    /// fails with confidence (the lower end of its interval above the threshold).
+    pub outer: f64,
+    /// Whether `outer` is the grid's last point on that side (the edge may lie beyond).
+    pub outer_at_grid_edge: bool,
+}
+
+/// The joint confidence of the two edge intervals of one line of the grid.
+pub const EDGE_CONFIDENCE: f64 = 0.95;
+
+/// One controller's gain tolerance ranges.
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct ControllerMargins {
+pub struct ControllerTolerance {
     /// The controller's name (the key in `summary.json`).
     #[serde(skip)]
     pub controller: String,
@@ -1039,12 +1069,12 @@ pub struct ControllerMargins {
     /// The gains scaled.
     pub axes: [&'static str; 2],
     /// Each axis scaled with the other at the study's value.
-    pub along: [Margin; 2],
+    pub along: [ToleranceRange; 2],
     /// Both scaled together.
-    pub both: Margin,
+    pub both: ToleranceRange,
 }
 
-fn by_controller<S: serde::Serializer>(v: &[ControllerMargins], s: S) -> Result<S::Ok, S::Error> {
+fn by_controller<S: serde::Serializer>(v: &[ControllerTolerance], s: S) -> Result<S::Ok, S::Error> {
     use serde::ser::SerializeMap;
     let mut m = s.serialize_map(Some(v.len()))?;
     for c in v {
@@ -1053,14 +1083,16 @@ fn by_controller<S: serde::Serializer>(v: &[ControllerMargins], s: S) -> Result<
     m.end()
 }
 
-/// A gain-margin study's results.
+/// A gain-margin study's results: its gain tolerance ranges.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct GainMarginResults {
     pub failure_spec: String,
     pub failure_threshold: f64,
     /// In study order; `summary.json` keys them by controller name.
     #[serde(serialize_with = "by_controller")]
-    pub gain_margins: Vec<ControllerMargins>,
+    pub gain_tolerance_ranges: Vec<ControllerTolerance>,
+    /// The joint confidence of each line's two edge intervals ([`EDGE_CONFIDENCE`]).
+    pub edge_confidence: f64,
     /// The study's controller gains, as written.
     pub paper_gains: RawControllers,
     pub points: Vec<MarginPoint>,
@@ -1208,19 +1240,15 @@ fn reference_point(pr: &PointResult) -> ReferencePoint {
 /// `None` when the study's own gains fail (or 1 is not on the line).
 ///
 /// ```
-/// use hexrobust::analysis::gain_study::margin_along;
+/// use hexrobust::analysis::gain_study::tolerance_along;
 /// // (scale, failure probability), sorted by scale
 /// let line = [(0.1, 0.6), (0.3, 0.04), (1.0, 0.0), (3.0, 0.02), (10.0, 0.3)];
-/// assert_eq!(margin_along(&line, 0.05), Some((0.3, 3.0)));
+/// assert_eq!(tolerance_along(&line, 0.05), Some((0.3, 3.0)));
 /// ```
-pub fn margin_along(line: &[(f64, f64)], threshold: f64) -> Option<(f64, f64)> {
+pub fn tolerance_along(line: &[(f64, f64)], threshold: f64) -> Option<(f64, f64)> {
     // line: (scale, failure probability), sorted by scale
-    let home = line
-        .iter()
-        .enumerate()
-        .min_by(|a, b| (a.1 .0.ln().abs()).total_cmp(&b.1 .0.ln().abs()))?
-        .0;
-    if line[home].1 > threshold || (line[home].0.ln().abs() > 1e-9) {
+    let home = home_of(line.iter().map(|p| p.0))?;
+    if line[home].1 > threshold {
         return None;
     }
     let mut lo = home;
@@ -1232,6 +1260,81 @@ pub fn margin_along(line: &[(f64, f64)], threshold: f64) -> Option<(f64, f64)> {
         hi += 1;
     }
     Some((line[lo].0, line[hi].0))
+}
+
+/// The index of scale 1 on a line, if 1 is on it.
+fn home_of(scales: impl Iterator<Item = f64>) -> Option<usize> {
+    let (i, s) = scales
+        .enumerate()
+        .min_by(|a, b| a.1.ln().abs().total_cmp(&b.1.ln().abs()))?;
+    (s.ln().abs() <= 1e-9).then_some(i)
+}
+
+/// The intervals of the two edges of a line's tolerance range, `(lower edge, upper
+/// edge)`, from the failure counts `(scale, failures, instances)` of its points
+/// (sorted by scale); `None` when 1 is not on the line or the study's own gains fail
+/// with confidence.
+///
+/// Each point gets the Clopper–Pearson interval `[L_i, U_i]` of its failure probability
+/// at level `1 − (1 − confidence)/m`, `m` the points on the line. A point *passes with
+/// confidence* when `U_i < τ` and *fails with confidence* when `L_i > τ`; in between
+/// its interval straddles the threshold and the data cannot tell. Walking out from
+/// scale 1, an edge's `inner` end is the last point of the run that passes with
+/// confidence, and its `outer` end the last point before the first that fails with
+/// confidence. If every point's interval holds its true probability `p_i` — jointly
+/// with probability at least `confidence`, by Bonferroni's inequality, whatever the
+/// dependence between points (they run the same platforms) — then a point with
+/// `U_i < τ` truly passes (`p_i ≤ U_i < τ`) and one with `L_i > τ` truly fails, so the
+/// true edge (the last grid scale reached from 1 through points with `p_i ≤ τ`) lies
+/// between `inner` and `outer`. The estimate of [`tolerance_along`] lies there too,
+/// since `L_i ≤ p̂_i ≤ U_i`.
+///
+/// ```
+/// use hexrobust::analysis::gain_study::edge_intervals;
+/// // 100 instances per point, threshold 0.1: 0.3 is undecided (9/100), 0.1 fails
+/// let line = [(0.1, 60, 100), (0.3, 9, 100), (1.0, 0, 100), (3.0, 1, 100), (10.0, 2, 100)];
+/// let (down, up) = edge_intervals(&line, 0.1, 0.95).unwrap();
+/// assert_eq!((down.inner, down.outer), (Some(1.0), 0.3));
+/// assert_eq!((up.inner, up.outer, up.outer_at_grid_edge), (Some(10.0), 10.0, true));
+/// ```
+pub fn edge_intervals(
+    line: &[(f64, u64, u64)],
+    threshold: f64,
+    confidence: f64,
+) -> Option<(EdgeInterval, EdgeInterval)> {
+    let home = home_of(line.iter().map(|p| p.0))?;
+    let level = 1.0 - (1.0 - confidence) / line.len() as f64;
+    let ci: Vec<[f64; 2]> = line
+        .iter()
+        .map(|&(_, k, n)| stats::clopper_pearson(k, n, level).unwrap_or([0.0, 1.0]))
+        .collect();
+    if ci[home][0] > threshold {
+        return None;
+    }
+    let walk = |step: &dyn Fn(usize) -> Option<usize>| {
+        let run = |ok: &dyn Fn(usize) -> bool| -> Option<usize> {
+            if !ok(home) {
+                return None;
+            }
+            let mut i = home;
+            while let Some(j) = step(i).filter(|&j| ok(j)) {
+                i = j;
+            }
+            Some(i)
+        };
+        let inner = run(&|i| ci[i][1] < threshold);
+        let outer = run(&|i| ci[i][0] <= threshold).expect("the study's own gains are not confirmed failing");
+        EdgeInterval {
+            inner: inner.map(|i| line[i].0),
+            outer: line[outer].0,
+            outer_at_grid_edge: step(outer).is_none(),
+        }
+    };
+    let n = line.len();
+    Some((
+        walk(&|i| i.checked_sub(1)),
+        walk(&|i| (i + 1 < n).then_some(i + 1)),
+    ))
 }
 
 /// The study's summary: what `summary.json` holds.
@@ -1345,42 +1448,59 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
                 .collect();
             let lowest = scales.iter().copied().fold(f64::INFINITY, f64::min);
             let highest = scales.iter().copied().fold(0.0, f64::max);
-            let margins = controllers
+            let ranges = controllers
                 .iter()
                 .map(|name| {
-                    let of = |pick: &dyn Fn(f64, f64) -> Option<f64>| -> Vec<(f64, f64)> {
-                        let mut v: Vec<(f64, f64)> = pts
+                    // (scale, failures, instances) along a line, sorted by scale
+                    let of = |pick: &dyn Fn(f64, f64) -> Option<f64>| -> Vec<(f64, u64, u64)> {
+                        let mut v: Vec<(f64, u64, u64)> = pts
                             .iter()
                             .filter(|p| p.id.controller == *name)
                             .filter_map(|p| {
                                 let [x, y] = p.scales();
-                                Some((pick(x, y)?, p.failures.probability))
+                                Some((pick(x, y)?, p.failures.count, p.failures.instances))
                             })
                             .collect();
                         v.sort_by(|p, q| p.0.total_cmp(&q.0));
                         v
                     };
                     let one = |v: f64| (v.ln().abs() < 1e-9).then_some(());
-                    let entry = |line: &[(f64, f64)]| match margin_along(line, *threshold) {
-                        Some((lo, hi)) => Margin {
-                            down_to: Some(lo),
-                            up_to: Some(hi),
-                            at_grid_edge: Some([lo <= lowest * (1.0 + 1e-9), hi >= highest * (1.0 - 1e-9)]),
-                            note: None,
-                        },
-                        None => Margin {
-                            down_to: None,
-                            up_to: None,
-                            at_grid_edge: None,
-                            note: Some(if line.iter().any(|p| p.0.ln().abs() < 1e-9) {
-                                "fails at the study's own gains"
-                            } else {
-                                "1 is not on the grid"
-                            }),
-                        },
+                    let entry = |line: &[(f64, u64, u64)]| {
+                        let probabilities: Vec<(f64, f64)> = line
+                            .iter()
+                            .map(|&(s, k, n)| (s, if n > 0 { k as f64 / n as f64 } else { f64::NAN }))
+                            .collect();
+                        match tolerance_along(&probabilities, *threshold) {
+                            Some((lo, hi)) => {
+                                let edges = edge_intervals(line, *threshold, EDGE_CONFIDENCE);
+                                ToleranceRange {
+                                    down_to: Some(lo),
+                                    up_to: Some(hi),
+                                    at_grid_edge: Some([
+                                        lo <= lowest * (1.0 + 1e-9),
+                                        hi >= highest * (1.0 - 1e-9),
+                                    ]),
+                                    down_to_interval: edges.map(|e| e.0),
+                                    up_to_interval: edges.map(|e| e.1),
+                                    note: None,
+                                }
+                            }
+                            None => ToleranceRange {
+                                down_to: None,
+                                up_to: None,
+                                at_grid_edge: None,
+                                down_to_interval: None,
+                                up_to_interval: None,
+                                note: Some(if line.iter().any(|p| p.0.ln().abs() < 1e-9) {
+                                    "fails at the study's own gains"
+                                } else {
+                                    "1 is not on the grid"
+                                }),
+                            },
+                        }
                     };
                     let law = named(study, name).law;
-                    ControllerMargins {
+                    ControllerTolerance {
                         controller: name.clone(),
                         law,
                         axes: margin_axes(law),
@@ -1395,7 +1515,8 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
             Results::GainMargin(GainMarginResults {
                 failure_spec: spec_name.clone(),
                 failure_threshold: *threshold,
-                gain_margins: margins,
+                gain_tolerance_ranges: ranges,
+                edge_confidence: EDGE_CONFIDENCE,
                 paper_gains: study.written.controllers.clone(),
                 points: pts,
             })
@@ -1541,17 +1662,88 @@ mod tests {
     }
 
     #[test]
-    fn margins_are_the_contiguous_passing_run_around_one() {
+    fn tolerance_ranges_are_the_contiguous_passing_run_around_one() {
         let line = [(0.1, 0.5), (0.3, 0.0), (1.0, 0.02), (3.0, 0.04), (10.0, 0.2)];
-        assert_eq!(margin_along(&line, 0.05), Some((0.3, 3.0)));
-        assert_eq!(margin_along(&line, 0.01), None);
+        assert_eq!(tolerance_along(&line, 0.05), Some((0.3, 3.0)));
+        assert_eq!(tolerance_along(&line, 0.01), None);
         let gap = [(0.1, 0.0), (0.3, 0.9), (1.0, 0.0), (3.0, 0.0)];
-        assert_eq!(margin_along(&gap, 0.05), Some((1.0, 3.0)));
+        assert_eq!(tolerance_along(&gap, 0.05), Some((1.0, 3.0)));
         assert_eq!(
-            margin_along(&[(0.5, 0.0), (2.0, 0.0)], 0.05),
+            tolerance_along(&[(0.5, 0.0), (2.0, 0.0)], 0.05),
             None,
             "1 is not on the grid"
         );
+    }
+
+    /// The edges' intervals on lines of random counts: each contains the estimate of
+    /// `tolerance_along` (`L ≤ p̂ ≤ U` for Clopper–Pearson), the inner end is the last
+    /// confident pass walking out from 1 and the outer the last point before a
+    /// confident failure, at the Bonferroni level over the line's points (checked
+    /// against `clopper_pearson` directly).
+    #[test]
+    fn edge_intervals_bracket_the_estimate_and_follow_the_points_intervals() {
+        let mut x = 0.77_f64;
+        let mut next = || {
+            x = (x * 7.31 + 0.17).fract();
+            x
+        };
+        let scales = [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0];
+        for _ in 0..400 {
+            let n = 20 + (next() * 300.0) as u64;
+            let tau = 0.02 + 0.3 * next();
+            // failure probability rising away from 1 at a random rate on each side
+            let (a, b) = (next() * 2.0, next() * 2.0);
+            let line: Vec<(f64, u64, u64)> = scales
+                .iter()
+                .map(|&s: &f64| {
+                    let p = ((if s < 1.0 { a } else { b }) * s.ln().abs() * next()).min(1.0);
+                    (s, (p * n as f64).round() as u64, n)
+                })
+                .collect();
+            let prob: Vec<(f64, f64)> = line.iter().map(|&(s, k, n)| (s, k as f64 / n as f64)).collect();
+            let Some((lo, hi)) = tolerance_along(&prob, tau) else {
+                continue;
+            };
+            let (down, up) = edge_intervals(&line, tau, 0.95).expect("an estimate has its intervals");
+            let level = 1.0 - 0.05 / scales.len() as f64;
+            let ci: Vec<[f64; 2]> = line
+                .iter()
+                .map(|&(_, k, n)| stats::clopper_pearson(k, n, level).unwrap())
+                .collect();
+            let home = 3;
+            // upward
+            let mut inner = None;
+            for i in home..scales.len() {
+                if ci[i][1] < tau {
+                    inner = Some(scales[i]);
+                } else {
+                    break;
+                }
+            }
+            let mut outer = home;
+            while outer + 1 < scales.len() && ci[outer + 1][0] <= tau {
+                outer += 1;
+            }
+            assert_eq!(up.inner, inner, "{line:?} τ = {tau}");
+            assert_eq!(up.outer, scales[outer], "{line:?} τ = {tau}");
+            assert_eq!(up.outer_at_grid_edge, outer + 1 == scales.len());
+            assert!(
+                up.inner.is_none_or(|i| i <= hi) && hi <= up.outer,
+                "{up:?} vs {hi}"
+            );
+            assert!(
+                down.inner.is_none_or(|i| i >= lo) && lo >= down.outer,
+                "{down:?} vs {lo}"
+            );
+            assert_eq!(
+                down.inner.is_none(),
+                up.inner.is_none(),
+                "both hinge on the point at 1"
+            );
+        }
+        // a study whose own gains fail with confidence has neither range nor intervals
+        let failing = [(0.5, 0, 100), (1.0, 80, 100), (2.0, 0, 100)];
+        assert_eq!(edge_intervals(&failing, 0.1, 0.95), None);
     }
 
     #[test]

@@ -202,7 +202,10 @@ impl Poly {
 
     /// The value at `z` (Horner).
     pub fn eval(&self, z: C64) -> C64 {
-        self.0.iter().rev().fold(C64::ZERO, |acc, &c| acc * z + C64::from(c))
+        self.0
+            .iter()
+            .rev()
+            .fold(C64::ZERO, |acc, &c| acc * z + C64::from(c))
     }
 
     /// The value at a real `x`.
@@ -479,9 +482,8 @@ pub struct LinearLaw {
 impl LinearLaw {
     /// The law `c` linearised about zero error (see the module documentation).
     pub fn of(c: &Controller<f64>) -> LinearLaw {
-        let equivalent = |m: &Actuator<f64>, lp: f64, li: f64| {
-            ((m.m * lp - m.b) / m.f_max, (m.m * li - m.k) / m.f_max)
-        };
+        let equivalent =
+            |m: &Actuator<f64>, lp: f64, li: f64| ((m.m * lp - m.b) / m.f_max, (m.m * li - m.k) / m.f_max);
         match c {
             Controller::Pi(g) => LinearLaw {
                 a_v: 0.0,
@@ -547,7 +549,10 @@ impl LinearLaw {
         if self.a_i != 0.0 {
             num = num.add(&ni.mul(&dv));
         }
-        Rational { num, den: dv.mul(&di) }
+        Rational {
+            num,
+            den: dv.mul(&di),
+        }
     }
 }
 
@@ -873,7 +878,12 @@ fn margins(l: &Rational, dt_s: f64) -> Margins {
         delay_margin_s: delay,
         disk_margin: alpha,
         disk_margin_hz: hz(theta_peak, dt_s),
-        disk_gain_margin_db: (alpha < 2.0).then(|| [db((2.0 - alpha) / (2.0 + alpha)), db((2.0 + alpha) / (2.0 - alpha))]),
+        disk_gain_margin_db: (alpha < 2.0).then(|| {
+            [
+                db((2.0 - alpha) / (2.0 + alpha)),
+                db((2.0 + alpha) / (2.0 - alpha)),
+            ]
+        }),
         disk_phase_margin_deg: 2.0 * (alpha / 2.0).atan().to_degrees(),
     }
 }
@@ -1057,7 +1067,11 @@ pub struct ClassicalMargins {
 /// nominal instance with its values put in ([`MonteCarlo::instance_of_values`]).
 /// Platforms are analysed in parallel and gathered in order, so the result does not
 /// depend on the thread count.
-pub fn over_platforms(study: &Study, mc: &MonteCarlo, instances: &[(u64, &[f64])]) -> Vec<MarginDistribution> {
+pub fn over_platforms(
+    study: &Study,
+    mc: &MonteCarlo,
+    instances: &[(u64, &[f64])],
+) -> Vec<MarginDistribution> {
     let nominal = study.nominal_instance();
     let per: Vec<Vec<PlatformMargins>> = instances
         .par_iter()
@@ -1143,7 +1157,10 @@ mod tests {
             let l = rat(&[a], &[-1.0, 1.0]);
             let an = analyse(&l, T);
             assert!(an.stable, "a = {a}");
-            assert!((an.largest_pole_magnitude - (1.0 - a).abs()).abs() < 1e-12, "a = {a}");
+            assert!(
+                (an.largest_pole_magnitude - (1.0 - a).abs()).abs() < 1e-12,
+                "a = {a}"
+            );
             let m = an.margins.unwrap();
             let close = |got: f64, want: f64, what: &str| {
                 assert!(
@@ -1167,7 +1184,11 @@ mod tests {
             let alpha = 2.0 * (2.0 - a) / (2.0 + a);
             close(m.disk_margin, alpha, "disk margin α");
             close(m.disk_gain_margin_db.unwrap()[1], db(2.0 / a), "disk GM (dB)");
-            close(m.disk_phase_margin_deg, 2.0 * (alpha / 2.0).atan().to_degrees(), "disk PM");
+            close(
+                m.disk_phase_margin_deg,
+                2.0 * (alpha / 2.0).atan().to_degrees(),
+                "disk PM",
+            );
         }
     }
 
@@ -1197,7 +1218,11 @@ mod tests {
                 let th = cos.acos();
                 let pm = 180.0 - (C64::polar(1.0, th) - C64::from(e)).arg().to_degrees();
                 close(m.phase_margin_deg.unwrap(), pm, "PM (deg)");
-                close(m.gain_crossover_hz.unwrap(), th / (2.0 * PI * T), "gain crossover (Hz)");
+                close(
+                    m.gain_crossover_hz.unwrap(),
+                    th / (2.0 * PI * T),
+                    "gain crossover (Hz)",
+                );
             } else {
                 assert_eq!(m.phase_margin_deg, None, "|L| < 1 everywhere");
             }
@@ -1238,7 +1263,10 @@ mod tests {
             for i in 0..2 {
                 for j in 0..2 {
                     let (g, w) = (phi[i][j], want_phi[i][j]);
-                    assert!((g - w).abs() <= 1e-13 * w.abs().max(1e-300) + 1e-300, "Φ[{i}][{j}] {g} vs {w}");
+                    assert!(
+                        (g - w).abs() <= 1e-13 * w.abs().max(1e-300) + 1e-300,
+                        "Φ[{i}][{j}] {g} vs {w}"
+                    );
                 }
                 let (g, w) = (gamma[i], want_gamma[i]);
                 assert!((g - w).abs() <= 1e-12 * w.abs(), "Γ[{i}] {g} vs {w}");
@@ -1298,7 +1326,17 @@ mod tests {
             let (mut xs, mut vs) = (0.0_f64, 0.0_f64);
             let (mut x_scale, mut v_scale) = (0.0_f64, 0.0_f64);
             for (k, d) in duties.iter().enumerate() {
-                advance(&a, &mut leg, *d, 0.0, &Disturbance::none(), k as f64 * T, T, n_sub, 0.2);
+                advance(
+                    &a,
+                    &mut leg,
+                    *d,
+                    0.0,
+                    &Disturbance::none(),
+                    k as f64 * T,
+                    T,
+                    n_sub,
+                    0.2,
+                );
                 s = [
                     phi[0][0] * s[0] + phi[0][1] * s[1] + gamma[0] * d,
                     phi[1][0] * s[0] + phi[1][1] * s[1] + gamma[1] * d,
@@ -1308,9 +1346,19 @@ mod tests {
                 x_scale = x_scale.max((s[0] - 0.1).abs());
                 v_scale = v_scale.max(s[1].abs());
             }
-            eprintln!("{n_sub} substeps: x off by {:.3e}, v by {:.3e} of the motion", xs / x_scale, vs / v_scale);
-            assert!(xs <= tol * x_scale, "{n_sub} substeps: x off by {xs} m (motion {x_scale} m)");
-            assert!(vs <= tol * v_scale, "{n_sub} substeps: v off by {vs} m/s (motion {v_scale} m/s)");
+            eprintln!(
+                "{n_sub} substeps: x off by {:.3e}, v by {:.3e} of the motion",
+                xs / x_scale,
+                vs / v_scale
+            );
+            assert!(
+                xs <= tol * x_scale,
+                "{n_sub} substeps: x off by {xs} m (motion {x_scale} m)"
+            );
+            assert!(
+                vs <= tol * v_scale,
+                "{n_sub} substeps: v off by {vs} m/s (motion {v_scale} m/s)"
+            );
         }
     }
 
@@ -1378,14 +1426,26 @@ mod tests {
         let sensor = Sensor::<f64>::new(48, 0.2032, 30.0, T);
         for c in paper_controllers() {
             let c = match c {
-                Controller::Smc(p) if p.switching == Switching::Sign => Controller::Smc(SmcParams { eta: 0.0, ..p }),
-                Controller::SuperTwisting(p) => Controller::SuperTwisting(SuperTwistingParams { k1: 0.0, k2: 0.0, ..p }),
+                Controller::Smc(p) if p.switching == Switching::Sign => {
+                    Controller::Smc(SmcParams { eta: 0.0, ..p })
+                }
+                Controller::SuperTwisting(p) => Controller::SuperTwisting(SuperTwistingParams {
+                    k1: 0.0,
+                    k2: 0.0,
+                    ..p
+                }),
                 other => other,
             };
             let law = LinearLaw::of(&c).transfer(sensor.alpha, T);
             let x_d = 0.1;
             let dev: Vec<f64> = (0..400)
-                .map(|k| if k < 3 { 0.0 } else { 2e-7 * ((k as f64) * 0.21).sin() + 1e-7 * ((k as f64) * 0.031).cos() })
+                .map(|k| {
+                    if k < 3 {
+                        0.0
+                    } else {
+                        2e-7 * ((k as f64) * 0.21).sin() + 1e-7 * ((k as f64) * 0.031).cos()
+                    }
+                })
                 .collect();
             let run = |dev: &[f64]| -> Vec<f64> {
                 let mut ss = sensor.start(sensor.read(x_d, 0.0));
@@ -1461,7 +1521,17 @@ mod tests {
                     p_est: 0.0,
                 };
                 let d = c.step(&mut cs, &obs, T).unsaturated;
-                advance(&plant, &mut leg, d, 0.0, &Disturbance::none(), k as f64 * T, T, 2, 0.2);
+                advance(
+                    &plant,
+                    &mut leg,
+                    d,
+                    0.0,
+                    &Disturbance::none(),
+                    k as f64 * T,
+                    T,
+                    2,
+                    0.2,
+                );
                 xin.push(s[0]);
                 let dl = -filter(&lp.controller, &xin)[k];
                 s = [
@@ -1510,7 +1580,10 @@ mod tests {
                         .iter()
                         .map(|g| (C64::new(w.re, w.im) - *g).abs())
                         .fold(f64::INFINITY, f64::min);
-                    assert!(near <= 1e-8 * scale, "degree {n}, {c:?}: eigenvalue {w} has no root near ({near})");
+                    assert!(
+                        near <= 1e-8 * scale,
+                        "degree {n}, {c:?}: eigenvalue {w} has no root near ({near})"
+                    );
                 }
             }
         }
@@ -1519,7 +1592,12 @@ mod tests {
     /// The loop of a second-order plant under a PI (the paper's structure) with
     /// random parameters.
     fn random_loop(m: f64, b: f64, k: f64, p: f64, i: f64, filter_hz: f64, a_v: f64) -> Rational {
-        let plant = Actuator { m, b, k, f_max: 150.0 };
+        let plant = Actuator {
+            m,
+            b,
+            k,
+            f_max: 150.0,
+        };
         let law = LinearLaw {
             a_v,
             a_x: p,
@@ -1605,7 +1683,12 @@ mod tests {
             let lp = LegLoop::new(&c, &paper_actuator(), 1.0 - (-2.0 * PI * 30.0 * T).exp(), T);
             let an = lp.analyse();
             if wrong_stiffness {
-                assert!(!an.stable && an.margins.is_none(), "{:?}: poles {:?}", c.law(), an.closed_loop_poles);
+                assert!(
+                    !an.stable && an.margins.is_none(),
+                    "{:?}: poles {:?}",
+                    c.law(),
+                    an.closed_loop_poles
+                );
                 let real = an.closed_loop_poles.iter().find(|p| p[1] == 0.0 && p[0] > 1.0);
                 // (`roots` returns a real root with a zero imaginary part)
                 assert!(real.is_some(), "a real pole outside: {:?}", an.closed_loop_poles);
@@ -1614,7 +1697,11 @@ mod tests {
             assert!(an.stable, "{:?}: poles {:?}", c.law(), an.closed_loop_poles);
             let m = an.margins.unwrap();
             assert!(m.gain_margin_db.is_some_and(|g| g > 0.0), "{:?}: {m:?}", c.law());
-            assert!(m.phase_margin_deg.is_some_and(|p| p > 0.0), "{:?}: {m:?}", c.law());
+            assert!(
+                m.phase_margin_deg.is_some_and(|p| p > 0.0),
+                "{:?}: {m:?}",
+                c.law()
+            );
         }
     }
 
@@ -1641,9 +1728,15 @@ mod tests {
         let mc = study.montecarlo.clone().unwrap();
         let sampler = mc.sampler(12).unwrap();
         let nominal = study.nominal_instance();
-        let mut drawn: Vec<(u64, Vec<f64>)> = (0..12).map(|i| (i, mc.instance(&sampler, &nominal, i).1)).collect();
+        let mut drawn: Vec<(u64, Vec<f64>)> = (0..12)
+            .map(|i| (i, mc.instance(&sampler, &nominal, i).1))
+            .collect();
         // instance 11 with leg 3's force reversed: F is a sampled per-leg column
-        let col = mc.columns().iter().position(|c| c == "actuator.force_max_n[3]").unwrap();
+        let col = mc
+            .columns()
+            .iter()
+            .position(|c| c == "actuator.force_max_n[3]")
+            .unwrap();
         drawn[11].1[col] = -drawn[11].1[col];
         let rows: Vec<(u64, &[f64])> = drawn.iter().map(|(i, v)| (*i, v.as_slice())).collect();
         let d = over_platforms(&study, &mc, &rows);
@@ -1661,9 +1754,17 @@ mod tests {
                 let legs: Vec<Margins> = inst
                     .legs
                     .iter()
-                    .map(|l| LegLoop::of_study(&study, c, &l.actuator).analyse().margins.unwrap())
+                    .map(|l| {
+                        LegLoop::of_study(&study, c, &l.actuator)
+                            .analyse()
+                            .margins
+                            .unwrap()
+                    })
                     .collect();
-                let gm = legs.iter().map(|m| m.gain_margin_db.unwrap()).fold(f64::INFINITY, f64::min);
+                let gm = legs
+                    .iter()
+                    .map(|m| m.gain_margin_db.unwrap())
+                    .fold(f64::INFINITY, f64::min);
                 let p = platform(&study, c, &inst);
                 assert_eq!(p.gain_margin_db, gm, "{} #{i}", c.name);
                 let disk = legs.iter().map(|m| m.disk_margin).fold(f64::INFINITY, f64::min);

@@ -829,7 +829,10 @@ pub fn analyse_pairs(study: &Study, mc: &MonteCarlo, rows: &[Row], pairs: &[(usi
             platforms: crate::analysis::margins::over_platforms(
                 study,
                 mc,
-                &rows.iter().map(|r| (r.index, r.values.as_slice())).collect::<Vec<_>>(),
+                &rows
+                    .iter()
+                    .map(|r| (r.index, r.values.as_slice()))
+                    .collect::<Vec<_>>(),
             ),
         },
     }

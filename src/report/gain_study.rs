@@ -15,19 +15,22 @@
 //!   η, super-twisting at its own gains as a line) and `ch_tradeoff` (error against
 //!   chattering for every law, Pareto front, the study's gains and the reference
 //!   controllers);
-//! - gain margin: `gm_p95_error`, `gm_failure`, `gm_diverged_or_saturated` (heat maps,
-//!   one per controller) and `gm_margins` (failure probability along each axis).
+//! - gain tolerance (the `[gain_margin]` study): `gm_p95_error`, `gm_failure`,
+//!   `gm_diverged_or_saturated` (heat maps, one per controller) and
+//!   `gm_tolerance_ranges` (failure probability along each axis, with the tolerance
+//!   range's edges and their confidence intervals).
 
 use super::figures::{ensure_font, extent, GREY};
 use super::montecarlo::{
     figure_html, histogram, hline, interval, line, log_range, render, shared_bins, sig, Axis, Cell, Chart,
-    Mark, McFigure, CSS,
+    Interval, Mark, McFigure, CSS,
 };
 use super::page::esc;
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
 use crate::analysis::gain_study::{
-    execute, ChatteringPoint, ChatteringResults, Coords, GainMarginResults, GainStudy, MarginPoint, Measures,
-    PointId, ReferencePoint, Results, StudyRun, Summary, SwitchingGainResults, SwitchingPoint, Verdict,
+    execute, ChatteringPoint, ChatteringResults, Coords, EdgeInterval, GainMarginResults, GainStudy,
+    MarginPoint, Measures, PointId, ReferencePoint, Results, StudyRun, Summary, SwitchingGainResults,
+    SwitchingPoint, ToleranceRange, Verdict,
 };
 use crate::engine::BackendChoice;
 use crate::kernel::metrics::METRICS;
@@ -831,7 +834,7 @@ fn capitalised(s: &str) -> String {
 }
 
 // ---------------------------------------------------------------------------------------
-// Gain margin
+// Gain tolerance ranges (the `[gain_margin]` study)
 // ---------------------------------------------------------------------------------------
 
 /// A gain's symbol on the page.
@@ -851,8 +854,8 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
     let n = s.instances_per_point;
     let of =
         |name: &str| -> Vec<&MarginPoint> { r.points.iter().filter(|p| p.id.controller == name).collect() };
-    let cols = r.gain_margins.len().clamp(1, 2);
-    let rows = r.gain_margins.len().div_ceil(cols).max(1) as u32;
+    let cols = r.gain_tolerance_ranges.len().clamp(1, 2);
+    let rows = r.gain_tolerance_ranges.len().div_ceil(cols).max(1) as u32;
     let mut out = Vec::new();
     type GetM<'a> = &'a dyn Fn(&MarginPoint) -> f64;
     type Item<'a> = (&'a str, String, GetM<'a>, Fmt<'a>, Option<(f64, f64)>);
@@ -881,7 +884,7 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
     ];
     for (name, title, get, fmt, range) in items {
         let charts = r
-            .gain_margins
+            .gain_tolerance_ranges
             .iter()
             .map(|m| {
                 let data: Vec<(f64, f64, f64)> = of(&m.controller)
@@ -918,24 +921,65 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
     }
     // failure probability along each axis through (1, 1) and the diagonal
     let mut charts = Vec::new();
-    for m in &r.gain_margins {
+    for m in &r.gain_tolerance_ranges {
         let sel = of(&m.controller);
         let one = |v: f64| (v.ln()).abs() < 1e-9;
         let names = m.axes.map(gain_symbol);
         let mut marks = Vec::new();
         let mut all_x = Vec::new();
         type Keep<'a> = &'a dyn Fn([f64; 2]) -> bool;
-        let lines: [(String, RGBColor, Keep, usize); 3] = [
-            (format!("{} scaled", names[0]), TANH, &|s| one(s[1]), 0),
-            (format!("{} scaled", names[1]), SIGN, &|s| one(s[0]), 1),
+        let lines: [(String, RGBColor, Keep, usize, &ToleranceRange); 3] = [
+            (
+                format!("{} scaled", names[0]),
+                TANH,
+                &|s| one(s[1]),
+                0,
+                &m.along[0],
+            ),
+            (
+                format!("{} scaled", names[1]),
+                SIGN,
+                &|s| one(s[0]),
+                1,
+                &m.along[1],
+            ),
             (
                 "both scaled together".into(),
                 PI_COLOR,
                 &|s| (s[0] / s[1]).ln().abs() < 1e-9,
                 0,
+                &m.both,
             ),
         ];
-        for (name, color, keep, axis) in lines {
+        for (k, (name, color, keep, axis, range)) in lines.into_iter().enumerate() {
+            // the edges' intervals as bars just above the threshold, one row per line
+            let y = threshold + 0.035 * (k + 1) as f64;
+            let mut items = Vec::new();
+            if let (Some(lo), Some(e)) = (range.down_to, range.down_to_interval) {
+                items.push(Interval {
+                    y,
+                    lo: e.outer,
+                    hi: e.inner.unwrap_or(1.0),
+                    value: lo,
+                    note: String::new(),
+                });
+            }
+            if let (Some(hi), Some(e)) = (range.up_to, range.up_to_interval) {
+                items.push(Interval {
+                    y,
+                    lo: e.inner.unwrap_or(1.0),
+                    hi: e.outer,
+                    value: hi,
+                    note: String::new(),
+                });
+            }
+            if !items.is_empty() {
+                marks.push(Mark::Intervals {
+                    label: format!("{name}: edges and their intervals"),
+                    color,
+                    items,
+                });
+            }
             let mut v: Vec<(f64, f64)> = sel
                 .iter()
                 .filter(|p| keep(p.scales()))
@@ -954,20 +998,25 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
         let x = log_range(extent(all_x.into_iter()));
         marks.push(hline(format!("threshold {threshold}"), GREY, threshold, x));
         charts.push(Chart {
-            title: format!("{}: gain margin", controller_label(study, &m.controller)),
+            title: format!("{}: gain tolerance range", controller_label(study, &m.controller)),
             x: Axis::log("scale on the study's gains", x),
             y: Axis::linear(format!("P(fail: {spec} or diverged)"), (0.0, 1.05)),
             marks,
         });
     }
     out.push(figure(
-        "gm_margins",
-        "Failure probability as each gain is scaled",
+        "gm_tolerance_ranges",
+        "Failure probability as each gain is scaled: the gain tolerance ranges",
         format!(
             "Along the lines of the grid through the study's gains: one gain scaled with the other at its study value, \
-             and both together. The gain margin is the range of scales around 1 that stays at or under the threshold \
-             {}.",
-            sig(threshold)
+             and both together. The gain tolerance range is the range of scales around 1 over which the failure \
+             probability stays at or under the threshold {} (a performance specification on these platforms, not a \
+             classical gain margin: see the classical margins of the robustness report or `hexrobust margins`). Bars \
+             just above the threshold, one row per line: each edge (dot) and where it lies with {} % joint confidence \
+             (from the points' Clopper–Pearson intervals; a bar reaching 1 means the study's own gains are not confirmed \
+             to pass, and a bar to the grid's end that the edge may lie beyond it).",
+            sig(threshold),
+            sig(100.0 * r.edge_confidence)
         ),
         charts,
         cols,
@@ -1022,26 +1071,50 @@ pub fn headline(s: &Summary) -> Vec<String> {
             out
         }
         Results::GainMargin(r) => r
-            .gain_margins
+            .gain_tolerance_ranges
             .iter()
             .map(|m| {
-                let part = |label: &str, e: &crate::analysis::gain_study::Margin| {
+                let part = |label: &str, e: &ToleranceRange| {
                     format!(
-                        "{label} {}..{}",
+                        "{label} {} {}..{} {}",
                         e.down_to.map_or("-".into(), sig),
-                        e.up_to.map_or("-".into(), sig)
+                        edge_words(e.down_to_interval, true),
+                        e.up_to.map_or("-".into(), sig),
+                        edge_words(e.up_to_interval, false)
                     )
                 };
                 format!(
-                    "{} gain margin (failure probability <= {}): {}, {}, {}",
+                    "{} gain tolerance range (scales with failure probability <= {}; each edge's {} % interval in brackets): {}, {}, {}",
                     m.controller,
                     sig(r.failure_threshold),
+                    sig(100.0 * r.edge_confidence),
                     part(m.axes[0], &m.along[0]),
                     part(m.axes[1], &m.along[1]),
                     part("both", &m.both)
                 )
             })
             .collect(),
+    }
+}
+
+/// An edge's interval in brackets, low end first: `[outer, inner]` for the lower edge
+/// (`down`), `[inner, outer]` for the upper; `≤`/`≥` where the outer end is the grid's
+/// and the edge may lie beyond it, `1?` where the study's own gains are not confirmed
+/// to pass.
+fn edge_words(e: Option<EdgeInterval>, down: bool) -> String {
+    let Some(e) = e else {
+        return String::new();
+    };
+    let inner = e.inner.map_or_else(|| "1?".to_string(), sig);
+    let outer = match (e.outer_at_grid_edge, down) {
+        (true, true) => format!("≤ {}", sig(e.outer)),
+        (true, false) => format!("≥ {}", sig(e.outer)),
+        (false, _) => sig(e.outer),
+    };
+    if down {
+        format!("[{outer}, {inner}]")
+    } else {
+        format!("[{inner}, {outer}]")
     }
 }
 
@@ -1404,12 +1477,23 @@ fn points_table(study: &Study, s: &Summary) -> String {
         Results::GainMargin(r) => {
             let _ = write!(
                 h,
-                "<h2>Gain margins</h2><p>The range of scales on the study's gains, around 1, over which the failure \
-                 probability stays at or under {} (a range that ends at the grid's edge may extend beyond it).</p>",
-                sig(r.failure_threshold)
+                "<h2>Gain tolerance ranges</h2><p>The range of scales on the study's gains, around 1, over which the \
+                 failure probability stays at or under {} (a range that ends at the grid's edge may extend beyond it). \
+                 This is a tolerance of the gains for a performance specification on the sampled platforms, not a \
+                 classical gain margin: that is a factor on the whole loop gain at which the linearised loop loses \
+                 stability, in dB (the robustness report's “Classical margins”, or <code>hexrobust margins</code>).</p>\
+                 <p class=\"note\">Each edge's interval: with {} % joint confidence the true edge lies in it. Every point \
+                 of a line gets the Clopper–Pearson interval of its failure probability at level 1 − {}/m (Bonferroni \
+                 over the line's m points, which run the same platforms); a point passes with confidence when its \
+                 interval lies below the threshold and fails with confidence when it lies above. Walking out from 1, the \
+                 interval runs from the last point of the confident passes to the last point before the first confident \
+                 failure. “1?”: the study's own gains are not confirmed to pass, so the range may be empty.</p>",
+                sig(r.failure_threshold),
+                sig(100.0 * r.edge_confidence),
+                sig(1.0 - r.edge_confidence)
             );
             let mut rows = Vec::new();
-            for m in &r.gain_margins {
+            for m in &r.gain_tolerance_ranges {
                 let [a, b] = m.axes.map(gain_symbol);
                 for (label, e) in [(a, &m.along[0]), (b, &m.along[1]), ("both", &m.both)] {
                     let none = || e.note.unwrap_or("none").to_string();
@@ -1419,14 +1503,23 @@ fn points_table(study: &Study, s: &Summary) -> String {
                         label.to_string(),
                         e.down_to
                             .map_or_else(none, |v| format!("{}{}", if edge(0) { "≤ " } else { "" }, sig(v))),
+                        edge_words(e.down_to_interval, true),
                         e.up_to
                             .map_or_else(none, |v| format!("{}{}", if edge(1) { "≥ " } else { "" }, sig(v))),
+                        edge_words(e.up_to_interval, false),
                     ]);
                 }
             }
             table(
                 &mut h,
-                &["controller", "gain", "scale down to", "scale up to"],
+                &[
+                    "controller",
+                    "gain",
+                    "scale down to",
+                    "its interval",
+                    "scale up to",
+                    "its interval",
+                ],
                 rows,
             );
             h.push_str("<h2>Points</h2>");
@@ -1470,7 +1563,7 @@ fn page(study: &Study, s: &Summary, figs: &[McFigure], pngs: &[Vec<u8>]) -> Stri
     let (title, points) = match &s.results {
         Results::SwitchingGain(r) => ("the switching-gain bound, validated", r.points.len()),
         Results::Chattering(r) => ("chattering against gain", r.points.len()),
-        Results::GainMargin(r) => ("gain margins", r.points.len()),
+        Results::GainMargin(r) => ("gain tolerance ranges", r.points.len()),
     };
     let refs = match &s.results {
         Results::SwitchingGain(r) => r.references.len(),

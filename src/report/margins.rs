@@ -66,13 +66,20 @@ fn signed(v: f64) -> String {
 }
 
 fn disk_gain_words(g: Option<[f64; 2]>) -> String {
-    g.map_or_else(|| "every gain".into(), |[lo, hi]| format!("{} / {}", signed(lo), signed(hi)))
+    g.map_or_else(
+        || "every gain".into(),
+        |[lo, hi]| format!("{} / {}", signed(lo), signed(hi)),
+    )
 }
 
 /// The cells of one nominal row: every margin, or nothing but the verdict when the
 /// loop is unstable.
 fn nominal_cells(m: &NominalMargins, label: String, dt_s: f64) -> Vec<String> {
-    let mut row = vec![label, loop_words(m.linearisation).into(), poles_words(&m.analysis, dt_s)];
+    let mut row = vec![
+        label,
+        loop_words(m.linearisation).into(),
+        poles_words(&m.analysis, dt_s),
+    ];
     match &m.analysis.margins {
         Some(g) => row.extend(margin_cells(g)),
         None => row.extend(std::iter::repeat_n(String::new(), 7)),
@@ -249,7 +256,8 @@ fn margin_caption(a: &LoopAnalysis) -> String {
             "The closed loop is unstable (largest closed-loop pole |z| = {:.4}): it has no margins.",
             a.largest_pole_magnitude
         ),
-        Some(m) => format!(
+        Some(m) => {
+            format!(
             "Gain margin {} dB{}, phase margin {}°{}, disk margin α = {} at {} Hz (gain {} dB, phase ±{}°).",
             opt(m.gain_margin_db, "∞"),
             m.phase_crossover_hz.map_or(String::new(), |h| format!(" at {} Hz", sig(h))),
@@ -259,7 +267,8 @@ fn margin_caption(a: &LoopAnalysis) -> String {
             sig(m.disk_margin_hz),
             disk_gain_words(m.disk_gain_margin_db),
             sig(m.disk_phase_margin_deg)
-        ),
+        )
+        }
     }
 }
 
@@ -406,7 +415,10 @@ fn nyquist_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
         marks.push(dashed(
             format!("disk of α = {}", sig(alpha)),
             DISK,
-            clip(&circle((centre, 0.0), r), x, y).into_iter().flatten().collect(),
+            clip(&circle((centre, 0.0), r), x, y)
+                .into_iter()
+                .flatten()
+                .collect(),
         ));
     }
     marks.push(Mark::Dots {
@@ -456,7 +468,12 @@ pub(crate) fn figure_names(study: &Study) -> Vec<String> {
     study
         .controllers
         .iter()
-        .flat_map(|c| [format!("margins_bode_{}", c.name), format!("margins_nyquist_{}", c.name)])
+        .flat_map(|c| {
+            [
+                format!("margins_bode_{}", c.name),
+                format!("margins_nyquist_{}", c.name),
+            ]
+        })
         .collect()
 }
 
@@ -600,7 +617,13 @@ mod tests {
     fn clipping_cuts_on_the_edges() {
         let pts = [(-0.5, 0.0), (0.5, 0.0), (1.5, 0.0), (1.5, 0.5), (0.5, 0.5)];
         let pieces = clip(&pts, (-1.0, 1.0), (-1.0, 1.0));
-        assert_eq!(pieces, vec![vec![(-0.5, 0.0), (0.5, 0.0), (1.0, 0.0)], vec![(1.0, 0.5), (0.5, 0.5)]]);
+        assert_eq!(
+            pieces,
+            vec![
+                vec![(-0.5, 0.0), (0.5, 0.0), (1.0, 0.0)],
+                vec![(1.0, 0.5), (0.5, 0.5)]
+            ]
+        );
         let across = clip(&[(-2.0, 0.0), (2.0, 0.0)], (-1.0, 1.0), (-1.0, 1.0));
         assert_eq!(across, vec![vec![(-1.0, 0.0), (1.0, 0.0)]]);
         assert!(clip(&[(2.0, 2.0), (3.0, 3.0)], (-1.0, 1.0), (-1.0, 1.0)).is_empty());
@@ -627,7 +650,10 @@ mod tests {
         let m = crate::analysis::margins::nominal(&study);
         let t = nominal_table(&study, &m);
         for c in &study.controllers {
-            let row = t.lines().find(|l| l.starts_with(&c.name)).unwrap_or_else(|| panic!("{t}"));
+            let row = t
+                .lines()
+                .find(|l| l.starts_with(&c.name))
+                .unwrap_or_else(|| panic!("{t}"));
             assert!(row.contains("stable") && row.contains(" Hz"), "{row}");
         }
     }

@@ -1484,7 +1484,10 @@ fn build(ctx: &Ctx, worst: &[WorstTrace]) -> Vec<McFigure> {
             figs.push(worst_figure(ctx, c, w.instance, &w.trace));
         }
     }
-    figs.extend(super::margins::figures(ctx.study, &ctx.summary.classical_margins.nominal));
+    figs.extend(super::margins::figures(
+        ctx.study,
+        &ctx.summary.classical_margins.nominal,
+    ));
     figs
 }
 
@@ -2761,7 +2764,10 @@ mod tests {
         write(&dir, &study, &mc, &summary, &rows, &worst).unwrap();
         let names = figure_names(&study, &mc, &summary);
         // 1 + 2·5 headline + 2 paired + convergence + 7 parameters + 2 worst + 2·2 margins
-        assert_eq!(names.len(), 1 + 2 * HEADLINE.len() + 2 + 1 + mc.params.len() + 2 + 4);
+        assert_eq!(
+            names.len(),
+            1 + 2 * HEADLINE.len() + 2 + 1 + mc.params.len() + 2 + 4
+        );
         assert!(names.iter().any(|x| x == "margins_nyquist_smc"));
         for n in [
             "hist_mean_abs_error_sum_mm",

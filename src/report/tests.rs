@@ -107,7 +107,11 @@ fn writes_every_file_with_the_expected_content() {
 
     let mut expected: Vec<PathBuf> = Vec::new();
     let margins = super::margins::figure_names(&study);
-    assert_eq!(margins.len(), 2 * study.controllers.len(), "a Bode and a Nyquist diagram each");
+    assert_eq!(
+        margins.len(),
+        2 * study.controllers.len(),
+        "a Bode and a Nyquist diagram each"
+    );
     for n in NAMES.iter().map(|n| n.to_string()).chain(margins.clone()) {
         expected.push(out.join("figures").join(format!("{n}.png")));
         expected.push(out.join("figures").join(format!("{n}.svg")));
@@ -207,7 +211,10 @@ fn writes_every_file_with_the_expected_content() {
         NAMES.len() + margins.len()
     );
     for n in &margins {
-        assert!(html.contains(&format!("<figure id=\"{n}\">")), "{n} not on the page");
+        assert!(
+            html.contains(&format!("<figure id=\"{n}\">")),
+            "{n} not on the page"
+        );
     }
     assert!(html.contains("<h2 id=\"margins\">Classical margins of the leg loop</h2>"));
     for n in [

@@ -174,12 +174,19 @@ fn the_recorded_summaries_are_unchanged() {
 ///   recorded points' `pareto_within_controller` flags;
 /// - a gain-margin point's `scales` (of its `axes`) become `lambda_p_scale` and
 ///   `lambda_i_scale` (SMC) or `p_scale` and `i_scale` (PI), and each controller's
-///   margins `{along: [a, b], both}` become `{<axis a>_scale, <axis b>_scale, both}`;
+///   `gain_tolerance_ranges` `{along: [a, b], both}` become the recorded
+///   `gain_margins` `{<axis a>_scale, <axis b>_scale, both}`, their edges' intervals
+///   (and the study's `edge_confidence`) going to the added part;
+/// - the paper and robustness studies' `classical_margins` go to the added part;
 /// - the settings' new keys (`controller`, `references`, `super_twisting`,
 ///   `controllers`) and the super-twisting controller's `paper_gains` go to the added
 ///   part.
 fn split(name: &str, mut v: serde_json::Value) -> (serde_json::Value, Option<serde_json::Value>) {
     use serde_json::{json, Map, Value};
+    if matches!(name, "paper" | "robustness") {
+        let margins = v.as_object_mut().unwrap().remove("classical_margins");
+        return (v, margins.map(|m| json!({ "classical_margins": m })));
+    }
     if !matches!(name, "switching_gain" | "chattering" | "gain_margin") {
         return (v, None);
     }
@@ -238,19 +245,35 @@ fn split(name: &str, mut v: serde_json::Value) -> (serde_json::Value, Option<ser
             .collect();
         added.insert("paper_gains".into(), Value::Object(moved));
     }
-    // the gain margins
-    if let Some(Value::Object(margins)) = obj.get_mut("gain_margins") {
-        let names: Vec<String> = margins
+    // the gain tolerance ranges, recorded as `gain_margins` without their edges'
+    // intervals
+    if let Some(Value::Object(mut ranges)) = obj.remove("gain_tolerance_ranges") {
+        let names: Vec<String> = ranges
             .iter()
             .filter(|(_, m)| stw(m))
             .map(|(k, _)| k.clone())
             .collect();
         let moved: Map<String, Value> = names
             .iter()
-            .map(|k| (k.clone(), margins.remove(k).unwrap()))
+            .map(|k| (k.clone(), ranges.remove(k).unwrap()))
             .collect();
-        added.insert("gain_margins".into(), Value::Object(moved));
-        for m in margins.values_mut() {
+        added.insert("gain_tolerance_ranges".into(), Value::Object(moved));
+        let mut intervals = Map::new();
+        for (c, m) in ranges.iter_mut() {
+            let mut of = Map::new();
+            for (key, range) in [
+                ("along_1", &mut m["along"][0]),
+                ("along_2", &mut m["along"][1]),
+                ("both", &mut m["both"]),
+            ] {
+                let r = range.as_object_mut().unwrap();
+                let e: Map<String, Value> = ["down_to_interval", "up_to_interval"]
+                    .iter()
+                    .filter_map(|k| r.remove(*k).map(|x| (k.to_string(), x)))
+                    .collect();
+                of.insert(key.into(), Value::Object(e));
+            }
+            intervals.insert(c.clone(), Value::Object(of));
             let axes = m["axes"].clone();
             *m = json!({
                 legacy_axis(&axes[0]): m["along"][0].clone(),
@@ -258,6 +281,11 @@ fn split(name: &str, mut v: serde_json::Value) -> (serde_json::Value, Option<ser
                 "both": m["both"].clone(),
             });
         }
+        added.insert("edge_intervals".into(), Value::Object(intervals));
+        obj.insert("gain_margins".into(), Value::Object(ranges));
+    }
+    if let Some(c) = obj.remove("edge_confidence") {
+        added.insert("edge_confidence".into(), c);
     }
     (v, Some(Value::Object(added)))
 }

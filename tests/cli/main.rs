@@ -1289,7 +1289,7 @@ fn the_gain_studies_run_and_write_their_reports() {
                 "gm_p95_error",
                 "gm_failure",
                 "gm_diverged_or_saturated",
-                "gm_margins",
+                "gm_tolerance_ranges",
             ][..],
         ),
     ] {
@@ -1385,7 +1385,7 @@ fn the_gain_studies_run_and_write_their_reports() {
             }
             _ => {
                 for c in ["smc", "pi", "stw"] {
-                    assert!(s["gain_margins"][c].get("both").is_some(), "{s}");
+                    assert!(s["gain_tolerance_ranges"][c].get("both").is_some(), "{s}");
                 }
             }
         }
@@ -1565,7 +1565,7 @@ fn a_gain_margin_study_scales_three_named_controllers() {
     ]);
     for name in ["pi", "smc", "stw"] {
         assert!(
-            stdout(&o).contains(&format!("{name} gain margin")),
+            stdout(&o).contains(&format!("{name} gain tolerance range")),
             "{}",
             stdout(&o)
         );
@@ -1584,7 +1584,7 @@ fn a_gain_margin_study_scales_three_named_controllers() {
             .iter()
             .all(|p| p["law"] == law && p["axes"] == serde_json::json!(axes)));
         assert_eq!(of.iter().filter(|p| p["paper_gains"] == true).count(), 1);
-        let m = &s["gain_margins"][name];
+        let m = &s["gain_tolerance_ranges"][name];
         assert_eq!(m["law"], law, "{s}");
         assert_eq!(m["axes"], serde_json::json!(axes));
         assert!(
