@@ -82,7 +82,7 @@
 //!   ones (a test checks both). For `α ≥ 2` the disk holds every positive gain.
 //!
 //! **Numerics.** `θ` runs over 3000 log-spaced points from `π·10⁻⁶` to `π`; every sign
-//! change of `Im L` (with `Re L < 0`) or of `ln |L|` is refined by bisection to the
+//! change of `Im L` (with `Re L < 0`) or of `|L|² − 1` is refined by bisection to the
 //! rounding floor, `θ = π` (where `L` is real) and `θ = 0` (when `L(1)` is finite) are
 //! checked exactly, and the largest `|S − T|` on the grid is refined by golden-section
 //! search between its neighbours. The closed-loop poles are the roots of the
@@ -121,8 +121,12 @@ impl C64 {
         let (s, c) = theta.sin_cos();
         C64 { re: r * c, im: r * s }
     }
+    /// `|z|` (as `√(re² + im²)`: the margins' values stay far from overflow).
     pub fn abs(self) -> f64 {
-        self.re.hypot(self.im)
+        self.norm_sqr().sqrt()
+    }
+    pub fn norm_sqr(self) -> f64 {
+        self.re * self.re + self.im * self.im
     }
     /// The argument in (−π, π].
     pub fn arg(self) -> f64 {
@@ -278,11 +282,16 @@ impl Poly {
         let mut z: Vec<C64> = (0..n)
             .map(|k| C64::polar(bound, 2.0 * PI * k as f64 / n as f64 + 0.4))
             .collect();
+        // a root is done once its correction is at the rounding floor of its magnitude
+        let mut done = vec![false; n];
         for _ in 0..500 {
-            let mut moved: f64 = 0.0;
             for i in 0..n {
+                if done[i] {
+                    continue;
+                }
                 let p = monic.eval(z[i]);
                 if p == C64::ZERO {
+                    done[i] = true;
                     continue;
                 }
                 let ratio = p / d.eval(z[i]);
@@ -295,10 +304,12 @@ impl Poly {
                 let w = ratio / (C64::ONE - ratio * s);
                 if w.re.is_finite() && w.im.is_finite() {
                     z[i] = z[i] - w;
-                    moved = moved.max(w.abs() / z[i].abs().max(1e-300));
+                    done[i] = w.abs() <= 1e-14 * z[i].abs().max(1e-300);
+                } else {
+                    done[i] = true;
                 }
             }
-            if moved < 1e-15 {
+            if done.iter().all(|d| *d) {
                 break;
             }
         }
@@ -632,6 +643,21 @@ fn at(l: &Rational, theta: f64) -> C64 {
     l.eval(C64::polar(1.0, theta))
 }
 
+/// The grid's `θ` and `e^{jθ}`, computed once.
+fn unit_grid() -> &'static (Vec<f64>, Vec<C64>) {
+    static GRID: std::sync::OnceLock<(Vec<f64>, Vec<C64>)> = std::sync::OnceLock::new();
+    GRID.get_or_init(|| {
+        let t = grid();
+        let z = t.iter().map(|t| C64::polar(1.0, *t)).collect();
+        (t, z)
+    })
+}
+
+/// `L` on the grid.
+fn on_grid(l: &Rational) -> Vec<C64> {
+    unit_grid().1.iter().map(|z| l.eval(*z)).collect()
+}
+
 /// A root of `f` in `[a, b]`, where `f(a)` and `f(b)` differ in sign, by bisection to
 /// the rounding floor.
 fn bisect(f: &dyn Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
@@ -651,20 +677,25 @@ fn bisect(f: &dyn Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
 }
 
 /// The roots of `f` on the grid's cells (each sign change refined by [`bisect`]),
-/// up to `θ = π (1 − 10⁻⁶)`: `Im L` is odd about `π`, so a root above that is `π`
-/// itself, which the callers check exactly.
-fn grid_roots(f: &dyn Fn(f64) -> f64, thetas: &[f64]) -> Vec<f64> {
+/// with `values` its values on the grid, up to `θ = π (1 − 10⁻⁶)`: `Im L` is odd about
+/// `π`, so a root above that is `π` itself, which the callers check exactly.
+fn grid_roots(f: &dyn Fn(f64) -> f64, values: &[f64]) -> Vec<f64> {
     let top = PI * (1.0 - 1e-6);
-    let mut pts: Vec<f64> = thetas.iter().copied().filter(|t| *t < top).collect();
-    pts.push(top);
-    let vals: Vec<f64> = pts.iter().map(|t| f(*t)).collect();
+    let thetas = &unit_grid().0;
+    let below = thetas.iter().take_while(|t| **t < top).count();
+    let mut pts: Vec<(f64, f64)> = thetas[..below]
+        .iter()
+        .copied()
+        .zip(values[..below].iter().copied())
+        .collect();
+    pts.push((top, f(top)));
     let mut out = Vec::new();
-    for i in 0..pts.len() - 1 {
-        let (u, v) = (vals[i], vals[i + 1]);
+    for w in pts.windows(2) {
+        let ((a, u), (b, v)) = (w[0], w[1]);
         if u == 0.0 {
-            out.push(pts[i]);
+            out.push(a);
         } else if u.is_finite() && v.is_finite() && (u > 0.0) != (v > 0.0) && v != 0.0 {
-            out.push(bisect(f, pts[i], pts[i + 1]));
+            out.push(bisect(f, a, b));
         }
     }
     out
@@ -783,9 +814,14 @@ pub fn analyse(l: &Rational, dt_s: f64) -> LoopAnalysis {
 
 /// The critical gains `g_c = −1/L` where `L` is real and negative, with their `θ`.
 pub fn critical_gains(l: &Rational) -> Vec<(f64, f64)> {
-    let thetas = grid();
+    critical_gains_on(l, &on_grid(l))
+}
+
+/// [`critical_gains`] with `L` on the grid given.
+fn critical_gains_on(l: &Rational, values: &[C64]) -> Vec<(f64, f64)> {
     let im = |t: f64| at(l, t).im;
-    let mut out: Vec<(f64, f64)> = grid_roots(&im, &thetas)
+    let ims: Vec<f64> = values.iter().map(|v| v.im).collect();
+    let mut out: Vec<(f64, f64)> = grid_roots(&im, &ims)
         .into_iter()
         .filter_map(|t| {
             let v = at(l, t);
@@ -808,8 +844,9 @@ pub fn critical_gains(l: &Rational) -> Vec<(f64, f64)> {
 }
 
 fn margins(l: &Rational, dt_s: f64) -> Margins {
-    let thetas = grid();
-    let crit = critical_gains(l);
+    let thetas = &unit_grid().0;
+    let values = on_grid(l);
+    let crit = critical_gains_on(l, &values);
     let upper = crit
         .iter()
         .filter(|(g, _)| *g > 1.0)
@@ -819,8 +856,10 @@ fn margins(l: &Rational, dt_s: f64) -> Margins {
         .filter(|(g, _)| *g < 1.0)
         .max_by(|a, b| a.0.total_cmp(&b.0));
 
-    let log_mag = |t: f64| at(l, t).abs().ln();
-    let crossings: Vec<(f64, f64)> = grid_roots(&log_mag, &thetas)
+    // |L|² − 1 changes sign where ln |L| does
+    let mag = |t: f64| at(l, t).norm_sqr() - 1.0;
+    let mags: Vec<f64> = values.iter().map(|v| v.norm_sqr() - 1.0).collect();
+    let crossings: Vec<(f64, f64)> = grid_roots(&mag, &mags)
         .into_iter()
         .map(|t| {
             let pm = at(l, t).arg() + PI; // in (0, 2π]
@@ -836,11 +875,9 @@ fn margins(l: &Rational, dt_s: f64) -> Margins {
         .map(|(t, pm)| pm / (t / dt_s))
         .fold(None, |acc: Option<f64>, d| Some(acc.map_or(d, |a| a.min(d))));
 
-    let sep = |t: f64| {
-        let v = at(l, t);
-        (C64::ONE - v).abs() / (C64::ONE + v).abs()
-    };
-    let vals: Vec<f64> = thetas.iter().map(|t| sep(*t)).collect();
+    let separation = |v: C64| (C64::ONE - v).abs() / (C64::ONE + v).abs();
+    let sep = |t: f64| separation(at(l, t));
+    let vals: Vec<f64> = values.iter().map(|v| separation(*v)).collect();
     let (mut i_max, mut peak) = (0, f64::NEG_INFINITY);
     for (i, v) in vals.iter().enumerate() {
         if *v > peak {
@@ -890,7 +927,12 @@ fn margins(l: &Rational, dt_s: f64) -> Margins {
 
 /// `L(e^{jωT})` at the frequencies of [`grid`], as `(Hz, L)`.
 pub fn frequency_response(l: &Rational, dt_s: f64) -> Vec<(f64, C64)> {
-    grid().into_iter().map(|t| (hz(t, dt_s), at(l, t))).collect()
+    unit_grid()
+        .0
+        .iter()
+        .zip(on_grid(l))
+        .map(|(t, v)| (hz(*t, dt_s), v))
+        .collect()
 }
 
 // ---------------------------------------------------------------------------------------
