@@ -261,11 +261,11 @@ fn split(name: &str, mut v: serde_json::Value) -> (serde_json::Value, Option<ser
         let mut intervals = Map::new();
         for (c, m) in ranges.iter_mut() {
             let mut of = Map::new();
-            for (key, range) in [
-                ("along_1", &mut m["along"][0]),
-                ("along_2", &mut m["along"][1]),
-                ("both", &mut m["both"]),
-            ] {
+            for (key, path) in [("along_1", Some(0)), ("along_2", Some(1)), ("both", None)] {
+                let range = match path {
+                    Some(i) => &mut m["along"][i],
+                    None => &mut m["both"],
+                };
                 let r = range.as_object_mut().unwrap();
                 let e: Map<String, Value> = ["down_to_interval", "up_to_interval"]
                     .iter()
