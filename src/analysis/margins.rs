@@ -1527,8 +1527,8 @@ mod tests {
     /// moving at 0.1 mm/s (so the sensor and the law start from the zero state the
     /// linear filters assume) and plant parameters off the controller's model. A
     /// computation delay that the linear loop lacked, or one too many, would part them
-    /// by the order of the response itself; the bound, 1e-4 of the largest deviation,
-    /// is the RK4 error's size with room.
+    /// by the order of the response itself. They agree to about 3e-7 of the largest
+    /// deviation, the RK4 error's size at 2 substeps; the bound allows 1e-5.
     #[test]
     fn the_linear_loop_is_the_kernels_loop() {
         let sensor = Sensor::<f64>::new(48, 0.2032, 30.0, T);
@@ -1584,7 +1584,7 @@ mod tests {
                 scale = scale.max(s[0].abs());
             }
             assert!(
-                worst <= 1e-4 * scale,
+                worst <= 1e-5 * scale,
                 "{:?}: the loops part by {worst} m (largest deviation {scale} m)",
                 c.law()
             );

@@ -2,7 +2,8 @@
 //! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
-//! ([`sweep`]), and gain studies ([`gain_study`]).
+//! ([`sweep`]), gain studies ([`gain_study`]), and the classical stability margins of
+//! each controller's linearised leg loop ([`margins`]).
 
 pub mod bound;
 pub mod calibration;

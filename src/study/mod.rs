@@ -85,7 +85,8 @@ pub struct RawStudy {
     /// Controller gains to sweep: `[sweep] "controllers.smc.eta" = [0.1, 0.2]`.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub sweep: crate::study::uncertainty::RawSweep,
-    /// Gain studies (at most one): η against its bound, the chattering grid, gain margins.
+    /// Gain studies (at most one): η against its bound, the chattering grid, gain
+    /// tolerance ranges (`[gain_margin]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub switching_gain: Option<crate::study::gain_study::RawSwitchingGain>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
