@@ -359,10 +359,12 @@ fn bode_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
     }
 }
 
+/// A circle as a closed polyline of 1440 segments (a large disk's arc in the window
+/// stays smooth; the clip drops the rest).
 fn circle(centre: (f64, f64), r: f64) -> Vec<(f64, f64)> {
-    (0..=240)
+    (0..=1440)
         .map(|i| {
-            let t = 2.0 * PI * i as f64 / 240.0;
+            let t = 2.0 * PI * i as f64 / 1440.0;
             (centre.0 + r * t.cos(), centre.1 + r * t.sin())
         })
         .collect()
@@ -412,14 +414,14 @@ fn nyquist_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
         let centre = 0.5 * (near + far);
         let r = 0.5 * (near - far);
         let alpha = nm.analysis.margins.map_or(f64::NAN, |m| m.disk_margin);
-        marks.push(dashed(
-            format!("disk of α = {}", sig(alpha)),
-            DISK,
-            clip(&circle((centre, 0.0), r), x, y)
-                .into_iter()
-                .flatten()
-                .collect(),
-        ));
+        for (i, piece) in clip(&circle((centre, 0.0), r), x, y).into_iter().enumerate() {
+            let label = if i == 0 {
+                format!("disk of α = {}", sig(alpha))
+            } else {
+                String::new()
+            };
+            marks.push(dashed(label, DISK, piece));
+        }
     }
     marks.push(Mark::Dots {
         label: "critical point −1".into(),
@@ -489,12 +491,8 @@ fn table(header: &[&str], rows: &[Vec<String>]) -> String {
     h.push_str("</tr>\n");
     for r in rows {
         h.push_str("<tr>");
-        for (i, c) in r.iter().enumerate() {
-            if i == 0 {
-                let _ = write!(h, "<td class=\"key\">{}</td>", esc(c));
-            } else {
-                let _ = write!(h, "<td>{}</td>", esc(c));
-            }
+        for c in r {
+            let _ = write!(h, "<td>{}</td>", esc(c));
         }
         h.push_str("</tr>\n");
     }

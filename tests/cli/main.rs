@@ -1237,6 +1237,47 @@ fn a_gain_sweep_runs_every_grid_point() {
 /// is the breakaway force plus the thread's loss on the largest load the screw carries
 /// while the load drives, F_fr = F_s + (1 − η_b) W = 1.67 + 1.15 W (the self-locking
 /// screw's load-driving loss, 1.15, is above its motor-driving one, 1/0.59 − 1 = 0.69).
+/// `margins` prints a row per controller of the paper's study with its margins, and
+/// `--json` the same numbers; `--set` reaches it (sgn switching is analysed by its
+/// equivalent control alone), and a study that cannot be read exits with 2.
+#[test]
+fn margins_prints_the_nominal_table_and_its_json() {
+    let o = run_ok(&["margins", "studies/paper.toml"]);
+    let table = stdout(&o);
+    for c in ["pi", "smc"] {
+        let row = table
+            .lines()
+            .find(|l| l.starts_with(&format!("{c} ")))
+            .unwrap_or_else(|| panic!("no {c} row: {table}"));
+        assert!(row.contains("whole law") && row.contains("stable"), "{row}");
+    }
+    let o = run_ok(&["margins", "studies/paper.toml", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        assert_eq!(r["stable"], true, "{r}");
+        let gm = r["margins"]["gain_margin_db"].as_f64().unwrap();
+        assert!(gm > 6.0, "{r}");
+        // the printed gain margin is the JSON's, to four significant digits
+        let name = r["controller"].as_str().unwrap();
+        let row = table
+            .lines()
+            .find(|l| l.starts_with(&format!("{name} ")))
+            .unwrap();
+        assert!(row.contains(&format!("{gm:.2} at")), "{row} vs {gm}");
+    }
+    let o = run_ok(&[
+        "margins",
+        "studies/paper.toml",
+        "--set",
+        "controllers.smc.switching=\"sign\"",
+    ]);
+    assert!(stdout(&o).contains("equivalent control only"), "{}", stdout(&o));
+    let o = hexrobust(&["margins", "studies/no_such_study.toml"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
+
 #[test]
 fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
     let o = run_ok(&["bound", "studies/paper.toml", "--json"]);
