@@ -5,13 +5,15 @@
 //! ([`sweep`]), gain studies ([`gain_study`]), variance-based sensitivity indices
 //! ([`sobol`]); points an algorithm chooses ([`design`]), the worst platform of a box
 //! ([`worst_case`]), and failure probabilities too small to sample plainly ([`rare`]);
-//! the verdict a report opens with and a CI gate reads ([`verdict`]), and any instance
-//! of a run replayed alone ([`replay`]).
+//! the verdict a report opens with and a CI gate reads ([`verdict`]), any instance of
+//! a run replayed alone ([`replay`]), and the classical stability margins of each
+//! controller's linearised leg loop ([`margins`]).
 
 pub mod bound;
 pub mod calibration;
 pub mod design;
 pub mod gain_study;
+pub mod margins;
 pub mod montecarlo;
 pub mod paper;
 pub mod population;

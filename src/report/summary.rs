@@ -322,6 +322,9 @@ pub struct PaperSummary {
     pub calibration: Option<crate::analysis::calibration::Calibration>,
     /// The calibration targets met ([`crate::analysis::verdict::of_paper`]).
     pub verdict: crate::analysis::verdict::Verdict,
+    /// Each controller's linearised leg loop on the nominal actuator: its stability
+    /// and classical margins ([`crate::analysis::margins`]).
+    pub classical_margins: Vec<crate::analysis::margins::NominalMargins>,
 }
 
 /// summary.json's content, for metrics computed by the CPU ([`CPU_ENGINE`]).
@@ -416,6 +419,7 @@ pub fn paper_summary(study: &Study, results: &[ControllerResult], engine: &str) 
         comparison,
         calibration: None,
         verdict: crate::analysis::verdict::of_paper(None),
+        classical_margins: crate::analysis::margins::nominal(study),
     }
 }
 

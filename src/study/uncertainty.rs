@@ -1150,14 +1150,34 @@ impl MonteCarlo {
     /// [`MonteCarlo::instance`] makes of the sampler's point, for any point a search or
     /// an estimator chooses.
     pub fn instance_at(&self, u: &[f64], nominal: &InstanceSpec, index: u32) -> (InstanceSpec, Vec<f64>) {
-        let mut inst = InstanceSpec { index, ..*nominal };
         let mut values = Vec::with_capacity(self.dims());
         let mut d = 0;
         for p in &self.params {
-            for j in 0..p.legs.draws() {
-                let v = p.distribution.quantile(u[d]);
+            for _ in 0..p.legs.draws() {
+                values.push(p.distribution.quantile(u[d]));
                 d += 1;
-                values.push(v);
+            }
+        }
+        (self.instance_of_values(nominal, index as u64, &values), values)
+    }
+
+    /// Instance `i` from its sampled values in column order (a row of `instances.csv`):
+    /// the nominal instance with each value put in, as [`MonteCarlo::instance`] puts
+    /// in the values it draws.
+    ///
+    /// # Panics
+    /// If `values` does not hold one value per column.
+    pub fn instance_of_values(&self, nominal: &InstanceSpec, i: u64, values: &[f64]) -> InstanceSpec {
+        assert_eq!(values.len(), self.dims(), "one value per sampled column");
+        let mut inst = InstanceSpec {
+            index: i as u32,
+            ..*nominal
+        };
+        let mut d = 0;
+        for p in &self.params {
+            for j in 0..p.legs.draws() {
+                let v = values[d];
+                d += 1;
                 match p.legs.targets(j) {
                     [None, None] => p.param.apply(&mut inst, None, v),
                     legs => {
@@ -1168,7 +1188,7 @@ impl MonteCarlo {
                 }
             }
         }
-        (inst, values)
+        inst
     }
 }
 
