@@ -170,7 +170,14 @@ impl<'a> Evaluator<'a> {
 /// ```
 /// use hexrobust::analysis::design::spec_margin;
 /// use hexrobust::study::uncertainty::Spec;
-/// let s = Spec { name: "z".into(), metric: "max_pose_error_z_mm".into(), above: Some(1.0), below: None };
+/// let s = Spec {
+///     name: "z".into(),
+///     metric: "max_pose_error_z_mm".into(),
+///     above: Some(1.0),
+///     below: None,
+///     max_probability: None,
+///     gate: false,
+/// };
 /// assert_eq!(spec_margin(&s, 1.25, false), 0.25);
 /// assert_eq!(spec_margin(&s, 0.5, false), -0.5);
 /// assert_eq!(spec_margin(&s, 0.5, true), f64::INFINITY);

@@ -493,8 +493,13 @@ pub struct LinearLaw {
 impl LinearLaw {
     /// The law `c` linearised about zero error (see the module documentation).
     pub fn of(c: &Controller<f64>) -> LinearLaw {
+        // the nominal Coulomb term F̂_c tanh(v̂/w), linearised at rest, adds F̂_c/w of
+        // velocity feedback of the opposite sign to the damping's
         let equivalent =
-            |m: &Actuator<f64>, lp: f64, li: f64| ((m.m * lp - m.b) / m.f_max, (m.m * li - m.k) / m.f_max);
+            |m: &Actuator<f64>, c: &crate::model::controller::smc::CoulombModel<f64>, lp: f64, li: f64| {
+                let coulomb = if c.force > 0.0 { c.force / c.width } else { 0.0 };
+                ((m.m * lp - m.b - coulomb) / m.f_max, (m.m * li - m.k) / m.f_max)
+            };
         match c {
             Controller::Pi(g) => LinearLaw {
                 a_v: 0.0,
@@ -503,7 +508,7 @@ impl LinearLaw {
                 linearisation: Linearisation::WholeLaw,
             },
             Controller::Smc(p) => {
-                let (ev, ex) = equivalent(&p.model, p.lambda_p, p.lambda_i);
+                let (ev, ex) = equivalent(&p.model, &p.coulomb, p.lambda_p, p.lambda_i);
                 match p.switching {
                     Switching::Tanh => {
                         let g = p.eta / p.phi;
@@ -523,7 +528,7 @@ impl LinearLaw {
                 }
             }
             Controller::SuperTwisting(p) => {
-                let (ev, ex) = equivalent(&p.model, p.lambda_p, p.lambda_i);
+                let (ev, ex) = equivalent(&p.model, &p.coulomb, p.lambda_p, p.lambda_i);
                 LinearLaw {
                     a_v: ev,
                     a_x: ex,
@@ -1426,6 +1431,34 @@ mod tests {
         y
     }
 
+    /// A nominal Coulomb term F̂_c tanh(v̂/w) enters the linearised law as −F̂_c/(w F_max)
+    /// of velocity gain (its slope at rest), on both surface laws; none leaves the law
+    /// as it was.
+    #[test]
+    fn a_coulomb_term_enters_the_velocity_gain() {
+        let coulomb = crate::model::controller::smc::CoulombModel {
+            force: 1.5,
+            width: 2e-3,
+        };
+        for c in paper_controllers().into_iter().skip(1) {
+            let with = match c {
+                Controller::Smc(p) => Controller::Smc(SmcParams { coulomb, ..p }),
+                Controller::SuperTwisting(p) => {
+                    Controller::SuperTwisting(SuperTwistingParams { coulomb, ..p })
+                }
+                Controller::Pi(_) => unreachable!(),
+            };
+            let f_max = match c {
+                Controller::Smc(p) => p.model.f_max,
+                Controller::SuperTwisting(p) => p.model.f_max,
+                Controller::Pi(_) => unreachable!(),
+            };
+            let (a, b) = (LinearLaw::of(&c), LinearLaw::of(&with));
+            assert!((b.a_v - a.a_v + 1.5 / 2e-3 / f_max).abs() < 1e-12, "{a:?} {b:?}");
+            assert_eq!((a.a_x, a.a_i), (b.a_x, b.a_i));
+        }
+    }
+
     fn paper_controllers() -> Vec<Controller<f64>> {
         let model = paper_actuator();
         vec![
@@ -1437,6 +1470,7 @@ mod tests {
                 phi: 0.25,
                 switching: Switching::Tanh,
                 model,
+                coulomb: crate::model::controller::smc::CoulombModel::none(),
             }),
             Controller::Smc(SmcParams {
                 lambda_p: 400.0,
@@ -1445,6 +1479,7 @@ mod tests {
                 phi: 0.25,
                 switching: Switching::Sign,
                 model,
+                coulomb: crate::model::controller::smc::CoulombModel::none(),
             }),
             Controller::SuperTwisting(SuperTwistingParams {
                 lambda_p: 400.0,
@@ -1452,6 +1487,7 @@ mod tests {
                 k1: 0.1,
                 k2: 1.0,
                 model: Actuator { k: 250.0, ..model },
+                coulomb: crate::model::controller::smc::CoulombModel::none(),
             }),
         ]
     }

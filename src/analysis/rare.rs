@@ -573,6 +573,8 @@ mod tests {
             metric: "mean_abs_error_sum_mm".into(),
             above: Some(errs[970]),
             below: None,
+            max_probability: None,
+            gate: false,
         };
         let k = errs.iter().filter(|&&e| spec.fails(e)).count() as f64;
         let p_plain = k / 1000.0;
