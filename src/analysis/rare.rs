@@ -67,9 +67,11 @@ type Result<T> = std::result::Result<T, McError>;
 /// ```
 pub fn resolution(k: u64, n: u64) -> Option<String> {
     let [lo, hi] = stats::clopper_pearson(k, n, 0.95)?;
+    // three significant digits in decimal: 0.109, 0.00123
+    let digits = (2 - hi.log10().floor() as i32).max(0) as usize;
     match k {
         0 => Some(format!(
-            "no failure in {n} instances: P(fail) < {hi:.3} (95 % Clopper–Pearson upper bound); the sample does not resolve a smaller probability (`hexrobust rare` estimates one)"
+            "no failure in {n} instances: P(fail) < {hi:.digits$} (95 % Clopper–Pearson upper bound); the sample does not resolve a smaller probability (`hexrobust rare` estimates one)"
         )),
         1..=4 => Some(format!(
             "only {k} failure{} in {n} instances: P(fail) is between {lo:.2e} and {hi:.2e} (95 %), a factor of {:.0}",
