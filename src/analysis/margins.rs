@@ -952,6 +952,19 @@ pub struct NominalMargins {
 
 /// The loop of every controller of `study` on its nominal actuator (the plant equals
 /// the controllers' model), in the study's order.
+///
+/// ```
+/// use hexrobust::analysis::margins::nominal;
+/// use hexrobust::study::Study;
+/// let study = Study::load(std::path::Path::new("studies/paper.toml")).unwrap();
+/// let pi = nominal(&study).into_iter().find(|c| c.controller == "pi").unwrap();
+/// assert!(pi.analysis.stable);
+/// // crossing −180° near 100 Hz, where the continuous loop F(P s + I)/(s² (m s + b))
+/// // with the hold's half-period lag has |L| ≈ 0.0029 (a 50.7 dB margin)
+/// let m = pi.analysis.margins.unwrap();
+/// assert!((m.gain_margin_db.unwrap() - 50.9).abs() < 0.05);
+/// assert!((m.phase_crossover_hz.unwrap() - 99.9).abs() < 0.05);
+/// ```
 pub fn nominal(study: &Study) -> Vec<NominalMargins> {
     study
         .controllers

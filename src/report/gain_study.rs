@@ -974,8 +974,9 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
                 });
             }
             if !items.is_empty() {
+                // unlabelled: the line's colour and the caption say what they are
                 marks.push(Mark::Intervals {
-                    label: format!("{name}: edges and their intervals"),
+                    label: String::new(),
                     color,
                     items,
                 });
@@ -1012,7 +1013,7 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
              and both together. The gain tolerance range is the range of scales around 1 over which the failure \
              probability stays at or under the threshold {} (a performance specification on these platforms, not a \
              classical gain margin: see the classical margins of the robustness report or `hexrobust margins`). Bars \
-             just above the threshold, one row per line: each edge (dot) and where it lies with {} % joint confidence \
+             just above the threshold, one row per line in its colour: each edge (dot) and where it lies with {} % joint confidence \
              (from the points' Clopper–Pearson intervals; a bar reaching 1 means the study's own gains are not confirmed \
              to pass, and a bar to the grid's end that the edge may lie beyond it).",
             sig(threshold),
