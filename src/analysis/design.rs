@@ -198,6 +198,23 @@ pub fn row_margin(spec: &Spec, run: &ControllerRow) -> Result<f64> {
     Ok(spec_margin(spec, run.metrics[m], run.diverged))
 }
 
+/// A run's score against `spec` for a search or an estimator: `[margin, accumulated
+/// leg error]`, compared by [`score_order`]. The error breaks ties where the margin is
+/// flat (a focus yield of 1 over most of the box), so an algorithm can move across it.
+pub fn score(spec: &Spec, run: &ControllerRow) -> Result<[f64; 2]> {
+    let e = metric_index(crate::analysis::montecarlo::ERROR_METRIC).expect("the error metric");
+    Ok([row_margin(spec, run)?, run.metrics[e]])
+}
+
+/// The order of two scores `[value, tie-break]`: by value, then by the tie-break; NaN
+/// below everything.
+pub fn score_order(a: [f64; 2], b: [f64; 2]) -> std::cmp::Ordering {
+    let key = |x: f64| if x.is_nan() { f64::NEG_INFINITY } else { x };
+    key(a[0])
+        .total_cmp(&key(b[0]))
+        .then(key(a[1]).total_cmp(&key(b[1])))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -41,7 +41,7 @@
 //! Au & Beck note it is an approximation, usually a slight underestimate). The estimator
 //! is asymptotically unbiased; with `N` in the hundreds its bias is small next to `δ`.
 
-use crate::analysis::design::{row_margin, Evaluator};
+use crate::analysis::design::{score, score_order, Evaluator};
 use crate::analysis::montecarlo::McError;
 use crate::analysis::stats;
 use crate::engine::BackendChoice;
@@ -168,15 +168,6 @@ pub struct Estimate {
     pub settings: Settings,
 }
 
-/// The order of two scores `[margin, tie-break]`: by margin, then by the tie-break;
-/// NaN below everything.
-fn better(a: [f64; 2], b: [f64; 2]) -> std::cmp::Ordering {
-    let key = |x: f64| if x.is_nan() { f64::NEG_INFINITY } else { x };
-    key(a[0])
-        .total_cmp(&key(b[0]))
-        .then(key(a[1]).total_cmp(&key(b[1])))
-}
-
 /// The correlation factor γ of one level: `chains[c][l]` the failure indicator of state
 /// `l` of chain `c` (Au & Beck 2001, eqs 27–29).
 fn gamma(chains: &[Vec<bool>], p: f64) -> f64 {
@@ -213,7 +204,7 @@ pub fn subset_simulation<E>(
 ) -> std::result::Result<Estimate, E> {
     // scores [margin, tie-break] in lexicographic order: a total order, so the events
     // {score > b_j} are nested even where the margin is flat (a focus yield of 1)
-    let gt = |a: [f64; 2], b: [f64; 2]| better(a, b) == std::cmp::Ordering::Greater;
+    let gt = |a: [f64; 2], b: [f64; 2]| score_order(a, b) == std::cmp::Ordering::Greater;
     let n = settings.per_level;
     let normal = Normal::standard();
     let to_u = |z: &[f64]| -> Vec<f64> {
@@ -244,7 +235,7 @@ pub fn subset_simulation<E>(
     let mut acceptance = None;
     for level in 0..settings.max_levels {
         let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &b| better(ys[b], ys[a]).then(a.cmp(&b)));
+        order.sort_by(|&a, &b| score_order(ys[b], ys[a]).then(a.cmp(&b)));
         // the threshold: the (nc+1)-th largest score, so that nc samples exceed it
         let b = ys[order[nc]];
         let failing = ys.iter().filter(|v| v[0] > 0.0).count();
@@ -379,14 +370,11 @@ pub fn estimate(
     let sampler = mc.sampler(settings.per_level as u64)?;
     let mut ev = Evaluator::new(study, mc, sp, &[controller], choice, adapter)?;
     let level0 = |i: usize| (sampler.point(i as u64), i as u32);
-    // ties in the margin are broken by the accumulated leg error (as in the worst-case
-    // search), so the levels can climb a margin that is flat over most of the box
-    let e_m = crate::analysis::montecarlo::metric_index(crate::analysis::montecarlo::ERROR_METRIC)
-        .expect("the error metric");
+    // ties in the margin are broken by the accumulated leg error (design::score)
     subset_simulation(dims, settings, &level0, |pts, noise| -> Result<Vec<[f64; 2]>> {
         ev.evaluate_each(pts, noise)?
             .iter()
-            .map(|e| Ok([row_margin(spec, &e.runs[0])?, e.runs[0].metrics[e_m]]))
+            .map(|e| score(spec, &e.runs[0]))
             .collect()
     })
 }

@@ -38,7 +38,7 @@
 //! draws ([`Settings::noise_replicates`]), beside the sampled worst, so that a platform is
 //! not called worse for a lucky draw.
 
-use crate::analysis::design::{row_margin, search_box, Evaluated, Evaluator};
+use crate::analysis::design::{row_margin, score, score_order, search_box, Evaluated, Evaluator};
 use crate::analysis::montecarlo::{metric_index, McError, Row};
 use crate::engine::BackendChoice;
 use crate::model::rng;
@@ -122,16 +122,6 @@ pub struct Found {
     pub evaluations: usize,
 }
 
-/// The order of two scores `[value, tie-break]`: by value, then by the tie-break (which
-/// lets the search move across a plateau of the value, such as a quantised fraction);
-/// NaN below everything.
-fn better(a: [f64; 2], b: [f64; 2]) -> std::cmp::Ordering {
-    let key = |x: f64| if x.is_nan() { f64::NEG_INFINITY } else { x };
-    key(a[0])
-        .total_cmp(&key(b[0]))
-        .then(key(a[1]).total_cmp(&key(b[1])))
-}
-
 fn median(v: &[f64]) -> f64 {
     let mut s: Vec<f64> = v.to_vec();
     s.sort_by(|a, b| a.total_cmp(b));
@@ -187,7 +177,7 @@ pub fn maximise<E>(
     let mut evaluations = np;
     let best_of = |fit: &[[f64; 2]]| {
         (0..fit.len())
-            .max_by(|&a, &b| better(fit[a], fit[b]).then(b.cmp(&a)))
+            .max_by(|&a, &b| score_order(fit[a], fit[b]).then(b.cmp(&a)))
             .unwrap()
     };
     let values = |fit: &[[f64; 2]]| fit.iter().map(|f| f[0]).collect::<Vec<f64>>();
@@ -229,7 +219,7 @@ pub fn maximise<E>(
         let tf = objective(&trials)?;
         evaluations += np;
         for (i, (t, f)) in trials.into_iter().zip(tf).enumerate() {
-            if better(f, fit[i]) != std::cmp::Ordering::Less {
+            if score_order(f, fit[i]) != std::cmp::Ordering::Less {
                 pop[i] = t;
                 fit[i] = f;
             }
@@ -368,13 +358,11 @@ pub fn search(
     }
     let bounds = search_box(mc);
     let mut ev = Evaluator::new(study, mc, sp, &[controller], choice, adapter)?;
-    // ties in the margin (a quantised metric such as a fraction of frames) are broken
-    // by the accumulated error, so the search can cross the plateau
-    let e_m = metric_index(crate::analysis::montecarlo::ERROR_METRIC).expect("the error metric");
+    // ties in the margin are broken by the accumulated error (design::score)
     let found = maximise(&bounds, settings, &seeds, |pts| -> Result<Vec<[f64; 2]>> {
         ev.evaluate(pts, noise_index)?
             .iter()
-            .map(|e| Ok([row_margin(spec, &e.runs[0])?, e.runs[0].metrics[e_m]]))
+            .map(|e| score(spec, &e.runs[0]))
             .collect()
     })?;
     // the found platform under every controller, then under other noise draws
