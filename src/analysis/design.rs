@@ -102,6 +102,19 @@ impl<'a> Evaluator<'a> {
         })
     }
 
+    /// The backends the batches ran on so far, each once, in the order first used.
+    pub fn engines(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for b in &self.backends {
+            for name in &b.backends {
+                if !out.contains(name) {
+                    out.push(name.clone());
+                }
+            }
+        }
+        out
+    }
+
     /// The study's controller index of each evaluated controller, in [`Evaluated::runs`]
     /// order.
     pub fn controllers(&self) -> &[usize] {

@@ -25,3 +25,24 @@ pub mod stats;
 pub mod sweep;
 pub mod verdict;
 pub mod worst_case;
+
+/// How far a long computation has got, for a caller's progress display: `done` of
+/// `total` of what `stage` names (`"generation"` of a worst-case search, `"level 2"`
+/// of a subset simulation, `"instance"`, `"shard"`, …). The library only calls a
+/// callback with it; what is shown, and whether, is the caller's.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Progress {
+    pub stage: String,
+    pub done: u64,
+    pub total: u64,
+}
+
+impl Progress {
+    pub fn new(stage: impl Into<String>, done: u64, total: u64) -> Progress {
+        Progress {
+            stage: stage.into(),
+            done,
+            total,
+        }
+    }
+}

@@ -5,6 +5,7 @@
 //! in N; this is the mode the scale and throughput figures are measured in.
 
 use crate::analysis::montecarlo::McError;
+use crate::analysis::Progress;
 use crate::engine::{self, Aggregate, Backend, BackendChoice, CpuBackend, Population, Selector};
 use crate::model::trajectory::Setpoints;
 use crate::study::{NamedController, Study};
@@ -41,7 +42,9 @@ pub struct PopulationSummary {
 /// Runs `n` instances under each controller on the backend `choice` gives (one GPU
 /// device for all; under `Auto` a GPU fault moves the remaining batches to the CPU).
 /// `on_controller` sees each controller's result as it finishes; notices (no GPU, a
-/// fall-back) are in [`ControllerRun::notices`] and in the returned list.
+/// fall-back) are in [`ControllerRun::notices`] and in the returned list. `progress`
+/// counts each controller's instances as its batches finish (`"PI: instances"`).
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     study: &Study,
     setpoints: &Setpoints,
@@ -50,6 +53,7 @@ pub fn run(
     choice: BackendChoice,
     adapter: Option<&str>,
     mut on_controller: impl FnMut(&NamedController, &ControllerRun),
+    mut progress: impl FnMut(Progress),
 ) -> Result<(PopulationSummary, Vec<String>), McError> {
     let population = Population {
         nominal: study.nominal_instance(),
@@ -66,7 +70,10 @@ pub fn run(
         let fallback = || Box::new(CpuBackend::new(&run, setpoints, 0)) as Box<dyn Backend>;
         let fb: Option<&dyn Fn() -> Box<dyn Backend>> = (choice == BackendChoice::Auto).then_some(&fallback);
         let started = Instant::now();
-        let r = engine::run_many(backend, fb, &population, n, |_| {})?;
+        let label = controller.label();
+        let r = engine::run_many(backend, fb, &population, n, |done| {
+            progress(Progress::new(format!("{label}: instances"), done, n))
+        })?;
         let seconds = started.elapsed().as_secs_f64();
         notices.extend(r.notices.iter().cloned());
         let result = ControllerRun {

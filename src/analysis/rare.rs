@@ -42,8 +42,8 @@
 //! is asymptotically unbiased; with `N` in the hundreds its bias is small next to `δ`.
 
 use crate::analysis::design::{score, score_order, Evaluator};
-use crate::analysis::montecarlo::McError;
-use crate::analysis::stats;
+use crate::analysis::montecarlo::{metric_index, McError, Row};
+use crate::analysis::{stats, Progress};
 use crate::engine::BackendChoice;
 use crate::model::rng;
 use crate::model::trajectory::Setpoints;
@@ -166,6 +166,64 @@ pub struct Estimate {
     /// the probability of exceeding the last threshold, an upper bound.
     pub reached: bool,
     pub settings: Settings,
+    /// The backends the runs were made on (through the engine only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub engine: Option<String>,
+}
+
+/// A rough 95 % interval of a subset-simulation estimate `p` with coefficient of
+/// variation `cov`: the estimate taken as lognormal with that coefficient of variation,
+/// `p · exp(∓1.96 s)` with `s² = ln(1 + δ²)`, then divided by `√(1 + δ²)` so that its
+/// median sits below the mean `p` as a lognormal's does. The estimate is a product of
+/// the levels' fractions, so its logarithm is a sum and near normal; the interval is
+/// as rough as `δ` itself (module docs), and `None` where `p` is 0 or `δ` not finite.
+///
+/// ```
+/// use hexrobust::analysis::rare::interval;
+/// // small δ: about p (1 ± 1.96 δ)
+/// let [lo, hi] = interval(1e-3, 0.01).unwrap();
+/// assert!((lo - 0.9804e-3).abs() < 2e-7 && (hi - 1.0196e-3).abs() < 2e-7, "{lo} {hi}");
+/// assert!(interval(0.0, 0.3).is_none());
+/// ```
+pub fn interval(p: f64, cov: f64) -> Option<[f64; 2]> {
+    if !(p > 0.0 && p.is_finite() && cov.is_finite() && cov >= 0.0) {
+        return None;
+    }
+    let v = (1.0 + cov * cov).ln();
+    let median = p / (1.0 + cov * cov).sqrt();
+    let w = 1.96 * v.sqrt();
+    Some([median * (-w).exp(), (median * w.exp()).min(1.0)])
+}
+
+/// Plain sampling of the same spec and controller, for comparison: `failures` of
+/// `instances` (a diverged run fails), the exact 95 % interval, and what the sample
+/// resolves in words ([`resolution`]).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Plain {
+    pub instances: u64,
+    pub failures: u64,
+    pub probability: f64,
+    pub ci95: Option<[f64; 2]>,
+    pub resolution: Option<String>,
+}
+
+/// The plain-sampling tally of `spec` under controller `controller` (its position in
+/// the study's list) over the rows of a Monte Carlo run.
+pub fn plain(rows: &[Row], spec: &Spec, controller: usize) -> Result<Plain> {
+    let m = metric_index(&spec.metric)
+        .ok_or_else(|| McError::Study(format!("spec `{}`: `{}` is not a metric", spec.name, spec.metric)))?;
+    let n = rows.len() as u64;
+    let k = rows
+        .iter()
+        .filter(|r| r.runs[controller].diverged || spec.fails(r.metric(controller, m)))
+        .count() as u64;
+    Ok(Plain {
+        instances: n,
+        failures: k,
+        probability: if n == 0 { f64::NAN } else { k as f64 / n as f64 },
+        ci95: stats::clopper_pearson(k, n, 0.95),
+        resolution: resolution(k, n),
+    })
 }
 
 /// The correlation factor γ of one level: `chains[c][l]` the failure indicator of state
@@ -281,6 +339,7 @@ pub fn subset_simulation<E>(
                 runs,
                 reached: reached_now,
                 settings: *settings,
+                engine: None,
             });
         }
         // grow nc chains of ns states from the nc largest, conditional on Y > threshold;
@@ -347,7 +406,9 @@ pub fn subset_simulation<E>(
 }
 
 /// Subset simulation of `spec`'s failure probability under controller `controller` of a
-/// Monte Carlo study, every run through the engine.
+/// Monte Carlo study, every run through the engine. `progress` is called after each
+/// batch with the runs of the current level so far (`"level 0"`, `"level 1"`, …, of
+/// `per_level` each).
 #[allow(clippy::too_many_arguments)]
 pub fn estimate(
     study: &Study,
@@ -358,6 +419,7 @@ pub fn estimate(
     settings: &Settings,
     choice: BackendChoice,
     adapter: Option<&str>,
+    progress: &mut dyn FnMut(Progress),
 ) -> Result<Estimate> {
     settings.check().map_err(McError::Study)?;
     let dims = mc.dims();
@@ -370,13 +432,29 @@ pub fn estimate(
     let sampler = mc.sampler(settings.per_level as u64)?;
     let mut ev = Evaluator::new(study, mc, sp, &[controller], choice, adapter)?;
     let level0 = |i: usize| (sampler.point(i as u64), i as u32);
+    // the level of each batch: the first is level 0 (N points), then each level is
+    // 1/p₀ − 1 chain steps of N p₀ points (its seeds, carried over, are not rerun)
+    let n = settings.per_level as u64;
+    let chains = (settings.per_level as f64 * settings.p0).round() as u64;
+    let steps = n / chains - 1;
+    let mut batches = 0u64;
     // ties in the margin are broken by the accumulated leg error (design::score)
-    subset_simulation(dims, settings, &level0, |pts, noise| -> Result<Vec<[f64; 2]>> {
-        ev.evaluate_each(pts, noise)?
+    let mut e = subset_simulation(dims, settings, &level0, |pts, noise| -> Result<Vec<[f64; 2]>> {
+        let scores = ev
+            .evaluate_each(pts, noise)?
             .iter()
             .map(|e| score(spec, &e.runs[0]))
-            .collect()
-    })
+            .collect();
+        let (level, done) = match batches {
+            0 => (0, n),
+            b => (1 + (b - 1) / steps, chains * (1 + (b - 1) % steps + 1)),
+        };
+        batches += 1;
+        progress(Progress::new(format!("level {level}"), done, n));
+        scores
+    })?;
+    e.engine = Some(ev.engines().join(", then "));
+    Ok(e)
 }
 
 #[cfg(test)]
@@ -573,7 +651,25 @@ mod tests {
             per_level: 100,
             ..Settings::default()
         };
-        let e = estimate(&study, &mc, &sp, &spec, pi, &settings, BackendChoice::Cpu, None).unwrap();
+        let mut calls = Vec::new();
+        let e = estimate(
+            &study,
+            &mc,
+            &sp,
+            &spec,
+            pi,
+            &settings,
+            BackendChoice::Cpu,
+            None,
+            &mut |p| calls.push(p),
+        )
+        .unwrap();
+        // level 0 in one call, then each level's nine chain steps of ten chains
+        assert_eq!(calls[0], Progress::new("level 0", 100, 100));
+        assert_eq!(calls[1], Progress::new("level 1", 20, 100));
+        assert_eq!(calls[9], Progress::new("level 1", 100, 100));
+        assert_eq!(calls.len(), 1 + 9 * (e.levels.len() - 1));
+        assert_eq!(e.runs, 100 + 90 * (e.levels.len() - 1));
         assert!(e.reached && e.levels.len() >= 2, "{e:?}");
         let se = e.cov * e.probability;
         assert!(

@@ -9,6 +9,7 @@
 //! every row's sampled parameters are drawn again from the seed and compared.
 
 use crate::analysis::montecarlo::{self, Row, RunInfo};
+use crate::analysis::Progress;
 use crate::model::trajectory::Setpoints;
 use crate::study::uncertainty::MonteCarlo;
 use crate::study::Study;
@@ -215,6 +216,15 @@ pub fn is_one_of(out: &Path, dirs: &[PathBuf]) -> Option<PathBuf> {
 /// run, once, unedited: the run's identity, each shard's range, the rows' content
 /// hash, each row's instance number and its sampled parameters against the seed.
 pub fn read_shards(dirs: &[PathBuf]) -> Result<ShardSet, ShardError> {
+    read_shards_with(dirs, |_| {})
+}
+
+/// [`read_shards`], calling `progress` after each shard is checked with the instances
+/// checked so far (`"instances checked"`, of the run's instance count).
+pub fn read_shards_with(
+    dirs: &[PathBuf],
+    mut progress: impl FnMut(Progress),
+) -> Result<ShardSet, ShardError> {
     if dirs.is_empty() {
         return Err(invalid("merge: give the shard directories"));
     }
@@ -333,6 +343,7 @@ pub fn read_shards(dirs: &[PathBuf]) -> Result<ShardSet, ShardError> {
             )));
         }
         rows.extend(shard_rows);
+        progress(Progress::new("instances checked", rows.len() as u64, n));
         seconds += m.run.seconds;
         if !engines.contains(&m.run.engine) {
             engines.push(m.run.engine.clone());

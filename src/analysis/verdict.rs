@@ -32,8 +32,11 @@
 //! is below `a`'s on the same platform, with its Clopper–Pearson interval), for a
 //! switching-gain study whether the study's own η is above the sampled bound η_min and
 //! whether any run above that bound violated its band (with the study's tallies above
-//! and below the bound, the keys `summary.json` has always had under `verdict`), and for
-//! the paper's study how many of the paper's calibration targets the model meets.
+//! and below the bound, the keys `summary.json` has always had under `verdict`), for
+//! the paper's study how many of the paper's calibration targets the model meets, for a
+//! worst-case search ([`of_worst_case`]) whether a platform inside the box fails each
+//! searched spec and by how much beyond the sample's worst, and for a subset simulation
+//! ([`of_rare`]) each estimate with its rough interval against the allowed probability.
 //!
 //! ```
 //! use hexrobust::analysis::verdict::Status;
@@ -48,8 +51,10 @@
 use crate::analysis::calibration::Calibration;
 use crate::analysis::gain_study::{self, Results, StudyRun};
 use crate::analysis::montecarlo::{metric_index, Comparison, ControllerStats, ERROR_METRIC};
+use crate::analysis::rare::{self, Estimate, Plain};
 use crate::analysis::stats::clopper_pearson;
 use crate::analysis::sweep::SweepPoint;
+use crate::analysis::worst_case::{SampledWorst, WorstCase};
 use crate::model::controller::Controller;
 use crate::study::uncertainty::Spec;
 use crate::study::Study;
@@ -190,6 +195,59 @@ pub struct Verdict {
     /// `verdict` as `summary.json` has always had them.
     #[serde(flatten)]
     pub bound_tallies: Option<gain_study::Verdict>,
+    /// A worst-case search's rows: each searched spec under each controller.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub worst_case: Vec<WorstCaseRow>,
+    /// A subset simulation's rows: each estimated spec under each controller.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rare: Vec<RareRow>,
+}
+
+/// One spec under one controller of a worst-case search: the platform found and the
+/// sample's worst, by the same margin (the metric's distance past the spec's
+/// threshold, positive: fails; `+∞`, written `null`, for a diverged run).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WorstCaseRow {
+    pub spec: String,
+    pub controller: String,
+    pub metric: String,
+    /// The found platform's metric and margin, under the search's noise draw.
+    pub metric_value: f64,
+    pub margin: f64,
+    /// Whether the found platform, a point of the box, fails the spec.
+    pub fails_in_box: bool,
+    /// The sample's worst instance, when the search started from a run.
+    pub sampled_worst: Option<SampledWorst>,
+    /// `margin` less the sample's worst margin: how much further past the threshold the
+    /// search went than the sample did.
+    pub beyond_sample: Option<f64>,
+    /// The found platform's smallest margin under the other noise draws, and whether it
+    /// fails under every one of them.
+    pub replicate_min_margin: Option<f64>,
+    pub fails_under_every_draw: Option<bool>,
+}
+
+/// One spec under one controller of a subset simulation.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RareRow {
+    pub spec: String,
+    pub controller: String,
+    /// The estimate of P(fail); where `reached` is false, of P(margin > the last
+    /// threshold), an upper bound of P(fail).
+    pub probability: f64,
+    /// Its coefficient of variation δ.
+    pub cov: f64,
+    /// The rough 95 % interval ([`rare::interval`]); from 0 where `reached` is false.
+    pub interval95: Option<[f64; 2]>,
+    pub reached: bool,
+    pub levels: usize,
+    pub runs: usize,
+    pub max_probability: Option<f64>,
+    /// The estimate against `max_probability` by [`Status::judge`] on the rough
+    /// interval; an upper bound above the limit is `not_shown`, never `exceeded`.
+    pub status: Status,
+    /// Plain sampling beside it, when it was run.
+    pub plain: Option<Plain>,
 }
 
 fn gate_of(specs: &[SpecVerdict]) -> Gate {
@@ -211,6 +269,8 @@ impl Verdict {
             switching_gain: None,
             calibration: None,
             bound_tallies: None,
+            worst_case: Vec::new(),
+            rare: Vec::new(),
         }
     }
 
@@ -402,6 +462,63 @@ pub fn of_gain_study(study: &Study, summary: &gain_study::Summary, run: &StudyRu
         });
         v.bound_tallies = Some(r.verdict);
     }
+    v
+}
+
+/// The verdict of a worst-case search: one row per search (spec × controller).
+pub fn of_worst_case(cases: &[WorstCase]) -> Verdict {
+    let mut v = Verdict::new(Vec::new(), Vec::new());
+    v.worst_case = cases
+        .iter()
+        .map(|w| WorstCaseRow {
+            spec: w.spec.clone(),
+            controller: w.controller.clone(),
+            metric: w.metric.clone(),
+            metric_value: w.metric_value,
+            margin: w.margin,
+            fails_in_box: w.margin > 0.0,
+            sampled_worst: w.sampled_worst.clone(),
+            beyond_sample: w.sampled_worst.as_ref().map(|s| w.margin - s.margin),
+            replicate_min_margin: w.replicates.as_ref().map(|r| r.found_min_margin),
+            fails_under_every_draw: w.replicates.as_ref().map(|r| r.found_min_margin > 0.0),
+        })
+        .collect();
+    v
+}
+
+/// The row of a subset-simulation estimate of `spec` under `controller`.
+pub fn rare_row(spec: &Spec, controller: &str, e: &Estimate, plain: Option<Plain>) -> RareRow {
+    let rough = rare::interval(e.probability, e.cov);
+    let (interval95, status) = if e.reached {
+        (rough, Status::judge(e.probability, rough, spec.max_probability))
+    } else {
+        // an upper bound: P(fail) is anywhere from 0 to it
+        let bound = rough.map(|[_, hi]| [0.0, hi]);
+        let s = match Status::judge(e.probability, bound, spec.max_probability) {
+            Status::Exceeded => Status::NotShown,
+            s => s,
+        };
+        (bound, s)
+    };
+    RareRow {
+        spec: spec.name.clone(),
+        controller: controller.to_string(),
+        probability: e.probability,
+        cov: e.cov,
+        interval95,
+        reached: e.reached,
+        levels: e.levels.len(),
+        runs: e.runs,
+        max_probability: spec.max_probability,
+        status,
+        plain,
+    }
+}
+
+/// The verdict of a subset simulation: its rows.
+pub fn of_rare(rows: Vec<RareRow>) -> Verdict {
+    let mut v = Verdict::new(Vec::new(), Vec::new());
+    v.rare = rows;
     v
 }
 
@@ -694,6 +811,56 @@ mod tests {
         let v = Verdict::new(Vec::new(), Vec::new());
         assert!(v.gate.passed && !v.has_gate());
         assert!(v.table(&|n| n.to_string()).contains("nothing to judge"));
+    }
+
+    fn estimate(probability: f64, cov: f64, reached: bool) -> Estimate {
+        Estimate {
+            probability,
+            cov,
+            levels: Vec::new(),
+            runs: 1000,
+            reached,
+            settings: rare::Settings::default(),
+            engine: None,
+        }
+    }
+
+    /// A subset-simulation row is judged on its rough interval; an estimate that is only
+    /// an upper bound runs from 0 and is never called exceeded.
+    #[test]
+    fn a_rare_estimate_is_judged_on_its_rough_interval() {
+        let s = spec(Some(1e-3), false);
+        // δ = 0.3: the interval [0.54, 1.70] × p
+        let r = rare_row(&s, "pi", &estimate(2e-4, 0.3, true), None);
+        let [lo, hi] = r.interval95.unwrap();
+        assert!(lo < 2e-4 && 2e-4 < hi && hi < 1e-3, "{lo} {hi}");
+        assert_eq!(r.status, Status::Met);
+        assert_eq!(
+            rare_row(&s, "pi", &estimate(8e-4, 0.3, true), None).status,
+            Status::NotShown
+        );
+        assert_eq!(
+            rare_row(&s, "pi", &estimate(3e-3, 0.3, true), None).status,
+            Status::Exceeded
+        );
+        // an upper bound above the limit shows nothing; below it, with room, it is met
+        let r = rare_row(&s, "pi", &estimate(3e-3, 0.3, false), None);
+        assert_eq!(r.status, Status::NotShown);
+        assert_eq!(r.interval95.unwrap()[0], 0.0);
+        assert_eq!(
+            rare_row(&s, "pi", &estimate(1e-5, 0.3, false), None).status,
+            Status::Met
+        );
+        assert_eq!(
+            rare_row(&spec(None, false), "pi", &estimate(1e-5, 0.3, true), None).status,
+            Status::NoLimit
+        );
+        // the rows sit in the verdict beside no spec rows: no gate
+        let v = of_rare(vec![r]);
+        assert!(v.gate.passed && !v.has_gate());
+        let j = serde_json::to_value(&v).unwrap();
+        assert_eq!(j["rare"][0]["status"], "not_shown");
+        assert!(j.get("worst_case").is_none(), "{j}");
     }
 
     /// The serialised verdict carries a switching-gain study's tallies at its top

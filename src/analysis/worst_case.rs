@@ -40,6 +40,7 @@
 
 use crate::analysis::design::{row_margin, score, score_order, search_box, Evaluated, Evaluator};
 use crate::analysis::montecarlo::{metric_index, McError, Row};
+use crate::analysis::Progress;
 use crate::engine::BackendChoice;
 use crate::model::rng;
 use crate::model::trajectory::Setpoints;
@@ -110,6 +111,9 @@ pub struct Generation {
     pub best: f64,
     /// The population's median objective.
     pub median: f64,
+    /// The population's lower and upper quartiles of the objective (its spread).
+    pub lower_quartile: f64,
+    pub upper_quartile: f64,
 }
 
 /// What a search found: the best point of the cube and its objective, and how it got
@@ -122,14 +126,27 @@ pub struct Found {
     pub evaluations: usize,
 }
 
-fn median(v: &[f64]) -> f64 {
+/// The `q`-quantile of `v` by linear interpolation between order statistics (type 7,
+/// R's default): the median at 0.5, the average of the middle two for an even count.
+fn quantile(v: &[f64], q: f64) -> f64 {
     let mut s: Vec<f64> = v.to_vec();
     s.sort_by(|a, b| a.total_cmp(b));
-    let n = s.len();
-    if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    let h = q * (s.len() - 1) as f64;
+    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+    if lo == hi || s[lo] == s[hi] {
+        return s[lo];
+    }
+    s[lo] + (h - lo as f64) * (s[hi] - s[lo])
+}
+
+fn generation(g: usize, evaluations: usize, best: f64, values: &[f64]) -> Generation {
+    Generation {
+        generation: g,
+        evaluations,
+        best,
+        median: quantile(values, 0.5),
+        lower_quartile: quantile(values, 0.25),
+        upper_quartile: quantile(values, 0.75),
     }
 }
 
@@ -181,12 +198,7 @@ pub fn maximise<E>(
             .unwrap()
     };
     let values = |fit: &[[f64; 2]]| fit.iter().map(|f| f[0]).collect::<Vec<f64>>();
-    let mut trace = vec![Generation {
-        generation: 0,
-        evaluations,
-        best: fit[best_of(&fit)][0],
-        median: median(&values(&fit)),
-    }];
+    let mut trace = vec![generation(0, evaluations, fit[best_of(&fit)][0], &values(&fit))];
     for g in 1..=settings.generations {
         let trials: Vec<Vec<f64>> = (0..np)
             .map(|i| {
@@ -224,12 +236,7 @@ pub fn maximise<E>(
                 fit[i] = f;
             }
         }
-        trace.push(Generation {
-            generation: g,
-            evaluations,
-            best: fit[best_of(&fit)][0],
-            median: median(&values(&fit)),
-        });
+        trace.push(generation(g, evaluations, fit[best_of(&fit)][0], &values(&fit)));
     }
     let b = best_of(&fit);
     Ok(Found {
@@ -283,6 +290,8 @@ pub struct WorstCase {
     pub replicates: Option<Replicates>,
     pub trace: Vec<Generation>,
     pub runs: u64,
+    /// The backends the runs were made on (`, then ` between them).
+    pub engine: String,
 }
 
 /// The sample's own worst instance.
@@ -308,7 +317,8 @@ pub struct Replicates {
 /// Searches the worst platform for `spec` under controller `controller` (its position
 /// in the study's list). `sample` (the rows of a Monte Carlo run of the same study,
 /// with `mc`'s sampler over `sample_n` instances) seeds the search with its worst
-/// instance and is compared against it.
+/// instance and is compared against it. `progress` is called after each generation
+/// (`"generation"`, of `generations + 1`) and each noise replicate (`"noise draw"`).
 #[allow(clippy::too_many_arguments)]
 pub fn search(
     study: &Study,
@@ -320,6 +330,7 @@ pub fn search(
     sample: Option<(&[Row], u64)>,
     choice: BackendChoice,
     adapter: Option<&str>,
+    progress: &mut dyn FnMut(Progress),
 ) -> Result<WorstCase> {
     settings.check().map_err(McError::Study)?;
     let m = metric_index(&spec.metric)
@@ -359,11 +370,17 @@ pub fn search(
     let bounds = search_box(mc);
     let mut ev = Evaluator::new(study, mc, sp, &[controller], choice, adapter)?;
     // ties in the margin are broken by the accumulated error (design::score)
+    let generations = settings.generations as u64 + 1;
+    let mut evaluated = 0u64;
     let found = maximise(&bounds, settings, &seeds, |pts| -> Result<Vec<[f64; 2]>> {
-        ev.evaluate(pts, noise_index)?
+        let scores = ev
+            .evaluate(pts, noise_index)?
             .iter()
             .map(|e| score(spec, &e.runs[0]))
-            .collect()
+            .collect();
+        evaluated += 1;
+        progress(Progress::new("generation", evaluated, generations));
+        scores
     })?;
     // the found platform under every controller, then under other noise draws
     let mut all = Evaluator::new(study, mc, sp, &[], choice, adapter)?;
@@ -389,11 +406,15 @@ pub fn search(
         let draws: Vec<u32> = (1..=settings.noise_replicates)
             .map(|k| noise_index.wrapping_add(1_000_003u32.wrapping_mul(k)))
             .collect();
+        let total = u64::from(settings.noise_replicates) * (1 + seeds.len().min(1) as u64);
+        let mut replicated = 0u64;
         let mut margins = |u: &[f64]| -> Result<Vec<f64>> {
             let mut out = Vec::new();
             for &d in &draws {
                 let r = ev.evaluate(&[u.to_vec()], d)?;
                 out.push(row_margin(spec, &r[0].runs[0])?);
+                replicated += 1;
+                progress(Progress::new("noise draw", replicated, total));
             }
             Ok(out)
         };
@@ -416,6 +437,12 @@ pub fn search(
         None
     };
     let runs = ev.runs + all.runs;
+    let mut engines = ev.engines();
+    for e in all.engines() {
+        if !engines.contains(&e) {
+            engines.push(e);
+        }
+    }
     let columns = mc.columns();
     Ok(WorstCase {
         spec: spec.name.clone(),
@@ -434,6 +461,7 @@ pub fn search(
         replicates,
         trace: found.trace,
         runs,
+        engine: engines.join(", then "),
     })
 }
 
@@ -532,6 +560,21 @@ mod tests {
         assert_eq!(seeded.u, peak.to_vec());
     }
 
+    /// The quartiles are type-7 quantiles: checked on small samples by hand.
+    #[test]
+    fn the_population_quantiles_interpolate_order_statistics() {
+        assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0], 0.5), 2.5);
+        assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0], 0.25), 1.75);
+        assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0], 0.75), 3.25);
+        assert_eq!(quantile(&[5.0, 1.0, 3.0], 0.5), 3.0);
+        assert_eq!(
+            quantile(&[2.0, f64::INFINITY, f64::INFINITY], 0.75),
+            f64::INFINITY
+        );
+        let g = generation(0, 5, 9.0, &[1.0, 2.0, 3.0, 4.0, 9.0]);
+        assert_eq!((g.lower_quartile, g.median, g.upper_quartile), (2.0, 3.0, 4.0));
+    }
+
     /// The same settings give the same search; another seed another path.
     #[test]
     fn a_search_is_a_pure_function_of_its_settings() {
@@ -590,6 +633,7 @@ mod tests {
             noise_replicates: 0,
             ..Settings::default()
         };
+        let mut calls = Vec::new();
         let w = search(
             &study,
             &mc,
@@ -600,8 +644,12 @@ mod tests {
             None,
             BackendChoice::Cpu,
             None,
+            &mut |p| calls.push(p),
         )
         .unwrap();
+        // one progress call per generation, the first population included
+        let want: Vec<Progress> = (1..=7).map(|g| Progress::new("generation", g, 7)).collect();
+        assert_eq!(calls, want);
         assert!(w.margin >= g_val, "search {} below the grid's {g_val}", w.margin);
         assert!(
             w.platform.u[0] < 0.02 && w.platform.u[1] > 0.98,

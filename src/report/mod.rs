@@ -21,6 +21,8 @@
 //! - `margins` — the "Classical margins" section (Bode and Nyquist figures, tables);
 //! - `page` — the HTML page;
 //! - `sobol` — the sensitivity analysis's report (Sobol' indices, tornado charts);
+//! - `worst_case` — the worst-case search's report (the found platforms, convergence);
+//! - `rare` — the rare-event estimator's report (subset simulation's levels);
 //! - `writer` — staging, locking and atomic installation of every output.
 
 pub mod calibration;
@@ -30,6 +32,7 @@ pub mod margins;
 mod model;
 pub mod montecarlo;
 mod page;
+pub mod rare;
 pub mod shard;
 pub mod sobol;
 mod summary;
@@ -38,6 +41,7 @@ pub mod sweep;
 mod tests;
 pub mod trace;
 pub mod verdict;
+pub mod worst_case;
 pub mod writer;
 
 pub use calibration::targets_table;

@@ -2253,7 +2253,7 @@ fn header(cells: &[&str]) -> String {
 }
 
 /// A distribution's word description with the units of its parameter.
-fn distribution_words(p: &Uncertain) -> String {
+pub(crate) fn distribution_words(p: &Uncertain) -> String {
     let u = with_unit(&p.name);
     match p.distribution {
         Distribution::Uniform { lo, hi } => match p.raw.percent {

@@ -3,6 +3,7 @@
 //! (and point), the paired win rates, a switching-gain study's bound, the paper's
 //! calibration targets and the gate ([`crate::analysis::verdict`]).
 
+use super::montecarlo::{sig, unit};
 use super::page::esc;
 use crate::analysis::verdict::{Status, Verdict};
 use std::fmt::Write as _;
@@ -185,7 +186,19 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
         }
         h.push_str("</table></div>\n<p class=\"note\">On the same sampled platforms (paired), over the instances where both runs finished; the interval is Clopper–Pearson's.</p>\n");
     }
-    if v.specs.is_empty() && v.win_rates.is_empty() && v.calibration.is_none() && v.switching_gain.is_none() {
+    if !v.worst_case.is_empty() {
+        h.push_str(&worst_case_html(v, label));
+    }
+    if !v.rare.is_empty() {
+        h.push_str(&rare_html(v, label));
+    }
+    if v.specs.is_empty()
+        && v.win_rates.is_empty()
+        && v.calibration.is_none()
+        && v.switching_gain.is_none()
+        && v.worst_case.is_empty()
+        && v.rare.is_empty()
+    {
         h.push_str("<p class=\"note\">This study has no failure specs, no paired comparison and no calibration targets to judge.</p>\n");
     }
     for n in notes {
@@ -193,6 +206,172 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
     }
     h.push_str("</section>\n");
     h
+}
+
+/// A margin or metric with its unit: `+0.2950 mm`, `diverged` for `+∞`.
+fn quantity(v: f64, unit: &str, signed: bool) -> String {
+    if v == f64::INFINITY {
+        return "diverged (+∞)".into();
+    }
+    let n = if signed && v.is_finite() {
+        let t = sig(v);
+        if v >= 0.0 {
+            format!("+{t}")
+        } else {
+            t.replacen('-', "−", 1)
+        }
+    } else {
+        sig(v)
+    };
+    if unit.is_empty() || unit == "count" || unit.starts_with("fraction") {
+        n
+    } else {
+        format!("{n} {unit}")
+    }
+}
+
+/// A worst-case search's rows: the found platform against the sample's worst.
+fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
+    let sampled = v.worst_case.iter().any(|w| w.sampled_worst.is_some());
+    let replicated = v.worst_case.iter().any(|w| w.replicate_min_margin.is_some());
+    let mut h = String::from(
+        "<div class=\"scroll\"><table class=\"verdict-worst\" style=\"border-collapse:collapse\">\n<tr>",
+    );
+    let mut head = vec!["failure spec", "controller", "found worst: metric", "margin"];
+    if sampled {
+        head.extend(["sample's worst: metric", "margin", "search beyond the sample"]);
+    }
+    if replicated {
+        head.push("smallest margin, other noise draws");
+    }
+    head.push("a platform in the box fails?");
+    for c in head {
+        let _ = write!(h, "<th style=\"{TH}\">{c}</th>");
+    }
+    h.push_str("</tr>\n");
+    for w in &v.worst_case {
+        let u = unit(&w.metric);
+        let _ = write!(
+            h,
+            "<tr><td style=\"{TD}\">{}</td><td style=\"{TD}\">{}</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{}</td>",
+            esc(&w.spec),
+            esc(&label(&w.controller)),
+            esc(&quantity(w.metric_value, u, false)),
+            esc(&quantity(w.margin, u, true)),
+        );
+        if sampled {
+            match &w.sampled_worst {
+                Some(s) => {
+                    let _ = write!(
+                        h,
+                        "<td style=\"{TDN}\">{} (instance {} of {})</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{}</td>",
+                        esc(&quantity(s.metric_value, u, false)),
+                        s.instance,
+                        s.of,
+                        esc(&quantity(s.margin, u, true)),
+                        esc(&w.beyond_sample.map_or("—".into(), |b| quantity(b, u, true))),
+                    );
+                }
+                None => h.push_str(&format!("<td style=\"{TD}\" colspan=\"3\">—</td>")),
+            }
+        }
+        if replicated {
+            let _ = write!(
+                h,
+                "<td style=\"{TDN}\">{}</td>",
+                esc(&w
+                    .replicate_min_margin
+                    .map_or("—".into(), |m| quantity(m, u, true)))
+            );
+        }
+        let (word, color) = match (w.fails_in_box, w.fails_under_every_draw) {
+            (true, Some(false)) => (
+                "yes, under the search's noise draw (not under every other)",
+                "#cf222e",
+            ),
+            (true, _) => ("yes", "#cf222e"),
+            (false, _) => ("none found", "#1a7f37"),
+        };
+        let _ = writeln!(h, "<td style=\"{TD};color:{color}\">{word}</td></tr>");
+    }
+    h.push_str("</table></div>\n<p class=\"note\">The margin is how far the metric is past the spec's threshold (positive: the spec fails; a diverged run is +∞), on the platform the search found, under one noise draw (the sample's worst instance's when searching from a run). <b>none found</b> says the search found no failing platform, not that none exists.</p>\n");
+    h
+}
+
+/// A subset simulation's rows: each estimate against the allowed probability.
+fn rare_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
+    let plain = v.rare.iter().any(|r| r.plain.is_some());
+    let mut h = String::from(
+        "<div class=\"scroll\"><table class=\"verdict-rare\" style=\"border-collapse:collapse\">\n<tr>",
+    );
+    let mut head = vec![
+        "failure spec",
+        "controller",
+        "P(fail), subset simulation",
+        "coefficient of variation δ",
+        "rough 95 % interval",
+        "levels, runs",
+        "allowed",
+        "status",
+    ];
+    if plain {
+        head.push("plain sampling k/n, P [95 % CI]");
+    }
+    for c in head {
+        let _ = write!(h, "<th style=\"{TH}\">{c}</th>");
+    }
+    h.push_str("</tr>\n");
+    for r in &v.rare {
+        let estimate = if r.reached {
+            sci(r.probability)
+        } else {
+            format!("≤ {} (upper bound)", sci(r.probability))
+        };
+        let _ = write!(
+            h,
+            "<tr><td style=\"{TD}\">{}</td><td style=\"{TD}\">{}</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{:.2}</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{}, {}</td><td style=\"{TDN}\">{}</td><td style=\"{TD};color:{}\">{}</td>",
+            esc(&r.spec),
+            esc(&label(&r.controller)),
+            estimate,
+            r.cov,
+            r.interval95.map_or("—".into(), |[a, b]| format!("[{}, {}]", sci(a), sci(b))),
+            r.levels,
+            r.runs,
+            r.max_probability.map_or("—".into(), sci),
+            status_color(r.status),
+            r.status.words(),
+        );
+        if plain {
+            match &r.plain {
+                Some(p) => {
+                    let _ = write!(
+                        h,
+                        "<td style=\"{TDN}\">{}/{}, {}{}</td>",
+                        p.failures,
+                        p.instances,
+                        sci(p.probability),
+                        p.ci95
+                            .map_or(String::new(), |[a, b]| format!(" [{}, {}]", sci(a), sci(b)))
+                    );
+                }
+                None => h.push_str(&format!("<td style=\"{TD}\">—</td>")),
+            }
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table></div>\n<p class=\"note\">Subset simulation estimates P(fail) as a product of conditional fractions, one per level; δ is Au and Beck's coefficient of variation (it neglects the correlation between levels, so it may read a little low), and the interval takes the estimate as lognormal with that δ: a rough interval, not an exact one. <b>met</b>: its upper end is at most the allowed probability; <b>not shown</b>: it is not, or the estimate is only an upper bound (the levels did not reach the spec's threshold); <b>exceeded</b>: the estimate is above it.</p>\n");
+    h
+}
+
+/// A probability in scientific notation, three significant digits: `1.59e-3`.
+fn sci(p: f64) -> String {
+    if !p.is_finite() {
+        return "—".into();
+    }
+    if p == 0.0 {
+        return "0".into();
+    }
+    format!("{p:.2e}")
 }
 
 #[cfg(test)]

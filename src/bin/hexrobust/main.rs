@@ -23,6 +23,7 @@ macro_rules! warn {
 
 mod bench;
 mod mc_cli;
+mod progress;
 mod search_cli;
 mod sensitivity_cli;
 use hexrobust::kernel::{self, Record};
@@ -478,7 +479,7 @@ fn load_study(path: Option<&Path>) -> Result<Study> {
     })
 }
 
-fn existing_files(keep: bool) -> ExistingFiles {
+pub(crate) fn existing_files(keep: bool) -> ExistingFiles {
     if keep {
         ExistingFiles::Keep
     } else {
@@ -975,45 +976,57 @@ fn cli_many(
         sp.len(),
         spread * 100.0
     );
-    let (summary, _) =
-        hexrobust::analysis::population::run(study, sp, n, spread, choice, adapter, |kind, r| {
-            for notice in &r.notices {
-                warn!("{notice}");
-            }
-            let a = &r.aggregate;
-            say!(
-                "{:<4} on {}: {:.2} s, {:.3e} actuator-steps/s; diverged {}, FK failures {}",
-                kind.label(),
-                r.backends.join(" then "),
-                r.seconds,
-                r.actuator_steps_per_s,
-                a.diverged,
-                a.fk_failures
-            );
-            say!("     {:<44} {:>12} {:>12} {:>12}", "metric", "mean", "min", "max");
-            for (name, s) in [
-                (
-                    "average accumulated absolute error (mm)",
-                    &a.mean_abs_error_sum_mm,
-                ),
-                ("peak leg error (mm)", &a.peak_leg_error_mm),
-                ("average total power (W)", &a.mean_power_w),
-                ("focus yield (fraction)", &a.focus_yield),
-                ("max |z error| (mm)", &a.max_pose_error_z_mm),
-                (
-                    "chattering: mean |Δd| per step",
-                    &a.chattering_mean_abs_duty_change_per_step,
-                ),
-            ] {
+    let bar = std::cell::RefCell::new(progress::Bar::new(false));
+    let (summary, _) = hexrobust::analysis::population::run(
+        study,
+        sp,
+        n,
+        spread,
+        choice,
+        adapter,
+        |kind, r| {
+            bar.borrow().suspend(|| {
+                for notice in &r.notices {
+                    warn!("{notice}");
+                }
+                let a = &r.aggregate;
                 say!(
-                    "     {:<44} {:>12.5} {:>12.5} {:>12.5}",
-                    name,
-                    s.mean,
-                    s.min,
-                    s.max
+                    "{:<4} on {}: {:.2} s, {:.3e} actuator-steps/s; diverged {}, FK failures {}",
+                    kind.label(),
+                    r.backends.join(" then "),
+                    r.seconds,
+                    r.actuator_steps_per_s,
+                    a.diverged,
+                    a.fk_failures
                 );
-            }
-        })?;
+                say!("     {:<44} {:>12} {:>12} {:>12}", "metric", "mean", "min", "max");
+                for (name, s) in [
+                    (
+                        "average accumulated absolute error (mm)",
+                        &a.mean_abs_error_sum_mm,
+                    ),
+                    ("peak leg error (mm)", &a.peak_leg_error_mm),
+                    ("average total power (W)", &a.mean_power_w),
+                    ("focus yield (fraction)", &a.focus_yield),
+                    ("max |z error| (mm)", &a.max_pose_error_z_mm),
+                    (
+                        "chattering: mean |Δd| per step",
+                        &a.chattering_mean_abs_duty_change_per_step,
+                    ),
+                ] {
+                    say!(
+                        "     {:<44} {:>12.5} {:>12.5} {:>12.5}",
+                        name,
+                        s.mean,
+                        s.min,
+                        s.max
+                    );
+                }
+            })
+        },
+        |p| bar.borrow_mut().show(&p),
+    )?;
+    drop(bar);
     if let Some(m) = summary.peak_resident_mib {
         say!("peak resident memory: {m:.1} MiB");
     }

@@ -1,5 +1,6 @@
 //! `hexrobust run` on a study with `[montecarlo]`, and `hexrobust merge`.
 
+use crate::progress::Bar;
 use anyhow::Result;
 use hexrobust::analysis::montecarlo::{self, Row, RunInfo};
 use hexrobust::analysis::shards;
@@ -8,7 +9,6 @@ use hexrobust::model::trajectory::Setpoints;
 use hexrobust::report::{self, ExistingFiles, ReportDir};
 use hexrobust::study::uncertainty::MonteCarlo;
 use hexrobust::study::Study;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 /// `--backend auto` decided once, before the run ([`hexrobust::engine::decide_backend`]),
@@ -37,25 +37,6 @@ fn write_whole(dir: ReportDir, fill: impl FnOnce(&Path) -> Result<()>) -> Result
     fill(dir.path())?;
     dir.commit()?;
     Ok(())
-}
-
-fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
-    if !std::io::stderr().is_terminal() {
-        return None;
-    }
-    let pb = indicatif::ProgressBar::new(total);
-    pb.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} instances  {rate}  ETA {eta}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            // whole instances per second (indicatif's {per_sec} prints four decimals)
-            .with_key(
-                "rate",
-                |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
-                    let _ = write!(w, "{:.0} instances/s", s.per_sec());
-                },
-            ),
-    );
-    Some(pb)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -107,7 +88,8 @@ pub fn run(
     if plan.shard.is_some() && mc.target.is_some() {
         warn!("notice: the target half-width is checked per shard, not over the merged run");
     }
-    let pb = progress_bar(range.end - range.start);
+    let total = range.end - range.start;
+    let mut bar = Bar::new(false);
     let outcome = montecarlo::simulate(
         study,
         mc,
@@ -116,15 +98,9 @@ pub fn run(
         range.clone(),
         backend,
         adapter,
-        |done| {
-            if let Some(pb) = &pb {
-                pb.set_position(done);
-            }
-        },
+        |done| bar.set("instances", done, total),
     )?;
-    if let Some(pb) = pb {
-        pb.finish_and_clear();
-    }
+    drop(bar);
     for n in &outcome.notices {
         warn!("{n}");
     }
@@ -189,8 +165,10 @@ fn run_sweep(
 ) -> Result<()> {
     let out = dir.out().to_path_buf();
     let mut summary = None;
+    let mut bar = Bar::new(false);
     write_whole(dir, |dir| {
         let s = report::sweep::run_and_write(dir, study, sp, instances, seed, backend, adapter, |p| {
+            bar.set("sweep points", p.point as u64 + 1, p.points as u64);
             if p.point == 0 {
                 for n in &p.outcome.notices {
                     warn!("{n}");
@@ -217,17 +195,20 @@ fn run_sweep(
                     )
                 })
                 .collect();
-            say!(
-                "point {}/{}: {}: mean accumulated error {}",
-                p.point,
-                p.points,
-                values.join(", "),
-                errors.join(", ")
-            );
+            bar.suspend(|| {
+                say!(
+                    "point {}/{}: {}: mean accumulated error {}",
+                    p.point,
+                    p.points,
+                    values.join(", "),
+                    errors.join(", ")
+                )
+            });
         })?;
         summary = Some(s);
         Ok(())
     })?;
+    drop(bar);
     if let Some(s) = summary {
         say!(
             "{}: {} sweep points in {:.1} s; table in {}, one report per point beside it",
@@ -256,7 +237,7 @@ fn run_gain_study(
     adapter: Option<&str>,
     dir: ReportDir,
 ) -> Result<()> {
-    let mut pb: Option<Option<indicatif::ProgressBar>> = None;
+    let mut bar = Bar::new(false);
     let done = report::gain_study::run_study(
         study,
         gs,
@@ -266,20 +247,14 @@ fn run_gain_study(
         backend,
         adapter,
         dir,
-        |done, total| {
-            if let Some(pb) = pb.get_or_insert_with(|| progress_bar(total)) {
-                pb.set_position(done);
-            }
-        },
+        |done, total| bar.set("instance runs", done, total),
     )
     .map_err(|e| match e {
         // a study that cannot be run as asked keeps its exit status
         report::ReportError::Run(e) => anyhow::Error::new(e),
         e => anyhow::Error::new(e),
     })?;
-    if let Some(Some(pb)) = pb {
-        pb.finish_and_clear();
-    }
+    drop(bar);
     for n in &done.notices {
         warn!("{n}");
     }
@@ -302,7 +277,8 @@ fn run_gain_study(
 /// `hexrobust merge DIR...`: shards back into the report an unsharded run writes,
 /// every shard checked first ([`shards::read_shards`]).
 pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>, existing: ExistingFiles) -> Result<()> {
-    let set = shards::read_shards(dirs).map_err(|e| match e {
+    let mut bar = Bar::new(false);
+    let set = shards::read_shards_with(dirs, |p| bar.show(&p)).map_err(|e| match e {
         shards::ShardError::Run(e) => anyhow::Error::new(e),
         e => crate::usage(e.to_string()),
     })?;
@@ -314,6 +290,7 @@ pub fn merge(dirs: &[PathBuf], out: Option<PathBuf>, existing: ExistingFiles) ->
             shard.display()
         )));
     }
+    drop(bar);
     let dir = prepare_out(&out, existing)?;
     finish(&set.study, &set.mc, &set.setpoints, &set.rows, &set.run, dir)
 }

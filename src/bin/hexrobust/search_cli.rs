@@ -1,11 +1,13 @@
 //! `hexrobust worst` and `hexrobust rare`: the worst platform of a study's box, and a
 //! failure probability too small to sample plainly.
 
-use crate::{setpoints_for, usage};
+use crate::progress::Bar;
+use crate::{existing_files, setpoints_for, usage};
 use anyhow::Result;
 use hexrobust::analysis::montecarlo::{self, Row};
 use hexrobust::analysis::{rare, worst_case};
 use hexrobust::engine::BackendChoice;
+use hexrobust::report;
 use hexrobust::study::uncertainty::{MonteCarlo, Spec};
 use hexrobust::study::Study;
 use std::path::{Path, PathBuf};
@@ -24,7 +26,15 @@ pub struct Common {
     /// Use the first adapter whose name contains this.
     #[arg(long)]
     adapter: Option<String>,
-    /// Print the results as JSON.
+    /// Report directory [default: reports/<study name>-worst for `worst`,
+    /// reports/<study name>-rare for `rare`].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write the report into an --out that holds files hexrobust did not write,
+    /// keeping them.
+    #[arg(long)]
+    keep_other_files: bool,
+    /// Print summary.json on standard output instead of the table.
     #[arg(long)]
     json: bool,
 }
@@ -177,87 +187,53 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
         ..worst_case::Settings::default()
     };
     settings.check().map_err(|e| usage(format!("--{e}")))?;
+    let out = a
+        .common
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-worst", s.name)));
+    if let Some(d) = &a.against {
+        let same = |p: &Path| p.canonicalize().ok();
+        if same(d).is_some() && same(d) == same(&out) {
+            return Err(usage(format!(
+                "--out {}: is the run given to --against; give the search's report a directory of its own",
+                out.display()
+            )));
+        }
+    }
+    let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
     let sample = match &a.against {
-        Some(dir) => Some(sample_of(dir, &s, &mc)?),
+        Some(d) => Some((sample_of(d, &s, &mc)?, d.as_path())),
         None => None,
     };
-    let mut found = Vec::new();
-    for &c in &controllers {
-        let w = worst_case::search(
-            &s,
-            &mc,
-            &sp,
-            &spec,
-            c,
-            &settings,
-            sample.as_ref().map(|(r, n)| (r.as_slice(), *n)),
-            a.common.backend,
-            a.common.adapter.as_deref(),
-        )?;
-        found.push(w);
-    }
+    let backend = crate::mc_cli::decide_backend(a.common.backend, a.common.adapter.as_deref());
+    let mut bar = Bar::new(a.common.json);
+    let done = report::worst_case::run_and_write(
+        &s,
+        &mc,
+        &sp,
+        &spec,
+        &controllers,
+        &settings,
+        sample.as_ref().map(|((r, n), d)| (r.as_slice(), *n, *d)),
+        backend,
+        a.common.adapter.as_deref(),
+        dir,
+        |p| bar.show(&p),
+    )?;
+    drop(bar);
     if a.common.json {
-        say!("{}", serde_json::to_string_pretty(&found)?);
+        say!("{}", serde_json::to_string_pretty(&done.summary)?);
         return Ok(());
     }
-    let unit = hexrobust::report::montecarlo::unit(&spec.metric);
-    for w in &found {
-        say!(
-            "{} under {}: worst found {} = {:.4} {unit} (margin {:+.4} {unit}: {}) after {} runs, noise draw {}",
-            spec.name,
-            w.controller,
-            w.metric,
-            w.metric_value,
-            w.margin,
-            if w.margin > 0.0 { "fails" } else { "passes" },
-            w.runs,
-            w.noise_index
-        );
-        if let Some(sw) = &w.sampled_worst {
-            say!(
-                "  the sample's worst (instance {} of {}): {:.4} {unit} (margin {:+.4}); the search is {:+.4} {unit} beyond it",
-                sw.instance,
-                sw.of,
-                sw.metric_value,
-                sw.margin,
-                w.margin - sw.margin
-            );
-        }
-        if let Some(r) = &w.replicates {
-            let sampled = match (r.sampled_mean_margin, r.sampled_max_margin) {
-                (Some(m), Some(x)) => format!("; the sample's worst: mean {m:+.4}, largest {x:+.4}"),
-                _ => String::new(),
-            };
-            say!(
-                "  under {} other noise draws: margin mean {:+.4}, smallest {:+.4}{sampled}",
-                r.draws,
-                r.found_mean_margin,
-                r.found_min_margin
-            );
-        }
-        let params: Vec<String> = w
-            .platform
-            .parameters
-            .iter()
-            .map(|(k, v)| format!("{k} = {v:.6}"))
-            .collect();
-        say!("  platform: {}", params.join(", "));
-        let every: Vec<String> = w
-            .every_controller
-            .iter()
-            .map(|u| {
-                format!(
-                    "{} {:.4} {unit}{}",
-                    u.controller,
-                    u.metric,
-                    if u.fails { " (fails)" } else { "" }
-                )
-            })
-            .collect();
-        say!("  on that platform: {}", every.join(", "));
-        let trace: Vec<String> = w.trace.iter().map(|g| format!("{:+.4}", g.best)).collect();
-        say!("  best margin by generation: {}", trace.join(" "));
-    }
+    say!("{}", report::worst_case::table(&s, &done.summary).trim_end());
+    say!(
+        "{} runs on {} in {:.1} s; report written to {}",
+        done.summary.results.iter().map(|r| r.found.runs).sum::<u64>(),
+        done.summary.run.engine,
+        done.summary.run.seconds,
+        done.out.join("report.html").display()
+    );
     Ok(())
 }
 
@@ -274,117 +250,50 @@ pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
         ..rare::Settings::default()
     };
     settings.check().map_err(|e| usage(format!("--{e}")))?;
-    let plain = match a.plain {
-        Some(0) => return Err(usage("--plain 0: give the number of plain instances, at least 1")),
-        Some(n) => Some((
-            n,
-            montecarlo::simulate(
-                &s,
-                &mc,
-                &sp,
-                n,
-                0..n,
-                a.common.backend,
-                a.common.adapter.as_deref(),
-                |_| {},
-            )?,
-        )),
-        None => None,
-    };
-    #[derive(serde::Serialize)]
-    struct Out {
-        controller: String,
-        spec: String,
-        subset: rare::Estimate,
-        plain: Option<Plain>,
+    if a.plain == Some(0) {
+        return Err(usage("--plain 0: give the number of plain instances, at least 1"));
     }
-    #[derive(serde::Serialize)]
-    struct Plain {
-        instances: u64,
-        failures: u64,
-        probability: f64,
-        ci95: Option<[f64; 2]>,
-        resolution: Option<String>,
-    }
-    let m = montecarlo::metric_index(&spec.metric).expect("a validated spec names a metric");
-    let mut out = Vec::new();
-    for &c in &controllers {
-        let e = rare::estimate(
-            &s,
-            &mc,
-            &sp,
-            &spec,
-            c,
-            &settings,
-            a.common.backend,
-            a.common.adapter.as_deref(),
-        )?;
-        let p = plain.as_ref().map(|(n, o)| {
-            let k = o
-                .rows
-                .iter()
-                .filter(|r| r.runs[c].diverged || spec.fails(r.metric(c, m)))
-                .count() as u64;
-            Plain {
-                instances: *n,
-                failures: k,
-                probability: k as f64 / *n as f64,
-                ci95: hexrobust::analysis::stats::clopper_pearson(k, *n, 0.95),
-                resolution: rare::resolution(k, *n),
-            }
-        });
-        out.push(Out {
-            controller: s.controllers[c].name.clone(),
-            spec: spec.name.clone(),
-            subset: e,
-            plain: p,
-        });
+    let out = a
+        .common
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-rare", s.name)));
+    let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
+    let backend = crate::mc_cli::decide_backend(a.common.backend, a.common.adapter.as_deref());
+    let mut bar = Bar::new(a.common.json);
+    let done = report::rare::run_and_write(
+        &s,
+        &mc,
+        &sp,
+        &spec,
+        &controllers,
+        &settings,
+        a.plain,
+        backend,
+        a.common.adapter.as_deref(),
+        dir,
+        |p| bar.show(&p),
+    )?;
+    drop(bar);
+    for n in &done.notices {
+        warn!("{n}");
     }
     if a.common.json {
-        say!("{}", serde_json::to_string_pretty(&out)?);
+        say!("{}", serde_json::to_string_pretty(&done.summary)?);
         return Ok(());
     }
-    for o in &out {
-        let e = &o.subset;
-        say!(
-            "{} under {}: P(fail) = {:.3e} by subset simulation (coefficient of variation {:.2}; {} levels of {} runs, {} runs){}",
-            o.spec,
-            o.controller,
-            e.probability,
-            e.cov,
-            e.levels.len(),
-            e.settings.per_level,
-            e.runs,
-            if e.reached {
-                String::new()
-            } else {
-                format!(
-                    "; the last threshold {:.4} did not reach the spec's: an upper bound",
-                    e.levels.last().map_or(f64::NAN, |l| l.threshold)
-                )
-            }
-        );
-        let lv: Vec<String> = e
-            .levels
+    say!("{}", report::rare::table(&s, &done.summary).trim_end());
+    say!(
+        "{} runs on {} in {:.1} s; report written to {}",
+        done.summary
+            .results
             .iter()
-            .map(|l| format!("{:.4} ({:.3}, γ {:.2})", l.threshold, l.probability, l.gamma))
-            .collect();
-        say!(
-            "  thresholds on the margin (conditional probability, chain correlation): {}",
-            lv.join(", ")
-        );
-        if let Some(p) = &o.plain {
-            let ci = p
-                .ci95
-                .map_or(String::new(), |[lo, hi]| format!(" [{lo:.2e}, {hi:.2e}]"));
-            say!(
-                "  plain sampling: {}/{} = {:.3e}{ci}{}",
-                p.failures,
-                p.instances,
-                p.probability,
-                p.resolution.as_ref().map_or(String::new(), |r| format!("; {r}"))
-            );
-        }
-    }
+            .map(|r| r.subset.runs as u64)
+            .sum::<u64>()
+            + done.summary.plain_instances.unwrap_or(0) * s.controllers.len() as u64,
+        done.summary.run.engine,
+        done.summary.run.seconds,
+        done.out.join("report.html").display()
+    );
     Ok(())
 }

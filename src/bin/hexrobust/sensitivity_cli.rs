@@ -86,6 +86,8 @@ pub fn run(a: Args) -> Result<()> {
         resamples: a.bootstrap,
         seed,
     };
+    let total = design.evaluations();
+    let mut bar = crate::progress::Bar::new(a.json);
     let done = report::sobol::run_and_write(
         &study,
         &mc,
@@ -95,8 +97,9 @@ pub fn run(a: Args) -> Result<()> {
         backend,
         a.adapter.as_deref(),
         dir,
-        |_| {},
+        |done| bar.set("parameter points", done, total),
     )?;
+    drop(bar);
     for n in &done.notices {
         warn!("{n}");
     }
