@@ -41,13 +41,15 @@ impl Bar {
             );
             pb
         });
-        if bar.length() != Some(total) {
-            bar.set_length(total);
-        }
         if bar.message() != stage {
             bar.set_message(stage.to_string());
         }
-        bar.set_position(done);
+        // the length and the position together, so that no frame shows one stage's
+        // count against another's length
+        bar.update(|s| {
+            s.set_len(total);
+            s.set_pos(done);
+        });
     }
 
     /// Shows a library's [`Progress`].
