@@ -416,4 +416,54 @@ mod tests {
         );
         assert!(h.contains("<p class=\"note\">a note</p>"));
     }
+
+    /// A worst-case search's rows say whether a platform in the box fails, and a subset
+    /// simulation's rows mark an upper bound as one.
+    #[test]
+    fn the_box_shows_worst_case_and_rare_rows() {
+        use crate::analysis::rare::{Estimate, Settings};
+        use crate::analysis::verdict::{of_rare, rare_row, WorstCaseRow};
+        let mut v = crate::analysis::verdict::of_rare(Vec::new());
+        let row = |controller: &str, margin: f64| WorstCaseRow {
+            spec: "leg error".into(),
+            controller: controller.into(),
+            metric: "peak_leg_error_mm".into(),
+            metric_value: 0.5 + margin,
+            margin,
+            fails_in_box: margin > 0.0,
+            sampled_worst: None,
+            beyond_sample: None,
+            replicate_min_margin: None,
+            fails_under_every_draw: None,
+        };
+        v.worst_case = vec![row("pi", 0.25), row("smc", -0.125)];
+        let h = html(&v, &|n| n.to_uppercase(), &[]);
+        assert!(h.contains("0.7500 mm") && h.contains("+0.2500 mm"), "{h}");
+        assert!(h.contains("−0.1250 mm") && h.contains("none found"), "{h}");
+        assert!(!h.contains("nothing") && !h.contains("no failure specs"), "{h}");
+        let spec = Spec {
+            name: "rare".into(),
+            metric: "mean_abs_error_sum_mm".into(),
+            above: Some(3.0),
+            below: None,
+            max_probability: Some(1e-3),
+            gate: false,
+        };
+        let e = Estimate {
+            probability: 2e-6,
+            cov: 0.5,
+            levels: Vec::new(),
+            runs: 2750,
+            reached: false,
+            settings: Settings::default(),
+            engine: None,
+        };
+        let h = html(
+            &of_rare(vec![rare_row(&spec, "smc", &e, None)]),
+            &|n| n.to_uppercase(),
+            &[],
+        );
+        assert!(h.contains("≤ 2.00e-6 (upper bound)"), "{h}");
+        assert!(h.contains("[0, ") && h.contains(">met<"), "{h}");
+    }
 }

@@ -125,14 +125,15 @@ enum Command {
         json: bool,
     },
     /// Search the uncertainty box for the platform that fails a spec by the most
-    /// (differential evolution; one engine batch per generation), per controller.
+    /// (differential evolution; one engine batch per generation), per controller, and
+    /// write its report.
     Worst {
         study: PathBuf,
         #[command(flatten)]
         args: search_cli::WorstArgs,
     },
     /// Estimate a failure probability too small for plain sampling, by subset
-    /// simulation.
+    /// simulation, and write its report.
     Rare {
         study: PathBuf,
         #[command(flatten)]
