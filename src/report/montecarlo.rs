@@ -283,7 +283,9 @@ impl Axis {
         match &self.scale {
             Scale::Linear => tick(v, tick_decimals(self.lo, self.hi)),
             Scale::Log => short(v),
-            Scale::Counts => format!("{v:.0}"),
+            // whole numbers only: a short axis (three levels) is not ticked 0, 0, 1, 2, 2
+            Scale::Counts if (v - v.round()).abs() < 1e-9 => format!("{v:.0}"),
+            Scale::Counts => String::new(),
             Scale::Categories(names) => {
                 let n = names.len();
                 let i = v.round();
