@@ -13,23 +13,45 @@
 //! joints on one angle. With the factor, the x–z plane is a mirror plane mapping legs
 //! 1↔6, 2↔5 and 3↔4 — the pairing the paper reports.
 //!
+//! A platform that is not of this symmetric form is given by its twelve joints
+//! directly ([`JointLayout::Explicit`]): six base joints in frame B and six platform
+//! joints in frame P. Both forms reach the kinematics, the kernels and the shader the
+//! same way, as the joint coordinates of [`Geometry::joints`].
+//!
 //! Lengths are in metres and angles in radians inside the library; the study file and
 //! the CLI speak millimetres and degrees.
 
 use crate::model::real::Real;
 
+/// Where the twelve joints are (SI units: metres, radians).
+#[derive(Clone, Debug, PartialEq)]
+pub enum JointLayout {
+    /// The paper's symmetric layout: joints in pairs on two circles (eqs 3–6).
+    Symmetric {
+        /// Base joint circle radius r_B (m).
+        r_base_m: f64,
+        /// Platform joint circle radius r_P (m).
+        r_platform_m: f64,
+        /// Angle between the two joints of a base pair, θ_B (rad).
+        theta_base_rad: f64,
+        /// Angle between the two joints of a platform pair, θ_P (rad).
+        theta_platform_rad: f64,
+    },
+    /// Any layout: the base joints `b_i` in frame B and the platform joints `p_i` in
+    /// frame P (m), leg i joining `b_i` to `p_i`.
+    Explicit {
+        base_m: [[f64; 3]; 6],
+        platform_m: [[f64; 3]; 6],
+    },
+}
+
 /// Validated geometry in SI units (metres, radians).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Geometry {
-    /// Base joint circle radius r_B (m).
-    pub r_base_m: f64,
-    /// Platform joint circle radius r_P (m).
-    pub r_platform_m: f64,
-    /// Angle between the two joints of a base pair, θ_B (rad).
-    pub theta_base_rad: f64,
-    /// Angle between the two joints of a platform pair, θ_P (rad).
-    pub theta_platform_rad: f64,
-    /// Height of the platform joint plane above the base joint plane at home (m).
+    /// The joints.
+    pub layout: JointLayout,
+    /// Height of the platform frame's origin above the base frame's at home (m): the
+    /// home pose is `[0, 0, home_height, 0, 0, 0]`.
     pub home_height_m: f64,
     /// Shortest leg length, actuator fully retracted (m).
     pub stroke_min_m: f64,
@@ -50,13 +72,10 @@ pub struct Joints<T> {
 }
 
 impl Geometry {
-    /// Angle Λ_i (base, `base = true`) or λ_i of joint `i` (0-based leg index).
-    pub fn joint_angle(&self, leg: usize, base: bool) -> f64 {
-        let theta = if base {
-            self.theta_base_rad
-        } else {
-            self.theta_platform_rad
-        };
+    /// Angle Λ_i (base, `base = true`) or λ_i of joint `i` (0-based leg index) of the
+    /// symmetric layout with pair angles `theta_base_rad` and `theta_platform_rad`.
+    pub fn joint_angle(theta_base_rad: f64, theta_platform_rad: f64, leg: usize, base: bool) -> f64 {
+        let theta = if base { theta_base_rad } else { theta_platform_rad };
         let i = leg + 1; // the paper counts legs from 1
         let odd = if i % 2 == 1 { i } else { i - 1 };
         let first = odd as f64 * std::f64::consts::FRAC_PI_3 - theta / 2.0;
@@ -64,6 +83,24 @@ impl Geometry {
             first
         } else {
             first + theta
+        }
+    }
+
+    /// The home pose `[0, 0, home_height, 0, 0, 0]` (m, rad).
+    pub fn home_pose(&self) -> [f64; 6] {
+        [0.0, 0.0, self.home_height_m, 0.0, 0.0, 0.0]
+    }
+
+    /// The same platform with its joints given explicitly ([`JointLayout::Explicit`]),
+    /// at the coordinates [`Geometry::joints`] gives in `f64`.
+    pub fn explicit(&self) -> Geometry {
+        let j = self.joints::<f64>();
+        Geometry {
+            layout: JointLayout::Explicit {
+                base_m: j.base,
+                platform_m: j.platform,
+            },
+            ..self.clone()
         }
     }
 
@@ -93,23 +130,37 @@ impl Geometry {
         (closest(&j.base), closest(&j.platform))
     }
 
-    /// Joint positions at precision `T`.
+    /// Joint positions at precision `T`. The symmetric layout's are computed in `f64`
+    /// and then rounded to `T`, the explicit layout's rounded to `T` as given, so an
+    /// explicit layout holding the symmetric one's `f64` joints gives the same joints
+    /// at every precision, bit for bit.
     pub fn joints<T: Real>(&self) -> Joints<T> {
         let mut base = [[T::zero(); 3]; 6];
         let mut platform = [[T::zero(); 3]; 6];
-        for leg in 0..6 {
-            let a = self.joint_angle(leg, true);
-            let b = self.joint_angle(leg, false);
-            base[leg] = [
-                T::c(self.r_base_m * a.cos()),
-                T::c(self.r_base_m * a.sin()),
-                T::zero(),
-            ];
-            platform[leg] = [
-                T::c(self.r_platform_m * b.cos()),
-                T::c(self.r_platform_m * b.sin()),
-                T::zero(),
-            ];
+        match &self.layout {
+            JointLayout::Symmetric {
+                r_base_m,
+                r_platform_m,
+                theta_base_rad,
+                theta_platform_rad,
+            } => {
+                for leg in 0..6 {
+                    let a = Geometry::joint_angle(*theta_base_rad, *theta_platform_rad, leg, true);
+                    let b = Geometry::joint_angle(*theta_base_rad, *theta_platform_rad, leg, false);
+                    base[leg] = [T::c(r_base_m * a.cos()), T::c(r_base_m * a.sin()), T::zero()];
+                    platform[leg] = [
+                        T::c(r_platform_m * b.cos()),
+                        T::c(r_platform_m * b.sin()),
+                        T::zero(),
+                    ];
+                }
+            }
+            JointLayout::Explicit { base_m, platform_m } => {
+                for leg in 0..6 {
+                    base[leg] = base_m[leg].map(T::c);
+                    platform[leg] = platform_m[leg].map(T::c);
+                }
+            }
         }
         Joints {
             base,
@@ -123,10 +174,12 @@ impl Geometry {
 #[cfg(test)]
 pub(crate) fn paper_geometry() -> Geometry {
     Geometry {
-        r_base_m: 0.170,
-        r_platform_m: 0.130,
-        theta_base_rad: 96f64.to_radians(),
-        theta_platform_rad: 23f64.to_radians(),
+        layout: JointLayout::Symmetric {
+            r_base_m: 0.170,
+            r_platform_m: 0.130,
+            theta_base_rad: 96f64.to_radians(),
+            theta_platform_rad: 23f64.to_radians(),
+        },
         home_height_m: 0.480,
         stroke_min_m: 0.3948,
         stroke_max_m: 0.598,
@@ -151,7 +204,8 @@ mod tests {
                 assert!((a[1] + b[1]).abs() < 1e-15, "leg {leg}: y {} vs {}", a[1], -b[1]);
             }
         }
-        let deg = |leg, base| g.joint_angle(leg, base).to_degrees();
+        let deg =
+            |leg, base| Geometry::joint_angle(96f64.to_radians(), 23f64.to_radians(), leg, base).to_degrees();
         assert!((deg(2, true) - deg(0, true) - 120.0).abs() < 1e-12);
         assert!((deg(1, true) - deg(0, true) - 96.0).abs() < 1e-12);
         assert!((deg(1, false) - deg(0, false) - 23.0).abs() < 1e-12);
@@ -168,8 +222,12 @@ mod tests {
             "{p}"
         );
         let flat = Geometry {
-            theta_base_rad: 0.0,
-            theta_platform_rad: 120f64.to_radians(),
+            layout: JointLayout::Symmetric {
+                r_base_m: 0.170,
+                r_platform_m: 0.130,
+                theta_base_rad: 0.0,
+                theta_platform_rad: 120f64.to_radians(),
+            },
             ..g
         };
         let (b, p) = flat.min_joint_spacing_m();

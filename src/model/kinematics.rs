@@ -181,6 +181,106 @@ pub fn pose_jacobian_and_lengths<T: Real>(joints: &Joints<T>, pose: &Pose<T>) ->
     (ja, q.map(norm))
 }
 
+/// The 1-norm condition number `‖J‖₁ ‖J⁻¹‖₁` of the Jacobian of eq 13 at `pose`, its
+/// rotational columns divided by `length_m` (the platform's size) so that every entry
+/// is dimensionless and the number does not depend on the unit of length. Infinite
+/// where the Jacobian is singular: the legs then cannot hold the platform in some
+/// direction, and forward kinematics has no unique answer near the pose.
+pub fn jacobian_condition(joints: &Joints<f64>, pose: &Pose<f64>, length_m: f64) -> f64 {
+    let mut j = jacobian(joints, pose);
+    for row in j.iter_mut() {
+        for x in row[3..].iter_mut() {
+            *x /= length_m;
+        }
+    }
+    let norm1 = |cols: &dyn Fn(usize, usize) -> f64| {
+        (0..6)
+            .map(|c| (0..6).map(|r| cols(r, c).abs()).sum::<f64>())
+            .fold(0.0f64, f64::max)
+    };
+    let mut inv = [[0.0; 6]; 6];
+    for k in 0..6 {
+        let mut e = [0.0; 6];
+        e[k] = 1.0;
+        match solve6(j, e) {
+            Ok(col) if col.iter().all(|x| x.is_finite()) => {
+                for r in 0..6 {
+                    inv[r][k] = col[r];
+                }
+            }
+            _ => return f64::INFINITY,
+        }
+    }
+    norm1(&|r, c| j[r][c]) * norm1(&|r, c| inv[r][c])
+}
+
+/// The rotation `R(α, β, γ)` of eq 8 and its first and second time derivatives along a
+/// path whose Euler angles have rates `rate` and accelerations `acc` (rad/s, rad/s²),
+/// by the product rule on `R_z(α) R_y(β) R_x(γ)`:
+///
+/// ```text
+/// Ṙ = Σ_k ∂_k R θ̇_k,      R̈ = Σ_k ∂_k R θ̈_k + Σ_k Σ_m ∂_k ∂_m R θ̇_k θ̇_m
+/// ```
+///
+/// where `∂_k` differentiates the k-th elementary rotation (so `∂_k ∂_m R` has two
+/// factors differentiated once, or one twice when k = m).
+pub fn rotation_rates(angles: [f64; 3], rate: [f64; 3], acc: [f64; 3]) -> [[[f64; 3]; 3]; 3] {
+    // each elementary rotation and its first and second derivatives in its angle
+    let elementary = |axis: usize, t: f64| -> [[[f64; 3]; 3]; 3] {
+        let (s, c) = t.sin_cos();
+        match axis {
+            0 => [
+                [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+                [[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]],
+                [[-c, s, 0.0], [-s, -c, 0.0], [0.0, 0.0, 0.0]],
+            ],
+            1 => [
+                [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
+                [[-s, 0.0, c], [0.0, 0.0, 0.0], [-c, 0.0, -s]],
+                [[-c, 0.0, -s], [0.0, 0.0, 0.0], [s, 0.0, -c]],
+            ],
+            _ => [
+                [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]],
+                [[0.0, 0.0, 0.0], [0.0, -s, -c], [0.0, c, -s]],
+                [[0.0, 0.0, 0.0], [0.0, -c, s], [0.0, -s, -c]],
+            ],
+        }
+    };
+    let f = [
+        elementary(0, angles[0]),
+        elementary(1, angles[1]),
+        elementary(2, angles[2]),
+    ];
+    let mul = |a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]| -> [[f64; 3]; 3] {
+        std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+    };
+    // the product with factor k differentiated `d[k]` times
+    let product = |d: [usize; 3]| mul(&mul(&f[0][d[0]], &f[1][d[1]]), &f[2][d[2]]);
+    let mut r1 = [[0.0; 3]; 3];
+    let mut r2 = [[0.0; 3]; 3];
+    let axpy = |out: &mut [[f64; 3]; 3], m: [[f64; 3]; 3], w: f64| {
+        for i in 0..3 {
+            for j in 0..3 {
+                out[i][j] += w * m[i][j];
+            }
+        }
+    };
+    for k in 0..3 {
+        let mut d = [0; 3];
+        d[k] = 1;
+        let dk = product(d);
+        axpy(&mut r1, dk, rate[k]);
+        axpy(&mut r2, dk, acc[k]);
+        for m in 0..3 {
+            let mut d = [0; 3];
+            d[k] += 1;
+            d[m] += 1;
+            axpy(&mut r2, product(d), rate[k] * rate[m]);
+        }
+    }
+    [product([0, 0, 0]), r1, r2]
+}
+
 /// Why forward kinematics gave no pose.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum FkError {
@@ -381,6 +481,97 @@ mod tests {
             // at α=β=0, E = [ẑ, ŷ, x̂]: the α column is the ω_z column
             assert!((jt[i][5] - jp[i][3]).abs() < 1e-15);
         }
+    }
+
+    /// Forward kinematics inverts inverse kinematics on a platform without symmetry:
+    /// joints off any circle, at different heights, from poses that tilt and turn.
+    #[test]
+    fn fk_inverts_ik_on_an_asymmetric_platform() {
+        let mm = |p: [f64; 3]| p.map(|x| x * 1e-3);
+        let joints = Joints {
+            base: [
+                [175.0, 20.0, 0.0],
+                [-60.0, 150.0, 5.0],
+                [-95.0, 135.0, 0.0],
+                [-110.0, -120.0, -4.0],
+                [-70.0, -160.0, 0.0],
+                [150.0, -70.0, 2.0],
+            ]
+            .map(mm),
+            platform: [
+                [120.0, 70.0, 0.0],
+                [105.0, 85.0, -3.0],
+                [-115.0, 45.0, 0.0],
+                [-20.0, -125.0, 6.0],
+                [10.0, -130.0, 0.0],
+                [125.0, -30.0, 0.0],
+            ]
+            .map(mm),
+            stroke_min: 0.3948,
+            stroke_max: 0.598,
+        };
+        let home = [0.0, 0.0, 0.48, 0.0, 0.0, 0.0];
+        let opts = FkOptions::for_precision::<f64>();
+        for pose in [
+            home,
+            [0.03, -0.02, 0.5, 0.1, -0.05, 0.08],
+            [-0.04, 0.05, 0.46, -0.2, 0.1, -0.1],
+            [0.0, 0.0, 0.52, 0.0, 0.15, 0.0],
+        ] {
+            let l = inverse(&joints, &pose).unwrap();
+            let (got, _) = forward(&joints, &l, &home, opts).unwrap();
+            for k in 0..6 {
+                assert!((got[k] - pose[k]).abs() < 1e-10, "{pose:?}: {got:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn rotation_rates_are_the_derivatives_of_the_rotation() {
+        // a path through the angles: θ(t) = θ0 + θ̇ t + θ̈ t²/2
+        let (a0, w, e) = ([0.3, -0.2, 0.4], [0.7, -1.1, 0.5], [2.0, 0.9, -1.3]);
+        let at = |t: f64| -> [f64; 3] { std::array::from_fn(|k| a0[k] + w[k] * t + 0.5 * e[k] * t * t) };
+        let [r, r1, r2] = rotation_rates(a0, w, e);
+        let rot = |a: [f64; 3]| rotation(a[0], a[1], a[2]);
+        let h = 1e-4;
+        let (p, m) = (rot(at(h)), rot(at(-h)));
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((r[i][j] - rot(a0)[i][j]).abs() < 1e-15);
+                let d1 = (p[i][j] - m[i][j]) / (2.0 * h);
+                let d2 = (p[i][j] - 2.0 * r[i][j] + m[i][j]) / (h * h);
+                assert!((d1 - r1[i][j]).abs() < 1e-7, "Ṙ[{i}][{j}] {} vs {d1}", r1[i][j]);
+                assert!((d2 - r2[i][j]).abs() < 1e-5, "R̈[{i}][{j}] {} vs {d2}", r2[i][j]);
+            }
+        }
+        // at rest the rates vanish
+        let [_, z1, z2] = rotation_rates(a0, [0.0; 3], [0.0; 3]);
+        assert!(z1.iter().chain(&z2).flatten().all(|x| *x == 0.0));
+    }
+
+    #[test]
+    fn the_jacobian_condition_is_finite_at_home_and_infinite_for_parallel_legs() {
+        let g = paper_geometry();
+        let j = g.joints::<f64>();
+        let k = jacobian_condition(&j, &home(), 0.130);
+        eprintln!("the paper's platform at home: condition number {k:.2}");
+        assert!(k.is_finite() && k > 1.0 && k < 100.0, "{k}");
+        // the same in millimetres: the scaling makes the number unit-free
+        let mm = Joints {
+            base: j.base.map(|b| b.map(|x| x * 1e3)),
+            platform: j.platform.map(|p| p.map(|x| x * 1e3)),
+            stroke_min: j.stroke_min * 1e3,
+            stroke_max: j.stroke_max * 1e3,
+        };
+        let h = home();
+        let k_mm = jacobian_condition(&mm, &[h[0], h[1], h[2] * 1e3, 0.0, 0.0, 0.0], 130.0);
+        assert!((k_mm - k).abs() < 1e-9 * k, "{k_mm} vs {k}");
+        // every leg vertical: nothing resists a sideways push
+        let vertical = Joints {
+            platform: j.base,
+            ..j
+        };
+        assert!(jacobian_condition(&vertical, &home(), 0.17) > 1e12);
     }
 
     #[test]

@@ -12,7 +12,7 @@ use super::summary::fmt_num;
 use super::{find, ControllerResult};
 use crate::model::controller::Text;
 use crate::model::controller::{shown, Law};
-use crate::study::{NamedController, Study, FK_ITERATIONS};
+use crate::study::{NamedController, Study, StudyPath, FK_ITERATIONS};
 use serde_json::Value;
 use std::fmt::Write as _;
 
@@ -97,11 +97,19 @@ fn calibration_html(study: &Study, results: &[ControllerResult], h: &mut String)
         );
         return;
     }
-    let _ = writeln!(
-        h,
-        "<p>{} of the study's values are calibrations {CALIBRATION_BADGE}: the paper is silent on them, and they were fitted (a grid search over these values with the rest fixed) so that the nominal runs land near the paper's headline figures. They are neither measurements nor predictions, and are highlighted in the parameters table below.</p>",
-        calibrated.len()
-    );
+    if study.paper.is_some() {
+        let _ = writeln!(
+            h,
+            "<p>{} of the study's values are calibrations {CALIBRATION_BADGE}: the paper is silent on them, and they were fitted (a grid search over these values with the rest fixed) so that the nominal runs land near the paper's headline figures. They are neither measurements nor predictions, and are highlighted in the parameters table below.</p>",
+            calibrated.len()
+        );
+    } else {
+        let _ = writeln!(
+            h,
+            "<p>{} of the study's values are calibrations {CALIBRATION_BADGE} (its study.calibrated list): fitted rather than measured or sourced. They are highlighted in the parameters table below.</p>",
+            calibrated.len()
+        );
+    }
     let raw = study.written_json();
     h.push_str("<table class=\"calibrated\">\n<tr><th>calibrated field</th><th>value</th><th>what it sets</th></tr>\n");
     for field in calibrated {
@@ -161,7 +169,6 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
     // every value from the validated study, converted back to the file's units
     let g = &study.geometry;
     let a = &study.actuator;
-    let t = &study.path;
     let control_rate_hz = 1.0 / study.dt_s;
     let log_rate_hz = control_rate_hz / study.log_every.max(1) as f64;
     let mut h = String::from("<section class=\"model\" id=\"model\">\n<h2>Model and calibration</h2>\n");
@@ -299,25 +306,36 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
     }
 
     h.push_str("<h3>Path</h3>\n");
-    para(
-        &mut h,
-        &format!(
-            "The platform holds for {} s, sweeps {} mm along +x at {} mm/s{}, holds {} s, steps {} mm in z at {} mm/s{}, holds {} s, sweeps back along −x and holds {} s, with its orientation constant: {} s in all. Each move's speed rises from 0 and falls back along raised-cosine blends ({} s for the sweeps, {} s for the z step), so the set-points' accelerations exist. Leg set-points l_d, l̇_d, l̈_d follow by inverse kinematics.",
-            v(t.hold_start_s),
-            si(t.sweep_length_m * 1e3),
-            si(t.sweep_speed_m_s * 1e3),
-            cal("trajectory.sweep_speed_mm_s"),
-            v(t.hold_between_s),
-            si(t.z_step_m * 1e3),
-            si(t.z_speed_m_s * 1e3),
-            cal("trajectory.z_speed_mm_s"),
-            v(t.hold_between_s),
-            v(t.hold_end_s),
-            fmt_num(study.path.path().duration_s, 2),
-            v(t.sweep_blend_s),
-            v(t.z_blend_s),
+    match &study.path {
+        StudyPath::Inspection(t) => para(
+            &mut h,
+            &format!(
+                "The platform holds for {} s, sweeps {} mm along +x at {} mm/s{}, holds {} s, steps {} mm in z at {} mm/s{}, holds {} s, sweeps back along −x and holds {} s, with its orientation constant: {} s in all. Each move's speed rises from 0 and falls back along raised-cosine blends ({} s for the sweeps, {} s for the z step), so the set-points' accelerations exist. Leg set-points l_d, l̇_d, l̈_d follow by inverse kinematics.",
+                v(t.hold_start_s),
+                si(t.sweep_length_m * 1e3),
+                si(t.sweep_speed_m_s * 1e3),
+                cal("trajectory.sweep_speed_mm_s"),
+                v(t.hold_between_s),
+                si(t.z_step_m * 1e3),
+                si(t.z_speed_m_s * 1e3),
+                cal("trajectory.z_speed_mm_s"),
+                v(t.hold_between_s),
+                v(t.hold_end_s),
+                fmt_num(study.path.duration_s(), 2),
+                v(t.sweep_blend_s),
+                v(t.z_blend_s),
+            ),
         ),
-    );
+        StudyPath::Csv { file, spline } => para(
+            &mut h,
+            &format!(
+                "The platform follows the {} poses of {} over {} s. Each of the six pose coordinates is interpolated between the samples by a cubic spline with zero rate at the first and the last sample, so the pose, its rate and its second derivative are continuous and the set-points' accelerations exist. Leg set-points l_d, l̇_d, l̈_d follow by inverse kinematics, with the rotation's rates where the orientation changes; every control step's set-point is checked against the stroke.",
+                spline.times().len(),
+                file.display(),
+                fmt_num(study.path.duration_s(), 2),
+            ),
+        ),
+    }
 
     h.push_str("<h3>What is measured</h3>\n");
     para(

@@ -2338,7 +2338,12 @@ fn parameters_html(study: &Study, mc: &MonteCarlo) -> String {
     if !study.calibrated.is_empty() {
         let _ = write!(
             h,
-            " Rows marked {CALIBRATION_BADGE} are calibrations (the study's <code>study.calibrated</code> list): fitted so that the nominal runs land near the paper's figures."
+            " Rows marked {CALIBRATION_BADGE} are calibrations (the study's <code>study.calibrated</code> list): {}.",
+            if study.paper.is_some() {
+                "fitted so that the nominal runs land near the paper's figures"
+            } else {
+                "fitted rather than measured or sourced"
+            }
         );
     }
     h.push_str("</p>\n<table class=\"parameters\">\n<tr><th>section</th><th>key (unit in the name)</th><th>value</th></tr>\n");

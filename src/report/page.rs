@@ -166,10 +166,17 @@ fn parameters_html(study: &Study) -> String {
     let raw = study.written_json();
     let n = study.calibrated.len();
     let mut h = String::new();
-    if n > 0 {
+    if n > 0 && study.paper.is_some() {
         let _ = writeln!(
             h,
             "<p class=\"note\">Rows marked {CALIBRATION_BADGE} (highlighted) are calibrations: {} value{} fitted so that the nominal runs land near the paper's headline figures, not sourced from the paper or the vendor, nor chosen independently (the study's <code>study.calibrated</code> list). Agreement with the paper on the figures they were fitted to is by construction; see “Model and calibration”.</p>",
+            n,
+            if n == 1 { "" } else { "s" }
+        );
+    } else if n > 0 {
+        let _ = writeln!(
+            h,
+            "<p class=\"note\">Rows marked {CALIBRATION_BADGE} (highlighted) are calibrations: {} value{} fitted rather than measured or sourced (the study's <code>study.calibrated</code> list); see “Model and calibration”.</p>",
             n,
             if n == 1 { "" } else { "s" }
         );

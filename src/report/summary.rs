@@ -234,14 +234,19 @@ pub(crate) fn definitions(study: &Study) -> Vec<(&'static str, String)> {
 }
 
 /// The closing line of the terminal table about the calibrated parameters, pointing
-/// to `see` (e.g. " (see report.html)"); `None` where the study marks none.
+/// to `see` (e.g. " (see report.html)"); `None` where the study marks none. It names
+/// the paper only where the study has `[paper]`.
 pub(crate) fn calibration_line(study: &Study, see: &str) -> Option<String> {
     let n = study.calibrated.len();
+    let s = if n == 1 { "" } else { "s" };
     (n > 0).then(|| {
-        format!(
-            "Calibrated to the paper's figures: {n} parameter{}{see}; the simulated figures are a calibration, not a prediction.",
-            if n == 1 { "" } else { "s" }
-        )
+        if study.paper.is_some() {
+            format!(
+                "Calibrated to the paper's figures: {n} parameter{s}{see}; the simulated figures are a calibration, not a prediction."
+            )
+        } else {
+            format!("Calibrated: {n} parameter{s}{see} fitted, not measured (study.calibrated).")
+        }
     })
 }
 

@@ -754,3 +754,52 @@ fn axis_ranges_stay_drawable() {
     // ordinary ranges are the plain 5 % padding
     assert_eq!(padded(Some((0.0, 10.0))), (-0.5, 10.5));
 }
+
+/// A study without `[paper]` — here the paper's experiment with a heavier actuator,
+/// which loses the paper's claims ([`crate::study::inherit`]) — writes no paper
+/// comparison and no word of a calibration to the paper: not in the terminal table,
+/// not on the page, not in summary.json.
+#[test]
+fn a_study_without_paper_claims_no_comparison_and_no_calibration_to_the_paper() {
+    let dir = scratch("no-paper");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("paper.toml"), PAPER).unwrap();
+    std::fs::write(
+        dir.join("mine.toml"),
+        "extends = \"paper.toml\"\n[study]\nname = \"mine\"\n[actuator]\nmass_kg = 8.0\n",
+    )
+    .unwrap();
+    let mine = Study::load(&dir.join("mine.toml")).unwrap();
+    assert!(mine.paper.is_none() && mine.calibrated.is_empty());
+    // the runs are the paper study's: only the study's claims matter here
+    let results = results();
+    let table = comparison_table(&mine, results).to_lowercase();
+    let html = super::page::render(&mine, results, CPU_ENGINE, &[], &[], None, "").to_lowercase();
+    let json = summary_json(&mine, results).to_string().to_lowercase();
+    for text in [&table, &html, &json] {
+        for banned in [
+            "paper vs simulation",
+            "calibrated to the paper",
+            "paper's headline",
+            ">calibration</span>",
+        ] {
+            assert!(
+                !text.contains(banned),
+                "{banned:?} in {}",
+                &text[..text.len().min(400)]
+            );
+        }
+    }
+    assert!(table.contains("no [paper] figures to compare with"), "{table}");
+    // a list of its own, without [paper], is marked without naming the paper
+    let mut own = mine.clone();
+    own.calibrated = vec!["actuator.mass_kg".into()];
+    let table = comparison_table(&own, results);
+    assert!(
+        table.contains("Calibrated: 1 parameter") && !table.contains("paper's figures"),
+        "{table}"
+    );
+    let html = super::page::render(&own, results, CPU_ENGINE, &[], &[], None, "");
+    assert!(html.contains("fitted rather than measured") && !html.contains("paper&#39;s headline"));
+    let _ = std::fs::remove_dir_all(dir);
+}

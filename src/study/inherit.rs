@@ -37,6 +37,23 @@
 //! the study that was loaded (the child) and the field, as for any study; a validation
 //! error whose value the child inherited says which file gave it. The study's `source`
 //! stays the child's path.
+//!
+//! # The paper's claims
+//!
+//! `[paper]` (the paper's figures, which the report compares with) and
+//! `study.calibrated` (the values fitted to those figures) are claims about one
+//! experiment: the platform, path and controllers of the file that states `[paper]`.
+//! They carry to a study that extends that file, or to a run with `--set`, only while
+//! the experiment is unchanged: every value of [`EXPERIMENT_SECTIONS`] as that file
+//! (with its own parents) gives it, the file's controllers included (adding a controller
+//! or leaving one out is allowed: neither changes the controllers that stay). A study that changes any
+//! of them — a heavier actuator, its own geometry or path, another gain — has no
+//! `[paper]`: its report has no paper comparison and its terminal table says it has no
+//! paper figures. It keeps `study.calibrated` only where it gives the list itself (or
+//! by `--set`); the list it would inherit from the file of `[paper]` or above is
+//! dropped with it. A study that means to compare its changed experiment with the
+//! paper states `[paper]` in its own text. [`Resolved::carry_claims`] applies the rule,
+//! and the CLI prints why it dropped the claims.
 
 use super::StudyError;
 use std::path::{Path, PathBuf};
@@ -53,6 +70,9 @@ pub struct Resolved {
     /// The chain, the study itself first: each file's path (as resolved) and its own
     /// table, without `extends` and `unset`.
     chain: Vec<(PathBuf, Table)>,
+    /// The merged study as each file of the chain gives it (with its ancestors), in the
+    /// chain's order: `merged[0]` is `doc`.
+    merged: Vec<Table>,
 }
 
 impl Resolved {
@@ -74,6 +94,124 @@ impl Resolved {
         let i = self.chain.iter().position(|(_, own)| gives(own, &segments))?;
         (i > 0).then(|| self.chain[i].0.as_path())
     }
+
+    /// The file of the chain whose own text gives `field` (the study itself included),
+    /// if any does.
+    pub fn given_by(&self, field: &str) -> Option<&Path> {
+        let segments = field_segments(field);
+        self.chain
+            .iter()
+            .find(|(_, own)| gives(own, &segments))
+            .map(|(p, _)| p.as_path())
+    }
+
+    /// Applies the rule of [the paper's claims](self#the-papers-claims) to `doc` (the
+    /// merged study after `--set` of the keys `set`): drops `[paper]` and an inherited
+    /// `study.calibrated` when the experiment is not the one the file that states
+    /// `[paper]` gives. Returns why, when it drops them.
+    pub fn carry_claims(&self, doc: &mut Table, set: &[&str]) -> Option<String> {
+        let owner = self.chain.iter().position(|(_, own)| own.contains_key("paper"))?;
+        let changed = experiment_changes(&self.merged[owner], doc);
+        if changed.is_empty() {
+            return None;
+        }
+        doc.remove("paper");
+        let calibrated_set = set.iter().any(|k| *k == "study.calibrated" || *k == "study");
+        let calibrated_at = self
+            .chain
+            .iter()
+            .position(|(_, own)| gives(own, &["study".into(), "calibrated".into()]));
+        let drops_calibrated = !calibrated_set && calibrated_at.is_some_and(|i| i >= owner);
+        if drops_calibrated {
+            if let Some(Value::Table(study)) = doc.get_mut("study") {
+                study.remove("calibrated");
+            }
+        }
+        let shown: Vec<&str> = changed.iter().take(3).map(String::as_str).collect();
+        let more = if changed.len() > shown.len() {
+            format!(" and {} more", changed.len() - shown.len())
+        } else {
+            String::new()
+        };
+        let what = if drops_calibrated {
+            "[paper] and study.calibrated"
+        } else {
+            "[paper]"
+        };
+        let how = if owner == 0 {
+            "--set changes".to_string()
+        } else {
+            format!("{} changes", self.chain[0].0.display())
+        };
+        Some(format!(
+            "{} states {what} for its own platform, path and controllers; {how} {}{more}, so this run is not compared with the paper{}{}",
+            self.chain[owner].0.display(),
+            shown.join(", "),
+            if drops_calibrated { " and marks no calibration" } else { "" },
+            if owner == 0 {
+                String::new()
+            } else {
+                format!(" (state [paper] in {} itself to compare anyway)", self.chain[0].0.display())
+            },
+        ))
+    }
+}
+
+/// The sections that make up the experiment the paper's figures come from: the
+/// platform, its actuators, the path, the controllers and the figures' definition.
+/// `[study]`, `[montecarlo]`, `[uncertainty]`, `[sweep]` and the gain-study sections
+/// say what is done with the experiment, not what it is.
+pub const EXPERIMENT_SECTIONS: [&str; 10] = [
+    "geometry",
+    "actuator",
+    "payload",
+    "disturbance",
+    "friction",
+    "sensor",
+    "simulation",
+    "trajectory",
+    "controllers",
+    "focus",
+];
+
+/// The dotted keys of the experiment where `doc` differs from `reference`: any value
+/// changed, added or removed, except that `doc` may add controllers or leave some out
+/// (the controllers it keeps must be as the reference gives them).
+fn experiment_changes(reference: &Table, doc: &Table) -> Vec<String> {
+    fn diff(a: Option<&Value>, b: Option<&Value>, path: &str, out: &mut Vec<String>) {
+        match (a, b) {
+            (Some(Value::Table(x)), Some(Value::Table(y))) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                for k in keys {
+                    diff(x.get(k), y.get(k), &format!("{path}.{k}"), out);
+                }
+            }
+            (x, y) if x == y => {}
+            // `5` and `5.0` are the same value
+            (Some(Value::Integer(i)), Some(Value::Float(f)))
+            | (Some(Value::Float(f)), Some(Value::Integer(i)))
+                if *i as f64 == *f => {}
+            _ => out.push(path.to_string()),
+        }
+    }
+    let mut out = Vec::new();
+    for section in EXPERIMENT_SECTIONS {
+        let (a, b) = (reference.get(section), doc.get(section));
+        if section == "controllers" {
+            if let (Some(Value::Table(x)), Some(Value::Table(y))) = (a, b) {
+                for (name, c) in x {
+                    if let Some(d) = y.get(name) {
+                        diff(Some(c), Some(d), &format!("controllers.{name}"), &mut out);
+                    }
+                }
+                continue;
+            }
+        }
+        diff(a, b, section, &mut out);
+    }
+    out
 }
 
 /// Reads the study file at `path` and resolves its chain.
@@ -175,6 +313,7 @@ pub fn resolve(text: &str, path: &Path) -> Result<Resolved, StudyError> {
     }
     // merge from the root down
     let mut doc = Table::new();
+    let mut merged = Vec::new();
     for (file, own, unset) in chain.iter().rev() {
         for key in unset {
             if !remove_dotted(&mut doc, key) {
@@ -187,10 +326,13 @@ pub fn resolve(text: &str, path: &Path) -> Result<Resolved, StudyError> {
             }
         }
         merge(&mut doc, own.clone());
+        merged.push(doc.clone());
     }
+    merged.reverse();
     Ok(Resolved {
         doc,
         chain: chain.into_iter().map(|(p, t, _)| (p, t)).collect(),
+        merged,
     })
 }
 
@@ -671,6 +813,120 @@ mod tests {
         let m = message(Study::load(&top));
         assert!(m.contains("the chain is longer than 16 files"), "{m}");
         assert!(m.contains(&format!("{} extends ", top.display())), "{m}");
+        let _ = std::fs::remove_dir_all(d);
+    }
+
+    // ------------------------------------------------ the paper's claims
+
+    fn claims(d: &Path, file: &str, set: &[&str]) -> Study {
+        let sets: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        Study::load_with(&d.join(file), &sets).unwrap()
+    }
+
+    #[test]
+    fn a_study_that_changes_the_experiment_loses_the_papers_claims() {
+        let d = dir(
+            "claims",
+            &[
+                ("paper.toml", PAPER),
+                ("heavier.toml", "extends = \"paper.toml\"\n[study]\nname = \"heavier\"\n[actuator]\nmass_kg = 8.0\n"),
+                ("same.toml", "extends = \"paper.toml\"\n[study]\nname = \"same\"\n[actuator]\nmass_kg = 5\n"),
+                ("more.toml", "extends = \"paper.toml\"\n[controllers.pi2]\nlaw = \"pi\"\np_per_mm = 0.08\ni_per_mm_s = 0.02\n"),
+                ("regained.toml", "extends = \"paper.toml\"\n[study]\ncalibrated = [\"actuator.mass_kg\"]\n[actuator]\nmass_kg = 8.0\n"),
+                ("restated.toml", &format!("extends = \"paper.toml\"\n[actuator]\nmass_kg = 8.0\n{}", &PAPER[PAPER.find("[paper]").unwrap()..])),
+                ("grandchild.toml", "extends = \"heavier.toml\"\n[study]\nname = \"grandchild\"\n"),
+            ],
+        );
+        let paper = claims(&d, "paper.toml", &[]);
+        assert!(paper.paper.is_some() && paper.calibrated.len() == 12 && paper.claims_note.is_none());
+        // a heavier actuator: neither the paper's figures nor its calibration
+        for (file, set) in [
+            ("heavier.toml", &[][..]),
+            ("grandchild.toml", &[]),
+            ("paper.toml", &["actuator.mass_kg=8.0"]),
+        ] {
+            let s = claims(&d, file, set);
+            assert!(s.paper.is_none() && s.calibrated.is_empty(), "{file}");
+            let note = s.claims_note.as_deref().unwrap();
+            assert!(
+                note.contains("actuator.mass_kg")
+                    && note.contains("paper.toml states [paper] and study.calibrated"),
+                "{note}"
+            );
+            assert!(value(&s).get("paper").is_none());
+            assert!(value(&s)["study"]["calibrated"].as_array().unwrap().is_empty());
+        }
+        // the same values (5 is 5.0), another name, an added controller: the claims stay
+        for (file, set) in [
+            ("same.toml", &[][..]),
+            ("more.toml", &[]),
+            ("paper.toml", &["study.name=\"renamed\""]),
+        ] {
+            let s = claims(&d, file, set);
+            assert!(
+                s.paper.is_some() && s.calibrated.len() == 12 && s.claims_note.is_none(),
+                "{file}"
+            );
+        }
+        // a list of its own is the study's claim, kept without [paper]
+        let s = claims(&d, "regained.toml", &[]);
+        assert!(s.paper.is_none() && s.calibrated == ["actuator.mass_kg"]);
+        assert!(!s.claims_note.as_deref().unwrap().contains("study.calibrated"));
+        // [paper] stated by the study itself is its own comparison
+        let s = claims(&d, "restated.toml", &[]);
+        assert!(s.paper.is_some() && s.claims_note.is_none());
+        // a changed gain of the paper's controllers drops them too
+        let s = claims(&d, "paper.toml", &["controllers.smc.eta=0.2"]);
+        assert!(s.paper.is_none() && s.claims_note.unwrap().contains("controllers.smc.eta"));
+        let _ = std::fs::remove_dir_all(d);
+    }
+
+    #[test]
+    fn the_shipped_studies_keep_their_claims() {
+        // the paper's experiment with a third controller compares with the paper
+        let s = Study::load(Path::new("studies/super_twisting.toml")).unwrap();
+        assert!(s.paper.is_some() && s.calibrated.len() == 12);
+        // the robustness studies unset [paper] and keep the unchanged experiment's list
+        for f in ["robustness", "gate", "chattering", "gain_margin"] {
+            let s = Study::load(Path::new(&format!("studies/{f}.toml"))).unwrap();
+            assert!(
+                s.paper.is_none() && !s.calibrated.is_empty() && s.claims_note.is_none(),
+                "{f}"
+            );
+        }
+        // a study of another actuator gives its own (empty) list
+        let s = Study::load(Path::new("studies/switching_gain.toml")).unwrap();
+        assert!(s.paper.is_none() && s.calibrated.is_empty());
+    }
+
+    #[test]
+    fn an_inherited_csv_path_is_found_beside_the_file_that_names_it() {
+        let csv = "t_s,x_mm,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n0,0,0,480,0,0,0\n2,10,0,480,0,0,0\n";
+        let start = PAPER.find("[trajectory]").unwrap();
+        let end = PAPER.find("[controllers.pi]").unwrap();
+        let own = format!(
+            "{}[trajectory]\ncsv = \"path.csv\"\n{}",
+            &PAPER[..start],
+            &PAPER[end..]
+        )
+        .replacen("\"trajectory.sweep_speed_mm_s\",", "", 1)
+        .replacen("\"trajectory.z_speed_mm_s\",", "", 1);
+        let d = dir(
+            "csv",
+            &[
+                ("base/own.toml", &own),
+                ("base/path.csv", csv),
+                (
+                    "child/child.toml",
+                    "extends = \"../base/own.toml\"\n[study]\nname = \"child\"\n",
+                ),
+            ],
+        );
+        let s = Study::load(&d.join("child/child.toml")).unwrap();
+        assert_eq!(s.path.duration_s(), 2.0);
+        // the merged study names the file absolutely, so a study re-read from it finds it
+        let again = Study::parse(&s.to_toml(), &s.source).unwrap();
+        assert_eq!(again.path.duration_s(), 2.0);
         let _ = std::fs::remove_dir_all(d);
     }
 }

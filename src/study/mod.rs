@@ -9,14 +9,15 @@ pub mod controllers;
 pub mod gain_study;
 pub mod inherit;
 pub mod sampling;
+pub mod template;
 pub mod uncertainty;
 
 use crate::kernel::{InstanceSpec, LegSpec, RunSpec, Scenario};
 use crate::model::controller::Law;
 use crate::model::friction::{FrictionError, FrictionParams};
-use crate::model::geometry::Geometry;
+use crate::model::geometry::{Geometry, JointLayout};
 use crate::model::plant::Actuator;
-use crate::model::trajectory::{self, InspectionPath, PathError, Setpoints};
+use crate::model::trajectory::{self, InspectionPath, PathError, PoseSpline, Setpoints, Trajectory};
 pub use controllers::{NamedController, RawController, RawControllers};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -107,13 +108,27 @@ pub struct RawMeta {
     pub calibrated: Vec<String>,
 }
 
+/// `[geometry]`: the joints in one of two forms — the paper's symmetric layout
+/// (`r_base_mm`, `r_platform_mm`, `theta_base_deg`, `theta_platform_deg`) or six base
+/// and six platform joints (`base_joints_mm`, `platform_joints_mm`) — and the home
+/// height and stroke.
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawGeometry {
-    pub r_base_mm: f64,
-    pub r_platform_mm: f64,
-    pub theta_base_deg: f64,
-    pub theta_platform_deg: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_base_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_platform_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta_base_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta_platform_deg: Option<f64>,
+    /// Base joints `[x, y, z]` in frame B (mm), legs 1 to 6.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base_joints_mm: Option<Vec<Vec<f64>>>,
+    /// Platform joints `[x, y, z]` in frame P (mm), legs 1 to 6.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub platform_joints_mm: Option<Vec<Vec<f64>>>,
     pub home_height_mm: f64,
     pub stroke_min_mm: f64,
     pub stroke_max_mm: f64,
@@ -191,22 +206,113 @@ pub struct RawSimulation {
     pub seed: u32,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+/// `[trajectory]`: the inspection path's keys, or `csv`, a file of poses over time.
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrajectory {
-    pub start_x_mm: f64,
-    pub start_y_mm: f64,
-    pub start_z_mm: f64,
-    pub orientation_deg: [f64; 3],
-    pub hold_start_s: f64,
-    pub sweep_length_mm: f64,
-    pub sweep_speed_mm_s: f64,
-    pub sweep_blend_s: f64,
-    pub z_step_mm: f64,
-    pub z_speed_mm_s: f64,
-    pub z_blend_s: f64,
-    pub hold_between_s: f64,
-    pub hold_end_s: f64,
+    /// A CSV of poses (columns [`trajectory::POSE_CSV_COLUMNS`]), relative to the
+    /// directory of the study file that gives it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub csv: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_x_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_y_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_z_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation_deg: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hold_start_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep_length_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep_speed_mm_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep_blend_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub z_step_mm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub z_speed_mm_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub z_blend_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hold_between_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hold_end_s: Option<f64>,
+}
+
+/// The keys of the inspection path, as `[trajectory]` names them.
+pub const INSPECTION_KEYS: [&str; 13] = [
+    "start_x_mm",
+    "start_y_mm",
+    "start_z_mm",
+    "orientation_deg",
+    "hold_start_s",
+    "sweep_length_mm",
+    "sweep_speed_mm_s",
+    "sweep_blend_s",
+    "z_step_mm",
+    "z_speed_mm_s",
+    "z_blend_s",
+    "hold_between_s",
+    "hold_end_s",
+];
+
+/// The inspection path's keys, every one given.
+struct InspectionFields {
+    start_x_mm: f64,
+    start_y_mm: f64,
+    start_z_mm: f64,
+    orientation_deg: [f64; 3],
+    hold_start_s: f64,
+    sweep_length_mm: f64,
+    sweep_speed_mm_s: f64,
+    sweep_blend_s: f64,
+    z_step_mm: f64,
+    z_speed_mm_s: f64,
+    z_blend_s: f64,
+    hold_between_s: f64,
+    hold_end_s: f64,
+}
+
+impl RawTrajectory {
+    /// Which of [`INSPECTION_KEYS`] are given, in that order.
+    fn inspection_given(&self) -> [bool; 13] {
+        [
+            self.start_x_mm.is_some(),
+            self.start_y_mm.is_some(),
+            self.start_z_mm.is_some(),
+            self.orientation_deg.is_some(),
+            self.hold_start_s.is_some(),
+            self.sweep_length_mm.is_some(),
+            self.sweep_speed_mm_s.is_some(),
+            self.sweep_blend_s.is_some(),
+            self.z_step_mm.is_some(),
+            self.z_speed_mm_s.is_some(),
+            self.z_blend_s.is_some(),
+            self.hold_between_s.is_some(),
+            self.hold_end_s.is_some(),
+        ]
+    }
+
+    fn inspection(&self) -> Option<InspectionFields> {
+        Some(InspectionFields {
+            start_x_mm: self.start_x_mm?,
+            start_y_mm: self.start_y_mm?,
+            start_z_mm: self.start_z_mm?,
+            orientation_deg: self.orientation_deg?,
+            hold_start_s: self.hold_start_s?,
+            sweep_length_mm: self.sweep_length_mm?,
+            sweep_speed_mm_s: self.sweep_speed_mm_s?,
+            sweep_blend_s: self.sweep_blend_s?,
+            z_step_mm: self.z_step_mm?,
+            z_speed_mm_s: self.z_speed_mm_s?,
+            z_blend_s: self.z_blend_s?,
+            hold_between_s: self.hold_between_s?,
+            hold_end_s: self.hold_end_s?,
+        })
+    }
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -262,7 +368,8 @@ pub struct Study {
     pub log_every: usize,
     pub substeps: u32,
     pub seed: u32,
-    pub path: InspectionPath,
+    /// The path the platform follows.
+    pub path: StudyPath,
     pub focus_tol_m: f64,
     /// The same tolerance as written (mm), for labels.
     pub focus_tol_mm: f64,
@@ -275,6 +382,39 @@ pub struct Study {
     pub sweep: Vec<crate::study::uncertainty::SweepAxis>,
     /// The validated gain study, if the study is one.
     pub gain_study: Option<crate::study::gain_study::GainStudy>,
+    /// Why the study's `[paper]` and `study.calibrated` were not carried from the file
+    /// that states them (see [`inherit`]'s "The paper's claims"), when they were not.
+    pub claims_note: Option<String>,
+}
+
+/// A study's path: the paper's inspection path from its parameters, or poses read from
+/// a CSV.
+#[derive(Clone, Debug)]
+pub enum StudyPath {
+    Inspection(InspectionPath),
+    Csv {
+        /// The file, as the study resolved it (for messages and the report).
+        file: PathBuf,
+        spline: PoseSpline,
+    },
+}
+
+impl StudyPath {
+    /// The path as the set-points are computed from it.
+    pub fn trajectory(&self) -> Trajectory {
+        match self {
+            StudyPath::Inspection(p) => p.path().into(),
+            StudyPath::Csv { spline, .. } => Trajectory::Poses(spline.clone()),
+        }
+    }
+
+    /// Its duration (s).
+    pub fn duration_s(&self) -> f64 {
+        match self {
+            StudyPath::Inspection(p) => p.path().duration_s,
+            StudyPath::Csv { spline, .. } => spline.duration_s(),
+        }
+    }
 }
 
 struct Check {
@@ -353,6 +493,7 @@ impl Study {
 
     fn parse_with(text: &str, path: &Path, overrides: &[String]) -> Result<Study, StudyError> {
         let resolved = inherit::resolve(text, path)?;
+        let mut claims_note = None;
         let parse_err = |message: String| StudyError::Parse {
             path: path.into(),
             message,
@@ -363,6 +504,14 @@ impl Study {
         } else {
             let mut doc = toml::Value::Table(resolved.doc.clone());
             apply_overrides(&mut doc, overrides, path)?;
+            let set: Vec<&str> = overrides
+                .iter()
+                .map(|o| o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim())
+                .collect();
+            if let toml::Value::Table(t) = &mut doc {
+                claims_note = resolved.carry_claims(t, &set);
+                relocate_inherited_csv(&resolved, t, path, &set);
+            }
             let mut context = String::new();
             if resolved.extends() {
                 let chain: Vec<String> = resolved.files().map(|p| p.display().to_string()).collect();
@@ -378,7 +527,7 @@ impl Study {
                 ))
             })?
         };
-        Study::validate(raw, path).map_err(|e| match e {
+        let study = Study::validate(raw, path).map_err(|e| match e {
             StudyError::Invalid { path, mut problems } if resolved.extends() => {
                 for p in &mut problems {
                     let set = overrides.iter().any(|o| {
@@ -392,7 +541,8 @@ impl Study {
                 StudyError::Invalid { path, problems }
             }
             other => other,
-        })
+        })?;
+        Ok(Study { claims_note, ..study })
     }
 
     /// Validates the raw form; every problem found is reported, not just the first.
@@ -433,30 +583,8 @@ impl Study {
             );
         }
         let g = &raw.geometry;
-        c.positive("geometry.r_base_mm", g.r_base_mm);
-        c.positive("geometry.r_platform_mm", g.r_platform_mm);
-        if g.r_platform_mm >= g.r_base_mm {
-            c.fail(
-                "geometry.r_platform_mm",
-                format!(
-                    "{} mm is not smaller than r_base_mm = {} mm",
-                    g.r_platform_mm, g.r_base_mm
-                ),
-                "a Stewart platform's moving plate is smaller than its base: make r_platform_mm < r_base_mm",
-            );
-        }
-        for (f, v) in [
-            ("geometry.theta_base_deg", g.theta_base_deg),
-            ("geometry.theta_platform_deg", g.theta_platform_deg),
-        ] {
-            if c.finite(f, v) && !(v > 0.0 && v < 120.0) {
-                c.fail(
-                    f,
-                    format!("{v} is outside (0, 120)"),
-                    "the angle between the joints of a pair lies in (0, 120) degrees",
-                );
-            }
-        }
+        let mm = 1e-3;
+        let layout = validate_layout(g, &mut c);
         c.positive("geometry.home_height_mm", g.home_height_mm);
         c.positive("geometry.stroke_min_mm", g.stroke_min_mm);
         c.positive("geometry.stroke_max_mm", g.stroke_max_mm);
@@ -470,33 +598,17 @@ impl Study {
                 "give the fully extended leg length, larger than the fully retracted one",
             );
         }
-        let mm = 1e-3;
         let geometry = Geometry {
-            r_base_m: g.r_base_mm * mm,
-            r_platform_m: g.r_platform_mm * mm,
-            theta_base_rad: g.theta_base_deg.to_radians(),
-            theta_platform_rad: g.theta_platform_deg.to_radians(),
+            layout: layout.unwrap_or(JointLayout::Explicit {
+                base_m: [[0.0; 3]; 6],
+                platform_m: [[0.0; 3]; 6],
+            }),
             home_height_m: g.home_height_mm * mm,
             stroke_min_m: g.stroke_min_mm * mm,
             stroke_max_m: g.stroke_max_mm * mm,
         };
-        if c.problems.iter().all(|p| !p.field.starts_with("geometry.")) {
-            let (base, platform) = geometry.min_joint_spacing_m();
-            for (f, what, d) in [
-                ("geometry.theta_base_deg", "base", base),
-                ("geometry.theta_platform_deg", "platform", platform),
-            ] {
-                if d.is_nan() || d / mm < MIN_JOINT_SPACING_MM {
-                    c.fail(
-                        f,
-                        format!(
-                            "two {what} joints are {:.3} mm apart, closer than {MIN_JOINT_SPACING_MM} mm",
-                            d / mm
-                        ),
-                        "keep the pair angle away from 0 and 120 degrees (and the radius large enough) so that no two joints coincide",
-                    );
-                }
-            }
+        if c.problems.iter().all(|p| !p.field.starts_with("geometry")) {
+            check_joints_and_home(&geometry, g, &mut c);
         }
         let a = &raw.actuator;
         c.positive("actuator.mass_kg", a.mass_kg);
@@ -572,64 +684,60 @@ impl Study {
             );
         }
         let t = &raw.trajectory;
-        for (f, v) in [
-            ("trajectory.start_x_mm", t.start_x_mm),
-            ("trajectory.start_y_mm", t.start_y_mm),
-            ("trajectory.start_z_mm", t.start_z_mm),
-            ("trajectory.z_step_mm", t.z_step_mm),
-        ] {
-            c.finite(f, v);
-        }
-        for (i, v) in t.orientation_deg.iter().enumerate() {
-            c.range(
-                &format!("trajectory.orientation_deg[{i}]"),
-                *v,
-                -90.0,
-                90.0,
-                "give angles in degrees within ±90",
-            );
-        }
-        for (f, v) in [
-            ("trajectory.hold_start_s", t.hold_start_s),
-            ("trajectory.hold_between_s", t.hold_between_s),
-            ("trajectory.hold_end_s", t.hold_end_s),
-            ("trajectory.sweep_length_mm", t.sweep_length_mm),
-        ] {
-            c.non_negative(f, v);
-        }
-        for (f, v) in [
-            ("trajectory.sweep_speed_mm_s", t.sweep_speed_mm_s),
-            ("trajectory.sweep_blend_s", t.sweep_blend_s),
-            ("trajectory.z_speed_mm_s", t.z_speed_mm_s),
-            ("trajectory.z_blend_s", t.z_blend_s),
-        ] {
-            c.positive(f, v);
-        }
-        for (f, d, v, b) in [
-            (
-                "trajectory.sweep_blend_s",
-                t.sweep_length_mm,
-                t.sweep_speed_mm_s,
-                t.sweep_blend_s,
+        let given = t.inspection_given();
+        let inspection = t.inspection();
+        match (&t.csv, given.iter().filter(|g| **g).count()) {
+            (Some(_), 0) => {}
+            (Some(_), _) => c.fail(
+                "trajectory.csv",
+                format!(
+                    "a CSV path beside the inspection path's keys ({})",
+                    INSPECTION_KEYS
+                        .iter()
+                        .zip(given)
+                        .filter(|(_, g)| *g)
+                        .map(|(k, _)| *k)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+                "give either `csv` or the inspection path's keys; a study that extends one with the other form starts with `unset = [\"trajectory\"]`",
             ),
-            (
-                "trajectory.z_blend_s",
-                t.z_step_mm.abs(),
-                t.z_speed_mm_s,
-                t.z_blend_s,
-            ),
-        ] {
-            if d > 0.0 && v > 0.0 && b > 0.0 && v * b > d {
+            (None, _) if inspection.is_none() => {
+                let missing: Vec<&str> = INSPECTION_KEYS
+                    .iter()
+                    .zip(given)
+                    .filter(|(_, g)| !*g)
+                    .map(|(k, _)| *k)
+                    .collect();
                 c.fail(
-                    f,
-                    format!(
-                        "the two blends of {b} s at {v} mm/s cover {} mm, more than the move's {d} mm",
-                        v * b
-                    ),
-                    "shorten the blend or lower the speed so that speed × blend ≤ distance",
+                    &format!("trajectory.{}", missing[0]),
+                    format!("missing: the inspection path needs {}", missing.join(", ")),
+                    "give every key of the inspection path (see `hexrobust init`), or `csv = \"poses.csv\"` for a path of your own",
                 );
             }
+            (None, _) => {}
         }
+        if let Some(t) = &inspection {
+            validate_inspection(t, &mut c);
+        }
+        let csv_path = t.csv.as_ref().filter(|_| inspection.is_none()).and_then(|f| {
+            let file = csv_file(path, f);
+            let read = std::fs::read_to_string(&file).map_err(|e| {
+                (
+                    format!("cannot read {}: {e}", file.display()),
+                    "give the path of the CSV of poses, relative to the directory of the study file that names it".to_string(),
+                )
+            });
+            match read.and_then(|text| {
+                trajectory::read_pose_csv(&text).map_err(|e| (format!("{}: {e}", file.display()), e.fix()))
+            }) {
+                Ok(spline) => Some(StudyPath::Csv { file, spline }),
+                Err((reason, fix)) => {
+                    c.fail("trajectory.csv", reason, &fix);
+                    None
+                }
+            }
+        });
         let nominal_model = Actuator {
             m: a.mass_kg,
             b: a.damping_n_s_per_m,
@@ -665,35 +773,39 @@ impl Study {
             }
         }
 
-        let o = t.orientation_deg;
-        let path_params = InspectionPath {
-            start: [
-                t.start_x_mm * mm,
-                t.start_y_mm * mm,
-                t.start_z_mm * mm,
-                o[0].to_radians(),
-                o[1].to_radians(),
-                o[2].to_radians(),
-            ],
-            hold_start_s: t.hold_start_s,
-            sweep_length_m: t.sweep_length_mm * mm,
-            sweep_speed_m_s: t.sweep_speed_mm_s * mm,
-            sweep_blend_s: t.sweep_blend_s,
-            z_step_m: t.z_step_mm * mm,
-            z_speed_m_s: t.z_speed_mm_s * mm,
-            z_blend_s: t.z_blend_s,
-            hold_between_s: t.hold_between_s,
-            hold_end_s: t.hold_end_s,
+        // the study as written names the CSV by its absolute path, so that a study
+        // re-read from it (a shard, a sweep point) finds the same file from anywhere
+        let csv_absolute = match &csv_path {
+            Some(StudyPath::Csv { file, .. }) => Some(
+                std::path::absolute(file)
+                    .unwrap_or_else(|_| file.clone())
+                    .display()
+                    .to_string(),
+            ),
+            _ => None,
+        };
+        let study_path = match (&inspection, csv_path) {
+            (Some(t), _) => Some(StudyPath::Inspection(inspection_path(t))),
+            (None, p) => p,
         };
         // The step count, before anything is allocated for the path.
         let timing_ok = c
             .problems
             .iter()
             .all(|p| !p.field.starts_with("trajectory.") && p.field != "simulation.control_rate_hz");
-        let control_steps = if timing_ok {
-            control_step_count(&path_params, sim.control_rate_hz, t, &mut c)
-        } else {
-            None
+        let control_steps = match (&study_path, &inspection) {
+            (Some(p), _) if timing_ok => {
+                let parts = match &inspection {
+                    Some(t) => inspection_parts(t),
+                    None => vec![(
+                        "trajectory.csv",
+                        p.duration_s(),
+                        "sample a shorter path in the CSV (its last t_s)",
+                    )],
+                };
+                control_step_count(p.duration_s(), sim.control_rate_hz, &parts, &mut c)
+            }
+            _ => None,
         };
 
         if let Some(tree) = &tree {
@@ -833,20 +945,21 @@ impl Study {
             log_every: ratio.round() as usize,
             substeps: sim.substeps,
             seed: sim.seed,
-            path: path_params,
+            path: study_path.expect("a valid study has a path"),
             focus_tol_m: raw.focus.z_tolerance_mm * mm,
             paper: raw.paper.clone(),
             montecarlo,
             sweep,
             gain_study,
-            written: raw,
+            claims_note: None,
+            written: with_csv(raw, csv_absolute),
         })
     }
 
     /// The control steps of one run (set-points along the path, the first included);
     /// at most [`MAX_CONTROL_STEPS`] for a validated study.
     pub fn control_steps(&self) -> u64 {
-        (self.path.path().duration_s / self.dt_s).round() as u64 + 1
+        (self.path.duration_s() / self.dt_s).round() as u64 + 1
     }
 
     /// The grid points each instance runs at: of the gain study or the `[sweep]`, 1
@@ -930,7 +1043,7 @@ impl Study {
     pub fn setpoints(&self) -> Result<Setpoints, StudyError> {
         trajectory::setpoints(
             &self.geometry,
-            &self.path.path(),
+            &self.path.trajectory(),
             self.dt_s,
             self.com_offset_m,
             self.gravity_m_s2,
@@ -1122,6 +1235,15 @@ pub const MAX_NAME_BYTES: usize = 100;
 /// The least distance between two base joints or two platform joints (mm).
 pub const MIN_JOINT_SPACING_MM: f64 = 1.0;
 
+/// The largest condition number the legs' Jacobian may have at the home pose (1-norm,
+/// rotational columns scaled by the platform's size,
+/// [`crate::model::kinematics::jacobian_condition`]). The paper's platform has 22;
+/// forward kinematics in the f32 kernels (unit roundoff 6e-8) loses up to the
+/// condition number times that in relative accuracy, so 10⁴ keeps its poses to about
+/// 6e-4 relative, and a layout beyond it is singular or so close to it that its
+/// figures would measure the solver.
+pub const MAX_HOME_CONDITION: f64 = 1e4;
+
 /// Why `name` cannot be a study name (it is used as a directory name under
 /// `reports/`), if it cannot.
 pub fn study_name_problem(name: &str) -> Option<String> {
@@ -1165,8 +1287,12 @@ fn short(v: f64) -> String {
     }
 }
 
-fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c: &mut Check) -> Option<u64> {
-    let duration = path.path().duration_s;
+fn control_step_count(
+    duration: f64,
+    rate_hz: f64,
+    parts: &[(&str, f64, &str)],
+    c: &mut Check,
+) -> Option<u64> {
     let dt = 1.0 / rate_hz;
     let periods = (duration / dt).round();
     if periods.is_finite() && periods + 1.0 <= MAX_CONTROL_STEPS as f64 {
@@ -1186,7 +1312,38 @@ fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c:
     }
     // Name the field to change: the control rate if the path would fit at 1 kHz, else
     // the longest part of the path.
-    let parts = [
+    let at_1khz = (duration * 1000.0).round() + 1.0;
+    let (field, fix) = if rate_hz > 1000.0 && at_1khz <= MAX_CONTROL_STEPS as f64 {
+        ("simulation.control_rate_hz", "lower `simulation.control_rate_hz`")
+    } else {
+        let (f, _, fix) = parts
+            .iter()
+            .copied()
+            .fold(parts[0], |best, p| if p.1 > best.1 { p } else { best });
+        (f, fix)
+    };
+    c.fail(
+        field,
+        format!(
+            "the run would have {} control steps ({} s of path at {} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
+            if (periods + 1.0).is_finite() {
+                format!("{:.3e}", periods + 1.0)
+            } else {
+                "more than 1e308".to_string()
+            },
+            short(duration),
+            short(rate_hz),
+            MAX_PATH_BYTES as f64 / 1e9
+        ),
+        &format!("{fix} so that the path's duration × the control rate ≤ {MAX_CONTROL_STEPS}"),
+    );
+    None
+}
+
+/// The parts of the inspection path, each with its share of the duration (s) and the
+/// fix that shortens it, for [`control_step_count`].
+fn inspection_parts(t: &InspectionFields) -> Vec<(&'static str, f64, &'static str)> {
+    vec![
         (
             "trajectory.hold_start_s",
             t.hold_start_s,
@@ -1222,33 +1379,380 @@ fn control_step_count(path: &InspectionPath, rate_hz: f64, t: &RawTrajectory, c:
             t.hold_end_s,
             "shorten `trajectory.hold_end_s`",
         ),
-    ];
-    let at_1khz = (duration * 1000.0).round() + 1.0;
-    let (field, fix) = if rate_hz > 1000.0 && at_1khz <= MAX_CONTROL_STEPS as f64 {
-        ("simulation.control_rate_hz", "lower `simulation.control_rate_hz`")
-    } else {
-        let (f, _, fix) = parts
-            .iter()
-            .copied()
-            .fold(parts[0], |best, p| if p.1 > best.1 { p } else { best });
-        (f, fix)
-    };
-    c.fail(
-        field,
-        format!(
-            "the run would have {} control steps ({} s of path at {} Hz), over the cap of {MAX_CONTROL_STEPS} (about {:.1} GB of set-points)",
-            if (periods + 1.0).is_finite() {
-                format!("{:.3e}", periods + 1.0)
-            } else {
-                "more than 1e308".to_string()
-            },
-            short(duration),
-            short(rate_hz),
-            MAX_PATH_BYTES as f64 / 1e9
+    ]
+}
+
+/// The inspection path's keys checked: finite positions, angles within ±90°, holds
+/// and lengths not negative, speeds and blends positive, blends that fit their moves.
+fn validate_inspection(t: &InspectionFields, c: &mut Check) {
+    for (f, v) in [
+        ("trajectory.start_x_mm", t.start_x_mm),
+        ("trajectory.start_y_mm", t.start_y_mm),
+        ("trajectory.start_z_mm", t.start_z_mm),
+        ("trajectory.z_step_mm", t.z_step_mm),
+    ] {
+        c.finite(f, v);
+    }
+    for (i, v) in t.orientation_deg.iter().enumerate() {
+        c.range(
+            &format!("trajectory.orientation_deg[{i}]"),
+            *v,
+            -90.0,
+            90.0,
+            "give angles in degrees within ±90",
+        );
+    }
+    for (f, v) in [
+        ("trajectory.hold_start_s", t.hold_start_s),
+        ("trajectory.hold_between_s", t.hold_between_s),
+        ("trajectory.hold_end_s", t.hold_end_s),
+        ("trajectory.sweep_length_mm", t.sweep_length_mm),
+    ] {
+        c.non_negative(f, v);
+    }
+    for (f, v) in [
+        ("trajectory.sweep_speed_mm_s", t.sweep_speed_mm_s),
+        ("trajectory.sweep_blend_s", t.sweep_blend_s),
+        ("trajectory.z_speed_mm_s", t.z_speed_mm_s),
+        ("trajectory.z_blend_s", t.z_blend_s),
+    ] {
+        c.positive(f, v);
+    }
+    for (f, d, v, b) in [
+        (
+            "trajectory.sweep_blend_s",
+            t.sweep_length_mm,
+            t.sweep_speed_mm_s,
+            t.sweep_blend_s,
         ),
-        &format!("{fix} so that the path's duration × the control rate ≤ {MAX_CONTROL_STEPS}"),
-    );
-    None
+        (
+            "trajectory.z_blend_s",
+            t.z_step_mm.abs(),
+            t.z_speed_mm_s,
+            t.z_blend_s,
+        ),
+    ] {
+        if d > 0.0 && v > 0.0 && b > 0.0 && v * b > d {
+            c.fail(
+                f,
+                format!(
+                    "the two blends of {b} s at {v} mm/s cover {} mm, more than the move's {d} mm",
+                    v * b
+                ),
+                "shorten the blend or lower the speed so that speed × blend ≤ distance",
+            );
+        }
+    }
+}
+
+/// The inspection path in SI units.
+fn inspection_path(t: &InspectionFields) -> InspectionPath {
+    let mm = 1e-3;
+    let o = t.orientation_deg;
+    InspectionPath {
+        start: [
+            t.start_x_mm * mm,
+            t.start_y_mm * mm,
+            t.start_z_mm * mm,
+            o[0].to_radians(),
+            o[1].to_radians(),
+            o[2].to_radians(),
+        ],
+        hold_start_s: t.hold_start_s,
+        sweep_length_m: t.sweep_length_mm * mm,
+        sweep_speed_m_s: t.sweep_speed_mm_s * mm,
+        sweep_blend_s: t.sweep_blend_s,
+        z_step_m: t.z_step_mm * mm,
+        z_speed_m_s: t.z_speed_mm_s * mm,
+        z_blend_s: t.z_blend_s,
+        hold_between_s: t.hold_between_s,
+        hold_end_s: t.hold_end_s,
+    }
+}
+
+/// `raw` with its `trajectory.csv` replaced by `csv`, when given.
+fn with_csv(mut raw: RawStudy, csv: Option<String>) -> RawStudy {
+    if csv.is_some() {
+        raw.trajectory.csv = csv;
+    }
+    raw
+}
+
+/// The CSV a study names: `csv` itself if absolute, else relative to the directory of
+/// `study` (a bare file name: the current directory).
+pub fn csv_file(study: &Path, csv: &str) -> PathBuf {
+    let p = Path::new(csv);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        study.parent().unwrap_or(Path::new("")).join(p)
+    }
+}
+
+/// A `trajectory.csv` inherited from a parent in another directory names a file
+/// relative to the parent: it is rewritten to the file's absolute path, so that the
+/// merged study (and any study re-read from it) finds the same file. A `--set`
+/// value is relative to the study itself and stays.
+fn relocate_inherited_csv(resolved: &inherit::Resolved, doc: &mut toml::Table, study: &Path, set: &[&str]) {
+    if set.contains(&"trajectory.csv") {
+        return;
+    }
+    let Some(parent) = resolved.inherited_from("trajectory.csv") else {
+        return;
+    };
+    if parent.parent() == study.parent() {
+        return;
+    }
+    if let Some(toml::Value::Table(t)) = doc.get_mut("trajectory") {
+        if let Some(toml::Value::String(csv)) = t.get("csv") {
+            let file = csv_file(parent, csv);
+            let file = std::path::absolute(&file).unwrap_or(file);
+            t.insert("csv".into(), toml::Value::String(file.display().to_string()));
+        }
+    }
+}
+
+/// The symmetric-form keys of `[geometry]`, and the explicit form's.
+const SYMMETRIC_KEYS: [&str; 4] = [
+    "r_base_mm",
+    "r_platform_mm",
+    "theta_base_deg",
+    "theta_platform_deg",
+];
+const EXPLICIT_KEYS: [&str; 2] = ["base_joints_mm", "platform_joints_mm"];
+
+/// The joint layout of `[geometry]`, checked: exactly one of the two forms, whole, with
+/// values in range; `None` with the problems recorded.
+fn validate_layout(g: &RawGeometry, c: &mut Check) -> Option<JointLayout> {
+    let sym = [
+        g.r_base_mm,
+        g.r_platform_mm,
+        g.theta_base_deg,
+        g.theta_platform_deg,
+    ];
+    let explicit = [&g.base_joints_mm, &g.platform_joints_mm];
+    let n_sym = sym.iter().filter(|v| v.is_some()).count();
+    let n_exp = explicit.iter().filter(|v| v.is_some()).count();
+    let either = "give the joints in one form: the symmetric r_base_mm, r_platform_mm, theta_base_deg and theta_platform_deg, or six [x, y, z] joints each in base_joints_mm and platform_joints_mm";
+    if n_sym > 0 && n_exp > 0 {
+        let named: Vec<&str> = SYMMETRIC_KEYS
+            .iter()
+            .zip(&sym)
+            .filter(|(_, v)| v.is_some())
+            .map(|(k, _)| *k)
+            .chain(
+                EXPLICIT_KEYS
+                    .iter()
+                    .zip(&explicit)
+                    .filter(|(_, v)| v.is_some())
+                    .map(|(k, _)| *k),
+            )
+            .collect();
+        c.fail(
+            "geometry",
+            format!("both forms of the joints are given ({})", named.join(", ")),
+            &format!("{either}; a study that extends one form with the other starts with `unset = [\"geometry\"]` and gives the whole [geometry]"),
+        );
+        return None;
+    }
+    if n_exp > 0 {
+        if n_exp < 2 {
+            let missing = if g.base_joints_mm.is_none() {
+                EXPLICIT_KEYS[0]
+            } else {
+                EXPLICIT_KEYS[1]
+            };
+            c.fail(
+                &format!("geometry.{missing}"),
+                "missing: the explicit form needs both base_joints_mm and platform_joints_mm".into(),
+                either,
+            );
+            return None;
+        }
+        let mut joints = [[[0.0; 3]; 6]; 2];
+        let mut ok = true;
+        for (k, (key, given)) in EXPLICIT_KEYS.iter().zip(explicit).enumerate() {
+            let rows = given.as_ref().expect("both given");
+            let field = format!("geometry.{key}");
+            if rows.len() != 6 {
+                c.fail(
+                    &field,
+                    format!("{} joints; a hexapod has 6", rows.len()),
+                    "give six [x, y, z] joints (mm), leg 1 first",
+                );
+                ok = false;
+                continue;
+            }
+            for (i, r) in rows.iter().enumerate() {
+                if r.len() != 3 {
+                    c.fail(
+                        &format!("{field}[{i}]"),
+                        format!("{} coordinates; a joint has 3", r.len()),
+                        "give each joint as [x, y, z] in mm",
+                    );
+                    ok = false;
+                } else if r.iter().all(|x| x.is_finite()) {
+                    joints[k][i] = [r[0] * 1e-3, r[1] * 1e-3, r[2] * 1e-3];
+                } else {
+                    ok = false; // named by the non-finite check
+                }
+            }
+        }
+        return ok.then_some(JointLayout::Explicit {
+            base_m: joints[0],
+            platform_m: joints[1],
+        });
+    }
+    if n_sym < 4 {
+        let missing: Vec<&str> = SYMMETRIC_KEYS
+            .iter()
+            .zip(&sym)
+            .filter(|(_, v)| v.is_none())
+            .map(|(k, _)| *k)
+            .collect();
+        c.fail(
+            &format!("geometry.{}", missing[0]),
+            if n_sym == 0 {
+                "the joints are not given".into()
+            } else {
+                format!("missing: the symmetric form needs {}", missing.join(", "))
+            },
+            either,
+        );
+        return None;
+    }
+    let [rb, rp, tb, tp] = sym.map(|v| v.expect("all four given"));
+    c.positive("geometry.r_base_mm", rb);
+    c.positive("geometry.r_platform_mm", rp);
+    if rp >= rb {
+        c.fail(
+            "geometry.r_platform_mm",
+            format!("{rp} mm is not smaller than r_base_mm = {rb} mm"),
+            "a Stewart platform's moving plate is smaller than its base: make r_platform_mm < r_base_mm",
+        );
+    }
+    for (f, v) in [
+        ("geometry.theta_base_deg", tb),
+        ("geometry.theta_platform_deg", tp),
+    ] {
+        if c.finite(f, v) && !(v > 0.0 && v < 120.0) {
+            c.fail(
+                f,
+                format!("{v} is outside (0, 120)"),
+                "the angle between the joints of a pair lies in (0, 120) degrees",
+            );
+        }
+    }
+    Some(JointLayout::Symmetric {
+        r_base_m: rb * 1e-3,
+        r_platform_m: rp * 1e-3,
+        theta_base_rad: tb.to_radians(),
+        theta_platform_rad: tp.to_radians(),
+    })
+}
+
+/// The closest two of six points: their indices and distance.
+fn closest_pair(pts: &[[f64; 3]; 6]) -> (usize, usize, f64) {
+    let mut best = (0, 1, f64::INFINITY);
+    for a in 0..6 {
+        for b in a + 1..6 {
+            let d = (0..3)
+                .map(|k| (pts[a][k] - pts[b][k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            if d < best.2 || d.is_nan() {
+                best = (a, b, d);
+            }
+        }
+    }
+    best
+}
+
+/// The geometry's joints and home pose checked: no two base or platform joints closer
+/// than [`MIN_JOINT_SPACING_MM`], every leg within the stroke at home, and a Jacobian
+/// at home whose condition number is at most [`MAX_HOME_CONDITION`].
+fn check_joints_and_home(geometry: &Geometry, g: &RawGeometry, c: &mut Check) {
+    let mm = 1e-3;
+    let j = geometry.joints::<f64>();
+    let symmetric = matches!(geometry.layout, JointLayout::Symmetric { .. });
+    for (what, pts, explicit_field, symmetric_field) in [
+        (
+            "base",
+            &j.base,
+            "geometry.base_joints_mm",
+            "geometry.theta_base_deg",
+        ),
+        (
+            "platform",
+            &j.platform,
+            "geometry.platform_joints_mm",
+            "geometry.theta_platform_deg",
+        ),
+    ] {
+        let (a, b, d) = closest_pair(pts);
+        if d.is_nan() || d / mm < MIN_JOINT_SPACING_MM {
+            if symmetric {
+                c.fail(
+                    symmetric_field,
+                    format!("two {what} joints are {:.3} mm apart, closer than {MIN_JOINT_SPACING_MM} mm", d / mm),
+                    "keep the pair angle away from 0 and 120 degrees (and the radius large enough) so that no two joints coincide",
+                );
+            } else {
+                c.fail(
+                    explicit_field,
+                    format!(
+                        "{what} joints {} and {} are {:.3} mm apart, closer than {MIN_JOINT_SPACING_MM} mm",
+                        a + 1,
+                        b + 1,
+                        d / mm
+                    ),
+                    "give six distinct joints, each leg its own",
+                );
+            }
+        }
+    }
+    if !c.problems.is_empty() && c.problems.iter().any(|p| p.field.starts_with("geometry")) {
+        return;
+    }
+    let home = geometry.home_pose();
+    let l = crate::model::kinematics::leg_lengths(&j, &home);
+    if let Some((leg, len)) = l
+        .iter()
+        .enumerate()
+        .find(|(_, &li)| !(li >= geometry.stroke_min_m && li <= geometry.stroke_max_m))
+    {
+        c.fail(
+            "geometry.home_height_mm",
+            format!(
+                "at the home pose (0, 0, {} mm, level) leg {} is {:.3} mm long, outside the stroke [{}, {}] mm",
+                short(g.home_height_mm),
+                leg + 1,
+                len / mm,
+                short(g.stroke_min_mm),
+                short(g.stroke_max_mm)
+            ),
+            "give the height of the platform frame above the base frame at which every leg is within the stroke (near mid-stroke), or joints and a stroke that fit each other",
+        );
+        return;
+    }
+    // the platform's size, to make the condition number unit-free
+    let size = j
+        .platform
+        .iter()
+        .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+        .fold(0.0f64, f64::max)
+        .max(MIN_JOINT_SPACING_MM * mm);
+    let k = crate::model::kinematics::jacobian_condition(&j, &home, size);
+    if k.is_nan() || k > MAX_HOME_CONDITION {
+        c.fail(
+            if symmetric { "geometry.theta_platform_deg" } else { "geometry.platform_joints_mm" },
+            format!(
+                "the legs' Jacobian at the home pose is singular (condition number {}, over {MAX_HOME_CONDITION:.0e}): the legs cannot hold the platform in some direction",
+                if k.is_finite() { format!("{k:.3e}") } else { "infinite".into() }
+            ),
+            "spread the joints so that no leg is parallel to another and the legs do not all meet one line: connect each base joint to a platform joint further round the circle, as in a Stewart platform's triangle-of-pairs layout",
+        );
+    }
 }
 
 /// The problem with running `instances` instances at each of `points` grid points over
@@ -1381,7 +1885,7 @@ mod tests {
     fn the_paper_study_is_valid_and_its_path_stays_in_the_stroke() {
         let s = Study::parse(PAPER, Path::new("studies/paper.toml")).unwrap();
         let sp = s.setpoints().unwrap();
-        assert_eq!(sp.len(), (s.path.path().duration_s / s.dt_s).round() as usize + 1);
+        assert_eq!(sp.len(), (s.path.duration_s() / s.dt_s).round() as usize + 1);
         assert_eq!(s.log_every, 20);
     }
 
@@ -1749,5 +2253,402 @@ mod tests {
             m.contains("pose (x, y, z) = (") && m.contains("outside the stroke"),
             "{m}"
         );
+    }
+
+    /// `[geometry]` of the paper's study replaced by `geometry` (the rest of the file kept).
+    fn with_geometry(geometry: &str) -> String {
+        let start = PAPER.find("[geometry]").unwrap();
+        let end = PAPER.find("[actuator]").unwrap();
+        format!("{}{geometry}\n{}", &PAPER[..start], &PAPER[end..])
+    }
+
+    fn joints_toml(pts: &[[f64; 3]; 6]) -> String {
+        let rows: Vec<String> = pts
+            .iter()
+            .map(|p| format!("[{}, {}, {}]", p[0] * 1e3, p[1] * 1e3, p[2] * 1e3))
+            .collect();
+        format!("[{}]", rows.join(", "))
+    }
+
+    /// The explicit layout holding the symmetric layout's own joints is the same
+    /// platform to the bit: the joints at both precisions, inverse and forward
+    /// kinematics, the set-points and loads, and a run of every controller.
+    #[test]
+    fn the_explicit_form_of_the_symmetric_joints_gives_bit_identical_results() {
+        use crate::model::kinematics;
+        let s = Study::parse(PAPER, Path::new("paper.toml")).unwrap();
+        let mut e = s.clone();
+        e.geometry = s.geometry.explicit();
+        assert!(matches!(e.geometry.layout, JointLayout::Explicit { .. }));
+        let (a, b) = (s.geometry.joints::<f32>(), e.geometry.joints::<f32>());
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        let (a, b) = (s.geometry.joints::<f64>(), e.geometry.joints::<f64>());
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        let pose = [0.01, -0.02, 0.5, 0.05, -0.03, 0.02];
+        let la = kinematics::inverse(&a, &pose).unwrap();
+        assert_eq!(la, kinematics::inverse(&b, &pose).unwrap());
+        let guess = s.geometry.home_pose();
+        let opts = kinematics::FkOptions::for_precision::<f64>();
+        assert_eq!(
+            kinematics::forward(&a, &la, &guess, opts).unwrap(),
+            kinematics::forward(&b, &la, &guess, opts).unwrap()
+        );
+        let (spa, spb) = (s.setpoints().unwrap(), e.setpoints().unwrap());
+        assert_eq!(spa.x_d, spb.x_d);
+        assert_eq!(spa.v_d, spb.v_d);
+        assert_eq!(spa.a_d, spb.a_d);
+        assert_eq!(spa.load_per_kg, spb.load_per_kg);
+        let (spa, spb) = (spa.truncated(2000), spb.truncated(2000));
+        for c in &s.controllers {
+            let r = crate::kernel::Record::None;
+            let (ma, _) = crate::kernel::simulate::<f64>(&s.scenario(c), &spa, r);
+            let (mb, _) = crate::kernel::simulate::<f64>(&e.scenario(c), &spb, r);
+            assert_eq!(ma, mb, "{} (f64)", c.name);
+            let (ma, _) = crate::kernel::simulate::<f32>(&s.scenario(c), &spa, r);
+            let (mb, _) = crate::kernel::simulate::<f32>(&e.scenario(c), &spb, r);
+            assert_eq!(ma, mb, "{} (f32)", c.name);
+        }
+        // written in a study file (mm, printed to the shortest exact decimal and read
+        // back, which can round the last bit of the m → mm → m conversion), the same
+        // joints are within 1e-15 m and the set-points within 1e-12 m
+        let g = with_geometry(&format!(
+            "[geometry]\nbase_joints_mm = {}\nplatform_joints_mm = {}\nhome_height_mm = 480.0\nstroke_min_mm = 394.8\nstroke_max_mm = 598.0\n",
+            joints_toml(&a.base),
+            joints_toml(&a.platform)
+        ));
+        let f = Study::parse(&g, Path::new("explicit.toml")).unwrap();
+        let c = f.geometry.joints::<f64>();
+        for leg in 0..6 {
+            for k in 0..3 {
+                assert!((c.base[leg][k] - a.base[leg][k]).abs() < 1e-15);
+                assert!((c.platform[leg][k] - a.platform[leg][k]).abs() < 1e-15);
+            }
+        }
+        let spf = f.setpoints().unwrap();
+        let spa = s.setpoints().unwrap();
+        for (x, y) in spf.x_d.iter().zip(&spa.x_d) {
+            for i in 0..6 {
+                assert!((x[i] - y[i]).abs() < 1e-12);
+            }
+        }
+    }
+
+    /// An asymmetric hexapod: joints off the circles, at different heights, no mirror
+    /// plane.
+    pub(crate) const ASYMMETRIC_GEOMETRY: &str = "[geometry]
+base_joints_mm = [[175.0, 20.0, 0.0], [-60.0, 150.0, 5.0], [-95.0, 135.0, 0.0], [-110.0, -120.0, -4.0], [-70.0, -160.0, 0.0], [150.0, -70.0, 2.0]]
+platform_joints_mm = [[120.0, 70.0, 0.0], [105.0, 85.0, -3.0], [-115.0, 45.0, 0.0], [-20.0, -125.0, 6.0], [10.0, -130.0, 0.0], [125.0, -30.0, 0.0]]
+home_height_mm = 480.0
+stroke_min_mm = 394.8
+stroke_max_mm = 598.0
+";
+
+    #[test]
+    fn an_asymmetric_platform_is_valid_and_runs() {
+        let s = Study::parse(&with_geometry(ASYMMETRIC_GEOMETRY), Path::new("asym.toml")).unwrap();
+        let sp = s.setpoints().unwrap();
+        // no mirror symmetry: mirror legs differ
+        assert!((sp.x_d[0][0] - sp.x_d[0][5]).abs() > 1e-3);
+        let (m, _) = crate::kernel::simulate::<f64>(
+            &s.scenario(&s.controllers[1]),
+            &sp.truncated(3000),
+            crate::kernel::Record::None,
+        );
+        assert!(!m.diverged && m.fk_failures == 0, "{m:?}");
+    }
+
+    #[test]
+    fn a_geometry_in_both_forms_or_neither_or_half_of_one_is_refused() {
+        let explicit = "base_joints_mm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0], [2.0, 2.0, 0.0]]\n";
+        let m = names_field(
+            with("[geometry]\n", &format!("[geometry]\n{explicit}")),
+            "geometry",
+        );
+        assert!(
+            m.contains("both forms") && m.contains("r_base_mm") && m.contains("base_joints_mm"),
+            "{m}"
+        );
+        assert!(m.contains("unset = [\"geometry\"]"), "{m}");
+        let m = names_field(
+            Study::parse(
+                &with_geometry(
+                    "[geometry]\nhome_height_mm = 480.0\nstroke_min_mm = 394.8\nstroke_max_mm = 598.0\n",
+                ),
+                Path::new("bad.toml"),
+            ),
+            "geometry.r_base_mm",
+        );
+        assert!(
+            m.contains("the joints are not given") && m.contains("base_joints_mm"),
+            "{m}"
+        );
+        let m = names_field(
+            with("theta_base_deg = 96.0", "# theta_base_deg = 96.0"),
+            "geometry.theta_base_deg",
+        );
+        assert!(
+            m.contains("missing: the symmetric form needs theta_base_deg"),
+            "{m}"
+        );
+        let half = ASYMMETRIC_GEOMETRY
+            .lines()
+            .filter(|l| !l.starts_with("platform_"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        names_field(
+            Study::parse(&with_geometry(&half), Path::new("bad.toml")),
+            "geometry.platform_joints_mm",
+        );
+    }
+
+    #[test]
+    fn explicit_joints_must_be_six_distinct_points_reaching_a_nonsingular_home() {
+        let bad = |from: &str, to: &str, field: &str| {
+            assert!(ASYMMETRIC_GEOMETRY.contains(from), "{from}");
+            names_field(
+                Study::parse(
+                    &with_geometry(&ASYMMETRIC_GEOMETRY.replacen(from, to, 1)),
+                    Path::new("bad.toml"),
+                ),
+                field,
+            )
+        };
+        let m = bad("[175.0, 20.0, 0.0], ", "", "geometry.base_joints_mm");
+        assert!(m.contains("5 joints; a hexapod has 6"), "{m}");
+        let m = bad(
+            "[175.0, 20.0, 0.0]",
+            "[175.0, 20.0]",
+            "geometry.base_joints_mm[0]",
+        );
+        assert!(m.contains("2 coordinates; a joint has 3"), "{m}");
+        let m = bad(
+            "[175.0, 20.0, 0.0]",
+            "[-60.0, 150.5, 5.0]",
+            "geometry.base_joints_mm",
+        );
+        assert!(
+            m.contains("base joints 1 and 2 are 0.500 mm apart, closer than 1 mm"),
+            "{m}"
+        );
+        let m = bad(
+            "home_height_mm = 480.0",
+            "home_height_mm = 700.0",
+            "geometry.home_height_mm",
+        );
+        assert!(
+            m.contains("at the home pose (0, 0, 700 mm, level) leg") && m.contains("outside the stroke"),
+            "{m}"
+        );
+        // every leg vertical (platform joints over the base joints): nothing resists a
+        // sideways push, the Jacobian is singular
+        let base = "[[175.0, 20.0, 0.0], [-60.0, 150.0, 5.0], [-95.0, 135.0, 0.0], [-110.0, -120.0, -4.0], [-70.0, -160.0, 0.0], [150.0, -70.0, 2.0]]";
+        let vertical = ASYMMETRIC_GEOMETRY
+            .lines()
+            .map(|l| {
+                if l.starts_with("platform_") {
+                    format!("platform_joints_mm = {base}")
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        let m = names_field(
+            Study::parse(&with_geometry(&vertical), Path::new("bad.toml")),
+            "geometry.platform_joints_mm",
+        );
+        assert!(m.contains("Jacobian at the home pose is singular"), "{m}");
+        let m = names_field(
+            Study::parse(
+                &with_geometry(&ASYMMETRIC_GEOMETRY.replacen("[120.0, 70.0, 0.0]", "[120.0, 70.0, nan]", 1)),
+                Path::new("bad.toml"),
+            ),
+            "geometry.platform_joints_mm[0][2]",
+        );
+        assert!(m.contains("NaN is not a finite number"), "{m}");
+    }
+
+    /// A scratch directory holding `files`.
+    fn scratch_with(tag: &str, files: &[(&str, &str)]) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("hexrobust-study-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        for (name, text) in files {
+            std::fs::write(d.join(name), text).unwrap();
+        }
+        d
+    }
+
+    /// The paper's study with its `[trajectory]` replaced by `trajectory`, and without
+    /// its calibrated list (which names the inspection path's speeds).
+    fn with_trajectory(trajectory: &str) -> String {
+        let start = PAPER.find("[trajectory]").unwrap();
+        let end = PAPER.find("[controllers.pi]").unwrap();
+        let text = format!("{}{trajectory}\n{}", &PAPER[..start], &PAPER[end..]);
+        let from = text.find("calibrated = [").unwrap();
+        let to = from + text[from..].find("]\n").unwrap() + 2;
+        format!("{}calibrated = []\n{}", &text[..from], &text[to..])
+    }
+
+    /// The paper's path sampled every `every_s` seconds as a pose CSV.
+    fn sampled_csv(s: &Study, every_s: f64) -> String {
+        let path = s.path.trajectory();
+        let d = path.duration_s();
+        let n = (d / every_s).round() as usize;
+        let mut csv = String::from("t_s,x_mm,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n");
+        for k in 0..=n {
+            let t = if k == n { d } else { k as f64 * d / n as f64 };
+            let (p, _, _) = path.eval(t);
+            csv.push_str(&format!(
+                "{t},{},{},{},{},{},{}\n",
+                p[0] * 1e3,
+                p[1] * 1e3,
+                p[2] * 1e3,
+                p[3].to_degrees(),
+                p[4].to_degrees(),
+                p[5].to_degrees()
+            ));
+        }
+        csv
+    }
+
+    /// The paper's path sampled every 10 ms and read back as a CSV path reproduces the
+    /// built-in path. Tolerances: the spline's error in value, rate and second
+    /// derivative is of order h⁴, h³ and h² times the path's fourth derivative, except
+    /// where the raised-cosine blends start and stop: there the path's jerk jumps
+    /// (by π² V / 2 T_b² = 400 mm/s³ for the sweeps), which a spline, continuous in its
+    /// second derivative, spreads over about one sample spacing, leaving an error in
+    /// the leg acceleration of up to h × that jump (4 mm/s²) for a few samples.
+    /// Measured: 1.2e-6 mm, 3.5e-4 mm/s, 0.19 mm/s² and 1.1e-3 N/kg at worst, and the
+    /// runs' headline figures within 0.02 %. The bounds are 5 to 10 times those: leg
+    /// set-points within 1e-5 mm and 2e-3 mm/s, accelerations within 1 mm/s² (their
+    /// peak is 64 mm/s²), loads within 0.01 N/kg, and the figures within 0.2 % — the
+    /// acceleration errors are too brief to move loops whose bandwidth is a few hertz.
+    #[test]
+    fn a_csv_sampling_the_inspection_path_reproduces_it() {
+        let s = Study::parse(PAPER, Path::new("paper.toml")).unwrap();
+        let d = scratch_with("sampled", &[("sampled.csv", &sampled_csv(&s, 0.01))]);
+        let f = d.join("sampled.toml");
+        std::fs::write(&f, with_trajectory("[trajectory]\ncsv = \"sampled.csv\"\n")).unwrap();
+        let c = Study::load(&f).unwrap();
+        assert!(matches!(c.path, StudyPath::Csv { .. }));
+        assert_eq!(c.control_steps(), s.control_steps());
+        let (a, b) = (s.setpoints().unwrap(), c.setpoints().unwrap());
+        let mut worst = [0.0f64; 4];
+        for k in 0..a.len() {
+            for i in 0..6 {
+                worst[0] = worst[0].max((a.x_d[k][i] - b.x_d[k][i]).abs() * 1e3);
+                worst[1] = worst[1].max((a.v_d[k][i] - b.v_d[k][i]).abs() * 1e3);
+                worst[2] = worst[2].max((a.a_d[k][i] - b.a_d[k][i]).abs() * 1e3);
+                worst[3] = worst[3].max((a.load_per_kg[k][i] - b.load_per_kg[k][i]).abs());
+            }
+        }
+        eprintln!("CSV vs built-in path: |Δx_d| {:.2e} mm, |Δv_d| {:.2e} mm/s, |Δa_d| {:.2e} mm/s², |Δload| {:.2e} N/kg", worst[0], worst[1], worst[2], worst[3]);
+        assert!(
+            worst[0] < 1e-5 && worst[1] < 2e-3 && worst[2] < 1.0 && worst[3] < 0.01,
+            "{worst:?}"
+        );
+        for ctl in &s.controllers {
+            let r = crate::kernel::Record::None;
+            let (ma, _) = crate::kernel::simulate::<f64>(&s.scenario(ctl), &a, r);
+            let (mb, _) = crate::kernel::simulate::<f64>(&c.scenario(ctl), &b, r);
+            for (name, x, y) in [
+                (
+                    "mean_abs_error_sum_mm",
+                    ma.mean_abs_error_sum_mm,
+                    mb.mean_abs_error_sum_mm,
+                ),
+                ("peak_leg_error_mm", ma.peak_leg_error_mm, mb.peak_leg_error_mm),
+                ("mean_power_w", ma.mean_power_w, mb.mean_power_w),
+            ] {
+                eprintln!("{} {name}: built-in {x:.5}, CSV {y:.5}", ctl.name);
+                assert!(
+                    (x - y).abs() <= 0.002 * x.abs(),
+                    "{} {name}: {x} vs {y}",
+                    ctl.name
+                );
+            }
+        }
+        let _ = std::fs::remove_dir_all(d);
+    }
+
+    #[test]
+    fn bad_csv_paths_are_refused_naming_the_file_the_line_and_the_fix() {
+        let h = "t_s,x_mm,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n";
+        let d = scratch_with(
+            "badcsv",
+            &[
+                (
+                    "unsorted.csv",
+                    &format!("{h}0,0,0,480,0,0,0\n2,0,0,480,0,0,0\n1,0,0,480,0,0,0\n"),
+                ),
+                (
+                    "missing.csv",
+                    "t_s,x_mm,y_mm,z_mm,alpha_deg,gamma_deg\n0,0,0,480,0,0\n",
+                ),
+                ("nan.csv", &format!("{h}0,0,0,480,0,0,0\n1,0,0,nan,0,0,0\n")),
+                (
+                    "high.csv",
+                    &format!("{h}0,0,0,480,0,0,0\n2,0,0,480,0,0,0\n3,0,0,700,0,0,0\n5,0,0,480,0,0,0\n"),
+                ),
+            ],
+        );
+        let load = |csv: &str, extra: &str| {
+            let f = d.join(format!("{csv}.toml"));
+            std::fs::write(
+                &f,
+                with_trajectory(&format!("[trajectory]\ncsv = \"{csv}\"\n{extra}")),
+            )
+            .unwrap();
+            Study::load(&f)
+        };
+        for (csv, want) in [
+            (
+                "unsorted.csv",
+                "line 4: t_s = 1 is not after the sample before it",
+            ),
+            ("missing.csv", "no column `beta_deg`"),
+            ("nan.csv", "line 3: z_mm = NaN is not a finite number"),
+            ("absent.csv", "cannot read"),
+        ] {
+            let m = names_field(load(csv, ""), "trajectory.csv");
+            assert!(m.contains(csv) && m.contains(want), "{m}");
+        }
+        // a pose out of reach: the set-points name the time, the samples around it and
+        // the leg, as the inspection path's do
+        let s = load("high.csv", "").unwrap();
+        let m = s.setpoints().unwrap_err().to_string();
+        assert!(
+            m.contains("the trajectory cannot be followed: at t = ")
+                && m.contains("between the samples on lines 3 and 4, t = 2 and 3 s")
+                && m.contains("outside the stroke")
+                && m.contains("leg "),
+            "{m}"
+        );
+        // both forms, or half the inspection path
+        let m = names_field(load("nan.csv", "hold_end_s = 0.5\n"), "trajectory.csv");
+        assert!(
+            m.contains("beside the inspection path's keys (hold_end_s)")
+                && m.contains("unset = [\"trajectory\"]"),
+            "{m}"
+        );
+        let m = names_field(
+            with("hold_end_s = 0.5", "# hold_end_s = 0.5"),
+            "trajectory.hold_end_s",
+        );
+        assert!(m.contains("missing: the inspection path needs hold_end_s"), "{m}");
+        let _ = std::fs::remove_dir_all(d);
+    }
+
+    /// The example of a platform and path of one's own runs: its path stays in the
+    /// stroke, the orientation moves, and it claims no paper figures.
+    #[test]
+    fn the_own_path_example_is_valid() {
+        let s = Study::load(Path::new("studies/own_path.toml")).unwrap();
+        assert!(matches!(s.geometry.layout, JointLayout::Explicit { .. }));
+        assert!(matches!(s.path, StudyPath::Csv { .. }));
+        assert!(s.paper.is_none() && s.calibrated.is_empty());
+        let sp = s.setpoints().unwrap();
+        assert!(sp.pose.iter().any(|p| p[3].abs() > 1e-3 || p[4].abs() > 1e-3));
     }
 }

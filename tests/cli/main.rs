@@ -1856,3 +1856,62 @@ fn super_twisting_runs_in_every_monte_carlo_kind_on_both_backends() {
     let _ = std::fs::remove_dir_all(cpu);
     let _ = std::fs::remove_dir_all(gpu);
 }
+
+/// `init` writes a template that runs as written, and never overwrites a file.
+#[test]
+fn init_writes_a_study_that_runs_and_refuses_to_overwrite() {
+    let dir = temp_dir("init");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("my_rig.toml");
+    let o = run_ok(&["init", f.to_str().unwrap()]);
+    assert!(
+        stdout(&o).contains("study template written (study \"my_rig\")"),
+        "{}",
+        stdout(&o)
+    );
+    let text = std::fs::read_to_string(&f).unwrap();
+    let out = dir.join("report");
+    let o = run_ok(&[
+        "run",
+        f.to_str().unwrap(),
+        "--duration-s",
+        "0.5",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let s = stdout(&o);
+    assert!(
+        s.contains("Simulation, study \"my_rig\" (no [paper] figures to compare with)"),
+        "{s}"
+    );
+    assert!(!s.to_lowercase().contains("calibrated to the paper"), "{s}");
+    assert!(out.join("report.html").is_file());
+    let o = hexrobust(&["init", f.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("the file exists") && stderr(&o).contains("never overwrites"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read_to_string(&f).unwrap(), text);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The example of one's own hexapod and path validates, and a study that extends the
+/// paper's with another actuator says why it is not compared with the paper.
+#[test]
+fn own_platforms_validate_and_a_changed_experiment_drops_the_papers_claims() {
+    let o = run_ok(&["validate", "studies/own_path.toml"]);
+    assert!(stdout(&o).contains("stays inside the stroke"), "{}", stdout(&o));
+    let o = run_ok(&["validate", "studies/paper.toml", "--set", "actuator.mass_kg=8.0"]);
+    assert!(
+        stderr(&o).contains("notice: studies/paper.toml states [paper] and study.calibrated")
+            && stderr(&o).contains("--set changes actuator.mass_kg"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run_ok(&["validate", "studies/paper.toml"]);
+    assert!(!stderr(&o).contains("notice"), "{}", stderr(&o));
+}

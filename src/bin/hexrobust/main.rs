@@ -215,6 +215,14 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write a commented study template to start a platform of your own from (every
+    /// section and key with its unit; the optional ones commented out). Never
+    /// overwrites a file.
+    Init {
+        /// The study file to write.
+        #[arg(default_value = "study.toml")]
+        path: PathBuf,
+    },
     /// Check a study file and its trajectory without running it.
     Validate {
         study: PathBuf,
@@ -550,6 +558,9 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let existing = existing_files(keep_other_files);
             let study = Study::load_with(&study, &overrides)?;
+            if let Some(n) = &study.claims_note {
+                warn!("notice: {n}");
+            }
             if let Some(f) = spread {
                 if !(f.is_finite() && (0.0..1.0).contains(&f)) {
                     return Err(usage(format!(
@@ -798,8 +809,20 @@ fn run(cli: Cli) -> Result<()> {
                 say!("{}", bench::table(&rows));
             }
         }
+        Command::Init { path } => {
+            let name = hexrobust::study::template::init(&path).map_err(|e| usage(e.to_string()))?;
+            say!(
+                "{}: study template written (study \"{name}\"); edit its [geometry], [actuator] and [trajectory], then `hexrobust validate {}` and `hexrobust run {}`",
+                path.display(),
+                path.display(),
+                path.display()
+            );
+        }
         Command::Validate { study, overrides } => {
             let s = Study::load_with(&study, &overrides)?;
+            if let Some(n) = &s.claims_note {
+                warn!("notice: {n}");
+            }
             let sp = s.setpoints()?;
             say!(
                 "{}: valid; trajectory of {:.2} s ({} control steps) stays inside the stroke",

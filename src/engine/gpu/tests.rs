@@ -830,3 +830,47 @@ fn dispatches_at_the_loop_budget_run_every_step() {
         assert_bit_identical(&format!("{substeps} substeps, friction {friction}"), &g, &cpu);
     }
 }
+
+/// The GPU against the CPU's f32 kernel on a platform of one's own: the asymmetric
+/// hexapod of `studies/own_path.toml`, its twelve joints given explicitly (no mirror
+/// plane), on its CSV path over the first 5 s (a hold, the rise, and the circle that
+/// tilts and turns the platform from 3 s), 32 instances jittered by ±20 %, under every
+/// law. The joints reach the shader as coordinates, whichever form the study gives
+/// them in (`layout.rs` packs [`crate::model::geometry::Geometry::joints`]), and the
+/// set-points of a turning path are computed on the CPU before either kernel runs, so
+/// the tolerance is that of the other parity tests on this adapter: bit for bit.
+#[test]
+fn gpu_matches_the_cpu_f32_path_on_an_asymmetric_platform_and_a_turning_path() {
+    let Some(gpu) = test_gpu("gpu_matches_the_cpu_f32_path_on_an_asymmetric_platform_and_a_turning_path")
+    else {
+        return;
+    };
+    let gpu = Arc::new(gpu);
+    let study = Study::load(Path::new("studies/own_path.toml")).unwrap();
+    assert!(matches!(
+        study.geometry.layout,
+        crate::model::geometry::JointLayout::Explicit { .. }
+    ));
+    let sp = study.setpoints().unwrap().truncated(5000);
+    assert!(sp.pose.iter().any(|p| p[3].abs() > 1e-3), "the path turns");
+    let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+    let nominal = study.nominal_instance();
+    let instances: Vec<InstanceSpec> = (0..32).map(|i| nominal.jittered(7, i, 0.2)).collect();
+    for law in Law::ALL {
+        let run = test_specs::run_spec(&study, law);
+        let cpu = crate::kernel::run_instances::<f32, 48>(&run, &instances, &sp, &packed);
+        assert!(
+            cpu.iter().all(|m| !m.diverged && m.fk_failures == 0),
+            "{}",
+            law.label()
+        );
+        let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, instances.len()).unwrap();
+        let g: Vec<RunMetrics> = engine
+            .run_batch(&instances, &run)
+            .unwrap()
+            .iter()
+            .map(|a| a.finish(&run))
+            .collect();
+        assert_bit_identical(&format!("{}, own platform", law.label()), &g, &cpu);
+    }
+}
