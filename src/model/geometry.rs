@@ -24,6 +24,9 @@
 use crate::model::real::Real;
 
 /// Where the twelve joints are (SI units: metres, radians).
+// The explicit variant's 36 numbers inline: a study holds one layout, cloned into each
+// run's spec, never a collection of them.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum JointLayout {
     /// The paper's symmetric layout: joints in pairs on two circles (eqs 3–6).

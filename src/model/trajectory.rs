@@ -281,8 +281,10 @@ impl Trajectory {
 #[derive(Clone, Debug, PartialEq)]
 pub struct PoseSpline {
     times: Vec<f64>,
-    values: [Vec<f64>; 6],
-    second: [Vec<f64>; 6],
+    /// The sampled poses, `[sample][coordinate]`.
+    values: Vec<Pose<f64>>,
+    /// The spline's second derivatives at the samples, `[sample][coordinate]`.
+    second: Vec<[f64; 6]>,
     /// The line of its file each sample came from, for messages (1, 2, … by default).
     lines: Vec<usize>,
 }
@@ -326,8 +328,14 @@ impl PoseSpline {
                 });
             }
         }
-        let values: [Vec<f64>; 6] = std::array::from_fn(|c| poses.iter().map(|p| p[c]).collect());
-        let second = std::array::from_fn(|c| clamped_second_derivatives(&times, &values[c]));
+        let per_coordinate: [Vec<f64>; 6] = std::array::from_fn(|c| {
+            let y: Vec<f64> = poses.iter().map(|p| p[c]).collect();
+            clamped_second_derivatives(&times, &y)
+        });
+        let second = (0..n)
+            .map(|k| std::array::from_fn(|c| per_coordinate[c][k]))
+            .collect();
+        let values = poses.to_vec();
         Ok(PoseSpline {
             lines: (1..=n).collect(),
             times,
@@ -379,8 +387,8 @@ impl PoseSpline {
         let mut rate = [0.0; 6];
         let mut acc = [0.0; 6];
         for c in 0..6 {
-            let (y0, y1) = (self.values[c][i], self.values[c][i + 1]);
-            let (m0, m1) = (self.second[c][i], self.second[c][i + 1]);
+            let (y0, y1) = (self.values[i][c], self.values[i + 1][c]);
+            let (m0, m1) = (self.second[i][c], self.second[i + 1][c]);
             let (c0, c1) = (y0 / h - m0 * h / 6.0, y1 / h - m1 * h / 6.0);
             pose[c] = m0 * a * a * a / (6.0 * h) + m1 * b * b * b / (6.0 * h) + c0 * a + c1 * b;
             rate[c] = -m0 * a * a / (2.0 * h) + m1 * b * b / (2.0 * h) - c0 + c1;
@@ -980,7 +988,7 @@ mod tests {
         let coarse = bump_spline(21);
         for (k, t) in coarse.times().iter().enumerate() {
             let (p, _, _) = coarse.eval(*t);
-            assert!((p[0] - coarse.values[0][k]).abs() < 1e-17, "sample {k}");
+            assert!((p[0] - coarse.values[k][0]).abs() < 1e-17, "sample {k}");
         }
         let (e1, e2) = (worst(&coarse), worst(&bump_spline(41)));
         // halving the spacing divides the errors of the value, the rate and the second
