@@ -48,7 +48,7 @@ pub(crate) fn html(c: &Calibration) -> String {
          their nominal model, which is how far the figure rests on a perfect model.</p>",
         p = 100.0 * s.step
     );
-    h.push_str("<div style=\"overflow-x:auto\"><table>\n<tr><th>value</th><th>moved</th>");
+    h.push_str("<div class=\"scroll\"><table>\n<tr><th>value</th><th>moved</th>");
     for f in &s.figures {
         let _ = write!(
             h,
@@ -82,7 +82,7 @@ pub(crate) fn html(c: &Calibration) -> String {
         h.push_str(
             "<h3 id=\"readings\">Readings of the units of the paper's gains</h3>\n<p class=\"note\">Table 1 prints the \
              gains without units. Each row reads them one way (T is the 1 ms control period) and reruns the study with \
-             every other value as calibrated.</p>\n<div style=\"overflow-x:auto\"><table>\n<tr><th>reading</th>\
+             every other value as calibrated.</p>\n<div class=\"scroll\"><table>\n<tr><th>reading</th>\
              <th>PI p (1/mm)</th><th>PI i (1/(mm·s))</th><th>SMC λ_P (1/s)</th><th>SMC λ_I (1/s²)</th>\
              <th>targets met</th><th>PI mean error (mm)</th><th>SMC mean error (mm)</th><th>missed</th></tr>\n",
         );

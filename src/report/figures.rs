@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// DejaVu Sans (see FONT-LICENSE.txt).
-static FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
+pub(crate) static FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
 pub(crate) const FONT_FAMILY: &str = "sans-serif";
 
 /// Most points drawn per series.
@@ -113,7 +113,8 @@ pub(crate) struct Figure {
 }
 
 impl Figure {
-    fn size(&self) -> (u32, u32) {
+    /// Width and height in layout pixels (the PNG has twice as many each way).
+    pub(crate) fn size(&self) -> (u32, u32) {
         (WIDTH, HEIGHTS[self.panels.len().clamp(1, HEIGHTS.len()) - 1])
     }
     pub(crate) fn png(&self) -> PathBuf {
@@ -783,7 +784,7 @@ pub(crate) fn render(fig: &Figure, staging: &mut Staging) -> Result<PathBuf, Rep
     let png = fig.png();
     {
         let path = staging.path(&png);
-        let root = BitMapBackend::new(&path, fig.size()).into_drawing_area();
+        let root = super::raster::HiDpi::new(&path, fig.size()).into_drawing_area();
         draw(&root, fig).map_err(|e| plot_error(fig, e))?;
         root.present()
             .map_err(|e| plot_error(fig, format!("{}: {e}", path.display())))?;

@@ -22,8 +22,8 @@
 
 use super::figures::{ensure_font, extent, GREY};
 use super::montecarlo::{
-    figure_html, histogram, hline, interval, line, log_range, render, shared_bins, sig, Axis, Cell, Chart,
-    Interval, Mark, McFigure, CSS,
+    colour_scale, figure_html, histogram, hline, interval, line, log_range, render, shared_bins, sig, Axis,
+    Cell, Chart, Interval, Mark, McFigure,
 };
 use super::page::esc;
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
@@ -128,9 +128,33 @@ fn switching_series(r: &SwitchingGainResults) -> Vec<(&'static str, RGBColor, Ve
         .collect()
 }
 
-fn eta_marks(r: &SwitchingGainResults) -> Vec<Mark> {
+/// The colour of the marks of the study's own gains.
+const STUDY_GAIN: RGBColor = RGBColor(0, 0, 0);
+
+/// The switching-gain study's SMC's own η, if the study names it.
+fn study_eta(study: &Study, s: &Summary) -> Option<f64> {
+    let GainStudy::SwitchingGain { controller, .. } = &s.settings else {
+        return None;
+    };
+    match study.controller(controller).map(|c| c.controller) {
+        Some(Controller::Smc(p)) => Some(p.eta),
+        _ => None,
+    }
+}
+
+fn eta_marks(study: &Study, s: &Summary, r: &SwitchingGainResults) -> Vec<Mark> {
     let eta_min = r.eta_min;
-    vec![
+    let mut marks = Vec::new();
+    if let Some(eta) = study_eta(study, s) {
+        marks.push(Mark::VLine {
+            label: format!("study gain η = {} ({} η_min)", sig(eta), sig(eta / eta_min)),
+            color: STUDY_GAIN,
+            x: eta / eta_min,
+            dashed: false,
+            tag: "study gain".into(),
+        });
+    }
+    marks.extend([
         Mark::VLine {
             label: "η_min (continuous)".into(),
             color: BOUND,
@@ -152,7 +176,8 @@ fn eta_marks(r: &SwitchingGainResults) -> Vec<Mark> {
             dashed: true,
             tag: "η_sat".into(),
         },
-    ]
+    ]);
+    marks
 }
 
 /// One measure against η/η_min for each switching function; `reference` gives the
@@ -160,6 +185,7 @@ fn eta_marks(r: &SwitchingGainResults) -> Vec<Mark> {
 #[allow(clippy::too_many_arguments)]
 fn sg_figure(
     study: &Study,
+    s: &Summary,
     r: &SwitchingGainResults,
     name: &str,
     title: &str,
@@ -210,14 +236,14 @@ fn sg_figure(
             x,
         ));
     }
-    marks.extend(eta_marks(r));
+    marks.extend(eta_marks(study, s, r));
     figure(
         name,
         title,
         caption,
         vec![Chart {
             title: String::new(),
-            x: Axis::log("η / η_min (continuous-time bound)", x),
+            x: Axis::log("η / η_min (ratio to the continuous-time bound)", x),
             y: Axis::linear(ylabel, y),
             marks,
         }],
@@ -244,6 +270,7 @@ fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyR
     // violation probability with its Clopper–Pearson band
     let mut fig = sg_figure(
         study,
+        s,
         r,
         "sg_violations",
         "Band violations against the switching gain",
@@ -274,6 +301,7 @@ fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyR
     out.push(fig);
     out.push(sg_figure(
         study,
+        s,
         r,
         "sg_reached",
         "Instances whose sliding variable reached its band",
@@ -286,6 +314,7 @@ fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyR
     ));
     out.push(sg_figure(
         study,
+        s,
         r,
         "sg_reach_time",
         "When the sliding variable reached its band",
@@ -301,6 +330,7 @@ fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyR
     ));
     out.push(sg_figure(
         study,
+        s,
         r,
         "sg_p95_error",
         "Tracking error against the switching gain",
@@ -314,10 +344,11 @@ fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyR
     ));
     out.push(sg_figure(
         study,
+        s,
         r,
         "sg_chattering",
         "Chattering against the switching gain",
-        "mean |Δ duty| per control step",
+        "|Δ duty| per control step (full duty = 1)",
         &|p| p.measures.chattering,
         Some(&|m| m.chattering),
         format!(
@@ -327,6 +358,7 @@ fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyR
     ));
     out.push(sg_figure(
         study,
+        s,
         r,
         "sg_power",
         "Power against the switching gain",
@@ -389,7 +421,7 @@ fn sg_figures(study: &Study, s: &Summary, r: &SwitchingGainResults, run: &StudyR
             vec![Chart {
                 title: String::new(),
                 x: Axis::linear("settled max |s| / band (ratio)", (0.0, hi * 1.05)),
-                y: Axis::counts("instances", (0.0, top * 1.1)),
+                y: Axis::counts("instances (count)", (0.0, top * 1.1)),
                 marks,
             }],
             1,
@@ -438,6 +470,11 @@ fn sorted_unique(v: impl Iterator<Item = f64>) -> Vec<f64> {
     out
 }
 
+/// How the heat maps' captions read their colours.
+const HEAT_COLOURS: &str = "Colours: the bar at each panel's right, light low and dark high; on a log scale where the \
+     panel's values span more than a decade (all positive, largest over smallest above 10), linear otherwise and \
+     for probabilities (0 to 1).";
+
 /// A heat map over `(x, y, value)` cells on log-spaced axes; `mark` outlines the cell
 /// at the study's own gains.
 #[allow(clippy::too_many_arguments)]
@@ -446,6 +483,7 @@ fn heat_chart(
     xlabel: &str,
     ylabel: &str,
     title: &str,
+    value: &str,
     fmt: &dyn Fn(f64) -> String,
     range: Option<(f64, f64)>,
     mark: Option<(f64, f64)>,
@@ -467,7 +505,7 @@ fn heat_chart(
             text: if v.is_finite() { fmt(v) } else { "–".into() },
         });
     }
-    let (lo, hi) = range.unwrap_or_else(|| extent(cells.iter().map(|c| c.value)).unwrap_or((0.0, 1.0)));
+    let (lo, hi, log) = colour_scale(cells.iter().map(|c| c.value), range);
     // the study's own cell gets an outline (a dot would hide its number)
     let outline = mark.and_then(|(mx, my)| {
         let c = cells
@@ -477,14 +515,15 @@ fn heat_chart(
         Some(vec![(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)])
     });
     let mut marks = vec![Mark::Cells {
-        label: "cell colour: light low, dark high".into(),
+        label: value.into(),
         cells,
         lo,
         hi,
+        log,
     }];
     if let Some(points) = outline {
         marks.push(Mark::Line {
-            label: "outlined: the study's gains".into(),
+            label: "study gain (outlined cell)".into(),
             color: BOUND,
             points,
             dashed: false,
@@ -555,24 +594,30 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
     let smc_mark = own.smc.and_then(|(eta, phi, _)| Some((eta, phi?)));
     let n = s.instances_per_point;
     let mut out = Vec::new();
-    let items: [(&str, &str, Get, Fmt); 3] = [
+    let items: [(&str, &str, &str, Get, Fmt); 3] = [
         (
             "ch_chattering",
             "chattering, mean |Δ duty| per step",
+            "mean |Δ duty| per step (full duty = 1)",
             &|m| m.chattering,
             &|v| format!("{v:.3}"),
         ),
         (
             "ch_error",
             "mean accumulated |error| (mm)",
+            "mean accumulated |error| (mm)",
             &|m| m.mean_error_sum_mm,
             &|v| format!("{v:.2}"),
         ),
-        ("ch_power", "mean total power (W)", &|m| m.mean_power_w, &|v| {
-            format!("{v:.1}")
-        }),
+        (
+            "ch_power",
+            "mean total power (W)",
+            "mean total power (W)",
+            &|m| m.mean_power_w,
+            &|v| format!("{v:.1}"),
+        ),
     ];
-    for (name, title, get, fmt) in items {
+    for (name, title, value, get, fmt) in items {
         let mut charts = Vec::new();
         if !tanh.is_empty() {
             let data: Vec<(f64, f64, f64)> = tanh
@@ -583,7 +628,8 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
                 &data,
                 "switching gain η (fraction of full duty)",
                 "boundary layer φ (mm/s)",
-                &format!("tanh(s/φ): {title}"),
+                "tanh(s/φ)",
+                value,
                 fmt,
                 None,
                 smc_mark,
@@ -604,7 +650,8 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
                 &data,
                 "k₁ (duty per √(m/s))",
                 "k₂ (duty per s)",
-                &format!("super-twisting: {title}"),
+                "super-twisting",
+                value,
                 fmt,
                 None,
                 own.stw,
@@ -624,7 +671,7 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
             &format!("{} {what}", capitalised(title)),
             format!(
                 "Each cell: the mean over the same {n} instances at those gains, over those that did not diverge (the \
-                 table gives the diverged count); the outlined cell is the study's own gains."
+                 table gives the diverged count); the outlined cell is the study's own gains (study gain). {HEAT_COLOURS}"
             ),
             charts,
             cols,
@@ -634,11 +681,12 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
     if !sign.is_empty() {
         let mut charts = Vec::new();
         let phi0 = own.smc.and_then(|o| o.1).unwrap_or(f64::NAN);
+        let eta0 = own.smc.map(|o| o.0);
         let stw_own = pts
             .iter()
             .find(|p| p.id.law == Law::SuperTwisting && p.id.paper_gains);
         let items: [(Get, &str); 3] = [
-            (&|m| m.chattering, "mean |Δ duty| per step"),
+            (&|m| m.chattering, "|Δ duty| per step (full duty = 1)"),
             (&|m| m.mean_error_sum_mm, "mean accumulated |error| (mm)"),
             (&|m| m.mean_power_w, "mean total power (W)"),
         ];
@@ -697,10 +745,19 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
                     x,
                 ));
             }
+            if let Some(eta) = eta0 {
+                marks.push(Mark::VLine {
+                    label: format!("study gain η = {}", sig(eta)),
+                    color: STUDY_GAIN,
+                    x: eta,
+                    dashed: false,
+                    tag: "study gain".into(),
+                });
+            }
             let ys = extent(all.iter().map(|p| p.1).chain(stw_y));
             charts.push(Chart {
                 title: label.into(),
-                x: Axis::log("η", x),
+                x: Axis::log("switching gain η (fraction of full duty)", x),
                 y: Axis::linear(label, from_zero(ys)),
                 marks,
             });
@@ -772,7 +829,7 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
         };
         marks.push(Mark::Dots {
             label: format!(
-                "own gains of {}: {gains}",
+                "study gain of {}: {gains}",
                 controller_label(study, &p.id.controller)
             ),
             color: if p.id.law == Law::SuperTwisting {
@@ -816,7 +873,7 @@ fn ch_figures(study: &Study, s: &Summary, r: &ChatteringResults) -> Vec<McFigure
                 log_range(extent(all.iter().map(|p| p.0))),
             ),
             y: Axis::log(
-                "chattering, mean |Δ duty| per step",
+                "chattering, mean |Δ duty| per step (full duty = 1)",
                 log_range(extent(all.iter().map(|p| p.1))),
             ),
             marks,
@@ -897,9 +954,10 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
                 let [a, b] = m.axes.map(gain_symbol);
                 heat_chart(
                     &data,
-                    &format!("{a} / study's {a}"),
-                    &format!("{b} / study's {b}"),
-                    &format!("{}: {title}", controller_label(study, &m.controller)),
+                    &format!("{a} / study's {a} (ratio)"),
+                    &format!("{b} / study's {b} (ratio)"),
+                    &controller_label(study, &m.controller),
+                    &title,
                     fmt,
                     range,
                     Some((1.0, 1.0)),
@@ -911,8 +969,8 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
             &format!("{title} over the gains"),
             format!(
                 "Each cell: {n} instances of the randomised plant at the study's gains times the scales on the axes; \
-                 the outlined cell is the study's own gains (1, 1). A saturating instance has a leg saturated on more than \
-                 the study's fraction of the control steps."
+                 the outlined cell is the study's own gains (1, 1), the study gain. A saturating instance has a leg saturated on more than \
+                 the study's fraction of the control steps. {HEAT_COLOURS}"
             ),
             charts,
             cols,
@@ -998,10 +1056,20 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
         }
         let x = log_range(extent(all_x.into_iter()));
         marks.push(hline(format!("threshold {threshold}"), GREY, threshold, x));
+        marks.push(Mark::VLine {
+            label: "study gain (scale 1)".into(),
+            color: STUDY_GAIN,
+            x: 1.0,
+            dashed: false,
+            tag: "study gain".into(),
+        });
         charts.push(Chart {
             title: format!("{}: gain tolerance range", controller_label(study, &m.controller)),
-            x: Axis::log("scale on the study's gains", x),
-            y: Axis::linear(format!("P(fail: {spec} or diverged)"), (0.0, 1.05)),
+            x: Axis::log("scale on the study's gains (ratio)", x),
+            y: Axis::linear(
+                format!("P(fail: {spec} or diverged) (fraction of instances)"),
+                (0.0, 1.05),
+            ),
             marks,
         });
     }
@@ -1608,8 +1676,7 @@ fn page(
         own_note += " This study has no such point, so no spec is judged here.";
     }
     let mut h = format!(
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{name} — {title}</title><style>{CSS}</style></head><body>\
-         <h1>{name}: {title}</h1>{verdict}<p>{desc}</p>",
+        "<h1>{name}: {title}</h1>{verdict}<p>{desc}</p>",
         name = esc(&study.name),
         desc = esc(&study.description),
         verdict = super::verdict::html(verdict, &label, &[own_note]),
@@ -1650,8 +1717,7 @@ fn page(
     );
     h.push_str("<h2 id=\"implementation\">Implementation notes</h2>");
     h.push_str(&meta);
-    h.push_str("</body></html>");
-    h
+    super::page::document(&format!("{} — {title}", study.name), &h)
 }
 
 // ---------------------------------------------------------------------------------------

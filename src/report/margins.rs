@@ -445,8 +445,8 @@ fn nyquist_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
         ),
         charts: vec![Chart {
             title: String::new(),
-            x: Axis::linear("Re L", x),
-            y: Axis::linear("Im L", y),
+            x: Axis::linear("Re L (loop gain, dimensionless)", x),
+            y: Axis::linear("Im L (loop gain, dimensionless)", y),
             marks,
         }],
         cols: 1,
@@ -484,7 +484,7 @@ pub(crate) fn figure_names(study: &Study) -> Vec<String> {
 // ---------------------------------------------------------------------------------------
 
 fn table(header: &[&str], rows: &[Vec<String>]) -> String {
-    let mut h = String::from("<div style=\"overflow-x:auto\"><table class=\"margins\">\n<tr>");
+    let mut h = String::from("<div class=\"scroll\"><table class=\"margins\">\n<tr>");
     for c in header {
         let _ = write!(h, "<th>{}</th>", esc(c));
     }

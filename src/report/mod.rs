@@ -6,7 +6,7 @@
 //! ```text
 //! out_dir/report.html            the page (CSS inline, figures embedded as data URIs)
 //! out_dir/summary.json           metrics, parameters, paper figures and the comparison
-//! out_dir/figures/<name>.png     every figure as a 1000-pixel-wide bitmap …
+//! out_dir/figures/<name>.png     every figure as a bitmap at twice its layout size (2000 px wide) …
 //! out_dir/figures/<name>.svg     … and as a vector drawing
 //! ```
 //!
@@ -30,6 +30,7 @@ pub mod margins;
 mod model;
 pub mod montecarlo;
 mod page;
+mod raster;
 pub mod shard;
 pub mod sobol;
 mod summary;

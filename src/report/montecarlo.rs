@@ -38,7 +38,7 @@ use super::figures::{
     controller_color, decimate, ensure_font, extent, padded, tick, tick_decimals, FONT_FAMILY, GREY,
     LEG_COLORS, MAX_POINTS,
 };
-use super::page::{base64, esc, flatten, is_calibrated, CALIBRATION_BADGE};
+use super::page::{document, esc, flatten, img, is_calibrated, CALIBRATION_BADGE};
 use super::summary::fmt_num;
 use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
 use crate::analysis::montecarlo::{
@@ -406,14 +406,96 @@ pub(crate) enum Mark {
         color: RGBColor,
         items: Vec<Interval>,
     },
-    /// Heat-map cells coloured by value on `[lo, hi]` (a light-to-dark ramp), each
-    /// with its value written in it; a NaN value is grey.
+    /// Heat-map cells coloured by value on `[lo, hi]` (a light-to-dark ramp, on a log
+    /// scale when `log`: see [`colour_scale`]), each with its value written in it; a
+    /// NaN value is grey. `label` (what the colour is, with its unit) titles the
+    /// chart's colour bar, drawn at its right.
     Cells {
         label: String,
         cells: Vec<Cell>,
         lo: f64,
         hi: f64,
+        log: bool,
     },
+}
+
+/// A heat map's colour scale over the finite `values`, or over `range` when given:
+/// `(lo, hi, log)`. The scale is logarithmic where the values span more than a decade
+/// (every value positive and hi / lo > 10), so that a few large cells do not wash the
+/// rest into one colour; linear otherwise (and always for a fixed range such as a
+/// probability's [0, 1]).
+pub(crate) fn colour_scale(values: impl Iterator<Item = f64>, range: Option<(f64, f64)>) -> (f64, f64, bool) {
+    if let Some((lo, hi)) = range {
+        return (lo, hi, false);
+    }
+    match extent(values) {
+        Some((lo, hi)) if lo > 0.0 && hi / lo > 10.0 => (lo, hi, true),
+        Some((lo, hi)) => (lo, hi, false),
+        None => (0.0, 1.0, false),
+    }
+}
+
+/// Where `v` falls on a colour scale, from 0 (`lo`) to 1 (`hi`); 0.5 on an empty scale.
+pub(crate) fn scale_position(v: f64, lo: f64, hi: f64, log: bool) -> f64 {
+    if !(hi > lo) {
+        return 0.5;
+    }
+    if log {
+        (v.max(f64::MIN_POSITIVE).ln() - lo.ln()) / (hi.ln() - lo.ln())
+    } else {
+        (v - lo) / (hi - lo)
+    }
+}
+
+/// Tick values of a colour bar over `[lo, hi]`: 1-2-5 per decade on a log scale, about
+/// five round steps on a linear one.
+pub(crate) fn colour_ticks(lo: f64, hi: f64, log: bool) -> Vec<f64> {
+    if !(hi > lo && lo.is_finite() && hi.is_finite()) {
+        return vec![lo];
+    }
+    if log {
+        let t = log_ticks(lo, hi);
+        // at most about eight labels: drop the 2s, then the 5s, on a long scale
+        if t.len() > 8 {
+            let decades: Vec<f64> = t
+                .iter()
+                .copied()
+                .filter(|v| {
+                    let m = v / 10f64.powf(v.log10().floor());
+                    (m - 1.0).abs() < 1e-6 || (m - 5.0).abs() < 1e-6
+                })
+                .collect();
+            if decades.len() >= 3 && decades.len() <= 8 {
+                return decades;
+            }
+            return t
+                .into_iter()
+                .filter(|v| {
+                    let m = v / 10f64.powf(v.log10().floor());
+                    (m - 1.0).abs() < 1e-6
+                })
+                .collect();
+        }
+        return t;
+    }
+    let raw = (hi - lo) / 5.0;
+    let exp = raw.log10().floor() as i32;
+    // k m 10^exp, written so that round values come out exact (6 / 10 is 0.6; 3 · 0.2 is not)
+    let at = |km: f64| {
+        if exp < 0 {
+            km / 10f64.powi(-exp)
+        } else {
+            km * 10f64.powi(exp)
+        }
+    };
+    let m = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .into_iter()
+        .find(|m| at(*m) >= raw * 0.999)
+        .unwrap_or(10.0);
+    let step = at(m);
+    let first = (lo / step - 1e-9).ceil() as i64;
+    let last = (hi / step + 1e-9).floor() as i64;
+    (first..=last).map(|k| at(k as f64 * m)).collect()
 }
 
 /// One heat-map cell: its corners, centre (for the text), value and text.
@@ -466,7 +548,8 @@ impl Mark {
                 label, color, dashed, ..
             } => (label, *color, if *dashed { Key::Dashed } else { Key::Line }),
             Mark::Intervals { label, color, .. } => (label, *color, Key::Bar),
-            Mark::Cells { label, .. } => (label, ramp(0.6), Key::Fill),
+            // a heat map's colours are read off its colour bar, not the legend
+            Mark::Cells { .. } => return None,
         };
         (!label.is_empty()).then_some((label.as_str(), color, key))
     }
@@ -500,6 +583,10 @@ impl McFigure {
     }
     pub(crate) fn svg(&self) -> PathBuf {
         Path::new(FIGURES_DIR).join(format!("{}.svg", self.name))
+    }
+    /// Width and height in layout pixels (the PNG has twice as many each way).
+    pub(crate) fn size(&self) -> (u32, u32) {
+        (WIDTH, self.height)
     }
 }
 
@@ -1837,12 +1924,86 @@ fn draw_figure<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, f: &McFigure) 
     let small = cols > 1;
     for (cell, chart) in cells.iter().zip(&f.charts) {
         let (x0, x1) = (chart.x.lo, chart.x.hi);
+        let scale = chart.marks.iter().find_map(|m| match m {
+            Mark::Cells {
+                label, lo, hi, log, ..
+            } => Some((label.as_str(), *lo, *hi, *log)),
+            _ => None,
+        });
+        let area = match scale {
+            Some(sc) => {
+                let cw = cell.dim_in_pixel().0 as i32;
+                let (plot, bar) = cell.split_horizontally(cw - COLOUR_BAR_WIDTH);
+                draw_colour_bar(&bar, sc, chart, small)?;
+                plot
+            }
+            None => cell.clone(),
+        };
         match chart.x.scale {
-            Scale::Log => draw_y(cell, chart, Ticked::log(x0, x1), small)?,
-            _ => draw_y(cell, chart, x0..x1, small)?,
+            Scale::Log => draw_y(&area, chart, Ticked::log(x0, x1), small)?,
+            _ => draw_y(&area, chart, x0..x1, small)?,
         }
     }
     draw_legend(&legend, f)
+}
+
+/// The width (px) of a heat map's colour bar with its ticks and title.
+const COLOUR_BAR_WIDTH: i32 = 92;
+
+/// A heat map's colour bar: the ramp from `lo` (bottom) to `hi` (top), ticked, with its
+/// title (what the colour is, with its unit, and the scale) written up its right side.
+/// It spans the chart's plotting height: below the title and above the x-axis labels.
+fn draw_colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    (label, lo, hi, log): (&str, f64, f64, bool),
+    chart: &Chart,
+    small: bool,
+) -> DrawResult<DB> {
+    let h = area.dim_in_pixel().1 as i32;
+    // the chart's margin and caption above, its x label area and margin below
+    let top = if small { 6 } else { 8 }
+        + if chart.title.is_empty() {
+            0
+        } else if small {
+            22
+        } else {
+            26
+        };
+    let bottom = h - if small { 6 + 38 } else { 8 + 44 };
+    if bottom - top < 20 {
+        return Ok(());
+    }
+    let (x0, x1) = (6, 20);
+    for y in top..=bottom {
+        let t = f64::from(bottom - y) / f64::from(bottom - top);
+        area.draw(&PathElement::new(vec![(x0, y), (x1, y)], stroke(ramp(t), 1)))?;
+    }
+    area.draw(&Rectangle::new([(x0, top), (x1, bottom)], stroke(GREY, 1)))?;
+    let px = if small { 10 } else { 12 };
+    let tick_font = (FONT_FAMILY, px)
+        .into_font()
+        .color(&BLACK)
+        .pos(Pos::new(HPos::Left, VPos::Center));
+    for v in colour_ticks(lo, hi, log) {
+        let t = scale_position(v, lo, hi, log);
+        if !(-1e-9..=1.0 + 1e-9).contains(&t) {
+            continue;
+        }
+        let y = bottom - (t * f64::from(bottom - top)).round() as i32;
+        area.draw(&PathElement::new(vec![(x1, y), (x1 + 4, y)], stroke(BLACK, 1)))?;
+        area.draw(&Text::new(short(v), (x1 + 6, y), tick_font.clone()))?;
+    }
+    let title = format!("{label}{}", if log { ", log scale" } else { "" });
+    let title_font = (FONT_FAMILY, if small { 11 } else { 13 })
+        .into_font()
+        .color(&BLACK)
+        .transform(FontTransform::Rotate270)
+        .pos(Pos::new(HPos::Center, VPos::Top));
+    area.draw(&Text::new(
+        title,
+        (COLOUR_BAR_WIDTH - 18, (top + bottom) / 2),
+        title_font,
+    ))
 }
 
 fn draw_y<DB, XR>(area: &DrawingArea<DB, Shift>, c: &Chart, xr: XR, small: bool) -> DrawResult<DB>
@@ -1958,13 +2119,12 @@ where
     let font = |px: u32, h: HPos, v: VPos| (FONT_FAMILY, px).into_font().color(&BLACK).pos(Pos::new(h, v));
     // Fills first, then outlines and dots, lines, intervals and vertical lines on top.
     for mk in &c.marks {
-        if let Mark::Cells { cells, lo, hi, .. } = mk {
+        if let Mark::Cells {
+            cells, lo, hi, log, ..
+        } = mk
+        {
             for cell in cells {
-                let t = if hi > lo {
-                    (cell.value - lo) / (hi - lo)
-                } else {
-                    0.5
-                };
+                let t = scale_position(cell.value, *lo, *hi, *log);
                 let fill = if cell.value.is_finite() {
                     ramp(t)
                 } else {
@@ -2099,6 +2259,9 @@ where
             }
         }
     }
+    // tags of vertical lines: (left, right, row) in pixels; a tag that would overlap
+    // one already placed goes a row lower
+    let mut placed: Vec<(i32, i32, i32)> = Vec::new();
     for mk in &c.marks {
         if let Mark::VLine {
             color,
@@ -2118,9 +2281,15 @@ where
                 chart.draw_series(LineSeries::new(pts, stroke(*color, 2)))?;
             }
             if !tag.is_empty() {
+                let left = chart.backend_coord(&(*x, c.y.hi)).0;
+                let right = left + 8 + 7 * tag.chars().count() as i32;
+                let row = (0..)
+                    .find(|row| !placed.iter().any(|p| p.2 == *row && p.0 < right && left < p.1))
+                    .unwrap_or(0);
+                placed.push((left, right, row));
                 chart.draw_series(std::iter::once(
                     EmptyElement::at((*x, c.y.hi))
-                        + Text::new(tag.clone(), (4, 4), font(12, HPos::Left, VPos::Top)),
+                        + Text::new(tag.clone(), (4, 4 + 15 * row), font(12, HPos::Left, VPos::Top)),
                 ))?;
             }
         }
@@ -2164,10 +2333,10 @@ fn draw_legend<DB: DrawingBackend>(legend: &DrawingArea<DB, Shift>, f: &McFigure
             }
         }
         for (i, l) in wrap(&label, LEGEND_WRAP).into_iter().enumerate() {
-            legend.draw(&Text::new(l, (34, y + 17 * i as i32), font.clone()))?;
             if i > 0 {
                 y += 17;
             }
+            legend.draw(&Text::new(l, (34, y), font.clone()))?;
         }
         y += 24;
     }
@@ -2184,11 +2353,11 @@ fn plot_error(f: &McFigure, e: impl std::fmt::Display) -> ReportError {
 /// Draws `f` as PNG and SVG; returns the PNG's bytes.
 pub(crate) fn render(f: &McFigure, staging: &mut Staging) -> Result<Vec<u8>, ReportError> {
     ensure_font()?;
-    let size = (WIDTH, f.height);
+    let size = f.size();
     let png = f.png();
     let path = staging.path(&png);
     {
-        let root = BitMapBackend::new(&path, size).into_drawing_area();
+        let root = super::raster::HiDpi::new(&path, size).into_drawing_area();
         draw_figure(&root, f).map_err(|e| plot_error(f, e))?;
         root.present()
             .map_err(|e| plot_error(f, format!("{}: {e}", path.display())))?;
@@ -2208,35 +2377,17 @@ pub(crate) fn render(f: &McFigure, staging: &mut Staging) -> Result<Vec<u8>, Rep
 // The page
 // ---------------------------------------------------------------------------------------
 
-pub(crate) const CSS: &str = "
-body { font-family: 'DejaVu Sans', Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; line-height: 1.45; padding: 0 1em; }
-h1 { font-size: 1.7em; margin-bottom: 0.2em; }
-h2 { border-bottom: 1px solid #ccc; padding-bottom: 0.2em; margin-top: 2em; }
-table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.86em; }
-th, td { border: 1px solid #ccc; padding: 0.25em 0.5em; }
-th { background: #f2f2f2; text-align: left; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
-td.key { font-family: 'DejaVu Sans Mono', Menlo, Consolas, monospace; }
-td.strong { font-weight: bold; }
-p.note { color: #555; font-size: 0.9em; margin: 0.3em 0; }
-p.meta { color: #444; margin: 0.2em 0; }
-div.exact { background: #eef5ee; border: 1px solid #9c9; padding: 0.5em 1em; margin: 1em 0; }
-div.warn { background: #fff3cd; border: 1px solid #e0c060; padding: 0.5em 1em; margin: 1em 0; }
-figure { margin: 1.5em 0; }
-figure img { max-width: 100%; border: 1px solid #ddd; }
-figcaption { font-size: 0.92em; color: #333; margin-top: 0.3em; }
-tr.calibrated td { background: #ffe9c7; }
-tr.uncertain td { background: #e8f0fb; }
-span.badge { display: inline-block; background: #b35900; color: #fff; font-size: 0.75em; font-weight: bold; letter-spacing: 0.04em; padding: 0.05em 0.45em; border-radius: 0.3em; margin-left: 0.6em; vertical-align: 0.1em; }
-div.scroll { overflow-x: auto; }
-";
-
 fn td(s: &str) -> String {
     format!("<td>{}</td>", esc(s))
 }
 
 fn td_num(s: &str) -> String {
     format!("<td class=\"num\">{}</td>", esc(s))
+}
+
+/// A value that may wrap (a list, a sentence): not kept on one line as a number is.
+fn td_value(s: &str) -> String {
+    format!("<td class=\"value\">{}</td>", esc(s))
 }
 
 fn td_key(s: &str) -> String {
@@ -2307,7 +2458,7 @@ fn uncertain_html(mc: &MonteCarlo) -> String {
                     "per mirror pair: three values, legs 1 and 6, 2 and 5, 3 and 4 sharing one each",
                 Legs::Shared => "shared: one value for all six legs",
             }),
-            td_num(&if p.param == UncertainParam::DisturbancePhase {
+            td_value(&if p.param == UncertainParam::DisturbancePhase {
                 // the nominal platform's phases are one per mirror pair
                 "0, 120, 240 deg (legs 1 and 6, 2 and 5, 3 and 4)".to_string()
             } else {
@@ -2366,7 +2517,7 @@ fn parameters_html(study: &Study, mc: &MonteCarlo) -> String {
                 };
                 let _ = writeln!(
                     h,
-                    "<tr{class}><td>[{}]</td><td class=\"key\">{}{}</td><td class=\"num\">{}{}</td></tr>",
+                    "<tr{class}><td>[{}]</td><td class=\"key\">{}{}</td><td class=\"value\">{}{}</td></tr>",
                     esc(section),
                     esc(if key.is_empty() { "—" } else { &key }),
                     if calibrated { CALIBRATION_BADGE } else { "" },
@@ -2380,11 +2531,25 @@ fn parameters_html(study: &Study, mc: &MonteCarlo) -> String {
     h
 }
 
+/// A number cell with its 95 % interval under it (a narrower column than both on one
+/// line: the twelve columns of a summary fit the page).
+fn td_ci(value: &str, ci: Option<[f64; 2]>) -> String {
+    match ci {
+        Some([a, b]) => format!(
+            "<td class=\"num\">{}<span class=\"ci\">[{}, {}]</span></td>",
+            esc(value),
+            esc(&sig(a)),
+            esc(&sig(b))
+        ),
+        None => td_num(value),
+    }
+}
+
 fn quantile_cell(s: &Summary, p: f64) -> String {
     s.quantiles
         .iter()
         .find(|q| (q.p - p).abs() < 1e-9)
-        .map_or_else(|| "—".into(), |q| format!("{}{}", sig(q.value), interval(q.ci95)))
+        .map_or_else(|| td_num("—"), |q| td_ci(&sig(q.value), q.ci95))
 }
 
 const SUMMARY_HEADER: [&str; 12] = [
@@ -2403,20 +2568,18 @@ const SUMMARY_HEADER: [&str; 12] = [
 ];
 
 fn summary_row(metric: &str, s: Option<&Summary>) -> String {
-    let mut h = format!("<tr>{}{}", td_key(metric), td(unit(metric)));
+    // the metric's name may break after its underscores: the twelve columns then fit
+    let name = format!("<td class=\"key\">{}</td>", esc(metric).replace('_', "_<wbr>"));
+    let mut h = format!("<tr>{name}{}", td(unit(metric)));
     match s {
         Some(s) => {
             h.push_str(&td_num(&s.n.to_string()));
             h.push_str(&td_num(&s.nan_count.to_string()));
-            h.push_str(&td_num(&format!(
-                "{}{}",
-                sig(s.mean),
-                interval(Some(s.mean_ci95))
-            )));
+            h.push_str(&td_ci(&sig(s.mean), Some(s.mean_ci95)));
             h.push_str(&td_num(&sig(s.sd)));
             h.push_str(&td_num(&sig(s.min)));
             for p in [0.05, 0.5, 0.95, 0.99] {
-                h.push_str(&td_num(&quantile_cell(s, p)));
+                h.push_str(&quantile_cell(s, p));
             }
             h.push_str(&td_num(&sig(s.max)));
         }
@@ -2595,11 +2758,10 @@ fn run_html(ctx: &Ctx) -> String {
 /// its number with the page's prefix (`MC3`, `G3`).
 pub(crate) fn figure_html(f: &McFigure, label: &str, png: &[u8]) -> String {
     format!(
-        "<figure id=\"{name}\">\n<img src=\"data:image/png;base64,{data}\" alt=\"Fig. {label}: {title}\">\n\
+        "<figure id=\"fig-{name}\">\n{img}\n\
          <figcaption><b>Fig. {label}.</b> {caption} <a href=\"{svg}\">SVG</a></figcaption>\n</figure>\n",
         name = esc(&f.name),
-        data = base64(png),
-        title = esc(&f.title),
+        img = img(png, f.size(), &format!("Fig. {label}: {}", f.title)),
         caption = esc(&f.caption),
         svg = esc(&f.svg().to_string_lossy().replace('\\', "/")),
     )
@@ -2646,11 +2808,6 @@ fn verdict_html(ctx: &Ctx) -> String {
 fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     let study = ctx.study;
     let mut h = String::new();
-    let _ = write!(
-        h,
-        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>hexrobust Monte Carlo report: {}</title>\n<style>{CSS}</style>\n</head>\n<body>\n",
-        esc(&study.name)
-    );
     let _ = writeln!(
         h,
         "<h1>Monte Carlo robustness of {} — study “{}”</h1>",
@@ -2820,8 +2977,7 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     h.push_str(
         "<div class=\"exact\"><p><b>Exact under <code>merge</code>.</b> Every statistic on this page and in summary.json — means with their Student-t intervals, standard deviations, extremes, quantiles with their distribution-free intervals, failure and divergence probabilities with their Clopper–Pearson intervals, the paired differences, the win rates, the rank correlations and the convergence curves — is exact when shards are merged: <code>merge</code> recomputes all of them from the merged instances.csv, whose values are written with shortest round-trip formatting, so a merged study reports bit for bit what one run over the same instances would. Early stopping is the exception: when a study is sharded, the target is checked per shard, on that shard's instances only, so a merged study can hold more instances than one unsharded run would have needed.</p></div>\n",
     );
-    h.push_str("</body>\n</html>\n");
-    h
+    document(&format!("hexrobust Monte Carlo report: {}", study.name), &h)
 }
 
 fn check(
@@ -3154,7 +3310,7 @@ mod tests {
             let svg = std::fs::read_to_string(dir.join(FIGURES_DIR).join(format!("{n}.svg"))).unwrap();
             assert!(svg.contains("<svg"), "{n}.svg");
             assert!(
-                html.contains(&format!("<figure id=\"{n}\">")),
+                html.contains(&format!("<figure id=\"fig-{n}\">")),
                 "{n} not on the page"
             );
             assert!(

@@ -7,7 +7,7 @@
 //! design and writes its report whole.
 
 use super::figures::ensure_font;
-use super::montecarlo::{figure_html, render, sig, Axis, Chart, Interval, Mark, McFigure, Scale, CSS};
+use super::montecarlo::{figure_html, render, sig, Axis, Chart, Interval, Mark, McFigure, Scale};
 use super::page::esc;
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
 use crate::analysis::sobol::{
@@ -223,8 +223,7 @@ fn overview(study: &Study, s: &SensitivitySummary) -> String {
 fn page(study: &Study, s: &SensitivitySummary, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
     let run = s.run.as_ref();
     let mut h = format!(
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{name} — sensitivity</title><style>{CSS}</style></head><body>\
-         <h1>{name}: variance-based sensitivity</h1><p>{desc}</p>\
+        "<h1>{name}: variance-based sensitivity</h1><p>{desc}</p>\
          <p class=\"meta\">Saltelli design of N = {n} base rows over {k} factors ({grouping}): {ev} parameter points, each run under every controller, \
          on {engine} in {secs}. Owen-scrambled Sobol' points, seed {seed}; {boot} bootstrap resamples (seed {bseed}). Source: <code>{src}</code>.</p>",
         name = esc(&study.name),
@@ -286,9 +285,9 @@ fn page(study: &Study, s: &SensitivitySummary, figs: &[McFigure], pngs: &[Vec<u8
     }
     let _ = writeln!(
         h,
-        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code>; the design and every output in <code>{DESIGN_CSV}</code> (the layout <code>hexrobust sensitivity --design FILE</code> reads).</p></body></html>"
+        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code>; the design and every output in <code>{DESIGN_CSV}</code> (the layout <code>hexrobust sensitivity --design FILE</code> reads).</p>"
     );
-    h
+    super::page::document(&format!("{} — sensitivity", study.name), &h)
 }
 
 /// Writes the report of an evaluated design into `dir`: `summary.json`,

@@ -1,15 +1,20 @@
 //! A gain sweep's files: each point's full Monte Carlo report in `point-NNN/`, and the
 //! sweep's table in `sweep.json` ([`SweepSummary`]), `sweep.csv` (one row per grid
 //! point: the gains, each controller's mean accumulated error, each comparison's win
-//! rate and every spec's failure probability per controller) and the `report.html`
-//! table that links each point's report.
+//! rate and every spec's failure probability per controller), figures of each of
+//! these against every swept field (`figures/sweep_*`) and `report.html`: the table
+//! linking each point's report, and the figures.
 
-use super::page::esc;
-use super::{io_error, ReportError};
-use crate::analysis::sweep::{self, PointRun, SweepSummary};
+use super::figures::{controller_color, extent, padded, GREY};
+use super::montecarlo::{figure_html, hline, line, log_range, render, sig, Axis, Chart, Mark, McFigure};
+use super::page::{document, esc};
+use super::{io_error, ReportError, Staging, FIGURES_DIR};
+use crate::analysis::sweep::{self, PointRun, SweepPoint, SweepSummary};
 use crate::engine::BackendChoice;
 use crate::model::trajectory::Setpoints;
 use crate::study::Study;
+use plotters::style::RGBColor;
+use std::fmt::Write as _;
 use std::path::Path;
 
 /// Runs the sweep of `study` ([`sweep::run`]) and writes its files into `dir` (a
@@ -37,7 +42,8 @@ pub fn run_and_write(
     Ok(summary)
 }
 
-/// Writes the sweep's table into `dir`: `sweep.json`, `sweep.csv` and `report.html`.
+/// Writes the sweep's table into `dir`: `sweep.json`, `sweep.csv`, the figures
+/// (`figures/sweep_*.png` and `.svg`) and `report.html`.
 pub fn write(dir: &Path, study: &Study, summary: &SweepSummary) -> Result<(), ReportError> {
     let json = dir.join("sweep.json");
     let text = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
@@ -45,8 +51,21 @@ pub fn write(dir: &Path, study: &Study, summary: &SweepSummary) -> Result<(), Re
     })?;
     std::fs::write(&json, text).map_err(io_error(&json))?;
     write_sweep_csv(&dir.join("sweep.csv"), summary)?;
+    let figs = figures(study, summary);
+    let mut staging = Staging {
+        dir: dir.to_path_buf(),
+        files: Vec::new(),
+    };
+    let fig_dir = dir.join(FIGURES_DIR);
+    if !figs.is_empty() {
+        std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
+    }
+    let mut pngs = Vec::with_capacity(figs.len());
+    for f in &figs {
+        pngs.push(render(f, &mut staging)?);
+    }
     let html = dir.join(super::REPORT_HTML);
-    std::fs::write(&html, sweep_page(study, summary)).map_err(io_error(&html))
+    std::fs::write(&html, sweep_page(study, summary, &figs, &pngs)).map_err(io_error(&html))
 }
 
 fn num(v: f64) -> String {
@@ -116,11 +135,297 @@ pub fn write_sweep_csv(path: &Path, summary: &SweepSummary) -> Result<(), Report
     Ok(())
 }
 
-/// The sweep's `report.html`: one row per point, linking its report.
-pub fn sweep_page(study: &Study, summary: &SweepSummary) -> String {
+/// The unit of a sweepable gain, from its key.
+fn gain_unit(field: &str) -> &'static str {
+    match field.rsplit('.').next().unwrap_or(field) {
+        "eta" => "fraction of full duty",
+        "phi_mm_s" => "mm/s",
+        "p_per_mm" => "duty per mm",
+        "i_per_mm_s" => "duty per mm·s",
+        "lambda_p_per_s" => "1/s",
+        "lambda_i_per_s2" => "1/s²",
+        "k1_per_sqrt_m_s" => "duty per √(m/s)",
+        "k2_per_s" => "duty per s",
+        other => super::montecarlo::unit(other),
+    }
+}
+
+/// `field (unit)`: a swept field as an axis names it.
+fn field_label(field: &str) -> String {
+    match gain_unit(field) {
+        "" => field.to_string(),
+        u => format!("{field} ({u})"),
+    }
+}
+
+/// A file-name part of a swept field: `controllers.smc.eta` → `smc_eta`.
+fn field_slug(field: &str) -> String {
+    field
+        .strip_prefix("controllers.")
+        .unwrap_or(field)
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// The sweep's points grouped for a plot against `field`: one group per combination of
+/// the other swept fields' values (one group for a one-axis sweep), each sorted by
+/// `field`'s value; with the group's title ("" for one axis).
+fn groups<'a>(summary: &'a SweepSummary, field: &str) -> Vec<(String, Vec<&'a SweepPoint>)> {
+    let others: Vec<String> = summary.fields().into_iter().filter(|f| f != field).collect();
+    let mut out: Vec<(Vec<f64>, String, Vec<&SweepPoint>)> = Vec::new();
+    for p in &summary.points {
+        let key: Vec<f64> = others
+            .iter()
+            .map(|f| p.values.get(f).copied().unwrap_or(f64::NAN))
+            .collect();
+        match out
+            .iter_mut()
+            .find(|g| g.0.iter().zip(&key).all(|(a, b)| a.to_bits() == b.to_bits()))
+        {
+            Some(g) => g.2.push(p),
+            None => {
+                let title = others
+                    .iter()
+                    .zip(&key)
+                    .map(|(f, v)| format!("{} = {}", f.strip_prefix("controllers.").unwrap_or(f), sig(*v)))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                out.push((key, title, vec![p]));
+            }
+        }
+    }
+    for g in &mut out {
+        g.2.sort_by(|a, b| {
+            let v = |p: &SweepPoint| p.values.get(field).copied().unwrap_or(f64::NAN);
+            v(a).total_cmp(&v(b))
+        });
+    }
+    out.into_iter().map(|g| (g.1, g.2)).collect()
+}
+
+/// The x-axis of a swept field: logarithmic where its values are positive and span more
+/// than a decade, linear otherwise.
+fn field_axis(summary: &SweepSummary, field: &str) -> Axis {
+    let values = summary.points.iter().filter_map(|p| p.values.get(field).copied());
+    let r = extent(values);
+    let label = field_label(field);
+    match r {
+        Some((lo, hi)) if lo > 0.0 && hi / lo > 10.0 => Axis::log(label, log_range(r)),
+        _ => Axis::linear(label, padded(r)),
+    }
+}
+
+/// A line with its 95 % band: `(x, y, [lo, hi])` points.
+fn with_band(label: String, color: RGBColor, pts: &[(f64, f64, Option<[f64; 2]>)]) -> Vec<Mark> {
+    let finite: Vec<(f64, f64)> = pts
+        .iter()
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .map(|p| (p.0, p.1))
+        .collect();
+    let band: Vec<(f64, f64, f64)> = pts
+        .iter()
+        .filter_map(|p| p.2.map(|[lo, hi]| (p.0, lo, hi)))
+        .filter(|p| p.0.is_finite() && p.1.is_finite() && p.2.is_finite())
+        .collect();
+    vec![
+        Mark::Band {
+            label: String::new(),
+            color,
+            points: band,
+        },
+        Mark::Dots {
+            label: String::new(),
+            color,
+            points: finite.clone(),
+            radius: 4,
+        },
+        line(label, color, finite),
+    ]
+}
+
+/// One figure per swept field and measure: each controller's mean accumulated error
+/// (with its 95 % Student-t interval), each spec's failure probability per controller
+/// and each comparison's win rate (with their Clopper–Pearson intervals), against the
+/// field's value; a grid sweep gets one panel per combination of the other fields.
+pub(crate) fn figures(study: &Study, summary: &SweepSummary) -> Vec<McFigure> {
+    let Some(first) = summary.points.first() else {
+        return Vec::new();
+    };
+    let label = |name: &str| {
+        study
+            .controller(name)
+            .map_or_else(|| name.to_string(), |c| c.label())
+    };
+    let color =
+        |name: &str| controller_color(study.controllers.iter().position(|c| c.name == name).unwrap_or(0));
+    let specs = summary.spec_names();
+    let mut out = Vec::new();
+    for field in summary.fields() {
+        let gs = groups(summary, &field);
+        let x = field_axis(summary, &field);
+        let cols = gs.len().clamp(1, 3);
+        let rows = gs.len().div_ceil(cols).max(1) as u32;
+        let height = if cols == 1 { 480 } else { 120 + 330 * rows };
+        let v = |p: &SweepPoint| p.values.get(&field).copied().unwrap_or(f64::NAN);
+        let slug = field_slug(&field);
+        // the mean accumulated error
+        let charts: Vec<Chart> = gs
+            .iter()
+            .map(|(title, pts)| {
+                let mut marks = Vec::new();
+                let mut ys = Vec::new();
+                for (c, pc) in first.controllers.iter().enumerate() {
+                    let series: Vec<(f64, f64, Option<[f64; 2]>)> = pts
+                        .iter()
+                        .map(|p| {
+                            let s = p
+                                .controllers
+                                .get(c)
+                                .and_then(|x| x.mean_abs_error_sum_mm.as_ref());
+                            (v(p), s.map_or(f64::NAN, |s| s.mean), s.map(|s| s.mean_ci95))
+                        })
+                        .collect();
+                    ys.extend(
+                        series
+                            .iter()
+                            .flat_map(|p| [p.1].into_iter().chain(p.2.into_iter().flatten())),
+                    );
+                    marks.extend(with_band(label(&pc.name), color(&pc.name), &series));
+                }
+                let r = extent(ys.into_iter());
+                Chart {
+                    title: title.clone(),
+                    x: x.clone(),
+                    y: Axis::linear(
+                        "mean accumulated |error| (mm)",
+                        padded(r.map(|(lo, hi)| (lo.min(0.0), hi))),
+                    ),
+                    marks,
+                }
+            })
+            .collect();
+        out.push(McFigure {
+            name: format!("sweep_error_{slug}"),
+            title: format!("Mean accumulated error against {field}"),
+            caption: format!(
+                "Each controller's mean over the instances of the time-averaged sum of the six legs' |error| (mm), with \
+                 its 95 % Student-t interval shaded, against {}{}. Every point runs the same sampled platforms.",
+                field_label(&field),
+                if gs.len() > 1 { ", one panel per value of the other swept fields" } else { "" }
+            ),
+            charts,
+            cols,
+            height,
+        });
+        // failure probabilities, one figure per spec
+        for (k, spec) in specs.iter().enumerate() {
+            let charts: Vec<Chart> = gs
+                .iter()
+                .map(|(title, pts)| {
+                    let mut marks = Vec::new();
+                    for (c, pc) in first.controllers.iter().enumerate() {
+                        let series: Vec<(f64, f64, Option<[f64; 2]>)> = pts
+                            .iter()
+                            .map(|p| {
+                                let f = p.controllers.get(c).and_then(|x| x.failures.get(k));
+                                (
+                                    v(p),
+                                    f.map_or(f64::NAN, |f| f.probability),
+                                    f.and_then(|f| f.ci95),
+                                )
+                            })
+                            .collect();
+                        marks.extend(with_band(label(&pc.name), color(&pc.name), &series));
+                    }
+                    Chart {
+                        title: title.clone(),
+                        x: x.clone(),
+                        y: Axis::linear(format!("P({spec}) (fraction of instances)"), (0.0, 1.05)),
+                        marks,
+                    }
+                })
+                .collect();
+            out.push(McFigure {
+                name: format!("sweep_p_{}_{slug}", field_slug(spec)),
+                title: format!("Failure probability of “{spec}” against {field}"),
+                caption: format!(
+                    "Each controller's fraction of instances failing the spec “{spec}” (a diverged run fails), with its \
+                     exact (Clopper–Pearson) 95 % interval shaded, against {}.",
+                    field_label(&field)
+                ),
+                charts,
+                cols,
+                height,
+            });
+        }
+        // win rates
+        if !first.comparisons.is_empty() {
+            let charts: Vec<Chart> = gs
+                .iter()
+                .map(|(title, pts)| {
+                    let mut marks = Vec::new();
+                    for (j, cmp) in first.comparisons.iter().enumerate() {
+                        let series: Vec<(f64, f64, Option<[f64; 2]>)> = pts
+                            .iter()
+                            .map(|p| {
+                                let w = p.comparisons.get(j).map(|c| &c.b_win_rate);
+                                (v(p), w.map_or(f64::NAN, |w| w.rate), w.and_then(|w| w.ci95))
+                            })
+                            .collect();
+                        marks.extend(with_band(
+                            format!("{} over {}", label(&cmp.b), label(&cmp.a)),
+                            controller_color(j + 2),
+                            &series,
+                        ));
+                    }
+                    marks.push(hline("even (0.5)", GREY, 0.5, (x.lo, x.hi)));
+                    Chart {
+                        title: title.clone(),
+                        x: x.clone(),
+                        y: Axis::linear("win rate (fraction of instances)", (0.0, 1.05)),
+                        marks,
+                    }
+                })
+                .collect();
+            out.push(McFigure {
+                name: format!("sweep_win_rate_{slug}"),
+                title: format!("Win rates against {field}"),
+                caption: format!(
+                    "The fraction of platforms on which the second controller of each comparison has the smaller mean \
+                     accumulated error than the first, with its Clopper–Pearson 95 % interval shaded, against {}; \
+                     dashed: 0.5, no controller better.",
+                    field_label(&field)
+                ),
+                charts,
+                cols,
+                height,
+            });
+        }
+    }
+    out
+}
+
+/// The sweep's `report.html`: the verdict, the table (one row per point, linking its
+/// report) and the figures.
+pub(crate) fn sweep_page(
+    study: &Study,
+    summary: &SweepSummary,
+    figs: &[McFigure],
+    pngs: &[Vec<u8>],
+) -> String {
     let ci = |s: Option<&crate::analysis::stats::Summary>| match s {
-        Some(s) => format!("{:.3} [{:.3}, {:.3}]", s.mean, s.mean_ci95[0], s.mean_ci95[1]),
-        None => "—".into(),
+        Some(s) => format!(
+            "<td class=\"num\">{:.3}<span class=\"ci\">[{:.3}, {:.3}]</span></td>",
+            s.mean, s.mean_ci95[0], s.mean_ci95[1]
+        ),
+        None => "<td class=\"num\">—</td>".into(),
     };
     let label = |name: &str| {
         study
@@ -130,22 +435,27 @@ pub fn sweep_page(study: &Study, summary: &SweepSummary) -> String {
     let fields = summary.fields();
     let specs = summary.spec_names();
     let mut h = format!(
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{0} — gain sweep</title>\
-         <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}</style>\
-         </head><body><h1>{0}: gain sweep</h1>{2}<p>{1}</p><p>Each point runs the same sampled platforms (same sampler and seed) \
-         under every controller; its full report is linked. Mean accumulated absolute error in mm with its 95 % Student-t interval; \
-         a win rate is the fraction of platforms where the second controller has the smaller error than the first; \
-         failure probabilities are fractions of instances (Clopper–Pearson intervals in each point's report).</p><table><tr><th>point</th>",
+        "<h1>{0}: gain sweep</h1>{2}<p class=\"meta\">{1}</p>\
+         <p class=\"meta\">Study file: <code>{3}</code>. {4} points over {5}. Data: <a href=\"sweep.csv\">sweep.csv</a> \
+         (one row per point), <a href=\"sweep.json\">sweep.json</a> (every number on this page).</p>",
         esc(&study.name),
         esc(&study.description),
         super::verdict::html(
             &summary.verdict,
             &label,
             &["Each spec is judged at every point; the gate passes only when every gated spec is met at every point. The point numbers link to each point's report in the table below.".to_string()]
-        )
+        ),
+        esc(&summary.source.display().to_string()),
+        summary.points.len(),
+        esc(&fields.iter().map(|f| field_label(f)).collect::<Vec<_>>().join(" × ")),
     );
+    h += "<h2 id=\"points\">Points</h2><p class=\"note\">Each point runs the same sampled platforms (same sampler and seed) \
+         under every controller; its full report is linked. Mean accumulated absolute error in mm with its 95 % Student-t interval; \
+         a win rate is the fraction of platforms where the second controller has the smaller error than the first; \
+         failure probabilities are fractions of instances (Clopper–Pearson intervals in each point's report and in the figures).</p>\
+         <table class=\"sweep\"><tr><th>point</th>";
     for f in &fields {
-        h += &format!("<th>{}</th>", esc(f));
+        h += &format!("<th>{}</th>", esc(&field_label(f)));
     }
     if let Some(first) = summary.points.first() {
         for c in &first.controllers {
@@ -164,30 +474,44 @@ pub fn sweep_page(study: &Study, summary: &SweepSummary) -> String {
             }
         }
     }
-    h += "</tr>";
+    h += "</tr>\n";
     for r in &summary.points {
         h += &format!("<tr><td><a href=\"{}\">{}</a></td>", esc(&r.report), r.point);
         for f in &fields {
             h += &format!(
-                "<td>{}</td>",
+                "<td class=\"num\">{}</td>",
                 r.values.get(f).map_or_else(|| "—".into(), |v| v.to_string())
             );
         }
         for c in &r.controllers {
-            h += &format!("<td>{}</td>", ci(c.mean_abs_error_sum_mm.as_ref()));
+            h += &ci(c.mean_abs_error_sum_mm.as_ref());
         }
         for c in &r.comparisons {
-            h += &format!("<td>{:.3}</td>", c.b_win_rate.rate);
+            h += &format!("<td class=\"num\">{:.3}</td>", c.b_win_rate.rate);
         }
         for k in 0..specs.len() {
             for c in &r.controllers {
                 h += &format!(
-                    "<td>{:.3}</td>",
+                    "<td class=\"num\">{:.3}</td>",
                     c.failures.get(k).map_or(f64::NAN, |f| f.probability)
                 );
             }
         }
-        h += "</tr>";
+        h += "</tr>\n";
     }
-    h + "</table></body></html>"
+    h += "</table>\n";
+    if !figs.is_empty() {
+        h += "<h2 id=\"figures\">Figures</h2>\n";
+        for (i, (f, png)) in figs.iter().zip(pngs).enumerate() {
+            h += &figure_html(f, &format!("S{}", i + 1), png);
+        }
+    }
+    let _ = write!(
+        h,
+        "<h2 id=\"implementation\">Implementation notes</h2><p class=\"meta\">{} points in {} s; each point's report \
+         (<code>point-NNN/report.html</code>) says how it was run.</p>",
+        summary.points.len(),
+        sig(summary.seconds)
+    );
+    document(&format!("{} — gain sweep", study.name), &h)
 }

@@ -212,7 +212,7 @@ fn writes_every_file_with_the_expected_content() {
     );
     for n in &margins {
         assert!(
-            html.contains(&format!("<figure id=\"{n}\">")),
+            html.contains(&format!("<figure id=\"fig-{n}\">")),
             "{n} not on the page"
         );
     }
@@ -598,7 +598,7 @@ fn calibrated_parameters_are_marked() {
     let out = scratch("calibrated");
     write_paper_report(&study, results, &out).unwrap();
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    let params = &html[html.find("<h2>Parameters</h2>").unwrap()..];
+    let params = &html[html.find("Parameters</h2>").unwrap()..];
     assert!(
         params
             .contains("Rows marked <span class=\"badge\">CALIBRATION</span> (highlighted) are calibrations"),
@@ -680,8 +680,8 @@ fn the_model_section_sits_between_comparison_and_parameters_and_reads_the_study(
     let results = results();
     let html = super::page::render(&study, results, CPU_ENGINE, &[], &[], None, "");
     let at = |s: &str| html.find(s).unwrap_or_else(|| panic!("no {s}"));
-    let model = at("<h2>Model and calibration</h2>");
-    assert!(at("<table class=\"comparison\">") < model && model < at("<h2>Parameters</h2>"));
+    let model = at("Model and calibration</h2>");
+    assert!(at("<table class=\"comparison\">") < model && model < at("Parameters</h2>"));
     let section = &html[model..model + html[model..].find("</section>").unwrap()];
     for s in [
         "m ẍ + b ẋ + k x = F_max d_c + p(t)",
@@ -753,4 +753,73 @@ fn axis_ranges_stay_drawable() {
     }
     // ordinary ranges are the plain 5 % padding
     assert_eq!(padded(Some((0.0, 10.0))), (-0.5, 10.5));
+}
+
+/// A page's headings get ids (unique on the page, the existing ones kept), the table
+/// of contents after the `<h1>` links each in order, and every table sits in exactly
+/// one scroll container.
+#[test]
+fn a_document_has_a_table_of_contents_and_wrapped_tables() {
+    let body = "<h1>T</h1>\n<section id=\"verdict\"><h2>Verdict</h2></section>\
+                <h2 id=\"kept\">Kept &amp; sound</h2><table><tr><td>1</td></tr></table>\
+                <h2>Same</h2><h2>Same</h2><div class=\"scroll\"><table class=\"x\"></table></div>";
+    let html = super::page::document("a <title>", body);
+    assert!(html.starts_with("<!DOCTYPE html>"), "{html}");
+    assert!(html.contains("<title>a &lt;title&gt;</title>"));
+    assert_eq!(html.matches("<style>").count(), 1);
+    let ids = super::page::ids(&html);
+    let mut unique = ids.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(ids.len(), unique.len(), "{ids:?}");
+    for (id, text) in [
+        ("verdict-2", "Verdict"),
+        ("kept", "Kept &amp; sound"),
+        ("same", "Same"),
+        ("same-2", "Same"),
+    ] {
+        assert!(
+            html.contains(&format!("<h2 id=\"{id}\">{text}</h2>")),
+            "{id}: {html}"
+        );
+        assert!(
+            html.contains(&format!("<li><a href=\"#{id}\">{text}</a></li>")),
+            "{id}: {html}"
+        );
+    }
+    let toc = html.find("<nav class=\"toc\"").unwrap();
+    assert!(html.find("</h1>").unwrap() < toc && toc < html.find("<section").unwrap());
+    assert_eq!(html.matches("<div class=\"scroll\"><table").count(), 2, "{html}");
+    assert_eq!(html.matches("</table></div>").count(), 2, "{html}");
+}
+
+/// Heat maps colour on a log scale exactly when their values are positive and span
+/// more than a decade; a fixed range (a probability's) stays linear.
+#[test]
+fn heat_maps_use_a_log_colour_scale_over_more_than_a_decade() {
+    use super::montecarlo::{colour_scale, colour_ticks, scale_position};
+    let (lo, hi, log) = colour_scale([0.85, 3.0, 152.0, f64::NAN].into_iter(), None);
+    assert_eq!((lo, hi, log), (0.85, 152.0, true));
+    // the geometric middle is the middle of the bar
+    let mid = (0.85f64 * 152.0).sqrt();
+    assert!((scale_position(mid, lo, hi, log) - 0.5).abs() < 1e-12);
+    assert!(
+        !colour_scale([1.0, 10.0].into_iter(), None).2,
+        "exactly a decade stays linear"
+    );
+    assert!(
+        !colour_scale([0.0, 100.0].into_iter(), None).2,
+        "a zero stays linear"
+    );
+    assert_eq!(
+        colour_scale([0.01, 0.5].into_iter(), Some((0.0, 1.0))),
+        (0.0, 1.0, false)
+    );
+    assert_eq!(
+        colour_ticks(0.85, 152.0, true),
+        vec![1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0]
+    );
+    assert_eq!(colour_ticks(0.0, 1.0, false), vec![0.0, 0.2, 0.4, 0.6, 0.8, 1.0]);
+    let t = colour_ticks(1e-4, 10.0, true);
+    assert!(t.len() <= 8 && t.contains(&1.0) && t.contains(&10.0), "{t:?}");
 }

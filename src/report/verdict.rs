@@ -31,16 +31,11 @@ fn status_color(s: Status) -> &'static str {
     }
 }
 
-const TH: &str = "border:1px solid #bbb;padding:3px 8px;background:#eee;text-align:left";
-const TD: &str = "border:1px solid #bbb;padding:3px 8px;text-align:left";
-const TDN: &str = "border:1px solid #bbb;padding:3px 8px;text-align:right;font-variant-numeric:tabular-nums";
-
 /// The verdict box as HTML; `label` turns a controller's name into its label, `notes`
 /// are sentences added under the tables (already plain text, escaped here).
 pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> String {
-    let mut h = String::from(
-        "<section id=\"verdict\" style=\"border:2px solid #444;border-radius:6px;padding:0.4em 1.2em 0.8em;margin:1em 0 1.5em;background:#fafafa\">\n<h2 style=\"margin-top:0.4em\">Verdict</h2>\n",
-    );
+    let mut h =
+        String::from("<section id=\"verdict\" class=\"verdict\">\n<h2 id=\"verdict-heading\">Verdict</h2>\n");
     if v.has_gate() {
         let (word, color) = if v.gate.passed {
             ("passed", "#1a7f37")
@@ -95,9 +90,7 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
     }
     if !v.specs.is_empty() {
         let with_point = v.specs.iter().any(|s| s.point.is_some());
-        h.push_str(
-            "<div class=\"scroll\"><table class=\"verdict\" style=\"border-collapse:collapse\">\n<tr>",
-        );
+        h.push_str("<div class=\"scroll\"><table class=\"verdict\">\n<tr>");
         let mut head = vec!["failure spec"];
         if with_point {
             head.push("point");
@@ -110,15 +103,15 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
             "status",
         ]);
         for c in head {
-            let _ = write!(h, "<th style=\"{TH}\">{c}</th>");
+            let _ = write!(h, "<th>{c}</th>");
         }
         h.push_str("</tr>\n");
         for s in &v.specs {
-            let _ = write!(h, "<tr><td style=\"{TD}\">{}</td>", esc(&s.spec));
+            let _ = write!(h, "<tr><td>{}</td>", esc(&s.spec));
             if with_point {
                 let _ = write!(
                     h,
-                    "<td style=\"{TDN}\">{}</td>",
+                    "<td class=\"num\">{}</td>",
                     s.point.map_or(String::new(), |p| p.to_string())
                 );
             }
@@ -131,7 +124,7 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
             };
             let _ = writeln!(
                 h,
-                "<td style=\"{TD}\">{}</td><td style=\"{TDN}\">{}/{}</td><td style=\"{TDN}\">{} {}</td><td style=\"{TDN}\">{}</td><td style=\"{TD};color:{}\">{}{gate}</td></tr>",
+                "<td>{}</td><td class=\"num\">{}/{}</td><td class=\"num\">{} {}</td><td class=\"num\">{}</td><td style=\"color:{}\">{}{gate}</td></tr>",
                 esc(&label(&s.controller)),
                 s.failures,
                 s.instances,
@@ -147,22 +140,20 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
     }
     if !v.win_rates.is_empty() {
         let with_point = v.win_rates.iter().any(|s| s.point.is_some());
-        h.push_str(
-            "<div class=\"scroll\"><table class=\"verdict-wins\" style=\"border-collapse:collapse\">\n<tr>",
-        );
+        h.push_str("<div class=\"scroll\"><table class=\"verdict-wins\">\n<tr>");
         let mut head = vec!["paired comparison"];
         if with_point {
             head.push("point");
         }
         head.extend(["wins k/n", "win rate [95 % CI]"]);
         for c in head {
-            let _ = write!(h, "<th style=\"{TH}\">{c}</th>");
+            let _ = write!(h, "<th>{c}</th>");
         }
         h.push_str("</tr>\n");
         for w in &v.win_rates {
             let _ = write!(
                 h,
-                "<tr><td style=\"{TD}\">{} has the smaller <code>{}</code> than {}</td>",
+                "<tr><td>{} has the smaller <code>{}</code> than {}</td>",
                 esc(&label(&w.b)),
                 esc(&w.metric),
                 esc(&label(&w.a))
@@ -170,13 +161,13 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
             if with_point {
                 let _ = write!(
                     h,
-                    "<td style=\"{TDN}\">{}</td>",
+                    "<td class=\"num\">{}</td>",
                     w.point.map_or(String::new(), |p| p.to_string())
                 );
             }
             let _ = writeln!(
                 h,
-                "<td style=\"{TDN}\">{}/{}</td><td style=\"{TDN}\">{} {}</td></tr>",
+                "<td class=\"num\">{}/{}</td><td class=\"num\">{} {}</td></tr>",
                 w.wins,
                 w.instances,
                 pct(w.rate),

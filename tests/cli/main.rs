@@ -1412,7 +1412,7 @@ fn the_gain_studies_run_and_write_their_reports() {
             "{study}: the verdict comes first"
         );
         assert!(
-            html.find("<h2 id=\"implementation\">").unwrap() > html.find("<h2>Figures</h2>").unwrap(),
+            html.find("<h2 id=\"implementation\">").unwrap() > html.find("Figures</h2>").unwrap(),
             "{study}: the implementation notes are at the end"
         );
         let v = &s["verdict"];

@@ -107,7 +107,7 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
     assert!(at("<h2 id=\"implementation\">") > at("<h2 id=\"parameters\">"));
     assert!(at("id=\"run\"") > at("<h2 id=\"implementation\">"));
     for fig in ["spec1_worst_smc", "spec2_worst_smc", "bands"] {
-        assert!(html.contains(&format!("<figure id=\"{fig}\">")), "{fig}");
+        assert!(html.contains(&format!("<figure id=\"fig-{fig}\">")), "{fig}");
         assert!(out.join(format!("figures/{fig}.svg")).is_file(), "{fig}.svg");
     }
     let _ = std::fs::remove_dir_all(&out);
