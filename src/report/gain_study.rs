@@ -1066,10 +1066,7 @@ fn gm_figures(study: &Study, s: &Summary, r: &GainMarginResults) -> Vec<McFigure
         charts.push(Chart {
             title: format!("{}: gain tolerance range", controller_label(study, &m.controller)),
             x: Axis::log("scale on the study's gains (ratio)", x),
-            y: Axis::linear(
-                format!("P(fail: {spec} or diverged) (fraction of instances)"),
-                (0.0, 1.05),
-            ),
+            y: Axis::linear(format!("P(fail: {spec} or diverged)"), (0.0, 1.05)),
             marks,
         });
     }

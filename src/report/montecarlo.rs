@@ -3358,7 +3358,9 @@ mod tests {
         assert_eq!(html.matches("<table class=\"summary\">").count(), 3);
         for m in METRICS {
             assert!(
-                html.matches(&format!("<td class=\"key\">{m}</td>")).count() >= 3,
+                html.matches(&format!("<td class=\"key\">{}</td>", m.replace('_', "_<wbr>")))
+                    .count()
+                    >= 3,
                 "{m}"
             );
         }

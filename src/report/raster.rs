@@ -285,8 +285,8 @@ mod tests {
     /// Each glyph's ink starts where the font's metrics put it: the pen (the sum of
     /// the advances and kerning before it) plus its left side bearing, to within the
     /// pixel that rasterising at a fractional position can move it. plotters' own
-    /// backend drops the bearing and truncates the pen: at 28 px its '1' starts 2.6 px
-    /// early, its '0' 1.4 px early, and the gap between them grows by a pixel.
+    /// backend drops the bearing, so each glyph would start its bearing (one to three
+    /// pixels at this size, different per glyph) early.
     #[test]
     fn glyphs_sit_where_the_font_puts_them() {
         let px = 28.0;
@@ -342,12 +342,33 @@ mod tests {
         {
             let root = HiDpi::with_buffer(&mut buf, (w, h)).into_drawing_area();
             root.fill(&WHITE).unwrap();
-            root.draw(&PathElement::new(vec![(10, 20), (90, 20)], BLACK.stroke_width(1)))
-                .unwrap();
-            root.draw(&PathElement::new(vec![(10, 40), (90, 40)], BLACK.stroke_width(2)))
-                .unwrap();
-            root.draw(&PathElement::new(vec![(5, 0), (7, 49)], BLACK.stroke_width(1)))
-                .unwrap();
+            root.draw(&PathElement::new(
+                vec![(10, 20), (90, 20)],
+                ShapeStyle {
+                    color: BLACK.to_rgba(),
+                    filled: false,
+                    stroke_width: 1,
+                },
+            ))
+            .unwrap();
+            root.draw(&PathElement::new(
+                vec![(10, 40), (90, 40)],
+                ShapeStyle {
+                    color: BLACK.to_rgba(),
+                    filled: false,
+                    stroke_width: 2,
+                },
+            ))
+            .unwrap();
+            root.draw(&PathElement::new(
+                vec![(5, 0), (7, 49)],
+                ShapeStyle {
+                    color: BLACK.to_rgba(),
+                    filled: false,
+                    stroke_width: 1,
+                },
+            ))
+            .unwrap();
             root.draw(&Rectangle::new([(95, 5), (96, 6)], BLACK.filled()))
                 .unwrap();
             root.present().unwrap();
