@@ -437,7 +437,7 @@ pub(crate) fn colour_scale(values: impl Iterator<Item = f64>, range: Option<(f64
 
 /// Where `v` falls on a colour scale, from 0 (`lo`) to 1 (`hi`); 0.5 on an empty scale.
 pub(crate) fn scale_position(v: f64, lo: f64, hi: f64, log: bool) -> f64 {
-    if !(hi > lo) {
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         return 0.5;
     }
     if log {
