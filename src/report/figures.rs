@@ -1,7 +1,8 @@
 //! The report's figures, after the paper's Section 4: the path (Fig. 7), the leg and
 //! pose errors (Fig. 8), the accumulated absolute error (Fig. 9) and the power
 //! (Fig. 10). Each figure is built as data ([`Figure`]: panels of line series) and
-//! drawn by one routine onto a PNG bitmap and an SVG drawing.
+//! drawn by one routine onto a PNG bitmap (at twice its layout size, with hexrobust's
+//! own text rasteriser: [`super::raster`]) and an SVG drawing.
 //!
 //! Text is set in DejaVu Sans, embedded in the binary and registered with plotters
 //! under the family "sans-serif", so PNGs get their labels on machines without fonts.
