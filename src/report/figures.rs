@@ -1,7 +1,8 @@
 //! The report's figures, after the paper's Section 4: the path (Fig. 7), the leg and
 //! pose errors (Fig. 8), the accumulated absolute error (Fig. 9) and the power
 //! (Fig. 10). Each figure is built as data ([`Figure`]: panels of line series) and
-//! drawn by one routine onto a PNG bitmap and an SVG drawing.
+//! drawn by one routine onto a PNG bitmap (at twice its layout size, with hexrobust's
+//! own text rasteriser: [`super::raster`]) and an SVG drawing.
 //!
 //! Text is set in DejaVu Sans, embedded in the binary and registered with plotters
 //! under the family "sans-serif", so PNGs get their labels on machines without fonts.
@@ -19,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// DejaVu Sans (see FONT-LICENSE.txt).
-static FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
+pub(crate) static FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
 pub(crate) const FONT_FAMILY: &str = "sans-serif";
 
 /// Most points drawn per series.
@@ -113,7 +114,8 @@ pub(crate) struct Figure {
 }
 
 impl Figure {
-    fn size(&self) -> (u32, u32) {
+    /// Width and height in layout pixels (the PNG has twice as many each way).
+    pub(crate) fn size(&self) -> (u32, u32) {
         (WIDTH, HEIGHTS[self.panels.len().clamp(1, HEIGHTS.len()) - 1])
     }
     pub(crate) fn png(&self) -> PathBuf {
@@ -783,7 +785,7 @@ pub(crate) fn render(fig: &Figure, staging: &mut Staging) -> Result<PathBuf, Rep
     let png = fig.png();
     {
         let path = staging.path(&png);
-        let root = BitMapBackend::new(&path, fig.size()).into_drawing_area();
+        let root = super::raster::HiDpi::new(&path, fig.size()).into_drawing_area();
         draw(&root, fig).map_err(|e| plot_error(fig, e))?;
         root.present()
             .map_err(|e| plot_error(fig, format!("{}: {e}", path.display())))?;

@@ -10,7 +10,7 @@
 //! table and a figure, the plain Monte Carlo comparison, and the implementation notes.
 
 use super::figures::{controller_color, ensure_font, GREY};
-use super::montecarlo::{figure_html, hline, log_range, render, sig, Axis, Chart, Mark, McFigure, CSS};
+use super::montecarlo::{figure_html, hline, log_range, render, sig, Axis, Chart, Mark, McFigure};
 use super::page::esc;
 use super::worst_case::SpecInfo;
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
@@ -406,8 +406,7 @@ fn plain_table(study: &Study, s: &RareSummary) -> String {
 fn page(study: &Study, s: &RareSummary, fig: &McFigure, png: &[u8]) -> String {
     let label = |n: &str| label_of(study, n);
     let mut h = format!(
-        "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{name} — rare failures</title><style>{CSS}</style></head><body>\
-         <h1>{name}: a failure too rare to sample — spec “{spec}”</h1>",
+        "<h1>{name}: a failure too rare to sample — spec “{spec}”</h1>",
         name = esc(&study.name),
         spec = esc(&s.spec.name),
     );
@@ -478,9 +477,9 @@ fn page(study: &Study, s: &RareSummary, fig: &McFigure, png: &[u8]) -> String {
     );
     let _ = writeln!(
         h,
-        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code> (each estimate's levels as <code>results[].subset.levels</code>).</p></body></html>"
+        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code> (each estimate's levels as <code>results[].subset.levels</code>).</p>"
     );
-    h
+    super::page::document(&format!("{} — rare failures", study.name), &h)
 }
 
 /// The terminal's lines: per controller, the estimate, its levels and plain sampling.

@@ -13,7 +13,7 @@
 
 use super::figures::{controller_color, ensure_font, GREY};
 use super::montecarlo::{
-    distribution_words, figure_html, hline, render, sig, unit, Axis, Chart, Mark, McFigure, CSS,
+    distribution_words, figure_html, hline, render, sig, unit, Axis, Chart, Mark, McFigure,
 };
 use super::page::esc;
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
@@ -549,8 +549,7 @@ fn replicates_table(study: &Study, s: &WorstSummary) -> String {
 fn page(study: &Study, s: &WorstSummary, fig: &McFigure, png: &[u8]) -> String {
     let label = |n: &str| label_of(study, n);
     let mut h = format!(
-        "<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{name} — worst case</title><style>{CSS}</style></head><body>\
-         <h1>{name}: the worst platform in the box — spec “{spec}”</h1>",
+        "<h1>{name}: the worst platform in the box — spec “{spec}”</h1>",
         name = esc(&study.name),
         spec = esc(&s.spec.name),
     );
@@ -632,9 +631,9 @@ fn page(study: &Study, s: &WorstSummary, fig: &McFigure, png: &[u8]) -> String {
     );
     let _ = writeln!(
         h,
-        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code> (each search's convergence trace as <code>results[].trace</code>, its platform as <code>results[].platform</code>).</p></body></html>"
+        "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code> (each search's convergence trace as <code>results[].trace</code>, its platform as <code>results[].platform</code>).</p>"
     );
-    h
+    super::page::document(&format!("{} — worst case", study.name), &h)
 }
 
 /// The terminal's lines: per search, the found worst against the sample's.
