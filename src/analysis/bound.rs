@@ -86,7 +86,7 @@ use crate::model::trajectory::Setpoints;
 use statrs::distribution::{ContinuousCDF, Normal};
 
 /// An interval `[lo, hi]` of one plant parameter.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Interval {
     pub lo: f64,
     pub hi: f64,
@@ -102,7 +102,7 @@ impl Interval {
 /// The friction of one leg's actuator as an interval per parameter (SI units): the
 /// study's `[friction]` value, or the uncertain parameter's support. Carried with the
 /// box; the bound's p̃ does not use it (the controllers model no friction).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct FrictionBox {
     /// Coulomb friction F_c (N).
     pub coulomb_n: Interval,
@@ -130,7 +130,7 @@ impl FrictionBox {
 }
 
 /// The uncertainty box of one leg and the controller's nominal model.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct LegBox {
     pub m: Interval,
     pub b: Interval,
@@ -147,14 +147,14 @@ pub struct LegBox {
 }
 
 /// The surface gains of the SMC.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Surface {
     pub lambda_p: f64,
     pub lambda_i: f64,
 }
 
 /// The bound and where it is reached.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Bound {
     /// `max (|p̃| + ε) / F` (dimensionless, a fraction of full duty).
     pub eta_min: f64,
@@ -170,7 +170,7 @@ pub struct Bound {
 }
 
 /// What the perturbation covers besides the box and the path (SI units).
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Allowances {
     /// `|ẋ − ẋ_d|` during the reaching phase (m/s).
     pub velocity_error_m_s: f64,
@@ -502,7 +502,7 @@ pub fn ultimate_band(phi_m_s: f64, eta: f64, ratio: f64) -> Option<f64> {
 pub use crate::study::gain_study::DEFAULT_NOISE_PROBABILITY;
 
 /// The sensor and sampling terms of the module docs (SI units).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Sampled {
     /// Quantisation step q (m).
     pub q_m: f64,
@@ -549,7 +549,7 @@ impl Sampled {
 }
 
 /// Which side of the bound a run's band is on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum BandKind {
     /// Above the sampled bound: the ultimate band at the run's η.
@@ -559,7 +559,7 @@ pub enum BandKind {
 }
 
 /// The reaching phase the bound allows for.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Reaching {
     /// `|s(0)|` of every run (m/s).
     pub initial_s_m_s: f64,
@@ -572,7 +572,7 @@ pub struct Reaching {
 }
 
 /// The bound of a study, continuous and sampled, with the saturation limit.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Analysis {
     pub epsilon_n: f64,
     pub reaching: Reaching,

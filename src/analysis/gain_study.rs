@@ -54,7 +54,7 @@ use std::path::PathBuf;
 /// A point's coordinates in report units: the gains its grid sets (η, φ in mm/s,
 /// k₁, k₂), or the multiples of a controller's two margin axes. A reference point
 /// carries its controller's own gains.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Coords {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eta_over_eta_min: Option<f64>,
@@ -72,16 +72,17 @@ pub struct Coords {
 }
 
 impl Coords {
-    /// The coordinates as CSV columns, `scales` as `scale_1` and `scale_2`.
+    /// The coordinates as CSV columns (η and the scales are dimensionless: `_1`),
+    /// `scales` as `scale_axis1_1` and `scale_axis2_1`.
     pub fn columns(&self) -> [(&'static str, Option<f64>); 7] {
         [
-            ("eta_over_eta_min", self.eta_over_eta_min),
-            ("eta", self.eta),
+            ("eta_over_eta_min_1", self.eta_over_eta_min),
+            ("eta_1", self.eta),
             ("phi_mm_s", self.phi_mm_s),
             ("k1_per_sqrt_m_s", self.k1_per_sqrt_m_s),
             ("k2_per_s", self.k2_per_s),
-            ("scale_1", self.scales.map(|s| s[0])),
-            ("scale_2", self.scales.map(|s| s[1])),
+            ("scale_axis1_1", self.scales.map(|s| s[0])),
+            ("scale_axis2_1", self.scales.map(|s| s[1])),
         ]
     }
 
@@ -456,8 +457,11 @@ pub struct StudyRun {
     pub analysis: Option<Analysis>,
     pub points: Vec<PointResult>,
     pub instances_per_point: u64,
-    /// The sampled columns (`MonteCarlo::columns`), as in a Monte Carlo `instances.csv`.
+    /// The sampled values' names (`MonteCarlo::columns`), as the summary names them.
     pub columns: Vec<String>,
+    /// The same columns as a Monte Carlo `instances.csv` names them
+    /// (`MonteCarlo::csv_columns`).
+    pub csv_columns: Vec<String>,
     /// Instance i's sampled values in column order, as it ran at every point.
     pub values: Vec<Vec<f64>>,
     pub backends: Vec<String>,
@@ -630,6 +634,7 @@ pub fn run(
         points: results,
         instances_per_point: n,
         columns: mc.columns(),
+        csv_columns: mc.csv_columns(),
         values,
         backends,
         notices,
@@ -673,7 +678,7 @@ pub fn execute(
 // ---------------------------------------------------------------------------------------
 
 /// A count with its fraction and 95 % Clopper–Pearson interval.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Proportion {
     pub count: u64,
     pub instances: u64,
@@ -727,7 +732,7 @@ fn mean_of(records: &[Record], metric: &str) -> f64 {
 }
 
 /// Which point a row of the summary is.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct PointId {
     /// The controller's name in the study.
     pub controller: String,
@@ -743,7 +748,7 @@ pub struct PointId {
 /// The measures every gain study reports per point. Every value is NaN (`null` in
 /// JSON) where nothing is left to measure. The p95s count a diverged instance as +∞,
 /// the means are over the instances that did not diverge.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Measures {
     pub instances: u64,
     pub diverged: Proportion,
@@ -806,7 +811,7 @@ impl Measures {
 }
 
 /// A controller at its own gains, beside a switching-gain or chattering grid.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ReferencePoint {
     #[serde(flatten)]
     pub id: PointId,
@@ -818,7 +823,7 @@ pub struct ReferencePoint {
 
 /// The median, p95 and largest time to enter the band (s), `None` when no instance
 /// entered it.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ReachTimes {
     pub median: Option<f64>,
     pub p95: Option<f64>,
@@ -827,7 +832,7 @@ pub struct ReachTimes {
 
 /// The median, p99 and largest settled max |s| / band, `None` when no instance
 /// settled in its band.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SettledRatios {
     pub median: Option<f64>,
     pub p99: Option<f64>,
@@ -835,14 +840,14 @@ pub struct SettledRatios {
 }
 
 /// The instances of a point that never saturated, and their violations.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Unsaturated {
     pub instances: u64,
     pub violations: u64,
 }
 
 /// A point of a switching-gain study: the band check's statistics.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SwitchingPoint {
     #[serde(flatten)]
     pub id: PointId,
@@ -876,7 +881,7 @@ pub struct SwitchingPoint {
 }
 
 /// The distribution of `max |s| after entry / band` over the runs that entered the band.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Overshoot {
     pub median: Option<f64>,
     pub p95: Option<f64>,
@@ -896,7 +901,7 @@ impl SwitchingPoint {
 }
 
 /// Violations over a set of points, with the interval over distinct platforms.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Tally {
     pub instances: u64,
     pub violations: u64,
@@ -908,7 +913,7 @@ pub struct Tally {
 }
 
 /// Whether the bound held: the tallies above and below it.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Verdict {
     pub above_eta_min: Tally,
     pub above_eta_min_sampled: Tally,
@@ -917,7 +922,7 @@ pub struct Verdict {
 }
 
 /// How close the bound is to what the runs needed, for one switching function.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Tightness {
     pub switching: Switching,
     /// The smallest grid η from which on no point (up to saturation) had a violation;
@@ -931,7 +936,7 @@ pub struct Tightness {
 }
 
 /// A switching-gain study's results.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SwitchingGainResults {
     pub eta_min: f64,
     pub eta_min_sampled: f64,
@@ -972,7 +977,7 @@ fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64) -> Vec<Tightness> 
 }
 
 /// A point of a chattering study.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ChatteringPoint {
     #[serde(flatten)]
     pub id: PointId,
@@ -988,7 +993,7 @@ pub struct ChatteringPoint {
 }
 
 /// A chattering study's results.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ChatteringResults {
     pub points: Vec<ChatteringPoint>,
     /// The indices of [`ChatteringResults::points`] on the front of every point.
@@ -999,7 +1004,7 @@ pub struct ChatteringResults {
 }
 
 /// A point of a gain-margin study.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct MarginPoint {
     #[serde(flatten)]
     pub id: PointId,
@@ -1022,7 +1027,7 @@ impl MarginPoint {
 
 /// How far a line of the grid scales before the failure probability passes the
 /// threshold: the gain tolerance range along that line.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ToleranceRange {
     pub down_to: Option<f64>,
     pub up_to: Option<f64>,
@@ -1043,7 +1048,7 @@ pub struct ToleranceRange {
 /// Where one edge of a tolerance range lies: with the joint confidence of
 /// [`EDGE_CONFIDENCE`], the true edge is between `inner` and `outer` (see
 /// [`edge_intervals`]).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct EdgeInterval {
     /// The edge is at least this far out from 1: every point from 1 out to it passes
     /// with confidence (the upper end of its interval is below the threshold). `None`
@@ -1060,7 +1065,7 @@ pub struct EdgeInterval {
 pub const EDGE_CONFIDENCE: f64 = 0.95;
 
 /// One controller's gain tolerance ranges.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ControllerTolerance {
     /// The controller's name (the key in `summary.json`).
     #[serde(skip)]
@@ -1084,7 +1089,7 @@ fn by_controller<S: serde::Serializer>(v: &[ControllerTolerance], s: S) -> Resul
 }
 
 /// A gain-margin study's results: its gain tolerance ranges.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct GainMarginResults {
     pub failure_spec: String,
     pub failure_threshold: f64,
@@ -1099,7 +1104,7 @@ pub struct GainMarginResults {
 }
 
 /// The results of one kind of gain study.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum Results {
     SwitchingGain(Box<SwitchingGainResults>),
@@ -1108,7 +1113,7 @@ pub enum Results {
 }
 
 /// A gain study's `summary.json`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Summary {
     pub study: String,
     pub source: PathBuf,

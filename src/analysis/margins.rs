@@ -457,7 +457,7 @@ pub fn zoh_plant(a: &Actuator<f64>, dt_s: f64) -> Rational {
 // ---------------------------------------------------------------------------------------
 
 /// What part of a law the linear loop holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Linearisation {
     /// The whole law: PI, or the SMC with `tanh(s/φ)` by its slope `1/φ` at `s = 0`.
@@ -751,7 +751,7 @@ fn hz(theta: f64, dt_s: f64) -> f64 {
 }
 
 /// The classical and disk margins of a stable loop.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Margins {
     /// The upper gain margin, `20 log₁₀` of the least critical gain above 1; `None`
     /// when `L` crosses the negative real axis nowhere inside the unit circle (no
@@ -780,7 +780,7 @@ pub struct Margins {
 }
 
 /// A loop's closed-loop stability and, when it is stable, its margins.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct LoopAnalysis {
     /// Every closed-loop pole strictly inside the unit circle.
     pub stable: bool,
@@ -945,7 +945,7 @@ pub fn frequency_response(l: &Rational, dt_s: f64) -> Vec<(f64, C64)> {
 // ---------------------------------------------------------------------------------------
 
 /// One controller's loop on the nominal platform.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct NominalMargins {
     /// The controller's name in the study.
     pub controller: String,
@@ -1042,7 +1042,7 @@ pub fn platform(study: &Study, c: &NamedController, instance: &InstanceSpec) -> 
 
 /// Type-7 quantiles and the least value of a margin over the stable platforms;
 /// `None` for a value that is unbounded (+∞: no crossover) or over no platform.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct MarginQuantiles {
     pub min: Option<f64>,
     pub p5: Option<f64>,
@@ -1088,7 +1088,7 @@ impl MarginQuantiles {
 }
 
 /// The platform with the least disk margin under one controller.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct WeakestPlatform {
     pub instance: u64,
     /// 1-based, as `instances.csv` numbers legs.
@@ -1097,7 +1097,7 @@ pub struct WeakestPlatform {
 }
 
 /// One controller's margins over the sampled platforms (each platform's weakest leg).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct MarginDistribution {
     /// The controller's name in the study.
     pub controller: String,
@@ -1115,7 +1115,7 @@ pub struct MarginDistribution {
 
 /// The classical margins of a study: on the nominal platform, and over the sampled
 /// platforms of a Monte Carlo study.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ClassicalMargins {
     pub nominal: Vec<NominalMargins>,
     /// Empty for a study without sampled platforms.

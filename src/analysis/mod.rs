@@ -1,4 +1,5 @@
-//! What a study computes from its runs: the paper's experiment ([`paper`]), many copies of
+//! What a study computes from its runs, and the conventions of the CSV files it
+//! writes ([`columns`]): the paper's experiment ([`paper`]), many copies of
 //! the nominal platform ([`population`]), statistics with their intervals ([`stats`]),
 //! the a-priori switching-gain bound ([`bound`]), Monte Carlo robustness studies
 //! ([`montecarlo`]), split into [`shards`] and merged again, over a grid of gains
@@ -11,6 +12,7 @@
 
 pub mod bound;
 pub mod calibration;
+pub mod columns;
 pub mod design;
 pub mod gain_study;
 pub mod margins;

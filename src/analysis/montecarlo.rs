@@ -17,6 +17,7 @@
 //! controller's classical loop margins over the sampled platforms
 //! ([`crate::analysis::margins`]). `summary.json` is that struct serialised.
 
+use crate::analysis::columns;
 use crate::analysis::stats::{self, ConvergencePoint, Summary};
 use crate::engine::{self, BackendChoice};
 use crate::kernel::metrics::RunMetrics;
@@ -58,6 +59,7 @@ fn file_err(path: &Path, message: impl std::fmt::Display) -> McError {
     }
 }
 
+use crate::kernel::metrics::Metric;
 pub use crate::kernel::metrics::METRICS;
 
 /// Metrics that get convergence curves and rank correlations in the report.
@@ -65,7 +67,7 @@ pub const HEADLINE: &[&str] = &[
     "mean_abs_error_sum_mm",
     "peak_leg_error_mm",
     "mean_power_w",
-    "focus_yield",
+    "focus_yield_fraction",
     "max_pose_error_z_mm",
 ];
 
@@ -129,7 +131,7 @@ pub struct Outcome {
 
 /// How a run went: where it ran, how long it took, whether it stopped early; a merged
 /// run also lists the shards it came from. `summary.json` carries it as `run`.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct RunInfo {
     /// The backends, in the order they ran (", then " between them).
     pub engine: String,
@@ -409,31 +411,55 @@ pub fn simulate_with(
     Ok(Outcome { rows, notices, run })
 }
 
-fn slug(s: &str) -> String {
-    s.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() {
-                c.to_ascii_lowercase()
+/// The columns of `instances.csv` (the contract of [`crate::analysis::columns`]):
+/// `instance`, `controller`, the sampled values ([`MonteCarlo::csv_columns`]), the
+/// metrics ([`METRICS`]), one boolean `fails_<spec>` per spec and `diverged`.
+pub fn csv_header(mc: &MonteCarlo) -> Vec<String> {
+    let mut h = vec!["instance".to_string(), "controller".to_string()];
+    h.extend(mc.csv_columns());
+    h.extend(METRICS.iter().map(|m| m.to_string()));
+    h.extend(mc.specs.iter().map(|s| fails_column(&s.name)));
+    h.push("diverged".into());
+    h
+}
+
+/// The boolean column of a failure spec in `instances.csv`: `fails_<slug of its name>`.
+pub fn fails_column(spec: &str) -> String {
+    format!("{}{}", columns::FAILS_PREFIX, columns::slug(spec))
+}
+
+/// The metric cells of one run of a controller of `law`, in [`METRICS`] order: empty
+/// for a diverged run and for a metric the law does not have
+/// ([`Metric::applies_to`]), counts as integers, the rest shortest round-trip.
+pub fn metric_cells(law: Law, metrics: &[f64]) -> Vec<String> {
+    Metric::ALL
+        .iter()
+        .zip(metrics)
+        .map(|(m, &v)| {
+            if !m.applies_to(law) {
+                String::new()
+            } else if m.is_count() {
+                columns::count_f64(v)
             } else {
-                '_'
+                columns::real(v)
             }
         })
         .collect()
 }
 
-/// The columns of `instances.csv`.
-pub fn csv_header(mc: &MonteCarlo) -> Vec<String> {
-    let mut h = vec!["instance".to_string(), "controller".to_string()];
-    h.extend(mc.columns());
-    h.extend(METRICS.iter().map(|m| m.to_string()));
-    h.extend(mc.specs.iter().map(|s| format!("fails_{}", slug(&s.name))));
-    h.push("diverged".into());
-    h
+/// Reads back the metric cells [`metric_cells`] wrote: empty is NaN (a diverged run)
+/// or, for a metric the law does not have, the 0 that [`Metric::read`] gives it.
+pub fn parse_metric_cell(m: Metric, law: Law, cell: &str) -> Option<f64> {
+    if !m.applies_to(law) {
+        return cell.is_empty().then_some(0.0);
+    }
+    columns::parse_real(cell)
 }
 
 /// Writes `instances.csv`: one row per instance and controller (the controller's name
 /// in the `controller` column, the study's controllers in its order), loadable by
-/// pandas or polars as is (NaN for the metrics of a diverged run).
+/// pandas or polars as is: empty fields for the metrics of a diverged run and for
+/// those a controller does not have, `true`/`false` for the booleans.
 pub fn write_csv(path: &Path, study: &Study, mc: &MonteCarlo, rows: &[Row]) -> Result<()> {
     let mut w = csv::Writer::from_path(path).map_err(|e| file_err(path, format!("cannot create: {e}")))?;
     w.write_record(csv_header(mc)).map_err(|e| file_err(path, e))?;
@@ -451,19 +477,13 @@ pub fn write_csv(path: &Path, study: &Study, mc: &MonteCarlo, rows: &[Row]) -> R
         }
         for (run, controller) in r.runs.iter().zip(&study.controllers) {
             let mut rec = vec![r.index.to_string(), controller.name.clone()];
-            rec.extend(r.values.iter().map(|v| format!("{v:?}")));
-            rec.extend(run.metrics.iter().map(|v| {
-                if v.is_nan() {
-                    "NaN".to_string()
-                } else {
-                    format!("{v:?}")
-                }
-            }));
+            rec.extend(r.values.iter().map(|&v| columns::real(v)));
+            rec.extend(metric_cells(controller.controller.law(), &run.metrics));
             for s in &mc.specs {
                 let k = metric_index(&s.metric).unwrap();
-                rec.push(u8::from(run.diverged || s.fails(run.metrics[k])).to_string());
+                rec.push(columns::flag(run.diverged || s.fails(run.metrics[k])));
             }
-            rec.push(u8::from(run.diverged).to_string());
+            rec.push(columns::flag(run.diverged));
             w.write_record(&rec).map_err(|e| file_err(path, e))?;
         }
     }
@@ -503,7 +523,7 @@ pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>>
         let rec = rec.map_err(|e| file_err(path, format!("row {row}: {e}")))?;
         let num = |s: &str| -> Result<f64> {
             s.parse::<f64>()
-                .map_err(|_| file_err(path, format!("row {row}: `{s}` is not a number")))
+                .map_err(|_| file_err(path, format!("row {row}: sampled value `{s}` is not a number")))
         };
         let index: u64 = rec[0]
             .parse()
@@ -519,13 +539,32 @@ pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>>
             ));
         };
         let values: Vec<f64> = (0..nv).map(|k| num(&rec[2 + k])).collect::<Result<_>>()?;
-        let metrics: Vec<f64> = (0..METRICS.len())
-            .map(|k| num(&rec[2 + nv + k]))
+        let law = controllers[c].controller.law();
+        let metrics: Vec<f64> = Metric::ALL
+            .iter()
+            .enumerate()
+            .map(|(k, &m)| {
+                let cell = &rec[2 + nv + k];
+                parse_metric_cell(m, law, cell).ok_or_else(|| {
+                    file_err(
+                        path,
+                        format!(
+                            "row {row}, column `{}`: `{cell}` is not a number (or, for a metric `{}` does not have, empty)",
+                            m.name(),
+                            controllers[c].name
+                        ),
+                    )
+                })
+            })
             .collect::<Result<_>>()?;
-        let run = ControllerRow {
-            metrics,
-            diverged: &rec[rec.len() - 1] == "1",
-        };
+        let last = &rec[rec.len() - 1];
+        let diverged = columns::parse_flag(last).ok_or_else(|| {
+            file_err(
+                path,
+                format!("row {row}, column `diverged`: `{last}` is not `true` or `false`"),
+            )
+        })?;
+        let run = ControllerRow { metrics, diverged };
         let open = rows.last_mut().filter(|r| r.runs.len() < controllers.len());
         match open {
             Some(last) if last.index == index && last.runs.len() == c => {
@@ -574,7 +613,7 @@ pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>>
 pub const ERROR_METRIC: &str = "mean_abs_error_sum_mm";
 
 /// One failure specification under one controller.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Failure {
     pub spec: String,
     pub metric: String,
@@ -592,7 +631,7 @@ pub struct Failure {
 }
 
 /// The runs of one controller that diverged.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Divergence {
     pub count: u64,
     pub instances: u64,
@@ -602,14 +641,14 @@ pub struct Divergence {
 }
 
 /// The instance with the largest [`ERROR_METRIC`] under one controller.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct WorstInstance {
     pub instance: u64,
     pub mean_abs_error_sum_mm: f64,
 }
 
 /// Every statistic of one controller.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct ControllerStats {
     /// Its name in the study.
     pub name: String,
@@ -640,7 +679,7 @@ impl ControllerStats {
 
 /// How often `b`'s value of `metric` is below `a`'s, over the instances where both
 /// runs finished.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct WinRate {
     pub metric: String,
     pub wins: u64,
@@ -651,7 +690,7 @@ pub struct WinRate {
 }
 
 /// Two controllers compared instance by instance: `b` against `a`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Comparison {
     /// The controllers' names.
     pub a: String,
@@ -672,7 +711,7 @@ impl Comparison {
 }
 
 /// Every statistic of a Monte Carlo study: `summary.json`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct McSummary {
     pub study: String,
     pub source: PathBuf,

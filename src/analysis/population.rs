@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 /// One controller's share of the run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, schemars::JsonSchema)]
 pub struct ControllerRun {
     pub aggregate: Aggregate,
     /// The backend of each stretch of batches, e.g. a GPU then the CPU after a fault.
@@ -25,7 +25,7 @@ pub struct ControllerRun {
 }
 
 /// `summary.json` of the run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, schemars::JsonSchema)]
 pub struct PopulationSummary {
     pub study: String,
     pub source: PathBuf,

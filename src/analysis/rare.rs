@@ -83,7 +83,7 @@ pub fn resolution(k: u64, n: u64) -> Option<String> {
 }
 
 /// Subset simulation's settings.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Settings {
     /// Samples per level `N` (a multiple of `1/p₀`).
     pub per_level: usize,
@@ -139,7 +139,7 @@ impl Settings {
 }
 
 /// One level of a subset simulation.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Level {
     /// The level's threshold `b_j` on the margin (the metric's unit); 0 at the last.
     pub threshold: f64,
@@ -154,7 +154,7 @@ pub struct Level {
 }
 
 /// A subset simulation's estimate.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Estimate {
     pub probability: f64,
     /// The estimate's coefficient of variation `δ` (module docs).

@@ -59,7 +59,8 @@ pub struct Located {
     pub point: Option<usize>,
     /// The instance's sampled values, in `instances.csv`'s column order.
     pub values: Vec<f64>,
-    /// The sampled columns' names.
+    /// The sampled columns' names, as `instances.csv` names them
+    /// ([`crate::study::uncertainty::MonteCarlo::csv_columns`]).
     pub columns: Vec<String>,
     /// The run's instance count `N` (the sampler is built for it).
     pub instances: u64,
@@ -172,7 +173,7 @@ pub fn locate(study: &Study, sp: &Setpoints, which: &Which) -> Result<Located, M
         instance: which.instance,
         point: which.point,
         values,
-        columns: mc.columns(),
+        columns: mc.csv_columns(),
         instances: mc.instances,
     })
 }

@@ -122,7 +122,7 @@ type Result<T> = std::result::Result<T, SobolError>;
 // ---------------------------------------------------------------------------------------
 
 /// An index and its 95 % percentile-bootstrap interval.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Estimate {
     pub value: f64,
     /// `[lo, hi]`; `None` when no resample had variance.
@@ -130,7 +130,7 @@ pub struct Estimate {
 }
 
 /// The Sobol' indices of one output over `k` factors.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Indices {
     /// Base rows whose whole block was finite, and those left out.
     pub rows_used: usize,
@@ -149,7 +149,7 @@ pub struct Indices {
 }
 
 /// How the intervals are drawn.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 pub struct Bootstrap {
     pub resamples: usize,
     pub seed: u32,
@@ -337,7 +337,7 @@ pub fn split_blocks(y: &[f64], k: usize) -> (Vec<f64>, Vec<f64>, Vec<Vec<f64>>) 
 
 /// One factor: the sampled columns it varies (empty for [`NOISE_FACTOR`], which
 /// varies the noise key).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Factor {
     pub name: String,
     pub columns: Vec<String>,
@@ -614,7 +614,7 @@ pub fn value(mc: &MonteCarlo, row: &Row, output: &Output) -> f64 {
 }
 
 /// What a factor does to one output.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct FactorIndices {
     pub factor: String,
     pub first_order: Estimate,
@@ -627,7 +627,7 @@ pub struct FactorIndices {
 }
 
 /// The indices of one output.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct OutputIndices {
     /// The controller's name in the study (empty for a design file).
     pub controller: String,
@@ -758,7 +758,7 @@ fn output_indices(
 }
 
 /// Every index of a study's sensitivity analysis: `summary.json` of its report.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SensitivitySummary {
     pub study: String,
     pub source: PathBuf,
@@ -893,9 +893,10 @@ pub struct DesignFile {
 /// `actuator.mass_kg[6]`); every input column must belong to one factor. In the
 /// `AB:<factor>` row of a block the factor's columns hold the block's `B` values and
 /// every other input its `A` value, exactly (as written). Inputs are numbers;
-/// outputs are numbers or `NaN` (a base row with a NaN anywhere in its block is left
-/// out of that output's indices). `hexrobust sensitivity` writes its own design in
-/// this layout (`design.csv`).
+/// outputs are numbers, or empty or `NaN` for a missing one (a base row with a missing
+/// output anywhere in its block is left out of that output's indices). `hexrobust
+/// sensitivity` writes its own design in this layout (`design.csv`, with empty fields
+/// for the missing outputs).
 ///
 /// Errors name the file, the line (1 is the header) and the column.
 pub fn read_design(path: &Path) -> Result<DesignFile> {
@@ -1057,7 +1058,13 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
         }
         let num = |c: usize, allow_nan: bool| -> Result<f64> {
             let s = rec.get(c).unwrap_or("");
-            match s.parse::<f64>() {
+            // an empty output is missing, as `NaN` is (hexrobust writes empty fields)
+            let parsed = if allow_nan && s.is_empty() {
+                Ok(f64::NAN)
+            } else {
+                s.parse::<f64>()
+            };
+            match parsed {
                 Ok(v) if v.is_finite() || (allow_nan && v.is_nan()) => Ok(v),
                 _ => Err(err(format!(
                     "line {line}, column `{}`: `{s}` is not a {}number",
@@ -1111,7 +1118,7 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
 }
 
 /// The indices of every output of a design file.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct DesignSummary {
     pub source: PathBuf,
     pub base_samples: usize,
@@ -1155,8 +1162,8 @@ pub fn output_column(controller: &str, output: &str) -> String {
 
 /// Writes a study's design and outputs in the layout of [`read_design`]: the matrix,
 /// the sampled columns, [`NOISE_FACTOR`]'s key when the design has it, and every
-/// output of [`outputs`] (shortest round-trip numbers, `NaN` for a diverged run's
-/// metric), so that `read_design` and [`analyse_design`] give the same indices.
+/// output of [`outputs`] (shortest round-trip numbers, an empty field for a diverged
+/// run's metric), so that `read_design` and [`analyse_design`] give the same indices.
 pub fn write_design(
     path: &Path,
     study: &Study,
@@ -1196,12 +1203,7 @@ pub fn write_design(
             rec.push(design.unit_point(p as u64).1.to_string());
         }
         for o in &outs {
-            let v = value(mc, row, o);
-            rec.push(if v.is_nan() {
-                "NaN".into()
-            } else {
-                format!("{v:?}")
-            });
+            rec.push(crate::analysis::columns::real(value(mc, row, o)));
         }
         w.write_record(&rec).map_err(|e| err(&e))?;
     }

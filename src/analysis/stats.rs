@@ -96,7 +96,7 @@ pub const LEVEL: f64 = 0.95;
 ///
 /// Infinite values are excluded too and counted in [`nan_count`](Summary::nan_count): a
 /// mean or standard deviation with an infinity in it carries no information.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Summary {
     /// Number of finite values summarised.
     pub n: usize,
@@ -120,7 +120,7 @@ pub struct Summary {
 }
 
 /// A sample quantile with its distribution-free confidence interval.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct QuantileEstimate {
     /// The probability `p`.
     pub p: f64,
@@ -361,7 +361,7 @@ fn average_ranks(v: &[f64]) -> Vec<f64> {
 }
 
 /// Running mean and 95 % Student-t half-width after each of the checkpoints (e.g. N = 10, 20, 50, 100, 200, 500, ...): for convergence plots.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ConvergencePoint {
     /// Number of leading values consumed (the checkpoint), counting any non-finite ones.
     pub n: usize,
@@ -477,7 +477,7 @@ const T_EXPANSION_DF: f64 = 1000.0;
 ///
 /// `m2` is the sum of squared deviations from `mean`. The accumulator takes every value as
 /// given: filter out non-finite values before [`add`](Welford::add), one NaN poisons it.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Welford {
     /// Number of values added.
     pub n: u64,

@@ -20,7 +20,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 /// One controller at one sweep point.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct PointController {
     pub name: String,
     pub law: Law,
@@ -31,7 +31,7 @@ pub struct PointController {
 }
 
 /// One comparison at one sweep point: how often `b` has the smaller error than `a`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct PointComparison {
     pub a: String,
     pub b: String,
@@ -39,7 +39,7 @@ pub struct PointComparison {
 }
 
 /// One row of the sweep's table.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SweepPoint {
     /// Its place in the grid, from 0.
     pub point: usize,
@@ -87,7 +87,7 @@ impl SweepPoint {
 }
 
 /// `sweep.json`: the whole sweep.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SweepSummary {
     pub study: String,
     pub source: PathBuf,

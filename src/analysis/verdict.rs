@@ -56,7 +56,7 @@ use crate::study::Study;
 use serde::Serialize;
 
 /// How a failure spec fares against its allowed probability (see the module docs).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Status {
     /// `p_hi ≤ p_max`.
@@ -96,7 +96,7 @@ impl Status {
 }
 
 /// One failure spec under one controller (at one point of a sweep or gain study).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SpecVerdict {
     pub spec: String,
     /// The controller's name in the study.
@@ -123,7 +123,7 @@ impl SpecVerdict {
 }
 
 /// One paired comparison: how often `b`'s accumulated error is below `a`'s.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct PairVerdict {
     pub a: String,
     pub b: String,
@@ -138,7 +138,7 @@ pub struct PairVerdict {
 
 /// A switching-gain study's answer: is the study's own η above the sampled bound, and
 /// did any run above the bound leave its band?
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SwitchingGainVerdict {
     /// The SMC studied.
     pub controller: String,
@@ -155,7 +155,7 @@ pub struct SwitchingGainVerdict {
 }
 
 /// The paper's calibration targets: how many the model meets.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct CalibrationVerdict {
     pub met: usize,
     pub targets: usize,
@@ -164,7 +164,7 @@ pub struct CalibrationVerdict {
 }
 
 /// The gate over every gated spec row.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Gate {
     /// Rows of gated specs (spec × controller × point).
     pub gated: usize,
@@ -175,7 +175,7 @@ pub struct Gate {
 
 /// A study's verdict: `summary.json`'s `verdict`, the box that opens every report page
 /// and the table `hexrobust run` prints.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Verdict {
     /// Every failure spec under every controller (and point), in the study's order.
     pub specs: Vec<SpecVerdict>,

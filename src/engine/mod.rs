@@ -21,7 +21,7 @@ use std::sync::Arc;
 pub const CPU_LANES: usize = 48;
 
 /// Which backend a run asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendChoice {
     /// The GPU when an adapter exists, else the CPU with a one-line notice.
@@ -269,7 +269,7 @@ pub fn gpu_acquisitions() -> usize {
 
 /// Running statistics of one metric: count, mean (by a compensated sum in f64),
 /// minimum and maximum.
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Running {
     pub count: u64,
     pub mean: f64,
@@ -303,7 +303,7 @@ impl Running {
 }
 
 /// The headline metrics of every instance folded together, in bounded memory.
-#[derive(Clone, Debug, Default, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize, schemars::JsonSchema)]
 pub struct Aggregate {
     pub instances: u64,
     pub diverged: u64,

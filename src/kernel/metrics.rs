@@ -94,7 +94,7 @@ impl Metric {
             MeanPower => "mean_power_w",
             PeakTotalPower => "peak_total_power_w",
             MaxActuatorPower => "max_actuator_power_w",
-            FocusYield => "focus_yield",
+            FocusYield => "focus_yield_fraction",
             MaxPoseErrorX => "max_pose_error_x_mm",
             MaxPoseErrorY => "max_pose_error_y_mm",
             MaxPoseErrorZ => "max_pose_error_z_mm",
@@ -107,8 +107,8 @@ impl Metric {
             SaturatedFraction => "saturated_fraction",
             SlidingRms => "sliding_rms_s_mm_s",
             SlidingMaxAbs => "sliding_max_abs_s_mm_s",
-            EndStopContacts => "end_stop_contacts",
-            FkFailures => "fk_failures",
+            EndStopContacts => "end_stop_contacts_count",
+            FkFailures => "fk_failures_count",
         }
     }
 
@@ -133,6 +133,34 @@ impl Metric {
     /// The metric by its name.
     pub fn find(name: &str) -> Option<Metric> {
         Metric::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// The metric an earlier name (before every name carried its unit) now goes by,
+    /// for the error that tells a study file's author what to write instead.
+    pub fn renamed(old: &str) -> Option<Metric> {
+        use Metric::*;
+        match old {
+            "focus_yield" => Some(FocusYield),
+            "end_stop_contacts" => Some(EndStopContacts),
+            "fk_failures" => Some(FkFailures),
+            _ => None,
+        }
+    }
+
+    /// Whether it counts events (written as an integer).
+    pub const fn is_count(self) -> bool {
+        matches!(self, Metric::EndStopContacts | Metric::FkFailures)
+    }
+
+    /// Whether a run of `law` measures it: the sliding variable needs a sliding
+    /// surface. Where it does not apply, [`Metric::read`] gives 0 (so the statistics
+    /// of every controller run over the same figures) and the CSV files leave the
+    /// field empty.
+    pub const fn applies_to(self, law: Law) -> bool {
+        match self {
+            Metric::SlidingRms | Metric::SlidingMaxAbs => law.has_surface(),
+            _ => true,
+        }
     }
 
     /// Its value in `m` (NaN for a diverged run: its figures cover only the steps
@@ -183,7 +211,7 @@ pub const METRICS: [&str; Metric::COUNT] = {
 };
 
 /// Six pose coordinates in report units.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PoseError {
     pub x_mm: f64,
     pub y_mm: f64,
@@ -216,7 +244,7 @@ impl PoseError {
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct LegMetrics {
     /// 1-based leg number.
     pub leg: usize,
@@ -226,12 +254,13 @@ pub struct LegMetrics {
     pub min_error_mm: f64,
     pub mean_power_w: f64,
     pub max_power_w: f64,
+    #[serde(rename = "end_stop_contacts_count")]
     pub end_stop_contacts: u32,
     /// Fraction of control steps whose command exceeded full duty.
     pub saturated_fraction: f64,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Chattering {
     /// Mean |Δd_c| per control step, averaged over the legs.
     pub mean_abs_duty_change_per_step: f64,
@@ -239,7 +268,7 @@ pub struct Chattering {
     pub duty_sign_reversals_per_s: f64,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Sliding {
     pub mean_abs_s_mm_s: f64,
     pub rms_s_mm_s: f64,
@@ -247,7 +276,7 @@ pub struct Sliding {
 }
 
 /// The band check of an SMC run (see the module docs).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct BandCheck {
     /// The band on |s_true| (mm/s).
     pub band_mm_s: f64,
@@ -266,10 +295,11 @@ pub struct BandCheck {
 }
 
 /// The metrics of one run (one platform under one controller).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RunMetrics {
     pub controller: Law,
     pub duration_s: f64,
+    #[serde(rename = "control_steps_count")]
     pub control_steps: usize,
     pub mean_abs_error_sum_mm: f64,
     /// Largest |e| over all legs and steps.
@@ -279,7 +309,10 @@ pub struct RunMetrics {
     pub min_leg_error_mm: f64,
     pub mean_power_w: f64,
     pub peak_total_power_w: f64,
+    /// Fraction of the frames in focus (as [`Metric::FocusYield`] names it).
+    #[serde(rename = "focus_yield_fraction")]
     pub focus_yield: f64,
+    #[serde(rename = "frames_count")]
     pub frames: usize,
     pub max_pose_error: PoseError,
     pub rms_pose_error: PoseError,
@@ -288,7 +321,9 @@ pub struct RunMetrics {
     /// SMC runs with a finite band only.
     pub band: Option<BandCheck>,
     pub legs: Vec<LegMetrics>,
+    #[serde(rename = "end_stop_contacts_count")]
     pub end_stop_contacts: u32,
+    #[serde(rename = "fk_failures_count")]
     pub fk_failures: u32,
     /// The state became non-finite or ran away; the run stopped at that step.
     pub diverged: bool,

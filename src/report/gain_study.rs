@@ -27,11 +27,13 @@ use super::montecarlo::{
 };
 use super::page::esc;
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
+use crate::analysis::columns::{count, flag, opt as onum, real as num};
 use crate::analysis::gain_study::{
     execute, ChatteringPoint, ChatteringResults, Coords, EdgeInterval, GainMarginResults, GainStudy,
     MarginPoint, Measures, PointId, ReferencePoint, Results, StudyRun, Summary, SwitchingGainResults,
     SwitchingPoint, ToleranceRange, Verdict,
 };
+use crate::analysis::montecarlo;
 use crate::engine::BackendChoice;
 use crate::kernel::metrics::METRICS;
 use crate::model::controller::{Controller, Law, Switching};
@@ -1419,7 +1421,7 @@ fn points_table(study: &Study, s: &Summary) -> String {
                             or_dash(p.band_mm_s),
                             match p.band_kind {
                                 crate::analysis::bound::BandKind::Ultimate => "ultimate",
-                                crate::analysis::bound::BandKind::AtBound => "at bound",
+                                crate::analysis::bound::BandKind::AtBound => "at_bound",
                             }
                             .into(),
                             or_dash(p.reached_fraction),
@@ -1674,19 +1676,6 @@ fn csv_bytes(path: &Path, header: &[String], rows: &[Vec<String>]) -> Result<Vec
     })
 }
 
-/// Shortest round-trip text of a number; empty for a missing one.
-fn num(v: f64) -> String {
-    if v.is_finite() {
-        format!("{v:?}")
-    } else {
-        String::new()
-    }
-}
-
-fn onum(v: Option<f64>) -> String {
-    v.map_or(String::new(), num)
-}
-
 /// A row of `points.csv`: (column, value).
 type CsvRow = Vec<(&'static str, String)>;
 
@@ -1702,8 +1691,8 @@ fn id_and_coords(role: &str, id: &PointId, c: &Coords) -> CsvRow {
                 Switching::Sign => "sign".into(),
             }),
         ),
-        ("paper_gains", id.paper_gains.to_string()),
-        ("off_grid", id.off_grid.to_string()),
+        ("paper_gains", flag(id.paper_gains)),
+        ("off_grid", flag(id.off_grid)),
     ];
     row.extend(c.columns().map(|(k, v)| (k, onum(v))));
     row
@@ -1711,13 +1700,13 @@ fn id_and_coords(role: &str, id: &PointId, c: &Coords) -> CsvRow {
 
 fn measure_columns(m: &Measures) -> CsvRow {
     vec![
-        ("instances", m.instances.to_string()),
-        ("diverged", m.diverged.count.to_string()),
-        ("diverged_probability", num(m.diverged.probability)),
+        ("instances_count", count(m.instances)),
+        ("diverged_count", count(m.diverged.count)),
+        ("diverged_fraction", num(m.diverged.probability)),
         ("p95_error_sum_mm", num(m.p95_error_sum_mm)),
         ("p95_peak_leg_error_mm", num(m.p95_peak_leg_error_mm)),
         ("mean_error_sum_mm", num(m.mean_error_sum_mm)),
-        ("chattering", num(m.chattering)),
+        ("chattering_mean_abs_duty_change_per_step", num(m.chattering)),
         ("duty_sign_reversals_per_s", num(m.duty_sign_reversals_per_s)),
         ("mean_power_w", num(m.mean_power_w)),
         ("mean_saturated_fraction", num(m.mean_saturated_fraction)),
@@ -1740,37 +1729,46 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
                 let mut row = id_and_coords("grid", &p.id, &p.coords);
                 row.extend(measure_columns(&p.measures));
                 row.extend([
-                    ("eta_over_eta_min_sampled", num(p.eta_over_eta_min_sampled)),
-                    ("above_eta_min", p.above_eta_min.to_string()),
-                    ("above_eta_min_sampled", p.above_eta_min_sampled.to_string()),
+                    ("eta_over_eta_min_sampled_1", num(p.eta_over_eta_min_sampled)),
+                    ("above_eta_min", flag(p.above_eta_min)),
+                    ("above_eta_min_sampled", flag(p.above_eta_min_sampled)),
                     ("band_mm_s", num(p.band_mm_s)),
                     (
                         "band_kind",
                         match p.band_kind {
                             crate::analysis::bound::BandKind::Ultimate => "ultimate",
-                            crate::analysis::bound::BandKind::AtBound => "at bound",
+                            crate::analysis::bound::BandKind::AtBound => "at_bound",
                         }
                         .into(),
                     ),
-                    ("reached", p.reached.to_string()),
+                    ("reached_count", count(p.reached)),
                     ("reached_fraction", num(p.reached_fraction)),
                     ("reach_time_median_s", onum(p.reach_time_s.median)),
                     ("reach_time_p95_s", onum(p.reach_time_s.p95)),
-                    ("violations", p.violations.to_string()),
-                    ("violation_probability", num(p.violation_probability)),
-                    ("violations_ci95_lo", onum(p.violations_ci95.map(|c| c[0]))),
-                    ("violations_ci95_hi", onum(p.violations_ci95.map(|c| c[1]))),
-                    ("settled_max_s_over_band_p99", onum(p.settled_max_s_over_band.p99)),
-                    ("above_saturation", p.above_saturation.to_string()),
-                    ("starts_outside_band", p.starts_outside_band.to_string()),
+                    ("violations_count", count(p.violations)),
+                    ("violations_fraction", num(p.violation_probability)),
+                    (
+                        "violations_ci95_low_fraction",
+                        onum(p.violations_ci95.map(|c| c[0])),
+                    ),
+                    (
+                        "violations_ci95_high_fraction",
+                        onum(p.violations_ci95.map(|c| c[1])),
+                    ),
+                    (
+                        "settled_max_s_over_band_p99_1",
+                        onum(p.settled_max_s_over_band.p99),
+                    ),
+                    ("above_saturation", flag(p.above_saturation)),
+                    ("starts_outside_band", flag(p.starts_outside_band)),
                     ("initial_s_mm_s", num(p.initial_s_mm_s)),
                     (
-                        "overshoot_after_entry_median",
+                        "overshoot_after_entry_median_1",
                         onum(p.overshoot_after_entry.median),
                     ),
-                    ("overshoot_after_entry_p95", onum(p.overshoot_after_entry.p95)),
-                    ("overshoot_after_entry_p99", onum(p.overshoot_after_entry.p99)),
-                    ("overshoot_after_entry_max", onum(p.overshoot_after_entry.max)),
+                    ("overshoot_after_entry_p95_1", onum(p.overshoot_after_entry.p95)),
+                    ("overshoot_after_entry_p99_1", onum(p.overshoot_after_entry.p99)),
+                    ("overshoot_after_entry_max_1", onum(p.overshoot_after_entry.max)),
                 ]);
                 row
             })
@@ -1782,8 +1780,8 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
             .map(|p| {
                 let mut row = id_and_coords("grid", &p.id, &p.coords);
                 row.extend(measure_columns(&p.measures));
-                row.push(("pareto", p.pareto.to_string()));
-                row.push(("pareto_within_controller", p.pareto_within_controller.to_string()));
+                row.push(("pareto", flag(p.pareto)));
+                row.push(("pareto_within_controller", flag(p.pareto_within_controller)));
                 row
             })
             .chain(r.references.iter().map(reference_row))
@@ -1793,13 +1791,13 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
             .iter()
             .map(|p| {
                 let mut row = id_and_coords("grid", &p.id, &p.coords);
-                row.insert(6, ("axis_1", p.axes[0].to_string()));
-                row.insert(7, ("axis_2", p.axes[1].to_string()));
+                row.insert(6, ("axis1_gain", p.axes[0].to_string()));
+                row.insert(7, ("axis2_gain", p.axes[1].to_string()));
                 row.extend(measure_columns(&p.measures));
-                row.push(("failures", p.failures.count.to_string()));
-                row.push(("failures_probability", num(p.failures.probability)));
+                row.push(("failures_count", count(p.failures.count)));
+                row.push(("failures_fraction", num(p.failures.probability)));
                 row.push((
-                    "diverged_or_saturated_probability",
+                    "diverged_or_saturated_fraction",
                     num(p.diverged_or_saturated.probability),
                 ));
                 row
@@ -1845,8 +1843,10 @@ fn points_csv(path: &Path, s: &Summary) -> Result<Vec<u8>, ReportError> {
     csv_bytes(path, &header, &body)
 }
 
-/// `instances.csv`: one row per point and instance (shortest round-trip numbers), with
-/// the instance's sampled values under the Monte Carlo `instances.csv`'s column names.
+/// `instances.csv`: one row per point and instance, with the instance's sampled values
+/// and metrics under the Monte Carlo `instances.csv`'s column names and cells
+/// ([`montecarlo::metric_cells`]): empty for a diverged run's metrics, for what a law
+/// does not have and for the band check of a point without one.
 fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
     let cols = Coords::default().columns().map(|c| c.0);
     let used: Vec<usize> = (0..cols.len())
@@ -1860,7 +1860,7 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
     ];
     header.extend(used.iter().map(|&i| cols[i].to_string()));
     header.push("instance".into());
-    header.extend(run.columns.iter().cloned());
+    header.extend(run.csv_columns.iter().cloned());
     header.extend(METRICS.iter().map(|m| m.to_string()));
     header.extend(
         [
@@ -1874,13 +1874,6 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
         ]
         .map(String::from),
     );
-    let f = |v: f64| {
-        if v.is_nan() {
-            "NaN".to_string()
-        } else {
-            format!("{v:?}")
-        }
-    };
     let mut rows = Vec::new();
     for (k, p) in run.points.iter().enumerate() {
         let coords = p.point.coords.columns();
@@ -1894,29 +1887,26 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
                     Switching::Sign => "sign".into(),
                 }),
             ];
-            rec.extend(
-                used.iter()
-                    .map(|&i| coords[i].1.map_or_else(|| "NaN".to_string(), f)),
-            );
+            rec.extend(used.iter().map(|&i| onum(coords[i].1)));
             rec.push(r.index.to_string());
             let values = run
                 .values
                 .get(r.index as usize)
-                .filter(|v| v.len() == run.columns.len());
+                .filter(|v| v.len() == run.csv_columns.len());
             let values = values.ok_or_else(|| ReportError::Results {
                 message: format!("instances.csv: no sampled values for instance {}", r.index),
             })?;
-            rec.extend(values.iter().map(|v| f(*v)));
-            rec.extend(r.metrics.iter().map(|v| f(*v)));
-            rec.push(r.diverged.to_string());
+            rec.extend(values.iter().map(|&v| num(v)));
+            rec.extend(montecarlo::metric_cells(p.point.law, &r.metrics));
+            rec.push(flag(r.diverged));
             match r.band {
                 Some(b) => {
-                    rec.push(f(b.band_mm_s));
-                    rec.push(b.reached.to_string());
-                    rec.push(b.reach_time_s.map_or(String::new(), f));
-                    rec.push(f(b.max_abs_s_after_mm_s));
-                    rec.push(f(b.max_abs_s_settled_mm_s));
-                    rec.push(r.violated().to_string());
+                    rec.push(num(b.band_mm_s));
+                    rec.push(flag(b.reached));
+                    rec.push(onum(b.reach_time_s));
+                    rec.push(num(b.max_abs_s_after_mm_s));
+                    rec.push(num(b.max_abs_s_settled_mm_s));
+                    rec.push(flag(r.violated()));
                 }
                 None => rec.extend(std::iter::repeat_n(String::new(), 6)),
             }
@@ -1936,7 +1926,7 @@ pub fn write(dir: &Path, study: &Study, summary: &Summary, run: &StudyRun) -> Re
         files: Vec::new(),
     };
     let verdict = crate::analysis::verdict::of_gain_study(study, summary, run);
-    let json = summary_json(summary, &verdict)?;
+    let json = summary_json(study, summary, &verdict)?;
     staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
     let csv = points_csv(&staging.path(Path::new("points.csv")), summary)?;
     staging.write(Path::new("points.csv"), &csv)?;
@@ -1959,20 +1949,24 @@ pub fn write(dir: &Path, study: &Study, summary: &Summary, run: &StudyRun) -> Re
     )
 }
 
-/// `summary.json`: the summary with its `verdict` ([`crate::analysis::verdict::of_gain_study`]),
-/// which keeps a switching-gain study's tallies at its top level.
+/// A gain study's `summary.json` body: the summary and its `verdict`
+/// ([`crate::analysis::verdict::of_gain_study`]), which keeps a switching-gain
+/// study's tallies at its top level.
+#[derive(serde::Serialize, schemars::JsonSchema)]
+pub struct GainStudyJson<'a> {
+    #[serde(flatten)]
+    pub summary: &'a Summary,
+    pub verdict: &'a crate::analysis::verdict::Verdict,
+}
+
+/// `summary.json`: [`GainStudyJson`] with the provenance of `study`
+/// ([`super::provenance`]).
 fn summary_json(
+    study: &Study,
     summary: &Summary,
     verdict: &crate::analysis::verdict::Verdict,
 ) -> Result<String, ReportError> {
-    let err = |e: serde_json::Error| ReportError::Results {
-        message: format!("summary.json: {e}"),
-    };
-    let mut v = serde_json::to_value(summary).map_err(err)?;
-    if let Some(m) = v.as_object_mut() {
-        m.insert("verdict".into(), serde_json::to_value(verdict).map_err(err)?);
-    }
-    serde_json::to_string_pretty(&v).map_err(err)
+    super::provenance::stamped_json(&GainStudyJson { summary, verdict }, study)
 }
 
 /// What [`run_study`] did, for the caller to print.

@@ -30,6 +30,8 @@ pub mod margins;
 mod model;
 pub mod montecarlo;
 mod page;
+pub mod provenance;
+pub mod schema;
 pub mod shard;
 pub mod sobol;
 mod summary;
@@ -276,10 +278,7 @@ fn write_all(
     }
     let margins_html = margins::html(study, &margins, &[], &margin_figs, &margin_pngs, ("M", 1));
     let summary = summary::summary_json_calibrated(study, results, engine, calibration);
-    let mut text = serde_json::to_string_pretty(&summary).map_err(|e| ReportError::Results {
-        message: format!("summary.json cannot be serialised: {e}"),
-    })?;
-    text.push('\n');
+    let text = provenance::stamped_json(&summary, study)?;
     staging.write(Path::new(SUMMARY_JSON), text.as_bytes())?;
     let html = page::render(study, results, engine, &figs, &pngs, calibration, &margins_html);
     staging.write(Path::new(REPORT_HTML), html.as_bytes())

@@ -109,9 +109,9 @@ pub fn unit(name: &str) -> &'static str {
     let key = name.rsplit('.').next().unwrap_or(name);
     let key = key.split('[').next().unwrap_or(key);
     match key {
-        "focus_yield" => return "fraction of frames in focus",
+        "focus_yield_fraction" => return "fraction of frames in focus",
         "saturated_fraction" => return "fraction of control steps",
-        "end_stop_contacts" | "fk_failures" => return "count",
+        "end_stop_contacts_count" | "fk_failures_count" => return "count",
         _ => {}
     }
     const SUFFIXES: [(&str, &str); 16] = [
@@ -2932,15 +2932,14 @@ pub fn write_analysed(
     let worst = montecarlo::worst_traces(study, mc, setpoints, summary)?;
     let replayed = Replayed::of(study, mc, setpoints, rows)?;
     montecarlo::write_csv(&dir.join(crate::analysis::shards::INSTANCES_CSV), study, mc, rows)?;
-    write_summary_json(&dir.join(super::SUMMARY_JSON), summary)?;
+    write_summary_json(&dir.join(super::SUMMARY_JSON), study, summary)?;
     write_with(dir, study, mc, summary, rows, &worst, &replayed)
 }
 
-/// Writes `summary` to `path` as `summary.json`.
-pub fn write_summary_json(path: &Path, summary: &McSummary) -> Result<(), ReportError> {
-    let text = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
-        message: format!("summary.json cannot be serialised: {e}"),
-    })?;
+/// Writes `summary` of a run of `study` to `path` as `summary.json`, with its
+/// provenance ([`super::provenance`]).
+pub fn write_summary_json(path: &Path, study: &Study, summary: &McSummary) -> Result<(), ReportError> {
+    let text = super::provenance::stamped_json(summary, study)?;
     std::fs::write(path, text).map_err(io_error(path))
 }
 
@@ -3275,7 +3274,7 @@ mod tests {
         assert_eq!(unit("disturbance.frequency_hz"), "Hz");
         assert_eq!(unit("sensor.noise_counts"), "counts");
         assert_eq!(unit("payload.mass_kg"), "kg");
-        assert_eq!(unit("focus_yield"), "fraction of frames in focus");
+        assert_eq!(unit("focus_yield_fraction"), "fraction of frames in focus");
         for m in METRICS {
             assert!(!unit(m).is_empty(), "{m} has no unit");
         }

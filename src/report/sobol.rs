@@ -306,10 +306,7 @@ pub fn write(
         dir: dir.to_path_buf(),
         files: Vec::new(),
     };
-    let mut json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
-        message: format!("summary.json: {e}"),
-    })?;
-    json.push('\n');
+    let json = super::provenance::stamped_json(summary, study)?;
     staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
     sobol::write_design(&staging.path(Path::new(DESIGN_CSV)), study, mc, design, rows).map_err(|e| {
         ReportError::Results {

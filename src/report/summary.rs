@@ -135,7 +135,7 @@ pub(crate) fn comparison_rows(study: &Study, results: &[ControllerResult]) -> Ve
             |m| m.mean_power_w,
         ),
         row(
-            "focus_yield",
+            "focus_yield_fraction",
             format!("focus yield (|z error| ≤ {} mm)", study.focus_tol_mm),
             "fraction",
             3,

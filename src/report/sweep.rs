@@ -1,11 +1,12 @@
 //! A gain sweep's files: each point's full Monte Carlo report in `point-NNN/`, and the
 //! sweep's table in `sweep.json` ([`SweepSummary`]), `sweep.csv` (one row per grid
-//! point: the gains, each controller's mean accumulated error, each comparison's win
-//! rate and every spec's failure probability per controller) and the `report.html`
-//! table that links each point's report.
+//! point and controller: the gains, the controller's mean accumulated error, its win
+//! rates and every spec's failure probability) and the `report.html` table that links
+//! each point's report.
 
 use super::page::esc;
 use super::{io_error, ReportError};
+use crate::analysis::columns;
 use crate::analysis::sweep::{self, PointRun, SweepSummary};
 use crate::engine::BackendChoice;
 use crate::model::trajectory::Setpoints;
@@ -40,22 +41,29 @@ pub fn run_and_write(
 /// Writes the sweep's table into `dir`: `sweep.json`, `sweep.csv` and `report.html`.
 pub fn write(dir: &Path, study: &Study, summary: &SweepSummary) -> Result<(), ReportError> {
     let json = dir.join("sweep.json");
-    let text = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
-        message: format!("sweep.json cannot be serialised: {e}"),
-    })?;
+    let text = super::provenance::stamped_json(summary, study)?;
     std::fs::write(&json, text).map_err(io_error(&json))?;
     write_sweep_csv(&dir.join("sweep.csv"), summary)?;
     let html = dir.join(super::REPORT_HTML);
     std::fs::write(&html, sweep_page(study, summary)).map_err(io_error(&html))
 }
 
-fn num(v: f64) -> String {
-    format!("{v:?}")
+/// The `sweep.csv` column of a swept field: the field without `controllers.`, as a
+/// column (`controllers.smc.phi_mm_s` → `smc_phi_mm_s`), with `_1` after a gain
+/// that has no unit (`controllers.smc.eta` → `smc_eta_1`).
+pub fn swept_column(field: &str) -> String {
+    let c = columns::slug(field.strip_prefix("controllers.").unwrap_or(field));
+    if columns::column_problem(&c).is_some() {
+        format!("{c}_1")
+    } else {
+        c
+    }
 }
 
-/// `sweep.csv`: `point`, the swept fields, `<name>_mean_abs_error_sum_mm` per
-/// controller, `<b>_win_rate_vs_<a>` per comparison, and `<name>_p_<spec>` per spec
-/// and controller.
+/// `sweep.csv`, long: one row per grid point and controller (the study's order):
+/// `point`, the swept fields ([`swept_column`]), `controller`, the mean of its
+/// `mean_abs_error_sum_mm`, `win_rate_vs_<a>_fraction` for each comparison in which it
+/// is `b` (empty on the other rows) and `failure_probability_<spec>_fraction` per spec.
 pub fn write_sweep_csv(path: &Path, summary: &SweepSummary) -> Result<(), ReportError> {
     let csv_err = |e: csv::Error| ReportError::Io {
         path: path.to_path_buf(),
@@ -70,44 +78,46 @@ pub fn write_sweep_csv(path: &Path, summary: &SweepSummary) -> Result<(), Report
     };
     let mut w = csv::Writer::from_path(path).map_err(csv_err)?;
     let mut header: Vec<String> = vec!["point".into()];
-    header.extend(fields.iter().cloned());
-    header.extend(
-        first
-            .controllers
-            .iter()
-            .map(|c| format!("{}_mean_abs_error_sum_mm", c.name)),
-    );
-    header.extend(
-        first
-            .comparisons
-            .iter()
-            .map(|c| format!("{}_win_rate_vs_{}", c.b, c.a)),
-    );
-    for sp in &specs {
-        for c in &first.controllers {
-            header.push(format!("{}_p_{sp}", c.name));
+    header.extend(fields.iter().map(|f| swept_column(f)));
+    header.push("controller".into());
+    header.push("mean_abs_error_sum_mm".into());
+    // one win-rate column per controller that is some comparison's `a`
+    let mut against: Vec<&str> = Vec::new();
+    for c in &first.comparisons {
+        if !against.contains(&c.a.as_str()) {
+            against.push(&c.a);
         }
     }
+    header.extend(
+        against
+            .iter()
+            .map(|a| format!("win_rate_vs_{}_fraction", columns::slug(a))),
+    );
+    header.extend(
+        specs
+            .iter()
+            .map(|sp| format!("failure_probability_{}_fraction", columns::slug(sp))),
+    );
     w.write_record(&header).map_err(csv_err)?;
     for r in &summary.points {
-        let mut rec = vec![r.point.to_string()];
-        rec.extend(
-            fields
-                .iter()
-                .map(|f| num(r.values.get(f).copied().unwrap_or(f64::NAN))),
-        );
-        rec.extend(
-            r.controllers
-                .iter()
-                .map(|c| num(c.mean_abs_error_sum_mm.as_ref().map_or(f64::NAN, |s| s.mean))),
-        );
-        rec.extend(r.comparisons.iter().map(|c| num(c.b_win_rate.rate)));
-        for k in 0..specs.len() {
-            for c in &r.controllers {
-                rec.push(num(c.failures.get(k).map_or(f64::NAN, |f| f.probability)));
+        for c in &r.controllers {
+            let mut rec = vec![r.point.to_string()];
+            rec.extend(fields.iter().map(|f| columns::opt(r.values.get(f).copied())));
+            rec.push(c.name.clone());
+            rec.push(columns::opt(c.mean_abs_error_sum_mm.as_ref().map(|s| s.mean)));
+            rec.extend(against.iter().map(|a| {
+                columns::opt(
+                    r.comparisons
+                        .iter()
+                        .find(|k| k.b == c.name && k.a == *a)
+                        .map(|k| k.b_win_rate.rate),
+                )
+            }));
+            for k in 0..specs.len() {
+                rec.push(columns::opt(c.failures.get(k).map(|f| f.probability)));
             }
+            w.write_record(&rec).map_err(csv_err)?;
         }
-        w.write_record(&rec).map_err(csv_err)?;
     }
     w.flush().map_err(|e| ReportError::Io {
         path: path.to_path_buf(),

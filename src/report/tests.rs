@@ -172,7 +172,7 @@ fn writes_every_file_with_the_expected_content() {
         assert_eq!(num(&m["mean_abs_error_sum_mm"]), r.metrics.mean_abs_error_sum_mm);
         assert_eq!(num(&m["peak_leg_error_mm"]), r.metrics.peak_leg_error_mm);
         assert_eq!(num(&m["mean_power_w"]), r.metrics.mean_power_w);
-        assert_eq!(num(&m["focus_yield"]), r.metrics.focus_yield);
+        assert_eq!(num(&m["focus_yield_fraction"]), r.metrics.focus_yield);
         assert_eq!(
             num(&m["chattering"]["duty_sign_reversals_per_s"]),
             r.metrics.chattering.duty_sign_reversals_per_s
@@ -199,8 +199,8 @@ fn writes_every_file_with_the_expected_content() {
     assert_eq!(num(&r["simulation"]), pi.mean_abs_error_sum_mm);
     assert!((num(&r["relative_difference"]) - (pi.mean_abs_error_sum_mm - 3.45) / 3.45).abs() < 1e-12);
     assert_eq!(num(&row("mean_power_w", "smc")["paper"]), 9.62);
-    assert!(row("focus_yield", "pi")["paper"].is_null());
-    assert!(row("focus_yield", "pi")["relative_difference"].is_null());
+    assert!(row("focus_yield_fraction", "pi")["paper"].is_null());
+    assert!(row("focus_yield_fraction", "pi")["relative_difference"].is_null());
     assert!((num(&row("error_ratio_pi_over_smc", "pi/smc")["paper"]) - 3.45 / 0.78).abs() < 1e-12);
 
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();

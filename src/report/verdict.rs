@@ -205,7 +205,7 @@ mod tests {
     fn the_box_shows_each_row_its_status_and_the_gate() {
         let spec = Spec {
             name: "out of <focus>".into(),
-            metric: "focus_yield".into(),
+            metric: "focus_yield_fraction".into(),
             above: None,
             below: Some(0.99),
             max_probability: Some(0.05),

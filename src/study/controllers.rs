@@ -33,11 +33,13 @@ use std::collections::BTreeMap;
 
 /// One `[controllers.<name>]` table as written: its law and the rest of its keys,
 /// which [`validate`] checks against the law's ([`Law::keys`]).
-#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 pub struct RawController {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub law: Option<Law>,
+    /// The law's gains, by key: numbers, and strings such as `switching`.
     #[serde(flatten)]
+    #[schemars(with = "BTreeMap<String, serde_json::Value>")]
     pub values: BTreeMap<String, toml::Value>,
 }
 
@@ -140,6 +142,21 @@ impl Serialize for RawControllers {
             m.serialize_entry(k, v)?;
         }
         m.end()
+    }
+}
+
+/// The schema of what [`RawControllers`]'s `Serialize` writes: controller name → its
+/// table.
+impl schemars::JsonSchema for RawControllers {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "RawControllers".into()
+    }
+    fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        let table = generator.subschema_for::<RawController>();
+        schemars::json_schema!({
+            "type": "object",
+            "additionalProperties": table
+        })
     }
 }
 
@@ -463,7 +480,7 @@ mod tests {
     #[test]
     fn round_trips_through_toml_in_order() {
         let raw = parse("[controllers.b]\nlaw = \"pi\"\np_per_mm = 1.0\ni_per_mm_s = 2.0\n[controllers.a]\nlaw = \"pi\"\np_per_mm = 1.0\ni_per_mm_s = 2.0\n");
-        #[derive(Serialize)]
+        #[derive(Serialize, schemars::JsonSchema)]
         struct Doc<'a> {
             controllers: &'a RawControllers,
         }

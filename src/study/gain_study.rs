@@ -39,7 +39,7 @@ fn one_percent() -> f64 {
 }
 
 /// `[switching_gain]` as written.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawSwitchingGain {
     /// The SMC studied (a `[controllers.<name>]` of law `smc`); default: the only one.
@@ -63,7 +63,7 @@ pub struct RawSwitchingGain {
 }
 
 /// `[chattering]` as written.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawChattering {
     /// The SMC studied (a `[controllers.<name>]` of law `smc`); default: the only one.
@@ -81,7 +81,7 @@ pub struct RawChattering {
 }
 
 /// `[chattering.super_twisting]` as written.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawSuperTwistingGrid {
     /// The super-twisting controller (law `super_twisting`); default: the only one.
@@ -94,7 +94,7 @@ pub struct RawSuperTwistingGrid {
 }
 
 /// `[gain_margin]` as written.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawGainMargin {
     /// Multiples of the study's gains, on both axes of every controller.
@@ -110,7 +110,7 @@ pub struct RawGainMargin {
 }
 
 /// A validated `[chattering.super_twisting]`: the controller and its gain grid.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SuperTwistingGrid {
     /// The super-twisting controller's name.
     pub controller: String,
@@ -119,7 +119,7 @@ pub struct SuperTwistingGrid {
 }
 
 /// A validated gain study. Controllers are named as in [`crate::study::Study::controllers`].
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum GainStudy {
     SwitchingGain {

@@ -41,7 +41,7 @@ pub enum StudyError {
 }
 
 /// One field that failed validation.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct FieldProblem {
     /// Dotted path, e.g. `actuator.mass_kg`.
     pub field: String,
@@ -57,7 +57,7 @@ impl std::fmt::Display for FieldProblem {
 
 // ---------------------------------------------------------------- raw form
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawStudy {
     pub study: RawMeta,
@@ -95,7 +95,7 @@ pub struct RawStudy {
     pub gain_margin: Option<crate::study::gain_study::RawGainMargin>,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawMeta {
     pub name: String,
@@ -107,7 +107,7 @@ pub struct RawMeta {
     pub calibrated: Vec<String>,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawGeometry {
     pub r_base_mm: f64,
@@ -119,7 +119,7 @@ pub struct RawGeometry {
     pub stroke_max_mm: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawActuator {
     pub mass_kg: f64,
@@ -129,7 +129,7 @@ pub struct RawActuator {
     pub power_max_w: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawPayload {
     pub mass_kg: f64,
@@ -137,7 +137,7 @@ pub struct RawPayload {
     pub gravity_m_s2: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawDisturbance {
     pub amplitude_n: f64,
@@ -146,7 +146,7 @@ pub struct RawDisturbance {
 
 /// `[friction]`: every leg's dry friction and lead-screw efficiencies
 /// ([`crate::model::friction`]).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawFriction {
     /// Coulomb (sliding) friction F_c (N).
@@ -174,7 +174,7 @@ impl RawFriction {
     }
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawSensor {
     pub resolution_bits: u32,
@@ -182,7 +182,7 @@ pub struct RawSensor {
     pub velocity_cutoff_hz: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawSimulation {
     pub control_rate_hz: f64,
@@ -191,7 +191,7 @@ pub struct RawSimulation {
     pub seed: u32,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrajectory {
     pub start_x_mm: f64,
@@ -209,14 +209,14 @@ pub struct RawTrajectory {
     pub hold_end_s: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawFocus {
     pub z_tolerance_mm: f64,
 }
 
 /// The paper's headline figures, for the comparison table.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PaperFigures {
     pub pi_mean_abs_error_sum_mm: f64,

@@ -173,14 +173,20 @@ pub enum SamplingError {
     InvalidDistribution(String),
 }
 
-/// A distribution of one uncertain parameter.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+/// A distribution of one uncertain parameter. Serialised as data, its kind in `kind`
+/// and its parameters beside it in the parameter's unit: `{"kind": "uniform", "low":
+/// …, "high": …}`, `{"kind": "normal", "mean": …, "sd": …, "truncate": [low, high] or
+/// null}`, `{"kind": "log_uniform", "low": …, "high": …}`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
+#[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Distribution {
     /// Uniform in [lo, hi].
     Uniform {
         /// Lower end.
+        #[serde(rename = "low")]
         lo: f64,
         /// Upper end (`lo ≤ hi`; `lo == hi` is a fixed value).
+        #[serde(rename = "high")]
         hi: f64,
     },
     /// Normal(mean, sd), optionally truncated to [lo, hi] (sampled by inverse CDF
@@ -196,8 +202,10 @@ pub enum Distribution {
     /// log X uniform in [ln lo, ln hi], 0 < lo < hi.
     LogUniform {
         /// Lower end (> 0).
+        #[serde(rename = "low")]
         lo: f64,
         /// Upper end (> lo).
+        #[serde(rename = "high")]
         hi: f64,
     },
 }
@@ -550,7 +558,7 @@ const GAUSS_LEGENDRE_8: [(f64, f64); 8] = [
 ];
 
 /// How instances are spread over the unit hypercube.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SamplerKind {
     /// Independent uniforms from the counter-based generator.

@@ -11,7 +11,7 @@
 //! seed = 7
 //! [[montecarlo.spec]]
 //! name = "out of focus"
-//! metric = "focus_yield"
+//! metric = "focus_yield_fraction"
 //! below = 0.99
 //!
 //! [uncertainty.actuator]
@@ -84,7 +84,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// One uncertain parameter as written in the study file.
-#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Default, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawUncertain {
     /// Centre of `percent` (default: the study's nominal value).
@@ -112,7 +112,7 @@ pub struct RawUncertain {
 pub type RawUncertainty = BTreeMap<String, BTreeMap<String, RawUncertain>>;
 
 /// A failure criterion on one metric.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Spec {
     pub name: String,
@@ -142,7 +142,7 @@ impl Spec {
 }
 
 /// Early stopping: stop once the 95 % interval of a metric's mean is narrow enough.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Target {
     pub metric: String,
@@ -154,7 +154,7 @@ pub struct Target {
     pub relative_ci_half_width: Option<f64>,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawMonteCarlo {
     pub instances: u64,
@@ -278,6 +278,16 @@ impl Legs {
         }
     }
 
+    /// The CSV column part of draw `j`: `leg1` … `leg6`, `pair1` … `pair3`, or empty
+    /// for a shared value.
+    pub fn column_part(self, j: usize) -> String {
+        match self {
+            Legs::Shared => String::new(),
+            Legs::PerLeg => format!("leg{}", j + 1),
+            Legs::PerPair => format!("pair{}", j + 1),
+        }
+    }
+
     /// Which legs draw `j` is, in words: `leg 3`, `legs 1 and 6`, `all six legs`.
     pub fn label(self, j: usize) -> String {
         match self {
@@ -299,6 +309,24 @@ impl Serialize for Legs {
             m.serialize_entry("per_pair", &true)?;
         }
         m.end()
+    }
+}
+
+/// The schema of what [`Legs`]'s `Serialize` writes: `per_leg`, and `per_pair: true`
+/// only for paired draws.
+impl schemars::JsonSchema for Legs {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Legs".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "object",
+            "properties": {
+                "per_leg": {"type": "boolean", "description": "One independent draw per leg."},
+                "per_pair": {"const": true, "description": "One draw per mirror pair (legs 1 and 6, 2 and 5, 3 and 4); present only when set."}
+            },
+            "required": ["per_leg"]
+        })
     }
 }
 
@@ -365,6 +393,31 @@ impl UncertainParam {
             FrictionForward => ("friction", "forward_efficiency"),
             FrictionBackdrive => ("friction", "backdrive_efficiency"),
             SensorNoise => ("sensor", "noise_counts"),
+        }
+    }
+
+    /// Its CSV column, split where a per-leg part goes: the stem
+    /// (`actuator_mass`) and the unit suffix (`_kg`); the columns are
+    /// `actuator_mass_kg`, or `actuator_mass_leg1_kg` … with `per_leg`.
+    pub fn column_stem_unit(self) -> (&'static str, &'static str) {
+        use UncertainParam::*;
+        match self {
+            ActuatorMass => ("actuator_mass", "_kg"),
+            ActuatorDamping => ("actuator_damping", "_n_s_per_m"),
+            ActuatorStiffness => ("actuator_stiffness", "_n_per_m"),
+            ActuatorForceMax => ("actuator_force_max", "_n"),
+            ActuatorPowerMax => ("actuator_power_max", "_w"),
+            PayloadMass => ("payload_mass", "_kg"),
+            DisturbanceAmplitude => ("disturbance_amplitude", "_n"),
+            DisturbanceFrequency => ("disturbance_frequency", "_hz"),
+            DisturbancePhase => ("disturbance_phase", "_deg"),
+            FrictionCoulomb => ("friction_coulomb", "_n"),
+            FrictionBreakaway => ("friction_breakaway", "_n"),
+            FrictionStribeck => ("friction_stribeck_velocity", "_mm_s"),
+            FrictionForward => ("friction_forward_efficiency", "_fraction"),
+            // ≤ 0 for a self-locking screw: a ratio, not a fraction of a whole
+            FrictionBackdrive => ("friction_backdrive_efficiency", "_1"),
+            SensorNoise => ("sensor_noise", "_counts"),
         }
     }
 
@@ -520,7 +573,7 @@ impl UncertainParam {
 }
 
 /// One validated uncertain parameter.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Uncertain {
     /// Which parameter.
     #[serde(skip)]
@@ -545,6 +598,23 @@ impl Uncertain {
     pub fn columns(&self) -> Vec<String> {
         (0..self.legs.draws())
             .map(|j| format!("{}{}", self.name, self.legs.suffix(j)))
+            .collect()
+    }
+
+    /// The CSV columns of its draws, in the order of [`Uncertain::columns`]:
+    /// `actuator_mass_kg`, or `actuator_mass_leg1_kg` … `actuator_mass_leg6_kg` with
+    /// `per_leg`, `disturbance_phase_pair1_deg` … with `per_pair`.
+    pub fn csv_columns(&self) -> Vec<String> {
+        let (stem, unit) = self.param.column_stem_unit();
+        (0..self.legs.draws())
+            .map(|j| {
+                let part = self.legs.column_part(j);
+                if part.is_empty() {
+                    format!("{stem}{unit}")
+                } else {
+                    format!("{stem}_{part}{unit}")
+                }
+            })
             .collect()
     }
 }
@@ -883,7 +953,17 @@ pub fn validate(
                 }
             }
         }
-        if !metric_names.contains(&s.metric.as_str()) {
+        if let Some(m) = crate::kernel::metrics::Metric::renamed(&s.metric) {
+            fail(
+                format!("{field}.metric"),
+                format!(
+                    "`{}` is now called `{}` (every metric name ends in its unit)",
+                    s.metric,
+                    m.name()
+                ),
+                &format!("write `metric = \"{}\"`", m.name()),
+            );
+        } else if !metric_names.contains(&s.metric.as_str()) {
             fail(
                 format!("{field}.metric"),
                 format!("`{}` is not a metric", s.metric),
@@ -914,7 +994,17 @@ pub fn validate(
         }
     }
     if let Some(t) = &mc.target {
-        if !metric_names.contains(&t.metric.as_str()) {
+        if let Some(m) = crate::kernel::metrics::Metric::renamed(&t.metric) {
+            fail(
+                "montecarlo.target.metric".into(),
+                format!(
+                    "`{}` is now called `{}` (every metric name ends in its unit)",
+                    t.metric,
+                    m.name()
+                ),
+                &format!("write `metric = \"{}\"`", m.name()),
+            );
+        } else if !metric_names.contains(&t.metric.as_str()) {
             fail(
                 "montecarlo.target.metric".into(),
                 format!("`{}` is not a metric", t.metric),
@@ -1121,7 +1211,7 @@ fn friction_coupling(
 }
 
 /// Metrics that are fractions in [0, 1]: a spec's threshold on them must be one too.
-pub const FRACTION_METRICS: &[&str] = &["focus_yield", "saturated_fraction"];
+pub const FRACTION_METRICS: &[&str] = &["focus_yield_fraction", "saturated_fraction"];
 
 impl MonteCarlo {
     /// Dimensions of the sampler's hypercube.
@@ -1132,6 +1222,12 @@ impl MonteCarlo {
     /// Column names of the sampled values, in sampler-dimension order.
     pub fn columns(&self) -> Vec<String> {
         self.params.iter().flat_map(|p| p.columns()).collect()
+    }
+
+    /// The CSV columns of the sampled values, in the same order
+    /// ([`Uncertain::csv_columns`]).
+    pub fn csv_columns(&self) -> Vec<String> {
+        self.params.iter().flat_map(|p| p.csv_columns()).collect()
     }
 
     /// The sampler for `n` instances in all.
@@ -1194,7 +1290,7 @@ impl MonteCarlo {
 
 /// One axis of a gain sweep as written: a list of values, or `{ from, to, steps }`
 /// (linear, or logarithmic with `log = true`).
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum RawSweepAxis {
     List(Vec<f64>),
@@ -1287,7 +1383,7 @@ fn sweep_strictly_positive(field: &str) -> bool {
 }
 
 /// A validated sweep axis.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SweepAxis {
     pub field: String,
     pub values: Vec<f64>,

@@ -57,13 +57,18 @@ const RUNS: [(&str, &[&str]); 5] = [
     ),
 ];
 
-/// Keys whose values depend on the machine or the clock, not on the model.
-const VOLATILE: [&str; 5] = [
+/// Keys whose values depend on the machine or the clock, not on the model, and the
+/// provenance every summary opens with (the contract test checks it).
+const VOLATILE: [&str; 9] = [
     "run",
     "seconds",
     "engine",
     "backends",
     "figures_time_series_engine",
+    "schema_version",
+    "tool_version",
+    "study_sha256",
+    "created_utc",
 ];
 
 fn strip(mut v: serde_json::Value) -> serde_json::Value {

@@ -3,9 +3,12 @@
 //! - this file: the commands and their reports;
 //! - `safety`: what no input may do (lose a file, crash, leave a half report);
 //! - `mutations`: valid studies mutated at random, each refused cleanly or run;
-//! - `baseline`: the recorded numbers of every study kind, unchanged.
+//! - `baseline`: the recorded numbers of every study kind, unchanged;
+//! - `contract`: the conventions of every file a run writes, its schemas and its
+//!   dictionary.
 
 mod baseline;
+mod contract;
 mod mutations;
 mod safety;
 mod search;
@@ -16,10 +19,15 @@ mod verdict;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// The time every run's `created_utc` is fixed to, so that the files of two runs of
+/// one study are byte for byte the same.
+const SOURCE_DATE_EPOCH: &str = "1766050200";
+
 fn hexrobust(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_hexrobust"))
         .args(args)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("SOURCE_DATE_EPOCH", SOURCE_DATE_EPOCH)
         .output()
         .expect("the binary runs")
 }
@@ -209,11 +217,11 @@ fn trace_writes_the_full_time_series() {
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     for col in [
         "t_s",
-        "l_d1_mm",
-        "e6_mm",
-        "duty3",
-        "power1_w",
-        "s1_mm_s",
+        "l_d_leg1_mm",
+        "e_leg6_mm",
+        "duty_leg3_1",
+        "power_leg1_w",
+        "s_leg1_mm_s",
         "pose_z_mm",
         "pose_d_gamma_deg",
     ] {
@@ -232,10 +240,10 @@ fn trace_writes_the_full_time_series() {
             .unwrap_or_else(|| panic!("no column {name}"))
     };
     let (l1, v1, load1, d1) = (
-        col("l1_mm"),
-        col("v1_mm_s"),
-        col("load1_n"),
-        col("disturbance1_n"),
+        col("l_leg1_mm"),
+        col("v_leg1_mm_s"),
+        col("load_leg1_n"),
+        col("disturbance_leg1_n"),
     );
     let num = |r: &str, c: usize| -> f64 { r.split(',').nth(c).unwrap().parse().unwrap() };
     assert!(
@@ -321,7 +329,7 @@ fn run_writes_the_report_and_reproduces_the_headline_figures() {
             "mean_abs_error_sum_mm",
             "peak_leg_error_mm",
             "mean_power_w",
-            "focus_yield",
+            "focus_yield_fraction",
         ] {
             m(c, k);
         }
@@ -486,7 +494,9 @@ fn the_report_directory_is_not_left_half_written_on_failure() {
 
 fn hexrobust_env(args: &[&str], env: &[(&str, &str)]) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_hexrobust"));
-    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
+    c.args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("SOURCE_DATE_EPOCH", SOURCE_DATE_EPOCH);
     for (k, v) in env {
         c.env(k, v);
     }
@@ -545,7 +555,7 @@ fn gpu_backend_reproduces_the_cpu_summary() {
         for (k, tol) in [
             ("mean_abs_error_sum_mm", 0.01),
             ("mean_power_w", 0.01),
-            ("focus_yield", 0.01),
+            ("focus_yield_fraction", 0.01),
             ("peak_leg_error_mm", 0.05),
         ] {
             let (x, y) = (
@@ -580,7 +590,7 @@ fn gpu_backend_reproduces_the_cpu_summary() {
     for (k, tol) in [
         ("mean_abs_error_sum_mm", 0.08),
         ("mean_power_w", 0.01),
-        ("focus_yield", 0.01),
+        ("focus_yield_fraction", 0.01),
         ("peak_leg_error_mm", 0.35),
     ] {
         let (x, y) = (
@@ -814,7 +824,10 @@ fn robustness_report_statistics_agree_with_instances_csv() {
             .find(|q| q["p"] == 0.5)
             .unwrap();
         assert!(close(q50["value"].as_f64().unwrap(), p50), "{c} p50");
-        let k = rows.iter().filter(|r| &r[ctrl] == c && &r[focus] == "1").count() as u64;
+        let k = rows
+            .iter()
+            .filter(|r| &r[ctrl] == c && &r[focus] == "true")
+            .count() as u64;
         let f = &controller(&s, c)["failures"][0];
         assert_eq!(f["failures"].as_u64().unwrap(), k, "{c} out-of-focus count");
         if k == 0 {
@@ -874,19 +887,21 @@ fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
             .unwrap_or_else(|| panic!("no column {name} in {header:?}"))
     };
     let value = |r: &csv::StringRecord, name: &str| -> f64 { r[col(name)].parse().unwrap() };
-    let legs: Vec<String> = (1..=6).map(|l| format!("[{l}]")).collect();
-    let pairs: Vec<String> = (1..=3).map(|p| format!("[pair{p}]")).collect();
+    let legs: Vec<String> = (1..=6).map(|l| format!("_leg{l}")).collect();
+    let pairs: Vec<String> = (1..=3).map(|p| format!("_pair{p}")).collect();
     let shared = vec![String::new()];
-    for (name, suffixes, lo, hi) in [
-        ("friction.coulomb_n", &legs, 4.0, 6.0),
-        ("friction.breakaway_n", &legs, 6.0, 9.0),
-        ("friction.stribeck_velocity_mm_s", &shared, 1.0, 4.0),
-        ("friction.forward_efficiency", &shared, 0.3, 0.45),
-        ("friction.backdrive_efficiency", &legs, -0.8, -0.4),
-        ("disturbance.phase_deg", &pairs, 0.0, 360.0),
+    // the column: stem, the leg or pair, then the unit
+    for ((stem, unit), suffixes, lo, hi) in [
+        (("friction_coulomb", "_n"), &legs, 4.0, 6.0),
+        (("friction_breakaway", "_n"), &legs, 6.0, 9.0),
+        (("friction_stribeck_velocity", "_mm_s"), &shared, 1.0, 4.0),
+        (("friction_forward_efficiency", "_fraction"), &shared, 0.3, 0.45),
+        (("friction_backdrive_efficiency", "_1"), &legs, -0.8, -0.4),
+        (("disturbance_phase", "_deg"), &pairs, 0.0, 360.0),
     ] {
+        let name = format!("{stem}{unit}");
         for sfx in suffixes {
-            let c = format!("{name}{sfx}");
+            let c = format!("{stem}{sfx}{unit}");
             for r in &rows {
                 let v = value(r, &c);
                 assert!(
@@ -900,8 +915,8 @@ fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
         for other in [&legs, &pairs, &shared] {
             if other != suffixes {
                 assert!(
-                    !header.contains(&format!("{name}{}", other[0])),
-                    "{name}{}",
+                    !header.contains(&format!("{stem}{}{unit}", other[0])),
+                    "{name}: {stem}{}{unit}",
                     other[0]
                 );
             }
@@ -910,11 +925,11 @@ fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
     for r in &rows {
         for l in &legs {
             assert!(
-                value(r, &format!("friction.breakaway_n{l}")) >= value(r, &format!("friction.coulomb_n{l}"))
+                value(r, &format!("friction_breakaway{l}_n")) >= value(r, &format!("friction_coulomb{l}_n"))
             );
             assert!(
-                value(r, &format!("friction.backdrive_efficiency{l}"))
-                    <= value(r, "friction.forward_efficiency")
+                value(r, &format!("friction_backdrive_efficiency{l}_1"))
+                    <= value(r, "friction_forward_efficiency_fraction")
             );
         }
     }
@@ -926,12 +941,12 @@ fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
     for r in &rows {
         let i: u64 = r[col("instance")].parse().unwrap();
         let (instance, drawn) = mc.instance(&sampler, &nominal, i);
-        for (c, v) in mc.columns().iter().zip(&drawn) {
+        for (c, v) in mc.csv_columns().iter().zip(&drawn) {
             assert_eq!(r[col(c)], format!("{v:?}"), "instance {i}, {c}");
         }
         // pair p's phase is the phase of legs p and 7 − p, in radians
         for (p, (a, b)) in [(0, 5), (1, 4), (2, 3)].into_iter().enumerate() {
-            let deg = value(r, &format!("disturbance.phase_deg[pair{}]", p + 1));
+            let deg = value(r, &format!("disturbance_phase_pair{}_deg", p + 1));
             assert_eq!(instance.legs[a].disturbance_phase_rad, deg.to_radians());
             assert_eq!(instance.legs[b].disturbance_phase_rad, deg.to_radians());
         }
@@ -1202,17 +1217,26 @@ fn a_gain_sweep_runs_every_grid_point() {
         controller(&read_json(&out.join("point-002/summary.json")), "smc")["metrics"]
             ["mean_abs_error_sum_mm"]
     );
+    // sweep.csv is long: a row per point and controller
     let table = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
     let header = table.lines().next().unwrap();
-    for c in [
-        "pi_mean_abs_error_sum_mm",
-        "smc_mean_abs_error_sum_mm",
-        "smc_win_rate_vs_pi",
-        "pi_p_out of focus",
-        "smc_p_out of focus",
-    ] {
-        assert!(header.split(',').any(|h| h == c), "sweep.csv lacks {c}: {header}");
-    }
+    assert_eq!(
+        header,
+        "point,smc_eta_1,smc_phi_mm_s,controller,mean_abs_error_sum_mm,win_rate_vs_pi_fraction,failure_probability_out_of_focus_fraction"
+    );
+    let rows: Vec<Vec<&str>> = table.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(
+        (rows[6][0], rows[6][1], rows[6][2], rows[6][3]),
+        ("3", "0.6", "40.0", "pi")
+    );
+    assert_eq!(rows[6][5], "", "the PI row has no win rate against itself");
+    assert_eq!(rows[7][3], "smc");
+    assert_eq!(
+        rows[7][5].parse::<f64>().unwrap(),
+        points[3]["comparisons"][0]["b_win_rate"]["rate"]
+            .as_f64()
+            .unwrap()
+    );
     for k in 0..4 {
         let sub = out.join(format!("point-{k:03}"));
         assert!(sub.join("report.html").is_file() && sub.join("instances.csv").is_file());
@@ -1229,7 +1253,7 @@ fn a_gain_sweep_runs_every_grid_point() {
             .unwrap()
             .lines()
             .count(),
-        5
+        1 + 4 * 2
     );
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -1479,7 +1503,7 @@ fn the_gain_studies_run_and_write_their_reports() {
         let sampler = mc.sampler(4).unwrap();
         let nominal = loaded.nominal_instance();
         let drawn: Vec<Vec<f64>> = (0..4).map(|i| mc.instance(&sampler, &nominal, i).1).collect();
-        let cols = mc.columns();
+        let cols = mc.csv_columns();
         assert!(!cols.is_empty(), "{study}: no sampled parameters");
         let mut rdr = csv::Reader::from_path(out.join("instances.csv")).unwrap();
         let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
@@ -1825,11 +1849,7 @@ fn super_twisting_runs_in_every_monte_carlo_kind_on_both_backends() {
     }
     let table = std::fs::read_to_string(cpu.join("sweep.csv")).unwrap();
     assert!(
-        table
-            .lines()
-            .next()
-            .unwrap()
-            .contains("stw_mean_abs_error_sum_mm"),
+        table.lines().any(|l| l.split(',').nth(2) == Some("stw")),
         "{table}"
     );
 

@@ -82,7 +82,7 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
         ("power over 40 W", "fails_power_over_40_w", "met"),
     ] {
         let row = specs.iter().find(|r| r["spec"] == spec).unwrap();
-        let k = rows.iter().filter(|r| r[column] == "1").count() as u64;
+        let k = rows.iter().filter(|r| r[column] == "true").count() as u64;
         assert_eq!(row["failures"], k, "{spec}");
         assert_eq!(row["instances"], 24, "{spec}");
         assert_eq!(row["controller"], "smc");
@@ -189,7 +189,7 @@ fn trace_instance_replays_the_row_of_instances_csv_bit_for_bit() {
         }
         assert!(compared > 40, "{compared} values compared: {text}");
         assert!(
-            text.contains(&format!("diverged = {}", row["diverged"] == "1")),
+            text.contains(&format!("diverged = {}", row["diverged"] == "true")),
             "{text}"
         );
         let trace = std::fs::read_to_string(&csv).unwrap();

@@ -4,7 +4,7 @@
 # root, with a private slurm.conf under $HEXROBUST_SLURM_DIR), submits a small study
 # with docs/slurm/submit.sh (4 shards, then the dependent merge), and checks that the
 # merged report equals an unsharded run's: instances.csv byte for byte, summary.json
-# but for its run record. Stops the daemons it started; prints PASS or FAIL.
+# but for its run record and created_utc. Stops the daemons it started; prints PASS or FAIL.
 # Needs root (apt-get, the daemons). Re-runnable: each run starts from a clean state.
 # Environment: HEXROBUST_BIN (the binary to run; default: cargo build --release),
 # HEXROBUST_SLURM_DIR (config, state, logs and outputs; default /tmp/hexrobust-slurm),
@@ -167,5 +167,6 @@ echo "$states" | sed 's/^/    /'
 # --- the same study unsharded, and the comparison
 hexrobust run "$study" --instances "$instances" --backend cpu --out "$work/whole" >/dev/null
 cmp "$work/whole/instances.csv" "$work/merged/instances.csv"
-diff <(jq -S 'del(.run)' "$work/whole/summary.json") <(jq -S 'del(.run)' "$work/merged/summary.json")
-say "merged instances.csv equals the unsharded one byte for byte ($(($(wc -l <"$work/whole/instances.csv") - 1)) rows), summary.json but for its run record"
+# created_utc is when each file was written: the merge ran later than the whole run
+diff <(jq -S 'del(.run, .created_utc)' "$work/whole/summary.json") <(jq -S 'del(.run, .created_utc)' "$work/merged/summary.json")
+say "merged instances.csv equals the unsharded one byte for byte ($(($(wc -l <"$work/whole/instances.csv") - 1)) rows), summary.json but for its run record and its time"

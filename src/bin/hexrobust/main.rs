@@ -836,7 +836,8 @@ fn run(cli: Cli) -> Result<()> {
                 let file = OutputFile::prepare(&out, report::trace::SIGNATURE.as_bytes()).map_err(refusal)?;
                 let named = pick_controller(&s, &study, Some(&controller), None)?;
                 let (_, trace) = kernel::simulate::<f64>(&s.scenario(named), &sp, Record::Every);
-                report::trace::write_csv(&trace.steps, file.path())
+                let surface = named.law.has_surface();
+                report::trace::write_csv(&trace.steps, report::trace::Precision::F64, surface, file.path())
                     .with_context(|| format!("cannot write {}", out.display()))?;
                 file.commit()?;
                 say!("wrote {} rows to {}", trace.steps.len(), out.display());
@@ -853,7 +854,8 @@ fn run(cli: Cli) -> Result<()> {
             let located = replay::locate(&s, &sp, &which)?;
             let file = OutputFile::prepare(&out, report::trace::SIGNATURE.as_bytes()).map_err(refusal)?;
             let (metrics, trace) = replay::replay(&located, &sp, Record::Every);
-            report::trace::write_csv(&trace.steps, file.path())
+            let surface = metrics.controller.has_surface();
+            report::trace::write_csv(&trace.steps, report::trace::Precision::F32, surface, file.path())
                 .with_context(|| format!("cannot write {}", out.display()))?;
             file.commit()?;
             say!(
@@ -866,12 +868,14 @@ fn run(cli: Cli) -> Result<()> {
                 trace.steps.len(),
                 out.display()
             );
+            use hexrobust::analysis::{columns, montecarlo};
             for (c, v) in located.columns.iter().zip(&located.values) {
-                say!("sampled {c} = {v:?}");
+                say!("sampled {c} = {}", columns::real(*v));
             }
-            let values = hexrobust::analysis::montecarlo::metric_values(&metrics);
-            for (m, v) in hexrobust::analysis::montecarlo::METRICS.iter().zip(&values) {
-                say!("metric {m} = {v:?}");
+            let values = montecarlo::metric_values(&metrics);
+            let cells = montecarlo::metric_cells(metrics.controller, &values);
+            for (m, v) in montecarlo::METRICS.iter().zip(&cells) {
+                say!("metric {m} = {v}");
             }
             say!("diverged = {}", metrics.diverged);
         }
@@ -1019,8 +1023,11 @@ fn cli_many(
     }
     let path = dir.out().join("summary.json");
     let staged = dir.path().join("summary.json");
-    std::fs::write(&staged, serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("cannot write {}", staged.display()))?;
+    std::fs::write(
+        &staged,
+        hexrobust::report::provenance::stamped_json(&summary, study)?,
+    )
+    .with_context(|| format!("cannot write {}", staged.display()))?;
     dir.commit()?;
     say!("summary written to {}", path.display());
     Ok(())

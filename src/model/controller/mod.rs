@@ -25,7 +25,18 @@ use crate::model::plant::Actuator;
 use crate::model::real::Real;
 
 /// A control law: what a study's `[controllers.<name>]` runs (`law = "…"`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Law {
     Pi,
@@ -79,7 +90,7 @@ impl Law {
     }
 
     /// Whether the law drives a sliding variable `s` (and so reports one).
-    pub fn has_surface(self) -> bool {
+    pub const fn has_surface(self) -> bool {
         match self {
             Law::Pi => false,
             Law::Smc | Law::SuperTwisting => true,

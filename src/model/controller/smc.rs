@@ -156,7 +156,7 @@ pub const KEYS: &[Key] = &[
 pub const MARGIN_AXES: [&str; 2] = ["lambda_p_per_s", "lambda_i_per_s2"];
 
 /// The switching function σ(s).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Switching {
     /// `tanh(s/φ)`: the boundary layer of eq 31.
