@@ -1095,6 +1095,7 @@ pub struct GainMarginResults {
     pub failure_threshold: f64,
     /// In study order; `summary.json` keys them by controller name.
     #[serde(serialize_with = "by_controller")]
+    #[schemars(with = "std::collections::BTreeMap<String, ControllerTolerance>")]
     pub gain_tolerance_ranges: Vec<ControllerTolerance>,
     /// The joint confidence of each line's two edge intervals ([`EDGE_CONFIDENCE`]).
     pub edge_confidence: f64,

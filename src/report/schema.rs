@@ -229,24 +229,31 @@ fn check(root: &Value, schema: &Value, v: &Value, at: &str, errors: &mut Vec<Str
     }
     for (key, exactly_one) in [("anyOf", false), ("oneOf", true)] {
         if let Some(Value::Array(options)) = s.get(key) {
-            let mut first_errors = None;
+            // the option that comes closest says what is wrong
+            let mut closest: Option<Vec<String>> = None;
             let passing = options
                 .iter()
                 .filter(|sub| {
                     let mut e = Vec::new();
                     check(root, sub, v, at, &mut e);
                     let ok = e.is_empty();
-                    if !ok && first_errors.is_none() {
-                        first_errors = Some(e);
+                    if !ok && closest.as_ref().is_none_or(|c| e.len() < c.len()) {
+                        closest = Some(e);
                     }
                     ok
                 })
                 .count();
             if passing == 0 {
+                let closest = closest.unwrap_or_default();
                 errors.push(format!(
-                    "{at}: {} matches none of {key} ({})",
+                    "{at}: {} matches none of {key}; the closest fails with: {}{}",
                     short(v),
-                    first_errors.unwrap_or_default().join("; ")
+                    closest.iter().take(5).cloned().collect::<Vec<_>>().join("; "),
+                    if closest.len() > 5 {
+                        format!(" (and {} more)", closest.len() - 5)
+                    } else {
+                        String::new()
+                    }
                 ));
             } else if exactly_one && passing > 1 {
                 errors.push(format!("{at}: {} matches {passing} of oneOf", short(v)));

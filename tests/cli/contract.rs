@@ -79,7 +79,7 @@ fn check_csv(path: &Path, numbers: Numbers, names_follow_the_rule: bool) -> Vec<
             if cell.is_empty() {
                 continue;
             }
-            if c.ends_with("_count") || matches!(c, "instance" | "point") {
+            if c.ends_with("_count") || matches!(c, "instance" | "point" | "sensor.noise_realisation") {
                 assert!(cell.parse::<u64>().is_ok(), "{at}: not an integer");
                 continue;
             }
@@ -200,9 +200,10 @@ fn check_json(dict: &[(String, Vec<String>)], section: &str, schema_file: &str, 
     let errors = schema::validate(&s, &v);
     assert!(
         errors.is_empty(),
-        "{} against {schema_file}:\n{}",
+        "{} against {schema_file}: {} problems, the first:\n{}",
         path.display(),
-        errors.join("\n")
+        errors.len(),
+        errors.iter().take(10).cloned().collect::<Vec<_>>().join("\n")
     );
 }
 
