@@ -447,11 +447,12 @@ pub fn metric_cells(law: Law, metrics: &[f64]) -> Vec<String> {
         .collect()
 }
 
-/// Reads back the metric cells [`metric_cells`] wrote: empty is NaN (a diverged run)
-/// or, for a metric the law does not have, the 0 that [`Metric::read`] gives it.
-pub fn parse_metric_cell(m: Metric, law: Law, cell: &str) -> Option<f64> {
+/// Reads back a metric cell [`metric_cells`] wrote for a run of `law`: what
+/// [`Metric::read`] gave, NaN for every metric of a diverged run, 0 for a metric the
+/// law does not have.
+pub fn parse_metric_cell(m: Metric, law: Law, diverged: bool, cell: &str) -> Option<f64> {
     if !m.applies_to(law) {
-        return cell.is_empty().then_some(0.0);
+        return cell.is_empty().then_some(if diverged { f64::NAN } else { 0.0 });
     }
     columns::parse_real(cell)
 }
@@ -539,13 +540,20 @@ pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>>
             ));
         };
         let values: Vec<f64> = (0..nv).map(|k| num(&rec[2 + k])).collect::<Result<_>>()?;
+        let last = &rec[rec.len() - 1];
+        let diverged = columns::parse_flag(last).ok_or_else(|| {
+            file_err(
+                path,
+                format!("row {row}, column `diverged`: `{last}` is not `true` or `false`"),
+            )
+        })?;
         let law = controllers[c].controller.law();
         let metrics: Vec<f64> = Metric::ALL
             .iter()
             .enumerate()
             .map(|(k, &m)| {
                 let cell = &rec[2 + nv + k];
-                parse_metric_cell(m, law, cell).ok_or_else(|| {
+                parse_metric_cell(m, law, diverged, cell).ok_or_else(|| {
                     file_err(
                         path,
                         format!(
@@ -557,13 +565,6 @@ pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>>
                 })
             })
             .collect::<Result<_>>()?;
-        let last = &rec[rec.len() - 1];
-        let diverged = columns::parse_flag(last).ok_or_else(|| {
-            file_err(
-                path,
-                format!("row {row}, column `diverged`: `{last}` is not `true` or `false`"),
-            )
-        })?;
         let run = ControllerRow { metrics, diverged };
         let open = rows.last_mut().filter(|r| r.runs.len() < controllers.len());
         match open {

@@ -134,7 +134,12 @@ fn writes_every_file_with_the_expected_content() {
     }
 
     let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
-    let file: Value = serde_json::from_str(&text).expect("summary.json parses");
+    let mut file: Value = serde_json::from_str(&text).expect("summary.json parses");
+    // the provenance the file opens with, then the summary itself
+    let p = file.as_object_mut().unwrap();
+    for k in ["schema_version", "tool_version", "study_sha256", "created_utc"] {
+        assert!(p.remove(k).is_some_and(|v| v.is_string()), "summary.json: {k}");
+    }
     // serde_json's parser may be off by an ulp; the file matches to 1e-12.
     let v = summary_json(&study, results);
     assert_close(&file, &v, "summary.json");

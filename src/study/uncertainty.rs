@@ -1651,9 +1651,16 @@ mod tests {
         assert!(m.contains("is one value per platform, not per leg"), "{m}");
         let m = with("{ range = [0.2, 1.0] }", "{ range = [0.2, 1.0], percent = 5 }").unwrap_err();
         assert!(m.contains("needs exactly one of"), "{m}");
-        let m = with("metric = \"focus_yield\"", "metric = \"focus\"").unwrap_err();
+        let m = with("metric = \"focus_yield_fraction\"", "metric = \"focus\"").unwrap_err();
         assert!(
             m.contains("field `montecarlo.spec[0].metric`: `focus` is not a metric"),
+            "{m}"
+        );
+        // a metric's name from before every name carried its unit: the new name
+        let m = with("metric = \"focus_yield_fraction\"", "metric = \"focus_yield\"").unwrap_err();
+        assert!(
+            m.contains("`focus_yield` is now called `focus_yield_fraction`")
+                && m.contains("write `metric = \"focus_yield_fraction\"`"),
             "{m}"
         );
         let m = with("below = 0.99", "below = 0.99\nabove = 0.5").unwrap_err();
