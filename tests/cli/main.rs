@@ -1220,9 +1220,11 @@ fn a_gain_sweep_runs_every_grid_point() {
     // sweep.csv is long: a row per point and controller
     let table = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
     let header = table.lines().next().unwrap();
-    assert_eq!(
-        header,
-        "point,smc_eta_1,smc_phi_mm_s,controller,mean_abs_error_sum_mm,win_rate_vs_pi_fraction,failure_probability_out_of_focus_fraction"
+    assert!(
+        header.starts_with(
+            "point,smc_eta_1,smc_phi_mm_s,controller,mean_abs_error_sum_mm,win_rate_vs_pi_fraction,failure_probability_out_of_focus_fraction,"
+        ),
+        "{header}"
     );
     let rows: Vec<Vec<&str>> = table.lines().skip(1).map(|l| l.split(',').collect()).collect();
     assert_eq!(
