@@ -117,7 +117,7 @@ pub fn slug(s: &str) -> String {
         out.pop();
     }
     if out.is_empty() || out.starts_with(|c: char| c.is_ascii_digit()) {
-        out.insert_str(0, "x");
+        out.insert(0, 'x');
     }
     out
 }

@@ -276,7 +276,9 @@ fn short(v: &Value) -> String {
 /// characters with an optional `{n}` or `+`; `None` for any other pattern.
 fn simple_pattern_matches(pattern: &str, text: &str) -> Option<bool> {
     let body = pattern.strip_prefix('^')?.strip_suffix('$')?;
-    let mut atoms: Vec<(Vec<(char, char)>, usize, bool)> = Vec::new();
+    // each atom: its character ranges, how many it needs, whether more may follow
+    type Atom = (Vec<(char, char)>, usize, bool);
+    let mut atoms: Vec<Atom> = Vec::new();
     let chars: Vec<char> = body.chars().collect();
     let mut i = 0;
     while i < chars.len() {
