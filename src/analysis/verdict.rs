@@ -61,7 +61,7 @@ use crate::study::Study;
 use serde::Serialize;
 
 /// How a failure spec fares against its allowed probability (see the module docs).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Status {
     /// `p_hi ≤ p_max`.
@@ -101,7 +101,7 @@ impl Status {
 }
 
 /// One failure spec under one controller (at one point of a sweep or gain study).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SpecVerdict {
     pub spec: String,
     /// The controller's name in the study.
@@ -128,7 +128,7 @@ impl SpecVerdict {
 }
 
 /// One paired comparison: how often `b`'s accumulated error is below `a`'s.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct PairVerdict {
     pub a: String,
     pub b: String,
@@ -143,7 +143,7 @@ pub struct PairVerdict {
 
 /// A switching-gain study's answer: is the study's own η above the sampled bound, and
 /// did any run above the bound leave its band?
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SwitchingGainVerdict {
     /// The SMC studied.
     pub controller: String,
@@ -160,7 +160,7 @@ pub struct SwitchingGainVerdict {
 }
 
 /// The paper's calibration targets: how many the model meets.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct CalibrationVerdict {
     pub met: usize,
     pub targets: usize,
@@ -169,7 +169,7 @@ pub struct CalibrationVerdict {
 }
 
 /// The gate over every gated spec row.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Gate {
     /// Rows of gated specs (spec × controller × point).
     pub gated: usize,
@@ -180,7 +180,7 @@ pub struct Gate {
 
 /// A study's verdict: `summary.json`'s `verdict`, the box that opens every report page
 /// and the table `hexrobust run` prints.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Verdict {
     /// Every failure spec under every controller (and point), in the study's order.
     pub specs: Vec<SpecVerdict>,
@@ -206,7 +206,7 @@ pub struct Verdict {
 /// One spec under one controller of a worst-case search: the platform found and the
 /// sample's worst, by the same margin (the metric's distance past the spec's
 /// threshold, positive: fails; `+∞`, written `null`, for a diverged run).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct WorstCaseRow {
     pub spec: String,
     pub controller: String,
@@ -228,7 +228,7 @@ pub struct WorstCaseRow {
 }
 
 /// One spec under one controller of a subset simulation.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct RareRow {
     pub spec: String,
     pub controller: String,

@@ -52,7 +52,7 @@ use serde::Serialize;
 type Result<T> = std::result::Result<T, McError>;
 
 /// The search's settings.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Settings {
     /// Members of the population (≥ 4): one engine batch per generation.
     pub population: usize,
@@ -103,7 +103,7 @@ impl Settings {
 }
 
 /// The best member after each generation.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Generation {
     pub generation: usize,
     /// Objective evaluations so far.
@@ -118,7 +118,7 @@ pub struct Generation {
 
 /// What a search found: the best point of the cube and its objective, and how it got
 /// there.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Found {
     pub u: Vec<f64>,
     pub value: f64,
@@ -248,7 +248,7 @@ pub fn maximise<E>(
 }
 
 /// A platform with its parameters and what one controller made of it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Platform {
     /// The sampler's coordinates.
     pub u: Vec<f64>,
@@ -257,7 +257,7 @@ pub struct Platform {
 }
 
 /// One controller on the found platform.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct UnderController {
     pub controller: String,
     /// The spec's metric (its unit is the metric's).
@@ -269,7 +269,7 @@ pub struct UnderController {
 }
 
 /// The worst platform found for one spec and controller.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct WorstCase {
     pub spec: String,
     pub metric: String,
@@ -295,7 +295,7 @@ pub struct WorstCase {
 }
 
 /// The sample's own worst instance.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SampledWorst {
     pub instance: u64,
     /// Of this many sampled instances.
@@ -305,7 +305,7 @@ pub struct SampledWorst {
 }
 
 /// Margins under other noise draws.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Replicates {
     pub draws: u32,
     pub found_mean_margin: f64,

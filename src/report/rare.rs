@@ -32,7 +32,7 @@ use std::time::Instant;
 pub const LEVELS: &str = "levels";
 
 /// One controller's estimate.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct RareResult {
     pub controller: String,
     pub subset: Estimate,
@@ -42,7 +42,7 @@ pub struct RareResult {
 }
 
 /// `summary.json` of a subset simulation.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct RareSummary {
     pub study: String,
     pub source: String,

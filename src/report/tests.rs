@@ -134,7 +134,12 @@ fn writes_every_file_with_the_expected_content() {
     }
 
     let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
-    let file: Value = serde_json::from_str(&text).expect("summary.json parses");
+    let mut file: Value = serde_json::from_str(&text).expect("summary.json parses");
+    // the provenance the file opens with, then the summary itself
+    let p = file.as_object_mut().unwrap();
+    for k in ["schema_version", "tool_version", "study_sha256", "created_utc"] {
+        assert!(p.remove(k).is_some_and(|v| v.is_string()), "summary.json: {k}");
+    }
     // serde_json's parser may be off by an ulp; the file matches to 1e-12.
     let v = summary_json(&study, results);
     assert_close(&file, &v, "summary.json");
@@ -172,7 +177,7 @@ fn writes_every_file_with_the_expected_content() {
         assert_eq!(num(&m["mean_abs_error_sum_mm"]), r.metrics.mean_abs_error_sum_mm);
         assert_eq!(num(&m["peak_leg_error_mm"]), r.metrics.peak_leg_error_mm);
         assert_eq!(num(&m["mean_power_w"]), r.metrics.mean_power_w);
-        assert_eq!(num(&m["focus_yield"]), r.metrics.focus_yield);
+        assert_eq!(num(&m["focus_yield_fraction"]), r.metrics.focus_yield);
         assert_eq!(
             num(&m["chattering"]["duty_sign_reversals_per_s"]),
             r.metrics.chattering.duty_sign_reversals_per_s
@@ -199,8 +204,8 @@ fn writes_every_file_with_the_expected_content() {
     assert_eq!(num(&r["simulation"]), pi.mean_abs_error_sum_mm);
     assert!((num(&r["relative_difference"]) - (pi.mean_abs_error_sum_mm - 3.45) / 3.45).abs() < 1e-12);
     assert_eq!(num(&row("mean_power_w", "smc")["paper"]), 9.62);
-    assert!(row("focus_yield", "pi")["paper"].is_null());
-    assert!(row("focus_yield", "pi")["relative_difference"].is_null());
+    assert!(row("focus_yield_fraction", "pi")["paper"].is_null());
+    assert!(row("focus_yield_fraction", "pi")["relative_difference"].is_null());
     assert!((num(&row("error_ratio_pi_over_smc", "pi/smc")["paper"]) - 3.45 / 0.78).abs() < 1e-12);
 
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();

@@ -225,9 +225,7 @@ fn quantity(v: f64, unit: &str, signed: bool) -> String {
 fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
     let sampled = v.worst_case.iter().any(|w| w.sampled_worst.is_some());
     let replicated = v.worst_case.iter().any(|w| w.replicate_min_margin.is_some());
-    let mut h = String::from(
-        "<div class=\"scroll\"><table class=\"verdict-worst\" style=\"border-collapse:collapse\">\n<tr>",
-    );
+    let mut h = String::from("<div class=\"scroll\"><table class=\"verdict-worst\">\n<tr>");
     let mut head = vec!["failure spec", "controller", "found worst: metric", "margin"];
     if sampled {
         head.extend(["sample's worst: metric", "margin", "search beyond the sample"]);
@@ -237,14 +235,14 @@ fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
     }
     head.push("a platform in the box fails?");
     for c in head {
-        let _ = write!(h, "<th style=\"{TH}\">{c}</th>");
+        let _ = write!(h, "<th>{c}</th>");
     }
     h.push_str("</tr>\n");
     for w in &v.worst_case {
         let u = unit(&w.metric);
         let _ = write!(
             h,
-            "<tr><td style=\"{TD}\">{}</td><td style=\"{TD}\">{}</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{}</td>",
+            "<tr><td>{}</td><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>",
             esc(&w.spec),
             esc(&label(&w.controller)),
             esc(&quantity(w.metric_value, u, false)),
@@ -255,7 +253,7 @@ fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
                 Some(s) => {
                     let _ = write!(
                         h,
-                        "<td style=\"{TDN}\">{} (instance {} of {})</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{}</td>",
+                        "<td class=\"num\">{} (instance {} of {})</td><td class=\"num\">{}</td><td class=\"num\">{}</td>",
                         esc(&quantity(s.metric_value, u, false)),
                         s.instance,
                         s.of,
@@ -263,13 +261,13 @@ fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
                         esc(&w.beyond_sample.map_or("—".into(), |b| quantity(b, u, true))),
                     );
                 }
-                None => h.push_str(&format!("<td style=\"{TD}\" colspan=\"3\">—</td>")),
+                None => h.push_str(&format!("<td colspan=\"3\">—</td>")),
             }
         }
         if replicated {
             let _ = write!(
                 h,
-                "<td style=\"{TDN}\">{}</td>",
+                "<td class=\"num\">{}</td>",
                 esc(&w
                     .replicate_min_margin
                     .map_or("—".into(), |m| quantity(m, u, true)))
@@ -283,7 +281,7 @@ fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
             (true, _) => ("yes", "#cf222e"),
             (false, _) => ("none found", "#1a7f37"),
         };
-        let _ = writeln!(h, "<td style=\"{TD};color:{color}\">{word}</td></tr>");
+        let _ = writeln!(h, "<td style=\"color:{color}\">{word}</td></tr>");
     }
     h.push_str("</table></div>\n<p class=\"note\">The margin is how far the metric is past the spec's threshold (positive: the spec fails; a diverged run is +∞), on the platform the search found, under one noise draw (the sample's worst instance's when searching from a run). <b>none found</b> says the search found no failing platform, not that none exists.</p>\n");
     h
@@ -292,9 +290,7 @@ fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
 /// A subset simulation's rows: each estimate against the allowed probability.
 fn rare_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
     let plain = v.rare.iter().any(|r| r.plain.is_some());
-    let mut h = String::from(
-        "<div class=\"scroll\"><table class=\"verdict-rare\" style=\"border-collapse:collapse\">\n<tr>",
-    );
+    let mut h = String::from("<div class=\"scroll\"><table class=\"verdict-rare\">\n<tr>");
     let mut head = vec![
         "failure spec",
         "controller",
@@ -309,7 +305,7 @@ fn rare_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
         head.push("plain sampling k/n, P [95 % CI]");
     }
     for c in head {
-        let _ = write!(h, "<th style=\"{TH}\">{c}</th>");
+        let _ = write!(h, "<th>{c}</th>");
     }
     h.push_str("</tr>\n");
     for r in &v.rare {
@@ -320,7 +316,7 @@ fn rare_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
         };
         let _ = write!(
             h,
-            "<tr><td style=\"{TD}\">{}</td><td style=\"{TD}\">{}</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{:.2}</td><td style=\"{TDN}\">{}</td><td style=\"{TDN}\">{}, {}</td><td style=\"{TDN}\">{}</td><td style=\"{TD};color:{}\">{}</td>",
+            "<tr><td>{}</td><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{:.2}</td><td class=\"num\">{}</td><td class=\"num\">{}, {}</td><td class=\"num\">{}</td><td style=\"color:{}\">{}</td>",
             esc(&r.spec),
             esc(&label(&r.controller)),
             estimate,
@@ -337,7 +333,7 @@ fn rare_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
                 Some(p) => {
                     let _ = write!(
                         h,
-                        "<td style=\"{TDN}\">{}/{}, {}{}</td>",
+                        "<td class=\"num\">{}/{}, {}{}</td>",
                         p.failures,
                         p.instances,
                         sci(p.probability),
@@ -345,7 +341,7 @@ fn rare_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
                             .map_or(String::new(), |[a, b]| format!(" [{}, {}]", sci(a), sci(b)))
                     );
                 }
-                None => h.push_str(&format!("<td style=\"{TD}\">—</td>")),
+                None => h.push_str(&format!("<td>—</td>")),
             }
         }
         h.push_str("</tr>\n");
@@ -375,7 +371,7 @@ mod tests {
     fn the_box_shows_each_row_its_status_and_the_gate() {
         let spec = Spec {
             name: "out of <focus>".into(),
-            metric: "focus_yield".into(),
+            metric: "focus_yield_fraction".into(),
             above: None,
             below: Some(0.99),
             max_probability: Some(0.05),

@@ -36,7 +36,7 @@ use std::time::Instant;
 pub const CONVERGENCE: &str = "convergence";
 
 /// A failure spec as the reports of `worst` and `rare` state it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SpecInfo {
     pub name: String,
     pub metric: String,
@@ -79,7 +79,7 @@ impl SpecInfo {
 }
 
 /// One sampled column's range in the search box, in the study's units.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct BoxRange {
     pub column: String,
     pub unit: String,
@@ -119,7 +119,7 @@ pub fn box_ranges(mc: &MonteCarlo) -> Vec<BoxRange> {
 }
 
 /// The run the search started from (`--against`).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Against {
     /// Its report directory.
     pub dir: String,
@@ -131,7 +131,7 @@ pub struct Against {
 
 /// One search: what [`worst_case::search`] found, and the sampled worst instance's
 /// parameter values (column order) when the search started from a run.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Searched {
     #[serde(flatten)]
     pub found: WorstCase,
@@ -139,7 +139,7 @@ pub struct Searched {
 }
 
 /// `summary.json` of a worst-case search.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct WorstSummary {
     pub study: String,
     pub source: String,

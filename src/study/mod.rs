@@ -42,7 +42,7 @@ pub enum StudyError {
 }
 
 /// One field that failed validation.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct FieldProblem {
     /// Dotted path, e.g. `actuator.mass_kg`.
     pub field: String,
@@ -58,7 +58,7 @@ impl std::fmt::Display for FieldProblem {
 
 // ---------------------------------------------------------------- raw form
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawStudy {
     pub study: RawMeta,
@@ -96,7 +96,7 @@ pub struct RawStudy {
     pub gain_margin: Option<crate::study::gain_study::RawGainMargin>,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawMeta {
     pub name: String,
@@ -112,7 +112,7 @@ pub struct RawMeta {
 /// (`r_base_mm`, `r_platform_mm`, `theta_base_deg`, `theta_platform_deg`) or six base
 /// and six platform joints (`base_joints_mm`, `platform_joints_mm`) — and the home
 /// height and stroke.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawGeometry {
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -134,7 +134,7 @@ pub struct RawGeometry {
     pub stroke_max_mm: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawActuator {
     pub mass_kg: f64,
@@ -144,7 +144,7 @@ pub struct RawActuator {
     pub power_max_w: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawPayload {
     pub mass_kg: f64,
@@ -152,7 +152,7 @@ pub struct RawPayload {
     pub gravity_m_s2: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawDisturbance {
     pub amplitude_n: f64,
@@ -161,7 +161,7 @@ pub struct RawDisturbance {
 
 /// `[friction]`: every leg's dry friction and lead-screw efficiencies
 /// ([`crate::model::friction`]).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawFriction {
     /// Coulomb (sliding) friction F_c (N).
@@ -189,7 +189,7 @@ impl RawFriction {
     }
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawSensor {
     pub resolution_bits: u32,
@@ -197,7 +197,7 @@ pub struct RawSensor {
     pub velocity_cutoff_hz: f64,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawSimulation {
     pub control_rate_hz: f64,
@@ -207,7 +207,7 @@ pub struct RawSimulation {
 }
 
 /// `[trajectory]`: the inspection path's keys, or `csv`, a file of poses over time.
-#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[derive(Clone, Debug, Default, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawTrajectory {
     /// A CSV of poses (columns [`trajectory::POSE_CSV_COLUMNS`]), relative to the
@@ -315,14 +315,14 @@ impl RawTrajectory {
     }
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawFocus {
     pub z_tolerance_mm: f64,
 }
 
 /// The paper's headline figures, for the comparison table.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PaperFigures {
     pub pi_mean_abs_error_sum_mm: f64,
