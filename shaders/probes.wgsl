@@ -321,3 +321,19 @@ fn probe_friction_locate(@builtin(global_invocation_id) gid: vec3<u32>) {
     out_f(3u * n + 1u, o.y);
     out_f(3u * n + 2u, o.z);
 }
+
+// The adapter's rounding of the kernel's basic patterns: a product then a sum (a
+// driver that contracts it to a fused multiply-add rounds once instead of twice) and
+// a sum of three in the written order (a driver that reassociates it rounds
+// differently). Read by `tier1_rounding` in src/engine/gpu/probes.rs.
+@compute @workgroup_size(WORKGROUP_SIZE)
+fn probe_rounding(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = record(gid, 2u);
+    if (n == NOT_REACHED) { return; }
+    let b = 3u * n;
+    let x = in_f(b);
+    let y = in_f(b + 1u);
+    let z = in_f(b + 2u);
+    out_f(2u * n, x * y + z);
+    out_f(2u * n + 1u, (x + y) + z);
+}

@@ -8,6 +8,7 @@
 //! and folded in instance order, so the aggregate does not depend on the batch size,
 //! the thread count or where a fall-back happened.
 
+pub mod cpu_peak;
 pub mod gpu;
 
 use crate::engine::gpu::{Gpu, GpuEngine, GpuError};
@@ -71,6 +72,11 @@ impl CpuBackend {
             batch: (CPU_LANES / 6) * 64 * pool.current_num_threads(),
             pool,
         }
+    }
+
+    /// The FP32 peak of this backend's threads, measured ([`cpu_peak`]).
+    pub fn fp32_peak_flops_per_s(&self) -> f64 {
+        cpu_peak::measure_fp32_peak(&self.pool)
     }
 }
 

@@ -25,15 +25,16 @@
 //! An instance whose state becomes non-finite or runs away is flagged as diverged and
 //! frozen; the other lanes go on.
 
+pub mod flops;
 pub mod metrics;
 
 use crate::kernel::metrics::{Accumulator, RunMetrics};
 use crate::model::controller::{Controller, ControllerState, Observation};
-use crate::model::friction::{Friction, FrictionParams};
+use crate::model::friction::{self, Friction, FrictionParams};
 use crate::model::geometry::{Geometry, Joints};
 use crate::model::kinematics::{self, FkOptions, Pose};
 use crate::model::linalg::solve6;
-use crate::model::plant::{self, Actuator, Disturbance, LegState};
+use crate::model::plant::{self, Actuator, Disturbance};
 use crate::model::real::Real;
 use crate::model::rng;
 use crate::model::sensor::{Sensor, SensorState};
@@ -304,6 +305,8 @@ pub struct Block<T: Real, const N: usize> {
     inv_vs: [T; N],
     c_drive: [T; N],
     c_back: [T; N],
+    /// Lanes without any friction (they step as the frictionless plant).
+    friction_none: [bool; N],
     friction_any: bool,
     payload: [T; N],
     payload_nominal: [T; N],
@@ -416,6 +419,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             inv_vs: fric.map(|f| f.inv_vs),
             c_drive: fric.map(|f| f.c_drive),
             c_back: fric.map(|f| f.c_back),
+            friction_none: fric.map(|f| f.is_none()),
             friction_any: fric.iter().any(|f| !f.is_none()),
             payload: lane(&|j| inst(j).payload_kg),
             payload_nominal: lane(&|j| inst(j).payload_nominal_kg),
@@ -670,7 +674,7 @@ impl<T: Real, const N: usize> Block<T, N> {
         }
         let stroke = self.sensor.stroke;
         if self.friction_any {
-            self.advance_with_friction(t0, stroke);
+            self.advance_with_friction(h, &drive, sn, cs, stroke);
             self.check_divergence();
             return;
         }
@@ -714,50 +718,99 @@ impl<T: Real, const N: usize> Block<T, N> {
         }
     }
 
-    /// Step 5 when some lane has friction: each lane by
-    /// [`plant::advance_with_friction`], whose substeps branch at the stick–slip events
-    /// and so do not vectorise across lanes. A lane without friction takes the same
-    /// arithmetic as the vectorised loop (`advance_with_friction` is then
-    /// [`plant::advance`], which that loop mirrors), so mixing lanes changes no number.
+    /// Step 5 when some lane has friction: the arithmetic of
+    /// [`plant::advance_with_friction`] lane by lane, with the substep loop outside the
+    /// lane loop. Each substep first takes every lane through
+    /// [`friction::substep_without_event`], whose loop has no branch and vectorises;
+    /// the lanes with a stick–slip event in the substep (and any lane without friction,
+    /// which steps as [`plant::advance`] does) are then redone one by one by
+    /// [`friction::substep`] (or [`plant::rk4_step`]). The fast path gives
+    /// [`friction::substep`]'s numbers to the bit where it reports no event, so every
+    /// lane's result is the one [`plant::advance_with_friction`] gives, and mixing
+    /// lanes changes no number. (Stepping the event lanes in lockstep instead, their
+    /// branches as selects, was measured slower: an event substep seldom holds more
+    /// than a few of a block's 48 lanes.)
     #[inline(always)]
-    fn advance_with_friction(&mut self, t0: T, stroke: T) {
+    fn advance_with_friction(&mut self, h: T, drive: &[T; N], mut sn: [T; N], mut cs: [T; N], stroke: T) {
+        let mut fm = [T::zero(); N];
+        let mut load = [T::zero(); N];
         for j in 0..N {
-            let act = Actuator {
-                m: self.m[j],
-                b: self.b[j],
-                k: self.k[j],
-                f_max: self.f_max[j],
-            };
-            let dist = Disturbance {
-                amplitude_n: self.amp[j],
-                omega_rad_s: self.omega[j],
-                phase_rad: self.phase[j],
-                rot_c: self.rot_c[j],
-                rot_s: self.rot_s[j],
-            };
-            let mut st = LegState {
-                x: self.x[j],
-                v: self.v[j],
-                in_contact: self.in_contact[j],
-            };
-            let load = self.payload[j] * self.load_per_kg[j];
-            let new_contacts = plant::advance_with_friction(
-                &act,
-                &self.friction(j),
-                &mut st,
-                self.last.duty[j],
-                load,
-                &dist,
-                t0,
-                self.dt,
-                self.substeps,
-                stroke,
-            );
-            self.x[j] = st.x;
-            self.v[j] = st.v;
-            self.in_contact[j] = st.in_contact;
-            self.contacts[j] += new_contacts * self.alive[j] as u32;
+            load[j] = self.payload[j] * self.load_per_kg[j];
+            fm[j] = self.f_max[j] * self.last.duty[j];
         }
+        let (mut xs, mut vs, mut in_contact, mut contacts) = (self.x, self.v, self.in_contact, self.contacts);
+        for _ in 0..self.substeps {
+            let mut d = [[T::zero(); N]; 3];
+            let mut xn = [T::zero(); N];
+            let mut vn = [T::zero(); N];
+            let mut event = [false; N];
+            for j in 0..N {
+                let act = Actuator {
+                    m: self.m[j],
+                    b: self.b[j],
+                    k: self.k[j],
+                    f_max: self.f_max[j],
+                };
+                d[0][j] = self.amp[j] * sn[j];
+                (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
+                d[1][j] = self.amp[j] * sn[j];
+                (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
+                d[2][j] = self.amp[j] * sn[j];
+                let (x, v, ev) = friction::substep_without_event(
+                    &act,
+                    &self.friction(j),
+                    xs[j],
+                    vs[j],
+                    fm[j],
+                    load[j] + d[0][j],
+                    load[j] + d[1][j],
+                    load[j] + d[2][j],
+                    h,
+                );
+                xn[j] = x;
+                vn[j] = v;
+                event[j] = ev | self.friction_none[j];
+            }
+            if event.iter().any(|&e| e) {
+                for j in 0..N {
+                    if !event[j] {
+                        continue;
+                    }
+                    let act = Actuator {
+                        m: self.m[j],
+                        b: self.b[j],
+                        k: self.k[j],
+                        f_max: self.f_max[j],
+                    };
+                    (xn[j], vn[j]) = if self.friction_none[j] {
+                        let dr = drive[j];
+                        plant::rk4_step(&act, xs[j], vs[j], dr + d[0][j], dr + d[1][j], dr + d[2][j], h)
+                    } else {
+                        friction::substep(
+                            &act,
+                            &self.friction(j),
+                            xs[j],
+                            vs[j],
+                            fm[j],
+                            load[j] + d[0][j],
+                            load[j] + d[1][j],
+                            load[j] + d[2][j],
+                            h,
+                        )
+                    };
+                }
+            }
+            for j in 0..N {
+                let (x, v, hit) = plant::end_stops(xn[j], vn[j], stroke);
+                let held = !self.friction_none[j] & plant::held_on_stop(in_contact[j], x, v, stroke);
+                let touching = hit | held;
+                contacts[j] += (touching & !in_contact[j] & self.alive[j]) as u32;
+                in_contact[j] = touching;
+                xs[j] = x;
+                vs[j] = v;
+            }
+        }
+        (self.x, self.v, self.in_contact, self.contacts) = (xs, vs, in_contact, contacts);
     }
 
     /// Lane `j`'s friction force at this sample with this sample's duty (N, positive

@@ -765,6 +765,69 @@ pub fn substep<T: Real>(
     }
 }
 
+/// [`substep`] for the substeps without an event, written without branches so that a
+/// loop over lanes vectorises: returns `(x, v, event)`, and where `event` is false
+/// `(x, v)` is [`substep`]'s result to the bit (the same operations on the same values;
+/// the branches become selects). `event` is true where [`substep`] would locate
+/// something: a sliding leg whose velocity changes sign or whose thread load reverses
+/// over the step, or a resting leg that breaks away after the substep's start. Those
+/// lanes then take [`substep`] itself.
+///
+/// The cases without an event: a sliding leg that keeps its direction (one RK4 step),
+/// a resting leg that holds at the start and the end (it stays put), and a resting leg
+/// that breaks away at the start (one RK4 step from rest, at rest again if its
+/// velocity ends reversed).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn substep_without_event<T: Real>(
+    a: &Actuator<T>,
+    fr: &Friction<T>,
+    x: T,
+    v: T,
+    fm: T,
+    l0: T,
+    lm: T,
+    l1: T,
+    h: T,
+) -> (T, T, bool) {
+    let zero = T::zero();
+    let d1 = lm - l0;
+    let d2 = l1 - lm;
+    let c1 = T::c(3.0) * d1 - d2;
+    let c2 = T::c(2.0) * (d2 - d1);
+    let moving = v != zero;
+    // at rest from the substep's start: the static test there and at the end
+    let kx = a.k * x;
+    let fl0r = interp(l0, c1, c2, zero / h) - kx;
+    let fa0 = fm + fl0r;
+    let s0 = dir(fa0);
+    let m0 = fr.breakaway_margin(s0, fa0, fl0r);
+    let fl1r = l1 - kx;
+    let fa1 = fm + fl1r;
+    let s1 = dir(fa1);
+    let m1 = fr.breakaway_margin(s1, fa1, fl1r);
+    // one RK4 step: sliding on, or from rest after a breakaway at the start
+    let s = if moving { dir(v) } else { s0 };
+    let va = if moving { v } else { zero };
+    let (x1, v1) = slide_step(a, fr, s, x, va, fm, l0, lm, l1, h);
+    let keeps = s * v1 > zero;
+    // sliding: the thread load's sign over the step
+    let fl0 = l0 - a.k * x;
+    let fl1 = l1 - a.k * x1;
+    let loaded = (fr.c_drive > zero) | (fr.c_back > zero);
+    let reversal = loaded & ((fl0 > zero) != (fl1 > zero));
+    let breaks = m0 > zero;
+    let event = if moving {
+        reversal | !keeps
+    } else {
+        !breaks & (m1 > zero)
+    };
+    let held = !moving & !breaks;
+    let xo = if held { x } else { x1 };
+    let vo = if held | !keeps { zero } else { v1 };
+    (xo, vo, event)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -951,6 +1014,92 @@ mod tests {
     /// after `d = v₀ t_s / 2`, and stays stopped since `|F| < F_s`. RK4 integrates
     /// constant accelerations exactly and the stop is located on a linear `v(t)`, so the
     /// closed form holds to rounding.
+    /// The branch-free fast path gives `substep`'s numbers to the bit wherever it
+    /// reports no event, and reports an event wherever `substep` takes a branch it does
+    /// not have, over random legs, states, duties and loads (f32 and f64): sliding on,
+    /// stopping, load reversals, holding, breaking away at the start and later. Every
+    /// case occurs many times in the draw.
+    #[test]
+    fn the_fast_path_is_substep_to_the_bit_where_it_reports_no_event() {
+        fn check<T: Real>() -> [u32; 4] {
+            // counts: slides on, holds, breaks away at the start, events
+            let mut seen = [0u32; 4];
+            for case in 0..200_000u32 {
+                let (a, fr, x, v, fm, l0, lm, l1) = random_substep::<T>(29, case);
+                let h = T::c(5e-4);
+                let (xf, vf, event) = substep_without_event(&a, &fr, x, v, fm, l0, lm, l1, h);
+                let (xs, vs) = substep(&a, &fr, x, v, fm, l0, lm, l1, h);
+                if event {
+                    seen[3] += 1;
+                    continue;
+                }
+                assert_eq!(
+                    (xf.to_f64().unwrap().to_bits(), vf.to_f64().unwrap().to_bits()),
+                    (xs.to_f64().unwrap().to_bits(), vs.to_f64().unwrap().to_bits()),
+                    "case {case}: fast ({xf:?}, {vf:?}) vs substep ({xs:?}, {vs:?})"
+                );
+                if v != T::zero() {
+                    seen[0] += 1;
+                } else if xs == x && vs == T::zero() {
+                    seen[1] += 1;
+                } else {
+                    seen[2] += 1;
+                }
+            }
+            seen
+        }
+        for seen in [check::<f32>(), check::<f64>()] {
+            eprintln!(
+                "slides on {}, holds {}, breaks away at once {}, events {}",
+                seen[0], seen[1], seen[2], seen[3]
+            );
+            assert!(seen.iter().all(|&n| n > 1000), "{seen:?}");
+        }
+    }
+
+    /// A random leg, friction, state and substep inputs (see
+    /// `the_fast_path_is_substep_to_the_bit_where_it_reports_no_event`).
+    #[allow(clippy::type_complexity)]
+    fn random_substep<T: Real>(seed: u32, case: u32) -> (Actuator<T>, Friction<T>, T, T, T, T, T, T) {
+        let r = |stream: u32| uniform::<f64>(hash4(seed, case, stream, 0));
+        let a = Actuator {
+            m: T::c(5.0 + 55.0 * r(0)),
+            b: T::c(3000.0 * r(1)),
+            k: T::c(if case.is_multiple_of(3) { 0.0 } else { 500.0 * r(2) }),
+            f_max: T::c(150.0),
+        };
+        let p = FrictionParams {
+            coulomb_n: 8.0 * r(3),
+            breakaway_n: 8.0 * r(3) + 4.0 * r(4),
+            stribeck_velocity_m_s: 1e-3 + 4e-3 * r(5),
+            forward_efficiency: 0.2 + 0.8 * r(6),
+            backdrive_efficiency: if case.is_multiple_of(4) {
+                1.0
+            } else {
+                -0.9 + 1.1 * r(7)
+            },
+        };
+        let x = T::c(0.2 * r(8));
+        // a third at rest, the others sliding at speeds from µm/s to 0.1 m/s
+        let v = match case % 3 {
+            0 => T::zero(),
+            _ => T::c((r(9) - 0.5) * 0.2 * 10f64.powf(-3.0 * r(10))),
+        };
+        let fm = T::c(150.0 * (2.0 * r(11) - 1.0) * r(12));
+        let load = 40.0 * (r(13) - 0.5);
+        let amp = 20.0 * r(14);
+        (
+            a,
+            Friction::<T>::new(&p),
+            x,
+            v,
+            fm,
+            T::c(load + amp * (r(15) - 0.5)),
+            T::c(load + amp * (r(16) - 0.5)),
+            T::c(load + amp * (r(17) - 0.5)),
+        )
+    }
+
     #[test]
     fn coulomb_block_stops_in_closed_form_and_stays_stopped() {
         let (m, f_c, v0, x0) = (10.0, 20.0, 0.1037, 0.3);

@@ -706,13 +706,28 @@ fn many_instances_give_the_same_statistics_on_every_backend() {
 fn bench_reports_throughput_as_a_table_and_as_json() {
     let o = hexrobust(&["bench", "--seconds", "0.05", "--cpu-only", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    let rows = rows.as_array().unwrap();
+    let report: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows = report["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 4, "single-threaded and all cores, PI and SMC");
     for r in rows {
-        assert!(r["actuator_steps_per_s"].as_f64().unwrap() > 0.0);
+        let rate = r["actuator_steps_per_s"].as_f64().unwrap();
+        assert!(rate > 0.0);
         assert!(r["backend"].as_str().unwrap().starts_with("cpu (f32, "));
+        // the flops are counted, the peak measured, the share their ratio
+        let flops = r["flops_per_actuator_step"].as_f64().unwrap();
+        let peak = r["peak_flops_per_s"].as_f64().unwrap();
+        assert!(flops > 100.0 && peak > 1e8, "{r}");
+        let share = r["share_of_peak"].as_f64().unwrap();
+        assert!(
+            (share - rate * flops / peak).abs() <= 1e-9 * share && share < 1.0,
+            "{r}"
+        );
     }
+    let table = hexrobust(&["bench", "--seconds", "0.05", "--profile", "cpu"]);
+    assert!(table.status.success(), "{}", stderr(&table));
+    assert!(stdout(&table).contains("of peak"), "{}", stdout(&table));
+    let both = hexrobust(&["bench", "--cpu-only", "--profile", "gpu"]);
+    assert_eq!(both.status.code(), Some(2), "{}", stderr(&both));
 }
 
 fn run_ok(args: &[&str]) -> Output {

@@ -207,9 +207,13 @@ enum Command {
         /// takes at least this long).
         #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
         seconds: f64,
-        /// Skip the GPU.
+        /// Skip the GPU (the same as `--profile cpu`).
         #[arg(long)]
         cpu_only: bool,
+        /// Which backends to time: `all`, `cpu`, or `gpu` (the GPU alone, its kernel's
+        /// flop/s against the adapter's FP32 peak measured by an FMA-loop shader).
+        #[arg(long, value_enum, default_value_t = bench::Profile::All)]
+        profile: bench::Profile,
         #[arg(long)]
         adapter: Option<String>,
         #[arg(long)]
@@ -782,6 +786,7 @@ fn run(cli: Cli) -> Result<()> {
             study,
             seconds,
             cpu_only,
+            profile,
             adapter,
             json,
         } => {
@@ -791,11 +796,18 @@ fn run(cli: Cli) -> Result<()> {
                 )));
             }
             let s = load_study(study.as_deref())?;
-            let rows = bench::run(&s, seconds, cpu_only, adapter.as_deref())?;
+            let profile = match (cpu_only, profile) {
+                (false, p) => p,
+                (true, bench::Profile::Gpu) => {
+                    return Err(usage("--cpu-only with --profile gpu: give one of them"));
+                }
+                (true, _) => bench::Profile::Cpu,
+            };
+            let report = bench::run(&s, seconds, profile, adapter.as_deref())?;
             if json {
-                say!("{}", serde_json::to_string_pretty(&rows)?);
+                say!("{}", serde_json::to_string_pretty(&report)?);
             } else {
-                say!("{}", bench::table(&rows));
+                say!("{}", bench::table(&report));
             }
         }
         Command::Validate { study, overrides } => {

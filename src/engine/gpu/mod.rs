@@ -14,6 +14,7 @@
 //! callback and returned as [`GpuError`], never as a panic.
 
 pub mod layout;
+pub mod peak;
 pub mod shader;
 
 use crate::kernel::metrics::Accumulator;

@@ -254,6 +254,44 @@ fn prober(name: &str) -> Option<(Prober, RunSpec)> {
     Some((Prober::new(gpu, &g), run))
 }
 
+/// Whether `gpu` rounds `a·b + c` and `(a + b) + c` as the CPU does, each operation
+/// rounded on its own in the written order, on triples where fusing or reassociating
+/// changes the result: `None` if it does, else what differs. The bit-identical parity
+/// tier holds only on such an adapter; elsewhere the second tier judges.
+pub(crate) fn tier1_rounding(gpu: Gpu) -> Option<String> {
+    let run = run_spec();
+    let prober = Prober::new(gpu, &GpuRun::new(&run, 1));
+    let mut w = Words(11);
+    let inputs: Vec<[u32; 3]> = (0..1024)
+        .map(|_| {
+            let a = w.range(0.5, 2.0);
+            let b = w.range(0.5, 2.0);
+            // c cancels most of a·b (fusing keeps the product's low bits), or of a + b
+            let c = if w.next() & 1 == 0 {
+                -(a * b) * w.range(0.999, 1.001)
+            } else {
+                -(a + b) * w.range(0.999, 1.001)
+            };
+            [a.to_bits(), b.to_bits(), c.to_bits()]
+        })
+        .collect();
+    let out = prober.run::<3, 2>("probe_rounding", &inputs);
+    let (mut fused, mut reassociated) = (0, 0);
+    for (i, o) in inputs.iter().zip(&out) {
+        let [a, b, c] = i.map(f32::from_bits);
+        fused += (o[0] != (a * b + c).to_bits()) as u32;
+        reassociated += (o[1] != ((a + b) + c).to_bits()) as u32;
+    }
+    if fused + reassociated == 0 {
+        None
+    } else {
+        Some(format!(
+            "the adapter rounds differently from the CPU ({fused} of {} products-then-sums and {reassociated} sums of three differ: contracted or reassociated)",
+            inputs.len()
+        ))
+    }
+}
+
 /// Deterministic pseudo-random words (a counter through the hash under test's mixer
 /// is fine here: the inputs need spread, not independence from the function).
 struct Words(u32);

@@ -35,6 +35,10 @@ pub const FILES: &[(&str, &str)] = &[
     ("kernel.wgsl", include_str!("../../../shaders/kernel.wgsl")),
 ];
 
+/// The FP32 peak microbenchmark ([`super::peak`]): a module of its own, without the
+/// prelude.
+pub const PEAK: (&str, &str) = ("peak.wgsl", include_str!("../../../shaders/peak.wgsl"));
+
 /// Test entry points, appended to the module by [`probe_source`] only.
 pub const PROBES: (&str, &str) = ("probes.wgsl", include_str!("../../../shaders/probes.wgsl"));
 

@@ -30,6 +30,22 @@ pub(crate) fn test_gpu(test: &str) -> Option<Gpu> {
     }
 }
 
+/// A device for a test of the bit-identical tier, or `None` after printing that it
+/// skips: without an adapter (as [`test_gpu`]), or on an adapter whose rounding of
+/// the basic operations differs from the CPU's (see [`super::probes::tier1_rounding`];
+/// the second tier, `second_parity_tier_holds_for_backends_that_round_differently`,
+/// judges such an adapter, and `HEXROBUST_REQUIRE_GPU=1` does not turn this skip into
+/// a failure).
+pub(crate) fn tier1_gpu(test: &str) -> Option<Gpu> {
+    let probe = test_gpu(test)?;
+    if let Some(why) = super::probes::tier1_rounding(probe) {
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), "SKIPPED {test} (bit-identical tier): {why}");
+        return None;
+    }
+    test_gpu(test)
+}
+
 /// The line a GPU test prints when it skips.
 fn skip_line(test: &str, why: &str) -> String {
     format!("SKIPPED {test}: no GPU adapter (set HEXROBUST_REQUIRE_GPU=1 to make this a failure): {why}")
@@ -113,12 +129,12 @@ fn fields(m: &RunMetrics) -> Vec<(String, f64)> {
 /// (src/mathf.rs), the same counter-based noise, and reads the same f32 inputs, so
 /// on an IEEE-conforming device (lavapipe, measured: 0 difference) the results are
 /// bit-identical. The 1e-6 leaves room for the last bit of the f32 → f64 metric
-/// arithmetic only; a real GPU that fuses multiply-adds or approximates division
-/// will fail this tolerance and must be judged by the f64 comparison below instead,
-/// which is why that one is statistical.
+/// arithmetic only. This is the first, bit-identical tier: on an adapter that fuses
+/// multiply-adds or reassociates sums ([`tier1_gpu`] probes for it) it is skipped, and
+/// the second tier ([`tier2`]) judges the adapter.
 #[test]
 fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
-    let Some(gpu) = test_gpu("gpu_matches_the_cpu_f32_path_instance_by_instance") else {
+    let Some(gpu) = tier1_gpu("gpu_matches_the_cpu_f32_path_instance_by_instance") else {
         return;
     };
     let gpu = Arc::new(gpu);
@@ -202,6 +218,8 @@ fn the_assembled_shader_validates_with_naga() {
     assert!(module.entry_points.iter().any(|e| e.name == "simulate"));
     let probes = validate("the probe module", &shader::probe_source());
     assert!(probes.entry_points.len() > 10);
+    let peak = validate("the FMA peak module", shader::PEAK.1);
+    assert!(peak.entry_points.iter().any(|e| e.name == "fma_peak"));
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
     let mut on_disk = Vec::new();
     for entry in std::fs::read_dir(&dir).unwrap() {
@@ -213,7 +231,7 @@ fn the_assembled_shader_validates_with_naga() {
     on_disk.sort();
     let mut used: Vec<String> = shader::FILES
         .iter()
-        .chain([&shader::PROBES])
+        .chain([&shader::PROBES, &shader::PEAK])
         .map(|(n, _)| n.to_string())
         .collect();
     used.sort();
@@ -222,7 +240,7 @@ fn the_assembled_shader_validates_with_naga() {
         "every file in shaders/ is assembled, and only those"
     );
     // the binary embeds the files as they are on disk
-    for (name, text) in shader::FILES.iter().chain([&shader::PROBES]) {
+    for (name, text) in shader::FILES.iter().chain([&shader::PROBES, &shader::PEAK]) {
         assert_eq!(*text, std::fs::read_to_string(dir.join(name)).unwrap(), "{name}");
     }
 }
@@ -473,7 +491,7 @@ fn f32_paths_agree_with_the_f64_reference() {
 /// result is the CPU's.
 #[test]
 fn a_full_length_run_matches_the_cpu() {
-    let Some(gpu) = test_gpu("a_full_length_run_matches_the_cpu") else {
+    let Some(gpu) = tier1_gpu("a_full_length_run_matches_the_cpu") else {
         return;
     };
     let gpu = Arc::new(gpu);
@@ -501,7 +519,7 @@ fn a_full_length_run_matches_the_cpu() {
 /// tolerance note for devices that fuse multiply-adds).
 #[test]
 fn a_gain_study_on_the_gpu_matches_the_cpu() {
-    if test_gpu("a_gain_study_on_the_gpu_matches_the_cpu").is_none() {
+    if tier1_gpu("a_gain_study_on_the_gpu_matches_the_cpu").is_none() {
         return;
     }
     let study = Study::parse(
@@ -633,7 +651,7 @@ fn assert_bit_identical(what: &str, gpu: &[RunMetrics], cpu: &[RunMetrics]) {
 /// frictionless run's), so the comparison is of the friction model.
 #[test]
 fn gpu_matches_the_cpu_f32_path_with_friction() {
-    let Some(gpu) = test_gpu("gpu_matches_the_cpu_f32_path_with_friction") else {
+    let Some(gpu) = tier1_gpu("gpu_matches_the_cpu_f32_path_with_friction") else {
         return;
     };
     let gpu = Arc::new(gpu);
@@ -682,7 +700,7 @@ fn gpu_matches_the_cpu_f32_path_with_friction() {
 /// whatever its neighbours have).
 #[test]
 fn a_batch_mixing_friction_and_none_matches_the_cpu() {
-    let Some(gpu) = test_gpu("a_batch_mixing_friction_and_none_matches_the_cpu") else {
+    let Some(gpu) = tier1_gpu("a_batch_mixing_friction_and_none_matches_the_cpu") else {
         return;
     };
     let gpu = Arc::new(gpu);
@@ -786,7 +804,7 @@ fn dispatches_stay_within_the_loop_budget() {
 /// budget ends a dispatch of 256 steps early from 8 substeps on.)
 #[test]
 fn dispatches_at_the_loop_budget_run_every_step() {
-    let Some(gpu) = test_gpu("dispatches_at_the_loop_budget_run_every_step") else {
+    let Some(gpu) = tier1_gpu("dispatches_at_the_loop_budget_run_every_step") else {
         return;
     };
     let gpu = Arc::new(gpu);
@@ -829,4 +847,213 @@ fn dispatches_at_the_loop_budget_run_every_step() {
         );
         assert_bit_identical(&format!("{substeps} substeps, friction {friction}"), &g, &cpu);
     }
+}
+
+/// Per-instance tolerance of the f32 kernel against the f64 reference on the metrics
+/// that average over the run (mean accumulated error, mean power, RMS pose errors):
+/// the bound `f32_paths_agree_with_the_f64_reference` holds the CPU f32 kernel to
+/// (measured worst 2.6e-2, under the SMC).
+const F32_VS_F64_PER_INSTANCE: f64 = 0.05;
+
+/// Family false-alarm rate of the second tier's statistical tests, split evenly
+/// (Bonferroni) over every test of one comparison.
+const TIER2_FAMILY_ALPHA: f64 = 1e-3;
+
+/// The second parity tier: two backends that both compute the model in f32 agree on
+/// any adapter, whatever rounding it does (fused multiply-adds, reassociated sums).
+///
+/// **Per instance**, on the metrics that average over the run (mean power for every
+/// law; mean accumulated error and RMS x and z pose errors except under the
+/// super-twisting law, whose integrator turns a flipped count into a different walk):
+/// within **2 × [`F32_VS_F64_PER_INSTANCE`] = 10 % relative**. Derivation: the f64
+/// reference carries no rounding at the f32 level, so the f32 kernel's distance from it
+/// is the f32 rounding propagated over the run (through the count flips it causes),
+/// bounded by `F32_VS_F64_PER_INSTANCE`. An adapter that rounds differently does each
+/// operation with an error of the same order (at most half an ulp, or less when
+/// fused), so its distance from the reference has the same bound, and by the triangle
+/// inequality two f32 backends are within twice it of each other.
+///
+/// **Statistically**, on the population: for each of those metrics and the peak leg
+/// error, the focus yield, the duty change per step and the RMS z error, a two-sample
+/// Kolmogorov–Smirnov test (asymptotic critical value `√(−ln(α/2)/2) · √(2/n)`) and a
+/// Welch test of the means (normal quantile, n = 1000), each at α = the family rate
+/// over the number of tests, so that the whole comparison falsely fails with
+/// probability at most [`TIER2_FAMILY_ALPHA`] when the two backends draw from the same
+/// distribution. The instances are the same platforms on both sides, so the samples
+/// are positively correlated and both tests are conservative.
+fn tier2(label: &str, twisting: bool, a: &[RunMetrics], b: &[RunMetrics]) -> Result<(), String> {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    type Get = fn(&RunMetrics) -> f64;
+    let per_instance: Vec<(&str, Get)> = if twisting {
+        vec![("mean_power_w", |m| m.mean_power_w)]
+    } else {
+        vec![
+            ("mean_power_w", |m| m.mean_power_w),
+            ("mean_abs_error_sum_mm", |m| m.mean_abs_error_sum_mm),
+            ("rms_pose_error.z_mm", |m| m.rms_pose_error.z_mm),
+            ("rms_pose_error.x_mm", |m| m.rms_pose_error.x_mm),
+        ]
+    };
+    let tol = 2.0 * F32_VS_F64_PER_INSTANCE;
+    let mut failures = Vec::new();
+    for (name, get) in &per_instance {
+        let (mut worst, mut at) = (0.0f64, 0);
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            let d = (get(x) - get(y)).abs() / get(y).abs().max(1e-9);
+            if d > worst {
+                (worst, at) = (d, i);
+            }
+        }
+        eprintln!("{label} {name}: worst per-instance {worst:.2e} (instance {at}), tolerance {tol}");
+        if worst > tol {
+            failures.push(format!(
+                "{name}: instance {at}: {} vs {} ({worst:.2e} > {tol})",
+                get(&a[at]),
+                get(&b[at])
+            ));
+        }
+    }
+    let statistical: Vec<(&str, Get)> = vec![
+        ("mean_power_w", |m| m.mean_power_w),
+        ("mean_abs_error_sum_mm", |m| m.mean_abs_error_sum_mm),
+        ("peak_leg_error_mm", |m| m.peak_leg_error_mm),
+        ("focus_yield", |m| m.focus_yield),
+        ("mean_abs_duty_change_per_step", |m| {
+            m.chattering.mean_abs_duty_change_per_step
+        }),
+        ("rms_pose_error.z_mm", |m| m.rms_pose_error.z_mm),
+    ];
+    let tests = 2 * statistical.len();
+    let alpha = TIER2_FAMILY_ALPHA / tests as f64;
+    let (n, m) = (a.len() as f64, b.len() as f64);
+    let ks_crit = (-(alpha / 2.0).ln() / 2.0).sqrt() * ((n + m) / (n * m)).sqrt();
+    let z_crit = Normal::new(0.0, 1.0).unwrap().inverse_cdf(1.0 - alpha / 2.0);
+    for (name, get) in &statistical {
+        let mut xs: Vec<f64> = a.iter().map(get).collect();
+        let mut ys: Vec<f64> = b.iter().map(get).collect();
+        let d = ks_statistic(&mut xs, &mut ys);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let var =
+            |v: &[f64], mu: f64| v.iter().map(|x| (x - mu) * (x - mu)).sum::<f64>() / (v.len() as f64 - 1.0);
+        let (mx, my) = (mean(&xs), mean(&ys));
+        let se = (var(&xs, mx) / n + var(&ys, my) / m).sqrt();
+        // equal samples (a bit-identical adapter) give se = 0 and no difference
+        let z = if se > 0.0 { (mx - my) / se } else { 0.0 };
+        eprintln!(
+            "{label} {name}: KS D = {d:.4} (critical {ks_crit:.4}), means {mx:.6} vs {my:.6}, |z| = {:.2} (critical {z_crit:.2})",
+            z.abs()
+        );
+        if d > ks_crit {
+            failures.push(format!("{name}: KS D = {d:.4} > {ks_crit:.4}"));
+        }
+        if z.abs() > z_crit || (se == 0.0 && mx != my) {
+            failures.push(format!(
+                "{name}: means {mx} vs {my}, |z| = {:.2} > {z_crit:.2}",
+                z.abs()
+            ));
+        }
+    }
+    if failures.is_empty() {
+        Ok(())
+    } else {
+        Err(format!("{label}: {}", failures.join("; ")))
+    }
+}
+
+/// The two-sample Kolmogorov–Smirnov statistic `sup |F_a − F_b|` (sorts both).
+fn ks_statistic(a: &mut [f64], b: &mut [f64]) -> f64 {
+    a.sort_by(f64::total_cmp);
+    b.sort_by(f64::total_cmp);
+    let (mut i, mut j, mut d) = (0usize, 0usize, 0.0f64);
+    let (n, m) = (a.len() as f64, b.len() as f64);
+    while i < a.len() && j < b.len() {
+        let x = a[i].min(b[j]);
+        while i < a.len() && a[i] <= x {
+            i += 1;
+        }
+        while j < b.len() && b[j] <= x {
+            j += 1;
+        }
+        d = d.max((i as f64 / n - j as f64 / m).abs());
+    }
+    d
+}
+
+#[test]
+fn the_ks_statistic_and_the_tier2_tests_can_fail() {
+    let mut a: Vec<f64> = (0..1000).map(|i| i as f64).collect();
+    let mut b = a.clone();
+    assert_eq!(ks_statistic(&mut a, &mut b), 0.0);
+    let mut c: Vec<f64> = (0..1000).map(|i| i as f64 + 500.0).collect();
+    assert!((ks_statistic(&mut a, &mut c) - 0.5).abs() < 1e-12);
+    // a population shifted by 1 % fails the statistical tests though every instance
+    // is within the per-instance tolerance
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(300);
+    let nominal = study.nominal_instance();
+    let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
+    let run = test_specs::run_spec(&study, Law::Pi);
+    let cpu = crate::kernel::run_instances::<f32, 48>(
+        &run,
+        &instances,
+        &sp,
+        &crate::kernel::pack_setpoints::<f32>(&sp),
+    );
+    assert!(tier2("same", false, &cpu, &cpu).is_ok());
+    let mut shifted = cpu.clone();
+    for m in &mut shifted {
+        m.mean_power_w *= 1.01;
+    }
+    let err = tier2("shifted", false, &shifted, &cpu).unwrap_err();
+    assert!(err.contains("mean_power_w: means"), "{err}");
+    assert!(!err.contains("instance"), "{err}");
+    // and one instance off by 20 % fails the per-instance bound
+    let mut one = cpu.clone();
+    one[17].mean_abs_error_sum_mm *= 1.2;
+    let err = tier2("one off", false, &one, &cpu).unwrap_err();
+    assert!(err.contains("mean_abs_error_sum_mm: instance 17"), "{err}");
+}
+
+/// The second tier (see [`tier2`]) on 1000 instances of the paper's platform jittered
+/// by ±20 %, with its friction, over the first 3 s, under every law: the CPU's f64
+/// reference against the CPU's f32 kernel (two backends that round differently, as an
+/// adapter that fuses or reassociates does), and the GPU against the CPU's f32 kernel.
+/// On an adapter that is bit-identical the GPU's side passes trivially; the f64 side
+/// shows the tier passes where the rounding differs throughout.
+#[test]
+fn second_parity_tier_holds_for_backends_that_round_differently() {
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(3000);
+    let nominal = study.nominal_instance();
+    let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
+    let gpu = test_gpu("second_parity_tier_holds_for_backends_that_round_differently").map(Arc::new);
+    let mut failures = Vec::new();
+    for kind in Law::ALL {
+        let run = test_specs::run_spec(&study, kind);
+        let twisting = kind == Law::SuperTwisting;
+        let cpu = crate::kernel::run_instances::<f32, 48>(
+            &run,
+            &instances,
+            &sp,
+            &crate::kernel::pack_setpoints::<f32>(&sp),
+        );
+        let f64s = crate::kernel::run_instances::<f64, 48>(
+            &run,
+            &instances,
+            &sp,
+            &crate::kernel::pack_setpoints::<f64>(&sp),
+        );
+        if let Err(e) = tier2(&format!("{} f64 vs f32", kind.label()), twisting, &f64s, &cpu) {
+            failures.push(e);
+        }
+        if let Some(g) = &gpu {
+            let mut engine = GpuEngine::new(g.clone(), &run, &sp, 1000).unwrap();
+            let acc = engine.run_batch(&instances, &run).unwrap();
+            let gm: Vec<RunMetrics> = acc.iter().map(|a| a.finish(&run)).collect();
+            if let Err(e) = tier2(&format!("{} gpu vs cpu f32", kind.label()), twisting, &gm, &cpu) {
+                failures.push(e);
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
