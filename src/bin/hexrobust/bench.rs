@@ -45,6 +45,8 @@ pub struct Row {
 #[derive(Debug, serde::Serialize)]
 pub struct Report {
     pub rows: Vec<Row>,
+    /// The adapter's FP32 peak, by the `fma` loop and by the multiply-add loop.
+    pub gpu_peak: Option<peak::Peak>,
     /// The 1-, 5- and 15-minute load averages when the bench started (Linux), since
     /// other work on the same cores slows every row.
     pub load_average: Option<[f64; 3]>,
@@ -112,7 +114,7 @@ pub fn run(study: &Study, seconds: f64, profile: Profile, adapter: Option<&str>)
         },
     };
     let gpu_peak = match &gpu {
-        Some(g) => Some(peak::measure_fp32_peak(g)?.flops_per_s),
+        Some(g) => Some(peak::measure_fp32_peak(g)?),
         None => None,
     };
     let mut cpu_peaks: Vec<(usize, f64)> = Vec::new();
@@ -154,17 +156,22 @@ pub fn run(study: &Study, seconds: f64, profile: Profile, adapter: Option<&str>)
                 record(&mut b, start, 1 << 24, peak)?;
             }
         }
-        if let (Some(g), Some(peak)) = (&gpu, gpu_peak) {
+        if let (Some(g), Some(peak)) = (&gpu, gpu_peak.as_ref().map(|p| p.flops_per_s)) {
             let mut b = GpuBackend::new(g.clone(), &run, &sp, hexrobust::engine::GPU_BATCH)?;
             // warm-up: the first batch compiles the pipeline state and learns the chunk size
             b.run_batch(&(0..64).map(|i| pop.instance(i)).collect::<Vec<_>>())?;
             // the GPU profile starts small, so that a software adapter's first
-            // measurement (about 1.5e6 actuator-steps/s on lavapipe) stays short
-            let start = if profile == Profile::Gpu { 1024 } else { 4096 };
+            // measurement (256 instances, 1.5e6 actuator-steps: about a second on
+            // lavapipe) stays short; a faster adapter grows the batch from there
+            let start = if profile == Profile::Gpu { 256 } else { 4096 };
             record(&mut b, start, 1 << 24, peak)?;
         }
     }
-    Ok(Report { rows, load_average })
+    Ok(Report {
+        rows,
+        gpu_peak,
+        load_average,
+    })
 }
 
 pub fn table(report: &Report) -> String {
@@ -192,6 +199,12 @@ pub fn table(report: &Report) -> String {
             r.achieved_flops_per_s,
             r.peak_flops_per_s,
             100.0 * r.share_of_peak
+        );
+    }
+    if let Some(p) = &report.gpu_peak {
+        s += &format!(
+            "adapter FP32 peak: fma loop {:.3e} flop/s, multiply-add loop {:.3e} flop/s\n",
+            p.fma_flops_per_s, p.mul_add_flops_per_s
         );
     }
     if let Some([a, b, c]) = report.load_average {

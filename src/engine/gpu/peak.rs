@@ -7,7 +7,9 @@
 //! that do not depend on each other, enough to hide the FMA latency on CPUs (lavapipe
 //! runs eight invocations per AVX2 register, each chain a register) and on GPUs. The
 //! grid grows until one dispatch takes at least [`PEAK_TARGET_S`]; the best of
-//! [`PEAK_REPEATS`] such dispatches is the peak. The iteration count stays far below
+//! [`PEAK_REPEATS`] such dispatches counts. The same loop written as `x * a + b` is
+//! timed too (a software adapter may lower `fma` to something slower than the pair),
+//! and the peak is the faster of the two. The iteration count stays far below
 //! lavapipe's loop budget ([`super::LOOP_BUDGET`]) so no invocation is cut short.
 
 use super::{Gpu, GpuError, WORKGROUP_SIZE};
@@ -25,12 +27,12 @@ pub const PEAK_REPEATS: usize = 3;
 /// What [`measure_fp32_peak`] found.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Peak {
-    /// FP32 operations per second, an FMA counted as two.
+    /// FP32 operations per second, an FMA counted as two: the faster of the two loops.
     pub flops_per_s: f64,
-    /// Invocations of the timed dispatch.
-    pub invocations: u64,
-    /// Seconds of the fastest timed dispatch.
-    pub seconds: f64,
+    /// The `fma` loop's rate.
+    pub fma_flops_per_s: f64,
+    /// The rate of the loop written as `x * a + b`.
+    pub mul_add_flops_per_s: f64,
 }
 
 #[repr(C)]
@@ -42,8 +44,20 @@ struct PeakParams {
     row_width: u32,
 }
 
-/// Times the FMA shader on `gpu` (see the module docs).
+/// Times the FMA shader on `gpu` (see the module docs), in its `fma` form and written
+/// as a multiply and an add; the peak is the faster.
 pub fn measure_fp32_peak(gpu: &Gpu) -> Result<Peak, GpuError> {
+    let fma = measure_entry(gpu, "fma_peak")?;
+    let mul_add = measure_entry(gpu, "mad_peak")?;
+    Ok(Peak {
+        flops_per_s: fma.max(mul_add),
+        fma_flops_per_s: fma,
+        mul_add_flops_per_s: mul_add,
+    })
+}
+
+/// The flop/s of one entry point of `shaders/peak.wgsl`.
+fn measure_entry(gpu: &Gpu, entry: &str) -> Result<f64, GpuError> {
     use wgpu::util::DeviceExt;
     let device = &gpu.device;
     let limits = device.limits();
@@ -63,7 +77,7 @@ pub fn measure_fp32_peak(gpu: &Gpu) -> Result<Peak, GpuError> {
             label: Some("fma peak"),
             layout: None,
             module: &module,
-            entry_point: Some("fma_peak"),
+            entry_point: Some(entry),
             compilation_options: Default::default(),
             cache: None,
         })
@@ -155,9 +169,5 @@ pub fn measure_fp32_peak(gpu: &Gpu) -> Result<Peak, GpuError> {
     for _ in 0..PEAK_REPEATS {
         best = best.min(dispatch(n)?);
     }
-    Ok(Peak {
-        flops_per_s: n as f64 * PEAK_ITERATIONS as f64 * FLOPS_PER_PASS / best,
-        invocations: n,
-        seconds: best,
-    })
+    Ok(n as f64 * PEAK_ITERATIONS as f64 * FLOPS_PER_PASS / best)
 }

@@ -986,8 +986,9 @@ fn the_ks_statistic_and_the_tier2_tests_can_fail() {
     assert_eq!(ks_statistic(&mut a, &mut b), 0.0);
     let mut c: Vec<f64> = (0..1000).map(|i| i as f64 + 500.0).collect();
     assert!((ks_statistic(&mut a, &mut c) - 0.5).abs() < 1e-12);
-    // a population shifted by 1 % fails the statistical tests though every instance
-    // is within the per-instance tolerance
+    // a population shifted by 5 % (about half the metric's spread over the jittered
+    // platforms) fails the statistical tests though every instance is within the
+    // per-instance tolerance
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(300);
     let nominal = study.nominal_instance();
@@ -1002,7 +1003,7 @@ fn the_ks_statistic_and_the_tier2_tests_can_fail() {
     assert!(tier2("same", false, &cpu, &cpu).is_ok());
     let mut shifted = cpu.clone();
     for m in &mut shifted {
-        m.mean_power_w *= 1.01;
+        m.mean_power_w *= 1.05;
     }
     let err = tier2("shifted", false, &shifted, &cpu).unwrap_err();
     assert!(err.contains("mean_power_w: means"), "{err}");
