@@ -83,7 +83,7 @@ fn measure_entry(gpu: &Gpu, entry: &str) -> Result<f64, GpuError> {
         })
     })?;
     // the largest grid: the sink within the binding limit, 2^24 invocations at most
-    let max_invocations = (limits.max_storage_buffer_binding_size as u64 / 4)
+    let max_invocations = (limits.max_storage_buffer_binding_size / 4)
         .min(limits.max_buffer_size / 4)
         .min(1 << 24);
     let max_groups = limits.max_compute_workgroups_per_dimension as u64;

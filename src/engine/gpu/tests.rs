@@ -986,9 +986,6 @@ fn the_ks_statistic_and_the_tier2_tests_can_fail() {
     assert_eq!(ks_statistic(&mut a, &mut b), 0.0);
     let mut c: Vec<f64> = (0..1000).map(|i| i as f64 + 500.0).collect();
     assert!((ks_statistic(&mut a, &mut c) - 0.5).abs() < 1e-12);
-    // a population shifted by 5 % (about half the metric's spread over the jittered
-    // platforms) fails the statistical tests though every instance is within the
-    // per-instance tolerance
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(300);
     let nominal = study.nominal_instance();
@@ -1001,13 +998,19 @@ fn the_ks_statistic_and_the_tier2_tests_can_fail() {
         &crate::kernel::pack_setpoints::<f32>(&sp),
     );
     assert!(tier2("same", false, &cpu, &cpu).is_ok());
+    // a population whose mean power is shifted by half its standard deviation over
+    // the platforms fails both statistical tests
+    let powers: Vec<f64> = cpu.iter().map(|m| m.mean_power_w).collect();
+    let mu = powers.iter().sum::<f64>() / powers.len() as f64;
+    let sd = (powers.iter().map(|p| (p - mu) * (p - mu)).sum::<f64>() / (powers.len() as f64 - 1.0)).sqrt();
+    assert!(sd > 0.0);
     let mut shifted = cpu.clone();
     for m in &mut shifted {
-        m.mean_power_w *= 1.05;
+        m.mean_power_w += 0.5 * sd;
     }
     let err = tier2("shifted", false, &shifted, &cpu).unwrap_err();
     assert!(err.contains("mean_power_w: means"), "{err}");
-    assert!(!err.contains("instance"), "{err}");
+    assert!(err.contains("mean_power_w: KS"), "{err}");
     // and one instance off by 20 % fails the per-instance bound
     let mut one = cpu.clone();
     one[17].mean_abs_error_sum_mm *= 1.2;
