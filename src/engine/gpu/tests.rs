@@ -1011,11 +1011,15 @@ fn the_ks_statistic_and_the_tier2_tests_can_fail() {
     let err = tier2("shifted", false, &shifted, &cpu).unwrap_err();
     assert!(err.contains("mean_power_w: means"), "{err}");
     assert!(err.contains("mean_power_w: KS"), "{err}");
-    // and one instance off by 20 % fails the per-instance bound
+    // and one instance off by 20 % fails the per-instance bound (the instance with the
+    // most power: over the hold some draw none, and the errors are zero)
+    let i = (0..cpu.len())
+        .max_by(|&a, &b| cpu[a].mean_power_w.total_cmp(&cpu[b].mean_power_w))
+        .unwrap();
     let mut one = cpu.clone();
-    one[17].mean_abs_error_sum_mm *= 1.2;
+    one[i].mean_power_w *= 1.2;
     let err = tier2("one off", false, &one, &cpu).unwrap_err();
-    assert!(err.contains("mean_abs_error_sum_mm: instance 17"), "{err}");
+    assert!(err.contains(&format!("mean_power_w: instance {i}:")), "{err}");
 }
 
 /// The second tier (see [`tier2`]) on 1000 instances of the paper's platform jittered
