@@ -148,6 +148,8 @@ pub struct Level {
     /// The chains' correlation factor `γ_j` (0 at level 0).
     pub gamma: f64,
     /// `δ_j`, this factor's coefficient of variation.
+    /// Null in JSON where it is not finite (no failure seen).
+    #[schemars(with = "Option<f64>")]
     pub cov: f64,
     /// Of the chains' proposals, the fraction accepted.
     pub acceptance: Option<f64>,
@@ -158,6 +160,7 @@ pub struct Level {
 pub struct Estimate {
     pub probability: f64,
     /// The estimate's coefficient of variation `δ` (module docs).
+    #[schemars(with = "Option<f64>")]
     pub cov: f64,
     pub levels: Vec<Level>,
     /// Runs in all.

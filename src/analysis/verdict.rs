@@ -196,10 +196,10 @@ pub struct Verdict {
     #[serde(flatten)]
     pub bound_tallies: Option<gain_study::Verdict>,
     /// A worst-case search's rows: each searched spec under each controller.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub worst_case: Vec<WorstCaseRow>,
     /// A subset simulation's rows: each estimated spec under each controller.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rare: Vec<RareRow>,
 }
 
@@ -236,6 +236,8 @@ pub struct RareRow {
     /// threshold), an upper bound of P(fail).
     pub probability: f64,
     /// Its coefficient of variation δ.
+    /// Null in JSON where it is not finite (no failure seen).
+    #[schemars(with = "Option<f64>")]
     pub cov: f64,
     /// The rough 95 % interval ([`rare::interval`]); from 0 where `reached` is false.
     pub interval95: Option<[f64; 2]>,

@@ -152,10 +152,10 @@ pub fn write(dir: &Path, study: &Study, summary: &RareSummary) -> Result<(), Rep
         dir: dir.to_path_buf(),
         files: Vec::new(),
     };
-    let mut json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::Results {
-        message: format!("summary.json: {e}"),
-    })?;
-    json.push('\n');
+    let mut json = super::provenance::stamped_json(summary, study)?;
+    if !json.ends_with('\n') {
+        json.push('\n');
+    }
     staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
     let fig_dir = dir.join(FIGURES_DIR);
     std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;

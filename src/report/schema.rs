@@ -71,6 +71,18 @@ pub fn all() -> Vec<FileSchema> {
             schema: schema_of::<Stamped<Map<String, Value>>>("hexrobust summary.json: the paper report"),
         },
         FileSchema {
+            file: "summary-worst-case.schema.json",
+            describes: "summary.json of `hexrobust worst`",
+            schema: schema_of::<Stamped<super::worst_case::WorstSummary>>(
+                "hexrobust summary.json: worst-case search",
+            ),
+        },
+        FileSchema {
+            file: "summary-rare.schema.json",
+            describes: "summary.json of `hexrobust rare`",
+            schema: schema_of::<Stamped<super::rare::RareSummary>>("hexrobust summary.json: rare failures"),
+        },
+        FileSchema {
             file: "sweep.schema.json",
             describes: "sweep.json of a study with [sweep]",
             schema: schema_of::<Stamped<SweepSummary>>("hexrobust sweep.json"),

@@ -207,6 +207,12 @@ fn check_json(dict: &[(String, Vec<String>)], section: &str, schema_file: &str, 
     );
 }
 
+/// A `summary.json` written by another test: its top-level fields in the dictionary's
+/// `section`, its provenance, and valid against `schema_file`.
+pub(super) fn check_summary(section: &str, schema_file: &str, path: &Path) {
+    check_json(&dictionary(), section, schema_file, path);
+}
+
 /// Every kind of run, small, and every file it writes checked against the contract.
 #[test]
 fn every_file_a_run_writes_keeps_the_data_contract() {

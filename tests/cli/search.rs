@@ -111,6 +111,11 @@ fn the_worst_case_search_starts_from_the_sample_and_writes_its_report() {
     no_progress(&o);
     let printed: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let s = check_report(&out, &["convergence"]);
+    super::contract::check_summary(
+        "summary.json (worst case)",
+        "summary-worst-case.schema.json",
+        &out.join("summary.json"),
+    );
     assert_eq!(printed, s, "--json prints summary.json");
     assert_eq!(s["spec"]["name"], "leg error over 0.5 mm");
     assert_eq!(s["spec"]["unit"], "mm");
@@ -220,6 +225,11 @@ fn rare_writes_its_levels_report_and_bad_flags_are_refused() {
     no_progress(&o);
     let printed: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let s = check_report(&out, &["levels"]);
+    super::contract::check_summary(
+        "summary.json (rare failures)",
+        "summary-rare.schema.json",
+        &out.join("summary.json"),
+    );
     assert_eq!(printed, s, "--json prints summary.json");
     let r = &s["results"][0];
     assert_eq!(r["controller"], "pi");

@@ -223,7 +223,9 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
     )?;
     drop(bar);
     if a.common.json {
-        say!("{}", serde_json::to_string_pretty(&done.summary)?);
+        // the file as written, its provenance included
+        let written = done.out.join("summary.json");
+        say!("{}", std::fs::read_to_string(&written)?.trim_end());
         return Ok(());
     }
     say!("{}", report::worst_case::table(&s, &done.summary).trim_end());
@@ -279,7 +281,9 @@ pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
         warn!("{n}");
     }
     if a.common.json {
-        say!("{}", serde_json::to_string_pretty(&done.summary)?);
+        // the file as written, its provenance included
+        let written = done.out.join("summary.json");
+        say!("{}", std::fs::read_to_string(&written)?.trim_end());
         return Ok(());
     }
     say!("{}", report::rare::table(&s, &done.summary).trim_end());
