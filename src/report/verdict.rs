@@ -261,7 +261,7 @@ fn worst_case_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
                         esc(&w.beyond_sample.map_or("—".into(), |b| quantity(b, u, true))),
                     );
                 }
-                None => h.push_str(&format!("<td colspan=\"3\">—</td>")),
+                None => h.push_str("<td colspan=\"3\">—</td>"),
             }
         }
         if replicated {
@@ -341,7 +341,7 @@ fn rare_html(v: &Verdict, label: &dyn Fn(&str) -> String) -> String {
                             .map_or(String::new(), |[a, b]| format!(" [{}, {}]", sci(a), sci(b)))
                     );
                 }
-                None => h.push_str(&format!("<td>—</td>")),
+                None => h.push_str("<td>—</td>"),
             }
         }
         h.push_str("</tr>\n");

@@ -178,7 +178,7 @@ z_tolerance_mm = 1.0                   # a frame is in focus while |z error| is 
 # seed = 7
 # [[montecarlo.spec]]
 # name = "out of focus"
-# metric = "focus_yield"
+# metric = "focus_yield_fraction"
 # below = 0.99
 # [uncertainty.actuator]
 # mass_kg = {{ percent = 10 }}
