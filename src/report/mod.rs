@@ -288,3 +288,41 @@ fn write_all(
     let html = page::render(study, results, engine, &figs, &pngs, calibration, &margins_html);
     staging.write(Path::new(REPORT_HTML), html.as_bytes())
 }
+
+/// Writes a report of one figure into `dir`, whole or not at all: `summary.json` (the
+/// summary stamped with its provenance), the figure as PNG and SVG under `figures/`,
+/// and `report.html` from `page(figure, png)`.
+pub(crate) fn write_single_figure_report<T: serde::Serialize>(
+    dir: &std::path::Path,
+    study: &Study,
+    summary: &T,
+    fig: montecarlo::McFigure,
+    page: impl FnOnce(&montecarlo::McFigure, &[u8]) -> String,
+) -> Result<(), ReportError> {
+    figures::ensure_font()?;
+    let mut staging = Staging {
+        dir: dir.to_path_buf(),
+        files: Vec::new(),
+    };
+    let mut json = provenance::stamped_json(summary, study)?;
+    if !json.ends_with('\n') {
+        json.push('\n');
+    }
+    staging.write(std::path::Path::new(SUMMARY_JSON), json.as_bytes())?;
+    let fig_dir = dir.join(FIGURES_DIR);
+    std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
+    let png = montecarlo::render(&fig, &mut staging)?;
+    staging.write(std::path::Path::new(REPORT_HTML), page(&fig, &png).as_bytes())
+}
+
+/// A controller's label by its name (the name itself when the study has none such).
+pub(crate) fn controller_label(study: &Study, name: &str) -> String {
+    study
+        .controller(name)
+        .map_or_else(|| name.to_string(), |c| c.label())
+}
+
+/// A controller's colour by its name: its place in the study's list.
+pub(crate) fn controller_colour(study: &Study, name: &str) -> plotters::style::RGBColor {
+    figures::controller_color(study.controllers.iter().position(|c| c.name == name).unwrap_or(0))
+}

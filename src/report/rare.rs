@@ -9,11 +9,11 @@
 //! and rough interval against the spec's `max_probability`), then the levels as a
 //! table and a figure, the plain Monte Carlo comparison, and the implementation notes.
 
-use super::figures::{controller_color, ensure_font, GREY};
-use super::montecarlo::{figure_html, hline, log_range, render, sig, Axis, Chart, Mark, McFigure};
+use super::figures::GREY;
+use super::montecarlo::{figure_html, hline, log_range, sig, Axis, Chart, Mark, McFigure};
 use super::page::esc;
 use super::worst_case::SpecInfo;
-use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
+use super::{ReportDir, ReportError, SUMMARY_JSON};
 use crate::analysis::montecarlo::{self, RunInfo};
 use crate::analysis::rare::{self, Estimate, Plain, Settings};
 use crate::analysis::verdict::{self, Verdict};
@@ -147,34 +147,17 @@ pub fn run_and_write(
 /// Writes the report of `summary` into `dir`: `summary.json`, the figure and
 /// `report.html`.
 pub fn write(dir: &Path, study: &Study, summary: &RareSummary) -> Result<(), ReportError> {
-    ensure_font()?;
-    let mut staging = Staging {
-        dir: dir.to_path_buf(),
-        files: Vec::new(),
-    };
-    let mut json = super::provenance::stamped_json(summary, study)?;
-    if !json.ends_with('\n') {
-        json.push('\n');
-    }
-    staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
-    let fig_dir = dir.join(FIGURES_DIR);
-    std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
-    let fig = levels_figure(study, summary);
-    let png = render(&fig, &mut staging)?;
-    staging.write(
-        Path::new(REPORT_HTML),
-        page(study, summary, &fig, &png).as_bytes(),
-    )
+    super::write_single_figure_report(dir, study, summary, levels_figure(study, summary), |fig, png| {
+        page(study, summary, fig, png)
+    })
 }
 
 fn label_of(study: &Study, name: &str) -> String {
-    study
-        .controller(name)
-        .map_or_else(|| name.to_string(), |c| c.label())
+    super::controller_label(study, name)
 }
 
 fn color_of(study: &Study, name: &str) -> RGBColor {
-    controller_color(study.controllers.iter().position(|c| c.name == name).unwrap_or(0))
+    super::controller_colour(study, name)
 }
 
 /// The metric's value at a threshold `margin` on the margin, where the spec has one

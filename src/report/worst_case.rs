@@ -11,12 +11,10 @@
 //! where each sits in its range, the convergence trace, the found platforms under
 //! every controller, the noise replicates, and the implementation notes.
 
-use super::figures::{controller_color, ensure_font, GREY};
-use super::montecarlo::{
-    distribution_words, figure_html, hline, render, sig, unit, Axis, Chart, Mark, McFigure,
-};
+use super::figures::GREY;
+use super::montecarlo::{distribution_words, figure_html, hline, sig, unit, Axis, Chart, Mark, McFigure};
 use super::page::esc;
-use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
+use super::{ReportDir, ReportError, SUMMARY_JSON};
 use crate::analysis::design::search_box;
 use crate::analysis::montecarlo::{Row, RunInfo};
 use crate::analysis::verdict::{self, Verdict};
@@ -239,34 +237,17 @@ pub fn run_and_write(
 /// Writes the report of `summary` into `dir`: `summary.json`, the figure and
 /// `report.html`.
 pub fn write(dir: &Path, study: &Study, summary: &WorstSummary) -> Result<(), ReportError> {
-    ensure_font()?;
-    let mut staging = Staging {
-        dir: dir.to_path_buf(),
-        files: Vec::new(),
-    };
-    let mut json = super::provenance::stamped_json(summary, study)?;
-    if !json.ends_with('\n') {
-        json.push('\n');
-    }
-    staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
-    let fig_dir = dir.join(FIGURES_DIR);
-    std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
-    let fig = convergence(study, summary);
-    let png = render(&fig, &mut staging)?;
-    staging.write(
-        Path::new(REPORT_HTML),
-        page(study, summary, &fig, &png).as_bytes(),
-    )
+    super::write_single_figure_report(dir, study, summary, convergence(study, summary), |fig, png| {
+        page(study, summary, fig, png)
+    })
 }
 
 fn label_of(study: &Study, name: &str) -> String {
-    study
-        .controller(name)
-        .map_or_else(|| name.to_string(), |c| c.label())
+    super::controller_label(study, name)
 }
 
 fn color_of(study: &Study, name: &str) -> RGBColor {
-    controller_color(study.controllers.iter().position(|c| c.name == name).unwrap_or(0))
+    super::controller_colour(study, name)
 }
 
 /// A quantity with its unit (none for a fraction or a count).
