@@ -80,38 +80,54 @@ fn slide_from(lp: Leg, s: f32, xa: f32, va: f32, fm: f32, l0: f32, c1: f32, c2: 
         interp(l0, c1, c2, u), t - ta);
 }
 
+// The cubic Hermite interpolant on θ ∈ [0, 1] of a velocity over a slide of length tau,
+// through the end values v0, v1 and accelerations a0, a1, as
+// v0 + θ (p1 + θ (p2 + θ p3)): (p1, p2, p3). tau multiplies each coefficient once, so
+// that no sum has two products with a common factor for the compiler to factor out.
+fn hermite_cubic(v0: f32, v1: f32, a0: f32, a1: f32, tau: f32) -> vec3<f32> {
+    let dv = v1 - v0;
+    let p2 = 3.0 * dv - tau * (2.0 * a0 + a1);
+    let p3 = tau * (a0 + a1) - 2.0 * dv;
+    return vec3<f32>(tau * a0, p2, p3);
+}
+
 // The stop of a leg sliding in the direction s from (xa, va) at ta, whose velocity v1
-// at h has the other sign: (x, t) at the end of the final bracket
+// at h has the other sign: the root of s v on the cubic Hermite interpolant through the
+// slide's end velocities and accelerations, by Illinois on its fraction of [ta, h], and
+// the extension there by one RK4 step from ta. Returns (x, t).
 fn locate_stop(lp: Leg, s: f32, ta: f32, xa: f32, va: f32, x1: f32, v1: f32, fm: f32, l0: f32, c1: f32,
     c2: f32, h: f32) -> vec2<f32> {
-    var lo = ta;
+    let tau = h - ta;
+    let acc_a = slide_accel(lp, s, xa, va, fm, interp(l0, c1, c2, ta / h));
+    let acc_1 = slide_accel(lp, s, x1, v1, fm, interp(l0, c1, c2, run.one));
+    let p = hermite_cubic(va, v1, acc_a, acc_1, tau);
+    var lo = 0.0;
     var flo = s * va;
-    var hi = h;
+    var hi = run.one;
     var fhi = s * v1;
-    var xhi = x1;
     var side = 0;
     for (var it = 0u; it < LOCATE_ITERATIONS; it++) {
-        let t = (lo * fhi - hi * flo) / (fhi - flo);
-        let e = slide_from(lp, s, xa, va, fm, l0, c1, c2, ta, t, h);
-        let ft = s * e.y;
+        let th = (lo * fhi - hi * flo) / (fhi - flo);
+        let ft = s * (va + th * (p.x + th * (p.y + th * p.z)));
         if (ft > 0.0) {
-            lo = t;
+            lo = th;
             flo = ft;
             if (side == 1) {
                 fhi = fhi * 0.5;
             }
             side = 1;
         } else {
-            hi = t;
+            hi = th;
             fhi = ft;
-            xhi = e.x;
             if (side == -1) {
                 flo = flo * 0.5;
             }
             side = -1;
         }
     }
-    return vec2<f32>(xhi, hi);
+    let t = ta + hi * tau;
+    let e = slide_from(lp, s, xa, va, fm, l0, c1, c2, ta, t, h);
+    return vec2<f32>(e.x, t);
 }
 
 // The reversal of the thread load fl = l(t) − k x(t) of a leg sliding in the direction

@@ -47,6 +47,10 @@ struct Run {
     // 0: the velocity a leg at rest breaks away from, read from here so that the
     // compiler cannot specialise the friction substep's RK4 step on a constant zero
     rest_v: f32,
+    // 1: the end of a substep as a fraction of it, read from here for the same reason
+    // (a literal one lets the compiler fold l0 + 1 (c1 + 1 c2) into a longer sum that it
+    // may reorder)
+    one: f32,
     base: array<f32, JOINT_FLOATS>,
     platform: array<f32, JOINT_FLOATS>,
 }

@@ -8,8 +8,10 @@
 //! ([`worst_case`]), and failure probabilities too small to sample plainly ([`rare`]);
 //! the verdict a report opens with and a CI gate reads ([`verdict`]), any instance of
 //! a run replayed alone ([`replay`]), and the classical stability margins of each
-//! controller's linearised leg loop ([`margins`]).
+//! controller's linearised leg loop ([`margins`]); and the backends' throughput
+//! against the machine's measured peak ([`bench`]).
 
+pub mod bench;
 pub mod bound;
 pub mod calibration;
 pub mod columns;

@@ -74,6 +74,11 @@ impl CpuBackend {
         }
     }
 
+    /// The threads this backend runs on.
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
     /// The FP32 peak of this backend's threads, measured ([`cpu_peak`]).
     pub fn fp32_peak_flops_per_s(&self) -> f64 {
         cpu_peak::measure_fp32_peak(&self.pool)

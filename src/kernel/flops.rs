@@ -16,7 +16,7 @@
 
 use crate::kernel::metrics::RunMetrics;
 use crate::kernel::{pack_setpoints, Block, InstanceSpec, RunSpec};
-use crate::model::real::Real;
+use crate::model::real::{Phase, Real};
 use crate::model::trajectory::Setpoints;
 use num_traits::{Float, FloatConst, FromPrimitive, Num, NumCast, One, ToPrimitive, Zero};
 use std::cell::Cell;
@@ -27,11 +27,22 @@ use std::ops::{Add, Div, Mul, Neg, Rem, Sub};
 thread_local! {
     static FLOPS: Cell<u64> = const { Cell::new(0) };
     static LIBRARY_CALLS: Cell<u64> = const { Cell::new(0) };
+    /// The operations by [`Phase`] (indexed as [`Phase::ALL`]), and the phase now running.
+    static PHASE_FLOPS: Cell<[u64; 6]> = const { Cell::new([0; 6]) };
+    static PHASE: Cell<usize> = const { Cell::new(0) };
+    /// Lane-substeps with friction, and those of them with a stick–slip event.
+    static EVENTS: Cell<(u64, u64)> = const { Cell::new((0, 0)) };
 }
 
 #[inline(always)]
 fn count(n: u64) {
     FLOPS.with(|c| c.set(c.get() + n));
+    let p = PHASE.with(|p| p.get());
+    PHASE_FLOPS.with(|c| {
+        let mut v = c.get();
+        v[p] += n;
+        c.set(v);
+    });
 }
 
 #[inline(always)]
@@ -273,6 +284,20 @@ impl Float for Counted {
 }
 
 impl Real for Counted {
+    const PROFILED: bool = true;
+    fn profile_phase(phase: Phase) {
+        let i = Phase::ALL
+            .iter()
+            .position(|&p| p == phase)
+            .expect("every phase is listed");
+        PHASE.with(|p| p.set(i));
+    }
+    fn profile_events(events: u32, lanes: u32) {
+        EVENTS.with(|c| {
+            let (l, e) = c.get();
+            c.set((l + lanes as u64, e + events as u64));
+        });
+    }
     #[inline(always)]
     fn c(x: f64) -> Self {
         Counted(x as f32)
@@ -317,6 +342,13 @@ pub struct FlopCount {
     pub flops_per_actuator_step: f64,
     /// Actuator-steps counted (instances × 6 legs × control steps).
     pub actuator_steps: u64,
+    /// The operations per actuator-step by part of the control step, in the order of
+    /// [`Phase::ALL`] (they add up to `flops_per_actuator_step`).
+    pub by_phase: Vec<PhaseFlops>,
+    /// Of the plant substeps of legs with friction, the fraction that had a stick–slip
+    /// event (a stop, a breakaway or a reversal of the thread load) located inside
+    /// them; 0 when no leg has friction.
+    pub event_substep_fraction: f64,
     /// Library elementary-function calls the counted run made (the kernels use the
     /// portable `*_k` functions, so this should be 0).
     pub library_calls: u64,
@@ -325,12 +357,23 @@ pub struct FlopCount {
     pub metrics: Vec<RunMetrics>,
 }
 
+/// One part of the control step in a [`FlopCount`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct PhaseFlops {
+    /// [`Phase::name`].
+    pub phase: &'static str,
+    pub flops_per_actuator_step: f64,
+}
+
 /// Counts the floating-point operations of the `f32` kernel running `instances`
 /// through `sp`, on this thread, in blocks of one instance.
 pub fn count_flops(run: &RunSpec, instances: &[InstanceSpec], sp: &Setpoints) -> FlopCount {
     let packed = pack_setpoints::<Counted>(sp);
     FLOPS.with(|c| c.set(0));
     LIBRARY_CALLS.with(|c| c.set(0));
+    PHASE_FLOPS.with(|c| c.set([0; 6]));
+    PHASE.with(|p| p.set(0));
+    EVENTS.with(|c| c.set((0, 0)));
     let mut metrics = Vec::with_capacity(instances.len());
     for inst in instances {
         let mut block = Block::<Counted, 6>::new(run, std::slice::from_ref(inst), sp);
@@ -339,8 +382,24 @@ pub fn count_flops(run: &RunSpec, instances: &[InstanceSpec], sp: &Setpoints) ->
     }
     let flops = FLOPS.with(|c| c.get());
     let actuator_steps = (instances.len() * 6 * sp.len()) as u64;
+    let per_step = |n: u64| n as f64 / actuator_steps.max(1) as f64;
+    let phases = PHASE_FLOPS.with(|c| c.get());
+    let (lanes, events) = EVENTS.with(|c| c.get());
     FlopCount {
-        flops_per_actuator_step: flops as f64 / actuator_steps.max(1) as f64,
+        flops_per_actuator_step: per_step(flops),
+        by_phase: Phase::ALL
+            .iter()
+            .zip(phases)
+            .map(|(p, n)| PhaseFlops {
+                phase: p.name(),
+                flops_per_actuator_step: per_step(n),
+            })
+            .collect(),
+        event_substep_fraction: if lanes == 0 {
+            0.0
+        } else {
+            events as f64 / lanes as f64
+        },
         actuator_steps,
         library_calls: LIBRARY_CALLS.with(|c| c.get()),
         metrics,
@@ -382,6 +441,33 @@ mod tests {
                 "{}",
                 counted.flops_per_actuator_step
             );
+            // the parts add up to the whole, every part is there, and the step's work
+            // is where the code does it: the plant and the control law do some, and
+            // forward kinematics at one step in twenty stays a minor share
+            let parts: f64 = counted.by_phase.iter().map(|p| p.flops_per_actuator_step).sum();
+            assert!(
+                (parts - counted.flops_per_actuator_step).abs() < 1e-9 * parts,
+                "{parts}"
+            );
+            let names: Vec<_> = counted.by_phase.iter().map(|p| p.phase).collect();
+            assert_eq!(names, Phase::ALL.map(Phase::name));
+            let of = |name: &str| {
+                counted
+                    .by_phase
+                    .iter()
+                    .find(|p| p.phase == name)
+                    .unwrap()
+                    .flops_per_actuator_step
+            };
+            eprintln!(
+                "  {:?}, events in {:.4} of substeps",
+                counted.by_phase, counted.event_substep_fraction
+            );
+            assert!(of("plant") > 0.0 && of("sensor_control") > 0.0 && of("noise") > 0.0);
+            assert!(of("frames") > 0.0 && of("frames") < 0.5 * counted.flops_per_actuator_step);
+            assert!((0.0..=1.0).contains(&counted.event_substep_fraction));
+            // events are redone after the fast path: no event, no event work
+            assert_eq!(counted.event_substep_fraction == 0.0, of("plant_events") == 0.0);
         }
     }
 

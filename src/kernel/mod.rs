@@ -35,7 +35,7 @@ use crate::model::geometry::{Geometry, Joints};
 use crate::model::kinematics::{self, FkOptions, Pose};
 use crate::model::linalg::solve6;
 use crate::model::plant::{self, Actuator, Disturbance};
-use crate::model::real::Real;
+use crate::model::real::{Phase, Real};
 use crate::model::rng;
 use crate::model::sensor::{Sensor, SensorState};
 use crate::model::trajectory::Setpoints;
@@ -480,9 +480,12 @@ impl<T: Real, const N: usize> Block<T, N> {
         for k in k0..k1 {
             let row = &sp[k * SETPOINT_STRIDE..(k + 1) * SETPOINT_STRIDE];
             // one copy of the lane loop per law, each with its law inlined
+            T::profile_phase(Phase::Noise);
             let controller = self.controller;
             crate::model::controller::with_law!(&controller, p => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)));
+            T::profile_phase(Phase::Metrics);
             self.accumulate(k);
+            T::profile_phase(Phase::Frames);
             let pose = if k % self.log_every == 0 {
                 self.frame(row)
             } else {
@@ -490,6 +493,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             };
             record(k, self, pose);
             if k + 1 < n_steps {
+                T::profile_phase(Phase::Plant);
                 self.advance(k);
             }
         }
@@ -532,6 +536,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                 T::zero()
             };
         }
+        T::profile_phase(Phase::SensorControl);
         // the true state's sliding variable, for the bound check (PI: unused)
         let (lp, li) = self.controller.surface_gains();
         let snap = &mut self.last;
@@ -771,7 +776,14 @@ impl<T: Real, const N: usize> Block<T, N> {
                 vn[j] = v;
                 event[j] = ev | self.friction_none[j];
             }
+            if T::PROFILED {
+                T::profile_events(
+                    (0..N).filter(|&j| event[j] & !self.friction_none[j]).count() as u32,
+                    self.friction_none.iter().filter(|&&none| !none).count() as u32,
+                );
+            }
             if event.iter().any(|&e| e) {
+                T::profile_phase(Phase::PlantEvents);
                 for j in 0..N {
                     if !event[j] {
                         continue;
@@ -799,6 +811,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                         )
                     };
                 }
+                T::profile_phase(Phase::Plant);
             }
             for j in 0..N {
                 let (x, v, hit) = plant::end_stops(xn[j], vn[j], stroke);

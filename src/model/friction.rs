@@ -97,8 +97,10 @@
 //!      is redone in two parts (otherwise the stop below comes first). Without this the
 //!      order drops to about 2 wherever the load reverses during a slide.
 //!    - If the velocity keeps its sign, that is the substep. If not, the leg stopped
-//!      inside it: the stopping time `t*` is located on `σ v(t)`, each `v(t)` an RK4 step
-//!      from the start of the slide to `t`, and the leg is set at rest at `x(t*)`.
+//!      inside it: the stopping time `t*` is the root of `σ v(t)` on the cubic Hermite
+//!      interpolant of the slide (its end velocities and accelerations, accurate to the
+//!      RK4 step's own order), and the leg is set at rest at `x(t*)`, one RK4 step from
+//!      the start of the slide.
 //! 2. **At rest** from `t₀` (the substep's start, or `t*`): the static test above at
 //!    `t₀`. If it holds there and at the substep's end, the leg stays put (`x`
 //!    unchanged, `v = 0`). If it holds at `t₀` but not at the end, the breakaway time is
@@ -109,7 +111,11 @@
 //!
 //! Every location is [`LOCATE_ITERATIONS`] Illinois (modified regula falsi) iterations
 //! on a bracket of opposite signs, and returns the bracket's end on the far side of the
-//! event. Within a substep the load is known at the RK4 stage times (`l0`, `lm`, `l1` at
+//! event. The breakaway's margin and the thread load are evaluated where they are (the
+//! load's quadratic, a slide step to each trial time); the stop's velocity on its
+//! interpolant, so that the substeps with a stop, the common event of a chattering
+//! controller (about one substep in ten under the paper's SMC), cost three RK4 steps'
+//! worth of work rather than thirteen. Within a substep the load is known at the RK4 stage times (`l0`, `lm`, `l1` at
 //! the start, middle and end); at other times it is the quadratic through them, exact for
 //! the held leg load and `O(h³)` for the disturbance. A substep with no event is one RK4
 //! step on the stage values, as in the frictionless plant.
@@ -522,9 +528,17 @@ pub(crate) fn slide_from<T: Real>(
 }
 
 /// Locates the stop of a leg sliding in the direction `s` from `(xa, va)` at `ta`
-/// whose velocity has changed sign by the end `h` of the substep (`v1` there):
-/// Illinois on `s v(t)`, `v(t)` a sliding step from `ta` to `t`. Returns the end of the
-/// final bracket, where the leg has stopped, and its extension there.
+/// whose velocity has changed sign by the end `h` of the substep (`v1` there), and
+/// returns its extension and the time there.
+///
+/// The stopping time is the root of the cubic Hermite interpolant of the velocity
+/// through the slide's end values and slopes (`va`, `v1` and the sliding accelerations
+/// at both ends, the friction's sign held), found by Illinois on the interpolant's
+/// fraction of `[ta, h]`; the extension is one RK4 step from `ta` to that time. The
+/// interpolant is accurate to `O((h − ta)⁴)`, the order of the RK4 step itself, and exact
+/// where the deceleration is constant (a Coulomb block), so the stop costs two
+/// accelerations and one RK4 step where iterating on RK4 steps would cost one per
+/// iteration.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(crate) fn locate_stop<T: Real>(
@@ -543,32 +557,57 @@ pub(crate) fn locate_stop<T: Real>(
     h: T,
 ) -> (T, T) {
     let half = T::c(0.5);
-    let (mut lo, mut flo) = (ta, s * va);
-    let (mut hi, mut fhi, mut xhi) = (h, s * v1, x1);
+    let tau = h - ta;
+    let acc_a = slide_accel(a, fr, s, xa, va, fm, interp(l0, c1, c2, ta / h));
+    let acc_1 = slide_accel(a, fr, s, x1, v1, fm, l1_of(l0, c1, c2));
+    let (p1, p2, p3) = hermite_cubic(va, v1, acc_a, acc_1, tau);
+    // s v(θ) on θ ∈ [0, 1]: positive at 0, not positive at 1
+    let (mut lo, mut flo) = (T::zero(), s * va);
+    let (mut hi, mut fhi) = (T::one(), s * v1);
     let mut side = 0i32;
     for _ in 0..LOCATE_ITERATIONS {
-        // flo > 0 ≥ fhi, so the secant's root lies in [lo, hi]
-        let t = (lo * fhi - hi * flo) / (fhi - flo);
-        let (xt, vt) = slide_from(a, fr, s, xa, va, fm, l0, c1, c2, ta, t, h);
-        let ft = s * vt;
+        let th = (lo * fhi - hi * flo) / (fhi - flo);
+        let ft = s * (va + th * (p1 + th * (p2 + th * p3)));
         if ft > T::zero() {
-            lo = t;
+            lo = th;
             flo = ft;
             if side == 1 {
                 fhi = fhi * half;
             }
             side = 1;
         } else {
-            hi = t;
+            hi = th;
             fhi = ft;
-            xhi = xt;
             if side == -1 {
                 flo = flo * half;
             }
             side = -1;
         }
     }
-    (xhi, hi)
+    let t = ta + hi * tau;
+    let (xt, _) = slide_from(a, fr, s, xa, va, fm, l0, c1, c2, ta, t, h);
+    (xt, t)
+}
+
+/// The load at the substep's end on the quadratic, `l0 + (c1 + c2)`: `l1` itself up to
+/// rounding, written as [`interp`] at `u = 1` so that the end is treated like any other
+/// time of the substep.
+#[inline(always)]
+fn l1_of<T: Real>(l0: T, c1: T, c2: T) -> T {
+    interp(l0, c1, c2, T::one())
+}
+
+/// The cubic Hermite interpolant on `θ ∈ [0, 1]` of a velocity over a slide of length
+/// `tau`, through the end values `v0`, `v1` and the accelerations `a0`, `a1` there (the
+/// slopes per unit `θ` are `tau a0`, `tau a1`), as `v0 + θ (p1 + θ (p2 + θ p3))`:
+/// returns `(p1, p2, p3)`. `tau` multiplies each coefficient once (never `tau a0 + tau
+/// a1`, which a shader compiler may factor into `tau (a0 + a1)`, rounding differently).
+#[inline(always)]
+pub fn hermite_cubic<T: Real>(v0: T, v1: T, a0: T, a1: T, tau: T) -> (T, T, T) {
+    let dv = v1 - v0;
+    let p2 = T::c(3.0) * dv - tau * (T::c(2.0) * a0 + a1);
+    let p3 = tau * (a0 + a1) - T::c(2.0) * dv;
+    (tau * a0, p2, p3)
 }
 
 /// Locates the reversal of the thread load `F_L = l(t) − k x(t)` of a leg sliding in the

@@ -27,6 +27,59 @@ pub trait Real:
     /// the shader's `sqrt` wherever that is correctly rounded too (checked on lavapipe
     /// by a probe test).
     fn sqrt_k(self) -> Self;
+    /// Whether this type tallies its work by part ([`Real::profile_phase`]): the
+    /// kernel skips the bookkeeping for the profile unless it does.
+    const PROFILED: bool = false;
+    /// Marks the start of a part of the control step, for a number type that tallies
+    /// its work by part (the kernel's operation counter); a no-op for `f32` and `f64`.
+    #[inline(always)]
+    fn profile_phase(_phase: Phase) {}
+    /// Notes that `events` of `lanes` lanes with friction took a plant substep with a
+    /// stick–slip event (located, not the one-step fast path); a no-op as above.
+    #[inline(always)]
+    fn profile_events(_events: u32, _lanes: u32) {}
+}
+
+/// The parts of a control step that [`Real::profile_phase`] separates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// The sensor noise draws.
+    Noise,
+    /// The sensor's reading and velocity filter, and the control law.
+    SensorControl,
+    /// The per-step metrics.
+    Metrics,
+    /// Forward kinematics and the pose metrics at the frames.
+    Frames,
+    /// The plant's substeps without a stick–slip event (every lane's fast path), the
+    /// disturbance phasors and the divergence check.
+    Plant,
+    /// The substeps redone with a stick–slip event located inside them.
+    PlantEvents,
+}
+
+impl Phase {
+    /// Every phase, in the order of a control step.
+    pub const ALL: [Phase; 6] = [
+        Phase::Noise,
+        Phase::SensorControl,
+        Phase::Metrics,
+        Phase::Frames,
+        Phase::Plant,
+        Phase::PlantEvents,
+    ];
+
+    /// A short name (snake_case, for tables and JSON).
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Noise => "noise",
+            Phase::SensorControl => "sensor_control",
+            Phase::Metrics => "metrics",
+            Phase::Frames => "frames",
+            Phase::Plant => "plant",
+            Phase::PlantEvents => "plant_events",
+        }
+    }
 }
 
 impl Real for f32 {

@@ -2552,21 +2552,26 @@ stroke_max_mm = 598.0
             let r = crate::kernel::Record::None;
             let (ma, _) = crate::kernel::simulate::<f64>(&s.scenario(ctl), &a, r);
             let (mb, _) = crate::kernel::simulate::<f64>(&c.scenario(ctl), &b, r);
-            for (name, x, y) in [
+            // means to 0.2 %; the peak error to 0.5 %, since under a switching
+            // controller it is the top of the chatter, which the spline's feed-forward
+            // acceleration (up to 0.2 mm/s² off) moves by a few tenths of a percent
+            for (name, x, y, tol) in [
                 (
                     "mean_abs_error_sum_mm",
                     ma.mean_abs_error_sum_mm,
                     mb.mean_abs_error_sum_mm,
+                    0.002,
                 ),
-                ("peak_leg_error_mm", ma.peak_leg_error_mm, mb.peak_leg_error_mm),
-                ("mean_power_w", ma.mean_power_w, mb.mean_power_w),
+                (
+                    "peak_leg_error_mm",
+                    ma.peak_leg_error_mm,
+                    mb.peak_leg_error_mm,
+                    0.005,
+                ),
+                ("mean_power_w", ma.mean_power_w, mb.mean_power_w, 0.002),
             ] {
                 eprintln!("{} {name}: built-in {x:.5}, CSV {y:.5}", ctl.name);
-                assert!(
-                    (x - y).abs() <= 0.002 * x.abs(),
-                    "{} {name}: {x} vs {y}",
-                    ctl.name
-                );
+                assert!((x - y).abs() <= tol * x.abs(), "{} {name}: {x} vs {y}", ctl.name);
             }
         }
         let _ = std::fs::remove_dir_all(d);

@@ -816,7 +816,10 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 (true, _) => bench::Profile::Cpu,
             };
-            let report = bench::run(&s, seconds, profile, adapter.as_deref())?;
+            let report = hexrobust::analysis::bench::run(&s, seconds, profile.into(), adapter.as_deref())?;
+            for n in &report.notices {
+                warn!("notice: {n}");
+            }
             if json {
                 say!("{}", serde_json::to_string_pretty(&report)?);
             } else {

@@ -76,6 +76,10 @@ pub struct GpuRun {
     /// `(h/2) k1v + (h/2) k2v` into `(h/2) (k1v + k2v)`, which rounds differently from
     /// the CPU's step).
     pub rest_v: f32,
+    /// 1, read from here for the same reason: the end of a substep as a fraction of
+    /// it, where a literal one would let the compiler fold `l0 + 1 (c1 + 1 c2)` into a
+    /// sum of three terms that it may then reorder.
+    pub one: f32,
     pub base: [f32; 3 * LEGS],
     pub platform: [f32; 3 * LEGS],
 }
@@ -210,6 +214,7 @@ impl GpuRun {
             band: run.kernel_band_m_s() as f32,
             settle_steps: run.settle_steps,
             rest_v: 0.0,
+            one: 1.0,
             base: flat(&joints.base),
             platform: flat(&joints.platform),
             ..Zeroable::zeroed()
@@ -480,6 +485,7 @@ mod tests {
                 band,
                 settle_steps,
                 rest_v,
+                one,
                 base,
                 platform
             ]

@@ -161,9 +161,58 @@ fn assemble(files: &[(&str, &str)]) -> String {
     out
 }
 
-/// The simulation module: prelude, then [`FILES`].
+/// The simulation module: prelude, then [`FILES`], its leg loops unrolled.
 pub fn shader_source() -> String {
-    assemble(FILES)
+    unroll_leg_loops(&assemble(FILES))
+}
+
+/// The loop header that [`unroll_leg_loops`] unrolls.
+pub const LEG_LOOP: &str = "for (var i = 0u; i < LEGS; i++) {";
+
+/// Every loop `for (var i = 0u; i < LEGS; i++) { body }` (the header alone on its
+/// line) written out as `LEGS` blocks `{ let i = 0u; body } { let i = 1u; body } …`.
+pub fn unroll_leg_loops(src: &str) -> String {
+    let lines: Vec<&str> = src.lines().collect();
+    let mut out = String::with_capacity(src.len() * 4);
+    let mut n = 0;
+    while n < lines.len() {
+        let line = lines[n];
+        if line.trim() != LEG_LOOP {
+            out.push_str(line);
+            out.push('\n');
+            n += 1;
+            continue;
+        }
+        let indent = &line[..line.len() - line.trim_start().len()];
+        // the body: up to the line that closes the header's brace
+        let mut depth = 1i32;
+        let mut end = n + 1;
+        while end < lines.len() {
+            for ch in lines[end].chars() {
+                match ch {
+                    '{' => depth += 1,
+                    '}' => depth -= 1,
+                    _ => {}
+                }
+            }
+            if depth == 0 {
+                break;
+            }
+            end += 1;
+        }
+        assert!(
+            depth == 0 && lines[end].trim() == "}",
+            "unbalanced leg loop at line {n}"
+        );
+        let body = unroll_leg_loops(&lines[n + 1..end].join("\n"));
+        for leg in 0..LEGS {
+            out.push_str(&format!("{indent}{{\n{indent}    let i = {leg}u;\n"));
+            out.push_str(&body);
+            out.push_str(&format!("{indent}}}\n"));
+        }
+        n = end + 1;
+    }
+    out
 }
 
 /// The simulation module with the probe entry points of `shaders/probes.wgsl`.
