@@ -729,7 +729,8 @@ impl<T: Real, const N: usize> Block<T, N> {
     /// [`friction::substep_without_event`], whose loop has no branch and vectorises;
     /// the lanes with a stick–slip event in the substep (and any lane without friction,
     /// which steps as [`plant::advance`] does) are then redone one by one by
-    /// [`friction::substep`] (or [`plant::rk4_step`]). The fast path gives
+    /// [`friction::substep_after_slide`] from the fast path's RK4 step (or by
+    /// [`plant::rk4_step`]). The fast path gives
     /// [`friction::substep`]'s numbers to the bit where it reports no event, so every
     /// lane's result is the one [`plant::advance_with_friction`] gives, and mixing
     /// lanes changes no number. (Stepping the event lanes in lockstep instead, their
@@ -749,6 +750,8 @@ impl<T: Real, const N: usize> Block<T, N> {
             let mut xn = [T::zero(); N];
             let mut vn = [T::zero(); N];
             let mut event = [false; N];
+            // the fast path's RK4 step, which the event path of a sliding lane starts from
+            let mut slid = [(T::zero(), T::zero()); N];
             for j in 0..N {
                 let act = Actuator {
                     m: self.m[j],
@@ -761,7 +764,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                 d[1][j] = self.amp[j] * sn[j];
                 (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
                 d[2][j] = self.amp[j] * sn[j];
-                let (x, v, ev) = friction::substep_without_event(
+                let (x, v, ev, x1, v1) = friction::substep_without_event(
                     &act,
                     &self.friction(j),
                     xs[j],
@@ -774,6 +777,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                 );
                 xn[j] = x;
                 vn[j] = v;
+                slid[j] = (x1, v1);
                 event[j] = ev | self.friction_none[j];
             }
             if T::PROFILED {
@@ -798,7 +802,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                         let dr = drive[j];
                         plant::rk4_step(&act, xs[j], vs[j], dr + d[0][j], dr + d[1][j], dr + d[2][j], h)
                     } else {
-                        friction::substep(
+                        friction::substep_after_slide(
                             &act,
                             &self.friction(j),
                             xs[j],
@@ -808,6 +812,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                             load[j] + d[1][j],
                             load[j] + d[2][j],
                             h,
+                            slid[j],
                         )
                     };
                 }

@@ -740,6 +740,32 @@ pub fn substep<T: Real>(
     l1: T,
     h: T,
 ) -> (T, T) {
+    let first = if v != T::zero() {
+        slide_step(a, fr, dir(v), x, v, fm, l0, lm, l1, h)
+    } else {
+        (x, v)
+    };
+    substep_after_slide(a, fr, x, v, fm, l0, lm, l1, h, first)
+}
+
+/// [`substep`] given its first sliding step: `first` is
+/// `slide_step(a, fr, sgn v, x, v, fm, l0, lm, l1, h)` where `v ≠ 0` (unused where the
+/// leg rests), as [`substep_without_event`] has already computed it for the lanes that
+/// it then hands over with an event.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn substep_after_slide<T: Real>(
+    a: &Actuator<T>,
+    fr: &Friction<T>,
+    x: T,
+    v: T,
+    fm: T,
+    l0: T,
+    lm: T,
+    l1: T,
+    h: T,
+    first: (T, T),
+) -> (T, T) {
     let zero = T::zero();
     let d1 = lm - l0;
     let d2 = l1 - lm;
@@ -750,7 +776,7 @@ pub fn substep<T: Real>(
     if v != zero {
         let s = dir(v);
         let (mut xa, mut va, mut ta) = (x, v, zero);
-        let (mut x1, mut v1) = slide_step(a, fr, s, x, v, fm, l0, lm, l1, h);
+        let (mut x1, mut v1) = first;
         // the thread load changing sign puts a corner in c |F_L|: split the step there,
         // unless the leg stops first (then the stop is located before the corner)
         let fl0 = l0 - a.k * x;
@@ -805,12 +831,14 @@ pub fn substep<T: Real>(
 }
 
 /// [`substep`] for the substeps without an event, written without branches so that a
-/// loop over lanes vectorises: returns `(x, v, event)`, and where `event` is false
+/// loop over lanes vectorises: returns `(x, v, event, ..)`, and where `event` is false
 /// `(x, v)` is [`substep`]'s result to the bit (the same operations on the same values;
 /// the branches become selects). `event` is true where [`substep`] would locate
 /// something: a sliding leg whose velocity changes sign or whose thread load reverses
 /// over the step, or a resting leg that breaks away after the substep's start. Those
-/// lanes then take [`substep`] itself.
+/// lanes then take [`substep`] itself, or [`substep_after_slide`] with the returned
+/// slide (the fourth and fifth values: the one RK4 step taken here, which is
+/// [`substep`]'s first where the leg slides).
 ///
 /// The cases without an event: a sliding leg that keeps its direction (one RK4 step),
 /// a resting leg that holds at the start and the end (it stays put), and a resting leg
@@ -828,7 +856,7 @@ pub fn substep_without_event<T: Real>(
     lm: T,
     l1: T,
     h: T,
-) -> (T, T, bool) {
+) -> (T, T, bool, T, T) {
     let zero = T::zero();
     let d1 = lm - l0;
     let d2 = l1 - lm;
@@ -864,7 +892,7 @@ pub fn substep_without_event<T: Real>(
     let held = !moving & !breaks;
     let xo = if held { x } else { x1 };
     let vo = if held | !keeps { zero } else { v1 };
-    (xo, vo, event)
+    (xo, vo, event, x1, v1)
 }
 
 #[cfg(test)]
@@ -1059,16 +1087,24 @@ mod tests {
     /// stopping, load reversals, holding, breaking away at the start and later. Every
     /// case occurs many times in the draw.
     #[test]
-    fn the_fast_path_is_substep_to_the_bit_where_it_reports_no_event() {
+    fn the_fast_path_is_substep_to_the_bit_where_it_reports_no_event_and_hands_over_its_slide() {
         fn check<T: Real>() -> [u32; 4] {
             // counts: slides on, holds, breaks away at the start, events
             let mut seen = [0u32; 4];
             for case in 0..200_000u32 {
                 let (a, fr, x, v, fm, l0, lm, l1) = random_substep::<T>(29, case);
                 let h = T::c(5e-4);
-                let (xf, vf, event) = substep_without_event(&a, &fr, x, v, fm, l0, lm, l1, h);
+                let (xf, vf, event, x1, v1) = substep_without_event(&a, &fr, x, v, fm, l0, lm, l1, h);
                 let (xs, vs) = substep(&a, &fr, x, v, fm, l0, lm, l1, h);
+                let bits = |p: (T, T)| (p.0.to_f64().unwrap().to_bits(), p.1.to_f64().unwrap().to_bits());
                 if event {
+                    // the event path from the fast path's slide is substep itself
+                    let after = substep_after_slide(&a, &fr, x, v, fm, l0, lm, l1, h, (x1, v1));
+                    assert_eq!(
+                        bits(after),
+                        bits((xs, vs)),
+                        "case {case}: {after:?} vs ({xs:?}, {vs:?})"
+                    );
                     seen[3] += 1;
                     continue;
                 }
@@ -1097,7 +1133,7 @@ mod tests {
     }
 
     /// A random leg, friction, state and substep inputs (see
-    /// `the_fast_path_is_substep_to_the_bit_where_it_reports_no_event`).
+    /// `the_fast_path_is_substep_to_the_bit_where_it_reports_no_event_and_hands_over_its_slide`).
     #[allow(clippy::type_complexity)]
     fn random_substep<T: Real>(seed: u32, case: u32) -> (Actuator<T>, Friction<T>, T, T, T, T, T, T) {
         let r = |stream: u32| uniform::<f64>(hash4(seed, case, stream, 0));
