@@ -29,7 +29,7 @@ pub mod flops;
 pub mod metrics;
 
 use crate::kernel::metrics::{Accumulator, RunMetrics};
-use crate::model::controller::{Controller, ControllerState, Observation};
+use crate::model::controller::{ControlLaw, Controller, ControllerState, Observation};
 use crate::model::friction::{self, Friction, FrictionParams};
 use crate::model::geometry::{Geometry, Joints};
 use crate::model::kinematics::{self, FkOptions, Pose};
@@ -482,7 +482,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             // one copy of the lane loop per law, each with its law inlined
             T::profile_phase(Phase::Noise);
             let controller = self.controller;
-            crate::model::controller::with_law!(&controller, p => self.control(k, row, |st, obs, dt| p.step(st, obs, dt)));
+            crate::model::controller::with_law!(&controller, p => self.control(k, row, p));
             T::profile_phase(Phase::Metrics);
             self.accumulate(k);
             T::profile_phase(Phase::Frames);
@@ -505,12 +505,7 @@ impl<T: Real, const N: usize> Block<T, N> {
     /// the noise draws, then sensor and controller. Every lane does the same
     /// operations in the same order as one pass per lane would.
     #[inline(always)]
-    fn control(
-        &mut self,
-        k: usize,
-        row: &[T],
-        law: impl Fn(&mut ControllerState<T>, &Observation<T>, T) -> crate::model::controller::Command<T>,
-    ) {
+    fn control(&mut self, k: usize, row: &[T], law: &impl ControlLaw<T>) {
         // this step's set-points of legs 0..6, repeated for every instance, so that the
         // lane loops read contiguous arrays instead of `row[4 * (j % 6) + ..]`
         // (built as one 6-leg group copied N / 6 times: cheaper than a `j % 6` per lane)
@@ -556,7 +551,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                 a_d: a_d[j],
                 p_est: self.payload_nominal[j] * load[j],
             };
-            let cmd = law(&mut self.ctrl[j], &obs, self.dt);
+            let cmd = law.step(&mut self.ctrl[j], &obs, self.dt);
             snap.meas[j] = xm;
             snap.v_est[j] = vm;
             snap.e[j] = self.x[j] - x_d[j];

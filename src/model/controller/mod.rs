@@ -215,6 +215,36 @@ impl<T: Real> Controller<T> {
     }
 }
 
+/// One control law's step, implemented by each law's parameters, so that a kernel can
+/// take the law as a type and have its step inlined into its lane loop (a closure
+/// calling the step is a function of its own, which the compiler may leave out of
+/// line and then cannot vectorise across lanes).
+pub trait ControlLaw<T: Real> {
+    /// One control sample with period `dt` (s).
+    fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T>;
+}
+
+impl<T: Real> ControlLaw<T> for pi::PiGains<T> {
+    #[inline(always)]
+    fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
+        pi::PiGains::step(self, st, obs, dt)
+    }
+}
+
+impl<T: Real> ControlLaw<T> for smc::SmcParams<T> {
+    #[inline(always)]
+    fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
+        smc::SmcParams::step(self, st, obs, dt)
+    }
+}
+
+impl<T: Real> ControlLaw<T> for super_twisting::SuperTwistingParams<T> {
+    #[inline(always)]
+    fn step(&self, st: &mut ControllerState<T>, obs: &Observation<T>, dt: T) -> Command<T> {
+        super_twisting::SuperTwistingParams::step(self, st, obs, dt)
+    }
+}
+
 /// Evaluates `$body` with `$p` bound to the parameters of whichever law `$c` (a
 /// `&Controller<T>`) holds: one arm per law, each monomorphised, so that a loop over
 /// many steps is compiled once per law instead of matching inside.
