@@ -91,9 +91,30 @@ fn hermite_cubic(v0: f32, v1: f32, a0: f32, a1: f32, tau: f32) -> vec3<f32> {
     return vec3<f32>(tau * a0, p2, p3);
 }
 
+// The root in [0, 1] of f0 + θ (q1 + θ (q2 + θ q3)), f0 > 0 ≥ f1 = f(1)
+// (friction::cubic_root): regula falsi for a start, then STOP_NEWTON_ITERATIONS Newton
+// steps kept inside the bracket (bisecting where a step would leave it)
+fn cubic_root(f0: f32, f1: f32, q1: f32, q2: f32, q3: f32) -> f32 {
+    var lo = 0.0;
+    var hi = run.one;
+    var th = f0 / (f0 - f1);
+    for (var it = 0u; it < STOP_NEWTON_ITERATIONS; it++) {
+        let f = f0 + th * (q1 + th * (q2 + th * q3));
+        let d = q1 + th * (2.0 * q2 + 3.0 * th * q3);
+        let above = f > 0.0;
+        lo = select(lo, th, above);
+        hi = select(th, hi, above);
+        let newton = th - f / d;
+        let inside = (d < 0.0) & (newton >= lo) & (newton <= hi);
+        let next = select(0.5 * (lo + hi), newton, inside);
+        th = select(next, th, f == 0.0);
+    }
+    return th;
+}
+
 // The stop of a leg sliding in the direction s from (xa, va) at ta, whose velocity v1
 // at h has the other sign: the root of s v on the cubic Hermite interpolant through the
-// slide's end velocities and accelerations, by Illinois on its fraction of [ta, h], and
+// slide's end velocities and accelerations (cubic_root on its fraction of [ta, h]), and
 // the extension there by one RK4 step from ta. Returns (x, t).
 fn locate_stop(lp: Leg, s: f32, ta: f32, xa: f32, va: f32, x1: f32, v1: f32, fm: f32, l0: f32, c1: f32,
     c2: f32, h: f32) -> vec2<f32> {
@@ -101,31 +122,8 @@ fn locate_stop(lp: Leg, s: f32, ta: f32, xa: f32, va: f32, x1: f32, v1: f32, fm:
     let acc_a = slide_accel(lp, s, xa, va, fm, interp(l0, c1, c2, ta / h));
     let acc_1 = slide_accel(lp, s, x1, v1, fm, interp(l0, c1, c2, run.one));
     let p = hermite_cubic(va, v1, acc_a, acc_1, tau);
-    var lo = 0.0;
-    var flo = s * va;
-    var hi = run.one;
-    var fhi = s * v1;
-    var side = 0;
-    for (var it = 0u; it < LOCATE_ITERATIONS; it++) {
-        let th = (lo * fhi - hi * flo) / (fhi - flo);
-        let ft = s * (va + th * (p.x + th * (p.y + th * p.z)));
-        if (ft > 0.0) {
-            lo = th;
-            flo = ft;
-            if (side == 1) {
-                fhi = fhi * 0.5;
-            }
-            side = 1;
-        } else {
-            hi = th;
-            fhi = ft;
-            if (side == -1) {
-                flo = flo * 0.5;
-            }
-            side = -1;
-        }
-    }
-    let t = ta + hi * tau;
+    let th = cubic_root(s * va, s * v1, s * p.x, s * p.y, s * p.z);
+    let t = ta + th * tau;
     let e = slide_from(lp, s, xa, va, fm, l0, c1, c2, ta, t, h);
     return vec2<f32>(e.x, t);
 }

@@ -112,10 +112,11 @@
 //! Every location is [`LOCATE_ITERATIONS`] Illinois (modified regula falsi) iterations
 //! on a bracket of opposite signs, and returns the bracket's end on the far side of the
 //! event. The breakaway's margin and the thread load are evaluated where they are (the
-//! load's quadratic, a slide step to each trial time); the stop's velocity on its
-//! interpolant, so that the substeps with a stop, the common event of a chattering
-//! controller (about one substep in ten under the paper's SMC), cost three RK4 steps'
-//! worth of work rather than thirteen. Within a substep the load is known at the RK4 stage times (`l0`, `lm`, `l1` at
+//! load's quadratic, a slide step to each trial time). The stop is found otherwise: on
+//! the cubic interpolant of the slide's velocity, by [`STOP_NEWTON_ITERATIONS`]
+//! bracketed Newton steps ([`cubic_root`]), so that the substeps with a stop, the
+//! common event of a chattering controller (about one substep in ten under the paper's
+//! SMC), cost about three RK4 steps' worth of work rather than thirteen. Within a substep the load is known at the RK4 stage times (`l0`, `lm`, `l1` at
 //! the start, middle and end); at other times it is the quadratic through them, exact for
 //! the held leg load and `O(h³)` for the disturbance. A substep with no event is one RK4
 //! step on the stage values, as in the frictionless plant.
@@ -146,6 +147,12 @@ use crate::model::real::Real;
 /// tests to rounding in `f64` (their convergence runs reach the rounding floor with the
 /// order intact).
 pub const LOCATE_ITERATIONS: u32 = 12;
+
+/// Newton steps that find a stop on its cubic interpolant ([`cubic_root`]): from the
+/// regula falsi start, four reach the rounding floor of `f32` and `f64` alike on slides
+/// whose deceleration varies by up to half over the step (tested; three fall short in
+/// `f64`). A cubic far from a line converges more slowly, but always inside the bracket.
+pub const STOP_NEWTON_ITERATIONS: u32 = 4;
 
 /// The Stribeck exponent `−(v/v_s)²` is floored here, inside the domain of
 /// [`crate::model::mathf::exp`] (`e^−80 ≈ 2e-35`, zero next to `F_s − F_c`).
@@ -533,8 +540,8 @@ pub(crate) fn slide_from<T: Real>(
 ///
 /// The stopping time is the root of the cubic Hermite interpolant of the velocity
 /// through the slide's end values and slopes (`va`, `v1` and the sliding accelerations
-/// at both ends, the friction's sign held), found by Illinois on the interpolant's
-/// fraction of `[ta, h]`; the extension is one RK4 step from `ta` to that time. The
+/// at both ends, the friction's sign held), found by [`cubic_root`] on the
+/// interpolant's fraction of `[ta, h]`; the extension is one RK4 step from `ta` to that time. The
 /// interpolant is accurate to `O((h − ta)⁴)`, the order of the RK4 step itself, and exact
 /// where the deceleration is constant (a Coulomb block), so the stop costs two
 /// accelerations and one RK4 step where iterating on RK4 steps would cost one per
@@ -556,37 +563,40 @@ pub(crate) fn locate_stop<T: Real>(
     c2: T,
     h: T,
 ) -> (T, T) {
-    let half = T::c(0.5);
     let tau = h - ta;
     let acc_a = slide_accel(a, fr, s, xa, va, fm, interp(l0, c1, c2, ta / h));
     let acc_1 = slide_accel(a, fr, s, x1, v1, fm, l1_of(l0, c1, c2));
     let (p1, p2, p3) = hermite_cubic(va, v1, acc_a, acc_1, tau);
-    // s v(θ) on θ ∈ [0, 1]: positive at 0, not positive at 1
-    let (mut lo, mut flo) = (T::zero(), s * va);
-    let (mut hi, mut fhi) = (T::one(), s * v1);
-    let mut side = 0i32;
-    for _ in 0..LOCATE_ITERATIONS {
-        let th = (lo * fhi - hi * flo) / (fhi - flo);
-        let ft = s * (va + th * (p1 + th * (p2 + th * p3)));
-        if ft > T::zero() {
-            lo = th;
-            flo = ft;
-            if side == 1 {
-                fhi = fhi * half;
-            }
-            side = 1;
-        } else {
-            hi = th;
-            fhi = ft;
-            if side == -1 {
-                flo = flo * half;
-            }
-            side = -1;
-        }
-    }
-    let t = ta + hi * tau;
+    let th = cubic_root(s * va, s * v1, s * p1, s * p2, s * p3);
+    let t = ta + th * tau;
     let (xt, _) = slide_from(a, fr, s, xa, va, fm, l0, c1, c2, ta, t, h);
     (xt, t)
+}
+
+/// The root in `[0, 1]` of the cubic `f(θ) = f0 + θ (q1 + θ (q2 + θ q3))` with
+/// `f(0) = f0 > 0 ≥ f(1) = f1`: regula falsi for a start, then
+/// [`STOP_NEWTON_ITERATIONS`] Newton steps kept inside the bracket (a step that would
+/// leave it, or a slope that is not negative, bisects instead). Every step is a select,
+/// not a branch. On the Hermite interpolant of a decelerating slide the start is within
+/// a few percent of the root and Newton converges quadratically from there.
+#[inline(always)]
+pub fn cubic_root<T: Real>(f0: T, f1: T, q1: T, q2: T, q3: T) -> T {
+    let zero = T::zero();
+    let (mut lo, mut hi) = (zero, T::one());
+    let mut th = f0 / (f0 - f1);
+    for _ in 0..STOP_NEWTON_ITERATIONS {
+        let f = f0 + th * (q1 + th * (q2 + th * q3));
+        let d = q1 + th * (T::c(2.0) * q2 + T::c(3.0) * th * q3);
+        let above = f > zero;
+        lo = if above { th } else { lo };
+        hi = if above { hi } else { th };
+        let newton = th - f / d;
+        // inclusive: a converged step that no longer moves stays put
+        let inside = (d < zero) & (newton >= lo) & (newton <= hi);
+        let next = if inside { newton } else { T::c(0.5) * (lo + hi) };
+        th = if f == zero { th } else { next };
+    }
+    th
 }
 
 /// The load at the substep's end on the quadratic, `l0 + (c1 + c2)`: `l1` itself up to
@@ -1173,6 +1183,73 @@ mod tests {
             T::c(load + amp * (r(16) - 0.5)),
             T::c(load + amp * (r(17) - 0.5)),
         )
+    }
+
+    /// The stop's root finder on the Hermite cubics of random decelerating slides (a
+    /// positive start, a non-positive end, negative slopes throughout, so the root is
+    /// single; the velocity change about the mean deceleration times the length, as an
+    /// RK4 step gives it): the cubic there is zero to the rounding of its evaluation (16 ε times
+    /// the sum of its coefficients' magnitudes), so the root is as close to bisection's
+    /// as that rounding over the slope allows; and the root of a line (a constant
+    /// deceleration) is exact to rounding.
+    #[test]
+    fn the_stop_root_is_the_cubic_root_to_rounding() {
+        fn check<T: Real>(tol: f64) -> f64 {
+            let mut worst = 0.0f64;
+            for case in 0..20_000u32 {
+                let r = |stream: u32| uniform::<f64>(hash4(41, case, stream, 0));
+                // a slide of length tau decelerating at about `big_a` (m/s²), the end
+                // accelerations up to 50 % apart (Stribeck friction rises near rest),
+                // the chord within 10 % of their mean, the stop anywhere inside
+                let big_a = 1.0 + 300.0 * r(2);
+                let tau_s = 1e-5 + 1e-3 * r(4);
+                let (a0s, a1s) = (-big_a * (1.0 + 0.5 * r(5)), -big_a * (1.0 + 0.5 * r(6)));
+                let chord = 0.5 * (a0s + a1s) * (1.0 + 0.2 * (r(7) - 0.5));
+                let root = 0.01 + 0.98 * r(0);
+                let v0s = -chord * tau_s * root;
+                let (v0, v1) = (T::c(v0s), T::c(v0s + chord * tau_s));
+                let (a0, a1) = (T::c(a0s), T::c(a1s));
+                let tau = T::c(tau_s);
+                let (p1, p2, p3) = hermite_cubic(v0, v1, a0, a1, tau);
+                let f = |th: f64| {
+                    let (v0, p1, p2, p3) = (v0.f64(), p1.f64(), p2.f64(), p3.f64());
+                    v0 + th * (p1 + th * (p2 + th * p3))
+                };
+                // monotone cubics only: the derivative negative at a fine grid
+                let deriv = |th: f64| p1.f64() + th * (2.0 * p2.f64() + 3.0 * th * p3.f64());
+                if (0..=64).any(|i| deriv(i as f64 / 64.0) >= 0.0) {
+                    continue;
+                }
+                let (mut lo, mut hi) = (0.0f64, 1.0f64);
+                for _ in 0..200 {
+                    let mid = 0.5 * (lo + hi);
+                    if f(mid) > 0.0 {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                let th = cubic_root(v0, v1, p1, p2, p3).f64();
+                let scale = v0.f64().abs() + p1.f64().abs() + p2.f64().abs() + p3.f64().abs();
+                let floor = 16.0 * T::epsilon().f64() * scale;
+                let (residual, slope) = (f(th).abs(), deriv(lo).abs());
+                assert!(
+                    residual <= floor && (th - lo).abs() <= floor / slope + 4.0 * T::epsilon().f64(),
+                    "case {case}: {th} vs bisection {lo}: residual {residual:e} over the floor {floor:e}"
+                );
+                worst = worst.max(residual / floor);
+            }
+            // a line: constant deceleration, the root in closed form
+            let (v0, a) = (T::c(0.3), T::c(-2.0));
+            let tau = T::c(0.25);
+            let v1 = v0 + a * tau;
+            let (p1, p2, p3) = hermite_cubic(v0, v1, a, a, tau);
+            let th = cubic_root(v0, v1, p1, p2, p3).f64();
+            assert!((th - 0.6).abs() <= tol, "{th}");
+            worst
+        }
+        let (w32, w64) = (check::<f32>(1e-6), check::<f64>(1e-12));
+        eprintln!("worst residual over its floor: f32 {w32:.3}, f64 {w64:.3}");
     }
 
     #[test]

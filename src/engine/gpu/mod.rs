@@ -52,7 +52,9 @@ pub const LOOP_BUDGET: u64 = 65_535;
 
 /// Upper bounds on the loop passes one invocation of the simulation shader makes in a
 /// control step, `(every step, the extra at a frame, the pass that leaves the step
-/// loop)`. Every loop counts at its largest trip count, none unrolled: a loop of `n`
+/// loop)`. Every loop counts at its largest trip count, none unrolled (the leg loops
+/// that [`shader::shader_source`] writes out six times still count as loops here, a
+/// few passes more than the unrolled code makes): a loop of `n`
 /// trips makes `n + 1` passes (the last one leaves it, with its body masked off, so
 /// each loop inside makes one more pass), and a loop in code that no lane runs makes
 /// one pass, as does each loop inside it. `friction`: whether any leg of the batch has
@@ -84,11 +86,16 @@ pub fn loop_passes(run: &RunSpec, friction: bool) -> (u64, u64, u64) {
     let frame = pass(legs, 0, 0) + fk_fixed + 2 * pass(coords, 0, 0);
     let frame_masked = 3 + 14;
     // the plant, per leg: the frictionless substeps, then advance_with_friction's, each
-    // substep with its three event locations (4 loops)
+    // substep with its three event locations (4 loops: the stop's is its Newton steps)
     let n = run.substeps as u64;
     let locate = pass(friction::LOCATE_ITERATIONS as u64, 0, 0);
+    let stop = pass(friction::STOP_NEWTON_ITERATIONS as u64, 0, 0);
     let plain = pass(n, 0, 0);
-    let with_friction = if friction { pass(n, 3 * locate, 3) } else { 4 };
+    let with_friction = if friction {
+        pass(n, 2 * locate + stop, 3)
+    } else {
+        4
+    };
     let plant = pass(legs, plain + with_friction, 5);
     // the step loop's pass, the sensor and control loop over the legs, the frame, the
     // plant; leaving the step loop: one pass of it and of the 24 loops inside

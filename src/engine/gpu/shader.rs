@@ -114,6 +114,7 @@ pub fn constants() -> Vec<(&'static str, Value)> {
         // friction: the event locations' iteration count and the Stribeck exponent's floor
         // (`Friction::stribeck` converts it the same way)
         ("LOCATE_ITERATIONS", U32(friction::LOCATE_ITERATIONS)),
+        ("STOP_NEWTON_ITERATIONS", U32(friction::STOP_NEWTON_ITERATIONS)),
         ("STRIBECK_EXP_FLOOR", F32(friction::STRIBECK_EXP_FLOOR as f32)),
     ]
 }
