@@ -395,3 +395,55 @@ pub fn check_targets(rows: &[Row], notices: &mut Vec<String>) -> Vec<TargetCheck
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(kind: &str, threads: usize, controller: &str, rate: f64, flops: f64, peak: f64) -> Row {
+        Row {
+            backend: format!("{kind} backend"),
+            kind: kind.into(),
+            threads,
+            controller: controller.into(),
+            instances: 1,
+            control_steps: 1,
+            seconds: 1.0,
+            actuator_steps_per_s: rate,
+            flops_per_actuator_step: flops,
+            achieved_flops_per_s: rate * flops,
+            peak_flops_per_s: peak,
+            share_of_peak: rate * flops / peak,
+        }
+    }
+
+    /// Each target is judged against the row it names, with the share of peak its rate
+    /// needs: the CPU's on the most threads timed, software Vulkan against half the
+    /// CPU's rate for the same controller, a hardware GPU against its own peak.
+    #[test]
+    fn targets_are_met_exactly_when_the_rate_reaches_them_and_say_why_not() {
+        let rows = vec![
+            row("cpu", 1, "smc", 1e8, 1000.0, 1e11),
+            row("cpu", 2, "smc", 2e8, 1000.0, 2e11),
+            row("Cpu", 0, "smc", 1.5e8, 1000.0, 1e12),
+            row("DiscreteGpu", 0, "smc", 1e9, 1000.0, 4e12),
+        ];
+        let mut notices = Vec::new();
+        let t = check_targets(&rows, &mut notices);
+        assert_eq!(t.len(), 3, "{t:?}");
+        // 3e8 at 1000 flop is 3e11 flop/s, 1.5x the 2 threads' peak: out of reach
+        assert!(!t[0].met && t[0].target.contains("2 threads"));
+        assert!((t[0].required_share_of_peak - 1.5).abs() < 1e-12);
+        assert!(t[0].reason.contains("out of reach"), "{}", t[0].reason);
+        // half of the 2-thread CPU rate is 1e8: met at 1.5e8
+        assert!(t[1].met && (t[1].required_actuator_steps_per_s - 1e8).abs() < 1.0);
+        // 1e9 x 1000 / 4e12 = 25 % of peak, short of 30 %
+        assert!(!t[2].met && (t[2].measured_share_of_peak - 0.25).abs() < 1e-12);
+        assert!(notices.is_empty(), "{notices:?}");
+        // a faster CPU meets its target; with no GPU row, the GPU targets are noticed
+        let fast = vec![row("cpu", 2, "smc", 4e8, 100.0, 2e11)];
+        let t = check_targets(&fast, &mut notices);
+        assert!(t[0].met && t[0].reason == "met");
+        assert!(notices.iter().any(|n| n.contains("hardware-GPU")), "{notices:?}");
+    }
+}

@@ -733,9 +733,56 @@ fn bench_reports_throughput_as_a_table_and_as_json() {
             "{r}"
         );
     }
+    // where each controller's step spends its flops: the parts add up to the row's count
+    for p in report["profiles"].as_array().unwrap() {
+        let total = p["flops_per_actuator_step"].as_f64().unwrap();
+        let parts: f64 = p["by_phase"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| f["flops_per_actuator_step"].as_f64().unwrap())
+            .sum();
+        assert!((parts - total).abs() <= 1e-9 * total, "{p}");
+        let events = p["event_substep_fraction"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&events), "{p}");
+    }
+    // the CPU target, judged from the row it names; no GPU timed, so no GPU target
+    let targets = report["targets"].as_array().unwrap();
+    assert_eq!(targets.len(), 1, "{targets:?}");
+    let t = &targets[0];
+    let smc = rows
+        .iter()
+        .filter(|r| r["controller"] == "smc")
+        .max_by_key(|r| r["threads"].as_u64().unwrap())
+        .unwrap();
+    let (measured, required) = (
+        t["measured_actuator_steps_per_s"].as_f64().unwrap(),
+        t["required_actuator_steps_per_s"].as_f64().unwrap(),
+    );
+    assert_eq!(measured, smc["actuator_steps_per_s"].as_f64().unwrap());
+    assert_eq!(t["met"].as_bool().unwrap(), measured >= required, "{t}");
+    let need = required * smc["flops_per_actuator_step"].as_f64().unwrap()
+        / smc["peak_flops_per_s"].as_f64().unwrap();
+    assert!(
+        (t["required_share_of_peak"].as_f64().unwrap() - need).abs() <= 1e-9 * need,
+        "{t}"
+    );
+    assert!(!t["reason"].as_str().unwrap().is_empty());
     let table = hexrobust(&["bench", "--seconds", "0.05", "--profile", "cpu"]);
     assert!(table.status.success(), "{}", stderr(&table));
-    assert!(stdout(&table).contains("of peak"), "{}", stdout(&table));
+    for part in [
+        "of peak",
+        "where an actuator-step's flops go",
+        "targets:",
+        "plant_events",
+    ] {
+        assert!(stdout(&table).contains(part), "{part}: {}", stdout(&table));
+    }
+    assert!(
+        stderr(&table).contains("hardware-GPU target was not measured"),
+        "{}",
+        stderr(&table)
+    );
     let both = hexrobust(&["bench", "--cpu-only", "--profile", "gpu"]);
     assert_eq!(both.status.code(), Some(2), "{}", stderr(&both));
 }
