@@ -459,6 +459,15 @@ pub fn interp<T: Real>(l0: T, c1: T, c2: T, u: T) -> T {
     l0 + u * (c1 + u * c2)
 }
 
+/// The coefficients `(c1, c2)` of [`interp`]'s quadratic through the stage values `l0`,
+/// `lm`, `l1` at a substep's start, middle and end.
+#[inline(always)]
+pub fn quadratic<T: Real>(l0: T, lm: T, l1: T) -> (T, T) {
+    let d1 = lm - l0;
+    let d2 = l1 - lm;
+    (T::c(3.0) * d1 - d2, T::c(2.0) * (d2 - d1))
+}
+
 /// The acceleration of a leg sliding in the direction `s` under the motor force `fm`
 /// and the rod-side load `l` (before the spring).
 #[inline(always)]
@@ -777,10 +786,7 @@ pub fn substep_after_slide<T: Real>(
     first: (T, T),
 ) -> (T, T) {
     let zero = T::zero();
-    let d1 = lm - l0;
-    let d2 = l1 - lm;
-    let c1 = T::c(3.0) * d1 - d2;
-    let c2 = T::c(2.0) * (d2 - d1);
+    let (c1, c2) = quadratic(l0, lm, l1);
     let (mut x, mut t0) = (x, zero);
     // Phase 1: sliding.
     if v != zero {
@@ -868,10 +874,7 @@ pub fn substep_without_event<T: Real>(
     h: T,
 ) -> (T, T, bool, T, T) {
     let zero = T::zero();
-    let d1 = lm - l0;
-    let d2 = l1 - lm;
-    let c1 = T::c(3.0) * d1 - d2;
-    let c2 = T::c(2.0) * (d2 - d1);
+    let (c1, c2) = quadratic(l0, lm, l1);
     let moving = v != zero;
     // at rest from the substep's start: the static test there and at the end
     let kx = a.k * x;
