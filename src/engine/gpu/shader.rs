@@ -222,3 +222,27 @@ pub fn probe_source() -> String {
     files.push(PROBES);
     assemble(&files)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A leg loop becomes six blocks, each binding `i` to its leg, with the body's own
+    /// braces and any loop inside it kept; other loops and text are left alone; and the
+    /// assembled module has no leg loop left.
+    #[test]
+    fn leg_loops_are_written_out_once_per_leg() {
+        let src = "fn f() {\n    for (var i = 0u; i < LEGS; i++) {\n        if (a[i] > 0.0) {\n            b[i] = 1.0;\n        }\n        for (var j = 0u; j < 2u; j++) {\n            c[i] += 1.0;\n        }\n    }\n    for (var k = 0u; k < 3u; k++) {\n        d[k] = 0.0;\n    }\n}\n";
+        let out = unroll_leg_loops(src);
+        assert!(!out.contains(LEG_LOOP), "{out}");
+        for leg in 0..LEGS {
+            assert_eq!(out.matches(&format!("let i = {leg}u;")).count(), 1, "{out}");
+        }
+        assert_eq!(out.matches("b[i] = 1.0;").count(), LEGS);
+        assert_eq!(out.matches("for (var j = 0u; j < 2u; j++) {").count(), LEGS);
+        assert_eq!(out.matches("for (var k = 0u; k < 3u; k++) {").count(), 1);
+        assert_eq!(out.matches('{').count(), out.matches('}').count());
+        assert!(!shader_source().contains(LEG_LOOP));
+        assert!(FILES.iter().any(|(_, text)| text.contains(LEG_LOOP)));
+    }
+}
