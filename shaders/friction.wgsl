@@ -4,7 +4,8 @@
 // coefficients (f_c, f_sc = F_s − F_c, inv_vs = 1/v_s, c_drive = 1/η_f − 1,
 // c_back = 1 − η_b) are `Friction::<f32>::new`'s, computed by the host in f64 and
 // rounded. The stick state is v == 0 exactly. WGSL has no recursion and the Rust has
-// none either: every location is LOCATE_ITERATIONS Illinois iterations.
+// none either: a breakaway or a reversal of the load is located by LOCATE_ITERATIONS
+// Illinois iterations, a stop by STOP_NEWTON_ITERATIONS Newton steps on its cubic.
 //
 // Two things keep the compiler (Mesa's, measured on lavapipe) from reordering the
 // arithmetic: the quadratic load's coefficients are formed from two differences, so

@@ -109,9 +109,9 @@
 //!    one RK4 step. Should that step's velocity end reversed (the force fell back within
 //!    it), the leg ends the substep at rest.
 //!
-//! Every location is [`LOCATE_ITERATIONS`] Illinois (modified regula falsi) iterations
-//! on a bracket of opposite signs, and returns the bracket's end on the far side of the
-//! event. The breakaway's margin and the thread load are evaluated where they are (the
+//! A breakaway or a reversal of the load is located by [`LOCATE_ITERATIONS`] Illinois
+//! (modified regula falsi) iterations on a bracket of opposite signs, returning the
+//! bracket's end on the far side of the event. The breakaway's margin and the thread load are evaluated where they are (the
 //! load's quadratic, a slide step to each trial time). The stop is found otherwise: on
 //! the cubic interpolant of the slide's velocity, by [`STOP_NEWTON_ITERATIONS`]
 //! bracketed Newton steps ([`cubic_root`]), so that the substeps with a stop, the
@@ -141,8 +141,8 @@
 use crate::model::plant::Actuator;
 use crate::model::real::Real;
 
-/// Illinois iterations that locate an event (a stop, a breakaway, a reversal of the
-/// thread load) inside a substep. The iteration converges superlinearly (order ≈ 1.44)
+/// Illinois iterations that locate a breakaway or a reversal of the thread load inside
+/// a substep (a stop is found on its interpolant instead: [`STOP_NEWTON_ITERATIONS`]). The iteration converges superlinearly (order ≈ 1.44)
 /// from the bracket of the whole substep; 12 iterations bring the event times of the
 /// tests to rounding in `f64` (their convergence runs reach the rounding floor with the
 /// order intact).
