@@ -102,25 +102,9 @@ pub fn column_problem(name: &str) -> Option<String> {
     ))
 }
 
-/// A name as a column fragment: ASCII letters and digits lower-cased, every run of
-/// anything else one `_` (`out of focus` → `out_of_focus`), no `_` at either end.
-pub fn slug(s: &str) -> String {
-    let mut out = String::with_capacity(s.len());
-    for c in s.chars() {
-        if c.is_ascii_alphanumeric() {
-            out.push(c.to_ascii_lowercase());
-        } else if !out.is_empty() && !out.ends_with('_') {
-            out.push('_');
-        }
-    }
-    while out.ends_with('_') {
-        out.pop();
-    }
-    if out.is_empty() || out.starts_with(|c: char| c.is_ascii_digit()) {
-        out.insert(0, 'x');
-    }
-    out
-}
+/// A name as a column fragment (defined beside the study's spec-name checks, which
+/// refuse two names with one fragment).
+pub use crate::study::uncertainty::slug;
 
 /// A per-leg (or per-pair) column: `stem`, the `part` (`leg3`, `pair1`, or empty for
 /// a value shared by the legs), then the unit suffix (`_mm`, …).

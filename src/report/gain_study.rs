@@ -1872,8 +1872,24 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
 /// `points.csv`: one row per point (grid and reference) with the headline measures;
 /// the columns are every row's, in order (a row lacking one leaves it empty), and a
 /// coordinate no point has is left out.
-fn points_csv(path: &Path, s: &Summary) -> Result<Vec<u8>, ReportError> {
-    let rows = points_rows(s);
+fn points_csv(path: &Path, s: &Summary, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
+    let mut rows = points_rows(s);
+    // `point`: the point's place in the run, the number instances.csv and the verdict
+    // give it. The summary lists the grid points, then the references, each in the
+    // run's order.
+    let mut grid = (0..run.points.len()).filter(|&k| !run.points[k].point.reference);
+    let mut refs = (0..run.points.len()).filter(|&k| run.points[k].point.reference);
+    for r in &mut rows {
+        let k = if r[0] == ("role", "grid".to_string()) {
+            grid.next()
+        } else {
+            refs.next()
+        };
+        let k = k.ok_or_else(|| ReportError::Results {
+            message: "points.csv: the summary has more points than the run".into(),
+        })?;
+        r.insert(0, ("point", k.to_string()));
+    }
     let coord_cols = Coords::default().columns().map(|c| c.0);
     let mut header: Vec<&str> = Vec::new();
     for r in &rows {
@@ -1991,7 +2007,7 @@ pub fn write(dir: &Path, study: &Study, summary: &Summary, run: &StudyRun) -> Re
     let verdict = crate::analysis::verdict::of_gain_study(study, summary, run);
     let json = summary_json(study, summary, &verdict)?;
     staging.write(Path::new(SUMMARY_JSON), json.as_bytes())?;
-    let csv = points_csv(&staging.path(Path::new("points.csv")), summary)?;
+    let csv = points_csv(&staging.path(Path::new("points.csv")), summary, run)?;
     staging.write(Path::new("points.csv"), &csv)?;
     let csv = instances_csv(&staging.path(Path::new("instances.csv")), run)?;
     staging.write(Path::new("instances.csv"), &csv)?;

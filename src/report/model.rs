@@ -326,7 +326,7 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
                 v(t.z_blend_s),
             ),
         ),
-        StudyPath::Csv { file, spline } => para(
+        StudyPath::Csv { file, spline, .. } => para(
             &mut h,
             &format!(
                 "The platform follows the {} poses of {} over {} s. Each of the six pose coordinates is interpolated between the samples by a cubic spline with zero rate at the first and the last sample, so the pose, its rate and its second derivative are continuous and the set-points' accelerations exist. Leg set-points l_d, l̇_d, l̈_d follow by inverse kinematics, with the rotation's rates where the orientation changes; every control step's set-point is checked against the stroke.",

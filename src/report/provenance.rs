@@ -14,13 +14,16 @@
 //!   self-contained study a shard stores), in lower-case hex. It is the same for a run
 //!   and for the merge of its shards, and changes when any file of the chain or any
 //!   override changes a value; comments and layout of the files do not change it.
+//!   A study whose path is a CSV of poses names that file, so the hash also covers
+//!   the file's text as the study read it (its SHA-256 appended to the TOML as a
+//!   comment line): the same study over edited poses hashes differently.
 //! - `created_utc` — when the file was written, RFC 3339 in UTC to the second
 //!   (`2026-12-18T09:30:00Z`); with `SOURCE_DATE_EPOCH` set (seconds since 1970, as
 //!   in reproducible builds) that time instead, so that tests and baselines stay
 //!   byte for byte the same.
 
 use super::ReportError;
-use crate::study::Study;
+use crate::study::{Study, StudyPath};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -72,9 +75,14 @@ impl Provenance {
     }
 }
 
-/// SHA-256 of the resolved study's TOML, lower-case hex.
+/// SHA-256 of the resolved study's TOML, lower-case hex; with a CSV path, of the TOML
+/// followed by the line `# trajectory.csv sha256 <hex of the file's text>`.
 pub fn study_sha256(study: &Study) -> String {
-    sha256_hex(study.to_toml().as_bytes())
+    let mut text = study.to_toml();
+    if let StudyPath::Csv { sha256, .. } = &study.path {
+        text.push_str(&format!("# trajectory.csv sha256 {sha256}\n"));
+    }
+    sha256_hex(text.as_bytes())
 }
 
 /// SHA-256 of `bytes`, lower-case hex.
@@ -167,6 +175,34 @@ mod tests {
             sha256_hex(b"abc"),
             "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
         );
+    }
+
+    /// A study over a CSV of poses hashes the file's text with the TOML: the same study
+    /// over the same text hashes the same (wherever the copy lies), over edited poses
+    /// differently, though the TOML names the same file in both.
+    #[test]
+    fn a_csv_path_study_hashes_the_poses_it_read() {
+        let dir = std::env::temp_dir().join(format!("hexrobust-provenance-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let toml = std::fs::read_to_string("studies/own_path.toml").unwrap();
+        let csv = std::fs::read_to_string("studies/own_path.csv").unwrap();
+        std::fs::write(dir.join("own_path.toml"), &toml).unwrap();
+        let hash_with = |poses: &str| {
+            std::fs::write(dir.join("own_path.csv"), poses).unwrap();
+            let study = Study::load(&dir.join("own_path.toml")).unwrap();
+            assert!(matches!(study.path, StudyPath::Csv { .. }));
+            (study.to_toml(), study_sha256(&study))
+        };
+        let (toml_a, a) = hash_with(&csv);
+        let (_, again) = hash_with(&csv);
+        let edited = csv.replacen("7,0,50,495,6,0,4", "7,0,50,494,6,0,4", 1);
+        assert_ne!(edited, csv, "the edit must change a pose");
+        let (toml_b, b) = hash_with(&edited);
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(toml_a, toml_b, "the TOML alone does not see the edit");
+        assert_eq!(a, again);
+        assert_ne!(a, b);
+        assert_ne!(a, sha256_hex(toml_a.as_bytes()));
     }
 
     #[test]

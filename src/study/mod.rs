@@ -20,6 +20,7 @@ use crate::model::plant::Actuator;
 use crate::model::trajectory::{self, InspectionPath, PathError, PoseSpline, Setpoints, Trajectory};
 pub use controllers::{NamedController, RawController, RawControllers};
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// A study file that cannot be used.
@@ -396,6 +397,9 @@ pub enum StudyPath {
         /// The file, as the study resolved it (for messages and the report).
         file: PathBuf,
         spline: PoseSpline,
+        /// SHA-256 (lower-case hex) of the file's text as read, so that a report's
+        /// provenance changes when the poses do although the study names the same file.
+        sha256: String,
     },
 }
 
@@ -729,9 +733,12 @@ impl Study {
                 )
             });
             match read.and_then(|text| {
-                trajectory::read_pose_csv(&text).map_err(|e| (format!("{}: {e}", file.display()), e.fix()))
+                let sha256 = Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect();
+                trajectory::read_pose_csv(&text)
+                    .map(|spline| (spline, sha256))
+                    .map_err(|e| (format!("{}: {e}", file.display()), e.fix()))
             }) {
-                Ok(spline) => Some(StudyPath::Csv { file, spline }),
+                Ok((spline, sha256)) => Some(StudyPath::Csv { file, spline, sha256 }),
                 Err((reason, fix)) => {
                     c.fail("trajectory.csv", reason, &fix);
                     None

@@ -623,6 +623,26 @@ impl Uncertain {
 /// 32-bit index.
 pub const MAX_INSTANCES: u64 = u32::MAX as u64;
 
+/// A name as a column fragment: ASCII letters and digits lower-cased, every run of
+/// anything else one `_` (`out of focus` → `out_of_focus`), no `_` at either end.
+pub fn slug(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        if c.is_ascii_alphanumeric() {
+            out.push(c.to_ascii_lowercase());
+        } else if !out.is_empty() && !out.ends_with('_') {
+            out.push('_');
+        }
+    }
+    while out.ends_with('_') {
+        out.pop();
+    }
+    if out.is_empty() || out.starts_with(|c: char| c.is_ascii_digit()) {
+        out.insert(0, 'x');
+    }
+    out
+}
+
 /// The longest `[[montecarlo.spec]]` name, in bytes.
 pub const MAX_SPEC_NAME_BYTES: usize = 100;
 
@@ -934,6 +954,17 @@ pub fn validate(
                 format!("{field}.name"),
                 format!("`{}` names an earlier [[montecarlo.spec]] too", s.name),
                 "give each spec its own name (the names are CSV columns and JSON keys)",
+            );
+        } else if let Some(o) = mc.spec[..n].iter().find(|o| slug(&o.name) == slug(&s.name)) {
+            fail(
+                format!("{field}.name"),
+                format!(
+                    "`{}` and the earlier spec `{}` make the same column `fails_{}`",
+                    s.name,
+                    o.name,
+                    slug(&s.name)
+                ),
+                "make the names differ in a letter or digit, not only in case, spaces or punctuation",
             );
         }
         for (side, v) in [("above", s.above), ("below", s.below)] {
@@ -1786,6 +1817,18 @@ mod tests {
             "montecarlo.spec[2].name",
         );
         assert!(m.contains("names an earlier"), "{m}");
+        // names that differ only in case, spacing or punctuation would share a column
+        for clash in [
+            "\"Leg error over 0.5 mm\"",
+            "\"leg error (over) 0.5 mm?\"",
+            "\"leg-error over 0.5 mm\"",
+        ] {
+            let m = names_field(
+                with("name = \"leg error over 2.5 mm\"", &format!("name = {clash}")),
+                "montecarlo.spec[2].name",
+            );
+            assert!(m.contains("same column `fails_leg_error_over_0_5_mm`"), "{m}");
+        }
         for bad in [
             "\"\"",
             "\"  \"",

@@ -1709,6 +1709,26 @@ fn the_chattering_study_runs_the_super_twisting_grid() {
     assert!(stw_rows.iter().all(|r| r[k1].parse::<f64>().unwrap() > 0.0));
     assert_eq!(rows.last().unwrap()[role], "reference");
     assert_eq!(rows.last().unwrap()[law], "pi");
+    // every point once, numbered as instances.csv numbers it (same controller and law)
+    let (point, controller) = (col("point"), col("controller"));
+    assert_eq!(point, 0, "points.csv opens with the point number");
+    let mut numbers: Vec<usize> = rows.iter().map(|r| r[point].parse().unwrap()).collect();
+    numbers.sort();
+    assert_eq!(numbers, (0..rows.len()).collect::<Vec<_>>());
+    let inst = std::fs::read_to_string(out.join("instances.csv")).unwrap();
+    let mut ilines = inst.lines();
+    let ih: Vec<&str> = ilines.next().unwrap().split(',').collect();
+    let ic = |k: &str| ih.iter().position(|h| *h == k).unwrap();
+    let (ip, icontroller, ilaw) = (ic("point"), ic("controller"), ic("law"));
+    let mut seen = vec![false; rows.len()];
+    for l in ilines {
+        let f: Vec<&str> = l.split(',').collect();
+        let k: usize = f[ip].parse().unwrap();
+        let r = rows.iter().find(|r| r[point] == f[ip]).unwrap();
+        assert_eq!((r[controller], r[law]), (f[icontroller], f[ilaw]), "point {k}");
+        seen[k] = true;
+    }
+    assert!(seen.iter().all(|s| *s), "every point has instances");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("super-twisting"), "the page labels the law");
     let _ = std::fs::remove_dir_all(dir);
