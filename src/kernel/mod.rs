@@ -30,7 +30,7 @@ pub mod metrics;
 
 use crate::kernel::metrics::{Accumulator, RunMetrics};
 use crate::model::controller::{ControlLaw, Controller, ControllerState, Observation};
-use crate::model::friction::{self, Friction, FrictionParams};
+use crate::model::friction::{self, EventLanes, Friction, FrictionParams};
 use crate::model::geometry::{Geometry, Joints};
 use crate::model::kinematics::{self, FkOptions, Pose};
 use crate::model::linalg::solve6;
@@ -209,6 +209,11 @@ fn pose_report(p: &[f64; 6]) -> [f64; 6] {
 /// Extension rate above which a run counts as diverged (m/s): a hundred times any
 /// actuator's plausible no-load speed.
 pub const RUNAWAY_SPEED_M_S: f64 = 10.0;
+
+/// Lanes of the lockstep event path ([`friction::substep_after_slide_lanes`]): one
+/// AVX2 vector of `f32`. A block's event substeps are few (about four of 48 lanes under
+/// the paper's chattering SMC), so a wider group would mostly compute padding.
+pub const EVENT_LANES: usize = 8;
 
 /// Magnitude above which a state value counts as non-finite.
 pub const FINITE_BOUND: f64 = 1e30;
@@ -722,15 +727,18 @@ impl<T: Real, const N: usize> Block<T, N> {
     /// [`plant::advance_with_friction`] lane by lane, with the substep loop outside the
     /// lane loop. Each substep first takes every lane through
     /// [`friction::substep_without_event`], whose loop has no branch and vectorises;
-    /// the lanes with a stick–slip event in the substep (and any lane without friction,
-    /// which steps as [`plant::advance`] does) are then redone one by one by
-    /// [`friction::substep_after_slide`] from the fast path's RK4 step (or by
-    /// [`plant::rk4_step`]). The fast path gives
-    /// [`friction::substep`]'s numbers to the bit where it reports no event, so every
-    /// lane's result is the one [`plant::advance_with_friction`] gives, and mixing
-    /// lanes changes no number. (Stepping the event lanes in lockstep instead, their
-    /// branches as selects, was measured slower: an event substep seldom holds more
-    /// than a few of a block's 48 lanes.)
+    /// the lanes with a stick–slip event in the substep are then redone from the fast
+    /// path's RK4 step, gathered eight at a time into
+    /// [`friction::substep_after_slide_lanes`] (the scalar event path with its branches
+    /// as selects, vectorised across the group; a lane whose thread load reverses is
+    /// handed back to [`friction::substep_after_slide`]), and any lane without friction
+    /// steps as [`plant::advance`] does. The fast path gives [`friction::substep`]'s
+    /// numbers to the bit where it reports no event and the lockstep path gives
+    /// [`friction::substep_after_slide`]'s on every lane it handles (both tested), so
+    /// every lane's result is the one [`plant::advance_with_friction`] gives, and
+    /// mixing lanes changes no number. (Stepping all 48 lanes through the event path in
+    /// lockstep was measured slower: an event substep seldom holds more than a few of
+    /// them; gathered, one group of eight usually holds them all.)
     #[inline(always)]
     fn advance_with_friction(&mut self, h: T, drive: &[T; N], mut sn: [T; N], mut cs: [T; N], stroke: T) {
         let mut fm = [T::zero(); N];
@@ -783,6 +791,12 @@ impl<T: Real, const N: usize> Block<T, N> {
             }
             if event.iter().any(|&e| e) {
                 T::profile_phase(Phase::PlantEvents);
+                // The event lanes with friction go through the lockstep path in groups of
+                // EVENT_LANES (the counting type takes the scalar path, so that the count
+                // is the model's work and not the padding's).
+                let mut group = EventLanes::<T, EVENT_LANES>::zeroed();
+                let mut slots = [0usize; EVENT_LANES];
+                let mut queued = 0;
                 for j in 0..N {
                     if !event[j] {
                         continue;
@@ -793,23 +807,36 @@ impl<T: Real, const N: usize> Block<T, N> {
                         k: self.k[j],
                         f_max: self.f_max[j],
                     };
-                    (xn[j], vn[j]) = if self.friction_none[j] {
+                    let l = [load[j] + d[0][j], load[j] + d[1][j], load[j] + d[2][j]];
+                    if self.friction_none[j] {
                         let dr = drive[j];
-                        plant::rk4_step(&act, xs[j], vs[j], dr + d[0][j], dr + d[1][j], dr + d[2][j], h)
-                    } else {
-                        friction::substep_after_slide(
+                        (xn[j], vn[j]) =
+                            plant::rk4_step(&act, xs[j], vs[j], dr + d[0][j], dr + d[1][j], dr + d[2][j], h);
+                    } else if T::PROFILED {
+                        (xn[j], vn[j]) = friction::substep_after_slide(
                             &act,
                             &self.friction(j),
                             xs[j],
                             vs[j],
                             fm[j],
-                            load[j] + d[0][j],
-                            load[j] + d[1][j],
-                            load[j] + d[2][j],
+                            l[0],
+                            l[1],
+                            l[2],
                             h,
                             slid[j],
-                        )
-                    };
+                        );
+                    } else {
+                        group.set(queued, &act, &self.friction(j), xs[j], vs[j], fm[j], l, slid[j]);
+                        slots[queued] = j;
+                        queued += 1;
+                        if queued == EVENT_LANES {
+                            self.events_in_lockstep(&mut group, &slots, queued, h, &mut xn, &mut vn);
+                            queued = 0;
+                        }
+                    }
+                }
+                if queued > 0 {
+                    self.events_in_lockstep(&mut group, &slots, queued, h, &mut xn, &mut vn);
                 }
                 T::profile_phase(Phase::Plant);
             }
@@ -824,6 +851,50 @@ impl<T: Real, const N: usize> Block<T, N> {
             }
         }
         (self.x, self.v, self.in_contact, self.contacts) = (xs, vs, in_contact, contacts);
+    }
+
+    /// The event substeps of the `queued` lanes `slots[..queued]` of `group`, by
+    /// [`friction::substep_after_slide_lanes`] (the unused lanes padded with the first
+    /// one); a lane it hands back (its thread load reverses) takes
+    /// [`friction::substep_after_slide`]. Either way the numbers are the scalar path's.
+    #[inline(always)]
+    fn events_in_lockstep(
+        &self,
+        group: &mut EventLanes<T, EVENT_LANES>,
+        slots: &[usize; EVENT_LANES],
+        queued: usize,
+        h: T,
+        xn: &mut [T; N],
+        vn: &mut [T; N],
+    ) {
+        for j in queued..EVENT_LANES {
+            group.copy_lane(0, j);
+        }
+        let (xo, vo, handled) = friction::substep_after_slide_lanes(group, h);
+        for (q, &j) in slots[..queued].iter().enumerate() {
+            (xn[j], vn[j]) = if handled[q] {
+                (xo[q], vo[q])
+            } else {
+                let act = Actuator {
+                    m: group.m[q],
+                    b: group.b[q],
+                    k: group.k[q],
+                    f_max: self.f_max[j],
+                };
+                friction::substep_after_slide(
+                    &act,
+                    &self.friction(j),
+                    group.x[q],
+                    group.v[q],
+                    group.fm[q],
+                    group.l0[q],
+                    group.lm[q],
+                    group.l1[q],
+                    h,
+                    (group.x1[q], group.v1[q]),
+                )
+            };
+        }
     }
 
     /// Lane `j`'s friction force at this sample with this sample's duty (N, positive

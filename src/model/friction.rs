@@ -527,15 +527,17 @@ pub(crate) fn slide_from<T: Real>(
     t: T,
     h: T,
 ) -> (T, T) {
+    let (la, lmid, lb, dt) = loads_from(l0, c1, c2, ta, t, h);
+    slide_step(a, fr, s, xa, va, fm, la, lmid, lb, dt)
+}
+
+/// The loads at the start, middle and end of the slide from `ta` to `t` on the
+/// substep's quadratic, and its length: what [`slide_from`] steps on.
+#[inline(always)]
+pub(crate) fn loads_from<T: Real>(l0: T, c1: T, c2: T, ta: T, t: T, h: T) -> (T, T, T, T) {
     let ua = ta / h;
     let u = t / h;
-    slide_step(
-        a,
-        fr,
-        s,
-        xa,
-        va,
-        fm,
+    (
         interp(l0, c1, c2, ua),
         interp(l0, c1, c2, T::c(0.5) * (ua + u)),
         interp(l0, c1, c2, u),
@@ -590,22 +592,33 @@ pub(crate) fn locate_stop<T: Real>(
 /// a few percent of the root and Newton converges quadratically from there.
 #[inline(always)]
 pub fn cubic_root<T: Real>(f0: T, f1: T, q1: T, q2: T, q3: T) -> T {
-    let zero = T::zero();
-    let (mut lo, mut hi) = (zero, T::one());
-    let mut th = f0 / (f0 - f1);
+    let mut b = cubic_start(f0, f1);
     for _ in 0..STOP_NEWTON_ITERATIONS {
-        let f = f0 + th * (q1 + th * (q2 + th * q3));
-        let d = q1 + th * (T::c(2.0) * q2 + T::c(3.0) * th * q3);
-        let above = f > zero;
-        lo = if above { th } else { lo };
-        hi = if above { hi } else { th };
-        let newton = th - f / d;
-        // inclusive: a converged step that no longer moves stays put
-        let inside = (d < zero) & (newton >= lo) & (newton <= hi);
-        let next = if inside { newton } else { T::c(0.5) * (lo + hi) };
-        th = if f == zero { th } else { next };
+        b = cubic_newton_step(b, f0, q1, q2, q3);
     }
-    th
+    b.0
+}
+
+/// [`cubic_root`]'s start: `(θ, lo, hi)`, the regula falsi point in the bracket `[0, 1]`.
+#[inline(always)]
+pub(crate) fn cubic_start<T: Real>(f0: T, f1: T) -> (T, T, T) {
+    (f0 / (f0 - f1), T::zero(), T::one())
+}
+
+/// One of [`cubic_root`]'s bracketed Newton steps on `(θ, lo, hi)`.
+#[inline(always)]
+pub(crate) fn cubic_newton_step<T: Real>((th, lo, hi): (T, T, T), f0: T, q1: T, q2: T, q3: T) -> (T, T, T) {
+    let zero = T::zero();
+    let f = f0 + th * (q1 + th * (q2 + th * q3));
+    let d = q1 + th * (T::c(2.0) * q2 + T::c(3.0) * th * q3);
+    let above = f > zero;
+    let lo = if above { th } else { lo };
+    let hi = if above { hi } else { th };
+    let newton = th - f / d;
+    // inclusive: a converged step that no longer moves stays put
+    let inside = (d < zero) & (newton >= lo) & (newton <= hi);
+    let next = if inside { newton } else { T::c(0.5) * (lo + hi) };
+    (if f == zero { th } else { next }, lo, hi)
 }
 
 /// The load at the substep's end on the quadratic, `l0 + (c1 + c2)`: `l1` itself up to
@@ -702,32 +715,79 @@ pub(crate) fn locate_breakaway<T: Real>(
     h: T,
     m1: T,
 ) -> T {
-    let half = T::c(0.5);
-    let (mut lo, mut flo) = (t0, m0);
-    let (mut hi, mut fhi) = (h, m1);
-    let mut side = 0i32;
+    let mut b = Bracket::new(t0, m0, h, m1);
     for _ in 0..LOCATE_ITERATIONS {
-        // flo ≤ 0 < fhi
-        let t = (lo * fhi - hi * flo) / (fhi - flo);
-        let fl = interp(l0, c1, c2, t / h) - kx;
-        let ft = fr.breakaway_margin(s, fm + fl, fl);
-        if ft > T::zero() {
-            hi = t;
-            fhi = ft;
-            if side == 1 {
-                flo = flo * half;
-            }
-            side = 1;
-        } else {
-            lo = t;
-            flo = ft;
-            if side == -1 {
-                fhi = fhi * half;
-            }
-            side = -1;
+        b = breakaway_step(fr, s, fm, kx, l0, c1, c2, h, b);
+    }
+    b.hi
+}
+
+/// The state of [`locate_breakaway`]'s Illinois iteration: the bracket `[lo, hi]` with
+/// the (possibly halved) margins at its ends, `flo ≤ 0 < fhi`, and the side the last
+/// trial fell on (`1`: the breakaway side, `−1`: the holding side, `0`: none yet).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Bracket<T> {
+    lo: T,
+    flo: T,
+    hi: T,
+    fhi: T,
+    side: i32,
+}
+
+impl<T: Real> Bracket<T> {
+    #[inline(always)]
+    fn new(lo: T, flo: T, hi: T, fhi: T) -> Self {
+        Bracket {
+            lo,
+            flo,
+            hi,
+            fhi,
+            side: 0,
         }
     }
-    hi
+}
+
+/// One Illinois iteration of [`locate_breakaway`]: the margin at the regula falsi
+/// point replaces the end of its sign, and the other end's margin is halved when the
+/// same end was replaced twice running. Written with selects so that a loop over
+/// lanes vectorises.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn breakaway_step<T: Real>(
+    fr: &Friction<T>,
+    s: T,
+    fm: T,
+    kx: T,
+    l0: T,
+    c1: T,
+    c2: T,
+    h: T,
+    b: Bracket<T>,
+) -> Bracket<T> {
+    let half = T::c(0.5);
+    let t = (b.lo * b.fhi - b.hi * b.flo) / (b.fhi - b.flo);
+    let fl = interp(l0, c1, c2, t / h) - kx;
+    let ft = fr.breakaway_margin(s, fm + fl, fl);
+    let breaks = ft > T::zero();
+    Bracket {
+        lo: if breaks { b.lo } else { t },
+        flo: if !breaks {
+            ft
+        } else if b.side == 1 {
+            b.flo * half
+        } else {
+            b.flo
+        },
+        hi: if breaks { t } else { b.hi },
+        fhi: if breaks {
+            ft
+        } else if b.side == -1 {
+            b.fhi * half
+        } else {
+            b.fhi
+        },
+        side: if breaks { 1 } else { -1 },
+    }
 }
 
 /// `+1` unless `y < 0`.
@@ -844,6 +904,251 @@ pub fn substep_after_slide<T: Real>(
     } else {
         (x1, zero)
     }
+}
+
+/// Up to `W` legs' event substeps side by side (structure of arrays), the input of
+/// [`substep_after_slide_lanes`]: each lane's actuator and friction, its state
+/// `(x, v)`, motor force `fm`, stage loads `l0`, `lm`, `l1` and the fast path's slide
+/// `(x1, v1)`. A lane that is not in use should hold a copy of one that is, so that
+/// every lane computes on ordinary numbers.
+#[derive(Clone, Copy, Debug)]
+pub struct EventLanes<T, const W: usize> {
+    pub m: [T; W],
+    pub b: [T; W],
+    pub k: [T; W],
+    pub f_c: [T; W],
+    pub f_sc: [T; W],
+    pub inv_vs: [T; W],
+    pub c_drive: [T; W],
+    pub c_back: [T; W],
+    pub x: [T; W],
+    pub v: [T; W],
+    pub fm: [T; W],
+    pub l0: [T; W],
+    pub lm: [T; W],
+    pub l1: [T; W],
+    pub x1: [T; W],
+    pub v1: [T; W],
+}
+
+impl<T: Real, const W: usize> EventLanes<T, W> {
+    /// Every lane zero.
+    pub fn zeroed() -> Self {
+        let z = [T::zero(); W];
+        EventLanes {
+            m: z,
+            b: z,
+            k: z,
+            f_c: z,
+            f_sc: z,
+            inv_vs: z,
+            c_drive: z,
+            c_back: z,
+            x: z,
+            v: z,
+            fm: z,
+            l0: z,
+            lm: z,
+            l1: z,
+            x1: z,
+            v1: z,
+        }
+    }
+
+    /// Puts a leg's event substep in lane `j`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub fn set(
+        &mut self,
+        j: usize,
+        a: &Actuator<T>,
+        fr: &Friction<T>,
+        x: T,
+        v: T,
+        fm: T,
+        l: [T; 3],
+        slid: (T, T),
+    ) {
+        self.m[j] = a.m;
+        self.b[j] = a.b;
+        self.k[j] = a.k;
+        self.f_c[j] = fr.f_c;
+        self.f_sc[j] = fr.f_sc;
+        self.inv_vs[j] = fr.inv_vs;
+        self.c_drive[j] = fr.c_drive;
+        self.c_back[j] = fr.c_back;
+        self.x[j] = x;
+        self.v[j] = v;
+        self.fm[j] = fm;
+        [self.l0[j], self.lm[j], self.l1[j]] = l;
+        (self.x1[j], self.v1[j]) = slid;
+    }
+
+    /// Copies lane `from` into lane `to`.
+    #[inline(always)]
+    pub fn copy_lane(&mut self, from: usize, to: usize) {
+        for f in [
+            &mut self.m,
+            &mut self.b,
+            &mut self.k,
+            &mut self.f_c,
+            &mut self.f_sc,
+            &mut self.inv_vs,
+            &mut self.c_drive,
+            &mut self.c_back,
+            &mut self.x,
+            &mut self.v,
+            &mut self.fm,
+            &mut self.l0,
+            &mut self.lm,
+            &mut self.l1,
+            &mut self.x1,
+            &mut self.v1,
+        ] {
+            f[to] = f[from];
+        }
+    }
+
+    #[inline(always)]
+    fn actuator(&self, j: usize) -> Actuator<T> {
+        // the friction substeps read the motor force as `fm`, never `f_max`
+        Actuator {
+            m: self.m[j],
+            b: self.b[j],
+            k: self.k[j],
+            f_max: T::zero(),
+        }
+    }
+
+    #[inline(always)]
+    fn friction(&self, j: usize) -> Friction<T> {
+        Friction {
+            f_c: self.f_c[j],
+            f_sc: self.f_sc[j],
+            inv_vs: self.inv_vs[j],
+            c_drive: self.c_drive[j],
+            c_back: self.c_back[j],
+        }
+    }
+}
+
+/// [`substep_after_slide`] on `W` lanes in lockstep, for the event lanes of a block:
+/// every branch of the scalar code becomes a select, and each iterative part (the
+/// stop's Newton steps, the breakaway's Illinois iterations) is a loop over the lanes
+/// inside the loop over iterations, so that each lane loop has no branch and
+/// vectorises. Returns `(x, v, handled)`: where `handled` is true, `(x, v)` is
+/// [`substep_after_slide`]'s result to the bit (the same operations on the same
+/// values). The lanes whose thread load reverses over the slide are not handled (the
+/// caller takes [`substep_after_slide`] for them: locating the reversal takes an RK4
+/// step per iteration, and it is rare). The breakaway's iterations run only when a lane
+/// needs them.
+#[inline(always)]
+pub fn substep_after_slide_lanes<T: Real, const W: usize>(
+    e: &EventLanes<T, W>,
+    h: T,
+) -> ([T; W], [T; W], [bool; W]) {
+    let zero = T::zero();
+    let z = [zero; W];
+    let (mut c1, mut c2, mut s, mut tau) = (z, z, z, z);
+    let (mut f0, mut q1, mut q2, mut q3) = (z, z, z, z);
+    let mut root = [(zero, zero, zero); W];
+    let mut moving = [false; W];
+    let mut handled = [false; W];
+    // Phase 1, sliding: the stop's cubic (locate_stop from the substep's start).
+    for j in 0..W {
+        let (a, fr) = (e.actuator(j), e.friction(j));
+        let (x, v, x1, v1, l0) = (e.x[j], e.v[j], e.x1[j], e.v1[j], e.l0[j]);
+        (c1[j], c2[j]) = quadratic(l0, e.lm[j], e.l1[j]);
+        moving[j] = v != zero;
+        s[j] = dir(v);
+        let fl0 = l0 - a.k * x;
+        let fl1 = e.l1[j] - a.k * x1;
+        let loaded = (fr.c_drive > zero) | (fr.c_back > zero);
+        handled[j] = !(moving[j] & loaded & ((fl0 > zero) != (fl1 > zero)));
+        tau[j] = h - zero;
+        let acc_a = slide_accel(&a, &fr, s[j], x, v, e.fm[j], interp(l0, c1[j], c2[j], zero / h));
+        let acc_1 = slide_accel(&a, &fr, s[j], x1, v1, e.fm[j], l1_of(l0, c1[j], c2[j]));
+        let (p1, p2, p3) = hermite_cubic(v, v1, acc_a, acc_1, tau[j]);
+        (f0[j], q1[j], q2[j], q3[j]) = (s[j] * v, s[j] * p1, s[j] * p2, s[j] * p3);
+        root[j] = cubic_start(f0[j], s[j] * v1);
+    }
+    for _ in 0..STOP_NEWTON_ITERATIONS {
+        for j in 0..W {
+            root[j] = cubic_newton_step(root[j], f0[j], q1[j], q2[j], q3[j]);
+        }
+    }
+    // Phase 2, at rest from t0: the static tests at t0 and at the end.
+    let (mut xr, mut t0, mut kx) = (z, z, z);
+    let (mut s0, mut s1, mut m0, mut m1) = (z, z, z, z);
+    let mut bracket = [Bracket::new(zero, zero, zero, zero); W];
+    let (mut at_once, mut holds, mut locate) = ([false; W], [false; W], [false; W]);
+    for j in 0..W {
+        let (a, fr) = (e.actuator(j), e.friction(j));
+        let t = zero + root[j].0 * tau[j];
+        let (xt, _) = slide_from(
+            &a, &fr, s[j], e.x[j], e.v[j], e.fm[j], e.l0[j], c1[j], c2[j], zero, t, h,
+        );
+        (xr[j], t0[j]) = if moving[j] { (xt, t) } else { (e.x[j], zero) };
+        kx[j] = a.k * xr[j];
+        let fl0 = interp(e.l0[j], c1[j], c2[j], t0[j] / h) - kx[j];
+        let fa0 = e.fm[j] + fl0;
+        s0[j] = dir(fa0);
+        m0[j] = fr.breakaway_margin(s0[j], fa0, fl0);
+        let fl1 = e.l1[j] - kx[j];
+        let fa1 = e.fm[j] + fl1;
+        s1[j] = dir(fa1);
+        m1[j] = fr.breakaway_margin(s1[j], fa1, fl1);
+        let m0s = fr.breakaway_margin(s1[j], fa0, fl0);
+        bracket[j] = Bracket::new(t0[j], m0s, h, m1[j]);
+        // the scalar path's tests as written there (NaN takes the same side)
+        at_once[j] = m0[j] > zero;
+        holds[j] = m1[j] <= zero;
+        locate[j] = !at_once[j] & !holds[j];
+    }
+    if locate.iter().any(|&l| l) {
+        for _ in 0..LOCATE_ITERATIONS {
+            for j in 0..W {
+                let fr = e.friction(j);
+                bracket[j] = breakaway_step(&fr, s1[j], e.fm[j], kx[j], e.l0[j], c1[j], c2[j], h, bracket[j]);
+            }
+        }
+    }
+    // The slide from the breakaway (at t0, or located) to the end.
+    let (mut xo, mut vo) = (z, z);
+    for j in 0..W {
+        let (a, fr) = (e.actuator(j), e.friction(j));
+        let (l0, lm, l1) = (e.l0[j], e.lm[j], e.l1[j]);
+        let (tb, sd) = if at_once[j] {
+            (t0[j], s0[j])
+        } else {
+            (bracket[j].hi, s1[j])
+        };
+        let hold = !at_once[j] & holds[j];
+        // slide_step on the stage loads from the start, slide_from (the loads on the
+        // quadratic) from a later time
+        let from_start = tb == zero;
+        let later = loads_from(l0, c1[j], c2[j], tb, h, h);
+        let (la, lmid, lb, step) = if from_start { (l0, lm, l1, h) } else { later };
+        let (xb, vb) = slide_step(&a, &fr, sd, xr[j], zero, e.fm[j], la, lmid, lb, step);
+        let slides_on = moving[j] & (s[j] * e.v1[j] > zero);
+        xo[j] = if slides_on {
+            e.x1[j]
+        } else if hold {
+            xr[j]
+        } else {
+            xb
+        };
+        vo[j] = if slides_on {
+            e.v1[j]
+        } else if hold {
+            zero
+        } else if sd * vb > zero {
+            vb
+        } else {
+            zero
+        };
+    }
+    (xo, vo, handled)
 }
 
 /// [`substep`] for the substeps without an event, written without branches so that a
@@ -1142,6 +1447,85 @@ mod tests {
                 seen[0], seen[1], seen[2], seen[3]
             );
             assert!(seen.iter().all(|&n| n > 1000), "{seen:?}");
+        }
+    }
+
+    /// The lockstep event path is the scalar one to the bit on every lane it handles,
+    /// whatever shares its lanes: random event substeps (stops, stops with a breakaway
+    /// at once or later, breakaways from rest, and the load reversals it hands back) in
+    /// groups of 8, the last group padded with copies of its first lane.
+    #[test]
+    fn the_lockstep_event_path_is_the_scalar_one_to_the_bit() {
+        fn check<T: Real>() -> [u32; 3] {
+            const W: usize = 8;
+            let h = T::c(5e-4);
+            let bits = |p: (T, T)| (p.0.to_f64().unwrap().to_bits(), p.1.to_f64().unwrap().to_bits());
+            // counts: lanes handled from a slide, handled from rest, handed back
+            let mut seen = [0u32; 3];
+            let mut lanes = EventLanes::<T, W>::zeroed();
+            let mut expect = Vec::new();
+            let flush =
+                |lanes: &mut EventLanes<T, W>, expect: &mut Vec<((T, T), bool)>, seen: &mut [u32; 3]| {
+                    for j in expect.len()..W {
+                        lanes.copy_lane(0, j);
+                    }
+                    let (xo, vo, handled) = substep_after_slide_lanes(lanes, h);
+                    for (j, &(want, moving)) in expect.iter().enumerate() {
+                        if handled[j] {
+                            assert_eq!(
+                                bits((xo[j], vo[j])),
+                                bits(want),
+                                "lane {j}: {:?} vs {want:?}",
+                                (xo[j], vo[j])
+                            );
+                            seen[usize::from(!moving)] += 1;
+                        } else {
+                            assert!(moving, "only a slide's load reversal is handed back");
+                            seen[2] += 1;
+                        }
+                    }
+                    expect.clear();
+                };
+            for case in 0..200_000u32 {
+                let (a, fr, x, v, fm, l0, lm, l1) = random_substep::<T>(31, case);
+                let (_, _, event, x1, v1) = substep_without_event(&a, &fr, x, v, fm, l0, lm, l1, h);
+                if !event {
+                    continue;
+                }
+                let want = substep_after_slide(&a, &fr, x, v, fm, l0, lm, l1, h, (x1, v1));
+                lanes.set(expect.len(), &a, &fr, x, v, fm, [l0, lm, l1], (x1, v1));
+                expect.push((want, v != T::zero()));
+                if expect.len() == W {
+                    flush(&mut lanes, &mut expect, &mut seen);
+                }
+            }
+            // a last, partial group
+            if expect.is_empty() {
+                lanes.set(
+                    0,
+                    &Actuator {
+                        m: T::c(1.0),
+                        b: T::zero(),
+                        k: T::zero(),
+                        f_max: T::zero(),
+                    },
+                    &Friction::none(),
+                    T::zero(),
+                    T::zero(),
+                    T::zero(),
+                    [T::zero(); 3],
+                    (T::zero(), T::zero()),
+                );
+            }
+            flush(&mut lanes, &mut expect, &mut seen);
+            seen
+        }
+        for seen in [check::<f32>(), check::<f64>()] {
+            eprintln!(
+                "handled from a slide {}, from rest {}, handed back {}",
+                seen[0], seen[1], seen[2]
+            );
+            assert!(seen.iter().all(|&n| n > 100), "{seen:?}");
         }
     }
 
