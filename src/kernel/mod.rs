@@ -574,35 +574,46 @@ impl<T: Real, const N: usize> Block<T, N> {
     fn accumulate(&mut self, k: usize) {
         let snap = &self.last;
         let first = k == 0;
+        // Branch-free (a dead lane keeps its sums by a select), so that the lane loop
+        // vectorises; a live lane's operations are those of the plain sums.
+        let (k32, zero) = (k as u32, T::zero());
         for j in 0..N {
-            if !self.alive[j] {
-                continue;
-            }
+            let live = self.alive[j];
+            let keep = |old: T, new: T| if live { new } else { old };
             let e = snap.e[j];
-            self.sum_abs_e[j] = self.sum_abs_e[j] + e.abs();
-            self.sum_sq_e[j] = self.sum_sq_e[j] + e * e;
-            self.max_e[j] = self.max_e[j].max(e);
-            self.min_e[j] = self.min_e[j].min(e);
+            self.sum_abs_e[j] = keep(self.sum_abs_e[j], self.sum_abs_e[j] + e.abs());
+            self.sum_sq_e[j] = keep(self.sum_sq_e[j], self.sum_sq_e[j] + e * e);
+            self.max_e[j] = keep(self.max_e[j], self.max_e[j].max(e));
+            self.min_e[j] = keep(self.min_e[j], self.min_e[j].min(e));
             let p = snap.power[j];
-            self.sum_power[j] = self.sum_power[j] + p;
-            self.max_power[j] = self.max_power[j].max(p);
+            self.sum_power[j] = keep(self.sum_power[j], self.sum_power[j] + p);
+            self.max_power[j] = keep(self.max_power[j], self.max_power[j].max(p));
             let d = snap.duty[j];
-            if !first {
-                self.sum_abs_dd[j] = self.sum_abs_dd[j] + (d - self.prev_duty[j]).abs();
-                self.reversals[j] += (d * self.prev_duty[j] < T::zero()) as u32;
-            }
-            self.prev_duty[j] = d;
-            self.saturated[j] += (snap.unsaturated[j].abs() > T::c(1.0)) as u32;
+            let later = live & !first;
+            self.sum_abs_dd[j] = if later {
+                self.sum_abs_dd[j] + (d - self.prev_duty[j]).abs()
+            } else {
+                self.sum_abs_dd[j]
+            };
+            self.reversals[j] += (later & (d * self.prev_duty[j] < zero)) as u32;
+            self.prev_duty[j] = keep(self.prev_duty[j], d);
+            self.saturated[j] += (live & (snap.unsaturated[j].abs() > T::c(1.0))) as u32;
             let a = snap.s_true[j].abs();
-            if self.reach_step[j] == NOT_REACHED && a <= self.band {
-                self.reach_step[j] = k as u32;
-            }
-            if self.reach_step[j] != NOT_REACHED {
-                self.max_s_after[j] = self.max_s_after[j].max(a);
-                if k as u32 >= self.reach_step[j] + self.settle_steps {
-                    self.max_s_settled[j] = self.max_s_settled[j].max(a);
-                }
-            }
+            let reaches = live & (self.reach_step[j] == NOT_REACHED) & (a <= self.band);
+            self.reach_step[j] = if reaches { k32 } else { self.reach_step[j] };
+            let reached = live & (self.reach_step[j] != NOT_REACHED);
+            self.max_s_after[j] = if reached {
+                self.max_s_after[j].max(a)
+            } else {
+                self.max_s_after[j]
+            };
+            // wrapping: the sum is only read where the band was reached
+            let settled = reached & (k32 >= self.reach_step[j].wrapping_add(self.settle_steps));
+            self.max_s_settled[j] = if settled {
+                self.max_s_settled[j].max(a)
+            } else {
+                self.max_s_settled[j]
+            };
         }
         for (l, acc) in self.acc.iter_mut().enumerate() {
             if !self.alive[6 * l] {
