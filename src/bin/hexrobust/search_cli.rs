@@ -7,6 +7,7 @@ use anyhow::Result;
 use hexrobust::analysis::montecarlo::{self, Row};
 use hexrobust::analysis::{rare, worst_case};
 use hexrobust::engine::BackendChoice;
+use hexrobust::model::trajectory::Setpoints;
 use hexrobust::report;
 use hexrobust::study::uncertainty::{MonteCarlo, Spec};
 use hexrobust::study::Study;
@@ -89,6 +90,66 @@ pub struct RareArgs {
     plain: Option<u64>,
     #[command(flatten)]
     common: Common,
+}
+
+/// What both searches start from: the study with its box, the spec, the controllers
+/// and the path's set-points, each checked against the arguments.
+struct Search {
+    study: Study,
+    mc: MonteCarlo,
+    spec: Spec,
+    controllers: Vec<usize>,
+    setpoints: Setpoints,
+}
+
+impl Search {
+    fn new(file: &Path, common: &Common, spec: Option<&str>, controllers: &[String]) -> Result<Search> {
+        let (study, mc) = load(file, common)?;
+        let spec = pick_spec(file, &mc, spec)?;
+        let controllers = pick_controllers(file, &study, controllers)?;
+        let setpoints = setpoints_for(&study, common.duration_s)?;
+        Ok(Search {
+            study,
+            mc,
+            spec,
+            controllers,
+            setpoints,
+        })
+    }
+
+    /// `--out`, or `reports/<study name>-<kind>`.
+    fn out(&self, common: &Common, kind: &str) -> PathBuf {
+        common
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-{kind}", self.study.name)))
+    }
+}
+
+/// Prints a written search report: its `summary.json` as written (provenance
+/// included) under `--json`, else the table and a line with the runs, the engine, the
+/// time and where the page is.
+fn print_done(
+    json: bool,
+    out: &Path,
+    table: impl FnOnce() -> String,
+    runs: u64,
+    engine: &str,
+    seconds: f64,
+) -> Result<()> {
+    if json {
+        say!(
+            "{}",
+            std::fs::read_to_string(out.join("summary.json"))?.trim_end()
+        );
+        return Ok(());
+    }
+    say!("{}", table().trim_end());
+    say!(
+        "{runs} runs on {engine} in {seconds:.1} s; report written to {}",
+        out.join("report.html").display()
+    );
+    Ok(())
 }
 
 fn load(study: &Path, common: &Common) -> Result<(Study, MonteCarlo)> {
@@ -175,10 +236,7 @@ fn sample_of(dir: &Path, s: &Study, mc: &MonteCarlo) -> Result<(Vec<Row>, u64)> 
 }
 
 pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
-    let (s, mc) = load(file, &a.common)?;
-    let spec = pick_spec(file, &mc, a.spec.as_deref())?;
-    let controllers = pick_controllers(file, &s, &a.controllers)?;
-    let sp = setpoints_for(&s, a.common.duration_s)?;
+    let search = Search::new(file, &a.common, a.spec.as_deref(), &a.controllers)?;
     let settings = worst_case::Settings {
         population: a.population,
         generations: a.generations,
@@ -187,11 +245,7 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
         ..worst_case::Settings::default()
     };
     settings.check().map_err(|e| usage(format!("--{e}")))?;
-    let out = a
-        .common
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-worst", s.name)));
+    let out = search.out(&a.common, "worst");
     if let Some(d) = &a.against {
         let same = |p: &Path| p.canonicalize().ok();
         if same(d).is_some() && same(d) == same(&out) {
@@ -203,17 +257,17 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
     }
     let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
     let sample = match &a.against {
-        Some(d) => Some((sample_of(d, &s, &mc)?, d.as_path())),
+        Some(d) => Some((sample_of(d, &search.study, &search.mc)?, d.as_path())),
         None => None,
     };
     let backend = crate::mc_cli::decide_backend(a.common.backend, a.common.adapter.as_deref());
     let mut bar = Bar::new(a.common.json);
     let done = report::worst_case::run_and_write(
-        &s,
-        &mc,
-        &sp,
-        &spec,
-        &controllers,
+        &search.study,
+        &search.mc,
+        &search.setpoints,
+        &search.spec,
+        &search.controllers,
         &settings,
         sample.as_ref().map(|((r, n), d)| (r.as_slice(), *n, *d)),
         backend,
@@ -222,28 +276,19 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
         |p| bar.show(&p),
     )?;
     drop(bar);
-    if a.common.json {
-        // the file as written, its provenance included
-        let written = done.out.join("summary.json");
-        say!("{}", std::fs::read_to_string(&written)?.trim_end());
-        return Ok(());
-    }
-    say!("{}", report::worst_case::table(&s, &done.summary).trim_end());
-    say!(
-        "{} runs on {} in {:.1} s; report written to {}",
-        done.summary.results.iter().map(|r| r.found.runs).sum::<u64>(),
-        done.summary.run.engine,
-        done.summary.run.seconds,
-        done.out.join("report.html").display()
-    );
-    Ok(())
+    let sm = &done.summary;
+    print_done(
+        a.common.json,
+        &done.out,
+        || report::worst_case::table(&search.study, sm),
+        sm.results.iter().map(|r| r.found.runs).sum::<u64>(),
+        &sm.run.engine,
+        sm.run.seconds,
+    )
 }
 
 pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
-    let (s, mc) = load(file, &a.common)?;
-    let spec = pick_spec(file, &mc, a.spec.as_deref())?;
-    let controllers = pick_controllers(file, &s, &a.controllers)?;
-    let sp = setpoints_for(&s, a.common.duration_s)?;
+    let search = Search::new(file, &a.common, a.spec.as_deref(), &a.controllers)?;
     let settings = rare::Settings {
         per_level: a.per_level,
         p0: a.p0,
@@ -255,20 +300,16 @@ pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
     if a.plain == Some(0) {
         return Err(usage("--plain 0: give the number of plain instances, at least 1"));
     }
-    let out = a
-        .common
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-rare", s.name)));
+    let out = search.out(&a.common, "rare");
     let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
     let backend = crate::mc_cli::decide_backend(a.common.backend, a.common.adapter.as_deref());
     let mut bar = Bar::new(a.common.json);
     let done = report::rare::run_and_write(
-        &s,
-        &mc,
-        &sp,
-        &spec,
-        &controllers,
+        &search.study,
+        &search.mc,
+        &search.setpoints,
+        &search.spec,
+        &search.controllers,
         &settings,
         a.plain,
         backend,
@@ -280,24 +321,14 @@ pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
     for n in &done.notices {
         warn!("{n}");
     }
-    if a.common.json {
-        // the file as written, its provenance included
-        let written = done.out.join("summary.json");
-        say!("{}", std::fs::read_to_string(&written)?.trim_end());
-        return Ok(());
-    }
-    say!("{}", report::rare::table(&s, &done.summary).trim_end());
-    say!(
-        "{} runs on {} in {:.1} s; report written to {}",
-        done.summary
-            .results
-            .iter()
-            .map(|r| r.subset.runs as u64)
-            .sum::<u64>()
-            + done.summary.plain_instances.unwrap_or(0) * s.controllers.len() as u64,
-        done.summary.run.engine,
-        done.summary.run.seconds,
-        done.out.join("report.html").display()
-    );
-    Ok(())
+    let sm = &done.summary;
+    let plain_runs = sm.plain_instances.unwrap_or(0) * search.study.controllers.len() as u64;
+    print_done(
+        a.common.json,
+        &done.out,
+        || report::rare::table(&search.study, sm),
+        sm.results.iter().map(|r| r.subset.runs as u64).sum::<u64>() + plain_runs,
+        &sm.run.engine,
+        sm.run.seconds,
+    )
 }
