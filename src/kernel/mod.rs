@@ -30,7 +30,7 @@ pub mod metrics;
 
 use crate::kernel::metrics::{Accumulator, RunMetrics};
 use crate::model::controller::{ControlLaw, Controller, ControllerState, Observation};
-use crate::model::friction::{self, EventLanes, Friction, FrictionParams};
+use crate::model::friction::{self, EventLanes, Friction, FrictionLanes, FrictionParams};
 use crate::model::geometry::{Geometry, Joints};
 use crate::model::kinematics::{self, FkOptions, Pose};
 use crate::model::linalg::solve6;
@@ -305,11 +305,7 @@ pub struct Block<T: Real, const N: usize> {
     rot_c: [T; N],
     rot_s: [T; N],
     // friction ([`Friction`]) by lane, and whether any lane has any
-    f_c: [T; N],
-    f_sc: [T; N],
-    inv_vs: [T; N],
-    c_drive: [T; N],
-    c_back: [T; N],
+    fr: FrictionLanes<T, N>,
     /// Lanes without any friction (they step as the frictionless plant).
     friction_none: [bool; N],
     friction_any: bool,
@@ -419,11 +415,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             phase: std::array::from_fn(|j| dist(j).phase_rad),
             rot_c: std::array::from_fn(|j| dist(j).rot_c),
             rot_s: std::array::from_fn(|j| dist(j).rot_s),
-            f_c: fric.map(|f| f.f_c),
-            f_sc: fric.map(|f| f.f_sc),
-            inv_vs: fric.map(|f| f.inv_vs),
-            c_drive: fric.map(|f| f.c_drive),
-            c_back: fric.map(|f| f.c_back),
+            fr: FrictionLanes::from_fn(|j| fric[j]),
             friction_none: fric.map(|f| f.is_none()),
             friction_any: fric.iter().any(|f| !f.is_none()),
             payload: lane(&|j| inst(j).payload_kg),
@@ -725,13 +717,7 @@ impl<T: Real, const N: usize> Block<T, N> {
     /// Lane `j`'s friction.
     #[inline(always)]
     fn friction(&self, j: usize) -> Friction<T> {
-        Friction {
-            f_c: self.f_c[j],
-            f_sc: self.f_sc[j],
-            inv_vs: self.inv_vs[j],
-            c_drive: self.c_drive[j],
-            c_back: self.c_back[j],
-        }
+        self.fr.at(j)
     }
 
     /// Step 5 when some lane has friction: the arithmetic of

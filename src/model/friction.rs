@@ -448,6 +448,53 @@ impl<T: Real> Friction<T> {
     }
 }
 
+/// Lanes' [`Friction`] side by side (structure of arrays), as the kernels keep it so
+/// that a loop over lanes reads each parameter as a vector.
+#[derive(Clone, Copy, Debug)]
+pub struct FrictionLanes<T, const W: usize> {
+    pub f_c: [T; W],
+    pub f_sc: [T; W],
+    pub inv_vs: [T; W],
+    pub c_drive: [T; W],
+    pub c_back: [T; W],
+}
+
+impl<T: Real, const W: usize> FrictionLanes<T, W> {
+    /// Lane `j` of `each`.
+    pub fn from_fn(each: impl Fn(usize) -> Friction<T>) -> Self {
+        let all: [Friction<T>; W] = std::array::from_fn(each);
+        FrictionLanes {
+            f_c: all.map(|f| f.f_c),
+            f_sc: all.map(|f| f.f_sc),
+            inv_vs: all.map(|f| f.inv_vs),
+            c_drive: all.map(|f| f.c_drive),
+            c_back: all.map(|f| f.c_back),
+        }
+    }
+
+    /// Lane `j`'s friction.
+    #[inline(always)]
+    pub fn at(&self, j: usize) -> Friction<T> {
+        Friction {
+            f_c: self.f_c[j],
+            f_sc: self.f_sc[j],
+            inv_vs: self.inv_vs[j],
+            c_drive: self.c_drive[j],
+            c_back: self.c_back[j],
+        }
+    }
+
+    /// Sets lane `j`'s friction.
+    #[inline(always)]
+    pub fn set(&mut self, j: usize, fr: &Friction<T>) {
+        self.f_c[j] = fr.f_c;
+        self.f_sc[j] = fr.f_sc;
+        self.inv_vs[j] = fr.inv_vs;
+        self.c_drive[j] = fr.c_drive;
+        self.c_back[j] = fr.c_back;
+    }
+}
+
 /// The load at the fraction `u` of a substep, on the quadratic through the stage values
 /// `l0`, `lm`, `l1`: `l0 + u (c1 + u c2)` with `c1 = 4 lm − 3 l0 − l1`,
 /// `c2 = 2 (l0 + l1) − 4 lm` (the caller computes `c1`, `c2` once per substep, from the
@@ -916,11 +963,7 @@ pub struct EventLanes<T, const W: usize> {
     pub m: [T; W],
     pub b: [T; W],
     pub k: [T; W],
-    pub f_c: [T; W],
-    pub f_sc: [T; W],
-    pub inv_vs: [T; W],
-    pub c_drive: [T; W],
-    pub c_back: [T; W],
+    pub fr: FrictionLanes<T, W>,
     pub x: [T; W],
     pub v: [T; W],
     pub fm: [T; W],
@@ -939,11 +982,7 @@ impl<T: Real, const W: usize> EventLanes<T, W> {
             m: z,
             b: z,
             k: z,
-            f_c: z,
-            f_sc: z,
-            inv_vs: z,
-            c_drive: z,
-            c_back: z,
+            fr: FrictionLanes::from_fn(|_| Friction::none()),
             x: z,
             v: z,
             fm: z,
@@ -972,11 +1011,7 @@ impl<T: Real, const W: usize> EventLanes<T, W> {
         self.m[j] = a.m;
         self.b[j] = a.b;
         self.k[j] = a.k;
-        self.f_c[j] = fr.f_c;
-        self.f_sc[j] = fr.f_sc;
-        self.inv_vs[j] = fr.inv_vs;
-        self.c_drive[j] = fr.c_drive;
-        self.c_back[j] = fr.c_back;
+        self.fr.set(j, fr);
         self.x[j] = x;
         self.v[j] = v;
         self.fm[j] = fm;
@@ -991,11 +1026,11 @@ impl<T: Real, const W: usize> EventLanes<T, W> {
             &mut self.m,
             &mut self.b,
             &mut self.k,
-            &mut self.f_c,
-            &mut self.f_sc,
-            &mut self.inv_vs,
-            &mut self.c_drive,
-            &mut self.c_back,
+            &mut self.fr.f_c,
+            &mut self.fr.f_sc,
+            &mut self.fr.inv_vs,
+            &mut self.fr.c_drive,
+            &mut self.fr.c_back,
             &mut self.x,
             &mut self.v,
             &mut self.fm,
@@ -1022,13 +1057,7 @@ impl<T: Real, const W: usize> EventLanes<T, W> {
 
     #[inline(always)]
     fn friction(&self, j: usize) -> Friction<T> {
-        Friction {
-            f_c: self.f_c[j],
-            f_sc: self.f_sc[j],
-            inv_vs: self.inv_vs[j],
-            c_drive: self.c_drive[j],
-            c_back: self.c_back[j],
-        }
+        self.fr.at(j)
     }
 }
 
