@@ -121,6 +121,12 @@
 //! the held leg load and `O(h³)` for the disturbance. A substep with no event is one RK4
 //! step on the stage values, as in the frictionless plant.
 //!
+//! The same scheme has three forms that give the same bits: [`substep`], the plain
+//! one (and the shader's); [`substep_without_event`], the substeps without an event
+//! written without branches, which the CPU kernel runs on every lane; and
+//! [`substep_after_slide_lanes`], the event path on a group of lanes in lockstep, its
+//! branches as selects, which the CPU kernel runs on the lanes the fast path hands on.
+//!
 //! Why event location and not a Karnopp band: a Karnopp model sticks the leg while `|v|`
 //! is inside a band `Δv` that must be wider than one step's velocity change (`|v̇| h`),
 //! so it ties the model to the step, lets the leg creep inside the band and makes the
@@ -460,7 +466,7 @@ pub struct FrictionLanes<T, const W: usize> {
 }
 
 impl<T: Real, const W: usize> FrictionLanes<T, W> {
-    /// Lane `j` of `each`.
+    /// Lane `j` holds `each(j)`.
     pub fn from_fn(each: impl Fn(usize) -> Friction<T>) -> Self {
         let all: [Friction<T>; W] = std::array::from_fn(each);
         FrictionLanes {
