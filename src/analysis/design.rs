@@ -15,7 +15,7 @@
 //! ([`search_box`]).
 
 use crate::analysis::montecarlo::{metric_index, ControllerRow, McError};
-use crate::engine::{self, BackendChoice, CpuBackend};
+use crate::engine::{self, BackendChoice};
 use crate::model::trajectory::Setpoints;
 use crate::study::uncertainty::{MonteCarlo, Spec};
 use crate::study::Study;
@@ -84,12 +84,8 @@ impl<'a> Evaluator<'a> {
             let run = study.run_spec(&study.controllers[c]);
             let (b, notice) = selector.backend(&run, sp)?;
             notices.extend(notice);
-            let fallback = (choice == BackendChoice::Auto).then(|| {
-                let (run, sp) = (run.clone(), sp.clone());
-                Box::new(move || Box::new(CpuBackend::new(&run, &sp, 0)) as Box<dyn engine::Backend>)
-                    as Box<dyn Fn() -> Box<dyn engine::Backend>>
-            });
-            backends.push(engine::Fallible::new(b, fallback));
+            // owned: the evaluator's backends outlive this loop's run spec
+            backends.push(engine::Fallible::cpu_under_auto(b, choice, run, sp.clone()));
         }
         notices.dedup();
         Ok(Evaluator {

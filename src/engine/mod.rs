@@ -16,6 +16,7 @@ use crate::kernel::metrics::RunMetrics;
 use crate::kernel::{self, InstanceSpec, RunSpec};
 use crate::model::trajectory::Setpoints;
 use rayon::prelude::*;
+use std::borrow::Borrow;
 use std::sync::Arc;
 
 /// Lanes per CPU block: 8 instances × 6 legs, stepped together.
@@ -404,15 +405,17 @@ impl<'a> Fallible<'a> {
         }
     }
 
-    /// `backend` with the CPU as its fall-back when `choice` is `Auto`.
-    pub fn cpu_under_auto(
-        backend: Box<dyn Backend>,
-        choice: BackendChoice,
-        run: &'a RunSpec,
-        sp: &'a Setpoints,
-    ) -> Self {
+    /// `backend` with the CPU as its fall-back when `choice` is `Auto`: the fall-back
+    /// runs `run` over `sp`, borrowed (`&RunSpec`, `&Setpoints`) or owned where the
+    /// backend must outlive them.
+    pub fn cpu_under_auto<R, S>(backend: Box<dyn Backend>, choice: BackendChoice, run: R, sp: S) -> Self
+    where
+        R: Borrow<RunSpec> + 'a,
+        S: Borrow<Setpoints> + 'a,
+    {
         let fallback = (choice == BackendChoice::Auto).then(|| {
-            Box::new(move || Box::new(CpuBackend::new(run, sp, 0)) as Box<dyn Backend>) as Box<dyn Fn() -> _>
+            Box::new(move || Box::new(CpuBackend::new(run.borrow(), sp.borrow(), 0)) as Box<dyn Backend>)
+                as Box<dyn Fn() -> _>
         });
         Fallible::new(backend, fallback)
     }
