@@ -827,13 +827,13 @@ impl<T: Real, const N: usize> Block<T, N> {
                         slots[queued] = j;
                         queued += 1;
                         if queued == EVENT_LANES {
-                            self.events_in_lockstep(&mut group, &slots, queued, h, &mut xn, &mut vn);
+                            Self::events_in_lockstep(&mut group, &slots, queued, h, &mut xn, &mut vn);
                             queued = 0;
                         }
                     }
                 }
                 if queued > 0 {
-                    self.events_in_lockstep(&mut group, &slots, queued, h, &mut xn, &mut vn);
+                    Self::events_in_lockstep(&mut group, &slots, queued, h, &mut xn, &mut vn);
                 }
                 T::profile_phase(Phase::Plant);
             }
@@ -852,11 +852,9 @@ impl<T: Real, const N: usize> Block<T, N> {
 
     /// The event substeps of the `queued` lanes `slots[..queued]` of `group`, by
     /// [`friction::substep_after_slide_lanes`] (the unused lanes padded with the first
-    /// one); a lane it hands back (its thread load reverses) takes
-    /// [`friction::substep_after_slide`]. Either way the numbers are the scalar path's.
+    /// one): the scalar path's numbers on every lane.
     #[inline(always)]
     fn events_in_lockstep(
-        &self,
         group: &mut EventLanes<T, EVENT_LANES>,
         slots: &[usize; EVENT_LANES],
         queued: usize,
@@ -867,30 +865,9 @@ impl<T: Real, const N: usize> Block<T, N> {
         for j in queued..EVENT_LANES {
             group.copy_lane(0, j);
         }
-        let (xo, vo, handled) = friction::substep_after_slide_lanes(group, h);
+        let (xo, vo, _) = friction::substep_after_slide_lanes(group, h);
         for (q, &j) in slots[..queued].iter().enumerate() {
-            (xn[j], vn[j]) = if handled[q] {
-                (xo[q], vo[q])
-            } else {
-                let act = Actuator {
-                    m: group.m[q],
-                    b: group.b[q],
-                    k: group.k[q],
-                    f_max: self.f_max[j],
-                };
-                friction::substep_after_slide(
-                    &act,
-                    &self.friction(j),
-                    group.x[q],
-                    group.v[q],
-                    group.fm[q],
-                    group.l0[q],
-                    group.lm[q],
-                    group.l1[q],
-                    h,
-                    (group.x1[q], group.v1[q]),
-                )
-            };
+            (xn[j], vn[j]) = (xo[q], vo[q]);
         }
     }
 

@@ -1071,10 +1071,10 @@ impl<T: Real, const W: usize> EventLanes<T, W> {
 /// every branch of the scalar code becomes a select, and each iterative part (the
 /// stop's Newton steps, the breakaway's Illinois iterations) is a loop over the lanes
 /// inside the loop over iterations, so that each lane loop has no branch and
-/// vectorises. Returns `(x, v, handled)`: where `handled` is true, `(x, v)` is
-/// [`substep_after_slide`]'s result to the bit (the same operations on the same
-/// values). The lanes whose thread load reverses over the slide are not handled (the
-/// caller takes [`substep_after_slide`] for them: locating the reversal takes an RK4
+/// vectorises. Returns `(x, v, handled)`: `(x, v)` is [`substep_after_slide`]'s result
+/// to the bit on every lane (the same operations on the same values); `handled` is
+/// false on the lanes whose thread load reverses over the slide, which take
+/// [`substep_after_slide`] itself after the group (locating the reversal takes an RK4
 /// step per iteration, and it is rare). The breakaway's iterations run only when a lane
 /// needs them.
 #[inline(always)]
@@ -1182,6 +1182,20 @@ pub fn substep_after_slide_lanes<T: Real, const W: usize>(
         } else {
             zero
         };
+    }
+    for j in (0..W).filter(|&j| !handled[j]) {
+        (xo[j], vo[j]) = substep_after_slide(
+            &e.actuator(j),
+            &e.friction(j),
+            e.x[j],
+            e.v[j],
+            e.fm[j],
+            e.l0[j],
+            e.lm[j],
+            e.l1[j],
+            h,
+            (e.x1[j], e.v1[j]),
+        );
     }
     (xo, vo, handled)
 }
