@@ -26,7 +26,6 @@ use super::ReportError;
 use crate::study::{Study, StudyPath};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 /// The layout version of every `summary.json` and `sweep.json` (see the module docs
 /// for when each part changes).
@@ -86,9 +85,7 @@ pub fn study_sha256(study: &Study) -> String {
 }
 
 /// SHA-256 of `bytes`, lower-case hex.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
-}
+pub use crate::study::sha256_hex;
 
 /// The time a file is stamped with: `SOURCE_DATE_EPOCH` when set, else now; an
 /// unusable `SOURCE_DATE_EPOCH` is an error that says what to give.

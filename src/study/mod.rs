@@ -20,7 +20,6 @@ use crate::model::plant::Actuator;
 use crate::model::trajectory::{self, InspectionPath, PathError, PoseSpline, Setpoints, Trajectory};
 pub use controllers::{NamedController, RawController, RawControllers};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// A study file that cannot be used.
@@ -733,7 +732,7 @@ impl Study {
                 )
             });
             match read.and_then(|text| {
-                let sha256 = Sha256::digest(text.as_bytes()).iter().map(|b| format!("{b:02x}")).collect();
+                let sha256 = sha256_hex(text.as_bytes());
                 trajectory::read_pose_csv(&text)
                     .map(|spline| (spline, sha256))
                     .map_err(|e| (format!("{}: {e}", file.display()), e.fix()))
@@ -1218,6 +1217,13 @@ impl Study {
 }
 
 pub use crate::model::trajectory::MAX_CONTROL_STEPS;
+
+/// SHA-256 of `bytes`, lower-case hex (a CSV path's text here; the report's
+/// provenance hashes the resolved study with it).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
 
 /// Bytes one control step of the path takes in memory: the set-points (`x_d`, `v_d`,
 /// `a_d`, `load_per_kg` and the pose, 5 × 6 `f64`) and their packed copy for the
