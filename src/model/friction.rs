@@ -1084,7 +1084,9 @@ pub fn substep_after_slide_lanes<T: Real, const W: usize>(
 ) -> ([T; W], [T; W], [bool; W]) {
     let zero = T::zero();
     let z = [zero; W];
-    let (mut c1, mut c2, mut s, mut tau) = (z, z, z, z);
+    let (mut c1, mut c2, mut s) = (z, z, z);
+    // every slide here runs from the substep's start: locate_stop's `h − ta`, `ta = 0`
+    let tau = h - zero;
     let (mut f0, mut q1, mut q2, mut q3) = (z, z, z, z);
     let mut root = [(zero, zero, zero); W];
     let mut moving = [false; W];
@@ -1100,10 +1102,9 @@ pub fn substep_after_slide_lanes<T: Real, const W: usize>(
         let fl1 = e.l1[j] - a.k * x1;
         let loaded = (fr.c_drive > zero) | (fr.c_back > zero);
         handled[j] = !(moving[j] & loaded & ((fl0 > zero) != (fl1 > zero)));
-        tau[j] = h - zero;
         let acc_a = slide_accel(&a, &fr, s[j], x, v, e.fm[j], interp(l0, c1[j], c2[j], zero / h));
         let acc_1 = slide_accel(&a, &fr, s[j], x1, v1, e.fm[j], l1_of(l0, c1[j], c2[j]));
-        let (p1, p2, p3) = hermite_cubic(v, v1, acc_a, acc_1, tau[j]);
+        let (p1, p2, p3) = hermite_cubic(v, v1, acc_a, acc_1, tau);
         (f0[j], q1[j], q2[j], q3[j]) = (s[j] * v, s[j] * p1, s[j] * p2, s[j] * p3);
         root[j] = cubic_start(f0[j], s[j] * v1);
     }
@@ -1119,7 +1120,7 @@ pub fn substep_after_slide_lanes<T: Real, const W: usize>(
     let (mut at_once, mut holds, mut locate) = ([false; W], [false; W], [false; W]);
     for j in 0..W {
         let (a, fr) = (e.actuator(j), e.friction(j));
-        let t = zero + root[j].0 * tau[j];
+        let t = zero + root[j].0 * tau;
         let (xt, _) = slide_from(
             &a, &fr, s[j], e.x[j], e.v[j], e.fm[j], e.l0[j], c1[j], c2[j], zero, t, h,
         );

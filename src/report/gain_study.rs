@@ -1880,11 +1880,8 @@ fn points_csv(path: &Path, s: &Summary, run: &StudyRun) -> Result<Vec<u8>, Repor
     let mut grid = (0..run.points.len()).filter(|&k| !run.points[k].point.reference);
     let mut refs = (0..run.points.len()).filter(|&k| run.points[k].point.reference);
     for r in &mut rows {
-        let k = if r[0] == ("role", "grid".to_string()) {
-            grid.next()
-        } else {
-            refs.next()
-        };
+        let grid_row = r.iter().any(|(c, v)| *c == "role" && v == "grid");
+        let k = if grid_row { grid.next() } else { refs.next() };
         let k = k.ok_or_else(|| ReportError::Results {
             message: "points.csv: the summary has more points than the run".into(),
         })?;
