@@ -378,7 +378,14 @@ fn exit_code(e: &anyhow::Error) -> i32 {
 }
 
 fn main() {
+    // First, before any thread exists: SIGINT/SIGTERM remove what the run has staged.
+    if let Err(e) = report::writer::cleanup_on_signals() {
+        warn!("notice: Ctrl-C will leave the staging directory for the next run to remove: {e}");
+    }
     let runtime_dir = quiet_vulkan_loader();
+    if let Some(d) = &runtime_dir {
+        report::writer::remove_on_signal(d);
+    }
     let code = match run(Cli::parse()) {
         Ok(()) => 0,
         Err(e) if e.is::<GateFailed>() => {
