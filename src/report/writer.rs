@@ -1234,6 +1234,16 @@ impl ReportDir {
             Kind::Missing => {}
             Kind::Dir => {
                 refuse_mount_point(&parent, &out)?;
+                let manifest = out.join(MANIFEST);
+                match Kind::of(&manifest).map_err(WriteError::io(&manifest))? {
+                    Kind::File(_) | Kind::Missing => {}
+                    other => {
+                        return Err(WriteError::InTheWay {
+                            path: manifest,
+                            what: capitalise(other.describe()),
+                        })
+                    }
+                }
                 let c = contents(&out)?;
                 if !c.foreign.is_empty() && existing == ExistingFiles::Refuse {
                     return Err(WriteError::Foreign {
@@ -1424,6 +1434,16 @@ impl OutputFile {
                 path: out.into(),
                 reason: "names a directory, not a file".into(),
                 fix: "give a file name such as trace.csv".into(),
+            });
+        }
+        if Kind::of(out).is_ok_and(|k| k == Kind::Link) {
+            // A file is replaced by renaming over it: through a link, that would
+            // replace the link's target, wherever it is.
+            let target = fs::read_link(out).unwrap_or_default();
+            return Err(WriteError::Unusable {
+                path: out.into(),
+                reason: format!("is a symbolic link (to {})", target.display()),
+                fix: "give the path of the file itself, or remove the link".into(),
             });
         }
         let Taken {

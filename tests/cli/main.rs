@@ -2,6 +2,7 @@
 //!
 //! - this file: the commands and their reports;
 //! - `safety`: what no input may do (lose a file, crash, leave a half report);
+//! - `planted`: links, FIFOs, forged journals and locks planted where the writer works;
 //! - `mutations`: valid studies mutated at random, each refused cleanly or run;
 //! - `baseline`: the recorded numbers of every study kind, unchanged;
 //! - `contract`: the conventions of every file a run writes, its schemas and its
@@ -10,6 +11,8 @@
 mod baseline;
 mod contract;
 mod mutations;
+#[cfg(unix)]
+mod planted;
 mod safety;
 mod search;
 mod sensitivity;
