@@ -103,6 +103,7 @@ impl Plan {
                 "instances.csv",
                 "shard.json",
                 "design.csv",
+                "points.csv",
                 "sweep.json",
                 "sweep.csv",
             ]),
@@ -751,10 +752,13 @@ fn files_below(dir: &Path, empty_dirs: bool) -> Result<Vec<PathBuf>> {
 /// The files a report directory's manifest lists (empty without a readable manifest;
 /// only plain relative paths count).
 fn manifest_files(dir: &Path) -> BTreeSet<PathBuf> {
-    read_regular(&dir.join(MANIFEST))
-        .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
+    read_manifest(dir)
         .map(|m| m.files.into_iter().filter(|f| is_plain_relative(f)).collect())
         .unwrap_or_default()
+}
+
+fn read_manifest(dir: &Path) -> Option<Manifest> {
+    read_regular(&dir.join(MANIFEST)).and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
 }
 
 /// What an existing destination directory holds: the report's files and the others.
@@ -844,33 +848,92 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
         .map_err(WriteError::io(path))
 }
 
-/// Exchanges two directory entries atomically, where the platform can.
-#[cfg(target_os = "linux")]
-fn exchange(a: &Path, b: &Path) -> io::Result<()> {
-    use std::ffi::CString;
-    use std::os::unix::ffi::OsStrExt;
-    let ca = CString::new(a.as_os_str().as_bytes()).map_err(io::Error::other)?;
-    let cb = CString::new(b.as_os_str().as_bytes()).map_err(io::Error::other)?;
-    // SAFETY: both are valid NUL-terminated paths; renameat2 reads them only.
-    let r = unsafe {
-        libc::renameat2(
-            libc::AT_FDCWD,
-            ca.as_ptr(),
-            libc::AT_FDCWD,
-            cb.as_ptr(),
-            libc::RENAME_EXCHANGE,
-        )
-    };
-    if r == 0 {
-        Ok(())
-    } else {
-        Err(io::Error::last_os_error())
-    }
+/// The directory a destination is in, held open from [`ReportDir::prepare`] to the
+/// install: the install's renames are made relative to it, so a parent swapped for a
+/// link to elsewhere during the run cannot redirect them, and the swap is noticed.
+struct ParentDir {
+    path: PathBuf,
+    #[cfg(unix)]
+    file: File,
 }
 
-#[cfg(not(target_os = "linux"))]
-fn exchange(_a: &Path, _b: &Path) -> io::Result<()> {
-    Err(io::Error::from(io::ErrorKind::Unsupported))
+impl ParentDir {
+    fn open(path: &Path) -> Result<ParentDir> {
+        #[cfg(unix)]
+        {
+            let mut o = OpenOptions::new();
+            o.read(true);
+            #[cfg(target_os = "linux")]
+            {
+                use std::os::unix::fs::OpenOptionsExt;
+                o.custom_flags(libc::O_DIRECTORY | libc::O_CLOEXEC);
+            }
+            let file = o.open(path).map_err(WriteError::io(path))?;
+            Ok(ParentDir {
+                path: path.to_path_buf(),
+                file,
+            })
+        }
+        #[cfg(not(unix))]
+        Ok(ParentDir { path: path.to_path_buf() })
+    }
+
+    /// Refuses to go on if the parent's path no longer leads to the directory opened.
+    fn check(&self) -> Result<()> {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::MetadataExt;
+            let same = match (self.file.metadata(), fs::metadata(&self.path)) {
+                (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+                _ => false,
+            };
+            if !same {
+                return Err(WriteError::Unusable {
+                    path: self.path.clone(),
+                    reason: "was replaced during the run: it is no longer the directory the run started in, so nothing was installed".into(),
+                    fix: "run again, and keep reports in a directory only you can write".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Exchanges (or, with `flags` 0, renames) two entries of this directory.
+    #[cfg(target_os = "linux")]
+    fn rename(&self, a: &str, b: &str, flags: libc::c_uint) -> io::Result<()> {
+        use std::ffi::CString;
+        use std::os::unix::io::AsRawFd;
+        let ca = CString::new(a).map_err(io::Error::other)?;
+        let cb = CString::new(b).map_err(io::Error::other)?;
+        let fd = self.file.as_raw_fd();
+        // SAFETY: `fd` is an open directory and both names are NUL-terminated;
+        // renameat2 reads them only.
+        let r = unsafe { libc::renameat2(fd, ca.as_ptr(), fd, cb.as_ptr(), flags) };
+        if r == 0 {
+            Ok(())
+        } else {
+            Err(io::Error::last_os_error())
+        }
+    }
+
+    /// Exchanges two entries of this directory atomically, where the platform can.
+    fn exchange(&self, a: &str, b: &str) -> io::Result<()> {
+        #[cfg(target_os = "linux")]
+        return self.rename(a, b, libc::RENAME_EXCHANGE);
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = (a, b);
+            Err(io::Error::from(io::ErrorKind::Unsupported))
+        }
+    }
+
+    /// Renames the entry `a` of this directory to `b`.
+    fn rename_to(&self, a: &str, b: &str) -> io::Result<()> {
+        #[cfg(target_os = "linux")]
+        return self.rename(a, b, 0);
+        #[cfg(not(target_os = "linux"))]
+        fs::rename(self.path.join(a), self.path.join(b))
+    }
 }
 
 // ---------------------------------------------------------------------------------
@@ -881,7 +944,7 @@ fn check_journal(journal: &Journal, trusted: &[String], staging: &Path, out: &Pa
     if journal.token.is_empty() || !trusted.iter().any(|t| *t == journal.token) {
         return Err("its token is not in the lock file of the run that wrote it".into());
     }
-    if journal.out != out {
+    if !same_destination(&journal.out, out) {
         return Err(format!("it names another destination, {}", journal.out.display()));
     }
     if let Some(p) = journal
@@ -922,6 +985,16 @@ fn check_journal(journal: &Journal, trusted: &[String], staging: &Path, out: &Pa
         }
     }
     Ok(())
+}
+
+/// Whether two spellings of a destination name the same one (the journal records the
+/// spelling of the run that wrote it; the next run may spell it differently).
+fn same_destination(a: &Path, b: &Path) -> bool {
+    let parent = |p: &Path| match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.canonicalize().ok(),
+        _ => Path::new(".").canonicalize().ok(),
+    };
+    a == b || (a.file_name() == b.file_name() && parent(a).is_some() && parent(a) == parent(b))
 }
 
 /// Installs a staged directory into `out` file by file, as its journal says: the new
@@ -1095,6 +1168,10 @@ fn remove_own(path: &Path) -> Result<()> {
     }
 }
 
+fn file_name(p: &Path) -> String {
+    p.file_name().unwrap_or_default().to_string_lossy().into_owned()
+}
+
 /// Whether `dir` is this process's working directory or one of its ancestors.
 fn holds_current_dir(dir: &Path) -> bool {
     match (std::env::current_dir(), dir.canonicalize()) {
@@ -1107,6 +1184,7 @@ fn holds_current_dir(dir: &Path) -> bool {
 /// runs left beside it cleaned up (the notices say what was repaired or left alone).
 struct Taken {
     parent: PathBuf,
+    dir: ParentDir,
     name: String,
     out: PathBuf,
     lock: Lock,
@@ -1122,6 +1200,7 @@ impl Taken {
             fix: "choose an --out whose parent can be created".into(),
         })?;
         let out = parent.join(&name);
+        let dir = ParentDir::open(&parent)?;
         let mut lock = Lock::take(&parent, &name, &out)?;
         let mut notices = Vec::new();
         if let Err(e) = clean_up(&parent, &name, &out, &lock.found, &mut notices) {
@@ -1132,6 +1211,7 @@ impl Taken {
         lock.write_tokens(false)?;
         Ok(Taken {
             parent,
+            dir,
             name,
             out,
             lock,
@@ -1190,6 +1270,8 @@ fn make_staging(
 pub struct ReportDir {
     out: PathBuf,
     staging: PathBuf,
+    dir: ParentDir,
+    name: String,
     notices: Vec<String>,
     plan: Plan,
     committed: bool,
@@ -1225,6 +1307,7 @@ impl ReportDir {
     pub fn prepare_planned(out: &Path, existing: ExistingFiles, plan: &Plan) -> Result<ReportDir> {
         let Taken {
             parent,
+            dir,
             name,
             out,
             lock,
@@ -1236,7 +1319,15 @@ impl ReportDir {
                 refuse_mount_point(&parent, &out)?;
                 let manifest = out.join(MANIFEST);
                 match Kind::of(&manifest).map_err(WriteError::io(&manifest))? {
-                    Kind::File(_) | Kind::Missing => {}
+                    Kind::Missing => {}
+                    Kind::File(_) if read_manifest(&out).is_some() => {}
+                    Kind::File(_) => {
+                        return Err(WriteError::Unusable {
+                            path: manifest,
+                            reason: "is not a manifest hexrobust can read, so it cannot tell the report's files from others".into(),
+                            fix: "remove it if the directory holds a report you want replaced, or choose another --out".into(),
+                        })
+                    }
                     other => {
                         return Err(WriteError::InTheWay {
                             path: manifest,
@@ -1275,6 +1366,8 @@ impl ReportDir {
         Ok(ReportDir {
             out,
             staging,
+            dir,
+            name,
             notices,
             plan: plan.clone(),
             committed: false,
@@ -1317,6 +1410,7 @@ impl ReportDir {
         )?;
         crash_point("staged");
         let mut list = live();
+        self.dir.check()?;
         let current = match Kind::of(&self.out).map_err(WriteError::io(&self.out))? {
             Kind::Dir => Some(contents(&self.out)?),
             Kind::Missing => None,
@@ -1329,7 +1423,10 @@ impl ReportDir {
             }
         };
         match current {
-            None => fs::rename(&self.staging, &self.out).map_err(WriteError::io(&self.out))?,
+            None => self
+                .dir
+                .rename_to(&self.staging_name(), &self.name)
+                .map_err(WriteError::io(&self.out))?,
             // A directory some process works in (this one's, for `--out .`) keeps its
             // inode: exchanging it would leave that process in a deleted directory.
             Some(c) if c.foreign.is_empty() && !holds_current_dir(&self.out) => {
@@ -1378,9 +1475,13 @@ impl ReportDir {
         Ok(files)
     }
 
+    fn staging_name(&self) -> String {
+        file_name(&self.staging)
+    }
+
     /// Replaces a destination that holds only a previous report.
     fn replace_whole(&self, old_files: &BTreeSet<PathBuf>, try_exchange: bool) -> Result<()> {
-        if try_exchange && exchange(&self.staging, &self.out).is_ok() {
+        if try_exchange && self.dir.exchange(&self.staging_name(), &self.name).is_ok() {
             crash_point("exchanged");
             // The previous report is now at the staging path. Anything that is not one
             // of its files arrived during the exchange: move it back.
@@ -1391,12 +1492,14 @@ impl ReportDir {
             }
             return remove_own(&self.staging);
         }
-        let (parent, name) = split(&self.out)?;
-        let old = sibling(&parent, &name, "old");
-        fs::rename(&self.out, &old).map_err(WriteError::io(&self.out))?;
+        let old = sibling(&self.dir.path, &self.name, "old");
+        let old_name = file_name(&old);
+        self.dir
+            .rename_to(&self.name, &old_name)
+            .map_err(WriteError::io(&self.out))?;
         crash_point("moved-aside");
-        if let Err(source) = fs::rename(&self.staging, &self.out) {
-            let _ = fs::rename(&old, &self.out);
+        if let Err(source) = self.dir.rename_to(&self.staging_name(), &self.name) {
+            let _ = self.dir.rename_to(&old_name, &self.name);
             return Err(WriteError::Io {
                 path: self.out.clone(),
                 source,
@@ -1423,6 +1526,8 @@ impl Drop for ReportDir {
 pub struct OutputFile {
     out: PathBuf,
     staging: PathBuf,
+    dir: ParentDir,
+    name: String,
     committed: bool,
     _lock: Lock,
 }
@@ -1448,6 +1553,7 @@ impl OutputFile {
         }
         let Taken {
             parent,
+            dir,
             name,
             out,
             lock,
@@ -1485,6 +1591,8 @@ impl OutputFile {
         Ok(OutputFile {
             out,
             staging,
+            dir,
+            name,
             committed: false,
             _lock: lock,
         })
@@ -1502,7 +1610,10 @@ impl OutputFile {
     pub fn commit(mut self) -> Result<()> {
         crash_point("staged");
         let mut list = live();
-        fs::rename(&self.staging, &self.out).map_err(WriteError::io(&self.out))?;
+        self.dir.check()?;
+        self.dir
+            .rename_to(&file_name(&self.staging), &self.name)
+            .map_err(WriteError::io(&self.out))?;
         forget(&mut list, &Live::Staging(self.staging.clone()));
         self.committed = true;
         Ok(())
@@ -1942,8 +2053,17 @@ mod tests {
             unchanged(&snap);
             fs::remove_dir_all(&staged).unwrap();
         }
-        // the same journal with the token of the lock file, inside the destination: done
-        let staged = plant_journal(&base, &out, 99, "00ab", &[PathBuf::from("b")]);
+        // a journal for another destination
+        let staged = plant_journal(&base, &base.join("other"), 98, "00ab", &[PathBuf::from("b")]);
+        fs::write(base.join(".r.hexrobust-lock"), "hexrobust-lock 999999 00ab\n").unwrap();
+        let d = ReportDir::prepare(&out, ExistingFiles::Keep).unwrap();
+        assert!(d.notices().iter().any(|m| m.contains("another destination")), "{:?}", d.notices());
+        drop(d);
+        assert!(out.join("b").is_file());
+        fs::remove_dir_all(&staged).unwrap();
+        // the same journal with the token of the lock file, inside the destination,
+        // spelled another way: done
+        let staged = plant_journal(&base, &base.join(".").join("r"), 99, "00ab", &[PathBuf::from("b")]);
         fs::write(base.join(".r.hexrobust-lock"), "hexrobust-lock 999999 00ab\n").unwrap();
         let d = ReportDir::prepare(&out, ExistingFiles::Keep).unwrap();
         assert!(d.notices().iter().any(|m| m.contains("finished installing")), "{:?}", d.notices());

@@ -129,10 +129,6 @@ impl Place {
         }
     }
 
-    /// A name the writer owns beside the destination (it may clean up what is there).
-    fn is_sibling(self) -> bool {
-        matches!(self, Place::Lock | Place::Stage | Place::Old)
-    }
 }
 
 /// Every file below `dir` (links read as links, FIFOs as their kind), with its bytes.
@@ -303,6 +299,14 @@ fn nothing_outside_out_changes_whatever_is_planted_where_the_writer_works() {
         }
         let o = hexrobust(&cmd.args(&out, &shards).iter().map(String::as_str).collect::<Vec<_>>());
         assert!(o.status.success(), "{cmd:?}: {}", stderr(&o));
+        if !cmd.writes_a_file() {
+            // what `--keep-other-files` checks before the work covers what it writes
+            let plan = hexrobust::report::writer::Plan::any_report();
+            for f in listed(&out) {
+                let top = f.components().next().unwrap().as_os_str().to_string_lossy().into_owned();
+                assert!(plan.covers(&top), "{cmd:?} writes {}, which the plan lacks", f.display());
+            }
+        }
         old.insert(format!("{cmd:?}"), out);
     }
     let mut failures = Vec::new();
@@ -484,7 +488,7 @@ fn a_mount_point_as_out_is_refused_before_the_work() {
     let mnt = base.join("mnt");
     std::fs::create_dir_all(&mnt).unwrap();
     let mounted = Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=16m", "tmpfs"])
+        .args(["-t", "tmpfs", "-o", "size=512m", "tmpfs"])
         .arg(&mnt)
         .stderr(Stdio::null())
         .status()
