@@ -512,3 +512,80 @@ fn a_mount_point_as_out_is_refused_before_the_work() {
     assert!(leftovers(&mnt).is_empty());
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// With `--keep-other-files`, an entry of the user's at any path the report writes is
+/// refused before the simulation (exit 2, naming it), and nothing is followed.
+#[test]
+fn keeping_other_files_refuses_collisions_before_the_simulation() {
+    let base = temp_dir("keep-collisions");
+    let victims = base.join("victims");
+    std::fs::create_dir_all(victims.join("dir")).unwrap();
+    std::fs::write(victims.join("dir/v.txt"), "precious").unwrap();
+    let out = base.join("r");
+    type Plant = fn(&Path, &Path);
+    let cases: [(&str, Plant); 5] = [
+        ("figures", |o, _| std::fs::write(o.join("figures"), "a file named like the figures").unwrap()),
+        ("summary.json", |o, _| std::fs::create_dir_all(o.join("summary.json/inside")).unwrap()),
+        ("figures", |o, v| symlink(v.join("dir"), o.join("figures")).unwrap()),
+        ("figures/mine.png", |o, _| {
+            std::fs::create_dir_all(o.join("figures")).unwrap();
+            std::fs::write(o.join("figures/mine.png"), "mine").unwrap()
+        }),
+        ("instances.csv", |o, _| mkfifo(&o.join("instances.csv"))),
+    ];
+    for (name, plant) in cases {
+        let _ = std::fs::remove_dir_all(&out);
+        std::fs::create_dir_all(&out).unwrap();
+        std::fs::write(out.join("notes.txt"), "mine").unwrap();
+        plant(&out, &victims);
+        let mut before = BTreeMap::new();
+        hash_tree(&base, &[], &mut before);
+        let mut args = small_run(&out, "4");
+        args.push("--keep-other-files".into());
+        let started = std::time::Instant::now();
+        let o = hexrobust(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{name}: {e}");
+        assert!(e.contains(&out.join(name).display().to_string()), "{name}: {e}");
+        assert!(started.elapsed().as_secs() < 30, "{name}: refused before the work");
+        let mut after = BTreeMap::new();
+        hash_tree(&base, &[], &mut after);
+        assert_eq!(before, after, "{name}: nothing changed");
+    }
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// Beside kept files the install goes file by file from a journal; a run killed at any
+/// point of it is finished by the next one, and the user's files stay.
+#[test]
+fn an_install_beside_kept_files_killed_anywhere_is_finished_by_the_next_run() {
+    let base = temp_dir("keep-killed");
+    let out = base.join("r");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let mut args = small_run(&out, "4");
+    args.push("--keep-other-files".into());
+    let run = |extra: &[&str], env: Option<&str>| {
+        let mut a = args.clone();
+        a.extend(extra.iter().map(|s| s.to_string()));
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        match env {
+            Some(point) => super::hexrobust_env(&a, &[("HEXROBUST_TEST_ABORT_AT", point)]),
+            None => hexrobust(&a),
+        }
+    };
+    let o = run(&[], None);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for point in ["journaled", "installing", "removed-old"] {
+        let o = run(&["--seed", "7"], Some(point));
+        assert!(!o.status.success(), "{point}: killed");
+        let o = run(&[], None);
+        assert!(o.status.success(), "{point}: {}", stderr(&o));
+        assert!(stderr(&o).contains("finished installing"), "{point}: {}", stderr(&o));
+        let kept = vec![out.join("notes.txt")];
+        assert_eq!(present(&out, &kept), listed(&out), "{point}: whole");
+        assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
+        assert!(leftovers(&out).is_empty(), "{point}: {:?}", leftovers(&out));
+    }
+    let _ = std::fs::remove_dir_all(&base);
+}
