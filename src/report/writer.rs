@@ -491,10 +491,7 @@ fn split(out: &Path) -> Result<(PathBuf, String)> {
                 let target = fs::read_link(out).unwrap_or_default();
                 return Err(WriteError::Unusable {
                     path: out.into(),
-                    reason: format!(
-                        "is a symbolic link to {}, which does not exist",
-                        target.display()
-                    ),
+                    reason: format!("is a symbolic link to {}, which does not exist", target.display()),
                     fix: format!(
                         "create {} first, remove the link, or choose another --out",
                         target.display()
@@ -618,7 +615,10 @@ impl Lock {
             };
             let meta = file.metadata().map_err(WriteError::io(&path))?;
             if Kind::from_meta(&meta) != Kind::File(1) {
-                return Err(not_a_lock(&path, &format!("is {}", Kind::from_meta(&meta).describe())));
+                return Err(not_a_lock(
+                    &path,
+                    &format!("is {}", Kind::from_meta(&meta).describe()),
+                ));
             }
             let read_text = |file: &mut File| {
                 let mut text = String::new();
@@ -875,7 +875,9 @@ impl ParentDir {
             })
         }
         #[cfg(not(unix))]
-        Ok(ParentDir { path: path.to_path_buf() })
+        Ok(ParentDir {
+            path: path.to_path_buf(),
+        })
     }
 
     /// Refuses to go on if the parent's path no longer leads to the directory opened.
@@ -940,7 +942,12 @@ impl ParentDir {
 // The install file by file, and its journal.
 
 /// Why a journal found beside the destination is not acted on, if it is not.
-fn check_journal(journal: &Journal, trusted: &[String], staging: &Path, out: &Path) -> std::result::Result<(), String> {
+fn check_journal(
+    journal: &Journal,
+    trusted: &[String],
+    staging: &Path,
+    out: &Path,
+) -> std::result::Result<(), String> {
     if journal.token.is_empty() || !trusted.iter().any(|t| *t == journal.token) {
         return Err("its token is not in the lock file of the run that wrote it".into());
     }
@@ -968,7 +975,13 @@ fn check_journal(journal: &Journal, trusted: &[String], staging: &Path, out: &Pa
             Ok(Kind::Missing) => {}
             Ok(Kind::File(_)) if old.contains(rel) || manifest_moved => {}
             Ok(Kind::File(_)) if Kind::of(&staging.join(rel)).is_ok_and(|k| k == Kind::Missing) => {}
-            Ok(k) => return Err(format!("it would replace {}, which is {}", to.display(), k.describe())),
+            Ok(k) => {
+                return Err(format!(
+                    "it would replace {}, which is {}",
+                    to.display(),
+                    k.describe()
+                ))
+            }
         }
     }
     if !manifest_moved {
@@ -980,7 +993,10 @@ fn check_journal(journal: &Journal, trusted: &[String], staging: &Path, out: &Pa
                 ));
             }
             if walk_real_dirs(out, rel, false).is_err() {
-                return Err(format!("it would remove {} through a link", out.join(rel).display()));
+                return Err(format!(
+                    "it would remove {} through a link",
+                    out.join(rel).display()
+                ));
             }
         }
     }
@@ -1072,7 +1088,13 @@ fn install_by_file(staging: &Path, out: &Path, journal: &Journal) -> Result<()> 
 
 /// Removes or completes what dead runs left beside `P/NAME`; the caller holds the lock.
 /// `trusted`: the tokens the lock file held (a journal with one of them may be acted on).
-fn clean_up(parent: &Path, name: &str, out: &Path, trusted: &[String], notices: &mut Vec<String>) -> Result<()> {
+fn clean_up(
+    parent: &Path,
+    name: &str,
+    out: &Path,
+    trusted: &[String],
+    notices: &mut Vec<String>,
+) -> Result<()> {
     let entries = match fs::read_dir(parent) {
         Ok(e) => e,
         Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(()),
@@ -1108,7 +1130,11 @@ fn clean_up(parent: &Path, name: &str, out: &Path, trusted: &[String], notices: 
                 continue;
             }
             other => {
-                left_alone(notices, &path, &format!("is {}, not a directory hexrobust made", other.describe()));
+                left_alone(
+                    notices,
+                    &path,
+                    &format!("is {}, not a directory hexrobust made", other.describe()),
+                );
                 continue;
             }
         }
@@ -1128,13 +1154,22 @@ fn clean_up(parent: &Path, name: &str, out: &Path, trusted: &[String], notices: 
         match Kind::of(&journal_path).map_err(WriteError::io(&journal_path))? {
             Kind::Missing => remove_own(&path)?,
             Kind::File(1) => {
-                let journal = read_regular(&journal_path).and_then(|b| serde_json::from_slice::<Journal>(&b).ok());
+                let journal =
+                    read_regular(&journal_path).and_then(|b| serde_json::from_slice::<Journal>(&b).ok());
                 let Some(journal) = journal else {
-                    left_alone(notices, &journal_path, "is not an install journal hexrobust can read");
+                    left_alone(
+                        notices,
+                        &journal_path,
+                        "is not an install journal hexrobust can read",
+                    );
                     continue;
                 };
                 if let Err(why) = check_journal(&journal, trusted, &path, out) {
-                    left_alone(notices, &journal_path, &format!("an install journal that is not acted on: {why}"));
+                    left_alone(
+                        notices,
+                        &journal_path,
+                        &format!("an install journal that is not acted on: {why}"),
+                    );
                     continue;
                 }
                 install_by_file(&path, out, &journal)?;
@@ -1143,7 +1178,11 @@ fn clean_up(parent: &Path, name: &str, out: &Path, trusted: &[String], notices: 
                     out.display()
                 ));
             }
-            other => left_alone(notices, &journal_path, &format!("is {}, not an install journal", other.describe())),
+            other => left_alone(
+                notices,
+                &journal_path,
+                &format!("is {}, not an install journal", other.describe()),
+            ),
         }
     }
     Ok(())
@@ -1486,7 +1525,9 @@ impl ReportDir {
             // The previous report is now at the staging path. Anything that is not one
             // of its files arrived during the exchange: move it back.
             for rel in files_below(&self.staging, false)? {
-                if !old_files.contains(&rel) && matches!(walk_real_dirs(&self.out, &rel, true), Ok(Kind::Missing)) {
+                if !old_files.contains(&rel)
+                    && matches!(walk_real_dirs(&self.out, &rel, true), Ok(Kind::Missing))
+                {
                     let _ = fs::rename(self.staging.join(&rel), self.out.join(&rel));
                 }
             }
@@ -1926,7 +1967,10 @@ mod tests {
 
     #[cfg(unix)]
     fn mkfifo(path: &Path) {
-        let ok = std::process::Command::new("mkfifo").arg(path).status().is_ok_and(|s| s.success());
+        let ok = std::process::Command::new("mkfifo")
+            .arg(path)
+            .status()
+            .is_ok_and(|s| s.success());
         assert!(ok, "mkfifo {}", path.display());
     }
 
@@ -1940,19 +1984,34 @@ mod tests {
         let lock = base.join(".r.hexrobust-lock");
         let plant: Vec<(&str, Box<dyn Fn()>)> = vec![
             ("a symbolic link", Box::new(|| symlink(&victim, &lock).unwrap())),
-            ("a symbolic link", Box::new(|| symlink(base.join("missing"), &lock).unwrap())),
-            ("a symbolic link", Box::new(|| symlink(&victim_dir, &lock).unwrap())),
-            ("other hard links", Box::new(|| fs::hard_link(&victim, &lock).unwrap())),
+            (
+                "a symbolic link",
+                Box::new(|| symlink(base.join("missing"), &lock).unwrap()),
+            ),
+            (
+                "a symbolic link",
+                Box::new(|| symlink(&victim_dir, &lock).unwrap()),
+            ),
+            (
+                "other hard links",
+                Box::new(|| fs::hard_link(&victim, &lock).unwrap()),
+            ),
             ("a directory", Box::new(|| fs::create_dir(&lock).unwrap())),
             ("special file", Box::new(|| mkfifo(&lock))),
-            ("holds something else", Box::new(|| fs::write(&lock, "my notes\n").unwrap())),
+            (
+                "holds something else",
+                Box::new(|| fs::write(&lock, "my notes\n").unwrap()),
+            ),
         ];
         for (what, plant) in &plant {
             plant();
             let e = report(&out, ExistingFiles::Refuse, &[("a", "1")]).unwrap_err();
             let msg = e.to_string();
             assert!(matches!(e, WriteError::Unusable { .. }), "{msg}");
-            assert!(msg.contains(&lock.display().to_string()) && msg.contains(what), "{what}: {msg}");
+            assert!(
+                msg.contains(&lock.display().to_string()) && msg.contains(what),
+                "{what}: {msg}"
+            );
             assert!(msg.contains("remove it"), "{msg}");
             assert!(Kind::of(&lock).unwrap() != Kind::Missing, "left in place: {what}");
             unchanged(&snap);
@@ -1969,7 +2028,10 @@ mod tests {
                 text.starts_with(&format!("hexrobust-lock {} ", std::process::id())),
                 "{text}"
             );
-            assert!(!text.contains("00ff"), "the dead run's token is dropped once cleaned: {text}");
+            assert!(
+                !text.contains("00ff"),
+                "the dead run's token is dropped once cleaned: {text}"
+            );
             drop(d);
             assert!(!lock.exists(), "removed as it is let go");
         }
@@ -2024,7 +2086,14 @@ mod tests {
         let mut listed: Vec<PathBuf> = manifest_files(&out).into_iter().collect();
         listed.push("linked/v.txt".into());
         fs::remove_file(out.join(MANIFEST)).unwrap();
-        write_json(&out.join(MANIFEST), &Manifest { written_by: "test".into(), files: listed }).unwrap();
+        write_json(
+            &out.join(MANIFEST),
+            &Manifest {
+                written_by: "test".into(),
+                files: listed,
+            },
+        )
+        .unwrap();
         let cases: Vec<(&str, &str, Vec<PathBuf>)> = vec![
             ("an absolute path", "00ab", vec![victim.clone()]),
             ("a `..` path", "00ab", vec![PathBuf::from("../victim.txt")]),
@@ -2041,14 +2110,24 @@ mod tests {
             fs::write(base.join(".r.hexrobust-lock"), "hexrobust-lock 999999 00ab\n").unwrap();
             let d = ReportDir::prepare(&out, ExistingFiles::Keep).unwrap();
             assert!(
-                d.notices().iter().any(|m| m.contains("left alone") && m.contains(JOURNAL)),
+                d.notices()
+                    .iter()
+                    .any(|m| m.contains("left alone") && m.contains(JOURNAL)),
                 "{case}: {:?}",
                 d.notices()
             );
             drop(d);
             assert!(staged.join(JOURNAL).is_file(), "{case}: left in place");
-            assert_eq!(fs::read(out.join("a")).unwrap(), before_a, "{case}: not installed");
-            assert_eq!(fs::read_to_string(out.join("notes.txt")).unwrap(), "mine", "{case}");
+            assert_eq!(
+                fs::read(out.join("a")).unwrap(),
+                before_a,
+                "{case}: not installed"
+            );
+            assert_eq!(
+                fs::read_to_string(out.join("notes.txt")).unwrap(),
+                "mine",
+                "{case}"
+            );
             assert!(out.join("b").is_file(), "{case}");
             unchanged(&snap);
             fs::remove_dir_all(&staged).unwrap();
@@ -2057,16 +2136,30 @@ mod tests {
         let staged = plant_journal(&base, &base.join("other"), 98, "00ab", &[PathBuf::from("b")]);
         fs::write(base.join(".r.hexrobust-lock"), "hexrobust-lock 999999 00ab\n").unwrap();
         let d = ReportDir::prepare(&out, ExistingFiles::Keep).unwrap();
-        assert!(d.notices().iter().any(|m| m.contains("another destination")), "{:?}", d.notices());
+        assert!(
+            d.notices().iter().any(|m| m.contains("another destination")),
+            "{:?}",
+            d.notices()
+        );
         drop(d);
         assert!(out.join("b").is_file());
         fs::remove_dir_all(&staged).unwrap();
         // the same journal with the token of the lock file, inside the destination,
         // spelled another way: done
-        let staged = plant_journal(&base, &base.join(".").join("r"), 99, "00ab", &[PathBuf::from("b")]);
+        let staged = plant_journal(
+            &base,
+            &base.join(".").join("r"),
+            99,
+            "00ab",
+            &[PathBuf::from("b")],
+        );
         fs::write(base.join(".r.hexrobust-lock"), "hexrobust-lock 999999 00ab\n").unwrap();
         let d = ReportDir::prepare(&out, ExistingFiles::Keep).unwrap();
-        assert!(d.notices().iter().any(|m| m.contains("finished installing")), "{:?}", d.notices());
+        assert!(
+            d.notices().iter().any(|m| m.contains("finished installing")),
+            "{:?}",
+            d.notices()
+        );
         drop(d);
         assert!(!staged.exists());
         assert_eq!(fs::read_to_string(out.join("a")).unwrap(), "forged");
@@ -2130,26 +2223,63 @@ mod tests {
         };
         type Plant<'a> = Box<dyn Fn(&Path) + 'a>;
         let cases: Vec<(&str, &str, Plant)> = vec![
-            ("a file named like a directory", "figures", Box::new(|o| fs::write(o.join("figures"), "x").unwrap())),
-            ("a directory named like a file", "summary.json", Box::new(|o| fs::create_dir(o.join("summary.json")).unwrap())),
-            ("a file where the report writes", "summary.json", Box::new(|o| fs::write(o.join("summary.json"), "x").unwrap())),
-            ("a linked directory", "figures", Box::new(|o| symlink(&victim_dir, o.join("figures")).unwrap())),
-            ("a link to a file", "summary.json", Box::new(|o| symlink(&victim, o.join("summary.json")).unwrap())),
-            ("a link inside a directory", "figures/f.png", Box::new(|o| {
-                fs::create_dir(o.join("figures")).unwrap();
-                symlink(&victim, o.join("figures/f.png")).unwrap()
-            })),
-            ("a FIFO", "summary.json", Box::new(|o| mkfifo(&o.join("summary.json")))),
-            ("a prefixed directory that is a link", "point-000", Box::new(|o| symlink(&victim_dir, o.join("point-000")).unwrap())),
+            (
+                "a file named like a directory",
+                "figures",
+                Box::new(|o| fs::write(o.join("figures"), "x").unwrap()),
+            ),
+            (
+                "a directory named like a file",
+                "summary.json",
+                Box::new(|o| fs::create_dir(o.join("summary.json")).unwrap()),
+            ),
+            (
+                "a file where the report writes",
+                "summary.json",
+                Box::new(|o| fs::write(o.join("summary.json"), "x").unwrap()),
+            ),
+            (
+                "a linked directory",
+                "figures",
+                Box::new(|o| symlink(&victim_dir, o.join("figures")).unwrap()),
+            ),
+            (
+                "a link to a file",
+                "summary.json",
+                Box::new(|o| symlink(&victim, o.join("summary.json")).unwrap()),
+            ),
+            (
+                "a link inside a directory",
+                "figures/f.png",
+                Box::new(|o| {
+                    fs::create_dir(o.join("figures")).unwrap();
+                    symlink(&victim, o.join("figures/f.png")).unwrap()
+                }),
+            ),
+            (
+                "a FIFO",
+                "summary.json",
+                Box::new(|o| mkfifo(&o.join("summary.json"))),
+            ),
+            (
+                "a prefixed directory that is a link",
+                "point-000",
+                Box::new(|o| symlink(&victim_dir, o.join("point-000")).unwrap()),
+            ),
         ];
         for (case, name, plant) in &cases {
             let _ = fs::remove_dir_all(&out);
             fs::create_dir_all(&out).unwrap();
             fs::write(out.join("notes.txt"), "mine").unwrap();
             plant(&out);
-            let e = ReportDir::prepare_planned(&out, ExistingFiles::Keep, &plan).err().expect(case);
+            let e = ReportDir::prepare_planned(&out, ExistingFiles::Keep, &plan)
+                .err()
+                .expect(case);
             let msg = e.to_string();
-            assert!(msg.contains(&out.join(name).display().to_string()), "{case}: {msg}");
+            assert!(
+                msg.contains(&out.join(name).display().to_string()),
+                "{case}: {msg}"
+            );
             unchanged(&snap);
             assert!(siblings(&base).is_empty(), "{case}: {:?}", siblings(&base));
         }
@@ -2163,13 +2293,19 @@ mod tests {
         fs::write(d.path().join("figures/f.png"), "png").unwrap();
         fs::write(d.path().join("summary.json"), "{}").unwrap();
         d.commit().unwrap();
-        assert!(fs::symlink_metadata(out.join("elsewhere")).unwrap().file_type().is_symlink());
+        assert!(fs::symlink_metadata(out.join("elsewhere"))
+            .unwrap()
+            .file_type()
+            .is_symlink());
         assert_eq!(manifest_files(&out).len(), 2);
         // a second report replaces the first's files, the foreign ones stay
         let d = ReportDir::prepare_planned(&out, ExistingFiles::Keep, &plan).unwrap();
         fs::write(d.path().join("summary.json"), "{\"n\":2}").unwrap();
         d.commit().unwrap();
-        assert!(!out.join("figures").exists(), "the emptied directory of the old report goes");
+        assert!(
+            !out.join("figures").exists(),
+            "the emptied directory of the old report goes"
+        );
         assert!(out.join("pipe").exists() && out.join("elsewhere").exists());
         unchanged(&snap);
         assert!(siblings(&base).is_empty(), "{:?}", siblings(&base));
@@ -2184,7 +2320,10 @@ mod tests {
         std::os::unix::fs::symlink(base.join("nowhere"), &out).unwrap();
         let e = ReportDir::prepare(&out, ExistingFiles::Refuse).err().unwrap();
         let msg = e.to_string();
-        assert!(msg.contains("symbolic link") && msg.contains("nowhere") && msg.contains("does not exist"), "{msg}");
+        assert!(
+            msg.contains("symbolic link") && msg.contains("nowhere") && msg.contains("does not exist"),
+            "{msg}"
+        );
         assert!(!base.join("nowhere").exists());
         fs::remove_dir_all(&base).unwrap();
     }
@@ -2199,7 +2338,9 @@ mod tests {
         let lock = base.join(".r.hexrobust-lock");
         {
             let list = live();
-            assert!(list.contains(&Live::Staging(staging.clone())) && list.contains(&Live::Lock(lock.clone())));
+            assert!(
+                list.contains(&Live::Staging(staging.clone())) && list.contains(&Live::Lock(lock.clone()))
+            );
         }
         // what the signal thread does, for this destination's entries only (the other
         // tests of this binary have theirs in the registry too)
@@ -2207,7 +2348,10 @@ mod tests {
         remove_live(&mut mine);
         assert!(!staging.exists() && !lock.exists());
         drop(d);
-        assert!(!live().contains(&Live::Staging(staging)), "forgotten when dropped");
+        assert!(
+            !live().contains(&Live::Staging(staging)),
+            "forgotten when dropped"
+        );
         assert!(siblings(&base).is_empty());
         fs::remove_dir_all(&base).unwrap();
     }

@@ -45,8 +45,22 @@ impl Cmd {
         let mut v = match self {
             Cmd::MonteCarlo => small,
             Cmd::Keep => [small, s(&["--keep-other-files"])].concat(),
-            Cmd::Paper => s(&["run", "studies/paper.toml", "--duration-s", "0.05", "--backend", "cpu"]),
-            Cmd::Trace => s(&["trace", "studies/paper.toml", "--controller", "pi", "--duration-s", "0.05"]),
+            Cmd::Paper => s(&[
+                "run",
+                "studies/paper.toml",
+                "--duration-s",
+                "0.05",
+                "--backend",
+                "cpu",
+            ]),
+            Cmd::Trace => s(&[
+                "trace",
+                "studies/paper.toml",
+                "--controller",
+                "pi",
+                "--duration-s",
+                "0.05",
+            ]),
             Cmd::Merge => {
                 let mut v = s(&["merge"]);
                 v.extend(shards.iter().map(|d| d.display().to_string()));
@@ -128,7 +142,6 @@ impl Place {
             Place::InsideReportDir => out.join("figures").join("planted.png"),
         }
     }
-
 }
 
 /// Every file below `dir` (links read as links, FIFOs as their kind), with its bytes.
@@ -208,7 +221,11 @@ fn plant(what: Plant, at: &Path, out: &Path, victims: &Path) {
             // with the token of a lock file planted beside it: the strongest forgery.
             std::fs::create_dir(at).unwrap();
             std::fs::write(at.join("summary.json"), "{}").unwrap();
-            std::fs::write(at.join(MANIFEST), r#"{"written_by":"x","files":["summary.json"]}"#).unwrap();
+            std::fs::write(
+                at.join(MANIFEST),
+                r#"{"written_by":"x","files":["summary.json"]}"#,
+            )
+            .unwrap();
             let journal = serde_json::json!({
                 "token": "00ab",
                 "out": out,
@@ -292,19 +309,38 @@ fn nothing_outside_out_changes_whatever_is_planted_where_the_writer_works() {
     let mut old = BTreeMap::new();
     for cmd in CMDS {
         let out = root.join(format!("old-{cmd:?}"));
-        let out = if cmd.writes_a_file() { out.with_extension("csv") } else { out };
+        let out = if cmd.writes_a_file() {
+            out.with_extension("csv")
+        } else {
+            out
+        };
         if cmd == Cmd::Keep {
             std::fs::create_dir_all(&out).unwrap();
             std::fs::write(out.join("notes.txt"), "mine").unwrap();
         }
-        let o = hexrobust(&cmd.args(&out, &shards).iter().map(String::as_str).collect::<Vec<_>>());
+        let o = hexrobust(
+            &cmd.args(&out, &shards)
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
         assert!(o.status.success(), "{cmd:?}: {}", stderr(&o));
         if !cmd.writes_a_file() {
             // what `--keep-other-files` checks before the work covers what it writes
             let plan = hexrobust::report::writer::Plan::any_report();
             for f in listed(&out) {
-                let top = f.components().next().unwrap().as_os_str().to_string_lossy().into_owned();
-                assert!(plan.covers(&top), "{cmd:?} writes {}, which the plan lacks", f.display());
+                let top = f
+                    .components()
+                    .next()
+                    .unwrap()
+                    .as_os_str()
+                    .to_string_lossy()
+                    .into_owned();
+                assert!(
+                    plan.covers(&top),
+                    "{cmd:?} writes {}, which the plan lacks",
+                    f.display()
+                );
             }
         }
         old.insert(format!("{cmd:?}"), out);
@@ -337,14 +373,22 @@ fn nothing_outside_out_changes_whatever_is_planted_where_the_writer_works() {
             hash_tree(&out, &[], &mut m);
             m
         };
-        let o = hexrobust(&cmd.args(&out, &shards).iter().map(String::as_str).collect::<Vec<_>>());
+        let o = hexrobust(
+            &cmd.args(&out, &shards)
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
         let e = stderr(&o);
         let mut after = BTreeMap::new();
         hash_tree(&base, &skip, &mut after);
-        let mut fail = |why: String| failures.push(format!("{case}: {why}\nstderr: {e}\nstdout: {}", stdout(&o)));
+        let mut fail =
+            |why: String| failures.push(format!("{case}: {why}\nstderr: {e}\nstdout: {}", stdout(&o)));
         // (a) nothing outside `--out` changed: the victims, the neighbour, the parent
         if before != after {
-            fail(format!("outside --out changed: before {before:?}\nafter {after:?}"));
+            fail(format!(
+                "outside --out changed: before {before:?}\nafter {after:?}"
+            ));
         }
         // (b) success, or a refusal naming what is in the way; never a panic
         if e.contains("panicked") {
@@ -390,7 +434,12 @@ fn nothing_outside_out_changes_whatever_is_planted_where_the_writer_works() {
         let _ = std::fs::remove_dir_all(&base);
     }
     let _ = std::fs::remove_dir_all(&root);
-    assert!(failures.is_empty(), "{} cases failed:\n{}", failures.len(), failures.join("\n\n"));
+    assert!(
+        failures.is_empty(),
+        "{} cases failed:\n{}",
+        failures.len(),
+        failures.join("\n\n")
+    );
 }
 
 fn small_run(out: &Path, instances: &str) -> Vec<String> {
@@ -429,13 +478,26 @@ fn leftovers(out: &Path) -> Vec<String> {
 fn a_run_stopped_by_a_signal_removes_its_staging_and_lock() {
     let base = temp_dir("signal");
     let out = base.join("r");
-    let o = hexrobust(&small_run(&out, "4").iter().map(String::as_str).collect::<Vec<_>>());
+    let o = hexrobust(
+        &small_run(&out, "4")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let mut first = BTreeMap::new();
     hash_tree(&out, &[], &mut first);
     for (signal, code) in [("-INT", 130), ("-TERM", 143)] {
         let mut child = Command::new(env!("CARGO_BIN_EXE_hexrobust"))
-            .args(["run", "studies/robustness.toml", "--instances", "2000", "--backend", "cpu", "--out"])
+            .args([
+                "run",
+                "studies/robustness.toml",
+                "--instances",
+                "2000",
+                "--backend",
+                "cpu",
+                "--out",
+            ])
             .arg(&out)
             .current_dir(env!("CARGO_MANIFEST_DIR"))
             .stdout(Stdio::null())
@@ -445,7 +507,10 @@ fn a_run_stopped_by_a_signal_removes_its_staging_and_lock() {
         let started = std::time::Instant::now();
         while !leftovers(&out).iter().any(|n| n.contains("-stage-")) {
             assert!(started.elapsed().as_secs() < 60, "no staging directory appeared");
-            assert!(child.try_wait().unwrap().is_none(), "the run ended before the signal");
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "the run ended before the signal"
+            );
             std::thread::sleep(std::time::Duration::from_millis(20));
         }
         let ok = Command::new("kill")
@@ -469,11 +534,19 @@ fn a_dangling_link_as_out_names_its_target() {
     std::fs::create_dir_all(&base).unwrap();
     let out = base.join("r");
     symlink(base.join("gone/away"), &out).unwrap();
-    let o = hexrobust(&small_run(&out, "4").iter().map(String::as_str).collect::<Vec<_>>());
+    let o = hexrobust(
+        &small_run(&out, "4")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
     let e = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{e}");
     assert!(
-        e.contains("symbolic link") && e.contains("gone/away") && e.contains("does not exist") && e.contains("remove the link"),
+        e.contains("symbolic link")
+            && e.contains("gone/away")
+            && e.contains("does not exist")
+            && e.contains("remove the link"),
         "{e}"
     );
     assert!(!base.join("gone").exists());
@@ -494,19 +567,34 @@ fn a_mount_point_as_out_is_refused_before_the_work() {
         .status()
         .is_ok_and(|s| s.success());
     if !mounted {
-        eprintln!("SKIPPED a_mount_point_as_out_is_refused_before_the_work: cannot mount a tmpfs here (needs root)");
+        eprintln!(
+            "SKIPPED a_mount_point_as_out_is_refused_before_the_work: cannot mount a tmpfs here (needs root)"
+        );
         let _ = std::fs::remove_dir_all(&base);
         return;
     }
-    let o = hexrobust(&small_run(&mnt, "4").iter().map(String::as_str).collect::<Vec<_>>());
+    let o = hexrobust(
+        &small_run(&mnt, "4")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
     let e = stderr(&o);
     let left = std::fs::read_dir(&mnt).unwrap().count();
     let inside = mnt.join("report");
-    let o2 = hexrobust(&small_run(&inside, "4").iter().map(String::as_str).collect::<Vec<_>>());
+    let o2 = hexrobust(
+        &small_run(&inside, "4")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
     let whole = inside.join(MANIFEST).is_file() && inside.join("summary.json").is_file();
     let _ = Command::new("umount").arg(&mnt).status();
     assert_eq!(o.status.code(), Some(2), "{e}");
-    assert!(e.contains("mount point") && e.contains(&inside.display().to_string()), "{e}");
+    assert!(
+        e.contains("mount point") && e.contains(&inside.display().to_string()),
+        "{e}"
+    );
     assert_eq!(left, 0, "nothing written into the mount point");
     assert!(o2.status.success() && whole, "{}", stderr(&o2));
     assert!(leftovers(&mnt).is_empty());
@@ -524,9 +612,15 @@ fn keeping_other_files_refuses_collisions_before_the_simulation() {
     let out = base.join("r");
     type Plant = fn(&Path, &Path);
     let cases: [(&str, Plant); 5] = [
-        ("figures", |o, _| std::fs::write(o.join("figures"), "a file named like the figures").unwrap()),
-        ("summary.json", |o, _| std::fs::create_dir_all(o.join("summary.json/inside")).unwrap()),
-        ("figures", |o, v| symlink(v.join("dir"), o.join("figures")).unwrap()),
+        ("figures", |o, _| {
+            std::fs::write(o.join("figures"), "a file named like the figures").unwrap()
+        }),
+        ("summary.json", |o, _| {
+            std::fs::create_dir_all(o.join("summary.json/inside")).unwrap()
+        }),
+        ("figures", |o, v| {
+            symlink(v.join("dir"), o.join("figures")).unwrap()
+        }),
         ("figures/mine.png", |o, _| {
             std::fs::create_dir_all(o.join("figures")).unwrap();
             std::fs::write(o.join("figures/mine.png"), "mine").unwrap()
@@ -547,7 +641,10 @@ fn keeping_other_files_refuses_collisions_before_the_simulation() {
         let e = stderr(&o);
         assert_eq!(o.status.code(), Some(2), "{name}: {e}");
         assert!(e.contains(&out.join(name).display().to_string()), "{name}: {e}");
-        assert!(started.elapsed().as_secs() < 30, "{name}: refused before the work");
+        assert!(
+            started.elapsed().as_secs() < 30,
+            "{name}: refused before the work"
+        );
         let mut after = BTreeMap::new();
         hash_tree(&base, &[], &mut after);
         assert_eq!(before, after, "{name}: nothing changed");
@@ -581,7 +678,11 @@ fn an_install_beside_kept_files_killed_anywhere_is_finished_by_the_next_run() {
         assert!(!o.status.success(), "{point}: killed");
         let o = run(&[], None);
         assert!(o.status.success(), "{point}: {}", stderr(&o));
-        assert!(stderr(&o).contains("finished installing"), "{point}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("finished installing"),
+            "{point}: {}",
+            stderr(&o)
+        );
         let kept = vec![out.join("notes.txt")];
         assert_eq!(present(&out, &kept), listed(&out), "{point}: whole");
         assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
