@@ -364,7 +364,7 @@ fn walk_real_dirs(root: &Path, rel: &Path, create: bool) -> Result<Kind> {
             }
         }
     }
-    Ok(Kind::of(root).map_err(WriteError::io(root))?)
+    Kind::of(root).map_err(WriteError::io(root))
 }
 
 fn capitalise(s: &str) -> String {
@@ -948,7 +948,7 @@ fn check_journal(
     staging: &Path,
     out: &Path,
 ) -> std::result::Result<(), String> {
-    if journal.token.is_empty() || !trusted.iter().any(|t| *t == journal.token) {
+    if journal.token.is_empty() || !trusted.contains(&journal.token) {
         return Err("its token is not in the lock file of the run that wrote it".into());
     }
     if !same_destination(&journal.out, out) {
@@ -1982,7 +1982,8 @@ mod tests {
         let (victim, victim_dir, snap) = victims(&base);
         let out = base.join("r");
         let lock = base.join(".r.hexrobust-lock");
-        let plant: Vec<(&str, Box<dyn Fn()>)> = vec![
+        type Plant<'a> = Box<dyn Fn() + 'a>;
+        let plant: Vec<(&str, Plant)> = vec![
             ("a symbolic link", Box::new(|| symlink(&victim, &lock).unwrap())),
             (
                 "a symbolic link",
