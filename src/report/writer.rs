@@ -433,7 +433,8 @@ fn remove_live(list: &mut Vec<Live>) {
 ///
 /// Call it first thing in `main`, before any thread is started: the signals are
 /// blocked in the calling thread, which every later thread inherits, and one thread
-/// waits for them.
+/// waits for them. (A child process would inherit the blocked mask too: hexrobust
+/// starts none.)
 #[cfg(target_os = "linux")]
 pub fn cleanup_on_signals() -> io::Result<()> {
     // SAFETY: a zeroed sigset_t is a valid argument for sigemptyset, which initialises
@@ -1433,6 +1434,7 @@ impl ReportDir {
     /// Installs the staged report and returns its files, relative to the destination.
     /// A signal that comes during the install is handled after it.
     pub fn commit(mut self) -> Result<Vec<PathBuf>> {
+        self.dir.check()?;
         let files = files_below(&self.staging, false)?;
         if files.is_empty() {
             return Err(WriteError::Io {
@@ -2326,6 +2328,35 @@ mod tests {
             "{msg}"
         );
         assert!(!base.join("nowhere").exists());
+        fs::remove_dir_all(&base).unwrap();
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_parent_swapped_for_a_link_during_the_run_is_noticed_and_nothing_is_installed() {
+        let base = scratch("swapped");
+        let (_, victim_dir, snap) = victims(&base);
+        let parent = base.join("p");
+        let out = parent.join("r");
+        report(&out, ExistingFiles::Refuse, &[("a", "1")]).unwrap();
+        let d = ReportDir::prepare(&out, ExistingFiles::Refuse).unwrap();
+        fs::write(d.path().join("a"), "2").unwrap();
+        // while the run works, its parent is moved away and a link to elsewhere put there
+        fs::rename(&parent, base.join("moved")).unwrap();
+        std::os::unix::fs::symlink(&victim_dir, &parent).unwrap();
+        let e = d.commit().unwrap_err();
+        assert!(e.to_string().contains("was replaced during the run"), "{e}");
+        unchanged(&snap);
+        assert_eq!(
+            fs::read_dir(&victim_dir).unwrap().count(),
+            1,
+            "nothing written there"
+        );
+        assert_eq!(
+            fs::read_to_string(base.join("moved/r/a")).unwrap(),
+            "1",
+            "the old report, whole"
+        );
         fs::remove_dir_all(&base).unwrap();
     }
 
