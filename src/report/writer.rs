@@ -1243,12 +1243,16 @@ impl Taken {
         let dir = ParentDir::open(&parent)?;
         let mut lock = Lock::take(&parent, &name, &out)?;
         let mut notices = Vec::new();
+        // A signal waits for the clean-up, which may be finishing a dead run's install.
+        let list = live();
         if let Err(e) = clean_up(&parent, &name, &out, &lock.found, &mut notices) {
             // The dead runs' tokens stay in the lock file for the next try.
             lock.keep_file = true;
+            drop(list);
             return Err(e);
         }
         lock.write_tokens(false)?;
+        drop(list);
         Ok(Taken {
             parent,
             dir,
