@@ -191,26 +191,70 @@ z_tolerance_mm = 1.0                   # a frame is in focus while |z error| is 
 
 /// Writes the template for a study named after `path` ([`name_for`]) to `path`,
 /// refusing a file that exists. Returns the study's name.
+///
+/// The text goes to a temporary sibling first (created new, never an existing file),
+/// which takes the name `path` only once it is whole and on disk, and only if `path`
+/// is still free: a full disk or a crash leaves no half study that the next `init`
+/// would refuse as existing, and the temporary is removed on failure.
 pub fn init(path: &Path) -> Result<String, InitError> {
     let name = name_for(path);
     let io = |cause| InitError::Io {
         path: path.into(),
         cause,
     };
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(path)
-        .map_err(|e| {
-            if e.kind() == std::io::ErrorKind::AlreadyExists {
-                InitError::Exists(path.into())
-            } else {
-                io(e)
-            }
-        })?;
-    f.write_all(template(&name).as_bytes()).map_err(io)?;
-    f.sync_all().map_err(io)?;
-    Ok(name)
+    let exists = |e: &std::io::Error| e.kind() == std::io::ErrorKind::AlreadyExists;
+    if std::fs::symlink_metadata(path).is_ok() {
+        return Err(InitError::Exists(path.into()));
+    }
+    let (tmp, mut f) = temporary_sibling(path).map_err(io)?;
+    let written = f
+        .write_all(template(&name).as_bytes())
+        .and_then(|()| f.sync_all());
+    drop(f);
+    let placed = written.and_then(|()| place_new(&tmp, path));
+    let _ = std::fs::remove_file(&tmp);
+    match placed {
+        Ok(()) => Ok(name),
+        Err(e) if exists(&e) => Err(InitError::Exists(path.into())),
+        Err(e) => Err(io(e)),
+    }
+}
+
+/// A new file beside `path`, hidden and named after it (`.NAME.hexrobust-init-PID-N`),
+/// created with `O_CREAT|O_EXCL` so that no existing file is ever opened.
+fn temporary_sibling(path: &Path) -> std::io::Result<(PathBuf, std::fs::File)> {
+    let file = path
+        .file_name()
+        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "the path names no file"))?;
+    let dir = path.parent().unwrap_or(Path::new(""));
+    let mut n = 0u32;
+    loop {
+        let mut tmp_name = std::ffi::OsString::from(".");
+        tmp_name.push(file);
+        tmp_name.push(format!(".hexrobust-init-{}-{n}", std::process::id()));
+        let tmp = dir.join(tmp_name);
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+        {
+            Ok(f) => return Ok((tmp, f)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && n < 100 => n += 1,
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+/// Gives the whole file `tmp` the name `path`, failing with `AlreadyExists` rather
+/// than replacing a file that appeared there meanwhile (a hard link never replaces;
+/// where the file system has none, a rename after a last check).
+fn place_new(tmp: &Path, path: &Path) -> std::io::Result<()> {
+    match std::fs::hard_link(tmp, path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(e),
+        Err(_) if std::fs::symlink_metadata(path).is_ok() => Err(std::io::ErrorKind::AlreadyExists.into()),
+        Err(_) => std::fs::rename(tmp, path),
+    }
 }
 
 #[cfg(test)]
@@ -326,6 +370,20 @@ mod tests {
         assert!(matches!(e, InitError::Exists(_)), "{e}");
         assert!(e.to_string().contains("never overwrites"), "{e}");
         assert_eq!(std::fs::read_to_string(&f).unwrap(), "mine");
+        // no temporary is left beside it
+        let left: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(left, [std::ffi::OsString::from("bench_rig.toml")]);
+        // a dangling link is a file that exists too: init writes nothing through it
+        let link = d.join("link.toml");
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink(d.join("nowhere.toml"), &link).unwrap();
+            assert!(matches!(init(&link).unwrap_err(), InitError::Exists(_)));
+            assert!(!d.join("nowhere.toml").exists());
+        }
         // a file name that is no study name gives the default one
         assert_eq!(name_for(Path::new(".hidden.toml")), "my_hexapod");
         let _ = std::fs::remove_dir_all(d);

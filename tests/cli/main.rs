@@ -9,6 +9,7 @@
 
 mod baseline;
 mod contract;
+mod messages;
 mod mutations;
 mod safety;
 mod search;

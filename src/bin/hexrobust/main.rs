@@ -6,11 +6,13 @@ use hexrobust::engine::BackendChoice;
 use hexrobust::model::controller::Law;
 
 /// A line on standard output. A closed pipe (`hexrobust … | head -1`) stops the
-/// printing, not the work: the report is still written and the exit code is 0.
+/// printing, not the work: the report is still written and the exit code is 0. Any
+/// other failed write (a full disk, `> /dev/full`) also stops the printing, and the
+/// command then ends with "cannot write to standard output" and exit code 1 (see
+/// [`stdout_failure`]).
 macro_rules! say {
     ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stdout(), $($arg)*);
+        crate::say_line(format_args!($($arg)*));
     }};
 }
 
@@ -339,6 +341,51 @@ pub(crate) fn refusal(e: hexrobust::report::WriteError) -> anyhow::Error {
     usage(e.to_string())
 }
 
+/// The first failed write to standard output: `Some(None)` for a closed pipe, which
+/// stays quiet, `Some(Some(e))` for any other error, which the exit reports.
+static STDOUT_FAILED: std::sync::Mutex<Option<Option<std::io::Error>>> = std::sync::Mutex::new(None);
+
+/// Records a failed write to standard output (the first one only).
+fn stdout_failed(e: std::io::Error) {
+    let mut failed = STDOUT_FAILED.lock().unwrap_or_else(|p| p.into_inner());
+    if failed.is_none() {
+        *failed = Some((e.kind() != std::io::ErrorKind::BrokenPipe).then_some(e));
+    }
+}
+
+/// Writes one line to standard output, unless an earlier write failed.
+pub(crate) fn say_line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write as _;
+    if STDOUT_FAILED.lock().unwrap_or_else(|p| p.into_inner()).is_some() {
+        return;
+    }
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = out.write_fmt(args).and_then(|()| out.write_all(b"\n")) {
+        stdout_failed(e);
+    }
+}
+
+/// Flushes standard output and returns the message for the first failed write other
+/// than a closed pipe ("cannot write to standard output: No space left on device").
+fn stdout_failure() -> Option<String> {
+    use std::io::Write as _;
+    if let Err(e) = std::io::stdout().flush() {
+        stdout_failed(e);
+    }
+    let failed = STDOUT_FAILED.lock().unwrap_or_else(|p| p.into_inner());
+    let e = failed.as_ref()?.as_ref()?;
+    Some(format!("cannot write to standard output: {}", io_text(e)))
+}
+
+/// An I/O error's text without the trailing "(os error N)".
+fn io_text(e: &std::io::Error) -> String {
+    let t = e.to_string();
+    match t.rfind(" (os error ") {
+        Some(i) if t.ends_with(')') => t[..i].to_string(),
+        _ => t,
+    }
+}
+
 pub(crate) fn warn_line(line: &str) {
     use std::io::Write as _;
     let _ = writeln!(std::io::stderr(), "{line}");
@@ -379,7 +426,29 @@ fn exit_code(e: &anyhow::Error) -> i32 {
 
 fn main() {
     let runtime_dir = quiet_vulkan_loader();
-    let code = match run(Cli::parse()) {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // help and version go to standard output, usage errors to standard error
+            if let Err(w) = e.print() {
+                if !e.use_stderr() {
+                    stdout_failed(w);
+                }
+            }
+            let code = match stdout_failure() {
+                Some(m) => {
+                    warn!("error: {m}");
+                    EXIT_FAILURE
+                }
+                None => e.exit_code(),
+            };
+            if let Some(d) = runtime_dir {
+                let _ = std::fs::remove_dir(d);
+            }
+            std::process::exit(code);
+        }
+    };
+    let code = match run(cli) {
         Ok(()) => 0,
         Err(e) if e.is::<GateFailed>() => {
             warn!("gate failed (the report is written):\n{e}");
@@ -390,11 +459,21 @@ fn main() {
             exit_code(&e)
         }
     };
+    // a lost table or JSON is a failure, though the work (a report) is done
+    let code = match stdout_failure() {
+        Some(m) => {
+            warn!("error: {m}");
+            if code == 0 || code == EXIT_GATE {
+                EXIT_FAILURE
+            } else {
+                code
+            }
+        }
+        None => code,
+    };
     if let Some(d) = runtime_dir {
         let _ = std::fs::remove_dir(d);
     }
-    use std::io::Write as _;
-    let _ = std::io::stdout().flush();
     std::process::exit(code);
 }
 
@@ -827,7 +906,10 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Init { path } => {
-            let name = hexrobust::study::template::init(&path).map_err(|e| usage(e.to_string()))?;
+            let name = hexrobust::study::template::init(&path).map_err(|e| match e {
+                hexrobust::study::template::InitError::Exists(_) => usage(e.to_string()),
+                e => anyhow::Error::new(e),
+            })?;
             say!(
                 "{}: study template written (study \"{name}\"); edit its [geometry], [actuator] and [trajectory], then `hexrobust validate {}` and `hexrobust run {}`",
                 path.display(),
