@@ -1843,29 +1843,58 @@ fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> 
         message,
     };
     for o in overrides {
-        let (key, value) = o
-            .split_once('=')
-            .ok_or_else(|| parse_err(format!("--set `{o}`: expected section.key=value")))?;
-        let key = key.trim();
-        let literal: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
-            .map(|mut t| t.remove("v").expect("parsed one key"))
-            .unwrap_or_else(|_| toml::Value::String(value.trim().to_string()));
+        let (key, value) = o.split_once('=').ok_or_else(|| {
+            parse_err(format!(
+                "--set `{}`: expected section.key=value (fix: give the key, `=` and one TOML value, e.g. --set actuator.mass_kg=5.0)",
+                o.escape_debug()
+            ))
+        })?;
+        let parts = override_key(key).map_err(|why| {
+            parse_err(format!(
+                "--set `{}`: {why} (fix: write the key as its dotted path, bare, e.g. --set controllers.smc.eta=0.5)",
+                key.escape_debug()
+            ))
+        })?;
+        let key = parts.join(".");
+        let literal = override_value(value).map_err(|why| {
+            parse_err(format!(
+                "--set `{key}={}`: {why} (fix: give exactly one TOML value: a number, true or false, a quoted string \"…\" or an array […], with nothing after it)",
+                value.trim().escape_debug()
+            ))
+        })?;
         let mut node = &mut *doc;
-        let parts: Vec<&str> = key.split('.').collect();
         for (depth, part) in parts.iter().enumerate() {
             let table = node.as_table_mut().ok_or_else(|| {
                 parse_err(format!(
-                    "--set `{key}`: `{}` is not a table",
+                    "--set `{key}`: `{}` is a value, not a table (fix: set `{}` itself)",
+                    parts[..depth].join("."),
                     parts[..depth].join(".")
                 ))
             })?;
-            if !table.contains_key(*part) {
+            let Some(old) = table.get(*part) else {
+                let here = if depth == 0 {
+                    "the study's sections".to_string()
+                } else {
+                    format!("`{}`", parts[..depth].join("."))
+                };
+                let keys: Vec<&str> = table.keys().map(String::as_str).collect();
                 return Err(parse_err(format!(
-                    "--set `{key}`: the study has no field `{}`; check the spelling against the study file",
-                    parts[..=depth].join(".")
+                    "--set `{key}`: the study has no field `{}`; check the spelling against the study file (the keys of {here}: {})",
+                    parts[..=depth].join("."),
+                    keys.join(", ")
                 )));
-            }
+            };
             if depth + 1 == parts.len() {
+                if let (toml::Value::Table(t), false) = (old, literal.is_table()) {
+                    let keys: Vec<&str> = t.keys().map(String::as_str).collect();
+                    return Err(parse_err(format!(
+                        "--set `{key}`: is a table, not a value (fix: set one of its keys: {})",
+                        keys.iter()
+                            .map(|k| format!("{key}.{k}"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )));
+                }
                 table.insert(part.to_string(), literal.clone());
                 break;
             }
@@ -1873,6 +1902,72 @@ fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> 
         }
     }
     Ok(())
+}
+
+/// The segments of a `--set` key: bare TOML keys (letters, digits, `_` and `-`)
+/// joined by dots, each segment non-empty.
+fn override_key(key: &str) -> Result<Vec<&str>, String> {
+    let key = key.trim();
+    if key.is_empty() {
+        return Err("the key before `=` is empty".into());
+    }
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let n = i + 1;
+        if part.is_empty() {
+            return Err(format!(
+                "segment {n} of the key is empty (two dots, or a dot at an end)"
+            ));
+        }
+        if let Some(c) = part
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+        {
+            let what = match c {
+                '"' | '\'' => "a quote: quoted keys are not read here".to_string(),
+                c if c.is_whitespace() => "white space".to_string(),
+                c => format!("`{}`", c.escape_debug()),
+            };
+            return Err(format!(
+                "segment {n} of the key, `{}`, holds {what}; a key is letters, digits, `_` and `-`",
+                part.escape_debug()
+            ));
+        }
+    }
+    Ok(parts)
+}
+
+/// A `--set` value: exactly one TOML value (`0.5`, `true`, `"sign"`, `[0, 0, 40]`,
+/// `{ a = 1 }`), or, for convenience, a bare word that starts with a letter and holds
+/// no TOML syntax (`sign`), read as a string. Anything after the value (a newline, a
+/// table, a comment) is refused, so that no text is dropped silently.
+fn override_value(value: &str) -> Result<toml::Value, String> {
+    use serde::Deserialize as _;
+    let text = value.trim();
+    if text.is_empty() {
+        return Err("no value after `=`".into());
+    }
+    match toml::Value::deserialize(toml::de::ValueDeserializer::new(text)) {
+        Ok(v) => Ok(v),
+        Err(e) => {
+            let bare = text.starts_with(|c: char| c.is_alphabetic())
+                && !text.chars().any(|c| {
+                    c.is_control() || matches!(c, '"' | '\'' | '#' | '=' | '[' | ']' | '{' | '}' | ',')
+                });
+            if bare {
+                return Ok(toml::Value::String(text.to_string()));
+            }
+            let cause = e.message().trim().to_string();
+            let extra = if text.contains('\n') || text.contains('\r') {
+                "; it spans more than one line"
+            } else if text.contains('#') {
+                "; a `#` starts a comment, which a value cannot hold"
+            } else {
+                ""
+            };
+            Err(format!("is not one TOML value ({cause}){extra}"))
+        }
+    }
 }
 
 /// Newton–Raphson iterations of forward kinematics per 50 Hz frame (warm-started from
@@ -1900,6 +1995,45 @@ mod tests {
         let sp = s.setpoints().unwrap();
         assert_eq!(sp.len(), (s.path.duration_s() / s.dt_s).round() as usize + 1);
         assert_eq!(s.log_every, 20);
+    }
+
+    #[test]
+    fn a_set_value_is_exactly_one_toml_value() {
+        let set =
+            |o: &str| Study::parse_with(PAPER, Path::new("p.toml"), &[o.to_string()]).map(|s| s.actuator);
+        assert!(set("actuator.mass_kg=6.0").is_ok());
+        for (o, want) in [
+            ("actuator.mass_kg=5\n[x]\ny = 1", "spans more than one line"),
+            ("actuator.mass_kg=5 # 6", "a `#` starts a comment"),
+            ("actuator.mass_kg=5 6", "is not one TOML value"),
+            ("actuator.mass_kg=", "no value after `=`"),
+            ("actuator.mass_kg=[1, 2", "is not one TOML value"),
+            ("actuator..mass_kg=5", "segment 2 of the key is empty"),
+            (".actuator.mass_kg=5", "segment 1 of the key is empty"),
+            ("actuator.mass_kg.=5", "segment 3 of the key is empty"),
+            ("\"actuator\".mass_kg=5", "a quote"),
+            ("actuator.mass kg=5", "white space"),
+            ("=5", "the key before `=` is empty"),
+            ("actuator.mass_kg", "expected section.key=value"),
+            ("actuator=5", "is a table, not a value"),
+            (
+                "actuator.mass_kg.x=5",
+                "`actuator.mass_kg` is a value, not a table",
+            ),
+            ("actuator.mas_kg=5", "the keys of `actuator`: mass_kg,"),
+        ] {
+            let m = set(o).expect_err(o).to_string();
+            assert!(m.starts_with("p.toml: --set `"), "{o}: {m}");
+            assert!(m.contains(want), "{o}: {want}: {m}");
+        }
+        // a bare word is a string, as before
+        let s = Study::parse_with(
+            PAPER,
+            Path::new("p.toml"),
+            &["study.description=plain".to_string()],
+        )
+        .unwrap();
+        assert_eq!(s.description, "plain");
     }
 
     #[test]
