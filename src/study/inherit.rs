@@ -358,7 +358,7 @@ fn read(path: &Path) -> Result<String, StudyError> {
 fn parse_table(text: &str, path: &Path) -> Result<Table, StudyError> {
     toml::from_str(text).map_err(|e: toml::de::Error| StudyError::Parse {
         path: path.into(),
-        message: e.to_string().trim_end().replace('\n', "\n  "),
+        message: super::toml_message(&e, Some(text), None),
     })
 }
 

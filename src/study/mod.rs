@@ -503,7 +503,7 @@ impl Study {
         };
         let raw: RawStudy = if !resolved.extends() && overrides.is_empty() {
             // from the text itself, so that errors give the line and column
-            toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().replace('\n', "\n  ")))?
+            toml::from_str(text).map_err(|e| parse_err(toml_message(&e, Some(text), None)))?
         } else {
             let mut doc = toml::Value::Table(resolved.doc.clone());
             apply_overrides(&mut doc, overrides, path)?;
@@ -523,11 +523,8 @@ impl Study {
             if !overrides.is_empty() {
                 context.push_str("after --set: ");
             }
-            doc.try_into().map_err(|e: toml::de::Error| {
-                parse_err(format!(
-                    "{context}{}",
-                    e.to_string().trim_end().replace('\n', "\n  ")
-                ))
+            doc.clone().try_into().map_err(|e: toml::de::Error| {
+                parse_err(format!("{context}{}", toml_message(&e, None, Some(&doc))))
             })?
         };
         let study = Study::validate(raw, path).map_err(|e| match e {
@@ -1037,10 +1034,13 @@ impl Study {
                 .insert(parts[parts.len() - 1].to_string(), toml::Value::Float(*v));
         }
         doc.as_table_mut().expect("a table").remove("sweep");
-        let raw: RawStudy = doc.try_into().map_err(|e: toml::de::Error| StudyError::Parse {
-            path: self.source.clone(),
-            message: e.to_string(),
-        })?;
+        let raw: RawStudy = doc
+            .clone()
+            .try_into()
+            .map_err(|e: toml::de::Error| StudyError::Parse {
+                path: self.source.clone(),
+                message: toml_message(&e, None, Some(&doc)),
+            })?;
         Study::validate(raw, &self.source)
     }
 
@@ -1836,6 +1836,180 @@ pub fn non_finite_fields(v: &toml::Value) -> Vec<(String, f64)> {
     out
 }
 
+/// A TOML error of a study as one message whose first line carries the cause (and,
+/// where the text is at hand, the line and column), then the fix; the offending line
+/// of `text` follows, indented. An unknown key or value keeps serde's list of the
+/// allowed ones; a missing key lists every key the document lacks (by the study's
+/// schema), not only the first that serde met. `doc` is the document deserialised,
+/// where `text` is not.
+pub(crate) fn toml_message(e: &toml::de::Error, text: Option<&str>, doc: Option<&toml::Value>) -> String {
+    // serde's and the parser's words, on one line
+    let cause = e
+        .message()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ");
+    // Rust's type names in the user's words
+    let mut cause = cause;
+    for (rust, words) in [
+        ("u8", "a whole number"),
+        ("u16", "a whole number"),
+        ("u32", "a whole number"),
+        ("u64", "a whole number"),
+        ("usize", "a whole number"),
+        ("i32", "a whole number"),
+        ("i64", "a whole number"),
+        ("f32", "a number"),
+        ("f64", "a number"),
+    ] {
+        if let Some(head) = cause.strip_suffix(&format!("expected {rust}")) {
+            cause = format!("{head}expected {words}");
+        }
+    }
+    // the key a document's error is in (`in `a.b``, the last line of its text)
+    let key = e
+        .to_string()
+        .lines()
+        .rev()
+        .find_map(|l| {
+            l.trim()
+                .strip_prefix("in `")
+                .and_then(|k| k.strip_suffix('`'))
+                .map(str::to_string)
+        })
+        .filter(|k| !k.is_empty());
+    let parsed;
+    let doc = match (doc, text) {
+        (Some(d), _) => Some(d),
+        (None, Some(t)) => {
+            parsed = toml::from_str::<toml::Table>(t).ok().map(toml::Value::Table);
+            parsed.as_ref()
+        }
+        (None, None) => None,
+    };
+    if let (Some(field), Some(doc)) = (cause.strip_prefix("missing field `"), doc) {
+        let field = field.split('`').next().unwrap_or("");
+        let missing = missing_fields(doc);
+        if missing.iter().any(|m| m.rsplit('.').next() == Some(field)) {
+            let list: Vec<String> = missing.iter().map(|m| format!("`{m}`")).collect();
+            let what = if list.len() == 1 { "field" } else { "fields" };
+            return format!(
+                "missing {what} {} (fix: add {}; `hexrobust init FILE` writes a study with every key, commented)",
+                list.join(", "),
+                if list.len() == 1 { "it" } else { "each of them" }
+            );
+        }
+    }
+    let fix = if cause.starts_with("unknown field") {
+        " (fix: correct the key to one of those, or remove it)"
+    } else if cause.starts_with("unknown variant") {
+        " (fix: give one of those values)"
+    } else if cause.starts_with("invalid type") {
+        " (fix: give a value of the expected type)"
+    } else if cause.starts_with("duplicate key") {
+        " (fix: give the key once)"
+    } else if text.is_some() && doc.is_none() {
+        " (fix: correct the TOML syntax there)"
+    } else {
+        ""
+    };
+    let place = text.zip(e.span()).map(|(t, span)| {
+        let start = span.start.min(t.len());
+        let before = &t[..start];
+        let line = before.matches('\n').count() + 1;
+        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+        let column = t[line_start..start].chars().count() + 1;
+        let source = t[line_start..].lines().next().unwrap_or("");
+        (line, column, source)
+    });
+    match place {
+        Some((line, column, source)) => format!(
+            "line {line}, column {column}: {cause}{fix}\n  {line:>4} | {source}\n  {:>4} | {}^",
+            "",
+            " ".repeat(column - 1)
+        ),
+        None => match key {
+            Some(k) => format!("field `{k}`: {cause}{fix}"),
+            None => format!("{cause}{fix}"),
+        },
+    }
+}
+
+/// The dotted paths of every field the study's schema requires that `doc` lacks,
+/// in the schema's order, inside the tables `doc` has.
+fn missing_fields(doc: &toml::Value) -> Vec<String> {
+    let schema = schemars::SchemaGenerator::default().into_root_schema_for::<RawStudy>();
+    let root = schema.as_value();
+    let defs = root.get("$defs").or_else(|| root.get("definitions"));
+    fn deref<'a>(s: &'a serde_json::Value, defs: Option<&'a serde_json::Value>) -> &'a serde_json::Value {
+        let mut s = s;
+        for _ in 0..8 {
+            let Some(r) = s.get("$ref").and_then(|r| r.as_str()) else {
+                break;
+            };
+            let name = r.rsplit('/').next().unwrap_or("");
+            match defs.and_then(|d| d.get(name)) {
+                Some(t) => s = t,
+                None => break,
+            }
+        }
+        // `Option<T>` and one-variant wrappers: the one branch that is an object
+        for key in ["anyOf", "oneOf", "allOf"] {
+            if let Some(branches) = s.get(key).and_then(|b| b.as_array()) {
+                let objects: Vec<&serde_json::Value> = branches
+                    .iter()
+                    .map(|b| deref(b, defs))
+                    .filter(|b| b.get("properties").is_some())
+                    .collect();
+                if objects.len() == 1 {
+                    return objects[0];
+                }
+            }
+        }
+        s
+    }
+    fn walk(
+        schema: &serde_json::Value,
+        defs: Option<&serde_json::Value>,
+        doc: &toml::Table,
+        path: &str,
+        out: &mut Vec<String>,
+    ) {
+        let schema = deref(schema, defs);
+        let join = |k: &str| {
+            if path.is_empty() {
+                k.to_string()
+            } else {
+                format!("{path}.{k}")
+            }
+        };
+        if let Some(required) = schema.get("required").and_then(|r| r.as_array()) {
+            for k in required.iter().filter_map(|k| k.as_str()) {
+                if !doc.contains_key(k) {
+                    out.push(join(k));
+                }
+            }
+        }
+        let properties = schema.get("properties").and_then(|p| p.as_object());
+        for (k, v) in doc {
+            let toml::Value::Table(t) = v else { continue };
+            let sub = properties
+                .and_then(|p| p.get(k))
+                .or_else(|| schema.get("additionalProperties").filter(|a| a.is_object()));
+            if let Some(sub) = sub {
+                walk(sub, defs, t, &join(k), out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    if let toml::Value::Table(t) = doc {
+        walk(root, defs, t, "", &mut out);
+    }
+    out
+}
+
 /// Applies `--set section.key=value` overrides to a study document.
 fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> Result<(), StudyError> {
     let parse_err = |message: String| StudyError::Parse {
@@ -2034,6 +2208,44 @@ mod tests {
         )
         .unwrap();
         assert_eq!(s.description, "plain");
+    }
+
+    #[test]
+    fn a_toml_error_says_its_cause_on_the_first_line_and_lists_what_is_missing() {
+        let first = |r: Result<Study, StudyError>| message(r).lines().next().unwrap().to_string();
+        let m = first(with("mass_kg = 5.0", "mas_kg = 5.0"));
+        assert!(
+            m.starts_with("bad.toml: line ")
+                && m.contains("unknown field `mas_kg`, expected one of `mass_kg`")
+                && m.contains("(fix: "),
+            "{m}"
+        );
+        let m = first(with("substeps = 2", "substeps = \"two\""));
+        assert!(
+            m.contains("invalid type: string \"two\", expected a whole number (fix: "),
+            "{m}"
+        );
+        let m = first(Study::parse(
+            "[study]\nname = \"x\"\n[geometry]\nr_base_mm = 1.0\n",
+            Path::new("bad.toml"),
+        ));
+        for f in [
+            "`actuator`",
+            "`focus`",
+            "`geometry.home_height_mm`",
+            "`geometry.stroke_max_mm`",
+        ] {
+            assert!(m.contains(f), "{f}: {m}");
+        }
+        assert!(
+            m.starts_with("bad.toml: missing fields ") && m.contains("hexrobust init"),
+            "{m}"
+        );
+        let m = first(Study::parse("[study\n", Path::new("bad.toml")));
+        assert!(
+            m.contains("line 1, column 7: invalid table header") && m.contains("fix:"),
+            "{m}"
+        );
     }
 
     #[test]
