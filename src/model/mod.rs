@@ -9,9 +9,11 @@
 //!   [`trajectory`] (the inspection path and each leg's set-points and load);
 //! - one leg: [`plant`] (the actuator), [`friction`] (its friction and the lead
 //!   screw's back-drive, and stick–slip), [`sensor`] (quantisation, noise, velocity
-//!   filter), [`controller`] (PI and SMC).
+//!   filter), [`controller`] (PI and SMC);
+//! - files: [`csv_text`] (a CSV's byte-order mark and invisible header characters).
 
 pub mod controller;
+pub mod csv_text;
 pub mod friction;
 pub mod geometry;
 pub mod kinematics;

@@ -300,6 +300,8 @@ pub enum SplineError {
     NotIncreasing { row: usize, t_s: f64, before_s: f64 },
     #[error("sample {row} holds a value that is not a finite number")]
     NotFinite { row: usize },
+    #[error("sample {row} (t = {t_s} s) is only {step_s:e} s after the one before it; samples must be at least {MIN_POSE_STEP_S:e} s apart")]
+    TooClose { row: usize, t_s: f64, step_s: f64 },
 }
 
 impl PoseSpline {
@@ -325,6 +327,13 @@ impl PoseSpline {
                     row: k + 1,
                     t_s: times[k],
                     before_s: times[k - 1],
+                });
+            }
+            if !(times[k] - times[k - 1] >= MIN_POSE_STEP_S) {
+                return Err(SplineError::TooClose {
+                    row: k + 1,
+                    t_s: times[k],
+                    step_s: times[k] - times[k - 1],
                 });
             }
         }
@@ -419,6 +428,11 @@ pub const POSE_CSV_COLUMNS: [&str; 7] = [
 /// The most samples a pose CSV may hold (one per millisecond of the longest path).
 pub const MAX_POSE_ROWS: usize = MAX_CONTROL_STEPS as usize;
 
+/// The least time between two samples of a pose path (s): a microsecond, a thousandth
+/// of the control step. Samples closer than this (or subnormal steps such as 1e-320 s)
+/// make the spline's second derivatives overflow to NaN.
+pub const MIN_POSE_STEP_S: f64 = 1e-6;
+
 /// Why a pose CSV cannot be read. `line` is the line of the file (from 1).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum CsvError {
@@ -430,6 +444,10 @@ pub enum CsvError {
     UnknownColumn { column: String },
     #[error("the header names `{column}` twice")]
     DuplicateColumn { column: String },
+    /// A header name with a character that cannot be seen (see
+    /// [`crate::model::csv_text::invisible`]).
+    #[error("line {line}: {what}")]
+    Invisible { line: usize, what: String },
     #[error("line {line}: {found} values, the header has {expected}")]
     FieldCount {
         line: usize,
@@ -463,6 +481,14 @@ pub enum CsvError {
         before_s: f64,
         before_line: usize,
     },
+    #[error("line {line}: t_s = {t_s:?} is only {step_s:e} s after the sample before it (t_s = {before_s:?} on line {before_line}); samples must be at least {MIN_POSE_STEP_S:e} s apart")]
+    TooClose {
+        line: usize,
+        t_s: f64,
+        step_s: f64,
+        before_s: f64,
+        before_line: usize,
+    },
     #[error("line {line}: the first sample is at t_s = {t_s}; the path starts at t_s = 0")]
     Start { line: usize, t_s: f64 },
     #[error("{0} samples: a path needs at least 2 (a start and an end)")]
@@ -487,7 +513,11 @@ impl CsvError {
                 "give a finite number (mm, degrees, seconds as the column's name says)".into()
             }
             CsvError::Angle { .. } => "give the angle in degrees, within ±90".into(),
+            CsvError::Invisible { .. } => crate::model::csv_text::INVISIBLE_FIX.into(),
             CsvError::NotIncreasing { .. } => "sort the lines by t_s and remove repeated times".into(),
+            CsvError::TooClose { .. } => format!(
+                "remove the sample or space the samples at least {MIN_POSE_STEP_S:e} s apart (the spline joins coarser samples smoothly)"
+            ),
             CsvError::Start { .. } => "shift the times so that the first sample is at t_s = 0".into(),
             CsvError::TooFew(_) => "give the start pose at t_s = 0 and at least one later sample".into(),
             CsvError::TooMany(_) => {
@@ -502,14 +532,23 @@ impl CsvError {
 /// with `#` are skipped. Returns the spline through the samples (SI units inside),
 /// its samples labelled by their lines.
 pub fn read_pose_csv(text: &str) -> Result<PoseSpline, CsvError> {
-    let mut lines = text
+    let mut lines = crate::model::csv_text::strip_bom(text)
         .lines()
         .enumerate()
-        .map(|(i, l)| (i + 1, l.trim()))
-        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
-    let (_, header) = lines.next().ok_or(CsvError::Empty)?;
-    let names: Vec<String> = header.split(',').map(|h| h.trim().to_string()).collect();
+        .map(|(i, l)| (i + 1, l.trim_matches(' ')))
+        .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
+    let (header_line, header) = lines.next().ok_or(CsvError::Empty)?;
+    let names: Vec<String> = header
+        .split(',')
+        .map(|h| h.trim_matches(' ').to_string())
+        .collect();
     for (k, n) in names.iter().enumerate() {
+        if let Some(what) = crate::model::csv_text::invisible(n) {
+            return Err(CsvError::Invisible {
+                line: header_line,
+                what,
+            });
+        }
         if !POSE_CSV_COLUMNS.contains(&n.as_str()) {
             return Err(CsvError::UnknownColumn { column: n.clone() });
         }
@@ -548,7 +587,7 @@ pub fn read_pose_csv(text: &str) -> Result<PoseSpline, CsvError> {
             let v: f64 = f.parse().map_err(|_| CsvError::NotANumber {
                 line,
                 column,
-                text: f.to_string(),
+                text: crate::model::csv_text::shown(f),
             })?;
             if !v.is_finite() {
                 return Err(CsvError::NotFinite {
@@ -571,6 +610,15 @@ pub fn read_pose_csv(text: &str) -> Result<PoseSpline, CsvError> {
                 return Err(CsvError::NotIncreasing {
                     line,
                     t_s: row[0],
+                    before_s,
+                    before_line,
+                });
+            }
+            if !(row[0] - before_s >= MIN_POSE_STEP_S) {
+                return Err(CsvError::TooClose {
+                    line,
+                    t_s: row[0],
+                    step_s: row[0] - before_s,
                     before_s,
                     before_line,
                 });
@@ -1079,6 +1127,10 @@ mod tests {
         let good = "# a comment\nx_mm,t_s,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n0,0,0,480,0,0,0\n\n10,1.5,0,480,0,2,0\n";
         let s = read_pose_csv(good).unwrap();
         assert_eq!(s.times(), &[0.0, 1.5]);
+        // a leading byte-order mark (Excel's "CSV UTF-8"), CRLF line endings and spaces
+        // around the names are read as the plain file
+        let excel = format!("\u{feff}{}", good.replace('\n', "\r\n").replace("t_s,", "t_s , "));
+        assert_eq!(read_pose_csv(&excel).unwrap().times(), &[0.0, 1.5]);
         assert_eq!(s.lines, vec![3, 5]);
         assert!((s.eval(1.5).0[0] - 0.01).abs() < 1e-15);
         assert!((s.eval(1.5).0[4] - 2f64.to_radians()).abs() < 1e-15);
@@ -1122,6 +1174,26 @@ mod tests {
             (
                 &format!("{h}0,0,0,480,0,0,0\n0,0,0,480,0,0,0\n"),
                 "line 3: t_s = 0 is not after",
+            ),
+            (
+                &format!("{h}0,0,0,480,0,0,0\n1e-320,0,0,480,0,0,0\n"),
+                "line 3: t_s = 1e-320 is only 1e-320 s after the sample before it (t_s = 0.0 on line 2); samples must be at least 1e-6 s apart",
+            ),
+            (
+                &format!("{h}0,0,0,480,0,0,0\n1,0,0,480,0,0,0\n1.0000001,0,0,480,0,0,0\n"),
+                "samples must be at least 1e-6 s apart",
+            ),
+            (
+                "t_s,x_mm,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\r0,0,0,480,0,0,0\r1,0,0,480,0,0,0\r",
+                "line 1: column `gamma_deg\\r0` holds a carriage return (CR)",
+            ),
+            (
+                "t_s\u{a0},x_mm,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n",
+                "column `t_s\\u{a0}` holds a non-breaking space",
+            ),
+            (
+                &format!("{h}0,0,0,480,0,0,0\n1,0\u{200b},0,480,0,0,0\n"),
+                "x_mm = `0\\u{200b}` is not a number",
             ),
             (
                 &format!("{h}0.5,0,0,480,0,0,0\n1,0,0,480,0,0,0\n"),
