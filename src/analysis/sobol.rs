@@ -850,6 +850,11 @@ pub fn analyse(
 // Design files
 // ---------------------------------------------------------------------------------------
 
+/// The largest magnitude of a design file's output: its square, summed over the
+/// rows, stays within `f64` in every estimator (beyond it the variance overflows and
+/// every index would read NaN).
+pub const MAX_DESIGN_OUTPUT: f64 = 1e150;
+
 /// The column naming each row's matrix.
 pub const MATRIX_COLUMN: &str = "matrix";
 /// The prefix of an output column.
@@ -914,6 +919,41 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
         .iter()
         .map(String::from)
         .collect();
+    // every name: visible, not empty, each once; outputs named after their prefix
+    for (c, h) in header.iter().enumerate() {
+        let place = format!("line 1, column {}", c + 1);
+        if let Some(what) = crate::model::csv_text::invisible(h) {
+            return Err(err(format!(
+                "{place}: {what} (fix: {})",
+                crate::model::csv_text::INVISIBLE_FIX
+            )));
+        }
+        if h.is_empty() {
+            return Err(err(format!(
+                "{place}: the column has no name (fix: name it: `{MATRIX_COLUMN}`, an input's factor, or `{OUTPUT_PREFIX}<name>` for an output; or remove the empty column, a trailing comma say)"
+            )));
+        }
+        if let Some(out) = h.strip_prefix(OUTPUT_PREFIX) {
+            if out.trim().is_empty() {
+                return Err(err(format!(
+                    "{place}: output column `{h}` has no name after `{OUTPUT_PREFIX}` (fix: name it `{OUTPUT_PREFIX}<name>`)"
+                )));
+            }
+        }
+        if let Some(first) = header[..c].iter().position(|p| p == h) {
+            let kind = if h == MATRIX_COLUMN {
+                "the matrix column"
+            } else if h.starts_with(OUTPUT_PREFIX) {
+                "output column"
+            } else {
+                "input column"
+            };
+            return Err(err(format!(
+                "{place}: {kind} `{h}` appears twice (also column {}) (fix: give each column its own name, or remove the copy)",
+                first + 1
+            )));
+        }
+    }
     let Some(mcol) = header.iter().position(|h| h == MATRIX_COLUMN) else {
         return Err(err(format!(
             "line 1: no `{MATRIX_COLUMN}` column; add one naming each row's matrix (A, B or AB:<factor>)"
@@ -934,14 +974,6 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
         return Err(err(format!(
             "line 1: no output column; name each output column `{OUTPUT_PREFIX}<name>`"
         )));
-    }
-    for (i, &c) in inputs.iter().enumerate() {
-        if header[c].is_empty() {
-            return Err(err(format!("line 1: input column {} has no name", c + 1)));
-        }
-        if inputs[..i].iter().any(|&p| header[p] == header[c]) {
-            return Err(err(format!("line 1: column `{}` appears twice", header[c])));
-        }
     }
     let records: Vec<csv::StringRecord> = r
         .records()
@@ -1064,11 +1096,23 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
             } else {
                 s.parse::<f64>()
             };
+            let place = format!("line {line}, column `{}`", header[c]);
+            let missing = if allow_nan {
+                ", or leave the field empty for a missing output"
+            } else {
+                ""
+            };
             match parsed {
+                Ok(v) if allow_nan && v.abs() > MAX_DESIGN_OUTPUT => Err(err(format!(
+                    "{place}: `{s}` is beyond ±{MAX_DESIGN_OUTPUT:e}, the largest output whose variance the estimates can hold (fix: give the output in a larger unit, or rescale it: the indices do not change)"
+                ))),
                 Ok(v) if v.is_finite() || (allow_nan && v.is_nan()) => Ok(v),
-                _ => Err(err(format!(
-                    "line {line}, column `{}`: `{s}` is not a {}number",
-                    header[c],
+                Ok(_) => Err(err(format!(
+                    "{place}: `{s}` is not a finite number (fix: give a finite number{missing})"
+                ))),
+                Err(_) => Err(err(format!(
+                    "{place}: `{}` is not a {}number (fix: give a finite number{missing})",
+                    crate::model::csv_text::shown(s),
                     if allow_nan { "" } else { "finite " }
                 ))),
             }

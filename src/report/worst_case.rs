@@ -127,6 +127,167 @@ pub struct Against {
     pub rows: usize,
 }
 
+/// Why a report directory given to `--against` cannot be compared with the search:
+/// the message names the directory, what differs, and the fix.
+#[derive(Debug, thiserror::Error)]
+#[error("--against {}: {what} (fix: {fix})", dir.display())]
+pub struct AgainstError {
+    pub dir: PathBuf,
+    pub what: String,
+    pub fix: String,
+}
+
+/// The rows of the run in `dir` (a report directory of `hexrobust run` with
+/// `instances.csv`) that a search of `study` over `setpoints` for `spec` starts from,
+/// and the instance count its sampler placed them by. The run must be of the same
+/// study (its name and its resolved study's SHA-256 in `summary.json`), over the same
+/// control steps, with the same seed, controllers and spec; each mismatch is refused
+/// naming what differs, and the first row's parameters must be the sampler's.
+pub fn read_against(
+    dir: &Path,
+    study: &Study,
+    mc: &MonteCarlo,
+    spec: &Spec,
+    setpoints: &Setpoints,
+) -> Result<(Vec<Row>, u64), AgainstError> {
+    let refuse = |what: String, fix: &str| AgainstError {
+        dir: dir.to_path_buf(),
+        what,
+        fix: fix.to_string(),
+    };
+    let rerun = format!(
+        "give the report directory of a `hexrobust run` of {} with the same flags (--set, --duration-s), or run it again into a directory of its own",
+        study.source.display()
+    );
+    let summary_path = dir.join(SUMMARY_JSON);
+    let text = std::fs::read_to_string(&summary_path).map_err(|e| {
+        refuse(
+            format!("cannot read {}: {e}", summary_path.display()),
+            "give the report directory of a `hexrobust run` of this study (it holds summary.json and instances.csv)",
+        )
+    })?;
+    let s: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| refuse(format!("{} is not JSON: {e}", summary_path.display()), &rerun))?;
+    let field = |k: &str| s.get(k).and_then(|v| v.as_str());
+    match field("study") {
+        Some(name) if name == study.name => {}
+        Some(name) => {
+            return Err(refuse(
+                format!("is a run of study `{name}`, not of `{}`", study.name),
+                &rerun,
+            ))
+        }
+        None => {
+            return Err(refuse(
+                format!(
+                    "{} names no study: it is not a report of `hexrobust run`",
+                    summary_path.display()
+                ),
+                &rerun,
+            ))
+        }
+    }
+    if s.get("instances").is_none() || s.get("seed").is_none() {
+        return Err(refuse(
+            format!(
+                "{} is not a Monte Carlo run's (it has no instances and seed)",
+                summary_path.display()
+            ),
+            &rerun,
+        ));
+    }
+    if let Some(seed) = s.get("seed").and_then(|v| v.as_u64()) {
+        if seed != u64::from(mc.seed) {
+            return Err(refuse(
+                format!(
+                    "its run used seed {seed}, the search's study has seed {}",
+                    mc.seed
+                ),
+                &format!("give the search --set montecarlo.seed={seed}, or run the study again"),
+            ));
+        }
+    }
+    let steps = s.pointer("/run/control_steps").and_then(|v| v.as_u64());
+    if steps.is_some_and(|n| n != setpoints.len() as u64) {
+        let run_s = s
+            .pointer("/run/duration_s")
+            .and_then(|v| v.as_f64())
+            .unwrap_or(f64::NAN);
+        let here_s = (setpoints.len() - 1) as f64 * study.dt_s;
+        return Err(refuse(
+            format!("its run lasted {run_s} s of the path, the search {here_s} s"),
+            &format!("give the search --duration-s {run_s} (or the run's own flags), or run the study again over {here_s} s"),
+        ));
+    }
+    if let Some(list) = s.get("controllers").and_then(|v| v.as_array()) {
+        let theirs: Vec<&str> = list.iter().filter_map(|c| c.get("name")?.as_str()).collect();
+        let ours: Vec<&str> = study.controllers.iter().map(|c| c.name.as_str()).collect();
+        if theirs != ours {
+            return Err(refuse(
+                format!(
+                    "its run compared the controllers {}, the study has {}",
+                    theirs.join(", "),
+                    ours.join(", ")
+                ),
+                &rerun,
+            ));
+        }
+        let specs: Vec<&str> = list
+            .first()
+            .and_then(|c| c.get("failures")?.as_array())
+            .map(|f| f.iter().filter_map(|x| x.get("spec")?.as_str()).collect())
+            .unwrap_or_default();
+        if !specs.contains(&spec.name.as_str()) {
+            return Err(refuse(
+                format!(
+                    "its run has no spec `{}` (it has: {})",
+                    spec.name,
+                    if specs.is_empty() {
+                        "none".to_string()
+                    } else {
+                        specs.join(", ")
+                    }
+                ),
+                &rerun,
+            ));
+        }
+    }
+    let sha = super::provenance::study_sha256(study);
+    if field("study_sha256").is_some_and(|h| h != sha) {
+        return Err(refuse(
+            format!(
+                "its run is of another version of study `{}`: the resolved study's SHA-256 differs (a value in the file or a parent, a CSV path or a --set changed)",
+                study.name
+            ),
+            &rerun,
+        ));
+    }
+    let csv = dir.join(crate::analysis::shards::INSTANCES_CSV);
+    let rows =
+        crate::analysis::montecarlo::read_csv(&csv, study, mc).map_err(|e| refuse(e.to_string(), &rerun))?;
+    let n = rows.iter().map(|r| r.index + 1).max().unwrap_or(0);
+    let Some(first) = rows.first() else {
+        return Err(refuse(format!("{}: no instance rows", csv.display()), &rerun));
+    };
+    let sampler = mc.sampler(n).map_err(|e| refuse(e.to_string(), &rerun))?;
+    let (_, values) = mc.instance_at(
+        &sampler.point(first.index),
+        &study.nominal_instance(),
+        first.index as u32,
+    );
+    if values != first.values {
+        return Err(refuse(
+            format!(
+                "{}: instance {}'s parameters are not what this study's sampler gives for {n} instances (was the run made with another seed, study or instance count?)",
+                csv.display(),
+                first.index
+            ),
+            &rerun,
+        ));
+    }
+    Ok((rows, n))
+}
+
 /// One search: what [`worst_case::search`] found, and the sampled worst instance's
 /// parameter values (column order) when the search started from a run.
 #[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]

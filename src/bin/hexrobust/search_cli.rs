@@ -4,7 +4,6 @@
 use crate::progress::Bar;
 use crate::{existing_files, setpoints_for, usage};
 use anyhow::Result;
-use hexrobust::analysis::montecarlo::{self, Row};
 use hexrobust::analysis::{rare, worst_case};
 use hexrobust::engine::BackendChoice;
 use hexrobust::model::trajectory::Setpoints;
@@ -210,31 +209,6 @@ fn pick_controllers(file: &Path, s: &Study, names: &[String]) -> Result<Vec<usiz
         .collect()
 }
 
-/// The rows of a report directory's `instances.csv`, with the instance count whose
-/// sampler placed them (checked on the first row: its values must be the sampler's).
-fn sample_of(dir: &Path, s: &Study, mc: &MonteCarlo) -> Result<(Vec<Row>, u64)> {
-    let csv = dir.join("instances.csv");
-    let rows = montecarlo::read_csv(&csv, s, mc)?;
-    let n = rows.iter().map(|r| r.index + 1).max().unwrap_or(0);
-    let Some(first) = rows.first() else {
-        return Err(usage(format!("{}: no instance rows", csv.display())));
-    };
-    let sampler = mc.sampler(n)?;
-    let (_, values) = mc.instance_at(
-        &sampler.point(first.index),
-        &s.nominal_instance(),
-        first.index as u32,
-    );
-    if values != first.values {
-        return Err(usage(format!(
-            "{}: instance {}'s parameters are not what this study's sampler gives for {n} instances (was the run made with another seed, study or instance count?)",
-            csv.display(),
-            first.index
-        )));
-    }
-    Ok((rows, n))
-}
-
 pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
     let search = Search::new(file, &a.common, a.spec.as_deref(), &a.controllers)?;
     let settings = worst_case::Settings {
@@ -255,11 +229,16 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
             )));
         }
     }
-    let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
+    // the run compared with is checked before anything is written
     let sample = match &a.against {
-        Some(d) => Some((sample_of(d, &search.study, &search.mc)?, d.as_path())),
+        Some(d) => Some((
+            report::worst_case::read_against(d, &search.study, &search.mc, &search.spec, &search.setpoints)
+                .map_err(|e| usage(e.to_string()))?,
+            d.as_path(),
+        )),
         None => None,
     };
+    let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
     let backend = crate::mc_cli::decide_backend(a.common.backend, a.common.adapter.as_deref());
     let mut bar = Bar::new(a.common.json);
     let done = report::worst_case::run_and_write(
