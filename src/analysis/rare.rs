@@ -114,7 +114,7 @@ impl Settings {
     pub fn check(&self) -> std::result::Result<(), String> {
         if !(self.p0 > 0.0 && self.p0 < 0.5) {
             return Err(format!(
-                "p0 = {}: the conditional probability per level must be in (0, 0.5), e.g. 0.1",
+                "--p0 {}: the conditional probability per level must be in (0, 0.5); give e.g. 0.1",
                 self.p0
             ));
         }
@@ -124,7 +124,7 @@ impl Settings {
             || ((1.0 / self.p0) - (1.0 / self.p0).round()).abs() > 1e-9
         {
             return Err(format!(
-                "per_level = {} with p0 = {}: N p0 must be a whole number of chains (at least 2) and 1/p0 a whole number of states per chain (e.g. N = 500, p0 = 0.1)",
+                "--per-level {} with --p0 {}: N p0 must be a whole number of chains (at least 2) and 1/p0 a whole number of states per chain (e.g. N = 500, p0 = 0.1)",
                 self.per_level, self.p0
             ));
         }
@@ -132,7 +132,7 @@ impl Settings {
             return Err(format!("proposal_sd = {}: must be > 0", self.proposal_sd));
         }
         if self.max_levels == 0 {
-            return Err("max_levels = 0: give at least 1".into());
+            return Err("--max-levels 0: give at least 1".into());
         }
         Ok(())
     }

@@ -88,7 +88,7 @@ impl Settings {
     pub fn check(&self) -> std::result::Result<(), String> {
         if self.population < 4 {
             return Err(format!(
-                "population = {}: differential evolution needs at least 4 members (give 4 or more)",
+                "--population {}: differential evolution needs at least 4 members (give 4 or more)",
                 self.population
             ));
         }

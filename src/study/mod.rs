@@ -585,6 +585,10 @@ impl Study {
         let g = &raw.geometry;
         let mm = 1e-3;
         let layout = validate_layout(g, &mut c);
+        // a layout that could not be built (a joint not a finite number, a list of the
+        // wrong length) is not checked further: its stand-in joints would give bogus
+        // distances
+        let layout_built = layout.is_some();
         c.positive("geometry.home_height_mm", g.home_height_mm);
         c.positive("geometry.stroke_min_mm", g.stroke_min_mm);
         c.positive("geometry.stroke_max_mm", g.stroke_max_mm);
@@ -607,7 +611,7 @@ impl Study {
             stroke_min_m: g.stroke_min_mm * mm,
             stroke_max_m: g.stroke_max_mm * mm,
         };
-        if c.problems.iter().all(|p| !p.field.starts_with("geometry")) {
+        if layout_built && c.problems.iter().all(|p| !p.field.starts_with("geometry")) {
             check_joints_and_home(&geometry, g, &mut c);
         }
         let a = &raw.actuator;
@@ -1664,6 +1668,35 @@ fn validate_layout(g: &RawGeometry, c: &mut Check) -> Option<JointLayout> {
     })
 }
 
+/// Whether the six points lie within `tol` of one line (the line through the two
+/// farthest apart): the largest distance of a point from that line, if so.
+fn collinear(pts: &[[f64; 3]; 6], tol: f64) -> Option<f64> {
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let (mut a, mut b, mut far) = (0, 1, -1.0);
+    for i in 0..6 {
+        for k in i + 1..6 {
+            let d = norm(sub(pts[k], pts[i]));
+            if d > far {
+                (a, b, far) = (i, k, d);
+            }
+        }
+    }
+    if !(far > 0.0) {
+        return None; // coincident joints: the spacing check names them
+    }
+    let u = sub(pts[b], pts[a]).map(|x| x / far);
+    let off = pts
+        .iter()
+        .map(|p| {
+            let v = sub(*p, pts[a]);
+            let t = v[0] * u[0] + v[1] * u[1] + v[2] * u[2];
+            norm([v[0] - t * u[0], v[1] - t * u[1], v[2] - t * u[2]])
+        })
+        .fold(0.0f64, f64::max);
+    (off <= tol).then_some(off)
+}
+
 /// The closest two of six points: their indices and distance.
 fn closest_pair(pts: &[[f64; 3]; 6]) -> (usize, usize, f64) {
     let mut best = (0, 1, f64::INFINITY);
@@ -1726,6 +1759,33 @@ fn check_joints_and_home(geometry: &Geometry, g: &RawGeometry, c: &mut Check) {
     }
     if !c.problems.is_empty() && c.problems.iter().any(|p| p.field.starts_with("geometry")) {
         return;
+    }
+    // six joints on one line cannot hold the platform: named on the list that holds them
+    for (what, pts, explicit_field, symmetric_field) in [
+        (
+            "base",
+            &j.base,
+            "geometry.base_joints_mm",
+            "geometry.theta_base_deg",
+        ),
+        (
+            "platform",
+            &j.platform,
+            "geometry.platform_joints_mm",
+            "geometry.theta_platform_deg",
+        ),
+    ] {
+        if let Some(off) = collinear(pts, MIN_JOINT_SPACING_MM * mm) {
+            c.fail(
+                if symmetric { symmetric_field } else { explicit_field },
+                format!(
+                    "the six {what} joints lie on one line (each within {:.3} mm of it): the legs cannot hold the platform",
+                    off / mm
+                ),
+                &format!("spread the {what} joints round a circle (or any layout not on one line)"),
+            );
+            return;
+        }
     }
     let home = geometry.home_pose();
     let l = crate::model::kinematics::leg_lengths(&j, &home);
@@ -2714,6 +2774,45 @@ stroke_max_mm = 598.0
             crate::kernel::Record::None,
         );
         assert!(!m.diverged && m.fk_failures == 0, "{m:?}");
+    }
+
+    #[test]
+    fn a_bad_joint_is_named_on_its_own_list_and_index() {
+        let bad = |old: &str, new: &str| {
+            assert!(ASYMMETRIC_GEOMETRY.contains(old), "{old}");
+            let text = with_geometry(&ASYMMETRIC_GEOMETRY.replacen(old, new, 1));
+            problems(Study::parse(&text, Path::new("bad.toml")))
+        };
+        // a joint that is not a number: named by its index, nothing said of the spacing
+        let p = bad("[-60.0, 150.0, 5.0]", "[-60.0, nan, 5.0]");
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p[0].field, "geometry.base_joints_mm[1][1]", "{p:?}");
+        assert!(p[0].reason.contains("NaN is not a finite number"), "{p:?}");
+        let p = bad("[105.0, 85.0, -3.0]", "[105.0, 85.0, inf]");
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p[0].field, "geometry.platform_joints_mm[1][2]", "{p:?}");
+        // six base joints on one line: named on the base list
+        let line = "base_joints_mm = [[0.0, 0.0, 0.0], [30.0, 0.0, 0.0], [60.0, 0.0, 0.0], [90.0, 0.0, 0.0], [120.0, 0.0, 0.0], [150.0, 0.0, 0.0]]";
+        let old = ASYMMETRIC_GEOMETRY
+            .lines()
+            .find(|l| l.starts_with("base_joints_mm"))
+            .unwrap();
+        let p = bad(old, line);
+        assert_eq!(p[0].field, "geometry.base_joints_mm", "{p:?}");
+        assert!(p[0].reason.contains("six base joints lie on one line"), "{p:?}");
+        let line = line
+            .replace("base_joints_mm", "platform_joints_mm")
+            .replace("0.0]", "10.0]");
+        let old = ASYMMETRIC_GEOMETRY
+            .lines()
+            .find(|l| l.starts_with("platform_joints_mm"))
+            .unwrap();
+        let p = bad(old, &line);
+        assert_eq!(p[0].field, "geometry.platform_joints_mm", "{p:?}");
+        assert!(
+            p[0].reason.contains("six platform joints lie on one line"),
+            "{p:?}"
+        );
     }
 
     #[test]

@@ -218,7 +218,7 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
         noise_replicates: a.noise_replicates,
         ..worst_case::Settings::default()
     };
-    settings.check().map_err(|e| usage(format!("--{e}")))?;
+    settings.check().map_err(usage)?;
     let out = search.out(&a.common, "worst");
     if let Some(d) = &a.against {
         let same = |p: &Path| p.canonicalize().ok();
@@ -275,7 +275,7 @@ pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
         seed: a.seed,
         ..rare::Settings::default()
     };
-    settings.check().map_err(|e| usage(format!("--{e}")))?;
+    settings.check().map_err(usage)?;
     if a.plain == Some(0) {
         return Err(usage("--plain 0: give the number of plain instances, at least 1"));
     }
