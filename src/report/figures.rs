@@ -778,6 +778,33 @@ fn plot_error(fig: &Figure, e: impl std::fmt::Display) -> ReportError {
     }
 }
 
+/// A failed PNG write as the file and its cause in words ("…/fig.png: No space left on
+/// device"), not the bitmap backend's debug text.
+fn png_error(
+    fig: &Figure,
+    path: &Path,
+    e: plotters::drawing::DrawingAreaErrorKind<plotters_bitmap::BitMapBackendError>,
+) -> ReportError {
+    use plotters::drawing::DrawingAreaErrorKind as Area;
+    use plotters_backend::DrawingErrorKind as Drawing;
+    use plotters_bitmap::BitMapBackendError as Bitmap;
+    match e {
+        Area::BackendError(Drawing::DrawingError(Bitmap::IOError(source))) => ReportError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+        Area::BackendError(Drawing::DrawingError(Bitmap::ImageError(image))) => {
+            plot_error(fig, format!("{}: {image}", path.display()))
+        }
+        Area::BackendError(Drawing::DrawingError(Bitmap::InvalidBuffer)) => plot_error(
+            fig,
+            format!("{}: the pixel buffer does not fit the figure", path.display()),
+        ),
+        Area::BackendError(Drawing::FontError(f)) => plot_error(fig, format!("font: {f}")),
+        other => plot_error(fig, format!("{}: {other}", path.display())),
+    }
+}
+
 /// Draws `fig` as PNG and SVG into the staging directory; returns the PNG's path
 /// relative to it.
 pub(crate) fn render(fig: &Figure, staging: &mut Staging) -> Result<PathBuf, ReportError> {
@@ -787,8 +814,7 @@ pub(crate) fn render(fig: &Figure, staging: &mut Staging) -> Result<PathBuf, Rep
         let path = staging.path(&png);
         let root = super::raster::HiDpi::new(&path, fig.size()).into_drawing_area();
         draw(&root, fig).map_err(|e| plot_error(fig, e))?;
-        root.present()
-            .map_err(|e| plot_error(fig, format!("{}: {e}", path.display())))?;
+        root.present().map_err(|e| png_error(fig, &path, e))?;
     }
     staging.written(&png)?;
     let mut svg = String::new();
