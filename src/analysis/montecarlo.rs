@@ -503,11 +503,40 @@ pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>>
         .iter()
         .map(String::from)
         .collect();
-    if header != csv_header(mc) {
-        return Err(file_err(
-            path,
-            "its columns are not this study's (was it written by another study or version?)",
-        ));
+    let want = csv_header(mc);
+    if header != want {
+        // the first column that differs, and whether a character that cannot be seen
+        // is why
+        let at = header
+            .iter()
+            .zip(&want)
+            .position(|(h, w)| h != w)
+            .unwrap_or(header.len().min(want.len()));
+        let what = match (header.get(at), want.get(at)) {
+            (Some(h), _) if crate::model::csv_text::invisible(h).is_some() => format!(
+                "line 1: {} (fix: {})",
+                crate::model::csv_text::invisible(h).expect("checked"),
+                crate::model::csv_text::INVISIBLE_FIX
+            ),
+            (Some(h), Some(w)) => format!(
+                "line 1, column {}: `{}` where this study's instances.csv has `{w}`: its columns are not this study's (fix: give a file written by a run of this study and version)",
+                at + 1,
+                crate::model::csv_text::shown(h)
+            ),
+            (None, Some(w)) => format!(
+                "line 1: {} columns, this study's instances.csv has {} (from `{w}` on missing) (fix: give a file written by a run of this study and version)",
+                header.len(),
+                want.len()
+            ),
+            (Some(h), None) => format!(
+                "line 1: column {} `{}` is not one of this study's {} columns (fix: give a file written by a run of this study and version)",
+                at + 1,
+                crate::model::csv_text::shown(h),
+                want.len()
+            ),
+            (None, None) => "its columns are not this study's".to_string(),
+        };
+        return Err(file_err(path, what));
     }
     let controllers = &study.controllers;
     let missing = |row: &Row| {

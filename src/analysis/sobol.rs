@@ -1103,7 +1103,7 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
                 ""
             };
             match parsed {
-                Ok(v) if allow_nan && v.abs() > MAX_DESIGN_OUTPUT => Err(err(format!(
+                Ok(v) if allow_nan && v.is_finite() && v.abs() > MAX_DESIGN_OUTPUT => Err(err(format!(
                     "{place}: `{s}` is beyond ±{MAX_DESIGN_OUTPUT:e}, the largest output whose variance the estimates can hold (fix: give the output in a larger unit, or rescale it: the indices do not change)"
                 ))),
                 Ok(v) if v.is_finite() || (allow_nan && v.is_nan()) => Ok(v),
