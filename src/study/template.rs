@@ -15,6 +15,8 @@ use std::path::{Path, PathBuf};
 pub enum InitError {
     #[error("{0}: the file exists; give another path, or remove it first (init never overwrites a file)")]
     Exists(PathBuf),
+    #[error("{0}: the directory it would be written in does not exist; create it first, or give a path in an existing directory")]
+    NoDirectory(PathBuf),
     #[error("{path}: cannot write the study template: {cause}")]
     Io { path: PathBuf, cause: std::io::Error },
 }
@@ -206,7 +208,17 @@ pub fn init(path: &Path) -> Result<String, InitError> {
     if std::fs::symlink_metadata(path).is_ok() {
         return Err(InitError::Exists(path.into()));
     }
-    let (tmp, mut f) = temporary_sibling(path).map_err(io)?;
+    let (tmp, mut f) = temporary_sibling(path).map_err(|e| {
+        let dir = path
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        if e.kind() == std::io::ErrorKind::NotFound && !dir.is_dir() {
+            InitError::NoDirectory(path.into())
+        } else {
+            io(e)
+        }
+    })?;
     let written = f
         .write_all(template(&name).as_bytes())
         .and_then(|()| f.sync_all());
@@ -384,6 +396,9 @@ mod tests {
             assert!(matches!(init(&link).unwrap_err(), InitError::Exists(_)));
             assert!(!d.join("nowhere.toml").exists());
         }
+        // a directory that does not exist is named as such
+        let e = init(&d.join("no_such_dir").join("x.toml")).unwrap_err();
+        assert!(matches!(e, InitError::NoDirectory(_)), "{e}");
         // a file name that is no study name gives the default one
         assert_eq!(name_for(Path::new(".hidden.toml")), "my_hexapod");
         let _ = std::fs::remove_dir_all(d);

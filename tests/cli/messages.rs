@@ -578,3 +578,12 @@ fn instances_csv_with_an_invisible_header_character_is_named() {
     );
     let _ = std::fs::remove_dir_all(base);
 }
+
+#[test]
+fn init_into_a_directory_that_does_not_exist_is_refused_naming_it() {
+    let dir = temp_dir("init-nowhere");
+    let f = dir.join("missing").join("rig.toml");
+    let o = hexrobust(&["init", f.to_str().unwrap()]);
+    refused(&o, &[f.to_str().unwrap(), "does not exist", "create it first"]);
+    assert!(!dir.exists());
+}

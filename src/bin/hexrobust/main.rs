@@ -907,7 +907,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Init { path } => {
             let name = hexrobust::study::template::init(&path).map_err(|e| match e {
-                hexrobust::study::template::InitError::Exists(_) => usage(e.to_string()),
+                hexrobust::study::template::InitError::Exists(_)
+                | hexrobust::study::template::InitError::NoDirectory(_) => usage(e.to_string()),
                 e => anyhow::Error::new(e),
             })?;
             say!(
