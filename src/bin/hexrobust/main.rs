@@ -752,6 +752,13 @@ fn run(cli: Cli) -> Result<()> {
                         "--epsilon-n {e}: give the reaching margin as a positive force in N, e.g. 0.5"
                     )));
                 }
+                if e >= s.actuator.f_max {
+                    return Err(usage(format!(
+                        "--epsilon-n {e}: not below the actuator's full force ({} N, actuator.force_max_n in {}), so no switching gain (a fraction of full duty) can give that margin; give a margin well below it, e.g. 0.5",
+                        s.actuator.f_max,
+                        study.display()
+                    )));
+                }
             }
             let a = hexrobust::analysis::gain_study::bound_of(&s, named, &s.setpoints()?, epsilon_n)?;
             let boxes = hexrobust::analysis::bound::study_boxes(&s)
