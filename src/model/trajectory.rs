@@ -329,7 +329,7 @@ impl PoseSpline {
                     before_s: times[k - 1],
                 });
             }
-            if !(times[k] - times[k - 1] >= MIN_POSE_STEP_S) {
+            if times[k] - times[k - 1] < MIN_POSE_STEP_S {
                 return Err(SplineError::TooClose {
                     row: k + 1,
                     t_s: times[k],
@@ -535,13 +535,10 @@ pub fn read_pose_csv(text: &str) -> Result<PoseSpline, CsvError> {
     let mut lines = crate::model::csv_text::strip_bom(text)
         .lines()
         .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_matches(' ')))
-        .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
     let (header_line, header) = lines.next().ok_or(CsvError::Empty)?;
-    let names: Vec<String> = header
-        .split(',')
-        .map(|h| h.trim_matches(' ').to_string())
-        .collect();
+    let names: Vec<String> = header.split(',').map(|h| h.trim().to_string()).collect();
     for (k, n) in names.iter().enumerate() {
         if let Some(what) = crate::model::csv_text::invisible(n) {
             return Err(CsvError::Invisible {
@@ -614,7 +611,7 @@ pub fn read_pose_csv(text: &str) -> Result<PoseSpline, CsvError> {
                     before_line,
                 });
             }
-            if !(row[0] - before_s >= MIN_POSE_STEP_S) {
+            if row[0] - before_s < MIN_POSE_STEP_S {
                 return Err(CsvError::TooClose {
                     line,
                     t_s: row[0],
@@ -1127,9 +1124,12 @@ mod tests {
         let good = "# a comment\nx_mm,t_s,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n0,0,0,480,0,0,0\n\n10,1.5,0,480,0,2,0\n";
         let s = read_pose_csv(good).unwrap();
         assert_eq!(s.times(), &[0.0, 1.5]);
-        // a leading byte-order mark (Excel's "CSV UTF-8"), CRLF line endings and spaces
-        // around the names are read as the plain file
-        let excel = format!("\u{feff}{}", good.replace('\n', "\r\n").replace("t_s,", "t_s , "));
+        // a leading byte-order mark (Excel's "CSV UTF-8"), CRLF line endings and white
+        // space around the names (a non-breaking space too) are read as the plain file
+        let excel = format!(
+            "\u{feff}{}",
+            good.replace('\n', "\r\n").replace("t_s,", "t_s\u{a0} , ")
+        );
         assert_eq!(read_pose_csv(&excel).unwrap().times(), &[0.0, 1.5]);
         assert_eq!(s.lines, vec![3, 5]);
         assert!((s.eval(1.5).0[0] - 0.01).abs() < 1e-15);
@@ -1188,8 +1188,8 @@ mod tests {
                 "line 1: column `gamma_deg\\r0` holds a carriage return (CR)",
             ),
             (
-                "t_s\u{a0},x_mm,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n",
-                "column `t_s\\u{a0}` holds a non-breaking space",
+                "t\u{a0}s,x_mm,y_mm,z_mm,alpha_deg,beta_deg,gamma_deg\n",
+                "column `t\\u{a0}s` holds a non-breaking space",
             ),
             (
                 &format!("{h}0,0,0,480,0,0,0\n1,0\u{200b},0,480,0,0,0\n"),

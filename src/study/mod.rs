@@ -1682,7 +1682,7 @@ fn collinear(pts: &[[f64; 3]; 6], tol: f64) -> Option<f64> {
             }
         }
     }
-    if !(far > 0.0) {
+    if far <= 0.0 || far.is_nan() {
         return None; // coincident joints: the spacing check names them
     }
     let u = sub(pts[b], pts[a]).map(|x| x / far);

@@ -258,10 +258,10 @@ fn a_pose_csv_takes_a_byte_order_mark_and_names_invisible_characters_and_tiny_st
         (
             format!(
                 "{}\n0,0,0,470,0,0,0\n1,0,0,470,0,0,0\n",
-                header.replace("x_mm", "x_mm\u{a0}")
+                header.replace("x_mm", "x\u{a0}mm")
             ),
             &[
-                "column `x_mm\\u{a0}` holds a non-breaking space",
+                "column `x\\u{a0}mm` holds a non-breaking space",
                 "retype the column's name",
             ][..],
         ),
