@@ -587,3 +587,47 @@ fn init_into_a_directory_that_does_not_exist_is_refused_naming_it() {
     refused(&o, &[f.to_str().unwrap(), "does not exist", "create it first"]);
     assert!(!dir.exists());
 }
+
+/// A disk that fills while the report's figures are written: the error names the file
+/// and says "No space left on device" in words, never a library's debug text.
+#[test]
+fn a_full_disk_while_writing_figures_names_the_file_in_words() {
+    let base = temp_dir("figures-full");
+    std::fs::create_dir_all(&base).unwrap();
+    for size in ["200k", "400k", "800k"] {
+        let mounted = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&base)
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        if !mounted {
+            eprintln!("SKIPPED a_full_disk_while_writing_figures_names_the_file_in_words: cannot mount a tmpfs here (needs root)");
+            return;
+        }
+        let out = base.join("r");
+        let o = hexrobust(&[
+            "run",
+            "studies/paper.toml",
+            "--duration-s",
+            "0.5",
+            "--backend",
+            "cpu",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let left = std::fs::read_dir(&base).unwrap().count();
+        let _ = Command::new("umount").arg(&base).status();
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{size}: {e}");
+        assert!(
+            e.contains("No space left on device") && e.contains(base.to_str().unwrap()),
+            "{size}: {e}"
+        );
+        for debug in ["IoError(", "ImageError(", "Custom {", "Os {", "kind:"] {
+            assert!(!e.contains(debug), "{size}: debug text `{debug}` in: {e}");
+        }
+        assert_eq!(left, 0, "{size}: nothing left on the full disk");
+    }
+    let _ = std::fs::remove_dir_all(&base);
+}
