@@ -1820,8 +1820,13 @@ fn check_joints_and_home(geometry: &Geometry, g: &RawGeometry, c: &mut Check) {
         c.fail(
             if symmetric { "geometry.theta_platform_deg" } else { "geometry.platform_joints_mm" },
             format!(
-                "the legs' Jacobian at the home pose is singular (condition number {}, over {MAX_HOME_CONDITION:.0e}): the legs cannot hold the platform in some direction",
-                if k.is_finite() { format!("{k:.3e}") } else { "infinite".into() }
+                "the legs' Jacobian at the home pose is singular (condition number {}, over {MAX_HOME_CONDITION:.0e}): the legs cannot hold the platform in some direction{}",
+                if k.is_finite() { format!("{k:.3e}") } else { "infinite".into() },
+                if symmetric {
+                    " (the pair angles theta_base_deg and theta_platform_deg together set it)"
+                } else {
+                    " (the legs join these joints to those of geometry.base_joints_mm: either list may be the one to change)"
+                }
             ),
             "spread the joints so that no leg is parallel to another and the legs do not all meet one line: connect each base joint to a platform joint further round the circle, as in a Stewart platform's triangle-of-pairs layout",
         );
