@@ -503,7 +503,7 @@ impl Study {
         };
         let raw: RawStudy = if !resolved.extends() && overrides.is_empty() {
             // from the text itself, so that errors give the line and column
-            toml::from_str(text).map_err(|e| parse_err(e.to_string().trim_end().replace('\n', "\n  ")))?
+            toml::from_str(text).map_err(|e| parse_err(toml_message(&e, Some(text), None)))?
         } else {
             let mut doc = toml::Value::Table(resolved.doc.clone());
             apply_overrides(&mut doc, overrides, path)?;
@@ -523,11 +523,8 @@ impl Study {
             if !overrides.is_empty() {
                 context.push_str("after --set: ");
             }
-            doc.try_into().map_err(|e: toml::de::Error| {
-                parse_err(format!(
-                    "{context}{}",
-                    e.to_string().trim_end().replace('\n', "\n  ")
-                ))
+            doc.clone().try_into().map_err(|e: toml::de::Error| {
+                parse_err(format!("{context}{}", toml_message(&e, None, Some(&doc))))
             })?
         };
         let study = Study::validate(raw, path).map_err(|e| match e {
@@ -588,6 +585,10 @@ impl Study {
         let g = &raw.geometry;
         let mm = 1e-3;
         let layout = validate_layout(g, &mut c);
+        // a layout that could not be built (a joint not a finite number, a list of the
+        // wrong length) is not checked further: its stand-in joints would give bogus
+        // distances
+        let layout_built = layout.is_some();
         c.positive("geometry.home_height_mm", g.home_height_mm);
         c.positive("geometry.stroke_min_mm", g.stroke_min_mm);
         c.positive("geometry.stroke_max_mm", g.stroke_max_mm);
@@ -610,7 +611,7 @@ impl Study {
             stroke_min_m: g.stroke_min_mm * mm,
             stroke_max_m: g.stroke_max_mm * mm,
         };
-        if c.problems.iter().all(|p| !p.field.starts_with("geometry")) {
+        if layout_built && c.problems.iter().all(|p| !p.field.starts_with("geometry")) {
             check_joints_and_home(&geometry, g, &mut c);
         }
         let a = &raw.actuator;
@@ -1037,10 +1038,13 @@ impl Study {
                 .insert(parts[parts.len() - 1].to_string(), toml::Value::Float(*v));
         }
         doc.as_table_mut().expect("a table").remove("sweep");
-        let raw: RawStudy = doc.try_into().map_err(|e: toml::de::Error| StudyError::Parse {
-            path: self.source.clone(),
-            message: e.to_string(),
-        })?;
+        let raw: RawStudy = doc
+            .clone()
+            .try_into()
+            .map_err(|e: toml::de::Error| StudyError::Parse {
+                path: self.source.clone(),
+                message: toml_message(&e, None, Some(&doc)),
+            })?;
         Study::validate(raw, &self.source)
     }
 
@@ -1664,6 +1668,35 @@ fn validate_layout(g: &RawGeometry, c: &mut Check) -> Option<JointLayout> {
     })
 }
 
+/// Whether the six points lie within `tol` of one line (the line through the two
+/// farthest apart): the largest distance of a point from that line, if so.
+fn collinear(pts: &[[f64; 3]; 6], tol: f64) -> Option<f64> {
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let (mut a, mut b, mut far) = (0, 1, -1.0);
+    for i in 0..6 {
+        for k in i + 1..6 {
+            let d = norm(sub(pts[k], pts[i]));
+            if d > far {
+                (a, b, far) = (i, k, d);
+            }
+        }
+    }
+    if far <= 0.0 || far.is_nan() {
+        return None; // coincident joints: the spacing check names them
+    }
+    let u = sub(pts[b], pts[a]).map(|x| x / far);
+    let off = pts
+        .iter()
+        .map(|p| {
+            let v = sub(*p, pts[a]);
+            let t = v[0] * u[0] + v[1] * u[1] + v[2] * u[2];
+            norm([v[0] - t * u[0], v[1] - t * u[1], v[2] - t * u[2]])
+        })
+        .fold(0.0f64, f64::max);
+    (off <= tol).then_some(off)
+}
+
 /// The closest two of six points: their indices and distance.
 fn closest_pair(pts: &[[f64; 3]; 6]) -> (usize, usize, f64) {
     let mut best = (0, 1, f64::INFINITY);
@@ -1727,6 +1760,33 @@ fn check_joints_and_home(geometry: &Geometry, g: &RawGeometry, c: &mut Check) {
     if !c.problems.is_empty() && c.problems.iter().any(|p| p.field.starts_with("geometry")) {
         return;
     }
+    // six joints on one line cannot hold the platform: named on the list that holds them
+    for (what, pts, explicit_field, symmetric_field) in [
+        (
+            "base",
+            &j.base,
+            "geometry.base_joints_mm",
+            "geometry.theta_base_deg",
+        ),
+        (
+            "platform",
+            &j.platform,
+            "geometry.platform_joints_mm",
+            "geometry.theta_platform_deg",
+        ),
+    ] {
+        if let Some(off) = collinear(pts, MIN_JOINT_SPACING_MM * mm) {
+            c.fail(
+                if symmetric { symmetric_field } else { explicit_field },
+                format!(
+                    "the six {what} joints lie on one line (each within {:.3} mm of it): the legs cannot hold the platform",
+                    off / mm
+                ),
+                &format!("spread the {what} joints round a circle (or any layout not on one line)"),
+            );
+            return;
+        }
+    }
     let home = geometry.home_pose();
     let l = crate::model::kinematics::leg_lengths(&j, &home);
     if let Some((leg, len)) = l
@@ -1760,8 +1820,13 @@ fn check_joints_and_home(geometry: &Geometry, g: &RawGeometry, c: &mut Check) {
         c.fail(
             if symmetric { "geometry.theta_platform_deg" } else { "geometry.platform_joints_mm" },
             format!(
-                "the legs' Jacobian at the home pose is singular (condition number {}, over {MAX_HOME_CONDITION:.0e}): the legs cannot hold the platform in some direction",
-                if k.is_finite() { format!("{k:.3e}") } else { "infinite".into() }
+                "the legs' Jacobian at the home pose is singular (condition number {}, over {MAX_HOME_CONDITION:.0e}): the legs cannot hold the platform in some direction{}",
+                if k.is_finite() { format!("{k:.3e}") } else { "infinite".into() },
+                if symmetric {
+                    " (the pair angles theta_base_deg and theta_platform_deg together set it)"
+                } else {
+                    " (the legs join these joints to those of geometry.base_joints_mm: either list may be the one to change)"
+                }
             ),
             "spread the joints so that no leg is parallel to another and the legs do not all meet one line: connect each base joint to a platform joint further round the circle, as in a Stewart platform's triangle-of-pairs layout",
         );
@@ -1836,6 +1901,180 @@ pub fn non_finite_fields(v: &toml::Value) -> Vec<(String, f64)> {
     out
 }
 
+/// A TOML error of a study as one message whose first line carries the cause (and,
+/// where the text is at hand, the line and column), then the fix; the offending line
+/// of `text` follows, indented. An unknown key or value keeps serde's list of the
+/// allowed ones; a missing key lists every key the document lacks (by the study's
+/// schema), not only the first that serde met. `doc` is the document deserialised,
+/// where `text` is not.
+pub(crate) fn toml_message(e: &toml::de::Error, text: Option<&str>, doc: Option<&toml::Value>) -> String {
+    // serde's and the parser's words, on one line
+    let cause = e
+        .message()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ");
+    // Rust's type names in the user's words
+    let mut cause = cause;
+    for (rust, words) in [
+        ("u8", "a whole number"),
+        ("u16", "a whole number"),
+        ("u32", "a whole number"),
+        ("u64", "a whole number"),
+        ("usize", "a whole number"),
+        ("i32", "a whole number"),
+        ("i64", "a whole number"),
+        ("f32", "a number"),
+        ("f64", "a number"),
+    ] {
+        if let Some(head) = cause.strip_suffix(&format!("expected {rust}")) {
+            cause = format!("{head}expected {words}");
+        }
+    }
+    // the key a document's error is in (`in `a.b``, the last line of its text)
+    let key = e
+        .to_string()
+        .lines()
+        .rev()
+        .find_map(|l| {
+            l.trim()
+                .strip_prefix("in `")
+                .and_then(|k| k.strip_suffix('`'))
+                .map(str::to_string)
+        })
+        .filter(|k| !k.is_empty());
+    let parsed;
+    let doc = match (doc, text) {
+        (Some(d), _) => Some(d),
+        (None, Some(t)) => {
+            parsed = toml::from_str::<toml::Table>(t).ok().map(toml::Value::Table);
+            parsed.as_ref()
+        }
+        (None, None) => None,
+    };
+    if let (Some(field), Some(doc)) = (cause.strip_prefix("missing field `"), doc) {
+        let field = field.split('`').next().unwrap_or("");
+        let missing = missing_fields(doc);
+        if missing.iter().any(|m| m.rsplit('.').next() == Some(field)) {
+            let list: Vec<String> = missing.iter().map(|m| format!("`{m}`")).collect();
+            let what = if list.len() == 1 { "field" } else { "fields" };
+            return format!(
+                "missing {what} {} (fix: add {}; `hexrobust init FILE` writes a study with every key, commented)",
+                list.join(", "),
+                if list.len() == 1 { "it" } else { "each of them" }
+            );
+        }
+    }
+    let fix = if cause.starts_with("unknown field") {
+        " (fix: correct the key to one of those, or remove it)"
+    } else if cause.starts_with("unknown variant") {
+        " (fix: give one of those values)"
+    } else if cause.starts_with("invalid type") {
+        " (fix: give a value of the expected type)"
+    } else if cause.starts_with("duplicate key") {
+        " (fix: give the key once)"
+    } else if text.is_some() && doc.is_none() {
+        " (fix: correct the TOML syntax there)"
+    } else {
+        ""
+    };
+    let place = text.zip(e.span()).map(|(t, span)| {
+        let start = span.start.min(t.len());
+        let before = &t[..start];
+        let line = before.matches('\n').count() + 1;
+        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+        let column = t[line_start..start].chars().count() + 1;
+        let source = t[line_start..].lines().next().unwrap_or("");
+        (line, column, source)
+    });
+    match place {
+        Some((line, column, source)) => format!(
+            "line {line}, column {column}: {cause}{fix}\n  {line:>4} | {source}\n  {:>4} | {}^",
+            "",
+            " ".repeat(column - 1)
+        ),
+        None => match key {
+            Some(k) => format!("field `{k}`: {cause}{fix}"),
+            None => format!("{cause}{fix}"),
+        },
+    }
+}
+
+/// The dotted paths of every field the study's schema requires that `doc` lacks,
+/// in the schema's order, inside the tables `doc` has.
+fn missing_fields(doc: &toml::Value) -> Vec<String> {
+    let schema = schemars::SchemaGenerator::default().into_root_schema_for::<RawStudy>();
+    let root = schema.as_value();
+    let defs = root.get("$defs").or_else(|| root.get("definitions"));
+    fn deref<'a>(s: &'a serde_json::Value, defs: Option<&'a serde_json::Value>) -> &'a serde_json::Value {
+        let mut s = s;
+        for _ in 0..8 {
+            let Some(r) = s.get("$ref").and_then(|r| r.as_str()) else {
+                break;
+            };
+            let name = r.rsplit('/').next().unwrap_or("");
+            match defs.and_then(|d| d.get(name)) {
+                Some(t) => s = t,
+                None => break,
+            }
+        }
+        // `Option<T>` and one-variant wrappers: the one branch that is an object
+        for key in ["anyOf", "oneOf", "allOf"] {
+            if let Some(branches) = s.get(key).and_then(|b| b.as_array()) {
+                let objects: Vec<&serde_json::Value> = branches
+                    .iter()
+                    .map(|b| deref(b, defs))
+                    .filter(|b| b.get("properties").is_some())
+                    .collect();
+                if objects.len() == 1 {
+                    return objects[0];
+                }
+            }
+        }
+        s
+    }
+    fn walk(
+        schema: &serde_json::Value,
+        defs: Option<&serde_json::Value>,
+        doc: &toml::Table,
+        path: &str,
+        out: &mut Vec<String>,
+    ) {
+        let schema = deref(schema, defs);
+        let join = |k: &str| {
+            if path.is_empty() {
+                k.to_string()
+            } else {
+                format!("{path}.{k}")
+            }
+        };
+        if let Some(required) = schema.get("required").and_then(|r| r.as_array()) {
+            for k in required.iter().filter_map(|k| k.as_str()) {
+                if !doc.contains_key(k) {
+                    out.push(join(k));
+                }
+            }
+        }
+        let properties = schema.get("properties").and_then(|p| p.as_object());
+        for (k, v) in doc {
+            let toml::Value::Table(t) = v else { continue };
+            let sub = properties
+                .and_then(|p| p.get(k))
+                .or_else(|| schema.get("additionalProperties").filter(|a| a.is_object()));
+            if let Some(sub) = sub {
+                walk(sub, defs, t, &join(k), out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    if let toml::Value::Table(t) = doc {
+        walk(root, defs, t, "", &mut out);
+    }
+    out
+}
+
 /// Applies `--set section.key=value` overrides to a study document.
 fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> Result<(), StudyError> {
     let parse_err = |message: String| StudyError::Parse {
@@ -1843,29 +2082,58 @@ fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> 
         message,
     };
     for o in overrides {
-        let (key, value) = o
-            .split_once('=')
-            .ok_or_else(|| parse_err(format!("--set `{o}`: expected section.key=value")))?;
-        let key = key.trim();
-        let literal: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
-            .map(|mut t| t.remove("v").expect("parsed one key"))
-            .unwrap_or_else(|_| toml::Value::String(value.trim().to_string()));
+        let (key, value) = o.split_once('=').ok_or_else(|| {
+            parse_err(format!(
+                "--set `{}`: expected section.key=value (fix: give the key, `=` and one TOML value, e.g. --set actuator.mass_kg=5.0)",
+                o.escape_debug()
+            ))
+        })?;
+        let parts = override_key(key).map_err(|why| {
+            parse_err(format!(
+                "--set `{}`: {why} (fix: write the key as its dotted path, bare, e.g. --set controllers.smc.eta=0.5)",
+                key.escape_debug()
+            ))
+        })?;
+        let key = parts.join(".");
+        let literal = override_value(value).map_err(|why| {
+            parse_err(format!(
+                "--set `{key}={}`: {why} (fix: give exactly one TOML value: a number, true or false, a quoted string \"…\" or an array […], with nothing after it)",
+                value.trim().escape_debug()
+            ))
+        })?;
         let mut node = &mut *doc;
-        let parts: Vec<&str> = key.split('.').collect();
         for (depth, part) in parts.iter().enumerate() {
             let table = node.as_table_mut().ok_or_else(|| {
                 parse_err(format!(
-                    "--set `{key}`: `{}` is not a table",
+                    "--set `{key}`: `{}` is a value, not a table (fix: set `{}` itself)",
+                    parts[..depth].join("."),
                     parts[..depth].join(".")
                 ))
             })?;
-            if !table.contains_key(*part) {
+            let Some(old) = table.get(*part) else {
+                let here = if depth == 0 {
+                    "the study's sections".to_string()
+                } else {
+                    format!("`{}`", parts[..depth].join("."))
+                };
+                let keys: Vec<&str> = table.keys().map(String::as_str).collect();
                 return Err(parse_err(format!(
-                    "--set `{key}`: the study has no field `{}`; check the spelling against the study file",
-                    parts[..=depth].join(".")
+                    "--set `{key}`: the study has no field `{}`; check the spelling against the study file (the keys of {here}: {})",
+                    parts[..=depth].join("."),
+                    keys.join(", ")
                 )));
-            }
+            };
             if depth + 1 == parts.len() {
+                if let (toml::Value::Table(t), false) = (old, literal.is_table()) {
+                    let keys: Vec<&str> = t.keys().map(String::as_str).collect();
+                    return Err(parse_err(format!(
+                        "--set `{key}`: is a table, not a value (fix: set one of its keys: {})",
+                        keys.iter()
+                            .map(|k| format!("{key}.{k}"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )));
+                }
                 table.insert(part.to_string(), literal.clone());
                 break;
             }
@@ -1873,6 +2141,72 @@ fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> 
         }
     }
     Ok(())
+}
+
+/// The segments of a `--set` key: bare TOML keys (letters, digits, `_` and `-`)
+/// joined by dots, each segment non-empty.
+fn override_key(key: &str) -> Result<Vec<&str>, String> {
+    let key = key.trim();
+    if key.is_empty() {
+        return Err("the key before `=` is empty".into());
+    }
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let n = i + 1;
+        if part.is_empty() {
+            return Err(format!(
+                "segment {n} of the key is empty (two dots, or a dot at an end)"
+            ));
+        }
+        if let Some(c) = part
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+        {
+            let what = match c {
+                '"' | '\'' => "a quote: quoted keys are not read here".to_string(),
+                c if c.is_whitespace() => "white space".to_string(),
+                c => format!("`{}`", c.escape_debug()),
+            };
+            return Err(format!(
+                "segment {n} of the key, `{}`, holds {what}; a key is letters, digits, `_` and `-`",
+                part.escape_debug()
+            ));
+        }
+    }
+    Ok(parts)
+}
+
+/// A `--set` value: exactly one TOML value (`0.5`, `true`, `"sign"`, `[0, 0, 40]`,
+/// `{ a = 1 }`), or, for convenience, a bare word that starts with a letter and holds
+/// no TOML syntax (`sign`), read as a string. Anything after the value (a newline, a
+/// table, a comment) is refused, so that no text is dropped silently.
+fn override_value(value: &str) -> Result<toml::Value, String> {
+    use serde::Deserialize as _;
+    let text = value.trim();
+    if text.is_empty() {
+        return Err("no value after `=`".into());
+    }
+    match toml::Value::deserialize(toml::de::ValueDeserializer::new(text)) {
+        Ok(v) => Ok(v),
+        Err(e) => {
+            let bare = text.starts_with(|c: char| c.is_alphabetic())
+                && !text.chars().any(|c| {
+                    c.is_control() || matches!(c, '"' | '\'' | '#' | '=' | '[' | ']' | '{' | '}' | ',')
+                });
+            if bare {
+                return Ok(toml::Value::String(text.to_string()));
+            }
+            let cause = e.message().trim().to_string();
+            let extra = if text.contains('\n') || text.contains('\r') {
+                "; it spans more than one line"
+            } else if text.contains('#') {
+                "; a `#` starts a comment, which a value cannot hold"
+            } else {
+                ""
+            };
+            Err(format!("is not one TOML value ({cause}){extra}"))
+        }
+    }
 }
 
 /// Newton–Raphson iterations of forward kinematics per 50 Hz frame (warm-started from
@@ -1900,6 +2234,83 @@ mod tests {
         let sp = s.setpoints().unwrap();
         assert_eq!(sp.len(), (s.path.duration_s() / s.dt_s).round() as usize + 1);
         assert_eq!(s.log_every, 20);
+    }
+
+    #[test]
+    fn a_set_value_is_exactly_one_toml_value() {
+        let set =
+            |o: &str| Study::parse_with(PAPER, Path::new("p.toml"), &[o.to_string()]).map(|s| s.actuator);
+        assert!(set("actuator.mass_kg=6.0").is_ok());
+        for (o, want) in [
+            ("actuator.mass_kg=5\n[x]\ny = 1", "spans more than one line"),
+            ("actuator.mass_kg=5 # 6", "a `#` starts a comment"),
+            ("actuator.mass_kg=5 6", "is not one TOML value"),
+            ("actuator.mass_kg=", "no value after `=`"),
+            ("actuator.mass_kg=[1, 2", "is not one TOML value"),
+            ("actuator..mass_kg=5", "segment 2 of the key is empty"),
+            (".actuator.mass_kg=5", "segment 1 of the key is empty"),
+            ("actuator.mass_kg.=5", "segment 3 of the key is empty"),
+            ("\"actuator\".mass_kg=5", "a quote"),
+            ("actuator.mass kg=5", "white space"),
+            ("=5", "the key before `=` is empty"),
+            ("actuator.mass_kg", "expected section.key=value"),
+            ("actuator=5", "is a table, not a value"),
+            (
+                "actuator.mass_kg.x=5",
+                "`actuator.mass_kg` is a value, not a table",
+            ),
+            ("actuator.mas_kg=5", "the keys of `actuator`: mass_kg,"),
+        ] {
+            let m = set(o).expect_err(o).to_string();
+            assert!(m.starts_with("p.toml: --set `"), "{o}: {m}");
+            assert!(m.contains(want), "{o}: {want}: {m}");
+        }
+        // a bare word is a string, as before
+        let s = Study::parse_with(
+            PAPER,
+            Path::new("p.toml"),
+            &["study.description=plain".to_string()],
+        )
+        .unwrap();
+        assert_eq!(s.description, "plain");
+    }
+
+    #[test]
+    fn a_toml_error_says_its_cause_on_the_first_line_and_lists_what_is_missing() {
+        let first = |r: Result<Study, StudyError>| message(r).lines().next().unwrap().to_string();
+        let m = first(with("mass_kg = 5.0", "mas_kg = 5.0"));
+        assert!(
+            m.starts_with("bad.toml: line ")
+                && m.contains("unknown field `mas_kg`, expected one of `mass_kg`")
+                && m.contains("(fix: "),
+            "{m}"
+        );
+        let m = first(with("substeps = 2", "substeps = \"two\""));
+        assert!(
+            m.contains("invalid type: string \"two\", expected a whole number (fix: "),
+            "{m}"
+        );
+        let m = first(Study::parse(
+            "[study]\nname = \"x\"\n[geometry]\nr_base_mm = 1.0\n",
+            Path::new("bad.toml"),
+        ));
+        for f in [
+            "`actuator`",
+            "`focus`",
+            "`geometry.home_height_mm`",
+            "`geometry.stroke_max_mm`",
+        ] {
+            assert!(m.contains(f), "{f}: {m}");
+        }
+        assert!(
+            m.starts_with("bad.toml: missing fields ") && m.contains("hexrobust init"),
+            "{m}"
+        );
+        let m = first(Study::parse("[study\n", Path::new("bad.toml")));
+        assert!(
+            m.contains("line 1, column 7: invalid table header") && m.contains("fix:"),
+            "{m}"
+        );
     }
 
     #[test]
@@ -2368,6 +2779,45 @@ stroke_max_mm = 598.0
             crate::kernel::Record::None,
         );
         assert!(!m.diverged && m.fk_failures == 0, "{m:?}");
+    }
+
+    #[test]
+    fn a_bad_joint_is_named_on_its_own_list_and_index() {
+        let bad = |old: &str, new: &str| {
+            assert!(ASYMMETRIC_GEOMETRY.contains(old), "{old}");
+            let text = with_geometry(&ASYMMETRIC_GEOMETRY.replacen(old, new, 1));
+            problems(Study::parse(&text, Path::new("bad.toml")))
+        };
+        // a joint that is not a number: named by its index, nothing said of the spacing
+        let p = bad("[-60.0, 150.0, 5.0]", "[-60.0, nan, 5.0]");
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p[0].field, "geometry.base_joints_mm[1][1]", "{p:?}");
+        assert!(p[0].reason.contains("NaN is not a finite number"), "{p:?}");
+        let p = bad("[105.0, 85.0, -3.0]", "[105.0, 85.0, inf]");
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p[0].field, "geometry.platform_joints_mm[1][2]", "{p:?}");
+        // six base joints on one line: named on the base list
+        let line = "base_joints_mm = [[0.0, 0.0, 0.0], [30.0, 0.0, 0.0], [60.0, 0.0, 0.0], [90.0, 0.0, 0.0], [120.0, 0.0, 0.0], [150.0, 0.0, 0.0]]";
+        let old = ASYMMETRIC_GEOMETRY
+            .lines()
+            .find(|l| l.starts_with("base_joints_mm"))
+            .unwrap();
+        let p = bad(old, line);
+        assert_eq!(p[0].field, "geometry.base_joints_mm", "{p:?}");
+        assert!(p[0].reason.contains("six base joints lie on one line"), "{p:?}");
+        let line = line
+            .replace("base_joints_mm", "platform_joints_mm")
+            .replace("0.0]", "10.0]");
+        let old = ASYMMETRIC_GEOMETRY
+            .lines()
+            .find(|l| l.starts_with("platform_joints_mm"))
+            .unwrap();
+        let p = bad(old, &line);
+        assert_eq!(p[0].field, "geometry.platform_joints_mm", "{p:?}");
+        assert!(
+            p[0].reason.contains("six platform joints lie on one line"),
+            "{p:?}"
+        );
     }
 
     #[test]

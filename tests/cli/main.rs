@@ -10,6 +10,7 @@
 
 mod baseline;
 mod contract;
+mod messages;
 mod mutations;
 #[cfg(unix)]
 mod planted;
