@@ -25,6 +25,7 @@ use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
 use crate::study::sampling::SamplerKind;
 use crate::study::uncertainty::{MonteCarlo, Uncertain};
+use crate::study::budget::{self, Need};
 use crate::study::{NamedController, Study};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -43,6 +44,12 @@ pub enum McError {
     /// A study that cannot be run as asked (the message names the file and field).
     #[error("{0}")]
     Study(String),
+    /// A count that does not fit the memory budget.
+    #[error("{0}")]
+    Budget(#[from] crate::study::budget::BudgetError),
+    /// An input file that is not a regular file of bounded size.
+    #[error("{0}")]
+    Input(#[from] crate::study::input::InputError),
     #[error("{}: {message}", path.display())]
     File {
         path: std::path::PathBuf,
@@ -117,6 +124,47 @@ impl Row {
     /// Metric `m` (its [`METRICS`] position) under controller `c`.
     pub fn metric(&self, c: usize, m: usize) -> f64 {
         self.runs[c].metrics[m]
+    }
+}
+
+/// What one [`Row`] holds: the struct, its sampled values, its per-controller runs and
+/// each run's metrics, with 16 bytes of allocator overhead per heap block.
+pub fn row_bytes(columns: usize, controllers: usize) -> u64 {
+    let block = 16;
+    let run = std::mem::size_of::<ControllerRow>() as u64 + block + 8 * METRICS.len() as u64;
+    std::mem::size_of::<Row>() as u64 + block + 8 * columns as u64 + block + controllers as u64 * run
+}
+
+/// The peak memory of a Monte Carlo run and its report per instance, as a multiple of
+/// [`row_bytes`]: the rows, the sorted copies the statistics and figures take of each
+/// metric, and the report's page (which embeds the figures) all at once. Measured with
+/// VmHWM on `studies/robustness.toml` (38 sampled columns, 2 controllers, 4 specs:
+/// 840-byte rows), 1,000 against 20,000 instances over 10 ms of the path: 2,470 bytes
+/// more per instance, 2.9 rows; 4 leaves room for the other studies' layouts.
+pub const RUN_BYTES_PER_ROW: u64 = 4;
+
+/// Bytes a Monte Carlo run of `study` holds per instance, with its report.
+pub fn bytes_per_instance(study: &Study, mc: &MonteCarlo) -> u64 {
+    RUN_BYTES_PER_ROW * row_bytes(mc.columns().len(), study.controllers.len())
+}
+
+/// The path's set-points, which every run holds besides its counts.
+pub fn path_bytes(sp: &Setpoints) -> u64 {
+    sp.len() as u64 * crate::study::PATH_BYTES_PER_STEP
+}
+
+/// The memory need of `instances` instances of a Monte Carlo run of `study`, `what`
+/// naming the count as the user gave it (`--instances 4000000000`).
+pub fn memory_need(study: &Study, mc: &MonteCarlo, instances: u64, what: impl Into<String>) -> Need {
+    Need::new(what, instances, "instance", bytes_per_instance(study, mc))
+}
+
+/// Names the instance count of a run as the user gave it: the flag, or the study's
+/// field.
+pub fn instances_words(study: &Study, flag: Option<u64>, n: u64) -> String {
+    match flag {
+        Some(f) => format!("--instances {f}"),
+        None => format!("{}: montecarlo.instances = {n}", study.source.display()),
     }
 }
 
@@ -215,6 +263,12 @@ pub fn plan(
         Some((k, of)) => crate::analysis::shards::shard_range(mc.instances, k, of),
         None => 0..mc.instances,
     };
+    let words = instances_words(study, instances, mc.instances);
+    let what = match shard {
+        Some((k, of)) => format!("{words} (shard {k}/{of}: {} instances)", range.end - range.start),
+        None => words,
+    };
+    budget::check(memory_need(study, &mc, range.end - range.start, what))?;
     Ok(Plan { mc, shard, range })
 }
 
@@ -350,7 +404,11 @@ pub fn simulate_with(
     if target.is_some() {
         batch = batch.min(mc.check_every);
     }
-    let mut rows = Vec::with_capacity((range.end - range.start) as usize);
+    // the callers check their counts before they take a report directory; this is the
+    // last line before the rows are allocated, for every design of points
+    let count = range.end - range.start;
+    budget::check(memory_need(study, mc, count, format!("{count} instances")).plus_fixed(path_bytes(sp)))?;
+    let mut rows = Vec::with_capacity(count as usize);
     let mut welford = stats::Welford::default();
     let mut next_check = range.start + mc.check_every;
     let mut stopped_early_at = None;
@@ -496,7 +554,30 @@ pub fn write_csv(path: &Path, study: &Study, mc: &MonteCarlo, rows: &[Row]) -> R
 /// row per controller of the study, in the study's order; a missing one is an error
 /// naming the instance and the controller.
 pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>> {
-    let mut r = csv::Reader::from_path(path).map_err(|e| file_err(path, format!("cannot read: {e}")))?;
+    let cap = csv_cap(study, mc, mc.instances);
+    let bytes = crate::study::input::read_input(path, cap, "an instances.csv of this study")?;
+    read_csv_bytes(&bytes, path, study, mc)
+}
+
+/// The most bytes a cell of `instances.csv` takes: a number in the shortest form that
+/// reads back to it (at most 24 characters) or a controller name, with its comma and
+/// room to spare.
+const CSV_CELL_BYTES: u64 = 64;
+
+/// The largest `instances.csv` of `instances` instances of `study` that
+/// [`read_csv`] reads: the header and one row per instance and controller, each
+/// [`CSV_CELL_BYTES`] per column (names and numbers are far shorter), so that a file
+/// that is not such a table is refused by its size before it is read.
+pub fn csv_cap(study: &Study, mc: &MonteCarlo, instances: u64) -> u64 {
+    let cells = csv_header(mc).len() as u64;
+    let name = study.controllers.iter().map(|c| c.name.len() as u64).max().unwrap_or(0);
+    let row = cells * CSV_CELL_BYTES + name;
+    row.saturating_mul(instances.saturating_mul(study.controllers.len() as u64).saturating_add(1))
+}
+
+/// [`read_csv`] of the file's bytes, already read (`path` names it in errors).
+pub fn read_csv_bytes(bytes: &[u8], path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>> {
+    let mut r = csv::Reader::from_reader(bytes);
     let header: Vec<String> = r
         .headers()
         .map_err(|e| file_err(path, e))?

@@ -166,12 +166,18 @@ pub struct ShardSet {
 
 fn read_meta(dir: &Path) -> Result<ShardMeta, ShardError> {
     let p = dir.join(SHARD_JSON);
-    let text = std::fs::read_to_string(&p).map_err(|e| {
-        invalid(format!(
-            "{}: not a shard ({}: {e}); give the directories that `run --shard K/N` wrote",
+    let text = crate::study::input::read_input_text(
+        &p,
+        crate::study::input::MAX_JSON_BYTES,
+        "the shard.json that `run --shard K/N` wrote",
+    )
+    .map_err(|e| match e {
+        crate::study::input::InputError::Io { cause, .. } => invalid(format!(
+            "{}: not a shard ({}: {cause}); give the directories that `run --shard K/N` wrote",
             dir.display(),
             p.display()
-        ))
+        )),
+        e => invalid(e.to_string()),
     })?;
     let meta: ShardMeta = serde_json::from_str(&text).map_err(|e| {
         invalid(format!(
@@ -293,8 +299,9 @@ pub fn read_shards_with(
     for i in order {
         let (dir, m) = (&dirs[i], &metas[i]);
         let csv = dir.join(INSTANCES_CSV);
-        let bytes =
-            std::fs::read(&csv).map_err(|e| invalid(format!("{}: cannot read: {e}", csv.display())))?;
+        let cap = montecarlo::csv_cap(&study, &mc, m.end - m.first);
+        let bytes = crate::study::input::read_input(&csv, cap, "the instances.csv that `run --shard K/N` wrote")
+            .map_err(|e| invalid(e.to_string()))?;
         if m.rows_fnv1a64 != fnv1a64(&bytes) {
             return Err(invalid(format!(
                 "{}: edited or cut after shard {}/{of} was written (its content hash differs from the one in {SHARD_JSON}); run the shard again",
@@ -309,7 +316,7 @@ pub fn read_shards_with(
                 m.shard
             )));
         }
-        let shard_rows = montecarlo::read_csv(&csv, &study, &mc)?;
+        let shard_rows = montecarlo::read_csv_bytes(&bytes, &csv, &study, &mc)?;
         for (j, r) in shard_rows.iter().enumerate() {
             let expected = m.first + j as u64;
             if r.index != expected {

@@ -300,12 +300,12 @@ pub fn resolve(text: &str, path: &Path) -> Result<Resolved, StudyError> {
                 names(&parent)
             )));
         }
-        let text = std::fs::read_to_string(&parent).map_err(|e| {
-            err(format!(
-                "`extends = \"{parent_name}\"`: cannot read the parent study {}: {e}",
-                parent.display()
-            ))
-        })?;
+        let text = crate::study::input::read_input_text(
+            &parent,
+            crate::study::input::MAX_STUDY_BYTES,
+            "a study file as the parent",
+        )
+        .map_err(|e| err(format!("`extends = \"{parent_name}\"`: the parent study {e}")))?;
         let parent_table = parse_table(&text, &parent)?;
         chain.push((current, table, unset));
         current = parent;
@@ -349,10 +349,11 @@ pub fn merge(base: &mut Table, over: Table) {
 }
 
 fn read(path: &Path) -> Result<String, StudyError> {
-    std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
-        path: path.into(),
-        cause,
-    })
+    Ok(crate::study::input::read_input_text(
+        path,
+        crate::study::input::MAX_STUDY_BYTES,
+        "a study file",
+    )?)
 }
 
 fn parse_table(text: &str, path: &Path) -> Result<Table, StudyError> {

@@ -5,9 +5,11 @@
 //! Every error names the file, the field, the reason and, where there is one, the fix.
 //! Units are in the key names: `_mm`, `_deg`, `_kg`, `_n`, `_s`, `_hz`, `_w`, …
 
+pub mod budget;
 pub mod controllers;
 pub mod gain_study;
 pub mod inherit;
+pub mod input;
 pub mod sampling;
 pub mod template;
 pub mod uncertainty;
@@ -39,6 +41,9 @@ pub enum StudyError {
     /// An `extends` chain that cannot be resolved (see [`inherit`]).
     #[error("{path}: {message}")]
     Extends { path: PathBuf, message: String },
+    /// A study file that is not a regular file of bounded size ([`input::read_input`]).
+    #[error(transparent)]
+    Input(#[from] input::InputError),
 }
 
 /// One field that failed validation.
@@ -481,10 +486,7 @@ impl Study {
     /// as a TOML literal (`0.5`, `"sign"`, `[0, 0, 40]`); the key must already be in
     /// the study (its own file or a parent), so a typo cannot add a field silently.
     pub fn load_with(path: &Path, overrides: &[String]) -> Result<Study, StudyError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| StudyError::Io {
-            path: path.into(),
-            cause,
-        })?;
+        let text = input::read_input_text(path, input::MAX_STUDY_BYTES, "a study file")?;
         Study::parse_with(&text, path, overrides)
     }
 
@@ -725,12 +727,13 @@ impl Study {
         }
         let csv_path = t.csv.as_ref().filter(|_| inspection.is_none()).and_then(|f| {
             let file = csv_file(path, f);
-            let read = std::fs::read_to_string(&file).map_err(|e| {
-                (
-                    format!("cannot read {}: {e}", file.display()),
-                    "give the path of the CSV of poses, relative to the directory of the study file that names it".to_string(),
-                )
-            });
+            let read = input::read_input_text(&file, input::MAX_TRAJECTORY_CSV_BYTES, "the trajectory CSV (a file of poses)")
+                .map_err(|e| {
+                    (
+                        e.to_string(),
+                        "give the path of the CSV of poses, relative to the directory of the study file that names it".to_string(),
+                    )
+                });
             match read.and_then(|text| {
                 let sha256 = sha256_hex(text.as_bytes());
                 trajectory::read_pose_csv(&text)

@@ -643,6 +643,13 @@ pub fn slug(s: &str) -> String {
     out
 }
 
+/// The most `[[montecarlo.spec]]` tables a study may have: 100. Each spec adds a
+/// column to `instances.csv`, a row to every table and its own figures to the report:
+/// measured on `studies/robustness.toml` at 20 instances, about 1.7 MB of report and
+/// 5 MB of peak memory per spec (56 specs: a 105 MB report, 360 MB resident), so 100
+/// specs keep the report under about 200 MB; real studies have a handful.
+pub const MAX_SPECS: usize = 100;
+
 /// The longest `[[montecarlo.spec]]` name, in bytes.
 pub const MAX_SPEC_NAME_BYTES: usize = 100;
 
@@ -941,7 +948,14 @@ pub fn validate(
             "give at least 1, or leave it out for the default 256",
         );
     }
-    for (n, s) in mc.spec.iter().enumerate() {
+    if mc.spec.len() > MAX_SPECS {
+        fail(
+            "montecarlo.spec".into(),
+            format!("{} failure specs, more than the {MAX_SPECS} a study may have (each adds a column, tables and figures to the report, about 1.7 MB of it)", mc.spec.len()),
+            "keep the specs that decide the study; split the others into studies of their own",
+        );
+    }
+    for (n, s) in mc.spec.iter().enumerate().take(MAX_SPECS + 1) {
         let field = format!("montecarlo.spec[{n}]");
         if let Some(why) = spec_name_problem(&s.name) {
             fail(

@@ -45,6 +45,17 @@ const PAPER_STUDY: &str = include_str!("../../../studies/paper.toml");
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// The memory a command may hold, e.g. `2GiB`, `512MiB`, `1.5GB` [default: the
+    /// memory the machine has available]. Every count (instances, population,
+    /// samples, resamples) is checked against it before any work, and one that does
+    /// not fit is refused with the largest that does.
+    #[arg(long, global = true, value_name = "SIZE", value_parser = parse_memory)]
+    memory: Option<u64>,
+}
+
+/// `--memory SIZE`.
+fn parse_memory(text: &str) -> Result<u64, String> {
+    hexrobust::study::budget::parse_size(text)
 }
 
 #[derive(Subcommand)]
@@ -365,6 +376,8 @@ fn exit_code(e: &anyhow::Error) -> i32 {
     let bad_input = e.chain().any(|c| {
         c.is::<InputError>()
             || c.is::<hexrobust::study::StudyError>()
+            || c.is::<hexrobust::study::budget::BudgetError>()
+            || c.is::<hexrobust::study::input::InputError>()
             || matches!(
                 c.downcast_ref::<hexrobust::analysis::montecarlo::McError>(),
                 Some(hexrobust::analysis::montecarlo::McError::Study(_))
@@ -548,6 +561,7 @@ pub(crate) fn verdict_and_gate(study: &Study, v: &hexrobust::analysis::verdict::
 }
 
 fn run(cli: Cli) -> Result<()> {
+    hexrobust::study::budget::set_limit(cli.memory);
     match cli.command {
         Command::Run {
             study,
