@@ -143,9 +143,22 @@ pub fn row_bytes(columns: usize, controllers: usize) -> u64 {
 /// more per instance, 2.9 rows; 4 leaves room for the other studies' layouts.
 pub const RUN_BYTES_PER_ROW: u64 = 4;
 
-/// Bytes a Monte Carlo run of `study` holds per instance, with its report.
+/// Bytes a gain study holds per instance and grid point, with its report: the run's
+/// record, its share of the points' statistics and of `instances.csv` and the page.
+/// Measured with VmHWM on `studies/switching_gain.toml` (14 points, 38 sampled
+/// columns) at 50 against 500 instances over 10 ms of the path: 100 kB more per
+/// instance, 7.1 kB per instance and point; 10 kB is the bound.
+pub const GAIN_RUN_BYTES: u64 = 10_000;
+
+/// Bytes a Monte Carlo run of `study` holds per instance, with its report: a row of
+/// the run for a plain study or a point of a `[sweep]` (the points run one after the
+/// other), every point's run for a gain study.
 pub fn bytes_per_instance(study: &Study, mc: &MonteCarlo) -> u64 {
-    RUN_BYTES_PER_ROW * row_bytes(mc.columns().len(), study.controllers.len())
+    let row = RUN_BYTES_PER_ROW * row_bytes(mc.columns().len(), study.controllers.len());
+    match &study.gain_study {
+        Some(_) => row.saturating_add(study.grid_points().saturating_mul(GAIN_RUN_BYTES)),
+        None => row,
+    }
 }
 
 /// The path's set-points, which every run holds besides its counts.
@@ -366,9 +379,36 @@ pub fn simulate_with(
     range: std::ops::Range<u64>,
     choice: BackendChoice,
     adapter: Option<&str>,
-    mut progress: impl FnMut(u64),
+    progress: impl FnMut(u64),
     instance: impl Fn(u64) -> (crate::kernel::InstanceSpec, Vec<f64>),
 ) -> Result<Outcome> {
+    // the callers check their counts before they take a report directory; this is the
+    // last line before the rows are allocated, for every design of points
+    let count = range.end - range.start;
+    budget::check(memory_need(study, mc, count, format!("{count} instances")).plus_fixed(path_bytes(sp)))?;
+    let mut rows = Vec::with_capacity(count as usize);
+    let (notices, run) = simulate_each(study, mc, sp, range, choice, adapter, progress, instance, |row| {
+        rows.push(row)
+    })?;
+    Ok(Outcome { rows, notices, run })
+}
+
+/// [`simulate_with`] handing each row to `on_row` as its batch finishes instead of
+/// keeping it: memory is one batch's, whatever the range (plain sampling beside a
+/// rare-event estimate tallies its failures this way). Returns the notices and the
+/// run's record.
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_each(
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    range: std::ops::Range<u64>,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    mut progress: impl FnMut(u64),
+    instance: impl Fn(u64) -> (crate::kernel::InstanceSpec, Vec<f64>),
+    mut on_row: impl FnMut(Row),
+) -> Result<(Vec<String>, RunInfo)> {
     let started = Instant::now();
     if study.controllers.is_empty() {
         return Err(McError::Study(format!(
@@ -404,11 +444,6 @@ pub fn simulate_with(
     if target.is_some() {
         batch = batch.min(mc.check_every);
     }
-    // the callers check their counts before they take a report directory; this is the
-    // last line before the rows are allocated, for every design of points
-    let count = range.end - range.start;
-    budget::check(memory_need(study, mc, count, format!("{count} instances")).plus_fixed(path_bytes(sp)))?;
-    let mut rows = Vec::with_capacity(count as usize);
     let mut welford = stats::Welford::default();
     let mut next_check = range.start + mc.check_every;
     let mut stopped_early_at = None;
@@ -432,7 +467,7 @@ pub fn simulate_with(
                     welford.add(x);
                 }
             }
-            rows.push(row);
+            on_row(row);
         }
         i = end;
         progress(i - range.start);
@@ -466,7 +501,7 @@ pub fn simulate_with(
         sp,
         study.dt_s,
     );
-    Ok(Outcome { rows, notices, run })
+    Ok((notices, run))
 }
 
 /// The columns of `instances.csv` (the contract of [`crate::analysis::columns`]):
@@ -554,10 +589,19 @@ pub fn write_csv(path: &Path, study: &Study, mc: &MonteCarlo, rows: &[Row]) -> R
 /// row per controller of the study, in the study's order; a missing one is an error
 /// naming the instance and the controller.
 pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>> {
-    let cap = csv_cap(study, mc, mc.instances);
+    // the run may have had any --instances: the cap is the most a study may run, and
+    // the budget bounds what is read by the file's size
+    let cap = csv_cap(study, mc, crate::study::uncertainty::MAX_INSTANCES);
+    let size = std::fs::metadata(path).map_or(0, |m| m.len());
+    budget::check(Need::new(path.display().to_string(), size, "byte of the file", CSV_BYTES_PER_BYTE))?;
     let bytes = crate::study::input::read_input(path, cap, "an instances.csv of this study")?;
     read_csv_bytes(&bytes, path, study, mc)
 }
+
+/// Memory per byte of an `instances.csv` while it is read into rows: the text, and
+/// the rows parsed from it, whose 8-byte values and headers take at most twice the
+/// text their cells take (a value is written in 6 to 24 characters and a comma).
+pub const CSV_BYTES_PER_BYTE: u64 = 3;
 
 /// The most bytes a cell of `instances.csv` takes: a number in the shortest form that
 /// reads back to it (at most 24 characters) or a controller name, with its comma and

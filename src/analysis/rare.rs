@@ -134,9 +134,58 @@ impl Settings {
         if self.max_levels == 0 {
             return Err("max_levels = 0: give at least 1".into());
         }
+        if self.max_levels > MAX_LEVELS {
+            return Err(format!(
+                "max-levels {}: more than the {MAX_LEVELS} levels allowed (p0^{MAX_LEVELS} is far below any probability a study needs); give at most {MAX_LEVELS}",
+                self.max_levels
+            ));
+        }
+        if self.per_level as u64 > crate::study::uncertainty::MAX_INSTANCES {
+            return Err(format!(
+                "per-level {}: more than the 4,294,967,295 samples a level may have (its samples are keyed by a 32-bit index)",
+                self.per_level
+            ));
+        }
         Ok(())
     }
+
+    /// Checks `per_level` against the memory budget for a study of `mc`'s dimensions:
+    /// a level holds every sample's point in the cube and in the normal space, the
+    /// next level's, the margins and the engine's batch of them
+    /// ([`SAMPLE_BYTES_BASE`] + [`SAMPLE_BYTES_PER_DIM`] per dimension).
+    pub fn check_memory(&self, mc: &MonteCarlo) -> std::result::Result<(), crate::study::budget::BudgetError> {
+        crate::study::budget::check(
+            crate::study::budget::Need::new(
+                format!("--per-level {}", self.per_level),
+                self.per_level as u64,
+                "sample",
+                SAMPLE_BYTES_BASE + SAMPLE_BYTES_PER_DIM * mc.dims() as u64,
+            )
+            .plus_fixed(self.max_levels as u64 * std::mem::size_of::<Level>() as u64),
+        )
+    }
+
+    /// The runs an estimate may take: `per_level` at each of `max_levels` levels.
+    pub fn runs(&self) -> u64 {
+        (self.per_level as u64).saturating_mul(self.max_levels as u64)
+    }
 }
+
+/// The most levels an estimate may take: 50 (down to p₀⁵⁰, 10⁻⁵⁰ at p₀ = 0.1).
+pub const MAX_LEVELS: usize = 50;
+
+/// Bytes a sample of a level holds besides its dimensions: its margin, noise draw,
+/// order and chain bookkeeping, its vectors' headers and the engine's instance and
+/// metrics while its batch runs. With [`SAMPLE_BYTES_PER_DIM`], an upper bound of what
+/// VmHWM shows: `rare studies/rare_failure.toml` (38 dimensions) at 1,000 against
+/// 10,000 samples per level peaks 964 bytes higher per sample at level 0; the chains'
+/// levels hold three copies of each point (cube, normal space, next level) where
+/// level 0 holds two, hence 64 bytes per dimension (8 copies of an `f64`) against the
+/// measured 40 or so, and 512 here.
+pub const SAMPLE_BYTES_BASE: u64 = 512;
+
+/// Bytes a sample of a level holds per dimension of the study (see [`SAMPLE_BYTES_BASE`]).
+pub const SAMPLE_BYTES_PER_DIM: u64 = 64;
 
 /// One level of a subset simulation.
 #[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
@@ -227,6 +276,57 @@ pub fn plain(rows: &[Row], spec: &Spec, controller: usize) -> Result<Plain> {
         ci95: stats::clopper_pearson(k, n, 0.95),
         resolution: resolution(k, n),
     })
+}
+
+/// Plain sampling of `n` instances of the study (its sampler's first `n` points, as a
+/// Monte Carlo run of `n` draws them), tallied for `spec` under every controller as
+/// the batches finish: memory is one batch's whatever `n` (no row is kept). Returns
+/// one [`Plain`] per controller of the study, in its order, the notices and the run's
+/// record.
+#[allow(clippy::too_many_arguments)]
+pub fn plain_sampling(
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    spec: &Spec,
+    n: u64,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    progress: impl FnMut(u64),
+) -> Result<(Vec<Plain>, Vec<String>, crate::analysis::montecarlo::RunInfo)> {
+    let m = metric_index(&spec.metric)
+        .ok_or_else(|| McError::Study(format!("spec `{}`: `{}` is not a metric", spec.name, spec.metric)))?;
+    let sampler = mc.sampler(n)?;
+    let nominal = study.nominal_instance();
+    let mut failures = vec![0u64; study.controllers.len()];
+    let mut instances = 0u64;
+    let (notices, run) = crate::analysis::montecarlo::simulate_each(
+        study,
+        mc,
+        sp,
+        0..n,
+        choice,
+        adapter,
+        progress,
+        |k| mc.instance(&sampler, &nominal, k),
+        |row| {
+            instances += 1;
+            for (c, f) in failures.iter_mut().enumerate() {
+                *f += (row.runs[c].diverged || spec.fails(row.metric(c, m))) as u64;
+            }
+        },
+    )?;
+    let plains = failures
+        .into_iter()
+        .map(|k| Plain {
+            instances,
+            failures: k,
+            probability: if instances == 0 { f64::NAN } else { k as f64 / instances as f64 },
+            ci95: stats::clopper_pearson(k, instances, 0.95),
+            resolution: resolution(k, instances),
+        })
+        .collect();
+    Ok((plains, notices, run))
 }
 
 /// The correlation factor γ of one level: `chains[c][l]` the failure indicator of state

@@ -289,6 +289,16 @@ pub fn read_shards_with(
         .ok_or_else(|| invalid(format!("{}: the study has no [montecarlo]", shard_json.display())))?;
     mc.instances = n;
     mc.seed = first.seed;
+    // every row of the run is held, and one shard's file at a time beside them
+    let largest = dirs
+        .iter()
+        .map(|d| std::fs::metadata(d.join(INSTANCES_CSV)).map_or(0, |m| m.len()))
+        .max()
+        .unwrap_or(0);
+    crate::study::budget::check(
+        montecarlo::memory_need(&study, &mc, n, format!("merge: {n} instances")).plus_fixed(largest),
+    )
+    .map_err(|e| invalid(e.to_string()))?;
     let sampler = mc.sampler(mc.instances).map_err(montecarlo::McError::from)?;
     let nominal = study.nominal_instance();
     let mut order: Vec<usize> = (0..metas.len()).collect();

@@ -148,6 +148,51 @@ pub struct Indices {
     pub resamples: usize,
 }
 
+/// The most bootstrap resamples: 1,000,000. The 95 % interval's ends are the 2.5 %
+/// and 97.5 % quantiles of the resampled indices, which settle to a few parts in a
+/// thousand by 10⁴ resamples; a million costs a million passes over the base rows.
+pub const MAX_RESAMPLES: usize = 1_000_000;
+
+/// What the bootstrap holds per resample while one output's intervals are drawn: the
+/// resample's first-order and total index of each of `k` factors (two vectors, their
+/// headers and allocator blocks) and the sorted copy each interval takes, one index at
+/// a time: `2 × (24 + 16) + 16 k + 8` bytes, as the code below allocates them.
+pub fn resample_bytes(k: usize) -> u64 {
+    2 * (24 + 16) + 16 * k as u64 + 8
+}
+
+/// Checks `resamples` against [`MAX_RESAMPLES`] and, with `held` bytes already held
+/// (the design's runs), against the memory budget: the resamples of one output of `k`
+/// factors over `m` base rows, and each thread's draw of `m` row indices.
+pub fn check_bootstrap(resamples: usize, k: usize, m: u64, held: u64) -> std::result::Result<(), String> {
+    if resamples > MAX_RESAMPLES {
+        return Err(format!(
+            "--bootstrap {resamples}: more than the {} resamples allowed; give at most that (1000 already gives intervals to a few parts in a thousand)",
+            crate::study::budget::thousands(MAX_RESAMPLES as u64)
+        ));
+    }
+    let threads = rayon::current_num_threads() as u64;
+    crate::study::budget::check(
+        crate::study::budget::Need::new(
+            format!("--bootstrap {resamples}"),
+            resamples as u64,
+            "resample",
+            resample_bytes(k),
+        )
+        .plus_fixed(held.saturating_add(threads.saturating_mul(m).saturating_mul(8))),
+    )
+    .map_err(|e| e.to_string())
+}
+
+/// The largest design CSV read (`sensitivity --design`): 1 GiB, some 40 million
+/// rows of a few factors.
+pub const MAX_DESIGN_CSV_BYTES: u64 = 1 << 30;
+
+/// Memory per byte of a design CSV while it is read: the text, and the values parsed
+/// from it (a number of a few characters becomes an 8-byte `f64` in a row vector), at
+/// most as much again as the text; 3 leaves room for the rows' headers.
+pub const DESIGN_BYTES_PER_BYTE: u64 = 3;
+
 /// How the intervals are drawn.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 pub struct Bootstrap {
@@ -462,6 +507,25 @@ impl Design {
             per_leg,
             sobol: OwenSobol::new(seed, 2 * d).map_err(|e| SobolError::Design(e.to_string()))?,
         })
+    }
+
+    /// Checks the design's runs and `boot`'s resamples against the memory budget
+    /// before anything runs: every parameter point is a Monte Carlo row
+    /// ([`crate::analysis::montecarlo::bytes_per_instance`]) and one value per output
+    /// (each controller's metrics and failure indicators), and the bootstrap holds its
+    /// resamples on top ([`check_bootstrap`]).
+    pub fn check_memory(&self, study: &Study, mc: &MonteCarlo, boot: Bootstrap) -> Result<()> {
+        let outputs = study.controllers.len() as u64 * (crate::analysis::montecarlo::METRICS.len() + mc.specs.len()) as u64;
+        let per_point = crate::analysis::montecarlo::bytes_per_instance(study, mc) + 8 * outputs;
+        let need = crate::study::budget::Need::new(
+            format!("--base-samples {} ({} parameter points)", self.n, self.evaluations()),
+            self.evaluations(),
+            "parameter point",
+            per_point,
+        );
+        let held = need.bytes() - crate::study::budget::BASE_BYTES;
+        crate::study::budget::check(need).map_err(|e| SobolError::Design(e.to_string()))?;
+        check_bootstrap(boot.resamples, self.k(), self.n, held).map_err(SobolError::Design)
     }
 
     /// Factors `k` (the noise factor included).
@@ -904,10 +968,17 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
         path: path.to_path_buf(),
         message,
     };
-    let mut r = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| err(format!("cannot read: {e}")))?;
+    let size = std::fs::metadata(path).map_or(0, |m| m.len());
+    crate::study::budget::check(crate::study::budget::Need::new(
+        format!("--design {}", path.display()),
+        size,
+        "byte of the file",
+        DESIGN_BYTES_PER_BYTE,
+    ))
+    .map_err(|e| err(e.to_string().trim_start_matches(&format!("--design {}: ", path.display())).to_string()))?;
+    let bytes = crate::study::input::read_input(path, MAX_DESIGN_CSV_BYTES, "a design CSV")
+        .map_err(|e| err(e.reason()))?;
+    let mut r = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(&bytes[..]);
     let header: Vec<String> = r
         .headers()
         .map_err(|e| err(format!("line 1: {e}")))?

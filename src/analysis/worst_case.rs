@@ -98,9 +98,71 @@ impl Settings {
         if !(0.0..=1.0).contains(&self.crossover) {
             return Err(format!("crossover = {}: CR must be in [0, 1]", self.crossover));
         }
+        if self.generations > MAX_GENERATIONS {
+            return Err(format!(
+                "generations {}: more than the {} allowed (each is one engine batch of the population, and the report plots every one); give at most that",
+                self.generations,
+                crate::study::budget::thousands(MAX_GENERATIONS as u64)
+            ));
+        }
+        if self.noise_replicates > MAX_NOISE_REPLICATES {
+            return Err(format!(
+                "noise-replicates {}: more than the {} allowed (each is one run of the found and of the sampled worst); give at most that",
+                self.noise_replicates,
+                crate::study::budget::thousands(MAX_NOISE_REPLICATES as u64)
+            ));
+        }
+        if self.population as u64 > crate::study::uncertainty::MAX_INSTANCES {
+            return Err(format!(
+                "population {}: more than the 4,294,967,295 members a batch may key (a 32-bit index)",
+                self.population
+            ));
+        }
         Ok(())
     }
+
+    /// Checks the population against the memory budget for a study of `mc`'s
+    /// dimensions: each member's point and its trial's, their scores, and the engine's
+    /// instance, metrics and row while the generation's batch runs
+    /// ([`MEMBER_BYTES_BASE`] + [`MEMBER_BYTES_PER_DIM`] per dimension); the trace of
+    /// the generations on top.
+    pub fn check_memory(&self, mc: &MonteCarlo) -> std::result::Result<(), crate::study::budget::BudgetError> {
+        crate::study::budget::check(
+            crate::study::budget::Need::new(
+                format!("--population {}", self.population),
+                self.population as u64,
+                "member",
+                MEMBER_BYTES_BASE + MEMBER_BYTES_PER_DIM * mc.dims() as u64,
+            )
+            .plus_fixed((self.generations as u64 + 1) * std::mem::size_of::<Generation>() as u64),
+        )
+    }
+
+    /// The runs the search takes: the population at every generation, the first
+    /// included, and the noise replicates of the found and the sampled worst.
+    pub fn runs(&self) -> u64 {
+        (self.population as u64)
+            .saturating_mul(self.generations as u64 + 1)
+            .saturating_add(2 * u64::from(self.noise_replicates))
+    }
 }
+
+/// The most generations a search may run: 100,000.
+pub const MAX_GENERATIONS: usize = 100_000;
+
+/// The most noise replicates: 10,000 (the found platform's margin to a fraction of a
+/// percent of its spread over the noise).
+pub const MAX_NOISE_REPLICATES: u32 = 10_000;
+
+/// Bytes a member holds besides its dimensions (see [`Settings::check_memory`]). With
+/// [`MEMBER_BYTES_PER_DIM`], an upper bound of what VmHWM shows: `worst
+/// studies/robustness.toml` (38 dimensions) with 1,000 against 10,000 members over one
+/// generation peaks 1,007 bytes higher per member; the bound gives 1,728 there.
+pub const MEMBER_BYTES_BASE: u64 = 512;
+
+/// Bytes a member holds per dimension: its point, its trial, the sampled values of its
+/// instance and row (four `f64`).
+pub const MEMBER_BYTES_PER_DIM: u64 = 32;
 
 /// The best member after each generation.
 #[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]

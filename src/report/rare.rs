@@ -14,7 +14,7 @@ use super::montecarlo::{figure_html, hline, log_range, sig, Axis, Chart, Mark, M
 use super::page::esc;
 use super::worst_case::SpecInfo;
 use super::{ReportDir, ReportError, SUMMARY_JSON};
-use crate::analysis::montecarlo::{self, RunInfo};
+use crate::analysis::montecarlo::RunInfo;
 use crate::analysis::rare::{self, Estimate, Plain, Settings};
 use crate::analysis::verdict::{self, Verdict};
 use crate::analysis::Progress;
@@ -86,14 +86,15 @@ pub fn run_and_write(
     let started = Instant::now();
     let mut engines: Vec<String> = Vec::new();
     let mut notices = Vec::new();
+    // plain sampling is tallied as it runs, so any count runs in one batch's memory
     let plain_run = match plain {
         Some(n) => {
-            let o = montecarlo::simulate(study, mc, sp, n, 0..n, choice, adapter, |done| {
+            let (tallies, ns, run) = rare::plain_sampling(study, mc, sp, spec, n, choice, adapter, |done| {
                 progress(Progress::new("plain sampling", done, n))
             })?;
-            engines.push(o.run.engine.clone());
-            notices.extend(o.notices.iter().cloned());
-            Some(o)
+            engines.push(run.engine.clone());
+            notices.extend(ns);
+            Some(tallies)
         }
         None => None,
     };
@@ -111,10 +112,7 @@ pub fn run_and_write(
         {
             engines.push(x.clone());
         }
-        let p = match &plain_run {
-            Some(o) => Some(rare::plain(&o.rows, spec, c)?),
-            None => None,
-        };
+        let p = plain_run.as_ref().map(|t| t[c].clone());
         let name = study.controllers[c].name.clone();
         rows.push(verdict::rare_row(spec, &name, &e, p.clone()));
         results.push(RareResult {

@@ -173,7 +173,8 @@ enum Command {
         /// montecarlo seed; 0 for a design file].
         #[arg(long, value_parser = parse_seed)]
         seed: Option<u32>,
-        /// Bootstrap resamples of the base rows for the 95 % intervals.
+        /// Bootstrap resamples of the base rows for the 95 % intervals (10 to 1,000,000,
+        /// and what the memory budget holds, see --memory).
         #[arg(long, default_value_t = hexrobust::analysis::sobol::DEFAULT_RESAMPLES)]
         bootstrap: usize,
         /// Report directory [default: reports/<study name>-sensitivity].

@@ -48,15 +48,17 @@ pub struct WorstArgs {
     /// A controller to search under (repeatable) [default: every controller].
     #[arg(long = "controller")]
     controllers: Vec<String>,
-    /// Members of the population (one engine batch per generation).
+    /// Members of the population (one engine batch per generation); at most what the
+    /// memory budget holds (about 1.7 kB per member for 38 sampled columns, see
+    /// --memory).
     #[arg(long, default_value_t = worst_case::Settings::default().population)]
     population: usize,
-    /// Generations after the first population.
+    /// Generations after the first population (at most 100,000).
     #[arg(long, default_value_t = worst_case::Settings::default().generations)]
     generations: usize,
     #[arg(long, default_value_t = worst_case::Settings::default().seed)]
     seed: u32,
-    /// Other noise draws the found and the sampled worst are run under.
+    /// Other noise draws the found and the sampled worst are run under (at most 10,000).
     #[arg(long, default_value_t = worst_case::Settings::default().noise_replicates)]
     noise_replicates: u32,
     /// A report directory of this study (its `instances.csv`): the search starts from
@@ -75,17 +77,20 @@ pub struct RareArgs {
     /// The controller [default: every controller, one estimate each].
     #[arg(long = "controller")]
     controllers: Vec<String>,
-    /// Samples per level N.
+    /// Samples per level N; at most what the memory budget holds (about 3 kB per
+    /// sample for 38 sampled columns, see --memory).
     #[arg(long, default_value_t = rare::Settings::default().per_level)]
     per_level: usize,
     /// The conditional probability per level p0.
     #[arg(long, default_value_t = rare::Settings::default().p0)]
     p0: f64,
+    /// Levels at most (at most 50).
     #[arg(long, default_value_t = rare::Settings::default().max_levels)]
     max_levels: usize,
     #[arg(long, default_value_t = rare::Settings::default().seed)]
     seed: u32,
-    /// Also run plain sampling of this many instances, for comparison.
+    /// Also run plain sampling of this many instances, for comparison (tallied as it
+    /// runs, so memory does not grow with N; at most 4,294,967,295).
     #[arg(long, value_name = "N")]
     plain: Option<u64>,
     #[command(flatten)]
@@ -245,6 +250,11 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
         ..worst_case::Settings::default()
     };
     settings.check().map_err(|e| usage(format!("--{e}")))?;
+    settings.check_memory(&search.mc)?;
+    search
+        .study
+        .check_workload(settings.runs())
+        .map_err(|e| usage(format!("--population {} with --generations {}: {e}", a.population, a.generations)))?;
     let out = search.out(&a.common, "worst");
     if let Some(d) = &a.against {
         let same = |p: &Path| p.canonicalize().ok();
@@ -255,11 +265,13 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
             )));
         }
     }
-    let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
+    // the run compared with is read before the report directory is taken, so that a
+    // refused --against leaves nothing behind
     let sample = match &a.against {
         Some(d) => Some((sample_of(d, &search.study, &search.mc)?, d.as_path())),
         None => None,
     };
+    let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;
     let backend = crate::mc_cli::decide_backend(a.common.backend, a.common.adapter.as_deref());
     let mut bar = Bar::new(a.common.json);
     let done = report::worst_case::run_and_write(
@@ -297,8 +309,21 @@ pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
         ..rare::Settings::default()
     };
     settings.check().map_err(|e| usage(format!("--{e}")))?;
+    settings.check_memory(&search.mc)?;
+    search
+        .study
+        .check_workload(settings.runs())
+        .map_err(|e| usage(format!("--per-level {} with --max-levels {}: {e}", a.per_level, a.max_levels)))?;
     if a.plain == Some(0) {
         return Err(usage("--plain 0: give the number of plain instances, at least 1"));
+    }
+    // plain sampling is tallied batch by batch (no row is kept), so only its run time
+    // bounds it
+    if let Some(n) = a.plain {
+        search
+            .study
+            .check_workload(n)
+            .map_err(|e| usage(format!("--plain {n}: {e}")))?;
     }
     let out = search.out(&a.common, "rare");
     let dir = crate::mc_cli::prepare_out(&out, existing_files(a.common.keep_other_files))?;

@@ -37,7 +37,7 @@ pub fn parse_base_samples(text: &str) -> Result<u64, String> {
 pub fn run(a: Args) -> Result<()> {
     if a.bootstrap < 10 {
         return Err(crate::usage(format!(
-            "--bootstrap {}: give at least 10 resamples (1000 by default)",
+            "--bootstrap {}: give at least 10 resamples (1000 by default, at most 1,000,000)",
             a.bootstrap
         )));
     }
@@ -55,6 +55,16 @@ pub fn run(a: Args) -> Result<()> {
     let seed = a.seed.unwrap_or(mc.seed);
     let design =
         Design::new(&study, &mc, a.base_samples, a.per_leg, seed).map_err(|e| crate::usage(e.to_string()))?;
+    design
+        .check_memory(
+            &study,
+            &mc,
+            Bootstrap {
+                resamples: a.bootstrap,
+                seed,
+            },
+        )
+        .map_err(|e| crate::usage(e.to_string()))?;
     let mut sp = study.setpoints()?;
     if let Some(d) = a.duration_s {
         let path_s = (sp.len() - 1) as f64 * study.dt_s;
@@ -125,7 +135,12 @@ fn run_design(path: &Path, a: &Args) -> Result<()> {
             "--design FILE estimates the indices of the file's outputs: --per-leg, --out, --set and --duration-s apply to a study, not to a design file",
         ));
     }
+    if a.bootstrap > sobol::MAX_RESAMPLES {
+        sobol::check_bootstrap(a.bootstrap, 0, 0, 0).map_err(crate::usage)?;
+    }
     let d = sobol::read_design(path).map_err(|e| crate::usage(e.to_string()))?;
+    let held = d.x.iter().map(|r| 40 + 8 * r.len() as u64).sum::<u64>() + d.y.iter().map(|y| 40 + 8 * y.len() as u64).sum::<u64>();
+    sobol::check_bootstrap(a.bootstrap, d.factors.len(), d.n as u64, held).map_err(crate::usage)?;
     let s = sobol::analyse_design(
         &d,
         Bootstrap {
