@@ -52,6 +52,11 @@ pub struct Need {
     pub unit: String,
     pub per_item: u64,
     pub fixed: u64,
+    /// Items per unit of the flag (a design's base row is `k + 2` parameter points),
+    /// and whether the flag takes powers of two only: how the largest count that fits
+    /// is given back in the flag's own terms.
+    pub flag_unit: u64,
+    pub power_of_two: bool,
 }
 
 impl Need {
@@ -62,7 +67,17 @@ impl Need {
             unit: unit.into(),
             per_item: per_item.max(1),
             fixed: 0,
+            flag_unit: 1,
+            power_of_two: false,
         }
+    }
+
+    /// The same need with its flag counting `items` items a unit, in powers of two
+    /// when `power_of_two`.
+    pub fn per_flag_unit(mut self, items: u64, power_of_two: bool) -> Need {
+        self.flag_unit = items.max(1);
+        self.power_of_two = power_of_two;
+        self
     }
 
     /// The same need with `bytes` more that do not depend on the count.
@@ -95,11 +110,15 @@ impl BudgetError {
     }
 }
 
+/// The largest value of the flag that fits, in the flag's own units.
 fn max_count(need: &Need, budget: Budget) -> u64 {
-    budget
-        .limit
-        .saturating_sub(BASE_BYTES.saturating_add(need.fixed))
-        / need.per_item
+    let items = budget.limit.saturating_sub(BASE_BYTES.saturating_add(need.fixed)) / need.per_item;
+    let units = items / need.flag_unit;
+    if need.power_of_two && units > 0 {
+        1 << (63 - units.leading_zeros())
+    } else {
+        units
+    }
 }
 
 fn limit_words(b: Budget) -> String {

@@ -2,6 +2,7 @@
 //!
 //! - this file: the commands and their reports;
 //! - `safety`: what no input may do (lose a file, crash, leave a half report);
+//! - `memory`: every count within the memory budget, every input a regular file;
 //! - `mutations`: valid studies mutated at random, each refused cleanly or run;
 //! - `baseline`: the recorded numbers of every study kind, unchanged;
 //! - `contract`: the conventions of every file a run writes, its schemas and its
@@ -9,6 +10,8 @@
 
 mod baseline;
 mod contract;
+#[cfg(target_os = "linux")]
+mod memory;
 mod mutations;
 mod safety;
 mod search;
