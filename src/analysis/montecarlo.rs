@@ -23,9 +23,9 @@ use crate::engine::{self, BackendChoice};
 use crate::kernel::metrics::RunMetrics;
 use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
+use crate::study::budget::{self, Need};
 use crate::study::sampling::SamplerKind;
 use crate::study::uncertainty::{MonteCarlo, Uncertain};
-use crate::study::budget::{self, Need};
 use crate::study::{NamedController, Study};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -140,7 +140,11 @@ pub fn row_bytes(columns: usize, controllers: usize) -> u64 {
 /// metric, and the report's page (which embeds the figures) all at once. Measured with
 /// VmHWM on `studies/robustness.toml` (38 sampled columns, 2 controllers, 4 specs:
 /// 840-byte rows), 1,000 against 20,000 instances over 10 ms of the path: 2,470 bytes
-/// more per instance, 2.9 rows; 4 leaves room for the other studies' layouts.
+/// more per instance, 2.9 rows; over 50 ms, 5,000 against 10,000: 1,400 bytes. Below
+/// a few thousand instances the peak grows faster (the engine's batches, the
+/// replayed traces and the figures' fixed costs), all of it within
+/// [`crate::study::budget::BASE_BYTES`]. 4 rows leaves room for the other studies'
+/// layouts; `tests/cli/memory.rs` checks the bound against the measured peak.
 pub const RUN_BYTES_PER_ROW: u64 = 4;
 
 /// Bytes a gain study holds per instance and grid point, with its report: the run's
@@ -593,7 +597,12 @@ pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>>
     // the budget bounds what is read by the file's size
     let cap = csv_cap(study, mc, crate::study::uncertainty::MAX_INSTANCES);
     let size = std::fs::metadata(path).map_or(0, |m| m.len());
-    budget::check(Need::new(path.display().to_string(), size, "byte of the file", CSV_BYTES_PER_BYTE))?;
+    budget::check(Need::new(
+        path.display().to_string(),
+        size,
+        "byte of the file",
+        CSV_BYTES_PER_BYTE,
+    ))?;
     let bytes = crate::study::input::read_input(path, cap, "an instances.csv of this study")?;
     read_csv_bytes(&bytes, path, study, mc)
 }
@@ -614,9 +623,18 @@ const CSV_CELL_BYTES: u64 = 64;
 /// that is not such a table is refused by its size before it is read.
 pub fn csv_cap(study: &Study, mc: &MonteCarlo, instances: u64) -> u64 {
     let cells = csv_header(mc).len() as u64;
-    let name = study.controllers.iter().map(|c| c.name.len() as u64).max().unwrap_or(0);
+    let name = study
+        .controllers
+        .iter()
+        .map(|c| c.name.len() as u64)
+        .max()
+        .unwrap_or(0);
     let row = cells * CSV_CELL_BYTES + name;
-    row.saturating_mul(instances.saturating_mul(study.controllers.len() as u64).saturating_add(1))
+    row.saturating_mul(
+        instances
+            .saturating_mul(study.controllers.len() as u64)
+            .saturating_add(1),
+    )
 }
 
 /// [`read_csv`] of the file's bytes, already read (`path` names it in errors).

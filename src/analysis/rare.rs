@@ -153,7 +153,10 @@ impl Settings {
     /// a level holds every sample's point in the cube and in the normal space, the
     /// next level's, the margins and the engine's batch of them
     /// ([`SAMPLE_BYTES_BASE`] + [`SAMPLE_BYTES_PER_DIM`] per dimension).
-    pub fn check_memory(&self, mc: &MonteCarlo) -> std::result::Result<(), crate::study::budget::BudgetError> {
+    pub fn check_memory(
+        &self,
+        mc: &MonteCarlo,
+    ) -> std::result::Result<(), crate::study::budget::BudgetError> {
         crate::study::budget::check(
             crate::study::budget::Need::new(
                 format!("--per-level {}", self.per_level),
@@ -177,11 +180,10 @@ pub const MAX_LEVELS: usize = 50;
 /// Bytes a sample of a level holds besides its dimensions: its margin, noise draw,
 /// order and chain bookkeeping, its vectors' headers and the engine's instance and
 /// metrics while its batch runs. With [`SAMPLE_BYTES_PER_DIM`], an upper bound of what
-/// VmHWM shows: `rare studies/rare_failure.toml` (38 dimensions) at 1,000 against
-/// 10,000 samples per level peaks 964 bytes higher per sample at level 0; the chains'
-/// levels hold three copies of each point (cube, normal space, next level) where
-/// level 0 holds two, hence 64 bytes per dimension (8 copies of an `f64`) against the
-/// measured 40 or so, and 512 here.
+/// the peak resident set shows: `rare studies/robustness.toml --spec "power over 12 W"
+/// --controller pi --max-levels 3` over 50 ms of the path (38 dimensions) at 500
+/// against 5,000 samples per level peaks 1,430 bytes higher per sample (level 0
+/// alone: 964); the bound gives 2,944 there.
 pub const SAMPLE_BYTES_BASE: u64 = 512;
 
 /// Bytes a sample of a level holds per dimension of the study (see [`SAMPLE_BYTES_BASE`]).
@@ -321,7 +323,11 @@ pub fn plain_sampling(
         .map(|k| Plain {
             instances,
             failures: k,
-            probability: if instances == 0 { f64::NAN } else { k as f64 / instances as f64 },
+            probability: if instances == 0 {
+                f64::NAN
+            } else {
+                k as f64 / instances as f64
+            },
             ci95: stats::clopper_pearson(k, instances, 0.95),
             resolution: resolution(k, instances),
         })

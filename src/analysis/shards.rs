@@ -310,8 +310,9 @@ pub fn read_shards_with(
         let (dir, m) = (&dirs[i], &metas[i]);
         let csv = dir.join(INSTANCES_CSV);
         let cap = montecarlo::csv_cap(&study, &mc, m.end - m.first);
-        let bytes = crate::study::input::read_input(&csv, cap, "the instances.csv that `run --shard K/N` wrote")
-            .map_err(|e| invalid(e.to_string()))?;
+        let bytes =
+            crate::study::input::read_input(&csv, cap, "the instances.csv that `run --shard K/N` wrote")
+                .map_err(|e| invalid(e.to_string()))?;
         if m.rows_fnv1a64 != fnv1a64(&bytes) {
             return Err(invalid(format!(
                 "{}: edited or cut after shard {}/{of} was written (its content hash differs from the one in {SHARD_JSON}); run the shard again",

@@ -515,10 +515,15 @@ impl Design {
     /// (each controller's metrics and failure indicators), and the bootstrap holds its
     /// resamples on top ([`check_bootstrap`]).
     pub fn check_memory(&self, study: &Study, mc: &MonteCarlo, boot: Bootstrap) -> Result<()> {
-        let outputs = study.controllers.len() as u64 * (crate::analysis::montecarlo::METRICS.len() + mc.specs.len()) as u64;
+        let outputs = study.controllers.len() as u64
+            * (crate::analysis::montecarlo::METRICS.len() + mc.specs.len()) as u64;
         let per_point = crate::analysis::montecarlo::bytes_per_instance(study, mc) + 8 * outputs;
         let need = crate::study::budget::Need::new(
-            format!("--base-samples {} ({} parameter points)", self.n, self.evaluations()),
+            format!(
+                "--base-samples {} ({} parameter points)",
+                self.n,
+                self.evaluations()
+            ),
             self.evaluations(),
             "parameter point",
             per_point,
@@ -976,10 +981,17 @@ pub fn read_design(path: &Path) -> Result<DesignFile> {
         "byte of the file",
         DESIGN_BYTES_PER_BYTE,
     ))
-    .map_err(|e| err(e.to_string().trim_start_matches(&format!("--design {}: ", path.display())).to_string()))?;
+    .map_err(|e| {
+        err(e
+            .to_string()
+            .trim_start_matches(&format!("--design {}: ", path.display()))
+            .to_string())
+    })?;
     let bytes = crate::study::input::read_input(path, MAX_DESIGN_CSV_BYTES, "a design CSV")
         .map_err(|e| err(e.reason()))?;
-    let mut r = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(&bytes[..]);
+    let mut r = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(&bytes[..]);
     let header: Vec<String> = r
         .headers()
         .map_err(|e| err(format!("line 1: {e}")))?

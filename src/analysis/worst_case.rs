@@ -126,7 +126,10 @@ impl Settings {
     /// instance, metrics and row while the generation's batch runs
     /// ([`MEMBER_BYTES_BASE`] + [`MEMBER_BYTES_PER_DIM`] per dimension); the trace of
     /// the generations on top.
-    pub fn check_memory(&self, mc: &MonteCarlo) -> std::result::Result<(), crate::study::budget::BudgetError> {
+    pub fn check_memory(
+        &self,
+        mc: &MonteCarlo,
+    ) -> std::result::Result<(), crate::study::budget::BudgetError> {
         crate::study::budget::check(
             crate::study::budget::Need::new(
                 format!("--population {}", self.population),

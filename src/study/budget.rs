@@ -137,7 +137,11 @@ fn fix(need: &Need, b: Budget) -> String {
         "pass --memory SIZE to allow more (at the risk of swapping)"
     };
     if most == 0 {
-        let least = human(BASE_BYTES.saturating_add(need.fixed).saturating_add(need.per_item));
+        let least = human(
+            BASE_BYTES
+                .saturating_add(need.fixed)
+                .saturating_add(need.per_item),
+        );
         if b.given {
             format!("raise --memory to at least {least}")
         } else {
@@ -186,7 +190,10 @@ impl Budget {
                 limit: available().unwrap_or(FALLBACK_BYTES),
                 given: false,
             },
-            n => Budget { limit: n, given: true },
+            n => Budget {
+                limit: n,
+                given: true,
+            },
         }
     }
 
@@ -214,7 +221,11 @@ pub fn available() -> Option<u64> {
     {
         let kib = |text: &str, key: &str| -> Option<u64> {
             let line = text.lines().find(|l| l.starts_with(key))?;
-            line.split_whitespace().nth(1)?.parse::<u64>().ok().map(|k| k * 1024)
+            line.split_whitespace()
+                .nth(1)?
+                .parse::<u64>()
+                .ok()
+                .map(|k| k * 1024)
         };
         let mut least: Option<u64> = std::fs::read_to_string("/proc/meminfo")
             .ok()
@@ -257,7 +268,9 @@ pub fn parse_size(text: &str) -> Result<u64, String> {
         .find(|c: char| !(c.is_ascii_digit() || c == '.'))
         .unwrap_or(t.len());
     let (num, unit) = t.split_at(split);
-    let value: f64 = num.parse().map_err(|_| format!("`{text}` is not a size; {fix}"))?;
+    let value: f64 = num
+        .parse()
+        .map_err(|_| format!("`{text}` is not a size; {fix}"))?;
     let scale: f64 = match unit.trim().to_ascii_lowercase().as_str() {
         "" | "b" => 1.0,
         "k" | "kib" => 1024.0,
@@ -305,10 +318,21 @@ mod tests {
         assert_eq!(e.max_count(), 7_500_000);
         let m = e.to_string();
         assert!(m.starts_with("--population 100000000: needs about 15.3 GB (150 B per member), more than the 1.4 GB of memory available; give at most 7,500,000"), "{m}");
-        assert!(b.check(Need::new("--population 7500000", 7_500_000, "member", 150)).is_ok());
-        let given = Budget { limit: 1 << 20, given: true };
-        let m = given.check(Need::new("--x 1", 1, "thing", 1)).unwrap_err().to_string();
-        assert!(m.contains("that --memory gives; raise --memory to at least 268.4 MB"), "{m}");
+        assert!(b
+            .check(Need::new("--population 7500000", 7_500_000, "member", 150))
+            .is_ok());
+        let given = Budget {
+            limit: 1 << 20,
+            given: true,
+        };
+        let m = given
+            .check(Need::new("--x 1", 1, "thing", 1))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("that --memory gives; raise --memory to at least 268.4 MB"),
+            "{m}"
+        );
     }
 
     #[test]

@@ -145,7 +145,10 @@ pub fn read_input(path: &Path, cap: u64, what: &str) -> Result<Vec<u8>, InputErr
         path: path.to_path_buf(),
         size,
         cap,
-        what: what.trim_start_matches("a ").trim_start_matches("the ").to_string(),
+        what: what
+            .trim_start_matches("a ")
+            .trim_start_matches("the ")
+            .to_string(),
     };
     regular(&std::fs::metadata(path).map_err(io)?)?;
     let file = open(path).map_err(io)?;
@@ -184,7 +187,10 @@ mod tests {
         let e = read_input(&f, 3, "a study file").unwrap_err();
         assert!(matches!(e, InputError::TooLarge { size: 6, cap: 3, .. }), "{e}");
         let e = read_input(&d, 100, "a study file").unwrap_err().to_string();
-        assert!(e.contains("not a regular file (a directory); give a study file"), "{e}");
+        assert!(
+            e.contains("not a regular file (a directory); give a study file"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
 
@@ -208,7 +214,10 @@ mod tests {
         let c = std::ffi::CString::new(f.as_os_str().as_bytes()).unwrap();
         assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
         let e = read_input(&f, 100, "a study file").unwrap_err().to_string();
-        assert!(e.ends_with("not a regular file (a FIFO); give a study file"), "{e}");
+        assert!(
+            e.ends_with("not a regular file (a FIFO); give a study file"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
 }

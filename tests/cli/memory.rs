@@ -65,13 +65,19 @@ fn wait_for(mut child: Child, limit: Duration) -> Option<Output> {
 /// Runs the binary under the address-space limit; it must exit within a minute.
 fn limited(args: &[&str]) -> Output {
     let child = command(args).spawn().expect("the binary runs");
-    wait_for(child, Duration::from_secs(60)).unwrap_or_else(|| panic!("hexrobust {args:?} did not finish within a minute"))
+    wait_for(child, Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("hexrobust {args:?} did not finish within a minute"))
 }
 
 /// Refused as bad input: exit code 2, no panic and no abort, `needle` in the message.
 fn refused(o: &Output, needle: &str) {
     let e = stderr(o);
-    assert_eq!(o.status.code(), Some(2), "exit code 2 expected; stderr: {e}; stdout: {}", stdout(o));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "exit code 2 expected; stderr: {e}; stdout: {}",
+        stdout(o)
+    );
     assert!(e.contains(needle), "expected `{needle}` in: {e}");
     assert!(!e.contains("panicked") && !e.contains("memory allocation"), "{e}");
 }
@@ -89,7 +95,10 @@ fn refused_leaving_nothing(name: &str, args: &[&str], needle: &str) {
     all.extend(CPU);
     let o = limited(&all);
     refused(&o, needle);
-    let left: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    let left: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     assert!(left.is_empty(), "{args:?} left {left:?}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -104,13 +113,25 @@ fn run_instances_beyond_memory_are_refused_before_any_work() {
     // the study's own count, named as its field
     refused_leaving_nothing(
         "mem-run-study-instances",
-        &["run", "studies/robustness.toml", "--set", "montecarlo.instances=4000000000"],
+        &[
+            "run",
+            "studies/robustness.toml",
+            "--set",
+            "montecarlo.instances=4000000000",
+        ],
         "montecarlo.instances = 4000000000: needs about",
     );
     // one shard holds its share of the rows
     refused_leaving_nothing(
         "mem-run-shard",
-        &["run", "studies/robustness.toml", "--instances", "4000000000", "--shard", "0/2"],
+        &[
+            "run",
+            "studies/robustness.toml",
+            "--instances",
+            "4000000000",
+            "--shard",
+            "0/2",
+        ],
         "(shard 0/2: 2000000000 instances): needs about",
     );
     // a gain study holds every point's runs of every instance
@@ -146,12 +167,41 @@ fn a_sweep_beyond_memory_is_refused() {
 #[test]
 fn search_counts_beyond_memory_or_their_caps_are_refused() {
     let cases: [(&str, &[&str], &str); 6] = [
-        ("mem-per-level", &["rare", "studies/robustness.toml", "--per-level", "100000000"], "--per-level 100000000: needs about"),
-        ("mem-max-levels", &["rare", "studies/robustness.toml", "--max-levels", "1000"], "at most 50"),
-        ("mem-plain", &["rare", "studies/robustness.toml", "--plain", "100000000000"], "--plain 100000000000"),
-        ("mem-population", &["worst", "studies/robustness.toml", "--population", "100000000"], "--population 100000000: needs about"),
-        ("mem-generations", &["worst", "studies/robustness.toml", "--generations", "100000000"], "--generations 100000000: more than the 100,000"),
-        ("mem-replicates", &["worst", "studies/robustness.toml", "--noise-replicates", "100000000"], "--noise-replicates 100000000: more than the 10,000"),
+        (
+            "mem-per-level",
+            &["rare", "studies/robustness.toml", "--per-level", "100000000"],
+            "--per-level 100000000: needs about",
+        ),
+        (
+            "mem-max-levels",
+            &["rare", "studies/robustness.toml", "--max-levels", "1000"],
+            "at most 50",
+        ),
+        (
+            "mem-plain",
+            &["rare", "studies/robustness.toml", "--plain", "100000000000"],
+            "--plain 100000000000",
+        ),
+        (
+            "mem-population",
+            &["worst", "studies/robustness.toml", "--population", "100000000"],
+            "--population 100000000: needs about",
+        ),
+        (
+            "mem-generations",
+            &["worst", "studies/robustness.toml", "--generations", "100000000"],
+            "--generations 100000000: more than the 100,000",
+        ),
+        (
+            "mem-replicates",
+            &[
+                "worst",
+                "studies/robustness.toml",
+                "--noise-replicates",
+                "100000000",
+            ],
+            "--noise-replicates 100000000: more than the 10,000",
+        ),
     ];
     for (name, args, needle) in cases {
         refused_leaving_nothing(name, args, needle);
@@ -162,17 +212,34 @@ fn search_counts_beyond_memory_or_their_caps_are_refused() {
 fn sensitivity_counts_beyond_memory_or_their_caps_are_refused() {
     refused_leaving_nothing(
         "mem-bootstrap",
-        &["sensitivity", "studies/robustness.toml", "--bootstrap", "100000000000"],
+        &[
+            "sensitivity",
+            "studies/robustness.toml",
+            "--bootstrap",
+            "100000000000",
+        ],
         "--bootstrap 100000000000: more than the 1,000,000",
     );
     refused_leaving_nothing(
         "mem-base-samples",
-        &["sensitivity", "studies/robustness.toml", "--base-samples", "16777216"],
+        &[
+            "sensitivity",
+            "studies/robustness.toml",
+            "--base-samples",
+            "16777216",
+        ],
         "--base-samples 16777216",
     );
     refused_leaving_nothing(
         "mem-bootstrap-budget",
-        &["sensitivity", "studies/robustness.toml", "--bootstrap", "1000000", "--memory", "300MiB"],
+        &[
+            "sensitivity",
+            "studies/robustness.toml",
+            "--bootstrap",
+            "1000000",
+            "--memory",
+            "300MiB",
+        ],
         "--bootstrap 1000000: needs about",
     );
 }
@@ -180,10 +247,31 @@ fn sensitivity_counts_beyond_memory_or_their_caps_are_refused() {
 #[test]
 fn a_low_memory_flag_refuses_a_moderate_count_with_the_largest_that_fits() {
     let cases: [(&str, &[&str], &str); 4] = [
-        ("mem-flag-run", &["run", "studies/robustness.toml", "--instances", "100000"], "--instances 100000: needs about"),
-        ("mem-flag-worst", &["worst", "studies/robustness.toml", "--population", "100000"], "--population 100000: needs about"),
-        ("mem-flag-rare", &["rare", "studies/robustness.toml", "--per-level", "100000"], "--per-level 100000: needs about"),
-        ("mem-flag-sens", &["sensitivity", "studies/robustness.toml", "--base-samples", "65536"], "--base-samples 65536"),
+        (
+            "mem-flag-run",
+            &["run", "studies/robustness.toml", "--instances", "100000"],
+            "--instances 100000: needs about",
+        ),
+        (
+            "mem-flag-worst",
+            &["worst", "studies/robustness.toml", "--population", "100000"],
+            "--population 100000: needs about",
+        ),
+        (
+            "mem-flag-rare",
+            &["rare", "studies/robustness.toml", "--per-level", "100000"],
+            "--per-level 100000: needs about",
+        ),
+        (
+            "mem-flag-sens",
+            &[
+                "sensitivity",
+                "studies/robustness.toml",
+                "--base-samples",
+                "65536",
+            ],
+            "--base-samples 65536",
+        ),
     ];
     for (name, args, needle) in cases {
         let mut a = args.to_vec();
@@ -232,9 +320,21 @@ fn streamed_counts_run_in_bounded_memory() {
     for (name, args) in [
         (
             "mem-stream-plain",
-            &["rare", "studies/robustness.toml", "--plain", "4000000000", "--per-level", "100", "--max-levels", "1"][..],
+            &[
+                "rare",
+                "studies/robustness.toml",
+                "--plain",
+                "4000000000",
+                "--per-level",
+                "100",
+                "--max-levels",
+                "1",
+            ][..],
         ),
-        ("mem-stream-population", &["run", "studies/paper.toml", "--instances", "4000000000"][..]),
+        (
+            "mem-stream-population",
+            &["run", "studies/paper.toml", "--instances", "4000000000"][..],
+        ),
     ] {
         let dir = temp_dir(name);
         let out = dir.join("out");
@@ -264,14 +364,23 @@ fn a_study_with_more_failure_specs_than_the_cap_is_refused() {
     let dir = temp_dir("mem-specs");
     std::fs::create_dir_all(&dir).unwrap();
     let robustness = Path::new(env!("CARGO_MANIFEST_DIR")).join("studies/robustness.toml");
-    let mut text = format!("extends = {}\n", toml::Value::String(robustness.display().to_string()));
+    let mut text = format!(
+        "extends = {}\n",
+        toml::Value::String(robustness.display().to_string())
+    );
     for i in 0..101 {
-        text += &format!("\n[[montecarlo.spec]]\nname = \"spec {i}\"\nmetric = \"peak_leg_error_mm\"\nabove = {}\n", 1.0 + i as f64);
+        text += &format!(
+            "\n[[montecarlo.spec]]\nname = \"spec {i}\"\nmetric = \"peak_leg_error_mm\"\nabove = {}\n",
+            1.0 + i as f64
+        );
     }
     let study = dir.join("specs.toml");
     std::fs::write(&study, text).unwrap();
     let o = limited(&["validate", study.to_str().unwrap()]);
-    refused(&o, "field `montecarlo.spec`: 101 failure specs, more than the 100");
+    refused(
+        &o,
+        "field `montecarlo.spec`: 101 failure specs, more than the 100",
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -281,7 +390,12 @@ fn a_study_with_more_failure_specs_than_the_cap_is_refused() {
 fn fifo(path: &Path) {
     use std::os::unix::ffi::OsStrExt;
     let c = std::ffi::CString::new(path.as_os_str().as_bytes()).unwrap();
-    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo {}", path.display());
+    assert_eq!(
+        unsafe { libc::mkfifo(c.as_ptr(), 0o600) },
+        0,
+        "mkfifo {}",
+        path.display()
+    );
 }
 
 #[test]
@@ -303,7 +417,14 @@ fn dev_zero_and_a_fifo_as_the_study_are_refused_by_name() {
             vec!["margins", study],
             vec!["bench", "--study", study, "--cpu-only"],
             vec!["ik", "--pose", "0,0,0,0,0,0", "--study", study],
-            vec!["trace", study, "--controller", "pi", "--out", "/nonexistent/t.csv"],
+            vec![
+                "trace",
+                study,
+                "--controller",
+                "pi",
+                "--out",
+                "/nonexistent/t.csv",
+            ],
         ] {
             refused(&limited(&cmd), &need);
         }
@@ -317,15 +438,25 @@ fn dev_zero_and_a_fifo_as_a_parent_or_a_trajectory_are_refused_by_name() {
     std::fs::create_dir_all(&dir).unwrap();
     let pipe = dir.join("parent.toml");
     fifo(&pipe);
-    for (parent, kind) in [("/dev/zero".to_string(), "a character device"), (pipe.display().to_string(), "a FIFO")] {
+    for (parent, kind) in [
+        ("/dev/zero".to_string(), "a character device"),
+        (pipe.display().to_string(), "a FIFO"),
+    ] {
         let child = dir.join("child.toml");
-        std::fs::write(&child, format!("extends = {}\n", toml::Value::String(parent.clone()))).unwrap();
+        std::fs::write(
+            &child,
+            format!("extends = {}\n", toml::Value::String(parent.clone())),
+        )
+        .unwrap();
         let o = limited(&["validate", child.to_str().unwrap()]);
         refused(&o, &format!("{parent}: not a regular file ({kind})"));
         // the trajectory CSV
         let set = format!("trajectory.csv={}", toml::Value::String(parent.clone()));
         let o = limited(&["validate", "studies/own_path.toml", "--set", &set]);
-        refused(&o, &format!("{parent}: not a regular file ({kind}); give the trajectory CSV"));
+        refused(
+            &o,
+            &format!("{parent}: not a regular file ({kind}); give the trajectory CSV"),
+        );
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -336,9 +467,15 @@ fn dev_zero_and_a_fifo_as_a_design_file_are_refused_by_name() {
     std::fs::create_dir_all(&dir).unwrap();
     let pipe = dir.join("design.csv");
     fifo(&pipe);
-    for (file, kind) in [("/dev/zero".to_string(), "a character device"), (pipe.display().to_string(), "a FIFO")] {
+    for (file, kind) in [
+        ("/dev/zero".to_string(), "a character device"),
+        (pipe.display().to_string(), "a FIFO"),
+    ] {
         let o = limited(&["sensitivity", "--design", &file]);
-        refused(&o, &format!("{file}: not a regular file ({kind}); give a design CSV"));
+        refused(
+            &o,
+            &format!("{file}: not a regular file ({kind}); give a design CSV"),
+        );
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -374,7 +511,13 @@ fn merge_refuses_shard_files_that_are_not_regular_and_a_run_beyond_memory() {
     let [s0, s1] = two_shards(&dir);
     let out = dir.join("merged");
     let merge = |extra: &[&str]| {
-        let mut a = vec!["merge", s0.to_str().unwrap(), s1.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        let mut a = vec![
+            "merge",
+            s0.to_str().unwrap(),
+            s1.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
         a.extend(extra);
         limited(&a)
     };
@@ -385,15 +528,24 @@ fn merge_refuses_shard_files_that_are_not_regular_and_a_run_beyond_memory() {
     let csv = s1.join("instances.csv");
     std::fs::remove_file(&csv).unwrap();
     fifo(&csv);
-    refused(&merge(&[]), &format!("{}: not a regular file (a FIFO)", csv.display()));
+    refused(
+        &merge(&[]),
+        &format!("{}: not a regular file (a FIFO)", csv.display()),
+    );
     std::fs::remove_file(&csv).unwrap();
     std::os::unix::fs::symlink("/dev/zero", &csv).unwrap();
-    refused(&merge(&[]), &format!("{}: not a regular file (a character device)", csv.display()));
+    refused(
+        &merge(&[]),
+        &format!("{}: not a regular file (a character device)", csv.display()),
+    );
     // its metadata
     let json = s0.join("shard.json");
     std::fs::remove_file(&json).unwrap();
     fifo(&json);
-    refused(&merge(&[]), &format!("{}: not a regular file (a FIFO)", json.display()));
+    refused(
+        &merge(&[]),
+        &format!("{}: not a regular file (a FIFO)", json.display()),
+    );
     assert!(!out.exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -421,4 +573,146 @@ fn worst_against_a_run_whose_rows_are_not_a_regular_file_is_refused_first() {
     refused(&o, &format!("{}: not a regular file (a FIFO)", csv.display()));
     assert!(!out.exists(), "the report directory was taken");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+// ------------------------------------------------------------ the estimates
+
+/// The peak resident set of the binary run with `args`, in bytes (`wait4`'s
+/// `ru_maxrss`, KiB on Linux); the run must succeed.
+fn peak_bytes(args: &[&str]) -> u64 {
+    let mut c = command(args);
+    c.stdout(Stdio::null()).stderr(Stdio::null());
+    let child = c.spawn().expect("the binary runs");
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is a valid value for wait4 to overwrite.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: waits for our own child, writing the two out-parameters only.
+    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    assert_eq!(r, pid);
+    assert!(
+        libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
+        "{args:?}: status {status}"
+    );
+    usage.ru_maxrss as u64 * 1024
+}
+
+/// The peak at `small` and at `large` items, and its growth per item between them:
+/// what each extra item really holds once the run is past its fixed costs (the
+/// engine's batch, the replayed traces of the report).
+fn measured(args: impl Fn(&str) -> Vec<String>, small: u64, large: u64) -> (u64, u64, u64) {
+    let run = |n: u64| {
+        let a = args(&n.to_string());
+        peak_bytes(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let (lo, hi) = (run(small), run(large));
+    (lo, hi, hi.saturating_sub(lo) / (large - small))
+}
+
+/// Each estimate the budget checks is an upper bound of the memory its count really
+/// takes: the estimated total (the base and every item) bounds the measured peak, the
+/// estimate per item bounds the peak's growth per item, and not wildly (within a
+/// factor of 5).
+#[test]
+fn the_estimates_bound_the_measured_peaks() {
+    use hexrobust::analysis::{montecarlo, rare, worst_case};
+    use hexrobust::study::budget::BASE_BYTES;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let study = hexrobust::study::Study::load(&root.join("studies/robustness.toml")).unwrap();
+    let mc = study.montecarlo.clone().unwrap();
+    let dims = mc.dims() as u64;
+    let dir = temp_dir("mem-estimates");
+    let args = |v: &[&str], n: &str, duration: &str| -> Vec<String> {
+        let mut a: Vec<String> = v.iter().map(|s| s.to_string()).collect();
+        a.push(n.to_string());
+        let out = dir.join(format!("{}-{n}", v[0])).display().to_string();
+        a.extend([
+            "--out".into(),
+            out,
+            "--duration-s".into(),
+            duration.into(),
+            "--backend".into(),
+            "cpu".into(),
+        ]);
+        a
+    };
+    let cases = [
+        (
+            "run --instances",
+            (3000, 9000),
+            measured(
+                |n| args(&["run", "studies/robustness.toml", "--instances"], n, "0.01"),
+                3000,
+                9000,
+            ),
+            montecarlo::bytes_per_instance(&study, &mc),
+        ),
+        (
+            "worst --population",
+            (1000, 8000),
+            measured(
+                |n| {
+                    args(
+                        &[
+                            "worst",
+                            "studies/robustness.toml",
+                            "--generations",
+                            "1",
+                            "--noise-replicates",
+                            "0",
+                            "--population",
+                        ],
+                        n,
+                        "0.01",
+                    )
+                },
+                1000,
+                8000,
+            ),
+            worst_case::MEMBER_BYTES_BASE + worst_case::MEMBER_BYTES_PER_DIM * dims,
+        ),
+        (
+            "rare --per-level",
+            (500, 5000),
+            measured(
+                |n| {
+                    args(
+                        &[
+                            "rare",
+                            "studies/robustness.toml",
+                            "--spec",
+                            "power over 12 W",
+                            "--controller",
+                            "pi",
+                            "--max-levels",
+                            "3",
+                            "--per-level",
+                        ],
+                        n,
+                        "0.05",
+                    )
+                },
+                500,
+                5000,
+            ),
+            rare::SAMPLE_BYTES_BASE + rare::SAMPLE_BYTES_PER_DIM * dims,
+        ),
+    ];
+    for (what, (small, large), (lo, hi, per_item), estimate) in cases {
+        for (n, peak) in [(small, lo), (large, hi)] {
+            assert!(
+                peak <= BASE_BYTES + n * estimate,
+                "{what} {n}: a peak of {peak} bytes, over the estimate"
+            );
+        }
+        assert!(
+            per_item <= estimate,
+            "{what}: {per_item} bytes per item measured, over the estimate of {estimate}"
+        );
+        assert!(
+            estimate <= 5 * per_item.max(1),
+            "{what}: the estimate of {estimate} bytes is over 5 times the measured {per_item}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

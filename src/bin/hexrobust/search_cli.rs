@@ -251,10 +251,12 @@ pub fn worst(file: &Path, a: &WorstArgs) -> Result<()> {
     };
     settings.check().map_err(|e| usage(format!("--{e}")))?;
     settings.check_memory(&search.mc)?;
-    search
-        .study
-        .check_workload(settings.runs())
-        .map_err(|e| usage(format!("--population {} with --generations {}: {e}", a.population, a.generations)))?;
+    search.study.check_workload(settings.runs()).map_err(|e| {
+        usage(format!(
+            "--population {} with --generations {}: {e}",
+            a.population, a.generations
+        ))
+    })?;
     let out = search.out(&a.common, "worst");
     if let Some(d) = &a.against {
         let same = |p: &Path| p.canonicalize().ok();
@@ -310,16 +312,23 @@ pub fn rare(file: &Path, a: &RareArgs) -> Result<()> {
     };
     settings.check().map_err(|e| usage(format!("--{e}")))?;
     settings.check_memory(&search.mc)?;
-    search
-        .study
-        .check_workload(settings.runs())
-        .map_err(|e| usage(format!("--per-level {} with --max-levels {}: {e}", a.per_level, a.max_levels)))?;
+    search.study.check_workload(settings.runs()).map_err(|e| {
+        usage(format!(
+            "--per-level {} with --max-levels {}: {e}",
+            a.per_level, a.max_levels
+        ))
+    })?;
     if a.plain == Some(0) {
         return Err(usage("--plain 0: give the number of plain instances, at least 1"));
     }
     // plain sampling is tallied batch by batch (no row is kept), so only its run time
     // bounds it
     if let Some(n) = a.plain {
+        if n > hexrobust::study::uncertainty::MAX_INSTANCES {
+            return Err(usage(format!(
+                "--plain {n}: more than the 4,294,967,295 instances a run may key (a 32-bit index); give at most that"
+            )));
+        }
         search
             .study
             .check_workload(n)

@@ -139,7 +139,8 @@ fn run_design(path: &Path, a: &Args) -> Result<()> {
         sobol::check_bootstrap(a.bootstrap, 0, 0, 0).map_err(crate::usage)?;
     }
     let d = sobol::read_design(path).map_err(|e| crate::usage(e.to_string()))?;
-    let held = d.x.iter().map(|r| 40 + 8 * r.len() as u64).sum::<u64>() + d.y.iter().map(|y| 40 + 8 * y.len() as u64).sum::<u64>();
+    let held = d.x.iter().map(|r| 40 + 8 * r.len() as u64).sum::<u64>()
+        + d.y.iter().map(|y| 40 + 8 * y.len() as u64).sum::<u64>();
     sobol::check_bootstrap(a.bootstrap, d.factors.len(), d.n as u64, held).map_err(crate::usage)?;
     let s = sobol::analyse_design(
         &d,
