@@ -19,6 +19,14 @@ pub const MAX_STUDY_BYTES: u64 = 16 << 20;
 /// `MAX_PATH_BYTES` itself, so a larger file could not make a path a study may run.
 pub const MAX_TRAJECTORY_CSV_BYTES: u64 = crate::study::MAX_PATH_BYTES / 4;
 
+/// Memory per byte of a trajectory CSV while the study is read: the text, and the
+/// poses and their spline parsed from it. A row of seven numbers (some 40 to 60
+/// characters) becomes seven `f64` and a cubic's four coefficients for each of six
+/// coordinates, about 250 bytes: with the text, at most 6 bytes per byte of the file
+/// (from the types' sizes; the path sampled from it is bounded separately by
+/// [`crate::study::MAX_PATH_BYTES`]).
+pub const TRAJECTORY_BYTES_PER_BYTE: u64 = 6;
+
 /// The largest JSON file read (a shard's `shard.json`, which carries its study's text,
 /// escaped): four times [`MAX_STUDY_BYTES`] and a mebibyte for the rest.
 pub const MAX_JSON_BYTES: u64 = 4 * MAX_STUDY_BYTES + (1 << 20);
@@ -32,7 +40,7 @@ pub enum InputError {
         kind: &'static str,
         what: String,
     },
-    #[error("{}: {size} bytes, more than the {cap} bytes ({}) a {what} may have; give a smaller file", path.display(), human_bytes(*cap))]
+    #[error("{}: {size} bytes, more than the {cap} bytes ({}) allowed for {what}; give a smaller file", path.display(), human_bytes(*cap))]
     TooLarge {
         path: PathBuf,
         /// The size seen: the file's length, or `cap + 1` for one that grew past it.
@@ -145,10 +153,7 @@ pub fn read_input(path: &Path, cap: u64, what: &str) -> Result<Vec<u8>, InputErr
         path: path.to_path_buf(),
         size,
         cap,
-        what: what
-            .trim_start_matches("a ")
-            .trim_start_matches("the ")
-            .to_string(),
+        what: what.to_string(),
     };
     regular(&std::fs::metadata(path).map_err(io)?)?;
     let file = open(path).map_err(io)?;
@@ -163,6 +168,17 @@ pub fn read_input(path: &Path, cap: u64, what: &str) -> Result<Vec<u8>, InputErr
         return Err(too_large(bytes.len() as u64));
     }
     Ok(bytes)
+}
+
+impl From<InputError> for crate::study::StudyError {
+    /// A study file that cannot be opened keeps its own words ("cannot read the study
+    /// file"); one that is not a regular file, too large or not text says so.
+    fn from(e: InputError) -> Self {
+        match e {
+            InputError::Io { path, cause } => crate::study::StudyError::Io { path, cause },
+            e => crate::study::StudyError::Input(e),
+        }
+    }
 }
 
 /// [`read_input`] as UTF-8 text.

@@ -43,7 +43,7 @@ pub enum StudyError {
     Extends { path: PathBuf, message: String },
     /// A study file that is not a regular file of bounded size ([`input::read_input`]).
     #[error(transparent)]
-    Input(#[from] input::InputError),
+    Input(input::InputError),
 }
 
 /// One field that failed validation.
@@ -727,13 +727,24 @@ impl Study {
         }
         let csv_path = t.csv.as_ref().filter(|_| inspection.is_none()).and_then(|f| {
             let file = csv_file(path, f);
-            let read = input::read_input_text(&file, input::MAX_TRAJECTORY_CSV_BYTES, "the trajectory CSV (a file of poses)")
-                .map_err(|e| {
-                    (
-                        e.to_string(),
-                        "give the path of the CSV of poses, relative to the directory of the study file that names it".to_string(),
-                    )
-                });
+            // the text, and the poses and spline parsed from it, held at once
+            let size = std::fs::metadata(&file).map_or(0, |m| m.len());
+            let fits = budget::check(budget::Need::new(
+                file.display().to_string(),
+                size,
+                "byte of the file",
+                input::TRAJECTORY_BYTES_PER_BYTE,
+            ))
+            .map_err(|e| (e.to_string(), "give a shorter path of poses, or pass --memory SIZE".to_string()));
+            let read = fits.and_then(|()| {
+                input::read_input_text(&file, input::MAX_TRAJECTORY_CSV_BYTES, "the trajectory CSV (a file of poses)")
+                    .map_err(|e| {
+                        (
+                            e.to_string(),
+                            "give the path of the CSV of poses, relative to the directory of the study file that names it".to_string(),
+                        )
+                    })
+            });
             match read.and_then(|text| {
                 let sha256 = sha256_hex(text.as_bytes());
                 trajectory::read_pose_csv(&text)

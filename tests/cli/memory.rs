@@ -716,3 +716,16 @@ fn the_estimates_bound_the_measured_peaks() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_study_file_over_its_size_cap_is_refused_before_it_is_read() {
+    let dir = temp_dir("mem-big-study");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("big.toml");
+    let line = "# a comment line that pads the study file out past its cap\n";
+    let cap = hexrobust::study::input::MAX_STUDY_BYTES as usize;
+    std::fs::write(&f, line.repeat(cap / line.len() + 2)).unwrap();
+    let o = limited(&["validate", f.to_str().unwrap()]);
+    refused(&o, "allowed for a study file; give a smaller file");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
