@@ -157,7 +157,7 @@ pub fn thousands(n: u64) -> String {
     let s = n.to_string();
     let mut out = String::new();
     for (i, c) in s.chars().enumerate() {
-        if i > 0 && (s.len() - i) % 3 == 0 {
+        if i > 0 && (s.len() - i).is_multiple_of(3) {
             out.push(',');
         }
         out.push(c);
@@ -248,7 +248,10 @@ pub fn available() -> Option<u64> {
                 .ok()
                 .and_then(|t| kib(&t, "VmSize:"))
                 .unwrap_or(0);
-            take((rl.rlim_cur as u64).saturating_sub(used) / 4 * 3);
+            // rlim_t is 32 bits on some targets
+            #[allow(clippy::unnecessary_cast)]
+            let limit = rl.rlim_cur as u64;
+            take(limit.saturating_sub(used) / 4 * 3);
         }
         least
     }
@@ -284,7 +287,7 @@ pub fn parse_size(text: &str) -> Result<u64, String> {
         other => return Err(format!("unknown unit `{other}`; {fix}")),
     };
     let bytes = value * scale;
-    if !(bytes.is_finite() && bytes >= 1.0 && bytes < 1.8e19) {
+    if !(bytes.is_finite() && (1.0..1.8e19).contains(&bytes)) {
         return Err(format!("`{text}` is out of range; {fix}"));
     }
     Ok(bytes as u64)

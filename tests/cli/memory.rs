@@ -582,7 +582,7 @@ fn worst_against_a_run_whose_rows_are_not_a_regular_file_is_refused_first() {
 fn peak_bytes(args: &[&str]) -> u64 {
     let mut c = command(args);
     c.stdout(Stdio::null()).stderr(Stdio::null());
-    let child = c.spawn().expect("the binary runs");
+    let mut child = c.spawn().expect("the binary runs");
     let pid = child.id() as libc::pid_t;
     let mut status = 0;
     // SAFETY: an all-zero rusage is a valid value for wait4 to overwrite.
@@ -590,6 +590,8 @@ fn peak_bytes(args: &[&str]) -> u64 {
     // SAFETY: waits for our own child, writing the two out-parameters only.
     let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
     assert_eq!(r, pid);
+    // already reaped by wait4: this only tells the handle so
+    let _ = child.wait();
     assert!(
         libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
         "{args:?}: status {status}"
