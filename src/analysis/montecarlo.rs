@@ -173,7 +173,7 @@ pub fn path_bytes(sp: &Setpoints) -> u64 {
 /// The memory need of `instances` instances of a Monte Carlo run of `study`, `what`
 /// naming the count as the user gave it (`--instances 4000000000`).
 pub fn memory_need(study: &Study, mc: &MonteCarlo, instances: u64, what: impl Into<String>) -> Need {
-    Need::new(what, instances, "instance", bytes_per_instance(study, mc))
+    Need::new(what, instances, "instance", bytes_per_instance(study, mc)).in_batches()
 }
 
 /// Names the instance count of a run as the user gave it: the flag, or the study's

@@ -157,15 +157,20 @@ impl Settings {
         &self,
         mc: &MonteCarlo,
     ) -> std::result::Result<(), crate::study::budget::BudgetError> {
-        crate::study::budget::check(
-            crate::study::budget::Need::new(
-                format!("--per-level {}", self.per_level),
-                self.per_level as u64,
-                "sample",
-                SAMPLE_BYTES_BASE + SAMPLE_BYTES_PER_DIM * mc.dims() as u64,
-            )
-            .plus_fixed(self.max_levels as u64 * std::mem::size_of::<Level>() as u64),
+        crate::study::budget::check(self.memory_need(mc))
+    }
+
+    /// What [`Settings::check_memory`] checks: the estimate for a study of `mc`'s
+    /// dimensions.
+    pub fn memory_need(&self, mc: &MonteCarlo) -> crate::study::budget::Need {
+        crate::study::budget::Need::new(
+            format!("--per-level {}", self.per_level),
+            self.per_level as u64,
+            "sample",
+            SAMPLE_BYTES_BASE + SAMPLE_BYTES_PER_DIM * mc.dims() as u64,
         )
+        .plus_fixed(self.max_levels as u64 * std::mem::size_of::<Level>() as u64)
+        .in_batches()
     }
 
     /// The runs an estimate may take: `per_level` at each of `max_levels` levels.

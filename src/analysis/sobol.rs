@@ -528,7 +528,8 @@ impl Design {
             "parameter point",
             per_point,
         )
-        .per_flag_unit(self.block(), true);
+        .per_flag_unit(self.block(), true)
+        .in_batches();
         let held = need.bytes() - crate::study::budget::BASE_BYTES;
         crate::study::budget::check(need).map_err(|e| SobolError::Design(e.to_string()))?;
         check_bootstrap(boot.resamples, self.k(), self.n, held).map_err(SobolError::Design)

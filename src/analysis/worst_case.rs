@@ -130,15 +130,20 @@ impl Settings {
         &self,
         mc: &MonteCarlo,
     ) -> std::result::Result<(), crate::study::budget::BudgetError> {
-        crate::study::budget::check(
-            crate::study::budget::Need::new(
-                format!("--population {}", self.population),
-                self.population as u64,
-                "member",
-                MEMBER_BYTES_BASE + MEMBER_BYTES_PER_DIM * mc.dims() as u64,
-            )
-            .plus_fixed((self.generations as u64 + 1) * std::mem::size_of::<Generation>() as u64),
+        crate::study::budget::check(self.memory_need(mc))
+    }
+
+    /// What [`Settings::check_memory`] checks: the estimate for a study of `mc`'s
+    /// dimensions.
+    pub fn memory_need(&self, mc: &MonteCarlo) -> crate::study::budget::Need {
+        crate::study::budget::Need::new(
+            format!("--population {}", self.population),
+            self.population as u64,
+            "member",
+            MEMBER_BYTES_BASE + MEMBER_BYTES_PER_DIM * mc.dims() as u64,
         )
+        .plus_fixed((self.generations as u64 + 1) * std::mem::size_of::<Generation>() as u64)
+        .in_batches()
     }
 
     /// The runs the search takes: the population at every generation, the first

@@ -23,6 +23,21 @@ pub const FALLBACK_BYTES: u64 = 4 << 30;
 /// 10-instance run of the paper's study peaks at about 60 MiB resident).
 pub const BASE_BYTES: u64 = 256 << 20;
 
+/// What the engine holds per instance of the batch it is running: the instance's
+/// parameters, the kernel's state and accumulators and its metrics. Measured with the
+/// peak resident set: `worst studies/robustness.toml --generations 1` with 16 threads
+/// (batches of 8,192) grows 3.2 kB per member from 1,000 to 8,000 members, where with
+/// 2 threads (batches of 1,024) it grows 1.0 kB: 2.2 kB per instance in flight. 4 kB
+/// is the bound.
+pub const ENGINE_BYTES_PER_INSTANCE: u64 = 4096;
+
+/// The largest batch a backend runs: the GPU's [`crate::engine::GPU_BATCH`] or the
+/// CPU's, whichever is larger on this machine.
+pub fn largest_batch() -> u64 {
+    let cpu = (crate::engine::CPU_LANES / 6) * 64 * rayon::current_num_threads();
+    (crate::engine::GPU_BATCH.max(cpu)) as u64
+}
+
 /// The limit `--memory` set (0: none given).
 static GIVEN: AtomicU64 = AtomicU64::new(0);
 
@@ -57,6 +72,10 @@ pub struct Need {
     /// is given back in the flag's own terms.
     pub flag_unit: u64,
     pub power_of_two: bool,
+    /// Bytes the engine holds per item of the batch in flight, and the largest batch
+    /// ([`Need::in_batches`]): `min(count, batch_cap) × batch_per_item` on top.
+    pub batch_per_item: u64,
+    pub batch_cap: u64,
 }
 
 impl Need {
@@ -69,6 +88,8 @@ impl Need {
             fixed: 0,
             flag_unit: 1,
             power_of_two: false,
+            batch_per_item: 0,
+            batch_cap: 0,
         }
     }
 
@@ -86,10 +107,25 @@ impl Need {
         self
     }
 
+    /// The same need with the engine's batch on top: the items run in batches, and
+    /// each instance of the batch in flight holds [`ENGINE_BYTES_PER_INSTANCE`] on
+    /// top of what it keeps.
+    pub fn in_batches(mut self) -> Need {
+        self.batch_per_item = ENGINE_BYTES_PER_INSTANCE;
+        self.batch_cap = largest_batch();
+        self
+    }
+
+    /// What the batch in flight holds for `count` items.
+    fn batch_bytes(&self, count: u64) -> u64 {
+        count.min(self.batch_cap).saturating_mul(self.batch_per_item)
+    }
+
     /// The estimate: base, fixed and every item.
     pub fn bytes(&self) -> u64 {
         BASE_BYTES
             .saturating_add(self.fixed)
+            .saturating_add(self.batch_bytes(self.count))
             .saturating_add(self.count.saturating_mul(self.per_item))
     }
 }
@@ -112,7 +148,14 @@ impl BudgetError {
 
 /// The largest value of the flag that fits, in the flag's own units.
 fn max_count(need: &Need, budget: Budget) -> u64 {
-    let items = budget.limit.saturating_sub(BASE_BYTES.saturating_add(need.fixed)) / need.per_item;
+    let room = budget.limit.saturating_sub(BASE_BYTES.saturating_add(need.fixed));
+    // beyond a full batch each item costs its own bytes only; below, its batch share too
+    let full = need.batch_bytes(need.batch_cap);
+    let items = if room >= full.saturating_add(need.batch_cap.saturating_mul(need.per_item)) {
+        (room - full) / need.per_item
+    } else {
+        room / (need.per_item + need.batch_per_item)
+    };
     let units = items / need.flag_unit;
     if need.power_of_two && units > 0 {
         1 << (63 - units.leading_zeros())
@@ -140,7 +183,8 @@ fn fix(need: &Need, b: Budget) -> String {
         let least = human(
             BASE_BYTES
                 .saturating_add(need.fixed)
-                .saturating_add(need.per_item),
+                .saturating_add(need.per_item * need.flag_unit)
+                .saturating_add(need.batch_bytes(need.flag_unit)),
         );
         if b.given {
             format!("raise --memory to at least {least}")
@@ -336,6 +380,20 @@ mod tests {
             m.contains("that --memory gives; raise --memory to at least 268.4 MB"),
             "{m}"
         );
+    }
+
+    /// The count the refusal offers fits, and one more does not, below a full batch
+    /// and beyond it.
+    #[test]
+    fn the_largest_count_offered_is_the_largest_that_fits() {
+        for limit in [300u64 << 20, 600 << 20, 8 << 30] {
+            let b = Budget { limit, given: true };
+            let need = |n: u64| Need::new(format!("--n {n}"), n, "item", 3360).in_batches();
+            let most = b.check(need(u64::MAX / 1_000_000)).unwrap_err().max_count();
+            assert!(most > 0, "{limit}");
+            assert!(b.check(need(most)).is_ok(), "{limit}: {most}");
+            assert!(b.check(need(most + 1)).is_err(), "{limit}: {most} + 1");
+        }
     }
 
     #[test]

@@ -612,17 +612,16 @@ fn measured(args: impl Fn(&str) -> Vec<String>, small: u64, large: u64) -> (u64,
 }
 
 /// Each estimate the budget checks is an upper bound of the memory its count really
-/// takes: the estimated total (the base and every item) bounds the measured peak, the
-/// estimate per item bounds the peak's growth per item, and not wildly (within a
-/// factor of 5).
+/// takes: the estimated total (the base, the engine's batch and every item) bounds the
+/// measured peak, the estimate's growth bounds the peak's growth between two counts,
+/// and the estimate per item is not wild (within 5 times the measured growth per item).
 #[test]
 fn the_estimates_bound_the_measured_peaks() {
     use hexrobust::analysis::{montecarlo, rare, worst_case};
-    use hexrobust::study::budget::BASE_BYTES;
+    use hexrobust::study::budget::Need;
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let study = hexrobust::study::Study::load(&root.join("studies/robustness.toml")).unwrap();
     let mc = study.montecarlo.clone().unwrap();
-    let dims = mc.dims() as u64;
     let dir = temp_dir("mem-estimates");
     let args = |v: &[&str], n: &str, duration: &str| -> Vec<String> {
         let mut a: Vec<String> = v.iter().map(|s| s.to_string()).collect();
@@ -647,7 +646,7 @@ fn the_estimates_bound_the_measured_peaks() {
                 3000,
                 9000,
             ),
-            montecarlo::bytes_per_instance(&study, &mc),
+            Box::new(|n: u64| montecarlo::memory_need(&study, &mc, n, "")) as Box<dyn Fn(u64) -> Need>,
         ),
         (
             "worst --population",
@@ -671,7 +670,15 @@ fn the_estimates_bound_the_measured_peaks() {
                 1000,
                 8000,
             ),
-            worst_case::MEMBER_BYTES_BASE + worst_case::MEMBER_BYTES_PER_DIM * dims,
+            Box::new(|n: u64| {
+                worst_case::Settings {
+                    population: n as usize,
+                    generations: 1,
+                    noise_replicates: 0,
+                    ..worst_case::Settings::default()
+                }
+                .memory_need(&mc)
+            }),
         ),
         (
             "rare --per-level",
@@ -697,24 +704,34 @@ fn the_estimates_bound_the_measured_peaks() {
                 500,
                 5000,
             ),
-            rare::SAMPLE_BYTES_BASE + rare::SAMPLE_BYTES_PER_DIM * dims,
+            Box::new(|n: u64| {
+                rare::Settings {
+                    per_level: n as usize,
+                    max_levels: 3,
+                    ..rare::Settings::default()
+                }
+                .memory_need(&mc)
+            }),
         ),
     ];
-    for (what, (small, large), (lo, hi, per_item), estimate) in cases {
+    for (what, (small, large), (lo, hi, per_item), need) in cases {
         for (n, peak) in [(small, lo), (large, hi)] {
+            let estimate = need(n).bytes();
             assert!(
-                peak <= BASE_BYTES + n * estimate,
-                "{what} {n}: a peak of {peak} bytes, over the estimate"
+                peak <= estimate,
+                "{what} {n}: a peak of {peak} bytes, over the estimate of {estimate}"
             );
         }
+        let growth = need(large).bytes() - need(small).bytes();
         assert!(
-            per_item <= estimate,
-            "{what}: {per_item} bytes per item measured, over the estimate of {estimate}"
+            hi - lo.min(hi) <= growth,
+            "{what}: the peak grew {} bytes, over the estimated {growth}",
+            hi - lo.min(hi)
         );
-        assert!(
-            estimate <= 5 * per_item.max(1),
-            "{what}: the estimate of {estimate} bytes is over 5 times the measured {per_item}"
-        );
+        // the base is every command's, whatever its count
+        let total = need(large).bytes() - hexrobust::study::budget::BASE_BYTES;
+        assert!(total <= 5 * hi, "{what} {large}: the estimate of {total} bytes over the base is over 5 times the peak of {hi} (growth {per_item} per item)");
+        assert!(total <= 5 * hi, "{what} {large}: the estimate of {total} bytes is over 5 times the peak of {hi} (growth {per_item} per item)");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
