@@ -23,6 +23,7 @@ use crate::engine::{self, BackendChoice};
 use crate::kernel::metrics::RunMetrics;
 use crate::model::controller::Law;
 use crate::model::trajectory::Setpoints;
+use crate::study::budget::{self, Need};
 use crate::study::sampling::SamplerKind;
 use crate::study::uncertainty::{MonteCarlo, Uncertain};
 use crate::study::{NamedController, Study};
@@ -43,6 +44,12 @@ pub enum McError {
     /// A study that cannot be run as asked (the message names the file and field).
     #[error("{0}")]
     Study(String),
+    /// A count that does not fit the memory budget.
+    #[error("{0}")]
+    Budget(#[from] crate::study::budget::BudgetError),
+    /// An input file that is not a regular file of bounded size.
+    #[error("{0}")]
+    Input(#[from] crate::study::input::InputError),
     #[error("{}: {message}", path.display())]
     File {
         path: std::path::PathBuf,
@@ -117,6 +124,64 @@ impl Row {
     /// Metric `m` (its [`METRICS`] position) under controller `c`.
     pub fn metric(&self, c: usize, m: usize) -> f64 {
         self.runs[c].metrics[m]
+    }
+}
+
+/// What one [`Row`] holds: the struct, its sampled values, its per-controller runs and
+/// each run's metrics, with 16 bytes of allocator overhead per heap block.
+pub fn row_bytes(columns: usize, controllers: usize) -> u64 {
+    let block = 16;
+    let run = std::mem::size_of::<ControllerRow>() as u64 + block + 8 * METRICS.len() as u64;
+    std::mem::size_of::<Row>() as u64 + block + 8 * columns as u64 + block + controllers as u64 * run
+}
+
+/// The peak memory of a Monte Carlo run and its report per instance, as a multiple of
+/// [`row_bytes`]: the rows, the sorted copies the statistics and figures take of each
+/// metric, and the report's page (which embeds the figures) all at once. Measured with
+/// VmHWM on `studies/robustness.toml` (38 sampled columns, 2 controllers, 4 specs:
+/// 840-byte rows), 1,000 against 20,000 instances over 10 ms of the path: 2,470 bytes
+/// more per instance, 2.9 rows; over 50 ms, 5,000 against 10,000: 1,400 bytes. Below
+/// a few thousand instances the peak grows faster (the engine's batches, the
+/// replayed traces and the figures' fixed costs), all of it within
+/// [`crate::study::budget::BASE_BYTES`]. 4 rows leaves room for the other studies'
+/// layouts; `tests/cli/memory.rs` checks the bound against the measured peak.
+pub const RUN_BYTES_PER_ROW: u64 = 4;
+
+/// Bytes a gain study holds per instance and grid point, with its report: the run's
+/// record, its share of the points' statistics and of `instances.csv` and the page.
+/// Measured with VmHWM on `studies/switching_gain.toml` (14 points, 38 sampled
+/// columns) at 50 against 500 instances over 10 ms of the path: 100 kB more per
+/// instance, 7.1 kB per instance and point; 10 kB is the bound.
+pub const GAIN_RUN_BYTES: u64 = 10_000;
+
+/// Bytes a Monte Carlo run of `study` holds per instance, with its report: a row of
+/// the run for a plain study or a point of a `[sweep]` (the points run one after the
+/// other), every point's run for a gain study.
+pub fn bytes_per_instance(study: &Study, mc: &MonteCarlo) -> u64 {
+    let row = RUN_BYTES_PER_ROW * row_bytes(mc.columns().len(), study.controllers.len());
+    match &study.gain_study {
+        Some(_) => row.saturating_add(study.grid_points().saturating_mul(GAIN_RUN_BYTES)),
+        None => row,
+    }
+}
+
+/// The path's set-points, which every run holds besides its counts.
+pub fn path_bytes(sp: &Setpoints) -> u64 {
+    sp.len() as u64 * crate::study::PATH_BYTES_PER_STEP
+}
+
+/// The memory need of `instances` instances of a Monte Carlo run of `study`, `what`
+/// naming the count as the user gave it (`--instances 4000000000`).
+pub fn memory_need(study: &Study, mc: &MonteCarlo, instances: u64, what: impl Into<String>) -> Need {
+    Need::new(what, instances, "instance", bytes_per_instance(study, mc)).in_batches()
+}
+
+/// Names the instance count of a run as the user gave it: the flag, or the study's
+/// field.
+pub fn instances_words(study: &Study, flag: Option<u64>, n: u64) -> String {
+    match flag {
+        Some(f) => format!("--instances {f}"),
+        None => format!("{}: montecarlo.instances = {n}", study.source.display()),
     }
 }
 
@@ -215,6 +280,12 @@ pub fn plan(
         Some((k, of)) => crate::analysis::shards::shard_range(mc.instances, k, of),
         None => 0..mc.instances,
     };
+    let words = instances_words(study, instances, mc.instances);
+    let what = match shard {
+        Some((k, of)) => format!("{words} (shard {k}/{of}: {} instances)", range.end - range.start),
+        None => words,
+    };
+    budget::check(memory_need(study, &mc, range.end - range.start, what))?;
     Ok(Plan { mc, shard, range })
 }
 
@@ -312,9 +383,36 @@ pub fn simulate_with(
     range: std::ops::Range<u64>,
     choice: BackendChoice,
     adapter: Option<&str>,
-    mut progress: impl FnMut(u64),
+    progress: impl FnMut(u64),
     instance: impl Fn(u64) -> (crate::kernel::InstanceSpec, Vec<f64>),
 ) -> Result<Outcome> {
+    // the callers check their counts before they take a report directory; this is the
+    // last line before the rows are allocated, for every design of points
+    let count = range.end - range.start;
+    budget::check(memory_need(study, mc, count, format!("{count} instances")).plus_fixed(path_bytes(sp)))?;
+    let mut rows = Vec::with_capacity(count as usize);
+    let (notices, run) = simulate_each(study, mc, sp, range, choice, adapter, progress, instance, |row| {
+        rows.push(row)
+    })?;
+    Ok(Outcome { rows, notices, run })
+}
+
+/// [`simulate_with`] handing each row to `on_row` as its batch finishes instead of
+/// keeping it: memory is one batch's, whatever the range (plain sampling beside a
+/// rare-event estimate tallies its failures this way). Returns the notices and the
+/// run's record.
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_each(
+    study: &Study,
+    mc: &MonteCarlo,
+    sp: &Setpoints,
+    range: std::ops::Range<u64>,
+    choice: BackendChoice,
+    adapter: Option<&str>,
+    mut progress: impl FnMut(u64),
+    instance: impl Fn(u64) -> (crate::kernel::InstanceSpec, Vec<f64>),
+    mut on_row: impl FnMut(Row),
+) -> Result<(Vec<String>, RunInfo)> {
     let started = Instant::now();
     if study.controllers.is_empty() {
         return Err(McError::Study(format!(
@@ -350,7 +448,6 @@ pub fn simulate_with(
     if target.is_some() {
         batch = batch.min(mc.check_every);
     }
-    let mut rows = Vec::with_capacity((range.end - range.start) as usize);
     let mut welford = stats::Welford::default();
     let mut next_check = range.start + mc.check_every;
     let mut stopped_early_at = None;
@@ -374,7 +471,7 @@ pub fn simulate_with(
                     welford.add(x);
                 }
             }
-            rows.push(row);
+            on_row(row);
         }
         i = end;
         progress(i - range.start);
@@ -408,7 +505,7 @@ pub fn simulate_with(
         sp,
         study.dt_s,
     );
-    Ok(Outcome { rows, notices, run })
+    Ok((notices, run))
 }
 
 /// The columns of `instances.csv` (the contract of [`crate::analysis::columns`]):
@@ -496,7 +593,53 @@ pub fn write_csv(path: &Path, study: &Study, mc: &MonteCarlo, rows: &[Row]) -> R
 /// row per controller of the study, in the study's order; a missing one is an error
 /// naming the instance and the controller.
 pub fn read_csv(path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>> {
-    let mut r = csv::Reader::from_path(path).map_err(|e| file_err(path, format!("cannot read: {e}")))?;
+    // the run may have had any --instances: the cap is the most a study may run, and
+    // the budget bounds what is read by the file's size
+    let cap = csv_cap(study, mc, crate::study::uncertainty::MAX_INSTANCES);
+    let size = std::fs::metadata(path).map_or(0, |m| m.len());
+    budget::check(Need::new(
+        path.display().to_string(),
+        size,
+        "byte of the file",
+        CSV_BYTES_PER_BYTE,
+    ))?;
+    let bytes = crate::study::input::read_input(path, cap, "an instances.csv of this study")?;
+    read_csv_bytes(&bytes, path, study, mc)
+}
+
+/// Memory per byte of an `instances.csv` while it is read into rows: the text, and
+/// the rows parsed from it, whose 8-byte values and headers take at most twice the
+/// text their cells take (a value is written in 6 to 24 characters and a comma).
+pub const CSV_BYTES_PER_BYTE: u64 = 3;
+
+/// The most bytes a cell of `instances.csv` takes: a number in the shortest form that
+/// reads back to it (at most 24 characters) or a controller name, with its comma and
+/// room to spare.
+const CSV_CELL_BYTES: u64 = 64;
+
+/// The largest `instances.csv` of `instances` instances of `study` that
+/// [`read_csv`] reads: the header and one row per instance and controller, each
+/// [`CSV_CELL_BYTES`] per column (names and numbers are far shorter), so that a file
+/// that is not such a table is refused by its size before it is read.
+pub fn csv_cap(study: &Study, mc: &MonteCarlo, instances: u64) -> u64 {
+    let cells = csv_header(mc).len() as u64;
+    let name = study
+        .controllers
+        .iter()
+        .map(|c| c.name.len() as u64)
+        .max()
+        .unwrap_or(0);
+    let row = cells * CSV_CELL_BYTES + name;
+    row.saturating_mul(
+        instances
+            .saturating_mul(study.controllers.len() as u64)
+            .saturating_add(1),
+    )
+}
+
+/// [`read_csv`] of the file's bytes, already read (`path` names it in errors).
+pub fn read_csv_bytes(bytes: &[u8], path: &Path, study: &Study, mc: &MonteCarlo) -> Result<Vec<Row>> {
+    let mut r = csv::Reader::from_reader(bytes);
     let header: Vec<String> = r
         .headers()
         .map_err(|e| file_err(path, e))?

@@ -160,9 +160,15 @@ pub fn read_against(
         study.source.display()
     );
     let summary_path = dir.join(SUMMARY_JSON);
-    let text = std::fs::read_to_string(&summary_path).map_err(|e| {
+    // a regular file of bounded size, read without waiting on a FIFO
+    let text = crate::study::input::read_input_text(
+        &summary_path,
+        crate::study::input::MAX_JSON_BYTES,
+        "a run's summary.json",
+    )
+    .map_err(|e| {
         refuse(
-            format!("cannot read {}: {e}", summary_path.display()),
+            format!("cannot read {}: {}", summary_path.display(), e.reason()),
             "give the report directory of a `hexrobust run` of this study (it holds summary.json and instances.csv)",
         )
     })?;
