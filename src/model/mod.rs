@@ -6,7 +6,9 @@
 //!   `exp`, `ln`, `tanh` mirrored in the shader), [`linalg`] (the 6×6 solve), [`rng`]
 //!   (the counter-based hash and normals);
 //! - the platform: [`geometry`] (joints), [`kinematics`] (IK, Jacobian, FK),
-//!   [`trajectory`] (the inspection path and each leg's set-points and load);
+//!   [`trajectory`] (the inspection path and each leg's set-points and load),
+//!   [`platform_dynamics`] (a coupled rigid-body reference plant, f64 on the CPU, that
+//!   measures how far the decoupled legs are from it; no kernel uses it);
 //! - one leg: [`plant`] (the actuator), [`friction`] (its friction and the lead
 //!   screw's back-drive, and stick–slip), [`sensor`] (quantisation, noise, velocity
 //!   filter), [`controller`] (PI and SMC).
@@ -17,6 +19,7 @@ pub mod geometry;
 pub mod kinematics;
 pub mod linalg;
 pub mod mathf;
+pub mod platform_dynamics;
 pub mod plant;
 pub mod real;
 pub mod rng;
