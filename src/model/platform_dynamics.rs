@@ -591,24 +591,21 @@ impl CoupledPlatform {
     /// The kinetic energy of body and actuators, and the potentials of gravity and of
     /// the springs (each about full retraction).
     pub fn energy(&self, s: &State) -> Energy {
-        let t = self.terms(s);
-        let nu = [
-            s.velocity_m_s[0],
-            s.velocity_m_s[1],
-            s.velocity_m_s[2],
-            s.omega_rad_s[0],
-            s.omega_rad_s[1],
-            s.omega_rad_s[2],
-        ];
-        let mnu: [f64; 6] = std::array::from_fn(|i| dot6(&t.mass[i], &nu));
+        // from the centre of mass's velocity and the inertia about it (not from M_b,
+        // so that the energy tests check the mass matrix)
+        let (lengths, rates) = self.legs(s);
         let rot = kinematics::rotation(s.pose[3], s.pose[4], s.pose[5]);
-        let zc = s.pose[2] + mat_vec(&rot, self.body.com_m)[2];
+        let r = mat_vec(&rot, self.body.com_m);
+        let w = s.omega_rad_s;
+        let vc = add(s.velocity_m_s, cross(w, r));
+        let iw = mat_vec(&rot, mat_vec(&self.body.inertia_kg_m2, mat_vec(&transpose(&rot), w)));
+        let zc = s.pose[2] + r[2];
         let lmin = self.joints.stroke_min;
         Energy {
-            kinetic_body_j: 0.5 * dot6(&nu, &mnu),
-            kinetic_actuators_j: 0.5 * self.actuator.m * t.rates.iter().map(|r| r * r).sum::<f64>(),
+            kinetic_body_j: 0.5 * self.body.mass_kg * dot(vc, vc) + 0.5 * dot(w, iw),
+            kinetic_actuators_j: 0.5 * self.actuator.m * rates.iter().map(|r| r * r).sum::<f64>(),
             gravity_j: self.body.mass_kg * self.gravity_m_s2 * zc,
-            springs_j: 0.5 * self.actuator.k * t.lengths.iter().map(|l| (l - lmin).powi(2)).sum::<f64>(),
+            springs_j: 0.5 * self.actuator.k * lengths.iter().map(|l| (l - lmin).powi(2)).sum::<f64>(),
         }
     }
 

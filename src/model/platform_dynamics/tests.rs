@@ -653,3 +653,90 @@ fn the_friction_callback_sees_the_rod_load_and_a_leg_out_of_the_stroke_is_an_err
         other => panic!("{other:?}"),
     }
 }
+
+/// An asymmetric body: off-axis centre of mass and a full inertia tensor.
+fn lopsided_body() -> BodyParams {
+    BodyParams {
+        payload_com_m: [0.02, -0.015, 0.05],
+        payload_inertia_kg_m2: [[0.006, 0.001, -0.0005], [0.001, 0.004, 0.0008], [-0.0005, 0.0008, 0.003]],
+        ..BodyParams::paper()
+    }
+}
+
+/// A free body (massless actuators, no drive, springs or gravity) keeps its linear
+/// momentum `M v_c` and its angular momentum about the base origin
+/// `(d + r) × M v_c + I ω` to 1e-12 relative over 2 s while it tumbles: a check of
+/// the mass matrix and of the gyroscopic terms, which do no work and so escape the
+/// energy test.
+#[test]
+fn a_free_body_keeps_its_momentum() {
+    let p = plant(paper_joints(), &lopsided_body(), actuator(0.0, 0.0, 0.0), 0.0);
+    let momentum = |s: &State| {
+        let rot = kinematics::rotation(s.pose[3], s.pose[4], s.pose[5]);
+        let r = mat_vec(&rot, p.body.com_m);
+        let w = s.omega_rad_s;
+        let pc = scale(add(s.velocity_m_s, cross(w, r)), p.body.mass_kg);
+        let iw = mat_vec(&rot, mat_vec(&p.body.inertia_kg_m2, mat_vec(&transpose(&rot), w)));
+        let centre = add([s.pose[0], s.pose[1], s.pose[2]], r);
+        (pc, add(cross(centre, pc), iw))
+    };
+    let mut s = State {
+        pose: [0.0, 0.0, 0.48, 0.0, 0.0, 0.0],
+        velocity_m_s: [0.002, -0.001, 0.001],
+        omega_rad_s: [0.3, -0.5, 0.8],
+    };
+    let (p0, h0) = momentum(&s);
+    let start = s;
+    for _ in 0..2000 {
+        s = p.rk4_step(&s, 0.0, 1e-3, &|_| [0.0; 6], None).unwrap();
+        let (p1, h1) = momentum(&s);
+        for k in 0..3 {
+            assert!((p1[k] - p0[k]).abs() < 1e-12 * norm(p0), "linear {p1:?} vs {p0:?}");
+            assert!((h1[k] - h0[k]).abs() < 1e-10 * norm(h0), "angular {h1:?} vs {h0:?}");
+        }
+    }
+    // it tumbled: ω itself changed (the axis is not a principal one)
+    assert!((0..3).any(|k| (s.omega_rad_s[k] - start.omega_rad_s[k]).abs() > 1e-2));
+}
+
+/// Inverse dynamics on the turning path against Newton and Euler by finite
+/// differences: the legs' forces and gravity give `M` times the second difference of
+/// the centre of mass's position, and their moment about it the first difference of
+/// `I ω` (ω from `Ṙ Rᵀ` of [`kinematics::rotation_rates`]).
+#[test]
+fn inverse_dynamics_agrees_with_finite_differences_of_the_momenta() {
+    let joints = asymmetric_geometry().joints();
+    let p = plant(joints, &lopsided_body(), actuator(5.0, 0.0, 0.0), G0);
+    let state_at = |t: f64| {
+        let (pose, rate, acc) = wobble(t);
+        let [r, r1, _] = kinematics::rotation_rates([pose[3], pose[4], pose[5]], [rate[3], rate[4], rate[5]], [acc[3], acc[4], acc[5]]);
+        let s = mat_mul(&r1, &transpose(&r));
+        let w = [s[2][1], s[0][2], s[1][0]];
+        let c = add([pose[0], pose[1], pose[2]], mat_vec(&r, p.body.com_m));
+        let hw = mat_vec(&r, mat_vec(&p.body.inertia_kg_m2, mat_vec(&transpose(&r), w)));
+        (c, hw)
+    };
+    for t in [0.13, 0.5, 0.81] {
+        let dt = 1e-4;
+        let (c0, h0) = state_at(t - dt);
+        let (c1, _) = state_at(t);
+        let (c2, h2) = state_at(t + dt);
+        let (pose, rate, acc) = wobble(t);
+        let f = p.inverse_dynamics(&pose, &rate, &acc).unwrap();
+        let (q, rp) = kinematics::leg_vectors(&joints, &pose);
+        let r = kinematics::sub(c1, [pose[0], pose[1], pose[2]]);
+        let mut force = [0.0, 0.0, -p.body.mass_kg * G0];
+        let mut moment = [0.0; 3];
+        for i in 0..6 {
+            let fi = scale(q[i], f.body_n[i] / norm(q[i]));
+            force = add(force, fi);
+            moment = add(moment, cross(kinematics::sub(rp[i], r), fi));
+        }
+        for k in 0..3 {
+            let ma = p.body.mass_kg * (c2[k] - 2.0 * c1[k] + c0[k]) / (dt * dt);
+            let dh = (h2[k] - h0[k]) / (2.0 * dt);
+            assert!((force[k] - ma).abs() < 1e-5, "t = {t}: force {force:?}, M a {ma}");
+            assert!((moment[k] - dh).abs() < 1e-6, "t = {t}: moment {moment:?}, dH/dt {dh}");
+        }
+    }
+}
