@@ -171,7 +171,11 @@ impl BodyParams {
         }
         let mass = self.plate_mass_kg + self.payload_mass_kg;
         if mass <= 0.0 {
-            return bad("plate_mass_kg + payload_mass_kg", mass, "the body needs a positive mass");
+            return bad(
+                "plate_mass_kg + payload_mass_kg",
+                mass,
+                "the body needs a positive mass",
+            );
         }
         let ip = self.payload_inertia_kg_m2;
         let scale_i = ip.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -214,9 +218,8 @@ impl BodyParams {
         let disc = self.plate_mass_kg * self.plate_radius_m * self.plate_radius_m;
         let mut inertia = [[0.0; 3]; 3];
         let plate = [disc / 4.0, disc / 4.0, disc / 2.0];
-        let point = |m: f64, r: V3<f64>, i: usize, j: usize| {
-            m * (if i == j { dot(r, r) } else { 0.0 } - r[i] * r[j])
-        };
+        let point =
+            |m: f64, r: V3<f64>, i: usize, j: usize| m * (if i == j { dot(r, r) } else { 0.0 } - r[i] * r[j]);
         let to_payload = kinematics::sub(self.payload_com_m, c);
         let to_plate = scale(c, -1.0);
         for i in 0..3 {
@@ -371,7 +374,11 @@ pub fn euler_map(alpha: f64, beta: f64, rates: [f64; 3]) -> ([[f64; 3]; 3], [[f6
     let dcols = [
         [0.0, 0.0, 0.0],
         [-ca * ad, -sa * ad, 0.0],
-        [-sa * cb * ad - ca * sb * bd, ca * cb * ad - sa * sb * bd, -cb * bd],
+        [
+            -sa * cb * ad - ca * sb * bd,
+            ca * cb * ad - sa * sb * bd,
+            -cb * bd,
+        ],
     ];
     (transpose(&cols), transpose(&dcols))
 }
@@ -545,7 +552,8 @@ impl CoupledPlatform {
         friction: Option<LegFriction>,
     ) -> Result<State, DynamicsError> {
         let y0 = state.to_vec();
-        let at = |y: &[f64; 12], k: &[f64; 12], c: f64| -> [f64; 12] { std::array::from_fn(|i| y[i] + c * k[i]) };
+        let at =
+            |y: &[f64; 12], k: &[f64; 12], c: f64| -> [f64; 12] { std::array::from_fn(|i| y[i] + c * k[i]) };
         let mid = drive(t_s + 0.5 * h_s);
         let k1 = self.derivative(&y0, &drive(t_s), friction)?;
         let k2 = self.derivative(&at(&y0, &k1, 0.5 * h_s), &mid, friction)?;
@@ -598,7 +606,10 @@ impl CoupledPlatform {
         let r = mat_vec(&rot, self.body.com_m);
         let w = s.omega_rad_s;
         let vc = add(s.velocity_m_s, cross(w, r));
-        let iw = mat_vec(&rot, mat_vec(&self.body.inertia_kg_m2, mat_vec(&transpose(&rot), w)));
+        let iw = mat_vec(
+            &rot,
+            mat_vec(&self.body.inertia_kg_m2, mat_vec(&transpose(&rot), w)),
+        );
         let zc = s.pose[2] + r[2];
         let lmin = self.joints.stroke_min;
         Energy {
@@ -638,8 +649,7 @@ impl CoupledPlatform {
             omega_dot[1],
             omega_dot[2],
         ];
-        let w: [f64; 6] =
-            std::array::from_fn(|i| dot6(&t.mass[i], &nu_dot) + t.bias[i] - t.gravity[i]);
+        let w: [f64; 6] = std::array::from_fn(|i| dot6(&t.mass[i], &nu_dot) + t.bias[i] - t.gravity[i]);
         let body_n = solve6(transpose(&t.jac), w).map_err(|_| DynamicsError::SingularJacobian {
             x_mm: pose[0] * 1e3,
             y_mm: pose[1] * 1e3,

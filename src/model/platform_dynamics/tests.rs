@@ -73,16 +73,24 @@ fn the_paper_body_weighs_what_the_study_does_and_sums_its_inertia() {
     assert!((b.mass_kg - 3.0).abs() < 1e-15);
     assert!(b.com_m[0] == 0.0 && b.com_m[1] == 0.0 && (b.com_m[2] - 0.04).abs() < 1e-15);
     // Ixx: disc m r²/4 + 1 kg at 40 mm + box (0.1² + 0.15²)/12·2 + 2 kg at 20 mm
-    let want_xx = 0.15f64.powi(2) / 4.0 + 0.04f64.powi(2) + 2.0 * (0.01 + 0.0225) / 12.0 + 2.0 * 0.02f64.powi(2);
+    let want_xx =
+        0.15f64.powi(2) / 4.0 + 0.04f64.powi(2) + 2.0 * (0.01 + 0.0225) / 12.0 + 2.0 * 0.02f64.powi(2);
     let want_zz = 0.15f64.powi(2) / 2.0 + 2.0 * 0.02 / 12.0;
-    assert!((b.inertia_kg_m2[0][0] - want_xx).abs() < 1e-15, "{:?}", b.inertia_kg_m2);
+    assert!(
+        (b.inertia_kg_m2[0][0] - want_xx).abs() < 1e-15,
+        "{:?}",
+        b.inertia_kg_m2
+    );
     assert!((b.inertia_kg_m2[1][1] - want_xx).abs() < 1e-15);
     assert!((b.inertia_kg_m2[2][2] - want_zz).abs() < 1e-15);
     // an off-axis payload gives products of inertia −m x y
     let mut off = BodyParams::point_mass(2.0, [0.03, 0.02, 0.0]);
     off.plate_mass_kg = 0.0;
     let r = off.rigid_body().unwrap();
-    assert!(r.inertia_kg_m2.iter().flatten().all(|v| v.abs() < 1e-18), "a lone point has none");
+    assert!(
+        r.inertia_kg_m2.iter().flatten().all(|v| v.abs() < 1e-18),
+        "a lone point has none"
+    );
 }
 
 #[test]
@@ -102,7 +110,10 @@ fn bad_body_and_actuator_parameters_are_refused_by_name() {
             },
             "plate_radius_m",
         ),
-        (BodyParams::point_mass(0.0, [0.0; 3]), "plate_mass_kg + payload_mass_kg"),
+        (
+            BodyParams::point_mass(0.0, [0.0; 3]),
+            "plate_mass_kg + payload_mass_kg",
+        ),
         (
             BodyParams {
                 payload_com_m: [0.0, f64::INFINITY, 0.0],
@@ -272,7 +283,10 @@ fn statics_hold_the_gravity_wrench_and_the_platform_stays_at_rest() {
                     force[0].abs() < 1e-10 && force[1].abs() < 1e-10 && (force[2] - w).abs() < 1e-10,
                     "{name} {pose:?}: Σf = {force:?}"
                 );
-                assert!(moment.iter().all(|m| m.abs() < 1e-11), "{name} {pose:?}: {moment:?}");
+                assert!(
+                    moment.iter().all(|m| m.abs() < 1e-11),
+                    "{name} {pose:?}: {moment:?}"
+                );
                 // the actuators also carry their springs
                 let (l, _) = p.legs(&State::at_rest(pose));
                 for i in 0..6 {
@@ -329,7 +343,9 @@ fn a_vertical_oscillation_has_the_closed_form_frequency() {
         let (l, _) = p.legs(&s1);
         assert!(l.iter().all(|li| (li - l[0]).abs() < 1e-14), "legs differ: {l:?}");
         assert!(
-            s1.pose[0].abs() < 1e-15 && s1.pose[1].abs() < 1e-15 && s1.pose[3..].iter().all(|a| a.abs() < 1e-13),
+            s1.pose[0].abs() < 1e-15
+                && s1.pose[1].abs() < 1e-15
+                && s1.pose[3..].iter().all(|a| a.abs() < 1e-13),
             "left the vertical: {:?}",
             s1.pose
         );
@@ -425,10 +441,16 @@ fn energy_is_conserved_without_damping_and_never_increases_with_it() {
             let ke0 = p.energy(&s).kinetic_body_j + p.energy(&s).kinetic_actuators_j;
             let mut worst = 0.0f64;
             for _ in 0..3000 {
-                s = p.advance(&s, drive.map(|f| f / 150.0), 1e-3, 8, None).unwrap().state;
+                s = p
+                    .advance(&s, drive.map(|f| f / 150.0), 1e-3, 8, None)
+                    .unwrap()
+                    .state;
                 worst = worst.max((total(&s) - e0).abs());
             }
-            println!("energy drift (coasting {coasting}): {:.2e} of the kinetic energy", worst / ke0);
+            println!(
+                "energy drift (coasting {coasting}): {:.2e} of the kinetic energy",
+                worst / ke0
+            );
             assert!(worst < 1e-7 * ke0, "drift {worst:e} J of {ke0:e} J");
             assert!(pose_gap(&s0, &s) > 1e-4, "it moved");
         }
@@ -442,12 +464,18 @@ fn energy_is_conserved_without_damping_and_never_increases_with_it() {
         let start = total(&s);
         let mut e = start;
         for step in 0..3000 {
-            s = p.advance(&s, drive.map(|f| f / 150.0), 1e-3, 4, None).unwrap().state;
+            s = p
+                .advance(&s, drive.map(|f| f / 150.0), 1e-3, 4, None)
+                .unwrap()
+                .state;
             let e1 = total(&s);
             assert!(e1 <= e + 1e-12 * start.abs(), "step {step}: {e1} > {e}");
             e = e1;
         }
-        assert!(start - e > 0.5 * (p.energy(&moving_state()).kinetic_body_j), "damping took little");
+        assert!(
+            start - e > 0.5 * (p.energy(&moving_state()).kinetic_body_j),
+            "damping took little"
+        );
     }
 }
 
@@ -455,7 +483,12 @@ fn energy_is_conserved_without_damping_and_never_increases_with_it() {
 /// sixteenth of the step falls 14–18× each time the step is halved.
 #[test]
 fn rk4_converges_at_fourth_order_on_a_rotating_motion() {
-    let p = plant(paper_joints(), &BodyParams::paper(), actuator(5.0, 20.0, 3000.0), G0);
+    let p = plant(
+        paper_joints(),
+        &BodyParams::paper(),
+        actuator(5.0, 20.0, 3000.0),
+        G0,
+    );
     let drive = holding_drive(&p, &moving_state().pose);
     let at = |h: f64| run(&p, moving_state(), drive, h, (0.4 / h).round() as usize);
     let reference = at(0.01 / 64.0);
@@ -592,11 +625,33 @@ fn coupled_inverse_dynamics_against_the_decoupled_load() {
              the paper's body (disc + camera inertia) by {worst_full:.4} N ({:.2} % of the peak load)",
             100.0 * worst_full / peak_load
         );
+        // the same body against a decoupled load that counts the camera only (2 kg at
+        // 60 mm), as a study would if its payload left the plate out
+        let camera = trajectory::setpoints(&g, path, dt, paper_body.payload_com_m, G0, 20).unwrap();
+        let mut worst_camera = 0.0f64;
+        for k in 0..camera.len() {
+            let (pose, rate, acc) = path.eval(k as f64 * dt);
+            let ff = full.inverse_dynamics(&pose, &rate, &acc).unwrap();
+            for i in 0..6 {
+                let decoupled = camera.load_per_kg[k][i] * paper_body.payload_mass_kg;
+                worst_camera = worst_camera.max((-ff.body_n[i] - decoupled).abs());
+            }
+        }
+        println!(
+            "{name} path: a decoupled load of the camera alone misses up to {worst_camera:.4} N per leg"
+        );
+        assert!(worst_camera > 1.0, "the plate's 1 kg weighs about 1.6 N per leg");
         assert!(worst_point < 1e-9, "{name}: {worst_point:e} N");
         if turns {
-            assert!(worst_full > 1e-3, "{name}: the rotational inertia must show: {worst_full:e} N");
+            assert!(
+                worst_full > 1e-3,
+                "{name}: the rotational inertia must show: {worst_full:e} N"
+            );
         } else {
-            assert!(worst_full < 1e-9, "{name}: no turning, no difference: {worst_full:e} N");
+            assert!(
+                worst_full < 1e-9,
+                "{name}: no turning, no difference: {worst_full:e} N"
+            );
         }
     }
 }
@@ -606,7 +661,12 @@ fn coupled_inverse_dynamics_against_the_decoupled_load() {
 /// motion takes energy out; and a leg driven out of the stroke is an error.
 #[test]
 fn the_friction_callback_sees_the_rod_load_and_a_leg_out_of_the_stroke_is_an_error() {
-    let p = plant(paper_joints(), &BodyParams::paper(), actuator(5.0, 0.0, 300.0), G0);
+    let p = plant(
+        paper_joints(),
+        &BodyParams::paper(),
+        actuator(5.0, 0.0, 300.0),
+        G0,
+    );
     let s = moving_state();
     let duties = [0.1, 0.2, 0.15, 0.1, 0.05, 0.12];
     let zero = |_: usize, _: f64, _: f64| 0.0;
@@ -621,11 +681,21 @@ fn the_friction_callback_sees_the_rod_load_and_a_leg_out_of_the_stroke_is_an_err
         seen.borrow_mut()[i] = load;
         0.0
     };
-    p.advance(&State::at_rest(pose), hold.actuator_n.map(|f| f / 150.0), 1e-3, 1, Some(&record))
-        .unwrap();
+    p.advance(
+        &State::at_rest(pose),
+        hold.actuator_n.map(|f| f / 150.0),
+        1e-3,
+        1,
+        Some(&record),
+    )
+    .unwrap();
     for i in 0..6 {
         let want = -hold.body_n[i] - 300.0 * (l[i] - p.joints.stroke_min);
-        assert!((seen.borrow()[i] - want).abs() < 1e-6, "leg {i}: {} vs {want}", seen.borrow()[i]);
+        assert!(
+            (seen.borrow()[i] - want).abs() < 1e-6,
+            "leg {i}: {} vs {want}",
+            seen.borrow()[i]
+        );
     }
     let viscous = |_: usize, v: f64, _: f64| -200.0 * v;
     let drive = holding_drive(&p, &s.pose).map(|f| f / 150.0);
@@ -658,7 +728,11 @@ fn the_friction_callback_sees_the_rod_load_and_a_leg_out_of_the_stroke_is_an_err
 fn lopsided_body() -> BodyParams {
     BodyParams {
         payload_com_m: [0.02, -0.015, 0.05],
-        payload_inertia_kg_m2: [[0.006, 0.001, -0.0005], [0.001, 0.004, 0.0008], [-0.0005, 0.0008, 0.003]],
+        payload_inertia_kg_m2: [
+            [0.006, 0.001, -0.0005],
+            [0.001, 0.004, 0.0008],
+            [-0.0005, 0.0008, 0.003],
+        ],
         ..BodyParams::paper()
     }
 }
@@ -691,8 +765,14 @@ fn a_free_body_keeps_its_momentum() {
         s = p.rk4_step(&s, 0.0, 1e-3, &|_| [0.0; 6], None).unwrap();
         let (p1, h1) = momentum(&s);
         for k in 0..3 {
-            assert!((p1[k] - p0[k]).abs() < 1e-12 * norm(p0), "linear {p1:?} vs {p0:?}");
-            assert!((h1[k] - h0[k]).abs() < 1e-10 * norm(h0), "angular {h1:?} vs {h0:?}");
+            assert!(
+                (p1[k] - p0[k]).abs() < 1e-12 * norm(p0),
+                "linear {p1:?} vs {p0:?}"
+            );
+            assert!(
+                (h1[k] - h0[k]).abs() < 1e-10 * norm(h0),
+                "angular {h1:?} vs {h0:?}"
+            );
         }
     }
     // it tumbled: ω itself changed (the axis is not a principal one)
@@ -709,7 +789,11 @@ fn inverse_dynamics_agrees_with_finite_differences_of_the_momenta() {
     let p = plant(joints, &lopsided_body(), actuator(5.0, 0.0, 0.0), G0);
     let state_at = |t: f64| {
         let (pose, rate, acc) = wobble(t);
-        let [r, r1, _] = kinematics::rotation_rates([pose[3], pose[4], pose[5]], [rate[3], rate[4], rate[5]], [acc[3], acc[4], acc[5]]);
+        let [r, r1, _] = kinematics::rotation_rates(
+            [pose[3], pose[4], pose[5]],
+            [rate[3], rate[4], rate[5]],
+            [acc[3], acc[4], acc[5]],
+        );
         let s = mat_mul(&r1, &transpose(&r));
         let w = [s[2][1], s[0][2], s[1][0]];
         let c = add([pose[0], pose[1], pose[2]], mat_vec(&r, p.body.com_m));
@@ -736,7 +820,10 @@ fn inverse_dynamics_agrees_with_finite_differences_of_the_momenta() {
             let ma = p.body.mass_kg * (c2[k] - 2.0 * c1[k] + c0[k]) / (dt * dt);
             let dh = (h2[k] - h0[k]) / (2.0 * dt);
             assert!((force[k] - ma).abs() < 1e-5, "t = {t}: force {force:?}, M a {ma}");
-            assert!((moment[k] - dh).abs() < 1e-6, "t = {t}: moment {moment:?}, dH/dt {dh}");
+            assert!(
+                (moment[k] - dh).abs() < 1e-6,
+                "t = {t}: moment {moment:?}, dH/dt {dh}"
+            );
         }
     }
 }
