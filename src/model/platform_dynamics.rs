@@ -99,6 +99,8 @@ pub enum DynamicsError {
         "the Jacobian is singular at pose (x, y, z) = ({x_mm:.2}, {y_mm:.2}, {z_mm:.2}) mm: the legs cannot hold the platform there"
     )]
     SingularJacobian { x_mm: f64, y_mm: f64, z_mm: f64 },
+    #[error("{what} is not a finite number ({value}): the motion diverged or an input was NaN or infinite")]
+    NotFinite { what: &'static str, value: f64 },
     #[error("the coupled plant has no end-stops: {0}")]
     OutOfStroke(#[from] OutOfStroke),
 }
@@ -388,7 +390,7 @@ pub fn euler_map(alpha: f64, beta: f64, rates: [f64; 3]) -> ([[f64; 3]; 3], [[f6
 pub fn euler_rates(pose: &Pose<f64>, omega: V3<f64>) -> Result<[f64; 3], DynamicsError> {
     let (sa, ca) = pose[3].sin_cos();
     let (sb, cb) = pose[4].sin_cos();
-    if !(cb.abs() >= EULER_MARGIN_RAD.sin()) {
+    if cb.is_nan() || cb.abs() < EULER_MARGIN_RAD.sin() {
         return Err(DynamicsError::EulerSingularity {
             beta_deg: pose[4].to_degrees(),
             margin_deg: EULER_MARGIN_RAD.to_degrees(),
@@ -513,6 +515,19 @@ impl CoupledPlatform {
         friction: Option<LegFriction>,
     ) -> Result<[f64; 12], DynamicsError> {
         let s = State::from_vec(y);
+        let names = ["pose", "velocity_m_s", "omega_rad_s"];
+        if let Some(k) = y.iter().position(|v| !v.is_finite()) {
+            return Err(DynamicsError::NotFinite {
+                what: names[(k / 3).saturating_sub(1).min(2)],
+                value: y[k],
+            });
+        }
+        if let Some(&v) = drive.iter().find(|v| !v.is_finite()) {
+            return Err(DynamicsError::NotFinite {
+                what: "actuator force (F_max × duty)",
+                value: v,
+            });
+        }
         let theta = euler_rates(&s.pose, s.omega_rad_s)?;
         let t = self.terms(&s);
         let a = &self.actuator;
@@ -528,6 +543,12 @@ impl CoupledPlatform {
                 let body = f_d[i] - a.m * ldd;
                 let load = -body - a.k * (t.lengths[i] - lmin);
                 let phi = fr(i, t.rates[i], load);
+                if !phi.is_finite() {
+                    return Err(DynamicsError::NotFinite {
+                        what: "friction force",
+                        value: phi,
+                    });
+                }
                 any |= phi != 0.0;
                 f_d[i] += phi;
             }
@@ -566,7 +587,8 @@ impl CoupledPlatform {
 
     /// One control period of `period_s` with the duties held, in `substeps` equal RK4
     /// steps: the state, leg lengths and rates at its end. A leg outside the stroke at
-    /// the end is an error (the coupled plant has no end-stops).
+    /// the end is an error (the coupled plant has no end-stops), and so is a period that
+    /// is not positive; `substeps` of 0 counts as 1.
     pub fn advance(
         &self,
         state: &State,
@@ -575,6 +597,13 @@ impl CoupledPlatform {
         substeps: usize,
         friction: Option<LegFriction>,
     ) -> Result<Advance, DynamicsError> {
+        if !(period_s.is_finite() && period_s > 0.0) {
+            return Err(DynamicsError::Parameter {
+                field: "period_s",
+                value: period_s,
+                fix: "give a positive, finite control period",
+            });
+        }
         let drive = duties.map(|d| self.actuator.f_max * d);
         let h = period_s / substeps.max(1) as f64;
         let mut s = *state;
@@ -630,6 +659,11 @@ impl CoupledPlatform {
     ) -> Result<LegForces, DynamicsError> {
         let theta_d = [rate[3], rate[4], rate[5]];
         let theta_dd = [accel[3], accel[4], accel[5]];
+        for (what, v) in [("pose", pose), ("pose rate", rate), ("pose acceleration", accel)] {
+            if let Some(&value) = v.iter().find(|x| !x.is_finite()) {
+                return Err(DynamicsError::NotFinite { what, value });
+            }
+        }
         // refuses the singular pose the same way the forward plant does
         euler_rates(pose, [0.0; 3])?;
         let (e, edot) = euler_map(pose[3], pose[4], theta_d);

@@ -83,14 +83,28 @@ fn the_paper_body_weighs_what_the_study_does_and_sums_its_inertia() {
     );
     assert!((b.inertia_kg_m2[1][1] - want_xx).abs() < 1e-15);
     assert!((b.inertia_kg_m2[2][2] - want_zz).abs() < 1e-15);
-    // an off-axis payload gives products of inertia −m x y
-    let mut off = BodyParams::point_mass(2.0, [0.03, 0.02, 0.0]);
-    off.plate_mass_kg = 0.0;
-    let r = off.rigid_body().unwrap();
+    // a lone point mass has no inertia about itself; a plate and an off-axis point
+    // give the product of inertia −μ x y, μ = m₁m₂/(m₁ + m₂) the reduced mass
+    let lone = BodyParams::point_mass(2.0, [0.03, 0.02, 0.0])
+        .rigid_body()
+        .unwrap();
     assert!(
-        r.inertia_kg_m2.iter().flatten().all(|v| v.abs() < 1e-18),
-        "a lone point has none"
+        lone.inertia_kg_m2.iter().flatten().all(|v| v.abs() < 1e-18),
+        "{lone:?}"
     );
+    let pair = BodyParams {
+        plate_mass_kg: 1.0,
+        plate_radius_m: 0.0,
+        ..BodyParams::point_mass(2.0, [0.03, 0.02, 0.0])
+    }
+    .rigid_body()
+    .unwrap();
+    let mu = 2.0 / 3.0;
+    assert!(
+        (pair.inertia_kg_m2[0][1] - (-mu * 0.03 * 0.02)).abs() < 1e-18,
+        "{pair:?}"
+    );
+    assert!((pair.inertia_kg_m2[2][2] - mu * (0.03f64.powi(2) + 0.02f64.powi(2))).abs() < 1e-18);
 }
 
 #[test]
@@ -206,7 +220,8 @@ fn the_euler_map_gives_the_angular_velocity_and_is_refused_near_the_singularity(
 }
 
 /// The closed-form `J̇ ν` against the central difference of `J` along the motion,
-/// `(J(a + ȧ h) − J(a − ȧ h)) ν / 2h`, on a moving, turning state.
+/// `(J(a + ȧ h) − J(a − ȧ h)) ν / 2h`, on a moving, turning state (and `l̈ = J ν̇ + J̇ν`
+/// against the lengths' second difference in the inverse-dynamics test).
 #[test]
 fn the_closed_form_jdot_matches_finite_differences_of_the_jacobian() {
     for joints in [paper_joints(), asymmetric_geometry().joints()] {
@@ -244,8 +259,6 @@ fn the_closed_form_jdot_matches_finite_differences_of_the_jacobian() {
             let want: f64 = (0..6).map(|k| (jp[i][k] - jm[i][k]) / (2.0 * h) * nu[k]).sum();
             assert!((got[i] - want).abs() < 1e-8, "leg {i}: {} vs {want}", got[i]);
         }
-        // and l̈ = J ν̇ + J̇ ν against the second difference of the lengths along a
-        // path with ν̇ = 0 in (v, ω): checked through inverse dynamics' l̈ below
     }
 }
 
@@ -824,6 +837,47 @@ fn inverse_dynamics_agrees_with_finite_differences_of_the_momenta() {
                 (moment[k] - dh).abs() < 1e-6,
                 "t = {t}: moment {moment:?}, dH/dt {dh}"
             );
+        }
+    }
+}
+
+/// Non-finite inputs are errors that name what was not finite, never a NaN state or a
+/// panic.
+#[test]
+fn non_finite_inputs_are_refused_by_name() {
+    let p = plant(paper_joints(), &BodyParams::paper(), actuator(5.0, 0.0, 0.0), G0);
+    let s = moving_state();
+    let what = |r: Result<Advance, DynamicsError>| match r {
+        Err(DynamicsError::NotFinite { what, .. }) => what,
+        other => panic!("{other:?}"),
+    };
+    assert!(
+        what(p.advance(&s, [0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0], 1e-3, 2, None)).starts_with("actuator force")
+    );
+    let mut bad = s;
+    bad.omega_rad_s[1] = f64::INFINITY;
+    assert_eq!(what(p.advance(&bad, [0.0; 6], 1e-3, 2, None)), "omega_rad_s");
+    bad = s;
+    bad.velocity_m_s[0] = f64::NAN;
+    assert_eq!(what(p.advance(&bad, [0.0; 6], 1e-3, 2, None)), "velocity_m_s");
+    bad = s;
+    bad.pose[4] = f64::NAN;
+    assert_eq!(what(p.advance(&bad, [0.0; 6], 1e-3, 2, None)), "pose");
+    let nan_friction = |_: usize, _: f64, _: f64| f64::NAN;
+    assert_eq!(
+        what(p.advance(&s, [0.0; 6], 1e-3, 2, Some(&nan_friction))),
+        "friction force"
+    );
+    let mut rate = [0.0; 6];
+    rate[3] = f64::NAN;
+    match p.inverse_dynamics(&s.pose, &rate, &[0.0; 6]) {
+        Err(DynamicsError::NotFinite { what, .. }) => assert_eq!(what, "pose rate"),
+        other => panic!("{other:?}"),
+    }
+    for period in [0.0, -1e-3, f64::NAN] {
+        match p.advance(&s, [0.0; 6], period, 2, None) {
+            Err(DynamicsError::Parameter { field, .. }) => assert_eq!(field, "period_s"),
+            other => panic!("{period}: {other:?}"),
         }
     }
 }
