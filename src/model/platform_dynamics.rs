@@ -40,6 +40,7 @@
 //!
 //! (`l̈_i = q̂_i · q̈_i + (|q̇_i|² − l̇_i²)/l_i`, and `q̂_i · (ω̇ × R p_i)` is the Jacobian's
 //! angular part.) The energy `½ νᵀ M_b ν + ½ m |J ν|² + M g₀ (z + (R c)_z) + ½ k Σ x_i²`
+//! (its body part computed as `½ M |v + ω × r|² + ½ ωᵀ I ω`, independently of `M_b`)
 //! changes at the rate `Σ l̇_i (F_max d_i + φ_i) − b |l̇|²`: conserved with no drive,
 //! friction or damping, dissipated by `b`.
 //!
@@ -63,6 +64,13 @@
 //! rates and accelerations, `ν`, `ν̇ = [d̈; E θ̈ + Ė θ̇]`, the body's forces from
 //! `Jᵀ F = M_b ν̇ + h_b − W_g` ([`solve6`]), and the actuator forces that produce them,
 //! `F_max d_i = F_i + m l̈_i + b l̇_i + k x_i`.
+//!
+//! **Against the decoupled load.** For a point-mass body (no plate, no rotational
+//! inertia) `F_i` is exactly the decoupled load `−p_i` of
+//! [`crate::model::trajectory::setpoints`] on the same path, at any speed, and the
+//! actuator masses enter both models as `m l̈_i`; a body with rotational inertia adds
+//! `I ω̇ + ω × I ω`, which the decoupled load leaves out (zero on a path that does not
+//! turn). The tests print both differences.
 
 use crate::model::geometry::Joints;
 use crate::model::kinematics::{self, add, cross, dot, mat_vec, norm, scale, OutOfStroke, Pose, V3};
