@@ -136,13 +136,13 @@ impl Settings {
         }
         if self.max_levels > MAX_LEVELS {
             return Err(format!(
-                "max-levels {}: more than the {MAX_LEVELS} levels allowed (p0^{MAX_LEVELS} is far below any probability a study needs); give at most {MAX_LEVELS}",
+                "--max-levels {}: more than the {MAX_LEVELS} levels allowed (p0^{MAX_LEVELS} is far below any probability a study needs); give at most {MAX_LEVELS}",
                 self.max_levels
             ));
         }
         if self.per_level as u64 > crate::study::uncertainty::MAX_INSTANCES {
             return Err(format!(
-                "per-level {}: more than the 4,294,967,295 samples a level may have (its samples are keyed by a 32-bit index)",
+                "--per-level {}: more than the 4,294,967,295 samples a level may have (its samples are keyed by a 32-bit index)",
                 self.per_level
             ));
         }

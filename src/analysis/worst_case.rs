@@ -100,21 +100,21 @@ impl Settings {
         }
         if self.generations > MAX_GENERATIONS {
             return Err(format!(
-                "generations {}: more than the {} allowed (each is one engine batch of the population, and the report plots every one); give at most that",
+                "--generations {}: more than the {} allowed (each is one engine batch of the population, and the report plots every one); give at most that",
                 self.generations,
                 crate::study::budget::thousands(MAX_GENERATIONS as u64)
             ));
         }
         if self.noise_replicates > MAX_NOISE_REPLICATES {
             return Err(format!(
-                "noise-replicates {}: more than the {} allowed (each is one run of the found and of the sampled worst); give at most that",
+                "--noise-replicates {}: more than the {} allowed (each is one run of the found and of the sampled worst); give at most that",
                 self.noise_replicates,
                 crate::study::budget::thousands(MAX_NOISE_REPLICATES as u64)
             ));
         }
         if self.population as u64 > crate::study::uncertainty::MAX_INSTANCES {
             return Err(format!(
-                "population {}: more than the 4,294,967,295 members a batch may key (a 32-bit index)",
+                "--population {}: more than the 4,294,967,295 members a batch may key (a 32-bit index)",
                 self.population
             ));
         }

@@ -2138,7 +2138,10 @@ fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> 
                 )));
             };
             if depth + 1 == parts.len() {
-                if let (toml::Value::Table(t), false) = (old, literal.is_table()) {
+                // A table may be replaced by an inline table or by a list: several
+                // fields take either form (a gain axis as `{ from, to, steps }` or as
+                // its values). A plain value in its place is a slip.
+                if let (toml::Value::Table(t), false) = (old, literal.is_table() || literal.is_array()) {
                     let keys: Vec<&str> = t.keys().map(String::as_str).collect();
                     return Err(parse_err(format!(
                         "--set `{key}`: is a table, not a value (fix: set one of its keys: {})",

@@ -554,8 +554,23 @@ fn merge_refuses_shard_files_that_are_not_regular_and_a_run_beyond_memory() {
 fn worst_against_a_run_whose_rows_are_not_a_regular_file_is_refused_first() {
     let dir = temp_dir("mem-against");
     let against = dir.join("run");
-    std::fs::create_dir_all(&against).unwrap();
+    // a real run of the study, whose rows are then swapped for a FIFO: the summary
+    // matches the search, so the rows are what is refused
+    let o = limited(&[
+        "run",
+        "studies/robustness.toml",
+        "--instances",
+        "4",
+        "--duration-s",
+        "0.01",
+        "--backend",
+        "cpu",
+        "--out",
+        against.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let csv = against.join("instances.csv");
+    std::fs::remove_file(&csv).unwrap();
     fifo(&csv);
     let out = dir.join("out");
     let o = limited(&[
