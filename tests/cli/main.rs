@@ -11,9 +11,9 @@
 
 mod baseline;
 mod contract;
-mod messages;
 #[cfg(target_os = "linux")]
 mod memory;
+mod messages;
 mod mutations;
 #[cfg(unix)]
 mod planted;
