@@ -46,6 +46,50 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// Refused as bad input: exit code 2, no panic and no allocator abort, the message
+/// holding every one of `needles`.
+fn refused_with(o: &Output, needles: &[&str]) {
+    let e = stderr(o);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "exit code 2 expected; stderr: {e}; stdout: {}",
+        stdout(o)
+    );
+    for n in needles {
+        assert!(e.contains(n), "expected `{n}` in: {e}");
+    }
+    assert!(!e.contains("panicked") && !e.contains("memory allocation"), "{e}");
+}
+
+/// [`refused_with`] one needle.
+fn refused(o: &Output, needle: &str) {
+    refused_with(o, &[needle]);
+}
+
+/// Entries beside `out` that a run leaves while it works (staging, moved-aside, lock).
+fn leftovers(out: &Path) -> Vec<String> {
+    let name = out.file_name().unwrap().to_string_lossy().into_owned();
+    let mut v: Vec<String> = std::fs::read_dir(out.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&format!(".{name}.hexrobust-")))
+        .collect();
+    v.sort();
+    v
+}
+
+/// A FIFO at `path` (no writer ever opens it: a reader that blocks would hang).
+#[cfg(unix)]
+fn mkfifo(path: &Path) {
+    let ok = Command::new("mkfifo")
+        .arg(path)
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "mkfifo {}", path.display());
+}
+
 fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("hexrobust-cli-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);

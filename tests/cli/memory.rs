@@ -6,7 +6,7 @@
 //! waited on forever. The counts run under an address-space limit (`RLIMIT_AS`), so
 //! that an allocation the budget missed aborts the test instead of the machine.
 
-use super::{stderr, stdout, temp_dir};
+use super::{mkfifo, refused, refused_with, stderr, temp_dir};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -69,19 +69,6 @@ fn limited(args: &[&str]) -> Output {
         .unwrap_or_else(|| panic!("hexrobust {args:?} did not finish within a minute"))
 }
 
-/// Refused as bad input: exit code 2, no panic and no abort, `needle` in the message.
-fn refused(o: &Output, needle: &str) {
-    let e = stderr(o);
-    assert_eq!(
-        o.status.code(),
-        Some(2),
-        "exit code 2 expected; stderr: {e}; stdout: {}",
-        stdout(o)
-    );
-    assert!(e.contains(needle), "expected `{needle}` in: {e}");
-    assert!(!e.contains("panicked") && !e.contains("memory allocation"), "{e}");
-}
-
 /// `args` with `--out DIR/out` and the CPU over a short path, refused under the
 /// address-space limit with `needle`, leaving nothing in `DIR` (no report, staging
 /// directory or lock).
@@ -94,7 +81,7 @@ fn refused_leaving_nothing(name: &str, args: &[&str], needle: &str) {
     all.extend(["--out", out_s.as_str()]);
     all.extend(CPU);
     let o = limited(&all);
-    refused(&o, needle);
+    refused_with(&o, &[needle]);
     let left: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -309,7 +296,7 @@ fn a_low_memory_flag_refuses_a_moderate_count_with_the_largest_that_fits() {
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).unwrap();
     let o = limited(&["validate", "studies/robustness.toml", "--memory", "lots"]);
-    refused(&o, "--memory");
+    refused_with(&o, &["--memory"]);
 }
 
 /// A count that streams (plain sampling, `run --instances` of a study without
@@ -386,24 +373,12 @@ fn a_study_with_more_failure_specs_than_the_cap_is_refused() {
 
 // ------------------------------------------------------------------------ inputs
 
-/// A FIFO at `path` (no writer ever opens it: a reader that blocks would hang).
-fn fifo(path: &Path) {
-    use std::os::unix::ffi::OsStrExt;
-    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).unwrap();
-    assert_eq!(
-        unsafe { libc::mkfifo(c.as_ptr(), 0o600) },
-        0,
-        "mkfifo {}",
-        path.display()
-    );
-}
-
 #[test]
 fn dev_zero_and_a_fifo_as_the_study_are_refused_by_name() {
     let dir = temp_dir("mem-fifo-study");
     std::fs::create_dir_all(&dir).unwrap();
     let f = dir.join("study.toml");
-    fifo(&f);
+    mkfifo(&f);
     let fs = f.display().to_string();
     for (study, kind) in [("/dev/zero", "a character device"), (fs.as_str(), "a FIFO")] {
         let need = format!("{study}: not a regular file ({kind}); give a study file");
@@ -437,7 +412,7 @@ fn dev_zero_and_a_fifo_as_a_parent_or_a_trajectory_are_refused_by_name() {
     let dir = temp_dir("mem-fifo-parent");
     std::fs::create_dir_all(&dir).unwrap();
     let pipe = dir.join("parent.toml");
-    fifo(&pipe);
+    mkfifo(&pipe);
     for (parent, kind) in [
         ("/dev/zero".to_string(), "a character device"),
         (pipe.display().to_string(), "a FIFO"),
@@ -449,7 +424,7 @@ fn dev_zero_and_a_fifo_as_a_parent_or_a_trajectory_are_refused_by_name() {
         )
         .unwrap();
         let o = limited(&["validate", child.to_str().unwrap()]);
-        refused(&o, &format!("{parent}: not a regular file ({kind})"));
+        refused_with(&o, &[&format!("{parent}: not a regular file ({kind})")]);
         // the trajectory CSV
         let set = format!("trajectory.csv={}", toml::Value::String(parent.clone()));
         let o = limited(&["validate", "studies/own_path.toml", "--set", &set]);
@@ -466,7 +441,7 @@ fn dev_zero_and_a_fifo_as_a_design_file_are_refused_by_name() {
     let dir = temp_dir("mem-fifo-design");
     std::fs::create_dir_all(&dir).unwrap();
     let pipe = dir.join("design.csv");
-    fifo(&pipe);
+    mkfifo(&pipe);
     for (file, kind) in [
         ("/dev/zero".to_string(), "a character device"),
         (pipe.display().to_string(), "a FIFO"),
@@ -527,7 +502,7 @@ fn merge_refuses_shard_files_that_are_not_regular_and_a_run_beyond_memory() {
     // the shard's rows replaced by a FIFO, then by a link to /dev/zero
     let csv = s1.join("instances.csv");
     std::fs::remove_file(&csv).unwrap();
-    fifo(&csv);
+    mkfifo(&csv);
     refused(
         &merge(&[]),
         &format!("{}: not a regular file (a FIFO)", csv.display()),
@@ -541,7 +516,7 @@ fn merge_refuses_shard_files_that_are_not_regular_and_a_run_beyond_memory() {
     // its metadata
     let json = s0.join("shard.json");
     std::fs::remove_file(&json).unwrap();
-    fifo(&json);
+    mkfifo(&json);
     refused(
         &merge(&[]),
         &format!("{}: not a regular file (a FIFO)", json.display()),
@@ -571,7 +546,7 @@ fn worst_against_a_run_whose_rows_are_not_a_regular_file_is_refused_first() {
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let csv = against.join("instances.csv");
     std::fs::remove_file(&csv).unwrap();
-    fifo(&csv);
+    mkfifo(&csv);
     let out = dir.join("out");
     let o = limited(&[
         "worst",
@@ -585,7 +560,7 @@ fn worst_against_a_run_whose_rows_are_not_a_regular_file_is_refused_first() {
         "--backend",
         "cpu",
     ]);
-    refused(&o, &format!("{}: not a regular file (a FIFO)", csv.display()));
+    refused_with(&o, &[&format!("{}: not a regular file (a FIFO)", csv.display())]);
     assert!(!out.exists(), "the report directory was taken");
     std::fs::remove_dir_all(&dir).unwrap();
 }

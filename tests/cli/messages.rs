@@ -2,24 +2,9 @@
 //! a full disk is an error with exit code 1; wrong input is refused with exit code 2,
 //! its message naming the file, the line or field, and the fix.
 
-use super::{hexrobust, stderr, stdout, temp_dir};
+use super::{hexrobust, refused_with, stderr, temp_dir};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
-
-/// Refused as bad input: exit code 2, no panic, the message holding every `needle`.
-fn refused(o: &Output, needles: &[&str]) {
-    let e = stderr(o);
-    assert_eq!(
-        o.status.code(),
-        Some(2),
-        "exit code 2 expected; stderr: {e}; stdout: {}",
-        stdout(o)
-    );
-    for n in needles {
-        assert!(e.contains(n), "expected `{n}` in: {e}");
-    }
-    assert!(!e.contains("panicked"), "{e}");
-}
 
 /// The command with standard output sent to `/dev/full`.
 fn to_dev_full(args: &[&str]) -> Output {
@@ -159,7 +144,7 @@ fn a_set_value_is_one_toml_value_and_its_key_plain_dotted() {
         ),
     ] {
         let o = hexrobust(&["validate", "studies/paper.toml", "--set", set]);
-        refused(&o, needles);
+        refused_with(&o, needles);
         assert!(
             stderr(&o).starts_with("error: studies/paper.toml: --set `"),
             "{}",
@@ -275,7 +260,7 @@ fn a_pose_csv_takes_a_byte_order_mark_and_names_invisible_characters_and_tiny_st
     ] {
         let study = own_path_with(&dir, &csv);
         let o = hexrobust(&["validate", &study]);
-        refused(&o, needles);
+        refused_with(&o, needles);
         assert!(stderr(&o).contains("field `trajectory.csv`"), "{}", stderr(&o));
     }
     let _ = std::fs::remove_dir_all(dir);
@@ -289,7 +274,7 @@ fn a_joint_that_is_no_number_or_joints_on_a_line_are_named_on_their_own_field() 
         "--set",
         "geometry.base_joints_mm=[[122.1, nan, 0.0], [65.0, 178.5, 0.0], [-181.1, 29.0, 3.0], [-187.1, -33.0, 0.0], [65.0, -178.5, 0.0], [122.1, -145.5, 0.0]]",
     ]);
-    refused(
+    refused_with(
         &o,
         &["field `geometry.base_joints_mm[0][1]`: NaN is not a finite number"],
     );
@@ -300,7 +285,7 @@ fn a_joint_that_is_no_number_or_joints_on_a_line_are_named_on_their_own_field() 
         "--set",
         "geometry.base_joints_mm=[[0.0, 0.0, 0.0], [40.0, 0.0, 0.0], [80.0, 0.0, 0.0], [120.0, 0.0, 0.0], [160.0, 0.0, 0.0], [200.0, 0.0, 0.0]]",
     ]);
-    refused(
+    refused_with(
         &o,
         &[
             "field `geometry.base_joints_mm`: the six base joints lie on one line",
@@ -395,7 +380,7 @@ fn a_design_file_refuses_bad_column_names_and_outputs_beyond_what_the_statistics
         ),
     ] {
         let (o, p) = run(name, &text);
-        refused(&o, needles);
+        refused_with(&o, needles);
         assert!(
             stderr(&o).contains(&format!("{}: line", p.display())),
             "{name}: {}",
@@ -417,7 +402,7 @@ fn rare_and_worst_name_their_settings_as_the_flags_are_typed() {
         "--backend",
         "cpu",
     ]);
-    refused(&o, &["--per-level 3 with --p0 0.1"]);
+    refused_with(&o, &["--per-level 3 with --p0 0.1"]);
     assert!(!stderr(&o).contains("per_level"), "{}", stderr(&o));
     let o = hexrobust(&[
         "rare",
@@ -427,7 +412,7 @@ fn rare_and_worst_name_their_settings_as_the_flags_are_typed() {
         "--backend",
         "cpu",
     ]);
-    refused(&o, &["--p0 0.7:"]);
+    refused_with(&o, &["--p0 0.7:"]);
     let o = hexrobust(&[
         "rare",
         "studies/robustness.toml",
@@ -436,7 +421,7 @@ fn rare_and_worst_name_their_settings_as_the_flags_are_typed() {
         "--backend",
         "cpu",
     ]);
-    refused(&o, &["--max-levels 0: give at least 1"]);
+    refused_with(&o, &["--max-levels 0: give at least 1"]);
     let o = hexrobust(&[
         "worst",
         "studies/robustness.toml",
@@ -445,7 +430,7 @@ fn rare_and_worst_name_their_settings_as_the_flags_are_typed() {
         "--backend",
         "cpu",
     ]);
-    refused(&o, &["--population 2:"]);
+    refused_with(&o, &["--population 2:"]);
 }
 
 #[test]
@@ -498,7 +483,7 @@ fn worst_against_a_run_of_another_study_duration_or_seed_is_refused_naming_the_d
     };
     let against = format!("--against {}: ", run.display());
     let o = worst(&run, &["--duration-s", "0.1"]);
-    refused(
+    refused_with(
         &o,
         &[
             &against,
@@ -507,9 +492,9 @@ fn worst_against_a_run_of_another_study_duration_or_seed_is_refused_naming_the_d
         ],
     );
     let o = worst(&paper, &["--duration-s", "0.05"]);
-    refused(&o, &["is a run of study `paper`, not of `robustness`", "fix:"]);
+    refused_with(&o, &["is a run of study `paper`, not of `robustness`", "fix:"]);
     let o = worst(&run, &["--duration-s", "0.05", "--set", "montecarlo.seed=9"]);
-    refused(
+    refused_with(
         &o,
         &[
             &against,
@@ -518,7 +503,7 @@ fn worst_against_a_run_of_another_study_duration_or_seed_is_refused_naming_the_d
         ],
     );
     let o = worst(&run, &["--duration-s", "0.05", "--set", "actuator.mass_kg=6.0"]);
-    refused(
+    refused_with(
         &o,
         &[
             &against,
@@ -528,7 +513,7 @@ fn worst_against_a_run_of_another_study_duration_or_seed_is_refused_naming_the_d
         ],
     );
     let o = worst(&base.join("nowhere"), &["--duration-s", "0.05"]);
-    refused(&o, &["summary.json", "fix:"]);
+    refused_with(&o, &["summary.json", "fix:"]);
     assert!(!out.exists(), "nothing is written for a refused --against");
     // the same run, flags matching: the search runs
     let o = worst(&run, &["--duration-s", "0.05"]);
@@ -569,7 +554,7 @@ fn instances_csv_with_an_invisible_header_character_is_named() {
         "--against",
         run.to_str().unwrap(),
     ]);
-    refused(
+    refused_with(
         &o,
         &[
             "instances.csv: line 1: column `diverged\\u{a0}` holds a non-breaking space",
@@ -584,7 +569,7 @@ fn init_into_a_directory_that_does_not_exist_is_refused_naming_it() {
     let dir = temp_dir("init-nowhere");
     let f = dir.join("missing").join("rig.toml");
     let o = hexrobust(&["init", f.to_str().unwrap()]);
-    refused(&o, &[f.to_str().unwrap(), "does not exist", "create it first"]);
+    refused_with(&o, &[f.to_str().unwrap(), "does not exist", "create it first"]);
     assert!(!dir.exists());
 }
 

@@ -4,7 +4,7 @@
 //! as it was, succeeds or exits 2 naming the entry, and leaves `--out` holding a whole
 //! report: the old one or the new one.
 
-use super::{hexrobust, stderr, stdout, temp_dir};
+use super::{hexrobust, leftovers, mkfifo, stderr, stdout, temp_dir};
 use std::collections::BTreeMap;
 use std::os::unix::fs::symlink;
 use std::path::{Path, PathBuf};
@@ -190,15 +190,6 @@ fn remove(p: &Path) {
         Ok(_) => std::fs::remove_file(p).unwrap(),
         Err(_) => {}
     }
-}
-
-fn mkfifo(p: &Path) {
-    let ok = Command::new("mkfifo")
-        .arg(p)
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(ok, "mkfifo {}", p.display());
 }
 
 /// Plants `what` at `at`, replacing what is there. The victims are in `victims`.
@@ -458,18 +449,6 @@ fn small_run(out: &Path, instances: &str) -> Vec<String> {
     .map(|s| s.to_string())
     .chain([out.display().to_string()])
     .collect()
-}
-
-/// Entries beside `out` that a run leaves while it works (staging, moved-aside, lock).
-fn leftovers(out: &Path) -> Vec<String> {
-    let name = out.file_name().unwrap().to_string_lossy().into_owned();
-    let mut v: Vec<String> = std::fs::read_dir(out.parent().unwrap())
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(&format!(".{name}.hexrobust-")))
-        .collect();
-    v.sort();
-    v
 }
 
 /// Ctrl-C (or a TERM) while the run simulates removes its staging directory and lock,

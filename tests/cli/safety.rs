@@ -2,7 +2,7 @@
 //! half report, let two runs lose each other's result, crash, hang, or run on a value
 //! that makes no sense. Every refusal exits with 2 and names the flag, file or field.
 
-use super::{hexrobust, hexrobust_env, read_json, stderr, stdout, temp_dir};
+use super::{hexrobust, hexrobust_env, leftovers, read_json, refused, stderr, stdout, temp_dir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -34,19 +34,6 @@ fn refs(v: &[String]) -> Vec<&str> {
 
 fn code(o: &std::process::Output) -> Option<i32> {
     o.status.code()
-}
-
-/// Refused as bad input: exit code 2, no panic, the message containing `needle`.
-fn refused(o: &std::process::Output, needle: &str) {
-    let e = stderr(o);
-    assert_eq!(
-        code(o),
-        Some(2),
-        "exit code 2 expected; stderr: {e}; stdout: {}",
-        stdout(o)
-    );
-    assert!(e.contains(needle), "expected `{needle}` in: {e}");
-    assert!(!e.contains("panicked"), "{e}");
 }
 
 /// Every file below `dir` with its bytes.
@@ -86,18 +73,6 @@ fn assert_whole(dir: &Path) {
         listed.contains(&PathBuf::from("summary.json")) && listed.contains(&PathBuf::from("report.html"))
     );
     read_json(&dir.join("summary.json"));
-}
-
-/// Entries beside `out` that a run leaves while it works (staging, moved-aside, lock).
-fn leftovers(out: &Path) -> Vec<String> {
-    let name = out.file_name().unwrap().to_string_lossy().into_owned();
-    let mut v: Vec<String> = std::fs::read_dir(out.parent().unwrap())
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(&format!(".{name}.hexrobust-")))
-        .collect();
-    v.sort();
-    v
 }
 
 #[test]
