@@ -62,6 +62,18 @@ fn refused_with(o: &Output, needles: &[&str]) {
     assert!(!e.contains("panicked") && !e.contains("memory allocation"), "{e}");
 }
 
+/// Mounts a tmpfs of `size` (`64k`, say) on `dir`: a disk that fills. False where the
+/// tests cannot mount (not root), and the caller then skips, saying so.
+#[cfg(unix)]
+fn mount_tmpfs(dir: &Path, size: &str) -> bool {
+    Command::new("mount")
+        .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+        .arg(dir)
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
 /// [`refused_with`] one needle.
 fn refused(o: &Output, needle: &str) {
     refused_with(o, &[needle]);

@@ -2,7 +2,7 @@
 //! a full disk is an error with exit code 1; wrong input is refused with exit code 2,
 //! its message naming the file, the line or field, and the fix.
 
-use super::{hexrobust, refused_with, stderr, temp_dir};
+use super::{hexrobust, mount_tmpfs, refused_with, stderr, temp_dir};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
@@ -71,12 +71,7 @@ fn a_failed_write_to_standard_output_exits_1_naming_it() {
 /// Mounts a 64 KiB tmpfs on `dir` and fills it; false (said so) where it cannot mount.
 fn full_tmpfs(dir: &Path, test: &str) -> bool {
     std::fs::create_dir_all(dir).unwrap();
-    let mounted = Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
-        .arg(dir)
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
+    let mounted = mount_tmpfs(dir, "64k");
     if !mounted {
         eprintln!("SKIPPED {test}: cannot mount a tmpfs here (needs root)");
         return false;
@@ -580,12 +575,7 @@ fn a_full_disk_while_writing_figures_names_the_file_in_words() {
     let base = temp_dir("figures-full");
     std::fs::create_dir_all(&base).unwrap();
     for size in ["200k", "400k", "800k"] {
-        let mounted = Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
-            .arg(&base)
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success());
+        let mounted = mount_tmpfs(&base, size);
         if !mounted {
             eprintln!("SKIPPED a_full_disk_while_writing_figures_names_the_file_in_words: cannot mount a tmpfs here (needs root)");
             return;

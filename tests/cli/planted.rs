@@ -4,7 +4,7 @@
 //! as it was, succeeds or exits 2 naming the entry, and leaves `--out` holding a whole
 //! report: the old one or the new one.
 
-use super::{hexrobust, leftovers, mkfifo, stderr, stdout, temp_dir};
+use super::{hexrobust, leftovers, mkfifo, mount_tmpfs, stderr, stdout, temp_dir};
 use std::collections::BTreeMap;
 use std::os::unix::fs::symlink;
 use std::path::{Path, PathBuf};
@@ -539,12 +539,7 @@ fn a_mount_point_as_out_is_refused_before_the_work() {
     let base = temp_dir("mount");
     let mnt = base.join("mnt");
     std::fs::create_dir_all(&mnt).unwrap();
-    let mounted = Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=512m", "tmpfs"])
-        .arg(&mnt)
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
+    let mounted = mount_tmpfs(&mnt, "512m");
     if !mounted {
         eprintln!(
             "SKIPPED a_mount_point_as_out_is_refused_before_the_work: cannot mount a tmpfs here (needs root)"

@@ -2,7 +2,7 @@
 //! half report, let two runs lose each other's result, crash, hang, or run on a value
 //! that makes no sense. Every refusal exits with 2 and names the flag, file or field.
 
-use super::{hexrobust, hexrobust_env, leftovers, read_json, refused, stderr, stdout, temp_dir};
+use super::{hexrobust, hexrobust_env, leftovers, mount_tmpfs, read_json, refused, stderr, stdout, temp_dir};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -565,12 +565,7 @@ fn the_cpu_notice_prints_once_and_the_vulkan_loader_stays_quiet() {
 fn a_full_disk_is_an_error_naming_the_file() {
     let base = temp_dir("full");
     std::fs::create_dir_all(&base).unwrap();
-    let mounted = Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
-        .arg(&base)
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
+    let mounted = mount_tmpfs(&base, "64k");
     if !mounted {
         eprintln!("SKIPPED a_full_disk_is_an_error_naming_the_file: cannot mount a tmpfs here (needs root)");
         return;
