@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The README's Slurm job array (docs/slurm/) on a real one-node Slurm cluster on this
-# machine: installs Slurm and MUNGE if missing, starts munged, slurmctld and slurmd (as
-# root, with a private slurm.conf under $HEXROBUST_SLURM_DIR), submits a small study
+# The Slurm job array that docs/guide.md ("Shards") shows, docs/slurm/, on a real
+# one-node Slurm cluster on this machine: installs Slurm and MUNGE if missing, starts
+# munged, slurmctld and slurmd (as root, with a private slurm.conf under
+# $HEXROBUST_SLURM_DIR), submits a small study
 # with docs/slurm/submit.sh (4 shards, then the dependent merge), and checks that the
 # merged report equals an unsharded run's: instances.csv byte for byte, summary.json
 # but for its run record and created_utc. Stops the daemons it started; prints PASS or FAIL.
@@ -147,7 +148,7 @@ ln -s "$bin" "$base/bin/hexrobust"
 export PATH="$base/bin:$PATH"
 say "jobs run $bin"
 
-# --- the job array and its merge, as the README gives them
+# --- the job array and its merge, as docs/guide.md gives them
 work="$base/work"
 cd "$work"
 ids="$(STUDY="$study" SHARDS="$shards" INSTANCES="$instances" BACKEND=cpu \
