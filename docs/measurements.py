@@ -55,6 +55,9 @@ commands and the timings the docs gave before this page existed; `calibration` i
 the budget its defaults are meant to keep. Add `cargo build --release` unless --binary
 is given.
 
+Until the script has run on a commit, docs/measurements.md holds `placeholder_page()`:
+each section's heading and commands, no figures, so that the docs' links resolve.
+
 Standard library only.
 """
 
@@ -436,11 +439,9 @@ class Failure(Exception):
 def run_one(binary, cmd, cwd):
     """Run one command in `cwd`; its output, exit status, wall time and peak RSS (KiB)."""
     out_path, err_path = cwd / ".stdout", cwd / ".stderr"
-    env = dict(os.environ)
-    env.pop("SOURCE_DATE_EPOCH", None)
     with open(out_path, "wb") as out, open(err_path, "wb") as err:
         start = time.monotonic()
-        p = subprocess.Popen([str(binary)] + cmd.args, cwd=cwd, stdout=out, stderr=err, stdin=subprocess.DEVNULL, env=env)
+        p = subprocess.Popen([str(binary)] + cmd.args, cwd=cwd, stdout=out, stderr=err, stdin=subprocess.DEVNULL)
         while True:
             pid, status, usage = os.wait4(p.pid, os.WNOHANG)
             if pid:
