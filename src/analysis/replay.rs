@@ -13,7 +13,7 @@
 //! in its blocks of lanes ([`crate::kernel::run_instances`]); the lanes of a block do
 //! not interact and no fused multiply-add is used, so the replay's metrics are the
 //! batch's, bit for bit, for a batch run on the CPU backend (and on a GPU whose shader
-//! gives the CPU's bits, as lavapipe does; see the README's *Same answers*).
+//! gives the CPU's bits, as lavapipe does; see docs/guide.md, *Same answers*).
 //!
 //! ```
 //! use hexrobust::analysis::replay::{locate, replay, Which};

@@ -4,7 +4,7 @@
 //!
 //! Every statement paraphrases a module's documentation (`plant`, `sensor`,
 //! `controller::pi`, `controller::smc`, `trajectory`, `sim`, `metrics`) or the
-//! README's "The model" and "How the parameters were chosen"; every number is read
+//! docs/guide.md's "The model" and "How the parameters were chosen"; every number is read
 //! from the study or from the results.
 
 use super::page::{esc, value_text, CALIBRATION_BADGE};
@@ -57,7 +57,7 @@ fn eq(h: &mut String, text: &str) {
     let _ = writeln!(h, "<p class=\"eq\"><code>{}</code></p>", esc(text));
 }
 
-/// What a calibrated field sets, after the README's table of calibrations; `None` for
+/// What a calibrated field sets, after docs/guide.md's table of calibrations; `None` for
 /// a field it does not discuss.
 fn what_it_sets(field: &str) -> Option<&'static str> {
     Some(match field {

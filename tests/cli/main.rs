@@ -1925,18 +1925,18 @@ fn a_study_that_extends_another_validates_and_runs_from_another_directory() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
-/// The README's Slurm job array is `docs/slurm/` as it is: the files that
+/// The guide's Slurm job array is `docs/slurm/` as it is: the files that
 /// `tests/slurm/run.sh` submits to a real Slurm.
 #[test]
-fn the_readme_shows_the_slurm_scripts_as_they_are() {
+fn the_guide_shows_the_slurm_scripts_as_they_are() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let guide = std::fs::read_to_string(root.join("docs/guide.md")).unwrap();
     for f in ["submit.sh", "shards.sbatch", "merge.sbatch"] {
         let text = std::fs::read_to_string(root.join("docs/slurm").join(f)).unwrap();
         let shown = format!("`docs/slurm/{f}`:\n\n```sh\n{text}```\n");
         assert!(
-            readme.contains(&shown),
-            "README.md does not show docs/slurm/{f} as it is"
+            guide.contains(&shown),
+            "docs/guide.md does not show docs/slurm/{f} as it is"
         );
     }
 }

@@ -220,7 +220,7 @@ fn factor<'a>(o: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
         .unwrap_or_else(|| panic!("no factor {name} in {o}"))
 }
 
-/// The measurement behind the README's "What the sensitivity analysis finds": the
+/// The measurement behind docs/guide.md's "Sensitivity" (docs/measurements.md#sensitivity): the
 /// robustness study at N = 64 over its whole path (64 × 11 = 704 parameter points,
 /// 1408 runs: 98 s with the release build on 2 cores here, several times that in a
 /// debug build, so it is ignored by default; run it with

@@ -1,8 +1,8 @@
 //! The switching-gain study and its boxes (`studies/switching_gain_boxes/`), each
 //! run small through the real CLI: every run below saturation starts outside its band,
 //! no run above the sampled bound leaves its band, and a box with a bound close to
-//! what it needs (high friction) shows violations below it. The full-size runs (10^5
-//! of them over the boxes) are the README's.
+//! what it needs (high friction) shows violations below it. The full-path runs are in
+//! docs/measurements.md, section switching-gain.
 
 use super::{hexrobust, read_json, stderr, temp_dir};
 

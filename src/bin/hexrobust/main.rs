@@ -160,7 +160,7 @@ enum Command {
         #[arg(required_unless_present = "design", conflicts_with = "design")]
         study: Option<PathBuf>,
         /// Estimate the indices of a design and its outputs given as CSV (the layout:
-        /// README, "Sensitivity"), e.g. from SALib, instead of running a study.
+        /// docs/guide.md, "Sensitivity"), e.g. from SALib, instead of running a study.
         #[arg(long, value_name = "FILE.csv")]
         design: Option<PathBuf>,
         /// N, the base rows of the design (a power of two): N (k + 2) parameter points
