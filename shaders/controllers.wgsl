@@ -26,10 +26,37 @@ fn control(integral0: f32, w0: f32, xm: f32, vm: f32, x_d: f32, v_d: f32, a_d: f
     var u = 0.0;
     var s = 0.0;
     if (run.kind == CONTROLLER_PI) {
+        // pi.rs: PiGains::step, the firmware's form from run.pi_* (the leak's factors
+        // computed on the host by pi::leak_factors, as the CPU computes them)
         let e = x_d - xm;
-        let limit = 1.0 / run.i_per_m_s;
-        integral = min(max(integral + e * dt, -limit), limit);
+        var kept = integral;
+        var weight = dt;
+        if (run.pi_leak > 0.0) {
+            kept = run.pi_leak_rho * integral;
+            weight = run.pi_leak_weight;
+        }
+        let integrates = abs(e) >= run.pi_deadband;
+        var next = kept;
+        if (integrates) {
+            next = kept + e * weight;
+        }
+        if (run.pi_anti_windup == ANTI_WINDUP_CLAMP) {
+            let limit = 1.0 / run.i_per_m_s;
+            next = min(max(next, -limit), limit);
+        } else if (run.pi_anti_windup == ANTI_WINDUP_CONDITIONAL) {
+            let trial = run.p_per_m * e + run.i_per_m_s * next;
+            if (integrates && abs(trial) > 1.0 && trial * e > 0.0) {
+                next = kept;
+            }
+        } else {
+            let guard = WINDUP_GUARD_DUTY / run.i_per_m_s;
+            next = min(max(next, -guard), guard);
+        }
+        integral = next;
         u = run.p_per_m * e + run.i_per_m_s * integral;
+        if (abs(u) < run.pi_output_deadband) {
+            u = 0.0;
+        }
     } else {
         // the surface and the equivalent control that SMC and super-twisting share
         // (smc.rs: sliding_variable, equivalent_control)

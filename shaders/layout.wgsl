@@ -16,6 +16,15 @@ struct Run {
     switching: u32,     // SWITCHING_TANH or SWITCHING_SIGN
     p_per_m: f32,
     i_per_m_s: f32,
+    // the PI's firmware form: ANTI_WINDUP_CLAMP, _CONDITIONAL or _NONE; the integrator's
+    // deadband (m); its leak (1/s; 0: none) and the leak's factors over one period,
+    // rho and the error's weight (s); the output deadband (fraction of full duty)
+    pi_anti_windup: u32,
+    pi_deadband: f32,
+    pi_leak: f32,
+    pi_leak_rho: f32,
+    pi_leak_weight: f32,
+    pi_output_deadband: f32,
     lambda_p: f32,
     lambda_i: f32,
     eta: f32,

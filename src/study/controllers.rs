@@ -60,8 +60,8 @@ pub struct Gain {
     pub meaning: &'static str,
 }
 
-/// The numeric gains of `law` (its [`KeyKind::Gain`] keys), in the order reports list
-/// them.
+/// The numeric gains of `law` (its [`KeyKind::Gain`] and [`KeyKind::Fraction`] keys),
+/// in the order reports list them.
 pub fn gains(law: Law) -> Vec<Gain> {
     law.keys()
         .iter()
@@ -75,7 +75,13 @@ pub fn gains(law: Law) -> Vec<Gain> {
                 },
                 meaning: k.meaning,
             }),
-            KeyKind::Choice(_) => None,
+            // its upper bound is checked when each point's study is validated
+            KeyKind::Fraction => Some(Gain {
+                key: k.name,
+                sign: Sign::NonNegative,
+                meaning: k.meaning,
+            }),
+            KeyKind::Choice { .. } => None,
         })
         .collect()
 }
@@ -120,7 +126,15 @@ impl Values for Checked<'_> {
             .values
             .get(key)
             .and_then(|v| v.as_str())
-            .expect("checked by validate")
+            .unwrap_or_else(|| {
+                self.1
+                    .iter()
+                    .find_map(|k| match k.kind {
+                        KeyKind::Choice { default, .. } if k.name == key => default,
+                        _ => None,
+                    })
+                    .expect("checked by validate")
+            })
     }
 }
 
@@ -274,7 +288,7 @@ pub fn validate(
         }
         for key in keys {
             let Some(value) = c.values.get(key.name) else {
-                if key.default.is_some() {
+                if key.default.is_some() || matches!(key.kind, KeyKind::Choice { default: Some(_), .. }) {
                     continue;
                 }
                 ok = false;
@@ -315,7 +329,27 @@ pub fn validate(
                     }
                     Some(_) => {}
                 },
-                KeyKind::Choice(words) => {
+                KeyKind::Fraction => match c.gain(key.name) {
+                    None => {
+                        ok = false;
+                        push(
+                            field(key.name),
+                            format!("{value} is not a number"),
+                            format!("give the {} as a number", key.meaning),
+                        );
+                    }
+                    Some(v) if !v.is_finite() => ok = false,
+                    Some(v) if !(0.0..1.0).contains(&v) => {
+                        ok = false;
+                        push(
+                            field(key.name),
+                            format!("{v} is not a fraction of full duty in [0, 1)"),
+                            "give 0 (none) or a fraction below 1 (0.02 for 2 % of full duty)".into(),
+                        );
+                    }
+                    Some(_) => {}
+                },
+                KeyKind::Choice { words, .. } => {
                     if !value.as_str().is_some_and(|w| words.contains(&w)) {
                         ok = false;
                         let list = words

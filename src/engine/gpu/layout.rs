@@ -6,6 +6,7 @@
 
 use crate::kernel::metrics::Accumulator;
 use crate::kernel::{InstanceSpec, RunSpec};
+use crate::model::controller::pi::{self, AntiWindup};
 use crate::model::controller::{Controller, Switching};
 use crate::model::friction::Friction;
 use crate::model::sensor::Sensor;
@@ -21,6 +22,11 @@ pub const POSE_COORDS: usize = 6;
 pub const CONTROLLER_PI: u32 = 0;
 pub const CONTROLLER_SMC: u32 = 1;
 pub const CONTROLLER_SUPER_TWISTING: u32 = 2;
+
+/// `Run::pi_anti_windup`: the PI's anti-windup.
+pub const ANTI_WINDUP_CLAMP: u32 = 0;
+pub const ANTI_WINDUP_CONDITIONAL: u32 = 1;
+pub const ANTI_WINDUP_NONE: u32 = 2;
 
 /// `Run::switching`: the SMC's switching function.
 pub const SWITCHING_TANH: u32 = 0;
@@ -42,6 +48,17 @@ pub struct GpuRun {
     pub switching: u32,
     pub p_per_m: f32,
     pub i_per_m_s: f32,
+    /// The PI's firmware form ([`crate::model::controller::pi`]): its anti-windup
+    /// (`ANTI_WINDUP_*`), the integrator's deadband (m), its leak λ (1/s; 0: none) with
+    /// the leak's factors over one control period as [`pi::leak_factors`] gives them in
+    /// f32 (ρ, and the error's weight in s), and the output deadband (fraction of full
+    /// duty).
+    pub pi_anti_windup: u32,
+    pub pi_deadband: f32,
+    pub pi_leak: f32,
+    pub pi_leak_rho: f32,
+    pub pi_leak_weight: f32,
+    pub pi_output_deadband: f32,
     pub lambda_p: f32,
     pub lambda_i: f32,
     pub eta: f32,
@@ -224,6 +241,15 @@ impl GpuRun {
                 g.kind = CONTROLLER_PI;
                 g.p_per_m = p.p_per_m;
                 g.i_per_m_s = p.i_per_m_s;
+                g.pi_anti_windup = match p.anti_windup {
+                    AntiWindup::Clamp => ANTI_WINDUP_CLAMP,
+                    AntiWindup::Conditional => ANTI_WINDUP_CONDITIONAL,
+                    AntiWindup::Off => ANTI_WINDUP_NONE,
+                };
+                g.pi_deadband = p.deadband_m;
+                g.pi_leak = p.leak_per_s;
+                (g.pi_leak_rho, g.pi_leak_weight) = pi::leak_factors(p.leak_per_s, run.dt_s as f32);
+                g.pi_output_deadband = p.output_deadband;
             }
             Controller::Smc(s) => {
                 g.kind = CONTROLLER_SMC;
@@ -461,6 +487,12 @@ mod tests {
                 switching,
                 p_per_m,
                 i_per_m_s,
+                pi_anti_windup,
+                pi_deadband,
+                pi_leak,
+                pi_leak_rho,
+                pi_leak_weight,
+                pi_output_deadband,
                 lambda_p,
                 lambda_i,
                 eta,

@@ -9,8 +9,8 @@
 //! through naga).
 
 use crate::engine::gpu::layout::{
-    CONTROLLER_PI, CONTROLLER_SMC, CONTROLLER_SUPER_TWISTING, LEGS, POSE_COORDS, SWITCHING_SIGN,
-    SWITCHING_TANH,
+    ANTI_WINDUP_CLAMP, ANTI_WINDUP_CONDITIONAL, ANTI_WINDUP_NONE, CONTROLLER_PI, CONTROLLER_SMC,
+    CONTROLLER_SUPER_TWISTING, LEGS, POSE_COORDS, SWITCHING_SIGN, SWITCHING_TANH,
 };
 use crate::engine::gpu::WORKGROUP_SIZE;
 use crate::kernel::{FINITE_BOUND, NOT_REACHED, SETPOINT_LEG_FLOATS, SETPOINT_POSE, SETPOINT_STRIDE};
@@ -64,6 +64,15 @@ pub fn constants() -> Vec<(&'static str, Value)> {
         ("CONTROLLER_SUPER_TWISTING", U32(CONTROLLER_SUPER_TWISTING)),
         ("SWITCHING_TANH", U32(SWITCHING_TANH)),
         ("SWITCHING_SIGN", U32(SWITCHING_SIGN)),
+        ("ANTI_WINDUP_CLAMP", U32(ANTI_WINDUP_CLAMP)),
+        ("ANTI_WINDUP_CONDITIONAL", U32(ANTI_WINDUP_CONDITIONAL)),
+        ("ANTI_WINDUP_NONE", U32(ANTI_WINDUP_NONE)),
+        // the PI's integral guard without anti-windup (`PiGains::step` converts it the
+        // same way)
+        (
+            "WINDUP_GUARD_DUTY",
+            F32(crate::model::controller::pi::WINDUP_GUARD_DUTY as f32),
+        ),
         ("SETPOINT_STRIDE", u(SETPOINT_STRIDE)),
         ("SETPOINT_LEG_FLOATS", u(SETPOINT_LEG_FLOATS)),
         ("SETPOINT_POSE", u(SETPOINT_POSE)),

@@ -103,8 +103,14 @@ impl Law {
 pub enum KeyKind {
     /// A number ≥ 0 (`positive: false`) or > 0.
     Gain { positive: bool },
-    /// One of the listed words.
-    Choice(&'static [&'static str]),
+    /// A number in [0, 1): a fraction of full duty that must leave some duty above it.
+    Fraction,
+    /// One of the listed words, and the word the key takes when the study leaves it out
+    /// (`None`: the study must give it).
+    Choice {
+        words: &'static [&'static str],
+        default: Option<&'static str>,
+    },
 }
 
 /// One key of a law in a study file: its name (with its unit), what it holds, what it
@@ -114,14 +120,15 @@ pub struct Key {
     pub name: &'static str,
     pub kind: KeyKind,
     pub meaning: &'static str,
-    /// The value a [`KeyKind::Gain`] key takes when the study leaves it out; `None`:
-    /// the study must give it.
+    /// The value a [`KeyKind::Gain`] or [`KeyKind::Fraction`] key takes when the study
+    /// leaves it out; `None`: the study must give it (a [`KeyKind::Choice`] carries its
+    /// own default word).
     pub default: Option<f64>,
 }
 
 /// The validated values of a law's keys, as the study gives them.
 pub trait Values {
-    /// The number of a [`KeyKind::Gain`] key.
+    /// The number of a [`KeyKind::Gain`] or [`KeyKind::Fraction`] key.
     fn number(&self, key: &str) -> f64;
     /// The word of a [`KeyKind::Choice`] key.
     fn choice(&self, key: &str) -> &str;

@@ -146,7 +146,10 @@ pub const KEYS: &[Key] = &[
     },
     Key {
         name: "switching",
-        kind: KeyKind::Choice(&["tanh", "sign"]),
+        kind: KeyKind::Choice {
+            words: &["tanh", "sign"],
+            default: None,
+        },
         meaning: "switching function: \"tanh\" (boundary layer) or \"sign\"",
         default: None,
     },
