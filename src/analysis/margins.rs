@@ -480,13 +480,16 @@ impl Linearisation {
     }
 }
 
-/// The gains of `K(z) = a_v H_v(z) + a_x + a_i T z/(z − 1)` (duty per m/s, per m,
-/// per m·s).
+/// The gains of `K(z) = a_v H_v(z) + a_x + a_i c z/(z − ρ)` (duty per m/s, per m,
+/// per m·s), with the integrator's leak λ: `(ρ, c)` its factors over a period
+/// ([`crate::model::controller::pi::leak_factors`]), `(1, T)` without a leak.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LinearLaw {
     pub a_v: f64,
     pub a_x: f64,
     pub a_i: f64,
+    /// The integrator's leak λ (1/s; 0: a pure integrator).
+    pub leak_per_s: f64,
     pub linearisation: Linearisation,
 }
 
@@ -501,10 +504,15 @@ impl LinearLaw {
                 ((m.m * lp - m.b - coulomb) / m.f_max, (m.m * li - m.k) / m.f_max)
             };
         match c {
+            // The PI's deadbands are nonlinear, and its anti-windup acts only in
+            // saturation: the linear loop is the law outside the deadbands and inside
+            // the limits, where every form is P e + I ∫e. The leak moves the
+            // integrator's pole from 1 to e^{−λT}, which the loop keeps.
             Controller::Pi(g) => LinearLaw {
                 a_v: 0.0,
                 a_x: g.p_per_m,
                 a_i: g.i_per_m_s,
+                leak_per_s: g.leak_per_s,
                 linearisation: Linearisation::WholeLaw,
             },
             Controller::Smc(p) => {
@@ -516,6 +524,7 @@ impl LinearLaw {
                             a_v: ev + g,
                             a_x: ex + g * p.lambda_p,
                             a_i: g * p.lambda_i,
+                            leak_per_s: 0.0,
                             linearisation: Linearisation::WholeLaw,
                         }
                     }
@@ -523,6 +532,7 @@ impl LinearLaw {
                         a_v: ev,
                         a_x: ex,
                         a_i: 0.0,
+                        leak_per_s: 0.0,
                         linearisation: Linearisation::EquivalentControlOnly,
                     },
                 }
@@ -533,6 +543,7 @@ impl LinearLaw {
                     a_v: ev,
                     a_x: ex,
                     a_i: 0.0,
+                    leak_per_s: 0.0,
                     linearisation: Linearisation::EquivalentControlOnly,
                 }
             }
@@ -540,10 +551,11 @@ impl LinearLaw {
     }
 
     /// `K(z)` with the velocity filter `α` and period `dt_s`. A factor enters the
-    /// denominator only for a term that is there (`z − β` for `a_v ≠ 0`, `z − 1` for
+    /// denominator only for a term that is there (`z − β` for `a_v ≠ 0`, `z − ρ` for
     /// `a_i ≠ 0`), so the loop has no pole that the law does not.
     pub fn transfer(&self, alpha: f64, dt_s: f64) -> Rational {
         let beta = 1.0 - alpha;
+        let (rho, weight) = crate::model::controller::pi::leak_factors(self.leak_per_s, dt_s);
         let one = Poly::constant(1.0);
         let dv = if self.a_v != 0.0 {
             Poly::root_factor(beta)
@@ -551,13 +563,13 @@ impl LinearLaw {
             one.clone()
         };
         let di = if self.a_i != 0.0 {
-            Poly::root_factor(1.0)
+            Poly::root_factor(rho)
         } else {
             one.clone()
         };
-        // a_v α (z − 1)/T, a_i T z
+        // a_v α (z − 1)/T, a_i c z
         let nv = Poly(vec![-self.a_v * alpha / dt_s, self.a_v * alpha / dt_s]);
-        let ni = Poly(vec![0.0, self.a_i * dt_s]);
+        let ni = Poly(vec![0.0, self.a_i * weight]);
         let mut num = dv.mul(&di).scale(self.a_x);
         if self.a_v != 0.0 {
             num = num.add(&nv.mul(&di));
@@ -1472,6 +1484,70 @@ mod tests {
         }
     }
 
+    /// The PI's firmware form in the linear loop: the leak moves the integrator's pole
+    /// to `e^{−λT}` and weights the error by `(1 − e^{−λT})/λ` (the loop's gain at
+    /// z = 1, the integrator's DC gain, is `a_i/λ` instead of infinite), and λ = 0
+    /// gives the pure integrator's transfer exactly; the deadbands and the anti-windup,
+    /// which act only inside the deadbands or in saturation, leave the linear loop —
+    /// and so the margins — as they were.
+    #[test]
+    fn the_pi_leak_moves_the_integrator_pole_and_the_deadbands_do_not_enter() {
+        use crate::model::controller::pi::AntiWindup;
+        let plain = PiGains::<f64>::from_mm(0.04, 0.02);
+        let alpha = 0.17;
+        let k0 = LinearLaw::of(&Controller::Pi(plain)).transfer(alpha, T);
+        assert_eq!(k0.den.0, vec![-1.0, 1.0]);
+        let lambda = 3.0;
+        let leaky = PiGains {
+            leak_per_s: lambda,
+            ..plain
+        };
+        let k = LinearLaw::of(&Controller::Pi(leaky)).transfer(alpha, T);
+        let rho = (-lambda * T).exp();
+        assert!((k.den.0[0] + rho).abs() < 1e-15 && k.den.0[1] == 1.0, "{k:?}");
+        // K(1) = P + I c/(1 − ρ) = P + I/λ
+        let at_one = k.num.0.iter().sum::<f64>() / k.den.0.iter().sum::<f64>();
+        let want = plain.p_per_m + plain.i_per_m_s / lambda;
+        assert!((at_one - want).abs() < 1e-9 * want, "{at_one} vs {want}");
+        let plant = paper_actuator();
+        for form in [
+            PiGains {
+                deadband_m: 0.3e-3,
+                ..plain
+            },
+            PiGains {
+                output_deadband: 0.02,
+                ..plain
+            },
+            PiGains {
+                anti_windup: AntiWindup::Conditional,
+                ..plain
+            },
+            PiGains {
+                anti_windup: AntiWindup::Off,
+                ..plain
+            },
+        ] {
+            let a = LegLoop::new(&Controller::Pi(plain), &plant, alpha, T).analyse();
+            let b = LegLoop::new(&Controller::Pi(form), &plant, alpha, T).analyse();
+            assert_eq!(a, b, "{form:?}");
+        }
+        // a leak slower than the loop changes the margins little, and only a little
+        let a = LegLoop::new(&Controller::Pi(plain), &plant, alpha, T).analyse();
+        let b = LegLoop::new(
+            &Controller::Pi(PiGains {
+                leak_per_s: 0.1,
+                ..plain
+            }),
+            &plant,
+            alpha,
+            T,
+        )
+        .analyse();
+        assert_ne!(a, b);
+        eprintln!("paper PI: {a:?}\nwith a 0.1 /s leak: {b:?}");
+    }
+
     fn paper_controllers() -> Vec<Controller<f64>> {
         let model = paper_actuator();
         vec![
@@ -1515,7 +1591,12 @@ mod tests {
     #[test]
     fn the_linear_law_is_the_implemented_one() {
         let sensor = Sensor::<f64>::new(48, 0.2032, 30.0, T);
-        for c in paper_controllers() {
+        // and the PI with a leak fast enough to show within the 400 samples (1/λ = 50 ms)
+        let leaky = Controller::Pi(PiGains {
+            leak_per_s: 20.0,
+            ..PiGains::from_mm(0.04, 0.02)
+        });
+        for c in paper_controllers().into_iter().chain([leaky]) {
             let c = match c {
                 Controller::Smc(p) if p.switching == Switching::Sign => {
                     Controller::Smc(SmcParams { eta: 0.0, ..p })
@@ -1693,6 +1774,7 @@ mod tests {
             a_v,
             a_x: p,
             a_i: i,
+            leak_per_s: 0.0,
             linearisation: Linearisation::WholeLaw,
         };
         let alpha = 1.0 - (-2.0 * PI * filter_hz * T).exp();

@@ -511,6 +511,91 @@ mod tests {
         );
     }
 
+    /// The PI's firmware keys are optional: left out, the law is the clamped one with
+    /// no deadband or leak; given, they reach the law in SI. A negative deadband or
+    /// leak, an output deadband outside [0, 1) and an unknown anti-windup word are
+    /// refused by name, the last listing the words it takes.
+    #[test]
+    fn the_pi_firmware_keys_are_optional_and_checked() {
+        use crate::model::controller::pi::AntiWindup;
+        use crate::model::controller::PiGains;
+        let raw = parse(
+            "[controllers.pi]\np_per_mm = 0.04\ni_per_mm_s = 0.02\n\
+             [controllers.fw]\nlaw = \"pi\"\np_per_mm = 0.04\ni_per_mm_s = 0.02\nanti_windup = \"conditional\"\n\
+             integrator_deadband_mm = 0.25\nintegral_leak_per_s = 0.5\noutput_deadband = 0.02\n\
+             [controllers.open]\nlaw = \"pi\"\np_per_mm = 0.04\ni_per_mm_s = 0.02\nanti_windup = \"none\"\n",
+        );
+        let mut problems = Vec::new();
+        let c = validate(&raw, model(), &mut problems);
+        assert!(problems.is_empty(), "{problems:?}");
+        let gains: Vec<PiGains<f64>> = c
+            .iter()
+            .map(|c| match c.controller {
+                Controller::Pi(g) => g,
+                _ => panic!("pi"),
+            })
+            .collect();
+        assert_eq!(gains[0], PiGains::from_mm(0.04, 0.02));
+        assert_eq!(gains[1].anti_windup, AntiWindup::Conditional);
+        assert!((gains[1].deadband_m - 0.25e-3).abs() < 1e-18);
+        assert_eq!((gains[1].leak_per_s, gains[1].output_deadband), (0.5, 0.02));
+        assert_eq!(gains[2].anti_windup, AntiWindup::Off);
+
+        let raw = parse(
+            "[controllers.pi]\np_per_mm = 0.04\ni_per_mm_s = 0.02\nanti_windup = \"back_calculation\"\n\
+             integrator_deadband_mm = -0.1\nintegral_leak_per_s = -1.0\noutput_deadband = 1.0\n\
+             [controllers.b]\nlaw = \"pi\"\np_per_mm = 0.04\ni_per_mm_s = 0.02\noutput_deadband = -0.01\nanti_windup = 1\n",
+        );
+        let mut problems = Vec::new();
+        assert!(validate(&raw, model(), &mut problems).is_empty());
+        let said = |field: &str, what: &str, fix: &str| {
+            problems
+                .iter()
+                .any(|p| p.field == field && p.reason.contains(what) && p.fix.contains(fix))
+        };
+        for (field, what, fix) in [
+            (
+                "controllers.pi.anti_windup",
+                "\"back_calculation\" is not one of \"clamp\" or \"conditional\" or \"none\"",
+                "give the anti-windup",
+            ),
+            (
+                "controllers.pi.integrator_deadband_mm",
+                "-0.1 must not be negative",
+                "give 0",
+            ),
+            (
+                "controllers.pi.integral_leak_per_s",
+                "-1 must not be negative",
+                "give 0",
+            ),
+            (
+                "controllers.pi.output_deadband",
+                "1 is not a fraction of full duty in [0, 1)",
+                "a fraction below 1",
+            ),
+            (
+                "controllers.b.output_deadband",
+                "-0.01 is not a fraction of full duty in [0, 1)",
+                "give 0 (none)",
+            ),
+            (
+                "controllers.b.anti_windup",
+                "1 is not one of",
+                "give the anti-windup",
+            ),
+        ] {
+            assert!(said(field, what, fix), "{field}: {what}: {problems:?}");
+        }
+        // the SMC's switching stays required
+        let raw = parse(
+            "[controllers.smc]\nlambda_p_per_s = 0.4\nlambda_i_per_s2 = 0.02\neta = 0.3\nphi_mm_s = 20.0\n",
+        );
+        let mut problems = Vec::new();
+        assert!(validate(&raw, model(), &mut problems).is_empty());
+        assert_eq!(problems[0].field, "controllers.smc.switching");
+    }
+
     #[test]
     fn round_trips_through_toml_in_order() {
         let raw = parse("[controllers.b]\nlaw = \"pi\"\np_per_mm = 1.0\ni_per_mm_s = 2.0\n[controllers.a]\nlaw = \"pi\"\np_per_mm = 1.0\ni_per_mm_s = 2.0\n");
