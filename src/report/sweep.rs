@@ -156,6 +156,9 @@ fn gain_unit(field: &str) -> &'static str {
         "lambda_i_per_s2" => "1/s²",
         "k1_per_sqrt_m_s" => "duty per √(m/s)",
         "k2_per_s" => "duty per s",
+        "integrator_deadband_mm" => "mm",
+        "integral_leak_per_s" => "1/s",
+        "output_deadband" => "fraction of full duty",
         other => super::montecarlo::unit(other),
     }
 }

@@ -162,6 +162,11 @@ hold_end_s = 0.5
 [controllers.pi]                       # the vendor's PI on each leg (law = "pi" by the table's name)
 p_per_mm = 0.04                        # duty per mm of error
 i_per_mm_s = 0.02                      # duty per mm s of integrated error
+# The firmware's form (optional; these are the defaults, the law as the paper is run):
+# anti_windup = "clamp"                # or "conditional" (no integration while saturated further), "none"
+# integrator_deadband_mm = 0.0         # no integration while |error| is below it
+# integral_leak_per_s = 0.0            # leaky integrator: d(integral)/dt = e - leak * integral
+# output_deadband = 0.0                # a command below this fraction of full duty is sent as 0
 
 [controllers.smc]                      # sliding mode control on each leg
 lambda_p_per_s = 400.0                 # s = e' + lambda_p e + lambda_i integral(e)
@@ -316,6 +321,47 @@ mod tests {
         }
         for k in ["base_joints_mm", "platform_joints_mm", "csv"] {
             assert!(t.contains(&format!("\n# {k} = ")), "{k}");
+        }
+    }
+
+    /// The PI's firmware keys are in the template, commented out at their defaults:
+    /// uncommented, the study's PI is the one without them.
+    #[test]
+    fn the_templates_pi_firmware_keys_are_the_defaults() {
+        let t = template("mine");
+        let keys = [
+            "anti_windup",
+            "integrator_deadband_mm",
+            "integral_leak_per_s",
+            "output_deadband",
+        ];
+        let mut given = 0;
+        let uncommented: String = t
+            .lines()
+            .map(|line| match line.strip_prefix("# ") {
+                Some(rest) if keys.iter().any(|k| rest.starts_with(&format!("{k} ="))) => {
+                    given += 1;
+                    format!("{rest}\n")
+                }
+                _ => format!("{line}\n"),
+            })
+            .collect();
+        assert_eq!(given, keys.len());
+        let pi = |s: &Study| {
+            s.controllers
+                .iter()
+                .find(|c| c.name == "pi")
+                .map(|c| c.controller)
+                .unwrap()
+        };
+        let a = Study::parse(&t, Path::new("mine.toml")).unwrap();
+        let b = Study::parse(&uncommented, Path::new("mine.toml")).unwrap();
+        assert_eq!(pi(&a), pi(&b));
+        for k in keys {
+            assert!(
+                crate::model::controller::pi::KEYS.iter().any(|key| key.name == k),
+                "{k}"
+            );
         }
     }
 

@@ -1167,6 +1167,43 @@ fn four_shards_merged_equal_the_unsharded_run() {
     }
 }
 
+/// A study with a PI under a firmware form (`tests/fixtures/pi_firmware.toml`) runs
+/// it beside the paper's PI: the report describes the form, the summary lists the
+/// controller, and its runs differ from the plain PI's on the same platforms.
+#[test]
+fn a_pi_with_a_firmware_form_runs_and_is_described() {
+    let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pi_firmware.toml");
+    let out = temp_dir("pi-firmware");
+    let o = run_ok(&[
+        "run",
+        study.to_str().unwrap(),
+        "--duration-s",
+        "0.5",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(stdout(&o).contains("pi_fw (PI)"), "{}", stdout(&o));
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    for want in [
+        "conditional integration",
+        "λ = 0.5 /s",
+        "|e_c| &lt; 0.1 mm",
+        "|d| &lt; 0.01",
+    ] {
+        assert!(html.contains(want), "{want} not in the report");
+    }
+    let s = read_json(&out.join("summary.json"));
+    let mean = |name: &str| {
+        controller(&s, name)["metrics"]["mean_abs_error_sum_mm"]["mean"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_ne!(mean("pi"), mean("pi_fw"));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 /// A Monte Carlo study of three named controllers (the paper's PI and SMC and a PI
 /// with doubled gains, `tests/fixtures/three_controllers.toml`): every instance runs
 /// under all three, `instances.csv` keys its rows by name, the summary has the three

@@ -677,3 +677,24 @@ fn the_working_directory_keeps_its_identity() {
     assert_whole(&base);
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// The PI's firmware keys are checked like every gain: `validate` and `run` refuse a
+/// word that is not an anti-windup (listing those that are), a negative deadband or
+/// leak and an output deadband of full duty, each by its field with its fix, exit 2.
+#[test]
+fn the_pi_firmware_keys_are_refused_naming_field_and_fix() {
+    let path = "studies/invalid/pi_firmware_form.toml";
+    for cmd in ["validate", "run"] {
+        let o = hexrobust(&[cmd, path]);
+        refused_with(
+            &o,
+            &[
+                &format!("error: {path}: "),
+                "field `controllers.pi.anti_windup`: \"back_calculation\" is not one of \"clamp\" or \"conditional\" or \"none\" (fix: give the anti-windup",
+                "field `controllers.pi.integrator_deadband_mm`: -0.1 must not be negative (fix: give 0 or a positive value)",
+                "field `controllers.pi.integral_leak_per_s`: -0.5 must not be negative (fix: give 0 or a positive value)",
+                "field `controllers.pi.output_deadband`: 1 is not a fraction of full duty in [0, 1) (fix: give 0 (none) or a fraction below 1",
+            ],
+        );
+    }
+}

@@ -691,8 +691,13 @@ fn probe_fk_matches_rust() {
 }
 
 /// The control law of each run kind (PI, SMC with tanh, SMC with sign, super-twisting
-/// from `w = 0`, both surface laws with a nominal Coulomb term) on measured states around the set-point, on the surface and far from
-/// it, and at the PI integral's clamp.
+/// from `w = 0`, both surface laws with a nominal Coulomb term, the PI under each
+/// firmware form and all of them together) on measured states around the set-point, on
+/// the surface and far from it, at the PI integral's clamp, and at the firmware form's
+/// edges (the integrator's deadband, the integral where conditional integration
+/// switches, the guard without anti-windup). Bit for bit: the forms add only compares,
+/// products and sums in the CPU's order, and the leak's factors reach the shader as the
+/// CPU computes them.
 ///
 /// `p_est` reaches the law as the kernel forms it, `payload_nominal × load per kg`.
 #[test]
@@ -742,8 +747,35 @@ fn control_probes(name: &str, loaded: bool) {
     if let Controller::SuperTwisting(c) = &mut st_coulomb.controller {
         c.coulomb = coulomb;
     }
+    // the PI under each firmware form, and all of them at once: a deadband and an
+    // output deadband that the records' errors and commands straddle (0.3 mm, 2 % of
+    // full duty), a leak fast enough to change the integral's low bits every sample
+    let pi_form = |f: &dyn Fn(&mut crate::model::controller::PiGains<f64>)| {
+        let mut r = pi.clone();
+        if let Controller::Pi(g) = &mut r.controller {
+            f(g);
+        }
+        r
+    };
+    use crate::model::controller::pi::AntiWindup;
+    let pi_forms = [
+        pi_form(&|g| g.anti_windup = AntiWindup::Conditional),
+        pi_form(&|g| g.anti_windup = AntiWindup::Off),
+        pi_form(&|g| g.deadband_m = 0.3e-3),
+        pi_form(&|g| g.leak_per_s = 0.7),
+        pi_form(&|g| g.output_deadband = 0.02),
+        pi_form(&|g| {
+            g.anti_windup = AntiWindup::Conditional;
+            g.deadband_m = 0.3e-3;
+            g.leak_per_s = 25.0;
+            g.output_deadband = 0.02;
+        }),
+    ];
     let mut w = Words(11);
-    for run in [pi, smc, sign, st, smc_coulomb, st_coulomb] {
+    for run in [pi.clone(), smc, sign, st, smc_coulomb, st_coulomb]
+        .into_iter()
+        .chain(pi_forms)
+    {
         let c: crate::model::controller::Controller<f32> = run.controller.cast();
         let dt = run.dt_s as f32;
         let mut recs: Vec<[u32; 8]> = Vec::new();
@@ -777,6 +809,25 @@ fn control_probes(name: &str, loaded: bool) {
                 for d in [-1e-3f32, 0.0, 1e-3] {
                     rec([k * limit, 0.05 + d, 0.0, 0.05, 0.0, 0.0, 0.0, dt]);
                     rec([k * 2.0 * limit, 0.05 + d, 0.0, 0.05, 0.0, 0.0, 0.0, dt]);
+                }
+            }
+            // the firmware's edges: errors at and beside the integrator's deadband, the
+            // integral where the command saturates (conditional integration's switch)
+            // with errors of both signs, and at the guard of no anti-windup
+            let guard = crate::model::controller::pi::WINDUP_GUARD_DUTY as f32 / g.i_per_m_s;
+            for k in [-1.0f32, 1.0] {
+                for e in [
+                    g.deadband_m,
+                    g.deadband_m.next_up(),
+                    g.deadband_m.next_down(),
+                    2e-3,
+                    3e-2,
+                ] {
+                    let stop = (1.0 - g.p_per_m * e) / g.i_per_m_s;
+                    for integral in [0.0, k * stop, k * stop.next_up(), k * 0.9 * stop, k * guard] {
+                        rec([integral, 0.05 - k * e, 0.0, 0.05, 0.0, 0.0, 0.0, dt]);
+                        rec([integral, 0.05 + k * e, 0.0, 0.05, 0.0, 0.0, 0.0, dt]);
+                    }
                 }
             }
         }

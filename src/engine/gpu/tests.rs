@@ -1109,3 +1109,139 @@ fn second_parity_tier_holds_for_backends_that_round_differently() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// The paper's PI run under each firmware form the study may give it, and all of them
+/// at once (a deadband of 0.1 mm, two sensor counts; an output deadband of 1 % of full
+/// duty; a leak with the time constant 2 s; conditional integration and none).
+fn pi_form_runs(study: &Study) -> Vec<(&'static str, RunSpec)> {
+    use crate::model::controller::pi::AntiWindup;
+    use crate::model::controller::{Controller, PiGains};
+    let base = test_specs::run_spec(study, Law::Pi);
+    let form = |label, f: &dyn Fn(&mut PiGains<f64>)| {
+        let mut run = base.clone();
+        if let Controller::Pi(g) = &mut run.controller {
+            f(g);
+        }
+        (label, run)
+    };
+    vec![
+        form("conditional", &|g| g.anti_windup = AntiWindup::Conditional),
+        form("no anti-windup", &|g| g.anti_windup = AntiWindup::Off),
+        form("integrator deadband", &|g| g.deadband_m = 0.1e-3),
+        form("leak", &|g| g.leak_per_s = 0.5),
+        form("output deadband", &|g| g.output_deadband = 0.01),
+        form("all", &|g| {
+            g.anti_windup = AntiWindup::Conditional;
+            g.deadband_m = 0.1e-3;
+            g.leak_per_s = 0.5;
+            g.output_deadband = 0.01;
+        }),
+    ]
+}
+
+/// The instances of the PI form tests: the paper's platform jittered by ±20 %, half
+/// of them overloaded to 8 times the payload so that the command saturates (where the
+/// anti-windup forms part).
+fn pi_form_instances(study: &Study, n: u32) -> Vec<InstanceSpec> {
+    let nominal = study.nominal_instance();
+    (0..n)
+        .map(|i| {
+            let inst = nominal.jittered(13, i, 0.2);
+            if i % 2 == 1 {
+                InstanceSpec {
+                    payload_kg: inst.payload_kg * 8.0,
+                    ..inst
+                }
+            } else {
+                inst
+            }
+        })
+        .collect()
+}
+
+/// The GPU against the CPU's f32 kernel under each firmware form of the PI, on 48
+/// instances of the paper's platform (with its friction) jittered by ±20 %, half of
+/// them overloaded so that the command saturates, over the first 3 s.
+///
+/// Tolerance: **bit for bit**, the first tier's. The forms add to the law only
+/// compares, products and sums written in the CPU's order, and the leak's factors
+/// `ρ, c` reach the shader through the run struct as `pi::leak_factors` computes them
+/// in f32 on the host — the very function and arithmetic of the CPU's step — so no
+/// elementary function is evaluated by the shader for them. On an adapter that fuses
+/// or reassociates, [`tier1_gpu`] skips this test and
+/// `the_pi_forms_stay_within_the_second_tier_budget` covers the forms for the second
+/// tier. Each form must change the run against the default form (the test exercises
+/// what it compares).
+#[test]
+fn gpu_matches_the_cpu_f32_path_under_each_pi_form() {
+    let Some(gpu) = tier1_gpu("gpu_matches_the_cpu_f32_path_under_each_pi_form") else {
+        return;
+    };
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(3000);
+    let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+    let instances = pi_form_instances(&study, 48);
+    let default = test_specs::run_spec(&study, Law::Pi);
+    let plain = crate::kernel::run_instances::<f32, 48>(&default, &instances, &sp, &packed);
+    for (label, run) in pi_form_runs(&study) {
+        let cpu = crate::kernel::run_instances::<f32, 48>(&run, &instances, &sp, &packed);
+        let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, instances.len()).unwrap();
+        let g: Vec<RunMetrics> = engine
+            .run_batch(&instances, &run)
+            .unwrap()
+            .iter()
+            .map(|a| a.finish(&run))
+            .collect();
+        let changed = cpu.iter().zip(&plain).filter(|(a, b)| a != b).count();
+        eprintln!(
+            "PI, {label}: {changed} of {} instances differ from the default form",
+            cpu.len()
+        );
+        assert!(changed > 0, "PI, {label}: the form changed nothing");
+        assert_bit_identical(&format!("PI, {label}"), &g, &cpu);
+    }
+}
+
+/// The second tier's premise for the PI's firmware forms: the CPU's f32 kernel stays
+/// within [`F32_VS_F64_PER_INSTANCE`] of the f64 reference, per instance, on the
+/// metrics the tier compares per instance (mean power, mean accumulated error, RMS z
+/// and x pose errors), on 64 instances made as for
+/// `gpu_matches_the_cpu_f32_path_under_each_pi_form`.
+/// With it, [`tier2`]'s triangle argument bounds any f32 adapter against the CPU by
+/// twice that; the deadbands' switches are where a rounding could part the paths,
+/// and the bound holds across them. No GPU needed.
+#[test]
+fn the_pi_forms_stay_within_the_second_tier_budget() {
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(3000);
+    let instances = pi_form_instances(&study, 64);
+    let p32 = crate::kernel::pack_setpoints::<f32>(&sp);
+    let p64 = crate::kernel::pack_setpoints::<f64>(&sp);
+    type Get = fn(&RunMetrics) -> f64;
+    let metrics: [(&str, Get); 4] = [
+        ("mean_power_w", |m| m.mean_power_w),
+        ("mean_abs_error_sum_mm", |m| m.mean_abs_error_sum_mm),
+        ("rms_pose_error.z_mm", |m| m.rms_pose_error.z_mm),
+        ("rms_pose_error.x_mm", |m| m.rms_pose_error.x_mm),
+    ];
+    let mut failures = Vec::new();
+    for (label, run) in pi_form_runs(&study) {
+        let a = crate::kernel::run_instances::<f32, 48>(&run, &instances, &sp, &p32);
+        let b = crate::kernel::run_instances::<f64, 48>(&run, &instances, &sp, &p64);
+        for (name, get) in &metrics {
+            let (mut worst, mut at) = (0.0f64, 0);
+            for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+                let d = (get(x) - get(y)).abs() / get(y).abs().max(1e-9);
+                if d > worst {
+                    (worst, at) = (d, i);
+                }
+            }
+            eprintln!("PI, {label} {name}: worst f32 vs f64 {worst:.2e} (instance {at})");
+            if worst > F32_VS_F64_PER_INSTANCE {
+                failures.push(format!("PI, {label} {name}: instance {at}: {worst:.2e}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
