@@ -1110,9 +1110,10 @@ fn second_parity_tier_holds_for_backends_that_round_differently() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
-/// The paper's PI run under each firmware form the study may give it, and all of them
-/// at once (a deadband of 0.1 mm, two sensor counts; an output deadband of 1 % of full
-/// duty; a leak with the time constant 2 s; conditional integration and none).
+/// The paper's PI run by itself (the default form) and under each firmware form the
+/// study may give it, and all of them at once (a deadband of 0.1 mm, two sensor
+/// counts; an output deadband of 1 % of full duty; a leak with the time constant 2 s;
+/// conditional integration and none).
 fn pi_form_runs(study: &Study) -> Vec<(&'static str, RunSpec)> {
     use crate::model::controller::pi::AntiWindup;
     use crate::model::controller::{Controller, PiGains};
@@ -1125,6 +1126,7 @@ fn pi_form_runs(study: &Study) -> Vec<(&'static str, RunSpec)> {
         (label, run)
     };
     vec![
+        form("default", &|_| {}),
         form("conditional", &|g| g.anti_windup = AntiWindup::Conditional),
         form("no anti-windup", &|g| g.anti_windup = AntiWindup::Off),
         form("integrator deadband", &|g| g.deadband_m = 0.1e-3),
@@ -1139,29 +1141,36 @@ fn pi_form_runs(study: &Study) -> Vec<(&'static str, RunSpec)> {
     ]
 }
 
-/// The instances of the PI form tests: the paper's platform jittered by ±20 %, half
-/// of them overloaded to 8 times the payload so that the command saturates (where the
-/// anti-windup forms part).
+/// The instances of the PI form tests: the paper's platform (with its friction)
+/// jittered by ±20 %; of every three, one as it is, one on back-drivable screws under
+/// a payload of 11 to 56 times the paper's (holding it takes most of full duty, so the
+/// moves saturate the command and then reverse: where the anti-windup forms part), and
+/// one under 40 times the payload on back-drivable screws, more than full duty holds,
+/// so that its legs sag with the command saturated.
 fn pi_form_instances(study: &Study, n: u32) -> Vec<InstanceSpec> {
     let nominal = study.nominal_instance();
+    let [_, (_, drivable)] = parity_frictions();
     (0..n)
         .map(|i| {
             let inst = nominal.jittered(13, i, 0.2);
-            if i % 2 == 1 {
-                InstanceSpec {
-                    payload_kg: inst.payload_kg * 8.0,
-                    ..inst
-                }
-            } else {
-                inst
+            let loaded = |factor: f64| InstanceSpec {
+                payload_kg: inst.payload_kg * factor,
+                ..with_friction(&inst, drivable, |_| true)
+            };
+            match i % 3 {
+                0 => inst,
+                1 => loaded(10.0 + i as f64),
+                _ => loaded(40.0),
             }
         })
         .collect()
 }
 
-/// The GPU against the CPU's f32 kernel under each firmware form of the PI, on 48
-/// instances of the paper's platform (with its friction) jittered by ±20 %, half of
-/// them overloaded so that the command saturates, over the first 3 s.
+/// The GPU against the CPU's f32 kernel under each firmware form of the PI
+/// ([`pi_form_runs`]) on 48 instances ([`pi_form_instances`]: the paper's platform
+/// jittered, two of every three overloaded), over the first 9 s: the first moves and
+/// the reversals after them, where the integral a form has wound up shows (without
+/// anti-windup the excess over the clamp acts only once the error reverses).
 ///
 /// Tolerance: **bit for bit**, the first tier's. The forms add to the law only
 /// compares, products and sums written in the CPU's order, and the leak's factors
@@ -1179,12 +1188,19 @@ fn gpu_matches_the_cpu_f32_path_under_each_pi_form() {
     };
     let gpu = Arc::new(gpu);
     let study = paper();
-    let sp = study.setpoints().unwrap().truncated(3000);
+    let sp = study.setpoints().unwrap().truncated(9000);
     let packed = crate::kernel::pack_setpoints::<f32>(&sp);
     let instances = pi_form_instances(&study, 48);
-    let default = test_specs::run_spec(&study, Law::Pi);
-    let plain = crate::kernel::run_instances::<f32, 48>(&default, &instances, &sp, &packed);
-    for (label, run) in pi_form_runs(&study) {
+    let runs = pi_form_runs(&study);
+    let plain = crate::kernel::run_instances::<f32, 48>(&runs[0].1, &instances, &sp, &packed);
+    let saturated: f64 = plain
+        .iter()
+        .flat_map(|m| m.legs.iter().map(|l| l.saturated_fraction))
+        .sum::<f64>()
+        / (6 * plain.len()) as f64;
+    eprintln!("PI: saturated {:.1} % of the samples", 100.0 * saturated);
+    assert!(saturated > 0.0);
+    for (label, run) in runs {
         let cpu = crate::kernel::run_instances::<f32, 48>(&run, &instances, &sp, &packed);
         let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, instances.len()).unwrap();
         let g: Vec<RunMetrics> = engine
@@ -1198,7 +1214,10 @@ fn gpu_matches_the_cpu_f32_path_under_each_pi_form() {
             "PI, {label}: {changed} of {} instances differ from the default form",
             cpu.len()
         );
-        assert!(changed > 0, "PI, {label}: the form changed nothing");
+        assert!(
+            (changed > 0) == (label != "default"),
+            "PI, {label}: {changed} instances changed"
+        );
         assert_bit_identical(&format!("PI, {label}"), &g, &cpu);
     }
 }
