@@ -60,8 +60,8 @@ pub struct Gain {
     pub meaning: &'static str,
 }
 
-/// The numeric gains of `law` (its [`KeyKind::Gain`] keys), in the order reports list
-/// them.
+/// The numeric gains of `law` (its [`KeyKind::Gain`] and [`KeyKind::Fraction`] keys),
+/// in the order reports list them.
 pub fn gains(law: Law) -> Vec<Gain> {
     law.keys()
         .iter()
@@ -75,7 +75,13 @@ pub fn gains(law: Law) -> Vec<Gain> {
                 },
                 meaning: k.meaning,
             }),
-            KeyKind::Choice(_) => None,
+            // its upper bound is checked when each point's study is validated
+            KeyKind::Fraction => Some(Gain {
+                key: k.name,
+                sign: Sign::NonNegative,
+                meaning: k.meaning,
+            }),
+            KeyKind::Choice { .. } => None,
         })
         .collect()
 }
@@ -120,7 +126,15 @@ impl Values for Checked<'_> {
             .values
             .get(key)
             .and_then(|v| v.as_str())
-            .expect("checked by validate")
+            .unwrap_or_else(|| {
+                self.1
+                    .iter()
+                    .find_map(|k| match k.kind {
+                        KeyKind::Choice { default, .. } if k.name == key => default,
+                        _ => None,
+                    })
+                    .expect("checked by validate")
+            })
     }
 }
 
@@ -274,7 +288,7 @@ pub fn validate(
         }
         for key in keys {
             let Some(value) = c.values.get(key.name) else {
-                if key.default.is_some() {
+                if key.default.is_some() || matches!(key.kind, KeyKind::Choice { default: Some(_), .. }) {
                     continue;
                 }
                 ok = false;
@@ -315,7 +329,27 @@ pub fn validate(
                     }
                     Some(_) => {}
                 },
-                KeyKind::Choice(words) => {
+                KeyKind::Fraction => match c.gain(key.name) {
+                    None => {
+                        ok = false;
+                        push(
+                            field(key.name),
+                            format!("{value} is not a number"),
+                            format!("give the {} as a number", key.meaning),
+                        );
+                    }
+                    Some(v) if !v.is_finite() => ok = false,
+                    Some(v) if !(0.0..1.0).contains(&v) => {
+                        ok = false;
+                        push(
+                            field(key.name),
+                            format!("{v} is not a fraction of full duty in [0, 1)"),
+                            "give 0 (none) or a fraction below 1 (0.02 for 2 % of full duty)".into(),
+                        );
+                    }
+                    Some(_) => {}
+                },
+                KeyKind::Choice { words, .. } => {
                     if !value.as_str().is_some_and(|w| words.contains(&w)) {
                         ok = false;
                         let list = words
@@ -475,6 +509,91 @@ mod tests {
             said("controllers.pi.coulomb_model_n", "not a key of the pi law"),
             "{problems:?}"
         );
+    }
+
+    /// The PI's firmware keys are optional: left out, the law is the clamped one with
+    /// no deadband or leak; given, they reach the law in SI. A negative deadband or
+    /// leak, an output deadband outside [0, 1) and an unknown anti-windup word are
+    /// refused by name, the last listing the words it takes.
+    #[test]
+    fn the_pi_firmware_keys_are_optional_and_checked() {
+        use crate::model::controller::pi::AntiWindup;
+        use crate::model::controller::PiGains;
+        let raw = parse(
+            "[controllers.pi]\np_per_mm = 0.04\ni_per_mm_s = 0.02\n\
+             [controllers.fw]\nlaw = \"pi\"\np_per_mm = 0.04\ni_per_mm_s = 0.02\nanti_windup = \"conditional\"\n\
+             integrator_deadband_mm = 0.25\nintegral_leak_per_s = 0.5\noutput_deadband = 0.02\n\
+             [controllers.open]\nlaw = \"pi\"\np_per_mm = 0.04\ni_per_mm_s = 0.02\nanti_windup = \"none\"\n",
+        );
+        let mut problems = Vec::new();
+        let c = validate(&raw, model(), &mut problems);
+        assert!(problems.is_empty(), "{problems:?}");
+        let gains: Vec<PiGains<f64>> = c
+            .iter()
+            .map(|c| match c.controller {
+                Controller::Pi(g) => g,
+                _ => panic!("pi"),
+            })
+            .collect();
+        assert_eq!(gains[0], PiGains::from_mm(0.04, 0.02));
+        assert_eq!(gains[1].anti_windup, AntiWindup::Conditional);
+        assert!((gains[1].deadband_m - 0.25e-3).abs() < 1e-18);
+        assert_eq!((gains[1].leak_per_s, gains[1].output_deadband), (0.5, 0.02));
+        assert_eq!(gains[2].anti_windup, AntiWindup::Off);
+
+        let raw = parse(
+            "[controllers.pi]\np_per_mm = 0.04\ni_per_mm_s = 0.02\nanti_windup = \"back_calculation\"\n\
+             integrator_deadband_mm = -0.1\nintegral_leak_per_s = -1.0\noutput_deadband = 1.0\n\
+             [controllers.b]\nlaw = \"pi\"\np_per_mm = 0.04\ni_per_mm_s = 0.02\noutput_deadband = -0.01\nanti_windup = 1\n",
+        );
+        let mut problems = Vec::new();
+        assert!(validate(&raw, model(), &mut problems).is_empty());
+        let said = |field: &str, what: &str, fix: &str| {
+            problems
+                .iter()
+                .any(|p| p.field == field && p.reason.contains(what) && p.fix.contains(fix))
+        };
+        for (field, what, fix) in [
+            (
+                "controllers.pi.anti_windup",
+                "\"back_calculation\" is not one of \"clamp\" or \"conditional\" or \"none\"",
+                "give the anti-windup",
+            ),
+            (
+                "controllers.pi.integrator_deadband_mm",
+                "-0.1 must not be negative",
+                "give 0",
+            ),
+            (
+                "controllers.pi.integral_leak_per_s",
+                "-1 must not be negative",
+                "give 0",
+            ),
+            (
+                "controllers.pi.output_deadband",
+                "1 is not a fraction of full duty in [0, 1)",
+                "a fraction below 1",
+            ),
+            (
+                "controllers.b.output_deadband",
+                "-0.01 is not a fraction of full duty in [0, 1)",
+                "give 0 (none)",
+            ),
+            (
+                "controllers.b.anti_windup",
+                "1 is not one of",
+                "give the anti-windup",
+            ),
+        ] {
+            assert!(said(field, what, fix), "{field}: {what}: {problems:?}");
+        }
+        // the SMC's switching stays required
+        let raw = parse(
+            "[controllers.smc]\nlambda_p_per_s = 0.4\nlambda_i_per_s2 = 0.02\neta = 0.3\nphi_mm_s = 20.0\n",
+        );
+        let mut problems = Vec::new();
+        assert!(validate(&raw, model(), &mut problems).is_empty());
+        assert_eq!(problems[0].field, "controllers.smc.switching");
     }
 
     #[test]
