@@ -32,17 +32,26 @@ struct FrictionAdvance {
     v: f32,
     in_contact: u32,
     contacts: u32,
+    current: f32,
 }
 
-// plant::advance_with_friction for a leg with friction, from (x, v, contact) over one
-// control period from t0 with the duty held: the motor force F_max d on the motor side,
+// plant::Drive::effective_duty: the duty past the PWM deadband, sgn(d) max(|d| − δ, 0) / (1 − δ).
+fn effective_duty(lp: Leg, d: f32) -> f32 {
+    let m = max(abs(d) - lp.deadband, 0.0) * lp.deadband_gain;
+    return select(m, -m, d < 0.0);
+}
+
+// plant::advance_with_friction for a leg with friction, from (x, v, contact) and the
+// motor's current cur0 over one control period from t0 with the effective duty de held:
+// the motor force F_max i on the motor side (i the electrical lag's average over each
+// substep, plant::Drive::lag_substep; de itself without a lag),
 // the leg load and the disturbance (at the RK4 stage times, by rotating its phasor) on
 // the rod side, each substep by friction_substep, then the end-stops. A leg stuck on a
 // stop keeps its contact (plant::held_on_stop), so pressing it harder later counts no
 // new arrival.
-fn advance_with_friction(lp: Leg, x0: f32, v0: f32, contact0: u32, duty: f32, load: f32, t0: f32, h: f32,
-    substeps: u32, stroke: f32) -> FrictionAdvance {
-    let fm = lp.f_max * duty;
+fn advance_with_friction(lp: Leg, x0: f32, v0: f32, contact0: u32, de: f32, cur0: f32, load: f32, t0: f32,
+    h: f32, substeps: u32, stroke: f32) -> FrictionAdvance {
+    var cur = cur0;
     var x = x0;
     var v = v0;
     var contact = contact0;
@@ -58,6 +67,9 @@ fn advance_with_friction(lp: Leg, x0: f32, v0: f32, contact0: u32, duty: f32, lo
         sn = sn1 * lp.rot_c + cs1 * lp.rot_s;
         cs = cs1 * lp.rot_c - sn1 * lp.rot_s;
         let d1 = lp.amp * sn;
+        let gap = cur - de;
+        let fm = lp.f_max * (de + gap * lp.lag_gain);
+        cur = de + gap * lp.lag_decay;
         let e = friction_substep(lp, x, v, fm, load + d0, load + dm, load + d1, h);
         x = e.x;
         v = e.y;
@@ -78,7 +90,7 @@ fn advance_with_friction(lp: Leg, x0: f32, v0: f32, contact0: u32, duty: f32, lo
         }
         contact = select(0u, 1u, touching);
     }
-    return FrictionAdvance(x, v, contact, contacts);
+    return FrictionAdvance(x, v, contact, contacts, cur);
 }
 
 @compute @workgroup_size(WORKGROUP_SIZE)
@@ -106,7 +118,19 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (inst.noise > 0.0) {
                 noise = inst.noise * normal(run.seed, inst.index, i, k);
             }
-            let x_true = st.legs[i].x;
+            let load_per_kg = setpoints[row + SETPOINT_LEG_FLOATS * i + 3u];
+            if (lp.half_gap != 0.0) {
+                // backlash: the flank the thread load at this sample presses the nut on
+                let sc = sin_cos_k(lp.omega * (f32(k) * dt) + lp.phase);
+                let fl = inst.payload * load_per_kg + lp.amp * sc.x - lp.k * st.legs[i].x;
+                if (fl > 0.0) {
+                    st.legs[i].flank = 1.0;
+                } else if (fl < 0.0) {
+                    st.legs[i].flank = -1.0;
+                }
+            }
+            // the rod's extension: what the sensor and every error read
+            let x_true = st.legs[i].x + lp.half_gap * st.legs[i].flank;
             let xm = sensor_read(x_true, noise, run.stroke, run.max_count);
             let raw = (xm - st.legs[i].x_prev) / dt;
             let vm = st.legs[i].v_est + run.alpha * (raw - st.legs[i].v_est);
@@ -116,7 +140,6 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             let x_d = setpoints[row + SETPOINT_LEG_FLOATS * i];
             let v_d = setpoints[row + SETPOINT_LEG_FLOATS * i + 1u];
             let a_d = setpoints[row + SETPOINT_LEG_FLOATS * i + 2u];
-            let load_per_kg = setpoints[row + SETPOINT_LEG_FLOATS * i + 3u];
             let p_est = inst.payload_nominal * load_per_kg;
             let cmd = control(st.legs[i].integral, st.legs[i].w, xm, vm, x_d, v_d, a_d, p_est, dt);
             st.legs[i].integral = cmd.integral;
@@ -175,7 +198,7 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             acc.frames += 1u;
             var goal: array<f32, LEGS>;
             for (var i = 0u; i < LEGS; i++) {
-                goal[i] = run.stroke_min + st.legs[i].x;
+                goal[i] = run.stroke_min + (st.legs[i].x + inst.legs[i].half_gap * st.legs[i].flank);
             }
             let fk = fk_fixed(goal, st.guess);
             let a = fk.pose;
@@ -209,12 +232,17 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
                 var x = st.legs[i].x;
                 var v = st.legs[i].v;
                 var contact = st.legs[i].in_contact;
+                var cur = st.legs[i].current;
+                let de = effective_duty(lp, duty[i]);
                 if (!FRICTION || friction_is_none(lp)) {
-                    let drive = lp.f_max * duty[i] + load;
                     let sc = sin_cos_k(lp.omega * t0 + lp.phase);
                     var sn = sc.x;
                     var cs = sc.y;
                     for (var j = 0u; j < run.substeps; j++) {
+                        // the substep's motor force: the electrical lag's average over it
+                        let gap = cur - de;
+                        let drive = lp.f_max * (de + gap * lp.lag_gain) + load;
+                        cur = de + gap * lp.lag_decay;
                         let f0 = drive + lp.amp * sn;
                         let sn1 = sn * lp.rot_c + cs * lp.rot_s;
                         let cs1 = cs * lp.rot_c - sn * lp.rot_s;
@@ -248,16 +276,18 @@ fn simulate(@builtin(global_invocation_id) gid: vec3<u32>) {
                         contact = select(0u, 1u, touching);
                     }
                 } else {
-                    let r = advance_with_friction(lp, x, v, contact, duty[i], load, t0, h, run.substeps,
+                    let r = advance_with_friction(lp, x, v, contact, de, cur, load, t0, h, run.substeps,
                         run.stroke);
                     x = r.x;
                     v = r.v;
                     contact = r.in_contact;
+                    cur = r.current;
                     acc.contacts[i] += r.contacts;
                 }
                 st.legs[i].x = x;
                 st.legs[i].v = v;
                 st.legs[i].in_contact = contact;
+                st.legs[i].current = cur;
                 finite = finite && abs(x) < FINITE_BOUND && abs(v) < run.runaway;
             }
             if (!finite) {

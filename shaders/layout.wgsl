@@ -68,13 +68,20 @@ struct Leg {
     rot_s: f32,
     // the actuator's friction as friction::Friction::<f32>::new gives it: F_c, F_s − F_c,
     // 1/v_s, the screw's losses per newton of load 1/η_f − 1 and 1 − η_b (all zero but
-    // inv_vs: no friction); the pad makes the leg 16 words
+    // inv_vs: no friction)
     f_c: f32,
     f_sc: f32,
     inv_vs: f32,
     c_drive: f32,
     c_back: f32,
-    pad: f32,
+    // the drive as plant::Drive::<f32>::new gives it: the PWM deadband δ and 1/(1 − δ),
+    // the electrical lag's exp(−h/τ) and substep-average weight (both 0: no lag), half
+    // the backlash (m); the leg is 20 words
+    deadband: f32,
+    deadband_gain: f32,
+    lag_decay: f32,
+    lag_gain: f32,
+    half_gap: f32,
 }
 
 struct Instance {
@@ -95,6 +102,10 @@ struct LegState {
     prev_duty: f32,
     // the super-twisting integrator (duty; 0 under the other laws)
     w: f32,
+    // the motor's current as a fraction of full duty (the electrical lag's state)
+    current: f32,
+    // the flank the nut rests on, ±1 (backlash's state)
+    flank: f32,
 }
 
 struct State {

@@ -224,11 +224,12 @@ fn probe_control_with_state(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 // A leg for the friction probes from 14 words at b: (m, b, k, f_max, amp, omega, phase,
-// rot_c, rot_s, f_c, f_sc, inv_vs, c_drive, c_back); power_max is not used there
+// rot_c, rot_s, f_c, f_sc, inv_vs, c_drive, c_back); power_max is not used there, and the
+// drive is the instantaneous one without deadband or backlash
 fn in_leg(b: u32) -> Leg {
     return Leg(in_f(b), in_f(b + 1u), in_f(b + 2u), in_f(b + 3u), 0.0, in_f(b + 4u), in_f(b + 5u),
         in_f(b + 6u), in_f(b + 7u), in_f(b + 8u), in_f(b + 9u), in_f(b + 10u), in_f(b + 11u), in_f(b + 12u),
-        in_f(b + 13u), 0.0);
+        in_f(b + 13u), 0.0, 1.0, 0.0, 0.0, 0.0);
 }
 
 // One friction substep: the leg (14 words), then (x, v, fm, l0, lm, l1, h) -> (x, v)
@@ -254,7 +255,7 @@ fn probe_advance_with_friction(@builtin(global_invocation_id) gid: vec3<u32>) {
     let substeps = probe_in[b + 21u];
     let h = in_f(b + 20u) / f32(substeps);
     let r = advance_with_friction(in_leg(b), in_f(b + 14u), in_f(b + 15u), probe_in[b + 16u], in_f(b + 17u),
-        in_f(b + 18u), in_f(b + 19u), h, substeps, in_f(b + 22u));
+        0.0, in_f(b + 18u), in_f(b + 19u), h, substeps, in_f(b + 22u));
     out_f(4u * n, r.x);
     out_f(4u * n + 1u, r.v);
     probe_out[4u * n + 2u] = r.in_contact;

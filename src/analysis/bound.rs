@@ -413,6 +413,12 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
                 // the bound is on the force p̃: power, the disturbance's frequency and
                 // phase (|w| ≤ A whatever they are) and the sensor's noise do not enter it
                 ActuatorPowerMax | DisturbanceFrequency | DisturbancePhase | SensorNoise => {}
+                // a position error at t = 0 is a reaching phase, which the bound's
+                // reaching allowance (a velocity error) does not cover
+                InitialLegOffset => {}
+                // the drive's elements are not in the bound's plant: a study that has
+                // them gets a bound for the plant without them
+                ActuatorPwmDeadband | ActuatorElectricalTimeConstant | ActuatorBacklash => {}
             }
         }
     }

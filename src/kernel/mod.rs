@@ -34,7 +34,7 @@ use crate::model::friction::{self, EventLanes, Friction, FrictionLanes, Friction
 use crate::model::geometry::{Geometry, Joints};
 use crate::model::kinematics::{self, FkOptions, Pose};
 use crate::model::linalg::solve6;
-use crate::model::plant::{self, Actuator, Disturbance};
+use crate::model::plant::{self, Actuator, Disturbance, Drive, DriveParams};
 use crate::model::real::{Phase, Real};
 use crate::model::rng;
 use crate::model::sensor::{Sensor, SensorState};
@@ -53,6 +53,12 @@ pub struct LegSpec {
     /// The actuator's dry friction and its screw's efficiencies
     /// ([`FrictionParams::none`]: the frictionless plant).
     pub friction: FrictionParams,
+    /// The leg's extension at t = 0 minus its first set-point (m; 0: the run starts
+    /// on the set-point). See [`RunSpec::initial_leg`].
+    pub initial_offset_m: f64,
+    /// The PWM deadband, the motor's electrical lag and the screw's backlash
+    /// ([`DriveParams::none`]: none of them).
+    pub drive: DriveParams,
 }
 
 /// One platform instance: what may differ from one instance to the next.
@@ -262,18 +268,35 @@ impl RunSpec {
 }
 
 impl RunSpec {
-    /// Leg `i`'s initial state at precision `T`: `(x, v, x_prev, v_est)`. The leg is
-    /// on its first set-point and moves at `v_d + initial_velocity_error`; the sensor
-    /// has been tracking it, so its filter holds that velocity and its previous
-    /// reading is of the position one period earlier. (At rest, as the paper's path
-    /// starts, this is `x_d`, 0, the reading of `x_d`, 0.) Computed in f64 and rounded
-    /// once, the same on every backend.
-    pub fn initial_leg<T: Real>(&self, sensor: &Sensor<T>, sp: &Setpoints, i: usize) -> (T, T, T, T) {
-        let x0 = sp.x_d[0][i];
+    /// Leg `i`'s initial state at precision `T`: `(x, v, x_prev, v_est)`. The leg
+    /// stands `offset_m` from its first set-point ([`LegSpec::initial_offset_m`]; 0:
+    /// on it) and moves at `v_d + initial_velocity_error`; the sensor has been
+    /// tracking it, so its filter holds that velocity and its previous reading is of
+    /// the position one period earlier (an offset leg at rest reads the offset
+    /// position twice: no velocity kick). (At rest on the set-point, as the paper's
+    /// path starts, this is `x_d`, 0, the reading of `x_d`, 0.) Computed in f64 and
+    /// rounded once, the same on every backend.
+    ///
+    /// These are the rod's: with backlash the screw side stands `(g/2) σ` behind it,
+    /// σ the flank that the thread load at t = 0 presses the nut on ([`Drive::flank`];
+    /// `+1` for no load). Returns `(x, v, x_prev, v_est, σ)`, `x` the screw side's.
+    pub fn initial_leg<T: Real>(
+        &self,
+        sensor: &Sensor<T>,
+        sp: &Setpoints,
+        inst: &InstanceSpec,
+        i: usize,
+    ) -> (T, T, T, T, T) {
+        let leg = &inst.legs[i];
+        let x0 = sp.x_d[0][i] + leg.initial_offset_m;
         let v0 = sp.v_d[0][i] + self.initial_velocity_error_m_s;
-        let x = T::c(x0);
+        let load = inst.payload_kg * sp.load_per_kg[0][i]
+            + leg.disturbance_amplitude_n * leg.disturbance_phase_rad.sin()
+            - leg.actuator.k * x0;
+        let flank = Drive::<f64>::flank(load, 1.0);
+        let x = T::c(x0 - leg.drive.backlash_m / 2.0 * flank);
         let x_prev = sensor.read(T::c(x0 - v0 * self.dt_s), T::zero());
-        (x, T::c(v0), x_prev, T::c(v0))
+        (x, T::c(v0), x_prev, T::c(v0), T::c(flank))
     }
 }
 
@@ -309,6 +332,13 @@ pub struct Block<T: Real, const N: usize> {
     /// Lanes without any friction (they step as the frictionless plant).
     friction_none: [bool; N],
     friction_any: bool,
+    // the drive ([`Drive`]) by lane, and whether any lane has backlash
+    deadband: [T; N],
+    deadband_gain: [T; N],
+    lag_decay: [T; N],
+    lag_gain: [T; N],
+    half_gap: [T; N],
+    backlash_any: bool,
     payload: [T; N],
     payload_nominal: [T; N],
     noise: [T; N],
@@ -319,6 +349,11 @@ pub struct Block<T: Real, const N: usize> {
     x: [T; N],
     v: [T; N],
     in_contact: [bool; N],
+    /// The motor's current as a fraction of full duty (the electrical lag's state; the
+    /// effective duty itself without a lag).
+    current: [T; N],
+    /// The flank the nut rests on, ±1 (backlash's state).
+    flank: [T; N],
     // the sensors' filter memory ([`SensorState`]), one array per field
     x_prev: [T; N],
     v_est: [T; N],
@@ -387,8 +422,9 @@ impl<T: Real, const N: usize> Block<T, N> {
             run.velocity_cutoff_hz,
             run.dt_s,
         );
-        let init: [(T, T, T, T); 6] = std::array::from_fn(|i| run.initial_leg(&sensor, sp, i));
-        let x: [T; N] = std::array::from_fn(|j| init[j % 6].0);
+        let init: [(T, T, T, T, T); N] = std::array::from_fn(|j| run.initial_leg(&sensor, sp, inst(j), j % 6));
+        let drv: [Drive<T>; N] = std::array::from_fn(|j| Drive::new(&leg(j).drive, 2.0 * half_substep));
+        let x: [T; N] = std::array::from_fn(|j| init[j].0);
         let zero = [T::zero(); N];
         let lane = |f: &dyn Fn(usize) -> f64| -> [T; N] { std::array::from_fn(|j| T::c(f(j))) };
         let fric: [Friction<T>; N] = std::array::from_fn(|j| Friction::new(&leg(j).friction));
@@ -418,6 +454,12 @@ impl<T: Real, const N: usize> Block<T, N> {
             fr: FrictionLanes::from_fn(|j| fric[j]),
             friction_none: fric.map(|f| f.is_none()),
             friction_any: fric.iter().any(|f| !f.is_none()),
+            deadband: drv.map(|d| d.deadband),
+            deadband_gain: drv.map(|d| d.deadband_gain),
+            lag_decay: drv.map(|d| d.lag_decay),
+            lag_gain: drv.map(|d| d.lag_gain),
+            half_gap: drv.map(|d| d.half_gap),
+            backlash_any: drv.iter().any(|d| d.half_gap != T::zero()),
             payload: lane(&|j| inst(j).payload_kg),
             payload_nominal: lane(&|j| inst(j).payload_nominal_kg),
             noise: lane(&|j| inst(j).noise_counts),
@@ -428,10 +470,12 @@ impl<T: Real, const N: usize> Block<T, N> {
                 rng::hash_prefix(run.seed, inst(j).index, 2 * (j % 6) as u32 + 1)
             }),
             x,
-            v: std::array::from_fn(|j| init[j % 6].1),
+            v: std::array::from_fn(|j| init[j].1),
             in_contact: [false; N],
-            x_prev: std::array::from_fn(|j| init[j % 6].2),
-            v_est: std::array::from_fn(|j| init[j % 6].3),
+            current: zero,
+            flank: std::array::from_fn(|j| init[j].4),
+            x_prev: std::array::from_fn(|j| init[j].2),
+            v_est: std::array::from_fn(|j| init[j].3),
             ctrl: [ControllerState::default(); N],
             prev_duty: zero,
             alive: [true; N],
@@ -528,6 +572,16 @@ impl<T: Real, const N: usize> Block<T, N> {
                 T::zero()
             };
         }
+        if self.backlash_any {
+            // the flank the thread load at this sample presses the nut on, the load as
+            // the plant's at the period's start (payload, disturbance, spring)
+            let t = T::c(k as f64) * self.dt;
+            for j in 0..N {
+                let (sn, _) = (self.omega[j] * t + self.phase[j]).sin_cos_k();
+                let fl = self.payload[j] * load[j] + self.amp[j] * sn - self.k[j] * self.x[j];
+                self.flank[j] = Drive::flank(fl, self.flank[j]);
+            }
+        }
         T::profile_phase(Phase::SensorControl);
         // the true state's sliding variable, for the bound check (PI: unused)
         let (lp, li) = self.controller.surface_gains();
@@ -537,7 +591,9 @@ impl<T: Real, const N: usize> Block<T, N> {
                 x_prev: self.x_prev[j],
                 v_est: self.v_est[j],
             };
-            let (xm, vm) = self.sensor.sample(&mut st, self.x[j], noise[j]);
+            // the rod's extension: what the sensor and every error read
+            let xr = self.x[j] + self.half_gap[j] * self.flank[j];
+            let (xm, vm) = self.sensor.sample(&mut st, xr, noise[j]);
             self.x_prev[j] = st.x_prev;
             self.v_est[j] = st.v_est;
             let obs = Observation {
@@ -551,12 +607,12 @@ impl<T: Real, const N: usize> Block<T, N> {
             let cmd = law.step(&mut self.ctrl[j], &obs, self.dt);
             snap.meas[j] = xm;
             snap.v_est[j] = vm;
-            snap.e[j] = self.x[j] - x_d[j];
+            snap.e[j] = xr - x_d[j];
             snap.duty[j] = cmd.duty;
             snap.unsaturated[j] = cmd.unsaturated;
             snap.power[j] = cmd.duty.abs() * self.power_max[j];
             snap.s[j] = cmd.s;
-            snap.s_true[j] = ((self.v[j] - v_d[j]) + lp * (self.x[j] - x_d[j])) + li * self.ctrl[j].integral;
+            snap.s_true[j] = ((self.v[j] - v_d[j]) + lp * (xr - x_d[j])) + li * self.ctrl[j].integral;
         }
     }
 
@@ -632,7 +688,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             if !self.alive[6 * l] {
                 continue;
             }
-            let lengths: [T; 6] = std::array::from_fn(|i| self.joints.stroke_min + self.x[6 * l + i]);
+            let lengths: [T; 6] = std::array::from_fn(|i| self.joints.stroke_min + self.rod(6 * l + i));
             let acc = &mut self.acc[l];
             acc.frames += 1;
             match fk_fixed(
@@ -672,23 +728,25 @@ impl<T: Real, const N: usize> Block<T, N> {
     fn advance(&mut self, k: usize) {
         let t0 = T::c(k as f64) * self.dt;
         let h = self.dt / T::c(self.substeps as f64);
-        let mut drive = [T::zero(); N];
+        let mut load = [T::zero(); N];
+        let mut de = [T::zero(); N];
         let mut sn = [T::zero(); N];
         let mut cs = [T::zero(); N];
         for j in 0..N {
-            let load = self.payload[j] * self.load_per_kg[j];
-            drive[j] = self.f_max[j] * self.last.duty[j] + load;
+            load[j] = self.payload[j] * self.load_per_kg[j];
+            de[j] = self.drive(j).effective_duty(self.last.duty[j]);
             (sn[j], cs[j]) = (self.omega[j] * t0 + self.phase[j]).sin_cos_k();
         }
         let stroke = self.sensor.stroke;
         if self.friction_any {
-            self.advance_with_friction(h, &drive, sn, cs, stroke);
+            self.advance_with_friction(h, &load, &de, sn, cs, stroke);
             self.check_divergence();
             return;
         }
         // The state in locals for the substeps, and the contact test with `&` rather
         // than `&&` (no short circuit, so no branch): the lane loop vectorises.
         let (mut xs, mut vs, mut in_contact, mut contacts) = (self.x, self.v, self.in_contact, self.contacts);
+        let mut cur = self.current;
         for _ in 0..self.substeps {
             for j in 0..N {
                 let act = Actuator {
@@ -697,11 +755,16 @@ impl<T: Real, const N: usize> Block<T, N> {
                     k: self.k[j],
                     f_max: self.f_max[j],
                 };
-                let f0 = drive[j] + self.amp[j] * sn[j];
+                // the substep's motor force: the lag's average over it (the effective
+                // duty itself without a lag)
+                let (avg, end) = self.drive(j).lag_substep(de[j], cur[j]);
+                cur[j] = end;
+                let drive = self.f_max[j] * avg + load[j];
+                let f0 = drive + self.amp[j] * sn[j];
                 (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
-                let fm = drive[j] + self.amp[j] * sn[j];
+                let fm = drive + self.amp[j] * sn[j];
                 (sn[j], cs[j]) = plant::rotate(sn[j], cs[j], self.rot_c[j], self.rot_s[j]);
-                let f1 = drive[j] + self.amp[j] * sn[j];
+                let f1 = drive + self.amp[j] * sn[j];
                 let (x, v) = plant::rk4_step(&act, xs[j], vs[j], f0, fm, f1, h);
                 let (x, v, touching) = plant::end_stops(x, v, stroke);
                 xs[j] = x;
@@ -711,7 +774,26 @@ impl<T: Real, const N: usize> Block<T, N> {
             }
         }
         (self.x, self.v, self.in_contact, self.contacts) = (xs, vs, in_contact, contacts);
+        self.current = cur;
         self.check_divergence();
+    }
+
+    /// Lane `j`'s drive.
+    #[inline(always)]
+    fn drive(&self, j: usize) -> Drive<T> {
+        Drive {
+            deadband: self.deadband[j],
+            deadband_gain: self.deadband_gain[j],
+            lag_decay: self.lag_decay[j],
+            lag_gain: self.lag_gain[j],
+            half_gap: self.half_gap[j],
+        }
+    }
+
+    /// Lane `j`'s rod extension (m): the screw side's plus `(g/2) σ` of backlash.
+    #[inline(always)]
+    fn rod(&self, j: usize) -> T {
+        self.x[j] + self.half_gap[j] * self.flank[j]
     }
 
     /// Lane `j`'s friction.
@@ -737,15 +819,26 @@ impl<T: Real, const N: usize> Block<T, N> {
     /// lockstep was measured slower: an event substep seldom holds more than a few of
     /// them; gathered, one group of eight usually holds them all.)
     #[inline(always)]
-    fn advance_with_friction(&mut self, h: T, drive: &[T; N], mut sn: [T; N], mut cs: [T; N], stroke: T) {
-        let mut fm = [T::zero(); N];
-        let mut load = [T::zero(); N];
-        for j in 0..N {
-            load[j] = self.payload[j] * self.load_per_kg[j];
-            fm[j] = self.f_max[j] * self.last.duty[j];
-        }
+    fn advance_with_friction(
+        &mut self,
+        h: T,
+        load: &[T; N],
+        de: &[T; N],
+        mut sn: [T; N],
+        mut cs: [T; N],
+        stroke: T,
+    ) {
         let (mut xs, mut vs, mut in_contact, mut contacts) = (self.x, self.v, self.in_contact, self.contacts);
+        let mut cur = self.current;
         for _ in 0..self.substeps {
+            // the substep's motor force: the lag's average over it (the effective duty
+            // itself without a lag)
+            let mut fm = [T::zero(); N];
+            for j in 0..N {
+                let (avg, end) = self.drive(j).lag_substep(de[j], cur[j]);
+                cur[j] = end;
+                fm[j] = self.f_max[j] * avg;
+            }
             let mut d = [[T::zero(); N]; 3];
             let mut xn = [T::zero(); N];
             let mut vn = [T::zero(); N];
@@ -806,7 +899,7 @@ impl<T: Real, const N: usize> Block<T, N> {
                     };
                     let l = [load[j] + d[0][j], load[j] + d[1][j], load[j] + d[2][j]];
                     if self.friction_none[j] {
-                        let dr = drive[j];
+                        let dr = fm[j] + load[j];
                         (xn[j], vn[j]) =
                             plant::rk4_step(&act, xs[j], vs[j], dr + d[0][j], dr + d[1][j], dr + d[2][j], h);
                     } else if T::PROFILED {
@@ -848,6 +941,7 @@ impl<T: Real, const N: usize> Block<T, N> {
             }
         }
         (self.x, self.v, self.in_contact, self.contacts) = (xs, vs, in_contact, contacts);
+        self.current = cur;
     }
 
     /// The event substeps of the `queued` lanes `slots[..queued]` of `group`, by
@@ -881,7 +975,15 @@ impl<T: Real, const N: usize> Block<T, N> {
             let s = if v > T::zero() { T::c(1.0) } else { -T::c(1.0) };
             return -fr.sliding(s, v, fl);
         }
-        let fa = self.f_max[j] * self.last.duty[j] + fl;
+        // the motor's force at this sample: the lag's current, or without a lag the
+        // effective duty's
+        let dr = self.drive(j);
+        let motor = if dr.lag_decay == T::zero() && dr.lag_gain == T::zero() {
+            dr.effective_duty(self.last.duty[j])
+        } else {
+            self.current[j]
+        };
+        let fa = self.f_max[j] * motor + fl;
         let s = if fa > T::zero() { T::c(1.0) } else { -T::c(1.0) };
         let cap = fr.static_capacity(s, fl);
         -(s * (s * fa).min(cap))
@@ -1025,7 +1127,7 @@ pub fn simulate<T: Real>(sc: &Scenario, sp: &Setpoints, record: Record) -> (RunM
             trace.steps.push(TraceStep {
                 t_s: k as f64 * sc.run.dt_s,
                 l_d_mm: std::array::from_fn(|i| (sp.x_d[k][i] + stroke_min) * 1e3),
-                l_mm: std::array::from_fn(|i| (b.x[i].f64() + stroke_min) * 1e3),
+                l_mm: std::array::from_fn(|i| (b.rod(i).f64() + stroke_min) * 1e3),
                 l_meas_mm: std::array::from_fn(|i| (s.meas[i].f64() + stroke_min) * 1e3),
                 v_est_mm_s: std::array::from_fn(|i| mm(s.v_est[i])),
                 v_mm_s: std::array::from_fn(|i| mm(b.v[i])),
@@ -1249,6 +1351,292 @@ mod tests {
         let worst = ms.iter().map(|m| m.peak_leg_error_mm).fold(0.0, f64::max);
         eprintln!("jittered: largest peak leg error {worst:.3} mm");
         assert!(ms.iter().all(|m| !m.diverged) && worst < 2.0, "{worst} mm");
+    }
+
+    /// Each leg starts its own offset from the first set-point, at rest, with the
+    /// sensor having read that position (no velocity estimate at the first sample), and
+    /// the integrators at zero: under the PI with P = 0 the first duty is the integral's
+    /// first step alone. The SMC then reduces the error; with no offset the leg starts
+    /// on its set-point exactly.
+    #[test]
+    fn an_initial_offset_starts_each_leg_off_its_set_point_at_rest() {
+        let st = paper();
+        let sp = st.setpoints().unwrap().truncated(200);
+        let offsets = [0.5e-3, -0.3e-3, 0.0, 1.0e-3, -1.0e-3, 0.25e-3];
+        for law in [Law::Pi, Law::Smc] {
+            let mut sc = st.law_scenario(law);
+            sc.instance.noise_counts = 0.0;
+            for (l, o) in sc.instance.legs.iter_mut().zip(offsets) {
+                l.initial_offset_m = o;
+            }
+            let (_, tr) = simulate::<f64>(&sc, &sp, Record::Every);
+            let s0 = &tr.steps[0];
+            for i in 0..6 {
+                let e = s0.l_mm[i] - s0.l_d_mm[i];
+                assert!((e - offsets[i] * 1e3).abs() < 1e-9, "leg {}: {e} mm", i + 1);
+                assert!((s0.e_mm[i] - offsets[i] * 1e3).abs() < 1e-9);
+                assert_eq!(s0.v_mm_s[i], 0.0);
+                assert_eq!(s0.v_est_mm_s[i], 0.0, "no velocity kick");
+            }
+            if law == Law::Smc {
+                let last = tr.steps.last().unwrap();
+                let (first, end) = (s0.abs_error_sum_mm, last.abs_error_sum_mm);
+                eprintln!("SMC: accumulated error {first:.3} mm at t = 0, {end:.3} mm at 0.2 s");
+                assert!(first > 2.9 && end < 0.3 * first, "{first} -> {end}");
+            }
+        }
+        // the PI with P = 0: the first duty is I · e_meas · T (a zero integral before it)
+        let mut sc = st.law_scenario(Law::Pi);
+        sc.instance.noise_counts = 0.0;
+        let Controller::Pi(ref mut pi) = sc.run.controller else { unreachable!() };
+        pi.p_per_m = 0.0;
+        for (l, o) in sc.instance.legs.iter_mut().zip(offsets) {
+            l.initial_offset_m = o;
+        }
+        let (_, tr) = simulate::<f64>(&sc, &sp.truncated(2), Record::Every);
+        let Controller::Pi(pi) = sc.run.controller else { unreachable!() };
+        for i in 0..6 {
+            let s0 = &tr.steps[0];
+            let e_meas = (s0.l_meas_mm[i] - s0.l_d_mm[i]) * 1e-3;
+            let want = -pi.i_per_m_s * e_meas * sc.run.dt_s;
+            assert!((s0.duty[i] - want).abs() < 1e-12 * pi.i_per_m_s.abs().max(1.0), "leg {}: {} vs {want}", i + 1, s0.duty[i]);
+        }
+    }
+
+    /// The paper's actuator without payload, disturbance, friction or offset, with
+    /// `drive`, stepped open loop at a held `duty` for `periods` control periods of
+    /// `substeps` RK4 substeps; `with_friction` puts a second instance with friction in
+    /// the block, so that the first steps through the friction branch's path for legs
+    /// without friction. Returns leg 1's extension from its start and its rate.
+    fn open_loop(drive: DriveParams, substeps: u32, duty: f64, periods: usize, with_friction: bool) -> (f64, f64) {
+        let st = paper();
+        let sp = st.setpoints().unwrap().truncated(2);
+        let mut run = st.law_run_spec(Law::Pi);
+        run.substeps = substeps;
+        let mut inst = st.nominal_instance();
+        inst.payload_kg = 0.0;
+        for l in &mut inst.legs {
+            l.friction = FrictionParams::none();
+            l.disturbance_amplitude_n = 0.0;
+            l.initial_offset_m = 0.0;
+            l.drive = drive;
+        }
+        let mut other = inst;
+        other.legs[0].friction = st.friction;
+        let mut b = Block::<f64, 12>::new(&run, &[inst, other][..1 + with_friction as usize], &sp);
+        assert_eq!(b.friction_any, with_friction);
+        let x0 = b.x[0];
+        b.last.duty = [duty; 12];
+        for k in 0..periods {
+            b.advance(k);
+        }
+        (b.x[0] - x0, b.v[0])
+    }
+
+    /// The frictionless leg from rest under a constant effective duty `de` after the
+    /// electrical lag τ (0: none) at time t: with a = b/m, c = 1/τ, u = F de/m,
+    /// v = (u/a)(1 − e^{−at}) − u (e^{−ct} − e^{−at})/(a − c) and x its integral.
+    fn lagged_step_response(a: &Actuator<f64>, de: f64, tau: f64, t: f64) -> (f64, f64) {
+        let (ra, u) = (a.b / a.m, a.f_max * de / a.m);
+        let ea = (-ra * t).exp();
+        if tau == 0.0 {
+            return ((u / ra) * (t - (1.0 - ea) / ra), (u / ra) * (1.0 - ea));
+        }
+        let c = 1.0 / tau;
+        let ec = (-c * t).exp();
+        let v = (u / ra) * (1.0 - ea) - u * (ec - ea) / (ra - c);
+        let x = (u / ra) * (t - (1.0 - ea) / ra) - u / (ra - c) * ((1.0 - ec) / c - (1.0 - ea) / ra);
+        (x, v)
+    }
+
+    /// The PWM deadband: the effective duty's closed form (0 inside the band,
+    /// continuous at its edge, full duty still full, odd), and the plant driven by it:
+    /// the open-loop step response is the frictionless closed form at the effective
+    /// duty, on both plant branches, and not at the commanded one.
+    #[test]
+    fn the_pwm_deadband_drives_the_plant_with_the_effective_duty() {
+        let p = DriveParams {
+            pwm_deadband: 0.2,
+            ..DriveParams::none()
+        };
+        let d = Drive::<f64>::new(&p, 5e-4);
+        for (duty, want) in [(0.1, 0.0), (0.2, 0.0), (0.6, 0.5), (1.0, 1.0), (-1.0, -1.0), (-0.6, -0.5), (0.0, 0.0)] {
+            assert!((d.effective_duty(duty) - want).abs() < 1e-15, "{duty}: {}", d.effective_duty(duty));
+        }
+        assert!(d.effective_duty(0.2 + 1e-9) > 0.0 && d.effective_duty(0.2 + 1e-9) < 2e-9);
+        let none = Drive::<f64>::new(&DriveParams::none(), 5e-4);
+        for duty in [0.37, -0.81, 1.0, 1e-7] {
+            assert_eq!(none.effective_duty(duty), duty, "no deadband: the duty itself");
+        }
+        let st = paper();
+        let periods = 60;
+        let t = periods as f64 * st.dt_s;
+        let (x_want, v_want) = lagged_step_response(&st.actuator, 0.5, 0.0, t);
+        let (x_cmd, _) = lagged_step_response(&st.actuator, 0.6, 0.0, t);
+        for with_friction in [false, true] {
+            let (x, v) = open_loop(p, 2, 0.6, periods, with_friction);
+            eprintln!("deadband: x {x:.9e} m (closed form {x_want:.9e}), v {v:.9e} m/s ({v_want:.9e})");
+            assert!((x - x_want).abs() < 1e-6 * x_want && (v - v_want).abs() < 1e-6 * v_want);
+            assert!((x - x_cmd).abs() > 0.1 * x_want, "the commanded duty would be far off");
+            let (x0, _) = open_loop(p, 2, 0.15, periods, with_friction);
+            assert_eq!(x0, 0.0, "inside the band the motor gives no force");
+        }
+    }
+
+    /// The motor's electrical lag: the open-loop step response of the frictionless leg
+    /// with the lag (a second-order plant behind a first-order lag) against its closed
+    /// form, on both plant branches; the error falls as the substeps are refined
+    /// (the substep's average force is exact in impulse, the scheme second order in
+    /// the substep), and τ → 0 tends to the instantaneous drive, which τ = 0 is.
+    #[test]
+    fn the_electrical_lag_follows_the_closed_form_step_response() {
+        let st = paper();
+        let tau = 2e-3;
+        let p = DriveParams {
+            electrical_time_constant_s: tau,
+            ..DriveParams::none()
+        };
+        let periods = 20;
+        let t = periods as f64 * st.dt_s;
+        let (x_want, v_want) = lagged_step_response(&st.actuator, 0.8, tau, t);
+        let (x_inst, _) = lagged_step_response(&st.actuator, 0.8, 0.0, t);
+        let mut errors = Vec::new();
+        for substeps in [1u32, 2, 4, 8, 16] {
+            let (x, v) = open_loop(p, substeps, 0.8, periods, false);
+            let (xf, vf) = open_loop(p, substeps, 0.8, periods, true);
+            assert_eq!((x, v), (xf, vf), "both branches step a leg without friction alike");
+            let err = (x - x_want).abs() / x_want;
+            eprintln!("lag, {substeps} substeps: x {x:.9e} (closed form {x_want:.9e}), relative error {err:.2e}; v {v:.6e} ({v_want:.6e})");
+            assert!(err < 5e-3 && (v - v_want).abs() < 5e-3 * v_want, "{substeps}: {err}");
+            errors.push(err);
+        }
+        for w in errors.windows(2) {
+            assert!(w[1] < w[0] / 3.0, "converges: {errors:?}");
+        }
+        assert!((x_inst - x_want).abs() > 0.2 * x_want, "the lag matters over 20 ms");
+        // τ → 0: the instantaneous drive
+        let (x0, v0) = open_loop(DriveParams::none(), 2, 0.8, periods, false);
+        let small = DriveParams {
+            electrical_time_constant_s: 1e-8,
+            ..DriveParams::none()
+        };
+        let (xs, vs) = open_loop(small, 2, 0.8, periods, false);
+        assert!((xs - x0).abs() < 1e-5 * x0 && (vs - v0).abs() < 1e-5 * v0, "{xs} vs {x0}");
+        let zero = DriveParams {
+            electrical_time_constant_s: 0.0,
+            ..p
+        };
+        // and the friction branch's path for a leg without friction gives the same bits
+        assert_eq!(open_loop(zero, 2, 0.8, periods, true), (x0, v0));
+    }
+
+    /// Backlash under a load that never reverses (the payload's weight on every leg, no
+    /// disturbance): the nut stays on one flank, the rod is a constant g/2 from the
+    /// screw side, and the sensor on the rod corrects it: the run's metrics are those
+    /// without backlash. Under a disturbance larger than the weight's share the thread
+    /// load reverses, the flank flips with its sign (the rod jumps g), and the errors
+    /// grow.
+    #[test]
+    fn backlash_offsets_the_rod_by_half_the_gap_on_the_loaded_flank() {
+        let st = paper();
+        let sp = st.setpoints().unwrap().truncated(4000);
+        let packed = pack_setpoints::<f64>(&sp);
+        let g = 0.5e-3;
+        for law in [Law::Pi, Law::Smc] {
+            let run = st.law_run_spec(law);
+            let mut base = st.nominal_instance();
+            for l in &mut base.legs {
+                l.disturbance_amplitude_n = 0.0;
+            }
+            assert!(sp.load_per_kg.iter().all(|r| r.iter().all(|&l| l < 0.0)), "the weight never reverses");
+            let mut gapped = base;
+            for l in &mut gapped.legs {
+                l.drive.backlash_m = g;
+            }
+            let plain = &run_instances::<f64, 12>(&run, &[base], &sp, &packed)[0];
+            let mut flanks = Vec::new();
+            let mut block = Block::<f64, 6>::new(&run, &[gapped], &sp);
+            block.run_steps(&packed, 0, sp.len(), |_, b, _| {
+                for j in 0..6 {
+                    let d = b.rod(j) - b.x[j];
+                    assert!((d + g / 2.0).abs() < 1e-15, "pressed shorter: the rod g/2 inside ({d})");
+                    flanks.push(b.flank[j]);
+                }
+            });
+            let gapped_m = block.accumulators(1)[0].finish(&run);
+            for (name, x, y) in [
+                ("mean accumulated error", gapped_m.mean_abs_error_sum_mm, plain.mean_abs_error_sum_mm),
+                ("peak leg error", gapped_m.peak_leg_error_mm, plain.peak_leg_error_mm),
+                ("mean power", gapped_m.mean_power_w, plain.mean_power_w),
+            ] {
+                eprintln!("{} steady load: {name} {x} with backlash, {y} without", law.label());
+                assert!((x - y).abs() <= 1e-6 * y.abs(), "{name}: {x} vs {y}");
+            }
+            // a disturbance of 20 N against a weight share of about 5 N reverses the load
+            let mut shaken = base;
+            for l in &mut shaken.legs {
+                l.disturbance_amplitude_n = 20.0;
+                l.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * 2.0;
+            }
+            let mut shaken_gapped = shaken;
+            for l in &mut shaken_gapped.legs {
+                l.drive.backlash_m = g;
+            }
+            let mut block = Block::<f64, 6>::new(&run, &[shaken_gapped], &sp);
+            let mut flips = 0;
+            let mut last = [0.0; 6];
+            block.run_steps(&packed, 0, sp.len(), |k, b, _| {
+                let t = k as f64 * run.dt_s;
+                for j in 0..6 {
+                    let lg = &shaken_gapped.legs[j];
+                    let fl = b.payload[j] * sp.load_per_kg[k][j]
+                        + lg.disturbance_amplitude_n * (lg.disturbance_omega_rad_s * t + lg.disturbance_phase_rad).sin();
+                    let want = if fl.abs() < 1e-9 { b.flank[j] } else { fl.signum() };
+                    assert_eq!(b.flank[j], want, "step {k}, leg {}: the flank follows the load's sign", j + 1);
+                    assert!((b.rod(j) - b.x[j] - want * g / 2.0).abs() < 1e-15);
+                    flips += (k > 0 && b.flank[j] != last[j]) as u32;
+                    last[j] = b.flank[j];
+                }
+            });
+            let with_gap = block.accumulators(1)[0].finish(&run);
+            let without = &run_instances::<f64, 12>(&run, &[shaken], &sp, &packed)[0];
+            eprintln!(
+                "{} reversing load: {flips} flank flips; mean accumulated error {:.4} mm with backlash, {:.4} mm without",
+                law.label(),
+                with_gap.mean_abs_error_sum_mm,
+                without.mean_abs_error_sum_mm
+            );
+            assert!(flips >= 6 * 8, "{flips}");
+            assert!(with_gap.mean_abs_error_sum_mm > without.mean_abs_error_sum_mm);
+        }
+    }
+
+    /// With the electrical lag and the deadband in the paper's plant (friction
+    /// included), refining the substeps sixteenfold moves the run's metrics as little
+    /// as for the plant without them (`refining_the_internal_step_changes_metrics_by_less_than_5e_3`).
+    #[test]
+    fn the_drive_elements_converge_in_the_substep_count() {
+        let st = paper();
+        let sp = st.setpoints().unwrap();
+        for law in [Law::Pi, Law::Smc] {
+            let mut coarse = st.law_scenario(law);
+            for l in &mut coarse.instance.legs {
+                l.drive = DriveParams {
+                    pwm_deadband: 0.03,
+                    electrical_time_constant_s: 1e-3,
+                    backlash_m: 0.1e-3,
+                };
+            }
+            let mut fine = coarse.clone();
+            fine.run.substeps = 16 * coarse.run.substeps;
+            let (a, _) = simulate::<f64>(&coarse, &sp, Record::None);
+            let (b, _) = simulate::<f64>(&fine, &sp, Record::None);
+            for ((name, x), (_, y)) in headline(&a).into_iter().zip(headline(&b)) {
+                let rel = (x - y).abs() / y.abs().max(1e-12);
+                eprintln!("{}: {name}: {x} vs {y} ({rel:.2e})", law.label());
+                assert!(rel < 5e-3, "{}: {name}: {x} vs {y}: {rel:.2e}", law.label());
+            }
+        }
     }
 
     #[test]

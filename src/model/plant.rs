@@ -42,6 +42,149 @@ pub struct Actuator<T> {
     pub f_max: T,
 }
 
+/// The drive between the controller's duty and the motor's force, and the lost
+/// motion between screw and nut: three optional plant elements, each absent (0) by
+/// default, when it changes no number.
+///
+/// - **PWM deadband** δ ∈ [0, 1): the H-bridge's dead time and the motor's minimum
+///   voltage eat the first δ of every PWM period, so the effective duty is
+///   `d_e = sgn(d) max(|d| − δ, 0) / (1 − δ)` (continuous; full duty is still full
+///   force). Power figures stay computed from the commanded duty `d`.
+/// - **Electrical time constant** τ = L/R ≥ 0 (s): the motor force follows the
+///   effective duty through `τ i' = d_e − i`, force `F_max i`. With `d_e` held over a
+///   control period, `i(t) = d_e + (i₀ − d_e) e^{−t/τ}`; each RK4 substep of length
+///   h takes the exact average of `i` over it, `d_e + (i₀ − d_e) (τ/h)(1 − e^{−h/τ})`,
+///   as its motor force, and `i` is carried to the substep's end exactly,
+///   `d_e + (i₀ − d_e) e^{−h/τ}`. τ = 0 is the instantaneous drive, bit for bit.
+/// - **Backlash** g ≥ 0 (m): with a massless rod the thread load `F_L` keeps the nut
+///   on one flank, so the rod's extension is the screw side's plus
+///   `(g/2) sgn(F_L)`; the flank flips only when `F_L` changes sign, and `F_L = 0`
+///   keeps the last one. The screw side's dynamics are unchanged (the rod carries no
+///   mass across the gap); the sensor and every error read the rod.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveParams {
+    /// δ, a fraction of full duty in [0, 1).
+    pub pwm_deadband: f64,
+    /// τ = L/R (s), 0 for an instantaneous drive.
+    pub electrical_time_constant_s: f64,
+    /// g, the lost motion between screw and nut (m).
+    pub backlash_m: f64,
+}
+
+/// Why a [`DriveParams`] is not physical.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum DriveError {
+    #[error("PWM deadband {0} is outside [0, 1)")]
+    Deadband(f64),
+    #[error("electrical time constant {0} s is negative or not finite")]
+    TimeConstant(f64),
+    #[error("backlash {0} m is negative or not finite")]
+    Backlash(f64),
+}
+
+impl DriveParams {
+    /// No deadband, an instantaneous drive, no backlash: the paper's plant.
+    pub const fn none() -> Self {
+        DriveParams {
+            pwm_deadband: 0.0,
+            electrical_time_constant_s: 0.0,
+            backlash_m: 0.0,
+        }
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), DriveError> {
+        if !(self.pwm_deadband >= 0.0 && self.pwm_deadband < 1.0) {
+            return Err(DriveError::Deadband(self.pwm_deadband));
+        }
+        if !(self.electrical_time_constant_s >= 0.0 && self.electrical_time_constant_s.is_finite()) {
+            return Err(DriveError::TimeConstant(self.electrical_time_constant_s));
+        }
+        if !(self.backlash_m >= 0.0 && self.backlash_m.is_finite()) {
+            return Err(DriveError::Backlash(self.backlash_m));
+        }
+        Ok(())
+    }
+}
+
+impl Default for DriveParams {
+    fn default() -> Self {
+        DriveParams::none()
+    }
+}
+
+/// [`DriveParams`] as the kernels use them at precision `T`, for substeps of `h` s;
+/// every coefficient computed once in f64 and rounded once, the same on every
+/// backend.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Drive<T> {
+    /// δ.
+    pub deadband: T,
+    /// 1 / (1 − δ).
+    pub deadband_gain: T,
+    /// e^{−h/τ} (0 for τ = 0).
+    pub lag_decay: T,
+    /// (τ/h)(1 − e^{−h/τ}), the substep average's weight of `i₀ − d_e` (0 for τ = 0).
+    pub lag_gain: T,
+    /// g / 2 (m).
+    pub half_gap: T,
+}
+
+impl<T: Real> Drive<T> {
+    /// The coefficients of `p` for RK4 substeps of `h_s` seconds.
+    pub fn new(p: &DriveParams, h_s: f64) -> Self {
+        let tau = p.electrical_time_constant_s;
+        let (decay, gain) = if tau > 0.0 {
+            let r = h_s / tau;
+            // (1 − e^{−r}) / r without cancellation for small r
+            (( -r).exp(), -(-r).exp_m1() / r)
+        } else {
+            (0.0, 0.0)
+        };
+        Drive {
+            deadband: T::c(p.pwm_deadband),
+            deadband_gain: T::c(1.0 / (1.0 - p.pwm_deadband)),
+            lag_decay: T::c(decay),
+            lag_gain: T::c(gain),
+            half_gap: T::c(p.backlash_m / 2.0),
+        }
+    }
+
+    /// The effective duty `sgn(d) max(|d| − δ, 0) / (1 − δ)`; `d` itself for δ = 0.
+    #[inline(always)]
+    pub fn effective_duty(&self, d: T) -> T {
+        let m = (d.abs() - self.deadband).max(T::zero()) * self.deadband_gain;
+        if d < T::zero() {
+            -m
+        } else {
+            m
+        }
+    }
+
+    /// One substep of the electrical lag from the current `i` (duty units) under the
+    /// effective duty `de`: the substep's average of `i`, whose `F_max` multiple is its
+    /// motor force, and `i` at its end. For τ = 0 both are `de`.
+    #[inline(always)]
+    pub fn lag_substep(&self, de: T, i: T) -> (T, T) {
+        let gap = i - de;
+        (de + gap * self.lag_gain, de + gap * self.lag_decay)
+    }
+
+    /// The flank the nut rests on after a thread load `fl` (N): `+1` for a load that
+    /// pushes the leg longer, `−1` for one that pushes it shorter, `flank` (the last
+    /// one) for none.
+    #[inline(always)]
+    pub fn flank(fl: T, flank: T) -> T {
+        if fl > T::zero() {
+            T::c(1.0)
+        } else if fl < T::zero() {
+            -T::c(1.0)
+        } else {
+            flank
+        }
+    }
+}
+
 /// Bounded external disturbance `A sin(ω t + φ)`.
 ///
 /// Within a control period it is evaluated at the RK4 stage times `t0 + j h/2` by

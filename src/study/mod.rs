@@ -18,7 +18,8 @@ use crate::kernel::{InstanceSpec, LegSpec, RunSpec, Scenario};
 use crate::model::controller::Law;
 use crate::model::friction::{FrictionError, FrictionParams};
 use crate::model::geometry::{Geometry, JointLayout};
-use crate::model::plant::Actuator;
+use crate::model::kinematics::{self, Pose};
+use crate::model::plant::{Actuator, DriveError, DriveParams};
 use crate::model::trajectory::{self, InspectionPath, PathError, PoseSpline, Setpoints, Trajectory};
 pub use controllers::{NamedController, RawController, RawControllers};
 use serde::{Deserialize, Serialize};
@@ -75,6 +76,10 @@ pub struct RawStudy {
     /// only viscous).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub friction: Option<RawFriction>,
+    /// Where the legs stand at t = 0 relative to the path's first set-points (absent:
+    /// exactly on them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial: Option<RawInitial>,
     pub sensor: RawSensor,
     pub simulation: RawSimulation,
     pub trajectory: RawTrajectory,
@@ -147,6 +152,26 @@ pub struct RawActuator {
     pub stiffness_n_per_m: f64,
     pub force_max_n: f64,
     pub power_max_w: f64,
+    /// The PWM stage's deadband δ, a fraction of full duty in [0, 1) (absent: 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pwm_deadband: Option<f64>,
+    /// The motor's electrical time constant L/R (ms; absent: 0, an instantaneous drive).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub electrical_time_constant_ms: Option<f64>,
+    /// The lost motion between screw and nut (mm; absent: 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backlash_mm: Option<f64>,
+}
+
+impl RawActuator {
+    /// The drive elements in SI units (absent keys: none).
+    pub fn drive(&self) -> DriveParams {
+        DriveParams {
+            pwm_deadband: self.pwm_deadband.unwrap_or(0.0),
+            electrical_time_constant_s: self.electrical_time_constant_ms.unwrap_or(0.0) * 1e-3,
+            backlash_m: self.backlash_mm.unwrap_or(0.0) * 1e-3,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
@@ -192,6 +217,26 @@ impl RawFriction {
             backdrive_efficiency: self.backdrive_efficiency,
         }
     }
+}
+
+/// `[initial]`: the platform's state at t = 0 relative to the path's first set-point.
+/// Both forms may be given; their leg offsets add. The legs start at rest relative to
+/// the path (at its first set-point's velocity), the sensor's filter as if it had
+/// been reading the offset position, the controllers' integrators at zero.
+#[derive(Clone, Debug, Default, Deserialize, Serialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RawInitial {
+    /// Each leg's extension at t = 0 minus its first set-point (mm), legs 1 to 6.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub leg_offsets_mm: Option<[f64; 6]>,
+    /// The platform's initial position minus the path's first position `[x, y, z]`
+    /// (mm), turned into leg offsets by inverse kinematics at t = 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_offset_mm: Option<[f64; 3]>,
+    /// The platform's initial orientation minus the path's first orientation
+    /// `[α, β, γ]` (degrees).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_offset_deg: Option<[f64; 3]>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
@@ -366,6 +411,15 @@ pub struct Study {
     /// Every leg's dry friction and screw efficiencies ([`FrictionParams::none`] when
     /// the study has no `[friction]`).
     pub friction: FrictionParams,
+    /// Each leg's extension at t = 0 minus its first set-point (m), from `[initial]`
+    /// (zeros without one): the leg offsets and the pose offset's, added.
+    pub initial_offsets_m: [f64; 6],
+    /// Every leg's PWM deadband, electrical lag and backlash ([`DriveParams::none`]
+    /// when `[actuator]` gives none).
+    pub drive: DriveParams,
+    /// Each leg's first set-point, as an extension from full retraction (m): where the
+    /// initial offsets are measured from, for the stroke check of sampled offsets.
+    pub initial_setpoints_m: [f64; 6],
     pub sensor_bits: u32,
     pub sensor_noise_counts: f64,
     pub velocity_cutoff_hz: f64,
@@ -622,6 +676,15 @@ impl Study {
         c.non_negative("actuator.stiffness_n_per_m", a.stiffness_n_per_m);
         c.positive("actuator.force_max_n", a.force_max_n);
         c.positive("actuator.power_max_w", a.power_max_w);
+        let drive = a.drive();
+        if let Err(e) = drive.validate() {
+            let (field, fix) = match e {
+                DriveError::Deadband(_) => ("actuator.pwm_deadband", "give the fraction of full duty the PWM stage loses, in [0, 1) (e.g. 0.05; 0 for none)"),
+                DriveError::TimeConstant(_) => ("actuator.electrical_time_constant_ms", "give the motor's L/R in ms, 0 or more (e.g. 1 ms; 0 for an instantaneous drive)"),
+                DriveError::Backlash(_) => ("actuator.backlash_mm", "give the lost motion between screw and nut in mm, 0 or more (e.g. 0.1)"),
+            };
+            c.fail(field, e.to_string(), fix);
+        }
         let p = &raw.payload;
         c.non_negative("payload.mass_kg", p.mass_kg);
         for (i, v) in p.com_offset_mm.iter().enumerate() {
@@ -809,6 +872,12 @@ impl Study {
             (Some(t), _) => Some(StudyPath::Inspection(inspection_path(t))),
             (None, p) => p,
         };
+        let (initial_offsets_m, initial_setpoints_m) = match &study_path {
+            Some(p) if c.problems.iter().all(|p| !p.field.starts_with("geometry")) => {
+                validate_initial(raw.initial.as_ref(), &geometry, &p.trajectory().start(), &mut c)
+            }
+            _ => ([0.0; 6], [0.0; 6]),
+        };
         // The step count, before anything is allocated for the path.
         let timing_ok = c
             .problems
@@ -864,6 +933,9 @@ impl Study {
                 .collect::<Vec<_>>(),
             &mut c.problems,
         );
+        if let Some(mc) = &montecarlo {
+            check_initial_draws(mc, &initial_offsets_m, &initial_setpoints_m, &geometry, &mut c);
+        }
         let sweep = crate::study::uncertainty::validate_sweep(&raw.sweep, &raw.controllers, &mut c.problems);
         if !sweep.is_empty() && raw.montecarlo.is_none() {
             c.fail(
@@ -959,6 +1031,9 @@ impl Study {
             disturbance_amplitude_n: raw.disturbance.amplitude_n,
             disturbance_frequency_hz: raw.disturbance.frequency_hz,
             friction,
+            initial_offsets_m,
+            initial_setpoints_m,
+            drive,
             sensor_bits: s.resolution_bits,
             sensor_noise_counts: s.noise_counts,
             velocity_cutoff_hz: s.velocity_cutoff_hz,
@@ -1196,6 +1271,8 @@ impl Study {
                 disturbance_omega_rad_s: omega,
                 disturbance_phase_rad: 2.0 * std::f64::consts::PI * i.min(5 - i) as f64 / 3.0,
                 friction: self.friction,
+                initial_offset_m: self.initial_offsets_m[i],
+                drive: self.drive,
             }),
             payload_kg: self.payload_kg,
             payload_nominal_kg: self.payload_kg,
@@ -1731,6 +1808,163 @@ fn closest_pair(pts: &[[f64; 3]; 6]) -> (usize, usize, f64) {
 /// The geometry's joints and home pose checked: no two base or platform joints closer
 /// than [`MIN_JOINT_SPACING_MM`], every leg within the stroke at home, and a Jacobian
 /// at home whose condition number is at most [`MAX_HOME_CONDITION`].
+/// Refuses an `[uncertainty.initial] leg_offset_mm` whose draws could put a leg
+/// outside the stroke at t = 0 (the draw is added to the leg's `[initial]` offset).
+fn check_initial_draws(
+    mc: &crate::study::uncertainty::MonteCarlo,
+    offsets_m: &[f64; 6],
+    setpoints_m: &[f64; 6],
+    geometry: &Geometry,
+    c: &mut Check,
+) {
+    use crate::study::uncertainty::UncertainParam;
+    let mm = 1e-3;
+    let stroke = geometry.stroke_m();
+    for p in mc.params.iter().filter(|p| p.param == UncertainParam::InitialLegOffset) {
+        let (lo, hi) = p.distribution.support();
+        let worst = (0..6).find(|&i| {
+            let x = setpoints_m[i] + offsets_m[i];
+            !(x + lo * mm >= 0.0 && x + hi * mm <= stroke)
+        });
+        if let Some(i) = worst {
+            c.fail(
+                &format!("uncertainty.{}", p.name),
+                format!(
+                    "can draw offsets [{}, {}] mm that put leg {} outside the stroke at t = 0 (it starts {:.3} mm from full retraction, of a {:.3} mm stroke)",
+                    short(lo),
+                    short(hi),
+                    i + 1,
+                    (setpoints_m[i] + offsets_m[i]) / mm,
+                    stroke / mm
+                ),
+                "narrow the range (or add `truncate` to a normal) so that every leg stays within the stroke",
+            );
+        }
+    }
+}
+
+/// The most an `[initial]` offset may be, per leg or of the platform's position (mm):
+/// an initial condition is a small error left by a previous move, not a second path.
+pub const MAX_INITIAL_OFFSET_MM: f64 = 50.0;
+
+/// The most an `[initial]` orientation offset may be (degrees).
+pub const MAX_INITIAL_OFFSET_DEG: f64 = 10.0;
+
+/// Validates `[initial]` against the path's first pose `start` (m, rad): returns each
+/// leg's offset at t = 0 (m; the leg offsets plus those of the pose offset, by
+/// inverse kinematics in f64) and each leg's first set-point (m, an extension from
+/// full retraction). An initial pose or leg outside the stroke is refused naming the
+/// field that put it there.
+fn validate_initial(
+    raw: Option<&RawInitial>,
+    geometry: &Geometry,
+    start: &Pose<f64>,
+    c: &mut Check,
+) -> ([f64; 6], [f64; 6]) {
+    let mm = 1e-3;
+    let joints = geometry.joints::<f64>();
+    let first = kinematics::leg_lengths(&joints, start);
+    let setpoints = first.map(|l| l - geometry.stroke_min_m);
+    let Some(raw) = raw else {
+        return ([0.0; 6], setpoints);
+    };
+    let mut offsets = [0.0; 6];
+    let mut ok = true;
+    if let Some(legs) = raw.leg_offsets_mm {
+        for (i, v) in legs.iter().enumerate() {
+            let field = format!("initial.leg_offsets_mm[{i}]");
+            if !c.finite(&field, *v) {
+                ok = false;
+            } else if v.abs() > MAX_INITIAL_OFFSET_MM {
+                c.fail(
+                    &field,
+                    format!("{} mm is more than {MAX_INITIAL_OFFSET_MM} mm from the first set-point", short(*v)),
+                    "give the small error a previous move left on the leg, in mm (e.g. -0.5 for a leg 0.5 mm short)",
+                );
+                ok = false;
+            } else {
+                offsets[i] += v * mm;
+            }
+        }
+    }
+    let pos = raw.pose_offset_mm.unwrap_or([0.0; 3]);
+    let ang = raw.pose_offset_deg.unwrap_or([0.0; 3]);
+    let mut pose_ok = true;
+    for (field, vals, max, unit) in [
+        ("initial.pose_offset_mm", pos, MAX_INITIAL_OFFSET_MM, "mm"),
+        ("initial.pose_offset_deg", ang, MAX_INITIAL_OFFSET_DEG, "degrees"),
+    ] {
+        for (n, v) in vals.iter().enumerate() {
+            let f = format!("{field}[{n}]");
+            if !c.finite(&f, *v) {
+                pose_ok = false;
+            } else if v.abs() > max {
+                c.fail(
+                    &f,
+                    format!("{} {unit} is more than {max} {unit} from the path's first pose", short(*v)),
+                    "give the small pose error a previous move left, e.g. pose_offset_mm = [0, 0, -0.5] for a platform 0.5 mm low",
+                );
+                pose_ok = false;
+            }
+        }
+    }
+    if pose_ok && (raw.pose_offset_mm.is_some() || raw.pose_offset_deg.is_some()) {
+        let pose: Pose<f64> = [
+            start[0] + pos[0] * mm,
+            start[1] + pos[1] * mm,
+            start[2] + pos[2] * mm,
+            start[3] + ang[0].to_radians(),
+            start[4] + ang[1].to_radians(),
+            start[5] + ang[2].to_radians(),
+        ];
+        let field = if raw.pose_offset_mm.is_some() {
+            "initial.pose_offset_mm"
+        } else {
+            "initial.pose_offset_deg"
+        };
+        match kinematics::inverse(&joints, &pose) {
+            Ok(l) => {
+                for i in 0..6 {
+                    offsets[i] += l[i] - first[i];
+                }
+            }
+            Err(e) => {
+                c.fail(
+                    field,
+                    format!("the initial pose is out of reach: {e}"),
+                    "give a smaller pose offset, one that keeps every leg within the stroke",
+                );
+                pose_ok = false;
+            }
+        }
+    }
+    if ok && pose_ok {
+        let stroke = geometry.stroke_m();
+        for i in 0..6 {
+            let x = setpoints[i] + offsets[i];
+            if !(0.0..=stroke).contains(&x) {
+                let field = if raw.leg_offsets_mm.is_some() {
+                    format!("initial.leg_offsets_mm[{i}]")
+                } else {
+                    "initial.pose_offset_mm".to_string()
+                };
+                c.fail(
+                    &field,
+                    format!(
+                        "leg {} would start at {:.3} mm, outside the stroke [{}, {}] mm",
+                        i + 1,
+                        (geometry.stroke_min_m + x) / mm,
+                        short(geometry.stroke_min_m / mm),
+                        short(geometry.stroke_max_m / mm)
+                    ),
+                    "give offsets that keep every leg within the stroke at t = 0",
+                );
+            }
+        }
+    }
+    (offsets, setpoints)
+}
+
 fn check_joints_and_home(geometry: &Geometry, g: &RawGeometry, c: &mut Check) {
     let mm = 1e-3;
     let j = geometry.joints::<f64>();
@@ -2367,6 +2601,68 @@ mod tests {
             m.contains("field `trajectory.sweep_blend_s`") && m.contains("speed × blend ≤ distance"),
             "{m}"
         );
+    }
+
+    /// The paper study's `[initial]` line, replaced by `table` (the lines of a new one).
+    fn with_initial(table: &str) -> Result<Study, StudyError> {
+        let start = PAPER.find("[initial]").expect("the paper study has [initial]");
+        let end = start + PAPER[start..].find("\n\n").expect("a blank line ends it");
+        let text = format!("{}[initial]\n{table}{}", &PAPER[..start], &PAPER[end..]);
+        Study::parse(&text, Path::new("initial.toml"))
+    }
+
+    /// A vertical pose offset dz moves every leg of the level platform by the closed
+    /// form √(l² − q_z² + (q_z + dz)²) − l (q the leg vector at the first pose), the
+    /// leg offsets add to it, and without `[initial]` every offset is 0.
+    #[test]
+    fn the_initial_pose_offset_is_the_legs_closed_form_and_leg_offsets_add() {
+        let dz = -1.5e-3;
+        let st = with_initial("pose_offset_mm = [0.0, 0.0, -1.5]\nleg_offsets_mm = [0.1, 0.0, 0.0, 0.0, 0.0, -0.2]\n").unwrap();
+        let joints = st.geometry.joints::<f64>();
+        let start = st.path.trajectory().start();
+        let (q, _) = kinematics::leg_vectors(&joints, &start);
+        let extra = [0.1e-3, 0.0, 0.0, 0.0, 0.0, -0.2e-3];
+        for i in 0..6 {
+            let l = (q[i][0] * q[i][0] + q[i][1] * q[i][1] + q[i][2] * q[i][2]).sqrt();
+            let lz = (l * l - q[i][2] * q[i][2] + (q[i][2] + dz).powi(2)).sqrt();
+            let want = lz - l + extra[i];
+            let got = st.initial_offsets_m[i];
+            assert!((got - want).abs() < 1e-12, "leg {}: {got} vs {want}", i + 1);
+            assert!((st.nominal_instance().legs[i].initial_offset_m - got).abs() == 0.0);
+        }
+        // a platform 1.5 mm low shortens every leg by nearly as much
+        assert!(st.initial_offsets_m[1..5].iter().all(|&o| o < -1.2e-3 && o > -1.5e-3));
+        let start = PAPER.find("[initial]").unwrap();
+        let end = start + PAPER[start..].find("\n\n").unwrap();
+        let none = Study::parse(&format!("{}{}", &PAPER[..start], &PAPER[end..]), Path::new("p.toml")).unwrap();
+        assert_eq!(none.initial_offsets_m, [0.0; 6]);
+    }
+
+    /// Offsets too large, not finite or drawn beyond the stroke are refused naming the
+    /// field and the fix.
+    #[test]
+    fn bad_initial_offsets_are_refused_naming_the_field() {
+        names_field(with_initial("leg_offsets_mm = [0.0, 60.0, 0.0, 0.0, 0.0, 0.0]\n"), "initial.leg_offsets_mm[1]");
+        names_field(with_initial("leg_offsets_mm = [0.0, nan, 0.0, 0.0, 0.0, 0.0]\n"), "initial.leg_offsets_mm[1]");
+        names_field(with_initial("pose_offset_deg = [0.0, 0.0, 30.0]\n"), "initial.pose_offset_deg[2]");
+        names_field(with_initial("pose_offset_mm = [0.0, 0.0, 80.0]\n"), "initial.pose_offset_mm[2]");
+        let mc = "\n[montecarlo]\ninstances = 4\nsampler = \"random\"\nseed = 1\n[uncertainty.initial]\n";
+        let text = format!("{PAPER}{mc}leg_offset_mm = {{ range = [-200.0, 0.0] }}\n");
+        let m = names_field(Study::parse(&text, Path::new("u.toml")), "uncertainty.initial.leg_offset_mm");
+        assert!(m.contains("outside the stroke"), "{m}");
+        let text = format!("{PAPER}{mc}leg_offset_mm = {{ percent = 10 }}\n");
+        names_field(Study::parse(&text, Path::new("u.toml")), "uncertainty.initial.leg_offset_mm.percent");
+        // a range inside the stroke is one independent draw per leg, added to the offset
+        let text = format!("{PAPER}{mc}leg_offset_mm = {{ range = [-0.5, 0.5] }}\n");
+        let st = Study::parse(&text, Path::new("u.toml")).unwrap();
+        let mc = st.montecarlo.as_ref().unwrap();
+        assert_eq!(mc.dims(), 6);
+        let values = [0.1, -0.2, 0.3, -0.4, 0.5, 0.0];
+        let inst = mc.instance_of_values(&st.nominal_instance(), 3, &values);
+        for i in 0..6 {
+            let want = st.initial_offsets_m[i] + values[i] * 1e-3;
+            assert!((inst.legs[i].initial_offset_m - want).abs() < 1e-15);
+        }
     }
 
     #[test]

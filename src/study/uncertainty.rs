@@ -47,6 +47,10 @@
 //! | `friction.forward_efficiency` | fraction | in (0, 1] | yes |
 //! | `friction.backdrive_efficiency` | fraction | any (≤ 0: self-locking), and ≤ every forward draw | yes |
 //! | `sensor.noise_counts` | counts | ≥ 0 | no |
+//! | `initial.leg_offset_mm` | mm | any, keeping every leg within the stroke | always |
+//! | `actuator.pwm_deadband` | fraction of full duty | in [0, 1) | yes |
+//! | `actuator.electrical_time_constant_ms` | ms | ≥ 0 | yes |
+//! | `actuator.backlash_mm` | mm | ≥ 0 | yes |
 //!
 //! Each uncertain parameter takes one dimension of the sampler's unit hypercube, six
 //! with `per_leg = true`, or three with `per_pair = true`; instance i's values are the
@@ -65,6 +69,10 @@
 //! forward efficiency, so the study is refused at validation unless the supports of
 //! the two distributions (or the nominal value of one that is not uncertain) keep
 //! them apart for any draw; a normal on one of them needs `truncate`.
+//!
+//! `initial.leg_offset_mm` is each leg's deviation from its offset in the study's
+//! `[initial]` (0 without one): the draw is added to it, one independent draw per
+//! leg whether or not `per_leg` is written; `percent` is refused (its nominal is 0).
 //!
 //! Without `per_leg` or `per_pair` one disturbance phase is shared by all six legs;
 //! with `per_leg = true` each leg draws its own (columns `disturbance.phase_deg[1]` … `[6]`); with
@@ -176,6 +184,8 @@ pub enum Domain {
     NonNegative,
     /// `(0, 1]`: a fraction that cannot be 0 (the screw's forward efficiency).
     UnitInterval,
+    /// `[0, 1)`: a fraction that cannot be whole (the PWM stage's deadband).
+    Fraction,
     /// Any real value (a phase; a back-drive efficiency, ≤ 0 for a self-locking
     /// screw, is bounded by the forward efficiency instead).
     Any,
@@ -188,6 +198,7 @@ impl Domain {
             Domain::Positive => lo > 0.0,
             Domain::NonNegative => lo >= 0.0,
             Domain::UnitInterval => lo > 0.0 && hi <= 1.0,
+            Domain::Fraction => lo >= 0.0 && hi < 1.0,
             Domain::Any => true,
         }
     }
@@ -198,6 +209,7 @@ impl Domain {
             Domain::Positive => "> 0",
             Domain::NonNegative => "≥ 0",
             Domain::UnitInterval => "in (0, 1]",
+            Domain::Fraction => "in [0, 1)",
             Domain::Any => "any real",
         }
     }
@@ -212,6 +224,9 @@ impl Domain {
             Domain::NonNegative => format!("can draw negative values (lowest {lo}), which is not physical"),
             Domain::UnitInterval => format!(
                 "can draw values outside (0, 1] (lowest {lo}, highest {hi}), which is not a physical efficiency"
+            ),
+            Domain::Fraction => format!(
+                "can draw values outside [0, 1) (lowest {lo}, highest {hi}), which is not a deadband the motor can still drive through"
             ),
             Domain::Any => unreachable!("every value is physical"),
         })
@@ -230,6 +245,7 @@ impl Domain {
             Domain::Positive => "add `truncate = [lo, hi]` with lo > 0".into(),
             Domain::NonNegative => "add `truncate = [lo, hi]` with lo ≥ 0".into(),
             Domain::UnitInterval => "add `truncate = [lo, hi]` with 0 < lo < hi ≤ 1".into(),
+            Domain::Fraction => "add `truncate = [lo, hi]` with 0 ≤ lo < hi < 1".into(),
             Domain::Any => unreachable!("every value is physical"),
         }
     }
@@ -353,10 +369,14 @@ pub enum UncertainParam {
     FrictionForward,
     FrictionBackdrive,
     SensorNoise,
+    InitialLegOffset,
+    ActuatorPwmDeadband,
+    ActuatorElectricalTimeConstant,
+    ActuatorBacklash,
 }
 
 impl UncertainParam {
-    pub const ALL: [UncertainParam; 15] = [
+    pub const ALL: [UncertainParam; 19] = [
         UncertainParam::ActuatorMass,
         UncertainParam::ActuatorDamping,
         UncertainParam::ActuatorStiffness,
@@ -372,6 +392,10 @@ impl UncertainParam {
         UncertainParam::FrictionForward,
         UncertainParam::FrictionBackdrive,
         UncertainParam::SensorNoise,
+        UncertainParam::InitialLegOffset,
+        UncertainParam::ActuatorPwmDeadband,
+        UncertainParam::ActuatorElectricalTimeConstant,
+        UncertainParam::ActuatorBacklash,
     ];
 
     /// Its `[uncertainty.<section>]` and key, as in the study file.
@@ -393,6 +417,10 @@ impl UncertainParam {
             FrictionForward => ("friction", "forward_efficiency"),
             FrictionBackdrive => ("friction", "backdrive_efficiency"),
             SensorNoise => ("sensor", "noise_counts"),
+            InitialLegOffset => ("initial", "leg_offset_mm"),
+            ActuatorPwmDeadband => ("actuator", "pwm_deadband"),
+            ActuatorElectricalTimeConstant => ("actuator", "electrical_time_constant_ms"),
+            ActuatorBacklash => ("actuator", "backlash_mm"),
         }
     }
 
@@ -418,6 +446,10 @@ impl UncertainParam {
             // ≤ 0 for a self-locking screw: a ratio, not a fraction of a whole
             FrictionBackdrive => ("friction_backdrive_efficiency", "_1"),
             SensorNoise => ("sensor_noise", "_counts"),
+            InitialLegOffset => ("initial_leg_offset", "_mm"),
+            ActuatorPwmDeadband => ("actuator_pwm_deadband", "_fraction"),
+            ActuatorElectricalTimeConstant => ("actuator_electrical_time_constant", "_ms"),
+            ActuatorBacklash => ("actuator_backlash", "_mm"),
         }
     }
 
@@ -442,8 +474,16 @@ impl UncertainParam {
             FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
                 true
             }
+            InitialLegOffset => true,
+            ActuatorPwmDeadband | ActuatorElectricalTimeConstant | ActuatorBacklash => true,
             PayloadMass | SensorNoise => false,
         }
+    }
+
+    /// Whether each leg always draws its own value, `per_leg` or not: a leg's initial
+    /// offset is the error a previous move left on that leg, independent of the others.
+    pub fn always_per_leg(self) -> bool {
+        matches!(self, UncertainParam::InitialLegOffset)
     }
 
     /// Whether the mirror pairs may draw one value each: the disturbance phase only,
@@ -457,7 +497,8 @@ impl UncertainParam {
             FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
                 false
             }
-            PayloadMass | SensorNoise => false,
+            PayloadMass | SensorNoise | InitialLegOffset => false,
+            ActuatorPwmDeadband | ActuatorElectricalTimeConstant | ActuatorBacklash => false,
         }
     }
 
@@ -471,9 +512,12 @@ impl UncertainParam {
                 Domain::NonNegative
             }
             FrictionCoulomb | FrictionBreakaway => Domain::NonNegative,
+            ActuatorElectricalTimeConstant | ActuatorBacklash => Domain::NonNegative,
+            ActuatorPwmDeadband => Domain::Fraction,
             FrictionStribeck => Domain::Positive,
             FrictionForward => Domain::UnitInterval,
-            FrictionBackdrive | DisturbancePhase => Domain::Any,
+            // an offset either way; the stroke bounds it, checked at validation
+            FrictionBackdrive | DisturbancePhase | InitialLegOffset => Domain::Any,
         }
     }
 
@@ -482,7 +526,9 @@ impl UncertainParam {
     pub fn percent_allowed(self) -> bool {
         use UncertainParam::*;
         match self {
-            DisturbancePhase => false,
+            // a deviation about the nominal offset, whose own nominal is 0
+            DisturbancePhase | InitialLegOffset => false,
+            ActuatorPwmDeadband | ActuatorElectricalTimeConstant | ActuatorBacklash => true,
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => true,
             PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => true,
             FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
@@ -516,6 +562,11 @@ impl UncertainParam {
             FrictionForward => f.map_or(none.forward_efficiency, |f| f.forward_efficiency),
             FrictionBackdrive => f.map_or(none.backdrive_efficiency, |f| f.backdrive_efficiency),
             SensorNoise => raw.sensor.noise_counts,
+            // drawn as a deviation about each leg's `[initial]` offset
+            InitialLegOffset => 0.0,
+            ActuatorPwmDeadband => raw.actuator.pwm_deadband.unwrap_or(0.0),
+            ActuatorElectricalTimeConstant => raw.actuator.electrical_time_constant_ms.unwrap_or(0.0),
+            ActuatorBacklash => raw.actuator.backlash_mm.unwrap_or(0.0),
         }
     }
 
@@ -526,7 +577,8 @@ impl UncertainParam {
     pub fn to_si(self, v: f64) -> f64 {
         use UncertainParam::*;
         match self {
-            FrictionStribeck => v * 1e-3,
+            FrictionStribeck | InitialLegOffset | ActuatorElectricalTimeConstant | ActuatorBacklash => v * 1e-3,
+            ActuatorPwmDeadband => v,
             DisturbancePhase => v.to_radians(),
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => v,
             PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => v,
@@ -559,6 +611,12 @@ impl UncertainParam {
                 FrictionStribeck => lg.friction.stribeck_velocity_m_s = si,
                 FrictionForward => lg.friction.forward_efficiency = si,
                 FrictionBackdrive => lg.friction.backdrive_efficiency = si,
+                // added to the study's own offset of the leg (`[initial]`), which the
+                // nominal instance carries
+                InitialLegOffset => lg.initial_offset_m += si,
+                ActuatorPwmDeadband => lg.drive.pwm_deadband = si,
+                ActuatorElectricalTimeConstant => lg.drive.electrical_time_constant_s = si,
+                ActuatorBacklash => lg.drive.backlash_m = si,
                 PayloadMass | SensorNoise => {}
             }
         }
@@ -568,6 +626,8 @@ impl UncertainParam {
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => {}
             DisturbanceAmplitude | DisturbanceFrequency | DisturbancePhase => {}
             FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {}
+            InitialLegOffset => {}
+            ActuatorPwmDeadband | ActuatorElectricalTimeConstant | ActuatorBacklash => {}
         }
     }
 }
@@ -750,7 +810,7 @@ pub fn validate(
                 );
                 continue;
             }
-            let legs = if raw.per_leg {
+            let legs = if raw.per_leg || p.always_per_leg() {
                 Legs::PerLeg
             } else if raw.per_pair {
                 Legs::PerPair

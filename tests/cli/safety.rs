@@ -677,3 +677,53 @@ fn the_working_directory_keeps_its_identity() {
     assert_whole(&base);
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// The drive's elements and the initial condition out of range are refused by
+/// `validate` and `run` with exit code 2, naming the file, the field and the fix; in
+/// range, a short run with all of them succeeds.
+#[test]
+fn bad_drive_elements_and_initial_offsets_are_refused_naming_field_and_fix() {
+    let base = temp_dir("drive");
+    std::fs::create_dir_all(&base).unwrap();
+    let paper = std::fs::read_to_string("studies/paper.toml").unwrap();
+    let cases = [
+        (
+            "electrical_time_constant_ms = -1.0",
+            "actuator.electrical_time_constant_ms",
+            "give the motor's L/R in ms, 0 or more",
+        ),
+        ("pwm_deadband = 1.0", "actuator.pwm_deadband", "in [0, 1)"),
+        ("backlash_mm = -0.1", "actuator.backlash_mm", "0 or more"),
+    ];
+    for (n, (line, field, fix)) in cases.iter().enumerate() {
+        let file = base.join(format!("bad{n}.toml"));
+        std::fs::write(&file, paper.replacen("[actuator]", &format!("[actuator]\n{line}"), 1)).unwrap();
+        let path = file.to_str().unwrap();
+        for args in [vec!["validate", path], vec!["run", path, "--duration-s", "0.05", "--backend", "cpu"]] {
+            let o = hexrobust(&args);
+            super::refused_with(&o, &[&format!("error: {path}: "), &format!("field `{field}`"), fix]);
+        }
+    }
+    let o = hexrobust(&["validate", "studies/paper.toml", "--set", "initial.pose_offset_mm=[0.0, 0.0, 80.0]"]);
+    super::refused_with(&o, &["field `initial.pose_offset_mm[2]`", "fix: "]);
+    let good = base.join("good.toml");
+    let text = paper.replacen(
+        "[actuator]",
+        "[actuator]\npwm_deadband = 0.05\nelectrical_time_constant_ms = 1.0\nbacklash_mm = 0.2",
+        1,
+    );
+    std::fs::write(&good, text).unwrap();
+    let out = base.join("report");
+    let o = hexrobust(&[
+        "run",
+        good.to_str().unwrap(),
+        "--duration-s",
+        "0.05",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&base);
+}

@@ -8,6 +8,7 @@ use crate::kernel::metrics::Accumulator;
 use crate::kernel::{InstanceSpec, RunSpec};
 use crate::model::controller::{Controller, Switching};
 use crate::model::friction::Friction;
+use crate::model::plant::Drive;
 use crate::model::sensor::Sensor;
 use bytemuck::{Pod, Zeroable};
 
@@ -106,8 +107,15 @@ pub struct GpuLeg {
     pub inv_vs: f32,
     pub c_drive: f32,
     pub c_back: f32,
-    /// Makes the leg 16 words (an instance a whole number of 16-byte rows).
-    pub pad: f32,
+    /// The drive, [`Drive::<f32>::new`]'s coefficients: the PWM deadband δ and
+    /// 1/(1 − δ), the electrical lag's e^{−h/τ} and substep-average weight, and half
+    /// the backlash (m). The leg is 20 words (an instance a whole number of 16-byte
+    /// rows).
+    pub deadband: f32,
+    pub deadband_gain: f32,
+    pub lag_decay: f32,
+    pub lag_gain: f32,
+    pub half_gap: f32,
 }
 
 /// `struct Instance`.
@@ -134,6 +142,10 @@ pub struct GpuLegState {
     pub prev_duty: f32,
     /// The super-twisting integrator (duty; 0 under the other laws).
     pub w: f32,
+    /// The motor's current as a fraction of full duty (the electrical lag's state).
+    pub current: f32,
+    /// The flank the nut rests on, ±1 (backlash's state).
+    pub flank: f32,
 }
 
 /// `struct State`.
@@ -275,6 +287,7 @@ impl GpuInstance {
                     half_substep,
                 );
                 let fr = Friction::<f32>::new(&l.friction);
+                let dr = Drive::<f32>::new(&l.drive, 2.0 * half_substep);
                 GpuLeg {
                     m: l.actuator.m as f32,
                     b: l.actuator.b as f32,
@@ -291,7 +304,11 @@ impl GpuInstance {
                     inv_vs: fr.inv_vs,
                     c_drive: fr.c_drive,
                     c_back: fr.c_back,
-                    pad: 0.0,
+                    deadband: dr.deadband,
+                    deadband_gain: dr.deadband_gain,
+                    lag_decay: dr.lag_decay,
+                    lag_gain: dr.lag_gain,
+                    half_gap: dr.half_gap,
                 }
             }),
             payload: inst.payload_kg as f32,
@@ -494,8 +511,26 @@ mod tests {
             GpuLeg,
             "Leg",
             [
-                m, b, k, f_max, power_max, amp, omega, phase, rot_c, rot_s, f_c, f_sc, inv_vs, c_drive,
-                c_back, pad
+                m,
+                b,
+                k,
+                f_max,
+                power_max,
+                amp,
+                omega,
+                phase,
+                rot_c,
+                rot_s,
+                f_c,
+                f_sc,
+                inv_vs,
+                c_drive,
+                c_back,
+                deadband,
+                deadband_gain,
+                lag_decay,
+                lag_gain,
+                half_gap
             ]
         );
         check_layout!(
@@ -506,7 +541,7 @@ mod tests {
         check_layout!(
             GpuLegState,
             "LegState",
-            [x, v, in_contact, x_prev, v_est, integral, prev_duty, w]
+            [x, v, in_contact, x_prev, v_est, integral, prev_duty, w, current, flank]
         );
         check_layout!(GpuState, "State", [legs, guess, alive, pad]);
         check_layout!(

@@ -538,27 +538,31 @@ impl GpuEngine {
         let max_steps = max_steps_per_dispatch(run, friction);
         self.kernel(friction)?;
         let gi: Vec<GpuInstance> = instances.iter().map(|i| GpuInstance::new(i, run)).collect();
-        // The initial state, as the CPU kernel starts it ([`RunSpec::initial_leg`]).
-        let legs: [GpuLegState; 6] = std::array::from_fn(|i| {
-            let (x, v, x_prev, v_est) = run.initial_leg(&self.sensor, &self.setpoints0, i);
-            GpuLegState {
-                x,
-                v,
-                in_contact: 0,
-                x_prev,
-                v_est,
-                integral: 0.0,
-                prev_duty: 0.0,
-                w: 0.0,
-            }
-        });
-        let state = GpuState {
-            legs,
-            guess: self.first_pose,
-            alive: 1,
-            pad: 0,
-        };
-        let states = vec![state; n];
+        // The initial state of each instance, as the CPU kernel starts it
+        // ([`RunSpec::initial_leg`]; its legs' offsets from the first set-point may differ).
+        let states: Vec<GpuState> = instances
+            .iter()
+            .map(|inst| GpuState {
+                legs: std::array::from_fn(|i| {
+                    let (x, v, x_prev, v_est, flank) = run.initial_leg(&self.sensor, &self.setpoints0, inst, i);
+                    GpuLegState {
+                        x,
+                        v,
+                        in_contact: 0,
+                        x_prev,
+                        v_est,
+                        integral: 0.0,
+                        prev_duty: 0.0,
+                        w: 0.0,
+                        current: 0.0,
+                        flank,
+                    }
+                }),
+                guess: self.first_pose,
+                alive: 1,
+                pad: 0,
+            })
+            .collect();
         let accums = vec![GpuAccum::empty(); n];
         let q = &self.gpu.queue;
         q.write_buffer(&self.instances_buf, 0, bytemuck::cast_slice(&gi));

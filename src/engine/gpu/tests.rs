@@ -197,6 +197,77 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
     }
 }
 
+/// Initial offsets and the drive's elements (PWM deadband, electrical lag, backlash) on
+/// the GPU against the CPU's f32 kernel, instance by instance: 400 instances of the
+/// paper's platform jittered by ±20 %, each with its own leg offsets (within ±1 mm),
+/// deadband (0–0.1), electrical time constant (0–3 ms) and backlash (0–0.5 mm), every
+/// fourth with none of the elements and every other one with a disturbance of 10–30 N,
+/// larger than a leg's share of the weight, so that the thread load reverses and the
+/// nut changes flank; over the first 2 s (the hold, then the sweep's start), under
+/// every law.
+///
+/// Tolerance: **1e-6 relative on every metric**, the first tier's, for its reason
+/// (`gpu_matches_the_cpu_f32_path_instance_by_instance`): the shader mirrors each
+/// element operation for operation and reads the coefficients the host computed once
+/// in f64 ([`crate::model::plant::Drive::new`]), and the initial states come from
+/// [`RunSpec::initial_leg`] for both, so on an IEEE-conforming device the results are
+/// the same bits; an adapter that fuses or reassociates is skipped here as there.
+#[test]
+fn gpu_matches_the_cpu_f32_path_with_initial_offsets_and_the_drive_elements() {
+    let Some(gpu) = tier1_gpu("gpu_matches_the_cpu_f32_path_with_initial_offsets_and_the_drive_elements") else {
+        return;
+    };
+    use crate::model::rng;
+    let gpu = Arc::new(gpu);
+    let study = paper();
+    let sp = study.setpoints().unwrap().truncated(2000);
+    let nominal = study.nominal_instance();
+    let u = |i: u32, d: u32| -> f64 { rng::uniform(rng::hash4(11, i, 3000 + d, 0)) };
+    let instances: Vec<InstanceSpec> = (0..400u32)
+        .map(|i| {
+            let mut inst = nominal.jittered(7, i, 0.2);
+            for (n, l) in inst.legs.iter_mut().enumerate() {
+                let d = 10 * n as u32;
+                l.initial_offset_m = (2.0 * u(i, d) - 1.0) * 1e-3;
+                if i % 4 != 0 {
+                    l.drive.pwm_deadband = 0.1 * u(i, d + 1);
+                    l.drive.electrical_time_constant_s = 3e-3 * u(i, d + 2);
+                    l.drive.backlash_m = 0.5e-3 * u(i, d + 3);
+                }
+                if i % 2 == 1 {
+                    l.disturbance_amplitude_n = 10.0 + 20.0 * u(i, d + 4);
+                    l.disturbance_omega_rad_s = 2.0 * std::f64::consts::PI * (1.0 + 3.0 * u(i, d + 5));
+                }
+            }
+            inst
+        })
+        .collect();
+    for &law in Law::ALL.iter() {
+        let run = test_specs::run_spec(&study, law);
+        let packed = crate::kernel::pack_setpoints::<f32>(&sp);
+        let cpu = crate::kernel::run_instances::<f32, 48>(&run, &instances, &sp, &packed);
+        let mut engine = GpuEngine::new(gpu.clone(), &run, &sp, 400).unwrap();
+        let acc = engine.run_batch(&instances, &run).unwrap();
+        let mut worst = (0.0f64, String::new());
+        for (i, (a, c)) in acc.iter().zip(&cpu).enumerate() {
+            let g = a.finish(&run);
+            for ((name, x), (_, y)) in fields(&g).into_iter().zip(fields(c)) {
+                let d = (x - y).abs() / y.abs().max(1e-6);
+                if d > worst.0 {
+                    worst = (d, format!("instance {i} {name}: gpu {x} cpu {y}"));
+                }
+            }
+        }
+        eprintln!(
+            "{} with the drive elements: worst relative difference {:.3e} ({})",
+            law.label(),
+            worst.0,
+            worst.1
+        );
+        assert!(worst.0 <= 1e-6, "{}: {}", law.label(), worst.1);
+    }
+}
+
 fn validate(name: &str, source: &str) -> naga::Module {
     let module = naga::front::wgsl::parse_str(source)
         .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
