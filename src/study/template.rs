@@ -110,6 +110,9 @@ damping_n_s_per_m = 1020.0             # viscous friction and back-EMF; F_max / 
 stiffness_n_per_m = 0.0                # return spring (0 for a lead screw)
 force_max_n = 150.0                    # force at full duty
 power_max_w = 23.5                     # electrical power at full duty
+# pwm_deadband = 0.0                   # optional: fraction of full duty the PWM stage loses, in [0, 1)
+# electrical_time_constant_ms = 0.0    # optional: the motor's L/R (0: instantaneous)
+# backlash_mm = 0.0                    # optional: lost motion between screw and nut
 
 [payload]
 mass_kg = 3.0                          # top plate and what it carries
@@ -126,6 +129,11 @@ frequency_hz = 0.5
 # stribeck_velocity_mm_s = 2.0         # speed below which friction rises to breakaway
 # forward_efficiency = 0.59            # screw efficiency driving the load, in (0, 1]
 # backdrive_efficiency = -0.15         # at most forward_efficiency; 0 or below: self-locking
+
+# [initial]                          # optional: where the legs stand at t = 0 (without it: on the first set-point)
+# pose_offset_mm = [0.0, 0.0, 1.5]     # the platform's initial position minus the path's first
+# pose_offset_deg = [0.0, 0.0, 0.0]    # and its orientation (alpha, beta, gamma)
+# leg_offsets_mm = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # each leg's extension minus its first set-point (adds)
 
 [sensor]
 resolution_bits = 12                   # leg extension read as counts over the stroke

@@ -1147,7 +1147,13 @@ fn the_ks_statistic_and_the_tier2_tests_can_fail() {
 fn second_parity_tier_holds_for_backends_that_round_differently() {
     let study = paper();
     let sp = study.setpoints().unwrap().truncated(3000);
-    let nominal = study.nominal_instance();
+    // from the set-point: with the paper study's initial offset every instance's peak
+    // leg error is that offset (1.489 mm, the same on every platform), and a
+    // distribution test on a constant compares its last bits only
+    let mut nominal = study.nominal_instance();
+    for l in &mut nominal.legs {
+        l.initial_offset_m = 0.0;
+    }
     let instances: Vec<InstanceSpec> = (0..1000).map(|i| nominal.jittered(7, i, 0.2)).collect();
     let gpu = test_gpu("second_parity_tier_holds_for_backends_that_round_differently").map(Arc::new);
     let mut failures = Vec::new();
