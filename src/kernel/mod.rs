@@ -422,7 +422,8 @@ impl<T: Real, const N: usize> Block<T, N> {
             run.velocity_cutoff_hz,
             run.dt_s,
         );
-        let init: [(T, T, T, T, T); N] = std::array::from_fn(|j| run.initial_leg(&sensor, sp, inst(j), j % 6));
+        let init: [(T, T, T, T, T); N] =
+            std::array::from_fn(|j| run.initial_leg(&sensor, sp, inst(j), j % 6));
         let drv: [Drive<T>; N] = std::array::from_fn(|j| Drive::new(&leg(j).drive, 2.0 * half_substep));
         let x: [T; N] = std::array::from_fn(|j| init[j].0);
         let zero = [T::zero(); N];
@@ -1392,18 +1393,27 @@ mod tests {
         // the PI with P = 0: the first duty is I · e_meas · T (a zero integral before it)
         let mut sc = st.law_scenario(Law::Pi);
         sc.instance.noise_counts = 0.0;
-        let Controller::Pi(ref mut pi) = sc.run.controller else { unreachable!() };
+        let Controller::Pi(ref mut pi) = sc.run.controller else {
+            unreachable!()
+        };
         pi.p_per_m = 0.0;
         for (l, o) in sc.instance.legs.iter_mut().zip(offsets) {
             l.initial_offset_m = o;
         }
         let (_, tr) = simulate::<f64>(&sc, &sp.truncated(2), Record::Every);
-        let Controller::Pi(pi) = sc.run.controller else { unreachable!() };
+        let Controller::Pi(pi) = sc.run.controller else {
+            unreachable!()
+        };
         for i in 0..6 {
             let s0 = &tr.steps[0];
             let e_meas = (s0.l_meas_mm[i] - s0.l_d_mm[i]) * 1e-3;
             let want = -pi.i_per_m_s * e_meas * sc.run.dt_s;
-            assert!((s0.duty[i] - want).abs() < 1e-12 * pi.i_per_m_s.abs().max(1.0), "leg {}: {} vs {want}", i + 1, s0.duty[i]);
+            assert!(
+                (s0.duty[i] - want).abs() < 1e-12 * pi.i_per_m_s.abs().max(1.0),
+                "leg {}: {} vs {want}",
+                i + 1,
+                s0.duty[i]
+            );
         }
     }
 
@@ -1412,7 +1422,13 @@ mod tests {
     /// `substeps` RK4 substeps; `with_friction` puts a second instance with friction in
     /// the block, so that the first steps through the friction branch's path for legs
     /// without friction. Returns leg 1's extension from its start and its rate.
-    fn open_loop(drive: DriveParams, substeps: u32, duty: f64, periods: usize, with_friction: bool) -> (f64, f64) {
+    fn open_loop(
+        drive: DriveParams,
+        substeps: u32,
+        duty: f64,
+        periods: usize,
+        with_friction: bool,
+    ) -> (f64, f64) {
         let st = paper();
         let sp = st.setpoints().unwrap().truncated(2);
         let mut run = st.law_run_spec(Law::Pi);
@@ -1464,8 +1480,20 @@ mod tests {
             ..DriveParams::none()
         };
         let d = Drive::<f64>::new(&p, 5e-4);
-        for (duty, want) in [(0.1, 0.0), (0.2, 0.0), (0.6, 0.5), (1.0, 1.0), (-1.0, -1.0), (-0.6, -0.5), (0.0, 0.0)] {
-            assert!((d.effective_duty(duty) - want).abs() < 1e-15, "{duty}: {}", d.effective_duty(duty));
+        for (duty, want) in [
+            (0.1, 0.0),
+            (0.2, 0.0),
+            (0.6, 0.5),
+            (1.0, 1.0),
+            (-1.0, -1.0),
+            (-0.6, -0.5),
+            (0.0, 0.0),
+        ] {
+            assert!(
+                (d.effective_duty(duty) - want).abs() < 1e-15,
+                "{duty}: {}",
+                d.effective_duty(duty)
+            );
         }
         assert!(d.effective_duty(0.2 + 1e-9) > 0.0 && d.effective_duty(0.2 + 1e-9) < 2e-9);
         let none = Drive::<f64>::new(&DriveParams::none(), 5e-4);
@@ -1481,7 +1509,10 @@ mod tests {
             let (x, v) = open_loop(p, 2, 0.6, periods, with_friction);
             eprintln!("deadband: x {x:.9e} m (closed form {x_want:.9e}), v {v:.9e} m/s ({v_want:.9e})");
             assert!((x - x_want).abs() < 1e-6 * x_want && (v - v_want).abs() < 1e-6 * v_want);
-            assert!((x - x_cmd).abs() > 0.1 * x_want, "the commanded duty would be far off");
+            assert!(
+                (x - x_cmd).abs() > 0.1 * x_want,
+                "the commanded duty would be far off"
+            );
             let (x0, _) = open_loop(p, 2, 0.15, periods, with_friction);
             assert_eq!(x0, 0.0, "inside the band the motor gives no force");
         }
@@ -1508,17 +1539,27 @@ mod tests {
         for substeps in [1u32, 2, 4, 8, 16] {
             let (x, v) = open_loop(p, substeps, 0.8, periods, false);
             let (xf, vf) = open_loop(p, substeps, 0.8, periods, true);
-            assert_eq!((x, v), (xf, vf), "both branches step a leg without friction alike");
+            assert_eq!(
+                (x, v),
+                (xf, vf),
+                "both branches step a leg without friction alike"
+            );
             let err = (x - x_want).abs() / x_want;
             eprintln!("lag, {substeps} substeps: x {x:.9e} (closed form {x_want:.9e}), relative error {err:.2e}; v {v:.6e} ({v_want:.6e})");
-            assert!(err < 5e-3 && (v - v_want).abs() < 5e-3 * v_want, "{substeps}: {err}");
+            assert!(
+                err < 5e-3 && (v - v_want).abs() < 5e-3 * v_want,
+                "{substeps}: {err}"
+            );
             errors.push(err);
         }
         for w in errors.windows(2) {
             assert!(w[1] < w[0] / 3.0, "converges: {errors:?}");
         }
         // the lag delays the response by about τ: τ/(t − m/b) ≈ 13 % of x after 20 ms
-        assert!((x_inst - x_want).abs() > 0.08 * x_want, "the lag matters over 20 ms");
+        assert!(
+            (x_inst - x_want).abs() > 0.08 * x_want,
+            "the lag matters over 20 ms"
+        );
         // τ → 0: the instantaneous drive
         let (x0, v0) = open_loop(DriveParams::none(), 2, 0.8, periods, false);
         let small = DriveParams {
@@ -1526,7 +1567,10 @@ mod tests {
             ..DriveParams::none()
         };
         let (xs, vs) = open_loop(small, 2, 0.8, periods, false);
-        assert!((xs - x0).abs() < 1e-5 * x0 && (vs - v0).abs() < 1e-5 * v0, "{xs} vs {x0}");
+        assert!(
+            (xs - x0).abs() < 1e-5 * x0 && (vs - v0).abs() < 1e-5 * v0,
+            "{xs} vs {x0}"
+        );
         let zero = DriveParams {
             electrical_time_constant_s: 0.0,
             ..p
@@ -1553,7 +1597,10 @@ mod tests {
             for l in &mut base.legs {
                 l.disturbance_amplitude_n = 0.0;
             }
-            assert!(sp.load_per_kg.iter().all(|r| r.iter().all(|&l| l < 0.0)), "the weight never reverses");
+            assert!(
+                sp.load_per_kg.iter().all(|r| r.iter().all(|&l| l < 0.0)),
+                "the weight never reverses"
+            );
             let mut gapped = base;
             for l in &mut gapped.legs {
                 l.drive.backlash_m = g;
@@ -1564,17 +1611,31 @@ mod tests {
             block.run_steps(&packed, 0, sp.len(), |_, b, _| {
                 for j in 0..6 {
                     let d = b.rod(j) - b.x[j];
-                    assert!((d + g / 2.0).abs() < 1e-15, "pressed shorter: the rod g/2 inside ({d})");
+                    assert!(
+                        (d + g / 2.0).abs() < 1e-15,
+                        "pressed shorter: the rod g/2 inside ({d})"
+                    );
                     flanks.push(b.flank[j]);
                 }
             });
             let gapped_m = block.accumulators(1)[0].finish(&run);
             for (name, x, y) in [
-                ("mean accumulated error", gapped_m.mean_abs_error_sum_mm, plain.mean_abs_error_sum_mm),
-                ("peak leg error", gapped_m.peak_leg_error_mm, plain.peak_leg_error_mm),
+                (
+                    "mean accumulated error",
+                    gapped_m.mean_abs_error_sum_mm,
+                    plain.mean_abs_error_sum_mm,
+                ),
+                (
+                    "peak leg error",
+                    gapped_m.peak_leg_error_mm,
+                    plain.peak_leg_error_mm,
+                ),
                 ("mean power", gapped_m.mean_power_w, plain.mean_power_w),
             ] {
-                eprintln!("{} steady load: {name} {x} with backlash, {y} without", law.label());
+                eprintln!(
+                    "{} steady load: {name} {x} with backlash, {y} without",
+                    law.label()
+                );
                 assert!((x - y).abs() <= 1e-6 * y.abs(), "{name}: {x} vs {y}");
             }
             // a disturbance of 20 N against a weight share of about 5 N reverses the load
@@ -1595,9 +1656,15 @@ mod tests {
                 for j in 0..6 {
                     let lg = &shaken_gapped.legs[j];
                     let fl = b.payload[j] * sp.load_per_kg[k][j]
-                        + lg.disturbance_amplitude_n * (lg.disturbance_omega_rad_s * t + lg.disturbance_phase_rad).sin();
+                        + lg.disturbance_amplitude_n
+                            * (lg.disturbance_omega_rad_s * t + lg.disturbance_phase_rad).sin();
                     let want = if fl.abs() < 1e-9 { b.flank[j] } else { fl.signum() };
-                    assert_eq!(b.flank[j], want, "step {k}, leg {}: the flank follows the load's sign", j + 1);
+                    assert_eq!(
+                        b.flank[j],
+                        want,
+                        "step {k}, leg {}: the flank follows the load's sign",
+                        j + 1
+                    );
                     assert!((b.rod(j) - b.x[j] - want * g / 2.0).abs() < 1e-15);
                     flips += (k > 0 && b.flank[j] != last[j]) as u32;
                     last[j] = b.flank[j];

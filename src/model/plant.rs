@@ -137,7 +137,7 @@ impl<T: Real> Drive<T> {
         let (decay, gain) = if tau > 0.0 {
             let r = h_s / tau;
             // (1 − e^{−r}) / r without cancellation for small r
-            (( -r).exp(), -(-r).exp_m1() / r)
+            ((-r).exp(), -(-r).exp_m1() / r)
         } else {
             (0.0, 0.0)
         };

@@ -679,9 +679,18 @@ impl Study {
         let drive = a.drive();
         if let Err(e) = drive.validate() {
             let (field, fix) = match e {
-                DriveError::Deadband(_) => ("actuator.pwm_deadband", "give the fraction of full duty the PWM stage loses, in [0, 1) (e.g. 0.05; 0 for none)"),
-                DriveError::TimeConstant(_) => ("actuator.electrical_time_constant_ms", "give the motor's L/R in ms, 0 or more (e.g. 1 ms; 0 for an instantaneous drive)"),
-                DriveError::Backlash(_) => ("actuator.backlash_mm", "give the lost motion between screw and nut in mm, 0 or more (e.g. 0.1)"),
+                DriveError::Deadband(_) => (
+                    "actuator.pwm_deadband",
+                    "give the fraction of full duty the PWM stage loses, in [0, 1) (e.g. 0.05; 0 for none)",
+                ),
+                DriveError::TimeConstant(_) => (
+                    "actuator.electrical_time_constant_ms",
+                    "give the motor's L/R in ms, 0 or more (e.g. 1 ms; 0 for an instantaneous drive)",
+                ),
+                DriveError::Backlash(_) => (
+                    "actuator.backlash_mm",
+                    "give the lost motion between screw and nut in mm, 0 or more (e.g. 0.1)",
+                ),
             };
             c.fail(field, e.to_string(), fix);
         }
@@ -1820,7 +1829,11 @@ fn check_initial_draws(
     use crate::study::uncertainty::UncertainParam;
     let mm = 1e-3;
     let stroke = geometry.stroke_m();
-    for p in mc.params.iter().filter(|p| p.param == UncertainParam::InitialLegOffset) {
+    for p in mc
+        .params
+        .iter()
+        .filter(|p| p.param == UncertainParam::InitialLegOffset)
+    {
         let (lo, hi) = p.distribution.support();
         let worst = (0..6).find(|&i| {
             let x = setpoints_m[i] + offsets_m[i];
@@ -2617,7 +2630,10 @@ mod tests {
     #[test]
     fn the_initial_pose_offset_is_the_legs_closed_form_and_leg_offsets_add() {
         let dz = -1.5e-3;
-        let st = with_initial("pose_offset_mm = [0.0, 0.0, -1.5]\nleg_offsets_mm = [0.1, 0.0, 0.0, 0.0, 0.0, -0.2]\n").unwrap();
+        let st = with_initial(
+            "pose_offset_mm = [0.0, 0.0, -1.5]\nleg_offsets_mm = [0.1, 0.0, 0.0, 0.0, 0.0, -0.2]\n",
+        )
+        .unwrap();
         let joints = st.geometry.joints::<f64>();
         let start = st.path.trajectory().start();
         let (q, _) = kinematics::leg_vectors(&joints, &start);
@@ -2631,10 +2647,16 @@ mod tests {
             assert!((st.nominal_instance().legs[i].initial_offset_m - got).abs() == 0.0);
         }
         // a platform 1.5 mm low shortens every leg by nearly as much
-        assert!(st.initial_offsets_m[1..5].iter().all(|&o| o < -1.2e-3 && o > -1.5e-3));
+        assert!(st.initial_offsets_m[1..5]
+            .iter()
+            .all(|&o| o < -1.2e-3 && o > -1.5e-3));
         let start = PAPER.find("[initial]").unwrap();
         let end = start + PAPER[start..].find("\n\n").unwrap();
-        let none = Study::parse(&format!("{}{}", &PAPER[..start], &PAPER[end..]), Path::new("p.toml")).unwrap();
+        let none = Study::parse(
+            &format!("{}{}", &PAPER[..start], &PAPER[end..]),
+            Path::new("p.toml"),
+        )
+        .unwrap();
         assert_eq!(none.initial_offsets_m, [0.0; 6]);
     }
 
@@ -2642,16 +2664,34 @@ mod tests {
     /// field and the fix.
     #[test]
     fn bad_initial_offsets_are_refused_naming_the_field() {
-        names_field(with_initial("leg_offsets_mm = [0.0, 60.0, 0.0, 0.0, 0.0, 0.0]\n"), "initial.leg_offsets_mm[1]");
-        names_field(with_initial("leg_offsets_mm = [0.0, nan, 0.0, 0.0, 0.0, 0.0]\n"), "initial.leg_offsets_mm[1]");
-        names_field(with_initial("pose_offset_deg = [0.0, 0.0, 30.0]\n"), "initial.pose_offset_deg[2]");
-        names_field(with_initial("pose_offset_mm = [0.0, 0.0, 80.0]\n"), "initial.pose_offset_mm[2]");
+        names_field(
+            with_initial("leg_offsets_mm = [0.0, 60.0, 0.0, 0.0, 0.0, 0.0]\n"),
+            "initial.leg_offsets_mm[1]",
+        );
+        names_field(
+            with_initial("leg_offsets_mm = [0.0, nan, 0.0, 0.0, 0.0, 0.0]\n"),
+            "initial.leg_offsets_mm[1]",
+        );
+        names_field(
+            with_initial("pose_offset_deg = [0.0, 0.0, 30.0]\n"),
+            "initial.pose_offset_deg[2]",
+        );
+        names_field(
+            with_initial("pose_offset_mm = [0.0, 0.0, 80.0]\n"),
+            "initial.pose_offset_mm[2]",
+        );
         let mc = "\n[montecarlo]\ninstances = 4\nsampler = \"random\"\nseed = 1\n[uncertainty.initial]\n";
         let text = format!("{PAPER}{mc}leg_offset_mm = {{ range = [-200.0, 0.0] }}\n");
-        let m = names_field(Study::parse(&text, Path::new("u.toml")), "uncertainty.initial.leg_offset_mm");
+        let m = names_field(
+            Study::parse(&text, Path::new("u.toml")),
+            "uncertainty.initial.leg_offset_mm",
+        );
         assert!(m.contains("outside the stroke"), "{m}");
         let text = format!("{PAPER}{mc}leg_offset_mm = {{ percent = 10 }}\n");
-        names_field(Study::parse(&text, Path::new("u.toml")), "uncertainty.initial.leg_offset_mm.percent");
+        names_field(
+            Study::parse(&text, Path::new("u.toml")),
+            "uncertainty.initial.leg_offset_mm.percent",
+        );
         // a range inside the stroke is one independent draw per leg, added to the offset
         let text = format!("{PAPER}{mc}leg_offset_mm = {{ range = [-0.5, 0.5] }}\n");
         let st = Study::parse(&text, Path::new("u.toml")).unwrap();
@@ -2663,6 +2703,49 @@ mod tests {
             let want = st.initial_offsets_m[i] + values[i] * 1e-3;
             assert!((inst.legs[i].initial_offset_m - want).abs() < 1e-15);
         }
+    }
+
+    /// The drive's elements may be uncertain: each draw goes into the leg's drive in SI
+    /// units, and a deadband range reaching 1 is refused.
+    #[test]
+    fn the_drive_elements_are_sampled_into_the_legs() {
+        let mc = "\n[montecarlo]\ninstances = 4\nsampler = \"random\"\nseed = 1\n[uncertainty.actuator]\n";
+        let text = format!(
+            "{PAPER}{mc}pwm_deadband = {{ range = [0.0, 0.1] }}\nelectrical_time_constant_ms = {{ range = [0.5, 2.0], per_leg = true }}\nbacklash_mm = {{ range = [0.0, 0.3] }}\n"
+        );
+        let st = Study::parse(&text, Path::new("u.toml")).unwrap();
+        let m = st.montecarlo.as_ref().unwrap();
+        let names: Vec<String> = m.params.iter().flat_map(|p| p.csv_columns()).collect();
+        assert!(
+            names.contains(&"actuator_pwm_deadband_fraction".to_string()),
+            "{names:?}"
+        );
+        assert!(
+            names.contains(&"actuator_electrical_time_constant_leg6_ms".to_string()),
+            "{names:?}"
+        );
+        let values: Vec<f64> = m
+            .params
+            .iter()
+            .flat_map(|p| {
+                (0..p.legs.draws()).map(move |j| match p.param.section_key().1 {
+                    "pwm_deadband" => 0.05,
+                    "backlash_mm" => 0.2,
+                    _ => 1.0 + j as f64 * 0.1,
+                })
+            })
+            .collect();
+        let inst = m.instance_of_values(&st.nominal_instance(), 0, &values);
+        for (i, l) in inst.legs.iter().enumerate() {
+            assert_eq!(l.drive.pwm_deadband, 0.05);
+            assert!((l.drive.backlash_m - 0.2e-3).abs() < 1e-18);
+            assert!((l.drive.electrical_time_constant_s - (1.0 + i as f64 * 0.1) * 1e-3).abs() < 1e-15);
+        }
+        let text = format!("{PAPER}{mc}pwm_deadband = {{ range = [0.5, 1.0] }}\n");
+        names_field(
+            Study::parse(&text, Path::new("u.toml")),
+            "uncertainty.actuator.pwm_deadband",
+        );
     }
 
     #[test]

@@ -577,7 +577,9 @@ impl UncertainParam {
     pub fn to_si(self, v: f64) -> f64 {
         use UncertainParam::*;
         match self {
-            FrictionStribeck | InitialLegOffset | ActuatorElectricalTimeConstant | ActuatorBacklash => v * 1e-3,
+            FrictionStribeck | InitialLegOffset | ActuatorElectricalTimeConstant | ActuatorBacklash => {
+                v * 1e-3
+            }
             ActuatorPwmDeadband => v,
             DisturbancePhase => v.to_radians(),
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => v,

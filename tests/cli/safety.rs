@@ -697,14 +697,29 @@ fn bad_drive_elements_and_initial_offsets_are_refused_naming_field_and_fix() {
     ];
     for (n, (line, field, fix)) in cases.iter().enumerate() {
         let file = base.join(format!("bad{n}.toml"));
-        std::fs::write(&file, paper.replacen("[actuator]", &format!("[actuator]\n{line}"), 1)).unwrap();
+        std::fs::write(
+            &file,
+            paper.replacen("[actuator]", &format!("[actuator]\n{line}"), 1),
+        )
+        .unwrap();
         let path = file.to_str().unwrap();
-        for args in [vec!["validate", path], vec!["run", path, "--duration-s", "0.05", "--backend", "cpu"]] {
+        for args in [
+            vec!["validate", path],
+            vec!["run", path, "--duration-s", "0.05", "--backend", "cpu"],
+        ] {
             let o = hexrobust(&args);
-            super::refused_with(&o, &[&format!("error: {path}: "), &format!("field `{field}`"), fix]);
+            super::refused_with(
+                &o,
+                &[&format!("error: {path}: "), &format!("field `{field}`"), fix],
+            );
         }
     }
-    let o = hexrobust(&["validate", "studies/paper.toml", "--set", "initial.pose_offset_mm=[0.0, 0.0, 80.0]"]);
+    let o = hexrobust(&[
+        "validate",
+        "studies/paper.toml",
+        "--set",
+        "initial.pose_offset_mm=[0.0, 0.0, 80.0]",
+    ]);
     super::refused_with(&o, &["field `initial.pose_offset_mm[2]`", "fix: "]);
     let good = base.join("good.toml");
     let text = paper.replacen(

@@ -544,7 +544,8 @@ impl GpuEngine {
             .iter()
             .map(|inst| GpuState {
                 legs: std::array::from_fn(|i| {
-                    let (x, v, x_prev, v_est, flank) = run.initial_leg(&self.sensor, &self.setpoints0, inst, i);
+                    let (x, v, x_prev, v_est, flank) =
+                        run.initial_leg(&self.sensor, &self.setpoints0, inst, i);
                     GpuLegState {
                         x,
                         v,

@@ -214,7 +214,8 @@ fn gpu_matches_the_cpu_f32_path_instance_by_instance() {
 /// the same bits; an adapter that fuses or reassociates is skipped here as there.
 #[test]
 fn gpu_matches_the_cpu_f32_path_with_initial_offsets_and_the_drive_elements() {
-    let Some(gpu) = tier1_gpu("gpu_matches_the_cpu_f32_path_with_initial_offsets_and_the_drive_elements") else {
+    let Some(gpu) = tier1_gpu("gpu_matches_the_cpu_f32_path_with_initial_offsets_and_the_drive_elements")
+    else {
         return;
     };
     use crate::model::rng;
