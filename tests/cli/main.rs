@@ -155,7 +155,7 @@ fn rejected_study_files_say_file_field_and_fix() {
     );
     let e = rejected("studies/invalid/foreign_controller_gain.toml");
     for want in [
-        "field `controllers.pi.eta`: is not a key of the pi law (fix: a pi controller takes p_per_mm, i_per_mm_s)",
+        "field `controllers.pi.eta`: is not a key of the pi law (fix: a pi controller takes p_per_mm, i_per_mm_s, anti_windup, integrator_deadband_mm, integral_leak_per_s, output_deadband)",
         "field `controllers.fast.law`: is missing, and the name is not a law's",
         "field `controllers.stw.k2_per_s`: is missing",
     ] {
@@ -1167,9 +1167,10 @@ fn four_shards_merged_equal_the_unsharded_run() {
     }
 }
 
-/// A study with a PI under a firmware form (`tests/fixtures/pi_firmware.toml`) runs
-/// it beside the paper's PI: the report describes the form, the summary lists the
-/// controller, and its runs differ from the plain PI's on the same platforms.
+/// A study with a PI under a firmware form (`tests/fixtures/pi_firmware.toml`, the
+/// paper study with a third controller) runs it beside the paper's PI: the report's
+/// model section describes the form, and over the first 2 s (the first hold and the
+/// start of the first move) its run differs from the plain PI's.
 #[test]
 fn a_pi_with_a_firmware_form_runs_and_is_described() {
     let study = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pi_firmware.toml");
@@ -1178,13 +1179,13 @@ fn a_pi_with_a_firmware_form_runs_and_is_described() {
         "run",
         study.to_str().unwrap(),
         "--duration-s",
-        "0.5",
+        "2",
         "--backend",
         "cpu",
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(stdout(&o).contains("pi_fw (PI)"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("Report written"), "{}", stdout(&o));
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     for want in [
         "conditional integration",
@@ -1195,12 +1196,11 @@ fn a_pi_with_a_firmware_form_runs_and_is_described() {
         assert!(html.contains(want), "{want} not in the report");
     }
     let s = read_json(&out.join("summary.json"));
-    let mean = |name: &str| {
-        controller(&s, name)["metrics"]["mean_abs_error_sum_mm"]["mean"]
-            .as_f64()
-            .unwrap()
-    };
-    assert_ne!(mean("pi"), mean("pi_fw"));
+    let metric = |name: &str, m: &str| s["controllers"][name][m].as_f64().unwrap();
+    for m in ["mean_abs_error_sum_mm", "mean_power_w"] {
+        assert!(metric("pi", m) > 0.0, "{m}");
+        assert_ne!(metric("pi", m), metric("pi_fw", m), "{m}");
+    }
     let _ = std::fs::remove_dir_all(&out);
 }
 

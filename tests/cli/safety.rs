@@ -2,7 +2,10 @@
 //! half report, let two runs lose each other's result, crash, hang, or run on a value
 //! that makes no sense. Every refusal exits with 2 and names the flag, file or field.
 
-use super::{hexrobust, hexrobust_env, leftovers, mount_tmpfs, read_json, refused, stderr, stdout, temp_dir};
+use super::{
+    hexrobust, hexrobust_env, leftovers, mount_tmpfs, read_json, refused, refused_with, stderr, stdout,
+    temp_dir,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
