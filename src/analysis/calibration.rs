@@ -35,6 +35,9 @@ pub const FIGURE_TOLERANCE: f64 = 0.10;
 /// Relative tolerance of "practically the same" and "near +2 / −1.5 mm".
 pub const QUALITATIVE_TOLERANCE: f64 = 0.25;
 
+/// The paper's lower PI error (mm): "−1.5 mm the other" way.
+pub const PAPER_PI_LOWER_MM: f64 = -1.5;
+
 /// The relative step of the sensitivities.
 pub const SENSITIVITY_STEP: f64 = 0.05;
 
@@ -192,7 +195,7 @@ pub fn targets(
             target: "PI lower error near −1.5 mm".into(),
             paper: "−1.5 mm".into(),
             model: format!("{:+.3} mm", pf.lower_mm),
-            met: within(pf.lower_mm, -1.5, QUALITATIVE_TOLERANCE),
+            met: within(pf.lower_mm, PAPER_PI_LOWER_MM, QUALITATIVE_TOLERANCE),
             judged_by: pct(QUALITATIVE_TOLERANCE),
         },
         TargetCheck {

@@ -13,12 +13,14 @@
 
 pub mod bench;
 pub mod bound;
+pub mod calibrate;
 pub mod calibration;
 pub mod columns;
 pub mod design;
 pub mod gain_study;
 pub mod margins;
 pub mod montecarlo;
+pub mod optimise;
 pub mod paper;
 pub mod population;
 pub mod rare;

@@ -6,6 +6,7 @@
 //! Units are in the key names: `_mm`, `_deg`, `_kg`, `_n`, `_s`, `_hz`, `_w`, …
 
 pub mod budget;
+pub mod calibration;
 pub mod controllers;
 pub mod gain_study;
 pub mod inherit;
@@ -99,6 +100,9 @@ pub struct RawStudy {
     pub chattering: Option<crate::study::gain_study::RawChattering>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gain_margin: Option<crate::study::gain_study::RawGainMargin>,
+    /// What `hexrobust calibrate` fits (absent: every structure, equal weights).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::study::calibration::RawCalibration>,
 }
 
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
@@ -1156,6 +1160,19 @@ impl Study {
     /// The study's input as TOML (after `extends` and `--set`): a self-contained study.
     pub fn to_toml(&self) -> String {
         toml::to_string(&self.written).expect("a study serialises to TOML")
+    }
+
+    /// The study's `[calibration]` table as written (what `hexrobust calibrate` fits).
+    pub fn calibration_settings(&self) -> Option<&crate::study::calibration::RawCalibration> {
+        self.written.calibration.as_ref()
+    }
+
+    /// The study's input as a TOML table (after `extends` and `--set`), for edits.
+    pub fn written_table(&self) -> toml::Table {
+        match toml::Value::try_from(&self.written) {
+            Ok(toml::Value::Table(t)) => t,
+            _ => unreachable!("a study serialises to a TOML table"),
+        }
     }
 
     /// The study's input as JSON, for `summary.json`'s record of its parameters.
