@@ -25,6 +25,7 @@
 //! - `rare` — the rare-event estimator's report (subset simulation's levels);
 //! - `writer` — staging, locking and atomic installation of every output.
 
+pub mod calibrate;
 pub mod calibration;
 mod figures;
 pub mod gain_study;

@@ -255,6 +255,8 @@ pub struct Variant {
     base: toml::Table,
     /// The study's own value of each parameter in the unit box (clamped into it).
     start: Vec<f64>,
+    /// F_s / F_c held at the study's ratio when the ratio is not fitted.
+    held_ratio: Option<f64>,
 }
 
 /// A structure that is not fitted, and why.
@@ -315,10 +317,16 @@ fn apply_element(
     choices: &mut Vec<(&'static str, &'static [&'static str])>,
     source: &std::path::Path,
 ) -> Result<(), String> {
+    // the key is accepted when the study with it (at the study's value, else a
+    // middle one) deserialises and validates
     let accepts = |t: &toml::Table, key: &str| -> Result<(), String> {
         match study_of(t, source) {
-            Err(Ok(why)) => Err(format!("this build's studies have no `{key}` ({why})")),
-            _ => Ok(()),
+            Ok(_) => Ok(()),
+            Err(Ok(why)) => {
+                let why = why.split(", expected").next().unwrap_or(&why).to_string();
+                Err(format!("this build's studies have no `{key}` ({why})"))
+            }
+            Err(Err(e)) => Err(format!("the study with `{key}` does not validate: {e}")),
         }
     };
     match e {
@@ -439,7 +447,19 @@ fn resolve(
             return Ok(Err(why));
         }
     }
+    // a breakaway ratio left out of the fit is held at the study's, so that F_s
+    // follows a fitted F_c
+    let mut held_ratio = None;
     if let Some(only) = shape.only {
+        if defs
+            .iter()
+            .any(|p| p.edit == Edit::BreakawayRatio && !only.iter().any(|n| n == p.name))
+        {
+            held_ratio = match (number_at(&t, "friction.breakaway_n"), number_at(&t, "friction.coulomb_n")) {
+                (Some(b), Some(c)) if c > 0.0 => Some((b / c).max(1.0)),
+                _ => None,
+            };
+        }
         defs.retain(|p| only.iter().any(|n| n == p.name));
     }
     let params: Vec<Bounded> = defs
@@ -490,6 +510,7 @@ fn resolve(
             params: params.clone(),
             base,
             start,
+            held_ratio,
         });
     }
     Ok(Ok(out))
@@ -515,6 +536,10 @@ fn edited(v: &Variant, values: &[f64]) -> Result<toml::Table, String> {
         if p.def.edit == Edit::Field {
             set_at(&mut t, &p.name, toml::Value::Float(x), p.def.array_len)?;
         }
+    }
+    if let Some(r) = v.held_ratio {
+        let c = number_at(&t, "friction.coulomb_n").ok_or("the study has no friction.coulomb_n")?;
+        set_at(&mut t, "friction.breakaway_n", toml::Value::Float(r * c), 0)?;
     }
     for (p, &x) in v.params.iter().zip(values) {
         match p.def.edit {
@@ -1350,6 +1375,12 @@ pub fn study_with(study: &Study, result: &CalibrationResult, fit: &StructureFit)
             }
             name => note(name, range),
         }
+    }
+    if let Some(r) = v.held_ratio {
+        note(
+            "friction.breakaway_n",
+            format!("derived: F_s = {r:.4} × friction.coulomb_n, the study's own ratio"),
+        );
     }
     for (k, val) in &fit.switches {
         let (section, key) = k.rsplit_once('.').unwrap_or(("", k));

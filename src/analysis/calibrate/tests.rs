@@ -86,8 +86,8 @@ fn structures_resolve_against_the_study() {
         .unwrap();
     assert_eq!(base.len(), 1);
     let names: Vec<&str> = base[0].params.iter().map(|p| p.name.as_str()).collect();
-    assert_eq!(names.len(), 12, "{names:?}");
     let has_screw = t["friction"].get("screw").is_some();
+    assert_eq!(names.len(), if has_screw { 12 } else { 11 }, "{names:?}");
     assert!(names.contains(&"friction.breakaway_ratio"));
     assert_eq!(names.contains(&"friction.forward_efficiency"), !has_screw);
     for p in &base[0].params {
@@ -256,6 +256,7 @@ fn the_studys_calibration_table_sets_weights_and_parameters() {
     assert_eq!(r.structures.len(), 1);
     let names: Vec<&str> = r.structures[0].parameters.iter().map(|v| v.parameter.as_str()).collect();
     assert_eq!(names, ["friction.coulomb_n", "controllers.smc.eta"]);
+    assert!(r.structures[0].feasible, "{:?}", r.structures[0].missed);
     assert_eq!(r.structures[0].targets[0].weighted_term, 0.0);
     let bad = with_calibration(&short(), "[calibration.weights]\nnot_a_target = 1.0\n");
     assert!(plan(&bad, &Request::default())

@@ -24,6 +24,7 @@ macro_rules! warn {
 }
 
 mod bench;
+mod calibrate_cli;
 mod mc_cli;
 mod progress;
 mod search_cli;
@@ -197,6 +198,42 @@ enum Command {
         /// Print summary.json on standard output instead of the table.
         #[arg(long)]
         json: bool,
+    },
+    /// Fit the study's free parameters to the paper's ten targets within their
+    /// physical ranges, once per model structure (Nelder–Mead with restarts), and
+    /// write the report: each structure's best point, the targets met together and
+    /// their sensitivities.
+    Calibrate {
+        study: PathBuf,
+        /// The model structures to fit, separated by commas [default: the study's
+        /// `calibration.structures`, else all: base, initial, pwm, electrical,
+        /// backlash, pi_form, coupled, all].
+        #[arg(long, value_name = "NAMES")]
+        structures: Option<String>,
+        /// Objective evaluations per structure and restart [default: the study's
+        /// `calibration.evaluations`, else 120].
+        #[arg(long, value_name = "N", allow_negative_numbers = true, value_parser = parse_whole)]
+        evaluations: Option<u64>,
+        /// Restarts per structure: the first from the study's values, the others from
+        /// quasi-random points [default: `calibration.restarts`, else 3].
+        #[arg(long, value_name = "R", allow_negative_numbers = true, value_parser = parse_whole)]
+        restarts: Option<u64>,
+        /// The seed of the quasi-random starts [default: `calibration.seed`, else the
+        /// study's simulation seed].
+        #[arg(long, allow_negative_numbers = true, value_parser = parse_seed)]
+        seed: Option<u32>,
+        /// Report directory [default: reports/<study name>-calibrate].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        keep_other_files: bool,
+        /// Write the study with the best structure's best point applied to this new
+        /// file (an existing path is refused).
+        #[arg(long, value_name = "FILE")]
+        write_study: Option<PathBuf>,
+        /// Override a study value before validation (repeatable), as for `run`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
     },
     /// Classical stability margins of each controller's linearised leg loop on the
     /// nominal actuator: gain, phase, delay and disk margins, or that the loop is
@@ -536,6 +573,15 @@ fn parse_count(text: &str) -> Result<u64, String> {
     }
 }
 
+/// `--evaluations`, `--restarts`: a whole number (the range is checked with the fix).
+fn parse_whole(text: &str) -> Result<u64, String> {
+    match text.trim().parse::<i128>() {
+        Ok(n) if n < 1 => Err("give a whole number of at least 1".to_string()),
+        Ok(n) => Ok(n.min(u64::MAX as i128) as u64),
+        Err(_) => Err("not a whole number; give a whole number of at least 1".to_string()),
+    }
+}
+
 /// `--instance`, `--point`: a whole number from 0.
 fn parse_index(text: &str) -> Result<u64, String> {
     text.trim()
@@ -870,6 +916,27 @@ fn run(cli: Cli) -> Result<()> {
             adapter,
             duration_s,
             json,
+        })?,
+        Command::Calibrate {
+            study,
+            structures,
+            evaluations,
+            restarts,
+            seed,
+            out,
+            keep_other_files,
+            write_study,
+            overrides,
+        } => calibrate_cli::run(calibrate_cli::Args {
+            study,
+            structures,
+            evaluations,
+            restarts,
+            seed,
+            out,
+            existing: existing_files(keep_other_files),
+            write_study,
+            overrides,
         })?,
         Command::Margins {
             study,
