@@ -205,8 +205,8 @@ pub fn minimise(f: &mut dyn FnMut(&[f64]) -> f64, start: &[f64], nm: NelderMead)
 
 /// The first primes: the bases of the Halton sequence's coordinates.
 const PRIMES: [u32; 40] = [
-    2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67, 71, 73, 79, 83, 89, 97, 101,
-    103, 107, 109, 113, 127, 131, 137, 139, 149, 151, 157, 163, 167, 173,
+    2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67, 71, 73, 79, 83, 89, 97, 101, 103,
+    107, 109, 113, 127, 131, 137, 139, 149, 151, 157, 163, 167, 173,
 ];
 
 /// The most coordinates [`start`] gives.
@@ -259,7 +259,10 @@ mod tests {
         let m = minimise(&mut f, &[0.2, 0.8], nm);
         assert!(m.converged, "{m:?}");
         assert!(m.f < 1e-8, "{m:?}");
-        assert!((m.x[0] - 0.75).abs() < 1e-4 && (m.x[1] - 0.75).abs() < 1e-4, "{m:?}");
+        assert!(
+            (m.x[0] - 0.75).abs() < 1e-4 && (m.x[1] - 0.75).abs() < 1e-4,
+            "{m:?}"
+        );
         assert!(m.evaluations <= 2000);
     }
 
@@ -326,7 +329,10 @@ mod tests {
                 ..NelderMead::default()
             },
         );
-        assert!((m.x[0] - 0.6).abs() < 1e-4 && (m.x[1] - 0.5).abs() < 1e-4, "{m:?}");
+        assert!(
+            (m.x[0] - 0.6).abs() < 1e-4 && (m.x[1] - 0.5).abs() < 1e-4,
+            "{m:?}"
+        );
     }
 
     #[test]
@@ -349,7 +355,10 @@ mod tests {
         for j in 0..12 {
             for q in 0..4 {
                 let (lo, hi) = (q as f64 / 4.0, (q + 1) as f64 / 4.0);
-                assert!(a.iter().any(|p| (lo..hi).contains(&p[j])), "coordinate {j} quarter {q}");
+                assert!(
+                    a.iter().any(|p| (lo..hi).contains(&p[j])),
+                    "coordinate {j} quarter {q}"
+                );
             }
         }
     }

@@ -7,10 +7,10 @@
 
 use super::montecarlo::{figure_html, render, sig, Axis, Cell, Chart, Interval, Mark, McFigure, Scale};
 use super::page::esc;
+use super::writer::Plan;
 use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
 use crate::analysis::calibrate::{CalibrationResult, SensitivityMatrix, StructureFit, TARGETS};
 use crate::study::Study;
-use super::writer::Plan;
 use plotters::style::RGBColor;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -263,7 +263,12 @@ fn met_figure(r: &CalibrationResult) -> McFigure {
             lo: 0.0,
             hi: f.met_count as f64,
             value: f.met_count as f64,
-            note: format!("{} of {} (objective {})", f.met_count, f.of_count, sig(f.objective)),
+            note: format!(
+                "{} of {} (objective {})",
+                f.met_count,
+                f.of_count,
+                sig(f.objective)
+            ),
         })
         .collect();
     McFigure {
@@ -491,7 +496,11 @@ fn page(study: &Study, r: &CalibrationResult, figs: &[McFigure], pngs: &[Vec<u8>
     if c.trade_offs.is_empty() {
         h.push_str("<p>No pair of targets, each met by some point, trades against the other.</p>\n");
     } else {
-        let pairs: Vec<String> = c.trade_offs.iter().map(|p| format!("{} with {}", p[0], p[1])).collect();
+        let pairs: Vec<String> = c
+            .trade_offs
+            .iter()
+            .map(|p| format!("{} with {}", p[0], p[1]))
+            .collect();
         let _ = writeln!(
             h,
             "<p>Pairs each met by some point but never by the same one (they trade against each other): {}.</p>",
@@ -499,7 +508,11 @@ fn page(study: &Study, r: &CalibrationResult, figs: &[McFigure], pngs: &[Vec<u8>
         );
     }
     if let Some(s) = &r.sensitivity {
-        let _ = writeln!(h, "<h2>Sensitivities at the best point of {}</h2>", esc(&s.structure));
+        let _ = writeln!(
+            h,
+            "<h2>Sensitivities at the best point of {}</h2>",
+            esc(&s.structure)
+        );
         if let (Some(f), Some(png)) = (figs.get(1), pngs.get(1)) {
             h.push_str(&figure_html(f, "2", png));
         }
@@ -544,16 +557,16 @@ pub fn write(dir: &Path, study: &Study, result: &CalibrationResult) -> Result<()
     for f in &figs {
         pngs.push(render(f, &mut staging)?);
     }
-    staging.write(Path::new(REPORT_HTML), page(study, result, &figs, &pngs).as_bytes())
+    staging.write(
+        Path::new(REPORT_HTML),
+        page(study, result, &figs, &pngs).as_bytes(),
+    )
 }
 
 /// The terminal's table: structure, targets met, objective, targets missed; the
 /// skipped structures; parameters on a bound.
 pub fn table(r: &CalibrationResult) -> String {
-    let mut t = format!(
-        "{:<48} {:>7} {:>12}  missed\n",
-        "structure", "met", "objective"
-    );
+    let mut t = format!("{:<48} {:>7} {:>12}  missed\n", "structure", "met", "objective");
     let _ = writeln!(
         t,
         "{:<48} {:>7} {:>12}  (the study's own values)",

@@ -10,6 +10,7 @@
 //!   dictionary.
 
 mod baseline;
+mod calibrate;
 mod contract;
 #[cfg(target_os = "linux")]
 mod memory;

@@ -134,7 +134,12 @@ pub fn number_at(table: &toml::Table, name: &str) -> Option<f64> {
 
 /// Sets `name` (`a.b.c` or `a.b.c[i]`) to `value`, creating missing tables, and a
 /// missing array as `array_len` zeros.
-pub fn set_at(table: &mut toml::Table, name: &str, value: toml::Value, array_len: usize) -> Result<(), String> {
+pub fn set_at(
+    table: &mut toml::Table,
+    name: &str,
+    value: toml::Value,
+    array_len: usize,
+) -> Result<(), String> {
     let (key, index) = split_index(name);
     let parts: Vec<&str> = key.split('.').collect();
     let mut t = table;
@@ -455,7 +460,10 @@ fn resolve(
             .iter()
             .any(|p| p.edit == Edit::BreakawayRatio && !only.iter().any(|n| n == p.name))
         {
-            held_ratio = match (number_at(&t, "friction.breakaway_n"), number_at(&t, "friction.coulomb_n")) {
+            held_ratio = match (
+                number_at(&t, "friction.breakaway_n"),
+                number_at(&t, "friction.coulomb_n"),
+            ) {
                 (Some(b), Some(c)) if c > 0.0 => Some((b / c).max(1.0)),
                 _ => None,
             };
@@ -469,7 +477,11 @@ fn resolve(
     if params.len() > optimise::MAX_DIMENSIONS {
         return Err(settings(
             format!("structure {}", s.name),
-            format!("{} parameters; at most {}", params.len(), optimise::MAX_DIMENSIONS),
+            format!(
+                "{} parameters; at most {}",
+                params.len(),
+                optimise::MAX_DIMENSIONS
+            ),
         ));
     }
     // one variant per combination of the switches' values
@@ -506,7 +518,10 @@ fn resolve(
             structure: s.name,
             label,
             plant: s.plant,
-            switches: combo.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+            switches: combo
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
             params: params.clone(),
             base,
             start,
@@ -521,7 +536,10 @@ fn start_value(t: &toml::Table, p: &Bounded) -> f64 {
     let mid = 0.5 * (p.lo + p.hi);
     match p.def.edit {
         Edit::Field => number_at(t, &p.name).unwrap_or(mid),
-        Edit::BreakawayRatio => match (number_at(t, "friction.breakaway_n"), number_at(t, "friction.coulomb_n")) {
+        Edit::BreakawayRatio => match (
+            number_at(t, "friction.breakaway_n"),
+            number_at(t, "friction.coulomb_n"),
+        ) {
             (Some(s), Some(c)) if c > 0.0 => s / c,
             _ => mid,
         },
@@ -604,7 +622,12 @@ pub struct Scored {
 }
 
 /// The figures and terms of a PI and an SMC run against the paper.
-pub fn score(paper: &PaperFigures, pi: (&RunMetrics, &Facts), smc: (&RunMetrics, &Facts), count_mm: f64) -> Scored {
+pub fn score(
+    paper: &PaperFigures,
+    pi: (&RunMetrics, &Facts),
+    smc: (&RunMetrics, &Facts),
+    count_mm: f64,
+) -> Scored {
     let (pm, pf) = pi;
     let (sm, sf) = smc;
     let floor = 6.0 * count_mm;
@@ -858,7 +881,10 @@ struct Point {
 }
 
 fn mask_of(met: &[bool; 10]) -> u16 {
-    met.iter().enumerate().filter(|(_, m)| **m).fold(0, |a, (i, _)| a | 1 << i)
+    met.iter()
+        .enumerate()
+        .filter(|(_, m)| **m)
+        .fold(0, |a, (i, _)| a | 1 << i)
 }
 
 /// The settings in force: the request, else the study's `[calibration]`, else the
@@ -871,28 +897,63 @@ pub struct Plan {
     pub weights: [f64; 10],
 }
 
+/// The paper's figures of a study that has them and a PI and an SMC controller.
+fn paper_of(study: &Study) -> Result<PaperFigures, CalibrateError> {
+    let Some(paper) = study.paper.clone() else {
+        return Err(settings(
+            study.source.display().to_string(),
+            "the study has no [paper] table, so there is nothing to calibrate to; add the paper's figures (see studies/paper.toml)",
+        ));
+    };
+    for law in [Law::Pi, Law::Smc] {
+        if study.paper_controller(law).is_none() {
+            return Err(settings(
+                study.source.display().to_string(),
+                format!(
+                    "the study has no {} controller; the targets compare a PI and an SMC run",
+                    law.name()
+                ),
+            ));
+        }
+    }
+    Ok(paper)
+}
+
 /// The plan for `study` under `req`, its counts checked against the memory budget.
 pub fn plan(study: &Study, req: &Request) -> Result<Plan, CalibrateError> {
+    paper_of(study)?;
     let cal = study.calibration_settings().cloned().unwrap_or_default();
     let file = study.source.display().to_string();
     let (names, from) = match (&req.structures, &cal.structures) {
         (Some(s), _) => (s.clone(), "--structures".to_string()),
         (None, Some(s)) => (s.clone(), format!("{file}: calibration.structures")),
-        (None, None) => (STRUCTURES.iter().map(|s| s.name.to_string()).collect(), String::new()),
+        (None, None) => (
+            STRUCTURES.iter().map(|s| s.name.to_string()).collect(),
+            String::new(),
+        ),
     };
     let known: Vec<&str> = STRUCTURES.iter().map(|s| s.name).collect();
     if names.is_empty() {
-        return Err(settings(from, format!("name at least one structure: {}", known.join(", "))));
+        return Err(settings(
+            from,
+            format!("name at least one structure: {}", known.join(", ")),
+        ));
     }
     for (i, n) in names.iter().enumerate() {
         if structures::structure(n).is_none() {
             return Err(settings(
                 from,
-                format!("`{n}` is not a model structure; give some of {}", known.join(", ")),
+                format!(
+                    "`{n}` is not a model structure; give some of {}",
+                    known.join(", ")
+                ),
             ));
         }
         if names[..i].contains(n) {
-            return Err(settings(from, format!("`{n}` is named twice; name each structure once")));
+            return Err(settings(
+                from,
+                format!("`{n}` is named twice; name each structure once"),
+            ));
         }
     }
     let count = |flag: &str, key: &str, r: Option<u64>, c: Option<u64>, default: u64, max: u64| {
@@ -994,25 +1055,13 @@ pub fn plan(study: &Study, req: &Request) -> Result<Plan, CalibrateError> {
 pub type ProgressFn<'a> = &'a (dyn Fn(u64, u64) + Sync);
 
 /// Fits every structure of `plan` to the paper's targets.
-pub fn calibrate(study: &Study, plan: &Plan, progress: ProgressFn) -> Result<CalibrationResult, CalibrateError> {
+pub fn calibrate(
+    study: &Study,
+    plan: &Plan,
+    progress: ProgressFn,
+) -> Result<CalibrationResult, CalibrateError> {
     use rayon::prelude::*;
-    let Some(paper) = study.paper.clone() else {
-        return Err(settings(
-            study.source.display().to_string(),
-            "the study has no [paper] table, so there is nothing to calibrate to; add the paper's figures (see studies/paper.toml)",
-        ));
-    };
-    for law in [Law::Pi, Law::Smc] {
-        if study.paper_controller(law).is_none() {
-            return Err(settings(
-                study.source.display().to_string(),
-                format!(
-                    "the study has no {} controller; the targets compare a PI and an SMC run",
-                    law.name()
-                ),
-            ));
-        }
-    }
+    let paper = paper_of(study)?;
     let cal = study.calibration_settings().cloned().unwrap_or_default();
     let shape = Shape {
         only: cal.parameters.as_deref(),
@@ -1108,7 +1157,8 @@ pub fn calibrate(study: &Study, plan: &Plan, progress: ProgressFn) -> Result<Cal
     let mut records: Vec<Point> = Vec::new();
     let mut runs = runs.into_iter();
     for (vi, v) in variants.iter().enumerate() {
-        let mine: Vec<(RestartRun, Vec<f64>, Vec<Point>)> = runs.by_ref().take(plan.restarts as usize).collect();
+        let mine: Vec<(RestartRun, Vec<f64>, Vec<Point>)> =
+            runs.by_ref().take(plan.restarts as usize).collect();
         let (bi, _) = mine
             .iter()
             .enumerate()
@@ -1130,20 +1180,26 @@ pub fn calibrate(study: &Study, plan: &Plan, progress: ProgressFn) -> Result<Cal
         .map(|(i, _)| i);
     let compatibility = compatibility(&records, &variants);
     // sensitivities at the best point of base (else of the first structure fitted)
-    let at = variants.iter().position(|v| v.structure == "base").or(if variants.is_empty() {
-        None
-    } else {
-        Some(0)
-    });
+    let at = variants
+        .iter()
+        .position(|v| v.structure == "base")
+        .or(if variants.is_empty() { None } else { Some(0) });
     let sensitivity = at.map(|i| sensitivity(&problem, &variants[i], &best_points[i]));
     Ok(CalibrationResult {
         study: study.name.clone(),
         seed: plan.seed,
         evaluations_per_restart: plan.evaluations,
         restarts: plan.restarts,
-        weights: TARGETS.iter().zip(plan.weights).map(|(t, w)| (t.0.to_string(), w)).collect(),
+        weights: TARGETS
+            .iter()
+            .zip(plan.weights)
+            .map(|(t, w)| (t.0.to_string(), w))
+            .collect(),
         as_written_objective: as_written.objective,
-        as_written_met_count: as_written.scored.as_ref().map_or(0, |s| s.met.iter().filter(|m| **m).count()),
+        as_written_met_count: as_written
+            .scored
+            .as_ref()
+            .map_or(0, |s| s.met.iter().filter(|m| **m).count()),
         structures: fits,
         skipped,
         best: best.map(|i| variants[i].label.clone()),
@@ -1218,7 +1274,11 @@ fn fit_of(
         met_count,
         of_count: TARGETS.len(),
         missed: match &e.scored {
-            Ok(_) => targets.iter().filter(|t| !t.met).map(|t| t.target.clone()).collect(),
+            Ok(_) => targets
+                .iter()
+                .filter(|t| !t.met)
+                .map(|t| t.target.clone())
+                .collect(),
             Err(why) => vec![format!("every target: the best point is infeasible ({why})")],
         },
         parameters,
@@ -1241,11 +1301,18 @@ fn compatibility(records: &[Point], variants: &[Variant]) -> Compatibility {
     let feasible: Vec<&Point> = records.iter().filter(|r| r.feasible).collect();
     let n = TARGETS.len();
     let bit = |m: u16, i: usize| m & (1 << i) != 0;
-    let alone: Vec<usize> = (0..n).map(|i| feasible.iter().filter(|r| bit(r.mask, i)).count()).collect();
+    let alone: Vec<usize> = (0..n)
+        .map(|i| feasible.iter().filter(|r| bit(r.mask, i)).count())
+        .collect();
     let together: Vec<Vec<usize>> = (0..n)
         .map(|a| {
             (0..n)
-                .map(|b| feasible.iter().filter(|r| bit(r.mask, a) && bit(r.mask, b)).count())
+                .map(|b| {
+                    feasible
+                        .iter()
+                        .filter(|r| bit(r.mask, a) && bit(r.mask, b))
+                        .count()
+                })
                 .collect()
         })
         .collect();
@@ -1270,7 +1337,10 @@ fn compatibility(records: &[Point], variants: &[Variant]) -> Compatibility {
         met_together_count: together,
         trade_offs,
         largest_set: top.map_or(Vec::new(), |r| {
-            (0..n).filter(|&i| bit(r.mask, i)).map(|i| TARGETS[i].0.to_string()).collect()
+            (0..n)
+                .filter(|&i| bit(r.mask, i))
+                .map(|i| TARGETS[i].0.to_string())
+                .collect()
         }),
         largest_set_structure: top.map(|r| variants[r.variant].label.clone()),
         largest_set_point: top.map_or(Vec::new(), |r| {
@@ -1323,7 +1393,11 @@ fn sensitivity(problem: &Problem, v: &Variant, best: &[f64]) -> SensitivityMatri
 
 /// The study with the best point of `fit` applied, as TOML text: every edited value
 /// marked in a comment as a calibration result with its range.
-pub fn study_with(study: &Study, result: &CalibrationResult, fit: &StructureFit) -> Result<String, CalibrateError> {
+pub fn study_with(
+    study: &Study,
+    result: &CalibrationResult,
+    fit: &StructureFit,
+) -> Result<String, CalibrateError> {
     let cal = study.calibration_settings().cloned().unwrap_or_default();
     let shape = Shape {
         only: cal.parameters.as_deref(),
@@ -1441,7 +1515,10 @@ pub fn check_new_file(path: &std::path::Path) -> Result<PathBuf, CalibrateError>
     if !parent.is_dir() {
         return Err(settings(
             format!("--write-study {}", path.display()),
-            format!("the directory {} does not exist; create it or give another path", parent.display()),
+            format!(
+                "the directory {} does not exist; create it or give another path",
+                parent.display()
+            ),
         ));
     }
     Ok(path.to_path_buf())

@@ -110,7 +110,12 @@ const EFFICIENCIES: &[Element] = &[Element::Fit(ParamDef {
     name: "friction.forward_efficiency",
     edit: Edit::ForwardEfficiency,
     array_len: 0,
-    fallback: (0.2, 0.45, "1", "a sliding screw of 3.6 deg lead angle with flank friction 0.08-0.25"),
+    fallback: (
+        0.2,
+        0.45,
+        "1",
+        "a sliding screw of 3.6 deg lead angle with flank friction 0.08-0.25",
+    ),
 })];
 
 /// The present model's fitted parameters.
@@ -124,17 +129,40 @@ pub const BASE: &[Element] = &[
         "stall force over no-load speed",
     ),
     fit("actuator.power_max_w", 12.0, 60.0, "W", "12 V at 1-5 A"),
-    fit("friction.coulomb_n", 3.0, 15.0, "N", "sliding friction of motor, gearbox and seals"),
+    fit(
+        "friction.coulomb_n",
+        3.0,
+        15.0,
+        "N",
+        "sliding friction of motor, gearbox and seals",
+    ),
     Element::Fit(ParamDef {
         name: "friction.breakaway_ratio",
         edit: Edit::BreakawayRatio,
         array_len: 0,
-        fallback: (1.0, 2.0, "1", "static over sliding friction of lubricated contacts"),
+        fallback: (
+            1.0,
+            2.0,
+            "1",
+            "static over sliding friction of lubricated contacts",
+        ),
     }),
     Element::OneOf(&[SCREW, EFFICIENCIES]),
     fit("disturbance.amplitude_n", 0.0, 5.0, "N", "unmodelled leg force"),
-    fit("trajectory.sweep_speed_mm_s", 5.0, 50.0, "mm/s", "inspection sweep speeds"),
-    fit("trajectory.z_speed_mm_s", 1.0, 20.0, "mm/s", "inspection step speeds"),
+    fit(
+        "trajectory.sweep_speed_mm_s",
+        5.0,
+        50.0,
+        "mm/s",
+        "inspection sweep speeds",
+    ),
+    fit(
+        "trajectory.z_speed_mm_s",
+        1.0,
+        20.0,
+        "mm/s",
+        "inspection step speeds",
+    ),
     fit(
         "controllers.smc.eta",
         0.02,
@@ -167,7 +195,12 @@ pub const STRUCTURES: &[StructureDef] = &[
             name: "initial.pose_offset_mm[2]",
             edit: Edit::Field,
             array_len: 3,
-            fallback: (-5.0, 5.0, "mm", "a positioning move's residual error before the run"),
+            fallback: (
+                -5.0,
+                5.0,
+                "mm",
+                "a positioning move's residual error before the run",
+            ),
         })],
         plant: Plant::Decoupled,
         union: false,
@@ -201,7 +234,13 @@ pub const STRUCTURES: &[StructureDef] = &[
     StructureDef {
         name: "backlash",
         what: "backlash between screw and nut",
-        adds: &[fit("actuator.backlash_mm", 0.0, 0.5, "mm", "acme nuts without preload")],
+        adds: &[fit(
+            "actuator.backlash_mm",
+            0.0,
+            0.5,
+            "mm",
+            "acme nuts without preload",
+        )],
         plant: Plant::Decoupled,
         union: false,
     },

@@ -2,7 +2,8 @@ use super::*;
 use std::path::Path;
 
 fn with_calibration(s: &Study, table: &str) -> Study {
-    Study::parse(&format!("{}\n{table}", s.to_toml()), &s.source).expect("the study with [calibration] validates")
+    Study::parse(&format!("{}\n{table}", s.to_toml()), &s.source)
+        .expect("the study with [calibration] validates")
 }
 
 fn short() -> Study {
@@ -23,7 +24,10 @@ fn backdrive_follows_the_screw_of_the_forward_efficiency() {
             let phi = mu.atan();
             let f = l.tan() / (l + phi).tan();
             let b = (l - phi).tan() / l.tan();
-            assert!((backdrive_of(f, lambda_deg) - b).abs() < 1e-12, "λ {lambda_deg}, μ {mu}");
+            assert!(
+                (backdrive_of(f, lambda_deg) - b).abs() < 1e-12,
+                "λ {lambda_deg}, μ {mu}"
+            );
             // self-locking (φ > λ) has η_f < 1/2
             if phi > l {
                 assert!(b < 0.0 && f < 0.5);
@@ -94,7 +98,11 @@ fn structures_resolve_against_the_study() {
         assert!(p.lo < p.hi && !p.source.is_empty(), "{p:?}");
     }
     // the study's own values start restart 0
-    let mass = base[0].params.iter().position(|p| p.name == "actuator.mass_kg").unwrap();
+    let mass = base[0]
+        .params
+        .iter()
+        .position(|p| p.name == "actuator.mass_kg")
+        .unwrap();
     assert!((base[0].params[mass].to_value(base[0].start[mass]) - 5.0).abs() < 1e-9);
     let coupled = resolve(structures::structure("coupled").unwrap(), &s, &shape, &t).unwrap();
     assert!(coupled.unwrap_err().contains("not available in this build"));
@@ -108,18 +116,35 @@ fn derived_parameters_are_consistent_by_construction() {
         only: None,
         bounds: &Default::default(),
     };
-    let v = resolve(structures::structure("base").unwrap(), &s, &shape, &s.written_table())
-        .unwrap()
-        .unwrap()
-        .remove(0);
+    let v = resolve(
+        structures::structure("base").unwrap(),
+        &s,
+        &shape,
+        &s.written_table(),
+    )
+    .unwrap()
+    .unwrap()
+    .remove(0);
     let mut values: Vec<f64> = v.params.iter().map(|p| p.to_value(0.3)).collect();
-    let ratio = v.params.iter().position(|p| p.name == "friction.breakaway_ratio").unwrap();
-    let coulomb = v.params.iter().position(|p| p.name == "friction.coulomb_n").unwrap();
+    let ratio = v
+        .params
+        .iter()
+        .position(|p| p.name == "friction.breakaway_ratio")
+        .unwrap();
+    let coulomb = v
+        .params
+        .iter()
+        .position(|p| p.name == "friction.coulomb_n")
+        .unwrap();
     values[ratio] = 1.4;
     values[coulomb] = 6.0;
     let t = edited(&v, &values).unwrap();
     assert!((number_at(&t, "friction.breakaway_n").unwrap() - 8.4).abs() < 1e-12);
-    if let Some(i) = v.params.iter().position(|p| p.name == "friction.forward_efficiency") {
+    if let Some(i) = v
+        .params
+        .iter()
+        .position(|p| p.name == "friction.forward_efficiency")
+    {
         let f = values[i];
         let b = number_at(&t, "friction.backdrive_efficiency").unwrap();
         assert_eq!(b, backdrive_of(f, structures::FIXED_LEAD_ANGLE_DEG));
@@ -145,7 +170,10 @@ fn terms_are_the_relative_misses_and_the_violations() {
     for i in [4, 5, 9] {
         assert_eq!(sc.terms[i] == 0.0, sc.met[i], "target {i}: {:?}", sc.checks[i]);
     }
-    assert_eq!(sc.met.to_vec(), sc.checks.iter().map(|c| c.met).collect::<Vec<_>>());
+    assert_eq!(
+        sc.met.to_vec(),
+        sc.checks.iter().map(|c| c.met).collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -239,7 +267,10 @@ fn bad_settings_are_refused_with_the_fix() {
     .contains("--restarts"));
     let narrow = with_calibration(&s, "[calibration.bounds]\n\"friction.coulomb_n\" = [1.0, 8.0]\n");
     let r = calibrate(&narrow, &plan(&narrow, &Request::default()).unwrap(), &|_, _| {});
-    assert!(r.unwrap_err().to_string().contains("calibration.bounds.\"friction.coulomb_n\""));
+    assert!(r
+        .unwrap_err()
+        .to_string()
+        .contains("calibration.bounds.\"friction.coulomb_n\""));
 }
 
 #[test]
@@ -254,7 +285,11 @@ fn the_studys_calibration_table_sets_weights_and_parameters() {
     assert!(p.weights[1..].iter().all(|w| *w == 1.0));
     let r = calibrate(&s, &p, &|_, _| {}).unwrap();
     assert_eq!(r.structures.len(), 1);
-    let names: Vec<&str> = r.structures[0].parameters.iter().map(|v| v.parameter.as_str()).collect();
+    let names: Vec<&str> = r.structures[0]
+        .parameters
+        .iter()
+        .map(|v| v.parameter.as_str())
+        .collect();
     assert_eq!(names, ["friction.coulomb_n", "controllers.smc.eta"]);
     assert!(r.structures[0].feasible, "{:?}", r.structures[0].missed);
     assert_eq!(r.structures[0].targets[0].weighted_term, 0.0);

@@ -61,7 +61,8 @@ pub fn run(a: Args) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("reports").join(format!("{}-calibrate", study.name)));
-    let dir = ReportDir::prepare_planned(&out, a.existing, &report::calibrate::plan()).map_err(crate::refusal)?;
+    let dir =
+        ReportDir::prepare_planned(&out, a.existing, &report::calibrate::plan()).map_err(crate::refusal)?;
     for n in dir.notices() {
         warn!("{n}");
     }
@@ -102,7 +103,11 @@ pub fn run(a: Args) -> Result<()> {
             .with_context(|| format!("cannot create {}", path.display()))?;
         f.write_all(text.as_bytes())
             .with_context(|| format!("cannot write {}", path.display()))?;
-        say!("study with the best point of {} written to {}", best.label, path.display());
+        say!(
+            "study with the best point of {} written to {}",
+            best.label,
+            path.display()
+        );
     }
     say!(
         "{} evaluations; report written to {}",
