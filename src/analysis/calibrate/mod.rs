@@ -1221,14 +1221,13 @@ fn fit_of(
         .params
         .iter()
         .zip(values)
-        .zip(&v.start)
-        .map(|((p, &x), &s)| {
+        .map(|(p, &x)| {
             let tol = ON_BOUND * (p.hi - p.lo);
             FittedValue {
                 parameter: p.name.clone(),
                 unit: p.unit.clone(),
                 value: x,
-                study_value: has_start(&v.base, p).then(|| p.to_value(s)),
+                study_value: has_start(&v.base, p).then(|| start_value(&v.base, p)),
                 lo: p.lo,
                 hi: p.hi,
                 source: p.source.clone(),

@@ -303,11 +303,7 @@ pub fn all_parameters() -> Vec<&'static ParamDef> {
     fn walk(es: &'static [Element], out: &mut Vec<&'static ParamDef>) {
         for e in es {
             match e {
-                Element::Fit(p) => {
-                    if !out.iter().any(|q| q.name == p.name) {
-                        out.push(p)
-                    }
-                }
+                Element::Fit(p) if !out.iter().any(|q| q.name == p.name) => out.push(p),
                 Element::OneOf(alts) => alts.iter().for_each(|a| walk(a, out)),
                 _ => {}
             }
