@@ -408,12 +408,20 @@ pub fn study_boxes(study: &crate::study::Study) -> Result<[LegBox; 6], String> {
                 FrictionCoulomb => f.coulomb_n = iv,
                 FrictionBreakaway => f.breakaway_n = iv,
                 FrictionStribeck => f.stribeck_velocity_m_s = iv,
-                FrictionForward => f.forward_efficiency = iv,
-                FrictionBackdrive => f.backdrive_efficiency = iv,
+                // a drawn screw enters through its efficiencies, bounded below
+                ScrewLead
+                | ScrewMeanDiameter
+                | ScrewLeadAngle
+                | ScrewFrictionCoefficient
+                | ScrewFrictionAngle => {}
                 // the bound is on the force p̃: power, the disturbance's frequency and
                 // phase (|w| ≤ A whatever they are) and the sensor's noise do not enter it
                 ActuatorPowerMax | DisturbanceFrequency | DisturbancePhase | SensorNoise => {}
             }
+        }
+        if let Some((fw, bk)) = mc.efficiency_box() {
+            b.friction.forward_efficiency = Interval { lo: fw[0], hi: fw[1] };
+            b.friction.backdrive_efficiency = Interval { lo: bk[0], hi: bk[1] };
         }
     }
     Ok([b; 6])
@@ -435,14 +443,16 @@ pub fn friction_allowance(study: &crate::study::Study, load_max_n: f64) -> f64 {
     }
     if let Some(mc) = &study.montecarlo {
         for p in &mc.params {
-            let (lo, hi) = p.distribution.support();
+            let (_, hi) = p.distribution.support();
             match p.name.as_str() {
                 "friction.coulomb_n" => f.coulomb_n = f.coulomb_n.max(hi),
                 "friction.breakaway_n" => f.breakaway_n = f.breakaway_n.max(hi),
-                "friction.forward_efficiency" => f.forward_efficiency = f.forward_efficiency.min(lo),
-                "friction.backdrive_efficiency" => f.backdrive_efficiency = f.backdrive_efficiency.min(lo),
                 _ => {}
             }
+        }
+        if let Some((fw, bk)) = mc.efficiency_box() {
+            f.forward_efficiency = f.forward_efficiency.min(fw[0]);
+            f.backdrive_efficiency = f.backdrive_efficiency.min(bk[0]);
         }
     }
     f.breakaway_n = f.breakaway_n.max(f.coulomb_n);
@@ -1426,16 +1436,30 @@ mod tests {
             "frequency_hz = { range = [0.2, 2.0], per_leg = true }",
             "frequency_hz = { range = [0.2, 2.0], per_leg = true }\nphase_deg = { normal = [0.0, 90.0], per_leg = true }",
             1,
-        ) + "\n[friction]\ncoulomb_n = 6.0\nbreakaway_n = 9.0\nstribeck_velocity_mm_s = 2.0\nforward_efficiency = 0.37\nbackdrive_efficiency = -0.64\n\
-             \n[uncertainty.friction]\ncoulomb_n = { range = [4.0, 7.0], per_leg = true }\nstribeck_velocity_mm_s = { range = [1.0, 4.0] }\nbackdrive_efficiency = { range = [-0.8, -0.3] }\n";
+        ) + "\n[friction]\ncoulomb_n = 6.0\nbreakaway_n = 9.0\nstribeck_velocity_mm_s = 2.0\n\
+             [friction.screw]\nlead_mm = 2.0\nmean_diameter_mm = 7.0\nfriction_coefficient = 0.15\nthread_half_angle_deg = 0.0\n\
+             \n[uncertainty.friction]\ncoulomb_n = { range = [4.0, 7.0], per_leg = true }\nstribeck_velocity_mm_s = { range = [1.0, 4.0] }\n\
+             [uncertainty.friction.screw]\nfriction_coefficient = { range = [0.1, 0.2] }\n";
         let study = crate::study::Study::parse(&text, path).unwrap();
         let boxes = study_boxes(&study).unwrap();
         let f = boxes[0].friction;
         assert_eq!(f.coulomb_n, Interval { lo: 4.0, hi: 7.0 });
         assert_eq!(f.breakaway_n, Interval::point(9.0));
         assert_eq!(f.stribeck_velocity_m_s, Interval { lo: 1e-3, hi: 4e-3 });
-        assert_eq!(f.forward_efficiency, Interval::point(0.37));
-        assert_eq!(f.backdrive_efficiency, Interval { lo: -0.8, hi: -0.3 });
+        // the drawn screw's efficiencies, in closed form: one lead angle, the friction
+        // angle from atan 0.1 to atan 0.2 (square thread), both falling with it
+        let lam = (2.0 / (std::f64::consts::PI * 7.0)).atan();
+        let ef = |mu: f64| lam.tan() / (lam + f64::atan(mu)).tan();
+        let eb = |mu: f64| (lam - f64::atan(mu)).tan() / lam.tan();
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(
+            close(f.forward_efficiency.lo, ef(0.2)) && close(f.forward_efficiency.hi, ef(0.1)),
+            "{f:?}"
+        );
+        assert!(
+            close(f.backdrive_efficiency.lo, eb(0.2)) && close(f.backdrive_efficiency.hi, eb(0.1)),
+            "{f:?}"
+        );
         // the rest of the box and the bound are the study's without the friction
         // override or the phase: its nominal friction (the paper study's) as a point
         let plain_boxes = study_boxes(&plain).unwrap();

@@ -204,6 +204,9 @@ pub enum FrictionError {
     Forward(f64),
     #[error("back-drive efficiency must be finite and ≤ the forward efficiency {forward}, got {backdrive}")]
     Backdrive { backdrive: f64, forward: f64 },
+    /// No sliding screw with a lead angle in the documented range has both efficiencies.
+    #[error("{}", .0.words("η_f", "η_b"))]
+    Inconsistent(InconsistentPair),
 }
 
 impl FrictionParams {
@@ -235,8 +238,26 @@ impl FrictionParams {
         }
     }
 
-    /// Checks that the parameters describe a physical actuator.
+    /// Checks that the parameters describe a physical actuator: the checks of
+    /// [`FrictionParams::validate_forces`], and efficiencies that some sliding screw
+    /// with a lead angle in its documented range
+    /// ([`crate::model::ranges::lead_angle_range_rad`]) has ([`screw_angles`]; the
+    /// ideal screw, 1 and 1, is accepted).
     pub fn validate(&self) -> Result<(), FrictionError> {
+        self.validate_forces()?;
+        screw_angles(
+            self.forward_efficiency,
+            self.backdrive_efficiency,
+            crate::model::ranges::lead_angle_range_rad(),
+        )
+        .map_err(FrictionError::Inconsistent)?;
+        Ok(())
+    }
+
+    /// Checks each parameter on its own: forces ≥ 0, F_s ≥ F_c, v_s > 0, η_f in (0, 1]
+    /// and η_b ≤ η_f — what efficiencies derived from a [`ScrewThread`] need (they are
+    /// consistent by construction).
+    pub fn validate_forces(&self) -> Result<(), FrictionError> {
         let fin = |x: f64| x.is_finite();
         if !(fin(self.coulomb_n) && self.coulomb_n >= 0.0) {
             return Err(FrictionError::Coulomb(self.coulomb_n));
@@ -368,6 +389,317 @@ impl LeadScrew {
     pub fn self_locking(&self) -> bool {
         self.friction_coefficient >= self.tan_lead_angle()
     }
+}
+
+impl LeadScrew {
+    /// The screw of a thread as a data sheet gives it ([`ScrewThread`]): its effective
+    /// friction coefficient `μ / cos α_n`.
+    pub fn from_thread(thread: &ScrewThread) -> Self {
+        LeadScrew {
+            lead_m: thread.lead_m,
+            mean_diameter_m: thread.mean_diameter_m,
+            friction_coefficient: thread.effective_friction_coefficient(),
+        }
+    }
+
+    /// The lead angle λ (rad).
+    pub fn lead_angle_rad(&self) -> f64 {
+        self.tan_lead_angle().atan()
+    }
+
+    /// The friction angle φ = atan μ (rad).
+    pub fn friction_angle_rad(&self) -> f64 {
+        self.friction_coefficient.atan()
+    }
+}
+
+/// A lead screw's thread as a data sheet gives it: the lead, the mean (pitch)
+/// diameter, the flank friction coefficient and the flank half-angle.
+///
+/// The force balance on the nut with the flank inclined (Shigley's power-screw
+/// relations) uses the flank angle measured in the plane normal to the thread,
+/// `tan α_n = tan α cos λ`; the normal force on the flank is `1/cos α_n` times that of a
+/// square thread, so the thread behaves as a square one of friction coefficient
+/// `μ' = μ / cos α_n` (the effective friction angle `φ' = atan μ'`):
+///
+/// ```text
+/// raising (the screw drives)  η_f = tan λ (cos α_n − μ tan λ) / (cos α_n tan λ + μ) = tan λ / tan(λ + φ'),
+/// lowering (the load drives)  η_b = (cos α_n tan λ − μ) / (tan λ (cos α_n + μ tan λ)) = tan(λ − φ') / tan λ,
+/// ```
+///
+/// self-locking (`η_b ≤ 0`) exactly when `φ' ≥ λ`, and no torque raises the load once
+/// `λ + φ' ≥ 90°` (refused by [`ScrewThread::validate`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScrewThread {
+    /// Advance per turn L (m).
+    pub lead_m: f64,
+    /// Mean (pitch) diameter d_m (m).
+    pub mean_diameter_m: f64,
+    /// Flank friction coefficient μ (lubricated steel on bronze about 0.1).
+    pub flank_friction_coefficient: f64,
+    /// Flank half-angle α (rad): 14.5° acme, 15° metric trapezoidal, 0 square.
+    pub thread_half_angle_rad: f64,
+}
+
+/// Why a [`ScrewThread`] cannot exist.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ScrewError {
+    #[error("the lead must be finite and > 0, got {0} m")]
+    Lead(f64),
+    #[error("the mean diameter must be finite and > 0, got {0} m")]
+    Diameter(f64),
+    #[error("the flank friction coefficient must be finite and ≥ 0, got {0}")]
+    Friction(f64),
+    #[error("the flank half-angle must be in [0°, 45°), got {0}°")]
+    HalfAngle(f64),
+    #[error("the lead angle {lead_deg:.3}° plus the effective friction angle {friction_deg:.3}° is not below 90°: no torque on the screw could raise a load")]
+    Jammed { lead_deg: f64, friction_deg: f64 },
+}
+
+impl ScrewThread {
+    /// The thread of lead `lead_m` whose lead angle is `lead_angle_rad`: mean diameter
+    /// `L / (π tan λ)`.
+    pub fn from_lead_angle(lead_m: f64, lead_angle_rad: f64, flank_mu: f64, half_angle_rad: f64) -> Self {
+        ScrewThread {
+            lead_m,
+            mean_diameter_m: lead_m / (std::f64::consts::PI * lead_angle_rad.tan()),
+            flank_friction_coefficient: flank_mu,
+            thread_half_angle_rad: half_angle_rad,
+        }
+    }
+
+    /// tan λ = L / (π d_m).
+    pub fn tan_lead_angle(&self) -> f64 {
+        self.lead_m / (std::f64::consts::PI * self.mean_diameter_m)
+    }
+
+    /// The lead angle λ (rad).
+    pub fn lead_angle_rad(&self) -> f64 {
+        self.tan_lead_angle().atan()
+    }
+
+    /// cos α_n, the flank angle in the plane normal to the thread: `tan α_n = tan α cos λ`.
+    pub fn cos_normal_flank_angle(&self) -> f64 {
+        let lam = self.lead_angle_rad();
+        let tn = self.thread_half_angle_rad.tan() * lam.cos();
+        1.0 / (1.0 + tn * tn).sqrt()
+    }
+
+    /// The effective (square-thread) friction coefficient μ' = μ / cos α_n.
+    pub fn effective_friction_coefficient(&self) -> f64 {
+        self.flank_friction_coefficient / self.cos_normal_flank_angle()
+    }
+
+    /// The effective friction angle φ' = atan(μ / cos α_n) (rad).
+    pub fn effective_friction_angle_rad(&self) -> f64 {
+        self.effective_friction_coefficient().atan()
+    }
+
+    /// η_f = tan λ (cos α_n − μ tan λ) / (cos α_n tan λ + μ).
+    pub fn forward_efficiency(&self) -> f64 {
+        let (t, c, mu) = (
+            self.tan_lead_angle(),
+            self.cos_normal_flank_angle(),
+            self.flank_friction_coefficient,
+        );
+        t * (c - mu * t) / (c * t + mu)
+    }
+
+    /// η_b = (cos α_n tan λ − μ) / (tan λ (cos α_n + μ tan λ)).
+    pub fn backdrive_efficiency(&self) -> f64 {
+        let (t, c, mu) = (
+            self.tan_lead_angle(),
+            self.cos_normal_flank_angle(),
+            self.flank_friction_coefficient,
+        );
+        (c * t - mu) / (t * (c + mu * t))
+    }
+
+    /// The load cannot turn the screw: φ' ≥ λ, i.e. μ ≥ cos α_n tan λ.
+    pub fn self_locking(&self) -> bool {
+        self.flank_friction_coefficient >= self.cos_normal_flank_angle() * self.tan_lead_angle()
+    }
+
+    /// Checks that the thread can exist: positive lead and diameter, μ ≥ 0, a flank
+    /// half-angle in [0°, 45°), and λ + φ' < 90°.
+    pub fn validate(&self) -> Result<(), ScrewError> {
+        let fin = |x: f64| x.is_finite();
+        if !(fin(self.lead_m) && self.lead_m > 0.0) {
+            return Err(ScrewError::Lead(self.lead_m));
+        }
+        if !(fin(self.mean_diameter_m) && self.mean_diameter_m > 0.0) {
+            return Err(ScrewError::Diameter(self.mean_diameter_m));
+        }
+        if !(fin(self.flank_friction_coefficient) && self.flank_friction_coefficient >= 0.0) {
+            return Err(ScrewError::Friction(self.flank_friction_coefficient));
+        }
+        let a = self.thread_half_angle_rad;
+        if !(fin(a) && a >= 0.0 && a < std::f64::consts::FRAC_PI_4) {
+            return Err(ScrewError::HalfAngle(a.to_degrees()));
+        }
+        let (lam, phi) = (self.lead_angle_rad(), self.effective_friction_angle_rad());
+        if lam + phi >= std::f64::consts::FRAC_PI_2 {
+            return Err(ScrewError::Jammed {
+                lead_deg: lam.to_degrees(),
+                friction_deg: phi.to_degrees(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The friction parameters with this screw's efficiencies and the given
+    /// load-independent friction.
+    pub fn friction_params(
+        &self,
+        coulomb_n: f64,
+        breakaway_n: f64,
+        stribeck_velocity_m_s: f64,
+    ) -> FrictionParams {
+        FrictionParams {
+            coulomb_n,
+            breakaway_n,
+            stribeck_velocity_m_s,
+            forward_efficiency: self.forward_efficiency(),
+            backdrive_efficiency: self.backdrive_efficiency(),
+        }
+    }
+}
+
+/// The forward efficiency of the sliding screw of lead angle `lead_angle_rad` whose
+/// back-drive efficiency is `eta_b`: its friction angle is `φ = λ − atan(η_b tan λ)`, and
+/// `η_f = tan λ / tan(λ + φ)`. `None` where `λ + φ ≥ 90°` (no such screw raises a load).
+pub fn forward_efficiency_at(lead_angle_rad: f64, eta_b: f64) -> Option<f64> {
+    let lam = lead_angle_rad;
+    let sum = 2.0 * lam - (eta_b * lam.tan()).atan();
+    (sum < std::f64::consts::FRAC_PI_2).then(|| lam.tan() / sum.tan())
+}
+
+/// The back-drive efficiency of the sliding screw of lead angle `lead_angle_rad` whose
+/// forward efficiency is `eta_f` in (0, 1]: its friction angle is
+/// `φ = atan(tan λ / η_f) − λ`, and `η_b = tan(λ − φ) / tan λ`.
+pub fn backdrive_efficiency_at(lead_angle_rad: f64, eta_f: f64) -> f64 {
+    let lam = lead_angle_rad;
+    let phi = (lam.tan() / eta_f).atan() - lam;
+    (lam - phi).tan() / lam.tan()
+}
+
+/// The smallest and largest efficiencies of the sliding screws with a lead angle in
+/// `lead_angle_rad` and an (effective) friction angle in `friction_angle_rad`:
+/// `([η_f lo, hi], [η_b lo, hi])`. Both efficiencies fall as φ grows; along λ each has
+/// one maximum, η_f at λ = 45° − φ/2 and η_b at λ = 45° + φ/2, so the minima lie at
+/// the rectangle's corners of largest φ and the maxima at its smallest φ, at the lead
+/// angle nearest the maximum.
+pub fn efficiency_bounds(lead_angle_rad: [f64; 2], friction_angle_rad: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    let [l0, l1] = lead_angle_rad;
+    let [p0, p1] = friction_angle_rad;
+    let ef = |l: f64, p: f64| l.tan() / (l + p).tan();
+    let eb = |l: f64, p: f64| (l - p).tan() / l.tan();
+    let q = std::f64::consts::FRAC_PI_4;
+    let f_best = (q - p0 / 2.0).clamp(l0, l1);
+    let b_best = (q + p0 / 2.0).clamp(l0, l1);
+    (
+        [ef(l0, p1).min(ef(l1, p1)), ef(f_best, p0)],
+        [eb(l0, p1).min(eb(l1, p1)), eb(b_best, p0)],
+    )
+}
+
+/// A pair of efficiencies that no sliding screw with a lead angle in the range has,
+/// with the nearest consistent alternatives.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InconsistentPair {
+    pub forward: f64,
+    pub backdrive: f64,
+    /// The lead-angle range searched (rad).
+    pub lead_angle_rad: [f64; 2],
+    /// The forward efficiencies of the screws with the given back-drive efficiency and a
+    /// lead angle in the range, lowest first (0 where a screw of the range would jam).
+    pub forward_for_backdrive: [f64; 2],
+    /// The back-drive efficiencies of the screws with the given forward efficiency and a
+    /// lead angle in the range, lowest first.
+    pub backdrive_for_forward: [f64; 2],
+}
+
+impl InconsistentPair {
+    /// What is wrong and what would be consistent, naming the efficiencies `forward`
+    /// and `backdrive` (symbols or study keys).
+    pub fn words(&self, forward: &str, backdrive: &str) -> String {
+        let [lo, hi] = self.lead_angle_rad.map(f64::to_degrees);
+        let [f_lo, f_hi] = self.forward_for_backdrive;
+        let [b_lo, b_hi] = self.backdrive_for_forward;
+        format!(
+            "{forward} = {} with {backdrive} = {}: no sliding screw with a lead angle of {lo}–{hi}° has both \
+             (for small lead angles {forward} ≈ 1/(2 − {backdrive}), and a self-locking screw, {backdrive} ≤ 0, has {forward} < 0.5); \
+             a screw with {backdrive} = {} has {forward} between {} and {}; with {forward} = {}, {backdrive} is between {} and {}",
+            self.forward,
+            self.backdrive,
+            self.backdrive,
+            round3(f_lo),
+            round3(f_hi),
+            self.forward,
+            round3(b_lo),
+            round3(b_hi),
+        )
+    }
+}
+
+/// `x` to three decimals, for messages.
+fn round3(x: f64) -> f64 {
+    (x * 1e3).round() / 1e3
+}
+
+/// The lead angle λ and the (effective) friction angle φ of the sliding screw whose
+/// forward and back-drive efficiencies are `eta_f` and `eta_b`, with λ in
+/// `lead_angle_rad`; the ideal screw (1, 1) is frictionless at any lead angle and gives
+/// `(NaN, 0)`.
+///
+/// The two relations `η_f = tan λ / tan(λ + φ)` and `η_b = tan(λ − φ) / tan λ` fix both
+/// angles: eliminating φ, `η_f(λ) = tan λ / tan(2λ − atan(η_b tan λ))`, which falls
+/// from `1/(2 − η_b)` at λ → 0 as λ grows ([`forward_efficiency_at`]); λ is found by
+/// bisection on the range, to rounding.
+pub fn screw_angles(
+    eta_f: f64,
+    eta_b: f64,
+    lead_angle_rad: [f64; 2],
+) -> Result<(f64, f64), InconsistentPair> {
+    if eta_f == 1.0 && eta_b == 1.0 {
+        return Ok((f64::NAN, 0.0));
+    }
+    let [lo, hi] = lead_angle_rad;
+    let ef = |lam: f64| forward_efficiency_at(lam, eta_b).unwrap_or(0.0);
+    let refuse = || {
+        let eb = |lam: f64| backdrive_efficiency_at(lam, eta_f);
+        let (f_lo, f_hi) = (ef(hi), ef(lo));
+        let (b_lo, b_hi) = (eb(lo), eb(hi));
+        InconsistentPair {
+            forward: eta_f,
+            backdrive: eta_b,
+            lead_angle_rad,
+            forward_for_backdrive: [f_lo.min(f_hi), f_lo.max(f_hi)],
+            backdrive_for_forward: [b_lo.min(b_hi), b_lo.max(b_hi)],
+        }
+    };
+    let ok = eta_f.is_finite() && eta_b.is_finite() && eta_f > 0.0 && eta_f <= 1.0 && eta_b <= eta_f;
+    // η_f(λ) falls with λ: the pair is consistent when η_f lies between its values at
+    // the range's ends (to rounding: a screw at an end of the range gives its pair back)
+    let slack = |x: f64| x + 1e-12 * x.abs();
+    if !ok || !(ef(hi) <= slack(eta_f) && eta_f <= slack(ef(lo))) {
+        return Err(refuse());
+    }
+    let (mut a, mut b) = (lo, hi);
+    for _ in 0..200 {
+        let m = 0.5 * (a + b);
+        if m <= a || m >= b {
+            break;
+        }
+        if ef(m) > eta_f {
+            a = m;
+        } else {
+            b = m;
+        }
+    }
+    let lam = 0.5 * (a + b);
+    let phi = lam - (eta_b * lam.tan()).atan();
+    Ok((lam, phi))
 }
 
 /// The friction in the simulation's precision, as the kernels use it.
@@ -2291,6 +2623,255 @@ mod tests {
         let ratio = fine.friction_coefficient / fine.tan_lead_angle();
         assert!((p.drive_coefficient() / ratio - 1.0).abs() < 1e-2);
         assert!((p.backdrive_coefficient() / ratio - 1.0).abs() < 1e-2);
+    }
+
+    /// A data sheet's thread against Shigley's torques with the normal flank angle,
+    /// an independent form: raising `T_R = (W d_m/2)(L + π μ d_m sec α_n)/(π d_m − μ L
+    /// sec α_n)`, lowering `T_L = (W d_m/2)(π μ d_m sec α_n − L)/(π d_m + μ L sec α_n)`,
+    /// and `η_f = W L / (2π T_R)`, `η_b = −2π T_L / (W L)`; a square thread (α = 0) is
+    /// [`LeadScrew`]'s `tan λ / tan(λ + φ)`; self-locking exactly where φ' reaches λ.
+    #[test]
+    fn screw_thread_efficiencies_follow_the_power_screw_torques() {
+        let pi = std::f64::consts::PI;
+        for (lead_mm, d_mm, mu, alpha_deg) in [
+            (2.0, 7.0, 0.1014, 14.5),
+            (2.0, 7.0, 0.15, 0.0),
+            (1.0, 9.0, 0.2, 15.0),
+            (8.0, 7.0, 0.08, 14.5),
+            (4.0, 6.0, 0.0, 30.0),
+        ] {
+            let t = ScrewThread {
+                lead_m: lead_mm * 1e-3,
+                mean_diameter_m: d_mm * 1e-3,
+                flank_friction_coefficient: mu,
+                thread_half_angle_rad: f64::to_radians(alpha_deg),
+            };
+            assert_eq!(t.validate(), Ok(()));
+            let (l, d) = (t.lead_m, t.mean_diameter_m);
+            let lam = (l / (pi * d)).atan();
+            let alpha_n = (f64::to_radians(alpha_deg).tan() * lam.cos()).atan();
+            let sec = 1.0 / alpha_n.cos();
+            let w = 100.0;
+            let t_r = w * d / 2.0 * (l + pi * mu * d * sec) / (pi * d - mu * l * sec);
+            let t_l = w * d / 2.0 * (pi * mu * d * sec - l) / (pi * d + mu * l * sec);
+            let (ef, eb) = (w * l / (2.0 * pi * t_r), -2.0 * pi * t_l / (w * l));
+            assert!(
+                (t.forward_efficiency() - ef).abs() < 1e-13,
+                "{t:?}: {} vs {ef}",
+                t.forward_efficiency()
+            );
+            assert!(
+                (t.backdrive_efficiency() - eb).abs() < 1e-13,
+                "{t:?}: {} vs {eb}",
+                t.backdrive_efficiency()
+            );
+            // the effective square thread
+            let sq = LeadScrew::from_thread(&t);
+            assert!((sq.forward_efficiency() - ef).abs() < 1e-13);
+            assert!((sq.backdrive_efficiency() - eb).abs() < 1e-13);
+            let phi = t.effective_friction_angle_rad();
+            assert!((ef - lam.tan() / (lam + phi).tan()).abs() < 1e-13);
+            assert!((eb - (lam - phi).tan() / lam.tan()).abs() < 1e-13);
+            assert_eq!(t.self_locking(), eb <= 0.0, "{t:?}");
+            if alpha_deg == 0.0 {
+                let plain = LeadScrew {
+                    lead_m: l,
+                    mean_diameter_m: d,
+                    friction_coefficient: mu,
+                };
+                assert!((plain.forward_efficiency() - ef).abs() < 1e-15);
+                assert!((plain.backdrive_efficiency() - eb).abs() < 1e-15);
+            }
+        }
+        // self-locking exactly when the effective friction angle reaches the lead angle
+        let base = ScrewThread {
+            lead_m: 2e-3,
+            mean_diameter_m: 7e-3,
+            flank_friction_coefficient: 0.0,
+            thread_half_angle_rad: f64::to_radians(14.5),
+        };
+        let at = base.cos_normal_flank_angle() * base.tan_lead_angle();
+        for (mu, locks) in [(at * (1.0 - 1e-9), false), (at, true), (at * (1.0 + 1e-9), true)] {
+            let t = ScrewThread {
+                flank_friction_coefficient: mu,
+                ..base
+            };
+            assert_eq!(t.self_locking(), locks, "μ {mu}");
+            assert!(
+                t.backdrive_efficiency().abs() < 1e-8,
+                "η_b {} at φ' = λ",
+                t.backdrive_efficiency()
+            );
+            assert!((t.effective_friction_angle_rad() - t.lead_angle_rad()).abs() < 1e-8);
+            // and η_f = tan λ / tan 2λ < 1/2 there
+            let lam = t.lead_angle_rad();
+            assert!((t.forward_efficiency() - lam.tan() / (2.0 * lam).tan()).abs() < 1e-8);
+        }
+        // the lead-angle form gives the same thread
+        let by_angle =
+            ScrewThread::from_lead_angle(2e-3, base.lead_angle_rad(), 0.1, base.thread_half_angle_rad);
+        assert!((by_angle.mean_diameter_m - 7e-3).abs() < 1e-15);
+        // a thread that jams, and one of impossible dimensions, are refused
+        let jam = ScrewThread {
+            mean_diameter_m: 1e-3,
+            flank_friction_coefficient: 3.0,
+            ..base
+        };
+        assert!(
+            matches!(jam.validate(), Err(ScrewError::Jammed { .. })),
+            "{:?}",
+            jam.validate()
+        );
+        assert!(matches!(
+            ScrewThread {
+                lead_m: -1e-3,
+                ..base
+            }
+            .validate(),
+            Err(ScrewError::Lead(_))
+        ));
+        assert!(matches!(
+            ScrewThread {
+                flank_friction_coefficient: -0.1,
+                ..base
+            }
+            .validate(),
+            Err(ScrewError::Friction(_))
+        ));
+    }
+
+    /// The pair (η_f, η_b) of any sliding screw gives back its lead and friction angles;
+    /// the small-angle limit is η_f = 1/(2 − η_b); the paper study's former pair (0.59,
+    /// −0.15) has no screw, and the alternatives named are computed ones.
+    #[test]
+    fn screw_angles_round_trip_and_refuse_the_impossible_pair() {
+        let range = crate::model::ranges::lead_angle_range_rad();
+        for lam_deg in [1.5, 2.0, 5.2, 10.0, 15.0, 19.9] {
+            for phi_deg in [0.5, 3.0, 5.97, 10.0, 20.0, 40.0] {
+                let (lam, phi) = (f64::to_radians(lam_deg), f64::to_radians(phi_deg));
+                if lam + phi >= std::f64::consts::FRAC_PI_2 {
+                    continue;
+                }
+                let (ef, eb) = (lam.tan() / (lam + phi).tan(), (lam - phi).tan() / lam.tan());
+                let (l2, p2) =
+                    screw_angles(ef, eb, range).unwrap_or_else(|e| panic!("{lam_deg}° {phi_deg}°: {e:?}"));
+                assert!(
+                    (l2 - lam).abs() < 1e-9 && (p2 - phi).abs() < 1e-9,
+                    "{lam_deg}° {phi_deg}°: {l2} {p2}"
+                );
+                assert!((forward_efficiency_at(lam, eb).unwrap() - ef).abs() < 1e-12);
+                assert!((backdrive_efficiency_at(lam, ef) - eb).abs() < 1e-12);
+            }
+        }
+        // small angles: η_f → 1/(2 − η_b)
+        for eb in [-0.9, -0.15, 0.0, 0.3, 0.9] {
+            let ef = forward_efficiency_at(1e-4, eb).unwrap();
+            assert!((ef - 1.0 / (2.0 - eb)).abs() < 1e-7, "{eb}: {ef}");
+        }
+        assert_eq!(screw_angles(1.0, 1.0, range).map(|(_, p)| p), Ok(0.0));
+        let e = screw_angles(0.59, -0.15, range).unwrap_err();
+        let [f_lo, f_hi] = e.forward_for_backdrive;
+        let [b_lo, b_hi] = e.backdrive_for_forward;
+        // η_b = −0.15 at 1.5° and 20°; η_f = 0.59 likewise
+        assert!((f_hi - forward_efficiency_at(range[0], -0.15).unwrap()).abs() < 1e-15);
+        assert!((f_lo - forward_efficiency_at(range[1], -0.15).unwrap()).abs() < 1e-15);
+        assert!(
+            f_hi < 1.0 / 2.15 && f_hi > 0.464 && (0.38..0.40).contains(&f_lo),
+            "{f_lo} {f_hi}"
+        );
+        assert!(
+            (0.30..0.31).contains(&b_lo) && (0.40..0.41).contains(&b_hi),
+            "{b_lo} {b_hi}"
+        );
+        let words = e.words("η_f", "η_b");
+        assert!(
+            words.contains("η_f = 0.59 with η_b = -0.15") && words.contains("between 0.389 and 0.465"),
+            "{words}"
+        );
+        // FrictionParams refuses it, and accepts the ideal screw and the typical one
+        let p = FrictionParams {
+            forward_efficiency: 0.59,
+            backdrive_efficiency: -0.15,
+            ..FrictionParams::typical_acme_12v()
+        };
+        assert!(matches!(p.validate(), Err(FrictionError::Inconsistent(_))));
+        assert_eq!(p.validate_forces(), Ok(()));
+        assert_eq!(FrictionParams::none().validate(), Ok(()));
+        assert_eq!(FrictionParams::typical_acme_12v().validate(), Ok(()));
+        // a self-locking screw has η_f < 1/2 at every lead angle
+        for lam_deg in [0.5, 5.0, 20.0, 40.0] {
+            let ef = forward_efficiency_at(f64::to_radians(lam_deg), 0.0).unwrap();
+            assert!(ef < 0.5, "{lam_deg}°: {ef}");
+        }
+    }
+
+    proptest::proptest! {
+        /// Every screw with a lead angle in the documented range gives a pair that
+        /// validates; a pair moved off the curve of its back-drive efficiency by more
+        /// than the range allows is refused.
+        #[test]
+        fn consistent_screws_validate_and_pairs_off_the_curve_are_refused(
+            lam_deg in 1.51f64..19.99,
+            mu in 0.001f64..0.35,
+            alpha_deg in 0.0f64..30.0,
+            shift in 0.002f64..0.3,
+        ) {
+            let t = ScrewThread::from_lead_angle(2e-3, lam_deg.to_radians(), mu, alpha_deg.to_radians());
+            proptest::prop_assume!(t.validate().is_ok());
+            let p = t.friction_params(6.0, 9.0, 2e-3);
+            proptest::prop_assert!(p.validate().is_ok(), "{:?}: {:?}", t, p.validate());
+            let range = crate::model::ranges::lead_angle_range_rad();
+            let eb = p.backdrive_efficiency;
+            let top = forward_efficiency_at(range[0], eb).unwrap();
+            let above = FrictionParams { forward_efficiency: (top + shift).min(1.0), ..p };
+            proptest::prop_assume!(above.forward_efficiency > top);
+            proptest::prop_assert!(matches!(above.validate(), Err(FrictionError::Inconsistent(_))));
+            let bottom = forward_efficiency_at(range[1], eb).unwrap_or(0.0);
+            let below = FrictionParams { forward_efficiency: bottom - shift, ..p };
+            if below.forward_efficiency > 0.0 && below.backdrive_efficiency <= below.forward_efficiency {
+                proptest::prop_assert!(matches!(below.validate(), Err(FrictionError::Inconsistent(_))));
+            }
+        }
+    }
+
+    /// The efficiency bounds over a rectangle of lead and friction angles hold every
+    /// value on a fine grid of it, and are reached (the extremes are on the grid's
+    /// points or between two of them).
+    #[test]
+    fn efficiency_bounds_enclose_the_rectangle_and_are_tight() {
+        for (l, p) in [
+            ([2.0, 8.0], [4.0, 9.0]),
+            ([30.0, 60.0], [1.0, 5.0]),
+            ([5.2, 5.2], [5.0, 6.0]),
+            ([1.5, 20.0], [0.0, 14.0]),
+        ] {
+            let (l, p) = (l.map(f64::to_radians), p.map(f64::to_radians));
+            let (fb, bb) = efficiency_bounds(l, p);
+            let (mut f_lo, mut f_hi, mut b_lo, mut b_hi) = (1e9, -1e9, 1e9, -1e9);
+            let n = 400;
+            for i in 0..=n {
+                for j in 0..=n {
+                    let lam = l[0] + (l[1] - l[0]) * i as f64 / n as f64;
+                    let phi = p[0] + (p[1] - p[0]) * j as f64 / n as f64;
+                    let ef = lam.tan() / (lam + phi).tan();
+                    let eb = (lam - phi).tan() / lam.tan();
+                    f_lo = f64::min(f_lo, ef);
+                    f_hi = f64::max(f_hi, ef);
+                    b_lo = f64::min(b_lo, eb);
+                    b_hi = f64::max(b_hi, eb);
+                }
+            }
+            let tol = 1e-12;
+            assert!(fb[0] <= f_lo + tol && f_hi <= fb[1] + tol && bb[0] <= b_lo + tol && b_hi <= bb[1] + tol);
+            assert!(
+                (fb[0] - f_lo).abs() < 1e-4 && (fb[1] - f_hi).abs() < 1e-4,
+                "{fb:?} {f_lo} {f_hi}"
+            );
+            assert!(
+                (bb[0] - b_lo).abs() < 1e-4 && (bb[1] - b_hi).abs() < 1e-4,
+                "{bb:?} {b_lo} {b_hi}"
+            );
+        }
     }
 
     #[test]

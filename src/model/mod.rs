@@ -23,6 +23,7 @@ pub mod linalg;
 pub mod mathf;
 pub mod plant;
 pub mod platform_dynamics;
+pub mod ranges;
 pub mod real;
 pub mod rng;
 pub mod sensor;

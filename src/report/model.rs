@@ -64,7 +64,7 @@ fn what_it_sets(field: &str) -> Option<&'static str> {
         "actuator.damping_n_s_per_m" => "the no-load speed F_max / b, hence the PI's lag and so its error",
         "actuator.mass_kg" => "the mechanical time constant m / b",
         "friction.coulomb_n" | "friction.breakaway_n" => "the dead band every controller must cross, and the holds",
-        "friction.forward_efficiency" | "friction.backdrive_efficiency" => {
+        "friction.forward_efficiency" | "friction.backdrive_efficiency" | "friction.screw.friction_coefficient" => {
             "how much the payload impedes extension against retraction: the PI's upper against lower error"
         }
         "actuator.power_max_w" => "the scale of every power figure (power = |duty| · P_max)",
@@ -236,6 +236,33 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
                 },
             ),
         );
+        if let Some(t) = &study.screw {
+            para(
+                &mut h,
+                &format!(
+                    "Both efficiencies are derived from the screw as its data sheet gives it ([friction.screw]): lead {} mm on a mean diameter of {} mm (lead angle λ = {:.3}°), flank friction coefficient μ = {}{} and flank half-angle α = {}°; with the flank angle normal to the thread, tan α_n = tan α cos λ, the thread acts as a square one of friction angle φ' = atan(μ / cos α_n) = {:.3}°, and η_f = tan λ / tan(λ + φ'), η_b = tan(λ − φ') / tan λ.",
+                    v(t.lead_m * 1e3),
+                    v(t.mean_diameter_m * 1e3),
+                    t.lead_angle_rad().to_degrees(),
+                    v(t.flank_friction_coefficient),
+                    cal("friction.screw.friction_coefficient"),
+                    v(t.thread_half_angle_rad.to_degrees()),
+                    t.effective_friction_angle_rad().to_degrees(),
+                ),
+            );
+        }
+    }
+    if !study.notices.is_empty() {
+        h.push_str("<h3>Values outside their documented physical ranges</h3>\n");
+        para(
+            &mut h,
+            "Each value below lies outside the range documented for comparable 150 N, 12 V lead-screw actuators and small hexapods (docs/model.md, Physical ranges). These are notices, not errors: the study may describe another actuator, or a calibration may have moved the value.",
+        );
+        h.push_str("<ul class=\"notices\">\n");
+        for n in &study.notices {
+            let _ = writeln!(h, "<li>{}</li>", esc(n));
+        }
+        h.push_str("</ul>\n");
     }
 
     h.push_str("<h3>Perturbation</h3>\n");

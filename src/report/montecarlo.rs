@@ -2839,6 +2839,13 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
         }
         h.push_str("</div>\n");
     }
+    if !study.notices.is_empty() {
+        h.push_str("<div class=\"note\">\n<p>Nominal values outside their documented physical ranges (docs/model.md, Physical ranges; notices, not errors):</p>\n<ul class=\"notices\">\n");
+        for n in &study.notices {
+            let _ = writeln!(h, "<li>{}</li>", esc(n));
+        }
+        h.push_str("</ul>\n</div>\n");
+    }
     let _ = writeln!(
         h,
         "<p class=\"note\">Every instance is one platform drawn from the uncertain parameters below, run under each of the study's {} controllers — {} — (paired); the controllers keep the study's nominal model. Units are in the metric and parameter names (_mm, _w, _deg, _s, _per_s …).</p>",

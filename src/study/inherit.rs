@@ -839,7 +839,7 @@ mod tests {
             ],
         );
         let paper = claims(&d, "paper.toml", &[]);
-        assert!(paper.paper.is_some() && paper.calibrated.len() == 12 && paper.claims_note.is_none());
+        assert!(paper.paper.is_some() && paper.calibrated.len() == 11 && paper.claims_note.is_none());
         // a heavier actuator: neither the paper's figures nor its calibration
         for (file, set) in [
             ("heavier.toml", &[][..]),
@@ -865,7 +865,7 @@ mod tests {
         ] {
             let s = claims(&d, file, set);
             assert!(
-                s.paper.is_some() && s.calibrated.len() == 12 && s.claims_note.is_none(),
+                s.paper.is_some() && s.calibrated.len() == 11 && s.claims_note.is_none(),
                 "{file}"
             );
         }
@@ -886,7 +886,7 @@ mod tests {
     fn the_shipped_studies_keep_their_claims() {
         // the paper's experiment with a third controller compares with the paper
         let s = Study::load(Path::new("studies/super_twisting.toml")).unwrap();
-        assert!(s.paper.is_some() && s.calibrated.len() == 12);
+        assert!(s.paper.is_some() && s.calibrated.len() == 11);
         // the robustness studies unset [paper] and keep the unchanged experiment's list
         for f in ["robustness", "gate", "chattering", "gain_margin"] {
             let s = Study::load(Path::new(&format!("studies/{f}.toml"))).unwrap();

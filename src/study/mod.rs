@@ -16,7 +16,7 @@ pub mod uncertainty;
 
 use crate::kernel::{InstanceSpec, LegSpec, RunSpec, Scenario};
 use crate::model::controller::Law;
-use crate::model::friction::{FrictionError, FrictionParams};
+use crate::model::friction::{FrictionError, FrictionParams, ScrewError, ScrewThread};
 use crate::model::geometry::{Geometry, JointLayout};
 use crate::model::plant::Actuator;
 use crate::model::trajectory::{self, InspectionPath, PathError, PoseSpline, Setpoints, Trajectory};
@@ -164,8 +164,10 @@ pub struct RawDisturbance {
     pub frequency_hz: f64,
 }
 
-/// `[friction]`: every leg's dry friction and lead-screw efficiencies
-/// ([`crate::model::friction`]).
+/// `[friction]`: every leg's dry friction and its lead screw
+/// ([`crate::model::friction`]): the screw as a data sheet gives it in
+/// `[friction.screw]` (the efficiencies derived), or its two efficiencies directly (a
+/// pair that some sliding screw has).
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawFriction {
@@ -175,21 +177,88 @@ pub struct RawFriction {
     pub breakaway_n: f64,
     /// Stribeck velocity v_s (mm/s).
     pub stribeck_velocity_mm_s: f64,
-    /// The screw's forward efficiency η_f in (0, 1].
-    pub forward_efficiency: f64,
-    /// The screw's back-drive efficiency η_b ≤ η_f (≤ 0: self-locking).
-    pub backdrive_efficiency: f64,
+    /// The screw's forward efficiency η_f in (0, 1] (not with `[friction.screw]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub forward_efficiency: Option<f64>,
+    /// The screw's back-drive efficiency η_b ≤ η_f (≤ 0: self-locking; not with
+    /// `[friction.screw]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backdrive_efficiency: Option<f64>,
+    /// The lead screw's thread, from which both efficiencies are derived.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub screw: Option<RawScrew>,
+}
+
+/// `[friction.screw]`: a sliding lead screw as its data sheet gives it
+/// ([`ScrewThread`]): the lead, one of the mean diameter and the lead angle, one of
+/// the flank friction coefficient and the friction angle, and the flank half-angle.
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RawScrew {
+    /// Advance per turn L (mm).
+    pub lead_mm: f64,
+    /// Mean (pitch) diameter d_m (mm); or `lead_angle_deg`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_diameter_mm: Option<f64>,
+    /// Lead angle λ, tan λ = L / (π d_m) (degrees); or `mean_diameter_mm`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lead_angle_deg: Option<f64>,
+    /// Flank friction coefficient μ; or `friction_angle_deg`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub friction_coefficient: Option<f64>,
+    /// Flank friction angle atan μ (degrees); or `friction_coefficient`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub friction_angle_deg: Option<f64>,
+    /// Flank half-angle α (degrees): 14.5 acme (the default), 15 metric trapezoidal,
+    /// 0 square.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thread_half_angle_deg: Option<f64>,
+}
+
+/// The flank half-angle of an acme thread, `[friction.screw]`'s default (degrees).
+pub const ACME_HALF_ANGLE_DEG: f64 = 14.5;
+
+impl RawScrew {
+    /// The thread, in SI units, if one of each alternative pair is given (values are
+    /// checked by [`ScrewThread::validate`]).
+    pub fn thread(&self) -> Option<ScrewThread> {
+        let mu = match (self.friction_coefficient, self.friction_angle_deg) {
+            (Some(mu), None) => mu,
+            (None, Some(phi)) => phi.to_radians().tan(),
+            _ => return None,
+        };
+        let alpha = self
+            .thread_half_angle_deg
+            .unwrap_or(ACME_HALF_ANGLE_DEG)
+            .to_radians();
+        let lead_m = self.lead_mm * 1e-3;
+        match (self.mean_diameter_mm, self.lead_angle_deg) {
+            (Some(d), None) => Some(ScrewThread {
+                lead_m,
+                mean_diameter_m: d * 1e-3,
+                flank_friction_coefficient: mu,
+                thread_half_angle_rad: alpha,
+            }),
+            (None, Some(lam)) => Some(ScrewThread::from_lead_angle(lead_m, lam.to_radians(), mu, alpha)),
+            _ => None,
+        }
+    }
 }
 
 impl RawFriction {
-    /// In SI units.
+    /// In SI units: the efficiencies derived from `[friction.screw]` when it is given
+    /// (and can be built), else as written (a missing one counts as the ideal 1).
     pub fn params(&self) -> FrictionParams {
-        FrictionParams {
-            coulomb_n: self.coulomb_n,
-            breakaway_n: self.breakaway_n,
-            stribeck_velocity_m_s: self.stribeck_velocity_mm_s * 1e-3,
-            forward_efficiency: self.forward_efficiency,
-            backdrive_efficiency: self.backdrive_efficiency,
+        let v_s = self.stribeck_velocity_mm_s * 1e-3;
+        match self.screw.as_ref().and_then(RawScrew::thread) {
+            Some(t) => t.friction_params(self.coulomb_n, self.breakaway_n, v_s),
+            None => FrictionParams {
+                coulomb_n: self.coulomb_n,
+                breakaway_n: self.breakaway_n,
+                stribeck_velocity_m_s: v_s,
+                forward_efficiency: self.forward_efficiency.unwrap_or(1.0),
+                backdrive_efficiency: self.backdrive_efficiency.unwrap_or(1.0),
+            },
         }
     }
 }
@@ -366,6 +435,14 @@ pub struct Study {
     /// Every leg's dry friction and screw efficiencies ([`FrictionParams::none`] when
     /// the study has no `[friction]`).
     pub friction: FrictionParams,
+    /// The lead screw's thread when the study gives `[friction.screw]` (its lead,
+    /// `lead_m`, is what the rotor's inertia is reflected through); the plant uses only
+    /// the efficiencies derived from it, in `friction`.
+    pub screw: Option<ScrewThread>,
+    /// One line for each nominal value outside its documented physical range
+    /// ([`crate::model::ranges`]): printed by `validate` and `run`, listed in the
+    /// report. Not errors.
+    pub notices: Vec<String>,
     pub sensor_bits: u32,
     pub sensor_noise_counts: f64,
     pub velocity_cutoff_hz: f64,
@@ -503,7 +580,11 @@ impl Study {
             path: path.into(),
             message,
         };
-        let raw: RawStudy = if !resolved.extends() && overrides.is_empty() {
+        let nested = {
+            let mut probe = resolved.doc.clone();
+            flatten_uncertainty(&mut probe)
+        };
+        let raw: RawStudy = if !resolved.extends() && overrides.is_empty() && !nested {
             // from the text itself, so that errors give the line and column
             toml::from_str(text).map_err(|e| parse_err(toml_message(&e, Some(text), None)))?
         } else {
@@ -516,6 +597,7 @@ impl Study {
             if let toml::Value::Table(t) = &mut doc {
                 claims_note = resolved.carry_claims(t, &set);
                 relocate_inherited_csv(&resolved, t, path, &set);
+                flatten_uncertainty(t);
             }
             let mut context = String::new();
             if resolved.extends() {
@@ -628,20 +710,7 @@ impl Study {
             c.finite(&format!("payload.com_offset_mm[{i}]"), *v);
         }
         c.non_negative("payload.gravity_m_s2", p.gravity_m_s2);
-        let friction = raw
-            .friction
-            .as_ref()
-            .map_or(FrictionParams::none(), RawFriction::params);
-        if let Err(e) = friction.validate() {
-            let (field, fix) = match e {
-                FrictionError::Coulomb(_) => ("friction.coulomb_n", "give the sliding friction in newtons, 0 or more"),
-                FrictionError::Breakaway { .. } => ("friction.breakaway_n", "give the breakaway force, at least the Coulomb friction"),
-                FrictionError::Stribeck(_) => ("friction.stribeck_velocity_mm_s", "give the speed below which friction rises to breakaway, e.g. 2 mm/s"),
-                FrictionError::Forward(_) => ("friction.forward_efficiency", "give the screw's forward efficiency as a fraction, e.g. 0.35 for an acme screw"),
-                FrictionError::Backdrive { .. } => ("friction.backdrive_efficiency", "give a back-drive efficiency no larger than the forward one (0 or below for a self-locking screw)"),
-            };
-            c.fail(field, e.to_string(), fix);
-        }
+        let (friction, screw) = validate_friction(raw.friction.as_ref(), &mut c);
         c.non_negative("disturbance.amplitude_n", raw.disturbance.amplitude_n);
         c.non_negative("disturbance.frequency_hz", raw.disturbance.frequency_hz);
         let s = &raw.sensor;
@@ -862,6 +931,7 @@ impl Study {
                 .iter()
                 .map(|(n, _)| n.as_str())
                 .collect::<Vec<_>>(),
+            screw.as_ref(),
             &mut c.problems,
         );
         let sweep = crate::study::uncertainty::validate_sweep(&raw.sweep, &raw.controllers, &mut c.problems);
@@ -942,6 +1012,10 @@ impl Study {
                 problems: c.problems,
             });
         }
+        let notices = tree
+            .as_ref()
+            .map(|t| range_notices(t, &friction, screw.as_ref(), raw.friction.is_some()))
+            .unwrap_or_default();
         Ok(Study {
             source: path.into(),
             name: raw.study.name.clone(),
@@ -959,6 +1033,8 @@ impl Study {
             disturbance_amplitude_n: raw.disturbance.amplitude_n,
             disturbance_frequency_hz: raw.disturbance.frequency_hz,
             friction,
+            screw,
+            notices,
             sensor_bits: s.resolution_bits,
             sensor_noise_counts: s.noise_counts,
             velocity_cutoff_hz: s.velocity_cutoff_hz,
@@ -1415,6 +1491,273 @@ fn inspection_parts(t: &InspectionFields) -> Vec<(&'static str, f64, &'static st
 
 /// The inspection path's keys checked: finite positions, angles within ±90°, holds
 /// and lengths not negative, speeds and blends positive, blends that fit their moves.
+/// Flattens the uncertainty tables of a nested study table, `[uncertainty.friction.screw]
+/// friction_coefficient = { … }`, into the key `"screw.friction_coefficient"` of
+/// `[uncertainty.friction]`, the parameter's name in its section; returns whether there
+/// was one. An entry's own value is a table of scalars and arrays, so a table inside a
+/// section's table is a nested table, never an entry.
+fn flatten_uncertainty(doc: &mut toml::Table) -> bool {
+    let Some(toml::Value::Table(unc)) = doc.get_mut("uncertainty") else {
+        return false;
+    };
+    let mut any = false;
+    for (_, section) in unc.iter_mut() {
+        let toml::Value::Table(keys) = section else {
+            continue;
+        };
+        let nested: Vec<String> = keys
+            .iter()
+            .filter(|(_, v)| {
+                v.as_table()
+                    .is_some_and(|t| t.values().any(toml::Value::is_table))
+            })
+            .map(|(k, _)| k.clone())
+            .collect();
+        for k in nested {
+            if let Some(toml::Value::Table(inner)) = keys.remove(&k) {
+                for (ik, iv) in inner {
+                    keys.insert(format!("{k}.{ik}"), iv);
+                }
+                any = true;
+            }
+        }
+    }
+    any
+}
+
+/// Validates `[friction]`: the load-independent friction, and the screw — given in
+/// `[friction.screw]` (its efficiencies derived) or as two efficiencies that some
+/// sliding screw with a lead angle in its documented range has. Returns the friction
+/// the plant uses and the screw's thread when it is given.
+fn validate_friction(raw: Option<&RawFriction>, c: &mut Check) -> (FrictionParams, Option<ScrewThread>) {
+    let Some(f) = raw else {
+        return (FrictionParams::none(), None);
+    };
+    let mut thread = None;
+    let mut screw_ok = true;
+    match (&f.screw, f.forward_efficiency, f.backdrive_efficiency) {
+        (Some(_), fw, bk) if fw.is_some() || bk.is_some() => {
+            let given: Vec<String> = [("forward_efficiency", fw), ("backdrive_efficiency", bk)]
+                .iter()
+                .filter_map(|(k, v)| v.map(|v| format!("friction.{k} = {}", short(v))))
+                .collect();
+            c.fail(
+                "friction.screw",
+                format!(
+                    "[friction.screw] beside {}: the screw fixes both efficiencies, so they cannot also be given",
+                    given.join(" and ")
+                ),
+                "keep [friction.screw] and remove friction.forward_efficiency and friction.backdrive_efficiency (they are derived from it), or remove [friction.screw]",
+            );
+            screw_ok = false;
+        }
+        (Some(s), _, _) => {
+            let pick = |a: Option<f64>, b: Option<f64>, names: [&str; 2], fix: &str, c: &mut Check| {
+                if a.is_some() == b.is_some() {
+                    let why = if a.is_some() {
+                        "both are given"
+                    } else {
+                        "neither is given"
+                    };
+                    c.fail(
+                        &format!("friction.screw.{}", names[0]),
+                        format!(
+                            "[friction.screw] needs exactly one of {} and {}: {why}",
+                            names[0], names[1]
+                        ),
+                        fix,
+                    );
+                    false
+                } else {
+                    true
+                }
+            };
+            let geometry = pick(
+                s.mean_diameter_mm,
+                s.lead_angle_deg,
+                ["mean_diameter_mm", "lead_angle_deg"],
+                "give the screw's mean (pitch) diameter, e.g. mean_diameter_mm = 7 for a Tr8x2 screw, or its lead angle lead_angle_deg",
+                c,
+            );
+            let friction = pick(
+                s.friction_coefficient,
+                s.friction_angle_deg,
+                ["friction_coefficient", "friction_angle_deg"],
+                "give the flank friction coefficient, e.g. friction_coefficient = 0.12 for lubricated steel on bronze, or the friction angle friction_angle_deg",
+                c,
+            );
+            if let Some(lam) = s.lead_angle_deg {
+                if lam.is_finite() && !(lam > 0.0 && lam < 90.0) {
+                    c.fail(
+                        "friction.screw.lead_angle_deg",
+                        format!("{} ° is not an angle in (0°, 90°)", short(lam)),
+                        "give the thread's lead angle, a few degrees for a lead screw (tan λ = lead / (π d_m))",
+                    );
+                    screw_ok = false;
+                }
+            }
+            if let Some(phi) = s.friction_angle_deg {
+                if phi.is_finite() && !(0.0..90.0).contains(&phi) {
+                    c.fail(
+                        "friction.screw.friction_angle_deg",
+                        format!("{} ° is not an angle in [0°, 90°)", short(phi)),
+                        "give atan of the flank friction coefficient, about 6° for lubricated steel on bronze",
+                    );
+                    screw_ok = false;
+                }
+            }
+            if geometry && friction && screw_ok {
+                let t = s.thread().expect("one of each pair");
+                match t.validate() {
+                    Ok(()) => thread = Some(t),
+                    Err(e) => {
+                        let (field, fix) = match e {
+                            ScrewError::Lead(_) => ("friction.screw.lead_mm", "give the screw's advance per turn in mm, e.g. 2"),
+                            ScrewError::Diameter(_) => ("friction.screw.mean_diameter_mm", "give the mean (pitch) diameter in mm, e.g. 7 for a Tr8x2 screw"),
+                            ScrewError::Friction(_) => ("friction.screw.friction_coefficient", "give the flank friction coefficient, 0 or more (about 0.1 for lubricated steel on bronze)"),
+                            ScrewError::HalfAngle(_) => ("friction.screw.thread_half_angle_deg", "give the flank half-angle: 14.5 acme, 15 metric trapezoidal, 0 square"),
+                            ScrewError::Jammed { .. } => ("friction.screw.friction_coefficient", "give a lead screw's friction (about 0.1) and lead angle (a few degrees): their angles must sum to less than 90°"),
+                        };
+                        c.fail(field, e.to_string(), fix);
+                    }
+                }
+            }
+            screw_ok = thread.is_some();
+        }
+        (None, fw, bk) => {
+            for (k, v) in [("forward_efficiency", fw), ("backdrive_efficiency", bk)] {
+                if v.is_none() {
+                    c.fail(
+                        &format!("friction.{k}"),
+                        "missing: [friction] needs the screw, as [friction.screw] or as both efficiencies".into(),
+                        "give [friction.screw] (lead_mm, mean_diameter_mm or lead_angle_deg, friction_coefficient), or both forward_efficiency and backdrive_efficiency",
+                    );
+                    screw_ok = false;
+                }
+            }
+        }
+    }
+    let friction = f.params();
+    let checked = if thread.is_some() || !screw_ok {
+        // a screw's efficiencies are consistent by construction
+        friction.validate_forces()
+    } else {
+        friction.validate()
+    };
+    if let Err(e) = checked {
+        let (field, fix) = match &e {
+            FrictionError::Coulomb(_) => ("friction.coulomb_n", "give the sliding friction in newtons, 0 or more".to_string()),
+            FrictionError::Breakaway { .. } => ("friction.breakaway_n", "give the breakaway force, at least the Coulomb friction".into()),
+            FrictionError::Stribeck(_) => ("friction.stribeck_velocity_mm_s", "give the speed below which friction rises to breakaway, e.g. 2 mm/s".into()),
+            FrictionError::Forward(_) => ("friction.forward_efficiency", "give the screw's forward efficiency as a fraction, e.g. 0.35 for an acme screw".into()),
+            FrictionError::Backdrive { .. } => ("friction.backdrive_efficiency", "give a back-drive efficiency no larger than the forward one (0 or below for a self-locking screw)".into()),
+            FrictionError::Inconsistent(p) => (
+                "friction.forward_efficiency",
+                format!(
+                    "give friction.forward_efficiency between {} and {} for this back-drive efficiency, or friction.backdrive_efficiency between {} and {} for this forward efficiency, or give the screw in [friction.screw] (lead_mm, mean_diameter_mm or lead_angle_deg, friction_coefficient) and let both be derived",
+                    short3(p.forward_for_backdrive[0]),
+                    short3(p.forward_for_backdrive[1]),
+                    short3(p.backdrive_for_forward[0]),
+                    short3(p.backdrive_for_forward[1]),
+                ),
+            ),
+        };
+        let reason = match &e {
+            FrictionError::Inconsistent(p) => {
+                p.words("friction.forward_efficiency", "friction.backdrive_efficiency")
+            }
+            e => e.to_string(),
+        };
+        c.fail(field, reason, &fix);
+    }
+    (friction, thread)
+}
+
+/// `x` to three decimals.
+fn short3(x: f64) -> f64 {
+    (x * 1e3).round() / 1e3
+}
+
+/// The notices for a study's nominal values outside their documented physical ranges
+/// ([`crate::model::ranges::RANGES`]): each value the study gives, and the screw's
+/// derived lead angle and efficiencies, against the range of its key.
+fn range_notices(
+    tree: &toml::Value,
+    friction: &FrictionParams,
+    screw: Option<&ScrewThread>,
+    has_friction: bool,
+) -> Vec<String> {
+    use crate::model::ranges::{RANGES, RATIO_RANGES};
+    let given = |field: &str| -> Option<f64> {
+        let v = field.split('.').try_fold(tree, |node, part| node.get(part))?;
+        v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
+    };
+    let derived = |field: &str| -> Option<f64> {
+        if !has_friction {
+            return None;
+        }
+        let t = screw?;
+        match field {
+            "friction.forward_efficiency" => Some(friction.forward_efficiency),
+            "friction.backdrive_efficiency" => Some(friction.backdrive_efficiency),
+            "friction.screw.lead_angle_deg" => Some(t.lead_angle_rad().to_degrees()),
+            _ => None,
+        }
+    };
+    let mut out = Vec::new();
+    for r in RANGES {
+        let (v, how) = match (given(r.field), derived(r.field)) {
+            (Some(v), _) => (v, ""),
+            (None, Some(v)) => (v, " (derived from [friction.screw])"),
+            (None, None) => continue,
+        };
+        if !r.contains(v) {
+            let unit = if r.unit == "1" {
+                String::new()
+            } else {
+                format!(" {}", r.unit)
+            };
+            out.push(format!(
+                "{}{how} = {}{unit} is outside its documented physical range {} (source: {})",
+                r.field,
+                shown4(v),
+                r.words(),
+                r.source
+            ));
+        }
+    }
+    for r in RATIO_RANGES {
+        if let (Some(n), Some(d)) = (given(r.numerator), given(r.denominator)) {
+            if d > 0.0 && !(r.lo..=r.hi).contains(&(n / d)) {
+                out.push(format!(
+                    "{} / {} = {} is outside its documented physical range {}–{} (source: {})",
+                    r.numerator,
+                    r.denominator,
+                    shown4(n / d),
+                    r.lo,
+                    r.hi,
+                    r.source
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// `x` to four significant digits, for notices.
+fn shown4(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let digits = (3 - x.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{x:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 fn validate_inspection(t: &InspectionFields, c: &mut Check) {
     for (f, v) in [
         ("trajectory.start_x_mm", t.start_x_mm),

@@ -25,7 +25,9 @@
 //! [uncertainty.friction]
 //! coulomb_n = { range = [4, 8], per_leg = true }
 //! breakaway_n = { range = [8, 12], per_leg = true }    # never below the Coulomb range
-//! backdrive_efficiency = { range = [-0.8, -0.4] }      # self-locking screws
+//! [uncertainty.friction.screw]                         # the study's [friction.screw], drawn
+//! friction_coefficient = { range = [0.08, 0.15], per_leg = true }
+//! lead_angle_deg = { range = [4.5, 6.0] }
 //! ```
 //!
 //! The parameters, with their units and the values that are physical:
@@ -44,8 +46,11 @@
 //! | `friction.coulomb_n` | N | ≥ 0 | yes |
 //! | `friction.breakaway_n` | N | ≥ 0, and ≥ every Coulomb draw | yes |
 //! | `friction.stribeck_velocity_mm_s` | mm/s | > 0 | yes |
-//! | `friction.forward_efficiency` | fraction | in (0, 1] | yes |
-//! | `friction.backdrive_efficiency` | fraction | any (≤ 0: self-locking), and ≤ every forward draw | yes |
+//! | `friction.screw.lead_mm` | mm | > 0 | yes |
+//! | `friction.screw.mean_diameter_mm` | mm | > 0 | yes |
+//! | `friction.screw.lead_angle_deg` | degrees | in (0°, 90°), not with the lead or the diameter | yes |
+//! | `friction.screw.friction_coefficient` | 1 | ≥ 0 | yes |
+//! | `friction.screw.friction_angle_deg` | degrees | in [0°, 90°), not with the coefficient | yes |
 //! | `sensor.noise_counts` | counts | ≥ 0 | no |
 //!
 //! Each uncertain parameter takes one dimension of the sampler's unit hypercube, six
@@ -61,10 +66,19 @@
 //! it is refused where that value is 0 (a band of 0 % of nothing) and for the phase,
 //! which has no scale. The friction parameters' nominal values are the study's
 //! `[friction]` (without one: no friction, an ideal screw — 0 N, 0 N, 1000 mm/s, 1, 1).
-//! Every drawn instance must keep breakaway ≥ Coulomb friction and back-drive ≤
-//! forward efficiency, so the study is refused at validation unless the supports of
-//! the two distributions (or the nominal value of one that is not uncertain) keep
-//! them apart for any draw; a normal on one of them needs `truncate`.
+//! Every drawn instance must keep breakaway ≥ Coulomb friction, so the study is
+//! refused at validation unless the supports of the two distributions (or the nominal
+//! value of one that is not uncertain) keep them apart for any draw; a normal on one of
+//! them needs `truncate`.
+//!
+//! The screw is drawn as a screw: `[uncertainty.friction.screw]` draws the keys of the
+//! study's `[friction.screw]` (which it needs), each leg's screw starts from the
+//! study's, and its forward and back-drive efficiencies are derived from the drawn
+//! screw ([`crate::model::friction::ScrewThread`]), so every drawn platform has a
+//! screw that can exist. A drawn lead angle keeps the lead and sets the diameter;
+//! every corner of the box must be a screw that raises its load (λ + φ' < 90°). The
+//! efficiencies themselves cannot be drawn: most pairs of a forward and a back-drive
+//! efficiency belong to no screw.
 //!
 //! Without `per_leg` or `per_pair` one disturbance phase is shared by all six legs;
 //! with `per_leg = true` each leg draws its own (columns `disturbance.phase_deg[1]` … `[6]`); with
@@ -76,7 +90,7 @@
 
 use crate::kernel::InstanceSpec;
 use crate::model::controller::Law;
-use crate::model::friction::FrictionParams;
+use crate::model::friction::{FrictionParams, ScrewThread};
 use crate::study::sampling::{Distribution, Sampler, SamplerKind};
 use crate::study::FieldProblem;
 use crate::study::RawControllers;
@@ -170,14 +184,15 @@ pub struct RawMonteCarlo {
 /// The values of an uncertain parameter that are physical.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Domain {
-    /// `> 0` (a mass, a damping, a speed).
+    /// `> 0` (a mass, a damping, a speed, a screw's lead).
     Positive,
-    /// `≥ 0` (a stiffness, a friction force, an amplitude).
+    /// `≥ 0` (a stiffness, a friction force, an amplitude, a friction coefficient).
     NonNegative,
-    /// `(0, 1]`: a fraction that cannot be 0 (the screw's forward efficiency).
-    UnitInterval,
-    /// Any real value (a phase; a back-drive efficiency, ≤ 0 for a self-locking
-    /// screw, is bounded by the forward efficiency instead).
+    /// `(0°, 90°)`: an acute angle (a screw's lead angle).
+    AcuteAngle,
+    /// `[0°, 90°)`: an angle short of a right angle (a friction angle).
+    QuarterTurn,
+    /// Any real value (a phase).
     Any,
 }
 
@@ -187,7 +202,8 @@ impl Domain {
         match self {
             Domain::Positive => lo > 0.0,
             Domain::NonNegative => lo >= 0.0,
-            Domain::UnitInterval => lo > 0.0 && hi <= 1.0,
+            Domain::AcuteAngle => lo > 0.0 && hi < 90.0,
+            Domain::QuarterTurn => lo >= 0.0 && hi < 90.0,
             Domain::Any => true,
         }
     }
@@ -197,7 +213,8 @@ impl Domain {
         match self {
             Domain::Positive => "> 0",
             Domain::NonNegative => "≥ 0",
-            Domain::UnitInterval => "in (0, 1]",
+            Domain::AcuteAngle => "in (0°, 90°)",
+            Domain::QuarterTurn => "in [0°, 90°)",
             Domain::Any => "any real",
         }
     }
@@ -210,8 +227,9 @@ impl Domain {
         Some(match self {
             Domain::Positive => format!("can draw ≤ 0 values (lowest {lo}), which is not physical"),
             Domain::NonNegative => format!("can draw negative values (lowest {lo}), which is not physical"),
-            Domain::UnitInterval => format!(
-                "can draw values outside (0, 1] (lowest {lo}, highest {hi}), which is not a physical efficiency"
+            Domain::AcuteAngle | Domain::QuarterTurn => format!(
+                "can draw angles outside {} (lowest {lo}°, highest {hi}°), which no screw has",
+                self.words()
             ),
             Domain::Any => unreachable!("every value is physical"),
         })
@@ -229,7 +247,8 @@ impl Domain {
         match self {
             Domain::Positive => "add `truncate = [lo, hi]` with lo > 0".into(),
             Domain::NonNegative => "add `truncate = [lo, hi]` with lo ≥ 0".into(),
-            Domain::UnitInterval => "add `truncate = [lo, hi]` with 0 < lo < hi ≤ 1".into(),
+            Domain::AcuteAngle => "add `truncate = [lo, hi]` with 0 < lo < hi < 90".into(),
+            Domain::QuarterTurn => "add `truncate = [lo, hi]` with 0 ≤ lo < hi < 90".into(),
             Domain::Any => unreachable!("every value is physical"),
         }
     }
@@ -350,13 +369,16 @@ pub enum UncertainParam {
     FrictionCoulomb,
     FrictionBreakaway,
     FrictionStribeck,
-    FrictionForward,
-    FrictionBackdrive,
+    ScrewLead,
+    ScrewMeanDiameter,
+    ScrewLeadAngle,
+    ScrewFrictionCoefficient,
+    ScrewFrictionAngle,
     SensorNoise,
 }
 
 impl UncertainParam {
-    pub const ALL: [UncertainParam; 15] = [
+    pub const ALL: [UncertainParam; 18] = [
         UncertainParam::ActuatorMass,
         UncertainParam::ActuatorDamping,
         UncertainParam::ActuatorStiffness,
@@ -369,8 +391,11 @@ impl UncertainParam {
         UncertainParam::FrictionCoulomb,
         UncertainParam::FrictionBreakaway,
         UncertainParam::FrictionStribeck,
-        UncertainParam::FrictionForward,
-        UncertainParam::FrictionBackdrive,
+        UncertainParam::ScrewLead,
+        UncertainParam::ScrewMeanDiameter,
+        UncertainParam::ScrewLeadAngle,
+        UncertainParam::ScrewFrictionCoefficient,
+        UncertainParam::ScrewFrictionAngle,
         UncertainParam::SensorNoise,
     ];
 
@@ -390,8 +415,11 @@ impl UncertainParam {
             FrictionCoulomb => ("friction", "coulomb_n"),
             FrictionBreakaway => ("friction", "breakaway_n"),
             FrictionStribeck => ("friction", "stribeck_velocity_mm_s"),
-            FrictionForward => ("friction", "forward_efficiency"),
-            FrictionBackdrive => ("friction", "backdrive_efficiency"),
+            ScrewLead => ("friction", "screw.lead_mm"),
+            ScrewMeanDiameter => ("friction", "screw.mean_diameter_mm"),
+            ScrewLeadAngle => ("friction", "screw.lead_angle_deg"),
+            ScrewFrictionCoefficient => ("friction", "screw.friction_coefficient"),
+            ScrewFrictionAngle => ("friction", "screw.friction_angle_deg"),
             SensorNoise => ("sensor", "noise_counts"),
         }
     }
@@ -414,9 +442,11 @@ impl UncertainParam {
             FrictionCoulomb => ("friction_coulomb", "_n"),
             FrictionBreakaway => ("friction_breakaway", "_n"),
             FrictionStribeck => ("friction_stribeck_velocity", "_mm_s"),
-            FrictionForward => ("friction_forward_efficiency", "_fraction"),
-            // ≤ 0 for a self-locking screw: a ratio, not a fraction of a whole
-            FrictionBackdrive => ("friction_backdrive_efficiency", "_1"),
+            ScrewLead => ("friction_screw_lead", "_mm"),
+            ScrewMeanDiameter => ("friction_screw_mean_diameter", "_mm"),
+            ScrewLeadAngle => ("friction_screw_lead_angle", "_deg"),
+            ScrewFrictionCoefficient => ("friction_screw_friction_coefficient", "_1"),
+            ScrewFrictionAngle => ("friction_screw_friction_angle", "_deg"),
             SensorNoise => ("sensor_noise", "_counts"),
         }
     }
@@ -439,9 +469,14 @@ impl UncertainParam {
         match self {
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => true,
             DisturbanceAmplitude | DisturbanceFrequency | DisturbancePhase => true,
-            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
-                true
-            }
+            FrictionCoulomb
+            | FrictionBreakaway
+            | FrictionStribeck
+            | ScrewLead
+            | ScrewMeanDiameter
+            | ScrewLeadAngle
+            | ScrewFrictionCoefficient
+            | ScrewFrictionAngle => true,
             PayloadMass | SensorNoise => false,
         }
     }
@@ -454,9 +489,14 @@ impl UncertainParam {
             DisturbancePhase => true,
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => false,
             DisturbanceAmplitude | DisturbanceFrequency => false,
-            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
-                false
-            }
+            FrictionCoulomb
+            | FrictionBreakaway
+            | FrictionStribeck
+            | ScrewLead
+            | ScrewMeanDiameter
+            | ScrewLeadAngle
+            | ScrewFrictionCoefficient
+            | ScrewFrictionAngle => false,
             PayloadMass | SensorNoise => false,
         }
     }
@@ -471,9 +511,11 @@ impl UncertainParam {
                 Domain::NonNegative
             }
             FrictionCoulomb | FrictionBreakaway => Domain::NonNegative,
-            FrictionStribeck => Domain::Positive,
-            FrictionForward => Domain::UnitInterval,
-            FrictionBackdrive | DisturbancePhase => Domain::Any,
+            FrictionStribeck | ScrewLead | ScrewMeanDiameter => Domain::Positive,
+            ScrewFrictionCoefficient => Domain::NonNegative,
+            ScrewLeadAngle => Domain::AcuteAngle,
+            ScrewFrictionAngle => Domain::QuarterTurn,
+            DisturbancePhase => Domain::Any,
         }
     }
 
@@ -485,9 +527,14 @@ impl UncertainParam {
             DisturbancePhase => false,
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => true,
             PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => true,
-            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {
-                true
-            }
+            FrictionCoulomb
+            | FrictionBreakaway
+            | FrictionStribeck
+            | ScrewLead
+            | ScrewMeanDiameter
+            | ScrewLeadAngle
+            | ScrewFrictionCoefficient
+            | ScrewFrictionAngle => true,
         }
     }
 
@@ -513,8 +560,18 @@ impl UncertainParam {
             FrictionCoulomb => f.map_or(none.coulomb_n, |f| f.coulomb_n),
             FrictionBreakaway => f.map_or(none.breakaway_n, |f| f.breakaway_n),
             FrictionStribeck => f.map_or(none.stribeck_velocity_m_s * 1e3, |f| f.stribeck_velocity_mm_s),
-            FrictionForward => f.map_or(none.forward_efficiency, |f| f.forward_efficiency),
-            FrictionBackdrive => f.map_or(none.backdrive_efficiency, |f| f.backdrive_efficiency),
+            ScrewLead
+            | ScrewMeanDiameter
+            | ScrewLeadAngle
+            | ScrewFrictionCoefficient
+            | ScrewFrictionAngle => {
+                // the study's [friction.screw] as a data sheet gives it, each key in its
+                // unit (NaN without one: refused at validation)
+                match f.and_then(|f| f.screw.as_ref()).and_then(|s| s.thread()) {
+                    Some(t) => self.of_thread(&t),
+                    None => f64::NAN,
+                }
+            }
             SensorNoise => raw.sensor.noise_counts,
         }
     }
@@ -526,11 +583,11 @@ impl UncertainParam {
     pub fn to_si(self, v: f64) -> f64 {
         use UncertainParam::*;
         match self {
-            FrictionStribeck => v * 1e-3,
-            DisturbancePhase => v.to_radians(),
+            FrictionStribeck | ScrewLead | ScrewMeanDiameter => v * 1e-3,
+            DisturbancePhase | ScrewLeadAngle | ScrewFrictionAngle => v.to_radians(),
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => v,
             PayloadMass | DisturbanceAmplitude | DisturbanceFrequency | SensorNoise => v,
-            FrictionCoulomb | FrictionBreakaway | FrictionForward | FrictionBackdrive => v,
+            FrictionCoulomb | FrictionBreakaway | ScrewFrictionCoefficient => v,
         }
     }
 
@@ -557,8 +614,13 @@ impl UncertainParam {
                 FrictionCoulomb => lg.friction.coulomb_n = si,
                 FrictionBreakaway => lg.friction.breakaway_n = si,
                 FrictionStribeck => lg.friction.stribeck_velocity_m_s = si,
-                FrictionForward => lg.friction.forward_efficiency = si,
-                FrictionBackdrive => lg.friction.backdrive_efficiency = si,
+                // a drawn screw enters the leg through the efficiencies derived from it
+                // ([`UncertainParam::apply_screw`], [`MonteCarlo::instance_of_values`])
+                ScrewLead
+                | ScrewMeanDiameter
+                | ScrewLeadAngle
+                | ScrewFrictionCoefficient
+                | ScrewFrictionAngle => {}
                 PayloadMass | SensorNoise => {}
             }
         }
@@ -567,7 +629,55 @@ impl UncertainParam {
             SensorNoise => instance.noise_counts = si,
             ActuatorMass | ActuatorDamping | ActuatorStiffness | ActuatorForceMax | ActuatorPowerMax => {}
             DisturbanceAmplitude | DisturbanceFrequency | DisturbancePhase => {}
-            FrictionCoulomb | FrictionBreakaway | FrictionStribeck | FrictionForward | FrictionBackdrive => {}
+            FrictionCoulomb
+            | FrictionBreakaway
+            | FrictionStribeck
+            | ScrewLead
+            | ScrewMeanDiameter
+            | ScrewLeadAngle
+            | ScrewFrictionCoefficient
+            | ScrewFrictionAngle => {}
+        }
+    }
+}
+
+impl UncertainParam {
+    /// Whether it is one of `[friction.screw]`'s keys.
+    pub fn is_screw(self) -> bool {
+        use UncertainParam::*;
+        matches!(
+            self,
+            ScrewLead | ScrewMeanDiameter | ScrewLeadAngle | ScrewFrictionCoefficient | ScrewFrictionAngle
+        )
+    }
+
+    /// The value of this `[friction.screw]` key for the thread `t`, in the study file's
+    /// unit (NaN for a parameter that is not a screw's).
+    pub fn of_thread(self, t: &ScrewThread) -> f64 {
+        use UncertainParam::*;
+        match self {
+            ScrewLead => t.lead_m * 1e3,
+            ScrewMeanDiameter => t.mean_diameter_m * 1e3,
+            ScrewLeadAngle => t.lead_angle_rad().to_degrees(),
+            ScrewFrictionCoefficient => t.flank_friction_coefficient,
+            ScrewFrictionAngle => t.flank_friction_coefficient.atan().to_degrees(),
+            _ => f64::NAN,
+        }
+    }
+
+    /// Puts the drawn value `v` (in the study file's unit) into the thread `t`: a lead
+    /// or a diameter as it is (the lead angle follows), a lead angle by the diameter
+    /// that gives it at the thread's lead, a friction angle as its tangent.
+    pub fn apply_screw(self, t: &mut ScrewThread, v: f64) {
+        use UncertainParam::*;
+        let si = self.to_si(v);
+        match self {
+            ScrewLead => t.lead_m = si,
+            ScrewMeanDiameter => t.mean_diameter_m = si,
+            ScrewLeadAngle => t.mean_diameter_m = t.lead_m / (std::f64::consts::PI * si.tan()),
+            ScrewFrictionCoefficient => t.flank_friction_coefficient = si,
+            ScrewFrictionAngle => t.flank_friction_coefficient = si.tan(),
+            _ => {}
         }
     }
 }
@@ -690,6 +800,8 @@ pub struct MonteCarlo {
     pub target: Option<Target>,
     pub check_every: u64,
     pub params: Vec<Uncertain>,
+    /// The study's `[friction.screw]`, from which every drawn screw starts.
+    pub screw: Option<ScrewThread>,
 }
 
 /// Validates `[montecarlo]` and `[uncertainty]`; `nominal(param)` gives the study's
@@ -702,6 +814,7 @@ pub fn validate(
     nominal: impl Fn(UncertainParam) -> f64,
     metric_names: &[&str],
     controller_names: &[&str],
+    screw: Option<&ScrewThread>,
     problems: &mut Vec<FieldProblem>,
 ) -> Option<MonteCarlo> {
     let mut fail = |field: String, reason: String, fix: &str| {
@@ -715,6 +828,14 @@ pub fn validate(
     for (section, keys) in unc {
         for (key, raw) in keys {
             let field = format!("uncertainty.{section}.{key}");
+            if section == "friction" && (key == "forward_efficiency" || key == "backdrive_efficiency") {
+                fail(
+                    field,
+                    "the screw's efficiencies cannot be drawn on their own: most pairs of a forward and a back-drive efficiency belong to no screw".into(),
+                    "give the screw in [friction.screw] and draw its friction coefficient and lead angle instead, e.g. [uncertainty.friction.screw] friction_coefficient = { range = [0.08, 0.15], per_leg = true } and lead_angle_deg = { range = [4, 6] }: every drawn screw's efficiencies are derived from it",
+                );
+                continue;
+            }
             let Some(p) = UncertainParam::find(section, key) else {
                 let list: Vec<String> = UncertainParam::ALL.iter().map(|p| p.name()).collect();
                 fail(
@@ -765,6 +886,14 @@ pub fn validate(
                         p.name()
                     ),
                     "give the values with `range = [lo, hi]`, e.g. `range = [0, 360]` for phases in degrees",
+                );
+                continue;
+            }
+            if p.is_screw() && screw.is_none() {
+                fail(
+                    field,
+                    "draws a screw's parameter, but the study gives no [friction.screw] to draw it around".into(),
+                    "give the screw in [friction.screw] (lead_mm, mean_diameter_mm or lead_angle_deg, friction_coefficient) in place of the two efficiencies",
                 );
                 continue;
             }
@@ -926,6 +1055,11 @@ pub fn validate(
     for pr in friction_coupling(&params, unc, &nominal) {
         fail(pr.field, pr.reason, &pr.fix);
     }
+    if let Some(t) = screw {
+        for pr in screw_box_problems(&params, t) {
+            fail(pr.field, pr.reason, &pr.fix);
+        }
+    }
     let mc = mc?;
     if mc.instances == 0 {
         fail(
@@ -1083,6 +1217,7 @@ pub fn validate(
         target: mc.target.clone(),
         check_every: mc.check_every.unwrap_or(256).max(1),
         params,
+        screw: screw.copied(),
     };
     if (1..=MAX_INSTANCES).contains(&mc.instances) {
         if let Err(e) = out.sampler(mc.instances) {
@@ -1167,10 +1302,7 @@ fn friction_coupling(
         unc.get(s).is_some_and(|t| t.contains_key(k)) && !params.iter().any(|u| u.param == p)
     };
     let mut out = Vec::new();
-    for (lower, upper, unit) in [
-        (FrictionCoulomb, FrictionBreakaway, " N"),
-        (FrictionBackdrive, FrictionForward, ""),
-    ] {
+    for (lower, upper, unit) in [(FrictionCoulomb, FrictionBreakaway, " N")] {
         if refused(lower) || refused(upper) {
             continue;
         }
@@ -1219,10 +1351,9 @@ fn friction_coupling(
             }
         } else {
             // move the upper side up to the lower side's top, or the lower side down to
-            // the upper side's bottom; a forward efficiency cannot be raised past 1, nor
-            // a range of Coulomb friction lowered to end at 0
-            let raise_ok =
-                |strict: bool| upper != FrictionForward || if strict { lo.hi < 1.0 } else { lo.hi <= 1.0 };
+            // the upper side's bottom; a range of Coulomb friction cannot be lowered to
+            // end at 0
+            let raise_ok = |_strict: bool| true;
             let lower_ok = |range: bool| lower != FrictionCoulomb || !range || up.lo > 0.0;
             let raise = if up.uncertain {
                 raise_ok(true).then(|| format!("raise {uk}'s range to start at {}{unit} or more", lo.hi))
@@ -1250,6 +1381,88 @@ fn friction_coupling(
             field: format!("uncertainty.{}", named.param.name()),
             reason,
             fix,
+        });
+    }
+    out
+}
+
+/// The screws at the corners of the box the study's screw parameters span (each drawn
+/// parameter at either end of its support, the others at the study's screw).
+fn screw_corners(params: &[Uncertain], t: &ScrewThread) -> Vec<ScrewThread> {
+    let drawn: Vec<&Uncertain> = params.iter().filter(|p| p.param.is_screw()).collect();
+    let mut out = Vec::with_capacity(1 << drawn.len());
+    for mask in 0..(1u32 << drawn.len()) {
+        let mut c = *t;
+        for (i, p) in drawn.iter().enumerate() {
+            let (lo, hi) = p.distribution.support();
+            p.param
+                .apply_screw(&mut c, if mask & (1 << i) != 0 { hi } else { lo });
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// The screws a study's `[uncertainty.friction.screw]` may draw must each exist: one
+/// parameter of each alternative pair (the lead angle fixes the diameter at a drawn
+/// lead, so it is drawn with neither; a friction angle is the coefficient's), and every
+/// corner of the box a screw that can raise its load (λ + φ' < 90°, which grows with
+/// the lead, the friction and the lead angle and falls with the diameter, so the
+/// corners bound it).
+fn screw_box_problems(params: &[Uncertain], t: &ScrewThread) -> Vec<FieldProblem> {
+    use UncertainParam::*;
+    let has = |p: UncertainParam| params.iter().any(|u| u.param == p);
+    let mut out = Vec::new();
+    if has(ScrewLeadAngle) && (has(ScrewLead) || has(ScrewMeanDiameter)) {
+        out.push(FieldProblem {
+            field: "uncertainty.friction.screw.lead_angle_deg".into(),
+            reason: "is drawn beside the lead or the mean diameter, which together fix it".into(),
+            fix: "draw either the lead angle, or the lead and the mean diameter".into(),
+        });
+    }
+    if has(ScrewFrictionCoefficient) && has(ScrewFrictionAngle) {
+        out.push(FieldProblem {
+            field: "uncertainty.friction.screw.friction_angle_deg".into(),
+            reason: "is drawn beside friction_coefficient, of which it is the arctangent".into(),
+            fix: "draw one of friction_coefficient and friction_angle_deg".into(),
+        });
+    }
+    if !out.is_empty() || !params.iter().any(|u| u.param.is_screw()) {
+        return out;
+    }
+    for u in params.iter().filter(|u| u.param.is_screw()) {
+        let (lo, hi) = u.distribution.support();
+        if !(lo.is_finite() && hi.is_finite()) {
+            out.push(FieldProblem {
+                field: format!("uncertainty.{}", u.name),
+                reason: "an untruncated normal draws screws of any size, some of which cannot exist".into(),
+                fix: "add `truncate = [lo, hi]`, or use `range = [lo, hi]`".into(),
+            });
+        }
+    }
+    if !out.is_empty() {
+        return out;
+    }
+    if let Some(bad) = screw_corners(params, t)
+        .into_iter()
+        .find(|c| c.validate().is_err())
+    {
+        let e = bad.validate().unwrap_err();
+        let drawn: Vec<String> = params
+            .iter()
+            .filter(|u| u.param.is_screw())
+            .map(|u| format!("uncertainty.{}", u.name))
+            .collect();
+        out.push(FieldProblem {
+            field: drawn[0].clone(),
+            reason: format!(
+                "the screws drawn by {} include one that cannot exist (lead {} mm, mean diameter {} mm, μ {}): {e}",
+                drawn.join(" and "),
+                bad.lead_m * 1e3,
+                bad.mean_diameter_m * 1e3,
+                bad.flank_friction_coefficient
+            ),
+            fix: "narrow the ranges to a lead screw's: lead angles of a few degrees and friction coefficients about 0.1".into(),
         });
     }
     out
@@ -1315,21 +1528,63 @@ impl MonteCarlo {
             ..*nominal
         };
         let mut d = 0;
+        let mut screws = self.screw.map(|t| [t; 6]);
         for p in &self.params {
             for j in 0..p.legs.draws() {
                 let v = values[d];
                 d += 1;
-                match p.legs.targets(j) {
-                    [None, None] => p.param.apply(&mut inst, None, v),
+                let legs = match p.legs.targets(j) {
+                    [None, None] => {
+                        p.param.apply(&mut inst, None, v);
+                        [0, 1, 2, 3, 4, 5].map(Some)
+                    }
                     legs => {
                         for l in legs.into_iter().flatten() {
                             p.param.apply(&mut inst, Some(l), v);
                         }
+                        [legs[0], legs[1], None, None, None, None]
+                    }
+                };
+                if let (true, Some(ts)) = (p.param.is_screw(), screws.as_mut()) {
+                    for l in legs.into_iter().flatten() {
+                        p.param.apply_screw(&mut ts[l], v);
                     }
                 }
             }
         }
+        // every leg's efficiencies are those of its drawn screw
+        if let Some(ts) = screws.filter(|_| self.params.iter().any(|p| p.param.is_screw())) {
+            for (leg, t) in inst.legs.iter_mut().zip(ts) {
+                leg.friction.forward_efficiency = t.forward_efficiency();
+                leg.friction.backdrive_efficiency = t.backdrive_efficiency();
+            }
+        }
         inst
+    }
+
+    /// The smallest and largest forward and back-drive efficiencies of the screws the
+    /// study's `[uncertainty.friction.screw]` can draw, `([η_f lo, hi], [η_b lo, hi])`;
+    /// `None` when it draws no screw parameter. An enclosure: the lead angles and the
+    /// effective friction angles over the box's corners (each is monotone in every
+    /// screw parameter), then [`crate::model::friction::efficiency_bounds`] over that
+    /// rectangle.
+    pub fn efficiency_box(&self) -> Option<([f64; 2], [f64; 2])> {
+        let t = self.screw?;
+        if !self.params.iter().any(|p| p.param.is_screw()) {
+            return None;
+        }
+        let corners = screw_corners(&self.params, &t);
+        let lam = corners.iter().map(ScrewThread::lead_angle_rad);
+        let phi = corners.iter().map(ScrewThread::effective_friction_angle_rad);
+        let span = |it: &mut dyn Iterator<Item = f64>| {
+            it.fold([f64::INFINITY, f64::NEG_INFINITY], |[a, b], x| {
+                [a.min(x), b.max(x)]
+            })
+        };
+        Some(crate::model::friction::efficiency_bounds(
+            span(&mut lam.into_iter()),
+            span(&mut phi.into_iter()),
+        ))
     }
 }
 
@@ -1960,8 +2215,9 @@ mod tests {
         }
     }
 
-    /// The robustness study with `[friction]` (an acme screw: F_c 6 N, F_s 9 N, v_s
-    /// 2 mm/s, η_f 0.37, η_b −0.64, over the paper study's; when `friction` is false,
+    /// The robustness study with `[friction]` (F_c 6 N, F_s 9 N, v_s 2 mm/s and a 2 mm
+    /// lead on a 7 mm mean diameter with μ = 0.15 on a square thread: η_f 0.372,
+    /// η_b −0.641, over the paper study's; when `friction` is false,
     /// the friction it inherits from the paper study is unset, and with it the list of
     /// calibrated fields, which names friction fields: no friction and an ideal screw)
     /// and the `[uncertainty.friction]` entries `entries`.
@@ -1969,7 +2225,8 @@ mod tests {
         let mut text = ROBUST.to_string();
         if friction {
             text.push_str(
-                "\n[friction]\ncoulomb_n = 6.0\nbreakaway_n = 9.0\nstribeck_velocity_mm_s = 2.0\nforward_efficiency = 0.37\nbackdrive_efficiency = -0.64\n",
+                "\n[friction]\ncoulomb_n = 6.0\nbreakaway_n = 9.0\nstribeck_velocity_mm_s = 2.0\n\
+                 [friction.screw]\nlead_mm = 2.0\nmean_diameter_mm = 7.0\nfriction_coefficient = 0.15\nthread_half_angle_deg = 0.0\n",
             );
         } else {
             let unset = "unset = [\"paper\"]";
@@ -2007,37 +2264,29 @@ mod tests {
             "coulomb_n = { range = [4.0, 6.0], per_leg = true }\n\
              breakaway_n = { range = [7.0, 10.0], per_leg = true }\n\
              stribeck_velocity_mm_s = { log_uniform = [1.0, 4.0], per_leg = true }\n\
-             forward_efficiency = { percent = 10, per_leg = true }\n\
-             backdrive_efficiency = { percent = 20, per_leg = true }",
+             [uncertainty.friction.screw]\n\
+             friction_coefficient = { percent = 20, per_leg = true }\n\
+             lead_angle_deg = { range = [4.0, 6.0], per_leg = true }",
         )
         .unwrap();
         let mc = s.montecarlo.clone().unwrap();
         assert_eq!(mc.dims(), 6 * 6 + 2 + 5 * 6);
+        let lam0 = (2.0 / (std::f64::consts::PI * 7.0)).atan().to_degrees();
         for (name, nominal) in [
             ("friction.coulomb_n", 6.0),
             ("friction.breakaway_n", 9.0),
             ("friction.stribeck_velocity_mm_s", 2.0),
-            ("friction.forward_efficiency", 0.37),
-            ("friction.backdrive_efficiency", -0.64),
+            ("friction.screw.friction_coefficient", 0.15),
+            ("friction.screw.lead_angle_deg", lam0),
         ] {
             let p = mc.params.iter().find(|p| p.name == name).unwrap();
-            assert_eq!(
-                p.nominal, nominal,
-                "{name}: the nominal is the study's [friction]"
+            assert!(
+                (p.nominal - nominal).abs() < 1e-12,
+                "{name}: the nominal is the study's [friction]: {} against {nominal}",
+                p.nominal
             );
             assert_eq!(mc.columns()[first_column(&mc, name)], format!("{name}[1]"));
         }
-        // a percent band on a negative back-drive efficiency: ends in order
-        let back = mc
-            .params
-            .iter()
-            .find(|p| p.name == "friction.backdrive_efficiency")
-            .unwrap();
-        let (lo, hi) = back.distribution.support();
-        assert!(
-            (lo + 0.768).abs() < 1e-12 && (hi + 0.512).abs() < 1e-12,
-            "[{lo}, {hi}]"
-        );
         let sampler = mc.sampler(64).unwrap();
         let nominal = s.nominal_instance();
         let mut coulomb_legs_differ = false;
@@ -2053,16 +2302,27 @@ mod tests {
                     v[c("friction.stribeck_velocity_mm_s") + l] * 1e-3,
                     "mm/s in the file, m/s in the leg"
                 );
-                assert_eq!(f.forward_efficiency, v[c("friction.forward_efficiency") + l]);
-                assert_eq!(f.backdrive_efficiency, v[c("friction.backdrive_efficiency") + l]);
+                // the efficiencies are the drawn screw's, in closed form on a square
+                // thread: tan λ / tan(λ + φ) and tan(λ − φ) / tan λ
+                let mu = v[c("friction.screw.friction_coefficient") + l];
+                let lam = v[c("friction.screw.lead_angle_deg") + l].to_radians();
+                assert!(
+                    (0.12..=0.18).contains(&mu) && (4f64.to_radians()..=6f64.to_radians()).contains(&lam)
+                );
+                let phi = mu.atan();
+                assert!(
+                    (f.forward_efficiency - lam.tan() / (lam + phi).tan()).abs() < 1e-12,
+                    "{f:?}"
+                );
+                assert!(
+                    (f.backdrive_efficiency - (lam - phi).tan() / lam.tan()).abs() < 1e-12,
+                    "{f:?}"
+                );
                 assert!((4.0..=6.0).contains(&f.coulomb_n), "{f:?}");
                 assert!((7.0..=10.0).contains(&f.breakaway_n), "{f:?}");
                 assert!((1e-3..=4e-3).contains(&f.stribeck_velocity_m_s), "{f:?}");
-                assert!(
-                    (0.333 - 1e-12..=0.407 + 1e-12).contains(&f.forward_efficiency),
-                    "{f:?}"
-                );
                 assert!(f.backdrive_efficiency < 0.0 && f.self_locking(), "{f:?}");
+                // every drawn pair is one a screw has
                 assert!(f.validate().is_ok(), "instance {i} leg {l}: {f:?}");
             }
             coulomb_legs_differ |= inst.legs[0].friction.coulomb_n != inst.legs[1].friction.coulomb_n;
@@ -2080,19 +2340,15 @@ mod tests {
         let c = v[first_column(&mc, "friction.coulomb_n")];
         assert!(inst.legs.iter().all(|l| l.friction.coulomb_n == c));
         assert!(inst.legs.iter().all(|l| l.friction.breakaway_n == 9.0));
+        // an undrawn screw keeps the study's efficiencies
+        assert!(inst
+            .legs
+            .iter()
+            .all(|l| l.friction.forward_efficiency == s.friction.forward_efficiency));
     }
 
     #[test]
     fn friction_values_outside_their_domains_are_refused_by_field() {
-        let m = names_field(
-            with_friction(true, "forward_efficiency = { range = [0.3, 1.2] }"),
-            "uncertainty.friction.forward_efficiency",
-        );
-        assert!(m.contains("outside (0, 1]") && m.contains("highest 1.2"), "{m}");
-        names_field(
-            with_friction(true, "forward_efficiency = { normal = [0.37, 0.05] }"),
-            "uncertainty.friction.forward_efficiency",
-        );
         let m = names_field(
             with_friction(true, "stribeck_velocity_mm_s = { range = [0.0, 3.0] }"),
             "uncertainty.friction.stribeck_velocity_mm_s",
@@ -2103,19 +2359,64 @@ mod tests {
             "uncertainty.friction.coulomb_n",
         );
         assert!(m.contains("can draw negative values"), "{m}");
-        // a negative back-drive efficiency is a self-locking screw: physical
-        let s = with_friction(
-            true,
-            "backdrive_efficiency = { range = [-0.9, -0.2], per_leg = true }",
-        )
-        .unwrap();
-        assert_eq!(s.montecarlo.unwrap().dims(), 6 * 6 + 2 + 6);
-        // as is a back-drivable one, up to the forward efficiency
-        assert!(with_friction(true, "backdrive_efficiency = { range = [0.1, 0.37] }").is_ok());
+        let m = names_field(
+            with_friction(
+                true,
+                "[uncertainty.friction.screw]\nlead_angle_deg = { range = [0.0, 5.0] }",
+            ),
+            "uncertainty.friction.screw.lead_angle_deg",
+        );
+        assert!(m.contains("outside in (0°, 90°)"), "{m}");
+        let m = names_field(
+            with_friction(
+                true,
+                "[uncertainty.friction.screw]\nfriction_coefficient = { range = [-0.1, 0.2] }",
+            ),
+            "uncertainty.friction.screw.friction_coefficient",
+        );
+        assert!(m.contains("can draw negative values"), "{m}");
+        // a box with a corner that jams (λ + φ' ≥ 90°)
+        let m = names_field(
+            with_friction(
+                true,
+                "[uncertainty.friction.screw]\nfriction_coefficient = { range = [0.1, 20.0] }\nlead_angle_deg = { range = [4.0, 60.0] }",
+            ),
+            "uncertainty.friction.screw.friction_coefficient",
+        );
+        assert!(m.contains("cannot exist") && m.contains("not below 90°"), "{m}");
+        // two parameters that fix the same angle
+        names_field(
+            with_friction(
+                true,
+                "[uncertainty.friction.screw]\nlead_angle_deg = { range = [4.0, 6.0] }\nlead_mm = { range = [1.5, 2.5] }",
+            ),
+            "uncertainty.friction.screw.lead_angle_deg",
+        );
+        // efficiencies on their own are refused with the fix
+        for key in ["forward_efficiency", "backdrive_efficiency"] {
+            let m = names_field(
+                with_friction(true, &format!("{key} = {{ range = [0.3, 0.4] }}")),
+                &format!("uncertainty.friction.{key}"),
+            );
+            assert!(
+                m.contains("draw its friction coefficient and lead angle instead")
+                    && m.contains("[friction.screw]"),
+                "{m}"
+            );
+        }
+        // a screw parameter needs a screw to draw around
+        let m = names_field(
+            with_friction(
+                false,
+                "[uncertainty.friction.screw]\nfriction_coefficient = { range = [0.1, 0.2] }",
+            ),
+            "uncertainty.friction.screw.friction_coefficient",
+        );
+        assert!(m.contains("gives no [friction.screw]"), "{m}");
     }
 
     #[test]
-    fn every_draw_keeps_breakaway_above_coulomb_and_backdrive_below_forward() {
+    fn every_draw_keeps_breakaway_above_coulomb() {
         // both uncertain: the breakaway range must start above the Coulomb range's top
         let m = names_field(
             with_friction(
@@ -2163,56 +2464,10 @@ mod tests {
             "coulomb_n = { range = [1.0, 3.0] }\nbreakaway_n = { range = [3.0, 5.0] }"
         )
         .is_ok());
-        // back-drive above the forward efficiency: the nominal one, then a drawn one
-        let m = names_field(
-            with_friction(true, "backdrive_efficiency = { range = [0.2, 0.5] }"),
-            "uncertainty.friction.backdrive_efficiency",
-        );
-        assert!(
-            m.contains("reaches above the nominal friction.forward_efficiency 0.37")
-                && m.contains("lower backdrive_efficiency's range to end at 0.37 or less"),
-            "{m}"
-        );
-        let m = names_field(
-            with_friction(
-                true,
-                "forward_efficiency = { range = [0.3, 0.4] }\nbackdrive_efficiency = { range = [-0.5, 0.35] }",
-            ),
-            "uncertainty.friction.backdrive_efficiency",
-        );
-        assert!(
-            m.contains("the bottom of the forward_efficiency range [0.3, 0.4]")
-                && m.contains("raise forward_efficiency's range to start at 0.35 or more"),
-            "{m}"
-        );
-        // a drawn forward efficiency below the nominal back-drive one
-        let m = names_field(
-            with_friction(false, "forward_efficiency = { range = [0.5, 0.9] }"),
-            "uncertainty.friction.forward_efficiency",
-        );
-        assert!(
-            m.contains("reaches below the nominal friction.backdrive_efficiency 1"),
-            "{m}"
-        );
     }
 
     #[test]
     fn an_unbounded_normal_on_a_coupled_friction_parameter_needs_a_truncation() {
-        // the back-drive efficiency may be any real, but not above the forward one
-        let m = names_field(
-            with_friction(true, "backdrive_efficiency = { normal = [-0.64, 0.1] }"),
-            "uncertainty.friction.backdrive_efficiency",
-        );
-        assert!(
-            m.contains("backdrive_efficiency's untruncated normal")
-                && m.contains("add `truncate = [lo, hi]` to backdrive_efficiency's normal with hi ≤ 0.37"),
-            "{m}"
-        );
-        assert!(with_friction(
-            true,
-            "backdrive_efficiency = { normal = [-0.64, 0.1], truncate = [-1.0, -0.3] }"
-        )
-        .is_ok());
         for key in ["coulomb_n", "breakaway_n"] {
             let m = names_field(
                 with_friction(true, &format!("{key} = {{ normal = [7.5, 0.5] }}")),

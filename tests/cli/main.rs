@@ -18,6 +18,7 @@ mod mutations;
 #[cfg(unix)]
 mod planted;
 mod safety;
+mod screw;
 mod search;
 mod sensitivity;
 mod switching_boxes;
@@ -978,8 +979,8 @@ fn robustness_report_statistics_agree_with_instances_csv() {
 /// (`tests/fixtures/uncertain_friction.toml`) runs on the CPU: `instances.csv` has a
 /// column per leg, pair or shared value of each new parameter, every value inside its
 /// range and the one the sampler draws for the instance, and every leg keeps its
-/// breakaway friction above its Coulomb friction and its back-drive efficiency below
-/// the forward one.
+/// breakaway friction above its Coulomb friction, and every leg's efficiencies are
+/// those of its drawn screw: a pair that validates, in the screw relations' closed form.
 #[test]
 fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
     let out = temp_dir("uncertain-friction");
@@ -1020,8 +1021,8 @@ fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
         (("friction_coulomb", "_n"), &legs, 4.0, 6.0),
         (("friction_breakaway", "_n"), &legs, 6.0, 9.0),
         (("friction_stribeck_velocity", "_mm_s"), &shared, 1.0, 4.0),
-        (("friction_forward_efficiency", "_fraction"), &shared, 0.3, 0.45),
-        (("friction_backdrive_efficiency", "_1"), &legs, -0.8, -0.4),
+        (("friction_screw_friction_coefficient", "_1"), &legs, 0.1, 0.2),
+        (("friction_screw_lead_angle", "_deg"), &shared, 4.0, 6.0),
         (("disturbance_phase", "_deg"), &pairs, 0.0, 360.0),
     ] {
         let name = format!("{stem}{unit}");
@@ -1052,10 +1053,7 @@ fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
             assert!(
                 value(r, &format!("friction_breakaway{l}_n")) >= value(r, &format!("friction_coulomb{l}_n"))
             );
-            assert!(
-                value(r, &format!("friction_backdrive_efficiency{l}_1"))
-                    <= value(r, "friction_forward_efficiency_fraction")
-            );
+            assert!(value(r, &format!("friction_screw_friction_coefficient{l}_1")) >= 0.0);
         }
     }
     // the values the sampler draws for each instance, the same on its PI and SMC rows
@@ -1068,6 +1066,22 @@ fn uncertain_friction_and_paired_phases_are_sampled_into_instances_csv() {
         let (instance, drawn) = mc.instance(&sampler, &nominal, i);
         for (c, v) in mc.csv_columns().iter().zip(&drawn) {
             assert_eq!(r[col(c)], format!("{v:?}"), "instance {i}, {c}");
+        }
+        // each leg's efficiencies are its drawn screw's (square thread: tan λ / tan(λ +
+        // φ), tan(λ − φ) / tan λ), a pair some screw has
+        let lam = value(r, "friction_screw_lead_angle_deg").to_radians();
+        for (l, leg) in instance.legs.iter().enumerate() {
+            let phi = value(r, &format!("friction_screw_friction_coefficient_leg{}_1", l + 1)).atan();
+            let f = leg.friction;
+            assert!(
+                (f.forward_efficiency - lam.tan() / (lam + phi).tan()).abs() < 1e-12,
+                "instance {i} leg {l}: {f:?}"
+            );
+            assert!(
+                (f.backdrive_efficiency - (lam - phi).tan() / lam.tan()).abs() < 1e-12,
+                "instance {i} leg {l}: {f:?}"
+            );
+            assert!(f.validate().is_ok(), "instance {i} leg {l}: {f:?}");
         }
         // pair p's phase is the phase of legs p and 7 − p, in radians
         for (p, (a, b)) in [(0, 5), (1, 4), (2, 3)].into_iter().enumerate() {

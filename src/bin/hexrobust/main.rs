@@ -668,6 +668,9 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(n) = &study.claims_note {
                 warn!("notice: {n}");
             }
+            for n in &study.notices {
+                warn!("range notice: {n}");
+            }
             if let Some(f) = spread {
                 if !(f.is_finite() && (0.0..1.0).contains(&f)) {
                     return Err(usage(format!(
@@ -951,6 +954,9 @@ fn run(cli: Cli) -> Result<()> {
             let s = Study::load_with(&study, &overrides)?;
             if let Some(n) = &s.claims_note {
                 warn!("notice: {n}");
+            }
+            for n in &s.notices {
+                warn!("range notice: {n}");
             }
             let sp = s.setpoints()?;
             say!(
