@@ -623,7 +623,7 @@ impl InconsistentPair {
     /// What is wrong and what would be consistent, naming the efficiencies `forward`
     /// and `backdrive` (symbols or study keys).
     pub fn words(&self, forward: &str, backdrive: &str) -> String {
-        let [lo, hi] = self.lead_angle_rad.map(f64::to_degrees);
+        let [lo, hi] = self.lead_angle_rad.map(|a| round3(a.to_degrees()));
         let [f_lo, f_hi] = self.forward_for_backdrive;
         let [b_lo, b_hi] = self.backdrive_for_forward;
         format!(

@@ -14,7 +14,15 @@ fn paper_with(name: &str, screw_lines: &str) -> PathBuf {
         .find("\n[friction.screw]")
         .expect("the paper study gives its screw");
     let end = start + 1 + text[start + 1..].find("\n\n").unwrap();
-    let changed = format!("{}\n{screw_lines}{}", &text[..start], &text[end..]);
+    let mut changed = format!("{}\n{screw_lines}{}", &text[..start], &text[end..]);
+    if !screw_lines.contains("[friction.screw]") {
+        // the calibrated list names the screw's friction: name the efficiencies instead
+        changed = changed.replacen(
+            "\"friction.screw.friction_coefficient\",",
+            "\"friction.forward_efficiency\", \"friction.backdrive_efficiency\",",
+            1,
+        );
+    }
     let dir = temp_dir(name);
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(format!("{name}.toml"));
@@ -39,7 +47,7 @@ fn an_efficiency_pair_no_screw_has_is_refused_naming_both_values() {
                 "friction.forward_efficiency = 0.59 with friction.backdrive_efficiency = -0.15",
                 "no sliding screw with a lead angle of 1.5–20° has both",
                 "a screw with friction.backdrive_efficiency = -0.15 has friction.forward_efficiency between 0.389 and 0.465",
-                "with friction.forward_efficiency = 0.59, friction.backdrive_efficiency is between 0.305 and 0.402",
+                "with friction.forward_efficiency = 0.59, friction.backdrive_efficiency is between 0.306 and 0.402",
                 "[friction.screw]",
             ],
         );
