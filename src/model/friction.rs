@@ -59,7 +59,17 @@
 //! and the screw is self-locking, `η_b ≤ 0`, exactly when `μ ≥ tan λ`. For small angles
 //! `c_d ≈ c_b ≈ μ / tan λ`: the load-dependent loss per newton of load is about the
 //! thread friction over the lead angle, in both directions. [`LeadScrew`] computes the
-//! efficiencies, including from a catalogue's forward efficiency.
+//! efficiencies, including from a catalogue's forward efficiency; [`ScrewThread`] from
+//! a data sheet's thread (lead, mean diameter, flank friction coefficient and flank
+//! half-angle, the flank angle taken normal to the thread, `tan α_n = tan α cos λ`,
+//! which makes `μ` act as `μ / cos α_n`).
+//!
+//! Two efficiencies fix both angles, so not every pair is a screw's: with `φ` eliminated,
+//! `η_f = tan λ / tan(2λ − atan(η_b tan λ))`, which falls from `1/(2 − η_b)` as `λ`
+//! grows — a self-locking screw has `η_f < 1/2`. [`screw_angles`] solves a pair for
+//! `(λ, φ)` within a range of lead angles, and [`FrictionParams::validate`] refuses a
+//! pair that no screw with a lead angle in the documented range
+//! ([`crate::model::ranges`]) has.
 //!
 //! # Sticking
 //!

@@ -581,8 +581,8 @@ fn calibrated_parameters_are_marked() {
     let calibrated = &study.calibrated;
     assert_eq!(
         calibrated.len(),
-        12,
-        "studies/paper.toml lists twelve calibrations"
+        11,
+        "studies/paper.toml lists eleven calibrations"
     );
 
     let v = summary_json(&study, results);
@@ -597,7 +597,7 @@ fn calibrated_parameters_are_marked() {
     let t = comparison_table(&study, results);
     assert_eq!(
         t.lines().last().unwrap(),
-        "Calibrated to the paper's figures: 12 parameters (see report.html); the simulated figures are a calibration, not a prediction."
+        "Calibrated to the paper's figures: 11 parameters (see report.html); the simulated figures are a calibration, not a prediction."
     );
 
     let out = scratch("calibrated");

@@ -1053,6 +1053,11 @@ impl Study {
         })
     }
 
+    /// The lead screw's lead (mm per turn), when the study gives `[friction.screw]`.
+    pub fn screw_lead_mm(&self) -> Option<f64> {
+        self.screw.map(|t| t.lead_m * 1e3)
+    }
+
     /// The control steps of one run (set-points along the path, the first included);
     /// at most [`MAX_CONTROL_STEPS`] for a validated study.
     pub fn control_steps(&self) -> u64 {
@@ -2586,6 +2591,89 @@ mod tests {
 
     fn message(r: Result<Study, StudyError>) -> String {
         r.expect_err("the study should be rejected").to_string()
+    }
+
+    /// The paper study's screw: the efficiencies derived from its thread (acme, normal
+    /// flank angle), the calibrated back-drive efficiency kept; the same screw by its
+    /// lead angle and its friction angle gives the same efficiencies.
+    #[test]
+    fn the_paper_studys_screw_derives_its_efficiencies() {
+        let s = Study::parse(PAPER, Path::new("studies/paper.toml")).unwrap();
+        let t = s.screw.expect("the paper study gives [friction.screw]");
+        assert_eq!(s.screw_lead_mm(), Some(2.0));
+        assert!(
+            (s.friction.backdrive_efficiency + 0.15).abs() < 1e-3,
+            "{:?}",
+            s.friction
+        );
+        assert!(
+            (s.friction.forward_efficiency - 0.4604).abs() < 1e-4,
+            "{:?}",
+            s.friction
+        );
+        assert_eq!(s.friction.forward_efficiency, t.forward_efficiency());
+        assert!(s.friction.self_locking());
+        let lam = t.lead_angle_rad().to_degrees();
+        let phi = 0.1014f64.atan().to_degrees();
+        let text = PAPER
+            .replacen("mean_diameter_mm = 7.0", &format!("lead_angle_deg = {lam:?}"), 1)
+            .replacen(
+                "friction_coefficient = 0.1014",
+                &format!("friction_angle_deg = {phi:?}"),
+                1,
+            )
+            .replacen(
+                "\"friction.screw.friction_coefficient\"",
+                "\"friction.screw.friction_angle_deg\"",
+                1,
+            );
+        let by_angles = Study::parse(&text, Path::new("angles.toml")).unwrap();
+        assert!((by_angles.friction.forward_efficiency - s.friction.forward_efficiency).abs() < 1e-12);
+        assert!((by_angles.friction.backdrive_efficiency - s.friction.backdrive_efficiency).abs() < 1e-12);
+        // the notices: the calibrated values outside their ranges, the derived ones not
+        assert!(
+            s.notices
+                .iter()
+                .any(|n| n.starts_with("actuator.mass_kg = 5 kg is outside")),
+            "{:?}",
+            s.notices
+        );
+        assert!(
+            s.notices
+                .iter()
+                .any(|n| n.starts_with("friction.coulomb_n = 1 N")),
+            "{:?}",
+            s.notices
+        );
+        assert!(
+            !s.notices.iter().any(|n| n.contains("efficiency")),
+            "{:?}",
+            s.notices
+        );
+        // a steep screw: its derived lead angle and efficiencies leave their ranges
+        let steep = with("mean_diameter_mm = 7.0", "mean_diameter_mm = 1.0").unwrap();
+        for field in [
+            "friction.screw.lead_angle_deg",
+            "friction.forward_efficiency",
+            "friction.backdrive_efficiency",
+        ] {
+            assert!(
+                steep
+                    .notices
+                    .iter()
+                    .any(|n| n.starts_with(&format!("{field} (derived from [friction.screw]) = "))),
+                "{field}: {:?}",
+                steep.notices
+            );
+        }
+        // negative or jammed screws are errors
+        let m = message(with("lead_mm = 2.0", "lead_mm = -2.0"));
+        assert!(m.contains("friction.screw.lead_mm"), "{m}");
+        let m = message(with("friction_coefficient = 0.1014", "friction_angle_deg = 95.0"));
+        assert!(
+            m.contains("friction.screw.friction_angle_deg") && m.contains("[0°, 90°)"),
+            "{m}"
+        );
     }
 
     #[test]

@@ -124,8 +124,11 @@ frequency_hz = 0.5
 # coulomb_n = 1.0                      # sliding friction
 # breakaway_n = 1.67                   # static friction, at least coulomb_n
 # stribeck_velocity_mm_s = 2.0         # speed below which friction rises to breakaway
-# forward_efficiency = 0.59            # screw efficiency driving the load, in (0, 1]
-# backdrive_efficiency = -0.15         # at most forward_efficiency; 0 or below: self-locking
+# [friction.screw]                     # the lead screw as its data sheet gives it; its efficiencies are derived
+# lead_mm = 2.0                        # advance per turn
+# mean_diameter_mm = 7.0               # pitch diameter (or lead_angle_deg)
+# friction_coefficient = 0.1014        # flank friction, about 0.1 for lubricated steel on bronze (or friction_angle_deg)
+# thread_half_angle_deg = 14.5         # 14.5 acme, 15 metric trapezoidal, 0 square
 
 [sensor]
 resolution_bits = 12                   # leg extension read as counts over the stroke
@@ -303,8 +306,14 @@ mod tests {
             let toml::Value::Table(body) = body else { continue };
             for (key, v) in body {
                 if let toml::Value::Table(inner) = v {
+                    // a table of its own (a controller) is given; the optional screw of
+                    // the optional [friction] is commented out with it
                     for k in inner.keys() {
-                        assert!(t.contains(&format!("\n{k} = ")), "{section}.{key}.{k}");
+                        assert!(
+                            t.contains(&format!("\n{k} = "))
+                                || (section == "friction" && t.contains(&format!("\n# {k} = "))),
+                            "{section}.{key}.{k}"
+                        );
                     }
                 } else {
                     assert!(
@@ -333,9 +342,18 @@ mod tests {
                 r.starts_with("base_joints_mm")
                     || r.starts_with("platform_joints_mm")
                     || r.starts_with("[friction]")
-                    || ["coulomb_n", "breakaway_n", "stribeck", "forward_eff", "backdrive"]
-                        .iter()
-                        .any(|k| r.starts_with(k))
+                    || r.starts_with("[friction.screw]")
+                    || [
+                        "coulomb_n",
+                        "breakaway_n",
+                        "stribeck",
+                        "lead_mm",
+                        "mean_diameter_mm",
+                        "friction_coefficient",
+                        "thread_half_angle",
+                    ]
+                    .iter()
+                    .any(|k| r.starts_with(k))
                     || r.starts_with("[montecarlo]")
                     || r.starts_with("[[montecarlo.spec]]")
                     || r.starts_with("[uncertainty")
@@ -361,6 +379,8 @@ mod tests {
         let s = Study::parse(&explicit, Path::new("mine.toml")).unwrap();
         assert!(matches!(s.geometry.layout, JointLayout::Explicit { .. }));
         assert!(s.friction.coulomb_n > 0.0 && s.montecarlo.is_some());
+        // the screw is the paper study's: self-locking, η_b = −0.15
+        assert!(s.screw.is_some() && (s.friction.backdrive_efficiency + 0.15).abs() < 1e-3);
         let (a, b) = (s.geometry.joints::<f64>(), symmetric.geometry.joints::<f64>());
         for leg in 0..6 {
             for k in 0..3 {

@@ -1403,8 +1403,9 @@ fn a_gain_sweep_runs_every_grid_point() {
 /// disturbance bound and the friction the controllers do not model, and
 /// η_min = (A + F_fr + ε) / F_max = (0.43 + F_fr + 0.5) / 150. The friction allowance
 /// is the breakaway force plus the thread's loss on the largest load the screw carries
-/// while the load drives, F_fr = F_s + (1 − η_b) W = 1.67 + 1.15 W (the self-locking
-/// screw's load-driving loss, 1.15, is above its motor-driving one, 1/0.59 − 1 = 0.69).
+/// in either direction of power flow, F_fr = F_s + max(1/η_f − 1, 1 − η_b) W = 1.67 +
+/// 1.172 W (the paper study's screw, η_f = 0.4604 and η_b = −0.1499: its motor-driving
+/// loss, 1.172, is above its load-driving one, 1.150).
 /// `margins` prints a row per controller of the paper's study with its margins, and
 /// `--json` the same numbers; `--set` reaches it (sgn switching is analysed by its
 /// equivalent control alone), and a study that cannot be read exits with 2.
@@ -1454,8 +1455,13 @@ fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
     let load = num(&v["analysis"]["thread_load_max_n"]);
     let friction = num(&v["analysis"]["friction_n"]);
     assert!(load > 0.0, "{load}");
+    let f = hexrobust::study::Study::load(Path::new("studies/paper.toml"))
+        .unwrap()
+        .friction;
+    let c = f.drive_coefficient().max(f.backdrive_coefficient());
+    assert!((c - 1.172).abs() < 1e-3 && c == f.drive_coefficient(), "{c}");
     assert!(
-        (friction - (1.67 + 1.15 * load)).abs() < 1e-9,
+        (friction - (1.67 + c * load)).abs() < 1e-9,
         "{friction} N for {load} N"
     );
     let p_tilde = num(&v["bound"]["p_tilde_max_n"]);
