@@ -544,7 +544,7 @@ impl ScrewThread {
             return Err(ScrewError::Friction(self.flank_friction_coefficient));
         }
         let a = self.thread_half_angle_rad;
-        if !(fin(a) && a >= 0.0 && a < std::f64::consts::FRAC_PI_4) {
+        if !(fin(a) && (0.0..std::f64::consts::FRAC_PI_4).contains(&a)) {
             return Err(ScrewError::HalfAngle(a.to_degrees()));
         }
         let (lam, phi) = (self.lead_angle_rad(), self.effective_friction_angle_rad());
@@ -692,7 +692,7 @@ pub fn screw_angles(
     // η_f(λ) falls with λ: the pair is consistent when η_f lies between its values at
     // the range's ends (to rounding: a screw at an end of the range gives its pair back)
     let slack = |x: f64| x + 1e-12 * x.abs();
-    if !ok || !(ef(hi) <= slack(eta_f) && eta_f <= slack(ef(lo))) {
+    if !(ok && ef(hi) <= slack(eta_f) && eta_f <= slack(ef(lo))) {
         return Err(refuse());
     }
     let (mut a, mut b) = (lo, hi);
