@@ -27,10 +27,7 @@
 
 pub mod structures;
 
-// The documented physical ranges. STAND-IN: at merge this line becomes
-// `use crate::model::ranges::{range_of, PhysicalRange};` and ranges.rs goes.
-mod ranges;
-use ranges::{range_of, PhysicalRange};
+use crate::model::ranges::{range_of, PhysicalRange};
 
 use super::calibration::{self, Facts, TargetCheck, QUALITATIVE_TOLERANCE};
 use super::optimise::{self, NelderMead};
