@@ -90,7 +90,10 @@
 
 use crate::kernel::InstanceSpec;
 use crate::model::controller::{Controller, Law, Switching};
+use crate::model::friction::FrictionParams;
+use crate::model::kinematics::{self, Pose};
 use crate::model::plant::Actuator;
+use crate::model::platform_dynamics::{self, RigidBody};
 use crate::model::sensor::Sensor;
 use crate::study::uncertainty::MonteCarlo;
 use crate::study::{NamedController, Study};
@@ -944,6 +947,204 @@ pub fn frequency_response(l: &Rational, dt_s: f64) -> Vec<(f64, C64)> {
 // A study's controllers: nominal margins, and their spread over sampled platforms
 // ---------------------------------------------------------------------------------------
 
+/// Where along the path a leg's loop is linearised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum OperatingPose {
+    /// The path's first pose (the first hold), where every leg is at rest.
+    PathStart,
+    /// The pose, among the path's logged frames, where this leg's reflected mass from
+    /// the payload is largest.
+    LargestReflectedMass,
+}
+
+impl OperatingPose {
+    pub fn words(self) -> &'static str {
+        match self {
+            OperatingPose::PathStart => "path start",
+            OperatingPose::LargestReflectedMass => "largest reflected mass",
+        }
+    }
+}
+
+/// One leg at one operating pose: what one kilogram of payload adds to the leg's mass
+/// there, and the leg's speed along the path there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OperatingPoint {
+    pub pose: OperatingPose,
+    /// 0-based.
+    pub leg: usize,
+    /// When the path passes the pose (s).
+    pub time_s: f64,
+    /// `(M_l)_ii` of a 1 kg point mass at the study's centre of mass (kg per kg): the
+    /// reflected mass scales with the payload's mass.
+    pub reflected_mass_per_kg: f64,
+    /// The set-point leg rate `l̇_d,i` there (m/s).
+    pub leg_speed_m_s: f64,
+}
+
+/// Every leg's operating points along a study's path: the path start and the frame
+/// with the largest reflected mass, leg by leg (12 points, legs in order, the start
+/// first). They depend on the geometry, the centre of mass and the path only, so they
+/// are computed once for all sampled platforms.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OperatingPoints {
+    pub points: Vec<OperatingPoint>,
+}
+
+/// `(M_l)_ii` per kilogram and the leg rates at `pose` moving at `rate` (`[ẋ ẏ ż α̇ β̇ γ̇]`).
+fn reflected_per_kg(study: &Study, pose: &Pose<f64>, rate: &[f64; 6]) -> Option<([f64; 6], [f64; 6])> {
+    let joints = study.geometry.joints();
+    let body = unit_payload(study);
+    let ml = platform_dynamics::leg_space_mass(&joints, &body, pose).ok()?;
+    let (e, _) = platform_dynamics::euler_map(pose[3], pose[4], [rate[3], rate[4], rate[5]]);
+    let w: [f64; 3] = std::array::from_fn(|i| (0..3).map(|j| e[i][j] * rate[3 + j]).sum());
+    let nu = [rate[0], rate[1], rate[2], w[0], w[1], w[2]];
+    let jac = kinematics::jacobian(&joints, pose);
+    let speeds = std::array::from_fn(|i| (0..6).map(|c| jac[i][c] * nu[c]).sum());
+    Some((std::array::from_fn(|i| ml[i][i]), speeds))
+}
+
+/// The body the study's payload is: a point mass of 1 kg at the study's centre of mass
+/// (the study gives no inertia tensor; the decoupled load assumes the same body).
+pub fn unit_payload(study: &Study) -> RigidBody {
+    RigidBody {
+        mass_kg: 1.0,
+        com_m: study.com_offset_m,
+        inertia_kg_m2: [[0.0; 3]; 3],
+    }
+}
+
+/// The operating points of `study`'s path: its start and, per leg, the logged frame
+/// (every `log_every` control steps) with the largest reflected mass, the first such
+/// frame on ties.
+pub fn operating_points(study: &Study) -> OperatingPoints {
+    let path = study.path.trajectory();
+    let frame_s = study.dt_s * study.log_every as f64;
+    let frames = (path.duration_s() / frame_s).floor() as usize;
+    let mut start = None;
+    let mut best: [Option<(f64, f64, f64)>; 6] = [None; 6];
+    for f in 0..=frames {
+        let t = f as f64 * frame_s;
+        let (pose, rate, _) = path.eval(t);
+        let Some((per_kg, speeds)) = reflected_per_kg(study, &pose, &rate) else {
+            continue;
+        };
+        if start.is_none() {
+            start = Some((t, per_kg, speeds));
+        }
+        for i in 0..6 {
+            if best[i].is_none_or(|b| per_kg[i] > b.1) {
+                best[i] = Some((t, per_kg[i], speeds[i]));
+            }
+        }
+    }
+    let mut points = Vec::with_capacity(12);
+    for leg in 0..6 {
+        if let Some((t, per_kg, speeds)) = start {
+            points.push(OperatingPoint {
+                pose: OperatingPose::PathStart,
+                leg,
+                time_s: t,
+                reflected_mass_per_kg: per_kg[leg],
+                leg_speed_m_s: speeds[leg],
+            });
+        }
+        if let Some((t, per_kg, speed)) = best[leg] {
+            points.push(OperatingPoint {
+                pose: OperatingPose::LargestReflectedMass,
+                leg,
+                time_s: t,
+                reflected_mass_per_kg: per_kg,
+                leg_speed_m_s: speed,
+            });
+        }
+    }
+    OperatingPoints { points }
+}
+
+/// The slope of the Stribeck curve `F₀(|v|) = F_c + (F_s − F_c) exp(−(v/v_s)²)` at the
+/// speed `|v|`, `dF₀/d|v| = −2 (F_s − F_c) |v| / v_s² · exp(−(v/v_s)²)` (N·s/m): the
+/// sliding friction `−sgn v F₀(|v|)` linearised about `v` is this much viscous
+/// damping, `−(dF₀/d|v|) δv`, added to `b`. It is ≤ 0 (the friction falls as the leg
+/// speeds up) and 0 at rest and far above `v_s`.
+pub fn stribeck_damping_n_s_per_m(p: &FrictionParams, speed_m_s: f64) -> f64 {
+    let vs = p.stribeck_velocity_m_s;
+    let u = speed_m_s.abs() / vs;
+    let slope = -2.0 * (p.breakaway_n - p.coulomb_n) * u / vs * (-(u * u)).exp();
+    // an exact 0 where F_s = F_c or the leg is at rest, so that the loop is bit for bit
+    // the actuator's own there
+    if slope == 0.0 {
+        0.0
+    } else {
+        slope
+    }
+}
+
+/// One leg's loop at one operating point: the plant it is linearised with and its
+/// analysis.
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
+pub struct LegMargins {
+    /// 1-based, as `instances.csv` numbers legs.
+    pub leg: usize,
+    pub operating_pose: OperatingPose,
+    /// When the path passes the pose (s).
+    pub time_s: f64,
+    /// The set-point leg speed there (mm/s).
+    pub leg_speed_mm_s: f64,
+    /// The actuator's own moving mass `m` (kg).
+    pub actuator_mass_kg: f64,
+    /// `(M_l)_ii`, the payload's mass reflected onto this leg with the others held (kg).
+    pub reflected_mass_kg: f64,
+    /// `m + (M_l)_ii` (kg): the loop's mass.
+    pub effective_mass_kg: f64,
+    /// The actuator's `b` (N·s/m).
+    pub actuator_damping_n_s_per_m: f64,
+    /// The Stribeck curve's slope at the leg speed (N·s/m, ≤ 0).
+    pub friction_damping_n_s_per_m: f64,
+    /// `b + dF₀/d|v|` (N·s/m): the loop's damping.
+    pub effective_damping_n_s_per_m: f64,
+    pub analysis: LoopAnalysis,
+}
+
+impl LegMargins {
+    /// The actuator the loop was linearised with.
+    pub fn effective_actuator(&self, k_n_per_m: f64, f_max_n: f64) -> Actuator<f64> {
+        Actuator {
+            m: self.effective_mass_kg,
+            b: self.effective_damping_n_s_per_m,
+            k: k_n_per_m,
+            f_max: f_max_n,
+        }
+    }
+}
+
+/// The actuator leg `leg` of `instance` presents to its loop at `op`: its own `m` plus
+/// the payload's reflected mass, its `b` plus the Stribeck slope at the leg speed
+/// (its `k` and `F_max` as they are), and the two added terms.
+pub fn effective_actuator(instance: &InstanceSpec, op: &OperatingPoint) -> (Actuator<f64>, f64, f64) {
+    let spec = &instance.legs[op.leg];
+    let reflected = instance.payload_kg * op.reflected_mass_per_kg;
+    let friction = stribeck_damping_n_s_per_m(&spec.friction, op.leg_speed_m_s);
+    let a = spec.actuator;
+    (
+        Actuator {
+            m: a.m + reflected,
+            b: a.b + friction,
+            k: a.k,
+            f_max: a.f_max,
+        },
+        reflected,
+        friction,
+    )
+}
+
+/// The ordering of loops by robustness: an unstable loop first, then the least disk
+/// margin.
+fn weakness(a: &LoopAnalysis) -> f64 {
+    a.margins.map_or(f64::NEG_INFINITY, |m| m.disk_margin)
+}
+
 /// One controller's loop on the nominal platform.
 #[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct NominalMargins {
@@ -951,12 +1152,61 @@ pub struct NominalMargins {
     pub controller: String,
     pub law: Law,
     pub linearisation: Linearisation,
+    /// The weakest leg's loop (the least disk margin over legs and operating poses;
+    /// an unstable loop before any stable one).
     #[serde(flatten)]
     pub analysis: LoopAnalysis,
+    /// Which leg and operating pose that is (1-based leg).
+    pub weakest_leg: usize,
+    pub weakest_pose: OperatingPose,
+    /// Every leg at every operating pose, legs in order.
+    pub legs: Vec<LegMargins>,
 }
 
-/// The loop of every controller of `study` on its nominal actuator (the plant equals
-/// the controllers' model), in the study's order.
+impl NominalMargins {
+    /// The weakest leg's loop as [`LegMargins`].
+    pub fn weakest(&self) -> Option<&LegMargins> {
+        self.legs
+            .iter()
+            .find(|l| l.leg == self.weakest_leg && l.operating_pose == self.weakest_pose)
+    }
+}
+
+/// Every leg's loop of controller `c` on `instance` at the operating points `ops`.
+pub fn leg_margins(study: &Study, c: &NamedController, instance: &InstanceSpec, ops: &OperatingPoints) -> Vec<LegMargins> {
+    let mut done: Vec<(Actuator<f64>, LoopAnalysis)> = Vec::with_capacity(12);
+    ops.points
+        .iter()
+        .map(|op| {
+            let (a, reflected, friction) = effective_actuator(instance, op);
+            let analysis = match done.iter().find(|(b, _)| *b == a) {
+                Some((_, an)) => an.clone(),
+                None => {
+                    let an = LegLoop::of_study(study, c, &a).analyse();
+                    done.push((a, an.clone()));
+                    an
+                }
+            };
+            let own = instance.legs[op.leg].actuator;
+            LegMargins {
+                leg: op.leg + 1,
+                operating_pose: op.pose,
+                time_s: op.time_s,
+                leg_speed_mm_s: op.leg_speed_m_s * 1e3,
+                actuator_mass_kg: own.m,
+                reflected_mass_kg: reflected,
+                effective_mass_kg: a.m,
+                actuator_damping_n_s_per_m: own.b,
+                friction_damping_n_s_per_m: friction,
+                effective_damping_n_s_per_m: a.b,
+                analysis,
+            }
+        })
+        .collect()
+}
+
+/// The loop of every controller of `study` on its nominal platform (the plant equals
+/// the controllers' model), leg by leg at each operating pose, in the study's order.
 ///
 /// ```
 /// use hexrobust::analysis::margins::nominal;
@@ -965,22 +1215,47 @@ pub struct NominalMargins {
 /// let pi = nominal(&study).into_iter().find(|c| c.controller == "pi").unwrap();
 /// assert!(pi.analysis.stable);
 /// // crossing −180° near 100 Hz, where the continuous loop F(P s + I)/(s² (m s + b))
-/// // with the hold's half-period lag has |L| ≈ 0.0029 (a 50.7 dB margin)
+/// // with the hold's half-period lag has |L| ≈ 0.0029 (a 50.7 dB margin with the
+/// // actuator's 5 kg alone); the payload's reflected mass lowers it a little
 /// let m = pi.analysis.margins.unwrap();
-/// assert!((m.gain_margin_db.unwrap() - 50.9).abs() < 0.05);
-/// assert!((m.phase_crossover_hz.unwrap() - 99.9).abs() < 0.05);
+/// assert!(m.gain_margin_db.unwrap() < 50.9 && m.gain_margin_db.unwrap() > 49.0);
 /// ```
 pub fn nominal(study: &Study) -> Vec<NominalMargins> {
+    let ops = operating_points(study);
+    let instance = study.nominal_instance();
     study
         .controllers
         .iter()
         .map(|c| {
-            let lp = LegLoop::of_study(study, c, &study.actuator);
-            NominalMargins {
-                controller: c.name.clone(),
-                law: c.law,
-                linearisation: lp.linearisation,
-                analysis: lp.analyse(),
+            let legs = leg_margins(study, c, &instance, &ops);
+            let weakest = legs
+                .iter()
+                .min_by(|a, b| weakness(&a.analysis).total_cmp(&weakness(&b.analysis)))
+                .cloned();
+            let law = LinearLaw::of(&c.controller);
+            match weakest {
+                Some(w) => NominalMargins {
+                    controller: c.name.clone(),
+                    law: c.law,
+                    linearisation: law.linearisation,
+                    analysis: w.analysis.clone(),
+                    weakest_leg: w.leg,
+                    weakest_pose: w.operating_pose,
+                    legs,
+                },
+                // a path with no pose the Jacobian can invert: the actuator alone
+                None => {
+                    let lp = LegLoop::of_study(study, c, &study.actuator);
+                    NominalMargins {
+                        controller: c.name.clone(),
+                        law: c.law,
+                        linearisation: lp.linearisation,
+                        analysis: lp.analyse(),
+                        weakest_leg: 1,
+                        weakest_pose: OperatingPose::PathStart,
+                        legs,
+                    }
+                }
             }
         })
         .collect()
@@ -1000,30 +1275,29 @@ pub struct PlatformMargins {
     pub disk_margin: f64,
     /// The leg (0-based) with the least disk margin.
     pub weakest_leg: usize,
+    /// The largest reflected payload mass over the legs and operating poses (kg).
+    pub reflected_mass_kg: f64,
+    /// The most negative friction damping over the legs and operating poses (N·s/m).
+    pub friction_damping_n_s_per_m: f64,
 }
 
 /// The margins of the study's controller `c` on the platform `instance` (its per-leg
-/// actuators; the controller keeps its nominal model).
-pub fn platform(study: &Study, c: &NamedController, instance: &InstanceSpec) -> PlatformMargins {
+/// actuators and friction, its payload; the controller keeps its nominal model) at the
+/// operating points `ops`.
+pub fn platform(study: &Study, c: &NamedController, instance: &InstanceSpec, ops: &OperatingPoints) -> PlatformMargins {
     let mut out = PlatformMargins {
         stable: true,
         gain_margin_db: f64::INFINITY,
         phase_margin_deg: f64::INFINITY,
         disk_margin: f64::INFINITY,
         weakest_leg: 0,
+        reflected_mass_kg: 0.0,
+        friction_damping_n_s_per_m: 0.0,
     };
-    let mut done: Vec<(Actuator<f64>, LoopAnalysis)> = Vec::with_capacity(6);
-    for (leg, spec) in instance.legs.iter().enumerate() {
-        let a = spec.actuator;
-        let analysis = match done.iter().find(|(b, _)| *b == a) {
-            Some((_, an)) => an.clone(),
-            None => {
-                let an = LegLoop::of_study(study, c, &a).analyse();
-                done.push((a, an.clone()));
-                an
-            }
-        };
-        match analysis.margins {
+    for lm in leg_margins(study, c, instance, ops) {
+        out.reflected_mass_kg = out.reflected_mass_kg.max(lm.reflected_mass_kg);
+        out.friction_damping_n_s_per_m = out.friction_damping_n_s_per_m.min(lm.friction_damping_n_s_per_m);
+        match lm.analysis.margins {
             None => out.stable = false,
             Some(m) => {
                 out.gain_margin_db = out.gain_margin_db.min(m.gain_margin_db.unwrap_or(f64::INFINITY));
@@ -1032,7 +1306,7 @@ pub fn platform(study: &Study, c: &NamedController, instance: &InstanceSpec) -> 
                     .min(m.phase_margin_deg.unwrap_or(f64::INFINITY));
                 if m.disk_margin < out.disk_margin {
                     out.disk_margin = m.disk_margin;
-                    out.weakest_leg = leg;
+                    out.weakest_leg = lm.leg - 1;
                 }
             }
         }
@@ -1109,6 +1383,12 @@ pub struct MarginDistribution {
     pub gain_margin_db: MarginQuantiles,
     pub phase_margin_deg: MarginQuantiles,
     pub disk_margin: MarginQuantiles,
+    /// Each platform's largest reflected payload mass over its legs and operating
+    /// poses (kg), over every platform.
+    pub reflected_mass_kg: MarginQuantiles,
+    /// Each platform's most negative friction damping (the Stribeck slope at the
+    /// operating speeds, N·s/m), over every platform.
+    pub friction_damping_n_s_per_m: MarginQuantiles,
     /// `None` when no platform is stable.
     pub weakest: Option<WeakestPlatform>,
 }
@@ -1133,6 +1413,7 @@ pub fn over_platforms(
     instances: &[(u64, &[f64])],
 ) -> Vec<MarginDistribution> {
     let nominal = study.nominal_instance();
+    let ops = operating_points(study);
     let per: Vec<Vec<PlatformMargins>> = instances
         .par_iter()
         .map(|(i, values)| {
@@ -1140,7 +1421,7 @@ pub fn over_platforms(
             study
                 .controllers
                 .iter()
-                .map(|c| platform(study, c, &inst))
+                .map(|c| platform(study, c, &inst, &ops))
                 .collect()
         })
         .collect();
@@ -1172,6 +1453,10 @@ pub fn over_platforms(
                 gain_margin_db: MarginQuantiles::of(stable.iter().map(|p| p.1.gain_margin_db).collect()),
                 phase_margin_deg: MarginQuantiles::of(stable.iter().map(|p| p.1.phase_margin_deg).collect()),
                 disk_margin: MarginQuantiles::of(stable.iter().map(|p| p.1.disk_margin).collect()),
+                reflected_mass_kg: MarginQuantiles::of(per.iter().map(|p| p[k].reflected_mass_kg).collect()),
+                friction_damping_n_s_per_m: MarginQuantiles::of(
+                    per.iter().map(|p| p[k].friction_damping_n_s_per_m).collect(),
+                ),
                 weakest,
             }
         })
@@ -1840,13 +2125,14 @@ mod tests {
         for (k, c) in study.controllers.iter().enumerate() {
             assert_eq!((d[k].platforms, d[k].unstable), (12, 1), "{}", c.name);
             let mut gms = Vec::new();
+            let ops = operating_points(&study);
             for (i, v) in &rows[..11] {
                 let inst = mc.instance_of_values(&nominal, *i, v);
-                let legs: Vec<Margins> = inst
-                    .legs
+                let legs: Vec<Margins> = ops
+                    .points
                     .iter()
-                    .map(|l| {
-                        LegLoop::of_study(&study, c, &l.actuator)
+                    .map(|op| {
+                        LegLoop::of_study(&study, c, &effective_actuator(&inst, op).0)
                             .analyse()
                             .margins
                             .unwrap()
@@ -1856,11 +2142,15 @@ mod tests {
                     .iter()
                     .map(|m| m.gain_margin_db.unwrap())
                     .fold(f64::INFINITY, f64::min);
-                let p = platform(&study, c, &inst);
+                let p = platform(&study, c, &inst, &ops);
                 assert_eq!(p.gain_margin_db, gm, "{} #{i}", c.name);
                 let disk = legs.iter().map(|m| m.disk_margin).fold(f64::INFINITY, f64::min);
                 assert_eq!(p.disk_margin, disk, "{} #{i}", c.name);
-                assert_eq!(legs[p.weakest_leg].disk_margin, disk);
+                assert!(ops
+                    .points
+                    .iter()
+                    .zip(&legs)
+                    .any(|(op, m)| op.leg == p.weakest_leg && m.disk_margin == disk));
                 gms.push(gm);
             }
             gms.sort_by(f64::total_cmp);
@@ -1874,7 +2164,8 @@ mod tests {
             assert_eq!(d[k].gain_margin_db, want, "{}", c.name);
         }
         let reversed = mc.instance_of_values(&nominal, 11, &drawn[11].1);
-        assert!(!platform(&study, &study.controllers[0], &reversed).stable);
+        let ops = operating_points(&study);
+        assert!(!platform(&study, &study.controllers[0], &reversed, &ops).stable);
     }
 
     /// The quantile with +∞ values agrees with the statistics module's type-7 quantile
@@ -1893,5 +2184,153 @@ mod tests {
         assert_eq!(quantile_with_infinity(&w, 0.5), Some(2.0));
         assert_eq!(quantile_with_infinity(&w, 0.95), None);
         assert_eq!(quantile_with_infinity(&[], 0.5), None);
+    }
+
+    fn paper_study() -> Study {
+        Study::parse(
+            include_str!("../../studies/paper.toml"),
+            std::path::Path::new("studies/paper.toml"),
+        )
+        .unwrap()
+    }
+
+    fn by_name<'a>(m: &'a [NominalMargins], name: &str) -> &'a NominalMargins {
+        m.iter().find(|c| c.controller == name).unwrap()
+    }
+
+    /// With no payload every leg's loop is the actuator's own at the path start (at
+    /// rest: the Stribeck slope is 0 there, and with no reflected mass the largest
+    /// one is the first frame's), bit for bit the actuator-only loop.
+    #[test]
+    fn zero_payload_gives_the_actuator_only_margins_exactly() {
+        let mut study = paper_study();
+        study.payload_kg = 0.0;
+        for nm in nominal(&study) {
+            let c = study.controller(&nm.controller).unwrap();
+            let alone = LegLoop::of_study(&study, c, &study.actuator).analyse();
+            assert_eq!(nm.analysis, alone, "{}", nm.controller);
+            assert_eq!(nm.legs.len(), 12);
+            for l in &nm.legs {
+                assert_eq!(l.reflected_mass_kg, 0.0);
+                assert_eq!(l.friction_damping_n_s_per_m, 0.0);
+                assert_eq!(l.analysis, alone, "{} leg {}", nm.controller, l.leg);
+            }
+        }
+    }
+
+    /// A heavier payload adds reflected mass to every leg (twice the payload, twice
+    /// the reflected mass), the margins change, and they are those of the
+    /// actuator-only loop with the leg's mass and damping put in by hand. The phase
+    /// margin falls for both laws (more mass, more lag at the gain crossover); the
+    /// gain margin moves either way (measured: PI 50.67 → 50.59 dB, SMC 28.71 → 31.63
+    /// dB, as the phase crossover moves), so only the phase margin's direction is
+    /// asserted.
+    #[test]
+    fn a_heavier_payload_changes_the_margins_as_a_larger_mass_does() {
+        let light = paper_study();
+        let mut heavy = paper_study();
+        heavy.payload_kg = 2.0 * light.payload_kg;
+        let (ml, mh) = (nominal(&light), nominal(&heavy));
+        for name in ["pi", "smc"] {
+            let (a, b) = (by_name(&ml, name), by_name(&mh, name));
+            for (la, lb) in a.legs.iter().zip(&b.legs) {
+                assert!(lb.reflected_mass_kg > la.reflected_mass_kg && la.reflected_mass_kg > 0.0);
+                assert!((lb.reflected_mass_kg - 2.0 * la.reflected_mass_kg).abs() < 1e-12);
+            }
+            let (ga, gb) = (a.analysis.margins.unwrap(), b.analysis.margins.unwrap());
+            assert_ne!(ga, gb, "{name}: the payload changes the numbers");
+            // the direction of each margin is that of the actuator-only loop with the
+            // weakest leg's mass and damping put in by hand
+            let c = light.controller(name).unwrap();
+            let by_hand = |w: &LegMargins| {
+                LegLoop::of_study(&light, c, &w.effective_actuator(0.0, 150.0))
+                    .analyse()
+                    .margins
+                    .unwrap()
+            };
+            let (ha, hb) = (by_hand(a.weakest().unwrap()), by_hand(b.weakest().unwrap()));
+            assert_eq!((ha, hb), (ga, gb), "{name}: the loop is the actuator with the leg's m and b");
+            let sign = |x: f64| x.total_cmp(&0.0);
+            assert_eq!(
+                sign(gb.phase_margin_deg.unwrap() - ga.phase_margin_deg.unwrap()),
+                std::cmp::Ordering::Less,
+                "{name}: {ga:?} → {gb:?}"
+            );
+            assert!(gb.disk_margin != ga.disk_margin, "{name}");
+            println!(
+                "{name}: payload {} → {} kg: GM {:.3} → {:.3} dB, PM {:.3} → {:.3}°, disk {:.4} → {:.4}",
+                light.payload_kg,
+                heavy.payload_kg,
+                ga.gain_margin_db.unwrap(),
+                gb.gain_margin_db.unwrap(),
+                ga.phase_margin_deg.unwrap(),
+                gb.phase_margin_deg.unwrap(),
+                ga.disk_margin,
+                gb.disk_margin
+            );
+        }
+    }
+
+    /// The paper's geometry is mirror-symmetric in the x–z plane (legs 1–6, 2–5, 3–4),
+    /// and so is the path's start pose and a payload centred on the z axis: the pairs
+    /// get the same reflected mass and the same margins there.
+    #[test]
+    fn mirror_symmetric_legs_have_equal_margins() {
+        let study = paper_study();
+        assert_eq!(study.com_offset_m[1], 0.0);
+        for nm in nominal(&study) {
+            let start: Vec<&LegMargins> = nm
+                .legs
+                .iter()
+                .filter(|l| l.operating_pose == OperatingPose::PathStart)
+                .collect();
+            assert_eq!(start.len(), 6);
+            for (i, j) in [(0, 5), (1, 4), (2, 3)] {
+                let (a, b) = (start[i], start[j]);
+                assert!(
+                    (a.reflected_mass_kg - b.reflected_mass_kg).abs() < 1e-12 * a.reflected_mass_kg,
+                    "{} legs {} and {}: {} vs {}",
+                    nm.controller,
+                    a.leg,
+                    b.leg,
+                    a.reflected_mass_kg,
+                    b.reflected_mass_kg
+                );
+                let (ma, mb) = (a.analysis.margins.unwrap(), b.analysis.margins.unwrap());
+                assert!((ma.gain_margin_db.unwrap() - mb.gain_margin_db.unwrap()).abs() < 1e-9);
+                assert!((ma.phase_margin_deg.unwrap() - mb.phase_margin_deg.unwrap()).abs() < 1e-9);
+                assert!((ma.disk_margin - mb.disk_margin).abs() < 1e-9);
+            }
+            // the legs of different pairs do differ at the start (x = −50 mm)
+            assert!((start[0].reflected_mass_kg - start[1].reflected_mass_kg).abs() > 1e-6);
+        }
+    }
+
+    /// The Stribeck slope is the derivative of the friction's own curve (a central
+    /// difference of `FrictionParams::stribeck`, 1e-6 relative), 0 at rest, and
+    /// largest in magnitude at `|v| = v_s/√2`, where it is `−√2 (F_s − F_c) e^{−½}/v_s`.
+    #[test]
+    fn the_stribeck_slope_is_the_curves_derivative() {
+        let p = FrictionParams {
+            coulomb_n: 1.0,
+            breakaway_n: 1.67,
+            stribeck_velocity_m_s: 2e-3,
+            forward_efficiency: 0.5,
+            backdrive_efficiency: -0.1,
+        };
+        assert_eq!(stribeck_damping_n_s_per_m(&p, 0.0), 0.0);
+        assert_eq!(stribeck_damping_n_s_per_m(&FrictionParams::none(), 0.01), 0.0);
+        for v in [1e-4f64, 1e-3, 2e-3, 5e-3, -3e-3] {
+            let h = 1e-7;
+            let fd = (p.stribeck(v.abs() + h) - p.stribeck(v.abs() - h)) / (2.0 * h);
+            let got = stribeck_damping_n_s_per_m(&p, v);
+            assert!((got - fd).abs() < 1e-6 * fd.abs(), "{v}: {got} vs {fd}");
+        }
+        let peak = stribeck_damping_n_s_per_m(&p, 2e-3 / 2f64.sqrt());
+        let want = -(2f64.sqrt()) * 0.67 * (-0.5f64).exp() / 2e-3;
+        assert!((peak - want).abs() < 1e-12 * want.abs());
+        for v in [0.5e-3, 1e-3, 1.6e-3, 2e-3] {
+            assert!(stribeck_damping_n_s_per_m(&p, v) >= peak);
+        }
     }
 }

@@ -15,6 +15,7 @@ pub mod bench;
 pub mod bound;
 pub mod calibration;
 pub mod columns;
+pub mod coupled;
 pub mod design;
 pub mod gain_study;
 pub mod margins;

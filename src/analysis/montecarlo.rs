@@ -905,6 +905,11 @@ pub struct McSummary {
     /// Each controller's linearised leg loop: its classical margins on the nominal
     /// actuator and over the sampled platforms ([`crate::analysis::margins`]).
     pub classical_margins: crate::analysis::margins::ClassicalMargins,
+    /// How far the decoupled kernel is from the coupled rigid-body reference on the
+    /// first sampled platforms ([`crate::analysis::coupled::platforms_gap`]); empty
+    /// when not measured (a merged or swept summary).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub coupling_gap: Vec<crate::analysis::coupled::PlatformGap>,
 }
 
 impl McSummary {
@@ -1074,6 +1079,7 @@ pub fn analyse_pairs(study: &Study, mc: &MonteCarlo, rows: &[Row], pairs: &[(usi
                     .collect::<Vec<_>>(),
             ),
         },
+        coupling_gap: Vec::new(),
     }
 }
 

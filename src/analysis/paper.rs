@@ -6,6 +6,7 @@
 //! on the CPU by the `f32` kernel the shader mirrors, so both are the same model.
 
 use crate::analysis::calibration::{self, Calibration};
+use crate::analysis::coupled::{self, CouplingGap};
 use crate::analysis::montecarlo::McError;
 use crate::engine::{self, Backend, BackendChoice, GpuBackend};
 use crate::kernel::metrics::RunMetrics;
@@ -37,6 +38,10 @@ pub struct PaperRuns {
     /// The comparison with the paper's figures and facts, when the study has a
     /// `[paper]` section and a PI and an SMC controller.
     pub calibration: Option<Calibration>,
+    /// How far the decoupled kernel is from the coupled rigid-body reference on this
+    /// path and nominal platform (`None` when the coupled run stopped: a notice says
+    /// why).
+    pub coupling: Option<CouplingGap>,
 }
 
 /// Runs every controller over `setpoints` on the backend `choice` asks for.
@@ -102,10 +107,20 @@ pub fn run(
         }
         _ => None,
     };
+    let coupling = match coupled::coupling_gap(study, setpoints, coupled::REFERENCE_SUBSTEPS) {
+        Ok(g) => Some(g),
+        Err(e) => {
+            notices.push(format!(
+                "warning: no comparison with the coupled rigid-body reference: {e}"
+            ));
+            None
+        }
+    };
     Ok(PaperRuns {
         results,
         engine,
         notices,
         calibration,
+        coupling,
     })
 }

@@ -472,17 +472,7 @@ impl CoupledPlatform {
         let m = self.body.mass_kg;
         let r = mat_vec(&rot, self.body.com_m);
         let inertia = mat_mul(&mat_mul(&rot, &self.body.inertia_kg_m2), &transpose(&rot));
-        let sr = skew(r);
-        let srsr = mat_mul(&sr, &sr);
-        let mut mass = [[0.0; 6]; 6];
-        for i in 0..3 {
-            mass[i][i] = m;
-            for j in 0..3 {
-                mass[i][3 + j] = -m * sr[i][j];
-                mass[3 + i][j] = m * sr[i][j];
-                mass[3 + i][3 + j] = inertia[i][j] - m * srsr[i][j];
-            }
-        }
+        let mass = body_mass_matrix(&self.body, &s.pose);
         let wwr = cross(w, cross(w, r));
         let lin = scale(wwr, m);
         let ang = add(cross(w, mat_vec(&inertia, w)), scale(cross(r, wwr), m));
@@ -718,6 +708,149 @@ impl CoupledPlatform {
     #[cfg(test)]
     fn jdot_nu(&self, s: &State) -> [f64; 6] {
         self.terms(s).jdot_nu
+    }
+}
+
+/// `M_b` of the module documentation at `pose`: the body's mass matrix about the
+/// reference point, in frame B (kg, kg·m, kg·m²).
+pub fn body_mass_matrix(body: &RigidBody, pose: &Pose<f64>) -> [[f64; 6]; 6] {
+    let rot = kinematics::rotation(pose[3], pose[4], pose[5]);
+    let m = body.mass_kg;
+    let r = mat_vec(&rot, body.com_m);
+    let inertia = mat_mul(&mat_mul(&rot, &body.inertia_kg_m2), &transpose(&rot));
+    let sr = skew(r);
+    let srsr = mat_mul(&sr, &sr);
+    let mut mass = [[0.0; 6]; 6];
+    for i in 0..3 {
+        mass[i][i] = m;
+        for j in 0..3 {
+            mass[i][3 + j] = -m * sr[i][j];
+            mass[3 + i][j] = m * sr[i][j];
+            mass[3 + i][3 + j] = inertia[i][j] - m * srsr[i][j];
+        }
+    }
+    mass
+}
+
+/// `A⁻¹` of a 6×6 matrix, column by column ([`solve6`]); `None` when it is singular.
+pub fn inverse6(a: &[[f64; 6]; 6]) -> Option<[[f64; 6]; 6]> {
+    let mut inv = [[0.0; 6]; 6];
+    for c in 0..6 {
+        let mut e = [0.0; 6];
+        e[c] = 1.0;
+        let col = solve6(*a, e).ok()?;
+        for r in 0..6 {
+            inv[r][c] = col[r];
+        }
+    }
+    Some(inv)
+}
+
+fn mat_mul6(a: &[[f64; 6]; 6], b: &[[f64; 6]; 6]) -> [[f64; 6]; 6] {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..6).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+/// The body's mass seen in leg space at `pose`, `M_l = J⁻ᵀ M_b J⁻¹` (kg): with the
+/// leg rates `l̇ = J ν`, the body's kinetic energy is `½ l̇ᵀ M_l l̇`, and the forces the
+/// legs must add to accelerate the body from rest are `M_l l̈`. Its diagonal entry
+/// `(M_l)_ii` is the mass leg i moves when every other leg is held at its length;
+/// `1 / (M_l⁻¹)_ii` the mass it moves when the others push with no force (and does not
+/// exist for a point mass, whose `M_l` has rank 3). Symmetrised to rounding.
+pub fn leg_space_mass(joints: &Joints<f64>, body: &RigidBody, pose: &Pose<f64>) -> Result<[[f64; 6]; 6], DynamicsError> {
+    let jac = kinematics::jacobian(joints, pose);
+    let jinv = inverse6(&jac).ok_or(DynamicsError::SingularJacobian {
+        x_mm: pose[0] * 1e3,
+        y_mm: pose[1] * 1e3,
+        z_mm: pose[2] * 1e3,
+    })?;
+    let mb = body_mass_matrix(body, pose);
+    let ml = mat_mul6(&transpose(&jinv), &mat_mul6(&mb, &jinv));
+    Ok(std::array::from_fn(|i| std::array::from_fn(|j| 0.5 * (ml[i][j] + ml[j][i]))))
+}
+
+/// The coupled plant's equations written in leg coordinates at one state:
+/// `F = M_l l̈ + c_l`, `F` the forces the legs exert on the body along `q̂_i`, with
+/// `c_l = J⁻ᵀ (h_b − W_g) − M_l J̇ν` (velocity and gravity terms). With the actuators
+/// (`m l̈_i = F_max d_i − b l̇_i − k x_i + w_i + φ_i − F_i`) this is
+/// `(m 𝟙 + M_l) l̈ = F_max d − b l̇ − k x + w + φ − c_l`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegSpace {
+    /// The Jacobian `J` (rows `[q̂_iᵀ, (R p_i × q̂_i)ᵀ]`) and its inverse.
+    pub jacobian: [[f64; 6]; 6],
+    pub jacobian_inverse: [[f64; 6]; 6],
+    /// `l_i` (m) and `l̇_i` (m/s).
+    pub lengths_m: [f64; 6],
+    pub rates_m_s: [f64; 6],
+    /// `(J̇ ν)_i` (m/s²).
+    pub jdot_nu_m_s2: [f64; 6],
+    /// `M_l` (kg).
+    pub mass_kg: [[f64; 6]; 6],
+    /// `c_l` (N).
+    pub bias_n: [f64; 6],
+}
+
+impl CoupledPlatform {
+    /// The leg-space form of the equations at `s` ([`LegSpace`]).
+    pub fn leg_space(&self, s: &State) -> Result<LegSpace, DynamicsError> {
+        let t = self.terms(s);
+        let jinv = inverse6(&t.jac).ok_or(DynamicsError::SingularJacobian {
+            x_mm: s.pose[0] * 1e3,
+            y_mm: s.pose[1] * 1e3,
+            z_mm: s.pose[2] * 1e3,
+        })?;
+        let jinv_t = transpose(&jinv);
+        let ml = mat_mul6(&jinv_t, &mat_mul6(&t.mass, &jinv));
+        let ml: [[f64; 6]; 6] = std::array::from_fn(|i| std::array::from_fn(|j| 0.5 * (ml[i][j] + ml[j][i])));
+        let hw: [f64; 6] = std::array::from_fn(|k| t.bias[k] - t.gravity[k]);
+        let bias_n = std::array::from_fn(|i| dot6(&jinv_t[i], &hw) - dot6(&ml[i], &t.jdot_nu));
+        Ok(LegSpace {
+            jacobian: t.jac,
+            jacobian_inverse: jinv,
+            lengths_m: t.lengths,
+            rates_m_s: t.rates,
+            jdot_nu_m_s2: t.jdot_nu,
+            mass_kg: ml,
+            bias_n,
+        })
+    }
+
+    /// The state's rate `[ḋ, θ̇, ν̇]` for leg accelerations `l̈` at `s`, through
+    /// `ν̇ = J⁻¹ (l̈ − J̇ν)` (`ls` the leg-space terms at `s`).
+    pub fn rate_for_leg_accelerations(
+        &self,
+        s: &State,
+        ls: &LegSpace,
+        leg_acc_m_s2: &[f64; 6],
+    ) -> Result<[f64; 12], DynamicsError> {
+        let theta = euler_rates(&s.pose, s.omega_rad_s)?;
+        let rel: [f64; 6] = std::array::from_fn(|i| leg_acc_m_s2[i] - ls.jdot_nu_m_s2[i]);
+        let acc: [f64; 6] = std::array::from_fn(|i| dot6(&ls.jacobian_inverse[i], &rel));
+        let v = s.velocity_m_s;
+        Ok([
+            v[0], v[1], v[2], theta[0], theta[1], theta[2], acc[0], acc[1], acc[2], acc[3], acc[4], acc[5],
+        ])
+    }
+
+    /// The state whose leg rates are `rates_m_s` at the pose of `s`: `ν = J⁻¹ l̇`.
+    pub fn with_leg_rates(&self, s: &State, ls: &LegSpace, rates_m_s: &[f64; 6]) -> State {
+        let nu: [f64; 6] = std::array::from_fn(|i| dot6(&ls.jacobian_inverse[i], rates_m_s));
+        State {
+            pose: s.pose,
+            velocity_m_s: [nu[0], nu[1], nu[2]],
+            omega_rad_s: [nu[3], nu[4], nu[5]],
+        }
+    }
+}
+
+impl State {
+    /// `[pose, ḋ, ω]` as one array (the integrator's vector).
+    pub fn to_array(self) -> [f64; 12] {
+        self.to_vec()
+    }
+
+    /// The inverse of [`State::to_array`].
+    pub fn from_array(y: &[f64; 12]) -> Self {
+        State::from_vec(y)
     }
 }
 

@@ -112,14 +112,76 @@ const NOMINAL_HEADER: [&str; 10] = [
     "disk phase margin (deg)",
 ];
 
+const LEG_HEADER: [&str; 11] = [
+    "controller",
+    "leg",
+    "operating pose (t, s)",
+    "leg speed (mm/s)",
+    "m + reflected payload (kg)",
+    "b + Stribeck slope (N·s/m)",
+    "closed loop",
+    "gain margin (dB)",
+    "phase margin (deg)",
+    "delay margin (ms)",
+    "disk margin α",
+];
+
+/// One row per leg and operating pose of every controller.
+fn leg_rows(margins: &[NominalMargins], label: &dyn Fn(&NominalMargins) -> String, dt_s: f64) -> Vec<Vec<String>> {
+    let mut rows = Vec::new();
+    for m in margins {
+        for l in &m.legs {
+            let weakest = l.leg == m.weakest_leg && l.operating_pose == m.weakest_pose;
+            let (gm, pm, dm, disk) = match &l.analysis.margins {
+                Some(g) => (
+                    at_hz(g.gain_margin_db, g.phase_crossover_hz, "∞"),
+                    at_hz(g.phase_margin_deg, g.gain_crossover_hz, "none"),
+                    opt(g.delay_margin_s.map(|s| s * 1e3), "—"),
+                    sig(g.disk_margin),
+                ),
+                None => (String::new(), String::new(), String::new(), String::new()),
+            };
+            rows.push(vec![
+                label(m),
+                format!("{}{}", l.leg, if weakest { " (weakest)" } else { "" }),
+                format!("{} ({} s)", l.operating_pose.words(), sig(l.time_s)),
+                sig(l.leg_speed_mm_s),
+                format!(
+                    "{} + {} = {}",
+                    sig(l.actuator_mass_kg),
+                    sig(l.reflected_mass_kg),
+                    sig(l.effective_mass_kg)
+                ),
+                format!(
+                    "{} {} {} = {}",
+                    sig(l.actuator_damping_n_s_per_m),
+                    if l.friction_damping_n_s_per_m < 0.0 { "−" } else { "+" },
+                    sig(l.friction_damping_n_s_per_m.abs()),
+                    sig(l.effective_damping_n_s_per_m)
+                ),
+                poles_words(&l.analysis, dt_s),
+                gm,
+                pm,
+                dm,
+                disk,
+            ]);
+        }
+    }
+    rows
+}
+
 fn setting_words(study: &Study) -> String {
     let a = &study.actuator;
     format!(
-        "nominal actuator m = {} kg, b = {} N·s/m, k = {} N/m, F_max = {} N; control period T = {} ms (Nyquist {} Hz); velocity filter {} Hz",
+        "nominal actuator m = {} kg, b = {} N·s/m, k = {} N/m, F_max = {} N, plus each leg's share of a {} kg payload (centre of mass at ({}, {}, {}) mm) and the friction's Stribeck slope; control period T = {} ms (Nyquist {} Hz); velocity filter {} Hz",
         sig(a.m),
         sig(a.b),
         sig(a.k),
         sig(a.f_max),
+        sig(study.payload_kg),
+        sig(study.com_offset_m[0] * 1e3),
+        sig(study.com_offset_m[1] * 1e3),
+        sig(study.com_offset_m[2] * 1e3),
         sig(study.dt_s * 1e3),
         sig(0.5 / study.dt_s),
         sig(study.velocity_cutoff_hz)
@@ -161,6 +223,44 @@ pub fn nominal_table(study: &Study, margins: &[NominalMargins]) -> String {
     for r in &rows {
         out.push_str(&line(r));
     }
+    out.push_str(&format!(
+        "Each controller's row is its weakest leg ({}).\n",
+        margins
+            .iter()
+            .map(|m| format!("{}: leg {} at the {}", m.controller, m.weakest_leg, m.weakest_pose.words()))
+            .collect::<Vec<_>>()
+            .join("; ")
+    ));
+    let leg_header: Vec<String> = LEG_HEADER.iter().map(|s| s.to_string()).collect();
+    let leg_rows = leg_rows(margins, &|m| m.controller.clone(), study.dt_s);
+    let mut lw: Vec<usize> = leg_header.iter().map(|h| width(h)).collect();
+    for r in &leg_rows {
+        for (w, c) in lw.iter_mut().zip(r) {
+            *w = (*w).max(width(c));
+        }
+    }
+    let leg_line = |cells: &[String]| {
+        let parts: Vec<String> = cells
+            .iter()
+            .zip(&lw)
+            .map(|(c, w)| format!("{c}{}", " ".repeat(w - width(c))))
+            .collect();
+        parts.join(" | ").trim_end().to_string() + "\n"
+    };
+    out.push_str("\nEvery leg at each operating pose:\n");
+    out.push_str(&leg_line(&leg_header));
+    let rule: Vec<String> = lw.iter().map(|w| "-".repeat(*w)).collect();
+    out.push_str(&rule.join("-+-"));
+    out.push('\n');
+    for r in &leg_rows {
+        out.push_str(&leg_line(r));
+    }
+    out.push_str(
+        "Each leg's loop has its actuator's m plus the payload's mass reflected onto it at the operating pose \
+         ((J⁻ᵀ M_b J⁻¹)_ii, the other legs held by their loops) and its b plus the Stribeck curve's slope at the \
+         set-point leg speed there (the thread's load-dependent loss is constant at constant load: it moves the \
+         operating point, not the dynamics). ",
+    );
     out.push_str(
         "Linearised about zero error: friction, saturation, end-stops and anti-windup off, the quantiser as unity gain; \
          the plant under an exact zero-order hold, no computation delay (the duty computed from sample k acts from t_k). \
@@ -282,9 +382,17 @@ fn vline(label: impl Into<String>, color: RGBColor, x: f64, tag: impl Into<Strin
     }
 }
 
+/// The loop the figures draw: the weakest leg's, at its operating pose.
+fn weakest_loop(study: &Study, k: usize, nm: &NominalMargins) -> LegLoop {
+    let a = nm.weakest().map_or(study.actuator, |w| {
+        w.effective_actuator(study.actuator.k, study.actuator.f_max)
+    });
+    LegLoop::of_study(study, &study.controllers[k], &a)
+}
+
 fn bode_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
     let c = &study.controllers[k];
-    let lp = LegLoop::of_study(study, c, &study.actuator);
+    let lp = weakest_loop(study, k, nm);
     let pts = bode_points(&lp);
     let hz: Vec<f64> = pts.iter().map(|p| p.0).collect();
     let vals: Vec<C64> = pts.iter().map(|p| p.1).collect();
@@ -382,7 +490,7 @@ fn dashed(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) ->
 
 fn nyquist_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
     let c = &study.controllers[k];
-    let lp = LegLoop::of_study(study, c, &study.actuator);
+    let lp = weakest_loop(study, k, nm);
     let curve: Vec<(f64, f64)> = frequency_response(&lp.open_loop(), lp.dt_s)
         .into_iter()
         .map(|(_, v)| (v.re, v.im))
@@ -554,12 +662,27 @@ pub(crate) fn html(
             nominal_cells(m, label, study.dt_s)
         })
         .collect();
-    h.push_str("<h3>On the nominal actuator</h3>\n");
+    h.push_str("<h3>On the nominal platform, its weakest leg</h3>\n");
     h.push_str(&table(&NOMINAL_HEADER, &rows));
+    h.push_str(
+        "<h3>Every leg at each operating pose</h3>\n<p class=\"note\">Each leg's loop has the actuator's m plus the \
+         payload's mass reflected onto that leg at the pose, (J⁻ᵀ M_b J⁻¹)_ii with the other legs held by their loops, \
+         and the actuator's b plus the Stribeck curve's slope dF₀/d|v| at the set-point leg speed there (≤ 0: friction \
+         that falls with speed takes damping away). The thread's load-dependent loss is constant at a constant load, so \
+         it shifts the operating point, not the linear dynamics. Operating poses: the path's start, and the logged \
+         frame where that leg's reflected mass is largest. The figures draw the weakest leg's loop.</p>\n",
+    );
+    let label = |m: &NominalMargins| {
+        study
+            .controller(&m.controller)
+            .map_or_else(|| m.controller.clone(), |c| c.label())
+    };
+    h.push_str(&table(&LEG_HEADER, &leg_rows(nominal, &label, study.dt_s)));
     if !platforms.is_empty() {
         h.push_str("<h3>Over the sampled platforms</h3>\n");
         h.push_str(
-            "<p class=\"note\">Each sampled platform's per-leg actuators (its m, b, k and F_max; the controllers keep the \
+            "<p class=\"note\">Each sampled platform's per-leg actuators (its m, b, k and F_max), its payload's reflected \
+             mass and its friction's Stribeck slope at each leg's operating points (the controllers keep the \
              nominal model), each platform counted by its weakest leg: the least gain margin, phase margin and disk margin \
              of its six legs. Type-7 quantiles over the platforms whose six loops are stable; a platform with an unstable \
              leg is counted apart. ∞: no phase crossover bounds the gain.</p>\n",
@@ -578,6 +701,8 @@ pub(crate) fn html(
                     quantile_cells(&d.gain_margin_db, "∞"),
                     quantile_cells(&d.phase_margin_deg, "∞"),
                     quantile_cells(&d.disk_margin, "—"),
+                    quantile_cells(&d.reflected_mass_kg, "—"),
+                    quantile_cells(&d.friction_damping_n_s_per_m, "—"),
                     d.weakest.map_or_else(
                         || "—".into(),
                         |w| format!("#{} leg {}: α = {}", w.instance, w.leg, sig(w.disk_margin)),
@@ -594,6 +719,8 @@ pub(crate) fn html(
                 "gain margin (dB): min / p5 / p50 / p95",
                 "phase margin (deg): min / p5 / p50 / p95",
                 "disk margin α: min / p5 / p50 / p95",
+                "largest reflected mass (kg): min / p5 / p50 / p95",
+                "Stribeck slope (N·s/m): min / p5 / p50 / p95",
                 "least disk margin",
             ],
             &rows,

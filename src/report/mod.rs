@@ -26,6 +26,7 @@
 //! - `writer` — staging, locking and atomic installation of every output.
 
 pub mod calibration;
+pub mod coupling;
 mod figures;
 pub mod gain_study;
 pub mod margins;
@@ -241,6 +242,26 @@ pub fn write_paper_report_into(
     write_paper_report_calibrated(dir, study, results, engine, None)
 }
 
+/// [`write_paper_report_calibrated`] with the decoupled model's distance from the
+/// coupled rigid-body reference ([`crate::analysis::coupled::coupling_gap`]): a figure
+/// and tables after the margins.
+pub fn write_paper_report_coupled(
+    dir: &ReportDir,
+    study: &Study,
+    results: &[ControllerResult],
+    engine: &str,
+    calibration: Option<&crate::analysis::calibration::Calibration>,
+    coupling: Option<&crate::analysis::coupled::CouplingGap>,
+) -> Result<Vec<PathBuf>, ReportError> {
+    check_results(results)?;
+    let mut staging = Staging {
+        dir: dir.path().to_path_buf(),
+        files: Vec::new(),
+    };
+    write_all(study, results, engine, calibration, coupling, &mut staging)?;
+    Ok(staging.files)
+}
+
 /// [`write_paper_report_into`] with the comparison with the paper's figures and facts
 /// ([`crate::analysis::calibration::check`]).
 pub fn write_paper_report_calibrated(
@@ -255,7 +276,7 @@ pub fn write_paper_report_calibrated(
         dir: dir.path().to_path_buf(),
         files: Vec::new(),
     };
-    write_all(study, results, engine, calibration, &mut staging)?;
+    write_all(study, results, engine, calibration, None, &mut staging)?;
     Ok(staging.files)
 }
 
@@ -264,6 +285,7 @@ fn write_all(
     results: &[ControllerResult],
     engine: &str,
     calibration: Option<&crate::analysis::calibration::Calibration>,
+    coupling: Option<&crate::analysis::coupled::CouplingGap>,
     staging: &mut Staging,
 ) -> Result<(), ReportError> {
     let fig_dir = staging.path(Path::new(FIGURES_DIR));
@@ -281,8 +303,13 @@ fn write_all(
     for fig in &margin_figs {
         margin_pngs.push(montecarlo::render(fig, staging)?);
     }
-    let margins_html = margins::html(study, &margins, &[], &margin_figs, &margin_pngs, ("M", 1));
-    let summary = summary::summary_json_calibrated(study, results, engine, calibration);
+    let mut margins_html = margins::html(study, &margins, &[], &margin_figs, &margin_pngs, ("M", 1));
+    if let Some(gap) = coupling {
+        let fig = coupling::figure(study, gap);
+        let png = montecarlo::render(&fig, staging)?;
+        margins_html.push_str(&coupling::html(study, gap, &fig, &png, "C1"));
+    }
+    let summary = summary::summary_json_coupled(study, results, engine, calibration, coupling);
     let text = provenance::stamped_json(&summary, study)?;
     staging.write(Path::new(SUMMARY_JSON), text.as_bytes())?;
     let html = page::render(study, results, engine, &figs, &pngs, calibration, &margins_html);

@@ -2966,6 +2966,7 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
         &margin_pngs,
         ("MC", number + 1),
     ));
+    h.push_str(&super::coupling::platforms_html(study, &ctx.summary.coupling_gap));
 
     h.push_str("<h2 id=\"parameters\">Study parameters</h2>\n");
     let _ = writeln!(
@@ -3077,6 +3078,9 @@ pub fn write_run(
 ) -> Result<McSummary, ReportError> {
     let mut summary = crate::analysis::montecarlo::analyse(study, mc, rows);
     summary.run = Some(run.clone());
+    // the coupled reference on the first sampled platforms; a run it cannot follow
+    // leaves the table out rather than the report
+    summary.coupling_gap = crate::analysis::coupled::platforms_gap(study, setpoints, mc).unwrap_or_default();
     write_analysed(dir, study, mc, setpoints, rows, &summary)?;
     Ok(summary)
 }

@@ -327,9 +327,14 @@ pub struct PaperSummary {
     pub calibration: Option<crate::analysis::calibration::Calibration>,
     /// The calibration targets met ([`crate::analysis::verdict::of_paper`]).
     pub verdict: crate::analysis::verdict::Verdict,
-    /// Each controller's linearised leg loop on the nominal actuator: its stability
-    /// and classical margins ([`crate::analysis::margins`]).
+    /// Each controller's linearised leg loop on the nominal platform, leg by leg at
+    /// each operating pose: its stability and classical margins
+    /// ([`crate::analysis::margins`]).
     pub classical_margins: Vec<crate::analysis::margins::NominalMargins>,
+    /// How far the decoupled kernel is from the coupled rigid-body reference on this
+    /// path ([`crate::analysis::coupled::coupling_gap`]); absent when not measured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub coupling_gap: Option<crate::analysis::coupled::CouplingGap>,
 }
 
 /// summary.json's content, for metrics computed by the CPU ([`CPU_ENGINE`]).
@@ -349,8 +354,20 @@ pub fn summary_json_calibrated(
     engine: &str,
     calibration: Option<&crate::analysis::calibration::Calibration>,
 ) -> Value {
+    summary_json_coupled(study, results, engine, calibration, None)
+}
+
+/// [`summary_json_calibrated`] with the coupling gap.
+pub fn summary_json_coupled(
+    study: &Study,
+    results: &[ControllerResult],
+    engine: &str,
+    calibration: Option<&crate::analysis::calibration::Calibration>,
+    coupling: Option<&crate::analysis::coupled::CouplingGap>,
+) -> Value {
     let mut s = paper_summary(study, results, engine);
     s.calibration = calibration.cloned();
+    s.coupling_gap = coupling.cloned();
     s.verdict = crate::analysis::verdict::of_paper(calibration);
     serde_json::to_value(s).expect("a summary serialises")
 }
@@ -425,6 +442,7 @@ pub fn paper_summary(study: &Study, results: &[ControllerResult], engine: &str) 
         calibration: None,
         verdict: crate::analysis::verdict::of_paper(None),
         classical_margins: crate::analysis::margins::nominal(study),
+        coupling_gap: None,
     }
 }
 

@@ -1421,6 +1421,28 @@ fn margins_prints_the_nominal_table_and_its_json() {
             .unwrap();
         assert!(row.contains(&format!("{gm:.2} at")), "{row} vs {gm}");
     }
+    // every leg at both operating poses, with the payload's reflected mass in kg;
+    // a heavier payload (via --set) changes the numbers
+    assert!(table.contains("m + reflected payload (kg)") && table.contains("weakest"), "{table}");
+    for r in rows {
+        let legs = r["legs"].as_array().unwrap();
+        assert_eq!(legs.len(), 12, "{r}");
+        for l in legs {
+            let (own, refl, eff) = (
+                l["actuator_mass_kg"].as_f64().unwrap(),
+                l["reflected_mass_kg"].as_f64().unwrap(),
+                l["effective_mass_kg"].as_f64().unwrap(),
+            );
+            assert!(refl > 0.0 && (own + refl - eff).abs() < 1e-12, "{l}");
+        }
+    }
+    let heavy = run_ok(&["margins", "studies/paper.toml", "--json", "--set", "payload.mass_kg=6.0"]);
+    let h: serde_json::Value = serde_json::from_str(&stdout(&heavy)).unwrap();
+    for (a, b) in rows.iter().zip(h.as_array().unwrap()) {
+        assert_ne!(a["margins"], b["margins"], "{a} vs {b}");
+        let m = |v: &serde_json::Value| v["legs"][0]["reflected_mass_kg"].as_f64().unwrap();
+        assert!((m(b) - 2.0 * m(a)).abs() < 1e-9);
+    }
     let o = run_ok(&[
         "margins",
         "studies/paper.toml",

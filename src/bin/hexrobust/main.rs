@@ -730,12 +730,13 @@ fn run(cli: Cli) -> Result<()> {
                 warn!("{n}");
             }
             let (results, engine) = (runs.results, runs.engine);
-            let files = report::write_paper_report_calibrated(
+            let files = report::write_paper_report_coupled(
                 &dir,
                 &study,
                 &results,
                 &engine,
                 runs.calibration.as_ref(),
+                runs.coupling.as_ref(),
             )?;
             let out = dir.out().to_path_buf();
             dir.commit()?;

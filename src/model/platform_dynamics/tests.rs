@@ -881,3 +881,74 @@ fn non_finite_inputs_are_refused_by_name() {
         }
     }
 }
+
+/// The leg-space mass matrix against two independent facts. (1) Its quadratic form is
+/// twice the body's kinetic energy (`CoupledPlatform::energy`, computed from the
+/// centre of mass's velocity and the inertia, not from `M_b`): for every unit leg rate
+/// `e_i` (the other legs held), `(M_l)_ii = 2 T(ν = J⁻¹ e_i)`, and for a random rate
+/// vector too; at a tilted pose of the lopsided body on the asymmetric platform.
+/// (2) The closed form of a pure vertical motion: a point mass M at the centre of the
+/// joint plane of the symmetric platform at a level pose on the axis; every leg has
+/// the same vertical direction cosine u_z, and the forces that accelerate the mass
+/// vertically are shared equally, F_i = M z̈ / (6 u_z), so `M_l 1 = M / (6 u_z²) 1`:
+/// each leg's share of the vertical mode is M/(6 u_z²). Its diagonal entry (the leg
+/// moving alone) is larger, since the body then also slides sideways.
+#[test]
+fn the_leg_space_mass_is_the_kinetic_energy_and_has_the_vertical_closed_form() {
+    let geo = asymmetric_geometry();
+    let joints = geo.joints();
+    let body = lopsided_body();
+    let p = plant(joints, &body, actuator(0.0, 0.0, 0.0), G0);
+    let pose = [0.004, -0.006, 0.47, 0.05, -0.04, 0.03];
+    let ml = leg_space_mass(&joints, &p.body, &pose).unwrap();
+    let jac = kinematics::jacobian(&joints, &pose);
+    let jinv = inverse6(&jac).unwrap();
+    let energy_of = |rates: [f64; 6]| {
+        let nu: [f64; 6] = std::array::from_fn(|i| dot6(&jinv[i], &rates));
+        let s = State {
+            pose,
+            velocity_m_s: [nu[0], nu[1], nu[2]],
+            omega_rad_s: [nu[3], nu[4], nu[5]],
+        };
+        p.energy(&s).kinetic_body_j
+    };
+    for i in 0..6 {
+        let mut e = [0.0; 6];
+        e[i] = 1.0;
+        let t = 2.0 * energy_of(e);
+        assert!((ml[i][i] - t).abs() < 1e-12 * t, "leg {i}: {} vs {t}", ml[i][i]);
+    }
+    let r = [0.3, -0.7, 0.2, 0.9, -0.1, 0.5];
+    let quad: f64 = (0..6).map(|i| r[i] * dot6(&ml[i], &r)).sum();
+    assert!((quad - 2.0 * energy_of(r)).abs() < 1e-12 * quad);
+    // the leg-space form of the plant carries the same matrix
+    let ls = p.leg_space(&State::at_rest(pose)).unwrap();
+    for i in 0..6 {
+        for j in 0..6 {
+            assert!((ls.mass_kg[i][j] - ml[i][j]).abs() < 1e-12 * ml[i][i]);
+        }
+    }
+
+    // (2) the vertical closed form
+    let m = 3.0;
+    let joints = paper_joints();
+    let point = BodyParams::point_mass(m, [0.0; 3]).rigid_body().unwrap();
+    let level = [0.0, 0.0, 0.48, 0.0, 0.0, 0.0];
+    let ml = leg_space_mass(&joints, &point, &level).unwrap();
+    let jac = kinematics::jacobian(&joints, &level);
+    let uz = jac[0][2];
+    for row in &jac {
+        assert!((row[2] - uz).abs() < 1e-14);
+    }
+    let share = m / (6.0 * uz * uz);
+    for (i, row) in ml.iter().enumerate() {
+        let sum: f64 = row.iter().sum();
+        assert!((sum - share).abs() < 1e-12 * share, "leg {i}: {sum} vs {share}");
+        assert!(row[i] > share, "leg {i}: diagonal {} vs share {share}", row[i]);
+        assert!((row[i] - ml[0][0]).abs() < 1e-12 * share, "the legs are alike");
+    }
+    println!(
+        "vertical share M/(6 u_z²) = {share:.6} kg (u_z = {uz:.6}); diagonal (M_l)_ii = {:.6} kg",
+        ml[0][0]
+    );
+}
