@@ -140,7 +140,12 @@ pub struct CoupledLoop {
 
 impl CoupledLoop {
     /// The plant of `instance` of run `run` carrying `body`.
-    pub fn new(run: &RunSpec, instance: &InstanceSpec, body: &BodyParams, gravity_m_s2: f64) -> Result<Self, CoupledError> {
+    pub fn new(
+        run: &RunSpec,
+        instance: &InstanceSpec,
+        body: &BodyParams,
+        gravity_m_s2: f64,
+    ) -> Result<Self, CoupledError> {
         let joints = run.geometry.joints();
         // the platform's own actuator is not used: each leg has its own here
         let none = Actuator {
@@ -169,7 +174,13 @@ impl CoupledLoop {
 
     /// The leg-space system at `s` for the drive forces `u` (`F_max d`), with each
     /// leg's friction mode, solved with the friction consistent with the load.
-    fn solve(&self, t_s: f64, ls: &LegSpace, u: &[f64; 6], modes: &[Mode; 6]) -> Result<Solved, CoupledError> {
+    fn solve(
+        &self,
+        t_s: f64,
+        ls: &LegSpace,
+        u: &[f64; 6],
+        modes: &[Mode; 6],
+    ) -> Result<Solved, CoupledError> {
         let w = self.disturbance(t_s);
         let lmin = self.joints.stroke_min;
         let x: [f64; 6] = std::array::from_fn(|i| ls.lengths_m[i] - lmin);
@@ -178,8 +189,9 @@ impl CoupledLoop {
         for (i, row) in a.iter_mut().enumerate() {
             row[i] += self.legs[i].m;
         }
-        let r: [f64; 6] =
-            std::array::from_fn(|i| u[i] - self.legs[i].b * v[i] - self.legs[i].k * x[i] + w[i] - ls.bias_n[i]);
+        let r: [f64; 6] = std::array::from_fn(|i| {
+            u[i] - self.legs[i].b * v[i] - self.legs[i].k * x[i] + w[i] - ls.bias_n[i]
+        });
         let mut m = a;
         for i in 0..6 {
             if modes[i] == Mode::Stuck {
@@ -215,8 +227,9 @@ impl CoupledLoop {
                 t_s,
                 cause: DynamicsError::SingularMass,
             })?;
-            let body: [f64; 6] =
-                std::array::from_fn(|i| (0..6).map(|j| ls.mass_kg[i][j] * acc[j]).sum::<f64>() + ls.bias_n[i]);
+            let body: [f64; 6] = std::array::from_fn(|i| {
+                (0..6).map(|j| ls.mass_kg[i][j] * acc[j]).sum::<f64>() + ls.bias_n[i]
+            });
             let load: [f64; 6] = std::array::from_fn(|i| -body[i] - self.legs[i].k * x[i] + w[i]);
             // a branch is consistent when F_L has its sign, to BRANCH_TOLERANCE_N (the
             // branches agree at F_L = 0, so a load that small on the other side moves
@@ -263,7 +276,13 @@ impl CoupledLoop {
     }
 
     /// The state's rate under `modes`.
-    fn rate(&self, t_s: f64, y: &[f64; 12], u: &[f64; 6], modes: &[Mode; 6]) -> Result<[f64; 12], CoupledError> {
+    fn rate(
+        &self,
+        t_s: f64,
+        y: &[f64; 12],
+        u: &[f64; 6],
+        modes: &[Mode; 6],
+    ) -> Result<[f64; 12], CoupledError> {
         if let Some(&value) = y.iter().find(|v| !v.is_finite()) {
             return Err(CoupledError::Dynamics {
                 t_s,
@@ -280,7 +299,13 @@ impl CoupledLoop {
 
     /// The modes at the start of a substep: stuck legs tested against their static
     /// capacity on the coupled load, repeatedly until none more breaks away.
-    fn modes_at(&self, t_s: f64, ls: &LegSpace, u: &[f64; 6], stuck: &[bool; 6]) -> Result<[Mode; 6], CoupledError> {
+    fn modes_at(
+        &self,
+        t_s: f64,
+        ls: &LegSpace,
+        u: &[f64; 6],
+        stuck: &[bool; 6],
+    ) -> Result<[Mode; 6], CoupledError> {
         let mut modes: [Mode; 6] = std::array::from_fn(|i| {
             if self.friction[i].is_none() {
                 Mode::Free
@@ -367,7 +392,8 @@ impl CoupledLoop {
         let k2 = self.rate(t_s + 0.5 * h_s, &at(&k1, 0.5 * h_s), u, &modes)?;
         let k3 = self.rate(t_s + 0.5 * h_s, &at(&k2, 0.5 * h_s), u, &modes)?;
         let k4 = self.rate(t_s + h_s, &at(&k3, h_s), u, &modes)?;
-        let y1: [f64; 12] = std::array::from_fn(|i| y0[i] + h_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+        let y1: [f64; 12] =
+            std::array::from_fn(|i| y0[i] + h_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
         let s1 = State::from_array(&y1);
         let ls1 = self.leg_space(t_s + h_s, &s1)?;
         let mut rates = ls1.rates_m_s;
@@ -487,7 +513,11 @@ pub fn simulate(
         let mut vest = [0.0; 6];
         for i in 0..6 {
             let z: f64 = rng::normal_keyed(keys[i].0, keys[i].1, k as u32);
-            let noise = if inst.noise_counts > 0.0 { inst.noise_counts * z } else { 0.0 };
+            let noise = if inst.noise_counts > 0.0 {
+                inst.noise_counts * z
+            } else {
+                0.0
+            };
             let (xm, vm) = sensor.sample(&mut sensors[i], x[i], noise);
             let obs = Observation {
                 x: xm,
@@ -602,7 +632,6 @@ fn kernel_stroke_check(joints: &Joints<f64>, s: &State, t_s: f64) -> Result<(), 
         })
 }
 
-
 // ---------------------------------------------------------------------------------------
 // How far the decoupled model is from the coupled one
 // ---------------------------------------------------------------------------------------
@@ -693,7 +722,13 @@ fn figures_of(m: &RunMetrics, f: &calibration::Facts) -> Vec<(&'static str, f64)
     ]
 }
 
-fn series_gap(dec: &Trace, cou: &Trace, k: f64, lmin_mm: f64, log_every: usize) -> (f64, f64, f64, Vec<[f64; 3]>) {
+fn series_gap(
+    dec: &Trace,
+    cou: &Trace,
+    k: f64,
+    lmin_mm: f64,
+    log_every: usize,
+) -> (f64, f64, f64, Vec<[f64; 3]>) {
     let (mut de, mut dl, mut lmax) = (0.0f64, 0.0f64, 0.0f64);
     let mut series = Vec::new();
     for (j, (a, b)) in dec.steps.iter().zip(&cou.steps).enumerate() {
@@ -734,14 +769,23 @@ pub fn both(
 /// [`REFERENCE_SUBSTEPS`], with the kernel's metric and trace types, so that
 /// [`calibration::facts`] and [`calibration::targets`] apply unchanged.
 pub fn paper_runs_coupled(study: &Study) -> Result<CoupledPaperRuns, CoupledError> {
-    let sp = study.setpoints().map_err(|e| CoupledError::Setup(e.to_string()))?;
+    let sp = study
+        .setpoints()
+        .map_err(|e| CoupledError::Setup(e.to_string()))?;
     let one = |law: Law| -> Result<CoupledRun, CoupledError> {
         let c = study
             .paper_controller(law)
             .ok_or_else(|| CoupledError::Setup(format!("the study has no {} controller", law.name())))?;
         let sc = study.scenario(c);
         let body = study_body(&sc.instance, study.com_offset_m);
-        simulate(&sc, &sp, &body, study.gravity_m_s2, REFERENCE_SUBSTEPS, Record::Every)
+        simulate(
+            &sc,
+            &sp,
+            &body,
+            study.gravity_m_s2,
+            REFERENCE_SUBSTEPS,
+            Record::Every,
+        )
     };
     Ok(CoupledPaperRuns {
         pi: one(Law::Pi)?,
@@ -828,7 +872,11 @@ pub fn coupling_gap(study: &Study, sp: &Setpoints, substeps: u32) -> Result<Coup
 /// `mc` (its own sampler, so the same platforms on every run), every controller, at
 /// the study's substeps (the kernels' step: the gap then holds no step-size error of
 /// the reference beyond the kernels' own). Platforms in parallel, gathered in order.
-pub fn platforms_gap(study: &Study, sp: &Setpoints, mc: &MonteCarlo) -> Result<Vec<PlatformGap>, CoupledError> {
+pub fn platforms_gap(
+    study: &Study,
+    sp: &Setpoints,
+    mc: &MonteCarlo,
+) -> Result<Vec<PlatformGap>, CoupledError> {
     use rayon::prelude::*;
     let n = GAP_PLATFORMS.min(mc.instances as usize) as u64;
     // the study's own sampler over all its instances, so these are its first platforms

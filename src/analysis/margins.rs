@@ -1173,7 +1173,12 @@ impl NominalMargins {
 }
 
 /// Every leg's loop of controller `c` on `instance` at the operating points `ops`.
-pub fn leg_margins(study: &Study, c: &NamedController, instance: &InstanceSpec, ops: &OperatingPoints) -> Vec<LegMargins> {
+pub fn leg_margins(
+    study: &Study,
+    c: &NamedController,
+    instance: &InstanceSpec,
+    ops: &OperatingPoints,
+) -> Vec<LegMargins> {
     let mut done: Vec<(Actuator<f64>, LoopAnalysis)> = Vec::with_capacity(12);
     ops.points
         .iter()
@@ -1284,7 +1289,12 @@ pub struct PlatformMargins {
 /// The margins of the study's controller `c` on the platform `instance` (its per-leg
 /// actuators and friction, its payload; the controller keeps its nominal model) at the
 /// operating points `ops`.
-pub fn platform(study: &Study, c: &NamedController, instance: &InstanceSpec, ops: &OperatingPoints) -> PlatformMargins {
+pub fn platform(
+    study: &Study,
+    c: &NamedController,
+    instance: &InstanceSpec,
+    ops: &OperatingPoints,
+) -> PlatformMargins {
     let mut out = PlatformMargins {
         stable: true,
         gain_margin_db: f64::INFINITY,
@@ -2249,7 +2259,11 @@ mod tests {
                     .unwrap()
             };
             let (ha, hb) = (by_hand(a.weakest().unwrap()), by_hand(b.weakest().unwrap()));
-            assert_eq!((ha, hb), (ga, gb), "{name}: the loop is the actuator with the leg's m and b");
+            assert_eq!(
+                (ha, hb),
+                (ga, gb),
+                "{name}: the loop is the actuator with the leg's m and b"
+            );
             let sign = |x: f64| x.total_cmp(&0.0);
             assert_eq!(
                 sign(gb.phase_margin_deg.unwrap() - ga.phase_margin_deg.unwrap()),

@@ -756,7 +756,11 @@ fn mat_mul6(a: &[[f64; 6]; 6], b: &[[f64; 6]; 6]) -> [[f64; 6]; 6] {
 /// `(M_l)_ii` is the mass leg i moves when every other leg is held at its length;
 /// `1 / (M_l⁻¹)_ii` the mass it moves when the others push with no force (and does not
 /// exist for a point mass, whose `M_l` has rank 3). Symmetrised to rounding.
-pub fn leg_space_mass(joints: &Joints<f64>, body: &RigidBody, pose: &Pose<f64>) -> Result<[[f64; 6]; 6], DynamicsError> {
+pub fn leg_space_mass(
+    joints: &Joints<f64>,
+    body: &RigidBody,
+    pose: &Pose<f64>,
+) -> Result<[[f64; 6]; 6], DynamicsError> {
     let jac = kinematics::jacobian(joints, pose);
     let jinv = inverse6(&jac).ok_or(DynamicsError::SingularJacobian {
         x_mm: pose[0] * 1e3,
@@ -765,7 +769,9 @@ pub fn leg_space_mass(joints: &Joints<f64>, body: &RigidBody, pose: &Pose<f64>) 
     })?;
     let mb = body_mass_matrix(body, pose);
     let ml = mat_mul6(&transpose(&jinv), &mat_mul6(&mb, &jinv));
-    Ok(std::array::from_fn(|i| std::array::from_fn(|j| 0.5 * (ml[i][j] + ml[j][i]))))
+    Ok(std::array::from_fn(|i| {
+        std::array::from_fn(|j| 0.5 * (ml[i][j] + ml[j][i]))
+    }))
 }
 
 /// The coupled plant's equations written in leg coordinates at one state:

@@ -144,7 +144,13 @@ pub(crate) fn html(study: &Study, gap: &CouplingGap, fig: &McFigure, png: &[u8],
         ]);
     }
     h.push_str(&table(
-        &["controller", "figure (unit in the name)", "decoupled", "coupled", "coupled − decoupled"],
+        &[
+            "controller",
+            "figure (unit in the name)",
+            "decoupled",
+            "coupled",
+            "coupled − decoupled",
+        ],
         &rows,
     ));
     if !gap.targets.is_empty() {
@@ -215,4 +221,39 @@ pub(crate) fn platforms_html(study: &Study, gaps: &[PlatformGap]) -> String {
         &rows,
     ));
     h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The figure draws each controller's gap over time with units on both axes, and
+    /// the section's tables carry each figure on both plants and the ten targets.
+    #[test]
+    fn the_gap_is_drawn_with_units_and_tabulated() {
+        let study = Study::parse(
+            include_str!("../../studies/paper.toml"),
+            std::path::Path::new("studies/paper.toml"),
+        )
+        .unwrap();
+        let sp = study.setpoints().unwrap().truncated(300);
+        let gap = crate::analysis::coupled::coupling_gap(&study, &sp, 2).unwrap();
+        let fig = figure(&study, &gap);
+        assert_eq!(fig.name, FIGURE);
+        assert_eq!(fig.charts.len(), 2);
+        for (c, unit) in fig.charts.iter().zip(["(mm)", "(N)"]) {
+            assert_eq!(c.x.label, "time (s)");
+            assert!(c.y.label.ends_with(unit), "{}", c.y.label);
+            assert_eq!(c.marks.len(), study.controllers.len());
+        }
+        let h = html(&study, &gap, &fig, &[], "C1");
+        assert!(
+            h.contains("mean_abs_error_sum_mm") && h.contains("largest per-leg thread-load difference (N)")
+        );
+        assert_eq!(gap.targets.len(), 10);
+        assert!(h.contains(&format!("{} of 10 met by the decoupled model", gap.decoupled_met)));
+        let rows = h.matches("<tr>").count();
+        // header + 9 rows per controller; header + 10 targets
+        assert_eq!(rows, 1 + 9 * study.controllers.len() + 1 + 10, "{h}");
+    }
 }

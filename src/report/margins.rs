@@ -127,7 +127,11 @@ const LEG_HEADER: [&str; 11] = [
 ];
 
 /// One row per leg and operating pose of every controller.
-fn leg_rows(margins: &[NominalMargins], label: &dyn Fn(&NominalMargins) -> String, dt_s: f64) -> Vec<Vec<String>> {
+fn leg_rows(
+    margins: &[NominalMargins],
+    label: &dyn Fn(&NominalMargins) -> String,
+    dt_s: f64,
+) -> Vec<Vec<String>> {
     let mut rows = Vec::new();
     for m in margins {
         for l in &m.legs {
@@ -155,7 +159,11 @@ fn leg_rows(margins: &[NominalMargins], label: &dyn Fn(&NominalMargins) -> Strin
                 format!(
                     "{} {} {} = {}",
                     sig(l.actuator_damping_n_s_per_m),
-                    if l.friction_damping_n_s_per_m < 0.0 { "−" } else { "+" },
+                    if l.friction_damping_n_s_per_m < 0.0 {
+                        "−"
+                    } else {
+                        "+"
+                    },
                     sig(l.friction_damping_n_s_per_m.abs()),
                     sig(l.effective_damping_n_s_per_m)
                 ),
@@ -227,7 +235,12 @@ pub fn nominal_table(study: &Study, margins: &[NominalMargins]) -> String {
         "Each controller's row is its weakest leg ({}).\n",
         margins
             .iter()
-            .map(|m| format!("{}: leg {} at the {}", m.controller, m.weakest_leg, m.weakest_pose.words()))
+            .map(|m| format!(
+                "{}: leg {} at the {}",
+                m.controller,
+                m.weakest_leg,
+                m.weakest_pose.words()
+            ))
             .collect::<Vec<_>>()
             .join("; ")
     ));

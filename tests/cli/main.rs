@@ -1423,7 +1423,10 @@ fn margins_prints_the_nominal_table_and_its_json() {
     }
     // every leg at both operating poses, with the payload's reflected mass in kg;
     // a heavier payload (via --set) changes the numbers
-    assert!(table.contains("m + reflected payload (kg)") && table.contains("weakest"), "{table}");
+    assert!(
+        table.contains("m + reflected payload (kg)") && table.contains("weakest"),
+        "{table}"
+    );
     for r in rows {
         let legs = r["legs"].as_array().unwrap();
         assert_eq!(legs.len(), 12, "{r}");
@@ -1436,7 +1439,13 @@ fn margins_prints_the_nominal_table_and_its_json() {
             assert!(refl > 0.0 && (own + refl - eff).abs() < 1e-12, "{l}");
         }
     }
-    let heavy = run_ok(&["margins", "studies/paper.toml", "--json", "--set", "payload.mass_kg=6.0"]);
+    let heavy = run_ok(&[
+        "margins",
+        "studies/paper.toml",
+        "--json",
+        "--set",
+        "payload.mass_kg=6.0",
+    ]);
     let h: serde_json::Value = serde_json::from_str(&stdout(&heavy)).unwrap();
     for (a, b) in rows.iter().zip(h.as_array().unwrap()) {
         assert_ne!(a["margins"], b["margins"], "{a} vs {b}");

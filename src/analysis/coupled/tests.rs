@@ -67,7 +67,12 @@ fn at_rest_the_legs_carry_the_gravity_wrench() {
         let f = solve6(jt, wrench).unwrap();
         for i in 0..6 {
             assert!((st.v_mm_s[i]).abs() < 1e-9, "step {k} leg {i} moves");
-            assert!((-st.load_n[i] - f[i]).abs() < 1e-9, "step {k} leg {i}: {} vs {}", -st.load_n[i], f[i]);
+            assert!(
+                (-st.load_n[i] - f[i]).abs() < 1e-9,
+                "step {k} leg {i}: {} vs {}",
+                -st.load_n[i],
+                f[i]
+            );
             assert!((st.load_n[i] - dec.steps[k].load_n[i]).abs() < 1e-9);
         }
     }
@@ -116,7 +121,10 @@ fn a_vertical_oscillation_of_a_centred_mass_has_its_closed_form() {
         worst = worst.max((s.pose[2] - z0 - want).abs());
         assert!(s.pose[0].abs() < 1e-15 && s.pose[1].abs() < 1e-15 && s.pose[3].abs() < 1e-12);
     }
-    println!("ω = {omega:.4} rad/s, u_z = {uz:.5}: largest departure {:.3e} of δ", worst / delta);
+    println!(
+        "ω = {omega:.4} rad/s, u_z = {uz:.5}: largest departure {:.3e} of δ",
+        worst / delta
+    );
     assert!(worst < 1e-4 * delta, "{worst:e}");
 }
 
@@ -159,7 +167,11 @@ fn the_energy_balances_the_drives_work_without_friction() {
         omega_rad_s: [0.2, -0.3, 0.1],
     };
     let (k0, p0, l0) = energy(&s0);
-    let hold = lp.platform.inverse_dynamics(&s0.pose, &[0.0; 6], &[0.0; 6]).unwrap().body_n;
+    let hold = lp
+        .platform
+        .inverse_dynamics(&s0.pose, &[0.0; 6], &[0.0; 6])
+        .unwrap()
+        .body_n;
     let u: [f64; 6] = std::array::from_fn(|i| hold[i] + study.actuator.k * (l0[i] - lp.joints.stroke_min));
     let drift = |h: f64| {
         let mut s = s0;
@@ -256,7 +268,11 @@ fn the_coupled_load_is_the_decoupled_one_for_a_point_mass_up_to_the_tracking_err
         let mg = mean_gap.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         println!(
             "{}: load gap {dl:.4} N (run means {mg:.4} N), error gap {de:.4} mm (errors up to {emax:.3} mm)",
-            if smooth { "no friction, no noise" } else { "the study's friction and noise" }
+            if smooth {
+                "no friction, no noise"
+            } else {
+                "the study's friction and noise"
+            }
         );
         if smooth {
             assert!(dl < 5.0 && mg < 0.5, "{dl} {mg}");
@@ -279,18 +295,34 @@ fn the_gap_on_the_paper_path_does_not_grow() {
     let sp = study.setpoints().unwrap();
     let gap = coupling_gap(&study, &sp, REFERENCE_SUBSTEPS).unwrap();
     // measured: PI, SMC (mm; N)
-    let measured = [("pi", PI_ERROR_GAP_MM, PI_LOAD_GAP_N), ("smc", SMC_ERROR_GAP_MM, SMC_LOAD_GAP_N)];
+    let measured = [
+        ("pi", PI_ERROR_GAP_MM, PI_LOAD_GAP_N),
+        ("smc", SMC_ERROR_GAP_MM, SMC_LOAD_GAP_N),
+    ];
     for l in &gap.laws {
         for f in &l.figures {
-            println!("{} {}: decoupled {:.5}, coupled {:.5}", l.controller, f.figure, f.decoupled, f.coupled);
+            println!(
+                "{} {}: decoupled {:.5}, coupled {:.5}",
+                l.controller, f.figure, f.decoupled, f.coupled
+            );
         }
         println!(
             "{}: largest per-leg error gap {:.5} mm, thread-load gap {:.5} N (largest load {:.3} N)",
             l.controller, l.max_leg_error_gap_mm, l.max_thread_load_gap_n, l.max_thread_load_n
         );
         let (_, e, n) = measured.iter().find(|m| m.0 == l.controller).unwrap();
-        assert!(l.max_leg_error_gap_mm <= 1.1 * e, "{}: {} mm", l.controller, l.max_leg_error_gap_mm);
-        assert!(l.max_thread_load_gap_n <= 1.1 * n, "{}: {} N", l.controller, l.max_thread_load_gap_n);
+        assert!(
+            l.max_leg_error_gap_mm <= 1.1 * e,
+            "{}: {} mm",
+            l.controller,
+            l.max_leg_error_gap_mm
+        );
+        assert!(
+            l.max_thread_load_gap_n <= 1.1 * n,
+            "{}: {} N",
+            l.controller,
+            l.max_thread_load_gap_n
+        );
         assert!(l.max_leg_error_gap_mm > 0.0 && l.max_thread_load_gap_n > 0.0);
     }
     for t in &gap.targets {
