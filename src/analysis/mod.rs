@@ -16,6 +16,7 @@ pub mod bound;
 pub mod calibrate;
 pub mod calibration;
 pub mod columns;
+pub mod coupled;
 pub mod design;
 pub mod gain_study;
 pub mod margins;
