@@ -548,7 +548,8 @@ fn the_cpu_notice_prints_once_and_the_vulkan_loader_stays_quiet() {
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let e = stderr(&o);
-    assert!(e.matches("notice:").count() <= 1, "{e}");
+    // the CPU notice at most once (the study's range notices are lines of their own)
+    assert!(e.lines().filter(|l| l.starts_with("notice:")).count() <= 1, "{e}");
     assert!(!e.contains("XDG_RUNTIME_DIR"), "{e}");
     let o = Command::new(env!("CARGO_BIN_EXE_hexrobust"))
         .args(["devices"])
