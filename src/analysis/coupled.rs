@@ -67,7 +67,7 @@ use crate::model::controller::{ControllerState, Law, Observation};
 use crate::model::friction::Friction;
 use crate::model::geometry::Joints;
 use crate::model::linalg::solve6;
-use crate::model::plant::Actuator;
+use crate::model::plant::{Actuator, DriveParams};
 use crate::model::platform_dynamics::{BodyParams, CoupledPlatform, DynamicsError, LegSpace, State};
 use crate::model::rng;
 use crate::model::sensor::{Sensor, SensorState};
@@ -473,7 +473,17 @@ pub fn simulate(
         run.velocity_cutoff_hz,
         run.dt_s,
     );
-    let init: [(f64, f64, f64, f64); 6] = std::array::from_fn(|i| run.initial_leg::<f64>(&sensor, sp, i));
+    // The reference models the plant the paper's study has: the drive's optional
+    // elements (PWM deadband, electrical lag, backlash) are the kernel's alone.
+    if inst.legs.iter().any(|l| l.drive != DriveParams::none()) {
+        return Err(CoupledError::Setup(
+            "the coupled reference has no PWM deadband, electrical lag or backlash; run it on a study without them".into(),
+        ));
+    }
+    let init: [(f64, f64, f64, f64); 6] = std::array::from_fn(|i| {
+        let (x, v, x_prev, v_est, _flank) = run.initial_leg::<f64>(&sensor, sp, inst, i);
+        (x, v, x_prev, v_est)
+    });
     let lengths: [f64; 6] = std::array::from_fn(|i| lmin + init[i].0);
     let pose = kernel::fk_fixed(&joints, &lengths, &sp.pose[0], 30, 1e-12).ok_or_else(|| {
         CoupledError::Setup("forward kinematics of the initial leg lengths did not converge".into())

@@ -3074,7 +3074,9 @@ fn check(
 /// The whole report of a Monte Carlo run into `dir` (a prepared report directory's
 /// staging path): `instances.csv`, `summary.json` (with `run`), the figures and
 /// `report.html`, the worst instance of each controller simulated again for its time
-/// series. Returns the summary.
+/// series; `coupling_gap` is the coupled reference's gap on the first sampled platforms
+/// ([`crate::analysis::coupled::platforms_gap`]; empty: the table is left out).
+/// Returns the summary.
 pub fn write_run(
     dir: &Path,
     study: &Study,
@@ -3082,12 +3084,11 @@ pub fn write_run(
     setpoints: &crate::model::trajectory::Setpoints,
     rows: &[Row],
     run: &RunInfo,
+    coupling_gap: Vec<crate::analysis::coupled::PlatformGap>,
 ) -> Result<McSummary, ReportError> {
     let mut summary = crate::analysis::montecarlo::analyse(study, mc, rows);
     summary.run = Some(run.clone());
-    // the coupled reference on the first sampled platforms; a run it cannot follow
-    // leaves the table out rather than the report
-    summary.coupling_gap = crate::analysis::coupled::platforms_gap(study, setpoints, mc).unwrap_or_default();
+    summary.coupling_gap = coupling_gap;
     write_analysed(dir, study, mc, setpoints, rows, &summary)?;
     Ok(summary)
 }

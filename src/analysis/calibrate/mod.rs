@@ -581,13 +581,21 @@ fn edited(v: &Variant, values: &[f64]) -> Result<toml::Table, String> {
 fn plant_available(plant: Plant) -> Result<(), &'static str> {
     match plant {
         Plant::Decoupled => Ok(()),
-        Plant::Coupled => Err("the coupled rigid-body closed loop is not available in this build"),
+        Plant::Coupled => Ok(()),
     }
 }
 
 /// The PI and the SMC run of `study` on `plant`: their metrics and facts.
 fn paper_runs(study: &Study, plant: Plant) -> Result<[(RunMetrics, Facts); 2], String> {
     plant_available(plant)?;
+    if plant == Plant::Coupled {
+        let runs = crate::analysis::coupled::paper_runs_coupled(study).map_err(|e| e.to_string())?;
+        let one = |r: crate::analysis::coupled::CoupledRun| {
+            let f = calibration::facts(&r.trace);
+            (r.metrics, f)
+        };
+        return Ok([one(runs.pi), one(runs.smc)]);
+    }
     let sp = study.setpoints().map_err(|e| e.to_string())?;
     let pick = |law: Law| {
         study

@@ -137,9 +137,18 @@ fn finish(
     dir: ReportDir,
 ) -> Result<()> {
     let out = dir.out().to_path_buf();
+    // the coupled reference on the first sampled platforms; one it cannot follow
+    // leaves the table out, with a notice, rather than the report
+    let gap = match hexrobust::analysis::coupled::platforms_gap(study, sp, mc) {
+        Ok(g) => g,
+        Err(e) => {
+            eprintln!("notice: the coupled reference's gap is left out of the report: {e}");
+            Vec::new()
+        }
+    };
     let mut summary = None;
     write_whole(dir, |dir| {
-        summary = Some(report::montecarlo::write_run(dir, study, mc, sp, rows, run_info)?);
+        summary = Some(report::montecarlo::write_run(dir, study, mc, sp, rows, run_info, gap)?);
         Ok(())
     })?;
     if let Some(s) = summary {
