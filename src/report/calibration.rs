@@ -38,6 +38,22 @@ pub(crate) fn html(c: &Calibration) -> String {
         );
     }
     h.push_str("</table>\n");
+    let missed: Vec<&crate::analysis::calibration::TargetCheck> =
+        c.targets.iter().filter(|t| !t.met).collect();
+    if missed.is_empty() {
+        h.push_str("<p>The model reproduces every one of the paper's targets.</p>\n");
+    } else {
+        h.push_str(
+            "<p><b>What this model does not reproduce, and what that means for the verdicts built on it.</b> \
+             Every value is held inside its documented physical range (<code>hexrobust calibrate</code> fits them \
+             per model structure and shows which targets trade against each other); a target missed here is a fact \
+             of the paper that this physical model cannot give, not a tuning left undone:</p>\n<ul>\n",
+        );
+        for t in missed {
+            let _ = writeln!(h, "<li>{}: {}.</li>", esc(&t.target), esc(implication(&t.target)));
+        }
+        h.push_str("</ul>\n");
+    }
 
     let s = &c.sensitivities;
     let _ = writeln!(
@@ -109,6 +125,31 @@ pub(crate) fn html(c: &Calibration) -> String {
     h
 }
 
+/// What a missed target means for the figures and verdicts a report gives: which of
+/// them rest on the part of the model the target checks.
+fn implication(target: &str) -> &'static str {
+    let t = target.to_ascii_lowercase();
+    if t.contains("pi mean accumulated") {
+        "the PI's error level is the model's, not the paper's, so PI error thresholds, the PI/SMC error ratio and the PI's focus yield are on the model's scale"
+    } else if t.contains("smc mean accumulated") {
+        "the SMC's error level is the model's, not the paper's, so SMC error thresholds and its focus yield are on the model's scale"
+    } else if t.contains("mean power") {
+        "power thresholds and their failure probabilities are on the model's power scale, which scales with the full-duty power"
+    } else if t.contains("first hold") {
+        "how both controllers' integral action removes an error from rest depends on the initial condition chosen; verdicts on the start of a run rest on that choice"
+    } else if t.contains("every hold") {
+        "how a held leg settles (dry friction, the self-locking screw, the PI's integrator) differs from the paper's platform; the PI's errors in the holds, and the focus yield, which the holds dominate, are the model's"
+    } else if t.contains("larger than its lower") {
+        "the weight's asymmetry between extending and retracting is not the paper's, so which way a PI peak error falls is the model's"
+    } else if t.contains("upper error") || t.contains("lower error") {
+        "the PI's peak leg error is the model's, so PI peak-error specs and their failure probabilities are on the model's scale"
+    } else if t.contains("smc within") {
+        "the SMC's peak leg error while moving is above the paper's bound, so an SMC peak-error spec at 0.5 mm fails on the nominal model itself"
+    } else {
+        "the figures that rest on it are the model's"
+    }
+}
+
 /// The targets as plain text for the terminal: one line each.
 pub fn targets_table(c: &Calibration) -> String {
     let met = c.targets.iter().filter(|t| t.met).count();
@@ -122,6 +163,9 @@ pub fn targets_table(c: &Calibration) -> String {
             t.paper,
             t.model
         );
+        if !t.met {
+            let _ = writeln!(out, "      so: {}", implication(&t.target));
+        }
     }
     out.pop();
     out

@@ -90,6 +90,9 @@ const SCREW: &[Element] = &[
     Element::Remove("friction.screw.mean_diameter_mm"),
     Element::Remove("friction.screw.friction_angle_deg"),
     Element::Default("friction.screw.lead_mm", "2.0"),
+    // the lead angle replaces the diameter removed above (5.2 deg: a 2 mm lead on a
+    // 7 mm mean diameter), so that the screw is whole before either is fitted
+    Element::Default("friction.screw.lead_angle_deg", "5.2"),
     fit(
         "friction.screw.friction_coefficient",
         0.08,

@@ -148,7 +148,9 @@ fn finish(
     };
     let mut summary = None;
     write_whole(dir, |dir| {
-        summary = Some(report::montecarlo::write_run(dir, study, mc, sp, rows, run_info, gap)?);
+        summary = Some(report::montecarlo::write_run(
+            dir, study, mc, sp, rows, run_info, gap,
+        )?);
         Ok(())
     })?;
     if let Some(s) = summary {
