@@ -908,7 +908,7 @@ pub struct McSummary {
     /// How far the decoupled kernel is from the coupled rigid-body reference on the
     /// first sampled platforms ([`crate::analysis::coupled::platforms_gap`]); empty
     /// when not measured (a merged or swept summary).
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub coupling_gap: Vec<crate::analysis::coupled::PlatformGap>,
 }
 

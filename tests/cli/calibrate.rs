@@ -33,7 +33,7 @@ fn calibrate_writes_its_report_repeats_and_keeps_every_point_in_bounds() {
     let text = stdout(&o);
     assert!(text.contains("study as written"), "{text}");
     assert!(text.contains("base "), "{text}");
-    assert!(text.contains("not available in this build"), "{text}");
+    assert!(text.contains("coupled "), "{text}");
     for f in [
         "calibration.json",
         "report.html",
@@ -79,7 +79,8 @@ fn calibrate_writes_its_report_repeats_and_keeps_every_point_in_bounds() {
         .iter()
         .map(|s| s["structure"].as_str().unwrap())
         .collect();
-    assert!(skipped.contains(&"coupled"), "{skipped:?}");
+    // every structure it was asked for is in this build
+    assert!(skipped.is_empty(), "{skipped:?}");
     let m = &j["compatibility"]["met_together_count"];
     assert_eq!(m.as_array().unwrap().len(), 10);
     assert_eq!(

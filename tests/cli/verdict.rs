@@ -42,6 +42,12 @@ fn a_failing_gate_exits_3_after_the_whole_report_and_a_passing_one_exits_0() {
         stderr(&o)
     );
     let err = stderr(&o);
+    // after any range notices of the study's values
+    let err: String = err
+        .lines()
+        .filter(|l| !l.starts_with("range notice:"))
+        .collect::<Vec<_>>()
+        .join("\n");
     assert!(err.starts_with("gate failed (the report is written):"), "{err}");
     assert!(
         err.contains("spec \"leg error over 0.2 mm\" under SMC: 24 failures of 24")

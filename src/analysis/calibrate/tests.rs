@@ -75,8 +75,9 @@ fn unit_box_maps_linearly_or_by_decades() {
 }
 
 /// On this build the study gives efficiencies, and no key of the candidate elements:
-/// `base` fits the efficiency with the back-drive derived, the elements are skipped
-/// with their reason, and the coupled plant is not built in.
+/// `base` fits the efficiency with the back-drive derived (or the screw), restart 0
+/// starts from the study's values clamped into their ranges, and the coupled
+/// structure resolves.
 #[test]
 fn structures_resolve_against_the_study() {
     let s = short();
@@ -103,9 +104,13 @@ fn structures_resolve_against_the_study() {
         .iter()
         .position(|p| p.name == "actuator.mass_kg")
         .unwrap();
-    assert!((base[0].params[mass].to_value(base[0].start[mass]) - 5.0).abs() < 1e-9);
+    // (clamped into the documented range: the study's 5 kg lies below it)
+    let pm = &base[0].params[mass];
+    let expected = 5.0f64.clamp(pm.lo, pm.hi);
+    assert!((pm.to_value(base[0].start[mass]) - expected).abs() < 1e-9 * expected);
+    // the coupled plant is built in: the structure resolves to one variant
     let coupled = resolve(structures::structure("coupled").unwrap(), &s, &shape, &t).unwrap();
-    assert!(coupled.unwrap_err().contains("not available in this build"));
+    assert_eq!(coupled.expect("the coupled structure resolves").len(), 1);
 }
 
 /// The edited study carries the ratio and the screw's derived pair, and F_s ≥ F_c.
@@ -206,7 +211,7 @@ fn practically_the_same_violation_is_zero_inside_the_allowance_and_grows_outside
 fn a_small_fit_stays_in_bounds_and_repeats() {
     let s = short();
     let req = Request {
-        structures: Some(vec!["base".into(), "pwm".into(), "coupled".into()]),
+        structures: Some(vec!["base".into(), "pwm".into()]),
         evaluations: Some(16),
         restarts: Some(2),
         seed: Some(3),
@@ -215,7 +220,8 @@ fn a_small_fit_stays_in_bounds_and_repeats() {
     let a = calibrate(&s, &p, &|_, _| {}).unwrap();
     let b = calibrate(&s, &p, &|_, _| {}).unwrap();
     assert_eq!(a, b);
-    assert!(a.skipped.iter().any(|k| k.structure == "coupled"));
+    // both structures are in this build
+    assert!(a.skipped.is_empty(), "{:?}", a.skipped);
     let base = &a.structures[0];
     assert_eq!(base.structure, "base");
     for v in &base.parameters {
@@ -226,7 +232,9 @@ fn a_small_fit_stays_in_bounds_and_repeats() {
     assert_eq!(base.targets.len(), 10);
     assert_eq!(base.met_count, base.targets.iter().filter(|t| t.met).count());
     let c = &a.compatibility;
-    assert_eq!(c.points_count + c.infeasible_points_count, 32);
+    // every point of every structure (base and pwm) counts
+    let all: usize = a.structures.iter().map(|s| s.evaluations_count).sum();
+    assert_eq!(c.points_count + c.infeasible_points_count, all);
     for i in 0..10 {
         assert_eq!(c.met_together_count[i][i], c.met_alone_count[i]);
     }

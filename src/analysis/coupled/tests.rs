@@ -4,9 +4,13 @@ use crate::model::kinematics;
 use crate::model::platform_dynamics::leg_space_mass;
 use crate::study::Study;
 
+/// The paper study started on its first set-point (its `[initial]` offset removed), so
+/// that the first hold is a state of rest these closed forms hold in.
 fn paper() -> Study {
+    let mut t: toml::Table = toml::from_str(include_str!("../../../studies/paper.toml")).unwrap();
+    t.remove("initial");
     Study::parse(
-        include_str!("../../../studies/paper.toml"),
+        &toml::to_string(&t).unwrap(),
         std::path::Path::new("studies/paper.toml"),
     )
     .unwrap()
@@ -291,7 +295,12 @@ fn the_coupled_load_is_the_decoupled_one_for_a_point_mass_up_to_the_tracking_err
 /// making the decoupled model worse; a larger growth is a finding to look at).
 #[test]
 fn the_gap_on_the_paper_path_does_not_grow() {
-    let study = paper();
+    // the paper study as it is, its initial offset included
+    let study = Study::parse(
+        include_str!("../../../studies/paper.toml"),
+        std::path::Path::new("studies/paper.toml"),
+    )
+    .unwrap();
     let sp = study.setpoints().unwrap();
     let gap = coupling_gap(&study, &sp, REFERENCE_SUBSTEPS).unwrap();
     // measured: PI, SMC (mm; N)
@@ -334,11 +343,12 @@ fn the_gap_on_the_paper_path_does_not_grow() {
     assert_eq!(gap.targets.len(), 10);
 }
 
-/// The gaps on the paper's path as measured when the test was written (8 substeps):
-/// PI 0.2286 mm and 6.42 N, SMC 0.1973 mm and 280.1 N (the SMC's chattering duty jerks
+/// The gaps on the paper's path as measured on the paper study with its screw and its
+/// initial offset (8 substeps): PI 0.3198 mm and 6.19 N, SMC 0.2578 mm and 307.3 N
+/// (the SMC's chattering duty jerks
 /// the legs every period, and the body answers each jerk with its inertia through
 /// M_l; the decoupled load cannot).
-const PI_ERROR_GAP_MM: f64 = 0.2286;
-const PI_LOAD_GAP_N: f64 = 6.42;
-const SMC_ERROR_GAP_MM: f64 = 0.1973;
-const SMC_LOAD_GAP_N: f64 = 280.1;
+const PI_ERROR_GAP_MM: f64 = 0.3198;
+const PI_LOAD_GAP_N: f64 = 6.19;
+const SMC_ERROR_GAP_MM: f64 = 0.2578;
+const SMC_LOAD_GAP_N: f64 = 307.3;

@@ -1023,10 +1023,12 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(n) = &s.claims_note {
                 warn!("notice: {n}");
             }
+            // the range notices once the study and its path are known to be valid, so
+            // that a refusal's first line is its error
+            let sp = s.setpoints()?;
             for n in &s.notices {
                 warn!("range notice: {n}");
             }
-            let sp = s.setpoints()?;
             say!(
                 "{}: valid; trajectory of {:.2} s ({} control steps) stays inside the stroke",
                 study.display(),
