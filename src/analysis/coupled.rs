@@ -427,17 +427,6 @@ pub struct CoupledRun {
     pub trace: Trace,
 }
 
-fn pose_report(p: &[f64; 6]) -> [f64; 6] {
-    [
-        p[0] * 1e3,
-        p[1] * 1e3,
-        p[2] * 1e3,
-        p[3].to_degrees(),
-        p[4].to_degrees(),
-        p[5].to_degrees(),
-    ]
-}
-
 /// The payload the study describes as the coupled plant's body: a point mass of the
 /// instance's payload at the study's centre of mass (the study gives no inertia tensor;
 /// the decoupled load assumes the same body, so the two differ only by the tracking
@@ -615,8 +604,8 @@ pub fn simulate(
                 s_mm_s: s_var.map(mm),
                 abs_error_sum_mm: (0..6).map(|i| mm((x[i] - sp.x_d[k][i]).abs())).sum(),
                 total_power_w: total,
-                pose_d: pose_report(&sp.pose[k]),
-                pose: frame.then(|| pose_report(&state.pose)),
+                pose_d: kernel::pose_report(&sp.pose[k]),
+                pose: frame.then(|| kernel::pose_report(&state.pose)),
             });
         }
         // 5: the plant over the period, the duty held

@@ -201,7 +201,8 @@ pub enum Record {
     Every,
 }
 
-fn pose_report(p: &[f64; 6]) -> [f64; 6] {
+/// A pose in SI (m, rad) in the trace's report units (mm, degrees).
+pub fn pose_report(p: &[f64; 6]) -> [f64; 6] {
     [
         p[0] * 1e3,
         p[1] * 1e3,
