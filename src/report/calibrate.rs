@@ -424,7 +424,7 @@ fn page(study: &Study, r: &CalibrationResult, figs: &[McFigure], pngs: &[Vec<u8>
     let mut h = format!(
         "<h1>{}: calibration per model structure</h1>\
          <p>Each structure's free parameters fitted to the paper's ten targets by Nelder–Mead in the box of their physical ranges \
-         ({} evaluations per restart, {} restarts: the first from the study's values, the others from quasi-random points of seed {}). \
+         ({} evaluations per restart, {} restarts: base's first from the study's values, every other structure's first from base's best point, each later restart round the best point so far, offset by the quasi-random points of seed {}). \
          The objective sums each numeric target's squared relative miss and each qualitative fact's squared normalised violation (0 where it holds). \
          The study as written meets {} of 10 (objective {}). Source: <code>{}</code>.</p>\n",
         esc(&study.name),

@@ -17,10 +17,16 @@
 //!   finite value.
 //! - **The optimiser**: [`optimise::minimise`] (Nelder–Mead) in the unit box, each
 //!   parameter mapped linearly, or logarithmically where its range spans more than a
-//!   decade; restart 0 starts from the study's own values (clamped into the box), the
-//!   others from the seeded quasi-random points of [`optimise::start`]. Restarts run
-//!   in parallel and are collected in order, so the result is the same on every run
-//!   and thread count.
+//!   decade. Each restart is a fresh Nelder–Mead run: restart 0 from the study's own
+//!   values (clamped into the box), each later one from the best point so far moved
+//!   by a seeded quasi-random offset of [`optimise::start`] ([`RESTART_SPREAD`] wide),
+//!   so the restarts search round the best point and none loses it.
+//! - **Nesting**: `base` is fitted first; every other structure's restart 0 starts
+//!   from base's best point, its own parameters at the study's values or else as
+//!   near to absent as their ranges allow. A structure that adds an element is so
+//!   tested against the best the present model does, not against the study as
+//!   written. The variants of a stage run in parallel and are collected in order, so
+//!   the result is the same on every run and thread count.
 //! - **The structures** ([`structures::STRUCTURES`]): a structure the study does not
 //!   accept (a key this build does not know, a plant not built in) is skipped with
 //!   the reason.
@@ -52,6 +58,10 @@ pub const DEFAULT_RESTARTS: u64 = 3;
 /// The most `--evaluations` and `--restarts` take.
 pub const MAX_EVALUATIONS: u64 = 1_000_000;
 pub const MAX_RESTARTS: u64 = 10_000;
+
+/// The width (in the unit box, per coordinate) of the offsets round the best point
+/// from which restarts after the first start.
+pub const RESTART_SPREAD: f64 = 0.2;
 
 /// A value counts as sitting on a bound within this fraction of the range.
 const ON_BOUND: f64 = 1e-3;
@@ -790,7 +800,8 @@ pub struct TargetAt {
 /// How one restart went.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RestartRun {
-    /// `study` (restart 0, from the study's values) or `quasi-random k`.
+    /// Where the restart started: the study's values or base's best point (restart 0),
+    /// or round the best point so far.
     pub start: String,
     pub start_objective: f64,
     pub objective: f64,
@@ -1100,60 +1111,46 @@ pub fn calibrate(
     };
     let as_written = problem.evaluate_study(study, Plant::Decoupled);
     let total = variants.len() as u64 * plan.restarts * plan.evaluations;
-    let done = &problem.evaluations;
-    // every restart of every variant, in parallel; collected in order
-    let jobs: Vec<(usize, u64)> = (0..variants.len())
-        .flat_map(|v| (0..plan.restarts).map(move |r| (v, r)))
-        .collect();
-    let runs: Vec<(RestartRun, Vec<f64>, Vec<Point>)> = jobs
+    // base first; every other structure then starts from base's best point
+    let (first, then): (Vec<usize>, Vec<usize>) =
+        (0..variants.len()).partition(|&i| variants[i].structure == "base");
+    let mut runs: Vec<Option<VariantRuns>> = (0..variants.len()).map(|_| None).collect();
+    for (i, r) in first
         .par_iter()
-        .map(|&(vi, r)| {
-            let v = &variants[vi];
-            let n = v.params.len();
-            let start = if r == 0 {
-                v.start.clone()
-            } else {
-                optimise::start(r - 1, n, plan.seed)
-            };
-            let mut records = Vec::new();
-            let mut f = |u: &[f64]| {
-                let values: Vec<f64> = v.params.iter().zip(u).map(|(p, &x)| p.to_value(x)).collect();
-                let e = problem.evaluate(v, &values);
-                let mask = e.scored.as_ref().map_or(0, |s| mask_of(&s.met));
-                records.push(Point {
-                    variant: vi,
-                    values,
-                    objective: e.objective,
-                    feasible: e.scored.is_ok(),
-                    mask,
-                });
-                progress(done.load(Ordering::Relaxed), total);
-                e.objective
-            };
-            let m = optimise::minimise(
-                &mut f,
-                &start,
-                NelderMead {
-                    max_evaluations: plan.evaluations as usize,
-                    ..NelderMead::default()
-                },
-            );
-            let start_objective = records.first().map_or(f64::NAN, |r| r.objective);
-            (
-                RestartRun {
-                    start: if r == 0 {
-                        "the study's values".into()
-                    } else {
-                        format!("quasi-random point {}", r - 1)
-                    },
-                    start_objective,
-                    objective: m.f,
-                    evaluations_count: m.evaluations,
-                    converged: m.converged,
-                },
-                m.x,
-                records,
-            )
+        .map(|&vi| (vi, fit_variant(&problem, &variants[vi], vi, None, plan, total, progress)))
+        .collect::<Vec<_>>()
+    {
+        runs[i] = Some(r);
+    }
+    let base_best: Option<(Vec<(String, f64)>, String)> = first.first().map(|&bi| {
+        let r = runs[bi].as_ref().expect("fitted above");
+        let v = &variants[bi];
+        (
+            v.params
+                .iter()
+                .zip(&r.best)
+                .map(|(p, &u)| (p.name.clone(), p.to_value(u)))
+                .collect(),
+            v.label.clone(),
+        )
+    });
+    for (i, r) in then
+        .par_iter()
+        .map(|&vi| {
+            let nested = base_best.as_ref().map(|(values, label)| {
+                (nested_start(&variants[vi], values), format!("the best point of {label}"))
+            });
+            (vi, fit_variant(&problem, &variants[vi], vi, nested, plan, total, progress))
+        })
+        .collect::<Vec<_>>()
+    {
+        runs[i] = Some(r);
+    }
+    let runs: Vec<(RestartRun, Vec<f64>, Vec<Point>)> = runs
+        .into_iter()
+        .flat_map(|r| {
+            let r = r.expect("every variant is fitted");
+            r.restarts
         })
         .collect();
     // the best of each variant's restarts (the first on ties)
@@ -1212,6 +1209,109 @@ pub fn calibrate(
         sensitivity,
         evaluations_count: problem.evaluations.load(Ordering::Relaxed),
     })
+}
+
+/// The restarts of one variant: (its run, its best point in the unit box, every point
+/// evaluated), and the best point over all of them.
+struct VariantRuns {
+    restarts: Vec<(RestartRun, Vec<f64>, Vec<Point>)>,
+    best: Vec<f64>,
+}
+
+/// The start of a structure nested on base: base's best value of every parameter the
+/// two share; each parameter base does not fit starts at the study's value when the
+/// study gives one, else at the in-range value nearest zero (the element absent, or as
+/// near to absent as its range allows), so that the first point evaluated is base's
+/// best wherever the structure can express it.
+fn nested_start(v: &Variant, base: &[(String, f64)]) -> Vec<f64> {
+    v.params
+        .iter()
+        .zip(&v.start)
+        .map(|(p, &own)| match base.iter().find(|(n, _)| *n == p.name) {
+            Some((_, x)) => p.to_unit(*x),
+            None if has_start(&v.base, p) => own,
+            None => p.to_unit(0.0f64.clamp(p.lo, p.hi)),
+        })
+        .collect()
+}
+
+/// Nelder–Mead restarted `plan.restarts` times on one variant. Restart 0 starts from
+/// `nested` (a start and what it is) or else the study's values; restart `r ≥ 1` from
+/// the best point so far moved by the seeded quasi-random offset
+/// `RESTART_SPREAD × (q − ½)` per coordinate (clamped into the box), with a fresh
+/// simplex: a restart escapes the collapse of the previous simplex and searches
+/// round the best point, never starting worse than a point already tried.
+fn fit_variant(
+    problem: &Problem,
+    v: &Variant,
+    vi: usize,
+    nested: Option<(Vec<f64>, String)>,
+    plan: &Plan,
+    total: u64,
+    progress: ProgressFn,
+) -> VariantRuns {
+    let n = v.params.len();
+    let (first, first_what) = nested.unwrap_or_else(|| (v.start.clone(), "the study's values".into()));
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    let mut restarts = Vec::new();
+    for r in 0..plan.restarts {
+        let start = match (&best, r) {
+            (Some((_, b)), r) if r > 0 => {
+                let q = optimise::start(r - 1, n, plan.seed);
+                b.iter()
+                    .zip(q)
+                    .map(|(x, q)| (x + RESTART_SPREAD * (q - 0.5)).clamp(0.0, 1.0))
+                    .collect()
+            }
+            _ => first.clone(),
+        };
+        let mut records = Vec::new();
+        let mut f = |u: &[f64]| {
+            let values: Vec<f64> = v.params.iter().zip(u).map(|(p, &x)| p.to_value(x)).collect();
+            let e = problem.evaluate(v, &values);
+            let mask = e.scored.as_ref().map_or(0, |s| mask_of(&s.met));
+            records.push(Point {
+                variant: vi,
+                values,
+                objective: e.objective,
+                feasible: e.scored.is_ok(),
+                mask,
+            });
+            progress(problem.evaluations.load(Ordering::Relaxed), total);
+            e.objective
+        };
+        let m = optimise::minimise(
+            &mut f,
+            &start,
+            NelderMead {
+                max_evaluations: plan.evaluations as usize,
+                ..NelderMead::default()
+            },
+        );
+        let start_objective = records.first().map_or(f64::NAN, |p| p.objective);
+        if best.as_ref().is_none_or(|(f, _)| m.f < *f) {
+            best = Some((m.f, m.x.clone()));
+        }
+        restarts.push((
+            RestartRun {
+                start: if r == 0 {
+                    first_what.clone()
+                } else {
+                    format!("round the best point so far (offset {})", r - 1)
+                },
+                start_objective,
+                objective: m.f,
+                evaluations_count: m.evaluations,
+                converged: m.converged,
+            },
+            m.x,
+            records,
+        ));
+    }
+    VariantRuns {
+        restarts,
+        best: best.map_or_else(|| first.clone(), |b| b.1),
+    }
 }
 
 fn fit_of(

@@ -214,11 +214,12 @@ enum Command {
         /// `calibration.evaluations`, else 120].
         #[arg(long, value_name = "N", allow_negative_numbers = true, value_parser = parse_whole)]
         evaluations: Option<u64>,
-        /// Restarts per structure: the first from the study's values, the others from
-        /// quasi-random points [default: `calibration.restarts`, else 3].
+        /// Restarts per structure: base's first from the study's values, every other
+        /// structure's first from base's best point, each later one round the best
+        /// point so far [default: `calibration.restarts`, else 3].
         #[arg(long, value_name = "R", allow_negative_numbers = true, value_parser = parse_whole)]
         restarts: Option<u64>,
-        /// The seed of the quasi-random starts [default: `calibration.seed`, else the
+        /// The seed of the restarts' quasi-random offsets [default: `calibration.seed`, else the
         /// study's simulation seed].
         #[arg(long, allow_negative_numbers = true, value_parser = parse_seed)]
         seed: Option<u32>,
