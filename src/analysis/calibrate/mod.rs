@@ -1122,23 +1122,16 @@ pub fn calibrate(
     {
         runs[i] = Some(r);
     }
-    let base_best: Option<(Vec<(String, f64)>, String)> = first.first().map(|&bi| {
+    let base_best: Option<(Vec<(&Bounded, f64)>, String)> = first.first().map(|&bi| {
         let r = runs[bi].as_ref().expect("fitted above");
         let v = &variants[bi];
-        (
-            v.params
-                .iter()
-                .zip(&r.best)
-                .map(|(p, &u)| (p.name.clone(), p.to_value(u)))
-                .collect(),
-            v.label.clone(),
-        )
+        (v.params.iter().zip(r.best.iter().copied()).collect(), v.label.clone())
     });
     for (i, r) in then
         .par_iter()
         .map(|&vi| {
             let nested = base_best.as_ref().map(|(values, label)| {
-                (nested_start(&variants[vi], values), format!("the best point of {label}"))
+                (nested_start(&variants[vi], values, &table), format!("the best point of {label}"))
             });
             (vi, fit_variant(&problem, &variants[vi], vi, nested, plan, total, progress))
         })
@@ -1223,13 +1216,18 @@ struct VariantRuns {
 /// study gives one, else at the in-range value nearest zero (the element absent, or as
 /// near to absent as its range allows), so that the first point evaluated is base's
 /// best wherever the structure can express it.
-fn nested_start(v: &Variant, base: &[(String, f64)]) -> Vec<f64> {
+fn nested_start(v: &Variant, base: &[(&Bounded, f64)], study: &toml::Table) -> Vec<f64> {
     v.params
         .iter()
         .zip(&v.start)
-        .map(|(p, &own)| match base.iter().find(|(n, _)| *n == p.name) {
-            Some((_, x)) => p.to_unit(*x),
-            None if has_start(&v.base, p) => own,
+        .map(|(p, &own)| match base.iter().find(|(q, _)| q.name == p.name) {
+            // the same coordinate where the box is the same, so that the point is
+            // base's to the last bit
+            Some((q, u)) if q.lo == p.lo && q.hi == p.hi && q.log == p.log => *u,
+            Some((q, u)) => p.to_unit(q.to_value(*u)),
+            // the study as written, not the variant's table (which holds a value for
+            // every fitted key so that it validates)
+            None if has_start(study, p) => own,
             None => p.to_unit(0.0f64.clamp(p.lo, p.hi)),
         })
         .collect()

@@ -229,6 +229,17 @@ fn a_small_fit_stays_in_bounds_and_repeats() {
     }
     assert!(base.objective <= base.restarts[0].start_objective);
     assert_eq!(base.evaluations_count, 32);
+    // the later restart starts round the best point, never from the study again
+    assert!(base.restarts[1].start.starts_with("round the best point"));
+    // pwm is nested on base: its first point is base's best with no deadband, so it
+    // starts where base ended and ends no worse
+    let pwm = &a.structures[1];
+    assert_eq!(pwm.restarts[0].start, "the best point of base");
+    assert_eq!(pwm.restarts[0].start_objective, base.objective);
+    assert!(pwm.objective <= base.objective);
+    for (q, b) in pwm.parameters.iter().zip(&base.parameters) {
+        assert_eq!(q.parameter, b.parameter, "base's parameters come first");
+    }
     assert_eq!(base.targets.len(), 10);
     assert_eq!(base.met_count, base.targets.iter().filter(|t| t.met).count());
     let c = &a.compatibility;
