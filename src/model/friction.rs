@@ -96,7 +96,7 @@
 //! # Stick–slip at a fixed step
 //!
 //! The stick state is `v == 0` exactly; there is no other state
-//! ([`crate::model::plant::LegState`] is unchanged). Each RK4 substep of length `h` is
+//! ([`LegState`](crate::model::plant::LegState) is unchanged). Each RK4 substep of length `h` is
 //! split at the events inside it, in two phases with bounded work:
 //!
 //! 1. **Sliding** (`v ≠ 0`, direction `σ`): one RK4 step with the friction's sign held at
@@ -154,7 +154,7 @@
 //! when it happens the error is that of one RK4 step across a corner, or a slip shorter
 //! than one substep that is missed.
 
-use crate::model::plant::Actuator;
+use crate::model::actuator::Actuator;
 use crate::model::real::Real;
 
 /// Illinois iterations that locate a breakaway or a reversal of the thread load inside

@@ -9,11 +9,12 @@
 //!   [`trajectory`] (the inspection path and each leg's set-points and load),
 //!   [`platform_dynamics`] (a coupled rigid-body reference plant, f64 on the CPU, that
 //!   measures how far the decoupled legs are from it; no kernel uses it);
-//! - one leg: [`plant`] (the actuator), [`friction`] (its friction and the lead
+//! - one leg: [`actuator`] (its parameters), [`plant`] (its integrator and drive), [`friction`] (its friction and the lead
 //!   screw's back-drive, and stick–slip), [`sensor`] (quantisation, noise, velocity
 //!   filter), [`controller`] (PI and SMC);
 //! - files: [`csv_text`] (a CSV's byte-order mark and invisible header characters).
 
+pub mod actuator;
 pub mod controller;
 pub mod csv_text;
 pub mod friction;

@@ -26,21 +26,9 @@
 //! substeps, each split at the stops, breakaways and load reversals inside it. With
 //! [`Friction::none`] it is [`advance`], bit for bit.
 
+pub use crate::model::actuator::Actuator;
 use crate::model::friction::{self, Friction};
 use crate::model::real::Real;
-
-/// Actuator parameters in SI units.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Actuator<T> {
-    /// Moving mass m (kg).
-    pub m: T,
-    /// Viscous friction b (N·s/m).
-    pub b: T,
-    /// Stiffness k about full retraction (N/m).
-    pub k: T,
-    /// Force at full duty F_max (N).
-    pub f_max: T,
-}
 
 /// The drive between the controller's duty and the motor's force, and the lost
 /// motion between screw and nut: three optional plant elements, each absent (0) by
@@ -385,18 +373,6 @@ pub fn advance_with_friction<T: Real>(
     st.x = x;
     st.v = v;
     contacts
-}
-
-impl<T: Real> Actuator<T> {
-    /// The same actuator at another precision.
-    pub fn cast<U: Real>(&self) -> Actuator<U> {
-        Actuator {
-            m: U::c(self.m.f64()),
-            b: U::c(self.b.f64()),
-            k: U::c(self.k.f64()),
-            f_max: U::c(self.f_max.f64()),
-        }
-    }
 }
 
 #[cfg(test)]

@@ -5,8 +5,8 @@
 //! read from the result. [`write`] fills a staged report directory; [`table`] is the
 //! terminal's summary.
 
-use super::montecarlo::{figure_html, render, sig, Axis, Cell, Chart, Interval, Mark, McFigure, Scale};
-use super::page::esc;
+use super::chart::{figure_html, render, sig, Axis, Cell, Chart, Interval, Mark, McFigure, Scale};
+use super::html::esc;
 use super::writer::Plan;
 use super::{io_error, ReportError, Staging, FIGURES_DIR, REPORT_HTML};
 use crate::analysis::calibrate::{CalibrationResult, SensitivityMatrix, StructureFit, TARGETS};
@@ -525,7 +525,7 @@ fn page(study: &Study, r: &CalibrationResult, figs: &[McFigure], pngs: &[Vec<u8>
         h,
         "<p class=\"note\">Every number is in <code>{CALIBRATION_JSON}</code>; the tables in <code>{STRUCTURES_CSV}</code>, <code>{PARAMETERS_CSV}</code>, <code>{TARGETS_CSV}</code>, <code>{PAIRS_CSV}</code> and <code>{SENSITIVITY_CSV}</code>.</p>"
     );
-    super::page::document(&format!("{} — calibration", study.name), &h)
+    super::html::document(&format!("{} — calibration", study.name), &h)
 }
 
 /// Writes the report of `result` into the staged directory `dir`.

@@ -4,7 +4,7 @@
 //! assume, moves by ±5 %; and which readings of the units of the paper's gains
 //! reproduce its facts.
 
-use super::page::esc;
+use super::html::esc;
 use crate::analysis::calibration::Calibration;
 use std::fmt::Write as _;
 

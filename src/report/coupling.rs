@@ -7,9 +7,9 @@
 //!
 //! Figure, by file name: `coupling_gap`.
 
+use super::chart::{figure_html, line, sig, Axis, Chart, McFigure};
 use super::figures::{controller_color, padded};
-use super::montecarlo::{figure_html, line, sig, Axis, Chart, McFigure};
-use super::page::esc;
+use super::html::esc;
 use crate::analysis::coupled::{CouplingGap, PlatformGap};
 use crate::study::Study;
 use std::fmt::Write as _;

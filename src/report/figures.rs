@@ -17,11 +17,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
-/// DejaVu Sans (see FONT-LICENSE.txt).
-pub(crate) static FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
-pub(crate) const FONT_FAMILY: &str = "sans-serif";
+pub(crate) use super::raster::{ensure_font, FONT_FAMILY};
 
 /// Most points drawn per series.
 pub(crate) const MAX_POINTS: usize = 2000;
@@ -652,21 +649,6 @@ pub(crate) fn build(study: &Study, results: &[ControllerResult]) -> Vec<Figure> 
     });
     figs.push(power_figure(study, results));
     figs
-}
-
-/// Registers the embedded font once.
-pub(crate) fn ensure_font() -> Result<(), ReportError> {
-    static REGISTERED: OnceLock<bool> = OnceLock::new();
-    let ok = *REGISTERED
-        .get_or_init(|| plotters::style::register_font(FONT_FAMILY, FontStyle::Normal, FONT).is_ok());
-    if ok {
-        Ok(())
-    } else {
-        Err(ReportError::Plot {
-            figure: "(font)".into(),
-            message: "the embedded DejaVu Sans font cannot be read".into(),
-        })
-    }
 }
 
 /// Decimals for tick labels over `lo..hi` (about eight ticks).

@@ -20,12 +20,13 @@
 //!   `gm_tolerance_ranges` (failure probability along each axis, with the tolerance
 //!   range's edges and their confidence intervals).
 
-use super::figures::{ensure_font, extent, GREY};
-use super::montecarlo::{
-    colour_scale, figure_html, histogram, hline, interval, line, log_range, render, shared_bins, sig, Axis,
-    Cell, Chart, Interval, Mark, McFigure,
+use super::chart::{
+    colour_scale, figure_html, hline, interval, line, log_range, render, sig, Axis, Cell, Chart, Interval,
+    Mark, McFigure,
 };
-use super::page::esc;
+use super::figures::{ensure_font, extent, GREY};
+use super::html::esc;
+use super::montecarlo::{histogram, shared_bins};
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
 use crate::analysis::columns::{count, flag, opt as onum, real as num};
 use crate::analysis::gain_study::{
@@ -1716,7 +1717,7 @@ fn page(
     );
     h.push_str("<h2 id=\"implementation\">Implementation notes</h2>");
     h.push_str(&meta);
-    super::page::document(&format!("{} — {title}", study.name), &h)
+    super::html::document(&format!("{} — {title}", study.name), &h)
 }
 
 // ---------------------------------------------------------------------------------------

@@ -7,9 +7,9 @@
 //! ∠L in degrees against frequency in Hz, log x) and `margins_nyquist_<name>` (L in
 //! the complex plane near −1), one of each per controller.
 
+use super::chart::{figure_html, line, sig, Axis, Chart, Mark, McFigure};
 use super::figures::{controller_color, extent, padded, GREY};
-use super::montecarlo::{figure_html, line, sig, Axis, Chart, Mark, McFigure};
-use super::page::esc;
+use super::html::esc;
 use crate::analysis::margins::{
     frequency_response, LegLoop, Linearisation, LoopAnalysis, MarginDistribution, MarginQuantiles, Margins,
     NominalMargins, C64,
@@ -419,7 +419,7 @@ fn bode_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
     let color = controller_color(k);
     let mut mag_marks = vec![
         line(format!("|L| of {}", c.label()), color, mag.clone()),
-        super::montecarlo::hline("0 dB", GREY, 0.0, x),
+        super::chart::hline("0 dB", GREY, 0.0, x),
     ];
     let mut phase_marks = vec![line(format!("∠L of {}", c.label()), color, phase.clone())];
     // −180° and its multiples the curve reaches
@@ -427,7 +427,7 @@ fn bode_figure(study: &Study, k: usize, nm: &NominalMargins) -> McFigure {
     let mut first = true;
     let mut level = -180.0 + 360.0 * ((p_hi + 180.0) / 360.0).floor();
     while level >= p_lo - 1e-9 {
-        phase_marks.push(super::montecarlo::hline(
+        phase_marks.push(super::chart::hline(
             if first { "−180° (mod 360°)" } else { "" },
             GREY,
             level,

@@ -27,9 +27,11 @@
 
 pub mod calibrate;
 pub mod calibration;
+pub(crate) mod chart;
 pub mod coupling;
 mod figures;
 pub mod gain_study;
+pub(crate) mod html;
 pub mod margins;
 mod model;
 pub mod montecarlo;
@@ -302,12 +304,12 @@ fn write_all(
     let margin_figs = margins::figures(study, &margins);
     let mut margin_pngs = Vec::with_capacity(margin_figs.len());
     for fig in &margin_figs {
-        margin_pngs.push(montecarlo::render(fig, staging)?);
+        margin_pngs.push(chart::render(fig, staging)?);
     }
     let mut margins_html = margins::html(study, &margins, &[], &margin_figs, &margin_pngs, ("M", 1));
     if let Some(gap) = coupling {
         let fig = coupling::figure(study, gap);
-        let png = montecarlo::render(&fig, staging)?;
+        let png = chart::render(&fig, staging)?;
         margins_html.push_str(&coupling::html(study, gap, &fig, &png, "C1"));
     }
     let summary = summary::summary_json_coupled(study, results, engine, calibration, coupling);
@@ -324,8 +326,8 @@ pub(crate) fn write_single_figure_report<T: serde::Serialize>(
     dir: &std::path::Path,
     study: &Study,
     summary: &T,
-    fig: montecarlo::McFigure,
-    page: impl FnOnce(&montecarlo::McFigure, &[u8]) -> String,
+    fig: chart::McFigure,
+    page: impl FnOnce(&chart::McFigure, &[u8]) -> String,
 ) -> Result<(), ReportError> {
     figures::ensure_font()?;
     let mut staging = Staging {
@@ -339,7 +341,7 @@ pub(crate) fn write_single_figure_report<T: serde::Serialize>(
     staging.write(std::path::Path::new(SUMMARY_JSON), json.as_bytes())?;
     let fig_dir = dir.join(FIGURES_DIR);
     std::fs::create_dir_all(&fig_dir).map_err(io_error(&fig_dir))?;
-    let png = montecarlo::render(&fig, &mut staging)?;
+    let png = chart::render(&fig, &mut staging)?;
     staging.write(std::path::Path::new(REPORT_HTML), page(&fig, &png).as_bytes())
 }
 

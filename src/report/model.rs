@@ -7,7 +7,7 @@
 //! docs/guide.md's "The model" and "How the parameters were chosen"; every number is read
 //! from the study or from the results.
 
-use super::page::{esc, value_text, CALIBRATION_BADGE};
+use super::html::{esc, value_text, CALIBRATION_BADGE};
 use super::summary::fmt_num;
 use super::{find, ControllerResult};
 use crate::model::controller::Text;
@@ -182,7 +182,7 @@ pub(crate) fn model_html(study: &Study, results: &[ControllerResult]) -> String 
         "<p class=\"note\">What the simulation computes, with this study's values.{marked}</p>"
     );
     let cal = |field: &str| {
-        if super::page::is_calibrated(study, field) {
+        if super::html::is_calibrated(study, field) {
             CAL_MARK.to_string()
         } else {
             String::new()

@@ -9,9 +9,9 @@
 //! and rough interval against the spec's `max_probability`), then the levels as a
 //! table and a figure, the plain Monte Carlo comparison, and the implementation notes.
 
+use super::chart::{figure_html, hline, log_range, sig, Axis, Chart, Mark, McFigure};
 use super::figures::GREY;
-use super::montecarlo::{figure_html, hline, log_range, sig, Axis, Chart, Mark, McFigure};
-use super::page::esc;
+use super::html::esc;
 use super::worst_case::SpecInfo;
 use super::{ReportDir, ReportError, SUMMARY_JSON};
 use crate::analysis::montecarlo::RunInfo;
@@ -460,7 +460,7 @@ fn page(study: &Study, s: &RareSummary, fig: &McFigure, png: &[u8]) -> String {
         h,
         "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code> (each estimate's levels as <code>results[].subset.levels</code>).</p>"
     );
-    super::page::document(&format!("{} — rare failures", study.name), &h)
+    super::html::document(&format!("{} — rare failures", study.name), &h)
 }
 
 /// The terminal's lines: per controller, the estimate, its levels and plain sampling.

@@ -24,16 +24,35 @@ use plotters::style::text_anchor::{HPos, VPos};
 use plotters_backend::{BackendColor, BackendCoord, BackendStyle, BackendTextStyle, DrawingErrorKind};
 use std::sync::OnceLock;
 
+/// DejaVu Sans (see FONT-LICENSE.txt), the one font of every figure, PNG and SVG.
+pub(crate) static FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
+/// The family name plotters knows [`FONT`] by.
+pub(crate) const FONT_FAMILY: &str = "sans-serif";
+
+/// Registers the embedded font once.
+pub(crate) fn ensure_font() -> Result<(), super::ReportError> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font(FONT_FAMILY, plotters::style::FontStyle::Normal, FONT).is_ok()
+    });
+    if ok {
+        Ok(())
+    } else {
+        Err(super::ReportError::Plot {
+            figure: "(font)".into(),
+            message: "the embedded DejaVu Sans font cannot be read".into(),
+        })
+    }
+}
+
 /// Bitmap pixels per layout pixel, each way.
 pub(crate) const PNG_SCALE: u32 = 2;
 const S: i32 = PNG_SCALE as i32;
 
 /// The embedded DejaVu Sans, parsed once.
 fn font() -> &'static FontRef<'static> {
-    static FONT: OnceLock<FontRef<'static>> = OnceLock::new();
-    FONT.get_or_init(|| {
-        FontRef::try_from_slice(super::figures::FONT).expect("the embedded DejaVu Sans is a valid font")
-    })
+    static PARSED: OnceLock<FontRef<'static>> = OnceLock::new();
+    PARSED.get_or_init(|| FontRef::try_from_slice(FONT).expect("the embedded DejaVu Sans is a valid font"))
 }
 
 /// `(x, y, coverage)` of every pixel of `text` set at `px` pixels, in a frame whose
@@ -314,7 +333,7 @@ mod tests {
     }
 
     fn ensure() {
-        super::super::figures::ensure_font().unwrap();
+        super::ensure_font().unwrap();
     }
 
     /// The advance is the sum of the glyphs' advances and kerning, as plotters lays
@@ -324,7 +343,7 @@ mod tests {
         ensure();
         for text in ["time t (s)", "10", "leg error e = l − l_d (mm)"] {
             let (_, adv) = rasterise(text, 14.0);
-            let style = (super::super::figures::FONT_FAMILY, 14).into_font();
+            let style = (super::FONT_FAMILY, 14).into_font();
             let (w, _) = style.box_size(text).unwrap();
             assert_eq!(adv as u32, w, "{text}");
         }

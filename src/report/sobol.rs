@@ -6,9 +6,9 @@
 //! with the tables, every number read from the summary. [`run_and_write`] runs a
 //! design and writes its report whole.
 
+use super::chart::{figure_html, render, sig, Axis, Chart, Interval, Mark, McFigure, Scale};
 use super::figures::ensure_font;
-use super::montecarlo::{figure_html, render, sig, Axis, Chart, Interval, Mark, McFigure, Scale};
-use super::page::esc;
+use super::html::esc;
 use super::{io_error, ReportDir, ReportError, Staging, FIGURES_DIR, REPORT_HTML, SUMMARY_JSON};
 use crate::analysis::sobol::{
     self, Bootstrap, Design, Estimate, OutputIndices, SensitivitySummary, NOISE_FACTOR,
@@ -287,7 +287,7 @@ fn page(study: &Study, s: &SensitivitySummary, figs: &[McFigure], pngs: &[Vec<u8
         h,
         "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code>; the design and every output in <code>{DESIGN_CSV}</code> (the layout <code>hexrobust sensitivity --design FILE</code> reads).</p>"
     );
-    super::page::document(&format!("{} — sensitivity", study.name), &h)
+    super::html::document(&format!("{} — sensitivity", study.name), &h)
 }
 
 /// Writes the report of an evaluated design into `dir`: `summary.json`,

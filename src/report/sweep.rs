@@ -5,9 +5,9 @@
 //! every swept field (`figures/sweep_*`) and `report.html`: the table linking each
 //! point's report, and the figures.
 
+use super::chart::{figure_html, hline, line, log_range, render, sig, Axis, Chart, Mark, McFigure};
 use super::figures::{controller_color, extent, padded, GREY};
-use super::montecarlo::{figure_html, hline, line, log_range, render, sig, Axis, Chart, Mark, McFigure};
-use super::page::{document, esc};
+use super::html::{document, esc};
 use super::{io_error, ReportError, Staging, FIGURES_DIR};
 use crate::analysis::columns;
 use crate::analysis::sweep::{self, PointRun, SweepPoint, SweepSummary};
@@ -159,7 +159,7 @@ fn gain_unit(field: &str) -> &'static str {
         "integrator_deadband_mm" => "mm",
         "integral_leak_per_s" => "1/s",
         "output_deadband" => "fraction of full duty",
-        other => super::montecarlo::unit(other),
+        other => super::chart::unit(other),
     }
 }
 

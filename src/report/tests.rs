@@ -2,7 +2,7 @@
 //! comparison table, and that a failed report leaves nothing behind.
 
 use super::figures::{self, decimate, MAX_POINTS, NAMES};
-use super::page::base64;
+use super::html::base64;
 use super::*;
 use crate::kernel::metrics::RunMetrics;
 use crate::kernel::{self, Record};
@@ -817,11 +817,11 @@ fn a_document_has_a_table_of_contents_and_wrapped_tables() {
     let body = "<h1>T</h1>\n<section id=\"verdict\"><h2>Verdict</h2></section>\
                 <h2 id=\"kept\">Kept &amp; sound</h2><table><tr><td>1</td></tr></table>\
                 <h2>Same</h2><h2>Same</h2><div class=\"scroll\"><table class=\"x\"></table></div>";
-    let html = super::page::document("a <title>", body);
+    let html = super::html::document("a <title>", body);
     assert!(html.starts_with("<!DOCTYPE html>"), "{html}");
     assert!(html.contains("<title>a &lt;title&gt;</title>"));
     assert_eq!(html.matches("<style>").count(), 1);
-    let ids = super::page::ids(&html);
+    let ids = super::html::ids(&html);
     let mut unique = ids.clone();
     unique.sort();
     unique.dedup();
@@ -851,7 +851,7 @@ fn a_document_has_a_table_of_contents_and_wrapped_tables() {
 /// more than a decade; a fixed range (a probability's) stays linear.
 #[test]
 fn heat_maps_use_a_log_colour_scale_over_more_than_a_decade() {
-    use super::montecarlo::{colour_scale, colour_ticks, scale_position};
+    use super::chart::{colour_scale, colour_ticks, scale_position};
     let (lo, hi, log) = colour_scale([0.85, 3.0, 152.0, f64::NAN].into_iter(), None);
     assert_eq!((lo, hi, log), (0.85, 152.0, true));
     // the geometric middle is the middle of the bar

@@ -3,8 +3,8 @@
 //! (and point), the paired win rates, a switching-gain study's bound, the paper's
 //! calibration targets and the gate ([`crate::analysis::verdict`]).
 
-use super::montecarlo::{sig, unit};
-use super::page::esc;
+use super::chart::{sig, unit};
+use super::html::esc;
 use crate::analysis::verdict::{Status, Verdict};
 use std::fmt::Write as _;
 

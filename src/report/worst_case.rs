@@ -11,9 +11,10 @@
 //! where each sits in its range, the convergence trace, the found platforms under
 //! every controller, the noise replicates, and the implementation notes.
 
+use super::chart::{figure_html, hline, sig, unit, Axis, Chart, Mark, McFigure};
 use super::figures::GREY;
-use super::montecarlo::{distribution_words, figure_html, hline, sig, unit, Axis, Chart, Mark, McFigure};
-use super::page::esc;
+use super::html::esc;
+use super::montecarlo::distribution_words;
 use super::{ReportDir, ReportError, SUMMARY_JSON};
 use crate::analysis::design::search_box;
 use crate::analysis::montecarlo::{Row, RunInfo};
@@ -781,7 +782,7 @@ fn page(study: &Study, s: &WorstSummary, fig: &McFigure, png: &[u8]) -> String {
         h,
         "<p class=\"note\">Every number is in <code>{SUMMARY_JSON}</code> (each search's convergence trace as <code>results[].trace</code>, its platform as <code>results[].platform</code>).</p>"
     );
-    super::page::document(&format!("{} — worst case", study.name), &h)
+    super::html::document(&format!("{} — worst case", study.name), &h)
 }
 
 /// The terminal's lines: per search, the found worst against the sample's.

@@ -1117,7 +1117,12 @@ pub fn calibrate(
     let mut runs: Vec<Option<VariantRuns>> = (0..variants.len()).map(|_| None).collect();
     for (i, r) in first
         .par_iter()
-        .map(|&vi| (vi, fit_variant(&problem, &variants[vi], vi, None, plan, total, progress)))
+        .map(|&vi| {
+            (
+                vi,
+                fit_variant(&problem, &variants[vi], vi, None, plan, total, progress),
+            )
+        })
         .collect::<Vec<_>>()
     {
         runs[i] = Some(r);
@@ -1125,15 +1130,24 @@ pub fn calibrate(
     let base_best: Option<(Vec<(&Bounded, f64)>, String)> = first.first().map(|&bi| {
         let r = runs[bi].as_ref().expect("fitted above");
         let v = &variants[bi];
-        (v.params.iter().zip(r.best.iter().copied()).collect(), v.label.clone())
+        (
+            v.params.iter().zip(r.best.iter().copied()).collect(),
+            v.label.clone(),
+        )
     });
     for (i, r) in then
         .par_iter()
         .map(|&vi| {
             let nested = base_best.as_ref().map(|(values, label)| {
-                (nested_start(&variants[vi], values, &table), format!("the best point of {label}"))
+                (
+                    nested_start(&variants[vi], values, &table),
+                    format!("the best point of {label}"),
+                )
             });
-            (vi, fit_variant(&problem, &variants[vi], vi, nested, plan, total, progress))
+            (
+                vi,
+                fit_variant(&problem, &variants[vi], vi, nested, plan, total, progress),
+            )
         })
         .collect::<Vec<_>>()
     {
