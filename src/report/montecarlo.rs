@@ -2190,9 +2190,9 @@ pub fn write_with(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::PathBuf;
     use crate::engine::BackendChoice;
     use crate::kernel;
+    use std::path::PathBuf;
 
     const ROBUST: &str = include_str!("../../studies/robustness.toml");
 
