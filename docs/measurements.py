@@ -41,7 +41,7 @@ Zen 3 VM, the CPU backend; lavapipe as the only adapter):
     rare               rare studies/rare_failure.toml; rare robustness, SMC         ~40 s
     gate               run studies/gate.toml and gate_pass.toml --duration-s 1.5    ~5 s
     bound              bound studies/switching_gain.toml and studies/robustness.toml ~15 s
-    switching-gain     the gain study and its six boxes, full path, 200 per point  ~160 s
+    switching-gain     the gain study and its boxes, full path, 200 per point     ~300 s
     chattering         run studies/chattering.toml --instances 40                  ~20 s
     gain-margin        run studies/gain_margin.toml                                 ~95 s
     shards             2 shards merged beside the unsharded run (200 instances)     ~20 s
@@ -272,7 +272,10 @@ def shards_figures(tmp):
 # The sections
 # ----------------------------------------------------------------------------------
 
-BOXES = ["more_noise", "narrow_layer", "fast_disturbance", "light_actuator", "high_friction", "coulomb_model"]
+BOXES = [
+    "more_noise", "narrow_layer", "fast_disturbance", "light_actuator", "high_friction", "coulomb_model",
+    "offset_payload", "heavy_payload", "self_locking_edge", "slow_filter", "strong_disturbance",
+]
 CPU = ["--backend", "cpu"]
 
 SECTIONS = [
@@ -367,7 +370,7 @@ SECTIONS = [
     ),
     Section(
         "switching-gain",
-        "The switching-gain study and its six boxes",
+        "The switching-gain study and its boxes",
         "Each over the whole path at 200 platforms per point (the same at every point), the CPU "
         "backend: η_min, the saturation limit, and the runs above and below the bound with their "
         "violations.",

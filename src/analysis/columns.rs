@@ -68,6 +68,7 @@ pub const UNITLESS_COLUMNS: &[&str] = &[
     "above_eta_min_sampled",
     "above_saturation",
     "starts_outside_band",
+    "started_outside_band",
     "pareto",
     "pareto_within_controller",
     "axis1_gain",

@@ -209,6 +209,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
             ratios,
             switching,
             initial_velocity_error_m_s,
+            start_sign,
             references: refs,
             ..
         } => {
@@ -226,6 +227,7 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                     // every run starts outside every point's band ([`analysis`])
                     run.initial_velocity_error_m_s =
                         a.reaching.initial_s_m_s.max(*initial_velocity_error_m_s);
+                    run.start_sign = *start_sign;
                     run.band_m_s = band;
                     run.settle_steps = settle_steps(study, a, eta, phi0, sw);
                     out.push(Point {
@@ -245,11 +247,15 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                     });
                 }
             }
-            out.extend(references(
+            let mut refs = references(
                 study,
                 refs,
                 a.reaching.initial_s_m_s.max(*initial_velocity_error_m_s),
-            ));
+            );
+            for p in &mut refs {
+                p.run.start_sign = *start_sign;
+            }
+            out.extend(refs);
         }
         GainStudy::Chattering {
             controller,
@@ -408,6 +414,14 @@ pub struct Record {
     pub band: Option<BandCheck>,
     /// Control steps run.
     pub steps: usize,
+    /// The smallest `|s(0)|` of the run's legs (m/s; [`RunSpec::initial_s_m_s`]),
+    /// for a point with a band check.
+    pub initial_s_min_m_s: Option<f64>,
+    /// Every leg's true sliding variable started outside the band it is checked
+    /// against (`|s(0)|` above it), so that the run had a band to reach and its check
+    /// can fail; `true` for a point without a band. Only such runs count towards the
+    /// verdict.
+    pub started_outside: bool,
 }
 
 impl Record {
@@ -418,7 +432,28 @@ impl Record {
             diverged: m.diverged,
             band: m.band,
             steps: m.control_steps,
+            initial_s_min_m_s: None,
+            started_outside: true,
         }
+    }
+
+    /// This record with the start of instance `inst` at `point`: its smallest
+    /// `|s(0)|` over the legs and whether it lies outside the point's band.
+    fn with_start(mut self, point: &Point, inst: &InstanceSpec) -> Record {
+        let Some((band, _)) = point.band else {
+            return self;
+        };
+        let lambda_p = match point.run.controller {
+            Controller::Smc(p) => p.lambda_p,
+            Controller::SuperTwisting(p) => p.lambda_p,
+            Controller::Pi(_) => 0.0,
+        };
+        let s0 = (0..6)
+            .map(|i| point.run.initial_s_m_s(inst, i, lambda_p).abs())
+            .fold(f64::INFINITY, f64::min);
+        self.initial_s_min_m_s = Some(s0);
+        self.started_outside = s0 > band;
+        self
     }
 
     /// `max |s| settled / band`, for an instance that reached its band early enough
@@ -589,14 +624,30 @@ pub fn run(
     n: u64,
     choice: BackendChoice,
     adapter: Option<&str>,
+    progress: impl FnMut(u64, u64),
+) -> Result<StudyRun, McError> {
+    let analysis = analysis(study, gs, sp)?;
+    let pts = points(study, gs, analysis.as_ref());
+    run_points(study, analysis, pts, sp, n, choice, adapter, progress)
+}
+
+/// Runs `pts` (of [`points`], with the bound `analysis` they were built on) over `n`
+/// instances each: the work of [`run`].
+#[allow(clippy::too_many_arguments)]
+pub fn run_points(
+    study: &Study,
+    analysis: Option<Analysis>,
+    pts: Vec<Point>,
+    sp: &Setpoints,
+    n: u64,
+    choice: BackendChoice,
+    adapter: Option<&str>,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<StudyRun, McError> {
     let mc = study
         .montecarlo
         .as_ref()
         .ok_or_else(|| McError::Study("a gain study needs [montecarlo]".into()))?;
-    let analysis = analysis(study, gs, sp)?;
-    let pts = points(study, gs, analysis.as_ref());
     let sampler = mc.sampler(n)?;
     let nominal = study.nominal_instance();
     let (instances, values): (Vec<InstanceSpec>, Vec<Vec<f64>>) =
@@ -618,7 +669,7 @@ pub fn run(
         for (k, chunk) in instances.chunks(batch).enumerate() {
             let metrics = backend.run_batch(chunk, (k * batch) as u64)?;
             for (m, inst) in metrics.iter().zip(chunk) {
-                records.push(Record::new(inst.index as u64, m));
+                records.push(Record::new(inst.index as u64, m).with_start(&point, inst));
             }
             done += chunk.len() as u64;
             progress(done, total);
@@ -860,13 +911,20 @@ pub struct SwitchingPoint {
     pub above_eta_min_sampled: bool,
     /// Above the saturation limit, where the reaching condition can fail whatever η.
     pub above_saturation: bool,
-    /// The runs start outside the band (`|s(0)|` above it): the check can fail.
+    /// Every run started outside the band (`|s(0)|` above it on every leg): the check
+    /// can fail for each.
     pub starts_outside_band: bool,
-    /// `|s(0)|` of the runs (mm/s).
+    /// `|s(0)|` of the runs (mm/s), every leg's, on the sides `start_sign` gives.
     pub initial_s_mm_s: f64,
     pub band_mm_s: f64,
     pub band_kind: BandKind,
-    /// Instances whose sliding variable entered the band on every leg.
+    /// The runs that started outside their band: the ones the counts below are over
+    /// (reached, violations, the unsaturated runs and the distributions).
+    pub counted: u64,
+    /// The runs that started inside their band on some leg, and their violations:
+    /// not counted, shown apart.
+    pub started_inside_band: Apart,
+    /// Counted instances whose sliding variable entered the band on every leg.
     pub reached: u64,
     pub reached_fraction: f64,
     pub reach_time_s: ReachTimes,
@@ -878,6 +936,14 @@ pub struct SwitchingPoint {
     /// How far past the band the runs that left it went, `max |s| after entry / band`
     /// over the runs that entered it (1 or less for a run that kept to it).
     pub overshoot_after_entry: Overshoot,
+}
+
+/// Runs left out of a count because they started inside their band, and how many of
+/// them left it: shown apart, never folded into the counted runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, schemars::JsonSchema)]
+pub struct Apart {
+    pub runs: u64,
+    pub violations: u64,
 }
 
 /// The distribution of `max |s| after entry / band` over the runs that entered the band.
@@ -900,16 +966,112 @@ impl SwitchingPoint {
     }
 }
 
-/// Violations over a set of points, with the interval over distinct platforms.
+/// Violations over a set of points, with the interval over distinct platforms. Only
+/// runs that started outside their band count ([`Record::started_outside`]); the
+/// others are in `started_inside_band`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Tally {
+    /// Counted runs: those that started outside their band.
     pub instances: u64,
     pub violations: u64,
+    /// Runs of these points that started inside their band (not counted), and their
+    /// violations.
+    pub started_inside_band: Apart,
     /// Runs that neither violated nor entered their band.
     pub not_reached: u64,
     pub platforms: u64,
     pub platforms_violating: u64,
     pub ci95_platforms: Option<[f64; 2]>,
+}
+
+/// What a switching-gain study says of its bound, first: whether any η is admissible,
+/// and whether the counted runs above the bound kept to their bands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum BoundStatus {
+    /// No η is admissible for the box (the bound is at or above the saturation
+    /// limit, or no start lies outside every band): nothing above the bound to test.
+    Inadmissible,
+    /// No counted run (one that started outside its band) at a point above the
+    /// sampled bound and below saturation: the study shows nothing.
+    Untested,
+    /// Counted runs above the sampled bound and below saturation, none of which left
+    /// its band.
+    Held,
+    /// A counted run above the sampled bound and below saturation left its band.
+    Violated,
+}
+
+impl BoundStatus {
+    /// Whether a gate on the study passes: only where the bound was tested and held.
+    pub fn passes(self) -> bool {
+        self == BoundStatus::Held
+    }
+}
+
+/// The line that opens a box with no admissible η, `None` where one is admissible:
+/// "no admissible η: the saturation limit X is below the bound Y", or where the limit
+/// is above the bound, the reason there is none.
+pub fn inadmissible_line(a: &Analysis) -> Option<String> {
+    let why = a.admissible.as_ref()?;
+    Some(if a.eta_saturation <= a.eta_min_sampled {
+        format!(
+            "no admissible η: the saturation limit {:.4} is below the bound {:.4} ({why})",
+            a.eta_saturation, a.eta_min_sampled
+        )
+    } else {
+        format!("no admissible η: {why}")
+    })
+}
+
+/// The status of a study with bound `a` and the tally `t` of its points above the
+/// sampled bound and below saturation, and the line that says it.
+pub fn bound_status(a: &Analysis, t: &Tally) -> (BoundStatus, String) {
+    if let Some(line) = inadmissible_line(a) {
+        return (BoundStatus::Inadmissible, line);
+    }
+    let apart = |t: &Tally| {
+        if t.started_inside_band.runs > 0 {
+            format!(
+                "; {} more runs started inside their band and are not counted ({} violations among them)",
+                t.started_inside_band.runs, t.started_inside_band.violations
+            )
+        } else {
+            String::new()
+        }
+    };
+    if t.instances == 0 {
+        return (
+            BoundStatus::Untested,
+            format!(
+                "untested: no run above the sampled bound η_min = {:.4} and below saturation (η_sat = {:.4}) started outside its band, so none counts{}",
+                a.eta_min_sampled,
+                a.eta_saturation,
+                apart(t)
+            ),
+        );
+    }
+    let status = if t.violations == 0 {
+        BoundStatus::Held
+    } else {
+        BoundStatus::Violated
+    };
+    (
+        status,
+        format!(
+            "{}: runs above the sampled bound η_min = {:.4} (and below saturation) that started outside their band: {}, violations {}{}{}",
+            if status == BoundStatus::Held { "held" } else { "VIOLATED" },
+            a.eta_min_sampled,
+            t.instances,
+            t.violations,
+            if t.not_reached > 0 {
+                format!(" ({} runs never entered their band)", t.not_reached)
+            } else {
+                String::new()
+            },
+            apart(t)
+        ),
+    )
 }
 
 /// Whether the bound held: the tallies above and below it.
@@ -938,6 +1100,10 @@ pub struct Tightness {
 /// A switching-gain study's results.
 #[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SwitchingGainResults {
+    /// What the study says of its bound, first ([`bound_status`]).
+    pub status: BoundStatus,
+    /// The same in words: the line that opens the page and the terminal's output.
+    pub status_line: String,
     pub eta_min: f64,
     pub eta_min_sampled: f64,
     pub eta_saturation: f64,
@@ -949,13 +1115,14 @@ pub struct SwitchingGainResults {
     pub references: Vec<ReferencePoint>,
 }
 
-/// [`Tightness`] of each switching function over the points below saturation.
+/// [`Tightness`] of each switching function over the points below saturation with
+/// counted runs (a point whose runs all started inside their band shows nothing).
 fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64) -> Vec<Tightness> {
     let mut out = Vec::new();
     for sw in [Switching::Tanh, Switching::Sign] {
         let mut pts: Vec<&SwitchingPoint> = points
             .iter()
-            .filter(|p| p.id.switching == Some(sw) && !p.above_saturation)
+            .filter(|p| p.id.switching == Some(sw) && !p.above_saturation && p.counted > 0)
             .collect();
         if pts.is_empty() {
             continue;
@@ -1148,7 +1315,9 @@ fn switching_point(
     eta_min_sampled: f64,
     eta_saturation: f64,
 ) -> SwitchingPoint {
-    let r = &pr.records;
+    let all = &pr.records;
+    let (counted, inside): (Vec<Record>, Vec<Record>) = all.iter().cloned().partition(|x| x.started_outside);
+    let r = &counted;
     let n = r.len() as u64;
     let (band, kind) = pr.point.band.expect("switching-gain points carry a band");
     let eta = pr.point.coords.eta.unwrap_or(f64::NAN);
@@ -1177,15 +1346,20 @@ fn switching_point(
     SwitchingPoint {
         id: PointId::of(&pr.point),
         coords: pr.point.coords,
-        measures: Measures::of(r),
+        measures: Measures::of(all),
         eta_over_eta_min_sampled: eta / eta_min_sampled,
         above_eta_min: eta > eta_min,
         above_eta_min_sampled: eta > eta_min_sampled,
         above_saturation: eta > eta_saturation,
-        starts_outside_band: pr.point.run.initial_velocity_error_m_s > band,
+        starts_outside_band: inside.is_empty(),
         initial_s_mm_s: pr.point.run.initial_velocity_error_m_s * 1e3,
         band_mm_s: band * 1e3,
         band_kind: kind,
+        counted: n,
+        started_inside_band: Apart {
+            runs: inside.len() as u64,
+            violations: inside.iter().filter(|x| x.violated()).count() as u64,
+        },
         reached,
         reached_fraction: fraction(reached),
         reach_time_s: ReachTimes {
@@ -1364,11 +1538,14 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
             // violating if it violated at any of the points), the conservative reading.
             let tally = |f: &dyn Fn(&SwitchingPoint) -> bool| {
                 let (mut n, mut k, mut unreached) = (0u64, 0u64, 0u64);
+                let mut apart = Apart::default();
                 let mut platforms = std::collections::BTreeMap::<u64, bool>::new();
                 for (p, pr) in pts.iter().zip(&grid).filter(|(p, _)| f(p)) {
-                    n += p.measures.instances;
+                    n += p.counted;
                     k += p.violations;
-                    for r in &pr.records {
+                    apart.runs += p.started_inside_band.runs;
+                    apart.violations += p.started_inside_band.violations;
+                    for r in pr.records.iter().filter(|r| r.started_outside) {
                         *platforms.entry(r.index).or_default() |= r.violated();
                         unreached += u64::from(!r.violated() && !r.reached());
                     }
@@ -1378,6 +1555,7 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
                 Tally {
                     instances: n,
                     violations: k,
+                    started_inside_band: apart,
                     not_reached: unreached,
                     platforms: np,
                     platforms_violating: kp,
@@ -1392,7 +1570,10 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
                 }),
                 below_eta_min: tally(&|p| !p.above_eta_min),
             };
+            let (status, status_line) = bound_status(&a, &verdict.above_eta_min_sampled_unsaturated_path);
             Results::SwitchingGain(Box::new(SwitchingGainResults {
+                status,
+                status_line,
                 eta_min: a.continuous.eta_min,
                 eta_min_sampled: a.eta_min_sampled,
                 eta_saturation: a.eta_saturation,
@@ -1561,6 +1742,7 @@ pub fn pareto(xy: &[Option<(f64, f64)>]) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernel::StartSign;
     use std::path::Path;
 
     const SG: &str = include_str!("../../studies/switching_gain.toml");
@@ -1627,6 +1809,144 @@ mod tests {
         assert_eq!(s.instances, 24 * 5);
         let tallied = sg.verdict.above_eta_min.instances + sg.verdict.below_eta_min.instances;
         assert_eq!(tallied, 24 * 4);
+    }
+
+    /// Runs that start inside their band do not count: the same points as the study's,
+    /// started on the surface (|s(0)| = 0), give no counted run, a status of
+    /// `untested` and every run shown apart with its violations, never "violations 0"
+    /// as a pass; started off it, the same points count every run.
+    #[test]
+    fn runs_that_start_inside_their_band_are_not_counted() {
+        let study = study_with(
+            "eta_over_eta_min = [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]",
+            "eta_over_eta_min = [0.25, 1.5]",
+        );
+        let gs = study.gain_study.clone().unwrap();
+        let sp = study.setpoints().unwrap().truncated(600);
+        let a = analysis(&study, &gs, &sp).unwrap();
+        let counted = |on_surface: bool| {
+            let mut pts = points(&study, &gs, a.as_ref());
+            if on_surface {
+                for p in pts.iter_mut().filter(|p| p.band.is_some()) {
+                    p.run.initial_velocity_error_m_s = 0.0;
+                }
+            }
+            let run = run_points(&study, a.clone(), pts, &sp, 6, BackendChoice::Cpu, None, |_, _| {}).unwrap();
+            for p in run.points.iter().filter(|p| p.point.band.is_some()) {
+                for r in &p.records {
+                    let s0 = r.initial_s_min_m_s.unwrap();
+                    assert_eq!(r.started_outside, s0 > p.point.band.unwrap().0, "{s0}");
+                }
+            }
+            let Results::SwitchingGain(sg) = summary(&study, &gs, &run, 0.0).results else {
+                panic!("a switching-gain summary")
+            };
+            sg
+        };
+        let inside = counted(true);
+        assert_eq!(inside.status, BoundStatus::Untested, "{}", inside.status_line);
+        assert!(inside.status_line.starts_with("untested:"), "{}", inside.status_line);
+        let t = inside.verdict.above_eta_min_sampled_unsaturated_path;
+        assert_eq!((t.instances, t.violations, t.platforms), (0, 0, 0));
+        assert_eq!(t.started_inside_band.runs, 12, "tanh and sign at 1.5 η_min, 6 each");
+        for p in &inside.points {
+            assert_eq!(p.counted, 0);
+            assert_eq!(p.violations, 0);
+            assert!(!p.starts_outside_band);
+            assert_eq!(p.started_inside_band.runs, 6);
+            assert_eq!(p.measures.instances, 6, "the performance measures keep every run");
+        }
+        // the small η's runs that left the band are shown apart, not hidden
+        let apart: u64 = inside.points.iter().map(|p| p.started_inside_band.violations).sum();
+        assert_eq!(apart, inside.verdict.below_eta_min.started_inside_band.violations);
+        assert!(inside.tightness.is_empty(), "no point with counted runs: no tightness");
+        let outside = counted(false);
+        assert_eq!(outside.status, BoundStatus::Held, "{}", outside.status_line);
+        let t = outside.verdict.above_eta_min_sampled_unsaturated_path;
+        assert_eq!((t.instances, t.started_inside_band.runs), (12, 0));
+        assert!(outside.points.iter().all(|p| p.counted == 6 && p.starts_outside_band));
+    }
+
+    /// The start's sides: `alternate` puts leg i of instance k on side (−1)^(k+i),
+    /// three legs on each side; `random` is the seed's, the same on every call, with
+    /// both sides among the legs of a few instances; the initial state carries the
+    /// signed error, and the true s(0) is it.
+    #[test]
+    fn the_start_signs_are_the_documented_sides() {
+        let study = study_with("seed = 11", "seed = 11");
+        let sp = study.setpoints().unwrap().truncated(10);
+        let mut run = study.run_spec(study.controller("smc").unwrap());
+        run.initial_velocity_error_m_s = 0.03;
+        let sensor = crate::model::sensor::Sensor::<f64>::new(
+            run.sensor_bits,
+            run.geometry.stroke_m(),
+            run.velocity_cutoff_hz,
+            run.dt_s,
+        );
+        let mut random = Vec::new();
+        for k in 0..8u32 {
+            let mut inst = study.nominal_instance();
+            inst.index = k;
+            for sign in [StartSign::Positive, StartSign::Negative, StartSign::Alternate, StartSign::Random] {
+                run.start_sign = sign;
+                let signs: Vec<f64> = (0..6).map(|i| sign.of(run.seed, k, i)).collect();
+                match sign {
+                    StartSign::Positive => assert!(signs.iter().all(|s| *s == 1.0)),
+                    StartSign::Negative => assert!(signs.iter().all(|s| *s == -1.0)),
+                    StartSign::Alternate => {
+                        for (i, s) in signs.iter().enumerate() {
+                            assert_eq!(*s, if (k as usize + i) % 2 == 0 { 1.0 } else { -1.0 });
+                        }
+                    }
+                    StartSign::Random => {
+                        let again: Vec<f64> = (0..6).map(|i| sign.of(run.seed, k, i)).collect();
+                        assert_eq!(signs, again, "deterministic");
+                        random.extend(signs.iter().copied());
+                    }
+                }
+                for (i, s) in signs.iter().enumerate() {
+                    let (_, v, ..) = run.initial_leg::<f64>(&sensor, &sp, &inst, i);
+                    assert!((v - sp.v_d[0][i] - s * 0.03).abs() < 1e-15, "{sign:?} leg {i}: {v}");
+                    let lp = 40.0;
+                    assert_eq!(run.initial_s_m_s(&inst, i, lp), s * 0.03);
+                }
+            }
+        }
+        let up = random.iter().filter(|s| **s > 0.0).count();
+        assert!(up > 10 && up < 38, "{up} of 48 legs positive");
+        // a different seed draws different sides
+        let other: Vec<f64> = (0..48).map(|j| StartSign::Random.of(run.seed + 1, j / 6, (j % 6) as usize)).collect();
+        assert_ne!(other, random);
+    }
+
+    /// A negative start is no longer refused: the study's own points started on the
+    /// negative side hold above the bound, and a too-small η is caught there too.
+    #[test]
+    fn starts_below_the_surface_are_checked_too() {
+        let study = study_with(
+            "eta_over_eta_min = [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0]",
+            "eta_over_eta_min = [0.1, 1.5]\nstart_sign = \"negative\"",
+        );
+        let gs = study.gain_study.clone().unwrap();
+        let GainStudy::SwitchingGain { start_sign, .. } = &gs else {
+            panic!("a switching-gain study")
+        };
+        assert_eq!(*start_sign, StartSign::Negative);
+        let sp = study.setpoints().unwrap().truncated(2000);
+        let run = run(&study, &gs, &sp, 12, BackendChoice::Cpu, None, |_, _| {}).unwrap();
+        let Results::SwitchingGain(sg) = summary(&study, &gs, &run, 0.0).results else {
+            panic!("a switching-gain summary")
+        };
+        for p in &sg.points {
+            assert_eq!(p.counted, 12, "every run starts outside its band");
+            if p.ratio() < 1.0 {
+                assert!(p.violations > 0, "{:?} at {}: none caught", p.id.switching, p.ratio());
+            } else {
+                assert_eq!(p.violations, 0, "{:?}", p.id.switching);
+                assert_eq!(p.reached, 12);
+            }
+        }
+        assert_eq!(sg.status, BoundStatus::Held, "{}", sg.status_line);
     }
 
     /// The check itself on the nominal platform started 60 mm/s off the surface: a

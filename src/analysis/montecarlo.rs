@@ -932,6 +932,15 @@ fn column(rows: &[Row], c: usize, m: usize) -> Vec<f64> {
     rows.iter().map(|r| r.metric(c, m)).collect()
 }
 
+/// Whether a controller of `law` has metric `m` (its [`METRICS`] position)
+/// ([`Metric::applies_to`]): the one test by which every statistic of `summary.json`
+/// leaves out a metric a law does not have (the sliding variable of a PI), so that it
+/// is absent (`null`), never a distribution of the zeros [`Metric::read`] stands in
+/// for it, and no paired difference is formed from it.
+pub fn has_metric(law: Law, m: usize) -> bool {
+    Metric::ALL.get(m).is_some_and(|k| k.applies_to(law))
+}
+
 /// The statistics of controller `c` (its place in `study.controllers`) over `rows`.
 pub fn controller_stats(study: &Study, mc: &MonteCarlo, rows: &[Row], c: usize) -> ControllerStats {
     let n = rows.len() as u64;
@@ -939,7 +948,12 @@ pub fn controller_stats(study: &Study, mc: &MonteCarlo, rows: &[Row], c: usize) 
     let metrics = METRICS
         .iter()
         .enumerate()
-        .map(|(m, name)| (name.to_string(), stats::summarize(&column(rows, c, m))))
+        .map(|(m, name)| {
+            let s = has_metric(controller.law, m)
+                .then(|| stats::summarize(&column(rows, c, m)))
+                .flatten();
+            (name.to_string(), s)
+        })
         .collect();
     let diverged = rows.iter().filter(|r| r.runs[c].diverged).count() as u64;
     let failures = mc
@@ -947,10 +961,16 @@ pub fn controller_stats(study: &Study, mc: &MonteCarlo, rows: &[Row], c: usize) 
         .iter()
         .map(|s| {
             let m = metric_index(&s.metric).unwrap();
-            let k = rows
-                .iter()
-                .filter(|r| r.runs[c].diverged || s.fails(r.metric(c, m)))
-                .count() as u64;
+            // a spec on a metric the law does not have judges nothing (0 of 0), rather
+            // than passing on the zeros that stand in for it
+            let n = if has_metric(controller.law, m) { n } else { 0 };
+            let k = if n == 0 {
+                0
+            } else {
+                rows.iter()
+                    .filter(|r| r.runs[c].diverged || s.fails(r.metric(c, m)))
+                    .count() as u64
+            };
             Failure {
                 spec: s.name.clone(),
                 metric: s.metric.clone(),
@@ -958,7 +978,7 @@ pub fn controller_stats(study: &Study, mc: &MonteCarlo, rows: &[Row], c: usize) 
                 below: s.below,
                 failures: k,
                 instances: n,
-                probability: k as f64 / n.max(1) as f64,
+                probability: if n > 0 { k as f64 / n as f64 } else { f64::NAN },
                 ci95: stats::clopper_pearson(k, n, 0.95),
                 resolution: crate::analysis::rare::resolution(k, n),
             }
@@ -1020,8 +1040,9 @@ pub fn compare(study: &Study, rows: &[Row], a: usize, b: usize) -> Comparison {
         .iter()
         .enumerate()
         .map(|(m, name)| {
+            let both = has_metric(study.controllers[a].law, m) && has_metric(study.controllers[b].law, m);
             let d: Vec<f64> = rows.iter().map(|r| r.metric(b, m) - r.metric(a, m)).collect();
-            (name.to_string(), stats::summarize(&d))
+            (name.to_string(), both.then(|| stats::summarize(&d)).flatten())
         })
         .collect();
     let e = metric_index(ERROR_METRIC).unwrap();
@@ -1277,6 +1298,66 @@ mod tests {
             "{e}"
         );
         let _ = std::fs::remove_dir_all(dir);
+    }
+
+    /// A metric a law does not have (the PI's sliding variable) is absent from its
+    /// statistics — no distribution of the zeros that stand in for it, no paired
+    /// difference with a law that has it, no failure count of a spec on it — while the
+    /// SMC's are its runs' own values and every metric both have is still compared.
+    #[test]
+    fn a_metric_a_law_does_not_have_is_absent_not_zero() {
+        let (study, mut mc) = robustness();
+        mc.instances = 4;
+        mc.specs.push(crate::study::uncertainty::Spec {
+            name: "sliding over 1 mm/s".into(),
+            metric: "sliding_max_abs_s_mm_s".into(),
+            above: Some(1.0),
+            below: None,
+            max_probability: None,
+            gate: false,
+        });
+        let sp = study.setpoints().unwrap().truncated(120);
+        let rows = simulate(&study, &mc, &sp, 4, 0..4, BackendChoice::Cpu, None, |_| {})
+            .unwrap()
+            .rows;
+        let names: Vec<(&str, Law)> = study.controllers.iter().map(|c| (c.name.as_str(), c.law)).collect();
+        assert_eq!(names, [("pi", Law::Pi), ("smc", Law::Smc)]);
+        let s = analyse(&study, &mc, &rows);
+        let sliding = ["sliding_rms_s_mm_s", "sliding_max_abs_s_mm_s"];
+        for m in sliding {
+            assert!(
+                s.controllers[0].metrics[m].is_none(),
+                "PI {m}: {:?}",
+                s.controllers[0].metrics[m]
+            );
+            let smc = s.controllers[1].metric(m).expect("the SMC has a sliding variable");
+            assert_eq!(smc.n, 4);
+            let i = metric_index(m).unwrap();
+            let own: f64 = rows.iter().map(|r| r.metric(1, i)).fold(0.0, f64::max);
+            assert!(own > 0.0 && smc.max == own, "SMC {m}: {} against its runs' {own}", smc.max);
+            assert!(s.comparisons[0].paired_difference_b_minus_a[m].is_none(), "{m}");
+        }
+        // what both laws have is summarised and compared as before
+        for m in ["mean_abs_error_sum_mm", "chattering_mean_abs_duty_change_per_step"] {
+            assert_eq!(s.controllers[0].metric(m).unwrap().n, 4, "{m}");
+            assert_eq!(s.comparisons[0].difference(m).unwrap().n, 4, "{m}");
+        }
+        let spec = |c: usize| {
+            s.controllers[c]
+                .failures
+                .iter()
+                .find(|f| f.spec == "sliding over 1 mm/s")
+                .unwrap()
+                .clone()
+        };
+        assert_eq!((spec(0).failures, spec(0).instances), (0, 0));
+        assert!(spec(0).probability.is_nan());
+        assert_eq!(spec(1).instances, 4);
+        // the JSON has null where the PI's statistics would be
+        let j = serde_json::to_value(&s).unwrap();
+        assert!(j["controllers"][0]["metrics"]["sliding_rms_s_mm_s"].is_null());
+        assert!(j["comparisons"][0]["paired_difference_b_minus_a"]["sliding_rms_s_mm_s"].is_null());
+        assert!(j["controllers"][1]["metrics"]["sliding_rms_s_mm_s"]["n"] == 4);
     }
 
     /// Instances and their metrics do not depend on the shard split or the backend batch.

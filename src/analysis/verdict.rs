@@ -154,9 +154,16 @@ pub struct SwitchingGainVerdict {
     pub eta_above_eta_min_sampled: bool,
     /// No admissible η for the box: the bound is at or above the saturation limit.
     pub bound_admissible: bool,
-    /// Runs at the grid points above η_min (sampled), and those that violated.
+    /// What the study says of its bound; a gate on the study fails unless it is `held`.
+    pub status: gain_study::BoundStatus,
+    /// The same in words, the line the verdict opens with.
+    pub status_line: String,
+    /// Counted runs (started outside their band) at the grid points above η_min
+    /// (sampled) and below saturation, and those that violated.
     pub runs_above_bound: u64,
     pub violations_above_bound: u64,
+    /// Runs at those points that started inside their band: not counted, shown apart.
+    pub started_inside_band_above_bound: gain_study::Apart,
 }
 
 /// The paper's calibration targets: how many the model meets.
@@ -168,14 +175,19 @@ pub struct CalibrationVerdict {
     pub unmet: Vec<String>,
 }
 
-/// The gate over every gated spec row.
+/// The gate over every gated spec row, and a switching-gain study's bound.
 #[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Gate {
-    /// Rows of gated specs (spec × controller × point).
+    /// Rows of gated specs (spec × controller × point), and a switching-gain study's
+    /// bound (one row).
     pub gated: usize,
     /// Of those, the rows that fail their gate.
     pub failed: usize,
     pub passed: bool,
+    /// Why gated rows other than specs failed: a switching-gain bound that is not
+    /// admissible, untested or violated ([`gain_study::BoundStatus`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub reasons: Vec<String>,
 }
 
 /// A study's verdict: `summary.json`'s `verdict`, the box that opens every report page
@@ -259,6 +271,7 @@ fn gate_of(specs: &[SpecVerdict]) -> Gate {
         gated,
         failed,
         passed: failed == 0,
+        reasons: Vec::new(),
     }
 }
 
@@ -451,7 +464,7 @@ pub fn of_gain_study(study: &Study, summary: &gain_study::Summary, run: &StudyRu
             Some(Controller::Smc(p)) => p.eta,
             _ => f64::NAN,
         };
-        let t = r.verdict.above_eta_min_sampled;
+        let t = r.verdict.above_eta_min_sampled_unsaturated_path;
         v.switching_gain = Some(SwitchingGainVerdict {
             controller: name,
             eta,
@@ -459,10 +472,21 @@ pub fn of_gain_study(study: &Study, summary: &gain_study::Summary, run: &StudyRu
             eta_over_eta_min_sampled: eta / r.eta_min_sampled,
             eta_above_eta_min_sampled: eta > r.eta_min_sampled,
             bound_admissible: r.bound.admissible.is_none(),
+            status: r.status,
+            status_line: r.status_line.clone(),
             runs_above_bound: t.instances,
             violations_above_bound: t.violations,
+            started_inside_band_above_bound: t.started_inside_band,
         });
         v.bound_tallies = Some(r.verdict);
+        // the bound is a gated row of its own: a study that shows nothing, or shows it
+        // wrong, fails
+        v.gate.gated += 1;
+        if !r.status.passes() {
+            v.gate.failed += 1;
+            v.gate.passed = false;
+            v.gate.reasons.push(format!("switching-gain bound: {}", r.status_line));
+        }
     }
     v
 }
@@ -591,8 +615,9 @@ impl Verdict {
             );
         }
         if let Some(s) = &self.switching_gain {
+            out += &format!("{}\n", s.status_line);
             out += &format!(
-                "switching gain of {}: eta = {:.4} is {:.2} x eta_min (sampled) = {:.4}: {}; runs above the sampled bound: {}, violations among them: {}\n",
+                "switching gain of {}: eta = {:.4} is {:.2} x eta_min (sampled) = {:.4}: {}; counted runs (started outside their band) above the sampled bound and below saturation: {}, violations among them: {}{}\n",
                 label(&s.controller),
                 s.eta,
                 s.eta_over_eta_min_sampled,
@@ -605,7 +630,15 @@ impl Verdict {
                     "NOT above the bound"
                 },
                 s.runs_above_bound,
-                s.violations_above_bound
+                s.violations_above_bound,
+                if s.started_inside_band_above_bound.runs > 0 {
+                    format!(
+                        "; not counted, started inside their band: {} runs, {} violations",
+                        s.started_inside_band_above_bound.runs, s.started_inside_band_above_bound.violations
+                    )
+                } else {
+                    String::new()
+                }
             );
         }
         if !self.specs.is_empty() {
@@ -695,9 +728,11 @@ impl Verdict {
     /// One line per row that fails its gate: the spec, the controller (and point), the
     /// interval's upper end against the allowed probability.
     pub fn gate_message(&self, label: &dyn Fn(&str) -> String) -> String {
-        self.gate_failures()
+        self.gate
+            .reasons
             .iter()
-            .map(|s| {
+            .cloned()
+            .chain(self.gate_failures().iter().map(|s| {
                 format!(
                     "spec \"{}\" under {}{}: {} failures of {}, P(fail) = {} with 95 % upper bound {}, allowed {} ({})",
                     s.spec,
@@ -710,7 +745,7 @@ impl Verdict {
                     s.max_probability.map_or("—".into(), pct),
                     s.status.words()
                 )
-            })
+            }))
             .collect::<Vec<_>>()
             .join("\n")
     }
@@ -787,7 +822,8 @@ mod tests {
             Gate {
                 gated: 1,
                 failed: 0,
-                passed: true
+                passed: true,
+                reasons: Vec::new()
             }
         );
         let v = Verdict::new(vec![met, bad, free], Vec::new());
@@ -796,7 +832,8 @@ mod tests {
             Gate {
                 gated: 2,
                 failed: 1,
-                passed: false
+                passed: false,
+                reasons: Vec::new()
             }
         );
         assert_eq!(v.gate_failures().len(), 1);
@@ -872,6 +909,7 @@ mod tests {
         let t = gain_study::Tally {
             instances: 9,
             violations: 0,
+            started_inside_band: gain_study::Apart::default(),
             not_reached: 1,
             platforms: 3,
             platforms_violating: 0,

@@ -153,9 +153,10 @@ impl Metric {
     }
 
     /// Whether a run of `law` measures it: the sliding variable needs a sliding
-    /// surface. Where it does not apply, [`Metric::read`] gives 0 (so the statistics
-    /// of every controller run over the same figures) and the CSV files leave the
-    /// field empty.
+    /// surface. Where it does not apply, [`Metric::read`] gives 0 (a placeholder, so
+    /// that every run's row has the same figures), the CSV files leave the field
+    /// empty and the statistics leave it out (the Monte Carlo analysis's `has_metric`:
+    /// no distribution, no paired difference, no failure count).
     pub const fn applies_to(self, law: Law) -> bool {
         match self {
             Metric::SlidingRms | Metric::SlidingMaxAbs => law.has_surface(),

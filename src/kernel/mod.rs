@@ -94,9 +94,12 @@ pub struct RunSpec {
     pub seed: u32,
     /// Newton–Raphson iterations of forward kinematics per frame.
     pub fk_iterations: usize,
-    /// Every leg starts this much faster than its set-point (m/s), so that an SMC run
-    /// begins off the sliding surface and has a reaching phase (0: at rest on it).
+    /// Every leg starts this much faster or slower than its set-point (m/s), so that
+    /// an SMC run begins off the sliding surface and has a reaching phase (0: at rest
+    /// on it); `start_sign` says which, leg by leg.
     pub initial_velocity_error_m_s: f64,
+    /// The side of the sliding surface each leg starts on ([`StartSign::of`]).
+    pub start_sign: StartSign,
     /// The band `|s| ≤ band` on the *true* sliding variable that the SMC's bound check
     /// watches (m/s; see [`crate::kernel::metrics::BandCheck`]). Infinite: no check.
     pub band_m_s: f64,
@@ -119,6 +122,64 @@ impl RunSpec {
 
 /// Marks a leg whose true sliding variable has not yet entered the band.
 pub const NOT_REACHED: u32 = u32::MAX;
+
+/// The counter-based stream of [`StartSign::Random`]'s draw for leg `i`: `START_STREAM
+/// + i`, apart from the sensor noise's and the jitter's streams.
+pub const START_STREAM: u32 = 2000;
+
+/// Which side of the sliding surface each leg of a run starts on: the sign of its
+/// initial velocity error, and so of `s(0)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StartSign {
+    /// Every leg above its set-point's speed: `s(0) > 0`.
+    #[default]
+    Positive,
+    /// Every leg below it: `s(0) < 0`.
+    Negative,
+    /// Leg `i` of instance `k` on side `(−1)^(k + i)`: three legs on each side in every
+    /// instance, and every leg on both sides over two consecutive instances.
+    Alternate,
+    /// Each leg's side drawn from the counter-based generator keyed by the run's seed,
+    /// the instance and the leg ([`START_STREAM`]): the same on every backend, shard and
+    /// thread count.
+    Random,
+}
+
+impl StartSign {
+    /// The sign (±1) of leg `leg`'s initial velocity error in instance `index` of a
+    /// run with `seed`.
+    pub fn of(self, seed: u32, index: u32, leg: usize) -> f64 {
+        match self {
+            StartSign::Positive => 1.0,
+            StartSign::Negative => -1.0,
+            StartSign::Alternate => {
+                if (index as usize + leg) % 2 == 0 {
+                    1.0
+                } else {
+                    -1.0
+                }
+            }
+            StartSign::Random => {
+                if rng::hash4(seed, index, START_STREAM + leg as u32, 0) & 1 == 0 {
+                    1.0
+                } else {
+                    -1.0
+                }
+            }
+        }
+    }
+
+    /// The name a study file gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            StartSign::Positive => "positive",
+            StartSign::Negative => "negative",
+            StartSign::Alternate => "alternate",
+            StartSign::Random => "random",
+        }
+    }
+}
 
 impl InstanceSpec {
     /// This instance with every plant, load and disturbance parameter scaled by an
@@ -269,9 +330,24 @@ impl RunSpec {
 }
 
 impl RunSpec {
+    /// Leg `i`'s initial velocity error (m/s): [`RunSpec::initial_velocity_error_m_s`]
+    /// on the side [`RunSpec::start_sign`] gives it.
+    pub fn initial_velocity_error_of(&self, inst: &InstanceSpec, i: usize) -> f64 {
+        self.start_sign.of(self.seed, inst.index, i) * self.initial_velocity_error_m_s
+    }
+
+    /// Leg `i`'s true sliding variable at t = 0 (m/s) under a surface law with
+    /// proportional gain `lambda_p` (1/s): `s(0) = ė(0) + λ_P e(0)` (the integral
+    /// starts at 0), with `ė(0)` the leg's initial velocity error and `e(0)` its offset
+    /// from the first set-point ([`RunSpec::initial_leg`]).
+    pub fn initial_s_m_s(&self, inst: &InstanceSpec, i: usize, lambda_p: f64) -> f64 {
+        self.initial_velocity_error_of(inst, i) + lambda_p * inst.legs[i].initial_offset_m
+    }
+
     /// Leg `i`'s initial state at precision `T`: `(x, v, x_prev, v_est)`. The leg
     /// stands `offset_m` from its first set-point ([`LegSpec::initial_offset_m`]; 0:
-    /// on it) and moves at `v_d + initial_velocity_error`; the sensor has been
+    /// on it) and moves at `v_d` plus its initial velocity error
+    /// ([`RunSpec::initial_velocity_error_of`]); the sensor has been
     /// tracking it, so its filter holds that velocity and its previous reading is of
     /// the position one period earlier (an offset leg at rest reads the offset
     /// position twice: no velocity kick). (At rest on the set-point, as the paper's
@@ -290,7 +366,7 @@ impl RunSpec {
     ) -> (T, T, T, T, T) {
         let leg = &inst.legs[i];
         let x0 = sp.x_d[0][i] + leg.initial_offset_m;
-        let v0 = sp.v_d[0][i] + self.initial_velocity_error_m_s;
+        let v0 = sp.v_d[0][i] + self.initial_velocity_error_of(inst, i);
         let load = inst.payload_kg * sp.load_per_kg[0][i]
             + leg.disturbance_amplitude_n * leg.disturbance_phase_rad.sin()
             - leg.actuator.k * x0;

@@ -31,7 +31,7 @@ use crate::analysis::columns::{count, flag, opt as onum, real as num};
 use crate::analysis::gain_study::{
     execute, ChatteringPoint, ChatteringResults, Coords, EdgeInterval, GainMarginResults, GainStudy,
     MarginPoint, Measures, PointId, ReferencePoint, Results, StudyRun, Summary, SwitchingGainResults,
-    SwitchingPoint, ToleranceRange, Verdict,
+    SwitchingPoint, ToleranceRange,
 };
 use crate::analysis::montecarlo;
 use crate::engine::BackendChoice;
@@ -1103,9 +1103,22 @@ pub fn headline(s: &Summary) -> Vec<String> {
         Results::SwitchingGain(r) => {
             let v = &r.verdict;
             let part = |t: &crate::analysis::gain_study::Tally| {
-                format!("{} violations in {} instances", t.violations, t.instances)
+                format!(
+                    "{} violations in {} counted runs (started outside their band){}",
+                    t.violations,
+                    t.instances,
+                    if t.started_inside_band.runs > 0 {
+                        format!(
+                            "; not counted, started inside their band: {} runs, {} violations",
+                            t.started_inside_band.runs, t.started_inside_band.violations
+                        )
+                    } else {
+                        String::new()
+                    }
+                )
             };
             vec![
+                r.status_line.clone(),
                 format!(
                     "eta_min = {:.4} (continuous), {:.4} (with sampling terms); saturation above eta = {:.3}",
                     r.eta_min, r.eta_min_sampled, r.eta_saturation
@@ -1332,12 +1345,13 @@ fn tightness_html(r: &SwitchingGainResults) -> String {
     h
 }
 
-fn verdict_html(v: &Verdict) -> String {
-    use crate::analysis::gain_study::Tally;
+fn verdict_html(r: &SwitchingGainResults) -> String {
+    use crate::analysis::gain_study::{BoundStatus, Tally};
+    let v = &r.verdict;
     let line = |t: &Tally, what: &str| {
         format!(
-            "<li>{what}: <b>{} violations in {} runs</b>; {} of {} distinct platforms violated at one of these points \
-             (95 % interval over platforms {}){}</li>",
+            "<li>{what}: <b>{} violations in {} counted runs</b> (runs that started outside their band); {} of {} distinct platforms violated at one of these points \
+             (95 % interval over platforms {}){}{}</li>",
             t.violations,
             t.instances,
             t.platforms_violating,
@@ -1347,21 +1361,33 @@ fn verdict_html(v: &Verdict) -> String {
                 format!("; {} runs never entered their band", t.not_reached)
             } else {
                 String::new()
+            },
+            if t.started_inside_band.runs > 0 {
+                format!(
+                    ". Not counted: {} runs started inside their band ({} of them left it)",
+                    t.started_inside_band.runs, t.started_inside_band.violations
+                )
+            } else {
+                String::new()
             }
         )
     };
     let u = &v.above_eta_min_sampled_unsaturated_path;
     let tested = u.instances > 0;
-    let held = tested && u.violations == 0 && u.not_reached == 0;
+    let held = r.status == BoundStatus::Held && u.not_reached == 0;
     let cont = v.above_eta_min.instances > 0 && v.above_eta_min.violations == 0;
     format!(
-        "<div class=\"{}\"><p><b>Did the bound hold?</b> {}</p><ul>{}{}{}{}</ul>\
+        "<div class=\"{}\"><p id=\"bound-status\"><b>{}</b></p><p><b>Did the bound hold?</b> {}</p><ul>{}{}{}{}</ul>\
          <p class=\"note\">Every point runs the same platforms, so runs at different points are not independent; \
          the intervals are over distinct platforms (one that violated at any of the points counts once), the \
-         conservative reading.</p></div>",
+         conservative reading. A run counts only if every leg's true sliding variable started outside the band it \
+         is checked against: one that started inside had nothing to reach, and its check could not fail.</p></div>",
         if held { "exact" } else { "warn" },
-        if !tested {
-            "Untested: no point of the sweep has η above the sampled η_min and below η_sat; extend the sweep."
+        esc(&r.status_line),
+        if r.status == BoundStatus::Inadmissible {
+            "Untested, and it cannot be: no η is admissible for this box, so no point is above a bound that can be met."
+        } else if !tested {
+            "Untested: no run at a point with η above the sampled η_min and below η_sat started outside its band; extend the sweep, or find why the runs start inside their bands."
         } else if held && cont {
             "Yes: no instance with η above η_min left its band."
         } else if held {
@@ -1466,8 +1492,9 @@ fn points_table(study: &Study, s: &Summary) -> String {
                     "band (mm/s)",
                     "band",
                     "reached",
-                    "violations",
+                    "violations (counted runs)",
                     "95 % interval",
+                    "started inside the band: runs, violations (not counted)",
                     "|s(0)| (mm/s)",
                     "median reach (s)",
                     "p99 settled max|s|/band",
@@ -1490,8 +1517,12 @@ fn points_table(study: &Study, s: &Summary) -> String {
                             }
                             .into(),
                             or_dash(p.reached_fraction),
-                            format!("{}/{}", p.violations, p.measures.instances),
+                            format!("{}/{}", p.violations, p.counted),
                             interval(p.violations_ci95),
+                            format!(
+                                "{}, {}",
+                                p.started_inside_band.runs, p.started_inside_band.violations
+                            ),
                             format!(
                                 "{}{}",
                                 or_dash(p.initial_s_mm_s),
@@ -1698,7 +1729,7 @@ fn page(
         src = esc(&study.source.display().to_string()),
     );
     if let Results::SwitchingGain(r) = &s.results {
-        h.push_str(&verdict_html(&r.verdict));
+        h.push_str(&verdict_html(r));
         h.push_str(&tightness_html(r));
         h.push_str(&bound_html(study, r));
     }
@@ -1824,6 +1855,12 @@ fn points_rows(s: &Summary) -> Vec<CsvRow> {
                     ),
                     ("above_saturation", flag(p.above_saturation)),
                     ("starts_outside_band", flag(p.starts_outside_band)),
+                    ("counted_count", count(p.counted)),
+                    ("started_inside_band_count", count(p.started_inside_band.runs)),
+                    (
+                        "started_inside_band_violations_count",
+                        count(p.started_inside_band.violations),
+                    ),
                     ("initial_s_mm_s", num(p.initial_s_mm_s)),
                     (
                         "overshoot_after_entry_median_1",
@@ -1947,6 +1984,8 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
             "max_abs_s_after_mm_s",
             "max_abs_s_settled_mm_s",
             "violated",
+            "initial_s_min_mm_s",
+            "started_outside_band",
         ]
         .map(String::from),
     );
@@ -1985,6 +2024,13 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
                     rec.push(flag(r.violated()));
                 }
                 None => rec.extend(std::iter::repeat_n(String::new(), 6)),
+            }
+            match r.initial_s_min_m_s {
+                Some(s0) => {
+                    rec.push(num(s0 * 1e3));
+                    rec.push(flag(r.started_outside));
+                }
+                None => rec.extend(std::iter::repeat_n(String::new(), 2)),
             }
             rows.push(rec);
         }

@@ -2921,7 +2921,7 @@ fn render_page(ctx: &Ctx, figs: &[McFigure], pngs: &[Vec<u8>]) -> String {
                 .map(|m| (m.to_string(), ctx.metric_summary(c, m).cloned())),
         ));
     }
-    h.push_str("<p class=\"note\">The <code>sliding_*</code> metrics are the sliding variable s of the laws that have one (SMC, super-twisting); PI has none and reports 0.</p>\n");
+    h.push_str("<p class=\"note\">The <code>sliding_*</code> metrics are the sliding variable s of the laws that have one (SMC, super-twisting); PI has none: its rows of them are empty (no statistic, n = 0), and no paired difference is formed from them.</p>\n");
     figures_where(&mut h, &mut number, &|n| {
         n.starts_with("hist_") || n.starts_with("ecdf_")
     });

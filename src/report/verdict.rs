@@ -45,11 +45,20 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
         };
         let _ = writeln!(
             h,
-            "<p id=\"gate\"><b>Gate: <span style=\"color:{color}\">{word}</span></b> — {} of {} gated rows (spec × controller{}) fail: a gated spec fails where the upper end of its 95 % interval exceeds its allowed probability; <code>hexrobust run</code> then exits with status 3.</p>",
+            "<p id=\"gate\"><b>Gate: <span style=\"color:{color}\">{word}</span></b> — {} of {} gated rows (spec × controller{}{}) fail: a gated spec fails where the upper end of its 95 % interval exceeds its allowed probability{}; <code>hexrobust run</code> then exits with status 3.</p>",
             v.gate.failed,
             v.gate.gated,
-            if v.specs.iter().any(|s| s.point.is_some()) { " × point" } else { "" }
+            if v.specs.iter().any(|s| s.point.is_some()) { " × point" } else { "" },
+            if v.switching_gain.is_some() { ", and the switching-gain bound" } else { "" },
+            if v.switching_gain.is_some() {
+                ", the bound where it admits no η, was not tested by a run that started outside its band, or a counted run above it left its band"
+            } else {
+                ""
+            }
         );
+        for r in &v.gate.reasons {
+            let _ = writeln!(h, "<p class=\"gate-reason\"><b>{}</b></p>", esc(r));
+        }
     }
     if let Some(c) = &v.calibration {
         let _ = writeln!(
@@ -65,6 +74,12 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
         );
     }
     if let Some(s) = &v.switching_gain {
+        let color = if s.status.passes() { "#1a7f37" } else { "#cf222e" };
+        let _ = writeln!(
+            h,
+            "<p id=\"verdict-bound-status\"><b style=\"color:{color}\">{}</b></p>",
+            esc(&s.status_line)
+        );
         let answer = if !s.bound_admissible {
             "the bound admits no η for this box".to_string()
         } else if s.eta_above_eta_min_sampled {
@@ -72,13 +87,24 @@ pub fn html(v: &Verdict, label: &dyn Fn(&str) -> String, notes: &[String]) -> St
         } else {
             "<span style=\"color:#cf222e\">not above the bound</span>".to_string()
         };
-        let violations = if s.violations_above_bound == 0 {
-            format!("<span style=\"color:#1a7f37\">None</span> of the {} runs at grid points above the sampled bound left its band", s.runs_above_bound)
+        let violations = if s.runs_above_bound == 0 {
+            "<span style=\"color:#cf222e\">No run</span> at a grid point above the sampled bound and below saturation started outside its band: none counts, and the check shows nothing".to_string()
+        } else if s.violations_above_bound == 0 {
+            format!("<span style=\"color:#1a7f37\">None</span> of the {} counted runs (started outside their band) at grid points above the sampled bound and below saturation left its band", s.runs_above_bound)
         } else {
             format!(
-                "<span style=\"color:#cf222e\">{} of the {} runs</span> at grid points above the sampled bound left their band",
+                "<span style=\"color:#cf222e\">{} of the {} counted runs</span> (started outside their band) at grid points above the sampled bound and below saturation left their band",
                 s.violations_above_bound, s.runs_above_bound
             )
+        };
+        let apart = &s.started_inside_band_above_bound;
+        let violations = if apart.runs > 0 {
+            format!(
+                "{violations}. Not counted: {} runs there started inside their band ({} of them left it)",
+                apart.runs, apart.violations
+            )
+        } else {
+            violations
         };
         let _ = writeln!(
             h,
@@ -386,6 +412,7 @@ mod tests {
             gated: 2,
             failed: 1,
             passed: false,
+            reasons: Vec::new(),
         };
         let h = html(&v, &|n| n.to_uppercase(), &["a note".into()]);
         assert!(h.contains("out of &lt;focus&gt;"), "escaped: {h}");

@@ -14,6 +14,7 @@
 //! - `[gain_margin]` scales the two loop gains ([`margin_axes`]) of every controller
 //!   of the study.
 
+pub use crate::kernel::StartSign;
 use crate::model::controller::{Law, Switching};
 use crate::study::controllers::NamedController;
 use crate::study::uncertainty::{axis_values, RawSweepAxis};
@@ -22,6 +23,10 @@ use serde::{Deserialize, Serialize};
 
 /// The margin ε (N) of the reaching condition F η > |p̃| + ε when a study gives none.
 pub const DEFAULT_EPSILON_N: f64 = 0.5;
+
+/// The side of the sliding surface a switching-gain study's legs start on when the
+/// study does not say: both sides, three legs on each in every instance.
+pub const DEFAULT_START_SIGN: StartSign = StartSign::Alternate;
 
 /// The probability per run with which the sensor's noise may exceed the switching-gain
 /// bound's allowance for it (`switching_gain.noise_probability`) when the study does
@@ -52,10 +57,15 @@ pub struct RawSwitchingGain {
     /// Margin ε of the reaching condition (N).
     #[serde(default = "half_newton")]
     pub epsilon_n: f64,
-    /// Every leg starts at least this much faster than its set-point (mm/s): the
-    /// reaching phase. The study raises it, for every run, above every point's band,
-    /// so that each run starts outside its band.
+    /// Every leg starts at least this much faster or slower than its set-point (mm/s,
+    /// a magnitude): the reaching phase. The study raises it, for every run, above
+    /// every point's band, so that each run starts outside its band.
     pub initial_velocity_error_mm_s: f64,
+    /// Which side of the sliding surface each leg starts on: `"alternate"` (default:
+    /// leg i of instance k on side (−1)^(k+i)), `"random"` (drawn per leg from the
+    /// seed), `"positive"` or `"negative"` (every leg on that side).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_sign: Option<StartSign>,
     /// The probability per run with which the sensor's noise may exceed the bound's
     /// allowance for it (default 0.01).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -129,6 +139,8 @@ pub enum GainStudy {
         switching: Vec<Switching>,
         epsilon_n: f64,
         initial_velocity_error_m_s: f64,
+        /// The side of the surface each leg starts on.
+        start_sign: StartSign,
         /// The probability per run of noise beyond the bound's allowance.
         noise_probability: f64,
         /// The study's other controllers, run at their own gains.
@@ -369,6 +381,14 @@ pub fn validate(
             r.initial_velocity_error_mm_s,
             problems,
         );
+        if r.initial_velocity_error_mm_s < 0.0 {
+            problem(
+                problems,
+                "switching_gain.initial_velocity_error_mm_s",
+                format!("{} mm/s is negative", r.initial_velocity_error_mm_s),
+                "give the start's magnitude |s(0)| in mm/s, e.g. 20; the side each leg starts on is switching_gain.start_sign (\"negative\", \"positive\", \"alternate\" or \"random\")",
+            );
+        }
         let noise_probability = r.noise_probability.unwrap_or(DEFAULT_NOISE_PROBABILITY);
         if !(noise_probability > 0.0 && noise_probability < 1.0) {
             problem(
@@ -386,6 +406,7 @@ pub fn validate(
             switching,
             epsilon_n: r.epsilon_n,
             initial_velocity_error_m_s: v,
+            start_sign: r.start_sign.unwrap_or(DEFAULT_START_SIGN),
             noise_probability,
         });
     }

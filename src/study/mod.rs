@@ -1045,6 +1045,32 @@ impl Study {
                 .collect::<Vec<_>>(),
             &mut c.problems,
         );
+        if let Some(crate::study::gain_study::GainStudy::SwitchingGain { .. }) = &gain_study {
+            // the bound's reaching allowance is for runs that start on their set-points
+            // with a velocity error (e(0) = 0); an offset starts elsewhere
+            if let Some(i) = initial_offsets_m.iter().position(|o| *o != 0.0) {
+                c.fail(
+                    "initial",
+                    format!(
+                        "starts leg {} {:.3} mm off its set-point in a switching-gain study, whose bound allows for a reaching phase from a velocity error with no position error (e(0) = 0)",
+                        i + 1,
+                        initial_offsets_m[i] * 1e3
+                    ),
+                    "leave [initial] out (`unset = [\"initial\"]` in a study that extends one) and set the start with switching_gain.initial_velocity_error_mm_s and switching_gain.start_sign",
+                );
+            }
+            if let Some(p) = montecarlo.as_ref().and_then(|mc| {
+                mc.params
+                    .iter()
+                    .find(|p| p.param == crate::study::uncertainty::UncertainParam::InitialLegOffset)
+            }) {
+                c.fail(
+                    &format!("uncertainty.{}", p.name),
+                    "draws position offsets at t = 0 in a switching-gain study, whose bound allows for a reaching phase from a velocity error with no position error (e(0) = 0)".into(),
+                    "leave [uncertainty.initial] out; the study sets each run's start (switching_gain.initial_velocity_error_mm_s, switching_gain.start_sign)",
+                );
+            }
+        }
         if let Some(gs) = &gain_study {
             let points = gs.grid_points();
             if points > crate::study::uncertainty::MAX_SWEEP_POINTS as u64 {
@@ -1359,6 +1385,7 @@ impl Study {
             seed: self.seed,
             fk_iterations: FK_ITERATIONS,
             initial_velocity_error_m_s: 0.0,
+            start_sign: crate::kernel::StartSign::Positive,
             band_m_s: f64::INFINITY,
             settle_steps: 0,
         }

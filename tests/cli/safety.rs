@@ -767,3 +767,30 @@ fn bad_drive_elements_and_initial_offsets_are_refused_naming_field_and_fix() {
     assert!(o.status.success(), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// A switching-gain study's start that the bound cannot cover, or that names no side,
+/// is refused before any work, naming the field and the fix.
+#[test]
+fn an_impossible_switching_gain_start_is_refused_naming_the_field() {
+    let v = |set: &str| hexrobust(&["validate", "studies/switching_gain.toml", "--set", set]);
+    refused_with(
+        &v("switching_gain.start_sign=\"sideways\""),
+        &["start_sign", "sideways"],
+    );
+    refused_with(
+        &v("switching_gain.initial_velocity_error_mm_s=-20.0"),
+        &[
+            "switching_gain.initial_velocity_error_mm_s",
+            "-20 mm/s is negative",
+            "switching_gain.start_sign",
+        ],
+    );
+    refused_with(
+        &v("initial.leg_offsets_mm=[0.0, 0.5, 0.0, 0.0, 0.0, 0.0]"),
+        &["initial", "leg 2 0.500 mm off its set-point", "e(0) = 0", "switching_gain.start_sign"],
+    );
+    for sign in ["alternate", "random", "positive", "negative"] {
+        let o = v(&format!("switching_gain.start_sign=\"{sign}\""));
+        assert!(o.status.success(), "{sign}: {}", stderr(&o));
+    }
+}

@@ -41,6 +41,8 @@ fn every_box_starts_outside_its_bands_and_holds_above_the_bound() {
             "{study}: {}",
             s["bound"]["admissible"]
         );
+        assert_eq!(s["status"], "held", "{study}: {}", s["status_line"]);
+        assert_eq!(s["verdict"]["gate"]["passed"], true, "{study}");
         for p in s["points"].as_array().unwrap() {
             let at = format!(
                 "{study} at η/η_min = {}, {}",
@@ -53,6 +55,7 @@ fn every_box_starts_outside_its_bands_and_holds_above_the_bound() {
                     p["initial_s_mm_s"],
                     p["band_mm_s"]
                 );
+                assert_eq!(p["counted"], 4, "{at}");
             }
             let v = p["violations"].as_u64().unwrap();
             if p["above_eta_min_sampled"].as_bool().unwrap() {
@@ -67,5 +70,75 @@ fn every_box_starts_outside_its_bands_and_holds_above_the_bound() {
         below_violations > 0,
         "the high-friction box never left its band below the bound"
     );
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// The study's platform with 0–3 counts of sensor noise: the noise allowance puts the
+/// bound above the saturation limit.
+const NOISY: &str = "uncertainty.sensor.noise_counts={ range = [0.0, 3.0] }";
+/// The study's platform with 4–6 N disturbances on every leg.
+const STRONG: &str = "uncertainty.disturbance.amplitude_n={ range = [4.0, 6.0], per_leg = true }";
+
+/// A box with no admissible η says so first — on `bound`, on the terminal after a run,
+/// in `summary.json` and on the page — with its own status, none of its runs counts
+/// (they start inside bands the bound cannot make narrow), and the gate fails with
+/// the reason printed.
+#[test]
+fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
+    let base = temp_dir("switching_inadmissible");
+    for set in [NOISY, STRONG] {
+        let o = hexrobust(&["bound", "studies/switching_gain.toml", "--set", set]);
+        assert!(o.status.success(), "{set}: {}", stderr(&o));
+        let text = String::from_utf8_lossy(&o.stdout).to_string();
+        let first = text.lines().next().unwrap_or_default();
+        assert!(
+            first.starts_with("no admissible η: the saturation limit ") && first.contains(" is below the bound "),
+            "{set}: {text}"
+        );
+        let o = hexrobust(&["bound", "studies/switching_gain.toml", "--set", set, "--json"]);
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(j["status"], "inadmissible", "{set}");
+        let out = base.join(if set == NOISY { "noisy" } else { "strong" });
+        let o = hexrobust(&[
+            "run",
+            "studies/switching_gain.toml",
+            "--set",
+            set,
+            "--instances",
+            "2",
+            "--duration-s",
+            "0.3",
+            "--backend",
+            "cpu",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(3), "{set}: the gate fails; {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains("gate failed") && e.contains("no admissible η"), "{set}: {e}");
+        let said = String::from_utf8_lossy(&o.stdout).to_string();
+        let at = said.find("no admissible η").unwrap_or(usize::MAX);
+        let tallies = said.find("above eta_min:").unwrap_or(0);
+        assert!(at < tallies, "{set}: the status before the tallies: {said}");
+        let s = read_json(&out.join("summary.json"));
+        assert_eq!(s["status"], "inadmissible", "{set}");
+        let line = s["status_line"].as_str().unwrap();
+        assert!(line.starts_with("no admissible η: the saturation limit"), "{line}");
+        assert_eq!(s["verdict"]["gate"]["passed"], false);
+        assert_eq!(s["verdict"]["switching_gain"]["status"], "inadmissible");
+        assert_eq!(s["verdict"]["switching_gain"]["runs_above_bound"], 0);
+        let mut counted = 0;
+        let mut inside = 0;
+        for p in s["points"].as_array().unwrap() {
+            counted += p["counted"].as_u64().unwrap();
+            inside += p["started_inside_band"]["runs"].as_u64().unwrap();
+        }
+        assert_eq!(counted, 0, "{set}: no run starts outside its band");
+        assert!(inside > 0, "{set}");
+        let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+        let first = html.find("no admissible η").expect("the page says it");
+        assert!(first < html.find("Did the bound hold?").unwrap(), "{set}: said first");
+        assert!(html.contains("Gate: <span style=\"color:#cf222e\">FAILED</span>"));
+    }
     let _ = std::fs::remove_dir_all(&base);
 }

@@ -841,13 +841,20 @@ fn run(cli: Cli) -> Result<()> {
                 _ => unreachable!("the bound refuses any other law"),
             };
             let b = &a.continuous;
+            let inadmissible = hexrobust::analysis::gain_study::inadmissible_line(&a);
             if json {
                 say!(
                     "{}",
-                    serde_json::to_string_pretty(&serde_json::json!({"bound": b, "analysis": a, "eta": eta,
+                    serde_json::to_string_pretty(&serde_json::json!({
+                        "status": if inadmissible.is_some() { "inadmissible" } else { "admissible" },
+                        "status_line": inadmissible,
+                        "bound": b, "analysis": a, "eta": eta,
                         "controller": named.name, "epsilon_n": a.epsilon_n, "boxes": boxes}))?
                 );
             } else {
+                if let Some(line) = &inadmissible {
+                    say!("{line}");
+                }
                 say!(
                     "continuous time: eta_min = {:.4} (|p~|max = {:.3} N with friction {:.3} N{} and the reaching phase from |s(0)| = {:.2} mm/s; reached at t = {:.3} s on leg {}, {})",
                     b.eta_min,
@@ -885,9 +892,6 @@ fn run(cli: Cli) -> Result<()> {
                     a.eta_saturation,
                     a.max_equivalent_duty
                 );
-                if let Some(why) = &a.admissible {
-                    say!("{why}");
-                }
                 if let Some(v) = a.void_noise_counts {
                     say!("the bound is void beyond {v:.2} counts of sensor noise");
                 }
