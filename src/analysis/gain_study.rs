@@ -1013,7 +1013,8 @@ impl BoundStatus {
 /// "no admissible η: the saturation limit X is below the bound Y", or where the limit
 /// is above the bound, the reason there is none.
 pub fn inadmissible_line(a: &Analysis) -> Option<String> {
-    let why = a.admissible.as_ref()?;
+    let why = a.admissible.as_deref()?;
+    let why = why.strip_prefix("no admissible η for this box: ").unwrap_or(why);
     Some(if a.eta_saturation <= a.eta_min_sampled {
         format!(
             "no admissible η: the saturation limit {:.4} is below the bound {:.4} ({why})",

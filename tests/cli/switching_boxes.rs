@@ -6,7 +6,7 @@
 
 use super::{hexrobust, read_json, stderr, temp_dir};
 
-const BOXES: [&str; 7] = [
+const BOXES: [&str; 12] = [
     "studies/switching_gain.toml",
     "studies/switching_gain_boxes/more_noise.toml",
     "studies/switching_gain_boxes/narrow_layer.toml",
@@ -14,6 +14,11 @@ const BOXES: [&str; 7] = [
     "studies/switching_gain_boxes/light_actuator.toml",
     "studies/switching_gain_boxes/high_friction.toml",
     "studies/switching_gain_boxes/coulomb_model.toml",
+    "studies/switching_gain_boxes/offset_payload.toml",
+    "studies/switching_gain_boxes/heavy_payload.toml",
+    "studies/switching_gain_boxes/self_locking_edge.toml",
+    "studies/switching_gain_boxes/slow_filter.toml",
+    "studies/switching_gain_boxes/strong_disturbance.toml",
 ];
 
 #[test]
@@ -76,8 +81,9 @@ fn every_box_starts_outside_its_bands_and_holds_above_the_bound() {
 /// The study's platform with 0–3 counts of sensor noise: the noise allowance puts the
 /// bound above the saturation limit.
 const NOISY: &str = "uncertainty.sensor.noise_counts={ range = [0.0, 3.0] }";
-/// The study's platform with 4–6 N disturbances on every leg.
-const STRONG: &str = "uncertainty.disturbance.amplitude_n={ range = [4.0, 6.0], per_leg = true }";
+/// The study's platform with 6–9 N disturbances on every leg (up to 6 N the bound is
+/// still admissible: `strong_disturbance.toml`).
+const STRONG: &str = "uncertainty.disturbance.amplitude_n={ range = [6.0, 9.0], per_leg = true }";
 
 /// A box with no admissible η says so first — on `bound`, on the terminal after a run,
 /// in `summary.json` and on the page — with its own status, none of its runs counts
