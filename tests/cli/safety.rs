@@ -772,13 +772,24 @@ fn bad_drive_elements_and_initial_offsets_are_refused_naming_field_and_fix() {
 /// is refused before any work, naming the field and the fix.
 #[test]
 fn an_impossible_switching_gain_start_is_refused_naming_the_field() {
-    let v = |set: &str| hexrobust(&["validate", "studies/switching_gain.toml", "--set", set]);
+    let dir = temp_dir("switching_start");
+    std::fs::create_dir_all(&dir).unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let study = |name: &str, body: &str| {
+        let p = dir.join(format!("{name}.toml"));
+        std::fs::write(
+            &p,
+            format!("extends = \"{root}/studies/switching_gain.toml\"\n{body}"),
+        )
+        .unwrap();
+        hexrobust(&["validate", p.to_str().unwrap()])
+    };
     refused_with(
-        &v("switching_gain.start_sign=\"sideways\""),
-        &["start_sign", "sideways"],
+        &study("sideways", "[switching_gain]\nstart_sign = \"sideways\"\n"),
+        &["switching_gain.start_sign", "sideways", "alternate"],
     );
     refused_with(
-        &v("switching_gain.initial_velocity_error_mm_s=-20.0"),
+        &study("negative_speed", "[switching_gain]\ninitial_velocity_error_mm_s = -20.0\n"),
         &[
             "switching_gain.initial_velocity_error_mm_s",
             "-20 mm/s is negative",
@@ -786,11 +797,19 @@ fn an_impossible_switching_gain_start_is_refused_naming_the_field() {
         ],
     );
     refused_with(
-        &v("initial.leg_offsets_mm=[0.0, 0.5, 0.0, 0.0, 0.0, 0.0]"),
+        &study("offset", "[initial]\nleg_offsets_mm = [0.0, 0.5, 0.0, 0.0, 0.0, 0.0]\n"),
         &["initial", "leg 2 0.500 mm off its set-point", "e(0) = 0", "switching_gain.start_sign"],
     );
+    refused_with(
+        &study(
+            "drawn_offset",
+            "[uncertainty.initial]\nleg_offset_mm = { range = [-0.5, 0.5] }\n",
+        ),
+        &["uncertainty.initial.leg_offset_mm", "e(0) = 0", "switching_gain.start_sign"],
+    );
     for sign in ["alternate", "random", "positive", "negative"] {
-        let o = v(&format!("switching_gain.start_sign=\"{sign}\""));
+        let o = study(sign, &format!("[switching_gain]\nstart_sign = \"{sign}\"\n"));
         assert!(o.status.success(), "{sign}: {}", stderr(&o));
     }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -86,9 +86,9 @@ const NOISY: &str = "uncertainty.sensor.noise_counts={ range = [0.0, 3.0] }";
 const STRONG: &str = "uncertainty.disturbance.amplitude_n={ range = [6.0, 9.0], per_leg = true }";
 
 /// A box with no admissible η says so first — on `bound`, on the terminal after a run,
-/// in `summary.json` and on the page — with its own status, none of its runs counts
-/// (they start inside bands the bound cannot make narrow), and the gate fails with
-/// the reason printed.
+/// in `summary.json` and on the page — with its own status, the runs that start inside
+/// their bands (all of them with the noise) are shown apart, nothing is counted above
+/// the bound, and the gate fails with the reason printed.
 #[test]
 fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
     let base = temp_dir("switching_inadmissible");
@@ -139,8 +139,13 @@ fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
             counted += p["counted"].as_u64().unwrap();
             inside += p["started_inside_band"]["runs"].as_u64().unwrap();
         }
-        assert_eq!(counted, 0, "{set}: no run starts outside its band");
-        assert!(inside > 0, "{set}");
+        let points = s["points"].as_array().unwrap().len() as u64;
+        assert_eq!(counted + inside, 2 * points, "{set}: every run counted or shown apart");
+        if set == NOISY {
+            // the start stays at the study's 20 mm/s, inside bands the noise widens
+            assert_eq!(counted, 0, "{set}: no run starts outside its band");
+            assert_eq!(inside, 2 * points, "{set}");
+        }
         let html = std::fs::read_to_string(out.join("report.html")).unwrap();
         let first = html.find("no admissible η").expect("the page says it");
         assert!(first < html.find("Did the bound hold?").unwrap(), "{set}: said first");
