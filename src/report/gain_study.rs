@@ -1984,11 +1984,14 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
             "max_abs_s_after_mm_s",
             "max_abs_s_settled_mm_s",
             "violated",
-            "initial_s_min_mm_s",
-            "started_outside_band",
         ]
         .map(String::from),
     );
+    // a switching-gain study's runs: where each started, and whether it counts
+    let starts = run.points.iter().any(|p| p.point.band.is_some());
+    if starts {
+        header.extend(["initial_s_min_mm_s", "started_outside_band"].map(String::from));
+    }
     let mut rows = Vec::new();
     for (k, p) in run.points.iter().enumerate() {
         let coords = p.point.coords.columns();
@@ -2025,12 +2028,13 @@ fn instances_csv(path: &Path, run: &StudyRun) -> Result<Vec<u8>, ReportError> {
                 }
                 None => rec.extend(std::iter::repeat_n(String::new(), 6)),
             }
-            match r.initial_s_min_m_s {
+            match r.initial_s_min_m_s.filter(|_| starts) {
                 Some(s0) => {
                     rec.push(num(s0 * 1e3));
                     rec.push(flag(r.started_outside));
                 }
-                None => rec.extend(std::iter::repeat_n(String::new(), 2)),
+                None if starts => rec.extend(std::iter::repeat_n(String::new(), 2)),
+                None => {}
             }
             rows.push(rec);
         }
