@@ -1832,7 +1832,17 @@ mod tests {
                     p.run.initial_velocity_error_m_s = 0.0;
                 }
             }
-            let run = run_points(&study, a.clone(), pts, &sp, 6, BackendChoice::Cpu, None, |_, _| {}).unwrap();
+            let run = run_points(
+                &study,
+                a.clone(),
+                pts,
+                &sp,
+                6,
+                BackendChoice::Cpu,
+                None,
+                |_, _| {},
+            )
+            .unwrap();
             for p in run.points.iter().filter(|p| p.point.band.is_some()) {
                 for r in &p.records {
                     let s0 = r.initial_s_min_m_s.unwrap();
@@ -1846,10 +1856,17 @@ mod tests {
         };
         let inside = counted(true);
         assert_eq!(inside.status, BoundStatus::Untested, "{}", inside.status_line);
-        assert!(inside.status_line.starts_with("untested:"), "{}", inside.status_line);
+        assert!(
+            inside.status_line.starts_with("untested:"),
+            "{}",
+            inside.status_line
+        );
         let t = inside.verdict.above_eta_min_sampled_unsaturated_path;
         assert_eq!((t.instances, t.violations, t.platforms), (0, 0, 0));
-        assert_eq!(t.started_inside_band.runs, 12, "tanh and sign at 1.5 η_min, 6 each");
+        assert_eq!(
+            t.started_inside_band.runs, 12,
+            "tanh and sign at 1.5 η_min, 6 each"
+        );
         for p in &inside.points {
             assert_eq!(p.counted, 0);
             assert_eq!(p.violations, 0);
@@ -1858,14 +1875,24 @@ mod tests {
             assert_eq!(p.measures.instances, 6, "the performance measures keep every run");
         }
         // the small η's runs that left the band are shown apart, not hidden
-        let apart: u64 = inside.points.iter().map(|p| p.started_inside_band.violations).sum();
+        let apart: u64 = inside
+            .points
+            .iter()
+            .map(|p| p.started_inside_band.violations)
+            .sum();
         assert_eq!(apart, inside.verdict.below_eta_min.started_inside_band.violations);
-        assert!(inside.tightness.is_empty(), "no point with counted runs: no tightness");
+        assert!(
+            inside.tightness.is_empty(),
+            "no point with counted runs: no tightness"
+        );
         let outside = counted(false);
         assert_eq!(outside.status, BoundStatus::Held, "{}", outside.status_line);
         let t = outside.verdict.above_eta_min_sampled_unsaturated_path;
         assert_eq!((t.instances, t.started_inside_band.runs), (12, 0));
-        assert!(outside.points.iter().all(|p| p.counted == 6 && p.starts_outside_band));
+        assert!(outside
+            .points
+            .iter()
+            .all(|p| p.counted == 6 && p.starts_outside_band));
     }
 
     /// The start's sides: `alternate` puts leg i of instance k on side (−1)^(k+i),
@@ -1888,7 +1915,12 @@ mod tests {
         for k in 0..8u32 {
             let mut inst = study.nominal_instance();
             inst.index = k;
-            for sign in [StartSign::Positive, StartSign::Negative, StartSign::Alternate, StartSign::Random] {
+            for sign in [
+                StartSign::Positive,
+                StartSign::Negative,
+                StartSign::Alternate,
+                StartSign::Random,
+            ] {
                 run.start_sign = sign;
                 let signs: Vec<f64> = (0..6).map(|i| sign.of(run.seed, k, i)).collect();
                 match sign {
@@ -1907,7 +1939,10 @@ mod tests {
                 }
                 for (i, s) in signs.iter().enumerate() {
                     let (_, v, ..) = run.initial_leg::<f64>(&sensor, &sp, &inst, i);
-                    assert!((v - sp.v_d[0][i] - s * 0.03).abs() < 1e-15, "{sign:?} leg {i}: {v}");
+                    assert!(
+                        (v - sp.v_d[0][i] - s * 0.03).abs() < 1e-15,
+                        "{sign:?} leg {i}: {v}"
+                    );
                     let lp = 40.0;
                     assert_eq!(run.initial_s_m_s(&inst, i, lp), s * 0.03);
                 }
@@ -1916,7 +1951,9 @@ mod tests {
         let up = random.iter().filter(|s| **s > 0.0).count();
         assert!(up > 10 && up < 38, "{up} of 48 legs positive");
         // a different seed draws different sides
-        let other: Vec<f64> = (0..48).map(|j| StartSign::Random.of(run.seed + 1, j / 6, (j % 6) as usize)).collect();
+        let other: Vec<f64> = (0..48)
+            .map(|j| StartSign::Random.of(run.seed + 1, j / 6, (j % 6) as usize))
+            .collect();
         assert_ne!(other, random);
     }
 
@@ -1941,7 +1978,12 @@ mod tests {
         for p in &sg.points {
             assert_eq!(p.counted, 12, "every run starts outside its band");
             if p.ratio() < 1.0 {
-                assert!(p.violations > 0, "{:?} at {}: none caught", p.id.switching, p.ratio());
+                assert!(
+                    p.violations > 0,
+                    "{:?} at {}: none caught",
+                    p.id.switching,
+                    p.ratio()
+                );
             } else {
                 assert_eq!(p.violations, 0, "{:?}", p.id.switching);
                 assert_eq!(p.reached, 12);

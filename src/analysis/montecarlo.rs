@@ -1320,7 +1320,11 @@ mod tests {
         let rows = simulate(&study, &mc, &sp, 4, 0..4, BackendChoice::Cpu, None, |_| {})
             .unwrap()
             .rows;
-        let names: Vec<(&str, Law)> = study.controllers.iter().map(|c| (c.name.as_str(), c.law)).collect();
+        let names: Vec<(&str, Law)> = study
+            .controllers
+            .iter()
+            .map(|c| (c.name.as_str(), c.law))
+            .collect();
         assert_eq!(names, [("pi", Law::Pi), ("smc", Law::Smc)]);
         let s = analyse(&study, &mc, &rows);
         let sliding = ["sliding_rms_s_mm_s", "sliding_max_abs_s_mm_s"];
@@ -1330,15 +1334,24 @@ mod tests {
                 "PI {m}: {:?}",
                 s.controllers[0].metrics[m]
             );
-            let smc = s.controllers[1].metric(m).expect("the SMC has a sliding variable");
+            let smc = s.controllers[1]
+                .metric(m)
+                .expect("the SMC has a sliding variable");
             assert_eq!(smc.n, 4);
             let i = metric_index(m).unwrap();
             let own: f64 = rows.iter().map(|r| r.metric(1, i)).fold(0.0, f64::max);
-            assert!(own > 0.0 && smc.max == own, "SMC {m}: {} against its runs' {own}", smc.max);
+            assert!(
+                own > 0.0 && smc.max == own,
+                "SMC {m}: {} against its runs' {own}",
+                smc.max
+            );
             assert!(s.comparisons[0].paired_difference_b_minus_a[m].is_none(), "{m}");
         }
         // what both laws have is summarised and compared as before
-        for m in ["mean_abs_error_sum_mm", "chattering_mean_abs_duty_change_per_step"] {
+        for m in [
+            "mean_abs_error_sum_mm",
+            "chattering_mean_abs_duty_change_per_step",
+        ] {
             assert_eq!(s.controllers[0].metric(m).unwrap().n, 4, "{m}");
             assert_eq!(s.comparisons[0].difference(m).unwrap().n, 4, "{m}");
         }

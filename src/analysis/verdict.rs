@@ -485,7 +485,9 @@ pub fn of_gain_study(study: &Study, summary: &gain_study::Summary, run: &StudyRu
         if !r.status.passes() {
             v.gate.failed += 1;
             v.gate.passed = false;
-            v.gate.reasons.push(format!("switching-gain bound: {}", r.status_line));
+            v.gate
+                .reasons
+                .push(format!("switching-gain bound: {}", r.status_line));
         }
     }
     v

@@ -129,7 +129,9 @@ pub const START_STREAM: u32 = 2000;
 
 /// Which side of the sliding surface each leg of a run starts on: the sign of its
 /// initial velocity error, and so of `s(0)`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum StartSign {
     /// Every leg above its set-point's speed: `s(0) > 0`.

@@ -789,7 +789,10 @@ fn an_impossible_switching_gain_start_is_refused_naming_the_field() {
         &["switching_gain.start_sign", "sideways", "alternate"],
     );
     refused_with(
-        &study("negative_speed", "[switching_gain]\ninitial_velocity_error_mm_s = -20.0\n"),
+        &study(
+            "negative_speed",
+            "[switching_gain]\ninitial_velocity_error_mm_s = -20.0\n",
+        ),
         &[
             "switching_gain.initial_velocity_error_mm_s",
             "-20 mm/s is negative",
@@ -797,15 +800,27 @@ fn an_impossible_switching_gain_start_is_refused_naming_the_field() {
         ],
     );
     refused_with(
-        &study("offset", "[initial]\nleg_offsets_mm = [0.0, 0.5, 0.0, 0.0, 0.0, 0.0]\n"),
-        &["initial", "leg 2 0.500 mm off its set-point", "e(0) = 0", "switching_gain.start_sign"],
+        &study(
+            "offset",
+            "[initial]\nleg_offsets_mm = [0.0, 0.5, 0.0, 0.0, 0.0, 0.0]\n",
+        ),
+        &[
+            "initial",
+            "leg 2 0.500 mm off its set-point",
+            "e(0) = 0",
+            "switching_gain.start_sign",
+        ],
     );
     refused_with(
         &study(
             "drawn_offset",
             "[uncertainty.initial]\nleg_offset_mm = { range = [-0.5, 0.5] }\n",
         ),
-        &["uncertainty.initial.leg_offset_mm", "e(0) = 0", "switching_gain.start_sign"],
+        &[
+            "uncertainty.initial.leg_offset_mm",
+            "e(0) = 0",
+            "switching_gain.start_sign",
+        ],
     );
     for sign in ["alternate", "random", "positive", "negative"] {
         let o = study(sign, &format!("[switching_gain]\nstart_sign = \"{sign}\"\n"));

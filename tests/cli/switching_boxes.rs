@@ -98,7 +98,8 @@ fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
         let text = String::from_utf8_lossy(&o.stdout).to_string();
         let first = text.lines().next().unwrap_or_default();
         assert!(
-            first.starts_with("no admissible η: the saturation limit ") && first.contains(" is below the bound "),
+            first.starts_with("no admissible η: the saturation limit ")
+                && first.contains(" is below the bound "),
             "{set}: {text}"
         );
         let o = hexrobust(&["bound", "studies/switching_gain.toml", "--set", set, "--json"]);
@@ -121,7 +122,10 @@ fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
         ]);
         assert_eq!(o.status.code(), Some(3), "{set}: the gate fails; {}", stderr(&o));
         let e = stderr(&o);
-        assert!(e.contains("gate failed") && e.contains("no admissible η"), "{set}: {e}");
+        assert!(
+            e.contains("gate failed") && e.contains("no admissible η"),
+            "{set}: {e}"
+        );
         let said = String::from_utf8_lossy(&o.stdout).to_string();
         let at = said.find("no admissible η").unwrap_or(usize::MAX);
         let tallies = said.find("above eta_min:").unwrap_or(0);
@@ -129,7 +133,10 @@ fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
         let s = read_json(&out.join("summary.json"));
         assert_eq!(s["status"], "inadmissible", "{set}");
         let line = s["status_line"].as_str().unwrap();
-        assert!(line.starts_with("no admissible η: the saturation limit"), "{line}");
+        assert!(
+            line.starts_with("no admissible η: the saturation limit"),
+            "{line}"
+        );
         assert_eq!(s["verdict"]["gate"]["passed"], false);
         assert_eq!(s["verdict"]["switching_gain"]["status"], "inadmissible");
         assert_eq!(s["verdict"]["switching_gain"]["runs_above_bound"], 0);
@@ -140,7 +147,11 @@ fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
             inside += p["started_inside_band"]["runs"].as_u64().unwrap();
         }
         let points = s["points"].as_array().unwrap().len() as u64;
-        assert_eq!(counted + inside, 2 * points, "{set}: every run counted or shown apart");
+        assert_eq!(
+            counted + inside,
+            2 * points,
+            "{set}: every run counted or shown apart"
+        );
         if set == NOISY {
             // the start stays at the study's 20 mm/s, inside bands the noise widens
             assert_eq!(counted, 0, "{set}: no run starts outside its band");
@@ -148,7 +159,10 @@ fn an_inadmissible_box_says_so_first_and_fails_its_gate() {
         }
         let html = std::fs::read_to_string(out.join("report.html")).unwrap();
         let first = html.find("no admissible η").expect("the page says it");
-        assert!(first < html.find("Did the bound hold?").unwrap(), "{set}: said first");
+        assert!(
+            first < html.find("Did the bound hold?").unwrap(),
+            "{set}: said first"
+        );
         assert!(html.contains("Gate: <span style=\"color:#cf222e\">FAILED</span>"));
     }
     let _ = std::fs::remove_dir_all(&base);
