@@ -1928,7 +1928,14 @@ mod tests {
                     StartSign::Negative => assert!(signs.iter().all(|s| *s == -1.0)),
                     StartSign::Alternate => {
                         for (i, s) in signs.iter().enumerate() {
-                            assert_eq!(*s, if (k as usize + i) % 2 == 0 { 1.0 } else { -1.0 });
+                            assert_eq!(
+                                *s,
+                                if (k as usize + i).is_multiple_of(2) {
+                                    1.0
+                                } else {
+                                    -1.0
+                                }
+                            );
                         }
                     }
                     StartSign::Random => {

@@ -156,7 +156,7 @@ impl StartSign {
             StartSign::Positive => 1.0,
             StartSign::Negative => -1.0,
             StartSign::Alternate => {
-                if (index as usize + leg) % 2 == 0 {
+                if (index as usize + leg).is_multiple_of(2) {
                     1.0
                 } else {
                     -1.0
