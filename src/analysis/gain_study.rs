@@ -9,7 +9,12 @@
 //!   [`crate::kernel::metrics::BandCheck`]: whether and when the true sliding variable entered
 //!   the band the bound promises ([`crate::analysis::bound::Analysis::band`]) and the largest
 //!   |s| after that. A **violation** is an instance that left the band after entering
-//!   it, or diverged.
+//!   it, or diverged. The legs start on both sides of the surface
+//!   ([`crate::kernel::StartSign`], `start_sign`), and a run **counts** only if every
+//!   leg's true `|s(0)|` lies outside its band ([`Record::started_outside`]): the runs
+//!   that started inside are shown apart, never folded into the counts. The study's
+//!   [`BoundStatus`] comes first — `inadmissible`, `untested`, `held`, `violated` —
+//!   and a gate on it fails unless it is `held`.
 //! - `[chattering]`: a grid over one SMC's η and φ (tanh), and η alone (sign, where φ
 //!   plays no part), and optionally over a super-twisting controller's k₁ × k₂:
 //!   chattering, tracking error and power, and the error–chattering Pareto front.
