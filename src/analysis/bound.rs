@@ -85,6 +85,8 @@ use crate::model::friction::FrictionParams;
 use crate::model::trajectory::Setpoints;
 use statrs::distribution::{ContinuousCDF, Normal};
 
+pub mod certify;
+
 /// An interval `[lo, hi]` of one plant parameter.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
 pub struct Interval {
@@ -167,6 +169,21 @@ pub struct Bound {
     pub leg: usize,
     /// The vertex of the box (and the sign of the state errors) that reaches it.
     pub vertex: String,
+    /// `eta_min` term by term at the point that reaches it: each allowance's force
+    /// (N) and its share of `eta_min` (force / F); the shares add up to `eta_min`.
+    pub terms: Vec<BoundTerm>,
+}
+
+/// One term of the bound at its worst point.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
+pub struct BoundTerm {
+    /// What the term allows for.
+    pub term: String,
+    /// Its force at the worst point (N; the model terms signed so that they add up
+    /// to `|p̃|`).
+    pub force_n: f64,
+    /// Its share of η_min: `force_n / F` at the worst point.
+    pub eta: f64,
 }
 
 /// What the perturbation covers besides the box and the path (SI units).
@@ -176,11 +193,65 @@ pub struct Allowances {
     pub velocity_error_m_s: f64,
     /// `|x − x_d|` during the reaching phase (m).
     pub position_error_m: f64,
-    /// The friction the controller's model leaves out, at most (N).
+    /// A friction force added as it is at every point (N; the box's own friction is
+    /// [`Allowances::box_friction`]).
     pub friction_n: f64,
     /// The sensor's errors in the cancellation: `|v̂ − ẋ|` (m/s) and `|x̂ − x|` (m).
     pub estimate_velocity_m_s: f64,
     pub estimate_position_m: f64,
+    /// The box's friction at every point ([`FrictionTerm`]), at the thread load of that
+    /// step with that vertex's payload and spring; `None`: no friction from the box.
+    pub box_friction: Option<FrictionTerm>,
+    /// `estimate_velocity_m_s` split into quantisation, filter lag and noise (m/s), for
+    /// the bound's terms; all zero: reported as one term.
+    pub estimate_velocity_parts_m_s: [f64; 3],
+}
+
+/// How the bound counts a leg's friction at one point: the box's friction at its worst
+/// (largest breakaway force `F_s`, largest load coefficient `c = max(1/η_f − 1, 1 − η_b)`)
+/// at the thread load `|F_L| ≤ |M ℓ − k x| + A` of the point (`ℓ` the path's load per
+/// kilogram, `x` the true extension), less what a nominal Coulomb term `f F̂_c tanh(v̂/w)`
+/// of the law cancels ([`residual_friction`], with the point's own force ratio `f`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, schemars::JsonSchema)]
+pub struct FrictionTerm {
+    /// The law's nominal Coulomb force `F̂_c` (N; 0: none).
+    pub coulomb_model_n: f64,
+    /// Its width `w` (m/s).
+    pub coulomb_width_m_s: f64,
+    /// The velocity estimate's error `ε_v` near rest (m/s; 0 with exact sensing).
+    pub velocity_error_m_s: f64,
+}
+
+/// The friction of a leg's box at its worst: `(F_s, c, F_c,lo)`, the breakaway force
+/// (at least the Coulomb force), the larger load coefficient and the smallest Coulomb
+/// force.
+pub fn friction_worst(fb: &FrictionBox) -> (f64, f64, f64) {
+    let fs = fb.breakaway_n.hi.max(fb.coulomb_n.hi);
+    let c = (1.0 / fb.forward_efficiency.lo - 1.0).max(1.0 - fb.backdrive_efficiency.lo);
+    (fs, c.max(0.0), fb.coulomb_n.lo)
+}
+
+/// The parts of [`FrictionTerm`]'s allowance at one point (N): the breakaway force,
+/// the thread loss `c |F_L|`, and what the Coulomb term adds to them (its residual
+/// less the two).
+fn friction_parts(fb: &FrictionBox, ft: &FrictionTerm, force_ratio: f64, load_n: f64) -> [f64; 3] {
+    let (fs, c, fc_lo) = friction_worst(fb);
+    let uncompensated = fs + c * load_n;
+    let r = residual_friction(
+        uncompensated,
+        fc_lo,
+        force_ratio * ft.coulomb_model_n,
+        ft.coulomb_width_m_s,
+        ft.velocity_error_m_s,
+    );
+    [fs, c * load_n, r - uncompensated]
+}
+
+/// The thread load bound `|M ℓ − k x| + A` (N) at a point: payload `M`, spring `k`,
+/// true extension `x`, the path's load per kilogram `ℓ` (`p = M ℓ`) and the
+/// disturbance's amplitude `A`.
+fn thread_load(payload_kg: f64, k: f64, x: f64, load_per_kg: f64, disturbance_n: f64) -> f64 {
+    (payload_kg * load_per_kg - k * x).abs() + disturbance_n
 }
 
 /// `p̃` at one vertex: the true state `x = x_d + dx`, `ẋ = v_d + dv`.
@@ -243,6 +314,140 @@ pub fn eta_min(legs: &[LegBox; 6], s: Surface, sp: &Setpoints, epsilon_n: f64) -
     eta_min_with(legs, s, sp, epsilon_n, &Allowances::default())
 }
 
+/// The parts of `|p̃| + extras` at one point (N) and the point's force `F` (N).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Parts {
+    /// p̃'s model terms: on the path, on the velocity error, on the position error.
+    model: [f64; 3],
+    disturbance_n: f64,
+    /// Breakaway, thread loss, the Coulomb term's residual.
+    friction: [f64; 3],
+    fixed_friction_n: f64,
+    estimate_velocity_n: f64,
+    estimate_position_n: f64,
+    force_n: f64,
+}
+
+impl Parts {
+    fn p_tilde_abs(&self) -> f64 {
+        self.model.iter().sum::<f64>().abs()
+            + self.disturbance_n
+            + self.friction.iter().sum::<f64>()
+            + self.fixed_friction_n
+            + self.estimate_velocity_n
+            + self.estimate_position_n
+    }
+}
+
+/// [`Parts`] of leg box `lb` at parameters `params` (m, b, k, F, M), the path's
+/// `[x_d, v_d, a_d, g]` and the state errors `dx`, `dv`.
+fn parts_at(
+    lb: &LegBox,
+    s: Surface,
+    params: [f64; 5],
+    path: [f64; 4],
+    dx: f64,
+    dv: f64,
+    al: &Allowances,
+) -> Parts {
+    let [m0, b0, k0, f0, _] = lb.nominal;
+    let base = p_tilde(lb, s, params, path, 0.0, 0.0);
+    let with_v = p_tilde(lb, s, params, path, 0.0, dv);
+    let with_both = p_tilde(lb, s, params, path, dx, dv);
+    let f = params[3] / f0;
+    let friction = match &al.box_friction {
+        Some(ft) => {
+            let load = thread_load(params[4], params[2], path[0] + dx, -path[3], lb.disturbance_n);
+            friction_parts(&lb.friction, ft, f, load)
+        }
+        None => [0.0; 3],
+    };
+    Parts {
+        model: [base, with_v - base, with_both - with_v],
+        disturbance_n: lb.disturbance_n,
+        friction,
+        fixed_friction_n: al.friction_n,
+        estimate_velocity_n: f * (b0 - m0 * s.lambda_p).abs() * al.estimate_velocity_m_s,
+        estimate_position_n: f * (k0 - m0 * s.lambda_i).abs() * al.estimate_position_m,
+        force_n: params[3],
+    }
+}
+
+/// The vertex `vertex` (bit 0 m, 1 b, 2 k, 3 F, 4 M: 0 low, 1 high) of a leg's box.
+fn vertex_params(lb: &LegBox, vertex: u32) -> [f64; 5] {
+    let pick = |bit: u32, iv: Interval| if vertex & (1 << bit) == 0 { iv.lo } else { iv.hi };
+    [
+        pick(0, lb.m),
+        pick(1, lb.b),
+        pick(2, lb.k),
+        pick(3, lb.f_max),
+        pick(4, lb.payload_kg),
+    ]
+}
+
+/// The path at step `k` of leg `i` as [`p_tilde`] takes it: `[x_d, v_d, a_d, g]`.
+fn path_at(sp: &Setpoints, k: usize, i: usize) -> [f64; 4] {
+    [sp.x_d[k][i], sp.v_d[k][i], sp.a_d[k][i], -sp.load_per_kg[k][i]]
+}
+
+/// The terms of the bound at the worst point's parts, in the order of the module docs.
+fn terms_of(p: &Parts, al: &Allowances, epsilon_n: f64) -> Vec<BoundTerm> {
+    let sign = if p.model.iter().sum::<f64>() < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
+    let mut t: Vec<(&str, f64)> = vec![
+        (
+            "model mismatch on the path (parameters, payload, inertia)",
+            sign * p.model[0],
+        ),
+        (
+            "model mismatch on the reaching phase's velocity error",
+            sign * p.model[1],
+        ),
+        (
+            "model mismatch on the reaching phase's position error",
+            sign * p.model[2],
+        ),
+        ("disturbance amplitude A", p.disturbance_n),
+        ("friction: breakaway force F_s", p.friction[0]),
+        ("friction: thread loss c |F_L|", p.friction[1]),
+        ("friction: what the law's Coulomb term adds", p.friction[2]),
+    ];
+    if al.friction_n != 0.0 {
+        t.push(("friction: fixed allowance", p.fixed_friction_n));
+    }
+    let split = al.estimate_velocity_parts_m_s;
+    let total: f64 = split.iter().sum();
+    if total > 0.0 && al.estimate_velocity_m_s > 0.0 {
+        for (name, part) in [
+            "velocity estimate: quantisation",
+            "velocity estimate: filter lag",
+            "velocity estimate: sensor noise",
+        ]
+        .iter()
+        .zip(split)
+        {
+            t.push((name, p.estimate_velocity_n * part / total));
+        }
+    } else {
+        t.push(("velocity estimate", p.estimate_velocity_n));
+    }
+    t.push((
+        "position estimate (quantisation and noise)",
+        p.estimate_position_n,
+    ));
+    t.push(("margin ε", epsilon_n));
+    t.into_iter()
+        .map(|(term, force_n)| BoundTerm {
+            term: term.to_string(),
+            force_n,
+            eta: force_n / p.force_n,
+        })
+        .collect()
+}
+
 /// [`eta_min`] with the allowances of the module docs.
 pub fn eta_min_with(
     legs: &[LegBox; 6],
@@ -258,38 +463,31 @@ pub fn eta_min_with(
         step: 0,
         leg: 0,
         vertex: String::new(),
+        terms: Vec::new(),
     };
     let mut best_at = (0u32, 0.0, 0.0);
+    let mut best_parts = Parts::default();
     let dvs = [-al.velocity_error_m_s, al.velocity_error_m_s];
     let dxs = [-al.position_error_m, al.position_error_m];
     for k in 0..sp.len() {
         for (i, lb) in legs.iter().enumerate() {
-            let path = [sp.x_d[k][i], sp.v_d[k][i], sp.a_d[k][i], -sp.load_per_kg[k][i]];
-            let [m0, b0, k0, f0, _] = lb.nominal;
+            let path = path_at(sp, k, i);
             for vertex in 0..32u32 {
-                let pick = |bit: u32, iv: Interval| if vertex & (1 << bit) == 0 { iv.lo } else { iv.hi };
-                let params = [
-                    pick(0, lb.m),
-                    pick(1, lb.b),
-                    pick(2, lb.k),
-                    pick(3, lb.f_max),
-                    pick(4, lb.payload_kg),
-                ];
+                let params = vertex_params(lb, vertex);
                 let fm = params[3];
-                let estimate = fm / f0
-                    * ((b0 - m0 * s.lambda_p).abs() * al.estimate_velocity_m_s
-                        + (k0 - m0 * s.lambda_i).abs() * al.estimate_position_m);
-                let extra = lb.disturbance_n + al.friction_n + estimate;
-                // affine in the state errors: the extremes are at their ends
+                // the terms are affine in the state errors, or convex through the
+                // thread load: the extremes are at their ends
                 for dv in dvs {
                     for dx in dxs {
-                        let pt = p_tilde(lb, s, params, path, dx, dv).abs() + extra;
+                        let parts = parts_at(lb, s, params, path, dx, dv, al);
+                        let pt = parts.p_tilde_abs();
                         let eta = (pt + epsilon_n) / fm;
                         if eta > best.eta_min {
                             best.eta_min = eta;
                             best.step = k;
                             best.leg = i;
                             best_at = (vertex, dv, dx);
+                            best_parts = parts;
                         }
                         best.p_tilde_max_n = best.p_tilde_max_n.max(pt);
                         best.ratio_max = best.ratio_max.max(pt / fm);
@@ -299,6 +497,7 @@ pub fn eta_min_with(
         }
     }
     best.vertex = vertex_name(best_at.0, best_at.1, best_at.2);
+    best.terms = terms_of(&best_parts, al, epsilon_n);
     best
 }
 
@@ -623,12 +822,65 @@ pub struct Analysis {
     pub eta_saturation: f64,
     /// `None` when the bound is below saturation; else why no η is admissible.
     pub admissible: Option<String>,
-    /// The sensor noise (counts) beyond which the bound passes saturation, other
-    /// things equal; `None` when it never does below 100 counts or is past already.
+    /// The sensor noise (counts) beyond which no η is admissible, by the same
+    /// computation as the bound (the start raised by [`Analysis::start`] at every
+    /// noise level); `None` when it never is below 100 counts or is past already.
     pub void_noise_counts: Option<f64>,
+    /// How the runs' start `|s(0)|` was chosen, when it was chosen by a rule.
+    pub start: Option<StartRule>,
+    /// The sampled bound's maximum by interval branch and bound ([`certify`]), with
+    /// the vertex enumeration's beside it; `None` in quick analyses.
+    pub certified: Option<certify::Certified>,
+}
+
+/// The rule that sets the runs' start `|s(0)|` (m/s): at least `min_s_m_s`, and
+/// `factor` × the widest band of any η from 0 up to `eta_cap`
+/// ([`Analysis::widest_band`]) for the given switching functions, at the least
+/// such start (the least fixed point: the bands grow with the start through the
+/// reaching allowance). It does not depend on which η a study tests.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, schemars::JsonSchema)]
+pub struct StartRule {
+    pub min_s_m_s: f64,
+    pub factor: f64,
+    pub phi_m_s: f64,
+    pub switching: Vec<Switching>,
+    /// The largest η whose band the start must clear: the saturation limit of the
+    /// box with no sensor noise from the least start, the largest any noise level
+    /// and start can have.
+    pub eta_cap: f64,
+}
+
+/// How [`analyse_started`] ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StartOutcome {
+    /// Every band at or below the cap is below the start.
+    Found,
+    /// No η is admissible from the start reached (the analysis says why).
+    Inadmissible,
+    /// The start keeps growing: no start clears every band.
+    NoStart,
 }
 
 impl Analysis {
+    /// The widest band (m/s) of any η in `(0, eta_cap]` for the given switching
+    /// functions and boundary layer: below the bound the band grows with η (only its
+    /// sampling terms change), so the scan runs from the bound to the cap, 97 points
+    /// spaced evenly in log η, both ends included. It does not depend on any grid a
+    /// study tests.
+    pub fn widest_band(&self, phi_m_s: f64, switching: &[Switching], eta_cap: f64) -> f64 {
+        let lo = self.eta_min_sampled;
+        let hi = eta_cap.max(lo);
+        let n = 96;
+        let mut widest = 0.0f64;
+        for &sw in switching {
+            for j in 0..=n {
+                let eta = lo * (hi / lo).powf(j as f64 / n as f64);
+                widest = widest.max(self.band(eta, phi_m_s, sw).0);
+            }
+        }
+        widest
+    }
+
     /// The band on |s_true| (m/s) that a run at `eta` with boundary layer `phi_m_s`
     /// and `switching` is checked against, and which side of the bound it is on: above
     /// the bound the ultimate band at η; at and below it the band at the bound, with the
@@ -679,10 +931,20 @@ impl Analysis {
     }
 }
 
+/// What [`analyse_at`] takes in place of the study's own values.
+#[derive(Clone, Copy, Debug, Default)]
+struct Overrides {
+    /// The sensor noise (counts).
+    noise_counts: Option<f64>,
+    /// The legs' boxes.
+    boxes: Option<[LegBox; 6]>,
+}
+
 /// The bound of the study's SMC `controller` over its uncertainty box ([`study_boxes`])
 /// along the set-points `sp`, with margin ε, for runs that start at `|s| =
 /// initial_s_m_s`, allowing the noise to exceed its allowance with probability
-/// `noise_probability` per run.
+/// `noise_probability` per run; with its certified maximum and the noise level that
+/// voids it at this start.
 pub fn analyse(
     study: &crate::study::Study,
     controller: &crate::study::NamedController,
@@ -691,20 +953,14 @@ pub fn analyse(
     initial_s_m_s: f64,
     noise_probability: f64,
 ) -> Result<Analysis, String> {
-    let a = analyse_at(
-        study,
-        controller,
-        sp,
-        epsilon_n,
-        initial_s_m_s,
-        noise_probability,
-        None,
-    )?;
+    let a = analyse_quick(study, controller, sp, epsilon_n, initial_s_m_s, noise_probability)?;
     Ok(with_void_noise(study, controller, sp, a))
 }
 
-/// An analysis of [`analyse_quick`] completed with [`Analysis::void_noise_counts`], for
-/// the same study, controller and set-points.
+/// An analysis of [`analyse_quick`] or [`analyse_started`] completed with
+/// [`Analysis::void_noise_counts`] (with the start rule of the analysis, if any, at
+/// every noise level) and [`Analysis::certified`], for the same study, controller and
+/// set-points.
 pub fn with_void_noise(
     study: &crate::study::Study,
     controller: &crate::study::NamedController,
@@ -712,11 +968,43 @@ pub fn with_void_noise(
     mut a: Analysis,
 ) -> Analysis {
     a.void_noise_counts = void_noise(study, controller, sp, &a);
+    if let Ok(boxes) = study_boxes(study) {
+        if let crate::model::controller::Controller::Smc(smc) = controller.controller {
+            let al = sampled_allowances(&a, &smc);
+            let s = Surface {
+                lambda_p: smc.lambda_p,
+                lambda_i: smc.lambda_i,
+            };
+            a.certified = Some(certify::certify(&boxes, s, sp, a.epsilon_n, &al, &a.sampled));
+        }
+    }
     a
 }
 
+/// The allowances of an analysis's sampled bound, rebuilt from what it reports.
+fn sampled_allowances(a: &Analysis, smc: &crate::model::controller::smc::SmcParams<f64>) -> Allowances {
+    Allowances {
+        velocity_error_m_s: a.reaching.velocity_error_m_s,
+        position_error_m: a.reaching.position_error_m,
+        friction_n: 0.0,
+        estimate_velocity_m_s: a.terms.velocity_error_m_s,
+        estimate_position_m: a.terms.position_error_m,
+        box_friction: Some(FrictionTerm {
+            coulomb_model_n: smc.coulomb.force,
+            coulomb_width_m_s: smc.coulomb.width,
+            velocity_error_m_s: a.terms.velocity_error_m_s,
+        }),
+        estimate_velocity_parts_m_s: [
+            a.terms.velocity_quantisation_m_s,
+            a.terms.velocity_lag_m_s,
+            a.terms.noise_k * a.terms.velocity_noise_sd_m_s,
+        ],
+    }
+}
+
 /// [`analyse`] without [`Analysis::void_noise_counts`] (a bisection of a dozen more
-/// analyses), for iterations that need only the bound and the bands.
+/// analyses) or the certified maximum, for iterations that need only the bound and
+/// the bands.
 pub fn analyse_quick(
     study: &crate::study::Study,
     controller: &crate::study::NamedController,
@@ -732,11 +1020,91 @@ pub fn analyse_quick(
         epsilon_n,
         initial_s_m_s,
         noise_probability,
-        None,
+        Overrides::default(),
     )
 }
 
-/// The smallest noise (counts) at which the bound passes saturation, by bisection.
+/// The bound for runs that start where `rule` says (with `noise_counts` in place of
+/// the study's largest sensor noise, if given), and how the search for that start
+/// ended. The start is the least fixed point of `s ↦ max(min, factor · widest band at
+/// s)`, reached from below (`start_from`, at least `rule.min_s_m_s`, which must not be
+/// above it), so it is the same whatever grid of η a study tests.
+#[allow(clippy::too_many_arguments)]
+pub fn analyse_started(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    epsilon_n: f64,
+    noise_probability: f64,
+    rule: &StartRule,
+    noise_counts: Option<f64>,
+    start_from: f64,
+) -> Result<(Analysis, StartOutcome), String> {
+    let over = Overrides {
+        noise_counts,
+        boxes: None,
+    };
+    let mut s0 = start_from.max(rule.min_s_m_s);
+    for _ in 0..400 {
+        let mut a = analyse_at(study, controller, sp, epsilon_n, s0, noise_probability, over)?;
+        a.start = Some(rule.clone());
+        if a.admissible.is_some() {
+            return Ok((a, StartOutcome::Inadmissible));
+        }
+        let need =
+            (rule.factor * a.widest_band(rule.phi_m_s, &rule.switching, rule.eta_cap)).max(rule.min_s_m_s);
+        if need <= s0 {
+            return Ok((a, StartOutcome::Found));
+        }
+        if !need.is_finite() || need > 1e3 {
+            return Ok((a, StartOutcome::NoStart));
+        }
+        // a little above the next iterate, so that a converging iteration ends
+        s0 = need * (1.0 + 1e-4);
+    }
+    let mut a = analyse_at(study, controller, sp, epsilon_n, s0, noise_probability, over)?;
+    a.start = Some(rule.clone());
+    Ok((a, StartOutcome::NoStart))
+}
+
+/// The start rule of a study whose runs start `factor` × above every band of its
+/// SMC (boundary layer `phi_m_s`, `switching` functions) and at least at `min_s_m_s`:
+/// its cap is the box's saturation limit with no noise from `min_s_m_s`.
+pub fn start_rule(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    epsilon_n: f64,
+    noise_probability: f64,
+    min_s_m_s: f64,
+    factor: f64,
+    phi_m_s: f64,
+    switching: &[Switching],
+) -> Result<StartRule, String> {
+    let quiet = analyse_at(
+        study,
+        controller,
+        sp,
+        epsilon_n,
+        min_s_m_s,
+        noise_probability,
+        Overrides {
+            noise_counts: Some(0.0),
+            boxes: None,
+        },
+    )?;
+    Ok(StartRule {
+        min_s_m_s,
+        factor,
+        phi_m_s,
+        switching: switching.to_vec(),
+        eta_cap: quiet.eta_saturation,
+    })
+}
+
+/// The smallest noise (counts) at which no η is admissible, by bisection to 0.5 %:
+/// at the analysis's own start, or, when it has a start rule, at the start the rule
+/// gives at each noise level.
 fn void_noise(
     study: &crate::study::Study,
     controller: &crate::study::NamedController,
@@ -747,24 +1115,101 @@ fn void_noise(
     if a.admissible.is_some() {
         return None;
     }
-    let void = |sigma: f64| {
-        analyse_at(study, controller, sp, epsilon_n, s0, p, Some(sigma))
-            .map(|x| x.admissible.is_some())
-            .unwrap_or(true)
+    // the least start found so far at a noise level known to be admissible: the
+    // least fixed point grows with the noise, so each search may start from it
+    let mut from = s0;
+    let void = |sigma: f64, from: &mut f64| match &a.start {
+        Some(rule) => match analyse_started(study, controller, sp, epsilon_n, p, rule, Some(sigma), *from) {
+            Ok((x, StartOutcome::Found)) => {
+                *from = x.reaching.initial_s_m_s;
+                false
+            }
+            _ => true,
+        },
+        None => analyse_at(
+            study,
+            controller,
+            sp,
+            epsilon_n,
+            s0,
+            p,
+            Overrides {
+                noise_counts: Some(sigma),
+                boxes: None,
+            },
+        )
+        .map(|x| x.admissible.is_some())
+        .unwrap_or(true),
     };
-    let (mut lo, mut hi) = (a.terms.noise_counts, 100.0f64);
-    if !void(hi) {
-        return None;
+    let mut lo = a.terms.noise_counts;
+    let mut hi = (2.0 * lo).max(0.05);
+    while !void(hi, &mut from) {
+        lo = hi;
+        hi *= 2.0;
+        if hi > 100.0 {
+            return None;
+        }
     }
-    for _ in 0..14 {
+    while hi - lo > 5e-3 * hi {
         let mid = 0.5 * (lo + hi);
-        if void(mid) {
+        let mut trial = from;
+        if void(mid, &mut trial) {
             hi = mid;
         } else {
             lo = mid;
+            from = trial;
         }
     }
     Some(hi)
+}
+
+/// The bound of one instance: the study's bound with the box shrunk to the instance's
+/// own parameters (its legs' masses, damping, stiffness, force, disturbance amplitude
+/// and friction, its payload and sensor noise), for runs from `|s(0)| =
+/// initial_s_m_s`. Its `sampled` bound is what this instance needs; above it the
+/// instance's own run must keep to its band (with probability `1 − P` for the noise).
+pub fn instance_bound(
+    study: &crate::study::Study,
+    controller: &crate::study::NamedController,
+    sp: &Setpoints,
+    instance: &crate::kernel::InstanceSpec,
+    epsilon_n: f64,
+    initial_s_m_s: f64,
+    noise_probability: f64,
+) -> Result<Analysis, String> {
+    let nominal = study_boxes(study)?[0].nominal;
+    let point = Interval::point;
+    let boxes: [LegBox; 6] = std::array::from_fn(|i| {
+        let leg = &instance.legs[i];
+        LegBox {
+            m: point(leg.actuator.m),
+            b: point(leg.actuator.b),
+            k: point(leg.actuator.k),
+            f_max: point(leg.actuator.f_max),
+            payload_kg: point(instance.payload_kg),
+            disturbance_n: leg.disturbance_amplitude_n,
+            friction: FrictionBox::point(&leg.friction),
+            nominal: [
+                nominal[0],
+                nominal[1],
+                nominal[2],
+                nominal[3],
+                instance.payload_nominal_kg,
+            ],
+        }
+    });
+    analyse_at(
+        study,
+        controller,
+        sp,
+        epsilon_n,
+        initial_s_m_s,
+        noise_probability,
+        Overrides {
+            noise_counts: Some(instance.noise_counts),
+            boxes: Some(boxes),
+        },
+    )
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -775,7 +1220,7 @@ fn analyse_at(
     epsilon_n: f64,
     initial_s_m_s: f64,
     noise_probability: f64,
-    noise_override: Option<f64>,
+    over: Overrides,
 ) -> Result<Analysis, String> {
     check_epsilon_n(epsilon_n)?;
     if !(initial_s_m_s.is_finite() && initial_s_m_s >= 0.0) {
@@ -788,7 +1233,10 @@ fn analyse_at(
             "noise_probability = {noise_probability}: the probability per run must be in (0, 1), e.g. 0.01"
         ));
     }
-    let boxes = study_boxes(study)?;
+    let boxes = match over.boxes {
+        Some(b) => b,
+        None => study_boxes(study)?,
+    };
     let crate::model::controller::Controller::Smc(smc) = controller.controller else {
         return Err(format!(
             "the bound is of a first-order SMC's switching gain; controller `{}` is {}",
@@ -825,31 +1273,28 @@ fn analyse_at(
             load_max = load_max.max(l);
         }
     }
-    let friction_uncompensated_n = friction_allowance(study, load_max);
     let [_, _, _, f0, _] = boxes[0].nominal;
     let f_hi = boxes.iter().map(|b| b.f_max.hi).fold(0.0, f64::max);
-    let coulomb_lo = boxes
+    let friction_uncompensated_n = boxes
         .iter()
-        .map(|b| b.friction.coulomb_n.lo)
-        .fold(f64::INFINITY, f64::min);
-    // the law's Coulomb term reaches the plant as f F̂_c, f = F/F₀ ≤ F_hi/F₀
-    let compensation_n = smc.coulomb.force * f_hi / f0;
-    let residual = |eps_v: f64| {
-        residual_friction(
-            friction_uncompensated_n,
-            coulomb_lo,
-            compensation_n,
-            smc.coulomb.width,
-            eps_v,
-        )
+        .map(|b| {
+            let (fs, c, _) = friction_worst(&b.friction);
+            fs + c * load_max
+        })
+        .fold(0.0, f64::max);
+    let term = |eps_v: f64| FrictionTerm {
+        coulomb_model_n: smc.coulomb.force,
+        coulomb_width_m_s: smc.coulomb.width,
+        velocity_error_m_s: eps_v,
     };
-    let friction_n = residual(0.0);
     let base = Allowances {
         velocity_error_m_s: reaching.velocity_error_m_s,
         position_error_m: reaching.position_error_m,
-        friction_n,
+        friction_n: 0.0,
         estimate_velocity_m_s: 0.0,
         estimate_position_m: 0.0,
+        box_friction: Some(term(0.0)),
+        estimate_velocity_parts_m_s: [0.0; 3],
     };
     let continuous = eta_min_with(&boxes, surface, sp, epsilon_n, &base);
     let sensor = crate::model::sensor::Sensor::<f64>::new(
@@ -867,7 +1312,7 @@ fn analyse_at(
             sigma = p.distribution.support().1;
         }
     }
-    if let Some(s) = noise_override {
+    if let Some(s) = over.noise_counts {
         sigma = s;
     }
     // union bound over every sample of a run: P(any |n| > k σ) ≤ n · 2 (1 − Φ(k)) = P
@@ -886,14 +1331,22 @@ fn analyse_at(
     let lag = tau_f * a_ref;
     let eps_v = quant + lag + k_noise * noise_sd;
     let eps_x = q / 2.0 + k_noise * sigma * q;
-    let friction_sampled_n = residual(eps_v);
     let with_sensing = Allowances {
         estimate_velocity_m_s: eps_v,
         estimate_position_m: eps_x,
-        friction_n: friction_sampled_n,
+        box_friction: Some(term(eps_v)),
+        estimate_velocity_parts_m_s: [quant, lag, k_noise * noise_sd],
         ..base
     };
     let sampled = eta_min_with(&boxes, surface, sp, epsilon_n, &with_sensing);
+    let friction_of = |b: &Bound| {
+        b.terms
+            .iter()
+            .filter(|t| t.term.starts_with("friction"))
+            .map(|t| t.force_n)
+            .sum::<f64>()
+    };
+    let (friction_n, friction_sampled_n) = (friction_of(&continuous), friction_of(&sampled));
     let settled = eta_min_with(
         &boxes,
         surface,
@@ -924,7 +1377,10 @@ fn analyse_at(
             }
         }
     }
-    let eta_saturation = 1.0 - max_eq - (f_hi / f0) * (b0 - m0 * smc.lambda_p).abs() * eps_v / f0;
+    // the estimate's errors move the law's cancellation, in duty (the duty does not
+    // depend on the true force)
+    let eta_saturation =
+        1.0 - max_eq - ((b0 - m0 * smc.lambda_p).abs() * eps_v + (k0 - m0 * smc.lambda_i).abs() * eps_x) / f0;
     let terms = Sampled {
         q_m: q,
         alpha,
@@ -971,6 +1427,8 @@ fn analyse_at(
         eta_saturation,
         admissible,
         void_noise_counts: None,
+        start: None,
+        certified: None,
     })
 }
 

@@ -477,16 +477,17 @@ pub const START_OUTSIDE: f64 = 1.25;
 ///
 /// The bound allows for the reaching phase from `|s(0)| = s₀`, and every point's band
 /// depends on the bound, so `s₀` is found by iteration: from the study's
-/// `initial_velocity_error_mm_s`, raised to [`START_OUTSIDE`] × the largest band of the
-/// study's points until it is above all of them. If it keeps growing (the bands grow
-/// faster than the start), no run can start outside its band, and the study says so.
+/// `initial_velocity_error_mm_s`, raised to [`START_OUTSIDE`] × the widest band of any
+/// η up to the box's saturation limit ([`crate::analysis::bound::analyse_started`]),
+/// not only the study's grid, so that the bound does not depend on the η tested. If
+/// it keeps growing (the bands grow faster than the start), no run can start outside
+/// its band, and the study says so.
 pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<Analysis>, McError> {
     let GainStudy::SwitchingGain {
         controller,
         epsilon_n,
         initial_velocity_error_m_s,
         noise_probability,
-        ratios,
         switching,
         ..
     } = gs
@@ -499,18 +500,41 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
         Controller::Smc(p) => p.phi,
         _ => f64::NAN,
     };
-    let quick = |s0: f64| {
-        crate::analysis::bound::analyse_quick(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err)
-    };
     // the iteration's last analysis, completed with the noise level that voids it
     let full = |a: Analysis| crate::analysis::bound::with_void_noise(study, c, sp, a);
     let user = *initial_velocity_error_m_s;
-    let mut s0 = user;
-    for _ in 0..32 {
-        let a = quick(s0)?;
-        if a.admissible.is_some() {
-            // no η works from this start; a wider start only needs more
-            let mut a = full(a);
+    // the start clears the band of every η up to the box's largest saturation limit,
+    // not only the grid's, so the bound is the same whatever η the study tests (above
+    // saturation the reaching condition fails whatever the start; those points are
+    // flagged when they start inside their band)
+    let rule = crate::analysis::bound::start_rule(
+        study,
+        c,
+        sp,
+        *epsilon_n,
+        *noise_probability,
+        user,
+        START_OUTSIDE,
+        phi,
+        switching,
+    )
+    .map_err(err)?;
+    let (a, outcome) = crate::analysis::bound::analyse_started(
+        study,
+        c,
+        sp,
+        *epsilon_n,
+        *noise_probability,
+        &rule,
+        None,
+        user,
+    )
+    .map_err(err)?;
+    let s0 = a.reaching.initial_s_m_s;
+    let mut a = full(a);
+    match outcome {
+        crate::analysis::bound::StartOutcome::Found => {}
+        crate::analysis::bound::StartOutcome::Inadmissible => {
             if s0 > user {
                 a.admissible = a.admissible.map(|why| {
                     format!(
@@ -520,33 +544,15 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
                     )
                 });
             }
-            return Ok(Some(a));
         }
-        // above saturation the reaching condition fails whatever the start, so the
-        // start is set by the points below it (those above are flagged when they
-        // start inside their band)
-        let widest = switching
-            .iter()
-            .flat_map(|&sw| ratios.iter().map(move |&r| (sw, r)))
-            .map(|(sw, r)| (sw, r * a.continuous.eta_min))
-            .filter(|&(_, eta)| eta <= a.eta_saturation.max(a.eta_min_sampled))
-            .map(|(sw, eta)| a.band(eta, phi, sw).0)
-            .fold(0.0f64, f64::max);
-        let need = START_OUTSIDE * widest;
-        if need <= s0 {
-            return Ok(Some(full(a)));
+        crate::analysis::bound::StartOutcome::NoStart => {
+            a.admissible = Some(format!(
+                "no start outside every band: raising |s(0)| to {:.1} mm/s widens the bands beyond it (through the reaching phase's allowance); narrow the boundary layer (controllers.{}.phi_mm_s), the η range or the uncertainty box",
+                s0 * 1e3,
+                c.name
+            ));
         }
-        if !need.is_finite() {
-            break;
-        }
-        s0 = need.max(1.02 * s0);
     }
-    let mut a = full(quick(s0)?);
-    a.admissible = Some(format!(
-        "no start outside every band: raising |s(0)| to {:.1} mm/s widens the bands beyond it (through the reaching phase's allowance); narrow the boundary layer (controllers.{}.phi_mm_s), the η range or the uncertainty box",
-        s0 * 1e3,
-        c.name
-    ));
     Ok(Some(a))
 }
 

@@ -1117,7 +1117,12 @@ pub fn calibrate(
     let mut runs: Vec<Option<VariantRuns>> = (0..variants.len()).map(|_| None).collect();
     for (i, r) in first
         .par_iter()
-        .map(|&vi| (vi, fit_variant(&problem, &variants[vi], vi, None, plan, total, progress)))
+        .map(|&vi| {
+            (
+                vi,
+                fit_variant(&problem, &variants[vi], vi, None, plan, total, progress),
+            )
+        })
         .collect::<Vec<_>>()
     {
         runs[i] = Some(r);
@@ -1138,9 +1143,15 @@ pub fn calibrate(
         .par_iter()
         .map(|&vi| {
             let nested = base_best.as_ref().map(|(values, label)| {
-                (nested_start(&variants[vi], values), format!("the best point of {label}"))
+                (
+                    nested_start(&variants[vi], values),
+                    format!("the best point of {label}"),
+                )
             });
-            (vi, fit_variant(&problem, &variants[vi], vi, nested, plan, total, progress))
+            (
+                vi,
+                fit_variant(&problem, &variants[vi], vi, nested, plan, total, progress),
+            )
         })
         .collect::<Vec<_>>()
     {
