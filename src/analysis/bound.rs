@@ -456,46 +456,82 @@ pub fn eta_min_with(
     epsilon_n: f64,
     al: &Allowances,
 ) -> Bound {
-    let mut best = Bound {
-        eta_min: f64::NEG_INFINITY,
-        p_tilde_max_n: 0.0,
-        ratio_max: 0.0,
-        step: 0,
-        leg: 0,
-        vertex: String::new(),
-        terms: Vec::new(),
-    };
-    let mut best_at = (0u32, 0.0, 0.0);
-    let mut best_parts = Parts::default();
+    // the steps in chunks on the thread pool; each chunk keeps its first maximum and
+    // the chunks' are taken in step order, so the point found is the first maximum
+    // whatever the thread count
+    #[derive(Clone, Copy)]
+    struct Best {
+        eta: f64,
+        at: (usize, usize, u32, f64, f64),
+        parts: Parts,
+        pt_max: f64,
+        ratio_max: f64,
+    }
     let dvs = [-al.velocity_error_m_s, al.velocity_error_m_s];
     let dxs = [-al.position_error_m, al.position_error_m];
-    for k in 0..sp.len() {
-        for (i, lb) in legs.iter().enumerate() {
-            let path = path_at(sp, k, i);
-            for vertex in 0..32u32 {
-                let params = vertex_params(lb, vertex);
-                let fm = params[3];
-                // the terms are affine in the state errors, or convex through the
-                // thread load: the extremes are at their ends
-                for dv in dvs {
-                    for dx in dxs {
-                        let parts = parts_at(lb, s, params, path, dx, dv, al);
-                        let pt = parts.p_tilde_abs();
-                        let eta = (pt + epsilon_n) / fm;
-                        if eta > best.eta_min {
-                            best.eta_min = eta;
-                            best.step = k;
-                            best.leg = i;
-                            best_at = (vertex, dv, dx);
-                            best_parts = parts;
+    let chunk = |ks: std::ops::Range<usize>| {
+        let mut b = Best {
+            eta: f64::NEG_INFINITY,
+            at: (0, 0, 0, 0.0, 0.0),
+            parts: Parts::default(),
+            pt_max: 0.0,
+            ratio_max: 0.0,
+        };
+        for k in ks {
+            for (i, lb) in legs.iter().enumerate() {
+                let path = path_at(sp, k, i);
+                for vertex in 0..32u32 {
+                    let params = vertex_params(lb, vertex);
+                    let fm = params[3];
+                    // the terms are affine in the state errors, or convex through the
+                    // thread load: the extremes are at their ends
+                    for dv in dvs {
+                        for dx in dxs {
+                            let parts = parts_at(lb, s, params, path, dx, dv, al);
+                            let pt = parts.p_tilde_abs();
+                            let eta = (pt + epsilon_n) / fm;
+                            if eta > b.eta {
+                                b.eta = eta;
+                                b.at = (k, i, vertex, dv, dx);
+                                b.parts = parts;
+                            }
+                            b.pt_max = b.pt_max.max(pt);
+                            b.ratio_max = b.ratio_max.max(pt / fm);
                         }
-                        best.p_tilde_max_n = best.p_tilde_max_n.max(pt);
-                        best.ratio_max = best.ratio_max.max(pt / fm);
                     }
                 }
             }
         }
+        b
+    };
+    use rayon::prelude::*;
+    const CHUNK: usize = 512;
+    let chunks: Vec<Best> = (0..sp.len().div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| chunk(c * CHUNK..((c + 1) * CHUNK).min(sp.len())))
+        .collect();
+    let mut top = chunk(0..0);
+    for c in &chunks {
+        if c.eta > top.eta {
+            top = Best {
+                pt_max: top.pt_max,
+                ratio_max: top.ratio_max,
+                ..*c
+            };
+        }
+        top.pt_max = top.pt_max.max(c.pt_max);
+        top.ratio_max = top.ratio_max.max(c.ratio_max);
     }
+    let mut best = Bound {
+        eta_min: top.eta,
+        p_tilde_max_n: top.pt_max,
+        ratio_max: top.ratio_max,
+        step: top.at.0,
+        leg: top.at.1,
+        vertex: String::new(),
+        terms: Vec::new(),
+    };
+    let (best_at, best_parts) = ((top.at.2, top.at.3, top.at.4), top.parts);
     best.vertex = vertex_name(best_at.0, best_at.1, best_at.2);
     best.terms = terms_of(&best_parts, al, epsilon_n);
     best
@@ -1719,6 +1755,10 @@ mod tests {
     /// and the bound grows with the noise until it passes saturation, where it is void.
     #[test]
     fn the_noise_allowance_holds_with_the_stated_probability_per_run() {
+        let noise = |n: f64| Overrides {
+            noise_counts: Some(n),
+            boxes: None,
+        };
         let (study, a) = switching_analysis(0.05);
         let n = (2000 * 6) as f64;
         let tail = 1.0 - Normal::standard().cdf(a.terms.noise_k);
@@ -1733,7 +1773,16 @@ mod tests {
             .only_of_law(crate::model::controller::Law::Smc)
             .unwrap()
             .clone();
-        let noisy = analyse_at(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY, Some(1.0)).unwrap();
+        let noisy = analyse_at(
+            &study,
+            &smc,
+            &sp,
+            2.0,
+            0.05,
+            DEFAULT_NOISE_PROBABILITY,
+            noise(1.0),
+        )
+        .unwrap();
         assert!(noisy.eta_min_sampled > a.eta_min_sampled);
         let full = analyse(&study, &smc, &sp, 2.0, 0.05, DEFAULT_NOISE_PROBABILITY).unwrap();
         let void = full
@@ -1746,7 +1795,7 @@ mod tests {
             2.0,
             0.05,
             DEFAULT_NOISE_PROBABILITY,
-            Some(void),
+            noise(void),
         )
         .unwrap();
         assert!(at.admissible.is_some(), "void at {void} counts");
@@ -1757,7 +1806,7 @@ mod tests {
             2.0,
             0.05,
             DEFAULT_NOISE_PROBABILITY,
-            Some(0.95 * void),
+            noise(0.95 * void),
         )
         .unwrap();
         assert!(below.admissible.is_none(), "admissible below {void} counts");
@@ -1853,11 +1902,16 @@ mod tests {
         );
         let eps_v = a.terms.velocity_error_m_s;
         assert!(eps_v > 0.0);
-        let want = plain.friction_n + f_c * (eps_v / width).tanh();
+        // the term's share at the worst point: f F̂_c tanh(ε_v/w), f = F/F₀ of that point
+        let term = |b: &Bound, name: &str| b.terms.iter().find(|t| t.term.contains(name)).unwrap().clone();
+        let added = term(&a.sampled, "Coulomb term adds");
+        let force = added.force_n / added.eta;
+        let f = force / study.actuator.f_max;
+        let want = f * f_c * (eps_v / width).tanh();
         assert!(
-            (a.friction_sampled_n - want).abs() < 1e-12,
+            (added.force_n - want).abs() < 1e-12,
             "{} vs {want}",
-            a.friction_sampled_n
+            added.force_n
         );
         assert!(a.eta_min_sampled > plain.eta_min_sampled);
         let f0 = study.actuator.f_max;
@@ -1945,5 +1999,401 @@ mod tests {
             lambda_i: 20.0,
         };
         assert_eq!(eta_min(&boxes, s, &sp, 0.5), eta_min(&plain_boxes, s, &sp, 0.5));
+    }
+
+    /// A small deterministic generator for the random boxes below.
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn range(&mut self, lo: f64, hi: f64) -> f64 {
+            lo + (hi - lo) * self.next()
+        }
+    }
+
+    /// A path of `n` steps: a sinusoid per leg with a load per kilogram around the
+    /// weight's share.
+    fn wavy_path(n: usize, rng: &mut Lcg) -> Setpoints {
+        let (amp, w) = (rng.range(0.005, 0.03), rng.range(1.0, 8.0));
+        let t = |k: usize| k as f64 * 1e-2;
+        let ph = |i: usize| i as f64 * 0.7;
+        Setpoints {
+            dt_s: 1e-2,
+            x_d: (0..n)
+                .map(|k| std::array::from_fn(|i| 0.05 + amp * (w * t(k) + ph(i)).sin()))
+                .collect(),
+            v_d: (0..n)
+                .map(|k| std::array::from_fn(|i| amp * w * (w * t(k) + ph(i)).cos()))
+                .collect(),
+            a_d: (0..n)
+                .map(|k| std::array::from_fn(|i| -amp * w * w * (w * t(k) + ph(i)).sin()))
+                .collect(),
+            load_per_kg: (0..n)
+                .map(|k| std::array::from_fn(|i| -1.6 + 0.3 * (0.5 * w * t(k) + ph(i)).cos()))
+                .collect(),
+            pose: vec![[0.0; 6]; n],
+        }
+    }
+
+    fn random_box(rng: &mut Lcg) -> LegBox {
+        let mut iv = |v: f64, frac: f64| {
+            let (a, b) = (rng.range(0.0, frac), rng.range(0.0, frac));
+            Interval {
+                lo: v * (1.0 - a),
+                hi: v * (1.0 + b),
+            }
+        };
+        let friction = FrictionBox {
+            coulomb_n: iv(1.0, 0.3),
+            breakaway_n: iv(1.6, 0.3),
+            stribeck_velocity_m_s: Interval::point(2e-3),
+            forward_efficiency: iv(0.4, 0.2),
+            backdrive_efficiency: Interval { lo: -0.6, hi: -0.4 },
+        };
+        LegBox {
+            m: iv(40.0, 0.1),
+            b: iv(1020.0, 0.1),
+            k: iv(50.0, 0.5),
+            f_max: iv(150.0, 0.05),
+            payload_kg: iv(3.0, 0.15),
+            disturbance_n: rng.range(0.0, 2.0),
+            friction,
+            nominal: [40.0, 1020.0, 20.0, 150.0, 3.0],
+        }
+    }
+
+    /// On random boxes and paths, with reaching errors, friction, a Coulomb term and the
+    /// estimate's errors: the vertex enumeration never exceeds the certified upper
+    /// bound, which comes within the search's tolerance of it (the enumeration is
+    /// exact at each step, p̃ being convex in each parameter); and a brute-force grid
+    /// over every dimension (three levels per parameter and state error) at every
+    /// step stays below both.
+    #[test]
+    fn the_certified_maximum_contains_the_sampled_and_brute_force_maxima() {
+        let mut rng = Lcg(7);
+        for case in 0..12 {
+            let legs: [LegBox; 6] = std::array::from_fn(|_| random_box(&mut rng));
+            let sp = wavy_path(40, &mut rng);
+            let s = Surface {
+                lambda_p: rng.range(5.0, 60.0),
+                lambda_i: rng.range(0.0, 5.0),
+            };
+            let al = Allowances {
+                velocity_error_m_s: rng.range(0.0, 0.1),
+                position_error_m: rng.range(0.0, 2e-3),
+                friction_n: 0.0,
+                estimate_velocity_m_s: rng.range(0.0, 5e-3),
+                estimate_position_m: rng.range(0.0, 2e-5),
+                box_friction: Some(FrictionTerm {
+                    coulomb_model_n: if case % 2 == 0 { 0.0 } else { rng.range(0.5, 3.0) },
+                    coulomb_width_m_s: 1e-3,
+                    velocity_error_m_s: rng.range(0.0, 3e-3),
+                }),
+                estimate_velocity_parts_m_s: [0.0; 3],
+            };
+            let eps = 0.5;
+            let sampled = eta_min_with(&legs, s, &sp, eps, &al);
+            let c = certify::certify(&legs, s, &sp, eps, &al, &sampled);
+            assert!(c.converged, "case {case}: {c:?}");
+            assert!(
+                sampled.eta_min <= c.upper,
+                "case {case}: {} > {}",
+                sampled.eta_min,
+                c.upper
+            );
+            assert!(c.lower <= sampled.eta_min * (1.0 + 1e-12), "case {case}: {c:?}");
+            assert!(
+                c.upper <= sampled.eta_min * (1.0 + 2e-6),
+                "case {case}: certified {} far above the enumeration {}",
+                c.upper,
+                sampled.eta_min
+            );
+            let mut brute = f64::NEG_INFINITY;
+            let level = |iv: Interval, j: usize| iv.lo + (iv.hi - iv.lo) * j as f64 / 2.0;
+            for k in 0..sp.len() {
+                for (i, lb) in legs.iter().enumerate() {
+                    let path = path_at(&sp, k, i);
+                    for code in 0..3usize.pow(7) {
+                        let d = |q: u32| (code / 3usize.pow(q)) % 3;
+                        let params = [
+                            level(lb.m, d(0)),
+                            level(lb.b, d(1)),
+                            level(lb.k, d(2)),
+                            level(lb.f_max, d(3)),
+                            level(lb.payload_kg, d(4)),
+                        ];
+                        let dv = (d(5) as f64 - 1.0) * al.velocity_error_m_s;
+                        let dx = (d(6) as f64 - 1.0) * al.position_error_m;
+                        let p = parts_at(lb, s, params, path, dx, dv, &al);
+                        brute = brute.max((p.p_tilde_abs() + eps) / params[3]);
+                    }
+                }
+            }
+            assert!(brute <= c.upper, "case {case}: brute force {brute} > {}", c.upper);
+            assert!(
+                brute <= sampled.eta_min * (1.0 + 1e-12),
+                "case {case}: {brute} > {}",
+                sampled.eta_min
+            );
+        }
+    }
+
+    /// Where p̃ is monotone in each parameter — a leg held still (v = a = 0, λ_I = 0,
+    /// no spring), only the payload and the force uncertain, no friction — the bound
+    /// has a closed form: `p̃ = −(M − f M₀) g`, largest at one of the corners of
+    /// `(M, F)`, `η_min = max (|M − (F/F₀) M₀| g + A + ε)/F`.
+    #[test]
+    fn the_certified_maximum_matches_a_closed_form_where_p_tilde_is_monotone() {
+        let (m_lo, m_hi, f_lo, f_hi, g, a, eps) = (2.6, 3.5, 140.0, 156.0, 1.7, 0.8, 0.5);
+        let lb = LegBox {
+            m: Interval::point(40.0),
+            b: Interval::point(1020.0),
+            k: Interval::point(0.0),
+            f_max: Interval { lo: f_lo, hi: f_hi },
+            payload_kg: Interval { lo: m_lo, hi: m_hi },
+            disturbance_n: a,
+            friction: FrictionBox::point(&FrictionParams::none()),
+            nominal: [40.0, 1020.0, 0.0, 150.0, 3.0],
+        };
+        let sp = Setpoints {
+            dt_s: 1e-3,
+            x_d: vec![[0.05; 6]; 3],
+            v_d: vec![[0.0; 6]; 3],
+            a_d: vec![[0.0; 6]; 3],
+            load_per_kg: vec![[-g; 6]; 3],
+            pose: vec![[0.0; 6]; 3],
+        };
+        let s = Surface {
+            lambda_p: 40.0,
+            lambda_i: 0.0,
+        };
+        let mut closed: f64 = 0.0;
+        for mm in [m_lo, m_hi] {
+            for ff in [f_lo, f_hi] {
+                closed = closed.max(((mm - ff / 150.0 * 3.0).abs() * g + a + eps) / ff);
+            }
+        }
+        let al = Allowances::default();
+        let sampled = eta_min_with(&[lb; 6], s, &sp, eps, &al);
+        let c = certify::certify(&[lb; 6], s, &sp, eps, &al, &sampled);
+        assert!(
+            (sampled.eta_min - closed).abs() < 1e-14,
+            "{} vs {closed}",
+            sampled.eta_min
+        );
+        assert!(
+            c.upper >= closed && c.upper <= closed * (1.0 + 1e-6),
+            "{c:?} vs {closed}"
+        );
+    }
+
+    /// The bound's terms add up to it, each force over the worst point's F.
+    #[test]
+    fn the_terms_add_up_to_the_bound() {
+        let (_, a) = switching_analysis(0.05);
+        for b in [&a.continuous, &a.sampled, &a.settled] {
+            let sum: f64 = b.terms.iter().map(|t| t.eta).sum();
+            assert!(
+                (sum - b.eta_min).abs() < 1e-12 * b.eta_min,
+                "{sum} vs {}",
+                b.eta_min
+            );
+            let force = b.terms[0].force_n / b.terms[0].eta;
+            let pt: f64 = b
+                .terms
+                .iter()
+                .filter(|t| t.term != "margin ε")
+                .map(|t| t.force_n)
+                .sum();
+            assert!((pt + 2.0 - b.eta_min * force).abs() < 1e-9, "{pt} at F = {force}");
+            assert!(b.terms.iter().all(|t| t.force_n >= -1e-12), "{:?}", b.terms);
+        }
+    }
+
+    fn switching_study() -> (crate::study::Study, Setpoints) {
+        let study = crate::study::Study::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/studies/switching_gain.toml"
+        )))
+        .unwrap();
+        let sp = study.setpoints().unwrap().truncated(2000);
+        (study, sp)
+    }
+
+    /// The start, and with it the bound, depend on the box and the band alone: two
+    /// grids of η give the same start and bound (the grids' widest bands differ).
+    #[test]
+    fn the_bound_does_not_depend_on_the_eta_grid() {
+        let (study, sp) = switching_study();
+        let gs = |ratios: Vec<f64>| {
+            let mut gs = study.gain_study.clone().unwrap();
+            let crate::study::gain_study::GainStudy::SwitchingGain { ratios: r, .. } = &mut gs else {
+                panic!("a switching-gain study")
+            };
+            *r = ratios;
+            gs
+        };
+        let a = crate::analysis::gain_study::analysis(&study, &gs(vec![0.25, 0.5, 1.0, 1.5]), &sp)
+            .unwrap()
+            .unwrap();
+        let b = crate::analysis::gain_study::analysis(&study, &gs(vec![0.3, 0.9, 1.1, 2.0]), &sp)
+            .unwrap()
+            .unwrap();
+        assert_eq!(a.reaching.initial_s_m_s, b.reaching.initial_s_m_s);
+        assert_eq!(a.eta_min_sampled, b.eta_min_sampled);
+        assert_eq!(a.continuous.eta_min, b.continuous.eta_min);
+        // and the start clears every band up to the cap
+        let rule = a.start.clone().unwrap();
+        let widest = a.widest_band(rule.phi_m_s, &rule.switching, rule.eta_cap);
+        assert!(a.reaching.initial_s_m_s >= rule.factor * widest, "{a:?}");
+    }
+
+    /// The noise limit is where the bound, with its start found again at every noise
+    /// level, stops being admissible: admissible just below it, not at it. And with
+    /// rising noise the saturation limit falls and the bound rises (each start the
+    /// least that clears every band, which grows with the noise).
+    #[test]
+    fn the_noise_limit_and_the_saturation_limit_follow_the_started_bound() {
+        let (study, sp) = switching_study();
+        let smc = study
+            .only_of_law(crate::model::controller::Law::Smc)
+            .unwrap()
+            .clone();
+        let gs = study.gain_study.clone().unwrap();
+        let a = crate::analysis::gain_study::analysis(&study, &gs, &sp)
+            .unwrap()
+            .unwrap();
+        let rule = a.start.clone().unwrap();
+        let void = a.void_noise_counts.expect("a noise level voids the bound");
+        let at = |sigma: f64| {
+            analyse_started(&study, &smc, &sp, 2.0, 0.01, &rule, Some(sigma), rule.min_s_m_s).unwrap()
+        };
+        assert_ne!(at(void).1, StartOutcome::Found, "void at {void}");
+        assert_eq!(at(0.99 * void).1, StartOutcome::Found, "admissible below {void}");
+        let mut last: Option<Analysis> = None;
+        for j in 0..=8 {
+            let sigma = void * j as f64 / 8.0 * 0.99;
+            let (x, _) = at(sigma);
+            if let Some(p) = &last {
+                assert!(
+                    x.eta_saturation <= p.eta_saturation + 1e-9,
+                    "σ {sigma}: η_sat {} after {}",
+                    x.eta_saturation,
+                    p.eta_saturation
+                );
+                assert!(x.eta_min_sampled >= p.eta_min_sampled - 1e-9, "σ {sigma}");
+                assert!(x.reaching.initial_s_m_s >= p.reaching.initial_s_m_s * (1.0 - 1e-9));
+            }
+            last = Some(x);
+        }
+    }
+
+    /// An instance's bound is the bound of its own parameters: the box bound covers
+    /// every instance the study draws, and an instance at the box's worst corner would
+    /// reach it.
+    #[test]
+    fn an_instance_bound_lies_below_its_box_bound() {
+        let (study, sp) = switching_study();
+        let smc = study
+            .only_of_law(crate::model::controller::Law::Smc)
+            .unwrap()
+            .clone();
+        let s0 = 0.05;
+        let boxed = analyse_quick(&study, &smc, &sp, 2.0, s0, 0.01).unwrap();
+        let mc = study.montecarlo.as_ref().unwrap();
+        let sampler = mc.sampler(16).unwrap();
+        let nominal = study.nominal_instance();
+        let mut spread = Vec::new();
+        for i in 0..16 {
+            let (inst, _) = mc.instance(&sampler, &nominal, i);
+            let own = instance_bound(&study, &smc, &sp, &inst, 2.0, s0, 0.01).unwrap();
+            assert!(own.eta_min_sampled <= boxed.eta_min_sampled, "instance {i}");
+            assert!(own.continuous.eta_min <= boxed.continuous.eta_min, "instance {i}");
+            spread.push(own.eta_min_sampled);
+        }
+        let lo = spread.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = spread.iter().copied().fold(0.0, f64::max);
+        assert!(hi > lo, "the instances' bounds differ: {spread:?}");
+        // the nominal instance with the box's worst corner put in
+        let worst = boxed.sampled.vertex.clone();
+        let b = study_boxes(&study).unwrap()[0];
+        let mut corner = nominal;
+        let end = |name: &str, iv: Interval| {
+            if worst.contains(&format!("{name} high")) {
+                iv.hi
+            } else {
+                iv.lo
+            }
+        };
+        for leg in corner.legs.iter_mut() {
+            leg.actuator.m = end("m", b.m);
+            leg.actuator.b = end("b", b.b);
+            leg.actuator.f_max = end("F_max", b.f_max);
+            leg.disturbance_amplitude_n = b.disturbance_n;
+            leg.friction.breakaway_n = b.friction.breakaway_n.hi;
+            leg.friction.coulomb_n = b.friction.coulomb_n.lo;
+        }
+        corner.payload_kg = end("payload", b.payload_kg);
+        corner.noise_counts = boxed.terms.noise_counts;
+        let own = instance_bound(&study, &smc, &sp, &corner, 2.0, s0, 0.01).unwrap();
+        assert!(
+            (own.eta_min_sampled - boxed.eta_min_sampled).abs() < 1e-12,
+            "{} vs {}",
+            own.eta_min_sampled,
+            boxed.eta_min_sampled
+        );
+    }
+
+    /// The Coulomb term's friction allowance as `docs/model.md` writes it for the
+    /// `coulomb_model` box, `F_s + c |F_L| + f F̂_c tanh(ε_v/w)`, with the numbers it
+    /// prints, is the code's at the bound's worst point.
+    #[test]
+    fn the_documented_coulomb_allowance_is_the_codes() {
+        let study = crate::study::Study::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/studies/switching_gain_boxes/coulomb_model.toml"
+        )))
+        .unwrap();
+        let sp = study.setpoints().unwrap();
+        let smc = study
+            .only_of_law(crate::model::controller::Law::Smc)
+            .unwrap()
+            .clone();
+        let crate::model::controller::Controller::Smc(p) = smc.controller else {
+            panic!("smc")
+        };
+        let a = analyse_quick(&study, &smc, &sp, 2.0, 0.02, 0.01).unwrap();
+        let b = &a.sampled;
+        let term = |name: &str| b.terms.iter().find(|t| t.term.contains(name)).unwrap().force_n;
+        let force = b.terms[0].force_n / b.terms[0].eta;
+        let f = force / study.actuator.f_max;
+        let (fs, c, _) = friction_worst(&study_boxes(&study).unwrap()[b.leg].friction);
+        let load = term("thread loss") / c;
+        let eps_v = a.terms.velocity_error_m_s;
+        // the document's formula, evaluated here
+        let added = f * p.coulomb.force * (eps_v / p.coulomb.width).tanh();
+        let total = fs + c * load + added;
+        assert!((term("breakaway") - fs).abs() < 1e-12);
+        assert!((term("Coulomb term adds") - added).abs() < 1e-12, "{added}");
+        assert!(
+            (a.friction_sampled_n - total).abs() < 1e-9,
+            "{} vs {total}",
+            a.friction_sampled_n
+        );
+        let line = format!(
+            "{fs:.3} + {c:.4} × {load:.3} + {f:.4} × {:.1} × tanh({:.3}/{:.3}) = {total:.3} N",
+            p.coulomb.force,
+            eps_v * 1e3,
+            p.coulomb.width * 1e3
+        );
+        let doc = include_str!("../../docs/model.md");
+        assert!(doc.contains(&line), "docs/model.md should state: {line}");
+        let eta_line = format!("η_min = {:.4}", b.eta_min);
+        assert!(doc.contains(&eta_line), "docs/model.md should state: {eta_line}");
     }
 }

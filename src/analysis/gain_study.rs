@@ -939,6 +939,19 @@ pub struct Tightness {
     pub bound_over_smallest_clean: Option<f64>,
     /// The largest grid η at which a run violated, if any.
     pub largest_violating_eta: Option<f64>,
+    /// The empirical threshold (the smallest η at which no run violates) lies in
+    /// `(largest violating η, smallest clean η]` of the grid (`0` below when no point
+    /// violated); `None` when even the largest η had a violation.
+    pub threshold_interval: Option<[f64; 2]>,
+    /// Tightness: threshold / bound (`smallest_clean_eta / η_min sampled`; at most 1
+    /// where the bound held), and its interval from `threshold_interval`.
+    pub tightness: Option<f64>,
+    pub tightness_interval: Option<[f64; 2]>,
+    /// The runs at the smallest clean η (none violated) and the one-sided 95 %
+    /// (Clopper–Pearson) upper bound they give on the violation probability there,
+    /// `1 − 0.05^(1/n)`.
+    pub runs_at_smallest_clean: u64,
+    pub violation_probability_upper95_at_smallest_clean: Option<f64>,
 }
 
 /// A switching-gain study's results.
@@ -972,11 +985,24 @@ fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64) -> Vec<Tightness> 
             None => Some(pts[0].eta()),
             Some(i) => pts.get(i + 1).map(|p| p.eta()),
         };
+        let largest_bad = last_bad.map(|i| pts[i].eta());
+        let runs = match last_bad {
+            None => pts.first().copied(),
+            Some(i) => pts.get(i + 1).copied(),
+        }
+        .map_or(0, |p| p.measures.instances);
+        let threshold_interval = clean.map(|c| [largest_bad.unwrap_or(0.0), c]);
         out.push(Tightness {
             switching: sw,
             smallest_clean_eta: clean,
             bound_over_smallest_clean: clean.map(|c| eta_min_sampled / c),
-            largest_violating_eta: last_bad.map(|i| pts[i].eta()),
+            largest_violating_eta: largest_bad,
+            threshold_interval,
+            tightness: clean.map(|c| c / eta_min_sampled),
+            tightness_interval: threshold_interval.map(|[a, b]| [a / eta_min_sampled, b / eta_min_sampled]),
+            runs_at_smallest_clean: runs,
+            violation_probability_upper95_at_smallest_clean: (runs > 0)
+                .then(|| 1.0 - 0.05f64.powf(1.0 / runs as f64)),
         });
     }
     out

@@ -1326,6 +1326,16 @@ fn tightness_html(r: &SwitchingGainResults) -> String {
             ),
             _ => format!("{name}: every point up to saturation had a violation"),
         };
+        let line = match (t.tightness, t.tightness_interval, t.violation_probability_upper95_at_smallest_clean) {
+            (Some(k), Some([lo, hi]), p) => format!(
+                "{line}. Tightness (threshold / bound) {k:.3}, between {lo:.3} and {hi:.3} by the grid{}",
+                p.map_or(String::new(), |p| format!(
+                    "; at the smallest clean η, 0 violations in {} runs: violation probability below {:.4} (95 %)",
+                    t.runs_at_smallest_clean, p
+                ))
+            ),
+            _ => line,
+        };
         let _ = write!(h, "<li>{}</li>", esc(&line));
     }
     h.push_str("</ul>");

@@ -1538,7 +1538,7 @@ fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let num = |x: &serde_json::Value| x.as_f64().unwrap_or_else(|| panic!("not a number: {x}"));
     let load = num(&v["analysis"]["thread_load_max_n"]);
-    let friction = num(&v["analysis"]["friction_n"]);
+    let friction = num(&v["analysis"]["friction_uncompensated_n"]);
     assert!(load > 0.0, "{load}");
     let f = hexrobust::study::Study::load(Path::new("studies/paper.toml"))
         .unwrap()
@@ -1549,13 +1549,34 @@ fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
         (friction - (1.67 + c * load)).abs() < 1e-9,
         "{friction} N for {load} N"
     );
+    // at the worst point: the payload's mismatch, the friction at that point's own
+    // thread load (at most the largest), the margin
+    let terms = v["bound"]["terms"].as_array().unwrap();
+    let force = |name: &str| {
+        terms
+            .iter()
+            .filter(|t| t["term"].as_str().unwrap().starts_with(name))
+            .map(|t| num(&t["force_n"]))
+            .sum::<f64>()
+    };
+    let at_point = force("friction");
+    let thread = force("friction: thread loss");
+    assert!((force("friction: breakaway") - 1.67).abs() < 1e-9);
+    assert!(
+        thread > 0.0 && thread <= c * load + 1e-9,
+        "{thread} vs {}",
+        c * load
+    );
+    assert!((at_point - (1.67 + thread)).abs() < 1e-9 && at_point <= friction + 1e-9);
     let p_tilde = num(&v["bound"]["p_tilde_max_n"]);
-    assert!((p_tilde - (0.43 + friction)).abs() < 1e-9, "{p_tilde}");
+    assert!((p_tilde - (0.43 + at_point)).abs() < 1e-9, "{p_tilde}");
     let eta_min = num(&v["bound"]["eta_min"]);
     assert!(
-        (eta_min - (0.43 + friction + 0.5) / 150.0).abs() < 1e-12,
+        (eta_min - (0.43 + at_point + 0.5) / 150.0).abs() < 1e-12,
         "{eta_min}"
     );
+    let certified = &v["analysis"]["certified"];
+    assert!(num(&certified["upper"]) >= eta_min && num(&certified["upper"]) <= eta_min * (1.0 + 1e-5));
     let o = run_ok(&["bound", "studies/robustness.toml"]);
     assert!(stdout(&o).contains("eta_min = "), "{}", stdout(&o));
 }

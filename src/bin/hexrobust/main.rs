@@ -888,8 +888,31 @@ fn run(cli: Cli) -> Result<()> {
                 if let Some(why) = &a.admissible {
                     say!("{why}");
                 }
+                if let Some(c) = &a.certified {
+                    say!(
+                        "certified: eta_min <= {:.4} by interval branch and bound over the box, the state errors and every step ({} cells{}); best point found {:.4} (leg {}, t = {:.3} s); the vertex enumeration gives {:.4}",
+                        c.upper,
+                        c.cells,
+                        if c.converged { "" } else { ", stopped before it converged" },
+                        c.lower,
+                        c.leg + 1,
+                        c.step as f64 * s.dt_s,
+                        c.sampled
+                    );
+                }
+                say!("the sampled bound term by term at its worst point (N, and its share of eta_min):");
+                for t in &a.sampled.terms {
+                    say!("  {:<62} {:>9.3} N  {:>7.4}", t.term, t.force_n, t.eta);
+                }
                 if let Some(v) = a.void_noise_counts {
-                    say!("the bound is void beyond {v:.2} counts of sensor noise");
+                    say!(
+                        "the bound is void beyond {v:.3} counts of sensor noise{}",
+                        if a.start.is_some() {
+                            " (the start raised above every band again at each noise level)"
+                        } else {
+                            " (at this start)"
+                        }
+                    );
                 }
             }
         }
