@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 /// The layout version of every `summary.json` and `sweep.json` (see the module docs
 /// for when each part changes).
-pub const SCHEMA_VERSION: &str = "1.0.0";
+pub const SCHEMA_VERSION: &str = "1.1.0";
 
 /// The environment variable that fixes `created_utc`.
 pub const SOURCE_DATE_EPOCH: &str = "SOURCE_DATE_EPOCH";

@@ -27,7 +27,9 @@
 //!
 //! **Search.** Cells are kept in a priority queue by their upper bound; the top cell
 //! is split along the dimension (a block of steps, a parameter, a state error) whose
-//! halves have the smallest larger upper bound, and each cell's middle step at its
+//! halves have the smallest larger upper bound (every third split, or when no single
+//! split lowers it, along the relatively widest dimension instead, so that every
+//! dimension shrinks in turn), and each cell's middle step at its
 //! parameter corners and state-error ends is evaluated exactly (the lower bound). It
 //! stops when the top upper bound is within a relative 1e-6 of the best point, or
 //! after [`MAX_CELLS`] cells; the certified value is the top upper bound either way.
@@ -83,20 +85,20 @@ impl Iv {
             hi: hi.next_up(),
         }
     }
-    pub fn add(self, o: Iv) -> Iv {
+    pub fn plus(self, o: Iv) -> Iv {
         Iv::out(self.lo + o.lo, self.hi + o.hi)
     }
-    pub fn sub(self, o: Iv) -> Iv {
+    pub fn minus(self, o: Iv) -> Iv {
         Iv::out(self.lo - o.hi, self.hi - o.lo)
     }
-    pub fn mul(self, o: Iv) -> Iv {
+    pub fn times(self, o: Iv) -> Iv {
         let p = [self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi];
         let lo = p.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         Iv::out(lo, hi)
     }
     pub fn scale(self, c: f64) -> Iv {
-        self.mul(Iv::point(c))
+        self.times(Iv::point(c))
     }
     /// `1/x` of an interval of positive numbers.
     pub fn recip(self) -> Iv {
@@ -174,6 +176,9 @@ impl Tree {
     }
 }
 
+/// A child cell: its block of steps and its dimensions.
+type Child = ((usize, usize), [Iv; 7]);
+
 #[derive(Clone, Copy, Debug)]
 struct Cell {
     upper: f64,
@@ -181,6 +186,8 @@ struct Cell {
     block: (usize, usize),
     /// m, b, k, F, M, dv, dx
     dims: [Iv; 7],
+    /// Splits from the start cell.
+    depth: u32,
 }
 
 impl PartialEq for Cell {
@@ -217,21 +224,21 @@ impl Problem<'_> {
         let [xd, vd, ad, lpk] = self.trees[leg].levels[block.0][block.1];
         let [m, b, k, fm, pm, dv, dx] = *d;
         let (lp, li) = (self.s.lambda_p, self.s.lambda_i);
-        let x = xd.add(dx);
+        let x = xd.plus(dx);
         let g = lpk.scale(-1.0);
         // p̃/F = c_b v + c_k x + c_M g + c_m R with c_q = q₀/F₀ − q/F: every state
         // variable once
         let inv_f = fm.recip();
         let inv_f0 = Iv::out(1.0 / f0, 1.0 / f0);
-        let coef = |q0: f64, q: Iv| inv_f0.scale(q0).sub(q.mul(inv_f));
+        let coef = |q0: f64, q: Iv| inv_f0.scale(q0).minus(q.times(inv_f));
         let (cb, ck, cm, cpm) = (coef(b0, b), coef(k0, k), coef(m0, m), coef(pm0, pm));
         let ratio = cb
-            .mul(vd)
-            .add(ck.mul(xd))
-            .add(cpm.mul(g))
-            .add(cm.mul(ad))
-            .add(dv.mul(cb.sub(cm.scale(lp))))
-            .add(dx.mul(ck.sub(cm.scale(li))))
+            .times(vd)
+            .plus(ck.times(xd))
+            .plus(cpm.times(g))
+            .plus(cm.times(ad))
+            .plus(dv.times(cb.minus(cm.scale(lp))))
+            .plus(dx.times(ck.minus(cm.scale(li))))
             .abs()
             .hi;
         let a = lb.disturbance_n;
@@ -239,7 +246,7 @@ impl Problem<'_> {
         if let Some(ft) = &self.al.box_friction {
             let (fs, c, fc_lo) = friction_worst(&lb.friction);
             // |M ℓ − k x| + A, then F_s + c L over F
-            let load = up(pm.mul(lpk).sub(k.mul(x)).abs().hi, a);
+            let load = up(pm.times(lpk).minus(k.times(x)).abs().hi, a);
             let near_rest = (up(fs, (c * load).next_up()) * inv_f.hi).next_up();
             extra = if ft.coulomb_model_n > 0.0 {
                 let tanh = (ft.velocity_error_m_s / ft.coulomb_width_m_s)
@@ -335,6 +342,7 @@ pub fn certify(
                     leg,
                     block,
                     dims,
+                    depth: 0,
                 });
             }
         }
@@ -352,7 +360,7 @@ pub fn certify(
         }
         cells += 1;
         // the candidate splits: the block of steps, then each dimension of some width
-        let mut options: Vec<[((usize, usize), [Iv; 7]); 2]> = Vec::new();
+        let mut options: Vec<[Child; 2]> = Vec::new();
         let (l, j) = top.block;
         if l > 0 {
             let tree = &p.trees[top.leg];
@@ -382,13 +390,30 @@ pub fn certify(
             .iter()
             .map(|o| o.map(|(blk, d)| p.upper(top.leg, blk, &d)))
             .collect();
-        let pick = (0..options.len())
-            .min_by(|&a, &b| {
-                let ma = scored[a][0].max(scored[a][1]);
-                let mb = scored[b][0].max(scored[b][1]);
-                ma.total_cmp(&mb)
-            })
+        let larger = |o: usize| scored[o][0].max(scored[o][1]);
+        let mut pick = (0..options.len())
+            .min_by(|&a, &b| larger(a).total_cmp(&larger(b)))
             .unwrap();
+        if larger(pick) >= top.upper || top.depth % 3 == 2 {
+            // every third split, or when no single split lowers the bound (the
+            // overestimate needs two at once), split the relatively widest dimension:
+            // a split that helps only a little is not taken again and again, and every
+            // dimension shrinks in turn
+            let tree = &p.trees[top.leg];
+            let mut widths: Vec<f64> = Vec::new();
+            if l > 0 {
+                widths.push((1usize << l) as f64 / tree.n as f64);
+            }
+            for q in 0..7 {
+                let d = top.dims[q];
+                if d.hi > d.lo {
+                    widths.push((d.hi - d.lo) / d.lo.abs().max(d.hi.abs()));
+                }
+            }
+            pick = (0..widths.len())
+                .max_by(|&a, &b| widths[a].total_cmp(&widths[b]))
+                .unwrap();
+        }
         let same = options[pick][0].0 == options[pick][1].0 && options[pick][0].1 == options[pick][1].1;
         for (c, (blk, d)) in options[pick].iter().enumerate() {
             if same && c == 1 {
@@ -405,6 +430,7 @@ pub fn certify(
                     leg: top.leg,
                     block: *blk,
                     dims: *d,
+                    depth: top.depth + 1,
                 });
             }
         }
