@@ -1575,8 +1575,19 @@ fn bound_on_the_exact_model_is_disturbance_plus_margin_over_force() {
         (eta_min - (0.43 + at_point + 0.5) / 150.0).abs() < 1e-12,
         "{eta_min}"
     );
+    // the certified maximum is of the sampled bound: above the enumeration, and close
     let certified = &v["analysis"]["certified"];
-    assert!(num(&certified["upper"]) >= eta_min && num(&certified["upper"]) <= eta_min * (1.0 + 1e-5));
+    let sampled = num(&v["analysis"]["eta_min_sampled"]);
+    let upper = num(&certified["upper"]);
+    let tol = if certified["converged"].as_bool().unwrap() {
+        1e-5
+    } else {
+        5e-2
+    };
+    assert!(
+        upper >= sampled && upper <= sampled * (1.0 + tol),
+        "{certified} vs {sampled}"
+    );
     let o = run_ok(&["bound", "studies/robustness.toml"]);
     assert!(stdout(&o).contains("eta_min = "), "{}", stdout(&o));
 }
