@@ -517,16 +517,17 @@ pub const START_OUTSIDE: f64 = 1.25;
 ///
 /// The bound allows for the reaching phase from `|s(0)| = s₀`, and every point's band
 /// depends on the bound, so `s₀` is found by iteration: from the study's
-/// `initial_velocity_error_mm_s`, raised to [`START_OUTSIDE`] × the largest band of the
-/// study's points until it is above all of them. If it keeps growing (the bands grow
-/// faster than the start), no run can start outside its band, and the study says so.
+/// `initial_velocity_error_mm_s`, raised to [`START_OUTSIDE`] × the widest band of any
+/// η up to the box's saturation limit ([`crate::analysis::bound::analyse_started`]),
+/// not only the study's grid, so that the bound does not depend on the η tested. If
+/// it keeps growing (the bands grow faster than the start), no run can start outside
+/// its band, and the study says so.
 pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<Analysis>, McError> {
     let GainStudy::SwitchingGain {
         controller,
         epsilon_n,
         initial_velocity_error_m_s,
         noise_probability,
-        ratios,
         switching,
         ..
     } = gs
@@ -539,18 +540,41 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
         Controller::Smc(p) => p.phi,
         _ => f64::NAN,
     };
-    let quick = |s0: f64| {
-        crate::analysis::bound::analyse_quick(study, c, sp, *epsilon_n, s0, *noise_probability).map_err(err)
-    };
     // the iteration's last analysis, completed with the noise level that voids it
     let full = |a: Analysis| crate::analysis::bound::with_void_noise(study, c, sp, a);
     let user = *initial_velocity_error_m_s;
-    let mut s0 = user;
-    for _ in 0..32 {
-        let a = quick(s0)?;
-        if a.admissible.is_some() {
-            // no η works from this start; a wider start only needs more
-            let mut a = full(a);
+    // the start clears the band of every η up to the box's largest saturation limit,
+    // not only the grid's, so the bound is the same whatever η the study tests (above
+    // saturation the reaching condition fails whatever the start; those points are
+    // flagged when they start inside their band)
+    let rule = crate::analysis::bound::start_rule(
+        study,
+        c,
+        sp,
+        *epsilon_n,
+        *noise_probability,
+        user,
+        START_OUTSIDE,
+        phi,
+        switching,
+    )
+    .map_err(err)?;
+    let (a, outcome) = crate::analysis::bound::analyse_started(
+        study,
+        c,
+        sp,
+        *epsilon_n,
+        *noise_probability,
+        &rule,
+        None,
+        user,
+    )
+    .map_err(err)?;
+    let s0 = a.reaching.initial_s_m_s;
+    let mut a = full(a);
+    match outcome {
+        crate::analysis::bound::StartOutcome::Found => {}
+        crate::analysis::bound::StartOutcome::Inadmissible => {
             if s0 > user {
                 a.admissible = a.admissible.map(|why| {
                     format!(
@@ -560,33 +584,15 @@ pub fn analysis(study: &Study, gs: &GainStudy, sp: &Setpoints) -> Result<Option<
                     )
                 });
             }
-            return Ok(Some(a));
         }
-        // above saturation the reaching condition fails whatever the start, so the
-        // start is set by the points below it (those above are flagged when they
-        // start inside their band)
-        let widest = switching
-            .iter()
-            .flat_map(|&sw| ratios.iter().map(move |&r| (sw, r)))
-            .map(|(sw, r)| (sw, r * a.continuous.eta_min))
-            .filter(|&(_, eta)| eta <= a.eta_saturation.max(a.eta_min_sampled))
-            .map(|(sw, eta)| a.band(eta, phi, sw).0)
-            .fold(0.0f64, f64::max);
-        let need = START_OUTSIDE * widest;
-        if need <= s0 {
-            return Ok(Some(full(a)));
+        crate::analysis::bound::StartOutcome::NoStart => {
+            a.admissible = Some(format!(
+                "no start outside every band: raising |s(0)| to {:.1} mm/s widens the bands beyond it (through the reaching phase's allowance); narrow the boundary layer (controllers.{}.phi_mm_s), the η range or the uncertainty box",
+                s0 * 1e3,
+                c.name
+            ));
         }
-        if !need.is_finite() {
-            break;
-        }
-        s0 = need.max(1.02 * s0);
     }
-    let mut a = full(quick(s0)?);
-    a.admissible = Some(format!(
-        "no start outside every band: raising |s(0)| to {:.1} mm/s widens the bands beyond it (through the reaching phase's allowance); narrow the boundary layer (controllers.{}.phi_mm_s), the η range or the uncertainty box",
-        s0 * 1e3,
-        c.name
-    ));
     Ok(Some(a))
 }
 
@@ -1101,6 +1107,19 @@ pub struct Tightness {
     pub bound_over_smallest_clean: Option<f64>,
     /// The largest grid η at which a run violated, if any.
     pub largest_violating_eta: Option<f64>,
+    /// The empirical threshold (the smallest η at which no run violates) lies in
+    /// `(largest violating η, smallest clean η]` of the grid (`0` below when no point
+    /// violated); `None` when even the largest η had a violation.
+    pub threshold_interval: Option<[f64; 2]>,
+    /// Tightness: threshold / bound (`smallest_clean_eta / η_min sampled`; at most 1
+    /// where the bound held), and its interval from `threshold_interval`.
+    pub tightness: Option<f64>,
+    pub tightness_interval: Option<[f64; 2]>,
+    /// The runs at the smallest clean η (none violated) and the one-sided 95 %
+    /// (Clopper–Pearson) upper bound they give on the violation probability there,
+    /// `1 − 0.05^(1/n)`.
+    pub runs_at_smallest_clean: u64,
+    pub violation_probability_upper95_at_smallest_clean: Option<f64>,
 }
 
 /// A switching-gain study's results.
@@ -1139,11 +1158,24 @@ fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64) -> Vec<Tightness> 
             None => Some(pts[0].eta()),
             Some(i) => pts.get(i + 1).map(|p| p.eta()),
         };
+        let largest_bad = last_bad.map(|i| pts[i].eta());
+        let runs = match last_bad {
+            None => pts.first().copied(),
+            Some(i) => pts.get(i + 1).copied(),
+        }
+        .map_or(0, |p| p.measures.instances);
+        let threshold_interval = clean.map(|c| [largest_bad.unwrap_or(0.0), c]);
         out.push(Tightness {
             switching: sw,
             smallest_clean_eta: clean,
             bound_over_smallest_clean: clean.map(|c| eta_min_sampled / c),
-            largest_violating_eta: last_bad.map(|i| pts[i].eta()),
+            largest_violating_eta: largest_bad,
+            threshold_interval,
+            tightness: clean.map(|c| c / eta_min_sampled),
+            tightness_interval: threshold_interval.map(|[a, b]| [a / eta_min_sampled, b / eta_min_sampled]),
+            runs_at_smallest_clean: runs,
+            violation_probability_upper95_at_smallest_clean: (runs > 0)
+                .then(|| 1.0 - 0.05f64.powf(1.0 / runs as f64)),
         });
     }
     out
