@@ -21,6 +21,21 @@ const BOXES: [&str; 12] = [
     "studies/switching_gain_boxes/strong_disturbance.toml",
 ];
 
+/// The boxes with no admissible η on the full path (`hexrobust bound`: the sampled
+/// bound at or above the saturation limit): more sensor noise (0.35 counts, past the
+/// noise limit of about 0.33 counts), the Coulomb model, the heavy payload, the slow
+/// velocity filter and the strong disturbance. On these short runs (the full path's
+/// worst point lies later) each may hold, be inadmissible or have no tested η between
+/// the bound and saturation; whichever, it must say so, and the gate must follow it.
+/// Every other box holds.
+const NOT_HELD: [&str; 5] = [
+    "studies/switching_gain_boxes/more_noise.toml",
+    "studies/switching_gain_boxes/coulomb_model.toml",
+    "studies/switching_gain_boxes/heavy_payload.toml",
+    "studies/switching_gain_boxes/slow_filter.toml",
+    "studies/switching_gain_boxes/strong_disturbance.toml",
+];
+
 #[test]
 fn every_box_starts_outside_its_bands_and_holds_above_the_bound() {
     let base = temp_dir("switching_boxes");
@@ -39,15 +54,31 @@ fn every_box_starts_outside_its_bands_and_holds_above_the_bound() {
             "--out",
             out.to_str().unwrap(),
         ]);
-        assert!(o.status.success(), "{study}: {}", stderr(&o));
         let s = read_json(&out.join("summary.json"));
-        assert!(
-            s["bound"]["admissible"].is_null(),
+        let status = s["status"].as_str().unwrap_or_default().to_string();
+        // never violated; held passes the gate (exit 0), anything else fails it (exit 3,
+        // the report written) and says why
+        assert_ne!(status, "violated", "{study}: {}", s["status_line"]);
+        let held = status == "held";
+        assert_eq!(
+            s["verdict"]["gate"]["passed"], held,
             "{study}: {}",
-            s["bound"]["admissible"]
+            s["status_line"]
         );
-        assert_eq!(s["status"], "held", "{study}: {}", s["status_line"]);
-        assert_eq!(s["verdict"]["gate"]["passed"], true, "{study}");
+        assert_eq!(
+            o.status.code(),
+            Some(if held { 0 } else { 3 }),
+            "{study}: {}",
+            stderr(&o)
+        );
+        if !NOT_HELD.contains(&study) {
+            assert!(held, "{study}: {}", s["status_line"]);
+            assert!(
+                s["bound"]["admissible"].is_null(),
+                "{study}: {}",
+                s["bound"]["admissible"]
+            );
+        }
         for p in s["points"].as_array().unwrap() {
             let at = format!(
                 "{study} at η/η_min = {}, {}",

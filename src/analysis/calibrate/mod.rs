@@ -49,6 +49,35 @@ use structures::{Edit, Element, ParamDef, Plant, StructureDef, STRUCTURES};
 /// The objective of a point that cannot be run.
 pub const INFEASIBLE: f64 = 1e6;
 
+/// The weight of a derived value's squared, normalised distance outside its documented
+/// range ([`derived_violation`]) in the objective: ten times a target's, so that no
+/// target is bought with a screw that cannot exist.
+pub const DERIVED_RANGE_WEIGHT: f64 = 10.0;
+
+/// The sum, over the values a study derives from the fitted ones (the screw's forward
+/// and back-drive efficiencies), of the squared distance outside the documented range
+/// in units of the range's width: 0 where every one lies inside.
+pub fn derived_violation(study: &Study) -> f64 {
+    if study.screw.is_none() {
+        return 0.0;
+    }
+    [
+        ("friction.forward_efficiency", study.friction.forward_efficiency),
+        (
+            "friction.backdrive_efficiency",
+            study.friction.backdrive_efficiency,
+        ),
+    ]
+    .iter()
+    .filter_map(|(field, v)| {
+        let r = range_of(field)?;
+        let width = (r.hi - r.lo).max(f64::MIN_POSITIVE);
+        let out = (r.lo - v).max(v - r.hi).max(0.0) / width;
+        Some(out * out)
+    })
+    .sum()
+}
+
 /// The move of each parameter for the sensitivities: this fraction of its range.
 pub const SENSITIVITY_FRACTION: f64 = 0.05;
 
@@ -721,7 +750,15 @@ impl Problem<'_> {
             Err(Ok(why)) => return infeasible(why),
             Err(Err(e)) => return infeasible(e.to_string()),
         };
-        self.evaluate_study(&study, v.plant)
+        let mut e = self.evaluate_study(&study, v.plant);
+        // the values the fit does not set directly but derives (the screw's two
+        // efficiencies) must lie in their documented ranges too: their normalised
+        // distance outside, squared and weighted, is added as a measured inequality,
+        // so that the fit is steered back into the ranges rather than walled off
+        if e.scored.is_ok() {
+            e.objective += DERIVED_RANGE_WEIGHT * derived_violation(&study);
+        }
+        e
     }
 
     fn evaluate_study(&self, study: &Study, plant: Plant) -> Evaluation {

@@ -319,3 +319,24 @@ fn the_studys_calibration_table_sets_weights_and_parameters() {
         .to_string()
         .contains("calibration.weights.not_a_target"));
 }
+
+/// The derived efficiencies' penalty: zero for the paper's self-locking screw, and for
+/// a back-drivable one (a 2 mm lead on a 3 mm diameter, λ = 12°) the squared distance
+/// outside each documented range in units of its width.
+#[test]
+fn a_screw_whose_derived_efficiencies_leave_their_ranges_is_penalised() {
+    let paper = Study::load(Path::new("studies/paper.toml")).unwrap();
+    assert_eq!(derived_violation(&paper), 0.0);
+    let text = std::fs::read_to_string("studies/paper.toml")
+        .unwrap()
+        .replace("mean_diameter_mm = 7.0", "mean_diameter_mm = 3.0");
+    let s = Study::parse(&text, &paper.source).unwrap();
+    let (f, b) = (s.friction.forward_efficiency, s.friction.backdrive_efficiency);
+    assert!(b > 0.0, "λ = 12° back-drives: η_b {b}");
+    let rf = range_of("friction.forward_efficiency").unwrap();
+    let rb = range_of("friction.backdrive_efficiency").unwrap();
+    let out = |v: f64, lo: f64, hi: f64| ((lo - v).max(v - hi).max(0.0) / (hi - lo)).powi(2);
+    let expected = out(f, rf.lo, rf.hi) + out(b, rb.lo, rb.hi);
+    assert!(expected > 0.0);
+    assert!((derived_violation(&s) - expected).abs() < 1e-15);
+}
