@@ -1146,7 +1146,10 @@ pub fn calibrate(
         weights: plan.weights,
         evaluations: AtomicU64::new(0),
     };
-    let as_written = problem.evaluate_study(study, Plant::Decoupled);
+    let mut as_written = problem.evaluate_study(study, Plant::Decoupled);
+    if as_written.scored.is_ok() {
+        as_written.objective += DERIVED_RANGE_WEIGHT * derived_violation(study);
+    }
     let total = variants.len() as u64 * plan.restarts * plan.evaluations;
     // base first; every other structure then starts from base's best point
     let (first, then): (Vec<usize>, Vec<usize>) =
