@@ -32,7 +32,7 @@ Zen 3 VM, the CPU backend; lavapipe as the only adapter):
 
     paper              run studies/paper.toml --backend cpu                          ~5 s
     paper-gpu          the same with --backend gpu, only when `devices` lists one   ~40 s
-    calibration        calibrate studies/paper.toml (its defaults)                 ~120 s
+    calibration        run and calibrate studies/paper_backdrivable.toml, base      ~4-20 min
     margins            margins studies/paper.toml, studies/super_twisting.toml       ~1 s
     validate-own-path  validate and run studies/own_path.toml                        ~5 s
     robustness         run studies/robustness.toml --instances 1500 (and 64)        ~40 s
@@ -48,11 +48,12 @@ Zen 3 VM, the CPU backend; lavapipe as the only adapter):
     scale              10^5, 10^6, 10^7 instances over 6 steps (GPU: 10^5)          ~60 s
     bench              bench (its defaults)                                         ~55 s
 
-In all about 12 to 13 minutes on an idle 2-core machine, more when other work shares
+In all about 15 to 35 minutes on an idle 2-core machine (the calibration's 450
+evaluations of a path of about 80 s take most of it), more when other work shares
 the cores (a trial of the cheap sections at a load average of 10 took twice their idle
 time; lavapipe's `paper-gpu` 89 s). The estimates come from trial runs of the cheap
-commands and the timings the docs gave before this page existed; `calibration` is
-the budget its defaults are meant to keep. Add `cargo build --release` unless --binary
+commands and the timings the docs gave before this page existed; `calibration`'s from
+its evaluations' count and a single evaluation's time. Add `cargo build --release` unless --binary
 is given.
 
 Until the script has run on a commit, docs/measurements.md holds `placeholder_page()`:
@@ -297,9 +298,18 @@ SECTIONS = [
     Section(
         "calibration",
         "The constrained fit to the paper's targets",
-        "`calibrate` with its defaults: per model structure, the targets met, the objective and the "
-        "targets that stay missed.",
-        [Cmd("calibrate", "studies/paper.toml", "--out", "out")],
+        "The best point found with the screw's derived efficiencies left free "
+        "(`studies/paper_backdrivable.toml`: 7 of 10 with a screw that back-drives, its efficiencies "
+        "outside their documented ranges), then `calibrate`'s base structure from it with the derived "
+        "efficiencies held to their ranges: the targets met, the objective, the best point and the "
+        "targets that stay missed (docs/model.md, \"What a physically consistent model reaches\").",
+        [
+            Cmd("run", "studies/paper_backdrivable.toml", "--backend", "cpu", "--out", "out-run"),
+            Cmd(
+                "calibrate", "studies/paper_backdrivable.toml", "--structures", "base",
+                "--evaluations", "150", "--restarts", "3", "--out", "out",
+            ),
+        ],
     ),
     Section(
         "margins",
