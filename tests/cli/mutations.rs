@@ -199,6 +199,15 @@ proptest! {
                     prop_assert_eq!(entries(&dir), vec!["out".to_string(), "study.toml".to_string()], "{}", what);
                 }
                 Some(2) => prop_assert!(e.contains("study.toml") || e.contains("--duration-s"), "{}: {}", what, e),
+                // a gate that fails (a switching-gain bound no counted run tested on a
+                // path this short): the report is written whole and says so
+                Some(3) => {
+                    let summary = std::fs::read(dir.join("out/summary.json")).unwrap();
+                    let v: serde_json::Value = serde_json::from_slice(&summary).unwrap();
+                    prop_assert_eq!(&v["verdict"]["gate"]["passed"], &serde_json::Value::Bool(false), "{}", what);
+                    prop_assert!(e.contains("gate"), "{}: {}", what, e);
+                    prop_assert_eq!(entries(&dir), vec!["out".to_string(), "study.toml".to_string()], "{}", what);
+                }
                 other => prop_assert!(false, "{}: exit {:?}: {}", what, other, e),
             }
         }
