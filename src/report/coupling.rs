@@ -9,7 +9,7 @@
 
 use super::chart::{figure_html, line, sig, Axis, Chart, McFigure};
 use super::figures::{controller_color, padded};
-use super::html::esc;
+use super::html::table_html;
 use crate::analysis::coupled::{CouplingGap, PlatformGap};
 use crate::study::Study;
 use std::fmt::Write as _;
@@ -83,23 +83,6 @@ pub(crate) fn figure(study: &Study, gap: &CouplingGap) -> McFigure {
     }
 }
 
-fn table(header: &[&str], rows: &[Vec<String>]) -> String {
-    let mut h = String::from("<div class=\"scroll\"><table class=\"margins\">\n<tr>");
-    for c in header {
-        let _ = write!(h, "<th>{}</th>", esc(c));
-    }
-    h.push_str("</tr>\n");
-    for r in rows {
-        h.push_str("<tr>");
-        for c in r {
-            let _ = write!(h, "<td>{}</td>", esc(c));
-        }
-        h.push_str("</tr>\n");
-    }
-    h.push_str("</table></div>\n");
-    h
-}
-
 fn yes(b: bool) -> &'static str {
     if b {
         "yes"
@@ -143,7 +126,7 @@ pub(crate) fn html(study: &Study, gap: &CouplingGap, fig: &McFigure, png: &[u8],
             format!("{:.4}", l.max_thread_load_gap_n),
         ]);
     }
-    h.push_str(&table(
+    h.push_str(&table_html(
         &[
             "controller",
             "figure (unit in the name)",
@@ -176,7 +159,7 @@ pub(crate) fn html(study: &Study, gap: &CouplingGap, fig: &McFigure, png: &[u8],
                 ]
             })
             .collect();
-        h.push_str(&table(
+        h.push_str(&table_html(
             &["target", "paper", "decoupled", "met", "coupled", "met"],
             &rows,
         ));
@@ -209,7 +192,7 @@ pub(crate) fn platforms_html(study: &Study, gaps: &[PlatformGap]) -> String {
             ]
         })
         .collect();
-    h.push_str(&table(
+    h.push_str(&table_html(
         &[
             "platform",
             "controller",

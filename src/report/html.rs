@@ -279,3 +279,22 @@ pub(crate) fn is_calibrated(study: &Study, field: &str) -> bool {
                 .is_some_and(|rest| rest.starts_with('.'))
     })
 }
+
+/// A scrolling table of text cells (the margins and coupling sections' style): the
+/// header row, then one row per entry, every cell escaped.
+pub(crate) fn table_html(header: &[&str], rows: &[Vec<String>]) -> String {
+    let mut h = String::from("<div class=\"scroll\"><table class=\"margins\">\n<tr>");
+    for c in header {
+        let _ = write!(h, "<th>{}</th>", esc(c));
+    }
+    h.push_str("</tr>\n");
+    for r in rows {
+        h.push_str("<tr>");
+        for c in r {
+            let _ = write!(h, "<td>{}</td>", esc(c));
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table></div>\n");
+    h
+}

@@ -9,7 +9,7 @@
 
 use super::chart::{figure_html, line, sig, Axis, Chart, Mark, McFigure};
 use super::figures::{controller_color, extent, padded, GREY};
-use super::html::esc;
+use super::html::{esc, table_html};
 use crate::analysis::margins::{
     frequency_response, LegLoop, Linearisation, LoopAnalysis, MarginDistribution, MarginQuantiles, Margins,
     NominalMargins, C64,
@@ -604,23 +604,6 @@ pub(crate) fn figure_names(study: &Study) -> Vec<String> {
 // The page
 // ---------------------------------------------------------------------------------------
 
-fn table(header: &[&str], rows: &[Vec<String>]) -> String {
-    let mut h = String::from("<div class=\"scroll\"><table class=\"margins\">\n<tr>");
-    for c in header {
-        let _ = write!(h, "<th>{}</th>", esc(c));
-    }
-    h.push_str("</tr>\n");
-    for r in rows {
-        h.push_str("<tr>");
-        for c in r {
-            let _ = write!(h, "<td>{}</td>", esc(c));
-        }
-        h.push_str("</tr>\n");
-    }
-    h.push_str("</table></div>\n");
-    h
-}
-
 fn quantile_cells(q: &MarginQuantiles, none: &str) -> String {
     format!(
         "{} / {} / {} / {}",
@@ -676,7 +659,7 @@ pub(crate) fn html(
         })
         .collect();
     h.push_str("<h3>On the nominal platform, its weakest leg</h3>\n");
-    h.push_str(&table(&NOMINAL_HEADER, &rows));
+    h.push_str(&table_html(&NOMINAL_HEADER, &rows));
     h.push_str(
         "<h3>Every leg at each operating pose</h3>\n<p class=\"note\">Each leg's loop has the actuator's m plus the \
          payload's mass reflected onto that leg at the pose, (J⁻ᵀ M_b J⁻¹)_ii with the other legs held by their loops, \
@@ -690,7 +673,7 @@ pub(crate) fn html(
             .controller(&m.controller)
             .map_or_else(|| m.controller.clone(), |c| c.label())
     };
-    h.push_str(&table(&LEG_HEADER, &leg_rows(nominal, &label, study.dt_s)));
+    h.push_str(&table_html(&LEG_HEADER, &leg_rows(nominal, &label, study.dt_s)));
     if !platforms.is_empty() {
         h.push_str("<h3>Over the sampled platforms</h3>\n");
         h.push_str(
@@ -723,7 +706,7 @@ pub(crate) fn html(
                 ]
             })
             .collect();
-        h.push_str(&table(
+        h.push_str(&table_html(
             &[
                 "controller",
                 "loop",
