@@ -548,56 +548,115 @@ pub fn eta_min_with(
 /// assert!((gv - 2.0).abs() < 1e-3 && (gx - 1.0 / 400.0).abs() < 1e-6);
 /// ```
 pub fn surface_gains(lambda_p: f64, lambda_i: f64) -> (f64, f64) {
-    if !(lambda_p > 0.0 && lambda_i >= 0.0) {
+    let Some(h) = Homogeneous::new(lambda_p, lambda_i) else {
         return (f64::INFINITY, f64::INFINITY);
-    }
-    // roots of p² + λ_P p + λ_I, nudged apart when repeated
-    let disc = lambda_p * lambda_p - 4.0 * lambda_i;
-    let sq = disc.abs().sqrt().max(1e-9 * lambda_p);
-    // impulse response of the homogeneous system from e(0) = 1, z(0) = 0:
-    // e(t), and ė(t) − δ(t) = −λ_P e − λ_I z
-    type Response = Box<dyn Fn(f64) -> f64>;
-    let (e_at, de_at): (Response, Response);
-    let (slow, fast, period);
-    if disc >= 0.0 {
-        let (p1, p2) = ((-lambda_p + sq) / 2.0, (-lambda_p - sq) / 2.0);
-        e_at = Box::new(move |t| (p1 * (p1 * t).exp() - p2 * (p2 * t).exp()) / (p1 - p2));
-        de_at = Box::new(move |t| (p1 * p1 * (p1 * t).exp() - p2 * p2 * (p2 * t).exp()) / (p1 - p2));
-        // z = (e^{p1 t} − e^{p2 t})/(p1 − p2) decays at p1; with λ_I = 0, p1 = 0 and
-        // only e (at p2) matters
-        slow = if lambda_i > 0.0 { -p1 } else { -p2 };
-        fast = -p2;
-        period = f64::INFINITY;
-    } else {
-        let (re, w) = (-lambda_p / 2.0, sq / 2.0);
-        // e = e^{re t} (cos wt + (re/w) sin wt), ė = d/dt of it
-        e_at = Box::new(move |t| (re * t).exp() * ((w * t).cos() + re / w * (w * t).sin()));
-        de_at = Box::new(move |t| {
-            (re * t).exp() * ((re * re / w - w) * (w * t).sin() + 2.0 * re * (w * t).cos())
-        });
-        slow = -re;
-        fast = (re * re + w * w).sqrt();
-        period = 2.0 * std::f64::consts::PI / w;
-    }
-    // trapezoids on a grid that resolves the fast decay, the slow one and any
-    // oscillation: log-spaced early, then at most a 200th of a period
-    let t_end = 40.0 / slow;
-    let mut t = 0.0;
-    let mut dt = 1e-4 / fast;
+    };
     let (mut ie, mut ide) = (0.0, 0.0);
-    let (mut e0, mut d0) = (e_at(0.0).abs(), de_at(0.0).abs());
-    while t < t_end {
-        let t1 = t + dt;
-        let (e1, d1) = (e_at(t1).abs(), de_at(t1).abs());
+    let (mut e0, mut d0) = (h.e(0.0).abs(), h.de(0.0).abs());
+    h.scan(|dt, t1| {
+        let (e1, d1) = (h.e(t1).abs(), h.de(t1).abs());
         ie += 0.5 * dt * (e0 + e1);
         ide += 0.5 * dt * (d0 + d1);
-        (t, e0, d0) = (t1, e1, d1);
-        dt = (dt * 1.01)
-            .min(period / 200.0)
-            .min(t_end / 2000.0)
-            .max(1e-4 / fast);
-    }
+        (e0, d0) = (e1, d1);
+    });
     (1.0 + ide, ie)
+}
+
+/// The peaks `(sup |ė_h|, sup |e_h|)` (1/s, dimensionless) of the surface's free
+/// response from a unit position error, `e_h(0) = 1`, `z_h(0) = 0`: a leg started `e₀`
+/// off its set-point carries `e₀ e_h(t)` on top of the response to `s`, so its errors
+/// grow by at most `|e₀| sup |ė_h|` and `|e₀| sup |e_h|` (module docs). Infinite when
+/// the surface is not asymptotically stable.
+///
+/// ```
+/// use hexrobust::analysis::bound::offset_gains;
+/// // λ_I = 0: e_h = e^{−λ_P t}, ė_h = −λ_P e^{−λ_P t}, both largest at t = 0
+/// let (gv, gx) = offset_gains(40.0, 0.0);
+/// assert!((gv - 40.0).abs() < 1e-9 && (gx - 1.0).abs() < 1e-12);
+/// ```
+pub fn offset_gains(lambda_p: f64, lambda_i: f64) -> (f64, f64) {
+    let Some(h) = Homogeneous::new(lambda_p, lambda_i) else {
+        return (f64::INFINITY, f64::INFINITY);
+    };
+    let (mut pe, mut pde) = (h.e(0.0).abs(), h.de(0.0).abs());
+    h.scan(|_, t1| {
+        pe = pe.max(h.e(t1).abs());
+        pde = pde.max(h.de(t1).abs());
+    });
+    (pde, pe)
+}
+
+/// The free response of the surface's filter `z̈ + λ_P ż + λ_I z = 0` from `e = ż = 1`,
+/// `z = 0`, in closed form, with the time scales that a scan of it must resolve.
+struct Homogeneous {
+    /// `e(t)` and `ė(t)` (the latter without the impulse a unit `s` would add).
+    e_at: Box<dyn Fn(f64) -> f64>,
+    de_at: Box<dyn Fn(f64) -> f64>,
+    slow: f64,
+    fast: f64,
+    period: f64,
+}
+
+impl Homogeneous {
+    fn new(lambda_p: f64, lambda_i: f64) -> Option<Homogeneous> {
+        if !(lambda_p > 0.0 && lambda_i >= 0.0) {
+            return None;
+        }
+        // roots of p² + λ_P p + λ_I, nudged apart when repeated
+        let disc = lambda_p * lambda_p - 4.0 * lambda_i;
+        let sq = disc.abs().sqrt().max(1e-9 * lambda_p);
+        // e(t), and ė(t) = −λ_P e − λ_I z
+        Some(if disc >= 0.0 {
+            let (p1, p2) = ((-lambda_p + sq) / 2.0, (-lambda_p - sq) / 2.0);
+            Homogeneous {
+                e_at: Box::new(move |t| (p1 * (p1 * t).exp() - p2 * (p2 * t).exp()) / (p1 - p2)),
+                de_at: Box::new(move |t| (p1 * p1 * (p1 * t).exp() - p2 * p2 * (p2 * t).exp()) / (p1 - p2)),
+                // z = (e^{p1 t} − e^{p2 t})/(p1 − p2) decays at p1; with λ_I = 0, p1 = 0
+                // and only e (at p2) matters
+                slow: if lambda_i > 0.0 { -p1 } else { -p2 },
+                fast: -p2,
+                period: f64::INFINITY,
+            }
+        } else {
+            let (re, w) = (-lambda_p / 2.0, sq / 2.0);
+            // e = e^{re t} (cos wt + (re/w) sin wt), ė = d/dt of it
+            Homogeneous {
+                e_at: Box::new(move |t| (re * t).exp() * ((w * t).cos() + re / w * (w * t).sin())),
+                de_at: Box::new(move |t| {
+                    (re * t).exp() * ((re * re / w - w) * (w * t).sin() + 2.0 * re * (w * t).cos())
+                }),
+                slow: -re,
+                fast: (re * re + w * w).sqrt(),
+                period: 2.0 * std::f64::consts::PI / w,
+            }
+        })
+    }
+
+    fn e(&self, t: f64) -> f64 {
+        (self.e_at)(t)
+    }
+
+    fn de(&self, t: f64) -> f64 {
+        (self.de_at)(t)
+    }
+
+    /// Calls `visit(dt, t)` at each point of a grid from 0 that resolves the fast
+    /// decay, the slow one and any oscillation: log-spaced early, then at most a 200th
+    /// of a period, to 40 slow time constants.
+    fn scan(&self, mut visit: impl FnMut(f64, f64)) {
+        let t_end = 40.0 / self.slow;
+        let mut t = 0.0;
+        let mut dt = 1e-4 / self.fast;
+        while t < t_end {
+            let t1 = t + dt;
+            visit(dt, t1);
+            t = t1;
+            dt = (dt * 1.01)
+                .min(self.period / 200.0)
+                .min(t_end / 2000.0)
+                .max(1e-4 / self.fast);
+        }
+    }
 }
 
 /// The legs' boxes of a study: each uncertain parameter's support from its
@@ -817,7 +876,16 @@ pub struct Reaching {
     /// `‖G_v‖₁`, `‖G_x‖₁` (module docs; the second in s).
     pub velocity_gain: f64,
     pub position_gain_s: f64,
-    /// The allowances they give: `‖G_v‖₁ s₀` (m/s), `‖G_x‖₁ s₀` (m).
+    /// The largest start offset `E₀` (m; 0: every leg starts on its set-point). A leg
+    /// started `e₀` off carries the velocity error `σ s₀ − λ_P e₀`, so `|s(0)| = s₀`
+    /// whatever its offset.
+    pub offset_m: f64,
+    /// The peaks of the surface's free response from a unit offset, `sup |ė_h|` (1/s)
+    /// and `sup |e_h|` ([`offset_gains`]).
+    pub offset_velocity_gain_per_s: f64,
+    pub offset_position_gain: f64,
+    /// The allowances they give: `‖G_v‖₁ s₀ + sup|ė_h| E₀` (m/s) and
+    /// `‖G_x‖₁ s₀ + sup|e_h| E₀` (m).
     pub velocity_error_m_s: f64,
     pub position_error_m: f64,
 }
@@ -930,10 +998,12 @@ impl Analysis {
         // the perturbation per unit of velocity error (convex in it, so the chord from
         // no error to the reaching allowance bounds it in between)
         let slope = if ur > 0.0 { (pr - p0) / ur } else { 0.0 };
-        // the errors the reaching phase leaves at entry, |e| ≤ ‖G_x‖₁ s₀, decay through
-        // the surface's filters; what they add to p̃ moves s by at most
-        // slope · ‖G_v‖₁ · ‖G_x‖₁ s₀ / m after entry
-        let overshoot = slope * re.velocity_gain * re.position_gain_s * re.initial_s_m_s / self.terms.m_lo_kg;
+        // the position error the reaching phase leaves at entry, at most its allowance
+        // (‖G_x‖₁ s₀ from a velocity start), decays through the surface's filters;
+        // what it adds to p̃ moves s by at most slope · ‖G_v‖₁ · |e| / m after entry
+        let overshoot = (slope * re.velocity_gain * re.position_gain_s * re.initial_s_m_s
+            + slope * re.velocity_gain * re.offset_position_gain * re.offset_m)
+            / self.terms.m_lo_kg;
         let mut b = 0.0f64;
         for _ in 0..200 {
             // inside the band |ė| ≤ ‖G_v‖₁ |s|: the band's own perturbation
@@ -1286,12 +1356,23 @@ fn analyse_at(
         lambda_i: smc.lambda_i,
     };
     let (gv, gx) = surface_gains(smc.lambda_p, smc.lambda_i);
+    // a start offset: |s(0)| is still s₀, and the offset's free response adds to the
+    // errors that the reaching phase's s leaves
+    let offset_m = study.start_offset_m();
+    let (ov, ox) = if offset_m > 0.0 {
+        offset_gains(smc.lambda_p, smc.lambda_i)
+    } else {
+        (0.0, 0.0)
+    };
     let reaching = Reaching {
         initial_s_m_s,
         velocity_gain: gv,
         position_gain_s: gx,
-        velocity_error_m_s: gv * initial_s_m_s,
-        position_error_m: gx * initial_s_m_s,
+        offset_m,
+        offset_velocity_gain_per_s: ov,
+        offset_position_gain: ox,
+        velocity_error_m_s: gv * initial_s_m_s + ov * offset_m,
+        position_error_m: gx * initial_s_m_s + ox * offset_m,
     };
     if !(reaching.velocity_error_m_s.is_finite() && reaching.position_error_m.is_finite()) {
         return Err(format!(
@@ -1750,6 +1831,91 @@ mod tests {
             );
         }
         assert_eq!(surface_gains(0.0, 1.0).0, f64::INFINITY);
+    }
+
+    /// The peaks of the free response from a unit offset against a direct RK4
+    /// integration of `z̈ + λ_P ż + λ_I z = 0` from `z = 0`, `ż = 1`, on the same four
+    /// surfaces: `sup |e_h| = 1` (at t = 0) where the surface is overdamped, above it
+    /// where it rings; `sup |ė_h| ≥ λ_P` (its value at t = 0).
+    #[test]
+    fn the_offset_gains_match_a_direct_integration() {
+        for (lp, li) in [(400.0, 20.0), (0.4, 0.02), (40.0, 400.0), (40.0, 0.2)] {
+            let (ov, ox) = offset_gains(lp, li);
+            let slow = if lp * lp >= 4.0 * li {
+                (lp - (lp * lp - 4.0 * li).sqrt()) / 2.0
+            } else {
+                lp / 2.0
+            };
+            let fast = lp.max(li.sqrt());
+            let h = 0.002 / fast;
+            let n = ((40.0 / slow) / h) as usize;
+            let f = |z: f64, e: f64| (e, -lp * e - li * z);
+            let (mut z, mut e) = (0.0f64, 1.0f64);
+            let (mut pe, mut pde) = (0.0f64, 0.0f64);
+            for _ in 0..n.min(200_000_000) {
+                pe = pe.max(e.abs());
+                pde = pde.max((-lp * e - li * z).abs());
+                let (a1, b1) = f(z, e);
+                let (a2, b2) = f(z + 0.5 * h * a1, e + 0.5 * h * b1);
+                let (a3, b3) = f(z + 0.5 * h * a2, e + 0.5 * h * b2);
+                let (a4, b4) = f(z + h * a3, e + h * b3);
+                z += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+                e += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
+            }
+            assert!(
+                (ox - pe).abs() < 1e-3 * pe,
+                "λ = ({lp}, {li}): sup|e_h| {ox} vs {pe}"
+            );
+            assert!(
+                (ov - pde).abs() < 1e-3 * pde,
+                "λ = ({lp}, {li}): sup|ė_h| {ov} vs {pde}"
+            );
+            assert!(ov >= lp * (1.0 - 1e-12) && ox >= 1.0 - 1e-12);
+            if lp * lp >= 4.0 * li {
+                assert!((ox - 1.0).abs() < 1e-12, "overdamped: {ox}");
+            } else {
+                assert!(ox > 1.0, "underdamped rings: {ox}");
+            }
+        }
+        assert_eq!(offset_gains(-1.0, 0.0).0, f64::INFINITY);
+    }
+
+    /// A switching-gain study with start offsets up to E₀ keeps its `|s(0)|` and
+    /// widens the reaching allowances by exactly `sup|ė_h| E₀` and `sup|e_h| E₀`; with
+    /// none it is the analysis it was.
+    #[test]
+    fn a_start_offset_widens_the_reaching_allowances_by_its_free_response() {
+        let plain = crate::study::Study::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/studies/switching_gain.toml"
+        )))
+        .unwrap();
+        let mut offset = plain.clone();
+        let Some(crate::study::gain_study::GainStudy::SwitchingGain {
+            initial_offset_stroke_fraction: f,
+            ..
+        }) = &mut offset.gain_study
+        else {
+            unreachable!()
+        };
+        *f = 0.001;
+        let e0 = offset.start_offset_m();
+        assert!((e0 - 0.001 * 0.2032).abs() < 1e-12, "{e0}");
+        let sp = plain.setpoints().unwrap().truncated(400);
+        let c = plain.controllers.iter().find(|c| c.name == "smc").unwrap();
+        let s0 = 0.03;
+        let a = analyse_quick(&plain, c, &sp, 2.0, s0, 0.01).unwrap();
+        let b = analyse_quick(&offset, c, &sp, 2.0, s0, 0.01).unwrap();
+        let crate::model::controller::Controller::Smc(smc) = c.controller else {
+            unreachable!()
+        };
+        let (ov, ox) = offset_gains(smc.lambda_p, smc.lambda_i);
+        assert_eq!(a.reaching.offset_m, 0.0);
+        assert_eq!(b.reaching.offset_m, e0);
+        assert_eq!(a.reaching.initial_s_m_s, b.reaching.initial_s_m_s);
+        assert!((b.reaching.velocity_error_m_s - a.reaching.velocity_error_m_s - ov * e0).abs() < 1e-15);
+        assert!((b.reaching.position_error_m - a.reaching.position_error_m - ox * e0).abs() < 1e-18);
+        assert!(b.eta_min_sampled > a.eta_min_sampled && b.eta_saturation < a.eta_saturation);
     }
 
     /// The noise allowance: `k` solves `n · 2 (1 − Φ(k)) = P` for the run's samples,

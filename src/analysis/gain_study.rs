@@ -221,6 +221,9 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
             let a = analysis.expect("a switching-gain study has its bound");
             let smc = study.run_spec(named(study, controller));
             let phi0 = smc_of(&mut smc.clone()).phi;
+            // every controller starts from the same state: offsets that leave the
+            // studied SMC's s(0) where the study puts it
+            let lambda_p = smc_of(&mut smc.clone()).lambda_p;
             for &sw in switching {
                 for &r in ratios {
                     let eta = r * a.continuous.eta_min;
@@ -233,6 +236,8 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
                     run.initial_velocity_error_m_s =
                         a.reaching.initial_s_m_s.max(*initial_velocity_error_m_s);
                     run.start_sign = *start_sign;
+                    run.start_offset_m = study.start_offset_m();
+                    run.start_lambda_p_per_s = lambda_p;
                     run.band_m_s = band;
                     run.settle_steps = settle_steps(study, a, eta, phi0, sw);
                     out.push(Point {
@@ -259,6 +264,8 @@ pub fn points(study: &Study, gs: &GainStudy, analysis: Option<&Analysis>) -> Vec
             );
             for p in &mut refs {
                 p.run.start_sign = *start_sign;
+                p.run.start_offset_m = study.start_offset_m();
+                p.run.start_lambda_p_per_s = lambda_p;
             }
             out.extend(refs);
         }

@@ -100,6 +100,16 @@ pub struct RunSpec {
     pub initial_velocity_error_m_s: f64,
     /// The side of the sliding surface each leg starts on ([`StartSign::of`]).
     pub start_sign: StartSign,
+    /// The largest position offset from its first set-point a leg may start at (m, a
+    /// magnitude; 0: none): leg `i` of instance `k` starts `e₀ = σ u E₀` off, `u`
+    /// uniform in `[0, 1]` ([`RunSpec::start_offset_of`]), on top of the instance's
+    /// own [`LegSpec::initial_offset_m`], and its velocity error is lowered by
+    /// `start_lambda_p_per_s × e₀`, so that on the surface with that `λ_P` its `s(0)`
+    /// is `σ × initial_velocity_error_m_s` whatever the offset.
+    pub start_offset_m: f64,
+    /// The `λ_P` (1/s) of the surface whose `s(0)` the start offsets leave unchanged
+    /// (the studied SMC's; every controller of a study starts from the same state).
+    pub start_lambda_p_per_s: f64,
     /// The band `|s| ≤ band` on the *true* sliding variable that the SMC's bound check
     /// watches (m/s; see [`crate::kernel::metrics::BandCheck`]). Infinite: no check.
     pub band_m_s: f64,
@@ -126,6 +136,10 @@ pub const NOT_REACHED: u32 = u32::MAX;
 /// The counter-based stream of [`StartSign::Random`]'s draw for leg `i`: `START_STREAM
 /// + i`, apart from the sensor noise's and the jitter's streams.
 pub const START_STREAM: u32 = 2000;
+
+/// The counter-based stream of the fraction `u` of [`RunSpec::start_offset_m`] that leg
+/// `i` starts at: `START_OFFSET_STREAM + i`.
+pub const START_OFFSET_STREAM: u32 = 2100;
 
 /// Which side of the sliding surface each leg of a run starts on: the sign of its
 /// initial velocity error, and so of `s(0)`.
@@ -333,9 +347,11 @@ impl RunSpec {
 
 impl RunSpec {
     /// Leg `i`'s initial velocity error (m/s): [`RunSpec::initial_velocity_error_m_s`]
-    /// on the side [`RunSpec::start_sign`] gives it.
+    /// on the side [`RunSpec::start_sign`] gives it, less `λ_P e₀` for its start
+    /// offset `e₀` ([`RunSpec::start_offset_m`]).
     pub fn initial_velocity_error_of(&self, inst: &InstanceSpec, i: usize) -> f64 {
         self.start_sign.of(self.seed, inst.index, i) * self.initial_velocity_error_m_s
+            - self.start_lambda_p_per_s * self.start_offset_of(inst, i)
     }
 
     /// Leg `i`'s true sliding variable at t = 0 (m/s) under a surface law with
@@ -343,11 +359,38 @@ impl RunSpec {
     /// starts at 0), with `ė(0)` the leg's initial velocity error and `e(0)` its offset
     /// from the first set-point ([`RunSpec::initial_leg`]).
     pub fn initial_s_m_s(&self, inst: &InstanceSpec, i: usize, lambda_p: f64) -> f64 {
-        self.initial_velocity_error_of(inst, i) + lambda_p * inst.legs[i].initial_offset_m
+        self.initial_velocity_error_of(inst, i) + lambda_p * self.initial_offset_of(inst, i)
+    }
+
+    /// Leg `i`'s start offset (m): `σ u E₀` with σ the side [`RunSpec::start_sign`]
+    /// gives the leg, `E₀` = [`RunSpec::start_offset_m`] and `u` uniform in `[0, 1]`
+    /// from the counter-based generator keyed by the seed, the instance and the leg
+    /// ([`START_OFFSET_STREAM`]): the same on every backend, shard and thread count.
+    /// On the side of `s(0)`: the offset takes the place of part of the velocity
+    /// error (it may reverse it), and the surface's free response from it is the
+    /// reaching phase's other half.
+    pub fn start_offset_of(&self, inst: &InstanceSpec, i: usize) -> f64 {
+        if self.start_offset_m == 0.0 {
+            return 0.0;
+        }
+        let u: f64 = rng::uniform(rng::hash4(
+            self.seed,
+            inst.index,
+            START_OFFSET_STREAM + i as u32,
+            0,
+        ));
+        self.start_sign.of(self.seed, inst.index, i) * u * self.start_offset_m
+    }
+
+    /// Leg `i`'s offset from its first set-point at t = 0 (m): the instance's own
+    /// ([`LegSpec::initial_offset_m`]) plus the run's start offset
+    /// ([`RunSpec::start_offset_of`]).
+    pub fn initial_offset_of(&self, inst: &InstanceSpec, i: usize) -> f64 {
+        inst.legs[i].initial_offset_m + self.start_offset_of(inst, i)
     }
 
     /// Leg `i`'s initial state at precision `T`: `(x, v, x_prev, v_est)`. The leg
-    /// stands `offset_m` from its first set-point ([`LegSpec::initial_offset_m`]; 0:
+    /// stands [`RunSpec::initial_offset_of`] from its first set-point (0:
     /// on it) and moves at `v_d` plus its initial velocity error
     /// ([`RunSpec::initial_velocity_error_of`]); the sensor has been
     /// tracking it, so its filter holds that velocity and its previous reading is of
@@ -367,7 +410,7 @@ impl RunSpec {
         i: usize,
     ) -> (T, T, T, T, T) {
         let leg = &inst.legs[i];
-        let x0 = sp.x_d[0][i] + leg.initial_offset_m;
+        let x0 = sp.x_d[0][i] + self.initial_offset_of(inst, i);
         let v0 = sp.v_d[0][i] + self.initial_velocity_error_of(inst, i);
         let load = inst.payload_kg * sp.load_per_kg[0][i]
             + leg.disturbance_amplitude_n * leg.disturbance_phase_rad.sin()
@@ -1492,6 +1535,78 @@ mod tests {
                 "leg {}: {} vs {want}",
                 i + 1,
                 s0.duty[i]
+            );
+        }
+    }
+
+    /// A start offset takes the place of part of the velocity start: every leg of a
+    /// run with `start_offset_m = E₀` stands `σ u E₀` off its first set-point (u in
+    /// [0, 1], σ its side) and its `s(0)` on the surface with `start_lambda_p_per_s` is
+    /// still `σ s₀`; the simulated first step shows the same offset and velocity, the
+    /// draw repeats and differs between legs, and with no offset nothing moves.
+    #[test]
+    fn a_start_offset_keeps_s0_and_lies_on_the_side_of_the_start() {
+        let st = paper();
+        let sp = st.setpoints().unwrap().truncated(3);
+        let mut sc = st.law_scenario(Law::Smc);
+        sc.instance.noise_counts = 0.0;
+        for l in &mut sc.instance.legs {
+            l.initial_offset_m = 0.0;
+        }
+        let lambda = 40.0;
+        let (s0, e0) = (0.02, 0.4e-3);
+        sc.run.initial_velocity_error_m_s = s0;
+        sc.run.start_sign = StartSign::Alternate;
+        let mut seen = Vec::new();
+        for index in 0..40u32 {
+            let mut inst = sc.instance;
+            inst.index = index;
+            let mut run = sc.run.clone();
+            run.start_offset_m = 0.0;
+            run.start_lambda_p_per_s = lambda;
+            let plain: Vec<f64> = (0..6).map(|i| run.initial_velocity_error_of(&inst, i)).collect();
+            run.start_offset_m = e0;
+            for i in 0..6 {
+                let sigma = run.start_sign.of(run.seed, index, i);
+                let off = run.start_offset_of(&inst, i);
+                assert!(
+                    off * sigma >= 0.0 && off.abs() <= e0,
+                    "instance {index} leg {i}: {off}"
+                );
+                assert_eq!(off, run.start_offset_of(&inst, i));
+                let s = run.initial_s_m_s(&inst, i, lambda);
+                assert!(
+                    (s - sigma * s0).abs() < 1e-15,
+                    "instance {index} leg {i}: s(0) = {s}"
+                );
+                assert_eq!(plain[i], sigma * s0);
+                seen.push(off.abs() / e0);
+            }
+        }
+        // the fractions cover [0, 1]
+        seen.sort_by(f64::total_cmp);
+        assert!(
+            seen[0] < 0.05 && seen[seen.len() - 1] > 0.95,
+            "{:?}",
+            (seen[0], seen.last())
+        );
+        // the kernel starts there
+        let mut run = sc.run.clone();
+        run.start_offset_m = e0;
+        run.start_lambda_p_per_s = lambda;
+        let sc2 = Scenario { run, ..sc.clone() };
+        let (_, tr) = simulate::<f64>(&sc2, &sp, Record::Every);
+        let first = &tr.steps[0];
+        for i in 0..6 {
+            let off = sc2.run.start_offset_of(&sc2.instance, i);
+            let v = sc2.run.initial_velocity_error_of(&sc2.instance, i);
+            assert!(
+                (first.l_mm[i] - first.l_d_mm[i] - off * 1e3).abs() < 1e-9,
+                "leg {i}"
+            );
+            assert!(
+                (first.v_mm_s[i] - (sp.v_d[0][i] + v) * 1e3).abs() < 1e-9,
+                "leg {i}"
             );
         }
     }

@@ -1256,7 +1256,7 @@ fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
          <p><b>Reaching phase.</b> Every run starts at |s(0)| = {} mm/s, {} × the widest band of the study's points \
          (or the study's own value if larger), so that every run starts outside its band. While |s| ≤ s₀ the \
          surface's filters bound the errors: |ė| ≤ ‖G<sub>v</sub>‖₁ s₀ = {} mm/s and |e| ≤ ‖G<sub>x</sub>‖₁ s₀ = {:.4} mm \
-         (‖G<sub>v</sub>‖₁ = {:.3}, ‖G<sub>x</sub>‖₁ = {:.3e} s), and p̃ is evaluated over those errors.</p>\
+         (‖G<sub>v</sub>‖₁ = {:.3}, ‖G<sub>x</sub>‖₁ = {:.3e} s{}), and p̃ is evaluated over those errors.{}</p>\
          <p><b>Friction.</b> {}</p>\
          <p class=\"meta\">Continuous time: <b>η_min = {:.4}</b> (|p̃|<sub>max</sub> = {:.3} N, ε = {} N; reached \
          {:.3} s into the path on leg {}, at {}).</p>\
@@ -1279,6 +1279,22 @@ fn bound_html(study: &Study, r: &SwitchingGainResults) -> String {
         re.position_error_m * 1e3,
         re.velocity_gain,
         re.position_gain_s,
+        if re.offset_m > 0.0 {
+            format!(
+                "; with the start offset's free response: + sup|ė<sub>h</sub>| E₀ and + sup|e<sub>h</sub>| E₀, sup|ė<sub>h</sub>| = {:.3} 1/s, sup|e<sub>h</sub>| = {:.4}",
+                re.offset_velocity_gain_per_s, re.offset_position_gain
+            )
+        } else {
+            String::new()
+        },
+        if re.offset_m > 0.0 {
+            format!(
+                " Every leg also starts up to E₀ = {} mm off its first set-point (switching_gain.initial_offset_stroke_fraction of the stroke), e₀ = σ u E₀ on the side σ of its s(0) with u uniform in [0, 1], and its velocity error is lowered by λ<sub>P</sub> e₀, so that |s(0)| is s₀ whatever the offset; every controller of the study starts from that state.",
+                mm(re.offset_m)
+            )
+        } else {
+            " Every leg starts on its first set-point (no start offset).".to_string()
+        },
         friction_html(b),
         r.eta_min,
         b.continuous.p_tilde_max_n,

@@ -43,6 +43,10 @@ fn one_percent() -> f64 {
     0.01
 }
 
+/// The largest `switching_gain.initial_offset_stroke_fraction`: a start is a small
+/// error a previous move left, not a second path (a tenth of the stroke).
+pub const MAX_START_OFFSET_STROKE_FRACTION: f64 = 0.1;
+
 /// `[switching_gain]` as written.
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -66,6 +70,13 @@ pub struct RawSwitchingGain {
     /// seed), `"positive"` or `"negative"` (every leg on that side).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_sign: Option<StartSign>,
+    /// The largest position offset from its first set-point a leg starts at, as a
+    /// fraction of the leg's stroke (default 0: every leg starts on its set-point).
+    /// Leg i of instance k starts σ u E₀ off (E₀ this fraction of the stroke, σ its
+    /// `start_sign` side, u uniform in [0, 1] from the seed), so its |s(0)| is the
+    /// velocity start plus λ_P u E₀; the bound's reaching allowance covers the whole set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_offset_stroke_fraction: Option<f64>,
     /// The probability per run with which the sensor's noise may exceed the bound's
     /// allowance for it (default 0.01).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -141,6 +152,9 @@ pub enum GainStudy {
         initial_velocity_error_m_s: f64,
         /// The side of the surface each leg starts on.
         start_sign: StartSign,
+        /// The largest start offset as a fraction of the stroke (0: none;
+        /// [`crate::study::Study::start_offset_m`]).
+        initial_offset_stroke_fraction: f64,
         /// The probability per run of noise beyond the bound's allowance.
         noise_probability: f64,
         /// The study's other controllers, run at their own gains.
@@ -389,6 +403,17 @@ pub fn validate(
                 "give the start's magnitude |s(0)| in mm/s, e.g. 20; the side each leg starts on is switching_gain.start_sign (\"negative\", \"positive\", \"alternate\" or \"random\")",
             );
         }
+        let offset_fraction = r.initial_offset_stroke_fraction.unwrap_or(0.0);
+        if !(offset_fraction.is_finite()
+            && (0.0..=MAX_START_OFFSET_STROKE_FRACTION).contains(&offset_fraction))
+        {
+            problem(
+                problems,
+                "switching_gain.initial_offset_stroke_fraction",
+                format!("{offset_fraction}"),
+                &format!("give the largest start offset as a fraction of the stroke, from 0 (every leg on its set-point) to {MAX_START_OFFSET_STROKE_FRACTION}, e.g. 0.005 for 1 mm of a 203 mm stroke"),
+            );
+        }
         let noise_probability = r.noise_probability.unwrap_or(DEFAULT_NOISE_PROBABILITY);
         if !(noise_probability > 0.0 && noise_probability < 1.0) {
             problem(
@@ -407,6 +432,7 @@ pub fn validate(
             epsilon_n: r.epsilon_n,
             initial_velocity_error_m_s: v,
             start_sign: r.start_sign.unwrap_or(DEFAULT_START_SIGN),
+            initial_offset_stroke_fraction: offset_fraction,
             noise_probability,
         });
     }

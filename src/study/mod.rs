@@ -954,6 +954,8 @@ impl Study {
             (Some(t), _) => Some(StudyPath::Inspection(inspection_path(t))),
             (None, p) => p,
         };
+        let setpoints_known =
+            study_path.is_some() && c.problems.iter().all(|p| !p.field.starts_with("geometry"));
         let (initial_offsets_m, initial_setpoints_m) = match &study_path {
             Some(p) if c.problems.iter().all(|p| !p.field.starts_with("geometry")) => {
                 validate_initial(raw.initial.as_ref(), &geometry, &p.trajectory().start(), &mut c)
@@ -1046,17 +1048,18 @@ impl Study {
             &mut c.problems,
         );
         if let Some(crate::study::gain_study::GainStudy::SwitchingGain { .. }) = &gain_study {
-            // the bound's reaching allowance is for runs that start on their set-points
-            // with a velocity error (e(0) = 0); an offset starts elsewhere
+            // the bound's reaching allowance is for the study's own start set (a velocity
+            // error and offsets up to initial_offset_stroke_fraction of the stroke);
+            // offsets from elsewhere are not in it
             if let Some(i) = initial_offsets_m.iter().position(|o| *o != 0.0) {
                 c.fail(
                     "initial",
                     format!(
-                        "starts leg {} {:.3} mm off its set-point in a switching-gain study, whose bound allows for a reaching phase from a velocity error with no position error (e(0) = 0)",
+                        "starts leg {} {:.3} mm off its set-point in a switching-gain study, whose bound allows for a reaching phase from its own start set only (a velocity error and offsets up to switching_gain.initial_offset_stroke_fraction of the stroke)",
                         i + 1,
                         initial_offsets_m[i] * 1e3
                     ),
-                    "leave [initial] out (`unset = [\"initial\"]` in a study that extends one) and set the start with switching_gain.initial_velocity_error_mm_s and switching_gain.start_sign",
+                    "leave [initial] out (`unset = [\"initial\"]` in a study that extends one) and set the start with switching_gain.initial_velocity_error_mm_s, switching_gain.start_sign and switching_gain.initial_offset_stroke_fraction",
                 );
             }
             if let Some(p) = montecarlo.as_ref().and_then(|mc| {
@@ -1066,9 +1069,51 @@ impl Study {
             }) {
                 c.fail(
                     &format!("uncertainty.{}", p.name),
-                    "draws position offsets at t = 0 in a switching-gain study, whose bound allows for a reaching phase from a velocity error with no position error (e(0) = 0)".into(),
-                    "leave [uncertainty.initial] out; the study sets each run's start (switching_gain.initial_velocity_error_mm_s, switching_gain.start_sign)",
+                    "draws position offsets at t = 0 in a switching-gain study, whose bound allows for a reaching phase from its own start set only (a velocity error and offsets up to switching_gain.initial_offset_stroke_fraction of the stroke)".into(),
+                    "leave [uncertainty.initial] out; the study sets each run's start (switching_gain.initial_velocity_error_mm_s, switching_gain.start_sign, switching_gain.initial_offset_stroke_fraction)",
                 );
+            }
+            if let Some(crate::study::gain_study::GainStudy::SwitchingGain {
+                initial_offset_stroke_fraction: f,
+                ..
+            }) = &gain_study
+            {
+                // every start offset keeps the leg inside its stroke and is a small
+                // error, as an `[initial]` offset is
+                let stroke = geometry.stroke_max_m - geometry.stroke_min_m;
+                let e0 = f * stroke;
+                let field = "switching_gain.initial_offset_stroke_fraction";
+                if e0 * 1e3 > MAX_INITIAL_OFFSET_MM {
+                    c.fail(
+                        field,
+                        format!(
+                            "{f} of the {:.1} mm stroke is {:.1} mm, more than {MAX_INITIAL_OFFSET_MM} mm",
+                            stroke * 1e3,
+                            e0 * 1e3
+                        ),
+                        &format!("give at most {:.4}", MAX_INITIAL_OFFSET_MM * 1e-3 / stroke),
+                    );
+                } else if let Some(i) = initial_setpoints_m
+                    .iter()
+                    .position(|x| *x - e0 < 0.0 || *x + e0 > stroke)
+                    .filter(|_| setpoints_known)
+                {
+                    let x = initial_setpoints_m[i];
+                    c.fail(
+                        field,
+                        format!(
+                            "{f} of the stroke is {:.2} mm, and leg {}'s first set-point is {:.2} mm from full retraction in a {:.1} mm stroke: a start that far off it leaves the stroke",
+                            e0 * 1e3,
+                            i + 1,
+                            x * 1e3,
+                            stroke * 1e3
+                        ),
+                        &format!(
+                            "give at most {:.4}, the fraction whose offset keeps every leg inside its stroke",
+                            initial_setpoints_m.iter().map(|x| x.min(stroke - x)).fold(f64::INFINITY, f64::min).max(0.0) / stroke
+                        ),
+                    );
+                }
             }
         }
         if let Some(gs) = &gain_study {
@@ -1371,6 +1416,18 @@ impl Study {
         serde_json::to_value(&self.written).unwrap_or(serde_json::Value::Null)
     }
 
+    /// The largest position offset a switching-gain study's runs start at (m): its
+    /// `initial_offset_stroke_fraction` of the legs' stroke (0 for every other study).
+    pub fn start_offset_m(&self) -> f64 {
+        match &self.gain_study {
+            Some(crate::study::gain_study::GainStudy::SwitchingGain {
+                initial_offset_stroke_fraction: f,
+                ..
+            }) => f * (self.geometry.stroke_max_m - self.geometry.stroke_min_m),
+            _ => 0.0,
+        }
+    }
+
     /// What every instance of this study shares under `controller`.
     pub fn run_spec(&self, controller: &NamedController) -> RunSpec {
         RunSpec {
@@ -1386,6 +1443,8 @@ impl Study {
             fk_iterations: FK_ITERATIONS,
             initial_velocity_error_m_s: 0.0,
             start_sign: crate::kernel::StartSign::Positive,
+            start_offset_m: 0.0,
+            start_lambda_p_per_s: 0.0,
             band_m_s: f64::INFINITY,
             settle_steps: 0,
         }
@@ -3177,6 +3236,27 @@ mod tests {
         for i in 0..6 {
             let want = st.initial_offsets_m[i] + values[i] * 1e-3;
             assert!((inst.legs[i].initial_offset_m - want).abs() < 1e-15);
+        }
+    }
+
+    /// A switching-gain study's start offsets: a fraction of the stroke from 0 to the
+    /// cap, the offset it gives in metres, and anything else refused naming the field.
+    #[test]
+    fn start_offsets_are_a_fraction_of_the_stroke_and_bad_ones_are_refused() {
+        let base = concat!(env!("CARGO_MANIFEST_DIR"), "/studies/switching_gain.toml");
+        let with = |f: &str| {
+            Study::parse(
+                &format!("extends = \"{base}\"\n[switching_gain]\ninitial_offset_stroke_fraction = {f}\n"),
+                Path::new("/tmp/offset_start.toml"),
+            )
+        };
+        let st = with("0.004").unwrap();
+        assert!((st.start_offset_m() - 0.004 * (0.598 - 0.3948)).abs() < 1e-15);
+        let plain = Study::load(Path::new(base)).unwrap();
+        assert_eq!(plain.start_offset_m(), 0.0);
+        for bad in ["0.2", "-0.001", "nan"] {
+            let m = names_field(with(bad), "switching_gain.initial_offset_stroke_fraction");
+            assert!(bad == "nan" || m.contains("0.1"), "{bad}: {m}");
         }
     }
 

@@ -807,8 +807,8 @@ fn an_impossible_switching_gain_start_is_refused_naming_the_field() {
         &[
             "initial",
             "leg 2 0.500 mm off its set-point",
-            "e(0) = 0",
-            "switching_gain.start_sign",
+            "its own start set only",
+            "switching_gain.initial_offset_stroke_fraction",
         ],
     );
     refused_with(
@@ -818,13 +818,20 @@ fn an_impossible_switching_gain_start_is_refused_naming_the_field() {
         ),
         &[
             "uncertainty.initial.leg_offset_mm",
-            "e(0) = 0",
-            "switching_gain.start_sign",
+            "its own start set only",
+            "switching_gain.initial_offset_stroke_fraction",
         ],
     );
     for sign in ["alternate", "random", "positive", "negative"] {
         let o = study(sign, &format!("[switching_gain]\nstart_sign = \"{sign}\"\n"));
         assert!(o.status.success(), "{sign}: {}", stderr(&o));
     }
+    refused_with(
+        &study(
+            "offset_too_far",
+            "[switching_gain]\ninitial_offset_stroke_fraction = 0.25\n",
+        ),
+        &["switching_gain.initial_offset_stroke_fraction", "0.25", "from 0"],
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

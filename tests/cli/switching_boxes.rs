@@ -6,7 +6,7 @@
 
 use super::{hexrobust, read_json, stderr, temp_dir};
 
-const BOXES: [&str; 12] = [
+const BOXES: [&str; 13] = [
     "studies/switching_gain.toml",
     "studies/switching_gain_boxes/more_noise.toml",
     "studies/switching_gain_boxes/narrow_layer.toml",
@@ -19,6 +19,7 @@ const BOXES: [&str; 12] = [
     "studies/switching_gain_boxes/self_locking_edge.toml",
     "studies/switching_gain_boxes/slow_filter.toml",
     "studies/switching_gain_boxes/strong_disturbance.toml",
+    "studies/switching_gain_boxes/offset_start.toml",
 ];
 
 /// The boxes with no admissible η on the full path (`hexrobust bound`: the sampled
