@@ -1127,6 +1127,13 @@ pub struct Tightness {
     /// `1 − 0.05^(1/n)`.
     pub runs_at_smallest_clean: u64,
     pub violation_probability_upper95_at_smallest_clean: Option<f64>,
+    /// The settled bound: the same derivation with no reaching-phase errors (what a
+    /// run inside its band needs once its reaching errors have decayed). The part of
+    /// the sampled bound above it is what the reaching-phase allowance costs.
+    pub eta_min_settled: f64,
+    /// `smallest_clean_eta / eta_min_settled`: the tightness the bound would have
+    /// without the reaching-phase allowance.
+    pub tightness_against_settled: Option<f64>,
 }
 
 /// A switching-gain study's results.
@@ -1149,7 +1156,7 @@ pub struct SwitchingGainResults {
 
 /// [`Tightness`] of each switching function over the points below saturation with
 /// counted runs (a point whose runs all started inside their band shows nothing).
-fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64) -> Vec<Tightness> {
+fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64, eta_min_settled: f64) -> Vec<Tightness> {
     let mut out = Vec::new();
     for sw in [Switching::Tanh, Switching::Sign] {
         let mut pts: Vec<&SwitchingPoint> = points
@@ -1183,6 +1190,8 @@ fn tightness(points: &[SwitchingPoint], eta_min_sampled: f64) -> Vec<Tightness> 
             runs_at_smallest_clean: runs,
             violation_probability_upper95_at_smallest_clean: (runs > 0)
                 .then(|| 1.0 - 0.05f64.powf(1.0 / runs as f64)),
+            eta_min_settled,
+            tightness_against_settled: clean.map(|c| c / eta_min_settled),
         });
     }
     out
@@ -1622,7 +1631,7 @@ pub fn summary(study: &Study, gs: &GainStudy, run: &StudyRun, seconds: f64) -> S
                 eta_min: a.continuous.eta_min,
                 eta_min_sampled: a.eta_min_sampled,
                 eta_saturation: a.eta_saturation,
-                tightness: tightness(&pts, a.eta_min_sampled),
+                tightness: tightness(&pts, a.eta_min_sampled, a.settled.eta_min),
                 bound: a,
                 verdict,
                 points: pts,

@@ -1366,6 +1366,15 @@ fn tightness_html(r: &SwitchingGainResults) -> String {
             ),
             _ => line,
         };
+        let cost = r.eta_min_sampled - t.eta_min_settled;
+        let line = match t.tightness_against_settled {
+            Some(k) => format!(
+                "{line}. The reaching phase's allowance is {cost:.4} of the bound ({:.0} %): the settled bound, the same derivation with no reaching errors, is {:.4}, and against it the tightness would be {k:.3}",
+                100.0 * cost / r.eta_min_sampled,
+                t.eta_min_settled
+            ),
+            None => line,
+        };
         let _ = write!(h, "<li>{}</li>", esc(&line));
     }
     h.push_str("</ul>");

@@ -102,6 +102,22 @@ fn every_box_starts_outside_its_bands_and_holds_above_the_bound() {
             }
         }
         assert_eq!(s["verdict"]["above_eta_min_sampled"]["violations"], 0, "{study}");
+        // tightness is the threshold over the bound, inside its grid interval, and
+        // against the settled bound (no reaching errors, so below the sampled one)
+        let sampled = s["eta_min_sampled"].as_f64().unwrap();
+        for t in s["tightness"].as_array().unwrap() {
+            let Some(clean) = t["smallest_clean_eta"].as_f64() else {
+                continue;
+            };
+            let k = t["tightness"].as_f64().unwrap();
+            let settled = t["eta_min_settled"].as_f64().unwrap();
+            let ks = t["tightness_against_settled"].as_f64().unwrap();
+            let [lo, hi] = [0, 1].map(|j| t["tightness_interval"][j].as_f64().unwrap());
+            assert!((k - clean / sampled).abs() < 1e-12 * k, "{study}: {t}");
+            assert!(lo <= k && k <= hi && (hi - k).abs() < 1e-12, "{study}: {t}");
+            assert!(settled > 0.0 && settled < sampled, "{study}: {t}");
+            assert!((ks - clean / settled).abs() < 1e-12 * ks, "{study}: {t}");
+        }
     }
     assert!(
         below_violations > 0,
