@@ -85,7 +85,9 @@ class Cmd:
 
     def __init__(self, *args, status=0, gpu=False, note=None):
         self.args = list(args)
-        self.status = status
+        # the exit status expected, or a tuple of those accepted (a switching-gain box's
+        # gate passes, 0, or fails, 3, as its bound holds or is inadmissible)
+        self.status = status if isinstance(status, tuple) else (status,)
         self.gpu = gpu
         self.note = note
 
@@ -269,13 +271,41 @@ def shards_figures(tmp):
     return out
 
 
+@guarded
+def switching_figures(tmp):
+    """One row per box: its status, the bounds, the counted runs above the sampled bound
+    and their violations, and per switching function the tightness (threshold / bound)
+    with its grid interval and against the settled bound."""
+    out = [
+        "box: status; η_min continuous / sampled / settled; saturation; counted runs above the sampled "
+        "bound and below saturation, violations; per switching function: tightness [interval], "
+        "against the settled bound"
+    ]
+    for name, d in [("switching_gain", "out")] + [(b, f"out-{b}") for b in BOXES]:
+        s = load(tmp / d / "summary.json")
+        t = (s.get("verdict") or {}).get("above_eta_min_sampled_unsaturated_path") or {}
+        tight = []
+        for x in s.get("tightness", []):
+            tight.append(
+                f"{x['switching']} {num(x.get('tightness'))} {interval(x.get('tightness_interval'))}, "
+                f"{num(x.get('tightness_against_settled'))}"
+            )
+        settled = (s.get("bound") or {}).get("settled", {}).get("eta_min")
+        out.append(
+            f"{name}: {s.get('status')}; {num(s.get('eta_min'))} / {num(s.get('eta_min_sampled'))} / "
+            f"{num(settled)}; {num(s.get('eta_saturation'))}; {num(t.get('instances'))} runs, "
+            f"{num(t.get('violations'))} violations; " + ("; ".join(tight) or "no tightness (no counted point)")
+        )
+    return out
+
+
 # ----------------------------------------------------------------------------------
 # The sections
 # ----------------------------------------------------------------------------------
 
 BOXES = [
     "more_noise", "narrow_layer", "fast_disturbance", "light_actuator", "high_friction", "coulomb_model",
-    "offset_payload", "heavy_payload", "self_locking_edge", "slow_filter", "strong_disturbance",
+    "offset_payload", "heavy_payload", "self_locking_edge", "slow_filter", "strong_disturbance", "offset_start",
 ]
 CPU = ["--backend", "cpu"]
 
@@ -384,11 +414,15 @@ SECTIONS = [
         "Each over the whole path at 200 platforms per point (the same at every point), the CPU "
         "backend: η_min, the saturation limit, and the runs above and below the bound with their "
         "violations.",
-        [Cmd("run", "studies/switching_gain.toml", "--instances", "200", *CPU, "--out", "out")]
+        [Cmd("run", "studies/switching_gain.toml", "--instances", "200", *CPU, "--out", "out", status=(0, 3))]
         + [
-            Cmd("run", f"studies/switching_gain_boxes/{b}.toml", "--instances", "200", *CPU, "--out", f"out-{b}")
+            Cmd(
+                "run", f"studies/switching_gain_boxes/{b}.toml", "--instances", "200", *CPU,
+                "--out", f"out-{b}", status=(0, 3),
+            )
             for b in BOXES
         ],
+        extract=switching_figures,
     ),
     Section(
         "chattering",
@@ -565,15 +599,15 @@ def measure(binary):
                     continue
                 print(f"[{s.name}] {cmd.line()}", file=sys.stderr, flush=True)
                 out, err, status, wall, rss = run_one(binary, cmd, tmp)
-                if status != cmd.status:
+                if status not in cmd.status:
                     tail = "\n".join(err.strip().splitlines()[-15:]) or "(nothing on standard error)"
                     raise Failure(
                         f"section `{s.name}`: `{cmd.line()}` exited with status {status} "
-                        f"(expected {cmd.status}); its standard error ends:\n{tail}"
+                        f"(expected {' or '.join(map(str, cmd.status))}); its standard error ends:\n{tail}"
                     )
                 info = f"wall time {wall:.1f} s, peak resident memory {rss / 1024:.0f} MiB"
                 if status:
-                    info = f"exit status {status} (expected), " + info
+                    info = f"exit status {status} (expected: the gate failed), " + info
                 shown = block(out) if out.strip() else "(none)\n"
                 body.append(f"```sh\n$ {cmd.line()}\n```\n\n{info}. Standard output:\n\n{shown}")
                 if err.strip():
@@ -629,8 +663,8 @@ def list_sections():
         print(f"{s.name}: {s.title}{cond}")
         for c in s.cmds:
             extra = []
-            if c.status:
-                extra.append(f"expects exit status {c.status}")
+            if c.status != (0,):
+                extra.append(f"expects exit status {' or '.join(map(str, c.status))}")
             if c.gpu and not s.gpu:
                 extra.append("only with an adapter")
             print(f"    {c.line()}" + (f"    ({'; '.join(extra)})" if extra else ""))

@@ -2714,39 +2714,70 @@ pub(crate) fn toml_message(e: &toml::de::Error, text: Option<&str>, doc: Option<
     }
 }
 
+/// A schema node with its `$ref`s followed and an `Option<T>`'s object branch taken.
+fn schema_deref<'a>(s: &'a serde_json::Value, defs: Option<&'a serde_json::Value>) -> &'a serde_json::Value {
+    let mut s = s;
+    for _ in 0..8 {
+        let Some(r) = s.get("$ref").and_then(|r| r.as_str()) else {
+            break;
+        };
+        let name = r.rsplit('/').next().unwrap_or("");
+        match defs.and_then(|d| d.get(name)) {
+            Some(t) => s = t,
+            None => break,
+        }
+    }
+    // `Option<T>` and one-variant wrappers: the one branch that is an object
+    for key in ["anyOf", "oneOf", "allOf"] {
+        if let Some(branches) = s.get(key).and_then(|b| b.as_array()) {
+            let objects: Vec<&serde_json::Value> = branches
+                .iter()
+                .map(|b| schema_deref(b, defs))
+                .filter(|b| b.get("properties").is_some())
+                .collect();
+            if objects.len() == 1 {
+                return objects[0];
+            }
+        }
+    }
+    s
+}
+
+/// The keys the study's schema allows in the table at `path` (its `properties`), and
+/// whether it also allows keys of its own (a map, such as `controllers`, or a table
+/// whose validator checks its keys, such as a controller's gains); `None` when `path`
+/// is not a table of the schema.
+fn schema_keys_at(path: &[&str]) -> Option<(Vec<String>, bool)> {
+    let schema = schemars::SchemaGenerator::default().into_root_schema_for::<RawStudy>();
+    let root = schema.as_value();
+    let defs = root.get("$defs").or_else(|| root.get("definitions"));
+    let mut node = schema_deref(root, defs);
+    for part in path {
+        let next = node
+            .get("properties")
+            .and_then(|p| p.get(*part))
+            .or_else(|| node.get("additionalProperties").filter(|a| a.is_object()))?;
+        node = schema_deref(next, defs);
+    }
+    let keys: Vec<String> = node
+        .get("properties")
+        .and_then(|p| p.as_object())
+        .map(|p| p.keys().cloned().collect())
+        .unwrap_or_default();
+    // a map (`controllers`) or a table whose keys its own validator checks (a
+    // controller's gains, which depend on its law)
+    let open = node
+        .get("additionalProperties")
+        .is_some_and(|a| a.is_object() || a.as_bool() == Some(true));
+    (!keys.is_empty() || open).then_some((keys, open))
+}
+
 /// The dotted paths of every field the study's schema requires that `doc` lacks,
 /// in the schema's order, inside the tables `doc` has.
 fn missing_fields(doc: &toml::Value) -> Vec<String> {
     let schema = schemars::SchemaGenerator::default().into_root_schema_for::<RawStudy>();
     let root = schema.as_value();
     let defs = root.get("$defs").or_else(|| root.get("definitions"));
-    fn deref<'a>(s: &'a serde_json::Value, defs: Option<&'a serde_json::Value>) -> &'a serde_json::Value {
-        let mut s = s;
-        for _ in 0..8 {
-            let Some(r) = s.get("$ref").and_then(|r| r.as_str()) else {
-                break;
-            };
-            let name = r.rsplit('/').next().unwrap_or("");
-            match defs.and_then(|d| d.get(name)) {
-                Some(t) => s = t,
-                None => break,
-            }
-        }
-        // `Option<T>` and one-variant wrappers: the one branch that is an object
-        for key in ["anyOf", "oneOf", "allOf"] {
-            if let Some(branches) = s.get(key).and_then(|b| b.as_array()) {
-                let objects: Vec<&serde_json::Value> = branches
-                    .iter()
-                    .map(|b| deref(b, defs))
-                    .filter(|b| b.get("properties").is_some())
-                    .collect();
-                if objects.len() == 1 {
-                    return objects[0];
-                }
-            }
-        }
-        s
-    }
     fn walk(
         schema: &serde_json::Value,
         defs: Option<&serde_json::Value>,
@@ -2754,7 +2785,7 @@ fn missing_fields(doc: &toml::Value) -> Vec<String> {
         path: &str,
         out: &mut Vec<String>,
     ) {
-        let schema = deref(schema, defs);
+        let schema = schema_deref(schema, defs);
         let join = |k: &str| {
             if path.is_empty() {
                 k.to_string()
@@ -2822,19 +2853,44 @@ fn apply_overrides(doc: &mut toml::Value, overrides: &[String], path: &Path) -> 
                     parts[..depth].join(".")
                 ))
             })?;
-            let Some(old) = table.get(*part) else {
-                let here = if depth == 0 {
-                    "the study's sections".to_string()
+            if !table.contains_key(*part) {
+                // a key the study leaves out but its schema allows is added (an optional
+                // setting, a table the file omits); anything else is a slip of spelling
+                let allowed = schema_keys_at(&parts[..depth]);
+                let known = allowed
+                    .as_ref()
+                    .is_some_and(|(keys, open)| *open || keys.iter().any(|k| k == part));
+                if !known {
+                    let here = if depth == 0 {
+                        "the study's sections".to_string()
+                    } else {
+                        format!("`{}`", parts[..depth].join("."))
+                    };
+                    let mut keys: Vec<String> = table.keys().cloned().collect();
+                    if let Some((schema_keys, _)) = &allowed {
+                        for k in schema_keys {
+                            if !keys.contains(k) {
+                                keys.push(k.clone());
+                            }
+                        }
+                    }
+                    return Err(parse_err(format!(
+                        "--set `{key}`: the study has no field `{}`; check the spelling against the study file (the keys {here} may have: {})",
+                        parts[..=depth].join("."),
+                        keys.join(", ")
+                    )));
+                }
+                let fresh = if depth + 1 == parts.len() {
+                    literal.clone()
                 } else {
-                    format!("`{}`", parts[..depth].join("."))
+                    toml::Value::Table(toml::Table::new())
                 };
-                let keys: Vec<&str> = table.keys().map(String::as_str).collect();
-                return Err(parse_err(format!(
-                    "--set `{key}`: the study has no field `{}`; check the spelling against the study file (the keys of {here}: {})",
-                    parts[..=depth].join("."),
-                    keys.join(", ")
-                )));
-            };
+                table.insert(part.to_string(), fresh);
+                if depth + 1 == parts.len() {
+                    break;
+                }
+            }
+            let old = &table[*part];
             if depth + 1 == parts.len() {
                 // A table may be replaced by an inline table or by a list: several
                 // fields take either form (a gain axis as `{ from, to, steps }` or as
@@ -3057,12 +3113,45 @@ mod tests {
                 "actuator.mass_kg.x=5",
                 "`actuator.mass_kg` is a value, not a table",
             ),
-            ("actuator.mas_kg=5", "the keys of `actuator`: mass_kg,"),
+            ("actuator.mas_kg=5", "the keys `actuator` may have: mass_kg,"),
+            ("nosuch.key=5", "the study has no field `nosuch`"),
         ] {
             let m = set(o).expect_err(o).to_string();
             assert!(m.starts_with("p.toml: --set `"), "{o}: {m}");
             assert!(m.contains(want), "{o}: {want}: {m}");
         }
+        // a key the file leaves out but the schema allows is added, and so is a
+        // table it omits; a new table in a map (a controller) is added too, and then
+        // checked as the file would be
+        let s = Study::parse_with(
+            PAPER,
+            Path::new("p.toml"),
+            &["controllers.smc.coulomb_model_n=0.5".to_string()],
+        )
+        .unwrap();
+        let crate::model::controller::Controller::Smc(smc) =
+            s.controllers.iter().find(|c| c.name == "smc").unwrap().controller
+        else {
+            unreachable!()
+        };
+        assert_eq!(smc.coulomb.force, 0.5);
+        let m = set("controllers.fresh.eta=0.5")
+            .expect_err("a controller without a law")
+            .to_string();
+        assert!(m.contains("controllers.fresh"), "{m}");
+        // a controller's keys are its law's, checked by the controller's validation
+        let m = set("controllers.smc.etta=0.5")
+            .expect_err("not a gain")
+            .to_string();
+        assert!(
+            m.contains("field `controllers.smc.etta`: is not a key of the smc law"),
+            "{m}"
+        );
+        // a section added whole must then be complete
+        let m = set("switching_gain.initial_offset_stroke_fraction=0.01")
+            .expect_err("an incomplete section")
+            .to_string();
+        assert!(m.contains("switching_gain.eta_over_eta_min"), "{m}");
         // a bare word is a string, as before
         let s = Study::parse_with(
             PAPER,

@@ -258,7 +258,8 @@ fn set_overrides_a_value_and_rejects_a_misspelt_key() {
     ]);
     assert!(!o.status.success());
     assert!(
-        stderr(&o).contains("the study has no field `controllers.smc.etta`"),
+        stderr(&o).contains("field `controllers.smc.etta`: is not a key of the smc law")
+            && stderr(&o).contains("eta, phi_mm_s"),
         "{}",
         stderr(&o)
     );
