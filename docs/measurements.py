@@ -24,7 +24,9 @@ memory, the GPU adapters `hexrobust devices` lists) and the binary's version.
 A command that exits with a status other than the one its section expects stops the
 script with an error naming the section and the command; so does a binary that lacks
 one of the commands the sections use (checked with `hexrobust <command> --help` before
-anything runs). Either way the existing docs/measurements.md is left as it was.
+anything runs). Either way the existing docs/measurements.md is left as it was; with
+`--keep-going` the command is marked on the page as unexpected, the other sections
+still run, the page is written, and the script exits with status 1.
 
 Sections (their names are the page's anchors, linked from the docs: keep them stable),
 with the wall time each took or is estimated to take on a 2-core machine (AMD EPYC
@@ -32,7 +34,8 @@ Zen 3 VM, the CPU backend; lavapipe as the only adapter):
 
     paper              run studies/paper.toml --backend cpu                          ~5 s
     paper-gpu          the same with --backend gpu, only when `devices` lists one   ~40 s
-    calibration        run and calibrate studies/paper_backdrivable.toml, base      ~4-20 min
+    calibration        run and calibrate studies/paper_backdrivable.toml, every
+                       structure (the coupled one about 5 s per evaluation)         ~50-70 min
     margins            margins studies/paper.toml, studies/super_twisting.toml       ~1 s
     validate-own-path  validate and run studies/own_path.toml                        ~5 s
     robustness         run studies/robustness.toml --instances 1500 (and 64)        ~40 s
@@ -48,8 +51,8 @@ Zen 3 VM, the CPU backend; lavapipe as the only adapter):
     scale              10^5, 10^6, 10^7 instances over 6 steps (GPU: 10^5)          ~60 s
     bench              bench (its defaults)                                         ~55 s
 
-In all about 15 to 35 minutes on an idle 2-core machine (the calibration's 450
-evaluations of a path of about 80 s take most of it), more when other work shares
+In all about 80 minutes on an idle 2-core machine (the calibration's twelve fits of
+450 evaluations each take most of it), more when other work shares
 the cores (a trial of the cheap sections at a load average of 10 took twice their idle
 time; lavapipe's `paper-gpu` 89 s). The estimates come from trial runs of the cheap
 commands and the timings the docs gave before this page existed; `calibration`'s from
@@ -76,7 +79,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "measurements.md"
-TIMEOUT_S = 30 * 60  # a command that runs longer than this is taken to have hung
+TIMEOUT_S = 3 * 60 * 60  # a command that runs longer than this is taken to have hung (the calibration takes about an hour)
 
 
 class Cmd:
@@ -330,13 +333,15 @@ SECTIONS = [
         "The constrained fit to the paper's targets",
         "The best point found with the screw's derived efficiencies left free "
         "(`studies/paper_backdrivable.toml`: 7 of 10 with a screw that back-drives, its efficiencies "
-        "outside their documented ranges), then `calibrate`'s base structure from it with the derived "
-        "efficiencies held to their ranges: the targets met, the objective, the best point and the "
-        "targets that stay missed (docs/model.md, \"What a physically consistent model reaches\").",
+        "outside their documented ranges), then `calibrate` from it with the derived efficiencies "
+        "held to their ranges: the base structure first, then every structure with a candidate "
+        "element nested on base's best point; per structure the targets met, the objective and the "
+        "best point, and which targets stay missed (docs/model.md, \"What a physically consistent "
+        "model reaches\").",
         [
             Cmd("run", "studies/paper_backdrivable.toml", "--backend", "cpu", "--out", "out-run"),
             Cmd(
-                "calibrate", "studies/paper_backdrivable.toml", "--structures", "base",
+                "calibrate", "studies/paper_backdrivable.toml",
                 "--evaluations", "150", "--restarts", "3", "--out", "out",
             ),
         ],
@@ -571,7 +576,11 @@ def machine(devs):
     return cpu, cores, mem, gpus, load
 
 
-def measure(binary):
+def measure(binary, keep_going=False, failures=None):
+    """The page's text. With `keep_going`, a command with an unexpected exit status is
+    marked on the page and appended to `failures` instead of stopping the script."""
+    if failures is None:
+        failures = []
     binary = Path(binary).resolve()
     if not binary.is_file():
         raise Failure(f"no binary at {binary}")
@@ -601,10 +610,15 @@ def measure(binary):
                 out, err, status, wall, rss = run_one(binary, cmd, tmp)
                 if status not in cmd.status:
                     tail = "\n".join(err.strip().splitlines()[-15:]) or "(nothing on standard error)"
-                    raise Failure(
+                    why = (
                         f"section `{s.name}`: `{cmd.line()}` exited with status {status} "
                         f"(expected {' or '.join(map(str, cmd.status))}); its standard error ends:\n{tail}"
                     )
+                    if not keep_going:
+                        raise Failure(why)
+                    failures.append(why)
+                    print(f"[{s.name}] UNEXPECTED: {why}", file=sys.stderr, flush=True)
+                    body.append(f"**Unexpected exit status {status}** (expected {' or '.join(map(str, cmd.status))}).\n")
                 info = f"wall time {wall:.1f} s, peak resident memory {rss / 1024:.0f} MiB"
                 if status:
                     info = f"exit status {status} (expected: the gate failed), " + info
@@ -674,6 +688,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--binary", help="the hexrobust binary to measure [default: cargo build --release, then target/release/hexrobust]")
     ap.add_argument("--list", action="store_true", help="print the sections and their commands, run nothing")
+    ap.add_argument(
+        "--keep-going",
+        action="store_true",
+        help="a command with an unexpected exit status is marked on the page, the rest still run, the page "
+        "is written and the script exits 1",
+    )
     a = ap.parse_args()
     if a.list:
         list_sections()
@@ -687,13 +707,16 @@ def main():
                 raise Failure("`cargo build --release` failed")
             target = Path(os.environ.get("CARGO_TARGET_DIR") or ROOT / "target")
             binary = (ROOT / target if not target.is_absolute() else target) / "release" / "hexrobust"
-        page = measure(binary)
+        failures = []
+        page = measure(binary, a.keep_going, failures)
     except Failure as e:
         print(f"measurements.py: {e}\ndocs/measurements.md is left as it was.", file=sys.stderr)
         return 1
     write_page(page)
     print(f"wrote {PAGE.relative_to(ROOT)}", file=sys.stderr)
-    return 0
+    for f in failures:
+        print(f"measurements.py: {f}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

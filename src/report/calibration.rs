@@ -13,7 +13,10 @@ fn num(v: f64) -> String {
 }
 
 /// The section, opening with how many targets are met.
-pub(crate) fn html(c: &Calibration) -> String {
+/// The targets section of the paper report. `notices` are the study's values outside
+/// their documented physical ranges: where there are any, the page says that the
+/// targets are met or missed with those values, not with a physically consistent model.
+pub(crate) fn html(c: &Calibration, notices: &[String]) -> String {
     let mut h = String::new();
     let met = c.targets.iter().filter(|t| t.met).count();
     let _ = writeln!(
@@ -40,15 +43,29 @@ pub(crate) fn html(c: &Calibration) -> String {
     h.push_str("</table>\n");
     let missed: Vec<&crate::analysis::calibration::TargetCheck> =
         c.targets.iter().filter(|t| !t.met).collect();
+    if !notices.is_empty() {
+        let _ = writeln!(
+            h,
+            "<p><b>Not a physically consistent model.</b> {} of this study's values lie outside their documented \
+             physical ranges (listed under the model below), so the targets above are met or missed with a platform \
+             that comparable actuators do not have. <code>hexrobust calibrate</code> fits the values within their \
+             ranges, per model structure; docs/model.md (\"What a physically consistent model reaches\") says which \
+             of the paper's facts such a model reproduces and which stay unexplained.</p>",
+            notices.len()
+        );
+    }
     if missed.is_empty() {
         h.push_str("<p>The model reproduces every one of the paper's targets.</p>\n");
     } else {
-        h.push_str(
+        h.push_str(if notices.is_empty() {
             "<p><b>What this model does not reproduce, and what that means for the verdicts built on it.</b> \
-             Every value is held inside its documented physical range (<code>hexrobust calibrate</code> fits them \
+             Every value is inside its documented physical range (<code>hexrobust calibrate</code> fits them \
              per model structure and shows which targets trade against each other); a target missed here is a fact \
-             of the paper that this physical model cannot give, not a tuning left undone:</p>\n<ul>\n",
-        );
+             of the paper that this physical model does not give with these values:</p>\n<ul>\n"
+        } else {
+            "<p><b>What this model does not reproduce, and what that means for the verdicts built on it.</b> \
+             A target missed here is a fact of the paper that this model does not give with these values:</p>\n<ul>\n"
+        });
         for t in missed {
             let _ = writeln!(h, "<li>{}: {}.</li>", esc(&t.target), esc(implication(&t.target)));
         }

@@ -301,7 +301,7 @@ pub(crate) fn render(
     let _ = writeln!(h, "<h2>{title}</h2>");
     h.push_str(&comparison_html(study, results));
     if let Some(c) = calibration {
-        h.push_str(&super::calibration::html(c));
+        h.push_str(&super::calibration::html(c, &study.notices));
     }
     h.push_str(&super::model::model_html(study, results));
 

@@ -352,6 +352,15 @@ fn run_writes_the_report_and_reproduces_the_headline_figures() {
     for f in ["summary.json", "report.html"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
+    // the paper study's values outside their documented ranges are said beside the
+    // targets, not passed off as a physically consistent model
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.contains("<b>Not a physically consistent model.</b>")
+            && html.contains("lie outside their documented physical ranges")
+            && !html.contains("Every value is inside its documented physical range"),
+        "the paper page's targets section"
+    );
     for fig in [
         "fig7a_trajectory",
         "fig7b_leg_setpoints",
