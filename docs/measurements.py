@@ -34,8 +34,7 @@ Zen 3 VM, the CPU backend; lavapipe as the only adapter):
 
     paper              run studies/paper.toml --backend cpu                          ~5 s
     paper-gpu          the same with --backend gpu, only when `devices` lists one   ~40 s
-    calibration        run and calibrate studies/paper_backdrivable.toml, every
-                       structure (the coupled one about 5 s per evaluation)         ~50-70 min
+    calibration        run and calibrate studies/paper_backdrivable.toml, base      ~4-20 min
     margins            margins studies/paper.toml, studies/super_twisting.toml       ~1 s
     validate-own-path  validate and run studies/own_path.toml                        ~5 s
     robustness         run studies/robustness.toml --instances 1500 (and 64)        ~40 s
@@ -50,9 +49,11 @@ Zen 3 VM, the CPU backend; lavapipe as the only adapter):
     shards             2 shards merged beside the unsharded run (200 instances)     ~20 s
     scale              10^5, 10^6, 10^7 instances over 6 steps (GPU: 10^5)          ~60 s
     bench              bench (its defaults)                                         ~55 s
+    calibration-structures  calibrate every structure; only with --slow            ~60 min
 
-In all about 80 minutes on an idle 2-core machine (the calibration's twelve fits of
-450 evaluations each take most of it), more when other work shares
+In all about 15 to 35 minutes on an idle 2-core machine (the calibration's 450
+evaluations of a path of about 80 s take most of it), an hour more with `--slow`
+(`calibration-structures`: twelve fits of 450 evaluations), more when other work shares
 the cores (a trial of the cheap sections at a load average of 10 took twice their idle
 time; lavapipe's `paper-gpu` 89 s). The estimates come from trial runs of the cheap
 commands and the timings the docs gave before this page existed; `calibration`'s from
@@ -99,7 +100,8 @@ class Cmd:
 
 
 class Section:
-    def __init__(self, name, title, what, cmds, extract=None, gpu=False):
+    def __init__(self, name, title, what, cmds, extract=None, gpu=False, slow=False):
+        self.slow = slow  # runs only with --slow (the page says so otherwise)
         self.name = name
         self.title = title
         self.what = what
@@ -333,15 +335,15 @@ SECTIONS = [
         "The constrained fit to the paper's targets",
         "The best point found with the screw's derived efficiencies left free "
         "(`studies/paper_backdrivable.toml`: 7 of 10 with a screw that back-drives, its efficiencies "
-        "outside their documented ranges), then `calibrate` from it with the derived efficiencies "
-        "held to their ranges: the base structure first, then every structure with a candidate "
-        "element nested on base's best point; per structure the targets met, the objective and the "
-        "best point, and which targets stay missed (docs/model.md, \"What a physically consistent "
-        "model reaches\").",
+        "outside their documented ranges), then `calibrate`'s base structure from it with the derived "
+        "efficiencies held to their ranges: the targets met, the objective, the best point and the "
+        "targets that stay missed (docs/model.md, \"What a physically consistent model reaches\"). "
+        "The structures with a candidate element (`calibrate` without `--structures`, about an hour) "
+        "are in section `calibration-structures`.",
         [
             Cmd("run", "studies/paper_backdrivable.toml", "--backend", "cpu", "--out", "out-run"),
             Cmd(
-                "calibrate", "studies/paper_backdrivable.toml",
+                "calibrate", "studies/paper_backdrivable.toml", "--structures", "base",
                 "--evaluations", "150", "--restarts", "3", "--out", "out",
             ),
         ],
@@ -476,6 +478,17 @@ SECTIONS = [
         "`bench` with its defaults: every backend, the flop count, the measured peaks and the targets.",
         [Cmd("bench")],
     ),
+    Section(
+        "calibration-structures",
+        "Each candidate model element, nested on base's best point",
+        "`calibrate` from `studies/paper_backdrivable.toml` over every structure (base first; every "
+        "other structure from base's best point, its own parameters at the element's absence), "
+        "150 evaluations × 3 restarts each: per structure the targets met and the objective. About an "
+        "hour on 2 cores (the coupled plant about 5 s an evaluation), so it runs only with `--slow`; "
+        "without it the section says it was not run.",
+        [Cmd("calibrate", "studies/paper_backdrivable.toml", "--evaluations", "150", "--restarts", "3", "--out", "out")],
+        slow=True,
+    ),
 ]
 
 
@@ -576,7 +589,7 @@ def machine(devs):
     return cpu, cores, mem, gpus, load
 
 
-def measure(binary, keep_going=False, failures=None):
+def measure(binary, keep_going=False, failures=None, slow=False):
     """The page's text. With `keep_going`, a command with an unexpected exit status is
     marked on the page and appended to `failures` instead of stopping the script."""
     if failures is None:
@@ -598,6 +611,14 @@ def measure(binary, keep_going=False, failures=None):
         if s.gpu and not devs:
             body.append("Not measured: `hexrobust devices` lists no GPU adapter on this machine.\n")
             print(f"[{s.name}] skipped: no adapter", file=sys.stderr)
+            continue
+        if s.slow and not slow:
+            body.append(
+                "Not run on this commit (`python3 docs/measurements.py --slow` runs it):\n\n```sh\n"
+                + "\n".join(f"$ {c.line()}" for c in s.cmds)
+                + "\n```\n"
+            )
+            print(f"[{s.name}] skipped: slow (--slow runs it)", file=sys.stderr)
             continue
         with tempfile.TemporaryDirectory(prefix=f"hexrobust-{s.name}-") as tmp:
             tmp = Path(tmp)
@@ -688,6 +709,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--binary", help="the hexrobust binary to measure [default: cargo build --release, then target/release/hexrobust]")
     ap.add_argument("--list", action="store_true", help="print the sections and their commands, run nothing")
+    ap.add_argument("--slow", action="store_true", help="also run the sections marked slow (about an hour more)")
     ap.add_argument(
         "--keep-going",
         action="store_true",
@@ -708,7 +730,7 @@ def main():
             target = Path(os.environ.get("CARGO_TARGET_DIR") or ROOT / "target")
             binary = (ROOT / target if not target.is_absolute() else target) / "release" / "hexrobust"
         failures = []
-        page = measure(binary, a.keep_going, failures)
+        page = measure(binary, a.keep_going, failures, a.slow)
     except Failure as e:
         print(f"measurements.py: {e}\ndocs/measurements.md is left as it was.", file=sys.stderr)
         return 1
