@@ -1790,6 +1790,23 @@ mod tests {
         assert!(moving.vertex.contains("velocity error"), "{}", moving.vertex);
     }
 
+    /// RK4 steps of `h` of the surface's free response `z̈ + λ_P ż + λ_I z = 0` from
+    /// `z = 0`, `ż = e = 1`, calling `visit(z, e)` before each of the `n` steps (at most
+    /// 2·10⁸).
+    fn free_response_rk4(lp: f64, li: f64, h: f64, n: usize, mut visit: impl FnMut(f64, f64)) {
+        let f = |z: f64, e: f64| (e, -lp * e - li * z);
+        let (mut z, mut e) = (0.0f64, 1.0f64);
+        for _ in 0..n.min(200_000_000) {
+            visit(z, e);
+            let (a1, b1) = f(z, e);
+            let (a2, b2) = f(z + 0.5 * h * a1, e + 0.5 * h * b1);
+            let (a3, b3) = f(z + 0.5 * h * a2, e + 0.5 * h * b2);
+            let (a4, b4) = f(z + h * a3, e + h * b3);
+            z += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+            e += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
+        }
+    }
+
     /// The surface's L1 gains against a direct integration of `z̈ + λ_P ż + λ_I z = s`
     /// driven by a unit pulse, for a fast overdamped, a slow underdamped and a
     /// critically damped surface.
@@ -1807,20 +1824,12 @@ mod tests {
             let fast = lp.max(li.sqrt());
             let h = 0.01 / fast;
             let n = (40.0 / slow / h) as usize;
-            let f = |z: f64, e: f64| (e, -lp * e - li * z);
-            let (mut z, mut e) = (0.0, 1.0);
             let (mut ie, mut ide) = (0.0, 0.0);
-            for _ in 0..n.min(200_000_000) {
+            free_response_rk4(lp, li, h, n, |z, e| {
                 let de = -lp * e - li * z;
                 ie += e.abs() * h;
                 ide += de.abs() * h;
-                let (a1, b1) = f(z, e);
-                let (a2, b2) = f(z + 0.5 * h * a1, e + 0.5 * h * b1);
-                let (a3, b3) = f(z + 0.5 * h * a2, e + 0.5 * h * b2);
-                let (a4, b4) = f(z + h * a3, e + h * b3);
-                z += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
-                e += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
-            }
+            });
             assert!(
                 (gx - ie).abs() < 1e-2 * ie,
                 "λ = ({lp}, {li}): ‖G_x‖ {gx} vs {ie}"
@@ -1849,19 +1858,11 @@ mod tests {
             let fast = lp.max(li.sqrt());
             let h = 0.002 / fast;
             let n = ((40.0 / slow) / h) as usize;
-            let f = |z: f64, e: f64| (e, -lp * e - li * z);
-            let (mut z, mut e) = (0.0f64, 1.0f64);
             let (mut pe, mut pde) = (0.0f64, 0.0f64);
-            for _ in 0..n.min(200_000_000) {
+            free_response_rk4(lp, li, h, n, |z, e| {
                 pe = pe.max(e.abs());
                 pde = pde.max((-lp * e - li * z).abs());
-                let (a1, b1) = f(z, e);
-                let (a2, b2) = f(z + 0.5 * h * a1, e + 0.5 * h * b1);
-                let (a3, b3) = f(z + 0.5 * h * a2, e + 0.5 * h * b2);
-                let (a4, b4) = f(z + h * a3, e + h * b3);
-                z += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
-                e += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
-            }
+            });
             assert!(
                 (ox - pe).abs() < 1e-3 * pe,
                 "λ = ({lp}, {li}): sup|e_h| {ox} vs {pe}"
